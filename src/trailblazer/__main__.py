@@ -1,0 +1,5 @@
+import sys
+
+from trailblazer.cli.main import main
+
+sys.exit(main())

@@ -1,0 +1,34 @@
+"""The Typer application every command module registers itself on.
+
+Command modules keep their top-level imports light (no torch, no
+transformers): heavy libraries are imported inside the command functions, so
+that e.g. ``trailblazer plan`` never imports torch.
+"""
+
+from __future__ import annotations
+
+import typer
+
+app = typer.Typer(
+    name="trailblazer",
+    help="Off-road costmaps and long-range routes for ground robots from open overhead data.",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+    context_settings={"help_option_names": ["-h", "--help"]},
+)
+
+
+@app.callback()
+def _root(
+    verbose: int = typer.Option(
+        0, "--verbose", "-v", count=True, help="More log output (-vv: debug)."
+    ),
+    quiet: bool = typer.Option(False, "--quiet", "-q", help="Only errors."),
+) -> None:
+    """Trailblazer command-line interface."""
+    import logging
+
+    level = logging.ERROR if quiet else (logging.DEBUG if verbose > 1 else logging.INFO)
+    logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s", force=True)
+    logging.captureWarnings(True)

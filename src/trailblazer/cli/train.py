@@ -1,0 +1,5 @@
+"""``trailblazer train`` commands."""
+
+from __future__ import annotations
+
+from trailblazer.cli.app import app  # noqa: F401

@@ -1,0 +1,78 @@
+"""Exception hierarchy of Trailblazer.
+
+Every error the package raises on purpose derives from :class:`TrailblazerError`.
+Each specific error also subclasses the matching built-in exception, so callers
+that already catch ``ValueError`` or ``FileNotFoundError`` keep working.
+
+The command-line interface maps these errors to exit statuses: bad input
+(any :class:`TrailblazerError` not listed otherwise) exits with status 2,
+:class:`NoPathError` with status 3.
+"""
+
+from __future__ import annotations
+
+__all__ = [
+    "TrailblazerError",
+    "InputError",
+    "InputFileError",
+    "CRSError",
+    "NoOverlapError",
+    "OutputExistsError",
+    "NoPathError",
+    "ModelFileError",
+    "ConfigError",
+]
+
+
+class TrailblazerError(Exception):
+    """Root of all errors raised by Trailblazer."""
+
+    #: Exit status the CLI uses for this error.
+    exit_code: int = 2
+
+
+class InputError(TrailblazerError, ValueError):
+    """An argument or input value is invalid (e.g. a resolution <= 0)."""
+
+
+class InputFileError(InputError):
+    """An input file is missing, unreadable, truncated or of the wrong kind.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The offending file.
+    problem : str
+        What is wrong with it, in words a user understands.
+    """
+
+    def __init__(self, path: object, problem: str) -> None:
+        self.path = str(path)
+        self.problem = problem
+        super().__init__(f"{self.path}: {problem}")
+
+
+class CRSError(InputError):
+    """A coordinate reference system is unknown, missing or cannot be transformed."""
+
+
+class NoOverlapError(InputError):
+    """Inputs do not overlap the requested area."""
+
+
+class OutputExistsError(TrailblazerError, FileExistsError):
+    """An output file exists and overwriting was not requested."""
+
+
+class NoPathError(TrailblazerError, RuntimeError):
+    """No path exists between two points on a costmap."""
+
+    exit_code = 3
+
+
+class ModelFileError(InputFileError):
+    """A model file is not a Trailblazer model or cannot be loaded safely."""
+
+
+class ConfigError(InputError):
+    """A configuration file or table is malformed."""

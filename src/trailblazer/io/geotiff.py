@@ -1,0 +1,151 @@
+"""Reading and writing :class:`~trailblazer.raster.Raster` as GeoTIFF (rasterio)."""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import rasterio
+from rasterio.crs import CRS as RioCRS
+from rasterio.errors import RasterioIOError
+
+from trailblazer.errors import InputFileError
+from trailblazer.grid import GridSpec, parse_crs
+from trailblazer.io.atomic import atomic_path
+from trailblazer.raster import Raster
+
+__all__ = ["read_raster", "write_raster", "to_rasterio_crs"]
+
+#: Tag under which the tags of a Raster that are not plain strings are kept.
+_TAG_PREFIX = "TRAILBLAZER_"
+
+
+def to_rasterio_crs(crs: Any) -> RioCRS:
+    """A rasterio CRS for any CRS-like input."""
+    return RioCRS.from_wkt(parse_crs(crs).to_wkt())
+
+
+def write_raster(
+    raster: Raster,
+    path: str | os.PathLike[str],
+    *,
+    overwrite: bool = False,
+    compress: str = "deflate",
+    cog: bool = False,
+) -> Path:
+    """Write a raster to a GeoTIFF atomically (temporary name, then rename).
+
+    Band names become band descriptions; tags are stored as dataset tags.
+
+    Parameters
+    ----------
+    raster : Raster
+    path : path-like
+        Output file.
+    overwrite : bool
+        Replace an existing file.
+    compress : str
+        GDAL compression (``"deflate"``, ``"lzw"``, ``"none"``).
+    cog : bool
+        Write a Cloud-Optimised GeoTIFF (GDAL's COG driver, with overviews).
+
+    Returns
+    -------
+    Path
+        The written file.
+    """
+    data = raster.data
+    if data.dtype == np.bool_:
+        data = data.astype(np.uint8)
+    if data.dtype == np.float64:
+        data = data.astype(np.float32)
+    profile: dict[str, Any] = {
+        "driver": "GTiff",
+        "width": raster.shape[1],
+        "height": raster.shape[0],
+        "count": raster.count,
+        "dtype": data.dtype.name,
+        "crs": to_rasterio_crs(raster.grid.crs),
+        "transform": raster.grid.transform,
+        "nodata": raster.nodata,
+        "compress": compress,
+    }
+    if raster.shape[0] >= 256 and raster.shape[1] >= 256:
+        profile.update(tiled=True, blockxsize=256, blockysize=256)
+    if np.issubdtype(data.dtype, np.floating):
+        profile["predictor"] = 3 if compress != "none" else 1
+    with atomic_path(path, overwrite) as tmp:
+        if cog:
+            mem_profile = {k: v for k, v in profile.items()
+                           if k not in ("tiled", "blockxsize", "blockysize", "predictor")}
+            mem_profile["driver"] = "MEM"
+            mem_profile.pop("compress")
+            with rasterio.open(tmp.with_suffix(".mem"), "w", **mem_profile) as mem:  # in memory
+                _fill(mem, raster, data)
+                mem.build_overviews([2, 4, 8, 16], rasterio.enums.Resampling.average)
+                rasterio.shutil.copy(mem, tmp, driver="COG", compress=compress.upper(),
+                                     overview_resampling="average")
+        else:
+            with rasterio.open(tmp, "w", **profile) as dst:
+                _fill(dst, raster, data)
+    return Path(path)
+
+
+def _fill(dst: Any, raster: Raster, data: np.ndarray) -> None:
+    dst.write(data)
+    for i, name in enumerate(raster.band_names, start=1):
+        dst.set_band_description(i, name)
+    if raster.tags:
+        dst.update_tags(**{_TAG_PREFIX + "TAGS": json.dumps(dict(raster.tags))})
+
+
+def read_raster(
+    path: str | os.PathLike[str], *, bands: list[str] | None = None, masked_to_nan: bool = False
+) -> Raster:
+    """Read a GeoTIFF (or any GDAL raster) as a :class:`Raster`.
+
+    Parameters
+    ----------
+    path : path-like
+    bands : list of str, optional
+        Read only these bands (by description).
+    masked_to_nan : bool
+        Convert nodata cells to NaN (float32 output) and set ``nodata=nan``.
+
+    Raises
+    ------
+    InputFileError
+        If the file cannot be opened, has no CRS, or lacks a requested band.
+    """
+    try:
+        ds = rasterio.open(path)
+    except RasterioIOError as exc:
+        raise InputFileError(path, f"cannot read as a raster ({exc})") from exc
+    with ds:
+        if ds.crs is None:
+            raise InputFileError(path, "raster has no CRS (georeferencing is missing)")
+        names = [d if d else f"band{i + 1}" for i, d in enumerate(ds.descriptions)]
+        idx = list(range(1, ds.count + 1))
+        if bands is not None:
+            missing = [b for b in bands if b not in names]
+            if missing:
+                raise InputFileError(path, f"no band(s) {missing}; bands are {names}")
+            idx = [names.index(b) + 1 for b in bands]
+            names = list(bands)
+        try:
+            data = ds.read(idx)
+        except RasterioIOError as exc:
+            raise InputFileError(path, f"cannot read pixels ({exc})") from exc
+        grid = GridSpec(parse_crs(ds.crs, what=str(path)), ds.transform, (ds.height, ds.width))
+        nodata = ds.nodata
+        raw = ds.tags().get(_TAG_PREFIX + "TAGS")
+        tags = json.loads(raw) if raw else {}
+    if masked_to_nan and nodata is not None:
+        data = data.astype(np.float32)
+        if not np.isnan(nodata):
+            data[data == np.float32(nodata)] = np.nan
+        nodata = float("nan")
+    return Raster(data, grid, tuple(names), nodata, tags)

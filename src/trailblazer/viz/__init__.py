@@ -1,0 +1,1 @@
+"""Pictures: functions return matplotlib figures; nothing here shows or saves on its own."""
