@@ -29,7 +29,7 @@ test-fast: $(STAMP)
 	$(BIN)/python -m pytest -n 2 -m "not slow"
 
 demo: $(STAMP)
-	$(BIN)/python -m trailblazer.demo demo_out
+	$(BIN)/trailblazer demo demo_out
 
 bench: $(STAMP)
 	@for f in benchmarks/bench_*.py; do echo "== $$f"; $(BIN)/python $$f || exit 1; done

@@ -439,7 +439,7 @@ class GridSpec:
 
     def subgrid(self, window: Window) -> GridSpec:
         """The grid of the cells in ``window``."""
-        t = self.transform * Affine.translation(window.col_off, window.row_off)
+        t = self.transform @ Affine.translation(window.col_off, window.row_off)
         return GridSpec(self.crs, t, (window.height, window.width))
 
     def scaled(self, factor: float) -> GridSpec:
@@ -448,7 +448,7 @@ class GridSpec:
             raise InputError(f"scale factor must be positive, got {factor}")
         rows = max(1, int(round(self.shape[0] * factor)))
         cols = max(1, int(round(self.shape[1] * factor)))
-        t = self.transform * Affine.scale(self.shape[1] / cols, self.shape[0] / rows)
+        t = self.transform @ Affine.scale(self.shape[1] / cols, self.shape[0] / rows)
         return GridSpec(self.crs, t, (rows, cols))
 
     def overlaps(self, bounds: Bounds, bounds_crs: Any = None) -> bool:

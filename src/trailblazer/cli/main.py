@@ -15,6 +15,7 @@ import click
 from trailblazer.cli import (  # noqa: F401  (each module registers its commands)
     bench,
     costmap,
+    demo,
     features,
     plan,
     segment,

@@ -10,7 +10,9 @@ from typing import Any
 import numpy as np
 import rasterio
 from rasterio.crs import CRS as RioCRS
+from rasterio import shutil as rio_shutil
 from rasterio.errors import RasterioIOError
+from rasterio.io import MemoryFile
 
 from trailblazer.errors import InputFileError
 from trailblazer.grid import GridSpec, parse_crs
@@ -79,15 +81,14 @@ def write_raster(
         profile["predictor"] = 3 if compress != "none" else 1
     with atomic_path(path, overwrite) as tmp:
         if cog:
+            # GDAL's COG driver lays out tiles and overviews; it copies from a dataset.
             mem_profile = {k: v for k, v in profile.items()
-                           if k not in ("tiled", "blockxsize", "blockysize", "predictor")}
-            mem_profile["driver"] = "MEM"
-            mem_profile.pop("compress")
-            with rasterio.open(tmp.with_suffix(".mem"), "w", **mem_profile) as mem:  # in memory
+                           if k not in ("tiled", "blockxsize", "blockysize", "predictor",
+                                        "compress")}
+            with MemoryFile() as mf, mf.open(**mem_profile) as mem:
                 _fill(mem, raster, data)
-                mem.build_overviews([2, 4, 8, 16], rasterio.enums.Resampling.average)
-                rasterio.shutil.copy(mem, tmp, driver="COG", compress=compress.upper(),
-                                     overview_resampling="average")
+                rio_shutil.copy(mem, tmp, driver="COG", compress=compress.upper(),
+                                overview_resampling="average", blocksize=256)
         else:
             with rasterio.open(tmp, "w", **profile) as dst:
                 _fill(dst, raster, data)

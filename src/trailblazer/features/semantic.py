@@ -1,0 +1,530 @@
+"""The semantic layer from OpenStreetMap: burn OSM features onto a grid, then compose.
+
+Two steps, kept apart so later stages can rebuild the layer without one band
+(for instance without the tracks when the tracks are the demonstrations):
+
+1. :func:`rasterize_osm` burns the features of an
+   :class:`~trailblazer.io.osm.OsmData` onto a :class:`~trailblazer.grid.GridSpec`:
+   a ``landcover`` band of semantic codes from areas, and 0/1 masks for the
+   linear bands (``roads``, ``tracks``, ``paths``, ``waterways``), for
+   ``buildings`` and for ``fords``.
+2. :func:`compose_semantic` merges them into one ``uint8`` semantic layer with
+   fixed precedence rules (see its docstring).
+
+What each OSM tag means is data, not code: an :class:`OsmClassTable`, loaded
+from ``trailblazer/data/osm_classes.toml`` (and user overrides) by
+:func:`trailblazer.io.osm.load_class_table`.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import re
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass, field
+from types import MappingProxyType
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+import shapely
+
+from trailblazer.errors import ConfigError, CRSError, InputError
+from trailblazer.grid import GridSpec, transform_bounds, transform_points
+from trailblazer.raster import Raster
+from trailblazer.semantic import SemanticClass, parse_semantic_class
+
+if TYPE_CHECKING:
+    from trailblazer.io.osm import OsmData
+
+__all__ = [
+    "LINE_BANDS",
+    "OSM_BANDS",
+    "LineClass",
+    "OsmClassTable",
+    "rasterize_osm",
+    "compose_semantic",
+    "semantic_from_raster",
+]
+
+log = logging.getLogger(__name__)
+
+#: Linear bands, in the order they are composed (waterways first, then the ways).
+LINE_BANDS: tuple[str, ...] = ("waterways", "roads", "tracks", "paths")
+#: Bands of the raster made by :func:`rasterize_osm`, in order.
+OSM_BANDS: tuple[str, ...] = ("landcover", "roads", "tracks", "paths", "waterways",
+                              "buildings", "fords")
+_WAY_BANDS = ("roads", "tracks", "paths")
+_NO_BAND = "none"
+_LINE_FIELDS = frozenset({"band", "width_m", "tracktype"})
+_MAX_WIDTH_M = 1000.0
+_WIDTH_TAG = re.compile(r"^\s*(\d+(?:[.,]\d+)?)\s*(?:m|meter|meters|metre|metres)?\s*$")
+
+
+# --------------------------------------------------------------------------- table
+@dataclass(frozen=True)
+class LineClass:
+    """How a linear OSM way is burned.
+
+    Parameters
+    ----------
+    band : str
+        One of :data:`LINE_BANDS`, or ``"none"`` to ignore such ways.
+    width_m : float
+        Width in metres (the way is buffered by ``width_m / 2``).
+    tracktype_width_m : mapping of str to float
+        Width per value of the ``tracktype`` tag (``grade1`` ... ``grade5``),
+        used instead of ``width_m`` when the way carries that tag.
+    """
+
+    band: str
+    width_m: float
+    tracktype_width_m: Mapping[str, float] = field(default_factory=dict)
+
+    def width_for(self, tags: Mapping[str, str]) -> float:
+        """Width in metres of a way with these tags.
+
+        A numeric ``width`` tag (``"4"``, ``"3.5 m"``) wins, then the
+        ``tracktype`` entry, then :attr:`width_m`.
+
+        >>> LineClass("tracks", 3.0, {"grade1": 4.0}).width_for({"tracktype": "grade1"})
+        4.0
+        >>> LineClass("tracks", 3.0).width_for({"width": "2,5 m"})
+        2.5
+        """
+        w = _parse_width_tag(tags.get("width"))
+        if w is not None:
+            return w
+        tt = tags.get("tracktype")
+        if tt is not None and tt in self.tracktype_width_m:
+            return self.tracktype_width_m[tt]
+        return self.width_m
+
+
+def _parse_width_tag(value: str | None) -> float | None:
+    if value is None:
+        return None
+    m = _WIDTH_TAG.match(value)
+    if m is None:
+        return None
+    w = float(m.group(1).replace(",", "."))
+    return w if 0.0 < w <= _MAX_WIDTH_M else None
+
+
+@dataclass(frozen=True)
+class OsmClassTable:
+    """OSM tag -> semantic class table (areas), tag -> band/width table (lines).
+
+    Build it with :meth:`from_mapping` (a parsed TOML document) or, usually,
+    :func:`trailblazer.io.osm.load_class_table`.
+
+    Parameters
+    ----------
+    areas : mapping
+        ``areas[key][value]`` -> :class:`SemanticClass`; value ``"*"`` matches
+        any value except ``"no"``.
+    lines : mapping
+        ``lines[key][value]`` -> :class:`LineClass`.
+    band_codes : mapping
+        Semantic code each linear band writes in :func:`compose_semantic`.
+    sources : tuple of str
+        Where the entries came from (files), for messages.
+    """
+
+    areas: Mapping[str, Mapping[str, SemanticClass]]
+    lines: Mapping[str, Mapping[str, LineClass]]
+    band_codes: Mapping[str, SemanticClass]
+    sources: tuple[str, ...] = ()
+
+    # ------------------------------------------------------------- building
+    @classmethod
+    def from_mapping(cls, data: Mapping[str, Any], source: str = "<table>") -> OsmClassTable:
+        """Validate a parsed TOML document into a table.
+
+        Raises
+        ------
+        ConfigError
+            Naming ``source`` and the dotted key, for an unknown section or
+            key, a bad semantic class, band or width, or a line entry without
+            a band or width.
+
+        Examples
+        --------
+        >>> t = OsmClassTable.from_mapping({
+        ...     "bands": {"tracks": 1},
+        ...     "areas": {"landuse": {"forest": "vegetation"}},
+        ...     "lines": {"highway": {"track": {"band": "tracks", "width_m": 3}}}})
+        >>> t.area_code({"landuse": "forest"})
+        3
+        >>> t.line_class({"highway": "track"}).band
+        'tracks'
+        """
+        empty = cls({}, {}, {}, ())
+        return empty.merged(data, source)
+
+    def merged(self, data: Mapping[str, Any], source: str) -> OsmClassTable:
+        """A copy with the entries of ``data`` replacing or extending this table's.
+
+        A line entry may give only some fields (e.g. just ``width_m``); the
+        others are kept from this table.
+        """
+        if not isinstance(data, Mapping):
+            raise ConfigError(f"{source}: the class table must be a TOML table")
+        unknown = set(data) - {"areas", "lines", "bands"}
+        if unknown:
+            raise ConfigError(f"{source}: unknown section(s) {sorted(unknown)} "
+                              f"(expected 'areas', 'lines', 'bands')")
+        areas = {k: dict(v) for k, v in self.areas.items()}
+        lines = {k: dict(v) for k, v in self.lines.items()}
+        bands = dict(self.band_codes)
+
+        for name, value in _table(data.get("bands", {}), source, "bands").items():
+            if name not in LINE_BANDS:
+                raise ConfigError(f"{source}: unknown key 'bands.{name}' "
+                                  f"(bands are {list(LINE_BANDS)})")
+            bands[name] = _semantic(value, source, f"bands.{name}")
+
+        for key, entries in _table(data.get("areas", {}), source, "areas").items():
+            tbl = _table(entries, source, f"areas.{key}")
+            dst = areas.setdefault(str(key), {})
+            for value, code in tbl.items():
+                dst[str(value)] = _semantic(code, source, f"areas.{key}.{value}")
+
+        for key, entries in _table(data.get("lines", {}), source, "lines").items():
+            tbl = _table(entries, source, f"lines.{key}")
+            dst_lines = lines.setdefault(str(key), {})
+            for value, spec in tbl.items():
+                where = f"lines.{key}.{value}"
+                dst_lines[str(value)] = _line_class(spec, dst_lines.get(str(value)), source,
+                                                    where)
+
+        return OsmClassTable(
+            areas=MappingProxyType({k: MappingProxyType(v) for k, v in areas.items()}),
+            lines=MappingProxyType({k: MappingProxyType(v) for k, v in lines.items()}),
+            band_codes=MappingProxyType(bands),
+            sources=(*self.sources, source),
+        )
+
+    # -------------------------------------------------------------- queries
+    @property
+    def area_keys(self) -> tuple[str, ...]:
+        """OSM keys that classify areas (pass them to ``read_osm(area_keys=...)``)."""
+        return tuple(self.areas)
+
+    def area_code(self, tags: Mapping[str, str]) -> int:
+        """Semantic code of an area with these tags: the highest matching entry, else 0."""
+        best = 0
+        for key, entries in self.areas.items():
+            value = tags.get(key)
+            if value is None:
+                continue
+            code = entries.get(value)
+            if code is None and value != "no":
+                code = entries.get("*")
+            if code is not None and code > best:
+                best = int(code)
+        return best
+
+    def line_class(self, tags: Mapping[str, str]) -> LineClass | None:
+        """The :class:`LineClass` of a linear way, or None when it is not mapped."""
+        for key, entries in self.lines.items():
+            value = tags.get(key)
+            if value is None:
+                continue
+            lc = entries.get(value)
+            if lc is not None and lc.band != _NO_BAND:
+                return lc
+        return None
+
+    def band_code(self, band: str) -> SemanticClass:
+        """Semantic code of a linear band (defaults: water for waterways, else traversable)."""
+        default = SemanticClass.WATER if band == "waterways" else SemanticClass.TRAVERSABLE
+        return self.band_codes.get(band, default)
+
+
+def _table(value: Any, source: str, where: str) -> Mapping[str, Any]:
+    if not isinstance(value, Mapping):
+        raise ConfigError(f"{source}: '{where}' must be a table, got {value!r}")
+    return value
+
+
+def _semantic(value: Any, source: str, where: str) -> SemanticClass:
+    try:
+        return parse_semantic_class(value)
+    except ValueError as exc:
+        raise ConfigError(f"{source}: bad value for '{where}': {exc}") from None
+
+
+def _positive_width(value: Any, source: str, where: str) -> float:
+    ok = isinstance(value, (int, float)) and not isinstance(value, bool)
+    if not ok or not math.isfinite(value) or not 0.0 < value <= _MAX_WIDTH_M:
+        raise ConfigError(f"{source}: bad value for '{where}': width must be a number of "
+                          f"metres in (0, {_MAX_WIDTH_M:g}], got {value!r}")
+    return float(value)
+
+
+def _line_class(spec: Any, base: LineClass | None, source: str, where: str) -> LineClass:
+    spec = _table(spec, source, where)
+    unknown = set(spec) - _LINE_FIELDS
+    if unknown:
+        raise ConfigError(f"{source}: unknown key(s) {sorted(f'{where}.{u}' for u in unknown)} "
+                          f"(allowed: {sorted(_LINE_FIELDS)})")
+    band = spec.get("band", base.band if base else None)
+    if band is None:
+        raise ConfigError(f"{source}: '{where}' has no 'band'")
+    if band not in (*LINE_BANDS, _NO_BAND):
+        raise ConfigError(f"{source}: bad value for '{where}.band': {band!r} "
+                          f"(bands are {[*LINE_BANDS, _NO_BAND]})")
+    if "width_m" in spec:
+        width = _positive_width(spec["width_m"], source, f"{where}.width_m")
+    elif base is not None:
+        width = base.width_m
+    else:
+        raise ConfigError(f"{source}: '{where}' has no 'width_m'")
+    tracktype = dict(base.tracktype_width_m) if base else {}
+    for grade, w in _table(spec.get("tracktype", {}), source, f"{where}.tracktype").items():
+        tracktype[str(grade)] = _positive_width(w, source, f"{where}.tracktype.{grade}")
+    return LineClass(str(band), width, MappingProxyType(tracktype))
+
+
+# ---------------------------------------------------------------------- rasterize
+def _burn(shapes: Iterable[Any], grid: GridSpec, all_touched: bool) -> np.ndarray:
+    """0/1 uint8 mask of the cells covered by ``shapes`` (grid-CRS geometries)."""
+    from rasterio.features import rasterize
+
+    geoms = [g for g in shapes if g is not None and not g.is_empty]
+    if not geoms:
+        return np.zeros(grid.shape, dtype=np.uint8)
+    out: np.ndarray = rasterize(((g, 1) for g in geoms), out_shape=grid.shape,
+                                transform=grid.transform, fill=0, all_touched=all_touched,
+                                dtype=np.uint8)
+    return out
+
+
+def _to_grid_crs(geoms: np.ndarray, grid: GridSpec) -> np.ndarray:
+    def fn(x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        return transform_points(x, y, "EPSG:4326", grid.crs)
+
+    out: np.ndarray = shapely.transform(geoms, fn, interleaved=False)
+    return out
+
+
+def _flag(tags: Mapping[str, str], key: str) -> bool:
+    v = tags.get(key)
+    return v is not None and v != "no"
+
+
+def _underground(tags: Mapping[str, str]) -> bool:
+    v = tags.get("tunnel")
+    return v is not None and v not in ("no", "building_passage")
+
+
+def rasterize_osm(osm: OsmData, grid: GridSpec, table: OsmClassTable) -> Raster:
+    """Burn OSM features onto a projected grid.
+
+    Parameters
+    ----------
+    osm : OsmData
+        Features read by :func:`trailblazer.io.osm.read_osm` (EPSG:4326).
+    grid : GridSpec
+        Target grid; its CRS must be projected (widths are metres).
+    table : OsmClassTable
+        Tag -> class/band/width table.
+
+    Returns
+    -------
+    Raster
+        ``uint8`` bands :data:`OSM_BANDS`, shape ``(7, rows, cols)``:
+
+        * ``landcover``: semantic code of the areas covering each cell centre;
+          where areas overlap, the highest code wins (buildings are areas
+          too: obstacle). 0 where no area is mapped.
+        * ``roads``, ``tracks``, ``paths``, ``waterways``: 1 where a way of
+          that band lies. A way is buffered by its width / 2; a cell is set
+          when its centre lies in the buffer or the way's centre line crosses
+          it, so a way narrower than a cell still gives an unbroken
+          8-connected chain of cells. Tunnels and culverts are left out.
+        * ``buildings``: 1 where a building covers the cell centre.
+        * ``fords``: 1 where a highway tagged ``ford=*`` lies, or a ford node.
+
+    Raises
+    ------
+    CRSError
+        If the grid CRS is geographic.
+    """
+    if grid.crs.is_geographic:
+        raise CRSError(f"rasterize_osm needs a projected grid (widths are in metres); got "
+                       f"{grid.crs.name!r}: make the grid with a UTM CRS, e.g. "
+                       f"GridSpec.from_bounds(..., crs='auto', bounds_crs='EPSG:4326')")
+    units_per_m = grid.res[0] / grid.cell_size_m[0]
+    feats = osm.features
+    bands = {name: np.zeros(grid.shape, dtype=np.uint8) for name in OSM_BANDS}
+    if len(feats) == 0:
+        return _as_raster(bands, grid)
+
+    # Keep features near the grid before reprojecting (a margin for the widest buffer).
+    lon0, lat0, lon1, lat1 = transform_bounds(grid.bounds, grid.crs, "EPSG:4326")
+    pad = 0.01
+    near = shapely.box(lon0 - pad, lat0 - pad, lon1 + pad, lat1 + pad)
+    geoms_all = np.asarray(feats.geometry.array, dtype=object)
+    keep = np.flatnonzero(shapely.intersects(geoms_all, near))
+    categories = feats["category"].to_numpy()[keep]
+    tags_col = feats["tags"].to_numpy()[keep]
+    geoms = _to_grid_crs(geoms_all[keep], grid)
+
+    # Classify (one dictionary lookup per feature, not per cell).
+    line_band: list[str] = []
+    line_geom: list[Any] = []
+    line_width: list[float] = []
+    line_ford: list[bool] = []
+    area_code: list[int] = []
+    area_geom: list[Any] = []
+    building_geom: list[Any] = []
+    ford_points: list[Any] = []
+    for cat, tags, geom in zip(categories, tags_col, geoms, strict=True):
+        if cat in ("highway", "waterway"):
+            if _underground(tags) or (cat == "highway" and tags.get("area") == "yes"):
+                continue
+            lc = table.line_class(tags)
+            if lc is None:
+                continue
+            line_band.append(lc.band)
+            line_geom.append(geom)
+            line_width.append(lc.width_for(tags))
+            line_ford.append(cat == "highway" and _flag(tags, "ford"))
+        elif cat == "ford":
+            ford_points.append(geom)
+        else:
+            code = table.area_code(tags)
+            if code > 0:
+                area_code.append(code)
+                area_geom.append(geom)
+            if cat == "building":
+                building_geom.append(geom)
+
+    # Land cover: burn class by class, ascending, so the highest class wins.
+    codes = np.asarray(area_code, dtype=np.int64)
+    ageoms = np.asarray(area_geom, dtype=object)
+    landcover = bands["landcover"]
+    for code in np.unique(codes):
+        mask = _burn(ageoms[codes == code], grid, all_touched=False)
+        landcover[mask.astype(bool)] = code
+    bands["buildings"] = _burn(building_geom, grid, all_touched=False)
+
+    # Linear bands: buffer by width / 2 (centre rule) plus the centre line's cells.
+    lgeoms = np.asarray(line_geom, dtype=object)
+    lbands = np.asarray(line_band, dtype=object)
+    radius = np.asarray(line_width, dtype=np.float64) * (units_per_m / 2.0)
+    fords = np.asarray(line_ford, dtype=bool)
+    buffers = (shapely.buffer(lgeoms, radius, quad_segs=4) if lgeoms.size
+               else np.empty(0, dtype=object))
+    for band in LINE_BANDS:
+        sel = lbands == band
+        if sel.any():
+            bands[band] = (_burn(buffers[sel], grid, all_touched=False)
+                           | _burn(lgeoms[sel], grid, all_touched=True))
+    if fords.any():
+        bands["fords"] |= (_burn(buffers[fords], grid, all_touched=False)
+                           | _burn(lgeoms[fords], grid, all_touched=True))
+    if ford_points:
+        bands["fords"] |= _burn(ford_points, grid, all_touched=True)
+    log.debug("rasterized %d areas, %d lines, %d buildings, %d ford nodes onto %s",
+              len(area_geom), len(line_geom), len(building_geom), len(ford_points), grid)
+    return _as_raster(bands, grid)
+
+
+def _as_raster(bands: Mapping[str, np.ndarray], grid: GridSpec) -> Raster:
+    data = np.stack([bands[name] for name in OSM_BANDS]).astype(np.uint8, copy=False)
+    return Raster(data, grid, OSM_BANDS, None, {"semantic_source": "openstreetmap"})
+
+
+# ------------------------------------------------------------------------ compose
+def compose_semantic(
+    landcover: np.ndarray,
+    masks: Mapping[str, np.ndarray],
+    table: OsmClassTable,
+    exclude: Iterable[str] = (),
+) -> np.ndarray:
+    """Merge land cover and linear masks into one semantic layer.
+
+    Precedence, lowest first (a later rule overwrites an earlier one):
+
+    1. ``landcover``: the highest area class of each cell (buildings are
+       obstacles, water areas water).
+    2. ``waterways`` -> the ``waterways`` band code (water): a stream or river
+       is water whatever the land around it.
+    3. ``roads``, ``tracks``, ``paths`` -> their band codes (traversable), over
+       everything, water included: a highway crossing water is taken as a
+       bridge or culvert (``bridge=yes`` wins over water) ...
+    4. ... except a ford: cells in the ``fords`` mask that are water after
+       step 2 stay water (a highway with ``ford=yes`` does not override water).
+
+    Parameters
+    ----------
+    landcover : ndarray of int, shape (rows, cols)
+        Semantic codes from areas.
+    masks : mapping of str to ndarray, shape (rows, cols)
+        0/1 masks named ``roads``, ``tracks``, ``paths``, ``waterways``,
+        ``fords`` (any subset; ``buildings`` is accepted and ignored, since
+        buildings are already land cover).
+    table : OsmClassTable
+        Gives each band's semantic code.
+    exclude : iterable of str
+        Bands to leave out, e.g. ``("tracks",)`` to rebuild the layer without
+        the tracks (their cells then show the land cover or water below).
+
+    Returns
+    -------
+    ndarray of uint8, shape (rows, cols)
+
+    Raises
+    ------
+    InputError
+        For an unknown mask or excluded band name, or mismatched shapes.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> t = OsmClassTable.from_mapping({"bands": {"tracks": 1, "waterways": 5}})
+    >>> lc = np.array([[3, 3, 3]])
+    >>> m = {"waterways": np.array([[0, 1, 1]]), "tracks": np.array([[1, 1, 1]]),
+    ...      "fords": np.array([[0, 0, 1]])}
+    >>> compose_semantic(lc, m, t).tolist()
+    [[1, 1, 5]]
+    >>> compose_semantic(lc, m, t, exclude=("tracks",)).tolist()
+    [[3, 5, 5]]
+    """
+    lc = np.asarray(landcover)
+    if lc.ndim != 2:
+        raise InputError(f"landcover must be 2-D, got shape {lc.shape}")
+    known = {*LINE_BANDS, "fords", "buildings"}
+    excluded = set(exclude)
+    bad = (set(masks) | excluded) - known
+    if bad:
+        raise InputError(f"unknown semantic band(s) {sorted(bad)}; known: {sorted(known)}")
+    use: dict[str, np.ndarray] = {}
+    for name, m in masks.items():
+        arr = np.asarray(m)
+        if arr.shape != lc.shape:
+            raise InputError(f"mask {name!r} has shape {arr.shape}, landcover {lc.shape}")
+        if name not in excluded:
+            use[name] = arr.astype(bool)
+
+    out = lc.astype(np.uint8, copy=True)
+    if "waterways" in use:
+        out[use["waterways"]] = table.band_code("waterways")
+    fords = use.get("fords")
+    keep_water = (fords & (out == SemanticClass.WATER)) if fords is not None else None
+    for band in _WAY_BANDS:
+        if band in use:
+            m = use[band] if keep_water is None else use[band] & ~keep_water
+            out[m] = table.band_code(band)
+    return out
+
+
+def semantic_from_raster(raster: Raster, table: OsmClassTable,
+                         exclude: Iterable[str] = ()) -> np.ndarray:
+    """:func:`compose_semantic` on the bands of a :func:`rasterize_osm` raster."""
+    masks = {name: raster.band(name) for name in (*LINE_BANDS, "fords")
+             if name in raster.band_names}
+    return compose_semantic(raster.band("landcover"), masks, table, exclude)

@@ -1,0 +1,35 @@
+"""CRS arguments given on the command line: a CRS string, or a file holding WKT/PROJ text."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from pyproj import CRS
+
+from trailblazer.errors import CRSError, InputFileError
+from trailblazer.grid import parse_crs
+
+__all__ = ["crs_from_user"]
+
+
+def crs_from_user(value: str, *, what: str = "CRS") -> CRS:
+    """Parse ``value`` as a CRS; if it names an existing file (``.wkt``, ``.prj``), read it.
+
+    Raises
+    ------
+    CRSError
+        If the text is not a known CRS.
+    InputFileError
+        If the file cannot be read.
+    """
+    p = Path(value)
+    if len(value) < 4096 and p.is_file():
+        try:
+            text = p.read_text(encoding="utf-8", errors="strict").strip()
+        except (OSError, UnicodeDecodeError) as exc:
+            raise InputFileError(p, f"cannot read CRS file ({exc})") from exc
+        try:
+            return parse_crs(text, what=f"{what} file {p}")
+        except CRSError as exc:
+            raise InputFileError(p, f"not a CRS definition ({exc})") from exc
+    return parse_crs(value, what=what)

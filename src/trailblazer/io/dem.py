@@ -1,0 +1,392 @@
+"""Digital elevation models: read one on its own grid, or several onto a given grid.
+
+Formats: anything GDAL reads as a georeferenced raster (GeoTIFF, ...), SRTM
+``.hgt`` tiles, and zipped rasters (``.hgt.zip``, ``.zip``), read in place
+through GDAL's ``/vsizip/`` without unpacking. Horizontal CRSs may be projected
+or geographic.
+
+Heights come back as one float32 band ``height`` in metres with NaN nodata.
+The tags of the result record:
+
+``vertical_datum``
+    ``"EGM96"`` for SRTM tiles (their heights are above the EGM96 geoid); the
+    datum of the vertical part of a compound CRS when the file has one (e.g.
+    ``"North American Vertical Datum 1988"``); ``"ellipsoidal (<datum>)"`` for
+    a 3-D geographic CRS; otherwise ``"unknown"``.
+``height_units_source``
+    The unit the file's heights were in before conversion to metres. It comes,
+    in this order, from the ``height_units`` argument, the vertical axis of the
+    CRS, and the band's unit string; with none of these heights are taken to
+    be metres. A horizontal CRS in feet says nothing about heights and is
+    *not* used to convert them.
+``source``
+    The file name(s).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import math
+import os
+import warnings
+import zipfile
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+import rasterio
+from pyproj import CRS
+from rasterio.errors import NotGeoreferencedWarning, RasterioIOError
+from rasterio.windows import Window as RioWindow
+
+from trailblazer.errors import CRSError, InputError, InputFileError, NoOverlapError
+from trailblazer.grid import GridSpec, Window, parse_crs, transform_bounds
+from trailblazer.raster import Raster
+from trailblazer.warp import reproject_raster
+
+__all__ = ["read_dem", "read_dems_on_grid", "gdal_path"]
+
+log = logging.getLogger(__name__)
+
+_US_FOOT = 1200.0 / 3937.0
+_UNIT_FACTORS: dict[str, float] = {
+    "": 1.0, "m": 1.0, "metre": 1.0, "meter": 1.0, "metres": 1.0, "meters": 1.0,
+    "ft": 0.3048, "foot": 0.3048, "feet": 0.3048, "international foot": 0.3048,
+    "us-ft": _US_FOOT, "ftus": _US_FOOT, "us survey foot": _US_FOOT, "us_survey_foot": _US_FOOT,
+    "survey foot": _US_FOOT, "foot_us": _US_FOOT, "us foot": _US_FOOT,
+}
+_RASTER_MEMBER_SUFFIXES = (".hgt", ".tif", ".tiff", ".dem", ".asc", ".img", ".bil", ".dt2",
+                           ".dt1", ".dt0")
+#: Extra source cells read around the needed window, so kernels see their neighbours.
+_PAD = 3
+
+
+def gdal_path(path: str | os.PathLike[str]) -> str:
+    """The GDAL name to open ``path`` with (``/vsizip/...`` for zip archives).
+
+    For a zip the raster member is found inside it (an ``.hgt`` first, else the
+    first member with a raster suffix).
+
+    Raises
+    ------
+    InputFileError
+        If the file does not exist, or a zip holds no raster.
+    """
+    p = Path(path)
+    if not p.exists():
+        raise InputFileError(p, "file does not exist")
+    if p.suffix.lower() != ".zip":
+        return str(p)
+    try:
+        with zipfile.ZipFile(p) as z:
+            names = [n for n in z.namelist() if not n.endswith("/")]
+    except (zipfile.BadZipFile, OSError) as exc:
+        raise InputFileError(p, f"not a readable zip archive ({exc})") from exc
+    for suffixes in ((".hgt",), _RASTER_MEMBER_SUFFIXES):
+        for n in names:
+            if n.lower().endswith(suffixes):
+                return f"/vsizip/{p.resolve()}/{n}"
+    raise InputFileError(p, f"zip archive holds no raster (members: {names[:5]})")
+
+
+@contextlib.contextmanager
+def _open(path: str | os.PathLike[str]) -> Iterator[Any]:
+    name = gdal_path(path)
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", NotGeoreferencedWarning)
+            ds = rasterio.open(name)
+    except RasterioIOError as exc:
+        raise InputFileError(path, f"cannot read as a raster ({exc})") from exc
+    with ds:
+        if ds.count < 1:
+            raise InputFileError(path, "raster has no bands")
+        if ds.crs is None:
+            raise InputFileError(path, "DEM has no CRS (georeferencing is missing)")
+        yield ds
+
+
+@dataclass(frozen=True)
+class _DemMeta:
+    grid: GridSpec  # native grid, horizontal CRS only
+    factor: float  # metres per file height unit
+    tags: dict[str, str]
+    nodata: float | None
+
+
+def _unit_factor(unit: str) -> float | None:
+    key = unit.strip().lower()
+    if key in _UNIT_FACTORS:
+        return _UNIT_FACTORS[key]
+    return None
+
+
+def _meta(ds: Any, path: str | os.PathLike[str], height_units: str) -> _DemMeta:
+    try:
+        crs = parse_crs(ds.crs, what=str(path))
+    except CRSError as exc:
+        raise InputFileError(path, f"unusable CRS ({exc})") from exc
+    is_srtm = ds.driver == "SRTMHGT" or str(path).lower().endswith((".hgt", ".hgt.zip"))
+    datum = "unknown"
+    units_src = ""
+    vfactor: float | None = None
+    horiz = crs
+    if crs.is_compound:
+        subs = crs.sub_crs_list
+        horiz = subs[0]
+        vert = next((c for c in subs[1:] if c.is_vertical), None)
+        if vert is not None:
+            if vert.datum is not None:
+                datum = vert.datum.name
+            if vert.axis_info:
+                units_src = vert.axis_info[0].unit_name
+                vfactor = float(vert.axis_info[0].unit_conversion_factor)
+    elif crs.is_geographic and len(crs.axis_info) == 3:
+        horiz = crs.to_2d()
+        datum = f"ellipsoidal ({crs.datum.name if crs.datum else 'unknown'})"
+        units_src = crs.axis_info[2].unit_name
+        vfactor = float(crs.axis_info[2].unit_conversion_factor)
+    if is_srtm:
+        datum = "EGM96"
+    band_unit = (ds.units[0] or "") if ds.units else ""
+    if height_units != "auto":
+        factor = _unit_factor(height_units)
+        if factor is None:
+            raise InputFileError(path, f"unknown height unit {height_units!r}; use one of "
+                                       f"{sorted(k for k in _UNIT_FACTORS if k)}")
+        units_src = height_units
+    elif vfactor is not None:
+        factor = vfactor
+    else:
+        f = _unit_factor(band_unit)
+        if f is None:
+            log.warning("%s: unknown height unit %r, taking metres", path, band_unit)
+            f = 1.0
+        factor = f
+        units_src = band_unit or "metre (assumed)"
+    grid = GridSpec(CRS.from_wkt(horiz.to_wkt()), ds.transform, (ds.height, ds.width))
+    tags = {"vertical_datum": datum, "height_units_source": units_src,
+            "source": Path(str(path)).name}
+    return _DemMeta(grid, float(factor), tags, ds.nodata)
+
+
+def _read_heights(ds: Any, meta: _DemMeta, window: Window | None) -> np.ndarray:
+    rw = None if window is None else RioWindow(window.col_off, window.row_off, window.width,
+                                               window.height)
+    try:
+        raw = ds.read(1, window=rw, masked=True)
+    except RasterioIOError as exc:
+        raise InputFileError(ds.name, f"cannot read pixels ({exc})") from exc
+    heights = np.ma.filled(raw.astype(np.float32), np.nan)
+    if meta.factor != 1.0:
+        heights *= np.float32(meta.factor)
+    return heights
+
+
+def read_dem(path: str | os.PathLike[str], *, height_units: str = "auto") -> Raster:
+    """Read a DEM on its native grid.
+
+    Parameters
+    ----------
+    path : path-like
+        GeoTIFF (or any GDAL raster), SRTM ``.hgt`` or a zip holding one.
+    height_units : str
+        ``"auto"`` (from the CRS / band unit) or the unit of the file's heights
+        (``"m"``, ``"ft"``, ``"us-ft"``) to override it.
+
+    Returns
+    -------
+    Raster
+        One float32 band ``height`` in metres, shape ``(1, rows, cols)``,
+        ``nodata=nan``, tags ``vertical_datum``, ``height_units_source``,
+        ``source``. The grid's CRS is the horizontal part of the file's CRS.
+
+    Raises
+    ------
+    InputFileError
+        If the file is missing, not a raster, has no CRS, or holds only nodata.
+    """
+    with _open(path) as ds:
+        meta = _meta(ds, path, height_units)
+        heights = _read_heights(ds, meta, None)
+    if not np.isfinite(heights).any():
+        raise InputFileError(path, "DEM holds only nodata")
+    return Raster(heights[np.newaxis], meta.grid, ("height",), float("nan"), meta.tags)
+
+
+def _needed_window(meta: _DemMeta, grid: GridSpec, path: object) -> Window:
+    """Cells of the DEM that cover ``grid`` (plus a margin), or NoOverlapError."""
+    dem = meta.grid
+    try:
+        grid.require_overlap(dem.bounds, dem.crs, str(path))
+        b = transform_bounds(grid.bounds, grid.crs, dem.crs)
+        w = dem.window(b, clip=True)
+    except CRSError as exc:
+        raise NoOverlapError(f"{path}: cannot relate the DEM to the grid ({exc})") from exc
+    except NoOverlapError as exc:
+        raise NoOverlapError(f"{path}: does not overlap the requested area {grid.bounds} "
+                             f"({grid.crs.name})") from exc
+    r0, c0 = max(w.row_off - _PAD, 0), max(w.col_off - _PAD, 0)
+    r1 = min(w.row_off + w.height + _PAD, dem.height)
+    c1 = min(w.col_off + w.width + _PAD, dem.width)
+    return Window(r0, c0, r1 - r0, c1 - c0)
+
+
+def read_dems_on_grid(
+    paths: Sequence[str | os.PathLike[str]] | str | os.PathLike[str],
+    grid: GridSpec,
+    resampling: str = "bilinear",
+    *,
+    mosaic: Literal["first", "mean"] = "first",
+    height_units: str = "auto",
+) -> Raster:
+    """Read one or more DEMs, reproject them onto ``grid`` and mosaic them.
+
+    Each DEM is read only over the window that covers the grid (plus a margin
+    of a few cells for the resampling kernel), then reprojected onto the grid
+    with :func:`trailblazer.warp.reproject_raster`.
+
+    Parameters
+    ----------
+    paths : path-like or sequence of path-like
+        DEM files (see :func:`read_dem` for formats).
+    grid : GridSpec
+        Target grid, shape ``(rows, cols)``.
+    resampling : str
+        Resampling kernel (``"bilinear"``; ``"average"`` when the grid is much
+        coarser than the DEMs).
+    mosaic : {"first", "mean"}
+        Where DEMs overlap: ``"first"`` keeps the first DEM (in ``paths``
+        order) holding a valid height in a cell — list the preferred source
+        first; ``"mean"`` averages all valid heights.
+    height_units : str
+        As in :func:`read_dem`, applied to every file.
+
+    Returns
+    -------
+    Raster
+        One float32 band ``height`` in metres on ``grid``, NaN where no DEM has
+        data. ``vertical_datum`` is the common datum of the inputs, or the
+        distinct datums joined by ``";"`` when they differ (a warning is logged).
+
+    Raises
+    ------
+    NoOverlapError
+        Naming the file, when a DEM does not overlap the grid.
+    InputFileError
+        Naming the file, when a DEM is unreadable, not a raster, has no CRS, or
+        holds only nodata (in the whole file or within the grid).
+    """
+    if isinstance(paths, (str, os.PathLike)):
+        paths = [paths]
+    if not paths:
+        raise InputFileError("<none>", "no DEM files given")
+    if mosaic not in ("first", "mean"):
+        raise InputError(f"mosaic must be 'first' or 'mean', got {mosaic!r}")
+    pieces: list[tuple[Raster, str]] = []
+    datums: list[str] = []
+    units: list[str] = []
+    for path in paths:
+        with _open(path) as ds:
+            meta = _meta(ds, path, height_units)
+            win = _needed_window(meta, grid, path)
+            heights = _read_heights(ds, meta, win)
+            if not np.isfinite(heights).any():
+                whole = win.height == meta.grid.height and win.width == meta.grid.width
+                raise InputFileError(path, "DEM holds only nodata" if whole
+                                     else "DEM holds only nodata within the requested area")
+        pieces.append((Raster(heights[np.newaxis], meta.grid.subgrid(win), ("height",),
+                              float("nan")), str(path)))
+        for lst, key in ((units, "height_units_source"), (datums, "vertical_datum")):
+            if meta.tags[key] not in lst:
+                lst.append(meta.tags[key])
+    total = np.full(grid.shape, np.nan, dtype=np.float32)
+    count = np.zeros(grid.shape, dtype=np.uint16) if mosaic == "mean" else None
+    for group in _aligned_groups(pieces):
+        # Pixel-aligned DEMs (tiles of one product) are joined on their own grid first, so
+        # the resampling kernel sees both sides of a tile boundary: no seam.
+        src, names = _merge_native(group, mosaic)
+        on_grid = reproject_raster(src, grid, resampling).data[0]
+        ok = np.isfinite(on_grid)
+        if not ok.any():
+            raise InputFileError(names[0], "DEM holds only nodata within the requested area")
+        if count is None:
+            fill = ok & np.isnan(total)
+            total[fill] = on_grid[fill]
+        else:
+            total[ok] = np.where(np.isnan(total[ok]), 0.0, total[ok]) + on_grid[ok]
+            count[ok] += 1
+        log.debug("%s: %d cells on the grid", names, int(ok.sum()))
+    if count is not None:
+        has = count > 0
+        total[has] /= count[has]
+    if len(datums) > 1:
+        log.warning("DEMs have different vertical datums %s; heights are not corrected", datums)
+    tags = {"vertical_datum": ";".join(datums), "height_units_source": ";".join(units),
+            "source": ";".join(Path(str(p)).name for p in paths)}
+    return Raster(total[np.newaxis], grid, ("height",), math.nan, tags)
+
+
+def _offset_in(ref: GridSpec, other: GridSpec) -> tuple[int, int] | None:
+    """Integer ``(row, col)`` of ``other``'s first cell in ``ref``, when the grids align."""
+    if ref.crs != other.crs:
+        return None
+    a, b = ref.transform, other.transform
+    if not all(math.isclose(u, v, rel_tol=1e-9, abs_tol=1e-12)
+               for u, v in ((a.a, b.a), (a.b, b.b), (a.d, b.d), (a.e, b.e))):
+        return None
+    r, c = ref.fractional_rowcol([b.c], [b.f])
+    ri, ci = round(float(r[0])), round(float(c[0]))
+    if abs(r[0] - ri) > 1e-4 or abs(c[0] - ci) > 1e-4:
+        return None
+    return ri, ci
+
+
+def _aligned_groups(pieces: list[tuple[Raster, str]]) -> list[list[tuple[Raster, str]]]:
+    """Split DEM windows into groups sharing one pixel lattice (order kept within groups)."""
+    groups: list[list[tuple[Raster, str]]] = []
+    for piece in pieces:
+        for g in groups:
+            if _offset_in(g[0][0].grid, piece[0].grid) is not None:
+                g.append(piece)
+                break
+        else:
+            groups.append([piece])
+    return groups
+
+
+def _merge_native(
+    group: list[tuple[Raster, str]], mosaic: str
+) -> tuple[Raster, list[str]]:
+    """Paste pixel-aligned DEM windows into one raster on their common lattice."""
+    names = [n for _, n in group]
+    if len(group) == 1:
+        return group[0][0], names
+    ref = group[0][0].grid
+    offs = [_offset_in(ref, r.grid) for r, _ in group]
+    r0 = min(o[0] for o in offs if o is not None)
+    c0 = min(o[1] for o in offs if o is not None)
+    r1 = max(o[0] + r.shape[0] for o, (r, _) in zip(offs, group, strict=True) if o is not None)
+    c1 = max(o[1] + r.shape[1] for o, (r, _) in zip(offs, group, strict=True) if o is not None)
+    out = np.full((r1 - r0, c1 - c0), np.nan, dtype=np.float32)
+    cnt = np.zeros(out.shape, dtype=np.uint16)
+    for o, (r, _) in zip(offs, group, strict=True):
+        assert o is not None
+        sl = (slice(o[0] - r0, o[0] - r0 + r.shape[0]), slice(o[1] - c0, o[1] - c0 + r.shape[1]))
+        h = r.data[0]
+        ok = np.isfinite(h)
+        dst = out[sl]
+        if mosaic == "first":
+            take = ok & np.isnan(dst)
+            dst[take] = h[take]
+        else:
+            dst[ok] = np.where(np.isnan(dst[ok]), 0.0, dst[ok]) + h[ok]
+            cnt[sl][ok] += 1
+    if mosaic == "mean":
+        has = cnt > 0
+        out[has] /= cnt[has]
+    grid = ref.subgrid(Window(r0, c0, r1 - r0, c1 - c0))
+    return Raster(out[np.newaxis], grid, ("height",), float("nan")), names

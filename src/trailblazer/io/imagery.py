@@ -1,0 +1,271 @@
+"""Overhead imagery: RGB(+NIR) GeoTIFFs and world-file/aux.xml georeferenced JPEG/PNG.
+
+GDAL picks up the georeferencing of a JPEG or PNG by itself when rasterio
+opens it: a ``<name>.aux.xml`` beside the file (CRS and geotransform), or a
+world file (``.jgw``/``.pgw``/``.wld``; a world file gives no CRS, so it needs
+an ``.aux.xml`` or ``.prj`` too). An image without a CRS or with an identity
+transform is refused.
+
+Band names are ``red, green, blue`` (and ``nir`` for a fourth band, as in 4-band
+NAIP), taken from the colour interpretation when the file has one; a single
+band is ``gray``; other bands keep their description or ``band<i>``. An alpha
+band is not returned: it marks cells without data.
+
+dtype: on the native grid the file's dtype (``uint8``) is kept together with the
+file's nodata value. On a requested grid the default output is float32 holding
+the same 0–255 values with NaN where there is no data (outside the image, or
+nodata/alpha-transparent pixels); pass a finite ``nodata`` to keep the dtype.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import math
+import os
+import warnings
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import rasterio
+from affine import Affine
+from rasterio.enums import ColorInterp, Resampling
+from rasterio.errors import NotGeoreferencedWarning, RasterioIOError
+from rasterio.windows import Window as RioWindow
+
+from trailblazer.errors import CRSError, InputError, InputFileError, NoOverlapError
+from trailblazer.grid import Bounds, GridSpec, parse_crs, transform_bounds
+from trailblazer.raster import Raster
+from trailblazer.warp import reproject_raster
+
+__all__ = ["ImageInfo", "image_info", "read_image"]
+
+log = logging.getLogger(__name__)
+
+_COLOR_NAMES = {ColorInterp.red: "red", ColorInterp.green: "green", ColorInterp.blue: "blue",
+                ColorInterp.gray: "gray"}
+_KNOWN = ("red", "green", "blue", "nir", "gray")
+#: Source pixels kept per target cell (per axis) when reading a coarser grid decimated.
+_KEEP_PER_CELL = 2
+_PAD = 2
+
+
+@dataclass(frozen=True)
+class ImageInfo:
+    """What an image covers, for callers choosing grids.
+
+    Attributes
+    ----------
+    grid : GridSpec
+        The native grid (CRS, transform, shape).
+    band_names : tuple of str
+        Names of the returned bands (alpha excluded).
+    dtype : str
+    nodata : float or None
+    """
+
+    grid: GridSpec
+    band_names: tuple[str, ...]
+    dtype: str
+    nodata: float | None
+
+    @property
+    def crs(self) -> Any:
+        """The image's CRS (pyproj)."""
+        return self.grid.crs
+
+    @property
+    def bounds(self) -> Bounds:
+        """``(minx, miny, maxx, maxy)`` in the image CRS."""
+        return self.grid.bounds
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        """``(rows, cols)``."""
+        return self.grid.shape
+
+
+@contextlib.contextmanager
+def _open(path: str | os.PathLike[str]) -> Iterator[Any]:
+    p = Path(path)
+    if not p.exists():
+        raise InputFileError(p, "file does not exist")
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", NotGeoreferencedWarning)
+            ds = rasterio.open(p)
+    except RasterioIOError as exc:
+        raise InputFileError(p, f"cannot read as an image ({exc})") from exc
+    with ds:
+        if ds.crs is None or ds.transform == Affine.identity():
+            raise InputFileError(p, "image is not georeferenced (no CRS or geotransform; "
+                                    "a world file needs an .aux.xml or .prj for the CRS)")
+        yield ds
+
+
+def _layout(ds: Any) -> tuple[list[int], list[str], int | None]:
+    """1-based band indexes to return, their names, and the alpha band (or None)."""
+    interp = list(ds.colorinterp)
+    alpha = next((i + 1 for i, c in enumerate(interp) if c == ColorInterp.alpha), None)
+    idx = [i + 1 for i in range(ds.count) if i + 1 != alpha]
+    descs = [(ds.descriptions[i - 1] or "").strip().lower() for i in idx]
+    if all(d in _KNOWN for d in descs) and len(set(descs)) == len(descs):
+        return idx, descs, alpha
+    n = len(idx)
+    if n in (3, 4):
+        names = ["red", "green", "blue", "nir"][:n]
+        by_interp = [_COLOR_NAMES.get(interp[i - 1]) for i in idx[:3]]
+        if n >= 3 and by_interp == ["blue", "green", "red"]:
+            names[:3] = ["blue", "green", "red"]
+        return idx, names, alpha
+    if n == 1:
+        return idx, ["gray"], alpha
+    return idx, [d if d else f"band{i}" for d, i in zip(descs, idx, strict=True)], alpha
+
+
+def image_info(path: str | os.PathLike[str]) -> ImageInfo:
+    """CRS, bounds, shape and band names of an image, without reading pixels.
+
+    Raises
+    ------
+    InputFileError
+        If the file is missing, not an image, or not georeferenced.
+    """
+    with _open(path) as ds:
+        _, names, _ = _layout(ds)
+        grid = _native_grid(ds, path)
+        return ImageInfo(grid, tuple(names), ds.dtypes[0], ds.nodata)
+
+
+def _native_grid(ds: Any, path: object) -> GridSpec:
+    try:
+        crs = parse_crs(ds.crs, what=str(path))
+    except CRSError as exc:
+        raise InputFileError(path, f"unusable CRS ({exc})") from exc
+    return GridSpec(crs, ds.transform, (ds.height, ds.width))
+
+
+def read_image(
+    path: str | os.PathLike[str],
+    *,
+    grid: GridSpec | None = None,
+    bands: Sequence[str] | None = None,
+    resampling: str = "average",
+    nodata: float = float("nan"),
+) -> Raster:
+    """Read an image on its own grid, or resampled onto ``grid``.
+
+    Parameters
+    ----------
+    path : path-like
+        GeoTIFF, or JPEG/PNG with an ``.aux.xml``/world file beside it.
+    grid : GridSpec, optional
+        Target grid. When its cells are much larger than the image pixels the
+        image is first read decimated (GDAL uses the file's overviews, or the
+        JPEG's reduced-resolution decoding) to about two pixels per target cell
+        per axis, and only over the window covering the grid, so memory is
+        bounded by the grid size, not the image size.
+    bands : sequence of str, optional
+        Names of the bands to return (e.g. ``["red", "nir"]``), in that order.
+    resampling : str
+        Resampling onto ``grid`` (``"average"`` for coarser grids, ``"bilinear"``
+        for similar or finer ones, ``"nearest"``).
+    nodata : float
+        Output nodata on ``grid``: NaN (default, float32 output) or a finite
+        value (dtype kept). Ignored without ``grid``.
+
+    Returns
+    -------
+    Raster
+        Shape ``(bands, rows, cols)``; see the module docstring for dtypes.
+
+    Raises
+    ------
+    InputFileError
+        If the file is missing, not an image, not georeferenced, or lacks a band.
+    NoOverlapError
+        If the image does not overlap ``grid``.
+    """
+    with _open(path) as ds:
+        idx, names, alpha = _layout(ds)
+        if bands is not None:
+            missing = [b for b in bands if b not in names]
+            if missing:
+                raise InputFileError(path, f"no band(s) {missing}; bands are {names}")
+            idx = [idx[names.index(b)] for b in bands]
+            names = list(bands)
+        native = _native_grid(ds, path)
+        file_nodata = ds.nodata
+        if grid is None:
+            data = _read(ds, path, idx, None, None, Resampling.nearest)
+            if alpha is not None:
+                a = _read(ds, path, [alpha], None, None, Resampling.nearest)[0]
+                if file_nodata is None and np.issubdtype(data.dtype, np.integer):
+                    file_nodata = 0.0
+                if file_nodata is not None:
+                    data[:, a == 0] = np.asarray(file_nodata).astype(data.dtype)
+            return Raster(data, native, tuple(names), file_nodata, {"source": Path(path).name})
+        window, src_grid, out_shape = _plan(native, grid, path)
+        method = Resampling.average if resampling == "average" else Resampling.bilinear
+        if out_shape == (window.height, window.width):
+            method = Resampling.nearest
+        data = _read(ds, path, idx, window, out_shape, method)
+        invalid = np.zeros(out_shape, dtype=bool)
+        if alpha is not None:
+            invalid |= _read(ds, path, [alpha], window, out_shape, Resampling.nearest)[0] == 0
+        if file_nodata is not None:
+            invalid |= np.any(data == np.asarray(file_nodata).astype(data.dtype), axis=0)
+    if not (isinstance(nodata, float) and math.isnan(nodata)):
+        if np.issubdtype(data.dtype, np.integer):
+            data[:, invalid] = np.asarray(nodata).astype(data.dtype)
+        src = Raster(data, src_grid, tuple(names), nodata)
+    else:
+        f = data.astype(np.float32)
+        f[:, invalid] = np.nan
+        src = Raster(f, src_grid, tuple(names), float("nan"))
+    out = reproject_raster(src, grid, resampling, dst_nodata=nodata)
+    return out.with_tags(source=Path(path).name)
+
+
+def _read(ds: Any, path: object, idx: list[int], window: Any, out_shape: Any,
+          method: Resampling) -> np.ndarray:
+    try:
+        if out_shape is None:
+            arr: np.ndarray = ds.read(idx, window=window)
+        else:
+            arr = ds.read(idx, window=window, out_shape=(len(idx), *out_shape),
+                          resampling=method)
+    except RasterioIOError as exc:
+        raise InputFileError(path, f"cannot read pixels ({exc})") from exc
+    return arr
+
+
+def _plan(native: GridSpec, grid: GridSpec, path: object
+          ) -> tuple[RioWindow, GridSpec, tuple[int, int]]:
+    """Window of the image covering ``grid``, its (decimated) grid and read shape."""
+    try:
+        grid.require_overlap(native.bounds, native.crs, str(path))
+        b = transform_bounds(grid.bounds, grid.crs, native.crs)
+        w = native.window(b, clip=True)
+    except NoOverlapError as exc:
+        raise NoOverlapError(f"{path}: image does not overlap the requested area "
+                             f"{grid.bounds} ({grid.crs.name})") from exc
+    except CRSError as exc:
+        raise InputError(f"{path}: cannot relate the image to the grid ({exc})") from exc
+    r0, c0 = max(w.row_off - _PAD, 0), max(w.col_off - _PAD, 0)
+    r1 = min(w.row_off + w.height + _PAD, native.height)
+    c1 = min(w.col_off + w.width + _PAD, native.width)
+    win_grid = native.subgrid(type(w)(r0, c0, r1 - r0, c1 - c0))
+    # Image pixels per target cell along each axis, from the extent the grid covers.
+    bw, bh = b[2] - b[0], b[3] - b[1]
+    px_per_cell = min(bw / grid.width / native.res[0], bh / grid.height / native.res[1])
+    factor = max(1.0, px_per_cell / _KEEP_PER_CELL)
+    rows = max(1, int(math.ceil((r1 - r0) / factor)))
+    cols = max(1, int(math.ceil((c1 - c0) / factor)))
+    src_grid = GridSpec(native.crs, win_grid.transform @ Affine.scale((c1 - c0) / cols,
+                                                                      (r1 - r0) / rows),
+                        (rows, cols))
+    return RioWindow(c0, r0, c1 - c0, r1 - r0), src_grid, (rows, cols)

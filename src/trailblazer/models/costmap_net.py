@@ -1,0 +1,248 @@
+"""The Trailblazer costmap network: a multiscale fully convolutional network.
+
+The architecture follows the multiscale FCN of deep inverse reinforcement learning
+for off-road costmaps (Wulfmeier et al. 2017) as used by Trailblazer:
+
+* ``conv1`` (C→64, 5×5) and ``conv2`` (64→32, 3×3) extract low-level features
+  shared by both branches;
+* the **skip branch** applies ``conv3`` (32→32, 3×3) at full resolution and a
+  CBAM-style spatial attention (a 7×7 convolution of the channel-wise mean and
+  max, through a sigmoid) that re-weights every cell;
+* the **pooled branch** max-pools by 2, applies the *same* ``conv3``, then
+  ``conv4`` (32→32, 1×1), is upsampled back to the skip's exact size (odd sizes
+  work) and reduced by ``conv5`` (32→16, 1×1);
+* the two branches are concatenated (48 channels) and ``conv6`` (48→1, 1×1)
+  gives one value per cell, made strictly positive by ``softplus + min_cost``.
+
+All convolutions use replicate padding and keep the spatial size, so the network
+is fully convolutional. :class:`ReleasedMSFCN` is the same graph without the
+attention module and with the layer names of the original released weights
+(including their unused ``ll`` linear layer), so those weights load unchanged.
+
+Examples
+--------
+>>> import torch
+>>> net = CostmapNet()
+>>> net(torch.zeros(2, 4, 33, 20)).shape
+torch.Size([2, 1, 33, 20])
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Mapping
+from dataclasses import asdict, dataclass
+from typing import Any
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from trailblazer.errors import ModelFileError
+
+__all__ = ["CostmapNetConfig", "CostmapNet", "ReleasedMSFCN", "SpatialAttention", "build_model"]
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class CostmapNetConfig:
+    """Hyper-parameters of :class:`CostmapNet` (stored in model files).
+
+    Parameters
+    ----------
+    in_channels : int
+        Number of input layers (4: semantic, height, slope, intensity; more for
+        extra masks such as OSM roads).
+    negative_slope : float
+        Slope of the leaky ReLU for negative inputs.
+    attention_kernel : int
+        Kernel size of the spatial attention convolution (odd).
+    min_cost : float
+        Smallest cost the network can output (added after the softplus).
+    attention : bool
+        Use the spatial attention module on the skip connection.
+    """
+
+    in_channels: int = 4
+    negative_slope: float = 0.01
+    attention_kernel: int = 7
+    min_cost: float = 1e-3
+    attention: bool = True
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain dict for model files."""
+        return {"kind": "CostmapNet", **asdict(self)}
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> CostmapNetConfig:
+        """Inverse of :meth:`to_dict`."""
+        fields = {k: v for k, v in d.items() if k != "kind"}
+        try:
+            return cls(**fields)
+        except TypeError as exc:
+            raise ModelFileError("<config>", f"bad CostmapNet configuration {dict(d)}: {exc}") \
+                from exc
+
+
+def _conv(cin: int, cout: int, k: int) -> nn.Conv2d:
+    return nn.Conv2d(cin, cout, k, padding=k // 2, padding_mode="replicate")
+
+
+class SpatialAttention(nn.Module):
+    """CBAM-style spatial attention: ``x * sigmoid(conv([mean_c(x), max_c(x)]))``.
+
+    Parameters
+    ----------
+    kernel_size : int
+        Odd kernel size of the 2→1 convolution.
+    """
+
+    def __init__(self, kernel_size: int = 7) -> None:
+        super().__init__()
+        if kernel_size % 2 != 1:
+            raise ValueError(f"attention kernel size must be odd, got {kernel_size}")
+        self.conv = _conv(2, 1, kernel_size)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """Re-weight ``x`` (B, C, H, W) cell by cell; same shape out."""
+        desc = torch.cat([x.mean(dim=1, keepdim=True), x.amax(dim=1, keepdim=True)], dim=1)
+        return x * torch.sigmoid(self.conv(desc))
+
+
+class _MultiscaleFCN(nn.Module):
+    """The shared graph of both networks (see the module docstring)."""
+
+    def __init__(self, in_channels: int, negative_slope: float) -> None:
+        super().__init__()
+        self.conv1 = _conv(in_channels, 64, 5)
+        self.conv2 = _conv(64, 32, 3)
+        self.conv3 = _conv(32, 32, 3)
+        self.conv4 = _conv(32, 32, 1)
+        self.conv5 = _conv(32, 16, 1)
+        self.conv6 = _conv(48, 1, 1)
+        self.negative_slope = negative_slope
+        self.in_channels = in_channels
+
+    def _act(self, x: torch.Tensor) -> torch.Tensor:
+        return F.leaky_relu(x, self.negative_slope)
+
+    def _skip(self, x: torch.Tensor) -> torch.Tensor:
+        return x
+
+    def _raw(self, x: torch.Tensor) -> torch.Tensor:
+        if x.ndim != 4 or x.shape[1] != self.in_channels:
+            raise ValueError(f"expected input (B, {self.in_channels}, H, W), got {tuple(x.shape)}")
+        h, w = x.shape[-2:]
+        f = self._act(self.conv2(self._act(self.conv1(x))))
+        skip = self._skip(self._act(self.conv3(f)))
+        if h >= 2 and w >= 2:
+            p = F.max_pool2d(f, 2)
+        else:  # a single row or column: nothing to pool
+            p = f
+        p = self._act(self.conv4(self._act(self.conv3(p))))
+        p = F.interpolate(p, size=(h, w), mode="nearest")
+        p = self._act(self.conv5(p))
+        out: torch.Tensor = self.conv6(torch.cat([skip, p], dim=1))
+        return out
+
+
+class CostmapNet(_MultiscaleFCN):
+    """Multiscale FCN with spatial attention → strictly positive costmap.
+
+    Parameters
+    ----------
+    config : CostmapNetConfig, optional
+        Hyper-parameters (defaults: 4 input channels, attention on).
+
+    Notes
+    -----
+    ``forward(x)`` takes ``x`` of shape (B, C, H, W) (normalised features, see
+    :mod:`trailblazer.features.normalize`) and returns costs (B, 1, H, W), each
+    ``>= config.min_cost``.
+    """
+
+    def __init__(self, config: CostmapNetConfig | None = None) -> None:
+        self.config = config or CostmapNetConfig()
+        super().__init__(self.config.in_channels, self.config.negative_slope)
+        self.attention = (SpatialAttention(self.config.attention_kernel)
+                          if self.config.attention else None)
+
+    def _skip(self, x: torch.Tensor) -> torch.Tensor:
+        return self.attention(x) if self.attention is not None else x
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """Costs (B, 1, H, W) > 0 from inputs (B, C, H, W)."""
+        return F.softplus(self._raw(x)) + self.config.min_cost
+
+
+class ReleasedMSFCN(_MultiscaleFCN):
+    """The original released MSFCN graph, loading its state dict unchanged.
+
+    Layer names ``conv1`` … ``conv6`` and the unused linear layer ``ll``
+    (1120→1) match the released weights. ``forward`` returns the raw
+    ``conv6`` output (B, 1, H, W); :meth:`costmap` min–max normalises it per
+    sample to [0, 1] as the original code did, plus ``eps`` so it is strictly
+    positive.
+
+    The original code expects the channels intensity, mean height, slope,
+    semantic code / 11, the first three min–max normalised per site: feed it
+    inputs prepared that way when comparing.
+    """
+
+    def __init__(self, negative_slope: float = 0.01) -> None:
+        super().__init__(4, negative_slope)
+        self.ll = nn.Linear(1120, 1)  # present in the released weights, never used
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """Raw network output (B, 1, H, W)."""
+        return self._raw(x)
+
+    def costmap(self, x: torch.Tensor, eps: float = 1e-3) -> torch.Tensor:
+        """Per-sample min–max normalised output plus ``eps`` (B, 1, H, W), > 0."""
+        y = self._raw(x)
+        lo = y.amin(dim=(-2, -1), keepdim=True)
+        hi = y.amax(dim=(-2, -1), keepdim=True)
+        return (y - lo) / (hi - lo).clamp_min(1e-12) + eps
+
+    @classmethod
+    def from_checkpoint(cls, obj: Mapping[str, Any], *, source: str = "<state dict>"
+                        ) -> ReleasedMSFCN:
+        """Build from a released checkpoint dict or a bare state dict.
+
+        Parameters
+        ----------
+        obj : mapping
+            Either ``{"model_state_dict": ...}`` (the released file) or the state
+            dict itself.
+        source : str
+            Name used in error messages.
+
+        Raises
+        ------
+        ModelFileError
+            If layers are missing or have the wrong shapes.
+        """
+        sd = obj.get("model_state_dict", obj)
+        if not isinstance(sd, Mapping):
+            raise ModelFileError(source, "no model_state_dict in the checkpoint")
+        net = cls()
+        own = net.state_dict()
+        missing = sorted(set(own) - set(sd))
+        extra = sorted(set(sd) - set(own))
+        if missing or extra:
+            raise ModelFileError(source, f"not an MSFCN state dict (missing {missing}, "
+                                         f"unexpected {extra})")
+        bad = [k for k in own if tuple(sd[k].shape) != tuple(own[k].shape)]
+        if bad:
+            raise ModelFileError(source, "layer shapes differ from the MSFCN: " + ", ".join(
+                f"{k} {tuple(sd[k].shape)} != {tuple(own[k].shape)}" for k in bad))
+        net.load_state_dict({k: torch.as_tensor(v, dtype=torch.float32) for k, v in sd.items()})
+        return net
+
+
+def build_model(config: Mapping[str, Any] | CostmapNetConfig | None = None) -> CostmapNet:
+    """A :class:`CostmapNet` from a config object or its dict form."""
+    if config is None or isinstance(config, CostmapNetConfig):
+        return CostmapNet(config)
+    return CostmapNet(CostmapNetConfig.from_dict(config))

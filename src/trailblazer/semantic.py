@@ -1,0 +1,119 @@
+"""Semantic classes: the per-cell land categories every stage of Trailblazer shares.
+
+The codes are small integers ordered by ascending risk for a ground vehicle, so
+"the riskier class wins" is simply the maximum of two codes. They are stored as
+``uint8`` rasters; ``0`` means nothing is known about the cell.
+
+Examples
+--------
+>>> SemanticClass.WATER > SemanticClass.VEGETATION
+True
+>>> parse_semantic_class("obstacle")
+<SemanticClass.OBSTACLE: 4>
+>>> SEMANTIC_COLORS[SemanticClass.WATER]
+(40, 110, 220)
+"""
+
+from __future__ import annotations
+
+from enum import IntEnum
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:  # matplotlib is imported lazily, only to draw
+    from matplotlib.colors import BoundaryNorm, ListedColormap
+
+__all__ = [
+    "SemanticClass",
+    "SEMANTIC_COLORS",
+    "SEMANTIC_LABELS",
+    "parse_semantic_class",
+    "semantic_cmap",
+    "semantic_norm",
+]
+
+
+class SemanticClass(IntEnum):
+    """Semantic code of a cell, in ascending order of risk."""
+
+    UNKNOWN = 0
+    TRAVERSABLE = 1
+    NON_TRAVERSABLE = 2
+    VEGETATION = 3
+    OBSTACLE = 4
+    WATER = 5
+
+    @property
+    def label(self) -> str:
+        """Human-readable name, e.g. ``"non-traversable"``."""
+        return SEMANTIC_LABELS[self]
+
+
+#: Names used in legends.
+SEMANTIC_LABELS: dict[SemanticClass, str] = {
+    SemanticClass.UNKNOWN: "unknown",
+    SemanticClass.TRAVERSABLE: "traversable",
+    SemanticClass.NON_TRAVERSABLE: "non-traversable",
+    SemanticClass.VEGETATION: "vegetation",
+    SemanticClass.OBSTACLE: "obstacle",
+    SemanticClass.WATER: "water",
+}
+
+#: RGB colour (0-255) of each class for pictures.
+SEMANTIC_COLORS: dict[SemanticClass, tuple[int, int, int]] = {
+    SemanticClass.UNKNOWN: (0, 0, 0),
+    SemanticClass.TRAVERSABLE: (230, 215, 160),
+    SemanticClass.NON_TRAVERSABLE: (150, 150, 150),
+    SemanticClass.VEGETATION: (40, 140, 60),
+    SemanticClass.OBSTACLE: (200, 50, 40),
+    SemanticClass.WATER: (40, 110, 220),
+}
+
+
+def parse_semantic_class(value: Any) -> SemanticClass:
+    """A :class:`SemanticClass` from its code (``3``) or name (``"vegetation"``).
+
+    Names are case-insensitive; ``-`` and spaces count as ``_``.
+
+    Raises
+    ------
+    ValueError
+        If the value names no class (callers wrap it in their own error).
+    """
+    if isinstance(value, bool):
+        raise ValueError(f"not a semantic class: {value!r}")
+    if isinstance(value, int):
+        try:
+            return SemanticClass(value)
+        except ValueError:
+            raise ValueError(
+                f"semantic code {value} is not one of {[int(c) for c in SemanticClass]}"
+            ) from None
+    if isinstance(value, str):
+        key = value.strip().upper().replace("-", "_").replace(" ", "_")
+        if key in SemanticClass.__members__:
+            return SemanticClass[key]
+        raise ValueError(
+            f"unknown semantic class {value!r}; known: "
+            f"{[c.name.lower() for c in SemanticClass]}"
+        )
+    raise ValueError(f"not a semantic class: {value!r}")
+
+
+def semantic_cmap() -> ListedColormap:
+    """A matplotlib colormap with one colour per class, indexed by code.
+
+    Use it with :func:`semantic_norm` (or ``vmin=-0.5, vmax=5.5``) so each
+    integer code maps to its own colour.
+    """
+    from matplotlib.colors import ListedColormap
+
+    colors = [tuple(v / 255.0 for v in SEMANTIC_COLORS[c]) for c in SemanticClass]
+    return ListedColormap(colors, name="trailblazer_semantic")
+
+
+def semantic_norm() -> BoundaryNorm:
+    """A matplotlib norm mapping each integer code to one colour of :func:`semantic_cmap`."""
+    from matplotlib.colors import BoundaryNorm
+
+    n = len(SemanticClass)
+    return BoundaryNorm([c - 0.5 for c in range(n + 1)], n)

@@ -1,0 +1,303 @@
+"""The feature stack: every layer of a site on one georeferenced grid.
+
+This module orchestrates the readers of :mod:`trailblazer.io` and the array
+functions of :mod:`trailblazer.features`; it holds no cell arithmetic of its own
+beyond combining layers.
+
+Bands, in this order (``FEATURE_BANDS``):
+
+============ =====================================================================
+semantic     semantic code: 0 unknown, 1 traversable, 2 non-traversable,
+             3 vegetation, 4 obstacle, 5 water (land cover, then linear features)
+height       mean surface elevation, metres (LiDAR where present, else the DEM)
+slope        degrees (from the LiDAR ground surface, else from the DEM surface)
+intensity    mean LiDAR intensity scaled to 0–1 by the sensor's range; NaN without LiDAR
+landcover    semantic codes before linear features (OSM areas, or the segmenter)
+roads        0/1 mask of OSM roads
+tracks       0/1 mask of OSM tracks
+paths        0/1 mask of OSM paths
+waterways    0/1 mask of OSM waterways
+buildings    0/1 mask of OSM buildings
+density      LiDAR points per m² (0 without LiDAR)
+valid        1 where height and slope are known
+============ =====================================================================
+
+The stack is float32 with NaN as nodata, so it round-trips through GeoTIFF
+without loss. Tags record each source's vertical datum, the semantic source and
+the grid; combining sources with different vertical datums logs a warning.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import os
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from trailblazer.errors import InputError, NoOverlapError
+from trailblazer.grid import Bounds, GridSpec, parse_crs, transform_bounds
+from trailblazer.raster import Raster
+
+__all__ = ["FEATURE_BANDS", "LINEAR_BANDS", "FeatureInputs", "build_feature_stack", "site_grid"]
+
+log = logging.getLogger(__name__)
+
+FEATURE_BANDS: tuple[str, ...] = (
+    "semantic", "height", "slope", "intensity", "landcover", "roads", "tracks", "paths",
+    "waterways", "buildings", "density", "valid",
+)
+#: OSM linear-feature bands, in the order they are composed onto the land cover.
+LINEAR_BANDS: tuple[str, ...] = ("roads", "tracks", "paths", "waterways", "buildings")
+
+_WGS84 = "EPSG:4326"
+
+PathLike = str | os.PathLike[str]
+
+
+@dataclass
+class FeatureInputs:
+    """The input files of a site.
+
+    Parameters
+    ----------
+    lidar : sequence of path
+        LAS/LAZ tiles (any number; adjoining tiles merge seamlessly).
+    lidar_crs : CRS-like, optional
+        CRS of LiDAR files whose header has none.
+    dem : sequence of path
+        DEMs (GeoTIFF, SRTM ``.hgt``/``.hgt.zip``); fill height and slope where
+        there is no LiDAR.
+    image : path, optional
+        Georeferenced RGB(+NIR) image (used with ``segmenter``).
+    osm : path, optional
+        OpenStreetMap extract (``.osm``, ``.osm.gz``, ``.osm.bz2``, ``.osm.pbf``).
+    osm_classes : path, optional
+        TOML table overriding the packaged OSM → class table.
+    segmenter : path, optional
+        SegFormer model directory; its classes become the land cover.
+    intensity_range : (float, float), optional
+        Raw LiDAR intensity range mapped to 0–1 (default: the survey's observed range).
+    """
+
+    lidar: Sequence[PathLike] = ()
+    lidar_crs: Any = None
+    dem: Sequence[PathLike] = ()
+    image: PathLike | None = None
+    osm: PathLike | None = None
+    osm_classes: PathLike | None = None
+    segmenter: PathLike | None = None
+    intensity_range: tuple[float, float] | None = None
+    extra_tags: dict[str, str] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        self.lidar = [Path(p) for p in self.lidar]
+        self.dem = [Path(p) for p in self.dem]
+        if not (self.lidar or self.dem or self.osm or self.image):
+            raise InputError("no inputs: give at least one of --lidar, --dem, --osm, --image")
+        if self.segmenter is not None and self.image is None:
+            raise InputError("a segmenter needs an image (--image)")
+
+
+def _input_extent_lonlat(inputs: FeatureInputs) -> tuple[Bounds, str]:
+    """Lon/lat extent of the site: the LiDAR's union, else the DEM ∩ OSM extents."""
+    from trailblazer.io import dem as dem_io
+
+    if inputs.lidar:
+        from trailblazer.io.lidar import lidar_bounds
+
+        return lidar_bounds(inputs.lidar, _WGS84, crs=inputs.lidar_crs), "LiDAR"
+    boxes: list[tuple[Bounds, str]] = []
+    for p in inputs.dem:
+        r = dem_io.read_dem(p)
+        boxes.append((transform_bounds(r.grid.bounds, r.grid.crs, _WGS84), str(p)))
+    if inputs.osm is not None:
+        from trailblazer.io.osm import osm_bounds
+
+        boxes.append((osm_bounds(inputs.osm), str(inputs.osm)))
+    if not boxes and inputs.image is not None:
+        from trailblazer.io.imagery import image_info
+
+        info = image_info(inputs.image)
+        boxes.append((transform_bounds(info.bounds, info.crs, _WGS84), str(inputs.image)))
+    if not boxes:
+        raise InputError("cannot tell the site's extent: give --bounds")
+    # DEMs are usually larger than the site: intersect the DEMs' union with the OSM extent.
+    dem_boxes = [b for b, w in boxes if w != str(inputs.osm)]
+    osm_boxes = [b for b, w in boxes if w == str(inputs.osm)]
+    ext = _union(dem_boxes) if dem_boxes else osm_boxes[0]
+    if dem_boxes and osm_boxes:
+        ext = _intersection(ext, osm_boxes[0])
+        if ext is None:
+            raise NoOverlapError(f"{inputs.osm}: the OSM extract does not overlap the DEM(s)")
+    return ext, "DEM/OSM"
+
+
+def _union(boxes: Sequence[Bounds]) -> Bounds:
+    return (min(b[0] for b in boxes), min(b[1] for b in boxes),
+            max(b[2] for b in boxes), max(b[3] for b in boxes))
+
+
+def _intersection(a: Bounds, b: Bounds) -> Bounds | None:
+    out = (max(a[0], b[0]), max(a[1], b[1]), min(a[2], b[2]), min(a[3], b[3]))
+    return out if out[2] > out[0] and out[3] > out[1] else None
+
+
+def site_grid(
+    inputs: FeatureInputs,
+    resolution: float,
+    crs: Any = "auto",
+    bounds: Bounds | None = None,
+    bounds_crs: Any = None,
+) -> GridSpec:
+    """The grid of a site: ``bounds`` (default: the inputs' extent) at ``resolution`` metres.
+
+    ``crs="auto"`` picks the WGS 84 UTM zone of the extent's centre.
+    """
+    if not (isinstance(resolution, (int, float)) and math.isfinite(resolution) and resolution > 0):
+        raise InputError(f"--resolution must be a positive number of metres, got {resolution!r}")
+    if bounds is None:
+        ext, _ = _input_extent_lonlat(inputs)
+        return GridSpec.from_bounds(ext, resolution, crs, bounds_crs=_WGS84)
+    if bounds_crs is None:
+        if isinstance(crs, str) and crs.lower() == "auto":
+            raise InputError("--bounds with --crs auto needs --bounds-crs")
+        bounds_crs = crs
+    return GridSpec.from_bounds(bounds, resolution, crs, bounds_crs=parse_crs(bounds_crs))
+
+
+def build_feature_stack(
+    inputs: FeatureInputs,
+    grid: GridSpec,
+    *,
+    progress: Callable[[str, int], None] | None = None,
+) -> Raster:
+    """Read every input onto ``grid`` and assemble the feature stack.
+
+    Parameters
+    ----------
+    inputs : FeatureInputs
+    grid : GridSpec
+        A projected grid (metres), e.g. from :func:`site_grid`.
+    progress : callable, optional
+        ``progress(stage, n)``: called with the stage name and a count of
+        LiDAR points read (for progress bars in the CLI).
+
+    Returns
+    -------
+    Raster
+        ``FEATURE_BANDS`` as float32, nodata NaN.
+
+    Raises
+    ------
+    NoOverlapError
+        If an input misses the grid.
+    InputFileError
+        For unreadable or invalid inputs (the message names the file).
+    """
+    if grid.crs.is_geographic:
+        raise InputError("the feature grid must be in a projected CRS (metres); use --crs auto")
+    shape = grid.shape
+    tags: dict[str, str] = {"resolution_m": f"{grid.cell_size_m[0]:g}"}
+    datums: dict[str, str] = {}
+
+    height = np.full(shape, np.nan, np.float32)
+    slope = np.full(shape, np.nan, np.float32)
+    intensity = np.full(shape, np.nan, np.float32)
+    density = np.zeros(shape, np.float32)
+
+    if inputs.lidar:
+        from trailblazer.features.lidar import grid_lidar
+        from trailblazer.io.lidar import iter_lidar_points
+
+        def lidar_progress(n: int) -> None:
+            if progress is not None:
+                progress("lidar", n)
+
+        chunks = iter_lidar_points(inputs.lidar, grid.crs, crs=inputs.lidar_crs,
+                                   bounds=grid.bounds, progress=lidar_progress)
+        lid = grid_lidar(chunks, grid, intensity_range=inputs.intensity_range)
+        if not np.isfinite(lid.band("height")).any():
+            raise NoOverlapError(f"{', '.join(map(str, inputs.lidar))}: no LiDAR point falls on "
+                                 f"the requested area {grid.bounds}")
+        height[:] = lid.band("height")
+        slope[:] = lid.band("slope")
+        intensity[:] = lid.band("intensity")
+        density[:] = np.nan_to_num(lid.band("density"), nan=0.0)
+        datums["lidar"] = lid.tags.get("vertical_datum", "unknown")
+        tags.update({f"lidar_{k}": v for k, v in lid.tags.items()})
+
+    if inputs.dem:
+        from trailblazer.features.terrain import slope_degrees
+        from trailblazer.io.dem import read_dems_on_grid
+
+        dem = read_dems_on_grid(inputs.dem, grid)
+        dz = dem.band("height").astype(np.float32)
+        dslope = slope_degrees(dz, grid).astype(np.float32)
+        fill = ~np.isfinite(height)
+        height[fill] = dz[fill]
+        fill = ~np.isfinite(slope)
+        slope[fill] = dslope[fill]
+        datums["dem"] = dem.tags.get("vertical_datum", "unknown")
+
+    known = {k: v for k, v in datums.items() if v and v.lower() != "unknown"}
+    if len(set(known.values())) > 1:
+        log.warning("combining sources with different vertical datums: %s; heights are not "
+                    "corrected between them", ", ".join(f"{k}={v}" for k, v in known.items()))
+    for k, v in datums.items():
+        tags[f"vertical_datum_{k}"] = v
+
+    landcover = np.zeros(shape, np.float32)
+    masks = {b: np.zeros(shape, np.float32) for b in LINEAR_BANDS}
+    semantic_source = "none"
+    table = None
+    if inputs.osm is not None:
+        from trailblazer.features.semantic import rasterize_osm
+        from trailblazer.io.osm import load_class_table, read_osm
+
+        table = load_class_table(inputs.osm_classes)
+        bbox = transform_bounds(grid.bounds, grid.crs, _WGS84)
+        osm = read_osm(inputs.osm, bbox_lonlat=bbox)
+        burned = rasterize_osm(osm, grid, table)
+        landcover[:] = burned.band("landcover")
+        for b in LINEAR_BANDS:
+            masks[b][:] = burned.band(b)
+        semantic_source = "osm"
+    if inputs.segmenter is not None and inputs.image is not None:
+        from trailblazer.io.imagery import read_image
+        from trailblazer.io.segformer import load_segmenter
+        from trailblazer.segmentation import segment_image_to_grid
+
+        model = load_segmenter(inputs.segmenter)
+        image = read_image(inputs.image)
+        grid.require_overlap(image.grid.bounds, image.grid.crs, str(inputs.image))
+        seg = segment_image_to_grid(model, image, grid)
+        seg_arr = seg.data[0] if isinstance(seg, Raster) else np.asarray(seg)
+        landcover[:] = seg_arr
+        semantic_source = "segmenter" + ("+osm" if inputs.osm is not None else "")
+    log.info("semantic layer from: %s", semantic_source)
+    tags["semantic_source"] = semantic_source
+
+    if table is not None:
+        from trailblazer.features.semantic import compose_semantic
+
+        semantic = compose_semantic(landcover.astype(np.uint8),
+                                    {b: masks[b] > 0 for b in LINEAR_BANDS}, table)
+    else:
+        semantic = landcover.astype(np.uint8)
+
+    valid = (np.isfinite(height) & np.isfinite(slope)).astype(np.float32)
+    if not valid.any() and (inputs.lidar or inputs.dem):
+        raise NoOverlapError(f"no elevation data on the requested area {grid.bounds}")
+    layers = {
+        "semantic": semantic.astype(np.float32), "height": height, "slope": slope,
+        "intensity": intensity, "landcover": landcover, **masks, "density": density,
+        "valid": valid,
+    }
+    data = np.stack([layers[b] for b in FEATURE_BANDS]).astype(np.float32)
+    tags.update(inputs.extra_tags)
+    return Raster(data, grid, FEATURE_BANDS, float("nan"), tags)

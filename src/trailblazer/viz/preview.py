@@ -1,0 +1,89 @@
+"""Preview of a feature stack: the four network layers side by side (the paper's Figure 1)."""
+
+from __future__ import annotations
+
+import numpy as np
+from matplotlib.figure import Figure
+from matplotlib.patches import Patch
+
+from trailblazer.raster import Raster
+
+__all__ = ["feature_preview"]
+
+# Colours and names of the semantic codes 0..5 (kept here, beside the only picture that uses
+# them at this stage; trailblazer.semantic holds the codes themselves).
+_SEM_NAMES = ("unknown", "traversable", "non-traversable", "vegetation", "obstacle", "water")
+_SEM_RGB = ((0.85, 0.85, 0.85), (0.93, 0.80, 0.45), (0.55, 0.55, 0.55), (0.20, 0.55, 0.20),
+            (0.80, 0.15, 0.15), (0.15, 0.40, 0.85))
+
+
+def _extent(r: Raster) -> tuple[float, float, float, float]:
+    minx, miny, maxx, maxy = r.grid.bounds
+    return (minx, maxx, miny, maxy)
+
+
+def feature_preview(stack: Raster, title: str | None = None) -> Figure:
+    """A figure of the semantic, height, slope and intensity layers.
+
+    The axes are the grid's world coordinates (metres), drawn north-up from the
+    affine transform; height is shaded with a hillshade. Returns the figure
+    (nothing is shown or saved here).
+
+    Parameters
+    ----------
+    stack : Raster
+        A feature stack (see :mod:`trailblazer.stack`).
+    title : str, optional
+        Figure title.
+    """
+    from matplotlib.colors import BoundaryNorm, ListedColormap
+
+    from trailblazer.features.terrain import hillshade
+
+    if not stack.grid.is_north_up:
+        raise ValueError("previews are drawn for north-up grids only")
+    ext = _extent(stack)
+    fig = Figure(figsize=(18, 5.2), layout="constrained")
+    axes = fig.subplots(1, 4, sharex=True, sharey=True)
+    sem = stack.band("semantic")
+    cmap = ListedColormap(_SEM_RGB)
+    axes[0].imshow(sem, cmap=cmap, norm=BoundaryNorm(np.arange(-0.5, 6.5), 6),
+                   extent=ext, interpolation="nearest")
+    axes[0].set_title("semantic")
+    present = sorted({int(v) for v in np.unique(sem[np.isfinite(sem)])})
+    axes[0].legend(handles=[Patch(color=_SEM_RGB[c], label=_SEM_NAMES[c]) for c in present
+                            if 0 <= c < 6], loc="lower left", fontsize=7, framealpha=0.8)
+
+    h = stack.band("height")
+    im = axes[1].imshow(h, cmap="terrain", extent=ext, interpolation="nearest")
+    if np.isfinite(h).sum() > 4:
+        axes[1].imshow(hillshade(h, stack.grid), cmap="gray", alpha=0.35, extent=ext,
+                       interpolation="nearest")
+    fig.colorbar(im, ax=axes[1], shrink=0.8, label="m")
+    axes[1].set_title("height")
+
+    im = axes[2].imshow(stack.band("slope"), cmap="magma", vmin=0,
+                        vmax=max(5.0, float(np.nanpercentile(stack.band("slope"), 99))
+                                 if np.isfinite(stack.band("slope")).any() else 45.0),
+                        extent=ext, interpolation="nearest")
+    fig.colorbar(im, ax=axes[2], shrink=0.8, label="degrees")
+    axes[2].set_title("slope")
+
+    inten = stack.band("intensity")
+    if np.isfinite(inten).any():
+        im = axes[3].imshow(inten, cmap="gray", vmin=0, vmax=1, extent=ext,
+                            interpolation="nearest")
+        fig.colorbar(im, ax=axes[3], shrink=0.8, label="0–1")
+        axes[3].set_title("intensity")
+    else:
+        axes[3].imshow(hillshade(h, stack.grid) if np.isfinite(h).sum() > 4 else np.zeros_like(h),
+                       cmap="gray", extent=ext, interpolation="nearest")
+        axes[3].set_title("intensity (no LiDAR: hillshade shown)")
+    code = stack.grid.crs.to_epsg()
+    for ax in axes:
+        ax.set_xlabel(f"x (m, {'EPSG:' + str(code) if code else stack.grid.crs.name})")
+        ax.tick_params(labelsize=7)
+    axes[0].set_ylabel("y (m)")
+    if title:
+        fig.suptitle(title)
+    return fig

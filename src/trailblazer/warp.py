@@ -1,0 +1,168 @@
+"""Reprojection of in-memory rasters onto a :class:`~trailblazer.grid.GridSpec`.
+
+Arrays in, arrays out: nothing here opens a file. The work is done by GDAL's
+warper through :func:`rasterio.warp.reproject`.
+
+Nodata handling
+---------------
+With a NaN ``dst_nodata`` (the default) the output is floating point
+(float32, or float64 for float64 input) and every cell that is nodata in the
+source — NaN, or equal to ``raster.nodata`` — is treated as missing. GDAL's
+kernels (bilinear, cubic, average, ...) then only weigh valid source cells and
+renormalise the weights, so nodata never spreads *into* valid cells as NaN;
+what GDAL does is the reverse, and bounded: an output cell whose centre falls
+on a valid source cell next to a nodata one gets the weighted mean of its valid
+neighbours, while an output cell whose centre falls on a nodata source cell
+stays nodata. Output cells outside the source raster are nodata.
+
+With a finite ``dst_nodata`` the dtype is kept (useful for class rasters with
+``"nearest"`` or ``"mode"``) and cells without data receive ``dst_nodata``.
+
+Examples
+--------
+>>> import numpy as np
+>>> from trailblazer.grid import GridSpec
+>>> from trailblazer.raster import Raster
+>>> g = GridSpec.from_bounds((500000, 4000000, 500040, 4000040), 10, "EPSG:32632")
+>>> r = Raster(np.arange(16, dtype=np.float32).reshape(1, 4, 4), g, ("z",))
+>>> out = reproject_raster(r, g.scaled(2), "nearest")
+>>> out.shape, float(out.band("z")[0, 0]), float(out.band("z")[7, 7])
+((8, 8), 0.0, 15.0)
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from typing import Any
+
+import numpy as np
+from rasterio.enums import Resampling
+from rasterio.warp import reproject
+
+from trailblazer.errors import InputError
+from trailblazer.grid import GridSpec
+from trailblazer.io.geotiff import to_rasterio_crs
+from trailblazer.raster import Raster
+
+__all__ = ["RESAMPLING", "reproject_raster", "resampling_method"]
+
+log = logging.getLogger(__name__)
+
+#: Resampling names accepted by :func:`reproject_raster`.
+RESAMPLING: dict[str, Resampling] = {
+    "nearest": Resampling.nearest,
+    "bilinear": Resampling.bilinear,
+    "cubic": Resampling.cubic,
+    "average": Resampling.average,
+    "mode": Resampling.mode,
+    "max": Resampling.max,
+    "min": Resampling.min,
+}
+
+
+def resampling_method(resampling: str | Resampling) -> Resampling:
+    """The rasterio :class:`~rasterio.enums.Resampling` for a name.
+
+    Raises
+    ------
+    InputError
+        If the name is not one of :data:`RESAMPLING`.
+    """
+    if isinstance(resampling, Resampling):
+        return resampling
+    try:
+        return RESAMPLING[str(resampling).lower()]
+    except KeyError:
+        raise InputError(f"unknown resampling {resampling!r}; choose one of "
+                         f"{sorted(RESAMPLING)}") from None
+
+
+def _is_nan(v: float | None) -> bool:
+    return v is not None and isinstance(v, (float, np.floating)) and math.isnan(v)
+
+
+def reproject_raster(
+    raster: Raster,
+    grid: GridSpec,
+    resampling: str | Resampling = "bilinear",
+    *,
+    dst_nodata: float = float("nan"),
+    num_threads: int = 1,
+    tolerance: float = 0.125,
+) -> Raster:
+    """Reproject (and resample) a raster onto ``grid``.
+
+    Parameters
+    ----------
+    raster : Raster
+        Source, shape ``(bands, rows, cols)`` on any grid/CRS.
+    grid : GridSpec
+        Destination grid, shape ``(rows', cols')``.
+    resampling : {"nearest", "bilinear", "cubic", "average", "mode", "max", "min"}
+        GDAL resampling kernel. Use ``"average"`` to go to much coarser cells,
+        ``"nearest"``/``"mode"`` for class codes.
+    dst_nodata : float
+        Value of output cells without data. NaN (default) gives a float output
+        with NaN nodata; a finite value keeps the source dtype.
+    num_threads : int
+        GDAL warper threads.
+    tolerance : float
+        Largest error, in source pixels, of GDAL's linearly approximated
+        coordinate transformation (GDAL's default 0.125); 0 transforms every
+        cell exactly (slower).
+
+    Returns
+    -------
+    Raster
+        Shape ``(bands, rows', cols')`` on ``grid``, same band names and tags,
+        ``nodata=dst_nodata``.
+
+    Raises
+    ------
+    InputError
+        For an unknown resampling name, or a finite ``dst_nodata`` that the
+        source dtype cannot hold.
+    """
+    method = resampling_method(resampling)
+    src = raster.data
+    nan_out = _is_nan(dst_nodata)
+    if nan_out:
+        out_dtype = np.float64 if src.dtype == np.float64 else np.float32
+        src_f = src.astype(out_dtype, copy=True)
+        # Every invalid source cell (NaN or the nodata value) becomes NaN, GDAL's nodata.
+        nd = raster.nodata
+        if nd is not None and not _is_nan(nd):
+            src_f[src == nd] = np.nan
+        src_arr = src_f
+        src_nodata: float | None = float("nan")
+    else:
+        out_dtype = src.dtype
+        if np.issubdtype(out_dtype, np.integer):
+            info = np.iinfo(out_dtype)
+            if not (float(dst_nodata).is_integer() and info.min <= dst_nodata <= info.max):
+                raise InputError(f"dst_nodata {dst_nodata} does not fit dtype {out_dtype}")
+        elif out_dtype == np.bool_:
+            src = src.astype(np.uint8)
+            out_dtype = np.dtype(np.uint8)
+        src_arr = np.ascontiguousarray(src)
+        src_nodata = raster.nodata
+    dst = np.full((raster.count, *grid.shape), dst_nodata, dtype=out_dtype)
+    kwargs: dict[str, Any] = {}
+    if src_nodata is not None:
+        kwargs["src_nodata"] = src_nodata
+    reproject(
+        src_arr,
+        dst,
+        src_transform=raster.grid.transform,
+        src_crs=to_rasterio_crs(raster.grid.crs),
+        dst_transform=grid.transform,
+        dst_crs=to_rasterio_crs(grid.crs),
+        resampling=method,
+        dst_nodata=dst_nodata,
+        num_threads=max(1, int(num_threads)),
+        tolerance=float(tolerance),
+        **kwargs,
+    )
+    log.debug("reprojected %s onto %s (%s)", raster, grid, method.name)
+    return Raster(dst, grid, raster.band_names, float(dst_nodata), raster.tags)

@@ -1,0 +1,97 @@
+"""Raster container and its GeoTIFF round trip; atomic outputs."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from trailblazer.errors import InputError, InputFileError, OutputExistsError
+from trailblazer.grid import GridSpec
+from trailblazer.io.atomic import atomic_path
+from trailblazer.io.geotiff import read_raster, write_raster
+from trailblazer.raster import Raster
+
+
+@pytest.fixture
+def grid():
+    return GridSpec.from_bounds((600000, 5530000, 600300, 5530200), 10, "EPSG:32632")
+
+
+def test_raster_validation(grid):
+    with pytest.raises(InputError, match="band names"):
+        Raster(np.zeros((2, 20, 30)), grid, ("a",))
+    with pytest.raises(InputError, match="unique"):
+        Raster(np.zeros((2, 20, 30)), grid, ("a", "a"))
+    with pytest.raises(InputError, match="does not match"):
+        Raster(np.zeros((1, 21, 30)), grid, ("a",))
+    r = Raster(np.zeros((20, 30)), grid, ("only",))
+    assert r.count == 1 and r.band("only").shape == (20, 30)
+    with pytest.raises(KeyError):
+        r.band("missing")
+
+
+def test_select_with_band_valid_mask(grid, rng):
+    data = rng.random((3, 20, 30)).astype(np.float32)
+    data[1, 0, 0] = np.nan
+    r = Raster(data, grid, ("a", "b", "c"), nodata=float("nan"))
+    assert r.select(["c", "a"]).band_names == ("c", "a")
+    assert not r.valid_mask()[0, 0] and r.valid_mask("a")[0, 0]
+    r2 = r.with_band("d", np.ones((20, 30), np.float32))
+    assert r2.band_names[-1] == "d" and r.count == 3
+    r3 = r.with_band("a", np.zeros((20, 30), np.float32))
+    assert r3.band("a").sum() == 0 and r.band("a").sum() > 0
+
+
+def test_geotiff_roundtrip_lossless(tmp_path, grid, rng):
+    data = rng.normal(300, 50, (4, 20, 30)).astype(np.float32)
+    data[2, 5:7, 3:9] = np.nan
+    r = Raster(data, grid, ("semantic", "height", "slope", "intensity"), float("nan"),
+               {"vertical_datum_dem": "EGM96"})
+    out = write_raster(r, tmp_path / "s.tif")
+    back = read_raster(out)
+    assert back.band_names == r.band_names
+    assert back.grid == grid
+    assert back.tags["vertical_datum_dem"] == "EGM96"
+    np.testing.assert_array_equal(back.data, data)  # NaNs compare equal position-wise
+    only = read_raster(out, bands=["slope"])
+    np.testing.assert_array_equal(only.data[0], data[2])
+    with pytest.raises(InputFileError, match="no band"):
+        read_raster(out, bands=["nope"])
+
+
+def test_cog(tmp_path, grid, rng):
+    g = GridSpec.from_bounds((600000, 5530000, 605120, 5535120), 10, "EPSG:32632")
+    r = Raster(rng.random((1, *g.shape)).astype(np.float32), g, ("cost",))
+    out = write_raster(r, tmp_path / "c.tif", cog=True)
+    import rasterio
+
+    with rasterio.open(out) as ds:
+        assert ds.overviews(1)
+        assert ds.profile.get("tiled")
+        assert ds.descriptions == ("cost",)
+    np.testing.assert_array_equal(read_raster(out).data, r.data)
+
+
+def test_output_exists_and_no_partial_file(tmp_path, grid):
+    r = Raster(np.zeros((1, 20, 30), np.float32), grid, ("a",))
+    p = write_raster(r, tmp_path / "a.tif")
+    with pytest.raises(OutputExistsError):
+        write_raster(r, p)
+    write_raster(r, p, overwrite=True)
+
+    class Boom(RuntimeError):
+        pass
+
+    with pytest.raises(Boom), atomic_path(tmp_path / "b.tif") as tmp:
+        tmp.write_bytes(b"half")
+        raise Boom
+    assert sorted(x.name for x in tmp_path.iterdir()) == ["a.tif"]
+
+
+def test_read_errors(tmp_path):
+    with pytest.raises(InputFileError, match="missing.tif"):
+        read_raster(tmp_path / "missing.tif")
+    bad = tmp_path / "bad.tif"
+    bad.write_text("not a tiff")
+    with pytest.raises(InputFileError, match="bad.tif"):
+        read_raster(bad)

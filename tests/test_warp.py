@@ -1,0 +1,134 @@
+"""Tests of trailblazer.warp.reproject_raster against analytic oracles."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from trailblazer.errors import InputError
+from trailblazer.grid import GridSpec, transform_points
+from trailblazer.raster import Raster
+from trailblazer.warp import RESAMPLING, reproject_raster
+
+A, B, C = 0.013, -0.021, 250.0  # z = A*x' + B*y' + C with x', y' metres from the origin below
+X0, Y0 = 680000.0, 5540000.0
+
+
+def _plane(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    return A * (x - X0) + B * (y - Y0) + C
+
+
+def _plane_raster(grid: GridSpec) -> Raster:
+    x, y = grid.cell_centers()
+    return Raster(_plane(x, y)[np.newaxis], grid, ("z",), float("nan"))
+
+
+def _interior(shape: tuple[int, int], margin: int) -> tuple[slice, slice]:
+    return slice(margin, shape[0] - margin), slice(margin, shape[1] - margin)
+
+
+SRC = GridSpec.from_bounds((X0 - 3000, Y0 - 3000, X0 + 3000, Y0 + 3000), 30, "EPSG:32632")
+
+
+def test_plane_utm_to_other_utm_zone() -> None:
+    # Same area on UTM zone 33: the plane is defined in zone-32 coordinates.
+    dst = GridSpec.from_bounds((X0 - 2000, Y0 - 2000, X0 + 2000, Y0 + 2000), 20, "EPSG:32633",
+                               bounds_crs="EPSG:32632")
+    out = reproject_raster(_plane_raster(SRC), dst, "bilinear")
+    x33, y33 = dst.cell_centers()
+    x32, y32 = transform_points(x33, y33, "EPSG:32633", "EPSG:32632")
+    want = _plane(x32, y32)
+    got = out.band("z")
+    sl = _interior(dst.shape, 3)
+    assert np.all(np.isfinite(got[sl]))
+    # Bilinear interpolation of a plane is exact up to GDAL's approximate transformer.
+    np.testing.assert_allclose(got[sl], want[sl], atol=0.02)
+    assert out.band_names == ("z",) and np.isnan(out.nodata)
+
+
+def test_plane_roundtrip_through_geographic() -> None:
+    lonlat = GridSpec.from_bounds(SRC.bounds, 0.0003, "EPSG:4326", bounds_crs=SRC.crs)
+    geo = reproject_raster(_plane_raster(SRC), lonlat, "bilinear", tolerance=0.0)
+    lon, lat = lonlat.cell_centers()
+    x, y = transform_points(lon, lat, "EPSG:4326", "EPSG:32632")
+    inside = SRC.contains(x, y)
+    r, c = SRC.fractional_rowcol(x, y)
+    deep = inside & (r > 3) & (c > 3) & (r < SRC.height - 3) & (c < SRC.width - 3)
+    assert deep.sum() > 10000
+    # GDAL's warper, going to a geographic grid, samples up to ~0.03 source cells off the
+    # exact position (measured: up to 0.9 m in y on this 30 m grid), so allow a tenth of
+    # the height change across one source cell.
+    tol = 0.1 * 30 * (abs(A) + abs(B))
+    np.testing.assert_allclose(geo.band("z")[deep], _plane(x, y)[deep], atol=tol)
+    back = reproject_raster(geo, SRC, "bilinear", tolerance=0.0).band("z")
+    sl = _interior(SRC.shape, 8)
+    x0, y0 = SRC.cell_centers()
+    np.testing.assert_allclose(back[sl], _plane(x0, y0)[sl], atol=2 * tol)
+    # GDAL's default approximate transformer (0.125 px) adds little on top.
+    approx = reproject_raster(_plane_raster(SRC), lonlat, "bilinear").band("z")
+    np.testing.assert_allclose(approx[deep], _plane(x, y)[deep], atol=2 * tol)
+
+
+def test_outside_source_is_nodata() -> None:
+    far = GridSpec.from_bounds((X0 + 2000, Y0, X0 + 6000, Y0 + 1000), 30, "EPSG:32632")
+    z = reproject_raster(_plane_raster(SRC), far, "bilinear").band("z")
+    x, _ = far.cell_centers()
+    assert np.all(np.isnan(z[x > X0 + 3100]))
+    assert np.all(np.isfinite(z[x < X0 + 2900]))
+
+
+def test_nodata_stays_nodata_and_does_not_spread() -> None:
+    g = GridSpec.from_bounds((0, 0, 100, 100), 10, "EPSG:32632")
+    data = np.arange(100, dtype=np.float32).reshape(1, 10, 10)
+    data[0, 4:6, 4:6] = np.nan
+    fine = g.scaled(2)
+    out = reproject_raster(Raster(data, g, ("v",), float("nan")), fine, "bilinear").band("v")
+    # Output cells whose centre falls on a nodata source cell are nodata ...
+    assert np.all(np.isnan(out[8:12, 8:12]))
+    # ... and no other cell is (GDAL renormalises the kernel over valid cells).
+    mask = np.ones_like(out, dtype=bool)
+    mask[8:12, 8:12] = False
+    assert np.all(np.isfinite(out[mask]))
+
+
+def test_integer_nodata_value_becomes_nan() -> None:
+    g = GridSpec.from_bounds((0, 0, 40, 40), 10, "EPSG:32632")
+    data = np.full((1, 4, 4), 7, dtype=np.int16)
+    data[0, 0, 0] = -9999
+    out = reproject_raster(Raster(data, g, ("h",), -9999), g, "nearest")
+    assert out.data.dtype == np.float32
+    assert np.isnan(out.data[0, 0, 0]) and np.all(out.data[0].ravel()[1:] == 7)
+
+
+def test_finite_dst_nodata_keeps_dtype_for_classes() -> None:
+    g = GridSpec.from_bounds((0, 0, 40, 40), 10, "EPSG:32632")
+    cls = np.array([[1, 1, 2, 2], [1, 1, 2, 2], [3, 3, 3, 3], [3, 3, 3, 3]], np.uint8)
+    coarse = g.scaled(0.5)
+    out = reproject_raster(Raster(cls, g, ("c",)), coarse, "mode", dst_nodata=0)
+    assert out.data.dtype == np.uint8
+    np.testing.assert_array_equal(out.band("c"), [[1, 2], [3, 3]])
+    with pytest.raises(InputError):
+        reproject_raster(Raster(cls, g, ("c",)), coarse, "mode", dst_nodata=-1)
+
+
+@pytest.mark.parametrize("method", sorted(RESAMPLING))
+def test_every_method_preserves_a_constant(method: str) -> None:
+    g = GridSpec.from_bounds((0, 0, 200, 200), 10, "EPSG:32632")
+    r = Raster(np.full((2, 20, 20), 5.0, np.float32), g, ("a", "b"), tags={"k": "v"})
+    out = reproject_raster(r, g.scaled(0.5), method)
+    assert out.band_names == ("a", "b") and out.tags == {"k": "v"}
+    np.testing.assert_allclose(out.data, 5.0)
+
+
+def test_average_matches_block_mean() -> None:
+    rng = np.random.default_rng(3)
+    g = GridSpec.from_bounds((0, 0, 80, 80), 10, "EPSG:32632")
+    v = rng.random((8, 8)).astype(np.float32)
+    out = reproject_raster(Raster(v, g, ("v",)), g.scaled(0.25), "average").band("v")
+    np.testing.assert_allclose(out, v.reshape(2, 4, 2, 4).mean(axis=(1, 3)), rtol=1e-5)
+
+
+def test_unknown_resampling() -> None:
+    g = GridSpec.from_bounds((0, 0, 40, 40), 10, "EPSG:32632")
+    with pytest.raises(InputError, match="resampling"):
+        reproject_raster(Raster(np.zeros((4, 4)), g, ("v",)), g, "lanczos9")
