@@ -43,7 +43,7 @@ def test_matches_bruteforce(rng, crs, res):
     x = rng.uniform(x0 - 0.1 * w, x1 + 0.1 * w, n)  # some outside
     y = rng.uniform(y0 - 0.1 * h, y1 + 0.1 * h, n)
     # points exactly on cell edges (and on the grid's outer edges)
-    ex, ey = g.xy(np.arange(0, g.shape[0] + 1), np.arange(0, g.shape[0] + 1), offset="ul")
+    _, ey = g.xy(np.arange(0, g.shape[0] + 1), np.arange(0, g.shape[0] + 1), offset="ul")
     ex2, _ = g.xy(np.zeros(g.shape[1] + 1), np.arange(g.shape[1] + 1), offset="ul")
     x = np.concatenate([x, ex2, np.full(ey.shape, x0 + w / 3)])
     y = np.concatenate([y, np.full(ex2.shape, y0 + h / 2), ey])

@@ -30,43 +30,50 @@ def _interior(shape: tuple[int, int], margin: int) -> tuple[slice, slice]:
 SRC = GridSpec.from_bounds((X0 - 3000, Y0 - 3000, X0 + 3000, Y0 + 3000), 30, "EPSG:32632")
 
 
+# Height change across one 30 m source cell; GDAL's default approximate transformer
+# (0.125 cells) may shift samples by a fraction of a cell, the near-exact one must not.
+CELL_DZ = 30 * (abs(A) + abs(B))
+
+
 def test_plane_utm_to_other_utm_zone() -> None:
     # Same area on UTM zone 33: the plane is defined in zone-32 coordinates.
     dst = GridSpec.from_bounds((X0 - 2000, Y0 - 2000, X0 + 2000, Y0 + 2000), 20, "EPSG:32633",
                                bounds_crs="EPSG:32632")
-    out = reproject_raster(_plane_raster(SRC), dst, "bilinear")
     x33, y33 = dst.cell_centers()
     x32, y32 = transform_points(x33, y33, "EPSG:32633", "EPSG:32632")
     want = _plane(x32, y32)
-    got = out.band("z")
     sl = _interior(dst.shape, 3)
-    assert np.all(np.isfinite(got[sl]))
-    # Bilinear interpolation of a plane is exact up to GDAL's approximate transformer.
-    np.testing.assert_allclose(got[sl], want[sl], atol=0.02)
-    assert out.band_names == ("z",) and np.isnan(out.nodata)
+    exact = reproject_raster(_plane_raster(SRC), dst, "bilinear", tolerance=1e-4)
+    assert np.all(np.isfinite(exact.band("z")[sl]))
+    # Bilinear interpolation of a plane is exact: only float rounding remains.
+    np.testing.assert_allclose(exact.band("z")[sl], want[sl], atol=1e-3)
+    assert exact.band_names == ("z",) and np.isnan(exact.nodata)
+    approx = reproject_raster(_plane_raster(SRC), dst, "bilinear")
+    np.testing.assert_allclose(approx.band("z")[sl], want[sl], atol=0.125 * CELL_DZ)
 
 
 def test_plane_roundtrip_through_geographic() -> None:
-    lonlat = GridSpec.from_bounds(SRC.bounds, 0.0003, "EPSG:4326", bounds_crs=SRC.crs)
-    geo = reproject_raster(_plane_raster(SRC), lonlat, "bilinear", tolerance=0.0)
+    # 0.0002 deg is about 14 m x 22 m here: finer than the source, so bilinear is a pure
+    # 2 x 2 interpolation (GDAL widens the kernel when a grid is coarser in an axis).
+    lonlat = GridSpec.from_bounds(SRC.bounds, 0.0002, "EPSG:4326", bounds_crs=SRC.crs)
+    geo = reproject_raster(_plane_raster(SRC), lonlat, "bilinear", tolerance=1e-4)
     lon, lat = lonlat.cell_centers()
     x, y = transform_points(lon, lat, "EPSG:4326", "EPSG:32632")
-    inside = SRC.contains(x, y)
     r, c = SRC.fractional_rowcol(x, y)
-    deep = inside & (r > 3) & (c > 3) & (r < SRC.height - 3) & (c < SRC.width - 3)
+    deep = (r > 3) & (c > 3) & (r < SRC.height - 3) & (c < SRC.width - 3)
     assert deep.sum() > 10000
-    # GDAL's warper, going to a geographic grid, samples up to ~0.03 source cells off the
-    # exact position (measured: up to 0.9 m in y on this 30 m grid), so allow a tenth of
-    # the height change across one source cell.
-    tol = 0.1 * 30 * (abs(A) + abs(B))
-    np.testing.assert_allclose(geo.band("z")[deep], _plane(x, y)[deep], atol=tol)
-    back = reproject_raster(geo, SRC, "bilinear", tolerance=0.0).band("z")
+    np.testing.assert_allclose(geo.band("z")[deep], _plane(x, y)[deep], atol=1e-3)
+    # Back to the 30 m UTM grid: coarser than the lon/lat cells in x, so GDAL's bilinear
+    # widens into a filter over several cells whose footprint is not exactly symmetric;
+    # allow 5 % of the height change across one cell.
+    back = reproject_raster(geo, SRC, "bilinear", tolerance=1e-4).band("z")
     sl = _interior(SRC.shape, 8)
     x0, y0 = SRC.cell_centers()
-    np.testing.assert_allclose(back[sl], _plane(x0, y0)[sl], atol=2 * tol)
-    # GDAL's default approximate transformer (0.125 px) adds little on top.
+    np.testing.assert_allclose(back[sl], _plane(x0, y0)[sl], atol=0.05 * CELL_DZ)
+    # GDAL's default approximate transformer stays within its 0.125-cell promise.
     approx = reproject_raster(_plane_raster(SRC), lonlat, "bilinear").band("z")
-    np.testing.assert_allclose(approx[deep], _plane(x, y)[deep], atol=2 * tol)
+    err = np.abs(approx[deep] - _plane(x, y)[deep])
+    assert err.max() < 0.125 * CELL_DZ
 
 
 def test_outside_source_is_nodata() -> None:
@@ -77,12 +84,14 @@ def test_outside_source_is_nodata() -> None:
     assert np.all(np.isfinite(z[x < X0 + 2900]))
 
 
-def test_nodata_stays_nodata_and_does_not_spread() -> None:
+@pytest.mark.parametrize("tolerance", [0.125, 1e-4])
+def test_nodata_stays_nodata_and_does_not_spread(tolerance: float) -> None:
     g = GridSpec.from_bounds((0, 0, 100, 100), 10, "EPSG:32632")
     data = np.arange(100, dtype=np.float32).reshape(1, 10, 10)
     data[0, 4:6, 4:6] = np.nan
     fine = g.scaled(2)
-    out = reproject_raster(Raster(data, g, ("v",), float("nan")), fine, "bilinear").band("v")
+    out = reproject_raster(Raster(data, g, ("v",), float("nan")), fine, "bilinear",
+                           tolerance=tolerance).band("v")
     # Output cells whose centre falls on a nodata source cell are nodata ...
     assert np.all(np.isnan(out[8:12, 8:12]))
     # ... and no other cell is (GDAL renormalises the kernel over valid cells).
@@ -91,11 +100,12 @@ def test_nodata_stays_nodata_and_does_not_spread() -> None:
     assert np.all(np.isfinite(out[mask]))
 
 
-def test_integer_nodata_value_becomes_nan() -> None:
+@pytest.mark.parametrize("tolerance", [0.125, 1e-4])
+def test_integer_nodata_value_becomes_nan(tolerance: float) -> None:
     g = GridSpec.from_bounds((0, 0, 40, 40), 10, "EPSG:32632")
     data = np.full((1, 4, 4), 7, dtype=np.int16)
     data[0, 0, 0] = -9999
-    out = reproject_raster(Raster(data, g, ("h",), -9999), g, "nearest")
+    out = reproject_raster(Raster(data, g, ("h",), -9999), g, "nearest", tolerance=tolerance)
     assert out.data.dtype == np.float32
     assert np.isnan(out.data[0, 0, 0]) and np.all(out.data[0].ravel()[1:] == 7)
 
@@ -132,3 +142,15 @@ def test_unknown_resampling() -> None:
     g = GridSpec.from_bounds((0, 0, 40, 40), 10, "EPSG:32632")
     with pytest.raises(InputError, match="resampling"):
         reproject_raster(Raster(np.zeros((4, 4)), g, ("v",)), g, "lanczos9")
+
+
+def test_float_nodata_value_and_nan_both_missing() -> None:
+    g = GridSpec.from_bounds((0, 0, 40, 40), 10, "EPSG:32632")
+    data = np.full((1, 4, 4), 3.5, dtype=np.float32)
+    data[0, 0, 0] = -1.0
+    data[0, 3, 3] = np.nan
+    src = Raster(data, g, ("h",), -1.0)
+    out = reproject_raster(src, g, "bilinear").band("h")
+    assert np.isnan(out[0, 0]) and np.isnan(out[3, 3])
+    assert np.all(out[np.isfinite(out)] == 3.5) and np.isfinite(out).sum() == 14
+    assert src.data[0, 0, 0] == -1.0  # the input is not modified

@@ -131,9 +131,10 @@ def _input_extent_lonlat(inputs: FeatureInputs) -> tuple[Bounds, str]:
     osm_boxes = [b for b, w in boxes if w == str(inputs.osm)]
     ext = _union(dem_boxes) if dem_boxes else osm_boxes[0]
     if dem_boxes and osm_boxes:
-        ext = _intersection(ext, osm_boxes[0])
-        if ext is None:
+        both = _intersection(ext, osm_boxes[0])
+        if both is None:
             raise NoOverlapError(f"{inputs.osm}: the OSM extract does not overlap the DEM(s)")
+        ext = both
     return ext, "DEM/OSM"
 
 

@@ -1,5 +1,199 @@
-"""``trailblazer segment`` commands."""
+"""``trailblazer segment`` commands: train, predict and evaluate SegFormer segmenters.
+
+Heavy libraries (torch, transformers) are imported inside the commands.
+"""
 
 from __future__ import annotations
 
-from trailblazer.cli.app import app  # noqa: F401
+from pathlib import Path
+
+import typer
+
+from trailblazer.cli.app import app
+
+segment_app = typer.Typer(
+    help="Semantic maps from overhead imagery (SegFormer, five off-road superclasses).",
+    no_args_is_help=True,
+)
+app.add_typer(segment_app, name="segment")
+
+
+def _bands(text: str) -> tuple[str, ...]:
+    from trailblazer.errors import InputError
+
+    names = tuple(b.strip().lower() for b in text.split(",") if b.strip())
+    if not names:
+        raise InputError("--bands: give at least one band name (e.g. red,green,blue)")
+    return names
+
+
+def _threads(threads: int | None) -> None:
+    if threads:
+        import torch
+
+        torch.set_num_threads(int(threads))
+
+
+@segment_app.command("train")
+def train_cmd(
+    flair: Path = typer.Option(..., "--flair", help="Folder of FLAIR-format patches."),
+    output: Path = typer.Option(..., "--output", "-o", help="Model directory to write."),
+    epochs: int = typer.Option(10, "--epochs", help="Number of epochs."),
+    preset: str = typer.Option("mit-b0", "--preset", help="Encoder: mit-b0 … mit-b5."),
+    bands: str = typer.Option("red,green,blue", "--bands",
+                              help="Image bands, from red,green,blue,nir,elevation."),
+    batch_size: int = typer.Option(8, "--batch-size"),
+    lr: float = typer.Option(2e-4, "--lr", help="AdamW learning rate."),
+    seed: int = typer.Option(0, "--seed"),
+    val_fraction: float = typer.Option(
+        0.1, "--val-fraction", help="Share of training patches held out when there is no "
+        "val split."),
+    max_steps: int | None = typer.Option(None, "--max-steps", help="Batches per epoch at most."),
+    no_augment: bool = typer.Option(False, "--no-augment", help="No flips / rotations."),
+    resume: bool = typer.Option(False, "--resume", help="Continue from the checkpoint in -o."),
+    overwrite: bool = typer.Option(False, "--overwrite", help="Replace a model in -o."),
+    threads: int | None = typer.Option(None, "--threads", help="torch CPU threads."),
+) -> None:
+    """Train a SegFormer on FLAIR-format data; per-epoch loss, IoU, mIoU and accuracy."""
+    import numpy as np
+
+    from trailblazer.errors import InputError, OutputExistsError
+    from trailblazer.io.flair import flair_dataset, scan_flair
+    from trailblazer.io.segformer import load_checkpoint, save_segmenter, segmenter_from_checkpoint
+    from trailblazer.segmentation.dataset import band_statistics
+    from trailblazer.segmentation.model import make_segmenter
+    from trailblazer.segmentation.train import EpochMetrics, TrainConfig, train
+
+    names = _bands(bands)
+    ckpt = output / "checkpoint.pt"
+    if (output / "trailblazer.json").exists() and not (overwrite or resume):
+        raise OutputExistsError(f"{output}: a model is already saved here "
+                                "(use --overwrite, or --resume to continue training)")
+    if not 0 <= val_fraction < 1:
+        raise InputError(f"--val-fraction must lie in [0, 1), got {val_fraction}")
+    _threads(threads)
+    samples = scan_flair(flair)
+    tr = [s for s in samples if s.split == "train"]
+    va = [s for s in samples if s.split == "val"]
+    if not tr:
+        raise InputError(f"{flair}: no training patches (splits found: "
+                         f"{sorted({s.split for s in samples})})")
+    if not va and val_fraction > 0 and len(tr) > 1:
+        rng = np.random.default_rng(seed)
+        n_val = max(1, int(round(val_fraction * len(tr))))
+        pick = set(rng.choice(len(tr), size=n_val, replace=False).tolist())
+        va = [s for i, s in enumerate(tr) if i in pick]
+        tr = [s for i, s in enumerate(tr) if i not in pick]
+    typer.echo(f"FLAIR patches: {len(tr)} train, {len(va)} val; bands {','.join(names)}")
+    train_ds = flair_dataset(tr, names, augment=not no_augment, seed=seed)
+    val_ds = flair_dataset(va, names) if va else None
+    if resume and ckpt.exists():
+        seg = segmenter_from_checkpoint(load_checkpoint(ckpt))
+        if seg.bands != names:
+            raise InputError(f"--resume: the checkpoint was trained on bands {list(seg.bands)}, "
+                             f"not {list(names)}")
+        typer.echo(f"resuming from {ckpt}")
+    else:
+        mean, std = band_statistics(train_ds, seed=seed)
+        seg = make_segmenter(preset, names, mean=mean, std=std, seed=seed)
+    output.mkdir(parents=True, exist_ok=True)
+
+    def pct(v: float | None) -> str:
+        return "n/a" if v is None else f"{100 * v:.2f}"
+
+    def show(m: EpochMetrics) -> None:
+        line = f"epoch {m.epoch:3d}  loss {m.train_loss:.4f}  ({m.seconds:.1f} s)"
+        if m.val is not None:
+            loss = m.val["loss"]
+            iou = "  ".join(f"{k} {pct(v)}" for k, v in m.val["iou"].items())
+            line += (f"  val loss {'n/a' if loss is None else f'{loss:.4f}'}  mIoU "
+                     f"{pct(m.val['miou'])}  acc {pct(m.val['accuracy'])}  IoU% {iou}")
+        typer.echo(line)
+
+    history = train(seg, train_ds, val_ds,
+                    config=TrainConfig(epochs=epochs, batch_size=batch_size, lr=lr, seed=seed,
+                                       max_steps_per_epoch=max_steps),
+                    checkpoint_path=ckpt, resume=resume, on_epoch=show)
+    save_segmenter(seg, output, overwrite=True)
+    typer.echo(f"wrote {output} ({len(history)} epochs)")
+
+
+@segment_app.command("predict")
+def predict_cmd(
+    model: Path = typer.Option(..., "--model", help="Model directory (segment train)."),
+    image: Path = typer.Option(..., "--image", help="Georeferenced image (GeoTIFF, JPEG+aux)."),
+    output: Path = typer.Option(..., "--output", "-o", help="Semantic GeoTIFF to write."),
+    window: int = typer.Option(512, "--window", help="Window size in pixels."),
+    overlap: int = typer.Option(128, "--overlap", help="Window overlap in pixels."),
+    batch_size: int = typer.Option(4, "--batch-size", help="Windows per forward pass."),
+    overwrite: bool = typer.Option(False, "--overwrite"),
+    threads: int | None = typer.Option(None, "--threads", help="torch CPU threads."),
+) -> None:
+    """Segment an image into semantic codes (0 unknown, 1 traversable … 5 water)."""
+    import numpy as np
+
+    from trailblazer.errors import InputError, InputFileError
+    from trailblazer.io.atomic import check_output
+    from trailblazer.io.geotiff import write_raster
+    from trailblazer.io.imagery import read_image
+    from trailblazer.io.segformer import load_segmenter
+    from trailblazer.segmentation.inference import segment_raster
+    from trailblazer.segmentation.superclasses import SUPERCLASS_NAMES
+
+    check_output(output, overwrite)
+    _threads(threads)
+    seg = load_segmenter(model)
+    img = read_image(image)
+    try:
+        sem = segment_raster(seg, img, window=window, overlap=overlap, batch_size=batch_size)
+    except InputError as exc:
+        if "lacks band" in str(exc):
+            raise InputFileError(image, str(exc)) from exc
+        raise
+    write_raster(sem.with_tags(model=model.name, image=image.name), output, overwrite=overwrite)
+    counts = np.bincount(sem.data[0].ravel(), minlength=6)
+    share = ", ".join(f"{SUPERCLASS_NAMES[k]} {100 * counts[k] / counts.sum():.1f}%"
+                      for k in range(6) if counts[k])
+    typer.echo(f"wrote {output} ({sem.shape[0]} x {sem.shape[1]}): {share}")
+
+
+@segment_app.command("eval")
+def eval_cmd(
+    model: Path = typer.Option(..., "--model", help="Model directory (segment train)."),
+    flair: Path = typer.Option(..., "--flair", help="Folder of FLAIR-format patches."),
+    split: str = typer.Option("auto", "--split",
+                              help="train, val, test, all, or auto (test, else val, else all)."),
+    batch_size: int = typer.Option(8, "--batch-size"),
+    json_out: Path | None = typer.Option(None, "--json", help="Also write the scores as JSON."),
+    overwrite: bool = typer.Option(False, "--overwrite"),
+    threads: int | None = typer.Option(None, "--threads", help="torch CPU threads."),
+) -> None:
+    """Per-superclass IoU on FLAIR-format data, beside the paper's figures."""
+    import json
+
+    from trailblazer.errors import InputError
+    from trailblazer.io.atomic import atomic_path, check_output
+    from trailblazer.io.flair import flair_dataset, scan_flair
+    from trailblazer.io.segformer import load_segmenter
+    from trailblazer.segmentation.train import evaluate
+
+    if split not in ("auto", "all", "train", "val", "test"):
+        raise InputError(f"--split must be train, val, test, all or auto, got {split!r}")
+    if json_out is not None:
+        check_output(json_out, overwrite)
+    _threads(threads)
+    seg = load_segmenter(model)
+    samples = scan_flair(flair)
+    if split == "auto":
+        have = {s.split for s in samples}
+        split = "test" if "test" in have else ("val" if "val" in have else "all")
+    chosen = samples if split == "all" else [s for s in samples if s.split == split]
+    if not chosen:
+        raise InputError(f"{flair}: no patches in split {split!r}")
+    res = evaluate(seg, flair_dataset(chosen, seg.bands), batch_size=batch_size)
+    typer.echo(f"{model}: {len(chosen)} {split} patches, bands {','.join(seg.bands)}")
+    typer.echo(res.table())
+    if json_out is not None:
+        with atomic_path(json_out, overwrite) as tmp:
+            tmp.write_text(json.dumps({"split": split, "patches": len(chosen),
+                                       **res.to_dict()}, indent=2))

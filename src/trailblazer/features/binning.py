@@ -39,7 +39,7 @@ from trailblazer.grid import GridSpec
 __all__ = ["CellAccumulator", "bin_points"]
 
 #: Points converted per block inside :meth:`CellAccumulator.add` (keeps temporaries in cache).
-_BLOCK = 1 << 18
+_BLOCK = 1 << 16
 
 
 @numba.njit(cache=True, nogil=True)

@@ -58,6 +58,7 @@ _WAY_BANDS = ("roads", "tracks", "paths")
 _NO_BAND = "none"
 _LINE_FIELDS = frozenset({"band", "width_m", "tracktype"})
 _MAX_WIDTH_M = 1000.0
+_QUAD_SEGS = 8
 _WIDTH_TAG = re.compile(r"^\s*(\d+(?:[.,]\d+)?)\s*(?:m|meter|meters|metre|metres)?\s*$")
 
 
@@ -414,9 +415,13 @@ def rasterize_osm(osm: OsmData, grid: GridSpec, table: OsmClassTable) -> Raster:
     # Linear bands: buffer by width / 2 (centre rule) plus the centre line's cells.
     lgeoms = np.asarray(line_geom, dtype=object)
     lbands = np.asarray(line_band, dtype=object)
-    radius = np.asarray(line_width, dtype=np.float64) * (units_per_m / 2.0)
+    # Buffer polygons approximate round caps and joins with chords, and GEOS simplifies
+    # offset curves by up to 1 % of the distance; enlarging the radius by
+    # 1 / cos(half the chord angle) + 1 % makes the polygon contain the exact buffer.
+    grow = 1.0 / math.cos(math.pi / (4 * _QUAD_SEGS)) + 0.01
+    radius = np.asarray(line_width, dtype=np.float64) * (units_per_m / 2.0) * grow
     fords = np.asarray(line_ford, dtype=bool)
-    buffers = (shapely.buffer(lgeoms, radius, quad_segs=4) if lgeoms.size
+    buffers = (shapely.buffer(lgeoms, radius, quad_segs=_QUAD_SEGS) if lgeoms.size
                else np.empty(0, dtype=object))
     for band in LINE_BANDS:
         sel = lbands == band

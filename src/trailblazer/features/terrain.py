@@ -47,7 +47,8 @@ def _axis_diff(z: np.ndarray, axis: int) -> np.ndarray:
     out = np.full(zz.shape, np.nan)
     np.divide(tot, n, out=out, where=n > 0)
     out[~np.isfinite(zz)] = np.nan
-    return np.moveaxis(out, 0, axis)
+    res: np.ndarray = np.moveaxis(out, 0, axis)
+    return res
 
 
 def _check(z: np.ndarray, grid: GridSpec) -> np.ndarray:
@@ -111,7 +112,8 @@ def slope_degrees(z: np.ndarray, grid: GridSpec) -> np.ndarray:
         slope along that axis is unknown and the result is NaN.
     """
     ge, gn = gradient_m(z, grid)
-    return np.degrees(np.arctan(np.hypot(ge, gn)))
+    out: np.ndarray = np.degrees(np.arctan(np.hypot(ge, gn)))
+    return out
 
 
 def fill_holes(
@@ -175,7 +177,8 @@ def fill_holes(
             upd = fill & (nb > 0)
             vals[upd] = avg[upd] / nb[upd]
         out = np.where(known, vals, np.nan)
-    return out
+    result: np.ndarray = out
+    return result
 
 
 def hillshade(
@@ -204,4 +207,5 @@ def hillshade(
     lx, ly, lz = np.sin(az) * np.cos(alt), np.cos(az) * np.cos(alt), np.sin(alt)
     norm = np.sqrt(ge * ge + gn * gn + 1.0)
     shade = (-ge * lx - gn * ly + lz) / norm
-    return np.clip(shade, 0.0, 1.0)
+    res: np.ndarray = np.clip(shade, 0.0, 1.0)
+    return res

@@ -181,8 +181,14 @@ def _read_heights(ds: Any, meta: _DemMeta, window: Window | None) -> np.ndarray:
     except RasterioIOError as exc:
         raise InputFileError(ds.name, f"cannot read pixels ({exc})") from exc
     heights = np.ma.filled(raw.astype(np.float32), np.nan)
-    if meta.factor != 1.0:
-        heights *= np.float32(meta.factor)
+    # GDAL band scale/offset (integer DEMs in decimetres, ...), then the unit factor.
+    scale = float(ds.scales[0]) if ds.scales else 1.0
+    offset = float(ds.offsets[0]) if ds.offsets else 0.0
+    factor = scale * meta.factor
+    if factor != 1.0:
+        heights *= np.float32(factor)
+    if offset != 0.0:
+        heights += np.float32(offset * meta.factor)
     return heights
 
 
@@ -246,8 +252,15 @@ def read_dems_on_grid(
     """Read one or more DEMs, reproject them onto ``grid`` and mosaic them.
 
     Each DEM is read only over the window that covers the grid (plus a margin
-    of a few cells for the resampling kernel), then reprojected onto the grid
-    with :func:`trailblazer.warp.reproject_raster`.
+    of a few cells for the resampling kernel). DEMs on one pixel lattice (same
+    CRS and cell size, offsets a whole number of cells: tiles of one product
+    such as SRTM) are first joined on that lattice and reprojected together, so
+    the kernel sees both sides of a tile boundary and there is no seam
+    (reprojecting SRTM tiles one by one differs by up to 8.6 m along lat 50 on
+    the North Bayreuth grid). DEMs on different lattices are reprojected one by
+    one with :func:`trailblazer.warp.reproject_raster` and mosaicked on
+    ``grid``; near the edge of such a DEM the bilinear kernel only sees its own
+    cells.
 
     Parameters
     ----------

@@ -9,8 +9,8 @@ from typing import Any
 
 import numpy as np
 import rasterio
-from rasterio.crs import CRS as RioCRS
 from rasterio import shutil as rio_shutil
+from rasterio.crs import CRS as RioCRS
 from rasterio.errors import RasterioIOError
 from rasterio.io import MemoryFile
 

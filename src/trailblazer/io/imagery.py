@@ -9,7 +9,8 @@ transform is refused.
 Band names are ``red, green, blue`` (and ``nir`` for a fourth band, as in 4-band
 NAIP), taken from the colour interpretation when the file has one; a single
 band is ``gray``; other bands keep their description or ``band<i>``. An alpha
-band is not returned: it marks cells without data.
+band is not returned: it marks cells without data (on the native grid,
+transparent pixels are set to the nodata value, 0 when the file has none).
 
 dtype: on the native grid the file's dtype (``uint8``) is kept together with the
 file's nodata value. On a requested grid the default output is float32 holding
@@ -39,7 +40,7 @@ from rasterio.windows import Window as RioWindow
 from trailblazer.errors import CRSError, InputError, InputFileError, NoOverlapError
 from trailblazer.grid import Bounds, GridSpec, parse_crs, transform_bounds
 from trailblazer.raster import Raster
-from trailblazer.warp import reproject_raster
+from trailblazer.warp import reproject_raster, resampling_method
 
 __all__ = ["ImageInfo", "image_info", "read_image"]
 
@@ -89,7 +90,7 @@ class ImageInfo:
 
 
 @contextlib.contextmanager
-def _open(path: str | os.PathLike[str]) -> Iterator[Any]:
+def _open(path: str | os.PathLike[str], crs: Any = None) -> Iterator[Any]:
     p = Path(path)
     if not p.exists():
         raise InputFileError(p, "file does not exist")
@@ -100,9 +101,10 @@ def _open(path: str | os.PathLike[str]) -> Iterator[Any]:
     except RasterioIOError as exc:
         raise InputFileError(p, f"cannot read as an image ({exc})") from exc
     with ds:
-        if ds.crs is None or ds.transform == Affine.identity():
+        if (ds.crs is None and crs is None) or ds.transform == Affine.identity():
             raise InputFileError(p, "image is not georeferenced (no CRS or geotransform; "
-                                    "a world file needs an .aux.xml or .prj for the CRS)")
+                                    "a world file alone carries no CRS: add an .aux.xml "
+                                    "or .prj, or give the CRS)")
         yield ds
 
 
@@ -126,21 +128,29 @@ def _layout(ds: Any) -> tuple[list[int], list[str], int | None]:
     return idx, [d if d else f"band{i}" for d, i in zip(descs, idx, strict=True)], alpha
 
 
-def image_info(path: str | os.PathLike[str]) -> ImageInfo:
+def image_info(path: str | os.PathLike[str], *, crs: Any = None) -> ImageInfo:
     """CRS, bounds, shape and band names of an image, without reading pixels.
+
+    ``crs`` is as in :func:`read_image`.
 
     Raises
     ------
     InputFileError
         If the file is missing, not an image, or not georeferenced.
     """
-    with _open(path) as ds:
+    with _open(path, crs) as ds:
         _, names, _ = _layout(ds)
-        grid = _native_grid(ds, path)
+        grid = _native_grid(ds, path, crs)
         return ImageInfo(grid, tuple(names), ds.dtypes[0], ds.nodata)
 
 
-def _native_grid(ds: Any, path: object) -> GridSpec:
+def _native_grid(ds: Any, path: object, user_crs: Any = None) -> GridSpec:
+    if user_crs is not None:
+        given = parse_crs(user_crs, what=f"{path}: crs")
+        if ds.crs is not None and parse_crs(ds.crs) != given:
+            log.warning("%s: using the given CRS %r instead of the file's %r", path,
+                        given.name, ds.crs.to_string())
+        return GridSpec(given, ds.transform, (ds.height, ds.width))
     try:
         crs = parse_crs(ds.crs, what=str(path))
     except CRSError as exc:
@@ -155,6 +165,7 @@ def read_image(
     bands: Sequence[str] | None = None,
     resampling: str = "average",
     nodata: float = float("nan"),
+    crs: Any = None,
 ) -> Raster:
     """Read an image on its own grid, or resampled onto ``grid``.
 
@@ -172,10 +183,15 @@ def read_image(
         Names of the bands to return (e.g. ``["red", "nir"]``), in that order.
     resampling : str
         Resampling onto ``grid`` (``"average"`` for coarser grids, ``"bilinear"``
-        for similar or finer ones, ``"nearest"``).
+        for similar or finer ones, ``"nearest"``; any name of
+        :data:`trailblazer.warp.RESAMPLING`). The decimated read uses the same
+        kernel (average, nearest or mode), bilinear for the others.
     nodata : float
         Output nodata on ``grid``: NaN (default, float32 output) or a finite
         value (dtype kept). Ignored without ``grid``.
+    crs : CRS-like, optional
+        CRS of the image, for a file georeferenced by a world file alone (which
+        carries no CRS); it replaces the file's CRS when both exist.
 
     Returns
     -------
@@ -189,7 +205,8 @@ def read_image(
     NoOverlapError
         If the image does not overlap ``grid``.
     """
-    with _open(path) as ds:
+    resampling_method(resampling)  # validate before any reading
+    with _open(path, crs) as ds:
         idx, names, alpha = _layout(ds)
         if bands is not None:
             missing = [b for b in bands if b not in names]
@@ -197,7 +214,7 @@ def read_image(
                 raise InputFileError(path, f"no band(s) {missing}; bands are {names}")
             idx = [idx[names.index(b)] for b in bands]
             names = list(bands)
-        native = _native_grid(ds, path)
+        native = _native_grid(ds, path, crs)
         file_nodata = ds.nodata
         if grid is None:
             data = _read(ds, path, idx, None, None, Resampling.nearest)
@@ -209,18 +226,21 @@ def read_image(
                     data[:, a == 0] = np.asarray(file_nodata).astype(data.dtype)
             return Raster(data, native, tuple(names), file_nodata, {"source": Path(path).name})
         window, src_grid, out_shape = _plan(native, grid, path)
-        method = Resampling.average if resampling == "average" else Resampling.bilinear
+        method = {Resampling.average: Resampling.average,
+                  Resampling.nearest: Resampling.nearest,
+                  Resampling.mode: Resampling.mode}.get(resampling_method(resampling),
+                                                        Resampling.bilinear)
         if out_shape == (window.height, window.width):
             method = Resampling.nearest
         data = _read(ds, path, idx, window, out_shape, method)
-        invalid = np.zeros(out_shape, dtype=bool)
+        invalid = None
         if alpha is not None:
-            invalid |= _read(ds, path, [alpha], window, out_shape, Resampling.nearest)[0] == 0
-        if file_nodata is not None:
-            invalid |= np.any(data == np.asarray(file_nodata).astype(data.dtype), axis=0)
-    if not (isinstance(nodata, float) and math.isnan(nodata)):
-        if np.issubdtype(data.dtype, np.integer):
-            data[:, invalid] = np.asarray(nodata).astype(data.dtype)
+            invalid = _read(ds, path, [alpha], window, out_shape, Resampling.nearest)[0] == 0
+    if invalid is None:
+        # GDAL masks the file's nodata value while warping; the array stays uint8.
+        src = Raster(data, src_grid, tuple(names), file_nodata)
+    elif not (isinstance(nodata, float) and math.isnan(nodata)):
+        data[:, invalid] = np.asarray(nodata).astype(data.dtype)
         src = Raster(data, src_grid, tuple(names), nodata)
     else:
         f = data.astype(np.float32)

@@ -263,7 +263,7 @@ def lidar_info(path: str | os.PathLike[str], crs: Any = None, *, scan: bool = Fa
                 vcrs = CRS.from_epsg(vcs)
                 vdatum = vcrs.name
                 vfac = _unit_factor(vcrs)
-            except Exception:  # noqa: BLE001 - pyproj raises several kinds; treat as unknown
+            except Exception:  # pyproj raises several kinds; treat as unknown
                 logger.warning("%s: unknown VerticalCSTypeGeoKey %s", p, vcs)
         vu = keys.get(_VERTICAL_UNITS_KEY)
         if vu is not None and vu != _USER_DEFINED and vu in _linear_units_by_code():
@@ -291,7 +291,7 @@ def lidar_info(path: str | os.PathLike[str], crs: Any = None, *, scan: bool = Fa
 def _header_crs(header: Any) -> CRS | None:
     try:
         got = header.parse_crs()
-    except Exception as exc:  # noqa: BLE001 - laspy/pyproj raise many kinds on odd keys
+    except Exception as exc:  # laspy/pyproj raise many kinds on odd keys
         logger.warning("cannot parse the CRS in a LAS header (%s)", exc)
         return None
     return parse_crs(got) if got is not None else None

@@ -21,7 +21,7 @@ import numpy as np
 from trailblazer.errors import InputError
 from trailblazer.segmentation.model import IGNORE_INDEX
 
-__all__ = ["PatchDataset", "augment_pair", "semantic_to_target"]
+__all__ = ["PatchDataset", "augment_pair", "semantic_to_target", "band_statistics"]
 
 Loader = Callable[[int], tuple[np.ndarray, np.ndarray]]
 
@@ -129,8 +129,8 @@ class PatchDataset:
     def __len__(self) -> int:
         return self._n
 
-    def sample(self, i: int) -> tuple[np.ndarray, np.ndarray]:
-        """Sample ``i`` as numpy arrays: image ``float32 (bands, H, W)``, semantic ``uint8``."""
+    def raw(self, i: int) -> tuple[np.ndarray, np.ndarray]:
+        """Sample ``i`` as loaded (no augmentation): image ``(bands, H, W)``, mask ``(H, W)``."""
         if not 0 <= i < self._n:
             raise IndexError(i)
         image, mask = self._load(i)
@@ -138,6 +138,11 @@ class PatchDataset:
         mask = np.asarray(mask)
         if image.ndim != 3 or mask.shape != image.shape[1:]:
             raise InputError(f"sample {i}: image {image.shape} and mask {mask.shape} do not match")
+        return image, mask
+
+    def sample(self, i: int) -> tuple[np.ndarray, np.ndarray]:
+        """Sample ``i`` as numpy arrays: image ``float32 (bands, H, W)``, semantic ``uint8``."""
+        image, mask = self.raw(i)
         if self.augment:
             rng = np.random.default_rng([self.seed, self.epoch, i])
             image, mask = augment_pair(image, mask, rng)
@@ -148,3 +153,39 @@ class PatchDataset:
 
         image, mask = self.sample(int(i))
         return torch.from_numpy(image), torch.from_numpy(semantic_to_target(mask))
+
+
+def band_statistics(
+    dataset: PatchDataset, *, max_samples: int = 64, seed: int = 0
+) -> tuple[tuple[float, ...], tuple[float, ...]]:
+    """Per-band mean and standard deviation over (a random subset of) a dataset's images.
+
+    Parameters
+    ----------
+    dataset : PatchDataset
+    max_samples : int
+        Patches drawn (without replacement) to estimate the statistics.
+    seed : int
+
+    Returns
+    -------
+    mean, std : tuple of float
+        One value per band, in the images' units (std floored at 1e-6).
+    """
+    n = len(dataset)
+    if n == 0:
+        raise InputError("cannot compute band statistics of an empty dataset")
+    rng = np.random.default_rng(seed)
+    idx = rng.choice(n, size=min(n, int(max_samples)), replace=False)
+    s = s2 = None
+    count = 0
+    for i in np.sort(idx).tolist():
+        img, _ = dataset.raw(i)
+        x = img.reshape(img.shape[0], -1).astype(np.float64)
+        s = x.sum(1) if s is None else s + x.sum(1)
+        s2 = (x * x).sum(1) if s2 is None else s2 + (x * x).sum(1)
+        count += x.shape[1]
+    assert s is not None and s2 is not None
+    mean = s / count
+    std = np.sqrt(np.maximum(s2 / count - mean * mean, 0.0))
+    return tuple(float(v) for v in mean), tuple(float(max(v, 1e-6)) for v in std)

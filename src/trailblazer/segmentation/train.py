@@ -259,6 +259,7 @@ def train(
     checkpoint_path: str | Path | None = None,
     resume: bool = False,
     progress: Progress | None = None,
+    on_epoch: Callable[[EpochMetrics], None] | None = None,
 ) -> list[EpochMetrics]:
     """Train a segmenter with cross-entropy (semantic code 0 ignored).
 
@@ -279,6 +280,8 @@ def train(
         epoch and history); epochs already done are skipped.
     progress : callable, optional
         ``progress(epoch, step, steps_in_epoch, loss)`` after every batch.
+    on_epoch : callable, optional
+        ``on_epoch(metrics)`` after every epoch (after the checkpoint is saved).
 
     Returns
     -------
@@ -334,10 +337,10 @@ def train(
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()
-            loss_sum += float(loss)
+            loss_sum += float(loss.detach())
             steps += 1
             if progress is not None:
-                progress(epoch + 1, step + 1, n_steps, float(loss))
+                progress(epoch + 1, step + 1, n_steps, float(loss.detach()))
         model.eval()
         val = None
         if val_ds is not None and len(val_ds) > 0:
@@ -351,6 +354,8 @@ def train(
             from trailblazer.io.segformer import save_checkpoint
 
             save_checkpoint(_checkpoint_state(segmenter, opt, epoch + 1, history, cfg), ckpt)
+        if on_epoch is not None:
+            on_epoch(m)
     segmenter.info = {**segmenter.info, "epochs": len(history),
                       "history": [asdict(h) for h in history]}
     return history

@@ -17,6 +17,8 @@ True
 
 from __future__ import annotations
 
+from functools import lru_cache
+
 import numpy as np
 
 from trailblazer.errors import InputError
@@ -50,19 +52,29 @@ def fractal_noise(
     h, w = (int(v) for v in shape)
     if h < 1 or w < 1:
         raise InputError(f"noise shape must be positive, got {shape}")
-    # Pad to twice the size so the periodic FFT field does not visibly wrap.
-    ph, pw = 2 * h, 2 * w
+    # Pad by half the size so the periodic FFT field does not visibly wrap.
+    ph, pw = h + (h + 1) // 2, w + (w + 1) // 2
+    amp = _amplitude(ph, pw, float(beta), float(min_wavelength_cells))
+    white = rng.standard_normal((2, *amp.shape), dtype=np.float32)
+    spec = (white[0] + 1j * white[1]) * amp
+    field = np.fft.irfft2(spec, s=(ph, pw))[:h, :w]
+    field -= field.mean()
+    sd = field.std()
+    out: np.ndarray = field / sd if sd > 0 else field
+    return out
+
+
+@lru_cache(maxsize=64)
+def _amplitude(ph: int, pw: int, beta: float, min_wavelength_cells: float) -> np.ndarray:
+    """Spectral amplitude ``|f|^(-beta/2)`` on the rfft grid (cached, read-only)."""
     fy = np.fft.fftfreq(ph)[:, None]
     fx = np.fft.rfftfreq(pw)[None, :]
     f = np.hypot(fy, fx)
     amp = np.zeros_like(f)
     keep = (f > 0) & (f <= 1.0 / min_wavelength_cells)
     amp[keep] = f[keep] ** (-beta / 2.0)
-    spec = (rng.standard_normal(f.shape) + 1j * rng.standard_normal(f.shape)) * amp
-    field = np.fft.irfft2(spec, s=(ph, pw))[:h, :w]
-    field -= field.mean()
-    sd = field.std()
-    return field / sd if sd > 0 else field
+    amp.flags.writeable = False
+    return amp
 
 
 def ridged_noise(shape: tuple[int, int], rng: np.random.Generator, *, beta: float = 2.2

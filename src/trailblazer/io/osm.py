@@ -1,0 +1,356 @@
+"""Read OpenStreetMap files (pyosmium) and the OSM class table (TOML).
+
+:func:`read_osm` keeps what the semantic layer needs from an ``.osm``,
+``.osm.gz``, ``.osm.bz2`` or ``.osm.pbf`` file: highways, waterways, areas
+(closed ways and multipolygon relations, buildings among them) and ford nodes,
+as shapely geometries in EPSG:4326 with their tags.
+
+:func:`load_class_table` reads ``trailblazer/data/osm_classes.toml`` and, if
+given, a user file whose entries override or extend it.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import tomllib
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from trailblazer.datasets import package_data
+from trailblazer.errors import ConfigError, InputError, InputFileError
+from trailblazer.features.semantic import OsmClassTable
+
+if TYPE_CHECKING:
+    import geopandas as gpd
+
+__all__ = [
+    "DEFAULT_AREA_KEYS",
+    "KEPT_TAGS",
+    "LINEAR_WATERWAYS",
+    "OsmData",
+    "read_osm",
+    "load_class_table",
+]
+
+log = logging.getLogger(__name__)
+
+#: OSM keys whose closed ways / multipolygons are kept as areas by default.
+DEFAULT_AREA_KEYS: tuple[str, ...] = ("building", "natural", "landuse", "leisure", "amenity",
+                                      "water", "waterway", "wetland")
+#: ``waterway`` values kept as lines (others, such as riverbank, are areas).
+LINEAR_WATERWAYS: frozenset[str] = frozenset({"river", "stream", "canal", "ditch", "drain",
+                                              "brook", "tidal_channel"})
+_WATER_AREAS = {("natural", "water"), ("waterway", "riverbank"), ("waterway", "dock"),
+                ("landuse", "reservoir"), ("landuse", "basin")}
+_FORMATS = {".osm": "osm", ".pbf": "pbf", ".gz": None, ".bz2": None, ".xml": "osm"}
+_PROGRESS_EVERY = 5000
+#: Tags kept on every feature besides the area keys (others, e.g. addresses, are dropped).
+KEPT_TAGS: tuple[str, ...] = ("highway", "waterway", "tracktype", "surface", "smoothness",
+                              "bridge", "ford", "tunnel", "layer", "width", "area",
+                              "intermittent", "access", "service", "name", "type")
+
+
+@dataclass(frozen=True)
+class OsmData:
+    """Features of an OSM file.
+
+    Attributes
+    ----------
+    features : geopandas.GeoDataFrame
+        One row per feature, CRS EPSG:4326, columns:
+
+        * ``osm_type``: ``"node"``, ``"way"`` or ``"relation"``;
+        * ``osm_id``: the OSM id (of the way or relation an area came from);
+        * ``category``: ``"highway"`` or ``"waterway"`` (LineStrings),
+          ``"building"``, ``"water"`` or ``"area"`` (MultiPolygons), ``"ford"``
+          (Points: nodes tagged ``ford=*``);
+        * ``kind``: the main tag, e.g. ``"highway=track"``, ``"natural=water"``;
+        * ``tags``: dict of the feature's tags among :data:`KEPT_TAGS` and the
+          area keys (``tracktype``, ``surface``, ``bridge``, ``ford``,
+          ``tunnel``, ``layer``, ``width``, ...);
+        * ``geometry``.
+    path : Path
+        The file read.
+    bbox_lonlat : tuple of float or None
+        The ``(min lon, min lat, max lon, max lat)`` filter applied, if any.
+    """
+
+    features: gpd.GeoDataFrame
+    path: Path
+    bbox_lonlat: tuple[float, float, float, float] | None = None
+
+    def of_category(self, *categories: str) -> gpd.GeoDataFrame:
+        """The rows of the given categories."""
+        return self.features[self.features["category"].isin(categories)]
+
+    @property
+    def highways(self) -> gpd.GeoDataFrame:
+        """Highway ways (LineStrings)."""
+        return self.of_category("highway")
+
+    @property
+    def waterways(self) -> gpd.GeoDataFrame:
+        """Linear waterways (LineStrings)."""
+        return self.of_category("waterway")
+
+    @property
+    def areas(self) -> gpd.GeoDataFrame:
+        """All areas: land use/cover, water and buildings (MultiPolygons)."""
+        return self.of_category("area", "water", "building")
+
+    @property
+    def buildings(self) -> gpd.GeoDataFrame:
+        """Buildings (MultiPolygons)."""
+        return self.of_category("building")
+
+    def count(self, kind: str) -> int:
+        """Number of features of a kind, e.g. ``count("highway=track")``."""
+        return int((self.features["kind"] == kind).sum())
+
+    def __len__(self) -> int:
+        return len(self.features)
+
+
+# ------------------------------------------------------------------------- reading
+def _osmium_file(path: Path) -> Any:
+    import osmium
+
+    suffixes = [s.lower() for s in path.suffixes]
+    last = suffixes[-1] if suffixes else ""
+    if last not in _FORMATS:
+        raise InputFileError(path, "not an OpenStreetMap file: expected .osm, .osm.gz, "
+                                   ".osm.bz2 or .osm.pbf")
+    if last in (".gz", ".bz2"):
+        inner = suffixes[-2] if len(suffixes) >= 2 else ".osm"
+        fmt = ("pbf" if inner == ".pbf" else "osm") + "." + last[1:]
+        if inner == ".pbf":
+            raise InputFileError(path, "compressed PBF is not an OSM format (PBF compresses "
+                                       "itself); use the .osm.pbf as is")
+    else:
+        fmt = _FORMATS[last]
+    return osmium.io.File(str(path), fmt)
+
+
+def _area_kind(tags: dict[str, str], area_keys: Iterable[str]) -> tuple[str, str] | None:
+    if tags.get("building", "no") != "no":
+        return "building", f"building={tags['building']}"
+    for k in area_keys:
+        v = tags.get(k)
+        if v is not None and v != "no":
+            cat = "water" if (k, v) in _WATER_AREAS or k == "water" else "area"
+            return cat, f"{k}={v}"
+    return None
+
+
+def read_osm(
+    path: str | os.PathLike[str],
+    *,
+    bbox_lonlat: tuple[float, float, float, float] | None = None,
+    area_keys: Iterable[str] | None = None,
+    progress: Callable[[int], None] | None = None,
+) -> OsmData:
+    """Read highways, waterways, areas and fords from an OSM file.
+
+    Parameters
+    ----------
+    path : path-like
+        ``.osm``, ``.osm.gz``, ``.osm.bz2`` or ``.osm.pbf``.
+    bbox_lonlat : (min lon, min lat, max lon, max lat), optional
+        Keep only features intersecting this box (dropped before any table
+        is built).
+    area_keys : iterable of str, optional
+        OSM keys that make a closed way or multipolygon an area; default
+        :data:`DEFAULT_AREA_KEYS`. Pass ``table.area_keys`` when a user class
+        table maps other keys.
+    progress : callable, optional
+        Called with the number of OSM objects examined so far, every few
+        thousand objects.
+
+    Returns
+    -------
+    OsmData
+
+    Raises
+    ------
+    InputFileError
+        If the file is missing, has an unknown extension, or is not valid
+        OSM data (truncated, corrupt, another format).
+    InputError
+        If ``bbox_lonlat`` is empty or inverted.
+    """
+    import geopandas as gpd
+    import osmium
+    import shapely
+    from osmium.filter import EntityFilter, KeyFilter
+    from osmium.osm import AREA, NODE, WAY
+
+    p = Path(path)
+    if not p.is_file():
+        raise InputFileError(p, "OSM file not found" if not p.exists() else "not a file")
+    box = None
+    if bbox_lonlat is not None:
+        x0, y0, x1, y1 = (float(v) for v in bbox_lonlat)
+        if not (x1 > x0 and y1 > y0):
+            raise InputError(f"bbox_lonlat is empty or inverted: {bbox_lonlat}")
+        box = shapely.box(x0, y0, x1, y1)
+    akeys = tuple(dict.fromkeys(area_keys if area_keys is not None else DEFAULT_AREA_KEYS))
+    osm_file = _osmium_file(p)
+
+    kept = tuple(dict.fromkeys((*KEPT_TAGS, *akeys)))
+
+    def tag_dict(taglist: Any) -> dict[str, str]:
+        # Per-key lookups run in C++; iterating all tags of every building is slower.
+        out: dict[str, str] = {}
+        for k in kept:
+            v = taglist.get(k)
+            if v is not None:
+                out[k] = v
+        return out
+
+    fac = osmium.geom.WKBFactory()
+    types: list[str] = []
+    ids: list[int] = []
+    cats: list[str] = []
+    kinds: list[str] = []
+    tag_list: list[dict[str, str]] = []
+    wkbs: list[str] = []
+    n_seen = 0
+    n_bad = 0
+
+    def add(t: str, i: int, c: str, k: str, tags: dict[str, str], wkb: str) -> None:
+        types.append(t)
+        ids.append(i)
+        cats.append(c)
+        kinds.append(k)
+        tag_list.append(tags)
+        wkbs.append(wkb)
+
+    try:
+        # Filters run in C++: Python only sees ways, areas and nodes with a useful key.
+        proc = (osmium.FileProcessor(osm_file)
+                .with_locations()
+                .with_areas(KeyFilter(*akeys))
+                .with_filter(EntityFilter(WAY | AREA | NODE))
+                .with_filter(KeyFilter("highway", "waterway", "ford", *akeys)))
+        for obj in proc:
+            n_seen += 1
+            if progress is not None and n_seen % _PROGRESS_EVERY == 0:
+                progress(n_seen)
+            if obj.is_way():
+                tags = tag_dict(obj.tags)
+                if "highway" in tags:
+                    cat = "highway"
+                elif tags.get("waterway") in LINEAR_WATERWAYS:
+                    cat = "waterway"
+                else:
+                    continue
+                try:
+                    wkb = fac.create_linestring(obj)
+                except (osmium.InvalidLocationError, RuntimeError):
+                    # An extract cut through the way: keep the nodes it has.
+                    xy = [(n.lon, n.lat) for n in obj.nodes if n.location.valid()]
+                    if len(xy) < 2:
+                        n_bad += 1
+                        continue
+                    wkb = shapely.LineString(xy).wkb_hex
+                add("way", obj.id, cat, f"{cat}={tags[cat]}", tags, wkb)
+            elif obj.is_area():
+                tags = tag_dict(obj.tags)
+                ck = _area_kind(tags, akeys)
+                if ck is None:
+                    continue
+                try:
+                    wkb = fac.create_multipolygon(obj)
+                except (osmium.InvalidLocationError, RuntimeError):
+                    n_bad += 1
+                    continue
+                add("way" if obj.from_way() else "relation", obj.orig_id(), ck[0], ck[1],
+                    tags, wkb)
+            elif obj.is_node():
+                ford = obj.tags.get("ford")
+                if ford is None or ford == "no" or not obj.location.valid():
+                    continue
+                add("node", obj.id, "ford", f"ford={ford}", tag_dict(obj.tags),
+                    fac.create_point(obj))
+    except InputFileError:
+        raise
+    except (RuntimeError, ValueError, OSError) as exc:
+        raise InputFileError(p, f"not a readable OpenStreetMap file ({exc})") from exc
+    if progress is not None:
+        progress(n_seen)
+
+    geoms = shapely.from_wkb(np.asarray(wkbs, dtype=object)) if wkbs else np.empty(0, object)
+    keep = np.ones(len(geoms), dtype=bool)
+    if box is not None and len(geoms):
+        keep = shapely.intersects(geoms, box)
+    idx = np.flatnonzero(keep)
+    frame = gpd.GeoDataFrame(
+        {
+            "osm_type": np.asarray(types, dtype=object)[idx],
+            "osm_id": np.asarray(ids, dtype=np.int64)[idx],
+            "category": np.asarray(cats, dtype=object)[idx],
+            "kind": np.asarray(kinds, dtype=object)[idx],
+            "tags": _object_array(tag_list)[idx],
+        },
+        geometry=np.asarray(geoms, dtype=object)[idx],
+        crs="EPSG:4326",
+    )
+    if n_bad:
+        log.info("%s: skipped %d features with missing nodes or broken rings", p, n_bad)
+    log.debug("%s: %d OSM objects examined, %d features kept", p, n_seen, len(frame))
+    return OsmData(frame, p, None if bbox_lonlat is None else
+                   tuple(float(v) for v in bbox_lonlat))  # type: ignore[arg-type]
+
+
+def _object_array(items: list[Any]) -> np.ndarray:
+    out = np.empty(len(items), dtype=object)
+    out[:] = items
+    return out
+
+
+# --------------------------------------------------------------------- class table
+def _read_toml(path: Path) -> dict[str, Any]:
+    if not path.is_file():
+        raise ConfigError(f"{path}: class table not found")
+    try:
+        with path.open("rb") as fh:
+            return tomllib.load(fh)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{path}: not valid TOML ({exc})") from exc
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ConfigError(f"{path}: cannot read the class table ({exc})") from exc
+
+
+def load_class_table(path: str | os.PathLike[str] | None = None) -> OsmClassTable:
+    """The OSM class table: the packaged one, with a user file's entries on top.
+
+    Parameters
+    ----------
+    path : path-like, optional
+        A TOML file laid out like ``trailblazer/data/osm_classes.toml``; its
+        entries replace or extend the packaged ones (a line entry may give
+        only the fields it changes).
+
+    Raises
+    ------
+    ConfigError
+        If a file is missing or not TOML, or has an unknown section or key or a
+        bad value; the message names the file and the dotted key.
+
+    Examples
+    --------
+    >>> t = load_class_table()
+    >>> int(t.area_code({"landuse": "forest"})), t.line_class({"highway": "track"}).band
+    (3, 'tracks')
+    """
+    default = package_data("osm_classes.toml")
+    table = OsmClassTable.from_mapping(_read_toml(default), str(default))
+    if path is not None:
+        p = Path(path)
+        table = table.merged(_read_toml(p), str(p))
+    return table

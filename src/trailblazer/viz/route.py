@@ -1,0 +1,216 @@
+"""The costmap and the planned route over a hillshade or the imagery, waypoints numbered.
+
+:func:`costmap_rgba` gives the colours every costmap picture of Trailblazer
+uses (also the HTML map): cheap cells green, expensive red, impassable cells
+near-black, unknown cells transparent. :func:`route_figure` draws the picture
+in the grid's world coordinates (metres, north up).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+from matplotlib.cm import ScalarMappable
+from matplotlib.colors import LogNorm, Normalize
+from matplotlib.figure import Figure
+
+from trailblazer.errors import InputError
+from trailblazer.grid import GridSpec, transform_points
+from trailblazer.raster import Raster
+
+__all__ = ["COST_CMAP", "IMPASSABLE_RGB", "cost_norm", "costmap_rgba", "route_figure"]
+
+#: Matplotlib colormap of costs (low = green, high = red).
+COST_CMAP = "RdYlGn_r"
+#: Colour of impassable (infinite-cost) cells, RGB 0–255.
+IMPASSABLE_RGB = (35, 10, 45)
+
+_WGS84 = "EPSG:4326"
+
+
+def cost_norm(cost: np.ndarray, vmin: float | None = None,
+              vmax: float | None = None) -> Normalize:
+    """The colour scale of a costmap: logarithmic when costs span more than ×20.
+
+    The default range is the 1st–99th percentile of the finite costs.
+    """
+    c = np.asarray(cost, dtype=np.float64)
+    fin = c[np.isfinite(c)]
+    if fin.size == 0:
+        return Normalize(0.0, 1.0)
+    lo = float(np.percentile(fin, 1)) if vmin is None else float(vmin)
+    hi = float(np.percentile(fin, 99)) if vmax is None else float(vmax)
+    if not hi > lo:
+        hi = lo + 1.0
+    if lo > 0 and hi / lo > 20:
+        return LogNorm(lo, hi)
+    return Normalize(lo, hi)
+
+
+def costmap_rgba(
+    cost: np.ndarray, norm: Normalize | None = None, *, cmap: str = COST_CMAP,
+    alpha: float = 1.0,
+) -> np.ndarray:
+    """Colours of a cost array.
+
+    Parameters
+    ----------
+    cost : ndarray, shape (rows, cols)
+        Costs; ``inf`` impassable, NaN unknown.
+    norm : matplotlib Normalize, optional
+        Colour scale (default :func:`cost_norm`).
+    cmap : str
+        Matplotlib colormap name.
+    alpha : float
+        Opacity of known cells (0–1).
+
+    Returns
+    -------
+    ndarray of uint8, shape (rows, cols, 4)
+        RGBA; unknown cells fully transparent, impassable :data:`IMPASSABLE_RGB`.
+    """
+    import matplotlib
+
+    c = np.asarray(cost, dtype=np.float64)
+    norm = norm if norm is not None else cost_norm(c)
+    fin = np.isfinite(c)
+    scaled = np.ma.masked_invalid(norm(np.where(fin, np.maximum(c, 1e-12), np.nan)))
+    rgba = matplotlib.colormaps[cmap](np.ma.filled(scaled, 0.0), bytes=True)
+    rgba[..., 3] = int(round(255 * alpha))
+    imp = ~fin & ~np.isnan(c)
+    rgba[imp, :3] = IMPASSABLE_RGB
+    rgba[np.isnan(c), 3] = 0
+    return rgba
+
+
+def _on_grid(layer: Raster | np.ndarray, grid: GridSpec, bands: int, what: str,
+             resampling: str) -> np.ndarray:
+    """``layer`` as a float (bands, rows, cols) array on ``grid`` (reprojecting a Raster)."""
+    if isinstance(layer, Raster):
+        if layer.grid != grid:
+            from trailblazer.warp import reproject_raster
+
+            layer = reproject_raster(layer, grid, resampling)
+        arr = np.asarray(layer.data, dtype=np.float64)
+    else:
+        arr = np.asarray(layer, dtype=np.float64)
+        if arr.ndim == 2:
+            arr = arr[np.newaxis]
+        if arr.ndim == 3 and arr.shape[-1] in (3, 4) and arr.shape[0] not in (3, 4):
+            arr = np.moveaxis(arr, -1, 0)  # (rows, cols, 3) image layout -> band first
+    if arr.ndim != 3 or tuple(arr.shape[1:]) != grid.shape or arr.shape[0] < bands:
+        raise InputError(f"{what}: expected {bands} band(s) of shape {grid.shape}, "
+                         f"got {arr.shape}")
+    return arr[:bands]
+
+
+def _route_xy(route: Mapping[str, Any], grid: GridSpec) -> dict[str, Any]:
+    from trailblazer.io.export_route import parse_route
+
+    geom = parse_route(route)
+    x, y = transform_points(geom.lon, geom.lat, _WGS84, grid.crs)
+    wx, wy = transform_points(geom.waypoint_lon, geom.waypoint_lat, _WGS84, grid.crs)
+    return {"geom": geom, "x": x, "y": y, "wx": wx, "wy": wy}
+
+
+def _fmt_km(m: float) -> str:
+    return "?" if not math.isfinite(m) else (f"{m / 1000:.2f} km" if m >= 1000 else f"{m:.0f} m")
+
+
+def route_figure(
+    costmap: Raster,
+    route: Mapping[str, Any] | None = None,
+    *,
+    height: Raster | np.ndarray | None = None,
+    image: Raster | np.ndarray | None = None,
+    band: str = "cost",
+    alpha: float = 0.55,
+    title: str | None = None,
+    figsize: tuple[float, float] = (9.0, 7.5),
+) -> Figure:
+    """The costmap (semi-transparent) and route over a hillshade or an image.
+
+    Parameters
+    ----------
+    costmap : Raster
+        Band ``band``: costs, ``inf`` impassable, NaN unknown; north-up grid.
+    route : dict, optional
+        Route FeatureCollection (WGS 84, see :mod:`trailblazer.io.export_route`).
+    height : Raster or ndarray, optional
+        Heights (metres) for the hillshade background: a Raster (reprojected
+        onto the costmap grid when it differs; its first band) or an array of
+        shape ``(rows, cols)`` on the costmap grid.
+    image : Raster or ndarray, optional
+        RGB background instead of the hillshade: a Raster with 3+ bands (first
+        three = red, green, blue; 0–255 or 0–1), or an array ``(3, rows, cols)``
+        / ``(rows, cols, 3)`` on the costmap grid.
+    band : str
+        Cost band name.
+    alpha : float
+        Opacity of the costmap over the background.
+    title : str, optional
+    figsize : (float, float)
+        Inches.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        Nothing is shown or saved.
+    """
+    from trailblazer.features.terrain import hillshade
+
+    grid = costmap.grid
+    if not grid.is_north_up:
+        raise InputError("route pictures are drawn for north-up grids only")
+    minx, miny, maxx, maxy = grid.bounds
+    ext = (minx, maxx, miny, maxy)
+    cost = np.asarray(costmap.band(band), dtype=np.float64)
+    norm = cost_norm(cost)
+    fig = Figure(figsize=figsize, layout="constrained")
+    ax = fig.subplots()
+    ax.set_facecolor("#dddddd")
+    background = "none"
+    if image is not None:
+        rgb = _on_grid(image, grid, 3, "image", "bilinear")
+        if np.nanmax(rgb) > 1.5:
+            rgb = rgb / 255.0
+        rgb = np.nan_to_num(np.clip(rgb, 0.0, 1.0), nan=0.85)
+        ax.imshow(np.moveaxis(rgb, 0, -1), extent=ext, interpolation="nearest")
+        background = "image"
+    elif height is not None:
+        z = _on_grid(height, grid, 1, "height", "bilinear")[0]
+        if np.isfinite(z).sum() > 4:
+            hs = hillshade(z, grid)
+            ax.imshow(np.ma.masked_invalid(hs), cmap="gray", vmin=0, vmax=1, extent=ext,
+                      interpolation="bilinear")
+            background = "hillshade"
+    a = alpha if background != "none" else 1.0
+    ax.imshow(costmap_rgba(cost, norm, alpha=a), extent=ext, interpolation="nearest")
+    sm = ScalarMappable(norm=norm, cmap=COST_CMAP)
+    fig.colorbar(sm, ax=ax, shrink=0.75, label=f"cost ({band}); black = impassable")
+    if route is not None:
+        r = _route_xy(route, grid)
+        geom = r["geom"]
+        ax.plot(r["x"], r["y"], color="white", lw=4.0, solid_capstyle="round", zorder=3)
+        ax.plot(r["x"], r["y"], color="#1f4fd1", lw=2.0, solid_capstyle="round", zorder=4,
+                label=f"route: {_fmt_km(geom.length_m)}, cost {geom.cost:.4g}")
+        for i, x, y in zip(geom.waypoint_index.tolist(), r["wx"], r["wy"], strict=True):
+            ax.text(x, y, str(i), ha="center", va="center", fontsize=9, fontweight="bold",
+                    color="white", zorder=6,
+                    bbox={"boxstyle": "circle,pad=0.3", "fc": "#1f4fd1", "ec": "white",
+                          "lw": 1.5})
+        ax.legend(loc="lower right", fontsize=8, framealpha=0.85)
+    ax.set_xlim(minx, maxx)
+    ax.set_ylim(miny, maxy)
+    ax.set_aspect("equal")
+    code = grid.crs.to_epsg()
+    ax.set_xlabel(f"easting (m, {'EPSG:' + str(code) if code else grid.crs.name})")
+    ax.set_ylabel("northing (m)")
+    ax.tick_params(labelsize=7)
+    ax.ticklabel_format(useOffset=False, style="plain")
+    default = "costmap and route" + (f" over the {background}" if background != "none" else "")
+    ax.set_title(title or default)
+    return fig

@@ -1,0 +1,218 @@
+"""``trailblazer features`` through the real entry point: real sites and bad inputs."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import rasterio
+
+from trailblazer.cli.main import main
+from trailblazer.demo import demo_inputs
+from trailblazer.io.geotiff import read_raster
+from trailblazer.stack import FEATURE_BANDS
+
+
+def run(args: list[str], capsys) -> tuple[int, str]:
+    rc = main(args)
+    captured = capsys.readouterr()
+    return rc, captured.err + captured.out
+
+
+@pytest.fixture(scope="module")
+def demo_stack(tmp_path_factory):
+    """The shipped demo site (SRTM + OSM) at 30 m, built once through the CLI."""
+    out = tmp_path_factory.mktemp("demo") / "features.tif"
+    files = demo_inputs()
+    rc = main(["features", "--dem", str(files["dem"]), "--osm", str(files["osm"]),
+               "--resolution", "30", "-o", str(out), "--preview", str(out.with_suffix(".png"))])
+    assert rc == 0
+    return out
+
+
+def test_demo_site_stack(demo_stack):
+    r = read_raster(demo_stack)
+    assert r.band_names == FEATURE_BANDS
+    assert r.grid.crs.to_epsg() == 32632  # UTM 32N chosen automatically
+    assert r.grid.res == (30.0, 30.0)
+    with rasterio.open(demo_stack) as ds:
+        assert ds.descriptions == FEATURE_BANDS
+    h = r.band("height")
+    assert np.isfinite(h).mean() > 0.99
+    assert 280 < np.nanmin(h) and np.nanmax(h) < 520  # SRTM over the site: 308–496 m
+    s = r.band("slope")
+    assert 0 <= np.nanmin(s) and np.nanmax(s) < 45
+    assert np.isnan(r.band("intensity")).all()  # no LiDAR
+    assert (r.band("density") == 0).all()
+    sem = r.band("semantic")
+    assert set(np.unique(sem)) <= {0, 1, 2, 3, 4, 5}
+    # Tracks are traversable in the semantic layer, and a good share of the site is tracks.
+    tracks = r.band("tracks") > 0
+    assert tracks.sum() > 500
+    assert (sem[tracks & (r.band("waterways") == 0)] == 1).mean() > 0.9
+    assert (r.band("landcover") == 3).sum() > 100  # forests
+    assert r.tags["semantic_source"] == "osm"
+    assert r.tags["vertical_datum_dem"] == "EGM96"
+    assert demo_stack.with_suffix(".png").stat().st_size > 50_000
+
+
+def test_output_exists_needs_overwrite(demo_stack, capsys):
+    files = demo_inputs()
+    before = demo_stack.stat().st_mtime_ns
+    rc, msg = run(["features", "--dem", str(files["dem"]), "--resolution", "30",
+                   "-o", str(demo_stack)], capsys)
+    assert rc == 2 and "exists" in msg and str(demo_stack) in msg
+    assert demo_stack.stat().st_mtime_ns == before
+
+
+@pytest.mark.parametrize("res", ["0", "-5"])
+def test_bad_resolution(tmp_path, capsys, res):
+    out = tmp_path / "f.tif"
+    rc, msg = run(["features", "--dem", str(demo_inputs()["dem"]), "--resolution", res,
+                   "-o", str(out)], capsys)
+    assert rc == 2 and "resolution" in msg
+    assert not out.exists()
+
+
+def test_unknown_crs(tmp_path, capsys):
+    out = tmp_path / "f.tif"
+    rc, msg = run(["features", "--dem", str(demo_inputs()["dem"]), "--resolution", "30",
+                   "--crs", "EPSG:12345678", "-o", str(out)], capsys)
+    assert rc == 2 and "EPSG:12345678" in msg
+    assert not out.exists()
+
+
+def test_no_overlap(tmp_path, capsys):
+    out = tmp_path / "f.tif"
+    rc, msg = run(["features", "--dem", str(demo_inputs()["dem"]), "--resolution", "30",
+                   "--bounds", "2", "48", "2.1", "48.1", "--bounds-crs", "EPSG:4326",
+                   "-o", str(out)], capsys)
+    assert rc == 2 and "overlap" in msg and "bayreuth_dem.tif" in msg
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_all_nodata_dem(tmp_path, capsys):
+    src = demo_inputs()["dem"]
+    bad = tmp_path / "empty_dem.tif"
+    with rasterio.open(src) as ds:
+        profile = ds.profile
+        data = np.full((ds.height, ds.width), ds.nodata if ds.nodata is not None else -32768,
+                       dtype=ds.dtypes[0])
+        profile["nodata"] = -32768 if ds.nodata is None else ds.nodata
+    with rasterio.open(bad, "w", **profile) as dst:
+        dst.write(data, 1)
+    out = tmp_path / "f.tif"
+    rc, msg = run(["features", "--dem", str(bad), "--resolution", "30", "-o", str(out)], capsys)
+    assert rc == 2 and "empty_dem.tif" in msg and "nodata" in msg
+    assert not out.exists()
+
+
+def test_not_osm(tmp_path, capsys):
+    bad = tmp_path / "fake.osm.pbf"
+    bad.write_bytes(b"this is not OpenStreetMap data\n" * 10)
+    out = tmp_path / "f.tif"
+    rc, msg = run(["features", "--dem", str(demo_inputs()["dem"]), "--osm", str(bad),
+                   "--resolution", "30", "-o", str(out)], capsys)
+    assert rc == 2 and "fake.osm.pbf" in msg
+    assert not out.exists()
+
+
+def test_bad_lidar_files(tmp_path, capsys, shared_data):
+    laz = shared_data / "lidar" / "autzen" / "autzen_trim.laz"
+    truncated = tmp_path / "cut.laz"
+    truncated.write_bytes(laz.read_bytes()[:5000])
+    text = tmp_path / "text.las"
+    text.write_text("x,y,z\n1,2,3\n")
+    for bad in (truncated, text):
+        out = tmp_path / "f.tif"
+        rc, msg = run(["features", "--lidar", str(bad), "--resolution", "2", "-o", str(out)],
+                      capsys)
+        assert rc == 2, msg
+        assert bad.name in msg
+        assert not out.exists()
+
+
+def test_lidar_without_crs(tmp_path, capsys, shared_data):
+    thin = shared_data / "lidar" / "autzen" / "autzen-thin-srs.las"
+    out = tmp_path / "f.tif"
+    rc, msg = run(["features", "--lidar", str(thin), "--resolution", "10", "-o", str(out)], capsys)
+    assert rc == 2 and "autzen-thin-srs.las" in msg and "--lidar-crs" in msg
+    assert not out.exists()
+    wkt = shared_data / "lidar" / "autzen" / "autzen-srs.wkt"
+    rc, msg = run(["features", "--lidar", str(thin), "--lidar-crs", str(wkt), "--resolution", "10",
+                   "-o", str(out)], capsys)
+    assert rc == 0, msg
+    r = read_raster(out)
+    assert r.grid.crs.to_epsg() == 32610
+    h = r.band("height")
+    assert 100 < np.nanmedian(h) < 200  # metres, not feet
+
+
+@pytest.mark.slow
+def test_north_bayreuth_dem_osm(tmp_path, shared_data):
+    """The whole North Bayreuth site from the two SRTM tiles and its OSM extract at 30 m."""
+    out = tmp_path / "nb.tif"
+    srtm = sorted((shared_data / "dem" / "srtm3").glob("*.hgt.zip"))
+    args = ["features", *[a for p in srtm for a in ("--dem", str(p))],
+            "--osm", str(shared_data / "osm" / "north-bayreuth.osm.gz"), "--resolution", "30",
+            "-o", str(out), "--preview", str(tmp_path / "nb.png")]
+    assert main(args) == 0
+    r = read_raster(out)
+    assert r.grid.crs.to_epsg() == 32632
+    assert 600 < r.shape[1] < 700 and 800 < r.shape[0] < 850  # 19 × 24.5 km
+    assert np.isfinite(r.band("height")).mean() > 0.99
+    # No seam at the SRTM tile boundary (lat 50°): rows either side differ like any others.
+    h = r.band("height")
+    d = np.nanmean(np.abs(np.diff(h, axis=0)), axis=1)
+    assert np.nanmax(d) < 5 * np.nanmedian(d) + 5
+    assert (r.band("tracks") > 0).sum() > 3000
+    assert (r.band("waterways") > 0).sum() > 500
+
+
+@pytest.mark.slow
+def test_bcts_four_tiles(tmp_path, shared_data):
+    """Four adjoining BCTS LiDAR tiles (2.8 M points) at 1 m: one seamless grid."""
+    tiles = sorted((shared_data / "lidar" / "bcts").glob("bcts_*.laz"))
+    assert len(tiles) == 4
+    out = tmp_path / "bcts.tif"
+    args = ["features", *[a for p in tiles for a in ("--lidar", str(p))], "--resolution", "1",
+            "-o", str(out), "--preview", str(tmp_path / "bcts.png")]
+    assert main(args) == 0
+    r = read_raster(out)
+    assert r.grid.crs.to_epsg() == 32610  # Vancouver Island: UTM 10N
+    valid = r.band("valid") > 0
+    assert valid.mean() > 0.9
+    inten = r.band("intensity")
+    assert np.nanmax(inten) <= 1 and np.nanmin(inten) >= 0
+    dens = r.band("density")
+    assert 1 < np.median(dens[dens > 0]) < 50
+    # Seamless: no all-empty row or column strip inside the data footprint.
+    rows = np.where(valid.any(axis=1))[0]
+    cols = np.where(valid.any(axis=0))[0]
+    inner = valid[rows[0]:rows[-1] + 1, cols[0]:cols[-1] + 1]
+    assert inner.any(axis=0).all() and inner.any(axis=1).all()
+    s = r.band("slope")
+    assert np.nanmedian(s) > 10  # steep forested terrain
+
+
+def test_cli_help_and_entry_point():
+    exe = Path(sys.executable).parent / "trailblazer"
+    cmd = [str(exe)] if exe.exists() else [sys.executable, "-m", "trailblazer"]
+    p = subprocess.run([*cmd, "features", "--help"], capture_output=True, text=True, timeout=120,
+                       check=False)
+    assert p.returncode == 0
+    for opt in ("--lidar", "--lidar-crs", "--dem", "--image", "--osm", "--resolution", "--crs",
+                "--bounds", "--bounds-crs", "--preview", "--overwrite"):
+        assert opt in p.stdout
+
+
+def test_trailblazer_import_is_light():
+    code = ("import sys, trailblazer.cli.main; "
+            "heavy = [m for m in ('torch', 'transformers') if m in sys.modules]; "
+            "print(heavy); sys.exit(1 if heavy else 0)")
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120,
+                       check=False)
+    assert p.returncode == 0, p.stdout + p.stderr

@@ -1,0 +1,179 @@
+"""Tests of trailblazer.io.dem on real DEMs and small synthetic files."""
+
+from __future__ import annotations
+
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pytest
+import rasterio
+from affine import Affine
+from pyproj import CRS
+from rasterio.errors import NotGeoreferencedWarning
+
+from trailblazer.errors import InputFileError, NoOverlapError
+from trailblazer.grid import GridSpec
+from trailblazer.io.dem import read_dem, read_dems_on_grid
+from trailblazer.io.geotiff import to_rasterio_crs
+from trailblazer.warp import reproject_raster
+
+BAYREUTH = (11.40, 49.88, 11.67, 50.10)
+
+
+def _write(path: Path, data: np.ndarray, crs: object, transform: Affine,
+           nodata: float | None = None) -> Path:
+    with rasterio.open(path, "w", driver="GTiff", width=data.shape[1], height=data.shape[0],
+                       count=1, dtype=data.dtype.name, crs=to_rasterio_crs(crs),
+                       transform=transform, nodata=nodata) as ds:
+        ds.write(data, 1)
+    return path
+
+
+@pytest.fixture(scope="module")
+def bayreuth_grid() -> GridSpec:
+    return GridSpec.from_bounds(BAYREUTH, 30, "EPSG:32632", bounds_crs="EPSG:4326")
+
+
+def test_srtm_zip_native(shared_data: Path) -> None:
+    r = read_dem(shared_data / "dem/srtm3/N50E011.hgt.zip")
+    assert r.band_names == ("height",) and r.data.dtype == np.float32
+    assert r.shape == (1201, 1201) and r.grid.crs.to_epsg() == 4326
+    assert r.tags["vertical_datum"] == "EGM96"
+    h = r.band("height")
+    assert np.isnan(h).any() and np.isfinite(h).mean() > 0.999  # the few voids are NaN
+    assert 100 < np.nanmin(h) < 200 and 1000 < np.nanmax(h) < 1100  # Main valley .. Fichtelgebirge
+
+
+def test_srtm_mosaic_on_utm_grid(shared_data: Path, bayreuth_grid: GridSpec) -> None:
+    tiles = sorted((shared_data / "dem/srtm3").glob("*.hgt.zip"))
+    out = read_dems_on_grid(tiles, bayreuth_grid)
+    h = out.band("height")
+    assert out.grid == bayreuth_grid and out.tags["vertical_datum"] == "EGM96"
+    assert np.isfinite(h).all()
+    # North Bayreuth: valleys near 300 m, hills to about 600 m.
+    assert 250 < h.min() < 350 and 550 < h.max() < 700
+    # Oracle: the two tiles joined by hand (they share the lat 50 row) and warped once.
+    a, b = (read_dem(t) for t in tiles)  # N49, N50
+    assert a.grid.transform.f == pytest.approx(b.grid.transform.f - 1.0)
+    joined = np.concatenate([b.data[:, :-1], a.data], axis=1)
+    ref_grid = GridSpec(b.grid.crs, b.grid.transform, (joined.shape[1], joined.shape[2]))
+    from trailblazer.raster import Raster
+    ref = reproject_raster(Raster(joined, ref_grid, ("height",), float("nan")), bayreuth_grid)
+    np.testing.assert_allclose(h, ref.band("height"), atol=1e-3)
+    # No seam: row-to-row changes across lat 50 look like everywhere else.
+    _, lat = bayreuth_grid.lonlat(np.arange(bayreuth_grid.height),
+                                  np.full(bayreuth_grid.height, bayreuth_grid.width // 2))
+    seam = int(np.argmin(np.abs(lat - 50.0)))
+    step = np.median(np.abs(np.diff(h, axis=0)), axis=1)
+    assert step[seam - 2:seam + 2].max() < 2 * np.median(step)
+
+
+def test_mean_mosaic_agrees_on_shared_row(shared_data: Path, bayreuth_grid: GridSpec) -> None:
+    tiles = sorted((shared_data / "dem/srtm3").glob("*.hgt.zip"))
+    first = read_dems_on_grid(tiles, bayreuth_grid).band("height")
+    mean = read_dems_on_grid(tiles[::-1], bayreuth_grid, mosaic="mean").band("height")
+    np.testing.assert_allclose(first, mean, atol=1e-3)
+
+
+def test_bigtujunga_utm(shared_data: Path) -> None:
+    p = shared_data / "dem/utm/bigtujunga.tif"
+    r = read_dem(p)
+    assert r.grid.crs.to_epsg() == 32611 and r.shape == (643, 1197)
+    h = r.band("height")
+    with rasterio.open(p) as ds:
+        raw = ds.read(1)
+    np.testing.assert_array_equal(np.isnan(h), raw == 32767)
+    assert np.nanmin(h) == 315 and np.nanmax(h) == 2295
+    assert r.tags["vertical_datum"] == "unknown"
+    # A window of it on a 60 m grid: values stay within the DEM's range.
+    b = r.grid.bounds
+    g = GridSpec.from_bounds((b[0] + 3000, b[1] + 3000, b[0] + 9000, b[1] + 9000), 60,
+                             "EPSG:32611")
+    on = read_dems_on_grid([p], g).band("height")
+    assert np.isfinite(on).all() and 315 <= on.min() and on.max() <= 2295
+
+
+def test_geographic_dem_onto_utm(shared_data: Path) -> None:
+    p = shared_data / "dem/pysheds_dem.tif"
+    r = read_dem(p)
+    assert r.grid.crs.is_geographic
+    lo, hi = np.nanmin(r.data), np.nanmax(r.data)
+    g = GridSpec.from_bounds(r.grid.bounds, 90, "auto", bounds_crs=r.grid.crs)
+    on = read_dems_on_grid(p, g).band("height")
+    ok = np.isfinite(on)
+    assert ok.mean() > 0.8 and lo - 1e-3 <= on[ok].min() and on[ok].max() <= hi + 1e-3
+
+
+def test_feet_compound_crs(tmp_path: Path) -> None:
+    crs = CRS.from_user_input("EPSG:32611+6360")  # UTM 11N + NAVD88 height (US ft)
+    data = np.full((10, 10), 1000.0, np.float32)
+    p = _write(tmp_path / "ft.tif", data, crs, Affine(10, 0, 400000, 0, -10, 3800100))
+    r = read_dem(p)
+    np.testing.assert_allclose(r.band("height"), 1000.0 * 1200 / 3937, rtol=1e-6)
+    assert r.tags["vertical_datum"] == "North American Vertical Datum 1988"
+    assert r.grid.crs.to_epsg() == 32611
+
+
+def test_all_nodata_dem_names_file(tmp_path: Path) -> None:
+    p = _write(tmp_path / "empty.tif", np.full((5, 5), -9999, np.int16), "EPSG:32632",
+               Affine(10, 0, 680000, 0, -10, 5540050), nodata=-9999)
+    with pytest.raises(InputFileError, match=r"empty.tif"):
+        read_dem(p)
+    g = GridSpec.from_bounds((680000, 5540000, 680050, 5540050), 10, "EPSG:32632")
+    with pytest.raises(InputFileError, match=r"empty.tif.*nodata"):
+        read_dems_on_grid([p], g)
+
+
+def test_nodata_within_grid_only(tmp_path: Path) -> None:
+    data = np.full((10, 20), 500.0, np.float32)
+    data[:, :10] = np.nan
+    p = _write(tmp_path / "half.tif", data, "EPSG:32632", Affine(10, 0, 0, 0, -10, 100),
+               nodata=float("nan"))
+    g = GridSpec.from_bounds((0, 0, 50, 100), 10, "EPSG:32632")
+    with pytest.raises(InputFileError, match=r"half.tif.*within"):
+        read_dems_on_grid([p], g)
+
+
+def test_dem_outside_grid(shared_data: Path, bayreuth_grid: GridSpec) -> None:
+    p = shared_data / "dem/utm/bigtujunga.tif"
+    with pytest.raises(NoOverlapError, match=r"bigtujunga.tif"):
+        read_dems_on_grid([p], bayreuth_grid)
+
+
+def test_text_file_named_tif(tmp_path: Path) -> None:
+    p = tmp_path / "notes.tif"
+    p.write_text("not a raster\n")
+    with pytest.raises(InputFileError, match=r"notes.tif"):
+        read_dem(p)
+    g = GridSpec.from_bounds((0, 0, 50, 50), 10, "EPSG:32632")
+    with pytest.raises(InputFileError, match=r"notes.tif"):
+        read_dems_on_grid([p], g)
+    with pytest.raises(InputFileError, match=r"missing.tif"):
+        read_dem(tmp_path / "missing.tif")
+
+
+def test_bad_zip(tmp_path: Path) -> None:
+    p = tmp_path / "N00E000.hgt.zip"
+    p.write_bytes(b"PK not really")
+    with pytest.raises(InputFileError, match=r"N00E000.hgt.zip"):
+        read_dem(p)
+
+
+def test_scale_offset_and_missing_crs(tmp_path: Path) -> None:
+    p = tmp_path / "dm.tif"
+    with rasterio.open(p, "w", driver="GTiff", width=4, height=4, count=1, dtype="int16",
+                       crs=to_rasterio_crs("EPSG:32632"),
+                       transform=Affine(10, 0, 0, 0, -10, 40)) as ds:
+        ds.write(np.full((4, 4), 1234, np.int16), 1)
+        ds.scales = (0.1,)
+        ds.offsets = (100.0,)
+    np.testing.assert_allclose(read_dem(p).band("height"), 223.4, rtol=1e-6)
+    q = tmp_path / "nocrs.tif"
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", NotGeoreferencedWarning)
+        with rasterio.open(q, "w", driver="GTiff", width=4, height=4, count=1,
+                           dtype="float32") as ds:
+            ds.write(np.ones((4, 4), np.float32), 1)
+    with pytest.raises(InputFileError, match=r"nocrs\.tif.*CRS"):
+        read_dem(q)

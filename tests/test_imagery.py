@@ -1,0 +1,138 @@
+"""Tests of trailblazer.io.imagery on the Autzen photo, NAIP and synthetic files."""
+
+from __future__ import annotations
+
+import shutil
+import tracemalloc
+from pathlib import Path
+
+import numpy as np
+import pytest
+import rasterio
+from affine import Affine
+
+from trailblazer.errors import InputFileError, NoOverlapError
+from trailblazer.grid import GridSpec
+from trailblazer.io.geotiff import to_rasterio_crs
+from trailblazer.io.imagery import image_info, read_image
+
+NAIP = "imagery/naip/naip_m_4709963_se_14_1_20180716.tif"
+AUTZEN = "imagery/autzen/autzen.jpg"
+
+
+def test_autzen_info(shared_data: Path) -> None:
+    info = image_info(shared_data / AUTZEN)
+    assert info.shape == (4385, 3248) and info.band_names == ("red", "green", "blue")
+    assert not info.crs.is_geographic
+    assert info.crs.axis_info[0].unit_conversion_factor == pytest.approx(0.3048)
+    assert "Lambert" in info.crs.name
+    assert info.grid.res == pytest.approx((1.0, 1.0))
+    assert info.bounds[0] == pytest.approx(635615.43, abs=0.01)
+
+
+def test_autzen_on_utm_grid_bounded_memory(shared_data: Path) -> None:
+    p = shared_data / AUTZEN
+    info = image_info(p)
+    grid = GridSpec.from_bounds(info.bounds, 2.0, "EPSG:32610", bounds_crs=info.crs)
+    tracemalloc.start()
+    try:
+        out = read_image(p, grid=grid)
+        _, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    full_uint8 = 4385 * 3248 * 3
+    assert peak < full_uint8 / 2, peak  # never held the photo at full resolution
+    assert out.grid == grid and out.band_names == ("red", "green", "blue")
+    assert out.data.dtype == np.float32 and np.isnan(out.nodata)
+    ok = out.valid_mask()
+    assert ok.mean() > 0.85  # the rotated footprint leaves empty corners
+    assert np.nanmin(out.data) >= 0 and np.nanmax(out.data) <= 255
+    # Oracle: block means of the native photo at the grid cells' centres agree.
+    native = read_image(p)
+    assert native.data.dtype == np.uint8 and native.nodata == 0
+    full = native.data.reshape(3, -1).astype(np.float64)
+    np.testing.assert_allclose(np.nanmean(out.data, axis=(1, 2)),
+                               full[:, (full > 0).all(axis=0)].mean(axis=1), atol=2.0)
+
+
+def test_autzen_aligned_against_native(shared_data: Path) -> None:
+    p = shared_data / AUTZEN
+    native = read_image(p, bands=["red"])
+    # A grid in the photo's own CRS, 4 ft cells exactly on its pixel lattice.
+    g = native.grid
+    sub = GridSpec(g.crs, g.transform @ Affine.translation(100, 200) @ Affine.scale(4, 4),
+                   (200, 150))
+    out = read_image(p, grid=sub, bands=["red"]).band("red")
+    block = native.band("red")[200:1000, 100:700].astype(np.float64)
+    want = block.reshape(200, 4, 150, 4).mean(axis=(1, 3))
+    assert np.abs(out - want).mean() < 1.5
+
+
+def test_naip_four_bands(shared_data: Path) -> None:
+    p = shared_data / NAIP
+    r = read_image(p)
+    assert r.band_names == ("red", "green", "blue", "nir")
+    assert r.data.dtype == np.uint8 and r.grid.crs.to_epsg() == 26914
+    sel = read_image(p, bands=["nir", "red"])
+    np.testing.assert_array_equal(sel.band("nir"), r.band("nir"))
+    with pytest.raises(InputFileError, match="swir"):
+        read_image(p, bands=["swir"])
+    g = GridSpec.from_bounds(r.grid.bounds, 20, "EPSG:26914")
+    coarse = read_image(p, grid=g, nodata=0)
+    assert coarse.data.dtype == np.uint8 and coarse.shape == g.shape
+    np.testing.assert_allclose(coarse.data.reshape(4, -1).mean(1),
+                               r.data.reshape(4, -1).mean(1), atol=2.0)
+
+
+def test_jpeg_without_georeferencing(shared_data: Path, tmp_path: Path) -> None:
+    p = tmp_path / "autzen.jpg"
+    shutil.copy(shared_data / AUTZEN, p)
+    with pytest.raises(InputFileError, match=r"autzen\.jpg.*georeferenced"):
+        read_image(p)
+    with pytest.raises(InputFileError, match=r"autzen\.jpg"):
+        image_info(p)
+
+
+def test_world_file_alone_needs_a_crs(shared_data: Path, tmp_path: Path) -> None:
+    src = shared_data / "imagery/autzen"
+    shutil.copy(src / "autzen.jpg", tmp_path / "autzen.jpg")
+    shutil.copy(src / "autzen.wld", tmp_path / "autzen.wld")
+    with pytest.raises(InputFileError, match=r"autzen\.jpg.*CRS"):
+        image_info(tmp_path / "autzen.jpg")
+    ref = image_info(src / "autzen.jpg")
+    info = image_info(tmp_path / "autzen.jpg", crs=ref.crs)
+    # The world file (pixel-centre convention) and the aux.xml give the same grid.
+    assert info.grid == ref.grid
+
+
+def test_image_outside_grid(shared_data: Path) -> None:
+    g = GridSpec.from_bounds((600000, 5500000, 601000, 5501000), 10, "EPSG:32632")
+    with pytest.raises(NoOverlapError, match="naip"):
+        read_image(shared_data / NAIP, grid=g)
+
+
+def test_synthetic_rgba_png_with_world_file(tmp_path: Path) -> None:
+    data = np.zeros((4, 20, 30), np.uint8)
+    data[0], data[1], data[2] = 200, 100, 50
+    data[3] = 255
+    data[3, :, :10] = 0  # transparent left third
+    p = tmp_path / "img.tif"
+    with rasterio.open(p, "w", driver="GTiff", width=30, height=20, count=4, dtype="uint8",
+                       crs=to_rasterio_crs("EPSG:32632"),
+                       transform=Affine(1, 0, 500000, 0, -1, 5000020), photometric="RGB",
+                       alpha="YES") as ds:
+        ds.write(data)
+    r = read_image(p)
+    assert r.band_names == ("red", "green", "blue")
+    assert np.all(r.band("red")[:, :10] == 0) and np.all(r.band("red")[:, 10:] == 200)
+    g = GridSpec.from_bounds((500000, 5000000, 500030, 5000020), 2, "EPSG:32632")
+    on = read_image(p, grid=g)
+    assert np.isnan(on.band("red")[:, :5]).all()
+    np.testing.assert_allclose(on.band("green")[:, 5:], 100)
+
+
+def test_not_an_image(tmp_path: Path) -> None:
+    p = tmp_path / "photo.png"
+    p.write_text("hello")
+    with pytest.raises(InputFileError, match=r"photo\.png"):
+        read_image(p)
