@@ -76,7 +76,7 @@ def dense_astar(cost_maps: torch.Tensor, start_maps: torch.Tensor, goal_maps: to
     hist = torch.zeros(B, H, W)
     goal_idx = goal.reshape(B, -1).argmax(-1)
     parents = goal_idx.view(B, 1).expand(B, n).clone()
-    budget = int(Tmax * W * W) if training else n
+    budget = max(1, int(Tmax * W * W)) if training else n
     sqrt_w = math.sqrt(W)
     rows = torch.arange(H, dtype=torch.float32).view(1, H, 1)
     cols = torch.arange(W, dtype=torch.float32).view(1, 1, W)

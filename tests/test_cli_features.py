@@ -55,7 +55,7 @@ def test_demo_site_stack(demo_stack):
     assert (sem[tracks & (r.band("waterways") == 0)] == 1).mean() > 0.9
     assert (r.band("landcover") == 3).sum() > 100  # forests
     assert r.tags["semantic_source"] == "osm"
-    assert r.tags["vertical_datum_dem"] == "EGM96"
+    assert "EGM96" in r.tags["vertical_datum_dem"]
     assert demo_stack.with_suffix(".png").stat().st_size > 50_000
 
 
@@ -162,7 +162,8 @@ def test_north_bayreuth_dem_osm(tmp_path, shared_data):
     assert main(args) == 0
     r = read_raster(out)
     assert r.grid.crs.to_epsg() == 32632
-    assert 600 < r.shape[1] < 700 and 800 < r.shape[0] < 850  # 19 × 24.5 km
+    # The extract's header box (lon 11.48–11.61, lat 49.97–50.05: 9 × 8.3 km) at 30 m.
+    assert 280 < r.shape[1] < 310 and 255 < r.shape[0] < 285
     assert np.isfinite(r.band("height")).mean() > 0.99
     # No seam at the SRTM tile boundary (lat 50°): rows either side differ like any others.
     h = r.band("height")
@@ -170,6 +171,7 @@ def test_north_bayreuth_dem_osm(tmp_path, shared_data):
     assert np.nanmax(d) < 5 * np.nanmedian(d) + 5
     assert (r.band("tracks") > 0).sum() > 3000
     assert (r.band("waterways") > 0).sum() > 500
+    assert (r.band("landcover") == 3).sum() > 10_000  # forests
 
 
 @pytest.mark.slow
@@ -182,9 +184,10 @@ def test_bcts_four_tiles(tmp_path, shared_data):
             "-o", str(out), "--preview", str(tmp_path / "bcts.png")]
     assert main(args) == 0
     r = read_raster(out)
-    assert r.grid.crs.to_epsg() == 32610  # Vancouver Island: UTM 10N
+    assert r.grid.crs.to_epsg() == 32609  # northern Vancouver Island, lon ≈ −127.6: UTM 9N
     valid = r.band("valid") > 0
-    assert valid.mean() > 0.9
+    # The tiles' footprint is a rectangle in BC Albers, tilted in UTM: wedges at the corners.
+    assert valid.mean() > 0.75
     inten = r.band("intensity")
     assert np.nanmax(inten) <= 1 and np.nanmin(inten) >= 0
     dens = r.band("density")
@@ -195,7 +198,8 @@ def test_bcts_four_tiles(tmp_path, shared_data):
     inner = valid[rows[0]:rows[-1] + 1, cols[0]:cols[-1] + 1]
     assert inner.any(axis=0).all() and inner.any(axis=1).all()
     s = r.band("slope")
-    assert np.nanmedian(s) > 10  # steep forested terrain
+    # Forested hillside rising ~90 m over 1 km, with steep banks.
+    assert 4 < np.nanmedian(s) < 20 and np.nanpercentile(s, 95) > 20
 
 
 def test_cli_help_and_entry_point():

@@ -8,7 +8,7 @@ import shutil
 import numpy as np
 import pytest
 
-from trailblazer.errors import CRSError, InputError, InputFileError
+from trailblazer.errors import CRSError, InputError, InputFileError, NoOverlapError
 from trailblazer.features.binning import bin_points
 from trailblazer.features.lidar import LIDAR_BANDS, grid_lidar
 from trailblazer.grid import GridSpec, transform_points
@@ -117,6 +117,10 @@ def test_points_reprojected_and_in_metres(autzen):
     assert sum(seen) == 110_000
     n_in = int(((gx >= b[0]) & (gy >= b[1])).sum())
     assert sum(len(c) for c in sub) == n_in
+    assert max(c.intensity_max_read for c in sub) == inten.max()  # survey max, not subset
+    g = GridSpec.from_bounds(b, 2.0, "EPSG:32610")
+    r = grid_lidar(sub, g)
+    assert r.tags["intensity_range"] == f"0,{inten.max():g}"
 
 
 def test_grid_autzen_utm(autzen):
@@ -172,7 +176,7 @@ def test_grid_intensity_range_and_no_ground():
     with pytest.raises(InputError):
         grid_lidar([ch], g, intensity_range=(5, 5))
     far = PointChunk(x + 100, y, ch.z, ch.intensity, ch.classification)
-    with pytest.raises(InputError, match="no LiDAR points"):
+    with pytest.raises(NoOverlapError, match="no LiDAR points"):
         grid_lidar([far], g)
 
 
@@ -189,7 +193,8 @@ def test_bcts_tiles_seamless(bcts):
     cnt = both.band("count")
     assert cnt.sum() == total
     per_tile = [bin_points(grid, np.concatenate([c.x for c in chunks if c.source == i]),
-                           np.concatenate([c.y for c in chunks if c.source == i]))["count"]
+                           np.concatenate([c.y for c in chunks if c.source == i]),
+                           stats=("count",))["count"]
                 for i in range(4)]
     assert [int(t.sum()) for t in per_tile] == [i.point_count for i in infos]
     np.testing.assert_array_equal(sum(per_tile), cnt)

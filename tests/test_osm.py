@@ -13,7 +13,7 @@ import shapely
 
 from trailblazer.errors import ConfigError, InputFileError
 from trailblazer.grid import transform_points
-from trailblazer.io.osm import load_class_table, read_osm
+from trailblazer.io.osm import load_class_table, osm_bounds, read_osm
 from trailblazer.semantic import SemanticClass
 
 UTM = "EPSG:32632"
@@ -161,6 +161,35 @@ def test_missing_file(tmp_path: Path) -> None:
         read_osm(tmp_path)
 
 
+def test_way_with_missing_nodes_keeps_the_rest(tmp_path: Path) -> None:
+    doc = OsmXml()
+    ids = [doc.node(0, 0), doc.node(100, 0), 999_999, doc.node(200, 50)]
+    doc.way([], {"highway": "path"}, node_ids=ids)  # an extract cut off node 999999
+    doc.way([], {"highway": "path"}, node_ids=[doc.node(0, 10), 999_998])
+    osm = read_osm(doc.write(tmp_path / "cut.osm"))
+    assert len(osm.highways) == 1
+    assert len(osm.highways.iloc[0].geometry.coords) == 3
+
+
+def test_osm_bounds(tmp_path: Path) -> None:
+    doc = small_scene()
+    plain = doc.write(tmp_path / "s.osm")
+    expected = tuple(read_osm(plain).features.total_bounds)
+    assert osm_bounds(plain) == pytest.approx(expected)
+    text = doc.text().replace('<osm version="0.6">', '<osm version="0.6">\n<bounds minlat="49.9" '
+                              'minlon="11.0" maxlat="50.1" maxlon="11.3"/>')
+    with_box = tmp_path / "b.osm"
+    with_box.write_text(text)
+    assert osm_bounds(with_box) == pytest.approx((11.0, 49.9, 11.3, 50.1))
+    assert osm_bounds(with_box, use_header=False) == pytest.approx(expected)
+    empty = tmp_path / "e.osm"
+    empty.write_text("<?xml version='1.0'?>\n<osm version=\"0.6\"></osm>\n")
+    with pytest.raises(InputFileError, match="e.osm"):
+        osm_bounds(empty)
+    with pytest.raises(InputFileError, match="not found"):
+        osm_bounds(tmp_path / "none.osm")
+
+
 def test_progress_callback(tmp_path: Path) -> None:
     seen: list[int] = []
     read_osm(small_scene().write(tmp_path / "s.osm"), progress=seen.append)
@@ -267,6 +296,11 @@ def test_liechtenstein_pbf(liechtenstein) -> None:  # type: ignore[no-untyped-de
     assert 0.5 * n_tracks < graded <= n_tracks  # README: 1,203 with tracktype
     assert (osm.features["osm_type"] == "relation").sum() > 0  # multipolygons assembled
     assert shapely.is_valid(np.asarray(osm.areas.geometry.array)).mean() > 0.99
+
+
+def test_real_header_bounds(shared_data: Path) -> None:
+    x0, y0, x1, y1 = osm_bounds(shared_data / "osm" / "north-bayreuth.osm.gz")
+    assert 11.39 <= x0 < x1 <= 11.68 and 49.88 <= y0 < y1 <= 50.10  # README extent
 
 
 def test_liechtenstein_bbox(shared_data: Path, liechtenstein) -> None:  # type: ignore[no-untyped-def]

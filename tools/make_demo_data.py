@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 import osmium
 import rasterio
+from rasterio.crs import CRS
 from rasterio.merge import merge
 
 BBOX = (11.50, 49.98, 11.60, 50.03)  # lon/lat
@@ -34,11 +35,15 @@ def cut_dem(shared: Path) -> None:
     data = data[0]
     profile = sources[0].profile | {"driver": "GTiff", "height": data.shape[0],
                                     "width": data.shape[1], "transform": transform,
-                                    "compress": "deflate", "predictor": 2}
+                                    "compress": "deflate", "predictor": 2,
+                                    # WGS 84 + EGM96 height: the SRTM datum travels with the file.
+                                    "crs": CRS.from_user_input("EPSG:4326+5773")}
     for s in sources:
         s.close()
     with rasterio.open(OUT / "bayreuth_dem.tif", "w", **profile) as dst:
         dst.write(data, 1)
+        dst.update_tags(1, UNITS="metre")
+        dst.units = ("metre",)
         dst.update_tags(SOURCE="SRTM 3 arc-second N49E011 + N50E011 (public domain), via "
                         "graphhopper/graphhopper core/files", VERTICAL_DATUM="EGM96")
     print("DEM", data.shape, int(np.min(data)), int(np.max(data)))

@@ -126,16 +126,38 @@ def transform_points(
     return xo, yo
 
 
-def transform_bounds(bounds: Bounds, src_crs: Any, dst_crs: Any, densify: int = 21) -> Bounds:
-    """Reproject a bounding box, densifying its edges so curved edges are enclosed."""
+def transform_bounds(
+    bounds: Bounds, src_crs: Any, dst_crs: Any, densify: int = 21, *, inner: bool = False
+) -> Bounds:
+    """Reproject a bounding box, densifying its edges.
+
+    Parameters
+    ----------
+    bounds : (minx, miny, maxx, maxy)
+        Box in ``src_crs``.
+    src_crs, dst_crs : CRS-like
+    densify : int
+        Points per edge.
+    inner : bool
+        False (default): the smallest box in ``dst_crs`` that encloses the
+        reprojected (curved) box. True: a box inside it, for "where do I have
+        data everywhere" questions (each side is the innermost point of its edge).
+    """
     minx, miny, maxx, maxy = bounds
     t = np.linspace(0.0, 1.0, densify)
-    xs = np.concatenate([minx + (maxx - minx) * t, np.full_like(t, maxx),
-                         maxx - (maxx - minx) * t, np.full_like(t, minx)])
-    ys = np.concatenate([np.full_like(t, miny), miny + (maxy - miny) * t,
-                         np.full_like(t, maxy), maxy - (maxy - miny) * t])
-    xo, yo = transform_points(xs, ys, src_crs, dst_crs)
-    return (float(xo.min()), float(yo.min()), float(xo.max()), float(yo.max()))
+    bottom = transform_points(minx + (maxx - minx) * t, np.full_like(t, miny), src_crs, dst_crs)
+    right = transform_points(np.full_like(t, maxx), miny + (maxy - miny) * t, src_crs, dst_crs)
+    top = transform_points(minx + (maxx - minx) * t, np.full_like(t, maxy), src_crs, dst_crs)
+    left = transform_points(np.full_like(t, minx), miny + (maxy - miny) * t, src_crs, dst_crs)
+    if inner:
+        out = (float(left[0].max()), float(bottom[1].max()), float(right[0].min()),
+               float(top[1].min()))
+        if not (out[2] > out[0] and out[3] > out[1]):
+            raise CRSError(f"box {bounds} has no interior in the target CRS")
+        return out
+    xs = np.concatenate([bottom[0], right[0], top[0], left[0]])
+    ys = np.concatenate([bottom[1], right[1], top[1], left[1]])
+    return (float(xs.min()), float(ys.min()), float(xs.max()), float(ys.max()))
 
 
 def utm_crs_for_lonlat(lon: float, lat: float) -> CRS:
@@ -399,6 +421,32 @@ class GridSpec:
         """
         r, c = self.fractional_rowcol(x, y)
         return np.floor(r).astype(np.int64), np.floor(c).astype(np.int64)
+
+    def cell_index(self, x: npt.ArrayLike, y: npt.ArrayLike) -> np.ndarray:
+        """Flat cell indices ``row * cols + col`` of world points; -1 off the grid.
+
+        The fast path for binning many points (one compiled pass, no temporaries).
+
+        Parameters
+        ----------
+        x, y : array_like, shape (n,)
+            Coordinates in the grid's CRS.
+
+        Returns
+        -------
+        ndarray of int64, shape (n,)
+        """
+        from trailblazer._grid_kernels import flat_cell_index
+
+        xa = np.ascontiguousarray(x, dtype=np.float64).ravel()
+        ya = np.ascontiguousarray(y, dtype=np.float64).ravel()
+        if xa.shape != ya.shape:
+            raise InputError(f"x and y differ in length: {xa.shape} vs {ya.shape}")
+        inv = ~self.transform
+        out = np.empty(xa.shape[0], dtype=np.int64)
+        coeffs = np.array([inv.a, inv.b, inv.c, inv.d, inv.e, inv.f], dtype=np.float64)
+        flat_cell_index(xa, ya, coeffs, self.shape[0], self.shape[1], out)
+        return out
 
     def contains(self, x: npt.ArrayLike, y: npt.ArrayLike) -> np.ndarray:
         """Boolean mask of world points that fall on a cell of the grid."""

@@ -40,7 +40,7 @@ from typing import Any
 import numpy as np
 
 from trailblazer.errors import InputError, NoOverlapError
-from trailblazer.grid import Bounds, GridSpec, parse_crs, transform_bounds
+from trailblazer.grid import Bounds, GridSpec, parse_crs, transform_bounds, utm_crs_for_lonlat
 from trailblazer.raster import Raster
 
 __all__ = ["FEATURE_BANDS", "LINEAR_BANDS", "FeatureInputs", "build_feature_stack", "site_grid"]
@@ -103,39 +103,46 @@ class FeatureInputs:
             raise InputError("a segmenter needs an image (--image)")
 
 
-def _input_extent_lonlat(inputs: FeatureInputs) -> tuple[Bounds, str]:
-    """Lon/lat extent of the site: the LiDAR's union, else the DEM ∩ OSM extents."""
-    from trailblazer.io import dem as dem_io
+def _source_boxes(inputs: FeatureInputs) -> tuple[list[tuple[Bounds, Any, str]], bool]:
+    """Each extent-defining input's box in its own CRS, and whether to take their union.
 
+    LiDAR tiles define the site as their union; otherwise the DEMs' union is
+    intersected with the OSM extract's box (DEM tiles are usually larger than the
+    site). Imagery defines the extent only when nothing else does.
+    """
     if inputs.lidar:
         from trailblazer.io.lidar import lidar_bounds
 
-        return lidar_bounds(inputs.lidar, _WGS84, crs=inputs.lidar_crs), "LiDAR"
-    boxes: list[tuple[Bounds, str]] = []
-    for p in inputs.dem:
-        r = dem_io.read_dem(p)
-        boxes.append((transform_bounds(r.grid.bounds, r.grid.crs, _WGS84), str(p)))
+        return [(lidar_bounds(inputs.lidar, _WGS84, crs=inputs.lidar_crs), _WGS84, "LiDAR")], True
+    boxes: list[tuple[Bounds, Any, str]] = []
+    if inputs.dem:
+        from trailblazer.io.dem import read_dem
+
+        dems = [read_dem(p).grid for p in inputs.dem]
+        same = all(g.crs == dems[0].crs for g in dems)
+        if same:
+            boxes.append((_union([g.bounds for g in dems]), dems[0].crs, "DEM"))
+        else:
+            boxes.append((_union([transform_bounds(g.bounds, g.crs, _WGS84) for g in dems]),
+                          _WGS84, "DEM"))
     if inputs.osm is not None:
         from trailblazer.io.osm import osm_bounds
 
-        boxes.append((osm_bounds(inputs.osm), str(inputs.osm)))
+        boxes.append((osm_bounds(inputs.osm), _WGS84, str(inputs.osm)))
     if not boxes and inputs.image is not None:
         from trailblazer.io.imagery import image_info
 
         info = image_info(inputs.image)
-        boxes.append((transform_bounds(info.bounds, info.crs, _WGS84), str(inputs.image)))
+        boxes.append((info.bounds, info.crs, str(inputs.image)))
     if not boxes:
         raise InputError("cannot tell the site's extent: give --bounds")
-    # DEMs are usually larger than the site: intersect the DEMs' union with the OSM extent.
-    dem_boxes = [b for b, w in boxes if w != str(inputs.osm)]
-    osm_boxes = [b for b, w in boxes if w == str(inputs.osm)]
-    ext = _union(dem_boxes) if dem_boxes else osm_boxes[0]
-    if dem_boxes and osm_boxes:
-        both = _intersection(ext, osm_boxes[0])
-        if both is None:
-            raise NoOverlapError(f"{inputs.osm}: the OSM extract does not overlap the DEM(s)")
-        ext = both
-    return ext, "DEM/OSM"
+    return boxes, False
+
+
+def _datum_key(name: str) -> str:
+    """Datum names compared loosely ("EGM96" == "EGM96 geoid")."""
+    key = name.lower().replace("geoid", "").replace("height", "")
+    return "".join(ch for ch in key if ch.isalnum())
 
 
 def _union(boxes: Sequence[Bounds]) -> Bounds:
@@ -157,18 +164,44 @@ def site_grid(
 ) -> GridSpec:
     """The grid of a site: ``bounds`` (default: the inputs' extent) at ``resolution`` metres.
 
-    ``crs="auto"`` picks the WGS 84 UTM zone of the extent's centre.
+    ``crs="auto"`` picks the WGS 84 UTM zone of the extent's centre. Without
+    ``bounds``, the grid covers the LiDAR tiles' union, or else the largest
+    grid-aligned rectangle inside every DEM/OSM extent (so no edge is left
+    without data by the rotation between the sources' CRSs and the grid's).
     """
     if not (isinstance(resolution, (int, float)) and math.isfinite(resolution) and resolution > 0):
         raise InputError(f"--resolution must be a positive number of metres, got {resolution!r}")
-    if bounds is None:
-        ext, _ = _input_extent_lonlat(inputs)
-        return GridSpec.from_bounds(ext, resolution, crs, bounds_crs=_WGS84)
-    if bounds_crs is None:
-        if isinstance(crs, str) and crs.lower() == "auto":
-            raise InputError("--bounds with --crs auto needs --bounds-crs")
-        bounds_crs = crs
-    return GridSpec.from_bounds(bounds, resolution, crs, bounds_crs=parse_crs(bounds_crs))
+    if bounds is not None:
+        if bounds_crs is None:
+            if isinstance(crs, str) and crs.lower() == "auto":
+                raise InputError("--bounds with --crs auto needs --bounds-crs")
+            bounds_crs = crs
+        return GridSpec.from_bounds(bounds, resolution, crs, bounds_crs=parse_crs(bounds_crs))
+    boxes, union = _source_boxes(inputs)
+    lonlat = [transform_bounds(b, c, _WGS84) for b, c, _ in boxes]
+    if isinstance(crs, str) and crs.lower() == "auto":
+        ext = _union(lonlat)
+        gcrs = utm_crs_for_lonlat((ext[0] + ext[2]) / 2, (ext[1] + ext[3]) / 2)
+    else:
+        gcrs = parse_crs(crs, what="--crs")
+    if union:
+        b, c, _ = boxes[0]
+        return GridSpec.from_bounds(transform_bounds(b, c, gcrs), resolution, gcrs)
+    inner: Bounds | None = None
+    for b, c, name in boxes:
+        box = transform_bounds(b, c, gcrs, inner=True)
+        inner = box if inner is None else _intersection(inner, box)
+        if inner is None:
+            raise NoOverlapError(f"{name}: does not overlap the other inputs")
+    assert inner is not None
+    g = GridSpec.from_bounds(inner, resolution, gcrs, align=False)
+    # Snap inward to multiples of the resolution, so adjoining sites share cell edges.
+    res = g.res[0]
+    snapped = (math.ceil(inner[0] / res) * res, math.ceil(inner[1] / res) * res,
+               math.floor(inner[2] / res) * res, math.floor(inner[3] / res) * res)
+    if snapped[2] > snapped[0] and snapped[3] > snapped[1]:
+        return GridSpec.from_bounds(snapped, resolution, gcrs)
+    return g
 
 
 def build_feature_stack(
@@ -221,10 +254,11 @@ def build_feature_stack(
 
         chunks = iter_lidar_points(inputs.lidar, grid.crs, crs=inputs.lidar_crs,
                                    bounds=grid.bounds, progress=lidar_progress)
-        lid = grid_lidar(chunks, grid, intensity_range=inputs.intensity_range)
-        if not np.isfinite(lid.band("height")).any():
+        try:
+            lid = grid_lidar(chunks, grid, intensity_range=inputs.intensity_range)
+        except NoOverlapError as exc:
             raise NoOverlapError(f"{', '.join(map(str, inputs.lidar))}: no LiDAR point falls on "
-                                 f"the requested area {grid.bounds}")
+                                 f"the requested area {grid.bounds} ({exc})") from exc
         height[:] = lid.band("height")
         slope[:] = lid.band("slope")
         intensity[:] = lid.band("intensity")
@@ -246,7 +280,7 @@ def build_feature_stack(
         datums["dem"] = dem.tags.get("vertical_datum", "unknown")
 
     known = {k: v for k, v in datums.items() if v and v.lower() != "unknown"}
-    if len(set(known.values())) > 1:
+    if len({_datum_key(v) for v in known.values()}) > 1:
         log.warning("combining sources with different vertical datums: %s; heights are not "
                     "corrected between them", ", ".join(f"{k}={v}" for k, v in known.items()))
     for k, v in datums.items():
@@ -256,17 +290,23 @@ def build_feature_stack(
     masks = {b: np.zeros(shape, np.float32) for b in LINEAR_BANDS}
     semantic_source = "none"
     table = None
+    fords: np.ndarray | None = None
     if inputs.osm is not None:
         from trailblazer.features.semantic import rasterize_osm
         from trailblazer.io.osm import load_class_table, read_osm
 
         table = load_class_table(inputs.osm_classes)
         bbox = transform_bounds(grid.bounds, grid.crs, _WGS84)
-        osm = read_osm(inputs.osm, bbox_lonlat=bbox)
+        osm = read_osm(inputs.osm, bbox_lonlat=bbox, area_keys=table.area_keys)
+        if len(osm.features) == 0:
+            raise NoOverlapError(f"{inputs.osm}: no OpenStreetMap feature on the requested area "
+                                 f"{grid.bounds}")
         burned = rasterize_osm(osm, grid, table)
         landcover[:] = burned.band("landcover")
         for b in LINEAR_BANDS:
             masks[b][:] = burned.band(b)
+        # Fords only decide the composition (a ford stays water); they get no band of their own.
+        fords = burned.band("fords") > 0 if "fords" in burned else None
         semantic_source = "osm"
     if inputs.segmenter is not None and inputs.image is not None:
         from trailblazer.io.imagery import read_image
@@ -286,8 +326,10 @@ def build_feature_stack(
     if table is not None:
         from trailblazer.features.semantic import compose_semantic
 
-        semantic = compose_semantic(landcover.astype(np.uint8),
-                                    {b: masks[b] > 0 for b in LINEAR_BANDS}, table)
+        linear = {b: masks[b] > 0 for b in LINEAR_BANDS}
+        if fords is not None:
+            linear["fords"] = fords
+        semantic = compose_semantic(landcover.astype(np.uint8), linear, table)
     else:
         semantic = landcover.astype(np.uint8)
 

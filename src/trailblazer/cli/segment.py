@@ -125,7 +125,7 @@ def predict_cmd(
     output: Path = typer.Option(..., "--output", "-o", help="Semantic GeoTIFF to write."),
     window: int = typer.Option(512, "--window", help="Window size in pixels."),
     overlap: int = typer.Option(128, "--overlap", help="Window overlap in pixels."),
-    batch_size: int = typer.Option(4, "--batch-size", help="Windows per forward pass."),
+    batch_size: int = typer.Option(2, "--batch-size", help="Windows per forward pass."),
     overwrite: bool = typer.Option(False, "--overwrite"),
     threads: int | None = typer.Option(None, "--threads", help="torch CPU threads."),
 ) -> None:

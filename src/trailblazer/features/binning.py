@@ -1,9 +1,8 @@
 """Per-cell aggregation of points on a grid: count, sum, mean, min, max.
 
-Points are located on the grid with :meth:`trailblazer.grid.GridSpec.fractional_rowcol`
-(the one place that converts world coordinates to cells); a numba kernel then
-floors the fractional indices, drops points off the grid and accumulates in one
-pass. Cell ``(i, j)`` holds the points with ``i <= row < i + 1`` and
+Points are located on the grid with :meth:`trailblazer.grid.GridSpec.cell_index`
+(the one place that converts world coordinates to cells, in one compiled pass
+that also drops points off the grid); numba kernels then accumulate. Cell ``(i, j)`` holds the points with ``i <= row < i + 1`` and
 ``j <= col < j + 1``: a point exactly on the edge between two cells belongs to
 the cell on its right/below in index space, and a point on the grid's last
 edge is outside.
@@ -38,24 +37,12 @@ from trailblazer.grid import GridSpec
 
 __all__ = ["CellAccumulator", "bin_points"]
 
-#: Points converted per block inside :meth:`CellAccumulator.add` (keeps temporaries in cache).
-_BLOCK = 1 << 16
-
-
 @numba.njit(cache=True, nogil=True)
-def _cell_index(r: np.ndarray, c: np.ndarray, rows: int, cols: int,
-                count: np.ndarray, out: np.ndarray) -> None:  # pragma: no cover - numba
-    # Hand-written: floor, bounds test, flat index and count in one pass, with no
-    # temporaries (numpy needs five passes for the same).
-    for k in range(r.shape[0]):
-        rk = r[k]
-        ck = c[k]
-        if rk >= 0.0 and ck >= 0.0 and rk < rows and ck < cols:
-            i = int(rk) * cols + int(ck)  # int() truncates == floor for non-negative values
-            out[k] = i
+def _count_cells(idx: np.ndarray, count: np.ndarray) -> None:  # pragma: no cover - numba
+    for k in range(idx.shape[0]):
+        i = idx[k]
+        if i >= 0:
             count[i] += 1
-        else:
-            out[k] = -1
 
 
 @numba.njit(cache=True, nogil=True)
@@ -137,19 +124,14 @@ class CellAccumulator:
             if va.dtype.kind not in "fiu":
                 raise InputError(f"values {k!r} must be numeric, got {va.dtype}")
             vals[k] = va
-        rows, cols = self.grid.shape
         n = xa.shape[0]
-        idx = np.empty(min(n, _BLOCK), dtype=np.int64)
-        for start in range(0, n, _BLOCK):  # blocks of points, not a per-point loop
-            stop = min(start + _BLOCK, n)
-            r, c = self.grid.fractional_rowcol(xa[start:stop], ya[start:stop])
-            blk = idx[: stop - start]
-            _cell_index(r, c, rows, cols, self._count, blk)
-            for k, va in vals.items():
-                if self.minmax:
-                    _acc_all(blk, va[start:stop], self._sum[k], self._min[k], self._max[k])
-                else:
-                    _acc_sum(blk, va[start:stop], self._sum[k])
+        idx = self.grid.cell_index(xa, ya)
+        _count_cells(idx, self._count)
+        for k, va in vals.items():
+            if self.minmax:
+                _acc_all(idx, va, self._sum[k], self._min[k], self._max[k])
+            else:
+                _acc_sum(idx, va, self._sum[k])
         self.points_added += n
         self.points_inside = int(self._count.sum())
 

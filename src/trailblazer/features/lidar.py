@@ -15,7 +15,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 from scipy import ndimage
 
-from trailblazer.errors import InputError
+from trailblazer.errors import InputError, NoOverlapError
 from trailblazer.features.binning import CellAccumulator
 from trailblazer.features.terrain import fill_holes, slope_degrees
 from trailblazer.grid import GridSpec
@@ -62,8 +62,8 @@ def grid_lidar(
 
         - ``height``: mean z of all points (m), NaN where no points;
         - ``intensity``: mean intensity scaled by the range, clipped to 0..1;
-        - ``count``: points per cell;
-        - ``density``: points per square metre;
+        - ``count``: points per cell (0, not NaN, where empty);
+        - ``density``: points per square metre (per-row cell areas on geographic grids);
         - ``ground``: mean z of ground points (class 2) when the data has any,
           else of all points, with holes filled (nearest) inside the data
           footprint (cells with points, plus enclosed empty areas); NaN outside;
@@ -74,14 +74,19 @@ def grid_lidar(
 
     Raises
     ------
+    NoOverlapError
+        If no point falls on the grid.
     InputError
-        If no point falls on the grid, or the intensity range is empty.
+        If the intensity range is empty.
     """
     acc = CellAccumulator(grid, ("z", "intensity"), minmax=False)
     gacc = CellAccumulator(grid, ("z",), minmax=False)
     imax, read = -np.inf, 0
     datums: set[str] = set()
     for ch in chunks:
+        seen = getattr(ch, "intensity_max_read", None)
+        if seen is not None:
+            imax = max(imax, float(seen))
         if len(ch) == 0:
             continue
         read += len(ch)
@@ -93,7 +98,7 @@ def grid_lidar(
         if g.any():
             gacc.add(ch.x[g], ch.y[g], z=ch.z[g])
     if acc.points_inside == 0:
-        raise InputError(f"no LiDAR points fall on the grid ({read} points read, grid "
+        raise NoOverlapError(f"no LiDAR points fall on the grid ({read} points read, grid "
                          f"{grid.bounds})")
     if intensity_range is None:
         intensity_range = (0.0, imax if imax > 0 else 1.0)

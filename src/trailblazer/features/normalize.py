@@ -132,7 +132,8 @@ class FeatureNormalization:
             ],
             axis=-3,
         )
-        return np.nan_to_num(out, nan=0.0, posinf=0.0, neginf=0.0).astype(np.float32)
+        result: np.ndarray = np.nan_to_num(out, nan=0.0, posinf=0.0, neginf=0.0).astype(np.float32)
+        return result
 
     def to_dict(self) -> dict[str, Any]:
         """Parameters as a plain dict (stored in model files)."""

@@ -33,7 +33,7 @@ above exactly:
     ``round(shade * 255)`` and gives −1 for anything above 100; ROS 1
     ``map_server`` copies the byte into the ``int8`` grid, where 255 is −1 too.
     Lossless for both. The image looks dark in an image viewer.
-``scale`` (``<name>.png``, grey + alpha)
+``scale`` (``<name>.png``, RGBA with R = G = B, as Nav2's map_saver writes it)
     ``negate: 0``, ``free_thresh: 0.0``, ``occupied_thresh: 1.0``; pixel
     ``p = rint(255 * (100 - occ) / 100)``, so the loader's
     ``rint((1 - p/255) * 100)`` returns ``occ`` (one grey step is 2.55
@@ -211,6 +211,8 @@ def _check_grid(grid: GridSpec) -> None:
     if grid.crs.is_geographic:
         raise InputError(f"ROS maps need a projected CRS in metres, got {grid.crs.name!r}")
     dx, dy = grid.cell_size_m
+    if not math.isclose(dx, grid.res[0], rel_tol=1e-12):
+        raise InputError(f"ROS maps need a CRS in metres, {grid.crs.name!r} is not")
     if not math.isclose(dx, dy, rel_tol=1e-9):
         raise InputError(f"ROS maps need square cells, got {dx} × {dy} m")
 
@@ -403,8 +405,9 @@ def write_nav2_map(
         if alpha is None:
             tmp_i.write_bytes(_pgm_bytes(grey, f"Trailblazer costmap, {occ.resolution!r} m/cell"))
         else:
-            Image.fromarray(np.stack([grey, alpha], axis=-1), mode="LA").save(tmp_i,
-                                                                              format="PNG")
+            # RGBA like Nav2's own map_saver writes for scale mode (grey in R = G = B).
+            rgba = np.stack([grey, grey, grey, alpha], axis=-1)
+            Image.fromarray(rgba, mode="RGBA").save(tmp_i, format="PNG")
         tmp_y.write_text(text, encoding="utf-8")
     return yp, ip
 

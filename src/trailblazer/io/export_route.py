@@ -326,7 +326,8 @@ def write_route_gpkg(route: Mapping[str, Any], path: PathLike, *, crs: Any = Non
     with atomic_path(path, overwrite) as tmp:
         tmp.unlink()  # GDAL must create the GeoPackage itself, not open an empty file
         for name, gdf in layers.items():
-            gdf.to_file(tmp, layer=name, driver="GPKG", engine="pyogrio")
+            gtype = "Point" if name == "waypoints" else "LineString"  # typed even when empty
+            gdf.to_file(tmp, layer=name, driver="GPKG", engine="pyogrio", geometry_type=gtype)
     return Path(path)
 
 

@@ -125,6 +125,9 @@ class PointChunk:
         Index of the file in the ``paths`` given to :func:`iter_lidar_points`.
     vertical_datum : str or None
         Vertical datum of ``z`` when known.
+    intensity_max_read : float or None
+        Largest intensity of all points read for this chunk, including those
+        dropped by a ``bounds`` filter (for the survey's intensity range).
     """
 
     x: np.ndarray
@@ -134,6 +137,7 @@ class PointChunk:
     classification: np.ndarray
     source: int = 0
     vertical_datum: str | None = None
+    intensity_max_read: float | None = None
 
     def __len__(self) -> int:
         return int(self.x.shape[0])
@@ -379,6 +383,7 @@ def iter_lidar_points(
     Yields
     ------
     PointChunk
+        One per chunk read (possibly empty when ``bounds`` drops all its points).
 
     Raises
     ------
@@ -410,8 +415,7 @@ def iter_lidar_points(
                     chunk = _convert(pts, info, dst, src_index, bounds)
                     if progress is not None:
                         progress(n)
-                    if len(chunk):
-                        yield chunk
+                    yield chunk  # also when empty after ``bounds``: it carries the max
         except _laspy_errors() as exc:
             raise InputFileError(info.path, f"cannot read points, the file is truncated or "
                                             f"corrupt ({exc})") from exc
@@ -425,8 +429,9 @@ def _convert(pts: Any, info: LidarInfo, dst: CRS, src_index: int,
         z = z * info.vertical_unit_m
     inten = np.asarray(pts.intensity).astype(np.float32)
     cls = np.asarray(pts.classification).astype(np.uint8, copy=False)
+    imax = float(inten.max()) if inten.size else None
     if bounds is not None:
         keep = (x >= bounds[0]) & (x <= bounds[2]) & (y >= bounds[1]) & (y <= bounds[3])
         if not keep.all():
             x, y, z, inten, cls = x[keep], y[keep], z[keep], inten[keep], cls[keep]
-    return PointChunk(x, y, z, inten, cls, src_index, info.vertical_datum)
+    return PointChunk(x, y, z, inten, cls, src_index, info.vertical_datum, imax)

@@ -34,6 +34,7 @@ __all__ = [
     "LINEAR_WATERWAYS",
     "OsmData",
     "read_osm",
+    "osm_bounds",
     "load_class_table",
 ]
 
@@ -47,7 +48,7 @@ LINEAR_WATERWAYS: frozenset[str] = frozenset({"river", "stream", "canal", "ditch
                                               "brook", "tidal_channel"})
 _WATER_AREAS = {("natural", "water"), ("waterway", "riverbank"), ("waterway", "dock"),
                 ("landuse", "reservoir"), ("landuse", "basin")}
-_FORMATS = {".osm": "osm", ".pbf": "pbf", ".gz": None, ".bz2": None, ".xml": "osm"}
+_FORMATS = {".osm": "osm", ".pbf": "pbf", ".xml": "osm"}
 _PROGRESS_EVERY = 5000
 #: Tags kept on every feature besides the area keys (others, e.g. addresses, are dropped).
 KEPT_TAGS: tuple[str, ...] = ("highway", "waterway", "tracktype", "surface", "smoothness",
@@ -118,21 +119,22 @@ class OsmData:
 
 # ------------------------------------------------------------------------- reading
 def _osmium_file(path: Path) -> Any:
+    """An ``osmium.io.File`` with its format chosen from the file name."""
     import osmium
 
     suffixes = [s.lower() for s in path.suffixes]
     last = suffixes[-1] if suffixes else ""
-    if last not in _FORMATS:
-        raise InputFileError(path, "not an OpenStreetMap file: expected .osm, .osm.gz, "
-                                   ".osm.bz2 or .osm.pbf")
+    inner = suffixes[-2] if len(suffixes) >= 2 else ".osm"
     if last in (".gz", ".bz2"):
-        inner = suffixes[-2] if len(suffixes) >= 2 else ".osm"
-        fmt = ("pbf" if inner == ".pbf" else "osm") + "." + last[1:]
         if inner == ".pbf":
             raise InputFileError(path, "compressed PBF is not an OSM format (PBF compresses "
                                        "itself); use the .osm.pbf as is")
-    else:
+        fmt = "osm" + last
+    elif last in _FORMATS:
         fmt = _FORMATS[last]
+    else:
+        raise InputFileError(path, "not an OpenStreetMap file: expected .osm, .osm.gz, "
+                                   ".osm.bz2 or .osm.pbf")
     return osmium.io.File(str(path), fmt)
 
 
@@ -204,7 +206,7 @@ def read_osm(
     kept = tuple(dict.fromkeys((*KEPT_TAGS, *akeys)))
 
     def tag_dict(taglist: Any) -> dict[str, str]:
-        # Per-key lookups run in C++; iterating all tags of every building is slower.
+        # Only the tags the semantic layer uses (buildings carry many address tags).
         out: dict[str, str] = {}
         for k in kept:
             v = taglist.get(k)
@@ -241,14 +243,14 @@ def read_osm(
             n_seen += 1
             if progress is not None and n_seen % _PROGRESS_EVERY == 0:
                 progress(n_seen)
-            if obj.is_way():
-                tags = tag_dict(obj.tags)
-                if "highway" in tags:
+            if isinstance(obj, osmium.osm.Way):
+                if "highway" in obj.tags:
                     cat = "highway"
-                elif tags.get("waterway") in LINEAR_WATERWAYS:
+                elif obj.tags.get("waterway") in LINEAR_WATERWAYS:
                     cat = "waterway"
                 else:
-                    continue
+                    continue  # an area's outline: handled as an Area
+                tags = tag_dict(obj.tags)
                 try:
                     wkb = fac.create_linestring(obj)
                 except (osmium.InvalidLocationError, RuntimeError):
@@ -259,7 +261,7 @@ def read_osm(
                         continue
                     wkb = shapely.LineString(xy).wkb_hex
                 add("way", obj.id, cat, f"{cat}={tags[cat]}", tags, wkb)
-            elif obj.is_area():
+            elif isinstance(obj, osmium.osm.Area):
                 tags = tag_dict(obj.tags)
                 ck = _area_kind(tags, akeys)
                 if ck is None:
@@ -271,7 +273,7 @@ def read_osm(
                     continue
                 add("way" if obj.from_way() else "relation", obj.orig_id(), ck[0], ck[1],
                     tags, wkb)
-            elif obj.is_node():
+            elif isinstance(obj, osmium.osm.Node):
                 ford = obj.tags.get("ford")
                 if ford is None or ford == "no" or not obj.location.valid():
                     continue
@@ -305,6 +307,50 @@ def read_osm(
     log.debug("%s: %d OSM objects examined, %d features kept", p, n_seen, len(frame))
     return OsmData(frame, p, None if bbox_lonlat is None else
                    tuple(float(v) for v in bbox_lonlat))  # type: ignore[arg-type]
+
+
+def osm_bounds(path: str | os.PathLike[str], *,
+               use_header: bool = True) -> tuple[float, float, float, float]:
+    """Extent ``(min lon, min lat, max lon, max lat)`` of an OSM file.
+
+    Parameters
+    ----------
+    path : path-like
+        An OSM file (as for :func:`read_osm`).
+    use_header : bool
+        Return the bounding box in the file's header when it has one: the
+        area an extract was cut to, inside which its data are complete (ways
+        crossing the edge may reach beyond). Otherwise, or without a header
+        box, the extent of the features :func:`read_osm` keeps (a full read).
+
+    Raises
+    ------
+    InputFileError
+        If the file is missing or not OSM, or (without a header box) holds
+        no features.
+    """
+    import osmium
+
+    p = Path(path)
+    if not p.is_file():
+        raise InputFileError(p, "OSM file not found" if not p.exists() else "not a file")
+    try:
+        if use_header:
+            reader = osmium.io.Reader(_osmium_file(p), osmium.osm.NOTHING)
+            try:
+                box = reader.header().box()
+            finally:
+                reader.close()
+            if box.valid():
+                bl, tr = box.bottom_left, box.top_right
+                return (float(bl.lon), float(bl.lat), float(tr.lon), float(tr.lat))
+    except (RuntimeError, ValueError, OSError) as exc:
+        raise InputFileError(p, f"not a readable OpenStreetMap file ({exc})") from exc
+    feats = read_osm(p).features
+    if len(feats) == 0:
+        raise InputFileError(p, "holds no highways, waterways or areas: its extent is unknown")
+    x0, y0, x1, y1 = (float(v) for v in feats.total_bounds)
+    return (x0, y0, x1, y1)
 
 
 def _object_array(items: list[Any]) -> np.ndarray:

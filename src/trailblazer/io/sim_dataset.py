@@ -21,7 +21,7 @@ from __future__ import annotations
 import json
 import os
 import zipfile
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -32,7 +32,8 @@ from trailblazer.errors import InputFileError, OutputExistsError
 from trailblazer.io.atomic import atomic_path
 
 __all__ = ["FORMAT", "SimShard", "instances_to_shard", "write_shard", "write_manifest",
-           "prepare_dataset_dir", "read_manifest", "iter_shards", "read_sim_dataset"]
+           "prepare_dataset_dir", "read_manifest", "iter_shards", "read_sim_dataset",
+           "generate_sim_dataset"]
 
 #: Value of ``manifest["format"]``.
 FORMAT = "trailblazer-sim-dataset"
@@ -210,3 +211,54 @@ def read_sim_dataset(folder: str | os.PathLike[str], limit: int | None = None
     if limit is not None and len(shard) > limit:
         shard = SimShard(**{f: getattr(shard, f)[:limit] for f in SimShard.__dataclass_fields__})
     return doc, shard
+
+
+def generate_sim_dataset(folder: str | os.PathLike[str], count: int, *, seed: int = 0,
+                         config: Any = None, workers: int = 1, shard_size: int = 500,
+                         overwrite: bool = False,
+                         progress: Callable[[int], None] | None = None) -> dict[str, Any]:
+    """Generate ``count`` simulated instances into a dataset folder, shard by shard.
+
+    Parameters
+    ----------
+    folder : path
+        Output folder (created; must be empty unless ``overwrite``).
+    count : int
+    seed : int
+    config : SimConfig, optional
+    workers : int
+        Worker processes.
+    shard_size : int
+        Instances per shard.
+    overwrite : bool
+    progress : callable, optional
+        Called with the number of instances finished.
+
+    Returns
+    -------
+    dict
+        The manifest.
+    """
+    import time
+
+    from trailblazer import __version__
+    from trailblazer.sim.world import SimConfig, generate_instances, sim_grid
+
+    cfg = config or SimConfig()
+    if count < 1:
+        raise InputFileError(folder, f"count must be >= 1, got {count}")
+    out = prepare_dataset_dir(folder, overwrite)
+    t0 = time.perf_counter()
+    shards: list[dict[str, Any]] = []
+    for k, first in enumerate(range(0, count, shard_size)):
+        n = min(shard_size, count - first)
+        inst = generate_instances(n, seed=seed, config=cfg, start_index=first, workers=workers,
+                                  chunk=max(1, min(100, -(-n // max(workers, 1)))),
+                                  progress=progress)
+        f = write_shard(instances_to_shard(inst), out, k)
+        shards.append({"file": f.name, "count": n, "first_index": first})
+    grid = sim_grid(cfg.shape, float(cfg.cell_size_m)).to_dict()
+    write_manifest(out, seed=seed, config=cfg.to_dict(), grid=grid, shards=shards,
+                   extra={"generator": f"trailblazer {__version__}",
+                          "seconds": round(time.perf_counter() - t0, 2)})
+    return read_manifest(out)

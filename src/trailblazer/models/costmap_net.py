@@ -12,7 +12,8 @@ for off-road costmaps (Wulfmeier et al. 2017) as used by Trailblazer:
   ``conv4`` (32→32, 1×1), is upsampled back to the skip's exact size (odd sizes
   work) and reduced by ``conv5`` (32→16, 1×1);
 * the two branches are concatenated (48 channels) and ``conv6`` (48→1, 1×1)
-  gives one value per cell, made strictly positive by ``softplus + min_cost``.
+  gives one value per cell, made strictly positive and bounded by a scaled
+  sigmoid, ``min_cost + (max_cost - min_cost) σ(·)`` (or ``min_cost + softplus``).
 
 All convolutions use replicate padding and keep the spatial size, so the network
 is fully convolutional. :class:`ReleasedMSFCN` is the same graph without the
@@ -59,9 +60,20 @@ class CostmapNetConfig:
     attention_kernel : int
         Kernel size of the spatial attention convolution (odd).
     min_cost : float
-        Smallest cost the network can output (added after the softplus).
+        Smallest cost the network can output (added after the softplus), so
+        costs are strictly positive.
     attention : bool
         Use the spatial attention module on the skip connection.
+    output : {"sigmoid", "softplus"}
+        Output activation. ``"sigmoid"`` (default): ``min_cost + (max_cost -
+        min_cost) * sigmoid``, bounded as in Neural A*. Training through the
+        differentiable A* needs a bounded scale: the loss reaches the costs
+        only through the heuristic term (``g`` is detached), so with an
+        unbounded output the costs of expanded cells drift upwards, ``g``
+        outgrows the heuristic and the search widens. ``"softplus"``:
+        ``min_cost + softplus`` (unbounded).
+    max_cost : float
+        Upper bound of the sigmoid output.
     """
 
     in_channels: int = 4
@@ -69,6 +81,16 @@ class CostmapNetConfig:
     attention_kernel: int = 7
     min_cost: float = 1e-3
     attention: bool = True
+    output: str = "sigmoid"
+    max_cost: float = 1.0
+
+    def __post_init__(self) -> None:
+        if self.output not in ("sigmoid", "softplus"):
+            raise ModelFileError("<config>", f"output must be 'sigmoid' or 'softplus', got "
+                                             f"{self.output!r}")
+        if not 0 < self.min_cost < self.max_cost:
+            raise ModelFileError("<config>", f"need 0 < min_cost < max_cost, got "
+                                             f"{self.min_cost}, {self.max_cost}")
 
     def to_dict(self) -> dict[str, Any]:
         """Plain dict for model files."""
@@ -159,7 +181,7 @@ class CostmapNet(_MultiscaleFCN):
     -----
     ``forward(x)`` takes ``x`` of shape (B, C, H, W) (normalised features, see
     :mod:`trailblazer.features.normalize`) and returns costs (B, 1, H, W), each
-    ``>= config.min_cost``.
+    ``> config.min_cost`` (and ``< max_cost`` with the sigmoid output).
     """
 
     def __init__(self, config: CostmapNetConfig | None = None) -> None:
@@ -173,7 +195,11 @@ class CostmapNet(_MultiscaleFCN):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """Costs (B, 1, H, W) > 0 from inputs (B, C, H, W)."""
-        return F.softplus(self._raw(x)) + self.config.min_cost
+        c = self.config
+        raw = self._raw(x)
+        if c.output == "softplus":
+            return F.softplus(raw) + c.min_cost
+        return c.min_cost + (c.max_cost - c.min_cost) * torch.sigmoid(raw)
 
 
 class ReleasedMSFCN(_MultiscaleFCN):

@@ -1,19 +1,23 @@
 """Compiled search kernels of :mod:`trailblazer.planning` (numba, ``cache=True``).
 
 Written by hand because no installed library offers an exact, float64, 8-connected grid search
-with the ``length × mean of the two cells`` edge cost at the speed we need: scikit-image's MCP is
-~10× slower and pyastar2d uses a different edge cost.
+with the ``length × mean of the two cells`` edge cost at the speed we need (scikit-image's MCP is
+several times slower; pyastar2d uses another edge cost and float32).
 
-All kernels work on a *padded* flat cost array: the ``(H, W)`` costmap surrounded by a one-cell
-border of ``inf`` (impassable), stored row-major as ``(H + 2) * (W + 2)`` float64 values. The
-border removes every bounds check from the inner loop: a neighbour index is ``u + offset``.
-Impassable cells hold ``inf`` (NaN is converted before the kernels see it).
+Layout: every kernel works on a *padded* flat cost array, the ``(H, W)`` costmap surrounded by a
+one-cell border of ``inf`` and stored row-major as ``(H + 2) * (W + 2)`` float64 values. The border
+removes all bounds checks: a neighbour is ``u + offset``. Impassable cells hold ``inf`` (NaN is
+converted before the kernels see it), so a move into one costs ``inf`` and never improves a
+distance.
 
-The priority queue is a binary min-heap on two flat arrays (key, node) with lazy deletion: a node
-whose distance improves is pushed again and stale entries are skipped when popped.
+Queue: a binary min-heap on two flat arrays (key, node) with lazy deletion (an improved node is
+pushed again, stale entries are skipped when popped). The heap arrays are never reallocated inside
+a kernel: numba then keeps their data pointers in registers (reallocating in the loop measured 3×
+slower). A kernel returns early with status ``HEAP_FULL`` when fewer than 8 free slots remain;
+the Python caller doubles the arrays and calls again, and the search resumes where it stopped.
 
-Direction codes ``0..7`` index :data:`DR`/:data:`DC`; the first four are the axis moves, so a
-4-connected search uses codes ``0..3`` only.
+Direction codes ``0..7`` index :data:`DR`/:data:`DC`; codes ``0..3`` are the axis moves. A
+4-connected search gives the diagonal moves an infinite step length.
 """
 
 from __future__ import annotations
@@ -25,194 +29,159 @@ import numpy as np
 DR = np.array([-1, 1, 0, 0, -1, -1, 1, 1], dtype=np.int64)
 DC = np.array([0, 0, -1, 1, -1, 1, -1, 1], dtype=np.int64)
 #: "No parent" marker in the parent-direction array.
-NO_PARENT = np.uint8(255)
+NO_PARENT = 255
+#: Kernel status codes.
+DONE = 0
+HEAP_FULL = 1
 
 
-@numba.njit(cache=True, inline="always")
-def _push(hk, hv, n, key, node):  # type: ignore[no-untyped-def]
-    """Sift-up insertion; returns the (possibly reallocated) arrays and the new size."""
-    if n == hk.shape[0]:
-        nk = np.empty(2 * n, dtype=hk.dtype)
-        nv = np.empty(2 * n, dtype=hv.dtype)
-        nk[:n] = hk
-        nv[:n] = hv
-        hk = nk
-        hv = nv
-    i = n
-    while i > 0:
-        p = (i - 1) >> 1
-        pk = hk[p]
-        if pk <= key:
-            break
-        hk[i] = pk
-        hv[i] = hv[p]
-        i = p
-    hk[i] = key
-    hv[i] = node
-    return hk, hv, n + 1
+@numba.njit(cache=True)
+def _moves(wp, dy, dx, nmoves):  # type: ignore[no-untyped-def]
+    """Flat offsets and half step lengths of the 8 moves (``inf`` for diagonals if 4-conn.)."""
+    offs = np.empty(8, dtype=np.int64)
+    half = np.empty(8, dtype=np.float64)
+    dd = np.sqrt(dx * dx + dy * dy)
+    for d in range(8):
+        offs[d] = DR[d] * wp + DC[d]
+        if DR[d] == 0:
+            half[d] = 0.5 * dx
+        elif DC[d] == 0:
+            half[d] = 0.5 * dy
+        elif nmoves == 8:
+            half[d] = 0.5 * dd
+        else:
+            half[d] = np.inf
+    return offs, half
 
 
-@numba.njit(cache=True, inline="always")
-def _pop(hk, hv, n):  # type: ignore[no-untyped-def]
-    """Remove the root; the caller read ``hk[0], hv[0]`` before. Returns the new size."""
-    n -= 1
-    if n == 0:
-        return 0
-    key = hk[n]
-    node = hv[n]
-    i = 0
-    while True:
-        c = 2 * i + 1
-        if c >= n:
-            break
-        ck = hk[c]
-        c2 = c + 1
-        if c2 < n:
-            k2 = hk[c2]
-            if k2 < ck:
-                c = c2
-                ck = k2
-        if ck >= key:
-            break
-        hk[i] = ck
-        hv[i] = hv[c]
-        i = c
-    hk[i] = key
-    hv[i] = node
-    return n
-
-
-@numba.njit(cache=True, inline="always")
-def _octile(dr, dc, dy, dx, dd):  # type: ignore[no-untyped-def]
-    """Shortest 8-connected length of a ``dr × dc`` cell offset (absolute values)."""
+@numba.njit(cache=True)
+def octile(dr, dc, dy, dx):  # type: ignore[no-untyped-def]
+    """Shortest 8-connected length of an offset of ``dr`` rows and ``dc`` columns (>= 0)."""
+    dd = np.sqrt(dx * dx + dy * dy)
     if dr < dc:
         return dr * dd + (dc - dr) * dx
     return dc * dd + (dr - dc) * dy
 
 
 @numba.njit(cache=True)
-def search(costp, wp, starts, goals, n_goals_needed, dy, dx, nmoves, hscale,
-           dist, par):  # type: ignore[no-untyped-def]
-    """Dijkstra / A* from ``starts`` on a padded cost array.
+def search(costp, wp, goal_flag, single_goal, n_goals, gr, gc, dy, dx, nmoves, hscale,
+           dist, par, closed, hk, hv, n, state):  # type: ignore[no-untyped-def]
+    """Dijkstra / A* over a padded cost array (resumable; see the module docstring).
 
     Parameters
     ----------
     costp : float64 (Np,)
-        Padded flat costs (``inf`` border).
+        Padded flat costs.
     wp : int
         Padded width ``W + 2``.
-    starts : int64 (S,)
-        Padded flat indices of the sources (distance 0).
-    goals : int64 (G,)
-        Padded flat indices of the targets; the search stops once ``n_goals_needed`` of them are
-        settled (``G == 0``: settle everything reachable).
+    goal_flag : uint8 (Np,) or (0,)
+        1 at goal cells when there are several goals (else an empty array).
+    single_goal : int
+        Padded index of the only goal, or -1.
+    n_goals : int
+        Stop once this many goal cells are settled (0: settle everything reachable).
+    gr, gc : int
+        Padded row/column of the goal for the A* heuristic.
     dy, dx : float
-        Cell height and width (length units).
+        Cell height and width.
     nmoves : int
         4 or 8.
     hscale : float
-        A* heuristic weight (the minimum passable cost times a hair under 1); 0 for Dijkstra.
-        Used only with exactly one goal.
-    dist : float64 (Np,)
-        Output distances, filled with ``inf`` by the caller.
-    par : uint8 (Np,)
-        Output parent directions (move code into the node), filled with 255 by the caller.
+        Heuristic weight (minimum cost × a hair under 1); 0 for Dijkstra.
+    dist, par, closed : (Np,) float64 / uint8 / uint8
+        Tentative distances (inf), parent directions (255) and settled flags (0), in/out.
+    hk, hv : float64 / int64 (cap,)
+        Heap arrays; ``n`` entries are live.
+    state : int64 (2,)
+        ``[expanded, goals_found]``, in/out.
 
     Returns
     -------
-    expanded : int
-        Nodes settled.
+    status, n : int
+        ``DONE`` or ``HEAP_FULL``, and the heap size to resume with.
     """
+    offs, half = _moves(wp, dy, dx, nmoves)
     dd = np.sqrt(dx * dx + dy * dy)
-    offs = np.empty(8, dtype=np.int64)
-    steps = np.empty(8, dtype=np.float64)
-    for d in range(8):
-        offs[d] = DR[d] * wp + DC[d]
-        if DR[d] == 0:
-            steps[d] = 0.5 * dx
-        elif DC[d] == 0:
-            steps[d] = 0.5 * dy
-        else:
-            steps[d] = 0.5 * dd
-    closed = np.zeros(costp.shape[0], dtype=np.uint8)
-    is_goal = np.zeros(0, dtype=np.uint8)
-    ng = goals.shape[0]
-    single = -1
-    if ng == 1:
-        single = goals[0]
-    elif ng > 1:
-        is_goal = np.zeros(costp.shape[0], dtype=np.uint8)
-        for g in goals:
-            is_goal[g] = 1
-    use_h = hscale > 0.0 and ng == 1
-    gr = 0
-    gc = 0
-    if ng >= 1:
-        gr = goals[0] // wp
-        gc = goals[0] - gr * wp
-    cap = 1024
-    hk = np.empty(cap, dtype=np.float64)
-    hv = np.empty(cap, dtype=np.int64)
-    n = 0
-    for s in starts:
-        if dist[s] > 0.0:
-            dist[s] = 0.0
-            key = 0.0
-            if use_h:
-                r = s // wp
-                c = s - r * wp
-                key = hscale * _octile(abs(r - gr), abs(c - gc), dy, dx, dd)
-            hk, hv, n = _push(hk, hv, n, key, s)
-    expanded = 0
-    found = 0
+    cap = hk.shape[0]
+    use_h = hscale > 0.0
+    expanded = state[0]
+    found = state[1]
+    status = DONE
     while n > 0:
+        if n + 8 > cap:
+            status = HEAP_FULL
+            break
         u = hv[0]
-        n = _pop(hk, hv, n)
+        # pop the root: hand-inlined sift-down
+        n -= 1
+        if n > 0:
+            lk = hk[n]
+            lv = hv[n]
+            i = 0
+            while True:
+                ch = 2 * i + 1
+                if ch >= n:
+                    break
+                ck = hk[ch]
+                if ch + 1 < n:
+                    k2 = hk[ch + 1]
+                    if k2 < ck:
+                        ch += 1
+                        ck = k2
+                if ck >= lk:
+                    break
+                hk[i] = ck
+                hv[i] = hv[ch]
+                i = ch
+            hk[i] = lk
+            hv[i] = lv
         if closed[u]:
             continue
         closed[u] = 1
         expanded += 1
-        if ng == 1:
-            if u == single:
+        if u == single_goal:
+            found += 1
+            break
+        if n_goals > 1 and goal_flag[u]:
+            found += 1
+            if found >= n_goals:
                 break
-        elif ng > 1:
-            if is_goal[u]:
-                found += 1
-                if found >= n_goals_needed:
-                    break
         du = dist[u]
         cu = costp[u]
-        if use_h:
-            ur = u // wp
-            uc = u - ur * wp
-            for d in range(nmoves):
-                v = u + offs[d]
-                if closed[v]:
-                    continue
-                cv = costp[v]
-                if not cv < np.inf:
-                    continue
-                nd = du + steps[d] * (cu + cv)
-                if nd < dist[v]:
-                    dist[v] = nd
-                    par[v] = d
-                    hr = abs(ur + DR[d] - gr)
-                    hc = abs(uc + DC[d] - gc)
-                    hk, hv, n = _push(hk, hv, n, nd + hscale * _octile(hr, hc, dy, dx, dd), v)
-        else:
-            for d in range(nmoves):
-                v = u + offs[d]
-                if closed[v]:
-                    continue
-                cv = costp[v]
-                if not cv < np.inf:
-                    continue
-                nd = du + steps[d] * (cu + cv)
-                if nd < dist[v]:
-                    dist[v] = nd
-                    par[v] = d
-                    hk, hv, n = _push(hk, hv, n, nd, v)
-    return expanded
+        ur = u // wp
+        uc = u - ur * wp
+        for d in range(8):
+            v = u + offs[d]
+            if closed[v]:
+                continue
+            nd = du + half[d] * (cu + costp[v])
+            if nd < dist[v]:
+                dist[v] = nd
+                par[v] = d
+                key = nd
+                if use_h:
+                    ar = abs(ur + DR[d] - gr)
+                    ac = abs(uc + DC[d] - gc)
+                    if ar < ac:
+                        key += hscale * (ar * dd + (ac - ar) * dx)
+                    else:
+                        key += hscale * (ac * dd + (ar - ac) * dy)
+                # push: hand-inlined sift-up
+                i = n
+                while i > 0:
+                    p = (i - 1) >> 1
+                    pk = hk[p]
+                    if pk <= key:
+                        break
+                    hk[i] = pk
+                    hv[i] = hv[p]
+                    i = p
+                hk[i] = key
+                hv[i] = v
+                n += 1
+    state[0] = expanded
+    state[1] = found
+    return status, n
 
 
 @numba.njit(cache=True)
@@ -225,7 +194,7 @@ def trace(par, wp, goal, max_len):  # type: ignore[no-untyped-def]
         out[k] = u
         k += 1
         d = par[u]
-        if d == 255:
+        if d == NO_PARENT:
             break
         if k >= max_len:
             return out[:0]  # a cycle: cannot happen with non-negative costs
@@ -234,127 +203,187 @@ def trace(par, wp, goal, max_len):  # type: ignore[no-untyped-def]
 
 
 @numba.njit(cache=True)
-def relax_field(costp, wp, field, seeds, dy, dx, nmoves):  # type: ignore[no-untyped-def]
-    """Lower a cost-to-go ``field`` in place until it is consistent with ``costp`` again.
+def relax_seeds(costp, wp, field, seeds, dy, dx, nmoves, hk, hv):  # type: ignore[no-untyped-def]
+    """Lower ``field`` at ``seeds`` to ``min_v c(u, v) + field[v]``; push lowered seeds.
 
-    After some costs changed, every edge ``(u, v)`` must satisfy
-    ``field[u] <= c(u, v) + field[v]``. Edges whose cost rose still do; edges whose cost fell
-    may not. Starting from ``seeds`` (the changed cells and their neighbours), this runs a
-    Dijkstra-ordered relaxation that only ever lowers values, so the result is the pointwise
-    largest field ``<= the old one`` that is consistent: still a lower bound on the true
-    cost-to-go, exact wherever no cost rose, and a consistent A* heuristic. Returns the number
-    of cells lowered.
+    Returns the heap size (the heap must hold ``len(seeds)`` entries).
     """
-    dd = np.sqrt(dx * dx + dy * dy)
-    offs = np.empty(8, dtype=np.int64)
-    steps = np.empty(8, dtype=np.float64)
-    for d in range(8):
-        offs[d] = DR[d] * wp + DC[d]
-        if DR[d] == 0:
-            steps[d] = 0.5 * dx
-        elif DC[d] == 0:
-            steps[d] = 0.5 * dy
-        else:
-            steps[d] = 0.5 * dd
-    hk = np.empty(1024, dtype=np.float64)
-    hv = np.empty(1024, dtype=np.int64)
+    offs, half = _moves(wp, dy, dx, nmoves)
     n = 0
     for u in seeds:
         cu = costp[u]
         if not cu < np.inf:
             continue
         best = field[u]
-        for d in range(nmoves):
+        for d in range(8):
             v = u + offs[d]
-            cv = costp[v]
-            if not cv < np.inf:
-                continue
-            cand = field[v] + steps[d] * (cu + cv)
+            cand = field[v] + half[d] * (cu + costp[v])
             if cand < best:
                 best = cand
         if best < field[u]:
             field[u] = best
-            hk, hv, n = _push(hk, hv, n, best, u)
-    lowered = 0
+            i = n
+            while i > 0:
+                p = (i - 1) >> 1
+                pk = hk[p]
+                if pk <= best:
+                    break
+                hk[i] = pk
+                hv[i] = hv[p]
+                i = p
+            hk[i] = best
+            hv[i] = u
+            n += 1
+    return n
+
+
+@numba.njit(cache=True)
+def relax_field(costp, wp, field, dy, dx, nmoves, hk, hv, n, state):  # type: ignore[no-untyped-def]
+    """Propagate lowered values of a cost-to-go ``field`` until it is consistent again.
+
+    After costs changed, each edge must satisfy ``field[u] <= c(u, v) + field[v]``. Edges whose
+    cost rose still do; edges whose cost fell may not. :func:`relax_seeds` lowers the endpoints of
+    changed edges, and this Dijkstra-ordered propagation only ever lowers values, so the result
+    is the largest field ``<= the old one`` that is consistent: still a lower bound on the true
+    cost-to-go (exact where no cost rose) and a consistent A* heuristic. Resumable like
+    :func:`search`; ``state[0]`` counts settled cells.
+    """
+    offs, half = _moves(wp, dy, dx, nmoves)
+    cap = hk.shape[0]
+    lowered = state[0]
+    status = DONE
     while n > 0:
+        if n + 8 > cap:
+            status = HEAP_FULL
+            break
         k = hk[0]
         u = hv[0]
-        n = _pop(hk, hv, n)
+        n -= 1
+        if n > 0:
+            lk = hk[n]
+            lv = hv[n]
+            i = 0
+            while True:
+                ch = 2 * i + 1
+                if ch >= n:
+                    break
+                ck = hk[ch]
+                if ch + 1 < n:
+                    k2 = hk[ch + 1]
+                    if k2 < ck:
+                        ch += 1
+                        ck = k2
+                if ck >= lk:
+                    break
+                hk[i] = ck
+                hv[i] = hv[ch]
+                i = ch
+            hk[i] = lk
+            hv[i] = lv
         if k > field[u]:
             continue
         lowered += 1
         cu = costp[u]
-        for d in range(nmoves):
+        for d in range(8):
             v = u + offs[d]
-            cv = costp[v]
-            if not cv < np.inf:
-                continue
-            cand = k + steps[d] * (cu + cv)
+            cand = k + half[d] * (cu + costp[v])
             if cand < field[v]:
                 field[v] = cand
-                hk, hv, n = _push(hk, hv, n, cand, v)
-    return lowered
+                i = n
+                while i > 0:
+                    p = (i - 1) >> 1
+                    pk = hk[p]
+                    if pk <= cand:
+                        break
+                    hk[i] = pk
+                    hv[i] = hv[p]
+                    i = p
+                hk[i] = cand
+                hv[i] = v
+                n += 1
+    state[0] = lowered
+    return status, n
 
 
 @numba.njit(cache=True)
-def astar_field(costp, wp, start, goal, field, dy, dx, nmoves, dist, par, stamp,
-                gen):  # type: ignore[no-untyped-def]
-    """A* from ``start`` to ``goal`` with a consistent heuristic ``field`` (e.g. cost-to-go).
+def astar_field(costp, wp, goal, field, dy, dx, nmoves, dist, par, stamp, gen, hk, hv, n,
+                state):  # type: ignore[no-untyped-def]
+    """A* towards ``goal`` with a consistent heuristic ``field`` (a lower-bound cost-to-go).
 
     ``dist``, ``par`` and ``stamp`` are persistent work arrays: a cell's ``dist``/``par`` are
-    valid only where ``stamp == gen`` (bit 0 of ``stamp - 2 * gen`` tells closed), so no
-    ``O(cells)`` reset is needed between calls. Returns the number of nodes settled, or -1 when
-    the goal is unreachable.
+    valid only where ``stamp`` is ``2 * gen`` (open) or ``2 * gen + 1`` (settled), so nothing of
+    size ``O(cells)`` is reset between calls. The caller pushes the start. Resumable like
+    :func:`search`; ``state = [expanded, reached_goal]``.
     """
-    dd = np.sqrt(dx * dx + dy * dy)
-    offs = np.empty(8, dtype=np.int64)
-    steps = np.empty(8, dtype=np.float64)
-    for d in range(8):
-        offs[d] = DR[d] * wp + DC[d]
-        if DR[d] == 0:
-            steps[d] = 0.5 * dx
-        elif DC[d] == 0:
-            steps[d] = 0.5 * dy
-        else:
-            steps[d] = 0.5 * dd
+    offs, half = _moves(wp, dy, dx, nmoves)
+    cap = hk.shape[0]
     open_tag = 2 * gen
     closed_tag = 2 * gen + 1
-    hk = np.empty(1024, dtype=np.float64)
-    hv = np.empty(1024, dtype=np.int64)
-    n = 0
-    if not field[start] < np.inf:
-        return -1
-    dist[start] = 0.0
-    par[start] = 255
-    stamp[start] = open_tag
-    hk, hv, n = _push(hk, hv, n, field[start], start)
-    expanded = 0
+    expanded = state[0]
+    status = DONE
     while n > 0:
+        if n + 8 > cap:
+            status = HEAP_FULL
+            break
         u = hv[0]
-        n = _pop(hk, hv, n)
+        n -= 1
+        if n > 0:
+            lk = hk[n]
+            lv = hv[n]
+            i = 0
+            while True:
+                ch = 2 * i + 1
+                if ch >= n:
+                    break
+                ck = hk[ch]
+                if ch + 1 < n:
+                    k2 = hk[ch + 1]
+                    if k2 < ck:
+                        ch += 1
+                        ck = k2
+                if ck >= lk:
+                    break
+                hk[i] = ck
+                hv[i] = hv[ch]
+                i = ch
+            hk[i] = lk
+            hv[i] = lv
         if stamp[u] == closed_tag:
             continue
         stamp[u] = closed_tag
         expanded += 1
         if u == goal:
-            return expanded
+            state[1] = 1
+            break
         du = dist[u]
         cu = costp[u]
-        for d in range(nmoves):
+        for d in range(8):
             v = u + offs[d]
             sv = stamp[v]
             if sv == closed_tag:
                 continue
-            cv = costp[v]
-            if not cv < np.inf:
+            hval = field[v]
+            if not hval < np.inf:
                 continue
-            hv_ = field[v]
-            if not hv_ < np.inf:
+            nd = du + half[d] * (cu + costp[v])
+            if not nd < np.inf:
                 continue
-            nd = du + steps[d] * (cu + cv)
             if sv != open_tag or nd < dist[v]:
                 dist[v] = nd
                 par[v] = d
                 stamp[v] = open_tag
-                hk, hv, n = _push(hk, hv, n, nd + hv_, v)
-    return -1
+                key = nd + hval
+                i = n
+                while i > 0:
+                    p = (i - 1) >> 1
+                    pk = hk[p]
+                    if pk <= key:
+                        break
+                    hk[i] = pk
+                    hv[i] = hv[p]
+                    i = p
+                hk[i] = key
+                hv[i] = v
+                n += 1
+    state[0] = expanded
+    return status, n

@@ -153,7 +153,7 @@ class DifferentiableAstar(torch.nn.Module):
     g_ratio : float
         Weight of ``g`` in ``f = g_ratio * g + (1 - g_ratio) * h`` (0.5: A*, 0: best-first).
     Tmax : float
-        In training mode, the search may run ``int(Tmax * W * W)`` steps (W = map width,
+        In training mode, the search may run ``max(1, int(Tmax * W * W))`` steps (W = map width,
         as published). In eval mode it searches the whole map (``H * W`` steps).
     move_cost : {"published", "geometric"}
         ``"published"``: a move costs the cost of the expanded cell. ``"geometric"``: a move
@@ -203,7 +203,7 @@ class DifferentiableAstar(torch.nn.Module):
     def budget(self, shape: tuple[int, int]) -> int:
         """Number of search steps allowed on a map of ``shape`` (H, W) in the current mode."""
         H, W = shape
-        return int(self.Tmax * W * W) if self.training else H * W
+        return max(1, int(self.Tmax * W * W)) if self.training else H * W
 
     def forward(self, cost_maps: torch.Tensor, start_maps: torch.Tensor,
                 goal_maps: torch.Tensor, obstacles_maps: torch.Tensor) -> AstarOutput:

@@ -125,7 +125,7 @@ def _valid_pixels(block: np.ndarray, nodata: float | None) -> np.ndarray:
         ok &= ~np.isnan(block)
     if nodata is not None and not (isinstance(nodata, float) and math.isnan(nodata)):
         ok &= block != nodata
-    out: np.ndarray = ok.any(axis=0)
+    out: np.ndarray = np.asarray(ok.any(axis=0))
     return out
 
 
@@ -135,7 +135,7 @@ def segment_array(
     *,
     window: int = 512,
     overlap: int = 128,
-    batch_size: int = 4,
+    batch_size: int = 2,
     nodata: float | None = None,
     floor: float = 0.05,
     progress: Progress | None = None,
@@ -248,7 +248,7 @@ def segment_raster(
     *,
     window: int = 512,
     overlap: int = 128,
-    batch_size: int = 4,
+    batch_size: int = 2,
     progress: Progress | None = None,
 ) -> Raster:
     """Segment a georeferenced image into a one-band semantic raster on the same grid.
@@ -353,7 +353,7 @@ def segment_image_to_grid(
     *,
     window: int = 512,
     overlap: int = 128,
-    batch_size: int = 4,
+    batch_size: int = 2,
     margin: int = 64,
     progress: Progress | None = None,
 ) -> Raster:

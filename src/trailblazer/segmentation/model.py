@@ -118,7 +118,7 @@ def build_segformer(config: Any, *, seed: int = 0) -> Any:
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(int(seed))
         model = SegformerForSemanticSegmentation(config)
-    model.eval()
+    model.eval()  # type: ignore[no-untyped-call]
     return model
 
 

@@ -335,7 +335,7 @@ def train(
                 continue  # nothing to learn from a fully ignored batch
             loss = F.cross_entropy(segmenter.logits(x), y, ignore_index=IGNORE_INDEX)
             opt.zero_grad(set_to_none=True)
-            loss.backward()
+            loss.backward()  # type: ignore[no-untyped-call]
             opt.step()
             loss_sum += float(loss.detach())
             steps += 1

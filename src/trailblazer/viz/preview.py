@@ -43,7 +43,9 @@ def feature_preview(stack: Raster, title: str | None = None) -> Figure:
     if not stack.grid.is_north_up:
         raise ValueError("previews are drawn for north-up grids only")
     ext = _extent(stack)
-    fig = Figure(figsize=(18, 5.2), layout="constrained")
+    aspect = (ext[1] - ext[0]) / max(ext[3] - ext[2], 1e-9)
+    panel_w = float(np.clip(4.6 * aspect, 1.6, 7.0))
+    fig = Figure(figsize=(4 * (panel_w + 1.0), 5.2), layout="constrained")
     axes = fig.subplots(1, 4, sharex=True, sharey=True)
     sem = stack.band("semantic")
     cmap = ListedColormap(_SEM_RGB)
@@ -71,9 +73,10 @@ def feature_preview(stack: Raster, title: str | None = None) -> Figure:
 
     inten = stack.band("intensity")
     if np.isfinite(inten).any():
-        im = axes[3].imshow(inten, cmap="gray", vmin=0, vmax=1, extent=ext,
+        lo, hi = np.nanpercentile(inten, [1, 99])
+        im = axes[3].imshow(inten, cmap="gray", vmin=lo, vmax=max(hi, lo + 1e-3), extent=ext,
                             interpolation="nearest")
-        fig.colorbar(im, ax=axes[3], shrink=0.8, label="0–1")
+        fig.colorbar(im, ax=axes[3], shrink=0.8, label="0–1 (display stretched 1–99 %)")
         axes[3].set_title("intensity")
     else:
         axes[3].imshow(hillshade(h, stack.grid) if np.isfinite(h).sum() > 4 else np.zeros_like(h),

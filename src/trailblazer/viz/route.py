@@ -78,10 +78,11 @@ def costmap_rgba(
     norm = norm if norm is not None else cost_norm(c)
     fin = np.isfinite(c)
     scaled = np.ma.masked_invalid(norm(np.where(fin, np.maximum(c, 1e-12), np.nan)))
-    rgba = matplotlib.colormaps[cmap](np.ma.filled(scaled, 0.0), bytes=True)
+    rgba: np.ndarray = np.asarray(matplotlib.colormaps[cmap](np.ma.filled(scaled, 0.0), bytes=True))
     rgba[..., 3] = int(round(255 * alpha))
     imp = ~fin & ~np.isnan(c)
     rgba[imp, :3] = IMPASSABLE_RGB
+    rgba[imp, 3] = 255  # impassable stays visible over any background
     rgba[np.isnan(c), 3] = 0
     return rgba
 
@@ -190,7 +191,7 @@ def route_figure(
     a = alpha if background != "none" else 1.0
     ax.imshow(costmap_rgba(cost, norm, alpha=a), extent=ext, interpolation="nearest")
     sm = ScalarMappable(norm=norm, cmap=COST_CMAP)
-    fig.colorbar(sm, ax=ax, shrink=0.75, label=f"cost ({band}); black = impassable")
+    fig.colorbar(sm, ax=ax, shrink=0.75, label=f"cost ({band}); near-black = impassable")
     if route is not None:
         r = _route_xy(route, grid)
         geom = r["geom"]

@@ -1,0 +1,148 @@
+"""Speed and peak memory of one Neural A* training step: dense oracle vs the sparse planner.
+
+One training step = forward of the differentiable A* in training mode (budget
+``int(Tmax * W * W)`` steps) + L1 loss against a target path map + backward to the cost maps.
+The dense oracle is the straightforward transcription of the published formulation kept in
+tests/dense_astar_oracle.py; ours is :class:`trailblazer.planning.differentiable.
+DifferentiableAstar`. Both see the same random problems (25 % obstacles, costs in (0, 1),
+start and goal in opposite corners regions) and must give identical histories.
+
+Memory: every measurement runs in its own subprocess; it resets the kernel's peak-RSS
+counter (``/proc/self/clear_refs`` = 5) just before the step and reads ``VmHWM`` after it,
+so the figure is the resident-memory peak of the step above the process baseline (torch's
+CPU allocator returns large blocks to the OS, so tensors are seen; tracemalloc would not
+see them). Where the dense oracle would need more than ``--max-dense-gb`` it runs on a
+smaller batch; ours then runs on that batch too, so each ratio compares equal batches, and
+per-sample figures are printed for the full batch as well.
+
+    .venv/bin/python benchmarks/bench_dastar.py [--quick]
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+# (H = W, batch, Tmax, dense batch) — the dense batch is scaled down where it needs > 8 GB
+FULL = [(32, 100, 0.25, 100), (64, 25, 0.25, 8), (64, 8, 1.0, 2)]
+QUICK = [(16, 20, 0.25, 20), (32, 10, 0.25, 10)]
+
+
+def _rss_kb(field: str) -> int:
+    for line in Path("/proc/self/status").read_text().splitlines():
+        if line.startswith(field + ":"):
+            return int(line.split()[1])
+    return 0
+
+
+def _problems(size: int, batch: int, seed: int):
+    import torch
+
+    g = torch.Generator().manual_seed(seed)
+    free = (torch.rand(batch, 1, size, size, generator=g) > 0.25).float()
+    cost = torch.sigmoid(torch.randn(batch, 1, size, size, generator=g))
+    start = torch.zeros(batch, 1, size, size)
+    goal = torch.zeros(batch, 1, size, size)
+    q = max(1, size // 4)
+    for b in range(batch):
+        r0, c0 = torch.randint(0, q, (2,), generator=g).tolist()
+        r1, c1 = (size - 1 - v for v in torch.randint(0, q, (2,), generator=g).tolist())
+        start[b, 0, r0, c0] = goal[b, 0, r1, c1] = 1
+        free[b, 0, r0, c0] = free[b, 0, r1, c1] = 1
+    target = (torch.rand(batch, 1, size, size, generator=g) > 0.9).float()
+    return cost, start, goal, free, target
+
+
+def worker(method: str, size: int, batch: int, tmax: float) -> dict:
+    """One measured training step in this (fresh) process."""
+    import torch
+
+    torch.set_num_threads(1)
+    cost, start, goal, free, target = _problems(size, batch, 0)
+    if method == "dense":
+        spec = importlib.util.spec_from_file_location("oracle",
+                                                      ROOT / "tests" / "dense_astar_oracle.py")
+        oracle = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(oracle)
+
+        def step(c):
+            return oracle.dense_astar(c, start, goal, free, Tmax=tmax, training=True).histories
+    else:
+        from trailblazer.planning.differentiable import DifferentiableAstar
+
+        planner = DifferentiableAstar(Tmax=tmax).train()
+        # compile / load the numba kernels outside the measurement
+        tiny = _problems(8, 2, 1)
+        c0 = tiny[0].clone().requires_grad_(True)
+        planner(c0, tiny[1], tiny[2], tiny[3]).histories.sum().backward()
+
+        def step(c):
+            return planner(c, start, goal, free).histories
+    c = cost.clone().requires_grad_(True)
+    Path("/proc/self/clear_refs").write_text("5")
+    base = _rss_kb("VmRSS")
+    t0 = time.perf_counter()
+    hist = step(c)
+    loss = torch.nn.functional.l1_loss(hist, target)
+    loss.backward()
+    dt = time.perf_counter() - t0
+    peak = _rss_kb("VmHWM")
+    return {"seconds": dt, "peak_mb": max(0, peak - base) / 1024.0,
+            "expansions": float(hist.detach().sum()) / batch,
+            "grad_abs_sum": float(c.grad.abs().sum()), "hist_sum": float(hist.detach().sum())}
+
+
+def _run(method: str, size: int, batch: int, tmax: float) -> dict:
+    cmd = [sys.executable, __file__, "--worker", method, str(size), str(batch), str(tmax)]
+    out = subprocess.run(cmd, capture_output=True, text=True, check=True, cwd=ROOT)
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="small sizes only")
+    ap.add_argument("--worker", nargs=4, help=argparse.SUPPRESS)
+    args = ap.parse_args()
+    if args.worker:
+        m, s, b, t = args.worker
+        print(json.dumps(worker(m, int(s), int(b), float(t))))
+        return
+    configs = QUICK if args.quick else FULL
+    print("One training step (forward + backward), 1 thread each, fresh process per row.")
+    hdr = (f"{'map':>6} {'batch':>5} {'Tmax':>5} {'method':>7} {'time s':>8} {'peak MB':>9} "
+           f"{'s/sample':>9} {'MB/sample':>9} {'exp/sample':>10}")
+    print(hdr)
+    print("-" * len(hdr))
+    ratios = []
+    for size, batch, tmax, dbatch in configs:
+        dense = _run("dense", size, dbatch, tmax)
+        ours_same = _run("sparse", size, dbatch, tmax)
+        rows = [("dense", dbatch, dense), ("ours", dbatch, ours_same)]
+        if dbatch != batch:
+            rows.append(("ours", batch, _run("sparse", size, batch, tmax)))
+        for name, b, r in rows:
+            print(f"{size:>4}^2 {b:>5} {tmax:>5} {name:>7} {r['seconds']:8.3f} "
+                  f"{r['peak_mb']:9.1f} {r['seconds'] / b:9.4f} {r['peak_mb'] / b:9.2f} "
+                  f"{r['expansions']:10.1f}")
+        if abs(dense["hist_sum"] - ours_same["hist_sum"]) > 0.5:
+            raise SystemExit("dense and sparse histories differ")
+        sp = dense["seconds"] / ours_same["seconds"]
+        mem = dense["peak_mb"] / max(ours_same["peak_mb"], 0.1)
+        ratios.append((size, batch, tmax, dbatch, sp, mem))
+    print()
+    print(f"{'map':>6} {'batch':>5} {'Tmax':>5} {'compared at':>11} {'speed-up':>9} "
+          f"{'memory ratio':>12}")
+    for size, batch, tmax, dbatch, sp, mem in ratios:
+        print(f"{size:>4}^2 {batch:>5} {tmax:>5} {'batch ' + str(dbatch):>11} {sp:8.1f}x "
+              f"{mem:11.1f}x")
+
+
+if __name__ == "__main__":
+    main()

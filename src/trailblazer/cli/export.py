@@ -1,0 +1,280 @@
+"""``trailblazer export ...``: write a costmap and a route in the formats other tools read."""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+from typing import Any
+
+import typer
+
+from trailblazer.cli.app import app
+
+log = logging.getLogger(__name__)
+
+export_app = typer.Typer(
+    help="Export a costmap and a route: Cloud-Optimised GeoTIFF, GeoJSON, GeoPackage, CSV, "
+    "KML, Nav2/ROS map_server maps, OccupancyGrid JSON, pictures and a self-contained HTML map.",
+    no_args_is_help=True,
+)
+app.add_typer(export_app, name="export")
+
+_OVERWRITE = typer.Option(False, "--overwrite", help="Replace existing outputs.")
+_BAND = typer.Option("cost", "--band", help="Cost band of the costmap GeoTIFF.")
+_MODE = typer.Option(
+    "raw", "--mode", help="map_server mode: raw (PGM, exact 0–100 and −1), scale (PNG with "
+    "alpha, exact), trinary (PGM, free/occupied/unknown).")
+_COST_RANGE = typer.Option(
+    None, "--cost-range", help="LO HI: costs mapped to occupancy 0 and 99 (default: the "
+    "costmap's finite min and max).")
+_LETHAL = typer.Option(None, "--lethal-cost", help="Costs at or above it become occupancy 100.")
+_FRAME = typer.Option(
+    "utm", "--frame", help="Map frame: utm (origin in UTM metres) or local (origin 0,0; the UTM "
+    "offset recorded in the YAML comments / JSON).")
+
+
+def _choice(value: str, allowed: tuple[str, ...], option: str) -> Any:
+    from trailblazer.errors import InputError
+
+    if value not in allowed:
+        raise InputError(f"{option} must be one of {list(allowed)}, got {value!r}")
+    return value
+
+
+_MODES = ("raw", "scale", "trinary")
+_FRAMES = ("utm", "local")
+
+
+def _read_costmap(path: Path, band: str) -> Any:
+    """The costmap GeoTIFF with its cost band named ``cost`` (a lone band of any name is taken)."""
+    from trailblazer.errors import InputFileError
+    from trailblazer.io.geotiff import read_raster
+    from trailblazer.raster import Raster
+
+    r = read_raster(path, masked_to_nan=True)
+    if band in r.band_names:
+        r = r.select([band])
+    elif r.count == 1:
+        pass
+    else:
+        raise InputFileError(path, f"no band {band!r}; bands are {r.band_names} (use --band)")
+    return Raster(r.data.astype("float32"), r.grid, ("cost",), float("nan"), r.tags)
+
+
+def _read_stack(path: Path | None) -> Any:
+    if path is None:
+        return None
+    from trailblazer.io.geotiff import read_raster
+
+    r = read_raster(path, masked_to_nan=True)
+    keep = [b for b in ("semantic", "height") if b in r.band_names]
+    return r.select(keep) if keep else None
+
+
+def _read_image(path: Path | None, grid: Any) -> Any:
+    if path is None:
+        return None
+    from trailblazer.io.imagery import read_image
+
+    return read_image(path, grid=grid)
+
+
+def _route(path: Path | None) -> Any:
+    if path is None:
+        return None
+    from trailblazer.io.export_route import read_route_geojson
+
+    return read_route_geojson(path)
+
+
+def _echo(paths: Any) -> None:
+    items = paths.values() if isinstance(paths, dict) else (
+        paths if isinstance(paths, (list, tuple)) else [paths])
+    for p in items:
+        typer.echo(str(p))
+
+
+@export_app.command("cog")
+def cog_cmd(
+    costmap: Path = typer.Argument(..., help="Costmap GeoTIFF."),
+    output: Path = typer.Option(..., "-o", "--output", help="Cloud-Optimised GeoTIFF to write."),
+    band: str = _BAND,
+    overwrite: bool = _OVERWRITE,
+) -> None:
+    """Write the cost band as a Cloud-Optimised GeoTIFF (NaN nodata, inf impassable)."""
+    from trailblazer.io.atomic import check_output
+    from trailblazer.io.export import write_costmap_cog
+
+    check_output(output, overwrite)
+    _echo(write_costmap_cog(_read_costmap(costmap, band), output, overwrite=overwrite))
+
+
+@export_app.command("route")
+def route_cmd(
+    route: Path = typer.Argument(..., help="Route GeoJSON (from trailblazer plan)."),
+    output: Path = typer.Option(
+        ..., "-o", "--output", help="File to write; the format follows the suffix: .geojson, "
+        ".gpkg, .csv (plus <stem>_waypoints.csv), .kml."),
+    crs: str | None = typer.Option(
+        None, "--crs", help="Projected CRS of .gpkg/.csv (default: the route's UTM zone)."),
+    overwrite: bool = _OVERWRITE,
+) -> None:
+    """Write a route and its waypoints as GeoJSON, GeoPackage, CSV or KML."""
+    from trailblazer.errors import InputError
+    from trailblazer.io import export_route as er
+    from trailblazer.io.atomic import check_output
+
+    check_output(output, overwrite)
+    r = _route(route)
+    suffix = output.suffix.lower()
+    if suffix in (".geojson", ".json"):
+        _echo(er.write_route_geojson(r, output, overwrite=overwrite))
+    elif suffix == ".gpkg":
+        _echo(er.write_route_gpkg(r, output, crs=crs, overwrite=overwrite))
+    elif suffix == ".csv":
+        _echo(er.write_route_csv(r, output, crs=crs, overwrite=overwrite))
+    elif suffix == ".kml":
+        _echo(er.write_route_kml(r, output, overwrite=overwrite))
+    else:
+        raise InputError(f"{output}: unknown route format {suffix!r}; use .geojson, .gpkg, "
+                         ".csv or .kml")
+
+
+@export_app.command("nav2")
+def nav2_cmd(
+    costmap: Path = typer.Argument(..., help="Costmap GeoTIFF."),
+    output: Path = typer.Option(..., "-o", "--output", help="map YAML to write (image beside)."),
+    mode: str = _MODE,
+    cost_range: tuple[float, float] | None = _COST_RANGE,
+    lethal_cost: float | None = _LETHAL,
+    frame: str = _FRAME,
+    band: str = _BAND,
+    overwrite: bool = _OVERWRITE,
+) -> None:
+    """Write a Nav2/ROS map_server map (YAML + PGM/PNG) whose cells load as 0–100 and −1."""
+    from trailblazer.io.atomic import check_output
+    from trailblazer.io.export_nav2 import write_nav2_map
+
+    check_output(output, overwrite)
+    _echo(write_nav2_map(_read_costmap(costmap, band), output,
+                         mode=_choice(mode, _MODES, "--mode"), cost_range=cost_range,
+                         lethal_cost=lethal_cost, frame=_choice(frame, _FRAMES, "--frame"),
+                         overwrite=overwrite))
+
+
+@export_app.command("occupancy")
+def occupancy_cmd(
+    costmap: Path = typer.Argument(..., help="Costmap GeoTIFF."),
+    output: Path = typer.Option(..., "-o", "--output", help="JSON file to write."),
+    cost_range: tuple[float, float] | None = _COST_RANGE,
+    lethal_cost: float | None = _LETHAL,
+    frame: str = _FRAME,
+    frame_id: str = typer.Option("map", "--frame-id", help="header.frame_id."),
+    band: str = _BAND,
+    overwrite: bool = _OVERWRITE,
+) -> None:
+    """Write the nav_msgs/OccupancyGrid fields as JSON (for users without ROS)."""
+    from trailblazer.io.atomic import check_output
+    from trailblazer.io.export_nav2 import write_occupancy_json
+
+    check_output(output, overwrite)
+    _echo(write_occupancy_json(_read_costmap(costmap, band), output, cost_range=cost_range,
+                               lethal_cost=lethal_cost, frame=_choice(frame, _FRAMES, "--frame"),
+                               frame_id=frame_id, overwrite=overwrite))
+
+
+@export_app.command("figure")
+def figure_cmd(
+    costmap: Path = typer.Argument(..., help="Costmap GeoTIFF."),
+    output: Path = typer.Option(..., "-o", "--output", help="Picture to write (.png, .pdf, .svg)."),
+    route: Path | None = typer.Option(None, "--route", help="Route GeoJSON to draw."),
+    stack: Path | None = typer.Option(
+        None, "--stack", help="Feature stack GeoTIFF: its height band gives the hillshade."),
+    image: Path | None = typer.Option(
+        None, "--image", help="RGB imagery as the background instead of the hillshade."),
+    title: str | None = typer.Option(None, "--title", help="Picture title."),
+    band: str = _BAND,
+    overwrite: bool = _OVERWRITE,
+) -> None:
+    """Draw the costmap and the route over a hillshade or the imagery, waypoints numbered."""
+    from trailblazer.io.atomic import check_output
+    from trailblazer.io.export import write_route_figure
+
+    check_output(output, overwrite)
+    cm = _read_costmap(costmap, band)
+    st = _read_stack(stack)
+    height = st.select(["height"]) if st is not None and "height" in st.band_names else None
+    _echo(write_route_figure(cm, _route(route), output, height=height,
+                             image=_read_image(image, cm.grid), title=title,
+                             overwrite=overwrite))
+
+
+@export_app.command("curves")
+def curves_cmd(
+    log_csv: Path = typer.Argument(..., help="Training log CSV (epoch, train_loss, val_loss)."),
+    output: Path = typer.Option(..., "-o", "--output", help="Picture to write."),
+    title: str | None = typer.Option(None, "--title", help="Picture title."),
+    overwrite: bool = _OVERWRITE,
+) -> None:
+    """Draw training curves from a training log."""
+    from trailblazer.io.export_curves import write_training_curves
+
+    _echo(write_training_curves(log_csv, output, title=title, overwrite=overwrite))
+
+
+@export_app.command("html")
+def html_cmd(
+    costmap: Path = typer.Argument(..., help="Costmap GeoTIFF."),
+    output: Path = typer.Option(..., "-o", "--output", help="HTML page to write."),
+    route: Path | None = typer.Option(None, "--route", help="Route GeoJSON."),
+    stack: Path | None = typer.Option(
+        None, "--stack", help="Feature stack GeoTIFF (hillshade and semantic layers)."),
+    image: Path | None = typer.Option(None, "--image", help="RGB imagery layer."),
+    title: str = typer.Option("Trailblazer", "--title", help="Page title."),
+    attribution: str | None = typer.Option(
+        None, "--attribution", help="Data attribution shown on the map."),
+    band: str = _BAND,
+    overwrite: bool = _OVERWRITE,
+) -> None:
+    """Write a self-contained HTML map (Leaflet inlined, no network needed to view it)."""
+    from trailblazer.io.atomic import check_output
+    from trailblazer.io.export import write_html_map
+
+    check_output(output, overwrite)
+    cm = _read_costmap(costmap, band)
+    _echo(write_html_map(cm, _route(route), output, stack=_read_stack(stack),
+                         image=_read_image(image, cm.grid), title=title,
+                         attribution=attribution, overwrite=overwrite))
+
+
+@export_app.command("all")
+def all_cmd(
+    costmap: Path = typer.Argument(..., help="Costmap GeoTIFF."),
+    out_dir: Path = typer.Option(..., "-o", "--output", help="Folder to write into (created)."),
+    route: Path | None = typer.Option(None, "--route", help="Route GeoJSON."),
+    stack: Path | None = typer.Option(None, "--stack", help="Feature stack GeoTIFF."),
+    image: Path | None = typer.Option(None, "--image", help="RGB imagery."),
+    crs: str | None = typer.Option(
+        None, "--crs", help="CRS of the GeoPackage/CSV (default: the costmap's)."),
+    mode: str = _MODE,
+    cost_range: tuple[float, float] | None = _COST_RANGE,
+    lethal_cost: float | None = _LETHAL,
+    frame: str = _FRAME,
+    title: str = typer.Option("Trailblazer", "--title", help="Picture and page title."),
+    attribution: str | None = typer.Option(None, "--attribution", help="Data attribution."),
+    no_pictures: bool = typer.Option(False, "--no-pictures", help="Skip route.png and map.html."),
+    band: str = _BAND,
+    overwrite: bool = _OVERWRITE,
+) -> None:
+    """Write every export of a site into one folder."""
+    from trailblazer.io.export import export_all
+
+    cm = _read_costmap(costmap, band)
+    written = export_all(
+        cm, out_dir, _route(route), stack=_read_stack(stack), image=_read_image(image, cm.grid),
+        crs=crs, nav2_mode=_choice(mode, _MODES, "--mode"), cost_range=cost_range,
+        lethal_cost=lethal_cost, frame=_choice(frame, _FRAMES, "--frame"), title=title,
+        attribution=attribution, pictures=not no_pictures,
+        overwrite=overwrite)
+    typer.echo(f"wrote {len(written)} files into {out_dir}:")
+    _echo(written)

@@ -1,0 +1,1 @@
+"""Evaluation of costmaps and planners against demonstrations."""

@@ -1,0 +1,629 @@
+"""Real trajectories as cell paths: GPS tracks and OSM ways onto a grid.
+
+A demonstration for the costmap learner is a *cell path*: an ``(N, 2)`` array
+of ``(row, col)`` cells, each 8-adjacent to the next, no cell twice. This module
+turns recorded trajectories into such paths on a
+:class:`~trailblazer.grid.GridSpec`:
+
+1. **Project** the fixes (WGS 84 longitude/latitude) onto the grid
+   (:func:`trailblazer.grid.transform_points` and
+   :meth:`GridSpec.fractional_rowcol`: no cell arithmetic here).
+2. **Clean** GPS fixes (:func:`clean_fixes`): drop non-finite fixes and fixes
+   implying an impossible speed (faster than ``max_speed_mps`` from the last
+   kept fix), and optionally split the track at gaps longer than
+   ``max_gap_m``; shorter gaps are filled by the straight line between fixes.
+3. **Densify** the polyline (:func:`polyline_cells`): sample it every half cell,
+   so consecutive samples fall in the same or 8-adjacent cells and every cell
+   kept contains a point of the line (its centre lies within √2/2 cell of it);
+   samples off the grid split the path (fixes off the grid are dropped, the
+   part of a line between an on-grid and an off-grid fix is kept up to the
+   edge).
+4. **Simplify** (:func:`simplify_cells`): drop repeated cells, cut out small
+   loops (GPS jitter while standing), split at large loops back (an
+   out-and-back walk becomes two demonstrations), and drop corner cells whose
+   neighbours are already 8-adjacent, so the path makes no detour a
+   8-connected planner would not make.
+5. **Cut** long paths into segments of a target length (:func:`cut_segments`).
+
+OSM ways (e.g. ``highway=track``) go through steps 1, 3 and 4
+(:func:`osm_way_trajectories`, tags chosen with :func:`parse_demo_tags`).
+
+Examples
+--------
+>>> from trailblazer.grid import GridSpec
+>>> g = GridSpec.from_bounds((0, 0, 100, 100), 10, "EPSG:32632")
+>>> polyline_cells(np.array([[0.5, 0.5], [0.5, 5.5], [5.5, 5.5]]), g.shape)[0].tolist()
+[[0, 0], [0, 1], [0, 2], [0, 3], [0, 4], [1, 5], [2, 5], [3, 5], [4, 5], [5, 5]]
+>>> parse_demo_tags("highway=track,path")
+(('highway', 'track'), ('highway', 'path'))
+"""
+
+from __future__ import annotations
+
+import itertools
+import logging
+import math
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
+
+import numba
+import numpy as np
+
+from trailblazer.errors import InputError
+from trailblazer.grid import GridSpec, transform_points
+
+if TYPE_CHECKING:
+    from trailblazer.io.gpx import GpxTrack
+    from trailblazer.io.osm import OsmData
+
+__all__ = [
+    "DEFAULT_DEMO_TAGS",
+    "as_cells",
+    "DEFAULT_MAX_SPEED_MPS",
+    "Trajectory",
+    "clean_fixes",
+    "cut_segments",
+    "gpx_trajectories",
+    "is_connected_path",
+    "osm_way_trajectories",
+    "parse_demo_tags",
+    "path_length_m",
+    "polyline_cells",
+    "project_lonlat",
+    "simplify_cells",
+    "speed_filter",
+]
+
+log = logging.getLogger(__name__)
+
+#: OSM ways used as demonstrations when no ``--demo-tags`` are given.
+DEFAULT_DEMO_TAGS: tuple[tuple[str, str], ...] = (("highway", "track"), ("highway", "path"))
+#: Fastest plausible ground speed (m/s) of a recorded trajectory: 180 km/h.
+DEFAULT_MAX_SPEED_MPS = 50.0
+_EARTH_RADIUS_M = 6371008.8
+_SAMPLE_STEP = 0.5  # cells between densified samples (< 1 keeps samples 8-adjacent)
+
+
+@dataclass(frozen=True, eq=False)
+class Trajectory:
+    """A demonstration on a grid.
+
+    Attributes
+    ----------
+    cells : ndarray of int64, shape (N, 2)
+        ``(row, col)`` cells, start to end; consecutive cells 8-adjacent, no
+        cell twice.
+    source : str
+        Where it came from (``"tracks.gpx#trk0/seg0"``, ``"osm way 1234"``).
+    kind : str
+        ``"gpx"`` or the OSM tag, e.g. ``"highway=track"``.
+    """
+
+    cells: np.ndarray
+    source: str
+    kind: str
+
+    def __len__(self) -> int:
+        return int(self.cells.shape[0])
+
+
+# ---------------------------------------------------------------------- tags
+def parse_demo_tags(spec: str | Iterable[str] | None) -> tuple[tuple[str, str], ...]:
+    """OSM ``key=value`` pairs from ``"highway=track,path"``-style text.
+
+    A bare value inherits the key before it: ``"highway=track,path,waterway=stream"``
+    is ``highway=track``, ``highway=path``, ``waterway=stream``. ``None`` or an
+    empty string gives :data:`DEFAULT_DEMO_TAGS`.
+
+    Raises
+    ------
+    InputError
+        For an item without a key (``"track"`` first) or an empty key or value.
+
+    >>> parse_demo_tags(["highway=track", "waterway=stream"])
+    (('highway', 'track'), ('waterway', 'stream'))
+    """
+    if spec is None:
+        return DEFAULT_DEMO_TAGS
+    items = [s.strip() for part in ([spec] if isinstance(spec, str) else spec)
+             for s in str(part).split(",") if s.strip()]
+    if not items:
+        return DEFAULT_DEMO_TAGS
+    out: list[tuple[str, str]] = []
+    key: str | None = None
+    for item in items:
+        if "=" in item:
+            k, v = (s.strip() for s in item.split("=", 1))
+            key = k
+        else:
+            v = item
+        if not key or not v:
+            raise InputError(f"--demo-tags: bad item {item!r} in {spec!r} "
+                             f"(expected key=value[,value...], e.g. highway=track,path)")
+        if (key, v) not in out:
+            out.append((key, v))
+    return tuple(out)
+
+
+# ---------------------------------------------------------------- projection
+def project_lonlat(lon: np.ndarray, lat: np.ndarray, grid: GridSpec
+                   ) -> tuple[np.ndarray, np.ndarray]:
+    """Fractional ``(row, col)`` on ``grid`` of WGS 84 points (cell ``i`` spans ``[i, i+1)``)."""
+    x, y = transform_points(lon, lat, "EPSG:4326", grid.crs)
+    return grid.fractional_rowcol(x, y)
+
+
+# ------------------------------------------------------------------ cleaning
+@numba.njit(cache=True)
+def _dist_m(lon0: float, lat0: float, lon1: float, lat1: float) -> float:
+    # Local equirectangular distance: within 0.1 % of the geodesic for fixes a few km apart.
+    k = math.pi / 180.0
+    x = (lon1 - lon0) * k * math.cos(0.5 * (lat0 + lat1) * k)
+    y = (lat1 - lat0) * k
+    return _EARTH_RADIUS_M * math.sqrt(x * x + y * y)
+
+
+@numba.njit(cache=True)
+def _speed_ok(lon: np.ndarray, lat: np.ndarray, t: np.ndarray, i: int, j: int,
+              vmax: float) -> bool:
+    if not (math.isfinite(t[i]) and math.isfinite(t[j])):
+        return True
+    d = _dist_m(lon[i], lat[i], lon[j], lat[j])
+    dt = abs(t[j] - t[i])
+    return d <= vmax * max(dt, 1.0)  # fixes are timed to the second at best
+
+
+@numba.njit(cache=True)
+def _speed_keep(lon: np.ndarray, lat: np.ndarray, t: np.ndarray, vmax: float) -> np.ndarray:
+    # Sequential by nature (each fix is judged against the last one kept): numba loop.
+    n = lon.shape[0]
+    keep = np.zeros(n, dtype=np.bool_)
+    if n == 0:
+        return keep
+    # Anchor: the first fix consistent with its successor (an outlier cannot be the anchor).
+    a = 0
+    while a < n - 1 and not _speed_ok(lon, lat, t, a, a + 1, vmax):
+        a += 1
+    keep[a] = True
+    last = a
+    for i in range(a + 1, n):
+        if _speed_ok(lon, lat, t, last, i, vmax):
+            keep[i] = True
+            last = i
+    last = a
+    for i in range(a - 1, -1, -1):
+        if _speed_ok(lon, lat, t, i, last, vmax):
+            keep[i] = True
+            last = i
+    return keep
+
+
+def speed_filter(lon: np.ndarray, lat: np.ndarray, seconds: np.ndarray | None,
+                 max_speed_mps: float = DEFAULT_MAX_SPEED_MPS) -> np.ndarray:
+    """Mask of the fixes kept when dropping those that imply impossible speeds.
+
+    A fix is dropped when reaching it from the last kept fix needs a speed above
+    ``max_speed_mps``. The pass starts at the first fix consistent with its
+    successor (so a bad first fix is dropped too) and runs forwards and
+    backwards from there. Fixes without a time (NaN) are kept.
+
+    Parameters
+    ----------
+    lon, lat : ndarray (N,)
+        WGS 84 degrees.
+    seconds : ndarray (N,) or None
+        Time of each fix in seconds (any origin); None keeps every fix.
+    max_speed_mps : float
+        Fastest plausible speed, metres per second.
+
+    Returns
+    -------
+    ndarray of bool, shape (N,)
+
+    Examples
+    --------
+    >>> lon = np.array([11.0, 11.0001, 11.5, 11.0003, 11.0004])   # fix 2 jumps ~36 km
+    >>> lat = np.full(5, 50.0)
+    >>> speed_filter(lon, lat, np.arange(5.0) * 10, 30.0).tolist()
+    [True, True, False, True, True]
+    """
+    if not (math.isfinite(max_speed_mps) and max_speed_mps > 0):
+        raise InputError(f"max speed must be a positive number of m/s, got {max_speed_mps}")
+    lo = np.ascontiguousarray(lon, dtype=np.float64)
+    la = np.ascontiguousarray(lat, dtype=np.float64)
+    if seconds is None:
+        return np.ones(lo.shape[0], dtype=bool)
+    t = np.ascontiguousarray(seconds, dtype=np.float64)
+    if not (lo.shape == la.shape == t.shape):
+        raise InputError(f"lon {lo.shape}, lat {la.shape} and time {t.shape} differ in shape")
+    out: np.ndarray = _speed_keep(lo, la, t, float(max_speed_mps))
+    return out
+
+
+def clean_fixes(
+    lon: np.ndarray,
+    lat: np.ndarray,
+    seconds: np.ndarray | None = None,
+    *,
+    max_speed_mps: float = DEFAULT_MAX_SPEED_MPS,
+    max_gap_m: float | None = None,
+) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Clean a GPS track: drop bad fixes, split at long gaps.
+
+    Parameters
+    ----------
+    lon, lat : ndarray (N,)
+        WGS 84 degrees.
+    seconds : ndarray (N,), optional
+        Fix times in seconds (NaN where unknown); without it no speed check.
+    max_speed_mps : float
+        Fixes implying a faster speed are dropped (:func:`speed_filter`).
+    max_gap_m : float, optional
+        Split the track where consecutive kept fixes lie further apart; by
+        default every gap is filled by the straight line between its fixes.
+
+    Returns
+    -------
+    list of (lon, lat)
+        The pieces of the track, each with at least one fix.
+    """
+    lo = np.asarray(lon, dtype=np.float64)
+    la = np.asarray(lat, dtype=np.float64)
+    ok = np.isfinite(lo) & np.isfinite(la)
+    t = None if seconds is None else np.asarray(seconds, dtype=np.float64)[ok]
+    lo, la = lo[ok], la[ok]
+    keep = speed_filter(lo, la, t, max_speed_mps)
+    if (~keep).any():
+        log.debug("dropped %d of %d fixes implying speeds above %g m/s",
+                  int((~keep).sum()), keep.size, max_speed_mps)
+    lo, la = lo[keep], la[keep]
+    if lo.size == 0:
+        return []
+    if max_gap_m is None or lo.size < 2:
+        return [(lo, la)]
+    k = math.pi / 180.0
+    dx = np.diff(lo) * k * np.cos(0.5 * (la[1:] + la[:-1]) * k)
+    dy = np.diff(la) * k
+    gap = _EARTH_RADIUS_M * np.hypot(dx, dy) > max_gap_m
+    cuts = np.flatnonzero(gap) + 1
+    return [(a, b) for a, b in zip(np.split(lo, cuts), np.split(la, cuts), strict=True)]
+
+
+# -------------------------------------------------------------- densifying
+@numba.njit(cache=True)
+def _simplify(cells: np.ndarray, max_loop: int) -> tuple[np.ndarray, np.ndarray]:
+    # Sequential walk with back-tracking (a stack): no vectorised form, hence numba.
+    n = cells.shape[0]
+    out = np.empty((n, 2), dtype=np.int64)
+    starts = np.zeros(n + 1, dtype=np.int64)  # indices in `out` where pieces begin
+    n_starts = 1
+    if n == 0:
+        return out[:0], starts[:1]
+    r0 = cells[:, 0].min()
+    c0 = cells[:, 1].min()
+    hh = cells[:, 0].max() - r0 + 1
+    ww = cells[:, 1].max() - c0 + 1
+    pos = np.full((hh, ww), -1, np.int64)   # index in `out` of a cell on the current path
+    seen = np.zeros((hh, ww), np.int64)     # step at which that cell was (re)reached
+    m = 0
+    base = 0  # start of the current piece in `out`
+    step = 0  # steps walked (changes of cell)
+    for i in range(n):
+        r = cells[i, 0]
+        c = cells[i, 1]
+        if m > base and out[m - 1, 0] == r and out[m - 1, 1] == c:
+            continue
+        step += 1
+        p = pos[r - r0, c - c0]
+        if p >= 0:
+            if step - seen[r - r0, c - c0] <= max_loop:
+                # back on a cell reached a few steps ago: cut the loop out
+                for k in range(p + 1, m):
+                    pos[out[k, 0] - r0, out[k, 1] - c0] = -1
+                m = p + 1
+                seen[r - r0, c - c0] = step
+                continue
+            # a long loop back (or walking back the way it came): a new piece starts here
+            for k in range(base, m):
+                pos[out[k, 0] - r0, out[k, 1] - c0] = -1
+            base = m
+            starts[n_starts] = m
+            n_starts += 1
+        while m - base >= 2 and max(abs(out[m - 2, 0] - r), abs(out[m - 2, 1] - c)) <= 1:
+            m -= 1  # the corner cell out[m - 1] is a detour
+            pos[out[m, 0] - r0, out[m, 1] - c0] = -1
+        out[m, 0] = r
+        out[m, 1] = c
+        pos[r - r0, c - c0] = m
+        seen[r - r0, c - c0] = step
+        m += 1
+    starts[n_starts] = m
+    return out[:m], starts[:n_starts + 1]
+
+
+def simplify_cells(cells: np.ndarray, *, max_loop_cells: int = 12) -> list[np.ndarray]:
+    """Simple 8-connected paths from a chain of same-or-adjacent cells.
+
+    Repeated consecutive cells are dropped; a return to a cell reached at most
+    ``max_loop_cells`` steps earlier cuts out the loop (GPS jitter); a return
+    after a longer loop ends the path there and starts a new one (an
+    out-and-back walk gives two paths: walking back along the path is a
+    sequence of ever longer loops, so the piece splits after about
+    ``max_loop_cells / 2`` cells of retracing, losing that tip); a cell whose
+    predecessor and successor are 8-adjacent is dropped (a corner no shortest
+    8-connected path would turn).
+
+    Parameters
+    ----------
+    cells : ndarray of int, shape (N, 2)
+        Consecutive cells equal or 8-adjacent (as from densified samples).
+    max_loop_cells : int
+        Longest loop, in cells, that is cut out rather than split at.
+
+    Returns
+    -------
+    list of ndarray of int64, shape (K, 2)
+        Pieces, each 8-connected with no cell twice.
+
+    Raises
+    ------
+    InputError
+        If two consecutive cells are not 8-adjacent.
+
+    Examples
+    --------
+    >>> simplify_cells(np.array([[0, 0], [0, 1], [1, 1], [1, 2], [1, 1], [2, 2]]))[0].tolist()
+    [[0, 0], [1, 1], [2, 2]]
+    """
+    a = np.ascontiguousarray(cells, dtype=np.int64).reshape(-1, 2)
+    if len(a) >= 2 and (np.abs(np.diff(a, axis=0)).max() > 1):
+        raise InputError("cells are not a chain of same-or-8-adjacent cells")
+    out, starts = _simplify(a, int(max_loop_cells))
+    return [out[starts[k]:starts[k + 1]].copy() for k in range(len(starts) - 1)
+            if starts[k + 1] > starts[k]]
+
+
+def _densify(rc: np.ndarray, step: float = _SAMPLE_STEP) -> np.ndarray:
+    """Samples along a polyline of fractional (row, col) vertices, ``step`` cells apart."""
+    if len(rc) < 2:
+        return rc.copy()
+    d = np.diff(rc, axis=0)
+    n = np.maximum(1, np.ceil(np.abs(d).max(axis=1) / step)).astype(np.int64)
+    seg = np.repeat(np.arange(len(d)), n)
+    k = np.arange(int(n.sum())) - np.repeat(np.cumsum(n) - n, n)
+    pts = rc[seg] + d[seg] * (k / n[seg])[:, None]
+    return np.vstack([pts, rc[-1:]])
+
+
+def polyline_cells(
+    rc: np.ndarray,
+    shape: tuple[int, int],
+    *,
+    max_loop_cells: int = 12,
+    min_cells: int = 2,
+) -> list[np.ndarray]:
+    """Cell paths of a polyline given in fractional grid coordinates.
+
+    Parameters
+    ----------
+    rc : ndarray of float, shape (K, 2)
+        Vertices as fractional ``(row, col)`` (from :func:`project_lonlat`);
+        non-finite vertices are dropped.
+    shape : (rows, cols)
+        The grid's shape; the parts of the line off it are dropped (the path is
+        split there).
+    max_loop_cells : int
+        See :func:`simplify_cells`.
+    min_cells : int
+        Shorter pieces are dropped.
+
+    Returns
+    -------
+    list of ndarray of int64, shape (N, 2)
+        Simple 8-connected cell paths, in the order of the line.
+    """
+    a = np.asarray(rc, dtype=np.float64).reshape(-1, 2)
+    a = a[np.isfinite(a).all(axis=1)]
+    if len(a) == 0:
+        return []
+    pts = _densify(a)
+    cells = np.floor(pts).astype(np.int64)
+    on = ((cells[:, 0] >= 0) & (cells[:, 0] < shape[0])
+          & (cells[:, 1] >= 0) & (cells[:, 1] < shape[1]))
+    # Runs of on-grid samples: each becomes its own path.
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], on.view(np.int8), [0]])))
+    out: list[np.ndarray] = []
+    for s, e in zip(edges[::2], edges[1::2], strict=True):
+        for piece in simplify_cells(cells[s:e], max_loop_cells=max_loop_cells):
+            if len(piece) >= min_cells:
+                out.append(piece)
+    return out
+
+
+def is_connected_path(cells: np.ndarray) -> bool:
+    """Whether consecutive cells are 8-adjacent (and distinct) and no cell repeats.
+
+    >>> is_connected_path(np.array([[0, 0], [1, 1], [1, 2]]))
+    True
+    >>> is_connected_path(np.array([[0, 0], [0, 2]]))
+    False
+    """
+    a = np.asarray(cells).reshape(-1, 2)
+    if len(a) < 2:
+        return len(a) == 1
+    step = np.abs(np.diff(a, axis=0)).max(axis=1)
+    return bool((step == 1).all() and len(np.unique(a, axis=0)) == len(a))
+
+
+# ------------------------------------------------------------ trajectories
+def gpx_trajectories(
+    tracks: Sequence[GpxTrack],
+    grid: GridSpec,
+    *,
+    max_speed_mps: float = DEFAULT_MAX_SPEED_MPS,
+    max_gap_m: float | None = None,
+    max_loop_cells: int = 12,
+    min_cells: int = 2,
+) -> list[Trajectory]:
+    """Cell paths on ``grid`` from GPX tracks (:func:`trailblazer.io.gpx.read_gpx`).
+
+    Each track is cleaned (:func:`clean_fixes`), projected and densified
+    (:func:`polyline_cells`); parts off the grid are dropped.
+    """
+    out: list[Trajectory] = []
+    for trk in tracks:
+        secs = trk.seconds() if len(trk) else None
+        for lon, lat in clean_fixes(trk.lon, trk.lat, secs, max_speed_mps=max_speed_mps,
+                                    max_gap_m=max_gap_m):
+            r, c = project_lonlat(lon, lat, grid)
+            for p in polyline_cells(np.column_stack([r, c]), grid.shape,
+                                    max_loop_cells=max_loop_cells, min_cells=min_cells):
+                out.append(Trajectory(p, trk.source, "gpx"))
+    log.info("%d GPX track(s) -> %d cell path(s) on the grid", len(tracks), len(out))
+    return out
+
+
+def osm_way_trajectories(
+    osm: OsmData,
+    grid: GridSpec,
+    tags: Iterable[tuple[str, str]] = DEFAULT_DEMO_TAGS,
+    *,
+    merge: bool = False,
+    max_loop_cells: int = 12,
+    min_cells: int = 2,
+) -> list[Trajectory]:
+    """Cell paths on ``grid`` of the OSM ways carrying one of ``tags``.
+
+    Parameters
+    ----------
+    osm : OsmData
+        From :func:`trailblazer.io.osm.read_osm`.
+    grid : GridSpec
+    tags : iterable of (key, value)
+        E.g. :func:`parse_demo_tags` of ``"highway=track,path"``.
+    merge : bool
+        Join ways that continue one another (end to end, where no third way
+        meets: :func:`shapely.line_merge`) into longer trajectories, whatever
+        their tag; ``kind`` is then the tags joined by ``|``.
+    max_loop_cells, min_cells : int
+        See :func:`polyline_cells`.
+
+    Returns
+    -------
+    list of Trajectory
+        ``kind`` is the matching ``key=value``; parts off the grid are dropped.
+    """
+    import shapely
+
+    wanted = {f"{k}={v}" for k, v in tags}
+    feats = osm.features
+    if len(feats) == 0:
+        return []
+    lines = feats[feats.geometry.geom_type.isin(["LineString", "MultiLineString"])]
+    kinds = lines["kind"].to_numpy()
+    tag_col = lines["tags"].to_numpy()
+    hit = np.array([k in wanted or any(f"{tk}={tv}" in wanted for tk, tv in t.items())
+                    for k, t in zip(kinds, tag_col, strict=True)], dtype=bool)
+    sel = lines[hit]
+    if len(sel) == 0:
+        return []
+    geoms = np.asarray(sel.geometry.array, dtype=object)
+    if merge:
+        merged = shapely.get_parts(shapely.line_merge(shapely.multilinestrings(
+            shapely.get_parts(geoms))))
+        kind_all = "|".join(sorted(wanted))
+        coords, part_of = shapely.get_coordinates(merged, return_index=True)
+        r, c = project_lonlat(coords[:, 0], coords[:, 1], grid)
+        rc = np.column_stack([r, c])
+        bounds = np.searchsorted(part_of, np.arange(len(merged) + 1))
+        out_m: list[Trajectory] = []
+        for k in range(len(merged)):  # one iteration per merged line (not per point)
+            for p in polyline_cells(rc[bounds[k]:bounds[k + 1]], grid.shape,
+                                    max_loop_cells=max_loop_cells, min_cells=min_cells):
+                out_m.append(Trajectory(p, f"osm merged line {k}", kind_all))
+        log.info("%d OSM way(s) with %s, merged into %d line(s) -> %d cell path(s) on the "
+                 "grid", len(sel), kind_all, len(merged), len(out_m))
+        return out_m
+    parts = shapely.get_parts(geoms, return_index=True)
+    coords, part_of = shapely.get_coordinates(parts[0], return_index=True)
+    r, c = project_lonlat(coords[:, 0], coords[:, 1], grid)
+    rc = np.column_stack([r, c])
+    bounds = np.searchsorted(part_of, np.arange(len(parts[0]) + 1))
+    ids = sel["osm_id"].to_numpy()
+    otypes = sel["osm_type"].to_numpy()
+    out: list[Trajectory] = []
+    for k in range(len(parts[0])):  # one iteration per way (not per point)
+        feat = int(parts[1][k])
+        kind = str(kinds[hit][feat])
+        if kind not in wanted:
+            kind = next(f"{tk}={tv}" for tk, tv in tag_col[hit][feat].items()
+                        if f"{tk}={tv}" in wanted)
+        for p in polyline_cells(rc[bounds[k]:bounds[k + 1]], grid.shape,
+                                max_loop_cells=max_loop_cells, min_cells=min_cells):
+            out.append(Trajectory(p, f"osm {otypes[feat]} {ids[feat]}", kind))
+    log.info("%d OSM way(s) with %s -> %d cell path(s) on the grid", len(sel),
+             ",".join(sorted(wanted)), len(out))
+    return out
+
+
+# ---------------------------------------------------------------- segments
+def path_length_m(cells: np.ndarray, cell_size_m: float) -> float:
+    """Length of a cell path in metres (steps of 1 or √2 cells of ``cell_size_m``)."""
+    a = np.asarray(cells, dtype=np.float64).reshape(-1, 2)
+    if len(a) < 2:
+        return 0.0
+    return float(np.hypot(*np.diff(a, axis=0).T).sum() * cell_size_m)
+
+
+def cut_segments(
+    cells: np.ndarray,
+    target_length_m: float,
+    cell_size_m: float,
+    *,
+    min_length_m: float = 0.0,
+) -> list[np.ndarray]:
+    """Cut a cell path into consecutive segments of about ``target_length_m``.
+
+    The path is cut into ``ceil(length / target)`` pieces of equal length (so
+    every piece is at most ``target_length_m`` long, give or take one step);
+    consecutive pieces share their boundary cell. Pieces shorter than
+    ``min_length_m`` are dropped.
+
+    Parameters
+    ----------
+    cells : ndarray (N, 2)
+    target_length_m, cell_size_m : float
+    min_length_m : float
+
+    Returns
+    -------
+    list of ndarray (K, 2)
+
+    Examples
+    --------
+    >>> p = np.column_stack([np.zeros(11, int), np.arange(11)])   # 10 steps of 30 m
+    >>> [len(s) for s in cut_segments(p, 120.0, 30.0)]
+    [4, 5, 4]
+    """
+    if not (target_length_m > 0 and cell_size_m > 0):
+        raise InputError(f"segment length and cell size must be positive "
+                         f"({target_length_m}, {cell_size_m})")
+    a = np.asarray(cells, dtype=np.int64).reshape(-1, 2)
+    if len(a) < 2:
+        return []
+    cum = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(a, axis=0).T))]) * cell_size_m
+    total = float(cum[-1])
+    k = max(1, math.ceil(total / target_length_m - 1e-9))
+    want = total * np.arange(1, k) / k
+    cuts = np.clip(np.searchsorted(cum, want), 1, len(a) - 1)
+    cuts = np.where(want - cum[cuts - 1] < cum[cuts] - want, cuts - 1, cuts)  # nearest cell
+    idx = np.unique(np.concatenate([[0], cuts, [len(a) - 1]]))
+    segs = [a[i:j + 1] for i, j in itertools.pairwise(idx)]
+    return [s for s in segs if len(s) >= 2 and path_length_m(s, cell_size_m) >= min_length_m]
+
+
+def as_cells(paths: Iterable[Any]) -> list[np.ndarray]:
+    """The ``cells`` of :class:`Trajectory` objects (arrays pass through)."""
+    return [np.asarray(p.cells if isinstance(p, Trajectory) else p, dtype=np.int64)
+            for p in paths]

@@ -1,0 +1,215 @@
+"""Every export of a site in one place: costmap, route, ROS maps, pictures, HTML map.
+
+The format modules do the work (:mod:`~trailblazer.io.export_route`,
+:mod:`~trailblazer.io.export_nav2`, :mod:`~trailblazer.io.export_curves`,
+:mod:`~trailblazer.io.html`); this module adds the Cloud-Optimised GeoTIFF of the
+costmap and :func:`export_all`, which writes the whole set into a folder.
+
+Every file is written atomically (temporary name, then rename) and every
+output is checked before any is written, so a refused overwrite leaves the
+folder as it was.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+from trailblazer.errors import InputError
+from trailblazer.io.atomic import check_output
+from trailblazer.io.export_curves import read_training_log, write_training_curves
+from trailblazer.io.export_nav2 import (
+    Frame,
+    Mode,
+    OccupancyMap,
+    occupancy_from_costmap,
+    publish_occupancy_grid,
+    write_nav2_map,
+    write_occupancy_json,
+)
+from trailblazer.io.export_route import (
+    parse_route,
+    read_route_geojson,
+    write_route_csv,
+    write_route_geojson,
+    write_route_gpkg,
+    write_route_kml,
+)
+from trailblazer.raster import Raster
+
+__all__ = [
+    "EXPORT_NAMES",
+    "OccupancyMap",
+    "export_all",
+    "occupancy_from_costmap",
+    "publish_occupancy_grid",
+    "read_route_geojson",
+    "read_training_log",
+    "write_costmap_cog",
+    "write_html_map",
+    "write_nav2_map",
+    "write_occupancy_json",
+    "write_route_csv",
+    "write_route_figure",
+    "write_route_geojson",
+    "write_route_gpkg",
+    "write_route_kml",
+    "write_training_curves",
+]
+
+log = logging.getLogger(__name__)
+PathLike = str | os.PathLike[str]
+
+#: File names :func:`export_all` writes, by key (the Nav2 image follows the mode).
+EXPORT_NAMES: dict[str, str] = {
+    "costmap_cog": "costmap.tif",
+    "nav2_yaml": "costmap_nav2.yaml",
+    "occupancy_json": "costmap_occupancy.json",
+    "route_geojson": "route.geojson",
+    "route_gpkg": "route.gpkg",
+    "route_csv": "route.csv",
+    "waypoints_csv": "route_waypoints.csv",
+    "route_kml": "route.kml",
+    "route_png": "route.png",
+    "map_html": "map.html",
+}
+
+
+def write_costmap_cog(costmap: Raster, path: PathLike, *, band: str = "cost",
+                      overwrite: bool = False) -> Path:
+    """Write the cost band as a Cloud-Optimised GeoTIFF (float32, NaN nodata, overviews).
+
+    Impassable cells keep ``+inf``; unknown cells are NaN (the nodata value).
+    """
+    from trailblazer.io.geotiff import write_raster
+
+    if band not in costmap.band_names:
+        raise InputError(f"costmap has no band {band!r}; bands are {costmap.band_names}")
+    r = costmap.select([band])
+    r = Raster(r.data.astype("float32", copy=False), r.grid, r.band_names, float("nan"),
+               r.tags)
+    return write_raster(r, path, overwrite=overwrite, cog=True)
+
+
+def write_route_figure(costmap: Raster, route: Mapping[str, Any] | None, path: PathLike, *,
+                       height: Any = None, image: Any = None, title: str | None = None,
+                       overwrite: bool = False, dpi: int = 130) -> Path:
+    """Draw :func:`trailblazer.viz.route.route_figure` and save it (format from the suffix)."""
+    from trailblazer.io.figures import save_figure
+    from trailblazer.viz.route import route_figure
+
+    check_output(path, overwrite)
+    fig = route_figure(costmap, route, height=height, image=image, title=title)
+    return save_figure(fig, path, overwrite=overwrite, dpi=dpi)
+
+
+def write_html_map(costmap: Raster, route: Mapping[str, Any] | None, path: PathLike, *,
+                   stack: Raster | None = None, image: Raster | None = None,
+                   title: str = "Trailblazer", attribution: str | None = None,
+                   overwrite: bool = False) -> Path:
+    """Build the self-contained HTML map of a site (:mod:`trailblazer.viz.html_map`), write it."""
+    from trailblazer.io.html import write_html
+    from trailblazer.viz.html_map import build_html_map, site_overlays
+
+    check_output(path, overwrite)
+    overlays = site_overlays(costmap, stack=stack, image=image)
+    text = build_html_map(overlays, route, title=title, attribution=attribution)
+    return write_html(text, path, overwrite=overwrite)
+
+
+def export_all(
+    costmap: Raster,
+    out_dir: PathLike,
+    route: Mapping[str, Any] | None = None,
+    *,
+    stack: Raster | None = None,
+    image: Raster | None = None,
+    crs: Any = None,
+    nav2_mode: Mode = "raw",
+    cost_range: tuple[float, float] | None = None,
+    lethal_cost: float | None = None,
+    frame: Frame = "utm",
+    title: str = "Trailblazer",
+    attribution: str | None = None,
+    pictures: bool = True,
+    overwrite: bool = False,
+) -> dict[str, Path]:
+    """Write every export of a site into ``out_dir`` (created if missing).
+
+    Parameters
+    ----------
+    costmap : Raster
+        Band ``cost`` on the site's UTM grid.
+    out_dir : path-like
+    route : dict, optional
+        Route FeatureCollection (WGS 84); without it only the costmap exports are written.
+    stack : Raster, optional
+        Feature stack on any grid: its ``height`` band gives the hillshade,
+        ``semantic`` a map layer.
+    image : Raster, optional
+        RGB imagery (picture background and map layer).
+    crs : CRS-like, optional
+        CRS of the GeoPackage and CSV; default the costmap's (the site's UTM zone).
+    nav2_mode, cost_range, lethal_cost, frame
+        See :func:`trailblazer.io.export_nav2.write_nav2_map`.
+    title, attribution
+        Picture/page title; data attribution shown on the HTML map.
+    pictures : bool
+        Also write ``route.png`` and ``map.html``.
+    overwrite : bool
+        Replace existing files (otherwise an existing one stops the export before
+        anything is written).
+
+    Returns
+    -------
+    dict of str to Path
+        Keys of :data:`EXPORT_NAMES` (plus ``nav2_image``) that were written.
+    """
+    from trailblazer.io.export_nav2 import NAV2_MODES
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    if nav2_mode not in NAV2_MODES:
+        raise InputError(f"Nav2 map mode must be one of {sorted(NAV2_MODES)}, got {nav2_mode!r}")
+    if route is not None:
+        parse_route(route)
+    keys = ["costmap_cog", "nav2_yaml", "occupancy_json"]
+    if route is not None:
+        keys += ["route_geojson", "route_gpkg", "route_csv", "waypoints_csv", "route_kml"]
+    if pictures:
+        keys += ["route_png", "map_html"]
+    paths = {k: out / EXPORT_NAMES[k] for k in keys}
+    paths_nav2_image = paths["nav2_yaml"].with_suffix(NAV2_MODES[nav2_mode][0])
+    for p in [*paths.values(), paths_nav2_image]:
+        check_output(p, overwrite)
+    site_crs = crs if crs is not None else costmap.grid.crs
+    written: dict[str, Path] = {}
+    written["costmap_cog"] = write_costmap_cog(costmap, paths["costmap_cog"], overwrite=overwrite)
+    occ = occupancy_from_costmap(costmap, cost_range=cost_range, lethal_cost=lethal_cost)
+    written["nav2_yaml"], written["nav2_image"] = write_nav2_map(
+        occ, paths["nav2_yaml"], mode=nav2_mode, frame=frame, overwrite=overwrite)
+    written["occupancy_json"] = write_occupancy_json(occ, paths["occupancy_json"], frame=frame,
+                                                     overwrite=overwrite)
+    if route is not None:
+        written["route_geojson"] = write_route_geojson(route, paths["route_geojson"],
+                                                       overwrite=overwrite)
+        written["route_gpkg"] = write_route_gpkg(route, paths["route_gpkg"], crs=site_crs,
+                                                 overwrite=overwrite)
+        written["route_csv"], written["waypoints_csv"] = write_route_csv(
+            route, paths["route_csv"], crs=site_crs, waypoints_path=paths["waypoints_csv"],
+            overwrite=overwrite)
+        written["route_kml"] = write_route_kml(route, paths["route_kml"], name=title,
+                                               overwrite=overwrite)
+    if pictures:
+        height = stack.select(["height"]) if stack is not None and "height" in stack else None
+        written["route_png"] = write_route_figure(costmap, route, paths["route_png"],
+                                                  height=height, image=image, title=title,
+                                                  overwrite=overwrite)
+        written["map_html"] = write_html_map(costmap, route, paths["map_html"], stack=stack,
+                                             image=image, title=title, attribution=attribution,
+                                             overwrite=overwrite)
+    log.info("wrote %d export files into %s", len(written), out)
+    return written

@@ -1,0 +1,161 @@
+"""Read GPS tracks from GPX files (gpxpy).
+
+:func:`read_gpx` returns one :class:`GpxTrack` per non-empty track segment
+(``<trkseg>``) of a file, with longitude, latitude, elevation and time arrays.
+Routes (``<rte>``) are read as well when a file has no track points, since some
+tools export recorded trips as routes. Fixes without a time get ``NaT``.
+
+Examples
+--------
+>>> import tempfile, pathlib
+>>> text = ('<gpx version="1.1" creator="t" xmlns="http://www.topografix.com/GPX/1/1">'
+...         '<trk><name>a</name><trkseg>'
+...         '<trkpt lat="50.0" lon="11.5"><time>2020-01-01T00:00:00Z</time></trkpt>'
+...         '<trkpt lat="50.001" lon="11.5"><time>2020-01-01T00:01:00Z</time></trkpt>'
+...         '</trkseg></trk></gpx>')
+>>> with tempfile.TemporaryDirectory() as d:
+...     p = pathlib.Path(d) / "t.gpx"
+...     _ = p.write_text(text)
+...     tracks = read_gpx(p)
+>>> len(tracks), tracks[0].name, tracks[0].lat.tolist()
+(1, 'a', [50.0, 50.001])
+>>> float(tracks[0].seconds()[-1])
+60.0
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import logging
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from trailblazer.errors import InputFileError
+
+__all__ = ["GpxTrack", "read_gpx"]
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True, eq=False)
+class GpxTrack:
+    """The fixes of one GPX track segment (or route).
+
+    Attributes
+    ----------
+    lon, lat : ndarray of float64, shape (N,)
+        WGS 84 degrees.
+    ele : ndarray of float64, shape (N,)
+        Elevation in metres (NaN where the file gives none).
+    time : ndarray of datetime64[ns], shape (N,)
+        UTC time of each fix (``NaT`` where the file gives none).
+    name : str
+        The track's (or route's) name, or ``""``.
+    source : str
+        ``"<file>#trk<i>/seg<j>"`` (or ``#rte<i>``): where the fixes came from.
+    """
+
+    lon: np.ndarray
+    lat: np.ndarray
+    ele: np.ndarray
+    time: np.ndarray
+    name: str
+    source: str
+
+    def __len__(self) -> int:
+        return int(self.lon.shape[0])
+
+    @property
+    def has_time(self) -> bool:
+        """Whether every fix has a time."""
+        return bool(len(self) > 0 and not np.isnat(self.time).any())
+
+    def seconds(self) -> np.ndarray:
+        """Seconds since the first fix (float64, NaN where a fix has no time)."""
+        if len(self) == 0:
+            return np.empty(0)
+        t = self.time.astype("datetime64[ns]").astype(np.int64).astype(np.float64)
+        t[np.isnat(self.time)] = np.nan
+        finite = np.isfinite(t)
+        t0 = t[finite][0] if finite.any() else 0.0
+        return np.asarray((t - t0) / 1e9)
+
+
+def _utc_ns(times: list[object]) -> np.ndarray:
+    """datetime64[ns] (UTC, naive) from gpxpy datetimes (aware or naive) or None."""
+    out = np.full(len(times), np.datetime64("NaT"), dtype="datetime64[ns]")
+    for i, t in enumerate(times):  # gpxpy objects: no vectorised accessor exists
+        if t is None:
+            continue
+        tz = getattr(t, "tzinfo", None)
+        if tz is not None:
+            t = t.astimezone(_dt.UTC).replace(tzinfo=None)
+        out[i] = np.datetime64(t, "ns")
+    return out
+
+
+def _track(points: list[object], name: str | None, source: str) -> GpxTrack:
+    lon = np.array([p.longitude for p in points], dtype=np.float64)  # type: ignore[attr-defined]
+    lat = np.array([p.latitude for p in points], dtype=np.float64)  # type: ignore[attr-defined]
+    ele = np.array([np.nan if p.elevation is None else p.elevation  # type: ignore[attr-defined]
+                    for p in points], dtype=np.float64)
+    time = _utc_ns([p.time for p in points])  # type: ignore[attr-defined]
+    return GpxTrack(lon, lat, ele, time, name or "", source)
+
+
+def read_gpx(path: str | os.PathLike[str]) -> list[GpxTrack]:
+    """The track segments of a GPX file.
+
+    Parameters
+    ----------
+    path : path-like
+        A GPX 1.0 or 1.1 file.
+
+    Returns
+    -------
+    list of GpxTrack
+        One per track segment with at least one fix, in file order; the
+        file's routes instead when it has no track points.
+
+    Raises
+    ------
+    InputFileError
+        If the file is missing, is not GPX XML, holds coordinates outside the
+        WGS 84 range, or has no track or route points.
+    """
+    import gpxpy
+    import gpxpy.gpx
+
+    p = Path(path)
+    if not p.is_file():
+        raise InputFileError(p, "GPX file not found" if not p.exists() else "not a file")
+    try:
+        with p.open("r", encoding="utf-8", errors="strict") as fh:
+            doc = gpxpy.parse(fh)
+    except UnicodeDecodeError as exc:
+        raise InputFileError(p, f"not a GPX file: not UTF-8 text ({exc.reason})") from exc
+    except (gpxpy.gpx.GPXException, ValueError, OSError) as exc:
+        raise InputFileError(p, f"not a readable GPX file ({exc})") from exc
+
+    out: list[GpxTrack] = []
+    for i, trk in enumerate(doc.tracks):
+        for j, seg in enumerate(trk.segments):
+            if seg.points:
+                out.append(_track(seg.points, trk.name, f"{p}#trk{i}/seg{j}"))
+    if not out:
+        for i, rte in enumerate(doc.routes):
+            if rte.points:
+                out.append(_track(rte.points, rte.name, f"{p}#rte{i}"))
+    if not out:
+        raise InputFileError(p, "GPX file has no track or route points")
+    for t in out:
+        bad = ~((np.abs(t.lat) <= 90.0) & (np.abs(t.lon) <= 180.0))
+        if bad.any():
+            k = int(np.flatnonzero(bad)[0])
+            raise InputFileError(p, f"{t.source}: fix {k} has coordinates out of range "
+                                    f"(lon {t.lon[k]}, lat {t.lat[k]})")
+    log.debug("%s: %d track segment(s), %d fixes", p, len(out), sum(len(t) for t in out))
+    return out

@@ -1,0 +1,69 @@
+"""Neural A*: an encoder predicts a cost map, a differentiable A* searches it.
+
+As published (Yonetani et al., ICML 2021): the encoder sees the map and the sum of the
+start and goal maps (two channels), its output goes through a sigmoid to give costs in
+(0, 1), and the planner runs on those costs with the map as obstacle mask. Training
+minimises the mean L1 distance between the search history and the expert path.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from trailblazer.models.encoders import build_encoder
+from trailblazer.planning.differentiable import AstarOutput, DifferentiableAstar
+
+__all__ = ["NeuralAstar", "vanilla_astar"]
+
+
+class NeuralAstar(nn.Module):
+    """Encoder + :class:`~trailblazer.planning.differentiable.DifferentiableAstar`.
+
+    Parameters
+    ----------
+    encoder : {"unet", "cnn"}
+        ``"unet"``: U-Net with a VGG-16-BN backbone (the paper's); ``"cnn"``: the
+        repository's 4-layer CNN.
+    g_ratio, Tmax, move_cost
+        Passed to the planner (Tmax applies in training mode only).
+    device : str or torch.device
+        Where the encoder runs (the search itself always runs on the CPU).
+
+    Examples
+    --------
+    >>> net = NeuralAstar("cnn", Tmax=0.25)
+    >>> m = torch.ones(2, 1, 8, 8); s = torch.zeros(2, 1, 8, 8); g = torch.zeros(2, 1, 8, 8)
+    >>> s[:, 0, 0, 0] = 1; g[:, 0, 7, 7] = 1
+    >>> out = net.eval()(m, s, g)
+    >>> out.histories.shape, bool(out.success.all())
+    (torch.Size([2, 1, 8, 8]), True)
+    """
+
+    def __init__(self, encoder: str = "unet", g_ratio: float = 0.5, Tmax: float = 1.0,
+                 move_cost: str = "published", device: str | torch.device = "cpu") -> None:
+        super().__init__()
+        self.encoder_name = encoder
+        self.encoder = build_encoder(encoder, in_channels=2)
+        self.astar = DifferentiableAstar(g_ratio=g_ratio, Tmax=Tmax, move_cost=move_cost)
+        self.to(device)
+
+    def cost_maps(self, map_designs: torch.Tensor, start_maps: torch.Tensor,
+                  goal_maps: torch.Tensor) -> torch.Tensor:
+        """Predicted costs (B, 1, H, W) in (0, 1) from map (1 = free), start and goal maps."""
+        x = torch.cat([map_designs, start_maps + goal_maps], dim=1)
+        return torch.sigmoid(self.encoder(x))
+
+    def forward(self, map_designs: torch.Tensor, start_maps: torch.Tensor,
+                goal_maps: torch.Tensor) -> AstarOutput:
+        """Search on the predicted costs; all inputs (B, 1, H, W), obstacles = map == 0."""
+        cost = self.cost_maps(map_designs, start_maps, goal_maps)
+        return self.astar(cost, start_maps, goal_maps, map_designs)
+
+
+def vanilla_astar(map_designs: torch.Tensor, start_maps: torch.Tensor,
+                  goal_maps: torch.Tensor, g_ratio: float = 0.5) -> AstarOutput:
+    """Plain A* as the published baseline: costs = the map (1 on free cells), whole map."""
+    planner = DifferentiableAstar(g_ratio=g_ratio).eval()
+    with torch.no_grad():
+        return planner(map_designs, start_maps, goal_maps, map_designs)

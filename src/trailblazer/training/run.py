@@ -1,0 +1,184 @@
+"""End-to-end training and evaluation runs (what ``trailblazer train`` / ``eval`` call).
+
+These functions read datasets and write checkpoints, logs, figures, model
+files and reports through :mod:`trailblazer.io`; the numerical work is in
+:mod:`~trailblazer.training.trainer` and :mod:`trailblazer.evaluation.costmap`.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import logging
+import os
+import subprocess
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from trailblazer.errors import InputFileError, OutputExistsError
+
+__all__ = ["run_training", "run_evaluation", "git_commit"]
+
+log = logging.getLogger(__name__)
+
+
+def git_commit() -> str:
+    """The source tree's git commit (``unknown`` outside a checkout)."""
+    try:
+        here = Path(__file__).resolve().parent
+        out = subprocess.run(["git", "rev-parse", "HEAD"], cwd=here, capture_output=True,
+                             text=True, timeout=5, check=False)
+        return out.stdout.strip() or "unknown"
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+
+
+def _load_data(data: str | os.PathLike[str], limit: int | None, norm: Any) -> tuple[dict, Any]:
+    from trailblazer.io.sim_dataset import read_sim_dataset
+    from trailblazer.training.dataset import PathDataset
+
+    doc, shard = read_sim_dataset(data, limit)
+    cell = float(doc["config"]["cell_size_m"])
+    return doc, PathDataset.from_shard(shard, cell_size_m=cell, norm=norm)
+
+
+def run_training(*, data: str | os.PathLike[str], output: str | os.PathLike[str],
+                 work_dir: str | os.PathLike[str], epochs: int, resume: bool = False,
+                 options: dict[str, Any] | None = None, limit: int | None = None,
+                 threads: int = 0, time_budget_s: float | None = None,
+                 overwrite: bool = False, device: str = "cpu") -> dict[str, Any]:
+    """Train (or resume) and write the model file when all epochs are done.
+
+    Returns
+    -------
+    dict
+        ``{"finished": bool, "epoch": int, "history": [...], "model": path or None}``.
+    """
+    import torch
+
+    from trailblazer.features.normalize import FeatureNormalization
+    from trailblazer.io.figures import save_figure
+    from trailblazer.io.model_file import (
+        load_checkpoint,
+        save_checkpoint,
+        save_model_file,
+        write_training_log,
+    )
+    from trailblazer.training.dataset import LETHAL_SEMANTIC
+    from trailblazer.training.plots import loss_curve_figure
+    from trailblazer.training.trainer import TrainConfig, Trainer
+
+    if threads > 0:
+        torch.set_num_threads(int(threads))
+    work = Path(work_dir)
+    ckpt_path = work / "checkpoint.pt"
+    norm = FeatureNormalization()
+    doc, ds = _load_data(data, limit, norm)
+    if resume:
+        if not ckpt_path.is_file():
+            raise InputFileError(ckpt_path, "no checkpoint to resume from")
+        trainer = Trainer.from_checkpoint(load_checkpoint(ckpt_path), device=device,
+                                          epochs=epochs)
+        log.info("resuming after epoch %d of %d", trainer.epoch, epochs)
+    else:
+        if ckpt_path.exists() and not overwrite:
+            raise OutputExistsError(f"{ckpt_path}: a training run exists (use --resume to "
+                                    "continue it or --overwrite to start again)")
+        if not work.parent.is_dir():
+            raise InputFileError(work, f"folder {work.parent} does not exist")
+        work.mkdir(exist_ok=True)
+        cfg = TrainConfig(epochs=epochs, **(options or {}))
+        trainer = Trainer(cfg, channels=ds.channels, device=device)
+    cfg = trainer.config
+    train_ds, val_ds = ds.split(cfg.val_fraction, seed=cfg.seed)
+    log.info("training on %d demonstrations, validating on %d", len(train_ds), len(val_ds))
+
+    def on_epoch_end(t: Trainer) -> None:
+        save_checkpoint(t.checkpoint(), ckpt_path)
+        write_training_log(t.history, work / "log.csv")
+        save_figure(loss_curve_figure(t.history, "Costmap network training"),
+                    work / "loss.png", overwrite=True)
+
+    trainer.fit(train_ds, val_ds, on_epoch_end=on_epoch_end, time_budget_s=time_budget_s)
+    finished = trainer.epoch >= cfg.epochs
+    model_path = None
+    if finished:
+        hist = trainer.history
+        best = int(np.nanargmin([h["val_loss"] for h in hist])) if hist else -1
+        meta = {
+            "data": {"path": str(data), "seed": doc.get("seed"), "count": len(ds),
+                     "config": doc.get("config")},
+            "command": " ".join(["trailblazer", *sys.argv[1:]]) if sys.argv else "",
+            "commit": git_commit(),
+            "seed": cfg.seed,
+            "train_config": cfg.to_dict(),
+            "epochs": trainer.epoch,
+            "train_seconds": round(sum(h["epoch_s"] for h in hist), 1),
+            "best_epoch": best + 1,
+            "train_loss": hist[best]["train_loss"] if hist else None,
+            "val_loss": hist[best]["val_loss"] if hist else None,
+            "created": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
+            "torch": torch.__version__,
+        }
+        model_path = save_model_file(output, trainer.final_state(), config=trainer.net_config
+                                     .to_dict(), normalization=norm.to_dict(),
+                                     lethal_semantic=list(LETHAL_SEMANTIC), metadata=meta,
+                                     overwrite=overwrite or resume)
+        log.info("wrote %s (best epoch %d, val loss %.5f)", model_path, best + 1,
+                 hist[best]["val_loss"] if hist else float("nan"))
+    else:
+        log.info("stopped after epoch %d of %d: continue with --resume", trainer.epoch,
+                 cfg.epochs)
+    return {"finished": finished, "epoch": trainer.epoch, "history": trainer.history,
+            "model": str(model_path) if model_path else None}
+
+
+def run_evaluation(*, model: str | None, data: str | os.PathLike[str],
+                   output: str | os.PathLike[str] | None, limit: int | None = None,
+                   history: bool = True, threads: int = 0, overwrite: bool = False,
+                   device: str = "cpu") -> dict[str, Any]:
+    """Evaluate a model and the baselines on a dataset; write the JSON report."""
+    import torch
+
+    from trailblazer.evaluation.costmap import (
+        HAND_TUNED_WEIGHTS,
+        evaluate_costmaps,
+        hand_tuned_costmap,
+        predict_costmaps,
+    )
+    from trailblazer.io.model_file import load_costmap_model, resolve_model, write_json
+
+    if threads > 0:
+        torch.set_num_threads(int(threads))
+    net, norm, mdoc = load_costmap_model(model, device=device)
+    doc, ds = _load_data(data, limit, norm)
+    x = ds.images.astype(np.float32)
+    maps = {
+        "model": predict_costmaps(net, x, device=device),
+        "hand_tuned": hand_tuned_costmap(x),
+        "true_cost": np.asarray(ds.true_cost, dtype=np.float64),
+    }
+    res = evaluate_costmaps(maps, true_cost=np.asarray(ds.true_cost), free=ds.free,
+                            paths=ds.paths, expert_cost=ds.expert_cost,
+                            cell_size_m=ds.cell_size_m, history=history)
+    report = {
+        "model": str(resolve_model(model)),
+        "model_metadata": {k: mdoc.get("metadata", {}).get(k) for k in
+                           ("commit", "seed", "epochs", "train_seconds", "val_loss")},
+        "data": {"path": str(data), "seed": doc.get("seed"), "count": len(ds)},
+        "hand_tuned_weights": HAND_TUNED_WEIGHTS,
+        "created": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
+        **res,
+    }
+    if output is not None:
+        write_json(report, output, overwrite)
+    return {**report, "summary": _clean_summary(report["summary"])}
+
+
+def _clean_summary(summary: dict[str, Any]) -> dict[str, Any]:
+    import math
+
+    return {m: {k: (v if not isinstance(v, float) or math.isfinite(v) else None)
+                for k, v in s.items()} for m, s in summary.items()}

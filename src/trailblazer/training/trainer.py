@@ -1,0 +1,310 @@
+"""Training the costmap network through the differentiable A* (the paper's loss).
+
+For each batch the network predicts costs, the differentiable A*
+(:class:`~trailblazer.planning.differentiable.DifferentiableAstar`,
+``move_cost="geometric"``) searches from the demonstration's start to its goal
+on them, and the loss is the mean L1 distance between the search history (the
+cells it expanded) and the expert's path map. Minimising it makes the search
+expand only along the expert's path.
+
+The :class:`Trainer` holds the network, optimiser, schedule and history;
+:meth:`Trainer.checkpoint` / :meth:`Trainer.from_checkpoint` capture and restore
+all of it (plain tensors and numbers: loadable with ``weights_only=True``), and
+batch randomness derives from ``(seed, epoch, index)``, so a resumed run is
+identical to an uninterrupted one. Files are written by the caller
+(:mod:`trailblazer.io.model_file`), e.g. from the ``on_epoch_end`` callback of
+:meth:`Trainer.fit`.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field, fields
+from typing import Any
+
+import numpy as np
+import torch
+
+from trailblazer.errors import ConfigError
+from trailblazer.models.costmap_net import CostmapNet, CostmapNetConfig
+from trailblazer.planning.differentiable import DifferentiableAstar
+from trailblazer.training.dataset import Batch, PathDataset
+
+__all__ = ["TrainConfig", "Trainer", "history_l1_loss"]
+
+log = logging.getLogger(__name__)
+
+_OPTIMISERS = ("adam", "adamw", "sgd")
+_SCHEDULES = ("cosine", "step", "constant")
+#: Stands in for the epoch in the random streams of validation crops (fixed across epochs).
+_VAL_EPOCH = 1_000_000_007
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Training hyper-parameters (stored in checkpoints and model files).
+
+    Parameters
+    ----------
+    epochs : int
+    batch_size : int
+    lr : float
+        Initial learning rate.
+    weight_decay : float
+    optimizer : {"adam", "adamw", "sgd"}
+    schedule : {"cosine", "step", "constant"}
+        Per-epoch learning-rate schedule (cosine to ``lr * min_lr_frac``; step
+        halves every quarter of the epochs).
+    min_lr_frac : float
+    crop : int
+        Square crop side in cells (0: whole images).
+    augment : bool
+        Random rotations/transpositions of the crops.
+    val_fraction : float
+        Share of images held out for validation.
+    g_ratio, Tmax : float
+        Parameters of the differentiable A* (training mode budget ``Tmax``).
+    seed : int
+    grad_clip : float
+        Gradient norm clip (0: off).
+    net : dict
+        :class:`~trailblazer.models.costmap_net.CostmapNetConfig` as a dict.
+    """
+
+    epochs: int = 10
+    batch_size: int = 32
+    lr: float = 2e-3
+    weight_decay: float = 1e-5
+    optimizer: str = "adam"
+    schedule: str = "cosine"
+    min_lr_frac: float = 0.05
+    crop: int = 0
+    augment: bool = True
+    val_fraction: float = 0.1
+    g_ratio: float = 0.5
+    Tmax: float = 1.0
+    seed: int = 0
+    grad_clip: float = 5.0
+    net: dict[str, Any] = field(default_factory=lambda: CostmapNetConfig().to_dict())
+
+    def __post_init__(self) -> None:
+        if self.epochs < 1 or self.batch_size < 1:
+            raise ConfigError(f"epochs and batch_size must be >= 1 ({self.epochs}, "
+                              f"{self.batch_size})")
+        if self.optimizer not in _OPTIMISERS:
+            raise ConfigError(f"optimizer must be one of {_OPTIMISERS}, got {self.optimizer!r}")
+        if self.schedule not in _SCHEDULES:
+            raise ConfigError(f"schedule must be one of {_SCHEDULES}, got {self.schedule!r}")
+        if not self.lr > 0:
+            raise ConfigError(f"lr must be positive, got {self.lr}")
+        if not 0 <= self.val_fraction < 1:
+            raise ConfigError(f"val_fraction must be in [0, 1), got {self.val_fraction}")
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain dict."""
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> TrainConfig:
+        """Inverse of :meth:`to_dict` (unknown keys are an error)."""
+        names = {f.name for f in fields(cls)}
+        unknown = set(d) - names
+        if unknown:
+            raise ConfigError(f"unknown training options {sorted(unknown)}")
+        return cls(**d)
+
+
+def history_l1_loss(histories: torch.Tensor, path_maps: torch.Tensor) -> torch.Tensor:
+    """The paper's loss: mean |history − expert path map| over all cells of the batch."""
+    return (histories - path_maps).abs().mean()
+
+
+class Trainer:
+    """Network, optimiser, schedule and loss history of one training run.
+
+    Parameters
+    ----------
+    config : TrainConfig
+    channels : int
+        Input channels of the data (overrides ``config.net['in_channels']``).
+    device : str or torch.device
+    """
+
+    def __init__(self, config: TrainConfig, *, channels: int = 4,
+                 device: str | torch.device = "cpu") -> None:
+        self.config = config
+        self.device = torch.device(device)
+        net_cfg = {**config.net, "in_channels": int(channels)}
+        self.net_config = CostmapNetConfig.from_dict(net_cfg)
+        torch.manual_seed(config.seed)
+        self.model = CostmapNet(self.net_config).to(self.device)
+        self.planner = DifferentiableAstar(g_ratio=config.g_ratio, Tmax=config.Tmax,
+                                           move_cost="geometric")
+        params = self.model.parameters()
+        if config.optimizer == "adam":
+            self.optimizer: torch.optim.Optimizer = torch.optim.Adam(
+                params, lr=config.lr, weight_decay=config.weight_decay)
+        elif config.optimizer == "adamw":
+            self.optimizer = torch.optim.AdamW(params, lr=config.lr,
+                                               weight_decay=config.weight_decay)
+        else:
+            self.optimizer = torch.optim.SGD(params, lr=config.lr, momentum=0.9,
+                                             weight_decay=config.weight_decay)
+        self.epoch = 0  # epochs completed
+        self.history: list[dict[str, float]] = []
+        self.best_val = math.inf
+        self.best_state: dict[str, torch.Tensor] | None = None
+
+    # ------------------------------------------------------------ schedule
+    def lr_at(self, epoch: int) -> float:
+        """Learning rate of epoch ``epoch`` (0-based)."""
+        c = self.config
+        if c.schedule == "constant":
+            return c.lr
+        if c.schedule == "step":
+            step = max(1, c.epochs // 4)
+            return c.lr * 0.5 ** (epoch // step)
+        lo = c.lr * c.min_lr_frac
+        t = epoch / max(1, c.epochs - 1)
+        return lo + 0.5 * (c.lr - lo) * (1.0 + math.cos(math.pi * t))
+
+    # ---------------------------------------------------------------- steps
+    def _forward(self, b: Batch, train: bool) -> tuple[torch.Tensor, Any]:
+        x = b.inputs.to(self.device)
+        cost = self.model(x)
+        self.planner.train(train)
+        out = self.planner(cost, b.start_maps.to(self.device), b.goal_maps.to(self.device),
+                           b.free_maps.to(self.device))
+        return history_l1_loss(out.histories, b.path_maps.to(self.device)), out
+
+    def train_epoch(self, data: PathDataset,
+                    progress: Callable[[int, int, float], None] | None = None) -> float:
+        """One epoch over ``data`` in a seeded order; returns the mean loss."""
+        c = self.config
+        lr = self.lr_at(self.epoch)
+        for g in self.optimizer.param_groups:
+            g["lr"] = lr
+        self.model.train()
+        order = np.random.default_rng([c.seed, self.epoch, 1]).permutation(len(data))
+        total, count = 0.0, 0
+        n_batches = math.ceil(len(order) / c.batch_size)
+        for k in range(n_batches):
+            idx = order[k * c.batch_size:(k + 1) * c.batch_size]
+            b = data.batch(idx, crop=c.crop, epoch=self.epoch, seed=c.seed, augment=c.augment)
+            self.optimizer.zero_grad(set_to_none=True)
+            loss, _ = self._forward(b, train=True)
+            loss.backward()
+            if c.grad_clip > 0:
+                torch.nn.utils.clip_grad_norm_(self.model.parameters(), c.grad_clip)
+            self.optimizer.step()
+            total += float(loss.detach()) * len(idx)
+            count += len(idx)
+            if progress:
+                progress(k + 1, n_batches, float(loss.detach()))
+        return total / max(count, 1)
+
+    @torch.no_grad()
+    def validate(self, data: PathDataset) -> float:
+        """Mean history L1 loss on ``data`` (fixed crops, search over the whole crop)."""
+        if len(data) == 0:
+            return float("nan")
+        c = self.config
+        self.model.eval()
+        total, count = 0.0, 0
+        for k in range(0, len(data), c.batch_size):
+            idx = np.arange(k, min(k + c.batch_size, len(data)))
+            b = data.batch(idx, crop=c.crop, epoch=_VAL_EPOCH, seed=c.seed, augment=False)
+            loss, _ = self._forward(b, train=False)
+            total += float(loss) * len(idx)
+            count += len(idx)
+        return total / count
+
+    def fit(self, train: PathDataset, val: PathDataset, *,
+            on_epoch_end: Callable[[Trainer], None] | None = None,
+            progress: Callable[[int, int, float], None] | None = None,
+            time_budget_s: float | None = None) -> list[dict[str, float]]:
+        """Train from the current epoch to ``config.epochs``.
+
+        Parameters
+        ----------
+        train, val : PathDataset
+        on_epoch_end : callable, optional
+            Called with the trainer after every epoch (save a checkpoint there).
+        progress : callable, optional
+            ``progress(batch, n_batches, loss)`` after each batch.
+        time_budget_s : float, optional
+            Stop after the first epoch that ends past this many seconds (a
+            later ``--resume`` continues).
+
+        Returns
+        -------
+        list of dict
+            The per-epoch history (epoch, train_loss, val_loss, lr, seconds).
+        """
+        t_start = time.perf_counter()
+        while self.epoch < self.config.epochs:
+            t0 = time.perf_counter()
+            lr = self.lr_at(self.epoch)
+            tr = self.train_epoch(train, progress)
+            va = self.validate(val)
+            dt = time.perf_counter() - t0
+            prev = self.history[-1]["elapsed_s"] if self.history else 0.0
+            self.history.append({"epoch": self.epoch + 1, "train_loss": tr, "val_loss": va,
+                                 "lr": lr, "epoch_s": dt, "elapsed_s": prev + dt})
+            if va < self.best_val:
+                self.best_val = va
+                self.best_state = {k: v.detach().clone() for k, v in
+                                   self.model.state_dict().items()}
+            self.epoch += 1
+            log.info("epoch %d/%d: train %.5f, val %.5f, lr %.2e, %.1f s", self.epoch,
+                     self.config.epochs, tr, va, lr, dt)
+            if on_epoch_end:
+                on_epoch_end(self)
+            if time_budget_s is not None and time.perf_counter() - t_start > time_budget_s:
+                log.info("time budget reached after epoch %d", self.epoch)
+                break
+        return self.history
+
+    # ---------------------------------------------------------- checkpoints
+    def checkpoint(self) -> dict[str, Any]:
+        """Everything needed to continue exactly (tensors and plain values only)."""
+        return {
+            "format": "trailblazer-checkpoint",
+            "version": 1,
+            "config": self.config.to_dict(),
+            "net_config": self.net_config.to_dict(),
+            "epoch": self.epoch,
+            "model": self.model.state_dict(),
+            "optimizer": self.optimizer.state_dict(),
+            "history": list(self.history),
+            "best_val": self.best_val,
+            "best_state": self.best_state,
+            "torch_rng": torch.get_rng_state(),
+        }
+
+    @classmethod
+    def from_checkpoint(cls, ckpt: dict[str, Any], *, device: str | torch.device = "cpu",
+                        epochs: int | None = None) -> Trainer:
+        """Restore a trainer from :meth:`checkpoint` (``epochs`` may extend the run)."""
+        cfg = dict(ckpt["config"])
+        if epochs is not None:
+            cfg["epochs"] = int(epochs)
+        config = TrainConfig.from_dict(cfg)
+        t = cls(config, channels=int(ckpt["net_config"]["in_channels"]), device=device)
+        t.model.load_state_dict(ckpt["model"])
+        t.optimizer.load_state_dict(ckpt["optimizer"])
+        t.epoch = int(ckpt["epoch"])
+        t.history = [dict(h) for h in ckpt["history"]]
+        t.best_val = float(ckpt["best_val"])
+        t.best_state = ckpt.get("best_state")
+        torch.set_rng_state(ckpt["torch_rng"])
+        return t
+
+    def final_state(self, use_best: bool = True) -> dict[str, torch.Tensor]:
+        """Weights to ship: the best validation epoch's, or the last."""
+        if use_best and self.best_state is not None:
+            return self.best_state
+        return self.model.state_dict()

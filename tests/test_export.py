@@ -1,0 +1,507 @@
+"""Exports: every file is written, read back with an independent reader and checked."""
+
+from __future__ import annotations
+
+import itertools
+import json
+import os
+import subprocess
+import sys
+import xml.etree.ElementTree as ET
+from pathlib import Path
+
+import numpy as np
+import pyogrio
+import pytest
+import rasterio
+import yaml
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from hypothesis.extra.numpy import arrays
+from PIL import Image
+from pyproj import CRS, Geod, Transformer
+
+from trailblazer.errors import InputError, InputFileError, OutputExistsError
+from trailblazer.grid import GridSpec
+from trailblazer.io.export import (
+    EXPORT_NAMES,
+    export_all,
+    occupancy_from_costmap,
+    read_route_geojson,
+    write_costmap_cog,
+    write_nav2_map,
+    write_occupancy_json,
+    write_route_csv,
+    write_route_geojson,
+    write_route_gpkg,
+    write_route_kml,
+)
+from trailblazer.io.export_nav2 import OptionalDependencyError, publish_occupancy_grid
+from trailblazer.io.export_route import parse_route
+from trailblazer.raster import Raster
+
+GEOD = Geod(ellps="WGS84")
+UTM32 = CRS.from_epsg(32632)
+#: Waypoints given in lon/lat (North Bayreuth), the reference for the < 1 m checks.
+WAYPOINTS = [(11.5612345, 49.9412345), (11.5834567, 49.9523456), (11.5956789, 49.9456789)]
+
+
+def make_route(waypoints: list[tuple[float, float]] = WAYPOINTS, n: int = 12) -> dict:
+    """A route FeatureCollection of straight legs between lon/lat waypoints."""
+    feats = []
+    legs = []
+    for a, b in itertools.pairwise(waypoints):
+        t = np.linspace(0.0, 1.0, n)
+        legs.append([[a[0] + (b[0] - a[0]) * s, a[1] + (b[1] - a[1]) * s] for s in t])
+    line = legs[0] + [p for leg in legs[1:] for p in leg[1:]]
+    lengths = [float(GEOD.line_length([p[0] for p in g], [p[1] for p in g])) for g in legs]
+    feats.append({"type": "Feature", "properties": {"kind": "route", "cost": 4321.5,
+                                                    "length_m": sum(lengths)},
+                  "geometry": {"type": "LineString", "coordinates": line}})
+    for i, (g, length) in enumerate(zip(legs, lengths, strict=True)):
+        feats.append({"type": "Feature",
+                      "properties": {"kind": "leg", "index": i, "cost": 1000.0 + i,
+                                     "length_m": length},
+                      "geometry": {"type": "LineString", "coordinates": g}})
+    for i, w in enumerate(waypoints):
+        feats.append({"type": "Feature", "properties": {"kind": "waypoint", "index": i},
+                      "geometry": {"type": "Point", "coordinates": list(w)}})
+    return {"type": "FeatureCollection", "features": feats}
+
+
+def make_costmap(rng: np.random.Generator, shape: tuple[int, int] = (300, 260),
+                 res: float = 10.0) -> Raster:
+    """A UTM 32N costmap with random costs, an impassable block and an unknown block."""
+    g = GridSpec.from_bounds((683000.0, 5534000.0, 683000.0 + shape[1] * res,
+                              5534000.0 + shape[0] * res), res, UTM32)
+    cost = (1.0 + 9.0 * rng.random(g.shape)).astype(np.float32)
+    cost[100:120, 30:200] = np.inf
+    cost[:7, :11] = np.nan  # north-west corner unknown: catches flipped rows/cols
+    return Raster(cost, g, ("cost",), float("nan"))
+
+
+@pytest.fixture
+def costmap(rng: np.random.Generator) -> Raster:
+    return make_costmap(rng)
+
+
+@pytest.fixture
+def route() -> dict:
+    return make_route()
+
+
+def dist_m(lon1, lat1, lon2, lat2) -> np.ndarray:
+    _, _, d = GEOD.inv(np.asarray(lon1), np.asarray(lat1), np.asarray(lon2), np.asarray(lat2))
+    return np.asarray(d)
+
+
+# ------------------------------------------------------------------------------ route parsing
+def test_parse_route_parts(route):
+    g = parse_route(route)
+    assert g.waypoint_index.tolist() == [0, 1, 2]
+    assert [leg.index for leg in g.legs] == [0, 1]
+    assert g.lon.size == 12 + 11
+    np.testing.assert_allclose(g.waypoint_lon, [w[0] for w in WAYPOINTS])
+
+
+@pytest.mark.parametrize("bad, match", [
+    ({"type": "Feature"}, "FeatureCollection"),
+    ({"type": "FeatureCollection", "features": []}, "no feature of kind"),
+    ({"type": "FeatureCollection", "features": [
+        {"type": "Feature", "properties": {"kind": "route"},
+         "geometry": {"type": "LineString",
+                      "coordinates": [[683000, 5534000], [683100, 5534000]]}}]},
+     "not WGS 84"),
+    ({"type": "FeatureCollection", "features": [
+        {"type": "Feature", "properties": {"kind": "leg", "index": 0},
+         "geometry": {"type": "LineString", "coordinates": [[11, 50], [11.1, 50]]}},
+        {"type": "Feature", "properties": {"kind": "leg", "index": 0},
+         "geometry": {"type": "LineString", "coordinates": [[11.1, 50], [11.2, 50]]}}]},
+     "repeat"),
+    ({"type": "FeatureCollection", "features": [
+        {"type": "Feature", "properties": {"kind": "waypoint", "index": 0},
+         "geometry": {"type": "LineString", "coordinates": [[11, 50], [11.1, 50]]}}]},
+     "Point"),
+])
+def test_parse_route_rejects(bad, match):
+    with pytest.raises(InputError, match=match):
+        parse_route(bad)
+
+
+def test_read_route_geojson_errors(tmp_path):
+    with pytest.raises(InputFileError, match="not found"):
+        read_route_geojson(tmp_path / "none.geojson")
+    p = tmp_path / "bad.geojson"
+    p.write_text("{not json")
+    with pytest.raises(InputFileError, match="bad.geojson"):
+        read_route_geojson(p)
+
+
+# ------------------------------------------------------------------------------ GeoTIFF
+def test_cog_roundtrip(tmp_path, costmap):
+    p = write_costmap_cog(costmap, tmp_path / "cost.tif")
+    with rasterio.open(p) as ds:
+        assert ds.tags(ns="IMAGE_STRUCTURE").get("LAYOUT") == "COG"
+        assert CRS.from_wkt(ds.crs.to_wkt()).to_epsg() == 32632
+        assert ds.transform.almost_equals(costmap.grid.transform)
+        assert ds.descriptions == ("cost",)
+        assert ds.overviews(1), "a COG of this size has overviews"
+        assert np.isnan(ds.nodata)
+        data = ds.read(1)
+    src = costmap.band("cost")
+    assert np.array_equal(np.isnan(data), np.isnan(src))
+    assert np.array_equal(np.isinf(data), np.isinf(src))
+    ok = np.isfinite(src)
+    np.testing.assert_array_equal(data[ok], src[ok])
+    # A waypoint given in lon/lat lands on the cell that holds it.
+    tr = Transformer.from_crs(4326, 32632, always_xy=True)
+    x, y = tr.transform(*WAYPOINTS[0])
+    with rasterio.open(p) as ds:
+        r, c = ds.index(x, y)
+    assert (r, c) == tuple(int(v) for v in costmap.grid.rowcol(x, y))
+
+
+# ------------------------------------------------------------------------------ vector formats
+def test_geojson_roundtrip(tmp_path, route):
+    p = write_route_geojson(route, tmp_path / "route.geojson")
+    doc = json.loads(p.read_text())
+    assert doc["type"] == "FeatureCollection" and "crs" not in doc
+    info = pyogrio.read_info(p)
+    assert CRS.from_user_input(info["crs"]).to_epsg() == 4326
+    wps = [f for f in doc["features"] if f["properties"]["kind"] == "waypoint"]
+    lon = [f["geometry"]["coordinates"][0] for f in wps]
+    lat = [f["geometry"]["coordinates"][1] for f in wps]
+    assert np.all(dist_m(lon, lat, *zip(*WAYPOINTS, strict=True)) < 1.0)
+    assert read_route_geojson(p) == doc
+
+
+def test_geojson_refuses_nan(tmp_path, route):
+    route["features"][0]["properties"]["cost"] = float("nan")
+    with pytest.raises(InputError, match="JSON"):
+        write_route_geojson(route, tmp_path / "r.geojson")
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_gpkg_roundtrip_utm(tmp_path, route):
+    p = write_route_gpkg(route, tmp_path / "route.gpkg", crs="EPSG:32632")
+    layers = {name for name, _ in pyogrio.list_layers(p)}
+    assert layers == {"route", "legs", "waypoints"}
+    wp = pyogrio.read_dataframe(p, layer="waypoints")
+    assert wp.crs.to_epsg() == 32632
+    assert wp["index"].tolist() == [0, 1, 2]
+    back = Transformer.from_crs(32632, 4326, always_xy=True)
+    lon, lat = back.transform(wp.geometry.x.to_numpy(), wp.geometry.y.to_numpy())
+    assert np.all(dist_m(lon, lat, *zip(*WAYPOINTS, strict=True)) < 1.0)
+    legs = pyogrio.read_dataframe(p, layer="legs")
+    assert legs["index"].tolist() == [0, 1] and legs.crs.to_epsg() == 32632
+    line = pyogrio.read_dataframe(p, layer="route")
+    # The projected length matches the geodesic one to the UTM scale error (< 0.1 %).
+    assert line.geometry.iloc[0].length == pytest.approx(parse_route(route).length_m, rel=1e-3)
+
+
+def test_csv_columns_and_coordinates(tmp_path, route):
+    rp, wp = write_route_csv(route, tmp_path / "route.csv", crs="EPSG:32632")
+    assert wp == tmp_path / "route_waypoints.csv"
+    import pandas as pd
+
+    r = pd.read_csv(rp)
+    w = pd.read_csv(wp)
+    assert list(r.columns) == ["vertex", "easting", "northing", "lon", "lat", "distance_m"]
+    assert list(w.columns) == ["index", "easting", "northing", "lon", "lat"]
+    assert len(r) == parse_route(route).lon.size and len(w) == 3
+    back = Transformer.from_crs(32632, 4326, always_xy=True)
+    lon, lat = back.transform(w.easting.to_numpy(), w.northing.to_numpy())
+    assert np.all(dist_m(lon, lat, *zip(*WAYPOINTS, strict=True)) < 1.0)
+    assert np.all(dist_m(w.lon, w.lat, *zip(*WAYPOINTS, strict=True)) < 1.0)
+    assert np.all(np.diff(r.distance_m) > 0) and r.distance_m.iloc[0] == 0
+    seg = np.hypot(np.diff(r.easting), np.diff(r.northing)).sum()
+    assert r.distance_m.iloc[-1] == pytest.approx(seg, abs=0.01)
+
+
+def test_csv_default_crs_is_utm_zone(tmp_path, route):
+    rp, _ = write_route_csv(route, tmp_path / "r.csv")
+    import pandas as pd
+
+    first = pd.read_csv(rp).iloc[0]
+    x, y = Transformer.from_crs(4326, 32632, always_xy=True).transform(*WAYPOINTS[0])
+    assert abs(first.easting - x) < 0.01 and abs(first.northing - y) < 0.01
+
+
+def test_kml_parses(tmp_path, route):
+    p = write_route_kml(route, tmp_path / "route.kml", name="test")
+    ns = {"k": "http://www.opengis.net/kml/2.2"}
+    root = ET.parse(p).getroot()
+    assert root.tag == "{http://www.opengis.net/kml/2.2}kml"
+    marks = root.findall(".//k:Placemark", ns)
+    assert len(marks) == 1 + 2 + 3
+    names = [m.findtext("k:name", namespaces=ns) for m in marks]
+    assert names == ["route", "leg 0", "leg 1", "0", "1", "2"]
+    pts = [m.findtext("k:Point/k:coordinates", namespaces=ns) for m in marks[3:]]
+    xy = np.array([[float(v) for v in s.split(",")[:2]] for s in pts])
+    assert np.all(dist_m(xy[:, 0], xy[:, 1], *zip(*WAYPOINTS, strict=True)) < 1.0)
+    line = marks[0].findtext("k:LineString/k:coordinates", namespaces=ns).split()
+    assert len(line) == parse_route(route).lon.size
+    assert "km" in marks[1].findtext("k:description", namespaces=ns)
+
+
+# ------------------------------------------------------------------------------ Nav2 oracle
+def nav2_load(yaml_path: Path) -> dict:
+    """Re-implementation of nav2_map_server's loadMapYaml + loadMapFromFile (the oracle).
+
+    Follows the documented and implemented logic: shade = mean of the colour channels / 255
+    (in trinary mode with an alpha channel, the inverted alpha joins the mean); occ = shade if
+    negate else 1 - shade; trinary: occ > occupied_thresh -> 100, occ < free_thresh -> 0,
+    else -1; scale: not opaque -> -1, then the same thresholds, between them
+    rint((occ - free) / (occupied - free) * 100); raw: round(shade * 255) if in 0..100 else
+    -1. Image row y goes to data[width * (height - y - 1) + x].
+    """
+    meta = yaml.safe_load(yaml_path.read_text())
+    img = Image.open(yaml_path.parent / meta["image"])
+    img.load()
+    arr = np.asarray(img).astype(np.float64)
+    if arr.ndim == 2:
+        arr = arr[..., None]
+    has_alpha = img.mode in ("LA", "RGBA")
+    colour = arr[..., :-1] if has_alpha else arr
+    if colour.shape[-1] == 1:
+        colour = np.repeat(colour, 3, axis=-1)
+    alpha = arr[..., -1] if has_alpha else np.full(arr.shape[:2], 255.0)
+    mode = meta.get("mode", "trinary")
+    channels = colour
+    if mode == "trinary" and has_alpha:
+        channels = np.concatenate([colour, (255.0 - alpha)[..., None]], axis=-1)
+    shade = channels.mean(axis=-1) / 255.0
+    occ = shade if meta["negate"] else 1.0 - shade
+    occ_th, free_th = float(meta["occupied_thresh"]), float(meta["free_thresh"])
+    if mode == "trinary":
+        cell = np.where(occ_th < occ, 100, np.where(occ < free_th, 0, -1))
+    elif mode == "scale":
+        between = np.rint((occ - free_th) / (occ_th - free_th) * 100.0)
+        cell = np.where(occ_th < occ, 100, np.where(occ < free_th, 0, between))
+        cell = np.where(alpha != 255, -1, cell)
+    elif mode == "raw":
+        pct = np.floor(shade * 255 + 0.5)  # std::round, for non-negative values
+        cell = np.where((pct >= 0) & (pct <= 100), pct, -1)
+    else:
+        raise AssertionError(mode)
+    h, w = cell.shape
+    data = np.empty(h * w, dtype=np.int64)
+    ys, xs = np.mgrid[0:h, 0:w]
+    data[w * (h - ys - 1) + xs] = cell
+    return {"resolution": float(meta["resolution"]), "origin": list(meta["origin"]),
+            "width": w, "height": h, "data": data, "meta": meta}
+
+
+def intended_occupancy(costmap: Raster, x: np.ndarray, y: np.ndarray,
+                       lo: float, hi: float, lethal: float | None = None,
+                       mode: str = "raw") -> np.ndarray:
+    """The documented cost -> occupancy mapping, evaluated at world points."""
+    r, c = costmap.grid.rowcol(x, y)
+    v = costmap.band("cost")[r, c].astype(np.float64)
+    fin = np.isfinite(v) & (v < lethal if lethal is not None else True)
+    with np.errstate(invalid="ignore"):
+        occ = np.clip(np.rint(99 * (v - lo) / (hi - lo)), 0, 99)
+    out = np.where(fin, occ, 100)
+    out = np.where(np.isnan(v), -1, out)
+    if mode == "trinary":
+        out = np.where((out >= 0) & (out < 100), 0, out)
+    return out.astype(np.int64)
+
+
+def cell_centres_in_map(loaded: dict, offset: tuple[float, float] = (0.0, 0.0)):
+    """World coordinates of every OccupancyGrid cell centre, in data order."""
+    w, h, res = loaded["width"], loaded["height"], loaded["resolution"]
+    ox, oy = loaded["origin"][0] + offset[0], loaded["origin"][1] + offset[1]
+    j, i = np.meshgrid(np.arange(w), np.arange(h))  # data index = i * w + j
+    return (ox + (j.ravel() + 0.5) * res, oy + (i.ravel() + 0.5) * res)
+
+
+@pytest.mark.parametrize("mode", ["raw", "scale", "trinary"])
+def test_nav2_map_matches_costmap(tmp_path, costmap, mode):
+    yp, ip = write_nav2_map(costmap, tmp_path / "map.yaml", mode=mode)
+    assert ip.suffix == (".png" if mode == "scale" else ".pgm") and ip.exists()
+    loaded = nav2_load(yp)
+    g = costmap.grid
+    assert loaded["resolution"] == 10.0
+    assert (loaded["width"], loaded["height"]) == (g.shape[1], g.shape[0])
+    assert loaded["origin"] == [g.bounds[0], g.bounds[1], 0.0]
+    assert loaded["meta"]["mode"] == mode
+    x, y = cell_centres_in_map(loaded)
+    cost = costmap.band("cost")
+    fin = cost[np.isfinite(cost)]
+    expected = intended_occupancy(costmap, x, y, float(fin.min()), float(fin.max()), mode=mode)
+    np.testing.assert_array_equal(loaded["data"], expected)
+    values = set(np.unique(loaded["data"]).tolist())
+    if mode == "trinary":
+        assert values == {-1, 0, 100}
+    else:
+        assert {-1, 0, 99, 100} <= values and min(values) == -1 and max(values) == 100
+    if mode == "raw":
+        pix = np.asarray(Image.open(ip))
+        assert pix.dtype == np.uint8 and set(np.unique(pix[pix > 100]).tolist()) == {255}
+
+
+def test_nav2_local_frame_and_options(tmp_path, costmap):
+    yp, _ = write_nav2_map(costmap, tmp_path / "map.yaml", frame="local", cost_range=(2.0, 6.0),
+                           lethal_cost=8.0)
+    loaded = nav2_load(yp)
+    assert loaded["origin"] == [0.0, 0.0, 0.0]
+    text = yp.read_text()
+    sw = costmap.grid.bounds[:2]
+    assert f"utm_offset (map frame origin in the CRS): [{sw[0]!r}, {sw[1]!r}]" in text
+    assert "EPSG:32632" in text and "first row = northern edge" in text
+    x, y = cell_centres_in_map(loaded, offset=sw)
+    expected = intended_occupancy(costmap, x, y, 2.0, 6.0, lethal=8.0)
+    np.testing.assert_array_equal(loaded["data"], expected)
+
+
+def test_occupancy_json_matches_pgm(tmp_path, costmap):
+    yp, _ = write_nav2_map(costmap, tmp_path / "map.yaml")
+    jp = write_occupancy_json(costmap, tmp_path / "grid.json")
+    msg = json.loads(jp.read_text())
+    loaded = nav2_load(yp)
+    info = msg["info"]
+    assert info["resolution"] == loaded["resolution"]
+    assert (info["width"], info["height"]) == (loaded["width"], loaded["height"])
+    pos = info["origin"]["position"]
+    assert [pos["x"], pos["y"]] == loaded["origin"][:2]
+    assert info["origin"]["orientation"] == {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}
+    assert msg["header"]["frame_id"] == "map"
+    np.testing.assert_array_equal(np.asarray(msg["data"]), loaded["data"])
+    assert msg["trailblazer"]["crs"] == "EPSG:32632"
+    # data[0] is the south-west cell; the unknown block sits in the north-west corner.
+    w, h = info["width"], info["height"]
+    assert msg["data"][(h - 1) * w] == -1 and msg["data"][0] != -1
+
+
+@settings(max_examples=40, deadline=None)
+@given(cost=arrays(np.float32, (5, 7), elements=st.one_of(
+    st.floats(0.5, 1e4, width=32), st.just(float("inf")), st.just(float("nan")))),
+    mode=st.sampled_from(["raw", "scale", "trinary"]))
+def test_nav2_roundtrip_property(tmp_path_factory, cost, mode):
+    """Any costmap: Nav2's loader reproduces the intended occupancy exactly."""
+    d = tmp_path_factory.mktemp("nav2")
+    g = GridSpec.from_bounds((500000, 4000000, 500070, 4000050), 10, UTM32)
+    cm = Raster(cost, g, ("cost",))
+    occ = occupancy_from_costmap(cm)
+    yp, _ = write_nav2_map(occ, d / "m.yaml", mode=mode)
+    loaded = nav2_load(yp)
+    x, y = cell_centres_in_map(loaded)
+    lo, hi = occ.cost_range
+    if hi == lo:
+        hi = lo + 1.0  # a single finite cost value maps to 0
+    np.testing.assert_array_equal(loaded["data"],
+                                  intended_occupancy(cm, x, y, lo, hi, mode=mode))
+    np.testing.assert_array_equal(occ.message_data(), nav2_load(
+        write_nav2_map(occ, d / "r.yaml", mode="raw")[0])["data"])
+
+
+def test_nav2_rejects_bad_grids(tmp_path):
+    from affine import Affine
+
+    g = GridSpec(UTM32, Affine(10, 0, 0, 0, -5, 100), (4, 4))
+    with pytest.raises(InputError, match="square"):
+        write_nav2_map(Raster(np.ones((4, 4), np.float32), g, ("cost",)), tmp_path / "m.yaml")
+    g = GridSpec.from_bounds((11, 50, 11.01, 50.01), 0.001, "EPSG:4326")
+    with pytest.raises(InputError, match="projected"):
+        write_nav2_map(Raster(np.ones(g.shape, np.float32), g, ("cost",)), tmp_path / "m.yaml")
+    with pytest.raises(InputError, match="mode"):
+        write_nav2_map(make_costmap(np.random.default_rng(0), (4, 4)), tmp_path / "m.yaml",
+                       mode="bogus")
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_rclpy_is_optional(costmap):
+    code = ("import sys, trailblazer.io.export, trailblazer.cli.export; "
+            "print('rclpy' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True)
+    assert out.stdout.strip() == "False"
+    try:
+        import rclpy  # noqa: F401
+    except ImportError:
+        with pytest.raises(OptionalDependencyError, match="rclpy"):
+            publish_occupancy_grid(occupancy_from_costmap(costmap))
+    else:  # pragma: no cover - only where ROS 2 is installed
+        pytest.skip("rclpy is installed here; the missing-ROS error cannot be shown")
+
+
+# ------------------------------------------------------------------------------ all at once
+def test_export_all(tmp_path, costmap, route):
+    out = tmp_path / "site"
+    written = export_all(costmap, out, route, pictures=False)
+    assert set(written) == set(EXPORT_NAMES) - {"route_png", "map_html"} | {"nav2_image"}
+    assert all(p.exists() and p.stat().st_size > 0 for p in written.values())
+    assert not [p for p in out.iterdir() if p.name.startswith(".")], "temporary files left"
+    doc = json.loads(written["route_geojson"].read_text())
+    wps = [f["geometry"]["coordinates"] for f in doc["features"]
+           if f["properties"]["kind"] == "waypoint"]
+    assert np.all(dist_m(*np.array(wps).T, *zip(*WAYPOINTS, strict=True)) < 1.0)
+    assert pyogrio.read_info(written["route_gpkg"], layer="route")["crs"] == "EPSG:32632"
+
+
+def test_export_all_refuses_before_writing(tmp_path, costmap, route):
+    out = tmp_path / "site"
+    out.mkdir()
+    (out / EXPORT_NAMES["route_kml"]).write_text("keep me")
+    with pytest.raises(OutputExistsError, match="route.kml"):
+        export_all(costmap, out, route, pictures=False)
+    assert [p.name for p in out.iterdir()] == ["route.kml"]
+    assert (out / "route.kml").read_text() == "keep me"
+
+
+def test_bad_output_folder(tmp_path, costmap, route):
+    with pytest.raises(InputFileError, match="does not exist"):
+        write_costmap_cog(costmap, tmp_path / "missing" / "c.tif")
+    with pytest.raises(InputFileError, match="does not exist"):
+        write_route_csv(route, tmp_path / "r.csv", waypoints_path=tmp_path / "no" / "w.csv")
+    assert list(tmp_path.iterdir()) == []
+    if os.geteuid() != 0:  # root writes anywhere: the permission check needs another user
+        d = tmp_path / "ro"
+        d.mkdir()
+        d.chmod(0o500)
+        try:
+            with pytest.raises(InputFileError, match="not writable"):
+                write_costmap_cog(costmap, d / "c.tif")
+        finally:
+            d.chmod(0o700)
+
+
+# ------------------------------------------------------------------------------ CLI
+def test_cli_export(tmp_path, costmap, route):
+    import trailblazer.cli.export  # noqa: F401  (registers `trailblazer export`)
+    from trailblazer.cli.main import main
+    from trailblazer.io.geotiff import write_raster
+
+    cm = write_raster(costmap, tmp_path / "costmap.tif")
+    rp = write_route_geojson(route, tmp_path / "in.geojson")
+    assert main(["export", "nav2", str(cm), "-o", str(tmp_path / "n.yaml"), "--mode",
+                 "scale"]) == 0
+    assert (tmp_path / "n.png").exists()
+    assert main(["export", "route", str(rp), "-o", str(tmp_path / "r.kml")]) == 0
+    assert main(["export", "route", str(rp), "-o", str(tmp_path / "r.csv")]) == 0
+    assert (tmp_path / "r_waypoints.csv").exists()
+    assert main(["export", "occupancy", str(cm), "-o", str(tmp_path / "o.json")]) == 0
+    assert main(["export", "all", str(cm), "--route", str(rp), "-o", str(tmp_path / "all"),
+                 "--no-pictures", "--frame", "local"]) == 0
+    assert nav2_load(tmp_path / "all" / EXPORT_NAMES["nav2_yaml"])["origin"] == [0.0, 0.0, 0.0]
+    # bad input: exit status 2, nothing written
+    assert main(["export", "nav2", str(cm), "-o", str(tmp_path / "x.yaml"), "--mode",
+                 "fancy"]) == 2
+    assert main(["export", "route", str(tmp_path / "missing.geojson"), "-o",
+                 str(tmp_path / "x.kml")]) == 2
+    assert main(["export", "route", str(rp), "-o", str(tmp_path / "x.shp")]) == 2
+    assert main(["export", "route", str(rp), "-o", str(tmp_path / "r.kml")]) == 2  # exists
+    assert not list(tmp_path.glob("x.*"))
+
+
+def test_route_without_legs_or_waypoints(tmp_path):
+    route = {"type": "FeatureCollection", "features": [
+        {"type": "Feature", "properties": {"kind": "route", "cost": 5.0, "length_m": 422.0},
+         "geometry": {"type": "LineString", "coordinates": [[11.56, 49.94], [11.565, 49.942]]}}]}
+    gp = write_route_gpkg(route, tmp_path / "r.gpkg")
+    assert dict(pyogrio.list_layers(gp).tolist()) == {"route": "LineString", "waypoints": "Point"}
+    _, wp = write_route_csv(route, tmp_path / "r.csv")
+    assert wp.read_text().strip() == "index,easting,northing,lon,lat"
+    root = ET.parse(write_route_kml(route, tmp_path / "r.kml")).getroot()
+    assert len(root.findall(".//{http://www.opengis.net/kml/2.2}Placemark")) == 1

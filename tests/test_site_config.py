@@ -1,0 +1,80 @@
+"""Site config parsing: strict keys with line numbers, paths relative to the file."""
+
+from __future__ import annotations
+
+import pytest
+
+from trailblazer.errors import ConfigError, InputFileError
+from trailblazer.io.site_config import load_site_config
+
+
+def write(tmp_path, text: str):
+    (tmp_path / "dem.tif").write_bytes(b"")
+    p = tmp_path / "site.toml"
+    p.write_text(text)
+    return p
+
+
+def test_valid_config_resolves_paths(tmp_path):
+    p = write(tmp_path, """
+[site]
+name = "x"
+resolution = 30
+
+[inputs]
+dem = "dem.tif"
+
+[route]
+waypoints = [[11.5, 50.0], [11.6, 50.01]]
+
+[outputs]
+dir = "results"
+formats = ["geojson", "nav2"]
+""")
+    c = load_site_config(p)
+    assert c.dem == ((tmp_path / "dem.tif").resolve(),)
+    assert c.resolution == 30.0 and c.crs == "auto" and c.model == "default"
+    assert c.waypoints == ((11.5, 50.0), (11.6, 50.01))
+    assert c.out_dir == (tmp_path / "results").resolve()
+    assert c.formats == ("geojson", "nav2")
+
+
+def test_unknown_key_names_key_and_line(tmp_path):
+    p = write(tmp_path, "[site]\nresolution = 30\n\n[inputs]\ndem = 'dem.tif'\ndme = 'x'\n")
+    with pytest.raises(ConfigError, match=r"site.toml:6: \[inputs\] dme: unknown key"):
+        load_site_config(p)
+
+
+def test_unknown_section(tmp_path):
+    p = write(tmp_path, "[site]\nresolution = 30\n[extras]\na = 1\n")
+    with pytest.raises(ConfigError, match=r"site.toml:3: \[extras\]: unknown section"):
+        load_site_config(p)
+
+
+def test_missing_file_names_file_and_line(tmp_path):
+    p = write(tmp_path, "[site]\nresolution = 30\n[inputs]\nosm = 'nowhere.osm.gz'\n")
+    with pytest.raises(ConfigError, match=r"site.toml:4: \[inputs\] osm: file not found: .*nowhere"):
+        load_site_config(p)
+
+
+def test_bad_values(tmp_path):
+    p = write(tmp_path, "[site]\nresolution = -3\n")
+    with pytest.raises(ConfigError, match="positive"):
+        load_site_config(p)
+    p = write(tmp_path, "[site]\nresolution = 'big'\n")
+    with pytest.raises(ConfigError, match="wrong type"):
+        load_site_config(p)
+    p = write(tmp_path, "[site]\nresolution = 3\n[outputs]\nformats = ['shp']\n")
+    with pytest.raises(ConfigError, match="unknown format"):
+        load_site_config(p)
+    p = write(tmp_path, "[site]\nresolution = 3\n[route]\nwaypoints = [[1, 2, 3]]\n")
+    with pytest.raises(ConfigError, match="pairs"):
+        load_site_config(p)
+
+
+def test_not_toml_and_missing(tmp_path):
+    p = write(tmp_path, "[site\nresolution = \n")
+    with pytest.raises(InputFileError, match="TOML"):
+        load_site_config(p)
+    with pytest.raises(InputFileError, match="nope.toml"):
+        load_site_config(tmp_path / "nope.toml")
