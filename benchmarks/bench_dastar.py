@@ -4,8 +4,9 @@ One training step = forward of the differentiable A* in training mode (budget
 ``int(Tmax * W * W)`` steps) + L1 loss against a target path map + backward to the cost maps.
 The dense oracle is the straightforward transcription of the published formulation kept in
 tests/dense_astar_oracle.py; ours is :class:`trailblazer.planning.differentiable.
-DifferentiableAstar`. Both see the same random problems (25 % obstacles, costs in (0, 1),
-start and goal in opposite corners regions) and must give identical histories.
+DifferentiableAstar`. Both see the same problems (MP dataset maps, 64 x 64 ones as 2 x 2
+mosaics of them, start and goal in opposite corner regions, costs = sigmoid of noise) and
+must give identical histories.
 
 Memory: every measurement runs in its own subprocess; it resets the kernel's peak-RSS
 counter (``/proc/self/clear_refs`` = 5) just before the step and reads ``VmHWM`` after it,
@@ -43,21 +44,45 @@ def _rss_kb(field: str) -> int:
 
 
 def _problems(size: int, batch: int, seed: int):
+    """Maps from the MP dataset (all 8 types; 64 x 64 maps are 2 x 2 mosaics of them) with
+    start and goal in opposite corner regions, costs = sigmoid of noise (an untrained
+    encoder's output); random 25 %-obstacle maps when the shared data is not present."""
+    import numpy as np
     import torch
 
-    g = torch.Generator().manual_seed(seed)
-    free = (torch.rand(batch, 1, size, size, generator=g) > 0.25).float()
-    cost = torch.sigmoid(torch.randn(batch, 1, size, size, generator=g))
-    start = torch.zeros(batch, 1, size, size)
-    goal = torch.zeros(batch, 1, size, size)
-    q = max(1, size // 4)
+    from trailblazer.datasets import find_shared_data
+
+    rng = np.random.default_rng(seed)
+    data = find_shared_data()
+    files = sorted((data / "mpd").glob("*_moore_c8.npz")) if data else []
+    if files:
+        tiles = np.concatenate([np.load(f)["arr_0"][:64] for f in files]).astype(np.float32)
+        k = size // 32
+        free = np.ones((batch, size, size), np.float32)
+        if k >= 1:
+            for b in range(batch):
+                for i in range(k):
+                    for j in range(k):
+                        free[b, 32 * i:32 * (i + 1), 32 * j:32 * (j + 1)] = \
+                            tiles[rng.integers(len(tiles))]
+        else:
+            free = tiles[rng.integers(len(tiles), size=batch), :size, :size].copy()
+    else:
+        free = (rng.random((batch, size, size)) > 0.25).astype(np.float32)
+    q = max(2, size // 4)
+    start = np.zeros_like(free)
+    goal = np.zeros_like(free)
     for b in range(batch):
-        r0, c0 = torch.randint(0, q, (2,), generator=g).tolist()
-        r1, c1 = (size - 1 - v for v in torch.randint(0, q, (2,), generator=g).tolist())
-        start[b, 0, r0, c0] = goal[b, 0, r1, c1] = 1
-        free[b, 0, r0, c0] = free[b, 0, r1, c1] = 1
-    target = (torch.rand(batch, 1, size, size, generator=g) > 0.9).float()
-    return cost, start, goal, free, target
+        a = np.argwhere(free[b, :q, :q] > 0)
+        z = np.argwhere(free[b, -q:, -q:] > 0)
+        r0, c0 = a[rng.integers(len(a))] if len(a) else (0, 0)
+        r1, c1 = (z[rng.integers(len(z))] + size - q) if len(z) else (size - 1, size - 1)
+        start[b, r0, c0] = goal[b, r1, c1] = 1
+        free[b, r0, c0] = free[b, r1, c1] = 1
+    cost = 1.0 / (1.0 + np.exp(-rng.normal(size=free.shape)))
+    target = (rng.random(free.shape) > 0.9).astype(np.float32)
+    return tuple(torch.from_numpy(np.ascontiguousarray(x, dtype=np.float32)[:, None])
+                 for x in (cost, start, goal, free, target))
 
 
 def worker(method: str, size: int, batch: int, tmax: float) -> dict:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import importlib.util
+import itertools
 import math
 import sys
 from pathlib import Path
@@ -235,7 +236,47 @@ def test_published_straight_through_form_is_exact_and_goal_clamp_saturates():
     upstream = torch.zeros(2, 1, H, W)
     upstream[0, 0, 1, 1] = 1.0  # gradient only through each sample's goal cell
     upstream[1, 0, 7, 7] = 1.0
-    out, ref = _compare(cost, start, goal, free, upstream, 0.5, 1.0, False, "published")
+    _compare(cost, start, goal, free, upstream, 0.5, 1.0, False, "published")
     c = cost.clone().requires_grad_(True)
     DifferentiableAstar().eval()(c, start, goal, free).histories.mul(upstream).sum().backward()
     assert float(c.grad[0].abs().max()) < 1e-3 * float(c.grad[1].abs().max())
+
+
+def test_geometric_move_cost_gives_octile_shortest_paths(rng):
+    """With uniform costs, move_cost="geometric" charges 1 or sqrt 2 per move: the path's
+    length equals the shortest 8-connected path length of scikit-image's MCP_Geometric."""
+    from skimage.graph import MCP_Geometric
+
+    B, H, W = 5, 14, 11
+    free = (rng.random((B, 1, H, W)) > 0.25).astype(np.float32)
+    start = np.zeros_like(free)
+    goal = np.zeros_like(free)
+    pairs = []
+    for b in range(B):
+        s, g = rng.choice(np.flatnonzero(free[b, 0]), 2, replace=False)
+        start[b, 0].flat[s] = 1
+        goal[b, 0].flat[g] = 1
+        pairs.append((divmod(int(s), W), divmod(int(g), W)))
+    planner = DifferentiableAstar(move_cost="geometric").eval()
+    out = planner(torch.ones(B, 1, H, W), *(torch.from_numpy(a) for a in (start, goal, free)))
+    for b in range(B):
+        costs = np.where(free[b, 0] > 0, 1.0, np.inf)
+        mcp = MCP_Geometric(costs)
+        cum, _ = mcp.find_costs([pairs[b][0]], [pairs[b][1]])
+        best = cum[pairs[b][1]]
+        if not np.isfinite(best):
+            assert not out.success[b]
+            continue
+        cells = np.argwhere(out.paths[b, 0].numpy() > 0)
+        # order the chain from the goal by following adjacency
+        path = [pairs[b][1]]
+        left = {tuple(c) for c in cells} - {path[0]}
+        while left:
+            r, c = path[-1]
+            nxt = [p for p in left if max(abs(p[0] - r), abs(p[1] - c)) == 1]
+            assert len(nxt) >= 1
+            path.append(nxt[0])
+            left.discard(nxt[0])
+        length = sum(math.hypot(p[0] - q[0], p[1] - q[1]) for p, q in itertools.pairwise(path))
+        assert path[-1] == pairs[b][0]
+        assert length == pytest.approx(best, abs=1e-4)

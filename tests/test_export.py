@@ -21,7 +21,12 @@ from hypothesis.extra.numpy import arrays
 from PIL import Image
 from pyproj import CRS, Geod, Transformer
 
-from trailblazer.errors import InputError, InputFileError, OutputExistsError
+from trailblazer.errors import (
+    InputError,
+    InputFileError,
+    OptionalDependencyError,
+    OutputExistsError,
+)
 from trailblazer.grid import GridSpec
 from trailblazer.io.export import (
     EXPORT_NAMES,
@@ -36,7 +41,7 @@ from trailblazer.io.export import (
     write_route_gpkg,
     write_route_kml,
 )
-from trailblazer.io.export_nav2 import OptionalDependencyError, publish_occupancy_grid
+from trailblazer.io.export_nav2 import publish_occupancy_grid
 from trailblazer.io.export_route import parse_route
 from trailblazer.raster import Raster
 

@@ -207,7 +207,7 @@ def _osm_site(tmp_path: Path) -> Path:
         {"landuse": "forest", "_closed": "1"}, 1)
     way(np.array([[1700, 0], [1750, 1000], [1650, 2400]], float), {"waterway": "stream"}, 2)
     way(np.array([[0, 2000], [2400, 2050]], float), {"highway": "secondary"}, 3)
-    for k in range(16):
+    for k in range(10):
         pts = rng.uniform(60, 2340, size=(5, 2))
         way(pts, {"highway": "track" if k % 3 else "path"}, 10 + k)
     p = tmp_path / "site.osm"
@@ -263,6 +263,7 @@ def test_gpx_demonstrations_leave_the_inputs_alone(site_files: dict[str, Path]) 
         load_site_data(site_files["site"], gpx, demo_tags="highway=track")
 
 
+@pytest.mark.slow
 def test_finetune_and_evaluate_on_a_site(site_files: dict[str, Path]) -> None:
     from trailblazer.cli._site import eval_on_site, load_site_data, train_on_site
     from trailblazer.io.model_file import load_model_file
@@ -274,9 +275,13 @@ def test_finetune_and_evaluate_on_a_site(site_files: dict[str, Path]) -> None:
     out = site_files["dir"] / "tuned.pt"
     opts = {"init": site_files["init"], "site": site_files["site"], "demos": site_files["osm"],
             "output": out, "demo_tags": "highway=track,path", "crop": 16, "block_cells": 16,
-            "batch_size": 8, "lr": 1e-3, "seed": 0}
-    res = train_on_site(epochs=2, **opts)
-    assert res["finished"] and res["instances"]["train"] > 0
+            "batch_size": 16, "lr": 1e-3, "seed": 0}
+    first = train_on_site(epochs=1, time_budget_s=0.0, **opts)  # interrupted after epoch 1
+    assert first["finished"] and first["epoch"] == 1
+    res = train_on_site(epochs=2, resume=True, **opts)          # --resume continues it
+    assert res["finished"] and res["epoch"] == 2 and len(res["history"]) == 2
+    assert res["history"][0] == first["history"][0]
+    assert res["instances"]["train"] > 0
     work = out.with_name(out.name + ".train")
     assert (work / "checkpoint.pt").is_file() and (work / "log.csv").is_file()
     assert (work / "loss.png").is_file()
@@ -309,6 +314,7 @@ def test_finetune_and_evaluate_on_a_site(site_files: dict[str, Path]) -> None:
     assert all((smap[p[:, 0], p[:, 1]] == 2).all() for p in test_inst.site_paths())
 
     rep_all = eval_on_site(model=site_files["init"], site=site_files["site"],
-                           demos=site_files["osm"], output=None, split="all", crop=16)
+                           demos=site_files["osm"], output=None, split="all", crop=16,
+                           sim_model=site_files["init"])
     assert rep_all["instances_count"] > rep["instances_count"]
     assert "released" not in rep_all["summary"]

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import gzip
+import itertools
 from pathlib import Path
 
 import numpy as np
@@ -312,5 +313,5 @@ def test_cut_segments_cover_the_path() -> None:
     assert max(lengths) <= 600.0 + 45.0 and min(lengths) >= 600.0 / 2
     joined = np.concatenate([segs[0]] + [s[1:] for s in segs[1:]])
     assert np.array_equal(joined, cells)
-    assert all(np.array_equal(a[-1], b[0]) for a, b in zip(segs[:-1], segs[1:], strict=True))
+    assert all(np.array_equal(a[-1], b[0]) for a, b in itertools.pairwise(segs))
     assert tj.cut_segments(cells[:3], 600.0, 30.0, min_length_m=100.0) == []

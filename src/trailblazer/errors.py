@@ -17,6 +17,7 @@ __all__ = [
     "InputFileError",
     "CRSError",
     "NoOverlapError",
+    "OptionalDependencyError",
     "OutputExistsError",
     "NoPathError",
     "ModelFileError",
@@ -76,3 +77,7 @@ class ModelFileError(InputFileError):
 
 class ConfigError(InputError):
     """A configuration file or table is malformed."""
+
+
+class OptionalDependencyError(TrailblazerError, ImportError):
+    """An optional extra (e.g. ``rclpy`` for the ROS 2 publisher) is not installed."""

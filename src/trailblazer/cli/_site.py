@@ -261,6 +261,7 @@ def train_on_site(
             trainer.best_state = {k: v.detach().clone()
                                   for k, v in trainer.model.state_dict().items()}
             log.info("validation loss of the initial model: %.5f", trainer.best_val)
+    init_val = trainer.best_val if not trainer.history else None
 
     def on_epoch_end(t: Trainer) -> None:
         save_checkpoint(t.checkpoint(), ckpt_path)
@@ -278,6 +279,7 @@ def train_on_site(
         hist = trainer.history
         vals = [h["val_loss"] for h in hist]
         best = int(np.nanargmin(vals)) if hist and np.isfinite(vals).any() else len(hist) - 1
+        kept_init = bool(hist) and trainer.best_val < min(vals)  # no epoch beat the start
         meta = {
             "data": {"site": str(site), "demos": str(demos), "demo_kind": data.demo_kind,
                      "demo_tags": [f"{k}={v}" for k, v in data.demo_tags],
@@ -295,18 +297,21 @@ def train_on_site(
             "train_config": cfg.to_dict(),
             "epochs": trainer.epoch,
             "train_seconds": round(sum(h["epoch_s"] for h in hist), 1),
-            "best_epoch": best + 1,
+            "best_epoch": 0 if kept_init else best + 1,
             "train_loss": hist[best]["train_loss"] if hist else None,
-            "val_loss": hist[best]["val_loss"] if hist else None,
+            "val_loss": trainer.best_val if kept_init else
+            (hist[best]["val_loss"] if hist else None),
+            "initial_val_loss": init_val,
             "created": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
-            "torch": torch.__version__,
+            "torch": str(torch.__version__),
         }
         model_path = save_model_file(out, trainer.final_state(),
                                      config=trainer.net_config.to_dict(),
                                      normalization=norm.to_dict(),
                                      lethal_semantic=list(init_doc.get("lethal_semantic", [])),
                                      metadata=meta, overwrite=overwrite or resume)
-        log.info("wrote %s (best epoch %d)", model_path, best + 1)
+        log.info("wrote %s (%s)", model_path, "no epoch beat the initial model: its weights "
+                 "are kept" if kept_init else f"best epoch {best + 1}")
     else:
         log.info("stopped after epoch %d of %d: continue with --resume", trainer.epoch,
                  cfg.epochs)

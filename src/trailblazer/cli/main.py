@@ -16,6 +16,7 @@ from trailblazer.cli import (  # noqa: F401  (each module registers its commands
     bench,
     costmap,
     demo,
+    export,
     features,
     plan,
     segment,

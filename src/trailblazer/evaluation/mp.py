@@ -97,7 +97,7 @@ def band_starts(split: MPSplit, per_band: int, seed: int) -> np.ndarray:
     """
     rng = np.random.default_rng(seed)
     masks = _bands(split.dists, split.wall)
-    n, _, hw = masks.shape
+    n = masks.shape[0]
     out = np.empty((n, 3 * per_band), np.int64)
     d = split.dists.reshape(n, -1)
     for i in range(n):

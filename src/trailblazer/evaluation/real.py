@@ -67,7 +67,7 @@ def straight_line_cells(start: Sequence[int], goal: Sequence[int]) -> np.ndarray
     """The 8-connected straight line of cells from ``start`` to ``goal`` (both included).
 
     >>> straight_line_cells((0, 0), (2, 4)).tolist()
-    [[0, 0], [0, 1], [1, 2], [1, 3], [2, 4]]
+    [[0, 0], [1, 1], [1, 2], [2, 3], [2, 4]]
     """
     from skimage.draw import line
 

@@ -63,6 +63,11 @@ def atomic_path(path: str | os.PathLike[str], overwrite: bool = False) -> Iterat
         yield tmp
         if not overwrite and target.exists():
             raise OutputExistsError(f"{target}: output appeared while writing")
+        if tmp.exists():
+            # mkstemp makes the file private (0600); give it the usual umask-based mode.
+            umask = os.umask(0)
+            os.umask(umask)
+            os.chmod(tmp, 0o666 & ~umask)
         os.replace(tmp, target)
     finally:
         for leftover in (tmp, Path(str(tmp) + ".aux.xml")):

@@ -92,7 +92,7 @@ from typing import Any, Literal
 
 import numpy as np
 
-from trailblazer.errors import InputError, TrailblazerError
+from trailblazer.errors import InputError, OptionalDependencyError
 from trailblazer.grid import GridSpec
 from trailblazer.io.atomic import atomic_path, check_output
 from trailblazer.raster import Raster
@@ -122,10 +122,6 @@ NAV2_MODES: dict[str, tuple[str, int, float, float]] = {
 }
 
 UNKNOWN, LETHAL = -1, 100
-
-
-class OptionalDependencyError(TrailblazerError, ImportError):
-    """An optional extra (here: ROS 2's ``rclpy``) is needed but not installed."""
 
 
 @dataclass(frozen=True)

@@ -23,6 +23,8 @@ turns them into costs with a sigmoid, as published.
 
 from __future__ import annotations
 
+import itertools
+
 import torch
 import torch.nn.functional as F
 from torch import nn
@@ -140,7 +142,7 @@ class PlainCNN(nn.Module):
         super().__init__()
         chans = [in_channels, *channels, 1]
         layers: list[nn.Module] = []
-        for cin, cout in zip(chans[:-1], chans[1:], strict=True):
+        for cin, cout in itertools.pairwise(chans):
             layers += [nn.Conv2d(cin, cout, 3, 1, 1), nn.BatchNorm2d(cout), nn.ReLU()]
         self.model = nn.Sequential(*layers[:-1])
 

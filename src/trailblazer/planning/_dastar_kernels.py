@@ -265,7 +265,7 @@ def search_forward(cost, hh, free, starts, goals, a_coef, b_coef, geometric, bud
             st = states[b]
             if st[0] == STEADY or st[0] == DEAD:
                 continue
-            nh, no, s, sel_goal = _step(t, H, W, cost2[b], hh2[b], free2[b], goals[b], a_coef,
+            nh, no, _s, sel_goal = _step(t, H, W, cost2[b], hh2[b], free2[b], goals[b], a_coef,
                                         b_coef, geometric, g[b], f[b], is_open[b], hist[b],
                                         parent[b], hf[b], hi[b], nheap[b], open_list[b], pos[b],
                                         nopen[b], st)
@@ -299,7 +299,7 @@ def backtrack(parent, goals, n_steps):
     return paths
 
 
-@numba.njit(cache=True, parallel=True)
+@numba.njit(cache=True)
 def search_backward(cost, hh, free, starts, goals, a_coef, b_coef, geometric, n_steps,
                     t_last_reselect, G, inv_sqrt_w):
     """Replay each sample's search for ``n_steps`` steps and return d(sum G*hist)/d(logit).
@@ -316,7 +316,9 @@ def search_backward(cost, hh, free, starts, goals, a_coef, b_coef, geometric, n_
     G2 = G.reshape(B, n)
     out = np.zeros((B, n), np.float64)
     cap = 8 * n + 2
-    for b in numba.prange(B):
+    # serial over samples: the per-sample work is small and numba's thread pool costs more
+    # than it saves on the shared 2-core machines this runs on
+    for b in range(B):
         g = np.zeros(n, np.float32)
         f = np.zeros(n, np.float32)
         is_open = np.zeros(n, np.bool_)
@@ -335,7 +337,7 @@ def search_backward(cost, hh, free, starts, goals, a_coef, b_coef, geometric, n_
         for t in range(1, n_steps + 1):
             # this step's selection gradient, over the open set before the step
             _accumulate(open_list, nopen, f, G2[b], goal, t <= tl, inv_sqrt_w, 1.0, grad_l)
-            nheap, nopen, s, sel_goal = _step(t, H, W, cost2[b], hh2[b], free2[b], goal,
+            nheap, nopen, _s, _sg = _step(t, H, W, cost2[b], hh2[b], free2[b], goal,
                                               a_coef, b_coef, geometric, g, f, is_open, hist,
                                               parent, hf, hi, nheap, open_list, pos, nopen, st)
             if st[0] == STEADY:

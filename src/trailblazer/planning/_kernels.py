@@ -33,6 +33,8 @@ NO_PARENT = 255
 #: Kernel status codes.
 DONE = 0
 HEAP_FULL = 1
+#: A* tie-break factor on g (see :func:`search`).
+TIE = 1.0 - 1e-12
 
 
 @numba.njit(cache=True)
@@ -162,6 +164,9 @@ def search(costp, wp, goal_flag, single_goal, n_goals, gr, gc, dy, dx, nmoves, h
                 if use_h:
                     ar = abs(ur + DR[d] - gr)
                     ac = abs(uc + DC[d] - gc)
+                    # f = g + h, with ties broken towards larger g (the 1e-12 shrink of g):
+                    # on flat maps this settles little more than the path itself
+                    key = nd * TIE
                     if ar < ac:
                         key += hscale * (ar * dd + (ac - ar) * dx)
                     else:

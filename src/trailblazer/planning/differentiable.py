@@ -66,6 +66,17 @@ class AstarOutput:
     success: torch.Tensor
 
 
+def _heuristic_np(goals: np.ndarray, H: int, W: int, tb_factor: float) -> np.ndarray:
+    """float32 (B, H, W) heuristic; the same float32 operations as the torch formulation."""
+    gr = (goals // W).astype(np.float32)[:, None, None]
+    gc = (goals % W).astype(np.float32)[:, None, None]
+    dy = np.abs(np.arange(H, dtype=np.float32)[None, :, None] - gr)
+    dx = np.abs(np.arange(W, dtype=np.float32)[None, None, :] - gc)
+    dy, dx = np.broadcast_arrays(dy, dx)
+    euc = np.sqrt(dy * dy + dx * dx)
+    return np.maximum(dy, dx) + np.float32(tb_factor) * euc
+
+
 def heuristic_maps(goal_rows: torch.Tensor, goal_cols: torch.Tensor, shape: tuple[int, int],
                    tb_factor: float = 0.001) -> torch.Tensor:
     """Chebyshev distance plus ``tb_factor`` times the Euclidean distance to each goal.
@@ -91,40 +102,34 @@ def heuristic_maps(goal_rows: torch.Tensor, goal_cols: torch.Tensor, shape: tupl
     [1.001, 1.0014, 2.0022]
     """
     H, W = shape
-    rows = torch.arange(H, dtype=torch.float32).view(1, H, 1)
-    cols = torch.arange(W, dtype=torch.float32).view(1, 1, W)
-    dy = (rows - goal_rows.to(torch.float32).view(-1, 1, 1)).abs().expand(-1, H, W)
-    dx = (cols - goal_cols.to(torch.float32).view(-1, 1, 1)).abs().expand(-1, H, W)
-    cheb = torch.maximum(dy, dx)
-    euc = torch.sqrt(dy * dy + dx * dx)
-    return cheb + tb_factor * euc
+    goals = goal_rows.numpy().astype(np.int64) * W + goal_cols.numpy().astype(np.int64)
+    return torch.from_numpy(np.ascontiguousarray(_heuristic_np(goals, H, W, tb_factor)))
 
 
-def _one_hot_index(maps: torch.Tensor, name: str) -> np.ndarray:
-    flat = maps.reshape(maps.shape[0], -1)
-    ok = (flat.sum(-1) == 1) & (flat.max(-1).values == 1) & (flat.min(-1).values == 0)
-    if not bool(ok.all()):
-        bad = int((~ok).nonzero()[0, 0])
+def _one_hot_index(flat: np.ndarray, name: str) -> np.ndarray:
+    ok = (np.count_nonzero(flat, axis=-1) == 1) & (flat.max(-1) == 1)
+    if not ok.all():
+        bad = int(np.flatnonzero(~ok)[0])
         raise InputError(f"{name}[{bad}] must be one-hot (a single 1, zeros elsewhere)")
-    return flat.argmax(-1).to(torch.int64).numpy()
+    return flat.argmax(-1).astype(np.int64)
 
 
 class _SparseAstarFn(torch.autograd.Function):
     """Histories of the search as a function of the cost maps (see the module docstring)."""
 
     @staticmethod
-    def forward(ctx: Any, cost: torch.Tensor, hh: np.ndarray, free: np.ndarray,
+    def forward(ctx: Any, cost: torch.Tensor, cost_np: np.ndarray, hh: np.ndarray,
+                free: np.ndarray,
                 starts: np.ndarray, goals: np.ndarray, params: dict[str, Any]
                 ) -> torch.Tensor:  # type: ignore[override]
         from trailblazer.planning import _dastar_kernels as K
 
-        cost_np = np.ascontiguousarray(cost.detach().cpu().numpy(), dtype=np.float32)
         hist, parent, n_steps, states = K.search_forward(
             cost_np, hh, free, starts, goals, params["a"], params["b"],
             params["geometric"], params["budget"])
         B, H, W = cost_np.shape
         ctx.saved = (cost_np, hh, free, starts, goals, n_steps, states[:, 2].copy(), params)
-        ctx.results = (parent, n_steps, states)
+        ctx.results = (hist, parent, n_steps, states)
         out = torch.from_numpy(hist.reshape(B, 1, H, W).astype(np.float32))
         return out.to(device=cost.device, dtype=cost.dtype)
 
@@ -142,7 +147,7 @@ class _SparseAstarFn(torch.autograd.Function):
         grad = grad_l * (-(1.0 - params["g_ratio"]) * inv_sqrt_w)
         g = torch.from_numpy(grad.reshape(B, H, W)).to(device=grad_hist.device,
                                                        dtype=grad_hist.dtype)
-        return g, None, None, None, None, None
+        return g, None, None, None, None, None, None
 
 
 class DifferentiableAstar(torch.nn.Module):
@@ -226,29 +231,25 @@ class DifferentiableAstar(torch.nn.Module):
         if B == 0 or H == 0 or W == 0:
             raise InputError(f"empty input of shape {tuple(cost_maps.shape)}")
         cost = cost_maps[:, 0]
-        if not bool(torch.isfinite(cost).all()):
+        cost_np = np.ascontiguousarray(cost.detach().cpu().numpy(), dtype=np.float32)
+        if not np.isfinite(cost_np).all():
             raise InputError("cost_maps contains NaN or infinite values")
-        with torch.no_grad():
-            starts = _one_hot_index(start_maps[:, 0].detach().cpu(), "start_maps")
-            goals = _one_hot_index(goal_maps[:, 0].detach().cpu(), "goal_maps")
-            obst = obstacles_maps[:, 0].detach().cpu()
-            if not bool(((obst == 0) | (obst == 1)).all()):
-                raise InputError("obstacles_maps must be binary (1 = free, 0 = blocked)")
-            free = np.ascontiguousarray(obst.numpy() != 0)
-            heur = heuristic_maps(torch.from_numpy(goals // W), torch.from_numpy(goals % W),
-                                  (H, W), self.tb_factor)
-            hh = np.ascontiguousarray(
-                (heur + cost.detach().cpu().to(torch.float32)).numpy(), dtype=np.float32)
+        starts = _one_hot_index(start_maps.detach().cpu().numpy().reshape(B, -1), "start_maps")
+        goals = _one_hot_index(goal_maps.detach().cpu().numpy().reshape(B, -1), "goal_maps")
+        obst = obstacles_maps.detach().cpu().numpy().reshape(B, H, W)
+        free = np.ascontiguousarray(obst != 0)
+        if not ((obst == 0) | (obst == 1)).all():
+            raise InputError("obstacles_maps must be binary (1 = free, 0 = blocked)")
+        hh = np.ascontiguousarray(_heuristic_np(goals, H, W, self.tb_factor) + cost_np)
         params = {
             "a": np.float32(self.g_ratio), "b": np.float32(1.0 - self.g_ratio),
             "g_ratio": self.g_ratio, "geometric": self.move_cost == "geometric",
             "budget": self.budget((H, W)),
         }
         if torch.is_grad_enabled() and cost.requires_grad:
-            hist = _SparseAstarFn.apply(cost, hh, free, starts, goals, params)
-            parent, n_steps, states = hist.grad_fn.results
+            hist = _SparseAstarFn.apply(cost, cost_np, hh, free, starts, goals, params)
+            hist_np, parent, n_steps, states = hist.grad_fn.results
         else:
-            cost_np = np.ascontiguousarray(cost.detach().cpu().numpy(), dtype=np.float32)
             hist_np, parent, n_steps, states = K.search_forward(
                 cost_np, hh, free, starts, goals, params["a"], params["b"],
                 params["geometric"], params["budget"])
@@ -257,6 +258,6 @@ class DifferentiableAstar(torch.nn.Module):
         paths_np = K.backtrack(parent, goals, n_steps)
         paths = torch.from_numpy(paths_np.reshape(B, 1, H, W).astype(np.float32)).to(
             device=cost_maps.device, dtype=cost_maps.dtype)
-        expansions = hist.detach().reshape(B, -1).sum(-1).round().to(torch.int64)
+        expansions = torch.from_numpy(hist_np.sum(-1).astype(np.int64)).to(cost_maps.device)
         success = torch.from_numpy(states[:, 1] > 0).to(cost_maps.device)
         return AstarOutput(histories=hist, paths=paths, expansions=expansions, success=success)

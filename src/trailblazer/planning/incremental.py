@@ -1,0 +1,426 @@
+"""A live global costmap with incremental replanning.
+
+:class:`GlobalCostmap` keeps the costmap of a site and a goal. Observations (a local costmap
+raster, or impassable polygons in world coordinates) update the affected cells with a fusion
+rule, and :meth:`GlobalCostmap.plan` returns the exact minimum-cost path from any start.
+
+How replanning stays exact and cheap (a bounded repair)
+------------------------------------------------------
+The map keeps a field ``F`` with two invariants: ``F(goal) = 0`` and ``F`` is *consistent* —
+``F(u) <= c(u, v) + F(v)`` for every move ``(u, v)``. Summing the inequality along any path to the
+goal shows ``F`` is a lower bound on the true cost-to-go, so A* with heuristic ``F`` returns an
+exactly optimal path (the same cost as a full replan).
+
+* At start ``F`` is the exact cost-to-go (one Dijkstra from the goal): A* then walks straight
+  down the optimal path, settling little more than its cells.
+* A cost *increase* keeps ``F`` consistent (edge costs only grew) — nothing to do; A* explores
+  around the changed area only as far as the detour requires.
+* A cost *decrease* may break consistency on edges touching the changed cells. Those cells and
+  their neighbours are relaxed, and lowered values propagate in Dijkstra order
+  (:func:`trailblazer.planning._kernels.relax_field`); values are only ever lowered, so the work
+  is bounded by the cells whose cost-to-go actually improves.
+
+Because the field is rooted at the goal, the start may move freely between plans (the vehicle
+drives); work arrays are stamped with a generation counter, so a plan costs nothing of size
+``O(cells)``.
+
+Examples
+--------
+>>> import numpy as np
+>>> from trailblazer.grid import GridSpec
+>>> from trailblazer.raster import Raster
+>>> g = GridSpec.from_bounds((0, 0, 50, 30), 10, "EPSG:32632")
+>>> gm = GlobalCostmap(Raster(np.ones((3, 5)), g, ("cost",)), goal=(45, 15))
+>>> round(gm.plan((5, 15)).cost, 6)
+40.0
+>>> gm.observe_polygons([{"type": "Polygon", "coordinates": [[(30, 10), (40, 10), (40, 20),
+...                        (30, 20), (30, 10)]]}])
+1
+>>> round(gm.plan((5, 15)).cost, 6)
+48.284271
+"""
+
+from __future__ import annotations
+
+import logging
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+from scipy import ndimage
+
+from trailblazer.errors import InputError, NoPathError
+from trailblazer.grid import GridSpec, parse_crs, transform_points
+from trailblazer.planning import _kernels as K
+from trailblazer.planning.grid import (
+    PlannedPath,
+    _nmoves,
+    _pad,
+    _run,
+    _trace_path,
+    costmap_array,
+    grid_cell_size,
+    planned_from_cells,
+    world_to_cells,
+)
+from trailblazer.raster import Raster
+
+__all__ = ["GlobalCostmap", "fuse", "observation_cells", "polygon_cells", "update_costmap"]
+
+log = logging.getLogger(__name__)
+
+_RULES = ("replace", "max", "blend")
+
+
+def fuse(old: np.ndarray, new: np.ndarray, rule: str, confidence: npt.ArrayLike = 1.0
+         ) -> np.ndarray:
+    """Combine current costs with observed ones.
+
+    Parameters
+    ----------
+    old, new : ndarray
+        Current and observed costs (same shape; ``inf`` = impassable).
+    rule : {"replace", "max", "blend"}
+        ``replace``: the observation wins; ``max``: the costlier of the two (an observation can
+        only make things worse); ``blend``: ``(1 - w) old + w new`` with ``w = confidence``
+        (where ``w == 1`` this is ``new``, where ``w == 0`` it is ``old``; ``inf`` on either side
+        with a non-zero weight stays ``inf``).
+    confidence : float or ndarray in [0, 1]
+
+    Examples
+    --------
+    >>> fuse(np.array([1.0, 4.0]), np.array([3.0, 2.0]), "max").tolist()
+    [3.0, 4.0]
+    >>> fuse(np.array([1.0]), np.array([3.0]), "blend", 0.25).tolist()
+    [1.5]
+    """
+    if rule == "replace":
+        return np.array(new, dtype=np.float64)
+    if rule == "max":
+        return np.fmax(old, new)
+    if rule == "blend":
+        w = np.broadcast_to(np.asarray(confidence, dtype=np.float64), np.shape(old))
+        if np.any((w < 0) | (w > 1)) or np.any(np.isnan(w)):
+            raise InputError("blend confidence must lie in [0, 1]")
+        with np.errstate(invalid="ignore"):
+            out = (1.0 - w) * old + w * new
+        out = np.where(w == 1.0, new, np.where(w == 0.0, old, out))
+        return np.asarray(out, dtype=np.float64)
+    raise InputError(f"unknown fusion rule {rule!r}; use one of {_RULES}")
+
+
+class GlobalCostmap:
+    """A site costmap that accepts observations and replans incrementally to a fixed goal.
+
+    Parameters
+    ----------
+    costmap : Raster
+        Projected costmap (nodata/NaN/inf = impassable).
+    goal : (x, y)
+        Goal in ``crs`` (default: the costmap's CRS).
+    crs : CRS-like, optional
+    band : str, optional
+        Cost band of a multi-band raster.
+    connectivity : {8, 4}
+    """
+
+    def __init__(self, costmap: Raster, goal: tuple[float, float], *, crs: Any = None,
+                 band: str | None = None, connectivity: int = 8) -> None:
+        arr = costmap_array(costmap, band)
+        self.grid = costmap.grid
+        self._dy, self._dx = grid_cell_size(self.grid)
+        self._nmoves = _nmoves(connectivity)
+        h, w = arr.shape
+        self._shape = (h, w)
+        self._wp = w + 2
+        self._costp = _pad(arr)
+        g = world_to_cells(self.grid, [goal], crs, names=["goal"])[0]
+        if not np.isfinite(arr[g[0], g[1]]):
+            raise InputError(f"goal at {goal} (cell row {g[0]}, col {g[1]}) is impassable")
+        self.goal_cell = (int(g[0]), int(g[1]))
+        self._goal_p = (g[0] + 1) * self._wp + g[1] + 1
+        self._field, _, _ = _run(self._costp, self._wp, np.array([self._goal_p]),
+                                 np.zeros(0, dtype=np.int64), 0, self._dy, self._dx,
+                                 self._nmoves, 0.0)
+        npad = self._costp.shape[0]
+        self._dist = np.empty(npad)
+        self._par = np.empty(npad, dtype=np.uint8)
+        self._stamp = np.zeros(npad, dtype=np.int64)
+        self._gen = 0
+        self._hk = np.empty(4096)
+        self._hv = np.empty(4096, dtype=np.int64)
+        self.last_expanded = 0
+        self.last_relaxed = 0
+
+    # ----------------------------------------------------------------- state
+    @property
+    def costs(self) -> np.ndarray:
+        """Current ``(H, W)`` float64 costs (a read-only view; ``inf`` = impassable)."""
+        v = self._costp.reshape(self._shape[0] + 2, self._wp)[1:-1, 1:-1]
+        v = v.view()
+        v.flags.writeable = False
+        return v
+
+    def raster(self) -> Raster:
+        """The current costmap as a one-band ``cost`` raster."""
+        return Raster(np.array(self.costs), self.grid, ("cost",))
+
+    # ---------------------------------------------------------------- updates
+    def update_cells(self, window: tuple[slice, slice], new_costs: np.ndarray,
+                     mask: np.ndarray | None = None) -> int:
+        """Set the costs of the cells ``costs[window][mask]`` and repair the heuristic field.
+
+        Returns the number of cells whose cost changed.
+        """
+        inner = self._costp.reshape(self._shape[0] + 2, self._wp)[1:-1, 1:-1]
+        old = inner[window]
+        new = np.array(new_costs, dtype=np.float64)
+        new[np.isnan(new)] = np.inf
+        if np.any(new < 0):
+            raise InputError("observation has negative costs")
+        changed = old != new
+        if mask is not None:
+            changed &= mask
+        if not changed.any():
+            return 0
+        old[changed] = new[changed]
+        # Seeds: changed cells and their neighbours (every edge whose cost changed).
+        rs, cs = window
+        r0 = rs.start or 0
+        c0 = cs.start or 0
+        grown = ndimage.binary_dilation(np.pad(changed, 1), np.ones((3, 3), dtype=bool))
+        rr, cc = np.nonzero(grown)
+        # local cell (i - 1, j - 1) of the window is padded-global (r0 + i, c0 + j)
+        seeds = (rr + r0) * self._wp + (cc + c0)
+        seeds = seeds[self._costp[seeds] < np.inf]
+        self._repair(seeds)
+        return int(changed.sum())
+
+    def _repair(self, seeds: np.ndarray) -> None:
+        if len(seeds) + 16 > self._hk.shape[0]:
+            self._hk = np.empty(2 * len(seeds) + 4096)
+            self._hv = np.empty(2 * len(seeds) + 4096, dtype=np.int64)
+        n = K.relax_seeds(self._costp, self._wp, self._field, seeds, self._dy, self._dx,
+                          self._nmoves, self._hk, self._hv)
+        state = np.zeros(2, dtype=np.int64)
+        while True:
+            status, n = K.relax_field(self._costp, self._wp, self._field, self._dy, self._dx,
+                                      self._nmoves, self._hk, self._hv, n, state)
+            if status == K.DONE:
+                break
+            self._grow()
+        self.last_relaxed = int(state[0])
+
+    def _grow(self) -> None:
+        self._hk = np.concatenate([self._hk, np.empty_like(self._hk)])
+        self._hv = np.concatenate([self._hv, np.empty_like(self._hv)])
+
+    def observe(self, observation: Raster, *, rule: str = "replace", band: str | None = None,
+                confidence: float | str = 1.0) -> int:
+        """Fuse a local costmap raster into the map (see :func:`observation_cells`).
+
+        Returns
+        -------
+        int
+            Cells whose cost changed.
+        """
+        upd = observation_cells(self.grid, self.costs, observation, rule=rule, band=band,
+                                confidence=confidence)
+        return 0 if upd is None else self.update_cells(*upd)
+
+    def observe_polygons(self, polygons: list[Any], *, crs: Any = None) -> int:
+        """Make the cells whose centre lies in any polygon impassable.
+
+        Returns
+        -------
+        int
+            Cells whose cost changed.
+        """
+        upd = polygon_cells(self.grid, self.costs, polygons, crs=crs)
+        return 0 if upd is None else self.update_cells(*upd)
+
+    # --------------------------------------------------------------- planning
+    def plan(self, start: tuple[float, float], *, crs: Any = None) -> PlannedPath:
+        """Exact minimum-cost path from ``start`` (world coordinates) to the goal.
+
+        Raises
+        ------
+        InputError
+            Start outside the map or on an impassable cell.
+        NoPathError
+            If the goal cannot be reached.
+        """
+        s = world_to_cells(self.grid, [start], crs, names=["start"])[0]
+        return self.plan_cell((int(s[0]), int(s[1])))
+
+    def plan_cell(self, start: tuple[int, int]) -> PlannedPath:
+        """:meth:`plan` from a ``(row, col)`` cell."""
+        r, c = start
+        sp = (r + 1) * self._wp + c + 1
+        if not self._costp[sp] < np.inf:
+            raise InputError(f"start cell (row {r}, col {c}) is impassable")
+        if not self._field[sp] < np.inf:
+            raise NoPathError(f"no path from cell {start} to the goal {self.goal_cell}")
+        self._gen += 1
+        gen = self._gen
+        self._dist[sp] = 0.0
+        self._par[sp] = K.NO_PARENT
+        self._stamp[sp] = 2 * gen
+        self._hk[0] = self._field[sp]
+        self._hv[0] = sp
+        n = 1
+        state = np.zeros(2, dtype=np.int64)
+        while True:
+            status, n = K.astar_field(self._costp, self._wp, self._goal_p, self._field, self._dy,
+                                      self._dx, self._nmoves, self._dist, self._par,
+                                      self._stamp, gen, self._hk, self._hv, n, state)
+            if status == K.DONE:
+                break
+            self._grow()
+        self.last_expanded = int(state[0])
+        if not state[1]:
+            raise NoPathError(f"no path from cell {start} to the goal {self.goal_cell}")
+        cells = _trace_path(self._par, self._wp, self._goal_p, self._costp.shape[0])
+        return planned_from_cells(self.grid, cells, float(self._dist[self._goal_p]),
+                                  self.last_expanded)
+
+
+Update = tuple[tuple[slice, slice], np.ndarray, np.ndarray]
+
+
+def observation_cells(grid: GridSpec, costs: np.ndarray, observation: Raster, *,
+                      rule: str = "replace", band: str | None = None,
+                      confidence: float | str = 1.0) -> Update | None:
+    """New costs of the map cells an observation raster covers.
+
+    The observation (any grid, any CRS) is sampled at the centres of the map's cells (nearest
+    cell); cells outside it or on its nodata keep their cost.
+
+    Parameters
+    ----------
+    grid : GridSpec
+        The map's grid.
+    costs : ndarray, shape (H, W)
+        Current map costs.
+    observation : Raster
+        Local costs.
+    rule : {"replace", "max", "blend"}
+        See :func:`fuse`.
+    band : str, optional
+        Cost band of the observation (default ``cost`` or its first band).
+    confidence : float or str
+        Blend weight, or the name of an observation band of per-cell weights.
+
+    Returns
+    -------
+    (window slices, new costs, mask) or None
+        None when the observation misses the map.
+    """
+    if rule not in _RULES:
+        raise InputError(f"unknown fusion rule {rule!r}; use one of {_RULES}")
+    if band is None:
+        names = [b for b in observation.band_names if b != confidence]
+        band = "cost" if "cost" in names else names[0]
+    obs_cost = np.array(observation.band(band), dtype=np.float64)
+    valid = observation.valid_mask(band)
+    ogrid = observation.grid
+    try:
+        win = grid.window(ogrid.bounds, bounds_crs=ogrid.crs)
+    except InputError:
+        log.warning("observation does not overlap the costmap; ignored")
+        return None
+    sub = grid.subgrid(win)
+    x, y = sub.cell_centers()
+    if parse_crs(ogrid.crs) != grid.crs:
+        x, y = transform_points(x, y, grid.crs, ogrid.crs)
+    orow, ocol = ogrid.rowcol(x, y)
+    inside = (orow >= 0) & (orow < ogrid.shape[0]) & (ocol >= 0) & (ocol < ogrid.shape[1])
+    orow = np.clip(orow, 0, ogrid.shape[0] - 1)
+    ocol = np.clip(ocol, 0, ogrid.shape[1] - 1)
+    mask = inside & valid[orow, ocol]
+    sampled = obs_cost[orow, ocol]
+    sampled[~mask] = 0.0
+    if isinstance(confidence, str):
+        w: Any = np.array(observation.band(confidence), dtype=np.float64)[orow, ocol]
+        w[~mask] = 0.0
+    else:
+        w = float(confidence)
+    old = np.array(costs[win.slices], dtype=np.float64)
+    with np.errstate(invalid="ignore"):
+        if np.any(sampled[mask] < 0):
+            raise InputError("observation has negative costs")
+    new = fuse(old, sampled, rule, w)
+    return win.slices, new, mask
+
+
+def polygon_cells(grid: GridSpec, costs: np.ndarray, polygons: list[Any], *,
+                  crs: Any = None) -> Update | None:
+    """Cells whose centre lies in any polygon, set impassable.
+
+    Parameters
+    ----------
+    polygons : list of shapely geometries or GeoJSON-like mappings
+        In ``crs`` (default: the map's CRS; ``"EPSG:4326"`` for GeoJSON files).
+
+    Returns
+    -------
+    (window slices, new costs, mask) or None
+        None when the polygons miss the map.
+    """
+    import shapely
+    from rasterio.features import geometry_mask
+    from shapely.geometry import mapping, shape
+
+    geoms = [shape(p) if isinstance(p, dict) else p for p in polygons]
+    geoms = [g for g in geoms if not g.is_empty]
+    if not geoms:
+        return None
+    if crs is not None and parse_crs(crs) != grid.crs:
+        src = parse_crs(crs)
+
+        def _tr(xy: np.ndarray) -> np.ndarray:
+            return np.stack(transform_points(xy[:, 0], xy[:, 1], src, grid.crs), axis=1)
+
+        geoms = [shapely.transform(g, _tr) for g in geoms]
+    minx = min(g.bounds[0] for g in geoms)
+    miny = min(g.bounds[1] for g in geoms)
+    maxx = max(g.bounds[2] for g in geoms)
+    maxy = max(g.bounds[3] for g in geoms)
+    try:
+        win = grid.window((minx, miny, maxx, maxy))
+    except InputError:
+        log.warning("observation polygons do not overlap the costmap; ignored")
+        return None
+    sub = grid.subgrid(win)
+    inside = geometry_mask([mapping(g) for g in geoms], out_shape=sub.shape,
+                           transform=sub.transform, invert=True)
+    new = np.array(costs[win.slices], dtype=np.float64)
+    new[inside] = np.inf
+    return win.slices, new, inside
+
+
+def update_costmap(costmap: Raster, observation: Raster | list[Any], *, rule: str = "replace",
+                   band: str | None = None, obs_band: str | None = None,
+                   confidence: float | str = 1.0, crs: Any = None) -> tuple[Raster, int]:
+    """Fuse an observation (raster or impassable polygons) into a costmap raster.
+
+    Returns
+    -------
+    (Raster, int)
+        The updated one-band ``cost`` raster (``inf`` = impassable) and the number of cells
+        changed.
+    """
+    costs = costmap_array(costmap, band)
+    if isinstance(observation, Raster):
+        upd = observation_cells(costmap.grid, costs, observation, rule=rule, band=obs_band,
+                                confidence=confidence)
+    else:
+        upd = polygon_cells(costmap.grid, costs, observation, crs=crs)
+    n = 0
+    if upd is not None:
+        win, new, mask = upd
+        view = costs[win]
+        changed = mask & (view != new)
+        view[changed] = new[changed]
+        n = int(changed.sum())
+    return Raster(costs, costmap.grid, ("cost",), tags=costmap.tags), n

@@ -1,0 +1,314 @@
+"""Routes through a sequence of waypoints on a costmap.
+
+A route is the concatenation of exact minimum-cost legs between consecutive waypoints (see
+:mod:`trailblazer.planning.grid` for the graph). It carries per-leg and total cost and length, a
+profile of cost along the route, and can be thinned into a sparse list of vehicle waypoints
+(:func:`simplify_path`) whose straight segments never cross a cell costlier than the stretch of
+path they replace.
+
+Examples
+--------
+>>> import numpy as np
+>>> from trailblazer.grid import GridSpec
+>>> from trailblazer.raster import Raster
+>>> g = GridSpec.from_bounds((0, 0, 50, 30), 10, "EPSG:32632")
+>>> cm = Raster(np.ones((3, 5)), g, ("cost",))
+>>> r = plan_route(cm, [(5, 25), (45, 25), (45, 5)])
+>>> len(r.legs), round(r.length_m, 3), r.cells.tolist()[-1]
+(2, 60.0, [2, 4])
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+from skimage.draw import line as draw_line
+
+from trailblazer.errors import InputError, NoPathError
+from trailblazer.grid import GridSpec
+from trailblazer.planning.grid import (
+    _H_SAFETY,
+    PlannedPath,
+    _cell_size,
+    _nmoves,
+    _pad,
+    _padded_path,
+    costmap_array,
+    grid_cell_size,
+    min_passable_cost,
+    planned_from_cells,
+    world_to_cells,
+)
+from trailblazer.raster import Raster
+
+__all__ = ["Route", "Snap", "plan_route", "snap_cell", "simplify_path", "cost_profile"]
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class Snap:
+    """A waypoint moved to the nearest passable cell."""
+
+    waypoint: int
+    from_cell: tuple[int, int]
+    to_cell: tuple[int, int]
+    distance_m: float
+
+
+@dataclass(frozen=True)
+class Route:
+    """A route through waypoints.
+
+    Attributes
+    ----------
+    grid : GridSpec
+        The costmap's grid.
+    waypoint_cells : ndarray of int64, shape (K, 2)
+        Cells of the waypoints (after snapping).
+    legs : tuple of PlannedPath
+        ``K - 1`` legs; leg ``i`` goes from waypoint ``i`` to ``i + 1``.
+    cell_costs : ndarray of float64, shape (N,)
+        Cost of each cell of :attr:`cells`.
+    snaps : list of Snap
+        Waypoints that were moved onto passable cells.
+    """
+
+    grid: GridSpec
+    waypoint_cells: np.ndarray
+    legs: tuple[PlannedPath, ...]
+    cell_costs: np.ndarray
+    snaps: list[Snap] = field(default_factory=list)
+
+    @property
+    def cells(self) -> np.ndarray:
+        """``(N, 2)`` cells of the whole route (shared leg ends appear once)."""
+        parts = [self.legs[0].cells] + [leg.cells[1:] for leg in self.legs[1:]]
+        return np.concatenate(parts, axis=0)
+
+    @property
+    def xy(self) -> np.ndarray:
+        """``(N, 2)`` cell centres in the grid's CRS."""
+        parts = [self.legs[0].xy] + [leg.xy[1:] for leg in self.legs[1:]]
+        return np.concatenate(parts, axis=0)
+
+    @property
+    def lonlat(self) -> np.ndarray:
+        """``(N, 2)`` WGS 84 longitude/latitude of the cell centres."""
+        parts = [self.legs[0].lonlat] + [leg.lonlat[1:] for leg in self.legs[1:]]
+        return np.concatenate(parts, axis=0)
+
+    @property
+    def cost(self) -> float:
+        """Total cost (sum of the legs)."""
+        return float(sum(leg.cost for leg in self.legs))
+
+    @property
+    def length_m(self) -> float:
+        """Total length in metres."""
+        return float(sum(leg.length_m for leg in self.legs))
+
+    @property
+    def profile(self) -> np.ndarray:
+        """``(N, 3)``: distance along the route (m), cell cost, cumulative move cost."""
+        return cost_profile(self.cells, self.cell_costs, grid_cell_size(self.grid))
+
+    def simplified(self, costmap: Raster, spacing_m: float, *, band: str | None = None
+                   ) -> np.ndarray:
+        """Sparse vehicle waypoints: indices into :attr:`cells` (see :func:`simplify_path`)."""
+        arr = costmap_array(costmap, band)
+        keep = [np.asarray([0])]
+        offset = 0
+        for leg in self.legs:
+            idx = simplify_path(leg.cells, arr, spacing_m, cell_size=grid_cell_size(self.grid))
+            keep.append(idx[1:] + offset)
+            offset += len(leg.cells) - 1
+        return np.concatenate(keep)
+
+
+def cost_profile(cells: np.ndarray, cell_costs: np.ndarray,
+                 cell_size: float | tuple[float, float] = 1.0) -> np.ndarray:
+    """Distance along a cell chain, the cost of each cell and the cumulative move cost.
+
+    Returns
+    -------
+    ndarray of float64, shape (N, 3)
+        Columns: distance from the start (length unit of ``cell_size``), cell cost, cost of the
+        moves so far (``step × mean of the two cells``; the last entry is the path cost).
+    """
+    dy, dx = _cell_size(cell_size)
+    c = np.asarray(cell_costs, dtype=np.float64)
+    d = np.diff(np.asarray(cells, dtype=np.float64), axis=0)
+    steps = np.hypot(d[:, 0] * dy, d[:, 1] * dx)
+    dist = np.concatenate([[0.0], np.cumsum(steps)])
+    moves = steps * 0.5 * (c[:-1] + c[1:])
+    cum = np.concatenate([[0.0], np.cumsum(moves)])
+    return np.stack([dist, c, cum], axis=1)
+
+
+def snap_cell(cost: np.ndarray, cell: tuple[int, int], radius_m: float,
+              cell_size: float | tuple[float, float] = 1.0) -> tuple[int, int] | None:
+    """Nearest passable cell within ``radius_m`` of ``cell`` (centre distance), or None."""
+    dy, dx = _cell_size(cell_size)
+    r, c = int(cell[0]), int(cell[1])
+    ry, rx = int(np.ceil(radius_m / dy)), int(np.ceil(radius_m / dx))
+    r0, r1 = max(r - ry, 0), min(r + ry + 1, cost.shape[0])
+    c0, c1 = max(c - rx, 0), min(c + rx + 1, cost.shape[1])
+    win = cost[r0:r1, c0:c1]
+    rr, cc = np.mgrid[r0:r1, c0:c1]
+    d = np.hypot((rr - r) * dy, (cc - c) * dx)
+    d[~np.isfinite(win) | (d > radius_m)] = np.inf
+    k = int(np.argmin(d))
+    if not np.isfinite(d.flat[k]):
+        return None
+    return int(rr.flat[k]), int(cc.flat[k])
+
+
+def plan_route(
+    costmap: Raster,
+    waypoints: npt.ArrayLike,
+    *,
+    crs: Any = None,
+    band: str | None = None,
+    snap_radius_m: float | None = None,
+    connectivity: int = 8,
+    method: str = "astar",
+    names: list[str] | None = None,
+) -> Route:
+    """Plan a route through ``waypoints`` (exact minimum cost per leg).
+
+    Parameters
+    ----------
+    costmap : Raster
+        Projected costmap (nodata/NaN/inf = impassable).
+    waypoints : array_like, shape (K, 2)
+        ``(x, y)`` in ``crs`` (default: the costmap's CRS; ``"EPSG:4326"`` for lon/lat).
+    snap_radius_m : float, optional
+        Move waypoints on impassable cells to the nearest passable cell within this radius
+        (logged, and listed in :attr:`Route.snaps`); without it they are an error.
+    names : list of str, optional
+        Waypoint names for messages (default ``"waypoint 1"``, ... counting from 1).
+
+    Raises
+    ------
+    InputError
+        Fewer than two waypoints, a waypoint outside the costmap or on an impassable cell.
+    NoPathError
+        If a leg has no path (the message names the leg).
+    """
+    pts = np.asarray(waypoints, dtype=np.float64)
+    if pts.ndim != 2 or pts.shape[1] != 2:
+        raise InputError(f"waypoints must be (K, 2) coordinates, got shape {pts.shape}")
+    if len(pts) < 2:
+        raise InputError(f"a route needs at least 2 waypoints, got {len(pts)}")
+    if method not in ("astar", "dijkstra"):
+        raise InputError(f"method must be 'astar' or 'dijkstra', got {method!r}")
+    names = names or [f"waypoint {i + 1}" for i in range(len(pts))]
+    arr = costmap_array(costmap, band)
+    dy, dx = grid_cell_size(costmap.grid)
+    nmoves = _nmoves(connectivity)
+    cells = world_to_cells(costmap.grid, pts, crs, names=names)
+    snaps: list[Snap] = []
+    for i, (r, c) in enumerate(cells):
+        if np.isfinite(arr[r, c]):
+            continue
+        where = f"{names[i]} at ({pts[i, 0]:.6g}, {pts[i, 1]:.6g}) (cell row {r}, col {c})"
+        if snap_radius_m is None:
+            raise InputError(f"{where} is on an impassable cell (use --snap RADIUS_M to move it "
+                             "to the nearest passable cell)")
+        to = snap_cell(arr, (int(r), int(c)), snap_radius_m, (dy, dx))
+        if to is None:
+            raise InputError(f"{where} is on an impassable cell and no passable cell lies "
+                             f"within {snap_radius_m:g} m")
+        dist = float(np.hypot((to[0] - r) * dy, (to[1] - c) * dx))
+        log.warning("%s snapped to passable cell (row %d, col %d), %.2f m away", where, to[0],
+                    to[1], dist)
+        snaps.append(Snap(i, (int(r), int(c)), to, dist))
+        cells[i] = to
+    costp = _pad(arr)
+    hscale = min_passable_cost(costp) * _H_SAFETY if method == "astar" else 0.0
+    legs = []
+    for i in range(len(cells) - 1):
+        s_t = (int(cells[i, 0]), int(cells[i, 1]))
+        g_t = (int(cells[i + 1, 0]), int(cells[i + 1, 1]))
+        try:
+            p = _padded_path(costp, (arr.shape[0], arr.shape[1]), s_t, g_t, dy, dx, nmoves,
+                             hscale)
+        except NoPathError:
+            raise NoPathError(f"leg {i + 1} ({names[i]} -> {names[i + 1]}): no path; "
+                              f"{names[i + 1]} cannot be reached from {names[i]}") from None
+        legs.append(planned_from_cells(costmap.grid, p.cells, p.cost, p.expanded))
+        log.info("leg %d: cost %.6g, %.1f m, %d cells settled", i + 1, p.cost,
+                 legs[-1].length_m, p.expanded)
+    route_cells = np.concatenate([legs[0].cells] + [leg.cells[1:] for leg in legs[1:]])
+    return Route(costmap.grid, cells, tuple(legs), arr[route_cells[:, 0], route_cells[:, 1]],
+                 snaps)
+
+
+def simplify_path(
+    cells: np.ndarray,
+    cost: np.ndarray,
+    spacing_m: float,
+    *,
+    cell_size: float | tuple[float, float] = 1.0,
+) -> np.ndarray:
+    """Thin a cell path into sparse waypoints joined by straight segments.
+
+    Greedy: from the last kept cell ``i``, keep the farthest path cell ``j`` whose distance along
+    the path is at most ``spacing_m`` and whose straight segment (the cells of
+    :func:`skimage.draw.line` from ``i`` to ``j``) is passable and has no cell costlier than the
+    costliest path cell between ``i`` and ``j``. The next path cell is always allowed, so the
+    result never skips a stretch it cannot replace.
+
+    Parameters
+    ----------
+    cells : ndarray of int, shape (N, 2)
+        An 8-connected path.
+    cost : ndarray, shape (H, W)
+        The costmap the path was planned on.
+    spacing_m : float
+        Largest along-path distance between kept waypoints (length unit of ``cell_size``).
+
+    Returns
+    -------
+    ndarray of int64
+        Indices into ``cells`` of the kept waypoints, first and last included.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> cells = np.array([[0, c] for c in range(6)])
+    >>> simplify_path(cells, np.ones((1, 6)), 10.0).tolist()
+    [0, 5]
+    """
+    if not spacing_m > 0:
+        raise InputError(f"spacing must be positive, got {spacing_m!r}")
+    cells = np.asarray(cells, dtype=np.int64)
+    n = len(cells)
+    if n <= 2:
+        return np.arange(n, dtype=np.int64)
+    dy, dx = _cell_size(cell_size)
+    d = np.diff(cells.astype(np.float64), axis=0)
+    along = np.concatenate([[0.0], np.cumsum(np.hypot(d[:, 0] * dy, d[:, 1] * dx))])
+    path_cost = cost[cells[:, 0], cells[:, 1]]
+    keep = [0]
+    i = 0
+    # One line draw per candidate, farthest first; typically the first candidate passes.
+    while i < n - 1:
+        jmax = int(np.searchsorted(along, along[i] + spacing_m * (1 + 1e-12), side="right")) - 1
+        jmax = max(jmax, i + 1)
+        chosen = i + 1
+        for j in range(min(jmax, n - 1), i + 1, -1):
+            rr, cc = draw_line(cells[i, 0], cells[i, 1], cells[j, 0], cells[j, 1])
+            seg = cost[rr, cc]
+            if np.all(np.isfinite(seg)) and seg.max() <= path_cost[i:j + 1].max():
+                chosen = j
+                break
+        keep.append(chosen)
+        i = chosen
+    return np.asarray(keep, dtype=np.int64)
+

@@ -1,0 +1,153 @@
+"""``trailblazer plan`` / ``update`` through the real entry point."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import rasterio
+
+from trailblazer.cli.main import main
+from trailblazer.grid import GridSpec, Window
+from trailblazer.io.geotiff import read_raster, write_raster
+from trailblazer.planning.grid import shortest_path
+from trailblazer.raster import Raster
+
+
+@pytest.fixture
+def site(tmp_path: Path) -> tuple[Path, GridSpec, np.ndarray]:
+    rng = np.random.default_rng(7)
+    cost = rng.uniform(1, 4, (40, 60)).astype(np.float32)
+    cost[5:35, 30] = np.nan  # a wall with gaps at the top and bottom
+    g = GridSpec.from_bounds((600000, 5000000, 600120, 5000080), 2.0, "EPSG:32632")
+    p = tmp_path / "cost.tif"
+    write_raster(Raster(cost, g, ("cost",), nodata=float("nan")), p)
+    return p, g, cost
+
+
+def _csv(path: Path, g: GridSpec, cells: list[tuple[int, int]]) -> Path:
+    x, y = g.xy([c[0] for c in cells], [c[1] for c in cells])
+    path.write_text("name,x,y\n" + "".join(f"w{i},{a},{b}\n" for i, (a, b) in
+                                            enumerate(zip(x, y, strict=True))))
+    return path
+
+
+def test_plan_csv_and_geojson(site, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
+    cm, g, cost = site
+    wp = _csv(tmp_path / "wp.csv", g, [(20, 5), (20, 55), (2, 2)])
+    out = tmp_path / "route.geojson"
+    assert main(["plan", "--costmap", str(cm), "--waypoints", str(wp), "-o", str(out),
+                 "--simplify", "10"]) == 0
+    doc = json.loads(out.read_text())
+    kinds = [f["properties"]["kind"] for f in doc["features"]]
+    assert kinds.count("route") == 1 and kinds.count("leg") == 2 and kinds.count("waypoint") == 3
+    assert "vehicle_waypoint" in kinds
+    route = doc["features"][0]
+    ref = [shortest_path(np.where(np.isnan(cost), np.inf, cost).astype(np.float64), a, b,
+                         cell_size=2.0).cost for a, b in [((20, 5), (20, 55)), ((20, 55), (2, 2))]]
+    assert route["properties"]["cost"] == pytest.approx(sum(ref), rel=1e-9)
+    lon, lat = np.array(route["geometry"]["coordinates"]).T
+    assert 8 < lon.min() < lon.max() < 11 and 45 < lat.min() < lat.max() < 46
+    # the same waypoints as a WGS 84 GeoJSON give the same route
+    wlon, wlat = g.lonlat([20, 20, 2], [5, 55, 2])
+    gj = tmp_path / "wp.geojson"
+    gj.write_text(json.dumps({"type": "FeatureCollection", "features": [
+        {"type": "Feature", "properties": {}, "geometry": {"type": "Point",
+                                                          "coordinates": [a, b]}}
+        for a, b in zip(wlon, wlat, strict=True)]}))
+    out2 = tmp_path / "route2.geojson"
+    assert main(["plan", "--costmap", str(cm), "--waypoints", str(gj), "-o", str(out2)]) == 0
+    doc2 = json.loads(out2.read_text())
+    assert doc2["features"][0]["geometry"] == route["geometry"]
+    # an existing output is not replaced without --overwrite
+    assert main(["plan", "--costmap", str(cm), "--waypoints", str(gj), "-o", str(out2)]) == 2
+
+
+def test_plan_bad_inputs(site, tmp_path: Path, capsys) -> None:  # type: ignore[no-untyped-def]
+    cm, g, cost = site
+    out = tmp_path / "r.geojson"
+
+    def run(wp: Path, *extra: str) -> int:
+        return main(["plan", "--costmap", str(cm), "--waypoints", str(wp), "-o", str(out),
+                     *extra])
+
+    x, y = g.xy(20, 5)
+    outside = tmp_path / "out.csv"
+    outside.write_text(f"x,y\n{x},{y}\n{x + 5000},{y}\n")
+    assert run(outside) == 2 and "waypoint 2" in capsys.readouterr().err
+    assert run(_csv(tmp_path / "wall.csv", g, [(20, 5), (20, 30)])) == 2
+    assert "impassable" in capsys.readouterr().err
+    assert run(tmp_path / "wall.csv", "--snap", "2.5") == 0
+    assert "snapped" in capsys.readouterr().err
+    out.unlink()
+    assert run(_csv(tmp_path / "one.csv", g, [(20, 5)])) == 2
+    assert "at least 2" in capsys.readouterr().err
+    # an unreachable leg: exit 3 naming the leg, no route written
+    closed = cost.copy()
+    closed[:, 30] = np.nan
+    cm2 = tmp_path / "closed.tif"
+    write_raster(Raster(closed, g, ("cost",), nodata=float("nan")), cm2)
+    wp = _csv(tmp_path / "wp.csv", g, [(20, 5), (10, 10), (20, 55)])
+    rc = main(["plan", "--costmap", str(cm2), "--waypoints", str(wp), "-o", str(out)])
+    assert rc == 3 and "leg 2" in capsys.readouterr().err and not out.exists()
+    neg = cost.copy()
+    neg[0, 0] = -1
+    cm3 = tmp_path / "neg.tif"
+    write_raster(Raster(neg, g, ("cost",), nodata=float("nan")), cm3)
+    assert main(["plan", "--costmap", str(cm3), "--waypoints", str(wp), "-o", str(out)]) == 2
+    assert "negative" in capsys.readouterr().err and not out.exists()
+    nocrs = tmp_path / "nocrs.tif"
+    with rasterio.open(nocrs, "w", driver="GTiff", width=10, height=10, count=1,
+                       dtype="float32") as ds:
+        ds.write(np.ones((1, 10, 10), np.float32))
+    assert main(["plan", "--costmap", str(nocrs), "--waypoints", str(wp), "-o", str(out)]) == 2
+    assert "CRS" in capsys.readouterr().err and not out.exists()
+    assert not list(tmp_path.glob(".r.geojson*"))
+
+
+def test_update_replans(site, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
+    cm, g, cost = site
+    wp = _csv(tmp_path / "wp.csv", g, [(2, 5), (2, 55)])
+    r1 = tmp_path / "r1.geojson"
+    assert main(["plan", "--costmap", str(cm), "--waypoints", str(wp), "-o", str(r1)]) == 0
+    # block the top gap of the wall with a polygon given in lon/lat
+    x0, y0 = g.xy(0, 30, offset="ul")
+    x1, y1 = g.xy(5, 31, offset="ul")
+    from trailblazer.grid import transform_points
+
+    lon, lat = transform_points([x0 - 4, x1 + 4, x1 + 4, x0 - 4, x0 - 4],
+                                [y0 + 1, y0 + 1, y1, y1, y0 + 1], g.crs, "EPSG:4326")
+    poly = tmp_path / "obs.geojson"
+    poly.write_text(json.dumps({"type": "Feature", "properties": {}, "geometry": {
+        "type": "Polygon", "coordinates": [[[a, b] for a, b in zip(lon, lat, strict=True)]]}}))
+    out = tmp_path / "cost2.tif"
+    r2 = tmp_path / "r2.geojson"
+    assert main(["update", "--costmap", str(cm), "--observation", str(poly), "-o", str(out),
+                 "--waypoints", str(wp), "--route", str(r2)]) == 0
+    upd = read_raster(out).band("cost")
+    assert np.all(~np.isfinite(upd[0:5, 30]))
+    c1 = json.loads(r1.read_text())["features"][0]["properties"]["cost"]
+    c2 = json.loads(r2.read_text())["features"][0]["properties"]["cost"]
+    assert c2 > c1
+    # raster observation with the max rule
+    obs = np.full((10, 10), 50.0, np.float32)
+    og = g.subgrid(Window(15, 10, 10, 10))
+    ot = tmp_path / "obs.tif"
+    write_raster(Raster(obs, og, ("cost",)), ot)
+    out3 = tmp_path / "cost3.tif"
+    assert main(["update", "--costmap", str(cm), "--observation", str(ot), "-o", str(out3),
+                 "--rule", "max"]) == 0
+    c3 = read_raster(out3).band("cost")
+    assert np.all(c3[15:25, 10:20] == 50.0)
+    assert np.array_equal(c3[:15], np.where(np.isnan(cost), np.inf, cost)[:15])
+
+
+def test_plan_imports_no_torch() -> None:
+    code = ("import sys; from trailblazer.cli.main import main; main(['plan', '--help']); "
+            "import trailblazer.planning.route, trailblazer.planning.incremental; "
+            "assert 'torch' not in sys.modules, 'torch imported'")
+    subprocess.run([sys.executable, "-c", code], check=True, capture_output=True)

@@ -1,0 +1,107 @@
+"""GlobalCostmap: after random update sequences the incremental plan equals a fresh plan."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from trailblazer.errors import InputError, NoPathError
+from trailblazer.grid import GridSpec, Window
+from trailblazer.planning.grid import cost_to_go, shortest_path
+from trailblazer.planning.incremental import GlobalCostmap, fuse, update_costmap
+from trailblazer.raster import Raster
+
+
+def _map(cost: np.ndarray, res: float = 1.0) -> Raster:
+    h, w = cost.shape
+    g = GridSpec.from_bounds((0, 0, w * res, h * res), res, "EPSG:32633")
+    return Raster(cost, g, ("cost",))
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(0, 2**31 - 1), st.integers(3, 8), st.sampled_from(["replace", "max", "blend"]))
+def test_random_updates_equal_full_replan(seed: int, steps: int, rule: str) -> None:
+    rng = np.random.default_rng(seed)
+    h, w = int(rng.integers(8, 30)), int(rng.integers(8, 30))
+    cost = rng.uniform(0.5, 4.0, (h, w))
+    cost[rng.random((h, w)) < 0.1] = np.inf
+    goal = (int(rng.integers(h)), int(rng.integers(w)))
+    cost[goal] = 1.0
+    cm = _map(cost, 2.0)
+    gx, gy = cm.grid.xy(*goal)
+    gm = GlobalCostmap(cm, (float(gx), float(gy)))
+    current = cost.copy()
+    for _ in range(steps):
+        # a random local observation: higher, lower or impassable/passable costs
+        r0, c0 = int(rng.integers(h)), int(rng.integers(w))
+        hh, ww = int(rng.integers(1, 7)), int(rng.integers(1, 7))
+        r1, c1 = min(h, r0 + hh), min(w, c0 + ww)
+        obs = rng.uniform(0.1, 6.0, (r1 - r0, c1 - c0))
+        obs[rng.random(obs.shape) < 0.2] = np.inf
+        sub = cm.grid.subgrid(Window(r0, c0, r1 - r0, c1 - c0))
+        conf = float(rng.uniform(0.2, 1.0))
+        gm.observe(Raster(obs, sub, ("cost",)), rule=rule, confidence=conf)
+        block = current[r0:r1, c0:c1]
+        current[r0:r1, c0:c1] = fuse(block, obs, rule, conf)
+        np.testing.assert_array_equal(gm.costs, current)
+        # field invariant: a lower bound on the true cost-to-go
+        if np.isfinite(current[goal]):
+            exact = cost_to_go(current, [goal], cell_size=2.0)
+            f = gm._field.reshape(h + 2, w + 2)[1:-1, 1:-1]
+            fin = np.isfinite(exact)
+            assert np.all(f[fin] <= exact[fin] * (1 + 1e-12) + 1e-12)
+        for _ in range(3):
+            s = (int(rng.integers(h)), int(rng.integers(w)))
+            if not np.isfinite(current[s]) or not np.isfinite(current[goal]):
+                continue
+            try:
+                ref = shortest_path(current, s, goal, cell_size=2.0)
+            except NoPathError:
+                with pytest.raises(NoPathError):
+                    gm.plan_cell(s)
+                continue
+            got = gm.plan_cell(s)
+            assert got.cost == pytest.approx(ref.cost, rel=1e-9, abs=1e-12)
+            assert got.cells[0].tolist() == list(s) and got.cells[-1].tolist() == list(goal)
+            assert np.all(np.abs(np.diff(got.cells, axis=0)).max(axis=1) == 1)
+            assert np.all(np.isfinite(current[got.cells[:, 0], got.cells[:, 1]]))
+
+
+def test_polygon_observation_and_replan_is_cheap() -> None:
+    rng = np.random.default_rng(0)
+    cost = rng.uniform(1, 3, (200, 200))
+    cm = _map(cost)
+    gm = GlobalCostmap(cm, (199.5, 0.5))
+    full = gm.plan((0.5, 199.5))
+    # block a square on the current path
+    mid = full.xy[len(full.xy) // 2]
+    e = 4.5  # edges half-way between cell centres: a 9 x 9 block
+    sq = {"type": "Polygon", "coordinates": [[(mid[0] - e, mid[1] - e), (mid[0] + e, mid[1] - e),
+                                              (mid[0] + e, mid[1] + e), (mid[0] - e, mid[1] + e),
+                                              (mid[0] - e, mid[1] - e)]]}
+    n = gm.observe_polygons([sq])
+    assert n == 81
+    p = gm.plan((0.5, 199.5))
+    arr = np.array(gm.costs)
+    ref = shortest_path(arr, tuple(p.cells[0]), tuple(p.cells[-1]), method="dijkstra")
+    assert p.cost == pytest.approx(ref.cost, rel=1e-9) and p.cost > full.cost
+    assert gm.last_expanded < ref.expanded / 5
+    upd, k = update_costmap(cm, [sq])
+    assert k == 81 and np.array_equal(upd.band("cost"), arr)
+
+
+def test_errors() -> None:
+    cost = np.ones((5, 5))
+    cost[2, 2] = np.inf
+    cm = _map(cost)
+    with pytest.raises(InputError, match="impassable"):
+        GlobalCostmap(cm, (2.5, 2.5))
+    gm = GlobalCostmap(cm, (0.5, 0.5))
+    with pytest.raises(InputError, match="outside"):
+        gm.plan((10.0, 10.0))
+    with pytest.raises(InputError, match="rule"):
+        gm.observe(cm, rule="min")
+    with pytest.raises(InputError, match="confidence"):
+        fuse(np.ones(2), np.ones(2), "blend", 2.0)

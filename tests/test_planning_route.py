@@ -1,0 +1,137 @@
+"""Routes through waypoints: legs, coordinates, snapping, simplification, profile, inflation."""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from skimage.draw import line as draw_line
+
+from trailblazer.errors import CRSError, InputError, NoPathError
+from trailblazer.grid import GridSpec
+from trailblazer.planning.grid import cost_to_go, plan_path, shortest_path
+from trailblazer.planning.inflation import inflate, inflate_costs, obstacle_distance
+from trailblazer.planning.route import cost_profile, plan_route, simplify_path
+from trailblazer.raster import Raster
+
+
+def _costmap(rng: np.random.Generator, h: int = 40, w: int = 50, res: float = 2.0) -> Raster:
+    g = GridSpec.from_bounds((500000, 4000000, 500000 + w * res, 4000000 + h * res), res,
+                             "EPSG:32632")
+    cost = rng.uniform(1, 5, (h, w))
+    cost[10:30, 20] = np.inf
+    return Raster(cost.astype(np.float32), g, ("cost",))
+
+
+def test_route_legs_totals_and_coordinates(rng: np.random.Generator) -> None:
+    cm = _costmap(rng)
+    g = cm.grid
+    cells = np.array([[5, 5], [35, 45], [20, 10]])
+    x, y = g.xy(cells[:, 0], cells[:, 1])
+    r = plan_route(cm, np.stack([x, y], 1))
+    assert len(r.legs) == 2
+    arr = cm.band("cost").astype(np.float64)
+    for i, leg in enumerate(r.legs):
+        ref = shortest_path(arr, tuple(cells[i]), tuple(cells[i + 1]), cell_size=(2.0, 2.0),
+                            method="dijkstra")
+        assert leg.cost == pytest.approx(ref.cost, rel=1e-9)
+        assert leg.length_m == pytest.approx(ref.length, rel=1e-12)
+    assert r.cost == pytest.approx(sum(leg.cost for leg in r.legs))
+    assert r.length_m == pytest.approx(sum(leg.length_m for leg in r.legs))
+    # route cells: legs joined without repeating the shared waypoint
+    assert len(r.cells) == sum(len(leg.cells) for leg in r.legs) - 1
+    # world and lon/lat coordinates round-trip to the cells
+    rr, cc = g.rowcol(r.xy[:, 0], r.xy[:, 1])
+    assert np.array_equal(np.stack([rr, cc], 1), r.cells)
+    from trailblazer.grid import transform_points
+
+    xb, yb = transform_points(r.lonlat[:, 0], r.lonlat[:, 1], "EPSG:4326", g.crs)
+    np.testing.assert_allclose(np.stack([xb, yb], 1), r.xy, atol=1e-6)
+    # lon/lat waypoints give the same route
+    lon, lat = g.lonlat(cells[:, 0], cells[:, 1])
+    r2 = plan_route(cm, np.stack([lon, lat], 1), crs="EPSG:4326")
+    assert np.array_equal(r2.cells, r.cells)
+    prof = r.profile
+    assert prof.shape == (len(r.cells), 3)
+    assert prof[-1, 0] == pytest.approx(r.length_m) and prof[-1, 2] == pytest.approx(r.cost)
+    assert np.all(np.diff(prof[:, 0]) > 0)
+
+
+def test_plan_path_raster_api(rng: np.random.Generator) -> None:
+    cm = _costmap(rng)
+    x, y = cm.grid.xy([2, 30], [2, 40])
+    p = plan_path(cm, (x[0], y[0]), (x[1], y[1]))
+    assert p.cells[0].tolist() == [2, 2] and p.cells[-1].tolist() == [30, 40]
+    assert p.xy.shape == p.lonlat.shape == (len(p.cells), 2)
+
+
+def test_route_errors(rng: np.random.Generator) -> None:
+    cm = _costmap(rng)
+    g = cm.grid
+    x, y = g.xy([5, 20], [5, 20])  # (20, 20) is impassable
+    with pytest.raises(InputError, match="at least 2"):
+        plan_route(cm, [[x[0], y[0]]])
+    with pytest.raises(InputError, match="waypoint 2 .*outside"):
+        plan_route(cm, [[x[0], y[0]], [x[0] - 1000, y[0]]])
+    with pytest.raises(InputError, match="waypoint 2 .*impassable.*snap"):
+        plan_route(cm, [[x[0], y[0]], [x[1], y[1]]])
+    r = plan_route(cm, [[x[0], y[0]], [x[1], y[1]]], snap_radius_m=3.0)
+    assert len(r.snaps) == 1 and r.snaps[0].waypoint == 1 and r.snaps[0].distance_m == 2.0
+    assert np.isfinite(cm.band("cost")[tuple(r.waypoint_cells[1])])
+    walled = cm.band("cost").copy()
+    walled[:, 20] = np.inf
+    cm2 = Raster(walled, g, ("cost",))
+    x2, y2 = g.xy([5, 5, 5], [5, 10, 40])
+    with pytest.raises(NoPathError, match="leg 2"):
+        plan_route(cm2, np.stack([x2, y2], 1))
+    neg = cm.band("cost").copy()
+    neg[0, 0] = -1
+    with pytest.raises(InputError, match="negative"):
+        plan_route(Raster(neg, g, ("cost",)), np.stack([x2, y2], 1)[:2])
+    geo = GridSpec.from_bounds((11.0, 50.0, 11.01, 50.01), 0.001, "EPSG:4326")
+    with pytest.raises(CRSError, match="geographic"):
+        plan_route(Raster(np.ones(geo.shape), geo, ("cost",)), [[11.001, 50.001], [11.008,
+                                                                                    50.008]])
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(0, 2**31 - 1), st.floats(2.0, 30.0))
+def test_simplify_never_cuts_costlier_cells(seed: int, spacing: float) -> None:
+    rng = np.random.default_rng(seed)
+    cost = rng.uniform(1, 10, (30, 30))
+    cost[rng.random(cost.shape) < 0.15] = np.inf
+    free = np.argwhere(np.isfinite(cost))
+    s, g = free[0], free[-1]
+    field = cost_to_go(cost, [g])
+    if not np.isfinite(field[s[0], s[1]]):
+        return
+    p = shortest_path(cost, tuple(s), tuple(g))
+    keep = simplify_path(p.cells, cost, spacing)
+    assert keep[0] == 0 and keep[-1] == len(p.cells) - 1 and np.all(np.diff(keep) > 0)
+    along = cost_profile(p.cells, cost[p.cells[:, 0], p.cells[:, 1]])[:, 0]
+    for a, b in itertools.pairwise(keep):
+        assert b == a + 1 or along[b] - along[a] <= spacing + 1e-9
+        rr, cc = draw_line(*p.cells[a], *p.cells[b])
+        seg = cost[rr, cc]
+        replaced = cost[p.cells[a:b + 1, 0], p.cells[a:b + 1, 1]]
+        assert np.all(np.isfinite(seg)) and seg.max() <= replaced.max()
+
+
+def test_inflation_radius_in_metres() -> None:
+    cost = np.ones((21, 21))
+    cost[10, 10] = np.inf
+    out = inflate_costs(cost, 4.0, cell_size=2.0)
+    d = obstacle_distance(cost, 2.0)
+    assert np.array_equal(~np.isfinite(out), d <= 4.0)
+    assert (~np.isfinite(out)).sum() == 13  # centre distance <= 2 cells
+    pen = inflate_costs(cost, 2.0, cell_size=2.0, decay_distance=6.0, penalty=2.0)
+    assert pen[10, 11] == np.inf and pen[10, 12] == pytest.approx(1 + 2 * np.exp(-3 * 2 / 6))
+    assert pen[10, 20] == 1.0
+    g = GridSpec.from_bounds((0, 0, 42, 42), 2.0, "EPSG:32632")
+    r = inflate(Raster(cost, g, ("cost",)), 4.0)
+    assert np.array_equal(r.band("cost"), out)
+    with pytest.raises(InputError):
+        inflate_costs(cost, -1.0)
