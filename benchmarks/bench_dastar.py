@@ -13,10 +13,11 @@ counter (``/proc/self/clear_refs`` = 5) just before the step and reads ``VmHWM``
 so the figure is the resident-memory peak of the step above the process baseline (torch's
 CPU allocator returns large blocks to the OS, so tensors are seen; tracemalloc would not
 see them). Where the dense oracle would need more than ``--max-dense-gb`` it runs on a
-smaller batch; ours then runs on that batch too, so each ratio compares equal batches, and
+smaller batch (chosen from a worst-case estimate: every sample using the whole step budget);
+ours then runs on that batch too, so each ratio compares equal batches, and
 per-sample figures are printed for the full batch as well.
 
-    .venv/bin/python benchmarks/bench_dastar.py [--quick]
+    .venv/bin/python benchmarks/bench_dastar.py [--quick] [--max-dense-gb 6]
 """
 
 from __future__ import annotations
@@ -31,9 +32,12 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 
-# (H = W, batch, Tmax, dense batch) — the dense batch is scaled down where it needs > 8 GB
-FULL = [(32, 100, 0.25, 100), (64, 25, 0.25, 8), (64, 8, 1.0, 2)]
-QUICK = [(16, 20, 0.25, 20), (32, 10, 0.25, 10)]
+# (H = W, batch, Tmax)
+FULL = [(32, 100, 0.25), (64, 25, 0.25), (64, 8, 1.0)]
+QUICK = [(16, 20, 0.25), (32, 10, 0.25)]
+# The dense oracle keeps ~42 bytes per sample, cell and step alive for the backward pass
+# (measured); 48 bounds its worst case (every sample using the whole step budget).
+DENSE_BYTES_PER_CELL_STEP = 48
 
 
 def _rss_kb(field: str) -> int:
@@ -133,6 +137,8 @@ def _run(method: str, size: int, batch: int, tmax: float) -> dict:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="small sizes only")
+    ap.add_argument("--max-dense-gb", type=float, default=6.0,
+                    help="worst-case memory allowed to the dense oracle (batch is reduced)")
     ap.add_argument("--worker", nargs=4, help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.worker:
@@ -146,7 +152,10 @@ def main() -> None:
     print(hdr)
     print("-" * len(hdr))
     ratios = []
-    for size, batch, tmax, dbatch in configs:
+    for size, batch, tmax in configs:
+        budget = max(1, int(tmax * size * size))
+        per_sample = DENSE_BYTES_PER_CELL_STEP * size * size * budget
+        dbatch = max(1, min(batch, int(args.max_dense_gb * 1e9 // per_sample)))
         dense = _run("dense", size, dbatch, tmax)
         ours_same = _run("sparse", size, dbatch, tmax)
         rows = [("dense", dbatch, dense), ("ours", dbatch, ours_same)]

@@ -116,14 +116,16 @@ def bench_incremental(n: int) -> dict[str, float]:
     t_obs = time.perf_counter() - t0
     t_inc, p1 = timed(gm.plan, (float(sx), float(sy)))
     expanded_inc = gm.last_expanded
-    t_full, pf = timed(shortest_path, np.array(gm.costs), (0, 0), (n - 1, n - 1))
+    t_full, pf = timed(shortest_path, np.array(gm.costs), (0, 0), (n - 1, n - 1),
+                       method="auto")
     assert abs(p1.cost - pf.cost) <= 1e-9 * pf.cost, (p1.cost, pf.cost)
     # an obstacle lowering: the observation cleared (costs back down) exercises the repair
     t0 = time.perf_counter()
     gm.observe(Raster(cost[r0:r0 + 100, c0:c0 + 100] * 0.5, sub, ("cost",)), rule="replace")
     t_obs2 = time.perf_counter() - t0
     t_inc2, p2 = timed(gm.plan, (float(sx), float(sy)))
-    t_full2, pf2 = timed(shortest_path, np.array(gm.costs), (0, 0), (n - 1, n - 1))
+    t_full2, pf2 = timed(shortest_path, np.array(gm.costs), (0, 0), (n - 1, n - 1),
+                         method="auto")
     assert abs(p2.cost - pf2.cost) <= 1e-9 * pf2.cost
     return {"n": n, "init": t_init, "first": t_first, "obs_up": t_obs, "plan_up": t_inc,
             "full_up": t_full, "exp_up": expanded_inc, "settled_full": pf.expanded,
@@ -192,18 +194,19 @@ def main() -> None:
         print(f"{n:>5}² {a:7.2f} {r['astar_settled'] / a / 1e6:11.2f} {d:7.2f} "  # type: ignore[operator]
               f"{r['dijkstra_settled'] / d / 1e6:11.2f} {m:7.2f} {p:11.2f} "  # type: ignore[operator]
               f"{m / a:7.2f} {p / a:10.2f} {m / d:8.2f}")  # type: ignore[operator]
-    print("Mcell/s = cells settled per second (A* and Dijkstra settle ~all cells here).")
+    print("Mcell/s = cells settled per second (both settle ~all cells on these maps). A*: binary"
+          " heap; Dijkstra: bucket queue (the CLI's --method auto).")
 
     r = bench_incremental(4096)
     print("\nIncremental replanning, 4096², 100 × 100 observation on the path")
     print(f"  GlobalCostmap setup (cost-to-go from the goal): {r['init']:.2f} s; "
           f"first plan {r['first'] * 1e3:.1f} ms")
     print(f"  costs x5 : observe {r['obs_up'] * 1e3:.1f} ms + replan {r['plan_up'] * 1e3:.1f} ms "
-          f"({r['exp_up']:.0f} settled) vs full A* {r['full_up']:.2f} s "
+          f"({r['exp_up']:.0f} settled) vs full plan {r['full_up']:.2f} s "
           f"({r['settled_full']:.0f} settled): "
           f"{r['full_up'] / (r['obs_up'] + r['plan_up']):.0f}x faster")
     print(f"  costs /10: observe {r['obs_down'] * 1e3:.1f} ms ({r['relaxed_down']:.0f} cells "
-          f"repaired) + replan {r['plan_down'] * 1e3:.1f} ms vs full A* {r['full_down']:.2f} s: "
+          f"repaired) + replan {r['plan_down'] * 1e3:.1f} ms vs full plan {r['full_down']:.2f} s: "
           f"{r['full_down'] / (r['obs_down'] + r['plan_down']):.0f}x faster")
 
     c = bench_cli(4096)

@@ -220,3 +220,31 @@ def test_trailblazer_import_is_light():
     p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120,
                        check=False)
     assert p.returncode == 0, p.stdout + p.stderr
+
+
+def test_features_with_segmenter(tmp_path, capsys):
+    """--image + --segmenter: the land cover comes from the SegFormer model, and it says so."""
+    from trailblazer.grid import GridSpec
+    from trailblazer.io.geotiff import write_raster
+    from trailblazer.io.segformer import save_segmenter
+    from trailblazer.raster import Raster
+    from trailblazer.segmentation.model import make_segmenter
+
+    g = GridSpec.from_bounds((600000, 5540000, 600640, 5540480), 2.0, "EPSG:32632")
+    rng = np.random.default_rng(0)
+    img = rng.integers(0, 255, (3, *g.shape), dtype=np.uint8)
+    photo = write_raster(Raster(img, g, ("red", "green", "blue")), tmp_path / "photo.tif")
+    model_dir = tmp_path / "seg"
+    save_segmenter(make_segmenter("mit-tiny", seed=1), model_dir)
+    out = tmp_path / "f.tif"
+    dem = tmp_path / "dem.tif"
+    write_raster(Raster(np.full((1, *g.shape), 400.0, np.float32), g, ("height",)), dem)
+    rc, msg = run(["features", "--image", str(photo), "--segmenter", str(model_dir), "--dem",
+                   str(dem), "--resolution", "10", "-o", str(out)], capsys)
+    assert rc == 0, msg
+    r = read_raster(out)
+    assert r.tags["semantic_source"] == "segmenter"
+    assert r.shape == (48, 64)
+    lc = r.band("landcover")
+    assert set(np.unique(lc)) <= {1, 2, 3, 4, 5} and np.array_equal(lc, r.band("semantic"))
+    assert "semantic layer from: segmenter" in msg

@@ -76,7 +76,7 @@ def test_cost_matches_csgraph_mcp_and_methods_agree(case, conn) -> None:  # type
         with pytest.raises(NoPathError):
             shortest_path(cost, s, g, cell_size=(dy, dx), connectivity=conn)
         return
-    for method in ("astar", "dijkstra"):
+    for method in ("astar", "dijkstra", "auto"):
         p = shortest_path(cost, s, g, cell_size=(dy, dx), connectivity=conn, method=method)
         assert p.cost == pytest.approx(ref, rel=1e-9, abs=1e-12)
         check_chain(p.cells, cost, s, g, conn)

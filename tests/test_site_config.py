@@ -29,14 +29,14 @@ waypoints = [[11.5, 50.0], [11.6, 50.01]]
 
 [outputs]
 dir = "results"
-formats = ["geojson", "nav2"]
+nav2_mode = "scale"
 """)
     c = load_site_config(p)
     assert c.dem == ((tmp_path / "dem.tif").resolve(),)
     assert c.resolution == 30.0 and c.crs == "auto" and c.model == "default"
     assert c.waypoints == ((11.5, 50.0), (11.6, 50.01))
     assert c.out_dir == (tmp_path / "results").resolve()
-    assert c.formats == ("geojson", "nav2")
+    assert c.nav2_mode == "scale"
 
 
 def test_unknown_key_names_key_and_line(tmp_path):
@@ -64,8 +64,8 @@ def test_bad_values(tmp_path):
     p = write(tmp_path, "[site]\nresolution = 'big'\n")
     with pytest.raises(ConfigError, match="wrong type"):
         load_site_config(p)
-    p = write(tmp_path, "[site]\nresolution = 3\n[outputs]\nformats = ['shp']\n")
-    with pytest.raises(ConfigError, match="unknown format"):
+    p = write(tmp_path, "[site]\nresolution = 3\n[outputs]\nnav2_mode = 'png'\n")
+    with pytest.raises(ConfigError, match="raw, scale or trinary"):
         load_site_config(p)
     p = write(tmp_path, "[site]\nresolution = 3\n[route]\nwaypoints = [[1, 2, 3]]\n")
     with pytest.raises(ConfigError, match="pairs"):
@@ -78,3 +78,17 @@ def test_not_toml_and_missing(tmp_path):
         load_site_config(p)
     with pytest.raises(InputFileError, match="nope.toml"):
         load_site_config(tmp_path / "nope.toml")
+
+
+def test_text_roundtrip(tmp_path):
+    from trailblazer.io.site_config import site_config_text
+
+    raw = {"site": {"name": 'a "quoted" name', "resolution": 30.0, "bounds": [1, 2.5, 3, 4]},
+           "inputs": {"dem": [str(tmp_path / "dem.tif")]},
+           "route": {"waypoints": [[11.5, 50.0], [11.6, 50.1]]}}
+    (tmp_path / "dem.tif").write_bytes(b"")
+    p = tmp_path / "x.toml"
+    p.write_text(site_config_text(raw, header="made by a test"))
+    c = load_site_config(p)
+    assert c.name == 'a "quoted" name' and c.bounds == (1.0, 2.5, 3.0, 4.0)
+    assert c.waypoints == ((11.5, 50.0), (11.6, 50.1))

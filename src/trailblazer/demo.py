@@ -1,21 +1,29 @@
 """The demo: the product run end to end on the real site shipped with the package.
 
 The site is 7 × 5.5 km of North Bayreuth (SRTM elevation + OpenStreetMap, see
-``trailblazer/data/demo/README.md``).
+``trailblazer/data/demo/README.md``). :func:`run_demo` writes a site config into
+the output folder and runs it (:func:`trailblazer.site.run_site`): feature stack,
+costmap from the shipped default model, a route through three waypoints, and
+every export and picture. A second run with nothing changed does no work.
 """
 
 from __future__ import annotations
 
 import logging
 from pathlib import Path
+from typing import Any
 
 from trailblazer.datasets import package_data
 
-__all__ = ["DEMO_RESOLUTION_M", "demo_inputs", "run_demo"]
+__all__ = ["DEMO_RESOLUTION_M", "DEMO_WAYPOINTS", "demo_config_raw", "demo_inputs", "run_demo"]
 
 log = logging.getLogger(__name__)
 
 DEMO_RESOLUTION_M = 30.0
+#: Lon/lat of the demo route: from the north-west village across the forested
+#: hills to the south-east.
+DEMO_WAYPOINTS: tuple[tuple[float, float], ...] = (
+    (11.507, 50.024), (11.552, 50.003), (11.594, 49.986))
 
 
 def demo_inputs() -> dict[str, Path]:
@@ -24,20 +32,41 @@ def demo_inputs() -> dict[str, Path]:
             "osm": package_data("demo", "bayreuth.osm.gz")}
 
 
+def demo_config_raw(out_dir: str = "out") -> dict[str, Any]:
+    """The demo site's config as TOML-ready sections (absolute input paths)."""
+    files = demo_inputs()
+    return {
+        "site": {"name": "north-bayreuth-demo", "resolution": DEMO_RESOLUTION_M, "crs": "auto"},
+        "inputs": {"dem": [str(files["dem"])], "osm": str(files["osm"])},
+        "model": {"name": "default"},
+        "route": {"waypoints": [list(w) for w in DEMO_WAYPOINTS], "waypoints_crs": "EPSG:4326",
+                  "snap_m": 150.0},
+        "outputs": {"dir": out_dir},
+    }
+
+
 def run_demo(out: Path) -> list[Path]:
-    """Run the demo into folder ``out`` (created; its outputs replaced); return written files."""
+    """Run the demo into folder ``out``; return the files it holds."""
+    from trailblazer.io.atomic import atomic_path
     from trailblazer.io.figures import save_figure
-    from trailblazer.io.geotiff import write_raster
-    from trailblazer.stack import FeatureInputs, build_feature_stack, site_grid
+    from trailblazer.io.geotiff import read_raster
+    from trailblazer.io.site_config import site_config_text
+    from trailblazer.site import run_site
     from trailblazer.viz.preview import feature_preview
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    files = demo_inputs()
-    inputs = FeatureInputs(dem=[files["dem"]], osm=files["osm"])
-    grid = site_grid(inputs, DEMO_RESOLUTION_M)
-    stack = build_feature_stack(inputs, grid)
-    written = [write_raster(stack, out / "features.tif", overwrite=True)]
-    fig = feature_preview(stack, title="North Bayreuth — feature stack (SRTM + OSM, 30 m)")
-    written.append(save_figure(fig, out / "features.png", overwrite=True))
-    return written
+    config = out / "site.toml"
+    text = site_config_text(demo_config_raw("."),
+                            header="The demo site (written by `trailblazer demo`).")
+    if not config.exists() or config.read_text() != text:
+        with atomic_path(config, overwrite=True) as tmp:
+            tmp.write_text(text)
+    result = run_site(config)
+    features_png = out / "features.png"
+    if "features" in result.ran or not features_png.exists():
+        stack = read_raster(result.outputs["features"])
+        fig = feature_preview(stack, title="North Bayreuth — feature stack (SRTM + OSM, 30 m)")
+        save_figure(fig, features_png, overwrite=True)
+    log.info("demo summary: %s", result.summary)
+    return sorted({config, features_png, *result.outputs.values()})

@@ -252,8 +252,11 @@ def train_on_site(
         if not work.parent.is_dir():
             raise InputFileError(work, f"folder {work.parent} does not exist")
         work.mkdir(exist_ok=True)
-        cfg = TrainConfig(epochs=epochs, batch_size=batch_size, lr=lr, crop=0, augment=True,
-                          val_fraction=0.0, seed=seed, net=dict(init_doc["config"]))
+        # No weight decay: the history loss's gradients are tiny (a mean over every cell of
+        # every crop), so Adam's L2 term would outweigh them and drag the weights instead.
+        cfg = TrainConfig(epochs=epochs, batch_size=batch_size, lr=lr, weight_decay=0.0,
+                          crop=0, augment=True, val_fraction=0.0, seed=seed,
+                          net=dict(init_doc["config"]))
         trainer = Trainer(cfg, channels=train_ds.channels, device=device)
         trainer.model.load_state_dict(init_doc["state_dict"])
         if len(val_ds):

@@ -21,6 +21,7 @@ from trailblazer.cli import (  # noqa: F401  (each module registers its commands
     plan,
     segment,
     sim,
+    site,
     train,
 )
 from trailblazer.cli.app import app

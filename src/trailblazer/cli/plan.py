@@ -24,7 +24,7 @@ def plan_cmd(
     snap: float = typer.Option(None, "--snap", metavar="RADIUS_M",
                                help="Move waypoints on impassable cells to the nearest "
                                "passable cell within this radius (metres)."),
-    method: str = typer.Option("astar", "--method", help="astar or dijkstra (both exact)."),
+    method: str = typer.Option("auto", "--method", help="auto, astar or dijkstra (all exact)."),
     connectivity: int = typer.Option(8, "--connectivity", help="8 or 4."),
     simplify: float = typer.Option(None, "--simplify", metavar="SPACING_M",
                                    help="Also write sparse vehicle waypoints about this far "

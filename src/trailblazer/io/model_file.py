@@ -200,7 +200,7 @@ def resolve_model(name_or_path: str | os.PathLike[str] | None) -> Path:
 
 
 def load_released_msfcn(path: str | os.PathLike[str]) -> Any:
-    """The original released MSFCN weights as a :class:`~trailblazer.models.costmap_net.ReleasedMSFCN`.
+    """The original released MSFCN weights as a ``ReleasedMSFCN`` (eval mode).
 
     Raises
     ------

@@ -120,7 +120,7 @@ def prepare_dataset_dir(path: str | os.PathLike[str], overwrite: bool = False) -
     if p.is_dir() and any(p.iterdir()):
         if not overwrite:
             raise OutputExistsError(f"{p}: output folder is not empty (use --overwrite)")
-        for f in list(p.glob("shard_*.npz")) + [p / "manifest.json"]:
+        for f in [*p.glob("shard_*.npz"), p / "manifest.json"]:
             if f.exists():
                 f.unlink()
     if not p.parent.is_dir():

@@ -33,8 +33,8 @@ Example::
     # snap_m = 60.0
 
     [outputs]
-    dir = "out"
-    # formats = ["cog", "geojson", "gpkg", "csv", "nav2", "occupancy_json", "kml", "png", "html"]
+    dir = "out"                # every export is written here (see trailblazer.io.export)
+    # nav2_mode = "raw"        # or "scale" (PNG with alpha) or "trinary"
 """
 
 from __future__ import annotations
@@ -48,10 +48,7 @@ from typing import Any
 
 from trailblazer.errors import ConfigError, InputFileError
 
-__all__ = ["ALL_FORMATS", "SiteConfig", "load_site_config"]
-
-ALL_FORMATS: tuple[str, ...] = ("cog", "geojson", "gpkg", "csv", "nav2", "occupancy_json", "kml",
-                                "png", "html")
+__all__ = ["SiteConfig", "load_site_config", "site_config_text"]
 
 _SCHEMA: dict[str, dict[str, type | tuple[type, ...]]] = {
     "site": {"name": str, "resolution": (int, float), "crs": str, "bounds": list,
@@ -61,7 +58,7 @@ _SCHEMA: dict[str, dict[str, type | tuple[type, ...]]] = {
     "model": {"name": str},
     "route": {"waypoints": list, "waypoints_crs": str, "waypoints_file": str,
               "inflation_m": (int, float), "snap_m": (int, float)},
-    "outputs": {"dir": str, "formats": list},
+    "outputs": {"dir": str, "nav2_mode": str},
 }
 
 
@@ -89,7 +86,7 @@ class SiteConfig:
     inflation_m: float = 0.0
     snap_m: float | None = None
     out_dir: Path = Path("out")
-    formats: tuple[str, ...] = ALL_FORMATS
+    nav2_mode: str = "raw"
     raw: dict[str, Any] = field(default_factory=dict, compare=False, repr=False)
 
 
@@ -179,10 +176,9 @@ def load_site_config(path: str | os.PathLike[str]) -> SiteConfig:
     if not all(isinstance(w, list) and len(w) == 2 and all(isinstance(c, (int, float)) for c in w)
                for w in wps):
         raise err("route", "waypoints", "must be a list of [x, y] pairs")
-    formats = tuple(outputs.get("formats", ALL_FORMATS))
-    unknown = [f for f in formats if f not in ALL_FORMATS]
-    if unknown:
-        raise err("outputs", "formats", f"unknown format(s) {unknown} (known: {ALL_FORMATS})")
+    nav2_mode = outputs.get("nav2_mode", "raw")
+    if nav2_mode not in ("raw", "scale", "trinary"):
+        raise err("outputs", "nav2_mode", f"must be raw, scale or trinary, got {nav2_mode!r}")
     resolution = float(site["resolution"])
     if resolution <= 0:
         raise err("site", "resolution", f"must be a positive number of metres, got {resolution}")
@@ -213,6 +209,30 @@ def load_site_config(path: str | os.PathLike[str]) -> SiteConfig:
         inflation_m=float(route.get("inflation_m", 0.0)),
         snap_m=float(route["snap_m"]) if "snap_m" in route else None,
         out_dir=file("outputs", "dir", outputs.get("dir", "out"), must_exist=False),
-        formats=formats,
+        nav2_mode=nav2_mode,
         raw=raw,
     )
+
+
+def _toml_value(v: Any) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, (int, float)):
+        return repr(float(v)) if isinstance(v, float) else str(v)
+    if isinstance(v, (str, Path)):
+        return '"' + str(v).replace("\\", "\\\\").replace('"', '\\"') + '"'
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    raise ConfigError(f"cannot write {type(v).__name__} to a site config")
+
+
+def site_config_text(raw: dict[str, Any], header: str = "") -> str:
+    """TOML text of a site config's sections (the subset of TOML site configs use)."""
+    lines = [f"# {h}" for h in header.splitlines()] if header else []
+    for section in _SCHEMA:
+        body = raw.get(section)
+        if not body:
+            continue
+        lines.append(f"\n[{section}]")
+        lines.extend(f"{k} = {_toml_value(v)}" for k, v in body.items())
+    return "\n".join(lines).lstrip("\n") + "\n"

@@ -9,8 +9,8 @@ for off-road costmaps (Wulfmeier et al. 2017) as used by Trailblazer:
   CBAM-style spatial attention (a 7×7 convolution of the channel-wise mean and
   max, through a sigmoid) that re-weights every cell;
 * the **pooled branch** max-pools by 2, applies the *same* ``conv3``, then
-  ``conv4`` (32→32, 1×1), is upsampled back to the skip's exact size (odd sizes
-  work) and reduced by ``conv5`` (32→16, 1×1);
+  ``conv4`` (32→32, 1×1), is upsampled ×2 and cropped to the skip's size (odd
+  sizes work: pooling rounds up) and reduced by ``conv5`` (32→16, 1×1);
 * the two branches are concatenated (48 channels) and ``conv6`` (48→1, 1×1)
   gives one value per cell, made strictly positive and bounded by a scaled
   sigmoid, ``min_cost + (max_cost - min_cost) σ(·)`` (or ``min_cost + softplus``).
@@ -41,7 +41,8 @@ from torch import nn
 
 from trailblazer.errors import ModelFileError
 
-__all__ = ["CostmapNetConfig", "CostmapNet", "ReleasedMSFCN", "SpatialAttention", "build_model"]
+__all__ = ["CostmapNetConfig", "CostmapNet", "ReleasedMSFCN", "SpatialAttention", "build_model",
+           "predict_tiled", "costmap_raster"]
 
 log = logging.getLogger(__name__)
 
@@ -158,12 +159,11 @@ class _MultiscaleFCN(nn.Module):
         h, w = x.shape[-2:]
         f = self._act(self.conv2(self._act(self.conv1(x))))
         skip = self._skip(self._act(self.conv3(f)))
-        if h >= 2 and w >= 2:
-            p = F.max_pool2d(f, 2)
-        else:  # a single row or column: nothing to pool
-            p = f
+        # ceil-mode pooling and an exact x2 nearest upsampling keep cell (i, j) tied to
+        # pooled cell (i // 2, j // 2) for any size, odd included (tiling relies on it)
+        p = F.max_pool2d(f, 2, ceil_mode=True)
         p = self._act(self.conv4(self._act(self.conv3(p))))
-        p = F.interpolate(p, size=(h, w), mode="nearest")
+        p = F.interpolate(p, scale_factor=2.0, mode="nearest")[..., :h, :w]
         p = self._act(self.conv5(p))
         out: torch.Tensor = self.conv6(torch.cat([skip, p], dim=1))
         return out
@@ -272,3 +272,80 @@ def build_model(config: Mapping[str, Any] | CostmapNetConfig | None = None) -> C
     if config is None or isinstance(config, CostmapNetConfig):
         return CostmapNet(config)
     return CostmapNet(CostmapNetConfig.from_dict(config))
+
+
+def predict_tiled(model: nn.Module, inputs: Any, *, tile: int = 512, overlap: int = 32,
+                  device: str | torch.device = "cpu") -> Any:
+    """Run a fully convolutional network over a large image tile by tile.
+
+    Tiles of ``tile × tile`` cells overlap by ``overlap`` cells on each side; only
+    each tile's interior is kept, so the result equals a single pass wherever
+    the receptive field fits in the overlap (tile origins are kept even so the
+    2 × 2 pooling grid is the same as in a single pass).
+
+    Parameters
+    ----------
+    model : nn.Module
+        Maps (1, C, h, w) to (1, 1, h, w).
+    inputs : ndarray (C, H, W)
+        Normalised inputs.
+    tile, overlap : int
+        Interior tile side and overlap, in cells.
+    device : str or torch.device
+
+    Returns
+    -------
+    ndarray float32 (H, W)
+    """
+    import numpy as np
+
+    if tile < 2 or overlap < 0:
+        raise ValueError(f"need tile >= 2 and overlap >= 0, got {tile}, {overlap}")
+    tile += tile % 2
+    overlap += overlap % 2
+    h, w = inputs.shape[-2:]
+    out = np.empty((h, w), dtype=np.float32)
+    model.eval()
+    with torch.no_grad():
+        for r0 in range(0, h, tile):
+            for c0 in range(0, w, tile):
+                r1, c1 = min(r0 + tile, h), min(c0 + tile, w)
+                ra, ca = max(0, r0 - overlap), max(0, c0 - overlap)
+                rb, cb = min(h, r1 + overlap), min(w, c1 + overlap)
+                x = torch.from_numpy(np.ascontiguousarray(inputs[:, ra:rb, ca:cb],
+                                                          dtype=np.float32))[None]
+                y = model(x.to(device))[0, 0].cpu().numpy()
+                out[r0:r1, c0:c1] = y[r0 - ra:r1 - ra, c0 - ca:c1 - ca]
+    return out
+
+
+def costmap_raster(model: nn.Module, norm: Any, stack: Any, *, tile: int = 512,
+                   overlap: int = 32, lethal: tuple[int, ...] | list[int] = (2, 4, 5),
+                   device: str | torch.device = "cpu") -> Any:
+    """A costmap :class:`~trailblazer.raster.Raster` (band ``cost``) on the stack's grid.
+
+    Parameters
+    ----------
+    model : CostmapNet
+    norm : FeatureNormalization
+        The model's feature normalisation.
+    stack : Raster
+        Feature stack with bands semantic, height, slope, intensity.
+    tile, overlap : int
+        See :func:`predict_tiled`.
+    lethal : sequence of int
+        Semantic codes set to ``inf`` (impassable); empty to keep the network's costs.
+    device : str or torch.device
+    """
+    import numpy as np
+
+    from trailblazer.features.normalize import normalize_stack
+    from trailblazer.raster import Raster
+
+    x = normalize_stack(stack, norm)
+    cost = predict_tiled(model, x, tile=tile, overlap=overlap, device=device)
+    if lethal:
+        sem = np.nan_to_num(np.asarray(stack.band("semantic"), dtype=np.float64), nan=0.0)
+        cost[np.isin(sem.astype(np.int64), np.asarray(lethal, dtype=np.int64))] = np.inf
+    return Raster(cost[np.newaxis], stack.grid, ("cost",),
+                  tags={"units": "relative cost per metre"})

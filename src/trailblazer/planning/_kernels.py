@@ -392,3 +392,109 @@ def astar_field(costp, wp, goal, field, dy, dx, nmoves, dist, par, stamp, gen, h
                 n += 1
     state[0] = expanded
     return status, n
+
+
+@numba.njit(cache=True)
+def bucket_search(costp, wp, goal_flag, single_goal, n_goals, gr, gc, dy, dx, nmoves, hscale,
+                  inv_width, nb, dist, par, closed, head, enode, enext,
+                  state):  # type: ignore[no-untyped-def]
+    """Exact Dijkstra / A* with a ring of buckets instead of a heap (Dinitz's rule).
+
+    Keys (``g``, or ``g + h`` for A*) are grouped in buckets of width ``1 / inv_width``. When the
+    width is at most the smallest (reduced) edge cost, every node in the lowest non-empty bucket
+    already has its final distance: any better path would arrive through another node of the
+    same bucket plus an edge at least one bucket wide. So a bucket's nodes are settled in any
+    order (LIFO here), with O(1) queue operations. For A* the heuristic must be scaled so that
+    reduced edge costs ``c(u, v) + h(v) - h(u)`` stay at least one bucket wide (the caller uses
+    ``h = 0.99 × octile × min cost`` and a width of ``0.01 × the minimum edge cost``).
+
+    Buckets are singly linked lists in an entry pool (``enode``/``enext``) with a free list;
+    ``head`` (``nb``,) holds the list heads of the ring. ``state`` is
+    ``[expanded, goals_found, bucket, free_head, used, live]``; resumable like :func:`search`
+    when the pool runs low (status ``HEAP_FULL``).
+    """
+    offs, half = _moves(wp, dy, dx, nmoves)
+    dd = np.sqrt(dx * dx + dy * dy)
+    cap = enode.shape[0]
+    use_h = hscale > 0.0
+    expanded = state[0]
+    found = state[1]
+    b = state[2]
+    free = state[3]
+    used = state[4]
+    live = state[5]
+    status = DONE
+    while live > 0:
+        if live + 8 > cap:
+            status = HEAP_FULL
+            break
+        slot = b % nb
+        e = head[slot]
+        if e < 0:
+            b += 1
+            continue
+        head[slot] = enext[e]
+        enext[e] = free
+        free = e
+        live -= 1
+        u = enode[e]
+        if closed[u]:
+            continue
+        du = dist[u]
+        ur = u // wp
+        uc = u - ur * wp
+        key = du
+        if use_h:
+            ar = abs(ur - gr)
+            ac = abs(uc - gc)
+            if ar < ac:
+                key += hscale * (ar * dd + (ac - ar) * dx)
+            else:
+                key += hscale * (ac * dd + (ar - ac) * dy)
+        if np.int64(key * inv_width) != b:
+            continue  # stale: the node's current entry sits in a later bucket
+        closed[u] = 1
+        expanded += 1
+        if u == single_goal:
+            found += 1
+            break
+        if n_goals > 1 and goal_flag[u]:
+            found += 1
+            if found >= n_goals:
+                break
+        cu = costp[u]
+        for d in range(8):
+            v = u + offs[d]
+            if closed[v]:
+                continue
+            nd = du + half[d] * (cu + costp[v])
+            if nd < dist[v]:
+                dist[v] = nd
+                par[v] = d
+                kv = nd
+                if use_h:
+                    ar = abs(ur + DR[d] - gr)
+                    ac = abs(uc + DC[d] - gc)
+                    if ar < ac:
+                        kv += hscale * (ar * dd + (ac - ar) * dx)
+                    else:
+                        kv += hscale * (ac * dd + (ar - ac) * dy)
+                bs = np.int64(kv * inv_width)
+                if free >= 0:
+                    ne = free
+                    free = enext[free]
+                else:
+                    ne = used
+                    used += 1
+                slot2 = bs % nb
+                enode[ne] = v
+                enext[ne] = head[slot2]
+                head[slot2] = ne
+                live += 1
+    state[0] = expanded
+    state[1] = found
+    state[2] = b
+    state[3] = free
+    state[4] = used
+    state[5] = live
+    return status

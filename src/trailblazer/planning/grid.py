@@ -161,7 +161,7 @@ def path_length(cells: np.ndarray, cell_size: float | tuple[float, float] = 1.0)
 def _run(costp: np.ndarray, wp: int, starts: np.ndarray, goals: np.ndarray, n_goals: int,
          dy: float, dx: float, nmoves: int, hscale: float,
          ) -> tuple[np.ndarray, np.ndarray, int]:
-    """Drive the resumable :func:`_kernels.search`; returns ``dist, par, expanded``."""
+    """Run one search (bucket queue when it applies, else the heap); ``dist, par, expanded``."""
     npad = costp.shape[0]
     dist = np.full(npad, np.inf)
     par = np.full(npad, K.NO_PARENT, dtype=np.uint8)
@@ -181,12 +181,44 @@ def _run(costp: np.ndarray, wp: int, starts: np.ndarray, goals: np.ndarray, n_go
         flags[goals] = 1
     if hscale > 0:
         assert len(goals) == 1 and len(starts) == 1
+    # Dijkstra uses the bucket queue (measured ~2.5x faster than the heap on random maps). A*
+    # keeps the heap: with the full heuristic and ties broken towards larger g it settles
+    # little more than the path on flat maps, which a bucketed A* (weaker heuristic) cannot.
+    bucket = _bucket_plan(costp, dy, dx, nmoves, hscale) if hscale == 0 else None
+    state = np.zeros(6, dtype=np.int64)
+    dist[starts] = 0.0
+    if bucket is not None:
+        inv_width, nb, hscale = bucket
+        head = np.full(nb, -1, dtype=np.int64)
+        cap = max(4096, 2 * len(starts) + 16)
+        enode = np.empty(cap, dtype=np.int64)
+        enext = np.empty(cap, dtype=np.int64)
+        # all starts go into the bucket of their key (0 for Dijkstra; one start for A*)
+        key0 = 0.0
+        if hscale > 0:
+            sr, sc = divmod(int(starts[0]), wp)
+            key0 = hscale * K.octile(abs(sr - gr), abs(sc - gc), dy, dx)
+        b0 = int(key0 * inv_width)
+        k = len(starts)
+        enode[:k] = starts
+        enext[:k] = np.arange(1, k + 1)
+        enext[k - 1] = -1
+        head[b0 % nb] = 0
+        state[2], state[3], state[4], state[5] = b0, -1, k, k
+        while True:
+            status = K.bucket_search(costp, wp, flags, single, n_goals, gr, gc, dy, dx, nmoves,
+                                     hscale, inv_width, nb, dist, par, closed, head, enode,
+                                     enext, state)
+            if status == K.DONE:
+                break
+            enode = np.concatenate([enode, np.empty_like(enode)])
+            enext = np.concatenate([enext, np.empty_like(enext)])
+        return dist, par, int(state[0])
+    if hscale > 0:
         sr, sc = divmod(int(starts[0]), wp)
         hk[0] = hscale * K.octile(abs(sr - gr), abs(sc - gc), dy, dx)
-    dist[starts] = 0.0
     hv[: len(starts)] = starts
     n = len(starts)
-    state = np.zeros(2, dtype=np.int64)
     while True:
         status, n = K.search(costp, wp, flags, single, n_goals, gr, gc, dy, dx, nmoves, hscale,
                              dist, par, closed, hk, hv, n, state)
@@ -195,6 +227,45 @@ def _run(costp: np.ndarray, wp: int, starts: np.ndarray, goals: np.ndarray, n_go
         hk = np.concatenate([hk, np.empty_like(hk)])
         hv = np.concatenate([hv, np.empty_like(hv)])
     return dist, par, int(state[0])
+
+
+#: Largest bucket ring for the bucket queue; beyond it (costs spanning > ~10^4 : 1) the heap
+#: is used, since empty buckets would then dominate.
+_MAX_BUCKETS = 1 << 14
+#: A* heuristic weight in bucket mode (leaves reduced edge costs >= 1 % of the minimum edge).
+_BUCKET_ALPHA = 0.99
+
+
+def _bucket_plan(costp: np.ndarray, dy: float, dx: float, nmoves: int, hscale: float
+                 ) -> tuple[float, int, float] | None:
+    """``(1 / bucket width, ring size, heuristic weight)`` for the bucket queue, or None.
+
+    Dijkstra: width = the smallest edge cost (``min cost × shortest step``). A*: the heuristic
+    weight becomes ``0.99 × min cost`` and the width ``0.01 ×`` the smallest edge cost, which the
+    reduced edge costs never go below. The ring must span the largest key jump of one move.
+    """
+    finite = costp[np.isfinite(costp)]
+    if finite.size == 0:
+        return None
+    cmin, cmax = float(finite.min()), float(finite.max())
+    if cmin <= 0:
+        return None
+    lmin = min(dy, dx)
+    lmax = float(np.hypot(dy, dx)) if nmoves == 8 else max(dy, dx)
+    min_edge = cmin * lmin
+    if hscale > 0:
+        h = _BUCKET_ALPHA * cmin
+        width = (1.0 - _BUCKET_ALPHA) * min_edge
+        jump = cmax * lmax + h * lmax
+    else:
+        h = 0.0
+        width = min_edge
+        jump = cmax * lmax
+    width *= 1.0 - 1e-9  # margin against rounding in the bucket index
+    nb = int(jump / width) + 3
+    if nb > _MAX_BUCKETS:
+        return None
+    return 1.0 / width, nb, h
 
 
 def _unpad(idx: np.ndarray, wp: int) -> np.ndarray:
@@ -230,8 +301,9 @@ def shortest_path(
         Cell height and width (metres for real grids).
     connectivity : {8, 4}
         Moves allowed.
-    method : {"astar", "dijkstra"}
-        A* (octile distance × minimum cost heuristic) or plain Dijkstra; both are exact.
+    method : {"astar", "dijkstra", "auto"}
+        A* (octile distance × minimum cost heuristic, binary heap) or Dijkstra (bucket queue
+        when costs allow, else heap); both exact. ``"auto"``: see :func:`heuristic_weight`.
 
     Returns
     -------
@@ -247,19 +319,42 @@ def shortest_path(
     Examples
     --------
     >>> import numpy as np
-    >>> shortest_path(np.ones((2, 3)), (0, 0), (1, 2), method="dijkstra").cells.tolist()
-    [[0, 0], [0, 1], [1, 2]]
+    >>> p = shortest_path(np.ones((2, 3)), (0, 0), (1, 2), method="dijkstra")
+    >>> len(p.cells), round(p.cost, 6)
+    (3, 2.414214)
     """
     arr = validate_costs(cost)
     dy, dx = _cell_size(cell_size)
     nmoves = _nmoves(connectivity)
-    if method not in ("astar", "dijkstra"):
-        raise InputError(f"method must be 'astar' or 'dijkstra', got {method!r}")
+    check_method(method)
     s = _check_cell(arr, start, "start")
     g = _check_cell(arr, goal, "goal")
     costp = _pad(arr)
-    hscale = min_passable_cost(costp) * _H_SAFETY if method == "astar" else 0.0
+    hscale = heuristic_weight(costp, method, dy, dx, nmoves)
     return _padded_path(costp, arr.shape, s, g, dy, dx, nmoves, hscale)
+
+
+METHODS = ("astar", "dijkstra", "auto")
+
+
+def check_method(method: str) -> None:
+    """Raise :class:`InputError` unless ``method`` is one of :data:`METHODS`."""
+    if method not in METHODS:
+        raise InputError(f"method must be one of {METHODS}, got {method!r}")
+
+
+def heuristic_weight(costp: np.ndarray, method: str, dy: float, dx: float, nmoves: int
+                     ) -> float:
+    """A* heuristic weight for ``method`` (0 = Dijkstra).
+
+    ``"auto"`` picks Dijkstra when the bucket queue applies (costs spanning less than about
+    10^4 : 1, none zero), which measured fastest on varied costmaps, else A*.
+    """
+    if method == "dijkstra":
+        return 0.0
+    if method == "auto" and _bucket_plan(costp, dy, dx, nmoves, 0.0) is not None:
+        return 0.0
+    return min_passable_cost(costp) * _H_SAFETY
 
 
 def min_passable_cost(costp: np.ndarray) -> float:

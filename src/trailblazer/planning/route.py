@@ -31,15 +31,15 @@ from skimage.draw import line as draw_line
 from trailblazer.errors import InputError, NoPathError
 from trailblazer.grid import GridSpec
 from trailblazer.planning.grid import (
-    _H_SAFETY,
     PlannedPath,
     _cell_size,
     _nmoves,
     _pad,
     _padded_path,
+    check_method,
     costmap_array,
     grid_cell_size,
-    min_passable_cost,
+    heuristic_weight,
     planned_from_cells,
     world_to_cells,
 )
@@ -176,7 +176,7 @@ def plan_route(
     band: str | None = None,
     snap_radius_m: float | None = None,
     connectivity: int = 8,
-    method: str = "astar",
+    method: str = "auto",
     names: list[str] | None = None,
 ) -> Route:
     """Plan a route through ``waypoints`` (exact minimum cost per leg).
@@ -190,6 +190,8 @@ def plan_route(
     snap_radius_m : float, optional
         Move waypoints on impassable cells to the nearest passable cell within this radius
         (logged, and listed in :attr:`Route.snaps`); without it they are an error.
+    method : {"auto", "astar", "dijkstra"}
+        Search method (all exact), see :func:`~trailblazer.planning.grid.shortest_path`.
     names : list of str, optional
         Waypoint names for messages (default ``"waypoint 1"``, ... counting from 1).
 
@@ -205,8 +207,7 @@ def plan_route(
         raise InputError(f"waypoints must be (K, 2) coordinates, got shape {pts.shape}")
     if len(pts) < 2:
         raise InputError(f"a route needs at least 2 waypoints, got {len(pts)}")
-    if method not in ("astar", "dijkstra"):
-        raise InputError(f"method must be 'astar' or 'dijkstra', got {method!r}")
+    check_method(method)
     names = names or [f"waypoint {i + 1}" for i in range(len(pts))]
     arr = costmap_array(costmap, band)
     dy, dx = grid_cell_size(costmap.grid)
@@ -230,7 +231,7 @@ def plan_route(
         snaps.append(Snap(i, (int(r), int(c)), to, dist))
         cells[i] = to
     costp = _pad(arr)
-    hscale = min_passable_cost(costp) * _H_SAFETY if method == "astar" else 0.0
+    hscale = heuristic_weight(costp, method, dy, dx, nmoves)
     legs = []
     for i in range(len(cells) - 1):
         s_t = (int(cells[i, 0]), int(cells[i, 1]))

@@ -21,7 +21,7 @@ from __future__ import annotations
 import numpy as np
 
 from trailblazer.sim.terrain import fractal_noise
-from trailblazer.sim.vehicle import Surface
+from trailblazer.sim.vehicle import Surface  # noqa: F401  (used by the doctest)
 
 __all__ = ["INTENSITY_MEAN", "INTENSITY_STD", "lidar_intensity"]
 

@@ -82,7 +82,7 @@ class SimConfig:
     relief_m: tuple[float, float] = (1.0, 4.0)
     expert_noise: float = 0.0
     min_dist_frac: float = 0.6
-    unknown_frac: tuple[float, float] = (0.0, 0.12)
+    unknown_frac: tuple[float, float] = (0.0, 0.08)
 
     @property
     def shape(self) -> tuple[int, int]:

@@ -1,0 +1,352 @@
+"""Site projects: one folder, one config, features → costmap → route → exports.
+
+``init_site(folder, config)`` creates ``folder/site.toml``; ``run_site(folder)``
+runs the stages in order and skips a stage whose inputs have not changed since
+its last successful run (content hashes of its input files and settings, stored
+in ``<outputs>/.trailblazer/state.json``). Each stage writes its files
+atomically and the state is updated only after a stage succeeds, so a run that
+failed half-way continues cleanly next time.
+
+Every stage stays callable alone: they are the library functions behind
+``trailblazer features``, ``costmap``, ``plan`` and ``export``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import os
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from trailblazer import __version__
+from trailblazer.errors import InputFileError, OutputExistsError
+from trailblazer.io.site_config import SiteConfig, load_site_config, site_config_text
+
+__all__ = ["STAGES", "SiteRun", "init_site", "run_site", "site_config_path"]
+
+log = logging.getLogger(__name__)
+
+STAGES: tuple[str, ...] = ("features", "costmap", "route", "exports")
+_STATE_DIR = ".trailblazer"
+_CONFIG_NAME = "site.toml"
+
+
+@dataclass
+class SiteRun:
+    """What :func:`run_site` did.
+
+    Attributes
+    ----------
+    config : SiteConfig
+    ran, skipped : list of str
+        Stages executed and stages skipped because nothing had changed.
+    outputs : dict of str to Path
+        Every file the site has (stage products and exports).
+    summary : dict
+        Figures for people: grid, route cost and length per leg, timings.
+    """
+
+    config: SiteConfig
+    ran: list[str] = field(default_factory=list)
+    skipped: list[str] = field(default_factory=list)
+    outputs: dict[str, Path] = field(default_factory=dict)
+    summary: dict[str, Any] = field(default_factory=dict)
+
+
+def site_config_path(site: str | os.PathLike[str]) -> Path:
+    """The config of a site folder (or the file itself when given one)."""
+    p = Path(site)
+    return p / _CONFIG_NAME if p.is_dir() else p
+
+
+def init_site(folder: str | os.PathLike[str], config: str | os.PathLike[str] | None = None, *,
+              overwrite: bool = False) -> Path:
+    """Create a site folder with its ``site.toml``.
+
+    Parameters
+    ----------
+    folder : path-like
+        Site folder (created).
+    config : path-like, optional
+        A site config to start from; it is validated and written with its input
+        paths made absolute, so it keeps working from the new folder. Without
+        it, the config of the demo site shipped with the package is written.
+    overwrite : bool
+        Replace an existing ``site.toml``.
+
+    Returns
+    -------
+    Path of the written config.
+    """
+    from trailblazer.io.atomic import atomic_path
+
+    folder = Path(folder)
+    if folder.exists() and not folder.is_dir():
+        raise InputFileError(folder, "exists and is not a folder")
+    target = folder / _CONFIG_NAME
+    if target.exists() and not overwrite:
+        raise OutputExistsError(f"{target}: site config exists (use --overwrite to replace it)")
+    if config is None:
+        from trailblazer.demo import demo_config_raw
+
+        raw = demo_config_raw()
+        header = "Trailblazer site: the demo site shipped with the package (North Bayreuth)."
+    else:
+        cfg = load_site_config(config)
+        raw = _absolute_raw(cfg)
+        header = f"Trailblazer site, from {cfg.path}"
+    folder.mkdir(parents=True, exist_ok=True)
+    text = site_config_text(raw, header=header)
+    with atomic_path(target, overwrite) as tmp:
+        tmp.write_text(text, encoding="utf-8")
+    load_site_config(target)  # what we wrote must read back
+    return target
+
+
+def _absolute_raw(cfg: SiteConfig) -> dict[str, Any]:
+    raw = json.loads(json.dumps(cfg.raw))
+    inputs = raw.get("inputs", {})
+    for key in ("dem", "lidar"):
+        vals = getattr(cfg, key)
+        if key in inputs:
+            inputs[key] = [str(v) for v in vals]
+    for key in ("image", "osm", "osm_classes", "segmenter"):
+        if key in inputs:
+            inputs[key] = str(getattr(cfg, key))
+    if "route" in raw and "waypoints_file" in raw["route"]:
+        raw["route"]["waypoints_file"] = str(cfg.waypoints_file)
+    if "model" in raw:
+        raw["model"]["name"] = cfg.model
+    raw.setdefault("outputs", {})["dir"] = "out"
+    return dict(raw)
+
+
+# ------------------------------------------------------------------ hashing / state
+def _file_hash(path: Path, h: Any) -> None:
+    if path.is_dir():
+        for p in sorted(path.rglob("*")):
+            if p.is_file():
+                h.update(str(p.relative_to(path)).encode())
+                _file_hash(p, h)
+        return
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+
+
+def _key(settings: Any, files: list[Path]) -> str:
+    h = hashlib.sha256()
+    h.update(json.dumps(settings, sort_keys=True, default=str).encode())
+    h.update(__version__.encode())
+    for f in files:
+        h.update(str(f.name).encode())
+        _file_hash(f, h)
+    return h.hexdigest()
+
+
+def _load_state(path: Path) -> dict[str, Any]:
+    try:
+        doc = json.loads(path.read_text())
+        return doc if isinstance(doc, dict) else {}
+    except (OSError, ValueError):
+        return {}
+
+
+def _save_state(path: Path, state: dict[str, Any]) -> None:
+    from trailblazer.io.atomic import atomic_path
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with atomic_path(path, overwrite=True) as tmp:
+        tmp.write_text(json.dumps(state, indent=2, sort_keys=True))
+
+
+# ------------------------------------------------------------------------- stages
+def _stage_features(cfg: SiteConfig, work: Path) -> dict[str, Path]:
+    from trailblazer.io.crs import crs_from_user
+    from trailblazer.io.geotiff import write_raster
+    from trailblazer.stack import FeatureInputs, build_feature_stack, site_grid
+
+    inputs = FeatureInputs(
+        lidar=cfg.lidar, dem=cfg.dem, image=cfg.image, osm=cfg.osm, osm_classes=cfg.osm_classes,
+        segmenter=cfg.segmenter,
+        lidar_crs=crs_from_user(cfg.lidar_crs, what="lidar_crs") if cfg.lidar_crs else None)
+    grid = site_grid(inputs, cfg.resolution, cfg.crs, cfg.bounds, cfg.bounds_crs)
+    stack = build_feature_stack(inputs, grid)
+    return {"features": write_raster(stack, work / "features.tif", overwrite=True)}
+
+
+def _stage_costmap(cfg: SiteConfig, work: Path, features: Path) -> dict[str, Path]:
+    from trailblazer.costmap import predict_costmap
+    from trailblazer.io.geotiff import read_raster, write_raster
+
+    stack = read_raster(features)
+    costmap = predict_costmap(stack, model=cfg.model)
+    return {"costmap": write_raster(costmap, work / "costmap.tif", overwrite=True)}
+
+
+def _route_waypoints(cfg: SiteConfig) -> tuple[Any, Any]:
+    import numpy as np
+
+    if cfg.waypoints_file is not None:
+        from trailblazer.io.waypoints import read_waypoints
+
+        wp = read_waypoints(cfg.waypoints_file, crs=cfg.waypoints_crs)
+        return wp.xy, wp.crs
+    return np.asarray(cfg.waypoints, dtype=np.float64), cfg.waypoints_crs
+
+
+def _stage_route(cfg: SiteConfig, work: Path, costmap_path: Path) -> dict[str, Path]:
+    from trailblazer.io.geotiff import read_raster
+    from trailblazer.io.vector import write_route_geojson
+    from trailblazer.planning.inflation import inflate_costmap
+    from trailblazer.planning.route import plan_route
+
+    costmap = read_raster(costmap_path)
+    if cfg.inflation_m > 0:
+        costmap = inflate_costmap(costmap, cfg.inflation_m)
+    xy, crs = _route_waypoints(cfg)
+    route = plan_route(costmap, xy, crs=crs, snap_radius_m=cfg.snap_m)
+    return {"route": write_route_geojson(route, work / "route.geojson", overwrite=True)}
+
+
+def _stage_exports(cfg: SiteConfig, features: Path, costmap_path: Path,
+                   route_path: Path | None) -> dict[str, Path]:
+    from trailblazer.io.export import export_all
+    from trailblazer.io.export_route import read_route_geojson
+    from trailblazer.io.geotiff import read_raster
+
+    stack = read_raster(features)
+    costmap = read_raster(costmap_path)
+    route = read_route_geojson(route_path) if route_path is not None else None
+    written = export_all(costmap, cfg.out_dir, route, stack=stack, nav2_mode=cfg.nav2_mode,  # type: ignore[arg-type]
+                         title=f"Trailblazer — {cfg.name}", overwrite=True,
+                         attribution=_attribution(cfg))
+    return {f"export:{k}": v for k, v in written.items()}
+
+
+def _attribution(cfg: SiteConfig) -> str:
+    parts = []
+    if cfg.osm is not None:
+        parts.append("© OpenStreetMap contributors (ODbL)")
+    if cfg.dem:
+        parts.append("elevation: " + ", ".join(p.name for p in cfg.dem))
+    if cfg.lidar:
+        parts.append(f"LiDAR: {len(cfg.lidar)} tile(s)")
+    return "; ".join(parts)
+
+
+# ---------------------------------------------------------------------------- run
+def run_site(
+    site: str | os.PathLike[str],
+    *,
+    force: bool = False,
+    on_stage: Callable[[str, str], None] | None = None,
+) -> SiteRun:
+    """Run a site's stages, skipping those whose inputs are unchanged.
+
+    Parameters
+    ----------
+    site : path-like
+        The site folder (holding ``site.toml``) or a config file.
+    force : bool
+        Run every stage even if nothing changed.
+    on_stage : callable, optional
+        ``on_stage(stage, "run" | "skip")`` before each stage (CLI progress).
+
+    Returns
+    -------
+    SiteRun
+    """
+    cfg = load_site_config(site_config_path(site))
+    out = cfg.out_dir
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise InputFileError(out, f"cannot create the output folder ({exc.strerror})") from exc
+    if not os.access(out, os.W_OK):
+        raise InputFileError(out, "output folder is not writable")
+    work = out / _STATE_DIR
+    work.mkdir(exist_ok=True)
+    state_path = work / "state.json"
+    state = _load_state(state_path)
+    result = SiteRun(config=cfg)
+    timings: dict[str, float] = {}
+
+    def stage(name: str, key: str, fn: Callable[[], dict[str, Path]]) -> dict[str, Path]:
+        prev = state.get(name, {})
+        outputs = {k: Path(v) for k, v in prev.get("outputs", {}).items()}
+        fresh = (not force and prev.get("key") == key and outputs
+                 and all(p.exists() and _out_hash(p) == prev.get("hashes", {}).get(k)
+                         for k, p in outputs.items()))
+        if fresh:
+            result.skipped.append(name)
+            if on_stage:
+                on_stage(name, "skip")
+            log.info("%s: unchanged, skipped", name)
+        else:
+            if on_stage:
+                on_stage(name, "run")
+            t0 = time.perf_counter()
+            outputs = fn()
+            timings[name] = time.perf_counter() - t0
+            state[name] = {"key": key, "outputs": {k: str(v) for k, v in outputs.items()},
+                           "hashes": {k: _out_hash(v) for k, v in outputs.items()}}
+            _save_state(state_path, state)
+            result.ran.append(name)
+            log.info("%s: done in %.1f s", name, timings[name])
+        result.outputs.update(outputs)
+        return outputs
+
+    settings = {k: getattr(cfg, k) for k in ("resolution", "crs", "bounds", "bounds_crs",
+                                             "lidar_crs")}
+    in_files = [*cfg.dem, *cfg.lidar, *(p for p in (cfg.image, cfg.osm, cfg.osm_classes,
+                                                     cfg.segmenter) if p is not None)]
+    feats = stage("features", _key(settings, in_files),
+                  lambda: _stage_features(cfg, work))["features"]
+
+    from trailblazer.io.model_file import resolve_model
+
+    model_path = resolve_model(cfg.model)
+    cost = stage("costmap", _key({"model": cfg.model}, [feats, model_path]),
+                 lambda: _stage_costmap(cfg, work, feats))["costmap"]
+
+    route_path: Path | None = None
+    if cfg.waypoints or cfg.waypoints_file is not None:
+        wp_settings = {"waypoints": cfg.waypoints, "crs": cfg.waypoints_crs,
+                       "inflation_m": cfg.inflation_m, "snap_m": cfg.snap_m}
+        wp_files = [cost] + ([cfg.waypoints_file] if cfg.waypoints_file else [])
+        route_path = stage("route", _key(wp_settings, wp_files),
+                           lambda: _stage_route(cfg, work, cost))["route"]
+    ex_files = [feats, cost] + ([route_path] if route_path else [])
+    stage("exports", _key({"nav2_mode": cfg.nav2_mode, "out": str(out)}, ex_files),
+          lambda: _stage_exports(cfg, feats, cost, route_path))
+    result.summary = _summary(cfg, result, timings, route_path)
+    return result
+
+
+def _out_hash(path: Path) -> str:
+    h = hashlib.sha256()
+    _file_hash(path, h)
+    return h.hexdigest()
+
+
+def _summary(cfg: SiteConfig, run: SiteRun, timings: dict[str, float],
+             route_path: Path | None) -> dict[str, Any]:
+    summary: dict[str, Any] = {"site": cfg.name, "ran": run.ran, "skipped": run.skipped,
+                               "seconds": {k: round(v, 2) for k, v in timings.items()},
+                               "outputs": str(cfg.out_dir)}
+    if route_path is not None:
+        doc = json.loads(Path(route_path).read_text())
+        for f in doc.get("features", []):
+            props = f.get("properties", {})
+            if props.get("kind") == "route":
+                summary["route"] = {"cost": props.get("cost"), "length_m": props.get("length_m")}
+            elif props.get("kind") == "leg":
+                summary.setdefault("legs", []).append(
+                    {k: props.get(k) for k in ("index", "cost", "length_m")})
+    return summary
