@@ -186,14 +186,15 @@ def main() -> None:
 
     print(f"\nExact planning, smooth random costs, corner to corner (pid {os.getpid()})")
     hdr = (f"{'size':>6} {'A* s':>7} {'A* Mcell/s':>11} {'Dij s':>7} {'Dij Mcell/s':>11} "
-           f"{'MCP s':>7} {'pyastar2d s':>11} {'MCP/A*':>7} {'pyastar/A*':>10} {'MCP/Dij':>8}")
+           f"{'MCP s':>7} {'pyastar2d s':>11} {'MCP/A*':>7} {'pyastar/A*':>10} {'MCP/Dij':>8} "
+           f"{'pyastar/Dij':>11}")
     print(hdr)
     print("-" * len(hdr))
     for r in bench_sizes(sizes):
         n, a, d, m, p = r["n"], r["astar"], r["dijkstra"], r["mcp"], r["pyastar2d"]
         print(f"{n:>5}² {a:7.2f} {r['astar_settled'] / a / 1e6:11.2f} {d:7.2f} "  # type: ignore[operator]
               f"{r['dijkstra_settled'] / d / 1e6:11.2f} {m:7.2f} {p:11.2f} "  # type: ignore[operator]
-              f"{m / a:7.2f} {p / a:10.2f} {m / d:8.2f}")  # type: ignore[operator]
+              f"{m / a:7.2f} {p / a:10.2f} {m / d:8.2f} {p / d:11.2f}")  # type: ignore[operator]
     print("Mcell/s = cells settled per second (both settle ~all cells on these maps). A*: binary"
           " heap; Dijkstra: bucket queue (the CLI's --method auto).")
 

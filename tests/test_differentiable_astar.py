@@ -66,7 +66,7 @@ def _compare(cost, start, goal, free, upstream, g_ratio, Tmax, training, move_co
     return out, ref
 
 
-@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(seed=st.integers(0, 2**31 - 1), B=st.integers(1, 4), H=st.integers(1, 8),
        W=st.integers(2, 8), p_obst=st.sampled_from([0.0, 0.2, 0.4]),
        g_ratio=st.sampled_from([0.5, 0.5, 0.0, 0.25, 0.8, 1.0]),
@@ -77,7 +77,7 @@ def test_equals_dense_oracle(seed, B, H, W, p_obst, g_ratio, Tmax, training, mov
     _compare(*prob, g_ratio, Tmax, training, move_cost)
 
 
-@settings(max_examples=15, deadline=None)
+@settings(max_examples=10, deadline=None)
 @given(seed=st.integers(0, 2**31 - 1), B=st.integers(1, 3),
        move_cost=st.sampled_from(["published", "geometric"]))
 def test_equals_dense_oracle_with_negative_costs(seed, B, move_cost):

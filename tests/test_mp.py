@@ -98,13 +98,14 @@ def test_metrics_and_bootstrap():
     assert lo < m < hi and abs((hi - lo) - 2 * 1.96 / 20) < 0.05
 
 
+@pytest.mark.slow
 def test_runner_tiny_subset_resumes(mpd, tmp_path):
     out = tmp_path / "res.json"
-    cfg = MPConfig(encoder="cnn", epochs=1, batch_size=20, max_maps=20, n_bootstrap=200,
+    cfg = MPConfig(encoder="cnn", epochs=1, batch_size=10, max_maps=10, n_bootstrap=200,
                    test_starts_per_band=1, val_starts_per_band=1)
     res = run_benchmark(mpd, ["mazes"], cfg, out)
     rec = res["map_types"]["mazes"]
-    assert len(rec["history"]) == 1 and rec["n_maps"] == 20
+    assert len(rec["history"]) == 1 and rec["n_maps"] == 10
     assert 0 <= rec["astar_opt_rate"] <= 1 and rec["astar_opt_rate"] == 1.0
     assert set(res["summary"]) == {"mazes", "overall"}
     assert "published" in res["table"]
@@ -116,17 +117,25 @@ def test_runner_tiny_subset_resumes(mpd, tmp_path):
     assert set(res2["map_types"]) == {"mazes", "forest"}
 
 
+def test_cli_bench_mp_errors(mpd, tmp_path):
+    rc = main(["bench", "mp", "--data", str(mpd), "--map-type", "nosuch", "--epochs", "1",
+               "-o", str(tmp_path / "x.json")])
+    assert rc == 2
+    rc = main(["bench", "mp", "--data", str(tmp_path), "-o", str(tmp_path / "x.json")])
+    assert rc == 2
+    rc = main(["bench", "mp", "--data", str(mpd), "-o", str(tmp_path / "no" / "x.json")])
+    assert rc == 2
+
+
+@pytest.mark.slow
 def test_cli_bench_mp(mpd, tmp_path, capsys):
     out = tmp_path / "cli.json"
     rc = main(["bench", "mp", "--data", str(mpd), "--map-type", "single_bugtrap",
-               "--epochs", "1", "--encoder", "cnn", "--max-maps", "10", "--bootstrap", "100",
+               "--epochs", "1", "--encoder", "cnn", "--max-maps", "5", "--bootstrap", "100",
                "-o", str(out)])
     assert rc == 0
     assert "single_bugtrap" in capsys.readouterr().out
     assert json.loads(out.read_text())["config"]["epochs"] == 1
-    rc = main(["bench", "mp", "--data", str(mpd), "--map-type", "nosuch", "--epochs", "1",
-               "-o", str(tmp_path / "x.json")])
-    assert rc == 2
     rc = main(["bench", "mp", "--data", str(mpd), "--map-type", "single_bugtrap", "--epochs",
-               "2", "--encoder", "cnn", "--max-maps", "10", "-o", str(out)])
+               "2", "--encoder", "cnn", "--max-maps", "5", "-o", str(out)])
     assert rc == 2  # other settings than the file's

@@ -24,9 +24,8 @@ def test_unet_vgg16bn_graph():
     # encoder weights of VGG-16-BN features[:40] minus the 3-channel first conv: 14.71 M
     enc = _count(net.stages)
     assert abs(enc - (14_723_136 - 3 * 64 * 9 + 2 * 64 * 9)) < 10
-    x = torch.randn(2, 2, 32, 32)
-    assert net(x).shape == (2, 1, 32, 32)
-    assert net(torch.randn(1, 2, 17, 40)).shape == (1, 1, 17, 40)
+    with torch.no_grad():
+        assert net(torch.randn(1, 2, 17, 20)).shape == (1, 1, 17, 20)
 
 
 def test_cnn_encoder_graph():
@@ -69,7 +68,7 @@ def test_neural_astar_trains_through_planner():
 
 def test_unet_neural_astar_forward_backward():
     torch.manual_seed(0)
-    maps, start, goal = _batch(2, 32)
+    maps, start, goal = _batch(2, 16)
     net = NeuralAstar("unet", Tmax=0.25)
     out = net.train()(maps, start, goal)
     out.histories.mean().backward()

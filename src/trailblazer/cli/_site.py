@@ -164,6 +164,7 @@ def train_on_site(
     fractions: tuple[float, float, float] = SITE_DEFAULTS["fractions"],
     split_seed: int = SITE_DEFAULTS["split_seed"],
     segment_length_m: float | None = None,
+    g_ratio: float = 0.5,
     osm_classes: PathLike | None = None,
     resume: bool = False,
     overwrite: bool = False,
@@ -185,6 +186,9 @@ def train_on_site(
         ``OUTPUT.train/``.
     epochs, batch_size, lr, seed
         Training options (Adam, cosine schedule, dihedral augmentation).
+    g_ratio : float
+        Weight of the path cost in the differentiable A*'s ``f`` (0.5: A*; closer to 1
+        makes the search follow the costs more than the straight-line heuristic).
     crop, block_cells, fractions, split_seed, segment_length_m
         Instances and blocks (see :func:`trailblazer.training.real.site_instances`).
     resume : bool
@@ -256,7 +260,7 @@ def train_on_site(
         # every crop), so Adam's L2 term would outweigh them and drag the weights instead.
         cfg = TrainConfig(epochs=epochs, batch_size=batch_size, lr=lr, weight_decay=0.0,
                           crop=0, augment=True, val_fraction=0.0, seed=seed,
-                          net=dict(init_doc["config"]))
+                          g_ratio=float(g_ratio), net=dict(init_doc["config"]))
         trainer = Trainer(cfg, channels=train_ds.channels, device=device)
         trainer.model.load_state_dict(init_doc["state_dict"])
         if len(val_ds):

@@ -145,7 +145,7 @@ class GlobalCostmap:
         npad = self._costp.shape[0]
         self._dist = np.empty(npad)
         self._par = np.empty(npad, dtype=np.uint8)
-        self._stamp = np.zeros(npad, dtype=np.int64)
+        self._stamp = np.zeros(npad, dtype=np.int32)
         self._gen = 0
         self._hk = np.empty(4096)
         self._hv = np.empty(4096, dtype=np.int64)
@@ -262,6 +262,9 @@ class GlobalCostmap:
         if not self._field[sp] < np.inf:
             raise NoPathError(f"no path from cell {start} to the goal {self.goal_cell}")
         self._gen += 1
+        if self._gen >= 2**30 - 1:  # int32 stamps: start the generations over
+            self._stamp[:] = 0
+            self._gen = 1
         gen = self._gen
         self._dist[sp] = 0.0
         self._par[sp] = K.NO_PARENT
