@@ -169,6 +169,8 @@ def bench_cli(n: int) -> dict[str, float]:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="skip 8192²")
+    ap.add_argument("--part", choices=["all", "sizes", "incremental", "cli"], default="all",
+                    help="run one part only")
     args = ap.parse_args()
     sizes = [1024, 4096]
     if not args.quick:
@@ -184,6 +186,15 @@ def main() -> None:
     shortest_path(np.ones((8, 8)), (0, 0), (7, 7))
     shortest_path(np.ones((8, 8)), (0, 0), (7, 7), method="dijkstra")
 
+    if args.part in ("all", "sizes"):
+        run_sizes(sizes)
+    if args.part in ("all", "incremental"):
+        run_incremental()
+    if args.part in ("all", "cli"):
+        run_cli()
+
+
+def run_sizes(sizes: list[int]) -> None:
     print(f"\nExact planning, smooth random costs, corner to corner (pid {os.getpid()})")
     hdr = (f"{'size':>6} {'A* s':>7} {'A* Mcell/s':>11} {'Dij s':>7} {'Dij Mcell/s':>11} "
            f"{'MCP s':>7} {'pyastar2d s':>11} {'MCP/A*':>7} {'pyastar/A*':>10} {'MCP/Dij':>8} "
@@ -198,6 +209,9 @@ def main() -> None:
     print("Mcell/s = cells settled per second (both settle ~all cells on these maps). A*: binary"
           " heap; Dijkstra: bucket queue (the CLI's --method auto).")
 
+
+
+def run_incremental() -> None:
     r = bench_incremental(4096)
     print("\nIncremental replanning, 4096², 100 × 100 observation on the path")
     print(f"  GlobalCostmap setup (cost-to-go from the goal): {r['init']:.2f} s; "
@@ -210,6 +224,9 @@ def main() -> None:
           f"repaired) + replan {r['plan_down'] * 1e3:.1f} ms vs full plan {r['full_down']:.2f} s: "
           f"{r['full_down'] / (r['obs_down'] + r['plan_down']):.0f}x faster")
 
+
+
+def run_cli() -> None:
     c = bench_cli(4096)
     print("\nEnd to end, 4096² GeoTIFF, 3 waypoints")
     print(f"  cold `trailblazer plan` process: {c['cli']:.2f} s; MCP_Geometric search alone on "

@@ -95,9 +95,9 @@ def test_models_list_and_default(tmp_path: Path, capsys: pytest.CaptureFixture[s
     out = capsys.readouterr().out
     names = [m.name for m in shipped_models()]
     assert DEFAULT_MODEL in names and f"* {DEFAULT_MODEL}" in out
-    default = [m for m in shipped_models() if m.default][0]
+    default = next(m for m in shipped_models() if m.default)
     assert default.card is not None and "seed" in default.card.read_text().lower()
-    net, norm, doc = load_costmap_model(None)
+    _, _, doc = load_costmap_model(None)
     assert doc["metadata"]["data"]["count"] >= 1000
 
 

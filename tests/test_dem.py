@@ -177,3 +177,18 @@ def test_scale_offset_and_missing_crs(tmp_path: Path) -> None:
             ds.write(np.ones((4, 4), np.float32), 1)
     with pytest.raises(InputFileError, match=r"nocrs\.tif.*CRS"):
         read_dem(q)
+
+
+def test_tiles_partly_outside_the_grid(shared_data):
+    """Two SRTM tiles for a grid on only one of them: the other is skipped, not an error."""
+    from trailblazer.grid import GridSpec
+    from trailblazer.io.dem import read_dems_on_grid
+
+    tiles = sorted((shared_data / "dem" / "srtm3").glob("*.hgt.zip"))
+    g = GridSpec.from_bounds((11.50, 50.02, 11.55, 50.05), 90, "EPSG:32632",
+                             bounds_crs="EPSG:4326")
+    r = read_dems_on_grid(tiles, g)
+    assert np.isfinite(r.band("height")).all()
+    far = GridSpec.from_bounds((2.0, 48.0, 2.1, 48.1), 90, "EPSG:32631", bounds_crs="EPSG:4326")
+    with pytest.raises(NoOverlapError, match="N49E011"):
+        read_dems_on_grid(tiles, far)

@@ -510,3 +510,24 @@ def test_route_without_legs_or_waypoints(tmp_path):
     assert wp.read_text().strip() == "index,easting,northing,lon,lat"
     root = ET.parse(write_route_kml(route, tmp_path / "r.kml")).getroot()
     assert len(root.findall(".//{http://www.opengis.net/kml/2.2}Placemark")) == 1
+
+
+def test_export_all_failure_leaves_nothing(tmp_path, costmap, route, monkeypatch):
+    """A failure part-way through removes what was written, so a rerun starts clean."""
+    import trailblazer.io.export as ex
+    from trailblazer.errors import InputError
+
+    with pytest.raises(InputError, match="projected"):
+        export_all(costmap, tmp_path / "geo", route, crs="EPSG:4326")
+    assert not any((tmp_path / "geo").iterdir())
+
+    def boom(*a, **k):
+        raise RuntimeError("disk full")
+
+    monkeypatch.setattr(ex, "write_route_kml", boom)
+    with pytest.raises(RuntimeError):
+        export_all(costmap, tmp_path / "mid", route, pictures=False)
+    assert sorted(p.name for p in (tmp_path / "mid").iterdir()) == []
+    monkeypatch.undo()
+    written = export_all(costmap, tmp_path / "mid", route, pictures=False)
+    assert all(p.exists() for p in written.values())

@@ -183,3 +183,22 @@ def test_lonlat_of_cells():
     lon, lat = g.lonlat([0, g.height - 1], [0, g.width - 1])
     assert 11.49 < lon[0] < 11.51 and 50.02 < lat[0] < 50.04
     assert 11.59 < lon[1] < 11.61 and 49.97 < lat[1] < 49.99
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.integers(0, 9_000_000), st.integers(0, 9_000_000),
+       st.sampled_from([0.1, 0.25, 0.5, 1, 2.5, 30]), st.integers(2, 200), st.integers(1, 200))
+def test_aligned_bounds_keep_their_cell_count(kx, ky, res, nx, ny):
+    """Bounds already on multiples of the resolution give exactly that many cells."""
+    minx, miny = kx * res, ky * res
+    g = GridSpec.from_bounds((minx, miny, minx + nx * res, miny + ny * res), res, UTM32)
+    assert g.shape == (ny, nx)
+    inward = GridSpec.from_bounds((minx + 0.3 * res, miny, minx + nx * res, miny + ny * res),
+                                  res, UTM32, align="inward")
+    assert inward.shape == (ny, nx - 1)
+    assert inward.bounds[0] >= minx + 0.3 * res
+
+
+def test_inward_without_a_whole_cell():
+    with pytest.raises(InputError, match="no whole cell"):
+        GridSpec.from_bounds((0.03, 0.0, 0.1, 0.1), 0.1, UTM32, align="inward")

@@ -95,3 +95,32 @@ def test_read_errors(tmp_path):
     bad.write_text("not a tiff")
     with pytest.raises(InputFileError, match="bad.tif"):
         read_raster(bad)
+
+
+def test_crs_from_user_text_and_files(tmp_path):
+    from pyproj import CRS
+
+    from trailblazer.errors import CRSError
+    from trailblazer.io.crs import crs_from_user
+
+    wkt = CRS.from_epsg(2994).to_wkt()
+    assert crs_from_user(wkt).to_epsg() == 2994  # long WKT text is not taken for a path
+    assert crs_from_user("EPSG:32632").to_epsg() == 32632
+    f = tmp_path / "site.prj"
+    f.write_text(wkt)
+    assert crs_from_user(str(f)).to_epsg() == 2994
+    bad = tmp_path / "bad.wkt"
+    bad.write_text("nonsense")
+    with pytest.raises(InputFileError, match="bad.wkt"):
+        crs_from_user(str(bad))
+    with pytest.raises(CRSError):
+        crs_from_user("EPSG:0")
+
+
+def test_models_package_is_lazy():
+    import subprocess
+    import sys
+
+    code = ("import sys, trailblazer.models as m; assert 'torch' not in sys.modules; "
+            "m.CostmapNet; assert 'torch' in sys.modules")
+    subprocess.run([sys.executable, "-c", code], check=True, timeout=120)

@@ -151,7 +151,7 @@ def test_flow_accumulation_oracle() -> None:
     z = np.add.outer(np.arange(6.0), np.zeros(4))  # a plane tilted towards row 0
     acc = flow_accumulation(z)
     assert acc[:, 1].tolist()[1:] == [5.0, 4.0, 3.0, 2.0, 1.0]
-    lakes, rivers, _ = water_bodies(np.pad(np.zeros((6, 6)), 3, constant_values=5.0), 1.0,
+    lakes, _, _ = water_bodies(np.pad(np.zeros((6, 6)), 3, constant_values=5.0), 1.0,
                                     lake_depth_m=1.0)
     assert lakes[4:8, 4:8].all() and not lakes[0].any()
 

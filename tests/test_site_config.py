@@ -53,7 +53,8 @@ def test_unknown_section(tmp_path):
 
 def test_missing_file_names_file_and_line(tmp_path):
     p = write(tmp_path, "[site]\nresolution = 30\n[inputs]\nosm = 'nowhere.osm.gz'\n")
-    with pytest.raises(ConfigError, match=r"site.toml:4: \[inputs\] osm: file not found: .*nowhere"):
+    with pytest.raises(ConfigError,
+                       match=r"site.toml:4: \[inputs\] osm: file not found: .*nowhere"):
         load_site_config(p)
 
 

@@ -143,7 +143,7 @@ def test_trainer_config_errors() -> None:
 def test_mhd_oracle() -> None:
     a = np.array([[0, 0], [0, 1], [0, 2]])
     assert modified_hausdorff(a, a, 3.0) == 0.0
-    b = a + [2, 0]
+    b = a + np.array([2, 0])
     assert modified_hausdorff(a, b, 1.5) == pytest.approx(3.0)
     # brute force on random sets
     rng = np.random.default_rng(0)

@@ -12,6 +12,7 @@ The command-line interface maps these errors to exit statuses: bad input
 from __future__ import annotations
 
 __all__ = [
+    "BandError",
     "TrailblazerError",
     "InputError",
     "InputFileError",
@@ -51,6 +52,13 @@ class InputFileError(InputError):
         self.path = str(path)
         self.problem = problem
         super().__init__(f"{self.path}: {problem}")
+
+
+class BandError(InputError, KeyError):
+    """A raster lacks a named band."""
+
+    def __str__(self) -> str:  # KeyError would quote the message
+        return str(self.args[0]) if self.args else ""
 
 
 class CRSError(InputError):

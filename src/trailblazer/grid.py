@@ -41,6 +41,7 @@ __all__ = [
     "Bounds",
     "GridSpec",
     "Window",
+    "metres_per_unit",
     "parse_crs",
     "transform_points",
     "transform_bounds",
@@ -174,8 +175,35 @@ def utm_crs_for_lonlat(lon: float, lat: float) -> CRS:
     return CRS.from_epsg((32600 if lat >= 0 else 32700) + zone)
 
 
-def _metres_per_unit(crs: CRS) -> float:
-    """Metres per horizontal CRS unit (1 for metres, 0.3048 for feet, ...)."""
+def _snap(v: float, res: float, rounding: Any) -> float:
+    """``v`` snapped to a multiple of ``res`` with ``rounding`` (floor/ceil).
+
+    Values already within a relative 1e-9 of a multiple snap to it, whatever their
+    magnitude (UTM northings at 0.1 m cells carry float noise well above 1e-9 cells).
+    """
+    k = v / res
+    near = round(k)
+    if abs(k - near) <= 1e-9 * max(1.0, abs(k)):
+        return float(near * res)
+    return float(rounding(k) * res)
+
+
+def _count_cells(n: float) -> int:
+    """Cells needed to span ``n`` cell widths (tolerant to float noise)."""
+    near = round(n)
+    if abs(n - near) <= 1e-9 * max(1.0, abs(n)):
+        return int(near)
+    return math.ceil(n)
+
+
+def metres_per_unit(crs: CRS) -> float:
+    """Metres per horizontal CRS unit (1 for metres, 0.3048 for feet, ...).
+
+    Raises
+    ------
+    CRSError
+        For a geographic CRS.
+    """
     if crs.is_geographic:
         raise CRSError(f"{crs.name!r} is geographic: its units are degrees, not lengths")
     factor = crs.axis_info[0].unit_conversion_factor if crs.axis_info else 1.0
@@ -236,7 +264,7 @@ class GridSpec:
         crs: Any = "auto",
         *,
         bounds_crs: Any = None,
-        align: bool = True,
+        align: bool | Literal["inward"] = True,
     ) -> GridSpec:
         """A north-up grid covering ``bounds`` with square cells.
 
@@ -252,8 +280,9 @@ class GridSpec:
         bounds_crs : CRS-like, optional
             CRS of ``bounds`` when it differs from ``crs``; the bounds are
             reprojected (edges densified).
-        align : bool
-            Snap the grid's edges outward to multiples of the resolution, so grids
+        align : bool or "inward"
+            Snap the grid's edges outward (True) or inward (``"inward"``: only
+            whole cells inside the bounds) to multiples of the resolution, so grids
             made from adjoining areas share cell edges.
 
         Raises
@@ -283,14 +312,17 @@ class GridSpec:
             minx, miny, maxx, maxy = transform_bounds((minx, miny, maxx, maxy), bcrs, gcrs)
         res = float(resolution)
         if not gcrs.is_geographic:
-            res = res / _metres_per_unit(gcrs)
-        if align:
-            minx = math.floor(minx / res + 1e-9) * res
-            miny = math.floor(miny / res + 1e-9) * res
-            maxx = math.ceil(maxx / res - 1e-9) * res
-            maxy = math.ceil(maxy / res - 1e-9) * res
-        cols = max(1, int(math.ceil((maxx - minx) / res - 1e-9)))
-        rows = max(1, int(math.ceil((maxy - miny) / res - 1e-9)))
+            res = res / metres_per_unit(gcrs)
+        if align == "inward":
+            minx, miny = _snap(minx, res, math.ceil), _snap(miny, res, math.ceil)
+            maxx, maxy = _snap(maxx, res, math.floor), _snap(maxy, res, math.floor)
+            if not (maxx > minx and maxy > miny):
+                raise InputError(f"bounds {bounds} hold no whole cell of {resolution} m")
+        elif align:
+            minx, miny = _snap(minx, res, math.floor), _snap(miny, res, math.floor)
+            maxx, maxy = _snap(maxx, res, math.ceil), _snap(maxy, res, math.ceil)
+        cols = max(1, _count_cells((maxx - minx) / res))
+        rows = max(1, _count_cells((maxy - miny) / res))
         return cls(gcrs, Affine(res, 0.0, minx, 0.0, -res, maxy), (rows, cols))
 
     # -------------------------------------------------------------- properties
@@ -338,7 +370,7 @@ class GridSpec:
             For a geographic CRS, where the size varies with latitude (use
             :meth:`cell_sizes_m`).
         """
-        f = _metres_per_unit(self.crs)
+        f = metres_per_unit(self.crs)
         rx, ry = self.res
         return (rx * f, ry * f)
 

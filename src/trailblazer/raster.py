@@ -25,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from trailblazer.errors import InputError
+from trailblazer.errors import BandError, InputError
 from trailblazer.grid import GridSpec
 
 __all__ = ["Raster"]
@@ -88,7 +88,7 @@ class Raster:
             out: np.ndarray = self.data[self.band_names.index(name)]
             return out
         except ValueError:
-            raise KeyError(f"no band {name!r}; bands are {self.band_names}") from None
+            raise BandError(f"no band {name!r}; bands are {self.band_names}") from None
 
     def __contains__(self, name: object) -> bool:
         return name in self.band_names
@@ -110,7 +110,7 @@ class Raster:
         idx = [self.band_names.index(n) if n in self.band_names else -1 for n in names]
         missing = [n for n, i in zip(names, idx, strict=True) if i < 0]
         if missing:
-            raise KeyError(f"no bands {missing}; bands are {self.band_names}")
+            raise BandError(f"no bands {missing}; bands are {self.band_names}")
         return Raster(self.data[idx], self.grid, tuple(names), self.nodata, self.tags)
 
     def with_band(self, name: str, values: np.ndarray) -> Raster:

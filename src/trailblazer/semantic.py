@@ -60,7 +60,7 @@ SEMANTIC_LABELS: dict[SemanticClass, str] = {
 
 #: RGB colour (0-255) of each class for pictures.
 SEMANTIC_COLORS: dict[SemanticClass, tuple[int, int, int]] = {
-    SemanticClass.UNKNOWN: (0, 0, 0),
+    SemanticClass.UNKNOWN: (215, 215, 215),
     SemanticClass.TRAVERSABLE: (230, 215, 160),
     SemanticClass.NON_TRAVERSABLE: (150, 150, 150),
     SemanticClass.VEGETATION: (40, 140, 60),

@@ -111,9 +111,13 @@ def _source_boxes(inputs: FeatureInputs) -> tuple[list[tuple[Bounds, Any, str]],
     site). Imagery defines the extent only when nothing else does.
     """
     if inputs.lidar:
-        from trailblazer.io.lidar import lidar_bounds
+        from trailblazer.io.lidar import lidar_info
 
-        return [(lidar_bounds(inputs.lidar, _WGS84, crs=inputs.lidar_crs), _WGS84, "LiDAR")], True
+        infos = [lidar_info(p, crs=inputs.lidar_crs) for p in inputs.lidar]
+        if all(i.crs == infos[0].crs for i in infos):
+            return [(_union([i.bounds for i in infos]), infos[0].crs, "LiDAR")], True
+        return [(_union([transform_bounds(i.bounds, i.crs, _WGS84) for i in infos]), _WGS84,
+                 "LiDAR")], True
     boxes: list[tuple[Bounds, Any, str]] = []
     if inputs.dem:
         from trailblazer.io.dem import read_dem
@@ -186,7 +190,7 @@ def site_grid(
         gcrs = parse_crs(crs, what="--crs")
     if union:
         b, c, _ = boxes[0]
-        return GridSpec.from_bounds(transform_bounds(b, c, gcrs), resolution, gcrs)
+        return GridSpec.from_bounds(b, resolution, gcrs, bounds_crs=c)
     inner: Bounds | None = None
     for b, c, name in boxes:
         box = transform_bounds(b, c, gcrs, inner=True)
@@ -194,14 +198,8 @@ def site_grid(
         if inner is None:
             raise NoOverlapError(f"{name}: does not overlap the other inputs")
     assert inner is not None
-    g = GridSpec.from_bounds(inner, resolution, gcrs, align=False)
-    # Snap inward to multiples of the resolution, so adjoining sites share cell edges.
-    res = g.res[0]
-    snapped = (math.ceil(inner[0] / res) * res, math.ceil(inner[1] / res) * res,
-               math.floor(inner[2] / res) * res, math.floor(inner[3] / res) * res)
-    if snapped[2] > snapped[0] and snapped[3] > snapped[1]:
-        return GridSpec.from_bounds(snapped, resolution, gcrs)
-    return g
+    # Only whole cells inside every source, on multiples of the resolution.
+    return GridSpec.from_bounds(inner, resolution, gcrs, align="inward")
 
 
 def build_feature_stack(

@@ -29,7 +29,7 @@ from typing import Any
 
 import numpy as np
 
-from trailblazer.errors import InputError, InputFileError, OutputExistsError
+from trailblazer.errors import InputError, InputFileError, ModelFileError, OutputExistsError
 
 __all__ = ["SiteData", "load_site_data", "train_on_site", "eval_on_site"]
 
@@ -164,7 +164,7 @@ def train_on_site(
     fractions: tuple[float, float, float] = SITE_DEFAULTS["fractions"],
     split_seed: int = SITE_DEFAULTS["split_seed"],
     segment_length_m: float | None = None,
-    g_ratio: float = 0.5,
+    g_ratio: float = 0.9,
     osm_classes: PathLike | None = None,
     resume: bool = False,
     overwrite: bool = False,
@@ -188,7 +188,9 @@ def train_on_site(
         Training options (Adam, cosine schedule, dihedral augmentation).
     g_ratio : float
         Weight of the path cost in the differentiable A*'s ``f`` (0.5: A*; closer to 1
-        makes the search follow the costs more than the straight-line heuristic).
+        makes the search follow the costs more than the straight-line heuristic). The
+        default 0.9 worked on North Bayreuth, where 0.5 collapsed to uniform costs
+        (docs/recipe_bayreuth.md).
     crop, block_cells, fractions, split_seed, segment_length_m
         Instances and blocks (see :func:`trailblazer.training.real.site_instances`).
     resume : bool
@@ -407,9 +409,19 @@ def eval_on_site(
                     "split %r", split)
     if demo_tags is None and trained is not None and trained.get("demo_tags"):
         demo_tags = list(trained["demo_tags"])
-    sim_ref = sim_model or (meta.get("init", {}).get("path") if meta.get("init") else None)
-    if sim_ref is not None and not Path(str(sim_ref)).is_file() and sim_model is None:
-        sim_ref = meta.get("init", {}).get("name")
+    sim_ref = sim_model
+    if sim_ref is None:  # the model it was fine-tuned from, else the shipped default
+        init_meta = meta.get("init") or {}
+        cands = [init_meta.get("path"), init_meta.get("name"), None]
+        for cand in cands:
+            try:
+                sim_ref = str(resolve_model(cand))
+                break
+            except ModelFileError:
+                continue
+        else:
+            raise InputError("no model for the sim_only baseline: the model's init and the "
+                             "default model are not available; give --sim-model")
     sim_net, sim_norm, _ = load_costmap_model(sim_ref, device=device)
 
     data = load_site_data(site, demos, demo_tags=demo_tags, osm_classes=osm_classes)

@@ -47,6 +47,10 @@ def main(argv: list[str] | None = None) -> int:
         return exc.exit_code
     except click.exceptions.Exit as exc:
         return int(exc.exit_code or 0)
+    except OSError as exc:  # a file system problem the library did not foresee: name the file
+        where = f"{exc.filename}: " if exc.filename else ""
+        print(f"trailblazer: error: {where}{exc.strerror or exc}", file=sys.stderr)
+        return 2
     return 0
 
 

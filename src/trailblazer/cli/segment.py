@@ -57,7 +57,7 @@ def train_cmd(
     """Train a SegFormer on FLAIR-format data; per-epoch loss, IoU, mIoU and accuracy."""
     import numpy as np
 
-    from trailblazer.errors import InputError, OutputExistsError
+    from trailblazer.errors import InputError, InputFileError, OutputExistsError
     from trailblazer.io.flair import flair_dataset, scan_flair
     from trailblazer.io.segformer import load_checkpoint, save_segmenter, segmenter_from_checkpoint
     from trailblazer.segmentation.dataset import band_statistics
@@ -87,7 +87,9 @@ def train_cmd(
     typer.echo(f"FLAIR patches: {len(tr)} train, {len(va)} val; bands {','.join(names)}")
     train_ds = flair_dataset(tr, names, augment=not no_augment, seed=seed)
     val_ds = flair_dataset(va, names) if va else None
-    if resume and ckpt.exists():
+    if resume and not ckpt.exists():
+        raise InputFileError(ckpt, "--resume: no checkpoint to resume from")
+    if resume:
         seg = segmenter_from_checkpoint(load_checkpoint(ckpt))
         if seg.bands != names:
             raise InputError(f"--resume: the checkpoint was trained on bands {list(seg.bands)}, "

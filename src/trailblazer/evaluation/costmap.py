@@ -98,7 +98,7 @@ def modified_hausdorff(a: np.ndarray, b: np.ndarray, cell_size_m: float = 1.0) -
     """Modified Hausdorff distance between two cell sets (N, 2) and (M, 2), in metres.
 
     >>> modified_hausdorff(np.array([[0, 0], [0, 1]]), np.array([[1, 0], [1, 1], [1, 2]]), 2.0)
-    2.5523
+    2.2761
     """
     from scipy.spatial import cKDTree
 

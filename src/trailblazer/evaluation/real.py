@@ -71,7 +71,7 @@ def straight_line_cells(start: Sequence[int], goal: Sequence[int]) -> np.ndarray
     """
     from skimage.draw import line
 
-    rr, cc = line(int(start[0]), int(start[1]), int(goal[0]), int(goal[1]))
+    rr, cc = line(int(start[0]), int(start[1]), int(goal[0]), int(goal[1]))  # type: ignore[no-untyped-call]
     return np.column_stack([rr, cc]).astype(np.int64)
 
 
@@ -175,7 +175,8 @@ def evaluate_site(
     records: list[dict[str, Any]] = []
     for i, rec_path in enumerate(paths):
         rec_path = np.asarray(rec_path, dtype=np.int64)
-        start, goal = tuple(int(v) for v in rec_path[0]), tuple(int(v) for v in rec_path[-1])
+        start = (int(rec_path[0, 0]), int(rec_path[0, 1]))
+        goal = (int(rec_path[-1, 0]), int(rec_path[-1, 1]))
         row: dict[str, Any] = {"instance": i, "start": list(start), "goal": list(goal),
                                "recorded_length_m": path_length_m(rec_path, cell_size_m),
                                "methods": {}}

@@ -2,7 +2,8 @@
 
 Points are located on the grid with :meth:`trailblazer.grid.GridSpec.cell_index`
 (the one place that converts world coordinates to cells, in one compiled pass
-that also drops points off the grid); numba kernels then accumulate. Cell ``(i, j)`` holds the points with ``i <= row < i + 1`` and
+that also drops points off the grid); numba kernels then accumulate. Cell
+``(i, j)`` holds the points with ``i <= row < i + 1`` and
 ``j <= col < j + 1``: a point exactly on the edge between two cells belongs to
 the cell on its right/below in index space, and a point on the grid's last
 edge is outside.

@@ -171,7 +171,7 @@ def _speed_ok(lon: np.ndarray, lat: np.ndarray, t: np.ndarray, i: int, j: int,
         return True
     d = _dist_m(lon[i], lat[i], lon[j], lat[j])
     dt = abs(t[j] - t[i])
-    return d <= vmax * max(dt, 1.0)  # fixes are timed to the second at best
+    return bool(d <= vmax * max(dt, 1.0))  # fixes are timed to the second at best
 
 
 @numba.njit(cache=True)

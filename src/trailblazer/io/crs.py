@@ -23,7 +23,13 @@ def crs_from_user(value: str, *, what: str = "CRS") -> CRS:
         If the file cannot be read.
     """
     p = Path(value)
-    if len(value) < 4096 and p.is_file():
+    looks_like_path = p.suffix.lower() in (".wkt", ".prj", ".txt") or (
+        "[" not in value and "+proj" not in value and not value.upper().startswith("EPSG:"))
+    try:
+        is_file = looks_like_path and p.is_file()
+    except OSError:  # e.g. a WKT string longer than a file name may be
+        is_file = False
+    if is_file:
         try:
             text = p.read_text(encoding="utf-8", errors="strict").strip()
         except (OSError, UnicodeDecodeError) as exc:

@@ -42,7 +42,13 @@ from pyproj import CRS
 from rasterio.errors import NotGeoreferencedWarning, RasterioIOError
 from rasterio.windows import Window as RioWindow
 
-from trailblazer.errors import CRSError, InputError, InputFileError, NoOverlapError
+from trailblazer.errors import (
+    CRSError,
+    InputError,
+    InputFileError,
+    NoOverlapError,
+    TrailblazerError,
+)
 from trailblazer.grid import GridSpec, Window, parse_crs, transform_bounds
 from trailblazer.raster import Raster
 from trailblazer.warp import reproject_raster
@@ -288,7 +294,8 @@ def read_dems_on_grid(
     Raises
     ------
     NoOverlapError
-        Naming the file, when a DEM does not overlap the grid.
+        Naming the file, when a DEM does not overlap the grid (with several DEMs:
+        when none does; those that miss are skipped and logged).
     InputFileError
         Naming the file, when a DEM is unreadable, not a raster, has no CRS, or
         holds only nodata (in the whole file or within the grid).
@@ -302,20 +309,37 @@ def read_dems_on_grid(
     pieces: list[tuple[Raster, str]] = []
     datums: list[str] = []
     units: list[str] = []
+    several = len(paths) > 1
+    skipped: list[tuple[str, TrailblazerError]] = []
     for path in paths:
         with _open(path) as ds:
             meta = _meta(ds, path, height_units)
-            win = _needed_window(meta, grid, path)
+            try:
+                win = _needed_window(meta, grid, path)
+            except NoOverlapError as exc:
+                if not several:
+                    raise
+                # One tile of several may miss the area (tiles cover more than a site).
+                skipped.append((str(path), exc))
+                log.info("%s: does not overlap the grid, skipped", path)
+                continue
             heights = _read_heights(ds, meta, win)
             if not np.isfinite(heights).any():
                 whole = win.height == meta.grid.height and win.width == meta.grid.width
-                raise InputFileError(path, "DEM holds only nodata" if whole
-                                     else "DEM holds only nodata within the requested area")
+                exc2 = InputFileError(path, "DEM holds only nodata" if whole
+                                      else "DEM holds only nodata within the requested area")
+                if not several or whole:
+                    raise exc2
+                skipped.append((str(path), exc2))
+                continue
         pieces.append((Raster(heights[np.newaxis], meta.grid.subgrid(win), ("height",),
                               float("nan")), str(path)))
         for lst, key in ((units, "height_units_source"), (datums, "vertical_datum")):
             if meta.tags[key] not in lst:
                 lst.append(meta.tags[key])
+    if not pieces:
+        # Every DEM missed the area (or held no data on it): say so for each of them.
+        raise NoOverlapError("; ".join(str(e) for _, e in skipped))
     total = np.full(grid.shape, np.nan, dtype=np.float32)
     count = np.zeros(grid.shape, dtype=np.uint16) if mosaic == "mean" else None
     for group in _aligned_groups(pieces):
@@ -325,6 +349,9 @@ def read_dems_on_grid(
         on_grid = reproject_raster(src, grid, resampling).data[0]
         ok = np.isfinite(on_grid)
         if not ok.any():
+            if several:
+                log.info("%s: no data within the requested area, skipped", names)
+                continue
             raise InputFileError(names[0], "DEM holds only nodata within the requested area")
         if count is None:
             fill = ok & np.isnan(total)

@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import Any
 
 from trailblazer.errors import InputError
+from trailblazer.grid import parse_crs
 from trailblazer.io.atomic import check_output
 from trailblazer.io.export_curves import read_training_log, write_training_curves
 from trailblazer.io.export_nav2 import (
@@ -185,8 +186,30 @@ def export_all(
     paths_nav2_image = paths["nav2_yaml"].with_suffix(NAV2_MODES[nav2_mode][0])
     for p in [*paths.values(), paths_nav2_image]:
         check_output(p, overwrite)
-    site_crs = crs if crs is not None else costmap.grid.crs
+    site_crs = parse_crs(crs if crs is not None else costmap.grid.crs, what="export CRS")
+    if site_crs.is_geographic:
+        raise InputError(f"exports need a projected (metre) CRS for GeoPackage/CSV, got "
+                         f"{site_crs.name!r}")
     written: dict[str, Path] = {}
+    try:
+        _write_all(written, costmap, paths, route, stack=stack, image=image, site_crs=site_crs,
+                   nav2_mode=nav2_mode, cost_range=cost_range, lethal_cost=lethal_cost,
+                   frame=frame, title=title, attribution=attribution, pictures=pictures,
+                   overwrite=overwrite)
+    except BaseException:
+        # Nothing half-written: remove what this call wrote, so a rerun starts clean.
+        for p in written.values():
+            p.unlink(missing_ok=True)
+        raise
+    log.info("wrote %d export files into %s", len(written), out)
+    return written
+
+
+def _write_all(written: dict[str, Path], costmap: Raster, paths: dict[str, Path],
+               route: Mapping[str, Any] | None, *, stack: Raster | None, image: Raster | None,
+               site_crs: Any, nav2_mode: Mode, cost_range: tuple[float, float] | None,
+               lethal_cost: float | None, frame: Frame, title: str, attribution: str | None,
+               pictures: bool, overwrite: bool) -> None:
     written["costmap_cog"] = write_costmap_cog(costmap, paths["costmap_cog"], overwrite=overwrite)
     occ = occupancy_from_costmap(costmap, cost_range=cost_range, lethal_cost=lethal_cost)
     written["nav2_yaml"], written["nav2_image"] = write_nav2_map(
@@ -211,5 +234,3 @@ def export_all(
         written["map_html"] = write_html_map(costmap, route, paths["map_html"], stack=stack,
                                              image=image, title=title, attribution=attribution,
                                              overwrite=overwrite)
-    log.info("wrote %d export files into %s", len(written), out)
-    return written

@@ -150,7 +150,8 @@ def _number(props: Mapping[str, Any], key: str, what: str) -> float:
 
 def _index(props: Mapping[str, Any], what: str) -> int:
     v = props.get("index")
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or float(v) != int(v):
+    if (isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v)
+            or float(v) != int(v)):
         raise InputError(f"{what}: property 'index' must be an integer, got {v!r}")
     return int(v)
 

@@ -28,8 +28,10 @@ from __future__ import annotations
 import datetime as _dt
 import logging
 import os
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -84,7 +86,7 @@ class GpxTrack:
         return np.asarray((t - t0) / 1e9)
 
 
-def _utc_ns(times: list[object]) -> np.ndarray:
+def _utc_ns(times: Sequence[_dt.datetime | None]) -> np.ndarray:
     """datetime64[ns] (UTC, naive) from gpxpy datetimes (aware or naive) or None."""
     out = np.full(len(times), np.datetime64("NaT"), dtype="datetime64[ns]")
     for i, t in enumerate(times):  # gpxpy objects: no vectorised accessor exists
@@ -97,12 +99,12 @@ def _utc_ns(times: list[object]) -> np.ndarray:
     return out
 
 
-def _track(points: list[object], name: str | None, source: str) -> GpxTrack:
-    lon = np.array([p.longitude for p in points], dtype=np.float64)  # type: ignore[attr-defined]
-    lat = np.array([p.latitude for p in points], dtype=np.float64)  # type: ignore[attr-defined]
-    ele = np.array([np.nan if p.elevation is None else p.elevation  # type: ignore[attr-defined]
+def _track(points: Sequence[Any], name: str | None, source: str) -> GpxTrack:
+    lon = np.array([p.longitude for p in points], dtype=np.float64)
+    lat = np.array([p.latitude for p in points], dtype=np.float64)
+    ele = np.array([np.nan if p.elevation is None else p.elevation
                     for p in points], dtype=np.float64)
-    time = _utc_ns([p.time for p in points])  # type: ignore[attr-defined]
+    time = _utc_ns([p.time for p in points])
     return GpxTrack(lon, lat, ele, time, name or "", source)
 
 

@@ -80,10 +80,10 @@ class CostmapNetConfig:
     in_channels: int = 4
     negative_slope: float = 0.01
     attention_kernel: int = 7
-    min_cost: float = 1e-3
+    min_cost: float = 0.01
     attention: bool = True
     output: str = "sigmoid"
-    max_cost: float = 1.0
+    max_cost: float = 10.0
 
     def __post_init__(self) -> None:
         if self.output not in ("sigmoid", "softplus"):

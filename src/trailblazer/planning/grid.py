@@ -247,7 +247,12 @@ def _bucket_plan(costp: np.ndarray, dy: float, dx: float, nmoves: int, hscale: f
     finite = costp[np.isfinite(costp)]
     if finite.size == 0:
         return None
-    cmin, cmax = float(finite.min()), float(finite.max())
+    return bucket_params(float(finite.min()), float(finite.max()), dy, dx, nmoves, hscale)
+
+
+def bucket_params(cmin: float, cmax: float, dy: float, dx: float, nmoves: int, hscale: float
+                  ) -> tuple[float, int, float] | None:
+    """:func:`_bucket_plan` from known bounds: ``cmin`` <= every passable cost <= ``cmax``."""
     if cmin <= 0:
         return None
     lmin = min(dy, dx)

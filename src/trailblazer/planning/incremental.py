@@ -58,6 +58,7 @@ from trailblazer.planning.grid import (
     _pad,
     _run,
     _trace_path,
+    bucket_params,
     costmap_array,
     grid_cell_size,
     planned_from_cells,
@@ -134,6 +135,10 @@ class GlobalCostmap:
         self._shape = (h, w)
         self._wp = w + 2
         self._costp = _pad(arr)
+        finite = arr[np.isfinite(arr)]
+        # bounds on the passable costs (kept valid, not tight, as observations arrive)
+        self._cmin = float(finite.min()) if finite.size else 0.0
+        self._cmax = float(finite.max()) if finite.size else 0.0
         g = world_to_cells(self.grid, [goal], crs, names=["goal"])[0]
         if not np.isfinite(arr[g[0], g[1]]):
             raise InputError(f"goal at {goal} (cell row {g[0]}, col {g[1]}) is impassable")
@@ -184,6 +189,11 @@ class GlobalCostmap:
         if not changed.any():
             return 0
         old[changed] = new[changed]
+        fin = new[changed]
+        fin = fin[np.isfinite(fin)]
+        if fin.size:
+            self._cmin = min(self._cmin, float(fin.min()))
+            self._cmax = max(self._cmax, float(fin.max()))
         # Seeds: changed cells and their neighbours (every edge whose cost changed).
         rs, cs = window
         r0 = rs.start or 0
@@ -202,6 +212,12 @@ class GlobalCostmap:
             self._hv = np.empty(2 * len(seeds) + 4096, dtype=np.int64)
         n = K.relax_seeds(self._costp, self._wp, self._field, seeds, self._dy, self._dx,
                           self._nmoves, self._hk, self._hv)
+        self.last_relaxed = 0
+        if n == 0:
+            return
+        plan = bucket_params(self._cmin, self._cmax, self._dy, self._dx, self._nmoves, 0.0)
+        if plan is not None and self._bucket_repair(n, plan):
+            return
         state = np.zeros(2, dtype=np.int64)
         while True:
             status, n = K.relax_field(self._costp, self._wp, self._field, self._dy, self._dx,
@@ -210,6 +226,43 @@ class GlobalCostmap:
                 break
             self._grow()
         self.last_relaxed = int(state[0])
+
+    def _bucket_repair(self, n: int, plan: tuple[float, int, float]) -> bool:
+        """Propagate the lowered seeds with the bucket queue (exact, like Dijkstra)."""
+        inv, nb_jump, _ = plan
+        keys = self._hk[:n].copy()
+        nodes = self._hv[:n].copy()
+        kb = (keys * inv).astype(np.int64)  # the same truncation the kernel applies
+        bmin = int(kb.min())
+        nb = nb_jump + int(kb.max()) - bmin + 1
+        if nb > 1 << 22:
+            return False
+        slots = kb % nb
+        order = np.argsort(slots, kind="stable")
+        slots = slots[order]
+        cap = max(4096, 2 * n + 16)
+        enode = np.empty(cap, dtype=np.int64)
+        enext = np.empty(cap, dtype=np.int64)
+        enode[:n] = nodes[order]
+        enext[:n] = np.arange(1, n + 1)
+        last = np.flatnonzero(np.r_[slots[1:] != slots[:-1], True])
+        enext[last] = -1
+        first = np.r_[0, last[:-1] + 1]
+        head = np.full(nb, -1, dtype=np.int64)
+        head[slots[first]] = first
+        closed = np.zeros(self._costp.shape[0], dtype=np.uint8)
+        state = np.array([0, 0, bmin, -1, n, n], dtype=np.int64)
+        none = np.zeros(0, dtype=np.uint8)
+        while True:
+            status = K.bucket_search(self._costp, self._wp, none, -1, 0, 0, 0, self._dy,
+                                     self._dx, self._nmoves, 0.0, inv, nb, self._field,
+                                     self._par, closed, head, enode, enext, state)
+            if status == K.DONE:
+                break
+            enode = np.concatenate([enode, np.empty_like(enode)])
+            enext = np.concatenate([enext, np.empty_like(enext)])
+        self.last_relaxed = int(state[0])
+        return True
 
     def _grow(self) -> None:
         self._hk = np.concatenate([self._hk, np.empty_like(self._hk)])

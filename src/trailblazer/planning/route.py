@@ -31,15 +31,19 @@ from skimage.draw import line as draw_line
 from trailblazer.errors import InputError, NoPathError
 from trailblazer.grid import GridSpec
 from trailblazer.planning.grid import (
+    GridPath,
     PlannedPath,
     _cell_size,
     _nmoves,
     _pad,
     _padded_path,
+    _run,
+    _trace_path,
     check_method,
     costmap_array,
     grid_cell_size,
     heuristic_weight,
+    path_length,
     planned_from_cells,
     world_to_cells,
 )
@@ -232,22 +236,60 @@ def plan_route(
         cells[i] = to
     costp = _pad(arr)
     hscale = heuristic_weight(costp, method, dy, dx, nmoves)
+    shape = (arr.shape[0], arr.shape[1])
+    grid_paths: list[GridPath | None] = [None] * (len(cells) - 1)
+    if hscale == 0.0:
+        # Moves are symmetric, so one Dijkstra from waypoint j settles both of its legs
+        # (j-1 -> j, traced backwards, and j -> j+1): about half the searches of leg-by-leg.
+        for j in range(1, len(cells), 2):
+            targets = [t for t in (j - 1, j + 1) if t < len(cells)]
+            found = _legs_from(costp, shape, cells, j, targets, dy, dx, nmoves)
+            for t, gp in found.items():
+                leg = min(t, j)
+                if gp is None:
+                    raise NoPathError(f"leg {leg + 1} ({names[leg]} -> {names[leg + 1]}): no "
+                                      f"path; {names[leg + 1]} cannot be reached from "
+                                      f"{names[leg]}")
+                grid_paths[leg] = gp
+    else:
+        for i in range(len(cells) - 1):
+            s_t = (int(cells[i, 0]), int(cells[i, 1]))
+            g_t = (int(cells[i + 1, 0]), int(cells[i + 1, 1]))
+            try:
+                grid_paths[i] = _padded_path(costp, shape, s_t, g_t, dy, dx, nmoves, hscale)
+            except NoPathError:
+                raise NoPathError(f"leg {i + 1} ({names[i]} -> {names[i + 1]}): no path; "
+                                  f"{names[i + 1]} cannot be reached from {names[i]}") from None
     legs = []
-    for i in range(len(cells) - 1):
-        s_t = (int(cells[i, 0]), int(cells[i, 1]))
-        g_t = (int(cells[i + 1, 0]), int(cells[i + 1, 1]))
-        try:
-            p = _padded_path(costp, (arr.shape[0], arr.shape[1]), s_t, g_t, dy, dx, nmoves,
-                             hscale)
-        except NoPathError:
-            raise NoPathError(f"leg {i + 1} ({names[i]} -> {names[i + 1]}): no path; "
-                              f"{names[i + 1]} cannot be reached from {names[i]}") from None
+    for i, p in enumerate(grid_paths):
+        assert p is not None
         legs.append(planned_from_cells(costmap.grid, p.cells, p.cost, p.expanded))
         log.info("leg %d: cost %.6g, %.1f m, %d cells settled", i + 1, p.cost,
                  legs[-1].length_m, p.expanded)
     route_cells = np.concatenate([legs[0].cells] + [leg.cells[1:] for leg in legs[1:]])
     return Route(costmap.grid, cells, tuple(legs), arr[route_cells[:, 0], route_cells[:, 1]],
                  snaps)
+
+
+def _legs_from(costp: np.ndarray, shape: tuple[int, int], cells: np.ndarray, j: int,
+               targets: list[int], dy: float, dx: float, nmoves: int
+               ) -> dict[int, GridPath | None]:
+    """Legs touching waypoint ``j`` from one Dijkstra rooted at it (None: unreachable)."""
+    wp = shape[1] + 2
+    pad = [(int(cells[t, 0]) + 1) * wp + int(cells[t, 1]) + 1 for t in targets]
+    root = (int(cells[j, 0]) + 1) * wp + int(cells[j, 1]) + 1
+    goals = np.unique(np.array(pad, dtype=np.int64))
+    dist, par, expanded = _run(costp, wp, np.array([root]), goals, len(goals), dy, dx, nmoves,
+                               0.0)
+    out: dict[int, GridPath | None] = {}
+    for t, tp in zip(targets, pad, strict=True):
+        if not np.isfinite(dist[tp]):
+            out[t] = None
+            continue
+        back = _trace_path(par, wp, tp, costp.shape[0])  # root ... waypoint t
+        path = back[::-1].copy() if t < j else back  # legs run from lower to higher index
+        out[t] = GridPath(path, float(dist[tp]), path_length(path, (dy, dx)), expanded)
+    return out
 
 
 def simplify_path(

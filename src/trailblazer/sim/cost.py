@@ -7,6 +7,7 @@ than the vehicle's limit.
 Examples
 --------
 >>> import numpy as np
+>>> from trailblazer.sim.vehicle import Surface
 >>> v = VehicleProfile()
 >>> s = np.array([[Surface.ROAD, Surface.GRASS, Surface.WATER]], np.uint8)
 >>> true_cost(s, np.array([[0.0, 12.5, 0.0]]), v).tolist()

@@ -349,12 +349,12 @@ def site_instances(
     origins: list[tuple[int, int]] = []
     sources: list[str] = []
     n_seg = n_big = n_nofit = 0
-    for k, t in enumerate(trajectories):
+    for i_traj, t in enumerate(trajectories):
         cells = np.asarray(t.cells if isinstance(t, Trajectory) else t, dtype=np.int64)
-        src = t.source if isinstance(t, Trajectory) else f"path {k}"
+        src = t.source if isinstance(t, Trajectory) else f"path {i_traj}"
         inside = smap[cells[:, 0], cells[:, 1]] == code
-        for a, b in _runs(inside):
-            for seg in cut_segments(cells[a:b], target, cell, min_length_m=minimum):
+        for run_a, run_b in _runs(inside):
+            for seg in cut_segments(cells[run_a:run_b], target, cell, min_length_m=minimum):
                 n_seg += 1
                 lo, hi = seg.min(axis=0), seg.max(axis=0)
                 if (hi - lo).max() >= s:

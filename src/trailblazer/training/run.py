@@ -120,7 +120,7 @@ def run_training(*, data: str | os.PathLike[str], output: str | os.PathLike[str]
             "train_loss": hist[best]["train_loss"] if hist else None,
             "val_loss": hist[best]["val_loss"] if hist else None,
             "created": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
-            "torch": torch.__version__,
+            "torch": str(torch.__version__),
         }
         model_path = save_model_file(output, trainer.final_state(), config=trainer.net_config
                                      .to_dict(), normalization=norm.to_dict(),

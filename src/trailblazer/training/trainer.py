@@ -76,12 +76,12 @@ class TrainConfig:
 
     epochs: int = 10
     batch_size: int = 32
-    lr: float = 2e-3
+    lr: float = 1e-3
     weight_decay: float = 1e-5
     optimizer: str = "adam"
     schedule: str = "cosine"
     min_lr_frac: float = 0.05
-    crop: int = 0
+    crop: int = 32
     augment: bool = True
     val_fraction: float = 0.1
     g_ratio: float = 0.5

@@ -6,15 +6,16 @@ import numpy as np
 from matplotlib.figure import Figure
 from matplotlib.patches import Patch
 
+from trailblazer.errors import InputError
 from trailblazer.raster import Raster
 
 __all__ = ["feature_preview"]
 
-# Colours and names of the semantic codes 0..5 (kept here, beside the only picture that uses
-# them at this stage; trailblazer.semantic holds the codes themselves).
-_SEM_NAMES = ("unknown", "traversable", "non-traversable", "vegetation", "obstacle", "water")
-_SEM_RGB = ((0.85, 0.85, 0.85), (0.93, 0.80, 0.45), (0.55, 0.55, 0.55), (0.20, 0.55, 0.20),
-            (0.80, 0.15, 0.15), (0.15, 0.40, 0.85))
+
+
+def _rgb(c: tuple[int, int, int]) -> tuple[float, ...]:
+    """Matplotlib colour (0–1 channels) of a SEMANTIC_COLORS entry (0–255 channels)."""
+    return tuple(v / 255.0 for v in c)
 
 
 def _extent(r: Raster) -> tuple[float, float, float, float]:
@@ -36,25 +37,31 @@ def feature_preview(stack: Raster, title: str | None = None) -> Figure:
     title : str, optional
         Figure title.
     """
-    from matplotlib.colors import BoundaryNorm, ListedColormap
-
     from trailblazer.features.terrain import hillshade
+    from trailblazer.semantic import (
+        SEMANTIC_COLORS,
+        SEMANTIC_LABELS,
+        SemanticClass,
+        semantic_cmap,
+        semantic_norm,
+    )
 
-    if not stack.grid.is_north_up:
-        raise ValueError("previews are drawn for north-up grids only")
+    if not (stack.grid.is_north_up and stack.grid.transform.e < 0):
+        raise InputError("previews are drawn for north-up grids only (negative y resolution)")
     ext = _extent(stack)
     aspect = (ext[1] - ext[0]) / max(ext[3] - ext[2], 1e-9)
     panel_w = float(np.clip(4.6 * aspect, 1.6, 7.0))
     fig = Figure(figsize=(4 * (panel_w + 1.0), 5.2), layout="constrained")
     axes = fig.subplots(1, 4, sharex=True, sharey=True)
     sem = stack.band("semantic")
-    cmap = ListedColormap(_SEM_RGB)
-    axes[0].imshow(sem, cmap=cmap, norm=BoundaryNorm(np.arange(-0.5, 6.5), 6),
-                   extent=ext, interpolation="nearest")
+    axes[0].imshow(sem, cmap=semantic_cmap(), norm=semantic_norm(), extent=ext,
+                   interpolation="nearest")
     axes[0].set_title("semantic")
     present = sorted({int(v) for v in np.unique(sem[np.isfinite(sem)])})
-    axes[0].legend(handles=[Patch(color=_SEM_RGB[c], label=_SEM_NAMES[c]) for c in present
-                            if 0 <= c < 6], loc="lower left", fontsize=7, framealpha=0.8)
+    axes[0].legend(handles=[Patch(color=_rgb(SEMANTIC_COLORS[SemanticClass(c)]),
+                                  label=SEMANTIC_LABELS[SemanticClass(c)])
+                            for c in present if 0 <= c < 6],
+                   loc="lower left", fontsize=7, framealpha=0.8)
 
     h = stack.band("height")
     im = axes[1].imshow(h, cmap="terrain", extent=ext, interpolation="nearest")
