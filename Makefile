@@ -33,6 +33,7 @@ demo: $(STAMP)
 	$(BIN)/trailblazer demo demo_out
 
 bench: $(STAMP)
+	$(BIN)/python -m pip install -q -c constraints.txt -e '.[dev,bench]'
 	@for f in benchmarks/bench_*.py; do echo "== $$f"; $(BIN)/python $$f || exit 1; done
 
 clean:

@@ -67,6 +67,7 @@ def test_plan_csv_and_geojson(site, tmp_path: Path) -> None:  # type: ignore[no-
     assert main(["plan", "--costmap", str(cm), "--waypoints", str(gj), "-o", str(out2)]) == 2
 
 
+@pytest.mark.filterwarnings("ignore::rasterio.errors.NotGeoreferencedWarning")
 def test_plan_bad_inputs(site, tmp_path: Path, capsys) -> None:  # type: ignore[no-untyped-def]
     cm, g, cost = site
     out = tmp_path / "r.geojson"

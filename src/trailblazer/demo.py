@@ -47,10 +47,10 @@ def demo_config_raw(out_dir: str = "out") -> dict[str, Any]:
 
 def run_demo(out: Path) -> list[Path]:
     """Run the demo into folder ``out``; return the files it holds."""
-    from trailblazer.io.atomic import atomic_path
     from trailblazer.io.figures import save_figure
     from trailblazer.io.geotiff import read_raster
     from trailblazer.io.site_config import site_config_text
+    from trailblazer.io.site_state import file_digest, text_digest, write_text
     from trailblazer.site import run_site
     from trailblazer.viz.preview import feature_preview
 
@@ -59,9 +59,8 @@ def run_demo(out: Path) -> list[Path]:
     config = out / "site.toml"
     text = site_config_text(demo_config_raw("."),
                             header="The demo site (written by `trailblazer demo`).")
-    if not config.exists() or config.read_text() != text:
-        with atomic_path(config, overwrite=True) as tmp:
-            tmp.write_text(text)
+    if not config.exists() or file_digest(config) != text_digest(text):
+        write_text(config, text, overwrite=True)
     result = run_site(config)
     features_png = out / "features.png"
     if "features" in result.ran or not features_png.exists():

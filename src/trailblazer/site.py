@@ -13,7 +13,6 @@ Every stage stays callable alone: they are the library functions behind
 
 from __future__ import annotations
 
-import hashlib
 import json
 import logging
 import os
@@ -26,6 +25,7 @@ from typing import Any
 from trailblazer import __version__
 from trailblazer.errors import InputFileError, OutputExistsError
 from trailblazer.io.site_config import SiteConfig, load_site_config, site_config_text
+from trailblazer.io.site_state import file_digest, load_state, save_state, stage_key, write_text
 
 __all__ = ["STAGES", "SiteRun", "init_site", "run_site", "site_config_path"]
 
@@ -83,8 +83,6 @@ def init_site(folder: str | os.PathLike[str], config: str | os.PathLike[str] | N
     -------
     Path of the written config.
     """
-    from trailblazer.io.atomic import atomic_path
-
     folder = Path(folder)
     if folder.exists() and not folder.is_dir():
         raise InputFileError(folder, "exists and is not a folder")
@@ -100,10 +98,7 @@ def init_site(folder: str | os.PathLike[str], config: str | os.PathLike[str] | N
         cfg = load_site_config(config)
         raw = _absolute_raw(cfg)
         header = f"Trailblazer site, from {cfg.path}"
-    folder.mkdir(parents=True, exist_ok=True)
-    text = site_config_text(raw, header=header)
-    with atomic_path(target, overwrite) as tmp:
-        tmp.write_text(text, encoding="utf-8")
+    write_text(target, site_config_text(raw, header=header), overwrite=overwrite)
     load_site_config(target)  # what we wrote must read back
     return target
 
@@ -124,45 +119,6 @@ def _absolute_raw(cfg: SiteConfig) -> dict[str, Any]:
         raw["model"]["name"] = cfg.model
     raw.setdefault("outputs", {})["dir"] = "out"
     return dict(raw)
-
-
-# ------------------------------------------------------------------ hashing / state
-def _file_hash(path: Path, h: Any) -> None:
-    if path.is_dir():
-        for p in sorted(path.rglob("*")):
-            if p.is_file():
-                h.update(str(p.relative_to(path)).encode())
-                _file_hash(p, h)
-        return
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-
-
-def _key(settings: Any, files: list[Path]) -> str:
-    h = hashlib.sha256()
-    h.update(json.dumps(settings, sort_keys=True, default=str).encode())
-    h.update(__version__.encode())
-    for f in files:
-        h.update(str(f.name).encode())
-        _file_hash(f, h)
-    return h.hexdigest()
-
-
-def _load_state(path: Path) -> dict[str, Any]:
-    try:
-        doc = json.loads(path.read_text())
-        return doc if isinstance(doc, dict) else {}
-    except (OSError, ValueError):
-        return {}
-
-
-def _save_state(path: Path, state: dict[str, Any]) -> None:
-    from trailblazer.io.atomic import atomic_path
-
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with atomic_path(path, overwrite=True) as tmp:
-        tmp.write_text(json.dumps(state, indent=2, sort_keys=True))
 
 
 # ------------------------------------------------------------------------- stages
@@ -203,12 +159,12 @@ def _route_waypoints(cfg: SiteConfig) -> tuple[Any, Any]:
 def _stage_route(cfg: SiteConfig, work: Path, costmap_path: Path) -> dict[str, Path]:
     from trailblazer.io.geotiff import read_raster
     from trailblazer.io.vector import write_route_geojson
-    from trailblazer.planning.inflation import inflate_costmap
+    from trailblazer.planning.inflation import inflate
     from trailblazer.planning.route import plan_route
 
     costmap = read_raster(costmap_path)
     if cfg.inflation_m > 0:
-        costmap = inflate_costmap(costmap, cfg.inflation_m)
+        costmap = inflate(costmap, cfg.inflation_m)
     xy, crs = _route_waypoints(cfg)
     route = plan_route(costmap, xy, crs=crs, snap_radius_m=cfg.snap_m)
     return {"route": write_route_geojson(route, work / "route.geojson", overwrite=True)}
@@ -273,7 +229,7 @@ def run_site(
     work = out / _STATE_DIR
     work.mkdir(exist_ok=True)
     state_path = work / "state.json"
-    state = _load_state(state_path)
+    state = load_state(state_path)
     result = SiteRun(config=cfg)
     timings: dict[str, float] = {}
 
@@ -281,7 +237,7 @@ def run_site(
         prev = state.get(name, {})
         outputs = {k: Path(v) for k, v in prev.get("outputs", {}).items()}
         fresh = (not force and prev.get("key") == key and outputs
-                 and all(p.exists() and _out_hash(p) == prev.get("hashes", {}).get(k)
+                 and all(p.exists() and file_digest(p) == prev.get("hashes", {}).get(k)
                          for k, p in outputs.items()))
         if fresh:
             result.skipped.append(name)
@@ -295,8 +251,8 @@ def run_site(
             outputs = fn()
             timings[name] = time.perf_counter() - t0
             state[name] = {"key": key, "outputs": {k: str(v) for k, v in outputs.items()},
-                           "hashes": {k: _out_hash(v) for k, v in outputs.items()}}
-            _save_state(state_path, state)
+                           "hashes": {k: file_digest(v) for k, v in outputs.items()}}
+            save_state(state_path, state)
             result.ran.append(name)
             log.info("%s: done in %.1f s", name, timings[name])
         result.outputs.update(outputs)
@@ -306,13 +262,13 @@ def run_site(
                                              "lidar_crs")}
     in_files = [*cfg.dem, *cfg.lidar, *(p for p in (cfg.image, cfg.osm, cfg.osm_classes,
                                                      cfg.segmenter) if p is not None)]
-    feats = stage("features", _key(settings, in_files),
+    feats = stage("features", stage_key(settings, in_files, __version__),
                   lambda: _stage_features(cfg, work))["features"]
 
     from trailblazer.io.model_file import resolve_model
 
     model_path = resolve_model(cfg.model)
-    cost = stage("costmap", _key({"model": cfg.model}, [feats, model_path]),
+    cost = stage("costmap", stage_key({"model": cfg.model}, [feats, model_path], __version__),
                  lambda: _stage_costmap(cfg, work, feats))["costmap"]
 
     route_path: Path | None = None
@@ -320,19 +276,14 @@ def run_site(
         wp_settings = {"waypoints": cfg.waypoints, "crs": cfg.waypoints_crs,
                        "inflation_m": cfg.inflation_m, "snap_m": cfg.snap_m}
         wp_files = [cost] + ([cfg.waypoints_file] if cfg.waypoints_file else [])
-        route_path = stage("route", _key(wp_settings, wp_files),
+        route_path = stage("route", stage_key(wp_settings, wp_files, __version__),
                            lambda: _stage_route(cfg, work, cost))["route"]
     ex_files = [feats, cost] + ([route_path] if route_path else [])
-    stage("exports", _key({"nav2_mode": cfg.nav2_mode, "out": str(out)}, ex_files),
+    stage("exports", stage_key({"nav2_mode": cfg.nav2_mode, "out": str(out)}, ex_files,
+                               __version__),
           lambda: _stage_exports(cfg, feats, cost, route_path))
     result.summary = _summary(cfg, result, timings, route_path)
     return result
-
-
-def _out_hash(path: Path) -> str:
-    h = hashlib.sha256()
-    _file_hash(path, h)
-    return h.hexdigest()
 
 
 def _summary(cfg: SiteConfig, run: SiteRun, timings: dict[str, float],
@@ -341,12 +292,10 @@ def _summary(cfg: SiteConfig, run: SiteRun, timings: dict[str, float],
                                "seconds": {k: round(v, 2) for k, v in timings.items()},
                                "outputs": str(cfg.out_dir)}
     if route_path is not None:
-        doc = json.loads(Path(route_path).read_text())
-        for f in doc.get("features", []):
-            props = f.get("properties", {})
-            if props.get("kind") == "route":
-                summary["route"] = {"cost": props.get("cost"), "length_m": props.get("length_m")}
-            elif props.get("kind") == "leg":
-                summary.setdefault("legs", []).append(
-                    {k: props.get(k) for k in ("index", "cost", "length_m")})
+        from trailblazer.io.export_route import parse_route, read_route_geojson
+
+        geom = parse_route(read_route_geojson(route_path))
+        summary["route"] = {"cost": geom.cost, "length_m": geom.length_m}
+        summary["legs"] = [{"index": leg.index, "cost": leg.cost, "length_m": leg.length_m}
+                           for leg in geom.legs]
     return summary

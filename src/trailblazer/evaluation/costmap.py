@@ -207,8 +207,9 @@ def evaluate_costmaps(
                if history else np.full(n, np.nan))
         for i in range(n):
             pc = plan[i].copy()
-            pc[tuple(starts[i])] = pc[tuple(starts[i])] if np.isfinite(pc[tuple(starts[i])]) \
-                else np.nanmax(np.where(np.isfinite(pc), pc, np.nan))
+            for end in (tuple(starts[i]), tuple(goals[i])):  # a recorded path may start on a
+                if not np.isfinite(pc[end]):                  # blocked cell: let it leave it
+                    pc[end] = cm[i][end] if np.isfinite(cm[i][end]) else 1.0
             rec: dict[str, Any] = {"history_l1": float(hl1[i])}
             try:
                 gp = shortest_path(pc, tuple(starts[i]), tuple(goals[i]), cell_size=cell_size_m)

@@ -42,8 +42,9 @@ def route_features(route: Route, *, names: list[str] | None = None,
     """A GeoJSON FeatureCollection of a route.
 
     One LineString for the whole route (``kind: "route"``, ``cost``, ``length_m``), one per leg
-    (``kind: "leg"``, ``leg``, ``from``, ``to``, ``cost``, ``length_m``), the waypoints as Points
-    (``kind: "waypoint"``, ``index``, ``name``, ``snapped``) and, optionally, the simplified
+    (``kind: "leg"``, ``index`` = ``leg`` (from 1), ``from``, ``to``, ``cost``, ``length_m``),
+    the waypoints as Points where they were given (``kind: "waypoint"``, ``index``, ``name``,
+    ``snapped``; a snapped waypoint at its new cell's centre) and, optionally, the simplified
     vehicle waypoints (``kind: "vehicle_waypoint"``).
     """
     k = len(route.waypoint_cells)
@@ -55,10 +56,11 @@ def route_features(route: Route, *, names: list[str] | None = None,
     }]
     for i, leg in enumerate(route.legs):
         feats.append({"type": "Feature", "geometry": _line(leg.lonlat),
-                      "properties": {"kind": "leg", "leg": i + 1, "from": names[i],
+                      "properties": {"kind": "leg", "index": i + 1, "leg": i + 1,
+                                     "from": names[i],
                                      "to": names[i + 1], "cost": leg.cost,
                                      "length_m": leg.length_m}})
-    lon, lat = route.grid.lonlat(route.waypoint_cells[:, 0], route.waypoint_cells[:, 1])
+    lon, lat = route.waypoint_lonlat[:, 0], route.waypoint_lonlat[:, 1]
     snapped = {s.waypoint: s for s in route.snaps}
     for i in range(k):
         props: dict[str, Any] = {"kind": "waypoint", "index": i + 1, "name": names[i],

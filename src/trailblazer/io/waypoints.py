@@ -129,7 +129,7 @@ def _read_geojson(p: Path, crs: Any) -> Waypoints:
         geom = (f or {}).get("geometry") or {}
         props = (f or {}).get("properties") or {}
         kind = geom.get("type")
-        coords = geom.get("coordinates")
+        coords: Any = geom.get("coordinates")
         try:
             if kind == "Point":
                 pts.append([float(coords[0]), float(coords[1])])

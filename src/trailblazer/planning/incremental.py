@@ -98,7 +98,8 @@ def fuse(old: np.ndarray, new: np.ndarray, rule: str, confidence: npt.ArrayLike 
     if rule == "replace":
         return np.array(new, dtype=np.float64)
     if rule == "max":
-        return np.fmax(old, new)
+        out_max: np.ndarray = np.fmax(old, new)
+        return out_max
     if rule == "blend":
         w = np.broadcast_to(np.asarray(confidence, dtype=np.float64), np.shape(old))
         if np.any((w < 0) | (w > 1)) or np.any(np.isnan(w)):

@@ -29,7 +29,7 @@ import numpy.typing as npt
 from skimage.draw import line as draw_line
 
 from trailblazer.errors import InputError, NoPathError
-from trailblazer.grid import GridSpec
+from trailblazer.grid import GridSpec, transform_points
 from trailblazer.planning.grid import (
     GridPath,
     PlannedPath,
@@ -80,6 +80,10 @@ class Route:
         Cost of each cell of :attr:`cells`.
     snaps : list of Snap
         Waypoints that were moved onto passable cells.
+    waypoint_xy : ndarray of float64, shape (K, 2), optional
+        The waypoints as requested, in the grid's CRS (a snapped waypoint: its
+        new cell's centre). Exports write these, so a waypoint comes back where
+        it was given, not at its cell's centre.
     """
 
     grid: GridSpec
@@ -87,6 +91,17 @@ class Route:
     legs: tuple[PlannedPath, ...]
     cell_costs: np.ndarray
     snaps: list[Snap] = field(default_factory=list)
+    waypoint_xy: np.ndarray | None = None
+
+    @property
+    def waypoint_lonlat(self) -> np.ndarray:
+        """``(K, 2)`` WGS 84 longitude/latitude of the waypoints (as requested)."""
+        if self.waypoint_xy is None:
+            lon, lat = self.grid.lonlat(self.waypoint_cells[:, 0], self.waypoint_cells[:, 1])
+        else:
+            lon, lat = transform_points(self.waypoint_xy[:, 0], self.waypoint_xy[:, 1],
+                                        self.grid.crs, "EPSG:4326")
+        return np.column_stack([lon, lat])
 
     @property
     def cells(self) -> np.ndarray:
@@ -217,6 +232,9 @@ def plan_route(
     dy, dx = grid_cell_size(costmap.grid)
     nmoves = _nmoves(connectivity)
     cells = world_to_cells(costmap.grid, pts, crs, names=names)
+    src = costmap.grid.crs if crs is None else crs
+    wx, wy = transform_points(pts[:, 0], pts[:, 1], src, costmap.grid.crs)
+    requested = np.column_stack([wx, wy])
     snaps: list[Snap] = []
     for i, (r, c) in enumerate(cells):
         if np.isfinite(arr[r, c]):
@@ -234,6 +252,8 @@ def plan_route(
                     to[1], dist)
         snaps.append(Snap(i, (int(r), int(c)), to, dist))
         cells[i] = to
+        cx, cy = costmap.grid.xy(to[0], to[1])
+        requested[i] = (float(cx), float(cy))
     costp = _pad(arr)
     hscale = heuristic_weight(costp, method, dy, dx, nmoves)
     shape = (arr.shape[0], arr.shape[1])
@@ -268,7 +288,7 @@ def plan_route(
                  legs[-1].length_m, p.expanded)
     route_cells = np.concatenate([legs[0].cells] + [leg.cells[1:] for leg in legs[1:]])
     return Route(costmap.grid, cells, tuple(legs), arr[route_cells[:, 0], route_cells[:, 1]],
-                 snaps)
+                 snaps, requested)
 
 
 def _legs_from(costp: np.ndarray, shape: tuple[int, int], cells: np.ndarray, j: int,
@@ -346,7 +366,7 @@ def simplify_path(
         jmax = max(jmax, i + 1)
         chosen = i + 1
         for j in range(min(jmax, n - 1), i + 1, -1):
-            rr, cc = draw_line(cells[i, 0], cells[i, 1], cells[j, 0], cells[j, 1])
+            rr, cc = draw_line(cells[i, 0], cells[i, 1], cells[j, 0], cells[j, 1])  # type: ignore[no-untyped-call]
             seg = cost[rr, cc]
             if np.all(np.isfinite(seg)) and seg.max() <= path_cost[i:j + 1].max():
                 chosen = j
