@@ -101,6 +101,7 @@ def test_models_list_and_default(tmp_path: Path, capsys: pytest.CaptureFixture[s
     assert doc["metadata"]["data"]["count"] >= 1000
 
 
+@pytest.mark.filterwarnings("ignore:Detected pickle protocol")
 def test_bad_model_files(tmp_path: Path, sim_dirs: tuple[Path, Path]) -> None:
     _, test = sim_dirs
     report = tmp_path / "r.json"

@@ -69,9 +69,9 @@ def test_fully_convolutional_translation() -> None:
 def test_tiled_equals_single_pass() -> None:
     torch.manual_seed(3)
     net = CostmapNet().eval()
-    x = np.random.default_rng(0).normal(size=(4, 45, 37)).astype(np.float32)
+    x = np.random.default_rng(0).normal(size=(4, 29, 23)).astype(np.float32)
     full = net(torch.from_numpy(x)[None])[0, 0].detach().numpy()
-    tiled = predict_tiled(net, x, tile=16, overlap=16)
+    tiled = predict_tiled(net, x, tile=12, overlap=14)
     np.testing.assert_allclose(tiled, full, atol=1e-5)
 
 
@@ -88,7 +88,8 @@ def test_released_state_dict_loads() -> None:
     x = torch.randn(2, 4, 21, 18)
     raw = net(x)
     assert raw.shape == (2, 1, 21, 18)
-    c = net.costmap(x)
+    with torch.no_grad():
+        c = net.costmap(x)
     assert bool((c > 0).all()) and float(c.amax()) <= 1.0 + 1e-3 + 1e-6
     # the released graph has no attention: it equals our graph with attention off
     ours = CostmapNet(CostmapNetConfig(attention=False))

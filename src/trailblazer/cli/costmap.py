@@ -24,15 +24,12 @@ def costmap(
     overwrite: bool = typer.Option(False, "--overwrite"),
 ) -> None:
     """Predict a costmap on the features' grid (inf = impassable)."""
+    from trailblazer.costmap import predict_costmap
     from trailblazer.io.atomic import check_output
     from trailblazer.io.geotiff import read_raster, write_raster
-    from trailblazer.io.model_file import load_costmap_model
-    from trailblazer.models.costmap_net import costmap_raster
 
     check_output(output, overwrite)
-    net, norm, doc = load_costmap_model(model)
     stack = read_raster(features, bands=["semantic", "height", "slope", "intensity"],
                         masked_to_nan=True)
-    lethal = () if keep_lethal else tuple(doc.get("lethal_semantic", (2, 4, 5)))
-    write_raster(costmap_raster(net, norm, stack, tile=tile, overlap=overlap, lethal=lethal),
-                 output, overwrite=overwrite)
+    write_raster(predict_costmap(stack, model, tile=tile, overlap=overlap,
+                                 keep_lethal=keep_lethal), output, overwrite=overwrite)

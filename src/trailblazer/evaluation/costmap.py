@@ -244,7 +244,7 @@ def summarize(records: list[dict[str, Any]], methods: list[str]) -> dict[str, di
             "n": len(rs),
             "path_cost_ratio_median": float(np.median(ratio)),
             "path_cost_ratio_mean_success": float(fin.mean()) if fin.size else math.inf,
-            "path_cost_ratio_p90": float(np.quantile(ratio, 0.9)),
+            "path_cost_ratio_p90": float(np.quantile(ratio, 0.9, method="higher")),
             "mhd_median_m": float(np.median(mhd)),
             "history_l1": float(np.nanmean(hl1)) if np.isfinite(hl1).any() else math.nan,
             "success_rate": float(ok.mean()),

@@ -44,7 +44,7 @@ def fill_depressions(z: np.ndarray) -> np.ndarray:
     z = np.asarray(z, dtype=np.float64)
     seed = np.full_like(z, z.max())
     seed[0, :], seed[-1, :], seed[:, 0], seed[:, -1] = z[0, :], z[-1, :], z[:, 0], z[:, -1]
-    out: np.ndarray = reconstruction(seed, z, method="erosion")
+    out: np.ndarray = reconstruction(seed, z, method="erosion")  # type: ignore[no-untyped-call]
     return out
 
 

@@ -52,4 +52,5 @@ def lidar_intensity(
     std = INTENSITY_STD[surface]
     val = mean + std * rng.standard_normal(surface.shape)
     val += drift * fractal_noise(surface.shape, rng, beta=2.5)
-    return np.clip(val, 0.0, 1.0).astype(np.float32)
+    out: np.ndarray = np.clip(val, 0.0, 1.0).astype(np.float32)
+    return out

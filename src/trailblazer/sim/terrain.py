@@ -74,7 +74,8 @@ def _amplitude(ph: int, pw: int, beta: float, min_wavelength_cells: float) -> np
     keep = (f > 0) & (f <= 1.0 / min_wavelength_cells)
     amp[keep] = f[keep] ** (-beta / 2.0)
     amp.flags.writeable = False
-    return amp
+    out: np.ndarray = amp
+    return out
 
 
 def ridged_noise(shape: tuple[int, int], rng: np.random.Generator, *, beta: float = 2.2
@@ -146,4 +147,5 @@ def slope_deg(z: np.ndarray, cell_size_m: float) -> np.ndarray:
     if min(z.shape) < 2:
         return np.zeros(z.shape, dtype=np.float64)
     dzy, dzx = np.gradient(np.asarray(z, dtype=np.float64), cell_size_m)
-    return np.degrees(np.arctan(np.hypot(dzx, dzy)))
+    out: np.ndarray = np.degrees(np.arctan(np.hypot(dzx, dzy)))
+    return out

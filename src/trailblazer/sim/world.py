@@ -33,7 +33,7 @@ from scipy import ndimage
 
 from trailblazer.errors import InputError, NoPathError
 from trailblazer.features.normalize import NETWORK_BANDS
-from trailblazer.grid import GridSpec
+from trailblazer.grid import GridSpec, parse_crs
 from trailblazer.raster import Raster
 from trailblazer.semantic import SemanticClass
 from trailblazer.sim.cost import true_cost
@@ -116,7 +116,7 @@ def sim_grid(shape: tuple[int, int], cell_size_m: float) -> GridSpec:
     from affine import Affine
 
     x0, y0 = _SIM_ORIGIN
-    return GridSpec(_SIM_CRS, Affine(cell_size_m, 0.0, x0, 0.0, -cell_size_m, y0), shape)
+    return GridSpec(parse_crs(_SIM_CRS), Affine(cell_size_m, 0.0, x0, 0.0, -cell_size_m, y0), shape)
 
 
 @dataclass(frozen=True, eq=False)

@@ -226,9 +226,9 @@ class PathDataset:
         if m == 1 and val_fraction > 0:  # a single image: split its paths instead
             k = np.random.default_rng([int(seed), 7]).permutation(len(self))
             nv = max(1, int(round(val_fraction * len(self))))
-            vi = set(k[:nv].tolist())
-            ti = [i for i in range(len(self)) if i not in vi]
-            return self.subset(ti), self.subset(sorted(vi))
+            held = set(k[:nv].tolist())
+            rest = [i for i in range(len(self)) if i not in held]
+            return self.subset(rest), self.subset(sorted(held))
         vi = [i for i in range(len(self)) if val_img[self.image_of[i]]]
         ti = [i for i in range(len(self)) if not val_img[self.image_of[i]]]
         return self.subset(ti), self.subset(vi)
@@ -287,8 +287,8 @@ class PathDataset:
             xs.append(x)
             frees.append(f)
             segs.append(s)
-        x = torch.from_numpy(np.stack(xs))
-        bsz, _, h, w = x.shape
+        xt = torch.from_numpy(np.stack(xs))
+        bsz, _, h, w = xt.shape
         start = torch.zeros(bsz, 1, h, w)
         goal = torch.zeros(bsz, 1, h, w)
         pm = torch.zeros(bsz, 1, h, w)
@@ -297,7 +297,7 @@ class PathDataset:
             start[j, 0, s[0, 0], s[0, 1]] = 1.0
             goal[j, 0, s[-1, 0], s[-1, 1]] = 1.0
             pm[j, 0, st[:, 0], st[:, 1]] = 1.0
-        return Batch(x, start, goal, torch.from_numpy(np.stack(frees)).float().unsqueeze(1), pm)
+        return Batch(xt, start, goal, torch.from_numpy(np.stack(frees)).float().unsqueeze(1), pm)
 
 
 def _dihedral(x: np.ndarray, free: np.ndarray, seg: np.ndarray, t: int

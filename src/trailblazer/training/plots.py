@@ -14,6 +14,7 @@ from collections.abc import Sequence
 from typing import Any
 
 from matplotlib.figure import Figure
+from matplotlib.ticker import MaxNLocator
 
 __all__ = ["loss_curve_figure"]
 
@@ -26,6 +27,7 @@ def loss_curve_figure(history: Sequence[dict[str, Any]], title: str = "Training"
     ax.plot(ep, [h["train_loss"] for h in history], "o-", label="training")
     ax.plot(ep, [h["val_loss"] for h in history], "s-", label="validation")
     ax.set_xlabel("epoch")
+    ax.xaxis.set_major_locator(MaxNLocator(integer=True))
     ax.set_ylabel("L1 loss (search history vs. expert path)")
     ax.set_title(title)
     ax.grid(True, alpha=0.3)

@@ -35,7 +35,8 @@ def git_commit() -> str:
         return "unknown"
 
 
-def _load_data(data: str | os.PathLike[str], limit: int | None, norm: Any) -> tuple[dict, Any]:
+def _load_data(data: str | os.PathLike[str], limit: int | None, norm: Any
+               ) -> tuple[dict[str, Any], Any]:
     from trailblazer.io.sim_dataset import read_sim_dataset
     from trailblazer.training.dataset import PathDataset
 

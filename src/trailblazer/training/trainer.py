@@ -193,10 +193,11 @@ class Trainer:
         n_batches = math.ceil(len(order) / c.batch_size)
         for k in range(n_batches):
             idx = order[k * c.batch_size:(k + 1) * c.batch_size]
-            b = data.batch(idx, crop=c.crop, epoch=self.epoch, seed=c.seed, augment=c.augment)
+            b = data.batch(idx.tolist(), crop=c.crop, epoch=self.epoch, seed=c.seed,
+                           augment=c.augment)
             self.optimizer.zero_grad(set_to_none=True)
             loss, _ = self._forward(b, train=True)
-            loss.backward()
+            loss.backward()  # type: ignore[no-untyped-call]
             if c.grad_clip > 0:
                 torch.nn.utils.clip_grad_norm_(self.model.parameters(), c.grad_clip)
             self.optimizer.step()
@@ -216,7 +217,7 @@ class Trainer:
         total, count = 0.0, 0
         for k in range(0, len(data), c.batch_size):
             idx = np.arange(k, min(k + c.batch_size, len(data)))
-            b = data.batch(idx, crop=c.crop, epoch=_VAL_EPOCH, seed=c.seed, augment=False)
+            b = data.batch(idx.tolist(), crop=c.crop, epoch=_VAL_EPOCH, seed=c.seed, augment=False)
             loss, _ = self._forward(b, train=False)
             total += float(loss) * len(idx)
             count += len(idx)

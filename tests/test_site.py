@@ -1,0 +1,187 @@
+"""``trailblazer site init`` + ``trailblazer run`` end to end on the shipped real site."""
+
+from __future__ import annotations
+
+import json
+import os
+import stat
+import xml.etree.ElementTree as ET
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from trailblazer.cli.main import main
+from trailblazer.demo import DEMO_WAYPOINTS
+from trailblazer.grid import transform_points
+from trailblazer.io.geotiff import read_raster
+
+GEOD_M_PER_DEG_LAT = 111_200.0
+
+
+def dist_m(lon1, lat1, lon2, lat2):
+    dlat = (np.asarray(lat2) - lat1) * GEOD_M_PER_DEG_LAT
+    dlon = (np.asarray(lon2) - lon1) * GEOD_M_PER_DEG_LAT * np.cos(np.radians(lat1))
+    return np.hypot(dlat, dlon)
+
+
+@pytest.fixture(scope="module")
+def site_run(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("site") / "bayreuth"
+    assert main(["site", "init", str(folder)]) == 0
+    assert main(["run", str(folder)]) == 0
+    return folder
+
+
+def test_all_stages_and_exports(site_run):
+    out = site_run / "out"
+    for name in ("costmap.tif", "costmap_nav2.yaml", "costmap_nav2.pgm", "costmap_occupancy.json",
+                 "route.geojson", "route.gpkg", "route.csv", "route_waypoints.csv", "route.kml",
+                 "route.png", "map.html"):
+        assert (out / name).is_file(), name
+    cost = read_raster(out / "costmap.tif")
+    feats = read_raster(out / ".trailblazer" / "features.tif")
+    assert cost.grid == feats.grid and cost.grid.crs.to_epsg() == 32632
+    c = cost.band("cost")
+    assert np.nanmin(c) > 0
+
+
+def test_waypoints_come_back_in_place(site_run):
+    doc = json.loads((site_run / "out" / "route.geojson").read_text())
+    wps = sorted((f for f in doc["features"] if f["properties"]["kind"] == "waypoint"),
+                 key=lambda f: f["properties"]["index"])
+    assert len(wps) == len(DEMO_WAYPOINTS)
+    for f, (lon, lat) in zip(wps, DEMO_WAYPOINTS, strict=True):
+        if f["properties"].get("snapped"):
+            continue
+        lo, la = f["geometry"]["coordinates"]
+        assert dist_m(lon, lat, lo, la) < 1.0
+    route = next(f for f in doc["features"] if f["properties"]["kind"] == "route")
+    assert route["properties"]["length_m"] > 5000
+    legs = [f for f in doc["features"] if f["properties"]["kind"] == "leg"]
+    assert len(legs) == 2
+    assert sum(f["properties"]["cost"] for f in legs) == pytest.approx(route["properties"]["cost"])
+    # The UTM CSV says the same as the GeoJSON.
+    rows = (site_run / "out" / "route_waypoints.csv").read_text().splitlines()
+    header = rows[0].split(",")
+    first = dict(zip(header, rows[1].split(","), strict=True))
+    x, y = transform_points([DEMO_WAYPOINTS[0][0]], [DEMO_WAYPOINTS[0][1]], "EPSG:4326",
+                            "EPSG:32632")
+    assert abs(float(first["easting"]) - x[0]) < 1 and abs(float(first["northing"]) - y[0]) < 1
+
+
+def test_nav2_pair_matches_costmap(site_run):
+    import yaml
+
+    out = site_run / "out"
+    meta = yaml.safe_load((out / "costmap_nav2.yaml").read_text())
+    cost = read_raster(out / "costmap.tif")
+    raw = (out / meta["image"]).read_bytes()
+    parts = raw.split(maxsplit=4)
+    assert parts[0] == b"P5"
+    w, h, maxval = int(parts[1]), int(parts[2]), int(parts[3])
+    assert (h, w) == cost.shape and maxval == 255
+    assert meta["resolution"] == pytest.approx(cost.grid.res[0])
+    minx, miny, _, _ = cost.grid.bounds
+    assert meta["origin"][0] == pytest.approx(minx) and meta["origin"][1] == pytest.approx(miny)
+    pix = np.frombuffer(parts[4][-w * h:], np.uint8).reshape(h, w)
+    occ = json.loads((out / "costmap_occupancy.json").read_text())
+    data = np.asarray(occ["data"], np.int16).reshape(h, w)[::-1]  # JSON rows start in the south
+    assert data.min() >= -1 and data.max() <= 100
+    # raw mode: the pixel is the occupancy, 255 = unknown (-1).
+    np.testing.assert_array_equal(np.where(pix == 255, -1, pix), data)
+    c = cost.band("cost")
+    finite = np.isfinite(c)
+    # Costlier cells never get a lower occupancy.
+    order = np.argsort(c[finite])
+    assert np.all(np.diff(data[finite][order]) >= 0)
+
+
+def test_kml_and_html(site_run):
+    root = ET.parse(site_run / "out" / "route.kml").getroot()
+    assert root.tag.endswith("kml")
+    text = (site_run / "out" / "map.html").read_text()
+    assert "<script" in text and "http://" not in text.replace("http://www.w3.org", "")
+
+
+def test_second_run_does_no_work(site_run, capsys):
+    before = {p: p.stat().st_mtime_ns for p in (site_run / "out").iterdir() if p.is_file()}
+    assert main(["run", str(site_run), "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["ran"] == [] and summary["skipped"] == ["features", "costmap", "route",
+                                                           "exports"]
+    after = {p: p.stat().st_mtime_ns for p in (site_run / "out").iterdir() if p.is_file()}
+    assert before == after
+
+
+def test_changed_waypoints_rerun_route_only(site_run, tmp_path, capsys):
+    import shutil
+
+    copy = tmp_path / "copy"
+    shutil.copytree(site_run, copy)
+    cfg = copy / "site.toml"
+    cfg.write_text(cfg.read_text().replace('dir = "out"', f'dir = "{copy / "out"}"'))
+    # Re-point the state to the copied outputs, then move one waypoint.
+    state = copy / "out" / ".trailblazer" / "state.json"
+    state.write_text(state.read_text().replace(str(site_run), str(copy)))
+    text = cfg.read_text()
+    cfg.write_text(text.replace(str(DEMO_WAYPOINTS[1][0]), str(DEMO_WAYPOINTS[1][0] + 0.004)))
+    assert main(["run", str(copy), "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["skipped"] == ["features", "costmap"]
+    assert summary["ran"] == ["route", "exports"]
+
+
+def test_bad_config_key_names_key_and_line(tmp_path, capsys):
+    p = tmp_path / "site.toml"
+    p.write_text("[site]\nresolution = 30\n\n[inputs]\ndem = 'x.tif'\n")
+    rc = main(["run", str(p)])
+    err = capsys.readouterr().err
+    assert rc == 2 and "site.toml:5" in err and "x.tif" in err
+    p.write_text("[site]\nresolution = 30\nresolutoin = 3\n")
+    rc = main(["run", str(p)])
+    err = capsys.readouterr().err
+    assert rc == 2 and "site.toml:3" in err and "resolutoin" in err
+
+
+def test_model_not_ours(tmp_path, capsys):
+    import pickle
+
+    folder = tmp_path / "s"
+    assert main(["site", "init", str(folder)]) == 0
+    evil = tmp_path / "evil.pt"
+    evil.write_bytes(pickle.dumps({"a": 1}))
+    cfg = folder / "site.toml"
+    cfg.write_text(cfg.read_text().replace('name = "default"', f'name = "{evil}"'))
+    rc = main(["run", str(folder)])
+    err = capsys.readouterr().err
+    assert rc == 2 and "evil.pt" in err
+    assert not (folder / "out" / "costmap.tif").exists()
+
+
+@pytest.mark.skipif(os.geteuid() == 0, reason="root can write anywhere")
+def test_output_not_writable(tmp_path, capsys):
+    folder = tmp_path / "s"
+    assert main(["site", "init", str(folder)]) == 0
+    (folder / "out").mkdir()
+    (folder / "out").chmod(stat.S_IRUSR | stat.S_IXUSR)
+    rc = main(["run", str(folder)])
+    assert rc == 2 and "not writable" in capsys.readouterr().err
+
+
+def test_unwritable_output_path_is_a_file(tmp_path, capsys):
+    """An output folder that is a file: a clear error (works as root too)."""
+    folder = tmp_path / "s"
+    assert main(["site", "init", str(folder)]) == 0
+    (folder / "out").write_text("not a folder")
+    rc = main(["run", str(folder)])
+    err = capsys.readouterr().err
+    assert rc == 2 and "out" in err
+
+
+def test_site_init_refuses_existing(tmp_path, capsys):
+    folder = tmp_path / "s"
+    assert main(["site", "init", str(folder)]) == 0
+    assert main(["site", "init", str(folder)]) == 2
+    assert "exists" in capsys.readouterr().err
+    assert Path(folder / "site.toml").is_file()
