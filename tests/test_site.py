@@ -76,15 +76,15 @@ def test_nav2_pair_matches_costmap(site_run):
     out = site_run / "out"
     meta = yaml.safe_load((out / "costmap_nav2.yaml").read_text())
     cost = read_raster(out / "costmap.tif")
-    raw = (out / meta["image"]).read_bytes()
-    parts = raw.split(maxsplit=4)
-    assert parts[0] == b"P5"
-    w, h, maxval = int(parts[1]), int(parts[2]), int(parts[3])
-    assert (h, w) == cost.shape and maxval == 255
+    from PIL import Image
+
+    assert (out / meta["image"]).read_bytes()[:2] == b"P5"
+    pix = np.asarray(Image.open(out / meta["image"]))
+    h, w = pix.shape
+    assert (h, w) == cost.shape and pix.dtype == np.uint8
     assert meta["resolution"] == pytest.approx(cost.grid.res[0])
     minx, miny, _, _ = cost.grid.bounds
     assert meta["origin"][0] == pytest.approx(minx) and meta["origin"][1] == pytest.approx(miny)
-    pix = np.frombuffer(parts[4][-w * h:], np.uint8).reshape(h, w)
     occ = json.loads((out / "costmap_occupancy.json").read_text())
     data = np.asarray(occ["data"], np.int16).reshape(h, w)[::-1]  # JSON rows start in the south
     assert data.min() >= -1 and data.max() <= 100

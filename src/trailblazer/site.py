@@ -141,8 +141,13 @@ def _stage_costmap(cfg: SiteConfig, work: Path, features: Path) -> dict[str, Pat
     from trailblazer.io.geotiff import read_raster, write_raster
 
     stack = read_raster(features)
-    costmap = predict_costmap(stack, model=cfg.model)
+    costmap = predict_costmap(stack, model=_model_name(cfg))
     return {"costmap": write_raster(costmap, work / "costmap.tif", overwrite=True)}
+
+
+def _model_name(cfg: SiteConfig) -> str | None:
+    """The config's model; ``"default"`` means the package's default model."""
+    return None if cfg.model == "default" else cfg.model
 
 
 def _route_waypoints(cfg: SiteConfig) -> tuple[Any, Any]:
@@ -267,7 +272,7 @@ def run_site(
 
     from trailblazer.io.model_file import resolve_model
 
-    model_path = resolve_model(cfg.model)
+    model_path = resolve_model(_model_name(cfg))
     cost = stage("costmap", stage_key({"model": cfg.model}, [feats, model_path], __version__),
                  lambda: _stage_costmap(cfg, work, feats))["costmap"]
 
