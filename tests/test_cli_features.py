@@ -248,3 +248,20 @@ def test_features_with_segmenter(tmp_path, capsys):
     lc = r.band("landcover")
     assert set(np.unique(lc)) <= {1, 2, 3, 4, 5} and np.array_equal(lc, r.band("semantic"))
     assert "semantic layer from: segmenter" in msg
+
+
+def test_input_crs_that_cannot_be_transformed(tmp_path, capsys):
+    """A DEM in a local engineering CRS cannot be placed on Earth: a clear error, exit 2."""
+    from affine import Affine
+
+    wkt = ('LOCAL_CS["site grid",LOCAL_DATUM["x",0],UNIT["metre",1],AXIS["X",EAST],'
+           'AXIS["Y",NORTH]]')
+    dem = tmp_path / "local_dem.tif"
+    with rasterio.open(dem, "w", driver="GTiff", width=20, height=20, count=1, dtype="float32",
+                       crs=rasterio.crs.CRS.from_wkt(wkt),
+                       transform=Affine(30, 0, 0, 0, -30, 600)) as ds:
+        ds.write(np.full((1, 20, 20), 300, np.float32))
+    out = tmp_path / "f.tif"
+    rc, msg = run(["features", "--dem", str(dem), "--resolution", "30", "-o", str(out)], capsys)
+    assert rc == 2 and "local_dem.tif" in msg and "transform" in msg
+    assert not out.exists()

@@ -34,6 +34,7 @@ import numpy.typing as npt
 from affine import Affine
 from pyproj import CRS, Geod, Transformer
 from pyproj.exceptions import CRSError as _PyprojCRSError
+from pyproj.exceptions import ProjError
 
 from trailblazer.errors import CRSError, InputError, NoOverlapError
 
@@ -115,8 +116,12 @@ def transform_points(
     ya = np.asarray(y, dtype=np.float64)
     if src == dst:
         return xa.copy(), ya.copy()
-    tr = _transformer(src.to_wkt(), dst.to_wkt())
-    xo, yo = tr.transform(xa, ya, errcheck=False)
+    try:
+        tr = _transformer(src.to_wkt(), dst.to_wkt())
+        xo, yo = tr.transform(xa, ya, errcheck=False)
+    except ProjError as exc:
+        raise CRSError(f"cannot transform coordinates from {src.name!r} to {dst.name!r} "
+                       f"({exc})") from exc
     xo = np.asarray(xo, dtype=np.float64)
     yo = np.asarray(yo, dtype=np.float64)
     bad = np.isfinite(xa) & np.isfinite(ya) & ~(np.isfinite(xo) & np.isfinite(yo))

@@ -39,7 +39,7 @@ from typing import Any
 
 import numpy as np
 
-from trailblazer.errors import InputError, NoOverlapError
+from trailblazer.errors import CRSError, InputError, NoOverlapError
 from trailblazer.grid import Bounds, GridSpec, parse_crs, transform_bounds, utm_crs_for_lonlat
 from trailblazer.raster import Raster
 
@@ -123,12 +123,15 @@ def _source_boxes(inputs: FeatureInputs) -> tuple[list[tuple[Bounds, Any, str]],
         from trailblazer.io.dem import read_dem
 
         dems = [read_dem(p).grid for p in inputs.dem]
-        same = all(g.crs == dems[0].crs for g in dems)
-        if same:
-            boxes.append((_union([g.bounds for g in dems]), dems[0].crs, "DEM"))
+        names = ", ".join(str(p) for p in inputs.dem)
+        if all(g.crs == dems[0].crs for g in dems):
+            boxes.append((_union([g.bounds for g in dems]), dems[0].crs, names))
         else:
-            boxes.append((_union([transform_bounds(g.bounds, g.crs, _WGS84) for g in dems]),
-                          _WGS84, "DEM"))
+            try:
+                ll = [transform_bounds(g.bounds, g.crs, _WGS84) for g in dems]
+            except CRSError as exc:
+                raise CRSError(f"{names}: a DEM's CRS cannot be transformed ({exc})") from exc
+            boxes.append((_union(ll), _WGS84, names))
     if inputs.osm is not None:
         from trailblazer.io.osm import osm_bounds
 
@@ -182,7 +185,13 @@ def site_grid(
             bounds_crs = crs
         return GridSpec.from_bounds(bounds, resolution, crs, bounds_crs=parse_crs(bounds_crs))
     boxes, union = _source_boxes(inputs)
-    lonlat = [transform_bounds(b, c, _WGS84) for b, c, _ in boxes]
+    lonlat = []
+    for b, c, name in boxes:
+        try:
+            lonlat.append(transform_bounds(b, c, _WGS84))
+        except CRSError as exc:
+            raise CRSError(f"{name}: its CRS cannot be transformed to longitude/latitude "
+                           f"({exc})") from exc
     if isinstance(crs, str) and crs.lower() == "auto":
         ext = _union(lonlat)
         gcrs = utm_crs_for_lonlat((ext[0] + ext[2]) / 2, (ext[1] + ext[3]) / 2)
