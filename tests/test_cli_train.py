@@ -121,3 +121,17 @@ def test_bad_model_files(tmp_path: Path, sim_dirs: tuple[Path, Path]) -> None:
 
     with pytest.raises(ModelFileError, match="refused|not a"):
         load_model_file(tmp_path / "obj.pt")
+
+
+def test_train_and_eval_need_one_data_source(tmp_path, capsys):
+    from trailblazer.cli.main import main
+
+    for cmd in (["train", "-o", str(tmp_path / "m.pt")],
+                ["eval", "-o", str(tmp_path / "r.json")],
+                ["train", "--data", str(tmp_path), "--site", str(tmp_path / "f.tif"),
+                 "-o", str(tmp_path / "m.pt")],
+                ["train", "--site", str(tmp_path / "f.tif"), "-o", str(tmp_path / "m.pt")]):
+        assert main(cmd) == 2
+        err = capsys.readouterr().err
+        assert "--data" in err or "--demos" in err
+    assert not (tmp_path / "m.pt").exists()

@@ -18,8 +18,17 @@ def _work_dir(output: Path) -> Path:
 
 @app.command("train")
 def train(
-    data: Path = typer.Option(..., "--data", help="Simulated dataset folder (trailblazer sim)."),
     output: Path = typer.Option(..., "--output", "-o", help="Model file to write (.pt)."),
+    data: Path | None = typer.Option(None, "--data",
+                                     help="Simulated dataset folder (trailblazer sim)."),
+    site: Path | None = typer.Option(None, "--site",
+                                     help="Real site: feature stack GeoTIFF (with --demos)."),
+    demos: Path | None = typer.Option(None, "--demos",
+                                      help="Real demonstrations: a .gpx file or an OSM extract."),
+    demo_tags: str | None = typer.Option(
+        None, "--demo-tags", help="OSM ways used as demonstrations, e.g. highway=track,path."),
+    init: str | None = typer.Option(
+        None, "--init", help="Model to fine-tune from with --site (shipped name or file)."),
     epochs: int = typer.Option(10, "--epochs", help="Total number of epochs."),
     resume: bool = typer.Option(False, "--resume",
                                 help="Continue from the checkpoint in OUTPUT.train/."),
@@ -42,11 +51,25 @@ def train(
     Checkpoints, a CSV log and a loss-curve PNG are written to OUTPUT.train/ after
     every epoch; the model file is written when all epochs are done.
     """
+    from trailblazer.errors import InputError
     from trailblazer.io.atomic import check_output
-    from trailblazer.training.run import run_training
 
+    if (data is None) == (site is None):
+        raise InputError("give either --data (simulated worlds) or --site with --demos")
     if not resume:
         check_output(output, overwrite)
+    if site is not None:
+        from trailblazer.cli._site import train_on_site
+
+        if demos is None:
+            raise InputError("--site needs --demos (a .gpx file or an OSM extract)")
+        train_on_site(init=init, site=site, demos=demos, output=output, demo_tags=demo_tags,
+                      epochs=epochs, seed=seed, resume=resume, overwrite=overwrite,
+                      threads=threads, time_budget_s=time_budget or None)
+        return
+    from trailblazer.training.run import run_training
+
+    assert data is not None
     run_training(data=data, output=output, work_dir=_work_dir(output), epochs=epochs,
                  resume=resume, options={"batch_size": batch_size, "lr": lr,
                                          "optimizer": optimizer, "schedule": schedule,
@@ -58,8 +81,20 @@ def train(
 
 @app.command("eval")
 def evaluate(
-    data: Path = typer.Option(..., "--data", help="Held-out simulated dataset folder."),
     output: Path = typer.Option(..., "--output", "-o", help="Report JSON to write."),
+    data: Path | None = typer.Option(None, "--data", help="Held-out simulated dataset folder."),
+    site: Path | None = typer.Option(None, "--site",
+                                     help="Real site: feature stack GeoTIFF (with --demos)."),
+    demos: Path | None = typer.Option(None, "--demos",
+                                      help="Real demonstrations: a .gpx file or an OSM extract."),
+    demo_tags: str | None = typer.Option(None, "--demo-tags",
+                                         help="OSM ways used as demonstrations."),
+    split: str = typer.Option("test", "--split",
+                              help="Held-out blocks to evaluate: test, val, train or all."),
+    sim_model: str | None = typer.Option(None, "--sim-model",
+                                         help="Simulation-only model to compare (default: sim)."),
+    released: Path | None = typer.Option(
+        None, "--released", help="Original Trailblazer MSFCN weights, to compare against."),
     model: str = typer.Option(None, "--model", "-m",
                               help="Shipped model name or model file (default: 'sim')."),
     limit: int = typer.Option(0, "--limit", help="Evaluate the first N instances (0: all)."),
@@ -71,13 +106,31 @@ def evaluate(
     """Evaluate a model against the hand-tuned and true-cost baselines on held-out worlds."""
     import logging
 
+    from trailblazer.errors import InputError
     from trailblazer.io.atomic import check_output
+
+    if (data is None) == (site is None):
+        raise InputError("give either --data (simulated worlds) or --site with --demos")
+    check_output(output, overwrite)
+    log = logging.getLogger("trailblazer")
+    if site is not None:
+        from trailblazer.cli._site import eval_on_site
+
+        if demos is None:
+            raise InputError("--site needs --demos (a .gpx file or an OSM extract)")
+        rep = eval_on_site(model=model, site=site, demos=demos, output=output, split=split,
+                           demo_tags=demo_tags, sim_model=sim_model, released=released,
+                           overwrite=overwrite, threads=threads)
+        for name, m in rep["summary"].items():
+            log.info("%-13s MHD median %s m, within 1 cell %s, within 3 cells %s, length ratio "
+                     "%s", name, m.get("mhd_median_m"), m.get("within_1_cell"),
+                     m.get("within_3_cells"), m.get("length_ratio_median"))
+        return
     from trailblazer.training.run import run_evaluation
 
-    check_output(output, overwrite)
+    assert data is not None
     report = run_evaluation(model=model, data=data, output=output, limit=limit or None,
                             history=not no_history, threads=threads, overwrite=overwrite)
-    log = logging.getLogger("trailblazer")
     for name, s in report["summary"].items():
         log.info("%-10s ratio %.3f  mhd %.1f m  history L1 %.4f  success %.3f", name,
                  s["path_cost_ratio_median"] if s["path_cost_ratio_median"] is not None
