@@ -531,8 +531,14 @@ class GridSpec:
         """A grid over the same area with cells ``factor`` times smaller (factor > 1 = finer)."""
         if factor <= 0:
             raise InputError(f"scale factor must be positive, got {factor}")
-        rows = max(1, int(round(self.shape[0] * factor)))
-        cols = max(1, int(round(self.shape[1] * factor)))
+        return self.resampled((max(1, round(self.shape[0] * factor)),
+                               max(1, round(self.shape[1] * factor))))
+
+    def resampled(self, shape: tuple[int, int]) -> GridSpec:
+        """A grid over the same area with ``shape`` (rows, cols) cells."""
+        rows, cols = (int(v) for v in shape)
+        if rows <= 0 or cols <= 0:
+            raise InputError(f"grid shape must be positive, got {shape}")
         t = self.transform @ Affine.scale(self.shape[1] / cols, self.shape[0] / rows)
         return GridSpec(self.crs, t, (rows, cols))
 

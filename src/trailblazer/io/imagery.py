@@ -285,7 +285,5 @@ def _plan(native: GridSpec, grid: GridSpec, path: object
     factor = max(1.0, px_per_cell / _KEEP_PER_CELL)
     rows = max(1, int(math.ceil((r1 - r0) / factor)))
     cols = max(1, int(math.ceil((c1 - c0) / factor)))
-    src_grid = GridSpec(native.crs, win_grid.transform @ Affine.scale((c1 - c0) / cols,
-                                                                      (r1 - r0) / rows),
-                        (rows, cols))
+    src_grid = win_grid.resampled((rows, cols))
     return RioWindow(c0, r0, c1 - c0, r1 - r0), src_grid, (rows, cols)
