@@ -185,3 +185,16 @@ def test_site_init_refuses_existing(tmp_path, capsys):
     assert main(["site", "init", str(folder)]) == 2
     assert "exists" in capsys.readouterr().err
     assert Path(folder / "site.toml").is_file()
+
+
+def test_demo_command(tmp_path, capsys):
+    """`trailblazer demo` (what `make demo` runs): every export and picture; a rerun does no work."""
+    out = tmp_path / "demo_out"
+    assert main(["demo", str(out)]) == 0
+    for name in ("features.png", "route.png", "map.html", "training_curves.png", "costmap.tif",
+                 "route.geojson", "costmap_nav2.yaml", "route.kml"):
+        assert (out / name).is_file(), name
+    capsys.readouterr()
+    mtimes = {p: p.stat().st_mtime_ns for p in out.iterdir() if p.is_file()}
+    assert main(["demo", str(out)]) == 0
+    assert {p: p.stat().st_mtime_ns for p in out.iterdir() if p.is_file()} == mtimes

@@ -67,5 +67,13 @@ def run_demo(out: Path) -> list[Path]:
         stack = read_raster(result.outputs["features"])
         fig = feature_preview(stack, title="North Bayreuth — feature stack (SRTM + OSM, 30 m)")
         save_figure(fig, features_png, overwrite=True)
+    curves = out / "training_curves.png"
+    log_csv = package_data("models", "sim_training_log.csv")
+    if not curves.exists() and log_csv.is_file():
+        from trailblazer.io.export_curves import write_training_curves
+
+        write_training_curves(log_csv, curves,
+                              title="Default model 'sim': history L1 loss per epoch")
     log.info("demo summary: %s", result.summary)
-    return sorted({config, features_png, *result.outputs.values()})
+    files = (config, features_png, curves, *result.outputs.values())
+    return sorted({Path(p).resolve() for p in files if Path(p).exists()})
