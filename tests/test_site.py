@@ -188,7 +188,7 @@ def test_site_init_refuses_existing(tmp_path, capsys):
 
 
 def test_demo_command(tmp_path, capsys):
-    """`trailblazer demo` (what `make demo` runs): every export and picture; a rerun does no work."""
+    """`trailblazer demo` (`make demo`): every export and picture; a rerun does no work."""
     out = tmp_path / "demo_out"
     assert main(["demo", str(out)]) == 0
     for name in ("features.png", "route.png", "map.html", "training_curves.png", "costmap.tif",
