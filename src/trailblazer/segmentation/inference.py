@@ -318,32 +318,33 @@ def project_max_class(
     src = semantic.grid
     out = np.zeros(grid.shape, dtype=np.uint8)
     flat = out.reshape(-1)
-    rows_per_chunk = max(1, int(chunk_pixels) // src.shape[1])
-    cols = np.arange(src.shape[1])
     # Source pixel centres binned into target cells (vectorised scatter-max).
-    for r0 in range(0, src.shape[0], rows_per_chunk):
-        r1 = min(src.shape[0], r0 + rows_per_chunk)
-        rr, cc = np.meshgrid(np.arange(r0, r1), cols, indexing="ij")
-        x, y = src.xy(rr, cc)
-        if src.crs != grid.crs:
-            x, y = transform_points(x, y, src.crs, grid.crs)
-        tr, tc = grid.rowcol(x, y)
-        ok = (tr >= 0) & (tr < grid.shape[0]) & (tc >= 0) & (tc < grid.shape[1])
-        np.maximum.at(flat, tr[ok] * grid.shape[1] + tc[ok], codes[r0:r1][ok])
+    step = max(1, int(chunk_pixels) // src.shape[1])
+    for r0 in range(0, src.shape[0], step):
+        idx = _centres_in(src, grid, r0, min(src.shape[0], r0 + step))
+        ok = idx >= 0
+        np.maximum.at(flat, idx[ok], codes[r0:r0 + idx.shape[0]][ok])
     # The source pixel under each target cell's centre (fills cells finer than pixels).
-    t_rows = max(1, int(chunk_pixels) // grid.shape[1])
-    tcols = np.arange(grid.shape[1])
-    for r0 in range(0, grid.shape[0], t_rows):
-        r1 = min(grid.shape[0], r0 + t_rows)
-        rr, cc = np.meshgrid(np.arange(r0, r1), tcols, indexing="ij")
-        x, y = grid.xy(rr, cc)
-        if src.crs != grid.crs:
-            x, y = transform_points(x, y, grid.crs, src.crs)
-        sr, sc = src.rowcol(x, y)
-        ok = (sr >= 0) & (sr < src.shape[0]) & (sc >= 0) & (sc < src.shape[1])
-        block = out[r0:r1]
-        block[ok] = np.maximum(block[ok], codes[sr[ok], sc[ok]])
+    src_flat = codes.reshape(-1)
+    step = max(1, int(chunk_pixels) // grid.shape[1])
+    for r0 in range(0, grid.shape[0], step):
+        idx = _centres_in(grid, src, r0, min(grid.shape[0], r0 + step))
+        ok = idx >= 0
+        block = out[r0:r0 + idx.shape[0]]
+        block[ok] = np.maximum(block[ok], src_flat[idx[ok]])
     return out
+
+
+def _centres_in(a: GridSpec, b: GridSpec, r0: int, r1: int) -> np.ndarray:
+    """Flat cell index in ``b`` (-1 outside) of the centres of ``a``'s rows ``r0:r1``.
+
+    Returns an int64 array of shape ``(r1 - r0, a.width)``.
+    """
+    rr, cc = np.meshgrid(np.arange(r0, r1), np.arange(a.shape[1]), indexing="ij")
+    x, y = a.xy(rr, cc)
+    if a.crs != b.crs:
+        x, y = transform_points(x, y, a.crs, b.crs)
+    return b.cell_index(x.ravel(), y.ravel()).reshape(rr.shape)
 
 
 def segment_image_to_grid(
