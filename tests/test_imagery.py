@@ -136,3 +136,27 @@ def test_not_an_image(tmp_path: Path) -> None:
     p.write_text("hello")
     with pytest.raises(InputFileError, match=r"photo\.png"):
         read_image(p)
+
+
+def test_alpha_and_file_nodata_both_mask(tmp_path):
+    """With an alpha band, pixels at the file's nodata value still become nodata."""
+    from rasterio.enums import ColorInterp
+
+    from trailblazer.grid import GridSpec
+    from trailblazer.io.imagery import read_image
+
+    g = GridSpec.from_bounds((600000, 5540000, 600100, 5540100), 10, "EPSG:32632")
+    rgba = np.full((4, 10, 10), 120, np.uint8)
+    rgba[3] = 255
+    rgba[3, 0, 0] = 0  # transparent
+    rgba[:3, 5, 5] = 0  # the file's nodata value, opaque
+    p = tmp_path / "rgba.tif"
+    with rasterio.open(p, "w", driver="GTiff", width=10, height=10, count=4, dtype="uint8",
+                       crs="EPSG:32632", transform=g.transform, nodata=0) as ds:
+        ds.write(rgba)
+        ds.colorinterp = [ColorInterp.red, ColorInterp.green, ColorInterp.blue,
+                          ColorInterp.alpha]
+    r = read_image(p, grid=g, resampling="nearest")
+    red = r.band("red")
+    assert np.isnan(red[0, 0]) and np.isnan(red[5, 5])
+    assert np.isfinite(red).sum() == 98

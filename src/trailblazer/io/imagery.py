@@ -236,6 +236,9 @@ def read_image(
         invalid = None
         if alpha is not None:
             invalid = _read(ds, path, [alpha], window, out_shape, Resampling.nearest)[0] == 0
+            if file_nodata is not None:
+                # The file's own nodata value stays nodata too, alpha or not.
+                invalid |= np.all(data == np.asarray(file_nodata).astype(data.dtype), axis=0)
     if invalid is None:
         # GDAL masks the file's nodata value while warping; the array stays uint8.
         src = Raster(data, src_grid, tuple(names), file_nodata)
