@@ -278,9 +278,11 @@ def read_dems_on_grid(
         Resampling kernel (``"bilinear"``; ``"average"`` when the grid is much
         coarser than the DEMs).
     mosaic : {"first", "mean"}
-        Where DEMs overlap: ``"first"`` keeps the first DEM (in ``paths``
-        order) holding a valid height in a cell — list the preferred source
-        first; ``"mean"`` averages all valid heights.
+        Where DEMs overlap: ``"first"`` keeps the first DEM holding a valid
+        height in a cell — list the preferred source first. DEMs on one pixel
+        lattice (tiles of one product) are joined on it first, in ``paths``
+        order, and such groups are then taken in the order of their first DEM.
+        ``"mean"`` averages all valid heights.
     height_units : str
         As in :func:`read_dem`, applied to every file.
 
