@@ -29,7 +29,6 @@ import contextlib
 import logging
 import math
 import os
-import warnings
 import zipfile
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
@@ -37,9 +36,8 @@ from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
-import rasterio
 from pyproj import CRS
-from rasterio.errors import NotGeoreferencedWarning, RasterioIOError
+from rasterio.errors import RasterioIOError
 from rasterio.windows import Window as RioWindow
 
 from trailblazer.errors import (
@@ -50,6 +48,7 @@ from trailblazer.errors import (
     TrailblazerError,
 )
 from trailblazer.grid import GridSpec, Window, parse_crs, transform_bounds
+from trailblazer.io.geotiff import open_raster
 from trailblazer.raster import Raster
 from trailblazer.warp import reproject_raster
 
@@ -100,14 +99,7 @@ def gdal_path(path: str | os.PathLike[str]) -> str:
 
 @contextlib.contextmanager
 def _open(path: str | os.PathLike[str]) -> Iterator[Any]:
-    name = gdal_path(path)
-    try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", NotGeoreferencedWarning)
-            ds = rasterio.open(name)
-    except RasterioIOError as exc:
-        raise InputFileError(path, f"cannot read as a raster ({exc})") from exc
-    with ds:
+    with open_raster(path, gdal_name=gdal_path(path)) as ds:
         if ds.count < 1:
             raise InputFileError(path, "raster has no bands")
         if ds.crs is None:

@@ -22,19 +22,18 @@ import csv
 import logging
 import os
 import re
-import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-import rasterio
 from affine import Affine
-from rasterio.errors import NotGeoreferencedWarning, RasterioIOError
+from rasterio.errors import RasterioIOError
 
 from trailblazer.errors import InputError, InputFileError
 from trailblazer.grid import GridSpec, parse_crs
+from trailblazer.io.geotiff import open_raster
 from trailblazer.raster import Raster
 
 __all__ = [
@@ -163,15 +162,6 @@ def scan_flair(root: str | os.PathLike[str], *, require_masks: bool = True) -> l
     return out
 
 
-def _open(path: Path) -> Any:
-    try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", NotGeoreferencedWarning)
-            return rasterio.open(path)
-    except RasterioIOError as exc:
-        raise InputFileError(path, f"cannot read as a raster ({exc})") from exc
-
-
 def read_flair_image(
     path: str | os.PathLike[str], bands: Sequence[str] | None = None
 ) -> Raster:
@@ -195,7 +185,7 @@ def read_flair_image(
     unknown = [b for b in names if b not in FLAIR_BANDS]
     if unknown:
         raise InputError(f"unknown FLAIR band(s) {unknown}; FLAIR bands are {list(FLAIR_BANDS)}")
-    with _open(p) as ds:
+    with open_raster(p) as ds:
         if ds.crs is None or ds.transform == Affine.identity():
             raise InputFileError(p, "FLAIR image has no georeferencing (no CRS or transform)")
         if ds.count != len(FLAIR_BANDS):
@@ -225,7 +215,7 @@ def read_flair_mask(path: str | os.PathLike[str]) -> np.ndarray:
         If the file is unreadable, has several bands, or holds codes outside 1–19.
     """
     p = Path(path)
-    with _open(p) as ds:
+    with open_raster(p) as ds:
         try:
             data = ds.read(1)
         except RasterioIOError as exc:

@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
+import warnings
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -11,7 +14,7 @@ import numpy as np
 import rasterio
 from rasterio import shutil as rio_shutil
 from rasterio.crs import CRS as RioCRS
-from rasterio.errors import RasterioIOError
+from rasterio.errors import NotGeoreferencedWarning, RasterioIOError
 from rasterio.io import MemoryFile
 
 from trailblazer.errors import InputFileError
@@ -19,10 +22,37 @@ from trailblazer.grid import GridSpec, parse_crs
 from trailblazer.io.atomic import atomic_path
 from trailblazer.raster import Raster
 
-__all__ = ["read_raster", "write_raster", "to_rasterio_crs"]
+__all__ = ["open_raster", "read_raster", "to_rasterio_crs", "write_raster"]
 
 #: Tag under which the tags of a Raster that are not plain strings are kept.
 _TAG_PREFIX = "TRAILBLAZER_"
+
+
+@contextlib.contextmanager
+def open_raster(path: str | os.PathLike[str], *, gdal_name: str | None = None,
+                kind: str = "a raster") -> Iterator[Any]:
+    """Open a raster with rasterio; unreadable files become :class:`InputFileError`.
+
+    Parameters
+    ----------
+    path : path-like
+        The user's file (named in errors).
+    gdal_name : str, optional
+        What GDAL opens, when it differs from ``path`` (e.g. ``/vsizip/...``).
+    kind : str
+        What the file should be, for the message ("a raster", "an image").
+
+    The dataset is closed on exit. rasterio's NotGeoreferencedWarning is silenced:
+    callers check georeferencing themselves and raise a clear error.
+    """
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", NotGeoreferencedWarning)
+            ds = rasterio.open(gdal_name if gdal_name is not None else path)
+    except RasterioIOError as exc:
+        raise InputFileError(path, f"cannot read as {kind} ({exc})") from exc
+    with ds:
+        yield ds
 
 
 def to_rasterio_crs(crs: Any) -> RioCRS:
@@ -121,11 +151,7 @@ def read_raster(
     InputFileError
         If the file cannot be opened, has no CRS, or lacks a requested band.
     """
-    try:
-        ds = rasterio.open(path)
-    except RasterioIOError as exc:
-        raise InputFileError(path, f"cannot read as a raster ({exc})") from exc
-    with ds:
+    with open_raster(path) as ds:
         if ds.crs is None:
             raise InputFileError(path, "raster has no CRS (georeferencing is missing)")
         names = [d if d else f"band{i + 1}" for i, d in enumerate(ds.descriptions)]

@@ -24,21 +24,20 @@ import contextlib
 import logging
 import math
 import os
-import warnings
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-import rasterio
 from affine import Affine
 from rasterio.enums import ColorInterp, Resampling
-from rasterio.errors import NotGeoreferencedWarning, RasterioIOError
+from rasterio.errors import RasterioIOError
 from rasterio.windows import Window as RioWindow
 
 from trailblazer.errors import CRSError, InputError, InputFileError, NoOverlapError
 from trailblazer.grid import Bounds, GridSpec, parse_crs, transform_bounds
+from trailblazer.io.geotiff import open_raster
 from trailblazer.raster import Raster
 from trailblazer.warp import reproject_raster, resampling_method
 
@@ -94,13 +93,7 @@ def _open(path: str | os.PathLike[str], crs: Any = None) -> Iterator[Any]:
     p = Path(path)
     if not p.exists():
         raise InputFileError(p, "file does not exist")
-    try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", NotGeoreferencedWarning)
-            ds = rasterio.open(p)
-    except RasterioIOError as exc:
-        raise InputFileError(p, f"cannot read as an image ({exc})") from exc
-    with ds:
+    with open_raster(p, kind="an image") as ds:
         if (ds.crs is None and crs is None) or ds.transform == Affine.identity():
             raise InputFileError(p, "image is not georeferenced (no CRS or geotransform; "
                                     "a world file alone carries no CRS: add an .aux.xml "
