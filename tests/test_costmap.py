@@ -51,3 +51,29 @@ def test_predict_costmap_imputes_only_without_lidar():
         with_lidar.band("cost"),
         predict_costmap(stack_with(sem, tracks, intensity=0.4),
                         impute_intensity=False).band("cost"))
+
+
+def test_model_slope_limit_blocks_steep_cells(tmp_path):
+    import torch
+
+    from trailblazer.features.normalize import FeatureNormalization
+    from trailblazer.io.model_file import save_model_file
+    from trailblazer.models.costmap_net import CostmapNet, CostmapNetConfig
+
+    torch.manual_seed(0)
+    cfg = CostmapNetConfig()
+    path = save_model_file(tmp_path / "m.pt", CostmapNet(cfg).state_dict(),
+                           config=cfg.to_dict(), normalization=FeatureNormalization().to_dict(),
+                           lethal_semantic=[2, 4, 5], max_slope_deg=20.0)
+    sem = np.ones((12, 14))
+    stack = stack_with(sem, np.zeros_like(sem))
+    slope = np.zeros(sem.shape, np.float32)
+    slope[3:5, 6:9] = 21.0  # steeper than the model's vehicle limit
+    slope[8, 2] = 19.9
+    stack = stack.with_band("slope", slope)
+    c = predict_costmap(stack, model=path).band("cost")
+    assert np.isinf(c[3:5, 6:9]).all()
+    assert np.isfinite(np.delete(c.ravel(), np.ravel_multi_index(np.nonzero(slope > 20),
+                                                                 c.shape))).all()
+    kept = predict_costmap(stack, model=path, keep_lethal=True).band("cost")
+    assert np.isfinite(kept).all()

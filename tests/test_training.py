@@ -108,6 +108,21 @@ def test_short_training_lowers_validation_loss(small_data: PathDataset) -> None:
     assert best < 0.8 * start, (start, [h["val_loss"] for h in t.history])
 
 
+def test_trainer_adds_the_path_cost_margin_term(small_data: PathDataset) -> None:
+    from trailblazer.training.losses import path_cost_margin_loss
+
+    b = small_data.batch(list(range(8)), crop=16, epoch=0, seed=0)
+    plain = Trainer(_cfg())
+    both = Trainer(_cfg(path_cost_weight=2.0, path_cost_margin=0.1))
+    both.model.load_state_dict(plain.model.state_dict())
+    with torch.no_grad():
+        l0, _ = plain._forward(b, train=False)
+        l2, _ = both._forward(b, train=False)
+        m = path_cost_margin_loss(plain.model.eval()(b.inputs), b.free_maps, b.segments, 0.1)
+    assert float(m) > 0
+    assert float(l2) == pytest.approx(float(l0) + 2.0 * float(m), rel=1e-5)
+
+
 def test_resume_is_exact(small_data: PathDataset, tmp_path) -> None:  # type: ignore[no-untyped-def]
     from trailblazer.io.model_file import load_checkpoint, save_checkpoint
 

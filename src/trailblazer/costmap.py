@@ -69,7 +69,8 @@ def predict_costmap(
         Tiles (cells) for inputs larger than memory allows, and their overlap.
     keep_lethal : bool
         Keep the network's costs on the semantic classes the model marks lethal
-        (by default they become ``inf``, impassable).
+        and on cells steeper than its vehicle's slope limit (by default they
+        become ``inf``, impassable).
     impute_intensity : bool
         On a site without LiDAR (intensity all NaN), feed the network the expected
         intensity of each cell's surface (:func:`expected_intensity`) rather than
@@ -98,4 +99,12 @@ def predict_costmap(
         inputs = inputs.with_band("intensity", expected_intensity(stack))
     out: Raster = costmap_raster(net, norm, inputs, tile=tile, overlap=overlap, lethal=lethal,
                                  device=device)
+    max_slope = doc.get("max_slope_deg")
+    if max_slope is not None and not keep_lethal:
+        with np.errstate(invalid="ignore"):
+            steep = inputs.band("slope") > float(max_slope)
+        if steep.any():
+            log.info("%d cells steeper than the model's %.1f° limit are impassable",
+                     int(steep.sum()), float(max_slope))
+            out = out.with_band("cost", np.where(steep, np.inf, out.band("cost")))
     return out

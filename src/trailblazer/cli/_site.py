@@ -165,6 +165,8 @@ def train_on_site(
     split_seed: int = SITE_DEFAULTS["split_seed"],
     segment_length_m: float | None = None,
     g_ratio: float = 0.9,
+    path_cost_weight: float = 0.0,
+    path_cost_margin: float = 0.2,
     osm_classes: PathLike | None = None,
     resume: bool = False,
     overwrite: bool = False,
@@ -191,6 +193,10 @@ def train_on_site(
         makes the search follow the costs more than the straight-line heuristic). The
         default 0.9 worked on North Bayreuth, where 0.5 collapsed to uniform costs
         (docs/recipe_bayreuth.md).
+    path_cost_weight, path_cost_margin : float
+        Weight and margin of the path-cost margin term added to the history loss
+        (:func:`trailblazer.training.losses.path_cost_margin_loss`; weight 0: the
+        paper's loss alone).
     crop, block_cells, fractions, split_seed, segment_length_m
         Instances and blocks (see :func:`trailblazer.training.real.site_instances`).
     resume : bool
@@ -262,7 +268,9 @@ def train_on_site(
         # every crop), so Adam's L2 term would outweigh them and drag the weights instead.
         cfg = TrainConfig(epochs=epochs, batch_size=batch_size, lr=lr, weight_decay=0.0,
                           crop=0, augment=True, val_fraction=0.0, seed=seed,
-                          g_ratio=float(g_ratio), net=dict(init_doc["config"]))
+                          g_ratio=float(g_ratio), path_cost_weight=float(path_cost_weight),
+                          path_cost_margin=float(path_cost_margin),
+                          net=dict(init_doc["config"]))
         trainer = Trainer(cfg, channels=train_ds.channels, device=device)
         trainer.model.load_state_dict(init_doc["state_dict"])
         if len(val_ds):
@@ -318,6 +326,7 @@ def train_on_site(
                                      config=trainer.net_config.to_dict(),
                                      normalization=norm.to_dict(),
                                      lethal_semantic=list(init_doc.get("lethal_semantic", [])),
+                                     max_slope_deg=init_doc.get("max_slope_deg"),
                                      metadata=meta, overwrite=overwrite or resume)
         log.info("wrote %s (%s)", model_path, "no epoch beat the initial model: its weights "
                  "are kept" if kept_init else f"best epoch {best + 1}")

@@ -32,13 +32,28 @@ def train(
     epochs: int = typer.Option(10, "--epochs", help="Total number of epochs."),
     resume: bool = typer.Option(False, "--resume",
                                 help="Continue from the checkpoint in OUTPUT.train/."),
-    batch_size: int = typer.Option(32, "--batch-size"),
-    lr: float = typer.Option(1e-3, "--lr", help="Initial learning rate."),
+    batch_size: int | None = typer.Option(
+        None, "--batch-size", help="Batch size (default 32; 16 with --site)."),
+    lr: float | None = typer.Option(
+        None, "--lr", help="Initial learning rate (default 1e-3; 5e-4 with --site)."),
     optimizer: str = typer.Option("adam", "--optimizer", help="adam, adamw or sgd."),
     schedule: str = typer.Option("cosine", "--schedule", help="cosine, step or constant."),
     crop: int = typer.Option(32, "--crop", help="Square crop side in cells (0: whole worlds)."),
     val_fraction: float = typer.Option(0.1, "--val-fraction"),
     seed: int = typer.Option(0, "--seed"),
+    path_cost_weight: float = typer.Option(
+        0.0, "--path-cost-weight",
+        help="Weight of the path-cost margin term added to the paper's history loss "
+             "(0: the paper's loss alone)."),
+    path_cost_margin: float = typer.Option(0.2, "--path-cost-margin",
+                                           help="Margin of that term (0-1)."),
+    max_slope: float = typer.Option(
+        -1.0, "--max-slope",
+        help="Cells steeper than this (degrees) are impassable for the planners; "
+             "-1: the simulated vehicle's limit; 0: no slope rule."),
+    max_cost: float = typer.Option(
+        10.0, "--max-cost", help="Upper bound of the network's cost output (sigmoid range "
+                                 "[0.01, MAX]); higher lets it price hazards it cannot block."),
     limit: int = typer.Option(0, "--limit", help="Use only the first N instances (0: all)."),
     threads: int = typer.Option(0, "--threads", help="torch threads (0: leave as is)."),
     time_budget: float = typer.Option(0.0, "--time-budget",
@@ -65,16 +80,24 @@ def train(
             raise InputError("--site needs --demos (a .gpx file or an OSM extract)")
         train_on_site(init=init, site=site, demos=demos, output=output, demo_tags=demo_tags,
                       epochs=epochs, seed=seed, resume=resume, overwrite=overwrite,
-                      threads=threads, time_budget_s=time_budget or None)
+                      threads=threads, time_budget_s=time_budget or None,
+                      **({"lr": lr} if lr is not None else {}),
+                      **({"batch_size": batch_size} if batch_size is not None else {}),
+                      path_cost_weight=path_cost_weight, path_cost_margin=path_cost_margin)
         return
+    from trailblazer.models.costmap_net import CostmapNetConfig
     from trailblazer.training.run import run_training
 
     assert data is not None
     run_training(data=data, output=output, work_dir=_work_dir(output), epochs=epochs,
-                 resume=resume, options={"batch_size": batch_size, "lr": lr,
+                 resume=resume, options={"batch_size": batch_size or 32, "lr": lr or 1e-3,
                                          "optimizer": optimizer, "schedule": schedule,
                                          "crop": crop, "val_fraction": val_fraction,
-                                         "seed": seed},
+                                         "seed": seed, "path_cost_weight": path_cost_weight,
+                                         "path_cost_margin": path_cost_margin,
+                                         "net": {**CostmapNetConfig().to_dict(),
+                                                 "max_cost": max_cost}},
+                 max_slope_deg=None if max_slope < 0 else max_slope,
                  limit=limit or None, threads=threads,
                  time_budget_s=time_budget or None, overwrite=overwrite)
 

@@ -8,6 +8,7 @@ A **model file** (``.pt``) is a dict of plain values and tensors, loadable with
      "config": CostmapNetConfig.to_dict(),
      "normalization": FeatureNormalization.to_dict(),
      "lethal_semantic": [2, 4, 5],             # codes planners treat as impassable
+     "max_slope_deg": 25.0,                    # steeper cells impassable (None: no rule)
      "metadata": {...}}                        # training data, command, seed, metrics
 
 A **checkpoint** (written every epoch by ``trailblazer train``) holds the
@@ -68,12 +69,13 @@ def _torch_save(obj: Any, path: str | os.PathLike[str], overwrite: bool) -> Path
 def save_model_file(path: str | os.PathLike[str], state_dict: dict[str, Any], *,
                     config: dict[str, Any], normalization: dict[str, Any],
                     lethal_semantic: list[int], metadata: dict[str, Any] | None = None,
-                    overwrite: bool = False) -> Path:
+                    max_slope_deg: float | None = None, overwrite: bool = False) -> Path:
     """Write a model file atomically (see the module docstring)."""
     doc = {"format": MODEL_FORMAT, "version": 1,
            "state_dict": {k: v.detach().cpu().clone() for k, v in state_dict.items()},
            "config": dict(config), "normalization": dict(normalization),
            "lethal_semantic": [int(c) for c in lethal_semantic],
+           "max_slope_deg": None if max_slope_deg is None else float(max_slope_deg),
            "metadata": dict(metadata or {})}
     return _torch_save(doc, path, overwrite)
 

@@ -32,7 +32,7 @@ Examples
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -50,9 +50,23 @@ LETHAL_SEMANTIC: tuple[int, ...] = (int(SemanticClass.NON_TRAVERSABLE),
                                     int(SemanticClass.OBSTACLE), int(SemanticClass.WATER))
 
 
-def free_mask(semantic: np.ndarray, lethal: Sequence[int] = LETHAL_SEMANTIC) -> np.ndarray:
-    """True where the semantic code is not lethal (any shape)."""
-    return ~np.isin(np.asarray(semantic), np.asarray(lethal, dtype=np.int64))
+def free_mask(semantic: np.ndarray, lethal: Sequence[int] = LETHAL_SEMANTIC, *,
+              slope: np.ndarray | None = None, max_slope_deg: float | None = None
+              ) -> np.ndarray:
+    """True where a planner may enter a cell (any shape).
+
+    A cell is blocked when its semantic code is lethal, or, with ``slope`` (degrees,
+    same shape) and ``max_slope_deg`` given, when it is steeper than the vehicle's
+    limit (NaN slopes are not blocked).
+
+    >>> free_mask(np.array([1, 5, 1]), slope=np.array([3.0, 0.0, 31.0]), max_slope_deg=25).tolist()
+    [True, False, False]
+    """
+    free = ~np.isin(np.asarray(semantic), np.asarray(lethal, dtype=np.int64))
+    if max_slope_deg is not None and slope is not None:
+        with np.errstate(invalid="ignore"):
+            free &= ~(np.asarray(slope) > float(max_slope_deg))
+    return free
 
 
 @dataclass
@@ -65,6 +79,8 @@ class Batch:
     start_maps, goal_maps : (B, 1, S, S) one-hot
     free_maps : (B, 1, S, S), 1 = free
     path_maps : (B, 1, S, S), 1 on the expert path
+    segments : list of ndarray (N_j, 2) int64
+        The expert segment of each sample, start to goal, in crop cells.
     """
 
     inputs: torch.Tensor
@@ -72,6 +88,7 @@ class Batch:
     goal_maps: torch.Tensor
     free_maps: torch.Tensor
     path_maps: torch.Tensor
+    segments: list[np.ndarray] = field(default_factory=list)
 
 
 def segment_in_window(path: np.ndarray, size: int, rng: np.random.Generator, *,
@@ -172,14 +189,18 @@ class PathDataset:
     @classmethod
     def from_shard(cls, shard: Any, *, cell_size_m: float,
                    norm: FeatureNormalization | None = None,
-                   lethal: Sequence[int] = LETHAL_SEMANTIC, dtype: Any = np.float16
-                   ) -> PathDataset:
-        """From a simulated dataset shard (:class:`trailblazer.io.sim_dataset.SimShard`)."""
+                   lethal: Sequence[int] = LETHAL_SEMANTIC, dtype: Any = np.float16,
+                   max_slope_deg: float | None = None) -> PathDataset:
+        """From a simulated dataset shard (:class:`trailblazer.io.sim_dataset.SimShard`).
+
+        ``max_slope_deg`` also blocks cells steeper than that (see :func:`free_mask`).
+        """
         norm = norm or FeatureNormalization()
         x = norm.apply(shard.semantic, shard.height, shard.slope, shard.intensity,
                        cell_size_m=cell_size_m).astype(dtype)
         paths = [shard.path(i) for i in range(len(shard))]
-        return cls(x, free_mask(shard.semantic, lethal), paths, np.arange(len(shard)),
+        free = free_mask(shard.semantic, lethal, slope=shard.slope, max_slope_deg=max_slope_deg)
+        return cls(x, free, paths, np.arange(len(shard)),
                    cell_size_m=cell_size_m, true_cost=shard.true_cost,
                    expert_cost=np.asarray(shard.expert_cost),
                    meta={"source": "sim", "normalization": norm.to_dict()})
@@ -188,7 +209,8 @@ class PathDataset:
     def from_stack(cls, stack: Raster, paths: Sequence[np.ndarray], *,
                    norm: FeatureNormalization | None = None,
                    lethal: Sequence[int] = LETHAL_SEMANTIC,
-                   extra_bands: Sequence[str] = ()) -> PathDataset:
+                   extra_bands: Sequence[str] = (),
+                   max_slope_deg: float | None = None) -> PathDataset:
         """From one feature-stack raster and expert paths given as cells ``(N, 2)`` on it.
 
         Parameters
@@ -208,7 +230,8 @@ class PathDataset:
             extra = np.nan_to_num(np.stack([stack.band(b) for b in extra_bands]), nan=0.0)
             x = np.concatenate([x, extra.astype(np.float32)])
         dx, dy = stack.grid.cell_size_m
-        free = free_mask(np.nan_to_num(stack.band("semantic"), nan=0).astype(np.int64), lethal)
+        free = free_mask(np.nan_to_num(stack.band("semantic"), nan=0).astype(np.int64), lethal,
+                         slope=stack.band("slope"), max_slope_deg=max_slope_deg)
         return cls(x[np.newaxis], free[np.newaxis], paths, np.zeros(len(paths), np.int64),
                    cell_size_m=(dx + dy) / 2.0,
                    meta={"source": "stack", "normalization": norm.to_dict(),
@@ -297,7 +320,8 @@ class PathDataset:
             start[j, 0, s[0, 0], s[0, 1]] = 1.0
             goal[j, 0, s[-1, 0], s[-1, 1]] = 1.0
             pm[j, 0, st[:, 0], st[:, 1]] = 1.0
-        return Batch(xt, start, goal, torch.from_numpy(np.stack(frees)).float().unsqueeze(1), pm)
+        return Batch(xt, start, goal, torch.from_numpy(np.stack(frees)).float().unsqueeze(1), pm,
+                     segments=segs)
 
 
 def _dihedral(x: np.ndarray, free: np.ndarray, seg: np.ndarray, t: int

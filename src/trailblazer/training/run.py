@@ -35,22 +35,36 @@ def git_commit() -> str:
         return "unknown"
 
 
-def _load_data(data: str | os.PathLike[str], limit: int | None, norm: Any
-               ) -> tuple[dict[str, Any], Any]:
+def _load_data(data: str | os.PathLike[str], limit: int | None, norm: Any,
+               max_slope_deg: float | None = None) -> tuple[dict[str, Any], Any]:
     from trailblazer.io.sim_dataset import read_sim_dataset
     from trailblazer.training.dataset import PathDataset
 
     doc, shard = read_sim_dataset(data, limit)
     cell = float(doc["config"]["cell_size_m"])
-    return doc, PathDataset.from_shard(shard, cell_size_m=cell, norm=norm)
+    return doc, PathDataset.from_shard(shard, cell_size_m=cell, norm=norm,
+                                       max_slope_deg=max_slope_deg)
+
+
+def _vehicle_max_slope(data: str | os.PathLike[str]) -> float | None:
+    """The simulated vehicle's slope limit recorded in a dataset's manifest."""
+    from trailblazer.io.sim_dataset import read_manifest
+
+    veh = read_manifest(data).get("config", {}).get("vehicle", {})
+    v = veh.get("max_slope_deg")
+    return float(v) if v is not None else None
 
 
 def run_training(*, data: str | os.PathLike[str], output: str | os.PathLike[str],
                  work_dir: str | os.PathLike[str], epochs: int, resume: bool = False,
                  options: dict[str, Any] | None = None, limit: int | None = None,
                  threads: int = 0, time_budget_s: float | None = None,
-                 overwrite: bool = False, device: str = "cpu") -> dict[str, Any]:
+                 overwrite: bool = False, device: str = "cpu",
+                 max_slope_deg: float | None = None) -> dict[str, Any]:
     """Train (or resume) and write the model file when all epochs are done.
+
+    ``max_slope_deg`` (None: the dataset vehicle's limit; 0: none) makes steeper
+    cells impassable in training and in every use of the model.
 
     Returns
     -------
@@ -76,7 +90,6 @@ def run_training(*, data: str | os.PathLike[str], output: str | os.PathLike[str]
     work = Path(work_dir)
     ckpt_path = work / "checkpoint.pt"
     norm = FeatureNormalization()
-    doc, ds = _load_data(data, limit, norm)
     if resume:
         if not ckpt_path.is_file():
             raise InputFileError(ckpt_path, "no checkpoint to resume from")
@@ -90,9 +103,14 @@ def run_training(*, data: str | os.PathLike[str], output: str | os.PathLike[str]
         if not work.parent.is_dir():
             raise InputFileError(work, f"folder {work.parent} does not exist")
         work.mkdir(exist_ok=True)
-        cfg = TrainConfig(epochs=epochs, **(options or {}))
-        trainer = Trainer(cfg, channels=ds.channels, device=device)
+        slope = _vehicle_max_slope(data) if max_slope_deg is None else max_slope_deg
+        cfg = TrainConfig(epochs=epochs, max_slope_deg=slope or None, **(options or {}))
+        trainer = Trainer(cfg, channels=4, device=device)
     cfg = trainer.config
+    doc, ds = _load_data(data, limit, norm, cfg.max_slope_deg)
+    if ds.channels != trainer.net_config.in_channels:
+        raise InputFileError(data, f"{ds.channels} input layers, the network takes "
+                                   f"{trainer.net_config.in_channels}")
     train_ds, val_ds = ds.split(cfg.val_fraction, seed=cfg.seed)
     log.info("training on %d demonstrations, validating on %d", len(train_ds), len(val_ds))
 
@@ -125,7 +143,8 @@ def run_training(*, data: str | os.PathLike[str], output: str | os.PathLike[str]
         }
         model_path = save_model_file(output, trainer.final_state(), config=trainer.net_config
                                      .to_dict(), normalization=norm.to_dict(),
-                                     lethal_semantic=list(LETHAL_SEMANTIC), metadata=meta,
+                                     lethal_semantic=list(LETHAL_SEMANTIC),
+                                     max_slope_deg=cfg.max_slope_deg, metadata=meta,
                                      overwrite=overwrite or resume)
         log.info("wrote %s (best epoch %d, val loss %.5f)", model_path, best + 1,
                  hist[best]["val_loss"] if hist else float("nan"))
@@ -154,7 +173,7 @@ def run_evaluation(*, model: str | None, data: str | os.PathLike[str],
     if threads > 0:
         torch.set_num_threads(int(threads))
     net, norm, mdoc = load_costmap_model(model, device=device)
-    doc, ds = _load_data(data, limit, norm)
+    doc, ds = _load_data(data, limit, norm, mdoc.get("max_slope_deg"))
     x = ds.images.astype(np.float32)
     maps = {
         "model": predict_costmaps(net, x, device=device),
@@ -170,6 +189,7 @@ def run_evaluation(*, model: str | None, data: str | os.PathLike[str],
                            ("commit", "seed", "epochs", "train_seconds", "val_loss")},
         "data": {"path": str(data), "seed": doc.get("seed"), "count": len(ds)},
         "hand_tuned_weights": HAND_TUNED_WEIGHTS,
+        "max_slope_deg": mdoc.get("max_slope_deg"),
         "created": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
         **res,
     }

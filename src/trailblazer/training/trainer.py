@@ -32,6 +32,7 @@ from trailblazer.errors import ConfigError
 from trailblazer.models.costmap_net import CostmapNet, CostmapNetConfig
 from trailblazer.planning.differentiable import DifferentiableAstar
 from trailblazer.training.dataset import Batch, PathDataset
+from trailblazer.training.losses import history_l1_loss, path_cost_margin_loss
 
 __all__ = ["TrainConfig", "Trainer", "history_l1_loss"]
 
@@ -70,6 +71,17 @@ class TrainConfig:
     seed : int
     grad_clip : float
         Gradient norm clip (0: off).
+    path_cost_weight : float
+        Weight of the path-cost margin term
+        (:func:`~trailblazer.training.losses.path_cost_margin_loss`) added to the
+        paper's history loss; 0 (default) trains with the paper's loss alone.
+    path_cost_margin : float
+        Its margin: off-expert cells are that much cheaper when the competing
+        path is planned.
+    max_slope_deg : float, optional
+        Cells steeper than this are impassable for the planners (the vehicle's
+        limit; recorded in the model file and applied wherever it is used).
+        None: no slope rule.
     net : dict
         :class:`~trailblazer.models.costmap_net.CostmapNetConfig` as a dict.
     """
@@ -88,6 +100,9 @@ class TrainConfig:
     Tmax: float = 1.0
     seed: int = 0
     grad_clip: float = 5.0
+    path_cost_weight: float = 0.0
+    path_cost_margin: float = 0.2
+    max_slope_deg: float | None = None
     net: dict[str, Any] = field(default_factory=lambda: CostmapNetConfig().to_dict())
 
     def __post_init__(self) -> None:
@@ -102,6 +117,11 @@ class TrainConfig:
             raise ConfigError(f"lr must be positive, got {self.lr}")
         if not 0 <= self.val_fraction < 1:
             raise ConfigError(f"val_fraction must be in [0, 1), got {self.val_fraction}")
+        if self.path_cost_weight < 0 or not 0 <= self.path_cost_margin < 1:
+            raise ConfigError(f"need path_cost_weight >= 0 and 0 <= path_cost_margin < 1, got "
+                              f"{self.path_cost_weight}, {self.path_cost_margin}")
+        if self.max_slope_deg is not None and not 0 < self.max_slope_deg < 90:
+            raise ConfigError(f"max_slope_deg must be in (0, 90), got {self.max_slope_deg}")
 
     def to_dict(self) -> dict[str, Any]:
         """Plain dict."""
@@ -115,11 +135,6 @@ class TrainConfig:
         if unknown:
             raise ConfigError(f"unknown training options {sorted(unknown)}")
         return cls(**d)
-
-
-def history_l1_loss(histories: torch.Tensor, path_maps: torch.Tensor) -> torch.Tensor:
-    """The paper's loss: mean |history − expert path map| over all cells of the batch."""
-    return (histories - path_maps).abs().mean()
 
 
 class Trainer:
@@ -176,9 +191,14 @@ class Trainer:
         x = b.inputs.to(self.device)
         cost = self.model(x)
         self.planner.train(train)
-        out = self.planner(cost, b.start_maps.to(self.device), b.goal_maps.to(self.device),
-                           b.free_maps.to(self.device))
-        return history_l1_loss(out.histories, b.path_maps.to(self.device)), out
+        free = b.free_maps.to(self.device)
+        out = self.planner(cost, b.start_maps.to(self.device), b.goal_maps.to(self.device), free)
+        loss = history_l1_loss(out.histories, b.path_maps.to(self.device))
+        c = self.config
+        if c.path_cost_weight > 0 and b.segments:
+            loss = loss + c.path_cost_weight * path_cost_margin_loss(
+                cost, free, b.segments, margin=c.path_cost_margin)
+        return loss, out
 
     def train_epoch(self, data: PathDataset,
                     progress: Callable[[int, int, float], None] | None = None) -> float:

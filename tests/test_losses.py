@@ -1,0 +1,102 @@
+"""The path-cost margin loss (maximum margin planning) against plain path-cost oracles."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from trailblazer.planning.grid import shortest_path
+from trailblazer.sim.experts import path_cost
+from trailblazer.training.losses import path_cost_margin_loss, path_weight_map
+
+
+def _random_walk(rng: np.random.Generator, n: int, size: int) -> np.ndarray:
+    steps = np.array([(-1, -1), (-1, 0), (-1, 1), (0, -1), (0, 1), (1, -1), (1, 0), (1, 1)])
+    p = [np.array([size // 2, size // 2])]
+    for k in rng.integers(0, 8, n):
+        p.append(np.clip(p[-1] + steps[k], 0, size - 1))
+    cells = np.array(p)
+    keep = np.r_[True, np.any(np.diff(cells, axis=0) != 0, axis=1)]  # drop clipped repeats
+    return cells[keep]
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(0, 10_000), st.integers(2, 30))
+def test_weight_map_gives_the_geometric_path_cost(seed: int, n: int) -> None:
+    rng = np.random.default_rng(seed)
+    cells = _random_walk(rng, n, 12)
+    cost = rng.uniform(0.1, 5.0, (12, 12))
+    w = path_weight_map(cells, cost.shape)
+    # Oracle: the simulator's step-by-step path cost (cell size 1).
+    assert float((w * cost).sum()) == pytest.approx(path_cost(cost, cells, 1.0), rel=1e-12)
+
+
+def _batch(cost: np.ndarray) -> torch.Tensor:
+    return torch.tensor(cost[None, None], dtype=torch.float64, requires_grad=True)
+
+
+def test_zero_when_the_expert_is_cheapest_by_the_margin() -> None:
+    cost = np.full((9, 9), 5.0)
+    seg = np.array([(4, c) for c in range(9)])
+    cost[4, :] = 1.0  # a cheap corridor: any detour costs far more than 20 % extra
+    c = _batch(cost)
+    loss = path_cost_margin_loss(c, torch.ones_like(c), [seg], margin=0.2)
+    assert float(loss.detach()) == 0.0
+
+
+def test_penalises_a_cheaper_alternative_with_the_right_gradient() -> None:
+    cost = np.ones((9, 9))
+    seg = np.array([(4, 0), (3, 1), (2, 2), (2, 3), (2, 4), (2, 5), (2, 6), (3, 7), (4, 8)])
+    c = _batch(cost)
+    loss = path_cost_margin_loss(c, torch.ones_like(c), [seg], margin=0.2)
+    # Oracle: log(C(expert) / C_aug(best)) with the planner run on the augmented costs.
+    on = np.zeros((9, 9), bool)
+    on[seg[:, 0], seg[:, 1]] = True
+    aug = np.where(on, cost, 0.8 * cost)
+    best = np.asarray(shortest_path(aug, (4, 0), (4, 8)).cells)
+    expect = np.log(path_cost(cost, seg, 1.0) / path_cost(aug, best, 1.0))
+    assert float(loss.detach()) == pytest.approx(expect, rel=1e-9) and expect > 0
+    loss.backward()
+    g = c.grad[0, 0].numpy()
+    assert (g[on & ~np.isin(np.arange(81).reshape(9, 9), best[:, 0] * 9 + best[:, 1])] > 0).all()
+    off_best = np.zeros((9, 9), bool)
+    off_best[best[:, 0], best[:, 1]] = True
+    assert (g[off_best & ~on] < 0).all()  # make the shortcut dearer
+    # Blocking the shortcut row leaves only detours: the loss falls.
+    free = np.ones((9, 9))
+    free[4, 1:8] = 0
+    free[3, 2:7] = 0
+    c2 = _batch(cost)
+    blocked = path_cost_margin_loss(c2, torch.tensor(free[None, None]), [seg], margin=0.2)
+    assert float(blocked.detach()) < float(loss.detach())
+
+
+def test_margin_range_and_short_segments() -> None:
+    c = _batch(np.ones((4, 4)))
+    with pytest.raises(ValueError):
+        path_cost_margin_loss(c, torch.ones_like(c), [np.array([[0, 0], [1, 1]])], margin=1.0)
+    assert float(path_cost_margin_loss(c, torch.ones_like(c), [np.array([[0, 0]])])) == 0.0
+
+
+def test_minimising_the_margin_makes_the_expert_path_optimal() -> None:
+    # Descend on free log-costs: the loss reaches 0, and then the exact planner's path on
+    # the learned costs is the expert's (a detour it would never take on uniform costs).
+    seg = np.array([(6, 0), (5, 1), (4, 2), (3, 3), (3, 4), (3, 5), (3, 6), (3, 7), (4, 8),
+                    (5, 9), (6, 10)])
+    logc = torch.zeros(1, 1, 11, 11, dtype=torch.float64, requires_grad=True)
+    opt = torch.optim.Adam([logc], lr=0.1)
+    free = torch.ones(1, 1, 11, 11)
+    for _ in range(300):
+        opt.zero_grad()
+        loss = path_cost_margin_loss(logc.exp(), free, [seg], margin=0.2)
+        if float(loss.detach()) == 0.0:
+            break
+        loss.backward()
+        opt.step()
+    assert float(loss.detach()) == 0.0
+    learned = logc.detach().exp()[0, 0].numpy()
+    planned = np.asarray(shortest_path(learned, (6, 0), (6, 10)).cells)
+    np.testing.assert_array_equal(planned, seg)
