@@ -78,7 +78,7 @@ def test_margin_range_and_short_segments() -> None:
     c = _batch(np.ones((4, 4)))
     with pytest.raises(ValueError):
         path_cost_margin_loss(c, torch.ones_like(c), [np.array([[0, 0], [1, 1]])], margin=1.0)
-    assert float(path_cost_margin_loss(c, torch.ones_like(c), [np.array([[0, 0]])])) == 0.0
+    assert float(path_cost_margin_loss(c, torch.ones_like(c), [np.array([[0, 0]])]).detach()) == 0.0
 
 
 def test_minimising_the_margin_makes_the_expert_path_optimal() -> None:

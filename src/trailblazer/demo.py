@@ -72,8 +72,9 @@ def run_demo(out: Path) -> list[Path]:
     if not curves.exists() and log_csv.is_file():
         from trailblazer.io.export_curves import write_training_curves
 
-        write_training_curves(log_csv, curves,
-                              title="Default model 'sim': history L1 loss per epoch")
+        write_training_curves(log_csv, curves, columns=("train_loss", "val_loss", "lr"),
+                              title="Default model 'sim': training loss per epoch (history L1 "
+                                    "+ path-cost margin)")
     log.info("demo summary: %s", result.summary)
     files = (config, features_png, curves, *result.outputs.values())
     return sorted({Path(p).resolve() for p in files if Path(p).exists()})

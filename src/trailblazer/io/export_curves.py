@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -53,14 +54,20 @@ def read_training_log(path: PathLike) -> dict[str, np.ndarray]:
 
 
 def write_training_curves(log_path: PathLike, out_path: PathLike, *, title: str | None = None,
-                          overwrite: bool = False, dpi: int = 110) -> Path:
-    """Read a training log and write its curves picture (format from the suffix)."""
+                          overwrite: bool = False, dpi: int = 110,
+                          columns: Sequence[str] | None = None) -> Path:
+    """Read a training log and write its curves picture (format from the suffix).
+
+    ``columns`` plots only those columns (besides ``epoch``; all by default).
+    """
     from trailblazer.io.atomic import check_output
     from trailblazer.io.figures import save_figure
     from trailblazer.viz.curves import training_curves
 
     check_output(out_path, overwrite)
     log = read_training_log(log_path)
+    if columns is not None:
+        log = {k: v for k, v in log.items() if k == "epoch" or k in columns}
     try:
         fig = training_curves(log, title=title)
     except InputError as exc:
