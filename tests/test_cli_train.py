@@ -58,6 +58,7 @@ def test_train_resume_eval_costmap(sim_dirs: tuple[Path, Path], tmp_path: Path) 
     doc = torch.load(model, weights_only=True)
     assert doc["format"] == "trailblazer-costmap-model" and doc["metadata"]["epochs"] == 2
     assert doc["normalization"]["kind"] == "FeatureNormalization"
+    assert doc["max_slope_deg"] == 25.0  # the simulated vehicle's limit, from the manifest
     net, _, _ = load_costmap_model(model)
     assert net(torch.zeros(1, 4, 9, 7)).shape == (1, 1, 9, 7)
 
@@ -84,8 +85,23 @@ def test_train_resume_eval_costmap(sim_dirs: tuple[Path, Path], tmp_path: Path) 
     cm = read_raster(out)
     assert cm.grid == w.grid and cm.band_names == ("cost",)
     c = cm.band("cost")
-    lethal = np.isin(w.semantic, [2, 4, 5])
+    lethal = np.isin(w.semantic, [2, 4, 5]) | (w.slope > 25.0)
     assert np.isinf(c[lethal]).all() and (c[~lethal] > 0).all() and np.isfinite(c[~lethal]).all()
+
+
+def test_train_options_reach_the_model_file(sim_dirs: tuple[Path, Path],
+                                            tmp_path: Path) -> None:
+    train, _ = sim_dirs
+    model = tmp_path / "m.pt"
+    assert main(["train", "--data", str(train), "-o", str(model), "--crop", "16",
+                 "--batch-size", "4", "--val-fraction", "0.25", "--epochs", "1",
+                 "--path-cost-weight", "1.5", "--path-cost-margin", "0.1", "--max-slope", "0",
+                 "--max-cost", "20"]) == 0
+    doc = torch.load(model, weights_only=True)
+    cfg = doc["metadata"]["train_config"]
+    assert (cfg["path_cost_weight"], cfg["path_cost_margin"]) == (1.5, 0.1)
+    assert doc["max_slope_deg"] is None and cfg["max_slope_deg"] is None
+    assert doc["config"]["max_cost"] == 20.0
 
 
 def test_models_list_and_default(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

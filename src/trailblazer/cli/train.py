@@ -50,10 +50,12 @@ def train(
     max_slope: float = typer.Option(
         -1.0, "--max-slope",
         help="Cells steeper than this (degrees) are impassable for the planners; "
-             "-1: the simulated vehicle's limit; 0: no slope rule."),
+             "-1: the simulated vehicle's limit; 0: no slope rule. With --site the init "
+             "model's limit is kept."),
     max_cost: float = typer.Option(
-        10.0, "--max-cost", help="Upper bound of the network's cost output (sigmoid range "
-                                 "[0.01, MAX]); higher lets it price hazards it cannot block."),
+        10.0, "--max-cost",
+        help="Upper bound of the network's cost output (sigmoid range [0.01, MAX]) with "
+             "--data; --site keeps the init model's network."),
     limit: int = typer.Option(0, "--limit", help="Use only the first N instances (0: all)."),
     threads: int = typer.Option(0, "--threads", help="torch threads (0: leave as is)."),
     time_budget: float = typer.Option(0.0, "--time-budget",
