@@ -123,14 +123,16 @@ def test_trainer_adds_the_path_cost_margin_term(small_data: PathDataset) -> None
     assert float(l2) == pytest.approx(float(l0) + 2.0 * float(m), rel=1e-5)
 
 
-def test_resume_is_exact(small_data: PathDataset, tmp_path) -> None:  # type: ignore[no-untyped-def]
+@pytest.mark.parametrize("path_cost_weight", [0.0, 1.0])
+def test_resume_is_exact(small_data: PathDataset, tmp_path,  # type: ignore[no-untyped-def]
+                         path_cost_weight: float) -> None:
     from trailblazer.io.model_file import load_checkpoint, save_checkpoint
 
     tr, va = small_data.split(0.25, seed=0)
-    full = Trainer(_cfg(epochs=2))
+    full = Trainer(_cfg(epochs=2, path_cost_weight=path_cost_weight))
     full.fit(tr, va)
 
-    part = Trainer(_cfg(epochs=2))
+    part = Trainer(_cfg(epochs=2, path_cost_weight=path_cost_weight))
     part.fit(tr, va, time_budget_s=0.0)  # stops after the first epoch, like an interruption
     assert part.epoch == 1
     save_checkpoint(part.checkpoint(), tmp_path / "ck.pt")
