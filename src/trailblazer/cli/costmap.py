@@ -20,7 +20,8 @@ def costmap(
     tile: int = typer.Option(512, "--tile", help="Tile side in cells for large inputs."),
     overlap: int = typer.Option(32, "--overlap", help="Tile overlap in cells."),
     keep_lethal: bool = typer.Option(False, "--keep-lethal",
-                                     help="Do not make lethal semantic classes impassable."),
+                                     help="Do not make lethal semantic classes and cells "
+                                          "steeper than the model's slope limit impassable."),
     overwrite: bool = typer.Option(False, "--overwrite"),
 ) -> None:
     """Predict a costmap on the features' grid (inf = impassable)."""
