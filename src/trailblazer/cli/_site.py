@@ -29,7 +29,7 @@ from typing import Any
 
 import numpy as np
 
-from trailblazer.errors import InputError, InputFileError, ModelFileError, OutputExistsError
+from trailblazer.errors import InputError, InputFileError, ModelFileError
 
 __all__ = ["SiteData", "load_site_data", "train_on_site", "eval_on_site"]
 
@@ -214,29 +214,17 @@ def train_on_site(
 
     from trailblazer.features.normalize import FeatureNormalization
     from trailblazer.io.atomic import check_output
-    from trailblazer.io.figures import save_figure
-    from trailblazer.io.model_file import (
-        load_checkpoint,
-        load_model_file,
-        resolve_model,
-        save_checkpoint,
-        save_model_file,
-        write_training_log,
-    )
-    from trailblazer.training.plots import loss_curve_figure
-    from trailblazer.training.run import git_commit
+    from trailblazer.io.model_file import load_model_file, resolve_model, save_model_file
+    from trailblazer.training.run import check_run_dir, epoch_writer, git_commit, resume_trainer
     from trailblazer.training.trainer import TrainConfig, Trainer
 
     if threads > 0:
         torch.set_num_threads(int(threads))
     out = Path(output)
     work = out.with_name(out.name + ".train")
-    ckpt_path = work / "checkpoint.pt"
     if not resume:
         check_output(out, overwrite)
-        if ckpt_path.exists() and not overwrite:
-            raise OutputExistsError(f"{ckpt_path}: a training run exists (use --resume to "
-                                    "continue it or --overwrite to start again)")
+        check_run_dir(work, overwrite=overwrite, create=False)  # fail before reading data
     init_path = resolve_model(init)
     init_doc = load_model_file(init_path)
     norm = FeatureNormalization.from_dict(init_doc["normalization"])
@@ -255,15 +243,9 @@ def train_on_site(
              len(train_ds), len(val_ds), train_in.crop)
 
     if resume:
-        if not ckpt_path.is_file():
-            raise InputFileError(ckpt_path, "no checkpoint to resume from")
-        trainer = Trainer.from_checkpoint(load_checkpoint(ckpt_path), device=device,
-                                          epochs=epochs)
-        log.info("resuming after epoch %d of %d", trainer.epoch, epochs)
+        trainer = resume_trainer(work, epochs=epochs, device=device)
     else:
-        if not work.parent.is_dir():
-            raise InputFileError(work, f"folder {work.parent} does not exist")
-        work.mkdir(exist_ok=True)
+        check_run_dir(work, overwrite=overwrite)
         # No weight decay: the history loss's gradients are tiny (a mean over every cell of
         # every crop), so Adam's L2 term would outweigh them and drag the weights instead.
         cfg = TrainConfig(epochs=epochs, batch_size=batch_size, lr=lr, weight_decay=0.0,
@@ -280,14 +262,8 @@ def train_on_site(
             log.info("validation loss of the initial model: %.5f", trainer.best_val)
     init_val = trainer.best_val if not trainer.history else None
 
-    def on_epoch_end(t: Trainer) -> None:
-        save_checkpoint(t.checkpoint(), ckpt_path)
-        write_training_log(t.history, work / "log.csv")
-        save_figure(loss_curve_figure(t.history, "Fine-tuning on a real site"),
-                    work / "loss.png", overwrite=True)
-
-    trainer.fit(train_ds, val_ds, on_epoch_end=on_epoch_end, progress=progress,
-                time_budget_s=time_budget_s)
+    trainer.fit(train_ds, val_ds, on_epoch_end=epoch_writer(work, "Fine-tuning on a real site"),
+                progress=progress, time_budget_s=time_budget_s)
     cfg = trainer.config
     finished = trainer.epoch >= cfg.epochs
     counts = {"train": len(train_ds), "val": len(val_ds)}

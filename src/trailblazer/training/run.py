@@ -19,7 +19,8 @@ import numpy as np
 
 from trailblazer.errors import InputFileError, OutputExistsError
 
-__all__ = ["run_training", "run_evaluation", "git_commit"]
+__all__ = ["run_training", "run_evaluation", "git_commit", "check_run_dir", "resume_trainer",
+           "epoch_writer"]
 
 log = logging.getLogger(__name__)
 
@@ -33,6 +34,45 @@ def git_commit() -> str:
         return out.stdout.strip() or "unknown"
     except (OSError, subprocess.SubprocessError):
         return "unknown"
+
+
+def check_run_dir(work: Path, *, overwrite: bool, create: bool = True) -> None:
+    """Refuse to start a new run over an existing one in ``work``; create ``work``."""
+    ckpt = work / "checkpoint.pt"
+    if ckpt.exists() and not overwrite:
+        raise OutputExistsError(f"{ckpt}: a training run exists (use --resume to continue it "
+                                "or --overwrite to start again)")
+    if not work.parent.is_dir():
+        raise InputFileError(work, f"folder {work.parent} does not exist")
+    if create:
+        work.mkdir(exist_ok=True)
+
+
+def resume_trainer(work: Path, *, epochs: int, device: str = "cpu") -> Any:
+    """The :class:`~trailblazer.training.trainer.Trainer` saved in ``work/checkpoint.pt``."""
+    from trailblazer.io.model_file import load_checkpoint
+    from trailblazer.training.trainer import Trainer
+
+    ckpt = work / "checkpoint.pt"
+    if not ckpt.is_file():
+        raise InputFileError(ckpt, "no checkpoint to resume from")
+    trainer = Trainer.from_checkpoint(load_checkpoint(ckpt), device=device, epochs=epochs)
+    log.info("resuming after epoch %d of %d", trainer.epoch, epochs)
+    return trainer
+
+
+def epoch_writer(work: Path, title: str) -> Any:
+    """The ``on_epoch_end`` callback: checkpoint, ``log.csv`` and ``loss.png`` in ``work``."""
+    from trailblazer.io.figures import save_figure
+    from trailblazer.io.model_file import save_checkpoint, write_training_log
+    from trailblazer.training.plots import loss_curve_figure
+
+    def on_epoch_end(t: Any) -> None:
+        save_checkpoint(t.checkpoint(), work / "checkpoint.pt")
+        write_training_log(t.history, work / "log.csv")
+        save_figure(loss_curve_figure(t.history, title), work / "loss.png", overwrite=True)
+
+    return on_epoch_end
 
 
 def _load_data(data: str | os.PathLike[str], limit: int | None, norm: Any,
@@ -74,35 +114,18 @@ def run_training(*, data: str | os.PathLike[str], output: str | os.PathLike[str]
     import torch
 
     from trailblazer.features.normalize import FeatureNormalization
-    from trailblazer.io.figures import save_figure
-    from trailblazer.io.model_file import (
-        load_checkpoint,
-        save_checkpoint,
-        save_model_file,
-        write_training_log,
-    )
+    from trailblazer.io.model_file import save_model_file
     from trailblazer.training.dataset import LETHAL_SEMANTIC
-    from trailblazer.training.plots import loss_curve_figure
     from trailblazer.training.trainer import TrainConfig, Trainer
 
     if threads > 0:
         torch.set_num_threads(int(threads))
     work = Path(work_dir)
-    ckpt_path = work / "checkpoint.pt"
     norm = FeatureNormalization()
     if resume:
-        if not ckpt_path.is_file():
-            raise InputFileError(ckpt_path, "no checkpoint to resume from")
-        trainer = Trainer.from_checkpoint(load_checkpoint(ckpt_path), device=device,
-                                          epochs=epochs)
-        log.info("resuming after epoch %d of %d", trainer.epoch, epochs)
+        trainer = resume_trainer(work, epochs=epochs, device=device)
     else:
-        if ckpt_path.exists() and not overwrite:
-            raise OutputExistsError(f"{ckpt_path}: a training run exists (use --resume to "
-                                    "continue it or --overwrite to start again)")
-        if not work.parent.is_dir():
-            raise InputFileError(work, f"folder {work.parent} does not exist")
-        work.mkdir(exist_ok=True)
+        check_run_dir(work, overwrite=overwrite)
         slope = _vehicle_max_slope(data) if max_slope_deg is None else max_slope_deg
         cfg = TrainConfig(epochs=epochs, max_slope_deg=slope or None, **(options or {}))
         trainer = Trainer(cfg, channels=4, device=device)
@@ -114,13 +137,8 @@ def run_training(*, data: str | os.PathLike[str], output: str | os.PathLike[str]
     train_ds, val_ds = ds.split(cfg.val_fraction, seed=cfg.seed)
     log.info("training on %d demonstrations, validating on %d", len(train_ds), len(val_ds))
 
-    def on_epoch_end(t: Trainer) -> None:
-        save_checkpoint(t.checkpoint(), ckpt_path)
-        write_training_log(t.history, work / "log.csv")
-        save_figure(loss_curve_figure(t.history, "Costmap network training"),
-                    work / "loss.png", overwrite=True)
-
-    trainer.fit(train_ds, val_ds, on_epoch_end=on_epoch_end, time_budget_s=time_budget_s)
+    trainer.fit(train_ds, val_ds, on_epoch_end=epoch_writer(work, "Costmap network training"),
+                time_budget_s=time_budget_s)
     finished = trainer.epoch >= cfg.epochs
     model_path = None
     if finished:
