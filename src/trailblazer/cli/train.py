@@ -63,7 +63,8 @@ def train(
                                            "seconds (resume later); 0: no limit."),
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing model file."),
 ) -> None:
-    """Train a costmap network on simulated demonstrations (the paper's history L1 loss).
+    """Train a costmap network on demonstrations (the paper's history L1 loss, plus an
+    optional path-cost margin term: --path-cost-weight).
 
     Checkpoints, a CSV log and a loss-curve PNG are written to OUTPUT.train/ after
     every epoch; the model file is written when all epochs are done.
