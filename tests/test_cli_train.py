@@ -151,3 +151,13 @@ def test_train_and_eval_need_one_data_source(tmp_path, capsys):
         err = capsys.readouterr().err
         assert "--data" in err or "--demos" in err
     assert not (tmp_path / "m.pt").exists()
+
+
+def test_bad_dataset_leaves_no_run_folder(tmp_path, capsys):
+    from trailblazer.cli.main import main
+
+    bad = tmp_path / "not_a_dataset"
+    bad.mkdir()
+    assert main(["train", "--data", str(bad), "-o", str(tmp_path / "m.pt")]) == 2
+    assert str(bad) in capsys.readouterr().err
+    assert not (tmp_path / "m.pt").exists() and not (tmp_path / "m.pt.train").exists()

@@ -125,7 +125,7 @@ def run_training(*, data: str | os.PathLike[str], output: str | os.PathLike[str]
     if resume:
         trainer = resume_trainer(work, epochs=epochs, device=device)
     else:
-        check_run_dir(work, overwrite=overwrite)
+        check_run_dir(work, overwrite=overwrite, create=False)  # created once the data reads
         slope = _vehicle_max_slope(data) if max_slope_deg is None else max_slope_deg
         cfg = TrainConfig(epochs=epochs, max_slope_deg=slope or None, **(options or {}))
         trainer = Trainer(cfg, channels=4, device=device)
@@ -134,6 +134,7 @@ def run_training(*, data: str | os.PathLike[str], output: str | os.PathLike[str]
     if ds.channels != trainer.net_config.in_channels:
         raise InputFileError(data, f"{ds.channels} input layers, the network takes "
                                    f"{trainer.net_config.in_channels}")
+    work.mkdir(exist_ok=True)
     train_ds, val_ds = ds.split(cfg.val_fraction, seed=cfg.seed)
     log.info("training on %d demonstrations, validating on %d", len(train_ds), len(val_ds))
 
