@@ -97,14 +97,7 @@ def predict_costmap(
         log.info("no LiDAR intensity on this site: imputing the expected intensity of each "
                  "cell's surface (trailblazer.costmap.expected_intensity)")
         inputs = inputs.with_band("intensity", expected_intensity(stack))
+    max_slope = None if keep_lethal else doc.get("max_slope_deg")
     out: Raster = costmap_raster(net, norm, inputs, tile=tile, overlap=overlap, lethal=lethal,
-                                 device=device)
-    max_slope = doc.get("max_slope_deg")
-    if max_slope is not None and not keep_lethal:
-        with np.errstate(invalid="ignore"):
-            steep = inputs.band("slope") > float(max_slope)
-        if steep.any():
-            log.info("%d cells steeper than the model's %.1f° limit are impassable",
-                     int(steep.sum()), float(max_slope))
-            out = out.with_band("cost", np.where(steep, np.inf, out.band("cost")))
+                                 max_slope_deg=max_slope, device=device)
     return out

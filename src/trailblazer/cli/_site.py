@@ -245,7 +245,7 @@ def train_on_site(
     if resume:
         trainer = resume_trainer(work, epochs=epochs, device=device)
     else:
-        check_run_dir(work, overwrite=overwrite)
+        work.mkdir(exist_ok=True)  # checked before the data was read
         # No weight decay: the history loss's gradients are tiny (a mean over every cell of
         # every crop), so Adam's L2 term would outweigh them and drag the weights instead.
         cfg = TrainConfig(epochs=epochs, batch_size=batch_size, lr=lr, weight_decay=0.0,

@@ -84,8 +84,8 @@ def train(
         train_on_site(init=init, site=site, demos=demos, output=output, demo_tags=demo_tags,
                       epochs=epochs, seed=seed, resume=resume, overwrite=overwrite,
                       threads=threads, time_budget_s=time_budget or None,
-                      **({"lr": lr} if lr is not None else {}),
-                      **({"batch_size": batch_size} if batch_size is not None else {}),
+                      **{k: v for k, v in (("lr", lr), ("batch_size", batch_size))
+                         if v is not None},
                       path_cost_weight=path_cost_weight, path_cost_margin=path_cost_margin)
         return
     from trailblazer.models.costmap_net import CostmapNetConfig

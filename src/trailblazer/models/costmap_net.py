@@ -321,6 +321,7 @@ def predict_tiled(model: nn.Module, inputs: Any, *, tile: int = 512, overlap: in
 
 def costmap_raster(model: nn.Module, norm: Any, stack: Any, *, tile: int = 512,
                    overlap: int = 32, lethal: tuple[int, ...] | list[int] = (2, 4, 5),
+                   max_slope_deg: float | None = None,
                    device: str | torch.device = "cpu") -> Any:
     """A costmap :class:`~trailblazer.raster.Raster` (band ``cost``) on the stack's grid.
 
@@ -335,6 +336,8 @@ def costmap_raster(model: nn.Module, norm: Any, stack: Any, *, tile: int = 512,
         See :func:`predict_tiled`.
     lethal : sequence of int
         Semantic codes set to ``inf`` (impassable); empty to keep the network's costs.
+    max_slope_deg : float, optional
+        Cells steeper than this (the model's vehicle limit) are set to ``inf`` too.
     device : str or torch.device
     """
     import numpy as np
@@ -344,8 +347,11 @@ def costmap_raster(model: nn.Module, norm: Any, stack: Any, *, tile: int = 512,
 
     x = normalize_stack(stack, norm)
     cost = predict_tiled(model, x, tile=tile, overlap=overlap, device=device)
-    if lethal:
+    if lethal or max_slope_deg is not None:
+        from trailblazer.training.dataset import free_mask  # the planners' one passability rule
+
         sem = np.nan_to_num(np.asarray(stack.band("semantic"), dtype=np.float64), nan=0.0)
-        cost[np.isin(sem.astype(np.int64), np.asarray(lethal, dtype=np.int64))] = np.inf
+        cost[~free_mask(sem.astype(np.int64), lethal, slope=stack.band("slope"),
+                        max_slope_deg=max_slope_deg)] = np.inf
     return Raster(cost[np.newaxis], stack.grid, ("cost",),
                   tags={"units": "relative cost per metre"})

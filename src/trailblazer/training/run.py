@@ -115,6 +115,7 @@ def run_training(*, data: str | os.PathLike[str], output: str | os.PathLike[str]
 
     from trailblazer.features.normalize import FeatureNormalization
     from trailblazer.io.model_file import save_model_file
+    from trailblazer.models.costmap_net import CostmapNetConfig
     from trailblazer.training.dataset import LETHAL_SEMANTIC
     from trailblazer.training.trainer import TrainConfig, Trainer
 
@@ -128,7 +129,8 @@ def run_training(*, data: str | os.PathLike[str], output: str | os.PathLike[str]
         check_run_dir(work, overwrite=overwrite, create=False)  # created once the data reads
         slope = _vehicle_max_slope(data) if max_slope_deg is None else max_slope_deg
         cfg = TrainConfig(epochs=epochs, max_slope_deg=slope or None, **(options or {}))
-        trainer = Trainer(cfg, channels=4, device=device)
+        channels = CostmapNetConfig.from_dict(cfg.net).in_channels  # checked against the data
+        trainer = Trainer(cfg, channels=channels, device=device)
     cfg = trainer.config
     doc, ds = _load_data(data, limit, norm, cfg.max_slope_deg)
     if ds.channels != trainer.net_config.in_channels:
