@@ -139,3 +139,8 @@ def test_cli_bench_mp(mpd, tmp_path, capsys):
     rc = main(["bench", "mp", "--data", str(mpd), "--map-type", "single_bugtrap", "--epochs",
                "2", "--encoder", "cnn", "--max-maps", "5", "-o", str(out)])
     assert rc == 2  # other settings than the file's
+
+
+def test_config_key_records_precision_only_when_not_default():
+    assert "precision" not in MPConfig(encoder="cnn").key()  # older results files still match
+    assert MPConfig(encoder="unet", precision="bf16").key()["precision"] == "bf16"

@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import pytest
 import torch
 
+from trailblazer.errors import InputError
 from trailblazer.models.encoders import PlainCNN, UNetVGG16BN, build_encoder
 from trailblazer.models.neural_astar import NeuralAstar, vanilla_astar
 
@@ -83,3 +85,27 @@ def test_vanilla_astar_is_optimal_on_open_map():
     goal[0, 0, 8, 9] = 1
     out = vanilla_astar(maps, start, goal)
     assert int(out.paths.sum()) - 1 == max(6, 8)
+
+
+def test_bf16_precision_keeps_float32_costs_and_gradients():
+    torch.manual_seed(0)
+    maps, start, goal = _batch(2, 16)
+    for name in ("cnn", "unet"):
+        ref = NeuralAstar(name, Tmax=0.25).eval()
+        net = NeuralAstar(name, Tmax=0.25, precision="bf16").eval()
+        net.load_state_dict(ref.state_dict())
+        with torch.no_grad():
+            c_ref, c = ref.cost_maps(maps, start, goal), net.cost_maps(maps, start, goal)
+        assert c.dtype == torch.float32 and c.is_contiguous()
+        # the last layer runs in float32: values are not on bfloat16's coarse grid
+        assert not torch.equal(c, c.to(torch.bfloat16).float())
+        assert float((c - c_ref).abs().max()) < 0.1  # bfloat16 body, same function
+        out = net.train()(maps, start, goal)
+        out.histories.mean().backward()
+        grads = [p.grad for p in net.encoder.parameters()]
+        assert all(g is not None and g.dtype == torch.float32 for g in grads)
+
+
+def test_unknown_precision_is_refused():
+    with pytest.raises(InputError, match="precision"):
+        NeuralAstar("cnn", precision="fp16")

@@ -69,12 +69,15 @@ class MPConfig:
     test_seed: int = 2020
     n_bootstrap: int = 10000
     max_maps: int | None = None  # use only the first N maps of each split (tests, smoke runs)
+    precision: str = "fp32"  # encoder precision, see NeuralAstar ("bf16": bfloat16 autocast)
     extra: dict[str, Any] = field(default_factory=dict)
 
     def key(self) -> dict[str, Any]:
         """The settings that make two runs comparable (resume only matching results)."""
         d = asdict(self)
         d.pop("n_bootstrap")
+        if d["precision"] == "fp32":  # the default; results files from before it existed match
+            d.pop("precision")
         return d
 
 
@@ -272,7 +275,8 @@ def train_neural_astar(train: MPSplit, valid: MPSplit, cfg: MPConfig,
 
     torch.manual_seed(cfg.seed)
     rng = np.random.default_rng(cfg.seed)
-    model = NeuralAstar(cfg.encoder, g_ratio=cfg.g_ratio, Tmax=cfg.Tmax)
+    model = NeuralAstar(cfg.encoder, g_ratio=cfg.g_ratio, Tmax=cfg.Tmax,
+                        precision=cfg.precision)
     opt = torch.optim.RMSprop(model.parameters(), lr=cfg.lr)
     H, W = train.maps.shape[1:]
     maps_t = torch.from_numpy(train.maps[:, None])

@@ -18,7 +18,11 @@ graph, randomly initialised:
 64, 128, 256 channels and a last conv + BN to one channel.
 
 Both return raw scores (B, 1, H, W); :class:`trailblazer.models.neural_astar.NeuralAstar`
-turns them into costs with a sigmoid, as published.
+turns them into costs with a sigmoid, as published. Under a bfloat16 autocast (the
+``precision="bf16"`` option of Neural A*) both run their body in bfloat16 and their last
+layer in float32, so the scores that reach the planner are full float32 values rather than
+bfloat16's 8-bit-mantissa steps (which would create ties the float32 search resolves
+differently).
 """
 
 from __future__ import annotations
@@ -34,6 +38,11 @@ from trailblazer.errors import InputError
 __all__ = ["UNetVGG16BN", "PlainCNN", "build_encoder", "ENCODERS"]
 
 _VGG16_STAGES = ((64, 64), (128, 128), (256, 256, 256), (512, 512, 512), (512, 512, 512))
+
+
+def _float32(x: torch.Tensor) -> torch.autocast:
+    """Leave any autocast on ``x``'s device for the block inside (the last layer)."""
+    return torch.autocast(x.device.type, enabled=False)
 
 
 def _conv_bn_relu(cin: int, cout: int, bias: bool) -> list[nn.Module]:
@@ -125,7 +134,8 @@ class UNetVGG16BN(nn.Module):
             if k < len(skips):
                 x = torch.cat([x, skips[k]], dim=1)
             x = block(x)
-        return self.head(x)[..., :H, :W]
+        with _float32(x):
+            return self.head(x.float())[..., :H, :W]
 
 
 class PlainCNN(nn.Module):
@@ -148,7 +158,9 @@ class PlainCNN(nn.Module):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """(B, C, H, W) -> (B, 1, H, W) raw scores."""
-        return self.model(x)
+        x = self.model[:-2](x)
+        with _float32(x):
+            return self.model[-2:](x.float())
 
 
 ENCODERS = {"unet": UNetVGG16BN, "cnn": PlainCNN}
