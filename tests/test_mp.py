@@ -125,6 +125,9 @@ def test_cli_bench_mp_errors(mpd, tmp_path):
     assert rc == 2
     rc = main(["bench", "mp", "--data", str(mpd), "-o", str(tmp_path / "no" / "x.json")])
     assert rc == 2
+    rc = main(["bench", "mp", "--data", str(mpd), "--precision", "fp16", "-o",
+               str(tmp_path / "x.json")])
+    assert rc == 2 and not (tmp_path / "x.json").exists()
 
 
 @pytest.mark.slow

@@ -72,6 +72,13 @@ class MPConfig:
     precision: str = "fp32"  # encoder precision, see NeuralAstar ("bf16": bfloat16 autocast)
     extra: dict[str, Any] = field(default_factory=dict)
 
+    def __post_init__(self) -> None:
+        from trailblazer.models.neural_astar import PRECISIONS
+
+        if self.precision not in PRECISIONS:
+            raise ConfigError(f"unknown precision {self.precision!r}; choose one of "
+                              f"{', '.join(PRECISIONS)}")
+
     def key(self) -> dict[str, Any]:
         """The settings that make two runs comparable (resume only matching results)."""
         d = asdict(self)
