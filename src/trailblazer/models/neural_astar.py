@@ -39,9 +39,9 @@ class NeuralAstar(nn.Module):
         search stay float32; weights and gradients stay float32). On a CPU with AMX, one
         encoder forward + backward at 32 x 32 x batch 100 on two threads took 0.84 s instead
         of 2.4 s (CNN) and 1.8 s instead of 2.2 s (U-Net); without bfloat16 hardware it may
-        be slower than float32. It is not free: on the MP benchmark's alternating_gaps the
-        U-Net trained this way found 79.7 % optimal paths against 88.1 % in float32, so use
-        it for quick experiments, not for results to compare.
+        be slower than float32. It may not be free: on the MP benchmark's alternating_gaps
+        the U-Net trained this way found 79.7 % optimal paths against 88.1 % in float32 (one
+        training seed each), so use it for quick experiments, not for results to compare.
 
     Examples
     --------
