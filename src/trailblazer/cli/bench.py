@@ -22,7 +22,7 @@ def mp_command(
     precision: str = typer.Option(
         "fp32", "--precision",
         help="Encoder precision: fp32 (as published) or bf16 (bfloat16 autocast; faster on "
-             "CPUs with AMX / AVX-512 BF16, but lowered Opt on MP: for quick experiments)."),
+             "CPUs with AMX / AVX-512 BF16)."),
     max_maps: int = typer.Option(0, "--max-maps", min=0,
                                  help="Use only the first N maps of each split (0: all)."),
     seed: int = typer.Option(1234, "--seed", help="Training seed."),
