@@ -73,11 +73,9 @@ class MPConfig:
     extra: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
-        from trailblazer.models.neural_astar import PRECISIONS
+        from trailblazer.models.neural_astar import check_precision
 
-        if self.precision not in PRECISIONS:
-            raise ConfigError(f"unknown precision {self.precision!r}; choose one of "
-                              f"{', '.join(PRECISIONS)}")
+        check_precision(self.precision)  # before any data is read or anything written
 
     def key(self) -> dict[str, Any]:
         """The settings that make two runs comparable (resume only matching results)."""

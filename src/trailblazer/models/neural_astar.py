@@ -11,14 +11,22 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from trailblazer.errors import InputError
+from trailblazer.errors import ConfigError
 from trailblazer.models.encoders import build_encoder
 from trailblazer.planning.differentiable import AstarOutput, DifferentiableAstar
 
-__all__ = ["NeuralAstar", "vanilla_astar", "PRECISIONS"]
+__all__ = ["NeuralAstar", "vanilla_astar", "PRECISIONS", "check_precision"]
 
 #: Encoder precisions of :class:`NeuralAstar`.
 PRECISIONS = ("fp32", "bf16")
+
+
+def check_precision(precision: str) -> str:
+    """``precision`` if it is one of :data:`PRECISIONS`; else :class:`ConfigError`."""
+    if precision not in PRECISIONS:
+        raise ConfigError(f"unknown precision {precision!r}; choose one of "
+                          f"{', '.join(PRECISIONS)}")
+    return precision
 
 
 class NeuralAstar(nn.Module):
@@ -57,10 +65,8 @@ class NeuralAstar(nn.Module):
                  move_cost: str = "published", device: str | torch.device = "cpu",
                  precision: str = "fp32") -> None:
         super().__init__()
-        if precision not in PRECISIONS:
-            raise InputError(f"unknown precision {precision!r}; choose one of {PRECISIONS}")
         self.encoder_name = encoder
-        self.precision = precision
+        self.precision = check_precision(precision)
         self.encoder = build_encoder(encoder, in_channels=2)
         self.astar = DifferentiableAstar(g_ratio=g_ratio, Tmax=Tmax, move_cost=move_cost)
         self.to(device)
