@@ -47,9 +47,10 @@ class NeuralAstar(nn.Module):
         search stay float32; weights and gradients stay float32). On a CPU with AMX, one
         encoder forward + backward at 32 x 32 x batch 100 on two threads took 0.84 s instead
         of 2.4 s (CNN) and 1.8 s instead of 2.2 s (U-Net); without bfloat16 hardware it may
-        be slower than float32. On the MP benchmark, U-Nets trained both ways (one seed
-        each) reached Hmean 59.1 vs 62.1 % (bf16 vs fp32) on alternating_gaps and 43.0 vs
-        42.2 % on bugtrap_forest: no clear cost, but report fp32 when comparing with papers.
+        be slower than float32. On the full MP benchmark (all 8 types), U-Nets trained
+        both ways (one seed each) reached Hmean 50.5 vs 51.0 % (bf16 vs fp32), within the
+        bootstrap intervals, training about 1.7x faster; report fp32 when comparing with
+        papers.
 
     Examples
     --------
