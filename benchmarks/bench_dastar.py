@@ -54,7 +54,7 @@ def _problems(size: int, batch: int, seed: int):
     import numpy as np
     import torch
 
-    from trailblazer.datasets import find_shared_data
+    from trailblazer.resources import find_shared_data
 
     rng = np.random.default_rng(seed)
     data = find_shared_data()

@@ -25,7 +25,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from trailblazer.datasets import find_shared_data
+from trailblazer.resources import find_shared_data
 from trailblazer.features.binning import CellAccumulator
 from trailblazer.features.lidar import grid_lidar
 from trailblazer.grid import GridSpec

@@ -31,7 +31,7 @@ from scipy import ndimage
 
 from trailblazer.grid import GridSpec
 from trailblazer.io.geotiff import write_raster
-from trailblazer.planning.grid import shortest_path
+from trailblazer.planning.search import shortest_path
 from trailblazer.planning.incremental import GlobalCostmap
 from trailblazer.raster import Raster
 

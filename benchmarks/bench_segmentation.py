@@ -28,7 +28,7 @@ os.environ.setdefault("TRANSFORMERS_OFFLINE", "1")
 
 
 def _photo() -> Path:
-    from trailblazer.datasets import find_shared_data
+    from trailblazer.resources import find_shared_data
 
     root = find_shared_data()
     if root is None:

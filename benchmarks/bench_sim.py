@@ -14,7 +14,7 @@ import time
 def _stage_times(n: int, size: int) -> dict[str, float]:
     import numpy as np
 
-    from trailblazer.planning.grid import shortest_path
+    from trailblazer.planning.search import shortest_path
     from trailblazer.sim.hydrology import water_bodies
     from trailblazer.sim.terrain import fractal_noise, terrain_height
     from trailblazer.sim.world import SimConfig, generate_instance

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from trailblazer.datasets import find_shared_data
+from trailblazer.resources import find_shared_data
 
 
 @pytest.fixture(scope="session")

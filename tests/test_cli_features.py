@@ -11,7 +11,7 @@ import pytest
 import rasterio
 
 from trailblazer.cli.main import main
-from trailblazer.demo import demo_inputs
+from trailblazer.site.defaults import demo_inputs
 from trailblazer.io.geotiff import read_raster
 from trailblazer.stack import FEATURE_BANDS
 
@@ -226,7 +226,7 @@ def test_features_with_segmenter(tmp_path, capsys):
     """--image + --segmenter: the land cover comes from the SegFormer model, and it says so."""
     from trailblazer.grid import GridSpec
     from trailblazer.io.geotiff import write_raster
-    from trailblazer.io.segformer import save_segmenter
+    from trailblazer.segmentation.files import save_segmenter
     from trailblazer.raster import Raster
     from trailblazer.segmentation.model import make_segmenter
 

@@ -14,7 +14,7 @@ import rasterio
 from trailblazer.cli.main import main
 from trailblazer.grid import GridSpec, Window
 from trailblazer.io.geotiff import read_raster, write_raster
-from trailblazer.planning.grid import shortest_path
+from trailblazer.planning.search import shortest_path
 from trailblazer.raster import Raster
 
 

@@ -25,7 +25,7 @@ def sim_dirs(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
 
 
 def test_sim_dataset_roundtrip(sim_dirs: tuple[Path, Path]) -> None:
-    from trailblazer.io.sim_dataset import read_sim_dataset
+    from trailblazer.sim.files import read_sim_dataset
     from trailblazer.sim import SimConfig, generate_instance
 
     train, _ = sim_dirs
@@ -40,7 +40,7 @@ def test_sim_dataset_roundtrip(sim_dirs: tuple[Path, Path]) -> None:
 
 
 def test_train_resume_eval_costmap(sim_dirs: tuple[Path, Path], tmp_path: Path) -> None:
-    from trailblazer.io.model_file import load_costmap_model
+    from trailblazer.models.files import load_costmap_model
 
     train, test = sim_dirs
     model = tmp_path / "m.pt"
@@ -105,7 +105,7 @@ def test_train_options_reach_the_model_file(sim_dirs: tuple[Path, Path],
 
 
 def test_models_list_and_default(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    from trailblazer.io.model_file import DEFAULT_MODEL, load_costmap_model, shipped_models
+    from trailblazer.models.files import DEFAULT_MODEL, load_costmap_model, shipped_models
 
     assert main(["models", "list"]) == 0
     out = capsys.readouterr().out
@@ -133,7 +133,7 @@ def test_bad_model_files(tmp_path: Path, sim_dirs: tuple[Path, Path]) -> None:
                      str(report)]) == 2, bad
     assert not report.exists()
     from trailblazer.errors import ModelFileError
-    from trailblazer.io.model_file import load_model_file
+    from trailblazer.models.files import load_model_file
 
     with pytest.raises(ModelFileError, match="refused|not a"):
         load_model_file(tmp_path / "obj.pt")

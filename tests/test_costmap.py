@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from trailblazer.costmap import expected_intensity, predict_costmap
+from trailblazer.models.predict import expected_intensity, predict_costmap
 from trailblazer.grid import GridSpec
 from trailblazer.raster import Raster
 from trailblazer.sim.intensity import INTENSITY_MEAN
@@ -57,7 +57,7 @@ def test_model_slope_limit_blocks_steep_cells(tmp_path):
     import torch
 
     from trailblazer.features.normalize import FeatureNormalization
-    from trailblazer.io.model_file import save_model_file
+    from trailblazer.models.files import save_model_file
     from trailblazer.models.costmap_net import CostmapNet, CostmapNetConfig
 
     torch.manual_seed(0)

@@ -108,7 +108,7 @@ def test_released_state_dict_errors() -> None:
 
 @pytest.mark.shared_data
 def test_released_file_loads(shared_data) -> None:  # type: ignore[no-untyped-def]
-    from trailblazer.io.model_file import load_model_file, load_released_msfcn
+    from trailblazer.models.files import load_model_file, load_released_msfcn
 
     path = shared_data / "anchors" / "trailblazer_msfcn_model.pth"
     net = load_released_msfcn(path)

@@ -28,7 +28,7 @@ from trailblazer.errors import (
     OutputExistsError,
 )
 from trailblazer.grid import GridSpec
-from trailblazer.io.export import (
+from trailblazer.export.bundle import (
     EXPORT_NAMES,
     export_all,
     occupancy_from_costmap,
@@ -41,8 +41,8 @@ from trailblazer.io.export import (
     write_route_gpkg,
     write_route_kml,
 )
-from trailblazer.io.export_nav2 import publish_occupancy_grid
-from trailblazer.io.export_route import parse_route
+from trailblazer.export.nav2 import publish_occupancy_grid
+from trailblazer.io.route_geojson import parse_route
 from trailblazer.raster import Raster
 
 GEOD = Geod(ellps="WGS84")
@@ -417,7 +417,7 @@ def test_nav2_rejects_bad_grids(tmp_path):
 
 
 def test_rclpy_is_optional(costmap):
-    code = ("import sys, trailblazer.io.export, trailblazer.cli.export; "
+    code = ("import sys, trailblazer.export.bundle, trailblazer.cli.export; "
             "print('rclpy' in sys.modules)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          check=True)
@@ -514,7 +514,7 @@ def test_route_without_legs_or_waypoints(tmp_path):
 
 def test_export_all_failure_leaves_nothing(tmp_path, costmap, route, monkeypatch):
     """A failure part-way through removes what was written, so a rerun starts clean."""
-    import trailblazer.io.export as ex
+    import trailblazer.export.bundle as ex
     from trailblazer.errors import InputError
 
     with pytest.raises(InputError, match="projected"):

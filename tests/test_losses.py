@@ -8,7 +8,7 @@ import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from trailblazer.planning.grid import shortest_path
+from trailblazer.planning.search import shortest_path
 from trailblazer.sim.experts import path_cost
 from trailblazer.training.losses import path_cost_margin_loss, path_weight_map
 

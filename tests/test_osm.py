@@ -13,7 +13,8 @@ import shapely
 
 from trailblazer.errors import ConfigError, InputFileError
 from trailblazer.grid import transform_points
-from trailblazer.io.osm import load_class_table, osm_bounds, read_osm
+from trailblazer.io.osm import osm_bounds, read_osm
+from trailblazer.io.osm_classes import load_class_table
 from trailblazer.semantic import SemanticClass
 
 UTM = "EPSG:32632"

@@ -11,7 +11,7 @@ from scipy.sparse.csgraph import dijkstra
 from skimage.graph import MCP_Geometric
 
 from trailblazer.errors import InputError, NoPathError
-from trailblazer.planning.grid import cost_to_go, shortest_path, shortest_paths
+from trailblazer.planning.search import cost_to_go, shortest_path, shortest_paths
 
 MOVES8 = [(-1, 0), (1, 0), (0, -1), (0, 1), (-1, -1), (-1, 1), (1, -1), (1, 1)]
 

@@ -10,9 +10,9 @@ import pytest
 
 from trailblazer.errors import InputError
 from trailblazer.features import trajectories as tj
-from trailblazer.features.semantic import compose_semantic
+from trailblazer.features.semantic_grid import compose_semantic
 from trailblazer.grid import GridSpec, transform_points
-from trailblazer.io.osm import load_class_table
+from trailblazer.io.osm_classes import load_class_table
 from trailblazer.raster import Raster
 from trailblazer.stack import FEATURE_BANDS, LINEAR_BANDS
 from trailblazer.training.real import (
@@ -221,7 +221,7 @@ def site_files(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     import torch
 
     from trailblazer.io.geotiff import write_raster
-    from trailblazer.io.model_file import save_model_file
+    from trailblazer.models.files import save_model_file
     from trailblazer.models.costmap_net import CostmapNet, ReleasedMSFCN
     from trailblazer.stack import FeatureInputs, build_feature_stack
 
@@ -245,7 +245,7 @@ def site_files(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
 
 
 def test_gpx_demonstrations_leave_the_inputs_alone(site_files: dict[str, Path]) -> None:
-    from trailblazer.cli._site import load_site_data
+    from trailblazer.training.site import load_site_data
     from trailblazer.io.geotiff import read_raster
 
     xy = np.column_stack([np.linspace(100, 2200, 60), np.linspace(300, 1900, 60)])
@@ -265,8 +265,8 @@ def test_gpx_demonstrations_leave_the_inputs_alone(site_files: dict[str, Path]) 
 
 @pytest.mark.slow
 def test_finetune_and_evaluate_on_a_site(site_files: dict[str, Path]) -> None:
-    from trailblazer.cli._site import eval_on_site, load_site_data, train_on_site
-    from trailblazer.io.model_file import load_model_file
+    from trailblazer.training.site import eval_on_site, load_site_data, train_on_site
+    from trailblazer.models.files import load_model_file
 
     data = load_site_data(site_files["site"], site_files["osm"])
     assert data.removed_bands == ("tracks", "paths")

@@ -21,7 +21,7 @@ torch = pytest.importorskip("torch")
 pytest.importorskip("transformers")
 
 from trailblazer.cli.main import main  # noqa: E402
-from trailblazer.io.flair import (  # noqa: E402
+from trailblazer.segmentation.flair import (  # noqa: E402
     FLAIR_BANDS,
     flair_dataset,
     load_flair_sample,
@@ -29,7 +29,7 @@ from trailblazer.io.flair import (  # noqa: E402
     read_flair_mask,
     scan_flair,
 )
-from trailblazer.io.segformer import load_segmenter, save_segmenter  # noqa: E402
+from trailblazer.segmentation.files import load_segmenter, save_segmenter  # noqa: E402
 from trailblazer.segmentation import (  # noqa: E402
     FLAIR_CLASSES,
     PatchDataset,

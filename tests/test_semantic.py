@@ -15,14 +15,15 @@ from hypothesis import strategies as st
 from scipy import ndimage
 
 from trailblazer.errors import CRSError, InputError
-from trailblazer.features.semantic import (
+from trailblazer.features.semantic_grid import (
     OSM_BANDS,
     compose_semantic,
     rasterize_osm,
     semantic_from_raster,
 )
 from trailblazer.grid import GridSpec, transform_points
-from trailblazer.io.osm import OsmData, load_class_table, read_osm
+from trailblazer.io.osm import OsmData, read_osm
+from trailblazer.io.osm_classes import load_class_table
 from trailblazer.semantic import (
     SEMANTIC_COLORS,
     SemanticClass,

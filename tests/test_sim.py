@@ -9,7 +9,7 @@ from hypothesis import strategies as st
 from scipy import ndimage
 
 from trailblazer.errors import InputError, NoPathError
-from trailblazer.planning.grid import cost_to_go, shortest_path
+from trailblazer.planning.search import cost_to_go, shortest_path
 from trailblazer.sim import SimConfig, VehicleProfile, generate_instance, generate_world
 from trailblazer.sim.cost import slope_factor, true_cost
 from trailblazer.sim.experts import expert_path, path_cost, path_map, sample_start_goal

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from trailblazer.cli.main import main
-from trailblazer.demo import DEMO_WAYPOINTS
+from trailblazer.site.defaults import DEMO_WAYPOINTS
 from trailblazer.grid import transform_points
 from trailblazer.io.geotiff import read_raster
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 
 from trailblazer.errors import ConfigError, InputFileError
-from trailblazer.io.site_config import load_site_config
+from trailblazer.site.config import load_site_config
 
 
 def write(tmp_path, text: str):
@@ -82,7 +82,7 @@ def test_not_toml_and_missing(tmp_path):
 
 
 def test_text_roundtrip(tmp_path):
-    from trailblazer.io.site_config import site_config_text
+    from trailblazer.site.config import site_config_text
 
     raw = {"site": {"name": 'a "quoted" name', "resolution": 30.0, "bounds": [1, 2.5, 3, 4]},
            "inputs": {"dem": [str(tmp_path / "dem.tif")]},

@@ -8,14 +8,15 @@ import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from trailblazer.evaluation.costmap import (
+from trailblazer.evaluation.metrics import (
     evaluate_costmaps,
     hand_tuned_costmap,
     modified_hausdorff,
 )
-from trailblazer.io.sim_dataset import instances_to_shard
+from trailblazer.sim.files import instances_to_shard
 from trailblazer.sim import SimConfig, generate_instances
-from trailblazer.training.dataset import PathDataset, _dihedral, free_mask, segment_in_window
+from trailblazer.semantic import free_mask
+from trailblazer.training.dataset import PathDataset, _dihedral, segment_in_window
 from trailblazer.training.trainer import TrainConfig, Trainer, history_l1_loss
 
 SIZE = 24
@@ -126,7 +127,7 @@ def test_trainer_adds_the_path_cost_margin_term(small_data: PathDataset) -> None
 @pytest.mark.parametrize("path_cost_weight", [0.0, 1.0])
 def test_resume_is_exact(small_data: PathDataset, tmp_path,  # type: ignore[no-untyped-def]
                          path_cost_weight: float) -> None:
-    from trailblazer.io.model_file import load_checkpoint, save_checkpoint
+    from trailblazer.models.files import load_checkpoint, save_checkpoint
 
     tr, va = small_data.split(0.25, seed=0)
     full = Trainer(_cfg(epochs=2, path_cost_weight=path_cost_weight))

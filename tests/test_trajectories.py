@@ -220,8 +220,9 @@ def _osm_xml(ways: dict[str, list[tuple[float, float]]]) -> str:
 
 
 def test_osm_ways_become_paths_on_their_cells(tmp_path: Path) -> None:
-    from trailblazer.features.semantic import rasterize_osm
-    from trailblazer.io.osm import load_class_table, read_osm
+    from trailblazer.features.semantic_grid import rasterize_osm
+    from trailblazer.io.osm import read_osm
+    from trailblazer.io.osm_classes import load_class_table
 
     ways = {  # vertices off cell edges (7 m), so rounding cannot move them to a neighbour
         "track": [(107.0, 107.0), (907.0, 137.0), (1507.0, 807.0), (1487.0, 1707.0)],

@@ -13,8 +13,8 @@ from pyproj import Transformer
 
 from trailblazer.errors import InputError, InputFileError
 from trailblazer.grid import GridSpec
-from trailblazer.io.export import write_route_figure
-from trailblazer.io.export_curves import read_training_log, write_training_curves
+from trailblazer.export.bundle import write_route_figure
+from trailblazer.export.curves import read_training_log, write_training_curves
 from trailblazer.raster import Raster
 from trailblazer.viz.curves import training_curves
 from trailblazer.viz.route import IMPASSABLE_RGB, cost_norm, costmap_rgba, route_figure

@@ -16,16 +16,21 @@ True
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from enum import IntEnum
 from typing import TYPE_CHECKING, Any
+
+import numpy as np
 
 if TYPE_CHECKING:  # matplotlib is imported lazily, only to draw
     from matplotlib.colors import BoundaryNorm, ListedColormap
 
 __all__ = [
+    "LETHAL_SEMANTIC",
     "SemanticClass",
     "SEMANTIC_COLORS",
     "SEMANTIC_LABELS",
+    "free_mask",
     "parse_semantic_class",
     "semantic_cmap",
     "semantic_norm",
@@ -67,6 +72,31 @@ SEMANTIC_COLORS: dict[SemanticClass, tuple[int, int, int]] = {
     SemanticClass.OBSTACLE: (200, 50, 40),
     SemanticClass.WATER: (40, 110, 220),
 }
+
+
+#: Semantic codes treated as impassable by every planner (non-traversable, obstacle,
+#: water): with :func:`free_mask`, the one passability rule of the package.
+LETHAL_SEMANTIC: tuple[int, ...] = (int(SemanticClass.NON_TRAVERSABLE),
+                                    int(SemanticClass.OBSTACLE), int(SemanticClass.WATER))
+
+
+def free_mask(semantic: np.ndarray, lethal: Sequence[int] = LETHAL_SEMANTIC, *,
+              slope: np.ndarray | None = None, max_slope_deg: float | None = None
+              ) -> np.ndarray:
+    """True where a planner may enter a cell (any shape).
+
+    A cell is blocked when its semantic code is lethal, or, with ``slope`` (degrees,
+    same shape) and ``max_slope_deg`` given, when it is steeper than the vehicle's
+    limit (NaN slopes are not blocked).
+
+    >>> free_mask(np.array([1, 5, 1]), slope=np.array([3.0, 0.0, 31.0]), max_slope_deg=25).tolist()
+    [True, False, False]
+    """
+    free = ~np.isin(np.asarray(semantic), np.asarray(lethal, dtype=np.int64))
+    if max_slope_deg is not None and slope is not None:
+        with np.errstate(invalid="ignore"):
+            free &= ~(np.asarray(slope) > float(max_slope_deg))
+    return free
 
 
 def parse_semantic_class(value: Any) -> SemanticClass:

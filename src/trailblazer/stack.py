@@ -299,8 +299,9 @@ def build_feature_stack(
     table = None
     fords: np.ndarray | None = None
     if inputs.osm is not None:
-        from trailblazer.features.semantic import rasterize_osm
-        from trailblazer.io.osm import load_class_table, read_osm
+        from trailblazer.features.semantic_grid import rasterize_osm
+        from trailblazer.io.osm import read_osm
+        from trailblazer.io.osm_classes import load_class_table
 
         table = load_class_table(inputs.osm_classes)
         bbox = transform_bounds(grid.bounds, grid.crs, _WGS84)
@@ -317,7 +318,7 @@ def build_feature_stack(
         semantic_source = "osm"
     if inputs.segmenter is not None and inputs.image is not None:
         from trailblazer.io.imagery import read_image
-        from trailblazer.io.segformer import load_segmenter
+        from trailblazer.segmentation.files import load_segmenter
         from trailblazer.segmentation import segment_image_to_grid
 
         model = load_segmenter(inputs.segmenter)
@@ -331,7 +332,7 @@ def build_feature_stack(
     tags["semantic_source"] = semantic_source
 
     if table is not None:
-        from trailblazer.features.semantic import compose_semantic
+        from trailblazer.features.semantic_grid import compose_semantic
 
         linear = {b: masks[b] > 0 for b in LINEAR_BANDS}
         if fords is not None:

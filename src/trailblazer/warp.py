@@ -37,17 +37,18 @@ import math
 from typing import Any
 
 import numpy as np
+from rasterio.crs import CRS as RioCRS
 from rasterio.enums import Resampling
 from rasterio.io import MemoryFile
 from rasterio.vrt import WarpedVRT
 from rasterio.warp import reproject
 
 from trailblazer.errors import InputError
-from trailblazer.grid import GridSpec
-from trailblazer.io.geotiff import to_rasterio_crs
+from trailblazer.grid import GridSpec, parse_crs
 from trailblazer.raster import Raster
 
-__all__ = ["GDAL_TOLERANCE", "RESAMPLING", "reproject_raster", "resampling_method"]
+__all__ = ["GDAL_TOLERANCE", "RESAMPLING", "reproject_raster", "resampling_method",
+           "to_rasterio_crs"]
 
 log = logging.getLogger(__name__)
 
@@ -64,6 +65,11 @@ RESAMPLING: dict[str, Resampling] = {
     "max": Resampling.max,
     "min": Resampling.min,
 }
+
+
+def to_rasterio_crs(crs: Any) -> RioCRS:
+    """A rasterio CRS for any CRS-like input."""
+    return RioCRS.from_wkt(parse_crs(crs).to_wkt())
 
 
 def resampling_method(resampling: str | Resampling) -> Resampling:

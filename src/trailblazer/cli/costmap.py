@@ -25,7 +25,7 @@ def costmap(
     overwrite: bool = typer.Option(False, "--overwrite"),
 ) -> None:
     """Predict a costmap on the features' grid (inf = impassable)."""
-    from trailblazer.costmap import predict_costmap
+    from trailblazer.models.predict import predict_costmap
     from trailblazer.io.atomic import check_output
     from trailblazer.io.geotiff import read_raster, write_raster
 

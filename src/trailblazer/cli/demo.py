@@ -17,7 +17,7 @@ def demo_cmd(
     out: Path = typer.Argument(Path("demo_out"), help="Folder for the demo's outputs."),
 ) -> None:
     """Build the feature stack of the shipped North Bayreuth site and write its picture."""
-    from trailblazer.demo import run_demo
+    from trailblazer.site.demo import run_demo
 
     written = run_demo(out)
     typer.echo(f"Demo outputs in {out.resolve()}:")

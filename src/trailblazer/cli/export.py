@@ -82,7 +82,7 @@ def _read_image(path: Path | None, grid: Any) -> Any:
 def _route(path: Path | None) -> Any:
     if path is None:
         return None
-    from trailblazer.io.export_route import read_route_geojson
+    from trailblazer.io.route_geojson import read_route_geojson
 
     return read_route_geojson(path)
 
@@ -103,7 +103,7 @@ def cog_cmd(
 ) -> None:
     """Write the cost band as a Cloud-Optimised GeoTIFF (NaN nodata, inf impassable)."""
     from trailblazer.io.atomic import check_output
-    from trailblazer.io.export import write_costmap_cog
+    from trailblazer.export.bundle import write_costmap_cog
 
     check_output(output, overwrite)
     _echo(write_costmap_cog(_read_costmap(costmap, band), output, overwrite=overwrite))
@@ -121,7 +121,7 @@ def route_cmd(
 ) -> None:
     """Write a route and its waypoints as GeoJSON, GeoPackage, CSV or KML."""
     from trailblazer.errors import InputError
-    from trailblazer.io import export_route as er
+    from trailblazer.export import route as er
     from trailblazer.io.atomic import check_output
 
     check_output(output, overwrite)
@@ -153,7 +153,7 @@ def nav2_cmd(
 ) -> None:
     """Write a Nav2/ROS map_server map (YAML + PGM/PNG) whose cells load as 0–100 and −1."""
     from trailblazer.io.atomic import check_output
-    from trailblazer.io.export_nav2 import write_nav2_map
+    from trailblazer.export.nav2 import write_nav2_map
 
     check_output(output, overwrite)
     _echo(write_nav2_map(_read_costmap(costmap, band), output,
@@ -175,7 +175,7 @@ def occupancy_cmd(
 ) -> None:
     """Write the nav_msgs/OccupancyGrid fields as JSON (for users without ROS)."""
     from trailblazer.io.atomic import check_output
-    from trailblazer.io.export_nav2 import write_occupancy_json
+    from trailblazer.export.nav2 import write_occupancy_json
 
     check_output(output, overwrite)
     _echo(write_occupancy_json(_read_costmap(costmap, band), output, cost_range=cost_range,
@@ -198,7 +198,7 @@ def figure_cmd(
 ) -> None:
     """Draw the costmap and the route over a hillshade or the imagery, waypoints numbered."""
     from trailblazer.io.atomic import check_output
-    from trailblazer.io.export import write_route_figure
+    from trailblazer.export.bundle import write_route_figure
 
     check_output(output, overwrite)
     cm = _read_costmap(costmap, band)
@@ -217,7 +217,7 @@ def curves_cmd(
     overwrite: bool = _OVERWRITE,
 ) -> None:
     """Draw training curves from a training log."""
-    from trailblazer.io.export_curves import write_training_curves
+    from trailblazer.export.curves import write_training_curves
 
     _echo(write_training_curves(log_csv, output, title=title, overwrite=overwrite))
 
@@ -238,7 +238,7 @@ def html_cmd(
 ) -> None:
     """Write a self-contained HTML map (Leaflet inlined, no network needed to view it)."""
     from trailblazer.io.atomic import check_output
-    from trailblazer.io.export import write_html_map
+    from trailblazer.export.bundle import write_html_map
 
     check_output(output, overwrite)
     cm = _read_costmap(costmap, band)
@@ -267,7 +267,7 @@ def all_cmd(
     overwrite: bool = _OVERWRITE,
 ) -> None:
     """Write every export of a site into one folder."""
-    from trailblazer.io.export import export_all
+    from trailblazer.export.bundle import export_all
 
     cm = _read_costmap(costmap, band)
     written = export_all(

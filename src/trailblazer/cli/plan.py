@@ -34,7 +34,7 @@ def plan_cmd(
     """Plan a minimum-cost route through waypoints on a costmap and write it as GeoJSON."""
     from trailblazer.io.atomic import check_output
     from trailblazer.io.geotiff import read_raster
-    from trailblazer.io.vector import write_route_geojson
+    from trailblazer.export.route import write_route_geojson
     from trailblazer.io.waypoints import read_waypoints
     from trailblazer.planning.route import plan_route
 
@@ -74,7 +74,8 @@ def update_cmd(
     from trailblazer.errors import InputError
     from trailblazer.io.atomic import check_output
     from trailblazer.io.geotiff import read_raster, write_raster
-    from trailblazer.io.vector import read_polygons, write_route_geojson
+    from trailblazer.export.route import write_route_geojson
+    from trailblazer.io.vector import read_polygons
     from trailblazer.io.waypoints import read_waypoints
     from trailblazer.planning.incremental import update_costmap
     from trailblazer.planning.route import plan_route

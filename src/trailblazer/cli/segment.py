@@ -58,8 +58,8 @@ def train_cmd(
     import numpy as np
 
     from trailblazer.errors import InputError, InputFileError, OutputExistsError
-    from trailblazer.io.flair import flair_dataset, scan_flair
-    from trailblazer.io.segformer import load_checkpoint, save_segmenter, segmenter_from_checkpoint
+    from trailblazer.segmentation.flair import flair_dataset, scan_flair
+    from trailblazer.segmentation.files import load_checkpoint, save_segmenter, segmenter_from_checkpoint
     from trailblazer.segmentation.dataset import band_statistics
     from trailblazer.segmentation.model import make_segmenter
     from trailblazer.segmentation.train import EpochMetrics, TrainConfig, train
@@ -138,7 +138,7 @@ def predict_cmd(
     from trailblazer.io.atomic import check_output
     from trailblazer.io.geotiff import write_raster
     from trailblazer.io.imagery import read_image
-    from trailblazer.io.segformer import load_segmenter
+    from trailblazer.segmentation.files import load_segmenter
     from trailblazer.segmentation.inference import segment_raster
     from trailblazer.segmentation.superclasses import SUPERCLASS_NAMES
 
@@ -175,8 +175,8 @@ def eval_cmd(
 
     from trailblazer.errors import InputError
     from trailblazer.io.atomic import atomic_path, check_output
-    from trailblazer.io.flair import flair_dataset, scan_flair
-    from trailblazer.io.segformer import load_segmenter
+    from trailblazer.segmentation.flair import flair_dataset, scan_flair
+    from trailblazer.segmentation.files import load_segmenter
     from trailblazer.segmentation.train import evaluate
 
     if split not in ("auto", "all", "train", "val", "test"):

@@ -32,7 +32,7 @@ def generate(
 
     from tqdm import tqdm
 
-    from trailblazer.io.sim_dataset import generate_sim_dataset
+    from trailblazer.sim.files import generate_sim_dataset
     from trailblazer.sim.vehicle import VehicleProfile
     from trailblazer.sim.world import SimConfig
 

@@ -22,7 +22,7 @@ def init_cmd(
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing site.toml."),
 ) -> None:
     """Create a site folder holding its site.toml."""
-    from trailblazer.site import init_site
+    from trailblazer.site.pipeline import init_site
 
     path = init_site(folder, config, overwrite=overwrite)
     typer.echo(f"wrote {path}; run it with: trailblazer run {folder}")
@@ -35,7 +35,7 @@ def run_cmd(
     json_out: bool = typer.Option(False, "--json", help="Print the summary as JSON."),
 ) -> None:
     """Run a site: features → costmap → route → exports, skipping unchanged stages."""
-    from trailblazer.site import run_site
+    from trailblazer.site.pipeline import run_site
 
     def on_stage(stage: str, what: str) -> None:
         typer.echo(f"{stage:>9}: {'running' if what == 'run' else 'unchanged, skipped'}", err=True)

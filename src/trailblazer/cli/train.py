@@ -77,7 +77,7 @@ def train(
     if not resume:
         check_output(output, overwrite)
     if site is not None:
-        from trailblazer.cli._site import train_on_site
+        from trailblazer.training.site import train_on_site
 
         if demos is None:
             raise InputError("--site needs --demos (a .gpx file or an OSM extract)")
@@ -140,7 +140,7 @@ def evaluate(
     check_output(output, overwrite)
     log = logging.getLogger("trailblazer")
     if site is not None:
-        from trailblazer.cli._site import eval_on_site
+        from trailblazer.training.site import eval_on_site
 
         if demos is None:
             raise InputError("--site needs --demos (a .gpx file or an OSM extract)")
@@ -168,7 +168,7 @@ def evaluate(
 @models_app.command("list")
 def list_models() -> None:
     """Name the shipped models (the default is marked *)."""
-    from trailblazer.io.model_file import read_model_card, shipped_models
+    from trailblazer.models.files import read_model_card, shipped_models
 
     models = shipped_models()
     if not models:

@@ -2,13 +2,13 @@
 
 For every held-out segment of a real trajectory (an instance of
 :func:`trailblazer.training.real.site_instances`) and every method, the exact
-planner (:func:`trailblazer.planning.grid.shortest_path`) plans from the
+planner (:func:`trailblazer.planning.search.shortest_path`) plans from the
 segment's first cell to its last on the method's costmap of the crop, and the
 planned path is compared with the recorded one:
 
 ``mhd_m``
     modified Hausdorff distance between the two paths, metres
-    (:func:`trailblazer.evaluation.costmap.modified_hausdorff`);
+    (:func:`trailblazer.evaluation.metrics.modified_hausdorff`);
 ``within_1_cell``, ``within_3_cells``
     share of the recorded path's cells within 1 (3) cells (Euclidean, cell
     centres) of a cell of the planned path;
@@ -22,7 +22,7 @@ Methods:
 ``sim_only``
     the simulation-trained model it started from;
 ``hand_tuned``
-    :func:`trailblazer.evaluation.costmap.hand_tuned_costmap` of the normalised layers;
+    :func:`trailblazer.evaluation.metrics.hand_tuned_costmap` of the normalised layers;
 ``straight_line``
     no costmap: the straight 8-connected line from start to goal;
 ``released``
@@ -47,7 +47,7 @@ from typing import Any
 import numpy as np
 
 from trailblazer.errors import NoPathError
-from trailblazer.evaluation.costmap import modified_hausdorff
+from trailblazer.evaluation.metrics import modified_hausdorff
 from trailblazer.features.trajectories import path_length_m
 from trailblazer.raster import Raster
 
@@ -169,7 +169,7 @@ def evaluate_site(
     dict
         ``{"summary": {method: {...}}, "instances": [...]}``.
     """
-    from trailblazer.planning.grid import shortest_path
+    from trailblazer.planning.search import shortest_path
 
     names = [*costmaps, *(["straight_line"] if straight_line else [])]
     records: list[dict[str, Any]] = []

@@ -13,7 +13,6 @@ from typing import Any
 import numpy as np
 import rasterio
 from rasterio import shutil as rio_shutil
-from rasterio.crs import CRS as RioCRS
 from rasterio.errors import NotGeoreferencedWarning, RasterioIOError
 from rasterio.io import MemoryFile
 
@@ -21,8 +20,9 @@ from trailblazer.errors import InputFileError
 from trailblazer.grid import GridSpec, parse_crs
 from trailblazer.io.atomic import atomic_path
 from trailblazer.raster import Raster
+from trailblazer.warp import to_rasterio_crs
 
-__all__ = ["open_raster", "read_raster", "to_rasterio_crs", "write_raster"]
+__all__ = ["open_raster", "read_raster", "write_raster"]
 
 #: Tag under which the tags of a Raster that are not plain strings are kept.
 _TAG_PREFIX = "TRAILBLAZER_"
@@ -53,11 +53,6 @@ def open_raster(path: str | os.PathLike[str], *, gdal_name: str | None = None,
         raise InputFileError(path, f"cannot read as {kind} ({exc})") from exc
     with ds:
         yield ds
-
-
-def to_rasterio_crs(crs: Any) -> RioCRS:
-    """A rasterio CRS for any CRS-like input."""
-    return RioCRS.from_wkt(parse_crs(crs).to_wkt())
 
 
 def write_raster(

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
 
-from trailblazer.datasets import package_data
+from trailblazer.resources import package_data
 from trailblazer.errors import InputFileError
 from trailblazer.io.atomic import atomic_path
 

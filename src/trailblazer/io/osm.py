@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import logging
 import os
-import tomllib
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from pathlib import Path
@@ -21,9 +20,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from trailblazer.datasets import package_data
-from trailblazer.errors import ConfigError, InputError, InputFileError
-from trailblazer.features.semantic import OsmClassTable
+from trailblazer.errors import InputError, InputFileError
 
 if TYPE_CHECKING:
     import geopandas as gpd
@@ -35,7 +32,6 @@ __all__ = [
     "OsmData",
     "read_osm",
     "osm_bounds",
-    "load_class_table",
 ]
 
 log = logging.getLogger(__name__)
@@ -357,46 +353,3 @@ def _object_array(items: list[Any]) -> np.ndarray:
     out = np.empty(len(items), dtype=object)
     out[:] = items
     return out
-
-
-# --------------------------------------------------------------------- class table
-def _read_toml(path: Path) -> dict[str, Any]:
-    if not path.is_file():
-        raise ConfigError(f"{path}: class table not found")
-    try:
-        with path.open("rb") as fh:
-            return tomllib.load(fh)
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{path}: not valid TOML ({exc})") from exc
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ConfigError(f"{path}: cannot read the class table ({exc})") from exc
-
-
-def load_class_table(path: str | os.PathLike[str] | None = None) -> OsmClassTable:
-    """The OSM class table: the packaged one, with a user file's entries on top.
-
-    Parameters
-    ----------
-    path : path-like, optional
-        A TOML file laid out like ``trailblazer/data/osm_classes.toml``; its
-        entries replace or extend the packaged ones (a line entry may give
-        only the fields it changes).
-
-    Raises
-    ------
-    ConfigError
-        If a file is missing or not TOML, or has an unknown section or key or a
-        bad value; the message names the file and the dotted key.
-
-    Examples
-    --------
-    >>> t = load_class_table()
-    >>> int(t.area_code({"landuse": "forest"})), t.line_class({"highway": "track"}).band
-    (3, 'tracks')
-    """
-    default = package_data("osm_classes.toml")
-    table = OsmClassTable.from_mapping(_read_toml(default), str(default))
-    if path is not None:
-        p = Path(path)
-        table = table.merged(_read_toml(p), str(p))
-    return table

@@ -31,7 +31,7 @@ torch.Size([2, 1, 33, 20])
 from __future__ import annotations
 
 import logging
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass
 from typing import Any
 
@@ -40,6 +40,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from trailblazer.errors import ModelFileError
+from trailblazer.semantic import LETHAL_SEMANTIC, free_mask
 
 __all__ = ["CostmapNetConfig", "CostmapNet", "ReleasedMSFCN", "SpatialAttention", "build_model",
            "predict_tiled", "costmap_raster"]
@@ -320,7 +321,7 @@ def predict_tiled(model: nn.Module, inputs: Any, *, tile: int = 512, overlap: in
 
 
 def costmap_raster(model: nn.Module, norm: Any, stack: Any, *, tile: int = 512,
-                   overlap: int = 32, lethal: tuple[int, ...] | list[int] = (2, 4, 5),
+                   overlap: int = 32, lethal: Sequence[int] = LETHAL_SEMANTIC,
                    max_slope_deg: float | None = None,
                    device: str | torch.device = "cpu") -> Any:
     """A costmap :class:`~trailblazer.raster.Raster` (band ``cost``) on the stack's grid.
@@ -348,7 +349,6 @@ def costmap_raster(model: nn.Module, norm: Any, stack: Any, *, tile: int = 512,
     x = normalize_stack(stack, norm)
     cost = predict_tiled(model, x, tile=tile, overlap=overlap, device=device)
     if lethal or max_slope_deg is not None:
-        from trailblazer.training.dataset import free_mask  # the planners' one passability rule
 
         sem = np.nan_to_num(np.asarray(stack.band("semantic"), dtype=np.float64), nan=0.0)
         cost[~free_mask(sem.astype(np.int64), lethal, slope=stack.band("slope"),

@@ -52,7 +52,7 @@ from scipy import ndimage
 from trailblazer.errors import InputError, NoPathError
 from trailblazer.grid import GridSpec, parse_crs, transform_points
 from trailblazer.planning import _kernels as K
-from trailblazer.planning.grid import (
+from trailblazer.planning.search import (
     PlannedPath,
     _nmoves,
     _pad,

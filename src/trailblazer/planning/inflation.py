@@ -23,7 +23,7 @@ import numpy.typing as npt
 from scipy import ndimage
 
 from trailblazer.errors import InputError
-from trailblazer.planning.grid import _cell_size, costmap_array, grid_cell_size, validate_costs
+from trailblazer.planning.search import _cell_size, costmap_array, grid_cell_size, validate_costs
 from trailblazer.raster import Raster
 
 __all__ = ["obstacle_distance", "inflate_costs", "inflate"]

@@ -1,7 +1,7 @@
 """Routes through a sequence of waypoints on a costmap.
 
 A route is the concatenation of exact minimum-cost legs between consecutive waypoints (see
-:mod:`trailblazer.planning.grid` for the graph). It carries per-leg and total cost and length, a
+:mod:`trailblazer.planning.search` for the graph). It carries per-leg and total cost and length, a
 profile of cost along the route, and can be thinned into a sparse list of vehicle waypoints
 (:func:`simplify_path`) whose straight segments never cross a cell costlier than the stretch of
 path they replace.
@@ -30,7 +30,7 @@ from skimage.draw import line as draw_line
 
 from trailblazer.errors import InputError, NoPathError
 from trailblazer.grid import GridSpec, transform_points
-from trailblazer.planning.grid import (
+from trailblazer.planning.search import (
     GridPath,
     PlannedPath,
     _cell_size,
@@ -210,7 +210,7 @@ def plan_route(
         Move waypoints on impassable cells to the nearest passable cell within this radius
         (logged, and listed in :attr:`Route.snaps`); without it they are an error.
     method : {"auto", "astar", "dijkstra"}
-        Search method (all exact), see :func:`~trailblazer.planning.grid.shortest_path`.
+        Search method (all exact), see :func:`~trailblazer.planning.search.shortest_path`.
     names : list of str, optional
         Waypoint names for messages (default ``"waypoint 1"``, ... counting from 1).
 

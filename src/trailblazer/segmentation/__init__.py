@@ -7,8 +7,8 @@
 - :mod:`~trailblazer.segmentation.inference`: blended sliding-window inference and the
   max-class projection onto a feature grid (:func:`segment_image_to_grid`).
 
-Reading FLAIR data and saving models is in :mod:`trailblazer.io.flair` and
-:mod:`trailblazer.io.segformer`. Importing this package does not import torch.
+Reading FLAIR data and saving models is in :mod:`trailblazer.segmentation.flair` and
+:mod:`trailblazer.segmentation.files`. Importing this package does not import torch.
 """
 
 from __future__ import annotations

@@ -5,7 +5,7 @@ units as ``float32 (bands, H, W)`` and the target as ``int64 (H, W)`` holding
 the network's class index (semantic code − 1) or :data:`IGNORE_INDEX` where the
 semantic code is 0. Samples come from arrays (:meth:`PatchDataset.from_arrays`)
 or from any ``load(i)`` callable (e.g. the FLAIR reader of
-:mod:`trailblazer.io.flair`), so patches need not all sit in memory.
+:mod:`trailblazer.segmentation.flair`), so patches need not all sit in memory.
 
 Augmentation draws, per sample and epoch, one of the eight symmetries of the
 square (``k`` quarter turns, then an optional left-right flip) and applies it to

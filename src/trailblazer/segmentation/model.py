@@ -3,7 +3,7 @@
 The network is ``transformers``' ``SegformerForSemanticSegmentation`` built
 from a :class:`~transformers.SegformerConfig` only: nothing is downloaded, so
 it works with ``HF_HUB_OFFLINE=1``. Users bring their own weights (a model
-directory saved by :func:`trailblazer.io.segformer.save_segmenter`).
+directory saved by :func:`trailblazer.segmentation.files.save_segmenter`).
 
 The network has five output channels, channel ``k`` being semantic code
 ``k + 1`` (1 traversable … 5 water); code 0 (unknown, e.g. FLAIR snow) is the

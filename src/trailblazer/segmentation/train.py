@@ -24,6 +24,7 @@ from trailblazer.errors import InputError, ModelFileError
 from trailblazer.segmentation.dataset import PatchDataset
 from trailblazer.segmentation.model import IGNORE_INDEX, NUM_LABELS, Segmenter
 from trailblazer.segmentation.superclasses import PAPER_IOU, PAPER_MIOU, SUPERCLASS_NAMES
+from trailblazer.segmentation.files import CHECKPOINT_FORMAT, load_checkpoint, save_checkpoint
 
 __all__ = [
     "TrainConfig",
@@ -33,13 +34,9 @@ __all__ = [
     "scores_from_confusion",
     "evaluate",
     "train",
-    "CHECKPOINT_FORMAT",
 ]
 
 log = logging.getLogger(__name__)
-
-#: ``format`` entry of a training checkpoint.
-CHECKPOINT_FORMAT = "trailblazer-segformer-checkpoint-v1"
 
 #: ``progress(epoch, step, steps_in_epoch, loss)``.
 Progress = Callable[[int, int, int, float], None]
@@ -306,8 +303,6 @@ def train(
     start = 0
     ckpt = Path(checkpoint_path) if checkpoint_path is not None else None
     if resume and ckpt is not None and ckpt.exists():
-        from trailblazer.io.segformer import load_checkpoint
-
         state = load_checkpoint(ckpt)
         try:
             model.load_state_dict(state["model_state"])
@@ -351,8 +346,6 @@ def train(
         log.info("epoch %d: loss %.4f%s", m.epoch, m.train_loss,
                  "" if val is None else f", val mIoU {val['miou']}, accuracy {val['accuracy']}")
         if ckpt is not None:
-            from trailblazer.io.segformer import save_checkpoint
-
             save_checkpoint(_checkpoint_state(segmenter, opt, epoch + 1, history, cfg), ckpt)
         if on_epoch is not None:
             on_epoch(m)

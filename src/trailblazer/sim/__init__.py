@@ -5,7 +5,7 @@ Modules: :mod:`~trailblazer.sim.terrain` (fractal terrain),
 :mod:`~trailblazer.sim.roads`, :mod:`~trailblazer.sim.intensity`,
 :mod:`~trailblazer.sim.vehicle` (surfaces, vehicle profiles), :mod:`~trailblazer.sim.cost`
 (true cost), :mod:`~trailblazer.sim.experts` and :mod:`~trailblazer.sim.world` (all of it
-together). Arrays in, arrays out; :mod:`trailblazer.io.sim_dataset` stores datasets.
+together). Arrays in, arrays out; :mod:`trailblazer.sim.files` stores datasets.
 """
 
 from trailblazer.sim.vehicle import Surface, VehicleProfile

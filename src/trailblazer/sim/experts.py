@@ -2,7 +2,7 @@
 
 An expert drives between a start and a goal far apart, both on passable
 cells connected to each other. The optimal expert follows the exact shortest
-path under the true cost (:func:`trailblazer.planning.grid.shortest_path`: move
+path under the true cost (:func:`trailblazer.planning.search.shortest_path`: move
 cost = step length × mean of the two cells' costs, 8-connected); a noisy
 expert plans on the true cost multiplied by a smooth log-normal field, giving
 a plausible, slightly suboptimal path.
@@ -57,7 +57,7 @@ def sample_start_goal(
     NoPathError
         If no such pair was found in ``tries`` attempts.
     """
-    from trailblazer.planning.grid import cost_to_go
+    from trailblazer.planning.search import cost_to_go
 
     h, w = cost.shape
     free = np.flatnonzero(np.isfinite(cost).ravel())
@@ -108,7 +108,7 @@ def expert_path(
     NoPathError
         If the goal cannot be reached.
     """
-    from trailblazer.planning.grid import shortest_path
+    from trailblazer.planning.search import shortest_path
 
     plan_cost = cost
     if noise > 0:

@@ -46,7 +46,7 @@ def lay_corridor(
     ndarray of int64, shape (N, 2)
         Route cells, start to end.
     """
-    from trailblazer.planning.grid import shortest_path
+    from trailblazer.planning.search import shortest_path
 
     shape = build_cost.shape
     a = int(rng.integers(0, 4))

@@ -41,33 +41,9 @@ import torch
 from trailblazer.errors import InputError
 from trailblazer.features.normalize import NETWORK_BANDS, FeatureNormalization
 from trailblazer.raster import Raster
-from trailblazer.semantic import SemanticClass
+from trailblazer.semantic import LETHAL_SEMANTIC, free_mask
 
-__all__ = ["LETHAL_SEMANTIC", "Batch", "PathDataset", "free_mask", "segment_in_window"]
-
-#: Semantic codes treated as impassable by the planners (non-traversable, obstacle, water).
-LETHAL_SEMANTIC: tuple[int, ...] = (int(SemanticClass.NON_TRAVERSABLE),
-                                    int(SemanticClass.OBSTACLE), int(SemanticClass.WATER))
-
-
-def free_mask(semantic: np.ndarray, lethal: Sequence[int] = LETHAL_SEMANTIC, *,
-              slope: np.ndarray | None = None, max_slope_deg: float | None = None
-              ) -> np.ndarray:
-    """True where a planner may enter a cell (any shape).
-
-    A cell is blocked when its semantic code is lethal, or, with ``slope`` (degrees,
-    same shape) and ``max_slope_deg`` given, when it is steeper than the vehicle's
-    limit (NaN slopes are not blocked).
-
-    >>> free_mask(np.array([1, 5, 1]), slope=np.array([3.0, 0.0, 31.0]), max_slope_deg=25).tolist()
-    [True, False, False]
-    """
-    free = ~np.isin(np.asarray(semantic), np.asarray(lethal, dtype=np.int64))
-    if max_slope_deg is not None and slope is not None:
-        with np.errstate(invalid="ignore"):
-            free &= ~(np.asarray(slope) > float(max_slope_deg))
-    return free
-
+__all__ = ["Batch", "PathDataset", "segment_in_window"]
 
 @dataclass
 class Batch:
@@ -191,7 +167,7 @@ class PathDataset:
                    norm: FeatureNormalization | None = None,
                    lethal: Sequence[int] = LETHAL_SEMANTIC, dtype: Any = np.float16,
                    max_slope_deg: float | None = None) -> PathDataset:
-        """From a simulated dataset shard (:class:`trailblazer.io.sim_dataset.SimShard`).
+        """From a simulated dataset shard (:class:`trailblazer.sim.files.SimShard`).
 
         ``max_slope_deg`` also blocks cells steeper than that (see :func:`free_mask`).
         """

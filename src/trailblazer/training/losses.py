@@ -92,7 +92,7 @@ def path_cost_margin_loss(cost: torch.Tensor, free: torch.Tensor,
         0 when every expert path is the cheapest by the margin; samples whose
         segment has fewer than two cells count as 0.
     """
-    from trailblazer.planning.grid import shortest_path
+    from trailblazer.planning.search import shortest_path
 
     if not 0 <= margin < 1:
         raise ValueError(f"margin must be in [0, 1), got {margin}")

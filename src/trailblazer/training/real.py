@@ -8,7 +8,7 @@ without leaking the answer:
 * **No demonstrated way in the inputs.** When OSM ways are the demonstrations,
   :func:`remove_demonstrated_bands` rebuilds the ``semantic`` band from
   ``landcover`` and the *remaining* linear-feature bands
-  (:func:`~trailblazer.features.semantic.compose_semantic` with ``exclude``) and
+  (:func:`~trailblazer.features.semantic_grid.compose_semantic` with ``exclude``) and
   zeroes the demonstrated bands (e.g. ``tracks``), for every method compared.
 * **Train and test apart in space.** :func:`block_split_map` cuts the site into
   square blocks assigned to train / val / test by a seeded permutation.
@@ -47,7 +47,7 @@ from trailblazer.raster import Raster
 from trailblazer.stack import LINEAR_BANDS
 
 if TYPE_CHECKING:
-    from trailblazer.features.semantic import OsmClassTable
+    from trailblazer.io.osm_classes import OsmClassTable
     from trailblazer.training.dataset import PathDataset
 
 __all__ = [
@@ -154,7 +154,7 @@ def valid_crop_origins(split_map: np.ndarray, code: int, crop: int) -> np.ndarra
 def demonstrated_bands(tags: Iterable[tuple[str, str]], table: OsmClassTable) -> tuple[str, ...]:
     """The linear-feature bands the OSM ways with ``tags`` are burned into.
 
-    >>> from trailblazer.io.osm import load_class_table
+    >>> from trailblazer.io.osm_classes import load_class_table
     >>> demonstrated_bands([("highway", "track"), ("highway", "path")], load_class_table())
     ('tracks', 'paths')
     """
@@ -178,7 +178,7 @@ def remove_demonstrated_bands(stack: Raster, bands: Sequence[str], table: OsmCla
     InputError
         If the stack lacks ``landcover`` or a linear band, or a band is unknown.
     """
-    from trailblazer.features.semantic import compose_semantic
+    from trailblazer.features.semantic_grid import compose_semantic
 
     bands = tuple(bands)
     if not bands:
@@ -264,7 +264,8 @@ class RealInstances:
             site the recorded paths cross streams and villages, so costs alone
             must keep the search off bad ground).
         """
-        from trailblazer.training.dataset import PathDataset, free_mask
+        from trailblazer.semantic import free_mask
+        from trailblazer.training.dataset import PathDataset
 
         norm = norm or FeatureNormalization()
         sem = np.nan_to_num(self.layers[:, 0], nan=0.0).astype(np.int64)

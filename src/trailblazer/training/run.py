@@ -2,7 +2,7 @@
 
 These functions read datasets and write checkpoints, logs, figures, model
 files and reports through :mod:`trailblazer.io`; the numerical work is in
-:mod:`~trailblazer.training.trainer` and :mod:`trailblazer.evaluation.costmap`.
+:mod:`~trailblazer.training.trainer` and :mod:`trailblazer.evaluation.metrics`.
 """
 
 from __future__ import annotations
@@ -50,7 +50,7 @@ def check_run_dir(work: Path, *, overwrite: bool, create: bool = True) -> None:
 
 def resume_trainer(work: Path, *, epochs: int, device: str = "cpu") -> Any:
     """The :class:`~trailblazer.training.trainer.Trainer` saved in ``work/checkpoint.pt``."""
-    from trailblazer.io.model_file import load_checkpoint
+    from trailblazer.models.files import load_checkpoint
     from trailblazer.training.trainer import Trainer
 
     ckpt = work / "checkpoint.pt"
@@ -64,7 +64,7 @@ def resume_trainer(work: Path, *, epochs: int, device: str = "cpu") -> Any:
 def epoch_writer(work: Path, title: str) -> Any:
     """The ``on_epoch_end`` callback: checkpoint, ``log.csv`` and ``loss.png`` in ``work``."""
     from trailblazer.io.figures import save_figure
-    from trailblazer.io.model_file import save_checkpoint, write_training_log
+    from trailblazer.models.files import save_checkpoint, write_training_log
     from trailblazer.training.plots import loss_curve_figure
 
     def on_epoch_end(t: Any) -> None:
@@ -77,7 +77,7 @@ def epoch_writer(work: Path, title: str) -> Any:
 
 def _load_data(data: str | os.PathLike[str], limit: int | None, norm: Any,
                max_slope_deg: float | None = None) -> tuple[dict[str, Any], Any]:
-    from trailblazer.io.sim_dataset import read_sim_dataset
+    from trailblazer.sim.files import read_sim_dataset
     from trailblazer.training.dataset import PathDataset
 
     doc, shard = read_sim_dataset(data, limit)
@@ -88,7 +88,7 @@ def _load_data(data: str | os.PathLike[str], limit: int | None, norm: Any,
 
 def _vehicle_max_slope(data: str | os.PathLike[str]) -> float | None:
     """The simulated vehicle's slope limit recorded in a dataset's manifest."""
-    from trailblazer.io.sim_dataset import read_manifest
+    from trailblazer.sim.files import read_manifest
 
     veh = read_manifest(data).get("config", {}).get("vehicle", {})
     v = veh.get("max_slope_deg")
@@ -114,9 +114,9 @@ def run_training(*, data: str | os.PathLike[str], output: str | os.PathLike[str]
     import torch
 
     from trailblazer.features.normalize import FeatureNormalization
-    from trailblazer.io.model_file import save_model_file
+    from trailblazer.models.files import save_model_file
     from trailblazer.models.costmap_net import CostmapNetConfig
-    from trailblazer.training.dataset import LETHAL_SEMANTIC
+    from trailblazer.semantic import LETHAL_SEMANTIC
     from trailblazer.training.trainer import TrainConfig, Trainer
 
     if threads > 0:
@@ -183,13 +183,13 @@ def run_evaluation(*, model: str | None, data: str | os.PathLike[str],
     """Evaluate a model and the baselines on a dataset; write the JSON report."""
     import torch
 
-    from trailblazer.evaluation.costmap import (
+    from trailblazer.evaluation.metrics import (
         HAND_TUNED_WEIGHTS,
         evaluate_costmaps,
         hand_tuned_costmap,
         predict_costmaps,
     )
-    from trailblazer.io.model_file import load_costmap_model, resolve_model, write_json
+    from trailblazer.models.files import load_costmap_model, resolve_model, write_json
 
     if threads > 0:
         torch.set_num_threads(int(threads))

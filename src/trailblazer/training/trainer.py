@@ -12,7 +12,7 @@ The :class:`Trainer` holds the network, optimiser, schedule and history;
 all of it (plain tensors and numbers: loadable with ``weights_only=True``), and
 batch randomness derives from ``(seed, epoch, index)``, so a resumed run is
 identical to an uninterrupted one. Files are written by the caller
-(:mod:`trailblazer.io.model_file`), e.g. from the ``on_epoch_end`` callback of
+(:mod:`trailblazer.models.files`), e.g. from the ``on_epoch_end`` callback of
 :meth:`Trainer.fit`.
 """
 

@@ -3,7 +3,7 @@
 The log is a table with columns ``epoch``, ``train_loss`` and optionally
 ``val_loss`` (NaN on epochs without validation) and further numeric columns
 (``lr``, ``val_iou`` ...), e.g. the CSV the training loop writes, read with
-:func:`trailblazer.io.export_curves.read_training_log`.
+:func:`trailblazer.export.curves.read_training_log`.
 
 Examples
 --------

@@ -456,7 +456,7 @@ window.addEventListener('unhandledrejection', function (e) {
 def _summary_html(title: str, route: Mapping[str, Any] | None) -> str:
     out = f"<h1>{html.escape(title)}</h1>"
     if route is not None:
-        from trailblazer.io.export_route import parse_route
+        from trailblazer.io.route_geojson import parse_route
 
         g = parse_route(route)
         length = "?" if not math.isfinite(g.length_m) else (
@@ -509,7 +509,7 @@ def build_html_map(
     if not overlays and route is None:
         raise InputError("an HTML map needs at least one overlay or a route")
     if route is not None:
-        from trailblazer.io.export_route import parse_route
+        from trailblazer.io.route_geojson import parse_route
 
         parse_route(route)
     names = [o.name for o in overlays]

@@ -109,7 +109,7 @@ def _on_grid(layer: Raster | np.ndarray, grid: GridSpec, bands: int, what: str,
 
 
 def _route_xy(route: Mapping[str, Any], grid: GridSpec) -> dict[str, Any]:
-    from trailblazer.io.export_route import parse_route
+    from trailblazer.io.route_geojson import parse_route
 
     geom = parse_route(route)
     x, y = transform_points(geom.lon, geom.lat, _WGS84, grid.crs)
@@ -139,7 +139,7 @@ def route_figure(
     costmap : Raster
         Band ``band``: costs, ``inf`` impassable, NaN unknown; north-up grid.
     route : dict, optional
-        Route FeatureCollection (WGS 84, see :mod:`trailblazer.io.export_route`).
+        Route FeatureCollection (WGS 84, see :mod:`trailblazer.export.route`).
     height : Raster or ndarray, optional
         Heights (metres) for the hillshade background: a Raster (reprojected
         onto the costmap grid when it differs; its first band) or an array of

@@ -2,7 +2,7 @@
 
 For every instance and method (the learned ``model``, the ``hand_tuned``
 baseline, the ``true_cost`` upper bound) the exact planner
-(:func:`trailblazer.planning.grid.shortest_path`) plans from the expert's start
+(:func:`trailblazer.planning.search.shortest_path`) plans from the expert's start
 to its goal on the method's costmap, with cells of lethal semantic codes
 impassable for the learned and hand-tuned maps (the true cost marks its own
 lethal cells). Per instance:
@@ -185,7 +185,7 @@ def evaluate_costmaps(
     -------
     dict with ``summary`` (method -> metrics) and ``instances`` (list of dicts).
     """
-    from trailblazer.planning.grid import shortest_path
+    from trailblazer.planning.search import shortest_path
     from trailblazer.sim.experts import path_map
 
     n = len(paths)

@@ -91,7 +91,7 @@ def load_site_data(
     from trailblazer.features import trajectories as tj
     from trailblazer.grid import transform_bounds
     from trailblazer.io.geotiff import read_raster
-    from trailblazer.io.osm import load_class_table
+    from trailblazer.io.osm_classes import load_class_table
     from trailblazer.training.real import demonstrated_bands, remove_demonstrated_bands
 
     stack = read_raster(site)
@@ -214,7 +214,7 @@ def train_on_site(
 
     from trailblazer.features.normalize import FeatureNormalization
     from trailblazer.io.atomic import check_output
-    from trailblazer.io.model_file import load_model_file, resolve_model, save_model_file
+    from trailblazer.models.files import load_model_file, resolve_model, save_model_file
     from trailblazer.training.run import check_run_dir, epoch_writer, git_commit, resume_trainer
     from trailblazer.training.trainer import TrainConfig, Trainer
 
@@ -363,14 +363,14 @@ def eval_on_site(
     """
     import torch
 
-    from trailblazer.evaluation.costmap import (
+    from trailblazer.evaluation.metrics import (
         HAND_TUNED_WEIGHTS,
         hand_tuned_costmap,
         predict_costmaps,
     )
     from trailblazer.evaluation.real import evaluate_site, released_inputs
     from trailblazer.io.atomic import check_output
-    from trailblazer.io.model_file import (
+    from trailblazer.models.files import (
         load_costmap_model,
         load_released_msfcn,
         resolve_model,
@@ -429,7 +429,7 @@ def eval_on_site(
                  for k in range(0, len(xr), 64)])
     blocked = None
     if lethal:
-        from trailblazer.training.dataset import free_mask
+        from trailblazer.semantic import free_mask
 
         blocked = ~free_mask(np.nan_to_num(inst.layers[:, 0], nan=0).astype(np.int64), lethal)
     res = evaluate_site(maps, inst.paths, inst.cell_size_m, blocked=blocked,

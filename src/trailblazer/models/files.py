@@ -164,7 +164,7 @@ class ShippedModel:
 
 
 def _models_dir() -> Path:
-    from trailblazer.datasets import package_data
+    from trailblazer.resources import package_data
 
     return package_data("models")
 

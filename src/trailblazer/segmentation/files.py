@@ -24,11 +24,13 @@ from typing import Any
 from trailblazer.errors import ModelFileError, OutputExistsError
 from trailblazer.io.atomic import atomic_path
 
-__all__ = ["MODEL_KIND", "save_segmenter", "load_segmenter", "save_checkpoint",
+__all__ = ["CHECKPOINT_FORMAT", "MODEL_KIND", "save_segmenter", "load_segmenter", "save_checkpoint",
            "load_checkpoint", "segmenter_from_checkpoint"]
 
 #: ``kind`` recorded in ``trailblazer.json``.
 MODEL_KIND = "trailblazer-segformer"
+#: ``format`` entry of a training checkpoint.
+CHECKPOINT_FORMAT = "trailblazer-segformer-checkpoint-v1"
 _META = "trailblazer.json"
 _WEIGHTS = "model.safetensors"
 
@@ -190,8 +192,6 @@ def load_checkpoint(path: str | os.PathLike[str]) -> dict[str, Any]:
     import pickle
 
     import torch
-
-    from trailblazer.segmentation.train import CHECKPOINT_FORMAT
 
     p = Path(path)
     try:

@@ -33,7 +33,7 @@ Example::
     # snap_m = 60.0
 
     [outputs]
-    dir = "out"                # every export is written here (see trailblazer.io.export)
+    dir = "out"                # every export is written here (see trailblazer.export.bundle)
     # nav2_mode = "raw"        # or "scale" (PNG with alpha) or "trinary"
 """
 

@@ -10,6 +10,7 @@ from typing import Any
 import numpy as np
 
 from trailblazer.raster import Raster
+from trailblazer.semantic import LETHAL_SEMANTIC
 
 __all__ = ["expected_intensity", "predict_costmap"]
 
@@ -87,15 +88,15 @@ def predict_costmap(
     ModelFileError
         If the model file is not a Trailblazer costmap model.
     """
-    from trailblazer.io.model_file import load_costmap_model
     from trailblazer.models.costmap_net import costmap_raster
+    from trailblazer.models.files import load_costmap_model
 
     net, norm, doc = load_costmap_model(model, device=str(device))
-    lethal = () if keep_lethal else tuple(doc.get("lethal_semantic", (2, 4, 5)))
+    lethal = () if keep_lethal else tuple(doc.get("lethal_semantic", LETHAL_SEMANTIC))
     inputs = stack.select(["semantic", "height", "slope", "intensity"])
     if impute_intensity and not np.isfinite(inputs.band("intensity")).any():
         log.info("no LiDAR intensity on this site: imputing the expected intensity of each "
-                 "cell's surface (trailblazer.costmap.expected_intensity)")
+                 "cell's surface (trailblazer.models.predict.expected_intensity)")
         inputs = inputs.with_band("intensity", expected_intensity(stack))
     max_slope = None if keep_lethal else doc.get("max_slope_deg")
     out: Raster = costmap_raster(net, norm, inputs, tile=tile, overlap=overlap, lethal=lethal,

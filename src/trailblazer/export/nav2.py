@@ -317,7 +317,7 @@ def _yaml_text(occ: OccupancyMap, image_name: str, mode: Mode, frame: Frame) -> 
     lo, hi = occ.cost_range
     rows, cols = occ.grid.shape
     lines = [
-        "# Trailblazer costmap for Nav2 / ROS map_server (see trailblazer.io.export_nav2).",
+        "# Trailblazer costmap for Nav2 / ROS map_server (see trailblazer.export.nav2).",
         f"# Map frame: {meta['map_frame']}: {meta['crs']} ({meta['crs_name']}).",
         f"# utm_offset (map frame origin in the CRS): {meta['utm_offset']}; "
         f"south-west corner in the CRS: {meta['sw_corner']}.",

@@ -24,8 +24,8 @@ from typing import Any
 
 from trailblazer import __version__
 from trailblazer.errors import InputFileError, OutputExistsError
-from trailblazer.io.site_config import SiteConfig, load_site_config, site_config_text
-from trailblazer.io.site_state import file_digest, load_state, save_state, stage_key, write_text
+from trailblazer.site.config import SiteConfig, load_site_config, site_config_text
+from trailblazer.site.state import file_digest, load_state, save_state, stage_key, write_text
 
 __all__ = ["STAGES", "SiteRun", "init_site", "run_site", "site_config_path"]
 
@@ -90,7 +90,7 @@ def init_site(folder: str | os.PathLike[str], config: str | os.PathLike[str] | N
     if target.exists() and not overwrite:
         raise OutputExistsError(f"{target}: site config exists (use --overwrite to replace it)")
     if config is None:
-        from trailblazer.demo import demo_config_raw
+        from trailblazer.site.defaults import demo_config_raw
 
         raw = demo_config_raw()
         header = "Trailblazer site: the demo site shipped with the package (North Bayreuth)."
@@ -137,8 +137,8 @@ def _stage_features(cfg: SiteConfig, work: Path) -> dict[str, Path]:
 
 
 def _stage_costmap(cfg: SiteConfig, work: Path, features: Path) -> dict[str, Path]:
-    from trailblazer.costmap import predict_costmap
     from trailblazer.io.geotiff import read_raster, write_raster
+    from trailblazer.models.predict import predict_costmap
 
     stack = read_raster(features)
     costmap = predict_costmap(stack, model=_model_name(cfg))
@@ -163,7 +163,7 @@ def _route_waypoints(cfg: SiteConfig) -> tuple[Any, Any]:
 
 def _stage_route(cfg: SiteConfig, work: Path, costmap_path: Path) -> dict[str, Path]:
     from trailblazer.io.geotiff import read_raster
-    from trailblazer.io.vector import write_route_geojson
+    from trailblazer.export.route import write_route_geojson
     from trailblazer.planning.inflation import inflate
     from trailblazer.planning.route import plan_route
 
@@ -177,8 +177,8 @@ def _stage_route(cfg: SiteConfig, work: Path, costmap_path: Path) -> dict[str, P
 
 def _stage_exports(cfg: SiteConfig, features: Path, costmap_path: Path,
                    route_path: Path | None) -> dict[str, Path]:
-    from trailblazer.io.export import export_all
-    from trailblazer.io.export_route import read_route_geojson
+    from trailblazer.export.bundle import export_all
+    from trailblazer.io.route_geojson import read_route_geojson
     from trailblazer.io.geotiff import read_raster
 
     stack = read_raster(features)
@@ -270,7 +270,7 @@ def run_site(
     feats = stage("features", stage_key(settings, in_files, __version__),
                   lambda: _stage_features(cfg, work))["features"]
 
-    from trailblazer.io.model_file import resolve_model
+    from trailblazer.models.files import resolve_model
 
     model_path = resolve_model(_model_name(cfg))
     cost = stage("costmap", stage_key({"model": cfg.model}, [feats, model_path], __version__),
@@ -297,7 +297,7 @@ def _summary(cfg: SiteConfig, run: SiteRun, timings: dict[str, float],
                                "seconds": {k: round(v, 2) for k, v in timings.items()},
                                "outputs": str(cfg.out_dir)}
     if route_path is not None:
-        from trailblazer.io.export_route import parse_route, read_route_geojson
+        from trailblazer.io.route_geojson import parse_route, read_route_geojson
 
         geom = parse_route(read_route_geojson(route_path))
         summary["route"] = {"cost": geom.cost, "length_m": geom.length_m}

@@ -1,7 +1,7 @@
 """Every export of a site in one place: costmap, route, ROS maps, pictures, HTML map.
 
-The format modules do the work (:mod:`~trailblazer.io.export_route`,
-:mod:`~trailblazer.io.export_nav2`, :mod:`~trailblazer.io.export_curves`,
+The format modules do the work (:mod:`~trailblazer.export.route`,
+:mod:`~trailblazer.export.nav2`, :mod:`~trailblazer.export.curves`,
 :mod:`~trailblazer.io.html`); this module adds the Cloud-Optimised GeoTIFF of the
 costmap and :func:`export_all`, which writes the whole set into a folder.
 
@@ -21,8 +21,8 @@ from typing import Any
 from trailblazer.errors import InputError
 from trailblazer.grid import parse_crs
 from trailblazer.io.atomic import check_output
-from trailblazer.io.export_curves import read_training_log, write_training_curves
-from trailblazer.io.export_nav2 import (
+from trailblazer.export.curves import read_training_log, write_training_curves
+from trailblazer.export.nav2 import (
     Frame,
     Mode,
     OccupancyMap,
@@ -31,14 +31,13 @@ from trailblazer.io.export_nav2 import (
     write_nav2_map,
     write_occupancy_json,
 )
-from trailblazer.io.export_route import (
-    parse_route,
-    read_route_geojson,
+from trailblazer.export.route import (
     write_route_csv,
     write_route_geojson,
     write_route_gpkg,
     write_route_kml,
 )
+from trailblazer.io.route_geojson import parse_route, read_route_geojson
 from trailblazer.raster import Raster
 
 __all__ = [
@@ -155,7 +154,7 @@ def export_all(
     crs : CRS-like, optional
         CRS of the GeoPackage and CSV; default the costmap's (the site's UTM zone).
     nav2_mode, cost_range, lethal_cost, frame
-        See :func:`trailblazer.io.export_nav2.write_nav2_map`.
+        See :func:`trailblazer.export.nav2.write_nav2_map`.
     title, attribution
         Picture/page title; data attribution shown on the HTML map.
     pictures : bool
@@ -169,7 +168,7 @@ def export_all(
     dict of str to Path
         Keys of :data:`EXPORT_NAMES` (plus ``nav2_image``) that were written.
     """
-    from trailblazer.io.export_nav2 import NAV2_MODES
+    from trailblazer.export.nav2 import NAV2_MODES
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)

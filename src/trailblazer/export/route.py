@@ -1,0 +1,311 @@
+"""Route exports: GeoJSON (RFC 7946), GeoPackage, CSV and KML.
+
+A planned :class:`~trailblazer.planning.route.Route` becomes the route
+FeatureCollection (:func:`route_features`, the layout
+:mod:`trailblazer.io.route_geojson` documents and reads back); every other writer
+takes that FeatureCollection, and those writing projected coordinates (GeoPackage,
+CSV) take the site's CRS (a UTM zone). Every writer is atomic (temporary name,
+then rename) and returns the written path(s).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import math
+import os
+import xml.etree.ElementTree as ET
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from trailblazer.errors import InputError
+from trailblazer.grid import transform_points
+from trailblazer.io.atomic import atomic_path, check_output
+from trailblazer.io.route_geojson import RouteGeometry, parse_route, route_crs
+from trailblazer.planning.route import Route
+
+__all__ = [
+    "route_features",
+    "write_route_csv",
+    "write_route_geojson",
+    "write_route_gpkg",
+    "write_route_kml",
+]
+
+PathLike = str | os.PathLike[str]
+_WGS84 = "EPSG:4326"
+
+#: Decimal places of longitude/latitude (1e-7 degree is about 1 cm).
+_DECIMALS = 7
+
+
+def _line(lonlat: np.ndarray) -> dict[str, Any]:
+    coords = np.round(np.asarray(lonlat, dtype=np.float64), _DECIMALS).tolist()
+    if len(coords) == 1:  # a LineString needs two positions
+        coords = coords * 2
+    return {"type": "LineString", "coordinates": coords}
+
+
+def _point(lon: float, lat: float) -> dict[str, Any]:
+    return {"type": "Point", "coordinates": [round(float(lon), _DECIMALS),
+                                             round(float(lat), _DECIMALS)]}
+
+
+def route_features(route: Route, *, names: list[str] | None = None,
+                   vehicle_waypoints: np.ndarray | None = None) -> dict[str, Any]:
+    """A GeoJSON FeatureCollection of a route.
+
+    One LineString for the whole route (``kind: "route"``, ``cost``, ``length_m``), one per leg
+    (``kind: "leg"``, ``index`` = ``leg`` (from 1), ``from``, ``to``, ``cost``, ``length_m``),
+    the waypoints as Points where they were given (``kind: "waypoint"``, ``index``, ``name``,
+    ``snapped``; a snapped waypoint at its new cell's centre) and, optionally, the simplified
+    vehicle waypoints (``kind: "vehicle_waypoint"``).
+    """
+    k = len(route.waypoint_cells)
+    names = names or [f"waypoint {i + 1}" for i in range(k)]
+    feats: list[dict[str, Any]] = [{
+        "type": "Feature", "geometry": _line(route.lonlat),
+        "properties": {"kind": "route", "cost": route.cost, "length_m": route.length_m,
+                       "legs": len(route.legs), "crs_of_costmap": route.grid.crs.to_string()},
+    }]
+    for i, leg in enumerate(route.legs):
+        feats.append({"type": "Feature", "geometry": _line(leg.lonlat),
+                      "properties": {"kind": "leg", "index": i + 1, "leg": i + 1,
+                                     "from": names[i],
+                                     "to": names[i + 1], "cost": leg.cost,
+                                     "length_m": leg.length_m}})
+    lon, lat = route.waypoint_lonlat[:, 0], route.waypoint_lonlat[:, 1]
+    snapped = {s.waypoint: s for s in route.snaps}
+    for i in range(k):
+        props: dict[str, Any] = {"kind": "waypoint", "index": i + 1, "name": names[i],
+                                 "snapped": i in snapped}
+        if i in snapped:
+            props["snap_distance_m"] = snapped[i].distance_m
+        feats.append({"type": "Feature", "geometry": _point(lon[i], lat[i]), "properties": props})
+    if vehicle_waypoints is not None:
+        ll = route.lonlat[vehicle_waypoints]
+        for j, (a, b) in enumerate(ll):
+            feats.append({"type": "Feature", "geometry": _point(a, b),
+                          "properties": {"kind": "vehicle_waypoint", "index": j + 1}})
+    return {"type": "FeatureCollection", "features": feats}
+
+
+# --------------------------------------------------------------------------- writers
+def write_route_geojson(route: Route | Mapping[str, Any], path: PathLike, *,
+                        overwrite: bool = False, names: list[str] | None = None,
+                        vehicle_waypoints: np.ndarray | None = None) -> Path:
+    """Write a route as RFC 7946 GeoJSON (WGS 84 lon/lat, no ``crs`` member), atomically.
+
+    Parameters
+    ----------
+    route : Route or mapping
+        A planned :class:`~trailblazer.planning.route.Route` (written as
+        :func:`route_features`, with ``names`` and ``vehicle_waypoints``), or a route
+        FeatureCollection read back (:func:`~trailblazer.io.route_geojson.read_route_geojson`).
+
+    Raises
+    ------
+    InputError
+        If the route is malformed or holds non-finite numbers (JSON has no NaN).
+    """
+    if isinstance(route, Route):
+        route = route_features(route, names=names, vehicle_waypoints=vehicle_waypoints)
+    parse_route(route)
+    doc = {k: v for k, v in route.items() if k != "crs"}  # RFC 7946 removed "crs"
+    try:
+        text = json.dumps(doc, allow_nan=False, ensure_ascii=False, indent=1)
+    except ValueError as exc:
+        raise InputError(f"route: cannot be written as JSON ({exc})") from exc
+    with atomic_path(path, overwrite) as tmp:
+        tmp.write_text(text + "\n", encoding="utf-8")
+    return Path(path)
+
+
+def _projected(geom: RouteGeometry, crs: Any) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    out = {"route": transform_points(geom.lon, geom.lat, _WGS84, crs),
+           "waypoints": transform_points(geom.waypoint_lon, geom.waypoint_lat, _WGS84, crs)}
+    for leg in geom.legs:
+        out[f"leg{leg.index}"] = transform_points(leg.lon, leg.lat, _WGS84, crs)
+    return out
+
+
+def write_route_gpkg(route: Mapping[str, Any], path: PathLike, *, crs: Any = None,
+                     overwrite: bool = False) -> Path:
+    """Write the route as a GeoPackage in a projected CRS (the site's UTM zone).
+
+    Layers: ``route`` (one LineString: cost, length_m), ``legs`` (one LineString
+    per leg: index, cost, length_m) and ``waypoints`` (Points: index, lon, lat).
+
+    Parameters
+    ----------
+    route : dict
+        Route FeatureCollection (WGS 84).
+    path : path-like
+        Output ``.gpkg``.
+    crs : CRS-like, optional
+        Output CRS; default the UTM zone of the route's centre.
+    overwrite : bool
+    """
+    import geopandas as gpd
+    from shapely import linestrings, points
+
+    geom = parse_route(route)
+    out_crs = route_crs(geom, crs)
+    xy = _projected(geom, out_crs)
+    crs_wkt = out_crs.to_wkt()
+    layers = {
+        "route": gpd.GeoDataFrame(
+            {"cost": [geom.cost], "length_m": [geom.length_m]},
+            geometry=[linestrings(np.stack(xy["route"], axis=1))], crs=crs_wkt),
+        "waypoints": gpd.GeoDataFrame(
+            {"index": geom.waypoint_index, "lon": geom.waypoint_lon, "lat": geom.waypoint_lat},
+            geometry=points(np.stack(xy["waypoints"], axis=1)) if geom.waypoint_index.size
+            else [], crs=crs_wkt),
+    }
+    if geom.legs:
+        layers["legs"] = gpd.GeoDataFrame(
+            {"index": [g.index for g in geom.legs], "cost": [g.cost for g in geom.legs],
+             "length_m": [g.length_m for g in geom.legs]},
+            geometry=[linestrings(np.stack(xy[f"leg{g.index}"], axis=1)) for g in geom.legs],
+            crs=crs_wkt)
+    with atomic_path(path, overwrite) as tmp:
+        tmp.unlink()  # GDAL must create the GeoPackage itself, not open an empty file
+        for name, gdf in layers.items():
+            gtype = "Point" if name == "waypoints" else "LineString"  # typed even when empty
+            gdf.to_file(tmp, layer=name, driver="GPKG", engine="pyogrio", geometry_type=gtype)
+    return Path(path)
+
+
+def _csv_text(columns: Mapping[str, np.ndarray], fmt: Mapping[str, str]) -> str:
+    import pandas as pd
+
+    df = pd.DataFrame({k: np.asarray(v) for k, v in columns.items()})
+    for k, f in fmt.items():
+        df[k] = df[k].map(f.format)
+    out: str = df.to_csv(index=False, lineterminator="\n")
+    return out
+
+
+def write_route_csv(route: Mapping[str, Any], path: PathLike, *, crs: Any = None,
+                    waypoints_path: PathLike | None = None,
+                    overwrite: bool = False) -> tuple[Path, Path]:
+    """Write the route's vertices and its waypoints as two CSV tables.
+
+    Route table columns: ``vertex, easting, northing, lon, lat, distance_m``
+    (easting/northing in ``crs``, metres to 0.001; lon/lat in WGS 84 degrees to
+    1e-8; ``distance_m`` the length along the route from its start, in ``crs``).
+    Waypoint table columns: ``index, easting, northing, lon, lat``.
+
+    Parameters
+    ----------
+    route : dict
+        Route FeatureCollection.
+    path : path-like
+        Route table (``.csv``).
+    crs : CRS-like, optional
+        Projected CRS of easting/northing; default the route's UTM zone.
+    waypoints_path : path-like, optional
+        Waypoint table; default ``<stem>_waypoints.csv`` beside ``path``.
+    overwrite : bool
+
+    Returns
+    -------
+    (Path, Path)
+        Route table, waypoint table.
+    """
+    geom = parse_route(route)
+    out_crs = route_crs(geom, crs)
+    if out_crs.is_geographic:
+        raise InputError(f"CSV easting/northing need a projected CRS, got {out_crs.name!r}")
+    p = Path(path)
+    wp_path = Path(waypoints_path) if waypoints_path is not None else \
+        p.with_name(f"{p.stem}_waypoints.csv")
+    check_output(p, overwrite)
+    check_output(wp_path, overwrite)
+    xy = _projected(geom, out_crs)
+    e, n = xy["route"]
+    dist = np.concatenate([[0.0], np.cumsum(np.hypot(np.diff(e), np.diff(n)))])
+    metres, degrees = "{:.3f}", "{:.8f}"
+    route_text = _csv_text(
+        {"vertex": np.arange(e.size), "easting": e, "northing": n, "lon": geom.lon,
+         "lat": geom.lat, "distance_m": dist},
+        {"easting": metres, "northing": metres, "lon": degrees, "lat": degrees,
+         "distance_m": metres})
+    we, wn = xy["waypoints"]
+    wp_text = _csv_text(
+        {"index": geom.waypoint_index, "easting": we, "northing": wn,
+         "lon": geom.waypoint_lon, "lat": geom.waypoint_lat},
+        {"easting": metres, "northing": metres, "lon": degrees, "lat": degrees})
+    with contextlib.ExitStack() as stack:  # both files appear, or neither
+        tmp_r = stack.enter_context(atomic_path(p, overwrite))
+        tmp_w = stack.enter_context(atomic_path(wp_path, overwrite))
+        tmp_r.write_text(route_text, encoding="utf-8")
+        tmp_w.write_text(wp_text, encoding="utf-8")
+    return p, wp_path
+
+
+def _kml_coords(lon: np.ndarray, lat: np.ndarray) -> str:
+    return " ".join(f"{x:.8f},{y:.8f},0" for x, y in zip(lon.tolist(), lat.tolist(),
+                                                          strict=True))
+
+
+def _fmt_len(m: float) -> str:
+    if not math.isfinite(m):
+        return "?"
+    return f"{m / 1000:.2f} km" if m >= 1000 else f"{m:.0f} m"
+
+
+def write_route_kml(route: Mapping[str, Any], path: PathLike, *, name: str = "Trailblazer route",
+                    overwrite: bool = False) -> Path:
+    """Write the route, its legs and numbered waypoints as KML 2.2 (for Google Earth).
+
+    Coordinates are WGS 84 lon/lat, clamped to the ground.
+    """
+    geom = parse_route(route)
+    ns = "http://www.opengis.net/kml/2.2"
+    ET.register_namespace("", ns)
+
+    def sub(parent: ET.Element, tag: str, text: str | None = None) -> ET.Element:
+        el = ET.SubElement(parent, f"{{{ns}}}{tag}")
+        if text is not None:
+            el.text = text
+        return el
+
+    root = ET.Element(f"{{{ns}}}kml")
+    doc = sub(root, "Document")
+    sub(doc, "name", name)
+    for sid, colour, width in (("route", "ff0000ff", "4"), ("leg", "ff00a5ff", "3")):
+        style = sub(doc, "Style")
+        style.set("id", sid)
+        ls = sub(style, "LineStyle")
+        sub(ls, "color", colour)  # KML colours are aabbggrr
+        sub(ls, "width", width)
+    pm = sub(doc, "Placemark")
+    sub(pm, "name", "route")
+    sub(pm, "description", f"length {_fmt_len(geom.length_m)}, cost {geom.cost:.6g}")
+    sub(pm, "styleUrl", "#route")
+    sub(sub(pm, "LineString"), "coordinates", _kml_coords(geom.lon, geom.lat))
+    if geom.legs:
+        folder = sub(doc, "Folder")
+        sub(folder, "name", "legs")
+        for leg in geom.legs:
+            pm = sub(folder, "Placemark")
+            sub(pm, "name", f"leg {leg.index}")
+            sub(pm, "description", f"length {_fmt_len(leg.length_m)}, cost {leg.cost:.6g}")
+            sub(pm, "styleUrl", "#leg")
+            sub(sub(pm, "LineString"), "coordinates", _kml_coords(leg.lon, leg.lat))
+    folder = sub(doc, "Folder")
+    sub(folder, "name", "waypoints")
+    for i, x, y in zip(geom.waypoint_index.tolist(), geom.waypoint_lon, geom.waypoint_lat,
+                       strict=True):
+        pm = sub(folder, "Placemark")
+        sub(pm, "name", str(i))
+        sub(sub(pm, "Point"), "coordinates", _kml_coords(np.array([x]), np.array([y])))
+    tree = ET.ElementTree(root)
+    ET.indent(tree, space=" ")
+    with atomic_path(path, overwrite) as tmp:
+        tree.write(tmp, encoding="utf-8", xml_declaration=True)
+    return Path(path)

@@ -1,0 +1,240 @@
+"""The route file: a GeoJSON FeatureCollection (RFC 7946, WGS 84 lon/lat), read back.
+
+A route as the planner writes it (:func:`trailblazer.export.route.route_features`):
+
+* one ``LineString`` Feature with properties ``{"kind": "route", "cost", "length_m"}``,
+* one ``LineString`` per leg with ``{"kind": "leg", "index": i, "cost", "length_m"}``,
+* one ``Point`` per waypoint with ``{"kind": "waypoint", "index": i}``.
+
+:func:`parse_route` checks that structure and turns it into a :class:`RouteGeometry`
+(arrays in WGS 84 degrees), the shape every exporter and picture reads.
+
+Examples
+--------
+>>> route = {"type": "FeatureCollection", "features": [
+...     {"type": "Feature", "properties": {"kind": "route", "cost": 3.0, "length_m": 150.0},
+...      "geometry": {"type": "LineString", "coordinates": [[11.5, 50.0], [11.502, 50.0]]}},
+...     {"type": "Feature", "properties": {"kind": "waypoint", "index": 0},
+...      "geometry": {"type": "Point", "coordinates": [11.5, 50.0]}}]}
+>>> r = parse_route(route)
+>>> r.lon.tolist(), r.waypoint_index.tolist(), r.cost
+([11.5, 11.502], [0], 3.0)
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from trailblazer.errors import InputError, InputFileError
+from trailblazer.grid import parse_crs, utm_crs_for_lonlat
+
+__all__ = ["Leg", "RouteGeometry", "parse_route", "read_route_geojson", "route_crs"]
+
+PathLike = str | os.PathLike[str]
+_WGS84 = "EPSG:4326"
+
+
+@dataclass(frozen=True)
+class Leg:
+    """One leg of a route (between two consecutive waypoints).
+
+    Attributes
+    ----------
+    index : int
+        Leg number, 0-based (leg ``i`` joins waypoints ``i`` and ``i + 1``).
+    lon, lat : ndarray of float64, shape (n,)
+        Vertices in WGS 84 degrees.
+    cost : float
+        Accumulated cost along the leg (costmap units × metres, as the planner reports it).
+    length_m : float
+        Length in metres.
+    """
+
+    index: int
+    lon: np.ndarray
+    lat: np.ndarray
+    cost: float
+    length_m: float
+
+
+@dataclass(frozen=True)
+class RouteGeometry:
+    """The parts of a route FeatureCollection as arrays (WGS 84 degrees).
+
+    Attributes
+    ----------
+    lon, lat : ndarray of float64, shape (n,)
+        Vertices of the whole route (the ``kind: route`` line, or the legs joined).
+    cost, length_m : float
+        Total cost and length (NaN when the route feature gives none).
+    legs : tuple of Leg
+        Legs ordered by index.
+    waypoint_lon, waypoint_lat : ndarray of float64, shape (k,)
+    waypoint_index : ndarray of int64, shape (k,)
+        Waypoints ordered by index.
+    """
+
+    lon: np.ndarray
+    lat: np.ndarray
+    cost: float
+    length_m: float
+    legs: tuple[Leg, ...]
+    waypoint_lon: np.ndarray
+    waypoint_lat: np.ndarray
+    waypoint_index: np.ndarray
+
+    @property
+    def centroid(self) -> tuple[float, float]:
+        """Mean longitude and latitude of the route's vertices and waypoints."""
+        lon = np.concatenate([self.lon, self.waypoint_lon])
+        lat = np.concatenate([self.lat, self.waypoint_lat])
+        return float(lon.mean()), float(lat.mean())
+
+
+# --------------------------------------------------------------------------- parsing
+def _coords(geom: Any, kind: str, what: str) -> np.ndarray:
+    if not isinstance(geom, Mapping) or geom.get("type") != kind:
+        raise InputError(f"{what}: expected a {kind} geometry, got "
+                         f"{geom.get('type') if isinstance(geom, Mapping) else geom!r}")
+    try:
+        arr = np.asarray(geom["coordinates"], dtype=np.float64)
+    except (KeyError, TypeError, ValueError) as exc:
+        raise InputError(f"{what}: malformed coordinates ({exc})") from exc
+    if kind == "Point":
+        arr = arr.reshape(1, -1)
+    if arr.ndim != 2 or arr.shape[1] < 2 or arr.shape[0] < 1:
+        raise InputError(f"{what}: coordinates must be [[lon, lat], ...], got shape {arr.shape}")
+    if kind == "LineString" and arr.shape[0] < 2:
+        raise InputError(f"{what}: a LineString needs at least two positions")
+    lon, lat = arr[:, 0], arr[:, 1]
+    if not (np.all(np.isfinite(arr[:, :2])) and np.all(np.abs(lon) <= 180)
+            and np.all(np.abs(lat) <= 90)):
+        raise InputError(f"{what}: coordinates are not WGS 84 longitude/latitude "
+                         f"(RFC 7946); first is {arr[0, :2].tolist()}")
+    return arr[:, :2]
+
+
+def _number(props: Mapping[str, Any], key: str, what: str) -> float:
+    v = props.get(key)
+    if v is None:
+        return math.nan
+    try:
+        return float(v)
+    except (TypeError, ValueError):
+        raise InputError(f"{what}: property {key!r} is not a number: {v!r}") from None
+
+
+def _index(props: Mapping[str, Any], what: str) -> int:
+    v = props.get("index")
+    if (isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v)
+            or float(v) != int(v)):
+        raise InputError(f"{what}: property 'index' must be an integer, got {v!r}")
+    return int(v)
+
+
+def parse_route(route: Mapping[str, Any]) -> RouteGeometry:
+    """Check a route FeatureCollection and return its parts as arrays.
+
+    Parameters
+    ----------
+    route : dict
+        RFC 7946 FeatureCollection (see the module docstring).
+
+    Returns
+    -------
+    RouteGeometry
+
+    Raises
+    ------
+    InputError
+        If it is not a FeatureCollection, a feature has the wrong geometry for
+        its ``kind``, coordinates are not longitude/latitude, indices repeat, or
+        there is neither a route line nor a leg.
+    """
+    if not isinstance(route, Mapping) or route.get("type") != "FeatureCollection":
+        raise InputError("route: expected a GeoJSON FeatureCollection")
+    feats = route.get("features")
+    if not isinstance(feats, Sequence):
+        raise InputError("route: 'features' is missing or not a list")
+    line: np.ndarray | None = None
+    cost = length = math.nan
+    legs: list[Leg] = []
+    wps: list[tuple[int, float, float]] = []
+    for n, f in enumerate(feats):
+        if not isinstance(f, Mapping) or f.get("type") != "Feature":
+            raise InputError(f"route: feature {n} is not a GeoJSON Feature")
+        props = f.get("properties") or {}
+        kind = props.get("kind")
+        what = f"route feature {n} ({kind})"
+        if kind == "route":
+            if line is not None:
+                raise InputError("route: more than one feature of kind 'route'")
+            line = _coords(f.get("geometry"), "LineString", what)
+            cost, length = _number(props, "cost", what), _number(props, "length_m", what)
+        elif kind == "leg":
+            xy = _coords(f.get("geometry"), "LineString", what)
+            legs.append(Leg(_index(props, what), xy[:, 0].copy(), xy[:, 1].copy(),
+                            _number(props, "cost", what), _number(props, "length_m", what)))
+        elif kind == "waypoint":
+            xy = _coords(f.get("geometry"), "Point", what)
+            wps.append((_index(props, what), float(xy[0, 0]), float(xy[0, 1])))
+        # Features of other kinds (annotations) are carried through but not parsed.
+    legs.sort(key=lambda leg: leg.index)
+    wps.sort()
+    for name, idx in (("leg", [g.index for g in legs]), ("waypoint", [w[0] for w in wps])):
+        if len(set(idx)) != len(idx):
+            raise InputError(f"route: {name} indices repeat: {idx}")
+    if line is None:
+        if not legs:
+            raise InputError("route: no feature of kind 'route' or 'leg'")
+        lon = np.concatenate([legs[0].lon] + [g.lon[1:] for g in legs[1:]])
+        lat = np.concatenate([legs[0].lat] + [g.lat[1:] for g in legs[1:]])
+        line = np.stack([lon, lat], axis=1)
+        cost = float(sum(g.cost for g in legs))
+        length = float(sum(g.length_m for g in legs))
+    return RouteGeometry(
+        lon=line[:, 0].copy(), lat=line[:, 1].copy(), cost=cost, length_m=length,
+        legs=tuple(legs),
+        waypoint_lon=np.array([w[1] for w in wps], dtype=np.float64),
+        waypoint_lat=np.array([w[2] for w in wps], dtype=np.float64),
+        waypoint_index=np.array([w[0] for w in wps], dtype=np.int64),
+    )
+
+
+def route_crs(route: Mapping[str, Any] | RouteGeometry, crs: Any = None) -> Any:
+    """The CRS for projected exports: ``crs`` when given, else the UTM zone of the route."""
+    if crs is not None:
+        return parse_crs(crs, what="route export CRS")
+    geom = route if isinstance(route, RouteGeometry) else parse_route(route)
+    return utm_crs_for_lonlat(*geom.centroid)
+
+
+def read_route_geojson(path: PathLike) -> dict[str, Any]:
+    """Read a route GeoJSON file and check its structure (see :func:`parse_route`).
+
+    Raises
+    ------
+    InputFileError
+        If the file is missing, not JSON, or not a route FeatureCollection.
+    """
+    p = Path(path)
+    try:
+        data = json.loads(p.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise InputFileError(p, "file not found") from None
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise InputFileError(p, f"cannot read as GeoJSON ({exc})") from exc
+    try:
+        parse_route(data)
+    except InputError as exc:
+        raise InputFileError(p, str(exc)) from exc
+    out: dict[str, Any] = data
+    return out
