@@ -25,11 +25,11 @@ from collections.abc import Callable
 
 import numpy as np
 
-from trailblazer.resources import find_shared_data
 from trailblazer.features.binning import CellAccumulator
 from trailblazer.features.lidar import grid_lidar
 from trailblazer.grid import GridSpec
 from trailblazer.io.lidar import iter_lidar_points, lidar_bounds, lidar_info
+from trailblazer.resources import find_shared_data
 
 
 def _best(fn: Callable[[], object], repeat: int) -> float:

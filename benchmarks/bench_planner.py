@@ -31,8 +31,8 @@ from scipy import ndimage
 
 from trailblazer.grid import GridSpec
 from trailblazer.io.geotiff import write_raster
-from trailblazer.planning.search import shortest_path
 from trailblazer.planning.incremental import GlobalCostmap
+from trailblazer.planning.search import shortest_path
 from trailblazer.raster import Raster
 
 try:  # benchmark-only dependency

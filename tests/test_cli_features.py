@@ -11,8 +11,8 @@ import pytest
 import rasterio
 
 from trailblazer.cli.main import main
-from trailblazer.site.defaults import demo_inputs
 from trailblazer.io.geotiff import read_raster
+from trailblazer.site.defaults import demo_inputs
 from trailblazer.stack import FEATURE_BANDS
 
 
@@ -226,8 +226,8 @@ def test_features_with_segmenter(tmp_path, capsys):
     """--image + --segmenter: the land cover comes from the SegFormer model, and it says so."""
     from trailblazer.grid import GridSpec
     from trailblazer.io.geotiff import write_raster
-    from trailblazer.segmentation.files import save_segmenter
     from trailblazer.raster import Raster
+    from trailblazer.segmentation.files import save_segmenter
     from trailblazer.segmentation.model import make_segmenter
 
     g = GridSpec.from_bounds((600000, 5540000, 600640, 5540480), 2.0, "EPSG:32632")

@@ -25,8 +25,8 @@ def sim_dirs(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
 
 
 def test_sim_dataset_roundtrip(sim_dirs: tuple[Path, Path]) -> None:
-    from trailblazer.sim.files import read_sim_dataset
     from trailblazer.sim import SimConfig, generate_instance
+    from trailblazer.sim.files import read_sim_dataset
 
     train, _ = sim_dirs
     doc, shard = read_sim_dataset(train)

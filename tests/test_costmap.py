@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from trailblazer.models.predict import expected_intensity, predict_costmap
 from trailblazer.grid import GridSpec
+from trailblazer.models.predict import expected_intensity, predict_costmap
 from trailblazer.raster import Raster
 from trailblazer.sim.intensity import INTENSITY_MEAN
 from trailblazer.sim.vehicle import Surface
@@ -57,8 +57,8 @@ def test_model_slope_limit_blocks_steep_cells(tmp_path):
     import torch
 
     from trailblazer.features.normalize import FeatureNormalization
-    from trailblazer.models.files import save_model_file
     from trailblazer.models.costmap_net import CostmapNet, CostmapNetConfig
+    from trailblazer.models.files import save_model_file
 
     torch.manual_seed(0)
     cfg = CostmapNetConfig()

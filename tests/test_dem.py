@@ -15,8 +15,7 @@ from rasterio.errors import NotGeoreferencedWarning
 from trailblazer.errors import InputFileError, NoOverlapError
 from trailblazer.grid import GridSpec
 from trailblazer.io.dem import read_dem, read_dems_on_grid
-from trailblazer.warp import to_rasterio_crs
-from trailblazer.warp import reproject_raster
+from trailblazer.warp import reproject_raster, to_rasterio_crs
 
 BAYREUTH = (11.40, 49.88, 11.67, 50.10)
 

@@ -27,7 +27,6 @@ from trailblazer.errors import (
     OptionalDependencyError,
     OutputExistsError,
 )
-from trailblazer.grid import GridSpec
 from trailblazer.export.bundle import (
     EXPORT_NAMES,
     export_all,
@@ -42,6 +41,7 @@ from trailblazer.export.bundle import (
     write_route_kml,
 )
 from trailblazer.export.nav2 import publish_occupancy_grid
+from trailblazer.grid import GridSpec
 from trailblazer.io.route_geojson import parse_route
 from trailblazer.raster import Raster
 

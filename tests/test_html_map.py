@@ -21,8 +21,8 @@ from PIL import Image
 from pyproj import Geod, Transformer
 
 from trailblazer.errors import InputError
-from trailblazer.grid import GridSpec
 from trailblazer.export.bundle import write_html_map
+from trailblazer.grid import GridSpec
 from trailblazer.io.html import leaflet_assets, write_html
 from trailblazer.raster import Raster
 from trailblazer.viz.html_map import (

@@ -13,8 +13,8 @@ from affine import Affine
 
 from trailblazer.errors import InputFileError, NoOverlapError
 from trailblazer.grid import GridSpec
-from trailblazer.warp import to_rasterio_crs
 from trailblazer.io.imagery import image_info, read_image
+from trailblazer.warp import to_rasterio_crs
 
 NAIP = "imagery/naip/naip_m_4709963_se_14_1_20180716.tif"
 AUTZEN = "imagery/autzen/autzen.jpg"

@@ -9,8 +9,8 @@ from hypothesis import strategies as st
 
 from trailblazer.errors import InputError, NoPathError
 from trailblazer.grid import GridSpec, Window
-from trailblazer.planning.search import cost_to_go, shortest_path
 from trailblazer.planning.incremental import GlobalCostmap, fuse, update_costmap
+from trailblazer.planning.search import cost_to_go, shortest_path
 from trailblazer.raster import Raster
 
 

@@ -12,9 +12,9 @@ from skimage.draw import line as draw_line
 
 from trailblazer.errors import CRSError, InputError, NoPathError
 from trailblazer.grid import GridSpec
-from trailblazer.planning.search import cost_to_go, plan_path, shortest_path
 from trailblazer.planning.inflation import inflate, inflate_costs, obstacle_distance
 from trailblazer.planning.route import cost_profile, plan_route, simplify_path
+from trailblazer.planning.search import cost_to_go, plan_path, shortest_path
 from trailblazer.raster import Raster
 
 

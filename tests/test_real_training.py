@@ -221,8 +221,8 @@ def site_files(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     import torch
 
     from trailblazer.io.geotiff import write_raster
-    from trailblazer.models.files import save_model_file
     from trailblazer.models.costmap_net import CostmapNet, ReleasedMSFCN
+    from trailblazer.models.files import save_model_file
     from trailblazer.stack import FeatureInputs, build_feature_stack
 
     d = tmp_path_factory.mktemp("site")
@@ -245,8 +245,8 @@ def site_files(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
 
 
 def test_gpx_demonstrations_leave_the_inputs_alone(site_files: dict[str, Path]) -> None:
-    from trailblazer.training.site import load_site_data
     from trailblazer.io.geotiff import read_raster
+    from trailblazer.training.site import load_site_data
 
     xy = np.column_stack([np.linspace(100, 2200, 60), np.linspace(300, 1900, 60)])
     lon, lat = transform_points(xy[:, 0] + X0, xy[:, 1] + Y0, UTM, "EPSG:4326")
@@ -265,8 +265,8 @@ def test_gpx_demonstrations_leave_the_inputs_alone(site_files: dict[str, Path]) 
 
 @pytest.mark.slow
 def test_finetune_and_evaluate_on_a_site(site_files: dict[str, Path]) -> None:
-    from trailblazer.training.site import eval_on_site, load_site_data, train_on_site
     from trailblazer.models.files import load_model_file
+    from trailblazer.training.site import eval_on_site, load_site_data, train_on_site
 
     data = load_site_data(site_files["site"], site_files["osm"])
     assert data.removed_bands == ("tracks", "paths")

@@ -21,15 +21,6 @@ torch = pytest.importorskip("torch")
 pytest.importorskip("transformers")
 
 from trailblazer.cli.main import main  # noqa: E402
-from trailblazer.segmentation.flair import (  # noqa: E402
-    FLAIR_BANDS,
-    flair_dataset,
-    load_flair_sample,
-    read_flair_image,
-    read_flair_mask,
-    scan_flair,
-)
-from trailblazer.segmentation.files import load_segmenter, save_segmenter  # noqa: E402
 from trailblazer.segmentation import (  # noqa: E402
     FLAIR_CLASSES,
     PatchDataset,
@@ -43,6 +34,15 @@ from trailblazer.segmentation import (  # noqa: E402
     segment_image_to_grid,
     segment_raster,
     train,
+)
+from trailblazer.segmentation.files import load_segmenter, save_segmenter  # noqa: E402
+from trailblazer.segmentation.flair import (  # noqa: E402
+    FLAIR_BANDS,
+    flair_dataset,
+    load_flair_sample,
+    read_flair_image,
+    read_flair_mask,
+    scan_flair,
 )
 from trailblazer.segmentation.superclasses import PAPER_IOU, PAPER_MIOU  # noqa: E402
 

@@ -12,9 +12,9 @@ import numpy as np
 import pytest
 
 from trailblazer.cli.main import main
-from trailblazer.site.defaults import DEMO_WAYPOINTS
 from trailblazer.grid import transform_points
 from trailblazer.io.geotiff import read_raster
+from trailblazer.site.defaults import DEMO_WAYPOINTS
 
 GEOD_M_PER_DEG_LAT = 111_200.0
 

@@ -13,9 +13,9 @@ from trailblazer.evaluation.metrics import (
     hand_tuned_costmap,
     modified_hausdorff,
 )
-from trailblazer.sim.files import instances_to_shard
-from trailblazer.sim import SimConfig, generate_instances
 from trailblazer.semantic import free_mask
+from trailblazer.sim import SimConfig, generate_instances
+from trailblazer.sim.files import instances_to_shard
 from trailblazer.training.dataset import PathDataset, _dihedral, segment_in_window
 from trailblazer.training.trainer import TrainConfig, Trainer, history_l1_loss
 

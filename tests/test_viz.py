@@ -12,9 +12,9 @@ from matplotlib.figure import Figure
 from pyproj import Transformer
 
 from trailblazer.errors import InputError, InputFileError
-from trailblazer.grid import GridSpec
 from trailblazer.export.bundle import write_route_figure
 from trailblazer.export.curves import read_training_log, write_training_curves
+from trailblazer.grid import GridSpec
 from trailblazer.raster import Raster
 from trailblazer.viz.curves import training_curves
 from trailblazer.viz.route import IMPASSABLE_RGB, cost_norm, costmap_rgba, route_figure

@@ -53,7 +53,8 @@ def cut_osm(shared: Path) -> None:
     src = str(shared / "osm" / "north-bayreuth.osm.gz")
     keep_ways: set[int] = set()
     for o in osmium.FileProcessor(src, osmium.osm.NODE | osmium.osm.WAY).with_locations():
-        if o.is_way() and any(n.location.valid() and BBOX[0] <= n.lon <= BBOX[2] and BBOX[1] <= n.lat <= BBOX[3]
+        if o.is_way() and any(n.location.valid() and BBOX[0] <= n.lon <= BBOX[2]
+                              and BBOX[1] <= n.lat <= BBOX[3]
                for n in o.nodes):
             keep_ways.add(o.id)
     out = OUT / "bayreuth.osm.gz"

@@ -40,8 +40,17 @@ from typing import Any
 import numpy as np
 
 from trailblazer.errors import CRSError, InputError, NoOverlapError
+from trailblazer.features.semantic_grid import compose_semantic, rasterize_osm
+from trailblazer.features.terrain import slope_degrees
 from trailblazer.grid import Bounds, GridSpec, parse_crs, transform_bounds, utm_crs_for_lonlat
+from trailblazer.io.dem import read_dem, read_dems_on_grid
+from trailblazer.io.imagery import image_info, read_image
+from trailblazer.io.lidar import iter_lidar_points, lidar_info
+from trailblazer.io.osm import osm_bounds, read_osm
+from trailblazer.io.osm_classes import load_class_table
 from trailblazer.raster import Raster
+from trailblazer.segmentation import segment_image_to_grid
+from trailblazer.segmentation.files import load_segmenter
 
 __all__ = ["FEATURE_BANDS", "LINEAR_BANDS", "FeatureInputs", "build_feature_stack", "site_grid"]
 
@@ -111,8 +120,6 @@ def _source_boxes(inputs: FeatureInputs) -> tuple[list[tuple[Bounds, Any, str]],
     site). Imagery defines the extent only when nothing else does.
     """
     if inputs.lidar:
-        from trailblazer.io.lidar import lidar_info
-
         infos = [lidar_info(p, crs=inputs.lidar_crs) for p in inputs.lidar]
         if all(i.crs == infos[0].crs for i in infos):
             return [(_union([i.bounds for i in infos]), infos[0].crs, "LiDAR")], True
@@ -120,8 +127,6 @@ def _source_boxes(inputs: FeatureInputs) -> tuple[list[tuple[Bounds, Any, str]],
                  "LiDAR")], True
     boxes: list[tuple[Bounds, Any, str]] = []
     if inputs.dem:
-        from trailblazer.io.dem import read_dem
-
         dems = [read_dem(p).grid for p in inputs.dem]
         names = ", ".join(str(p) for p in inputs.dem)
         if all(g.crs == dems[0].crs for g in dems):
@@ -133,12 +138,8 @@ def _source_boxes(inputs: FeatureInputs) -> tuple[list[tuple[Bounds, Any, str]],
                 raise CRSError(f"{names}: a DEM's CRS cannot be transformed ({exc})") from exc
             boxes.append((_union(ll), _WGS84, names))
     if inputs.osm is not None:
-        from trailblazer.io.osm import osm_bounds
-
         boxes.append((osm_bounds(inputs.osm), _WGS84, str(inputs.osm)))
     if not boxes and inputs.image is not None:
-        from trailblazer.io.imagery import image_info
-
         info = image_info(inputs.image)
         boxes.append((info.bounds, info.crs, str(inputs.image)))
     if not boxes:
@@ -253,7 +254,6 @@ def build_feature_stack(
 
     if inputs.lidar:
         from trailblazer.features.lidar import grid_lidar
-        from trailblazer.io.lidar import iter_lidar_points
 
         def lidar_progress(n: int) -> None:
             if progress is not None:
@@ -274,9 +274,6 @@ def build_feature_stack(
         tags.update({f"lidar_{k}": v for k, v in lid.tags.items()})
 
     if inputs.dem:
-        from trailblazer.features.terrain import slope_degrees
-        from trailblazer.io.dem import read_dems_on_grid
-
         dem = read_dems_on_grid(inputs.dem, grid)
         dz = dem.band("height").astype(np.float32)
         dslope = slope_degrees(dz, grid).astype(np.float32)
@@ -299,10 +296,6 @@ def build_feature_stack(
     table = None
     fords: np.ndarray | None = None
     if inputs.osm is not None:
-        from trailblazer.features.semantic_grid import rasterize_osm
-        from trailblazer.io.osm import read_osm
-        from trailblazer.io.osm_classes import load_class_table
-
         table = load_class_table(inputs.osm_classes)
         bbox = transform_bounds(grid.bounds, grid.crs, _WGS84)
         osm = read_osm(inputs.osm, bbox_lonlat=bbox, area_keys=table.area_keys)
@@ -317,10 +310,6 @@ def build_feature_stack(
         fords = burned.band("fords") > 0 if "fords" in burned else None
         semantic_source = "osm"
     if inputs.segmenter is not None and inputs.image is not None:
-        from trailblazer.io.imagery import read_image
-        from trailblazer.segmentation.files import load_segmenter
-        from trailblazer.segmentation import segment_image_to_grid
-
         model = load_segmenter(inputs.segmenter)
         image = read_image(inputs.image)
         grid.require_overlap(image.grid.bounds, image.grid.crs, str(inputs.image))
@@ -332,8 +321,6 @@ def build_feature_stack(
     tags["semantic_source"] = semantic_source
 
     if table is not None:
-        from trailblazer.features.semantic_grid import compose_semantic
-
         linear = {b: masks[b] > 0 for b in LINEAR_BANDS}
         if fords is not None:
             linear["fords"] = fords

@@ -25,9 +25,9 @@ def costmap(
     overwrite: bool = typer.Option(False, "--overwrite"),
 ) -> None:
     """Predict a costmap on the features' grid (inf = impassable)."""
-    from trailblazer.models.predict import predict_costmap
     from trailblazer.io.atomic import check_output
     from trailblazer.io.geotiff import read_raster, write_raster
+    from trailblazer.models.predict import predict_costmap
 
     check_output(output, overwrite)
     stack = read_raster(features, bands=["semantic", "height", "slope", "intensity"],

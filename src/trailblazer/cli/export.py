@@ -102,8 +102,8 @@ def cog_cmd(
     overwrite: bool = _OVERWRITE,
 ) -> None:
     """Write the cost band as a Cloud-Optimised GeoTIFF (NaN nodata, inf impassable)."""
-    from trailblazer.io.atomic import check_output
     from trailblazer.export.bundle import write_costmap_cog
+    from trailblazer.io.atomic import check_output
 
     check_output(output, overwrite)
     _echo(write_costmap_cog(_read_costmap(costmap, band), output, overwrite=overwrite))
@@ -152,8 +152,8 @@ def nav2_cmd(
     overwrite: bool = _OVERWRITE,
 ) -> None:
     """Write a Nav2/ROS map_server map (YAML + PGM/PNG) whose cells load as 0–100 and −1."""
-    from trailblazer.io.atomic import check_output
     from trailblazer.export.nav2 import write_nav2_map
+    from trailblazer.io.atomic import check_output
 
     check_output(output, overwrite)
     _echo(write_nav2_map(_read_costmap(costmap, band), output,
@@ -174,8 +174,8 @@ def occupancy_cmd(
     overwrite: bool = _OVERWRITE,
 ) -> None:
     """Write the nav_msgs/OccupancyGrid fields as JSON (for users without ROS)."""
-    from trailblazer.io.atomic import check_output
     from trailblazer.export.nav2 import write_occupancy_json
+    from trailblazer.io.atomic import check_output
 
     check_output(output, overwrite)
     _echo(write_occupancy_json(_read_costmap(costmap, band), output, cost_range=cost_range,
@@ -197,8 +197,8 @@ def figure_cmd(
     overwrite: bool = _OVERWRITE,
 ) -> None:
     """Draw the costmap and the route over a hillshade or the imagery, waypoints numbered."""
-    from trailblazer.io.atomic import check_output
     from trailblazer.export.bundle import write_route_figure
+    from trailblazer.io.atomic import check_output
 
     check_output(output, overwrite)
     cm = _read_costmap(costmap, band)
@@ -237,8 +237,8 @@ def html_cmd(
     overwrite: bool = _OVERWRITE,
 ) -> None:
     """Write a self-contained HTML map (Leaflet inlined, no network needed to view it)."""
-    from trailblazer.io.atomic import check_output
     from trailblazer.export.bundle import write_html_map
+    from trailblazer.io.atomic import check_output
 
     check_output(output, overwrite)
     cm = _read_costmap(costmap, band)

@@ -32,9 +32,9 @@ def plan_cmd(
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing output."),
 ) -> None:
     """Plan a minimum-cost route through waypoints on a costmap and write it as GeoJSON."""
+    from trailblazer.export.route import write_route_geojson
     from trailblazer.io.atomic import check_output
     from trailblazer.io.geotiff import read_raster
-    from trailblazer.export.route import write_route_geojson
     from trailblazer.io.waypoints import read_waypoints
     from trailblazer.planning.route import plan_route
 
@@ -72,9 +72,9 @@ def update_cmd(
 ) -> None:
     """Fuse an observation into a costmap; optionally replan a route on the result."""
     from trailblazer.errors import InputError
+    from trailblazer.export.route import write_route_geojson
     from trailblazer.io.atomic import check_output
     from trailblazer.io.geotiff import read_raster, write_raster
-    from trailblazer.export.route import write_route_geojson
     from trailblazer.io.vector import read_polygons
     from trailblazer.io.waypoints import read_waypoints
     from trailblazer.planning.incremental import update_costmap

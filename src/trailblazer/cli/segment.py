@@ -58,9 +58,13 @@ def train_cmd(
     import numpy as np
 
     from trailblazer.errors import InputError, InputFileError, OutputExistsError
-    from trailblazer.segmentation.flair import flair_dataset, scan_flair
-    from trailblazer.segmentation.files import load_checkpoint, save_segmenter, segmenter_from_checkpoint
     from trailblazer.segmentation.dataset import band_statistics
+    from trailblazer.segmentation.files import (
+        load_checkpoint,
+        save_segmenter,
+        segmenter_from_checkpoint,
+    )
+    from trailblazer.segmentation.flair import flair_dataset, scan_flair
     from trailblazer.segmentation.model import make_segmenter
     from trailblazer.segmentation.train import EpochMetrics, TrainConfig, train
 
@@ -175,8 +179,8 @@ def eval_cmd(
 
     from trailblazer.errors import InputError
     from trailblazer.io.atomic import atomic_path, check_output
-    from trailblazer.segmentation.flair import flair_dataset, scan_flair
     from trailblazer.segmentation.files import load_segmenter
+    from trailblazer.segmentation.flair import flair_dataset, scan_flair
     from trailblazer.segmentation.train import evaluate
 
     if split not in ("auto", "all", "train", "val", "test"):

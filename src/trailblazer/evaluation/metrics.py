@@ -38,6 +38,7 @@ from typing import Any
 import numpy as np
 
 from trailblazer.errors import NoPathError
+from trailblazer.sim.experts import path_cost, path_map
 
 __all__ = ["HAND_TUNED_WEIGHTS", "hand_tuned_costmap", "predict_costmaps",
            "modified_hausdorff", "evaluate_costmaps", "summarize"]
@@ -112,8 +113,6 @@ def modified_hausdorff(a: np.ndarray, b: np.ndarray, cell_size_m: float = 1.0) -
 
 
 def _path_cost(cost: np.ndarray, cells: np.ndarray, cell_size_m: float) -> float:
-    from trailblazer.sim.experts import path_cost
-
     return path_cost(cost, cells, cell_size_m)
 
 
@@ -186,7 +185,6 @@ def evaluate_costmaps(
     dict with ``summary`` (method -> metrics) and ``instances`` (list of dicts).
     """
     from trailblazer.planning.search import shortest_path
-    from trailblazer.sim.experts import path_map
 
     n = len(paths)
     h, w = true_cost.shape[1:]

@@ -36,7 +36,14 @@ from typing import Any
 import numpy as np
 
 from trailblazer.errors import ConfigError, InputError
-from trailblazer.io.mpd import MOVES, MPSplit
+from trailblazer.io.mpd import (
+    MOVES,
+    MPSplit,
+    mp_map_types,
+    read_mp_split,
+    read_results_json,
+    write_results_json,
+)
 
 log = logging.getLogger(__name__)
 
@@ -342,7 +349,6 @@ def evaluate_icml(model: Any, test: MPSplit, cfg: MPConfig) -> dict[str, Any]:
 def run_map_type(path: Path, cfg: MPConfig, progress: Callable[[str], None] | None = None
                  ) -> dict[str, Any]:
     """Train and evaluate on one MP file; the result record of that map type."""
-    from trailblazer.io.mpd import read_mp_split
 
     splits = {}
     for s in ("train", "valid", "test"):
@@ -426,7 +432,6 @@ def run_benchmark(data_dir: str | Path, map_types: list[str] | None, cfg: MPConf
     dict
         The results: ``config``, ``map_types`` (per type), ``summary``, ``table``.
     """
-    from trailblazer.io.mpd import mp_map_types, read_results_json, write_results_json
 
     files = mp_map_types(data_dir)
     names = sorted(files) if not map_types else list(map_types)

@@ -19,10 +19,9 @@ from pathlib import Path
 from typing import Any
 
 from trailblazer.errors import InputError
-from trailblazer.grid import parse_crs
-from trailblazer.io.atomic import check_output
 from trailblazer.export.curves import read_training_log, write_training_curves
 from trailblazer.export.nav2 import (
+    NAV2_MODES,
     Frame,
     Mode,
     OccupancyMap,
@@ -37,8 +36,13 @@ from trailblazer.export.route import (
     write_route_gpkg,
     write_route_kml,
 )
+from trailblazer.grid import parse_crs
+from trailblazer.io.atomic import check_output
+from trailblazer.io.geotiff import write_raster
+from trailblazer.io.html import write_html
 from trailblazer.io.route_geojson import parse_route, read_route_geojson
 from trailblazer.raster import Raster
+from trailblazer.viz.html_map import build_html_map, site_overlays
 
 __all__ = [
     "EXPORT_NAMES",
@@ -84,7 +88,6 @@ def write_costmap_cog(costmap: Raster, path: PathLike, *, band: str = "cost",
 
     Impassable cells keep ``+inf``; unknown cells are NaN (the nodata value).
     """
-    from trailblazer.io.geotiff import write_raster
 
     if band not in costmap.band_names:
         raise InputError(f"costmap has no band {band!r}; bands are {costmap.band_names}")
@@ -111,8 +114,6 @@ def write_html_map(costmap: Raster, route: Mapping[str, Any] | None, path: PathL
                    title: str = "Trailblazer", attribution: str | None = None,
                    overwrite: bool = False) -> Path:
     """Build the self-contained HTML map of a site (:mod:`trailblazer.viz.html_map`), write it."""
-    from trailblazer.io.html import write_html
-    from trailblazer.viz.html_map import build_html_map, site_overlays
 
     check_output(path, overwrite)
     overlays = site_overlays(costmap, stack=stack, image=image)
@@ -168,7 +169,6 @@ def export_all(
     dict of str to Path
         Keys of :data:`EXPORT_NAMES` (plus ``nav2_image``) that were written.
     """
-    from trailblazer.export.nav2 import NAV2_MODES
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)

@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from trailblazer.errors import InputError, InputFileError
+from trailblazer.io.atomic import check_output
 
 __all__ = ["read_training_log", "write_training_curves"]
 
@@ -60,7 +61,6 @@ def write_training_curves(log_path: PathLike, out_path: PathLike, *, title: str 
 
     ``columns`` plots only those columns (besides ``epoch``; all by default).
     """
-    from trailblazer.io.atomic import check_output
     from trailblazer.io.figures import save_figure
     from trailblazer.viz.curves import training_curves
 

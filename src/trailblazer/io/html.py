@@ -15,9 +15,9 @@ from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
 
-from trailblazer.resources import package_data
 from trailblazer.errors import InputFileError
 from trailblazer.io.atomic import atomic_path
+from trailblazer.resources import package_data
 
 __all__ = ["LeafletAssets", "leaflet_assets", "write_html"]
 

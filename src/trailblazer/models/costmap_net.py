@@ -40,6 +40,8 @@ import torch.nn.functional as F
 from torch import nn
 
 from trailblazer.errors import ModelFileError
+from trailblazer.features.normalize import normalize_stack
+from trailblazer.raster import Raster
 from trailblazer.semantic import LETHAL_SEMANTIC, free_mask
 
 __all__ = ["CostmapNetConfig", "CostmapNet", "ReleasedMSFCN", "SpatialAttention", "build_model",
@@ -342,9 +344,6 @@ def costmap_raster(model: nn.Module, norm: Any, stack: Any, *, tile: int = 512,
     device : str or torch.device
     """
     import numpy as np
-
-    from trailblazer.features.normalize import normalize_stack
-    from trailblazer.raster import Raster
 
     x = normalize_stack(stack, norm)
     cost = predict_tiled(model, x, tile=tile, overlap=overlap, device=device)

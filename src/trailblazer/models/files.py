@@ -29,7 +29,9 @@ from pathlib import Path
 from typing import Any
 
 from trailblazer.errors import InputFileError, ModelFileError
+from trailblazer.features.normalize import FeatureNormalization
 from trailblazer.io.atomic import atomic_path
+from trailblazer.resources import package_data
 
 __all__ = ["MODEL_FORMAT", "CHECKPOINT_FORMAT", "DEFAULT_MODEL", "ShippedModel",
            "save_model_file", "load_model_file", "load_costmap_model", "save_checkpoint",
@@ -118,7 +120,6 @@ def load_costmap_model(name_or_path: str | os.PathLike[str] | None = None,
     -------
     (CostmapNet, FeatureNormalization, dict)
     """
-    from trailblazer.features.normalize import FeatureNormalization
     from trailblazer.models.costmap_net import build_model
 
     path = resolve_model(name_or_path)
@@ -164,8 +165,6 @@ class ShippedModel:
 
 
 def _models_dir() -> Path:
-    from trailblazer.resources import package_data
-
     return package_data("models")
 
 

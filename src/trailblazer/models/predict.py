@@ -9,8 +9,11 @@ from typing import Any
 
 import numpy as np
 
+from trailblazer.models.files import load_costmap_model
 from trailblazer.raster import Raster
 from trailblazer.semantic import LETHAL_SEMANTIC
+from trailblazer.semantic import SemanticClass as S
+from trailblazer.sim.vehicle import Surface
 
 __all__ = ["expected_intensity", "predict_costmap"]
 
@@ -29,9 +32,7 @@ def expected_intensity(stack: Raster) -> np.ndarray:
     -------
     ndarray of float32, shape (rows, cols), values in 0–1
     """
-    from trailblazer.semantic import SemanticClass as S
     from trailblazer.sim.intensity import INTENSITY_MEAN
-    from trailblazer.sim.vehicle import Surface
 
     sem = np.nan_to_num(stack.band("semantic"), nan=0.0).astype(np.int64)
     by_class = {S.TRAVERSABLE: Surface.GRASS, S.NON_TRAVERSABLE: Surface.ROCK,
@@ -89,7 +90,6 @@ def predict_costmap(
         If the model file is not a Trailblazer costmap model.
     """
     from trailblazer.models.costmap_net import costmap_raster
-    from trailblazer.models.files import load_costmap_model
 
     net, norm, doc = load_costmap_model(model, device=str(device))
     lethal = () if keep_lethal else tuple(doc.get("lethal_semantic", LETHAL_SEMANTIC))

@@ -23,6 +23,8 @@ from typing import Any
 
 from trailblazer.errors import ModelFileError, OutputExistsError
 from trailblazer.io.atomic import atomic_path
+from trailblazer.segmentation.model import Segmenter, build_segformer
+from trailblazer.segmentation.superclasses import TABLE_VERSION
 
 __all__ = ["CHECKPOINT_FORMAT", "MODEL_KIND", "save_segmenter", "load_segmenter", "save_checkpoint",
            "load_checkpoint", "segmenter_from_checkpoint"]
@@ -52,7 +54,6 @@ def save_segmenter(segmenter: Any, directory: str | os.PathLike[str], *,
     OutputExistsError
         If the directory already holds a model and ``overwrite`` is false.
     """
-    from trailblazer.segmentation.superclasses import TABLE_VERSION
 
     d = Path(directory)
     if (d / _META).exists() and not overwrite:
@@ -127,8 +128,6 @@ def load_segmenter(directory: str | os.PathLike[str], *, device: Any = "cpu") ->
     from safetensors import SafetensorError
     from safetensors.torch import load_file
     from transformers import SegformerConfig
-
-    from trailblazer.segmentation.model import Segmenter, build_segformer
 
     d = Path(directory)
     meta = _read_meta(d)
@@ -206,8 +205,6 @@ def load_checkpoint(path: str | os.PathLike[str]) -> dict[str, Any]:
 def segmenter_from_checkpoint(state: dict[str, Any], *, device: Any = "cpu") -> Any:
     """Rebuild the :class:`Segmenter` a checkpoint was made from (with its weights)."""
     from transformers import SegformerConfig
-
-    from trailblazer.segmentation.model import Segmenter, build_segformer
 
     cfg = json.loads(state["model_config"])
     meta = json.loads(state["meta"])

@@ -35,6 +35,8 @@ from trailblazer.errors import InputError, InputFileError
 from trailblazer.grid import GridSpec, parse_crs
 from trailblazer.io.geotiff import open_raster
 from trailblazer.raster import Raster
+from trailblazer.segmentation.dataset import PatchDataset
+from trailblazer.segmentation.superclasses import flair_to_semantic
 
 __all__ = [
     "FLAIR_BANDS",
@@ -244,7 +246,6 @@ def load_flair_sample(
         As :func:`read_flair_image` / :func:`read_flair_mask`, or if the sample has
         no mask or its mask's shape differs from the image's.
     """
-    from trailblazer.segmentation.superclasses import flair_to_semantic
 
     image = read_flair_image(sample.image, bands)
     if sample.mask is None:
@@ -263,7 +264,6 @@ def flair_dataset(
     seed: int = 0,
 ) -> Any:
     """A :class:`~trailblazer.segmentation.dataset.PatchDataset` reading patches lazily."""
-    from trailblazer.segmentation.dataset import PatchDataset
 
     items = list(samples)
     names = tuple(bands) if bands is not None else FLAIR_BANDS

@@ -22,9 +22,9 @@ import numpy as np
 
 from trailblazer.errors import InputError, ModelFileError
 from trailblazer.segmentation.dataset import PatchDataset
+from trailblazer.segmentation.files import CHECKPOINT_FORMAT, load_checkpoint, save_checkpoint
 from trailblazer.segmentation.model import IGNORE_INDEX, NUM_LABELS, Segmenter
 from trailblazer.segmentation.superclasses import PAPER_IOU, PAPER_MIOU, SUPERCLASS_NAMES
-from trailblazer.segmentation.files import CHECKPOINT_FORMAT, load_checkpoint, save_checkpoint
 
 __all__ = [
     "TrainConfig",

@@ -28,6 +28,7 @@ from typing import Any
 
 import numpy as np
 
+from trailblazer import __version__
 from trailblazer.errors import InputFileError, OutputExistsError
 from trailblazer.io.atomic import atomic_path
 
@@ -241,7 +242,6 @@ def generate_sim_dataset(folder: str | os.PathLike[str], count: int, *, seed: in
     """
     import time
 
-    from trailblazer import __version__
     from trailblazer.sim.world import SimConfig, generate_instances, sim_grid
 
     cfg = config or SimConfig()

@@ -33,6 +33,7 @@ from scipy import ndimage
 
 from trailblazer.errors import InputError, NoPathError
 from trailblazer.features.normalize import NETWORK_BANDS
+from trailblazer.features.terrain import slope_degrees
 from trailblazer.grid import GridSpec, parse_crs
 from trailblazer.raster import Raster
 from trailblazer.semantic import SemanticClass
@@ -193,8 +194,6 @@ def _world(rng: np.random.Generator, cfg: SimConfig, seed: int, index: int) -> W
     height = ground + 0.03 * rng.standard_normal(shape)
     height = height + np.where(surface == Surface.BUILDING, rng.uniform(4.0, 9.0), 0.0)
     try:
-        from trailblazer.features.terrain import slope_degrees
-
         slope = slope_degrees(height, grid)
     except ImportError:  # pragma: no cover - the feature module is part of the package
         slope = slope_deg(height, cs)

@@ -12,8 +12,13 @@ from __future__ import annotations
 import logging
 from pathlib import Path
 
+from trailblazer.export.curves import write_training_curves
+from trailblazer.io.geotiff import read_raster
 from trailblazer.resources import package_data
+from trailblazer.site.config import site_config_text
 from trailblazer.site.defaults import demo_config_raw
+from trailblazer.site.pipeline import run_site
+from trailblazer.site.state import file_digest, text_digest, write_text
 
 __all__ = ["run_demo"]
 
@@ -22,10 +27,6 @@ log = logging.getLogger(__name__)
 def run_demo(out: Path) -> list[Path]:
     """Run the demo into folder ``out``; return the files it holds."""
     from trailblazer.io.figures import save_figure
-    from trailblazer.io.geotiff import read_raster
-    from trailblazer.site.config import site_config_text
-    from trailblazer.site.pipeline import run_site
-    from trailblazer.site.state import file_digest, text_digest, write_text
     from trailblazer.viz.preview import feature_preview
 
     out = Path(out)
@@ -44,8 +45,6 @@ def run_demo(out: Path) -> list[Path]:
     curves = out / "training_curves.png"
     log_csv = package_data("models", "sim_training_log.csv")
     if not curves.exists() and log_csv.is_file():
-        from trailblazer.export.curves import write_training_curves
-
         write_training_curves(log_csv, curves, columns=("train_loss", "val_loss", "lr"),
                               title="Default model 'sim': training loss per epoch (history L1 "
                                     "+ path-cost margin)")

@@ -24,8 +24,16 @@ from typing import Any
 
 from trailblazer import __version__
 from trailblazer.errors import InputFileError, OutputExistsError
+from trailblazer.io.crs import crs_from_user
+from trailblazer.io.geotiff import read_raster, write_raster
+from trailblazer.io.route_geojson import parse_route, read_route_geojson
+from trailblazer.io.waypoints import read_waypoints
+from trailblazer.models.files import resolve_model
+from trailblazer.models.predict import predict_costmap
 from trailblazer.site.config import SiteConfig, load_site_config, site_config_text
+from trailblazer.site.defaults import demo_config_raw
 from trailblazer.site.state import file_digest, load_state, save_state, stage_key, write_text
+from trailblazer.stack import FeatureInputs, build_feature_stack, site_grid
 
 __all__ = ["STAGES", "SiteRun", "init_site", "run_site", "site_config_path"]
 
@@ -90,8 +98,6 @@ def init_site(folder: str | os.PathLike[str], config: str | os.PathLike[str] | N
     if target.exists() and not overwrite:
         raise OutputExistsError(f"{target}: site config exists (use --overwrite to replace it)")
     if config is None:
-        from trailblazer.site.defaults import demo_config_raw
-
         raw = demo_config_raw()
         header = "Trailblazer site: the demo site shipped with the package (North Bayreuth)."
     else:
@@ -123,10 +129,6 @@ def _absolute_raw(cfg: SiteConfig) -> dict[str, Any]:
 
 # ------------------------------------------------------------------------- stages
 def _stage_features(cfg: SiteConfig, work: Path) -> dict[str, Path]:
-    from trailblazer.io.crs import crs_from_user
-    from trailblazer.io.geotiff import write_raster
-    from trailblazer.stack import FeatureInputs, build_feature_stack, site_grid
-
     inputs = FeatureInputs(
         lidar=cfg.lidar, dem=cfg.dem, image=cfg.image, osm=cfg.osm, osm_classes=cfg.osm_classes,
         segmenter=cfg.segmenter,
@@ -137,9 +139,6 @@ def _stage_features(cfg: SiteConfig, work: Path) -> dict[str, Path]:
 
 
 def _stage_costmap(cfg: SiteConfig, work: Path, features: Path) -> dict[str, Path]:
-    from trailblazer.io.geotiff import read_raster, write_raster
-    from trailblazer.models.predict import predict_costmap
-
     stack = read_raster(features)
     costmap = predict_costmap(stack, model=_model_name(cfg))
     return {"costmap": write_raster(costmap, work / "costmap.tif", overwrite=True)}
@@ -154,15 +153,12 @@ def _route_waypoints(cfg: SiteConfig) -> tuple[Any, Any]:
     import numpy as np
 
     if cfg.waypoints_file is not None:
-        from trailblazer.io.waypoints import read_waypoints
-
         wp = read_waypoints(cfg.waypoints_file, crs=cfg.waypoints_crs)
         return wp.xy, wp.crs
     return np.asarray(cfg.waypoints, dtype=np.float64), cfg.waypoints_crs
 
 
 def _stage_route(cfg: SiteConfig, work: Path, costmap_path: Path) -> dict[str, Path]:
-    from trailblazer.io.geotiff import read_raster
     from trailblazer.export.route import write_route_geojson
     from trailblazer.planning.inflation import inflate
     from trailblazer.planning.route import plan_route
@@ -178,8 +174,6 @@ def _stage_route(cfg: SiteConfig, work: Path, costmap_path: Path) -> dict[str, P
 def _stage_exports(cfg: SiteConfig, features: Path, costmap_path: Path,
                    route_path: Path | None) -> dict[str, Path]:
     from trailblazer.export.bundle import export_all
-    from trailblazer.io.route_geojson import read_route_geojson
-    from trailblazer.io.geotiff import read_raster
 
     stack = read_raster(features)
     costmap = read_raster(costmap_path)
@@ -270,8 +264,6 @@ def run_site(
     feats = stage("features", stage_key(settings, in_files, __version__),
                   lambda: _stage_features(cfg, work))["features"]
 
-    from trailblazer.models.files import resolve_model
-
     model_path = resolve_model(_model_name(cfg))
     cost = stage("costmap", stage_key({"model": cfg.model}, [feats, model_path], __version__),
                  lambda: _stage_costmap(cfg, work, feats))["costmap"]
@@ -297,8 +289,6 @@ def _summary(cfg: SiteConfig, run: SiteRun, timings: dict[str, float],
                                "seconds": {k: round(v, 2) for k, v in timings.items()},
                                "outputs": str(cfg.out_dir)}
     if route_path is not None:
-        from trailblazer.io.route_geojson import parse_route, read_route_geojson
-
         geom = parse_route(read_route_geojson(route_path))
         summary["route"] = {"cost": geom.cost, "length_m": geom.length_m}
         summary["legs"] = [{"index": leg.index, "cost": leg.cost, "length_m": leg.length_m}

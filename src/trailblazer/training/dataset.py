@@ -39,7 +39,7 @@ import numpy as np
 import torch
 
 from trailblazer.errors import InputError
-from trailblazer.features.normalize import NETWORK_BANDS, FeatureNormalization
+from trailblazer.features.normalize import NETWORK_BANDS, FeatureNormalization, normalize_stack
 from trailblazer.raster import Raster
 from trailblazer.semantic import LETHAL_SEMANTIC, free_mask
 
@@ -198,7 +198,6 @@ class PathDataset:
             Row/column cells of each trajectory (convert world coordinates with
             :meth:`GridSpec.rowcol` first).
         """
-        from trailblazer.features.normalize import normalize_stack
 
         norm = norm or FeatureNormalization()
         x = normalize_stack(stack, norm)

@@ -42,8 +42,10 @@ import numpy as np
 
 from trailblazer.errors import InputError
 from trailblazer.features.normalize import NETWORK_BANDS, FeatureNormalization
+from trailblazer.features.semantic_grid import compose_semantic
 from trailblazer.features.trajectories import Trajectory, cut_segments
 from trailblazer.raster import Raster
+from trailblazer.semantic import free_mask
 from trailblazer.stack import LINEAR_BANDS
 
 if TYPE_CHECKING:
@@ -178,7 +180,6 @@ def remove_demonstrated_bands(stack: Raster, bands: Sequence[str], table: OsmCla
     InputError
         If the stack lacks ``landcover`` or a linear band, or a band is unknown.
     """
-    from trailblazer.features.semantic_grid import compose_semantic
 
     bands = tuple(bands)
     if not bands:
@@ -264,7 +265,6 @@ class RealInstances:
             site the recorded paths cross streams and villages, so costs alone
             must keep the search off bad ground).
         """
-        from trailblazer.semantic import free_mask
         from trailblazer.training.dataset import PathDataset
 
         norm = norm or FeatureNormalization()

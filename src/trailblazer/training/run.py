@@ -18,6 +18,23 @@ from typing import Any
 import numpy as np
 
 from trailblazer.errors import InputFileError, OutputExistsError
+from trailblazer.evaluation.metrics import (
+    HAND_TUNED_WEIGHTS,
+    evaluate_costmaps,
+    hand_tuned_costmap,
+    predict_costmaps,
+)
+from trailblazer.features.normalize import FeatureNormalization
+from trailblazer.models.files import (
+    load_checkpoint,
+    load_costmap_model,
+    resolve_model,
+    save_checkpoint,
+    save_model_file,
+    write_json,
+    write_training_log,
+)
+from trailblazer.semantic import LETHAL_SEMANTIC
 
 __all__ = ["run_training", "run_evaluation", "git_commit", "check_run_dir", "resume_trainer",
            "epoch_writer"]
@@ -50,7 +67,6 @@ def check_run_dir(work: Path, *, overwrite: bool, create: bool = True) -> None:
 
 def resume_trainer(work: Path, *, epochs: int, device: str = "cpu") -> Any:
     """The :class:`~trailblazer.training.trainer.Trainer` saved in ``work/checkpoint.pt``."""
-    from trailblazer.models.files import load_checkpoint
     from trailblazer.training.trainer import Trainer
 
     ckpt = work / "checkpoint.pt"
@@ -64,7 +80,6 @@ def resume_trainer(work: Path, *, epochs: int, device: str = "cpu") -> Any:
 def epoch_writer(work: Path, title: str) -> Any:
     """The ``on_epoch_end`` callback: checkpoint, ``log.csv`` and ``loss.png`` in ``work``."""
     from trailblazer.io.figures import save_figure
-    from trailblazer.models.files import save_checkpoint, write_training_log
     from trailblazer.training.plots import loss_curve_figure
 
     def on_epoch_end(t: Any) -> None:
@@ -113,10 +128,7 @@ def run_training(*, data: str | os.PathLike[str], output: str | os.PathLike[str]
     """
     import torch
 
-    from trailblazer.features.normalize import FeatureNormalization
-    from trailblazer.models.files import save_model_file
     from trailblazer.models.costmap_net import CostmapNetConfig
-    from trailblazer.semantic import LETHAL_SEMANTIC
     from trailblazer.training.trainer import TrainConfig, Trainer
 
     if threads > 0:
@@ -182,14 +194,6 @@ def run_evaluation(*, model: str | None, data: str | os.PathLike[str],
                    device: str = "cpu") -> dict[str, Any]:
     """Evaluate a model and the baselines on a dataset; write the JSON report."""
     import torch
-
-    from trailblazer.evaluation.metrics import (
-        HAND_TUNED_WEIGHTS,
-        evaluate_costmaps,
-        hand_tuned_costmap,
-        predict_costmaps,
-    )
-    from trailblazer.models.files import load_costmap_model, resolve_model, write_json
 
     if threads > 0:
         torch.set_num_threads(int(threads))

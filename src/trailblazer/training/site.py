@@ -30,6 +30,24 @@ from typing import Any
 import numpy as np
 
 from trailblazer.errors import InputError, InputFileError, ModelFileError
+from trailblazer.evaluation.metrics import HAND_TUNED_WEIGHTS, hand_tuned_costmap, predict_costmaps
+from trailblazer.features.normalize import FeatureNormalization
+from trailblazer.grid import transform_bounds
+from trailblazer.io.atomic import check_output
+from trailblazer.io.geotiff import read_raster
+from trailblazer.io.gpx import read_gpx
+from trailblazer.io.osm import read_osm
+from trailblazer.io.osm_classes import load_class_table
+from trailblazer.models.files import (
+    load_costmap_model,
+    load_model_file,
+    load_released_msfcn,
+    resolve_model,
+    save_model_file,
+    write_json,
+)
+from trailblazer.semantic import free_mask
+from trailblazer.training.run import check_run_dir, epoch_writer, git_commit, resume_trainer
 
 __all__ = ["SiteData", "load_site_data", "train_on_site", "eval_on_site"]
 
@@ -89,9 +107,6 @@ def load_site_data(
         For unreadable files, or when no demonstration falls on the site.
     """
     from trailblazer.features import trajectories as tj
-    from trailblazer.grid import transform_bounds
-    from trailblazer.io.geotiff import read_raster
-    from trailblazer.io.osm_classes import load_class_table
     from trailblazer.training.real import demonstrated_bands, remove_demonstrated_bands
 
     stack = read_raster(site)
@@ -102,8 +117,6 @@ def load_site_data(
     removed: tuple[str, ...] = ()
     tags: tuple[tuple[str, str], ...] = ()
     if suffix == ".gpx":
-        from trailblazer.io.gpx import read_gpx
-
         if demo_tags:
             raise InputError("--demo-tags applies to OSM demonstrations, not to a GPX file")
         kw: dict[str, Any] = {"max_gap_m": max_gap_m}
@@ -112,8 +125,6 @@ def load_site_data(
         trajs = tj.gpx_trajectories(read_gpx(dpath), stack.grid, **kw)
         kind = "gpx"
     elif suffix in _OSM_SUFFIXES:
-        from trailblazer.io.osm import read_osm
-
         tags = tj.parse_demo_tags(demo_tags)
         table = load_class_table(osm_classes)
         bbox = transform_bounds(stack.grid.bounds, stack.grid.crs, "EPSG:4326")
@@ -212,10 +223,6 @@ def train_on_site(
     """
     import torch
 
-    from trailblazer.features.normalize import FeatureNormalization
-    from trailblazer.io.atomic import check_output
-    from trailblazer.models.files import load_model_file, resolve_model, save_model_file
-    from trailblazer.training.run import check_run_dir, epoch_writer, git_commit, resume_trainer
     from trailblazer.training.trainer import TrainConfig, Trainer
 
     if threads > 0:
@@ -363,19 +370,7 @@ def eval_on_site(
     """
     import torch
 
-    from trailblazer.evaluation.metrics import (
-        HAND_TUNED_WEIGHTS,
-        hand_tuned_costmap,
-        predict_costmaps,
-    )
     from trailblazer.evaluation.real import evaluate_site, released_inputs
-    from trailblazer.io.atomic import check_output
-    from trailblazer.models.files import (
-        load_costmap_model,
-        load_released_msfcn,
-        resolve_model,
-        write_json,
-    )
 
     if output is not None:
         check_output(output, overwrite)
@@ -429,8 +424,6 @@ def eval_on_site(
                  for k in range(0, len(xr), 64)])
     blocked = None
     if lethal:
-        from trailblazer.semantic import free_mask
-
         blocked = ~free_mask(np.nan_to_num(inst.layers[:, 0], nan=0).astype(np.int64), lethal)
     res = evaluate_site(maps, inst.paths, inst.cell_size_m, blocked=blocked,
                         sources=inst.sources, progress=progress)

@@ -34,9 +34,13 @@ from typing import Any
 import numpy as np
 
 from trailblazer.errors import InputError
+from trailblazer.features.terrain import hillshade
 from trailblazer.grid import GridSpec, transform_bounds, transform_points
-from trailblazer.io.html import LeafletAssets
+from trailblazer.io.html import LeafletAssets, leaflet_assets
+from trailblazer.io.route_geojson import parse_route
 from trailblazer.raster import Raster
+from trailblazer.semantic import SEMANTIC_COLORS, SEMANTIC_LABELS, SemanticClass
+from trailblazer.warp import reproject_raster
 
 __all__ = [
     "MapOverlay",
@@ -139,7 +143,6 @@ def rgba_overlay(
     max_pixels : int
         Cap on the reprojected image's width/height.
     """
-    from trailblazer.warp import reproject_raster
 
     arr = np.asarray(rgba)
     if arr.dtype != np.uint8 or arr.ndim != 3 or arr.shape[2] != 4 or arr.shape[:2] != grid.shape:
@@ -190,7 +193,6 @@ def semantic_overlay(semantic: np.ndarray, grid: GridSpec, *, name: str = "seman
                      opacity: float = 0.7, visible: bool = False,
                      max_pixels: int = 2048) -> MapOverlay:
     """Semantic classes (codes of :class:`trailblazer.semantic.SemanticClass`); 0 transparent."""
-    from trailblazer.semantic import SEMANTIC_COLORS, SEMANTIC_LABELS, SemanticClass
 
     s = np.asarray(semantic, dtype=np.float64)
     codes = np.where(np.isfinite(s), s, 0).astype(np.int64)
@@ -213,7 +215,6 @@ def hillshade_overlay(height: np.ndarray, grid: GridSpec, *, name: str = "hillsh
                       opacity: float = 1.0, visible: bool = True,
                       max_pixels: int = 2048) -> MapOverlay:
     """Shaded relief of a height array on ``grid`` (grey; unknown transparent)."""
-    from trailblazer.features.terrain import hillshade
 
     hs = hillshade(np.asarray(height, dtype=np.float64), grid)
     grey = np.clip(np.nan_to_num(hs, nan=0.0) * 255.0, 0, 255).astype(np.uint8)
@@ -456,8 +457,6 @@ window.addEventListener('unhandledrejection', function (e) {
 def _summary_html(title: str, route: Mapping[str, Any] | None) -> str:
     out = f"<h1>{html.escape(title)}</h1>"
     if route is not None:
-        from trailblazer.io.route_geojson import parse_route
-
         g = parse_route(route)
         length = "?" if not math.isfinite(g.length_m) else (
             f"{g.length_m / 1000:.2f} km" if g.length_m >= 1000 else f"{g.length_m:.0f} m")
@@ -503,14 +502,10 @@ def build_html_map(
         If the route is malformed or there is nothing to show.
     """
     if assets is None:
-        from trailblazer.io.html import leaflet_assets
-
         assets = leaflet_assets()
     if not overlays and route is None:
         raise InputError("an HTML map needs at least one overlay or a route")
     if route is not None:
-        from trailblazer.io.route_geojson import parse_route
-
         parse_route(route)
     names = [o.name for o in overlays]
     if len(set(names)) != len(names):

@@ -7,7 +7,15 @@ from matplotlib.figure import Figure
 from matplotlib.patches import Patch
 
 from trailblazer.errors import InputError
+from trailblazer.features.terrain import hillshade
 from trailblazer.raster import Raster
+from trailblazer.semantic import (
+    SEMANTIC_COLORS,
+    SEMANTIC_LABELS,
+    SemanticClass,
+    semantic_cmap,
+    semantic_norm,
+)
 
 __all__ = ["feature_preview"]
 
@@ -37,14 +45,6 @@ def feature_preview(stack: Raster, title: str | None = None) -> Figure:
     title : str, optional
         Figure title.
     """
-    from trailblazer.features.terrain import hillshade
-    from trailblazer.semantic import (
-        SEMANTIC_COLORS,
-        SEMANTIC_LABELS,
-        SemanticClass,
-        semantic_cmap,
-        semantic_norm,
-    )
 
     if not (stack.grid.is_north_up and stack.grid.transform.e < 0):
         raise InputError("previews are drawn for north-up grids only (negative y resolution)")

@@ -18,8 +18,11 @@ from matplotlib.colors import LogNorm, Normalize
 from matplotlib.figure import Figure
 
 from trailblazer.errors import InputError
+from trailblazer.features.terrain import hillshade
 from trailblazer.grid import GridSpec, transform_points
+from trailblazer.io.route_geojson import parse_route
 from trailblazer.raster import Raster
+from trailblazer.warp import reproject_raster
 
 __all__ = ["COST_CMAP", "IMPASSABLE_RGB", "cost_norm", "costmap_rgba", "route_figure"]
 
@@ -92,8 +95,6 @@ def _on_grid(layer: Raster | np.ndarray, grid: GridSpec, bands: int, what: str,
     """``layer`` as a float (bands, rows, cols) array on ``grid`` (reprojecting a Raster)."""
     if isinstance(layer, Raster):
         if layer.grid != grid:
-            from trailblazer.warp import reproject_raster
-
             layer = reproject_raster(layer, grid, resampling)
         arr = np.asarray(layer.data, dtype=np.float64)
     else:
@@ -109,8 +110,6 @@ def _on_grid(layer: Raster | np.ndarray, grid: GridSpec, bands: int, what: str,
 
 
 def _route_xy(route: Mapping[str, Any], grid: GridSpec) -> dict[str, Any]:
-    from trailblazer.io.route_geojson import parse_route
-
     geom = parse_route(route)
     x, y = transform_points(geom.lon, geom.lat, _WGS84, grid.crs)
     wx, wy = transform_points(geom.waypoint_lon, geom.waypoint_lat, _WGS84, grid.crs)
@@ -161,7 +160,6 @@ def route_figure(
     matplotlib.figure.Figure
         Nothing is shown or saved.
     """
-    from trailblazer.features.terrain import hillshade
 
     grid = costmap.grid
     if not grid.is_north_up:
