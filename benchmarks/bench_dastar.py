@@ -67,8 +67,9 @@ def _problems(size: int, batch: int, seed: int):
             for b in range(batch):
                 for i in range(k):
                     for j in range(k):
-                        free[b, 32 * i:32 * (i + 1), 32 * j:32 * (j + 1)] = \
-                            tiles[rng.integers(len(tiles))]
+                        free[b, 32 * i : 32 * (i + 1), 32 * j : 32 * (j + 1)] = tiles[
+                            rng.integers(len(tiles))
+                        ]
         else:
             free = tiles[rng.integers(len(tiles), size=batch), :size, :size].copy()
     else:
@@ -85,8 +86,10 @@ def _problems(size: int, batch: int, seed: int):
         free[b, r0, c0] = free[b, r1, c1] = 1
     cost = 1.0 / (1.0 + np.exp(-rng.normal(size=free.shape)))
     target = (rng.random(free.shape) > 0.9).astype(np.float32)
-    return tuple(torch.from_numpy(np.ascontiguousarray(x, dtype=np.float32)[:, None])
-                 for x in (cost, start, goal, free, target))
+    return tuple(
+        torch.from_numpy(np.ascontiguousarray(x, dtype=np.float32)[:, None])
+        for x in (cost, start, goal, free, target)
+    )
 
 
 def worker(method: str, size: int, batch: int, tmax: float) -> dict:
@@ -96,8 +99,9 @@ def worker(method: str, size: int, batch: int, tmax: float) -> dict:
     torch.set_num_threads(1)
     cost, start, goal, free, target = _problems(size, batch, 0)
     if method == "dense":
-        spec = importlib.util.spec_from_file_location("oracle",
-                                                      ROOT / "tests" / "dense_astar_oracle.py")
+        spec = importlib.util.spec_from_file_location(
+            "oracle", ROOT / "tests" / "dense_astar_oracle.py"
+        )
         oracle = importlib.util.module_from_spec(spec)
         spec.loader.exec_module(oracle)
 
@@ -114,6 +118,7 @@ def worker(method: str, size: int, batch: int, tmax: float) -> dict:
 
         def step(c):
             return planner(c, start, goal, free).histories
+
     c = cost.clone().requires_grad_(True)
     Path("/proc/self/clear_refs").write_text("5")
     base = _rss_kb("VmRSS")
@@ -123,9 +128,13 @@ def worker(method: str, size: int, batch: int, tmax: float) -> dict:
     loss.backward()
     dt = time.perf_counter() - t0
     peak = _rss_kb("VmHWM")
-    return {"seconds": dt, "peak_mb": max(0, peak - base) / 1024.0,
-            "expansions": float(hist.detach().sum()) / batch,
-            "grad_abs_sum": float(c.grad.abs().sum()), "hist_sum": float(hist.detach().sum())}
+    return {
+        "seconds": dt,
+        "peak_mb": max(0, peak - base) / 1024.0,
+        "expansions": float(hist.detach().sum()) / batch,
+        "grad_abs_sum": float(c.grad.abs().sum()),
+        "hist_sum": float(hist.detach().sum()),
+    }
 
 
 def _run(method: str, size: int, batch: int, tmax: float) -> dict:
@@ -137,8 +146,12 @@ def _run(method: str, size: int, batch: int, tmax: float) -> dict:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="small sizes only")
-    ap.add_argument("--max-dense-gb", type=float, default=6.0,
-                    help="worst-case memory allowed to the dense oracle (batch is reduced)")
+    ap.add_argument(
+        "--max-dense-gb",
+        type=float,
+        default=6.0,
+        help="worst-case memory allowed to the dense oracle (batch is reduced)",
+    )
     ap.add_argument("--worker", nargs=4, help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.worker:
@@ -147,8 +160,10 @@ def main() -> None:
         return
     configs = QUICK if args.quick else FULL
     print("One training step (forward + backward), 1 thread each, fresh process per row.")
-    hdr = (f"{'map':>6} {'batch':>5} {'Tmax':>5} {'method':>7} {'time s':>8} {'peak MB':>9} "
-           f"{'s/sample':>9} {'MB/sample':>9} {'exp/sample':>10}")
+    hdr = (
+        f"{'map':>6} {'batch':>5} {'Tmax':>5} {'method':>7} {'time s':>8} {'peak MB':>9} "
+        f"{'s/sample':>9} {'MB/sample':>9} {'exp/sample':>10}"
+    )
     print(hdr)
     print("-" * len(hdr))
     ratios = []
@@ -162,20 +177,25 @@ def main() -> None:
         if dbatch != batch:
             rows.append(("ours", batch, _run("sparse", size, batch, tmax)))
         for name, b, r in rows:
-            print(f"{size:>4}^2 {b:>5} {tmax:>5} {name:>7} {r['seconds']:8.3f} "
-                  f"{r['peak_mb']:9.1f} {r['seconds'] / b:9.4f} {r['peak_mb'] / b:9.2f} "
-                  f"{r['expansions']:10.1f}")
+            print(
+                f"{size:>4}^2 {b:>5} {tmax:>5} {name:>7} {r['seconds']:8.3f} "
+                f"{r['peak_mb']:9.1f} {r['seconds'] / b:9.4f} {r['peak_mb'] / b:9.2f} "
+                f"{r['expansions']:10.1f}"
+            )
         if abs(dense["hist_sum"] - ours_same["hist_sum"]) > 0.5:
             raise SystemExit("dense and sparse histories differ")
         sp = dense["seconds"] / ours_same["seconds"]
         mem = dense["peak_mb"] / max(ours_same["peak_mb"], 0.1)
         ratios.append((size, batch, tmax, dbatch, sp, mem))
     print()
-    print(f"{'map':>6} {'batch':>5} {'Tmax':>5} {'compared at':>11} {'speed-up':>9} "
-          f"{'memory ratio':>12}")
+    print(
+        f"{'map':>6} {'batch':>5} {'Tmax':>5} {'compared at':>11} {'speed-up':>9} "
+        f"{'memory ratio':>12}"
+    )
     for size, batch, tmax, dbatch, sp, mem in ratios:
-        print(f"{size:>4}^2 {batch:>5} {tmax:>5} {'batch ' + str(dbatch):>11} {sp:8.1f}x "
-              f"{mem:11.1f}x")
+        print(
+            f"{size:>4}^2 {batch:>5} {tmax:>5} {'batch ' + str(dbatch):>11} {sp:8.1f}x {mem:11.1f}x"
+        )
 
 
 if __name__ == "__main__":

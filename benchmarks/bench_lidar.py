@@ -85,20 +85,19 @@ def main() -> None:
     rows: list[tuple[str, int, float]] = []
     t = _best(lambda: _python_loop(grid, x[:n_loop], y[:n_loop], z[:n_loop]), 1)
     rows.append(("python loop (count+sum)", n_loop, t))
-    rows.append(("numpy bincount (count+sum)", n,
-                 _best(lambda: _bincount(grid, x, y, z), repeat)))
+    rows.append(("numpy bincount (count+sum)", n, _best(lambda: _bincount(grid, x, y, z), repeat)))
 
     def acc(xx: np.ndarray, yy: np.ndarray, zz: np.ndarray, minmax: bool) -> None:
         CellAccumulator(grid, ("z",), minmax=minmax).add(xx, yy, z=zz)
 
-    rows.append(("CellAccumulator sum, random", n,
-                 _best(lambda: acc(x, y, z, False), repeat)))
-    rows.append(("CellAccumulator sum+min+max, random", n,
-                 _best(lambda: acc(x, y, z, True), repeat)))
-    rows.append(("CellAccumulator sum, coherent", n,
-                 _best(lambda: acc(xc, yc, zc, False), repeat)))
-    rows.append(("CellAccumulator sum+min+max, coherent", n,
-                 _best(lambda: acc(xc, yc, zc, True), repeat)))
+    rows.append(("CellAccumulator sum, random", n, _best(lambda: acc(x, y, z, False), repeat)))
+    rows.append(
+        ("CellAccumulator sum+min+max, random", n, _best(lambda: acc(x, y, z, True), repeat))
+    )
+    rows.append(("CellAccumulator sum, coherent", n, _best(lambda: acc(xc, yc, zc, False), repeat)))
+    rows.append(
+        ("CellAccumulator sum+min+max, coherent", n, _best(lambda: acc(xc, yc, zc, True), repeat))
+    )
 
     data = find_shared_data()
     if data is None:
@@ -121,12 +120,17 @@ def main() -> None:
                     for _ in reader.chunk_iterator(1_000_000):
                         pass
 
-        rows.append(("laspy decode only (floor)", total,
-                     _best(laspy_only, 1 if args.quick else 2)))
+        rows.append(("laspy decode only (floor)", total, _best(laspy_only, 1 if args.quick else 2)))
         rows.append(("read LAZ (BCTS 4 tiles)", total, _best(read, 1 if args.quick else 2)))
-        rows.append(("grid_lidar e2e LAZ->6 bands 1 m", total,
-                     _best(lambda: grid_lidar(iter_lidar_points(tiles, g1.crs), g1),
-                           1 if args.quick else 2)))
+        rows.append(
+            (
+                "grid_lidar e2e LAZ->6 bands 1 m",
+                total,
+                _best(
+                    lambda: grid_lidar(iter_lidar_points(tiles, g1.crs), g1), 1 if args.quick else 2
+                ),
+            )
+        )
 
     base = rows[0][1] / rows[0][2]
     print(f"{'case':40s} {'points':>11s} {'seconds':>9s} {'Mpts/s':>9s} {'x loop':>9s}")

@@ -90,9 +90,18 @@ def bench_sizes(sizes: list[int]) -> list[dict[str, object]]:
             w32 = cost.astype(np.float32)
             t_p, _ = timed(pyastar2d.astar_path, w32, s, g, allow_diagonal=True)
             del w32
-        rows.append({"n": n, "cells": cells, "astar": t_a, "astar_settled": pa.expanded,
-                     "dijkstra": t_d, "dijkstra_settled": pd.expanded, "mcp": t_m,
-                     "pyastar2d": t_p})
+        rows.append(
+            {
+                "n": n,
+                "cells": cells,
+                "astar": t_a,
+                "astar_settled": pa.expanded,
+                "dijkstra": t_d,
+                "dijkstra_settled": pd.expanded,
+                "mcp": t_m,
+                "pyastar2d": t_p,
+            }
+        )
         del cost
     return rows
 
@@ -110,27 +119,35 @@ def bench_incremental(n: int) -> dict[str, float]:
     mid = p0.cells[len(p0.cells) // 2]
     r0, c0 = int(mid[0]) - 50, int(mid[1]) - 50
     sub = grid.subgrid(grid.window((c0, n - r0 - 100, c0 + 100, n - r0)))
-    obs = Raster(cost[r0:r0 + 100, c0:c0 + 100] * 5.0, sub, ("cost",))
+    obs = Raster(cost[r0 : r0 + 100, c0 : c0 + 100] * 5.0, sub, ("cost",))
     t0 = time.perf_counter()
     gm.observe(obs, rule="replace")
     t_obs = time.perf_counter() - t0
     t_inc, p1 = timed(gm.plan, (float(sx), float(sy)))
     expanded_inc = gm.last_expanded
-    t_full, pf = timed(shortest_path, np.array(gm.costs), (0, 0), (n - 1, n - 1),
-                       method="auto")
+    t_full, pf = timed(shortest_path, np.array(gm.costs), (0, 0), (n - 1, n - 1), method="auto")
     assert abs(p1.cost - pf.cost) <= 1e-9 * pf.cost, (p1.cost, pf.cost)
     # an obstacle lowering: the observation cleared (costs back down) exercises the repair
     t0 = time.perf_counter()
-    gm.observe(Raster(cost[r0:r0 + 100, c0:c0 + 100] * 0.5, sub, ("cost",)), rule="replace")
+    gm.observe(Raster(cost[r0 : r0 + 100, c0 : c0 + 100] * 0.5, sub, ("cost",)), rule="replace")
     t_obs2 = time.perf_counter() - t0
     t_inc2, p2 = timed(gm.plan, (float(sx), float(sy)))
-    t_full2, pf2 = timed(shortest_path, np.array(gm.costs), (0, 0), (n - 1, n - 1),
-                         method="auto")
+    t_full2, pf2 = timed(shortest_path, np.array(gm.costs), (0, 0), (n - 1, n - 1), method="auto")
     assert abs(p2.cost - pf2.cost) <= 1e-9 * pf2.cost
-    return {"n": n, "init": t_init, "first": t_first, "obs_up": t_obs, "plan_up": t_inc,
-            "full_up": t_full, "exp_up": expanded_inc, "settled_full": pf.expanded,
-            "obs_down": t_obs2, "plan_down": t_inc2, "full_down": t_full2,
-            "relaxed_down": gm.last_relaxed}
+    return {
+        "n": n,
+        "init": t_init,
+        "first": t_first,
+        "obs_up": t_obs,
+        "plan_up": t_inc,
+        "full_up": t_full,
+        "exp_up": expanded_inc,
+        "settled_full": pf.expanded,
+        "obs_down": t_obs2,
+        "plan_down": t_inc2,
+        "full_down": t_full2,
+        "relaxed_down": gm.last_relaxed,
+    }
 
 
 def bench_cli(n: int) -> dict[str, float]:
@@ -152,11 +169,35 @@ def bench_cli(n: int) -> dict[str, float]:
         write_raster(Raster(np.ones((64, 64), np.float32), g2, ("cost",)), small)
         wp2 = Path(d) / "wp2.csv"
         wp2.write_text("x,y\n500000.5,4000063.5\n500063.5,4000000.5\n")
-        subprocess.run([*cmd, "-q", "plan", "--costmap", str(small), "--waypoints", str(wp2),
-                        "-o", str(Path(d) / "small.geojson")], check=True)
+        subprocess.run(
+            [
+                *cmd,
+                "-q",
+                "plan",
+                "--costmap",
+                str(small),
+                "--waypoints",
+                str(wp2),
+                "-o",
+                str(Path(d) / "small.geojson"),
+            ],
+            check=True,
+        )
         t0 = time.perf_counter()
-        subprocess.run([*cmd, "-q", "plan", "--costmap", str(tif), "--waypoints", str(wp), "-o",
-                        str(Path(d) / "route.geojson")], check=True)
+        subprocess.run(
+            [
+                *cmd,
+                "-q",
+                "plan",
+                "--costmap",
+                str(tif),
+                "--waypoints",
+                str(wp),
+                "-o",
+                str(Path(d) / "route.geojson"),
+            ],
+            check=True,
+        )
         t_cli = time.perf_counter() - t0
     c32 = cost.astype(np.float32).astype(np.float64)  # the costs the CLI reads
     t0 = time.perf_counter()
@@ -169,8 +210,12 @@ def bench_cli(n: int) -> dict[str, float]:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="skip 8192²")
-    ap.add_argument("--part", choices=["all", "sizes", "incremental", "cli"], default="all",
-                    help="run one part only")
+    ap.add_argument(
+        "--part",
+        choices=["all", "sizes", "incremental", "cli"],
+        default="all",
+        help="run one part only",
+    )
     args = ap.parse_args()
     sizes = [1024, 4096]
     if not args.quick:
@@ -180,8 +225,9 @@ def main() -> None:
         else:
             print(f"skipping 8192²: {avail:.1f} GB available, needs ~6 GB")
     if pyastar2d is None:
-        print("pyastar2d not installed: its column is skipped "
-              "(pip install pyastar2d; benchmark-only)")
+        print(
+            "pyastar2d not installed: its column is skipped (pip install pyastar2d; benchmark-only)"
+        )
     # compile (or load from the numba cache) before timing
     shortest_path(np.ones((8, 8)), (0, 0), (7, 7))
     shortest_path(np.ones((8, 8)), (0, 0), (7, 7), method="dijkstra")
@@ -196,42 +242,54 @@ def main() -> None:
 
 def run_sizes(sizes: list[int]) -> None:
     print(f"\nExact planning, smooth random costs, corner to corner (pid {os.getpid()})")
-    hdr = (f"{'size':>6} {'A* s':>7} {'A* Mcell/s':>11} {'Dij s':>7} {'Dij Mcell/s':>11} "
-           f"{'MCP s':>7} {'pyastar2d s':>11} {'MCP/A*':>7} {'pyastar/A*':>10} {'MCP/Dij':>8} "
-           f"{'pyastar/Dij':>11}")
+    hdr = (
+        f"{'size':>6} {'A* s':>7} {'A* Mcell/s':>11} {'Dij s':>7} {'Dij Mcell/s':>11} "
+        f"{'MCP s':>7} {'pyastar2d s':>11} {'MCP/A*':>7} {'pyastar/A*':>10} {'MCP/Dij':>8} "
+        f"{'pyastar/Dij':>11}"
+    )
     print(hdr)
     print("-" * len(hdr))
     for r in bench_sizes(sizes):
         n, a, d, m, p = r["n"], r["astar"], r["dijkstra"], r["mcp"], r["pyastar2d"]
-        print(f"{n:>5}² {a:7.2f} {r['astar_settled'] / a / 1e6:11.2f} {d:7.2f} "  # type: ignore[operator]
-              f"{r['dijkstra_settled'] / d / 1e6:11.2f} {m:7.2f} {p:11.2f} "  # type: ignore[operator]
-              f"{m / a:7.2f} {p / a:10.2f} {m / d:8.2f} {p / d:11.2f}")  # type: ignore[operator]
-    print("Mcell/s = cells settled per second (both settle ~all cells on these maps). A*: binary"
-          " heap; Dijkstra: bucket queue (the CLI's --method auto).")
-
+        print(
+            f"{n:>5}² {a:7.2f} {r['astar_settled'] / a / 1e6:11.2f} {d:7.2f} "  # type: ignore[operator]
+            f"{r['dijkstra_settled'] / d / 1e6:11.2f} {m:7.2f} {p:11.2f} "  # type: ignore[operator]
+            f"{m / a:7.2f} {p / a:10.2f} {m / d:8.2f} {p / d:11.2f}"
+        )  # type: ignore[operator]
+    print(
+        "Mcell/s = cells settled per second (both settle ~all cells on these maps). A*: binary"
+        " heap; Dijkstra: bucket queue (the CLI's --method auto)."
+    )
 
 
 def run_incremental() -> None:
     r = bench_incremental(4096)
     print("\nIncremental replanning, 4096², 100 × 100 observation on the path")
-    print(f"  GlobalCostmap setup (cost-to-go from the goal): {r['init']:.2f} s; "
-          f"first plan {r['first'] * 1e3:.1f} ms")
-    print(f"  costs x5 : observe {r['obs_up'] * 1e3:.1f} ms + replan {r['plan_up'] * 1e3:.1f} ms "
-          f"({r['exp_up']:.0f} settled) vs full plan {r['full_up']:.2f} s "
-          f"({r['settled_full']:.0f} settled): "
-          f"{r['full_up'] / (r['obs_up'] + r['plan_up']):.0f}x faster")
-    print(f"  costs /10: observe {r['obs_down'] * 1e3:.1f} ms ({r['relaxed_down']:.0f} cells "
-          f"repaired) + replan {r['plan_down'] * 1e3:.1f} ms vs full plan {r['full_down']:.2f} s: "
-          f"{r['full_down'] / (r['obs_down'] + r['plan_down']):.0f}x faster")
-
+    print(
+        f"  GlobalCostmap setup (cost-to-go from the goal): {r['init']:.2f} s; "
+        f"first plan {r['first'] * 1e3:.1f} ms"
+    )
+    print(
+        f"  costs x5 : observe {r['obs_up'] * 1e3:.1f} ms + replan {r['plan_up'] * 1e3:.1f} ms "
+        f"({r['exp_up']:.0f} settled) vs full plan {r['full_up']:.2f} s "
+        f"({r['settled_full']:.0f} settled): "
+        f"{r['full_up'] / (r['obs_up'] + r['plan_up']):.0f}x faster"
+    )
+    print(
+        f"  costs /10: observe {r['obs_down'] * 1e3:.1f} ms ({r['relaxed_down']:.0f} cells "
+        f"repaired) + replan {r['plan_down'] * 1e3:.1f} ms vs full plan {r['full_down']:.2f} s: "
+        f"{r['full_down'] / (r['obs_down'] + r['plan_down']):.0f}x faster"
+    )
 
 
 def run_cli() -> None:
     c = bench_cli(4096)
     print("\nEnd to end, 4096² GeoTIFF, 3 waypoints")
-    print(f"  cold `trailblazer plan` process: {c['cli']:.2f} s; MCP_Geometric search alone on "
-          f"the same 2 legs: {c['mcp_legs']:.2f} s; ratio CLI/MCP = "
-          f"{c['cli'] / c['mcp_legs']:.2f} (goal < 0.33)")
+    print(
+        f"  cold `trailblazer plan` process: {c['cli']:.2f} s; MCP_Geometric search alone on "
+        f"the same 2 legs: {c['mcp_legs']:.2f} s; ratio CLI/MCP = "
+        f"{c['cli'] / c['mcp_legs']:.2f} (goal < 0.33)"
+    )
 
 
 if __name__ == "__main__":

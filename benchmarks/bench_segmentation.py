@@ -51,8 +51,7 @@ def _run(preset: str, quick: bool, window: int, overlap: int, threads: int, q: m
         h, w = img.shape
         win = Window(h // 2 - 512, w // 2 - 512, 1024, 1024)
         rs, cs = win.slices
-        img = Raster(img.data[:, rs, cs].copy(), img.grid.subgrid(win), img.band_names,
-                     img.nodata)
+        img = Raster(img.data[:, rs, cs].copy(), img.grid.subgrid(win), img.band_names, img.nodata)
     seg = make_segmenter(preset, ("red", "green", "blue"), seed=0)
     x = np.random.default_rng(0).uniform(0, 255, (1, 3, window, window)).astype(np.float32)
     seg.scores(x)  # warm-up
@@ -66,10 +65,18 @@ def _run(preset: str, quick: bool, window: int, overlap: int, threads: int, q: m
     tiled_s = time.perf_counter() - t0
     counts = np.bincount(sem.data[0].ravel(), minlength=6).tolist()
     rss_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-    q.put({"preset": preset, "shape": img.shape, "raw_mps": window * window / raw_s / 1e6,
-           "tiled_s": tiled_s, "tiled_mps": img.shape[0] * img.shape[1] / tiled_s / 1e6,
-           "rss_mb": rss_mb, "counts": counts,
-           "params_m": sum(p.numel() for p in seg.model.parameters()) / 1e6})
+    q.put(
+        {
+            "preset": preset,
+            "shape": img.shape,
+            "raw_mps": window * window / raw_s / 1e6,
+            "tiled_s": tiled_s,
+            "tiled_mps": img.shape[0] * img.shape[1] / tiled_s / 1e6,
+            "rss_mb": rss_mb,
+            "counts": counts,
+            "params_m": sum(p.numel() for p in seg.model.parameters()) / 1e6,
+        }
+    )
 
 
 def main() -> None:
@@ -84,25 +91,34 @@ def main() -> None:
     rows = []
     for preset in args.presets.split(","):
         q: mp.Queue = ctx.Queue()
-        p = ctx.Process(target=_run, args=(preset, args.quick, args.window, args.overlap,
-                                           args.threads, q))
+        p = ctx.Process(
+            target=_run, args=(preset, args.quick, args.window, args.overlap, args.threads, q)
+        )
         p.start()
         res = q.get()
         p.join()
         rows.append(res)
     h, w = rows[0]["shape"]
-    print(f"SegFormer inference on Autzen photo {'crop ' if args.quick else ''}{w} x {h} "
-          f"({h * w / 1e6:.1f} MP), window {args.window}, overlap {args.overlap}, "
-          f"{args.threads} torch thread(s), random weights")
-    print(f"{'encoder':<8}{'params M':>9}{'raw MP/s':>10}{'tiled MP/s':>12}{'ratio':>7}"
-          f"{'time s':>8}{'peak RSS MB':>13}")
+    print(
+        f"SegFormer inference on Autzen photo {'crop ' if args.quick else ''}{w} x {h} "
+        f"({h * w / 1e6:.1f} MP), window {args.window}, overlap {args.overlap}, "
+        f"{args.threads} torch thread(s), random weights"
+    )
+    print(
+        f"{'encoder':<8}{'params M':>9}{'raw MP/s':>10}{'tiled MP/s':>12}{'ratio':>7}"
+        f"{'time s':>8}{'peak RSS MB':>13}"
+    )
     for r in rows:
-        print(f"{r['preset']:<8}{r['params_m']:9.1f}{r['raw_mps']:10.3f}{r['tiled_mps']:12.3f}"
-              f"{r['tiled_mps'] / r['raw_mps']:7.2f}{r['tiled_s']:8.1f}{r['rss_mb']:13.0f}")
+        print(
+            f"{r['preset']:<8}{r['params_m']:9.1f}{r['raw_mps']:10.3f}{r['tiled_mps']:12.3f}"
+            f"{r['tiled_mps'] / r['raw_mps']:7.2f}{r['tiled_s']:8.1f}{r['rss_mb']:13.0f}"
+        )
     full_scores_mb = 5 * h * w * 4 / 2**20
     image_mb = 3 * h * w / 2**20
-    print(f"(image in memory {image_mb:.0f} MB; a whole-image float32 score array would be "
-          f"{full_scores_mb:.0f} MB; ratio = tiled / raw single-window throughput)")
+    print(
+        f"(image in memory {image_mb:.0f} MB; a whole-image float32 score array would be "
+        f"{full_scores_mb:.0f} MB; ratio = tiled / raw single-window throughput)"
+    )
 
 
 if __name__ == "__main__":

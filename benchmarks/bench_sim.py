@@ -60,15 +60,15 @@ def main() -> None:
     generate_instances(n, seed=0, config=cfg, workers=1)
     t1 = time.perf_counter() - t
     t = time.perf_counter()
-    generate_instances(n, seed=0, config=cfg, workers=args.workers,
-                       chunk=max(1, n // (4 * args.workers)))
+    generate_instances(
+        n, seed=0, config=cfg, workers=args.workers, chunk=max(1, n // (4 * args.workers))
+    )
     tw = time.perf_counter() - t
     print(f"Simulator throughput, {args.size} x {args.size} worlds with one expert each")
     print(f"{'run':<28}{'worlds':>8}{'seconds':>10}{'worlds/s':>10}{'ratio':>8}")
     print(f"{'1 process (baseline)':<28}{n:>8}{t1:>10.2f}{n / t1:>10.1f}{1.0:>8.2f}")
     print(f"{f'{args.workers} workers':<28}{n:>8}{tw:>10.2f}{n / tw:>10.1f}{t1 / tw:>8.2f}")
-    print(f"projected time for 4,000 worlds with {args.workers} workers: "
-          f"{4000 * tw / n:.1f} s")
+    print(f"projected time for 4,000 worlds with {args.workers} workers: {4000 * tw / n:.1f} s")
     print()
     st = _stage_times(10 if args.quick else 30, args.size)
     whole = st["whole instance"]

@@ -16,8 +16,10 @@ def shared_data() -> Path:
     """The real public data folder: skip without it, fail without it under CI."""
     p = find_shared_data()
     if p is None:
-        msg = ("shared real data not found (set TRAILBLAZER_DATA or place shared/data beside "
-               "the checkout)")
+        msg = (
+            "shared real data not found (set TRAILBLAZER_DATA or place shared/data beside "
+            "the checkout)"
+        )
         if os.environ.get("CI", "").lower() == "true":
             pytest.fail(msg + " — CI must have it")
         pytest.skip(msg)

@@ -58,10 +58,17 @@ def _neighbours(x: torch.Tensor) -> torch.Tensor:
     return F.conv2d(x.unsqueeze(1), k, padding=1)[:, 0]
 
 
-def dense_astar(cost_maps: torch.Tensor, start_maps: torch.Tensor, goal_maps: torch.Tensor,
-                obstacles_maps: torch.Tensor, g_ratio: float = 0.5, Tmax: float = 1.0,
-                training: bool = True, move_cost: str = "published",
-                exact_st: bool = True) -> DenseOutput:
+def dense_astar(
+    cost_maps: torch.Tensor,
+    start_maps: torch.Tensor,
+    goal_maps: torch.Tensor,
+    obstacles_maps: torch.Tensor,
+    g_ratio: float = 0.5,
+    Tmax: float = 1.0,
+    training: bool = True,
+    move_cost: str = "published",
+    exact_st: bool = True,
+) -> DenseOutput:
     """Run the dense differentiable A*; all maps (B, 1, H, W); gradients flow to cost_maps."""
     cost = cost_maps[:, 0]
     start = start_maps[:, 0].float()
@@ -112,8 +119,9 @@ def dense_astar(cost_maps: torch.Tensor, start_maps: torch.Tensor, goal_maps: to
             sr = (rows * hard).sum((1, 2)).view(B, 1, 1)
             sc = (cols * hard).sum((1, 2)).view(B, 1, 1)
             diag = ((rows - sr).abs() + (cols - sc).abs()) > 1.5
-            step = torch.where(diag, torch.tensor(math.sqrt(2.0), dtype=torch.float32),
-                               torch.tensor(1.0))
+            step = torch.where(
+                diag, torch.tensor(math.sqrt(2.0), dtype=torch.float32), torch.tensor(1.0)
+            )
             g2 = g_sel + step * (0.5 * (c_sel + cost.detach()))
         now_open = open_ > 0.5
         upd = nb & ((~now_open & ~closed) | (now_open & (g > g2)))
@@ -132,5 +140,10 @@ def dense_astar(cost_maps: torch.Tensor, start_maps: torch.Tensor, goal_maps: to
         loc = parents[torch.arange(B), loc]
     hist_hard = hist.detach() > 0.5
     success = hist_hard.reshape(B, -1)[torch.arange(B), goal_idx]
-    return DenseOutput(hist.unsqueeze(1), paths.reshape(B, 1, H, W),
-                       hist_hard.reshape(B, -1).sum(-1), success, steps)
+    return DenseOutput(
+        hist.unsqueeze(1),
+        paths.reshape(B, 1, H, W),
+        hist_hard.reshape(B, -1).sum(-1),
+        success,
+        steps,
+    )

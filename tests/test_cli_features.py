@@ -27,8 +27,21 @@ def demo_stack(tmp_path_factory):
     """The shipped demo site (SRTM + OSM) at 30 m, built once through the CLI."""
     out = tmp_path_factory.mktemp("demo") / "features.tif"
     files = demo_inputs()
-    rc = main(["features", "--dem", str(files["dem"]), "--osm", str(files["osm"]),
-               "--resolution", "30", "-o", str(out), "--preview", str(out.with_suffix(".png"))])
+    rc = main(
+        [
+            "features",
+            "--dem",
+            str(files["dem"]),
+            "--osm",
+            str(files["osm"]),
+            "--resolution",
+            "30",
+            "-o",
+            str(out),
+            "--preview",
+            str(out.with_suffix(".png")),
+        ]
+    )
     assert rc == 0
     return out
 
@@ -62,8 +75,10 @@ def test_demo_site_stack(demo_stack):
 def test_output_exists_needs_overwrite(demo_stack, capsys):
     files = demo_inputs()
     before = demo_stack.stat().st_mtime_ns
-    rc, msg = run(["features", "--dem", str(files["dem"]), "--resolution", "30",
-                   "-o", str(demo_stack)], capsys)
+    rc, msg = run(
+        ["features", "--dem", str(files["dem"]), "--resolution", "30", "-o", str(demo_stack)],
+        capsys,
+    )
     assert rc == 2 and "exists" in msg and str(demo_stack) in msg
     assert demo_stack.stat().st_mtime_ns == before
 
@@ -71,25 +86,55 @@ def test_output_exists_needs_overwrite(demo_stack, capsys):
 @pytest.mark.parametrize("res", ["0", "-5"])
 def test_bad_resolution(tmp_path, capsys, res):
     out = tmp_path / "f.tif"
-    rc, msg = run(["features", "--dem", str(demo_inputs()["dem"]), "--resolution", res,
-                   "-o", str(out)], capsys)
+    rc, msg = run(
+        ["features", "--dem", str(demo_inputs()["dem"]), "--resolution", res, "-o", str(out)],
+        capsys,
+    )
     assert rc == 2 and "resolution" in msg
     assert not out.exists()
 
 
 def test_unknown_crs(tmp_path, capsys):
     out = tmp_path / "f.tif"
-    rc, msg = run(["features", "--dem", str(demo_inputs()["dem"]), "--resolution", "30",
-                   "--crs", "EPSG:12345678", "-o", str(out)], capsys)
+    rc, msg = run(
+        [
+            "features",
+            "--dem",
+            str(demo_inputs()["dem"]),
+            "--resolution",
+            "30",
+            "--crs",
+            "EPSG:12345678",
+            "-o",
+            str(out),
+        ],
+        capsys,
+    )
     assert rc == 2 and "EPSG:12345678" in msg
     assert not out.exists()
 
 
 def test_no_overlap(tmp_path, capsys):
     out = tmp_path / "f.tif"
-    rc, msg = run(["features", "--dem", str(demo_inputs()["dem"]), "--resolution", "30",
-                   "--bounds", "2", "48", "2.1", "48.1", "--bounds-crs", "EPSG:4326",
-                   "-o", str(out)], capsys)
+    rc, msg = run(
+        [
+            "features",
+            "--dem",
+            str(demo_inputs()["dem"]),
+            "--resolution",
+            "30",
+            "--bounds",
+            "2",
+            "48",
+            "2.1",
+            "48.1",
+            "--bounds-crs",
+            "EPSG:4326",
+            "-o",
+            str(out),
+        ],
+        capsys,
+    )
     assert rc == 2 and "overlap" in msg and "bayreuth_dem.tif" in msg
     assert list(tmp_path.iterdir()) == []
 
@@ -99,8 +144,11 @@ def test_all_nodata_dem(tmp_path, capsys):
     bad = tmp_path / "empty_dem.tif"
     with rasterio.open(src) as ds:
         profile = ds.profile
-        data = np.full((ds.height, ds.width), ds.nodata if ds.nodata is not None else -32768,
-                       dtype=ds.dtypes[0])
+        data = np.full(
+            (ds.height, ds.width),
+            ds.nodata if ds.nodata is not None else -32768,
+            dtype=ds.dtypes[0],
+        )
         profile["nodata"] = -32768 if ds.nodata is None else ds.nodata
     with rasterio.open(bad, "w", **profile) as dst:
         dst.write(data, 1)
@@ -114,8 +162,20 @@ def test_not_osm(tmp_path, capsys):
     bad = tmp_path / "fake.osm.pbf"
     bad.write_bytes(b"this is not OpenStreetMap data\n" * 10)
     out = tmp_path / "f.tif"
-    rc, msg = run(["features", "--dem", str(demo_inputs()["dem"]), "--osm", str(bad),
-                   "--resolution", "30", "-o", str(out)], capsys)
+    rc, msg = run(
+        [
+            "features",
+            "--dem",
+            str(demo_inputs()["dem"]),
+            "--osm",
+            str(bad),
+            "--resolution",
+            "30",
+            "-o",
+            str(out),
+        ],
+        capsys,
+    )
     assert rc == 2 and "fake.osm.pbf" in msg
     assert not out.exists()
 
@@ -128,8 +188,9 @@ def test_bad_lidar_files(tmp_path, capsys, shared_data):
     text.write_text("x,y,z\n1,2,3\n")
     for bad in (truncated, text):
         out = tmp_path / "f.tif"
-        rc, msg = run(["features", "--lidar", str(bad), "--resolution", "2", "-o", str(out)],
-                      capsys)
+        rc, msg = run(
+            ["features", "--lidar", str(bad), "--resolution", "2", "-o", str(out)], capsys
+        )
         assert rc == 2, msg
         assert bad.name in msg
         assert not out.exists()
@@ -142,8 +203,20 @@ def test_lidar_without_crs(tmp_path, capsys, shared_data):
     assert rc == 2 and "autzen-thin-srs.las" in msg and "--lidar-crs" in msg
     assert not out.exists()
     wkt = shared_data / "lidar" / "autzen" / "autzen-srs.wkt"
-    rc, msg = run(["features", "--lidar", str(thin), "--lidar-crs", str(wkt), "--resolution", "10",
-                   "-o", str(out)], capsys)
+    rc, msg = run(
+        [
+            "features",
+            "--lidar",
+            str(thin),
+            "--lidar-crs",
+            str(wkt),
+            "--resolution",
+            "10",
+            "-o",
+            str(out),
+        ],
+        capsys,
+    )
     assert rc == 0, msg
     r = read_raster(out)
     assert r.grid.crs.to_epsg() == 32610
@@ -156,9 +229,18 @@ def test_north_bayreuth_dem_osm(tmp_path, shared_data):
     """The whole North Bayreuth site from the two SRTM tiles and its OSM extract at 30 m."""
     out = tmp_path / "nb.tif"
     srtm = sorted((shared_data / "dem" / "srtm3").glob("*.hgt.zip"))
-    args = ["features", *[a for p in srtm for a in ("--dem", str(p))],
-            "--osm", str(shared_data / "osm" / "north-bayreuth.osm.gz"), "--resolution", "30",
-            "-o", str(out), "--preview", str(tmp_path / "nb.png")]
+    args = [
+        "features",
+        *[a for p in srtm for a in ("--dem", str(p))],
+        "--osm",
+        str(shared_data / "osm" / "north-bayreuth.osm.gz"),
+        "--resolution",
+        "30",
+        "-o",
+        str(out),
+        "--preview",
+        str(tmp_path / "nb.png"),
+    ]
     assert main(args) == 0
     r = read_raster(out)
     assert r.grid.crs.to_epsg() == 32632
@@ -180,8 +262,16 @@ def test_bcts_four_tiles(tmp_path, shared_data):
     tiles = sorted((shared_data / "lidar" / "bcts").glob("bcts_*.laz"))
     assert len(tiles) == 4
     out = tmp_path / "bcts.tif"
-    args = ["features", *[a for p in tiles for a in ("--lidar", str(p))], "--resolution", "1",
-            "-o", str(out), "--preview", str(tmp_path / "bcts.png")]
+    args = [
+        "features",
+        *[a for p in tiles for a in ("--lidar", str(p))],
+        "--resolution",
+        "1",
+        "-o",
+        str(out),
+        "--preview",
+        str(tmp_path / "bcts.png"),
+    ]
     assert main(args) == 0
     r = read_raster(out)
     assert r.grid.crs.to_epsg() == 32609  # northern Vancouver Island, lon ≈ −127.6: UTM 9N
@@ -195,7 +285,7 @@ def test_bcts_four_tiles(tmp_path, shared_data):
     # Seamless: no all-empty row or column strip inside the data footprint.
     rows = np.where(valid.any(axis=1))[0]
     cols = np.where(valid.any(axis=0))[0]
-    inner = valid[rows[0]:rows[-1] + 1, cols[0]:cols[-1] + 1]
+    inner = valid[rows[0] : rows[-1] + 1, cols[0] : cols[-1] + 1]
     assert inner.any(axis=0).all() and inner.any(axis=1).all()
     s = r.band("slope")
     # Forested hillside rising ~90 m over 1 km, with steep banks.
@@ -205,20 +295,35 @@ def test_bcts_four_tiles(tmp_path, shared_data):
 def test_cli_help_and_entry_point():
     exe = Path(sys.executable).parent / "trailblazer"
     cmd = [str(exe)] if exe.exists() else [sys.executable, "-m", "trailblazer"]
-    p = subprocess.run([*cmd, "features", "--help"], capture_output=True, text=True, timeout=120,
-                       check=False)
+    p = subprocess.run(
+        [*cmd, "features", "--help"], capture_output=True, text=True, timeout=120, check=False
+    )
     assert p.returncode == 0
-    for opt in ("--lidar", "--lidar-crs", "--dem", "--image", "--osm", "--resolution", "--crs",
-                "--bounds", "--bounds-crs", "--preview", "--overwrite"):
+    for opt in (
+        "--lidar",
+        "--lidar-crs",
+        "--dem",
+        "--image",
+        "--osm",
+        "--resolution",
+        "--crs",
+        "--bounds",
+        "--bounds-crs",
+        "--preview",
+        "--overwrite",
+    ):
         assert opt in p.stdout
 
 
 def test_trailblazer_import_is_light():
-    code = ("import sys, trailblazer.cli.main; "
-            "heavy = [m for m in ('torch', 'transformers') if m in sys.modules]; "
-            "print(heavy); sys.exit(1 if heavy else 0)")
-    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120,
-                       check=False)
+    code = (
+        "import sys, trailblazer.cli.main; "
+        "heavy = [m for m in ('torch', 'transformers') if m in sys.modules]; "
+        "print(heavy); sys.exit(1 if heavy else 0)"
+    )
+    p = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=False
+    )
     assert p.returncode == 0, p.stdout + p.stderr
 
 
@@ -239,8 +344,22 @@ def test_features_with_segmenter(tmp_path, capsys):
     out = tmp_path / "f.tif"
     dem = tmp_path / "dem.tif"
     write_raster(Raster(np.full((1, *g.shape), 400.0, np.float32), g, ("height",)), dem)
-    rc, msg = run(["features", "--image", str(photo), "--segmenter", str(model_dir), "--dem",
-                   str(dem), "--resolution", "10", "-o", str(out)], capsys)
+    rc, msg = run(
+        [
+            "features",
+            "--image",
+            str(photo),
+            "--segmenter",
+            str(model_dir),
+            "--dem",
+            str(dem),
+            "--resolution",
+            "10",
+            "-o",
+            str(out),
+        ],
+        capsys,
+    )
     assert rc == 0, msg
     r = read_raster(out)
     assert r.tags["semantic_source"] == "segmenter"
@@ -254,12 +373,19 @@ def test_input_crs_that_cannot_be_transformed(tmp_path, capsys):
     """A DEM in a local engineering CRS cannot be placed on Earth: a clear error, exit 2."""
     from affine import Affine
 
-    wkt = ('LOCAL_CS["site grid",LOCAL_DATUM["x",0],UNIT["metre",1],AXIS["X",EAST],'
-           'AXIS["Y",NORTH]]')
+    wkt = 'LOCAL_CS["site grid",LOCAL_DATUM["x",0],UNIT["metre",1],AXIS["X",EAST],AXIS["Y",NORTH]]'
     dem = tmp_path / "local_dem.tif"
-    with rasterio.open(dem, "w", driver="GTiff", width=20, height=20, count=1, dtype="float32",
-                       crs=rasterio.crs.CRS.from_wkt(wkt),
-                       transform=Affine(30, 0, 0, 0, -30, 600)) as ds:
+    with rasterio.open(
+        dem,
+        "w",
+        driver="GTiff",
+        width=20,
+        height=20,
+        count=1,
+        dtype="float32",
+        crs=rasterio.crs.CRS.from_wkt(wkt),
+        transform=Affine(30, 0, 0, 0, -30, 600),
+    ) as ds:
         ds.write(np.full((1, 20, 20), 300, np.float32))
     out = tmp_path / "f.tif"
     rc, msg = run(["features", "--dem", str(dem), "--resolution", "30", "-o", str(out)], capsys)

@@ -31,8 +31,9 @@ def site(tmp_path: Path) -> tuple[Path, GridSpec, np.ndarray]:
 
 def _csv(path: Path, g: GridSpec, cells: list[tuple[int, int]]) -> Path:
     x, y = g.xy([c[0] for c in cells], [c[1] for c in cells])
-    path.write_text("name,x,y\n" + "".join(f"w{i},{a},{b}\n" for i, (a, b) in
-                                            enumerate(zip(x, y, strict=True))))
+    path.write_text(
+        "name,x,y\n" + "".join(f"w{i},{a},{b}\n" for i, (a, b) in enumerate(zip(x, y, strict=True)))
+    )
     return path
 
 
@@ -40,25 +41,54 @@ def test_plan_csv_and_geojson(site, tmp_path: Path) -> None:  # type: ignore[no-
     cm, g, cost = site
     wp = _csv(tmp_path / "wp.csv", g, [(20, 5), (20, 55), (2, 2)])
     out = tmp_path / "route.geojson"
-    assert main(["plan", "--costmap", str(cm), "--waypoints", str(wp), "-o", str(out),
-                 "--simplify", "10"]) == 0
+    assert (
+        main(
+            [
+                "plan",
+                "--costmap",
+                str(cm),
+                "--waypoints",
+                str(wp),
+                "-o",
+                str(out),
+                "--simplify",
+                "10",
+            ]
+        )
+        == 0
+    )
     doc = json.loads(out.read_text())
     kinds = [f["properties"]["kind"] for f in doc["features"]]
     assert kinds.count("route") == 1 and kinds.count("leg") == 2 and kinds.count("waypoint") == 3
     assert "vehicle_waypoint" in kinds
     route = doc["features"][0]
-    ref = [shortest_path(np.where(np.isnan(cost), np.inf, cost).astype(np.float64), a, b,
-                         cell_size=2.0).cost for a, b in [((20, 5), (20, 55)), ((20, 55), (2, 2))]]
+    ref = [
+        shortest_path(
+            np.where(np.isnan(cost), np.inf, cost).astype(np.float64), a, b, cell_size=2.0
+        ).cost
+        for a, b in [((20, 5), (20, 55)), ((20, 55), (2, 2))]
+    ]
     assert route["properties"]["cost"] == pytest.approx(sum(ref), rel=1e-9)
     lon, lat = np.array(route["geometry"]["coordinates"]).T
     assert 8 < lon.min() < lon.max() < 11 and 45 < lat.min() < lat.max() < 46
     # the same waypoints as a WGS 84 GeoJSON give the same route
     wlon, wlat = g.lonlat([20, 20, 2], [5, 55, 2])
     gj = tmp_path / "wp.geojson"
-    gj.write_text(json.dumps({"type": "FeatureCollection", "features": [
-        {"type": "Feature", "properties": {}, "geometry": {"type": "Point",
-                                                          "coordinates": [a, b]}}
-        for a, b in zip(wlon, wlat, strict=True)]}))
+    gj.write_text(
+        json.dumps(
+            {
+                "type": "FeatureCollection",
+                "features": [
+                    {
+                        "type": "Feature",
+                        "properties": {},
+                        "geometry": {"type": "Point", "coordinates": [a, b]},
+                    }
+                    for a, b in zip(wlon, wlat, strict=True)
+                ],
+            }
+        )
+    )
     out2 = tmp_path / "route2.geojson"
     assert main(["plan", "--costmap", str(cm), "--waypoints", str(gj), "-o", str(out2)]) == 0
     doc2 = json.loads(out2.read_text())
@@ -73,8 +103,7 @@ def test_plan_bad_inputs(site, tmp_path: Path, capsys) -> None:  # type: ignore[
     out = tmp_path / "r.geojson"
 
     def run(wp: Path, *extra: str) -> int:
-        return main(["plan", "--costmap", str(cm), "--waypoints", str(wp), "-o", str(out),
-                     *extra])
+        return main(["plan", "--costmap", str(cm), "--waypoints", str(wp), "-o", str(out), *extra])
 
     x, y = g.xy(20, 5)
     outside = tmp_path / "out.csv"
@@ -102,8 +131,9 @@ def test_plan_bad_inputs(site, tmp_path: Path, capsys) -> None:  # type: ignore[
     assert main(["plan", "--costmap", str(cm3), "--waypoints", str(wp), "-o", str(out)]) == 2
     assert "negative" in capsys.readouterr().err and not out.exists()
     nocrs = tmp_path / "nocrs.tif"
-    with rasterio.open(nocrs, "w", driver="GTiff", width=10, height=10, count=1,
-                       dtype="float32") as ds:
+    with rasterio.open(
+        nocrs, "w", driver="GTiff", width=10, height=10, count=1, dtype="float32"
+    ) as ds:
         ds.write(np.ones((1, 10, 10), np.float32))
     assert main(["plan", "--costmap", str(nocrs), "--waypoints", str(wp), "-o", str(out)]) == 2
     assert "CRS" in capsys.readouterr().err and not out.exists()
@@ -120,15 +150,45 @@ def test_update_replans(site, tmp_path: Path) -> None:  # type: ignore[no-untype
     x1, y1 = g.xy(5, 31, offset="ul")
     from trailblazer.grid import transform_points
 
-    lon, lat = transform_points([x0 - 4, x1 + 4, x1 + 4, x0 - 4, x0 - 4],
-                                [y0 + 1, y0 + 1, y1, y1, y0 + 1], g.crs, "EPSG:4326")
+    lon, lat = transform_points(
+        [x0 - 4, x1 + 4, x1 + 4, x0 - 4, x0 - 4],
+        [y0 + 1, y0 + 1, y1, y1, y0 + 1],
+        g.crs,
+        "EPSG:4326",
+    )
     poly = tmp_path / "obs.geojson"
-    poly.write_text(json.dumps({"type": "Feature", "properties": {}, "geometry": {
-        "type": "Polygon", "coordinates": [[[a, b] for a, b in zip(lon, lat, strict=True)]]}}))
+    poly.write_text(
+        json.dumps(
+            {
+                "type": "Feature",
+                "properties": {},
+                "geometry": {
+                    "type": "Polygon",
+                    "coordinates": [[[a, b] for a, b in zip(lon, lat, strict=True)]],
+                },
+            }
+        )
+    )
     out = tmp_path / "cost2.tif"
     r2 = tmp_path / "r2.geojson"
-    assert main(["update", "--costmap", str(cm), "--observation", str(poly), "-o", str(out),
-                 "--waypoints", str(wp), "--route", str(r2)]) == 0
+    assert (
+        main(
+            [
+                "update",
+                "--costmap",
+                str(cm),
+                "--observation",
+                str(poly),
+                "-o",
+                str(out),
+                "--waypoints",
+                str(wp),
+                "--route",
+                str(r2),
+            ]
+        )
+        == 0
+    )
     upd = read_raster(out).band("cost")
     assert np.all(~np.isfinite(upd[0:5, 30]))
     c1 = json.loads(r1.read_text())["features"][0]["properties"]["cost"]
@@ -140,15 +200,31 @@ def test_update_replans(site, tmp_path: Path) -> None:  # type: ignore[no-untype
     ot = tmp_path / "obs.tif"
     write_raster(Raster(obs, og, ("cost",)), ot)
     out3 = tmp_path / "cost3.tif"
-    assert main(["update", "--costmap", str(cm), "--observation", str(ot), "-o", str(out3),
-                 "--rule", "max"]) == 0
+    assert (
+        main(
+            [
+                "update",
+                "--costmap",
+                str(cm),
+                "--observation",
+                str(ot),
+                "-o",
+                str(out3),
+                "--rule",
+                "max",
+            ]
+        )
+        == 0
+    )
     c3 = read_raster(out3).band("cost")
     assert np.all(c3[15:25, 10:20] == 50.0)
     assert np.array_equal(c3[:15], np.where(np.isnan(cost), np.inf, cost)[:15])
 
 
 def test_plan_imports_no_torch() -> None:
-    code = ("import sys; from trailblazer.cli.main import main; main(['plan', '--help']); "
-            "import trailblazer.planning.route, trailblazer.planning.incremental; "
-            "assert 'torch' not in sys.modules, 'torch imported'")
+    code = (
+        "import sys; from trailblazer.cli.main import main; main(['plan', '--help']); "
+        "import trailblazer.planning.route, trailblazer.planning.incremental; "
+        "assert 'torch' not in sys.modules, 'torch imported'"
+    )
     subprocess.run([sys.executable, "-c", code], check=True, capture_output=True)

@@ -17,10 +17,46 @@ from trailblazer.cli.main import main
 def sim_dirs(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
     root = tmp_path_factory.mktemp("sim")
     train, test = root / "train", root / "test"
-    assert main(["sim", "generate", "--count", "12", "--size", "24", "--seed", "0",
-                 "-o", str(train), "--workers", "1", "--shard-size", "5"]) == 0
-    assert main(["sim", "generate", "--count", "4", "--size", "24", "--seed", "1",
-                 "-o", str(test), "--workers", "1"]) == 0
+    assert (
+        main(
+            [
+                "sim",
+                "generate",
+                "--count",
+                "12",
+                "--size",
+                "24",
+                "--seed",
+                "0",
+                "-o",
+                str(train),
+                "--workers",
+                "1",
+                "--shard-size",
+                "5",
+            ]
+        )
+        == 0
+    )
+    assert (
+        main(
+            [
+                "sim",
+                "generate",
+                "--count",
+                "4",
+                "--size",
+                "24",
+                "--seed",
+                "1",
+                "-o",
+                str(test),
+                "--workers",
+                "1",
+            ]
+        )
+        == 0
+    )
     return train, test
 
 
@@ -44,8 +80,19 @@ def test_train_resume_eval_costmap(sim_dirs: tuple[Path, Path], tmp_path: Path) 
 
     train, test = sim_dirs
     model = tmp_path / "m.pt"
-    args = ["train", "--data", str(train), "-o", str(model), "--crop", "16",
-            "--batch-size", "4", "--val-fraction", "0.25"]
+    args = [
+        "train",
+        "--data",
+        str(train),
+        "-o",
+        str(model),
+        "--crop",
+        "16",
+        "--batch-size",
+        "4",
+        "--val-fraction",
+        "0.25",
+    ]
     # an interrupted run: the time budget stops it after epoch 1 of 2, no model yet
     assert main([*args, "--epochs", "2", "--time-budget", "0.001"]) == 0
     work = tmp_path / "m.pt.train"
@@ -67,8 +114,7 @@ def test_train_resume_eval_costmap(sim_dirs: tuple[Path, Path], tmp_path: Path) 
     rep = json.loads(report.read_text())
     assert set(rep["summary"]) == {"model", "hand_tuned", "true_cost"}
     for s in rep["summary"].values():
-        assert {"path_cost_ratio_median", "mhd_median_m", "history_l1",
-                "success_rate"} <= set(s)
+        assert {"path_cost_ratio_median", "mhd_median_m", "history_l1", "success_rate"} <= set(s)
     assert rep["summary"]["true_cost"]["path_cost_ratio_median"] == pytest.approx(1.0)
     assert len(rep["instances"]) == 4
 
@@ -80,8 +126,24 @@ def test_train_resume_eval_costmap(sim_dirs: tuple[Path, Path], tmp_path: Path) 
     feats = tmp_path / "features.tif"
     write_raster(w.features(), feats)
     out = tmp_path / "cost.tif"
-    assert main(["costmap", "--model", str(model), "--features", str(feats), "-o", str(out),
-                 "--tile", "16", "--overlap", "16"]) == 0
+    assert (
+        main(
+            [
+                "costmap",
+                "--model",
+                str(model),
+                "--features",
+                str(feats),
+                "-o",
+                str(out),
+                "--tile",
+                "16",
+                "--overlap",
+                "16",
+            ]
+        )
+        == 0
+    )
     cm = read_raster(out)
     assert cm.grid == w.grid and cm.band_names == ("cost",)
     c = cm.band("cost")
@@ -89,14 +151,37 @@ def test_train_resume_eval_costmap(sim_dirs: tuple[Path, Path], tmp_path: Path) 
     assert np.isinf(c[lethal]).all() and (c[~lethal] > 0).all() and np.isfinite(c[~lethal]).all()
 
 
-def test_train_options_reach_the_model_file(sim_dirs: tuple[Path, Path],
-                                            tmp_path: Path) -> None:
+def test_train_options_reach_the_model_file(sim_dirs: tuple[Path, Path], tmp_path: Path) -> None:
     train, _ = sim_dirs
     model = tmp_path / "m.pt"
-    assert main(["train", "--data", str(train), "-o", str(model), "--crop", "16",
-                 "--batch-size", "4", "--val-fraction", "0.25", "--epochs", "1",
-                 "--path-cost-weight", "1.5", "--path-cost-margin", "0.1", "--max-slope", "0",
-                 "--max-cost", "20"]) == 0
+    assert (
+        main(
+            [
+                "train",
+                "--data",
+                str(train),
+                "-o",
+                str(model),
+                "--crop",
+                "16",
+                "--batch-size",
+                "4",
+                "--val-fraction",
+                "0.25",
+                "--epochs",
+                "1",
+                "--path-cost-weight",
+                "1.5",
+                "--path-cost-margin",
+                "0.1",
+                "--max-slope",
+                "0",
+                "--max-cost",
+                "20",
+            ]
+        )
+        == 0
+    )
     doc = torch.load(model, weights_only=True)
     cfg = doc["metadata"]["train_config"]
     assert (cfg["path_cost_weight"], cfg["path_cost_margin"]) == (1.5, 0.1)
@@ -129,8 +214,7 @@ def test_bad_model_files(tmp_path: Path, sim_dirs: tuple[Path, Path]) -> None:
         pickle.dump({"format": "trailblazer-costmap-model", "x": pickle.PickleError}, fh)
     torch.save({"obj": Path("x")}, tmp_path / "obj.pt")
     for bad in (evil, tmp_path / "obj.pt", tmp_path / "missing.pt", Path("no-such-name")):
-        assert main(["eval", "--model", str(bad), "--data", str(test), "-o",
-                     str(report)]) == 2, bad
+        assert main(["eval", "--model", str(bad), "--data", str(test), "-o", str(report)]) == 2, bad
     assert not report.exists()
     from trailblazer.errors import ModelFileError
     from trailblazer.models.files import load_model_file
@@ -142,11 +226,20 @@ def test_bad_model_files(tmp_path: Path, sim_dirs: tuple[Path, Path]) -> None:
 def test_train_and_eval_need_one_data_source(tmp_path, capsys):
     from trailblazer.cli.main import main
 
-    for cmd in (["train", "-o", str(tmp_path / "m.pt")],
-                ["eval", "-o", str(tmp_path / "r.json")],
-                ["train", "--data", str(tmp_path), "--site", str(tmp_path / "f.tif"),
-                 "-o", str(tmp_path / "m.pt")],
-                ["train", "--site", str(tmp_path / "f.tif"), "-o", str(tmp_path / "m.pt")]):
+    for cmd in (
+        ["train", "-o", str(tmp_path / "m.pt")],
+        ["eval", "-o", str(tmp_path / "r.json")],
+        [
+            "train",
+            "--data",
+            str(tmp_path),
+            "--site",
+            str(tmp_path / "f.tif"),
+            "-o",
+            str(tmp_path / "m.pt"),
+        ],
+        ["train", "--site", str(tmp_path / "f.tif"), "-o", str(tmp_path / "m.pt")],
+    ):
         assert main(cmd) == 2
         err = capsys.readouterr().err
         assert "--data" in err or "--demos" in err

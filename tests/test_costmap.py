@@ -13,8 +13,12 @@ from trailblazer.stack import FEATURE_BANDS
 
 
 def stack_with(sem: np.ndarray, tracks: np.ndarray, intensity: float = np.nan) -> Raster:
-    g = GridSpec.from_bounds((600000, 5540000, 600000 + 30 * sem.shape[1],
-                              5540000 + 30 * sem.shape[0]), 30, "EPSG:32632", align=False)
+    g = GridSpec.from_bounds(
+        (600000, 5540000, 600000 + 30 * sem.shape[1], 5540000 + 30 * sem.shape[0]),
+        30,
+        "EPSG:32632",
+        align=False,
+    )
     layers = {b: np.zeros(sem.shape, np.float32) for b in FEATURE_BANDS}
     layers["semantic"] = sem.astype(np.float32)
     layers["tracks"] = tracks.astype(np.float32)
@@ -49,8 +53,10 @@ def test_predict_costmap_imputes_only_without_lidar():
     # With real intensity present nothing is imputed: the same as asking not to.
     np.testing.assert_array_equal(
         with_lidar.band("cost"),
-        predict_costmap(stack_with(sem, tracks, intensity=0.4),
-                        impute_intensity=False).band("cost"))
+        predict_costmap(stack_with(sem, tracks, intensity=0.4), impute_intensity=False).band(
+            "cost"
+        ),
+    )
 
 
 def test_model_slope_limit_blocks_steep_cells(tmp_path):
@@ -62,9 +68,14 @@ def test_model_slope_limit_blocks_steep_cells(tmp_path):
 
     torch.manual_seed(0)
     cfg = CostmapNetConfig()
-    path = save_model_file(tmp_path / "m.pt", CostmapNet(cfg).state_dict(),
-                           config=cfg.to_dict(), normalization=FeatureNormalization().to_dict(),
-                           lethal_semantic=[2, 4, 5], max_slope_deg=20.0)
+    path = save_model_file(
+        tmp_path / "m.pt",
+        CostmapNet(cfg).state_dict(),
+        config=cfg.to_dict(),
+        normalization=FeatureNormalization().to_dict(),
+        lethal_semantic=[2, 4, 5],
+        max_slope_deg=20.0,
+    )
     sem = np.ones((12, 14))
     stack = stack_with(sem, np.zeros_like(sem))
     slope = np.zeros(sem.shape, np.float32)
@@ -73,7 +84,8 @@ def test_model_slope_limit_blocks_steep_cells(tmp_path):
     stack = stack.with_band("slope", slope)
     c = predict_costmap(stack, model=path).band("cost")
     assert np.isinf(c[3:5, 6:9]).all()
-    assert np.isfinite(np.delete(c.ravel(), np.ravel_multi_index(np.nonzero(slope > 20),
-                                                                 c.shape))).all()
+    assert np.isfinite(
+        np.delete(c.ravel(), np.ravel_multi_index(np.nonzero(slope > 20), c.shape))
+    ).all()
     kept = predict_costmap(stack, model=path, keep_lethal=True).band("cost")
     assert np.isfinite(kept).all()

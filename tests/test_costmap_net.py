@@ -15,13 +15,20 @@ from trailblazer.models.costmap_net import (
 )
 
 RELEASED_SHAPES = {
-    "conv1.weight": (64, 4, 5, 5), "conv1.bias": (64,),
-    "conv2.weight": (32, 64, 3, 3), "conv2.bias": (32,),
-    "conv3.weight": (32, 32, 3, 3), "conv3.bias": (32,),
-    "conv4.weight": (32, 32, 1, 1), "conv4.bias": (32,),
-    "conv5.weight": (16, 32, 1, 1), "conv5.bias": (16,),
-    "conv6.weight": (1, 48, 1, 1), "conv6.bias": (1,),
-    "ll.weight": (1, 1120), "ll.bias": (1,),
+    "conv1.weight": (64, 4, 5, 5),
+    "conv1.bias": (64,),
+    "conv2.weight": (32, 64, 3, 3),
+    "conv2.bias": (32,),
+    "conv3.weight": (32, 32, 3, 3),
+    "conv3.bias": (32,),
+    "conv4.weight": (32, 32, 1, 1),
+    "conv4.bias": (32,),
+    "conv5.weight": (16, 32, 1, 1),
+    "conv5.bias": (16,),
+    "conv6.weight": (1, 48, 1, 1),
+    "conv6.bias": (1,),
+    "ll.weight": (1, 1120),
+    "ll.bias": (1,),
 }
 
 
@@ -52,8 +59,7 @@ def test_attention_changes_output_and_gradients_flow() -> None:
     x = torch.randn(1, 4, 12, 12)
     assert not torch.allclose(a(x), b(x))
     a(x).sum().backward()
-    assert all(p.grad is not None and bool(torch.isfinite(p.grad).all())
-               for p in a.parameters())
+    assert all(p.grad is not None and bool(torch.isfinite(p.grad).all()) for p in a.parameters())
 
 
 def test_fully_convolutional_translation() -> None:

@@ -20,11 +20,21 @@ from trailblazer.warp import reproject_raster, to_rasterio_crs
 BAYREUTH = (11.40, 49.88, 11.67, 50.10)
 
 
-def _write(path: Path, data: np.ndarray, crs: object, transform: Affine,
-           nodata: float | None = None) -> Path:
-    with rasterio.open(path, "w", driver="GTiff", width=data.shape[1], height=data.shape[0],
-                       count=1, dtype=data.dtype.name, crs=to_rasterio_crs(crs),
-                       transform=transform, nodata=nodata) as ds:
+def _write(
+    path: Path, data: np.ndarray, crs: object, transform: Affine, nodata: float | None = None
+) -> Path:
+    with rasterio.open(
+        path,
+        "w",
+        driver="GTiff",
+        width=data.shape[1],
+        height=data.shape[0],
+        count=1,
+        dtype=data.dtype.name,
+        crs=to_rasterio_crs(crs),
+        transform=transform,
+        nodata=nodata,
+    ) as ds:
         ds.write(data, 1)
     return path
 
@@ -58,14 +68,16 @@ def test_srtm_mosaic_on_utm_grid(shared_data: Path, bayreuth_grid: GridSpec) -> 
     joined = np.concatenate([b.data[:, :-1], a.data], axis=1)
     ref_grid = GridSpec(b.grid.crs, b.grid.transform, (joined.shape[1], joined.shape[2]))
     from trailblazer.raster import Raster
+
     ref = reproject_raster(Raster(joined, ref_grid, ("height",), float("nan")), bayreuth_grid)
     np.testing.assert_allclose(h, ref.band("height"), atol=1e-3)
     # No seam: row-to-row changes across lat 50 look like everywhere else.
-    _, lat = bayreuth_grid.lonlat(np.arange(bayreuth_grid.height),
-                                  np.full(bayreuth_grid.height, bayreuth_grid.width // 2))
+    _, lat = bayreuth_grid.lonlat(
+        np.arange(bayreuth_grid.height), np.full(bayreuth_grid.height, bayreuth_grid.width // 2)
+    )
     seam = int(np.argmin(np.abs(lat - 50.0)))
     step = np.median(np.abs(np.diff(h, axis=0)), axis=1)
-    assert step[seam - 2:seam + 2].max() < 2 * np.median(step)
+    assert step[seam - 2 : seam + 2].max() < 2 * np.median(step)
 
 
 def test_mean_mosaic_agrees_on_shared_row(shared_data: Path, bayreuth_grid: GridSpec) -> None:
@@ -87,8 +99,7 @@ def test_bigtujunga_utm(shared_data: Path) -> None:
     assert r.tags["vertical_datum"] == "unknown"
     # A window of it on a 60 m grid: values stay within the DEM's range.
     b = r.grid.bounds
-    g = GridSpec.from_bounds((b[0] + 3000, b[1] + 3000, b[0] + 9000, b[1] + 9000), 60,
-                             "EPSG:32611")
+    g = GridSpec.from_bounds((b[0] + 3000, b[1] + 3000, b[0] + 9000, b[1] + 9000), 60, "EPSG:32611")
     on = read_dems_on_grid([p], g).band("height")
     assert np.isfinite(on).all() and 315 <= on.min() and on.max() <= 2295
 
@@ -115,8 +126,13 @@ def test_feet_compound_crs(tmp_path: Path) -> None:
 
 
 def test_all_nodata_dem_names_file(tmp_path: Path) -> None:
-    p = _write(tmp_path / "empty.tif", np.full((5, 5), -9999, np.int16), "EPSG:32632",
-               Affine(10, 0, 680000, 0, -10, 5540050), nodata=-9999)
+    p = _write(
+        tmp_path / "empty.tif",
+        np.full((5, 5), -9999, np.int16),
+        "EPSG:32632",
+        Affine(10, 0, 680000, 0, -10, 5540050),
+        nodata=-9999,
+    )
     with pytest.raises(InputFileError, match=r"empty.tif"):
         read_dem(p)
     g = GridSpec.from_bounds((680000, 5540000, 680050, 5540050), 10, "EPSG:32632")
@@ -127,8 +143,13 @@ def test_all_nodata_dem_names_file(tmp_path: Path) -> None:
 def test_nodata_within_grid_only(tmp_path: Path) -> None:
     data = np.full((10, 20), 500.0, np.float32)
     data[:, :10] = np.nan
-    p = _write(tmp_path / "half.tif", data, "EPSG:32632", Affine(10, 0, 0, 0, -10, 100),
-               nodata=float("nan"))
+    p = _write(
+        tmp_path / "half.tif",
+        data,
+        "EPSG:32632",
+        Affine(10, 0, 0, 0, -10, 100),
+        nodata=float("nan"),
+    )
     g = GridSpec.from_bounds((0, 0, 50, 100), 10, "EPSG:32632")
     with pytest.raises(InputFileError, match=r"half.tif.*within"):
         read_dems_on_grid([p], g)
@@ -161,9 +182,17 @@ def test_bad_zip(tmp_path: Path) -> None:
 
 def test_scale_offset_and_missing_crs(tmp_path: Path) -> None:
     p = tmp_path / "dm.tif"
-    with rasterio.open(p, "w", driver="GTiff", width=4, height=4, count=1, dtype="int16",
-                       crs=to_rasterio_crs("EPSG:32632"),
-                       transform=Affine(10, 0, 0, 0, -10, 40)) as ds:
+    with rasterio.open(
+        p,
+        "w",
+        driver="GTiff",
+        width=4,
+        height=4,
+        count=1,
+        dtype="int16",
+        crs=to_rasterio_crs("EPSG:32632"),
+        transform=Affine(10, 0, 0, 0, -10, 40),
+    ) as ds:
         ds.write(np.full((4, 4), 1234, np.int16), 1)
         ds.scales = (0.1,)
         ds.offsets = (100.0,)
@@ -171,8 +200,9 @@ def test_scale_offset_and_missing_crs(tmp_path: Path) -> None:
     q = tmp_path / "nocrs.tif"
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", NotGeoreferencedWarning)
-        with rasterio.open(q, "w", driver="GTiff", width=4, height=4, count=1,
-                           dtype="float32") as ds:
+        with rasterio.open(
+            q, "w", driver="GTiff", width=4, height=4, count=1, dtype="float32"
+        ) as ds:
             ds.write(np.ones((4, 4), np.float32), 1)
     with pytest.raises(InputFileError, match=r"nocrs\.tif.*CRS"):
         read_dem(q)
@@ -184,8 +214,7 @@ def test_tiles_partly_outside_the_grid(shared_data):
     from trailblazer.io.dem import read_dems_on_grid
 
     tiles = sorted((shared_data / "dem" / "srtm3").glob("*.hgt.zip"))
-    g = GridSpec.from_bounds((11.50, 50.02, 11.55, 50.05), 90, "EPSG:32632",
-                             bounds_crs="EPSG:4326")
+    g = GridSpec.from_bounds((11.50, 50.02, 11.55, 50.05), 90, "EPSG:32632", bounds_crs="EPSG:4326")
     r = read_dems_on_grid(tiles, g)
     assert np.isfinite(r.band("height")).all()
     far = GridSpec.from_bounds((2.0, 48.0, 2.1, 48.1), 90, "EPSG:32631", bounds_crs="EPSG:4326")

@@ -49,8 +49,9 @@ def _problem(seed: int, B: int, H: int, W: int, p_obst: float, cost_lo: float = 
 
 def _compare(cost, start, goal, free, upstream, g_ratio, Tmax, training, move_cost):
     c1 = cost.clone().requires_grad_(True)
-    ref = oracle.dense_astar(c1, start, goal, free, g_ratio=g_ratio, Tmax=Tmax,
-                             training=training, move_cost=move_cost)
+    ref = oracle.dense_astar(
+        c1, start, goal, free, g_ratio=g_ratio, Tmax=Tmax, training=training, move_cost=move_cost
+    )
     (ref.histories * upstream).sum().backward()
     c2 = cost.clone().requires_grad_(True)
     planner = DifferentiableAstar(g_ratio=g_ratio, Tmax=Tmax, move_cost=move_cost)
@@ -67,19 +68,28 @@ def _compare(cost, start, goal, free, upstream, g_ratio, Tmax, training, move_co
 
 
 @settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(seed=st.integers(0, 2**31 - 1), B=st.integers(1, 4), H=st.integers(1, 8),
-       W=st.integers(2, 8), p_obst=st.sampled_from([0.0, 0.2, 0.4]),
-       g_ratio=st.sampled_from([0.5, 0.5, 0.0, 0.25, 0.8, 1.0]),
-       Tmax=st.sampled_from([1.0, 0.5, 0.25, 0.1]), training=st.booleans(),
-       move_cost=st.sampled_from(["published", "geometric"]))
+@given(
+    seed=st.integers(0, 2**31 - 1),
+    B=st.integers(1, 4),
+    H=st.integers(1, 8),
+    W=st.integers(2, 8),
+    p_obst=st.sampled_from([0.0, 0.2, 0.4]),
+    g_ratio=st.sampled_from([0.5, 0.5, 0.0, 0.25, 0.8, 1.0]),
+    Tmax=st.sampled_from([1.0, 0.5, 0.25, 0.1]),
+    training=st.booleans(),
+    move_cost=st.sampled_from(["published", "geometric"]),
+)
 def test_equals_dense_oracle(seed, B, H, W, p_obst, g_ratio, Tmax, training, move_cost):
     prob = _problem(seed, B, H, W, p_obst)
     _compare(*prob, g_ratio, Tmax, training, move_cost)
 
 
 @settings(max_examples=10, deadline=None)
-@given(seed=st.integers(0, 2**31 - 1), B=st.integers(1, 3),
-       move_cost=st.sampled_from(["published", "geometric"]))
+@given(
+    seed=st.integers(0, 2**31 - 1),
+    B=st.integers(1, 3),
+    move_cost=st.sampled_from(["published", "geometric"]),
+)
 def test_equals_dense_oracle_with_negative_costs(seed, B, move_cost):
     """Costs below zero let a solved sample leave its goal: still identical."""
     prob = _problem(seed, B, 6, 6, 0.2, cost_lo=-2.0)
@@ -125,7 +135,7 @@ def test_paths_are_valid_chains(rng):
         # a simple chain: both ends have one path neighbour, every other cell two
         cells = np.argwhere(path)
         for r, c in cells:
-            nb = path[max(r - 1, 0):r + 2, max(c - 1, 0):c + 2].sum() - 1
+            nb = path[max(r - 1, 0) : r + 2, max(c - 1, 0) : c + 2].sum() - 1
             end = start[b, 0, r, c] or goal[b, 0, r, c]
             assert nb >= 1 if end else nb >= 2
         assert (out.histories[b, 0].numpy() >= path).all()

@@ -60,25 +60,39 @@ def make_route(waypoints: list[tuple[float, float]] = WAYPOINTS, n: int = 12) ->
         legs.append([[a[0] + (b[0] - a[0]) * s, a[1] + (b[1] - a[1]) * s] for s in t])
     line = legs[0] + [p for leg in legs[1:] for p in leg[1:]]
     lengths = [float(GEOD.line_length([p[0] for p in g], [p[1] for p in g])) for g in legs]
-    feats.append({"type": "Feature", "properties": {"kind": "route", "cost": 4321.5,
-                                                    "length_m": sum(lengths)},
-                  "geometry": {"type": "LineString", "coordinates": line}})
+    feats.append(
+        {
+            "type": "Feature",
+            "properties": {"kind": "route", "cost": 4321.5, "length_m": sum(lengths)},
+            "geometry": {"type": "LineString", "coordinates": line},
+        }
+    )
     for i, (g, length) in enumerate(zip(legs, lengths, strict=True)):
-        feats.append({"type": "Feature",
-                      "properties": {"kind": "leg", "index": i, "cost": 1000.0 + i,
-                                     "length_m": length},
-                      "geometry": {"type": "LineString", "coordinates": g}})
+        feats.append(
+            {
+                "type": "Feature",
+                "properties": {"kind": "leg", "index": i, "cost": 1000.0 + i, "length_m": length},
+                "geometry": {"type": "LineString", "coordinates": g},
+            }
+        )
     for i, w in enumerate(waypoints):
-        feats.append({"type": "Feature", "properties": {"kind": "waypoint", "index": i},
-                      "geometry": {"type": "Point", "coordinates": list(w)}})
+        feats.append(
+            {
+                "type": "Feature",
+                "properties": {"kind": "waypoint", "index": i},
+                "geometry": {"type": "Point", "coordinates": list(w)},
+            }
+        )
     return {"type": "FeatureCollection", "features": feats}
 
 
-def make_costmap(rng: np.random.Generator, shape: tuple[int, int] = (300, 260),
-                 res: float = 10.0) -> Raster:
+def make_costmap(
+    rng: np.random.Generator, shape: tuple[int, int] = (300, 260), res: float = 10.0
+) -> Raster:
     """A UTM 32N costmap with random costs, an impassable block and an unknown block."""
-    g = GridSpec.from_bounds((683000.0, 5534000.0, 683000.0 + shape[1] * res,
-                              5534000.0 + shape[0] * res), res, UTM32)
+    g = GridSpec.from_bounds(
+        (683000.0, 5534000.0, 683000.0 + shape[1] * res, 5534000.0 + shape[0] * res), res, UTM32
+    )
     cost = (1.0 + 9.0 * rng.random(g.shape)).astype(np.float32)
     cost[100:120, 30:200] = np.inf
     cost[:7, :11] = np.nan  # north-west corner unknown: catches flipped rows/cols
@@ -109,25 +123,60 @@ def test_parse_route_parts(route):
     np.testing.assert_allclose(g.waypoint_lon, [w[0] for w in WAYPOINTS])
 
 
-@pytest.mark.parametrize("bad, match", [
-    ({"type": "Feature"}, "FeatureCollection"),
-    ({"type": "FeatureCollection", "features": []}, "no feature of kind"),
-    ({"type": "FeatureCollection", "features": [
-        {"type": "Feature", "properties": {"kind": "route"},
-         "geometry": {"type": "LineString",
-                      "coordinates": [[683000, 5534000], [683100, 5534000]]}}]},
-     "not WGS 84"),
-    ({"type": "FeatureCollection", "features": [
-        {"type": "Feature", "properties": {"kind": "leg", "index": 0},
-         "geometry": {"type": "LineString", "coordinates": [[11, 50], [11.1, 50]]}},
-        {"type": "Feature", "properties": {"kind": "leg", "index": 0},
-         "geometry": {"type": "LineString", "coordinates": [[11.1, 50], [11.2, 50]]}}]},
-     "repeat"),
-    ({"type": "FeatureCollection", "features": [
-        {"type": "Feature", "properties": {"kind": "waypoint", "index": 0},
-         "geometry": {"type": "LineString", "coordinates": [[11, 50], [11.1, 50]]}}]},
-     "Point"),
-])
+@pytest.mark.parametrize(
+    "bad, match",
+    [
+        ({"type": "Feature"}, "FeatureCollection"),
+        ({"type": "FeatureCollection", "features": []}, "no feature of kind"),
+        (
+            {
+                "type": "FeatureCollection",
+                "features": [
+                    {
+                        "type": "Feature",
+                        "properties": {"kind": "route"},
+                        "geometry": {
+                            "type": "LineString",
+                            "coordinates": [[683000, 5534000], [683100, 5534000]],
+                        },
+                    }
+                ],
+            },
+            "not WGS 84",
+        ),
+        (
+            {
+                "type": "FeatureCollection",
+                "features": [
+                    {
+                        "type": "Feature",
+                        "properties": {"kind": "leg", "index": 0},
+                        "geometry": {"type": "LineString", "coordinates": [[11, 50], [11.1, 50]]},
+                    },
+                    {
+                        "type": "Feature",
+                        "properties": {"kind": "leg", "index": 0},
+                        "geometry": {"type": "LineString", "coordinates": [[11.1, 50], [11.2, 50]]},
+                    },
+                ],
+            },
+            "repeat",
+        ),
+        (
+            {
+                "type": "FeatureCollection",
+                "features": [
+                    {
+                        "type": "Feature",
+                        "properties": {"kind": "waypoint", "index": 0},
+                        "geometry": {"type": "LineString", "coordinates": [[11, 50], [11.1, 50]]},
+                    }
+                ],
+            },
+            "Point",
+        ),
+    ],
+)
 def test_parse_route_rejects(bad, match):
     with pytest.raises(InputError, match=match):
         parse_route(bad)
@@ -293,13 +342,25 @@ def nav2_load(yaml_path: Path) -> dict:
     data = np.empty(h * w, dtype=np.int64)
     ys, xs = np.mgrid[0:h, 0:w]
     data[w * (h - ys - 1) + xs] = cell
-    return {"resolution": float(meta["resolution"]), "origin": list(meta["origin"]),
-            "width": w, "height": h, "data": data, "meta": meta}
+    return {
+        "resolution": float(meta["resolution"]),
+        "origin": list(meta["origin"]),
+        "width": w,
+        "height": h,
+        "data": data,
+        "meta": meta,
+    }
 
 
-def intended_occupancy(costmap: Raster, x: np.ndarray, y: np.ndarray,
-                       lo: float, hi: float, lethal: float | None = None,
-                       mode: str = "raw") -> np.ndarray:
+def intended_occupancy(
+    costmap: Raster,
+    x: np.ndarray,
+    y: np.ndarray,
+    lo: float,
+    hi: float,
+    lethal: float | None = None,
+    mode: str = "raw",
+) -> np.ndarray:
     """The documented cost -> occupancy mapping, evaluated at world points."""
     r, c = costmap.grid.rowcol(x, y)
     v = costmap.band("cost")[r, c].astype(np.float64)
@@ -347,8 +408,9 @@ def test_nav2_map_matches_costmap(tmp_path, costmap, mode):
 
 
 def test_nav2_local_frame_and_options(tmp_path, costmap):
-    yp, _ = write_nav2_map(costmap, tmp_path / "map.yaml", frame="local", cost_range=(2.0, 6.0),
-                           lethal_cost=8.0)
+    yp, _ = write_nav2_map(
+        costmap, tmp_path / "map.yaml", frame="local", cost_range=(2.0, 6.0), lethal_cost=8.0
+    )
     loaded = nav2_load(yp)
     assert loaded["origin"] == [0.0, 0.0, 0.0]
     text = yp.read_text()
@@ -380,9 +442,16 @@ def test_occupancy_json_matches_pgm(tmp_path, costmap):
 
 
 @settings(max_examples=40, deadline=None)
-@given(cost=arrays(np.float32, (5, 7), elements=st.one_of(
-    st.floats(0.5, 1e4, width=32), st.just(float("inf")), st.just(float("nan")))),
-    mode=st.sampled_from(["raw", "scale", "trinary"]))
+@given(
+    cost=arrays(
+        np.float32,
+        (5, 7),
+        elements=st.one_of(
+            st.floats(0.5, 1e4, width=32), st.just(float("inf")), st.just(float("nan"))
+        ),
+    ),
+    mode=st.sampled_from(["raw", "scale", "trinary"]),
+)
 def test_nav2_roundtrip_property(tmp_path_factory, cost, mode):
     """Any costmap: Nav2's loader reproduces the intended occupancy exactly."""
     d = tmp_path_factory.mktemp("nav2")
@@ -395,10 +464,10 @@ def test_nav2_roundtrip_property(tmp_path_factory, cost, mode):
     lo, hi = occ.cost_range
     if hi == lo:
         hi = lo + 1.0  # a single finite cost value maps to 0
-    np.testing.assert_array_equal(loaded["data"],
-                                  intended_occupancy(cm, x, y, lo, hi, mode=mode))
-    np.testing.assert_array_equal(occ.message_data(), nav2_load(
-        write_nav2_map(occ, d / "r.yaml", mode="raw")[0])["data"])
+    np.testing.assert_array_equal(loaded["data"], intended_occupancy(cm, x, y, lo, hi, mode=mode))
+    np.testing.assert_array_equal(
+        occ.message_data(), nav2_load(write_nav2_map(occ, d / "r.yaml", mode="raw")[0])["data"]
+    )
 
 
 def test_nav2_rejects_bad_grids(tmp_path):
@@ -411,16 +480,18 @@ def test_nav2_rejects_bad_grids(tmp_path):
     with pytest.raises(InputError, match="projected"):
         write_nav2_map(Raster(np.ones(g.shape, np.float32), g, ("cost",)), tmp_path / "m.yaml")
     with pytest.raises(InputError, match="mode"):
-        write_nav2_map(make_costmap(np.random.default_rng(0), (4, 4)), tmp_path / "m.yaml",
-                       mode="bogus")
+        write_nav2_map(
+            make_costmap(np.random.default_rng(0), (4, 4)), tmp_path / "m.yaml", mode="bogus"
+        )
     assert list(tmp_path.iterdir()) == []
 
 
 def test_rclpy_is_optional(costmap):
-    code = ("import sys, trailblazer.export.bundle, trailblazer.cli.export; "
-            "print('rclpy' in sys.modules)")
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                         check=True)
+    code = (
+        "import sys, trailblazer.export.bundle, trailblazer.cli.export; "
+        "print('rclpy' in sys.modules)"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "False"
     try:
         import rclpy  # noqa: F401
@@ -439,8 +510,11 @@ def test_export_all(tmp_path, costmap, route):
     assert all(p.exists() and p.stat().st_size > 0 for p in written.values())
     assert not [p for p in out.iterdir() if p.name.startswith(".")], "temporary files left"
     doc = json.loads(written["route_geojson"].read_text())
-    wps = [f["geometry"]["coordinates"] for f in doc["features"]
-           if f["properties"]["kind"] == "waypoint"]
+    wps = [
+        f["geometry"]["coordinates"]
+        for f in doc["features"]
+        if f["properties"]["kind"] == "waypoint"
+    ]
     assert np.all(dist_m(*np.array(wps).T, *zip(*WAYPOINTS, strict=True)) < 1.0)
     assert pyogrio.read_info(written["route_gpkg"], layer="route")["crs"] == "EPSG:32632"
 
@@ -480,30 +554,55 @@ def test_cli_export(tmp_path, costmap, route):
 
     cm = write_raster(costmap, tmp_path / "costmap.tif")
     rp = write_route_geojson(route, tmp_path / "in.geojson")
-    assert main(["export", "nav2", str(cm), "-o", str(tmp_path / "n.yaml"), "--mode",
-                 "scale"]) == 0
+    assert main(["export", "nav2", str(cm), "-o", str(tmp_path / "n.yaml"), "--mode", "scale"]) == 0
     assert (tmp_path / "n.png").exists()
     assert main(["export", "route", str(rp), "-o", str(tmp_path / "r.kml")]) == 0
     assert main(["export", "route", str(rp), "-o", str(tmp_path / "r.csv")]) == 0
     assert (tmp_path / "r_waypoints.csv").exists()
     assert main(["export", "occupancy", str(cm), "-o", str(tmp_path / "o.json")]) == 0
-    assert main(["export", "all", str(cm), "--route", str(rp), "-o", str(tmp_path / "all"),
-                 "--no-pictures", "--frame", "local"]) == 0
+    assert (
+        main(
+            [
+                "export",
+                "all",
+                str(cm),
+                "--route",
+                str(rp),
+                "-o",
+                str(tmp_path / "all"),
+                "--no-pictures",
+                "--frame",
+                "local",
+            ]
+        )
+        == 0
+    )
     assert nav2_load(tmp_path / "all" / EXPORT_NAMES["nav2_yaml"])["origin"] == [0.0, 0.0, 0.0]
     # bad input: exit status 2, nothing written
-    assert main(["export", "nav2", str(cm), "-o", str(tmp_path / "x.yaml"), "--mode",
-                 "fancy"]) == 2
-    assert main(["export", "route", str(tmp_path / "missing.geojson"), "-o",
-                 str(tmp_path / "x.kml")]) == 2
+    assert main(["export", "nav2", str(cm), "-o", str(tmp_path / "x.yaml"), "--mode", "fancy"]) == 2
+    assert (
+        main(["export", "route", str(tmp_path / "missing.geojson"), "-o", str(tmp_path / "x.kml")])
+        == 2
+    )
     assert main(["export", "route", str(rp), "-o", str(tmp_path / "x.shp")]) == 2
     assert main(["export", "route", str(rp), "-o", str(tmp_path / "r.kml")]) == 2  # exists
     assert not list(tmp_path.glob("x.*"))
 
 
 def test_route_without_legs_or_waypoints(tmp_path):
-    route = {"type": "FeatureCollection", "features": [
-        {"type": "Feature", "properties": {"kind": "route", "cost": 5.0, "length_m": 422.0},
-         "geometry": {"type": "LineString", "coordinates": [[11.56, 49.94], [11.565, 49.942]]}}]}
+    route = {
+        "type": "FeatureCollection",
+        "features": [
+            {
+                "type": "Feature",
+                "properties": {"kind": "route", "cost": 5.0, "length_m": 422.0},
+                "geometry": {
+                    "type": "LineString",
+                    "coordinates": [[11.56, 49.94], [11.565, 49.942]],
+                },
+            }
+        ],
+    }
     gp = write_route_gpkg(route, tmp_path / "r.gpkg")
     assert dict(pyogrio.list_layers(gp).tolist()) == {"route": "LineString", "waypoints": "Point"}
     _, wp = write_route_csv(route, tmp_path / "r.csv")

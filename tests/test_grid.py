@@ -59,8 +59,14 @@ def test_unknown_crs():
 
 @pytest.mark.parametrize(
     ("lon", "lat", "epsg"),
-    [(11.5, 50.0, 32632), (-123.07, 44.05, 32610), (-70.6, -33.4, 32719), (179.9, 1, 32660),
-     (-180.0, 0.0, 32601), (0.0, -0.0001, 32731)],
+    [
+        (11.5, 50.0, 32632),
+        (-123.07, 44.05, 32610),
+        (-70.6, -33.4, 32719),
+        (179.9, 1, 32660),
+        (-180.0, 0.0, 32601),
+        (0.0, -0.0001, 32731),
+    ],
 )
 def test_utm_zone(lon, lat, epsg):
     assert utm_crs_for_lonlat(lon, lat).to_epsg() == epsg
@@ -150,8 +156,9 @@ def test_transform_points_roundtrip_and_axis_order():
 
 def test_transform_bounds_encloses_curved_edges():
     b = transform_bounds((11.0, 49.0, 12.0, 50.0), "EPSG:4326", UTM32)
-    x, y = transform_points([11.0, 12.0, 11.0, 12.0, 11.5], [49.0, 49.0, 50.0, 50.0, 50.0],
-                            "EPSG:4326", UTM32)
+    x, y = transform_points(
+        [11.0, 12.0, 11.0, 12.0, 11.5], [49.0, 49.0, 50.0, 50.0, 50.0], "EPSG:4326", UTM32
+    )
     assert b[0] <= x.min() and b[2] >= x.max() and b[1] <= y.min() and b[3] >= y.max()
 
 
@@ -162,8 +169,14 @@ def test_cell_sizes_geographic_vs_geodesic():
     # Northern rows have narrower cells; 0.01° of latitude ≈ 1.11 km.
     assert dx[0] < dx[-1]
     lat = 50.0
-    expect_dx = 0.01 * math.pi / 180 * 6_378_137 * math.cos(math.radians(lat)) / math.sqrt(
-        1 - 0.00669438 * math.sin(math.radians(lat)) ** 2)
+    expect_dx = (
+        0.01
+        * math.pi
+        / 180
+        * 6_378_137
+        * math.cos(math.radians(lat))
+        / math.sqrt(1 - 0.00669438 * math.sin(math.radians(lat)) ** 2)
+    )
     i = int(g.rowcol(11.5, lat)[0])
     assert dx[i] == pytest.approx(expect_dx, rel=2e-3)
     assert dy.mean() == pytest.approx(1112.0, rel=3e-3)
@@ -186,15 +199,21 @@ def test_lonlat_of_cells():
 
 
 @settings(max_examples=200, deadline=None)
-@given(st.integers(0, 9_000_000), st.integers(0, 9_000_000),
-       st.sampled_from([0.1, 0.25, 0.5, 1, 2.5, 30]), st.integers(2, 200), st.integers(1, 200))
+@given(
+    st.integers(0, 9_000_000),
+    st.integers(0, 9_000_000),
+    st.sampled_from([0.1, 0.25, 0.5, 1, 2.5, 30]),
+    st.integers(2, 200),
+    st.integers(1, 200),
+)
 def test_aligned_bounds_keep_their_cell_count(kx, ky, res, nx, ny):
     """Bounds already on multiples of the resolution give exactly that many cells."""
     minx, miny = kx * res, ky * res
     g = GridSpec.from_bounds((minx, miny, minx + nx * res, miny + ny * res), res, UTM32)
     assert g.shape == (ny, nx)
-    inward = GridSpec.from_bounds((minx + 0.3 * res, miny, minx + nx * res, miny + ny * res),
-                                  res, UTM32, align="inward")
+    inward = GridSpec.from_bounds(
+        (minx + 0.3 * res, miny, minx + nx * res, miny + ny * res), res, UTM32, align="inward"
+    )
     assert inward.shape == (ny, nx - 1)
     assert inward.bounds[0] >= minx + 0.3 * res
 

@@ -40,17 +40,29 @@ TO_MERC = Transformer.from_crs(4326, 3857, always_xy=True)
 def _route(waypoints: list[tuple[float, float]]) -> dict:
     feats = []
     coords = [list(w) for w in waypoints]
-    feats.append({"type": "Feature", "properties": {"kind": "route", "cost": 77.0,
-                                                    "length_m": 4000.0},
-                  "geometry": {"type": "LineString", "coordinates": coords}})
+    feats.append(
+        {
+            "type": "Feature",
+            "properties": {"kind": "route", "cost": 77.0, "length_m": 4000.0},
+            "geometry": {"type": "LineString", "coordinates": coords},
+        }
+    )
     for i in range(len(coords) - 1):
-        feats.append({"type": "Feature",
-                      "properties": {"kind": "leg", "index": i, "cost": 30.0 + i,
-                                     "length_m": 2000.0},
-                      "geometry": {"type": "LineString", "coordinates": coords[i:i + 2]}})
+        feats.append(
+            {
+                "type": "Feature",
+                "properties": {"kind": "leg", "index": i, "cost": 30.0 + i, "length_m": 2000.0},
+                "geometry": {"type": "LineString", "coordinates": coords[i : i + 2]},
+            }
+        )
     for i, w in enumerate(coords):
-        feats.append({"type": "Feature", "properties": {"kind": "waypoint", "index": i},
-                      "geometry": {"type": "Point", "coordinates": w}})
+        feats.append(
+            {
+                "type": "Feature",
+                "properties": {"kind": "waypoint", "index": i},
+                "geometry": {"type": "Point", "coordinates": w},
+            }
+        )
     return {"type": "FeatureCollection", "features": feats}
 
 
@@ -125,8 +137,9 @@ def test_build_html_map_rejects():
 
 # ------------------------------------------------------------------------------ browser
 def _chromium() -> str:
-    exe = shutil.which("chromium") or ("/usr/bin/chromium" if Path("/usr/bin/chromium").exists()
-                                       else None)
+    exe = shutil.which("chromium") or (
+        "/usr/bin/chromium" if Path("/usr/bin/chromium").exists() else None
+    )
     if exe is None:
         msg = "chromium not installed (apt-get install -y chromium; make test installs it)"
         if os.environ.get("CI", "").lower() == "true":
@@ -137,11 +150,24 @@ def _chromium() -> str:
 
 def _open_in_browser(exe: str, page: Path, profile: Path) -> tuple[dict, list[str]]:
     """Load ``page`` headless from file:// with #selftest; its status report and console lines."""
-    cmd = [exe, "--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
-           "--disable-component-update", "--no-first-run", "--disable-sync",
-           f"--user-data-dir={profile}", "--enable-logging=stderr", "--v=0",
-           "--host-resolver-rules=MAP * ~NOTFOUND", "--virtual-time-budget=15000",
-           "--window-size=1000,800", "--dump-dom", page.resolve().as_uri() + "#selftest"]
+    cmd = [
+        exe,
+        "--headless",
+        "--no-sandbox",
+        "--disable-gpu",
+        "--disable-background-networking",
+        "--disable-component-update",
+        "--no-first-run",
+        "--disable-sync",
+        f"--user-data-dir={profile}",
+        "--enable-logging=stderr",
+        "--v=0",
+        "--host-resolver-rules=MAP * ~NOTFOUND",
+        "--virtual-time-budget=15000",
+        "--window-size=1000,800",
+        "--dump-dom",
+        page.resolve().as_uri() + "#selftest",
+    ]
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=120, check=False)
     assert proc.returncode == 0, proc.stderr[-2000:]
     m = re.search(r'<pre id="tb-status">(.*?)</pre>', proc.stdout, re.S)
@@ -156,8 +182,9 @@ def test_page_in_headless_chromium(tmp_path, site):
     exe = _chromium()
     cost, stack, route = site
     title = "North </script><b>test</b> site"  # must stay text, not end the script
-    page = write_html_map(cost, route, tmp_path / "map.html", stack=stack, title=title,
-                          attribution="synthetic data")
+    page = write_html_map(
+        cost, route, tmp_path / "map.html", stack=stack, title=title, attribution="synthetic data"
+    )
     status, console = _open_in_browser(exe, page, tmp_path / "profile")
     assert status["ready"] is True
     assert status["errors"] == [], status["errors"]
@@ -176,8 +203,11 @@ def test_browser_check_catches_errors(tmp_path, site):
     exe = _chromium()
     cost, _, route = site
     text = build_html_map([costmap_overlay(cost)], route)
-    text = text.replace("</body>", "<script>window.noSuchFunction();</script>"
-                        '<img src="https://tiles.example.org/1/0/0.png"></body>')
+    text = text.replace(
+        "</body>",
+        "<script>window.noSuchFunction();</script>"
+        '<img src="https://tiles.example.org/1/0/0.png"></body>',
+    )
     page = write_html(text, tmp_path / "bad.html")
     status, console = _open_in_browser(exe, page, tmp_path / "profile")
     assert any("noSuchFunction" in e for e in status["errors"])

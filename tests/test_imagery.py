@@ -51,8 +51,9 @@ def test_autzen_on_utm_grid_bounded_memory(shared_data: Path) -> None:
     native = read_image(p)
     assert native.data.dtype == np.uint8 and native.nodata == 0
     full = native.data.reshape(3, -1).astype(np.float64)
-    np.testing.assert_allclose(np.nanmean(out.data, axis=(1, 2)),
-                               full[:, (full > 0).all(axis=0)].mean(axis=1), atol=2.0)
+    np.testing.assert_allclose(
+        np.nanmean(out.data, axis=(1, 2)), full[:, (full > 0).all(axis=0)].mean(axis=1), atol=2.0
+    )
 
 
 def test_autzen_aligned_against_native(shared_data: Path) -> None:
@@ -60,8 +61,9 @@ def test_autzen_aligned_against_native(shared_data: Path) -> None:
     native = read_image(p, bands=["red"])
     # A grid in the photo's own CRS, 4 ft cells exactly on its pixel lattice.
     g = native.grid
-    sub = GridSpec(g.crs, g.transform @ Affine.translation(100, 200) @ Affine.scale(4, 4),
-                   (200, 150))
+    sub = GridSpec(
+        g.crs, g.transform @ Affine.translation(100, 200) @ Affine.scale(4, 4), (200, 150)
+    )
     out = read_image(p, grid=sub, bands=["red"]).band("red")
     block = native.band("red")[200:1000, 100:700].astype(np.float64)
     want = block.reshape(200, 4, 150, 4).mean(axis=(1, 3))
@@ -80,8 +82,9 @@ def test_naip_four_bands(shared_data: Path) -> None:
     g = GridSpec.from_bounds(r.grid.bounds, 20, "EPSG:26914")
     coarse = read_image(p, grid=g, nodata=0)
     assert coarse.data.dtype == np.uint8 and coarse.shape == g.shape
-    np.testing.assert_allclose(coarse.data.reshape(4, -1).mean(1),
-                               r.data.reshape(4, -1).mean(1), atol=2.0)
+    np.testing.assert_allclose(
+        coarse.data.reshape(4, -1).mean(1), r.data.reshape(4, -1).mean(1), atol=2.0
+    )
 
 
 def test_jpeg_without_georeferencing(shared_data: Path, tmp_path: Path) -> None:
@@ -117,10 +120,19 @@ def test_synthetic_rgba_png_with_world_file(tmp_path: Path) -> None:
     data[3] = 255
     data[3, :, :10] = 0  # transparent left third
     p = tmp_path / "img.tif"
-    with rasterio.open(p, "w", driver="GTiff", width=30, height=20, count=4, dtype="uint8",
-                       crs=to_rasterio_crs("EPSG:32632"),
-                       transform=Affine(1, 0, 500000, 0, -1, 5000020), photometric="RGB",
-                       alpha="YES") as ds:
+    with rasterio.open(
+        p,
+        "w",
+        driver="GTiff",
+        width=30,
+        height=20,
+        count=4,
+        dtype="uint8",
+        crs=to_rasterio_crs("EPSG:32632"),
+        transform=Affine(1, 0, 500000, 0, -1, 5000020),
+        photometric="RGB",
+        alpha="YES",
+    ) as ds:
         ds.write(data)
     r = read_image(p)
     assert r.band_names == ("red", "green", "blue")
@@ -151,11 +163,20 @@ def test_alpha_and_file_nodata_both_mask(tmp_path):
     rgba[3, 0, 0] = 0  # transparent
     rgba[:3, 5, 5] = 0  # the file's nodata value, opaque
     p = tmp_path / "rgba.tif"
-    with rasterio.open(p, "w", driver="GTiff", width=10, height=10, count=4, dtype="uint8",
-                       crs="EPSG:32632", transform=g.transform, nodata=0) as ds:
+    with rasterio.open(
+        p,
+        "w",
+        driver="GTiff",
+        width=10,
+        height=10,
+        count=4,
+        dtype="uint8",
+        crs="EPSG:32632",
+        transform=g.transform,
+        nodata=0,
+    ) as ds:
         ds.write(rgba)
-        ds.colorinterp = [ColorInterp.red, ColorInterp.green, ColorInterp.blue,
-                          ColorInterp.alpha]
+        ds.colorinterp = [ColorInterp.red, ColorInterp.green, ColorInterp.blue, ColorInterp.alpha]
     r = read_image(p, grid=g, resampling="nearest")
     red = r.band("red")
     assert np.isnan(red[0, 0]) and np.isnan(red[5, 5])

@@ -32,8 +32,13 @@ def _raw(path):
     import laspy
 
     las = laspy.read(path)
-    return (np.asarray(las.x), np.asarray(las.y), np.asarray(las.z),
-            np.asarray(las.intensity), np.asarray(las.classification))
+    return (
+        np.asarray(las.x),
+        np.asarray(las.y),
+        np.asarray(las.z),
+        np.asarray(las.intensity),
+        np.asarray(las.classification),
+    )
 
 
 def test_info_autzen(autzen, caplog):
@@ -163,8 +168,13 @@ def test_grid_intensity_range_and_no_ground():
     g = GridSpec.from_bounds((0, 0, 10, 10), 1.0, "EPSG:32633")
     x = np.array([0.5, 0.5, 5.5, 20.0])
     y = np.array([0.5, 0.5, 5.5, 20.0])
-    ch = PointChunk(x, y, np.array([1.0, 3.0, 5.0, 9.0]), np.array([10, 30, 50, 400], np.float32),
-                    np.array([1, 1, 1, 1], np.uint8))
+    ch = PointChunk(
+        x,
+        y,
+        np.array([1.0, 3.0, 5.0, 9.0]),
+        np.array([10, 30, 50, 400], np.float32),
+        np.array([1, 1, 1, 1], np.uint8),
+    )
     r = grid_lidar([ch], g)
     assert r.tags["intensity_range"] == "0,400"  # max over all input points, even off-grid
     assert r.band("intensity")[9, 0] == pytest.approx(20 / 400)
@@ -192,10 +202,15 @@ def test_bcts_tiles_seamless(bcts):
     both = grid_lidar(chunks, grid)
     cnt = both.band("count")
     assert cnt.sum() == total
-    per_tile = [bin_points(grid, np.concatenate([c.x for c in chunks if c.source == i]),
-                           np.concatenate([c.y for c in chunks if c.source == i]),
-                           stats=("count",))["count"]
-                for i in range(4)]
+    per_tile = [
+        bin_points(
+            grid,
+            np.concatenate([c.x for c in chunks if c.source == i]),
+            np.concatenate([c.y for c in chunks if c.source == i]),
+            stats=("count",),
+        )["count"]
+        for i in range(4)
+    ]
     assert [int(t.sum()) for t in per_tile] == [i.point_count for i in infos]
     np.testing.assert_array_equal(sum(per_tile), cnt)
     # all points in one array, binned at once, is the oracle for the streamed grid
@@ -205,8 +220,9 @@ def test_bcts_tiles_seamless(bcts):
         xs.append(x)
         ys.append(y)
         zs.append(z)
-    ref = bin_points(grid, np.concatenate(xs), np.concatenate(ys), np.concatenate(zs),
-                     stats=("count", "mean"))
+    ref = bin_points(
+        grid, np.concatenate(xs), np.concatenate(ys), np.concatenate(zs), stats=("count", "mean")
+    )
     np.testing.assert_array_equal(cnt, ref["count"])
     np.testing.assert_allclose(both.band("height"), ref["mean"], rtol=1e-6, equal_nan=True)
     # no empty rows/columns where the tiles meet inside the union footprint
@@ -215,7 +231,7 @@ def test_bcts_tiles_seamless(bcts):
     assert np.all(np.diff(rows) == 1)
     for info in infos[1:]:
         r_edge = int(grid.rowcol(info.bounds[0] + 50, info.bounds[1])[0][()])
-        band = occupied[max(r_edge - 2, 0): r_edge + 2, 50:150]
+        band = occupied[max(r_edge - 2, 0) : r_edge + 2, 50:150]
         assert band.mean() > 0.95
     assert np.isfinite(both.band("ground")[occupied]).all()
     assert "CGVD28" in both.tags["vertical_datum"]
@@ -229,8 +245,9 @@ def test_compound_crs_override_gives_vertical_units(shared_data):
     assert info.vertical_unit_m == 1.0 and not info.vertical_unit_assumed
     assert "NAVD88" in (info.vertical_datum or "")
     _, _, z, _, _ = _raw(thin)
-    got = np.concatenate([c.z for c in iter_lidar_points([thin], "EPSG:32610",
-                                                         crs="EPSG:2994+5703")])
+    got = np.concatenate(
+        [c.z for c in iter_lidar_points([thin], "EPSG:32610", crs="EPSG:2994+5703")]
+    )
     np.testing.assert_allclose(got, z)  # metres already: no feet conversion
     assert lidar_info(thin, crs="EPSG:2994+6360").vertical_unit_m == pytest.approx(1200 / 3937)
 

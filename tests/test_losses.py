@@ -84,8 +84,9 @@ def test_margin_range_and_short_segments() -> None:
 def test_minimising_the_margin_makes_the_expert_path_optimal() -> None:
     # Descend on free log-costs: the loss reaches 0, and then the exact planner's path on
     # the learned costs is the expert's (a detour it would never take on uniform costs).
-    seg = np.array([(6, 0), (5, 1), (4, 2), (3, 3), (3, 4), (3, 5), (3, 6), (3, 7), (4, 8),
-                    (5, 9), (6, 10)])
+    seg = np.array(
+        [(6, 0), (5, 1), (4, 2), (3, 3), (3, 4), (3, 5), (3, 6), (3, 7), (4, 8), (5, 9), (6, 10)]
+    )
     logc = torch.zeros(1, 1, 11, 11, dtype=torch.float64, requires_grad=True)
     opt = torch.optim.Adam([logc], lr=0.1)
     free = torch.ones(1, 1, 11, 11)

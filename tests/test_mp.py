@@ -60,7 +60,7 @@ def test_icml_starts_lie_in_their_bands(mpd):
     dmax = -np.where(d != sp.wall, d, np.inf).min(-1)
     frac = -d[np.arange(100)[:, None], s1] / dmax[:, None]
     for b, (lo, hi) in enumerate([(0.85, 1.0), (0.70, 0.85), (0.55, 0.70)]):
-        f = frac[:, 5 * b:5 * b + 5]
+        f = frac[:, 5 * b : 5 * b + 5]
         assert (f > lo - 0.05).all() and (f <= hi + 1e-9).all()
 
 
@@ -101,8 +101,15 @@ def test_metrics_and_bootstrap():
 @pytest.mark.slow
 def test_runner_tiny_subset_resumes(mpd, tmp_path):
     out = tmp_path / "res.json"
-    cfg = MPConfig(encoder="cnn", epochs=1, batch_size=10, max_maps=10, n_bootstrap=200,
-                   test_starts_per_band=1, val_starts_per_band=1)
+    cfg = MPConfig(
+        encoder="cnn",
+        epochs=1,
+        batch_size=10,
+        max_maps=10,
+        n_bootstrap=200,
+        test_starts_per_band=1,
+        val_starts_per_band=1,
+    )
     res = run_benchmark(mpd, ["mazes"], cfg, out)
     rec = res["map_types"]["mazes"]
     assert len(rec["history"]) == 1 and rec["n_maps"] == 10
@@ -118,29 +125,75 @@ def test_runner_tiny_subset_resumes(mpd, tmp_path):
 
 
 def test_cli_bench_mp_errors(mpd, tmp_path):
-    rc = main(["bench", "mp", "--data", str(mpd), "--map-type", "nosuch", "--epochs", "1",
-               "-o", str(tmp_path / "x.json")])
+    rc = main(
+        [
+            "bench",
+            "mp",
+            "--data",
+            str(mpd),
+            "--map-type",
+            "nosuch",
+            "--epochs",
+            "1",
+            "-o",
+            str(tmp_path / "x.json"),
+        ]
+    )
     assert rc == 2
     rc = main(["bench", "mp", "--data", str(tmp_path), "-o", str(tmp_path / "x.json")])
     assert rc == 2
     rc = main(["bench", "mp", "--data", str(mpd), "-o", str(tmp_path / "no" / "x.json")])
     assert rc == 2
-    rc = main(["bench", "mp", "--data", str(mpd), "--precision", "fp16", "-o",
-               str(tmp_path / "x.json")])
+    rc = main(
+        ["bench", "mp", "--data", str(mpd), "--precision", "fp16", "-o", str(tmp_path / "x.json")]
+    )
     assert rc == 2 and not (tmp_path / "x.json").exists()
 
 
 @pytest.mark.slow
 def test_cli_bench_mp(mpd, tmp_path, capsys):
     out = tmp_path / "cli.json"
-    rc = main(["bench", "mp", "--data", str(mpd), "--map-type", "single_bugtrap",
-               "--epochs", "1", "--encoder", "cnn", "--max-maps", "5", "--bootstrap", "100",
-               "-o", str(out)])
+    rc = main(
+        [
+            "bench",
+            "mp",
+            "--data",
+            str(mpd),
+            "--map-type",
+            "single_bugtrap",
+            "--epochs",
+            "1",
+            "--encoder",
+            "cnn",
+            "--max-maps",
+            "5",
+            "--bootstrap",
+            "100",
+            "-o",
+            str(out),
+        ]
+    )
     assert rc == 0
     assert "single_bugtrap" in capsys.readouterr().out
     assert json.loads(out.read_text())["config"]["epochs"] == 1
-    rc = main(["bench", "mp", "--data", str(mpd), "--map-type", "single_bugtrap", "--epochs",
-               "2", "--encoder", "cnn", "--max-maps", "5", "-o", str(out)])
+    rc = main(
+        [
+            "bench",
+            "mp",
+            "--data",
+            str(mpd),
+            "--map-type",
+            "single_bugtrap",
+            "--epochs",
+            "2",
+            "--encoder",
+            "cnn",
+            "--max-maps",
+            "5",
+            "-o",
+            str(out),
+        ]
+    )
     assert rc == 2  # other settings than the file's
 
 

@@ -18,8 +18,21 @@ def test_unet_vgg16bn_graph():
     net = UNetVGG16BN(2)
     # 13 VGG-16 convolutions, of which depth 4 uses 13 (64,64 | 128,128 | 256x3 | 512x3 | 512x3)
     convs = [m for m in net.stages.modules() if isinstance(m, torch.nn.Conv2d)]
-    assert [c.out_channels for c in convs] == [64, 64, 128, 128, 256, 256, 256, 512, 512, 512,
-                                                512, 512, 512]
+    assert [c.out_channels for c in convs] == [
+        64,
+        64,
+        128,
+        128,
+        256,
+        256,
+        256,
+        512,
+        512,
+        512,
+        512,
+        512,
+        512,
+    ]
     assert convs[0].in_channels == 2
     assert [b[0].in_channels for b in net.blocks] == [512 + 512, 256 + 256, 128 + 128, 64]
     assert [b[3].out_channels for b in net.blocks] == [256, 128, 64, 32]

@@ -41,12 +41,19 @@ class OsmXml:
     def node(self, x: float, y: float, tags: dict[str, str] | None = None) -> int:
         lon, lat = transform_points([X0 + x], [Y0 + y], UTM, "EPSG:4326")
         i = self._id()
-        self.nodes.append(f'<node id="{i}" version="1" lat="{lat[0]:.8f}" lon="{lon[0]:.8f}">'
-                          f'{self._tags(tags or {})}</node>')
+        self.nodes.append(
+            f'<node id="{i}" version="1" lat="{lat[0]:.8f}" lon="{lon[0]:.8f}">'
+            f"{self._tags(tags or {})}</node>"
+        )
         return i
 
-    def way(self, xy: list[tuple[float, float]], tags: dict[str, str], closed: bool = False,
-            node_ids: list[int] | None = None) -> int:
+    def way(
+        self,
+        xy: list[tuple[float, float]],
+        tags: dict[str, str],
+        closed: bool = False,
+        node_ids: list[int] | None = None,
+    ) -> int:
         ids = node_ids if node_ids is not None else [self.node(x, y) for x, y in xy]
         if closed:
             ids = [*ids, ids[0]]
@@ -62,7 +69,8 @@ class OsmXml:
         i = self._id()
         self.relations.append(
             f'<relation id="{i}" version="1"><member type="way" ref="{outer}" role="outer"/>'
-            f'{self._tags({"type": "multipolygon", **tags})}</relation>')
+            f"{self._tags({'type': 'multipolygon', **tags})}</relation>"
+        )
         return i
 
     def text(self) -> str:
@@ -81,8 +89,10 @@ class OsmXml:
 
 def small_scene() -> OsmXml:
     doc = OsmXml()
-    doc.way([(100, 100), (500, 400), (1100, 250)], {"highway": "track", "tracktype": "grade3",
-                                                     "surface": "gravel"})
+    doc.way(
+        [(100, 100), (500, 400), (1100, 250)],
+        {"highway": "track", "tracktype": "grade3", "surface": "gravel"},
+    )
     doc.way([(0, 700), (600, 700)], {"highway": "secondary", "bridge": "yes", "layer": "1"})
     doc.way([(300, 450), (300, 900)], {"waterway": "river"})
     doc.way([(50, 50), (60, 80)], {"highway": "footway", "tunnel": "yes"})
@@ -142,12 +152,15 @@ def test_read_pbf_and_bbox(tmp_path: Path) -> None:
         read_osm(bad)
 
 
-@pytest.mark.parametrize("name,content", [
-    ("notes.osm", "this is not OpenStreetMap\n"),
-    ("page.osm", "<html><body>hello</body></html>\n"),
-    ("notes.txt", "<osm version='0.6'></osm>\n"),
-    ("fake.osm.gz", "plain text, not gzip\n"),
-])
+@pytest.mark.parametrize(
+    "name,content",
+    [
+        ("notes.osm", "this is not OpenStreetMap\n"),
+        ("page.osm", "<html><body>hello</body></html>\n"),
+        ("notes.txt", "<osm version='0.6'></osm>\n"),
+        ("fake.osm.gz", "plain text, not gzip\n"),
+    ],
+)
 def test_not_osm_is_input_file_error(tmp_path: Path, name: str, content: str) -> None:
     p = tmp_path / name
     p.write_text(content)
@@ -177,8 +190,10 @@ def test_osm_bounds(tmp_path: Path) -> None:
     plain = doc.write(tmp_path / "s.osm")
     expected = tuple(read_osm(plain).features.total_bounds)
     assert osm_bounds(plain) == pytest.approx(expected)
-    text = doc.text().replace('<osm version="0.6">', '<osm version="0.6">\n<bounds minlat="49.9" '
-                              'minlon="11.0" maxlat="50.1" maxlon="11.3"/>')
+    text = doc.text().replace(
+        '<osm version="0.6">',
+        '<osm version="0.6">\n<bounds minlat="49.9" minlon="11.0" maxlat="50.1" maxlon="11.3"/>',
+    )
     with_box = tmp_path / "b.osm"
     with_box.write_text(text)
     assert osm_bounds(with_box) == pytest.approx((11.0, 49.9, 11.3, 50.1))
@@ -208,8 +223,12 @@ def test_packaged_table() -> None:
     for v in ("grass", "meadow", "farmland"):
         assert t.area_code({"landuse": v}) == SemanticClass.TRAVERSABLE
     assert t.area_code({"natural": "heath"}) == SemanticClass.TRAVERSABLE
-    for tags in ({"landuse": "residential"}, {"landuse": "industrial"},
-                 {"amenity": "parking"}, {"natural": "bare_rock"}):
+    for tags in (
+        {"landuse": "residential"},
+        {"landuse": "industrial"},
+        {"amenity": "parking"},
+        {"natural": "bare_rock"},
+    ):
         assert t.area_code(tags) == SemanticClass.NON_TRAVERSABLE
     assert t.area_code({"landuse": "forest", "natural": "water"}) == SemanticClass.WATER
     assert t.area_code({"shop": "bakery"}) == 0
@@ -228,7 +247,8 @@ def test_packaged_table() -> None:
 
 def test_user_table_overrides_and_extends(tmp_path: Path) -> None:
     user = tmp_path / "mine.toml"
-    user.write_text(textwrap.dedent("""
+    user.write_text(
+        textwrap.dedent("""
         [areas.landuse]
         forest = "traversable"
         [areas.tourism]
@@ -238,7 +258,8 @@ def test_user_table_overrides_and_extends(tmp_path: Path) -> None:
         [lines.highway]
         path = { band = "none" }
         busway = { band = "roads", width_m = 4 }
-    """))
+    """)
+    )
     t = load_class_table(user)
     assert t.area_code({"landuse": "forest"}) == SemanticClass.TRAVERSABLE
     assert t.area_code({"tourism": "camp_site"}) == SemanticClass.NON_TRAVERSABLE
@@ -252,20 +273,25 @@ def test_user_table_overrides_and_extends(tmp_path: Path) -> None:
     assert str(user) in t.sources
 
 
-@pytest.mark.parametrize("text,key", [
-    ("[colours]\nred = 1\n", "colours"),
-    ("[areas.landuse]\nforest = \"lava\"\n", "areas.landuse.forest"),
-    ("[areas.landuse]\nforest = 9\n", "areas.landuse.forest"),
-    ("[areas]\nlanduse = 3\n", "areas.landuse"),
-    ("[lines.highway.track]\nwidth_m = -1\n", "lines.highway.track.width_m"),
-    ("[lines.highway.track]\ncolour = \"red\"\n", "lines.highway.track.colour"),
-    ("[lines.highway.track]\nband = \"rails\"\n", "lines.highway.track.band"),
-    ("[lines.highway.busway]\nband = \"roads\"\n", "lines.highway.busway"),
-    ("[lines.highway.track.tracktype]\ngrade1 = \"wide\"\n",
-     "lines.highway.track.tracktype.grade1"),
-    ("[bands]\nrails = 1\n", "bands.rails"),
-    ("[areas.landuse\nforest = 3\n", "TOML"),
-])
+@pytest.mark.parametrize(
+    "text,key",
+    [
+        ("[colours]\nred = 1\n", "colours"),
+        ('[areas.landuse]\nforest = "lava"\n', "areas.landuse.forest"),
+        ("[areas.landuse]\nforest = 9\n", "areas.landuse.forest"),
+        ("[areas]\nlanduse = 3\n", "areas.landuse"),
+        ("[lines.highway.track]\nwidth_m = -1\n", "lines.highway.track.width_m"),
+        ('[lines.highway.track]\ncolour = "red"\n', "lines.highway.track.colour"),
+        ('[lines.highway.track]\nband = "rails"\n', "lines.highway.track.band"),
+        ('[lines.highway.busway]\nband = "roads"\n', "lines.highway.busway"),
+        (
+            '[lines.highway.track.tracktype]\ngrade1 = "wide"\n',
+            "lines.highway.track.tracktype.grade1",
+        ),
+        ("[bands]\nrails = 1\n", "bands.rails"),
+        ("[areas.landuse\nforest = 3\n", "TOML"),
+    ],
+)
 def test_bad_user_table(tmp_path: Path, text: str, key: str) -> None:
     p = tmp_path / "bad.toml"
     p.write_text(text)
@@ -308,8 +334,7 @@ def test_liechtenstein_bbox(shared_data: Path, liechtenstein) -> None:  # type: 
     box = (9.50, 47.10, 9.55, 47.15)
     cut = read_osm(shared_data / "osm" / "liechtenstein.osm.pbf", bbox_lonlat=box)
     assert 0 < len(cut) < len(liechtenstein)
-    assert shapely.intersects(np.asarray(cut.features.geometry.array),
-                              shapely.box(*box)).all()
+    assert shapely.intersects(np.asarray(cut.features.geometry.array), shapely.box(*box)).all()
     full = liechtenstein.features
     expected = shapely.intersects(np.asarray(full.geometry.array), shapely.box(*box)).sum()
     assert len(cut) == expected

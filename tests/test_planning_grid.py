@@ -25,16 +25,17 @@ def sparse_graph(cost: np.ndarray, dy: float, dx: float, conn: int = 8) -> sp.cs
         r0, r1 = max(0, -drr), h - max(0, drr)
         c0, c1 = max(0, -dcc), w - max(0, dcc)
         a = cost[r0:r1, c0:c1]
-        b = cost[r0 + drr:r1 + drr, c0 + dcc:c1 + dcc]
+        b = cost[r0 + drr : r1 + drr, c0 + dcc : c1 + dcc]
         step = np.hypot(drr * dy, dcc * dx)
         ok = np.isfinite(a) & np.isfinite(b)
         wgt = step * 0.5 * (a + b)
         rows.append(idx[r0:r1, c0:c1][ok])
-        cols.append(idx[r0 + drr:r1 + drr, c0 + dcc:c1 + dcc][ok])
+        cols.append(idx[r0 + drr : r1 + drr, c0 + dcc : c1 + dcc][ok])
         # csgraph drops explicit zeros: nudge zero-cost edges to a tiny positive weight
         vals.append(np.where(wgt[ok] == 0, 1e-300, wgt[ok]))
-    return sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
-                         shape=(h * w, h * w))
+    return sp.csr_matrix(
+        (np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(h * w, h * w)
+    )
 
 
 @st.composite
@@ -98,8 +99,9 @@ def test_cost_matches_csgraph_mcp_and_methods_agree(case, conn) -> None:  # type
 def test_cost_to_go_and_many_goals_match_csgraph(case) -> None:  # type: ignore[no-untyped-def]
     cost, s, g, cs = case
     h, w = cost.shape
-    ref = dijkstra(sparse_graph(cost, *cs), indices=[g[0] * w + g[1], s[0] * w + s[1]],
-                   min_only=True).reshape(h, w)
+    ref = dijkstra(
+        sparse_graph(cost, *cs), indices=[g[0] * w + g[1], s[0] * w + s[1]], min_only=True
+    ).reshape(h, w)
     ref[~np.isfinite(cost)] = np.inf
     field = cost_to_go(cost, np.array([g, s]), cell_size=cs)
     assert field.dtype == np.float64 and field.shape == (h, w)

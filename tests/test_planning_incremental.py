@@ -78,9 +78,18 @@ def test_polygon_observation_and_replan_is_cheap() -> None:
     # block a square on the current path
     mid = full.xy[len(full.xy) // 2]
     e = 4.5  # edges half-way between cell centres: a 9 x 9 block
-    sq = {"type": "Polygon", "coordinates": [[(mid[0] - e, mid[1] - e), (mid[0] + e, mid[1] - e),
-                                              (mid[0] + e, mid[1] + e), (mid[0] - e, mid[1] + e),
-                                              (mid[0] - e, mid[1] - e)]]}
+    sq = {
+        "type": "Polygon",
+        "coordinates": [
+            [
+                (mid[0] - e, mid[1] - e),
+                (mid[0] + e, mid[1] - e),
+                (mid[0] + e, mid[1] + e),
+                (mid[0] - e, mid[1] + e),
+                (mid[0] - e, mid[1] - e),
+            ]
+        ],
+    }
     n = gm.observe_polygons([sq])
     assert n == 81
     p = gm.plan((0.5, 199.5))

@@ -19,8 +19,9 @@ from trailblazer.raster import Raster
 
 
 def _costmap(rng: np.random.Generator, h: int = 40, w: int = 50, res: float = 2.0) -> Raster:
-    g = GridSpec.from_bounds((500000, 4000000, 500000 + w * res, 4000000 + h * res), res,
-                             "EPSG:32632")
+    g = GridSpec.from_bounds(
+        (500000, 4000000, 500000 + w * res, 4000000 + h * res), res, "EPSG:32632"
+    )
     cost = rng.uniform(1, 5, (h, w))
     cost[10:30, 20] = np.inf
     return Raster(cost.astype(np.float32), g, ("cost",))
@@ -35,8 +36,9 @@ def test_route_legs_totals_and_coordinates(rng: np.random.Generator) -> None:
     assert len(r.legs) == 2
     arr = cm.band("cost").astype(np.float64)
     for i, leg in enumerate(r.legs):
-        ref = shortest_path(arr, tuple(cells[i]), tuple(cells[i + 1]), cell_size=(2.0, 2.0),
-                            method="dijkstra")
+        ref = shortest_path(
+            arr, tuple(cells[i]), tuple(cells[i + 1]), cell_size=(2.0, 2.0), method="dijkstra"
+        )
         assert leg.cost == pytest.approx(ref.cost, rel=1e-9)
         assert leg.length_m == pytest.approx(ref.length, rel=1e-12)
     assert r.cost == pytest.approx(sum(leg.cost for leg in r.legs))
@@ -93,8 +95,7 @@ def test_route_errors(rng: np.random.Generator) -> None:
         plan_route(Raster(neg, g, ("cost",)), np.stack([x2, y2], 1)[:2])
     geo = GridSpec.from_bounds((11.0, 50.0, 11.01, 50.01), 0.001, "EPSG:4326")
     with pytest.raises(CRSError, match="geographic"):
-        plan_route(Raster(np.ones(geo.shape), geo, ("cost",)), [[11.001, 50.001], [11.008,
-                                                                                    50.008]])
+        plan_route(Raster(np.ones(geo.shape), geo, ("cost",)), [[11.001, 50.001], [11.008, 50.008]])
 
 
 @settings(max_examples=60, deadline=None)
@@ -116,7 +117,7 @@ def test_simplify_never_cuts_costlier_cells(seed: int, spacing: float) -> None:
         assert b == a + 1 or along[b] - along[a] <= spacing + 1e-9
         rr, cc = draw_line(*p.cells[a], *p.cells[b])
         seg = cost[rr, cc]
-        replaced = cost[p.cells[a:b + 1, 0], p.cells[a:b + 1, 1]]
+        replaced = cost[p.cells[a : b + 1, 0], p.cells[a : b + 1, 1]]
         assert np.all(np.isfinite(seg)) and seg.max() <= replaced.max()
 
 

@@ -45,8 +45,13 @@ def test_select_with_band_valid_mask(grid, rng):
 def test_geotiff_roundtrip_lossless(tmp_path, grid, rng):
     data = rng.normal(300, 50, (4, 20, 30)).astype(np.float32)
     data[2, 5:7, 3:9] = np.nan
-    r = Raster(data, grid, ("semantic", "height", "slope", "intensity"), float("nan"),
-               {"vertical_datum_dem": "EGM96"})
+    r = Raster(
+        data,
+        grid,
+        ("semantic", "height", "slope", "intensity"),
+        float("nan"),
+        {"vertical_datum_dem": "EGM96"},
+    )
     out = write_raster(r, tmp_path / "s.tif")
     back = read_raster(out)
     assert back.band_names == r.band_names
@@ -121,6 +126,8 @@ def test_models_package_is_lazy():
     import subprocess
     import sys
 
-    code = ("import sys, trailblazer.models as m; assert 'torch' not in sys.modules; "
-            "m.CostmapNet; assert 'torch' in sys.modules")
+    code = (
+        "import sys, trailblazer.models as m; assert 'torch' not in sys.modules; "
+        "m.CostmapNet; assert 'torch' in sys.modules"
+    )
     subprocess.run([sys.executable, "-c", code], check=True, timeout=120)

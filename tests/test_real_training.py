@@ -57,10 +57,16 @@ def _synthetic_site(n: int = 96, seed: int = 3) -> tuple[Raster, Raster, list[np
         if not with_tracks:
             m["tracks"] = np.zeros((h, w), bool)
         sem = compose_semantic(landcover, m, table)
-        layers = {"semantic": sem, "height": height, "slope": slope,
-                  "intensity": np.full((h, w), np.nan), "landcover": landcover,
-                  **{b: m[b] for b in LINEAR_BANDS}, "density": np.zeros((h, w)),
-                  "valid": np.ones((h, w))}
+        layers = {
+            "semantic": sem,
+            "height": height,
+            "slope": slope,
+            "intensity": np.full((h, w), np.nan),
+            "landcover": landcover,
+            **{b: m[b] for b in LINEAR_BANDS},
+            "density": np.zeros((h, w)),
+            "valid": np.ones((h, w)),
+        }
         data = np.stack([np.asarray(layers[b], np.float32) for b in FEATURE_BANDS])
         return Raster(data, grid, FEATURE_BANDS, float("nan"))
 
@@ -75,8 +81,9 @@ def test_demonstrated_tracks_are_absent_from_the_inputs() -> None:
     assert bands == ("tracks",)
     cleaned = remove_demonstrated_bands(with_tracks, bands, table)
     # the cleaned stack is exactly the site as if the tracks had never been mapped
-    np.testing.assert_array_equal(np.nan_to_num(cleaned.data, nan=-9),
-                                  np.nan_to_num(never.data, nan=-9))
+    np.testing.assert_array_equal(
+        np.nan_to_num(cleaned.data, nan=-9), np.nan_to_num(never.data, nan=-9)
+    )
     assert not cleaned.band("tracks").any()
     cells = np.concatenate(paths)
     # before: the tracks show as traversable cells in the semantic layer
@@ -111,8 +118,9 @@ def test_block_split_map_is_seeded_and_balanced() -> None:
 def test_valid_crop_origins_matches_brute_force() -> None:
     m = block_split_map((37, 41), SplitSpec(7, (0.5, 0.2, 0.3), 2))
     ok = valid_crop_origins(m, 0, 9)
-    brute = np.array([[(m[r:r + 9, c:c + 9] == 0).all() for c in range(41 - 8)]
-                      for r in range(37 - 8)])
+    brute = np.array(
+        [[(m[r : r + 9, c : c + 9] == 0).all() for c in range(41 - 8)] for r in range(37 - 8)]
+    )
     np.testing.assert_array_equal(ok, brute)
 
 
@@ -125,8 +133,9 @@ def test_spatial_split_leaves_no_test_cell_in_a_training_crop() -> None:
     covered = {s: np.zeros(stack.shape, bool) for s in SPLITS}
     for s in SPLITS:
         code = SPLITS.index(s)
-        for (rs, cs), p, sp in zip(inst[s].windows(), inst[s].paths, inst[s].site_paths(),
-                                   strict=True):
+        for (rs, cs), p, sp in zip(
+            inst[s].windows(), inst[s].paths, inst[s].site_paths(), strict=True
+        ):
             covered[s][rs, cs] = True
             assert (smap[rs, cs] == code).all()  # the whole crop lies in its split's blocks
             assert tj.is_connected_path(p) and (p >= 0).all() and (p < 20).all()
@@ -135,8 +144,7 @@ def test_spatial_split_leaves_no_test_cell_in_a_training_crop() -> None:
     assert not (covered["train"] & covered["test"]).any()
     assert not (covered["val"] & covered["test"]).any()
     # the same segments with unrestricted crops do reach into test blocks: the check bites
-    loose = site_instances(stack, paths, split="train", spec=spec, crop=20,
-                           restrict_crops=False)
+    loose = site_instances(stack, paths, split="train", spec=spec, crop=20, restrict_crops=False)
     reach = np.zeros(stack.shape, bool)
     for rs, cs in loose.windows():
         reach[rs, cs] = True
@@ -155,8 +163,9 @@ def test_instances_become_a_training_dataset() -> None:
     for j in range(len(b.inputs)):
         p = inst.paths[j]
         assert int(b.path_maps[j].sum()) == len(p)
-        assert b.start_maps[j, 0, p[0, 0], p[0, 1]] == 1 and b.goal_maps[j, 0, p[-1, 0],
-                                                                       p[-1, 1]] == 1
+        assert (
+            b.start_maps[j, 0, p[0, 0], p[0, 1]] == 1 and b.goal_maps[j, 0, p[-1, 0], p[-1, 1]] == 1
+        )
     blocked = inst.to_dataset(lethal=(2, 5))
     assert not blocked.free.all()
 
@@ -171,8 +180,9 @@ def test_evaluate_site_prefers_the_recorded_path() -> None:
     oracle = np.full((n, 24, 24), 50.0)
     for i, p in enumerate(inst.paths):
         oracle[i, p[:, 0], p[:, 1]] = 1.0
-    res = evaluate_site({"oracle": oracle, "flat": np.ones((n, 24, 24))}, inst.paths,
-                        inst.cell_size_m)
+    res = evaluate_site(
+        {"oracle": oracle, "flat": np.ones((n, 24, 24))}, inst.paths, inst.cell_size_m
+    )
     s = res["summary"]
     assert set(s) == {"oracle", "flat", "straight_line"}
     # (a few recorded segments fold back on themselves: the plan cuts across the fold)
@@ -203,16 +213,20 @@ def _osm_site(tmp_path: Path) -> Path:
         t = "".join(f'<tag k="{k}" v="{v}"/>' for k, v in tags.items() if k != "_closed")
         ways.append(f'<way id="{wid}" version="1">{"".join(refs)}{t}</way>')
 
-    way(np.array([[0, 0], [1200, 0], [1200, 1400], [0, 1400]], float),
-        {"landuse": "forest", "_closed": "1"}, 1)
+    way(
+        np.array([[0, 0], [1200, 0], [1200, 1400], [0, 1400]], float),
+        {"landuse": "forest", "_closed": "1"},
+        1,
+    )
     way(np.array([[1700, 0], [1750, 1000], [1650, 2400]], float), {"waterway": "stream"}, 2)
     way(np.array([[0, 2000], [2400, 2050]], float), {"highway": "secondary"}, 3)
     for k in range(10):
         pts = rng.uniform(60, 2340, size=(5, 2))
         way(pts, {"highway": "track" if k % 3 else "path"}, 10 + k)
     p = tmp_path / "site.osm"
-    p.write_text('<?xml version="1.0"?><osm version="0.6">' + "".join(nodes) + "".join(ways)
-                 + "</osm>")
+    p.write_text(
+        '<?xml version="1.0"?><osm version="0.6">' + "".join(nodes) + "".join(ways) + "</osm>"
+    )
     return p
 
 
@@ -229,15 +243,20 @@ def site_files(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     osm = _osm_site(d)
     grid = GridSpec.from_bounds((X0, Y0, X0 + 2400, Y0 + 2400), 30.0, UTM)
     stack = build_feature_stack(FeatureInputs(osm=osm), grid)
-    y, x = np.mgrid[0:grid.shape[0], 0:grid.shape[1]]
+    y, x = np.mgrid[0 : grid.shape[0], 0 : grid.shape[1]]
     stack = stack.with_band("height", (400 + 10 * np.sin(x / 5.0)).astype(np.float32))
     stack = stack.with_band("slope", (3 + 2 * np.cos(y / 4.0)).astype(np.float32))
     site = write_raster(stack, d / "site.tif")
     torch.manual_seed(0)
     net = CostmapNet()
-    init = save_model_file(d / "init.pt", net.state_dict(), config=net.config.to_dict(),
-                           normalization={"kind": "FeatureNormalization"},
-                           lethal_semantic=[2, 4, 5], metadata={"commit": "test"})
+    init = save_model_file(
+        d / "init.pt",
+        net.state_dict(),
+        config=net.config.to_dict(),
+        normalization={"kind": "FeatureNormalization"},
+        lethal_semantic=[2, 4, 5],
+        metadata={"commit": "test"},
+    )
     rel = ReleasedMSFCN()
     released = d / "released.pth"
     torch.save({"epoch": 1, "model_state_dict": rel.state_dict()}, released)
@@ -252,8 +271,10 @@ def test_gpx_demonstrations_leave_the_inputs_alone(site_files: dict[str, Path]) 
     lon, lat = transform_points(xy[:, 0] + X0, xy[:, 1] + Y0, UTM, "EPSG:4326")
     gpx = site_files["dir"] / "walk.gpx"
     pts = "".join(f'<trkpt lat="{b:.8f}" lon="{a:.8f}"/>' for a, b in zip(lon, lat, strict=True))
-    gpx.write_text('<gpx version="1.1" creator="t" xmlns="http://www.topografix.com/GPX/1/1">'
-                   f'<trk><trkseg>{pts}</trkseg></trk></gpx>')
+    gpx.write_text(
+        '<gpx version="1.1" creator="t" xmlns="http://www.topografix.com/GPX/1/1">'
+        f"<trk><trkseg>{pts}</trkseg></trk></gpx>"
+    )
     data = load_site_data(site_files["site"], gpx)
     assert data.demo_kind == "gpx" and data.removed_bands == ()
     assert len(data.trajectories) == 1 and tj.is_connected_path(data.trajectories[0].cells)
@@ -273,12 +294,21 @@ def test_finetune_and_evaluate_on_a_site(site_files: dict[str, Path]) -> None:
     assert not data.stack.band("tracks").any() and not data.stack.band("paths").any()
 
     out = site_files["dir"] / "tuned.pt"
-    opts = {"init": site_files["init"], "site": site_files["site"], "demos": site_files["osm"],
-            "output": out, "demo_tags": "highway=track,path", "crop": 16, "block_cells": 16,
-            "batch_size": 16, "lr": 1e-3, "seed": 0}
+    opts = {
+        "init": site_files["init"],
+        "site": site_files["site"],
+        "demos": site_files["osm"],
+        "output": out,
+        "demo_tags": "highway=track,path",
+        "crop": 16,
+        "block_cells": 16,
+        "batch_size": 16,
+        "lr": 1e-3,
+        "seed": 0,
+    }
     first = train_on_site(epochs=1, time_budget_s=0.0, **opts)  # interrupted after epoch 1
     assert first["finished"] and first["epoch"] == 1
-    res = train_on_site(epochs=2, resume=True, **opts)          # --resume continues it
+    res = train_on_site(epochs=2, resume=True, **opts)  # --resume continues it
     assert res["finished"] and res["epoch"] == 2 and len(res["history"]) == 2
     assert res["history"][0] == first["history"][0]
     assert res["instances"]["train"] > 0
@@ -291,21 +321,38 @@ def test_finetune_and_evaluate_on_a_site(site_files: dict[str, Path]) -> None:
     assert doc["metadata"]["data"]["removed_bands"] == ["tracks", "paths"]
 
     report_path = site_files["dir"] / "report.json"
-    rep = eval_on_site(model=out, site=site_files["site"], demos=site_files["osm"],
-                       output=report_path, split="test", sim_model=site_files["init"],
-                       released=site_files["released"])
+    rep = eval_on_site(
+        model=out,
+        site=site_files["site"],
+        demos=site_files["osm"],
+        output=report_path,
+        split="test",
+        sim_model=site_files["init"],
+        released=site_files["released"],
+    )
     on_disk = json.loads(report_path.read_text())
     assert on_disk["split"] == "test" and on_disk["instances_count"] == rep["instances_count"] > 0
-    assert list(on_disk["summary"]) == ["model", "sim_only", "hand_tuned", "straight_line",
-                                        "released"]
+    assert list(on_disk["summary"]) == [
+        "model",
+        "sim_only",
+        "hand_tuned",
+        "straight_line",
+        "released",
+    ]
     for s in on_disk["summary"].values():
         for key in ("mhd_median_m", "within_1_cell", "within_3_cells", "length_ratio_median"):
             assert s[key] is not None and s[key] >= 0
     assert on_disk["removed_bands"] == ["tracks", "paths"]
     # the evaluated segments lie in the test blocks recorded in the model file
-    spec = SplitSpec.from_dict(st["split_spec"] if "split_spec" in st else
-                               {"block_cells": st["block_cells"], "fractions": st["fractions"],
-                                "seed": st["split_seed"]})
+    spec = SplitSpec.from_dict(
+        st["split_spec"]
+        if "split_spec" in st
+        else {
+            "block_cells": st["block_cells"],
+            "fractions": st["fractions"],
+            "seed": st["split_seed"],
+        }
+    )
     smap = block_split_map(data.stack.shape, spec)
     for rec in on_disk["instances"]:
         assert rec["methods"]["straight_line"]["reached"]
@@ -313,8 +360,14 @@ def test_finetune_and_evaluate_on_a_site(site_files: dict[str, Path]) -> None:
     assert len(test_inst) == rep["instances_count"]
     assert all((smap[p[:, 0], p[:, 1]] == 2).all() for p in test_inst.site_paths())
 
-    rep_all = eval_on_site(model=site_files["init"], site=site_files["site"],
-                           demos=site_files["osm"], output=None, split="all", crop=16,
-                           sim_model=site_files["init"])
+    rep_all = eval_on_site(
+        model=site_files["init"],
+        site=site_files["site"],
+        demos=site_files["osm"],
+        output=None,
+        split="all",
+        crop=16,
+        sim_model=site_files["init"],
+    )
     assert rep_all["instances_count"] > rep["instances_count"]
     assert "released" not in rep_all["summary"]

@@ -49,14 +49,17 @@ from trailblazer.segmentation.superclasses import PAPER_IOU, PAPER_MIOU  # noqa:
 CRS = "EPSG:2154"  # FLAIR's Lambert-93
 TINY = {"preset": "mit-tiny"}
 # Mean colour (red, green, blue, nir, elevation) of each superclass in the synthetic patches.
-COLOURS = np.array([
-    [128, 128, 128, 128, 128],  # 0: snow (ignored), any colour
-    [200, 180, 60, 150, 40],    # 1 traversable
-    [120, 120, 120, 60, 60],    # 2 non-traversable
-    [30, 120, 30, 220, 120],    # 3 vegetation
-    [220, 40, 40, 80, 200],     # 4 obstacle
-    [30, 60, 200, 10, 20],      # 5 water
-], dtype=np.float64)
+COLOURS = np.array(
+    [
+        [128, 128, 128, 128, 128],  # 0: snow (ignored), any colour
+        [200, 180, 60, 150, 40],  # 1 traversable
+        [120, 120, 120, 60, 60],  # 2 non-traversable
+        [30, 120, 30, 220, 120],  # 3 vegetation
+        [220, 40, 40, 80, 200],  # 4 obstacle
+        [30, 60, 200, 10, 20],  # 5 water
+    ],
+    dtype=np.float64,
+)
 
 
 # --------------------------------------------------------------------------- fixture data
@@ -70,12 +73,25 @@ def _patch(rng: np.random.Generator, size: int) -> tuple[np.ndarray, np.ndarray]
     return np.clip(img, 0, 255).astype(np.uint8), mask
 
 
-def _write_tif(path: Path, data: np.ndarray, *, georef: bool = True, x0: float = 650000.0,
-               y0: float = 6860000.0, res: float = 0.2, descriptions=None) -> None:
+def _write_tif(
+    path: Path,
+    data: np.ndarray,
+    *,
+    georef: bool = True,
+    x0: float = 650000.0,
+    y0: float = 6860000.0,
+    res: float = 0.2,
+    descriptions=None,
+) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     data = data if data.ndim == 3 else data[None]
-    profile = {"driver": "GTiff", "width": data.shape[2], "height": data.shape[1],
-               "count": data.shape[0], "dtype": data.dtype.name}
+    profile = {
+        "driver": "GTiff",
+        "width": data.shape[2],
+        "height": data.shape[1],
+        "count": data.shape[0],
+        "dtype": data.dtype.name,
+    }
     if georef:
         profile.update(crs=CRS, transform=Affine(res, 0, x0, 0, -res, y0))
     with warnings.catch_warnings():
@@ -87,8 +103,9 @@ def _write_tif(path: Path, data: np.ndarray, *, georef: bool = True, x0: float =
             dst.set_band_description(i, d)
 
 
-def write_flair(root: Path, n_train: int = 8, n_test: int = 2, size: int = 64,
-                seed: int = 0) -> Path:
+def write_flair(
+    root: Path, n_train: int = 8, n_test: int = 2, size: int = 64, seed: int = 0
+) -> Path:
     """FLAIR-one layout: separate image and label trees per split, per domain and zone."""
     rng = np.random.default_rng(seed)
     k = 0
@@ -98,10 +115,12 @@ def write_flair(root: Path, n_train: int = 8, n_test: int = 2, size: int = 64,
             dom, zone = f"D00{1 + j % 2}_2020", f"Z{1 + j % 3}_UN"
             img, msk = _patch(rng, size)
             x0 = 650000.0 + 100 * k
-            _write_tif(root / f"flair_aerial_{split}" / dom / zone / "img" / f"IMG_{k:06d}.tif",
-                       img, x0=x0)
-            _write_tif(root / f"flair_labels_{split}" / dom / zone / "msk" / f"MSK_{k:06d}.tif",
-                       msk, x0=x0)
+            _write_tif(
+                root / f"flair_aerial_{split}" / dom / zone / "img" / f"IMG_{k:06d}.tif", img, x0=x0
+            )
+            _write_tif(
+                root / f"flair_labels_{split}" / dom / zone / "msk" / f"MSK_{k:06d}.tif", msk, x0=x0
+            )
     return root
 
 
@@ -116,8 +135,9 @@ def trained(flair_root: Path):
     torch.set_num_threads(1)
     samples = [s for s in scan_flair(flair_root) if s.split == "train"]
     ds = flair_dataset(samples, ("red", "green", "blue"), augment=True, seed=1)
-    seg = make_segmenter(bands=("red", "green", "blue"), mean=(120,) * 3, std=(70,) * 3,
-                         seed=0, **TINY)
+    seg = make_segmenter(
+        bands=("red", "green", "blue"), mean=(120,) * 3, std=(70,) * 3, seed=0, **TINY
+    )
     hist = train(seg, ds, config=TrainConfig(epochs=12, batch_size=4, lr=3e-3, seed=0))
     return seg, hist
 
@@ -145,8 +165,9 @@ class ConstantModel:
 
     def scores(self, images: np.ndarray) -> np.ndarray:
         s = np.array([0.19, 0.2, 0.21, 0.2, 0.2], np.float32)
-        return np.broadcast_to(s[None, :, None, None],
-                               (images.shape[0], 5, *images.shape[2:])).copy()
+        return np.broadcast_to(
+            s[None, :, None, None], (images.shape[0], 5, *images.shape[2:])
+        ).copy()
 
 
 def _grid(shape, res=1.0, x0=500000.0, y0=4000000.0, crs="EPSG:32610") -> GridSpec:
@@ -283,15 +304,20 @@ def test_checkpoint_resume_matches_uninterrupted(tmp_path: Path):
     h_straight = train(straight, data(), config=cfg3)
     ck = tmp_path / "run" / "checkpoint.pt"
     part = fresh()
-    train(part, data(), config=TrainConfig(epochs=2, batch_size=2, lr=2e-3, seed=4),
-          checkpoint_path=ck)
+    train(
+        part,
+        data(),
+        config=TrainConfig(epochs=2, batch_size=2, lr=2e-3, seed=4),
+        checkpoint_path=ck,
+    )
     assert ck.exists() and not list(ck.parent.glob(".*tmp*"))
     resumed = fresh()
     h_res = train(resumed, data(), config=cfg3, checkpoint_path=ck, resume=True)
     assert [h.epoch for h in h_res] == [1, 2, 3]
     assert h_res[-1].steps == h_straight[-1].steps
-    for a, b in zip(straight.model.state_dict().values(), resumed.model.state_dict().values(),
-                    strict=True):
+    for a, b in zip(
+        straight.model.state_dict().values(), resumed.model.state_dict().values(), strict=True
+    ):
         torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-6)
 
 
@@ -338,8 +364,10 @@ def test_wrong_model_directories_are_refused(trained, tmp_path: Path):
 
 
 # --------------------------------------------------------------------------- inference
-@pytest.mark.parametrize(("shape", "window", "overlap", "batch"),
-                         [((150, 330), 64, 16, 3), ((97, 61), 32, 31, 1), ((20, 300), 64, 0, 8)])
+@pytest.mark.parametrize(
+    ("shape", "window", "overlap", "batch"),
+    [((150, 330), 64, 16, 3), ((97, 61), 32, 31, 1), ((20, 300), 64, 0, 8)],
+)
 def test_tiled_inference_has_no_seams(shape, window, overlap, batch):
     rng = np.random.default_rng(7)
     codes = rng.integers(1, 6, shape)
@@ -374,8 +402,9 @@ def test_real_model_tiled_matches_untiled_away_from_border(trained):
     seg, _ = trained
     rng = np.random.default_rng(11)
     sem = np.kron(rng.integers(1, 6, (6, 8)), np.ones((32, 32), np.int64))  # 192 x 256
-    img = np.clip(COLOURS[sem][..., :3].transpose(2, 0, 1) + rng.normal(0, 8, (3, *sem.shape)),
-                  0, 255).astype(np.uint8)
+    img = np.clip(
+        COLOURS[sem][..., :3].transpose(2, 0, 1) + rng.normal(0, 8, (3, *sem.shape)), 0, 255
+    ).astype(np.uint8)
     untiled = segment_array(seg, img, window=256, overlap=0)
     tiled = segment_array(seg, img, window=64, overlap=32, batch_size=8)
     inner = (slice(8, -8), slice(8, -8))
@@ -388,8 +417,7 @@ def test_output_is_georeferenced_like_input_and_bands_are_checked(trained):
     seg, _ = trained
     g = _grid((70, 90), res=0.3, crs="EPSG:2154", x0=651000.0, y0=6861000.0)
     rgbn = Raster(np.full((4, 70, 90), 100, np.uint8), g, ("red", "green", "blue", "nir"))
-    out = segment_raster(seg, rgbn.select(["nir", "blue", "green", "red"]), window=64,
-                         overlap=16)
+    out = segment_raster(seg, rgbn.select(["nir", "blue", "green", "red"]), window=64, overlap=16)
     assert out.grid == g and out.band_names == ("semantic",) and out.data.dtype == np.uint8
     seg4 = make_segmenter(bands=("red", "green", "blue", "nir"), **TINY)
     with pytest.raises(InputError, match=r"lacks band\(s\) \['nir'\]"):
@@ -404,8 +432,9 @@ def test_project_max_class_matches_block_reduce():
     got = project_max_class(src, coarse)
     np.testing.assert_array_equal(got, codes.reshape(10, 4, 15, 4).max(axis=(1, 3)))
     fine = _grid((80, 120), res=0.5)
-    np.testing.assert_array_equal(project_max_class(src, fine),
-                                  np.repeat(np.repeat(codes, 2, 0), 2, 1))
+    np.testing.assert_array_equal(
+        project_max_class(src, fine), np.repeat(np.repeat(codes, 2, 0), 2, 1)
+    )
     off = _grid((5, 5), res=4.0, x0=500000.0 + 40 * 4)  # beside the image
     assert not project_max_class(src, off).any()
     utm = src.grid.crs
@@ -418,8 +447,9 @@ def test_project_max_class_matches_block_reduce():
 def test_segment_image_to_grid_uses_the_max_class():
     rng = np.random.default_rng(5)
     codes = rng.integers(1, 6, (120, 160))
-    img = Raster(np.stack([codes - 1] * 3).astype(np.uint8), _grid((120, 160)),
-                 ("red", "green", "blue"))
+    img = Raster(
+        np.stack([codes - 1] * 3).astype(np.uint8), _grid((120, 160)), ("red", "green", "blue")
+    )
     grid = _grid((10, 12), res=8.0, x0=500000.0 + 16, y0=4000000.0 - 8)
     out = segment_image_to_grid(PixelModel(), img, grid, window=64, overlap=16)
     assert out.grid == grid and out.band_names == ("semantic",)
@@ -431,33 +461,80 @@ def test_segment_image_to_grid_uses_the_max_class():
 def test_cli_train_predict_eval(tmp_path: Path, capsys: pytest.CaptureFixture[str]):
     root = write_flair(tmp_path / "flair", n_train=6, n_test=2, size=64, seed=3)
     model = tmp_path / "model"
-    rc = main(["segment", "train", "--flair", str(root), "-o", str(model), "--epochs", "2",
-               "--preset", "mit-tiny", "--batch-size", "4", "--lr", "3e-3", "--threads", "1"])
+    rc = main(
+        [
+            "segment",
+            "train",
+            "--flair",
+            str(root),
+            "-o",
+            str(model),
+            "--epochs",
+            "2",
+            "--preset",
+            "mit-tiny",
+            "--batch-size",
+            "4",
+            "--lr",
+            "3e-3",
+            "--threads",
+            "1",
+        ]
+    )
     out = capsys.readouterr().out
     assert rc == 0, out
     assert "epoch   2" in out and "mIoU" in out
     assert (model / "trailblazer.json").is_file() and (model / "checkpoint.pt").is_file()
     # Resume to 3 epochs continues after epoch 2.
-    rc = main(["segment", "train", "--flair", str(root), "-o", str(model), "--epochs", "3",
-               "--resume"])
+    rc = main(
+        ["segment", "train", "--flair", str(root), "-o", str(model), "--epochs", "3", "--resume"]
+    )
     out = capsys.readouterr().out
     assert rc == 0 and "resuming" in out and "epoch   3" in out and "epoch   1" not in out
 
     photo = tmp_path / "photo.tif"
     rng = np.random.default_rng(0)
-    _write_tif(photo, rng.integers(0, 255, (3, 100, 140)).astype(np.uint8), res=0.5,
-               descriptions=["red", "green", "blue"])
+    _write_tif(
+        photo,
+        rng.integers(0, 255, (3, 100, 140)).astype(np.uint8),
+        res=0.5,
+        descriptions=["red", "green", "blue"],
+    )
     sem_path = tmp_path / "semantic.tif"
-    rc = main(["segment", "predict", "--model", str(model), "--image", str(photo),
-               "-o", str(sem_path), "--window", "64", "--overlap", "16"])
+    rc = main(
+        [
+            "segment",
+            "predict",
+            "--model",
+            str(model),
+            "--image",
+            str(photo),
+            "-o",
+            str(sem_path),
+            "--window",
+            "64",
+            "--overlap",
+            "16",
+        ]
+    )
     assert rc == 0, capsys.readouterr().err
     with rasterio.open(photo) as a, rasterio.open(sem_path) as b:
         assert (a.crs, a.transform, a.shape) == (b.crs, b.transform, b.shape)
         assert b.count == 1 and b.descriptions == ("semantic",)
         assert set(np.unique(b.read(1))) <= {1, 2, 3, 4, 5}
     capsys.readouterr()
-    rc = main(["segment", "eval", "--model", str(model), "--flair", str(root),
-               "--json", str(tmp_path / "scores.json")])
+    rc = main(
+        [
+            "segment",
+            "eval",
+            "--model",
+            str(model),
+            "--flair",
+            str(root),
+            "--json",
+            str(tmp_path / "scores.json"),
+        ]
+    )
     out = capsys.readouterr().out
     assert rc == 0 and "test patches" in out and "paper" in out and "82.50" in out
     assert json.loads((tmp_path / "scores.json").read_text())["patches"] == 2
@@ -466,14 +543,36 @@ def test_cli_train_predict_eval(tmp_path: Path, capsys: pytest.CaptureFixture[st
 def test_cli_errors_are_one_line(tmp_path: Path, capsys: pytest.CaptureFixture[str]):
     photo = tmp_path / "photo.tif"
     _write_tif(photo, np.zeros((3, 10, 10), np.uint8))
-    rc = main(["segment", "predict", "--model", str(tmp_path), "--image", str(photo),
-               "-o", str(tmp_path / "o.tif")])
+    rc = main(
+        [
+            "segment",
+            "predict",
+            "--model",
+            str(tmp_path),
+            "--image",
+            str(photo),
+            "-o",
+            str(tmp_path / "o.tif"),
+        ]
+    )
     err = capsys.readouterr().err
     assert rc == 2 and "not a Trailblazer segmentation model" in err
     root = write_flair(tmp_path / "flair", n_train=2, n_test=0, size=32)
     msk = next(root.rglob("MSK_*.tif"))
     _write_tif(msk, np.full((32, 32), 25, np.uint8))
-    rc = main(["segment", "train", "--flair", str(root), "-o", str(tmp_path / "m"),
-               "--epochs", "1", "--preset", "mit-tiny"])
+    rc = main(
+        [
+            "segment",
+            "train",
+            "--flair",
+            str(root),
+            "-o",
+            str(tmp_path / "m"),
+            "--epochs",
+            "1",
+            "--preset",
+            "mit-tiny",
+        ]
+    )
     err = capsys.readouterr().err
     assert rc == 2 and msk.name in err and "outside FLAIR's 1–19" in err

@@ -46,10 +46,12 @@ def grid(res: float = 30.0, w: float = 1200.0, h: float = 900.0) -> GridSpec:
     return GridSpec.from_bounds((X0, Y0, X0 + w, Y0 + h), res, UTM)
 
 
-def write_osm(path: Path, ways: list[tuple[list[tuple[float, float]], dict[str, str]]],
-              nodes: list[tuple[float, float, dict[str, str]]] = (),  # type: ignore[assignment]
-              multipolygons: list[tuple[list[tuple[float, float]], dict[str, str]]] = (),  # type: ignore[assignment]
-              ) -> Path:
+def write_osm(
+    path: Path,
+    ways: list[tuple[list[tuple[float, float]], dict[str, str]]],
+    nodes: list[tuple[float, float, dict[str, str]]] = (),  # type: ignore[assignment]
+    multipolygons: list[tuple[list[tuple[float, float]], dict[str, str]]] = (),  # type: ignore[assignment]
+) -> Path:
     """Tiny OSM XML writer: coordinates in UTM metres relative to (X0, Y0)."""
     out: list[str] = []
     ways_xml: list[str] = []
@@ -85,10 +87,15 @@ def write_osm(path: Path, ways: list[tuple[list[tuple[float, float]], dict[str, 
     for xy, tags in multipolygons:
         w = way(xy, {"_closed": "1"})
         t = "".join(f'<tag k="{k}" v="{v}"/>' for k, v in {"type": "multipolygon", **tags}.items())
-        rels.append(f'<relation id="{new_id()}" version="1">'
-                    f'<member type="way" ref="{w}" role="outer"/>{t}</relation>')
-    path.write_text("<?xml version='1.0' encoding='UTF-8'?>\n<osm version=\"0.6\">\n"
-                    + "\n".join(out + ways_xml + rels) + "\n</osm>\n")
+        rels.append(
+            f'<relation id="{new_id()}" version="1">'
+            f'<member type="way" ref="{w}" role="outer"/>{t}</relation>'
+        )
+    path.write_text(
+        "<?xml version='1.0' encoding='UTF-8'?>\n<osm version=\"0.6\">\n"
+        + "\n".join(out + ways_xml + rels)
+        + "\n</osm>\n"
+    )
     return path
 
 
@@ -97,16 +104,18 @@ def rect(x0: float, y0: float, x1: float, y1: float) -> list[tuple[float, float]
 
 
 def in_grid_crs(geom: shapely.Geometry, g: GridSpec) -> shapely.Geometry:
-    return shapely.transform(geom, lambda x, y: transform_points(x, y, "EPSG:4326", g.crs),
-                             interleaved=False)
+    return shapely.transform(
+        geom, lambda x, y: transform_points(x, y, "EPSG:4326", g.crs), interleaved=False
+    )
 
 
 def centres(g: GridSpec) -> tuple[np.ndarray, np.ndarray]:
     return g.cell_centers()
 
 
-def check_line_burn(mask: np.ndarray, line: shapely.Geometry, width: float, g: GridSpec,
-                    connected: bool = True) -> None:
+def check_line_burn(
+    mask: np.ndarray, line: shapely.Geometry, width: float, g: GridSpec, connected: bool = True
+) -> None:
     """The oracle: cells within width/2 set, nothing beyond width/2 + a diagonal, one chain."""
     cx, cy = centres(g)
     d = shapely.distance(shapely.points(cx, cy), line)
@@ -211,14 +220,16 @@ def test_geographic_grid_is_refused(scene, table) -> None:  # type: ignore[no-un
 def test_user_table_changes_raster(tmp_path: Path, scene) -> None:  # type: ignore[no-untyped-def]
     osm, g, r = scene
     user = tmp_path / "t.toml"
-    user.write_text(textwrap.dedent("""
+    user.write_text(
+        textwrap.dedent("""
         [areas.landuse]
         forest = "non_traversable"
         [lines.highway.track]
         width_m = 200.0
         [lines.highway.track.tracktype]
         grade3 = 200.0
-    """))
+    """)
+    )
     r2 = rasterize_osm(osm, g, load_class_table(user))
     lc, lc2 = r.band("landcover"), r2.band("landcover")
     assert ((lc == 3) == (lc2 == 2)).all() and (lc2 != 3).all()
@@ -277,9 +288,16 @@ def test_exclude_tracks(crossings, table) -> None:  # type: ignore[no-untyped-de
     tracks = r.band("tracks").astype(bool)
     assert (full[tracks] == 1).mean() > 0.5
     np.testing.assert_array_equal(full[~tracks], without[~tracks])
-    rebuilt = compose_semantic(r.band("landcover"),
-                               {"waterways": r.band("waterways"), "roads": r.band("roads"),
-                                "paths": r.band("paths"), "fords": r.band("fords")}, table)
+    rebuilt = compose_semantic(
+        r.band("landcover"),
+        {
+            "waterways": r.band("waterways"),
+            "roads": r.band("roads"),
+            "paths": r.band("paths"),
+            "fords": r.band("fords"),
+        },
+        table,
+    )
     np.testing.assert_array_equal(without, rebuilt)
     assert without[cell(g, 900, 610)] == SemanticClass.WATER  # the stream shows again
     assert without[cell(g, 850, 610)] == SemanticClass.TRAVERSABLE  # meadow below
@@ -294,8 +312,7 @@ def test_compose_precedence_and_errors(table) -> None:  # type: ignore[no-untype
     fords = np.array([[0, 1, 1, 1, 0]], dtype=np.uint8)
     out = compose_semantic(lc, {"paths": one, "fords": fords}, table)
     assert out.tolist() == [[1, 1, 1, 5, 1]]  # a ford keeps only water
-    assert compose_semantic(lc, {"paths": one}, table, exclude=("paths",)).tolist() \
-        == lc.tolist()
+    assert compose_semantic(lc, {"paths": one}, table, exclude=("paths",)).tolist() == lc.tolist()
     with pytest.raises(InputError, match="rails"):
         compose_semantic(lc, {"rails": one}, table)
     with pytest.raises(InputError, match="rails"):
@@ -318,11 +335,19 @@ def test_rasterizer_property(pts: list[tuple[float, float]], width: float) -> No
     if line_utm.length < 1.0:
         return
     line_ll = shapely.transform(
-        line_utm, lambda x, y: transform_points(x, y, UTM, "EPSG:4326"), interleaved=False)
+        line_utm, lambda x, y: transform_points(x, y, UTM, "EPSG:4326"), interleaved=False
+    )
     frame = gpd.GeoDataFrame(
-        {"osm_type": ["way"], "osm_id": [1], "category": ["highway"],
-         "kind": ["highway=track"], "tags": [{"highway": "track", "width": f"{width:.3f}"}]},
-        geometry=[line_ll], crs="EPSG:4326")
+        {
+            "osm_type": ["way"],
+            "osm_id": [1],
+            "category": ["highway"],
+            "kind": ["highway=track"],
+            "tags": [{"highway": "track", "width": f"{width:.3f}"}],
+        },
+        geometry=[line_ll],
+        crs="EPSG:4326",
+    )
     table = load_class_table()
     r = rasterize_osm(OsmData(frame, Path("synthetic.osm")), _G10, table)
     w = float(f"{width:.3f}")
@@ -333,8 +358,7 @@ def test_rasterizer_property(pts: list[tuple[float, float]], width: float) -> No
 @pytest.fixture(scope="module")
 def bayreuth(shared_data: Path, table):  # type: ignore[no-untyped-def]
     osm = read_osm(shared_data / "osm" / "north-bayreuth.osm.gz")
-    g = GridSpec.from_bounds((11.40, 49.88, 11.67, 50.10), 30, "EPSG:32632",
-                             bounds_crs="EPSG:4326")
+    g = GridSpec.from_bounds((11.40, 49.88, 11.67, 50.10), 30, "EPSG:32632", bounds_crs="EPSG:4326")
     return osm, g, rasterize_osm(osm, g, table)
 
 

@@ -49,8 +49,9 @@ def test_layers_have_feature_stack_meanings() -> None:
     # slope is the slope of the height layer on the world's grid
     from trailblazer.features.terrain import slope_degrees
 
-    np.testing.assert_allclose(w.slope, slope_degrees(w.height.astype(np.float64), w.grid),
-                               atol=1e-3)
+    np.testing.assert_allclose(
+        w.slope, slope_degrees(w.height.astype(np.float64), w.grid), atol=1e-3
+    )
     lethal = np.isin(w.surface, [Surface.WATER, Surface.BUILDING, Surface.ROCK])
     assert bool(np.isinf(w.true_cost[lethal]).all())
     steep = w.ground_slope > VehicleProfile().max_slope_deg
@@ -151,8 +152,9 @@ def test_flow_accumulation_oracle() -> None:
     z = np.add.outer(np.arange(6.0), np.zeros(4))  # a plane tilted towards row 0
     acc = flow_accumulation(z)
     assert acc[:, 1].tolist()[1:] == [5.0, 4.0, 3.0, 2.0, 1.0]
-    lakes, _, _ = water_bodies(np.pad(np.zeros((6, 6)), 3, constant_values=5.0), 1.0,
-                                    lake_depth_m=1.0)
+    lakes, _, _ = water_bodies(
+        np.pad(np.zeros((6, 6)), 3, constant_values=5.0), 1.0, lake_depth_m=1.0
+    )
     assert lakes[4:8, 4:8].all() and not lakes[0].any()
 
 

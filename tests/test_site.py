@@ -35,9 +35,19 @@ def site_run(tmp_path_factory):
 
 def test_all_stages_and_exports(site_run):
     out = site_run / "out"
-    for name in ("costmap.tif", "costmap_nav2.yaml", "costmap_nav2.pgm", "costmap_occupancy.json",
-                 "route.geojson", "route.gpkg", "route.csv", "route_waypoints.csv", "route.kml",
-                 "route.png", "map.html"):
+    for name in (
+        "costmap.tif",
+        "costmap_nav2.yaml",
+        "costmap_nav2.pgm",
+        "costmap_occupancy.json",
+        "route.geojson",
+        "route.gpkg",
+        "route.csv",
+        "route_waypoints.csv",
+        "route.kml",
+        "route.png",
+        "map.html",
+    ):
         assert (out / name).is_file(), name
     cost = read_raster(out / "costmap.tif")
     feats = read_raster(out / ".trailblazer" / "features.tif")
@@ -48,8 +58,10 @@ def test_all_stages_and_exports(site_run):
 
 def test_waypoints_come_back_in_place(site_run):
     doc = json.loads((site_run / "out" / "route.geojson").read_text())
-    wps = sorted((f for f in doc["features"] if f["properties"]["kind"] == "waypoint"),
-                 key=lambda f: f["properties"]["index"])
+    wps = sorted(
+        (f for f in doc["features"] if f["properties"]["kind"] == "waypoint"),
+        key=lambda f: f["properties"]["index"],
+    )
     assert len(wps) == len(DEMO_WAYPOINTS)
     for f, (lon, lat) in zip(wps, DEMO_WAYPOINTS, strict=True):
         if f["properties"].get("snapped"):
@@ -65,8 +77,9 @@ def test_waypoints_come_back_in_place(site_run):
     rows = (site_run / "out" / "route_waypoints.csv").read_text().splitlines()
     header = rows[0].split(",")
     first = dict(zip(header, rows[1].split(","), strict=True))
-    x, y = transform_points([DEMO_WAYPOINTS[0][0]], [DEMO_WAYPOINTS[0][1]], "EPSG:4326",
-                            "EPSG:32632")
+    x, y = transform_points(
+        [DEMO_WAYPOINTS[0][0]], [DEMO_WAYPOINTS[0][1]], "EPSG:4326", "EPSG:32632"
+    )
     assert abs(float(first["easting"]) - x[0]) < 1 and abs(float(first["northing"]) - y[0]) < 1
 
 
@@ -108,8 +121,12 @@ def test_second_run_does_no_work(site_run, capsys):
     before = {p: p.stat().st_mtime_ns for p in (site_run / "out").iterdir() if p.is_file()}
     assert main(["run", str(site_run), "--json"]) == 0
     summary = json.loads(capsys.readouterr().out)
-    assert summary["ran"] == [] and summary["skipped"] == ["features", "costmap", "route",
-                                                           "exports"]
+    assert summary["ran"] == [] and summary["skipped"] == [
+        "features",
+        "costmap",
+        "route",
+        "exports",
+    ]
     after = {p: p.stat().st_mtime_ns for p in (site_run / "out").iterdir() if p.is_file()}
     assert before == after
 
@@ -191,8 +208,16 @@ def test_demo_command(tmp_path, capsys):
     """`trailblazer demo` (`make demo`): every export and picture; a rerun does no work."""
     out = tmp_path / "demo_out"
     assert main(["demo", str(out)]) == 0
-    for name in ("features.png", "route.png", "map.html", "training_curves.png", "costmap.tif",
-                 "route.geojson", "costmap_nav2.yaml", "route.kml"):
+    for name in (
+        "features.png",
+        "route.png",
+        "map.html",
+        "training_curves.png",
+        "costmap.tif",
+        "route.geojson",
+        "costmap_nav2.yaml",
+        "route.kml",
+    ):
         assert (out / name).is_file(), name
     capsys.readouterr()
     mtimes = {p: p.stat().st_mtime_ns for p in out.iterdir() if p.is_file()}

@@ -16,7 +16,9 @@ def write(tmp_path, text: str):
 
 
 def test_valid_config_resolves_paths(tmp_path):
-    p = write(tmp_path, """
+    p = write(
+        tmp_path,
+        """
 [site]
 name = "x"
 resolution = 30
@@ -30,7 +32,8 @@ waypoints = [[11.5, 50.0], [11.6, 50.01]]
 [outputs]
 dir = "results"
 nav2_mode = "scale"
-""")
+""",
+    )
     c = load_site_config(p)
     assert c.dem == ((tmp_path / "dem.tif").resolve(),)
     assert c.resolution == 30.0 and c.crs == "auto" and c.model == "default"
@@ -53,8 +56,9 @@ def test_unknown_section(tmp_path):
 
 def test_missing_file_names_file_and_line(tmp_path):
     p = write(tmp_path, "[site]\nresolution = 30\n[inputs]\nosm = 'nowhere.osm.gz'\n")
-    with pytest.raises(ConfigError,
-                       match=r"site.toml:4: \[inputs\] osm: file not found: .*nowhere"):
+    with pytest.raises(
+        ConfigError, match=r"site.toml:4: \[inputs\] osm: file not found: .*nowhere"
+    ):
         load_site_config(p)
 
 
@@ -84,9 +88,11 @@ def test_not_toml_and_missing(tmp_path):
 def test_text_roundtrip(tmp_path):
     from trailblazer.site.config import site_config_text
 
-    raw = {"site": {"name": 'a "quoted" name', "resolution": 30.0, "bounds": [1, 2.5, 3, 4]},
-           "inputs": {"dem": [str(tmp_path / "dem.tif")]},
-           "route": {"waypoints": [[11.5, 50.0], [11.6, 50.1]]}}
+    raw = {
+        "site": {"name": 'a "quoted" name', "resolution": 30.0, "bounds": [1, 2.5, 3, 4]},
+        "inputs": {"dem": [str(tmp_path / "dem.tif")]},
+        "route": {"waypoints": [[11.5, 50.0], [11.6, 50.1]]},
+    }
     (tmp_path / "dem.tif").write_bytes(b"")
     p = tmp_path / "x.toml"
     p.write_text(site_config_text(raw, header="made by a test"))

@@ -26,8 +26,9 @@ def test_plane_projected(gx, gy):
 
 def test_plane_in_feet():
     # NAD83(HARN) Oregon Lambert, international feet: z in metres, slopes use metres
-    g = GridSpec.from_bounds((636000, 848900, 637000, 849500), 3.048,
-                             "EPSG:2994")  # NAD83(HARN) / Oregon GIC Lambert (ft)
+    g = GridSpec.from_bounds(
+        (636000, 848900, 637000, 849500), 3.048, "EPSG:2994"
+    )  # NAD83(HARN) / Oregon GIC Lambert (ft)
     assert g.res[0] == pytest.approx(10.0)
     x, _ = g.cell_centers()
     z = 0.2 * (x - 636000) * 0.3048  # 0.2 m per metre eastward
@@ -54,8 +55,9 @@ def test_geographic_plane_50n():
     lon0, lat0 = 11.0, 49.9
     # geodesic metres east and north of the origin
     _, _, de = geod.inv(np.full_like(lon, lon0), lat, lon, lat)
-    _, _, dn = geod.inv(np.full_like(lat, lon0), np.full_like(lat, lat0), np.full_like(lat, lon0),
-                        lat)
+    _, _, dn = geod.inv(
+        np.full_like(lat, lon0), np.full_like(lat, lat0), np.full_like(lat, lon0), lat
+    )
     gx, gy = 0.05, 0.12
     z = gx * de + gy * dn
     s = slope_degrees(z, g)

@@ -36,11 +36,11 @@ def test_segment_fits_window(seed: int, size: int) -> None:
     steps[(steps == 0).all(axis=1)] = [1, 0]
     path = np.cumsum(steps, axis=0) + 50
     a, b = segment_in_window(path, size, rng)
-    seg = path[a:b + 1]
+    seg = path[a : b + 1]
     assert 0 <= a <= b < len(path)
     assert (seg.max(axis=0) - seg.min(axis=0) < size).all()
     if b + 1 < len(path):  # maximal: one more cell would not fit
-        ext = path[a:b + 2]
+        ext = path[a : b + 2]
         assert ((ext.max(axis=0) - ext.min(axis=0)) >= size).any()
 
 
@@ -82,8 +82,14 @@ def test_from_stack_and_split(small_data: PathDataset) -> None:
     tr, va = small_data.split(0.25, seed=3)
     assert len(tr) + len(va) == len(small_data)
     assert not set(tr.image_of.tolist()) & set(va.image_of.tolist())
-    assert free_mask(np.array([0, 1, 2, 3, 4, 5])).tolist() == [True, True, False, True,
-                                                                 False, False]
+    assert free_mask(np.array([0, 1, 2, 3, 4, 5])).tolist() == [
+        True,
+        True,
+        False,
+        True,
+        False,
+        False,
+    ]
 
 
 def test_loss_is_mean_l1() -> None:
@@ -125,8 +131,11 @@ def test_trainer_adds_the_path_cost_margin_term(small_data: PathDataset) -> None
 
 
 @pytest.mark.parametrize("path_cost_weight", [0.0, 1.0])
-def test_resume_is_exact(small_data: PathDataset, tmp_path,  # type: ignore[no-untyped-def]
-                         path_cost_weight: float) -> None:
+def test_resume_is_exact(
+    small_data: PathDataset,
+    tmp_path,  # type: ignore[no-untyped-def]
+    path_cost_weight: float,
+) -> None:
     from trailblazer.models.files import load_checkpoint, save_checkpoint
 
     tr, va = small_data.split(0.25, seed=0)
@@ -167,24 +176,28 @@ def test_mhd_oracle() -> None:
     rng = np.random.default_rng(0)
     p, q = rng.integers(0, 20, (7, 2)), rng.integers(0, 20, (5, 2))
     d = np.hypot(*(p[:, None, :] - q[None, :, :]).transpose(2, 0, 1))
-    assert modified_hausdorff(p, q) == pytest.approx(max(d.min(1).mean(), d.min(0).mean()),
-                                                     abs=1e-4)
+    assert modified_hausdorff(p, q) == pytest.approx(
+        max(d.min(1).mean(), d.min(0).mean()), abs=1e-4
+    )
 
 
 def test_evaluate_true_cost_is_optimal(small_data: PathDataset) -> None:
     n = 6
     x = small_data.images[:n].astype(np.float32)
     tc = np.asarray(small_data.true_cost[:n], dtype=np.float64)
-    maps = {"true_cost": tc, "hand_tuned": hand_tuned_costmap(x),
-            "flat": np.ones_like(tc)}
-    rep = evaluate_costmaps(maps, true_cost=tc, free=small_data.free[:n],
-                            paths=small_data.paths[:n],
-                            expert_cost=small_data.expert_cost[:n], cell_size_m=4.0)
+    maps = {"true_cost": tc, "hand_tuned": hand_tuned_costmap(x), "flat": np.ones_like(tc)}
+    rep = evaluate_costmaps(
+        maps,
+        true_cost=tc,
+        free=small_data.free[:n],
+        paths=small_data.paths[:n],
+        expert_cost=small_data.expert_cost[:n],
+        cell_size_m=4.0,
+    )
     s = rep["summary"]
     assert s["true_cost"]["path_cost_ratio_median"] == pytest.approx(1.0)
     assert s["true_cost"]["success_rate"] == 1.0
     for m in ("hand_tuned", "flat"):
         assert s[m]["path_cost_ratio_median"] >= 1.0 - 1e-9
-        assert set(s[m]) >= {"path_cost_ratio_median", "mhd_median_m", "history_l1",
-                             "success_rate"}
+        assert set(s[m]) >= {"path_cost_ratio_median", "mhd_median_m", "history_l1", "success_rate"}
     assert all(0 <= r["methods"]["flat"]["history_l1"] <= 1 for r in rep["instances"])

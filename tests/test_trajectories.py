@@ -26,8 +26,9 @@ def _lonlat(x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return transform_points(np.asarray(x) + X0, np.asarray(y) + Y0, UTM, "EPSG:4326")
 
 
-def _write_gpx(path: Path, lon: np.ndarray, lat: np.ndarray, seconds: np.ndarray | None,
-               version: str = "1.1") -> Path:
+def _write_gpx(
+    path: Path, lon: np.ndarray, lat: np.ndarray, seconds: np.ndarray | None, version: str = "1.1"
+) -> Path:
     pts = []
     for k, (a, b) in enumerate(zip(lon, lat, strict=True)):
         t = ""
@@ -35,11 +36,16 @@ def _write_gpx(path: Path, lon: np.ndarray, lat: np.ndarray, seconds: np.ndarray
             s = int(seconds[k])
             t = f"<time>2021-05-01T{s // 3600:02d}:{s // 60 % 60:02d}:{s % 60:02d}Z</time>"
         pts.append(f'<trkpt lat="{b:.8f}" lon="{a:.8f}"><ele>400</ele>{t}</trkpt>')
-    ns = "http://www.topografix.com/GPX/1/1" if version == "1.1" else \
-        "http://www.topografix.com/GPX/1/0"
-    path.write_text(f'<?xml version="1.0"?><gpx version="{version}" creator="test" '
-                    f'xmlns="{ns}"><trk><name>walk</name><trkseg>{"".join(pts)}'
-                    f'</trkseg></trk></gpx>')
+    ns = (
+        "http://www.topografix.com/GPX/1/1"
+        if version == "1.1"
+        else "http://www.topografix.com/GPX/1/0"
+    )
+    path.write_text(
+        f'<?xml version="1.0"?><gpx version="{version}" creator="test" '
+        f'xmlns="{ns}"><trk><name>walk</name><trkseg>{"".join(pts)}'
+        f"</trkseg></trk></gpx>"
+    )
     return path
 
 
@@ -76,8 +82,9 @@ def test_real_gpx_become_connected_paths_on_the_track(shared_data: Path, name: s
     assert tracks and all(len(t) for t in tracks)
     lon = np.concatenate([t.lon for t in tracks])
     lat = np.concatenate([t.lat for t in tracks])
-    grid = GridSpec.from_bounds((lon.min(), lat.min(), lon.max(), lat.max()), 30.0, "auto",
-                                bounds_crs="EPSG:4326")
+    grid = GridSpec.from_bounds(
+        (lon.min(), lat.min(), lon.max(), lat.max()), 30.0, "auto", bounds_crs="EPSG:4326"
+    )
     trajs = tj.gpx_trajectories(tracks, grid)
     assert trajs
     for trk in tracks:
@@ -161,8 +168,8 @@ def test_fixes_off_the_grid_are_dropped(tmp_path: Path) -> None:
     (traj,) = tj.gpx_trajectories([trk], grid)
     _assert_valid(traj.cells, grid)
     row = int(grid.rowcol(X0 + 500.0, Y0 + 450.0)[0])
-    assert traj.cells[0].tolist() == [row, 0]          # enters at the west edge
-    assert traj.cells[-1, 1] == grid.shape[1] - 1      # leaves at the east edge
+    assert traj.cells[0].tolist() == [row, 0]  # enters at the west edge
+    assert traj.cells[-1, 1] == grid.shape[1] - 1  # leaves at the east edge
     assert (traj.cells[:, 0] == row).all()
 
 
@@ -175,15 +182,23 @@ def test_out_and_back_walk_gives_two_paths() -> None:
     assert pieces[0][0].tolist() == [5, 2] and pieces[1][-1].tolist() == [5, 2]
 
 
-@pytest.mark.parametrize("text,problem", [
-    ("this is not xml", "not a readable GPX"),
-    ('<?xml version="1.0"?><gpx version="1.1" creator="t" '
-     'xmlns="http://www.topografix.com/GPX/1/1"><trk><trkseg></trkseg></trk></gpx>',
-     "no track or route points"),
-    ('<?xml version="1.0"?><gpx version="1.1" creator="t" '
-     'xmlns="http://www.topografix.com/GPX/1/1"><trk><trkseg><trkpt lat="95" lon="11">'
-     '</trkpt></trkseg></trk></gpx>', "out of range"),
-])
+@pytest.mark.parametrize(
+    "text,problem",
+    [
+        ("this is not xml", "not a readable GPX"),
+        (
+            '<?xml version="1.0"?><gpx version="1.1" creator="t" '
+            'xmlns="http://www.topografix.com/GPX/1/1"><trk><trkseg></trkseg></trk></gpx>',
+            "no track or route points",
+        ),
+        (
+            '<?xml version="1.0"?><gpx version="1.1" creator="t" '
+            'xmlns="http://www.topografix.com/GPX/1/1"><trk><trkseg><trkpt lat="95" lon="11">'
+            "</trkpt></trkseg></trk></gpx>",
+            "out of range",
+        ),
+    ],
+)
 def test_bad_gpx_files_name_the_file(tmp_path: Path, text: str, problem: str) -> None:
     p = tmp_path / "bad.gpx"
     p.write_text(text)
@@ -213,10 +228,10 @@ def _osm_xml(ways: dict[str, list[tuple[float, float]]]) -> str:
             refs.append(f'<nd ref="{nid}"/>')
             nid += 1
         kind = value.split("#")[0]
-        wxml.append(f'<way id="{wid}" version="1">{"".join(refs)}'
-                    f'<tag k="highway" v="{kind}"/></way>')
-    return ('<?xml version="1.0"?><osm version="0.6">' + "".join(nodes) + "".join(wxml)
-            + "</osm>")
+        wxml.append(
+            f'<way id="{wid}" version="1">{"".join(refs)}<tag k="highway" v="{kind}"/></way>'
+        )
+    return '<?xml version="1.0"?><osm version="0.6">' + "".join(nodes) + "".join(wxml) + "</osm>"
 
 
 def test_osm_ways_become_paths_on_their_cells(tmp_path: Path) -> None:
@@ -228,7 +243,7 @@ def test_osm_ways_become_paths_on_their_cells(tmp_path: Path) -> None:
         "track": [(107.0, 107.0), (907.0, 137.0), (1507.0, 807.0), (1487.0, 1707.0)],
         "path": [(207.0, 1907.0), (267.0, 1007.0), (1007.0, 1057.0)],
         "track#2": [(1707.0, 207.0), (2607.0, 2607.0), (3407.0, 2707.0)],  # leaves the grid
-        "residential": [(107.0, 2507.0), (2007.0, 2507.0)],               # not a demo
+        "residential": [(107.0, 2507.0), (2007.0, 2507.0)],  # not a demo
     }
     p = tmp_path / "site.osm"
     p.write_text(_osm_xml(ways))
@@ -254,8 +269,9 @@ def test_osm_ways_become_paths_on_their_cells(tmp_path: Path) -> None:
     assert max(t.cells[-1, 1] for t in trajs) == grid.shape[1] - 1
     only_paths = tj.osm_way_trajectories(osm, grid, [("highway", "path")])
     assert [t.kind for t in only_paths] == ["highway=path"]
-    merged = tj.osm_way_trajectories(osm, grid, tj.parse_demo_tags("highway=track,path"),
-                                     merge=True)
+    merged = tj.osm_way_trajectories(
+        osm, grid, tj.parse_demo_tags("highway=track,path"), merge=True
+    )
     assert sum(len(t) for t in merged) >= sum(len(t) for t in trajs) - len(trajs)
 
 
@@ -273,14 +289,16 @@ def test_real_osm_tracks_are_valid_paths(shared_data: Path) -> None:
         _assert_valid(t.cells, grid)
         g = geoms[t.source]
         x, y = transform_points(*np.asarray(g.coords).T, "EPSG:4326", grid.crs)
-        assert _centre_distance_cells(t.cells, grid, shapely.LineString(np.c_[x, y])).max() \
-            <= 0.75
+        assert _centre_distance_cells(t.cells, grid, shapely.LineString(np.c_[x, y])).max() <= 0.75
 
 
 def test_parse_demo_tags() -> None:
     assert tj.parse_demo_tags(None) == tj.DEFAULT_DEMO_TAGS
     assert tj.parse_demo_tags("highway=track,path,waterway=stream") == (
-        ("highway", "track"), ("highway", "path"), ("waterway", "stream"))
+        ("highway", "track"),
+        ("highway", "path"),
+        ("waterway", "stream"),
+    )
     with pytest.raises(InputError):
         tj.parse_demo_tags("track")
     with pytest.raises(InputError):

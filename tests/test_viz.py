@@ -25,11 +25,21 @@ WAYPOINTS = [(11.5612, 49.9412), (11.5734, 49.9463), (11.5856, 49.9436)]
 
 
 def _route() -> dict:
-    feats = [{"type": "Feature", "properties": {"kind": "route", "cost": 10.0, "length_m": 2000.0},
-              "geometry": {"type": "LineString", "coordinates": [list(w) for w in WAYPOINTS]}}]
+    feats = [
+        {
+            "type": "Feature",
+            "properties": {"kind": "route", "cost": 10.0, "length_m": 2000.0},
+            "geometry": {"type": "LineString", "coordinates": [list(w) for w in WAYPOINTS]},
+        }
+    ]
     for i, w in enumerate(WAYPOINTS):
-        feats.append({"type": "Feature", "properties": {"kind": "waypoint", "index": i},
-                      "geometry": {"type": "Point", "coordinates": list(w)}})
+        feats.append(
+            {
+                "type": "Feature",
+                "properties": {"kind": "waypoint", "index": i},
+                "geometry": {"type": "Point", "coordinates": list(w)},
+            }
+        )
     return {"type": "FeatureCollection", "features": feats}
 
 
@@ -101,8 +111,15 @@ def test_training_curves():
     n = 20
     ep = np.arange(1, n + 1)
     val = 1.0 / ep + 0.02 * (ep - 12) ** 2 / n
-    fig = training_curves({"epoch": ep, "train_loss": 1.0 / ep, "val_loss": val,
-                           "lr": np.full(n, 1e-3), "note": ["x"] * n})
+    fig = training_curves(
+        {
+            "epoch": ep,
+            "train_loss": 1.0 / ep,
+            "val_loss": val,
+            "lr": np.full(n, 1e-3),
+            "note": ["x"] * n,
+        }
+    )
     assert len(fig.axes) == 2  # losses + other metrics (lr); text column ignored
     labels = [ln.get_label() for ln in fig.axes[0].lines]
     best = int(np.argmin(val))
@@ -135,5 +152,6 @@ def test_cli_curves(tmp_path):
     p = tmp_path / "log.csv"
     p.write_text("epoch,train_loss,val_loss\n1,0.9,1.0\n2,0.5,0.7\n")
     assert main(["export", "curves", str(p), "-o", str(tmp_path / "c.png")]) == 0
-    assert main(["export", "curves", str(tmp_path / "nope.csv"), "-o",
-                 str(tmp_path / "d.png")]) == 2
+    assert (
+        main(["export", "curves", str(tmp_path / "nope.csv"), "-o", str(tmp_path / "d.png")]) == 2
+    )

@@ -37,8 +37,9 @@ CELL_DZ = 30 * (abs(A) + abs(B))
 
 def test_plane_utm_to_other_utm_zone() -> None:
     # Same area on UTM zone 33: the plane is defined in zone-32 coordinates.
-    dst = GridSpec.from_bounds((X0 - 2000, Y0 - 2000, X0 + 2000, Y0 + 2000), 20, "EPSG:32633",
-                               bounds_crs="EPSG:32632")
+    dst = GridSpec.from_bounds(
+        (X0 - 2000, Y0 - 2000, X0 + 2000, Y0 + 2000), 20, "EPSG:32633", bounds_crs="EPSG:32632"
+    )
     x33, y33 = dst.cell_centers()
     x32, y32 = transform_points(x33, y33, "EPSG:32633", "EPSG:32632")
     want = _plane(x32, y32)
@@ -90,8 +91,9 @@ def test_nodata_stays_nodata_and_does_not_spread(tolerance: float) -> None:
     data = np.arange(100, dtype=np.float32).reshape(1, 10, 10)
     data[0, 4:6, 4:6] = np.nan
     fine = g.scaled(2)
-    out = reproject_raster(Raster(data, g, ("v",), float("nan")), fine, "bilinear",
-                           tolerance=tolerance).band("v")
+    out = reproject_raster(
+        Raster(data, g, ("v",), float("nan")), fine, "bilinear", tolerance=tolerance
+    ).band("v")
     # Output cells whose centre falls on a nodata source cell are nodata ...
     assert np.all(np.isnan(out[8:12, 8:12]))
     # ... and no other cell is (GDAL renormalises the kernel over valid cells).

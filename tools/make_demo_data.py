@@ -33,19 +33,27 @@ def cut_dem(shared: Path) -> None:
     bounds = (BBOX[0] - MARGIN, BBOX[1] - MARGIN, BBOX[2] + MARGIN, BBOX[3] + MARGIN)
     data, transform = merge(sources, bounds=bounds)
     data = data[0]
-    profile = sources[0].profile | {"driver": "GTiff", "height": data.shape[0],
-                                    "width": data.shape[1], "transform": transform,
-                                    "compress": "deflate", "predictor": 2,
-                                    # WGS 84 + EGM96 height: the SRTM datum travels with the file.
-                                    "crs": CRS.from_user_input("EPSG:4326+5773")}
+    profile = sources[0].profile | {
+        "driver": "GTiff",
+        "height": data.shape[0],
+        "width": data.shape[1],
+        "transform": transform,
+        "compress": "deflate",
+        "predictor": 2,
+        # WGS 84 + EGM96 height: the SRTM datum travels with the file.
+        "crs": CRS.from_user_input("EPSG:4326+5773"),
+    }
     for s in sources:
         s.close()
     with rasterio.open(OUT / "bayreuth_dem.tif", "w", **profile) as dst:
         dst.write(data, 1)
         dst.update_tags(1, UNITS="metre")
         dst.units = ("metre",)
-        dst.update_tags(SOURCE="SRTM 3 arc-second N49E011 + N50E011 (public domain), via "
-                        "graphhopper/graphhopper core/files", VERTICAL_DATUM="EGM96")
+        dst.update_tags(
+            SOURCE="SRTM 3 arc-second N49E011 + N50E011 (public domain), via "
+            "graphhopper/graphhopper core/files",
+            VERTICAL_DATUM="EGM96",
+        )
     print("DEM", data.shape, int(np.min(data)), int(np.max(data)))
 
 
@@ -53,9 +61,10 @@ def cut_osm(shared: Path) -> None:
     src = str(shared / "osm" / "north-bayreuth.osm.gz")
     keep_ways: set[int] = set()
     for o in osmium.FileProcessor(src, osmium.osm.NODE | osmium.osm.WAY).with_locations():
-        if o.is_way() and any(n.location.valid() and BBOX[0] <= n.lon <= BBOX[2]
-                              and BBOX[1] <= n.lat <= BBOX[3]
-               for n in o.nodes):
+        if o.is_way() and any(
+            n.location.valid() and BBOX[0] <= n.lon <= BBOX[2] and BBOX[1] <= n.lat <= BBOX[3]
+            for n in o.nodes
+        ):
             keep_ways.add(o.id)
     out = OUT / "bayreuth.osm.gz"
     out.unlink(missing_ok=True)
@@ -63,8 +72,11 @@ def cut_osm(shared: Path) -> None:
         for o in osmium.FileProcessor(src, osmium.osm.WAY | osmium.osm.RELATION):
             if o.is_way() and o.id in keep_ways:
                 writer.add(o)
-            elif (o.is_relation() and o.tags.get("type") == "multipolygon"
-                  and any(m.type == "w" and m.ref in keep_ways for m in o.members)):
+            elif (
+                o.is_relation()
+                and o.tags.get("type") == "multipolygon"
+                and any(m.type == "w" and m.ref in keep_ways for m in o.members)
+            ):
                 writer.add(o)
     print("OSM", len(keep_ways), "ways", out.stat().st_size, "bytes")
 

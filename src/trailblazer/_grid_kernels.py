@@ -7,8 +7,9 @@ import numpy as np
 
 
 @numba.njit(cache=True, nogil=True)
-def flat_cell_index(x: np.ndarray, y: np.ndarray, inv: np.ndarray, rows: int, cols: int,
-                    out: np.ndarray) -> None:  # pragma: no cover - compiled
+def flat_cell_index(
+    x: np.ndarray, y: np.ndarray, inv: np.ndarray, rows: int, cols: int, out: np.ndarray
+) -> None:  # pragma: no cover - compiled
     """Flat cell index ``row * cols + col`` of each point, -1 off the grid or for NaN.
 
     Hand-written because numpy needs six passes and five temporaries for the inverse

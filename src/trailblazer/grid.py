@@ -120,8 +120,9 @@ def transform_points(
         tr = _transformer(src.to_wkt(), dst.to_wkt())
         xo, yo = tr.transform(xa, ya, errcheck=False)
     except ProjError as exc:
-        raise CRSError(f"cannot transform coordinates from {src.name!r} to {dst.name!r} "
-                       f"({exc})") from exc
+        raise CRSError(
+            f"cannot transform coordinates from {src.name!r} to {dst.name!r} ({exc})"
+        ) from exc
     xo = np.asarray(xo, dtype=np.float64)
     yo = np.asarray(yo, dtype=np.float64)
     bad = np.isfinite(xa) & np.isfinite(ya) & ~(np.isfinite(xo) & np.isfinite(yo))
@@ -156,8 +157,12 @@ def transform_bounds(
     top = transform_points(minx + (maxx - minx) * t, np.full_like(t, maxy), src_crs, dst_crs)
     left = transform_points(np.full_like(t, minx), miny + (maxy - miny) * t, src_crs, dst_crs)
     if inner:
-        out = (float(left[0].max()), float(bottom[1].max()), float(right[0].min()),
-               float(top[1].min()))
+        out = (
+            float(left[0].max()),
+            float(bottom[1].max()),
+            float(right[0].min()),
+            float(top[1].min()),
+        )
         if not (out[2] > out[0] and out[3] > out[1]):
             raise CRSError(f"box {bounds} has no interior in the target CRS")
         return out
@@ -227,8 +232,10 @@ class Window:
     @property
     def slices(self) -> tuple[slice, slice]:
         """``(row_slice, col_slice)`` to index a ``(row, col)`` array."""
-        return (slice(self.row_off, self.row_off + self.height),
-                slice(self.col_off, self.col_off + self.width))
+        return (
+            slice(self.row_off, self.row_off + self.height),
+            slice(self.col_off, self.col_off + self.width),
+        )
 
 
 @dataclass(frozen=True)
@@ -297,8 +304,11 @@ class GridSpec:
         CRSError
             If a CRS is unknown or ``"auto"`` is given without ``bounds_crs``.
         """
-        if not (isinstance(resolution, (int, float, np.floating)) and math.isfinite(resolution)
-                and resolution > 0):
+        if not (
+            isinstance(resolution, (int, float, np.floating))
+            and math.isfinite(resolution)
+            and resolution > 0
+        ):
             raise InputError(f"resolution must be a positive number of metres, got {resolution!r}")
         minx, miny, maxx, maxy = (float(v) for v in bounds)
         if not (maxx > minx and maxy > miny):
@@ -405,8 +415,9 @@ class GridSpec:
         _, lat = self.xy(np.arange(rows), np.zeros(rows, dtype=np.int64))
         lon0 = np.zeros(rows)
         _, _, dx = _GEOD.inv(lon0 - rx / 2, lat, lon0 + rx / 2, lat)
-        _, _, dy = _GEOD.inv(lon0, np.clip(lat - ry / 2, -90, 90), lon0,
-                             np.clip(lat + ry / 2, -90, 90))
+        _, _, dy = _GEOD.inv(
+            lon0, np.clip(lat - ry / 2, -90, 90), lon0, np.clip(lat + ry / 2, -90, 90)
+        )
         return np.asarray(dx, dtype=np.float64), np.asarray(dy, dtype=np.float64)
 
     # ------------------------------------------------------------- conversions
@@ -531,8 +542,9 @@ class GridSpec:
         """A grid over the same area with cells ``factor`` times smaller (factor > 1 = finer)."""
         if factor <= 0:
             raise InputError(f"scale factor must be positive, got {factor}")
-        return self.resampled((max(1, round(self.shape[0] * factor)),
-                               max(1, round(self.shape[1] * factor))))
+        return self.resampled(
+            (max(1, round(self.shape[0] * factor)), max(1, round(self.shape[1] * factor)))
+        )
 
     def resampled(self, shape: tuple[int, int]) -> GridSpec:
         """A grid over the same area with ``shape`` (rows, cols) cells."""
@@ -552,14 +564,18 @@ class GridSpec:
     def require_overlap(self, bounds: Bounds, bounds_crs: Any, what: str) -> None:
         """Raise :class:`NoOverlapError` naming ``what`` if it misses the grid."""
         if not self.overlaps(bounds, bounds_crs):
-            raise NoOverlapError(f"{what}: does not overlap the requested area {self.bounds} "
-                                 f"({self.crs.name})")
+            raise NoOverlapError(
+                f"{what}: does not overlap the requested area {self.bounds} ({self.crs.name})"
+            )
 
     # ------------------------------------------------------------------- misc
     def to_dict(self) -> dict[str, Any]:
         """A JSON-serialisable description (CRS as WKT)."""
-        return {"crs": self.crs.to_wkt(), "transform": list(self.transform)[:6],
-                "shape": list(self.shape)}
+        return {
+            "crs": self.crs.to_wkt(),
+            "transform": list(self.transform)[:6],
+            "shape": list(self.shape),
+        }
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> GridSpec:
@@ -569,12 +585,16 @@ class GridSpec:
     def __eq__(self, other: object) -> bool:
         if not isinstance(other, GridSpec):
             return NotImplemented
-        return (self.shape == other.shape and self.crs == other.crs
-                and self.transform.almost_equals(other.transform, precision=1e-9))
+        return (
+            self.shape == other.shape
+            and self.crs == other.crs
+            and self.transform.almost_equals(other.transform, precision=1e-9)
+        )
 
     def __hash__(self) -> int:
-        return hash((self.shape, tuple(round(v, 6) for v in tuple(self.transform)[:6]),
-                     self.crs.to_wkt()))
+        return hash(
+            (self.shape, tuple(round(v, 6) for v in tuple(self.transform)[:6]), self.crs.to_wkt())
+        )
 
     def __repr__(self) -> str:
         code = self.crs.to_epsg()
@@ -583,7 +603,9 @@ class GridSpec:
 
 
 def grid_of_points(
-    x: Sequence[float] | np.ndarray, y: Sequence[float] | np.ndarray, resolution: float,
+    x: Sequence[float] | np.ndarray,
+    y: Sequence[float] | np.ndarray,
+    resolution: float,
     crs: Any,
 ) -> GridSpec:
     """The aligned grid covering a set of points (helper for callers without bounds)."""

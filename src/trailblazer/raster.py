@@ -130,9 +130,16 @@ class Raster:
 
     def with_tags(self, **tags: Any) -> Raster:
         """A copy with extra tags."""
-        return Raster(self.data, self.grid, self.band_names, self.nodata,
-                      {**self.tags, **{k: str(v) for k, v in tags.items()}})
+        return Raster(
+            self.data,
+            self.grid,
+            self.band_names,
+            self.nodata,
+            {**self.tags, **{k: str(v) for k, v in tags.items()}},
+        )
 
     def __repr__(self) -> str:
-        return (f"Raster(bands={self.band_names}, dtype={self.data.dtype}, "
-                f"grid={self.grid!r}, nodata={self.nodata})")
+        return (
+            f"Raster(bands={self.band_names}, dtype={self.data.dtype}, "
+            f"grid={self.grid!r}, nodata={self.nodata})"
+        )

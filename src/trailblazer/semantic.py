@@ -76,13 +76,20 @@ SEMANTIC_COLORS: dict[SemanticClass, tuple[int, int, int]] = {
 
 #: Semantic codes treated as impassable by every planner (non-traversable, obstacle,
 #: water): with :func:`free_mask`, the one passability rule of the package.
-LETHAL_SEMANTIC: tuple[int, ...] = (int(SemanticClass.NON_TRAVERSABLE),
-                                    int(SemanticClass.OBSTACLE), int(SemanticClass.WATER))
+LETHAL_SEMANTIC: tuple[int, ...] = (
+    int(SemanticClass.NON_TRAVERSABLE),
+    int(SemanticClass.OBSTACLE),
+    int(SemanticClass.WATER),
+)
 
 
-def free_mask(semantic: np.ndarray, lethal: Sequence[int] = LETHAL_SEMANTIC, *,
-              slope: np.ndarray | None = None, max_slope_deg: float | None = None
-              ) -> np.ndarray:
+def free_mask(
+    semantic: np.ndarray,
+    lethal: Sequence[int] = LETHAL_SEMANTIC,
+    *,
+    slope: np.ndarray | None = None,
+    max_slope_deg: float | None = None,
+) -> np.ndarray:
     """True where a planner may enter a cell (any shape).
 
     A cell is blocked when its semantic code is lethal, or, with ``slope`` (degrees,
@@ -123,8 +130,7 @@ def parse_semantic_class(value: Any) -> SemanticClass:
         if key in SemanticClass.__members__:
             return SemanticClass[key]
         raise ValueError(
-            f"unknown semantic class {value!r}; known: "
-            f"{[c.name.lower() for c in SemanticClass]}"
+            f"unknown semantic class {value!r}; known: {[c.name.lower() for c in SemanticClass]}"
         )
     raise ValueError(f"not a semantic class: {value!r}")
 

@@ -57,8 +57,18 @@ __all__ = ["FEATURE_BANDS", "LINEAR_BANDS", "FeatureInputs", "build_feature_stac
 log = logging.getLogger(__name__)
 
 FEATURE_BANDS: tuple[str, ...] = (
-    "semantic", "height", "slope", "intensity", "landcover", "roads", "tracks", "paths",
-    "waterways", "buildings", "density", "valid",
+    "semantic",
+    "height",
+    "slope",
+    "intensity",
+    "landcover",
+    "roads",
+    "tracks",
+    "paths",
+    "waterways",
+    "buildings",
+    "density",
+    "valid",
 )
 #: OSM linear-feature bands, in the order they are composed onto the land cover.
 LINEAR_BANDS: tuple[str, ...] = ("roads", "tracks", "paths", "waterways", "buildings")
@@ -123,8 +133,9 @@ def _source_boxes(inputs: FeatureInputs) -> tuple[list[tuple[Bounds, Any, str]],
         infos = [lidar_info(p, crs=inputs.lidar_crs) for p in inputs.lidar]
         if all(i.crs == infos[0].crs for i in infos):
             return [(_union([i.bounds for i in infos]), infos[0].crs, "LiDAR")], True
-        return [(_union([transform_bounds(i.bounds, i.crs, _WGS84) for i in infos]), _WGS84,
-                 "LiDAR")], True
+        return [
+            (_union([transform_bounds(i.bounds, i.crs, _WGS84) for i in infos]), _WGS84, "LiDAR")
+        ], True
     boxes: list[tuple[Bounds, Any, str]] = []
     if inputs.dem:
         dems = [read_dem(p).grid for p in inputs.dem]
@@ -154,8 +165,12 @@ def _datum_key(name: str) -> str:
 
 
 def _union(boxes: Sequence[Bounds]) -> Bounds:
-    return (min(b[0] for b in boxes), min(b[1] for b in boxes),
-            max(b[2] for b in boxes), max(b[3] for b in boxes))
+    return (
+        min(b[0] for b in boxes),
+        min(b[1] for b in boxes),
+        max(b[2] for b in boxes),
+        max(b[3] for b in boxes),
+    )
 
 
 def _intersection(a: Bounds, b: Bounds) -> Bounds | None:
@@ -191,8 +206,9 @@ def site_grid(
         try:
             lonlat.append(transform_bounds(b, c, _WGS84))
         except CRSError as exc:
-            raise CRSError(f"{name}: its CRS cannot be transformed to longitude/latitude "
-                           f"({exc})") from exc
+            raise CRSError(
+                f"{name}: its CRS cannot be transformed to longitude/latitude ({exc})"
+            ) from exc
     if isinstance(crs, str) and crs.lower() == "auto":
         ext = _union(lonlat)
         gcrs = utm_crs_for_lonlat((ext[0] + ext[2]) / 2, (ext[1] + ext[3]) / 2)
@@ -259,13 +275,20 @@ def build_feature_stack(
             if progress is not None:
                 progress("lidar", n)
 
-        chunks = iter_lidar_points(inputs.lidar, grid.crs, crs=inputs.lidar_crs,
-                                   bounds=grid.bounds, progress=lidar_progress)
+        chunks = iter_lidar_points(
+            inputs.lidar,
+            grid.crs,
+            crs=inputs.lidar_crs,
+            bounds=grid.bounds,
+            progress=lidar_progress,
+        )
         try:
             lid = grid_lidar(chunks, grid, intensity_range=inputs.intensity_range)
         except NoOverlapError as exc:
-            raise NoOverlapError(f"{', '.join(map(str, inputs.lidar))}: no LiDAR point falls on "
-                                 f"the requested area {grid.bounds} ({exc})") from exc
+            raise NoOverlapError(
+                f"{', '.join(map(str, inputs.lidar))}: no LiDAR point falls on "
+                f"the requested area {grid.bounds} ({exc})"
+            ) from exc
         height[:] = lid.band("height")
         slope[:] = lid.band("slope")
         intensity[:] = lid.band("intensity")
@@ -285,8 +308,11 @@ def build_feature_stack(
 
     known = {k: v for k, v in datums.items() if v and v.lower() != "unknown"}
     if len({_datum_key(v) for v in known.values()}) > 1:
-        log.warning("combining sources with different vertical datums: %s; heights are not "
-                    "corrected between them", ", ".join(f"{k}={v}" for k, v in known.items()))
+        log.warning(
+            "combining sources with different vertical datums: %s; heights are not "
+            "corrected between them",
+            ", ".join(f"{k}={v}" for k, v in known.items()),
+        )
     for k, v in datums.items():
         tags[f"vertical_datum_{k}"] = v
 
@@ -300,8 +326,9 @@ def build_feature_stack(
         bbox = transform_bounds(grid.bounds, grid.crs, _WGS84)
         osm = read_osm(inputs.osm, bbox_lonlat=bbox, area_keys=table.area_keys)
         if len(osm.features) == 0:
-            raise NoOverlapError(f"{inputs.osm}: no OpenStreetMap feature on the requested area "
-                                 f"{grid.bounds}")
+            raise NoOverlapError(
+                f"{inputs.osm}: no OpenStreetMap feature on the requested area {grid.bounds}"
+            )
         burned = rasterize_osm(osm, grid, table)
         landcover[:] = burned.band("landcover")
         for b in LINEAR_BANDS:
@@ -332,8 +359,13 @@ def build_feature_stack(
     if not valid.any() and (inputs.lidar or inputs.dem):
         raise NoOverlapError(f"no elevation data on the requested area {grid.bounds}")
     layers = {
-        "semantic": semantic.astype(np.float32), "height": height, "slope": slope,
-        "intensity": intensity, "landcover": landcover, **masks, "density": density,
+        "semantic": semantic.astype(np.float32),
+        "height": height,
+        "slope": slope,
+        "intensity": intensity,
+        "landcover": landcover,
+        **masks,
+        "density": density,
         "valid": valid,
     }
     data = np.stack([layers[b] for b in FEATURE_BANDS]).astype(np.float32)

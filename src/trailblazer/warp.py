@@ -47,8 +47,13 @@ from trailblazer.errors import InputError
 from trailblazer.grid import GridSpec, parse_crs
 from trailblazer.raster import Raster
 
-__all__ = ["GDAL_TOLERANCE", "RESAMPLING", "reproject_raster", "resampling_method",
-           "to_rasterio_crs"]
+__all__ = [
+    "GDAL_TOLERANCE",
+    "RESAMPLING",
+    "reproject_raster",
+    "resampling_method",
+    "to_rasterio_crs",
+]
 
 log = logging.getLogger(__name__)
 
@@ -85,8 +90,9 @@ def resampling_method(resampling: str | Resampling) -> Resampling:
     try:
         return RESAMPLING[str(resampling).lower()]
     except KeyError:
-        raise InputError(f"unknown resampling {resampling!r}; choose one of "
-                         f"{sorted(RESAMPLING)}") from None
+        raise InputError(
+            f"unknown resampling {resampling!r}; choose one of {sorted(RESAMPLING)}"
+        ) from None
 
 
 def _is_nan(v: float | None) -> bool:
@@ -140,8 +146,7 @@ def reproject_raster(
     src = raster.data
     nan_out = _is_nan(dst_nodata)
     if nan_out:
-        out_dtype: np.dtype[Any] = np.dtype(np.float64 if src.dtype == np.float64
-                                            else np.float32)
+        out_dtype: np.dtype[Any] = np.dtype(np.float64 if src.dtype == np.float64 else np.float32)
         nd = raster.nodata
         if np.issubdtype(src.dtype, np.integer) or src.dtype == np.bool_:
             # GDAL masks the integer nodata value itself and writes floats: no copy.
@@ -175,34 +180,74 @@ def reproject_raster(
         kwargs: dict[str, Any] = {}
         if src_nodata is not None:
             kwargs["src_nodata"] = src_nodata
-        reproject(src_arr, dst, src_transform=raster.grid.transform, src_crs=src_crs,
-                  dst_transform=grid.transform, dst_crs=dst_crs, resampling=method,
-                  dst_nodata=dst_nodata, num_threads=threads, **kwargs)
+        reproject(
+            src_arr,
+            dst,
+            src_transform=raster.grid.transform,
+            src_crs=src_crs,
+            dst_transform=grid.transform,
+            dst_crs=dst_crs,
+            resampling=method,
+            dst_nodata=dst_nodata,
+            num_threads=threads,
+            **kwargs,
+        )
     else:
         # rasterio.warp.reproject always uses GDAL's 0.125 px approximation; a warped VRT
         # over an in-memory copy takes any error threshold.
-        _reproject_vrt(src_arr, raster.grid, src_nodata, dst, grid, dst_nodata, method,
-                       max(float(tolerance), 1e-9), threads)
+        _reproject_vrt(
+            src_arr,
+            raster.grid,
+            src_nodata,
+            dst,
+            grid,
+            dst_nodata,
+            method,
+            max(float(tolerance), 1e-9),
+            threads,
+        )
     log.debug("reprojected %s onto %s (%s)", raster, grid, method.name)
     return Raster(dst, grid, raster.band_names, float(dst_nodata), raster.tags)
 
 
 def _reproject_vrt(
-    src: np.ndarray, src_grid: GridSpec, src_nodata: float | None, dst: np.ndarray,
-    grid: GridSpec, dst_nodata: float, method: Resampling, tolerance: float, threads: int,
+    src: np.ndarray,
+    src_grid: GridSpec,
+    src_nodata: float | None,
+    dst: np.ndarray,
+    grid: GridSpec,
+    dst_nodata: float,
+    method: Resampling,
+    tolerance: float,
+    threads: int,
 ) -> None:
     """Warp ``src`` into ``dst`` through a WarpedVRT with a chosen error threshold."""
     profile: dict[str, Any] = {
-        "driver": "GTiff", "width": src.shape[2], "height": src.shape[1],
-        "count": src.shape[0], "dtype": src.dtype.name, "crs": to_rasterio_crs(src_grid.crs),
-        "transform": src_grid.transform, "nodata": src_nodata,
+        "driver": "GTiff",
+        "width": src.shape[2],
+        "height": src.shape[1],
+        "count": src.shape[0],
+        "dtype": src.dtype.name,
+        "crs": to_rasterio_crs(src_grid.crs),
+        "transform": src_grid.transform,
+        "nodata": src_nodata,
     }
     with MemoryFile() as mem:
         with mem.open(**profile) as ds:
             ds.write(src)
-        with mem.open() as ds, WarpedVRT(
-            ds, crs=to_rasterio_crs(grid.crs), transform=grid.transform, width=grid.width,
-            height=grid.height, resampling=method, tolerance=tolerance, nodata=dst_nodata,
-            dtype=dst.dtype.name, warp_extras={"NUM_THREADS": threads, "INIT_DEST": "NO_DATA"},
-        ) as vrt:
+        with (
+            mem.open() as ds,
+            WarpedVRT(
+                ds,
+                crs=to_rasterio_crs(grid.crs),
+                transform=grid.transform,
+                width=grid.width,
+                height=grid.height,
+                resampling=method,
+                tolerance=tolerance,
+                nodata=dst_nodata,
+                dtype=dst.dtype.name,
+                warp_extras={"NUM_THREADS": threads, "INIT_DEST": "NO_DATA"},
+            ) as vrt,
+        ):
             vrt.read(out=dst)

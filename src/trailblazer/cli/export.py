@@ -22,15 +22,23 @@ app.add_typer(export_app, name="export")
 _OVERWRITE = typer.Option(False, "--overwrite", help="Replace existing outputs.")
 _BAND = typer.Option("cost", "--band", help="Cost band of the costmap GeoTIFF.")
 _MODE = typer.Option(
-    "raw", "--mode", help="map_server mode: raw (PGM, exact 0–100 and −1), scale (PNG with "
-    "alpha, exact), trinary (PGM, free/occupied/unknown).")
+    "raw",
+    "--mode",
+    help="map_server mode: raw (PGM, exact 0–100 and −1), scale (PNG with "
+    "alpha, exact), trinary (PGM, free/occupied/unknown).",
+)
 _COST_RANGE = typer.Option(
-    None, "--cost-range", help="LO HI: costs mapped to occupancy 0 and 99 (default: the "
-    "costmap's finite min and max).")
+    None,
+    "--cost-range",
+    help="LO HI: costs mapped to occupancy 0 and 99 (default: the costmap's finite min and max).",
+)
 _LETHAL = typer.Option(None, "--lethal-cost", help="Costs at or above it become occupancy 100.")
 _FRAME = typer.Option(
-    "utm", "--frame", help="Map frame: utm (origin in UTM metres) or local (origin 0,0; the UTM "
-    "offset recorded in the YAML comments / JSON).")
+    "utm",
+    "--frame",
+    help="Map frame: utm (origin in UTM metres) or local (origin 0,0; the UTM "
+    "offset recorded in the YAML comments / JSON).",
+)
 
 
 def _choice(value: str, allowed: tuple[str, ...], option: str) -> Any:
@@ -88,8 +96,11 @@ def _route(path: Path | None) -> Any:
 
 
 def _echo(paths: Any) -> None:
-    items = paths.values() if isinstance(paths, dict) else (
-        paths if isinstance(paths, (list, tuple)) else [paths])
+    items = (
+        paths.values()
+        if isinstance(paths, dict)
+        else (paths if isinstance(paths, (list, tuple)) else [paths])
+    )
     for p in items:
         typer.echo(str(p))
 
@@ -113,10 +124,15 @@ def cog_cmd(
 def route_cmd(
     route: Path = typer.Argument(..., help="Route GeoJSON (from trailblazer plan)."),
     output: Path = typer.Option(
-        ..., "-o", "--output", help="File to write; the format follows the suffix: .geojson, "
-        ".gpkg, .csv (plus <stem>_waypoints.csv), .kml."),
+        ...,
+        "-o",
+        "--output",
+        help="File to write; the format follows the suffix: .geojson, "
+        ".gpkg, .csv (plus <stem>_waypoints.csv), .kml.",
+    ),
     crs: str | None = typer.Option(
-        None, "--crs", help="Projected CRS of .gpkg/.csv (default: the route's UTM zone)."),
+        None, "--crs", help="Projected CRS of .gpkg/.csv (default: the route's UTM zone)."
+    ),
     overwrite: bool = _OVERWRITE,
 ) -> None:
     """Write a route and its waypoints as GeoJSON, GeoPackage, CSV or KML."""
@@ -136,8 +152,9 @@ def route_cmd(
     elif suffix == ".kml":
         _echo(er.write_route_kml(r, output, overwrite=overwrite))
     else:
-        raise InputError(f"{output}: unknown route format {suffix!r}; use .geojson, .gpkg, "
-                         ".csv or .kml")
+        raise InputError(
+            f"{output}: unknown route format {suffix!r}; use .geojson, .gpkg, .csv or .kml"
+        )
 
 
 @export_app.command("nav2")
@@ -156,10 +173,17 @@ def nav2_cmd(
     from trailblazer.io.atomic import check_output
 
     check_output(output, overwrite)
-    _echo(write_nav2_map(_read_costmap(costmap, band), output,
-                         mode=_choice(mode, _MODES, "--mode"), cost_range=cost_range,
-                         lethal_cost=lethal_cost, frame=_choice(frame, _FRAMES, "--frame"),
-                         overwrite=overwrite))
+    _echo(
+        write_nav2_map(
+            _read_costmap(costmap, band),
+            output,
+            mode=_choice(mode, _MODES, "--mode"),
+            cost_range=cost_range,
+            lethal_cost=lethal_cost,
+            frame=_choice(frame, _FRAMES, "--frame"),
+            overwrite=overwrite,
+        )
+    )
 
 
 @export_app.command("occupancy")
@@ -178,9 +202,17 @@ def occupancy_cmd(
     from trailblazer.io.atomic import check_output
 
     check_output(output, overwrite)
-    _echo(write_occupancy_json(_read_costmap(costmap, band), output, cost_range=cost_range,
-                               lethal_cost=lethal_cost, frame=_choice(frame, _FRAMES, "--frame"),
-                               frame_id=frame_id, overwrite=overwrite))
+    _echo(
+        write_occupancy_json(
+            _read_costmap(costmap, band),
+            output,
+            cost_range=cost_range,
+            lethal_cost=lethal_cost,
+            frame=_choice(frame, _FRAMES, "--frame"),
+            frame_id=frame_id,
+            overwrite=overwrite,
+        )
+    )
 
 
 @export_app.command("figure")
@@ -189,9 +221,11 @@ def figure_cmd(
     output: Path = typer.Option(..., "-o", "--output", help="Picture to write (.png, .pdf, .svg)."),
     route: Path | None = typer.Option(None, "--route", help="Route GeoJSON to draw."),
     stack: Path | None = typer.Option(
-        None, "--stack", help="Feature stack GeoTIFF: its height band gives the hillshade."),
+        None, "--stack", help="Feature stack GeoTIFF: its height band gives the hillshade."
+    ),
     image: Path | None = typer.Option(
-        None, "--image", help="RGB imagery as the background instead of the hillshade."),
+        None, "--image", help="RGB imagery as the background instead of the hillshade."
+    ),
     title: str | None = typer.Option(None, "--title", help="Picture title."),
     band: str = _BAND,
     overwrite: bool = _OVERWRITE,
@@ -204,9 +238,17 @@ def figure_cmd(
     cm = _read_costmap(costmap, band)
     st = _read_stack(stack)
     height = st.select(["height"]) if st is not None and "height" in st.band_names else None
-    _echo(write_route_figure(cm, _route(route), output, height=height,
-                             image=_read_image(image, cm.grid), title=title,
-                             overwrite=overwrite))
+    _echo(
+        write_route_figure(
+            cm,
+            _route(route),
+            output,
+            height=height,
+            image=_read_image(image, cm.grid),
+            title=title,
+            overwrite=overwrite,
+        )
+    )
 
 
 @export_app.command("curves")
@@ -228,11 +270,13 @@ def html_cmd(
     output: Path = typer.Option(..., "-o", "--output", help="HTML page to write."),
     route: Path | None = typer.Option(None, "--route", help="Route GeoJSON."),
     stack: Path | None = typer.Option(
-        None, "--stack", help="Feature stack GeoTIFF (hillshade and semantic layers)."),
+        None, "--stack", help="Feature stack GeoTIFF (hillshade and semantic layers)."
+    ),
     image: Path | None = typer.Option(None, "--image", help="RGB imagery layer."),
     title: str = typer.Option("Trailblazer", "--title", help="Page title."),
     attribution: str | None = typer.Option(
-        None, "--attribution", help="Data attribution shown on the map."),
+        None, "--attribution", help="Data attribution shown on the map."
+    ),
     band: str = _BAND,
     overwrite: bool = _OVERWRITE,
 ) -> None:
@@ -242,9 +286,18 @@ def html_cmd(
 
     check_output(output, overwrite)
     cm = _read_costmap(costmap, band)
-    _echo(write_html_map(cm, _route(route), output, stack=_read_stack(stack),
-                         image=_read_image(image, cm.grid), title=title,
-                         attribution=attribution, overwrite=overwrite))
+    _echo(
+        write_html_map(
+            cm,
+            _route(route),
+            output,
+            stack=_read_stack(stack),
+            image=_read_image(image, cm.grid),
+            title=title,
+            attribution=attribution,
+            overwrite=overwrite,
+        )
+    )
 
 
 @export_app.command("all")
@@ -255,7 +308,8 @@ def all_cmd(
     stack: Path | None = typer.Option(None, "--stack", help="Feature stack GeoTIFF."),
     image: Path | None = typer.Option(None, "--image", help="RGB imagery."),
     crs: str | None = typer.Option(
-        None, "--crs", help="CRS of the GeoPackage/CSV (default: the costmap's)."),
+        None, "--crs", help="CRS of the GeoPackage/CSV (default: the costmap's)."
+    ),
     mode: str = _MODE,
     cost_range: tuple[float, float] | None = _COST_RANGE,
     lethal_cost: float | None = _LETHAL,
@@ -271,10 +325,20 @@ def all_cmd(
 
     cm = _read_costmap(costmap, band)
     written = export_all(
-        cm, out_dir, _route(route), stack=_read_stack(stack), image=_read_image(image, cm.grid),
-        crs=crs, nav2_mode=_choice(mode, _MODES, "--mode"), cost_range=cost_range,
-        lethal_cost=lethal_cost, frame=_choice(frame, _FRAMES, "--frame"), title=title,
-        attribution=attribution, pictures=not no_pictures,
-        overwrite=overwrite)
+        cm,
+        out_dir,
+        _route(route),
+        stack=_read_stack(stack),
+        image=_read_image(image, cm.grid),
+        crs=crs,
+        nav2_mode=_choice(mode, _MODES, "--mode"),
+        cost_range=cost_range,
+        lethal_cost=lethal_cost,
+        frame=_choice(frame, _FRAMES, "--frame"),
+        title=title,
+        attribution=attribution,
+        pictures=not no_pictures,
+        overwrite=overwrite,
+    )
     typer.echo(f"wrote {len(written)} files into {out_dir}:")
     _echo(written)

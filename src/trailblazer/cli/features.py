@@ -16,36 +16,52 @@ log = logging.getLogger(__name__)
 def features_cmd(
     output: Path = typer.Option(..., "-o", "--output", help="Feature stack GeoTIFF to write."),
     lidar: list[Path] = typer.Option(
-        [], "--lidar", help="LAS/LAZ tile; repeat for several tiles (merged seamlessly)."),
+        [], "--lidar", help="LAS/LAZ tile; repeat for several tiles (merged seamlessly)."
+    ),
     lidar_crs: str | None = typer.Option(
-        None, "--lidar-crs",
+        None,
+        "--lidar-crs",
         help="CRS of LiDAR files whose header has none: EPSG:N, WKT/PROJ text, or a .wkt/.prj "
-        "file."),
+        "file.",
+    ),
     dem: list[Path] = typer.Option(
-        [], "--dem", help="DEM (GeoTIFF, SRTM .hgt/.hgt.zip); repeat for several. Fills height "
-        "and slope where there is no LiDAR."),
+        [],
+        "--dem",
+        help="DEM (GeoTIFF, SRTM .hgt/.hgt.zip); repeat for several. Fills height "
+        "and slope where there is no LiDAR.",
+    ),
     image: Path | None = typer.Option(
-        None, "--image", help="Georeferenced RGB(+NIR) image (GeoTIFF, or JPEG + world file)."),
+        None, "--image", help="Georeferenced RGB(+NIR) image (GeoTIFF, or JPEG + world file)."
+    ),
     segmenter: Path | None = typer.Option(
-        None, "--segmenter", help="SegFormer model directory: segment --image for the land cover."),
+        None, "--segmenter", help="SegFormer model directory: segment --image for the land cover."
+    ),
     osm: Path | None = typer.Option(
-        None, "--osm", help="OpenStreetMap extract (.osm, .osm.gz, .osm.bz2, .osm.pbf)."),
+        None, "--osm", help="OpenStreetMap extract (.osm, .osm.gz, .osm.bz2, .osm.pbf)."
+    ),
     osm_classes: Path | None = typer.Option(
-        None, "--osm-classes", help="TOML table overriding the OSM → semantic class table."),
+        None, "--osm-classes", help="TOML table overriding the OSM → semantic class table."
+    ),
     resolution: float = typer.Option(..., "--resolution", help="Cell size in metres (> 0)."),
     crs: str = typer.Option(
-        "auto", "--crs", help="Grid CRS: 'auto' (the WGS 84 UTM zone of the site's centre) or "
-        "EPSG:N."),
+        "auto",
+        "--crs",
+        help="Grid CRS: 'auto' (the WGS 84 UTM zone of the site's centre) or EPSG:N.",
+    ),
     bounds: tuple[float, float, float, float] | None = typer.Option(
-        None, "--bounds", help="MINX MINY MAXX MAXY of the area (default: the inputs' extent)."),
+        None, "--bounds", help="MINX MINY MAXX MAXY of the area (default: the inputs' extent)."
+    ),
     bounds_crs: str | None = typer.Option(
-        None, "--bounds-crs",
-        help="CRS of --bounds (default: the grid CRS; EPSG:4326 for lon/lat)."),
+        None, "--bounds-crs", help="CRS of --bounds (default: the grid CRS; EPSG:4326 for lon/lat)."
+    ),
     intensity_max: float | None = typer.Option(
-        None, "--intensity-max",
-        help="Raw intensity that maps to 1 (default: the survey's observed maximum)."),
+        None,
+        "--intensity-max",
+        help="Raw intensity that maps to 1 (default: the survey's observed maximum).",
+    ),
     preview: Path | None = typer.Option(
-        None, "--preview", help="Also write a PNG of the four layers side by side."),
+        None, "--preview", help="Also write a PNG of the four layers side by side."
+    ),
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace existing outputs."),
 ) -> None:
     """Build the feature stack of a site: semantic, height, slope, intensity and more.
@@ -67,7 +83,11 @@ def features_cmd(
     inputs = FeatureInputs(
         lidar=lidar,
         lidar_crs=crs_from_user(lidar_crs, what="--lidar-crs") if lidar_crs else None,
-        dem=dem, image=image, osm=osm, osm_classes=osm_classes, segmenter=segmenter,
+        dem=dem,
+        image=image,
+        osm=osm,
+        osm_classes=osm_classes,
+        segmenter=segmenter,
         intensity_range=(0.0, intensity_max) if intensity_max is not None else None,
     )
     grid = site_grid(inputs, resolution, crs, bounds, bounds_crs)
@@ -84,8 +104,12 @@ def features_cmd(
     finally:
         bar.close()
     write_raster(stack, output, overwrite=overwrite)
-    log.info("wrote %s (%d × %d cells, semantic from %s)", output, *grid.shape,
-             stack.tags.get("semantic_source"))
+    log.info(
+        "wrote %s (%d × %d cells, semantic from %s)",
+        output,
+        *grid.shape,
+        stack.tags.get("semantic_source"),
+    )
     if preview is not None:
         from trailblazer.viz.preview import feature_preview
 

@@ -15,20 +15,29 @@ log = logging.getLogger("trailblazer.plan")
 @app.command("plan")
 def plan_cmd(
     costmap: Path = typer.Option(..., "--costmap", help="Costmap GeoTIFF (projected CRS)."),
-    waypoints: Path = typer.Option(..., "--waypoints", help="Waypoints: .csv (x,y or lon,lat) "
-                                   "or .geojson (WGS 84 points)."),
+    waypoints: Path = typer.Option(
+        ..., "--waypoints", help="Waypoints: .csv (x,y or lon,lat) or .geojson (WGS 84 points)."
+    ),
     output: Path = typer.Option(..., "--output", "-o", help="Route GeoJSON to write."),
-    waypoints_crs: str = typer.Option(None, "--waypoints-crs",
-                                      help="CRS of CSV x,y columns (default: the costmap's)."),
+    waypoints_crs: str = typer.Option(
+        None, "--waypoints-crs", help="CRS of CSV x,y columns (default: the costmap's)."
+    ),
     band: str = typer.Option(None, "--band", help="Cost band of a multi-band costmap."),
-    snap: float = typer.Option(None, "--snap", metavar="RADIUS_M",
-                               help="Move waypoints on impassable cells to the nearest "
-                               "passable cell within this radius (metres)."),
+    snap: float = typer.Option(
+        None,
+        "--snap",
+        metavar="RADIUS_M",
+        help="Move waypoints on impassable cells to the nearest "
+        "passable cell within this radius (metres).",
+    ),
     method: str = typer.Option("auto", "--method", help="auto, astar or dijkstra (all exact)."),
     connectivity: int = typer.Option(8, "--connectivity", help="8 or 4."),
-    simplify: float = typer.Option(None, "--simplify", metavar="SPACING_M",
-                                   help="Also write sparse vehicle waypoints about this far "
-                                   "apart."),
+    simplify: float = typer.Option(
+        None,
+        "--simplify",
+        metavar="SPACING_M",
+        help="Also write sparse vehicle waypoints about this far apart.",
+    ),
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing output."),
 ) -> None:
     """Plan a minimum-cost route through waypoints on a costmap and write it as GeoJSON."""
@@ -41,33 +50,48 @@ def plan_cmd(
     check_output(output, overwrite)
     wp = read_waypoints(waypoints, waypoints_crs)
     raster = read_raster(costmap)
-    route = plan_route(raster, wp.xy, crs=wp.crs, band=band, snap_radius_m=snap,
-                       connectivity=connectivity, method=method, names=wp.names)
+    route = plan_route(
+        raster,
+        wp.xy,
+        crs=wp.crs,
+        band=band,
+        snap_radius_m=snap,
+        connectivity=connectivity,
+        method=method,
+        names=wp.names,
+    )
     vehicle = route.simplified(raster, simplify, band=band) if simplify else None
-    write_route_geojson(route, output, overwrite=overwrite, names=wp.names,
-                        vehicle_waypoints=vehicle)
+    write_route_geojson(
+        route, output, overwrite=overwrite, names=wp.names, vehicle_waypoints=vehicle
+    )
     for s in route.snaps:
-        typer.echo(f"{wp.names[s.waypoint]} snapped {s.distance_m:.2f} m to a passable cell",
-                   err=True)
-    typer.echo(f"{output}: {len(route.legs)} leg(s), cost {route.cost:.6g}, "
-               f"{route.length_m:.1f} m", err=True)
+        typer.echo(
+            f"{wp.names[s.waypoint]} snapped {s.distance_m:.2f} m to a passable cell", err=True
+        )
+    typer.echo(
+        f"{output}: {len(route.legs)} leg(s), cost {route.cost:.6g}, {route.length_m:.1f} m",
+        err=True,
+    )
 
 
 @app.command("update")
 def update_cmd(
     costmap: Path = typer.Option(..., "--costmap", help="Costmap GeoTIFF to update."),
-    observation: Path = typer.Option(..., "--observation", help="Local costmap (.tif) or "
-                                     "impassable polygons (.geojson, WGS 84)."),
+    observation: Path = typer.Option(
+        ..., "--observation", help="Local costmap (.tif) or impassable polygons (.geojson, WGS 84)."
+    ),
     output: Path = typer.Option(..., "--output", "-o", help="Updated costmap GeoTIFF."),
     rule: str = typer.Option("replace", "--rule", help="replace, max or blend."),
     confidence: float = typer.Option(1.0, "--confidence", help="Blend weight in [0, 1]."),
     band: str = typer.Option(None, "--band", help="Cost band of a multi-band costmap."),
-    waypoints: Path = typer.Option(None, "--waypoints", help="Replan these waypoints on the "
-                                   "updated costmap."),
+    waypoints: Path = typer.Option(
+        None, "--waypoints", help="Replan these waypoints on the updated costmap."
+    ),
     waypoints_crs: str = typer.Option(None, "--waypoints-crs", help="CRS of CSV x,y columns."),
     route: Path = typer.Option(None, "--route", help="Replanned route GeoJSON to write."),
-    snap: float = typer.Option(None, "--snap", metavar="RADIUS_M",
-                               help="Snap waypoints on impassable cells (metres)."),
+    snap: float = typer.Option(
+        None, "--snap", metavar="RADIUS_M", help="Snap waypoints on impassable cells (metres)."
+    ),
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace existing outputs."),
 ) -> None:
     """Fuse an observation into a costmap; optionally replan a route on the result."""
@@ -89,12 +113,23 @@ def update_cmd(
     obs: object
     if observation.suffix.lower() in (".geojson", ".json"):
         obs = read_polygons(observation)
-        updated, n = update_costmap(raster, obs, rule=rule, band=band,  # type: ignore[arg-type]
-                                    confidence=confidence, crs="EPSG:4326")
+        updated, n = update_costmap(
+            raster,
+            obs,
+            rule=rule,
+            band=band,  # type: ignore[arg-type]
+            confidence=confidence,
+            crs="EPSG:4326",
+        )
     else:
         obs = read_raster(observation)
-        updated, n = update_costmap(raster, obs, rule=rule, band=band,  # type: ignore[arg-type]
-                                    confidence=confidence)
+        updated, n = update_costmap(
+            raster,
+            obs,
+            rule=rule,
+            band=band,  # type: ignore[arg-type]
+            confidence=confidence,
+        )
     planned = None
     wp = None
     if waypoints is not None:

@@ -40,14 +40,15 @@ def train_cmd(
     output: Path = typer.Option(..., "--output", "-o", help="Model directory to write."),
     epochs: int = typer.Option(10, "--epochs", help="Number of epochs."),
     preset: str = typer.Option("mit-b0", "--preset", help="Encoder: mit-b0 … mit-b5."),
-    bands: str = typer.Option("red,green,blue", "--bands",
-                              help="Image bands, from red,green,blue,nir,elevation."),
+    bands: str = typer.Option(
+        "red,green,blue", "--bands", help="Image bands, from red,green,blue,nir,elevation."
+    ),
     batch_size: int = typer.Option(8, "--batch-size"),
     lr: float = typer.Option(2e-4, "--lr", help="AdamW learning rate."),
     seed: int = typer.Option(0, "--seed"),
     val_fraction: float = typer.Option(
-        0.1, "--val-fraction", help="Share of training patches held out when there is no "
-        "val split."),
+        0.1, "--val-fraction", help="Share of training patches held out when there is no val split."
+    ),
     max_steps: int | None = typer.Option(None, "--max-steps", help="Batches per epoch at most."),
     no_augment: bool = typer.Option(False, "--no-augment", help="No flips / rotations."),
     resume: bool = typer.Option(False, "--resume", help="Continue from the checkpoint in -o."),
@@ -71,8 +72,10 @@ def train_cmd(
     names = _bands(bands)
     ckpt = output / "checkpoint.pt"
     if (output / "trailblazer.json").exists() and not (overwrite or resume):
-        raise OutputExistsError(f"{output}: a model is already saved here "
-                                "(use --overwrite, or --resume to continue training)")
+        raise OutputExistsError(
+            f"{output}: a model is already saved here "
+            "(use --overwrite, or --resume to continue training)"
+        )
     if not 0 <= val_fraction < 1:
         raise InputError(f"--val-fraction must lie in [0, 1), got {val_fraction}")
     _threads(threads)
@@ -80,8 +83,9 @@ def train_cmd(
     tr = [s for s in samples if s.split == "train"]
     va = [s for s in samples if s.split == "val"]
     if not tr:
-        raise InputError(f"{flair}: no training patches (splits found: "
-                         f"{sorted({s.split for s in samples})})")
+        raise InputError(
+            f"{flair}: no training patches (splits found: {sorted({s.split for s in samples})})"
+        )
     if not va and val_fraction > 0 and len(tr) > 1:
         rng = np.random.default_rng(seed)
         n_val = max(1, int(round(val_fraction * len(tr))))
@@ -96,8 +100,10 @@ def train_cmd(
     if resume:
         seg = segmenter_from_checkpoint(load_checkpoint(ckpt))
         if seg.bands != names:
-            raise InputError(f"--resume: the checkpoint was trained on bands {list(seg.bands)}, "
-                             f"not {list(names)}")
+            raise InputError(
+                f"--resume: the checkpoint was trained on bands {list(seg.bands)}, "
+                f"not {list(names)}"
+            )
         typer.echo(f"resuming from {ckpt}")
     else:
         mean, std = band_statistics(train_ds, seed=seed)
@@ -112,14 +118,23 @@ def train_cmd(
         if m.val is not None:
             loss = m.val["loss"]
             iou = "  ".join(f"{k} {pct(v)}" for k, v in m.val["iou"].items())
-            line += (f"  val loss {'n/a' if loss is None else f'{loss:.4f}'}  mIoU "
-                     f"{pct(m.val['miou'])}  acc {pct(m.val['accuracy'])}  IoU% {iou}")
+            line += (
+                f"  val loss {'n/a' if loss is None else f'{loss:.4f}'}  mIoU "
+                f"{pct(m.val['miou'])}  acc {pct(m.val['accuracy'])}  IoU% {iou}"
+            )
         typer.echo(line)
 
-    history = train(seg, train_ds, val_ds,
-                    config=TrainConfig(epochs=epochs, batch_size=batch_size, lr=lr, seed=seed,
-                                       max_steps_per_epoch=max_steps),
-                    checkpoint_path=ckpt, resume=resume, on_epoch=show)
+    history = train(
+        seg,
+        train_ds,
+        val_ds,
+        config=TrainConfig(
+            epochs=epochs, batch_size=batch_size, lr=lr, seed=seed, max_steps_per_epoch=max_steps
+        ),
+        checkpoint_path=ckpt,
+        resume=resume,
+        on_epoch=show,
+    )
     save_segmenter(seg, output, overwrite=True)
     typer.echo(f"wrote {output} ({len(history)} epochs)")
 
@@ -158,8 +173,11 @@ def predict_cmd(
         raise
     write_raster(sem.with_tags(model=model.name, image=image.name), output, overwrite=overwrite)
     counts = np.bincount(sem.data[0].ravel(), minlength=6)
-    share = ", ".join(f"{SUPERCLASS_NAMES[k]} {100 * counts[k] / counts.sum():.1f}%"
-                      for k in range(6) if counts[k])
+    share = ", ".join(
+        f"{SUPERCLASS_NAMES[k]} {100 * counts[k] / counts.sum():.1f}%"
+        for k in range(6)
+        if counts[k]
+    )
     typer.echo(f"wrote {output} ({sem.shape[0]} x {sem.shape[1]}): {share}")
 
 
@@ -167,8 +185,9 @@ def predict_cmd(
 def eval_cmd(
     model: Path = typer.Option(..., "--model", help="Model directory (segment train)."),
     flair: Path = typer.Option(..., "--flair", help="Folder of FLAIR-format patches."),
-    split: str = typer.Option("auto", "--split",
-                              help="train, val, test, all, or auto (test, else val, else all)."),
+    split: str = typer.Option(
+        "auto", "--split", help="train, val, test, all, or auto (test, else val, else all)."
+    ),
     batch_size: int = typer.Option(8, "--batch-size"),
     json_out: Path | None = typer.Option(None, "--json", help="Also write the scores as JSON."),
     overwrite: bool = typer.Option(False, "--overwrite"),
@@ -201,5 +220,6 @@ def eval_cmd(
     typer.echo(res.table())
     if json_out is not None:
         with atomic_path(json_out, overwrite) as tmp:
-            tmp.write_text(json.dumps({"split": split, "patches": len(chosen),
-                                       **res.to_dict()}, indent=2))
+            tmp.write_text(
+                json.dumps({"split": split, "patches": len(chosen), **res.to_dict()}, indent=2)
+            )

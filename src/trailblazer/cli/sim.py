@@ -8,8 +8,9 @@ import typer
 
 from trailblazer.cli.app import app
 
-sim_app = typer.Typer(help="Simulated off-road worlds with expert demonstrations.",
-                      no_args_is_help=True)
+sim_app = typer.Typer(
+    help="Simulated off-road worlds with expert demonstrations.", no_args_is_help=True
+)
 app.add_typer(sim_app, name="sim")
 
 
@@ -21,8 +22,9 @@ def generate(
     output: Path = typer.Option(..., "--output", "-o", help="Output dataset folder."),
     cell_size: float = typer.Option(4.0, "--cell-size", help="Cell size in metres."),
     max_slope: float = typer.Option(25.0, "--max-slope", help="Vehicle slope limit, degrees."),
-    expert_noise: float = typer.Option(0.0, "--expert-noise",
-                                       help="0: optimal experts; >0: noisy experts."),
+    expert_noise: float = typer.Option(
+        0.0, "--expert-noise", help="0: optimal experts; >0: noisy experts."
+    ),
     workers: int = typer.Option(2, "--workers", "-j", help="Worker processes."),
     shard_size: int = typer.Option(500, "--shard-size", help="Instances per shard file."),
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing dataset."),
@@ -36,11 +38,23 @@ def generate(
     from trailblazer.sim.vehicle import VehicleProfile
     from trailblazer.sim.world import SimConfig
 
-    cfg = SimConfig(size=size, cell_size_m=cell_size, expert_noise=expert_noise,
-                    vehicle=VehicleProfile(max_slope_deg=max_slope))
+    cfg = SimConfig(
+        size=size,
+        cell_size_m=cell_size,
+        expert_noise=expert_noise,
+        vehicle=VehicleProfile(max_slope_deg=max_slope),
+    )
     with tqdm(total=count, unit="world", disable=None) as bar:
-        man = generate_sim_dataset(output, count, seed=seed, config=cfg, workers=workers,
-                                   shard_size=shard_size, overwrite=overwrite,
-                                   progress=bar.update)
-    logging.getLogger("trailblazer").info("wrote %d instances to %s in %.1f s", man["count"],
-                                          output, man["seconds"])
+        man = generate_sim_dataset(
+            output,
+            count,
+            seed=seed,
+            config=cfg,
+            workers=workers,
+            shard_size=shard_size,
+            overwrite=overwrite,
+            progress=bar.update,
+        )
+    logging.getLogger("trailblazer").info(
+        "wrote %d instances to %s in %.1f s", man["count"], output, man["seconds"]
+    )

@@ -9,8 +9,9 @@ import typer
 
 from trailblazer.cli.app import app
 
-site_app = typer.Typer(help="Site projects: a folder with a site.toml naming inputs and outputs.",
-                       no_args_is_help=True)
+site_app = typer.Typer(
+    help="Site projects: a folder with a site.toml naming inputs and outputs.", no_args_is_help=True
+)
 app.add_typer(site_app, name="site")
 
 
@@ -18,7 +19,8 @@ app.add_typer(site_app, name="site")
 def init_cmd(
     folder: Path = typer.Argument(..., help="Site folder to create."),
     config: Path | None = typer.Option(
-        None, "--config", help="Site config (TOML) to start from; default: the demo site's."),
+        None, "--config", help="Site config (TOML) to start from; default: the demo site's."
+    ),
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing site.toml."),
 ) -> None:
     """Create a site folder holding its site.toml."""
@@ -45,11 +47,14 @@ def run_cmd(
         typer.echo(json.dumps(result.summary, indent=2, default=str))
         return
     s = result.summary
-    typer.echo(f"site {s['site']}: ran {', '.join(s['ran']) or 'nothing'}"
-               f"{'; skipped ' + ', '.join(s['skipped']) if s['skipped'] else ''}")
+    typer.echo(
+        f"site {s['site']}: ran {', '.join(s['ran']) or 'nothing'}"
+        f"{'; skipped ' + ', '.join(s['skipped']) if s['skipped'] else ''}"
+    )
     if "route" in s:
         typer.echo(f"route: {s['route']['length_m'] / 1000:.2f} km, cost {s['route']['cost']:.1f}")
         for leg in s.get("legs", []):
-            typer.echo(f"  leg {leg.get('index')}: {leg['length_m'] / 1000:.2f} km, "
-                       f"cost {leg['cost']:.1f}")
+            typer.echo(
+                f"  leg {leg.get('index')}: {leg['length_m'] / 1000:.2f} km, cost {leg['cost']:.1f}"
+            )
     typer.echo(f"outputs in {s['outputs']}")

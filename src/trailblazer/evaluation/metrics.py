@@ -40,18 +40,30 @@ import numpy as np
 from trailblazer.errors import NoPathError
 from trailblazer.sim.experts import path_cost, path_map
 
-__all__ = ["HAND_TUNED_WEIGHTS", "hand_tuned_costmap", "predict_costmaps",
-           "modified_hausdorff", "evaluate_costmaps", "summarize"]
+__all__ = [
+    "HAND_TUNED_WEIGHTS",
+    "hand_tuned_costmap",
+    "predict_costmaps",
+    "modified_hausdorff",
+    "evaluate_costmaps",
+    "summarize",
+]
 
 log = logging.getLogger(__name__)
 
 #: Weights of the hand-tuned costmap on the normalised channels (see hand_tuned_costmap).
-HAND_TUNED_WEIGHTS: dict[str, float] = {"bias": 1.0, "semantic": 2.0, "height": 1.0,
-                                        "slope": 4.0, "intensity": 0.0}
+HAND_TUNED_WEIGHTS: dict[str, float] = {
+    "bias": 1.0,
+    "semantic": 2.0,
+    "height": 1.0,
+    "slope": 4.0,
+    "intensity": 0.0,
+}
 
 
-def hand_tuned_costmap(inputs: np.ndarray,
-                       weights: Mapping[str, float] = HAND_TUNED_WEIGHTS) -> np.ndarray:
+def hand_tuned_costmap(
+    inputs: np.ndarray, weights: Mapping[str, float] = HAND_TUNED_WEIGHTS
+) -> np.ndarray:
     """The traditional costmap: a fixed linear combination of the normalised layers.
 
     ``cost = bias + w_sem · semantic/5 + w_h · |relative height| + w_slope · slope/45°
@@ -76,13 +88,18 @@ def hand_tuned_costmap(inputs: np.ndarray,
     """
     x = np.asarray(inputs, dtype=np.float64)
     w = dict(HAND_TUNED_WEIGHTS, **weights)
-    return np.asarray(w["bias"] + w["semantic"] * x[..., 0, :, :]
-                      + w["height"] * np.abs(x[..., 1, :, :]) + w["slope"] * x[..., 2, :, :]
-                      + w["intensity"] * x[..., 3, :, :])
+    return np.asarray(
+        w["bias"]
+        + w["semantic"] * x[..., 0, :, :]
+        + w["height"] * np.abs(x[..., 1, :, :])
+        + w["slope"] * x[..., 2, :, :]
+        + w["intensity"] * x[..., 3, :, :]
+    )
 
 
-def predict_costmaps(model: Any, inputs: np.ndarray, *, batch_size: int = 64,
-                     device: str = "cpu") -> np.ndarray:
+def predict_costmaps(
+    model: Any, inputs: np.ndarray, *, batch_size: int = 64, device: str = "cpu"
+) -> np.ndarray:
     """Network costs (N, H, W) float32 for normalised inputs (N, C, H, W)."""
     import torch
 
@@ -90,7 +107,7 @@ def predict_costmaps(model: Any, inputs: np.ndarray, *, batch_size: int = 64,
     model.eval()
     with torch.no_grad():
         for k in range(0, len(inputs), batch_size):
-            x = torch.from_numpy(np.asarray(inputs[k:k + batch_size], dtype=np.float32))
+            x = torch.from_numpy(np.asarray(inputs[k : k + batch_size], dtype=np.float32))
             out.append(model(x.to(device))[:, 0].cpu().numpy())
     return np.concatenate(out) if out else np.empty((0, *inputs.shape[2:]), np.float32)
 
@@ -116,8 +133,14 @@ def _path_cost(cost: np.ndarray, cells: np.ndarray, cell_size_m: float) -> float
     return path_cost(cost, cells, cell_size_m)
 
 
-def _history_l1(costmaps: np.ndarray, free: np.ndarray, starts: np.ndarray, goals: np.ndarray,
-                path_maps: np.ndarray, batch_size: int) -> np.ndarray:
+def _history_l1(
+    costmaps: np.ndarray,
+    free: np.ndarray,
+    starts: np.ndarray,
+    goals: np.ndarray,
+    path_maps: np.ndarray,
+    batch_size: int,
+) -> np.ndarray:
     """Per-instance history L1 of the differentiable A* in eval mode."""
     import torch
 
@@ -140,8 +163,12 @@ def _history_l1(costmaps: np.ndarray, free: np.ndarray, starts: np.ndarray, goal
         fr[np.arange(m), starts[sl, 0], starts[sl, 1]] = True
         fr[np.arange(m), goals[sl, 0], goals[sl, 1]] = True
         with torch.no_grad():
-            res = planner(torch.from_numpy(c.astype(np.float32)[:, None]), torch.from_numpy(s),
-                          torch.from_numpy(g), torch.from_numpy(fr.astype(np.float32)[:, None]))
+            res = planner(
+                torch.from_numpy(c.astype(np.float32)[:, None]),
+                torch.from_numpy(s),
+                torch.from_numpy(g),
+                torch.from_numpy(fr.astype(np.float32)[:, None]),
+            )
         diff = np.abs(res.histories[:, 0].numpy() - path_maps[sl])
         out[sl] = diff.reshape(m, -1).mean(axis=1)
     return out
@@ -191,35 +218,46 @@ def evaluate_costmaps(
     starts = np.array([p[0] for p in paths], dtype=np.int64)
     goals = np.array([p[-1] for p in paths], dtype=np.int64)
     if expert_cost is None:
-        expert_cost = np.array([_path_cost(true_cost[i], paths[i], cell_size_m)
-                                for i in range(n)])
+        expert_cost = np.array([_path_cost(true_cost[i], paths[i], cell_size_m) for i in range(n)])
     pmaps = np.stack([path_map((h, w), p) for p in paths]) if n else np.zeros((0, h, w))
-    records: list[dict[str, Any]] = [{"instance": i, "expert_cost": float(expert_cost[i]),
-                                      "methods": {}} for i in range(n)]
+    records: list[dict[str, Any]] = [
+        {"instance": i, "expert_cost": float(expert_cost[i]), "methods": {}} for i in range(n)
+    ]
     for name, cm in costmaps.items():
         cm = np.asarray(cm, dtype=np.float64)
         if cm.shape != true_cost.shape:
             raise ValueError(f"costmap {name!r} has shape {cm.shape}, expected {true_cost.shape}")
         plan = cm.copy() if name == "true_cost" else np.where(free, cm, np.inf)
-        hl1 = (_history_l1(plan, np.isfinite(plan), starts, goals, pmaps, batch_size)
-               if history else np.full(n, np.nan))
+        hl1 = (
+            _history_l1(plan, np.isfinite(plan), starts, goals, pmaps, batch_size)
+            if history
+            else np.full(n, np.nan)
+        )
         for i in range(n):
             pc = plan[i].copy()
             for end in (tuple(starts[i]), tuple(goals[i])):  # a recorded path may start on a
-                if not np.isfinite(pc[end]):                  # blocked cell: let it leave it
+                if not np.isfinite(pc[end]):  # blocked cell: let it leave it
                     pc[end] = cm[i][end] if np.isfinite(cm[i][end]) else 1.0
             rec: dict[str, Any] = {"history_l1": float(hl1[i])}
             try:
                 gp = shortest_path(pc, tuple(starts[i]), tuple(goals[i]), cell_size=cell_size_m)
                 cells = np.asarray(gp.cells)
                 tc = _path_cost(true_cost[i], cells, cell_size_m)
-                rec.update(reached=True, path_cost=tc,
-                           path_cost_ratio=(tc / expert_cost[i]) if expert_cost[i] > 0 else 1.0,
-                           mhd_m=modified_hausdorff(cells, paths[i], cell_size_m),
-                           success=bool(np.isfinite(tc)))
+                rec.update(
+                    reached=True,
+                    path_cost=tc,
+                    path_cost_ratio=(tc / expert_cost[i]) if expert_cost[i] > 0 else 1.0,
+                    mhd_m=modified_hausdorff(cells, paths[i], cell_size_m),
+                    success=bool(np.isfinite(tc)),
+                )
             except NoPathError:
-                rec.update(reached=False, path_cost=math.inf, path_cost_ratio=math.inf,
-                           mhd_m=math.inf, success=False)
+                rec.update(
+                    reached=False,
+                    path_cost=math.inf,
+                    path_cost_ratio=math.inf,
+                    mhd_m=math.inf,
+                    success=False,
+                )
             records[i]["methods"][name] = rec
             if progress:
                 progress(1)

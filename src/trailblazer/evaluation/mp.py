@@ -48,9 +48,20 @@ from trailblazer.io.mpd import (
 log = logging.getLogger(__name__)
 
 __all__ = [
-    "MPConfig", "PUBLISHED_NEURAL_ASTAR", "band_starts", "training_starts", "expert_paths",
-    "evaluate_planner_outputs", "map_metrics", "bootstrap_mean", "train_neural_astar",
-    "evaluate_icml", "run_map_type", "summarize", "format_table", "run_benchmark",
+    "MPConfig",
+    "PUBLISHED_NEURAL_ASTAR",
+    "band_starts",
+    "training_starts",
+    "expert_paths",
+    "evaluate_planner_outputs",
+    "map_metrics",
+    "bootstrap_mean",
+    "train_neural_astar",
+    "evaluate_icml",
+    "run_map_type",
+    "summarize",
+    "format_table",
+    "run_benchmark",
 ]
 
 #: Neural A* on MP as published (ICML 2021, Table 1): Opt, Exp, Hmean in %.
@@ -100,8 +111,9 @@ def _bands(dists: np.ndarray, wall: float) -> np.ndarray:
     finite = d != wall
     dmin = np.where(finite, d, np.inf).min(-1)
     thr = (dmin[:, None] * np.array(BANDS)[None]).astype(np.int64)  # (N, 4), truncation
-    masks = np.stack([(thr[:, i, None] <= d) & (d < thr[:, i + 1, None]) & finite
-                      for i in range(3)], axis=1)
+    masks = np.stack(
+        [(thr[:, i, None] <= d) & (d < thr[:, i + 1, None]) & finite for i in range(3)], axis=1
+    )
     return masks
 
 
@@ -122,7 +134,7 @@ def band_starts(split: MPSplit, per_band: int, seed: int) -> np.ndarray:
                 cand = np.flatnonzero((d[i] != split.wall) & (d[i] != 0))
             if cand.size == 0:
                 raise InputError(f"{split.name}: map {i} has no reachable start cell")
-            out[i, b * per_band:(b + 1) * per_band] = rng.choice(cand, per_band)
+            out[i, b * per_band : (b + 1) * per_band] = rng.choice(cand, per_band)
     return out
 
 
@@ -173,9 +185,14 @@ def _one_hot(idx: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
     return m.reshape(n, 1, *shape)
 
 
-def evaluate_planner_outputs(paths: np.ndarray, hist: np.ndarray, ref_hist: np.ndarray,
-                             maps: np.ndarray, starts: np.ndarray, opt_dists: np.ndarray,
-                             ) -> dict[str, np.ndarray]:
+def evaluate_planner_outputs(
+    paths: np.ndarray,
+    hist: np.ndarray,
+    ref_hist: np.ndarray,
+    maps: np.ndarray,
+    starts: np.ndarray,
+    opt_dists: np.ndarray,
+) -> dict[str, np.ndarray]:
     """Per-problem outcome of one start per map.
 
     Parameters
@@ -202,8 +219,9 @@ def evaluate_planner_outputs(paths: np.ndarray, hist: np.ndarray, ref_hist: np.n
     return {"success": arrived, "optimal": optimal, "rel_exp": rel.astype(np.float64)}
 
 
-def map_metrics(success: np.ndarray, optimal: np.ndarray, rel_exp: np.ndarray
-                ) -> dict[str, np.ndarray]:
+def map_metrics(
+    success: np.ndarray, optimal: np.ndarray, rel_exp: np.ndarray
+) -> dict[str, np.ndarray]:
     """Per-map Opt, Exp, Hmean from (N_maps, N_starts) outcomes; maps with no successful
     start are dropped (as in the ICML code). Returns arrays over the kept maps and
     ``success`` over all maps."""
@@ -216,8 +234,9 @@ def map_metrics(success: np.ndarray, optimal: np.ndarray, rel_exp: np.ndarray
     return {"opt": opt, "exp": exp, "hmean": hmean, "success": success.mean(-1)}
 
 
-def bootstrap_mean(values: np.ndarray, n_boot: int, seed: int, alpha: float = 0.05
-                   ) -> tuple[float, float, float]:
+def bootstrap_mean(
+    values: np.ndarray, n_boot: int, seed: int, alpha: float = 0.05
+) -> tuple[float, float, float]:
     """Mean and percentile-bootstrap (1 - alpha) interval of the mean."""
     v = np.asarray(values, np.float64)
     if v.size == 0:
@@ -226,7 +245,7 @@ def bootstrap_mean(values: np.ndarray, n_boot: int, seed: int, alpha: float = 0.
     means = np.empty(n_boot)
     for k in range(0, n_boot, 1000):  # chunks bound the memory
         m = min(1000, n_boot - k)
-        means[k:k + m] = v[rng.integers(0, v.size, (m, v.size))].mean(-1)
+        means[k : k + m] = v[rng.integers(0, v.size, (m, v.size))].mean(-1)
     lo, hi = np.quantile(means, [alpha / 2, 1 - alpha / 2])
     return (float(v.mean()), float(lo), float(hi))
 
@@ -235,8 +254,13 @@ def _batches(n: int, size: int) -> list[slice]:
     return [slice(i, min(i + size, n)) for i in range(0, n, size)]
 
 
-def _run_starts(model: Any, split: MPSplit, starts: np.ndarray, batch: int,
-                ref_cache: dict[str, np.ndarray] | None = None) -> dict[str, np.ndarray]:
+def _run_starts(
+    model: Any,
+    split: MPSplit,
+    starts: np.ndarray,
+    batch: int,
+    ref_cache: dict[str, np.ndarray] | None = None,
+) -> dict[str, np.ndarray]:
     """Run the model (eval mode) and A* for each column of ``starts`` (N, K)."""
     import torch
 
@@ -244,9 +268,15 @@ def _run_starts(model: Any, split: MPSplit, starts: np.ndarray, batch: int,
 
     n, K = starts.shape
     H, W = split.maps.shape[1:]
-    res = {k: np.zeros((n, K), dtype) for k, dtype in
-           (("success", bool), ("optimal", bool), ("rel_exp", np.float64),
-            ("astar_optimal", bool))}
+    res = {
+        k: np.zeros((n, K), dtype)
+        for k, dtype in (
+            ("success", bool),
+            ("optimal", bool),
+            ("rel_exp", np.float64),
+            ("astar_optimal", bool),
+        )
+    }
     maps_t = torch.from_numpy(split.maps[:, None])
     goals_t = torch.from_numpy(split.goals[:, None])
     d = split.dists.reshape(n, -1)
@@ -259,11 +289,21 @@ def _run_starts(model: Any, split: MPSplit, starts: np.ndarray, batch: int,
                 out = model(maps_t[sl], s_t[sl], goals_t[sl])
                 ref = vanilla_astar(maps_t[sl], s_t[sl], goals_t[sl])
                 ev = evaluate_planner_outputs(
-                    out.paths[:, 0].numpy(), out.histories[:, 0].numpy(),
-                    ref.histories[:, 0].numpy(), split.maps[sl], starts[sl, k], od[sl])
+                    out.paths[:, 0].numpy(),
+                    out.histories[:, 0].numpy(),
+                    ref.histories[:, 0].numpy(),
+                    split.maps[sl],
+                    starts[sl, k],
+                    od[sl],
+                )
                 ev_ref = evaluate_planner_outputs(
-                    ref.paths[:, 0].numpy(), ref.histories[:, 0].numpy(),
-                    ref.histories[:, 0].numpy(), split.maps[sl], starts[sl, k], od[sl])
+                    ref.paths[:, 0].numpy(),
+                    ref.histories[:, 0].numpy(),
+                    ref.histories[:, 0].numpy(),
+                    split.maps[sl],
+                    starts[sl, k],
+                    od[sl],
+                )
                 for key in ("success", "optimal", "rel_exp"):
                     res[key][sl, k] = ev[key]
                 res["astar_optimal"][sl, k] = ev_ref["optimal"]
@@ -278,8 +318,9 @@ def _validation_score(res: dict[str, np.ndarray]) -> float:
     return 2.0 / (1.0 / (opt + EPS) + 1.0 / (1.0 - min(0.9999, rel) + EPS))
 
 
-def train_neural_astar(train: MPSplit, valid: MPSplit, cfg: MPConfig,
-                       progress: Callable[[str], None] | None = None) -> tuple[Any, list[dict]]:
+def train_neural_astar(
+    train: MPSplit, valid: MPSplit, cfg: MPConfig, progress: Callable[[str], None] | None = None
+) -> tuple[Any, list[dict]]:
     """Train Neural A* on one map type; return the best-validation model and the history."""
     import torch
 
@@ -287,8 +328,7 @@ def train_neural_astar(train: MPSplit, valid: MPSplit, cfg: MPConfig,
 
     torch.manual_seed(cfg.seed)
     rng = np.random.default_rng(cfg.seed)
-    model = NeuralAstar(cfg.encoder, g_ratio=cfg.g_ratio, Tmax=cfg.Tmax,
-                        precision=cfg.precision)
+    model = NeuralAstar(cfg.encoder, g_ratio=cfg.g_ratio, Tmax=cfg.Tmax, precision=cfg.precision)
     opt = torch.optim.RMSprop(model.parameters(), lr=cfg.lr)
     H, W = train.maps.shape[1:]
     maps_t = torch.from_numpy(train.maps[:, None])
@@ -315,15 +355,22 @@ def train_neural_astar(train: MPSplit, valid: MPSplit, cfg: MPConfig,
             losses.append(float(loss.detach()))
         res = _run_starts(model, valid, val_starts, cfg.batch_size)
         score = _validation_score(res)
-        rec = {"epoch": epoch, "train_loss": float(np.mean(losses)), "val_hmean": score,
-               "val_opt": float(res["optimal"].mean()), "seconds": time.perf_counter() - t0}
+        rec = {
+            "epoch": epoch,
+            "train_loss": float(np.mean(losses)),
+            "val_hmean": score,
+            "val_opt": float(res["optimal"].mean()),
+            "seconds": time.perf_counter() - t0,
+        }
         history.append(rec)
         if score >= best_score:
             best_score = score
             best_state = copy.deepcopy(model.state_dict())
             rec["best"] = True
-        msg = (f"{train.name} epoch {epoch + 1}/{cfg.epochs}: loss {rec['train_loss']:.4f}, "
-               f"val Hmean {score:.3f} ({rec['seconds']:.1f} s)")
+        msg = (
+            f"{train.name} epoch {epoch + 1}/{cfg.epochs}: loss {rec['train_loss']:.4f}, "
+            f"val Hmean {score:.3f} ({rec['seconds']:.1f} s)"
+        )
         log.info(msg)
         if progress is not None:
             progress(msg)
@@ -346,8 +393,9 @@ def evaluate_icml(model: Any, test: MPSplit, cfg: MPConfig) -> dict[str, Any]:
     }
 
 
-def run_map_type(path: Path, cfg: MPConfig, progress: Callable[[str], None] | None = None
-                 ) -> dict[str, Any]:
+def run_map_type(
+    path: Path, cfg: MPConfig, progress: Callable[[str], None] | None = None
+) -> dict[str, Any]:
     """Train and evaluate on one MP file; the result record of that map type."""
 
     splits = {}
@@ -363,8 +411,9 @@ def run_map_type(path: Path, cfg: MPConfig, progress: Callable[[str], None] | No
     ev["history"] = history
     ev["train_seconds"] = t_train
     ev["eval_seconds"] = time.perf_counter() - t0 - t_train
-    ev["best_epoch"] = max((h for h in history if h.get("best")), key=lambda h: h["epoch"],
-                           default={"epoch": -1})["epoch"]
+    ev["best_epoch"] = max(
+        (h for h in history if h.get("best")), key=lambda h: h["epoch"], default={"epoch": -1}
+    )["epoch"]
     return ev
 
 
@@ -379,26 +428,35 @@ def summarize(results: dict[str, Any], n_boot: int, seed: int = 0) -> dict[str, 
             pooled[k].extend(vals.tolist())
             rows[name][k] = [100 * x for x in bootstrap_mean(vals, n_boot, seed)]
     if results:
-        rows["overall"] = {k: [100 * x for x in bootstrap_mean(np.asarray(v), n_boot, seed)]
-                           for k, v in pooled.items()}
+        rows["overall"] = {
+            k: [100 * x for x in bootstrap_mean(np.asarray(v), n_boot, seed)]
+            for k, v in pooled.items()
+        }
     return rows
 
 
 def format_table(summary: dict[str, Any], results: dict[str, Any]) -> str:
     """A plain-text table: Opt / Exp / Hmean (95 % CI) per map type, overall, published."""
+
     def cell(v: list[float]) -> str:
         return f"{v[0]:5.1f} ({v[1]:5.1f}, {v[2]:5.1f})"
 
-    lines = [f"{'map type':<22} {'Opt %':<20} {'Exp %':<20} {'Hmean %':<20} {'train s':>8}",
-             "-" * 94]
+    lines = [
+        f"{'map type':<22} {'Opt %':<20} {'Exp %':<20} {'Hmean %':<20} {'train s':>8}",
+        "-" * 94,
+    ]
     for name, row in summary.items():
         t = results.get(name, {}).get("train_seconds")
         ts = f"{t:8.0f}" if t is not None else " " * 8
-        lines.append(f"{name:<22} {cell(row['opt']):<20} {cell(row['exp']):<20} "
-                     f"{cell(row['hmean']):<20} {ts}")
+        lines.append(
+            f"{name:<22} {cell(row['opt']):<20} {cell(row['exp']):<20} "
+            f"{cell(row['hmean']):<20} {ts}"
+        )
     p = PUBLISHED_NEURAL_ASTAR
-    lines.append(f"{'published (ICML 2021)':<22} {p['opt']:5.1f}{'':<15} {p['exp']:5.1f}"
-                 f"{'':<15} {p['hmean']:5.1f}")
+    lines.append(
+        f"{'published (ICML 2021)':<22} {p['opt']:5.1f}{'':<15} {p['exp']:5.1f}"
+        f"{'':<15} {p['hmean']:5.1f}"
+    )
     lines.append(f"{'A* (reference)':<22} {100.0:5.1f}{'':<15} {0.0:5.1f}{'':<15} {0.0:5.1f}")
     return "\n".join(lines)
 
@@ -406,13 +464,20 @@ def format_table(summary: dict[str, Any], results: dict[str, Any]) -> str:
 def check_config(existing: dict[str, Any] | None, cfg: MPConfig) -> None:
     """Refuse to mix results of different settings in one results file."""
     if existing and existing.get("config") and existing["config"] != cfg.key():
-        raise ConfigError("results file was written with other settings "
-                          f"({existing['config']}); use another -o or --overwrite")
+        raise ConfigError(
+            "results file was written with other settings "
+            f"({existing['config']}); use another -o or --overwrite"
+        )
 
 
-def run_benchmark(data_dir: str | Path, map_types: list[str] | None, cfg: MPConfig,
-                  out_path: str | Path, overwrite: bool = False,
-                  progress: Callable[[str], None] | None = None) -> dict[str, Any]:
+def run_benchmark(
+    data_dir: str | Path,
+    map_types: list[str] | None,
+    cfg: MPConfig,
+    out_path: str | Path,
+    overwrite: bool = False,
+    progress: Callable[[str], None] | None = None,
+) -> dict[str, Any]:
     """Run (or resume) the benchmark; the results file is rewritten after each map type.
 
     Parameters
@@ -437,8 +502,10 @@ def run_benchmark(data_dir: str | Path, map_types: list[str] | None, cfg: MPConf
     names = sorted(files) if not map_types else list(map_types)
     unknown = [m for m in names if m not in files]
     if unknown:
-        raise InputError(f"{data_dir}: unknown map type(s) {', '.join(unknown)}; available: "
-                         f"{', '.join(sorted(files))}")
+        raise InputError(
+            f"{data_dir}: unknown map type(s) {', '.join(unknown)}; available: "
+            f"{', '.join(sorted(files))}"
+        )
     data = None if overwrite else read_results_json(out_path)
     check_config(data, cfg)
     if data is None:

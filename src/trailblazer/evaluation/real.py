@@ -51,16 +51,27 @@ from trailblazer.evaluation.metrics import modified_hausdorff
 from trailblazer.features.trajectories import path_length_m
 from trailblazer.raster import Raster
 
-__all__ = ["METHODS", "SUMMARY_KEYS", "path_metrics", "released_inputs",
-           "straight_line_cells", "evaluate_site", "summarize_site"]
+__all__ = [
+    "METHODS",
+    "SUMMARY_KEYS",
+    "path_metrics",
+    "released_inputs",
+    "straight_line_cells",
+    "evaluate_site",
+    "summarize_site",
+]
 
 log = logging.getLogger(__name__)
 
 #: Methods of a real-site report, in report order.
 METHODS: tuple[str, ...] = ("model", "sim_only", "hand_tuned", "straight_line", "released")
 #: Keys of each method's summary.
-SUMMARY_KEYS: tuple[str, ...] = ("mhd_median_m", "within_1_cell", "within_3_cells",
-                                 "length_ratio_median")
+SUMMARY_KEYS: tuple[str, ...] = (
+    "mhd_median_m",
+    "within_1_cell",
+    "within_3_cells",
+    "length_ratio_median",
+)
 
 
 def straight_line_cells(start: Sequence[int], goal: Sequence[int]) -> np.ndarray:
@@ -75,8 +86,7 @@ def straight_line_cells(start: Sequence[int], goal: Sequence[int]) -> np.ndarray
     return np.column_stack([rr, cc]).astype(np.int64)
 
 
-def path_metrics(planned: np.ndarray, recorded: np.ndarray, cell_size_m: float
-                 ) -> dict[str, float]:
+def path_metrics(planned: np.ndarray, recorded: np.ndarray, cell_size_m: float) -> dict[str, float]:
     """Distances between a planned and a recorded cell path.
 
     Parameters
@@ -118,6 +128,7 @@ def released_inputs(stack: Raster, origins: np.ndarray, crop: int) -> np.ndarray
     whole site (as the original code did per site), then semantic code / 11.
     A layer without data (all NaN, e.g. intensity without LiDAR) becomes 0.
     """
+
     def minmax(a: np.ndarray) -> np.ndarray:
         a = np.asarray(a, dtype=np.float64)
         fin = np.isfinite(a)
@@ -127,12 +138,20 @@ def released_inputs(stack: Raster, origins: np.ndarray, crop: int) -> np.ndarray
         out = (a - lo) / (hi - lo) if hi > lo else np.zeros(a.shape)
         return np.nan_to_num(out, nan=0.0).astype(np.float32)
 
-    site = np.stack([minmax(stack.band("intensity")), minmax(stack.band("height")),
-                     minmax(stack.band("slope")),
-                     np.nan_to_num(stack.band("semantic"), nan=0.0).astype(np.float32) / 11.0])
+    site = np.stack(
+        [
+            minmax(stack.band("intensity")),
+            minmax(stack.band("height")),
+            minmax(stack.band("slope")),
+            np.nan_to_num(stack.band("semantic"), nan=0.0).astype(np.float32) / 11.0,
+        ]
+    )
     s = int(crop)
-    out = np.stack([site[:, r:r + s, c:c + s] for r, c in np.asarray(origins).reshape(-1, 2)]) \
-        if len(origins) else np.zeros((0, 4, s, s), np.float32)
+    out = (
+        np.stack([site[:, r : r + s, c : c + s] for r, c in np.asarray(origins).reshape(-1, 2)])
+        if len(origins)
+        else np.zeros((0, 4, s, s), np.float32)
+    )
     return np.ascontiguousarray(out, dtype=np.float32)
 
 
@@ -177,9 +196,13 @@ def evaluate_site(
         rec_path = np.asarray(rec_path, dtype=np.int64)
         start = (int(rec_path[0, 0]), int(rec_path[0, 1]))
         goal = (int(rec_path[-1, 0]), int(rec_path[-1, 1]))
-        row: dict[str, Any] = {"instance": i, "start": list(start), "goal": list(goal),
-                               "recorded_length_m": path_length_m(rec_path, cell_size_m),
-                               "methods": {}}
+        row: dict[str, Any] = {
+            "instance": i,
+            "start": list(start),
+            "goal": list(goal),
+            "recorded_length_m": path_length_m(rec_path, cell_size_m),
+            "methods": {},
+        }
         if sources is not None:
             row["source"] = sources[i]
         for name in names:
@@ -195,23 +218,28 @@ def evaluate_site(
                         fin = cost[np.isfinite(cost)]
                         cost[cell] = float(fin.max()) if fin.size else 1.0
                 try:
-                    planned = np.asarray(shortest_path(cost, start, goal,
-                                                       cell_size=cell_size_m).cells)
+                    planned = np.asarray(
+                        shortest_path(cost, start, goal, cell_size=cell_size_m).cells
+                    )
                 except NoPathError:
-                    row["methods"][name] = {"reached": False, "mhd_m": math.inf,
-                                            "within_1_cell": 0.0, "within_3_cells": 0.0,
-                                            "length_ratio": math.inf}
+                    row["methods"][name] = {
+                        "reached": False,
+                        "mhd_m": math.inf,
+                        "within_1_cell": 0.0,
+                        "within_3_cells": 0.0,
+                        "length_ratio": math.inf,
+                    }
                     continue
-            row["methods"][name] = {"reached": True,
-                                    **path_metrics(planned, rec_path, cell_size_m)}
+            row["methods"][name] = {"reached": True, **path_metrics(planned, rec_path, cell_size_m)}
         records.append(row)
         if progress is not None:
             progress(1)
     return {"summary": summarize_site(records, names), "instances": records}
 
 
-def summarize_site(records: Sequence[Mapping[str, Any]], methods: Sequence[str]
-                   ) -> dict[str, dict[str, Any]]:
+def summarize_site(
+    records: Sequence[Mapping[str, Any]], methods: Sequence[str]
+) -> dict[str, dict[str, Any]]:
     """Per method: median MHD, mean within-1/3-cell shares, median length ratio."""
     out: dict[str, dict[str, Any]] = {}
     for m in methods:
@@ -219,8 +247,10 @@ def summarize_site(records: Sequence[Mapping[str, Any]], methods: Sequence[str]
         if not rs:
             out[m] = {k: math.nan for k in SUMMARY_KEYS} | {"n": 0, "failures": 0}
             continue
-        col = {k: np.array([r[k] for r in rs], dtype=np.float64)
-               for k in ("mhd_m", "within_1_cell", "within_3_cells", "length_ratio")}
+        col = {
+            k: np.array([r[k] for r in rs], dtype=np.float64)
+            for k in ("mhd_m", "within_1_cell", "within_3_cells", "length_ratio")
+        }
         out[m] = {
             "mhd_median_m": float(np.median(col["mhd_m"])),
             "mhd_mean_m": float(np.mean(col["mhd_m"])),

@@ -82,8 +82,9 @@ EXPORT_NAMES: dict[str, str] = {
 }
 
 
-def write_costmap_cog(costmap: Raster, path: PathLike, *, band: str = "cost",
-                      overwrite: bool = False) -> Path:
+def write_costmap_cog(
+    costmap: Raster, path: PathLike, *, band: str = "cost", overwrite: bool = False
+) -> Path:
     """Write the cost band as a Cloud-Optimised GeoTIFF (float32, NaN nodata, overviews).
 
     Impassable cells keep ``+inf``; unknown cells are NaN (the nodata value).
@@ -92,14 +93,21 @@ def write_costmap_cog(costmap: Raster, path: PathLike, *, band: str = "cost",
     if band not in costmap.band_names:
         raise InputError(f"costmap has no band {band!r}; bands are {costmap.band_names}")
     r = costmap.select([band])
-    r = Raster(r.data.astype("float32", copy=False), r.grid, r.band_names, float("nan"),
-               r.tags)
+    r = Raster(r.data.astype("float32", copy=False), r.grid, r.band_names, float("nan"), r.tags)
     return write_raster(r, path, overwrite=overwrite, cog=True)
 
 
-def write_route_figure(costmap: Raster, route: Mapping[str, Any] | None, path: PathLike, *,
-                       height: Any = None, image: Any = None, title: str | None = None,
-                       overwrite: bool = False, dpi: int = 130) -> Path:
+def write_route_figure(
+    costmap: Raster,
+    route: Mapping[str, Any] | None,
+    path: PathLike,
+    *,
+    height: Any = None,
+    image: Any = None,
+    title: str | None = None,
+    overwrite: bool = False,
+    dpi: int = 130,
+) -> Path:
     """Draw :func:`trailblazer.viz.route.route_figure` and save it (format from the suffix)."""
     from trailblazer.io.figures import save_figure
     from trailblazer.viz.route import route_figure
@@ -109,10 +117,17 @@ def write_route_figure(costmap: Raster, route: Mapping[str, Any] | None, path: P
     return save_figure(fig, path, overwrite=overwrite, dpi=dpi)
 
 
-def write_html_map(costmap: Raster, route: Mapping[str, Any] | None, path: PathLike, *,
-                   stack: Raster | None = None, image: Raster | None = None,
-                   title: str = "Trailblazer", attribution: str | None = None,
-                   overwrite: bool = False) -> Path:
+def write_html_map(
+    costmap: Raster,
+    route: Mapping[str, Any] | None,
+    path: PathLike,
+    *,
+    stack: Raster | None = None,
+    image: Raster | None = None,
+    title: str = "Trailblazer",
+    attribution: str | None = None,
+    overwrite: bool = False,
+) -> Path:
     """Build the self-contained HTML map of a site (:mod:`trailblazer.viz.html_map`), write it."""
 
     check_output(path, overwrite)
@@ -187,14 +202,28 @@ def export_all(
         check_output(p, overwrite)
     site_crs = parse_crs(crs if crs is not None else costmap.grid.crs, what="export CRS")
     if site_crs.is_geographic:
-        raise InputError(f"exports need a projected (metre) CRS for GeoPackage/CSV, got "
-                         f"{site_crs.name!r}")
+        raise InputError(
+            f"exports need a projected (metre) CRS for GeoPackage/CSV, got {site_crs.name!r}"
+        )
     written: dict[str, Path] = {}
     try:
-        _write_all(written, costmap, paths, route, stack=stack, image=image, site_crs=site_crs,
-                   nav2_mode=nav2_mode, cost_range=cost_range, lethal_cost=lethal_cost,
-                   frame=frame, title=title, attribution=attribution, pictures=pictures,
-                   overwrite=overwrite)
+        _write_all(
+            written,
+            costmap,
+            paths,
+            route,
+            stack=stack,
+            image=image,
+            site_crs=site_crs,
+            nav2_mode=nav2_mode,
+            cost_range=cost_range,
+            lethal_cost=lethal_cost,
+            frame=frame,
+            title=title,
+            attribution=attribution,
+            pictures=pictures,
+            overwrite=overwrite,
+        )
     except BaseException:
         # Nothing half-written: remove what this call wrote, so a rerun starts clean.
         for p in written.values():
@@ -204,32 +233,67 @@ def export_all(
     return written
 
 
-def _write_all(written: dict[str, Path], costmap: Raster, paths: dict[str, Path],
-               route: Mapping[str, Any] | None, *, stack: Raster | None, image: Raster | None,
-               site_crs: Any, nav2_mode: Mode, cost_range: tuple[float, float] | None,
-               lethal_cost: float | None, frame: Frame, title: str, attribution: str | None,
-               pictures: bool, overwrite: bool) -> None:
+def _write_all(
+    written: dict[str, Path],
+    costmap: Raster,
+    paths: dict[str, Path],
+    route: Mapping[str, Any] | None,
+    *,
+    stack: Raster | None,
+    image: Raster | None,
+    site_crs: Any,
+    nav2_mode: Mode,
+    cost_range: tuple[float, float] | None,
+    lethal_cost: float | None,
+    frame: Frame,
+    title: str,
+    attribution: str | None,
+    pictures: bool,
+    overwrite: bool,
+) -> None:
     written["costmap_cog"] = write_costmap_cog(costmap, paths["costmap_cog"], overwrite=overwrite)
     occ = occupancy_from_costmap(costmap, cost_range=cost_range, lethal_cost=lethal_cost)
     written["nav2_yaml"], written["nav2_image"] = write_nav2_map(
-        occ, paths["nav2_yaml"], mode=nav2_mode, frame=frame, overwrite=overwrite)
-    written["occupancy_json"] = write_occupancy_json(occ, paths["occupancy_json"], frame=frame,
-                                                     overwrite=overwrite)
+        occ, paths["nav2_yaml"], mode=nav2_mode, frame=frame, overwrite=overwrite
+    )
+    written["occupancy_json"] = write_occupancy_json(
+        occ, paths["occupancy_json"], frame=frame, overwrite=overwrite
+    )
     if route is not None:
-        written["route_geojson"] = write_route_geojson(route, paths["route_geojson"],
-                                                       overwrite=overwrite)
-        written["route_gpkg"] = write_route_gpkg(route, paths["route_gpkg"], crs=site_crs,
-                                                 overwrite=overwrite)
+        written["route_geojson"] = write_route_geojson(
+            route, paths["route_geojson"], overwrite=overwrite
+        )
+        written["route_gpkg"] = write_route_gpkg(
+            route, paths["route_gpkg"], crs=site_crs, overwrite=overwrite
+        )
         written["route_csv"], written["waypoints_csv"] = write_route_csv(
-            route, paths["route_csv"], crs=site_crs, waypoints_path=paths["waypoints_csv"],
-            overwrite=overwrite)
-        written["route_kml"] = write_route_kml(route, paths["route_kml"], name=title,
-                                               overwrite=overwrite)
+            route,
+            paths["route_csv"],
+            crs=site_crs,
+            waypoints_path=paths["waypoints_csv"],
+            overwrite=overwrite,
+        )
+        written["route_kml"] = write_route_kml(
+            route, paths["route_kml"], name=title, overwrite=overwrite
+        )
     if pictures:
         height = stack.select(["height"]) if stack is not None and "height" in stack else None
-        written["route_png"] = write_route_figure(costmap, route, paths["route_png"],
-                                                  height=height, image=image, title=title,
-                                                  overwrite=overwrite)
-        written["map_html"] = write_html_map(costmap, route, paths["map_html"], stack=stack,
-                                             image=image, title=title, attribution=attribution,
-                                             overwrite=overwrite)
+        written["route_png"] = write_route_figure(
+            costmap,
+            route,
+            paths["route_png"],
+            height=height,
+            image=image,
+            title=title,
+            overwrite=overwrite,
+        )
+        written["map_html"] = write_html_map(
+            costmap,
+            route,
+            paths["map_html"],
+            stack=stack,
+            image=image,
+            title=title,
+            attribution=attribution,
+            overwrite=overwrite,
+        )

@@ -36,27 +36,36 @@ def read_training_log(path: PathLike) -> dict[str, np.ndarray]:
         raise InputFileError(p, "file not found")
     try:
         df = pd.read_csv(p)
-    except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError,
-            OSError) as exc:
+    except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError, OSError) as exc:
         raise InputFileError(p, f"cannot read as CSV ({exc})") from exc
     df.columns = [str(c).strip() for c in df.columns]
     missing = [c for c in ("epoch", "train_loss") if c not in df.columns]
     if missing:
-        raise InputFileError(p, f"training log lacks column(s) {missing}; columns are "
-                                f"{list(df.columns)}")
+        raise InputFileError(
+            p, f"training log lacks column(s) {missing}; columns are {list(df.columns)}"
+        )
     if len(df) == 0:
         raise InputFileError(p, "training log has no rows")
     out: dict[str, np.ndarray] = {}
     for c in df.columns:
         col = df[c]
-        out[c] = (col.to_numpy(dtype=np.float64, na_value=np.nan)
-                  if pd.api.types.is_numeric_dtype(col) else col.to_numpy(dtype=object))
+        out[c] = (
+            col.to_numpy(dtype=np.float64, na_value=np.nan)
+            if pd.api.types.is_numeric_dtype(col)
+            else col.to_numpy(dtype=object)
+        )
     return out
 
 
-def write_training_curves(log_path: PathLike, out_path: PathLike, *, title: str | None = None,
-                          overwrite: bool = False, dpi: int = 110,
-                          columns: Sequence[str] | None = None) -> Path:
+def write_training_curves(
+    log_path: PathLike,
+    out_path: PathLike,
+    *,
+    title: str | None = None,
+    overwrite: bool = False,
+    dpi: int = 110,
+    columns: Sequence[str] | None = None,
+) -> Path:
     """Read a training log and write its curves picture (format from the suffix).
 
     ``columns`` plots only those columns (besides ``epoch``; all by default).

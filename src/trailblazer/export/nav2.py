@@ -116,7 +116,7 @@ Mode = Literal["raw", "scale", "trinary"]
 #: map_server modes :func:`write_nav2_map` writes, with their image suffix and thresholds
 #: ``(suffix, negate, occupied_thresh, free_thresh)``.
 NAV2_MODES: dict[str, tuple[str, int, float, float]] = {
-    "raw": (".pgm", 0, 0.65, 0.196),      # thresholds unused by raw, required by the YAML
+    "raw": (".pgm", 0, 0.65, 0.196),  # thresholds unused by raw, required by the YAML
     "scale": (".png", 0, 1.0, 0.0),
     "trinary": (".pgm", 0, 0.65, 0.196),
 }
@@ -173,8 +173,9 @@ class OccupancyMap:
         rows = self.grid.shape[0]
         x0, y0 = self.corner
         dy = self.grid.res[1]
-        r, _ = self.grid.rowcol(np.full(rows, x0 + self.grid.res[0] / 2),
-                                y0 + (np.arange(rows) + 0.5) * dy)
+        r, _ = self.grid.rowcol(
+            np.full(rows, x0 + self.grid.res[0] / 2), y0 + (np.arange(rows) + 0.5) * dy
+        )
         return r
 
     def message_data(self) -> np.ndarray:
@@ -187,8 +188,11 @@ class OccupancyMap:
         code = self.grid.crs.to_epsg()
         lo, hi = self.cost_range
         return {
-            "map_frame": ("the site's projected CRS itself" if frame == "utm" else
-                          "the site's projected CRS shifted by utm_offset"),
+            "map_frame": (
+                "the site's projected CRS itself"
+                if frame == "utm"
+                else "the site's projected CRS shifted by utm_offset"
+            ),
             "crs": f"EPSG:{code}" if code else self.grid.crs.to_wkt(),
             "crs_name": self.grid.crs.name,
             "utm_offset": list(self.corner) if frame == "local" else [0.0, 0.0],
@@ -196,7 +200,7 @@ class OccupancyMap:
             "cost_range": [lo, hi],
             "lethal_cost": self.lethal_cost,
             "cost_to_occupancy": "occ = rint(99 * (cost - lo) / (hi - lo)) clipped to 0..99; "
-                                 "impassable (inf) or cost >= lethal_cost: 100; unknown (NaN): -1",
+            "impassable (inf) or cost >= lethal_cost: 100; unknown (NaN): -1",
         }
 
 
@@ -266,8 +270,9 @@ def occupancy_from_costmap(
     occ = np.clip(np.rint(99.0 * scaled), 0, 99).astype(np.int8)
     occ[~finite_ok] = LETHAL
     occ[np.isnan(cost)] = UNKNOWN
-    return OccupancyMap(occ, costmap.grid, (lo, hi),
-                        None if lethal_cost is None else float(lethal_cost))
+    return OccupancyMap(
+        occ, costmap.grid, (lo, hi), None if lethal_cost is None else float(lethal_cost)
+    )
 
 
 def nav2_pixels(values: np.ndarray, mode: Mode) -> tuple[np.ndarray, np.ndarray | None]:
@@ -321,14 +326,13 @@ def _yaml_text(occ: OccupancyMap, image_name: str, mode: Mode, frame: Frame) -> 
         f"# Map frame: {meta['map_frame']}: {meta['crs']} ({meta['crs_name']}).",
         f"# utm_offset (map frame origin in the CRS): {meta['utm_offset']}; "
         f"south-west corner in the CRS: {meta['sw_corner']}.",
-        f"# Image: {cols} x {rows} cells; first row = northern edge; "
-        "origin = lower-left corner.",
-        f"# Occupancy from cost: rint(99 * (cost - {lo!r}) / ({hi!r} - {lo!r})) clipped to "
-        "0..99;",
-        "#   impassable = 100" + (f", cost >= {occ.lethal_cost!r} = 100"
-                                  if occ.lethal_cost is not None else "") +
-        "; unknown = -1.",
-        f"# Mode {mode}: " + {
+        f"# Image: {cols} x {rows} cells; first row = northern edge; origin = lower-left corner.",
+        f"# Occupancy from cost: rint(99 * (cost - {lo!r}) / ({hi!r} - {lo!r})) clipped to 0..99;",
+        "#   impassable = 100"
+        + (f", cost >= {occ.lethal_cost!r} = 100" if occ.lethal_cost is not None else "")
+        + "; unknown = -1.",
+        f"# Mode {mode}: "
+        + {
             "raw": "pixel = occupancy 0..100, 255 = unknown (read back exactly).",
             "scale": "pixel = rint(255 * (100 - occupancy) / 100), transparent = unknown.",
             "trinary": "254 free, 0 occupied (occupancy 100), 205 unknown.",
@@ -427,8 +431,7 @@ def occupancy_message(
             "resolution": occ.resolution,
             "width": cols,
             "height": rows,
-            "origin": {"position": {"x": ox, "y": oy, "z": 0.0},
-                       "orientation": _quaternion_z(yaw)},
+            "origin": {"position": {"x": ox, "y": oy, "z": 0.0}, "orientation": _quaternion_z(yaw)},
         },
         "data": occ.message_data().astype(int).tolist(),
         "trailblazer": occ.metadata(frame),
@@ -484,7 +487,8 @@ def publish_occupancy_grid(
         raise OptionalDependencyError(
             f"publishing to ROS needs ROS 2's rclpy and nav_msgs ({exc}); source your ROS 2 "
             "installation (e.g. /opt/ros/<distro>/setup.bash) or use write_nav2_map / "
-            "write_occupancy_json instead") from exc
+            "write_occupancy_json instead"
+        ) from exc
     import time
 
     fields = occupancy_message(occ, frame=frame, frame_id=frame_id)

@@ -50,12 +50,15 @@ def _line(lonlat: np.ndarray) -> dict[str, Any]:
 
 
 def _point(lon: float, lat: float) -> dict[str, Any]:
-    return {"type": "Point", "coordinates": [round(float(lon), _DECIMALS),
-                                             round(float(lat), _DECIMALS)]}
+    return {
+        "type": "Point",
+        "coordinates": [round(float(lon), _DECIMALS), round(float(lat), _DECIMALS)],
+    }
 
 
-def route_features(route: Route, *, names: list[str] | None = None,
-                   vehicle_waypoints: np.ndarray | None = None) -> dict[str, Any]:
+def route_features(
+    route: Route, *, names: list[str] | None = None, vehicle_waypoints: np.ndarray | None = None
+) -> dict[str, Any]:
     """A GeoJSON FeatureCollection of a route.
 
     One LineString for the whole route (``kind: "route"``, ``cost``, ``length_m``), one per leg
@@ -66,37 +69,69 @@ def route_features(route: Route, *, names: list[str] | None = None,
     """
     k = len(route.waypoint_cells)
     names = names or [f"waypoint {i + 1}" for i in range(k)]
-    feats: list[dict[str, Any]] = [{
-        "type": "Feature", "geometry": _line(route.lonlat),
-        "properties": {"kind": "route", "cost": route.cost, "length_m": route.length_m,
-                       "legs": len(route.legs), "crs_of_costmap": route.grid.crs.to_string()},
-    }]
+    feats: list[dict[str, Any]] = [
+        {
+            "type": "Feature",
+            "geometry": _line(route.lonlat),
+            "properties": {
+                "kind": "route",
+                "cost": route.cost,
+                "length_m": route.length_m,
+                "legs": len(route.legs),
+                "crs_of_costmap": route.grid.crs.to_string(),
+            },
+        }
+    ]
     for i, leg in enumerate(route.legs):
-        feats.append({"type": "Feature", "geometry": _line(leg.lonlat),
-                      "properties": {"kind": "leg", "index": i + 1, "leg": i + 1,
-                                     "from": names[i],
-                                     "to": names[i + 1], "cost": leg.cost,
-                                     "length_m": leg.length_m}})
+        feats.append(
+            {
+                "type": "Feature",
+                "geometry": _line(leg.lonlat),
+                "properties": {
+                    "kind": "leg",
+                    "index": i + 1,
+                    "leg": i + 1,
+                    "from": names[i],
+                    "to": names[i + 1],
+                    "cost": leg.cost,
+                    "length_m": leg.length_m,
+                },
+            }
+        )
     lon, lat = route.waypoint_lonlat[:, 0], route.waypoint_lonlat[:, 1]
     snapped = {s.waypoint: s for s in route.snaps}
     for i in range(k):
-        props: dict[str, Any] = {"kind": "waypoint", "index": i + 1, "name": names[i],
-                                 "snapped": i in snapped}
+        props: dict[str, Any] = {
+            "kind": "waypoint",
+            "index": i + 1,
+            "name": names[i],
+            "snapped": i in snapped,
+        }
         if i in snapped:
             props["snap_distance_m"] = snapped[i].distance_m
         feats.append({"type": "Feature", "geometry": _point(lon[i], lat[i]), "properties": props})
     if vehicle_waypoints is not None:
         ll = route.lonlat[vehicle_waypoints]
         for j, (a, b) in enumerate(ll):
-            feats.append({"type": "Feature", "geometry": _point(a, b),
-                          "properties": {"kind": "vehicle_waypoint", "index": j + 1}})
+            feats.append(
+                {
+                    "type": "Feature",
+                    "geometry": _point(a, b),
+                    "properties": {"kind": "vehicle_waypoint", "index": j + 1},
+                }
+            )
     return {"type": "FeatureCollection", "features": feats}
 
 
 # --------------------------------------------------------------------------- writers
-def write_route_geojson(route: Route | Mapping[str, Any], path: PathLike, *,
-                        overwrite: bool = False, names: list[str] | None = None,
-                        vehicle_waypoints: np.ndarray | None = None) -> Path:
+def write_route_geojson(
+    route: Route | Mapping[str, Any],
+    path: PathLike,
+    *,
+    overwrite: bool = False,
+    names: list[str] | None = None,
+    vehicle_waypoints: np.ndarray | None = None,
+) -> Path:
     """Write a route as RFC 7946 GeoJSON (WGS 84 lon/lat, no ``crs`` member), atomically.
 
     Parameters
@@ -125,15 +160,18 @@ def write_route_geojson(route: Route | Mapping[str, Any], path: PathLike, *,
 
 
 def _projected(geom: RouteGeometry, crs: Any) -> dict[str, tuple[np.ndarray, np.ndarray]]:
-    out = {"route": transform_points(geom.lon, geom.lat, _WGS84, crs),
-           "waypoints": transform_points(geom.waypoint_lon, geom.waypoint_lat, _WGS84, crs)}
+    out = {
+        "route": transform_points(geom.lon, geom.lat, _WGS84, crs),
+        "waypoints": transform_points(geom.waypoint_lon, geom.waypoint_lat, _WGS84, crs),
+    }
     for leg in geom.legs:
         out[f"leg{leg.index}"] = transform_points(leg.lon, leg.lat, _WGS84, crs)
     return out
 
 
-def write_route_gpkg(route: Mapping[str, Any], path: PathLike, *, crs: Any = None,
-                     overwrite: bool = False) -> Path:
+def write_route_gpkg(
+    route: Mapping[str, Any], path: PathLike, *, crs: Any = None, overwrite: bool = False
+) -> Path:
     """Write the route as a GeoPackage in a projected CRS (the site's UTM zone).
 
     Layers: ``route`` (one LineString: cost, length_m), ``legs`` (one LineString
@@ -159,18 +197,25 @@ def write_route_gpkg(route: Mapping[str, Any], path: PathLike, *, crs: Any = Non
     layers = {
         "route": gpd.GeoDataFrame(
             {"cost": [geom.cost], "length_m": [geom.length_m]},
-            geometry=[linestrings(np.stack(xy["route"], axis=1))], crs=crs_wkt),
+            geometry=[linestrings(np.stack(xy["route"], axis=1))],
+            crs=crs_wkt,
+        ),
         "waypoints": gpd.GeoDataFrame(
             {"index": geom.waypoint_index, "lon": geom.waypoint_lon, "lat": geom.waypoint_lat},
-            geometry=points(np.stack(xy["waypoints"], axis=1)) if geom.waypoint_index.size
-            else [], crs=crs_wkt),
+            geometry=points(np.stack(xy["waypoints"], axis=1)) if geom.waypoint_index.size else [],
+            crs=crs_wkt,
+        ),
     }
     if geom.legs:
         layers["legs"] = gpd.GeoDataFrame(
-            {"index": [g.index for g in geom.legs], "cost": [g.cost for g in geom.legs],
-             "length_m": [g.length_m for g in geom.legs]},
+            {
+                "index": [g.index for g in geom.legs],
+                "cost": [g.cost for g in geom.legs],
+                "length_m": [g.length_m for g in geom.legs],
+            },
             geometry=[linestrings(np.stack(xy[f"leg{g.index}"], axis=1)) for g in geom.legs],
-            crs=crs_wkt)
+            crs=crs_wkt,
+        )
     with atomic_path(path, overwrite) as tmp:
         tmp.unlink()  # GDAL must create the GeoPackage itself, not open an empty file
         for name, gdf in layers.items():
@@ -189,9 +234,14 @@ def _csv_text(columns: Mapping[str, np.ndarray], fmt: Mapping[str, str]) -> str:
     return out
 
 
-def write_route_csv(route: Mapping[str, Any], path: PathLike, *, crs: Any = None,
-                    waypoints_path: PathLike | None = None,
-                    overwrite: bool = False) -> tuple[Path, Path]:
+def write_route_csv(
+    route: Mapping[str, Any],
+    path: PathLike,
+    *,
+    crs: Any = None,
+    waypoints_path: PathLike | None = None,
+    overwrite: bool = False,
+) -> tuple[Path, Path]:
     """Write the route's vertices and its waypoints as two CSV tables.
 
     Route table columns: ``vertex, easting, northing, lon, lat, distance_m``
@@ -221,8 +271,11 @@ def write_route_csv(route: Mapping[str, Any], path: PathLike, *, crs: Any = None
     if out_crs.is_geographic:
         raise InputError(f"CSV easting/northing need a projected CRS, got {out_crs.name!r}")
     p = Path(path)
-    wp_path = Path(waypoints_path) if waypoints_path is not None else \
-        p.with_name(f"{p.stem}_waypoints.csv")
+    wp_path = (
+        Path(waypoints_path)
+        if waypoints_path is not None
+        else p.with_name(f"{p.stem}_waypoints.csv")
+    )
     check_output(p, overwrite)
     check_output(wp_path, overwrite)
     xy = _projected(geom, out_crs)
@@ -230,15 +283,33 @@ def write_route_csv(route: Mapping[str, Any], path: PathLike, *, crs: Any = None
     dist = np.concatenate([[0.0], np.cumsum(np.hypot(np.diff(e), np.diff(n)))])
     metres, degrees = "{:.3f}", "{:.8f}"
     route_text = _csv_text(
-        {"vertex": np.arange(e.size), "easting": e, "northing": n, "lon": geom.lon,
-         "lat": geom.lat, "distance_m": dist},
-        {"easting": metres, "northing": metres, "lon": degrees, "lat": degrees,
-         "distance_m": metres})
+        {
+            "vertex": np.arange(e.size),
+            "easting": e,
+            "northing": n,
+            "lon": geom.lon,
+            "lat": geom.lat,
+            "distance_m": dist,
+        },
+        {
+            "easting": metres,
+            "northing": metres,
+            "lon": degrees,
+            "lat": degrees,
+            "distance_m": metres,
+        },
+    )
     we, wn = xy["waypoints"]
     wp_text = _csv_text(
-        {"index": geom.waypoint_index, "easting": we, "northing": wn,
-         "lon": geom.waypoint_lon, "lat": geom.waypoint_lat},
-        {"easting": metres, "northing": metres, "lon": degrees, "lat": degrees})
+        {
+            "index": geom.waypoint_index,
+            "easting": we,
+            "northing": wn,
+            "lon": geom.waypoint_lon,
+            "lat": geom.waypoint_lat,
+        },
+        {"easting": metres, "northing": metres, "lon": degrees, "lat": degrees},
+    )
     with contextlib.ExitStack() as stack:  # both files appear, or neither
         tmp_r = stack.enter_context(atomic_path(p, overwrite))
         tmp_w = stack.enter_context(atomic_path(wp_path, overwrite))
@@ -248,8 +319,7 @@ def write_route_csv(route: Mapping[str, Any], path: PathLike, *, crs: Any = None
 
 
 def _kml_coords(lon: np.ndarray, lat: np.ndarray) -> str:
-    return " ".join(f"{x:.8f},{y:.8f},0" for x, y in zip(lon.tolist(), lat.tolist(),
-                                                          strict=True))
+    return " ".join(f"{x:.8f},{y:.8f},0" for x, y in zip(lon.tolist(), lat.tolist(), strict=True))
 
 
 def _fmt_len(m: float) -> str:
@@ -258,8 +328,13 @@ def _fmt_len(m: float) -> str:
     return f"{m / 1000:.2f} km" if m >= 1000 else f"{m:.0f} m"
 
 
-def write_route_kml(route: Mapping[str, Any], path: PathLike, *, name: str = "Trailblazer route",
-                    overwrite: bool = False) -> Path:
+def write_route_kml(
+    route: Mapping[str, Any],
+    path: PathLike,
+    *,
+    name: str = "Trailblazer route",
+    overwrite: bool = False,
+) -> Path:
     """Write the route, its legs and numbered waypoints as KML 2.2 (for Google Earth).
 
     Coordinates are WGS 84 lon/lat, clamped to the ground.
@@ -299,8 +374,9 @@ def write_route_kml(route: Mapping[str, Any], path: PathLike, *, name: str = "Tr
             sub(sub(pm, "LineString"), "coordinates", _kml_coords(leg.lon, leg.lat))
     folder = sub(doc, "Folder")
     sub(folder, "name", "waypoints")
-    for i, x, y in zip(geom.waypoint_index.tolist(), geom.waypoint_lon, geom.waypoint_lat,
-                       strict=True):
+    for i, x, y in zip(
+        geom.waypoint_index.tolist(), geom.waypoint_lon, geom.waypoint_lat, strict=True
+    ):
         pm = sub(folder, "Placemark")
         sub(pm, "name", str(i))
         sub(sub(pm, "Point"), "coordinates", _kml_coords(np.array([x]), np.array([y])))

@@ -38,6 +38,7 @@ from trailblazer.grid import GridSpec
 
 __all__ = ["CellAccumulator", "bin_points"]
 
+
 @numba.njit(cache=True, nogil=True)
 def _count_cells(idx: np.ndarray, count: np.ndarray) -> None:  # pragma: no cover - numba
     for k in range(idx.shape[0]):
@@ -55,8 +56,9 @@ def _acc_sum(idx: np.ndarray, v: np.ndarray, s: np.ndarray) -> None:  # pragma: 
 
 
 @numba.njit(cache=True, nogil=True)
-def _acc_all(idx: np.ndarray, v: np.ndarray, s: np.ndarray, lo: np.ndarray,
-             hi: np.ndarray) -> None:  # pragma: no cover - numba
+def _acc_all(
+    idx: np.ndarray, v: np.ndarray, s: np.ndarray, lo: np.ndarray, hi: np.ndarray
+) -> None:  # pragma: no cover - numba
     for k in range(idx.shape[0]):
         i = idx[k]
         if i >= 0:
@@ -120,8 +122,9 @@ class CellAccumulator:
         for k, v in values.items():
             va = np.asarray(v).ravel()
             if va.shape != xa.shape:
-                raise InputError(f"values {k!r} have {va.shape[0]} entries for {xa.shape[0]} "
-                                 "points")
+                raise InputError(
+                    f"values {k!r} have {va.shape[0]} entries for {xa.shape[0]} points"
+                )
             if va.dtype.kind not in "fiu":
                 raise InputError(f"values {k!r} must be numeric, got {va.dtype}")
             vals[k] = va

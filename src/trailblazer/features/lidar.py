@@ -98,8 +98,9 @@ def grid_lidar(
         if g.any():
             gacc.add(ch.x[g], ch.y[g], z=ch.z[g])
     if acc.points_inside == 0:
-        raise NoOverlapError(f"no LiDAR points fall on the grid ({read} points read, grid "
-                         f"{grid.bounds})")
+        raise NoOverlapError(
+            f"no LiDAR points fall on the grid ({read} points read, grid {grid.bounds})"
+        )
     if intensity_range is None:
         intensity_range = (0.0, imax if imax > 0 else 1.0)
     lo, hi = (float(v) for v in intensity_range)
@@ -128,7 +129,7 @@ def grid_lidar(
     tags = {
         "vertical_datum": ", ".join(sorted(datums)) if datums else "unknown",
         "units": "height,ground: m; intensity: 0-1; count: points; density: points/m2; "
-                 "slope: degrees",
+        "slope: degrees",
         "intensity_range": f"{lo:g},{hi:g}",
         "point_count": str(acc.points_inside),
         "ground_point_count": str(gacc.points_inside),

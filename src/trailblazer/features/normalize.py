@@ -153,6 +153,7 @@ def normalize_stack(stack: Raster, norm: FeatureNormalization | None = None) -> 
     """Network inputs ``(4, H, W)`` float32 from a feature-stack :class:`Raster`."""
     norm = norm or FeatureNormalization()
     dx, dy = stack.grid.cell_size_m
-    out: np.ndarray = norm.apply(*(stack.band(b) for b in NETWORK_BANDS),
-                                 cell_size_m=(dx + dy) / 2.0)
+    out: np.ndarray = norm.apply(
+        *(stack.band(b) for b in NETWORK_BANDS), cell_size_m=(dx + dy) / 2.0
+    )
     return out

@@ -45,8 +45,15 @@ __all__ = [
 log = logging.getLogger(__name__)
 
 #: Bands of the raster made by :func:`rasterize_osm`, in order.
-OSM_BANDS: tuple[str, ...] = ("landcover", "roads", "tracks", "paths", "waterways",
-                              "buildings", "fords")
+OSM_BANDS: tuple[str, ...] = (
+    "landcover",
+    "roads",
+    "tracks",
+    "paths",
+    "waterways",
+    "buildings",
+    "fords",
+)
 _WAY_BANDS = ("roads", "tracks", "paths")
 _QUAD_SEGS = 8
 
@@ -58,9 +65,14 @@ def _burn(shapes: Iterable[Any], grid: GridSpec, all_touched: bool) -> np.ndarra
     geoms = [g for g in shapes if g is not None and not g.is_empty]
     if not geoms:
         return np.zeros(grid.shape, dtype=np.uint8)
-    out: np.ndarray = rasterize(((g, 1) for g in geoms), out_shape=grid.shape,
-                                transform=grid.transform, fill=0, all_touched=all_touched,
-                                dtype=np.uint8)
+    out: np.ndarray = rasterize(
+        ((g, 1) for g in geoms),
+        out_shape=grid.shape,
+        transform=grid.transform,
+        fill=0,
+        all_touched=all_touched,
+        dtype=np.uint8,
+    )
     return out
 
 
@@ -116,9 +128,11 @@ def rasterize_osm(osm: OsmData, grid: GridSpec, table: OsmClassTable) -> Raster:
         If the grid CRS is geographic.
     """
     if grid.crs.is_geographic:
-        raise CRSError(f"rasterize_osm needs a projected grid (widths are in metres); got "
-                       f"{grid.crs.name!r}: make the grid with a UTM CRS, e.g. "
-                       f"GridSpec.from_bounds(..., crs='auto', bounds_crs='EPSG:4326')")
+        raise CRSError(
+            f"rasterize_osm needs a projected grid (widths are in metres); got "
+            f"{grid.crs.name!r}: make the grid with a UTM CRS, e.g. "
+            f"GridSpec.from_bounds(..., crs='auto', bounds_crs='EPSG:4326')"
+        )
     units_per_m = grid.res[0] / grid.cell_size_m[0]
     feats = osm.features
     bands = {name: np.zeros(grid.shape, dtype=np.uint8) for name in OSM_BANDS}
@@ -183,20 +197,31 @@ def rasterize_osm(osm: OsmData, grid: GridSpec, table: OsmClassTable) -> Raster:
     grow = 1.0 / math.cos(math.pi / (4 * _QUAD_SEGS)) + 0.01
     radius = np.asarray(line_width, dtype=np.float64) * (units_per_m / 2.0) * grow
     fords = np.asarray(line_ford, dtype=bool)
-    buffers = (shapely.buffer(lgeoms, radius, quad_segs=_QUAD_SEGS) if lgeoms.size
-               else np.empty(0, dtype=object))
+    buffers = (
+        shapely.buffer(lgeoms, radius, quad_segs=_QUAD_SEGS)
+        if lgeoms.size
+        else np.empty(0, dtype=object)
+    )
     for band in LINE_BANDS:
         sel = lbands == band
         if sel.any():
-            bands[band] = (_burn(buffers[sel], grid, all_touched=False)
-                           | _burn(lgeoms[sel], grid, all_touched=True))
+            bands[band] = _burn(buffers[sel], grid, all_touched=False) | _burn(
+                lgeoms[sel], grid, all_touched=True
+            )
     if fords.any():
-        bands["fords"] |= (_burn(buffers[fords], grid, all_touched=False)
-                           | _burn(lgeoms[fords], grid, all_touched=True))
+        bands["fords"] |= _burn(buffers[fords], grid, all_touched=False) | _burn(
+            lgeoms[fords], grid, all_touched=True
+        )
     if ford_points:
         bands["fords"] |= _burn(ford_points, grid, all_touched=True)
-    log.debug("rasterized %d areas, %d lines, %d buildings, %d ford nodes onto %s",
-              len(area_geom), len(line_geom), len(building_geom), len(ford_points), grid)
+    log.debug(
+        "rasterized %d areas, %d lines, %d buildings, %d ford nodes onto %s",
+        len(area_geom),
+        len(line_geom),
+        len(building_geom),
+        len(ford_points),
+        grid,
+    )
     return _as_raster(bands, grid)
 
 
@@ -289,9 +314,11 @@ def compose_semantic(
     return out
 
 
-def semantic_from_raster(raster: Raster, table: OsmClassTable,
-                         exclude: Iterable[str] = ()) -> np.ndarray:
+def semantic_from_raster(
+    raster: Raster, table: OsmClassTable, exclude: Iterable[str] = ()
+) -> np.ndarray:
     """:func:`compose_semantic` on the bands of a :func:`rasterize_osm` raster."""
-    masks = {name: raster.band(name) for name in (*LINE_BANDS, "fords")
-             if name in raster.band_names}
+    masks = {
+        name: raster.band(name) for name in (*LINE_BANDS, "fords") if name in raster.band_names
+    }
     return compose_semantic(raster.band("landcover"), masks, table, exclude)

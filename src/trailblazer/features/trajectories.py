@@ -126,8 +126,12 @@ def parse_demo_tags(spec: str | Iterable[str] | None) -> tuple[tuple[str, str], 
     """
     if spec is None:
         return DEFAULT_DEMO_TAGS
-    items = [s.strip() for part in ([spec] if isinstance(spec, str) else spec)
-             for s in str(part).split(",") if s.strip()]
+    items = [
+        s.strip()
+        for part in ([spec] if isinstance(spec, str) else spec)
+        for s in str(part).split(",")
+        if s.strip()
+    ]
     if not items:
         return DEFAULT_DEMO_TAGS
     out: list[tuple[str, str]] = []
@@ -139,16 +143,19 @@ def parse_demo_tags(spec: str | Iterable[str] | None) -> tuple[tuple[str, str], 
         else:
             v = item
         if not key or not v:
-            raise InputError(f"--demo-tags: bad item {item!r} in {spec!r} "
-                             f"(expected key=value[,value...], e.g. highway=track,path)")
+            raise InputError(
+                f"--demo-tags: bad item {item!r} in {spec!r} "
+                f"(expected key=value[,value...], e.g. highway=track,path)"
+            )
         if (key, v) not in out:
             out.append((key, v))
     return tuple(out)
 
 
 # ---------------------------------------------------------------- projection
-def project_lonlat(lon: np.ndarray, lat: np.ndarray, grid: GridSpec
-                   ) -> tuple[np.ndarray, np.ndarray]:
+def project_lonlat(
+    lon: np.ndarray, lat: np.ndarray, grid: GridSpec
+) -> tuple[np.ndarray, np.ndarray]:
     """Fractional ``(row, col)`` on ``grid`` of WGS 84 points (cell ``i`` spans ``[i, i+1)``)."""
     x, y = transform_points(lon, lat, "EPSG:4326", grid.crs)
     return grid.fractional_rowcol(x, y)
@@ -165,8 +172,7 @@ def _dist_m(lon0: float, lat0: float, lon1: float, lat1: float) -> float:
 
 
 @numba.njit(cache=True)
-def _speed_ok(lon: np.ndarray, lat: np.ndarray, t: np.ndarray, i: int, j: int,
-              vmax: float) -> bool:
+def _speed_ok(lon: np.ndarray, lat: np.ndarray, t: np.ndarray, i: int, j: int, vmax: float) -> bool:
     if not (math.isfinite(t[i]) and math.isfinite(t[j])):
         return True
     d = _dist_m(lon[i], lat[i], lon[j], lat[j])
@@ -199,8 +205,12 @@ def _speed_keep(lon: np.ndarray, lat: np.ndarray, t: np.ndarray, vmax: float) ->
     return keep
 
 
-def speed_filter(lon: np.ndarray, lat: np.ndarray, seconds: np.ndarray | None,
-                 max_speed_mps: float = DEFAULT_MAX_SPEED_MPS) -> np.ndarray:
+def speed_filter(
+    lon: np.ndarray,
+    lat: np.ndarray,
+    seconds: np.ndarray | None,
+    max_speed_mps: float = DEFAULT_MAX_SPEED_MPS,
+) -> np.ndarray:
     """Mask of the fixes kept when dropping those that imply impossible speeds.
 
     A fix is dropped when reaching it from the last kept fix needs a speed above
@@ -275,8 +285,12 @@ def clean_fixes(
     lo, la = lo[ok], la[ok]
     keep = speed_filter(lo, la, t, max_speed_mps)
     if (~keep).any():
-        log.debug("dropped %d of %d fixes implying speeds above %g m/s",
-                  int((~keep).sum()), keep.size, max_speed_mps)
+        log.debug(
+            "dropped %d of %d fixes implying speeds above %g m/s",
+            int((~keep).sum()),
+            keep.size,
+            max_speed_mps,
+        )
     lo, la = lo[keep], la[keep]
     if lo.size == 0:
         return []
@@ -304,8 +318,8 @@ def _simplify(cells: np.ndarray, max_loop: int) -> tuple[np.ndarray, np.ndarray]
     c0 = cells[:, 1].min()
     hh = cells[:, 0].max() - r0 + 1
     ww = cells[:, 1].max() - c0 + 1
-    pos = np.full((hh, ww), -1, np.int64)   # index in `out` of a cell on the current path
-    seen = np.zeros((hh, ww), np.int64)     # step at which that cell was (re)reached
+    pos = np.full((hh, ww), -1, np.int64)  # index in `out` of a cell on the current path
+    seen = np.zeros((hh, ww), np.int64)  # step at which that cell was (re)reached
     m = 0
     base = 0  # start of the current piece in `out`
     step = 0  # steps walked (changes of cell)
@@ -339,7 +353,7 @@ def _simplify(cells: np.ndarray, max_loop: int) -> tuple[np.ndarray, np.ndarray]
         seen[r - r0, c - c0] = step
         m += 1
     starts[n_starts] = m
-    return out[:m], starts[:n_starts + 1]
+    return out[:m], starts[: n_starts + 1]
 
 
 def simplify_cells(cells: np.ndarray, *, max_loop_cells: int = 12) -> list[np.ndarray]:
@@ -380,8 +394,11 @@ def simplify_cells(cells: np.ndarray, *, max_loop_cells: int = 12) -> list[np.nd
     if len(a) >= 2 and (np.abs(np.diff(a, axis=0)).max() > 1):
         raise InputError("cells are not a chain of same-or-8-adjacent cells")
     out, starts = _simplify(a, int(max_loop_cells))
-    return [out[starts[k]:starts[k + 1]].copy() for k in range(len(starts) - 1)
-            if starts[k + 1] > starts[k]]
+    return [
+        out[starts[k] : starts[k + 1]].copy()
+        for k in range(len(starts) - 1)
+        if starts[k + 1] > starts[k]
+    ]
 
 
 def _densify(rc: np.ndarray, step: float = _SAMPLE_STEP) -> np.ndarray:
@@ -429,8 +446,12 @@ def polyline_cells(
         return []
     pts = _densify(a)
     cells = np.floor(pts).astype(np.int64)
-    on = ((cells[:, 0] >= 0) & (cells[:, 0] < shape[0])
-          & (cells[:, 1] >= 0) & (cells[:, 1] < shape[1]))
+    on = (
+        (cells[:, 0] >= 0)
+        & (cells[:, 0] < shape[0])
+        & (cells[:, 1] >= 0)
+        & (cells[:, 1] < shape[1])
+    )
     # Runs of on-grid samples: each becomes its own path.
     edges = np.flatnonzero(np.diff(np.concatenate([[0], on.view(np.int8), [0]])))
     out: list[np.ndarray] = []
@@ -474,11 +495,16 @@ def gpx_trajectories(
     out: list[Trajectory] = []
     for trk in tracks:
         secs = trk.seconds() if len(trk) else None
-        for lon, lat in clean_fixes(trk.lon, trk.lat, secs, max_speed_mps=max_speed_mps,
-                                    max_gap_m=max_gap_m):
+        for lon, lat in clean_fixes(
+            trk.lon, trk.lat, secs, max_speed_mps=max_speed_mps, max_gap_m=max_gap_m
+        ):
             r, c = project_lonlat(lon, lat, grid)
-            for p in polyline_cells(np.column_stack([r, c]), grid.shape,
-                                    max_loop_cells=max_loop_cells, min_cells=min_cells):
+            for p in polyline_cells(
+                np.column_stack([r, c]),
+                grid.shape,
+                max_loop_cells=max_loop_cells,
+                min_cells=min_cells,
+            ):
                 out.append(Trajectory(p, trk.source, "gpx"))
     log.info("%d GPX track(s) -> %d cell path(s) on the grid", len(tracks), len(out))
     return out
@@ -523,15 +549,21 @@ def osm_way_trajectories(
     lines = feats[feats.geometry.geom_type.isin(["LineString", "MultiLineString"])]
     kinds = lines["kind"].to_numpy()
     tag_col = lines["tags"].to_numpy()
-    hit = np.array([k in wanted or any(f"{tk}={tv}" in wanted for tk, tv in t.items())
-                    for k, t in zip(kinds, tag_col, strict=True)], dtype=bool)
+    hit = np.array(
+        [
+            k in wanted or any(f"{tk}={tv}" in wanted for tk, tv in t.items())
+            for k, t in zip(kinds, tag_col, strict=True)
+        ],
+        dtype=bool,
+    )
     sel = lines[hit]
     if len(sel) == 0:
         return []
     geoms = np.asarray(sel.geometry.array, dtype=object)
     if merge:
-        merged = shapely.get_parts(shapely.line_merge(shapely.multilinestrings(
-            shapely.get_parts(geoms))))
+        merged = shapely.get_parts(
+            shapely.line_merge(shapely.multilinestrings(shapely.get_parts(geoms)))
+        )
         kind_all = "|".join(sorted(wanted))
         coords, part_of = shapely.get_coordinates(merged, return_index=True)
         r, c = project_lonlat(coords[:, 0], coords[:, 1], grid)
@@ -539,11 +571,20 @@ def osm_way_trajectories(
         bounds = np.searchsorted(part_of, np.arange(len(merged) + 1))
         out_m: list[Trajectory] = []
         for k in range(len(merged)):  # one iteration per merged line (not per point)
-            for p in polyline_cells(rc[bounds[k]:bounds[k + 1]], grid.shape,
-                                    max_loop_cells=max_loop_cells, min_cells=min_cells):
+            for p in polyline_cells(
+                rc[bounds[k] : bounds[k + 1]],
+                grid.shape,
+                max_loop_cells=max_loop_cells,
+                min_cells=min_cells,
+            ):
                 out_m.append(Trajectory(p, f"osm merged line {k}", kind_all))
-        log.info("%d OSM way(s) with %s, merged into %d line(s) -> %d cell path(s) on the "
-                 "grid", len(sel), kind_all, len(merged), len(out_m))
+        log.info(
+            "%d OSM way(s) with %s, merged into %d line(s) -> %d cell path(s) on the grid",
+            len(sel),
+            kind_all,
+            len(merged),
+            len(out_m),
+        )
         return out_m
     parts = shapely.get_parts(geoms, return_index=True)
     coords, part_of = shapely.get_coordinates(parts[0], return_index=True)
@@ -557,13 +598,22 @@ def osm_way_trajectories(
         feat = int(parts[1][k])
         kind = str(kinds[hit][feat])
         if kind not in wanted:
-            kind = next(f"{tk}={tv}" for tk, tv in tag_col[hit][feat].items()
-                        if f"{tk}={tv}" in wanted)
-        for p in polyline_cells(rc[bounds[k]:bounds[k + 1]], grid.shape,
-                                max_loop_cells=max_loop_cells, min_cells=min_cells):
+            kind = next(
+                f"{tk}={tv}" for tk, tv in tag_col[hit][feat].items() if f"{tk}={tv}" in wanted
+            )
+        for p in polyline_cells(
+            rc[bounds[k] : bounds[k + 1]],
+            grid.shape,
+            max_loop_cells=max_loop_cells,
+            min_cells=min_cells,
+        ):
             out.append(Trajectory(p, f"osm {otypes[feat]} {ids[feat]}", kind))
-    log.info("%d OSM way(s) with %s -> %d cell path(s) on the grid", len(sel),
-             ",".join(sorted(wanted)), len(out))
+    log.info(
+        "%d OSM way(s) with %s -> %d cell path(s) on the grid",
+        len(sel),
+        ",".join(sorted(wanted)),
+        len(out),
+    )
     return out
 
 
@@ -607,8 +657,9 @@ def cut_segments(
     [4, 5, 4]
     """
     if not (target_length_m > 0 and cell_size_m > 0):
-        raise InputError(f"segment length and cell size must be positive "
-                         f"({target_length_m}, {cell_size_m})")
+        raise InputError(
+            f"segment length and cell size must be positive ({target_length_m}, {cell_size_m})"
+        )
     a = np.asarray(cells, dtype=np.int64).reshape(-1, 2)
     if len(a) < 2:
         return []
@@ -619,11 +670,10 @@ def cut_segments(
     cuts = np.clip(np.searchsorted(cum, want), 1, len(a) - 1)
     cuts = np.where(want - cum[cuts - 1] < cum[cuts] - want, cuts - 1, cuts)  # nearest cell
     idx = np.unique(np.concatenate([[0], cuts, [len(a) - 1]]))
-    segs = [a[i:j + 1] for i, j in itertools.pairwise(idx)]
+    segs = [a[i : j + 1] for i, j in itertools.pairwise(idx)]
     return [s for s in segs if len(s) >= 2 and path_length_m(s, cell_size_m) >= min_length_m]
 
 
 def as_cells(paths: Iterable[Any]) -> list[np.ndarray]:
     """The ``cells`` of :class:`Trajectory` objects (arrays pass through)."""
-    return [np.asarray(p.cells if isinstance(p, Trajectory) else p, dtype=np.int64)
-            for p in paths]
+    return [np.asarray(p.cells if isinstance(p, Trajectory) else p, dtype=np.int64) for p in paths]

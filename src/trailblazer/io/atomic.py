@@ -55,8 +55,11 @@ def atomic_path(path: str | os.PathLike[str], overwrite: bool = False) -> Iterat
     'hello'
     """
     target = check_output(path, overwrite)
-    fd, tmp_name = tempfile.mkstemp(prefix=f".{target.name}.", suffix=f".tmp{target.suffix}",
-                                    dir=target.parent if str(target.parent) else ".")
+    fd, tmp_name = tempfile.mkstemp(
+        prefix=f".{target.name}.",
+        suffix=f".tmp{target.suffix}",
+        dir=target.parent if str(target.parent) else ".",
+    )
     os.close(fd)
     tmp = Path(tmp_name)
     try:

@@ -24,7 +24,8 @@ def crs_from_user(value: str, *, what: str = "CRS") -> CRS:
     """
     p = Path(value)
     looks_like_path = p.suffix.lower() in (".wkt", ".prj", ".txt") or (
-        "[" not in value and "+proj" not in value and not value.upper().startswith("EPSG:"))
+        "[" not in value and "+proj" not in value and not value.upper().startswith("EPSG:")
+    )
     try:
         is_file = looks_like_path and p.is_file()
     except OSError:  # e.g. a WKT string longer than a file name may be

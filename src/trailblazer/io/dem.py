@@ -58,13 +58,36 @@ log = logging.getLogger(__name__)
 
 _US_FOOT = 1200.0 / 3937.0
 _UNIT_FACTORS: dict[str, float] = {
-    "": 1.0, "m": 1.0, "metre": 1.0, "meter": 1.0, "metres": 1.0, "meters": 1.0,
-    "ft": 0.3048, "foot": 0.3048, "feet": 0.3048, "international foot": 0.3048,
-    "us-ft": _US_FOOT, "ftus": _US_FOOT, "us survey foot": _US_FOOT, "us_survey_foot": _US_FOOT,
-    "survey foot": _US_FOOT, "foot_us": _US_FOOT, "us foot": _US_FOOT,
+    "": 1.0,
+    "m": 1.0,
+    "metre": 1.0,
+    "meter": 1.0,
+    "metres": 1.0,
+    "meters": 1.0,
+    "ft": 0.3048,
+    "foot": 0.3048,
+    "feet": 0.3048,
+    "international foot": 0.3048,
+    "us-ft": _US_FOOT,
+    "ftus": _US_FOOT,
+    "us survey foot": _US_FOOT,
+    "us_survey_foot": _US_FOOT,
+    "survey foot": _US_FOOT,
+    "foot_us": _US_FOOT,
+    "us foot": _US_FOOT,
 }
-_RASTER_MEMBER_SUFFIXES = (".hgt", ".tif", ".tiff", ".dem", ".asc", ".img", ".bil", ".dt2",
-                           ".dt1", ".dt0")
+_RASTER_MEMBER_SUFFIXES = (
+    ".hgt",
+    ".tif",
+    ".tiff",
+    ".dem",
+    ".asc",
+    ".img",
+    ".bil",
+    ".dt2",
+    ".dt1",
+    ".dt0",
+)
 #: Extra source cells read around the needed window, so kernels see their neighbours.
 _PAD = 3
 
@@ -153,8 +176,11 @@ def _meta(ds: Any, path: str | os.PathLike[str], height_units: str) -> _DemMeta:
     if height_units != "auto":
         factor = _unit_factor(height_units)
         if factor is None:
-            raise InputFileError(path, f"unknown height unit {height_units!r}; use one of "
-                                       f"{sorted(k for k in _UNIT_FACTORS if k)}")
+            raise InputFileError(
+                path,
+                f"unknown height unit {height_units!r}; use one of "
+                f"{sorted(k for k in _UNIT_FACTORS if k)}",
+            )
         units_src = height_units
     elif vfactor is not None:
         factor = vfactor
@@ -166,14 +192,20 @@ def _meta(ds: Any, path: str | os.PathLike[str], height_units: str) -> _DemMeta:
         factor = f
         units_src = band_unit or "metre (assumed)"
     grid = GridSpec(CRS.from_wkt(horiz.to_wkt()), ds.transform, (ds.height, ds.width))
-    tags = {"vertical_datum": datum, "height_units_source": units_src,
-            "source": Path(str(path)).name}
+    tags = {
+        "vertical_datum": datum,
+        "height_units_source": units_src,
+        "source": Path(str(path)).name,
+    }
     return _DemMeta(grid, float(factor), tags, ds.nodata)
 
 
 def _read_heights(ds: Any, meta: _DemMeta, window: Window | None) -> np.ndarray:
-    rw = None if window is None else RioWindow(window.col_off, window.row_off, window.width,
-                                               window.height)
+    rw = (
+        None
+        if window is None
+        else RioWindow(window.col_off, window.row_off, window.width, window.height)
+    )
     try:
         raw = ds.read(1, window=rw, masked=True)
     except RasterioIOError as exc:
@@ -231,8 +263,9 @@ def _needed_window(meta: _DemMeta, grid: GridSpec, path: object) -> Window:
     except CRSError as exc:
         raise NoOverlapError(f"{path}: cannot relate the DEM to the grid ({exc})") from exc
     except NoOverlapError as exc:
-        raise NoOverlapError(f"{path}: does not overlap the requested area {grid.bounds} "
-                             f"({grid.crs.name})") from exc
+        raise NoOverlapError(
+            f"{path}: does not overlap the requested area {grid.bounds} ({grid.crs.name})"
+        ) from exc
     r0, c0 = max(w.row_off - _PAD, 0), max(w.col_off - _PAD, 0)
     r1 = min(w.row_off + w.height + _PAD, dem.height)
     c1 = min(w.col_off + w.width + _PAD, dem.width)
@@ -320,14 +353,22 @@ def read_dems_on_grid(
             heights = _read_heights(ds, meta, win)
             if not np.isfinite(heights).any():
                 whole = win.height == meta.grid.height and win.width == meta.grid.width
-                exc2 = InputFileError(path, "DEM holds only nodata" if whole
-                                      else "DEM holds only nodata within the requested area")
+                exc2 = InputFileError(
+                    path,
+                    "DEM holds only nodata"
+                    if whole
+                    else "DEM holds only nodata within the requested area",
+                )
                 if not several or whole:
                     raise exc2
                 skipped.append((str(path), exc2))
                 continue
-        pieces.append((Raster(heights[np.newaxis], meta.grid.subgrid(win), ("height",),
-                              float("nan")), str(path)))
+        pieces.append(
+            (
+                Raster(heights[np.newaxis], meta.grid.subgrid(win), ("height",), float("nan")),
+                str(path),
+            )
+        )
         for lst, key in ((units, "height_units_source"), (datums, "vertical_datum")):
             if meta.tags[key] not in lst:
                 lst.append(meta.tags[key])
@@ -359,8 +400,11 @@ def read_dems_on_grid(
         total[has] /= count[has]
     if len(datums) > 1:
         log.warning("DEMs have different vertical datums %s; heights are not corrected", datums)
-    tags = {"vertical_datum": ";".join(datums), "height_units_source": ";".join(units),
-            "source": ";".join(Path(str(p)).name for p in paths)}
+    tags = {
+        "vertical_datum": ";".join(datums),
+        "height_units_source": ";".join(units),
+        "source": ";".join(Path(str(p)).name for p in paths),
+    }
     return Raster(total[np.newaxis], grid, ("height",), math.nan, tags)
 
 
@@ -369,8 +413,10 @@ def _offset_in(ref: GridSpec, other: GridSpec) -> tuple[int, int] | None:
     if ref.crs != other.crs:
         return None
     a, b = ref.transform, other.transform
-    if not all(math.isclose(u, v, rel_tol=1e-9, abs_tol=1e-12)
-               for u, v in ((a.a, b.a), (a.b, b.b), (a.d, b.d), (a.e, b.e))):
+    if not all(
+        math.isclose(u, v, rel_tol=1e-9, abs_tol=1e-12)
+        for u, v in ((a.a, b.a), (a.b, b.b), (a.d, b.d), (a.e, b.e))
+    ):
         return None
     r, c = ref.fractional_rowcol([b.c], [b.f])
     ri, ci = round(float(r[0])), round(float(c[0]))
@@ -392,9 +438,7 @@ def _aligned_groups(pieces: list[tuple[Raster, str]]) -> list[list[tuple[Raster,
     return groups
 
 
-def _merge_native(
-    group: list[tuple[Raster, str]], mosaic: str
-) -> tuple[Raster, list[str]]:
+def _merge_native(group: list[tuple[Raster, str]], mosaic: str) -> tuple[Raster, list[str]]:
     """Paste pixel-aligned DEM windows into one raster on their common lattice."""
     names = [n for _, n in group]
     if len(group) == 1:

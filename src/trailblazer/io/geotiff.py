@@ -29,8 +29,9 @@ _TAG_PREFIX = "TRAILBLAZER_"
 
 
 @contextlib.contextmanager
-def open_raster(path: str | os.PathLike[str], *, gdal_name: str | None = None,
-                kind: str = "a raster") -> Iterator[Any]:
+def open_raster(
+    path: str | os.PathLike[str], *, gdal_name: str | None = None, kind: str = "a raster"
+) -> Iterator[Any]:
     """Open a raster with rasterio; unreadable files become :class:`InputFileError`.
 
     Parameters
@@ -107,13 +108,21 @@ def write_raster(
     with atomic_path(path, overwrite) as tmp:
         if cog:
             # GDAL's COG driver lays out tiles and overviews; it copies from a dataset.
-            mem_profile = {k: v for k, v in profile.items()
-                           if k not in ("tiled", "blockxsize", "blockysize", "predictor",
-                                        "compress")}
+            mem_profile = {
+                k: v
+                for k, v in profile.items()
+                if k not in ("tiled", "blockxsize", "blockysize", "predictor", "compress")
+            }
             with MemoryFile() as mf, mf.open(**mem_profile) as mem:
                 _fill(mem, raster, data)
-                rio_shutil.copy(mem, tmp, driver="COG", compress=compress.upper(),
-                                overview_resampling="average", blocksize=256)
+                rio_shutil.copy(
+                    mem,
+                    tmp,
+                    driver="COG",
+                    compress=compress.upper(),
+                    overview_resampling="average",
+                    blocksize=256,
+                )
         else:
             with rasterio.open(tmp, "w", **profile) as dst:
                 _fill(dst, raster, data)

@@ -102,8 +102,9 @@ def _utc_ns(times: Sequence[_dt.datetime | None]) -> np.ndarray:
 def _track(points: Sequence[Any], name: str | None, source: str) -> GpxTrack:
     lon = np.array([p.longitude for p in points], dtype=np.float64)
     lat = np.array([p.latitude for p in points], dtype=np.float64)
-    ele = np.array([np.nan if p.elevation is None else p.elevation
-                    for p in points], dtype=np.float64)
+    ele = np.array(
+        [np.nan if p.elevation is None else p.elevation for p in points], dtype=np.float64
+    )
     time = _utc_ns([p.time for p in points])
     return GpxTrack(lon, lat, ele, time, name or "", source)
 
@@ -157,7 +158,10 @@ def read_gpx(path: str | os.PathLike[str]) -> list[GpxTrack]:
         bad = ~((np.abs(t.lat) <= 90.0) & (np.abs(t.lon) <= 180.0))
         if bad.any():
             k = int(np.flatnonzero(bad)[0])
-            raise InputFileError(p, f"{t.source}: fix {k} has coordinates out of range "
-                                    f"(lon {t.lon[k]}, lat {t.lat[k]})")
+            raise InputFileError(
+                p,
+                f"{t.source}: fix {k} has coordinates out of range "
+                f"(lon {t.lon[k]}, lat {t.lat[k]})",
+            )
     log.debug("%s: %d track segment(s), %d fixes", p, len(out), sum(len(t) for t in out))
     return out

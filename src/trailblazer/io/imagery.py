@@ -45,8 +45,12 @@ __all__ = ["ImageInfo", "image_info", "read_image"]
 
 log = logging.getLogger(__name__)
 
-_COLOR_NAMES = {ColorInterp.red: "red", ColorInterp.green: "green", ColorInterp.blue: "blue",
-                ColorInterp.gray: "gray"}
+_COLOR_NAMES = {
+    ColorInterp.red: "red",
+    ColorInterp.green: "green",
+    ColorInterp.blue: "blue",
+    ColorInterp.gray: "gray",
+}
 _KNOWN = ("red", "green", "blue", "nir", "gray")
 #: Source pixels kept per target cell (per axis) when reading a coarser grid decimated.
 _KEEP_PER_CELL = 2
@@ -95,9 +99,12 @@ def _open(path: str | os.PathLike[str], crs: Any = None) -> Iterator[Any]:
         raise InputFileError(p, "file does not exist")
     with open_raster(p, kind="an image") as ds:
         if (ds.crs is None and crs is None) or ds.transform == Affine.identity():
-            raise InputFileError(p, "image is not georeferenced (no CRS or geotransform; "
-                                    "a world file alone carries no CRS: add an .aux.xml "
-                                    "or .prj, or give the CRS)")
+            raise InputFileError(
+                p,
+                "image is not georeferenced (no CRS or geotransform; "
+                "a world file alone carries no CRS: add an .aux.xml "
+                "or .prj, or give the CRS)",
+            )
         yield ds
 
 
@@ -141,8 +148,12 @@ def _native_grid(ds: Any, path: object, user_crs: Any = None) -> GridSpec:
     if user_crs is not None:
         given = parse_crs(user_crs, what=f"{path}: crs")
         if ds.crs is not None and parse_crs(ds.crs) != given:
-            log.warning("%s: using the given CRS %r instead of the file's %r", path,
-                        given.name, ds.crs.to_string())
+            log.warning(
+                "%s: using the given CRS %r instead of the file's %r",
+                path,
+                given.name,
+                ds.crs.to_string(),
+            )
         return GridSpec(given, ds.transform, (ds.height, ds.width))
     try:
         crs = parse_crs(ds.crs, what=str(path))
@@ -219,10 +230,11 @@ def read_image(
                     data[:, a == 0] = np.asarray(file_nodata).astype(data.dtype)
             return Raster(data, native, tuple(names), file_nodata, {"source": Path(path).name})
         window, src_grid, out_shape = _plan(native, grid, path)
-        method = {Resampling.average: Resampling.average,
-                  Resampling.nearest: Resampling.nearest,
-                  Resampling.mode: Resampling.mode}.get(resampling_method(resampling),
-                                                        Resampling.bilinear)
+        method = {
+            Resampling.average: Resampling.average,
+            Resampling.nearest: Resampling.nearest,
+            Resampling.mode: Resampling.mode,
+        }.get(resampling_method(resampling), Resampling.bilinear)
         if out_shape == (window.height, window.width):
             method = Resampling.nearest
         data = _read(ds, path, idx, window, out_shape, method)
@@ -246,29 +258,31 @@ def read_image(
     return out.with_tags(source=Path(path).name)
 
 
-def _read(ds: Any, path: object, idx: list[int], window: Any, out_shape: Any,
-          method: Resampling) -> np.ndarray:
+def _read(
+    ds: Any, path: object, idx: list[int], window: Any, out_shape: Any, method: Resampling
+) -> np.ndarray:
     try:
         if out_shape is None:
             arr: np.ndarray = ds.read(idx, window=window)
         else:
-            arr = ds.read(idx, window=window, out_shape=(len(idx), *out_shape),
-                          resampling=method)
+            arr = ds.read(idx, window=window, out_shape=(len(idx), *out_shape), resampling=method)
     except RasterioIOError as exc:
         raise InputFileError(path, f"cannot read pixels ({exc})") from exc
     return arr
 
 
-def _plan(native: GridSpec, grid: GridSpec, path: object
-          ) -> tuple[RioWindow, GridSpec, tuple[int, int]]:
+def _plan(
+    native: GridSpec, grid: GridSpec, path: object
+) -> tuple[RioWindow, GridSpec, tuple[int, int]]:
     """Window of the image covering ``grid``, its (decimated) grid and read shape."""
     try:
         grid.require_overlap(native.bounds, native.crs, str(path))
         b = transform_bounds(grid.bounds, grid.crs, native.crs)
         w = native.window(b, clip=True)
     except NoOverlapError as exc:
-        raise NoOverlapError(f"{path}: image does not overlap the requested area "
-                             f"{grid.bounds} ({grid.crs.name})") from exc
+        raise NoOverlapError(
+            f"{path}: image does not overlap the requested area {grid.bounds} ({grid.crs.name})"
+        ) from exc
     except CRSError as exc:
         raise InputError(f"{path}: cannot relate the image to the grid ({exc})") from exc
     r0, c0 = max(w.row_off - _PAD, 0), max(w.col_off - _PAD, 0)

@@ -51,8 +51,13 @@ _VERTICAL_UNITS_KEY = 4099
 _USER_DEFINED = 32767
 
 # Errors laspy/lazrs raise on broken files (lazrs.LazrsError is a RuntimeError).
-_READ_ERRORS: tuple[type[BaseException], ...] = (OSError, ValueError, RuntimeError, EOFError,
-                                                 struct.error)
+_READ_ERRORS: tuple[type[BaseException], ...] = (
+    OSError,
+    ValueError,
+    RuntimeError,
+    EOFError,
+    struct.error,
+)
 
 
 def _laspy_errors() -> tuple[type[BaseException], ...]:
@@ -164,8 +169,11 @@ def _geokeys(header: Any) -> dict[int, int]:
         return {}
     if not vlrs:
         return {}
-    return {int(k.id): int(k.value_offset) for k in vlrs[0].geo_keys
-            if int(k.tiff_tag_location) == 0 and int(k.id) != 0}
+    return {
+        int(k.id): int(k.value_offset)
+        for k in vlrs[0].geo_keys
+        if int(k.tiff_tag_location) == 0 and int(k.id) != 0
+    }
 
 
 def _split_crs(crs: CRS) -> tuple[CRS, CRS | None]:
@@ -189,7 +197,8 @@ def _check_truncated(path: Path, header: Any) -> None:
     size = path.stat().st_size
     offset = int(header.offset_to_point_data)
     compressed = header.point_format.id >= 128 or any(
-        getattr(v, "record_id", None) == 22204 for v in header.vlrs)
+        getattr(v, "record_id", None) == 22204 for v in header.vlrs
+    )
     if not compressed:
         need = offset + int(header.point_count) * int(header.point_format.size)
         if size < need:
@@ -204,12 +213,12 @@ def _check_truncated(path: Path, header: Any) -> None:
         raise InputFileError(path, "file is truncated (no point data)")
     (table_offset,) = struct.unpack("<q", raw)
     if table_offset > 0 and table_offset >= size:
-        raise InputFileError(path, f"file is truncated ({size} bytes, its chunk table "
-                                   f"starts at {table_offset})")
+        raise InputFileError(
+            path, f"file is truncated ({size} bytes, its chunk table starts at {table_offset})"
+        )
 
 
-def lidar_info(path: str | os.PathLike[str], crs: Any = None, *, scan: bool = False
-               ) -> LidarInfo:
+def lidar_info(path: str | os.PathLike[str], crs: Any = None, *, scan: bool = False) -> LidarInfo:
     """Read the header of a LAS/LAZ file.
 
     Parameters
@@ -244,8 +253,7 @@ def lidar_info(path: str | os.PathLike[str], crs: Any = None, *, scan: bool = Fa
         full = parse_crs(crs, what=f"{p}: --lidar-crs")
         file_crs = _header_crs(header)
         if file_crs is not None and file_crs != full:
-            logger.info("%s: CRS %r from the header overridden by %r", p, file_crs.name,
-                        full.name)
+            logger.info("%s: CRS %r from the header overridden by %r", p, file_crs.name, full.name)
     else:
         file_crs = _header_crs(header)
         if file_crs is None:
@@ -275,17 +283,25 @@ def lidar_info(path: str | os.PathLike[str], crs: Any = None, *, scan: bool = Fa
     assumed = vfac is None
     if vfac is None:
         vfac = 1.0 if hfac is None else hfac
-        logger.info("%s: no vertical unit in the file; assuming the horizontal unit "
-                    "(%g m per unit) for z", p, vfac)
+        logger.info(
+            "%s: no vertical unit in the file; assuming the horizontal unit (%g m per unit) for z",
+            p,
+            vfac,
+        )
 
     mins, maxs = header.mins, header.maxs
     info = LidarInfo(
-        path=p, crs=horiz, point_count=int(header.point_count),
+        path=p,
+        crs=horiz,
+        point_count=int(header.point_count),
         bounds=(float(mins[0]), float(mins[1]), float(maxs[0]), float(maxs[1])),
-        horizontal_unit_m=hfac, vertical_unit_m=float(vfac), vertical_unit_assumed=assumed,
+        horizontal_unit_m=hfac,
+        vertical_unit_m=float(vfac),
+        vertical_unit_assumed=assumed,
         vertical_datum=vdatum,
         z_range_m=(float(mins[2]) * vfac, float(maxs[2]) * vfac),
-        point_format=int(header.point_format.id), version=str(header.version),
+        point_format=int(header.point_format.id),
+        version=str(header.version),
     )
     if scan:
         info = _scan(info)
@@ -349,8 +365,12 @@ def lidar_bounds(
     dst = parse_crs(dst_crs) if dst_crs is not None else infos[0].crs
     boxes = [transform_bounds(i.bounds, i.crs, dst) if i.crs != dst else i.bounds for i in infos]
     arr = np.asarray(boxes, dtype=np.float64)
-    return (float(arr[:, 0].min()), float(arr[:, 1].min()), float(arr[:, 2].max()),
-            float(arr[:, 3].max()))
+    return (
+        float(arr[:, 0].min()),
+        float(arr[:, 1].min()),
+        float(arr[:, 2].max()),
+        float(arr[:, 3].max()),
+    )
 
 
 def iter_lidar_points(
@@ -402,8 +422,12 @@ def iter_lidar_points(
     for src_index, info in enumerate(infos):
         if bounds is not None:
             fb = info.bounds if info.crs == dst else transform_bounds(info.bounds, info.crs, dst)
-            if not (fb[0] <= bounds[2] and fb[2] >= bounds[0] and fb[1] <= bounds[3]
-                    and fb[3] >= bounds[1]):
+            if not (
+                fb[0] <= bounds[2]
+                and fb[2] >= bounds[0]
+                and fb[1] <= bounds[3]
+                and fb[3] >= bounds[1]
+            ):
                 logger.debug("%s: outside the requested bounds, skipped", info.path)
                 continue
         try:
@@ -417,12 +441,14 @@ def iter_lidar_points(
                         progress(n)
                     yield chunk  # also when empty after ``bounds``: it carries the max
         except _laspy_errors() as exc:
-            raise InputFileError(info.path, f"cannot read points, the file is truncated or "
-                                            f"corrupt ({exc})") from exc
+            raise InputFileError(
+                info.path, f"cannot read points, the file is truncated or corrupt ({exc})"
+            ) from exc
 
 
-def _convert(pts: Any, info: LidarInfo, dst: CRS, src_index: int,
-             bounds: Bounds | None) -> PointChunk:
+def _convert(
+    pts: Any, info: LidarInfo, dst: CRS, src_index: int, bounds: Bounds | None
+) -> PointChunk:
     x, y = transform_points(np.asarray(pts.x), np.asarray(pts.y), info.crs, dst)
     z = np.asarray(pts.z, dtype=np.float64)
     if info.vertical_unit_m != 1.0:

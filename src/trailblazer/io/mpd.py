@@ -21,14 +21,22 @@ import numpy as np
 from trailblazer.errors import InputFileError
 from trailblazer.io.atomic import atomic_path
 
-__all__ = ["MPSplit", "MP_SPLITS", "MOVES", "read_mp_split", "mp_map_types",
-           "read_results_json", "write_results_json"]
+__all__ = [
+    "MPSplit",
+    "MP_SPLITS",
+    "MOVES",
+    "read_mp_split",
+    "mp_map_types",
+    "read_results_json",
+    "write_results_json",
+]
 
 MP_SPLITS = {"train": 0, "valid": 4, "test": 8}
 
 # (row, col) move of each of the 8 policy channels, in the dataset's order.
-MOVES = np.array([(-1, 0), (0, 1), (0, -1), (1, 0), (-1, 1), (-1, -1), (1, 1), (1, -1)],
-                 dtype=np.int64)
+MOVES = np.array(
+    [(-1, 0), (0, 1), (0, -1), (1, 0), (-1, 1), (-1, -1), (1, 1), (1, -1)], dtype=np.int64
+)
 
 
 @dataclass(frozen=True)
@@ -64,8 +72,14 @@ class MPSplit:
 
     def subset(self, idx: np.ndarray | slice) -> MPSplit:
         """The instances ``idx`` as a new split."""
-        return MPSplit(self.maps[idx], self.goals[idx], self.policies[idx], self.dists[idx],
-                       self.wall, self.name)
+        return MPSplit(
+            self.maps[idx],
+            self.goals[idx],
+            self.policies[idx],
+            self.dists[idx],
+            self.wall,
+            self.name,
+        )
 
 
 def mp_map_types(folder: str | os.PathLike[str]) -> dict[str, Path]:
@@ -103,8 +117,12 @@ def read_mp_split(path: str | os.PathLike[str], split: str) -> MPSplit:
     except (OSError, ValueError, zipfile.BadZipFile) as exc:
         raise InputFileError(p, f"cannot read as .npz ({exc})") from exc
     n = maps.shape[0]
-    if (maps.ndim != 3 or goals.shape != (n, 1, *maps.shape[1:])
-            or pol.shape[:2] != (n, 8) or dists.shape != goals.shape):
+    if (
+        maps.ndim != 3
+        or goals.shape != (n, 1, *maps.shape[1:])
+        or pol.shape[:2] != (n, 8)
+        or dists.shape != goals.shape
+    ):
         raise InputFileError(p, f"unexpected array shapes in split {split!r}")
     goals2 = goals[:, 0].astype(np.float32)
     if not np.all(goals2.reshape(n, -1).sum(-1) == 1):

@@ -37,19 +37,48 @@ __all__ = [
 log = logging.getLogger(__name__)
 
 #: OSM keys whose closed ways / multipolygons are kept as areas by default.
-DEFAULT_AREA_KEYS: tuple[str, ...] = ("building", "natural", "landuse", "leisure", "amenity",
-                                      "water", "waterway", "wetland")
+DEFAULT_AREA_KEYS: tuple[str, ...] = (
+    "building",
+    "natural",
+    "landuse",
+    "leisure",
+    "amenity",
+    "water",
+    "waterway",
+    "wetland",
+)
 #: ``waterway`` values kept as lines (others, such as riverbank, are areas).
-LINEAR_WATERWAYS: frozenset[str] = frozenset({"river", "stream", "canal", "ditch", "drain",
-                                              "brook", "tidal_channel"})
-_WATER_AREAS = {("natural", "water"), ("waterway", "riverbank"), ("waterway", "dock"),
-                ("landuse", "reservoir"), ("landuse", "basin")}
+LINEAR_WATERWAYS: frozenset[str] = frozenset(
+    {"river", "stream", "canal", "ditch", "drain", "brook", "tidal_channel"}
+)
+_WATER_AREAS = {
+    ("natural", "water"),
+    ("waterway", "riverbank"),
+    ("waterway", "dock"),
+    ("landuse", "reservoir"),
+    ("landuse", "basin"),
+}
 _FORMATS = {".osm": "osm", ".pbf": "pbf", ".xml": "osm"}
 _PROGRESS_EVERY = 5000
 #: Tags kept on every feature besides the area keys (others, e.g. addresses, are dropped).
-KEPT_TAGS: tuple[str, ...] = ("highway", "waterway", "tracktype", "surface", "smoothness",
-                              "bridge", "ford", "tunnel", "layer", "width", "area",
-                              "intermittent", "access", "service", "name", "type")
+KEPT_TAGS: tuple[str, ...] = (
+    "highway",
+    "waterway",
+    "tracktype",
+    "surface",
+    "smoothness",
+    "bridge",
+    "ford",
+    "tunnel",
+    "layer",
+    "width",
+    "area",
+    "intermittent",
+    "access",
+    "service",
+    "name",
+    "type",
+)
 
 
 @dataclass(frozen=True)
@@ -123,14 +152,18 @@ def _osmium_file(path: Path) -> Any:
     inner = suffixes[-2] if len(suffixes) >= 2 else ".osm"
     if last in (".gz", ".bz2"):
         if inner == ".pbf":
-            raise InputFileError(path, "compressed PBF is not an OSM format (PBF compresses "
-                                       "itself); use the .osm.pbf as is")
+            raise InputFileError(
+                path,
+                "compressed PBF is not an OSM format (PBF compresses "
+                "itself); use the .osm.pbf as is",
+            )
         fmt = "osm" + last
     elif last in _FORMATS:
         fmt = _FORMATS[last]
     else:
-        raise InputFileError(path, "not an OpenStreetMap file: expected .osm, .osm.gz, "
-                                   ".osm.bz2 or .osm.pbf")
+        raise InputFileError(
+            path, "not an OpenStreetMap file: expected .osm, .osm.gz, .osm.bz2 or .osm.pbf"
+        )
     return osmium.io.File(str(path), fmt)
 
 
@@ -230,11 +263,13 @@ def read_osm(
 
     try:
         # Filters run in C++: Python only sees ways, areas and nodes with a useful key.
-        proc = (osmium.FileProcessor(osm_file)
-                .with_locations()
-                .with_areas(KeyFilter(*akeys))
-                .with_filter(EntityFilter(WAY | AREA | NODE))
-                .with_filter(KeyFilter("highway", "waterway", "ford", *akeys)))
+        proc = (
+            osmium.FileProcessor(osm_file)
+            .with_locations()
+            .with_areas(KeyFilter(*akeys))
+            .with_filter(EntityFilter(WAY | AREA | NODE))
+            .with_filter(KeyFilter("highway", "waterway", "ford", *akeys))
+        )
         for obj in proc:
             n_seen += 1
             if progress is not None and n_seen % _PROGRESS_EVERY == 0:
@@ -267,14 +302,19 @@ def read_osm(
                 except (osmium.InvalidLocationError, RuntimeError):
                     n_bad += 1
                     continue
-                add("way" if obj.from_way() else "relation", obj.orig_id(), ck[0], ck[1],
-                    tags, wkb)
+                add("way" if obj.from_way() else "relation", obj.orig_id(), ck[0], ck[1], tags, wkb)
             elif isinstance(obj, osmium.osm.Node):
                 ford = obj.tags.get("ford")
                 if ford is None or ford == "no" or not obj.location.valid():
                     continue
-                add("node", obj.id, "ford", f"ford={ford}", tag_dict(obj.tags),
-                    fac.create_point(obj))
+                add(
+                    "node",
+                    obj.id,
+                    "ford",
+                    f"ford={ford}",
+                    tag_dict(obj.tags),
+                    fac.create_point(obj),
+                )
     except InputFileError:
         raise
     except (RuntimeError, ValueError, OSError) as exc:
@@ -301,12 +341,12 @@ def read_osm(
     if n_bad:
         log.info("%s: skipped %d features with missing nodes or broken rings", p, n_bad)
     log.debug("%s: %d OSM objects examined, %d features kept", p, n_seen, len(frame))
-    return OsmData(frame, p, None if bbox_lonlat is None else
-                   tuple(float(v) for v in bbox_lonlat))  # type: ignore[arg-type]
+    return OsmData(frame, p, None if bbox_lonlat is None else tuple(float(v) for v in bbox_lonlat))  # type: ignore[arg-type]
 
 
-def osm_bounds(path: str | os.PathLike[str], *,
-               use_header: bool = True) -> tuple[float, float, float, float]:
+def osm_bounds(
+    path: str | os.PathLike[str], *, use_header: bool = True
+) -> tuple[float, float, float, float]:
     """Extent ``(min lon, min lat, max lon, max lat)`` of an OSM file.
 
     Parameters

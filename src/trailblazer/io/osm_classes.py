@@ -145,16 +145,19 @@ class OsmClassTable:
             raise ConfigError(f"{source}: the class table must be a TOML table")
         unknown = set(data) - {"areas", "lines", "bands"}
         if unknown:
-            raise ConfigError(f"{source}: unknown section(s) {sorted(unknown)} "
-                              f"(expected 'areas', 'lines', 'bands')")
+            raise ConfigError(
+                f"{source}: unknown section(s) {sorted(unknown)} "
+                f"(expected 'areas', 'lines', 'bands')"
+            )
         areas = {k: dict(v) for k, v in self.areas.items()}
         lines = {k: dict(v) for k, v in self.lines.items()}
         bands = dict(self.band_codes)
 
         for name, value in _table(data.get("bands", {}), source, "bands").items():
             if name not in LINE_BANDS:
-                raise ConfigError(f"{source}: unknown key 'bands.{name}' "
-                                  f"(bands are {list(LINE_BANDS)})")
+                raise ConfigError(
+                    f"{source}: unknown key 'bands.{name}' (bands are {list(LINE_BANDS)})"
+                )
             bands[name] = _semantic(value, source, f"bands.{name}")
 
         for key, entries in _table(data.get("areas", {}), source, "areas").items():
@@ -168,8 +171,7 @@ class OsmClassTable:
             dst_lines = lines.setdefault(str(key), {})
             for value, spec in tbl.items():
                 where = f"lines.{key}.{value}"
-                dst_lines[str(value)] = _line_class(spec, dst_lines.get(str(value)), source,
-                                                    where)
+                dst_lines[str(value)] = _line_class(spec, dst_lines.get(str(value)), source, where)
 
         return OsmClassTable(
             areas=MappingProxyType({k: MappingProxyType(v) for k, v in areas.items()}),
@@ -231,8 +233,10 @@ def _semantic(value: Any, source: str, where: str) -> SemanticClass:
 def _positive_width(value: Any, source: str, where: str) -> float:
     ok = isinstance(value, (int, float)) and not isinstance(value, bool)
     if not ok or not math.isfinite(value) or not 0.0 < value <= _MAX_WIDTH_M:
-        raise ConfigError(f"{source}: bad value for '{where}': width must be a number of "
-                          f"metres in (0, {_MAX_WIDTH_M:g}], got {value!r}")
+        raise ConfigError(
+            f"{source}: bad value for '{where}': width must be a number of "
+            f"metres in (0, {_MAX_WIDTH_M:g}], got {value!r}"
+        )
     return float(value)
 
 
@@ -240,14 +244,17 @@ def _line_class(spec: Any, base: LineClass | None, source: str, where: str) -> L
     spec = _table(spec, source, where)
     unknown = set(spec) - _LINE_FIELDS
     if unknown:
-        raise ConfigError(f"{source}: unknown key(s) {sorted(f'{where}.{u}' for u in unknown)} "
-                          f"(allowed: {sorted(_LINE_FIELDS)})")
+        raise ConfigError(
+            f"{source}: unknown key(s) {sorted(f'{where}.{u}' for u in unknown)} "
+            f"(allowed: {sorted(_LINE_FIELDS)})"
+        )
     band = spec.get("band", base.band if base else None)
     if band is None:
         raise ConfigError(f"{source}: '{where}' has no 'band'")
     if band not in (*LINE_BANDS, NO_BAND):
-        raise ConfigError(f"{source}: bad value for '{where}.band': {band!r} "
-                          f"(bands are {[*LINE_BANDS, NO_BAND]})")
+        raise ConfigError(
+            f"{source}: bad value for '{where}.band': {band!r} (bands are {[*LINE_BANDS, NO_BAND]})"
+        )
     if "width_m" in spec:
         width = _positive_width(spec["width_m"], source, f"{where}.width_m")
     elif base is not None:

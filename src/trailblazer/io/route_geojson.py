@@ -102,8 +102,10 @@ class RouteGeometry:
 # --------------------------------------------------------------------------- parsing
 def _coords(geom: Any, kind: str, what: str) -> np.ndarray:
     if not isinstance(geom, Mapping) or geom.get("type") != kind:
-        raise InputError(f"{what}: expected a {kind} geometry, got "
-                         f"{geom.get('type') if isinstance(geom, Mapping) else geom!r}")
+        raise InputError(
+            f"{what}: expected a {kind} geometry, got "
+            f"{geom.get('type') if isinstance(geom, Mapping) else geom!r}"
+        )
     try:
         arr = np.asarray(geom["coordinates"], dtype=np.float64)
     except (KeyError, TypeError, ValueError) as exc:
@@ -115,10 +117,13 @@ def _coords(geom: Any, kind: str, what: str) -> np.ndarray:
     if kind == "LineString" and arr.shape[0] < 2:
         raise InputError(f"{what}: a LineString needs at least two positions")
     lon, lat = arr[:, 0], arr[:, 1]
-    if not (np.all(np.isfinite(arr[:, :2])) and np.all(np.abs(lon) <= 180)
-            and np.all(np.abs(lat) <= 90)):
-        raise InputError(f"{what}: coordinates are not WGS 84 longitude/latitude "
-                         f"(RFC 7946); first is {arr[0, :2].tolist()}")
+    if not (
+        np.all(np.isfinite(arr[:, :2])) and np.all(np.abs(lon) <= 180) and np.all(np.abs(lat) <= 90)
+    ):
+        raise InputError(
+            f"{what}: coordinates are not WGS 84 longitude/latitude "
+            f"(RFC 7946); first is {arr[0, :2].tolist()}"
+        )
     return arr[:, :2]
 
 
@@ -134,8 +139,12 @@ def _number(props: Mapping[str, Any], key: str, what: str) -> float:
 
 def _index(props: Mapping[str, Any], what: str) -> int:
     v = props.get("index")
-    if (isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v)
-            or float(v) != int(v)):
+    if (
+        isinstance(v, bool)
+        or not isinstance(v, (int, float))
+        or not math.isfinite(v)
+        or float(v) != int(v)
+    ):
         raise InputError(f"{what}: property 'index' must be an integer, got {v!r}")
     return int(v)
 
@@ -181,8 +190,15 @@ def parse_route(route: Mapping[str, Any]) -> RouteGeometry:
             cost, length = _number(props, "cost", what), _number(props, "length_m", what)
         elif kind == "leg":
             xy = _coords(f.get("geometry"), "LineString", what)
-            legs.append(Leg(_index(props, what), xy[:, 0].copy(), xy[:, 1].copy(),
-                            _number(props, "cost", what), _number(props, "length_m", what)))
+            legs.append(
+                Leg(
+                    _index(props, what),
+                    xy[:, 0].copy(),
+                    xy[:, 1].copy(),
+                    _number(props, "cost", what),
+                    _number(props, "length_m", what),
+                )
+            )
         elif kind == "waypoint":
             xy = _coords(f.get("geometry"), "Point", what)
             wps.append((_index(props, what), float(xy[0, 0]), float(xy[0, 1])))
@@ -201,7 +217,10 @@ def parse_route(route: Mapping[str, Any]) -> RouteGeometry:
         cost = float(sum(g.cost for g in legs))
         length = float(sum(g.length_m for g in legs))
     return RouteGeometry(
-        lon=line[:, 0].copy(), lat=line[:, 1].copy(), cost=cost, length_m=length,
+        lon=line[:, 0].copy(),
+        lat=line[:, 1].copy(),
+        cost=cost,
+        length_m=length,
         legs=tuple(legs),
         waypoint_lon=np.array([w[1] for w in wps], dtype=np.float64),
         waypoint_lat=np.array([w[2] for w in wps], dtype=np.float64),

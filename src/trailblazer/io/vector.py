@@ -18,8 +18,10 @@ from trailblazer.io.atomic import atomic_path
 
 __all__ = ["write_geojson", "read_polygons"]
 
-def write_geojson(doc: dict[str, Any], path: str | os.PathLike[str], *, overwrite: bool = False
-                  ) -> Path:
+
+def write_geojson(
+    doc: dict[str, Any], path: str | os.PathLike[str], *, overwrite: bool = False
+) -> Path:
     """Write a GeoJSON document atomically."""
     with atomic_path(path, overwrite) as tmp:
         tmp.write_text(json.dumps(doc, allow_nan=False), encoding="utf-8")
@@ -59,6 +61,7 @@ def read_polygons(path: str | os.PathLike[str], crs: Any = None) -> list[Any]:
     if not out:
         raise InputFileError(p, "no Polygon features in the file")
     if crs is not None and parse_crs(crs) != parse_crs("EPSG:4326"):
+
         def _tr(xy: np.ndarray) -> np.ndarray:
             return np.stack(transform_points(xy[:, 0], xy[:, 1], "EPSG:4326", crs), axis=1)
 

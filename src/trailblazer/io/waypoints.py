@@ -93,22 +93,30 @@ def _read_csv(p: Path, crs: Any) -> Waypoints:
         raise InputFileError(p, "no waypoints in the file")
     keymap = {k.strip().lower(): k for k in rows[0]}
     if "x" in fields and "y" in fields:
-        kx, ky, out_crs = keymap["x"], keymap["y"], (parse_crs(crs, what="--waypoints-crs")
-                                                     if crs is not None else None)
+        kx, ky, out_crs = (
+            keymap["x"],
+            keymap["y"],
+            (parse_crs(crs, what="--waypoints-crs") if crs is not None else None),
+        )
     elif "lon" in fields and "lat" in fields:
         kx, ky, out_crs = keymap["lon"], keymap["lat"], parse_crs("EPSG:4326")
     else:
         raise InputFileError(p, f"CSV needs columns x,y or lon,lat; it has {fields}")
-    xy = np.array([[_num(p, r[kx], i + 2, "x"), _num(p, r[ky], i + 2, "y")]
-                   for i, r in enumerate(rows)], dtype=np.float64)
+    xy = np.array(
+        [[_num(p, r[kx], i + 2, "x"), _num(p, r[ky], i + 2, "y")] for i, r in enumerate(rows)],
+        dtype=np.float64,
+    )
     if out_crs is not None and out_crs.is_geographic:
         bad = (np.abs(xy[:, 0]) > 180) | (np.abs(xy[:, 1]) > 90)
         if bad.any():
-            raise InputFileError(p, f"row {int(np.argmax(bad)) + 2}: longitude/latitude out of "
-                                 "range")
+            raise InputFileError(
+                p, f"row {int(np.argmax(bad)) + 2}: longitude/latitude out of range"
+            )
     kn = keymap.get("name")
-    names = [(r.get(kn) or f"waypoint {i + 1}") if kn else f"waypoint {i + 1}"
-             for i, r in enumerate(rows)]
+    names = [
+        (r.get(kn) or f"waypoint {i + 1}") if kn else f"waypoint {i + 1}"
+        for i, r in enumerate(rows)
+    ]
     return Waypoints(xy, out_crs, names)
 
 
@@ -144,8 +152,14 @@ def _read_geojson(p: Path, crs: Any) -> Waypoints:
     if not np.all(np.isfinite(xy)):
         raise InputFileError(p, "non-finite coordinates")
     out_crs = parse_crs(crs if crs is not None else "EPSG:4326", what="--waypoints-crs")
-    if out_crs.is_geographic and len(xy) and (np.abs(xy[:, 0]).max() > 180
-                                              or np.abs(xy[:, 1]).max() > 90):
-        raise InputFileError(p, "coordinates are not WGS 84 longitude/latitude (RFC 7946); "
-                             "give --waypoints-crs for a legacy file")
+    if (
+        out_crs.is_geographic
+        and len(xy)
+        and (np.abs(xy[:, 0]).max() > 180 or np.abs(xy[:, 1]).max() > 90)
+    ):
+        raise InputFileError(
+            p,
+            "coordinates are not WGS 84 longitude/latitude (RFC 7946); "
+            "give --waypoints-crs for a legacy file",
+        )
     return Waypoints(xy, out_crs, names)

@@ -14,8 +14,10 @@ from typing import Any
 
 __all__ = ["CostmapNet", "NeuralAstar"]
 
-_LAZY = {"NeuralAstar": "trailblazer.models.neural_astar",
-         "CostmapNet": "trailblazer.models.costmap_net"}
+_LAZY = {
+    "NeuralAstar": "trailblazer.models.neural_astar",
+    "CostmapNet": "trailblazer.models.costmap_net",
+}
 
 
 def __getattr__(name: str) -> Any:

@@ -44,8 +44,15 @@ from trailblazer.features.normalize import normalize_stack
 from trailblazer.raster import Raster
 from trailblazer.semantic import LETHAL_SEMANTIC, free_mask
 
-__all__ = ["CostmapNetConfig", "CostmapNet", "ReleasedMSFCN", "SpatialAttention", "build_model",
-           "predict_tiled", "costmap_raster"]
+__all__ = [
+    "CostmapNetConfig",
+    "CostmapNet",
+    "ReleasedMSFCN",
+    "SpatialAttention",
+    "build_model",
+    "predict_tiled",
+    "costmap_raster",
+]
 
 log = logging.getLogger(__name__)
 
@@ -90,11 +97,13 @@ class CostmapNetConfig:
 
     def __post_init__(self) -> None:
         if self.output not in ("sigmoid", "softplus"):
-            raise ModelFileError("<config>", f"output must be 'sigmoid' or 'softplus', got "
-                                             f"{self.output!r}")
+            raise ModelFileError(
+                "<config>", f"output must be 'sigmoid' or 'softplus', got {self.output!r}"
+            )
         if not 0 < self.min_cost < self.max_cost:
-            raise ModelFileError("<config>", f"need 0 < min_cost < max_cost, got "
-                                             f"{self.min_cost}, {self.max_cost}")
+            raise ModelFileError(
+                "<config>", f"need 0 < min_cost < max_cost, got {self.min_cost}, {self.max_cost}"
+            )
 
     def to_dict(self) -> dict[str, Any]:
         """Plain dict for model files."""
@@ -107,8 +116,9 @@ class CostmapNetConfig:
         try:
             return cls(**fields)
         except TypeError as exc:
-            raise ModelFileError("<config>", f"bad CostmapNet configuration {dict(d)}: {exc}") \
-                from exc
+            raise ModelFileError(
+                "<config>", f"bad CostmapNet configuration {dict(d)}: {exc}"
+            ) from exc
 
 
 def _conv(cin: int, cout: int, k: int) -> nn.Conv2d:
@@ -190,8 +200,9 @@ class CostmapNet(_MultiscaleFCN):
     def __init__(self, config: CostmapNetConfig | None = None) -> None:
         self.config = config or CostmapNetConfig()
         super().__init__(self.config.in_channels, self.config.negative_slope)
-        self.attention = (SpatialAttention(self.config.attention_kernel)
-                          if self.config.attention else None)
+        self.attention = (
+            SpatialAttention(self.config.attention_kernel) if self.config.attention else None
+        )
 
     def _skip(self, x: torch.Tensor) -> torch.Tensor:
         return self.attention(x) if self.attention is not None else x
@@ -235,8 +246,9 @@ class ReleasedMSFCN(_MultiscaleFCN):
         return (y - lo) / (hi - lo).clamp_min(1e-12) + eps
 
     @classmethod
-    def from_checkpoint(cls, obj: Mapping[str, Any], *, source: str = "<state dict>"
-                        ) -> ReleasedMSFCN:
+    def from_checkpoint(
+        cls, obj: Mapping[str, Any], *, source: str = "<state dict>"
+    ) -> ReleasedMSFCN:
         """Build from a released checkpoint dict or a bare state dict.
 
         Parameters
@@ -260,12 +272,16 @@ class ReleasedMSFCN(_MultiscaleFCN):
         missing = sorted(set(own) - set(sd))
         extra = sorted(set(sd) - set(own))
         if missing or extra:
-            raise ModelFileError(source, f"not an MSFCN state dict (missing {missing}, "
-                                         f"unexpected {extra})")
+            raise ModelFileError(
+                source, f"not an MSFCN state dict (missing {missing}, unexpected {extra})"
+            )
         bad = [k for k in own if tuple(sd[k].shape) != tuple(own[k].shape)]
         if bad:
-            raise ModelFileError(source, "layer shapes differ from the MSFCN: " + ", ".join(
-                f"{k} {tuple(sd[k].shape)} != {tuple(own[k].shape)}" for k in bad))
+            raise ModelFileError(
+                source,
+                "layer shapes differ from the MSFCN: "
+                + ", ".join(f"{k} {tuple(sd[k].shape)} != {tuple(own[k].shape)}" for k in bad),
+            )
         net.load_state_dict({k: torch.as_tensor(v, dtype=torch.float32) for k, v in sd.items()})
         return net
 
@@ -277,8 +293,14 @@ def build_model(config: Mapping[str, Any] | CostmapNetConfig | None = None) -> C
     return CostmapNet(CostmapNetConfig.from_dict(config))
 
 
-def predict_tiled(model: nn.Module, inputs: Any, *, tile: int = 512, overlap: int = 32,
-                  device: str | torch.device = "cpu") -> Any:
+def predict_tiled(
+    model: nn.Module,
+    inputs: Any,
+    *,
+    tile: int = 512,
+    overlap: int = 32,
+    device: str | torch.device = "cpu",
+) -> Any:
     """Run a fully convolutional network over a large image tile by tile.
 
     Tiles of ``tile × tile`` cells overlap by ``overlap`` cells on each side; only
@@ -315,17 +337,25 @@ def predict_tiled(model: nn.Module, inputs: Any, *, tile: int = 512, overlap: in
                 r1, c1 = min(r0 + tile, h), min(c0 + tile, w)
                 ra, ca = max(0, r0 - overlap), max(0, c0 - overlap)
                 rb, cb = min(h, r1 + overlap), min(w, c1 + overlap)
-                x = torch.from_numpy(np.ascontiguousarray(inputs[:, ra:rb, ca:cb],
-                                                          dtype=np.float32))[None]
+                x = torch.from_numpy(
+                    np.ascontiguousarray(inputs[:, ra:rb, ca:cb], dtype=np.float32)
+                )[None]
                 y = model(x.to(device))[0, 0].cpu().numpy()
-                out[r0:r1, c0:c1] = y[r0 - ra:r1 - ra, c0 - ca:c1 - ca]
+                out[r0:r1, c0:c1] = y[r0 - ra : r1 - ra, c0 - ca : c1 - ca]
     return out
 
 
-def costmap_raster(model: nn.Module, norm: Any, stack: Any, *, tile: int = 512,
-                   overlap: int = 32, lethal: Sequence[int] = LETHAL_SEMANTIC,
-                   max_slope_deg: float | None = None,
-                   device: str | torch.device = "cpu") -> Any:
+def costmap_raster(
+    model: nn.Module,
+    norm: Any,
+    stack: Any,
+    *,
+    tile: int = 512,
+    overlap: int = 32,
+    lethal: Sequence[int] = LETHAL_SEMANTIC,
+    max_slope_deg: float | None = None,
+    device: str | torch.device = "cpu",
+) -> Any:
     """A costmap :class:`~trailblazer.raster.Raster` (band ``cost``) on the stack's grid.
 
     Parameters
@@ -348,9 +378,12 @@ def costmap_raster(model: nn.Module, norm: Any, stack: Any, *, tile: int = 512,
     x = normalize_stack(stack, norm)
     cost = predict_tiled(model, x, tile=tile, overlap=overlap, device=device)
     if lethal or max_slope_deg is not None:
-
         sem = np.nan_to_num(np.asarray(stack.band("semantic"), dtype=np.float64), nan=0.0)
-        cost[~free_mask(sem.astype(np.int64), lethal, slope=stack.band("slope"),
-                        max_slope_deg=max_slope_deg)] = np.inf
-    return Raster(cost[np.newaxis], stack.grid, ("cost",),
-                  tags={"units": "relative cost per metre"})
+        cost[
+            ~free_mask(
+                sem.astype(np.int64), lethal, slope=stack.band("slope"), max_slope_deg=max_slope_deg
+            )
+        ] = np.inf
+    return Raster(
+        cost[np.newaxis], stack.grid, ("cost",), tags={"units": "relative cost per metre"}
+    )

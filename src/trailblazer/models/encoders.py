@@ -46,8 +46,11 @@ def _float32(x: torch.Tensor) -> torch.autocast:
 
 
 def _conv_bn_relu(cin: int, cout: int, bias: bool) -> list[nn.Module]:
-    return [nn.Conv2d(cin, cout, 3, padding=1, bias=bias), nn.BatchNorm2d(cout),
-            nn.ReLU(inplace=True)]
+    return [
+        nn.Conv2d(cin, cout, 3, padding=1, bias=bias),
+        nn.BatchNorm2d(cout),
+        nn.ReLU(inplace=True),
+    ]
 
 
 class UNetVGG16BN(nn.Module):
@@ -74,8 +77,9 @@ class UNetVGG16BN(nn.Module):
 
     depth = 4
 
-    def __init__(self, in_channels: int = 2,
-                 decoder_channels: tuple[int, ...] = (256, 128, 64, 32)) -> None:
+    def __init__(
+        self, in_channels: int = 2, decoder_channels: tuple[int, ...] = (256, 128, 64, 32)
+    ) -> None:
         super().__init__()
         if len(decoder_channels) != self.depth:
             raise InputError(f"decoder_channels needs {self.depth} entries")
@@ -90,13 +94,15 @@ class UNetVGG16BN(nn.Module):
         self.stages = nn.ModuleList(stages)
         enc_ch = [s[-1] for s in _VGG16_STAGES[: self.depth + 1]]  # 64, 128, 256, 512, 512
         head = enc_ch[-1]
-        self.center = nn.Sequential(*_conv_bn_relu(head, head, False),
-                                    *_conv_bn_relu(head, head, False))
+        self.center = nn.Sequential(
+            *_conv_bn_relu(head, head, False), *_conv_bn_relu(head, head, False)
+        )
         skips = [*enc_ch[1:-1][::-1], 0]  # 512, 256, 128, 0
         ins = [head, *decoder_channels[:-1]]
         self.blocks = nn.ModuleList(
             nn.Sequential(*_conv_bn_relu(i + s, o, False), *_conv_bn_relu(o, o, False))
-            for i, s, o in zip(ins, skips, decoder_channels, strict=True))
+            for i, s, o in zip(ins, skips, decoder_channels, strict=True)
+        )
         self.head = nn.Conv2d(decoder_channels[-1], 1, 3, padding=1)
         self._init_weights()
 
@@ -147,8 +153,9 @@ class PlainCNN(nn.Module):
     torch.Size([3, 1, 9, 7])
     """
 
-    def __init__(self, in_channels: int = 2, channels: tuple[int, ...] = (32, 64, 128, 256)
-                 ) -> None:
+    def __init__(
+        self, in_channels: int = 2, channels: tuple[int, ...] = (32, 64, 128, 256)
+    ) -> None:
         super().__init__()
         chans = [in_channels, *channels, 1]
         layers: list[nn.Module] = []

@@ -33,10 +33,23 @@ from trailblazer.features.normalize import FeatureNormalization
 from trailblazer.io.atomic import atomic_path
 from trailblazer.resources import package_data
 
-__all__ = ["MODEL_FORMAT", "CHECKPOINT_FORMAT", "DEFAULT_MODEL", "ShippedModel",
-           "save_model_file", "load_model_file", "load_costmap_model", "save_checkpoint",
-           "load_checkpoint", "shipped_models", "resolve_model", "load_released_msfcn",
-           "read_model_card", "write_training_log", "write_json"]
+__all__ = [
+    "MODEL_FORMAT",
+    "CHECKPOINT_FORMAT",
+    "DEFAULT_MODEL",
+    "ShippedModel",
+    "save_model_file",
+    "load_model_file",
+    "load_costmap_model",
+    "save_checkpoint",
+    "load_checkpoint",
+    "shipped_models",
+    "resolve_model",
+    "load_released_msfcn",
+    "read_model_card",
+    "write_training_log",
+    "write_json",
+]
 
 MODEL_FORMAT = "trailblazer-costmap-model"
 CHECKPOINT_FORMAT = "trailblazer-checkpoint"
@@ -52,12 +65,13 @@ def _torch_load(path: Path) -> Any:
     try:
         return torch.load(path, map_location="cpu", weights_only=True)
     except pickle.UnpicklingError as exc:
-        raise ModelFileError(path, "refused: the file holds objects other than tensors and "
-                                   f"plain values, which are not loaded safely ({exc})"
-                             .splitlines()[0]) from exc
+        raise ModelFileError(
+            path,
+            "refused: the file holds objects other than tensors and "
+            f"plain values, which are not loaded safely ({exc})".splitlines()[0],
+        ) from exc
     except (RuntimeError, EOFError, zipfile.BadZipFile, OSError, ValueError) as exc:
-        raise ModelFileError(path, f"not a readable torch file ({exc})".splitlines()[0]) \
-            from exc
+        raise ModelFileError(path, f"not a readable torch file ({exc})".splitlines()[0]) from exc
 
 
 def _torch_save(obj: Any, path: str | os.PathLike[str], overwrite: bool) -> Path:
@@ -68,17 +82,28 @@ def _torch_save(obj: Any, path: str | os.PathLike[str], overwrite: bool) -> Path
     return Path(path)
 
 
-def save_model_file(path: str | os.PathLike[str], state_dict: dict[str, Any], *,
-                    config: dict[str, Any], normalization: dict[str, Any],
-                    lethal_semantic: list[int], metadata: dict[str, Any] | None = None,
-                    max_slope_deg: float | None = None, overwrite: bool = False) -> Path:
+def save_model_file(
+    path: str | os.PathLike[str],
+    state_dict: dict[str, Any],
+    *,
+    config: dict[str, Any],
+    normalization: dict[str, Any],
+    lethal_semantic: list[int],
+    metadata: dict[str, Any] | None = None,
+    max_slope_deg: float | None = None,
+    overwrite: bool = False,
+) -> Path:
     """Write a model file atomically (see the module docstring)."""
-    doc = {"format": MODEL_FORMAT, "version": 1,
-           "state_dict": {k: v.detach().cpu().clone() for k, v in state_dict.items()},
-           "config": dict(config), "normalization": dict(normalization),
-           "lethal_semantic": [int(c) for c in lethal_semantic],
-           "max_slope_deg": None if max_slope_deg is None else float(max_slope_deg),
-           "metadata": dict(metadata or {})}
+    doc = {
+        "format": MODEL_FORMAT,
+        "version": 1,
+        "state_dict": {k: v.detach().cpu().clone() for k, v in state_dict.items()},
+        "config": dict(config),
+        "normalization": dict(normalization),
+        "lethal_semantic": [int(c) for c in lethal_semantic],
+        "max_slope_deg": None if max_slope_deg is None else float(max_slope_deg),
+        "metadata": dict(metadata or {}),
+    }
     return _torch_save(doc, path, overwrite)
 
 
@@ -106,8 +131,9 @@ def load_model_file(path: str | os.PathLike[str]) -> dict[str, Any]:
     return doc
 
 
-def load_costmap_model(name_or_path: str | os.PathLike[str] | None = None,
-                       device: str = "cpu") -> tuple[Any, Any, dict[str, Any]]:
+def load_costmap_model(
+    name_or_path: str | os.PathLike[str] | None = None, device: str = "cpu"
+) -> tuple[Any, Any, dict[str, Any]]:
     """The network (eval mode), its feature normalisation and the model file's dict.
 
     Parameters
@@ -128,8 +154,9 @@ def load_costmap_model(name_or_path: str | os.PathLike[str] | None = None,
         net = build_model(doc["config"])
         net.load_state_dict(doc["state_dict"])
     except (RuntimeError, KeyError, TypeError) as exc:
-        raise ModelFileError(path, f"weights do not fit the network ({exc})"
-                             .splitlines()[0]) from exc
+        raise ModelFileError(
+            path, f"weights do not fit the network ({exc})".splitlines()[0]
+        ) from exc
     net.to(device).eval()
     return net, FeatureNormalization.from_dict(doc["normalization"]), doc
 
@@ -174,8 +201,9 @@ def shipped_models() -> list[ShippedModel]:
     out = []
     for p in sorted(d.glob("*.pt")) if d.is_dir() else []:
         card = p.with_suffix(".md")
-        out.append(ShippedModel(p.stem, p, card if card.is_file() else None,
-                                p.stem == DEFAULT_MODEL))
+        out.append(
+            ShippedModel(p.stem, p, card if card.is_file() else None, p.stem == DEFAULT_MODEL)
+        )
     return out
 
 

@@ -24,8 +24,7 @@ PRECISIONS = ("fp32", "bf16")
 def check_precision(precision: str) -> str:
     """``precision`` if it is one of :data:`PRECISIONS`; else :class:`ConfigError`."""
     if precision not in PRECISIONS:
-        raise ConfigError(f"unknown precision {precision!r}; choose one of "
-                          f"{', '.join(PRECISIONS)}")
+        raise ConfigError(f"unknown precision {precision!r}; choose one of {', '.join(PRECISIONS)}")
     return precision
 
 
@@ -62,9 +61,15 @@ class NeuralAstar(nn.Module):
     (torch.Size([2, 1, 8, 8]), True)
     """
 
-    def __init__(self, encoder: str = "unet", g_ratio: float = 0.5, Tmax: float = 1.0,
-                 move_cost: str = "published", device: str | torch.device = "cpu",
-                 precision: str = "fp32") -> None:
+    def __init__(
+        self,
+        encoder: str = "unet",
+        g_ratio: float = 0.5,
+        Tmax: float = 1.0,
+        move_cost: str = "published",
+        device: str | torch.device = "cpu",
+        precision: str = "fp32",
+    ) -> None:
         super().__init__()
         self.encoder_name = encoder
         self.precision = check_precision(precision)
@@ -74,8 +79,9 @@ class NeuralAstar(nn.Module):
         if precision == "bf16":
             self.encoder.to(memory_format=torch.channels_last)
 
-    def cost_maps(self, map_designs: torch.Tensor, start_maps: torch.Tensor,
-                  goal_maps: torch.Tensor) -> torch.Tensor:
+    def cost_maps(
+        self, map_designs: torch.Tensor, start_maps: torch.Tensor, goal_maps: torch.Tensor
+    ) -> torch.Tensor:
         """Predicted costs (B, 1, H, W) in (0, 1) from map (1 = free), start and goal maps."""
         x = torch.cat([map_designs, start_maps + goal_maps], dim=1)
         if self.precision == "fp32":
@@ -85,15 +91,20 @@ class NeuralAstar(nn.Module):
             raw = self.encoder(x)  # float32 out: the encoders' last layer leaves the autocast
         return torch.sigmoid(raw.float()).contiguous()
 
-    def forward(self, map_designs: torch.Tensor, start_maps: torch.Tensor,
-                goal_maps: torch.Tensor) -> AstarOutput:
+    def forward(
+        self, map_designs: torch.Tensor, start_maps: torch.Tensor, goal_maps: torch.Tensor
+    ) -> AstarOutput:
         """Search on the predicted costs; all inputs (B, 1, H, W), obstacles = map == 0."""
         cost = self.cost_maps(map_designs, start_maps, goal_maps)
         return self.astar(cost, start_maps, goal_maps, map_designs)
 
 
-def vanilla_astar(map_designs: torch.Tensor, start_maps: torch.Tensor,
-                  goal_maps: torch.Tensor, g_ratio: float = 0.5) -> AstarOutput:
+def vanilla_astar(
+    map_designs: torch.Tensor,
+    start_maps: torch.Tensor,
+    goal_maps: torch.Tensor,
+    g_ratio: float = 0.5,
+) -> AstarOutput:
     """Plain A* as the published baseline: costs = the map (1 on free cells), whole map."""
     planner = DifferentiableAstar(g_ratio=g_ratio).eval()
     with torch.no_grad():

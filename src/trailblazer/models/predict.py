@@ -35,14 +35,22 @@ def expected_intensity(stack: Raster) -> np.ndarray:
     from trailblazer.sim.intensity import INTENSITY_MEAN
 
     sem = np.nan_to_num(stack.band("semantic"), nan=0.0).astype(np.int64)
-    by_class = {S.TRAVERSABLE: Surface.GRASS, S.NON_TRAVERSABLE: Surface.ROCK,
-                S.VEGETATION: Surface.FOREST, S.OBSTACLE: Surface.BUILDING, S.WATER: Surface.WATER}
+    by_class = {
+        S.TRAVERSABLE: Surface.GRASS,
+        S.NON_TRAVERSABLE: Surface.ROCK,
+        S.VEGETATION: Surface.FOREST,
+        S.OBSTACLE: Surface.BUILDING,
+        S.WATER: Surface.WATER,
+    }
     out = np.full(sem.shape, INTENSITY_MEAN[Surface.GRASS], np.float32)
     for cls, surf in by_class.items():
         out[sem == int(cls)] = INTENSITY_MEAN[surf]
     trav = sem == int(S.TRAVERSABLE)
-    for band, surf in (("tracks", Surface.TRAIL), ("paths", Surface.TRAIL),
-                       ("roads", Surface.ROAD)):
+    for band, surf in (
+        ("tracks", Surface.TRAIL),
+        ("paths", Surface.TRAIL),
+        ("roads", Surface.ROAD),
+    ):
         if band in stack:
             out[trav & (np.nan_to_num(stack.band(band)) > 0)] = INTENSITY_MEAN[surf]
     return out
@@ -95,10 +103,20 @@ def predict_costmap(
     lethal = () if keep_lethal else tuple(doc.get("lethal_semantic", LETHAL_SEMANTIC))
     inputs = stack.select(["semantic", "height", "slope", "intensity"])
     if impute_intensity and not np.isfinite(inputs.band("intensity")).any():
-        log.info("no LiDAR intensity on this site: imputing the expected intensity of each "
-                 "cell's surface (trailblazer.models.predict.expected_intensity)")
+        log.info(
+            "no LiDAR intensity on this site: imputing the expected intensity of each "
+            "cell's surface (trailblazer.models.predict.expected_intensity)"
+        )
         inputs = inputs.with_band("intensity", expected_intensity(stack))
     max_slope = None if keep_lethal else doc.get("max_slope_deg")
-    out: Raster = costmap_raster(net, norm, inputs, tile=tile, overlap=overlap, lethal=lethal,
-                                 max_slope_deg=max_slope, device=device)
+    out: Raster = costmap_raster(
+        net,
+        norm,
+        inputs,
+        tile=tile,
+        overlap=overlap,
+        lethal=lethal,
+        max_slope_deg=max_slope,
+        device=device,
+    )
     return out

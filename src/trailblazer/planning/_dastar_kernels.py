@@ -121,8 +121,7 @@ def _accumulate(open_list, n_open, f, G, goal, mask_goal, inv_sqrt_w, weight, gr
 
 
 @numba.njit(cache=True)
-def _init_sample(start, hh_b, b_coef, g, f, is_open, hist, parent, goal,
-                 hf, hi, open_list, pos):  # type: ignore[no-untyped-def]
+def _init_sample(start, hh_b, b_coef, g, f, is_open, hist, parent, goal, hf, hi, open_list, pos):  # type: ignore[no-untyped-def]
     n = g.shape[0]
     for i in range(n):
         g[i] = np.float32(0.0)
@@ -141,8 +140,30 @@ def _init_sample(start, hh_b, b_coef, g, f, is_open, hist, parent, goal,
 
 
 @numba.njit(cache=True)
-def _step(t, H, W, cost_b, hh_b, free_b, goal, a_coef, b_coef, geometric, g, f, is_open,
-          hist, parent, hf, hi, nheap, open_list, pos, nopen, state):
+def _step(
+    t,
+    H,
+    W,
+    cost_b,
+    hh_b,
+    free_b,
+    goal,
+    a_coef,
+    b_coef,
+    geometric,
+    g,
+    f,
+    is_open,
+    hist,
+    parent,
+    hf,
+    hi,
+    nheap,
+    open_list,
+    pos,
+    nopen,
+    state,
+):
     """One search step of one sample. ``state``: [status, t_first_goal, t_last_reselect].
 
     Returns (heap size, open count, selected node, selected-the-goal flag).
@@ -253,8 +274,21 @@ def search_forward(cost, hh, free, starts, goals, a_coef, b_coef, geometric, bud
     nopen = np.zeros(B, np.int64)
     states = np.zeros((B, 3), np.int64)
     for b in range(B):
-        nh, no = _init_sample(starts[b], hh2[b], b_coef, g[b], f[b], is_open[b], hist[b],
-                              parent[b], goals[b], hf[b], hi[b], open_list[b], pos[b])
+        nh, no = _init_sample(
+            starts[b],
+            hh2[b],
+            b_coef,
+            g[b],
+            f[b],
+            is_open[b],
+            hist[b],
+            parent[b],
+            goals[b],
+            hf[b],
+            hi[b],
+            open_list[b],
+            pos[b],
+        )
         nheap[b] = nh
         nopen[b] = no
     n_steps = 0
@@ -265,10 +299,30 @@ def search_forward(cost, hh, free, starts, goals, a_coef, b_coef, geometric, bud
             st = states[b]
             if st[0] == STEADY or st[0] == DEAD:
                 continue
-            nh, no, _s, sel_goal = _step(t, H, W, cost2[b], hh2[b], free2[b], goals[b], a_coef,
-                                        b_coef, geometric, g[b], f[b], is_open[b], hist[b],
-                                        parent[b], hf[b], hi[b], nheap[b], open_list[b], pos[b],
-                                        nopen[b], st)
+            nh, no, _s, sel_goal = _step(
+                t,
+                H,
+                W,
+                cost2[b],
+                hh2[b],
+                free2[b],
+                goals[b],
+                a_coef,
+                b_coef,
+                geometric,
+                g[b],
+                f[b],
+                is_open[b],
+                hist[b],
+                parent[b],
+                hf[b],
+                hi[b],
+                nheap[b],
+                open_list[b],
+                pos[b],
+                nopen[b],
+                st,
+            )
             nheap[b] = nh
             nopen[b] = no
             if not (sel_goal or st[0] == DEAD):
@@ -300,8 +354,20 @@ def backtrack(parent, goals, n_steps):
 
 
 @numba.njit(cache=True)
-def search_backward(cost, hh, free, starts, goals, a_coef, b_coef, geometric, n_steps,
-                    t_last_reselect, G, inv_sqrt_w):
+def search_backward(
+    cost,
+    hh,
+    free,
+    starts,
+    goals,
+    a_coef,
+    b_coef,
+    geometric,
+    n_steps,
+    t_last_reselect,
+    G,
+    inv_sqrt_w,
+):
     """Replay each sample's search for ``n_steps`` steps and return d(sum G*hist)/d(logit).
 
     The logit of a node is -f / sqrt(W). The goal's upstream gradient is masked at every
@@ -332,21 +398,44 @@ def search_backward(cost, hh, free, starts, goals, a_coef, b_coef, geometric, n_
         goal = goals[b]
         tl = t_last_reselect[b]
         grad_l = out[b]
-        nheap, nopen = _init_sample(starts[b], hh2[b], b_coef, g, f, is_open, hist,
-                                    parent, goal, hf, hi, open_list, pos)
+        nheap, nopen = _init_sample(
+            starts[b], hh2[b], b_coef, g, f, is_open, hist, parent, goal, hf, hi, open_list, pos
+        )
         for t in range(1, n_steps + 1):
             # this step's selection gradient, over the open set before the step
             _accumulate(open_list, nopen, f, G2[b], goal, t <= tl, inv_sqrt_w, 1.0, grad_l)
-            nheap, nopen, _s, _sg = _step(t, H, W, cost2[b], hh2[b], free2[b], goal,
-                                              a_coef, b_coef, geometric, g, f, is_open, hist,
-                                              parent, hf, hi, nheap, open_list, pos, nopen, st)
+            nheap, nopen, _s, _sg = _step(
+                t,
+                H,
+                W,
+                cost2[b],
+                hh2[b],
+                free2[b],
+                goal,
+                a_coef,
+                b_coef,
+                geometric,
+                g,
+                f,
+                is_open,
+                hist,
+                parent,
+                hf,
+                hi,
+                nheap,
+                open_list,
+                pos,
+                nopen,
+                st,
+            )
             if st[0] == STEADY:
                 rest = n_steps - t
                 if rest > 0:
                     # identical open set at every remaining step; the goal is re-selected
                     # at each of them, so its gradient stays masked
-                    _accumulate(open_list, nopen, f, G2[b], goal, True, inv_sqrt_w,
-                                np.float64(rest), grad_l)
+                    _accumulate(
+                        open_list, nopen, f, G2[b], goal, True, inv_sqrt_w, np.float64(rest), grad_l
+                    )
                 break
             if st[0] == DEAD:
                 break

@@ -66,8 +66,26 @@ def octile(dr, dc, dy, dx):  # type: ignore[no-untyped-def]
 
 
 @numba.njit(cache=True)
-def search(costp, wp, goal_flag, single_goal, n_goals, gr, gc, dy, dx, nmoves, hscale,
-           dist, par, closed, hk, hv, n, state):  # type: ignore[no-untyped-def]
+def search(
+    costp,
+    wp,
+    goal_flag,
+    single_goal,
+    n_goals,
+    gr,
+    gc,
+    dy,
+    dx,
+    nmoves,
+    hscale,
+    dist,
+    par,
+    closed,
+    hk,
+    hv,
+    n,
+    state,
+):  # type: ignore[no-untyped-def]
     """Dijkstra / A* over a padded cost array (resumable; see the module docstring).
 
     Parameters
@@ -311,8 +329,7 @@ def relax_field(costp, wp, field, dy, dx, nmoves, hk, hv, n, state):  # type: ig
 
 
 @numba.njit(cache=True)
-def astar_field(costp, wp, goal, field, dy, dx, nmoves, dist, par, stamp, gen, hk, hv, n,
-                state):  # type: ignore[no-untyped-def]
+def astar_field(costp, wp, goal, field, dy, dx, nmoves, dist, par, stamp, gen, hk, hv, n, state):  # type: ignore[no-untyped-def]
     """A* towards ``goal`` with a consistent heuristic ``field`` (a lower-bound cost-to-go).
 
     ``dist``, ``par`` and ``stamp`` are persistent work arrays: a cell's ``dist``/``par`` are
@@ -395,9 +412,28 @@ def astar_field(costp, wp, goal, field, dy, dx, nmoves, dist, par, stamp, gen, h
 
 
 @numba.njit(cache=True)
-def bucket_search(costp, wp, goal_flag, single_goal, n_goals, gr, gc, dy, dx, nmoves, hscale,
-                  inv_width, nb, dist, par, closed, head, enode, enext,
-                  state):  # type: ignore[no-untyped-def]
+def bucket_search(
+    costp,
+    wp,
+    goal_flag,
+    single_goal,
+    n_goals,
+    gr,
+    gc,
+    dy,
+    dx,
+    nmoves,
+    hscale,
+    inv_width,
+    nb,
+    dist,
+    par,
+    closed,
+    head,
+    enode,
+    enext,
+    state,
+):  # type: ignore[no-untyped-def]
     """Exact Dijkstra / A* with a ring of buckets instead of a heap (Dinitz's rule).
 
     Keys (``g``, or ``g + h`` for A*) are grouped in buckets of width ``1 / inv_width``. When the

@@ -77,8 +77,12 @@ def _heuristic_np(goals: np.ndarray, H: int, W: int, tb_factor: float) -> np.nda
     return np.maximum(dy, dx) + np.float32(tb_factor) * euc
 
 
-def heuristic_maps(goal_rows: torch.Tensor, goal_cols: torch.Tensor, shape: tuple[int, int],
-                   tb_factor: float = 0.001) -> torch.Tensor:
+def heuristic_maps(
+    goal_rows: torch.Tensor,
+    goal_cols: torch.Tensor,
+    shape: tuple[int, int],
+    tb_factor: float = 0.001,
+) -> torch.Tensor:
     """Chebyshev distance plus ``tb_factor`` times the Euclidean distance to each goal.
 
     Parameters
@@ -118,15 +122,29 @@ class _SparseAstarFn(torch.autograd.Function):
     """Histories of the search as a function of the cost maps (see the module docstring)."""
 
     @staticmethod
-    def forward(ctx: Any, cost: torch.Tensor, cost_np: np.ndarray, hh: np.ndarray,
-                free: np.ndarray,
-                starts: np.ndarray, goals: np.ndarray, params: dict[str, Any]
-                ) -> torch.Tensor:  # type: ignore[override]
+    def forward(
+        ctx: Any,
+        cost: torch.Tensor,
+        cost_np: np.ndarray,
+        hh: np.ndarray,
+        free: np.ndarray,
+        starts: np.ndarray,
+        goals: np.ndarray,
+        params: dict[str, Any],
+    ) -> torch.Tensor:  # type: ignore[override]
         from trailblazer.planning import _dastar_kernels as K
 
         hist, parent, n_steps, states = K.search_forward(
-            cost_np, hh, free, starts, goals, params["a"], params["b"],
-            params["geometric"], params["budget"])
+            cost_np,
+            hh,
+            free,
+            starts,
+            goals,
+            params["a"],
+            params["b"],
+            params["geometric"],
+            params["budget"],
+        )
         B, H, W = cost_np.shape
         ctx.saved = (cost_np, hh, free, starts, goals, n_steps, states[:, 2].copy(), params)
         ctx.results = (hist, parent, n_steps, states)
@@ -141,12 +159,24 @@ class _SparseAstarFn(torch.autograd.Function):
         G = np.ascontiguousarray(grad_hist.detach().cpu().numpy(), dtype=np.float32)
         B, H, W = cost_np.shape
         inv_sqrt_w = 1.0 / math.sqrt(W)
-        grad_l = K.search_backward(cost_np, hh, free, starts, goals, params["a"], params["b"],
-                                   params["geometric"], n_steps, t_last,
-                                   G.reshape(B, H, W), inv_sqrt_w)
+        grad_l = K.search_backward(
+            cost_np,
+            hh,
+            free,
+            starts,
+            goals,
+            params["a"],
+            params["b"],
+            params["geometric"],
+            n_steps,
+            t_last,
+            G.reshape(B, H, W),
+            inv_sqrt_w,
+        )
         grad = grad_l * (-(1.0 - params["g_ratio"]) * inv_sqrt_w)
-        g = torch.from_numpy(grad.reshape(B, H, W)).to(device=grad_hist.device,
-                                                       dtype=grad_hist.dtype)
+        g = torch.from_numpy(grad.reshape(B, H, W)).to(
+            device=grad_hist.device, dtype=grad_hist.dtype
+        )
         return g, None, None, None, None, None, None
 
 
@@ -188,8 +218,13 @@ class DifferentiableAstar(torch.nn.Module):
     torch.Size([1, 1, 4, 4])
     """
 
-    def __init__(self, g_ratio: float = 0.5, Tmax: float = 1.0, move_cost: str = "published",
-                 tb_factor: float = 0.001) -> None:
+    def __init__(
+        self,
+        g_ratio: float = 0.5,
+        Tmax: float = 1.0,
+        move_cost: str = "published",
+        tb_factor: float = 0.001,
+    ) -> None:
         super().__init__()
         if not 0.0 <= g_ratio <= 1.0:
             raise InputError(f"g_ratio must lie in [0, 1], got {g_ratio}")
@@ -210,8 +245,13 @@ class DifferentiableAstar(torch.nn.Module):
         H, W = shape
         return max(1, int(self.Tmax * W * W)) if self.training else H * W
 
-    def forward(self, cost_maps: torch.Tensor, start_maps: torch.Tensor,
-                goal_maps: torch.Tensor, obstacles_maps: torch.Tensor) -> AstarOutput:
+    def forward(
+        self,
+        cost_maps: torch.Tensor,
+        start_maps: torch.Tensor,
+        goal_maps: torch.Tensor,
+        obstacles_maps: torch.Tensor,
+    ) -> AstarOutput:
         """Search every sample; see the class docstring for the inputs.
 
         Returns
@@ -220,13 +260,18 @@ class DifferentiableAstar(torch.nn.Module):
         """
         from trailblazer.planning import _dastar_kernels as K
 
-        for name, t in (("cost_maps", cost_maps), ("start_maps", start_maps),
-                        ("goal_maps", goal_maps), ("obstacles_maps", obstacles_maps)):
+        for name, t in (
+            ("cost_maps", cost_maps),
+            ("start_maps", start_maps),
+            ("goal_maps", goal_maps),
+            ("obstacles_maps", obstacles_maps),
+        ):
             if t.ndim != 4 or t.shape[1] != 1:
                 raise InputError(f"{name} must have shape (B, 1, H, W), got {tuple(t.shape)}")
             if t.shape != cost_maps.shape:
-                raise InputError(f"{name} has shape {tuple(t.shape)}, cost_maps "
-                                 f"{tuple(cost_maps.shape)}")
+                raise InputError(
+                    f"{name} has shape {tuple(t.shape)}, cost_maps {tuple(cost_maps.shape)}"
+                )
         B, _, H, W = cost_maps.shape
         if B == 0 or H == 0 or W == 0:
             raise InputError(f"empty input of shape {tuple(cost_maps.shape)}")
@@ -242,8 +287,10 @@ class DifferentiableAstar(torch.nn.Module):
             raise InputError("obstacles_maps must be binary (1 = free, 0 = blocked)")
         hh = np.ascontiguousarray(_heuristic_np(goals, H, W, self.tb_factor) + cost_np)
         params = {
-            "a": np.float32(self.g_ratio), "b": np.float32(1.0 - self.g_ratio),
-            "g_ratio": self.g_ratio, "geometric": self.move_cost == "geometric",
+            "a": np.float32(self.g_ratio),
+            "b": np.float32(1.0 - self.g_ratio),
+            "g_ratio": self.g_ratio,
+            "geometric": self.move_cost == "geometric",
             "budget": self.budget((H, W)),
         }
         if torch.is_grad_enabled() and cost.requires_grad:
@@ -251,13 +298,23 @@ class DifferentiableAstar(torch.nn.Module):
             hist_np, parent, n_steps, states = hist.grad_fn.results
         else:
             hist_np, parent, n_steps, states = K.search_forward(
-                cost_np, hh, free, starts, goals, params["a"], params["b"],
-                params["geometric"], params["budget"])
+                cost_np,
+                hh,
+                free,
+                starts,
+                goals,
+                params["a"],
+                params["b"],
+                params["geometric"],
+                params["budget"],
+            )
             hist = torch.from_numpy(hist_np.reshape(B, 1, H, W).astype(np.float32)).to(
-                device=cost_maps.device, dtype=cost_maps.dtype)
+                device=cost_maps.device, dtype=cost_maps.dtype
+            )
         paths_np = K.backtrack(parent, goals, n_steps)
         paths = torch.from_numpy(paths_np.reshape(B, 1, H, W).astype(np.float32)).to(
-            device=cost_maps.device, dtype=cost_maps.dtype)
+            device=cost_maps.device, dtype=cost_maps.dtype
+        )
         expansions = torch.from_numpy(hist_np.sum(-1).astype(np.int64)).to(cost_maps.device)
         success = torch.from_numpy(states[:, 1] > 0).to(cost_maps.device)
         return AstarOutput(histories=hist, paths=paths, expansions=expansions, success=success)

@@ -73,8 +73,9 @@ log = logging.getLogger(__name__)
 _RULES = ("replace", "max", "blend")
 
 
-def fuse(old: np.ndarray, new: np.ndarray, rule: str, confidence: npt.ArrayLike = 1.0
-         ) -> np.ndarray:
+def fuse(
+    old: np.ndarray, new: np.ndarray, rule: str, confidence: npt.ArrayLike = 1.0
+) -> np.ndarray:
     """Combine current costs with observed ones.
 
     Parameters
@@ -126,8 +127,15 @@ class GlobalCostmap:
     connectivity : {8, 4}
     """
 
-    def __init__(self, costmap: Raster, goal: tuple[float, float], *, crs: Any = None,
-                 band: str | None = None, connectivity: int = 8) -> None:
+    def __init__(
+        self,
+        costmap: Raster,
+        goal: tuple[float, float],
+        *,
+        crs: Any = None,
+        band: str | None = None,
+        connectivity: int = 8,
+    ) -> None:
         arr = costmap_array(costmap, band)
         self.grid = costmap.grid
         self._dy, self._dx = grid_cell_size(self.grid)
@@ -145,9 +153,17 @@ class GlobalCostmap:
             raise InputError(f"goal at {goal} (cell row {g[0]}, col {g[1]}) is impassable")
         self.goal_cell = (int(g[0]), int(g[1]))
         self._goal_p = (g[0] + 1) * self._wp + g[1] + 1
-        self._field, _, _ = _run(self._costp, self._wp, np.array([self._goal_p]),
-                                 np.zeros(0, dtype=np.int64), 0, self._dy, self._dx,
-                                 self._nmoves, 0.0)
+        self._field, _, _ = _run(
+            self._costp,
+            self._wp,
+            np.array([self._goal_p]),
+            np.zeros(0, dtype=np.int64),
+            0,
+            self._dy,
+            self._dx,
+            self._nmoves,
+            0.0,
+        )
         npad = self._costp.shape[0]
         self._dist = np.empty(npad)
         self._par = np.empty(npad, dtype=np.uint8)
@@ -172,8 +188,9 @@ class GlobalCostmap:
         return Raster(np.array(self.costs), self.grid, ("cost",))
 
     # ---------------------------------------------------------------- updates
-    def update_cells(self, window: tuple[slice, slice], new_costs: np.ndarray,
-                     mask: np.ndarray | None = None) -> int:
+    def update_cells(
+        self, window: tuple[slice, slice], new_costs: np.ndarray, mask: np.ndarray | None = None
+    ) -> int:
         """Set the costs of the cells ``costs[window][mask]`` and repair the heuristic field.
 
         Returns the number of cells whose cost changed.
@@ -211,8 +228,17 @@ class GlobalCostmap:
         if len(seeds) + 16 > self._hk.shape[0]:
             self._hk = np.empty(2 * len(seeds) + 4096)
             self._hv = np.empty(2 * len(seeds) + 4096, dtype=np.int64)
-        n = K.relax_seeds(self._costp, self._wp, self._field, seeds, self._dy, self._dx,
-                          self._nmoves, self._hk, self._hv)
+        n = K.relax_seeds(
+            self._costp,
+            self._wp,
+            self._field,
+            seeds,
+            self._dy,
+            self._dx,
+            self._nmoves,
+            self._hk,
+            self._hv,
+        )
         self.last_relaxed = 0
         if n == 0:
             return
@@ -221,8 +247,18 @@ class GlobalCostmap:
             return
         state = np.zeros(2, dtype=np.int64)
         while True:
-            status, n = K.relax_field(self._costp, self._wp, self._field, self._dy, self._dx,
-                                      self._nmoves, self._hk, self._hv, n, state)
+            status, n = K.relax_field(
+                self._costp,
+                self._wp,
+                self._field,
+                self._dy,
+                self._dx,
+                self._nmoves,
+                self._hk,
+                self._hv,
+                n,
+                state,
+            )
             if status == K.DONE:
                 break
             self._grow()
@@ -255,9 +291,28 @@ class GlobalCostmap:
         state = np.array([0, 0, bmin, -1, n, n], dtype=np.int64)
         none = np.zeros(0, dtype=np.uint8)
         while True:
-            status = K.bucket_search(self._costp, self._wp, none, -1, 0, 0, 0, self._dy,
-                                     self._dx, self._nmoves, 0.0, inv, nb, self._field,
-                                     self._par, closed, head, enode, enext, state)
+            status = K.bucket_search(
+                self._costp,
+                self._wp,
+                none,
+                -1,
+                0,
+                0,
+                0,
+                self._dy,
+                self._dx,
+                self._nmoves,
+                0.0,
+                inv,
+                nb,
+                self._field,
+                self._par,
+                closed,
+                head,
+                enode,
+                enext,
+                state,
+            )
             if status == K.DONE:
                 break
             enode = np.concatenate([enode, np.empty_like(enode)])
@@ -269,8 +324,14 @@ class GlobalCostmap:
         self._hk = np.concatenate([self._hk, np.empty_like(self._hk)])
         self._hv = np.concatenate([self._hv, np.empty_like(self._hv)])
 
-    def observe(self, observation: Raster, *, rule: str = "replace", band: str | None = None,
-                confidence: float | str = 1.0) -> int:
+    def observe(
+        self,
+        observation: Raster,
+        *,
+        rule: str = "replace",
+        band: str | None = None,
+        confidence: float | str = 1.0,
+    ) -> int:
         """Fuse a local costmap raster into the map (see :func:`observation_cells`).
 
         Returns
@@ -278,8 +339,9 @@ class GlobalCostmap:
         int
             Cells whose cost changed.
         """
-        upd = observation_cells(self.grid, self.costs, observation, rule=rule, band=band,
-                                confidence=confidence)
+        upd = observation_cells(
+            self.grid, self.costs, observation, rule=rule, band=band, confidence=confidence
+        )
         return 0 if upd is None else self.update_cells(*upd)
 
     def observe_polygons(self, polygons: list[Any], *, crs: Any = None) -> int:
@@ -328,9 +390,23 @@ class GlobalCostmap:
         n = 1
         state = np.zeros(2, dtype=np.int64)
         while True:
-            status, n = K.astar_field(self._costp, self._wp, self._goal_p, self._field, self._dy,
-                                      self._dx, self._nmoves, self._dist, self._par,
-                                      self._stamp, gen, self._hk, self._hv, n, state)
+            status, n = K.astar_field(
+                self._costp,
+                self._wp,
+                self._goal_p,
+                self._field,
+                self._dy,
+                self._dx,
+                self._nmoves,
+                self._dist,
+                self._par,
+                self._stamp,
+                gen,
+                self._hk,
+                self._hv,
+                n,
+                state,
+            )
             if status == K.DONE:
                 break
             self._grow()
@@ -338,16 +414,23 @@ class GlobalCostmap:
         if not state[1]:
             raise NoPathError(f"no path from cell {start} to the goal {self.goal_cell}")
         cells = _trace_path(self._par, self._wp, self._goal_p, self._costp.shape[0])
-        return planned_from_cells(self.grid, cells, float(self._dist[self._goal_p]),
-                                  self.last_expanded)
+        return planned_from_cells(
+            self.grid, cells, float(self._dist[self._goal_p]), self.last_expanded
+        )
 
 
 Update = tuple[tuple[slice, slice], np.ndarray, np.ndarray]
 
 
-def observation_cells(grid: GridSpec, costs: np.ndarray, observation: Raster, *,
-                      rule: str = "replace", band: str | None = None,
-                      confidence: float | str = 1.0) -> Update | None:
+def observation_cells(
+    grid: GridSpec,
+    costs: np.ndarray,
+    observation: Raster,
+    *,
+    rule: str = "replace",
+    band: str | None = None,
+    confidence: float | str = 1.0,
+) -> Update | None:
     """New costs of the map cells an observation raster covers.
 
     The observation (any grid, any CRS) is sampled at the centres of the map's cells (nearest
@@ -410,8 +493,9 @@ def observation_cells(grid: GridSpec, costs: np.ndarray, observation: Raster, *,
     return win.slices, new, mask
 
 
-def polygon_cells(grid: GridSpec, costs: np.ndarray, polygons: list[Any], *,
-                  crs: Any = None) -> Update | None:
+def polygon_cells(
+    grid: GridSpec, costs: np.ndarray, polygons: list[Any], *, crs: Any = None
+) -> Update | None:
     """Cells whose centre lies in any polygon, set impassable.
 
     Parameters
@@ -449,16 +533,24 @@ def polygon_cells(grid: GridSpec, costs: np.ndarray, polygons: list[Any], *,
         log.warning("observation polygons do not overlap the costmap; ignored")
         return None
     sub = grid.subgrid(win)
-    inside = geometry_mask([mapping(g) for g in geoms], out_shape=sub.shape,
-                           transform=sub.transform, invert=True)
+    inside = geometry_mask(
+        [mapping(g) for g in geoms], out_shape=sub.shape, transform=sub.transform, invert=True
+    )
     new = np.array(costs[win.slices], dtype=np.float64)
     new[inside] = np.inf
     return win.slices, new, inside
 
 
-def update_costmap(costmap: Raster, observation: Raster | list[Any], *, rule: str = "replace",
-                   band: str | None = None, obs_band: str | None = None,
-                   confidence: float | str = 1.0, crs: Any = None) -> tuple[Raster, int]:
+def update_costmap(
+    costmap: Raster,
+    observation: Raster | list[Any],
+    *,
+    rule: str = "replace",
+    band: str | None = None,
+    obs_band: str | None = None,
+    confidence: float | str = 1.0,
+    crs: Any = None,
+) -> tuple[Raster, int]:
     """Fuse an observation (raster or impassable polygons) into a costmap raster.
 
     Returns
@@ -469,8 +561,9 @@ def update_costmap(costmap: Raster, observation: Raster | list[Any], *, rule: st
     """
     costs = costmap_array(costmap, band)
     if isinstance(observation, Raster):
-        upd = observation_cells(costmap.grid, costs, observation, rule=rule, band=obs_band,
-                                confidence=confidence)
+        upd = observation_cells(
+            costmap.grid, costs, observation, rule=rule, band=obs_band, confidence=confidence
+        )
     else:
         upd = polygon_cells(costmap.grid, costs, observation, crs=crs)
     n = 0

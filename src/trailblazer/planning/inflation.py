@@ -29,8 +29,9 @@ from trailblazer.raster import Raster
 __all__ = ["obstacle_distance", "inflate_costs", "inflate"]
 
 
-def obstacle_distance(cost: npt.ArrayLike, cell_size: float | tuple[float, float] = 1.0
-                      ) -> np.ndarray:
+def obstacle_distance(
+    cost: npt.ArrayLike, cell_size: float | tuple[float, float] = 1.0
+) -> np.ndarray:
     """Distance (length unit of ``cell_size``) from each cell centre to the nearest impassable
     cell centre; ``inf`` everywhere when no cell is impassable, 0 on impassable cells."""
     arr = np.asarray(cost, dtype=np.float64)
@@ -93,7 +94,17 @@ def inflate(
 ) -> Raster:
     """:func:`inflate_costs` on a costmap raster (radius in metres); returns a ``cost`` band."""
     arr = costmap_array(costmap, band)
-    out = inflate_costs(arr, radius_m, cell_size=grid_cell_size(costmap.grid),
-                        decay_distance=decay_m, penalty=penalty)
-    return Raster(out, costmap.grid, ("cost",), nodata=None,
-                  tags={**costmap.tags, "inflation_radius_m": str(radius_m)})
+    out = inflate_costs(
+        arr,
+        radius_m,
+        cell_size=grid_cell_size(costmap.grid),
+        decay_distance=decay_m,
+        penalty=penalty,
+    )
+    return Raster(
+        out,
+        costmap.grid,
+        ("cost",),
+        nodata=None,
+        tags={**costmap.tags, "inflation_radius_m": str(radius_m)},
+    )

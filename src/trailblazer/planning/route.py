@@ -99,8 +99,9 @@ class Route:
         if self.waypoint_xy is None:
             lon, lat = self.grid.lonlat(self.waypoint_cells[:, 0], self.waypoint_cells[:, 1])
         else:
-            lon, lat = transform_points(self.waypoint_xy[:, 0], self.waypoint_xy[:, 1],
-                                        self.grid.crs, "EPSG:4326")
+            lon, lat = transform_points(
+                self.waypoint_xy[:, 0], self.waypoint_xy[:, 1], self.grid.crs, "EPSG:4326"
+            )
         return np.column_stack([lon, lat])
 
     @property
@@ -136,8 +137,9 @@ class Route:
         """``(N, 3)``: distance along the route (m), cell cost, cumulative move cost."""
         return cost_profile(self.cells, self.cell_costs, grid_cell_size(self.grid))
 
-    def simplified(self, costmap: Raster, spacing_m: float, *, band: str | None = None
-                   ) -> np.ndarray:
+    def simplified(
+        self, costmap: Raster, spacing_m: float, *, band: str | None = None
+    ) -> np.ndarray:
         """Sparse vehicle waypoints: indices into :attr:`cells` (see :func:`simplify_path`)."""
         arr = costmap_array(costmap, band)
         keep = [np.asarray([0])]
@@ -149,8 +151,9 @@ class Route:
         return np.concatenate(keep)
 
 
-def cost_profile(cells: np.ndarray, cell_costs: np.ndarray,
-                 cell_size: float | tuple[float, float] = 1.0) -> np.ndarray:
+def cost_profile(
+    cells: np.ndarray, cell_costs: np.ndarray, cell_size: float | tuple[float, float] = 1.0
+) -> np.ndarray:
     """Distance along a cell chain, the cost of each cell and the cumulative move cost.
 
     Returns
@@ -169,8 +172,12 @@ def cost_profile(cells: np.ndarray, cell_costs: np.ndarray,
     return np.stack([dist, c, cum], axis=1)
 
 
-def snap_cell(cost: np.ndarray, cell: tuple[int, int], radius_m: float,
-              cell_size: float | tuple[float, float] = 1.0) -> tuple[int, int] | None:
+def snap_cell(
+    cost: np.ndarray,
+    cell: tuple[int, int],
+    radius_m: float,
+    cell_size: float | tuple[float, float] = 1.0,
+) -> tuple[int, int] | None:
     """Nearest passable cell within ``radius_m`` of ``cell`` (centre distance), or None."""
     dy, dx = _cell_size(cell_size)
     r, c = int(cell[0]), int(cell[1])
@@ -241,15 +248,20 @@ def plan_route(
             continue
         where = f"{names[i]} at ({pts[i, 0]:.6g}, {pts[i, 1]:.6g}) (cell row {r}, col {c})"
         if snap_radius_m is None:
-            raise InputError(f"{where} is on an impassable cell (use --snap RADIUS_M to move it "
-                             "to the nearest passable cell)")
+            raise InputError(
+                f"{where} is on an impassable cell (use --snap RADIUS_M to move it "
+                "to the nearest passable cell)"
+            )
         to = snap_cell(arr, (int(r), int(c)), snap_radius_m, (dy, dx))
         if to is None:
-            raise InputError(f"{where} is on an impassable cell and no passable cell lies "
-                             f"within {snap_radius_m:g} m")
+            raise InputError(
+                f"{where} is on an impassable cell and no passable cell lies "
+                f"within {snap_radius_m:g} m"
+            )
         dist = float(np.hypot((to[0] - r) * dy, (to[1] - c) * dx))
-        log.warning("%s snapped to passable cell (row %d, col %d), %.2f m away", where, to[0],
-                    to[1], dist)
+        log.warning(
+            "%s snapped to passable cell (row %d, col %d), %.2f m away", where, to[0], to[1], dist
+        )
         snaps.append(Snap(i, (int(r), int(c)), to, dist))
         cells[i] = to
         cx, cy = costmap.grid.xy(to[0], to[1])
@@ -267,9 +279,11 @@ def plan_route(
             for t, gp in found.items():
                 leg = min(t, j)
                 if gp is None:
-                    raise NoPathError(f"leg {leg + 1} ({names[leg]} -> {names[leg + 1]}): no "
-                                      f"path; {names[leg + 1]} cannot be reached from "
-                                      f"{names[leg]}")
+                    raise NoPathError(
+                        f"leg {leg + 1} ({names[leg]} -> {names[leg + 1]}): no "
+                        f"path; {names[leg + 1]} cannot be reached from "
+                        f"{names[leg]}"
+                    )
                 grid_paths[leg] = gp
     else:
         for i in range(len(cells) - 1):
@@ -278,29 +292,48 @@ def plan_route(
             try:
                 grid_paths[i] = _padded_path(costp, shape, s_t, g_t, dy, dx, nmoves, hscale)
             except NoPathError:
-                raise NoPathError(f"leg {i + 1} ({names[i]} -> {names[i + 1]}): no path; "
-                                  f"{names[i + 1]} cannot be reached from {names[i]}") from None
+                raise NoPathError(
+                    f"leg {i + 1} ({names[i]} -> {names[i + 1]}): no path; "
+                    f"{names[i + 1]} cannot be reached from {names[i]}"
+                ) from None
     legs = []
     for i, p in enumerate(grid_paths):
         assert p is not None
         legs.append(planned_from_cells(costmap.grid, p.cells, p.cost, p.expanded))
-        log.info("leg %d: cost %.6g, %.1f m, %d cells settled", i + 1, p.cost,
-                 legs[-1].length_m, p.expanded)
+        log.info(
+            "leg %d: cost %.6g, %.1f m, %d cells settled",
+            i + 1,
+            p.cost,
+            legs[-1].length_m,
+            p.expanded,
+        )
     route_cells = np.concatenate([legs[0].cells] + [leg.cells[1:] for leg in legs[1:]])
-    return Route(costmap.grid, cells, tuple(legs), arr[route_cells[:, 0], route_cells[:, 1]],
-                 snaps, requested)
+    return Route(
+        costmap.grid,
+        cells,
+        tuple(legs),
+        arr[route_cells[:, 0], route_cells[:, 1]],
+        snaps,
+        requested,
+    )
 
 
-def _legs_from(costp: np.ndarray, shape: tuple[int, int], cells: np.ndarray, j: int,
-               targets: list[int], dy: float, dx: float, nmoves: int
-               ) -> dict[int, GridPath | None]:
+def _legs_from(
+    costp: np.ndarray,
+    shape: tuple[int, int],
+    cells: np.ndarray,
+    j: int,
+    targets: list[int],
+    dy: float,
+    dx: float,
+    nmoves: int,
+) -> dict[int, GridPath | None]:
     """Legs touching waypoint ``j`` from one Dijkstra rooted at it (None: unreachable)."""
     wp = shape[1] + 2
     pad = [(int(cells[t, 0]) + 1) * wp + int(cells[t, 1]) + 1 for t in targets]
     root = (int(cells[j, 0]) + 1) * wp + int(cells[j, 1]) + 1
     goals = np.unique(np.array(pad, dtype=np.int64))
-    dist, par, expanded = _run(costp, wp, np.array([root]), goals, len(goals), dy, dx, nmoves,
-                               0.0)
+    dist, par, expanded = _run(costp, wp, np.array([root]), goals, len(goals), dy, dx, nmoves, 0.0)
     out: dict[int, GridPath | None] = {}
     for t, tp in zip(targets, pad, strict=True):
         if not np.isfinite(dist[tp]):
@@ -368,10 +401,9 @@ def simplify_path(
         for j in range(min(jmax, n - 1), i + 1, -1):
             rr, cc = draw_line(cells[i, 0], cells[i, 1], cells[j, 0], cells[j, 1])  # type: ignore[no-untyped-call]
             seg = cost[rr, cc]
-            if np.all(np.isfinite(seg)) and seg.max() <= path_cost[i:j + 1].max():
+            if np.all(np.isfinite(seg)) and seg.max() <= path_cost[i : j + 1].max():
                 chosen = j
                 break
         keep.append(chosen)
         i = chosen
     return np.asarray(keep, dtype=np.int64)
-

@@ -103,8 +103,10 @@ def validate_costs(cost: npt.ArrayLike, *, what: str = "costmap") -> np.ndarray:
         neg = arr < 0
     if neg.any():
         r, c = np.argwhere(neg)[0]
-        raise InputError(f"{what}: {int(neg.sum())} negative cost(s), e.g. {arr[r, c]!r} at "
-                         f"cell (row {r}, col {c}); costs must be >= 0 (NaN/inf = impassable)")
+        raise InputError(
+            f"{what}: {int(neg.sum())} negative cost(s), e.g. {arr[r, c]!r} at "
+            f"cell (row {r}, col {c}); costs must be >= 0 (NaN/inf = impassable)"
+        )
     return arr
 
 
@@ -158,9 +160,17 @@ def path_length(cells: np.ndarray, cell_size: float | tuple[float, float] = 1.0)
     return float(np.hypot(d[:, 0] * dy, d[:, 1] * dx).sum())
 
 
-def _run(costp: np.ndarray, wp: int, starts: np.ndarray, goals: np.ndarray, n_goals: int,
-         dy: float, dx: float, nmoves: int, hscale: float,
-         ) -> tuple[np.ndarray, np.ndarray, int]:
+def _run(
+    costp: np.ndarray,
+    wp: int,
+    starts: np.ndarray,
+    goals: np.ndarray,
+    n_goals: int,
+    dy: float,
+    dx: float,
+    nmoves: int,
+    hscale: float,
+) -> tuple[np.ndarray, np.ndarray, int]:
     """Run one search (bucket queue when it applies, else the heap); ``dist, par, expanded``."""
     npad = costp.shape[0]
     dist = np.full(npad, np.inf)
@@ -206,9 +216,28 @@ def _run(costp: np.ndarray, wp: int, starts: np.ndarray, goals: np.ndarray, n_go
         head[b0 % nb] = 0
         state[2], state[3], state[4], state[5] = b0, -1, k, k
         while True:
-            status = K.bucket_search(costp, wp, flags, single, n_goals, gr, gc, dy, dx, nmoves,
-                                     hscale, inv_width, nb, dist, par, closed, head, enode,
-                                     enext, state)
+            status = K.bucket_search(
+                costp,
+                wp,
+                flags,
+                single,
+                n_goals,
+                gr,
+                gc,
+                dy,
+                dx,
+                nmoves,
+                hscale,
+                inv_width,
+                nb,
+                dist,
+                par,
+                closed,
+                head,
+                enode,
+                enext,
+                state,
+            )
             if status == K.DONE:
                 break
             enode = np.concatenate([enode, np.empty_like(enode)])
@@ -220,8 +249,26 @@ def _run(costp: np.ndarray, wp: int, starts: np.ndarray, goals: np.ndarray, n_go
     hv[: len(starts)] = starts
     n = len(starts)
     while True:
-        status, n = K.search(costp, wp, flags, single, n_goals, gr, gc, dy, dx, nmoves, hscale,
-                             dist, par, closed, hk, hv, n, state)
+        status, n = K.search(
+            costp,
+            wp,
+            flags,
+            single,
+            n_goals,
+            gr,
+            gc,
+            dy,
+            dx,
+            nmoves,
+            hscale,
+            dist,
+            par,
+            closed,
+            hk,
+            hv,
+            n,
+            state,
+        )
         if status == K.DONE:
             break
         hk = np.concatenate([hk, np.empty_like(hk)])
@@ -236,8 +283,9 @@ _MAX_BUCKETS = 1 << 14
 _BUCKET_ALPHA = 0.99
 
 
-def _bucket_plan(costp: np.ndarray, dy: float, dx: float, nmoves: int, hscale: float
-                 ) -> tuple[float, int, float] | None:
+def _bucket_plan(
+    costp: np.ndarray, dy: float, dx: float, nmoves: int, hscale: float
+) -> tuple[float, int, float] | None:
     """``(1 / bucket width, ring size, heuristic weight)`` for the bucket queue, or None.
 
     Dijkstra: width = the smallest edge cost (``min cost × shortest step``). A*: the heuristic
@@ -250,8 +298,9 @@ def _bucket_plan(costp: np.ndarray, dy: float, dx: float, nmoves: int, hscale: f
     return bucket_params(float(finite.min()), float(finite.max()), dy, dx, nmoves, hscale)
 
 
-def bucket_params(cmin: float, cmax: float, dy: float, dx: float, nmoves: int, hscale: float
-                  ) -> tuple[float, int, float] | None:
+def bucket_params(
+    cmin: float, cmax: float, dy: float, dx: float, nmoves: int, hscale: float
+) -> tuple[float, int, float] | None:
     """:func:`_bucket_plan` from known bounds: ``cmin`` <= every passable cost <= ``cmax``."""
     if cmin <= 0:
         return None
@@ -348,8 +397,7 @@ def check_method(method: str) -> None:
         raise InputError(f"method must be one of {METHODS}, got {method!r}")
 
 
-def heuristic_weight(costp: np.ndarray, method: str, dy: float, dx: float, nmoves: int
-                     ) -> float:
+def heuristic_weight(costp: np.ndarray, method: str, dy: float, dx: float, nmoves: int) -> float:
     """A* heuristic weight for ``method`` (0 = Dijkstra).
 
     ``"auto"`` picks Dijkstra when the bucket queue applies (costs spanning less than about
@@ -368,15 +416,21 @@ def min_passable_cost(costp: np.ndarray) -> float:
     return float(finite.min()) if finite.size else 0.0
 
 
-def _padded_path(costp: np.ndarray, shape: tuple[int, int], s: tuple[int, int],
-                 g: tuple[int, int], dy: float, dx: float, nmoves: int, hscale: float
-                 ) -> GridPath:
+def _padded_path(
+    costp: np.ndarray,
+    shape: tuple[int, int],
+    s: tuple[int, int],
+    g: tuple[int, int],
+    dy: float,
+    dx: float,
+    nmoves: int,
+    hscale: float,
+) -> GridPath:
     """One search on an already padded cost array (reused across the legs of a route)."""
     wp = shape[1] + 2
     sp = (s[0] + 1) * wp + s[1] + 1
     gp = (g[0] + 1) * wp + g[1] + 1
-    dist, par, expanded = _run(costp, wp, np.array([sp]), np.array([gp]), 1, dy, dx, nmoves,
-                               hscale)
+    dist, par, expanded = _run(costp, wp, np.array([sp]), np.array([gp]), 1, dy, dx, nmoves, hscale)
     if not np.isfinite(dist[gp]):
         raise NoPathError(f"no path from cell {s} to cell {g}: the goal is unreachable")
     cells = _trace_path(par, wp, gp, costp.shape[0])
@@ -516,8 +570,9 @@ def costmap_array(costmap: Raster, band: str | None = None) -> np.ndarray:
             if "cost" in costmap.band_names:
                 band = "cost"
             else:
-                raise InputError(f"costmap has {costmap.count} bands {costmap.band_names}: "
-                                 "name the cost band")
+                raise InputError(
+                    f"costmap has {costmap.count} bands {costmap.band_names}: name the cost band"
+                )
         else:
             band = costmap.band_names[0]
     arr = np.array(costmap.band(band), dtype=np.float64)
@@ -535,8 +590,10 @@ def grid_cell_size(grid: GridSpec) -> tuple[float, float]:
         For a geographic grid (cells are not of constant size: reproject the costmap first).
     """
     if grid.crs.is_geographic:
-        raise CRSError(f"costmap CRS {grid.crs.name!r} is geographic; planning needs a projected "
-                       "CRS with cells of constant size in metres (reproject it, e.g. to UTM)")
+        raise CRSError(
+            f"costmap CRS {grid.crs.name!r} is geographic; planning needs a projected "
+            "CRS with cells of constant size in metres (reproject it, e.g. to UTM)"
+        )
     dx, dy = grid.cell_size_m
     return dy, dx
 
@@ -570,9 +627,11 @@ def world_to_cells(
     if not inside.all():
         i = int(np.flatnonzero(~inside)[0])
         b = grid.bounds
-        raise InputError(f"{names[i]} at ({pts[i, 0]:.6g}, {pts[i, 1]:.6g}) is outside the "
-                         f"costmap (bounds {b[0]:.6g}, {b[1]:.6g}, {b[2]:.6g}, {b[3]:.6g} in "
-                         f"{grid.crs.name})")
+        raise InputError(
+            f"{names[i]} at ({pts[i, 0]:.6g}, {pts[i, 1]:.6g}) is outside the "
+            f"costmap (bounds {b[0]:.6g}, {b[1]:.6g}, {b[2]:.6g}, {b[3]:.6g} in "
+            f"{grid.crs.name})"
+        )
     return np.stack([r, c], axis=1).astype(np.int64)
 
 
@@ -582,12 +641,14 @@ def _cells_to_world(grid: GridSpec, cells: np.ndarray) -> tuple[np.ndarray, np.n
     return np.stack([x, y], axis=1), np.stack([lon, lat], axis=1)
 
 
-def planned_from_cells(grid: GridSpec, cells: np.ndarray, cost: float, expanded: int
-                       ) -> PlannedPath:
+def planned_from_cells(
+    grid: GridSpec, cells: np.ndarray, cost: float, expanded: int
+) -> PlannedPath:
     """Wrap a cell path on ``grid`` with its world and lon/lat coordinates."""
     xy, ll = _cells_to_world(grid, cells)
-    return PlannedPath(cells, xy, ll, float(cost), path_length(cells, grid_cell_size(grid)),
-                       int(expanded))
+    return PlannedPath(
+        cells, xy, ll, float(cost), path_length(cells, grid_cell_size(grid)), int(expanded)
+    )
 
 
 def plan_path(
@@ -626,8 +687,14 @@ def plan_path(
     arr = costmap_array(costmap, band)
     cs = grid_cell_size(costmap.grid)
     cells = world_to_cells(costmap.grid, [start, goal], crs, names=["start", "goal"])
-    p = shortest_path(arr, tuple(cells[0]), tuple(cells[1]), cell_size=cs,
-                      connectivity=connectivity, method=method)
+    p = shortest_path(
+        arr,
+        tuple(cells[0]),
+        tuple(cells[1]),
+        cell_size=cs,
+        connectivity=connectivity,
+        method=method,
+    )
     return planned_from_cells(costmap.grid, p.cells, p.cost, p.expanded)
 
 

@@ -116,8 +116,10 @@ class PatchDataset:
         images = np.asarray(images)
         masks = np.asarray(masks)
         if images.ndim != 4 or masks.ndim != 3:
-            raise InputError(f"need images (N, bands, H, W) and masks (N, H, W); got "
-                             f"{images.shape} and {masks.shape}")
+            raise InputError(
+                f"need images (N, bands, H, W) and masks (N, H, W); got "
+                f"{images.shape} and {masks.shape}"
+            )
         if images.shape[0] != masks.shape[0] or images.shape[2:] != masks.shape[1:]:
             raise InputError(f"images {images.shape} and masks {masks.shape} do not match")
         return cls(images.shape[0], lambda i: (images[i], masks[i]), augment=augment, seed=seed)

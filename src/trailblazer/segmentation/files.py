@@ -26,8 +26,15 @@ from trailblazer.io.atomic import atomic_path
 from trailblazer.segmentation.model import Segmenter, build_segformer
 from trailblazer.segmentation.superclasses import TABLE_VERSION
 
-__all__ = ["CHECKPOINT_FORMAT", "MODEL_KIND", "save_segmenter", "load_segmenter", "save_checkpoint",
-           "load_checkpoint", "segmenter_from_checkpoint"]
+__all__ = [
+    "CHECKPOINT_FORMAT",
+    "MODEL_KIND",
+    "save_segmenter",
+    "load_segmenter",
+    "save_checkpoint",
+    "load_checkpoint",
+    "segmenter_from_checkpoint",
+]
 
 #: ``kind`` recorded in ``trailblazer.json``.
 MODEL_KIND = "trailblazer-segformer"
@@ -37,8 +44,9 @@ _META = "trailblazer.json"
 _WEIGHTS = "model.safetensors"
 
 
-def save_segmenter(segmenter: Any, directory: str | os.PathLike[str], *,
-                   overwrite: bool = False) -> Path:
+def save_segmenter(
+    segmenter: Any, directory: str | os.PathLike[str], *, overwrite: bool = False
+) -> Path:
     """Save a :class:`~trailblazer.segmentation.model.Segmenter` to a directory.
 
     Parameters
@@ -80,8 +88,7 @@ def save_segmenter(segmenter: Any, directory: str | os.PathLike[str], *,
         from safetensors.torch import save_file
 
         segmenter.model.config.to_json_file(str(tmp / "config.json"))
-        state = {k: v.detach().contiguous().cpu()
-                 for k, v in segmenter.model.state_dict().items()}
+        state = {k: v.detach().contiguous().cpu() for k, v in segmenter.model.state_dict().items()}
         save_file(state, str(tmp / _WEIGHTS), metadata={"format": "pt"})
         (tmp / _META).write_text(json.dumps(meta, indent=2, default=str))
         names = [*sorted(p.name for p in tmp.iterdir() if p.name != _META), _META]
@@ -104,8 +111,9 @@ def _read_meta(d: Path) -> dict[str, Any]:
         raise ModelFileError(meta_path, f"unreadable model description ({exc})") from exc
     if not isinstance(meta, dict) or meta.get("kind") != MODEL_KIND:
         kind = meta.get("kind") if isinstance(meta, dict) else None
-        raise ModelFileError(d, f"model kind is {kind!r}, expected {MODEL_KIND!r} "
-                                "(not a segmentation model)")
+        raise ModelFileError(
+            d, f"model kind is {kind!r}, expected {MODEL_KIND!r} (not a segmentation model)"
+        )
     for key in ("bands", "mean", "std"):
         if not isinstance(meta.get(key), list):
             raise ModelFileError(meta_path, f"missing or malformed {key!r}")
@@ -150,10 +158,15 @@ def load_segmenter(directory: str | os.PathLike[str], *, device: Any = "cpu") ->
         model = _from_pretrained_local(d, exc)
     model.eval()
     try:
-        seg = Segmenter(model, tuple(meta["bands"]), tuple(meta["mean"]), tuple(meta["std"]),
-                        preset=str(meta.get("preset", "")),
-                        table_version=str(meta.get("superclass_table", "")),
-                        info=dict(meta.get("info") or {}))
+        seg = Segmenter(
+            model,
+            tuple(meta["bands"]),
+            tuple(meta["mean"]),
+            tuple(meta["std"]),
+            preset=str(meta.get("preset", "")),
+            table_version=str(meta.get("superclass_table", "")),
+            info=dict(meta.get("info") or {}),
+        )
     except ValueError as exc:
         raise ModelFileError(d / _META, str(exc)) from exc
     return seg.to(device)
@@ -210,6 +223,11 @@ def segmenter_from_checkpoint(state: dict[str, Any], *, device: Any = "cpu") -> 
     meta = json.loads(state["meta"])
     model = build_segformer(SegformerConfig.from_dict(cfg))
     model.load_state_dict(state["model_state"])
-    return Segmenter(model, tuple(meta["bands"]), tuple(meta["mean"]), tuple(meta["std"]),
-                     preset=meta["preset"], table_version=meta["table_version"]).to(device)
-
+    return Segmenter(
+        model,
+        tuple(meta["bands"]),
+        tuple(meta["mean"]),
+        tuple(meta["std"]),
+        preset=meta["preset"],
+        table_version=meta["table_version"],
+    ).to(device)

@@ -59,8 +59,15 @@ SPLITS: tuple[str, ...] = ("train", "val", "test")
 _IMG = re.compile(r"^IMG_(.+)\.tiff?$", re.IGNORECASE)
 _MSK = re.compile(r"^MSK_(.+)\.tiff?$", re.IGNORECASE)
 _IMG_IN_TEXT = re.compile(r"IMG_([^/\\,;\s]+?)\.tiff?", re.IGNORECASE)
-_SPLIT_WORDS = {"train": "train", "training": "train", "val": "val", "valid": "val",
-                "validation": "val", "test": "test", "testing": "test"}
+_SPLIT_WORDS = {
+    "train": "train",
+    "training": "train",
+    "val": "val",
+    "valid": "val",
+    "validation": "val",
+    "test": "test",
+    "testing": "test",
+}
 
 
 @dataclass(frozen=True)
@@ -97,14 +104,22 @@ def _split_lists(root: Path) -> dict[str, str]:
             text = f.read_text(errors="replace")
         except OSError as exc:
             raise InputFileError(f, f"cannot read split list ({exc})") from exc
-        ids = _IMG_IN_TEXT.findall(text) if f.suffix.lower() == ".txt" else [
-            m for row in csv.reader(text.splitlines()) for cell in row[:1]
-            for m in _IMG_IN_TEXT.findall(cell)]
+        ids = (
+            _IMG_IN_TEXT.findall(text)
+            if f.suffix.lower() == ".txt"
+            else [
+                m
+                for row in csv.reader(text.splitlines())
+                for cell in row[:1]
+                for m in _IMG_IN_TEXT.findall(cell)
+            ]
+        )
         for i in ids:
             prev = out.setdefault(i, split)
             if prev != split:
-                raise InputFileError(f, f"patch IMG_{i} is listed in both {prev!r} and "
-                                        f"{split!r} split lists")
+                raise InputFileError(
+                    f, f"patch IMG_{i} is listed in both {prev!r} and {split!r} split lists"
+                )
         log.info("split list %s: %d %s patches", f, len(ids), split)
     return out
 
@@ -153,20 +168,26 @@ def scan_flair(root: str | os.PathLike[str], *, require_masks: bool = True) -> l
             unpaired += 1
             if require_masks:
                 continue
-        split = (listed.get(i) or _split_of_path(images[i], r)
-                 or (_split_of_path(mask, r) if mask is not None else None) or "train")
+        split = (
+            listed.get(i)
+            or _split_of_path(images[i], r)
+            or (_split_of_path(mask, r) if mask is not None else None)
+            or "train"
+        )
         out.append(FlairSample(i, images[i], mask, split))
     if unpaired:
-        log.warning("%s: %d FLAIR image(s) without a mask%s", r, unpaired,
-                    " skipped" if require_masks else "")
+        log.warning(
+            "%s: %d FLAIR image(s) without a mask%s",
+            r,
+            unpaired,
+            " skipped" if require_masks else "",
+        )
     if not out:
         raise InputFileError(r, "no FLAIR image has a matching mask (MSK_<id>.tif)")
     return out
 
 
-def read_flair_image(
-    path: str | os.PathLike[str], bands: Sequence[str] | None = None
-) -> Raster:
+def read_flair_image(path: str | os.PathLike[str], bands: Sequence[str] | None = None) -> Raster:
     """Read a FLAIR image patch (5 bands: red, green, blue, nir, elevation).
 
     Parameters
@@ -191,8 +212,11 @@ def read_flair_image(
         if ds.crs is None or ds.transform == Affine.identity():
             raise InputFileError(p, "FLAIR image has no georeferencing (no CRS or transform)")
         if ds.count != len(FLAIR_BANDS):
-            raise InputFileError(p, f"a FLAIR image has {len(FLAIR_BANDS)} bands "
-                                    f"({', '.join(FLAIR_BANDS)}); this one has {ds.count}")
+            raise InputFileError(
+                p,
+                f"a FLAIR image has {len(FLAIR_BANDS)} bands "
+                f"({', '.join(FLAIR_BANDS)}); this one has {ds.count}",
+            )
         try:
             data = ds.read([FLAIR_BANDS.index(b) + 1 for b in names])
         except RasterioIOError as exc:
@@ -229,8 +253,11 @@ def read_flair_mask(path: str | os.PathLike[str]) -> np.ndarray:
     bad = (data < 1) | (data > 19)
     if bad.any():
         codes = np.unique(data[bad])
-        raise InputFileError(p, f"mask holds code(s) {codes[:10].tolist()} outside FLAIR's "
-                                f"1–19 ({int(bad.sum())} pixels)")
+        raise InputFileError(
+            p,
+            f"mask holds code(s) {codes[:10].tolist()} outside FLAIR's "
+            f"1–19 ({int(bad.sum())} pixels)",
+        )
     out: np.ndarray = data.astype(np.uint8)
     return out
 
@@ -267,5 +294,6 @@ def flair_dataset(
 
     items = list(samples)
     names = tuple(bands) if bands is not None else FLAIR_BANDS
-    return PatchDataset(len(items), lambda i: load_flair_sample(items[i], names),
-                        augment=augment, seed=seed)
+    return PatchDataset(
+        len(items), lambda i: load_flair_sample(items[i], names), augment=augment, seed=seed
+    )

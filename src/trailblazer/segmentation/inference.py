@@ -49,7 +49,7 @@ log = logging.getLogger(__name__)
 #: Tags recorded on semantic rasters made here.
 SEMANTIC_TAGS = {
     "semantic_codes": "0 unknown, 1 traversable, 2 non-traversable, 3 vegetation, "
-                      "4 obstacle, 5 water",
+    "4 obstacle, 5 water",
 }
 
 #: ``progress(windows_done, windows_total)``.
@@ -181,8 +181,10 @@ def segment_array(
         raise InputError(f"image has {nb} bands, the model reads {len(model.bands)}")
     window, overlap, batch_size = int(window), int(overlap), int(batch_size)
     if window < 1 or not 0 <= overlap < window or batch_size < 1:
-        raise InputError(f"need window >= 1, 0 <= overlap < window and batch size >= 1; got "
-                         f"window={window}, overlap={overlap}, batch_size={batch_size}")
+        raise InputError(
+            f"need window >= 1, 0 <= overlap < window and batch size >= 1; got "
+            f"window={window}, overlap={overlap}, batch_size={batch_size}"
+        )
     wh, ww = min(window, H), min(window, W)
     stride = window - overlap
     rows = window_starts(H, wh, stride)
@@ -208,11 +210,11 @@ def segment_array(
             finalise(r0)
             d = r0 - top
             acc[:, : wh - d] = acc[:, d:]
-            acc[:, wh - d:] = 0.0
+            acc[:, wh - d :] = 0.0
             top = r0
         for b0 in range(0, len(cols), batch_size):
-            cs = cols[b0:b0 + batch_size].tolist()
-            batch = np.stack([img[:, r0:r0 + wh, c0:c0 + ww] for c0 in cs]).astype(np.float32)
+            cs = cols[b0 : b0 + batch_size].tolist()
+            batch = np.stack([img[:, r0 : r0 + wh, c0 : c0 + ww] for c0 in cs]).astype(np.float32)
             bad = ~np.isfinite(batch)
             if nodata is not None and not math.isnan(float(nodata)):
                 bad |= batch == np.float32(nodata)
@@ -220,12 +222,13 @@ def segment_array(
                 batch = np.where(bad, fill[None], batch)
             s = np.asarray(model.scores(batch), dtype=np.float32)
             if s.ndim != 4 or s.shape[0] != len(cs) or s.shape[2:] != (wh, ww):
-                raise InputError(f"model returned scores of shape {s.shape} for windows "
-                                 f"{batch.shape}")
+                raise InputError(
+                    f"model returned scores of shape {s.shape} for windows {batch.shape}"
+                )
             if acc is None:
                 acc = np.zeros((s.shape[1], wh, W), dtype=np.float32)
             for k, c0 in enumerate(cs):
-                acc[:, :, c0:c0 + ww] += s[k] * weights
+                acc[:, :, c0 : c0 + ww] += s[k] * weights
             done += len(cs)
             if progress is not None:
                 progress(done, total)
@@ -236,9 +239,11 @@ def segment_array(
 def _model_bands(model: ScoreModel, image: Raster) -> np.ndarray:
     missing = [b for b in model.bands if b not in image.band_names]
     if missing:
-        raise InputError(f"the image lacks band(s) {missing} the model was trained on "
-                         f"(model bands {list(model.bands)}, image bands "
-                         f"{list(image.band_names)})")
+        raise InputError(
+            f"the image lacks band(s) {missing} the model was trained on "
+            f"(model bands {list(model.bands)}, image bands "
+            f"{list(image.band_names)})"
+        )
     return image.select(list(model.bands)).data
 
 
@@ -274,10 +279,22 @@ def segment_raster(
         If a band the model needs is missing from the image.
     """
     data = _model_bands(model, image)
-    codes = segment_array(model, data, window=window, overlap=overlap, batch_size=batch_size,
-                          nodata=image.nodata, progress=progress)
-    return Raster(codes[np.newaxis], image.grid, ("semantic",), None,
-                  {**SEMANTIC_TAGS, "semantic_source": "segformer"})
+    codes = segment_array(
+        model,
+        data,
+        window=window,
+        overlap=overlap,
+        batch_size=batch_size,
+        nodata=image.nodata,
+        progress=progress,
+    )
+    return Raster(
+        codes[np.newaxis],
+        image.grid,
+        ("semantic",),
+        None,
+        {**SEMANTIC_TAGS, "semantic_source": "segformer"},
+    )
 
 
 def project_max_class(
@@ -323,14 +340,14 @@ def project_max_class(
     for r0 in range(0, src.shape[0], step):
         idx = _centres_in(src, grid, r0, min(src.shape[0], r0 + step))
         ok = idx >= 0
-        np.maximum.at(flat, idx[ok], codes[r0:r0 + idx.shape[0]][ok])
+        np.maximum.at(flat, idx[ok], codes[r0 : r0 + idx.shape[0]][ok])
     # The source pixel under each target cell's centre (fills cells finer than pixels).
     src_flat = codes.reshape(-1)
     step = max(1, int(chunk_pixels) // grid.shape[1])
     for r0 in range(0, grid.shape[0], step):
         idx = _centres_in(grid, src, r0, min(grid.shape[0], r0 + step))
         ok = idx >= 0
-        block = out[r0:r0 + idx.shape[0]]
+        block = out[r0 : r0 + idx.shape[0]]
         block[ok] = np.maximum(block[ok], src_flat[idx[ok]])
     return out
 
@@ -392,11 +409,20 @@ def segment_image_to_grid(
     c1 = min(image_raster.shape[1], win.col_off + win.width + margin)
     sub_win = Window(r0, c0, r1 - r0, c1 - c0)
     rs, cs = sub_win.slices
-    sub = Raster(image_raster.data[:, rs, cs], image_raster.grid.subgrid(sub_win),
-                 image_raster.band_names, image_raster.nodata)
-    sem = segment_raster(model, sub, window=window, overlap=overlap, batch_size=batch_size,
-                         progress=progress)
+    sub = Raster(
+        image_raster.data[:, rs, cs],
+        image_raster.grid.subgrid(sub_win),
+        image_raster.band_names,
+        image_raster.nodata,
+    )
+    sem = segment_raster(
+        model, sub, window=window, overlap=overlap, batch_size=batch_size, progress=progress
+    )
     codes = project_max_class(sem, grid)
-    return Raster(codes[np.newaxis], grid, ("semantic",), None,
-                  {**SEMANTIC_TAGS, "semantic_source": "segformer"})
-
+    return Raster(
+        codes[np.newaxis],
+        grid,
+        ("semantic",),
+        None,
+        {**SEMANTIC_TAGS, "semantic_source": "segformer"},
+    )

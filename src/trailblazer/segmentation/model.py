@@ -46,21 +46,43 @@ DEFAULT_BANDS: tuple[str, ...] = ("red", "green", "blue")
 
 #: Mix Transformer encoder sizes of the SegFormer paper (B0 … B5).
 MIT_PRESETS: dict[str, dict[str, Any]] = {
-    "mit-b0": {"hidden_sizes": [32, 64, 160, 256], "depths": [2, 2, 2, 2],
-               "decoder_hidden_size": 256},
-    "mit-b1": {"hidden_sizes": [64, 128, 320, 512], "depths": [2, 2, 2, 2],
-               "decoder_hidden_size": 256},
-    "mit-b2": {"hidden_sizes": [64, 128, 320, 512], "depths": [3, 4, 6, 3],
-               "decoder_hidden_size": 768},
-    "mit-b3": {"hidden_sizes": [64, 128, 320, 512], "depths": [3, 4, 18, 3],
-               "decoder_hidden_size": 768},
-    "mit-b4": {"hidden_sizes": [64, 128, 320, 512], "depths": [3, 8, 27, 3],
-               "decoder_hidden_size": 768},
-    "mit-b5": {"hidden_sizes": [64, 128, 320, 512], "depths": [3, 6, 40, 3],
-               "decoder_hidden_size": 768},
+    "mit-b0": {
+        "hidden_sizes": [32, 64, 160, 256],
+        "depths": [2, 2, 2, 2],
+        "decoder_hidden_size": 256,
+    },
+    "mit-b1": {
+        "hidden_sizes": [64, 128, 320, 512],
+        "depths": [2, 2, 2, 2],
+        "decoder_hidden_size": 256,
+    },
+    "mit-b2": {
+        "hidden_sizes": [64, 128, 320, 512],
+        "depths": [3, 4, 6, 3],
+        "decoder_hidden_size": 768,
+    },
+    "mit-b3": {
+        "hidden_sizes": [64, 128, 320, 512],
+        "depths": [3, 4, 18, 3],
+        "decoder_hidden_size": 768,
+    },
+    "mit-b4": {
+        "hidden_sizes": [64, 128, 320, 512],
+        "depths": [3, 8, 27, 3],
+        "decoder_hidden_size": 768,
+    },
+    "mit-b5": {
+        "hidden_sizes": [64, 128, 320, 512],
+        "depths": [3, 6, 40, 3],
+        "decoder_hidden_size": 768,
+    },
     # Not in the paper: a very small encoder for tests and quick experiments.
-    "mit-tiny": {"hidden_sizes": [16, 32, 64, 96], "depths": [1, 1, 1, 1],
-                 "decoder_hidden_size": 32, "num_attention_heads": [1, 2, 4, 4]},
+    "mit-tiny": {
+        "hidden_sizes": [16, 32, 64, 96],
+        "depths": [1, 1, 1, 1],
+        "decoder_hidden_size": 32,
+        "num_attention_heads": [1, 2, 4, 4],
+    },
 }
 
 
@@ -232,8 +254,7 @@ class Segmenter:
 
         self.model.eval()
         with torch.inference_mode():
-            x = torch.as_tensor(np.ascontiguousarray(images, dtype=np.float32),
-                                device=self.device)
+            x = torch.as_tensor(np.ascontiguousarray(images, dtype=np.float32), device=self.device)
             p = torch.softmax(self.logits(x), dim=1)
         out: np.ndarray = p.cpu().numpy()
         return out
@@ -275,8 +296,11 @@ def make_segmenter(
     nb = len(tuple(bands))
     config = segformer_config(preset, nb, **overrides)
     model = build_segformer(config, seed=seed)
-    seg = Segmenter(model, tuple(bands),
-                    tuple(mean) if mean is not None else (127.5,) * nb,
-                    tuple(std) if std is not None else (64.0,) * nb,
-                    preset=preset)
+    seg = Segmenter(
+        model,
+        tuple(bands),
+        tuple(mean) if mean is not None else (127.5,) * nb,
+        tuple(std) if std is not None else (64.0,) * nb,
+        preset=preset,
+    )
     return seg.to(device)

@@ -69,8 +69,9 @@ class TrainConfig:
 
     def __post_init__(self) -> None:
         if self.epochs < 1 or self.batch_size < 1:
-            raise InputError(f"epochs and batch size must be >= 1, got {self.epochs}, "
-                             f"{self.batch_size}")
+            raise InputError(
+                f"epochs and batch size must be >= 1, got {self.epochs}, {self.batch_size}"
+            )
         if not (self.lr > 0):
             raise InputError(f"learning rate must be positive, got {self.lr}")
 
@@ -155,8 +156,10 @@ class EvalResult:
             code = k + 1
             v = self.iou[k]
             cell = f"{100 * v:8.2f}" if np.isfinite(v) else f"{'n/a':>8}"
-            rows.append(f"{code:>4}  {SUPERCLASS_NAMES[code]:<16}{cell}"
-                        f"{PAPER_IOU[code]:9.2f}{int(pix[k]):12d}")
+            rows.append(
+                f"{code:>4}  {SUPERCLASS_NAMES[code]:<16}{cell}"
+                f"{PAPER_IOU[code]:9.2f}{int(pix[k]):12d}"
+            )
         m = f"{100 * self.miou:8.2f}" if np.isfinite(self.miou) else f"{'n/a':>8}"
         rows.append(f"{'':>4}  {'mean (mIoU)':<16}{m}{PAPER_MIOU:9.2f}{int(pix.sum()):12d}")
         a = f"{100 * self.accuracy:8.2f}" if np.isfinite(self.accuracy) else f"{'n/a':>8}"
@@ -165,11 +168,17 @@ class EvalResult:
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-friendly summary (NaN written as None)."""
+
         def num(v: float) -> float | None:
             return float(v) if np.isfinite(v) else None
-        return {"loss": num(self.loss), "miou": num(self.miou), "accuracy": num(self.accuracy),
-                "iou": {SUPERCLASS_NAMES[k + 1]: num(v) for k, v in enumerate(self.iou)},
-                "confusion": self.confusion.tolist()}
+
+        return {
+            "loss": num(self.loss),
+            "miou": num(self.miou),
+            "accuracy": num(self.accuracy),
+            "iou": {SUPERCLASS_NAMES[k + 1]: num(v) for k, v in enumerate(self.iou)},
+            "confusion": self.confusion.tolist(),
+        }
 
 
 @dataclass
@@ -193,8 +202,14 @@ def _loader(ds: PatchDataset, batch_size: int, shuffle: bool, seed: int) -> Any:
     from torch.utils.data import DataLoader
 
     gen = torch.Generator().manual_seed(int(seed))
-    return DataLoader(ds, batch_size=batch_size, shuffle=shuffle, generator=gen,  # type: ignore[arg-type]
-                      num_workers=0, drop_last=False)
+    return DataLoader(
+        ds,
+        batch_size=batch_size,
+        shuffle=shuffle,
+        generator=gen,  # type: ignore[arg-type]
+        num_workers=0,
+        drop_last=False,
+    )
 
 
 def evaluate(
@@ -223,24 +238,36 @@ def evaluate(
             logits = segmenter.logits(x)
             valid = int((y != IGNORE_INDEX).sum())
             if valid:
-                loss_sum += float(F.cross_entropy(logits, y, ignore_index=IGNORE_INDEX,
-                                                  reduction="sum"))
+                loss_sum += float(
+                    F.cross_entropy(logits, y, ignore_index=IGNORE_INDEX, reduction="sum")
+                )
                 n_pix += valid
             cm += confusion_matrix(logits.argmax(1).cpu().numpy(), y.cpu().numpy())
     return EvalResult.from_confusion(cm, loss_sum / n_pix if n_pix else math.nan)
 
 
-def _checkpoint_state(segmenter: Segmenter, optimizer: Any, epoch: int,
-                      history: list[EpochMetrics], config: TrainConfig) -> dict[str, Any]:
+def _checkpoint_state(
+    segmenter: Segmenter,
+    optimizer: Any,
+    epoch: int,
+    history: list[EpochMetrics],
+    config: TrainConfig,
+) -> dict[str, Any]:
     return {
         "format": CHECKPOINT_FORMAT,
         "epoch": epoch,
         "model_state": segmenter.model.state_dict(),
         "optimizer_state": optimizer.state_dict(),
         "model_config": json.dumps(segmenter.model.config.to_dict()),
-        "meta": json.dumps({"bands": list(segmenter.bands), "mean": list(segmenter.mean),
-                            "std": list(segmenter.std), "preset": segmenter.preset,
-                            "table_version": segmenter.table_version}),
+        "meta": json.dumps(
+            {
+                "bands": list(segmenter.bands),
+                "mean": list(segmenter.mean),
+                "std": list(segmenter.std),
+                "preset": segmenter.preset,
+                "table_version": segmenter.table_version,
+            }
+        ),
         "history": json.dumps([asdict(h) for h in history]),
         "train_config": json.dumps(asdict(config)),
     }
@@ -340,16 +367,23 @@ def train(
         val = None
         if val_ds is not None and len(val_ds) > 0:
             val = evaluate(segmenter, val_ds, batch_size=cfg.batch_size, device=device).to_dict()
-        m = EpochMetrics(epoch + 1, loss_sum / steps if steps else math.nan, steps,
-                         time.perf_counter() - t0, val)
+        m = EpochMetrics(
+            epoch + 1, loss_sum / steps if steps else math.nan, steps, time.perf_counter() - t0, val
+        )
         history.append(m)
-        log.info("epoch %d: loss %.4f%s", m.epoch, m.train_loss,
-                 "" if val is None else f", val mIoU {val['miou']}, accuracy {val['accuracy']}")
+        log.info(
+            "epoch %d: loss %.4f%s",
+            m.epoch,
+            m.train_loss,
+            "" if val is None else f", val mIoU {val['miou']}, accuracy {val['accuracy']}",
+        )
         if ckpt is not None:
             save_checkpoint(_checkpoint_state(segmenter, opt, epoch + 1, history, cfg), ckpt)
         if on_epoch is not None:
             on_epoch(m)
-    segmenter.info = {**segmenter.info, "epochs": len(history),
-                      "history": [asdict(h) for h in history]}
+    segmenter.info = {
+        **segmenter.info,
+        "epochs": len(history),
+        "history": [asdict(h) for h in history],
+    }
     return history
-

@@ -18,5 +18,13 @@ from trailblazer.sim.world import (
     generate_world,
 )
 
-__all__ = ["Surface", "VehicleProfile", "SimConfig", "SimInstance", "World", "generate_instance",
-           "generate_instances", "generate_world"]
+__all__ = [
+    "Surface",
+    "VehicleProfile",
+    "SimConfig",
+    "SimInstance",
+    "World",
+    "generate_instance",
+    "generate_instances",
+    "generate_world",
+]

@@ -118,8 +118,9 @@ def expert_path(
     p = shortest_path(plan_cost, start, goal, cell_size=cell_size_m)
     cells = np.asarray(p.cells, dtype=np.int64)
     true = p.cost if noise == 0 else path_cost(cost, cells, cell_size_m)
-    return Demonstration((int(start[0]), int(start[1])), (int(goal[0]), int(goal[1])), cells,
-                         float(true))
+    return Demonstration(
+        (int(start[0]), int(start[1])), (int(goal[0]), int(goal[1])), cells, float(true)
+    )
 
 
 def path_cost(cost: np.ndarray, cells: np.ndarray, cell_size_m: float = 1.0) -> float:

@@ -32,9 +32,18 @@ from trailblazer import __version__
 from trailblazer.errors import InputFileError, OutputExistsError
 from trailblazer.io.atomic import atomic_path
 
-__all__ = ["FORMAT", "SimShard", "instances_to_shard", "write_shard", "write_manifest",
-           "prepare_dataset_dir", "read_manifest", "iter_shards", "read_sim_dataset",
-           "generate_sim_dataset"]
+__all__ = [
+    "FORMAT",
+    "SimShard",
+    "instances_to_shard",
+    "write_shard",
+    "write_manifest",
+    "prepare_dataset_dir",
+    "read_manifest",
+    "iter_shards",
+    "read_sim_dataset",
+    "generate_sim_dataset",
+]
 
 #: Value of ``manifest["format"]``.
 FORMAT = "trailblazer-sim-dataset"
@@ -72,10 +81,15 @@ class SimShard:
         if not shards:
             raise ValueError("no shards to concatenate")
         lmax = max(s.paths.shape[1] for s in shards)
-        paths = [np.pad(s.paths, ((0, 0), (0, lmax - s.paths.shape[1]), (0, 0)),
-                        constant_values=-1) for s in shards]
-        kw: dict[str, np.ndarray] = {f: np.concatenate([getattr(s, f) for s in shards])
-                                     for f in SimShard.__dataclass_fields__ if f != "paths"}
+        paths = [
+            np.pad(s.paths, ((0, 0), (0, lmax - s.paths.shape[1]), (0, 0)), constant_values=-1)
+            for s in shards
+        ]
+        kw: dict[str, np.ndarray] = {
+            f: np.concatenate([getattr(s, f) for s in shards])
+            for f in SimShard.__dataclass_fields__
+            if f != "paths"
+        }
         return SimShard(paths=np.concatenate(paths), **kw)
 
 
@@ -139,14 +153,27 @@ def write_shard(shard: SimShard, folder: str | os.PathLike[str], number: int) ->
     return target
 
 
-def write_manifest(folder: str | os.PathLike[str], *, seed: int, config: dict[str, Any],
-                   grid: dict[str, Any], shards: list[dict[str, Any]],
-                   extra: dict[str, Any] | None = None) -> Path:
+def write_manifest(
+    folder: str | os.PathLike[str],
+    *,
+    seed: int,
+    config: dict[str, Any],
+    grid: dict[str, Any],
+    shards: list[dict[str, Any]],
+    extra: dict[str, Any] | None = None,
+) -> Path:
     """Write ``manifest.json`` (last, atomically): the dataset is then complete."""
     target = Path(folder) / "manifest.json"
-    doc = {"format": FORMAT, "version": _VERSION, "seed": int(seed),
-           "count": int(sum(s["count"] for s in shards)), "config": config, "grid": grid,
-           "shards": shards, **(extra or {})}
+    doc = {
+        "format": FORMAT,
+        "version": _VERSION,
+        "seed": int(seed),
+        "count": int(sum(s["count"] for s in shards)),
+        "config": config,
+        "grid": grid,
+        "shards": shards,
+        **(extra or {}),
+    }
     with atomic_path(target, overwrite=True) as tmp:
         tmp.write_text(json.dumps(doc, indent=1))
     return target
@@ -190,13 +217,15 @@ def iter_shards(folder: str | os.PathLike[str]) -> Iterator[SimShard]:
             raise InputFileError(f, f"unreadable dataset shard ({exc})") from exc
         shard = SimShard(**arrays)
         if len(shard) != int(entry["count"]):
-            raise InputFileError(f, f"shard holds {len(shard)} instances, manifest says "
-                                    f"{entry['count']}")
+            raise InputFileError(
+                f, f"shard holds {len(shard)} instances, manifest says {entry['count']}"
+            )
         yield shard
 
 
-def read_sim_dataset(folder: str | os.PathLike[str], limit: int | None = None
-                     ) -> tuple[dict[str, Any], SimShard]:
+def read_sim_dataset(
+    folder: str | os.PathLike[str], limit: int | None = None
+) -> tuple[dict[str, Any], SimShard]:
     """The manifest and all instances (up to ``limit``) as one :class:`SimShard`."""
     doc = read_manifest(folder)
     parts: list[SimShard] = []
@@ -214,10 +243,17 @@ def read_sim_dataset(folder: str | os.PathLike[str], limit: int | None = None
     return doc, shard
 
 
-def generate_sim_dataset(folder: str | os.PathLike[str], count: int, *, seed: int = 0,
-                         config: Any = None, workers: int = 1, shard_size: int = 500,
-                         overwrite: bool = False,
-                         progress: Callable[[int], None] | None = None) -> dict[str, Any]:
+def generate_sim_dataset(
+    folder: str | os.PathLike[str],
+    count: int,
+    *,
+    seed: int = 0,
+    config: Any = None,
+    workers: int = 1,
+    shard_size: int = 500,
+    overwrite: bool = False,
+    progress: Callable[[int], None] | None = None,
+) -> dict[str, Any]:
     """Generate ``count`` simulated instances into a dataset folder, shard by shard.
 
     Parameters
@@ -252,13 +288,27 @@ def generate_sim_dataset(folder: str | os.PathLike[str], count: int, *, seed: in
     shards: list[dict[str, Any]] = []
     for k, first in enumerate(range(0, count, shard_size)):
         n = min(shard_size, count - first)
-        inst = generate_instances(n, seed=seed, config=cfg, start_index=first, workers=workers,
-                                  chunk=max(1, min(100, -(-n // max(workers, 1)))),
-                                  progress=progress)
+        inst = generate_instances(
+            n,
+            seed=seed,
+            config=cfg,
+            start_index=first,
+            workers=workers,
+            chunk=max(1, min(100, -(-n // max(workers, 1)))),
+            progress=progress,
+        )
         f = write_shard(instances_to_shard(inst), out, k)
         shards.append({"file": f.name, "count": n, "first_index": first})
     grid = sim_grid(cfg.shape, float(cfg.cell_size_m)).to_dict()
-    write_manifest(out, seed=seed, config=cfg.to_dict(), grid=grid, shards=shards,
-                   extra={"generator": f"trailblazer {__version__}",
-                          "seconds": round(time.perf_counter() - t0, 2)})
+    write_manifest(
+        out,
+        seed=seed,
+        config=cfg.to_dict(),
+        grid=grid,
+        shards=shards,
+        extra={
+            "generator": f"trailblazer {__version__}",
+            "seconds": round(time.perf_counter() - t0, 2),
+        },
+    )
     return read_manifest(out)

@@ -101,8 +101,11 @@ def add_roads_and_buildings(
             road = ndimage.binary_dilation(road, structure=ndimage.generate_binary_structure(2, 1))
     trail = np.zeros(surface.shape, dtype=bool)
     for _ in range(int(rng.integers(0, max_trails + 1))):
-        cells = lay_corridor(0.5 * base + 60.0 * hard + 0.5 * (surface == Surface.FOREST), rng,
-                             cell_size_m=cell_size_m)
+        cells = lay_corridor(
+            0.5 * base + 60.0 * hard + 0.5 * (surface == Surface.FOREST),
+            rng,
+            cell_size_m=cell_size_m,
+        )
         trail[cells[:, 0], cells[:, 1]] = True
     out[trail & ~road] = Surface.TRAIL
     out[road] = Surface.ROAD

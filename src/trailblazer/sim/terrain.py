@@ -78,8 +78,9 @@ def _amplitude(ph: int, pw: int, beta: float, min_wavelength_cells: float) -> np
     return out
 
 
-def ridged_noise(shape: tuple[int, int], rng: np.random.Generator, *, beta: float = 2.2
-                 ) -> np.ndarray:
+def ridged_noise(
+    shape: tuple[int, int], rng: np.random.Generator, *, beta: float = 2.2
+) -> np.ndarray:
     """Ridged noise in [0, 1]: sharp crests where a noise field crosses zero.
 
     Returns

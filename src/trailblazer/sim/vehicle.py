@@ -132,17 +132,24 @@ class VehicleProfile:
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-serialisable form."""
-        return {"name": self.name, "max_slope_deg": self.max_slope_deg,
-                "slope_penalty": self.slope_penalty, "surface_costs": dict(self.surface_costs),
-                "lethal": list(self.lethal)}
+        return {
+            "name": self.name,
+            "max_slope_deg": self.max_slope_deg,
+            "slope_penalty": self.slope_penalty,
+            "surface_costs": dict(self.surface_costs),
+            "lethal": list(self.lethal),
+        }
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> VehicleProfile:
         """Inverse of :meth:`to_dict`."""
         try:
-            return cls(name=str(d["name"]), max_slope_deg=float(d["max_slope_deg"]),
-                       slope_penalty=float(d["slope_penalty"]),
-                       surface_costs={str(k): float(v) for k, v in d["surface_costs"].items()},
-                       lethal=tuple(str(s) for s in d["lethal"]))
+            return cls(
+                name=str(d["name"]),
+                max_slope_deg=float(d["max_slope_deg"]),
+                slope_penalty=float(d["slope_penalty"]),
+                surface_costs={str(k): float(v) for k, v in d["surface_costs"].items()},
+                lethal=tuple(str(s) for s in d["lethal"]),
+            )
         except (KeyError, TypeError, ValueError) as exc:
             raise InputError(f"bad vehicle profile {dict(d)}: {exc}") from exc

@@ -46,8 +46,15 @@ from trailblazer.sim.roads import add_roads_and_buildings
 from trailblazer.sim.terrain import fractal_noise, slope_deg, terrain_height
 from trailblazer.sim.vehicle import SURFACE_SEMANTIC, Surface, VehicleProfile
 
-__all__ = ["SimConfig", "World", "SimInstance", "generate_world", "generate_instance",
-           "generate_instances", "sim_grid"]
+__all__ = [
+    "SimConfig",
+    "World",
+    "SimInstance",
+    "generate_world",
+    "generate_instance",
+    "generate_instances",
+    "sim_grid",
+]
 
 log = logging.getLogger(__name__)
 
@@ -95,20 +102,28 @@ class SimConfig:
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-serialisable form."""
-        return {"shape": list(self.shape), "cell_size_m": self.cell_size_m,
-                "vehicle": self.vehicle.to_dict(), "relief_m": list(self.relief_m),
-                "expert_noise": self.expert_noise, "min_dist_frac": self.min_dist_frac,
-                "unknown_frac": list(self.unknown_frac)}
+        return {
+            "shape": list(self.shape),
+            "cell_size_m": self.cell_size_m,
+            "vehicle": self.vehicle.to_dict(),
+            "relief_m": list(self.relief_m),
+            "expert_noise": self.expert_noise,
+            "min_dist_frac": self.min_dist_frac,
+            "unknown_frac": list(self.unknown_frac),
+        }
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> SimConfig:
         """Inverse of :meth:`to_dict`."""
-        return cls(size=tuple(d["shape"]), cell_size_m=float(d["cell_size_m"]),  # type: ignore[arg-type]
-                   vehicle=VehicleProfile.from_dict(d["vehicle"]),
-                   relief_m=tuple(d["relief_m"]),  # type: ignore[arg-type]
-                   expert_noise=float(d["expert_noise"]),
-                   min_dist_frac=float(d["min_dist_frac"]),
-                   unknown_frac=tuple(d["unknown_frac"]))  # type: ignore[arg-type]
+        return cls(
+            size=tuple(d["shape"]),
+            cell_size_m=float(d["cell_size_m"]),  # type: ignore[arg-type]
+            vehicle=VehicleProfile.from_dict(d["vehicle"]),
+            relief_m=tuple(d["relief_m"]),  # type: ignore[arg-type]
+            expert_noise=float(d["expert_noise"]),
+            min_dist_frac=float(d["min_dist_frac"]),
+            unknown_frac=tuple(d["unknown_frac"]),
+        )  # type: ignore[arg-type]
 
 
 @lru_cache(maxsize=16)
@@ -156,8 +171,7 @@ class World:
 
     def features(self) -> Raster:
         """The four layers as a feature-stack :class:`~trailblazer.raster.Raster`."""
-        data = np.stack([self.semantic.astype(np.float32), self.height, self.slope,
-                         self.intensity])
+        data = np.stack([self.semantic.astype(np.float32), self.height, self.slope, self.intensity])
         return Raster(data, self.grid, NETWORK_BANDS, nodata=float("nan"))
 
 
@@ -175,8 +189,7 @@ def _world(rng: np.random.Generator, cfg: SimConfig, seed: int, index: int) -> W
     veh = cfg.vehicle
     relief = rng.uniform(*cfg.relief_m)
     ground = terrain_height(shape, cs, rng, relief_m=relief, ridge_weight=rng.uniform(0.2, 0.7))
-    lakes, rivers, acc = water_bodies(ground, cs, river_area_frac=rng.uniform(0.03, 0.1),
-                                      rng=rng)
+    lakes, rivers, acc = water_bodies(ground, cs, river_area_frac=rng.uniform(0.03, 0.1), rng=rng)
     if rivers.any() and rng.uniform() < 0.7:
         if rng.uniform() < 0.5:
             rivers = ndimage.binary_dilation(rivers)
@@ -204,18 +217,27 @@ def _world(rng: np.random.Generator, cfg: SimConfig, seed: int, index: int) -> W
         blobs = fractal_noise(shape, rng, beta=2.5)
         semantic[blobs > np.quantile(blobs, 1.0 - frac)] = SemanticClass.UNKNOWN
     intensity = lidar_intensity(surface, rng)
-    return World(semantic=semantic, height=height.astype(np.float32),
-                 slope=np.asarray(slope, dtype=np.float32), intensity=intensity,
-                 surface=surface, ground_slope=gslope.astype(np.float32),
-                 true_cost=cost.astype(np.float32), grid=grid, seed=int(seed), index=int(index))
+    return World(
+        semantic=semantic,
+        height=height.astype(np.float32),
+        slope=np.asarray(slope, dtype=np.float32),
+        intensity=intensity,
+        surface=surface,
+        ground_slope=gslope.astype(np.float32),
+        true_cost=cost.astype(np.float32),
+        grid=grid,
+        seed=int(seed),
+        index=int(index),
+    )
 
 
 def _rng(seed: int, index: int) -> np.random.Generator:
     return np.random.default_rng([int(seed), int(index)])
 
 
-def generate_world(seed: int, *, index: int = 0, size: int | tuple[int, int] = 64,
-                   config: SimConfig | None = None) -> World:
+def generate_world(
+    seed: int, *, index: int = 0, size: int | tuple[int, int] = 64, config: SimConfig | None = None
+) -> World:
     """One world, a deterministic function of ``(seed, index)`` and the configuration.
 
     Parameters
@@ -233,8 +255,14 @@ def generate_world(seed: int, *, index: int = 0, size: int | tuple[int, int] = 6
     return _world(_rng(seed, index), cfg, seed, index)
 
 
-def generate_instance(seed: int, *, index: int = 0, size: int | tuple[int, int] = 64,
-                      config: SimConfig | None = None, max_tries: int = 20) -> SimInstance:
+def generate_instance(
+    seed: int,
+    *,
+    index: int = 0,
+    size: int | tuple[int, int] = 64,
+    config: SimConfig | None = None,
+    max_tries: int = 20,
+) -> SimInstance:
     """A world and an expert demonstration between a far-apart start and goal.
 
     Worlds where no suitable pair exists (e.g. cut in two by a river) are
@@ -252,12 +280,23 @@ def generate_instance(seed: int, *, index: int = 0, size: int | tuple[int, int] 
     for _ in range(max_tries):
         world = _world(rng, cfg, seed, index)
         try:
-            start, goal = sample_start_goal(world.true_cost, rng, cell_size_m=cfg.cell_size_m,
-                                            min_dist_frac=cfg.min_dist_frac, tries=5)
+            start, goal = sample_start_goal(
+                world.true_cost,
+                rng,
+                cell_size_m=cfg.cell_size_m,
+                min_dist_frac=cfg.min_dist_frac,
+                tries=5,
+            )
         except NoPathError:
             continue
-        demo = expert_path(world.true_cost, start, goal, cell_size_m=cfg.cell_size_m,
-                           noise=cfg.expert_noise, rng=rng)
+        demo = expert_path(
+            world.true_cost,
+            start,
+            goal,
+            cell_size_m=cfg.cell_size_m,
+            noise=cfg.expert_noise,
+            rng=rng,
+        )
         return SimInstance(world, demo)
     raise NoPathError(f"world {index} of seed {seed}: no start/goal pair in {max_tries} worlds")
 
@@ -297,7 +336,7 @@ def generate_instances(
     if count < 0:
         raise InputError(f"count must be >= 0, got {count}")
     idx = list(range(start_index, start_index + count))
-    tasks = [(seed, idx[i:i + chunk], cfg) for i in range(0, count, chunk)]
+    tasks = [(seed, idx[i : i + chunk], cfg) for i in range(0, count, chunk)]
     out: list[SimInstance] = []
     if workers <= 1 or len(tasks) <= 1:
         for t in tasks:

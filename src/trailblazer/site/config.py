@@ -51,13 +51,30 @@ from trailblazer.errors import ConfigError, InputFileError
 __all__ = ["SiteConfig", "load_site_config", "site_config_text"]
 
 _SCHEMA: dict[str, dict[str, type | tuple[type, ...]]] = {
-    "site": {"name": str, "resolution": (int, float), "crs": str, "bounds": list,
-             "bounds_crs": str},
-    "inputs": {"dem": (list, str), "lidar": (list, str), "lidar_crs": str, "image": str,
-               "osm": str, "osm_classes": str, "segmenter": str},
+    "site": {
+        "name": str,
+        "resolution": (int, float),
+        "crs": str,
+        "bounds": list,
+        "bounds_crs": str,
+    },
+    "inputs": {
+        "dem": (list, str),
+        "lidar": (list, str),
+        "lidar_crs": str,
+        "image": str,
+        "osm": str,
+        "osm_classes": str,
+        "segmenter": str,
+    },
     "model": {"name": str},
-    "route": {"waypoints": list, "waypoints_crs": str, "waypoints_file": str,
-              "inflation_m": (int, float), "snap_m": (int, float)},
+    "route": {
+        "waypoints": list,
+        "waypoints_crs": str,
+        "waypoints_file": str,
+        "inflation_m": (int, float),
+        "snap_m": (int, float),
+    },
     "outputs": {"dir": str, "nav2_mode": str},
 }
 
@@ -169,12 +186,15 @@ def load_site_config(path: str | os.PathLike[str]) -> SiteConfig:
     route = raw.get("route", {})
     outputs = raw.get("outputs", {})
     bounds = site.get("bounds")
-    if bounds is not None and (len(bounds) != 4 or not all(isinstance(b, (int, float))
-                                                           for b in bounds)):
+    if bounds is not None and (
+        len(bounds) != 4 or not all(isinstance(b, (int, float)) for b in bounds)
+    ):
         raise err("site", "bounds", "must be [minx, miny, maxx, maxy]")
     wps = route.get("waypoints", [])
-    if not all(isinstance(w, list) and len(w) == 2 and all(isinstance(c, (int, float)) for c in w)
-               for w in wps):
+    if not all(
+        isinstance(w, list) and len(w) == 2 and all(isinstance(c, (int, float)) for c in w)
+        for w in wps
+    ):
         raise err("route", "waypoints", "must be a list of [x, y] pairs")
     nav2_mode = outputs.get("nav2_mode", "raw")
     if nav2_mode not in ("raw", "scale", "trinary"):

@@ -18,13 +18,18 @@ DEMO_RESOLUTION_M = 30.0
 #: Lon/lat of the demo route: from the north-west village across the forested
 #: hills to the south-east.
 DEMO_WAYPOINTS: tuple[tuple[float, float], ...] = (
-    (11.507, 50.024), (11.552, 50.003), (11.594, 49.986))
+    (11.507, 50.024),
+    (11.552, 50.003),
+    (11.594, 49.986),
+)
 
 
 def demo_inputs() -> dict[str, Path]:
     """Paths of the shipped demo site's files."""
-    return {"dem": package_data("demo", "bayreuth_dem.tif"),
-            "osm": package_data("demo", "bayreuth.osm.gz")}
+    return {
+        "dem": package_data("demo", "bayreuth_dem.tif"),
+        "osm": package_data("demo", "bayreuth.osm.gz"),
+    }
 
 
 def demo_config_raw(out_dir: str = "out") -> dict[str, Any]:
@@ -34,7 +39,10 @@ def demo_config_raw(out_dir: str = "out") -> dict[str, Any]:
         "site": {"name": "north-bayreuth-demo", "resolution": DEMO_RESOLUTION_M, "crs": "auto"},
         "inputs": {"dem": [str(files["dem"])], "osm": str(files["osm"])},
         "model": {"name": "default"},
-        "route": {"waypoints": [list(w) for w in DEMO_WAYPOINTS], "waypoints_crs": "EPSG:4326",
-                  "snap_m": 150.0},
+        "route": {
+            "waypoints": [list(w) for w in DEMO_WAYPOINTS],
+            "waypoints_crs": "EPSG:4326",
+            "snap_m": 150.0,
+        },
         "outputs": {"dir": out_dir},
     }

@@ -24,6 +24,7 @@ __all__ = ["run_demo"]
 
 log = logging.getLogger(__name__)
 
+
 def run_demo(out: Path) -> list[Path]:
     """Run the demo into folder ``out``; return the files it holds."""
     from trailblazer.io.figures import save_figure
@@ -32,8 +33,9 @@ def run_demo(out: Path) -> list[Path]:
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     config = out / "site.toml"
-    text = site_config_text(demo_config_raw("."),
-                            header="The demo site (written by `trailblazer demo`).")
+    text = site_config_text(
+        demo_config_raw("."), header="The demo site (written by `trailblazer demo`)."
+    )
     if not config.exists() or file_digest(config) != text_digest(text):
         write_text(config, text, overwrite=True)
     result = run_site(config)
@@ -45,9 +47,12 @@ def run_demo(out: Path) -> list[Path]:
     curves = out / "training_curves.png"
     log_csv = package_data("models", "sim_training_log.csv")
     if not curves.exists() and log_csv.is_file():
-        write_training_curves(log_csv, curves, columns=("train_loss", "val_loss", "lr"),
-                              title="Default model 'sim': training loss per epoch (history L1 "
-                                    "+ path-cost margin)")
+        write_training_curves(
+            log_csv,
+            curves,
+            columns=("train_loss", "val_loss", "lr"),
+            title="Default model 'sim': training loss per epoch (history L1 + path-cost margin)",
+        )
     log.info("demo summary: %s", result.summary)
     files = (config, features_png, curves, *result.outputs.values())
     return sorted({Path(p).resolve() for p in files if Path(p).exists()})

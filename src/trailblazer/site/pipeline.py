@@ -72,8 +72,12 @@ def site_config_path(site: str | os.PathLike[str]) -> Path:
     return p / _CONFIG_NAME if p.is_dir() else p
 
 
-def init_site(folder: str | os.PathLike[str], config: str | os.PathLike[str] | None = None, *,
-              overwrite: bool = False) -> Path:
+def init_site(
+    folder: str | os.PathLike[str],
+    config: str | os.PathLike[str] | None = None,
+    *,
+    overwrite: bool = False,
+) -> Path:
     """Create a site folder with its ``site.toml``.
 
     Parameters
@@ -130,9 +134,14 @@ def _absolute_raw(cfg: SiteConfig) -> dict[str, Any]:
 # ------------------------------------------------------------------------- stages
 def _stage_features(cfg: SiteConfig, work: Path) -> dict[str, Path]:
     inputs = FeatureInputs(
-        lidar=cfg.lidar, dem=cfg.dem, image=cfg.image, osm=cfg.osm, osm_classes=cfg.osm_classes,
+        lidar=cfg.lidar,
+        dem=cfg.dem,
+        image=cfg.image,
+        osm=cfg.osm,
+        osm_classes=cfg.osm_classes,
         segmenter=cfg.segmenter,
-        lidar_crs=crs_from_user(cfg.lidar_crs, what="lidar_crs") if cfg.lidar_crs else None)
+        lidar_crs=crs_from_user(cfg.lidar_crs, what="lidar_crs") if cfg.lidar_crs else None,
+    )
     grid = site_grid(inputs, cfg.resolution, cfg.crs, cfg.bounds, cfg.bounds_crs)
     stack = build_feature_stack(inputs, grid)
     return {"features": write_raster(stack, work / "features.tif", overwrite=True)}
@@ -171,16 +180,24 @@ def _stage_route(cfg: SiteConfig, work: Path, costmap_path: Path) -> dict[str, P
     return {"route": write_route_geojson(route, work / "route.geojson", overwrite=True)}
 
 
-def _stage_exports(cfg: SiteConfig, features: Path, costmap_path: Path,
-                   route_path: Path | None) -> dict[str, Path]:
+def _stage_exports(
+    cfg: SiteConfig, features: Path, costmap_path: Path, route_path: Path | None
+) -> dict[str, Path]:
     from trailblazer.export.bundle import export_all
 
     stack = read_raster(features)
     costmap = read_raster(costmap_path)
     route = read_route_geojson(route_path) if route_path is not None else None
-    written = export_all(costmap, cfg.out_dir, route, stack=stack, nav2_mode=cfg.nav2_mode,  # type: ignore[arg-type]
-                         title=f"Trailblazer — {cfg.name}", overwrite=True,
-                         attribution=_attribution(cfg))
+    written = export_all(
+        costmap,
+        cfg.out_dir,
+        route,
+        stack=stack,
+        nav2_mode=cfg.nav2_mode,  # type: ignore[arg-type]
+        title=f"Trailblazer — {cfg.name}",
+        overwrite=True,
+        attribution=_attribution(cfg),
+    )
     return {f"export:{k}": v for k, v in written.items()}
 
 
@@ -235,9 +252,15 @@ def run_site(
     def stage(name: str, key: str, fn: Callable[[], dict[str, Path]]) -> dict[str, Path]:
         prev = state.get(name, {})
         outputs = {k: Path(v) for k, v in prev.get("outputs", {}).items()}
-        fresh = (not force and prev.get("key") == key and outputs
-                 and all(p.exists() and file_digest(p) == prev.get("hashes", {}).get(k)
-                         for k, p in outputs.items()))
+        fresh = (
+            not force
+            and prev.get("key") == key
+            and outputs
+            and all(
+                p.exists() and file_digest(p) == prev.get("hashes", {}).get(k)
+                for k, p in outputs.items()
+            )
+        )
         if fresh:
             result.skipped.append(name)
             if on_stage:
@@ -249,48 +272,74 @@ def run_site(
             t0 = time.perf_counter()
             outputs = fn()
             timings[name] = time.perf_counter() - t0
-            state[name] = {"key": key, "outputs": {k: str(v) for k, v in outputs.items()},
-                           "hashes": {k: file_digest(v) for k, v in outputs.items()}}
+            state[name] = {
+                "key": key,
+                "outputs": {k: str(v) for k, v in outputs.items()},
+                "hashes": {k: file_digest(v) for k, v in outputs.items()},
+            }
             save_state(state_path, state)
             result.ran.append(name)
             log.info("%s: done in %.1f s", name, timings[name])
         result.outputs.update(outputs)
         return outputs
 
-    settings = {k: getattr(cfg, k) for k in ("resolution", "crs", "bounds", "bounds_crs",
-                                             "lidar_crs")}
-    in_files = [*cfg.dem, *cfg.lidar, *(p for p in (cfg.image, cfg.osm, cfg.osm_classes,
-                                                     cfg.segmenter) if p is not None)]
-    feats = stage("features", stage_key(settings, in_files, __version__),
-                  lambda: _stage_features(cfg, work))["features"]
+    settings = {
+        k: getattr(cfg, k) for k in ("resolution", "crs", "bounds", "bounds_crs", "lidar_crs")
+    }
+    in_files = [
+        *cfg.dem,
+        *cfg.lidar,
+        *(p for p in (cfg.image, cfg.osm, cfg.osm_classes, cfg.segmenter) if p is not None),
+    ]
+    feats = stage(
+        "features", stage_key(settings, in_files, __version__), lambda: _stage_features(cfg, work)
+    )["features"]
 
     model_path = resolve_model(_model_name(cfg))
-    cost = stage("costmap", stage_key({"model": cfg.model}, [feats, model_path], __version__),
-                 lambda: _stage_costmap(cfg, work, feats))["costmap"]
+    cost = stage(
+        "costmap",
+        stage_key({"model": cfg.model}, [feats, model_path], __version__),
+        lambda: _stage_costmap(cfg, work, feats),
+    )["costmap"]
 
     route_path: Path | None = None
     if cfg.waypoints or cfg.waypoints_file is not None:
-        wp_settings = {"waypoints": cfg.waypoints, "crs": cfg.waypoints_crs,
-                       "inflation_m": cfg.inflation_m, "snap_m": cfg.snap_m}
+        wp_settings = {
+            "waypoints": cfg.waypoints,
+            "crs": cfg.waypoints_crs,
+            "inflation_m": cfg.inflation_m,
+            "snap_m": cfg.snap_m,
+        }
         wp_files = [cost] + ([cfg.waypoints_file] if cfg.waypoints_file else [])
-        route_path = stage("route", stage_key(wp_settings, wp_files, __version__),
-                           lambda: _stage_route(cfg, work, cost))["route"]
+        route_path = stage(
+            "route",
+            stage_key(wp_settings, wp_files, __version__),
+            lambda: _stage_route(cfg, work, cost),
+        )["route"]
     ex_files = [feats, cost] + ([route_path] if route_path else [])
-    stage("exports", stage_key({"nav2_mode": cfg.nav2_mode, "out": str(out)}, ex_files,
-                               __version__),
-          lambda: _stage_exports(cfg, feats, cost, route_path))
+    stage(
+        "exports",
+        stage_key({"nav2_mode": cfg.nav2_mode, "out": str(out)}, ex_files, __version__),
+        lambda: _stage_exports(cfg, feats, cost, route_path),
+    )
     result.summary = _summary(cfg, result, timings, route_path)
     return result
 
 
-def _summary(cfg: SiteConfig, run: SiteRun, timings: dict[str, float],
-             route_path: Path | None) -> dict[str, Any]:
-    summary: dict[str, Any] = {"site": cfg.name, "ran": run.ran, "skipped": run.skipped,
-                               "seconds": {k: round(v, 2) for k, v in timings.items()},
-                               "outputs": str(cfg.out_dir)}
+def _summary(
+    cfg: SiteConfig, run: SiteRun, timings: dict[str, float], route_path: Path | None
+) -> dict[str, Any]:
+    summary: dict[str, Any] = {
+        "site": cfg.name,
+        "ran": run.ran,
+        "skipped": run.skipped,
+        "seconds": {k: round(v, 2) for k, v in timings.items()},
+        "outputs": str(cfg.out_dir),
+    }
     if route_path is not None:
         geom = parse_route(read_route_geojson(route_path))
         summary["route"] = {"cost": geom.cost, "length_m": geom.length_m}
-        summary["legs"] = [{"index": leg.index, "cost": leg.cost, "length_m": leg.length_m}
-                           for leg in geom.legs]
+        summary["legs"] = [
+            {"index": leg.index, "cost": leg.cost, "length_m": leg.length_m} for leg in geom.legs
+        ]
     return summary

@@ -45,6 +45,7 @@ from trailblazer.semantic import LETHAL_SEMANTIC, free_mask
 
 __all__ = ["Batch", "PathDataset", "segment_in_window"]
 
+
 @dataclass
 class Batch:
     """A training batch (torch tensors, float32, on the CPU).
@@ -67,8 +68,9 @@ class Batch:
     segments: list[np.ndarray] = field(default_factory=list)
 
 
-def segment_in_window(path: np.ndarray, size: int, rng: np.random.Generator, *,
-                      tries: int = 8) -> tuple[int, int]:
+def segment_in_window(
+    path: np.ndarray, size: int, rng: np.random.Generator, *, tries: int = 8
+) -> tuple[int, int]:
     """The longest of ``tries`` random contiguous segments whose bounding box fits ``size``.
 
     Parameters
@@ -89,8 +91,9 @@ def segment_in_window(path: np.ndarray, size: int, rng: np.random.Generator, *,
     for _ in range(tries):
         a = int(rng.integers(0, n - 1))
         r, c = path[a:, 0], path[a:, 1]
-        fits = ((np.maximum.accumulate(r) - np.minimum.accumulate(r) < size)
-                & (np.maximum.accumulate(c) - np.minimum.accumulate(c) < size))
+        fits = (np.maximum.accumulate(r) - np.minimum.accumulate(r) < size) & (
+            np.maximum.accumulate(c) - np.minimum.accumulate(c) < size
+        )
         b = a + int(np.argmin(fits)) - 1 if not fits.all() else n - 1
         if b - a > best[1] - best[0]:
             best = (a, b)
@@ -122,10 +125,18 @@ class PathDataset:
         Free-form description (source, normalisation, ...).
     """
 
-    def __init__(self, images: np.ndarray, free: np.ndarray, paths: Sequence[np.ndarray],
-                 image_of: np.ndarray, *, cell_size_m: float,
-                 true_cost: np.ndarray | None = None, expert_cost: np.ndarray | None = None,
-                 meta: dict[str, Any] | None = None) -> None:
+    def __init__(
+        self,
+        images: np.ndarray,
+        free: np.ndarray,
+        paths: Sequence[np.ndarray],
+        image_of: np.ndarray,
+        *,
+        cell_size_m: float,
+        true_cost: np.ndarray | None = None,
+        expert_cost: np.ndarray | None = None,
+        meta: dict[str, Any] | None = None,
+    ) -> None:
         if images.ndim != 4:
             raise InputError(f"images must be (M, C, H, W), got {images.shape}")
         if free.shape != (images.shape[0], *images.shape[2:]):
@@ -163,30 +174,48 @@ class PathDataset:
 
     # ------------------------------------------------------------------ making
     @classmethod
-    def from_shard(cls, shard: Any, *, cell_size_m: float,
-                   norm: FeatureNormalization | None = None,
-                   lethal: Sequence[int] = LETHAL_SEMANTIC, dtype: Any = np.float16,
-                   max_slope_deg: float | None = None) -> PathDataset:
+    def from_shard(
+        cls,
+        shard: Any,
+        *,
+        cell_size_m: float,
+        norm: FeatureNormalization | None = None,
+        lethal: Sequence[int] = LETHAL_SEMANTIC,
+        dtype: Any = np.float16,
+        max_slope_deg: float | None = None,
+    ) -> PathDataset:
         """From a simulated dataset shard (:class:`trailblazer.sim.files.SimShard`).
 
         ``max_slope_deg`` also blocks cells steeper than that (see :func:`free_mask`).
         """
         norm = norm or FeatureNormalization()
-        x = norm.apply(shard.semantic, shard.height, shard.slope, shard.intensity,
-                       cell_size_m=cell_size_m).astype(dtype)
+        x = norm.apply(
+            shard.semantic, shard.height, shard.slope, shard.intensity, cell_size_m=cell_size_m
+        ).astype(dtype)
         paths = [shard.path(i) for i in range(len(shard))]
         free = free_mask(shard.semantic, lethal, slope=shard.slope, max_slope_deg=max_slope_deg)
-        return cls(x, free, paths, np.arange(len(shard)),
-                   cell_size_m=cell_size_m, true_cost=shard.true_cost,
-                   expert_cost=np.asarray(shard.expert_cost),
-                   meta={"source": "sim", "normalization": norm.to_dict()})
+        return cls(
+            x,
+            free,
+            paths,
+            np.arange(len(shard)),
+            cell_size_m=cell_size_m,
+            true_cost=shard.true_cost,
+            expert_cost=np.asarray(shard.expert_cost),
+            meta={"source": "sim", "normalization": norm.to_dict()},
+        )
 
     @classmethod
-    def from_stack(cls, stack: Raster, paths: Sequence[np.ndarray], *,
-                   norm: FeatureNormalization | None = None,
-                   lethal: Sequence[int] = LETHAL_SEMANTIC,
-                   extra_bands: Sequence[str] = (),
-                   max_slope_deg: float | None = None) -> PathDataset:
+    def from_stack(
+        cls,
+        stack: Raster,
+        paths: Sequence[np.ndarray],
+        *,
+        norm: FeatureNormalization | None = None,
+        lethal: Sequence[int] = LETHAL_SEMANTIC,
+        extra_bands: Sequence[str] = (),
+        max_slope_deg: float | None = None,
+    ) -> PathDataset:
         """From one feature-stack raster and expert paths given as cells ``(N, 2)`` on it.
 
         Parameters
@@ -205,12 +234,24 @@ class PathDataset:
             extra = np.nan_to_num(np.stack([stack.band(b) for b in extra_bands]), nan=0.0)
             x = np.concatenate([x, extra.astype(np.float32)])
         dx, dy = stack.grid.cell_size_m
-        free = free_mask(np.nan_to_num(stack.band("semantic"), nan=0).astype(np.int64), lethal,
-                         slope=stack.band("slope"), max_slope_deg=max_slope_deg)
-        return cls(x[np.newaxis], free[np.newaxis], paths, np.zeros(len(paths), np.int64),
-                   cell_size_m=(dx + dy) / 2.0,
-                   meta={"source": "stack", "normalization": norm.to_dict(),
-                         "bands": [*NETWORK_BANDS, *extra_bands]})
+        free = free_mask(
+            np.nan_to_num(stack.band("semantic"), nan=0).astype(np.int64),
+            lethal,
+            slope=stack.band("slope"),
+            max_slope_deg=max_slope_deg,
+        )
+        return cls(
+            x[np.newaxis],
+            free[np.newaxis],
+            paths,
+            np.zeros(len(paths), np.int64),
+            cell_size_m=(dx + dy) / 2.0,
+            meta={
+                "source": "stack",
+                "normalization": norm.to_dict(),
+                "bands": [*NETWORK_BANDS, *extra_bands],
+            },
+        )
 
     def split(self, val_fraction: float, seed: int = 0) -> tuple[PathDataset, PathDataset]:
         """Training and validation parts, split by image (seeded permutation)."""
@@ -234,15 +275,21 @@ class PathDataset:
     def subset(self, indices: Sequence[int]) -> PathDataset:
         """The dataset of the paths ``indices`` (images shared, not copied)."""
         idx = list(indices)
-        return PathDataset(self.images, self.free, [self.paths[i] for i in idx],
-                           self.image_of[idx], cell_size_m=self.cell_size_m,
-                           true_cost=self.true_cost,
-                           expert_cost=None if self.expert_cost is None
-                           else self.expert_cost[idx], meta=self.meta)
+        return PathDataset(
+            self.images,
+            self.free,
+            [self.paths[i] for i in idx],
+            self.image_of[idx],
+            cell_size_m=self.cell_size_m,
+            true_cost=self.true_cost,
+            expert_cost=None if self.expert_cost is None else self.expert_cost[idx],
+            meta=self.meta,
+        )
 
     # ---------------------------------------------------------------- batches
-    def sample(self, i: int, *, crop: int, rng: np.random.Generator, augment: bool = False
-               ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    def sample(
+        self, i: int, *, crop: int, rng: np.random.Generator, augment: bool = False
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """One crop: inputs (C, S, S), free (S, S), path cells (N, 2), and the window origin.
 
         With ``crop <= 0`` or a crop not smaller than the image, the whole
@@ -257,13 +304,13 @@ class PathDataset:
             if crop > h or crop > w:
                 raise InputError(f"crop {crop} is larger than the {h} x {w} images")
             a, b = segment_in_window(path, crop, rng)
-            seg = path[a:b + 1]
+            seg = path[a : b + 1]
             rmin, cmin = seg.min(axis=0)
             rmax, cmax = seg.max(axis=0)
             r0 = int(rng.integers(max(0, rmax - crop + 1), min(rmin, h - crop) + 1))
             c0 = int(rng.integers(max(0, cmax - crop + 1), min(cmin, w - crop) + 1))
-            x = self.images[k, :, r0:r0 + crop, c0:c0 + crop]
-            free = self.free[k, r0:r0 + crop, c0:c0 + crop]
+            x = self.images[k, :, r0 : r0 + crop, c0 : c0 + crop]
+            free = self.free[k, r0 : r0 + crop, c0 : c0 + crop]
             seg = seg - np.array([r0, c0])
         x = np.asarray(x, dtype=np.float32)
         free = np.array(free, dtype=bool)
@@ -275,8 +322,9 @@ class PathDataset:
             x, free, seg = _dihedral(x, free, seg, t)
         return x, free, seg, np.array([r0, c0])
 
-    def batch(self, indices: Sequence[int], *, crop: int, epoch: int, seed: int,
-              augment: bool = False) -> Batch:
+    def batch(
+        self, indices: Sequence[int], *, crop: int, epoch: int, seed: int, augment: bool = False
+    ) -> Batch:
         """A batch of crops; randomness from ``(seed, epoch, index)`` only."""
         xs, frees, segs = [], [], []
         for i in indices:
@@ -295,12 +343,19 @@ class PathDataset:
             start[j, 0, s[0, 0], s[0, 1]] = 1.0
             goal[j, 0, s[-1, 0], s[-1, 1]] = 1.0
             pm[j, 0, st[:, 0], st[:, 1]] = 1.0
-        return Batch(xt, start, goal, torch.from_numpy(np.stack(frees)).float().unsqueeze(1), pm,
-                     segments=segs)
+        return Batch(
+            xt,
+            start,
+            goal,
+            torch.from_numpy(np.stack(frees)).float().unsqueeze(1),
+            pm,
+            segments=segs,
+        )
 
 
-def _dihedral(x: np.ndarray, free: np.ndarray, seg: np.ndarray, t: int
-              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _dihedral(
+    x: np.ndarray, free: np.ndarray, seg: np.ndarray, t: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Apply symmetry ``t`` (0–7: rotations by 90° × (t % 4), transposed when t ≥ 4)."""
     n = x.shape[-1]
     r, c = seg[:, 0].copy(), seg[:, 1].copy()
@@ -312,5 +367,8 @@ def _dihedral(x: np.ndarray, free: np.ndarray, seg: np.ndarray, t: int
         x = np.rot90(x, axes=(-2, -1))
         free = np.rot90(free)
         r, c = n - 1 - c, r
-    return (np.ascontiguousarray(x), np.ascontiguousarray(free),
-            np.stack([r, c], axis=1).astype(np.int64))
+    return (
+        np.ascontiguousarray(x),
+        np.ascontiguousarray(free),
+        np.stack([r, c], axis=1).astype(np.int64),
+    )

@@ -70,8 +70,9 @@ def path_weight_map(cells: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
     return w
 
 
-def path_cost_margin_loss(cost: torch.Tensor, free: torch.Tensor,
-                          segments: Sequence[np.ndarray], margin: float = 0.2) -> torch.Tensor:
+def path_cost_margin_loss(
+    cost: torch.Tensor, free: torch.Tensor, segments: Sequence[np.ndarray], margin: float = 0.2
+) -> torch.Tensor:
     """Mean over the batch of ``log C(expert) − log C_aug(best path)`` (>= 0).
 
     Parameters

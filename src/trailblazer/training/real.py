@@ -130,7 +130,7 @@ def block_split_map(shape: tuple[int, int], spec: SplitSpec) -> np.ndarray:
     perm = np.random.default_rng([int(spec.seed), 4242]).permutation(n)
     code = np.zeros(n, dtype=np.int8)
     code[perm[:n_test]] = 2
-    code[perm[n_test:n_test + n_val]] = 1
+    code[perm[n_test : n_test + n_val]] = 1
     blocks = code.reshape(nr, nc)
     out: np.ndarray = np.repeat(np.repeat(blocks, b, axis=0), b, axis=1)[:rows, :cols]
     return np.ascontiguousarray(out)
@@ -168,8 +168,7 @@ def demonstrated_bands(tags: Iterable[tuple[str, str]], table: OsmClassTable) ->
     return tuple(out)
 
 
-def remove_demonstrated_bands(stack: Raster, bands: Sequence[str], table: OsmClassTable
-                              ) -> Raster:
+def remove_demonstrated_bands(stack: Raster, bands: Sequence[str], table: OsmClassTable) -> Raster:
     """The stack with demonstrated linear features taken out of every input.
 
     ``semantic`` is recomposed from ``landcover`` and the linear-feature bands
@@ -189,8 +188,10 @@ def remove_demonstrated_bands(stack: Raster, bands: Sequence[str], table: OsmCla
         raise InputError(f"cannot remove {bad}: not linear-feature bands {LINEAR_BANDS}")
     missing = [b for b in ("landcover", *LINEAR_BANDS) if b not in stack]
     if missing:
-        raise InputError(f"the feature stack lacks band(s) {missing}: rebuild it with "
-                         f"'trailblazer features' (OSM input) to use OSM ways as demonstrations")
+        raise InputError(
+            f"the feature stack lacks band(s) {missing}: rebuild it with "
+            f"'trailblazer features' (OSM input) to use OSM ways as demonstrations"
+        )
     lc = np.nan_to_num(stack.band("landcover"), nan=0.0).astype(np.uint8)
     masks = {b: np.nan_to_num(stack.band(b), nan=0.0) > 0 for b in LINEAR_BANDS}
     sem = compose_semantic(lc, masks, table, exclude=bands).astype(stack.data.dtype)
@@ -250,11 +251,15 @@ class RealInstances:
         if len(self) == 0:
             return np.zeros((0, 4, self.crop, self.crop), np.float32)
         lay = self.layers
-        return norm.apply(lay[:, 0], lay[:, 1], lay[:, 2], lay[:, 3],
-                          cell_size_m=self.cell_size_m)
+        return norm.apply(lay[:, 0], lay[:, 1], lay[:, 2], lay[:, 3], cell_size_m=self.cell_size_m)
 
-    def to_dataset(self, norm: FeatureNormalization | None = None, *,
-                   lethal: Sequence[int] = (), dtype: Any = np.float16) -> PathDataset:
+    def to_dataset(
+        self,
+        norm: FeatureNormalization | None = None,
+        *,
+        lethal: Sequence[int] = (),
+        dtype: Any = np.float16,
+    ) -> PathDataset:
         """A :class:`PathDataset` of whole crops (train it with ``crop=0``).
 
         Parameters
@@ -270,10 +275,19 @@ class RealInstances:
         norm = norm or FeatureNormalization()
         sem = np.nan_to_num(self.layers[:, 0], nan=0.0).astype(np.int64)
         free = free_mask(sem, lethal) if lethal else np.ones(sem.shape, dtype=bool)
-        return PathDataset(self.normalized(norm).astype(dtype), free, self.paths,
-                           np.arange(len(self)), cell_size_m=self.cell_size_m,
-                           meta={"source": "real", "split": self.split,
-                                 "normalization": norm.to_dict(), **self.meta})
+        return PathDataset(
+            self.normalized(norm).astype(dtype),
+            free,
+            self.paths,
+            np.arange(len(self)),
+            cell_size_m=self.cell_size_m,
+            meta={
+                "source": "real",
+                "split": self.split,
+                "normalization": norm.to_dict(),
+                **self.meta,
+            },
+        )
 
 
 def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
@@ -341,8 +355,11 @@ def site_instances(
     else:
         smap = block_split_map((rows, cols), spec)
         code = SPLITS.index(split)
-    origins_ok = (valid_crop_origins(smap, code, s) if restrict_crops or split == "all"
-                  else np.ones((rows - s + 1, cols - s + 1), dtype=bool))
+    origins_ok = (
+        valid_crop_origins(smap, code, s)
+        if restrict_crops or split == "all"
+        else np.ones((rows - s + 1, cols - s + 1), dtype=bool)
+    )
 
     layers = np.stack([stack.band(b) for b in NETWORK_BANDS]).astype(np.float32)
     crops: list[np.ndarray] = []
@@ -364,7 +381,7 @@ def site_instances(
                 # Origins keeping the segment inside the crop and the crop on the grid.
                 r_lo, r_hi = max(0, hi[0] - s + 1), min(lo[0], rows - s)
                 c_lo, c_hi = max(0, hi[1] - s + 1), min(lo[1], cols - s)
-                cand = origins_ok[r_lo:r_hi + 1, c_lo:c_hi + 1]
+                cand = origins_ok[r_lo : r_hi + 1, c_lo : c_hi + 1]
                 if not cand.any():
                     n_nofit += 1
                     continue
@@ -374,15 +391,34 @@ def site_instances(
                 centre = (lo + hi) / 2.0 - (s - 1) / 2.0
                 j = int(np.argmin((rr - centre[0]) ** 2 + (cc - centre[1]) ** 2))
                 r0, c0 = int(rr[j]), int(cc[j])
-                crops.append(layers[:, r0:r0 + s, c0:c0 + s])
+                crops.append(layers[:, r0 : r0 + s, c0 : c0 + s])
                 paths.append(seg - np.array([r0, c0]))
                 origins.append((r0, c0))
                 sources.append(src)
-    log.info("split %s: %d segments, %d kept, %d too long for a %d-cell crop, %d without a "
-             "crop inside the split's blocks", split, n_seg, len(paths), n_big, s, n_nofit)
-    lay = (np.stack(crops) if crops else np.zeros((0, 4, s, s), np.float32))
-    return RealInstances(lay, paths, np.asarray(origins, dtype=np.int64).reshape(-1, 2), s,
-                         cell, split, sources,
-                         meta={"split_spec": spec.to_dict(), "segment_length_m": target,
-                               "min_length_m": minimum, "crop": s,
-                               "restrict_crops": bool(restrict_crops)})
+    log.info(
+        "split %s: %d segments, %d kept, %d too long for a %d-cell crop, %d without a "
+        "crop inside the split's blocks",
+        split,
+        n_seg,
+        len(paths),
+        n_big,
+        s,
+        n_nofit,
+    )
+    lay = np.stack(crops) if crops else np.zeros((0, 4, s, s), np.float32)
+    return RealInstances(
+        lay,
+        paths,
+        np.asarray(origins, dtype=np.int64).reshape(-1, 2),
+        s,
+        cell,
+        split,
+        sources,
+        meta={
+            "split_spec": spec.to_dict(),
+            "segment_length_m": target,
+            "min_length_m": minimum,
+            "crop": s,
+            "restrict_crops": bool(restrict_crops),
+        },
+    )

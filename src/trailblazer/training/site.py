@@ -57,9 +57,14 @@ PathLike = str | os.PathLike[str]
 
 _OSM_SUFFIXES = (".osm", ".pbf", ".gz", ".bz2", ".xml")
 #: Defaults of real-site training at ~30 m cells (crop 32 cells ≈ 1 km).
-SITE_DEFAULTS: dict[str, Any] = {"crop": 32, "block_cells": 64,
-                                 "fractions": (0.65, 0.1, 0.25), "split_seed": 0,
-                                 "segment_length_m": None, "min_length_m": None}
+SITE_DEFAULTS: dict[str, Any] = {
+    "crop": 32,
+    "block_cells": 64,
+    "fractions": (0.65, 0.1, 0.25),
+    "split_seed": 0,
+    "segment_length_m": None,
+    "min_length_m": None,
+}
 
 
 @dataclass
@@ -134,29 +139,44 @@ def load_site_data(
         stack = remove_demonstrated_bands(stack, removed, table)
         kind = "osm"
     else:
-        raise InputFileError(dpath, "demonstrations must be a .gpx file or an OpenStreetMap "
-                                    "file (.osm, .osm.gz, .osm.bz2, .osm.pbf)")
+        raise InputFileError(
+            dpath,
+            "demonstrations must be a .gpx file or an OpenStreetMap "
+            "file (.osm, .osm.gz, .osm.bz2, .osm.pbf)",
+        )
     if not trajs:
         what = f" with {','.join(f'{k}={v}' for k, v in tags)}" if tags else ""
         raise InputFileError(dpath, f"no demonstration{what} falls on the site {site}")
-    log.info("%s: %d demonstration(s) on the site%s", dpath, len(trajs),
-             f"; removed bands {removed} from the inputs" if removed else "")
+    log.info(
+        "%s: %d demonstration(s) on the site%s",
+        dpath,
+        len(trajs),
+        f"; removed bands {removed} from the inputs" if removed else "",
+    )
     return SiteData(stack, trajs, kind, tags, removed)
 
 
 def _spec_from(params: dict[str, Any]) -> Any:
     from trailblazer.training.real import SplitSpec
 
-    return SplitSpec(int(params["block_cells"]), tuple(params["fractions"]),
-                     int(params["split_seed"]))
+    return SplitSpec(
+        int(params["block_cells"]), tuple(params["fractions"]), int(params["split_seed"])
+    )
 
 
 def _instances(data: SiteData, split: str, params: dict[str, Any]) -> Any:
     from trailblazer.training.real import site_instances
 
-    return site_instances(data.stack, data.trajectories, split=split, spec=_spec_from(params),
-                          crop=int(params["crop"]), segment_length_m=params["segment_length_m"],
-                          min_length_m=params["min_length_m"], restrict_crops=True)
+    return site_instances(
+        data.stack,
+        data.trajectories,
+        split=split,
+        spec=_spec_from(params),
+        crop=int(params["crop"]),
+        segment_length_m=params["segment_length_m"],
+        min_length_m=params["min_length_m"],
+        restrict_crops=True,
+    )
 
 
 def train_on_site(
@@ -235,19 +255,30 @@ def train_on_site(
     init_path = resolve_model(init)
     init_doc = load_model_file(init_path)
     norm = FeatureNormalization.from_dict(init_doc["normalization"])
-    params = {"crop": int(crop), "block_cells": int(block_cells),
-              "fractions": [float(f) for f in fractions], "split_seed": int(split_seed),
-              "segment_length_m": segment_length_m, "min_length_m": None}
+    params = {
+        "crop": int(crop),
+        "block_cells": int(block_cells),
+        "fractions": [float(f) for f in fractions],
+        "split_seed": int(split_seed),
+        "segment_length_m": segment_length_m,
+        "min_length_m": None,
+    }
     data = load_site_data(site, demos, demo_tags=demo_tags, osm_classes=osm_classes)
     train_in = _instances(data, "train", params)
     val_in = _instances(data, "val", params)
     if len(train_in) == 0:
-        raise InputError(f"no training instance on {site}: the demonstrations are too short "
-                         f"or the blocks too small for {crop}-cell crops")
+        raise InputError(
+            f"no training instance on {site}: the demonstrations are too short "
+            f"or the blocks too small for {crop}-cell crops"
+        )
     train_ds = train_in.to_dataset(norm)
     val_ds = val_in.to_dataset(norm)
-    log.info("fine-tuning on %d training and %d validation segments (crops of %d cells)",
-             len(train_ds), len(val_ds), train_in.crop)
+    log.info(
+        "fine-tuning on %d training and %d validation segments (crops of %d cells)",
+        len(train_ds),
+        len(val_ds),
+        train_in.crop,
+    )
 
     if resume:
         trainer = resume_trainer(work, epochs=epochs, device=device)
@@ -255,22 +286,37 @@ def train_on_site(
         work.mkdir(exist_ok=True)  # checked before the data was read
         # No weight decay: the history loss's gradients are tiny (a mean over every cell of
         # every crop), so Adam's L2 term would outweigh them and drag the weights instead.
-        cfg = TrainConfig(epochs=epochs, batch_size=batch_size, lr=lr, weight_decay=0.0,
-                          crop=0, augment=True, val_fraction=0.0, seed=seed,
-                          g_ratio=float(g_ratio), path_cost_weight=float(path_cost_weight),
-                          path_cost_margin=float(path_cost_margin),
-                          net=dict(init_doc["config"]))
+        cfg = TrainConfig(
+            epochs=epochs,
+            batch_size=batch_size,
+            lr=lr,
+            weight_decay=0.0,
+            crop=0,
+            augment=True,
+            val_fraction=0.0,
+            seed=seed,
+            g_ratio=float(g_ratio),
+            path_cost_weight=float(path_cost_weight),
+            path_cost_margin=float(path_cost_margin),
+            net=dict(init_doc["config"]),
+        )
         trainer = Trainer(cfg, channels=train_ds.channels, device=device)
         trainer.model.load_state_dict(init_doc["state_dict"])
         if len(val_ds):
             trainer.best_val = trainer.validate(val_ds)  # fine-tuning must beat its start
-            trainer.best_state = {k: v.detach().clone()
-                                  for k, v in trainer.model.state_dict().items()}
+            trainer.best_state = {
+                k: v.detach().clone() for k, v in trainer.model.state_dict().items()
+            }
             log.info("validation loss of the initial model: %.5f", trainer.best_val)
     init_val = trainer.best_val if not trainer.history else None
 
-    trainer.fit(train_ds, val_ds, on_epoch_end=epoch_writer(work, "Fine-tuning on a real site"),
-                progress=progress, time_budget_s=time_budget_s)
+    trainer.fit(
+        train_ds,
+        val_ds,
+        on_epoch_end=epoch_writer(work, "Fine-tuning on a real site"),
+        progress=progress,
+        time_budget_s=time_budget_s,
+    )
     cfg = trainer.config
     finished = trainer.epoch >= cfg.epochs
     counts = {"train": len(train_ds), "val": len(val_ds)}
@@ -281,16 +327,27 @@ def train_on_site(
         best = int(np.nanargmin(vals)) if hist and np.isfinite(vals).any() else len(hist) - 1
         kept_init = bool(hist) and trainer.best_val < min(vals)  # no epoch beat the start
         meta = {
-            "data": {"site": str(site), "demos": str(demos), "demo_kind": data.demo_kind,
-                     "demo_tags": [f"{k}={v}" for k, v in data.demo_tags],
-                     "removed_bands": list(data.removed_bands), "instances": counts},
-            "site_training": {**params, "segment_length_m": train_in.meta["segment_length_m"],
-                              "min_length_m": train_in.meta["min_length_m"],
-                              "crop": train_in.crop, "demo_tags": [f"{k}={v}" for k, v in
-                                                                   data.demo_tags],
-                              "removed_bands": list(data.removed_bands)},
-            "init": {"path": str(init_path), "name": str(init) if init else "sim",
-                     "commit": init_doc.get("metadata", {}).get("commit")},
+            "data": {
+                "site": str(site),
+                "demos": str(demos),
+                "demo_kind": data.demo_kind,
+                "demo_tags": [f"{k}={v}" for k, v in data.demo_tags],
+                "removed_bands": list(data.removed_bands),
+                "instances": counts,
+            },
+            "site_training": {
+                **params,
+                "segment_length_m": train_in.meta["segment_length_m"],
+                "min_length_m": train_in.meta["min_length_m"],
+                "crop": train_in.crop,
+                "demo_tags": [f"{k}={v}" for k, v in data.demo_tags],
+                "removed_bands": list(data.removed_bands),
+            },
+            "init": {
+                "path": str(init_path),
+                "name": str(init) if init else "sim",
+                "commit": init_doc.get("metadata", {}).get("commit"),
+            },
             "command": " ".join(["trailblazer", *sys.argv[1:]]) if sys.argv else "",
             "commit": git_commit(),
             "seed": cfg.seed,
@@ -299,25 +356,39 @@ def train_on_site(
             "train_seconds": round(sum(h["epoch_s"] for h in hist), 1),
             "best_epoch": 0 if kept_init else best + 1,
             "train_loss": hist[best]["train_loss"] if hist else None,
-            "val_loss": trainer.best_val if kept_init else
-            (hist[best]["val_loss"] if hist else None),
+            "val_loss": trainer.best_val
+            if kept_init
+            else (hist[best]["val_loss"] if hist else None),
             "initial_val_loss": init_val,
             "created": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
             "torch": str(torch.__version__),
         }
-        model_path = save_model_file(out, trainer.final_state(),
-                                     config=trainer.net_config.to_dict(),
-                                     normalization=norm.to_dict(),
-                                     lethal_semantic=list(init_doc.get("lethal_semantic", [])),
-                                     max_slope_deg=init_doc.get("max_slope_deg"),
-                                     metadata=meta, overwrite=overwrite or resume)
-        log.info("wrote %s (%s)", model_path, "no epoch beat the initial model: its weights "
-                 "are kept" if kept_init else f"best epoch {best + 1}")
+        model_path = save_model_file(
+            out,
+            trainer.final_state(),
+            config=trainer.net_config.to_dict(),
+            normalization=norm.to_dict(),
+            lethal_semantic=list(init_doc.get("lethal_semantic", [])),
+            max_slope_deg=init_doc.get("max_slope_deg"),
+            metadata=meta,
+            overwrite=overwrite or resume,
+        )
+        log.info(
+            "wrote %s (%s)",
+            model_path,
+            "no epoch beat the initial model: its weights are kept"
+            if kept_init
+            else f"best epoch {best + 1}",
+        )
     else:
-        log.info("stopped after epoch %d of %d: continue with --resume", trainer.epoch,
-                 cfg.epochs)
-    return {"finished": finished, "epoch": trainer.epoch, "history": trainer.history,
-            "model": str(model_path) if model_path else None, "instances": counts}
+        log.info("stopped after epoch %d of %d: continue with --resume", trainer.epoch, cfg.epochs)
+    return {
+        "finished": finished,
+        "epoch": trainer.epoch,
+        "history": trainer.history,
+        "model": str(model_path) if model_path else None,
+        "instances": counts,
+    }
 
 
 def eval_on_site(
@@ -385,8 +456,9 @@ def eval_on_site(
     if crop is not None:
         params["crop"] = int(crop)
     if split in ("test", "val") and trained is None:
-        log.warning("the model was not fine-tuned on a site: using the default blocks for "
-                    "split %r", split)
+        log.warning(
+            "the model was not fine-tuned on a site: using the default blocks for split %r", split
+        )
     if demo_tags is None and trained is not None and trained.get("demo_tags"):
         demo_tags = list(trained["demo_tags"])
     sim_ref = sim_model
@@ -400,15 +472,19 @@ def eval_on_site(
             except ModelFileError:
                 continue
         else:
-            raise InputError("no model for the sim_only baseline: the model's init and the "
-                             "default model are not available; give --sim-model")
+            raise InputError(
+                "no model for the sim_only baseline: the model's init and the "
+                "default model are not available; give --sim-model"
+            )
     sim_net, sim_norm, _ = load_costmap_model(sim_ref, device=device)
 
     data = load_site_data(site, demos, demo_tags=demo_tags, osm_classes=osm_classes)
     inst = _instances(data, split, params)
     if len(inst) == 0:
-        raise InputError(f"no {split} instance on {site} (demonstrations too short, or no "
-                         f"crop of {params['crop']} cells fits the {split} blocks)")
+        raise InputError(
+            f"no {split} instance on {site} (demonstrations too short, or no "
+            f"crop of {params['crop']} cells fits the {split} blocks)"
+        )
     x = inst.normalized(norm)
     maps: dict[str, np.ndarray] = {
         "model": predict_costmaps(net, x, device=device),
@@ -420,26 +496,37 @@ def eval_on_site(
         xr = released_inputs(data.stack, inst.origins, inst.crop)
         with torch.no_grad():
             maps["released"] = np.concatenate(
-                [rnet.costmap(torch.from_numpy(xr[k:k + 64]))[:, 0].numpy()
-                 for k in range(0, len(xr), 64)])
+                [
+                    rnet.costmap(torch.from_numpy(xr[k : k + 64]))[:, 0].numpy()
+                    for k in range(0, len(xr), 64)
+                ]
+            )
     blocked = None
     if lethal:
         blocked = ~free_mask(np.nan_to_num(inst.layers[:, 0], nan=0).astype(np.int64), lethal)
-    res = evaluate_site(maps, inst.paths, inst.cell_size_m, blocked=blocked,
-                        sources=inst.sources, progress=progress)
+    res = evaluate_site(
+        maps, inst.paths, inst.cell_size_m, blocked=blocked, sources=inst.sources, progress=progress
+    )
     order = ["model", "sim_only", "hand_tuned", "straight_line", "released"]
     res["summary"] = {m: res["summary"][m] for m in order if m in res["summary"]}
     report = {
-        "site": str(site), "demos": str(demos), "split": split,
+        "site": str(site),
+        "demos": str(demos),
+        "split": split,
         "model": str(resolve_model(model)),
-        "model_metadata": {k: meta.get(k) for k in ("commit", "seed", "epochs",
-                                                     "train_seconds", "val_loss")},
+        "model_metadata": {
+            k: meta.get(k) for k in ("commit", "seed", "epochs", "train_seconds", "val_loss")
+        },
         "sim_model": str(resolve_model(sim_ref)),
         "released": str(released) if released is not None else None,
-        "demo_kind": data.demo_kind, "demo_tags": [f"{k}={v}" for k, v in data.demo_tags],
+        "demo_kind": data.demo_kind,
+        "demo_tags": [f"{k}={v}" for k, v in data.demo_tags],
         "removed_bands": list(data.removed_bands),
-        "instances_count": len(inst), "crop": inst.crop, "cell_size_m": inst.cell_size_m,
-        "split_spec": inst.meta["split_spec"], "segment_length_m": inst.meta["segment_length_m"],
+        "instances_count": len(inst),
+        "crop": inst.crop,
+        "cell_size_m": inst.cell_size_m,
+        "split_spec": inst.meta["split_spec"],
+        "segment_length_m": inst.meta["segment_length_m"],
         "lethal_semantic": [int(c) for c in lethal],
         "hand_tuned_weights": HAND_TUNED_WEIGHTS,
         "created": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),

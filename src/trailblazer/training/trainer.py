@@ -107,8 +107,9 @@ class TrainConfig:
 
     def __post_init__(self) -> None:
         if self.epochs < 1 or self.batch_size < 1:
-            raise ConfigError(f"epochs and batch_size must be >= 1 ({self.epochs}, "
-                              f"{self.batch_size})")
+            raise ConfigError(
+                f"epochs and batch_size must be >= 1 ({self.epochs}, {self.batch_size})"
+            )
         if self.optimizer not in _OPTIMISERS:
             raise ConfigError(f"optimizer must be one of {_OPTIMISERS}, got {self.optimizer!r}")
         if self.schedule not in _SCHEDULES:
@@ -118,8 +119,10 @@ class TrainConfig:
         if not 0 <= self.val_fraction < 1:
             raise ConfigError(f"val_fraction must be in [0, 1), got {self.val_fraction}")
         if self.path_cost_weight < 0 or not 0 <= self.path_cost_margin < 1:
-            raise ConfigError(f"need path_cost_weight >= 0 and 0 <= path_cost_margin < 1, got "
-                              f"{self.path_cost_weight}, {self.path_cost_margin}")
+            raise ConfigError(
+                f"need path_cost_weight >= 0 and 0 <= path_cost_margin < 1, got "
+                f"{self.path_cost_weight}, {self.path_cost_margin}"
+            )
         if self.max_slope_deg is not None and not 0 < self.max_slope_deg < 90:
             raise ConfigError(f"max_slope_deg must be in (0, 90), got {self.max_slope_deg}")
 
@@ -148,26 +151,31 @@ class Trainer:
     device : str or torch.device
     """
 
-    def __init__(self, config: TrainConfig, *, channels: int = 4,
-                 device: str | torch.device = "cpu") -> None:
+    def __init__(
+        self, config: TrainConfig, *, channels: int = 4, device: str | torch.device = "cpu"
+    ) -> None:
         self.config = config
         self.device = torch.device(device)
         net_cfg = {**config.net, "in_channels": int(channels)}
         self.net_config = CostmapNetConfig.from_dict(net_cfg)
         torch.manual_seed(config.seed)
         self.model = CostmapNet(self.net_config).to(self.device)
-        self.planner = DifferentiableAstar(g_ratio=config.g_ratio, Tmax=config.Tmax,
-                                           move_cost="geometric")
+        self.planner = DifferentiableAstar(
+            g_ratio=config.g_ratio, Tmax=config.Tmax, move_cost="geometric"
+        )
         params = self.model.parameters()
         if config.optimizer == "adam":
             self.optimizer: torch.optim.Optimizer = torch.optim.Adam(
-                params, lr=config.lr, weight_decay=config.weight_decay)
+                params, lr=config.lr, weight_decay=config.weight_decay
+            )
         elif config.optimizer == "adamw":
-            self.optimizer = torch.optim.AdamW(params, lr=config.lr,
-                                               weight_decay=config.weight_decay)
+            self.optimizer = torch.optim.AdamW(
+                params, lr=config.lr, weight_decay=config.weight_decay
+            )
         else:
-            self.optimizer = torch.optim.SGD(params, lr=config.lr, momentum=0.9,
-                                             weight_decay=config.weight_decay)
+            self.optimizer = torch.optim.SGD(
+                params, lr=config.lr, momentum=0.9, weight_decay=config.weight_decay
+            )
         self.epoch = 0  # epochs completed
         self.history: list[dict[str, float]] = []
         self.best_val = math.inf
@@ -197,11 +205,13 @@ class Trainer:
         c = self.config
         if c.path_cost_weight > 0 and b.segments:
             loss = loss + c.path_cost_weight * path_cost_margin_loss(
-                cost, free, b.segments, margin=c.path_cost_margin)
+                cost, free, b.segments, margin=c.path_cost_margin
+            )
         return loss, out
 
-    def train_epoch(self, data: PathDataset,
-                    progress: Callable[[int, int, float], None] | None = None) -> float:
+    def train_epoch(
+        self, data: PathDataset, progress: Callable[[int, int, float], None] | None = None
+    ) -> float:
         """One epoch over ``data`` in a seeded order; returns the mean loss."""
         c = self.config
         lr = self.lr_at(self.epoch)
@@ -212,9 +222,10 @@ class Trainer:
         total, count = 0.0, 0
         n_batches = math.ceil(len(order) / c.batch_size)
         for k in range(n_batches):
-            idx = order[k * c.batch_size:(k + 1) * c.batch_size]
-            b = data.batch(idx.tolist(), crop=c.crop, epoch=self.epoch, seed=c.seed,
-                           augment=c.augment)
+            idx = order[k * c.batch_size : (k + 1) * c.batch_size]
+            b = data.batch(
+                idx.tolist(), crop=c.crop, epoch=self.epoch, seed=c.seed, augment=c.augment
+            )
             self.optimizer.zero_grad(set_to_none=True)
             loss, _ = self._forward(b, train=True)
             loss.backward()  # type: ignore[no-untyped-call]
@@ -243,10 +254,15 @@ class Trainer:
             count += len(idx)
         return total / count
 
-    def fit(self, train: PathDataset, val: PathDataset, *,
-            on_epoch_end: Callable[[Trainer], None] | None = None,
-            progress: Callable[[int, int, float], None] | None = None,
-            time_budget_s: float | None = None) -> list[dict[str, float]]:
+    def fit(
+        self,
+        train: PathDataset,
+        val: PathDataset,
+        *,
+        on_epoch_end: Callable[[Trainer], None] | None = None,
+        progress: Callable[[int, int, float], None] | None = None,
+        time_budget_s: float | None = None,
+    ) -> list[dict[str, float]]:
         """Train from the current epoch to ``config.epochs``.
 
         Parameters
@@ -273,15 +289,31 @@ class Trainer:
             va = self.validate(val)
             dt = time.perf_counter() - t0
             prev = self.history[-1]["elapsed_s"] if self.history else 0.0
-            self.history.append({"epoch": self.epoch + 1, "train_loss": tr, "val_loss": va,
-                                 "lr": lr, "epoch_s": dt, "elapsed_s": prev + dt})
+            self.history.append(
+                {
+                    "epoch": self.epoch + 1,
+                    "train_loss": tr,
+                    "val_loss": va,
+                    "lr": lr,
+                    "epoch_s": dt,
+                    "elapsed_s": prev + dt,
+                }
+            )
             if va < self.best_val:
                 self.best_val = va
-                self.best_state = {k: v.detach().clone() for k, v in
-                                   self.model.state_dict().items()}
+                self.best_state = {
+                    k: v.detach().clone() for k, v in self.model.state_dict().items()
+                }
             self.epoch += 1
-            log.info("epoch %d/%d: train %.5f, val %.5f, lr %.2e, %.1f s", self.epoch,
-                     self.config.epochs, tr, va, lr, dt)
+            log.info(
+                "epoch %d/%d: train %.5f, val %.5f, lr %.2e, %.1f s",
+                self.epoch,
+                self.config.epochs,
+                tr,
+                va,
+                lr,
+                dt,
+            )
             if on_epoch_end:
                 on_epoch_end(self)
             if time_budget_s is not None and time.perf_counter() - t_start > time_budget_s:
@@ -307,8 +339,9 @@ class Trainer:
         }
 
     @classmethod
-    def from_checkpoint(cls, ckpt: dict[str, Any], *, device: str | torch.device = "cpu",
-                        epochs: int | None = None) -> Trainer:
+    def from_checkpoint(
+        cls, ckpt: dict[str, Any], *, device: str | torch.device = "cpu", epochs: int | None = None
+    ) -> Trainer:
         """Restore a trainer from :meth:`checkpoint` (``epochs`` may extend the run)."""
         cfg = dict(ckpt["config"])
         if epochs is not None:

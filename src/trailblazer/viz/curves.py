@@ -85,8 +85,9 @@ def training_curves(
                 raise InputError(f"training log: column {c!r} is not numeric") from None
             continue  # text columns (timestamps, notes) are not plotted
         if v.size != epoch.size:
-            raise InputError(f"training log: column {c!r} has {v.size} rows, epoch has "
-                             f"{epoch.size}")
+            raise InputError(
+                f"training log: column {c!r} has {v.size} rows, epoch has {epoch.size}"
+            )
         if np.isfinite(v).any():
             series[c] = v
     others = [c for c in series if c not in _LOSSES]
@@ -95,21 +96,35 @@ def training_curves(
     axes = fig.subplots(1, n, squeeze=False)[0]
     ax = axes[0]
     styles = {"train_loss": ("#1f77b4", "train"), "val_loss": ("#d62728", "validation")}
-    losses = np.concatenate([series[c][np.isfinite(series[c])] for c in _LOSSES if c in series]
-                            or [np.array([1.0])])
+    losses = np.concatenate(
+        [series[c][np.isfinite(series[c])] for c in _LOSSES if c in series] or [np.array([1.0])]
+    )
     for c in _LOSSES:
         if c not in series:
             continue
         v = series[c]
         ok = np.isfinite(v)
         colour, label = styles[c]
-        ax.plot(epoch[ok], v[ok], marker="o" if ok.sum() <= 30 else None, ms=3, color=colour,
-                label=label)
+        ax.plot(
+            epoch[ok],
+            v[ok],
+            marker="o" if ok.sum() <= 30 else None,
+            ms=3,
+            color=colour,
+            label=label,
+        )
     if "val_loss" in series:
         v = series["val_loss"]
         best = int(np.nanargmin(v))
-        ax.plot([epoch[best]], [v[best]], marker="*", ms=14, color="#d62728", ls="none",
-                label=f"best validation: {v[best]:.4g} (epoch {epoch[best]:g})")
+        ax.plot(
+            [epoch[best]],
+            [v[best]],
+            marker="*",
+            ms=14,
+            color="#d62728",
+            ls="none",
+            label=f"best validation: {v[best]:.4g} (epoch {epoch[best]:g})",
+        )
     if logy is None:
         pos = losses[losses > 0]
         logy = bool(pos.size == losses.size and pos.size and pos.max() / pos.min() > 30)

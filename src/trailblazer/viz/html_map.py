@@ -146,16 +146,19 @@ def rgba_overlay(
 
     arr = np.asarray(rgba)
     if arr.dtype != np.uint8 or arr.ndim != 3 or arr.shape[2] != 4 or arr.shape[:2] != grid.shape:
-        raise InputError(f"overlay {name!r}: expected uint8 RGBA of shape {(*grid.shape, 4)}, "
-                         f"got {arr.dtype} {arr.shape}")
+        raise InputError(
+            f"overlay {name!r}: expected uint8 RGBA of shape {(*grid.shape, 4)}, "
+            f"got {arr.dtype} {arr.shape}"
+        )
     merc = mercator_grid(grid, max_pixels)
     src = Raster(np.moveaxis(arr, -1, 0), grid, ("r", "g", "b", "a"))
     out = reproject_raster(src, merc, "nearest", dst_nodata=0)  # outside: alpha 0
     minx, miny, maxx, maxy = merc.bounds
     lon, lat = transform_points([minx, maxx], [miny, maxy], _MERCATOR, _WGS84)
     bounds = (float(lat[0]), float(lon[0]), float(lat[1]), float(lon[1]))
-    return MapOverlay(name, _png(np.moveaxis(out.data, 0, -1)), bounds, float(opacity),
-                      bool(visible), legend)
+    return MapOverlay(
+        name, _png(np.moveaxis(out.data, 0, -1)), bounds, float(opacity), bool(visible), legend
+    )
 
 
 def _gradient_legend(title: str, cmap: str, norm: Any, note: str) -> str:
@@ -165,33 +168,57 @@ def _gradient_legend(title: str, cmap: str, norm: Any, note: str) -> str:
     cm = matplotlib.colormaps[cmap]
     stops = ", ".join(
         "rgb({},{},{})".format(*(int(round(255 * c)) for c in cm(t)[:3]))
-        for t in np.linspace(0, 1, 9))
+        for t in np.linspace(0, 1, 9)
+    )
     lo, hi = float(norm.vmin), float(norm.vmax)
     scale = " (log)" if isinstance(norm, LogNorm) else ""
-    return (f'<div class="tb-legend-title">{html.escape(title)}{scale}</div>'
-            f'<div class="tb-gradient" style="background: linear-gradient(to right, {stops})">'
-            f'</div><div class="tb-ticks"><span>{lo:.3g}</span><span>{hi:.3g}</span></div>'
-            f'<div class="tb-note">{html.escape(note)}</div>')
+    return (
+        f'<div class="tb-legend-title">{html.escape(title)}{scale}</div>'
+        f'<div class="tb-gradient" style="background: linear-gradient(to right, {stops})">'
+        f'</div><div class="tb-ticks"><span>{lo:.3g}</span><span>{hi:.3g}</span></div>'
+        f'<div class="tb-note">{html.escape(note)}</div>'
+    )
 
 
-def costmap_overlay(costmap: Raster, *, band: str = "cost", name: str = "costmap",
-                    opacity: float = 0.7, visible: bool = True,
-                    max_pixels: int = 2048) -> MapOverlay:
+def costmap_overlay(
+    costmap: Raster,
+    *,
+    band: str = "cost",
+    name: str = "costmap",
+    opacity: float = 0.7,
+    visible: bool = True,
+    max_pixels: int = 2048,
+) -> MapOverlay:
     """The costmap coloured as in :func:`trailblazer.viz.route.costmap_rgba`, with a legend."""
     from trailblazer.viz.route import COST_CMAP, IMPASSABLE_RGB, cost_norm, costmap_rgba
 
     cost = np.asarray(costmap.band(band), dtype=np.float64)
     norm = cost_norm(cost)
     imp = "rgb({},{},{})".format(*IMPASSABLE_RGB)
-    legend = (_gradient_legend(name, COST_CMAP, norm, "transparent = unknown")
-              + f'<div class="tb-swatch"><i style="background:{imp}"></i>impassable</div>')
-    return rgba_overlay(costmap_rgba(cost, norm), costmap.grid, name, opacity=opacity,
-                        visible=visible, legend=legend, max_pixels=max_pixels)
+    legend = (
+        _gradient_legend(name, COST_CMAP, norm, "transparent = unknown")
+        + f'<div class="tb-swatch"><i style="background:{imp}"></i>impassable</div>'
+    )
+    return rgba_overlay(
+        costmap_rgba(cost, norm),
+        costmap.grid,
+        name,
+        opacity=opacity,
+        visible=visible,
+        legend=legend,
+        max_pixels=max_pixels,
+    )
 
 
-def semantic_overlay(semantic: np.ndarray, grid: GridSpec, *, name: str = "semantic",
-                     opacity: float = 0.7, visible: bool = False,
-                     max_pixels: int = 2048) -> MapOverlay:
+def semantic_overlay(
+    semantic: np.ndarray,
+    grid: GridSpec,
+    *,
+    name: str = "semantic",
+    opacity: float = 0.7,
+    visible: bool = False,
+    max_pixels: int = 2048,
+) -> MapOverlay:
     """Semantic classes (codes of :class:`trailblazer.semantic.SemanticClass`); 0 transparent."""
 
     s = np.asarray(semantic, dtype=np.float64)
@@ -205,23 +232,30 @@ def semantic_overlay(semantic: np.ndarray, grid: GridSpec, *, name: str = "seman
     items = "".join(
         f'<div class="tb-swatch"><i style="background:rgb{SEMANTIC_COLORS[c]}"></i>'
         f"{html.escape(SEMANTIC_LABELS[c])}</div>"
-        for c in SemanticClass if int(c) in present and c != SemanticClass.UNKNOWN)
+        for c in SemanticClass
+        if int(c) in present and c != SemanticClass.UNKNOWN
+    )
     legend = f'<div class="tb-legend-title">{html.escape(name)}</div>{items}'
-    return rgba_overlay(rgba, grid, name, opacity=opacity, visible=visible, legend=legend,
-                        max_pixels=max_pixels)
+    return rgba_overlay(
+        rgba, grid, name, opacity=opacity, visible=visible, legend=legend, max_pixels=max_pixels
+    )
 
 
-def hillshade_overlay(height: np.ndarray, grid: GridSpec, *, name: str = "hillshade",
-                      opacity: float = 1.0, visible: bool = True,
-                      max_pixels: int = 2048) -> MapOverlay:
+def hillshade_overlay(
+    height: np.ndarray,
+    grid: GridSpec,
+    *,
+    name: str = "hillshade",
+    opacity: float = 1.0,
+    visible: bool = True,
+    max_pixels: int = 2048,
+) -> MapOverlay:
     """Shaded relief of a height array on ``grid`` (grey; unknown transparent)."""
 
     hs = hillshade(np.asarray(height, dtype=np.float64), grid)
     grey = np.clip(np.nan_to_num(hs, nan=0.0) * 255.0, 0, 255).astype(np.uint8)
-    rgba = np.stack([grey, grey, grey, np.where(np.isfinite(hs), 255, 0).astype(np.uint8)],
-                    axis=-1)
-    return rgba_overlay(rgba, grid, name, opacity=opacity, visible=visible,
-                        max_pixels=max_pixels)
+    rgba = np.stack([grey, grey, grey, np.where(np.isfinite(hs), 255, 0).astype(np.uint8)], axis=-1)
+    return rgba_overlay(rgba, grid, name, opacity=opacity, visible=visible, max_pixels=max_pixels)
 
 
 def _image_overlay(image: Raster, name: str, max_pixels: int) -> MapOverlay:
@@ -230,10 +264,10 @@ def _image_overlay(image: Raster, name: str, max_pixels: int) -> MapOverlay:
         rgb = rgb / 255.0
     ok = np.all(np.isfinite(rgb), axis=0)
     rgb8 = (np.clip(np.nan_to_num(rgb), 0, 1) * 255).astype(np.uint8)
-    rgba = np.concatenate([np.moveaxis(rgb8, 0, -1),
-                           np.where(ok, 255, 0).astype(np.uint8)[..., None]], axis=-1)
-    return rgba_overlay(rgba, image.grid, name, opacity=1.0, visible=True,
-                        max_pixels=max_pixels)
+    rgba = np.concatenate(
+        [np.moveaxis(rgb8, 0, -1), np.where(ok, 255, 0).astype(np.uint8)[..., None]], axis=-1
+    )
+    return rgba_overlay(rgba, image.grid, name, opacity=1.0, visible=True, max_pixels=max_pixels)
 
 
 def site_overlays(
@@ -257,12 +291,14 @@ def site_overlays(
     if stack is not None and "height" in stack.band_names:
         h = stack.band("height")
         if np.isfinite(h).sum() > 4:
-            out.append(hillshade_overlay(h, stack.grid, visible=image is None,
-                                         max_pixels=max_pixels))
+            out.append(
+                hillshade_overlay(h, stack.grid, visible=image is None, max_pixels=max_pixels)
+            )
     if stack is not None and "semantic" in stack.band_names:
         out.append(semantic_overlay(stack.band("semantic"), stack.grid, max_pixels=max_pixels))
-    out.append(costmap_overlay(costmap, band=band, max_pixels=max_pixels,
-                               opacity=0.6 if out else 0.85))
+    out.append(
+        costmap_overlay(costmap, band=band, max_pixels=max_pixels, opacity=0.6 if out else 0.85)
+    )
     return out
 
 
@@ -458,12 +494,17 @@ def _summary_html(title: str, route: Mapping[str, Any] | None) -> str:
     out = f"<h1>{html.escape(title)}</h1>"
     if route is not None:
         g = parse_route(route)
-        length = "?" if not math.isfinite(g.length_m) else (
-            f"{g.length_m / 1000:.2f} km" if g.length_m >= 1000 else f"{g.length_m:.0f} m")
+        length = (
+            "?"
+            if not math.isfinite(g.length_m)
+            else (f"{g.length_m / 1000:.2f} km" if g.length_m >= 1000 else f"{g.length_m:.0f} m")
+        )
         cost = "?" if not math.isfinite(g.cost) else f"{g.cost:.5g}"
-        out += (f"<div>route: {length}, cost {cost}; {len(g.legs)} leg(s), "
-                f"{g.waypoint_index.size} waypoint(s)</div>"
-                "<div class=\"tb-note\">click a leg for its length and cost</div>")
+        out += (
+            f"<div>route: {length}, cost {cost}; {len(g.legs)} leg(s), "
+            f"{g.waypoint_index.size} waypoint(s)</div>"
+            '<div class="tb-note">click a leg for its length and cost</div>'
+        )
     return out
 
 
@@ -510,14 +551,22 @@ def build_html_map(
     names = [o.name for o in overlays]
     if len(set(names)) != len(names):
         raise InputError(f"overlay names repeat: {names}")
-    legend = "".join(f'<div class="tb-legend-item" data-layer="{html.escape(o.name)}">'
-                     f"{o.legend}</div>" for o in overlays if o.legend)
+    legend = "".join(
+        f'<div class="tb-legend-item" data-layer="{html.escape(o.name)}">{o.legend}</div>'
+        for o in overlays
+        if o.legend
+    )
     data = {
         "overlays": [
-            {"name": o.name, "bounds": list(o.bounds), "opacity": o.opacity,
-             "visible": o.visible,
-             "url": "data:image/png;base64," + base64.b64encode(o.png).decode("ascii")}
-            for o in overlays],
+            {
+                "name": o.name,
+                "bounds": list(o.bounds),
+                "opacity": o.opacity,
+                "visible": o.visible,
+                "url": "data:image/png;base64," + base64.b64encode(o.png).decode("ascii"),
+            }
+            for o in overlays
+        ],
         "route": dict(route) if route is not None else None,
         "titleHtml": _summary_html(title, route),
         "legendHtml": legend,
@@ -528,26 +577,28 @@ def build_html_map(
     except ValueError as exc:
         raise InputError(f"map data cannot be written as JSON ({exc})") from exc
     js = assets.js.replace("</script", "<\\/script")
-    return "\n".join([
-        "<!DOCTYPE html>",
-        '<html lang="en">',
-        "<head>",
-        '<meta charset="utf-8">',
-        '<meta name="viewport" content="width=device-width, initial-scale=1">',
-        f"<title>{html.escape(title)}</title>",
-        f"<script>{_ERROR_TRAP_JS}</script>",
-        f"<!-- Leaflet {assets.version} (BSD 2-Clause, (c) Volodymyr Agafonkin, CloudMade), "
-        "inlined -->",
-        f"<style>{assets.css}</style>",
-        f"<style>{_PAGE_CSS}</style>",
-        f"<script>{js}</script>",
-        "</head>",
-        "<body>",
-        '<div id="map"></div>',
-        '<pre id="tb-status">pending</pre>',
-        f"<script>window.TB_DATA = {data_js};</script>",
-        f"<script>{_PAGE_JS}</script>",
-        "</body>",
-        "</html>",
-        "",
-    ])
+    return "\n".join(
+        [
+            "<!DOCTYPE html>",
+            '<html lang="en">',
+            "<head>",
+            '<meta charset="utf-8">',
+            '<meta name="viewport" content="width=device-width, initial-scale=1">',
+            f"<title>{html.escape(title)}</title>",
+            f"<script>{_ERROR_TRAP_JS}</script>",
+            f"<!-- Leaflet {assets.version} (BSD 2-Clause, (c) Volodymyr Agafonkin, CloudMade), "
+            "inlined -->",
+            f"<style>{assets.css}</style>",
+            f"<style>{_PAGE_CSS}</style>",
+            f"<script>{js}</script>",
+            "</head>",
+            "<body>",
+            '<div id="map"></div>',
+            '<pre id="tb-status">pending</pre>',
+            f"<script>window.TB_DATA = {data_js};</script>",
+            f"<script>{_PAGE_JS}</script>",
+            "</body>",
+            "</html>",
+            "",
+        ]
+    )

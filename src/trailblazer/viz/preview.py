@@ -20,7 +20,6 @@ from trailblazer.semantic import (
 __all__ = ["feature_preview"]
 
 
-
 def _rgb(c: tuple[int, int, int]) -> tuple[float, ...]:
     """Matplotlib colour (0–1 channels) of a SEMANTIC_COLORS entry (0–255 channels)."""
     return tuple(v / 255.0 for v in c)
@@ -54,40 +53,70 @@ def feature_preview(stack: Raster, title: str | None = None) -> Figure:
     fig = Figure(figsize=(4 * (panel_w + 1.0), 5.2), layout="constrained")
     axes = fig.subplots(1, 4, sharex=True, sharey=True)
     sem = stack.band("semantic")
-    axes[0].imshow(sem, cmap=semantic_cmap(), norm=semantic_norm(), extent=ext,
-                   interpolation="nearest")
+    axes[0].imshow(
+        sem, cmap=semantic_cmap(), norm=semantic_norm(), extent=ext, interpolation="nearest"
+    )
     axes[0].set_title("semantic")
     present = sorted({int(v) for v in np.unique(sem[np.isfinite(sem)])})
-    axes[0].legend(handles=[Patch(color=_rgb(SEMANTIC_COLORS[SemanticClass(c)]),
-                                  label=SEMANTIC_LABELS[SemanticClass(c)])
-                            for c in present if 0 <= c < 6],
-                   loc="lower left", fontsize=7, framealpha=0.8)
+    axes[0].legend(
+        handles=[
+            Patch(
+                color=_rgb(SEMANTIC_COLORS[SemanticClass(c)]),
+                label=SEMANTIC_LABELS[SemanticClass(c)],
+            )
+            for c in present
+            if 0 <= c < 6
+        ],
+        loc="lower left",
+        fontsize=7,
+        framealpha=0.8,
+    )
 
     h = stack.band("height")
     im = axes[1].imshow(h, cmap="terrain", extent=ext, interpolation="nearest")
     if np.isfinite(h).sum() > 4:
-        axes[1].imshow(hillshade(h, stack.grid), cmap="gray", alpha=0.35, extent=ext,
-                       interpolation="nearest")
+        axes[1].imshow(
+            hillshade(h, stack.grid), cmap="gray", alpha=0.35, extent=ext, interpolation="nearest"
+        )
     fig.colorbar(im, ax=axes[1], shrink=0.8, label="m")
     axes[1].set_title("height")
 
-    im = axes[2].imshow(stack.band("slope"), cmap="magma", vmin=0,
-                        vmax=max(5.0, float(np.nanpercentile(stack.band("slope"), 99))
-                                 if np.isfinite(stack.band("slope")).any() else 45.0),
-                        extent=ext, interpolation="nearest")
+    im = axes[2].imshow(
+        stack.band("slope"),
+        cmap="magma",
+        vmin=0,
+        vmax=max(
+            5.0,
+            float(np.nanpercentile(stack.band("slope"), 99))
+            if np.isfinite(stack.band("slope")).any()
+            else 45.0,
+        ),
+        extent=ext,
+        interpolation="nearest",
+    )
     fig.colorbar(im, ax=axes[2], shrink=0.8, label="degrees")
     axes[2].set_title("slope")
 
     inten = stack.band("intensity")
     if np.isfinite(inten).any():
         lo, hi = np.nanpercentile(inten, [1, 99])
-        im = axes[3].imshow(inten, cmap="gray", vmin=lo, vmax=max(hi, lo + 1e-3), extent=ext,
-                            interpolation="nearest")
+        im = axes[3].imshow(
+            inten,
+            cmap="gray",
+            vmin=lo,
+            vmax=max(hi, lo + 1e-3),
+            extent=ext,
+            interpolation="nearest",
+        )
         fig.colorbar(im, ax=axes[3], shrink=0.8, label="0–1 (display stretched 1–99 %)")
         axes[3].set_title("intensity")
     else:
-        axes[3].imshow(hillshade(h, stack.grid) if np.isfinite(h).sum() > 4 else np.zeros_like(h),
-                       cmap="gray", extent=ext, interpolation="nearest")
+        axes[3].imshow(
+            hillshade(h, stack.grid) if np.isfinite(h).sum() > 4 else np.zeros_like(h),
+            cmap="gray",
+            extent=ext,
+            interpolation="nearest",
+        )
         axes[3].set_title("intensity (no LiDAR: hillshade shown)")
     code = stack.grid.crs.to_epsg()
     for ax in axes:

@@ -34,8 +34,7 @@ IMPASSABLE_RGB = (35, 10, 45)
 _WGS84 = "EPSG:4326"
 
 
-def cost_norm(cost: np.ndarray, vmin: float | None = None,
-              vmax: float | None = None) -> Normalize:
+def cost_norm(cost: np.ndarray, vmin: float | None = None, vmax: float | None = None) -> Normalize:
     """The colour scale of a costmap: logarithmic when costs span more than ×20.
 
     The default range is the 1st–99th percentile of the finite costs.
@@ -54,7 +53,10 @@ def cost_norm(cost: np.ndarray, vmin: float | None = None,
 
 
 def costmap_rgba(
-    cost: np.ndarray, norm: Normalize | None = None, *, cmap: str = COST_CMAP,
+    cost: np.ndarray,
+    norm: Normalize | None = None,
+    *,
+    cmap: str = COST_CMAP,
     alpha: float = 1.0,
 ) -> np.ndarray:
     """Colours of a cost array.
@@ -90,8 +92,9 @@ def costmap_rgba(
     return rgba
 
 
-def _on_grid(layer: Raster | np.ndarray, grid: GridSpec, bands: int, what: str,
-             resampling: str) -> np.ndarray:
+def _on_grid(
+    layer: Raster | np.ndarray, grid: GridSpec, bands: int, what: str, resampling: str
+) -> np.ndarray:
     """``layer`` as a float (bands, rows, cols) array on ``grid`` (reprojecting a Raster)."""
     if isinstance(layer, Raster):
         if layer.grid != grid:
@@ -104,8 +107,7 @@ def _on_grid(layer: Raster | np.ndarray, grid: GridSpec, bands: int, what: str,
         if arr.ndim == 3 and arr.shape[-1] in (3, 4) and arr.shape[0] not in (3, 4):
             arr = np.moveaxis(arr, -1, 0)  # (rows, cols, 3) image layout -> band first
     if arr.ndim != 3 or tuple(arr.shape[1:]) != grid.shape or arr.shape[0] < bands:
-        raise InputError(f"{what}: expected {bands} band(s) of shape {grid.shape}, "
-                         f"got {arr.shape}")
+        raise InputError(f"{what}: expected {bands} band(s) of shape {grid.shape}, got {arr.shape}")
     return arr[:bands]
 
 
@@ -183,8 +185,14 @@ def route_figure(
         z = _on_grid(height, grid, 1, "height", "bilinear")[0]
         if np.isfinite(z).sum() > 4:
             hs = hillshade(z, grid)
-            ax.imshow(np.ma.masked_invalid(hs), cmap="gray", vmin=0, vmax=1, extent=ext,
-                      interpolation="bilinear")
+            ax.imshow(
+                np.ma.masked_invalid(hs),
+                cmap="gray",
+                vmin=0,
+                vmax=1,
+                extent=ext,
+                interpolation="bilinear",
+            )
             background = "hillshade"
     a = alpha if background != "none" else 1.0
     ax.imshow(costmap_rgba(cost, norm, alpha=a), extent=ext, interpolation="nearest")
@@ -194,13 +202,28 @@ def route_figure(
         r = _route_xy(route, grid)
         geom = r["geom"]
         ax.plot(r["x"], r["y"], color="white", lw=4.0, solid_capstyle="round", zorder=3)
-        ax.plot(r["x"], r["y"], color="#1f4fd1", lw=2.0, solid_capstyle="round", zorder=4,
-                label=f"route: {_fmt_km(geom.length_m)}, cost {geom.cost:.4g}")
+        ax.plot(
+            r["x"],
+            r["y"],
+            color="#1f4fd1",
+            lw=2.0,
+            solid_capstyle="round",
+            zorder=4,
+            label=f"route: {_fmt_km(geom.length_m)}, cost {geom.cost:.4g}",
+        )
         for i, x, y in zip(geom.waypoint_index.tolist(), r["wx"], r["wy"], strict=True):
-            ax.text(x, y, str(i), ha="center", va="center", fontsize=9, fontweight="bold",
-                    color="white", zorder=6,
-                    bbox={"boxstyle": "circle,pad=0.3", "fc": "#1f4fd1", "ec": "white",
-                          "lw": 1.5})
+            ax.text(
+                x,
+                y,
+                str(i),
+                ha="center",
+                va="center",
+                fontsize=9,
+                fontweight="bold",
+                color="white",
+                zorder=6,
+                bbox={"boxstyle": "circle,pad=0.3", "fc": "#1f4fd1", "ec": "white", "lw": 1.5},
+            )
         ax.legend(loc="lower right", fontsize=8, framealpha=0.85)
     ax.set_xlim(minx, maxx)
     ax.set_ylim(miny, maxy)
