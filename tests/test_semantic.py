@@ -10,7 +10,7 @@ import geopandas as gpd
 import numpy as np
 import pytest
 import shapely
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 from scipy import ndimage
 
@@ -330,6 +330,8 @@ _G10 = grid(res=10.0, w=400.0, h=400.0)
     pts=st.lists(st.tuples(st.floats(40, 360), st.floats(40, 360)), min_size=2, max_size=5),
     width=st.floats(0.3, 60.0),
 )
+# GEOS buffers this short self-overlapping way to less than one disc unless it is noded first.
+@example(pts=[(41.0, 41.0), (42.0, 40.0), (40.0, 40.0), (41.0, 40.0), (41.0, 41.0)], width=22.0)
 def test_rasterizer_property(pts: list[tuple[float, float]], width: float) -> None:
     line_utm = shapely.LineString([(X0 + x, Y0 + y) for x, y in pts])
     if line_utm.length < 1.0:

@@ -47,7 +47,7 @@ from trailblazer.io.dem import read_dem, read_dems_on_grid
 from trailblazer.io.imagery import image_info, read_image
 from trailblazer.io.lidar import iter_lidar_points, lidar_info
 from trailblazer.io.osm import osm_bounds, read_osm
-from trailblazer.io.osm_classes import load_class_table
+from trailblazer.io.osm_classes import OsmClassTable, load_class_table
 from trailblazer.raster import Raster
 from trailblazer.segmentation import segment_image_to_grid
 from trailblazer.segmentation.files import load_segmenter
@@ -228,6 +228,223 @@ def site_grid(
     return GridSpec.from_bounds(inner, resolution, gcrs, align="inward")
 
 
+@dataclass
+class _Elevation:
+    """The elevation layers of the stack, float32, shape (rows, cols).
+
+    Attributes
+    ----------
+    height, slope, intensity : ndarray of float32
+        Metres, degrees and 0–1; NaN where unknown.
+    density : ndarray of float32
+        LiDAR points per m², 0 without LiDAR.
+    datums : dict of str to str
+        Vertical datum of each source (``"lidar"``, ``"dem"``).
+    """
+
+    height: np.ndarray
+    slope: np.ndarray
+    intensity: np.ndarray
+    density: np.ndarray
+    datums: dict[str, str] = field(default_factory=dict)
+
+    @classmethod
+    def empty(cls, shape: tuple[int, int]) -> _Elevation:
+        """No data yet: NaN layers, zero density."""
+        return cls(
+            np.full(shape, np.nan, np.float32),
+            np.full(shape, np.nan, np.float32),
+            np.full(shape, np.nan, np.float32),
+            np.zeros(shape, np.float32),
+        )
+
+
+def _add_lidar(
+    elev: _Elevation,
+    inputs: FeatureInputs,
+    grid: GridSpec,
+    tags: dict[str, str],
+    progress: Callable[[str, int], None] | None,
+) -> None:
+    """Grid the LiDAR tiles into ``elev`` (in place) and record their tags in ``tags``.
+
+    Raises
+    ------
+    NoOverlapError
+        If no LiDAR point falls on the grid.
+    """
+    from trailblazer.features.lidar import grid_lidar
+
+    def lidar_progress(n: int) -> None:
+        if progress is not None:
+            progress("lidar", n)
+
+    chunks = iter_lidar_points(
+        inputs.lidar,
+        grid.crs,
+        crs=inputs.lidar_crs,
+        bounds=grid.bounds,
+        progress=lidar_progress,
+    )
+    try:
+        lid = grid_lidar(chunks, grid, intensity_range=inputs.intensity_range)
+    except NoOverlapError as exc:
+        raise NoOverlapError(
+            f"{', '.join(map(str, inputs.lidar))}: no LiDAR point falls on "
+            f"the requested area {grid.bounds} ({exc})"
+        ) from exc
+    elev.height[:] = lid.band("height")
+    elev.slope[:] = lid.band("slope")
+    elev.intensity[:] = lid.band("intensity")
+    elev.density[:] = np.nan_to_num(lid.band("density"), nan=0.0)
+    elev.datums["lidar"] = lid.tags.get("vertical_datum", "unknown")
+    tags.update({f"lidar_{k}": v for k, v in lid.tags.items()})
+
+
+def _add_dem(elev: _Elevation, inputs: FeatureInputs, grid: GridSpec) -> None:
+    """Fill the height and slope cells of ``elev`` still unknown from the DEMs (in place)."""
+    dem = read_dems_on_grid(inputs.dem, grid)
+    dz = dem.band("height").astype(np.float32)
+    dslope = slope_degrees(dz, grid).astype(np.float32)
+    fill = ~np.isfinite(elev.height)
+    elev.height[fill] = dz[fill]
+    fill = ~np.isfinite(elev.slope)
+    elev.slope[fill] = dslope[fill]
+    elev.datums["dem"] = dem.tags.get("vertical_datum", "unknown")
+
+
+def _record_datums(datums: dict[str, str], tags: dict[str, str]) -> None:
+    """Tag each source's vertical datum; warn when known datums differ."""
+    known = {k: v for k, v in datums.items() if v and v.lower() != "unknown"}
+    if len({_datum_key(v) for v in known.values()}) > 1:
+        log.warning(
+            "combining sources with different vertical datums: %s; heights are not "
+            "corrected between them",
+            ", ".join(f"{k}={v}" for k, v in known.items()),
+        )
+    for k, v in datums.items():
+        tags[f"vertical_datum_{k}"] = v
+
+
+def _osm_layers(
+    osm_path: PathLike,
+    osm_classes: PathLike | None,
+    grid: GridSpec,
+    landcover: np.ndarray,
+    masks: dict[str, np.ndarray],
+) -> tuple[OsmClassTable, np.ndarray | None]:
+    """Burn an OSM extract into ``landcover`` and ``masks`` (float32, in place).
+
+    Parameters
+    ----------
+    osm_path : path
+        The OpenStreetMap extract.
+    osm_classes : path or None
+        TOML table overriding the packaged OSM → class table.
+    grid : GridSpec
+        The stack's grid, shape ``(rows, cols)``.
+    landcover : ndarray of float32, shape (rows, cols)
+        Gets the area codes.
+    masks : dict of str to ndarray of float32, shape (rows, cols)
+        Get the 0/1 masks :data:`LINEAR_BANDS`.
+
+    Returns
+    -------
+    table : OsmClassTable
+        The class table used.
+    fords : ndarray of bool, shape (rows, cols), or None
+        Ford cells (they only decide the composition: a ford stays water).
+
+    Raises
+    ------
+    NoOverlapError
+        If the extract has no feature on the grid.
+    """
+    table = load_class_table(osm_classes)
+    bbox = transform_bounds(grid.bounds, grid.crs, _WGS84)
+    osm = read_osm(osm_path, bbox_lonlat=bbox, area_keys=table.area_keys)
+    if len(osm.features) == 0:
+        raise NoOverlapError(
+            f"{osm_path}: no OpenStreetMap feature on the requested area {grid.bounds}"
+        )
+    burned = rasterize_osm(osm, grid, table)
+    landcover[:] = burned.band("landcover")
+    for b in LINEAR_BANDS:
+        masks[b][:] = burned.band(b)
+    # Fords only decide the composition (a ford stays water); they get no band of their own.
+    fords = burned.band("fords") > 0 if "fords" in burned else None
+    return table, fords
+
+
+def _segmented_landcover(segmenter: PathLike, image_path: PathLike, grid: GridSpec) -> np.ndarray:
+    """Land cover codes on ``grid`` from a segmenter run on an image.
+
+    Parameters
+    ----------
+    segmenter : path
+        SegFormer model directory.
+    image_path : path
+        Georeferenced RGB(+NIR) image.
+    grid : GridSpec
+        The stack's grid, shape ``(rows, cols)``.
+
+    Returns
+    -------
+    ndarray, shape (rows, cols)
+        The segmenter's class codes.
+
+    Raises
+    ------
+    NoOverlapError
+        If the image misses the grid.
+    """
+    model = load_segmenter(segmenter)
+    image = read_image(image_path)
+    grid.require_overlap(image.grid.bounds, image.grid.crs, str(image_path))
+    seg = segment_image_to_grid(model, image, grid)
+    seg_arr: np.ndarray = seg.data[0] if isinstance(seg, Raster) else np.asarray(seg)
+    return seg_arr
+
+
+def _semantic_layers(
+    inputs: FeatureInputs, grid: GridSpec, tags: dict[str, str]
+) -> tuple[np.ndarray, np.ndarray, dict[str, np.ndarray]]:
+    """The semantic, land cover and linear-mask layers, and tag ``semantic_source``.
+
+    Returns
+    -------
+    semantic : ndarray of uint8, shape (rows, cols)
+        Land cover with the OSM linear features composed onto it.
+    landcover : ndarray of float32, shape (rows, cols)
+        Semantic codes before linear features (OSM areas, or the segmenter).
+    masks : dict of str to ndarray of float32, shape (rows, cols)
+        0/1 masks :data:`LINEAR_BANDS`.
+    """
+    shape = grid.shape
+    landcover = np.zeros(shape, np.float32)
+    masks = {b: np.zeros(shape, np.float32) for b in LINEAR_BANDS}
+    semantic_source = "none"
+    table = None
+    fords: np.ndarray | None = None
+    if inputs.osm is not None:
+        table, fords = _osm_layers(inputs.osm, inputs.osm_classes, grid, landcover, masks)
+        semantic_source = "osm"
+    if inputs.segmenter is not None and inputs.image is not None:
+        landcover[:] = _segmented_landcover(inputs.segmenter, inputs.image, grid)
+        semantic_source = "segmenter" + ("+osm" if inputs.osm is not None else "")
+    log.info("semantic layer from: %s", semantic_source)
+    tags["semantic_source"] = semantic_source
+
+    if table is not None:
+        linear = {b: masks[b] > 0 for b in LINEAR_BANDS}
+        if fords is not None:
+            linear["fords"] = fords
+        semantic = compose_semantic(landcover.astype(np.uint8), linear, table)
+    else:
+        semantic = landcover.astype(np.uint8)
+    return semantic, landcover, masks
+
+
 def build_feature_stack(
     inputs: FeatureInputs,
     grid: GridSpec,
@@ -259,113 +476,26 @@ def build_feature_stack(
     """
     if grid.crs.is_geographic:
         raise InputError("the feature grid must be in a projected CRS (metres); use --crs auto")
-    shape = grid.shape
     tags: dict[str, str] = {"resolution_m": f"{grid.cell_size_m[0]:g}"}
-    datums: dict[str, str] = {}
-
-    height = np.full(shape, np.nan, np.float32)
-    slope = np.full(shape, np.nan, np.float32)
-    intensity = np.full(shape, np.nan, np.float32)
-    density = np.zeros(shape, np.float32)
-
+    elev = _Elevation.empty(grid.shape)
     if inputs.lidar:
-        from trailblazer.features.lidar import grid_lidar
-
-        def lidar_progress(n: int) -> None:
-            if progress is not None:
-                progress("lidar", n)
-
-        chunks = iter_lidar_points(
-            inputs.lidar,
-            grid.crs,
-            crs=inputs.lidar_crs,
-            bounds=grid.bounds,
-            progress=lidar_progress,
-        )
-        try:
-            lid = grid_lidar(chunks, grid, intensity_range=inputs.intensity_range)
-        except NoOverlapError as exc:
-            raise NoOverlapError(
-                f"{', '.join(map(str, inputs.lidar))}: no LiDAR point falls on "
-                f"the requested area {grid.bounds} ({exc})"
-            ) from exc
-        height[:] = lid.band("height")
-        slope[:] = lid.band("slope")
-        intensity[:] = lid.band("intensity")
-        density[:] = np.nan_to_num(lid.band("density"), nan=0.0)
-        datums["lidar"] = lid.tags.get("vertical_datum", "unknown")
-        tags.update({f"lidar_{k}": v for k, v in lid.tags.items()})
-
+        _add_lidar(elev, inputs, grid, tags, progress)
     if inputs.dem:
-        dem = read_dems_on_grid(inputs.dem, grid)
-        dz = dem.band("height").astype(np.float32)
-        dslope = slope_degrees(dz, grid).astype(np.float32)
-        fill = ~np.isfinite(height)
-        height[fill] = dz[fill]
-        fill = ~np.isfinite(slope)
-        slope[fill] = dslope[fill]
-        datums["dem"] = dem.tags.get("vertical_datum", "unknown")
+        _add_dem(elev, inputs, grid)
+    _record_datums(elev.datums, tags)
+    semantic, landcover, masks = _semantic_layers(inputs, grid, tags)
 
-    known = {k: v for k, v in datums.items() if v and v.lower() != "unknown"}
-    if len({_datum_key(v) for v in known.values()}) > 1:
-        log.warning(
-            "combining sources with different vertical datums: %s; heights are not "
-            "corrected between them",
-            ", ".join(f"{k}={v}" for k, v in known.items()),
-        )
-    for k, v in datums.items():
-        tags[f"vertical_datum_{k}"] = v
-
-    landcover = np.zeros(shape, np.float32)
-    masks = {b: np.zeros(shape, np.float32) for b in LINEAR_BANDS}
-    semantic_source = "none"
-    table = None
-    fords: np.ndarray | None = None
-    if inputs.osm is not None:
-        table = load_class_table(inputs.osm_classes)
-        bbox = transform_bounds(grid.bounds, grid.crs, _WGS84)
-        osm = read_osm(inputs.osm, bbox_lonlat=bbox, area_keys=table.area_keys)
-        if len(osm.features) == 0:
-            raise NoOverlapError(
-                f"{inputs.osm}: no OpenStreetMap feature on the requested area {grid.bounds}"
-            )
-        burned = rasterize_osm(osm, grid, table)
-        landcover[:] = burned.band("landcover")
-        for b in LINEAR_BANDS:
-            masks[b][:] = burned.band(b)
-        # Fords only decide the composition (a ford stays water); they get no band of their own.
-        fords = burned.band("fords") > 0 if "fords" in burned else None
-        semantic_source = "osm"
-    if inputs.segmenter is not None and inputs.image is not None:
-        model = load_segmenter(inputs.segmenter)
-        image = read_image(inputs.image)
-        grid.require_overlap(image.grid.bounds, image.grid.crs, str(inputs.image))
-        seg = segment_image_to_grid(model, image, grid)
-        seg_arr = seg.data[0] if isinstance(seg, Raster) else np.asarray(seg)
-        landcover[:] = seg_arr
-        semantic_source = "segmenter" + ("+osm" if inputs.osm is not None else "")
-    log.info("semantic layer from: %s", semantic_source)
-    tags["semantic_source"] = semantic_source
-
-    if table is not None:
-        linear = {b: masks[b] > 0 for b in LINEAR_BANDS}
-        if fords is not None:
-            linear["fords"] = fords
-        semantic = compose_semantic(landcover.astype(np.uint8), linear, table)
-    else:
-        semantic = landcover.astype(np.uint8)
-
-    valid = (np.isfinite(height) & np.isfinite(slope)).astype(np.float32)
+    valid = (np.isfinite(elev.height) & np.isfinite(elev.slope)).astype(np.float32)
     if not valid.any() and (inputs.lidar or inputs.dem):
         raise NoOverlapError(f"no elevation data on the requested area {grid.bounds}")
     layers = {
         "semantic": semantic.astype(np.float32),
-        "height": height,
-        "slope": slope,
-        "intensity": intensity,
+        "height": elev.height,
+        "slope": elev.slope,
+        "intensity": elev.intensity,
         "landcover": landcover,
         **masks,
-        "density": density,
+        "density": elev.density,
         "valid": valid,
     }
     data = np.stack([layers[b] for b in FEATURE_BANDS]).astype(np.float32)

@@ -99,6 +99,92 @@ def _is_nan(v: float | None) -> bool:
     return v is not None and isinstance(v, (float, np.floating)) and math.isnan(v)
 
 
+def _float_source(raster: Raster) -> tuple[np.ndarray, float | None, np.dtype[Any]]:
+    """Source array, source nodata and output dtype for a NaN ``dst_nodata``.
+
+    Returns
+    -------
+    src_arr : ndarray, shape (bands, rows, cols)
+        C-contiguous source (bool viewed as uint8; a finite nodata value in
+        float data replaced by NaN, on a copy).
+    src_nodata : float or None
+        Nodata to give GDAL (the integer nodata value, NaN for float data).
+    out_dtype : numpy.dtype
+        float64 for float64 input, else float32.
+    """
+    src = raster.data
+    out_dtype: np.dtype[Any] = np.dtype(np.float64 if src.dtype == np.float64 else np.float32)
+    nd = raster.nodata
+    if np.issubdtype(src.dtype, np.integer) or src.dtype == np.bool_:
+        # GDAL masks the integer nodata value itself and writes floats: no copy.
+        src_arr = np.ascontiguousarray(src if src.dtype != np.bool_ else src.view(np.uint8))
+        src_nodata: float | None = None if nd is None or _is_nan(nd) else float(nd)
+        return src_arr, src_nodata, out_dtype
+    src_arr = np.ascontiguousarray(src)
+    if nd is not None and not _is_nan(nd):
+        # A finite nodata value in float data: make it NaN, so NaN and it are both
+        # missing.
+        src_arr = src_arr.copy()
+        src_arr[src == nd] = np.nan
+    return src_arr, float("nan"), out_dtype
+
+
+def _typed_source(
+    raster: Raster, dst_nodata: float
+) -> tuple[np.ndarray, float | None, np.dtype[Any]]:
+    """Source array, source nodata and output dtype for a finite ``dst_nodata``.
+
+    The dtype is kept (bool becomes uint8).
+
+    Raises
+    ------
+    InputError
+        If ``dst_nodata`` does not fit an integer dtype.
+    """
+    src = raster.data
+    out_dtype = src.dtype
+    if np.issubdtype(out_dtype, np.integer):
+        info = np.iinfo(out_dtype.type)
+        if not (float(dst_nodata).is_integer() and info.min <= dst_nodata <= info.max):
+            raise InputError(f"dst_nodata {dst_nodata} does not fit dtype {out_dtype}")
+    elif out_dtype == np.bool_:
+        src = src.astype(np.uint8)
+        out_dtype = np.dtype(np.uint8)
+    src_arr = np.ascontiguousarray(src)
+    src_nodata = raster.nodata
+    if _is_nan(src_nodata) and not np.issubdtype(src_arr.dtype, np.floating):
+        src_nodata = None
+    return src_arr, src_nodata, out_dtype
+
+
+def _reproject_direct(
+    src: np.ndarray,
+    src_grid: GridSpec,
+    src_nodata: float | None,
+    dst: np.ndarray,
+    grid: GridSpec,
+    dst_nodata: float,
+    method: Resampling,
+    threads: int,
+) -> None:
+    """Warp ``src`` into ``dst`` with :func:`rasterio.warp.reproject` (GDAL's 0.125 px error)."""
+    kwargs: dict[str, Any] = {}
+    if src_nodata is not None:
+        kwargs["src_nodata"] = src_nodata
+    reproject(
+        src,
+        dst,
+        src_transform=src_grid.transform,
+        src_crs=to_rasterio_crs(src_grid.crs),
+        dst_transform=grid.transform,
+        dst_crs=to_rasterio_crs(grid.crs),
+        resampling=method,
+        dst_nodata=dst_nodata,
+        num_threads=threads,
+        **kwargs,
+    )
+
+
 def reproject_raster(
     raster: Raster,
     grid: GridSpec,
@@ -143,55 +229,14 @@ def reproject_raster(
         source dtype cannot hold.
     """
     method = resampling_method(resampling)
-    src = raster.data
-    nan_out = _is_nan(dst_nodata)
-    if nan_out:
-        out_dtype: np.dtype[Any] = np.dtype(np.float64 if src.dtype == np.float64 else np.float32)
-        nd = raster.nodata
-        if np.issubdtype(src.dtype, np.integer) or src.dtype == np.bool_:
-            # GDAL masks the integer nodata value itself and writes floats: no copy.
-            src_arr = np.ascontiguousarray(src if src.dtype != np.bool_ else src.view(np.uint8))
-            src_nodata: float | None = None if nd is None or _is_nan(nd) else float(nd)
-        else:
-            src_arr = np.ascontiguousarray(src)
-            if nd is not None and not _is_nan(nd):
-                # A finite nodata value in float data: make it NaN, so NaN and it are both
-                # missing.
-                src_arr = src_arr.copy()
-                src_arr[src == nd] = np.nan
-            src_nodata = float("nan")
+    if _is_nan(dst_nodata):
+        src_arr, src_nodata, out_dtype = _float_source(raster)
     else:
-        out_dtype = src.dtype
-        if np.issubdtype(out_dtype, np.integer):
-            info = np.iinfo(out_dtype.type)
-            if not (float(dst_nodata).is_integer() and info.min <= dst_nodata <= info.max):
-                raise InputError(f"dst_nodata {dst_nodata} does not fit dtype {out_dtype}")
-        elif out_dtype == np.bool_:
-            src = src.astype(np.uint8)
-            out_dtype = np.dtype(np.uint8)
-        src_arr = np.ascontiguousarray(src)
-        src_nodata = raster.nodata
-        if _is_nan(src_nodata) and not np.issubdtype(src_arr.dtype, np.floating):
-            src_nodata = None
+        src_arr, src_nodata, out_dtype = _typed_source(raster, dst_nodata)
     dst = np.full((raster.count, *grid.shape), dst_nodata, dtype=out_dtype)
-    src_crs, dst_crs = to_rasterio_crs(raster.grid.crs), to_rasterio_crs(grid.crs)
     threads = max(1, int(num_threads))
     if tolerance == GDAL_TOLERANCE:
-        kwargs: dict[str, Any] = {}
-        if src_nodata is not None:
-            kwargs["src_nodata"] = src_nodata
-        reproject(
-            src_arr,
-            dst,
-            src_transform=raster.grid.transform,
-            src_crs=src_crs,
-            dst_transform=grid.transform,
-            dst_crs=dst_crs,
-            resampling=method,
-            dst_nodata=dst_nodata,
-            num_threads=threads,
-            **kwargs,
-        )
+        _reproject_direct(src_arr, raster.grid, src_nodata, dst, grid, dst_nodata, method, threads)
     else:
         # rasterio.warp.reproject always uses GDAL's 0.125 px approximation; a warped VRT
         # over an in-memory copy takes any error threshold.

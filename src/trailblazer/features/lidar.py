@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Iterable
+from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -32,6 +33,118 @@ logger = logging.getLogger(__name__)
 LIDAR_BANDS = ("height", "intensity", "count", "density", "ground", "slope")
 
 GROUND_CLASS = 2
+
+
+@dataclass
+class _Sums:
+    """Per-cell sums of a point stream.
+
+    Attributes
+    ----------
+    acc : CellAccumulator
+        All points: ``z`` (m) and ``intensity``.
+    gacc : CellAccumulator
+        Ground points (class 2): ``z`` (m).
+    imax : float
+        Largest intensity read (``-inf`` without points).
+    read : int
+        Points read (on the grid or not).
+    datums : set of str
+        Vertical datums the chunks name.
+    """
+
+    acc: CellAccumulator
+    gacc: CellAccumulator
+    imax: float = -np.inf
+    read: int = 0
+    datums: set[str] = field(default_factory=set)
+
+
+def _accumulate(chunks: Iterable[PointChunk], grid: GridSpec) -> _Sums:
+    """Add every chunk's points to per-cell accumulators on ``grid``.
+
+    Raises
+    ------
+    NoOverlapError
+        If no point falls on the grid.
+    """
+    s = _Sums(
+        CellAccumulator(grid, ("z", "intensity"), minmax=False),
+        CellAccumulator(grid, ("z",), minmax=False),
+    )
+    for ch in chunks:
+        seen = getattr(ch, "intensity_max_read", None)
+        if seen is not None:
+            s.imax = max(s.imax, float(seen))
+        if len(ch) == 0:
+            continue
+        s.read += len(ch)
+        s.imax = max(s.imax, float(np.max(ch.intensity)))
+        if ch.vertical_datum:
+            s.datums.add(ch.vertical_datum)
+        s.acc.add(ch.x, ch.y, z=ch.z, intensity=ch.intensity)
+        g = ch.classification == GROUND_CLASS
+        if g.any():
+            s.gacc.add(ch.x[g], ch.y[g], z=ch.z[g])
+    if s.acc.points_inside == 0:
+        raise NoOverlapError(
+            f"no LiDAR points fall on the grid ({s.read} points read, grid {grid.bounds})"
+        )
+    return s
+
+
+def _intensity_bounds(
+    intensity_range: tuple[float, float] | None, imax: float
+) -> tuple[float, float]:
+    """``(lo, hi)`` of the intensity mapped to 0..1: ``intensity_range``, or ``(0, imax)``.
+
+    Raises
+    ------
+    InputError
+        If the range is empty.
+    """
+    if intensity_range is None:
+        intensity_range = (0.0, imax if imax > 0 else 1.0)
+    lo, hi = (float(v) for v in intensity_range)
+    if not hi > lo:
+        raise InputError(f"intensity range is empty: {intensity_range}")
+    return lo, hi
+
+
+def _ground(
+    s: _Sums, count: np.ndarray, height: np.ndarray, fill_max_distance_cells: float | None
+) -> tuple[np.ndarray, str]:
+    """The ground surface, holes filled inside the data footprint, and its source.
+
+    Parameters
+    ----------
+    s : _Sums
+        The accumulated points.
+    count : ndarray, shape (rows, cols)
+        Points per cell.
+    height : ndarray of float, shape (rows, cols)
+        Mean z of all points (m), NaN where none: the ground without class-2 points.
+    fill_max_distance_cells : float or None
+        Limit for filling holes (None: fill every hole inside the footprint).
+
+    Returns
+    -------
+    ground : ndarray of float, shape (rows, cols)
+        Metres; NaN outside the footprint (cells with points plus enclosed empty areas).
+    source : str
+        ``"class 2"`` or ``"all points (no ground class)"``.
+    """
+    footprint = ndimage.binary_fill_holes(count > 0)
+    if s.gacc.points_inside > 0:
+        source = "class 2"
+        ground_raw = s.gacc.mean("z")
+    else:
+        source = "all points (no ground class)"
+        logger.info("no ground-classified points on the grid; ground = mean height")
+        ground_raw = height
+    ground = fill_holes(ground_raw, max_distance_cells=fill_max_distance_cells)
+    ground[~footprint] = np.nan
+    return ground, source
 
 
 def grid_lidar(
@@ -79,61 +192,27 @@ def grid_lidar(
     InputError
         If the intensity range is empty.
     """
-    acc = CellAccumulator(grid, ("z", "intensity"), minmax=False)
-    gacc = CellAccumulator(grid, ("z",), minmax=False)
-    imax, read = -np.inf, 0
-    datums: set[str] = set()
-    for ch in chunks:
-        seen = getattr(ch, "intensity_max_read", None)
-        if seen is not None:
-            imax = max(imax, float(seen))
-        if len(ch) == 0:
-            continue
-        read += len(ch)
-        imax = max(imax, float(np.max(ch.intensity)))
-        if ch.vertical_datum:
-            datums.add(ch.vertical_datum)
-        acc.add(ch.x, ch.y, z=ch.z, intensity=ch.intensity)
-        g = ch.classification == GROUND_CLASS
-        if g.any():
-            gacc.add(ch.x[g], ch.y[g], z=ch.z[g])
-    if acc.points_inside == 0:
-        raise NoOverlapError(
-            f"no LiDAR points fall on the grid ({read} points read, grid {grid.bounds})"
-        )
-    if intensity_range is None:
-        intensity_range = (0.0, imax if imax > 0 else 1.0)
-    lo, hi = (float(v) for v in intensity_range)
-    if not hi > lo:
-        raise InputError(f"intensity range is empty: {intensity_range}")
+    s = _accumulate(chunks, grid)
+    lo, hi = _intensity_bounds(intensity_range, s.imax)
+    acc, gacc = s.acc, s.gacc
 
     count = acc.count()
     height = acc.mean("z")
     inten = np.clip((acc.mean("intensity") - lo) / (hi - lo), 0.0, 1.0)
     dx, dy = grid.cell_sizes_m()
     density = count / (dx * dy)[:, None]
-
-    footprint = ndimage.binary_fill_holes(count > 0)
-    if gacc.points_inside > 0:
-        source = "class 2"
-        ground_raw = gacc.mean("z")
-    else:
-        source = "all points (no ground class)"
-        logger.info("no ground-classified points on the grid; ground = mean height")
-        ground_raw = height
-    ground = fill_holes(ground_raw, max_distance_cells=fill_max_distance_cells)
-    ground[~footprint] = np.nan
+    ground, source = _ground(s, count, height, fill_max_distance_cells)
     slope = slope_degrees(ground, grid)
 
     data = np.stack([height, inten, count.astype(np.float64), density, ground, slope])
     tags = {
-        "vertical_datum": ", ".join(sorted(datums)) if datums else "unknown",
+        "vertical_datum": ", ".join(sorted(s.datums)) if s.datums else "unknown",
         "units": "height,ground: m; intensity: 0-1; count: points; density: points/m2; "
         "slope: degrees",
         "intensity_range": f"{lo:g},{hi:g}",
         "point_count": str(acc.points_inside),
         "ground_point_count": str(gacc.points_inside),
-        "points_read": str(read),
+        "points_read": str(s.read),
         "ground_source": source,
     }
     return Raster(data.astype(np.float32), grid, LIDAR_BANDS, float("nan"), tags)

@@ -21,6 +21,7 @@ from __future__ import annotations
 import logging
 import math
 from collections.abc import Iterable, Mapping
+from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -94,6 +95,178 @@ def _underground(tags: Mapping[str, str]) -> bool:
     return v is not None and v not in ("no", "building_passage")
 
 
+def _check_projected(grid: GridSpec) -> None:
+    """Raise :class:`CRSError` unless ``grid`` is in a projected CRS (widths are metres)."""
+    if grid.crs.is_geographic:
+        raise CRSError(
+            f"rasterize_osm needs a projected grid (widths are in metres); got "
+            f"{grid.crs.name!r}: make the grid with a UTM CRS, e.g. "
+            f"GridSpec.from_bounds(..., crs='auto', bounds_crs='EPSG:4326')"
+        )
+
+
+def _features_near_grid(osm: OsmData, grid: GridSpec) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The features near ``grid``, reprojected to its CRS.
+
+    Features are kept when they intersect the grid's lon/lat box grown by
+    0.01° (a margin for the widest buffer), before any reprojection.
+
+    Returns
+    -------
+    categories : ndarray of object, shape (n,)
+        The ``category`` column.
+    tags : ndarray of object, shape (n,)
+        The ``tags`` dicts.
+    geoms : ndarray of object, shape (n,)
+        Shapely geometries in the grid CRS.
+    """
+    feats = osm.features
+    lon0, lat0, lon1, lat1 = transform_bounds(grid.bounds, grid.crs, "EPSG:4326")
+    pad = 0.01
+    near = shapely.box(lon0 - pad, lat0 - pad, lon1 + pad, lat1 + pad)
+    geoms_all = np.asarray(feats.geometry.array, dtype=object)
+    keep = np.flatnonzero(shapely.intersects(geoms_all, near))
+    categories = feats["category"].to_numpy()[keep]
+    tags_col = feats["tags"].to_numpy()[keep]
+    return categories, tags_col, _to_grid_crs(geoms_all[keep], grid)
+
+
+@dataclass
+class _Classified:
+    """Features sorted by what they burn (one table lookup per feature).
+
+    Attributes
+    ----------
+    line_band, line_geom, line_width, line_ford : list
+        Per linear way: its band name, grid-CRS geometry, width (metres) and
+        whether it is a highway tagged ``ford=*``.
+    area_code, area_geom : list
+        Per area with a class: its semantic code and geometry.
+    building_geom : list
+        Building geometries.
+    ford_points : list
+        Ford node geometries.
+    """
+
+    line_band: list[str] = field(default_factory=list)
+    line_geom: list[Any] = field(default_factory=list)
+    line_width: list[float] = field(default_factory=list)
+    line_ford: list[bool] = field(default_factory=list)
+    area_code: list[int] = field(default_factory=list)
+    area_geom: list[Any] = field(default_factory=list)
+    building_geom: list[Any] = field(default_factory=list)
+    ford_points: list[Any] = field(default_factory=list)
+
+
+def _classify(
+    categories: np.ndarray, tags_col: np.ndarray, geoms: np.ndarray, table: OsmClassTable
+) -> _Classified:
+    """Sort features into lines, areas, buildings and ford nodes.
+
+    Parameters
+    ----------
+    categories, tags_col, geoms : ndarray of object, shape (n,)
+        As from :func:`_features_near_grid`.
+    table : OsmClassTable
+        Tag -> class/band/width table.
+
+    Returns
+    -------
+    _Classified
+        Tunnels, culverts and ``area=yes`` highways are left out.
+    """
+    out = _Classified()
+    for cat, tags, geom in zip(categories, tags_col, geoms, strict=True):
+        if cat in ("highway", "waterway"):
+            if _underground(tags) or (cat == "highway" and tags.get("area") == "yes"):
+                continue
+            lc = table.line_class(tags)
+            if lc is None:
+                continue
+            out.line_band.append(lc.band)
+            out.line_geom.append(geom)
+            out.line_width.append(lc.width_for(tags))
+            out.line_ford.append(cat == "highway" and _flag(tags, "ford"))
+        elif cat == "ford":
+            out.ford_points.append(geom)
+        else:
+            code = table.area_code(tags)
+            if code > 0:
+                out.area_code.append(code)
+                out.area_geom.append(geom)
+            if cat == "building":
+                out.building_geom.append(geom)
+    return out
+
+
+def _burn_landcover(landcover: np.ndarray, feats: _Classified, grid: GridSpec) -> None:
+    """Burn area codes into ``landcover`` (uint8, shape (rows, cols)) in place.
+
+    Class by class, ascending, so where areas overlap the highest code wins.
+    """
+    codes = np.asarray(feats.area_code, dtype=np.int64)
+    ageoms = np.asarray(feats.area_geom, dtype=object)
+    for code in np.unique(codes):
+        mask = _burn(ageoms[codes == code], grid, all_touched=False)
+        landcover[mask.astype(bool)] = code
+
+
+def _line_buffers(lgeoms: np.ndarray, widths: np.ndarray, units_per_m: float) -> np.ndarray:
+    """Buffers of ways by width / 2, grown to contain the exact buffer.
+
+    Parameters
+    ----------
+    lgeoms : ndarray of object, shape (n,)
+        Line geometries in the grid CRS.
+    widths : ndarray of float64, shape (n,)
+        Way widths, metres.
+    units_per_m : float
+        Grid CRS units per metre.
+
+    Returns
+    -------
+    ndarray of object, shape (n,)
+        Polygons.
+    """
+    if not lgeoms.size:
+        return np.empty(0, dtype=object)
+    # Buffer polygons approximate round caps and joins with chords, and GEOS simplifies
+    # offset curves by up to 1 % of the distance; enlarging the radius by
+    # 1 / cos(half the chord angle) + 1 % makes the polygon contain the exact buffer.
+    grow = 1.0 / math.cos(math.pi / (4 * _QUAD_SEGS)) + 0.01
+    radius = widths * (units_per_m / 2.0) * grow
+    # Noded first: GEOS buffers a short self-overlapping way to less than one disc.
+    out: np.ndarray = shapely.buffer(shapely.node(lgeoms), radius, quad_segs=_QUAD_SEGS)
+    return out
+
+
+def _burn_lines(
+    bands: dict[str, np.ndarray], feats: _Classified, grid: GridSpec, units_per_m: float
+) -> None:
+    """Burn the linear bands and the fords into ``bands`` (uint8 masks) in place.
+
+    A cell is set when its centre lies in the way's buffer (width / 2) or the
+    way's centre line crosses it; ford nodes set the cells they touch.
+    """
+    lgeoms = np.asarray(feats.line_geom, dtype=object)
+    lbands = np.asarray(feats.line_band, dtype=object)
+    fords = np.asarray(feats.line_ford, dtype=bool)
+    widths = np.asarray(feats.line_width, dtype=np.float64)
+    buffers = _line_buffers(lgeoms, widths, units_per_m)
+    for band in LINE_BANDS:
+        sel = lbands == band
+        if sel.any():
+            bands[band] = _burn(buffers[sel], grid, all_touched=False) | _burn(
+                lgeoms[sel], grid, all_touched=True
+            )
+    if fords.any():
+        bands["fords"] |= _burn(buffers[fords], grid, all_touched=False) | _burn(
+            lgeoms[fords], grid, all_touched=True
+        )
+    if feats.ford_points:
+        bands["fords"] |= _burn(feats.ford_points, grid, all_touched=True)
+
+
 def rasterize_osm(osm: OsmData, grid: GridSpec, table: OsmClassTable) -> Raster:
     """Burn OSM features onto a projected grid.
 
@@ -127,99 +300,21 @@ def rasterize_osm(osm: OsmData, grid: GridSpec, table: OsmClassTable) -> Raster:
     CRSError
         If the grid CRS is geographic.
     """
-    if grid.crs.is_geographic:
-        raise CRSError(
-            f"rasterize_osm needs a projected grid (widths are in metres); got "
-            f"{grid.crs.name!r}: make the grid with a UTM CRS, e.g. "
-            f"GridSpec.from_bounds(..., crs='auto', bounds_crs='EPSG:4326')"
-        )
+    _check_projected(grid)
     units_per_m = grid.res[0] / grid.cell_size_m[0]
-    feats = osm.features
     bands = {name: np.zeros(grid.shape, dtype=np.uint8) for name in OSM_BANDS}
-    if len(feats) == 0:
+    if len(osm.features) == 0:
         return _as_raster(bands, grid)
-
-    # Keep features near the grid before reprojecting (a margin for the widest buffer).
-    lon0, lat0, lon1, lat1 = transform_bounds(grid.bounds, grid.crs, "EPSG:4326")
-    pad = 0.01
-    near = shapely.box(lon0 - pad, lat0 - pad, lon1 + pad, lat1 + pad)
-    geoms_all = np.asarray(feats.geometry.array, dtype=object)
-    keep = np.flatnonzero(shapely.intersects(geoms_all, near))
-    categories = feats["category"].to_numpy()[keep]
-    tags_col = feats["tags"].to_numpy()[keep]
-    geoms = _to_grid_crs(geoms_all[keep], grid)
-
-    # Classify (one dictionary lookup per feature, not per cell).
-    line_band: list[str] = []
-    line_geom: list[Any] = []
-    line_width: list[float] = []
-    line_ford: list[bool] = []
-    area_code: list[int] = []
-    area_geom: list[Any] = []
-    building_geom: list[Any] = []
-    ford_points: list[Any] = []
-    for cat, tags, geom in zip(categories, tags_col, geoms, strict=True):
-        if cat in ("highway", "waterway"):
-            if _underground(tags) or (cat == "highway" and tags.get("area") == "yes"):
-                continue
-            lc = table.line_class(tags)
-            if lc is None:
-                continue
-            line_band.append(lc.band)
-            line_geom.append(geom)
-            line_width.append(lc.width_for(tags))
-            line_ford.append(cat == "highway" and _flag(tags, "ford"))
-        elif cat == "ford":
-            ford_points.append(geom)
-        else:
-            code = table.area_code(tags)
-            if code > 0:
-                area_code.append(code)
-                area_geom.append(geom)
-            if cat == "building":
-                building_geom.append(geom)
-
-    # Land cover: burn class by class, ascending, so the highest class wins.
-    codes = np.asarray(area_code, dtype=np.int64)
-    ageoms = np.asarray(area_geom, dtype=object)
-    landcover = bands["landcover"]
-    for code in np.unique(codes):
-        mask = _burn(ageoms[codes == code], grid, all_touched=False)
-        landcover[mask.astype(bool)] = code
-    bands["buildings"] = _burn(building_geom, grid, all_touched=False)
-
-    # Linear bands: buffer by width / 2 (centre rule) plus the centre line's cells.
-    lgeoms = np.asarray(line_geom, dtype=object)
-    lbands = np.asarray(line_band, dtype=object)
-    # Buffer polygons approximate round caps and joins with chords, and GEOS simplifies
-    # offset curves by up to 1 % of the distance; enlarging the radius by
-    # 1 / cos(half the chord angle) + 1 % makes the polygon contain the exact buffer.
-    grow = 1.0 / math.cos(math.pi / (4 * _QUAD_SEGS)) + 0.01
-    radius = np.asarray(line_width, dtype=np.float64) * (units_per_m / 2.0) * grow
-    fords = np.asarray(line_ford, dtype=bool)
-    buffers = (
-        shapely.buffer(lgeoms, radius, quad_segs=_QUAD_SEGS)
-        if lgeoms.size
-        else np.empty(0, dtype=object)
-    )
-    for band in LINE_BANDS:
-        sel = lbands == band
-        if sel.any():
-            bands[band] = _burn(buffers[sel], grid, all_touched=False) | _burn(
-                lgeoms[sel], grid, all_touched=True
-            )
-    if fords.any():
-        bands["fords"] |= _burn(buffers[fords], grid, all_touched=False) | _burn(
-            lgeoms[fords], grid, all_touched=True
-        )
-    if ford_points:
-        bands["fords"] |= _burn(ford_points, grid, all_touched=True)
+    feats = _classify(*_features_near_grid(osm, grid), table)
+    _burn_landcover(bands["landcover"], feats, grid)
+    bands["buildings"] = _burn(feats.building_geom, grid, all_touched=False)
+    _burn_lines(bands, feats, grid, units_per_m)
     log.debug(
         "rasterized %d areas, %d lines, %d buildings, %d ford nodes onto %s",
-        len(area_geom),
-        len(line_geom),
-        len(building_geom),
-        len(ford_points),
+        len(feats.area_geom),
+        len(feats.line_geom),
+        len(feats.building_geom),
+        len(feats.ford_points),
         grid,
     )
     return _as_raster(bands, grid)
@@ -231,6 +326,44 @@ def _as_raster(bands: Mapping[str, np.ndarray], grid: GridSpec) -> Raster:
 
 
 # ------------------------------------------------------------------------ compose
+def _masks_in_use(
+    masks: Mapping[str, np.ndarray], exclude: Iterable[str], shape: tuple[int, ...]
+) -> dict[str, np.ndarray]:
+    """The masks not excluded, as bool arrays, after checking names and shapes.
+
+    Parameters
+    ----------
+    masks : mapping of str to ndarray, shape (rows, cols)
+        0/1 masks by band name.
+    exclude : iterable of str
+        Band names to leave out.
+    shape : tuple of int
+        The land cover's shape ``(rows, cols)``, which every mask must have.
+
+    Returns
+    -------
+    dict of str to ndarray of bool, shape (rows, cols)
+
+    Raises
+    ------
+    InputError
+        For an unknown mask or excluded band name, or a mask of another shape.
+    """
+    known = {*LINE_BANDS, "fords", "buildings"}
+    excluded = set(exclude)
+    bad = (set(masks) | excluded) - known
+    if bad:
+        raise InputError(f"unknown semantic band(s) {sorted(bad)}; known: {sorted(known)}")
+    use: dict[str, np.ndarray] = {}
+    for name, m in masks.items():
+        arr = np.asarray(m)
+        if arr.shape != shape:
+            raise InputError(f"mask {name!r} has shape {arr.shape}, landcover {shape}")
+        if name not in excluded:
+            use[name] = arr.astype(bool)
+    return use
+
+
 def compose_semantic(
     landcover: np.ndarray,
     masks: Mapping[str, np.ndarray],
@@ -289,19 +422,7 @@ def compose_semantic(
     lc = np.asarray(landcover)
     if lc.ndim != 2:
         raise InputError(f"landcover must be 2-D, got shape {lc.shape}")
-    known = {*LINE_BANDS, "fords", "buildings"}
-    excluded = set(exclude)
-    bad = (set(masks) | excluded) - known
-    if bad:
-        raise InputError(f"unknown semantic band(s) {sorted(bad)}; known: {sorted(known)}")
-    use: dict[str, np.ndarray] = {}
-    for name, m in masks.items():
-        arr = np.asarray(m)
-        if arr.shape != lc.shape:
-            raise InputError(f"mask {name!r} has shape {arr.shape}, landcover {lc.shape}")
-        if name not in excluded:
-            use[name] = arr.astype(bool)
-
+    use = _masks_in_use(masks, exclude, lc.shape)
     out = lc.astype(np.uint8, copy=True)
     if "waterways" in use:
         out[use["waterways"]] = table.band_code("waterways")

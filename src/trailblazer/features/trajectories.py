@@ -54,6 +54,8 @@ from trailblazer.errors import InputError
 from trailblazer.grid import GridSpec, transform_points
 
 if TYPE_CHECKING:
+    import geopandas as gpd
+
     from trailblazer.io.gpx import GpxTrack
     from trailblazer.io.osm import OsmData
 
@@ -510,6 +512,153 @@ def gpx_trajectories(
     return out
 
 
+def _matching_ways(osm: OsmData, wanted: set[str]) -> gpd.GeoDataFrame:
+    """The line features (LineString/MultiLineString) whose kind or a tag is in ``wanted``.
+
+    Returns
+    -------
+    geopandas.GeoDataFrame
+        Rows of ``osm.features`` (possibly none).
+    """
+    feats = osm.features
+    lines = feats[feats.geometry.geom_type.isin(["LineString", "MultiLineString"])]
+    kinds = lines["kind"].to_numpy()
+    tag_col = lines["tags"].to_numpy()
+    hit = np.array(
+        [
+            k in wanted or any(f"{tk}={tv}" in wanted for tk, tv in t.items())
+            for k, t in zip(kinds, tag_col, strict=True)
+        ],
+        dtype=bool,
+    )
+    return lines[hit]
+
+
+def _projected_parts(lines: np.ndarray, grid: GridSpec) -> tuple[np.ndarray, np.ndarray]:
+    """Vertices of single-part lines as fractional grid ``(row, col)``, split by line.
+
+    Parameters
+    ----------
+    lines : ndarray of object, shape (n,)
+        LineStrings in EPSG:4326.
+    grid : GridSpec
+
+    Returns
+    -------
+    rc : ndarray of float64, shape (K, 2)
+        All vertices, line after line.
+    bounds : ndarray of int, shape (n + 1,)
+        Line ``k``'s vertices are ``rc[bounds[k] : bounds[k + 1]]``.
+    """
+    import shapely
+
+    coords, part_of = shapely.get_coordinates(lines, return_index=True)
+    r, c = project_lonlat(coords[:, 0], coords[:, 1], grid)
+    rc = np.column_stack([r, c])
+    bounds = np.searchsorted(part_of, np.arange(len(lines) + 1))
+    return rc, bounds
+
+
+def _merged_trajectories(
+    geoms: np.ndarray, grid: GridSpec, wanted: set[str], max_loop_cells: int, min_cells: int
+) -> list[Trajectory]:
+    """Cell paths of the ways ``geoms`` joined where they continue one another.
+
+    Parameters
+    ----------
+    geoms : ndarray of object, shape (n,)
+        The ways' (Multi)LineStrings in EPSG:4326.
+    grid : GridSpec
+    wanted : set of str
+        The ``key=value`` tags; their sorted ``|``-join is each path's ``kind``.
+    max_loop_cells, min_cells : int
+        See :func:`polyline_cells`.
+
+    Returns
+    -------
+    list of Trajectory
+    """
+    import shapely
+
+    merged = shapely.get_parts(
+        shapely.line_merge(shapely.multilinestrings(shapely.get_parts(geoms)))
+    )
+    kind_all = "|".join(sorted(wanted))
+    rc, bounds = _projected_parts(merged, grid)
+    out: list[Trajectory] = []
+    for k in range(len(merged)):  # one iteration per merged line (not per point)
+        for p in polyline_cells(
+            rc[bounds[k] : bounds[k + 1]],
+            grid.shape,
+            max_loop_cells=max_loop_cells,
+            min_cells=min_cells,
+        ):
+            out.append(Trajectory(p, f"osm merged line {k}", kind_all))
+    log.info(
+        "%d OSM way(s) with %s, merged into %d line(s) -> %d cell path(s) on the grid",
+        len(geoms),
+        kind_all,
+        len(merged),
+        len(out),
+    )
+    return out
+
+
+def _wanted_kind(kind: str, tags: dict[str, str], wanted: set[str]) -> str:
+    """``kind`` if wanted, else the first of the feature's ``key=value`` tags that is."""
+    if kind in wanted:
+        return kind
+    return next(f"{tk}={tv}" for tk, tv in tags.items() if f"{tk}={tv}" in wanted)
+
+
+def _separate_trajectories(
+    sel: gpd.GeoDataFrame, grid: GridSpec, wanted: set[str], max_loop_cells: int, min_cells: int
+) -> list[Trajectory]:
+    """Cell paths of each way of ``sel`` on its own.
+
+    Parameters
+    ----------
+    sel : geopandas.GeoDataFrame
+        The matching ways (rows of :attr:`OsmData.features`).
+    grid : GridSpec
+    wanted : set of str
+        The ``key=value`` tags; each path's ``kind`` is the way's matching one.
+    max_loop_cells, min_cells : int
+        See :func:`polyline_cells`.
+
+    Returns
+    -------
+    list of Trajectory
+    """
+    import shapely
+
+    geoms = np.asarray(sel.geometry.array, dtype=object)
+    parts, feat_of = shapely.get_parts(geoms, return_index=True)
+    rc, bounds = _projected_parts(parts, grid)
+    kinds = sel["kind"].to_numpy()
+    tag_col = sel["tags"].to_numpy()
+    ids = sel["osm_id"].to_numpy()
+    otypes = sel["osm_type"].to_numpy()
+    out: list[Trajectory] = []
+    for k in range(len(parts)):  # one iteration per way (not per point)
+        feat = int(feat_of[k])
+        kind = _wanted_kind(str(kinds[feat]), tag_col[feat], wanted)
+        for p in polyline_cells(
+            rc[bounds[k] : bounds[k + 1]],
+            grid.shape,
+            max_loop_cells=max_loop_cells,
+            min_cells=min_cells,
+        ):
+            out.append(Trajectory(p, f"osm {otypes[feat]} {ids[feat]}", kind))
+    log.info(
+        "%d OSM way(s) with %s -> %d cell path(s) on the grid",
+        len(sel),
+        ",".join(sorted(wanted)),
+        len(out),
+    )
+    return out
+
+
 def osm_way_trajectories(
     osm: OsmData,
     grid: GridSpec,
@@ -540,81 +689,16 @@ def osm_way_trajectories(
     list of Trajectory
         ``kind`` is the matching ``key=value``; parts off the grid are dropped.
     """
-    import shapely
-
     wanted = {f"{k}={v}" for k, v in tags}
-    feats = osm.features
-    if len(feats) == 0:
+    if len(osm.features) == 0:
         return []
-    lines = feats[feats.geometry.geom_type.isin(["LineString", "MultiLineString"])]
-    kinds = lines["kind"].to_numpy()
-    tag_col = lines["tags"].to_numpy()
-    hit = np.array(
-        [
-            k in wanted or any(f"{tk}={tv}" in wanted for tk, tv in t.items())
-            for k, t in zip(kinds, tag_col, strict=True)
-        ],
-        dtype=bool,
-    )
-    sel = lines[hit]
+    sel = _matching_ways(osm, wanted)
     if len(sel) == 0:
         return []
-    geoms = np.asarray(sel.geometry.array, dtype=object)
     if merge:
-        merged = shapely.get_parts(
-            shapely.line_merge(shapely.multilinestrings(shapely.get_parts(geoms)))
-        )
-        kind_all = "|".join(sorted(wanted))
-        coords, part_of = shapely.get_coordinates(merged, return_index=True)
-        r, c = project_lonlat(coords[:, 0], coords[:, 1], grid)
-        rc = np.column_stack([r, c])
-        bounds = np.searchsorted(part_of, np.arange(len(merged) + 1))
-        out_m: list[Trajectory] = []
-        for k in range(len(merged)):  # one iteration per merged line (not per point)
-            for p in polyline_cells(
-                rc[bounds[k] : bounds[k + 1]],
-                grid.shape,
-                max_loop_cells=max_loop_cells,
-                min_cells=min_cells,
-            ):
-                out_m.append(Trajectory(p, f"osm merged line {k}", kind_all))
-        log.info(
-            "%d OSM way(s) with %s, merged into %d line(s) -> %d cell path(s) on the grid",
-            len(sel),
-            kind_all,
-            len(merged),
-            len(out_m),
-        )
-        return out_m
-    parts = shapely.get_parts(geoms, return_index=True)
-    coords, part_of = shapely.get_coordinates(parts[0], return_index=True)
-    r, c = project_lonlat(coords[:, 0], coords[:, 1], grid)
-    rc = np.column_stack([r, c])
-    bounds = np.searchsorted(part_of, np.arange(len(parts[0]) + 1))
-    ids = sel["osm_id"].to_numpy()
-    otypes = sel["osm_type"].to_numpy()
-    out: list[Trajectory] = []
-    for k in range(len(parts[0])):  # one iteration per way (not per point)
-        feat = int(parts[1][k])
-        kind = str(kinds[hit][feat])
-        if kind not in wanted:
-            kind = next(
-                f"{tk}={tv}" for tk, tv in tag_col[hit][feat].items() if f"{tk}={tv}" in wanted
-            )
-        for p in polyline_cells(
-            rc[bounds[k] : bounds[k + 1]],
-            grid.shape,
-            max_loop_cells=max_loop_cells,
-            min_cells=min_cells,
-        ):
-            out.append(Trajectory(p, f"osm {otypes[feat]} {ids[feat]}", kind))
-    log.info(
-        "%d OSM way(s) with %s -> %d cell path(s) on the grid",
-        len(sel),
-        ",".join(sorted(wanted)),
-        len(out),
-    )
-    return out
+        geoms = np.asarray(sel.geometry.array, dtype=object)
+        return _merged_trajectories(geoms, grid, wanted, max_loop_cells, min_cells)
+    return _separate_trajectories(sel, grid, wanted, max_loop_cells, min_cells)
 
 
 # ---------------------------------------------------------------- segments

@@ -272,6 +272,174 @@ def _needed_window(meta: _DemMeta, grid: GridSpec, path: object) -> Window:
     return Window(r0, c0, r1 - r0, c1 - c0)
 
 
+def _path_list(
+    paths: Sequence[str | os.PathLike[str]] | str | os.PathLike[str], mosaic: str
+) -> list[str | os.PathLike[str]]:
+    """``paths`` as a non-empty list, after checking ``mosaic``.
+
+    Raises
+    ------
+    InputFileError
+        If no path is given.
+    InputError
+        If ``mosaic`` is not ``"first"`` or ``"mean"``.
+    """
+    if isinstance(paths, (str, os.PathLike)):
+        paths = [paths]
+    if not paths:
+        raise InputFileError("<none>", "no DEM files given")
+    if mosaic not in ("first", "mean"):
+        raise InputError(f"mosaic must be 'first' or 'mean', got {mosaic!r}")
+    return list(paths)
+
+
+def _read_window(
+    path: str | os.PathLike[str],
+    grid: GridSpec,
+    height_units: str,
+    several: bool,
+    skipped: list[tuple[str, TrailblazerError]],
+) -> tuple[Raster, _DemMeta] | None:
+    """One DEM's heights over the window covering ``grid``, on its native lattice.
+
+    Parameters
+    ----------
+    path : path-like
+        The DEM.
+    grid : GridSpec
+        Target grid.
+    height_units : str
+        As in :func:`read_dem`.
+    several : bool
+        Whether other DEMs are read too: then a DEM missing the grid, or with
+        only nodata on it, is appended to ``skipped`` and None returned.
+    skipped : list of (str, TrailblazerError)
+        Gets the skipped DEMs and why.
+
+    Returns
+    -------
+    (Raster, _DemMeta) or None
+        One float32 band ``height`` in metres, shape ``(1, rows, cols)``, and
+        the file's metadata; None when skipped.
+    """
+    with _open(path) as ds:
+        meta = _meta(ds, path, height_units)
+        try:
+            win = _needed_window(meta, grid, path)
+        except NoOverlapError as exc:
+            if not several:
+                raise
+            # One tile of several may miss the area (tiles cover more than a site).
+            skipped.append((str(path), exc))
+            log.info("%s: does not overlap the grid, skipped", path)
+            return None
+        heights = _read_heights(ds, meta, win)
+        if not np.isfinite(heights).any():
+            whole = win.height == meta.grid.height and win.width == meta.grid.width
+            exc2 = InputFileError(
+                path,
+                "DEM holds only nodata"
+                if whole
+                else "DEM holds only nodata within the requested area",
+            )
+            if not several or whole:
+                raise exc2
+            skipped.append((str(path), exc2))
+            return None
+    return Raster(heights[np.newaxis], meta.grid.subgrid(win), ("height",), float("nan")), meta
+
+
+def _read_pieces(
+    paths: Sequence[str | os.PathLike[str]], grid: GridSpec, height_units: str
+) -> tuple[list[tuple[Raster, str]], list[str], list[str]]:
+    """The windows of the DEMs that cover ``grid``, with their distinct datums and units.
+
+    Returns
+    -------
+    pieces : list of (Raster, str)
+        Each DEM's window (see :func:`_read_window`) and its path, in ``paths`` order.
+    datums, units : list of str
+        Distinct ``vertical_datum`` and ``height_units_source`` tags, in order of appearance.
+
+    Raises
+    ------
+    NoOverlapError
+        When no DEM has data on the grid (naming each one and why).
+    """
+    pieces: list[tuple[Raster, str]] = []
+    datums: list[str] = []
+    units: list[str] = []
+    several = len(paths) > 1
+    skipped: list[tuple[str, TrailblazerError]] = []
+    for path in paths:
+        got = _read_window(path, grid, height_units, several, skipped)
+        if got is None:
+            continue
+        piece, meta = got
+        pieces.append((piece, str(path)))
+        for lst, key in ((units, "height_units_source"), (datums, "vertical_datum")):
+            if meta.tags[key] not in lst:
+                lst.append(meta.tags[key])
+    if not pieces:
+        # Every DEM missed the area (or held no data on it): say so for each of them.
+        raise NoOverlapError("; ".join(str(e) for _, e in skipped))
+    return pieces, datums, units
+
+
+def _mosaic_on_grid(
+    pieces: list[tuple[Raster, str]],
+    grid: GridSpec,
+    resampling: str,
+    mosaic: str,
+    several: bool,
+) -> np.ndarray:
+    """Reproject DEM windows onto ``grid`` group by group and mosaic them.
+
+    Parameters
+    ----------
+    pieces : list of (Raster, str)
+        DEM windows and their paths (from :func:`_read_pieces`).
+    grid : GridSpec
+        Target grid, shape ``(rows, cols)``.
+    resampling : str
+        Resampling kernel.
+    mosaic : {"first", "mean"}
+        Overlap rule (see :func:`read_dems_on_grid`).
+    several : bool
+        Whether several DEMs were given: a group with no data on the grid is
+        then skipped rather than an error.
+
+    Returns
+    -------
+    ndarray of float32, shape (rows, cols)
+        Heights in metres, NaN where no DEM has data.
+    """
+    total = np.full(grid.shape, np.nan, dtype=np.float32)
+    count = np.zeros(grid.shape, dtype=np.uint16) if mosaic == "mean" else None
+    for group in _aligned_groups(pieces):
+        # Pixel-aligned DEMs (tiles of one product) are joined on their own grid first, so
+        # the resampling kernel sees both sides of a tile boundary: no seam.
+        src, names = _merge_native(group, mosaic)
+        on_grid = reproject_raster(src, grid, resampling).data[0]
+        ok = np.isfinite(on_grid)
+        if not ok.any():
+            if several:
+                log.info("%s: no data within the requested area, skipped", names)
+                continue
+            raise InputFileError(names[0], "DEM holds only nodata within the requested area")
+        if count is None:
+            fill = ok & np.isnan(total)
+            total[fill] = on_grid[fill]
+        else:
+            total[ok] = np.where(np.isnan(total[ok]), 0.0, total[ok]) + on_grid[ok]
+            count[ok] += 1
+        log.debug("%s: %d cells on the grid", names, int(ok.sum()))
+    if count is not None:
+        has = count > 0
+        total[has] /= count[has]
+    return total
+
+
 def read_dems_on_grid(
     paths: Sequence[str | os.PathLike[str]] | str | os.PathLike[str],
     grid: GridSpec,
@@ -327,83 +495,15 @@ def read_dems_on_grid(
         Naming the file, when a DEM is unreadable, not a raster, has no CRS, or
         holds only nodata (in the whole file or within the grid).
     """
-    if isinstance(paths, (str, os.PathLike)):
-        paths = [paths]
-    if not paths:
-        raise InputFileError("<none>", "no DEM files given")
-    if mosaic not in ("first", "mean"):
-        raise InputError(f"mosaic must be 'first' or 'mean', got {mosaic!r}")
-    pieces: list[tuple[Raster, str]] = []
-    datums: list[str] = []
-    units: list[str] = []
-    several = len(paths) > 1
-    skipped: list[tuple[str, TrailblazerError]] = []
-    for path in paths:
-        with _open(path) as ds:
-            meta = _meta(ds, path, height_units)
-            try:
-                win = _needed_window(meta, grid, path)
-            except NoOverlapError as exc:
-                if not several:
-                    raise
-                # One tile of several may miss the area (tiles cover more than a site).
-                skipped.append((str(path), exc))
-                log.info("%s: does not overlap the grid, skipped", path)
-                continue
-            heights = _read_heights(ds, meta, win)
-            if not np.isfinite(heights).any():
-                whole = win.height == meta.grid.height and win.width == meta.grid.width
-                exc2 = InputFileError(
-                    path,
-                    "DEM holds only nodata"
-                    if whole
-                    else "DEM holds only nodata within the requested area",
-                )
-                if not several or whole:
-                    raise exc2
-                skipped.append((str(path), exc2))
-                continue
-        pieces.append(
-            (
-                Raster(heights[np.newaxis], meta.grid.subgrid(win), ("height",), float("nan")),
-                str(path),
-            )
-        )
-        for lst, key in ((units, "height_units_source"), (datums, "vertical_datum")):
-            if meta.tags[key] not in lst:
-                lst.append(meta.tags[key])
-    if not pieces:
-        # Every DEM missed the area (or held no data on it): say so for each of them.
-        raise NoOverlapError("; ".join(str(e) for _, e in skipped))
-    total = np.full(grid.shape, np.nan, dtype=np.float32)
-    count = np.zeros(grid.shape, dtype=np.uint16) if mosaic == "mean" else None
-    for group in _aligned_groups(pieces):
-        # Pixel-aligned DEMs (tiles of one product) are joined on their own grid first, so
-        # the resampling kernel sees both sides of a tile boundary: no seam.
-        src, names = _merge_native(group, mosaic)
-        on_grid = reproject_raster(src, grid, resampling).data[0]
-        ok = np.isfinite(on_grid)
-        if not ok.any():
-            if several:
-                log.info("%s: no data within the requested area, skipped", names)
-                continue
-            raise InputFileError(names[0], "DEM holds only nodata within the requested area")
-        if count is None:
-            fill = ok & np.isnan(total)
-            total[fill] = on_grid[fill]
-        else:
-            total[ok] = np.where(np.isnan(total[ok]), 0.0, total[ok]) + on_grid[ok]
-            count[ok] += 1
-        log.debug("%s: %d cells on the grid", names, int(ok.sum()))
-    if count is not None:
-        has = count > 0
-        total[has] /= count[has]
+    plist = _path_list(paths, mosaic)
+    pieces, datums, units = _read_pieces(plist, grid, height_units)
+    total = _mosaic_on_grid(pieces, grid, resampling, mosaic, len(plist) > 1)
     if len(datums) > 1:
         log.warning("DEMs have different vertical datums %s; heights are not corrected", datums)
     tags = {
         "vertical_datum": ";".join(datums),
         "height_units_source": ";".join(units),
-        "source": ";".join(Path(str(p)).name for p in paths),
+        "source": ";".join(Path(str(p)).name for p in plist),
     }
     return Raster(total[np.newaxis], grid, ("height",), math.nan, tags)
 

@@ -162,6 +162,129 @@ def _native_grid(ds: Any, path: object, user_crs: Any = None) -> GridSpec:
     return GridSpec(crs, ds.transform, (ds.height, ds.width))
 
 
+def _select_bands(
+    idx: list[int], names: list[str], bands: Sequence[str] | None, path: object
+) -> tuple[list[int], list[str]]:
+    """The 1-based band indexes and names of ``bands`` (all of them without it).
+
+    Raises
+    ------
+    InputFileError
+        If the image lacks one of ``bands``.
+    """
+    if bands is None:
+        return idx, names
+    missing = [b for b in bands if b not in names]
+    if missing:
+        raise InputFileError(path, f"no band(s) {missing}; bands are {names}")
+    return [idx[names.index(b)] for b in bands], list(bands)
+
+
+def _read_native(
+    ds: Any,
+    path: str | os.PathLike[str],
+    idx: list[int],
+    names: list[str],
+    alpha: int | None,
+    native: GridSpec,
+) -> Raster:
+    """The bands ``idx`` on the image's own grid, file dtype kept.
+
+    Alpha-transparent pixels get the file's nodata value (0 for integer data
+    when the file has none).
+
+    Returns
+    -------
+    Raster
+        Shape ``(bands, rows, cols)``, tag ``source``.
+    """
+    file_nodata = ds.nodata
+    data = _read(ds, path, idx, None, None, Resampling.nearest)
+    if alpha is not None:
+        a = _read(ds, path, [alpha], None, None, Resampling.nearest)[0]
+        if file_nodata is None and np.issubdtype(data.dtype, np.integer):
+            file_nodata = 0.0
+        if file_nodata is not None:
+            data[:, a == 0] = np.asarray(file_nodata).astype(data.dtype)
+    return Raster(data, native, tuple(names), file_nodata, {"source": Path(path).name})
+
+
+def _read_decimated(
+    ds: Any,
+    path: object,
+    idx: list[int],
+    alpha: int | None,
+    native: GridSpec,
+    grid: GridSpec,
+    resampling: str,
+) -> tuple[np.ndarray, np.ndarray | None, GridSpec]:
+    """The window of the image covering ``grid``, read decimated.
+
+    Returns
+    -------
+    data : ndarray, shape (bands, rows', cols')
+        The file's dtype.
+    invalid : ndarray of bool, shape (rows', cols'), or None
+        With an alpha band: transparent pixels, or pixels equal to the file's
+        nodata in every band; None without alpha.
+    src_grid : GridSpec
+        The grid of ``data``.
+    """
+    window, src_grid, out_shape = _plan(native, grid, path)
+    method = {
+        Resampling.average: Resampling.average,
+        Resampling.nearest: Resampling.nearest,
+        Resampling.mode: Resampling.mode,
+    }.get(resampling_method(resampling), Resampling.bilinear)
+    if out_shape == (window.height, window.width):
+        method = Resampling.nearest
+    data = _read(ds, path, idx, window, out_shape, method)
+    invalid = None
+    if alpha is not None:
+        invalid = _read(ds, path, [alpha], window, out_shape, Resampling.nearest)[0] == 0
+        if ds.nodata is not None:
+            # The file's own nodata value stays nodata too, alpha or not.
+            invalid |= np.all(data == np.asarray(ds.nodata).astype(data.dtype), axis=0)
+    return data, invalid, src_grid
+
+
+def _masked_source(
+    data: np.ndarray,
+    invalid: np.ndarray | None,
+    src_grid: GridSpec,
+    names: list[str],
+    file_nodata: float | None,
+    nodata: float,
+) -> Raster:
+    """The decimated read as a Raster whose nodata GDAL's warper will honour.
+
+    Parameters
+    ----------
+    data : ndarray, shape (bands, rows, cols)
+        Pixels in the file's dtype (modified in place with a finite ``nodata``).
+    invalid : ndarray of bool, shape (rows, cols), or None
+        Pixels without data (from alpha); None leaves the file's nodata to GDAL.
+    src_grid : GridSpec
+        Grid of ``data``.
+    names : list of str
+        Band names.
+    file_nodata : float or None
+        The file's nodata value.
+    nodata : float
+        Output nodata: NaN gives float32 data with NaN where invalid, a finite
+        value keeps the dtype.
+    """
+    if invalid is None:
+        # GDAL masks the file's nodata value while warping; the array stays uint8.
+        return Raster(data, src_grid, tuple(names), file_nodata)
+    if not (isinstance(nodata, float) and math.isnan(nodata)):
+        data[:, invalid] = np.asarray(nodata).astype(data.dtype)
+        return Raster(data, src_grid, tuple(names), nodata)
+    f = data.astype(np.float32)
+    f[:, invalid] = np.nan
+    return Raster(f, src_grid, tuple(names), float("nan"))
+
+
 def read_image(
     path: str | os.PathLike[str],
     *,
@@ -212,48 +335,13 @@ def read_image(
     resampling_method(resampling)  # validate before any reading
     with _open(path, crs) as ds:
         idx, names, alpha = _layout(ds)
-        if bands is not None:
-            missing = [b for b in bands if b not in names]
-            if missing:
-                raise InputFileError(path, f"no band(s) {missing}; bands are {names}")
-            idx = [idx[names.index(b)] for b in bands]
-            names = list(bands)
+        idx, names = _select_bands(idx, names, bands, path)
         native = _native_grid(ds, path, crs)
-        file_nodata = ds.nodata
         if grid is None:
-            data = _read(ds, path, idx, None, None, Resampling.nearest)
-            if alpha is not None:
-                a = _read(ds, path, [alpha], None, None, Resampling.nearest)[0]
-                if file_nodata is None and np.issubdtype(data.dtype, np.integer):
-                    file_nodata = 0.0
-                if file_nodata is not None:
-                    data[:, a == 0] = np.asarray(file_nodata).astype(data.dtype)
-            return Raster(data, native, tuple(names), file_nodata, {"source": Path(path).name})
-        window, src_grid, out_shape = _plan(native, grid, path)
-        method = {
-            Resampling.average: Resampling.average,
-            Resampling.nearest: Resampling.nearest,
-            Resampling.mode: Resampling.mode,
-        }.get(resampling_method(resampling), Resampling.bilinear)
-        if out_shape == (window.height, window.width):
-            method = Resampling.nearest
-        data = _read(ds, path, idx, window, out_shape, method)
-        invalid = None
-        if alpha is not None:
-            invalid = _read(ds, path, [alpha], window, out_shape, Resampling.nearest)[0] == 0
-            if file_nodata is not None:
-                # The file's own nodata value stays nodata too, alpha or not.
-                invalid |= np.all(data == np.asarray(file_nodata).astype(data.dtype), axis=0)
-    if invalid is None:
-        # GDAL masks the file's nodata value while warping; the array stays uint8.
-        src = Raster(data, src_grid, tuple(names), file_nodata)
-    elif not (isinstance(nodata, float) and math.isnan(nodata)):
-        data[:, invalid] = np.asarray(nodata).astype(data.dtype)
-        src = Raster(data, src_grid, tuple(names), nodata)
-    else:
-        f = data.astype(np.float32)
-        f[:, invalid] = np.nan
-        src = Raster(f, src_grid, tuple(names), float("nan"))
+            return _read_native(ds, path, idx, names, alpha, native)
+        file_nodata = ds.nodata
+        data, invalid, src_grid = _read_decimated(ds, path, idx, alpha, native, grid, resampling)
+    src = _masked_source(data, invalid, src_grid, names, file_nodata, nodata)
     out = reproject_raster(src, grid, resampling, dst_nodata=nodata)
     return out.with_tags(source=Path(path).name)
 

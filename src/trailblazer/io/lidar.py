@@ -218,6 +218,85 @@ def _check_truncated(path: Path, header: Any) -> None:
         )
 
 
+def _read_header(p: Path) -> Any:
+    """The laspy header of a LAS/LAZ file, after checking the file is complete.
+
+    Raises
+    ------
+    InputFileError
+        Missing, truncated or not a LAS/LAZ file.
+    """
+    import laspy
+
+    if not p.is_file():
+        raise InputFileError(p, "LiDAR file does not exist")
+    try:
+        with laspy.open(p) as reader:
+            header = reader.header
+    except _laspy_errors() as exc:
+        raise InputFileError(p, f"not a readable LAS/LAZ file ({exc})") from exc
+    _check_truncated(p, header)
+    return header
+
+
+def _file_crs(header: Any, crs: Any, p: Path) -> CRS:
+    """The CRS of the points: ``crs`` when given, else the header's.
+
+    A header CRS that ``crs`` overrides is logged.
+
+    Raises
+    ------
+    CRSError
+        The file has no CRS and none is given, or the CRS is unknown.
+    """
+    if crs is not None:
+        full = parse_crs(crs, what=f"{p}: --lidar-crs")
+        file_crs = _header_crs(header)
+        if file_crs is not None and file_crs != full:
+            logger.info("%s: CRS %r from the header overridden by %r", p, file_crs.name, full.name)
+        return full
+    file_crs = _header_crs(header)
+    if file_crs is None:
+        raise CRSError(f"{p}: LiDAR file has no CRS; pass --lidar-crs")
+    return file_crs
+
+
+def _vertical_unit(vert: CRS | None, header: Any, p: Path) -> tuple[float | None, str | None]:
+    """Metres per z unit and the vertical datum's name, from the CRS or the GeoTIFF keys.
+
+    Parameters
+    ----------
+    vert : pyproj.CRS or None
+        Vertical part of a compound CRS.
+    header : laspy.LasHeader
+        Read for ``VerticalCSTypeGeoKey`` / ``VerticalUnitsGeoKey`` without ``vert``.
+    p : Path
+        The file, for log messages.
+
+    Returns
+    -------
+    (float or None, str or None)
+        None for what the file does not say.
+    """
+    if vert is not None:
+        return _unit_factor(vert), vert.name
+    keys = _geokeys(header)
+    vdatum: str | None = None
+    vfac: float | None = None
+    vcs = keys.get(_VERTICAL_CS_KEY)
+    if vcs is not None and vcs != _USER_DEFINED:
+        try:
+            vcrs = CRS.from_epsg(vcs)
+            vdatum = vcrs.name
+            vfac = _unit_factor(vcrs)
+        except Exception:  # pyproj raises several kinds; treat as unknown
+            logger.warning("%s: unknown VerticalCSTypeGeoKey %s", p, vcs)
+    vu = keys.get(_VERTICAL_UNITS_KEY)
+    if vu is not None and vu != _USER_DEFINED and vu in _linear_units_by_code():
+        vfac = _linear_units_by_code()[vu]
+    return vfac, vdatum
+
+
 def lidar_info(path: str | os.PathLike[str], crs: Any = None, *, scan: bool = False) -> LidarInfo:
     """Read the header of a LAS/LAZ file.
 
@@ -237,49 +316,11 @@ def lidar_info(path: str | os.PathLike[str], crs: Any = None, *, scan: bool = Fa
     CRSError
         The file has no CRS and none is given, or the CRS is unknown.
     """
-    import laspy
-
     p = Path(path)
-    if not p.is_file():
-        raise InputFileError(p, "LiDAR file does not exist")
-    try:
-        with laspy.open(p) as reader:
-            header = reader.header
-    except _laspy_errors() as exc:
-        raise InputFileError(p, f"not a readable LAS/LAZ file ({exc})") from exc
-    _check_truncated(p, header)
-
-    if crs is not None:
-        full = parse_crs(crs, what=f"{p}: --lidar-crs")
-        file_crs = _header_crs(header)
-        if file_crs is not None and file_crs != full:
-            logger.info("%s: CRS %r from the header overridden by %r", p, file_crs.name, full.name)
-    else:
-        file_crs = _header_crs(header)
-        if file_crs is None:
-            raise CRSError(f"{p}: LiDAR file has no CRS; pass --lidar-crs")
-        full = file_crs
-    horiz, vert = _split_crs(full)
+    header = _read_header(p)
+    horiz, vert = _split_crs(_file_crs(header, crs, p))
     hfac = None if horiz.is_geographic else _unit_factor(horiz)
-
-    keys = _geokeys(header)
-    vdatum: str | None = None
-    vfac: float | None = None
-    if vert is not None:
-        vfac = _unit_factor(vert)
-        vdatum = vert.name
-    else:
-        vcs = keys.get(_VERTICAL_CS_KEY)
-        if vcs is not None and vcs != _USER_DEFINED:
-            try:
-                vcrs = CRS.from_epsg(vcs)
-                vdatum = vcrs.name
-                vfac = _unit_factor(vcrs)
-            except Exception:  # pyproj raises several kinds; treat as unknown
-                logger.warning("%s: unknown VerticalCSTypeGeoKey %s", p, vcs)
-        vu = keys.get(_VERTICAL_UNITS_KEY)
-        if vu is not None and vu != _USER_DEFINED and vu in _linear_units_by_code():
-            vfac = _linear_units_by_code()[vu]
+    vfac, vdatum = _vertical_unit(vert, header, p)
     assumed = vfac is None
     if vfac is None:
         vfac = 1.0 if hfac is None else hfac

@@ -178,6 +178,201 @@ def _area_kind(tags: dict[str, str], area_keys: Iterable[str]) -> tuple[str, str
     return None
 
 
+def _check_file(p: Path) -> None:
+    """Raise :class:`InputFileError` unless ``p`` is an existing file."""
+    if not p.is_file():
+        raise InputFileError(p, "OSM file not found" if not p.exists() else "not a file")
+
+
+def _bbox_polygon(bbox_lonlat: tuple[float, float, float, float] | None) -> Any:
+    """The shapely box of ``(min lon, min lat, max lon, max lat)``, or None without one.
+
+    Raises
+    ------
+    InputError
+        If the box is empty or inverted.
+    """
+    import shapely
+
+    if bbox_lonlat is None:
+        return None
+    x0, y0, x1, y1 = (float(v) for v in bbox_lonlat)
+    if not (x1 > x0 and y1 > y0):
+        raise InputError(f"bbox_lonlat is empty or inverted: {bbox_lonlat}")
+    return shapely.box(x0, y0, x1, y1)
+
+
+class _Collector:
+    """Columns of the features kept while streaming an OSM file.
+
+    Parameters
+    ----------
+    area_keys : tuple of str
+        OSM keys that make a closed way or multipolygon an area.
+
+    Attributes
+    ----------
+    types, ids, cats, kinds, tag_list, wkbs : list
+        One entry per kept feature: ``osm_type``, ``osm_id``, ``category``,
+        ``kind``, kept tags and geometry as hex WKB (EPSG:4326).
+    n_seen : int
+        OSM objects examined.
+    n_bad : int
+        Features skipped for missing nodes or broken rings.
+    """
+
+    def __init__(self, area_keys: tuple[str, ...]) -> None:
+        import osmium
+
+        self.area_keys = area_keys
+        self.kept = tuple(dict.fromkeys((*KEPT_TAGS, *area_keys)))
+        self.fac = osmium.geom.WKBFactory()
+        self.types: list[str] = []
+        self.ids: list[int] = []
+        self.cats: list[str] = []
+        self.kinds: list[str] = []
+        self.tag_list: list[dict[str, str]] = []
+        self.wkbs: list[str] = []
+        self.n_seen = 0
+        self.n_bad = 0
+
+    def tag_dict(self, taglist: Any) -> dict[str, str]:
+        """Only the tags the semantic layer uses (buildings carry many address tags)."""
+        out: dict[str, str] = {}
+        for k in self.kept:
+            v = taglist.get(k)
+            if v is not None:
+                out[k] = v
+        return out
+
+    def add(self, t: str, i: int, c: str, k: str, tags: dict[str, str], wkb: str) -> None:
+        """Append one feature (type, id, category, kind, tags, hex WKB)."""
+        self.types.append(t)
+        self.ids.append(i)
+        self.cats.append(c)
+        self.kinds.append(k)
+        self.tag_list.append(tags)
+        self.wkbs.append(wkb)
+
+    def add_way(self, obj: Any) -> None:
+        """Keep a highway or linear waterway as a LineString (areas' outlines are skipped)."""
+        import osmium
+        import shapely
+
+        if "highway" in obj.tags:
+            cat = "highway"
+        elif obj.tags.get("waterway") in LINEAR_WATERWAYS:
+            cat = "waterway"
+        else:
+            return  # an area's outline: handled as an Area
+        tags = self.tag_dict(obj.tags)
+        try:
+            wkb = self.fac.create_linestring(obj)
+        except (osmium.InvalidLocationError, RuntimeError):
+            # An extract cut through the way: keep the nodes it has.
+            xy = [(n.lon, n.lat) for n in obj.nodes if n.location.valid()]
+            if len(xy) < 2:
+                self.n_bad += 1
+                return
+            wkb = shapely.LineString(xy).wkb_hex
+        self.add("way", obj.id, cat, f"{cat}={tags[cat]}", tags, wkb)
+
+    def add_area(self, obj: Any) -> None:
+        """Keep an area with one of the area keys as a MultiPolygon."""
+        import osmium
+
+        tags = self.tag_dict(obj.tags)
+        ck = _area_kind(tags, self.area_keys)
+        if ck is None:
+            return
+        try:
+            wkb = self.fac.create_multipolygon(obj)
+        except (osmium.InvalidLocationError, RuntimeError):
+            self.n_bad += 1
+            return
+        self.add("way" if obj.from_way() else "relation", obj.orig_id(), ck[0], ck[1], tags, wkb)
+
+    def add_node(self, obj: Any) -> None:
+        """Keep a node tagged ``ford=*`` (not ``no``) as a Point."""
+        ford = obj.tags.get("ford")
+        if ford is None or ford == "no" or not obj.location.valid():
+            return
+        self.add(
+            "node",
+            obj.id,
+            "ford",
+            f"ford={ford}",
+            self.tag_dict(obj.tags),
+            self.fac.create_point(obj),
+        )
+
+
+def _stream(
+    osm_file: Any, p: Path, col: _Collector, progress: Callable[[int], None] | None
+) -> None:
+    """Feed every useful object of ``osm_file`` to ``col``.
+
+    Raises
+    ------
+    InputFileError
+        If the file is not valid OSM data.
+    """
+    import osmium
+    from osmium.filter import EntityFilter, KeyFilter
+    from osmium.osm import AREA, NODE, WAY
+
+    akeys = col.area_keys
+    try:
+        # Filters run in C++: Python only sees ways, areas and nodes with a useful key.
+        proc = (
+            osmium.FileProcessor(osm_file)
+            .with_locations()
+            .with_areas(KeyFilter(*akeys))
+            .with_filter(EntityFilter(WAY | AREA | NODE))
+            .with_filter(KeyFilter("highway", "waterway", "ford", *akeys))
+        )
+        for obj in proc:
+            col.n_seen += 1
+            if progress is not None and col.n_seen % _PROGRESS_EVERY == 0:
+                progress(col.n_seen)
+            if isinstance(obj, osmium.osm.Way):
+                col.add_way(obj)
+            elif isinstance(obj, osmium.osm.Area):
+                col.add_area(obj)
+            elif isinstance(obj, osmium.osm.Node):
+                col.add_node(obj)
+    except InputFileError:
+        raise
+    except (RuntimeError, ValueError, OSError) as exc:
+        raise InputFileError(p, f"not a readable OpenStreetMap file ({exc})") from exc
+    if progress is not None:
+        progress(col.n_seen)
+
+
+def _frame(col: _Collector, box: Any) -> gpd.GeoDataFrame:
+    """The GeoDataFrame (EPSG:4326) of the collected features intersecting ``box`` (if any)."""
+    import geopandas as gpd
+    import shapely
+
+    wkbs = col.wkbs
+    geoms = shapely.from_wkb(np.asarray(wkbs, dtype=object)) if wkbs else np.empty(0, object)
+    keep = np.ones(len(geoms), dtype=bool)
+    if box is not None and len(geoms):
+        keep = shapely.intersects(geoms, box)
+    idx = np.flatnonzero(keep)
+    return gpd.GeoDataFrame(
+        {
+            "osm_type": np.asarray(col.types, dtype=object)[idx],
+            "osm_id": np.asarray(col.ids, dtype=np.int64)[idx],
+            "category": np.asarray(col.cats, dtype=object)[idx],
+            "kind": np.asarray(col.kinds, dtype=object)[idx],
+            "tags": _object_array(col.tag_list)[idx],
+        },
+        geometry=np.asarray(geoms, dtype=object)[idx],
+        crs="EPSG:4326",
+    )
+
+
 def read_osm(
     path: str | os.PathLike[str],
     *,
@@ -214,133 +409,17 @@ def read_osm(
     InputError
         If ``bbox_lonlat`` is empty or inverted.
     """
-    import geopandas as gpd
-    import osmium
-    import shapely
-    from osmium.filter import EntityFilter, KeyFilter
-    from osmium.osm import AREA, NODE, WAY
-
     p = Path(path)
-    if not p.is_file():
-        raise InputFileError(p, "OSM file not found" if not p.exists() else "not a file")
-    box = None
-    if bbox_lonlat is not None:
-        x0, y0, x1, y1 = (float(v) for v in bbox_lonlat)
-        if not (x1 > x0 and y1 > y0):
-            raise InputError(f"bbox_lonlat is empty or inverted: {bbox_lonlat}")
-        box = shapely.box(x0, y0, x1, y1)
+    _check_file(p)
+    box = _bbox_polygon(bbox_lonlat)
     akeys = tuple(dict.fromkeys(area_keys if area_keys is not None else DEFAULT_AREA_KEYS))
     osm_file = _osmium_file(p)
-
-    kept = tuple(dict.fromkeys((*KEPT_TAGS, *akeys)))
-
-    def tag_dict(taglist: Any) -> dict[str, str]:
-        # Only the tags the semantic layer uses (buildings carry many address tags).
-        out: dict[str, str] = {}
-        for k in kept:
-            v = taglist.get(k)
-            if v is not None:
-                out[k] = v
-        return out
-
-    fac = osmium.geom.WKBFactory()
-    types: list[str] = []
-    ids: list[int] = []
-    cats: list[str] = []
-    kinds: list[str] = []
-    tag_list: list[dict[str, str]] = []
-    wkbs: list[str] = []
-    n_seen = 0
-    n_bad = 0
-
-    def add(t: str, i: int, c: str, k: str, tags: dict[str, str], wkb: str) -> None:
-        types.append(t)
-        ids.append(i)
-        cats.append(c)
-        kinds.append(k)
-        tag_list.append(tags)
-        wkbs.append(wkb)
-
-    try:
-        # Filters run in C++: Python only sees ways, areas and nodes with a useful key.
-        proc = (
-            osmium.FileProcessor(osm_file)
-            .with_locations()
-            .with_areas(KeyFilter(*akeys))
-            .with_filter(EntityFilter(WAY | AREA | NODE))
-            .with_filter(KeyFilter("highway", "waterway", "ford", *akeys))
-        )
-        for obj in proc:
-            n_seen += 1
-            if progress is not None and n_seen % _PROGRESS_EVERY == 0:
-                progress(n_seen)
-            if isinstance(obj, osmium.osm.Way):
-                if "highway" in obj.tags:
-                    cat = "highway"
-                elif obj.tags.get("waterway") in LINEAR_WATERWAYS:
-                    cat = "waterway"
-                else:
-                    continue  # an area's outline: handled as an Area
-                tags = tag_dict(obj.tags)
-                try:
-                    wkb = fac.create_linestring(obj)
-                except (osmium.InvalidLocationError, RuntimeError):
-                    # An extract cut through the way: keep the nodes it has.
-                    xy = [(n.lon, n.lat) for n in obj.nodes if n.location.valid()]
-                    if len(xy) < 2:
-                        n_bad += 1
-                        continue
-                    wkb = shapely.LineString(xy).wkb_hex
-                add("way", obj.id, cat, f"{cat}={tags[cat]}", tags, wkb)
-            elif isinstance(obj, osmium.osm.Area):
-                tags = tag_dict(obj.tags)
-                ck = _area_kind(tags, akeys)
-                if ck is None:
-                    continue
-                try:
-                    wkb = fac.create_multipolygon(obj)
-                except (osmium.InvalidLocationError, RuntimeError):
-                    n_bad += 1
-                    continue
-                add("way" if obj.from_way() else "relation", obj.orig_id(), ck[0], ck[1], tags, wkb)
-            elif isinstance(obj, osmium.osm.Node):
-                ford = obj.tags.get("ford")
-                if ford is None or ford == "no" or not obj.location.valid():
-                    continue
-                add(
-                    "node",
-                    obj.id,
-                    "ford",
-                    f"ford={ford}",
-                    tag_dict(obj.tags),
-                    fac.create_point(obj),
-                )
-    except InputFileError:
-        raise
-    except (RuntimeError, ValueError, OSError) as exc:
-        raise InputFileError(p, f"not a readable OpenStreetMap file ({exc})") from exc
-    if progress is not None:
-        progress(n_seen)
-
-    geoms = shapely.from_wkb(np.asarray(wkbs, dtype=object)) if wkbs else np.empty(0, object)
-    keep = np.ones(len(geoms), dtype=bool)
-    if box is not None and len(geoms):
-        keep = shapely.intersects(geoms, box)
-    idx = np.flatnonzero(keep)
-    frame = gpd.GeoDataFrame(
-        {
-            "osm_type": np.asarray(types, dtype=object)[idx],
-            "osm_id": np.asarray(ids, dtype=np.int64)[idx],
-            "category": np.asarray(cats, dtype=object)[idx],
-            "kind": np.asarray(kinds, dtype=object)[idx],
-            "tags": _object_array(tag_list)[idx],
-        },
-        geometry=np.asarray(geoms, dtype=object)[idx],
-        crs="EPSG:4326",
-    )
-    if n_bad:
-        log.info("%s: skipped %d features with missing nodes or broken rings", p, n_bad)
-    log.debug("%s: %d OSM objects examined, %d features kept", p, n_seen, len(frame))
+    col = _Collector(akeys)
+    _stream(osm_file, p, col, progress)
+    frame = _frame(col, box)
+    if col.n_bad:
+        log.info("%s: skipped %d features with missing nodes or broken rings", p, col.n_bad)
+    log.debug("%s: %d OSM objects examined, %d features kept", p, col.n_seen, len(frame))
     return OsmData(frame, p, None if bbox_lonlat is None else tuple(float(v) for v in bbox_lonlat))  # type: ignore[arg-type]
 
 
@@ -368,8 +447,7 @@ def osm_bounds(
     import osmium
 
     p = Path(path)
-    if not p.is_file():
-        raise InputFileError(p, "OSM file not found" if not p.exists() else "not a file")
+    _check_file(p)
     try:
         if use_header:
             reader = osmium.io.Reader(_osmium_file(p), osmium.osm.NOTHING)
