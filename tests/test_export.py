@@ -27,22 +27,21 @@ from trailblazer.errors import (
     OptionalDependencyError,
     OutputExistsError,
 )
-from trailblazer.export.bundle import (
-    EXPORT_NAMES,
-    export_all,
+from trailblazer.export.bundle import EXPORT_NAMES, export_all, write_costmap_cog
+from trailblazer.export.nav2 import (
     occupancy_from_costmap,
-    read_route_geojson,
-    write_costmap_cog,
+    publish_occupancy_grid,
     write_nav2_map,
     write_occupancy_json,
+)
+from trailblazer.export.route import (
     write_route_csv,
     write_route_geojson,
     write_route_gpkg,
     write_route_kml,
 )
-from trailblazer.export.nav2 import publish_occupancy_grid
 from trailblazer.grid import GridSpec
-from trailblazer.io.route_geojson import parse_route
+from trailblazer.io.route_geojson import parse_route, read_route_geojson
 from trailblazer.raster import Raster
 
 GEOD = Geod(ellps="WGS84")

@@ -62,19 +62,18 @@ def test_missing_file_names_file_and_line(tmp_path):
         load_site_config(p)
 
 
-def test_bad_values(tmp_path):
-    p = write(tmp_path, "[site]\nresolution = -3\n")
-    with pytest.raises(ConfigError, match="positive"):
-        load_site_config(p)
-    p = write(tmp_path, "[site]\nresolution = 'big'\n")
-    with pytest.raises(ConfigError, match="wrong type"):
-        load_site_config(p)
-    p = write(tmp_path, "[site]\nresolution = 3\n[outputs]\nnav2_mode = 'png'\n")
-    with pytest.raises(ConfigError, match="raw, scale or trinary"):
-        load_site_config(p)
-    p = write(tmp_path, "[site]\nresolution = 3\n[route]\nwaypoints = [[1, 2, 3]]\n")
-    with pytest.raises(ConfigError, match="pairs"):
-        load_site_config(p)
+@pytest.mark.parametrize(
+    ("text", "match"),
+    [
+        ("[site]\nresolution = -3\n", "positive"),
+        ("[site]\nresolution = 'big'\n", "wrong type"),
+        ("[site]\nresolution = 3\n[outputs]\nnav2_mode = 'png'\n", "raw, scale or trinary"),
+        ("[site]\nresolution = 3\n[route]\nwaypoints = [[1, 2, 3]]\n", "pairs"),
+    ],
+)
+def test_bad_values(tmp_path, text, match):
+    with pytest.raises(ConfigError, match=match):
+        load_site_config(write(tmp_path, text))
 
 
 def test_not_toml_and_missing(tmp_path):

@@ -15,18 +15,16 @@ from __future__ import annotations
 import logging
 import os
 from collections.abc import Mapping
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from trailblazer.errors import InputError
-from trailblazer.export.curves import read_training_log, write_training_curves
 from trailblazer.export.nav2 import (
     NAV2_MODES,
     Frame,
     Mode,
-    OccupancyMap,
     occupancy_from_costmap,
-    publish_occupancy_grid,
     write_nav2_map,
     write_occupancy_json,
 )
@@ -40,28 +38,16 @@ from trailblazer.grid import parse_crs
 from trailblazer.io.atomic import check_output
 from trailblazer.io.geotiff import write_raster
 from trailblazer.io.html import write_html
-from trailblazer.io.route_geojson import parse_route, read_route_geojson
+from trailblazer.io.route_geojson import parse_route
 from trailblazer.raster import Raster
 from trailblazer.viz.html_map import build_html_map, site_overlays
 
 __all__ = [
     "EXPORT_NAMES",
-    "OccupancyMap",
     "export_all",
-    "occupancy_from_costmap",
-    "publish_occupancy_grid",
-    "read_route_geojson",
-    "read_training_log",
     "write_costmap_cog",
     "write_html_map",
-    "write_nav2_map",
-    "write_occupancy_json",
-    "write_route_csv",
     "write_route_figure",
-    "write_route_geojson",
-    "write_route_gpkg",
-    "write_route_kml",
-    "write_training_curves",
 ]
 
 log = logging.getLogger(__name__)
@@ -136,6 +122,54 @@ def write_html_map(
     return write_html(text, path, overwrite=overwrite)
 
 
+def _export_paths(
+    out: Path, nav2_mode: Mode, *, route: bool, pictures: bool, overwrite: bool
+) -> dict[str, Path]:
+    """The files :func:`export_all` will write, each checked before any is written.
+
+    Parameters
+    ----------
+    out : Path
+        The output folder.
+    nav2_mode : {"raw", "scale", "trinary"}
+        Nav2 map mode (it decides the image's suffix).
+    route, pictures : bool
+        Whether the route exports, and the picture and page, are written.
+    overwrite : bool
+        Whether existing files may be replaced.
+
+    Returns
+    -------
+    dict of str to Path
+        By key of :data:`EXPORT_NAMES` (the Nav2 image is not listed).
+
+    Raises
+    ------
+    OutputExistsError
+        If a file exists and ``overwrite`` is false.
+    """
+    keys = ["costmap_cog", "nav2_yaml", "occupancy_json"]
+    if route:
+        keys += ["route_geojson", "route_gpkg", "route_csv", "waypoints_csv", "route_kml"]
+    if pictures:
+        keys += ["route_png", "map_html"]
+    paths = {k: out / EXPORT_NAMES[k] for k in keys}
+    nav2_image = paths["nav2_yaml"].with_suffix(NAV2_MODES[nav2_mode][0])
+    for p in [*paths.values(), nav2_image]:
+        check_output(p, overwrite)
+    return paths
+
+
+def _projected_crs(crs: Any, costmap: Raster) -> Any:
+    """The CRS of the GeoPackage and CSV: ``crs``, else the costmap's; it must be projected."""
+    site_crs = parse_crs(crs if crs is not None else costmap.grid.crs, what="export CRS")
+    if site_crs.is_geographic:
+        raise InputError(
+            f"exports need a projected (metre) CRS for GeoPackage/CSV, got {site_crs.name!r}"
+        )
+    return site_crs
+
+
 def export_all(
     costmap: Raster,
     out_dir: PathLike,
@@ -191,109 +225,137 @@ def export_all(
         raise InputError(f"Nav2 map mode must be one of {sorted(NAV2_MODES)}, got {nav2_mode!r}")
     if route is not None:
         parse_route(route)
-    keys = ["costmap_cog", "nav2_yaml", "occupancy_json"]
-    if route is not None:
-        keys += ["route_geojson", "route_gpkg", "route_csv", "waypoints_csv", "route_kml"]
-    if pictures:
-        keys += ["route_png", "map_html"]
-    paths = {k: out / EXPORT_NAMES[k] for k in keys}
-    paths_nav2_image = paths["nav2_yaml"].with_suffix(NAV2_MODES[nav2_mode][0])
-    for p in [*paths.values(), paths_nav2_image]:
-        check_output(p, overwrite)
-    site_crs = parse_crs(crs if crs is not None else costmap.grid.crs, what="export CRS")
-    if site_crs.is_geographic:
-        raise InputError(
-            f"exports need a projected (metre) CRS for GeoPackage/CSV, got {site_crs.name!r}"
-        )
-    written: dict[str, Path] = {}
-    try:
-        _write_all(
-            written,
-            costmap,
-            paths,
-            route,
-            stack=stack,
-            image=image,
-            site_crs=site_crs,
-            nav2_mode=nav2_mode,
-            cost_range=cost_range,
-            lethal_cost=lethal_cost,
-            frame=frame,
-            title=title,
-            attribution=attribution,
-            pictures=pictures,
-            overwrite=overwrite,
-        )
-    except BaseException:
-        # Nothing half-written: remove what this call wrote, so a rerun starts clean.
-        for p in written.values():
-            p.unlink(missing_ok=True)
-        raise
+    paths = _export_paths(
+        out, nav2_mode, route=route is not None, pictures=pictures, overwrite=overwrite
+    )
+    exporter = _Exporter(
+        costmap=costmap,
+        route=route,
+        paths=paths,
+        stack=stack,
+        image=image,
+        site_crs=_projected_crs(crs, costmap),
+        nav2_mode=nav2_mode,
+        cost_range=cost_range,
+        lethal_cost=lethal_cost,
+        frame=frame,
+        title=title,
+        attribution=attribution,
+        pictures=pictures,
+        overwrite=overwrite,
+    )
+    written = exporter.write()
     log.info("wrote %d export files into %s", len(written), out)
     return written
 
 
-def _write_all(
-    written: dict[str, Path],
-    costmap: Raster,
-    paths: dict[str, Path],
-    route: Mapping[str, Any] | None,
-    *,
-    stack: Raster | None,
-    image: Raster | None,
-    site_crs: Any,
-    nav2_mode: Mode,
-    cost_range: tuple[float, float] | None,
-    lethal_cost: float | None,
-    frame: Frame,
-    title: str,
-    attribution: str | None,
-    pictures: bool,
-    overwrite: bool,
-) -> None:
-    written["costmap_cog"] = write_costmap_cog(costmap, paths["costmap_cog"], overwrite=overwrite)
-    occ = occupancy_from_costmap(costmap, cost_range=cost_range, lethal_cost=lethal_cost)
-    written["nav2_yaml"], written["nav2_image"] = write_nav2_map(
-        occ, paths["nav2_yaml"], mode=nav2_mode, frame=frame, overwrite=overwrite
-    )
-    written["occupancy_json"] = write_occupancy_json(
-        occ, paths["occupancy_json"], frame=frame, overwrite=overwrite
-    )
-    if route is not None:
-        written["route_geojson"] = write_route_geojson(
-            route, paths["route_geojson"], overwrite=overwrite
+@dataclass
+class _Exporter:
+    """The files of one :func:`export_all` call, written in turn.
+
+    Attributes
+    ----------
+    costmap, route
+        What is exported (see :func:`export_all`).
+    paths : dict of str to Path
+        Where, from :func:`_export_paths`.
+    stack, image, site_crs, nav2_mode, cost_range, lethal_cost, frame, title, attribution
+        The options of :func:`export_all`, checked (``site_crs`` from :func:`_projected_crs`).
+    pictures, overwrite : bool
+        See :func:`export_all`.
+    written : dict of str to Path
+        Each file, as soon as it is written (what a failure removes).
+    """
+
+    costmap: Raster
+    route: Mapping[str, Any] | None
+    paths: dict[str, Path]
+    stack: Raster | None
+    image: Raster | None
+    site_crs: Any
+    nav2_mode: Mode
+    cost_range: tuple[float, float] | None
+    lethal_cost: float | None
+    frame: Frame
+    title: str
+    attribution: str | None
+    pictures: bool
+    overwrite: bool
+    written: dict[str, Path] = field(default_factory=dict)
+
+    def write(self) -> dict[str, Path]:
+        """Write every file; on any failure remove those written, then re-raise.
+
+        Returns
+        -------
+        dict of str to Path
+            What was written (see :func:`export_all`).
+        """
+        try:
+            self._costmap_files()
+            if self.route is not None:
+                self._route_files(self.route)
+            if self.pictures:
+                self._pictures()
+        except BaseException:
+            # Nothing half-written: remove what this call wrote, so a rerun starts clean.
+            for p in self.written.values():
+                p.unlink(missing_ok=True)
+            raise
+        return self.written
+
+    def _costmap_files(self) -> None:
+        """Write the COG, the Nav2 map and the OccupancyGrid JSON."""
+        w, paths, overwrite = self.written, self.paths, self.overwrite
+        w["costmap_cog"] = write_costmap_cog(
+            self.costmap, paths["costmap_cog"], overwrite=overwrite
         )
-        written["route_gpkg"] = write_route_gpkg(
-            route, paths["route_gpkg"], crs=site_crs, overwrite=overwrite
+        occ = occupancy_from_costmap(
+            self.costmap, cost_range=self.cost_range, lethal_cost=self.lethal_cost
         )
-        written["route_csv"], written["waypoints_csv"] = write_route_csv(
+        w["nav2_yaml"], w["nav2_image"] = write_nav2_map(
+            occ, paths["nav2_yaml"], mode=self.nav2_mode, frame=self.frame, overwrite=overwrite
+        )
+        w["occupancy_json"] = write_occupancy_json(
+            occ, paths["occupancy_json"], frame=self.frame, overwrite=overwrite
+        )
+
+    def _route_files(self, route: Mapping[str, Any]) -> None:
+        """Write the route as GeoJSON, GeoPackage, CSV (route and waypoints) and KML."""
+        w, paths, overwrite, crs = self.written, self.paths, self.overwrite, self.site_crs
+        w["route_geojson"] = write_route_geojson(route, paths["route_geojson"], overwrite=overwrite)
+        w["route_gpkg"] = write_route_gpkg(route, paths["route_gpkg"], crs=crs, overwrite=overwrite)
+        w["route_csv"], w["waypoints_csv"] = write_route_csv(
             route,
             paths["route_csv"],
-            crs=site_crs,
+            crs=crs,
             waypoints_path=paths["waypoints_csv"],
             overwrite=overwrite,
         )
-        written["route_kml"] = write_route_kml(
-            route, paths["route_kml"], name=title, overwrite=overwrite
+        w["route_kml"] = write_route_kml(
+            route, paths["route_kml"], name=self.title, overwrite=overwrite
         )
-    if pictures:
+
+    def _pictures(self) -> None:
+        """Write the route picture (over the imagery or the hillshade) and the HTML map."""
+        stack = self.stack
         height = stack.select(["height"]) if stack is not None and "height" in stack else None
-        written["route_png"] = write_route_figure(
-            costmap,
-            route,
-            paths["route_png"],
+        self.written["route_png"] = write_route_figure(
+            self.costmap,
+            self.route,
+            self.paths["route_png"],
             height=height,
-            image=image,
-            title=title,
-            overwrite=overwrite,
+            image=self.image,
+            title=self.title,
+            overwrite=self.overwrite,
         )
-        written["map_html"] = write_html_map(
-            costmap,
-            route,
-            paths["map_html"],
+        self.written["map_html"] = write_html_map(
+            self.costmap,
+            self.route,
+            self.paths["map_html"],
             stack=stack,
-            image=image,
-            title=title,
-            attribution=attribution,
-            overwrite=overwrite,
+            image=self.image,
+            title=self.title,
+            attribution=self.attribution,
+            overwrite=self.overwrite,
         )

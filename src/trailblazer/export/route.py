@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import contextlib
 import json
-import math
 import os
 import xml.etree.ElementTree as ET
 from collections.abc import Mapping
@@ -22,9 +21,14 @@ from typing import Any
 import numpy as np
 
 from trailblazer.errors import InputError
-from trailblazer.grid import transform_points
 from trailblazer.io.atomic import atomic_path, check_output
-from trailblazer.io.route_geojson import RouteGeometry, parse_route, route_crs
+from trailblazer.io.route_geojson import (
+    RouteGeometry,
+    format_length,
+    parse_route,
+    project_route,
+    route_crs,
+)
 from trailblazer.planning.route import Route
 
 __all__ = [
@@ -36,7 +40,6 @@ __all__ = [
 ]
 
 PathLike = str | os.PathLike[str]
-_WGS84 = "EPSG:4326"
 
 #: Decimal places of longitude/latitude (1e-7 degree is about 1 cm).
 _DECIMALS = 7
@@ -159,16 +162,6 @@ def write_route_geojson(
     return Path(path)
 
 
-def _projected(geom: RouteGeometry, crs: Any) -> dict[str, tuple[np.ndarray, np.ndarray]]:
-    out = {
-        "route": transform_points(geom.lon, geom.lat, _WGS84, crs),
-        "waypoints": transform_points(geom.waypoint_lon, geom.waypoint_lat, _WGS84, crs),
-    }
-    for leg in geom.legs:
-        out[f"leg{leg.index}"] = transform_points(leg.lon, leg.lat, _WGS84, crs)
-    return out
-
-
 def write_route_gpkg(
     route: Mapping[str, Any], path: PathLike, *, crs: Any = None, overwrite: bool = False
 ) -> Path:
@@ -192,7 +185,7 @@ def write_route_gpkg(
 
     geom = parse_route(route)
     out_crs = route_crs(geom, crs)
-    xy = _projected(geom, out_crs)
+    xy = project_route(geom, out_crs)
     crs_wkt = out_crs.to_wkt()
     layers = {
         "route": gpd.GeoDataFrame(
@@ -232,6 +225,70 @@ def _csv_text(columns: Mapping[str, np.ndarray], fmt: Mapping[str, str]) -> str:
         df[k] = df[k].map(f.format)
     out: str = df.to_csv(index=False, lineterminator="\n")
     return out
+
+
+#: CSV number formats: easting/northing/distance in metres to 1 mm, lon/lat in degrees to 1e-8.
+_CSV_FORMATS = {
+    "easting": "{:.3f}",
+    "northing": "{:.3f}",
+    "lon": "{:.8f}",
+    "lat": "{:.8f}",
+    "distance_m": "{:.3f}",
+}
+
+
+def _route_csv_text(geom: RouteGeometry, x: np.ndarray, y: np.ndarray) -> str:
+    """The route table: one row per vertex, with the distance along the route.
+
+    Parameters
+    ----------
+    geom : RouteGeometry
+        The parsed route (its lon/lat columns).
+    x, y : ndarray
+        The route's vertices in the output CRS (easting, northing).
+
+    Returns
+    -------
+    str
+        CSV text, columns ``vertex, easting, northing, lon, lat, distance_m``.
+    """
+    dist = np.concatenate([[0.0], np.cumsum(np.hypot(np.diff(x), np.diff(y)))])
+    return _csv_text(
+        {
+            "vertex": np.arange(x.size),
+            "easting": x,
+            "northing": y,
+            "lon": geom.lon,
+            "lat": geom.lat,
+            "distance_m": dist,
+        },
+        _CSV_FORMATS,
+    )
+
+
+def _waypoints_csv_text(geom: RouteGeometry, x: np.ndarray, y: np.ndarray) -> str:
+    """The waypoint table: one row per waypoint.
+
+    Parameters
+    ----------
+    geom : RouteGeometry
+        The parsed route (its waypoint indices and lon/lat).
+    x, y : ndarray
+        The waypoints in the output CRS (easting, northing).
+
+    Returns
+    -------
+    str
+        CSV text, columns ``index, easting, northing, lon, lat``.
+    """
+    columns = {
+        "index": geom.waypoint_index,
+        "easting": x,
+        "northing": y,
+        "lon": geom.waypoint_lon,
+        "lat": geom.waypoint_lat,
+    }
+    return _csv_text(columns, {k: v for k, v in _CSV_FORMATS.items() if k in columns})
 
 
 def write_route_csv(
@@ -278,38 +335,9 @@ def write_route_csv(
     )
     check_output(p, overwrite)
     check_output(wp_path, overwrite)
-    xy = _projected(geom, out_crs)
-    e, n = xy["route"]
-    dist = np.concatenate([[0.0], np.cumsum(np.hypot(np.diff(e), np.diff(n)))])
-    metres, degrees = "{:.3f}", "{:.8f}"
-    route_text = _csv_text(
-        {
-            "vertex": np.arange(e.size),
-            "easting": e,
-            "northing": n,
-            "lon": geom.lon,
-            "lat": geom.lat,
-            "distance_m": dist,
-        },
-        {
-            "easting": metres,
-            "northing": metres,
-            "lon": degrees,
-            "lat": degrees,
-            "distance_m": metres,
-        },
-    )
-    we, wn = xy["waypoints"]
-    wp_text = _csv_text(
-        {
-            "index": geom.waypoint_index,
-            "easting": we,
-            "northing": wn,
-            "lon": geom.waypoint_lon,
-            "lat": geom.waypoint_lat,
-        },
-        {"easting": metres, "northing": metres, "lon": degrees, "lat": degrees},
-    )
+    xy = project_route(geom, out_crs)
+    route_text = _route_csv_text(geom, *xy["route"])
+    wp_text = _waypoints_csv_text(geom, *xy["waypoints"])
     with contextlib.ExitStack() as stack:  # both files appear, or neither
         tmp_r = stack.enter_context(atomic_path(p, overwrite))
         tmp_w = stack.enter_context(atomic_path(wp_path, overwrite))
@@ -320,12 +348,6 @@ def write_route_csv(
 
 def _kml_coords(lon: np.ndarray, lat: np.ndarray) -> str:
     return " ".join(f"{x:.8f},{y:.8f},0" for x, y in zip(lon.tolist(), lat.tolist(), strict=True))
-
-
-def _fmt_len(m: float) -> str:
-    if not math.isfinite(m):
-        return "?"
-    return f"{m / 1000:.2f} km" if m >= 1000 else f"{m:.0f} m"
 
 
 def write_route_kml(
@@ -360,7 +382,7 @@ def write_route_kml(
         sub(ls, "width", width)
     pm = sub(doc, "Placemark")
     sub(pm, "name", "route")
-    sub(pm, "description", f"length {_fmt_len(geom.length_m)}, cost {geom.cost:.6g}")
+    sub(pm, "description", f"length {format_length(geom.length_m)}, cost {geom.cost:.6g}")
     sub(pm, "styleUrl", "#route")
     sub(sub(pm, "LineString"), "coordinates", _kml_coords(geom.lon, geom.lat))
     if geom.legs:
@@ -369,7 +391,7 @@ def write_route_kml(
         for leg in geom.legs:
             pm = sub(folder, "Placemark")
             sub(pm, "name", f"leg {leg.index}")
-            sub(pm, "description", f"length {_fmt_len(leg.length_m)}, cost {leg.cost:.6g}")
+            sub(pm, "description", f"length {format_length(leg.length_m)}, cost {leg.cost:.6g}")
             sub(pm, "styleUrl", "#leg")
             sub(sub(pm, "LineString"), "coordinates", _kml_coords(leg.lon, leg.lat))
     folder = sub(doc, "Folder")

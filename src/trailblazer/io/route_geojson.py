@@ -34,12 +34,22 @@ from typing import Any
 import numpy as np
 
 from trailblazer.errors import InputError, InputFileError
-from trailblazer.grid import parse_crs, utm_crs_for_lonlat
+from trailblazer.grid import parse_crs, transform_points, utm_crs_for_lonlat
 
-__all__ = ["Leg", "RouteGeometry", "parse_route", "read_route_geojson", "route_crs"]
+__all__ = [
+    "ROUTE_CRS",
+    "Leg",
+    "RouteGeometry",
+    "format_length",
+    "parse_route",
+    "project_route",
+    "read_route_geojson",
+    "route_crs",
+]
 
 PathLike = str | os.PathLike[str]
-_WGS84 = "EPSG:4326"
+#: CRS of every route file's coordinates (RFC 7946: WGS 84 longitude/latitude).
+ROUTE_CRS = "EPSG:4326"
 
 
 @dataclass(frozen=True)
@@ -234,6 +244,44 @@ def route_crs(route: Mapping[str, Any] | RouteGeometry, crs: Any = None) -> Any:
         return parse_crs(crs, what="route export CRS")
     geom = route if isinstance(route, RouteGeometry) else parse_route(route)
     return utm_crs_for_lonlat(*geom.centroid)
+
+
+def project_route(geom: RouteGeometry, crs: Any) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """The route's vertices in a projected CRS.
+
+    Parameters
+    ----------
+    geom : RouteGeometry
+        Parsed route (WGS 84 degrees).
+    crs : CRS-like
+        Target CRS.
+
+    Returns
+    -------
+    dict of str to (ndarray, ndarray)
+        ``x, y`` of the whole route (``"route"``), of the waypoints
+        (``"waypoints"``) and of each leg (``"leg<index>"``).
+    """
+    out = {
+        "route": transform_points(geom.lon, geom.lat, ROUTE_CRS, crs),
+        "waypoints": transform_points(geom.waypoint_lon, geom.waypoint_lat, ROUTE_CRS, crs),
+    }
+    for leg in geom.legs:
+        out[f"leg{leg.index}"] = transform_points(leg.lon, leg.lat, ROUTE_CRS, crs)
+    return out
+
+
+def format_length(metres: float) -> str:
+    """A length for people: metres below 1 km, else kilometres to 10 m; ``?`` if not finite.
+
+    Examples
+    --------
+    >>> format_length(850.4), format_length(1234.5), format_length(float("nan"))
+    ('850 m', '1.23 km', '?')
+    """
+    if not math.isfinite(metres):
+        return "?"
+    return f"{metres / 1000:.2f} km" if metres >= 1000 else f"{metres:.0f} m"
 
 
 def read_route_geojson(path: PathLike) -> dict[str, Any]:

@@ -213,6 +213,135 @@ def _attribution(cfg: SiteConfig) -> str:
 
 
 # ---------------------------------------------------------------------------- run
+@dataclass
+class _Stages:
+    """Runs a site's stages in turn: skips a fresh one, records each one that ran.
+
+    Attributes
+    ----------
+    state_path : Path
+        The stage state file (``<outputs>/.trailblazer/state.json``).
+    result : SiteRun
+        Gets each stage's name (ran or skipped) and outputs.
+    force : bool
+        Run every stage even if nothing changed.
+    on_stage : callable, optional
+        ``on_stage(stage, "run" | "skip")`` before each stage.
+    state : dict
+        The stage state, as read from ``state_path`` and updated after each stage.
+    timings : dict of str to float
+        Seconds each stage that ran took.
+    """
+
+    state_path: Path
+    result: SiteRun
+    force: bool = False
+    on_stage: Callable[[str, str], None] | None = None
+    state: dict[str, Any] = field(init=False)
+    timings: dict[str, float] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        self.state = load_state(self.state_path)
+
+    def _fresh(self, name: str, key: str) -> dict[str, Path] | None:
+        """The outputs of the stage's last run when its key and their hashes still match."""
+        prev = self.state.get(name, {})
+        outputs = {k: Path(v) for k, v in prev.get("outputs", {}).items()}
+        fresh = (
+            not self.force
+            and prev.get("key") == key
+            and outputs
+            and all(
+                p.exists() and file_digest(p) == prev.get("hashes", {}).get(k)
+                for k, p in outputs.items()
+            )
+        )
+        return outputs if fresh else None
+
+    def run(self, name: str, key: str, fn: Callable[[], dict[str, Path]]) -> dict[str, Path]:
+        """Run stage ``name`` (``fn`` writes its files) unless it is fresh; return its outputs.
+
+        Parameters
+        ----------
+        name : str
+            One of :data:`STAGES`.
+        key : str
+            Hash of the stage's inputs (:func:`~trailblazer.site.state.stage_key`).
+        fn : callable
+            Runs the stage, returns its output files by name.
+
+        Returns
+        -------
+        dict of str to Path
+        """
+        outputs = self._fresh(name, key)
+        if outputs is not None:
+            self.result.skipped.append(name)
+            if self.on_stage:
+                self.on_stage(name, "skip")
+            log.info("%s: unchanged, skipped", name)
+        else:
+            if self.on_stage:
+                self.on_stage(name, "run")
+            t0 = time.perf_counter()
+            outputs = fn()
+            self.timings[name] = time.perf_counter() - t0
+            self.state[name] = {
+                "key": key,
+                "outputs": {k: str(v) for k, v in outputs.items()},
+                "hashes": {k: file_digest(v) for k, v in outputs.items()},
+            }
+            save_state(self.state_path, self.state)
+            self.result.ran.append(name)
+            log.info("%s: done in %.1f s", name, self.timings[name])
+        self.result.outputs.update(outputs)
+        return outputs
+
+
+def _work_dir(out: Path) -> Path:
+    """Create the output folder and its state folder; return the state folder.
+
+    Raises
+    ------
+    InputFileError
+        If the output folder cannot be created or is not writable.
+    """
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise InputFileError(out, f"cannot create the output folder ({exc.strerror})") from exc
+    if not os.access(out, os.W_OK):
+        raise InputFileError(out, "output folder is not writable")
+    work = out / _STATE_DIR
+    work.mkdir(exist_ok=True)
+    return work
+
+
+def _features_key(cfg: SiteConfig) -> str:
+    """Stage key of the feature stack: grid settings and every input file."""
+    settings = {
+        k: getattr(cfg, k) for k in ("resolution", "crs", "bounds", "bounds_crs", "lidar_crs")
+    }
+    in_files = [
+        *cfg.dem,
+        *cfg.lidar,
+        *(p for p in (cfg.image, cfg.osm, cfg.osm_classes, cfg.segmenter) if p is not None),
+    ]
+    return stage_key(settings, in_files, __version__)
+
+
+def _route_key(cfg: SiteConfig, costmap_path: Path) -> str:
+    """Stage key of the route: waypoints, inflation and snapping, the costmap and waypoint file."""
+    wp_settings = {
+        "waypoints": cfg.waypoints,
+        "crs": cfg.waypoints_crs,
+        "inflation_m": cfg.inflation_m,
+        "snap_m": cfg.snap_m,
+    }
+    wp_files = [costmap_path] + ([cfg.waypoints_file] if cfg.waypoints_file else [])
+    return stage_key(wp_settings, wp_files, __version__)
+
+
 def run_site(
     site: str | os.PathLike[str],
     *,
@@ -236,93 +365,30 @@ def run_site(
     """
     cfg = load_site_config(site_config_path(site))
     out = cfg.out_dir
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise InputFileError(out, f"cannot create the output folder ({exc.strerror})") from exc
-    if not os.access(out, os.W_OK):
-        raise InputFileError(out, "output folder is not writable")
-    work = out / _STATE_DIR
-    work.mkdir(exist_ok=True)
-    state_path = work / "state.json"
-    state = load_state(state_path)
+    work = _work_dir(out)
     result = SiteRun(config=cfg)
-    timings: dict[str, float] = {}
-
-    def stage(name: str, key: str, fn: Callable[[], dict[str, Path]]) -> dict[str, Path]:
-        prev = state.get(name, {})
-        outputs = {k: Path(v) for k, v in prev.get("outputs", {}).items()}
-        fresh = (
-            not force
-            and prev.get("key") == key
-            and outputs
-            and all(
-                p.exists() and file_digest(p) == prev.get("hashes", {}).get(k)
-                for k, p in outputs.items()
-            )
-        )
-        if fresh:
-            result.skipped.append(name)
-            if on_stage:
-                on_stage(name, "skip")
-            log.info("%s: unchanged, skipped", name)
-        else:
-            if on_stage:
-                on_stage(name, "run")
-            t0 = time.perf_counter()
-            outputs = fn()
-            timings[name] = time.perf_counter() - t0
-            state[name] = {
-                "key": key,
-                "outputs": {k: str(v) for k, v in outputs.items()},
-                "hashes": {k: file_digest(v) for k, v in outputs.items()},
-            }
-            save_state(state_path, state)
-            result.ran.append(name)
-            log.info("%s: done in %.1f s", name, timings[name])
-        result.outputs.update(outputs)
-        return outputs
-
-    settings = {
-        k: getattr(cfg, k) for k in ("resolution", "crs", "bounds", "bounds_crs", "lidar_crs")
-    }
-    in_files = [
-        *cfg.dem,
-        *cfg.lidar,
-        *(p for p in (cfg.image, cfg.osm, cfg.osm_classes, cfg.segmenter) if p is not None),
+    stages = _Stages(work / "state.json", result, force, on_stage)
+    feats = stages.run("features", _features_key(cfg), lambda: _stage_features(cfg, work))[
+        "features"
     ]
-    feats = stage(
-        "features", stage_key(settings, in_files, __version__), lambda: _stage_features(cfg, work)
-    )["features"]
-
     model_path = resolve_model(_model_name(cfg))
-    cost = stage(
+    cost = stages.run(
         "costmap",
         stage_key({"model": cfg.model}, [feats, model_path], __version__),
         lambda: _stage_costmap(cfg, work, feats),
     )["costmap"]
-
     route_path: Path | None = None
     if cfg.waypoints or cfg.waypoints_file is not None:
-        wp_settings = {
-            "waypoints": cfg.waypoints,
-            "crs": cfg.waypoints_crs,
-            "inflation_m": cfg.inflation_m,
-            "snap_m": cfg.snap_m,
-        }
-        wp_files = [cost] + ([cfg.waypoints_file] if cfg.waypoints_file else [])
-        route_path = stage(
-            "route",
-            stage_key(wp_settings, wp_files, __version__),
-            lambda: _stage_route(cfg, work, cost),
+        route_path = stages.run(
+            "route", _route_key(cfg, cost), lambda: _stage_route(cfg, work, cost)
         )["route"]
     ex_files = [feats, cost] + ([route_path] if route_path else [])
-    stage(
+    stages.run(
         "exports",
         stage_key({"nav2_mode": cfg.nav2_mode, "out": str(out)}, ex_files, __version__),
         lambda: _stage_exports(cfg, feats, cost, route_path),
     )
-    result.summary = _summary(cfg, result, timings, route_path)
+    result.summary = _summary(cfg, result, stages.timings, route_path)
     return result
 
 

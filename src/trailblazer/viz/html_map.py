@@ -37,7 +37,7 @@ from trailblazer.errors import InputError
 from trailblazer.features.terrain import hillshade
 from trailblazer.grid import GridSpec, transform_bounds, transform_points
 from trailblazer.io.html import LeafletAssets, leaflet_assets
-from trailblazer.io.route_geojson import parse_route
+from trailblazer.io.route_geojson import format_length, parse_route
 from trailblazer.raster import Raster
 from trailblazer.semantic import SEMANTIC_COLORS, SEMANTIC_LABELS, SemanticClass
 from trailblazer.warp import reproject_raster
@@ -494,11 +494,7 @@ def _summary_html(title: str, route: Mapping[str, Any] | None) -> str:
     out = f"<h1>{html.escape(title)}</h1>"
     if route is not None:
         g = parse_route(route)
-        length = (
-            "?"
-            if not math.isfinite(g.length_m)
-            else (f"{g.length_m / 1000:.2f} km" if g.length_m >= 1000 else f"{g.length_m:.0f} m")
-        )
+        length = format_length(g.length_m)
         cost = "?" if not math.isfinite(g.cost) else f"{g.cost:.5g}"
         out += (
             f"<div>route: {length}, cost {cost}; {len(g.legs)} leg(s), "
@@ -506,6 +502,96 @@ def _summary_html(title: str, route: Mapping[str, Any] | None) -> str:
             '<div class="tb-note">click a leg for its length and cost</div>'
         )
     return out
+
+
+def _page_data(
+    overlays: Sequence[MapOverlay],
+    route: Mapping[str, Any] | None,
+    title: str,
+    attribution: str | None,
+) -> dict[str, Any]:
+    """What the page's script reads (``window.TB_DATA``): overlays, route, title and legend.
+
+    Parameters
+    ----------
+    overlays : sequence of MapOverlay
+    route : dict, optional
+        Route FeatureCollection (WGS 84), already checked.
+    title : str
+    attribution : str, optional
+        See :func:`build_html_map`.
+
+    Returns
+    -------
+    dict
+        JSON-ready; each overlay's PNG as a data URI, HTML fragments escaped.
+    """
+    legend = "".join(
+        f'<div class="tb-legend-item" data-layer="{html.escape(o.name)}">{o.legend}</div>'
+        for o in overlays
+        if o.legend
+    )
+    return {
+        "overlays": [
+            {
+                "name": o.name,
+                "bounds": list(o.bounds),
+                "opacity": o.opacity,
+                "visible": o.visible,
+                "url": "data:image/png;base64," + base64.b64encode(o.png).decode("ascii"),
+            }
+            for o in overlays
+        ],
+        "route": dict(route) if route is not None else None,
+        "titleHtml": _summary_html(title, route),
+        "legendHtml": legend,
+        "attribution": html.escape(attribution) if attribution else None,
+    }
+
+
+def _page_html(title: str, assets: LeafletAssets, data_js: str) -> str:
+    """The page around its data: Leaflet and the page's style and script inlined.
+
+    Parameters
+    ----------
+    title : str
+        Page title (escaped here).
+    assets : LeafletAssets
+        Leaflet's CSS and script.
+    data_js : str
+        The page data as script-safe JSON (:func:`_js`).
+
+    Returns
+    -------
+    str
+        The HTML text.
+    """
+    js = assets.js.replace("</script", "<\\/script")
+    return "\n".join(
+        [
+            "<!DOCTYPE html>",
+            '<html lang="en">',
+            "<head>",
+            '<meta charset="utf-8">',
+            '<meta name="viewport" content="width=device-width, initial-scale=1">',
+            f"<title>{html.escape(title)}</title>",
+            f"<script>{_ERROR_TRAP_JS}</script>",
+            f"<!-- Leaflet {assets.version} (BSD 2-Clause, (c) Volodymyr Agafonkin, CloudMade), "
+            "inlined -->",
+            f"<style>{assets.css}</style>",
+            f"<style>{_PAGE_CSS}</style>",
+            f"<script>{js}</script>",
+            "</head>",
+            "<body>",
+            '<div id="map"></div>',
+            '<pre id="tb-status">pending</pre>',
+            f"<script>window.TB_DATA = {data_js};</script>",
+            f"<script>{_PAGE_JS}</script>",
+            "</body>",
+            "</html>",
+            "",
+        ]
+    )
 
 
 def build_html_map(
@@ -551,54 +637,9 @@ def build_html_map(
     names = [o.name for o in overlays]
     if len(set(names)) != len(names):
         raise InputError(f"overlay names repeat: {names}")
-    legend = "".join(
-        f'<div class="tb-legend-item" data-layer="{html.escape(o.name)}">{o.legend}</div>'
-        for o in overlays
-        if o.legend
-    )
-    data = {
-        "overlays": [
-            {
-                "name": o.name,
-                "bounds": list(o.bounds),
-                "opacity": o.opacity,
-                "visible": o.visible,
-                "url": "data:image/png;base64," + base64.b64encode(o.png).decode("ascii"),
-            }
-            for o in overlays
-        ],
-        "route": dict(route) if route is not None else None,
-        "titleHtml": _summary_html(title, route),
-        "legendHtml": legend,
-        "attribution": html.escape(attribution) if attribution else None,
-    }
+    data = _page_data(overlays, route, title, attribution)
     try:
         data_js = _js(data)
     except ValueError as exc:
         raise InputError(f"map data cannot be written as JSON ({exc})") from exc
-    js = assets.js.replace("</script", "<\\/script")
-    return "\n".join(
-        [
-            "<!DOCTYPE html>",
-            '<html lang="en">',
-            "<head>",
-            '<meta charset="utf-8">',
-            '<meta name="viewport" content="width=device-width, initial-scale=1">',
-            f"<title>{html.escape(title)}</title>",
-            f"<script>{_ERROR_TRAP_JS}</script>",
-            f"<!-- Leaflet {assets.version} (BSD 2-Clause, (c) Volodymyr Agafonkin, CloudMade), "
-            "inlined -->",
-            f"<style>{assets.css}</style>",
-            f"<style>{_PAGE_CSS}</style>",
-            f"<script>{js}</script>",
-            "</head>",
-            "<body>",
-            '<div id="map"></div>',
-            '<pre id="tb-status">pending</pre>',
-            f"<script>window.TB_DATA = {data_js};</script>",
-            f"<script>{_PAGE_JS}</script>",
-            "</body>",
-            "</html>",
-            "",
-        ]
-    )
+    return _page_html(title, assets, data_js)

@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
+from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 from matplotlib.patches import Patch
 
@@ -19,15 +22,118 @@ from trailblazer.semantic import (
 
 __all__ = ["feature_preview"]
 
+#: Extent of a grid as matplotlib's ``imshow`` takes it: (left, right, bottom, top).
+_Extent = tuple[float, float, float, float]
 
-def _rgb(c: tuple[int, int, int]) -> tuple[float, ...]:
+
+def _rgb(c: tuple[int, int, int]) -> tuple[float, float, float]:
     """Matplotlib colour (0–1 channels) of a SEMANTIC_COLORS entry (0–255 channels)."""
-    return tuple(v / 255.0 for v in c)
+    return (c[0] / 255.0, c[1] / 255.0, c[2] / 255.0)
 
 
-def _extent(r: Raster) -> tuple[float, float, float, float]:
+def _extent(r: Raster) -> _Extent:
     minx, miny, maxx, maxy = r.grid.bounds
     return (minx, maxx, miny, maxy)
+
+
+@dataclass(frozen=True)
+class _Panels:
+    """Draws the preview's panels of one feature stack on one figure.
+
+    Attributes
+    ----------
+    fig : matplotlib Figure
+        Holds the colour bars.
+    stack : Raster
+        The feature stack (bands ``semantic``, ``height``, ``slope``, ``intensity``).
+    ext : (left, right, bottom, top)
+        World extent of the stack's grid.
+    """
+
+    fig: Figure
+    stack: Raster
+    ext: _Extent
+
+    def semantic(self, ax: Axes) -> None:
+        """The semantic classes, with a legend of the classes present."""
+        sem = self.stack.band("semantic")
+        ax.imshow(
+            sem,
+            cmap=semantic_cmap(),
+            norm=semantic_norm(),
+            extent=self.ext,
+            interpolation="nearest",
+        )
+        ax.set_title("semantic")
+        present = sorted({int(v) for v in np.unique(sem[np.isfinite(sem)])})
+        ax.legend(
+            handles=[
+                Patch(
+                    color=_rgb(SEMANTIC_COLORS[SemanticClass(c)]),
+                    label=SEMANTIC_LABELS[SemanticClass(c)],
+                )
+                for c in present
+                if 0 <= c < 6
+            ],
+            loc="lower left",
+            fontsize=7,
+            framealpha=0.8,
+        )
+
+    def height(self, ax: Axes) -> None:
+        """The heights (terrain colours, a hillshade over them), with a colour bar."""
+        h = self.stack.band("height")
+        im = ax.imshow(h, cmap="terrain", extent=self.ext, interpolation="nearest")
+        if np.isfinite(h).sum() > 4:
+            ax.imshow(
+                hillshade(h, self.stack.grid),
+                cmap="gray",
+                alpha=0.35,
+                extent=self.ext,
+                interpolation="nearest",
+            )
+        self.fig.colorbar(im, ax=ax, shrink=0.8, label="m")
+        ax.set_title("height")
+
+    def slope(self, ax: Axes) -> None:
+        """The slopes (0 to their 99th percentile, at least 5 degrees), with a colour bar."""
+        slope = self.stack.band("slope")
+        top = float(np.nanpercentile(slope, 99)) if np.isfinite(slope).any() else 45.0
+        im = ax.imshow(
+            slope,
+            cmap="magma",
+            vmin=0,
+            vmax=max(5.0, top),
+            extent=self.ext,
+            interpolation="nearest",
+        )
+        self.fig.colorbar(im, ax=ax, shrink=0.8, label="degrees")
+        ax.set_title("slope")
+
+    def intensity(self, ax: Axes) -> None:
+        """The LiDAR intensity (stretched 1–99 %), or the hillshade when there is none."""
+        inten = self.stack.band("intensity")
+        if np.isfinite(inten).any():
+            lo, hi = np.nanpercentile(inten, [1, 99])
+            im = ax.imshow(
+                inten,
+                cmap="gray",
+                vmin=lo,
+                vmax=max(hi, lo + 1e-3),
+                extent=self.ext,
+                interpolation="nearest",
+            )
+            self.fig.colorbar(im, ax=ax, shrink=0.8, label="0–1 (display stretched 1–99 %)")
+            ax.set_title("intensity")
+            return
+        h = self.stack.band("height")
+        ax.imshow(
+            hillshade(h, self.stack.grid) if np.isfinite(h).sum() > 4 else np.zeros_like(h),
+            cmap="gray",
+            extent=self.ext,
+            interpolation="nearest",
+        )
+        ax.set_title("intensity (no LiDAR: hillshade shown)")
 
 
 def feature_preview(stack: Raster, title: str | None = None) -> Figure:
@@ -52,72 +158,11 @@ def feature_preview(stack: Raster, title: str | None = None) -> Figure:
     panel_w = float(np.clip(4.6 * aspect, 1.6, 7.0))
     fig = Figure(figsize=(4 * (panel_w + 1.0), 5.2), layout="constrained")
     axes = fig.subplots(1, 4, sharex=True, sharey=True)
-    sem = stack.band("semantic")
-    axes[0].imshow(
-        sem, cmap=semantic_cmap(), norm=semantic_norm(), extent=ext, interpolation="nearest"
-    )
-    axes[0].set_title("semantic")
-    present = sorted({int(v) for v in np.unique(sem[np.isfinite(sem)])})
-    axes[0].legend(
-        handles=[
-            Patch(
-                color=_rgb(SEMANTIC_COLORS[SemanticClass(c)]),
-                label=SEMANTIC_LABELS[SemanticClass(c)],
-            )
-            for c in present
-            if 0 <= c < 6
-        ],
-        loc="lower left",
-        fontsize=7,
-        framealpha=0.8,
-    )
-
-    h = stack.band("height")
-    im = axes[1].imshow(h, cmap="terrain", extent=ext, interpolation="nearest")
-    if np.isfinite(h).sum() > 4:
-        axes[1].imshow(
-            hillshade(h, stack.grid), cmap="gray", alpha=0.35, extent=ext, interpolation="nearest"
-        )
-    fig.colorbar(im, ax=axes[1], shrink=0.8, label="m")
-    axes[1].set_title("height")
-
-    im = axes[2].imshow(
-        stack.band("slope"),
-        cmap="magma",
-        vmin=0,
-        vmax=max(
-            5.0,
-            float(np.nanpercentile(stack.band("slope"), 99))
-            if np.isfinite(stack.band("slope")).any()
-            else 45.0,
-        ),
-        extent=ext,
-        interpolation="nearest",
-    )
-    fig.colorbar(im, ax=axes[2], shrink=0.8, label="degrees")
-    axes[2].set_title("slope")
-
-    inten = stack.band("intensity")
-    if np.isfinite(inten).any():
-        lo, hi = np.nanpercentile(inten, [1, 99])
-        im = axes[3].imshow(
-            inten,
-            cmap="gray",
-            vmin=lo,
-            vmax=max(hi, lo + 1e-3),
-            extent=ext,
-            interpolation="nearest",
-        )
-        fig.colorbar(im, ax=axes[3], shrink=0.8, label="0–1 (display stretched 1–99 %)")
-        axes[3].set_title("intensity")
-    else:
-        axes[3].imshow(
-            hillshade(h, stack.grid) if np.isfinite(h).sum() > 4 else np.zeros_like(h),
-            cmap="gray",
-            extent=ext,
-            interpolation="nearest",
-        )
-        axes[3].set_title("intensity (no LiDAR: hillshade shown)")
+    panels = _Panels(fig, stack, ext)
+    panels.semantic(axes[0])
+    panels.height(axes[1])
+    panels.slope(axes[2])
+    panels.intensity(axes[3])
     code = stack.grid.crs.to_epsg()
     for ax in axes:
         ax.set_xlabel(f"x (m, {'EPSG:' + str(code) if code else stack.grid.crs.name})")

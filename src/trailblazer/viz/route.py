@@ -8,19 +8,19 @@ in the grid's world coordinates (metres, north up).
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
+from matplotlib.axes import Axes
 from matplotlib.cm import ScalarMappable
 from matplotlib.colors import LogNorm, Normalize
 from matplotlib.figure import Figure
 
 from trailblazer.errors import InputError
 from trailblazer.features.terrain import hillshade
-from trailblazer.grid import GridSpec, transform_points
-from trailblazer.io.route_geojson import parse_route
+from trailblazer.grid import GridSpec
+from trailblazer.io.route_geojson import format_length, parse_route, project_route
 from trailblazer.raster import Raster
 from trailblazer.warp import reproject_raster
 
@@ -30,8 +30,11 @@ __all__ = ["COST_CMAP", "IMPASSABLE_RGB", "cost_norm", "costmap_rgba", "route_fi
 COST_CMAP = "RdYlGn_r"
 #: Colour of impassable (infinite-cost) cells, RGB 0–255.
 IMPASSABLE_RGB = (35, 10, 45)
+#: Colour of the route line and the waypoint markers.
+_ROUTE_BLUE = "#1f4fd1"
 
-_WGS84 = "EPSG:4326"
+#: Extent of a grid as matplotlib's ``imshow`` takes it: (left, right, bottom, top).
+_Extent = tuple[float, float, float, float]
 
 
 def cost_norm(cost: np.ndarray, vmin: float | None = None, vmax: float | None = None) -> Normalize:
@@ -111,15 +114,113 @@ def _on_grid(
     return arr[:bands]
 
 
-def _route_xy(route: Mapping[str, Any], grid: GridSpec) -> dict[str, Any]:
+def _draw_background(
+    ax: Axes,
+    grid: GridSpec,
+    ext: _Extent,
+    image: Raster | np.ndarray | None,
+    height: Raster | np.ndarray | None,
+) -> str:
+    """Draw the imagery, else the hillshade of ``height``, under the costmap.
+
+    Parameters
+    ----------
+    ax : matplotlib Axes
+    grid : GridSpec
+        The costmap's grid (layers are brought onto it).
+    ext : (left, right, bottom, top)
+        The grid's extent in world coordinates.
+    image, height : Raster or ndarray, optional
+        See :func:`route_figure`.
+
+    Returns
+    -------
+    str
+        What was drawn: ``"image"``, ``"hillshade"`` or ``"none"`` (no image,
+        and no height or too few finite heights).
+    """
+    if image is not None:
+        rgb = _on_grid(image, grid, 3, "image", "bilinear")
+        if np.nanmax(rgb) > 1.5:
+            rgb = rgb / 255.0
+        rgb = np.nan_to_num(np.clip(rgb, 0.0, 1.0), nan=0.85)
+        ax.imshow(np.moveaxis(rgb, 0, -1), extent=ext, interpolation="nearest")
+        return "image"
+    if height is None:
+        return "none"
+    z = _on_grid(height, grid, 1, "height", "bilinear")[0]
+    if np.isfinite(z).sum() <= 4:
+        return "none"
+    ax.imshow(
+        np.ma.masked_invalid(hillshade(z, grid)),
+        cmap="gray",
+        vmin=0,
+        vmax=1,
+        extent=ext,
+        interpolation="bilinear",
+    )
+    return "hillshade"
+
+
+def _draw_route(ax: Axes, route: Mapping[str, Any], grid: GridSpec) -> None:
+    """Draw the route line (white casing, blue line) and numbered waypoints, with a legend.
+
+    Parameters
+    ----------
+    ax : matplotlib Axes
+    route : dict
+        Route FeatureCollection (WGS 84).
+    grid : GridSpec
+        The picture's grid (its CRS gives the drawing coordinates).
+    """
     geom = parse_route(route)
-    x, y = transform_points(geom.lon, geom.lat, _WGS84, grid.crs)
-    wx, wy = transform_points(geom.waypoint_lon, geom.waypoint_lat, _WGS84, grid.crs)
-    return {"geom": geom, "x": x, "y": y, "wx": wx, "wy": wy}
+    xy = project_route(geom, grid.crs)
+    x, y = xy["route"]
+    ax.plot(x, y, color="white", lw=4.0, solid_capstyle="round", zorder=3)
+    ax.plot(
+        x,
+        y,
+        color=_ROUTE_BLUE,
+        lw=2.0,
+        solid_capstyle="round",
+        zorder=4,
+        label=f"route: {format_length(geom.length_m)}, cost {geom.cost:.4g}",
+    )
+    wx, wy = xy["waypoints"]
+    for i, px, py in zip(geom.waypoint_index.tolist(), wx, wy, strict=True):
+        ax.text(
+            px,
+            py,
+            str(i),
+            ha="center",
+            va="center",
+            fontsize=9,
+            fontweight="bold",
+            color="white",
+            zorder=6,
+            bbox={"boxstyle": "circle,pad=0.3", "fc": _ROUTE_BLUE, "ec": "white", "lw": 1.5},
+        )
+    ax.legend(loc="lower right", fontsize=8, framealpha=0.85)
 
 
-def _fmt_km(m: float) -> str:
-    return "?" if not math.isfinite(m) else (f"{m / 1000:.2f} km" if m >= 1000 else f"{m:.0f} m")
+def _frame_axes(ax: Axes, grid: GridSpec) -> None:
+    """Limits, equal aspect and easting/northing labels of a picture of ``grid``.
+
+    Parameters
+    ----------
+    ax : matplotlib Axes
+    grid : GridSpec
+        North-up grid the picture shows.
+    """
+    minx, miny, maxx, maxy = grid.bounds
+    ax.set_xlim(minx, maxx)
+    ax.set_ylim(miny, maxy)
+    ax.set_aspect("equal")
+    code = grid.crs.to_epsg()
+    ax.set_xlabel(f"easting (m, {'EPSG:' + str(code) if code else grid.crs.name})")
+    ax.set_ylabel("northing (m)")
+    ax.tick_params(labelsize=7)
+    ax.ticklabel_format(useOffset=False, style="plain")
 
 
 def route_figure(
@@ -173,66 +274,14 @@ def route_figure(
     fig = Figure(figsize=figsize, layout="constrained")
     ax = fig.subplots()
     ax.set_facecolor("#dddddd")
-    background = "none"
-    if image is not None:
-        rgb = _on_grid(image, grid, 3, "image", "bilinear")
-        if np.nanmax(rgb) > 1.5:
-            rgb = rgb / 255.0
-        rgb = np.nan_to_num(np.clip(rgb, 0.0, 1.0), nan=0.85)
-        ax.imshow(np.moveaxis(rgb, 0, -1), extent=ext, interpolation="nearest")
-        background = "image"
-    elif height is not None:
-        z = _on_grid(height, grid, 1, "height", "bilinear")[0]
-        if np.isfinite(z).sum() > 4:
-            hs = hillshade(z, grid)
-            ax.imshow(
-                np.ma.masked_invalid(hs),
-                cmap="gray",
-                vmin=0,
-                vmax=1,
-                extent=ext,
-                interpolation="bilinear",
-            )
-            background = "hillshade"
+    background = _draw_background(ax, grid, ext, image, height)
     a = alpha if background != "none" else 1.0
     ax.imshow(costmap_rgba(cost, norm, alpha=a), extent=ext, interpolation="nearest")
     sm = ScalarMappable(norm=norm, cmap=COST_CMAP)
     fig.colorbar(sm, ax=ax, shrink=0.75, label=f"cost ({band}); near-black = impassable")
     if route is not None:
-        r = _route_xy(route, grid)
-        geom = r["geom"]
-        ax.plot(r["x"], r["y"], color="white", lw=4.0, solid_capstyle="round", zorder=3)
-        ax.plot(
-            r["x"],
-            r["y"],
-            color="#1f4fd1",
-            lw=2.0,
-            solid_capstyle="round",
-            zorder=4,
-            label=f"route: {_fmt_km(geom.length_m)}, cost {geom.cost:.4g}",
-        )
-        for i, x, y in zip(geom.waypoint_index.tolist(), r["wx"], r["wy"], strict=True):
-            ax.text(
-                x,
-                y,
-                str(i),
-                ha="center",
-                va="center",
-                fontsize=9,
-                fontweight="bold",
-                color="white",
-                zorder=6,
-                bbox={"boxstyle": "circle,pad=0.3", "fc": "#1f4fd1", "ec": "white", "lw": 1.5},
-            )
-        ax.legend(loc="lower right", fontsize=8, framealpha=0.85)
-    ax.set_xlim(minx, maxx)
-    ax.set_ylim(miny, maxy)
-    ax.set_aspect("equal")
-    code = grid.crs.to_epsg()
-    ax.set_xlabel(f"easting (m, {'EPSG:' + str(code) if code else grid.crs.name})")
-    ax.set_ylabel("northing (m)")
-    ax.tick_params(labelsize=7)
-    ax.ticklabel_format(useOffset=False, style="plain")
+        _draw_route(ax, route, grid)
+    _frame_axes(ax, grid)
     default = "costmap and route" + (f" over the {background}" if background != "none" else "")
     ax.set_title(title or default)
     return fig
