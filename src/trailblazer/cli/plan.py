@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import logging
 from pathlib import Path
+from typing import Annotated
 
 import typer
 
@@ -11,34 +12,48 @@ from trailblazer.cli.app import app
 
 log = logging.getLogger("trailblazer.plan")
 
+BandOpt = Annotated[str | None, typer.Option("--band", help="Cost band of a multi-band costmap.")]
+
 
 @app.command("plan")
 def plan_cmd(
-    costmap: Path = typer.Option(..., "--costmap", help="Costmap GeoTIFF (projected CRS)."),
-    waypoints: Path = typer.Option(
-        ..., "--waypoints", help="Waypoints: .csv (x,y or lon,lat) or .geojson (WGS 84 points)."
-    ),
-    output: Path = typer.Option(..., "--output", "-o", help="Route GeoJSON to write."),
-    waypoints_crs: str = typer.Option(
-        None, "--waypoints-crs", help="CRS of CSV x,y columns (default: the costmap's)."
-    ),
-    band: str = typer.Option(None, "--band", help="Cost band of a multi-band costmap."),
-    snap: float = typer.Option(
-        None,
-        "--snap",
-        metavar="RADIUS_M",
-        help="Move waypoints on impassable cells to the nearest "
-        "passable cell within this radius (metres).",
-    ),
-    method: str = typer.Option("auto", "--method", help="auto, astar or dijkstra (all exact)."),
-    connectivity: int = typer.Option(8, "--connectivity", help="8 or 4."),
-    simplify: float = typer.Option(
-        None,
-        "--simplify",
-        metavar="SPACING_M",
-        help="Also write sparse vehicle waypoints about this far apart.",
-    ),
-    overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing output."),
+    costmap: Annotated[Path, typer.Option("--costmap", help="Costmap GeoTIFF (projected CRS).")],
+    waypoints: Annotated[
+        Path,
+        typer.Option(
+            "--waypoints", help="Waypoints: .csv (x,y or lon,lat) or .geojson (WGS 84 points)."
+        ),
+    ],
+    output: Annotated[Path, typer.Option("--output", "-o", help="Route GeoJSON to write.")],
+    waypoints_crs: Annotated[
+        str | None,
+        typer.Option("--waypoints-crs", help="CRS of CSV x,y columns (default: the costmap's)."),
+    ] = None,
+    band: BandOpt = None,
+    snap: Annotated[
+        float | None,
+        typer.Option(
+            "--snap",
+            metavar="RADIUS_M",
+            help="Move waypoints on impassable cells to the nearest "
+            "passable cell within this radius (metres).",
+        ),
+    ] = None,
+    method: Annotated[
+        str, typer.Option("--method", help="auto, astar or dijkstra (all exact).")
+    ] = "auto",
+    connectivity: Annotated[int, typer.Option("--connectivity", help="8 or 4.")] = 8,
+    simplify: Annotated[
+        float | None,
+        typer.Option(
+            "--simplify",
+            metavar="SPACING_M",
+            help="Also write sparse vehicle waypoints about this far apart.",
+        ),
+    ] = None,
+    overwrite: Annotated[
+        bool, typer.Option("--overwrite", help="Replace an existing output.")
+    ] = False,
 ) -> None:
     """Plan a minimum-cost route through waypoints on a costmap and write it as GeoJSON."""
     from trailblazer.export.route import write_route_geojson
@@ -76,23 +91,39 @@ def plan_cmd(
 
 @app.command("update")
 def update_cmd(
-    costmap: Path = typer.Option(..., "--costmap", help="Costmap GeoTIFF to update."),
-    observation: Path = typer.Option(
-        ..., "--observation", help="Local costmap (.tif) or impassable polygons (.geojson, WGS 84)."
-    ),
-    output: Path = typer.Option(..., "--output", "-o", help="Updated costmap GeoTIFF."),
-    rule: str = typer.Option("replace", "--rule", help="replace, max or blend."),
-    confidence: float = typer.Option(1.0, "--confidence", help="Blend weight in [0, 1]."),
-    band: str = typer.Option(None, "--band", help="Cost band of a multi-band costmap."),
-    waypoints: Path = typer.Option(
-        None, "--waypoints", help="Replan these waypoints on the updated costmap."
-    ),
-    waypoints_crs: str = typer.Option(None, "--waypoints-crs", help="CRS of CSV x,y columns."),
-    route: Path = typer.Option(None, "--route", help="Replanned route GeoJSON to write."),
-    snap: float = typer.Option(
-        None, "--snap", metavar="RADIUS_M", help="Snap waypoints on impassable cells (metres)."
-    ),
-    overwrite: bool = typer.Option(False, "--overwrite", help="Replace existing outputs."),
+    costmap: Annotated[Path, typer.Option("--costmap", help="Costmap GeoTIFF to update.")],
+    observation: Annotated[
+        Path,
+        typer.Option(
+            "--observation",
+            help="Local costmap (.tif) or impassable polygons (.geojson, WGS 84).",
+        ),
+    ],
+    output: Annotated[Path, typer.Option("--output", "-o", help="Updated costmap GeoTIFF.")],
+    rule: Annotated[str, typer.Option("--rule", help="replace, max or blend.")] = "replace",
+    confidence: Annotated[
+        float, typer.Option("--confidence", help="Blend weight in [0, 1].")
+    ] = 1.0,
+    band: BandOpt = None,
+    waypoints: Annotated[
+        Path | None,
+        typer.Option("--waypoints", help="Replan these waypoints on the updated costmap."),
+    ] = None,
+    waypoints_crs: Annotated[
+        str | None, typer.Option("--waypoints-crs", help="CRS of CSV x,y columns.")
+    ] = None,
+    route: Annotated[
+        Path | None, typer.Option("--route", help="Replanned route GeoJSON to write.")
+    ] = None,
+    snap: Annotated[
+        float | None,
+        typer.Option(
+            "--snap", metavar="RADIUS_M", help="Snap waypoints on impassable cells (metres)."
+        ),
+    ] = None,
+    overwrite: Annotated[
+        bool, typer.Option("--overwrite", help="Replace existing outputs.")
+    ] = False,
 ) -> None:
     """Fuse an observation into a costmap; optionally replan a route on the result."""
     from trailblazer.errors import InputError
@@ -110,26 +141,16 @@ def update_cmd(
     if route is not None:
         check_output(route, overwrite)
     raster = read_raster(costmap)
-    obs: object
-    if observation.suffix.lower() in (".geojson", ".json"):
-        obs = read_polygons(observation)
-        updated, n = update_costmap(
-            raster,
-            obs,
-            rule=rule,
-            band=band,  # type: ignore[arg-type]
-            confidence=confidence,
-            crs="EPSG:4326",
-        )
-    else:
-        obs = read_raster(observation)
-        updated, n = update_costmap(
-            raster,
-            obs,
-            rule=rule,
-            band=band,  # type: ignore[arg-type]
-            confidence=confidence,
-        )
+    polygons = observation.suffix.lower() in (".geojson", ".json")
+    obs = read_polygons(observation) if polygons else read_raster(observation)
+    updated, n = update_costmap(
+        raster,
+        obs,
+        rule=rule,
+        band=band,
+        confidence=confidence,
+        crs="EPSG:4326" if polygons else None,  # polygons are WGS 84; a raster has its own
+    )
     planned = None
     wp = None
     if waypoints is not None:

@@ -6,10 +6,17 @@ Heavy libraries (torch, transformers) are imported inside the commands.
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING, Annotated
 
 import typer
 
 from trailblazer.cli.app import app
+
+if TYPE_CHECKING:
+    from trailblazer.segmentation.dataset import PatchDataset
+    from trailblazer.segmentation.flair import FlairSample
+    from trailblazer.segmentation.model import Segmenter
+    from trailblazer.segmentation.train import EpochMetrics
 
 segment_app = typer.Typer(
     help="Semantic maps from overhead imagery (SegFormer, five off-road superclasses).",
@@ -34,51 +41,26 @@ def _threads(threads: int | None) -> None:
         torch.set_num_threads(int(threads))
 
 
-@segment_app.command("train")
-def train_cmd(
-    flair: Path = typer.Option(..., "--flair", help="Folder of FLAIR-format patches."),
-    output: Path = typer.Option(..., "--output", "-o", help="Model directory to write."),
-    epochs: int = typer.Option(10, "--epochs", help="Number of epochs."),
-    preset: str = typer.Option("mit-b0", "--preset", help="Encoder: mit-b0 … mit-b5."),
-    bands: str = typer.Option(
-        "red,green,blue", "--bands", help="Image bands, from red,green,blue,nir,elevation."
-    ),
-    batch_size: int = typer.Option(8, "--batch-size"),
-    lr: float = typer.Option(2e-4, "--lr", help="AdamW learning rate."),
-    seed: int = typer.Option(0, "--seed"),
-    val_fraction: float = typer.Option(
-        0.1, "--val-fraction", help="Share of training patches held out when there is no val split."
-    ),
-    max_steps: int | None = typer.Option(None, "--max-steps", help="Batches per epoch at most."),
-    no_augment: bool = typer.Option(False, "--no-augment", help="No flips / rotations."),
-    resume: bool = typer.Option(False, "--resume", help="Continue from the checkpoint in -o."),
-    overwrite: bool = typer.Option(False, "--overwrite", help="Replace a model in -o."),
-    threads: int | None = typer.Option(None, "--threads", help="torch CPU threads."),
-) -> None:
-    """Train a SegFormer on FLAIR-format data; per-epoch loss, IoU, mIoU and accuracy."""
+FlairOpt = Annotated[Path, typer.Option("--flair", help="Folder of FLAIR-format patches.")]
+ModelDirOpt = Annotated[Path, typer.Option("--model", help="Model directory (segment train).")]
+BatchSizeOpt = Annotated[int, typer.Option("--batch-size")]
+OverwriteOpt = Annotated[bool, typer.Option("--overwrite")]
+ThreadsOpt = Annotated[int | None, typer.Option("--threads", help="torch CPU threads.")]
+
+
+def _train_val_samples(
+    flair: Path, val_fraction: float, seed: int
+) -> tuple[list[FlairSample], list[FlairSample]]:
+    """The train and val patches of a FLAIR folder.
+
+    Without a val split, ``val_fraction`` of the training patches (drawn with
+    ``seed``) are held out for validation.
+    """
     import numpy as np
 
-    from trailblazer.errors import InputError, InputFileError, OutputExistsError
-    from trailblazer.segmentation.dataset import band_statistics
-    from trailblazer.segmentation.files import (
-        load_checkpoint,
-        save_segmenter,
-        segmenter_from_checkpoint,
-    )
-    from trailblazer.segmentation.flair import flair_dataset, scan_flair
-    from trailblazer.segmentation.model import make_segmenter
-    from trailblazer.segmentation.train import EpochMetrics, TrainConfig, train
+    from trailblazer.errors import InputError
+    from trailblazer.segmentation.flair import scan_flair
 
-    names = _bands(bands)
-    ckpt = output / "checkpoint.pt"
-    if (output / "trailblazer.json").exists() and not (overwrite or resume):
-        raise OutputExistsError(
-            f"{output}: a model is already saved here "
-            "(use --overwrite, or --resume to continue training)"
-        )
-    if not 0 <= val_fraction < 1:
-        raise InputError(f"--val-fraction must lie in [0, 1), got {val_fraction}")
-    _threads(threads)
     samples = scan_flair(flair)
     tr = [s for s in samples if s.split == "train"]
     va = [s for s in samples if s.split == "val"]
@@ -92,38 +74,105 @@ def train_cmd(
         pick = set(rng.choice(len(tr), size=n_val, replace=False).tolist())
         va = [s for i, s in enumerate(tr) if i in pick]
         tr = [s for i, s in enumerate(tr) if i not in pick]
-    typer.echo(f"FLAIR patches: {len(tr)} train, {len(va)} val; bands {','.join(names)}")
-    train_ds = flair_dataset(tr, names, augment=not no_augment, seed=seed)
-    val_ds = flair_dataset(va, names) if va else None
+    return tr, va
+
+
+def _segmenter_to_train(
+    ckpt: Path,
+    resume: bool,
+    names: tuple[str, ...],
+    preset: str,
+    train_ds: PatchDataset,
+    seed: int,
+) -> Segmenter:
+    """The checkpoint's segmenter with ``resume``, else a new one normalised on ``train_ds``."""
+    from trailblazer.errors import InputError, InputFileError
+    from trailblazer.segmentation.dataset import band_statistics
+    from trailblazer.segmentation.files import load_checkpoint, segmenter_from_checkpoint
+    from trailblazer.segmentation.model import make_segmenter
+
     if resume and not ckpt.exists():
         raise InputFileError(ckpt, "--resume: no checkpoint to resume from")
     if resume:
-        seg = segmenter_from_checkpoint(load_checkpoint(ckpt))
+        seg: Segmenter = segmenter_from_checkpoint(load_checkpoint(ckpt))
         if seg.bands != names:
             raise InputError(
                 f"--resume: the checkpoint was trained on bands {list(seg.bands)}, "
                 f"not {list(names)}"
             )
         typer.echo(f"resuming from {ckpt}")
-    else:
-        mean, std = band_statistics(train_ds, seed=seed)
-        seg = make_segmenter(preset, names, mean=mean, std=std, seed=seed)
+        return seg
+    mean, std = band_statistics(train_ds, seed=seed)
+    return make_segmenter(preset, names, mean=mean, std=std, seed=seed)
+
+
+def _pct(v: float | None) -> str:
+    return "n/a" if v is None else f"{100 * v:.2f}"
+
+
+def _show_epoch(m: EpochMetrics) -> None:
+    """Echo one epoch's training loss and validation scores."""
+    line = f"epoch {m.epoch:3d}  loss {m.train_loss:.4f}  ({m.seconds:.1f} s)"
+    if m.val is not None:
+        loss = m.val["loss"]
+        iou = "  ".join(f"{k} {_pct(v)}" for k, v in m.val["iou"].items())
+        line += (
+            f"  val loss {'n/a' if loss is None else f'{loss:.4f}'}  mIoU "
+            f"{_pct(m.val['miou'])}  acc {_pct(m.val['accuracy'])}  IoU% {iou}"
+        )
+    typer.echo(line)
+
+
+@segment_app.command("train")
+def train_cmd(
+    flair: FlairOpt,
+    output: Annotated[Path, typer.Option("--output", "-o", help="Model directory to write.")],
+    epochs: Annotated[int, typer.Option("--epochs", help="Number of epochs.")] = 10,
+    preset: Annotated[str, typer.Option("--preset", help="Encoder: mit-b0 … mit-b5.")] = "mit-b0",
+    bands: Annotated[
+        str, typer.Option("--bands", help="Image bands, from red,green,blue,nir,elevation.")
+    ] = "red,green,blue",
+    batch_size: BatchSizeOpt = 8,
+    lr: Annotated[float, typer.Option("--lr", help="AdamW learning rate.")] = 2e-4,
+    seed: Annotated[int, typer.Option("--seed")] = 0,
+    val_fraction: Annotated[
+        float,
+        typer.Option(
+            "--val-fraction", help="Share of training patches held out when there is no val split."
+        ),
+    ] = 0.1,
+    max_steps: Annotated[
+        int | None, typer.Option("--max-steps", help="Batches per epoch at most.")
+    ] = None,
+    no_augment: Annotated[bool, typer.Option("--no-augment", help="No flips / rotations.")] = False,
+    resume: Annotated[
+        bool, typer.Option("--resume", help="Continue from the checkpoint in -o.")
+    ] = False,
+    overwrite: Annotated[bool, typer.Option("--overwrite", help="Replace a model in -o.")] = False,
+    threads: ThreadsOpt = None,
+) -> None:
+    """Train a SegFormer on FLAIR-format data; per-epoch loss, IoU, mIoU and accuracy."""
+    from trailblazer.errors import InputError, OutputExistsError
+    from trailblazer.segmentation.files import save_segmenter
+    from trailblazer.segmentation.flair import flair_dataset
+    from trailblazer.segmentation.train import TrainConfig, train
+
+    names = _bands(bands)
+    ckpt = output / "checkpoint.pt"
+    if (output / "trailblazer.json").exists() and not (overwrite or resume):
+        raise OutputExistsError(
+            f"{output}: a model is already saved here "
+            "(use --overwrite, or --resume to continue training)"
+        )
+    if not 0 <= val_fraction < 1:
+        raise InputError(f"--val-fraction must lie in [0, 1), got {val_fraction}")
+    _threads(threads)
+    tr, va = _train_val_samples(flair, val_fraction, seed)
+    typer.echo(f"FLAIR patches: {len(tr)} train, {len(va)} val; bands {','.join(names)}")
+    train_ds = flair_dataset(tr, names, augment=not no_augment, seed=seed)
+    val_ds = flair_dataset(va, names) if va else None
+    seg = _segmenter_to_train(ckpt, resume, names, preset, train_ds, seed)
     output.mkdir(parents=True, exist_ok=True)
-
-    def pct(v: float | None) -> str:
-        return "n/a" if v is None else f"{100 * v:.2f}"
-
-    def show(m: EpochMetrics) -> None:
-        line = f"epoch {m.epoch:3d}  loss {m.train_loss:.4f}  ({m.seconds:.1f} s)"
-        if m.val is not None:
-            loss = m.val["loss"]
-            iou = "  ".join(f"{k} {pct(v)}" for k, v in m.val["iou"].items())
-            line += (
-                f"  val loss {'n/a' if loss is None else f'{loss:.4f}'}  mIoU "
-                f"{pct(m.val['miou'])}  acc {pct(m.val['accuracy'])}  IoU% {iou}"
-            )
-        typer.echo(line)
-
     history = train(
         seg,
         train_ds,
@@ -133,7 +182,7 @@ def train_cmd(
         ),
         checkpoint_path=ckpt,
         resume=resume,
-        on_epoch=show,
+        on_epoch=_show_epoch,
     )
     save_segmenter(seg, output, overwrite=True)
     typer.echo(f"wrote {output} ({len(history)} epochs)")
@@ -141,14 +190,16 @@ def train_cmd(
 
 @segment_app.command("predict")
 def predict_cmd(
-    model: Path = typer.Option(..., "--model", help="Model directory (segment train)."),
-    image: Path = typer.Option(..., "--image", help="Georeferenced image (GeoTIFF, JPEG+aux)."),
-    output: Path = typer.Option(..., "--output", "-o", help="Semantic GeoTIFF to write."),
-    window: int = typer.Option(512, "--window", help="Window size in pixels."),
-    overlap: int = typer.Option(128, "--overlap", help="Window overlap in pixels."),
-    batch_size: int = typer.Option(2, "--batch-size", help="Windows per forward pass."),
-    overwrite: bool = typer.Option(False, "--overwrite"),
-    threads: int | None = typer.Option(None, "--threads", help="torch CPU threads."),
+    model: ModelDirOpt,
+    image: Annotated[
+        Path, typer.Option("--image", help="Georeferenced image (GeoTIFF, JPEG+aux).")
+    ],
+    output: Annotated[Path, typer.Option("--output", "-o", help="Semantic GeoTIFF to write.")],
+    window: Annotated[int, typer.Option("--window", help="Window size in pixels.")] = 512,
+    overlap: Annotated[int, typer.Option("--overlap", help="Window overlap in pixels.")] = 128,
+    batch_size: Annotated[int, typer.Option("--batch-size", help="Windows per forward pass.")] = 2,
+    overwrite: OverwriteOpt = False,
+    threads: ThreadsOpt = None,
 ) -> None:
     """Segment an image into semantic codes (0 unknown, 1 traversable … 5 water)."""
     import numpy as np
@@ -183,15 +234,18 @@ def predict_cmd(
 
 @segment_app.command("eval")
 def eval_cmd(
-    model: Path = typer.Option(..., "--model", help="Model directory (segment train)."),
-    flair: Path = typer.Option(..., "--flair", help="Folder of FLAIR-format patches."),
-    split: str = typer.Option(
-        "auto", "--split", help="train, val, test, all, or auto (test, else val, else all)."
-    ),
-    batch_size: int = typer.Option(8, "--batch-size"),
-    json_out: Path | None = typer.Option(None, "--json", help="Also write the scores as JSON."),
-    overwrite: bool = typer.Option(False, "--overwrite"),
-    threads: int | None = typer.Option(None, "--threads", help="torch CPU threads."),
+    model: ModelDirOpt,
+    flair: FlairOpt,
+    split: Annotated[
+        str,
+        typer.Option("--split", help="train, val, test, all, or auto (test, else val, else all)."),
+    ] = "auto",
+    batch_size: BatchSizeOpt = 8,
+    json_out: Annotated[
+        Path | None, typer.Option("--json", help="Also write the scores as JSON.")
+    ] = None,
+    overwrite: OverwriteOpt = False,
+    threads: ThreadsOpt = None,
 ) -> None:
     """Per-superclass IoU on FLAIR-format data, beside the paper's figures."""
     import json

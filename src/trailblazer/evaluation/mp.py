@@ -288,21 +288,13 @@ def _run_starts(
             for sl in _batches(n, batch):
                 out = model(maps_t[sl], s_t[sl], goals_t[sl])
                 ref = vanilla_astar(maps_t[sl], s_t[sl], goals_t[sl])
+                ref_hist = ref.histories[:, 0].numpy()
+                problems = (split.maps[sl], starts[sl, k], od[sl])
                 ev = evaluate_planner_outputs(
-                    out.paths[:, 0].numpy(),
-                    out.histories[:, 0].numpy(),
-                    ref.histories[:, 0].numpy(),
-                    split.maps[sl],
-                    starts[sl, k],
-                    od[sl],
+                    out.paths[:, 0].numpy(), out.histories[:, 0].numpy(), ref_hist, *problems
                 )
                 ev_ref = evaluate_planner_outputs(
-                    ref.paths[:, 0].numpy(),
-                    ref.histories[:, 0].numpy(),
-                    ref.histories[:, 0].numpy(),
-                    split.maps[sl],
-                    starts[sl, k],
-                    od[sl],
+                    ref.paths[:, 0].numpy(), ref_hist, ref_hist, *problems
                 )
                 for key in ("success", "optimal", "rel_exp"):
                     res[key][sl, k] = ev[key]
@@ -320,7 +312,7 @@ def _validation_score(res: dict[str, np.ndarray]) -> float:
 
 def train_neural_astar(
     train: MPSplit, valid: MPSplit, cfg: MPConfig, progress: Callable[[str], None] | None = None
-) -> tuple[Any, list[dict]]:
+) -> tuple[Any, list[dict[str, Any]]]:
     """Train Neural A* on one map type; return the best-validation model and the history."""
     import torch
 
@@ -334,7 +326,8 @@ def train_neural_astar(
     maps_t = torch.from_numpy(train.maps[:, None])
     goals_t = torch.from_numpy(train.goals[:, None])
     val_starts = band_starts(valid, cfg.val_starts_per_band, cfg.test_seed)
-    best_score, best_state, history = -math.inf, None, []
+    best_score, best_state = -math.inf, None
+    history: list[dict[str, Any]] = []
     for epoch in range(cfg.epochs):
         t0 = time.perf_counter()
         starts = training_starts(train, rng)
@@ -348,7 +341,8 @@ def train_neural_astar(
             out = model(maps_t[idx], s_t[idx], goals_t[idx])
             loss = torch.nn.functional.l1_loss(out.histories, targets[idx])
             opt.zero_grad()
-            loss.backward()
+            # Tensor.backward is unannotated in torch's stubs.
+            loss.backward()  # type: ignore[no-untyped-call]
             if cfg.clip_grad:
                 torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.clip_grad)
             opt.step()
@@ -517,10 +511,13 @@ def run_benchmark(
         if progress is not None:
             progress(f"{name}: training")
         data["map_types"][name] = run_map_type(files[name], cfg, progress)
-        data["summary"] = summarize(data["map_types"], cfg.n_bootstrap)
-        data["table"] = format_table(data["summary"], data["map_types"])
-        write_results_json(out_path, data)
+        _write_results(data, cfg, out_path)
+    _write_results(data, cfg, out_path)
+    return data
+
+
+def _write_results(data: dict[str, Any], cfg: MPConfig, out_path: str | Path) -> None:
+    """Refresh the summary and table of ``data`` from its map types, and write it."""
     data["summary"] = summarize(data["map_types"], cfg.n_bootstrap)
     data["table"] = format_table(data["summary"], data["map_types"])
     write_results_json(out_path, data)
-    return data

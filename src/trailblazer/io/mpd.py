@@ -90,7 +90,12 @@ def mp_map_types(folder: str | os.PathLike[str]) -> dict[str, Path]:
     files = sorted(d.glob("*_moore_c8.npz"))
     if not files:
         raise InputFileError(d, "no *_moore_c8.npz MP files in this folder")
-    return {f.name.split("_032_")[0] if "_032_" in f.name else f.stem: f for f in files}
+    return {_map_type(f): f for f in files}
+
+
+def _map_type(path: Path) -> str:
+    """The map type of an MP file: its name before ``_032_`` (else its stem)."""
+    return path.name.split("_032_")[0] if "_032_" in path.name else path.stem
 
 
 def read_mp_split(path: str | os.PathLike[str], split: str) -> MPSplit:
@@ -129,8 +134,7 @@ def read_mp_split(path: str | os.PathLike[str], split: str) -> MPSplit:
         raise InputFileError(p, f"goal maps of split {split!r} are not one-hot")
     policies = pol[:, :, 0].argmax(1).astype(np.int8)
     d = dists[:, 0].astype(np.float32)
-    name = p.name.split("_032_")[0] if "_032_" in p.name else p.stem
-    return MPSplit(maps.astype(np.float32), goals2, policies, d, float(d.min()), name)
+    return MPSplit(maps.astype(np.float32), goals2, policies, d, float(d.min()), _map_type(p))
 
 
 def read_results_json(path: str | os.PathLike[str]) -> dict[str, Any] | None:

@@ -120,7 +120,8 @@ class UNetVGG16BN(nn.Module):
                 nn.init.ones_(m.weight)
                 nn.init.zeros_(m.bias)
         nn.init.xavier_uniform_(self.head.weight)
-        nn.init.zeros_(self.head.bias)
+        if self.head.bias is not None:  # always: the head is built with a bias
+            nn.init.zeros_(self.head.bias)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """(B, C, H, W) -> (B, 1, H, W) raw scores."""
@@ -141,7 +142,8 @@ class UNetVGG16BN(nn.Module):
                 x = torch.cat([x, skips[k]], dim=1)
             x = block(x)
         with _float32(x):
-            return self.head(x.float())[..., :H, :W]
+            out: torch.Tensor = self.head(x.float())[..., :H, :W]
+        return out
 
 
 class PlainCNN(nn.Module):
@@ -167,7 +169,8 @@ class PlainCNN(nn.Module):
         """(B, C, H, W) -> (B, 1, H, W) raw scores."""
         x = self.model[:-2](x)
         with _float32(x):
-            return self.model[-2:](x.float())
+            out: torch.Tensor = self.model[-2:](x.float())
+        return out
 
 
 ENCODERS = {"unet": UNetVGG16BN, "cnn": PlainCNN}

@@ -77,7 +77,8 @@ class NeuralAstar(nn.Module):
         self.astar = DifferentiableAstar(g_ratio=g_ratio, Tmax=Tmax, move_cost=move_cost)
         self.to(device)
         if precision == "bf16":
-            self.encoder.to(memory_format=torch.channels_last)
+            # Module.to takes memory_format at run time; torch's typed overloads omit it.
+            self.encoder.to(memory_format=torch.channels_last)  # type: ignore[call-overload]
 
     def cost_maps(
         self, map_designs: torch.Tensor, start_maps: torch.Tensor, goal_maps: torch.Tensor
@@ -96,7 +97,8 @@ class NeuralAstar(nn.Module):
     ) -> AstarOutput:
         """Search on the predicted costs; all inputs (B, 1, H, W), obstacles = map == 0."""
         cost = self.cost_maps(map_designs, start_maps, goal_maps)
-        return self.astar(cost, start_maps, goal_maps, map_designs)
+        out: AstarOutput = self.astar(cost, start_maps, goal_maps, map_designs)
+        return out
 
 
 def vanilla_astar(
@@ -108,4 +110,5 @@ def vanilla_astar(
     """Plain A* as the published baseline: costs = the map (1 on free cells), whole map."""
     planner = DifferentiableAstar(g_ratio=g_ratio).eval()
     with torch.no_grad():
-        return planner(map_designs, start_maps, goal_maps, map_designs)
+        out: AstarOutput = planner(map_designs, start_maps, goal_maps, map_designs)
+    return out

@@ -129,6 +129,87 @@ def _valid_pixels(block: np.ndarray, nodata: float | None) -> np.ndarray:
     return out
 
 
+def _window_args(window: int, overlap: int, batch_size: int) -> tuple[int, int, int]:
+    """The sliding-window settings as ints, checked."""
+    window, overlap, batch_size = int(window), int(overlap), int(batch_size)
+    if window < 1 or not 0 <= overlap < window or batch_size < 1:
+        raise InputError(
+            f"need window >= 1, 0 <= overlap < window and batch size >= 1; got "
+            f"window={window}, overlap={overlap}, batch_size={batch_size}"
+        )
+    return window, overlap, batch_size
+
+
+def _score_windows(
+    model: ScoreModel,
+    img: np.ndarray,
+    r0: int,
+    cols: list[int],
+    size: tuple[int, int],
+    fill: np.ndarray,
+    nodata: float | None,
+) -> np.ndarray:
+    """Scores ``(len(cols), classes, wh, ww)`` of the windows at row ``r0`` and ``cols``.
+
+    Missing values (non-finite or ``nodata``) are replaced by ``fill`` before scoring.
+    """
+    wh, ww = size
+    batch = np.stack([img[:, r0 : r0 + wh, c0 : c0 + ww] for c0 in cols]).astype(np.float32)
+    bad = ~np.isfinite(batch)
+    if nodata is not None and not math.isnan(float(nodata)):
+        bad |= batch == np.float32(nodata)
+    if bad.any():
+        batch = np.where(bad, fill[None], batch)
+    s = np.asarray(model.scores(batch), dtype=np.float32)
+    if s.ndim != 4 or s.shape[0] != len(cols) or s.shape[2:] != (wh, ww):
+        raise InputError(f"model returned scores of shape {s.shape} for windows {batch.shape}")
+    return s
+
+
+class _ScoreStrip:
+    """Blended scores of the image rows ``top … top + wh``; finished rows go to ``out``.
+
+    The scores array ``(classes, wh, W)`` is allocated by the first :meth:`add`.
+    """
+
+    def __init__(self, img: np.ndarray, nodata: float | None, wh: int, out: np.ndarray) -> None:
+        self.img = img
+        self.nodata = nodata
+        self.wh = wh
+        self.out = out
+        self.acc: np.ndarray | None = None
+        self.top = 0
+
+    def finalise(self, upto: int) -> None:
+        """Write the codes of rows ``top … upto`` (arg-max class, 0 where no data)."""
+        acc = self.acc
+        assert acc is not None
+        top = self.top
+        n = upto - top
+        if n <= 0:
+            return
+        codes = (np.argmax(acc[:, :n], axis=0) + 1).astype(np.uint8)
+        ok = _valid_pixels(self.img[:, top:upto], self.nodata)
+        self.out[top:upto] = np.where(ok, codes, 0)
+
+    def move_to(self, r0: int) -> None:
+        """Finalise the rows above ``r0`` and shift the strip to start at ``r0``."""
+        acc = self.acc
+        if acc is not None and r0 > self.top:
+            self.finalise(r0)
+            d = r0 - self.top
+            acc[:, : self.wh - d] = acc[:, d:]
+            acc[:, self.wh - d :] = 0.0
+            self.top = r0
+
+    def add(self, scores: np.ndarray, cols: list[int], ww: int, weights: np.ndarray) -> None:
+        """Add the weighted scores of windows of width ``ww`` starting at ``cols``."""
+        if self.acc is None:
+            self.acc = np.zeros((scores.shape[1], self.wh, self.out.shape[1]), dtype=np.float32)
+        for k, c0 in enumerate(cols):
+            self.acc[:, :, c0 : c0 + ww] += scores[k] * weights
+
+
 def segment_array(
     model: ScoreModel,
     image: np.ndarray,
@@ -179,12 +260,7 @@ def segment_array(
     nb, H, W = img.shape
     if nb != len(model.bands):
         raise InputError(f"image has {nb} bands, the model reads {len(model.bands)}")
-    window, overlap, batch_size = int(window), int(overlap), int(batch_size)
-    if window < 1 or not 0 <= overlap < window or batch_size < 1:
-        raise InputError(
-            f"need window >= 1, 0 <= overlap < window and batch size >= 1; got "
-            f"window={window}, overlap={overlap}, batch_size={batch_size}"
-        )
+    window, overlap, batch_size = _window_args(window, overlap, batch_size)
     wh, ww = min(window, H), min(window, W)
     stride = window - overlap
     rows = window_starts(H, wh, stride)
@@ -192,47 +268,18 @@ def segment_array(
     weights = blend_window(wh, ww, floor)
     fill = np.asarray(model.mean, dtype=np.float32)[:, None, None]
     out = np.zeros((H, W), dtype=np.uint8)
-    acc: np.ndarray | None = None  # (classes, wh, W) blended scores of rows top..top+wh
-    top = 0
+    strip = _ScoreStrip(img, nodata, wh, out)
     total, done = len(rows) * len(cols), 0
-
-    def finalise(upto: int) -> None:
-        assert acc is not None
-        n = upto - top
-        if n <= 0:
-            return
-        codes = (np.argmax(acc[:, :n], axis=0) + 1).astype(np.uint8)
-        ok = _valid_pixels(img[:, top:upto], nodata)
-        out[top:upto] = np.where(ok, codes, 0)
-
     for r0 in rows.tolist():
-        if acc is not None and r0 > top:
-            finalise(r0)
-            d = r0 - top
-            acc[:, : wh - d] = acc[:, d:]
-            acc[:, wh - d :] = 0.0
-            top = r0
+        strip.move_to(r0)
         for b0 in range(0, len(cols), batch_size):
             cs = cols[b0 : b0 + batch_size].tolist()
-            batch = np.stack([img[:, r0 : r0 + wh, c0 : c0 + ww] for c0 in cs]).astype(np.float32)
-            bad = ~np.isfinite(batch)
-            if nodata is not None and not math.isnan(float(nodata)):
-                bad |= batch == np.float32(nodata)
-            if bad.any():
-                batch = np.where(bad, fill[None], batch)
-            s = np.asarray(model.scores(batch), dtype=np.float32)
-            if s.ndim != 4 or s.shape[0] != len(cs) or s.shape[2:] != (wh, ww):
-                raise InputError(
-                    f"model returned scores of shape {s.shape} for windows {batch.shape}"
-                )
-            if acc is None:
-                acc = np.zeros((s.shape[1], wh, W), dtype=np.float32)
-            for k, c0 in enumerate(cs):
-                acc[:, :, c0 : c0 + ww] += s[k] * weights
+            scores = _score_windows(model, img, r0, cs, (wh, ww), fill, nodata)
+            strip.add(scores, cs, ww, weights)
             done += len(cs)
             if progress is not None:
                 progress(done, total)
-    finalise(H)
+    strip.finalise(H)
     return out
 
 
@@ -245,6 +292,17 @@ def _model_bands(model: ScoreModel, image: Raster) -> np.ndarray:
             f"{list(image.band_names)})"
         )
     return image.select(list(model.bands)).data
+
+
+def _semantic_raster(codes: np.ndarray, grid: GridSpec) -> Raster:
+    """A one-band ``semantic`` raster of segmenter codes on ``grid``."""
+    return Raster(
+        codes[np.newaxis],
+        grid,
+        ("semantic",),
+        None,
+        {**SEMANTIC_TAGS, "semantic_source": "segformer"},
+    )
 
 
 def segment_raster(
@@ -288,13 +346,7 @@ def segment_raster(
         nodata=image.nodata,
         progress=progress,
     )
-    return Raster(
-        codes[np.newaxis],
-        image.grid,
-        ("semantic",),
-        None,
-        {**SEMANTIC_TAGS, "semantic_source": "segformer"},
-    )
+    return _semantic_raster(codes, image.grid)
 
 
 def project_max_class(
@@ -418,11 +470,4 @@ def segment_image_to_grid(
     sem = segment_raster(
         model, sub, window=window, overlap=overlap, batch_size=batch_size, progress=progress
     )
-    codes = project_max_class(sem, grid)
-    return Raster(
-        codes[np.newaxis],
-        grid,
-        ("semantic",),
-        None,
-        {**SEMANTIC_TAGS, "semantic_source": "segformer"},
-    )
+    return _semantic_raster(project_max_class(sem, grid), grid)

@@ -44,45 +44,28 @@ IGNORE_INDEX = 255
 #: Bands used when none are given.
 DEFAULT_BANDS: tuple[str, ...] = ("red", "green", "blue")
 
+
+def _mit(
+    depths: list[int], decoder_hidden_size: int = 768, hidden_sizes: list[int] | None = None
+) -> dict[str, Any]:
+    """One Mix Transformer size (B1 … B5 share the stage widths 64, 128, 320, 512)."""
+    return {
+        "hidden_sizes": [64, 128, 320, 512] if hidden_sizes is None else hidden_sizes,
+        "depths": depths,
+        "decoder_hidden_size": decoder_hidden_size,
+    }
+
+
 #: Mix Transformer encoder sizes of the SegFormer paper (B0 … B5).
 MIT_PRESETS: dict[str, dict[str, Any]] = {
-    "mit-b0": {
-        "hidden_sizes": [32, 64, 160, 256],
-        "depths": [2, 2, 2, 2],
-        "decoder_hidden_size": 256,
-    },
-    "mit-b1": {
-        "hidden_sizes": [64, 128, 320, 512],
-        "depths": [2, 2, 2, 2],
-        "decoder_hidden_size": 256,
-    },
-    "mit-b2": {
-        "hidden_sizes": [64, 128, 320, 512],
-        "depths": [3, 4, 6, 3],
-        "decoder_hidden_size": 768,
-    },
-    "mit-b3": {
-        "hidden_sizes": [64, 128, 320, 512],
-        "depths": [3, 4, 18, 3],
-        "decoder_hidden_size": 768,
-    },
-    "mit-b4": {
-        "hidden_sizes": [64, 128, 320, 512],
-        "depths": [3, 8, 27, 3],
-        "decoder_hidden_size": 768,
-    },
-    "mit-b5": {
-        "hidden_sizes": [64, 128, 320, 512],
-        "depths": [3, 6, 40, 3],
-        "decoder_hidden_size": 768,
-    },
+    "mit-b0": _mit([2, 2, 2, 2], 256, [32, 64, 160, 256]),
+    "mit-b1": _mit([2, 2, 2, 2], 256),
+    "mit-b2": _mit([3, 4, 6, 3]),
+    "mit-b3": _mit([3, 4, 18, 3]),
+    "mit-b4": _mit([3, 8, 27, 3]),
+    "mit-b5": _mit([3, 6, 40, 3]),
     # Not in the paper: a very small encoder for tests and quick experiments.
-    "mit-tiny": {
-        "hidden_sizes": [16, 32, 64, 96],
-        "depths": [1, 1, 1, 1],
-        "decoder_hidden_size": 32,
-        "num_attention_heads": [1, 2, 4, 4],
-    },
+    "mit-tiny": {**_mit([1, 1, 1, 1], 32, [16, 32, 64, 96]), "num_attention_heads": [1, 2, 4, 4]},
 }
 
 

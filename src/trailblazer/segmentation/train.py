@@ -16,7 +16,7 @@ import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
@@ -199,14 +199,16 @@ class EpochMetrics:
 
 def _loader(ds: PatchDataset, batch_size: int, shuffle: bool, seed: int) -> Any:
     import torch
-    from torch.utils.data import DataLoader
+    from torch.utils.data import DataLoader, Dataset
 
     gen = torch.Generator().manual_seed(int(seed))
     return DataLoader(
-        ds,
+        # A PatchDataset is a map-style dataset by protocol (__len__, __getitem__); it does
+        # not subclass torch's Dataset so that importing it does not import torch.
+        cast("Dataset[Any]", ds),
         batch_size=batch_size,
         shuffle=shuffle,
-        generator=gen,  # type: ignore[arg-type]
+        generator=gen,
         num_workers=0,
         drop_last=False,
     )
@@ -273,6 +275,69 @@ def _checkpoint_state(
     }
 
 
+def _resume(ckpt: Path, model: Any, optimizer: Any) -> tuple[int, list[EpochMetrics]]:
+    """Load a checkpoint into ``model`` and ``optimizer``; the epochs done and their history."""
+    state = load_checkpoint(ckpt)
+    try:
+        model.load_state_dict(state["model_state"])
+        optimizer.load_state_dict(state["optimizer_state"])
+    except (RuntimeError, ValueError, KeyError) as exc:
+        raise ModelFileError(ckpt, f"checkpoint does not fit this model ({exc})") from exc
+    start = int(state["epoch"])
+    history = [EpochMetrics(**h) for h in json.loads(state["history"])]
+    log.info("resuming from %s after epoch %d", ckpt, start)
+    return start, history
+
+
+def _train_epoch(
+    segmenter: Segmenter,
+    train_ds: PatchDataset,
+    optimizer: Any,
+    cfg: TrainConfig,
+    epoch: int,
+    device: Any,
+    progress: Progress | None,
+) -> tuple[float, int]:
+    """One epoch of optimisation (0-based ``epoch``); the summed loss and the steps taken."""
+    import torch
+    import torch.nn.functional as F
+
+    torch.manual_seed(cfg.seed * 100003 + epoch)
+    train_ds.set_epoch(epoch)
+    segmenter.model.train()
+    loader = _loader(train_ds, cfg.batch_size, True, cfg.seed * 7919 + epoch)
+    n_steps = len(loader)
+    if cfg.max_steps_per_epoch is not None:
+        n_steps = min(n_steps, cfg.max_steps_per_epoch)
+    loss_sum, steps = 0.0, 0
+    for step, (x, y) in enumerate(loader):
+        if step >= n_steps:
+            break
+        x, y = x.to(device), y.to(device)
+        if not bool((y != IGNORE_INDEX).any()):
+            continue  # nothing to learn from a fully ignored batch
+        loss = F.cross_entropy(segmenter.logits(x), y, ignore_index=IGNORE_INDEX)
+        optimizer.zero_grad(set_to_none=True)
+        # Tensor.backward is unannotated in torch's stubs.
+        loss.backward()  # type: ignore[no-untyped-call]
+        optimizer.step()
+        loss_sum += float(loss.detach())
+        steps += 1
+        if progress is not None:
+            progress(epoch + 1, step + 1, n_steps, float(loss.detach()))
+    return loss_sum, steps
+
+
+def _log_epoch(m: EpochMetrics) -> None:
+    val = m.val
+    log.info(
+        "epoch %d: loss %.4f%s",
+        m.epoch,
+        m.train_loss,
+        "" if val is None else f", val mIoU {val['miou']}, accuracy {val['accuracy']}",
+    )
+
+
 def train(
     segmenter: Segmenter,
     train_ds: PatchDataset,
@@ -318,7 +383,6 @@ def train(
         If the checkpoint to resume from does not fit this segmenter.
     """
     import torch
-    import torch.nn.functional as F
 
     cfg = config or TrainConfig()
     if len(train_ds) == 0:
@@ -330,39 +394,10 @@ def train(
     start = 0
     ckpt = Path(checkpoint_path) if checkpoint_path is not None else None
     if resume and ckpt is not None and ckpt.exists():
-        state = load_checkpoint(ckpt)
-        try:
-            model.load_state_dict(state["model_state"])
-            opt.load_state_dict(state["optimizer_state"])
-        except (RuntimeError, ValueError, KeyError) as exc:
-            raise ModelFileError(ckpt, f"checkpoint does not fit this model ({exc})") from exc
-        start = int(state["epoch"])
-        history = [EpochMetrics(**h) for h in json.loads(state["history"])]
-        log.info("resuming from %s after epoch %d", ckpt, start)
+        start, history = _resume(ckpt, model, opt)
     for epoch in range(start, cfg.epochs):
         t0 = time.perf_counter()
-        torch.manual_seed(cfg.seed * 100003 + epoch)
-        train_ds.set_epoch(epoch)
-        model.train()
-        loader = _loader(train_ds, cfg.batch_size, True, cfg.seed * 7919 + epoch)
-        n_steps = len(loader)
-        if cfg.max_steps_per_epoch is not None:
-            n_steps = min(n_steps, cfg.max_steps_per_epoch)
-        loss_sum, steps = 0.0, 0
-        for step, (x, y) in enumerate(loader):
-            if step >= n_steps:
-                break
-            x, y = x.to(device), y.to(device)
-            if not bool((y != IGNORE_INDEX).any()):
-                continue  # nothing to learn from a fully ignored batch
-            loss = F.cross_entropy(segmenter.logits(x), y, ignore_index=IGNORE_INDEX)
-            opt.zero_grad(set_to_none=True)
-            loss.backward()  # type: ignore[no-untyped-call]
-            opt.step()
-            loss_sum += float(loss.detach())
-            steps += 1
-            if progress is not None:
-                progress(epoch + 1, step + 1, n_steps, float(loss.detach()))
+        loss_sum, steps = _train_epoch(segmenter, train_ds, opt, cfg, epoch, device, progress)
         model.eval()
         val = None
         if val_ds is not None and len(val_ds) > 0:
@@ -371,12 +406,7 @@ def train(
             epoch + 1, loss_sum / steps if steps else math.nan, steps, time.perf_counter() - t0, val
         )
         history.append(m)
-        log.info(
-            "epoch %d: loss %.4f%s",
-            m.epoch,
-            m.train_loss,
-            "" if val is None else f", val mIoU {val['miou']}, accuracy {val['accuracy']}",
-        )
+        _log_epoch(m)
         if ckpt is not None:
             save_checkpoint(_checkpoint_state(segmenter, opt, epoch + 1, history, cfg), ckpt)
         if on_epoch is not None:
