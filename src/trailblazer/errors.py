@@ -23,6 +23,8 @@ __all__ = [
     "NoPathError",
     "ModelFileError",
     "ConfigError",
+    "ResourceError",
+    "OutputWriteError",
 ]
 
 
@@ -89,3 +91,18 @@ class ConfigError(InputError):
 
 class OptionalDependencyError(TrailblazerError, ImportError):
     """An optional extra (e.g. ``rclpy`` for the ROS 2 publisher) is not installed."""
+
+
+class ResourceError(TrailblazerError, MemoryError):
+    """A grid, tile or dataset would need more memory (or disk) than is available.
+
+    Raised before the work starts, with the size it would need and what to change
+    (a coarser resolution, a smaller area, tiles).
+    """
+
+
+class OutputWriteError(TrailblazerError, OSError):
+    """An output could not be written (disk full, file size limit, read-only folder).
+
+    The message names the file and the cause; the previous outputs are left as they were.
+    """
