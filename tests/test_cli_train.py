@@ -75,15 +75,12 @@ def test_sim_dataset_roundtrip(sim_dirs: tuple[Path, Path]) -> None:
     assert main(["sim", "generate", "--count", "2", "--size", "24", "-o", str(train)]) == 2
 
 
-def test_train_resume_eval_costmap(sim_dirs: tuple[Path, Path], tmp_path: Path) -> None:
-    from trailblazer.models.files import load_costmap_model
-
-    train, test = sim_dirs
-    model = tmp_path / "m.pt"
-    args = [
+def _small_training(data: Path, model: Path, *more: str) -> list[str]:
+    """``trailblazer train`` on the small simulated dataset, 16-cell crops, batches of 4."""
+    return [
         "train",
         "--data",
-        str(train),
+        str(data),
         "-o",
         str(model),
         "--crop",
@@ -92,7 +89,16 @@ def test_train_resume_eval_costmap(sim_dirs: tuple[Path, Path], tmp_path: Path) 
         "4",
         "--val-fraction",
         "0.25",
+        *more,
     ]
+
+
+def test_train_resume_eval_costmap(sim_dirs: tuple[Path, Path], tmp_path: Path) -> None:
+    from trailblazer.models.files import load_costmap_model
+
+    train, test = sim_dirs
+    model = tmp_path / "m.pt"
+    args = _small_training(train, model)
     # an interrupted run: the time budget stops it after epoch 1 of 2, no model yet
     assert main([*args, "--epochs", "2", "--time-budget", "0.001"]) == 0
     work = tmp_path / "m.pt.train"
@@ -154,34 +160,8 @@ def test_train_resume_eval_costmap(sim_dirs: tuple[Path, Path], tmp_path: Path) 
 def test_train_options_reach_the_model_file(sim_dirs: tuple[Path, Path], tmp_path: Path) -> None:
     train, _ = sim_dirs
     model = tmp_path / "m.pt"
-    assert (
-        main(
-            [
-                "train",
-                "--data",
-                str(train),
-                "-o",
-                str(model),
-                "--crop",
-                "16",
-                "--batch-size",
-                "4",
-                "--val-fraction",
-                "0.25",
-                "--epochs",
-                "1",
-                "--path-cost-weight",
-                "1.5",
-                "--path-cost-margin",
-                "0.1",
-                "--max-slope",
-                "0",
-                "--max-cost",
-                "20",
-            ]
-        )
-        == 0
-    )
+    more = ["--epochs", "1", "--path-cost-weight", "1.5", "--path-cost-margin", "0.1"]
+    assert main(_small_training(train, model, *more, "--max-slope", "0", "--max-cost", "20")) == 0
     doc = torch.load(model, weights_only=True)
     cfg = doc["metadata"]["train_config"]
     assert (cfg["path_cost_weight"], cfg["path_cost_margin"]) == (1.5, 0.1)
@@ -223,26 +203,127 @@ def test_bad_model_files(tmp_path: Path, sim_dirs: tuple[Path, Path]) -> None:
         load_model_file(tmp_path / "obj.pt")
 
 
-def test_train_and_eval_need_one_data_source(tmp_path, capsys):
-    from trailblazer.cli.main import main
+def test_train_without_validation_keeps_the_last_epoch(
+    sim_dirs: tuple[Path, Path], tmp_path: Path
+) -> None:
+    train, _ = sim_dirs
+    model = tmp_path / "m.pt"
+    args = _small_training(train, model, "--epochs", "2", "--limit", "4")
+    assert main([*args, "--val-fraction", "0"]) == 0  # no validation loss to pick an epoch by
+    meta = torch.load(model, weights_only=True)["metadata"]
+    assert meta["best_epoch"] == 2 and meta["data"]["count"] == 4
 
-    for cmd in (
-        ["train", "-o", str(tmp_path / "m.pt")],
-        ["eval", "-o", str(tmp_path / "r.json")],
-        [
-            "train",
-            "--data",
-            str(tmp_path),
-            "--site",
-            str(tmp_path / "f.tif"),
-            "-o",
-            str(tmp_path / "m.pt"),
-        ],
-        ["train", "--site", str(tmp_path / "f.tif"), "-o", str(tmp_path / "m.pt")],
-    ):
-        assert main(cmd) == 2
-        err = capsys.readouterr().err
-        assert "--data" in err or "--demos" in err
+
+def _usage_error(argv: list[str]) -> str:
+    """The message of a command line the CLI refuses as a usage error (exit status 2)."""
+    from typer.testing import CliRunner
+
+    from trailblazer.cli.main import app
+
+    res = CliRunner().invoke(app, argv)
+    assert res.exit_code == 2, (argv, res.output, res.exception)
+    return res.output
+
+
+#: Base command lines (option: value; None for a flag), the simulated and the site forms.
+_BASE: dict[str, dict[str, str | None]] = {
+    "train": {"--output": "m.pt", "--data": "sim/"},
+    "train-site": {"--output": "m.pt", "--site": "f.tif", "--demos": "d.osm"},
+    "eval": {"--output": "r.json", "--data": "sim/"},
+    "eval-site": {"--output": "r.json", "--site": "f.tif", "--demos": "d.osm"},
+}
+#: A value other than the default for every option of those commands.
+_OTHER: dict[str, str | None] = {
+    "--output": "other.pt",
+    "--data": "other/",
+    "--site": "other.tif",
+    "--demos": "other.gpx",
+    "--demo-tags": "highway=path",
+    "--init": "other.pt",
+    "--model": "other.pt",
+    "--epochs": "3",
+    "--resume": None,
+    "--batch-size": "5",
+    "--lr": "0.01",
+    "--optimizer": "sgd",
+    "--schedule": "step",
+    "--crop": "8",
+    "--val-fraction": "0.3",
+    "--seed": "7",
+    "--path-cost-weight": "1.5",
+    "--path-cost-margin": "0.1",
+    "--max-slope": "20",
+    "--max-cost": "5",
+    "--limit": "2",
+    "--no-history": None,
+    "--split": "all",
+    "--sim-model": "sim2.pt",
+    "--released": "msfcn.pth",
+    "--threads": "1",
+    "--time-budget": "60",
+    "--overwrite": None,
+}
+_WORKFLOWS = {
+    "train": ("trailblazer.training.run", "run_training"),
+    "train-site": ("trailblazer.training.site", "train_on_site"),
+    "eval": ("trailblazer.training.run", "run_evaluation"),
+    "eval-site": ("trailblazer.training.site", "eval_on_site"),
+}
+
+
+def _argv(command: str, opts: dict[str, str | None]) -> list[str]:
+    return [command, *(a for k, v in opts.items() for a in ((k,) if v is None else (k, v)))]
+
+
+@pytest.mark.parametrize("command", sorted(_BASE))
+def test_every_option_reaches_the_workflow(
+    command: str, monkeypatch: pytest.MonkeyPatch, tmp_path: Path
+) -> None:
+    import importlib
+
+    import typer
+
+    from trailblazer.cli.main import app
+
+    calls: list[dict[str, object]] = []
+
+    def workflow(**kwargs: object) -> dict[str, object]:
+        calls.append(kwargs)
+        return {"summary": {}}
+
+    module, name = _WORKFLOWS[command]
+    monkeypatch.setattr(importlib.import_module(module), name, workflow)
+    monkeypatch.chdir(tmp_path)
+    cmd = typer.main.get_command(app).commands[command]  # type: ignore[attr-defined]
+    options = [max(p.opts, key=len) for p in cmd.params if "--help" not in p.opts]
+    assert set(options) <= set(_OTHER), "give new options a value in _OTHER"
+    assert main(_argv(command, _BASE[command])) == 0
+    base = calls[-1]
+    for opt in options:
+        assert main(_argv(command, {**_BASE[command], opt: _OTHER[opt]})) == 0, opt
+        assert calls[-1] != base, f"{command} {opt} has no effect"
+
+
+def test_options_apply_where_offered(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    # site training and evaluation offer none of the simulated-data options, and back
+    sim_only = {
+        "train-site": ["--data", "--optimizer", "--schedule", "--crop", "--val-fraction"],
+        "eval-site": ["--data", "--limit", "--no-history"],
+    }
+    sim_only["train-site"] += ["--limit", "--max-slope", "--max-cost"]
+    for command, opts in sim_only.items():
+        for opt in opts:
+            argv = _argv(command, {**_BASE[command], opt: _OTHER[opt]})
+            assert f"No such option: {opt}" in _usage_error(argv), argv
+    # the former --site forms of train and eval point to the site commands
+    for command in ("train", "eval"):
+        for opt in ("--site", "--demos", "--demo-tags", "--init", "--split", "--released"):
+            argv = _argv(command, {**_BASE[command], opt: _OTHER[opt]})
+            assert main(argv) == 2, argv
+            assert f"trailblazer {command}-site" in capsys.readouterr().err
+    for command, required in (("train", "--data"), ("eval", "--data"), ("train-site", "--demos")):
+        argv = _argv(command, {k: v for k, v in _BASE[command].items() if k != required})
+        assert f"Missing option '{required}'" in _usage_error(argv)
     assert not (tmp_path / "m.pt").exists()
 
 

@@ -286,29 +286,32 @@ def test_gpx_demonstrations_leave_the_inputs_alone(site_files: dict[str, Path]) 
 
 @pytest.mark.slow
 def test_finetune_and_evaluate_on_a_site(site_files: dict[str, Path]) -> None:
+    from dataclasses import replace
+
     from trailblazer.models.files import load_model_file
-    from trailblazer.training.site import eval_on_site, load_site_data, train_on_site
+    from trailblazer.training.site import (
+        SiteBlocks,
+        SiteEvalOptions,
+        SiteSource,
+        SiteTrainOptions,
+        eval_on_site,
+        load_site_data,
+        train_on_site,
+    )
 
     data = load_site_data(site_files["site"], site_files["osm"])
     assert data.removed_bands == ("tracks", "paths")
     assert not data.stack.band("tracks").any() and not data.stack.band("paths").any()
 
     out = site_files["dir"] / "tuned.pt"
-    opts = {
-        "init": site_files["init"],
-        "site": site_files["site"],
-        "demos": site_files["osm"],
-        "output": out,
-        "demo_tags": "highway=track,path",
-        "crop": 16,
-        "block_cells": 16,
-        "batch_size": 16,
-        "lr": 1e-3,
-        "seed": 0,
-    }
-    first = train_on_site(epochs=1, time_budget_s=0.0, **opts)  # interrupted after epoch 1
+    source = SiteSource(site_files["site"], site_files["osm"], "highway=track,path")
+    options = SiteTrainOptions(
+        epochs=1, batch_size=16, lr=1e-3, seed=0, blocks=SiteBlocks(crop=16, block_cells=16)
+    )
+    run = {"source": source, "output": out, "init": site_files["init"]}
+    first = train_on_site(options=options, time_budget_s=0.0, **run)  # stops after epoch 1
     assert first["finished"] and first["epoch"] == 1
-    res = train_on_site(epochs=2, resume=True, **opts)  # --resume continues it
+    res = train_on_site(options=replace(options, epochs=2), resume=True, **run)  # --resume
     assert res["finished"] and res["epoch"] == 2 and len(res["history"]) == 2
     assert res["history"][0] == first["history"][0]
     assert res["instances"]["train"] > 0
@@ -323,12 +326,11 @@ def test_finetune_and_evaluate_on_a_site(site_files: dict[str, Path]) -> None:
     report_path = site_files["dir"] / "report.json"
     rep = eval_on_site(
         model=out,
-        site=site_files["site"],
-        demos=site_files["osm"],
+        source=SiteSource(site_files["site"], site_files["osm"]),  # tags: the model's
         output=report_path,
-        split="test",
-        sim_model=site_files["init"],
-        released=site_files["released"],
+        options=SiteEvalOptions(
+            split="test", sim_model=site_files["init"], released=site_files["released"]
+        ),
     )
     on_disk = json.loads(report_path.read_text())
     assert on_disk["split"] == "test" and on_disk["instances_count"] == rep["instances_count"] > 0
@@ -362,12 +364,21 @@ def test_finetune_and_evaluate_on_a_site(site_files: dict[str, Path]) -> None:
 
     rep_all = eval_on_site(
         model=site_files["init"],
-        site=site_files["site"],
-        demos=site_files["osm"],
+        source=SiteSource(site_files["site"], site_files["osm"]),
         output=None,
-        split="all",
-        crop=16,
-        sim_model=site_files["init"],
+        options=SiteEvalOptions(split="all", crop=16, sim_model=site_files["init"]),
     )
     assert rep_all["instances_count"] > rep["instances_count"]
     assert "released" not in rep_all["summary"]
+
+
+def test_train_site_command_reads_the_site(site_files: dict[str, Path], capsys) -> None:
+    from trailblazer.cli.main import main
+
+    out = site_files["dir"] / "cli.pt"
+    argv = ["train-site", "--init", str(site_files["init"]), "--site", str(site_files["site"])]
+    argv += ["--demos", str(site_files["osm"]), "-o", str(out)]
+    # the default 32-cell crops inside 64-cell blocks do not fit this 80 x 80 site
+    assert main(argv) == 2
+    assert "no training instance" in capsys.readouterr().err
+    assert not out.exists() and not out.with_name("cli.pt.train").exists()

@@ -23,6 +23,7 @@ from trailblazer.cli import (  # noqa: F401  (each module registers its commands
     sim,
     site,
     train,
+    train_site,
 )
 from trailblazer.cli.app import app
 from trailblazer.errors import TrailblazerError

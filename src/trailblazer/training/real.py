@@ -349,76 +349,94 @@ def site_instances(
     target = float(segment_length_m) if segment_length_m else 0.75 * s * cell
     minimum = float(min_length_m) if min_length_m is not None else target / 3.0
 
-    if split == "all":
-        smap = np.zeros((rows, cols), dtype=np.int8)
-        code = 0
-    else:
-        smap = block_split_map((rows, cols), spec)
-        code = SPLITS.index(split)
+    smap, code = _split_codes((rows, cols), split, spec)
     origins_ok = (
         valid_crop_origins(smap, code, s)
         if restrict_crops or split == "all"
         else np.ones((rows - s + 1, cols - s + 1), dtype=bool)
     )
-
     layers = np.stack([stack.band(b) for b in NETWORK_BANDS]).astype(np.float32)
-    crops: list[np.ndarray] = []
-    paths: list[np.ndarray] = []
-    origins: list[tuple[int, int]] = []
-    sources: list[str] = []
-    n_seg = n_big = n_nofit = 0
+    placer = _CropPlacer(layers, s, origins_ok)
     for i_traj, t in enumerate(trajectories):
         cells = np.asarray(t.cells if isinstance(t, Trajectory) else t, dtype=np.int64)
         src = t.source if isinstance(t, Trajectory) else f"path {i_traj}"
         inside = smap[cells[:, 0], cells[:, 1]] == code
         for run_a, run_b in _runs(inside):
             for seg in cut_segments(cells[run_a:run_b], target, cell, min_length_m=minimum):
-                n_seg += 1
-                lo, hi = seg.min(axis=0), seg.max(axis=0)
-                if (hi - lo).max() >= s:
-                    n_big += 1
-                    continue
-                # Origins keeping the segment inside the crop and the crop on the grid.
-                r_lo, r_hi = max(0, hi[0] - s + 1), min(lo[0], rows - s)
-                c_lo, c_hi = max(0, hi[1] - s + 1), min(lo[1], cols - s)
-                cand = origins_ok[r_lo : r_hi + 1, c_lo : c_hi + 1]
-                if not cand.any():
-                    n_nofit += 1
-                    continue
-                rr, cc = np.nonzero(cand)
-                rr, cc = rr + r_lo, cc + c_lo
-                # The candidate that centres the segment best (deterministic).
-                centre = (lo + hi) / 2.0 - (s - 1) / 2.0
-                j = int(np.argmin((rr - centre[0]) ** 2 + (cc - centre[1]) ** 2))
-                r0, c0 = int(rr[j]), int(cc[j])
-                crops.append(layers[:, r0 : r0 + s, c0 : c0 + s])
-                paths.append(seg - np.array([r0, c0]))
-                origins.append((r0, c0))
-                sources.append(src)
-    log.info(
-        "split %s: %d segments, %d kept, %d too long for a %d-cell crop, %d without a "
-        "crop inside the split's blocks",
-        split,
-        n_seg,
-        len(paths),
-        n_big,
-        s,
-        n_nofit,
-    )
-    lay = np.stack(crops) if crops else np.zeros((0, 4, s, s), np.float32)
-    return RealInstances(
-        lay,
-        paths,
-        np.asarray(origins, dtype=np.int64).reshape(-1, 2),
-        s,
-        cell,
-        split,
-        sources,
-        meta={
-            "split_spec": spec.to_dict(),
-            "segment_length_m": target,
-            "min_length_m": minimum,
-            "crop": s,
-            "restrict_crops": bool(restrict_crops),
-        },
-    )
+                placer.place(seg, src)
+    placer.log_counts(split)
+    meta = {
+        "split_spec": spec.to_dict(),
+        "segment_length_m": target,
+        "min_length_m": minimum,
+        "crop": s,
+        "restrict_crops": bool(restrict_crops),
+    }
+    return placer.instances(cell, split, meta)
+
+
+def _split_codes(shape: tuple[int, int], split: str, spec: SplitSpec) -> tuple[np.ndarray, int]:
+    """The split code per cell and the code of ``split`` (everything is 0 for ``all``)."""
+    if split == "all":
+        return np.zeros(shape, dtype=np.int8), 0
+    return block_split_map(shape, spec), SPLITS.index(split)
+
+
+@dataclass
+class _CropPlacer:
+    """Places one crop around each segment, wholly on allowed origins; counts the misses."""
+
+    layers: np.ndarray  # (4, rows, cols)
+    size: int
+    origins_ok: np.ndarray  # (rows - size + 1, cols - size + 1)
+    crops: list[np.ndarray] = field(default_factory=list)
+    paths: list[np.ndarray] = field(default_factory=list)
+    origins: list[tuple[int, int]] = field(default_factory=list)
+    sources: list[str] = field(default_factory=list)
+    n_seg: int = 0
+    n_big: int = 0
+    n_nofit: int = 0
+
+    def place(self, seg: np.ndarray, src: str) -> None:
+        """Add the crop that centres ``seg`` best, if the segment fits one."""
+        s = self.size
+        self.n_seg += 1
+        lo, hi = seg.min(axis=0), seg.max(axis=0)
+        if (hi - lo).max() >= s:
+            self.n_big += 1
+            return
+        # Origins keeping the segment inside the crop and the crop on the grid.
+        r_lo, r_hi = max(0, hi[0] - s + 1), min(lo[0], self.origins_ok.shape[0] - 1)
+        c_lo, c_hi = max(0, hi[1] - s + 1), min(lo[1], self.origins_ok.shape[1] - 1)
+        cand = self.origins_ok[r_lo : r_hi + 1, c_lo : c_hi + 1]
+        if not cand.any():
+            self.n_nofit += 1
+            return
+        rr, cc = np.nonzero(cand)
+        rr, cc = rr + r_lo, cc + c_lo
+        # The candidate that centres the segment best (deterministic).
+        centre = (lo + hi) / 2.0 - (s - 1) / 2.0
+        j = int(np.argmin((rr - centre[0]) ** 2 + (cc - centre[1]) ** 2))
+        r0, c0 = int(rr[j]), int(cc[j])
+        self.crops.append(self.layers[:, r0 : r0 + s, c0 : c0 + s])
+        self.paths.append(seg - np.array([r0, c0]))
+        self.origins.append((r0, c0))
+        self.sources.append(src)
+
+    def log_counts(self, split: str) -> None:
+        log.info(
+            "split %s: %d segments, %d kept, %d too long for a %d-cell crop, %d without a "
+            "crop inside the split's blocks",
+            split,
+            self.n_seg,
+            len(self.paths),
+            self.n_big,
+            self.size,
+            self.n_nofit,
+        )
+
+    def instances(self, cell: float, split: str, meta: dict[str, Any]) -> RealInstances:
+        s = self.size
+        lay = np.stack(self.crops) if self.crops else np.zeros((0, 4, s, s), np.float32)
+        origins = np.asarray(self.origins, dtype=np.int64).reshape(-1, 2)
+        return RealInstances(lay, self.paths, origins, s, cell, split, self.sources, meta=meta)

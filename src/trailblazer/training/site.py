@@ -1,19 +1,26 @@
-"""Real-site fine-tuning and evaluation (what ``trailblazer train/eval --site`` run).
+"""Real-site fine-tuning and evaluation (what ``trailblazer train-site`` / ``eval-site`` run).
 
-``trailblazer train --init M --site F --demos D [--demo-tags ...] -o out.pt`` calls
-:func:`train_on_site`; ``trailblazer eval --model M --site F --demos D --split
-test|all -o report.json`` calls :func:`eval_on_site`. Both read the feature
-stack (GeoTIFF from ``trailblazer features``) and the demonstrations (a GPX file,
-or an OSM file whose ways with ``--demo-tags`` are the demonstrations), take
-demonstrated OSM ways out of the inputs
-(:func:`trailblazer.training.real.remove_demonstrated_bands`) and cut the site
-into train/val/test blocks (:class:`trailblazer.training.real.SplitSpec`). The
-blocks and crop settings are stored in the fine-tuned model file, so ``eval``
+``trailblazer train-site --init M --site F --demos D [--demo-tags ...] -o out.pt``
+calls :func:`train_on_site`; ``trailblazer eval-site --model M --site F --demos D
+--split test|all -o report.json`` calls :func:`eval_on_site`. Both read the
+feature stack (GeoTIFF from ``trailblazer features``) and the demonstrations (a
+GPX file, or an OSM file whose ways with ``--demo-tags`` are the
+demonstrations), given as a :class:`SiteSource`; take demonstrated OSM ways out
+of the inputs (:func:`trailblazer.training.real.remove_demonstrated_bands`) and
+cut the site into train/val/test blocks and crops (:class:`SiteBlocks`). The
+blocks and crop settings are stored in the fine-tuned model file, so evaluation
 finds the same held-out blocks.
 
-Training writes, like ``trailblazer train --data``, a checkpoint, a CSV log and
-a loss-curve PNG to ``OUTPUT.train/`` after every epoch (``resume=True``
-continues exactly), and the model file when all epochs are done.
+Training (:class:`SiteTrainOptions`) writes, like ``trailblazer train``, a
+checkpoint, a CSV log and a loss-curve PNG to ``OUTPUT.train/`` after every
+epoch (``resume=True`` continues exactly), and the model file when all epochs
+are done.
+
+Examples
+--------
+>>> blocks = SiteBlocks.from_model({"crop": 16, "fractions": [0.8, 0, 0.2], "demo_tags": []})
+>>> blocks.crop, blocks.block_cells, blocks.fractions
+(16, 64, (0.8, 0.0, 0.2))
 """
 
 from __future__ import annotations
@@ -21,11 +28,10 @@ from __future__ import annotations
 import datetime as _dt
 import logging
 import os
-import sys
-from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -47,24 +53,43 @@ from trailblazer.models.files import (
     write_json,
 )
 from trailblazer.semantic import free_mask
-from trailblazer.training.run import check_run_dir, epoch_writer, git_commit, resume_trainer
+from trailblazer.training.real import (
+    RealInstances,
+    SplitSpec,
+    demonstrated_bands,
+    remove_demonstrated_bands,
+    site_instances,
+)
+from trailblazer.training.run import (
+    best_epoch,
+    check_run_dir,
+    fit_and_save,
+    model_metadata,
+    resume_trainer,
+    set_threads,
+    trained_model_summary,
+)
 
-__all__ = ["SiteData", "load_site_data", "train_on_site", "eval_on_site"]
+if TYPE_CHECKING:
+    from trailblazer.training.dataset import PathDataset
+    from trailblazer.training.trainer import TrainConfig, Trainer
+
+__all__ = [
+    "SiteBlocks",
+    "SiteData",
+    "SiteEvalOptions",
+    "SiteSource",
+    "SiteTrainOptions",
+    "eval_on_site",
+    "load_site_data",
+    "train_on_site",
+]
 
 log = logging.getLogger(__name__)
 
 PathLike = str | os.PathLike[str]
 
 _OSM_SUFFIXES = (".osm", ".pbf", ".gz", ".bz2", ".xml")
-#: Defaults of real-site training at ~30 m cells (crop 32 cells ≈ 1 km).
-SITE_DEFAULTS: dict[str, Any] = {
-    "crop": 32,
-    "block_cells": 64,
-    "fractions": (0.65, 0.1, 0.25),
-    "split_seed": 0,
-    "segment_length_m": None,
-    "min_length_m": None,
-}
 
 
 @dataclass
@@ -76,6 +101,185 @@ class SiteData:
     demo_kind: str  # "gpx" or "osm"
     demo_tags: tuple[tuple[str, str], ...]
     removed_bands: tuple[str, ...]
+
+    def tag_strings(self) -> list[str]:
+        """The demonstration tags as ``key=value`` strings."""
+        return [f"{k}={v}" for k, v in self.demo_tags]
+
+
+@dataclass(frozen=True)
+class SiteSource:
+    """A site and its demonstrations, as :func:`load_site_data` reads them.
+
+    Parameters
+    ----------
+    site : path
+        Feature-stack GeoTIFF (``trailblazer features``).
+    demos : path
+        ``.gpx`` file or OSM file of the demonstrations.
+    demo_tags : str or list of str, optional
+        OSM ways used as demonstrations (default ``highway=track,path``).
+    osm_classes : path, optional
+        OSM class table override (as given to ``trailblazer features``).
+    """
+
+    site: PathLike
+    demos: PathLike
+    demo_tags: str | Sequence[str] | None = None
+    osm_classes: PathLike | None = None
+
+    def load(self) -> SiteData:
+        """The site data (:func:`load_site_data`)."""
+        return load_site_data(
+            self.site, self.demos, demo_tags=self.demo_tags, osm_classes=self.osm_classes
+        )
+
+
+@dataclass(frozen=True)
+class SiteBlocks:
+    """How a site is cut into instances (stored in fine-tuned model files).
+
+    Defaults suit ~30 m cells (a crop of 32 cells ≈ 1 km). See
+    :func:`trailblazer.training.real.site_instances` and
+    :class:`~trailblazer.training.real.SplitSpec`.
+
+    Parameters
+    ----------
+    crop : int
+        Crop side in cells.
+    block_cells : int
+        Side of the square train / val / test blocks in cells.
+    fractions : (float, float, float)
+        Shares of the blocks for train, val and test.
+    split_seed : int
+        Seed of the block permutation.
+    segment_length_m, min_length_m : float, optional
+        Target and minimum segment length (default: from the crop side).
+    """
+
+    crop: int = 32
+    block_cells: int = 64
+    fractions: tuple[float, float, float] = (0.65, 0.1, 0.25)
+    split_seed: int = 0
+    segment_length_m: float | None = None
+    min_length_m: float | None = None
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "crop", int(self.crop))
+        object.__setattr__(self, "block_cells", int(self.block_cells))
+        object.__setattr__(self, "fractions", tuple(float(f) for f in self.fractions))
+        object.__setattr__(self, "split_seed", int(self.split_seed))
+
+    @classmethod
+    def from_model(cls, trained: Mapping[str, Any] | None, crop: int | None = None) -> SiteBlocks:
+        """The blocks a model's ``site_training`` metadata records (defaults without).
+
+        ``crop`` overrides the recorded crop side.
+        """
+        names = {f.name for f in fields(cls)}
+        kw = {k: v for k, v in (trained or {}).items() if k in names}
+        if crop is not None:
+            kw["crop"] = crop
+        return cls(**kw)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain dict (``fractions`` as a list)."""
+        d = {f.name: getattr(self, f.name) for f in fields(self)}
+        d["fractions"] = list(self.fractions)
+        return d
+
+    def instances(self, data: SiteData, split: str) -> RealInstances:
+        """The instances of ``split`` (crops wholly inside the split's blocks)."""
+        return site_instances(
+            data.stack,
+            data.trajectories,
+            split=split,
+            spec=SplitSpec(self.block_cells, self.fractions, self.split_seed),
+            crop=self.crop,
+            segment_length_m=self.segment_length_m,
+            min_length_m=self.min_length_m,
+            restrict_crops=True,
+        )
+
+
+@dataclass(frozen=True)
+class SiteTrainOptions:
+    """Options of fine-tuning on a site (stored, as a ``TrainConfig``, in the model file).
+
+    Parameters
+    ----------
+    epochs, batch_size, lr, seed
+        Training options (Adam without weight decay, cosine schedule, dihedral
+        augmentation, whole crops).
+    g_ratio : float
+        Weight of the path cost in the differentiable A*'s ``f`` (0.5: A*; closer to 1
+        makes the search follow the costs more than the straight-line heuristic). The
+        default 0.9 worked on North Bayreuth, where 0.5 collapsed to uniform costs
+        (docs/recipe_bayreuth.md).
+    path_cost_weight, path_cost_margin : float
+        Weight and margin of the path-cost margin term added to the history loss
+        (:func:`trailblazer.training.losses.path_cost_margin_loss`; weight 0: the
+        paper's loss alone).
+    blocks : SiteBlocks
+        Instances and blocks.
+    """
+
+    epochs: int = 20
+    batch_size: int = 16
+    lr: float = 5e-4
+    seed: int = 0
+    g_ratio: float = 0.9
+    path_cost_weight: float = 0.0
+    path_cost_margin: float = 0.2
+    blocks: SiteBlocks = field(default_factory=SiteBlocks)
+
+    def train_config(self, net: dict[str, Any]) -> TrainConfig:
+        """The :class:`~trailblazer.training.trainer.TrainConfig` of a new run."""
+        from trailblazer.training.trainer import TrainConfig
+
+        # No weight decay: the history loss's gradients are tiny (a mean over every cell of
+        # every crop), so Adam's L2 term would outweigh them and drag the weights instead.
+        return TrainConfig(
+            epochs=self.epochs,
+            batch_size=self.batch_size,
+            lr=self.lr,
+            weight_decay=0.0,
+            crop=0,
+            augment=True,
+            val_fraction=0.0,
+            seed=self.seed,
+            g_ratio=float(self.g_ratio),
+            path_cost_weight=float(self.path_cost_weight),
+            path_cost_margin=float(self.path_cost_margin),
+            net=dict(net),
+        )
+
+
+@dataclass(frozen=True)
+class SiteEvalOptions:
+    """What :func:`eval_on_site` evaluates and compares.
+
+    Parameters
+    ----------
+    split : {"test", "val", "train", "all"}
+        ``test`` uses the held-out blocks recorded in the model (or the default
+        blocks for a model not fine-tuned on a site); ``all`` every demonstration.
+    sim_model : str or path, optional
+        The ``sim_only`` baseline (default: the model the evaluated one was
+        fine-tuned from, else the shipped default).
+    released : path, optional
+        The original released MSFCN weights (``released`` method).
+    crop : int, optional
+        Crop side (default: the model's training crop, else 32).
+    lethal : sequence of int
+        Semantic codes no method may enter (default none).
+    """
+
+    split: str = "test"
+    sim_model: str | PathLike | None = None
+    released: PathLike | None = None
+    crop: int | None = None
+    lethal: Sequence[int] = ()
 
 
 def load_site_data(
@@ -112,7 +316,6 @@ def load_site_data(
         For unreadable files, or when no demonstration falls on the site.
     """
     from trailblazer.features import trajectories as tj
-    from trailblazer.training.real import demonstrated_bands, remove_demonstrated_bands
 
     stack = read_raster(site)
     if stack.grid.crs.is_geographic:
@@ -156,49 +359,12 @@ def load_site_data(
     return SiteData(stack, trajs, kind, tags, removed)
 
 
-def _spec_from(params: dict[str, Any]) -> Any:
-    from trailblazer.training.real import SplitSpec
-
-    return SplitSpec(
-        int(params["block_cells"]), tuple(params["fractions"]), int(params["split_seed"])
-    )
-
-
-def _instances(data: SiteData, split: str, params: dict[str, Any]) -> Any:
-    from trailblazer.training.real import site_instances
-
-    return site_instances(
-        data.stack,
-        data.trajectories,
-        split=split,
-        spec=_spec_from(params),
-        crop=int(params["crop"]),
-        segment_length_m=params["segment_length_m"],
-        min_length_m=params["min_length_m"],
-        restrict_crops=True,
-    )
-
-
 def train_on_site(
     *,
-    init: str | PathLike | None,
-    site: PathLike,
-    demos: PathLike,
+    source: SiteSource,
     output: PathLike,
-    demo_tags: str | Sequence[str] | None = None,
-    epochs: int = 20,
-    batch_size: int = 16,
-    lr: float = 5e-4,
-    seed: int = 0,
-    crop: int = SITE_DEFAULTS["crop"],
-    block_cells: int = SITE_DEFAULTS["block_cells"],
-    fractions: tuple[float, float, float] = SITE_DEFAULTS["fractions"],
-    split_seed: int = SITE_DEFAULTS["split_seed"],
-    segment_length_m: float | None = None,
-    g_ratio: float = 0.9,
-    path_cost_weight: float = 0.0,
-    path_cost_margin: float = 0.2,
-    osm_classes: PathLike | None = None,
+    init: str | PathLike | None = None,
+    options: SiteTrainOptions | None = None,
     resume: bool = False,
     overwrite: bool = False,
     threads: int = 0,
@@ -210,28 +376,19 @@ def train_on_site(
 
     Parameters
     ----------
-    init : str or path, optional
-        Model to start from: a shipped name (default ``sim``) or a model file.
-    site, demos, demo_tags, osm_classes
-        See :func:`load_site_data`.
+    source : SiteSource
+        The feature stack and the demonstrations.
     output : path
         Model file to write; checkpoints, ``log.csv`` and ``loss.png`` go to
         ``OUTPUT.train/``.
-    epochs, batch_size, lr, seed
-        Training options (Adam, cosine schedule, dihedral augmentation).
-    g_ratio : float
-        Weight of the path cost in the differentiable A*'s ``f`` (0.5: A*; closer to 1
-        makes the search follow the costs more than the straight-line heuristic). The
-        default 0.9 worked on North Bayreuth, where 0.5 collapsed to uniform costs
-        (docs/recipe_bayreuth.md).
-    path_cost_weight, path_cost_margin : float
-        Weight and margin of the path-cost margin term added to the history loss
-        (:func:`trailblazer.training.losses.path_cost_margin_loss`; weight 0: the
-        paper's loss alone).
-    crop, block_cells, fractions, split_seed, segment_length_m
-        Instances and blocks (see :func:`trailblazer.training.real.site_instances`).
+    init : str or path, optional
+        Model to start from: a shipped name (default ``sim``) or a model file.
+    options : SiteTrainOptions, optional
+        Training options and blocks (default :class:`SiteTrainOptions()`).
     resume : bool
-        Continue the run in ``OUTPUT.train/`` (the data is rebuilt identically).
+        Continue the run in ``OUTPUT.train/`` (the data is rebuilt identically
+        from ``options.blocks``; the other options are the checkpoint's, but
+        ``options.epochs``).
     time_budget_s : float, optional
         Stop after the epoch that passes this many seconds (resume later).
 
@@ -241,12 +398,8 @@ def train_on_site(
         ``finished``, ``epoch``, ``history``, ``model`` (path or None),
         ``instances`` (counts per split).
     """
-    import torch
-
-    from trailblazer.training.trainer import TrainConfig, Trainer
-
-    if threads > 0:
-        torch.set_num_threads(int(threads))
+    opts = options or SiteTrainOptions()
+    set_threads(threads)
     out = Path(output)
     work = out.with_name(out.name + ".train")
     if not resume:
@@ -254,22 +407,49 @@ def train_on_site(
         check_run_dir(work, overwrite=overwrite, create=False)  # fail before reading data
     init_path = resolve_model(init)
     init_doc = load_model_file(init_path)
+    commit = init_doc.get("metadata", {}).get("commit")
     norm = FeatureNormalization.from_dict(init_doc["normalization"])
-    params = {
-        "crop": int(crop),
-        "block_cells": int(block_cells),
-        "fractions": [float(f) for f in fractions],
-        "split_seed": int(split_seed),
-        "segment_length_m": segment_length_m,
-        "min_length_m": None,
+    data = source.load()
+    train_in, train_ds, val_ds = _site_datasets(data, opts.blocks, norm, source.site)
+    trainer = _site_trainer(work, opts, init_doc, train_ds, val_ds, resume=resume, device=device)
+    init_val = trainer.best_val if not trainer.history else None
+    counts = {"train": len(train_ds), "val": len(val_ds)}
+    head = {
+        "data": _data_record(source, data, counts),
+        "site_training": _blocks_record(opts.blocks, train_in, data),
+        "init": {"path": str(init_path), "name": str(init) if init else "sim", "commit": commit},
     }
-    data = load_site_data(site, demos, demo_tags=demo_tags, osm_classes=osm_classes)
-    train_in = _instances(data, "train", params)
-    val_in = _instances(data, "val", params)
+    result = fit_and_save(
+        trainer,
+        train_ds,
+        val_ds,
+        work=work,
+        title="Fine-tuning on a real site",
+        save=lambda t: _save_site_model(
+            t,
+            out,
+            head,
+            init_val=init_val,
+            init_doc=init_doc,
+            norm=norm,
+            overwrite=overwrite or resume,
+        ),
+        progress=progress,
+        time_budget_s=time_budget_s,
+    )
+    return {**result, "instances": counts}
+
+
+def _site_datasets(
+    data: SiteData, blocks: SiteBlocks, norm: FeatureNormalization, site: PathLike
+) -> tuple[RealInstances, PathDataset, PathDataset]:
+    """The training instances, and the training and validation datasets."""
+    train_in = blocks.instances(data, "train")
+    val_in = blocks.instances(data, "val")
     if len(train_in) == 0:
         raise InputError(
             f"no training instance on {site}: the demonstrations are too short "
-            f"or the blocks too small for {crop}-cell crops"
+            f"or the blocks too small for {blocks.crop}-cell crops"
         )
     train_ds = train_in.to_dataset(norm)
     val_ds = val_in.to_dataset(norm)
@@ -279,131 +459,107 @@ def train_on_site(
         len(val_ds),
         train_in.crop,
     )
+    return train_in, train_ds, val_ds
+
+
+def _site_trainer(
+    work: Path,
+    opts: SiteTrainOptions,
+    init_doc: dict[str, Any],
+    train_ds: PathDataset,
+    val_ds: PathDataset,
+    *,
+    resume: bool,
+    device: str,
+) -> Trainer:
+    """The resumed trainer, or a new one holding the init model's weights and validation loss."""
+    from trailblazer.training.trainer import Trainer
 
     if resume:
-        trainer = resume_trainer(work, epochs=epochs, device=device)
-    else:
-        work.mkdir(exist_ok=True)  # checked before the data was read
-        # No weight decay: the history loss's gradients are tiny (a mean over every cell of
-        # every crop), so Adam's L2 term would outweigh them and drag the weights instead.
-        cfg = TrainConfig(
-            epochs=epochs,
-            batch_size=batch_size,
-            lr=lr,
-            weight_decay=0.0,
-            crop=0,
-            augment=True,
-            val_fraction=0.0,
-            seed=seed,
-            g_ratio=float(g_ratio),
-            path_cost_weight=float(path_cost_weight),
-            path_cost_margin=float(path_cost_margin),
-            net=dict(init_doc["config"]),
-        )
-        trainer = Trainer(cfg, channels=train_ds.channels, device=device)
-        trainer.model.load_state_dict(init_doc["state_dict"])
-        if len(val_ds):
-            trainer.best_val = trainer.validate(val_ds)  # fine-tuning must beat its start
-            trainer.best_state = {
-                k: v.detach().clone() for k, v in trainer.model.state_dict().items()
-            }
-            log.info("validation loss of the initial model: %.5f", trainer.best_val)
-    init_val = trainer.best_val if not trainer.history else None
-
-    trainer.fit(
-        train_ds,
-        val_ds,
-        on_epoch_end=epoch_writer(work, "Fine-tuning on a real site"),
-        progress=progress,
-        time_budget_s=time_budget_s,
+        return resume_trainer(work, epochs=opts.epochs, device=device)
+    work.mkdir(exist_ok=True)  # checked before the data was read
+    trainer = Trainer(
+        opts.train_config(init_doc["config"]), channels=train_ds.channels, device=device
     )
-    cfg = trainer.config
-    finished = trainer.epoch >= cfg.epochs
-    counts = {"train": len(train_ds), "val": len(val_ds)}
-    model_path = None
-    if finished:
-        hist = trainer.history
-        vals = [h["val_loss"] for h in hist]
-        best = int(np.nanargmin(vals)) if hist and np.isfinite(vals).any() else len(hist) - 1
-        kept_init = bool(hist) and trainer.best_val < min(vals)  # no epoch beat the start
-        meta = {
-            "data": {
-                "site": str(site),
-                "demos": str(demos),
-                "demo_kind": data.demo_kind,
-                "demo_tags": [f"{k}={v}" for k, v in data.demo_tags],
-                "removed_bands": list(data.removed_bands),
-                "instances": counts,
-            },
-            "site_training": {
-                **params,
-                "segment_length_m": train_in.meta["segment_length_m"],
-                "min_length_m": train_in.meta["min_length_m"],
-                "crop": train_in.crop,
-                "demo_tags": [f"{k}={v}" for k, v in data.demo_tags],
-                "removed_bands": list(data.removed_bands),
-            },
-            "init": {
-                "path": str(init_path),
-                "name": str(init) if init else "sim",
-                "commit": init_doc.get("metadata", {}).get("commit"),
-            },
-            "command": " ".join(["trailblazer", *sys.argv[1:]]) if sys.argv else "",
-            "commit": git_commit(),
-            "seed": cfg.seed,
-            "train_config": cfg.to_dict(),
-            "epochs": trainer.epoch,
-            "train_seconds": round(sum(h["epoch_s"] for h in hist), 1),
-            "best_epoch": 0 if kept_init else best + 1,
-            "train_loss": hist[best]["train_loss"] if hist else None,
-            "val_loss": trainer.best_val
-            if kept_init
-            else (hist[best]["val_loss"] if hist else None),
-            "initial_val_loss": init_val,
-            "created": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
-            "torch": str(torch.__version__),
-        }
-        model_path = save_model_file(
-            out,
-            trainer.final_state(),
-            config=trainer.net_config.to_dict(),
-            normalization=norm.to_dict(),
-            lethal_semantic=list(init_doc.get("lethal_semantic", [])),
-            max_slope_deg=init_doc.get("max_slope_deg"),
-            metadata=meta,
-            overwrite=overwrite or resume,
-        )
-        log.info(
-            "wrote %s (%s)",
-            model_path,
-            "no epoch beat the initial model: its weights are kept"
-            if kept_init
-            else f"best epoch {best + 1}",
-        )
-    else:
-        log.info("stopped after epoch %d of %d: continue with --resume", trainer.epoch, cfg.epochs)
+    trainer.model.load_state_dict(init_doc["state_dict"])
+    if len(val_ds):
+        trainer.best_val = trainer.validate(val_ds)  # fine-tuning must beat its start
+        trainer.best_state = {k: v.detach().clone() for k, v in trainer.model.state_dict().items()}
+        log.info("validation loss of the initial model: %.5f", trainer.best_val)
+    return trainer
+
+
+def _data_record(source: SiteSource, data: SiteData, counts: dict[str, int]) -> dict[str, Any]:
+    """The model file's ``data``: the site, the demonstrations and the instance counts."""
     return {
-        "finished": finished,
-        "epoch": trainer.epoch,
-        "history": trainer.history,
-        "model": str(model_path) if model_path else None,
+        "site": str(source.site),
+        "demos": str(source.demos),
+        "demo_kind": data.demo_kind,
+        "demo_tags": data.tag_strings(),
+        "removed_bands": list(data.removed_bands),
         "instances": counts,
     }
 
 
+def _blocks_record(blocks: SiteBlocks, train_in: RealInstances, data: SiteData) -> dict[str, Any]:
+    """The model file's ``site_training``: blocks and crops as used, the demonstrations."""
+    return {
+        **blocks.to_dict(),
+        "segment_length_m": train_in.meta["segment_length_m"],
+        "min_length_m": train_in.meta["min_length_m"],
+        "crop": train_in.crop,
+        "demo_tags": data.tag_strings(),
+        "removed_bands": list(data.removed_bands),
+    }
+
+
+def _save_site_model(
+    trainer: Trainer,
+    out: Path,
+    head: dict[str, Any],
+    *,
+    init_val: float | None,
+    init_doc: dict[str, Any],
+    norm: FeatureNormalization,
+    overwrite: bool,
+) -> Path:
+    """Write the fine-tuned model: the best epoch's weights, or the init's if none beat it."""
+    hist = trainer.history
+    vals = [h["val_loss"] for h in hist]
+    best = best_epoch(hist)
+    kept_init = bool(hist) and trainer.best_val < min(vals)  # no epoch beat the start
+    kept = {
+        "best_epoch": 0 if kept_init else best + 1,
+        "train_loss": hist[best]["train_loss"] if hist else None,
+        "val_loss": trainer.best_val if kept_init else (hist[best]["val_loss"] if hist else None),
+        "initial_val_loss": init_val,
+    }
+    model_path = save_model_file(
+        out,
+        trainer.final_state(),
+        config=trainer.net_config.to_dict(),
+        normalization=norm.to_dict(),
+        lethal_semantic=list(init_doc.get("lethal_semantic", [])),
+        max_slope_deg=init_doc.get("max_slope_deg"),
+        metadata=model_metadata(trainer, head, kept),
+        overwrite=overwrite,
+    )
+    log.info(
+        "wrote %s (%s)",
+        model_path,
+        "no epoch beat the initial model: its weights are kept"
+        if kept_init
+        else f"best epoch {best + 1}",
+    )
+    return model_path
+
+
 def eval_on_site(
     *,
-    model: str | PathLike | None,
-    site: PathLike,
-    demos: PathLike,
+    source: SiteSource,
     output: PathLike | None,
-    split: str = "test",
-    demo_tags: str | Sequence[str] | None = None,
-    sim_model: str | PathLike | None = None,
-    released: PathLike | None = None,
-    osm_classes: PathLike | None = None,
-    crop: int | None = None,
-    lethal: Sequence[int] = (),
+    model: str | PathLike | None = None,
+    options: SiteEvalOptions | None = None,
     overwrite: bool = False,
     threads: int = 0,
     progress: Callable[[int], None] | None = None,
@@ -413,25 +569,16 @@ def eval_on_site(
 
     Parameters
     ----------
-    model : str or path, optional
-        The model to evaluate (shipped name or file; default ``sim``).
-    site, demos, demo_tags, osm_classes
-        See :func:`load_site_data`. The demonstrated ways are removed from the
-        inputs of every method.
+    source : SiteSource
+        The feature stack and the demonstrations; the demonstrated ways are
+        removed from the inputs of every method. Without ``demo_tags``, those the
+        model was fine-tuned with.
     output : path, optional
         JSON report to write.
-    split : {"test", "val", "train", "all"}
-        ``test`` uses the held-out blocks recorded in ``model`` (or the default
-        blocks for a model not fine-tuned on a site); ``all`` every demonstration.
-    sim_model : str or path, optional
-        The ``sim_only`` baseline (default: the model ``model`` was fine-tuned
-        from, else the shipped default).
-    released : path, optional
-        The original released MSFCN weights (``released`` method).
-    crop : int, optional
-        Crop side (default: the model's training crop, else 32).
-    lethal : sequence of int
-        Semantic codes no method may enter (default none).
+    model : str or path, optional
+        The model to evaluate (shipped name or file; default ``sim``).
+    options : SiteEvalOptions, optional
+        Split, baselines, crop and lethal classes (default :class:`SiteEvalOptions()`).
 
     Returns
     -------
@@ -439,51 +586,22 @@ def eval_on_site(
         The report (``summary`` maps each method to ``mhd_median_m``,
         ``within_1_cell``, ``within_3_cells``, ``length_ratio_median``).
     """
-    import torch
-
-    from trailblazer.evaluation.real import evaluate_site, released_inputs
-
+    opts = options or SiteEvalOptions()
     if output is not None:
         check_output(output, overwrite)
-    if threads > 0:
-        torch.set_num_threads(int(threads))
+    set_threads(threads)
     net, norm, mdoc = load_costmap_model(model, device=device)
     meta = mdoc.get("metadata", {})
-    trained = meta.get("site_training")
-    params = {**SITE_DEFAULTS, **(trained or {})}
-    if "fractions" in params:
-        params["fractions"] = tuple(params["fractions"])
-    if crop is not None:
-        params["crop"] = int(crop)
-    if split in ("test", "val") and trained is None:
-        log.warning(
-            "the model was not fine-tuned on a site: using the default blocks for split %r", split
-        )
-    if demo_tags is None and trained is not None and trained.get("demo_tags"):
-        demo_tags = list(trained["demo_tags"])
-    sim_ref = sim_model
-    if sim_ref is None:  # the model it was fine-tuned from, else the shipped default
-        init_meta = meta.get("init") or {}
-        cands = [init_meta.get("path"), init_meta.get("name"), None]
-        for cand in cands:
-            try:
-                sim_ref = str(resolve_model(cand))
-                break
-            except ModelFileError:
-                continue
-        else:
-            raise InputError(
-                "no model for the sim_only baseline: the model's init and the "
-                "default model are not available; give --sim-model"
-            )
+    blocks, source = _as_fine_tuned(meta, opts, source)
+    sim_ref = opts.sim_model if opts.sim_model is not None else _sim_baseline(meta)
     sim_net, sim_norm, _ = load_costmap_model(sim_ref, device=device)
 
-    data = load_site_data(site, demos, demo_tags=demo_tags, osm_classes=osm_classes)
-    inst = _instances(data, split, params)
+    data = source.load()
+    inst = blocks.instances(data, opts.split)
     if len(inst) == 0:
         raise InputError(
-            f"no {split} instance on {site} (demonstrations too short, or no "
-            f"crop of {params['crop']} cells fits the {split} blocks)"
+            f"no {opts.split} instance on {source.site} (demonstrations too short, or no "
+            f"crop of {blocks.crop} cells fits the {opts.split} blocks)"
         )
     x = inst.normalized(norm)
     maps: dict[str, np.ndarray] = {
@@ -491,43 +609,19 @@ def eval_on_site(
         "sim_only": predict_costmaps(sim_net, inst.normalized(sim_norm), device=device),
         "hand_tuned": hand_tuned_costmap(x),
     }
-    if released is not None:
-        rnet = load_released_msfcn(released)
-        xr = released_inputs(data.stack, inst.origins, inst.crop)
-        with torch.no_grad():
-            maps["released"] = np.concatenate(
-                [
-                    rnet.costmap(torch.from_numpy(xr[k : k + 64]))[:, 0].numpy()
-                    for k in range(0, len(xr), 64)
-                ]
-            )
-    blocked = None
-    if lethal:
-        blocked = ~free_mask(np.nan_to_num(inst.layers[:, 0], nan=0).astype(np.int64), lethal)
-    res = evaluate_site(
-        maps, inst.paths, inst.cell_size_m, blocked=blocked, sources=inst.sources, progress=progress
-    )
-    order = ["model", "sim_only", "hand_tuned", "straight_line", "released"]
-    res["summary"] = {m: res["summary"][m] for m in order if m in res["summary"]}
+    if opts.released is not None:
+        maps["released"] = _released_costmaps(opts.released, data.stack, inst)
+    res = _evaluate_methods(maps, inst, opts.lethal, progress)
     report = {
-        "site": str(site),
-        "demos": str(demos),
-        "split": split,
+        "site": str(source.site),
+        "demos": str(source.demos),
+        "split": opts.split,
         "model": str(resolve_model(model)),
-        "model_metadata": {
-            k: meta.get(k) for k in ("commit", "seed", "epochs", "train_seconds", "val_loss")
-        },
+        "model_metadata": trained_model_summary(meta),
         "sim_model": str(resolve_model(sim_ref)),
-        "released": str(released) if released is not None else None,
-        "demo_kind": data.demo_kind,
-        "demo_tags": [f"{k}={v}" for k, v in data.demo_tags],
-        "removed_bands": list(data.removed_bands),
-        "instances_count": len(inst),
-        "crop": inst.crop,
-        "cell_size_m": inst.cell_size_m,
-        "split_spec": inst.meta["split_spec"],
-        "segment_length_m": inst.meta["segment_length_m"],
-        "lethal_semantic": [int(c) for c in lethal],
+        "released": str(opts.released) if opts.released is not None else None,
+        **_instances_record(data, inst),
+        "lethal_semantic": [int(c) for c in opts.lethal],
         "hand_tuned_weights": HAND_TUNED_WEIGHTS,
         "created": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
         **res,
@@ -535,3 +629,84 @@ def eval_on_site(
     if output is not None:
         write_json(report, output, overwrite)
     return report
+
+
+def _as_fine_tuned(
+    meta: dict[str, Any], opts: SiteEvalOptions, source: SiteSource
+) -> tuple[SiteBlocks, SiteSource]:
+    """The blocks, and the demonstration tags unless given, the model was fine-tuned with."""
+    trained = meta.get("site_training")
+    if opts.split in ("test", "val") and trained is None:
+        log.warning(
+            "the model was not fine-tuned on a site: using the default blocks for split %r",
+            opts.split,
+        )
+    if source.demo_tags is None and trained is not None and trained.get("demo_tags"):
+        source = replace(source, demo_tags=list(trained["demo_tags"]))
+    return SiteBlocks.from_model(trained, opts.crop), source
+
+
+def _evaluate_methods(
+    maps: dict[str, np.ndarray],
+    inst: RealInstances,
+    lethal: Sequence[int],
+    progress: Callable[[int], None] | None,
+) -> dict[str, Any]:
+    """:func:`~trailblazer.evaluation.real.evaluate_site`, methods in the report's order."""
+    from trailblazer.evaluation.real import evaluate_site
+
+    blocked = None
+    if lethal:
+        sem = np.nan_to_num(inst.layers[:, 0], nan=0).astype(np.int64)
+        blocked = ~free_mask(sem, lethal)
+    res = evaluate_site(
+        maps, inst.paths, inst.cell_size_m, blocked=blocked, sources=inst.sources, progress=progress
+    )
+    order = ["model", "sim_only", "hand_tuned", "straight_line", "released"]
+    res["summary"] = {m: res["summary"][m] for m in order if m in res["summary"]}
+    return res
+
+
+def _sim_baseline(meta: dict[str, Any]) -> str:
+    """The ``sim_only`` baseline: the model ``meta`` was fine-tuned from, else the default."""
+    init_meta = meta.get("init") or {}
+    for cand in (init_meta.get("path"), init_meta.get("name"), None):
+        try:
+            return str(resolve_model(cand))
+        except ModelFileError:
+            continue
+    raise InputError(
+        "no model for the sim_only baseline: the model's init and the "
+        "default model are not available; give --sim-model"
+    )
+
+
+def _released_costmaps(released: PathLike, stack: Any, inst: RealInstances) -> np.ndarray:
+    """Costmaps of the original released MSFCN weights on the instances' crops."""
+    import torch
+
+    from trailblazer.evaluation.real import released_inputs
+
+    rnet = load_released_msfcn(released)
+    xr = released_inputs(stack, inst.origins, inst.crop)
+    with torch.no_grad():
+        return np.concatenate(
+            [
+                rnet.costmap(torch.from_numpy(xr[k : k + 64]))[:, 0].numpy()
+                for k in range(0, len(xr), 64)
+            ]
+        )
+
+
+def _instances_record(data: SiteData, inst: RealInstances) -> dict[str, Any]:
+    """What the report says of the demonstrations and the instances evaluated."""
+    return {
+        "demo_kind": data.demo_kind,
+        "demo_tags": data.tag_strings(),
+        "removed_bands": list(data.removed_bands),
+        "instances_count": len(inst),
+        "crop": inst.crop,
+        "cell_size_m": inst.cell_size_m,
+        "split_spec": inst.meta["split_spec"],
+        "segment_length_m": inst.meta["segment_length_m"],
+    }
