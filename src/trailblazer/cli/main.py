@@ -1,16 +1,30 @@
-"""Entry point of the ``trailblazer`` command.
+"""Entry point of the ``trailblazer`` command, and its one error contract.
 
-Errors derived from :class:`~trailblazer.errors.TrailblazerError` are printed as
-one line naming the file and the problem, and the process exits with the
-error's ``exit_code`` (2 for bad input, 3 for no path).
+Exit status (the README's "Exit codes and errors" section):
+
+====  ==================================================================================
+0     done
+1     internal error: a bug in Trailblazer; the one case that prints a traceback, with a
+      line asking for a report
+2     bad input or usage: the message names the file, the value and what to do
+3     no route between the waypoints
+130   interrupted (Ctrl-C, or SIGTERM, which is turned into the same clean stop so that
+      temporary files are removed and previous outputs stay as they were)
+====  ==================================================================================
 """
 
 from __future__ import annotations
 
+import contextlib
 import logging
+import signal
 import sys
+import traceback
+from types import FrameType
 
 import click
+import typer
+from typer._click.exceptions import ClickException as TyperClickException
 
 from trailblazer.cli import (  # noqa: F401  (each module registers its commands)
     bench,
@@ -33,26 +47,60 @@ __all__ = ["app", "main"]
 log = logging.getLogger("trailblazer")
 
 
+#: Usage errors from either click: typer 0.29 ships its own copy (``typer._click``).
+_CLICK_ERRORS: tuple[type[Exception], ...] = (click.exceptions.ClickException, TyperClickException)
+_ABORTS: tuple[type[BaseException], ...] = (KeyboardInterrupt, click.exceptions.Abort, typer.Abort)
+_EXITS: tuple[type[Exception], ...] = (click.exceptions.Exit, typer.Exit)
+#: Exit status of an interrupted command.
+EXIT_INTERRUPTED = 130
+#: Exit status of an internal error (a bug).
+EXIT_INTERNAL = 1
+_REPORT = (
+    "trailblazer: internal error (a bug in Trailblazer, not in your input). Please report it "
+    "with the command line and the traceback above."
+)
+
+
+def _sigterm_as_interrupt(signum: int, frame: FrameType | None) -> None:
+    """SIGTERM stops the command the way Ctrl-C does: cleanup handlers run."""
+    raise KeyboardInterrupt
+
+
+def _run(argv: list[str] | None) -> int:
+    result = app(args=argv, standalone_mode=False, prog_name="trailblazer")
+    return result if isinstance(result, int) and not isinstance(result, bool) else 0
+
+
 def main(argv: list[str] | None = None) -> int:
-    """Run the CLI; return (and, as a script, exit with) its status."""
+    """Run the CLI; return (and, as a script, exit with) its status (see the module doc)."""
+    previous = signal.getsignal(signal.SIGTERM)
+    with contextlib.suppress(ValueError):  # not the main thread: leave SIGTERM alone
+        signal.signal(signal.SIGTERM, _sigterm_as_interrupt)
     try:
-        app(args=argv, standalone_mode=False)
+        return _run(argv)
     except TrailblazerError as exc:
         print(f"trailblazer: error: {exc}", file=sys.stderr)
         return exc.exit_code
-    except click.exceptions.Abort:
-        print("trailblazer: aborted", file=sys.stderr)
-        return 130
-    except click.exceptions.ClickException as exc:
-        exc.show()
-        return exc.exit_code
-    except click.exceptions.Exit as exc:
-        return int(exc.exit_code or 0)
+    except _ABORTS:
+        print("trailblazer: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    except _CLICK_ERRORS as exc:
+        exc.show()  # type: ignore[attr-defined]  # both clicks' exceptions have show()
+        code: int = exc.exit_code  # type: ignore[attr-defined]
+        return code
+    except _EXITS as exc:
+        return int(exc.exit_code or 0)  # type: ignore[attr-defined]
     except OSError as exc:  # a file system problem the library did not foresee: name the file
         where = f"{exc.filename}: " if exc.filename else ""
         print(f"trailblazer: error: {where}{exc.strerror or exc}", file=sys.stderr)
         return 2
-    return 0
+    except Exception:
+        traceback.print_exc()
+        print(_REPORT, file=sys.stderr)
+        return EXIT_INTERNAL
+    finally:
+        with contextlib.suppress(ValueError, TypeError):
+            signal.signal(signal.SIGTERM, previous)
 
 
 if __name__ == "__main__":

@@ -18,8 +18,12 @@ manifest is complete.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
+import shutil
+import tempfile
+import time
 import zipfile
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
@@ -31,6 +35,8 @@ import numpy as np
 from trailblazer import __version__
 from trailblazer.errors import InputFileError, OutputExistsError
 from trailblazer.io.atomic import atomic_path
+from trailblazer.resources import check_memory
+from trailblazer.sim.world import SimConfig, generate_instances, sim_grid
 
 __all__ = [
     "FORMAT",
@@ -39,6 +45,8 @@ __all__ = [
     "write_shard",
     "write_manifest",
     "prepare_dataset_dir",
+    "sim_memory_bytes",
+    "staged_dataset_dir",
     "read_manifest",
     "iter_shards",
     "read_sim_dataset",
@@ -120,7 +128,7 @@ def instances_to_shard(instances: Sequence[Any]) -> SimShard:
 
 
 def prepare_dataset_dir(path: str | os.PathLike[str], overwrite: bool = False) -> Path:
-    """Create (or validate) an output dataset folder before any work.
+    """Check an output dataset folder before any work; nothing is created or deleted.
 
     Raises
     ------
@@ -132,16 +140,41 @@ def prepare_dataset_dir(path: str | os.PathLike[str], overwrite: bool = False) -
     p = Path(path)
     if p.exists() and not p.is_dir():
         raise InputFileError(p, "output dataset path exists and is not a folder")
-    if p.is_dir() and any(p.iterdir()):
-        if not overwrite:
-            raise OutputExistsError(f"{p}: output folder is not empty (use --overwrite)")
-        for f in [*p.glob("shard_*.npz"), p / "manifest.json"]:
-            if f.exists():
-                f.unlink()
+    if p.is_dir() and any(p.iterdir()) and not overwrite:
+        raise OutputExistsError(f"{p}: output folder is not empty (use --overwrite)")
     if not p.parent.is_dir():
         raise InputFileError(p, f"parent folder {p.parent} does not exist")
-    p.mkdir(exist_ok=True)
     return p
+
+
+@contextlib.contextmanager
+def staged_dataset_dir(path: str | os.PathLike[str], overwrite: bool = False) -> Iterator[Path]:
+    """A staging folder beside ``path`` that replaces it only when the block succeeds.
+
+    The dataset is written into a hidden sibling folder (same file system); on success the
+    previous folder (if any, with ``overwrite``) is moved aside and the staging folder renamed
+    into place, then the previous one is removed. On any failure or interruption the
+    staging folder is removed and ``path`` is left exactly as it was.
+
+    Raises
+    ------
+    OutputExistsError, InputFileError
+        As :func:`prepare_dataset_dir`.
+    """
+    target = prepare_dataset_dir(path, overwrite)
+    stage = Path(tempfile.mkdtemp(prefix=f".{target.name}.staging.", dir=target.parent))
+    try:
+        yield stage
+    except BaseException:
+        shutil.rmtree(stage, ignore_errors=True)
+        raise
+    old = None
+    if target.exists():
+        old = target.with_name(f".{target.name}.old.{os.getpid()}")
+        os.replace(target, old)
+    os.replace(stage, target)
+    if old is not None:
+        shutil.rmtree(old, ignore_errors=True)
 
 
 def write_shard(shard: SimShard, folder: str | os.PathLike[str], number: int) -> Path:
@@ -276,15 +309,52 @@ def generate_sim_dataset(
     dict
         The manifest.
     """
-    import time
-
-    from trailblazer.sim.world import SimConfig, generate_instances, sim_grid
-
     cfg = config or SimConfig()
     if count < 1:
         raise InputFileError(folder, f"count must be >= 1, got {count}")
-    out = prepare_dataset_dir(folder, overwrite)
+    check_memory(
+        sim_memory_bytes(cfg.shape, workers=max(workers, 1), shard=min(shard_size, count)),
+        f"simulated worlds of {cfg.shape[0]} × {cfg.shape[1]} cells",
+        "use a smaller --size (the paper's worlds are 64 × 64) or a smaller --shard-size",
+    )
     t0 = time.perf_counter()
+    with staged_dataset_dir(folder, overwrite) as stage:
+        shards = _write_shards(stage, count, seed, cfg, workers, shard_size, progress)
+        write_manifest(
+            stage,
+            seed=seed,
+            config=cfg.to_dict(),
+            grid=sim_grid(cfg.shape, float(cfg.cell_size_m)).to_dict(),
+            shards=shards,
+            extra={
+                "generator": f"trailblazer {__version__}",
+                "seconds": round(time.perf_counter() - t0, 2),
+            },
+        )
+    return read_manifest(folder)
+
+
+def sim_memory_bytes(shape: tuple[int, int], *, workers: int, shard: int) -> float:
+    """Rough peak memory of generating worlds of ``shape``, bytes.
+
+    About 200 bytes a cell for one world being generated (terrain octaves, hydrology and
+    the expert's search, in float64) in each worker, plus 24 bytes a cell for each world
+    held in the shard being assembled.
+    """
+    cells = float(shape[0]) * float(shape[1])
+    return cells * (200.0 * workers + 24.0 * shard)
+
+
+def _write_shards(
+    out: Path,
+    count: int,
+    seed: int,
+    cfg: Any,
+    workers: int,
+    shard_size: int,
+    progress: Callable[[int], None] | None,
+) -> list[dict[str, Any]]:
+    """Generate and write the shards of a dataset into ``out``; their manifest entries."""
     shards: list[dict[str, Any]] = []
     for k, first in enumerate(range(0, count, shard_size)):
         n = min(shard_size, count - first)
@@ -299,16 +369,4 @@ def generate_sim_dataset(
         )
         f = write_shard(instances_to_shard(inst), out, k)
         shards.append({"file": f.name, "count": n, "first_index": first})
-    grid = sim_grid(cfg.shape, float(cfg.cell_size_m)).to_dict()
-    write_manifest(
-        out,
-        seed=seed,
-        config=cfg.to_dict(),
-        grid=grid,
-        shards=shards,
-        extra={
-            "generator": f"trailblazer {__version__}",
-            "seconds": round(time.perf_counter() - t0, 2),
-        },
-    )
-    return read_manifest(out)
+    return shards

@@ -22,7 +22,9 @@ True
 
 from __future__ import annotations
 
+import contextlib
 import logging
+import signal
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from functools import lru_cache
@@ -306,6 +308,24 @@ def _chunk(args: tuple[int, Sequence[int], SimConfig]) -> list[SimInstance]:
     return [generate_instance(seed, index=i, config=cfg) for i in indices]
 
 
+def _worker_signals() -> None:
+    """Workers leave Ctrl-C and SIGTERM to the parent, which stops them and cleans up.
+
+    A worker killed by a signal while it holds the pool's task-queue lock would make
+    ``Pool.terminate`` wait forever; ignoring both here and killing the workers from the
+    parent (:func:`_kill_workers`) avoids that.
+    """
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+
+
+def _kill_workers(pool: Any) -> None:
+    """SIGKILL every worker of a ``multiprocessing`` pool (they ignore SIGINT and SIGTERM)."""
+    for proc in getattr(pool, "_pool", ()):  # the pool's worker processes (CPython)
+        with contextlib.suppress(OSError, AttributeError):
+            proc.kill()
+
+
 def generate_instances(
     count: int,
     *,
@@ -347,9 +367,13 @@ def generate_instances(
     import multiprocessing as mp
 
     ctx = mp.get_context("fork")
-    with ctx.Pool(workers) as pool:
-        for part in pool.imap(_chunk, tasks):
-            out.extend(part)
-            if progress:
-                progress(len(part))
+    with ctx.Pool(workers, initializer=_worker_signals) as pool:
+        try:
+            for part in pool.imap(_chunk, tasks):
+                out.extend(part)
+                if progress:
+                    progress(len(part))
+        except BaseException:
+            _kill_workers(pool)
+            raise
     return out

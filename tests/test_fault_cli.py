@@ -1,0 +1,184 @@
+"""The CLI's error contract under bad usage, interrupts and bugs (fault suite).
+
+Every command and subcommand is driven through the real entry point with an unknown option,
+with its required options missing, and with a non-number for each numeric option: each must
+exit 2 with a one-line message and no traceback. Ctrl-C and SIGTERM exit 130 and leave a
+previous output in place; an unexpected exception exits 1 with the report line.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+import typer.main
+
+from trailblazer.cli import main as cli_main
+from trailblazer.cli.main import app, main
+
+pytestmark = pytest.mark.fault
+
+
+def _commands() -> Iterator[tuple[list[str], Any]]:
+    def walk(c: Any, path: list[str]) -> Iterator[tuple[list[str], Any]]:
+        if hasattr(c, "commands"):
+            for name, sub in sorted(c.commands.items()):
+                yield from walk(sub, [*path, name])
+        else:
+            yield path, c
+
+    yield from walk(typer.main.get_command(app), [])
+
+
+COMMANDS = list(_commands())
+NUMERIC = [
+    (path, p.opts[0])
+    for path, c in COMMANDS
+    for p in c.params
+    if getattr(p, "opts", None)
+    and p.opts[0].startswith("--")
+    and not p.is_flag
+    and p.bare_type() in ("int", "float")
+]
+
+
+def _ids(cases: list[Any]) -> list[str]:
+    return [" ".join(c[0] if isinstance(c, tuple) else c) for c in cases]
+
+
+def _run(argv: list[str], capsys: pytest.CaptureFixture[str]) -> tuple[int, str]:
+    rc = main(argv)
+    err = capsys.readouterr().err
+    return rc, err
+
+
+def test_every_command_is_covered() -> None:
+    names = {" ".join(p) for p, _ in COMMANDS}
+    assert {"features", "plan", "run", "train", "train-site", "export all", "sim generate"} <= names
+    assert len(NUMERIC) >= 20
+
+
+@pytest.mark.parametrize(("path", "cmd"), COMMANDS, ids=_ids([p for p, _ in COMMANDS]))
+def test_unknown_option(path: list[str], cmd: Any, capsys: pytest.CaptureFixture[str]) -> None:
+    rc, err = _run([*path, "--no-such-option"], capsys)
+    assert rc == 2
+    assert "No such option" in err
+    assert "Traceback" not in err
+
+
+@pytest.mark.parametrize(("path", "cmd"), COMMANDS, ids=_ids([p for p, _ in COMMANDS]))
+def test_missing_required(path: list[str], cmd: Any, capsys: pytest.CaptureFixture[str]) -> None:
+    if not any(p.required for p in cmd.params):
+        pytest.skip("no required parameter")
+    rc, err = _run(path, capsys)
+    assert rc == 2
+    assert "Missing" in err
+    assert "Traceback" not in err
+
+
+@pytest.mark.parametrize(("path", "opt"), NUMERIC, ids=[f"{' '.join(p)} {o}" for p, o in NUMERIC])
+def test_not_a_number(path: list[str], opt: str, capsys: pytest.CaptureFixture[str]) -> None:
+    rc, err = _run([*path, opt, "abc"], capsys)
+    assert rc == 2
+    assert "Traceback" not in err
+    assert "Invalid value" in err or "Missing" in err or "abc" in err
+
+
+def test_unknown_command(capsys: pytest.CaptureFixture[str]) -> None:
+    rc, err = _run(["no-such-command"], capsys)
+    assert rc == 2
+    assert "No such command" in err
+
+
+def test_help_is_success(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["plan", "--help"]) == 0
+    assert "--costmap" in capsys.readouterr().out
+
+
+def test_internal_error_exit_1_with_report(
+    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    def boom(argv: list[str] | None) -> int:
+        raise ZeroDivisionError("a bug")
+
+    monkeypatch.setattr(cli_main, "_run", boom)
+    rc = main(["models", "list"])
+    err = capsys.readouterr().err
+    assert rc == 1
+    assert "Traceback" in err and "ZeroDivisionError" in err
+    assert "Please report it" in err
+
+
+def test_interrupt_exit_130(
+    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    def interrupted(argv: list[str] | None) -> int:
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(cli_main, "_run", interrupted)
+    assert main(["models", "list"]) == 130
+    assert "interrupted" in capsys.readouterr().err
+
+
+def _sim_cmd(out: Path, *extra: str) -> list[str]:
+    base = [sys.executable, "-m", "trailblazer", "sim", "generate", "--count", "3000"]
+    return [*base, "--size", "64", "--seed", "0", "--workers", "2", "-o", str(out), *extra]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_signal_keeps_previous_output(tmp_path: Path, sig: signal.Signals) -> None:
+    """A signal mid-run: exit 130, the previous dataset untouched, no staging folder left."""
+    out = tmp_path / "sim"
+    out.mkdir()
+    (out / "previous.txt").write_text("previous good output\n")
+    proc = subprocess.Popen(
+        _sim_cmd(out, "--overwrite"),
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,  # the whole group gets the signal, as from a terminal
+    )
+    time.sleep(4.0)
+    os.killpg(proc.pid, sig)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, err
+    assert "Traceback" not in err
+    assert sorted(p.name for p in out.iterdir()) == ["previous.txt"]
+    assert (out / "previous.txt").read_text() == "previous good output\n"
+    assert [p.name for p in tmp_path.iterdir()] == ["sim"]
+
+
+def test_sim_too_large_refused_up_front(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "big"
+    t0 = time.perf_counter()
+    rc = main(["sim", "generate", "--count", "2", "--size", "100000", "-o", str(out)])
+    err = capsys.readouterr().err
+    assert rc == 2
+    assert "100000 × 100000" in err and "GiB" in err and "--size" in err
+    assert not out.exists()
+    assert time.perf_counter() - t0 < 30  # refused, not attempted
+
+
+def test_sim_failure_leaves_no_folder(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    import trailblazer.sim.files as sim_files
+
+    def fail(*args: Any, **kwargs: Any) -> Any:
+        raise OSError(28, "No space left on device", str(tmp_path / "sim" / "shard_00000.npz"))
+
+    monkeypatch.setattr(sim_files, "write_shard", fail)
+    out = tmp_path / "sim"
+    rc = main(["sim", "generate", "--count", "2", "--size", "16", "-o", str(out)])
+    err = capsys.readouterr().err
+    assert rc == 2
+    assert "No space left on device" in err
+    assert list(tmp_path.iterdir()) == []
