@@ -7,6 +7,8 @@ that e.g. ``trailblazer plan`` never imports torch.
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import typer
 
 app = typer.Typer(
@@ -32,3 +34,25 @@ def _root(
     level = logging.ERROR if quiet else (logging.DEBUG if verbose > 1 else logging.INFO)
     logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s", force=True)
     logging.captureWarnings(True)
+
+
+#: File name endings of the outputs each kind of file may have.
+GEOTIFF_SUFFIXES = (".tif", ".tiff")
+GEOJSON_SUFFIXES = (".geojson", ".json")
+
+
+def check_suffix(path: Path, suffixes: tuple[str, ...], what: str) -> None:
+    """Refuse an output whose name says another format (``-o f.png`` for a GeoTIFF).
+
+    Raises
+    ------
+    InputError
+        Naming the path, what it would hold and the endings allowed.
+    """
+    from trailblazer.errors import InputError
+
+    if path.suffix.lower() not in suffixes:
+        raise InputError(
+            f"{path}: {what} would be written under a name ending in "
+            f"{path.suffix or '(nothing)'!r}; name it *{' or *'.join(suffixes)}"
+        )

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import typer
 
-from trailblazer.cli.app import app
+from trailblazer.cli.app import GEOTIFF_SUFFIXES, app, check_suffix
 
 
 @app.command("costmap")
@@ -18,8 +18,8 @@ def costmap(
     model: str = typer.Option(
         None, "--model", "-m", help="Shipped model name or model file (default: 'sim')."
     ),
-    tile: int = typer.Option(512, "--tile", help="Tile side in cells for large inputs."),
-    overlap: int = typer.Option(32, "--overlap", help="Tile overlap in cells."),
+    tile: int = typer.Option(512, "--tile", min=1, help="Tile side in cells for large inputs."),
+    overlap: int = typer.Option(32, "--overlap", min=0, help="Tile overlap in cells."),
     keep_lethal: bool = typer.Option(
         False,
         "--keep-lethal",
@@ -33,10 +33,11 @@ def costmap(
     from trailblazer.io.geotiff import read_raster, write_raster
     from trailblazer.models.predict import predict_costmap
 
+    check_suffix(output, GEOTIFF_SUFFIXES, "a costmap GeoTIFF")
     check_output(output, overwrite)
-    stack = read_raster(
-        features, bands=["semantic", "height", "slope", "intensity"], masked_to_nan=True
-    )
+    # The whole stack, read as the site pipeline's costmap stage reads it: the model picks its
+    # bands, and the intensity stand-in sees the roads/tracks/paths bands.
+    stack = read_raster(features)
     write_raster(
         predict_costmap(stack, model, tile=tile, overlap=overlap, keep_lethal=keep_lethal),
         output,

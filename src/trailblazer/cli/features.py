@@ -8,7 +8,7 @@ from typing import TYPE_CHECKING, Annotated
 
 import typer
 
-from trailblazer.cli.app import app
+from trailblazer.cli.app import GEOTIFF_SUFFIXES, app, check_suffix
 
 if TYPE_CHECKING:
     from trailblazer.grid import GridSpec
@@ -114,8 +114,10 @@ def features_cmd(
     from trailblazer.io.geotiff import write_raster
     from trailblazer.stack import FeatureInputs, site_grid
 
+    check_suffix(output, GEOTIFF_SUFFIXES, "a feature stack GeoTIFF")
     check_output(output, overwrite)
     if preview is not None:
+        check_suffix(preview, (".png",), "a preview picture")
         check_output(preview, overwrite)
     from trailblazer.io.crs import crs_from_user
 

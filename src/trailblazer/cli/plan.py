@@ -8,7 +8,7 @@ from typing import Annotated
 
 import typer
 
-from trailblazer.cli.app import app
+from trailblazer.cli.app import GEOJSON_SUFFIXES, GEOTIFF_SUFFIXES, app, check_suffix
 
 log = logging.getLogger("trailblazer.plan")
 
@@ -62,6 +62,7 @@ def plan_cmd(
     from trailblazer.io.waypoints import read_waypoints
     from trailblazer.planning.route import plan_route
 
+    check_suffix(output, GEOJSON_SUFFIXES, "a route GeoJSON")
     check_output(output, overwrite)
     wp = read_waypoints(waypoints, waypoints_crs)
     raster = read_raster(costmap)
@@ -137,8 +138,10 @@ def update_cmd(
 
     if (waypoints is None) != (route is None):
         raise InputError("--waypoints and --route go together")
+    check_suffix(output, GEOTIFF_SUFFIXES, "an updated costmap GeoTIFF")
     check_output(output, overwrite)
     if route is not None:
+        check_suffix(route, GEOJSON_SUFFIXES, "a route GeoJSON")
         check_output(route, overwrite)
     raster = read_raster(costmap)
     polygons = observation.suffix.lower() in (".geojson", ".json")

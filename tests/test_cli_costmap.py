@@ -1,0 +1,72 @@
+"""``trailblazer costmap`` gives the site pipeline's costmap, and refuses bad outputs."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from trailblazer.cli.main import main
+from trailblazer.io.geotiff import read_raster
+from trailblazer.models.predict import predict_costmap
+from trailblazer.site.defaults import demo_inputs
+
+
+@pytest.fixture(scope="module")
+def demo_stack(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The demo site's feature stack at 120 m (no LiDAR: intensity is imputed)."""
+    out = tmp_path_factory.mktemp("stack") / "features.tif"
+    files = demo_inputs()
+    dem, osm = str(files["dem"]), str(files["osm"])
+    rc = main(["features", "--dem", dem, "--osm", osm, "--resolution", "120", "-o", str(out)])
+    assert rc == 0
+    return out
+
+
+def test_costmap_command_matches_the_pipeline(demo_stack: Path, tmp_path: Path) -> None:
+    out = tmp_path / "costmap.tif"
+    assert main(["costmap", "-f", str(demo_stack), "-o", str(out)]) == 0
+    cli = read_raster(out).band("cost")
+    # what the site pipeline's costmap stage does (site/pipeline.py)
+    pipeline = predict_costmap(read_raster(demo_stack)).band("cost")
+    np.testing.assert_array_equal(cli, pipeline)
+    # the old command read four bands only: the intensity stand-in then missed the roads,
+    # tracks and paths bands, and the costmaps differed
+    four = read_raster(demo_stack, bands=["semantic", "height", "slope", "intensity"])
+    assert not np.array_equal(predict_costmap(four).band("cost"), cli, equal_nan=True)
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--tile", "0"], "--tile"),
+        (["--overlap", "-1"], "--overlap"),
+        (["-o", "costmap.png"], "name it *.tif or *.tiff"),
+    ],
+)
+def test_bad_options_refused(
+    demo_stack: Path,
+    tmp_path: Path,
+    capsys: pytest.CaptureFixture[str],
+    args: list[str],
+    message: str,
+) -> None:
+    argv = ["costmap", "-f", str(demo_stack)]
+    if "-o" not in args:
+        argv += ["-o", str(tmp_path / "c.tif")]
+    argv += [str(tmp_path / a) if a.endswith(".png") else a for a in args]
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert message in err
+    assert "Traceback" not in err
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_features_output_name_checked(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    files = demo_inputs()
+    out = tmp_path / "stack.png"
+    rc = main(["features", "--dem", str(files["dem"]), "--resolution", "120", "-o", str(out)])
+    assert rc == 2
+    assert "name it *.tif or *.tiff" in capsys.readouterr().err
+    assert not out.exists()
