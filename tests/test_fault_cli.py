@@ -182,3 +182,30 @@ def test_sim_failure_leaves_no_folder(
     assert rc == 2
     assert "No space left on device" in err
     assert list(tmp_path.iterdir()) == []
+
+
+def test_non_utf8_file_name(tmp_path: Path) -> None:
+    """A file name in another encoding: exit 2 naming it, not a traceback from GDAL."""
+    name = os.fsdecode(b"\xffdem.tif")
+    res = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "trailblazer",
+            "features",
+            "--dem",
+            str(tmp_path / name),
+            "--resolution",
+            "100",
+            "-o",
+            str(tmp_path / "out.tif"),
+        ],
+        capture_output=True,
+        text=True,
+        errors="replace",
+        timeout=120,
+        check=False,
+    )
+    assert res.returncode == 2
+    assert "not valid UTF-8" in res.stderr and "\\xffdem.tif" in res.stderr
+    assert "Traceback" not in res.stderr

@@ -40,7 +40,7 @@ from trailblazer.cli import (  # noqa: F401  (each module registers its commands
     train_site,
 )
 from trailblazer.cli.app import app
-from trailblazer.errors import TrailblazerError
+from trailblazer.errors import InputError, TrailblazerError
 
 __all__ = ["app", "main"]
 
@@ -66,7 +66,21 @@ def _sigterm_as_interrupt(signum: int, frame: FrameType | None) -> None:
     raise KeyboardInterrupt
 
 
+def _check_encoding(argv: list[str]) -> None:
+    """Refuse arguments (file names) that are not valid UTF-8: GDAL and PROJ cannot open them."""
+    for arg in argv:
+        try:
+            arg.encode("utf-8")
+        except UnicodeEncodeError:
+            raw = arg.encode("utf-8", "surrogateescape")
+            raise InputError(
+                f"{raw!r}: this argument is not valid UTF-8 (a file name in another encoding?); "
+                "rename the file with UTF-8 characters only"
+            ) from None
+
+
 def _run(argv: list[str] | None) -> int:
+    _check_encoding(sys.argv[1:] if argv is None else argv)
     result = app(args=argv, standalone_mode=False, prog_name="trailblazer")
     return result if isinstance(result, int) and not isinstance(result, bool) else 0
 
