@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import warnings
 from pathlib import Path
 
@@ -220,3 +221,159 @@ def test_tiles_partly_outside_the_grid(shared_data):
     far = GridSpec.from_bounds((2.0, 48.0, 2.1, 48.1), 90, "EPSG:32631", bounds_crs="EPSG:4326")
     with pytest.raises(NoOverlapError, match="N49E011"):
         read_dems_on_grid(tiles, far)
+
+
+# ----------------------------------------------------------- the site grid and the feature stack
+
+
+def _tagged(path: Path, tags: dict[str, str] | None = None, description: str | None = None):
+    """A 20 × 20 DEM at 10 m in UTM 32N with the given GDAL metadata / band description."""
+    data = np.linspace(400.0, 420.0, 400, dtype=np.float32).reshape(20, 20)
+    _write(path, data, "EPSG:32632", Affine(10, 0, 680000, 0, -10, 5540200))
+    with rasterio.open(path, "r+") as ds:
+        if tags:
+            ds.update_tags(**tags)
+        if description:
+            ds.set_band_description(1, description)
+    return path
+
+
+def test_surface_kind_hints(tmp_path: Path, shared_data: Path) -> None:
+    cases = {
+        "plain.tif": ({}, None, "unknown"),
+        "lidar_dtm_1m.tif": ({}, None, "DTM"),
+        "site_dsm.tif": ({}, None, "DSM"),
+        "site_ndsm.tif": ({}, None, "unknown"),  # heights above ground, neither
+        "a.tif": ({"TIFFTAG_IMAGEDESCRIPTION": "Bare-earth terrain"}, None, "DTM"),
+        "b.tif": ({"PRODUCT": "Digital Surface Model"}, None, "DSM"),
+        "c.tif": ({}, "DSM", "DSM"),
+        "dtm_but.tif": ({"SOURCE": "SRTM"}, None, "DSM"),  # metadata before the name
+    }
+    for name, (tags, desc, kind) in cases.items():
+        r = read_dem(_tagged(tmp_path / name, tags, desc))
+        assert r.tags["surface_kind"] == kind, (name, r.tags)
+        assert r.tags["surface_kinds"].startswith(name)
+    srtm = read_dem(shared_data / "dem/srtm3/N50E011.hgt.zip")
+    assert srtm.tags["surface_kind"] == "DSM" and "SRTM" in srtm.tags["surface_kinds"]
+    g = GridSpec.from_bounds((680000, 5540000, 680200, 5540200), 20, "EPSG:32632")
+    both = read_dems_on_grid([tmp_path / "lidar_dtm_1m.tif", tmp_path / "site_dsm.tif"], g)
+    assert both.tags["surface_kind"] == "DTM;DSM"
+    assert "lidar_dtm_1m.tif: bare-earth" in both.tags["surface_kinds"]
+
+
+def test_dtm_and_dsm_mixed_warn_once(tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
+    import logging
+
+    from trailblazer.stack import FeatureInputs, build_feature_stack, site_grid
+
+    dtm = _tagged(tmp_path / "ground.tif", {"PRODUCT": "DTM, bare earth"})
+    dsm = _tagged(tmp_path / "site_dsm_1m.tif")
+    inputs = FeatureInputs(dem=[dtm, dsm])
+    grid = site_grid(inputs, 20, crs="EPSG:32632")
+    with caplog.at_level(logging.WARNING):
+        stack = build_feature_stack(inputs, grid)
+    mixed = [r for r in caplog.records if "DTM" in r.getMessage() and "DSM" in r.getMessage()]
+    assert len(mixed) == 1 and mixed[0].levelno == logging.WARNING
+    text = mixed[0].getMessage()
+    assert "ground.tif: bare-earth" in text and "site_dsm_1m.tif: surface model" in text
+    assert stack.tags["surface_kind_dem"] == "DTM;DSM"
+    caplog.clear()
+    with caplog.at_level(logging.WARNING):
+        build_feature_stack(FeatureInputs(dem=[dtm, _tagged(tmp_path / "x.tif")]), grid)
+    assert "DSM" not in caplog.text  # a DTM and a DEM of unknown kind: nothing to say
+
+
+def test_lidar_ground_and_dsm_mixed_warn(tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
+    import logging
+
+    import laspy
+
+    from trailblazer.stack import FeatureInputs, build_feature_stack, site_grid
+
+    header = laspy.LasHeader(point_format=3, version="1.2")
+    header.add_crs(CRS.from_epsg(32632))
+    header.scales = np.array([0.01, 0.01, 0.01])
+    header.offsets = np.array([680000.0, 5540000.0, 0.0])
+    gx, gy = np.meshgrid(np.arange(680001.0, 680100, 2.0), np.arange(5540001.0, 5540100, 2.0))
+    las = laspy.LasData(header)
+    las.x, las.y, las.z = gx.ravel(), gy.ravel(), np.full(gx.size, 405.0)
+    las.classification = np.full(gx.size, 2, np.uint8)
+    laz = tmp_path / "ground_only.las"
+    las.write(laz)
+    dsm = _tagged(tmp_path / "canopy_dsm.tif")
+    inputs = FeatureInputs(lidar=[laz], dem=[dsm])
+    grid = site_grid(inputs, 5, crs="EPSG:32632")
+    with caplog.at_level(logging.WARNING):
+        stack = build_feature_stack(inputs, grid)
+    mixed = [r for r in caplog.records if "mixing bare-earth" in r.getMessage()]
+    assert len(mixed) == 1
+    assert "ground_only.las: LiDAR slope from a bare-earth" in mixed[0].getMessage()
+    assert "canopy_dsm.tif: surface model" in mixed[0].getMessage()
+    assert stack.tags["surface_kind_lidar"] == "DTM" and stack.tags["surface_kind_dem"] == "DSM"
+
+
+def test_geographic_grid_crs_refused(shared_data: Path) -> None:
+    from trailblazer.errors import CRSError
+    from trailblazer.stack import FeatureInputs, site_grid
+
+    inputs = FeatureInputs(dem=[shared_data / "dem/utm/bigtujunga.tif"])
+    with pytest.raises(CRSError) as ei:
+        site_grid(inputs, 30, crs="EPSG:4326")
+    msg = str(ei.value)
+    assert "degrees, not metres" in msg and "--crs auto" in msg and "EPSG:32611" in msg
+    assert "no whole cell" not in msg
+    with pytest.raises(CRSError, match="degrees, not metres"):
+        site_grid(inputs, 30, "EPSG:4326", (-118.2, 34.3, -118.1, 34.4), "EPSG:4326")
+
+
+def test_grid_too_large_refused_up_front(
+    shared_data: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys
+) -> None:
+    import trailblazer.stack as stack_mod
+    from trailblazer.cli.main import main
+    from trailblazer.errors import ResourceError
+    from trailblazer.stack import FeatureInputs, site_grid
+
+    dem = shared_data / "dem/utm/bigtujunga.tif"
+    out = tmp_path / "f.tif"
+    rc = main(["features", "--dem", str(dem), "--resolution", "0.01", "-o", str(out)])
+    err = capsys.readouterr().err
+    assert rc == 2 and not out.exists()
+    assert "1,929,000 × 3,590,999 cells" in err and "TiB" in err, err
+    assert "of memory is available" in err and "coarser --resolution" in err
+    # A grid that fits passes; with less memory the same grid is refused, naming the bytes.
+    inputs = FeatureInputs(dem=[dem])
+    rows, cols = site_grid(inputs, 10).shape
+    monkeypatch.setattr(stack_mod, "_available_memory", lambda: 10 * 2**20)
+    with pytest.raises(ResourceError) as ei:
+        site_grid(inputs, 10)
+    msg = str(ei.value)
+    assert f"{rows:,} × {cols:,} cells" in msg
+    assert f"{rows * cols * 12 * 4 / 2**20:.1f} MiB" in msg and "10.0 MiB of memory" in msg, msg
+    fits = float(msg.split("about ")[-1].split(" m fits")[0])
+    assert 100 < fits < 200
+    site_grid(inputs, fits)  # the suggested resolution does fit
+    monkeypatch.setattr(stack_mod, "_available_memory", lambda: None)  # unknown: no check
+    assert site_grid(inputs, 10).shape == (rows, cols)
+
+
+def test_one_cell_grid_says_why_no_slope(shared_data: Path) -> None:
+    from trailblazer.errors import InputError
+    from trailblazer.stack import FeatureInputs, build_feature_stack, site_grid
+
+    inputs = FeatureInputs(dem=[shared_data / "dem/utm/bigtujunga.tif"])
+    b = read_dem(inputs.dem[0]).grid.bounds
+    x0, y0 = (math.ceil(v / 30) * 30 + 3000 for v in b[:2])
+    box = (x0, y0, x0 + 30, y0 + 30)
+    grid = site_grid(inputs, 30, "EPSG:32611", box)
+    assert grid.shape == (1, 1)
+    with pytest.raises(InputError, match="no cell with a neighbouring height"):
+        build_feature_stack(inputs, grid)
+
+
+def test_infinite_heights_are_nodata(tmp_path: Path) -> None:
+    data = np.full((6, 6), 250.0, np.float32)
+    data[0, 0], data[1, 1] = np.inf, -np.inf
+    p = _write(tmp_path / "inf.tif", data, "EPSG:32632", Affine(10, 0, 0, 0, -10, 60), np.inf)
+    h = read_dem(p).band("height")
+    assert np.isnan(h[0, 0]) and np.isnan(h[1, 1]) and np.isfinite(h).sum() == 34

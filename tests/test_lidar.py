@@ -263,3 +263,196 @@ def test_grid_geographic(autzen):
     np.testing.assert_allclose(r.band("density"), cnt / (dx * dy)[:, None], rtol=1e-6)
     assert 100 < np.nanmedian(r.band("ground")) < 200
     assert np.nanmedian(r.band("slope")) < 15
+
+
+# ---------------------------------------------------------------- GeoTIFF keys in LAS headers
+US_FT = 1200 / 3937
+OAKLAND = (-122.2, 37.8)
+
+
+def _las(path, x, y, z, *, keys=(), wkt=None, classification=2):
+    """A small LAS 1.2 file (LAS 1.4 with ``wkt``) with the given GeoTIFF keys ``(id, value)``."""
+    import laspy
+    from laspy.vlrs.known import GeoKeyDirectoryVlr, GeoKeyEntryStruct
+
+    x, y, z = (np.asarray(v, dtype=np.float64) for v in (x, y, z))
+    if wkt is not None:
+        from pyproj import CRS
+
+        header = laspy.LasHeader(point_format=6, version="1.4")
+        header.add_crs(CRS.from_wkt(wkt))
+    else:
+        header = laspy.LasHeader(point_format=3, version="1.2")
+    header.scales = np.array([0.01, 0.01, 0.01])
+    header.offsets = np.array([np.floor(x.min()), np.floor(y.min()), 0.0])
+    if keys:
+        vlr = GeoKeyDirectoryVlr()
+        vlr.geo_keys_header.number_of_keys = len(keys)
+        vlr.geo_keys = [
+            GeoKeyEntryStruct(id=k, tiff_tag_location=0, count=1, value_offset=v) for k, v in keys
+        ]
+        header.vlrs.append(vlr)
+    las = laspy.LasData(header)
+    las.x, las.y, las.z = x, y, z
+    las.classification = np.full(x.shape, classification, np.uint8)
+    las.intensity = np.full(x.shape, 100, np.uint16)
+    las.write(path)
+    return path
+
+
+def _oakland(crs, n=200):
+    """``n`` points in a 200 m square in Oakland CA, in ``crs``."""
+    r = np.random.default_rng(7)
+    lon = OAKLAND[0] + r.random(n) * 0.002
+    lat = OAKLAND[1] + r.random(n) * 0.002
+    x, y = transform_points(lon, lat, "EPSG:4326", crs)
+    return x, y, lon, lat
+
+
+PROJECTED = [(1024, 1), (1025, 1)]  # GTModelTypeGeoKey projected, RasterType PixelIsArea
+
+
+def test_geokey_feet_on_a_metre_state_plane_code(tmp_path, caplog):
+    """ProjectedCSTypeGeoKey 26943 (California zone 3, metre) + ProjLinearUnitsGeoKey 9003."""
+    x, y, lon, lat = _oakland("EPSG:2227")  # the points are in US survey feet
+    keys = [*PROJECTED, (3072, 26943), (3076, 9003), (4096, 5703), (4099, 9003)]
+    p = _las(tmp_path / "oakland_ft.las", x, y, np.full(x.shape, 1000.0), keys=keys)
+    with caplog.at_level(logging.INFO, logger="trailblazer.io.lidar"):
+        info = lidar_info(p)
+    assert info.crs.to_epsg() == 2227 and "ftUS" in info.crs.name
+    assert info.horizontal_unit_m == pytest.approx(US_FT)
+    assert "ProjLinearUnitsGeoKey 9003" in caplog.text and "oakland_ft.las" in caplog.text
+    chunks = list(iter_lidar_points(p, "EPSG:4326"))
+    gx = np.concatenate([c.x for c in chunks])
+    gy = np.concatenate([c.y for c in chunks])
+    # within a few cm (coordinates are stored to 0.01 ft), not 4,000 km away
+    np.testing.assert_allclose(gx, lon, atol=1e-6)
+    np.testing.assert_allclose(gy, lat, atol=1e-6)
+    np.testing.assert_allclose(np.concatenate([c.z for c in chunks]), 1000.0 * US_FT)
+    b = lidar_bounds(p, "EPSG:4326")  # the header box, rotated: a few metres looser
+    assert b[0] == pytest.approx(lon.min(), abs=1e-4) and b[3] == pytest.approx(lat.max(), abs=1e-4)
+
+
+def test_geokey_units_that_contradict_the_extent(tmp_path):
+    """Metre coordinates with a US-feet unit key: refuse, naming both units and --lidar-crs."""
+    x, y, _, _ = _oakland("EPSG:26943")
+    keys = [*PROJECTED, (3072, 26943), (3076, 9003)]
+    p = _las(tmp_path / "oakland_m.las", x, y, np.zeros(x.shape), keys=keys)
+    with pytest.raises(CRSError) as ei:
+        lidar_info(p)
+    msg = str(ei.value)
+    for part in ("oakland_m.las", "metre", "US survey foot", "--lidar-crs", "EPSG:26943"):
+        assert part in msg, (part, msg)
+    info = lidar_info(p, crs="EPSG:26943")  # the override is the way out
+    assert info.crs.to_epsg() == 26943
+
+
+def test_geokey_unit_agreeing_is_left_alone(tmp_path, caplog):
+    x, y, _, _ = _oakland("EPSG:26943")
+    p = _las(tmp_path / "m.las", x, y, np.zeros(x.shape), keys=[*PROJECTED, (3072, 26943)])
+    q = _las(
+        tmp_path / "m2.las", x, y, np.zeros(x.shape), keys=[*PROJECTED, (3072, 26943), (3076, 9001)]
+    )
+    with caplog.at_level(logging.INFO, logger="trailblazer.io.lidar"):
+        assert lidar_info(p).crs.to_epsg() == 26943
+        assert lidar_info(q).crs.to_epsg() == 26943
+    assert "ProjLinearUnitsGeoKey" not in caplog.text
+
+
+def test_override_message_when_the_crs_matches(tmp_path, caplog):
+    """--lidar-crs equal to the header's CRS is no override (was "X overridden by X")."""
+    import re
+
+    from pyproj import CRS
+    from pyproj.enums import WktVersion
+
+    # A WKT without AXIS reads as (east, north); EPSG:31467 is (north, east): same CRS for x/y.
+    wkt = re.sub(r',AXIS\["[^"]*",\w+\]', "", CRS.from_epsg(31467).to_wkt(WktVersion.WKT1_GDAL))
+    p = _las(
+        tmp_path / "gk.las", [3_500_000.0, 3_500_010.0], [5_500_000.0, 5_500_010.0], [1, 2], wkt=wkt
+    )
+    x, y, _, _ = _oakland("EPSG:2227")
+    keys = [*PROJECTED, (3072, 26943), (3076, 9003)]
+    q = _las(tmp_path / "ft.las", x, y, np.zeros(x.shape), keys=keys)
+    with caplog.at_level(logging.INFO, logger="trailblazer.io.lidar"):
+        lidar_info(p, crs="EPSG:31467")
+        lidar_info(q, crs="EPSG:2227")
+    assert "overridden" not in caplog.text, caplog.text
+    caplog.clear()
+    with caplog.at_level(logging.INFO, logger="trailblazer.io.lidar"):
+        lidar_info(q, crs="EPSG:2227+6360")
+        lidar_info(p, crs="EPSG:31468")
+    assert "adds the vertical CRS 'NAVD88 height (ftUS)'" in caplog.text
+    assert "overridden by 'DHDN / 3-degree Gauss-Kruger zone 4'" in caplog.text
+
+
+@pytest.mark.parametrize(
+    ("code", "datum"),
+    [
+        (5703, "NAVD88 height"),  # an EPSG vertical CRS
+        (5103, "North American Vertical Datum 1988"),  # an EPSG vertical datum (GeoTIFF 1.0)
+        (5106, "Caspian Sea"),  # a vertical datum whose code is also a projected CRS's
+        (5030, "ellipsoidal height (WGS 84)"),  # GeoTIFF 1.0 VertCS_WGS_84_ellipsoid
+    ],
+)
+def test_vertical_cs_key_codes(tmp_path, caplog, code, datum):
+    x, y, _, _ = _oakland("EPSG:26943")
+    keys = [*PROJECTED, (3072, 26943), (4096, code), (4099, 9001)]
+    p = _las(tmp_path / "v.las", x, y, np.zeros(x.shape), keys=keys)
+    with caplog.at_level(logging.INFO, logger="trailblazer.io.lidar"):
+        info = lidar_info(p)
+    assert info.vertical_datum == datum
+    assert info.vertical_unit_m == 1.0 and not info.vertical_unit_assumed
+    assert "unknown" not in caplog.text and "VerticalCSTypeGeoKey" not in caplog.text
+
+
+def test_vertical_cs_key_not_vertical(tmp_path, caplog):
+    x, y, _, _ = _oakland("EPSG:26943")
+    keys = [*PROJECTED, (3072, 26943), (4096, 1234)]  # a geodetic datum, not a vertical one
+    p = _las(tmp_path / "v.las", x, y, np.zeros(x.shape), keys=keys)
+    with caplog.at_level(logging.WARNING, logger="trailblazer.io.lidar"):
+        info = lidar_info(p)
+    assert info.vertical_datum is None
+    assert "VerticalCSTypeGeoKey 1234" in caplog.text and "--lidar-crs" in caplog.text
+    assert "v.las" in caplog.text
+
+
+def test_sparse_points_say_how_sparse(tmp_path):
+    """Points 50 m apart on a 1 m grid: no cell has a neighbour, so no slope anywhere."""
+    from trailblazer.stack import FeatureInputs, build_feature_stack, site_grid
+
+    gx, gy = np.meshgrid(np.arange(6) * 50.0 + 500_000.25, np.arange(5) * 50.0 + 4_000_000.25)
+    keys = [*PROJECTED, (3072, 32611), (3076, 9001)]
+    p = _las(tmp_path / "sparse.las", gx.ravel(), gy.ravel(), np.full(gx.size, 10.0), keys=keys)
+    inputs = FeatureInputs(lidar=[p])
+    grid = site_grid(inputs, 1.0, crs="EPSG:32611")
+    with pytest.raises(InputError) as ei:
+        build_feature_stack(inputs, grid)
+    msg = str(ei.value)
+    assert "sparse.las" in msg and "30 points fell in 30 of the" in msg, msg
+    assert "coarser --resolution" in msg and "no elevation data" not in msg
+
+
+def test_points_that_cannot_be_placed_name_the_file(tmp_path):
+    """UTM coordinates under a geographic CRS code: the CRS is wrong, say which file and how."""
+    keys = [(1024, 1), (3072, 4120)]  # laspy reads 4120 (Greek, geographic) as the CRS
+    x, y = np.full(30, 500_000.0) + np.arange(30), np.full(30, 4_000_000.0)
+    p = _las(tmp_path / "utm_as_degrees.las", x, y, np.zeros(30), keys=keys)
+    with pytest.raises(CRSError) as ei:
+        list(iter_lidar_points(p, "EPSG:32611"))
+    assert "utm_as_degrees.las" in str(ei.value) and "--lidar-crs" in str(ei.value)
+
+
+@pytest.mark.parametrize(("at", "value"), [(131, 0.0), (139, float("nan")), (171, 1e300)])
+def test_damaged_header_numbers(tmp_path, at, value):
+    """A zero/NaN scale or an absurd offset (bytes 131-178 of a LAS 1.2 header) is refused."""
+    import struct
+
+    x, y, _, _ = _oakland("EPSG:26943")
+    p = _las(tmp_path / "ok.las", x, y, np.zeros(x.shape), keys=[*PROJECTED, (3072, 26943)])
+    buf = bytearray(p.read_bytes())
+    struct.pack_into("<d", buf, at, value)
+    bad = tmp_path / "damaged.las"
+    bad.write_bytes(bytes(buf))
+    with pytest.raises(InputFileError, match=r"damaged\.las.*header is damaged"):
+        lidar_info(bad)

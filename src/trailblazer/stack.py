@@ -23,8 +23,13 @@ valid        1 where height and slope are known
 ============ =====================================================================
 
 The stack is float32 with NaN as nodata, so it round-trips through GeoTIFF
-without loss. Tags record each source's vertical datum, the semantic source and
-the grid; combining sources with different vertical datums logs a warning.
+without loss. Tags record each source's vertical datum and surface kind, the
+semantic source and the grid; combining sources with different vertical datums
+logs a warning, and so does mixing bare-earth terrain (a DTM, LiDAR ground
+points) with surface models (a DSM, SRTM, LiDAR without a ground class).
+
+:func:`site_grid` refuses, before any work, a grid whose stack would not fit
+in the memory available (:class:`~trailblazer.errors.ResourceError`).
 """
 
 from __future__ import annotations
@@ -38,12 +43,20 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from pyproj import CRS
 
-from trailblazer.errors import CRSError, InputError, NoOverlapError
+from trailblazer.errors import CRSError, InputError, NoOverlapError, ResourceError
 from trailblazer.features.semantic_grid import compose_semantic, rasterize_osm
 from trailblazer.features.terrain import slope_degrees
-from trailblazer.grid import Bounds, GridSpec, parse_crs, transform_bounds, utm_crs_for_lonlat
-from trailblazer.io.dem import read_dem, read_dems_on_grid
+from trailblazer.grid import (
+    Bounds,
+    GridSpec,
+    parse_crs,
+    transform_bounds,
+    transform_points,
+    utm_crs_for_lonlat,
+)
+from trailblazer.io.dem import SURFACE_KINDS, read_dem, read_dems_on_grid
 from trailblazer.io.imagery import image_info, read_image
 from trailblazer.io.lidar import iter_lidar_points, lidar_info
 from trailblazer.io.osm import osm_bounds, read_osm
@@ -74,6 +87,14 @@ FEATURE_BANDS: tuple[str, ...] = (
 LINEAR_BANDS: tuple[str, ...] = ("roads", "tracks", "paths", "waterways", "buildings")
 
 _WGS84 = "EPSG:4326"
+
+#: Peak bytes per grid cell while the stack is built: the float32 bands of the stack
+#: and their working copies (elevation and OSM layers, the stacked array and its
+#: float32 copy, LiDAR accumulators, slope in float64). tracemalloc measured 145
+#: (SRTM + OSM, 2.3 M cells) and 184 (four LiDAR tiles + a DEM, 4.3 M cells).
+_PEAK_BYTES_PER_CELL = 200
+#: Share of the available memory a stack may plan to use.
+_MEMORY_SHARE = 0.8
 
 PathLike = str | os.PathLike[str]
 
@@ -131,11 +152,19 @@ def _source_boxes(inputs: FeatureInputs) -> tuple[list[tuple[Bounds, Any, str]],
     """
     if inputs.lidar:
         infos = [lidar_info(p, crs=inputs.lidar_crs) for p in inputs.lidar]
+        names = ", ".join(str(p) for p in inputs.lidar)
         if all(i.crs == infos[0].crs for i in infos):
-            return [(_union([i.bounds for i in infos]), infos[0].crs, "LiDAR")], True
-        return [
-            (_union([transform_bounds(i.bounds, i.crs, _WGS84) for i in infos]), _WGS84, "LiDAR")
-        ], True
+            return [(_union([i.bounds for i in infos]), infos[0].crs, names)], True
+        lonlat = []
+        for i in infos:
+            try:
+                lonlat.append(transform_bounds(i.bounds, i.crs, _WGS84))
+            except CRSError as exc:
+                raise CRSError(
+                    f"{i.path}: its extent cannot be transformed to longitude/latitude from "
+                    f"{i.crs.name!r} ({exc}); pass the right CRS with --lidar-crs"
+                ) from exc
+        return [(_union(lonlat), _WGS84, names)], True
     boxes: list[tuple[Bounds, Any, str]] = []
     if inputs.dem:
         dems = [read_dem(p).grid for p in inputs.dem]
@@ -191,15 +220,42 @@ def site_grid(
     ``bounds``, the grid covers the LiDAR tiles' union, or else the largest
     grid-aligned rectangle inside every DEM/OSM extent (so no edge is left
     without data by the rotation between the sources' CRSs and the grid's).
+
+    Raises
+    ------
+    InputError
+        If the resolution is not a positive number, or ``bounds`` lack a CRS.
+    CRSError
+        If ``crs`` is unknown or geographic (its unit is degrees, not metres).
+    NoOverlapError
+        If the inputs' extents do not overlap.
+    ResourceError
+        If the stack of the grid would not fit in the memory available.
     """
     if not (isinstance(resolution, (int, float)) and math.isfinite(resolution) and resolution > 0):
         raise InputError(f"--resolution must be a positive number of metres, got {resolution!r}")
     if bounds is not None:
         if bounds_crs is None:
-            if isinstance(crs, str) and crs.lower() == "auto":
+            if _is_auto(crs):
                 raise InputError("--bounds with --crs auto needs --bounds-crs")
             bounds_crs = crs
-        return GridSpec.from_bounds(bounds, resolution, crs, bounds_crs=parse_crs(bounds_crs))
+        bcrs = parse_crs(bounds_crs, what="--bounds-crs")
+        if not _is_auto(crs):
+            _require_projected(parse_crs(crs, what="--crs"), resolution, bounds, bcrs)
+        grid = GridSpec.from_bounds(bounds, resolution, crs, bounds_crs=bcrs)
+    else:
+        grid = _grid_of_inputs(inputs, resolution, crs)
+    _check_memory(grid)
+    return grid
+
+
+def _is_auto(crs: Any) -> bool:
+    """Whether ``crs`` is the ``"auto"`` choice (the UTM zone of the site)."""
+    return isinstance(crs, str) and crs.lower() == "auto"
+
+
+def _grid_of_inputs(inputs: FeatureInputs, resolution: float, crs: Any) -> GridSpec:
+    """The grid over the inputs' extent (see :func:`site_grid`)."""
     boxes, union = _source_boxes(inputs)
     lonlat = []
     for b, c, name in boxes:
@@ -209,11 +265,12 @@ def site_grid(
             raise CRSError(
                 f"{name}: its CRS cannot be transformed to longitude/latitude ({exc})"
             ) from exc
-    if isinstance(crs, str) and crs.lower() == "auto":
-        ext = _union(lonlat)
+    ext = _union(lonlat)
+    if _is_auto(crs):
         gcrs = utm_crs_for_lonlat((ext[0] + ext[2]) / 2, (ext[1] + ext[3]) / 2)
     else:
         gcrs = parse_crs(crs, what="--crs")
+        _require_projected(gcrs, resolution, ext, parse_crs(_WGS84))
     if union:
         b, c, _ = boxes[0]
         return GridSpec.from_bounds(b, resolution, gcrs, bounds_crs=c)
@@ -228,6 +285,127 @@ def site_grid(
     return GridSpec.from_bounds(inner, resolution, gcrs, align="inward")
 
 
+def _require_projected(gcrs: CRS, resolution: float, area: Bounds, area_crs: CRS) -> None:
+    """Refuse a geographic grid CRS: ``--resolution`` is in metres, its unit is degrees.
+
+    ``area`` (in ``area_crs``) gives the UTM zone to suggest.
+
+    Raises
+    ------
+    CRSError
+        If ``gcrs`` is geographic.
+    """
+    if not gcrs.is_geographic:
+        return
+    hint = ""
+    try:
+        lon, lat = transform_points(
+            [(area[0] + area[2]) / 2], [(area[1] + area[3]) / 2], area_crs, _WGS84
+        )
+        utm = utm_crs_for_lonlat(float(lon[0]), float(lat[0]))
+        hint = f" (here EPSG:{utm.to_epsg()}, {utm.name})"
+    except (CRSError, InputError, ValueError):
+        pass
+    raise CRSError(
+        f"--crs {_crs_label(gcrs)} is a geographic CRS: its unit is degrees, not metres, so "
+        f"cells of {resolution:g} m cannot be laid on it; pass a projected CRS in metres, "
+        f"such as the site's UTM zone{hint}, or leave --crs auto"
+    )
+
+
+def _crs_label(crs: CRS) -> str:
+    """``EPSG:N (name)``, or the quoted name of a CRS without a code, for messages."""
+    code = crs.to_epsg()
+    return f"EPSG:{code} ({crs.name})" if code is not None else repr(crs.name)
+
+
+def _check_memory(grid: GridSpec) -> None:
+    """Refuse a grid whose stack would not fit in the memory available.
+
+    Raises
+    ------
+    ResourceError
+        Naming the grid's size, the bytes needed and available, and what to change.
+    """
+    rows, cols = grid.shape
+    cells = rows * cols
+    peak = cells * _PEAK_BYTES_PER_CELL
+    avail = _available_memory()
+    if avail is None or peak <= avail * _MEMORY_SHARE:
+        return
+    stack = cells * len(FEATURE_BANDS) * np.dtype(np.float32).itemsize
+    res = grid.cell_size_m[0]
+    fits = _round_up(res * math.sqrt(peak / (avail * _MEMORY_SHARE)))
+    raise ResourceError(
+        f"the grid of {rows:,} × {cols:,} cells at {res:g} m is too large: its "
+        f"{len(FEATURE_BANDS)} float32 stack bands need {_fmt_bytes(stack)} (about "
+        f"{_fmt_bytes(peak)} while they are built), but {_fmt_bytes(avail)} of memory is "
+        f"available; use a coarser --resolution (about {fits:g} m fits) or a smaller area "
+        f"(--bounds)"
+    )
+
+
+def _round_up(x: float) -> float:
+    """``x`` rounded up to two significant digits (2.61 -> 2.7), for suggested resolutions."""
+    step = 10.0 ** (math.floor(math.log10(x)) - 1)
+    return float(f"{math.ceil(x / step - 1e-9) * step:.12g}")
+
+
+def _fmt_bytes(n: float) -> str:
+    """``n`` bytes in words: ``"12 bytes"``, ``"3.4 GiB"``."""
+    for unit in ("bytes", "KiB", "MiB", "GiB", "TiB", "PiB"):
+        if n < 1024 or unit == "PiB":
+            return f"{n:.0f} {unit}" if unit == "bytes" else f"{n:.1f} {unit}"
+        n /= 1024
+    return f"{n:.1f} PiB"  # pragma: no cover - the loop returns
+
+
+def _available_memory() -> int | None:
+    """Bytes of memory this process may still use, or None when unknown.
+
+    ``MemAvailable`` of ``/proc/meminfo`` (else the physical memory, from
+    ``os.sysconf``), capped by the room left under a cgroup memory limit.
+    """
+    avail: int | None = None
+    try:
+        with open("/proc/meminfo", encoding="ascii") as fh:
+            for line in fh:
+                if line.startswith("MemAvailable:"):
+                    avail = int(line.split()[1]) * 1024
+                    break
+    except (OSError, ValueError, IndexError):
+        avail = None
+    if avail is None:
+        try:
+            avail = os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+        except (AttributeError, ValueError, OSError):
+            avail = None
+    room = _cgroup_room()
+    if room is not None:
+        avail = room if avail is None else min(avail, room)
+    return avail
+
+
+def _cgroup_room() -> int | None:
+    """Bytes left under this process's cgroup memory limit (v2, else v1), None without one."""
+    for limit_file, usage_file in (
+        ("/sys/fs/cgroup/memory.max", "/sys/fs/cgroup/memory.current"),
+        (
+            "/sys/fs/cgroup/memory/memory.limit_in_bytes",
+            "/sys/fs/cgroup/memory/memory.usage_in_bytes",
+        ),
+    ):
+        try:
+            limit = Path(limit_file).read_text(encoding="ascii").strip()
+            usage = Path(usage_file).read_text(encoding="ascii").strip()
+        except OSError:
+            continue
+        if not (limit.isdigit() and usage.isdigit()) or int(limit) >= 1 << 60:
+            return None  # "max", or v1's "unlimited" (a huge number)
+        return max(int(limit) - int(usage), 0)
+    return None
+
+
 @dataclass
 class _Elevation:
     """The elevation layers of the stack, float32, shape (rows, cols).
@@ -240,6 +418,9 @@ class _Elevation:
         LiDAR points per m², 0 without LiDAR.
     datums : dict of str to str
         Vertical datum of each source (``"lidar"``, ``"dem"``).
+    surfaces : dict of str to (list of str, str)
+        Surface kinds of each source (``"DTM"``, ``"DSM"``, ``"unknown"``) and its
+        files with their kinds, in words.
     """
 
     height: np.ndarray
@@ -247,6 +428,7 @@ class _Elevation:
     intensity: np.ndarray
     density: np.ndarray
     datums: dict[str, str] = field(default_factory=dict)
+    surfaces: dict[str, tuple[list[str], str]] = field(default_factory=dict)
 
     @classmethod
     def empty(cls, shape: tuple[int, int]) -> _Elevation:
@@ -298,6 +480,12 @@ def _add_lidar(
     elev.intensity[:] = lid.band("intensity")
     elev.density[:] = np.nan_to_num(lid.band("density"), nan=0.0)
     elev.datums["lidar"] = lid.tags.get("vertical_datum", "unknown")
+    ground = lid.tags.get("ground_source") == "class 2"
+    kind, why = (
+        ("DTM", "ground points, class 2") if ground else ("DSM", "all returns, no ground class")
+    )
+    names = ", ".join(Path(p).name for p in inputs.lidar)
+    elev.surfaces["lidar"] = ([kind], f"{names}: LiDAR slope from a {SURFACE_KINDS[kind]} ({why})")
     tags.update({f"lidar_{k}": v for k, v in lid.tags.items()})
 
 
@@ -311,6 +499,27 @@ def _add_dem(elev: _Elevation, inputs: FeatureInputs, grid: GridSpec) -> None:
     fill = ~np.isfinite(elev.slope)
     elev.slope[fill] = dslope[fill]
     elev.datums["dem"] = dem.tags.get("vertical_datum", "unknown")
+    kinds = dem.tags.get("surface_kind", "unknown").split(";")
+    elev.surfaces["dem"] = (kinds, dem.tags.get("surface_kinds", ""))
+
+
+def _record_surfaces(surfaces: dict[str, tuple[list[str], str]], tags: dict[str, str]) -> None:
+    """Tag each source's surface kind; warn once when bare earth and surface models mix.
+
+    A DTM (or LiDAR ground points) beside a DSM (or SRTM, or LiDAR without a
+    ground class) gives heights and slopes that jump where one meets the other:
+    tree tops and roofs on one side, the ground on the other.
+    """
+    kinds = {k for ks, _ in surfaces.values() for k in ks}
+    if {"DTM", "DSM"} <= kinds:
+        log.warning(
+            "mixing bare-earth terrain (DTM) with surface models (DSM: tree tops and roofs): "
+            "%s. Heights and slopes jump where they meet; give sources of one kind "
+            "(LiDAR ground points go with a DTM)",
+            "; ".join(text for _, text in surfaces.values()),
+        )
+    for k, (ks, _) in surfaces.items():
+        tags[f"surface_kind_{k}"] = ";".join(ks)
 
 
 def _record_datums(datums: dict[str, str], tags: dict[str, str]) -> None:
@@ -445,6 +654,38 @@ def _semantic_layers(
     return semantic, landcover, masks
 
 
+def _no_valid_cells(
+    inputs: FeatureInputs, grid: GridSpec, elev: _Elevation, tags: dict[str, str]
+) -> InputError:
+    """The error for a grid on which no cell has both a height and a slope.
+
+    Slope needs a neighbouring cell with a height: LiDAR points too sparse for
+    the resolution leave every cell with points alone among empty ones.
+    """
+    rows, cols = grid.shape
+    res = grid.cell_size_m[0]
+    on_grid = int(tags.get("lidar_point_count", "0"))
+    cells = int(np.count_nonzero(elev.density))
+    if inputs.lidar and on_grid > 0:
+        area = rows * cols * grid.cell_area_m2
+        spacing = math.sqrt(area / on_grid)
+        coarser = _round_up(max(2.0 * spacing, 2.0 * res))
+        files = ", ".join(str(p) for p in inputs.lidar)
+        return InputError(
+            f"{files}: the LiDAR points are too sparse for --resolution {res:g}: "
+            f"{on_grid:,} points fell in {cells:,} of the {rows:,} × {cols:,} cells, none "
+            f"beside another cell with points, so no slope can be computed (the points are "
+            f"about {spacing:.3g} m apart); use a coarser --resolution, about {coarser:g} m"
+        )
+    if np.isfinite(elev.height).any():
+        return InputError(
+            f"the {rows} × {cols} grid at {res:g} m has heights but no cell with a "
+            f"neighbouring height, so no slope can be computed; use a finer --resolution "
+            f"or a larger area"
+        )
+    return NoOverlapError(f"no elevation data on the requested area {grid.bounds}")
+
+
 def build_feature_stack(
     inputs: FeatureInputs,
     grid: GridSpec,
@@ -483,11 +724,11 @@ def build_feature_stack(
     if inputs.dem:
         _add_dem(elev, inputs, grid)
     _record_datums(elev.datums, tags)
-    semantic, landcover, masks = _semantic_layers(inputs, grid, tags)
-
+    _record_surfaces(elev.surfaces, tags)
     valid = (np.isfinite(elev.height) & np.isfinite(elev.slope)).astype(np.float32)
     if not valid.any() and (inputs.lidar or inputs.dem):
-        raise NoOverlapError(f"no elevation data on the requested area {grid.bounds}")
+        raise _no_valid_cells(inputs, grid, elev, tags)
+    semantic, landcover, masks = _semantic_layers(inputs, grid, tags)
     layers = {
         "semantic": semantic.astype(np.float32),
         "height": elev.height,

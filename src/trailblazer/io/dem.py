@@ -19,6 +19,15 @@ The tags of the result record:
     CRS, and the band's unit string; with none of these heights are taken to
     be metres. A horizontal CRS in feet says nothing about heights and is
     *not* used to convert them.
+``surface_kind``
+    What surface the heights model: ``"DTM"`` (bare earth), ``"DSM"`` (tree
+    tops and roofs) or ``"unknown"``, from hints in the file: its GDAL metadata
+    and band description (``DSM``, ``DTM``, "bare earth", "surface model",
+    "SRTM", ...), else its name (``bcts_dsm_5m.tif``), else the format (SRTM
+    tiles are radar surface heights). Several DEMs give their distinct kinds
+    joined by ``";"``.
+``surface_kinds``
+    Each file with its kind and the hint it came from, for messages.
 ``source``
     The file name(s).
 """
@@ -29,6 +38,7 @@ import contextlib
 import logging
 import math
 import os
+import re
 import zipfile
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
@@ -45,6 +55,7 @@ from trailblazer.errors import (
     InputError,
     InputFileError,
     NoOverlapError,
+    ResourceError,
     TrailblazerError,
 )
 from trailblazer.grid import GridSpec, Window, parse_crs, transform_bounds
@@ -52,7 +63,7 @@ from trailblazer.io.geotiff import open_raster
 from trailblazer.raster import Raster
 from trailblazer.warp import reproject_raster
 
-__all__ = ["read_dem", "read_dems_on_grid", "gdal_path"]
+__all__ = ["SURFACE_KINDS", "read_dem", "read_dems_on_grid", "gdal_path"]
 
 log = logging.getLogger(__name__)
 
@@ -90,6 +101,23 @@ _RASTER_MEMBER_SUFFIXES = (
 )
 #: Extra source cells read around the needed window, so kernels see their neighbours.
 _PAD = 3
+#: Words (lower case) in a DEM's metadata or name that say which surface it models.
+_SURFACE_WORDS: dict[str, re.Pattern[str]] = {
+    "DSM": re.compile(
+        r"(?<![a-z])(dsm|dom|srtm|aw3d30|glo-?30|glo-?90)(?![a-z])"
+        r"|surface model|first[ _-]?returns?|copernicus dem|aster gdem"
+    ),
+    "DTM": re.compile(r"(?<![a-z])(dtm|dgm)(?![a-z])|terrain model|bare[ _-]?earth|ground model"),
+}
+#: Tags of each DEM that :func:`read_dems_on_grid` joins (distinct values), and the joiner.
+_MERGED_TAGS = ("vertical_datum", "height_units_source", "surface_kind", "surface_kinds")
+_SEPARATORS = {"surface_kinds": "; "}
+#: What each surface kind is, in words.
+SURFACE_KINDS: dict[str, str] = {
+    "DTM": "bare-earth terrain model (DTM)",
+    "DSM": "surface model (DSM: tree tops and roofs)",
+    "unknown": "elevation model of unknown kind",
+}
 
 
 def gdal_path(path: str | os.PathLike[str]) -> str:
@@ -145,6 +173,35 @@ def _unit_factor(unit: str) -> float | None:
     return None
 
 
+def _kind_in(text: str) -> str | None:
+    """``"DTM"`` or ``"DSM"`` when ``text`` names exactly one of them, else None."""
+    low = text.lower()
+    found = [kind for kind, pattern in _SURFACE_WORDS.items() if pattern.search(low)]
+    return found[0] if len(found) == 1 else None
+
+
+def _surface_kind(ds: Any, path: str | os.PathLike[str], is_srtm: bool) -> tuple[str, str]:
+    """What surface a DEM models (``"DTM"``, ``"DSM"``, ``"unknown"``) and the hint why.
+
+    Metadata (dataset and band tags, the band description) comes first, then the
+    file name, then the format (SRTM heights are radar surface heights).
+    """
+    texts = [f"{k}={v}" for k, v in {**ds.tags(), **ds.tags(1)}.items()]
+    texts += [d for d in ds.descriptions[:1] if d]
+    for text in texts:
+        kind = _kind_in(text)
+        if kind is not None:
+            shown = text if len(text) <= 60 else text[:57] + "..."
+            return kind, f"metadata {shown!r}"
+    name = Path(str(path)).name
+    kind = _kind_in(name)
+    if kind is not None:
+        return kind, f"file name {name!r}"
+    if is_srtm:
+        return "DSM", "SRTM radar heights"
+    return "unknown", "no hint in the metadata or the file name"
+
+
 def _meta(ds: Any, path: str | os.PathLike[str], height_units: str) -> _DemMeta:
     try:
         crs = parse_crs(ds.crs, what=str(path))
@@ -192,9 +249,12 @@ def _meta(ds: Any, path: str | os.PathLike[str], height_units: str) -> _DemMeta:
         factor = f
         units_src = band_unit or "metre (assumed)"
     grid = GridSpec(CRS.from_wkt(horiz.to_wkt()), ds.transform, (ds.height, ds.width))
+    kind, hint = _surface_kind(ds, path, is_srtm)
     tags = {
         "vertical_datum": datum,
         "height_units_source": units_src,
+        "surface_kind": kind,
+        "surface_kinds": f"{Path(str(path)).name}: {SURFACE_KINDS[kind]} ({hint})",
         "source": Path(str(path)).name,
     }
     return _DemMeta(grid, float(factor), tags, ds.nodata)
@@ -210,15 +270,25 @@ def _read_heights(ds: Any, meta: _DemMeta, window: Window | None) -> np.ndarray:
         raw = ds.read(1, window=rw, masked=True)
     except RasterioIOError as exc:
         raise InputFileError(ds.name, f"cannot read pixels ({exc})") from exc
-    heights = np.ma.filled(raw.astype(np.float32), np.nan)
+    except MemoryError as exc:  # a huge DEM, or a damaged header claiming one
+        rows, cols = (ds.height, ds.width) if window is None else (window.height, window.width)
+        raise ResourceError(
+            f"{ds.name}: reading {rows:,} × {cols:,} cells of the DEM needs more memory than "
+            f"is available; cut the DEM to the site (e.g. gdal_translate -projwin) or check "
+            f"that its header is intact"
+        ) from exc
     # GDAL band scale/offset (integer DEMs in decimetres, ...), then the unit factor.
     scale = float(ds.scales[0]) if ds.scales else 1.0
     offset = float(ds.offsets[0]) if ds.offsets else 0.0
     factor = scale * meta.factor
-    if factor != 1.0:
-        heights *= np.float32(factor)
-    if offset != 0.0:
-        heights += np.float32(offset * meta.factor)
+    with np.errstate(over="ignore", invalid="ignore"):  # out-of-range heights become NaN
+        heights = np.ma.filled(raw.astype(np.float32), np.nan)
+        if factor != 1.0:
+            heights *= np.float32(factor)
+        if offset != 0.0:
+            heights += np.float32(offset * meta.factor)
+    # An infinite height (a float DEM's unmarked fill, or an overflowing scale) is no height.
+    heights[np.isinf(heights)] = np.nan
     return heights
 
 
@@ -351,15 +421,17 @@ def _read_window(
 
 def _read_pieces(
     paths: Sequence[str | os.PathLike[str]], grid: GridSpec, height_units: str
-) -> tuple[list[tuple[Raster, str]], list[str], list[str]]:
-    """The windows of the DEMs that cover ``grid``, with their distinct datums and units.
+) -> tuple[list[tuple[Raster, str]], dict[str, list[str]]]:
+    """The windows of the DEMs that cover ``grid``, with their distinct tags.
 
     Returns
     -------
     pieces : list of (Raster, str)
         Each DEM's window (see :func:`_read_window`) and its path, in ``paths`` order.
-    datums, units : list of str
-        Distinct ``vertical_datum`` and ``height_units_source`` tags, in order of appearance.
+    distinct : dict of str to list of str
+        For the tags ``vertical_datum``, ``height_units_source``, ``surface_kind``
+        and ``surface_kinds``: their distinct values over the DEMs read, in order
+        of appearance.
 
     Raises
     ------
@@ -367,8 +439,7 @@ def _read_pieces(
         When no DEM has data on the grid (naming each one and why).
     """
     pieces: list[tuple[Raster, str]] = []
-    datums: list[str] = []
-    units: list[str] = []
+    distinct: dict[str, list[str]] = {k: [] for k in _MERGED_TAGS}
     several = len(paths) > 1
     skipped: list[tuple[str, TrailblazerError]] = []
     for path in paths:
@@ -377,13 +448,13 @@ def _read_pieces(
             continue
         piece, meta = got
         pieces.append((piece, str(path)))
-        for lst, key in ((units, "height_units_source"), (datums, "vertical_datum")):
+        for key, lst in distinct.items():
             if meta.tags[key] not in lst:
                 lst.append(meta.tags[key])
     if not pieces:
         # Every DEM missed the area (or held no data on it): say so for each of them.
         raise NoOverlapError("; ".join(str(e) for _, e in skipped))
-    return pieces, datums, units
+    return pieces, distinct
 
 
 def _mosaic_on_grid(
@@ -484,7 +555,9 @@ def read_dems_on_grid(
     Raster
         One float32 band ``height`` in metres on ``grid``, NaN where no DEM has
         data. ``vertical_datum`` is the common datum of the inputs, or the
-        distinct datums joined by ``";"`` when they differ (a warning is logged).
+        distinct datums joined by ``";"`` when they differ (a warning is logged);
+        ``surface_kind`` likewise (``"DTM"``, ``"DSM"``, ``"unknown"``), with each
+        file's kind and its hint in ``surface_kinds``.
 
     Raises
     ------
@@ -496,15 +569,13 @@ def read_dems_on_grid(
         holds only nodata (in the whole file or within the grid).
     """
     plist = _path_list(paths, mosaic)
-    pieces, datums, units = _read_pieces(plist, grid, height_units)
+    pieces, distinct = _read_pieces(plist, grid, height_units)
     total = _mosaic_on_grid(pieces, grid, resampling, mosaic, len(plist) > 1)
+    datums = distinct["vertical_datum"]
     if len(datums) > 1:
         log.warning("DEMs have different vertical datums %s; heights are not corrected", datums)
-    tags = {
-        "vertical_datum": ";".join(datums),
-        "height_units_source": ";".join(units),
-        "source": ";".join(Path(str(p)).name for p in plist),
-    }
+    tags = {k: (_SEPARATORS.get(k, ";")).join(v) for k, v in distinct.items()}
+    tags["source"] = ";".join(Path(str(p)).name for p in plist)
     return Raster(total[np.newaxis], grid, ("height",), math.nan, tags)
 
 

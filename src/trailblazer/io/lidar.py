@@ -11,6 +11,16 @@ The CRS comes from the file header (a WKT VLR or GeoTIFF keys, via laspy's
 part. A ``crs`` argument (the CLI's ``--lidar-crs``) overrides the header or
 supplies a CRS when the file has none; a file with neither is an error.
 
+GeoTIFF keys name a projected CRS by its EPSG code (``ProjectedCSTypeGeoKey``)
+and, separately, the unit of x/y (``ProjLinearUnitsGeoKey``). laspy reads only
+the code; when the unit key names another unit than the code's CRS (US survey
+feet for a State Plane CRS in metres, a common exporter habit), the points are
+read in the CRS with that unit (the same projection and datum, axes in the
+key's unit: for State Plane in US feet this is exactly the EPSG "(ftUS)" CRS),
+and the change is logged. When the header's extent lies in the CRS's area of
+use only with the code's own unit, the keys contradict each other and a
+:class:`~trailblazer.errors.CRSError` asks for ``--lidar-crs``.
+
 Units
 -----
 x/y are reprojected to the grid's CRS with :func:`trailblazer.grid.transform_points`
@@ -24,7 +34,9 @@ assumption is logged and recorded in :attr:`LidarInfo.vertical_unit_assumed`.
 
 from __future__ import annotations
 
+import contextlib
 import logging
+import math
 import os
 import struct
 from collections.abc import Callable, Iterable, Iterator, Sequence
@@ -35,8 +47,10 @@ from typing import Any
 
 import numpy as np
 from pyproj import CRS
+from pyproj._crs import Datum, Ellipsoid  # public as pyproj.crs.Datum; typed here
+from pyproj.exceptions import CRSError as _PyprojCRSError
 
-from trailblazer.errors import CRSError, InputFileError
+from trailblazer.errors import CRSError, InputFileError, TrailblazerError
 from trailblazer.grid import Bounds, parse_crs, transform_bounds, transform_points
 
 __all__ = ["LidarInfo", "PointChunk", "lidar_info", "iter_lidar_points", "lidar_bounds"]
@@ -46,9 +60,20 @@ logger = logging.getLogger(__name__)
 #: LAS classification code of ground points (ASPRS).
 GROUND_CLASS = 2
 
+_PROJECTED_CS_KEY = 3072
+_PROJ_LINEAR_UNITS_KEY = 3076
 _VERTICAL_CS_KEY = 4096
 _VERTICAL_UNITS_KEY = 4099
 _USER_DEFINED = 32767
+#: GeoTIFF 1.0 ``VertCS_<name>_ellipsoid`` codes 5001-5099 are EPSG ellipsoid codes - 2000.
+_GEOTIFF_ELLIPSOID_VERTCS = range(5001, 5100)
+#: What pyproj raises for an EPSG code it does not know (or of another kind).
+_PYPROJ_LOOKUP_ERRORS = (_PyprojCRSError, ValueError, TypeError)
+#: Largest LAS scale factor and offset a survey may use (a step of 1000 km; 1e15 units).
+_MAX_SCALE = 1e6
+_MAX_OFFSET = 1e15
+#: Slack around a CRS's area of use, degrees, when checking a header extent against it.
+_AREA_MARGIN_DEG = 1.0
 
 # Errors laspy/lazrs raise on broken files (lazrs.LazrsError is a RuntimeError).
 _READ_ERRORS: tuple[type[BaseException], ...] = (
@@ -149,16 +174,22 @@ class PointChunk:
 
 
 @lru_cache(maxsize=1)
-def _linear_units_by_code() -> dict[int, float]:
+def _linear_units() -> dict[int, tuple[str, float]]:
+    """EPSG linear units as ``{code: (name, metres per unit)}``."""
     from pyproj.database import get_units_map
 
-    out: dict[int, float] = {}
+    out: dict[int, tuple[str, float]] = {}
     for unit in get_units_map(auth_name="EPSG", category="linear").values():
         try:
-            out[int(unit.code)] = float(unit.conv_factor)
+            out[int(unit.code)] = (str(unit.name), float(unit.conv_factor))
         except (TypeError, ValueError):
             continue
     return out
+
+
+@lru_cache(maxsize=1)
+def _linear_units_by_code() -> dict[int, float]:
+    return {code: factor for code, (_, factor) in _linear_units().items()}
 
 
 def _geokeys(header: Any) -> dict[int, int]:
@@ -236,29 +267,146 @@ def _read_header(p: Path) -> Any:
     except _laspy_errors() as exc:
         raise InputFileError(p, f"not a readable LAS/LAZ file ({exc})") from exc
     _check_truncated(p, header)
+    _check_header_numbers(p, header)
     return header
+
+
+def _check_header_numbers(path: Path, header: Any) -> None:
+    """Raise InputFileError for header scales, offsets or extents no survey writes.
+
+    A scale that is not finite, zero or above ``_MAX_SCALE`` (a coordinate step
+    of 1000 km), an offset not finite or beyond ``_MAX_OFFSET``, or an extent
+    that is not finite or inverted, come from a damaged header; read on, they
+    would give infinite coordinates or heights, or skip the file silently.
+    """
+    scales = np.asarray(header.scales, dtype=np.float64)
+    offsets = np.asarray(header.offsets, dtype=np.float64)
+    bad_scale = ~np.isfinite(scales) | (scales == 0) | (np.abs(scales) > _MAX_SCALE)
+    bad_offset = ~np.isfinite(offsets) | (np.abs(offsets) > _MAX_OFFSET)
+    what = None
+    if bad_scale.any() or bad_offset.any():
+        what = f"scale factors {scales.tolist()} and offsets {offsets.tolist()}"
+    elif int(header.point_count) > 0:
+        mins = np.asarray(header.mins, dtype=np.float64)
+        maxs = np.asarray(header.maxs, dtype=np.float64)
+        if not (np.isfinite(mins).all() and np.isfinite(maxs).all() and (mins <= maxs).all()):
+            what = f"extent (min {mins.tolist()}, max {maxs.tolist()})"
+    if what is not None:
+        raise InputFileError(
+            path,
+            f"the LAS header's {what} are not usable numbers: the header is damaged; "
+            f"export the file again (or repair its header, e.g. with lasinfo -repair_bb)",
+        )
 
 
 def _file_crs(header: Any, crs: Any, p: Path) -> CRS:
     """The CRS of the points: ``crs`` when given, else the header's.
 
-    A header CRS that ``crs`` overrides is logged.
+    A header CRS that ``crs`` overrides is logged (at debug level when both agree).
 
     Raises
     ------
     CRSError
-        The file has no CRS and none is given, or the CRS is unknown.
+        The file has no CRS and none is given, the CRS is unknown, or the
+        header's GeoTIFF keys contradict each other (see the module notes).
     """
     if crs is not None:
         full = parse_crs(crs, what=f"{p}: --lidar-crs")
-        file_crs = _header_crs(header)
-        if file_crs is not None and file_crs != full:
-            logger.info("%s: CRS %r from the header overridden by %r", p, file_crs.name, full.name)
+        _log_override(_header_crs(header, p, strict=False), full, p)
         return full
-    file_crs = _header_crs(header)
+    file_crs = _header_crs(header, p)
     if file_crs is None:
         raise CRSError(f"{p}: LiDAR file has no CRS; pass --lidar-crs")
     return file_crs
+
+
+def _log_override(file_crs: CRS | None, given: CRS, p: Path) -> None:
+    """Say how ``--lidar-crs`` relates to the header's CRS (nothing to say when equal)."""
+    if file_crs is None:
+        return
+    if _same_crs(file_crs, given):
+        logger.debug("%s: --lidar-crs matches the header's CRS %r", p, file_crs.name)
+        return
+    horiz, vert = _split_crs(given) if given.is_compound else (given, None)
+    if vert is not None and _same_crs(file_crs, horiz):
+        logger.info(
+            "%s: --lidar-crs adds the vertical CRS %r to the header's CRS %r",
+            p,
+            vert.name,
+            file_crs.name,
+        )
+    elif file_crs.name == given.name:
+        logger.info(
+            "%s: --lidar-crs and the header both name the CRS %r but define it differently; "
+            "using the --lidar-crs definition",
+            p,
+            given.name,
+        )
+    else:
+        logger.info("%s: CRS %r from the header overridden by %r", p, file_crs.name, given.name)
+
+
+def _same_crs(a: CRS, b: CRS) -> bool:
+    """Whether two CRSs place x/y alike: equal up to names and axis order.
+
+    Points are read with ``always_xy`` (easting first), so a WKT without AXIS
+    (east, north) and the EPSG definition (north, east, as for Gauss-Krüger
+    zones) are the same CRS here.
+    """
+    try:
+        return a.equals(b, ignore_axis_order=True) or _east_first(a).equals(
+            _east_first(b), ignore_axis_order=True
+        )
+    except _PYPROJ_LOOKUP_ERRORS:
+        return False
+
+
+def _east_first(crs: CRS) -> CRS:
+    """``crs`` with a (north, east) coordinate system swapped to (east, north)."""
+    pj = crs.to_json_dict()
+    cs = pj.get("coordinate_system")
+    if not isinstance(cs, dict):
+        return crs
+    axes = cs.get("axis", [])
+    if len(axes) != 2 or [a.get("direction") for a in axes] != ["north", "east"]:
+        return crs
+    pj["coordinate_system"] = dict(cs, axis=[axes[1], axes[0]])
+    return CRS.from_json_dict(pj)
+
+
+def _vertical_key_name(code: int, p: Path) -> tuple[str | None, float | None]:
+    """Name and metres per unit of a ``VerticalCSTypeGeoKey`` value (None: not given).
+
+    The value is an EPSG vertical CRS (``5703`` NAVD88 height), an EPSG vertical
+    datum as GeoTIFF 1.0 allowed (``5103`` North American Vertical Datum 1988,
+    unit from ``VerticalUnitsGeoKey``), or a GeoTIFF 1.0 ellipsoid code
+    (``5030`` WGS 84 ellipsoid: ellipsoidal heights).
+    """
+    found: CRS | None = None
+    with contextlib.suppress(*_PYPROJ_LOOKUP_ERRORS):
+        found = CRS.from_epsg(code)
+    if found is not None and found.is_vertical:
+        return found.name, _unit_factor(found)
+    datum: Datum | None = None
+    with contextlib.suppress(*_PYPROJ_LOOKUP_ERRORS):
+        datum = Datum.from_epsg(code)
+    if datum is not None and "vertical" in datum.type_name.lower():
+        return datum.name, None
+    if code in _GEOTIFF_ELLIPSOID_VERTCS:
+        ellipsoid: Ellipsoid | None = None
+        with contextlib.suppress(*_PYPROJ_LOOKUP_ERRORS):
+            ellipsoid = Ellipsoid.from_epsg(code + 2000)
+        if ellipsoid is not None:
+            return f"ellipsoidal height ({ellipsoid.name})", None
+    what = f"EPSG:{code} is a {found.type_name}" if found is not None else "not an EPSG code"
+    logger.warning(
+        "%s: VerticalCSTypeGeoKey %d names no vertical CRS or datum (%s); the vertical "
+        "datum is unknown. Give it with a compound --lidar-crs such as EPSG:<horizontal>+5703",
+        p,
+        code,
+        what,
+    )
+    return None, None
 
 
 def _vertical_unit(vert: CRS | None, header: Any, p: Path) -> tuple[float | None, str | None]:
@@ -285,12 +433,7 @@ def _vertical_unit(vert: CRS | None, header: Any, p: Path) -> tuple[float | None
     vfac: float | None = None
     vcs = keys.get(_VERTICAL_CS_KEY)
     if vcs is not None and vcs != _USER_DEFINED:
-        try:
-            vcrs = CRS.from_epsg(vcs)
-            vdatum = vcrs.name
-            vfac = _unit_factor(vcrs)
-        except Exception:  # pyproj raises several kinds; treat as unknown
-            logger.warning("%s: unknown VerticalCSTypeGeoKey %s", p, vcs)
+        vdatum, vfac = _vertical_key_name(vcs, p)
     vu = keys.get(_VERTICAL_UNITS_KEY)
     if vu is not None and vu != _USER_DEFINED and vu in _linear_units_by_code():
         vfac = _linear_units_by_code()[vu]
@@ -349,13 +492,151 @@ def lidar_info(path: str | os.PathLike[str], crs: Any = None, *, scan: bool = Fa
     return info
 
 
-def _header_crs(header: Any) -> CRS | None:
+def _header_crs(header: Any, p: Path, *, strict: bool = True) -> CRS | None:
+    """The header's CRS, in the x/y unit its GeoTIFF keys give (None without a CRS).
+
+    Parameters
+    ----------
+    header : laspy.LasHeader
+    p : Path
+        The file, for messages.
+    strict : bool
+        Raise on GeoTIFF keys that contradict each other; False (a ``--lidar-crs``
+        replaces the header's CRS anyway) only logs.
+
+    Raises
+    ------
+    CRSError
+        With ``strict``, when the unit key and the extent disagree (see the module notes).
+    """
     try:
         got = header.parse_crs()
     except Exception as exc:  # laspy/pyproj raise many kinds on odd keys
-        logger.warning("cannot parse the CRS in a LAS header (%s)", exc)
+        logger.warning("%s: cannot parse the CRS in the LAS header (%s)", p, exc)
         return None
-    return parse_crs(got) if got is not None else None
+    if got is None:
+        return None
+    crs = parse_crs(got, what=f"{p}: header CRS")
+    if _has_wkt(header) or crs.is_compound or not crs.is_projected:
+        return crs  # a WKT CRS carries its own unit; the GeoTIFF unit key is for EPSG codes
+    return _with_geokey_unit(crs, header, p, strict)
+
+
+def _has_wkt(header: Any) -> bool:
+    """Whether the header holds an OGC WKT CRS record (which laspy prefers to GeoTIFF keys)."""
+    import laspy
+
+    records = list(header.vlrs) + list(getattr(header, "evlrs", None) or [])
+    return any(isinstance(v, laspy.vlrs.known.WktCoordinateSystemVlr) for v in records)
+
+
+def _with_geokey_unit(crs: CRS, header: Any, p: Path, strict: bool) -> CRS:
+    """``crs`` with its axes in the unit of ``ProjLinearUnitsGeoKey``, when that differs.
+
+    The key states the unit of the stored x/y; an EPSG code names projection and
+    datum. The CRS with the code's projection and datum and the key's unit is
+    exact, not a guess: its map projection is defined in metres whatever the
+    unit of the axes, so, for instance, NAD83 / California zone 3 (EPSG:26943)
+    with ``ProjLinearUnitsGeoKey`` 9003 is EPSG:2227, NAD83 / California zone 3
+    (ftUS), exactly. Reading the points in the code's metres instead would put
+    them thousands of kilometres away. Only when the header extent lies in the
+    CRS's area of use with the code's unit but not with the key's do the keys
+    contradict each other, and the user must say which holds.
+    """
+    code = _geokeys(header).get(_PROJ_LINEAR_UNITS_KEY)
+    unit = _linear_units().get(code) if code is not None else None
+    have = _unit_factor(crs)
+    if unit is None or math.isclose(have, unit[1], rel_tol=1e-12):
+        return crs
+    assert code is not None
+    try:
+        fixed = _crs_in_unit(crs.to_wkt(), code)
+    except (*_PYPROJ_LOOKUP_ERRORS, KeyError) as exc:
+        raise CRSError(
+            f"{p}: ProjLinearUnitsGeoKey {code} ({unit[0]}) differs from the unit of the header "
+            f"CRS {crs.name!r} and no CRS in that unit can be made ({exc}); pass the CRS of "
+            f"the points with --lidar-crs"
+        ) from exc
+    have_name = crs.axis_info[0].unit_name if crs.axis_info else "metre"
+    mins, maxs = header.mins, header.maxs
+    bounds = (float(mins[0]), float(mins[1]), float(maxs[0]), float(maxs[1]))
+    if strict and not _in_area_of_use(bounds, fixed) and _in_area_of_use(bounds, crs):
+        raise CRSError(
+            f"{p}: the GeoTIFF keys disagree on the unit of x/y: ProjectedCSTypeGeoKey "
+            f"{_geokeys(header).get(_PROJECTED_CS_KEY)} is {crs.name!r} in {have_name}, "
+            f"ProjLinearUnitsGeoKey {code} says {unit[0]}; the header extent {bounds} lies in "
+            f"the CRS's area of use only in {have_name}. Pass the right CRS with --lidar-crs "
+            f"({_crs_ref(crs)} for {have_name}, {_crs_ref(fixed)} for {unit[0]})"
+        )
+    logger.log(
+        logging.INFO if strict else logging.DEBUG,
+        "%s: the header CRS %r is in %s but ProjLinearUnitsGeoKey %d gives x/y in %s; "
+        "reading them in %r (override with --lidar-crs)",
+        p,
+        crs.name,
+        have_name,
+        code,
+        unit[0],
+        fixed.name,
+    )
+    return fixed
+
+
+def _crs_ref(crs: CRS) -> str:
+    """``EPSG:N`` when the CRS has a code, else its name, for messages."""
+    code = crs.to_epsg(min_confidence=100)
+    return f"EPSG:{code}" if code is not None else repr(crs.name)
+
+
+@lru_cache(maxsize=32)
+def _crs_in_unit(wkt: str, unit_code: int) -> CRS:
+    """The projected CRS ``wkt`` with its axes in EPSG linear unit ``unit_code``.
+
+    The EPSG CRS of that definition when there is one (e.g. the "(ftUS)" State
+    Plane CRS), else the derived CRS, named after the original and the unit.
+    """
+    name, factor = _linear_units()[unit_code]
+    pj = CRS.from_wkt(wkt).to_json_dict()
+    unit = {
+        "type": "LinearUnit",
+        "name": name,
+        "conversion_factor": factor,
+        "id": {"authority": "EPSG", "code": unit_code},
+    }
+    cs = dict(pj["coordinate_system"])
+    cs["axis"] = [dict(axis, unit=unit) for axis in cs["axis"]]
+    pj = {k: v for k, v in pj.items() if k != "id"}
+    pj.update(coordinate_system=cs, name=f"{pj.get('name', 'unnamed')} (in {name})")
+    derived = CRS.from_json_dict(pj)
+    # Confidence < 100 only for the other name; ``equals`` checks the definition itself.
+    for match in derived.list_authority(min_confidence=50):
+        epsg = CRS.from_authority(match.auth_name, match.code)
+        if epsg.equals(derived):
+            return epsg
+    return derived
+
+
+def _in_area_of_use(bounds: Bounds, crs: CRS) -> bool:
+    """Whether the centre of ``bounds`` (in ``crs``) lies in the CRS's area of use.
+
+    True when the CRS has no area of use or the centre cannot be placed (nothing
+    to contradict).
+    """
+    aou = crs.area_of_use
+    cx, cy = (bounds[0] + bounds[2]) / 2.0, (bounds[1] + bounds[3]) / 2.0
+    if aou is None or not (math.isfinite(cx) and math.isfinite(cy)):
+        return True
+    try:
+        lon, lat = transform_points([cx], [cy], crs, "EPSG:4326")
+    except CRSError:
+        return False
+    lo, la = float(lon[0]), float(lat[0])
+    m = _AREA_MARGIN_DEG
+    if not (math.isfinite(lo) and math.isfinite(la)) or not (aou.south - m <= la <= aou.north + m):
+        return False
+    if aou.west <= aou.east:
+        return aou.west - m <= lo <= aou.east + m
+    return lo >= aou.west - m or lo <= aou.east + m  # across the antimeridian
 
 
 def _scan(info: LidarInfo) -> LidarInfo:
@@ -404,13 +685,37 @@ def lidar_bounds(
         raise InputFileError("<no files>", "no LiDAR files given")
     infos = [lidar_info(p, crs) for p in plist]
     dst = parse_crs(dst_crs) if dst_crs is not None else infos[0].crs
-    boxes = [transform_bounds(i.bounds, i.crs, dst) if i.crs != dst else i.bounds for i in infos]
+    boxes = [_bounds_in(i, dst) for i in infos]
     arr = np.asarray(boxes, dtype=np.float64)
     return (
         float(arr[:, 0].min()),
         float(arr[:, 1].min()),
         float(arr[:, 2].max()),
         float(arr[:, 3].max()),
+    )
+
+
+def _bounds_in(info: LidarInfo, dst: CRS) -> Bounds:
+    """The header extent of a file in ``dst``.
+
+    Raises
+    ------
+    CRSError
+        Naming the file, when its extent cannot be transformed (a wrong CRS).
+    """
+    if info.crs == dst:
+        return info.bounds
+    try:
+        return transform_bounds(info.bounds, info.crs, dst)
+    except CRSError as exc:
+        raise _crs_mismatch(info, dst, exc) from exc
+
+
+def _crs_mismatch(info: LidarInfo, dst: CRS, exc: CRSError) -> CRSError:
+    return CRSError(
+        f"{info.path}: its points cannot be placed in {dst.name!r} from the file's CRS "
+        f"{info.crs.name!r} ({exc}); the CRS is probably wrong: pass the right one with "
+        f"--lidar-crs"
     )
 
 
@@ -461,30 +766,33 @@ def iter_lidar_points(
     plist = _as_paths(paths)
     infos = [lidar_info(p, crs) for p in plist]  # validate every file before reading any
     for src_index, info in enumerate(infos):
-        if bounds is not None:
-            fb = info.bounds if info.crs == dst else transform_bounds(info.bounds, info.crs, dst)
-            if not (
-                fb[0] <= bounds[2]
-                and fb[2] >= bounds[0]
-                and fb[1] <= bounds[3]
-                and fb[3] >= bounds[1]
-            ):
-                logger.debug("%s: outside the requested bounds, skipped", info.path)
-                continue
+        if bounds is not None and not _overlaps(_bounds_in(info, dst), bounds):
+            logger.debug("%s: outside the requested bounds, skipped", info.path)
+            continue
         try:
             with laspy.open(info.path) as reader:
                 for pts in reader.chunk_iterator(chunk_size):
                     n = len(pts)
                     if n == 0:
                         continue
-                    chunk = _convert(pts, info, dst, src_index, bounds)
+                    try:
+                        chunk = _convert(pts, info, dst, src_index, bounds)
+                    except CRSError as exc:
+                        raise _crs_mismatch(info, dst, exc) from exc
                     if progress is not None:
                         progress(n)
                     yield chunk  # also when empty after ``bounds``: it carries the max
+        except TrailblazerError:
+            raise  # already names the file (a CRSError is a ValueError too)
         except _laspy_errors() as exc:
             raise InputFileError(
                 info.path, f"cannot read points, the file is truncated or corrupt ({exc})"
             ) from exc
+
+
+def _overlaps(a: Bounds, b: Bounds) -> bool:
+    """Whether two boxes in one CRS meet."""
+    return a[0] <= b[2] and a[2] >= b[0] and a[1] <= b[3] and a[3] >= b[1]
 
 
 def _convert(
