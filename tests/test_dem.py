@@ -344,7 +344,7 @@ def test_grid_too_large_refused_up_front(
     # A grid that fits passes; with less memory the same grid is refused, naming the bytes.
     inputs = FeatureInputs(dem=[dem])
     rows, cols = site_grid(inputs, 10).shape
-    monkeypatch.setattr(stack_mod, "_available_memory", lambda: 10 * 2**20)
+    monkeypatch.setattr(stack_mod, "available_memory_bytes", lambda: 10 * 2**20)
     with pytest.raises(ResourceError) as ei:
         site_grid(inputs, 10)
     msg = str(ei.value)
@@ -353,7 +353,7 @@ def test_grid_too_large_refused_up_front(
     fits = float(msg.split("about ")[-1].split(" m fits")[0])
     assert 100 < fits < 200
     site_grid(inputs, fits)  # the suggested resolution does fit
-    monkeypatch.setattr(stack_mod, "_available_memory", lambda: None)  # unknown: no check
+    monkeypatch.setattr(stack_mod, "available_memory_bytes", lambda: None)  # unknown: no check
     assert site_grid(inputs, 10).shape == (rows, cols)
 
 

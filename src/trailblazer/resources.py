@@ -7,14 +7,19 @@ benchmark; see its README) is looked for in ``$TRAILBLAZER_DATA`` and then in
 
 from __future__ import annotations
 
-import contextlib
 import os
 from importlib import resources
 from pathlib import Path
 
 from trailblazer.errors import ResourceError
 
-__all__ = ["available_memory_bytes", "check_memory", "find_shared_data", "package_data"]
+__all__ = [
+    "available_memory_bytes",
+    "check_memory",
+    "find_shared_data",
+    "format_bytes",
+    "package_data",
+]
 
 
 def package_data(*parts: str) -> Path:
@@ -37,16 +42,59 @@ def find_shared_data() -> Path | None:
     return None
 
 
-def available_memory_bytes() -> int:
-    """Memory this process can still use, in bytes (``MemAvailable`` on Linux).
+def format_bytes(n: float) -> str:
+    """``n`` bytes in words: ``"12 bytes"``, ``"3.4 GiB"``."""
+    for unit in ("bytes", "KiB", "MiB", "GiB", "TiB", "PiB"):
+        if n < 1024 or unit == "PiB":
+            return f"{n:.0f} {unit}" if unit == "bytes" else f"{n:.1f} {unit}"
+        n /= 1024
+    return f"{n:.1f} PiB"  # pragma: no cover - the loop returns
 
-    Falls back to the physical memory size where ``/proc/meminfo`` is absent.
+
+def available_memory_bytes() -> int | None:
+    """Bytes of memory this process may still use, or None when unknown.
+
+    ``MemAvailable`` of ``/proc/meminfo`` (else the physical memory, from
+    ``os.sysconf``), capped by the room left under a cgroup memory limit.
     """
-    with contextlib.suppress(OSError, ValueError):
-        for line in Path("/proc/meminfo").read_text(encoding="ascii").splitlines():
-            if line.startswith("MemAvailable:"):
-                return int(line.split()[1]) * 1024
-    return int(os.sysconf("SC_PHYS_PAGES")) * int(os.sysconf("SC_PAGE_SIZE"))
+    avail: int | None = None
+    try:
+        with open("/proc/meminfo", encoding="ascii") as fh:
+            for line in fh:
+                if line.startswith("MemAvailable:"):
+                    avail = int(line.split()[1]) * 1024
+                    break
+    except (OSError, ValueError, IndexError):
+        avail = None
+    if avail is None:
+        try:
+            avail = os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+        except (AttributeError, ValueError, OSError):
+            avail = None
+    room = _cgroup_room()
+    if room is not None:
+        avail = room if avail is None else min(avail, room)
+    return avail
+
+
+def _cgroup_room() -> int | None:
+    """Bytes left under this process's cgroup memory limit (v2, else v1), None without one."""
+    for limit_file, usage_file in (
+        ("/sys/fs/cgroup/memory.max", "/sys/fs/cgroup/memory.current"),
+        (
+            "/sys/fs/cgroup/memory/memory.limit_in_bytes",
+            "/sys/fs/cgroup/memory/memory.usage_in_bytes",
+        ),
+    ):
+        try:
+            limit = Path(limit_file).read_text(encoding="ascii").strip()
+            usage = Path(usage_file).read_text(encoding="ascii").strip()
+        except OSError:
+            continue
+        if not (limit.isdigit() and usage.isdigit()) or int(limit) >= 1 << 60:
+            return None  # "max", or v1's "unlimited" (a huge number)
+        return max(int(limit) - int(usage), 0)
+    return None
 
 
 def check_memory(nbytes: float, what: str, advice: str, *, fraction: float = 0.8) -> None:
@@ -73,12 +121,8 @@ def check_memory(nbytes: float, what: str, advice: str, *, fraction: float = 0.8
     >>> check_memory(1e3, "a tiny grid", "nothing")
     """
     avail = available_memory_bytes()
-    if nbytes > fraction * avail:
+    if avail is not None and nbytes > fraction * avail:
         raise ResourceError(
-            f"{what} would need about {_gib(nbytes)} of memory, but {_gib(avail)} is "
-            f"available: {advice}"
+            f"{what} would need about {format_bytes(nbytes)} of memory, but "
+            f"{format_bytes(avail)} is available: {advice}"
         )
-
-
-def _gib(nbytes: float) -> str:
-    return f"{nbytes / 2**30:,.1f} GiB" if nbytes >= 2**28 else f"{nbytes / 2**20:,.0f} MiB"

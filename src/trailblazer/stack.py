@@ -62,6 +62,7 @@ from trailblazer.io.lidar import iter_lidar_points, lidar_info
 from trailblazer.io.osm import osm_bounds, read_osm
 from trailblazer.io.osm_classes import OsmClassTable, load_class_table
 from trailblazer.raster import Raster
+from trailblazer.resources import available_memory_bytes, format_bytes
 from trailblazer.segmentation import segment_image_to_grid
 from trailblazer.segmentation.files import load_segmenter
 
@@ -330,7 +331,7 @@ def _check_memory(grid: GridSpec) -> None:
     rows, cols = grid.shape
     cells = rows * cols
     peak = cells * _PEAK_BYTES_PER_CELL
-    avail = _available_memory()
+    avail = available_memory_bytes()
     if avail is None or peak <= avail * _MEMORY_SHARE:
         return
     stack = cells * len(FEATURE_BANDS) * np.dtype(np.float32).itemsize
@@ -338,8 +339,8 @@ def _check_memory(grid: GridSpec) -> None:
     fits = _round_up(res * math.sqrt(peak / (avail * _MEMORY_SHARE)))
     raise ResourceError(
         f"the grid of {rows:,} × {cols:,} cells at {res:g} m is too large: its "
-        f"{len(FEATURE_BANDS)} float32 stack bands need {_fmt_bytes(stack)} (about "
-        f"{_fmt_bytes(peak)} while they are built), but {_fmt_bytes(avail)} of memory is "
+        f"{len(FEATURE_BANDS)} float32 stack bands need {format_bytes(stack)} (about "
+        f"{format_bytes(peak)} while they are built), but {format_bytes(avail)} of memory is "
         f"available; use a coarser --resolution (about {fits:g} m fits) or a smaller area "
         f"(--bounds)"
     )
@@ -349,61 +350,6 @@ def _round_up(x: float) -> float:
     """``x`` rounded up to two significant digits (2.61 -> 2.7), for suggested resolutions."""
     step = 10.0 ** (math.floor(math.log10(x)) - 1)
     return float(f"{math.ceil(x / step - 1e-9) * step:.12g}")
-
-
-def _fmt_bytes(n: float) -> str:
-    """``n`` bytes in words: ``"12 bytes"``, ``"3.4 GiB"``."""
-    for unit in ("bytes", "KiB", "MiB", "GiB", "TiB", "PiB"):
-        if n < 1024 or unit == "PiB":
-            return f"{n:.0f} {unit}" if unit == "bytes" else f"{n:.1f} {unit}"
-        n /= 1024
-    return f"{n:.1f} PiB"  # pragma: no cover - the loop returns
-
-
-def _available_memory() -> int | None:
-    """Bytes of memory this process may still use, or None when unknown.
-
-    ``MemAvailable`` of ``/proc/meminfo`` (else the physical memory, from
-    ``os.sysconf``), capped by the room left under a cgroup memory limit.
-    """
-    avail: int | None = None
-    try:
-        with open("/proc/meminfo", encoding="ascii") as fh:
-            for line in fh:
-                if line.startswith("MemAvailable:"):
-                    avail = int(line.split()[1]) * 1024
-                    break
-    except (OSError, ValueError, IndexError):
-        avail = None
-    if avail is None:
-        try:
-            avail = os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
-        except (AttributeError, ValueError, OSError):
-            avail = None
-    room = _cgroup_room()
-    if room is not None:
-        avail = room if avail is None else min(avail, room)
-    return avail
-
-
-def _cgroup_room() -> int | None:
-    """Bytes left under this process's cgroup memory limit (v2, else v1), None without one."""
-    for limit_file, usage_file in (
-        ("/sys/fs/cgroup/memory.max", "/sys/fs/cgroup/memory.current"),
-        (
-            "/sys/fs/cgroup/memory/memory.limit_in_bytes",
-            "/sys/fs/cgroup/memory/memory.usage_in_bytes",
-        ),
-    ):
-        try:
-            limit = Path(limit_file).read_text(encoding="ascii").strip()
-            usage = Path(usage_file).read_text(encoding="ascii").strip()
-        except OSError:
-            continue
-        if not (limit.isdigit() and usage.isdigit()) or int(limit) >= 1 << 60:
-            return None  # "max", or v1's "unlimited" (a huge number)
-        return max(int(limit) - int(usage), 0)
-    return None
 
 
 @dataclass
