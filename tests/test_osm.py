@@ -338,3 +338,154 @@ def test_liechtenstein_bbox(shared_data: Path, liechtenstein) -> None:  # type: 
     full = liechtenstein.features
     expected = shapely.intersects(np.asarray(full.geometry.array), shapely.box(*box)).sum()
     assert len(cut) == expected
+
+
+# ------------------------------------------------------------ coastlines, ids, coordinates
+def test_coastline_ways_are_lines_not_areas(tmp_path: Path) -> None:
+    doc = OsmXml()
+    doc.way([(-100.0, 500.0), (600.0, 450.0), (1300.0, 500.0)], {"natural": "coastline"})
+    island = [(200.0, 100.0), (400.0, 100.0), (400.0, 300.0), (200.0, 300.0)]  # anticlockwise
+    doc.way(island, {"natural": "coastline", "place": "islet"}, closed=True)
+    doc.way(island, {"natural": "coastline", "landuse": "meadow"}, closed=True)
+    osm = read_osm(doc.write(tmp_path / "coast.osm"))
+    assert len(osm.coastlines) == 3 and set(osm.coastlines["kind"]) == {"natural=coastline"}
+    assert set(osm.coastlines.geometry.geom_type) == {"LineString"}
+    # A closed coastline ring is the island's outline, not an area of class "coastline";
+    # other area tags on it still make an area (without the coastline tag).
+    assert list(osm.areas["kind"]) == ["landuse=meadow"]
+    assert "natural" not in osm.areas.iloc[0]["tags"]
+    ring = osm.coastlines[osm.coastlines.geometry.is_ring].iloc[0].geometry
+    assert shapely.is_ccw(ring)  # the file's direction is kept: land on the left
+
+
+def test_extent_is_the_header_box(tmp_path: Path) -> None:
+    doc = small_scene()
+    assert read_osm(doc.write(tmp_path / "s.osm")).extent_lonlat is None
+    text = doc.text().replace(
+        '<osm version="0.6">',
+        '<osm version="0.6">\n<bounds minlat="49.9" minlon="11.0" maxlat="50.1" maxlon="11.3"/>',
+    )
+    (tmp_path / "b.osm").write_text(text)
+    assert read_osm(tmp_path / "b.osm").extent_lonlat == pytest.approx((11.0, 49.9, 11.3, 50.1))
+
+
+def _nan_doc(value: str = "nan") -> str:
+    doc = OsmXml()
+    a, b, c = doc.node(0, 0), doc.node(100, 0), doc.node(200, 0)
+    doc.way([], {"highway": "track"}, node_ids=[a, b, c])
+    doc.way([], {"highway": "path"}, node_ids=[doc.node(0, 50), doc.node(50, 50)])
+    text = doc.text()
+    return text.replace(
+        f'<node id="{b}" version="1" lat="', f'<node id="{b}" version="1" lat="{value}" x="'
+    )
+
+
+@pytest.mark.parametrize("value", ["nan", "inf", "-nan", "50.1x", ""])
+def test_unreadable_coordinate_names_file_node_and_way(tmp_path: Path, value: str) -> None:
+    p = tmp_path / "broken.osm.gz"
+    p.write_bytes(gzip.compress(_nan_doc(value).encode()))
+    with pytest.raises(InputFileError) as info:
+        read_osm(p)
+    msg = str(info.value)
+    # node 3 is the bad one; way 5 (the track) uses it and cannot be built.
+    assert "broken.osm.gz" in msg and "node 3" in msg and f"lat={value!r}" in msg
+    assert "way 5" in msg and "cannot be built" in msg and "way 8" not in msg
+    with pytest.raises(InputFileError, match="node 3"):
+        osm_bounds(p, use_header=False)
+
+
+def test_out_of_range_coordinate_names_node_and_way(tmp_path: Path) -> None:
+    doc = OsmXml()
+    a, b, c = doc.node(0, 0), doc.node(100, 0), doc.node(200, 0)
+    doc.way([], {"highway": "track"}, node_ids=[a, b, c])
+    text = doc.text()
+    start = text.index(f'<node id="{b}"')
+    end = text.index(">", start)
+    text = text[:start] + f'<node id="{b}" version="1" lat="95.5" lon="11.0"' + text[end:]
+    (tmp_path / "range.osm").write_text(text)
+    with pytest.raises(InputFileError) as info:
+        read_osm(tmp_path / "range.osm")
+    msg = str(info.value)
+    assert "range.osm" in msg and f"node {b}" in msg and "95.5" in msg and "way 5" in msg
+
+
+def test_unreadable_header_box(tmp_path: Path) -> None:
+    p = tmp_path / "hdr.osm"
+    p.write_text(
+        '<osm version="0.6"><bounds minlat="nan" minlon="11" maxlat="50" maxlon="12"/></osm>'
+    )
+    for call in (lambda: osm_bounds(p), lambda: read_osm(p)):
+        with pytest.raises(InputFileError, match=r"hdr\.osm.*bounds.*minlat='nan'"):
+            call()
+
+
+def _josm_file(path: Path, order: str) -> Path:
+    """A file as JOSM saves it: existing objects with positive ids, new ones negative.
+
+    ``order="josm"`` writes the new objects after the old ones, as JOSM does;
+    ``order="osmium"`` writes them first, by absolute id, as ``osmium sort`` does.
+    """
+    doc = OsmXml()
+    text = doc.text()  # header only
+    nodes: list[str] = []
+
+    def node(i: int, x: float, y: float) -> None:
+        lon, lat = transform_points([X0 + x], [Y0 + y], UTM, "EPSG:4326")
+        at = f"lat='{lat[0]:.8f}' lon='{lon[0]:.8f}'"
+        nodes.append(f"<node id='{i}' action='modify' visible='true' {at} />")
+
+    for i, (x, y) in enumerate([(0, 0), (300, 0), (300, 300), (0, 300), (600, 0)], start=1):
+        node(i, x, y)
+    for i, (x, y) in enumerate([(150, -100), (700, 100), (900, 100), (800, 300), (700, 500)]):
+        node(-(i + 1), x, y)
+    ways = [
+        # an existing forest outline into which JOSM inserted the new node -1
+        "<way id='10'><nd ref='1'/><nd ref='-1'/><nd ref='2'/><nd ref='3'/><nd ref='4'/>"
+        "<nd ref='1'/><tag k='landuse' v='forest'/></way>",
+        # an existing track extended with new nodes
+        "<way id='11'><nd ref='2'/><nd ref='5'/><nd ref='-2'/><tag k='highway' v='track'/></way>",
+        # a new path and a new lake (a multipolygon of a new way)
+        "<way id='-7'><nd ref='-2'/><nd ref='-5'/><tag k='highway' v='path'/></way>",
+        "<way id='-8'><nd ref='-2'/><nd ref='-3'/><nd ref='-4'/><nd ref='-2'/></way>",
+    ]
+    rel = (
+        "<relation id='-9'><member type='way' ref='-8' role='outer'/>"
+        "<tag k='type' v='multipolygon'/><tag k='natural' v='water'/></relation>"
+    )
+    if order == "osmium":
+        nodes = nodes[5:] + nodes[:5]
+        ways = ways[2:] + ways[:2]
+    body = "\n".join([*nodes, *ways, rel])
+    text = text.replace("\n\n</osm>", f"\n{body}\n</osm>")
+    path.write_text(text.replace('version="0.6"', "version='0.6' generator='JOSM'"))
+    return path
+
+
+@pytest.mark.parametrize("order", ["josm", "osmium"])
+def test_josm_negative_ids_are_read(tmp_path: Path, order: str) -> None:
+    osm = read_osm(_josm_file(tmp_path / "edited.osm", order))
+    f = osm.features.set_index("kind")
+    assert sorted(f.index) == ["highway=path", "highway=track", "landuse=forest", "natural=water"]
+    assert f.loc["highway=path", "osm_id"] == -7
+    assert (
+        f.loc["natural=water", "osm_id"] == -9 and f.loc["natural=water", "osm_type"] == "relation"
+    )
+    assert f.loc["landuse=forest", "osm_id"] == 10
+    assert len(f.loc["highway=track", "geometry"].coords) == 3  # the new node -2 is kept
+    forest = f.loc["landuse=forest", "geometry"]
+    assert len(shapely.get_coordinates(forest)) == 6  # the inserted node -1 is kept
+    lon, lat = transform_points([X0 + 150], [Y0 - 99], UTM, "EPSG:4326")
+    assert forest.contains(shapely.Point(lon[0], lat[0]))  # the bulge through node -1
+    lake = f.loc["natural=water", "geometry"]
+    lon, lat = transform_points([X0 + 800], [Y0 + 200], UTM, "EPSG:4326")
+    assert lake.contains(shapely.Point(lon[0], lat[0]))
+
+
+def test_unsorted_file_is_read(tmp_path: Path) -> None:
+    doc = small_scene()
+    # Ways written in descending id order, as some converters do.
+    doc.ways.reverse()
+    osm = read_osm(doc.write(tmp_path / "unsorted.osm"))
+    assert sorted(osm.features["kind"]) == sorted(
+        read_osm(small_scene().write(tmp_path / "s.osm")).features["kind"]
+    )

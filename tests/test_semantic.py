@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 import math
 import textwrap
 from pathlib import Path
@@ -24,9 +25,11 @@ from trailblazer.features.semantic_grid import (
 from trailblazer.grid import GridSpec, transform_points
 from trailblazer.io.osm import OsmData, read_osm
 from trailblazer.io.osm_classes import load_class_table
+from trailblazer.resources import package_data
 from trailblazer.semantic import (
     SEMANTIC_COLORS,
     SemanticClass,
+    free_mask,
     parse_semantic_class,
     semantic_cmap,
     semantic_norm,
@@ -51,8 +54,13 @@ def write_osm(
     ways: list[tuple[list[tuple[float, float]], dict[str, str]]],
     nodes: list[tuple[float, float, dict[str, str]]] = (),  # type: ignore[assignment]
     multipolygons: list[tuple[list[tuple[float, float]], dict[str, str]]] = (),  # type: ignore[assignment]
+    bounds: tuple[float, float, float, float] | None = None,
 ) -> Path:
-    """Tiny OSM XML writer: coordinates in UTM metres relative to (X0, Y0)."""
+    """Tiny OSM XML writer: coordinates in UTM metres relative to (X0, Y0).
+
+    ``bounds`` (x0, y0, x1, y1), in the same metres, is written as the header box: the
+    lon/lat box of those two corners.
+    """
     out: list[str] = []
     ways_xml: list[str] = []
     next_id = [0]
@@ -91,8 +99,18 @@ def write_osm(
             f'<relation id="{new_id()}" version="1">'
             f'<member type="way" ref="{w}" role="outer"/>{t}</relation>'
         )
+    header = ""
+    if bounds is not None:
+        lon, lat = transform_points(
+            [X0 + bounds[0], X0 + bounds[2]], [Y0 + bounds[1], Y0 + bounds[3]], UTM, "EPSG:4326"
+        )
+        header = (
+            f'<bounds minlat="{lat[0]:.9f}" minlon="{lon[0]:.9f}" '
+            f'maxlat="{lat[1]:.9f}" maxlon="{lon[1]:.9f}"/>\n'
+        )
     path.write_text(
         "<?xml version='1.0' encoding='UTF-8'?>\n<osm version=\"0.6\">\n"
+        + header
         + "\n".join(out + ways_xml + rels)
         + "\n</osm>\n"
     )
@@ -384,3 +402,131 @@ def test_north_bayreuth(bayreuth, table) -> None:  # type: ignore[no-untyped-def
     without = semantic_from_raster(r, table, exclude=("tracks",))
     changed = sem != without
     assert changed.any() and not (changed & ~tracks).any()
+
+
+# ------------------------------------------------------------------------ coastline
+#: The coast across the grid, west to east, as two ways meeting at the head of a bay that
+#: reaches north to y = 650: land on the left (north), the sea on the right (south).
+COAST_W = [(-200.0, 450.0), (300.0, 500.0), (600.0, 650.0)]
+COAST_E = [(600.0, 650.0), (900.0, 500.0), (1400.0, 450.0)]
+#: An island in the bay, counter-clockwise: land inside.
+ISLAND = [(150.0, 100.0), (450.0, 100.0), (450.0, 300.0), (150.0, 300.0)]
+
+
+def _coast(xy: list[tuple[float, float]], reverse: bool, closed: bool = False) -> tuple:  # type: ignore[type-arg]
+    tags = {"natural": "coastline", **({"_closed": "1"} if closed else {})}
+    return (list(reversed(xy)) if reverse else list(xy), tags)
+
+
+def _bay(path: Path, reverse: bool = False, island: bool = True) -> Path:
+    ways = [_coast(COAST_W, reverse), _coast(COAST_E, reverse)]
+    if island:
+        ways.append(_coast(ISLAND, reverse, closed=True))
+    ways += [
+        (rect(700, 750, 1100, 880), {"landuse": "forest", "_closed": "1"}),
+        (rect(0, 300, 250, 600), {"landuse": "residential", "_closed": "1"}),  # over the coast
+    ]
+    return write_osm(path, ways)
+
+
+def _utm(xy: list[tuple[float, float]]) -> list[tuple[float, float]]:
+    return [(X0 + x, Y0 + y) for x, y in xy]
+
+
+def _sides(
+    g: GridSpec, coast: list[tuple[float, float]], island: bool = True
+) -> tuple[np.ndarray, np.ndarray]:
+    """Oracle: cell centres south of ``coast`` and off the island; and cells within 3 m of
+    a coastline, too close to call."""
+    line = shapely.LineString(_utm(coast))
+    south = shapely.Polygon([*line.coords, (X0 + 5000, Y0 - 5000), (X0 - 5000, Y0 - 5000)])
+    edges = [line]
+    if island:
+        isle = shapely.Polygon(_utm(ISLAND))
+        south = south.difference(isle)
+        edges.append(isle.exterior)
+    pts = shapely.points(*centres(g))
+    near = shapely.distance(pts, shapely.union_all(edges)) < 3.0
+    return shapely.contains(south, pts), near
+
+
+@pytest.mark.parametrize("reverse", [False, True])
+def test_coastline_makes_the_sea_on_its_right(tmp_path: Path, table, reverse: bool) -> None:  # type: ignore[no-untyped-def]
+    g = grid()
+    osm = read_osm(_bay(tmp_path / "bay.osm", reverse=reverse))
+    r = rasterize_osm(osm, g, table)
+    lc = r.band("landcover")
+    south, near = _sides(g, [*COAST_W, *COAST_E[1:]])
+    sea = ~south if reverse else south  # reversed ways put the sea on the other side
+    far = ~near
+    assert sea[far].sum() > 300 and (~sea[far]).sum() > 300
+    np.testing.assert_array_equal(lc[far] == SemanticClass.WATER, sea[far])
+    if not reverse:
+        isle = shapely.contains(shapely.Polygon(_utm(ISLAND)), shapely.points(*centres(g)))
+        assert isle.sum() > 40 and (lc[isle & far] == 0).all()  # the island is land
+        assert lc[cell(g, 900, 800)] == SemanticClass.VEGETATION  # the forest on land
+        assert lc[cell(g, 100, 550)] == SemanticClass.NON_TRAVERSABLE  # residential on land...
+        assert lc[cell(g, 100, 350)] == SemanticClass.WATER  # ...and the sea over its overhang
+        sem = semantic_from_raster(r, table)
+        assert not free_mask(sem)[sea & far].any()  # no route across the sea
+
+
+def test_island_alone_makes_the_sea_around_it(tmp_path: Path, table) -> None:  # type: ignore[no-untyped-def]
+    g = grid()
+    path = write_osm(
+        tmp_path / "isle.osm", [_coast(ISLAND, False, closed=True)], bounds=(-50, -50, 1250, 950)
+    )
+    lc = rasterize_osm(read_osm(path), g, table).band("landcover")
+    pts = shapely.points(*centres(g))
+    isle = shapely.Polygon(_utm(ISLAND))
+    far = shapely.distance(pts, isle.exterior) > 3.0
+    np.testing.assert_array_equal(
+        (lc == SemanticClass.WATER)[far], ~shapely.contains(isle, pts)[far]
+    )
+
+
+def test_coastline_cut_by_the_extract_is_closed_along_its_box(tmp_path: Path, table) -> None:  # type: ignore[no-untyped-def]
+    """An extract cut to a box ends its coastline at the last node inside the box: the sea
+    is closed along the box, and stops there (the grid reaches beyond the data)."""
+    g = grid()
+    coast = [(60.0, 450.0), (500.0, 520.0), (940.0, 450.0)]
+    path = write_osm(tmp_path / "cut.osm", [_coast(coast, False)], bounds=(0, 0, 1000, 900))
+    osm = read_osm(path)
+    assert osm.extent_lonlat is not None
+    lc = rasterize_osm(osm, g, table).band("landcover")
+    box = shapely.segmentize(shapely.box(*osm.extent_lonlat), 1e-4)
+    quad = in_grid_crs(box, g)
+    pts = shapely.points(*centres(g))
+    extended = [(-100.0, 450.0), *coast, (1100.0, 450.0)]  # along the cut to the box edges
+    south, near = _sides(g, extended, island=False)
+    inside = shapely.contains(quad, pts)
+    near |= shapely.distance(pts, quad.exterior) < 3.0
+    far = ~near
+    np.testing.assert_array_equal((lc == SemanticClass.WATER)[far], (south & inside)[far])
+    assert (south & ~inside & far).sum() > 20  # the grid beyond the extract: unknown, not sea
+
+
+def test_sea_rule_is_in_the_table(tmp_path: Path, table) -> None:  # type: ignore[no-untyped-def]
+    assert table.sea_code == SemanticClass.WATER
+    user = tmp_path / "nosea.toml"
+    user.write_text("[areas.natural]\ncoastline = 0\n")
+    nosea = load_class_table(user)
+    assert nosea.sea_code == 0
+    osm = read_osm(_bay(tmp_path / "bay.osm"))
+    lc = rasterize_osm(osm, grid(), nosea).band("landcover")
+    assert not (lc == SemanticClass.WATER).any()
+
+
+#: sha256 of the rasterized demo OSM (grid below), recorded before coastlines were read.
+DEMO_DIGEST = "03200914e43719f024135155caeeee54798f4d672fe4bea73bf305035a0db18f"
+
+
+def test_no_coastline_leaves_the_demo_unchanged(tmp_path: Path, table) -> None:  # type: ignore[no-untyped-def]
+    osm = read_osm(package_data("demo", "bayreuth.osm.gz"))
+    assert len(osm.coastlines) == 0
+    g = GridSpec.from_bounds((11.50, 49.98, 11.60, 50.03), 20, UTM, bounds_crs="EPSG:4326")
+    r = rasterize_osm(osm, g, table)
+    user = tmp_path / "nosea.toml"
+    user.write_text("[areas.natural]\ncoastline = 0\n")
+    np.testing.assert_array_equal(r.data, rasterize_osm(osm, g, load_class_table(user)).data)
+    assert hashlib.sha256(r.data.tobytes()).hexdigest() == DEMO_DIGEST

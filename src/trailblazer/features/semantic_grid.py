@@ -5,9 +5,10 @@ Two steps, kept apart so later stages can rebuild the layer without one band
 
 1. :func:`rasterize_osm` burns the features of an
    :class:`~trailblazer.io.osm.OsmData` onto a :class:`~trailblazer.grid.GridSpec`:
-   a ``landcover`` band of semantic codes from areas, and 0/1 masks for the
-   linear bands (``roads``, ``tracks``, ``paths``, ``waterways``), for
-   ``buildings`` and for ``fords``.
+   a ``landcover`` band of semantic codes from areas (the sea among them, built
+   from ``natural=coastline`` ways), and 0/1 masks for the linear bands
+   (``roads``, ``tracks``, ``paths``, ``waterways``), for ``buildings`` and for
+   ``fords``.
 2. :func:`compose_semantic` merges them into one ``uint8`` semantic layer with
    fixed precedence rules (see its docstring).
 
@@ -57,6 +58,11 @@ OSM_BANDS: tuple[str, ...] = (
 )
 _WAY_BANDS = ("roads", "tracks", "paths")
 _QUAD_SEGS = 8
+#: Precision of the sea's noding, and the side probes' offset cap, in cells.
+_SEA_PRECISION = 1e-4
+_SEA_PROBE_MAX = 0.25
+#: A coastline end this far inside the area (a fraction of its diagonal) is warned about.
+_SEA_LONG_LINK = 0.05
 
 
 def _burn(shapes: Iterable[Any], grid: GridSpec, all_touched: bool) -> np.ndarray:
@@ -146,6 +152,8 @@ class _Classified:
         Building geometries.
     ford_points : list
         Ford node geometries.
+    coast_geom : list
+        ``natural=coastline`` lines (land on the left).
     """
 
     line_band: list[str] = field(default_factory=list)
@@ -156,6 +164,7 @@ class _Classified:
     area_geom: list[Any] = field(default_factory=list)
     building_geom: list[Any] = field(default_factory=list)
     ford_points: list[Any] = field(default_factory=list)
+    coast_geom: list[Any] = field(default_factory=list)
 
 
 def _classify(
@@ -189,6 +198,8 @@ def _classify(
             out.line_ford.append(cat == "highway" and _flag(tags, "ford"))
         elif cat == "ford":
             out.ford_points.append(geom)
+        elif cat == "coastline":
+            out.coast_geom.append(geom)
         else:
             code = table.area_code(tags)
             if code > 0:
@@ -209,6 +220,139 @@ def _burn_landcover(landcover: np.ndarray, feats: _Classified, grid: GridSpec) -
     for code in np.unique(codes):
         mask = _burn(ageoms[codes == code], grid, all_touched=False)
         landcover[mask.astype(bool)] = code
+
+
+# ------------------------------------------------------------------------------ sea
+def _sea_region(grid: GridSpec, extent_lonlat: tuple[float, float, float, float] | None) -> Any:
+    """Where the sea is built (grid CRS): the grid's extent, within the file's box if any.
+
+    The lon/lat box is densified before reprojection, so that its edges follow
+    the meridians and parallels it is made of.
+    """
+    region = shapely.box(*grid.bounds)
+    if extent_lonlat is None:
+        return region
+    lon0, lat0, lon1, lat1 = transform_bounds(grid.bounds, grid.crs, "EPSG:4326")
+    pad = 0.01
+    near = shapely.box(lon0 - pad, lat0 - pad, lon1 + pad, lat1 + pad)
+    ext = shapely.intersection(shapely.box(*extent_lonlat), near)
+    if ext.is_empty or ext.area <= 0:
+        return shapely.Polygon()
+    ext = shapely.segmentize(shapely.envelope(ext), 1e-3)
+    return shapely.intersection(region, _to_grid_crs(np.asarray([ext], dtype=object), grid)[0])
+
+
+def _coast_links(chains: np.ndarray, region: Any) -> np.ndarray:
+    """Lines from each coastline end inside ``region`` to the nearest point of its edge.
+
+    A coastline that ends inside the area (an extract cut it at its last node
+    inside the box) is closed that way; ends outside need nothing.
+    """
+    open_ = chains[~shapely.is_closed(chains)]
+    ends = np.concatenate([shapely.get_point(open_, 0), shapely.get_point(open_, -1)])
+    inside = ends[shapely.contains_properly(region, ends)]
+    links: np.ndarray = shapely.shortest_line(inside, region.boundary)
+    if links.size:
+        far = float(shapely.length(links).max()) / math.dist(region.bounds[:2], region.bounds[2:])
+        if far > _SEA_LONG_LINK:
+            log.warning(
+                "%d coastline end(s) lie inside the area, up to %.0f%% of its diagonal from "
+                "its edge: the sea is closed along the nearest edge there and may be wrong; "
+                "use an extract with complete coastline ways, or a larger one",
+                len(links),
+                100 * far,
+            )
+    return links
+
+
+def _sea_votes(chains: np.ndarray, faces: np.ndarray, precision: float, cap: float) -> np.ndarray:
+    """Per face: water probes minus land probes that fall in it.
+
+    Each coastline segment casts a probe a little to its right (water) and one
+    to its left (land), from its midpoint.
+    """
+    xy, idx = shapely.get_coordinates(chains, return_index=True)
+    same = idx[1:] == idx[:-1]
+    a, d = xy[:-1][same], (xy[1:] - xy[:-1])[same]
+    length = np.hypot(d[:, 0], d[:, 1])
+    ok = length > 0
+    a, d, length = a[ok], d[ok], length[ok]
+    right = np.column_stack([d[:, 1], -d[:, 0]]) / length[:, None]
+    step = np.clip(0.01 * length, 4 * precision, cap)[:, None] * right
+    mid = a + d / 2
+    probes = shapely.points(np.concatenate([mid + step, mid - step]))
+    weight = np.concatenate([np.ones(len(mid)), -np.ones(len(mid))])
+    probe_i, face_i = shapely.STRtree(faces).query(probes, predicate="within")
+    votes: np.ndarray = np.bincount(face_i, weights=weight[probe_i], minlength=len(faces))
+    return votes
+
+
+def _sea_polygons(coast: np.ndarray, region: Any, cell: float) -> np.ndarray:
+    """The sea within ``region``: the faces on the water side of the coastlines.
+
+    Parameters
+    ----------
+    coast : ndarray of object, shape (n,)
+        Coastline LineStrings in the grid CRS, land on the left.
+    region : shapely.Polygon
+        The area to fill (see :func:`_sea_region`).
+    cell : float
+        Cell size in grid CRS units (sets the noding precision).
+
+    Returns
+    -------
+    ndarray of object
+        Polygons. The coastlines are joined end to start, ends inside the area
+        are linked to its edge, and the whole is noded with the area's edge
+        (snap-rounded to ``cell * 1e-4``) and polygonized. A face is sea when
+        more side probes call it water than land; a face no coastline bounds
+        (no coastline inside the area) is left alone.
+    """
+    parts = shapely.get_parts(coast)
+    parts = parts[shapely.get_type_id(parts) == shapely.GeometryType.LINESTRING]
+    merged = shapely.line_merge(shapely.multilinestrings(parts), directed=True)
+    chains = shapely.get_parts(merged)
+    precision = cell * _SEA_PRECISION
+    links = _coast_links(chains, region)
+    edges = np.concatenate([chains, links, np.asarray([region.boundary], dtype=object)])
+    noded = shapely.union_all(edges, grid_size=precision)
+    faces: np.ndarray = shapely.get_parts(shapely.polygonize(shapely.get_parts(noded)))
+    if faces.size:
+        inside = shapely.within(shapely.point_on_surface(faces), shapely.buffer(region, precision))
+        faces = faces[inside]
+    if not faces.size:
+        return faces
+    votes = _sea_votes(chains, faces, precision, cell * _SEA_PROBE_MAX)
+    sea: np.ndarray = faces[votes > 0]
+    log.debug(
+        "sea: %d coastline chain(s), %d link(s), %d of %d faces",
+        len(chains),
+        len(links),
+        len(sea),
+        len(faces),
+    )
+    return sea
+
+
+def _add_sea(feats: _Classified, osm: OsmData, grid: GridSpec, table: OsmClassTable) -> None:
+    """Append the sea, as areas of ``table.sea_code``, to ``feats`` (in place)."""
+    code = table.sea_code
+    if code <= 0 or not feats.coast_geom:
+        return
+    region = _sea_region(grid, osm.extent_lonlat)
+    if region.is_empty or region.area <= 0:
+        return
+    cell = float(min(abs(grid.res[0]), abs(grid.res[1])))
+    try:
+        sea = _sea_polygons(np.asarray(feats.coast_geom, dtype=object), region, cell)
+    except shapely.errors.GEOSException as exc:
+        raise InputError(
+            f"{osm.path}: the natural=coastline ways near the grid do not make a sea ({exc}); "
+            "check them in an editor, or set 'areas.natural.coastline = 0' in a class table "
+            "to build no sea"
+        ) from exc
+    feats.area_code.extend([code] * len(sea))
+    feats.area_geom.extend(sea)
 
 
 def _line_buffers(lgeoms: np.ndarray, widths: np.ndarray, units_per_m: float) -> np.ndarray:
@@ -286,7 +430,12 @@ def rasterize_osm(osm: OsmData, grid: GridSpec, table: OsmClassTable) -> Raster:
 
         * ``landcover``: semantic code of the areas covering each cell centre;
           where areas overlap, the highest code wins (buildings are areas
-          too: obstacle). 0 where no area is mapped.
+          too: obstacle). 0 where no area is mapped. The sea is an area too
+          (``table.sea_code``, water): the side of the ``natural=coastline``
+          ways on their right, closed along the grid's edges and, where the
+          file has a header box, built only inside it (a coastline ending
+          inside that box is linked to its nearest edge). A grid with no
+          coastline on it gets no sea.
         * ``roads``, ``tracks``, ``paths``, ``waterways``: 1 where a way of
           that band lies. A way is buffered by its width / 2; a cell is set
           when its centre lies in the buffer or the way's centre line crosses
@@ -299,6 +448,8 @@ def rasterize_osm(osm: OsmData, grid: GridSpec, table: OsmClassTable) -> Raster:
     ------
     CRSError
         If the grid CRS is geographic.
+    InputError
+        If the coastlines near the grid cannot be assembled (GEOS fails).
     """
     _check_projected(grid)
     units_per_m = grid.res[0] / grid.cell_size_m[0]
@@ -306,6 +457,7 @@ def rasterize_osm(osm: OsmData, grid: GridSpec, table: OsmClassTable) -> Raster:
     if len(osm.features) == 0:
         return _as_raster(bands, grid)
     feats = _classify(*_features_near_grid(osm, grid), table)
+    _add_sea(feats, osm, grid, table)
     _burn_landcover(bands["landcover"], feats, grid)
     bands["buildings"] = _burn(feats.building_geom, grid, all_touched=False)
     _burn_lines(bands, feats, grid, units_per_m)

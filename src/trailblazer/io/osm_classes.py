@@ -200,6 +200,18 @@ class OsmClassTable:
                 best = int(code)
         return best
 
+    @property
+    def sea_code(self) -> int:
+        """Semantic code of the sea: the water side of ``natural=coastline`` ways.
+
+        The entry ``areas.natural.coastline`` (``"*"`` does not match it); 0 when
+        unmapped, and then no sea is built.
+
+        >>> OsmClassTable.from_mapping({"areas": {"natural": {"coastline": "water"}}}).sea_code
+        5
+        """
+        return int(self.areas.get("natural", {}).get("coastline", 0))
+
     def line_class(self, tags: Mapping[str, str]) -> LineClass | None:
         """The :class:`LineClass` of a linear way, or None when it is not mapped."""
         for key, entries in self.lines.items():
