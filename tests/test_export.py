@@ -629,3 +629,54 @@ def test_export_all_failure_leaves_nothing(tmp_path, costmap, route, monkeypatch
     monkeypatch.undo()
     written = export_all(costmap, tmp_path / "mid", route, pictures=False)
     assert all(p.exists() for p in written.values())
+
+
+def _files(folder: Path) -> dict[str, bytes]:
+    return {p.name: p.read_bytes() for p in sorted(folder.iterdir())}
+
+
+def test_export_all_failure_keeps_previous_exports(tmp_path, costmap, route, monkeypatch):
+    """A failure (or Ctrl-C) part-way through an overwrite leaves the previous exports as
+    they were: the files are written into a staging folder and swapped in only at the end."""
+    import trailblazer.export.bundle as ex
+
+    out = tmp_path / "site"
+    export_all(costmap, out, route, pictures=False)
+    before = _files(out)
+    moved = make_route([(lon + 0.001, lat) for lon, lat in WAYPOINTS])
+    for failure in (RuntimeError("disk full"), KeyboardInterrupt()):
+
+        def boom(*a, exc=failure, **k):
+            raise exc
+
+        monkeypatch.setattr(ex, "write_route_kml", boom)
+        with pytest.raises(type(failure)):
+            export_all(costmap, out, moved, pictures=False, overwrite=True)
+        assert _files(out) == before  # same names (no temporaries), same bytes
+    monkeypatch.undo()
+    written = export_all(costmap, out, moved, pictures=False, overwrite=True)
+    assert _files(out).keys() == before.keys()
+    assert written["route_kml"].read_bytes() != before["route.kml"]
+
+
+def test_export_all_file_size_limit(tmp_path, rng, route):
+    """``ulimit -f`` hit by the GeoPackage: OutputWriteError naming it; previous exports kept."""
+    import resource
+
+    from trailblazer.errors import OutputWriteError
+
+    costmap = make_costmap(rng, shape=(60, 50), res=50.0)  # the GeoPackage is the largest file
+    out = tmp_path / "site"
+    export_all(costmap, out, route, pictures=False)
+    before = _files(out)
+    limit = max(len(v) for k, v in before.items() if k != "route.gpkg") + 1
+    assert limit < len(before["route.gpkg"])
+    soft, hard = resource.getrlimit(resource.RLIMIT_FSIZE)
+    resource.setrlimit(resource.RLIMIT_FSIZE, (limit, hard))
+    try:
+        with pytest.raises(OutputWriteError, match="file size limit") as exc:
+            export_all(costmap, out, route, pictures=False, overwrite=True)
+    finally:
+        resource.setrlimit(resource.RLIMIT_FSIZE, (soft, hard))
+    assert "route.gpkg" in str(exc.value) and "Write failed" not in str(exc.value)
+    assert _files(out) == before

@@ -223,3 +223,118 @@ def test_demo_command(tmp_path, capsys):
     mtimes = {p: p.stat().st_mtime_ns for p in out.iterdir() if p.is_file()}
     assert main(["demo", str(out)]) == 0
     assert {p: p.stat().st_mtime_ns for p in out.iterdir() if p.is_file()} == mtimes
+
+
+def _copy_site(site_run: Path, copy: Path) -> Path:
+    """A copy of the run site whose config and state point at its own outputs."""
+    import shutil
+
+    shutil.copytree(site_run, copy)
+    cfg = copy / "site.toml"
+    cfg.write_text(cfg.read_text().replace('dir = "out"', f'dir = "{copy / "out"}"'))
+    state = copy / "out" / ".trailblazer" / "state.json"
+    state.write_text(state.read_text().replace(str(site_run), str(copy)))
+    return copy
+
+
+def _outputs(site: Path) -> dict[str, bytes]:
+    return {
+        str(p.relative_to(site)): p.read_bytes() for p in sorted(site.rglob("*")) if p.is_file()
+    }
+
+
+@pytest.mark.parametrize("failure", [KeyboardInterrupt, OSError])
+def test_failed_exports_keep_previous_exports(site_run, tmp_path, monkeypatch, failure):
+    """Ctrl-C or an error in the middle of the exports stage: the previous exports stay as they
+    were (the field failure: 9 of 11 earlier files gone), the state does not record the stage,
+    no temporary file is left, and the next run redoes the exports."""
+    import trailblazer.export.bundle as bundle
+    from trailblazer.site.pipeline import run_site
+
+    copy = _copy_site(site_run, tmp_path / "copy")
+    cfg = copy / "site.toml"
+    cfg.write_text(cfg.read_text().replace(str(DEMO_WAYPOINTS[1][0]), "11.556"))
+    state = copy / "out" / ".trailblazer" / "state.json"
+    exports_before = json.loads(state.read_text())["exports"]
+    before = {k: v for k, v in _outputs(copy).items() if not k.startswith("out/.trailblazer")}
+
+    def interrupted(*args, **kwargs):
+        raise failure(28, "No space left on device") if failure is OSError else failure()
+
+    monkeypatch.setattr(bundle, "write_route_kml", interrupted)
+    with pytest.raises(failure):
+        run_site(copy)
+    after = _outputs(copy)
+    assert {k: v for k, v in after.items() if not k.startswith("out/.trailblazer")} == before
+    assert not [p for p in copy.rglob(".*") if ".tmp" in p.name]
+    assert json.loads(state.read_text())["exports"] == exports_before
+    monkeypatch.undo()
+    result = run_site(copy)
+    assert result.ran == ["exports"] and result.skipped == ["features", "costmap", "route"]
+    assert (copy / "out" / "route.kml").read_bytes() != before["out/route.kml"]
+
+
+def test_run_removes_leftovers_of_killed_runs(site_run, tmp_path, capsys):
+    """Temporaries a killed run left (this version's with a dead pid, an older version's
+    without one) are removed by the next run; a live process's are kept."""
+    import subprocess
+    import sys
+    import time
+
+    import trailblazer.io.atomic as atomic
+
+    copy = _copy_site(site_run, tmp_path / "copy")
+    out, work = copy / "out", copy / "out" / ".trailblazer"
+    dead = subprocess.Popen([sys.executable, "-c", "pass"])
+    dead.wait()
+    tag = f"{dead.pid}-{atomic._HOST}-abcdefgh"
+    left = [
+        work / f".features.tif.{tag}.tmp.tif",
+        out / f".exports.{tag}.tmp",
+        work / ".costmap.tif.k2j3l4m5.tmp.tif",  # an older version's (58 and 72 MB in the field)
+        out / ".costmap.tif.k2j3l4m5.tmp.tif",
+        out / ".costmap.tif.k2j3l4m5.tmp.tif.aux.xml",
+    ]
+    live = out / f".route.kml.{os.getppid()}-{atomic._HOST}-abcdefgh.tmp.kml"
+    for p in [*left, live]:
+        if p.suffix == ".tmp":
+            p.mkdir()
+            (p / "route.png").write_bytes(b"half")
+        else:
+            p.write_bytes(b"x" * 1000)
+        os.utime(p, (time.time() - 600, time.time() - 600))
+    assert main(["run", str(copy), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["skipped"][:3] == ["features", "costmap", "route"]
+    assert not any(p.exists() for p in left)
+    assert live.exists()
+
+
+def test_init_checks_the_config_before_writing(tmp_path, monkeypatch):
+    """`site init` never writes a site.toml its own loader rejects."""
+    import trailblazer.site.pipeline as pipeline
+    from trailblazer.errors import ConfigError
+
+    monkeypatch.setattr(
+        pipeline, "site_config_text", lambda raw, header="": "[site]\nresolution = -30\n"
+    )
+    with pytest.raises(ConfigError, match=r"site.toml: not written: .*resolution"):
+        pipeline.init_site(tmp_path / "s")
+    assert not (tmp_path / "s" / "site.toml").exists()
+
+
+def test_init_from_config_with_control_characters(tmp_path, capsys):
+    """A name TOML can hold only escaped (a newline, a control character) survives init."""
+    from trailblazer.site.config import load_site_config
+    from trailblazer.site.defaults import demo_inputs
+
+    src = tmp_path / "src.toml"
+    name = 'North "Bayreuth"\nline two\x01'
+    src.write_text(
+        "[site]\n"
+        f"name = {json.dumps(name)}\n"
+        "resolution = 30\n"
+        "[inputs]\n"
+        f"dem = {json.dumps(str(demo_inputs()['dem']))}\n"
+    )
+    assert main(["site", "init", str(tmp_path / "s"), "--config", str(src)]) == 0
+    assert load_site_config(tmp_path / "s" / "site.toml").name == name

@@ -98,3 +98,60 @@ def test_text_roundtrip(tmp_path):
     c = load_site_config(p)
     assert c.name == 'a "quoted" name' and c.bounds == (1.0, 2.5, 3.0, 4.0)
     assert c.waypoints == ((11.5, 50.0), (11.6, 50.1))
+
+
+@pytest.mark.parametrize(
+    ("text", "match"),
+    [
+        ("[site]\nresolution = nan\n", r"site.toml:2: \[site\] resolution: must be a positive"),
+        ("[site]\nresolution = inf\n", "positive"),
+        (
+            "[site]\nresolution = 3\n[route]\ninflation_m = -50\n",
+            r"site.toml:4: \[route\] inflation_m: must be a number >= 0 .*got -50",
+        ),
+        ("[site]\nresolution = 3\n[route]\nsnap_m = -1.5\n", r"\[route\] snap_m: .*got -1.5"),
+        ("[site]\nresolution = 3\n[route]\nsnap_m = nan\n", r"\[route\] snap_m: .*got nan"),
+        ("[site]\nresolution = 3\n[route]\nwaypoints = [[11.5, nan]]\n", "finite"),
+        ("[site]\nresolution = 3\nbounds = [3, 0, 1, 4]\n", "minx < maxx"),
+        (
+            "[site]\nresolution = 3\n[outputs]\ndir = '../../../x'\n",
+            r"site.toml:4: \[outputs\] dir: '../../../x' leads out of the site folder",
+        ),
+        ("[site]\nresolution = 3\n[outputs]\ndir = 'out/../../x'\n", "leads out of the site"),
+        ("[site]\nresolution = 3\n[outputs]\ndir = ''\n", "must name a folder"),
+    ],
+)
+def test_values_out_of_range(tmp_path, text, match):
+    with pytest.raises(ConfigError, match=match):
+        load_site_config(write(tmp_path, text))
+
+
+def test_output_folder_inside_or_absolute(tmp_path):
+    site = tmp_path / "site"
+    site.mkdir()
+    base = "[site]\nresolution = 3\n[outputs]\n"
+    for value, want in [
+        ("out/../results", site / "results"),
+        (".", site),
+        (str(tmp_path / "elsewhere"), tmp_path / "elsewhere"),  # absolute: on purpose
+    ]:
+        (site / "site.toml").write_text(base + f"dir = '{value}'\n")
+        assert load_site_config(site / "site.toml").out_dir == want.resolve()
+
+
+def test_not_utf8_names_file_line_and_byte(tmp_path):
+    p = tmp_path / "site.toml"
+    data = b'[site]\nresolution = 3\nname = "Bayreuth Nord \xfc"\n'
+    p.write_bytes(data)
+    offset = data.index(b"\xfc")
+    with pytest.raises(ConfigError, match=rf"site.toml:3: not UTF-8 text: byte {offset} is 0xfc"):
+        load_site_config(p)
+
+
+def test_text_roundtrip_control_characters(tmp_path):
+    from trailblazer.site.config import site_config_text
+
+    name = 'tab\there, "quote", back\\slash, two\nlines, bell\x07, del\x7f, ü'
+    p = tmp_path / "x.toml"
+    p.write_text(site_config_text({"site": {"name": name, "resolution": 3}}, "from\x01 here\nok"))
+    assert load_site_config(p).name == name

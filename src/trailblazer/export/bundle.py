@@ -5,9 +5,14 @@ The format modules do the work (:mod:`~trailblazer.export.route`,
 :mod:`~trailblazer.io.html`); this module adds the Cloud-Optimised GeoTIFF of the
 costmap and :func:`export_all`, which writes the whole set into a folder.
 
-Every file is written atomically (temporary name, then rename) and every
-output is checked before any is written, so a refused overwrite leaves the
-folder as it was.
+:func:`export_all` is a transaction: every output is checked before any is
+written (a refused overwrite leaves the folder as it was), the files are written
+into a hidden staging folder inside the output folder (same file system) and
+renamed into place only when all of them were written
+(:class:`~trailblazer.io.atomic.StagedOutputs`). A failure, Ctrl-C or SIGTERM
+leaves the previous exports exactly as they were and no temporary files. Each
+rename replaces one file atomically (POSIX); a crash during the swap itself,
+which takes microseconds, can leave a mix of old and new files, each complete.
 """
 
 from __future__ import annotations
@@ -35,7 +40,7 @@ from trailblazer.export.route import (
     write_route_kml,
 )
 from trailblazer.grid import parse_crs
-from trailblazer.io.atomic import check_output
+from trailblazer.io.atomic import StagedOutputs, check_output
 from trailblazer.io.geotiff import write_raster
 from trailblazer.io.html import write_html
 from trailblazer.io.route_geojson import parse_route
@@ -123,9 +128,14 @@ def write_html_map(
 
 
 def _export_paths(
-    out: Path, nav2_mode: Mode, *, route: bool, pictures: bool, overwrite: bool
+    out: Path,
+    nav2_mode: Mode,
+    *,
+    route: Mapping[str, Any] | None,
+    pictures: bool,
+    overwrite: bool,
 ) -> dict[str, Path]:
-    """The files :func:`export_all` will write, each checked before any is written.
+    """The files :func:`export_all` will write, each checked (and the options) before any is.
 
     Parameters
     ----------
@@ -133,8 +143,10 @@ def _export_paths(
         The output folder.
     nav2_mode : {"raw", "scale", "trinary"}
         Nav2 map mode (it decides the image's suffix).
-    route, pictures : bool
-        Whether the route exports, and the picture and page, are written.
+    route : dict or None
+        The route (checked), or None when no route exports are written.
+    pictures : bool
+        Whether the picture and page are written.
     overwrite : bool
         Whether existing files may be replaced.
 
@@ -145,11 +157,17 @@ def _export_paths(
 
     Raises
     ------
+    InputError
+        If the Nav2 mode is unknown or the route malformed.
     OutputExistsError
         If a file exists and ``overwrite`` is false.
     """
+    if nav2_mode not in NAV2_MODES:
+        raise InputError(f"Nav2 map mode must be one of {sorted(NAV2_MODES)}, got {nav2_mode!r}")
+    if route is not None:
+        parse_route(route)
     keys = ["costmap_cog", "nav2_yaml", "occupancy_json"]
-    if route:
+    if route is not None:
         keys += ["route_geojson", "route_gpkg", "route_csv", "waypoints_csv", "route_kml"]
     if pictures:
         keys += ["route_png", "map_html"]
@@ -217,21 +235,22 @@ def export_all(
     -------
     dict of str to Path
         Keys of :data:`EXPORT_NAMES` (plus ``nav2_image``) that were written.
+
+    Raises
+    ------
+    OutputExistsError
+        If an output exists and ``overwrite`` is false (nothing is written).
+    OutputWriteError
+        If a file cannot be written (disk full, file size limit, read-only folder): the
+        previous exports are unchanged.
     """
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    if nav2_mode not in NAV2_MODES:
-        raise InputError(f"Nav2 map mode must be one of {sorted(NAV2_MODES)}, got {nav2_mode!r}")
-    if route is not None:
-        parse_route(route)
-    paths = _export_paths(
-        out, nav2_mode, route=route is not None, pictures=pictures, overwrite=overwrite
-    )
     exporter = _Exporter(
         costmap=costmap,
         route=route,
-        paths=paths,
+        paths=_export_paths(out, nav2_mode, route=route, pictures=pictures, overwrite=overwrite),
         stack=stack,
         image=image,
         site_crs=_projected_crs(crs, costmap),
@@ -242,29 +261,29 @@ def export_all(
         title=title,
         attribution=attribution,
         pictures=pictures,
-        overwrite=overwrite,
     )
-    written = exporter.write()
+    with StagedOutputs(out, "exports") as staging:
+        written = staging.commit(exporter.write(staging.path), overwrite=overwrite)
     log.info("wrote %d export files into %s", len(written), out)
     return written
 
 
 @dataclass
 class _Exporter:
-    """The files of one :func:`export_all` call, written in turn.
+    """The files of one :func:`export_all` call, written in turn into a staging folder.
 
     Attributes
     ----------
     costmap, route
         What is exported (see :func:`export_all`).
     paths : dict of str to Path
-        Where, from :func:`_export_paths`.
+        Where (from :func:`_export_paths`); :meth:`write` moves them into its folder.
     stack, image, site_crs, nav2_mode, cost_range, lethal_cost, frame, title, attribution
         The options of :func:`export_all`, checked (``site_crs`` from :func:`_projected_crs`).
-    pictures, overwrite : bool
+    pictures : bool
         See :func:`export_all`.
     written : dict of str to Path
-        Each file, as soon as it is written (what a failure removes).
+        Each file, as soon as it is written.
     """
 
     costmap: Raster
@@ -280,28 +299,23 @@ class _Exporter:
     title: str
     attribution: str | None
     pictures: bool
-    overwrite: bool
+    overwrite: bool = True  # the staging folder starts empty
     written: dict[str, Path] = field(default_factory=dict)
 
-    def write(self) -> dict[str, Path]:
-        """Write every file; on any failure remove those written, then re-raise.
+    def write(self, folder: Path) -> dict[str, Path]:
+        """Write every file into ``folder`` (a staging folder: a failure leaves it to go).
 
         Returns
         -------
         dict of str to Path
-            What was written (see :func:`export_all`).
+            What was written (see :func:`export_all`), in ``folder``.
         """
-        try:
-            self._costmap_files()
-            if self.route is not None:
-                self._route_files(self.route)
-            if self.pictures:
-                self._pictures()
-        except BaseException:
-            # Nothing half-written: remove what this call wrote, so a rerun starts clean.
-            for p in self.written.values():
-                p.unlink(missing_ok=True)
-            raise
+        self.paths = {k: folder / p.name for k, p in self.paths.items()}
+        self._costmap_files()
+        if self.route is not None:
+            self._route_files(self.route)
+        if self.pictures:
+            self._pictures()
         return self.written
 
     def _costmap_files(self) -> None:

@@ -1,22 +1,100 @@
-"""Atomic output files: write to a temporary name beside the target, then rename.
+"""Atomic outputs: one file (temporary name, then rename) or a set of files (a staging folder).
 
-A failure while writing leaves no partial output behind, and an existing file
-is only replaced when the caller allows it.
+:func:`atomic_path` writes one file under a hidden temporary name beside the target and
+renames it over the target only when the write succeeded, so a failure leaves the previous
+file as it was. :class:`StagedOutputs` does the same for a set of files: they are written
+into a hidden staging folder beside their destination and :meth:`StagedOutputs.commit`
+renames each one into place at the end (on POSIX a rename over an existing file is atomic
+per file; a crash *during* the swap, which takes microseconds, can leave a mix of old and new
+files that are each complete, which is why a caller records the new set only after
+:meth:`~StagedOutputs.commit` returned).
+
+Temporary names
+---------------
+A temporary file is ``.<name>.<pid>-<host>-<random>.tmp<suffix>`` (``<suffix>`` is the
+target's, so drivers that choose a format by extension still work; GDAL and SQLite may add
+``.aux.xml`` or ``-journal`` beside it), a staging folder
+``.<name>.<pid>-<host>-<random>.tmp``. ``<host>`` is a short hash of the host name. The pid
+says whose it is: :func:`remove_stale_temporaries` removes those whose process (on this
+host) is no longer alive, and never one of a live process (nor of another host: a shared
+network folder keeps those). Older versions wrote ``.<name>.<random>.tmp<suffix>`` (no pid);
+those are removed when older than the current process and for a file Trailblazer writes
+there (the target of a write, a site's outputs). The first atomic write of a process into a
+folder sweeps it; ``trailblazer run`` sweeps the site's folders on every run.
+
+Signals
+-------
+Ctrl-C (``KeyboardInterrupt``) unwinds like any exception and removes the temporaries.
+While one exists, SIGTERM and SIGHUP (when their handler is the default, which kills the
+process without any clean-up) get a handler that removes this process's temporaries and
+then terminates the process by the same signal. :func:`deferred_signals` holds SIGINT,
+SIGTERM and SIGHUP during a commit, so a signal lands before or after the swap, not inside.
+Only SIGKILL or a power cut can leave temporaries or a half-done swap; the next run cleans
+the former and redoes the latter.
+
+Write failures
+--------------
+A full disk, a file size limit (``ulimit -f``), a read-only file system or a permission
+refused while writing raises :class:`~trailblazer.errors.OutputWriteError` naming the file
+and the cause in words, however the writing library reported it (GDAL, for one, only logs
+a failed write and leaves a truncated file: the size limit and the disk's free space are
+checked before a file is renamed into place).
 """
 
 from __future__ import annotations
 
 import contextlib
+import errno
+import hashlib
 import os
+import re
+import shutil
+import signal
+import socket
+import sys
 import tempfile
-from collections.abc import Iterator
+import threading
+import time
+from collections.abc import Callable, Collection, Iterator, Mapping
 from pathlib import Path
+from types import FrameType, TracebackType
+from typing import Any
 
-from trailblazer.errors import InputFileError, OutputExistsError
+from trailblazer.errors import InputFileError, OutputExistsError, OutputWriteError, TrailblazerError
 
-__all__ = ["atomic_path", "check_output"]
+if sys.platform != "win32":
+    import resource
+
+__all__ = [
+    "StagedOutputs",
+    "atomic_path",
+    "check_output",
+    "deferred_signals",
+    "remove_stale_temporaries",
+    "write_failure",
+]
+
+#: When this process started (as far as this module knows): older legacy temporaries are stale.
+_PROCESS_START = time.time()
+_HOST = hashlib.sha256(socket.gethostname().encode()).hexdigest()[:8]
+_TMP_RE = re.compile(
+    r"^\.(?P<name>.+)\.(?P<pid>\d+)-(?P<host>[0-9a-f]{8})-[a-z0-9_]{8}\.tmp(\..*)?$"
+)
+_LEGACY_RE = re.compile(r"^\.(?P<name>.+)\.[a-z0-9_]{8}\.tmp(\..*)?$")
+#: What GDAL and SQLite may write beside a temporary file.
+_SIDECARS = ("", ".aux.xml", "-journal", "-wal", "-shm")
+#: How far below the file size limit a failed write's file may stop (a GDAL or SQLite block).
+_BLOCK_MARGIN = 1 << 16
+_TERMINATING = tuple(getattr(signal, s) for s in ("SIGTERM", "SIGHUP") if hasattr(signal, s))
+_DEFERRED = {signal.SIGINT, *_TERMINATING}
+
+_tracked: set[str] = set()  # this process's temporaries (files and staging folders)
+_tracked_lock = threading.Lock()
+#: Folders this process swept, with the older versions' temporaries found there, by file name.
+_legacy_seen: dict[str, dict[str, list[Path]]] = {}
 
 
+# ------------------------------------------------------------------------------ checks
 def check_output(path: str | os.PathLike[str], overwrite: bool = False) -> Path:
     """Validate an output path before any work is done.
 
@@ -38,12 +116,322 @@ def check_output(path: str | os.PathLike[str], overwrite: bool = False) -> Path:
     return p
 
 
+# ----------------------------------------------------------------------------- signals
+@contextlib.contextmanager
+def deferred_signals() -> Iterator[None]:
+    """Hold SIGINT, SIGTERM and SIGHUP until the block has run (then they are delivered).
+
+    For short critical sections such as renaming a set of files into place; a no-op where
+    the platform has no signal masks. Only the calling thread's mask changes.
+
+    Examples
+    --------
+    >>> with deferred_signals():
+    ...     pass
+    """
+    if not hasattr(signal, "pthread_sigmask"):  # pragma: no cover - not POSIX
+        yield
+        return
+    old = signal.pthread_sigmask(signal.SIG_BLOCK, _DEFERRED)
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, old)
+
+
+def _on_terminate(signum: int, frame: FrameType | None) -> None:
+    """Remove this process's temporaries, then die of the signal as without this handler."""
+    for p in list(_tracked):
+        _remove_temporary(Path(p))
+    signal.signal(signum, signal.SIG_DFL)
+    os.kill(os.getpid(), signum)
+    raise SystemExit(128 + signum)  # pragma: no cover - only if the signal did not kill us
+
+
+def _track(p: Path) -> None:
+    """Remember a temporary; install the SIGTERM/SIGHUP clean-up where they would just kill."""
+    with _tracked_lock:
+        _tracked.add(str(p))
+        if threading.current_thread() is not threading.main_thread():
+            return
+        for sig in _TERMINATING:
+            if signal.getsignal(sig) is signal.SIG_DFL:
+                signal.signal(sig, _on_terminate)
+
+
+def _untrack(p: Path) -> None:
+    """Forget a temporary; with none left, give SIGTERM/SIGHUP their default back."""
+    with _tracked_lock:
+        _tracked.discard(str(p))
+        if _tracked or threading.current_thread() is not threading.main_thread():
+            return
+        for sig in _TERMINATING:
+            if signal.getsignal(sig) is _on_terminate:
+                signal.signal(sig, signal.SIG_DFL)
+
+
+def _remove_temporary(p: Path) -> None:
+    """Remove a temporary file (and what GDAL or SQLite put beside it) or staging folder."""
+    if p.is_dir() and not p.is_symlink():
+        shutil.rmtree(p, ignore_errors=True)
+        return
+    for extra in _SIDECARS:
+        with contextlib.suppress(OSError):
+            Path(str(p) + extra).unlink(missing_ok=True)
+
+
+def _temporary_prefix(name: str) -> str:
+    return f".{name}.{os.getpid()}-{_HOST}-"
+
+
+# ----------------------------------------------------------------------- stale clean-up
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except OSError:  # EPERM: alive, another user's
+        return True
+    return True
+
+
+def _stale_entry(entry: os.DirEntry[str]) -> tuple[bool, str | None]:
+    """``(stale, legacy_name)`` of a folder entry.
+
+    ``stale``: a temporary of a process of this host that is no longer alive (never this
+    process's). ``legacy_name``: for an older version's temporary (no pid) older than this
+    process, the name of the file it was for; None otherwise.
+    """
+    if not entry.name.startswith(".") or ".tmp" not in entry.name:
+        return False, None
+    m = _TMP_RE.match(entry.name)
+    if m is not None:
+        pid = int(m["pid"])
+        return m["host"] == _HOST and pid != os.getpid() and not _pid_alive(pid), None
+    legacy = _LEGACY_RE.match(entry.name)
+    if legacy is None:
+        return False, None
+    try:
+        old = entry.stat(follow_symlinks=False).st_mtime < _PROCESS_START
+    except OSError:
+        return False, None
+    return False, legacy["name"] if old else None
+
+
+def _scan(folder: str | os.PathLike[str]) -> tuple[list[Path], dict[str, list[Path]]]:
+    """Stale temporaries of ``folder``, and older versions' ones by the file they were for."""
+    stale: list[Path] = []
+    legacy: dict[str, list[Path]] = {}
+    try:
+        entries = list(os.scandir(folder))
+    except OSError:
+        return stale, legacy
+    for entry in entries:
+        is_stale, legacy_name = _stale_entry(entry)
+        if is_stale:
+            stale.append(Path(entry.path))
+        elif legacy_name is not None:
+            legacy.setdefault(legacy_name, []).append(Path(entry.path))
+    return stale, legacy
+
+
+def remove_stale_temporaries(
+    folder: str | os.PathLike[str], legacy_names: Collection[str] = ()
+) -> list[Path]:
+    """Remove the temporaries in ``folder`` that interrupted processes left behind.
+
+    A temporary (file or staging folder, see the module doc) is stale when its process, on
+    this host, is no longer alive. Those of live processes, of other hosts (a shared network
+    folder) and of this process are kept. An older version's temporary (no pid in its name)
+    is removed when it is older than the current process and was for a file named in
+    ``legacy_names`` (so that another program's hidden files are never taken for one).
+
+    Returns
+    -------
+    list of Path
+        What was removed.
+
+    Examples
+    --------
+    >>> import tempfile, pathlib
+    >>> d = pathlib.Path(tempfile.mkdtemp())
+    >>> _ = (d / ".out.tif.999999999-00000000-abcdefgh.tmp.tif").write_text("x")
+    >>> remove_stale_temporaries(d)  # another host's: kept
+    []
+    """
+    stale, legacy = _scan(folder)
+    removed = stale + [p for name in legacy_names for p in legacy.get(name, [])]
+    for p in removed:
+        _remove_temporary(p)
+    return removed
+
+
+def _sweep(folder: Path, name: str) -> None:
+    """Remove the stale temporaries of ``folder`` (scanned once per process) and of ``name``."""
+    key = str(folder.resolve())
+    if key not in _legacy_seen:
+        stale, _legacy_seen[key] = _scan(folder)
+        for p in stale:
+            _remove_temporary(p)
+    for p in _legacy_seen[key].pop(name, []):
+        _remove_temporary(p)
+
+
+# ------------------------------------------------------------------------ write failures
+_PLAIN: dict[int, tuple[str, str]] = {
+    errno.ENOSPC: (
+        "the disk is full",
+        "free some space or choose an output folder on another disk",
+    ),
+    errno.EDQUOT: ("the disk quota is used up", "free some space or ask for a larger quota"),
+    errno.EFBIG: (
+        "the file size limit was reached",
+        "raise the limit (ulimit -f unlimited) or write less (a coarser resolution, a smaller "
+        "area)",
+    ),
+    errno.EROFS: ("the file system is read-only", "choose a writable output folder"),
+    errno.EACCES: ("permission was denied", "check the folder's permissions or choose another"),
+    errno.EPERM: ("the operation was not permitted", "check the folder's permissions"),
+}
+
+
+def _chain(exc: BaseException) -> Iterator[BaseException]:
+    seen: set[int] = set()
+    e: BaseException | None = exc
+    while e is not None and id(e) not in seen:
+        seen.add(id(e))
+        yield e
+        e = e.__cause__ or e.__context__
+
+
+def _size_limit() -> int | None:
+    if sys.platform == "win32":  # pragma: no cover - no file size limits there
+        return None
+    soft, _ = resource.getrlimit(resource.RLIMIT_FSIZE)
+    return None if soft == resource.RLIM_INFINITY else int(soft)
+
+
+def _probe_cause(folder: Path, files: list[Path], margin: int = 0) -> int | None:
+    """Why writes in ``folder`` fail, judged from the limits and the disk; None if it looks fine.
+
+    ``margin``: a file counts as at the size limit from ``limit - margin`` bytes on (a write
+    past the limit at a block's offset leaves the file short of it).
+    """
+    limit = _size_limit()
+    for f in files:
+        with contextlib.suppress(OSError):
+            if limit is not None and f.stat().st_size >= limit - margin:
+                return errno.EFBIG
+    if sys.platform == "win32":  # pragma: no cover - no statvfs there
+        return None
+    try:
+        st = os.statvfs(folder)
+    except OSError:
+        return None
+    if st.f_flag & os.ST_RDONLY:
+        return errno.EROFS
+    free = st.f_bfree if os.geteuid() == 0 else st.f_bavail  # root may use the reserve
+    return errno.ENOSPC if st.f_blocks and free == 0 else None
+
+
+def _failure_code(exc: BaseException, folder: Path, files: list[Path]) -> int | None:
+    for e in _chain(exc):
+        if isinstance(e, OSError) and e.errno in _PLAIN:
+            return e.errno
+    probed = _probe_cause(folder, files, margin=_BLOCK_MARGIN)
+    if probed is not None:
+        return probed
+    texts = " ".join(str(e) for e in _chain(exc)).lower()
+    if "database or disk is full" in texts:
+        return errno.ENOSPC
+    return next((c for c in _PLAIN if os.strerror(c).lower() in texts), None)
+
+
+def write_failure(
+    exc: BaseException, target: str | os.PathLike[str], files: list[Path] | None = None
+) -> OutputWriteError | None:
+    """The :class:`OutputWriteError` for a failed write of ``target``, or None if not one.
+
+    A write failure is an ``OSError`` with errno ENOSPC, EDQUOT, EFBIG, EROFS, EACCES or
+    EPERM anywhere in the exception's chain, or any exception (GDAL's "Write failed", a
+    GeoPackage's SQLite error) while one of ``files`` reached the file size limit or the
+    disk is full or read-only. Interrupts and Trailblazer's own errors are never one.
+
+    Examples
+    --------
+    >>> import errno
+    >>> e = write_failure(OSError(errno.ENOSPC, "No space left on device"), "/data/out.tif")
+    >>> print(e)  # doctest: +ELLIPSIS
+    /data/out.tif: cannot write the file: the disk is full (No space left on device); ...
+    """
+    if not isinstance(exc, Exception) or isinstance(exc, TrailblazerError):
+        return None
+    target = Path(target)
+    code = _failure_code(exc, target.parent if str(target.parent) else Path("."), files or [])
+    if code is None:
+        return None
+    cause, todo = _PLAIN[code]
+    detail = os.strerror(code)
+    if code == errno.EFBIG and (limit := _size_limit()) is not None:
+        detail += f", {limit} bytes"
+    err = OutputWriteError(
+        f"{target}: cannot write the file: {cause} ({detail}); the previous outputs are "
+        f"unchanged. To fix it: {todo}"
+    )
+    err.errno = code
+    return err
+
+
+def _raise_write_failure(exc: BaseException, target: Path, files: list[Path]) -> None:
+    """Raise :func:`write_failure`'s error from ``exc`` if it is one (else return)."""
+    failure = write_failure(exc, target, files)
+    if failure is not None:
+        raise failure from exc
+
+
+def _check_written(tmp: Path, folder: Path) -> None:
+    """Raise when a write that reported success may have been cut short (limit, full disk).
+
+    Raises
+    ------
+    OSError
+        EFBIG, ENOSPC or EROFS (turned into :class:`OutputWriteError` by the caller).
+    """
+    code = _probe_cause(folder, [Path(str(tmp) + s) for s in _SIDECARS])
+    if code is not None:
+        raise OSError(code, os.strerror(code), str(tmp))
+
+
+# ---------------------------------------------------------------------------- one file
+def _new_temporary(folder: Path, target: Path) -> Path:
+    with deferred_signals():  # no signal between creating it and tracking it
+        try:
+            fd, tmp_name = tempfile.mkstemp(
+                prefix=_temporary_prefix(target.name), suffix=f".tmp{target.suffix}", dir=folder
+            )
+        except OSError as exc:
+            _raise_write_failure(exc, target, [])
+            raise
+        os.close(fd)
+        tmp = Path(tmp_name)
+        _track(tmp)
+    return tmp
+
+
 @contextlib.contextmanager
 def atomic_path(path: str | os.PathLike[str], overwrite: bool = False) -> Iterator[Path]:
     """Yield a temporary path in the target's folder; rename it to ``path`` on success.
 
-    The temporary file keeps the target's suffix, so drivers that choose a
-    format by extension (GDAL, matplotlib) still work.
+    The temporary file keeps the target's suffix, so drivers that choose a format by
+    extension (GDAL, matplotlib) still work. On any failure, or SIGTERM, it is removed and
+    the target is left as it was; write failures raise :class:`OutputWriteError`.
+
+    Raises
+    ------
+    OutputExistsError
+        If the target exists (or appears while writing) and ``overwrite`` is false.
+    OutputWriteError
+        If the file cannot be written (disk full, file size limit, read-only folder).
 
     Examples
     --------
@@ -51,28 +439,143 @@ def atomic_path(path: str | os.PathLike[str], overwrite: bool = False) -> Iterat
     >>> d = pathlib.Path(tempfile.mkdtemp())
     >>> with atomic_path(d / "out.txt") as tmp:
     ...     _ = tmp.write_text("hello")
-    >>> (d / "out.txt").read_text()
-    'hello'
+    >>> (d / "out.txt").read_text(), [p.name for p in d.iterdir()]
+    ('hello', ['out.txt'])
     """
     target = check_output(path, overwrite)
-    fd, tmp_name = tempfile.mkstemp(
-        prefix=f".{target.name}.",
-        suffix=f".tmp{target.suffix}",
-        dir=target.parent if str(target.parent) else ".",
-    )
-    os.close(fd)
-    tmp = Path(tmp_name)
+    folder = target.parent if str(target.parent) else Path(".")
+    _sweep(folder, target.name)
+    tmp = _new_temporary(folder, target)
     try:
-        yield tmp
-        if not overwrite and target.exists():
-            raise OutputExistsError(f"{target}: output appeared while writing")
-        if tmp.exists():
-            # mkstemp makes the file private (0600); give it the usual umask-based mode.
-            umask = os.umask(0)
-            os.umask(umask)
-            os.chmod(tmp, 0o666 & ~umask)
-        os.replace(tmp, target)
+        try:
+            yield tmp
+            if tmp.exists():
+                _check_written(tmp, folder)
+                # mkstemp makes the file private (0600); give it the usual umask-based mode.
+                umask = os.umask(0)
+                os.umask(umask)
+                os.chmod(tmp, 0o666 & ~umask)
+            if not overwrite and target.exists():
+                raise OutputExistsError(f"{target}: output appeared while writing")
+            os.replace(tmp, target)
+        except Exception as exc:
+            _raise_write_failure(exc, target, [Path(str(tmp) + s) for s in _SIDECARS])
+            raise
     finally:
-        for leftover in (tmp, Path(str(tmp) + ".aux.xml")):
-            with contextlib.suppress(FileNotFoundError):
-                leftover.unlink()
+        _remove_temporary(tmp)
+        _untrack(tmp)
+
+
+# ---------------------------------------------------------------------------- a set of files
+class StagedOutputs:
+    """A hidden staging folder beside ``dest``; :meth:`commit` renames its files into ``dest``.
+
+    Use it as a context manager: files are written into :attr:`path`, then committed; the
+    folder and whatever is left in it are removed on leaving (also after a failure, Ctrl-C
+    or SIGTERM), so an uncommitted set never touches ``dest``.
+
+    Parameters
+    ----------
+    dest : path-like
+        Where the files go (created if missing); the staging folder is made inside it, so
+        both are on the same file system and a rename moves a file without copying.
+    name : str
+        Names the staging folder (``.<name>.<pid>-<host>-<random>.tmp``).
+
+    Examples
+    --------
+    >>> import tempfile, pathlib
+    >>> d = pathlib.Path(tempfile.mkdtemp())
+    >>> with StagedOutputs(d, "exports") as stage:
+    ...     _ = (stage.path / "a.txt").write_text("a")
+    ...     final = stage.commit({"a": stage.path / "a.txt"})
+    >>> final["a"].read_text(), sorted(p.name for p in d.iterdir())
+    ('a', ['a.txt'])
+    """
+
+    def __init__(self, dest: str | os.PathLike[str], name: str = "outputs") -> None:
+        self.dest = Path(dest)
+        self.name = name
+        self._path: Path | None = None
+
+    @property
+    def path(self) -> Path:
+        """The staging folder (only inside the ``with`` block)."""
+        if self._path is None:
+            raise RuntimeError("StagedOutputs.path is only there inside its `with` block")
+        return self._path
+
+    def __enter__(self) -> StagedOutputs:
+        try:
+            self.dest.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            _raise_write_failure(exc, self.dest, [])
+            raise InputFileError(self.dest, f"cannot create the folder ({exc.strerror})") from exc
+        _sweep(self.dest, self.name)
+        with deferred_signals():
+            try:
+                self._path = Path(
+                    tempfile.mkdtemp(
+                        prefix=_temporary_prefix(self.name), suffix=".tmp", dir=self.dest
+                    )
+                )
+            except OSError as exc:
+                _raise_write_failure(exc, self.dest / self.name, [])
+                raise
+            _track(self._path)
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        if self._path is not None:
+            _remove_temporary(self._path)
+            _untrack(self._path)
+            self._path = None
+
+    def commit(
+        self,
+        staged: Mapping[str, Path],
+        *,
+        overwrite: bool = True,
+        then: Callable[[dict[str, Path]], Any] | None = None,
+    ) -> dict[str, Path]:
+        """Rename staged files into :attr:`dest`; return their final paths by the same keys.
+
+        Parameters
+        ----------
+        staged : mapping of str to Path
+            Files directly inside :attr:`path`.
+        overwrite : bool
+            Replace existing files of the same names (checked for all before any is moved).
+        then : callable, optional
+            ``then(final_paths)`` runs right after the renames with signals still held, for
+            recording that the set is in place (a stage state file).
+
+        Raises
+        ------
+        OutputExistsError
+            If a file exists in ``dest`` and ``overwrite`` is false (nothing is moved).
+        OutputWriteError
+            If a rename fails for a write reason (then some files may be new, each whole).
+        """
+        final: dict[str, Path] = {}
+        for key, p in staged.items():
+            if Path(p).parent != self.path:
+                raise ValueError(f"{p} is not a file of the staging folder {self.path}")
+            final[key] = self.dest / Path(p).name
+            if not overwrite and final[key].exists():
+                raise OutputExistsError(f"{final[key]}: output exists (use --overwrite)")
+        with deferred_signals():
+            for key, p in staged.items():
+                try:
+                    os.replace(p, final[key])
+                except OSError as exc:
+                    _raise_write_failure(exc, final[key], [])
+                    raise
+            if then is not None:
+                then(final)
+        return final

@@ -39,6 +39,7 @@ Example::
 
 from __future__ import annotations
 
+import math
 import os
 import re
 import tomllib
@@ -48,7 +49,7 @@ from typing import Any
 
 from trailblazer.errors import ConfigError, InputFileError
 
-__all__ = ["SiteConfig", "load_site_config", "site_config_text"]
+__all__ = ["SiteConfig", "load_site_config", "parse_site_config", "site_config_text"]
 
 _SCHEMA: dict[str, dict[str, type | tuple[type, ...]]] = {
     "site": {
@@ -149,11 +150,32 @@ class _Reader:
         ------
         InputFileError
             If the file cannot be read or is not valid TOML.
+        ConfigError
+            If it is not UTF-8 text (the message names the byte offset and line).
         """
         try:
-            text = path.read_text(encoding="utf-8")
+            data = path.read_bytes()
         except OSError as exc:
             raise InputFileError(path, f"cannot read site config ({exc.strerror or exc})") from exc
+        try:
+            text = data.decode("utf-8")
+        except UnicodeDecodeError as exc:
+            line = data[: exc.start].count(b"\n") + 1
+            raise ConfigError(
+                f"{path}:{line}: not UTF-8 text: byte {exc.start} is 0x{data[exc.start]:02x} "
+                f"({exc.reason}); save the file as UTF-8"
+            ) from exc
+        return cls.parse(path, text)
+
+    @classmethod
+    def parse(cls, path: Path, text: str) -> _Reader:
+        """Parse a config's text (``path`` names it and anchors relative paths).
+
+        Raises
+        ------
+        InputFileError
+            If the text is not valid TOML.
+        """
         try:
             raw = tomllib.loads(text)
         except tomllib.TOMLDecodeError as exc:
@@ -202,8 +224,12 @@ def _check_schema(r: _Reader) -> None:
                 raise r.err(section, key, f"wrong type {type(value).__name__}")
 
 
-def _check_values(r: _Reader) -> float:
-    """Check the bounds, waypoints, Nav2 mode and resolution; return the resolution.
+def _finite(v: Any) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def _check_site_values(r: _Reader) -> float:
+    """Check the resolution and the bounds; return the resolution.
 
     Raises
     ------
@@ -214,23 +240,76 @@ def _check_values(r: _Reader) -> float:
     if "resolution" not in site:
         raise r.err(None, "site", "needs resolution = <metres>")
     bounds = site.get("bounds")
-    if bounds is not None and (
-        len(bounds) != 4 or not all(isinstance(b, (int, float)) for b in bounds)
-    ):
-        raise r.err("site", "bounds", "must be [minx, miny, maxx, maxy]")
-    wps = r.raw.get("route", {}).get("waypoints", [])
-    if not all(
-        isinstance(w, list) and len(w) == 2 and all(isinstance(c, (int, float)) for c in w)
-        for w in wps
-    ):
-        raise r.err("route", "waypoints", "must be a list of [x, y] pairs")
+    if bounds is not None and (len(bounds) != 4 or not all(_finite(b) for b in bounds)):
+        raise r.err("site", "bounds", "must be [minx, miny, maxx, maxy] (finite numbers)")
+    if bounds is not None and not (bounds[0] < bounds[2] and bounds[1] < bounds[3]):
+        raise r.err("site", "bounds", f"must have minx < maxx and miny < maxy, got {bounds}")
+    resolution = float(site["resolution"])
+    if not (math.isfinite(resolution) and resolution > 0):
+        raise r.err("site", "resolution", f"must be a positive number of metres, got {resolution}")
+    return resolution
+
+
+def _check_route_values(r: _Reader) -> None:
+    """Check the waypoints, the inflation radius and the snapping radius.
+
+    Raises
+    ------
+    ConfigError
+        For the first value out of its range (the message names the key and line).
+    """
+    route = r.raw.get("route", {})
+    wps = route.get("waypoints", [])
+    if not all(isinstance(w, list) and len(w) == 2 and all(_finite(c) for c in w) for w in wps):
+        raise r.err("route", "waypoints", "must be a list of [x, y] pairs (finite numbers)")
+    hints = {
+        "inflation_m": "the robot's radius in metres, 0 for none",
+        "snap_m": "how far a waypoint on an impassable cell may move, in metres",
+    }
+    for key, hint in hints.items():
+        if key in route and not (_finite(route[key]) and route[key] >= 0):
+            raise r.err("route", key, f"must be a number >= 0 ({hint}), got {route[key]}")
+
+
+def _check_values(r: _Reader) -> float:
+    """Check every value's range (see the helpers); return the resolution.
+
+    Raises
+    ------
+    ConfigError
+        For the first value out of its range (the message names the key and line).
+    """
+    resolution = _check_site_values(r)
+    _check_route_values(r)
     nav2_mode = r.raw.get("outputs", {}).get("nav2_mode", "raw")
     if nav2_mode not in ("raw", "scale", "trinary"):
         raise r.err("outputs", "nav2_mode", f"must be raw, scale or trinary, got {nav2_mode!r}")
-    resolution = float(site["resolution"])
-    if resolution <= 0:
-        raise r.err("site", "resolution", f"must be a positive number of metres, got {resolution}")
     return resolution
+
+
+def _out_dir(r: _Reader) -> Path:
+    """The output folder: inside the site folder when relative, anywhere when absolute.
+
+    Raises
+    ------
+    ConfigError
+        If the folder is empty or a relative path that leads out of the site folder.
+    """
+    value: str = r.raw.get("outputs", {}).get("dir", "out")
+    if not value.strip():
+        raise r.err("outputs", "dir", 'must name a folder ("out", or "." for the site folder)')
+    if Path(value).is_absolute():
+        return Path(value)
+    norm = os.path.normpath(value)
+    if norm == os.pardir or norm.startswith(os.pardir + os.sep):
+        site = r.path.parent.resolve()
+        raise r.err(
+            "outputs",
+            "dir",
+            f"{value!r} leads out of the site folder {site} (to {(site / norm).resolve()}); "
+            "use a folder inside it, or an absolute path to write elsewhere on purpose",
+        )
+    return (r.path.parent / value).resolve()
 
 
 def _model(r: _Reader) -> str:
@@ -252,14 +331,29 @@ def load_site_config(path: str | os.PathLike[str]) -> SiteConfig:
     InputFileError
         If the file is missing or is not valid TOML.
     ConfigError
-        For an unknown section or key, a value of the wrong type, or a named
-        input file that does not exist (the message names the key and line).
+        For text that is not UTF-8, an unknown section or key, a value of the wrong type or
+        out of range, an output folder leading out of the site folder, or a named input file
+        that does not exist (the message names the key and line).
     """
     p = Path(path)
-    r = _Reader.read(p)
+    return _validated(_Reader.read(p))
+
+
+def parse_site_config(text: str, path: str | os.PathLike[str]) -> SiteConfig:
+    """Validate a site config's text as :func:`load_site_config` would read it from ``path``.
+
+    Nothing is read from or written to ``path``: it names the config in messages and is
+    where relative paths start. Raises what :func:`load_site_config` raises.
+    """
+    return _validated(_Reader.parse(Path(path), text))
+
+
+def _validated(r: _Reader) -> SiteConfig:
+    """The :class:`SiteConfig` of a parsed config, every key and value checked."""
     _check_schema(r)
     resolution = _check_values(r)
     model = _model(r)
+    p = r.path
     raw = r.raw
     site = raw.get("site", {})
     inputs = raw.get("inputs", {})
@@ -286,10 +380,31 @@ def load_site_config(path: str | os.PathLike[str]) -> SiteConfig:
         waypoints_file=r.opt_file("route", "waypoints_file"),
         inflation_m=float(route.get("inflation_m", 0.0)),
         snap_m=float(route["snap_m"]) if "snap_m" in route else None,
-        out_dir=r.file("outputs", "dir", outputs.get("dir", "out"), must_exist=False),
+        out_dir=_out_dir(r),
         nav2_mode=outputs.get("nav2_mode", "raw"),
         raw=raw,
     )
+
+
+#: TOML basic-string escapes; other control characters are written as \uXXXX.
+_TOML_ESCAPES = {
+    "\\": "\\\\",
+    '"': '\\"',
+    "\b": "\\b",
+    "\t": "\\t",
+    "\n": "\\n",
+    "\f": "\\f",
+    "\r": "\\r",
+}
+
+
+def _toml_string(s: str) -> str:
+    """A TOML basic string holding ``s`` exactly (any character, control characters too)."""
+    out = (
+        _TOML_ESCAPES.get(ch, f"\\u{ord(ch):04x}" if ord(ch) < 0x20 or ord(ch) == 0x7F else ch)
+        for ch in s
+    )
+    return '"' + "".join(out) + '"'
 
 
 def _toml_value(v: Any) -> str:
@@ -298,15 +413,33 @@ def _toml_value(v: Any) -> str:
     if isinstance(v, (int, float)):
         return repr(float(v)) if isinstance(v, float) else str(v)
     if isinstance(v, (str, Path)):
-        return '"' + str(v).replace("\\", "\\\\").replace('"', '\\"') + '"'
+        return _toml_string(str(v))
     if isinstance(v, (list, tuple)):
         return "[" + ", ".join(_toml_value(x) for x in v) + "]"
     raise ConfigError(f"cannot write {type(v).__name__} to a site config")
 
 
+def _comment(line: str) -> str:
+    """A TOML comment line (control characters, which TOML refuses there, become ``?``)."""
+    return "# " + "".join(
+        "?" if (ord(ch) < 0x20 and ch != "\t") or ord(ch) == 0x7F else ch for ch in line
+    )
+
+
 def site_config_text(raw: dict[str, Any], header: str = "") -> str:
-    """TOML text of a site config's sections (the subset of TOML site configs use)."""
-    lines = [f"# {h}" for h in header.splitlines()] if header else []
+    """TOML text of a site config's sections (the subset of TOML site configs use).
+
+    Examples
+    --------
+    >>> print(site_config_text({"site": {"name": "two\\nlines", "resolution": 30.0}}, "a site"))
+    # a site
+    <BLANKLINE>
+    [site]
+    name = "two\\nlines"
+    resolution = 30.0
+    <BLANKLINE>
+    """
+    lines = [_comment(h) for h in header.splitlines()] if header else []
     for section in _SCHEMA:
         body = raw.get(section)
         if not body:

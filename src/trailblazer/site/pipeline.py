@@ -3,9 +3,19 @@
 ``init_site(folder, config)`` creates ``folder/site.toml``; ``run_site(folder)``
 runs the stages in order and skips a stage whose inputs have not changed since
 its last successful run (content hashes of its input files and settings, stored
-in ``<outputs>/.trailblazer/state.json``). Each stage writes its files
-atomically and the state is updated only after a stage succeeds, so a run that
-failed half-way continues cleanly next time.
+in ``<outputs>/.trailblazer/state.json``).
+
+Each stage is a transaction: it writes its files into a hidden staging folder
+beside their destination (:class:`~trailblazer.io.atomic.StagedOutputs`: the
+exports beside the outputs, the features, costmap and route beside the state),
+and only when all of them are written are they renamed into place, one rename
+per file, with Ctrl-C and SIGTERM held until the swap is done and the state
+records the stage. A failure, Ctrl-C or SIGTERM leaves the previous outputs as
+they were and no temporary files. A crash during the swap itself (SIGKILL, power
+loss) can leave a mix of old and new files, each complete; the state still
+records the old set, so the next run redoes the stage. Every run first removes
+temporaries that killed runs left (see
+:func:`~trailblazer.io.atomic.remove_stale_temporaries`).
 
 Every stage stays callable alone: they are the library functions behind
 ``trailblazer features``, ``costmap``, ``plan`` and ``export``.
@@ -23,14 +33,20 @@ from pathlib import Path
 from typing import Any
 
 from trailblazer import __version__
-from trailblazer.errors import InputFileError, OutputExistsError
+from trailblazer.errors import ConfigError, InputFileError, OutputExistsError, TrailblazerError
+from trailblazer.io.atomic import StagedOutputs, remove_stale_temporaries
 from trailblazer.io.crs import crs_from_user
 from trailblazer.io.geotiff import read_raster, write_raster
 from trailblazer.io.route_geojson import parse_route, read_route_geojson
 from trailblazer.io.waypoints import read_waypoints
 from trailblazer.models.files import resolve_model
 from trailblazer.models.predict import predict_costmap
-from trailblazer.site.config import SiteConfig, load_site_config, site_config_text
+from trailblazer.site.config import (
+    SiteConfig,
+    load_site_config,
+    parse_site_config,
+    site_config_text,
+)
 from trailblazer.site.defaults import demo_config_raw
 from trailblazer.site.state import file_digest, load_state, save_state, stage_key, write_text
 from trailblazer.stack import FeatureInputs, build_feature_stack, site_grid
@@ -108,8 +124,15 @@ def init_site(
         cfg = load_site_config(config)
         raw = _absolute_raw(cfg)
         header = f"Trailblazer site, from {cfg.path}"
-    write_text(target, site_config_text(raw, header=header), overwrite=overwrite)
-    load_site_config(target)  # what we wrote must read back
+    text = site_config_text(raw, header=header)
+    try:  # what we write must read back: check before anything is written
+        parse_site_config(text, target)
+    except TrailblazerError as exc:
+        raise ConfigError(
+            f"{target}: not written: the config made from {config or 'the demo site'} does not "
+            f"load ({exc}); fix that config, or report this if it loads on its own"
+        ) from exc
+    write_text(target, text, overwrite=overwrite)
     return target
 
 
@@ -132,7 +155,7 @@ def _absolute_raw(cfg: SiteConfig) -> dict[str, Any]:
 
 
 # ------------------------------------------------------------------------- stages
-def _stage_features(cfg: SiteConfig, work: Path) -> dict[str, Path]:
+def _stage_features(cfg: SiteConfig, folder: Path) -> dict[str, Path]:
     inputs = FeatureInputs(
         lidar=cfg.lidar,
         dem=cfg.dem,
@@ -144,13 +167,13 @@ def _stage_features(cfg: SiteConfig, work: Path) -> dict[str, Path]:
     )
     grid = site_grid(inputs, cfg.resolution, cfg.crs, cfg.bounds, cfg.bounds_crs)
     stack = build_feature_stack(inputs, grid)
-    return {"features": write_raster(stack, work / "features.tif", overwrite=True)}
+    return {"features": write_raster(stack, folder / "features.tif", overwrite=True)}
 
 
-def _stage_costmap(cfg: SiteConfig, work: Path, features: Path) -> dict[str, Path]:
+def _stage_costmap(cfg: SiteConfig, folder: Path, features: Path) -> dict[str, Path]:
     stack = read_raster(features)
     costmap = predict_costmap(stack, model=_model_name(cfg))
-    return {"costmap": write_raster(costmap, work / "costmap.tif", overwrite=True)}
+    return {"costmap": write_raster(costmap, folder / "costmap.tif", overwrite=True)}
 
 
 def _model_name(cfg: SiteConfig) -> str | None:
@@ -167,7 +190,7 @@ def _route_waypoints(cfg: SiteConfig) -> tuple[Any, Any]:
     return np.asarray(cfg.waypoints, dtype=np.float64), cfg.waypoints_crs
 
 
-def _stage_route(cfg: SiteConfig, work: Path, costmap_path: Path) -> dict[str, Path]:
+def _stage_route(cfg: SiteConfig, folder: Path, costmap_path: Path) -> dict[str, Path]:
     from trailblazer.export.route import write_route_geojson
     from trailblazer.planning.inflation import inflate
     from trailblazer.planning.route import plan_route
@@ -177,11 +200,11 @@ def _stage_route(cfg: SiteConfig, work: Path, costmap_path: Path) -> dict[str, P
         costmap = inflate(costmap, cfg.inflation_m)
     xy, crs = _route_waypoints(cfg)
     route = plan_route(costmap, xy, crs=crs, snap_radius_m=cfg.snap_m)
-    return {"route": write_route_geojson(route, work / "route.geojson", overwrite=True)}
+    return {"route": write_route_geojson(route, folder / "route.geojson", overwrite=True)}
 
 
 def _stage_exports(
-    cfg: SiteConfig, features: Path, costmap_path: Path, route_path: Path | None
+    cfg: SiteConfig, folder: Path, features: Path, costmap_path: Path, route_path: Path | None
 ) -> dict[str, Path]:
     from trailblazer.export.bundle import export_all
 
@@ -190,7 +213,7 @@ def _stage_exports(
     route = read_route_geojson(route_path) if route_path is not None else None
     written = export_all(
         costmap,
-        cfg.out_dir,
+        folder,
         route,
         stack=stack,
         nav2_mode=cfg.nav2_mode,  # type: ignore[arg-type]
@@ -258,8 +281,14 @@ class _Stages:
         )
         return outputs if fresh else None
 
-    def run(self, name: str, key: str, fn: Callable[[], dict[str, Path]]) -> dict[str, Path]:
+    def run(
+        self, name: str, key: str, dest: Path, fn: Callable[[Path], dict[str, Path]]
+    ) -> dict[str, Path]:
         """Run stage ``name`` (``fn`` writes its files) unless it is fresh; return its outputs.
+
+        The stage is a transaction: ``fn(folder)`` writes into a staging folder beside
+        ``dest``; its files are renamed into ``dest`` only when it returned, and the state
+        records them right after, with signals held (see the module doc).
 
         Parameters
         ----------
@@ -267,12 +296,16 @@ class _Stages:
             One of :data:`STAGES`.
         key : str
             Hash of the stage's inputs (:func:`~trailblazer.site.state.stage_key`).
+        dest : Path
+            The folder the stage's files go to.
         fn : callable
-            Runs the stage, returns its output files by name.
+            ``fn(folder)`` runs the stage, writes its files directly into ``folder`` and
+            returns them by name.
 
         Returns
         -------
         dict of str to Path
+            The stage's files in ``dest``.
         """
         outputs = self._fresh(name, key)
         if outputs is not None:
@@ -284,18 +317,28 @@ class _Stages:
             if self.on_stage:
                 self.on_stage(name, "run")
             t0 = time.perf_counter()
-            outputs = fn()
+            with StagedOutputs(dest, name) as staging:
+                staged = fn(staging.path)
+                hashes = {k: file_digest(v) for k, v in staged.items()}
+                outputs = staging.commit(
+                    staged, then=lambda final: self._record(name, key, final, hashes)
+                )
             self.timings[name] = time.perf_counter() - t0
-            self.state[name] = {
-                "key": key,
-                "outputs": {k: str(v) for k, v in outputs.items()},
-                "hashes": {k: file_digest(v) for k, v in outputs.items()},
-            }
-            save_state(self.state_path, self.state)
             self.result.ran.append(name)
             log.info("%s: done in %.1f s", name, self.timings[name])
         self.result.outputs.update(outputs)
         return outputs
+
+    def _record(
+        self, name: str, key: str, outputs: dict[str, Path], hashes: dict[str, str]
+    ) -> None:
+        """Record in the state file that stage ``name`` produced ``outputs``."""
+        self.state[name] = {
+            "key": key,
+            "outputs": {k: str(v) for k, v in outputs.items()},
+            "hashes": hashes,
+        }
+        save_state(self.state_path, self.state)
 
 
 def _work_dir(out: Path) -> Path:
@@ -315,6 +358,22 @@ def _work_dir(out: Path) -> Path:
     work = out / _STATE_DIR
     work.mkdir(exist_ok=True)
     return work
+
+
+def _remove_leftovers(out: Path, work: Path, state: dict[str, Any]) -> None:
+    """Remove the temporaries and staging folders that killed runs left in the site's folders."""
+    from trailblazer.export.bundle import EXPORT_NAMES
+
+    names = {"features.tif", "costmap.tif", "route.geojson", "state.json", "costmap_nav2.pgm"}
+    names |= {"costmap_nav2.png", *EXPORT_NAMES.values()}
+    names |= {Path(v).name for st in state.values() for v in st.get("outputs", {}).values()}
+    removed = remove_stale_temporaries(out, names) + remove_stale_temporaries(work, names)
+    if removed:
+        log.info(
+            "removed %d temporary file(s) an interrupted run left: %s",
+            len(removed),
+            ", ".join(str(p) for p in removed),
+        )
 
 
 def _features_key(cfg: SiteConfig) -> str:
@@ -368,25 +427,28 @@ def run_site(
     work = _work_dir(out)
     result = SiteRun(config=cfg)
     stages = _Stages(work / "state.json", result, force, on_stage)
-    feats = stages.run("features", _features_key(cfg), lambda: _stage_features(cfg, work))[
-        "features"
-    ]
+    _remove_leftovers(out, work, stages.state)
+    feats = stages.run(
+        "features", _features_key(cfg), work, lambda folder: _stage_features(cfg, folder)
+    )["features"]
     model_path = resolve_model(_model_name(cfg))
     cost = stages.run(
         "costmap",
         stage_key({"model": cfg.model}, [feats, model_path], __version__),
-        lambda: _stage_costmap(cfg, work, feats),
+        work,
+        lambda folder: _stage_costmap(cfg, folder, feats),
     )["costmap"]
     route_path: Path | None = None
     if cfg.waypoints or cfg.waypoints_file is not None:
         route_path = stages.run(
-            "route", _route_key(cfg, cost), lambda: _stage_route(cfg, work, cost)
+            "route", _route_key(cfg, cost), work, lambda folder: _stage_route(cfg, folder, cost)
         )["route"]
     ex_files = [feats, cost] + ([route_path] if route_path else [])
     stages.run(
         "exports",
         stage_key({"nav2_mode": cfg.nav2_mode, "out": str(out)}, ex_files, __version__),
-        lambda: _stage_exports(cfg, feats, cost, route_path),
+        out,
+        lambda folder: _stage_exports(cfg, folder, feats, cost, route_path),
     )
     result.summary = _summary(cfg, result, stages.timings, route_path)
     return result
