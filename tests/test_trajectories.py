@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import gzip
 import itertools
+import re
 from pathlib import Path
 
 import numpy as np
@@ -56,7 +57,7 @@ def _grid(size_m: float = 3000.0, res: float = 30.0) -> GridSpec:
 def _centre_distance_cells(cells: np.ndarray, grid: GridSpec, line: shapely.Geometry) -> np.ndarray:
     """Distance (in cells) of each cell's centre to a line in grid coordinates."""
     x, y = grid.xy(cells[:, 0], cells[:, 1])
-    return shapely.distance(shapely.points(x, y), line) / grid.res[0]
+    return np.asarray(shapely.distance(shapely.points(x, y), line)) / grid.res[0]
 
 
 def _assert_valid(cells: np.ndarray, grid: GridSpec) -> None:
@@ -171,6 +172,79 @@ def test_fixes_off_the_grid_are_dropped(tmp_path: Path) -> None:
     assert traj.cells[0].tolist() == [row, 0]  # enters at the west edge
     assert traj.cells[-1, 1] == grid.shape[1] - 1  # leaves at the east edge
     assert (traj.cells[:, 0] == row).all()
+
+
+# ------------------------------------------------- cleaning says what it dropped
+def test_all_fixes_too_fast_names_the_rule_the_speed_and_the_setting(tmp_path: Path) -> None:
+    x, y, t = _walk(60, speed=25.0, dt=1.0)  # a car at 25 m/s, but max speed set to 5 m/s
+    lon, lat = _lonlat(x, y)
+    p = _write_gpx(tmp_path / "car.gpx", lon, lat, t)
+    with pytest.raises(InputFileError) as exc:
+        tj.gpx_trajectories(read_gpx(p), _grid(), max_speed_mps=5.0)
+    msg = str(exc.value)
+    assert str(p) in msg
+    assert "59 implying a speed over max_speed_mps = 5 m/s" in msg
+    assert re.search(r"highest implied speed is (2\d|3\d)\.\d m/s", msg)
+    assert "raise the maximum speed" in msg
+
+
+def test_track_off_the_grid_names_both_extents(tmp_path: Path) -> None:
+    x, y, t = _walk(50)
+    lon, lat = _lonlat(x + 20_000.0, y)  # 20 km east of the site
+    p = _write_gpx(tmp_path / "elsewhere.gpx", lon, lat, t)
+    with pytest.raises(InputFileError, match="50 off the grid") as exc:
+        tj.gpx_trajectories(read_gpx(p), _grid())
+    assert "the site covers lon" in str(exc.value) and "the fixes span lon" in str(exc.value)
+    assert "site's bounds" in str(exc.value)
+
+
+def test_some_fixes_dropped_gives_a_warning(
+    tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    x, y, t = _walk()
+    x[[40, 90, 91]] += 3000.0
+    lon, lat = _lonlat(x, y)
+    p = _write_gpx(tmp_path / "jumps.gpx", lon, lat, t)
+    with caplog.at_level("WARNING", logger="trailblazer.features.trajectories"):
+        trajs = tj.gpx_trajectories(read_gpx(p), _grid(), max_speed_mps=5.0)
+    assert trajs
+    (rec,) = [r for r in caplog.records if r.levelname == "WARNING"]
+    assert "dropped 3 of 200 GPS fixes" in rec.getMessage()
+    assert "3 implying a speed over max_speed_mps = 5 m/s" in rec.getMessage()
+
+
+def test_clean_fixes_reports_each_rule() -> None:
+    x, y, t = _walk(20)
+    lon, lat = _lonlat(x, y)
+    lon = np.insert(lon, 5, lon[4])  # an exact repeat
+    lat = np.insert(lat, 5, lat[4])
+    t = np.insert(t, 5, t[4])
+    lon[10] = np.nan
+    report = tj.CleaningReport()
+    (piece,) = tj.clean_fixes(lon, lat, t, max_speed_mps=5.0, report=report)
+    assert len(piece[0]) == 19
+    assert (report.tracks, report.fixes, report.duplicates, report.non_finite) == (1, 21, 1, 1)
+    assert report.too_fast == 0 and report.dropped == 2
+    assert "1 exact repeat(s)" in report.describe()
+
+
+def test_site_training_error_says_why_no_demonstration_is_left(tmp_path: Path) -> None:
+    from trailblazer.io.geotiff import write_raster
+    from trailblazer.raster import Raster
+    from trailblazer.training.site import load_site_data
+
+    grid = _grid()
+    site = write_raster(
+        Raster(np.zeros((1, *grid.shape), np.float32), grid, ("slope",)), tmp_path / "site.tif"
+    )
+    x, y, t = _walk(60, speed=1.5, dt=10.0)
+    lon, lat = _lonlat(x, y)
+    p = _write_gpx(tmp_path / "walk.gpx", lon, lat, np.zeros_like(t))  # every fix at 00:00:00
+    with pytest.raises(InputFileError) as exc:
+        load_site_data(site, p, max_speed_mps=5.0)
+    msg = str(exc.value)
+    assert str(p) in msg and "implying a speed over max_speed_mps = 5 m/s" in msg
+    assert "repeat the time of the previous fix" in msg
 
 
 def test_out_and_back_walk_gives_two_paths() -> None:
@@ -288,7 +362,8 @@ def test_real_osm_tracks_are_valid_paths(shared_data: Path) -> None:
     for t in trajs:
         _assert_valid(t.cells, grid)
         g = geoms[t.source]
-        x, y = transform_points(*np.asarray(g.coords).T, "EPSG:4326", grid.crs)
+        lon, lat = np.asarray(g.coords).T
+        x, y = transform_points(lon, lat, "EPSG:4326", grid.crs)
         assert _centre_distance_cells(t.cells, grid, shapely.LineString(np.c_[x, y])).max() <= 0.75
 
 

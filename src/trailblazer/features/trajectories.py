@@ -8,10 +8,14 @@ turns recorded trajectories into such paths on a
 1. **Project** the fixes (WGS 84 longitude/latitude) onto the grid
    (:func:`trailblazer.grid.transform_points` and
    :meth:`GridSpec.fractional_rowcol`: no cell arithmetic here).
-2. **Clean** GPS fixes (:func:`clean_fixes`): drop non-finite fixes and fixes
-   implying an impossible speed (faster than ``max_speed_mps`` from the last
-   kept fix), and optionally split the track at gaps longer than
-   ``max_gap_m``; shorter gaps are filled by the straight line between fixes.
+2. **Clean** GPS fixes (:func:`clean_fixes`): drop non-finite fixes, exact
+   repeats of the previous fix, and fixes implying an impossible speed (faster
+   than ``max_speed_mps`` from the last kept fix), and optionally split the
+   track at gaps longer than ``max_gap_m``; shorter gaps are filled by the
+   straight line between fixes. A :class:`CleaningReport` counts what each
+   rule dropped: :func:`gpx_trajectories` logs it as a warning, and when no
+   demonstration is left its error says which rule dropped the fixes and what
+   to change.
 3. **Densify** the polyline (:func:`polyline_cells`): sample it every half cell,
    so consecutive samples fall in the same or 8-adjacent cells and every cell
    kept contains a point of the line (its centre lies within √2/2 cell of it);
@@ -44,14 +48,14 @@ import itertools
 import logging
 import math
 from collections.abc import Iterable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
 import numba
 import numpy as np
 
-from trailblazer.errors import InputError
-from trailblazer.grid import GridSpec, transform_points
+from trailblazer.errors import InputError, InputFileError
+from trailblazer.grid import GridSpec, transform_bounds, transform_points
 
 if TYPE_CHECKING:
     import geopandas as gpd
@@ -63,6 +67,7 @@ __all__ = [
     "DEFAULT_DEMO_TAGS",
     "as_cells",
     "DEFAULT_MAX_SPEED_MPS",
+    "CleaningReport",
     "Trajectory",
     "clean_fixes",
     "cut_segments",
@@ -253,6 +258,175 @@ def speed_filter(
     return out
 
 
+@dataclass(eq=False)
+class CleaningReport:
+    """What cleaning GPS tracks dropped, rule by rule.
+
+    :func:`clean_fixes` adds each track's counts to a report given to it;
+    :func:`gpx_trajectories` adds the fixes off the grid and the pieces too
+    short to be a demonstration, logs the report and puts it in its error.
+
+    Attributes
+    ----------
+    tracks, fixes : int
+        Tracks and fixes cleaned.
+    non_finite : int
+        Fixes without a finite longitude and latitude.
+    duplicates : int
+        Exact repeats (position and time) of the previous fix.
+    too_fast : int
+        Fixes implying a speed over ``max_speed_mps`` (:func:`speed_filter`).
+    same_time : int
+        Fixes at another position but at the same time as the previous one
+        (a sign of rounded or broken timestamps).
+    max_speed_mps : float
+        The speed limit used.
+    off_grid : int
+        Kept fixes that lie off the grid.
+    short_pieces : int
+        Pieces of track dropped for covering fewer than ``min_cells`` cells.
+    min_cells : int
+        That limit.
+    speeds : list of ndarray
+        Speeds (m/s) implied between consecutive fixes, one array per track.
+    lon_lat : list of (float, float, float, float)
+        Each track's extent, ``(lon_min, lat_min, lon_max, lat_max)`` (finite fixes).
+    """
+
+    tracks: int = 0
+    fixes: int = 0
+    non_finite: int = 0
+    duplicates: int = 0
+    too_fast: int = 0
+    same_time: int = 0
+    max_speed_mps: float = DEFAULT_MAX_SPEED_MPS
+    off_grid: int = 0
+    short_pieces: int = 0
+    min_cells: int = 2
+    speeds: list[np.ndarray] = field(default_factory=list)
+    lon_lat: list[tuple[float, float, float, float]] = field(default_factory=list)
+
+    def add_track(
+        self, n: int, finite: int, repeats: int, keep: np.ndarray, same_time: int, vmax: float
+    ) -> None:
+        """Count one track: ``n`` fixes, ``finite`` of them finite, ``keep`` the speed mask."""
+        self.tracks += 1
+        self.fixes += n
+        self.non_finite += n - finite
+        self.duplicates += repeats
+        self.too_fast += int((~keep).sum())
+        self.same_time += same_time
+        self.max_speed_mps = vmax
+
+    @property
+    def dropped(self) -> int:
+        """Fixes dropped by any rule (off the grid included)."""
+        return self.non_finite + self.duplicates + self.too_fast + self.off_grid
+
+    @property
+    def worth_a_warning(self) -> bool:
+        """Whether a rule beyond repeats and the site's edge dropped anything."""
+        return bool(self.non_finite or self.too_fast or self.short_pieces)
+
+    def describe(self, site_lonlat: tuple[float, float, float, float] | None = None) -> str:
+        """The counts in words, each with what to change.
+
+        Parameters
+        ----------
+        site_lonlat : (lon_min, lat_min, lon_max, lat_max), optional
+            The grid's extent, named when fixes lie off it.
+
+        Examples
+        --------
+        >>> r = CleaningReport(tracks=1, fixes=10, non_finite=2)
+        >>> print(r.describe().replace(": ", ":\\n"))
+        cleaning dropped 2 of 10 GPS fixes in 1 track(s):
+        2 without a finite longitude/latitude (damaged fixes in the file)
+        """
+        parts = []
+        if self.non_finite:
+            parts.append(
+                f"{self.non_finite} without a finite longitude/latitude (damaged fixes in the file)"
+            )
+        if self.duplicates:
+            parts.append(f"{self.duplicates} exact repeat(s) of the previous fix")
+        if self.too_fast:
+            parts.append(self._too_fast_text())
+        if self.off_grid:
+            parts.append(self._off_grid_text(site_lonlat))
+        if self.short_pieces:
+            parts.append(
+                f"{self.short_pieces} piece(s) of what was left cover fewer than "
+                f"{self.min_cells} cells (a track standing still, or crossing only a corner of "
+                "the site)"
+            )
+        head = (
+            f"cleaning dropped {self.dropped} of {self.fixes} GPS fixes in {self.tracks} track(s)"
+        )
+        return head + (": " + "; ".join(parts) if parts else "")
+
+    def _too_fast_text(self) -> str:
+        v = np.concatenate(self.speeds) if self.speeds else np.empty(0)
+        v = v[np.isfinite(v)]
+        top = f"{v.max():.1f}" if v.size else "?"
+        med = f"{np.median(v):.1f}" if v.size else "?"
+        same = (
+            f"; {self.same_time} fix(es) repeat the time of the previous fix at another "
+            "position, so check the file's timestamps"
+            if self.same_time
+            else ""
+        )
+        return (
+            f"{self.too_fast} implying a speed over max_speed_mps = {self.max_speed_mps:g} m/s "
+            f"(the highest implied speed is {top} m/s, the median {med} m/s{same}): if the "
+            f"recording really moves that fast (a car, a drone), raise the maximum speed "
+            f"(max_speed_mps) above the median; otherwise the dropped fixes are GPS jumps"
+        )
+
+    def _off_grid_text(self, site: tuple[float, float, float, float] | None) -> str:
+        ext = np.asarray(self.lon_lat, dtype=np.float64).reshape(-1, 4)
+        span = (
+            f"the fixes span lon {ext[:, 0].min():.5f} to {ext[:, 2].max():.5f}, "
+            f"lat {ext[:, 1].min():.5f} to {ext[:, 3].max():.5f}"
+            if len(ext)
+            else "the fixes"
+        )
+        cover = (
+            f"; the site covers lon {site[0]:.5f} to {site[2]:.5f}, lat {site[1]:.5f} to "
+            f"{site[3]:.5f}"
+            if site is not None
+            else ""
+        )
+        return (
+            f"{self.off_grid} off the grid ({span}{cover}): check that the GPX file belongs to "
+            "this site, or make the site's bounds cover the track"
+        )
+
+
+def _step_speeds(lon: np.ndarray, lat: np.ndarray, t: np.ndarray | None) -> np.ndarray:
+    """Speed (m/s) implied between consecutive fixes, as :func:`speed_filter` judges it."""
+    if t is None or lon.size < 2:
+        return np.empty(0)
+    k = math.pi / 180.0
+    dx = np.diff(lon) * k * np.cos(0.5 * (lat[1:] + lat[:-1]) * k)
+    dy = np.diff(lat) * k
+    dt = np.abs(np.diff(t))
+    with np.errstate(invalid="ignore"):
+        v = _EARTH_RADIUS_M * np.hypot(dx, dy) / np.maximum(dt, 1.0)
+    out: np.ndarray = v[np.isfinite(dt)]
+    return out
+
+
+def _repeats(lo: np.ndarray, la: np.ndarray, t: np.ndarray | None) -> tuple[np.ndarray, int]:
+    """Mask of fixes that exactly repeat the previous one, and how many others share its time."""
+    same_pos = (lo[1:] == lo[:-1]) & (la[1:] == la[:-1])
+    if t is None:
+        return np.concatenate([[False], same_pos]), 0
+    same_t = (t[1:] == t[:-1]) | (np.isnan(t[1:]) & np.isnan(t[:-1]))
+    rep = np.concatenate([[False], same_pos & same_t])
+    return rep, int((same_t & ~same_pos & np.isfinite(t[1:])).sum())
+
+
 def clean_fixes(
     lon: np.ndarray,
     lat: np.ndarray,
@@ -260,6 +434,7 @@ def clean_fixes(
     *,
     max_speed_mps: float = DEFAULT_MAX_SPEED_MPS,
     max_gap_m: float | None = None,
+    report: CleaningReport | None = None,
 ) -> list[tuple[np.ndarray, np.ndarray]]:
     """Clean a GPS track: drop bad fixes, split at long gaps.
 
@@ -274,18 +449,39 @@ def clean_fixes(
     max_gap_m : float, optional
         Split the track where consecutive kept fixes lie further apart; by
         default every gap is filled by the straight line between its fixes.
+    report : CleaningReport, optional
+        Gets this track's counts added: fixes without a finite position,
+        exact repeats of the previous fix, fixes implying a speed over
+        ``max_speed_mps``.
 
     Returns
     -------
     list of (lon, lat)
         The pieces of the track, each with at least one fix.
+
+    Examples
+    --------
+    >>> r = CleaningReport()
+    >>> lon, lat = np.array([11.0, 11.0, 11.0001, 11.5]), np.full(4, 50.0)
+    >>> pieces = clean_fixes(lon, lat, np.array([0.0, 0.0, 10.0, 20.0]), report=r)
+    >>> [len(a) for a, _ in pieces], r.duplicates, r.too_fast
+    ([2], 1, 1)
     """
     lo = np.asarray(lon, dtype=np.float64)
     la = np.asarray(lat, dtype=np.float64)
+    n_in = lo.size
     ok = np.isfinite(lo) & np.isfinite(la)
     t = None if seconds is None else np.asarray(seconds, dtype=np.float64)[ok]
     lo, la = lo[ok], la[ok]
+    rep, same_time = _repeats(lo, la, t)
+    lo, la = lo[~rep], la[~rep]
+    t = None if t is None else t[~rep]
     keep = speed_filter(lo, la, t, max_speed_mps)
+    if report is not None:
+        report.add_track(n_in, int(ok.sum()), int(rep.sum()), keep, same_time, max_speed_mps)
+        report.speeds.append(_step_speeds(lo, la, t))
+        if lo.size:
+            report.lon_lat.append((lo.min(), la.min(), lo.max(), la.max()))
     if (~keep).any():
         log.debug(
             "dropped %d of %d fixes implying speeds above %g m/s",
@@ -492,24 +688,59 @@ def gpx_trajectories(
     """Cell paths on ``grid`` from GPX tracks (:func:`trailblazer.io.gpx.read_gpx`).
 
     Each track is cleaned (:func:`clean_fixes`), projected and densified
-    (:func:`polyline_cells`); parts off the grid are dropped.
+    (:func:`polyline_cells`); parts off the grid are dropped. What cleaning
+    dropped (a :class:`CleaningReport`) is logged, as a warning when fixes
+    were dropped for a bad position, an impossible speed, or pieces too short.
+
+    Raises
+    ------
+    InputFileError
+        When the tracks have fixes but none gives a path on the grid, naming
+        the GPX file, how many fixes each rule dropped (the highest speed
+        seen, the extents of the track and of the grid) and what to change.
     """
     out: list[Trajectory] = []
+    report = CleaningReport(max_speed_mps=max_speed_mps, min_cells=min_cells)
     for trk in tracks:
         secs = trk.seconds() if len(trk) else None
         for lon, lat in clean_fixes(
-            trk.lon, trk.lat, secs, max_speed_mps=max_speed_mps, max_gap_m=max_gap_m
+            trk.lon,
+            trk.lat,
+            secs,
+            max_speed_mps=max_speed_mps,
+            max_gap_m=max_gap_m,
+            report=report,
         ):
             r, c = project_lonlat(lon, lat, grid)
-            for p in polyline_cells(
-                np.column_stack([r, c]),
-                grid.shape,
-                max_loop_cells=max_loop_cells,
-                min_cells=min_cells,
-            ):
-                out.append(Trajectory(p, trk.source, "gpx"))
+            report.off_grid += int(
+                (~((r >= 0) & (r < grid.shape[0]) & (c >= 0) & (c < grid.shape[1]))).sum()
+            )
+            pieces = polyline_cells(
+                np.column_stack([r, c]), grid.shape, max_loop_cells=max_loop_cells, min_cells=1
+            )
+            short = [len(p) < min_cells for p in pieces]
+            report.short_pieces += sum(short)
+            out.extend(
+                Trajectory(p, trk.source, "gpx")
+                for p, s in zip(pieces, short, strict=True)
+                if not s
+            )
+    _log_or_raise(report, out, tracks, grid)
     log.info("%d GPX track(s) -> %d cell path(s) on the grid", len(tracks), len(out))
     return out
+
+
+def _log_or_raise(
+    report: CleaningReport, out: list[Trajectory], tracks: Sequence[GpxTrack], grid: GridSpec
+) -> None:
+    """Warn about what cleaning dropped, or raise when nothing is left of fixes there were."""
+    if report.fixes == 0 or (out and report.dropped == 0 and not report.short_pieces):
+        return
+    text = report.describe(transform_bounds(grid.bounds, grid.crs, "EPSG:4326"))
+    if not out:
+        files = sorted({t.source.rsplit("#", 1)[0] for t in tracks})
+        raise InputFileError(", ".join(files), f"no demonstration falls on the grid: {text}")
+    (log.warning if report.worth_a_warning else log.info)("%s", text)
 
 
 def _matching_ways(osm: OsmData, wanted: set[str]) -> gpd.GeoDataFrame:

@@ -23,7 +23,6 @@ Examples
 
 from __future__ import annotations
 
-import json
 import math
 import os
 from collections.abc import Mapping, Sequence
@@ -35,6 +34,7 @@ import numpy as np
 
 from trailblazer.errors import InputError, InputFileError
 from trailblazer.grid import parse_crs, transform_points, utm_crs_for_lonlat
+from trailblazer.io.vector import check_lonlat, load_geojson, positions, short_repr
 
 __all__ = [
     "ROUTE_CRS",
@@ -112,29 +112,13 @@ class RouteGeometry:
 # --------------------------------------------------------------------------- parsing
 def _coords(geom: Any, kind: str, what: str) -> np.ndarray:
     if not isinstance(geom, Mapping) or geom.get("type") != kind:
-        raise InputError(
-            f"{what}: expected a {kind} geometry, got "
-            f"{geom.get('type') if isinstance(geom, Mapping) else geom!r}"
-        )
-    try:
-        arr = np.asarray(geom["coordinates"], dtype=np.float64)
-    except (KeyError, TypeError, ValueError) as exc:
-        raise InputError(f"{what}: malformed coordinates ({exc})") from exc
-    if kind == "Point":
-        arr = arr.reshape(1, -1)
-    if arr.ndim != 2 or arr.shape[1] < 2 or arr.shape[0] < 1:
-        raise InputError(f"{what}: coordinates must be [[lon, lat], ...], got shape {arr.shape}")
-    if kind == "LineString" and arr.shape[0] < 2:
+        got = geom.get("type") if isinstance(geom, Mapping) else geom
+        raise InputError(f"{what}: expected a {kind} geometry, got {short_repr(got)}")
+    xy = positions(geom.get("coordinates"), what, point=kind == "Point")
+    if kind == "LineString" and xy.shape[0] < 2:
         raise InputError(f"{what}: a LineString needs at least two positions")
-    lon, lat = arr[:, 0], arr[:, 1]
-    if not (
-        np.all(np.isfinite(arr[:, :2])) and np.all(np.abs(lon) <= 180) and np.all(np.abs(lat) <= 90)
-    ):
-        raise InputError(
-            f"{what}: coordinates are not WGS 84 longitude/latitude "
-            f"(RFC 7946); first is {arr[0, :2].tolist()}"
-        )
-    return arr[:, :2]
+    check_lonlat(xy, what)
+    return xy
 
 
 def _number(props: Mapping[str, Any], key: str, what: str) -> float:
@@ -142,21 +126,32 @@ def _number(props: Mapping[str, Any], key: str, what: str) -> float:
     if v is None:
         return math.nan
     try:
+        if isinstance(v, bool):
+            raise TypeError
         return float(v)
-    except (TypeError, ValueError):
-        raise InputError(f"{what}: property {key!r} is not a number: {v!r}") from None
+    except (TypeError, ValueError, OverflowError):
+        raise InputError(f"{what}: property {key!r} is not a number: {short_repr(v)}") from None
 
 
 def _index(props: Mapping[str, Any], what: str) -> int:
     v = props.get("index")
-    if (
-        isinstance(v, bool)
-        or not isinstance(v, (int, float))
-        or not math.isfinite(v)
-        or float(v) != int(v)
-    ):
-        raise InputError(f"{what}: property 'index' must be an integer, got {v!r}")
-    return int(v)
+    if isinstance(v, float) and v.is_integer():
+        v = int(v)
+    if isinstance(v, bool) or not isinstance(v, int) or not 0 <= v < 2**31:
+        raise InputError(f"{what}: property 'index' must be an integer from 0, got {short_repr(v)}")
+    return v
+
+
+def _feature_props(f: Any, n: int) -> tuple[Mapping[str, Any], Any, str]:
+    """A route feature's properties, its ``kind`` and how messages name it."""
+    if not isinstance(f, Mapping) or f.get("type") != "Feature":
+        raise InputError(f"route: feature {n} is not a GeoJSON Feature")
+    props = f.get("properties") or {}
+    if not isinstance(props, Mapping):
+        raise InputError(f"route: feature {n}: 'properties' is not an object")
+    kind = props.get("kind")
+    name = kind[:40] if isinstance(kind, str) else short_repr(kind)
+    return props, kind, f"route feature {n} ({name})"
 
 
 def parse_route(route: Mapping[str, Any]) -> RouteGeometry:
@@ -181,18 +176,14 @@ def parse_route(route: Mapping[str, Any]) -> RouteGeometry:
     if not isinstance(route, Mapping) or route.get("type") != "FeatureCollection":
         raise InputError("route: expected a GeoJSON FeatureCollection")
     feats = route.get("features")
-    if not isinstance(feats, Sequence):
+    if not isinstance(feats, Sequence) or isinstance(feats, str):
         raise InputError("route: 'features' is missing or not a list")
     line: np.ndarray | None = None
     cost = length = math.nan
     legs: list[Leg] = []
     wps: list[tuple[int, float, float]] = []
     for n, f in enumerate(feats):
-        if not isinstance(f, Mapping) or f.get("type") != "Feature":
-            raise InputError(f"route: feature {n} is not a GeoJSON Feature")
-        props = f.get("properties") or {}
-        kind = props.get("kind")
-        what = f"route feature {n} ({kind})"
+        props, kind, what = _feature_props(f, n)
         if kind == "route":
             if line is not None:
                 raise InputError("route: more than one feature of kind 'route'")
@@ -217,7 +208,7 @@ def parse_route(route: Mapping[str, Any]) -> RouteGeometry:
     wps.sort()
     for name, idx in (("leg", [g.index for g in legs]), ("waypoint", [w[0] for w in wps])):
         if len(set(idx)) != len(idx):
-            raise InputError(f"route: {name} indices repeat: {idx}")
+            raise InputError(f"route: {name} indices repeat: {short_repr(idx)}")
     if line is None:
         if not legs:
             raise InputError("route: no feature of kind 'route' or 'leg'")
@@ -290,18 +281,15 @@ def read_route_geojson(path: PathLike) -> dict[str, Any]:
     Raises
     ------
     InputFileError
-        If the file is missing, not JSON, or not a route FeatureCollection.
+        If the file is missing, too big, not UTF-8, not JSON (or nested too deeply), or not
+        a route FeatureCollection (:func:`~trailblazer.io.vector.load_geojson`).
+    ResourceError
+        When parsing it would need more memory than is available.
     """
     p = Path(path)
-    try:
-        data = json.loads(p.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise InputFileError(p, "file not found") from None
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise InputFileError(p, f"cannot read as GeoJSON ({exc})") from exc
+    data = load_geojson(p)
     try:
         parse_route(data)
     except InputError as exc:
         raise InputFileError(p, str(exc)) from exc
-    out: dict[str, Any] = data
-    return out
+    return data

@@ -9,7 +9,6 @@
 from __future__ import annotations
 
 import csv
-import json
 import math
 import os
 from dataclasses import dataclass
@@ -18,8 +17,9 @@ from typing import Any
 
 import numpy as np
 
-from trailblazer.errors import InputFileError
+from trailblazer.errors import InputError, InputFileError
 from trailblazer.grid import parse_crs
+from trailblazer.io.vector import check_lonlat, load_geojson, positions, short_repr
 
 __all__ = ["Waypoints", "read_waypoints"]
 
@@ -54,12 +54,15 @@ def read_waypoints(path: str | os.PathLike[str], crs: Any = None) -> Waypoints:
     Raises
     ------
     InputFileError
-        Missing/unreadable file, unknown columns, non-numeric or non-finite coordinates, no
-        points.
+        Missing/unreadable file, unknown columns, non-numeric or non-finite coordinates,
+        longitude/latitude out of range, no points; for GeoJSON also a file too big, not
+        UTF-8, not JSON or nested too deeply (:func:`~trailblazer.io.vector.load_geojson`).
+    ResourceError
+        When parsing a GeoJSON file would need more memory than is available.
     """
     p = Path(path)
     if not p.is_file():
-        raise InputFileError(p, "waypoint file does not exist")
+        raise InputFileError(p, "waypoint file does not exist" if not p.exists() else "not a file")
     suffix = p.suffix.lower()
     if suffix == ".csv":
         wp = _read_csv(p, crs)
@@ -72,26 +75,28 @@ def read_waypoints(path: str | os.PathLike[str], crs: Any = None) -> Waypoints:
     return wp
 
 
-def _num(p: Path, value: str, row: int, col: str) -> float:
+def _num(p: Path, value: str | None, row: int, col: str) -> float:
     try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise InputFileError(p, f"row {row}: {col} = {value!r} is not a number") from None
+        v = float(value if value is not None else "missing")
+    except ValueError:
+        raise InputFileError(p, f"row {row}: {col} = {short_repr(value)} is not a number") from None
     if not math.isfinite(v):
-        raise InputFileError(p, f"row {row}: {col} = {value!r} is not finite")
+        raise InputFileError(p, f"row {row}: {col} = {short_repr(value)} is not finite")
     return v
 
 
 def _read_csv(p: Path, crs: Any) -> Waypoints:
     try:
         with p.open(newline="", encoding="utf-8-sig") as f:
-            rows = list(csv.DictReader(f))
-            fields = [c.strip().lower() for c in (rows[0].keys() if rows else [])]
+            reader = csv.DictReader(f)
+            rows = list(reader)
+            header = [c for c in (reader.fieldnames or []) if c is not None]
+            fields = [c.strip().lower() for c in header]
     except (OSError, UnicodeDecodeError, csv.Error) as exc:
         raise InputFileError(p, f"cannot read as CSV ({exc})") from exc
     if not rows:
         raise InputFileError(p, "no waypoints in the file")
-    keymap = {k.strip().lower(): k for k in rows[0]}
+    keymap = {k.strip().lower(): k for k in header}
     if "x" in fields and "y" in fields:
         kx, ky, out_crs = (
             keymap["x"],
@@ -101,7 +106,7 @@ def _read_csv(p: Path, crs: Any) -> Waypoints:
     elif "lon" in fields and "lat" in fields:
         kx, ky, out_crs = keymap["lon"], keymap["lat"], parse_crs("EPSG:4326")
     else:
-        raise InputFileError(p, f"CSV needs columns x,y or lon,lat; it has {fields}")
+        raise InputFileError(p, f"CSV needs columns x,y or lon,lat; it has {short_repr(fields)}")
     xy = np.array(
         [[_num(p, r[kx], i + 2, "x"), _num(p, r[ky], i + 2, "y")] for i, r in enumerate(rows)],
         dtype=np.float64,
@@ -120,46 +125,46 @@ def _read_csv(p: Path, crs: Any) -> Waypoints:
     return Waypoints(xy, out_crs, names)
 
 
+def _feature_points(f: Any, what: str, lonlat: bool) -> tuple[np.ndarray, list[str]]:
+    """The waypoints of one GeoJSON Feature: its Point, or its LineString's vertices."""
+    if not isinstance(f, dict):
+        raise InputError(f"{what}: not a GeoJSON Feature object: {short_repr(f)}")
+    geom = f.get("geometry") or {}
+    props = f.get("properties") or {}
+    if not isinstance(geom, dict) or not isinstance(props, dict):
+        raise InputError(f"{what}: 'geometry' and 'properties' must be objects (or null)")
+    kind = geom.get("type")
+    if kind not in ("Point", "LineString"):
+        return np.empty((0, 2)), []
+    xy = positions(geom.get("coordinates"), what, point=kind == "Point")
+    if lonlat:
+        check_lonlat(xy, what, "; give --waypoints-crs for a legacy file in another CRS")
+    if kind == "LineString":
+        return xy, [""] * len(xy)
+    name = props.get("name")
+    return xy, [name if isinstance(name, str) else "" if name is None else short_repr(name)]
+
+
 def _read_geojson(p: Path, crs: Any) -> Waypoints:
-    try:
-        doc = json.loads(p.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise InputFileError(p, f"cannot read as GeoJSON ({exc})") from exc
-    if isinstance(doc, dict) and doc.get("type") == "FeatureCollection":
+    doc = load_geojson(p)
+    if doc.get("type") == "FeatureCollection":
         feats = doc.get("features") or []
-    elif isinstance(doc, dict) and doc.get("type") == "Feature":
+    elif doc.get("type") == "Feature":
         feats = [doc]
     else:
         raise InputFileError(p, "GeoJSON must be a FeatureCollection or a Feature")
-    pts: list[list[float]] = []
-    names: list[str] = []
-    for i, f in enumerate(feats):
-        geom = (f or {}).get("geometry") or {}
-        props = (f or {}).get("properties") or {}
-        kind = geom.get("type")
-        coords: Any = geom.get("coordinates")
-        try:
-            if kind == "Point":
-                pts.append([float(coords[0]), float(coords[1])])
-                names.append(str(props.get("name") or f"waypoint {len(pts)}"))
-            elif kind == "LineString":
-                for c in coords:
-                    pts.append([float(c[0]), float(c[1])])
-                    names.append(f"waypoint {len(pts)}")
-        except (TypeError, ValueError, IndexError):
-            raise InputFileError(p, f"feature {i}: bad coordinates {coords!r}") from None
-    xy = np.asarray(pts, dtype=np.float64).reshape(-1, 2)
-    if not np.all(np.isfinite(xy)):
-        raise InputFileError(p, "non-finite coordinates")
+    if not isinstance(feats, list):
+        raise InputFileError(p, f"'features' is not a list: {short_repr(feats)}")
     out_crs = parse_crs(crs if crs is not None else "EPSG:4326", what="--waypoints-crs")
-    if (
-        out_crs.is_geographic
-        and len(xy)
-        and (np.abs(xy[:, 0]).max() > 180 or np.abs(xy[:, 1]).max() > 90)
-    ):
-        raise InputFileError(
-            p,
-            "coordinates are not WGS 84 longitude/latitude (RFC 7946); "
-            "give --waypoints-crs for a legacy file",
-        )
+    parts: list[np.ndarray] = []
+    names: list[str] = []
+    try:
+        for i, f in enumerate(feats):
+            xy_i, names_i = _feature_points(f, f"feature {i}", out_crs.is_geographic)
+            parts.append(xy_i)
+            names.extend(names_i)
+    except InputError as exc:
+        raise InputFileError(p, str(exc)) from None
+    xy = np.concatenate(parts) if parts else np.empty((0, 2))
+    names = [n or f"waypoint {k + 1}" for k, n in enumerate(names)]
     return Waypoints(xy, out_crs, names)
