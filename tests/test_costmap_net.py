@@ -122,3 +122,38 @@ def test_released_file_loads(shared_data) -> None:  # type: ignore[no-untyped-de
     assert y.shape == (1, 1, 30, 31) and bool(torch.isfinite(y).all())
     with pytest.raises(ModelFileError, match="released MSFCN"):
         load_model_file(path)
+
+
+@pytest.mark.parametrize(
+    ("fields", "match"),
+    [
+        ({"in_channels": "4"}, "'in_channels' must be an integer from 1 to 256, got '4'"),
+        ({"in_channels": True}, "'in_channels' must be an integer"),
+        ({"in_channels": 10**9}, "'in_channels' must be an integer from 1 to 256"),
+        ({"attention_kernel": 8}, "'attention_kernel' must be odd"),
+        ({"attention_kernel": 10**5 + 1}, "'attention_kernel' must be an integer from 1 to 31"),
+        ({"attention": "no"}, "'attention' must be true or false"),
+        ({"negative_slope": "0.01"}, "'negative_slope' must be a finite number"),
+        ({"min_cost": float("nan")}, "'min_cost' must be a finite number"),
+        ({"min_cost": 5.0, "max_cost": 1.0}, "0 < min_cost < max_cost"),
+        ({"output": ["sigmoid"]}, "'output' must be 'sigmoid' or 'softplus'"),
+        ({"kind": "UNet"}, "kind is 'UNet'"),
+        ({"layers": 3}, r"unknown field\(s\) \['layers'\]"),
+    ],
+)
+def test_config_fields_are_checked(fields: dict[str, object], match: str) -> None:
+    with pytest.raises(ModelFileError, match=match) as err:
+        CostmapNetConfig.from_dict(fields, source="model.pt")
+    assert str(err.value).startswith("model.pt: ")
+    with pytest.raises(ModelFileError, match="must be a dict"):
+        CostmapNetConfig.from_dict("CostmapNet", source="model.pt")
+
+
+def test_released_state_dict_must_hold_finite_tensors() -> None:
+    sd = _fake_released_state()
+    with pytest.raises(ModelFileError, match="conv2.bias is no plain tensor"):
+        ReleasedMSFCN.from_checkpoint(dict(sd, **{"conv2.bias": 3}))
+    nan = dict(sd)
+    nan["conv4.weight"] = torch.full((32, 32, 1, 1), float("nan"))
+    with pytest.raises(ModelFileError, match="'conv4.weight' is not a finite"):
+        ReleasedMSFCN.from_checkpoint(nan)

@@ -363,6 +363,153 @@ def test_wrong_model_directories_are_refused(trained, tmp_path: Path):
         load_segmenter(broken)
 
 
+@pytest.fixture(scope="module")
+def tiny_model(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A small untrained RGB segmenter saved by save_segmenter."""
+    seg = make_segmenter("mit-tiny", ("red", "green", "blue"), decoder_hidden_size=16)
+    return save_segmenter(seg, tmp_path_factory.mktemp("tiny") / "model")
+
+
+def _copy_model(src: Path, dst: Path) -> Path:
+    import shutil
+
+    return Path(shutil.copytree(src, dst))
+
+
+def _rewrite_weights(d: Path, change) -> None:  # type: ignore[no-untyped-def]
+    from safetensors.torch import load_file, save_file
+
+    state = load_file(str(d / "model.safetensors"))
+    save_file(change(state), str(d / "model.safetensors"), metadata={"format": "pt"})
+
+
+def test_segmenter_weights_must_all_be_there(
+    tiny_model: Path, tmp_path: Path, capfd: pytest.CaptureFixture[str]
+):
+    first = sorted(load_segmenter(tiny_model).model.state_dict())[0]
+    cases = {
+        "none": (lambda st: {}, "holds no weights"),
+        "some": (lambda st: dict(list(st.items())[::2]), r"missing .*\w+\.\w+"),
+        "extra": (lambda st: {**st, "decode_head.extra.weight": torch.zeros(2)}, "unexpected"),
+        "renamed": (
+            lambda st: {("x." + k if k == first else k): v for k, v in st.items()},
+            f"missing {first}",
+        ),
+    }
+    for name, (change, match) in cases.items():
+        d = _copy_model(tiny_model, tmp_path / name)
+        _rewrite_weights(d, change)
+        with pytest.raises(ModelFileError, match=match) as err:
+            load_segmenter(d)
+        assert str(err.value).startswith(str(d)), err.value
+    # Weights in transformers' save_pretrained layout, half of them missing: refused as well.
+    seg = load_segmenter(tiny_model)
+    hf = tmp_path / "hf"
+    seg.model.save_pretrained(hf)
+    (hf / "trailblazer.json").write_text((tiny_model / "trailblazer.json").read_text())
+    _rewrite_weights(hf, lambda st: dict(list(st.items())[::2]))
+    with pytest.raises(ModelFileError, match="do not fit the SegFormer"):
+        load_segmenter(hf)
+    capfd.readouterr()
+    # Transformers' own report (a table on stderr) is silenced when it maps the keys.
+    hf_full = tmp_path / "hf_full"
+    seg.model.save_pretrained(hf_full)
+    (hf_full / "trailblazer.json").write_text((tiny_model / "trailblazer.json").read_text())
+    capfd.readouterr()
+    load_segmenter(hf_full)
+    hf_half = tmp_path / "hf_half"
+    _copy_model(hf_full, hf_half)
+    _rewrite_weights(hf_half, lambda st: {k: v for k, v in st.items() if "decode_head" not in k})
+    with pytest.raises(ModelFileError, match="do not fit"):
+        load_segmenter(hf_half)
+    # As many values as the network, one key renamed: only transformers' mapping finds out.
+    hf_renamed = tmp_path / "hf_renamed"
+    _copy_model(hf_full, hf_renamed)
+    _rewrite_weights(
+        hf_renamed,
+        lambda st: {k.replace("classifier", "classifyer"): v for k, v in st.items()},
+    )
+    with pytest.raises(ModelFileError, match=r"missing decode_head\.classifier\.bias"):
+        load_segmenter(hf_renamed)
+    err_text = capfd.readouterr().err
+    assert "LOAD REPORT" not in err_text and "MISSING" not in err_text, err_text
+
+
+def test_segmenter_weights_must_be_finite_and_fit(tiny_model: Path, tmp_path: Path):
+    key = sorted(load_segmenter(tiny_model).model.state_dict())[5]
+
+    def nan(st):  # type: ignore[no-untyped-def]
+        st[key].view(-1)[0] = float("nan")
+        return st
+
+    def wrong_shape(st):  # type: ignore[no-untyped-def]
+        st[key] = torch.zeros(7, 3)
+        return st
+
+    def ints(st):  # type: ignore[no-untyped-def]
+        st[key] = st[key].to(torch.int32)
+        return st
+
+    for name, change, match in (
+        ("nan", nan, f"weight '{key}' holds 1 non-finite"),
+        ("shape", wrong_shape, f"{key} has shape \\(7, 3\\)"),
+        ("ints", ints, f"{key} is not floating point"),
+    ):
+        d = _copy_model(tiny_model, tmp_path / name)
+        _rewrite_weights(d, change)
+        with pytest.raises(ModelFileError, match=match):
+            load_segmenter(d)
+
+
+@pytest.mark.parametrize(
+    ("field", "value", "match"),
+    [
+        ("bands", ["red", "green", "x"], "'bands' must be a list of distinct band names"),
+        ("bands", ["red", "red", "blue"], "'bands'"),
+        ("bands", "red,green,blue", "'bands'"),
+        ("mean", [1, 2, "3"], "'mean' must be a list of 3 finite numbers"),
+        ("std", [1, 2, -3], "'std' must be a list of 3 positive numbers"),
+        ("mean", [1, 2], "'mean'"),
+        ("preset", "mit-b9", "unknown preset 'mit-b9'"),
+        ("preset", 7, "'preset' must be a str"),
+        ("superclass_table", "other-v9", "superclass table 'other-v9'"),
+        ("num_labels", 7, "num_labels must be 5"),
+        ("format_version", 2, "format_version 2"),
+        ("info", ["x"], "'info' must be a dict"),
+        ("weights", "x", r"unknown field\(s\) \['weights'\]"),
+    ],
+)
+def test_segmenter_description_fields_are_checked(
+    tiny_model: Path, tmp_path: Path, field: str, value: object, match: str
+):
+    d = _copy_model(tiny_model, tmp_path / "m")
+    meta = json.loads((d / "trailblazer.json").read_text())
+    meta[field] = value
+    (d / "trailblazer.json").write_text(json.dumps(meta))
+    with pytest.raises(ModelFileError, match=match) as err:
+        load_segmenter(d)
+    assert str(d) in str(err.value)
+
+
+def test_segmenter_config_is_checked_before_building(tiny_model: Path, tmp_path: Path):
+    import time
+
+    for name, change, match in (
+        ("deep", {"depths": [10**4] * 4}, "too many"),
+        ("stages", {"num_encoder_blocks": 100}, "too many"),
+        ("type", {"depths": "x"}, "unreadable SegFormer config"),
+        ("bands", {"num_channels": 4}, "config reads 4 bands"),
+        ("wide", {"hidden_sizes": [10**6] * 4}, "do not fit"),
+    ):
+        d = _copy_model(tiny_model, tmp_path / name)
+        cfg = json.loads((d / "config.json").read_text())
+        (d / "config.json").write_text(json.dumps({**cfg, **change}))
+        t0 = time.perf_counter()
+        with pytest.raises(ModelFileError, match=match):
+            load_segmenter(d)
+        assert time.perf_counter() - t0 < 20, name  # nothing huge was built
+
+
 # --------------------------------------------------------------------------- inference
 @pytest.mark.parametrize(
     ("shape", "window", "overlap", "batch"),

@@ -31,8 +31,10 @@ torch.Size([2, 1, 33, 20])
 from __future__ import annotations
 
 import logging
+import math
 from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass
+from dataclasses import fields as dataclass_fields
 from typing import Any
 
 import torch
@@ -52,6 +54,8 @@ __all__ = [
     "build_model",
     "predict_tiled",
     "costmap_raster",
+    "network_costs",
+    "mark_impassable",
 ]
 
 log = logging.getLogger(__name__)
@@ -96,29 +100,98 @@ class CostmapNetConfig:
     max_cost: float = 10.0
 
     def __post_init__(self) -> None:
-        if self.output not in ("sigmoid", "softplus"):
-            raise ModelFileError(
-                "<config>", f"output must be 'sigmoid' or 'softplus', got {self.output!r}"
-            )
-        if not 0 < self.min_cost < self.max_cost:
-            raise ModelFileError(
-                "<config>", f"need 0 < min_cost < max_cost, got {self.min_cost}, {self.max_cost}"
-            )
+        problem = _config_problem(self)
+        if problem is not None:
+            raise ModelFileError("<config>", problem)
 
     def to_dict(self) -> dict[str, Any]:
         """Plain dict for model files."""
         return {"kind": "CostmapNet", **asdict(self)}
 
     @classmethod
-    def from_dict(cls, d: Mapping[str, Any]) -> CostmapNetConfig:
-        """Inverse of :meth:`to_dict`."""
-        fields = {k: v for k, v in d.items() if k != "kind"}
-        try:
-            return cls(**fields)
-        except TypeError as exc:
+    def from_dict(cls, d: Any, *, source: object = "<config>") -> CostmapNetConfig:
+        """Inverse of :meth:`to_dict`, checking every field.
+
+        Parameters
+        ----------
+        d : mapping
+            The dict form (``kind`` optional, every other key a field).
+        source : str or path
+            The file the dict came from, named in error messages.
+
+        Raises
+        ------
+        ModelFileError
+            If ``d`` is not a mapping, has unknown fields, or a field has the wrong
+            type or is out of range.
+
+        Examples
+        --------
+        >>> CostmapNetConfig.from_dict({"kind": "CostmapNet", "attention": False}).attention
+        False
+        >>> try:
+        ...     CostmapNetConfig.from_dict({"in_channels": "4"}, source="m.pt")
+        ... except ModelFileError as exc:
+        ...     print(exc)  # doctest: +ELLIPSIS
+        m.pt: config field 'in_channels' must be an integer from 1 to 256, got '4'; ...
+        """
+        if not isinstance(d, Mapping):
             raise ModelFileError(
-                "<config>", f"bad CostmapNet configuration {dict(d)}: {exc}"
-            ) from exc
+                source,
+                f"config must be a dict of CostmapNet fields, got {type(d).__name__} "
+                f"{_short_repr(d)}; re-save the model with trailblazer",
+            )
+        if d.get("kind", "CostmapNet") != "CostmapNet":
+            raise ModelFileError(source, f"config kind is {d.get('kind')!r}, expected 'CostmapNet'")
+        names = {f.name for f in dataclass_fields(cls)}
+        unknown = sorted(str(k) for k in d if k != "kind" and k not in names)
+        if unknown:
+            raise ModelFileError(
+                source,
+                f"config has unknown field(s) {unknown} (CostmapNet fields: {sorted(names)}); "
+                "re-save the model with trailblazer",
+            )
+        try:
+            return cls(**{str(k): v for k, v in d.items() if k != "kind"})
+        except ModelFileError as exc:
+            raise ModelFileError(source, exc.problem) from None
+
+
+#: Inclusive bounds of the integer fields (larger values would build absurdly large networks).
+_INT_RANGES = {"in_channels": (1, 256), "attention_kernel": (1, 31)}
+
+
+def _short_repr(v: Any, limit: int = 60) -> str:
+    r = repr(v)
+    return r if len(r) <= limit else r[: limit - 3] + "..."
+
+
+def _config_problem(c: CostmapNetConfig) -> str | None:
+    """What is wrong with a configuration's fields (types and ranges), or None."""
+    fix = "; re-save the model with trailblazer"
+    for name, (lo, hi) in _INT_RANGES.items():
+        v = getattr(c, name)
+        if isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= hi:
+            got = _short_repr(v)
+            return f"config field {name!r} must be an integer from {lo} to {hi}, got {got}{fix}"
+    if c.attention_kernel % 2 != 1:
+        return f"config field 'attention_kernel' must be odd, got {c.attention_kernel}{fix}"
+    for name in ("negative_slope", "min_cost", "max_cost"):
+        v = getattr(c, name)
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+            return f"config field {name!r} must be a finite number, got {_short_repr(v)}{fix}"
+    if not 0 <= c.negative_slope < 1:
+        return f"config field 'negative_slope' must be in [0, 1), got {c.negative_slope}{fix}"
+    if not isinstance(c.attention, bool):
+        return (
+            f"config field 'attention' must be true or false, got {_short_repr(c.attention)}{fix}"
+        )
+    if c.output not in ("sigmoid", "softplus"):
+        got = _short_repr(c.output)
+        return f"config field 'output' must be 'sigmoid' or 'softplus', got {got}{fix}"
+    if not 0 < c.min_cost < c.max_cost:
+        return f"config needs 0 < min_cost < max_cost, got {c.min_cost}, {c.max_cost}{fix}"
+    return None
 
 
 def _conv(cin: int, cout: int, k: int) -> nn.Conv2d:
@@ -270,10 +343,21 @@ class ReleasedMSFCN(_MultiscaleFCN):
         net = cls()
         own = net.state_dict()
         missing = sorted(set(own) - set(sd))
-        extra = sorted(set(sd) - set(own))
+        extra = sorted(str(k) for k in set(sd) - set(own))
         if missing or extra:
             raise ModelFileError(
                 source, f"not an MSFCN state dict (missing {missing}, unexpected {extra})"
+            )
+        nontensor = [
+            k
+            for k in own
+            if not isinstance(sd[k], torch.Tensor)
+            or sd[k].layout != torch.strided
+            or sd[k].device.type != "cpu"
+        ]
+        if nontensor:
+            raise ModelFileError(
+                source, f"not an MSFCN state dict ({nontensor[0]} is no plain tensor)"
             )
         bad = [k for k in own if tuple(sd[k].shape) != tuple(own[k].shape)]
         if bad:
@@ -282,7 +366,15 @@ class ReleasedMSFCN(_MultiscaleFCN):
                 "layer shapes differ from the MSFCN: "
                 + ", ".join(f"{k} {tuple(sd[k].shape)} != {tuple(own[k].shape)}" for k in bad),
             )
-        net.load_state_dict({k: torch.as_tensor(v, dtype=torch.float32) for k, v in sd.items()})
+        weights = {}
+        for k in own:
+            w = sd[k].to(torch.float32) if sd[k].is_floating_point() else None
+            if w is None or not bool(torch.isfinite(w).all()):
+                raise ModelFileError(
+                    source, f"MSFCN weight {k!r} is not a finite floating-point tensor"
+                )
+            weights[k] = w
+        net.load_state_dict(weights)
         return net
 
 
@@ -358,6 +450,9 @@ def costmap_raster(
 ) -> Any:
     """A costmap :class:`~trailblazer.raster.Raster` (band ``cost``) on the stack's grid.
 
+    The network's costs (:func:`network_costs`) with the impassable cells set to
+    ``inf`` (:func:`mark_impassable`).
+
     Parameters
     ----------
     model : CostmapNet
@@ -373,10 +468,41 @@ def costmap_raster(
         Cells steeper than this (the model's vehicle limit) are set to ``inf`` too.
     device : str or torch.device
     """
+    cost = network_costs(model, norm, stack, tile=tile, overlap=overlap, device=device)
+    return mark_impassable(cost, stack, lethal=lethal, max_slope_deg=max_slope_deg)
+
+
+def network_costs(
+    model: nn.Module,
+    norm: Any,
+    stack: Any,
+    *,
+    tile: int = 512,
+    overlap: int = 32,
+    device: str | torch.device = "cpu",
+) -> Any:
+    """The network's cost of every cell, float32 (rows, cols), before any passability rule.
+
+    Parameters are those of :func:`costmap_raster`.
+    """
+    x = normalize_stack(stack, norm)
+    return predict_tiled(model, x, tile=tile, overlap=overlap, device=device)
+
+
+def mark_impassable(
+    cost: Any,
+    stack: Any,
+    *,
+    lethal: Sequence[int] = LETHAL_SEMANTIC,
+    max_slope_deg: float | None = None,
+) -> Any:
+    """The costmap Raster of ``cost`` with lethal and too-steep cells set to ``inf``.
+
+    ``cost`` (float32, the stack's shape) is changed in place; the rule is
+    :func:`trailblazer.semantic.free_mask` on the stack's semantic and slope bands.
+    """
     import numpy as np
 
-    x = normalize_stack(stack, norm)
-    cost = predict_tiled(model, x, tile=tile, overlap=overlap, device=device)
     if lethal or max_slope_deg is not None:
         sem = np.nan_to_num(np.asarray(stack.band("semantic"), dtype=np.float64), nan=0.0)
         cost[

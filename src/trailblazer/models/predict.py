@@ -9,13 +9,14 @@ from typing import Any
 
 import numpy as np
 
-from trailblazer.models.files import load_costmap_model
+from trailblazer.errors import ModelFileError
+from trailblazer.features.normalize import NETWORK_BANDS
+from trailblazer.models.files import load_costmap_model, resolve_model
 from trailblazer.raster import Raster
-from trailblazer.semantic import LETHAL_SEMANTIC
 from trailblazer.semantic import SemanticClass as S
 from trailblazer.sim.vehicle import Surface
 
-__all__ = ["expected_intensity", "predict_costmap"]
+__all__ = ["check_network_costs", "expected_intensity", "predict_costmap"]
 
 log = logging.getLogger(__name__)
 
@@ -95,28 +96,72 @@ def predict_costmap(
     Raises
     ------
     ModelFileError
-        If the model file is not a Trailblazer costmap model.
+        If the model file is not a Trailblazer costmap model (see
+        :func:`~trailblazer.models.files.load_model_file`), does not read the four
+        network bands, or the network's cost of a cell with valid features is not
+        a finite positive number.
     """
-    from trailblazer.models.costmap_net import costmap_raster
+    from trailblazer.models.costmap_net import mark_impassable, network_costs
 
-    net, norm, doc = load_costmap_model(model, device=str(device))
-    lethal = () if keep_lethal else tuple(doc.get("lethal_semantic", LETHAL_SEMANTIC))
-    inputs = stack.select(["semantic", "height", "slope", "intensity"])
+    path = resolve_model(model)
+    net, norm, doc = load_costmap_model(path, device=str(device))
+    channels = int(doc["config"]["in_channels"])
+    if channels != len(NETWORK_BANDS):
+        raise ModelFileError(
+            path,
+            f"the network reads {channels} input layers; a costmap is predicted from the "
+            f"{len(NETWORK_BANDS)} bands {', '.join(NETWORK_BANDS)}: use a model trained on them",
+        )
+    lethal = () if keep_lethal else tuple(doc["lethal_semantic"])
+    inputs = stack.select(list(NETWORK_BANDS))
     if impute_intensity and not np.isfinite(inputs.band("intensity")).any():
         log.info(
             "no LiDAR intensity on this site: imputing the expected intensity of each "
             "cell's surface (trailblazer.models.predict.expected_intensity)"
         )
         inputs = inputs.with_band("intensity", expected_intensity(stack))
-    max_slope = None if keep_lethal else doc.get("max_slope_deg")
-    out: Raster = costmap_raster(
-        net,
-        norm,
-        inputs,
-        tile=tile,
-        overlap=overlap,
-        lethal=lethal,
-        max_slope_deg=max_slope,
-        device=device,
-    )
+    max_slope = None if keep_lethal else doc["max_slope_deg"]
+    cost = network_costs(net, norm, inputs, tile=tile, overlap=overlap, device=device)
+    check_network_costs(cost, np.isfinite(stack.band("semantic")), path)
+    out: Raster = mark_impassable(cost, inputs, lethal=lethal, max_slope_deg=max_slope)
     return out
+
+
+def check_network_costs(cost: np.ndarray, valid: np.ndarray, model: object) -> None:
+    """Refuse a network output that is not a finite positive cost on every valid cell.
+
+    Parameters
+    ----------
+    cost : ndarray (rows, cols)
+        The network's costs, before any passability rule.
+    valid : ndarray of bool (rows, cols)
+        Cells with features (the stack's semantic band is not NaN there).
+    model : str or path
+        The model file, named in the message.
+
+    Raises
+    ------
+    ModelFileError
+        Naming how many cells are bad, the first one and its value.
+
+    Examples
+    --------
+    >>> check_network_costs(np.ones((2, 2)), np.ones((2, 2), bool), "m.pt")
+    >>> check_network_costs(np.array([[1.0, np.nan]]), np.array([[True, True]]), "m.pt")
+    Traceback (most recent call last):
+    ...
+    trailblazer.errors.ModelFileError: m.pt: the network's cost is not a finite positive \
+number on 1 of 2 cells with valid features (first at row 0, col 1: nan); the model is broken \
+(weights too large or damaged): retrain it or use another model
+    """
+    with np.errstate(invalid="ignore"):
+        bad = valid & ~(np.isfinite(cost) & (cost > 0))
+    if bad.any():
+        r, c = (int(i) for i in np.argwhere(bad)[0])
+        raise ModelFileError(
+            model,
+            f"the network's cost is not a finite positive number on {int(bad.sum())} of "
+            f"{int(valid.sum())} cells with valid features (first at row {r}, col {c}: "
+            f"{float(cost[r, c])}); the model is broken (weights too large or damaged): "
+            "retrain it or use another model",
+        )

@@ -15,15 +15,20 @@ last, so a directory is never left looking complete when it is not.
 from __future__ import annotations
 
 import json
+import math
 import os
 import shutil
 import tempfile
+import warnings
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
 from trailblazer.errors import ModelFileError, OutputExistsError
 from trailblazer.io.atomic import atomic_path
-from trailblazer.segmentation.model import Segmenter, build_segformer
+from trailblazer.segmentation.flair import FLAIR_BANDS
+from trailblazer.segmentation.model import MIT_PRESETS, NUM_LABELS, Segmenter, build_segformer
 from trailblazer.segmentation.superclasses import TABLE_VERSION
 
 __all__ = [
@@ -100,6 +105,7 @@ def save_segmenter(
 
 
 def _read_meta(d: Path) -> dict[str, Any]:
+    """The validated ``trailblazer.json`` of a model directory."""
     if not d.is_dir():
         raise ModelFileError(d, "is not a model directory")
     meta_path = d / _META
@@ -107,21 +113,120 @@ def _read_meta(d: Path) -> dict[str, Any]:
         raise ModelFileError(d, f"not a Trailblazer segmentation model (no {_META})")
     try:
         meta = json.loads(meta_path.read_text())
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise ModelFileError(meta_path, f"unreadable model description ({exc})") from exc
+    except (OSError, UnicodeDecodeError, ValueError, RecursionError) as exc:
+        raise ModelFileError(meta_path, f"unreadable model description ({exc}){_FIX}") from None
     if not isinstance(meta, dict) or meta.get("kind") != MODEL_KIND:
         kind = meta.get("kind") if isinstance(meta, dict) else None
         raise ModelFileError(
             d, f"model kind is {kind!r}, expected {MODEL_KIND!r} (not a segmentation model)"
         )
+    unknown = sorted(k for k in meta if k not in _META_FIELDS)
+    if unknown:
+        raise ModelFileError(
+            meta_path, f"unknown field(s) {unknown} (known: {sorted(_META_FIELDS)}){_FIX}"
+        )
     for key in ("bands", "mean", "std"):
-        if not isinstance(meta.get(key), list):
-            raise ModelFileError(meta_path, f"missing or malformed {key!r}")
+        if key not in meta:
+            raise ModelFileError(meta_path, f"missing {key!r}{_FIX}")
+    _check_bands(meta_path, meta["bands"], meta["mean"], meta["std"])
+    for key, want in _META_FIELDS.items():
+        if key in meta and want is not None and not isinstance(meta[key], want):
+            raise ModelFileError(
+                meta_path, f"field {key!r} must be a {want.__name__}, got {_short(meta[key])}{_FIX}"
+            )
+    _check_labels(meta_path, meta)
     return meta
+
+
+#: What to do with a damaged model directory.
+_FIX = "; save the model again with trailblazer segment train"
+#: The fields of ``trailblazer.json`` and their types (None: checked on their own).
+_META_FIELDS: dict[str, type | None] = {
+    "kind": str,
+    "format_version": None,
+    "bands": None,
+    "mean": None,
+    "std": None,
+    "preset": str,
+    "superclass_table": str,
+    "num_labels": None,
+    "label_codes": str,
+    "info": dict,
+}
+
+
+def _short(v: Any, limit: int = 60) -> str:
+    r = repr(v)
+    return r if len(r) <= limit else r[: limit - 3] + "..."
+
+
+def _is_number(v: Any) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def _check_bands(source: Path, bands: Any, mean: Any, std: Any) -> None:
+    """Known, unique band names, with one finite mean and one positive std each."""
+    if (
+        not isinstance(bands, list)
+        or not bands
+        or not all(isinstance(b, str) and b in FLAIR_BANDS for b in bands)
+        or len(set(bands)) != len(bands)
+    ):
+        raise ModelFileError(
+            source,
+            f"'bands' must be a list of distinct band names from {list(FLAIR_BANDS)}, "
+            f"got {_short(bands)}{_FIX}",
+        )
+    for key, values, positive in (("mean", mean, False), ("std", std, True)):
+        if (
+            not isinstance(values, list)
+            or len(values) != len(bands)
+            or not all(_is_number(v) and (v > 0 or not positive) for v in values)
+        ):
+            what = "positive numbers" if positive else "finite numbers"
+            raise ModelFileError(
+                source,
+                f"{key!r} must be a list of {len(bands)} {what} (one per band), "
+                f"got {_short(values)}{_FIX}",
+            )
+
+
+def _check_labels(meta_path: Path, meta: dict[str, Any]) -> None:
+    """The format version, preset, superclass table and label count of a description."""
+    version = meta.get("format_version", 1)
+    if isinstance(version, bool) or version != 1:
+        raise ModelFileError(
+            meta_path, f"format_version {version!r} is not 1: upgrade Trailblazer{_FIX}"
+        )
+    preset = meta.get("preset", "")
+    if preset and preset not in MIT_PRESETS:
+        raise ModelFileError(
+            meta_path, f"unknown preset {preset!r} (presets: {sorted(MIT_PRESETS)}){_FIX}"
+        )
+    table = meta.get("superclass_table", "")
+    if table and table != TABLE_VERSION:
+        raise ModelFileError(
+            meta_path,
+            f"labels follow superclass table {table!r}; this Trailblazer knows "
+            f"{TABLE_VERSION!r}: use a model trained on it",
+        )
+    n = meta.get("num_labels", NUM_LABELS)
+    if isinstance(n, bool) or n != NUM_LABELS:
+        raise ModelFileError(
+            meta_path,
+            f"num_labels must be {NUM_LABELS} (semantic codes 1-5), got {_short(n)}{_FIX}",
+        )
 
 
 def load_segmenter(directory: str | os.PathLike[str], *, device: Any = "cpu") -> Any:
     """Load a model directory written by :func:`save_segmenter` (offline, weights only).
+
+    Every field of ``trailblazer.json`` is checked (known band names, one mean
+    and one positive std per band, preset, superclass table, label count), and
+    the weights must fit the network ``config.json`` describes exactly: the same
+    keys (in the module's own layout, or in the layout transformers'
+    ``save_pretrained`` writes), shapes and kinds, every value finite.
+    Transformers' own loading report is silenced: a problem is an error.
 
     Returns
     -------
@@ -131,31 +236,13 @@ def load_segmenter(directory: str | os.PathLike[str], *, device: Any = "cpu") ->
     ------
     ModelFileError
         If the directory is not a Trailblazer segmentation model, or its config or
-        weights are missing or do not fit together.
+        weights are missing, damaged or do not fit together (the message names the
+        directory and a few keys).
     """
-    from safetensors import SafetensorError
-    from safetensors.torch import load_file
-    from transformers import SegformerConfig
-
     d = Path(directory)
     meta = _read_meta(d)
-    try:
-        config = SegformerConfig.from_json_file(str(d / "config.json"))
-    except (OSError, ValueError) as exc:
-        raise ModelFileError(d / "config.json", f"unreadable SegFormer config ({exc})") from exc
-    if getattr(config, "model_type", None) != "segformer":
-        raise ModelFileError(d / "config.json", "config is not a SegFormer config")
-    model = build_segformer(config)
-    try:
-        state = load_file(str(d / _WEIGHTS))
-    except (OSError, SafetensorError) as exc:
-        raise ModelFileError(d / _WEIGHTS, f"cannot load weights ({exc})") from exc
-    try:
-        model.load_state_dict(state, strict=True)
-    except RuntimeError as exc:
-        # Weights written by transformers' save_pretrained use its saved-key layout: let
-        # transformers map them (local files only, nothing is downloaded).
-        model = _from_pretrained_local(d, exc)
+    config = _read_config(d, len(meta["bands"]))
+    model = _load_weights(d, config)
     model.eval()
     try:
         seg = Segmenter(
@@ -168,17 +255,253 @@ def load_segmenter(directory: str | os.PathLike[str], *, device: Any = "cpu") ->
             info=dict(meta.get("info") or {}),
         )
     except ValueError as exc:
-        raise ModelFileError(d / _META, str(exc)) from exc
+        raise ModelFileError(d / _META, str(exc)) from None
     return seg.to(device)
 
 
-def _from_pretrained_local(d: Path, first_error: Exception) -> Any:
+#: Most encoder stages and blocks a config may ask for (mit-b5 has 4 and 52).
+_MAX_STAGES, _MAX_BLOCKS = 8, 256
+_STAGE_LISTS = (
+    "depths",
+    "hidden_sizes",
+    "num_attention_heads",
+    "patch_sizes",
+    "strides",
+    "sr_ratios",
+    "mlp_ratios",
+)
+
+
+def _segformer_config(source: Path, values: Any, num_bands: int) -> Any:
+    """A ``SegformerConfig`` from its dict form, checked to build a network of the right size.
+
+    Module counts are bounded before anything is built (a hostile config could ask
+    for millions of blocks); the input channels and labels must be what the
+    description says.
+    """
+    from transformers import SegformerConfig
+
+    if not isinstance(values, dict) or values.get("model_type") != "segformer":
+        raise ModelFileError(source, "config is not a SegFormer config" + _FIX)
+    try:
+        with _quiet_transformers():
+            config = SegformerConfig.from_dict(values)
+    except Exception as exc:  # transformers' strict validation raises several kinds
+        raise ModelFileError(
+            source, f"unreadable SegFormer config ({_first_line(exc)}){_FIX}"
+        ) from None
+    n = config.num_encoder_blocks
+    lists = [getattr(config, k, None) for k in _STAGE_LISTS]
+    if (
+        isinstance(n, bool)
+        or not isinstance(n, int)
+        or not 1 <= n <= _MAX_STAGES
+        or not all(isinstance(v, list) and len(v) == n for v in lists)
+        or not all(isinstance(x, int) and not isinstance(x, bool) for x in config.depths)
+        or not 1 <= sum(config.depths) <= _MAX_BLOCKS
+        or min(config.depths) < 1
+    ):
+        raise ModelFileError(
+            source,
+            f"config's encoder stages are inconsistent or too many (num_encoder_blocks "
+            f"{_short(n)}, depths {_short(config.depths)}; each of {list(_STAGE_LISTS)} "
+            f"must list one value per stage, at most {_MAX_BLOCKS} blocks in all){_FIX}",
+        )
+    if config.num_channels != num_bands or config.num_labels != NUM_LABELS:
+        raise ModelFileError(
+            source,
+            f"config reads {config.num_channels} bands into {config.num_labels} labels; the "
+            f"description has {num_bands} bands and the network needs {NUM_LABELS} labels{_FIX}",
+        )
+    return config
+
+
+def _read_config(d: Path, num_bands: int) -> Any:
+    path = d / "config.json"
+    try:
+        values = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, ValueError, RecursionError) as exc:
+        raise ModelFileError(path, f"unreadable SegFormer config ({exc}){_FIX}") from None
+    return _segformer_config(path, values, num_bands)
+
+
+def _first_line(exc: BaseException) -> str:
+    text = str(exc).strip()
+    return text.splitlines()[0][:160] if text else type(exc).__name__
+
+
+def _few(names: list[str], n: int = 3) -> str:
+    shown = ", ".join(names[:n])
+    return shown + (f" and {len(names) - n} more" if len(names) > n else "")
+
+
+def _network_tensors(config: Any, source: Path) -> dict[str, tuple[tuple[int, ...], bool]]:
+    """Shape and floating-point kind of each state-dict entry of the config's network.
+
+    Built on the ``meta`` device: nothing is allocated, whatever sizes the config asks.
+    """
+    import torch
     from transformers import SegformerForSemanticSegmentation
 
     try:
-        model = SegformerForSemanticSegmentation.from_pretrained(str(d), local_files_only=True)
-    except (OSError, ValueError, RuntimeError) as exc:
-        raise ModelFileError(d / _WEIGHTS, f"cannot load weights ({first_error})") from exc
+        with _quiet_transformers(), torch.device("meta"):
+            net = SegformerForSemanticSegmentation(config)
+    except Exception as exc:  # an inconsistent config fails inside transformers
+        raise ModelFileError(
+            source, f"config does not build a SegFormer ({_first_line(exc)}){_FIX}"
+        ) from None
+    return {k: (tuple(v.shape), v.is_floating_point()) for k, v in net.state_dict().items()}
+
+
+def _weights_header(path: Path) -> dict[str, tuple[tuple[int, ...], bool]]:
+    """Shape and floating-point kind of each tensor of a safetensors file (header only)."""
+    from safetensors import safe_open
+
+    if not path.is_file():
+        raise ModelFileError(path, f"no weights file{_FIX}")
+    try:
+        with safe_open(str(path), framework="pt") as f:
+            out = {}
+            for k in f.keys():
+                sl = f.get_slice(k)
+                out[k] = (tuple(sl.get_shape()), sl.get_dtype().startswith(("F", "BF")))
+    except Exception as exc:  # a damaged header fails in safetensors' Rust code
+        raise ModelFileError(
+            path,
+            f"cannot load weights: not a safetensors file or damaged ({_first_line(exc)}){_FIX}",
+        ) from None
+    return out
+
+
+def _fit_problem(
+    header: dict[str, tuple[tuple[int, ...], bool]],
+    own: dict[str, tuple[tuple[int, ...], bool]],
+) -> str | None:
+    """How the file's tensors differ from the network's (keys, shapes, kinds), or None."""
+    missing = [k for k in own if k not in header]
+    unexpected = [k for k in header if k not in own]
+    if missing or unexpected:
+        parts = [f"missing {_few(missing)}"] if missing else []
+        parts += [f"unexpected {_few(unexpected)}"] if unexpected else []
+        return "; ".join(parts)
+    for k, (shape, floating) in own.items():
+        if header[k][0] != shape:
+            return f"{k} has shape {header[k][0]}, the network's is {shape}"
+        if header[k][1] != floating:
+            return f"{k} is {'not ' if floating else ''}floating point, unlike the network's"
+    return None
+
+
+def _not_fitting(d: Path, problem: str) -> ModelFileError:
+    return ModelFileError(
+        d,
+        f"the weights in {_WEIGHTS} do not fit the SegFormer config.json describes "
+        f"({problem}): the folder mixes files of different models or is damaged{_FIX}",
+    )
+
+
+def _load_weights(d: Path, config: Any) -> Any:
+    """The SegFormer of ``config`` holding exactly the weights of ``d/model.safetensors``."""
+    header = _weights_header(d / _WEIGHTS)
+    if not header:
+        raise ModelFileError(d / _WEIGHTS, f"holds no weights{_FIX}")
+    own = _network_tensors(config, d / "config.json")
+    problem = _fit_problem(header, own)
+    if set(header) != set(own):
+        # Not the module's own layout: transformers' save_pretrained layout (which only
+        # transformers maps), if the file holds as many values as the network.
+        n_file = sum(math.prod(s) for s, _ in header.values())
+        n_own = sum(math.prod(s) for s, _ in own.values())
+        if n_file != n_own:
+            raise _not_fitting(d, f"{n_file} weight values for the network's {n_own}; {problem}")
+        return _from_pretrained_local(d)
+    if problem is not None:
+        raise _not_fitting(d, problem)
+    from safetensors.torch import load_file
+
+    try:
+        state = load_file(str(d / _WEIGHTS))
+    except Exception as exc:  # damaged tensor data fails in safetensors' Rust code
+        raise ModelFileError(
+            d / _WEIGHTS, f"cannot load weights ({_first_line(exc)}){_FIX}"
+        ) from None
+    _check_finite(d / _WEIGHTS, state)
+    model = build_segformer(config)
+    model.load_state_dict(state, strict=True)
+    return model
+
+
+def _check_finite(source: Path, state: Any) -> None:
+    """Every floating-point tensor of a state dict finite (else name the first bad one)."""
+    import torch
+
+    for k, t in state.items():
+        if t.is_floating_point() and not bool(torch.isfinite(t).all()):
+            raise ModelFileError(
+                source,
+                f"weight {k!r} holds {int((~torch.isfinite(t)).sum())} non-finite value(s) "
+                "(NaN or inf): the network is broken (a diverged training run?); retrain it "
+                "or use another model",
+            )
+
+
+@contextmanager
+def _quiet_transformers() -> Iterator[None]:
+    """Silence transformers' logging, progress bars and warnings (restored after).
+
+    Its loading report and config notes would print to stderr; here every problem
+    is an error instead.
+    """
+    from transformers.utils import logging as hf_logging_module
+
+    hf_logging: Any = hf_logging_module  # untyped
+    verbosity, bars = hf_logging.get_verbosity(), hf_logging.is_progress_bar_enabled()
+    hf_logging.set_verbosity_error()
+    hf_logging.disable_progress_bar()
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            yield
+    finally:
+        hf_logging.set_verbosity(verbosity)
+        if bars:
+            hf_logging.enable_progress_bar()
+
+
+def _from_pretrained_local(d: Path) -> Any:
+    """Weights in transformers' saved-key layout, mapped by transformers (local files only).
+
+    Strict: a missing, unexpected or ill-shaped key is an error, and transformers'
+    own loading report and progress bar are silenced (restored afterwards).
+    """
+    import torch
+    from transformers import SegformerForSemanticSegmentation
+
+    try:
+        with _quiet_transformers():
+            loaded: Any = SegformerForSemanticSegmentation.from_pretrained(
+                str(d),
+                local_files_only=True,
+                use_safetensors=True,
+                output_loading_info=True,
+                dtype=torch.float32,
+            )
+        model, info = loaded
+    except Exception as exc:  # transformers raises several kinds on files that do not fit
+        raise _not_fitting(d, _first_line(exc)) from None
+    parts = [
+        f"{what} {_few(sorted(str(k) for k in info.get(key) or []))}"
+        for key, what in (
+            ("missing_keys", "missing"),
+            ("unexpected_keys", "unexpected"),
+            ("mismatched_keys", "ill-shaped"),
+            ("error_msgs", "errors"),
+        )
+        if info.get(key)
+    ]
+    if parts:
+        raise _not_fitting(d, "; ".join(parts))
+    _check_finite(d / _WEIGHTS, model.state_dict())
     return model
 
 
@@ -193,41 +516,180 @@ def save_checkpoint(state: dict[str, Any], path: str | os.PathLike[str]) -> Path
     return p
 
 
+#: Phrases of torch's weights-only unpickler when a file holds Python objects (not damage).
+_OBJECT_REFUSALS = ("GLOBAL", "Can only", "allowlist", "must be imported")
+_CKPT_FIX = "; start the training again (without --resume)"
+
+
+def _torch_load(p: Path) -> Any:
+    """``torch.load(p, weights_only=True)``; every failure a ModelFileError in plain words."""
+    import torch
+
+    if not p.is_file():
+        raise ModelFileError(p, "checkpoint does not exist")
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # torch's notes on pickle protocols
+            return torch.load(p, map_location="cpu", weights_only=True)
+    except Exception as exc:  # a damaged file makes torch's reader fail in any way
+        if _holds_python_objects(p, exc):
+            raise ModelFileError(
+                p,
+                "not a Trailblazer segmentation checkpoint: it holds Python objects beyond "
+                f"tensors and plain data, and loading it could run code{_CKPT_FIX}",
+            ) from None
+        why = "the file is empty" if p.stat().st_size == 0 else _first_line(exc)
+        raise ModelFileError(
+            p, f"cannot read checkpoint: damaged or not a torch file ({why}){_CKPT_FIX}"
+        ) from None
+
+
+#: Pickle opcodes that import or build Python objects (beyond plain data).
+_OBJECT_OPCODES = frozenset(
+    {"GLOBAL", "STACK_GLOBAL", "INST", "OBJ", "NEWOBJ", "NEWOBJ_EX", "REDUCE", "BUILD"}
+)
+
+
+def _holds_python_objects(path: Path, exc: BaseException) -> bool:
+    """Whether torch refused ``path`` for holding Python objects (not for damage).
+
+    As in :mod:`trailblazer.models.files`: a global torch's weights-only unpickler
+    does not allow, or a whole plain pickle whose opcodes (only parsed, by
+    :func:`pickletools.genops`) import or build objects.
+    """
+    import pickle
+    import pickletools
+
+    inner = str(exc.__context__ or exc) if isinstance(exc, pickle.UnpicklingError) else ""
+    if any(s in inner for s in _OBJECT_REFUSALS):
+        return True
+    try:
+        with open(path, "rb") as fh:
+            data = fh.read(1 << 20)
+        if data[:2] == b"PK":
+            return False  # torch's zip: the weights-only unpickler judged its data.pkl
+        builds, complete = False, False
+        for op, _, _ in pickletools.genops(data):
+            builds = builds or op.name in _OBJECT_OPCODES
+            complete = op.name == "STOP"
+            if complete:
+                break
+    except Exception:  # not a (whole) pickle: damage, not objects
+        return False
+    return builds and complete
+
+
 def load_checkpoint(path: str | os.PathLike[str]) -> dict[str, Any]:
-    """Read a checkpoint written by :func:`save_checkpoint` (``weights_only=True``).
+    """Read and validate a checkpoint written by :func:`save_checkpoint` (``weights_only=True``).
+
+    The JSON fields (``model_config``, ``meta``, ``history``, ``train_config``) are
+    parsed and checked (a SegFormer config of the right size, known bands with their
+    normalisation), the epoch is a count, the weights finite tensors.
 
     Raises
     ------
     ModelFileError
-        If the file is unreadable or not a Trailblazer segmentation checkpoint.
+        If the file is unreadable, refused, not a Trailblazer segmentation
+        checkpoint, or a field is wrong (the message names the file and the field).
     """
-    import pickle
-
-    import torch
-
     p = Path(path)
-    try:
-        state = torch.load(p, map_location="cpu", weights_only=True)
-    except (OSError, RuntimeError, pickle.UnpicklingError, EOFError) as exc:
-        raise ModelFileError(p, f"cannot read checkpoint ({exc})") from exc
+    state = _torch_load(p)
     if not isinstance(state, dict) or state.get("format") != CHECKPOINT_FORMAT:
-        raise ModelFileError(p, "not a Trailblazer segmentation checkpoint")
+        raise ModelFileError(p, f"not a Trailblazer segmentation checkpoint{_CKPT_FIX}")
+    epoch = state.get("epoch")
+    if isinstance(epoch, bool) or not isinstance(epoch, int) or epoch < 0:
+        raise ModelFileError(
+            p, f"field 'epoch' must be an integer >= 0, got {_short(epoch)}{_CKPT_FIX}"
+        )
+    meta = _json_field(p, state, "meta", dict)
+    for key in ("bands", "mean", "std"):
+        if key not in meta:
+            raise ModelFileError(p, f"field 'meta' lacks {key!r}{_CKPT_FIX}")
+    _check_bands(p, meta["bands"], meta["mean"], meta["std"])
+    for key in ("preset", "table_version"):
+        if not isinstance(meta.get(key, ""), str):
+            raise ModelFileError(
+                p, f"meta {key!r} must be a string, got {_short(meta[key])}{_CKPT_FIX}"
+            )
+    _segformer_config(p, _json_field(p, state, "model_config", dict), len(meta["bands"]))
+    history = _json_field(p, state, "history", list)
+    if not all(isinstance(h, dict) for h in history):
+        raise ModelFileError(p, f"field 'history' must list one dict per epoch{_CKPT_FIX}")
+    _json_field(p, state, "train_config", dict)
+    weights = state.get("model_state")
+    if not isinstance(weights, dict) or not all(_is_tensor(t) for t in weights.values()):
+        raise ModelFileError(p, f"field 'model_state' must be a dict of tensors{_CKPT_FIX}")
+    _check_finite(p, weights)
+    opt = state.get("optimizer_state")
+    if not (
+        isinstance(opt, dict)
+        and isinstance(opt.get("state"), dict)
+        and isinstance(opt.get("param_groups"), list)
+    ):
+        raise ModelFileError(p, f"field 'optimizer_state' is not an optimizer state{_CKPT_FIX}")
     return state
 
 
-def segmenter_from_checkpoint(state: dict[str, Any], *, device: Any = "cpu") -> Any:
-    """Rebuild the :class:`Segmenter` a checkpoint was made from (with its weights)."""
-    from transformers import SegformerConfig
+def _is_tensor(t: Any) -> bool:
+    import torch
 
-    cfg = json.loads(state["model_config"])
+    return isinstance(t, torch.Tensor) and t.layout == torch.strided and t.device.type == "cpu"
+
+
+def _json_field(p: Path, state: dict[str, Any], key: str, kind: type) -> Any:
+    """A checkpoint field holding JSON text, parsed, of type ``kind``."""
+    text = state.get(key)
+    try:
+        value = json.loads(text) if isinstance(text, str) else None
+    except (ValueError, RecursionError):
+        value = None
+    if not isinstance(value, kind):
+        raise ModelFileError(
+            p, f"field {key!r} must be a JSON {kind.__name__}, got {_short(text)}{_CKPT_FIX}"
+        )
+    return value
+
+
+def segmenter_from_checkpoint(
+    state: dict[str, Any], *, device: Any = "cpu", source: str | os.PathLike[str] | None = None
+) -> Any:
+    """Rebuild the :class:`Segmenter` a checkpoint was made from (with its weights).
+
+    Parameters
+    ----------
+    state : dict
+        A checkpoint from :func:`load_checkpoint`.
+    device : str or torch.device
+    source : path, optional
+        The checkpoint file, named in error messages.
+
+    Raises
+    ------
+    ModelFileError
+        If the weights do not fit the network the checkpoint's config describes.
+    """
+    src = Path(source) if source is not None else Path("<segmentation checkpoint>")
     meta = json.loads(state["meta"])
-    model = build_segformer(SegformerConfig.from_dict(cfg))
-    model.load_state_dict(state["model_state"])
-    return Segmenter(
-        model,
-        tuple(meta["bands"]),
-        tuple(meta["mean"]),
-        tuple(meta["std"]),
-        preset=meta["preset"],
-        table_version=meta["table_version"],
-    ).to(device)
+    config = _segformer_config(src, json.loads(state["model_config"]), len(meta["bands"]))
+    own = _network_tensors(config, src)
+    weights = state["model_state"]
+    header = {k: (tuple(t.shape), t.is_floating_point()) for k, t in weights.items()}
+    problem = _fit_problem(header, own)
+    if problem is not None:
+        raise ModelFileError(
+            src, f"the checkpoint's weights do not fit its SegFormer config ({problem}){_CKPT_FIX}"
+        )
+    model = build_segformer(config)
+    model.load_state_dict(weights, strict=True)
+    try:
+        seg = Segmenter(
+            model,
+            tuple(meta["bands"]),
+            tuple(meta["mean"]),
+            tuple(meta["std"]),
+            preset=str(meta.get("preset", "")),
+            table_version=str(meta.get("table_version", "")),
+        )
+    except ValueError as exc:
+        raise ModelFileError(src, str(exc)) from None
+    return seg.to(device)
