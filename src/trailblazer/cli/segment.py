@@ -94,7 +94,7 @@ def _segmenter_to_train(
     if resume and not ckpt.exists():
         raise InputFileError(ckpt, "--resume: no checkpoint to resume from")
     if resume:
-        seg: Segmenter = segmenter_from_checkpoint(load_checkpoint(ckpt))
+        seg: Segmenter = segmenter_from_checkpoint(load_checkpoint(ckpt), source=ckpt)
         if seg.bands != names:
             raise InputError(
                 f"--resume: the checkpoint was trained on bands {list(seg.bands)}, "

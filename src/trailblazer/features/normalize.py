@@ -31,6 +31,7 @@ Examples
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass
 from typing import Any
 
@@ -142,7 +143,13 @@ class FeatureNormalization:
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> FeatureNormalization:
         """Inverse of :meth:`to_dict`."""
-        params = {k: float(v) for k, v in d.items() if k != "kind"}
+        params: dict[str, float] = {}
+        for k, v in d.items():
+            if k == "kind":
+                continue
+            if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+                raise InputError(f"feature normalisation parameter {k!r} = {v!r} is not a number")
+            params[k] = float(v)
         try:
             return cls(**params)
         except TypeError as exc:

@@ -284,7 +284,10 @@ def _resume(ckpt: Path, model: Any, optimizer: Any) -> tuple[int, list[EpochMetr
     except (RuntimeError, ValueError, KeyError) as exc:
         raise ModelFileError(ckpt, f"checkpoint does not fit this model ({exc})") from exc
     start = int(state["epoch"])
-    history = [EpochMetrics(**h) for h in json.loads(state["history"])]
+    try:
+        history = [EpochMetrics(**h) for h in json.loads(state["history"])]
+    except (TypeError, ValueError) as exc:
+        raise ModelFileError(ckpt, f"checkpoint history is not a training history ({exc})") from exc
     log.info("resuming from %s after epoch %d", ckpt, start)
     return start, history
 
