@@ -327,7 +327,9 @@ def test_options_apply_where_offered(tmp_path: Path, capsys: pytest.CaptureFixtu
     assert not (tmp_path / "m.pt").exists()
 
 
-def test_bad_dataset_leaves_no_run_folder(tmp_path, capsys):
+def test_bad_dataset_leaves_no_run_folder(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     from trailblazer.cli.main import main
 
     bad = tmp_path / "not_a_dataset"
@@ -335,3 +337,130 @@ def test_bad_dataset_leaves_no_run_folder(tmp_path, capsys):
     assert main(["train", "--data", str(bad), "-o", str(tmp_path / "m.pt")]) == 2
     assert str(bad) in capsys.readouterr().err
     assert not (tmp_path / "m.pt").exists() and not (tmp_path / "m.pt.train").exists()
+
+
+#: Out-of-range values of the training options, and what the message must name.
+_BAD_OPTIONS = [
+    ("--crop", "1", "at least 3 cells"),
+    ("--crop", "2", "at least 3 cells"),
+    ("--crop", "-1", "--crop"),
+    ("--crop", "25", "use --crop 24 or less"),  # the worlds are 24 x 24 cells
+    ("--batch-size", "0", "--batch-size"),
+    ("--epochs", "0", "--epochs"),
+    ("--lr", "nan", "--lr"),
+    ("--lr", "inf", "--lr"),
+    ("--lr", "-0.1", "--lr"),
+    ("--path-cost-weight", "nan", "--path-cost-weight"),
+    ("--path-cost-weight", "inf", "--path-cost-weight"),
+    ("--path-cost-weight", "-1", "--path-cost-weight"),
+    ("--path-cost-margin", "nan", "--path-cost-margin"),
+    ("--path-cost-margin", "1", "--path-cost-margin"),
+    ("--time-budget", "-5", "--time-budget"),
+    ("--time-budget", "nan", "--time-budget"),
+    ("--threads", "-2", "--threads"),
+    ("--threads", "100000", "--threads"),  # torch's thread pool crashes the process
+    ("--seed", "-1", "--seed"),
+    ("--limit", "-3", "--limit"),
+    ("--val-fraction", "nan", "val_fraction"),
+    ("--max-cost", "nan", "--max-cost"),
+    ("--max-slope", "nan", "--max-slope"),
+]
+
+
+@pytest.mark.parametrize(("option", "value", "named"), _BAD_OPTIONS)
+def test_train_refuses_out_of_range_options(
+    option: str,
+    value: str,
+    named: str,
+    sim_dirs: tuple[Path, Path],
+    tmp_path: Path,
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    train, _ = sim_dirs
+    model = tmp_path / "m.pt"
+    args = _small_training(train, model, "--epochs", "1")
+    if option == "--crop":
+        args[args.index("--crop") + 1] = value
+    else:
+        args += [option, value]
+    assert main(args) == 2
+    err = capsys.readouterr().err
+    assert named in err and value in err and "Traceback" not in err, err
+    assert list(tmp_path.iterdir()) == []  # no model, no run folder
+
+
+def test_train_smallest_crop_learns_something(sim_dirs: tuple[Path, Path], tmp_path: Path) -> None:
+    from trailblazer.training.dataset import MIN_CROP
+
+    train, _ = sim_dirs
+    model = tmp_path / "m.pt"
+    args = _small_training(train, model, "--epochs", "1")
+    args[args.index("--crop") + 1] = str(MIN_CROP)
+    assert main(args) == 0
+    log = (tmp_path / "m.pt.train" / "log.csv").read_text().splitlines()
+    train_loss = float(log[1].split(",")[1])
+    assert train_loss > 0  # a 1-cell crop reported 0 here
+
+
+def test_failed_first_epoch_leaves_no_run_folder(
+    sim_dirs: tuple[Path, Path],
+    tmp_path: Path,
+    monkeypatch: pytest.MonkeyPatch,
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    from trailblazer.training.trainer import Trainer
+
+    train, _ = sim_dirs
+    model = tmp_path / "m.pt"
+
+    def crash(self: Trainer, *args: object, **kwargs: object) -> float:
+        raise ZeroDivisionError("a bug in epoch 1")
+
+    monkeypatch.setattr(Trainer, "train_epoch", crash)
+    assert main(_small_training(train, model, "--epochs", "2")) == 1  # a bug: exit 1
+    assert "ZeroDivisionError" in capsys.readouterr().err
+    assert list(tmp_path.iterdir()) == []
+
+    def interrupted(self: Trainer, *args: object, **kwargs: object) -> float:
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(Trainer, "train_epoch", interrupted)
+    assert main(_small_training(train, model, "--epochs", "2")) == 130
+    assert list(tmp_path.iterdir()) == []
+    # --resume has nothing to continue, and says what to do instead
+    monkeypatch.undo()
+    assert main(_small_training(train, model, "--epochs", "2", "--resume")) == 2
+    assert "without --resume" in capsys.readouterr().err
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_interrupt_after_a_checkpoint_keeps_the_run(
+    sim_dirs: tuple[Path, Path],
+    tmp_path: Path,
+    monkeypatch: pytest.MonkeyPatch,
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    from trailblazer.training.trainer import Trainer
+
+    train, _ = sim_dirs
+    model = tmp_path / "m.pt"
+    args = _small_training(train, model, "--epochs", "2")
+    real_epoch = Trainer.train_epoch
+
+    def second_interrupted(self: Trainer, *a: object, **kw: object) -> float:
+        if self.epoch == 1:
+            raise KeyboardInterrupt
+        return float(real_epoch(self, *a, **kw))  # type: ignore[arg-type]
+
+    monkeypatch.setattr(Trainer, "train_epoch", second_interrupted)
+    assert main(args) == 130
+    err = capsys.readouterr().err
+    assert "epoch 1 of 2" in err and "--resume" in err, err
+    work = tmp_path / "m.pt.train"
+    assert (work / "checkpoint.pt").is_file() and not model.exists()
+    monkeypatch.undo()
+    assert main([*args, "--resume"]) == 0
+    assert torch.load(model, weights_only=True)["metadata"]["epochs"] == 2
+    # the run is done: a resume asking for fewer epochs than it has is refused
+    assert main([*args[:-2], "--epochs", "1", "--resume", "--overwrite"]) == 2
+    assert "already done 2 epochs" in capsys.readouterr().err

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -308,7 +309,7 @@ def test_finetune_and_evaluate_on_a_site(site_files: dict[str, Path]) -> None:
     options = SiteTrainOptions(
         epochs=1, batch_size=16, lr=1e-3, seed=0, blocks=SiteBlocks(crop=16, block_cells=16)
     )
-    run = {"source": source, "output": out, "init": site_files["init"]}
+    run: dict[str, Any] = {"source": source, "output": out, "init": site_files["init"]}
     first = train_on_site(options=options, time_budget_s=0.0, **run)  # stops after epoch 1
     assert first["finished"] and first["epoch"] == 1
     res = train_on_site(options=replace(options, epochs=2), resume=True, **run)  # --resume
@@ -372,7 +373,9 @@ def test_finetune_and_evaluate_on_a_site(site_files: dict[str, Path]) -> None:
     assert "released" not in rep_all["summary"]
 
 
-def test_train_site_command_reads_the_site(site_files: dict[str, Path], capsys) -> None:
+def test_train_site_command_reads_the_site(
+    site_files: dict[str, Path], capsys: pytest.CaptureFixture[str]
+) -> None:
     from trailblazer.cli.main import main
 
     out = site_files["dir"] / "cli.pt"
@@ -382,3 +385,95 @@ def test_train_site_command_reads_the_site(site_files: dict[str, Path], capsys) 
     assert main(argv) == 2
     assert "no training instance" in capsys.readouterr().err
     assert not out.exists() and not out.with_name("cli.pt.train").exists()
+
+
+def _foreign_init(d: Path) -> tuple[Path, Path]:
+    """Two --init files refused: weights of another architecture, and other input layers."""
+    import torch
+
+    from trailblazer.models.costmap_net import CostmapNet, CostmapNetConfig
+    from trailblazer.models.files import save_model_file
+
+    torch.manual_seed(0)
+    other = CostmapNet(CostmapNetConfig(attention_kernel=3))
+    foreign = save_model_file(
+        d / "foreign.pt",
+        other.state_dict(),
+        config=CostmapNetConfig().to_dict(),  # says kernel 7: the weights do not fit
+        normalization={"kind": "FeatureNormalization"},
+        lethal_semantic=[2, 4, 5],
+        overwrite=True,
+    )
+    six = CostmapNet(CostmapNetConfig(in_channels=6))
+    six_layers = save_model_file(
+        d / "six_layers.pt",
+        six.state_dict(),
+        config=six.config.to_dict(),
+        normalization={"kind": "FeatureNormalization"},
+        lethal_semantic=[2, 4, 5],
+        overwrite=True,
+    )
+    return foreign, six_layers
+
+
+def test_train_site_refuses_a_foreign_init_before_the_run_folder(
+    site_files: dict[str, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from trailblazer.cli.main import main
+
+    foreign, six_layers = _foreign_init(tmp_path)
+    out = tmp_path / "tuned.pt"
+    for init, problem in ((foreign, "architecture"), (six_layers, "input layers")):
+        argv = ["train-site", "--init", str(init), "--site", str(site_files["site"])]
+        argv += ["--demos", str(site_files["osm"]), "-o", str(out), "--epochs", "1"]
+        assert main(argv) == 2, init
+        err = capsys.readouterr().err
+        assert str(init) in err and problem in err and "Traceback" not in err, err
+        assert not out.exists() and not (tmp_path / "tuned.pt.train").exists()
+    # with crops that fit the site (the data is read before the weights go in)
+    from trailblazer.errors import ModelFileError
+    from trailblazer.training.site import SiteBlocks, SiteSource, SiteTrainOptions, train_on_site
+
+    source = SiteSource(site_files["site"], site_files["osm"], "highway=track,path")
+    options = SiteTrainOptions(epochs=1, blocks=SiteBlocks(crop=16, block_cells=16))
+    for init in (foreign, six_layers):
+        with pytest.raises(ModelFileError, match="architecture|input layers"):
+            train_on_site(source=source, output=out, init=init, options=options)
+        assert not out.exists() and not (tmp_path / "tuned.pt.train").exists()
+
+
+def test_train_site_refuses_crops_the_site_cannot_hold(
+    site_files: dict[str, Path], tmp_path: Path
+) -> None:
+    from trailblazer.training.site import SiteBlocks, SiteSource, SiteTrainOptions, train_on_site
+
+    with pytest.raises(InputError, match="at least 3 cells"):
+        SiteBlocks(crop=2)
+    out = tmp_path / "tuned.pt"
+    source = SiteSource(site_files["site"], site_files["osm"], "highway=track,path")
+    options = SiteTrainOptions(epochs=1, blocks=SiteBlocks(crop=100, block_cells=100))
+    with pytest.raises(InputError, match=r"larger than the site .* \(80 x 80 cells\)"):
+        train_on_site(source=source, output=out, init=site_files["init"], options=options)
+    assert list(tmp_path.iterdir()) == []
+    with pytest.raises(InputError, match="--time-budget"):
+        train_on_site(
+            source=source, output=out, init=site_files["init"], time_budget_s=float("nan")
+        )
+
+
+def test_train_site_failure_in_epoch_one_leaves_no_run_folder(
+    site_files: dict[str, Path], tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from trailblazer.training.site import SiteBlocks, SiteSource, SiteTrainOptions, train_on_site
+    from trailblazer.training.trainer import Trainer
+
+    def crash(self: Trainer, *args: object, **kwargs: object) -> float:
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(Trainer, "train_epoch", crash)
+    out = tmp_path / "tuned.pt"
+    source = SiteSource(site_files["site"], site_files["osm"], "highway=track,path")
+    options = SiteTrainOptions(epochs=1, blocks=SiteBlocks(crop=16, block_cells=16))
+    with pytest.raises(KeyboardInterrupt):
+        train_on_site(source=source, output=out, init=site_files["init"], options=options)
+    assert list(tmp_path.iterdir()) == []

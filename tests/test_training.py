@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+from typing import Any
+
 import numpy as np
 import pytest
 import torch
@@ -101,9 +104,9 @@ def test_loss_is_mean_l1() -> None:
 
 
 def _cfg(**kw: object) -> TrainConfig:
-    base = dict(epochs=2, batch_size=8, crop=16, lr=3e-3, seed=4, val_fraction=0.25)
+    base: dict[str, Any] = dict(epochs=2, batch_size=8, crop=16, lr=3e-3, seed=4, val_fraction=0.25)
     base.update(kw)
-    return TrainConfig(**base)  # type: ignore[arg-type]
+    return TrainConfig(**base)
 
 
 def test_short_training_lowers_validation_loss(small_data: PathDataset) -> None:
@@ -133,7 +136,7 @@ def test_trainer_adds_the_path_cost_margin_term(small_data: PathDataset) -> None
 @pytest.mark.parametrize("path_cost_weight", [0.0, 1.0])
 def test_resume_is_exact(
     small_data: PathDataset,
-    tmp_path,  # type: ignore[no-untyped-def]
+    tmp_path: Path,
     path_cost_weight: float,
 ) -> None:
     from trailblazer.models.files import load_checkpoint, save_checkpoint
@@ -183,6 +186,7 @@ def test_mhd_oracle() -> None:
 
 def test_evaluate_true_cost_is_optimal(small_data: PathDataset) -> None:
     n = 6
+    assert small_data.true_cost is not None and small_data.expert_cost is not None
     x = small_data.images[:n].astype(np.float32)
     tc = np.asarray(small_data.true_cost[:n], dtype=np.float64)
     maps = {"true_cost": tc, "hand_tuned": hand_tuned_costmap(x), "flat": np.ones_like(tc)}

@@ -105,7 +105,8 @@ def train(
         str, typer.Option("--schedule", help="cosine, step or constant.")
     ] = "cosine",
     crop: Annotated[
-        int, typer.Option("--crop", help="Square crop side in cells (0: whole worlds).")
+        int,
+        typer.Option("--crop", help="Square crop side in cells, at least 3 (0: whole worlds)."),
     ] = 32,
     val_fraction: Annotated[
         float, typer.Option("--val-fraction", help="Share of the worlds held out for validation.")

@@ -43,7 +43,12 @@ from trailblazer.features.normalize import NETWORK_BANDS, FeatureNormalization, 
 from trailblazer.raster import Raster
 from trailblazer.semantic import LETHAL_SEMANTIC, free_mask
 
-__all__ = ["Batch", "PathDataset", "segment_in_window"]
+__all__ = ["MIN_CROP", "Batch", "PathDataset", "segment_in_window"]
+
+#: Smallest crop side (cells) worth training on: in a 2-cell crop the start and the goal
+#: are neighbours, the search expands just them and every loss is 0; from 3 cells on a
+#: segment can bend and the search can stray from it.
+MIN_CROP = 3
 
 
 @dataclass

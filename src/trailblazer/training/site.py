@@ -30,6 +30,7 @@ import logging
 import os
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field, fields, replace
+from functools import partial
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -37,7 +38,7 @@ import numpy as np
 
 from trailblazer.errors import InputError, InputFileError, ModelFileError
 from trailblazer.evaluation.metrics import HAND_TUNED_WEIGHTS, hand_tuned_costmap, predict_costmaps
-from trailblazer.features.normalize import FeatureNormalization
+from trailblazer.features.normalize import NETWORK_BANDS, FeatureNormalization
 from trailblazer.grid import transform_bounds
 from trailblazer.io.atomic import check_output
 from trailblazer.io.geotiff import read_raster
@@ -53,6 +54,7 @@ from trailblazer.models.files import (
     write_json,
 )
 from trailblazer.semantic import free_mask
+from trailblazer.training.dataset import MIN_CROP
 from trailblazer.training.real import (
     RealInstances,
     SplitSpec,
@@ -61,8 +63,10 @@ from trailblazer.training.real import (
     site_instances,
 )
 from trailblazer.training.run import (
+    RunFolder,
     best_epoch,
     check_run_dir,
+    check_run_options,
     fit_and_save,
     model_metadata,
     resume_trainer,
@@ -169,6 +173,11 @@ class SiteBlocks:
         object.__setattr__(self, "block_cells", int(self.block_cells))
         object.__setattr__(self, "fractions", tuple(float(f) for f in self.fractions))
         object.__setattr__(self, "split_seed", int(self.split_seed))
+        if self.crop < MIN_CROP:
+            raise InputError(
+                f"the crop side must be at least {MIN_CROP} cells, got {self.crop}: a smaller "
+                "crop holds the start and the goal side by side at most"
+            )
 
     @classmethod
     def from_model(cls, trained: Mapping[str, Any] | None, crop: int | None = None) -> SiteBlocks:
@@ -399,51 +408,87 @@ def train_on_site(
         ``instances`` (counts per split).
     """
     opts = options or SiteTrainOptions()
-    set_threads(threads)
+    check_run_options(threads=threads, time_budget_s=time_budget_s)
     out = Path(output)
     work = out.with_name(out.name + ".train")
     if not resume:
         check_output(out, overwrite)
         check_run_dir(work, overwrite=overwrite, create=False)  # fail before reading data
-    init_path = resolve_model(init)
-    init_doc = load_model_file(init_path)
-    commit = init_doc.get("metadata", {}).get("commit")
+    init_path, init_doc = _load_init(init)  # a foreign or damaged --init stops here
+    opts.train_config(init_doc["config"])  # checks the options
+    set_threads(threads)
     norm = FeatureNormalization.from_dict(init_doc["normalization"])
     data = source.load()
     train_in, train_ds, val_ds = _site_datasets(data, opts.blocks, norm, source.site)
-    trainer = _site_trainer(work, opts, init_doc, train_ds, val_ds, resume=resume, device=device)
+    trainer = _site_trainer(
+        work, opts, (init_path, init_doc), train_ds, val_ds, resume=resume, device=device
+    )
     init_val = trainer.best_val if not trainer.history else None
     counts = {"train": len(train_ds), "val": len(val_ds)}
+    commit = init_doc.get("metadata", {}).get("commit")
     head = {
         "data": _data_record(source, data, counts),
         "site_training": _blocks_record(opts.blocks, train_in, data),
         "init": {"path": str(init_path), "name": str(init) if init else "sim", "commit": commit},
     }
-    result = fit_and_save(
-        trainer,
-        train_ds,
-        val_ds,
-        work=work,
-        title="Fine-tuning on a real site",
-        save=lambda t: _save_site_model(
-            t,
-            out,
-            head,
-            init_val=init_val,
-            init_doc=init_doc,
-            norm=norm,
-            overwrite=overwrite or resume,
-        ),
-        progress=progress,
-        time_budget_s=time_budget_s,
+    save = partial(
+        _save_site_model, out=out, head=head, init_val=init_val, init_doc=init_doc, norm=norm
     )
+    with RunFolder(work, resumed=trainer if resume else None) as folder:
+        result = fit_and_save(
+            trainer,
+            train_ds,
+            val_ds,
+            work=work,
+            title="Fine-tuning on a real site",
+            save=partial(save, overwrite=overwrite or resume),
+            progress=progress,
+            time_budget_s=time_budget_s,
+            folder=folder,
+        )
     return {**result, "instances": counts}
+
+
+def _load_init(init: str | PathLike | None) -> tuple[Path, dict[str, Any]]:
+    """The model file to fine-tune, checked to take the site's input layers.
+
+    Raises
+    ------
+    ModelFileError
+        If it is missing, damaged, of another architecture (the loader's checks) or
+        takes other input layers than the :data:`~trailblazer.features.normalize.NETWORK_BANDS`
+        a site gives.
+    """
+    path = resolve_model(init)
+    doc = load_model_file(path)
+    takes = doc["config"].get("in_channels")
+    if takes != len(NETWORK_BANDS):
+        raise ModelFileError(
+            path,
+            f"the model takes {takes} input layers, a site gives {len(NETWORK_BANDS)} "
+            f"({', '.join(NETWORK_BANDS)}): fine-tune a model trained on these layers "
+            "(--init sim, or a model from trailblazer train)",
+        )
+    return path, doc
 
 
 def _site_datasets(
     data: SiteData, blocks: SiteBlocks, norm: FeatureNormalization, site: PathLike
 ) -> tuple[RealInstances, PathDataset, PathDataset]:
-    """The training instances, and the training and validation datasets."""
+    """The training instances, and the training and validation datasets.
+
+    Raises
+    ------
+    InputError
+        If the crop is larger than the site, or no training instance fits the blocks.
+    """
+    rows, cols = data.stack.shape
+    if blocks.crop > min(rows, cols):
+        raise InputError(
+            f"the crop of {blocks.crop} cells is larger than the site {site} ({rows} x "
+            f"{cols} cells): cover a larger area with trailblazer features, or fine-tune "
+            f"with SiteBlocks(crop={min(rows, cols)}) or less"
+        )
     train_in = blocks.instances(data, "train")
     val_in = blocks.instances(data, "val")
     if len(train_in) == 0:
@@ -465,23 +510,43 @@ def _site_datasets(
 def _site_trainer(
     work: Path,
     opts: SiteTrainOptions,
-    init_doc: dict[str, Any],
+    init: tuple[Path, dict[str, Any]],
     train_ds: PathDataset,
     val_ds: PathDataset,
     *,
     resume: bool,
     device: str,
 ) -> Trainer:
-    """The resumed trainer, or a new one holding the init model's weights and validation loss."""
+    """The resumed trainer, or a new one holding the init model's weights and validation loss.
+
+    Raises
+    ------
+    ModelFileError
+        If the init model's (``(path, model file dict)``) weights do not fit it.
+    InputFileError
+        If the checkpoint resumed takes other input layers than the site's data.
+    """
     from trailblazer.training.trainer import Trainer
 
+    init_path, init_doc = init
     if resume:
-        return resume_trainer(work, epochs=opts.epochs, device=device)
-    work.mkdir(exist_ok=True)  # checked before the data was read
+        trainer = resume_trainer(work, epochs=opts.epochs, device=device)
+        if trainer.net_config.in_channels != train_ds.channels:
+            raise InputFileError(
+                work / "checkpoint.pt",
+                f"the run's network takes {trainer.net_config.in_channels} input layers, the "
+                f"site's data has {train_ds.channels}: resume it on the site it was started on",
+            )
+        return trainer
     trainer = Trainer(
         opts.train_config(init_doc["config"]), channels=train_ds.channels, device=device
     )
-    trainer.model.load_state_dict(init_doc["state_dict"])
+    try:
+        trainer.model.load_state_dict(init_doc["state_dict"])
+    except (RuntimeError, KeyError) as exc:
+        raise ModelFileError(
+            init_path, f"its weights do not fit the network ({str(exc).splitlines()[0]})"
+        ) from None
     if len(val_ds):
         trainer.best_val = trainer.validate(val_ds)  # fine-tuning must beat its start
         trainer.best_state = {k: v.detach().clone() for k, v in trainer.model.state_dict().items()}

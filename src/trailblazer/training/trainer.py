@@ -18,10 +18,14 @@ identical to an uninterrupted one. Files are written by the caller
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import math
+import numbers
+import signal
+import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import asdict, dataclass, field, fields
 from typing import Any
 
@@ -31,7 +35,7 @@ import torch
 from trailblazer.errors import ConfigError
 from trailblazer.models.costmap_net import CostmapNet, CostmapNetConfig
 from trailblazer.planning.differentiable import DifferentiableAstar
-from trailblazer.training.dataset import Batch, PathDataset
+from trailblazer.training.dataset import MIN_CROP, Batch, PathDataset
 from trailblazer.training.losses import history_l1_loss, path_cost_margin_loss
 
 __all__ = ["TrainConfig", "Trainer", "history_l1_loss"]
@@ -61,7 +65,8 @@ class TrainConfig:
         halves every quarter of the epochs).
     min_lr_frac : float
     crop : int
-        Square crop side in cells (0: whole images).
+        Square crop side in cells (0: whole images; else at least
+        :data:`~trailblazer.training.dataset.MIN_CROP`).
     augment : bool
         Random rotations/transpositions of the crops.
     val_fraction : float
@@ -106,25 +111,31 @@ class TrainConfig:
     net: dict[str, Any] = field(default_factory=lambda: CostmapNetConfig().to_dict())
 
     def __post_init__(self) -> None:
-        if self.epochs < 1 or self.batch_size < 1:
+        _check_whole(self, "epochs", 1)
+        _check_whole(self, "batch_size", 1)
+        _check_whole(self, "seed", 0, _MAX_SEED)
+        _check_whole(self, "crop", 0)
+        if 0 < self.crop < MIN_CROP:
             raise ConfigError(
-                f"epochs and batch_size must be >= 1 ({self.epochs}, {self.batch_size})"
+                f"crop (--crop) must be 0 (whole images) or at least {MIN_CROP} cells, got "
+                f"{self.crop}: a smaller crop holds the start and the goal side by side at "
+                "most, so the search has nothing to learn (losses of 0)"
             )
         if self.optimizer not in _OPTIMISERS:
             raise ConfigError(f"optimizer must be one of {_OPTIMISERS}, got {self.optimizer!r}")
         if self.schedule not in _SCHEDULES:
             raise ConfigError(f"schedule must be one of {_SCHEDULES}, got {self.schedule!r}")
-        if not self.lr > 0:
-            raise ConfigError(f"lr must be positive, got {self.lr}")
-        if not 0 <= self.val_fraction < 1:
-            raise ConfigError(f"val_fraction must be in [0, 1), got {self.val_fraction}")
-        if self.path_cost_weight < 0 or not 0 <= self.path_cost_margin < 1:
-            raise ConfigError(
-                f"need path_cost_weight >= 0 and 0 <= path_cost_margin < 1, got "
-                f"{self.path_cost_weight}, {self.path_cost_margin}"
-            )
-        if self.max_slope_deg is not None and not 0 < self.max_slope_deg < 90:
-            raise ConfigError(f"max_slope_deg must be in (0, 90), got {self.max_slope_deg}")
+        _check_number(self, "lr", 0.0, None, low_open=True)
+        _check_number(self, "weight_decay", 0.0, None)
+        _check_number(self, "min_lr_frac", 0.0, 1.0)
+        _check_number(self, "val_fraction", 0.0, 1.0, high_open=True)
+        _check_number(self, "g_ratio", 0.0, 1.0)
+        _check_number(self, "Tmax", 0.0, None, low_open=True)
+        _check_number(self, "grad_clip", 0.0, None)
+        _check_number(self, "path_cost_weight", 0.0, None)
+        _check_number(self, "path_cost_margin", 0.0, 1.0, high_open=True)
+        if self.max_slope_deg is not None:
+            _check_number(self, "max_slope_deg", 0.0, 90.0, low_open=True, high_open=True)
 
     def to_dict(self) -> dict[str, Any]:
         """Plain dict."""
@@ -138,6 +149,92 @@ class TrainConfig:
         if unknown:
             raise ConfigError(f"unknown training options {sorted(unknown)}")
         return cls(**d)
+
+
+#: Largest seed (torch.manual_seed takes 64-bit seeds; numpy any integer >= 0).
+_MAX_SEED = 2**63 - 1
+#: The command-line option of each TrainConfig field, named in error messages.
+_OPTION = {
+    "epochs": "--epochs",
+    "batch_size": "--batch-size",
+    "seed": "--seed",
+    "crop": "--crop",
+    "lr": "--lr",
+    "val_fraction": "--val-fraction",
+    "path_cost_weight": "--path-cost-weight",
+    "path_cost_margin": "--path-cost-margin",
+    "max_slope_deg": "--max-slope",
+}
+
+
+def _name(name: str) -> str:
+    """A field as messages name it: ``batch_size (--batch-size)``."""
+    return f"{name} ({_OPTION[name]})" if name in _OPTION else name
+
+
+def _check_whole(cfg: TrainConfig, name: str, low: int, high: int | None = None) -> None:
+    """Raise ConfigError unless field ``name`` is a whole number in ``[low, high]``."""
+    v = getattr(cfg, name)
+    ok = isinstance(v, numbers.Integral) and not isinstance(v, bool)
+    if not ok or v < low or (high is not None and v > high):
+        upto = "" if high is None else " and < 2**63" if high == _MAX_SEED else f" and <= {high}"
+        extra = " (0: whole images)" if name == "crop" else ""
+        raise ConfigError(f"{_name(name)} must be a whole number >= {low}{upto}{extra}, got {v!r}")
+
+
+def _check_number(
+    cfg: TrainConfig,
+    name: str,
+    low: float,
+    high: float | None,
+    *,
+    low_open: bool = False,
+    high_open: bool = False,
+) -> None:
+    """Raise ConfigError unless field ``name`` is a finite number in the interval given."""
+    v = getattr(cfg, name)
+    ok = isinstance(v, numbers.Real) and not isinstance(v, bool) and math.isfinite(v)
+    if ok:
+        ok = (v > low if low_open else v >= low) and (
+            high is None or (v < high if high_open else v <= high)
+        )
+    if not ok:
+        left, right = "(" if low_open else "[", ")" if high_open or high is None else "]"
+        span = f"{left}{low:g}, {'inf' if high is None else f'{high:g}'}{right}"
+        raise ConfigError(f"{_name(name)} must be a finite number in {span}, got {v!r}")
+
+
+#: The planner's modes whose numba kernels this process has loaded (see :func:`_first_call`).
+_KERNELS_LOADED: set[str] = set()
+
+
+@contextlib.contextmanager
+def _first_call(mode: str) -> Iterator[None]:
+    """Hold SIGINT and SIGTERM during the process's first search in ``mode``; then deliver them.
+
+    The first call loads (or compiles) the differentiable A*'s numba kernels. Ctrl-C inside
+    numba's compiler leaves llvmlite objects half made, whose finalisers print tracebacks
+    when the process exits; held until the kernels are loaded (a second or so), the signal
+    stops the run as cleanly as anywhere else. Python-level handlers are swapped (the
+    process's other threads may take the signal, so a thread mask would not hold it), and
+    only in the main thread.
+    """
+    if mode in _KERNELS_LOADED or threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    held: list[int] = []
+    old = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+    swapped = {int(s): h for s, h in old.items() if callable(h)}
+    for s in swapped:
+        signal.signal(s, lambda signum, frame: held.append(signum))
+    try:
+        yield
+        _KERNELS_LOADED.add(mode)
+    finally:
+        for s, h in swapped.items():
+            signal.signal(s, h)
+        if held:
+            swapped[held[0]](held[0], None)  # as if it came now: KeyboardInterrupt
 
 
 class Trainer:
@@ -227,8 +324,9 @@ class Trainer:
                 idx.tolist(), crop=c.crop, epoch=self.epoch, seed=c.seed, augment=c.augment
             )
             self.optimizer.zero_grad(set_to_none=True)
-            loss, _ = self._forward(b, train=True)
-            loss.backward()  # type: ignore[no-untyped-call]
+            with _first_call("train"):
+                loss, _ = self._forward(b, train=True)
+                loss.backward()  # type: ignore[no-untyped-call]
             if c.grad_clip > 0:
                 torch.nn.utils.clip_grad_norm_(self.model.parameters(), c.grad_clip)
             self.optimizer.step()
@@ -249,7 +347,8 @@ class Trainer:
         for k in range(0, len(data), c.batch_size):
             idx = np.arange(k, min(k + c.batch_size, len(data)))
             b = data.batch(idx.tolist(), crop=c.crop, epoch=_VAL_EPOCH, seed=c.seed, augment=False)
-            loss, _ = self._forward(b, train=False)
+            with _first_call("eval"):
+                loss, _ = self._forward(b, train=False)
             total += float(loss) * len(idx)
             count += len(idx)
         return total / count
