@@ -16,10 +16,25 @@ from trailblazer.site.defaults import demo_inputs
 from trailblazer.stack import FEATURE_BANDS
 
 
-def run(args: list[str], capsys) -> tuple[int, str]:
-    rc = main(args)
+def argv(out: Path, *options: object) -> list[str]:
+    """``trailblazer features OPTIONS -o OUT`` as ``main``'s arguments."""
+    return ["features", *(str(o) for o in options), "-o", str(out)]
+
+
+def run(capsys, out: Path, *options: object) -> tuple[int, str]:
+    """Run ``trailblazer features OPTIONS -o OUT``: its exit code and what it printed."""
+    rc = main(argv(out, *options))
     captured = capsys.readouterr()
     return rc, captured.err + captured.out
+
+
+def refused(capsys, tmp_path: Path, *options: object) -> str:
+    """Run ``features OPTIONS -o tmp_path/f.tif``, check it exits 2 writing nothing; its message."""
+    out = tmp_path / "f.tif"
+    rc, msg = run(capsys, out, *options)
+    assert rc == 2, msg
+    assert not out.exists()
+    return msg
 
 
 @pytest.fixture(scope="module")
@@ -27,21 +42,8 @@ def demo_stack(tmp_path_factory):
     """The shipped demo site (SRTM + OSM) at 30 m, built once through the CLI."""
     out = tmp_path_factory.mktemp("demo") / "features.tif"
     files = demo_inputs()
-    rc = main(
-        [
-            "features",
-            "--dem",
-            str(files["dem"]),
-            "--osm",
-            str(files["osm"]),
-            "--resolution",
-            "30",
-            "-o",
-            str(out),
-            "--preview",
-            str(out.with_suffix(".png")),
-        ]
-    )
+    inputs = ("--dem", files["dem"], "--osm", files["osm"])
+    rc = main(argv(out, *inputs, "--resolution", "30", "--preview", out.with_suffix(".png")))
     assert rc == 0
     return out
 
@@ -73,69 +75,28 @@ def test_demo_site_stack(demo_stack):
 
 
 def test_output_exists_needs_overwrite(demo_stack, capsys):
-    files = demo_inputs()
     before = demo_stack.stat().st_mtime_ns
-    rc, msg = run(
-        ["features", "--dem", str(files["dem"]), "--resolution", "30", "-o", str(demo_stack)],
-        capsys,
-    )
+    rc, msg = run(capsys, demo_stack, "--dem", demo_inputs()["dem"], "--resolution", "30")
     assert rc == 2 and "exists" in msg and str(demo_stack) in msg
     assert demo_stack.stat().st_mtime_ns == before
 
 
 @pytest.mark.parametrize("res", ["0", "-5"])
 def test_bad_resolution(tmp_path, capsys, res):
-    out = tmp_path / "f.tif"
-    rc, msg = run(
-        ["features", "--dem", str(demo_inputs()["dem"]), "--resolution", res, "-o", str(out)],
-        capsys,
-    )
-    assert rc == 2 and "resolution" in msg
-    assert not out.exists()
+    msg = refused(capsys, tmp_path, "--dem", demo_inputs()["dem"], "--resolution", res)
+    assert "resolution" in msg
 
 
 def test_unknown_crs(tmp_path, capsys):
-    out = tmp_path / "f.tif"
-    rc, msg = run(
-        [
-            "features",
-            "--dem",
-            str(demo_inputs()["dem"]),
-            "--resolution",
-            "30",
-            "--crs",
-            "EPSG:12345678",
-            "-o",
-            str(out),
-        ],
-        capsys,
-    )
-    assert rc == 2 and "EPSG:12345678" in msg
-    assert not out.exists()
+    dem = demo_inputs()["dem"]
+    msg = refused(capsys, tmp_path, "--dem", dem, "--resolution", "30", "--crs", "EPSG:12345678")
+    assert "EPSG:12345678" in msg
 
 
 def test_no_overlap(tmp_path, capsys):
-    out = tmp_path / "f.tif"
-    rc, msg = run(
-        [
-            "features",
-            "--dem",
-            str(demo_inputs()["dem"]),
-            "--resolution",
-            "30",
-            "--bounds",
-            "2",
-            "48",
-            "2.1",
-            "48.1",
-            "--bounds-crs",
-            "EPSG:4326",
-            "-o",
-            str(out),
-        ],
-        capsys,
-    )
-    assert rc == 2 and "overlap" in msg and "bayreuth_dem.tif" in msg
+    box = ("--bounds", "2", "48", "2.1", "48.1", "--bounds-crs", "EPSG:4326")
+    msg = refused(capsys, tmp_path, "--dem", demo_inputs()["dem"], "--resolution", "30", *box)
+    assert "overlap" in msg and "bayreuth_dem.tif" in msg
     assert list(tmp_path.iterdir()) == []
 
 
@@ -152,32 +113,17 @@ def test_all_nodata_dem(tmp_path, capsys):
         profile["nodata"] = -32768 if ds.nodata is None else ds.nodata
     with rasterio.open(bad, "w", **profile) as dst:
         dst.write(data, 1)
-    out = tmp_path / "f.tif"
-    rc, msg = run(["features", "--dem", str(bad), "--resolution", "30", "-o", str(out)], capsys)
-    assert rc == 2 and "empty_dem.tif" in msg and "nodata" in msg
-    assert not out.exists()
+    msg = refused(capsys, tmp_path, "--dem", bad, "--resolution", "30")
+    assert "empty_dem.tif" in msg and "nodata" in msg
 
 
 def test_not_osm(tmp_path, capsys):
     bad = tmp_path / "fake.osm.pbf"
     bad.write_bytes(b"this is not OpenStreetMap data\n" * 10)
-    out = tmp_path / "f.tif"
-    rc, msg = run(
-        [
-            "features",
-            "--dem",
-            str(demo_inputs()["dem"]),
-            "--osm",
-            str(bad),
-            "--resolution",
-            "30",
-            "-o",
-            str(out),
-        ],
-        capsys,
+    msg = refused(
+        capsys, tmp_path, "--dem", demo_inputs()["dem"], "--osm", bad, "--resolution", "30"
     )
-    assert rc == 2 and "fake.osm.pbf" in msg
-    assert not out.exists()
+    assert "fake.osm.pbf" in msg
 
 
 def test_bad_lidar_files(tmp_path, capsys, shared_data):
@@ -187,36 +133,16 @@ def test_bad_lidar_files(tmp_path, capsys, shared_data):
     text = tmp_path / "text.las"
     text.write_text("x,y,z\n1,2,3\n")
     for bad in (truncated, text):
-        out = tmp_path / "f.tif"
-        rc, msg = run(
-            ["features", "--lidar", str(bad), "--resolution", "2", "-o", str(out)], capsys
-        )
-        assert rc == 2, msg
-        assert bad.name in msg
-        assert not out.exists()
+        assert bad.name in refused(capsys, tmp_path, "--lidar", bad, "--resolution", "2")
 
 
 def test_lidar_without_crs(tmp_path, capsys, shared_data):
     thin = shared_data / "lidar" / "autzen" / "autzen-thin-srs.las"
-    out = tmp_path / "f.tif"
-    rc, msg = run(["features", "--lidar", str(thin), "--resolution", "10", "-o", str(out)], capsys)
-    assert rc == 2 and "autzen-thin-srs.las" in msg and "--lidar-crs" in msg
-    assert not out.exists()
+    msg = refused(capsys, tmp_path, "--lidar", thin, "--resolution", "10")
+    assert "autzen-thin-srs.las" in msg and "--lidar-crs" in msg
     wkt = shared_data / "lidar" / "autzen" / "autzen-srs.wkt"
-    rc, msg = run(
-        [
-            "features",
-            "--lidar",
-            str(thin),
-            "--lidar-crs",
-            str(wkt),
-            "--resolution",
-            "10",
-            "-o",
-            str(out),
-        ],
-        capsys,
-    )
+    out = tmp_path / "f.tif"
+    rc, msg = run(capsys, out, "--lidar", thin, "--lidar-crs", wkt, "--resolution", "10")
     assert rc == 0, msg
     r = read_raster(out)
     assert r.grid.crs.to_epsg() == 32610
@@ -229,19 +155,10 @@ def test_north_bayreuth_dem_osm(tmp_path, shared_data):
     """The whole North Bayreuth site from the two SRTM tiles and its OSM extract at 30 m."""
     out = tmp_path / "nb.tif"
     srtm = sorted((shared_data / "dem" / "srtm3").glob("*.hgt.zip"))
-    args = [
-        "features",
-        *[a for p in srtm for a in ("--dem", str(p))],
-        "--osm",
-        str(shared_data / "osm" / "north-bayreuth.osm.gz"),
-        "--resolution",
-        "30",
-        "-o",
-        str(out),
-        "--preview",
-        str(tmp_path / "nb.png"),
-    ]
-    assert main(args) == 0
+    dems = [a for p in srtm for a in ("--dem", p)]
+    osm = shared_data / "osm" / "north-bayreuth.osm.gz"
+    preview = tmp_path / "nb.png"
+    assert main(argv(out, *dems, "--osm", osm, "--resolution", "30", "--preview", preview)) == 0
     r = read_raster(out)
     assert r.grid.crs.to_epsg() == 32632
     # The extract's header box (lon 11.48–11.61, lat 49.97–50.05: 9 × 8.3 km) at 30 m.
@@ -262,17 +179,8 @@ def test_bcts_four_tiles(tmp_path, shared_data):
     tiles = sorted((shared_data / "lidar" / "bcts").glob("bcts_*.laz"))
     assert len(tiles) == 4
     out = tmp_path / "bcts.tif"
-    args = [
-        "features",
-        *[a for p in tiles for a in ("--lidar", str(p))],
-        "--resolution",
-        "1",
-        "-o",
-        str(out),
-        "--preview",
-        str(tmp_path / "bcts.png"),
-    ]
-    assert main(args) == 0
+    lidar = [a for p in tiles for a in ("--lidar", p)]
+    assert main(argv(out, *lidar, "--resolution", "1", "--preview", tmp_path / "bcts.png")) == 0
     r = read_raster(out)
     assert r.grid.crs.to_epsg() == 32609  # northern Vancouver Island, lon ≈ −127.6: UTM 9N
     valid = r.band("valid") > 0
@@ -344,22 +252,8 @@ def test_features_with_segmenter(tmp_path, capsys):
     out = tmp_path / "f.tif"
     dem = tmp_path / "dem.tif"
     write_raster(Raster(np.full((1, *g.shape), 400.0, np.float32), g, ("height",)), dem)
-    rc, msg = run(
-        [
-            "features",
-            "--image",
-            str(photo),
-            "--segmenter",
-            str(model_dir),
-            "--dem",
-            str(dem),
-            "--resolution",
-            "10",
-            "-o",
-            str(out),
-        ],
-        capsys,
-    )
+    options = ("--image", photo, "--segmenter", model_dir, "--dem", dem, "--resolution", "10")
+    rc, msg = run(capsys, out, *options)
     assert rc == 0, msg
     r = read_raster(out)
     assert r.tags["semantic_source"] == "segmenter"
@@ -369,25 +263,16 @@ def test_features_with_segmenter(tmp_path, capsys):
     assert "semantic layer from: segmenter" in msg
 
 
-def test_input_crs_that_cannot_be_transformed(tmp_path, capsys):
+def test_input_crs_that_cannot_be_transformed(tmp_path, capsys, write_geotiff):
     """A DEM in a local engineering CRS cannot be placed on Earth: a clear error, exit 2."""
     from affine import Affine
 
     wkt = 'LOCAL_CS["site grid",LOCAL_DATUM["x",0],UNIT["metre",1],AXIS["X",EAST],AXIS["Y",NORTH]]'
-    dem = tmp_path / "local_dem.tif"
-    with rasterio.open(
-        dem,
-        "w",
-        driver="GTiff",
-        width=20,
-        height=20,
-        count=1,
-        dtype="float32",
+    dem = write_geotiff(
+        tmp_path / "local_dem.tif",
+        np.full((1, 20, 20), 300, np.float32),
         crs=rasterio.crs.CRS.from_wkt(wkt),
         transform=Affine(30, 0, 0, 0, -30, 600),
-    ) as ds:
-        ds.write(np.full((1, 20, 20), 300, np.float32))
-    out = tmp_path / "f.tif"
-    rc, msg = run(["features", "--dem", str(dem), "--resolution", "30", "-o", str(out)], capsys)
-    assert rc == 2 and "local_dem.tif" in msg and "transform" in msg
-    assert not out.exists()
+    )
+    msg = refused(capsys, tmp_path, "--dem", dem, "--resolution", "30")
+    assert "local_dem.tif" in msg and "transform" in msg

@@ -9,7 +9,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import rasterio
 
 from trailblazer.cli.main import main
 from trailblazer.grid import GridSpec, Window
@@ -29,6 +28,18 @@ def site(tmp_path: Path) -> tuple[Path, GridSpec, np.ndarray]:
     return p, g, cost
 
 
+def plan(costmap: Path, waypoints: Path, out: Path, *options: object) -> int:
+    """``trailblazer plan --costmap COSTMAP --waypoints WP -o OUT OPTIONS``: the exit code."""
+    args = ["--costmap", costmap, "--waypoints", waypoints, "-o", out, *options]
+    return main(["plan", *(str(a) for a in args)])
+
+
+def update(costmap: Path, observation: Path, out: Path, *options: object) -> int:
+    """``trailblazer update --costmap COSTMAP --observation OBS -o OUT OPTIONS``: the exit code."""
+    args = ["--costmap", costmap, "--observation", observation, "-o", out, *options]
+    return main(["update", *(str(a) for a in args)])
+
+
 def _csv(path: Path, g: GridSpec, cells: list[tuple[int, int]]) -> Path:
     x, y = g.xy([c[0] for c in cells], [c[1] for c in cells])
     path.write_text(
@@ -41,22 +52,7 @@ def test_plan_csv_and_geojson(site, tmp_path: Path) -> None:  # type: ignore[no-
     cm, g, cost = site
     wp = _csv(tmp_path / "wp.csv", g, [(20, 5), (20, 55), (2, 2)])
     out = tmp_path / "route.geojson"
-    assert (
-        main(
-            [
-                "plan",
-                "--costmap",
-                str(cm),
-                "--waypoints",
-                str(wp),
-                "-o",
-                str(out),
-                "--simplify",
-                "10",
-            ]
-        )
-        == 0
-    )
+    assert plan(cm, wp, out, "--simplify", "10") == 0
     doc = json.loads(out.read_text())
     kinds = [f["properties"]["kind"] for f in doc["features"]]
     assert kinds.count("route") == 1 and kinds.count("leg") == 2 and kinds.count("waypoint") == 3
@@ -90,20 +86,20 @@ def test_plan_csv_and_geojson(site, tmp_path: Path) -> None:  # type: ignore[no-
         )
     )
     out2 = tmp_path / "route2.geojson"
-    assert main(["plan", "--costmap", str(cm), "--waypoints", str(gj), "-o", str(out2)]) == 0
+    assert plan(cm, gj, out2) == 0
     doc2 = json.loads(out2.read_text())
     assert doc2["features"][0]["geometry"] == route["geometry"]
     # an existing output is not replaced without --overwrite
-    assert main(["plan", "--costmap", str(cm), "--waypoints", str(gj), "-o", str(out2)]) == 2
+    assert plan(cm, gj, out2) == 2
 
 
 @pytest.mark.filterwarnings("ignore::rasterio.errors.NotGeoreferencedWarning")
-def test_plan_bad_inputs(site, tmp_path: Path, capsys) -> None:  # type: ignore[no-untyped-def]
+def test_plan_bad_inputs(site, tmp_path: Path, capsys, write_geotiff) -> None:  # type: ignore[no-untyped-def]
     cm, g, cost = site
     out = tmp_path / "r.geojson"
 
     def run(wp: Path, *extra: str) -> int:
-        return main(["plan", "--costmap", str(cm), "--waypoints", str(wp), "-o", str(out), *extra])
+        return plan(cm, wp, out, *extra)
 
     x, y = g.xy(20, 5)
     outside = tmp_path / "out.csv"
@@ -122,20 +118,16 @@ def test_plan_bad_inputs(site, tmp_path: Path, capsys) -> None:  # type: ignore[
     cm2 = tmp_path / "closed.tif"
     write_raster(Raster(closed, g, ("cost",), nodata=float("nan")), cm2)
     wp = _csv(tmp_path / "wp.csv", g, [(20, 5), (10, 10), (20, 55)])
-    rc = main(["plan", "--costmap", str(cm2), "--waypoints", str(wp), "-o", str(out)])
+    rc = plan(cm2, wp, out)
     assert rc == 3 and "leg 2" in capsys.readouterr().err and not out.exists()
     neg = cost.copy()
     neg[0, 0] = -1
     cm3 = tmp_path / "neg.tif"
     write_raster(Raster(neg, g, ("cost",), nodata=float("nan")), cm3)
-    assert main(["plan", "--costmap", str(cm3), "--waypoints", str(wp), "-o", str(out)]) == 2
+    assert plan(cm3, wp, out) == 2
     assert "negative" in capsys.readouterr().err and not out.exists()
-    nocrs = tmp_path / "nocrs.tif"
-    with rasterio.open(
-        nocrs, "w", driver="GTiff", width=10, height=10, count=1, dtype="float32"
-    ) as ds:
-        ds.write(np.ones((1, 10, 10), np.float32))
-    assert main(["plan", "--costmap", str(nocrs), "--waypoints", str(wp), "-o", str(out)]) == 2
+    nocrs = write_geotiff(tmp_path / "nocrs.tif", np.ones((1, 10, 10), np.float32))
+    assert plan(nocrs, wp, out) == 2
     assert "CRS" in capsys.readouterr().err and not out.exists()
     assert not list(tmp_path.glob(".r.geojson*"))
 
@@ -144,7 +136,7 @@ def test_update_replans(site, tmp_path: Path) -> None:  # type: ignore[no-untype
     cm, g, cost = site
     wp = _csv(tmp_path / "wp.csv", g, [(2, 5), (2, 55)])
     r1 = tmp_path / "r1.geojson"
-    assert main(["plan", "--costmap", str(cm), "--waypoints", str(wp), "-o", str(r1)]) == 0
+    assert plan(cm, wp, r1) == 0
     # block the top gap of the wall with a polygon given in lon/lat
     x0, y0 = g.xy(0, 30, offset="ul")
     x1, y1 = g.xy(5, 31, offset="ul")
@@ -171,24 +163,7 @@ def test_update_replans(site, tmp_path: Path) -> None:  # type: ignore[no-untype
     )
     out = tmp_path / "cost2.tif"
     r2 = tmp_path / "r2.geojson"
-    assert (
-        main(
-            [
-                "update",
-                "--costmap",
-                str(cm),
-                "--observation",
-                str(poly),
-                "-o",
-                str(out),
-                "--waypoints",
-                str(wp),
-                "--route",
-                str(r2),
-            ]
-        )
-        == 0
-    )
+    assert update(cm, poly, out, "--waypoints", wp, "--route", r2) == 0
     upd = read_raster(out).band("cost")
     assert np.all(~np.isfinite(upd[0:5, 30]))
     c1 = json.loads(r1.read_text())["features"][0]["properties"]["cost"]
@@ -200,22 +175,7 @@ def test_update_replans(site, tmp_path: Path) -> None:  # type: ignore[no-untype
     ot = tmp_path / "obs.tif"
     write_raster(Raster(obs, og, ("cost",)), ot)
     out3 = tmp_path / "cost3.tif"
-    assert (
-        main(
-            [
-                "update",
-                "--costmap",
-                str(cm),
-                "--observation",
-                str(ot),
-                "-o",
-                str(out3),
-                "--rule",
-                "max",
-            ]
-        )
-        == 0
-    )
+    assert update(cm, ot, out3, "--rule", "max") == 0
     c3 = read_raster(out3).band("cost")
     assert np.all(c3[15:25, 10:20] == 50.0)
     assert np.array_equal(c3[:15], np.where(np.isnan(cost), np.inf, cost)[:15])

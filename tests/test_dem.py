@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import warnings
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -181,22 +182,15 @@ def test_bad_zip(tmp_path: Path) -> None:
         read_dem(p)
 
 
-def test_scale_offset_and_missing_crs(tmp_path: Path) -> None:
-    p = tmp_path / "dm.tif"
-    with rasterio.open(
-        p,
-        "w",
-        driver="GTiff",
-        width=4,
-        height=4,
-        count=1,
-        dtype="int16",
+def test_scale_offset_and_missing_crs(tmp_path: Path, write_geotiff: Callable[..., Path]) -> None:
+    p = write_geotiff(
+        tmp_path / "dm.tif",
+        np.full((1, 4, 4), 1234, np.int16),
         crs=to_rasterio_crs("EPSG:32632"),
         transform=Affine(10, 0, 0, 0, -10, 40),
-    ) as ds:
-        ds.write(np.full((4, 4), 1234, np.int16), 1)
-        ds.scales = (0.1,)
-        ds.offsets = (100.0,)
+        scales=(0.1,),
+        offsets=(100.0,),
+    )
     np.testing.assert_allclose(read_dem(p).band("height"), 223.4, rtol=1e-6)
     q = tmp_path / "nocrs.tif"
     with warnings.catch_warnings():

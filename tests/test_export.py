@@ -2,13 +2,13 @@
 
 from __future__ import annotations
 
-import itertools
 import json
 import os
 import subprocess
 import sys
 import xml.etree.ElementTree as ET
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pyogrio
@@ -50,41 +50,6 @@ UTM32 = CRS.from_epsg(32632)
 WAYPOINTS = [(11.5612345, 49.9412345), (11.5834567, 49.9523456), (11.5956789, 49.9456789)]
 
 
-def make_route(waypoints: list[tuple[float, float]] = WAYPOINTS, n: int = 12) -> dict:
-    """A route FeatureCollection of straight legs between lon/lat waypoints."""
-    feats = []
-    legs = []
-    for a, b in itertools.pairwise(waypoints):
-        t = np.linspace(0.0, 1.0, n)
-        legs.append([[a[0] + (b[0] - a[0]) * s, a[1] + (b[1] - a[1]) * s] for s in t])
-    line = legs[0] + [p for leg in legs[1:] for p in leg[1:]]
-    lengths = [float(GEOD.line_length([p[0] for p in g], [p[1] for p in g])) for g in legs]
-    feats.append(
-        {
-            "type": "Feature",
-            "properties": {"kind": "route", "cost": 4321.5, "length_m": sum(lengths)},
-            "geometry": {"type": "LineString", "coordinates": line},
-        }
-    )
-    for i, (g, length) in enumerate(zip(legs, lengths, strict=True)):
-        feats.append(
-            {
-                "type": "Feature",
-                "properties": {"kind": "leg", "index": i, "cost": 1000.0 + i, "length_m": length},
-                "geometry": {"type": "LineString", "coordinates": g},
-            }
-        )
-    for i, w in enumerate(waypoints):
-        feats.append(
-            {
-                "type": "Feature",
-                "properties": {"kind": "waypoint", "index": i},
-                "geometry": {"type": "Point", "coordinates": list(w)},
-            }
-        )
-    return {"type": "FeatureCollection", "features": feats}
-
-
 def make_costmap(
     rng: np.random.Generator, shape: tuple[int, int] = (300, 260), res: float = 10.0
 ) -> Raster:
@@ -104,8 +69,8 @@ def costmap(rng: np.random.Generator) -> Raster:
 
 
 @pytest.fixture
-def route() -> dict:
-    return make_route()
+def route(make_route) -> dict:
+    return make_route(WAYPOINTS)
 
 
 def dist_m(lon1, lat1, lon2, lat2) -> np.ndarray:
@@ -122,56 +87,38 @@ def test_parse_route_parts(route):
     np.testing.assert_allclose(g.waypoint_lon, [w[0] for w in WAYPOINTS])
 
 
+def _collection(*features: tuple[dict[str, Any], str, list[Any]]) -> dict[str, Any]:
+    """A GeoJSON FeatureCollection of ``(properties, geometry type, coordinates)``."""
+    return {
+        "type": "FeatureCollection",
+        "features": [
+            {"type": "Feature", "properties": p, "geometry": {"type": t, "coordinates": c}}
+            for p, t, c in features
+        ],
+    }
+
+
+LEG_0 = {"kind": "leg", "index": 0}
+
+
 @pytest.mark.parametrize(
     "bad, match",
     [
         ({"type": "Feature"}, "FeatureCollection"),
-        ({"type": "FeatureCollection", "features": []}, "no feature of kind"),
+        (_collection(), "no feature of kind"),
         (
-            {
-                "type": "FeatureCollection",
-                "features": [
-                    {
-                        "type": "Feature",
-                        "properties": {"kind": "route"},
-                        "geometry": {
-                            "type": "LineString",
-                            "coordinates": [[683000, 5534000], [683100, 5534000]],
-                        },
-                    }
-                ],
-            },
+            _collection(({"kind": "route"}, "LineString", [[683000, 5534000], [683100, 5534000]])),
             "not WGS 84",
         ),
         (
-            {
-                "type": "FeatureCollection",
-                "features": [
-                    {
-                        "type": "Feature",
-                        "properties": {"kind": "leg", "index": 0},
-                        "geometry": {"type": "LineString", "coordinates": [[11, 50], [11.1, 50]]},
-                    },
-                    {
-                        "type": "Feature",
-                        "properties": {"kind": "leg", "index": 0},
-                        "geometry": {"type": "LineString", "coordinates": [[11.1, 50], [11.2, 50]]},
-                    },
-                ],
-            },
+            _collection(
+                (LEG_0, "LineString", [[11, 50], [11.1, 50]]),
+                (LEG_0, "LineString", [[11.1, 50], [11.2, 50]]),
+            ),
             "repeat",
         ),
         (
-            {
-                "type": "FeatureCollection",
-                "features": [
-                    {
-                        "type": "Feature",
-                        "properties": {"kind": "waypoint", "index": 0},
-                        "geometry": {"type": "LineString", "coordinates": [[11, 50], [11.1, 50]]},
-                    }
-                ],
-            },
+            _collection(({"kind": "waypoint", "index": 0}, "LineString", [[11, 50], [11.1, 50]])),
             "Point",
         ),
     ],
@@ -589,19 +536,8 @@ def test_cli_export(tmp_path, costmap, route):
 
 
 def test_route_without_legs_or_waypoints(tmp_path):
-    route = {
-        "type": "FeatureCollection",
-        "features": [
-            {
-                "type": "Feature",
-                "properties": {"kind": "route", "cost": 5.0, "length_m": 422.0},
-                "geometry": {
-                    "type": "LineString",
-                    "coordinates": [[11.56, 49.94], [11.565, 49.942]],
-                },
-            }
-        ],
-    }
+    props = {"kind": "route", "cost": 5.0, "length_m": 422.0}
+    route = _collection((props, "LineString", [[11.56, 49.94], [11.565, 49.942]]))
     gp = write_route_gpkg(route, tmp_path / "r.gpkg")
     assert dict(pyogrio.list_layers(gp).tolist()) == {"route": "LineString", "waypoints": "Point"}
     _, wp = write_route_csv(route, tmp_path / "r.csv")
@@ -635,7 +571,9 @@ def _files(folder: Path) -> dict[str, bytes]:
     return {p.name: p.read_bytes() for p in sorted(folder.iterdir())}
 
 
-def test_export_all_failure_keeps_previous_exports(tmp_path, costmap, route, monkeypatch):
+def test_export_all_failure_keeps_previous_exports(
+    tmp_path, costmap, route, monkeypatch, make_route
+):
     """A failure (or Ctrl-C) part-way through an overwrite leaves the previous exports as
     they were: the files are written into a staging folder and swapped in only at the end."""
     import trailblazer.export.bundle as ex

@@ -2,14 +2,13 @@
 
 Every case must either read or raise a :class:`~trailblazer.errors.TrailblazerError`
 subclass (whose message names the file); anything else, or a case running longer than
-``_CASE_SECONDS``, fails. The files are small (a few hundred points, 16 × 16 cells), so the
-whole file runs in about a minute on one core.
+the ``no_hang`` guard's 20 s (tests/conftest.py), fails. The files are small (a few hundred
+points, 16 × 16 cells), so the whole file runs in about a minute on one core.
 """
 
 from __future__ import annotations
 
 import contextlib
-import signal
 import struct
 import warnings
 from collections.abc import Callable, Iterator
@@ -21,7 +20,7 @@ import numpy as np
 import pytest
 import rasterio
 from affine import Affine
-from hypothesis import HealthCheck, given, settings
+from hypothesis import given, settings
 from hypothesis import strategies as st
 from rasterio.errors import NotGeoreferencedWarning
 
@@ -34,8 +33,8 @@ from trailblazer.warp import to_rasterio_crs
 
 pytestmark = pytest.mark.fault
 
-#: A case that runs longer than this hangs.
-_CASE_SECONDS = 20
+#: The ``no_hang`` fixture's guard (tests/conftest.py): a case running longer hangs.
+_Guard = Callable[[], contextlib.AbstractContextManager[None]]
 #: UTM 11N: the LiDAR points and the DEMs lie in a 100 m square at (500000, 4000000).
 _CRS = "EPSG:32611"
 _X0, _Y0 = 500_000.0, 4_000_000.0
@@ -43,40 +42,19 @@ _GRID = GridSpec.from_bounds((_X0, _Y0, _X0 + 100, _Y0 + 100), 10, _CRS)
 
 
 def _settings(examples: int) -> settings:
-    """Hypothesis settings of one strategy: ``examples`` cases, no deadline, reproducible."""
-    return settings(
-        max_examples=examples,
-        deadline=None,
-        derandomize=True,
-        suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow],
-    )
+    """Hypothesis settings of one strategy: ``examples`` cases of the fault profile (conftest)."""
+    return settings(settings.get_profile("fault"), max_examples=examples)
 
 
 # ------------------------------------------------------------------------------- the contract
 
 
-@contextlib.contextmanager
-def _no_hang(seconds: int = _CASE_SECONDS) -> Iterator[None]:
-    """Fail (TimeoutError) when the block runs longer than ``seconds``."""
-
-    def alarm(signum: int, frame: Any) -> None:
-        raise TimeoutError(f"case ran longer than {seconds} s")
-
-    old = signal.signal(signal.SIGALRM, alarm)
-    signal.alarm(seconds)
-    try:
-        yield
-    finally:
-        signal.alarm(0)
-        signal.signal(signal.SIGALRM, old)
-
-
-def _contract(path: Path, *calls: Callable[[], object]) -> str:
+def _contract(no_hang: _Guard, path: Path, *calls: Callable[[], object]) -> str:
     """Run ``calls``: each returns, or raises a TrailblazerError naming ``path``.
 
     Returns ``"ok"`` when every call returned, else the name of the error raised first.
     """
-    with _no_hang():
+    with no_hang():
         for call in calls:
             try:
                 call()
@@ -234,11 +212,11 @@ _KINDS = ["las12.las", "las14.las", "laz.laz", "nocrs.las", "dem.tif", "dem_defl
 
 @_settings(200)
 @given(kind=st.sampled_from(_KINDS), frac=st.floats(0.0, 1.0, exclude_max=True))
-def test_truncated_at_any_offset(tmp_path, seeds, tally, kind, frac):
+def test_truncated_at_any_offset(no_hang, tmp_path, seeds, tally, kind, frac):
     data = seeds[kind]
     cut = data[: int(frac * len(data))]
     p = _case_file(tmp_path, f"cut_{kind}", cut)
-    _count(tally, "truncated", _contract(p, *_calls_for(p, kind)))
+    _count(tally, "truncated", _contract(no_hang, p, *_calls_for(p, kind)))
 
 
 @st.composite
@@ -268,11 +246,11 @@ def _header_size(kind: str, data: bytes) -> int:
 
 @_settings(500)
 @given(kind=st.sampled_from(_KINDS), data=st.data())
-def test_bit_flips_in_header_and_data(tmp_path, seeds, tally, kind, data):
+def test_bit_flips_in_header_and_data(no_hang, tmp_path, seeds, tally, kind, data):
     raw = seeds[kind]
     flips = data.draw(_flips(len(raw), _header_size(kind, raw)))
     p = _case_file(tmp_path, f"flip_{kind}", _flip(raw, flips))
-    _count(tally, "bit flips", _contract(p, *_calls_for(p, kind)))
+    _count(tally, "bit flips", _contract(no_hang, p, *_calls_for(p, kind)))
 
 
 _AS_SUFFIXES = [".las", ".laz", ".tif", ".hgt", ".zip", ".txt", ""]
@@ -280,11 +258,11 @@ _AS_SUFFIXES = [".las", ".laz", ".tif", ".hgt", ".zip", ".txt", ""]
 
 @_settings(63)  # every kind × suffix
 @given(kind=st.sampled_from([*_KINDS, "text", "empty"]), suffix=st.sampled_from(_AS_SUFFIXES))
-def test_wrong_extension(tmp_path_factory, seeds, tally, kind, suffix):
+def test_wrong_extension(no_hang, tmp_path_factory, seeds, tally, kind, suffix):
     tmp = tmp_path_factory.mktemp("ext")
     data = {"text": b"x,y,z\n1,2,3\n" * 20, "empty": b""}.get(kind, b"") or seeds.get(kind, b"")
     p = _case_file(tmp, f"renamed{suffix}", data)
-    outcome = _contract(p, *_lidar_calls(p), *_dem_calls(p))
+    outcome = _contract(no_hang, p, *_lidar_calls(p), *_dem_calls(p))
     _count(tally, "wrong extension", outcome)
 
 
@@ -303,13 +281,13 @@ _EXTREME = st.one_of(
     axis=st.integers(0, 2),
     value=_EXTREME,
 )
-def test_extreme_scale_offset_and_bounds(tmp_path, seeds, tally, kind, field, axis, value):
+def test_extreme_scale_offset_and_bounds(no_hang, tmp_path, seeds, tally, kind, field, axis, value):
     """Header scale, offset or min/max rewritten in place (LAS 1.2 header layout)."""
     buf = bytearray(seeds[kind])
     at = {"scale": 131 + 8 * axis, "offset": 155 + 8 * axis, "bounds": 179 + 16 * axis}[field]
     struct.pack_into("<d", buf, at, value)
     p = _case_file(tmp_path, f"odd_{field}_{kind}", bytes(buf))
-    _count(tally, "extreme header values", _contract(p, *_lidar_calls(p)))
+    _count(tally, "extreme header values", _contract(no_hang, p, *_lidar_calls(p)))
 
 
 _U16 = st.integers(0, 65535)
@@ -322,21 +300,21 @@ _U16 = st.integers(0, 65535)
     vcs=st.one_of(st.sampled_from([5703, 5103, 5106, 5030, 1234, 6360, 32767]), _U16),
     vunit=st.one_of(st.sampled_from([9001, 9003, 32767]), _U16),
 )
-def test_arbitrary_geokeys(tmp_path, tally, pcs, unit, vcs, vunit):
+def test_arbitrary_geokeys(no_hang, tmp_path, tally, pcs, unit, vcs, vunit):
     """ProjectedCSTypeGeoKey, ProjLinearUnitsGeoKey, VerticalCSTypeGeoKey, VerticalUnitsGeoKey."""
     keys = [(1024, 1), (1025, 1), (3072, pcs), (3076, unit), (4096, vcs), (4099, vunit)]
     p = _write_las(tmp_path / "keys.las", 50, keys=keys)
-    _count(tally, "arbitrary GeoTIFF keys", _contract(p, *_lidar_calls(p)))
+    _count(tally, "arbitrary GeoTIFF keys", _contract(no_hang, p, *_lidar_calls(p)))
 
 
 @pytest.mark.parametrize("suffix", [".las", ".laz"])
 @pytest.mark.parametrize("version", ["1.2", "1.4"])
-def test_zero_point_files(tmp_path, tally, suffix, version):
+def test_zero_point_files(no_hang, tmp_path, tally, suffix, version):
     p = _write_las(
         tmp_path / f"empty{suffix}", 0, version=version, fmt=3 if version == "1.2" else 6
     )
     assert lidar_info(p).point_count == 0
-    outcome = _contract(p, *_lidar_calls(p))
+    outcome = _contract(no_hang, p, *_lidar_calls(p))
     assert outcome == "NoOverlapError"  # read, then "no LiDAR points fall on the grid"
     _count(tally, "zero points", outcome)
 
@@ -346,12 +324,12 @@ def test_zero_point_files(tmp_path, tally, suffix, version):
     count=st.sampled_from([1, 1000, 2**31, 2**32 - 1]),
     kind=st.sampled_from(["las12.las", "laz.laz"]),
 )
-def test_point_count_lies(tmp_path, seeds, tally, count, kind):
+def test_point_count_lies(no_hang, tmp_path, seeds, tally, count, kind):
     """The legacy point count (offset 107) claims more or fewer points than the file holds."""
     buf = bytearray(seeds[kind])
     struct.pack_into("<I", buf, 107, count)
     p = _case_file(tmp_path, f"count_{kind}", bytes(buf))
-    _count(tally, "point count", _contract(p, *_lidar_calls(p)))
+    _count(tally, "point count", _contract(no_hang, p, *_lidar_calls(p)))
 
 
 # ------------------------------------------------------------------------------- odd DEMs
@@ -367,7 +345,7 @@ _NODATA = st.sampled_from([float("nan"), float("inf"), -float("inf"), -9999.0, 3
     scale=st.sampled_from([1.0, 0.0, 1e-30, 1e30, -1.0, float("nan"), float("inf")]),
     offset=st.sampled_from([0.0, 1e38, -1e38, float("nan")]),
 )
-def test_dem_odd_values(tmp_path, tally, nodata, fill, special, scale, offset):
+def test_dem_odd_values(no_hang, tmp_path, tally, nodata, fill, special, scale, offset):
     """NaN/inf/huge nodata and cell values, and extreme GDAL scale/offset."""
     data = np.linspace(300, 320, 256, dtype=np.float32).reshape(16, 16)
     if fill == "some":
@@ -377,7 +355,7 @@ def test_dem_odd_values(tmp_path, tally, nodata, fill, special, scale, offset):
     elif fill == "all":
         data[:] = special if nodata is None else nodata
     p = _write_dem(tmp_path / "odd.tif", data, nodata=nodata, scale=scale, offset=offset)
-    outcome = _contract(p, *_dem_calls(p))
+    outcome = _contract(no_hang, p, *_dem_calls(p))
     for read in _dem_calls(p):
         with contextlib.suppress(TrailblazerError):
             heights = read().band("height")
@@ -386,9 +364,9 @@ def test_dem_odd_values(tmp_path, tally, nodata, fill, special, scale, offset):
 
 
 @pytest.mark.parametrize("dtype", ["int16", "uint8", "float64"])
-def test_dem_without_crs(tmp_path, tally, dtype):
+def test_dem_without_crs(no_hang, tmp_path, tally, dtype):
     p = _write_dem(tmp_path / "nocrs.tif", np.ones((16, 16), dtype), nodata=None, crs=None)
-    outcome = _contract(p, *_dem_calls(p))
+    outcome = _contract(no_hang, p, *_dem_calls(p))
     assert outcome == "InputFileError"
     with pytest.raises(TrailblazerError, match=r"nocrs\.tif.*CRS"):
         read_dem(p)

@@ -21,7 +21,7 @@ import random
 import shutil
 import zipfile
 from collections import Counter
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -158,6 +158,29 @@ def expect_refusal(load: Callable[[], Any], marker: Path, name: str = "") -> Tra
             TALLY["code executed"] += 1
             pytest.fail(f"{name}: code in a pickle ran (created {marker})")
     pytest.fail(f"{name}: accepted")
+
+
+def refusals(
+    cases: dict[str, bytes], folder: Path, load: Callable[[Path], Any], marker: Path
+) -> Iterator[tuple[str, Path, TrailblazerError]]:
+    """Write each case to ``folder/NAME.pt``; ``load`` must refuse it: ``(name, path, error)``."""
+    for name, blob in cases.items():
+        path = folder / f"{name}.pt"
+        path.write_bytes(blob)
+        yield name, path, expect_refusal(lambda p=path: load(p), marker, name)
+
+
+def load_flipped(
+    good: Path, flips: list[tuple[str, int, int]], path: Path, load: Callable[[Path], Any]
+) -> Any:
+    """``load`` a copy of ``good`` with ``flips`` written to ``path``; None if refused (counted)."""
+    path.write_bytes(flipped(good.read_bytes(), flips))
+    TALLY["cases"] += 1
+    try:
+        return load(path)
+    except TrailblazerError:
+        TALLY["refused"] += 1
+        return None
 
 
 def expect_cli_refusal(argv: list[str], capfd: pytest.CaptureFixture[str], name: str) -> str:
@@ -369,10 +392,7 @@ def test_model_files(base: dict[str, Path], tmp_path: Path, capfd: pytest.Captur
     """Every hostile or damaged model file: refused by the loader and by the CLI."""
     marker = marker_of(tmp_path)
     out = tmp_path / "costmap.tif"
-    for name, blob in _model_cases(marker).items():
-        path = tmp_path / f"{name}.pt"
-        path.write_bytes(blob)
-        exc = expect_refusal(lambda p=path: mf.load_costmap_model(p), marker, name)
+    for name, path, exc in refusals(_model_cases(marker), tmp_path, mf.load_costmap_model, marker):
         assert isinstance(exc, ModelFileError) and str(exc).startswith(f"{path}: "), (name, exc)
         line = expect_cli_refusal(_costmap_argv(base, path, out), capfd, name)
         assert str(path) in line, (name, line)
@@ -381,10 +401,8 @@ def test_model_files(base: dict[str, Path], tmp_path: Path, capfd: pytest.Captur
 
 def test_model_file_refusal_is_one_plain_sentence(tmp_path: Path) -> None:
     marker = marker_of(tmp_path)
-    for name, blob in hostile(marker, mf.MODEL_FORMAT).items():
-        path = tmp_path / f"{name}.pt"
-        path.write_bytes(blob)
-        exc = expect_refusal(lambda p=path: mf.load_model_file(p), marker, name)
+    cases = hostile(marker, mf.MODEL_FORMAT)
+    for name, _, exc in refusals(cases, tmp_path, mf.load_model_file, marker):
         text = str(exc)
         assert "weights_only" not in text and "add_safe_globals" not in text, text
         if name.endswith(("-torch", "-zip", "pickle2", "pickle0", "path-object")):
@@ -419,17 +437,11 @@ def test_model_paths_that_are_no_model_files(
 @given(st.lists(FLIP, min_size=1, max_size=4))
 def test_model_file_bit_flips(base: dict[str, Path], flips: list[tuple[str, int, int]]) -> None:
     """A model file with 1-4 flipped bits loads and predicts finite costs, or is refused."""
-    data = flipped(base["model"].read_bytes(), flips)
     path = base["dir"] / "flipped.pt"
-    path.write_bytes(data)
-    TALLY["cases"] += 1
-    try:
-        cost = predict_costmap(_stack(), model=path).band("cost")
-    except TrailblazerError:
-        TALLY["refused"] += 1
-    else:
-        finite = cost[np.isfinite(cost)]
-        assert np.all(finite > 0)
+    raster = load_flipped(base["model"], flips, path, lambda p: predict_costmap(_stack(), model=p))
+    if raster is not None:
+        cost = raster.band("cost")
+        assert np.all(cost[np.isfinite(cost)] > 0)
 
 
 # --------------------------------------------------------------------------- training checkpoints
@@ -492,10 +504,7 @@ _DROP = object()
 def test_training_checkpoints(base: dict[str, Path], tmp_path: Path) -> None:
     """Every hostile or damaged checkpoint: refused by load_checkpoint (resume's loader)."""
     marker = marker_of(tmp_path)
-    for name, blob in _ck_cases(base, marker).items():
-        path = tmp_path / f"{name}.pt"
-        path.write_bytes(blob)
-        exc = expect_refusal(lambda p=path: mf.load_checkpoint(p), marker, name)
+    for name, path, exc in refusals(_ck_cases(base, marker), tmp_path, mf.load_checkpoint, marker):
         assert isinstance(exc, ModelFileError) and str(exc).startswith(f"{path}: "), (name, exc)
 
 
@@ -513,14 +522,10 @@ def test_checkpoint_bit_flips(base: dict[str, Path], flips: list[tuple[str, int,
     """A checkpoint with flipped bits restores a trainer, or is refused (TrailblazerError)."""
     from trailblazer.training.trainer import Trainer
 
-    data = flipped(base["checkpoint"].read_bytes(), flips)
     path = base["dir"] / "flipped-ck.pt"
-    path.write_bytes(data)
-    TALLY["cases"] += 1
-    try:
-        Trainer.from_checkpoint(mf.load_checkpoint(path))
-    except TrailblazerError:
-        TALLY["refused"] += 1
+    load_flipped(
+        base["checkpoint"], flips, path, lambda p: Trainer.from_checkpoint(mf.load_checkpoint(p))
+    )
 
 
 # --------------------------------------------------------------------------- segmenter folders
@@ -638,14 +643,11 @@ def test_segmenter_bit_flips(base: dict[str, Path], flips: list[tuple[str, int, 
     d = base["dir"] / "flipped-seg"
     if not d.exists():
         _seg_copy(base, d)
-    data = flipped((base["segmenter"] / "model.safetensors").read_bytes(), flips)
-    (d / "model.safetensors").write_bytes(data)
-    TALLY["cases"] += 1
-    try:
-        seg = sf.load_segmenter(d)
-    except TrailblazerError:
-        TALLY["refused"] += 1
-    else:
+    weights = "model.safetensors"
+    seg = load_flipped(
+        base["segmenter"] / weights, flips, d / weights, lambda _: sf.load_segmenter(d)
+    )
+    if seg is not None:
         assert all(bool(torch.isfinite(v).all()) for v in seg.model.state_dict().values())
 
 
@@ -683,10 +685,8 @@ def _seg_ck_cases(base: dict[str, Path], marker: Path) -> dict[str, bytes]:
 
 def test_segmentation_checkpoints(base: dict[str, Path], tmp_path: Path) -> None:
     marker = marker_of(tmp_path)
-    for name, blob in _seg_ck_cases(base, marker).items():
-        path = tmp_path / f"{name}.pt"
-        path.write_bytes(blob)
-        exc = expect_refusal(lambda p=path: sf.load_checkpoint(p), marker, name)
+    cases = _seg_ck_cases(base, marker)
+    for name, path, exc in refusals(cases, tmp_path, sf.load_checkpoint, marker):
         assert isinstance(exc, ModelFileError) and str(exc).startswith(f"{path}: "), (name, exc)
     # Weights of another architecture: refused when the segmenter is rebuilt.
     state = torch.load(base["seg_checkpoint"], weights_only=True)
@@ -703,14 +703,10 @@ def test_segmentation_checkpoints(base: dict[str, Path], tmp_path: Path) -> None
 def test_segmentation_checkpoint_bit_flips(
     base: dict[str, Path], flips: list[tuple[str, int, int]]
 ) -> None:
-    data = flipped(base["seg_checkpoint"].read_bytes(), flips)
-    path = base["dir"] / "flipped-seg-ck.pt"
-    path.write_bytes(data)
-    TALLY["cases"] += 1
-    try:
-        sf.segmenter_from_checkpoint(sf.load_checkpoint(path), source=path)
-    except TrailblazerError:
-        TALLY["refused"] += 1
+    def rebuild(p: Path) -> Any:
+        return sf.segmenter_from_checkpoint(sf.load_checkpoint(p), source=p)
+
+    load_flipped(base["seg_checkpoint"], flips, base["dir"] / "flipped-seg-ck.pt", rebuild)
 
 
 def test_every_loader_is_weights_only() -> None:

@@ -37,37 +37,8 @@ GEOD = Geod(ellps="WGS84")
 TO_MERC = Transformer.from_crs(4326, 3857, always_xy=True)
 
 
-def _route(waypoints: list[tuple[float, float]]) -> dict:
-    feats = []
-    coords = [list(w) for w in waypoints]
-    feats.append(
-        {
-            "type": "Feature",
-            "properties": {"kind": "route", "cost": 77.0, "length_m": 4000.0},
-            "geometry": {"type": "LineString", "coordinates": coords},
-        }
-    )
-    for i in range(len(coords) - 1):
-        feats.append(
-            {
-                "type": "Feature",
-                "properties": {"kind": "leg", "index": i, "cost": 30.0 + i, "length_m": 2000.0},
-                "geometry": {"type": "LineString", "coordinates": coords[i : i + 2]},
-            }
-        )
-    for i, w in enumerate(coords):
-        feats.append(
-            {
-                "type": "Feature",
-                "properties": {"kind": "waypoint", "index": i},
-                "geometry": {"type": "Point", "coordinates": w},
-            }
-        )
-    return {"type": "FeatureCollection", "features": feats}
-
-
 @pytest.fixture(scope="module")
-def site():
+def site(make_route):
     """A 10 × 8 km UTM 32N site near the zone's eastern side (grid rotated ~2° in lon/lat)."""
     rng = np.random.default_rng(7)
     g = GridSpec.from_bounds((11.80, 49.90, 11.93, 49.97), 50.0, "auto", bounds_crs="EPSG:4326")
@@ -79,7 +50,7 @@ def site():
     z = 450 + 60 * np.sin(xx / 13.0) + 40 * np.cos(yy / 9.0)
     sem = rng.integers(1, 6, g.shape)
     stack = Raster(np.stack([sem, z]).astype(np.float32), g, ("semantic", "height"))
-    route = _route([(11.82, 49.91), (11.87, 49.94), (11.91, 49.96)])
+    route = make_route([(11.82, 49.91), (11.87, 49.94), (11.91, 49.96)], n=2)
     return Raster(cost, g, ("cost",)), stack, route
 
 

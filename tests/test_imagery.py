@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import shutil
 import tracemalloc
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 import pytest
-import rasterio
 from affine import Affine
 
 from trailblazer.errors import InputFileError, NoOverlapError
@@ -114,26 +114,21 @@ def test_image_outside_grid(shared_data: Path) -> None:
         read_image(shared_data / NAIP, grid=g)
 
 
-def test_synthetic_rgba_png_with_world_file(tmp_path: Path) -> None:
+def test_synthetic_rgba_png_with_world_file(
+    tmp_path: Path, write_geotiff: Callable[..., Path]
+) -> None:
     data = np.zeros((4, 20, 30), np.uint8)
     data[0], data[1], data[2] = 200, 100, 50
     data[3] = 255
     data[3, :, :10] = 0  # transparent left third
-    p = tmp_path / "img.tif"
-    with rasterio.open(
-        p,
-        "w",
-        driver="GTiff",
-        width=30,
-        height=20,
-        count=4,
-        dtype="uint8",
+    p = write_geotiff(
+        tmp_path / "img.tif",
+        data,
         crs=to_rasterio_crs("EPSG:32632"),
         transform=Affine(1, 0, 500000, 0, -1, 5000020),
         photometric="RGB",
         alpha="YES",
-    ) as ds:
-        ds.write(data)
+    )
     r = read_image(p)
     assert r.band_names == ("red", "green", "blue")
     assert np.all(r.band("red")[:, :10] == 0) and np.all(r.band("red")[:, 10:] == 200)
@@ -150,7 +145,7 @@ def test_not_an_image(tmp_path: Path) -> None:
         read_image(p)
 
 
-def test_alpha_and_file_nodata_both_mask(tmp_path):
+def test_alpha_and_file_nodata_both_mask(tmp_path, write_geotiff):
     """With an alpha band, pixels at the file's nodata value still become nodata."""
     from rasterio.enums import ColorInterp
 
@@ -162,21 +157,9 @@ def test_alpha_and_file_nodata_both_mask(tmp_path):
     rgba[3] = 255
     rgba[3, 0, 0] = 0  # transparent
     rgba[:3, 5, 5] = 0  # the file's nodata value, opaque
+    bands = [ColorInterp.red, ColorInterp.green, ColorInterp.blue, ColorInterp.alpha]
     p = tmp_path / "rgba.tif"
-    with rasterio.open(
-        p,
-        "w",
-        driver="GTiff",
-        width=10,
-        height=10,
-        count=4,
-        dtype="uint8",
-        crs="EPSG:32632",
-        transform=g.transform,
-        nodata=0,
-    ) as ds:
-        ds.write(rgba)
-        ds.colorinterp = [ColorInterp.red, ColorInterp.green, ColorInterp.blue, ColorInterp.alpha]
+    write_geotiff(p, rgba, crs="EPSG:32632", transform=g.transform, nodata=0, colorinterp=bands)
     r = read_image(p, grid=g, resampling="nearest")
     red = r.band("red")
     assert np.isnan(red[0, 0]) and np.isnan(red[5, 5])

@@ -124,77 +124,28 @@ def test_runner_tiny_subset_resumes(mpd, tmp_path):
     assert set(res2["map_types"]) == {"mazes", "forest"}
 
 
+def bench_mp(out, *options: object) -> int:
+    """``trailblazer bench mp OPTIONS -o OUT``: its exit code."""
+    return main(["bench", "mp", *(str(o) for o in options), "-o", str(out)])
+
+
 def test_cli_bench_mp_errors(mpd, tmp_path):
-    rc = main(
-        [
-            "bench",
-            "mp",
-            "--data",
-            str(mpd),
-            "--map-type",
-            "nosuch",
-            "--epochs",
-            "1",
-            "-o",
-            str(tmp_path / "x.json"),
-        ]
-    )
-    assert rc == 2
-    rc = main(["bench", "mp", "--data", str(tmp_path), "-o", str(tmp_path / "x.json")])
-    assert rc == 2
-    rc = main(["bench", "mp", "--data", str(mpd), "-o", str(tmp_path / "no" / "x.json")])
-    assert rc == 2
-    rc = main(
-        ["bench", "mp", "--data", str(mpd), "--precision", "fp16", "-o", str(tmp_path / "x.json")]
-    )
-    assert rc == 2 and not (tmp_path / "x.json").exists()
+    out = tmp_path / "x.json"
+    assert bench_mp(out, "--data", mpd, "--map-type", "nosuch", "--epochs", "1") == 2
+    assert bench_mp(out, "--data", tmp_path) == 2
+    assert bench_mp(tmp_path / "no" / "x.json", "--data", mpd) == 2
+    assert bench_mp(out, "--data", mpd, "--precision", "fp16") == 2
+    assert not out.exists()
 
 
 @pytest.mark.slow
 def test_cli_bench_mp(mpd, tmp_path, capsys):
     out = tmp_path / "cli.json"
-    rc = main(
-        [
-            "bench",
-            "mp",
-            "--data",
-            str(mpd),
-            "--map-type",
-            "single_bugtrap",
-            "--epochs",
-            "1",
-            "--encoder",
-            "cnn",
-            "--max-maps",
-            "5",
-            "--bootstrap",
-            "100",
-            "-o",
-            str(out),
-        ]
-    )
-    assert rc == 0
+    options = ("--data", mpd, "--map-type", "single_bugtrap", "--encoder", "cnn", "--max-maps", "5")
+    assert bench_mp(out, *options, "--epochs", "1", "--bootstrap", "100") == 0
     assert "single_bugtrap" in capsys.readouterr().out
     assert json.loads(out.read_text())["config"]["epochs"] == 1
-    rc = main(
-        [
-            "bench",
-            "mp",
-            "--data",
-            str(mpd),
-            "--map-type",
-            "single_bugtrap",
-            "--epochs",
-            "2",
-            "--encoder",
-            "cnn",
-            "--max-maps",
-            "5",
-            "-o",
-            str(out),
-        ]
-    )
-    assert rc == 2  # other settings than the file's
+    assert bench_mp(out, *options, "--epochs", "2") == 2  # other settings than the file's
 
 
 def test_config_key_records_precision_only_when_not_default():

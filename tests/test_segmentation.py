@@ -605,37 +605,22 @@ def test_segment_image_to_grid_uses_the_max_class():
 
 
 # --------------------------------------------------------------------------- CLI
+def segment(command: str, *options: object) -> int:
+    """``trailblazer segment COMMAND OPTIONS``: its exit code."""
+    return main(["segment", command, *(str(o) for o in options)])
+
+
 def test_cli_train_predict_eval(tmp_path: Path, capsys: pytest.CaptureFixture[str]):
     root = write_flair(tmp_path / "flair", n_train=6, n_test=2, size=64, seed=3)
     model = tmp_path / "model"
-    rc = main(
-        [
-            "segment",
-            "train",
-            "--flair",
-            str(root),
-            "-o",
-            str(model),
-            "--epochs",
-            "2",
-            "--preset",
-            "mit-tiny",
-            "--batch-size",
-            "4",
-            "--lr",
-            "3e-3",
-            "--threads",
-            "1",
-        ]
-    )
+    options = ("--epochs", "2", "--preset", "mit-tiny", "--batch-size", "4", "--lr", "3e-3")
+    rc = segment("train", "--flair", root, "-o", model, *options, "--threads", "1")
     out = capsys.readouterr().out
     assert rc == 0, out
     assert "epoch   2" in out and "mIoU" in out
     assert (model / "trailblazer.json").is_file() and (model / "checkpoint.pt").is_file()
     # Resume to 3 epochs continues after epoch 2.
-    rc = main(
-        ["segment", "train", "--flair", str(root), "-o", str(model), "--epochs", "3", "--resume"]
-    )
+    rc = segment("train", "--flair", root, "-o", model, "--epochs", "3", "--resume")
     out = capsys.readouterr().out
     assert rc == 0 and "resuming" in out and "epoch   3" in out and "epoch   1" not in out
 
@@ -648,40 +633,15 @@ def test_cli_train_predict_eval(tmp_path: Path, capsys: pytest.CaptureFixture[st
         descriptions=["red", "green", "blue"],
     )
     sem_path = tmp_path / "semantic.tif"
-    rc = main(
-        [
-            "segment",
-            "predict",
-            "--model",
-            str(model),
-            "--image",
-            str(photo),
-            "-o",
-            str(sem_path),
-            "--window",
-            "64",
-            "--overlap",
-            "16",
-        ]
-    )
+    tiles = ("--window", "64", "--overlap", "16")
+    rc = segment("predict", "--model", model, "--image", photo, "-o", sem_path, *tiles)
     assert rc == 0, capsys.readouterr().err
     with rasterio.open(photo) as a, rasterio.open(sem_path) as b:
         assert (a.crs, a.transform, a.shape) == (b.crs, b.transform, b.shape)
         assert b.count == 1 and b.descriptions == ("semantic",)
         assert set(np.unique(b.read(1))) <= {1, 2, 3, 4, 5}
     capsys.readouterr()
-    rc = main(
-        [
-            "segment",
-            "eval",
-            "--model",
-            str(model),
-            "--flair",
-            str(root),
-            "--json",
-            str(tmp_path / "scores.json"),
-        ]
-    )
+    rc = segment("eval", "--model", model, "--flair", root, "--json", tmp_path / "scores.json")
     out = capsys.readouterr().out
     assert rc == 0 and "test patches" in out and "paper" in out and "82.50" in out
     assert json.loads((tmp_path / "scores.json").read_text())["patches"] == 2
@@ -690,36 +650,14 @@ def test_cli_train_predict_eval(tmp_path: Path, capsys: pytest.CaptureFixture[st
 def test_cli_errors_are_one_line(tmp_path: Path, capsys: pytest.CaptureFixture[str]):
     photo = tmp_path / "photo.tif"
     _write_tif(photo, np.zeros((3, 10, 10), np.uint8))
-    rc = main(
-        [
-            "segment",
-            "predict",
-            "--model",
-            str(tmp_path),
-            "--image",
-            str(photo),
-            "-o",
-            str(tmp_path / "o.tif"),
-        ]
-    )
+    rc = segment("predict", "--model", tmp_path, "--image", photo, "-o", tmp_path / "o.tif")
     err = capsys.readouterr().err
     assert rc == 2 and "not a Trailblazer segmentation model" in err
     root = write_flair(tmp_path / "flair", n_train=2, n_test=0, size=32)
     msk = next(root.rglob("MSK_*.tif"))
     _write_tif(msk, np.full((32, 32), 25, np.uint8))
-    rc = main(
-        [
-            "segment",
-            "train",
-            "--flair",
-            str(root),
-            "-o",
-            str(tmp_path / "m"),
-            "--epochs",
-            "1",
-            "--preset",
-            "mit-tiny",
-        ]
+    rc = segment(
+        "train", "--flair", root, "-o", tmp_path / "m", "--epochs", "1", "--preset", "mit-tiny"
     )
     err = capsys.readouterr().err
     assert rc == 2 and msk.name in err and "outside FLAIR's 1–19" in err

@@ -62,20 +62,6 @@ def test_missing_file_names_file_and_line(tmp_path):
         load_site_config(p)
 
 
-@pytest.mark.parametrize(
-    ("text", "match"),
-    [
-        ("[site]\nresolution = -3\n", "positive"),
-        ("[site]\nresolution = 'big'\n", "wrong type"),
-        ("[site]\nresolution = 3\n[outputs]\nnav2_mode = 'png'\n", "raw, scale or trinary"),
-        ("[site]\nresolution = 3\n[route]\nwaypoints = [[1, 2, 3]]\n", "pairs"),
-    ],
-)
-def test_bad_values(tmp_path, text, match):
-    with pytest.raises(ConfigError, match=match):
-        load_site_config(write(tmp_path, text))
-
-
 def test_not_toml_and_missing(tmp_path):
     p = write(tmp_path, "[site\nresolution = \n")
     with pytest.raises(InputFileError, match="TOML"):
@@ -103,6 +89,10 @@ def test_text_roundtrip(tmp_path):
 @pytest.mark.parametrize(
     ("text", "match"),
     [
+        ("[site]\nresolution = -3\n", "positive"),
+        ("[site]\nresolution = 'big'\n", "wrong type"),
+        ("[site]\nresolution = 3\n[outputs]\nnav2_mode = 'png'\n", "raw, scale or trinary"),
+        ("[site]\nresolution = 3\n[route]\nwaypoints = [[1, 2, 3]]\n", "pairs"),
         ("[site]\nresolution = nan\n", r"site.toml:2: \[site\] resolution: must be a positive"),
         ("[site]\nresolution = inf\n", "positive"),
         (

@@ -24,23 +24,9 @@ matplotlib.use("Agg")
 WAYPOINTS = [(11.5612, 49.9412), (11.5734, 49.9463), (11.5856, 49.9436)]
 
 
-def _route() -> dict:
-    feats = [
-        {
-            "type": "Feature",
-            "properties": {"kind": "route", "cost": 10.0, "length_m": 2000.0},
-            "geometry": {"type": "LineString", "coordinates": [list(w) for w in WAYPOINTS]},
-        }
-    ]
-    for i, w in enumerate(WAYPOINTS):
-        feats.append(
-            {
-                "type": "Feature",
-                "properties": {"kind": "waypoint", "index": i},
-                "geometry": {"type": "Point", "coordinates": list(w)},
-            }
-        )
-    return {"type": "FeatureCollection", "features": feats}
+@pytest.fixture
+def route(make_route) -> dict:
+    return make_route(WAYPOINTS, n=2)
 
 
 @pytest.fixture
@@ -72,9 +58,9 @@ def test_cost_norm_log_for_wide_ranges():
     assert type(n) is Normalize and n.vmin < 1.1 and n.vmax > 4.9
 
 
-def test_route_figure_hillshade(site):
+def test_route_figure_hillshade(site, route):
     cost, height = site
-    fig = route_figure(cost, _route(), height=height, title="t")
+    fig = route_figure(cost, route, height=height, title="t")
     assert isinstance(fig, Figure)
     ax = fig.axes[0]
     assert [t.get_text() for t in ax.texts] == ["0", "1", "2"]
@@ -101,9 +87,9 @@ def test_route_figure_image_background_and_no_route(site):
         route_figure(cost, None, image=np.zeros((3, 4, 4)))
 
 
-def test_write_route_figure(tmp_path, site):
+def test_write_route_figure(tmp_path, site, route):
     cost, height = site
-    p = write_route_figure(cost, _route(), tmp_path / "route.png", height=height, dpi=50)
+    p = write_route_figure(cost, route, tmp_path / "route.png", height=height, dpi=50)
     assert p.read_bytes()[:4] == b"\x89PNG"
 
 

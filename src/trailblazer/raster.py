@@ -8,8 +8,6 @@ writes it.
 
 Examples
 --------
->>> import numpy as np
->>> from trailblazer.grid import GridSpec
 >>> g = GridSpec.from_bounds((0, 0, 30, 20), 10, "EPSG:32632")
 >>> r = Raster(np.zeros((2, 2, 3), np.float32), g, ("a", "b"))
 >>> r.band("b").shape

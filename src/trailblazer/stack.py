@@ -70,22 +70,18 @@ __all__ = ["FEATURE_BANDS", "LINEAR_BANDS", "FeatureInputs", "build_feature_stac
 
 log = logging.getLogger(__name__)
 
+#: OSM linear-feature bands, in the order they are composed onto the land cover.
+LINEAR_BANDS: tuple[str, ...] = ("roads", "tracks", "paths", "waterways", "buildings")
 FEATURE_BANDS: tuple[str, ...] = (
     "semantic",
     "height",
     "slope",
     "intensity",
     "landcover",
-    "roads",
-    "tracks",
-    "paths",
-    "waterways",
-    "buildings",
+    *LINEAR_BANDS,
     "density",
     "valid",
 )
-#: OSM linear-feature bands, in the order they are composed onto the land cover.
-LINEAR_BANDS: tuple[str, ...] = ("roads", "tracks", "paths", "waterways", "buildings")
 
 _WGS84 = "EPSG:4326"
 

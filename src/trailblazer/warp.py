@@ -20,9 +20,6 @@ With a finite ``dst_nodata`` the dtype is kept (useful for class rasters with
 
 Examples
 --------
->>> import numpy as np
->>> from trailblazer.grid import GridSpec
->>> from trailblazer.raster import Raster
 >>> g = GridSpec.from_bounds((500000, 4000000, 500040, 4000040), 10, "EPSG:32632")
 >>> r = Raster(np.arange(16, dtype=np.float32).reshape(1, 4, 4), g, ("z",))
 >>> out = reproject_raster(r, g.scaled(2), "nearest")
@@ -157,34 +154,6 @@ def _typed_source(
     return src_arr, src_nodata, out_dtype
 
 
-def _reproject_direct(
-    src: np.ndarray,
-    src_grid: GridSpec,
-    src_nodata: float | None,
-    dst: np.ndarray,
-    grid: GridSpec,
-    dst_nodata: float,
-    method: Resampling,
-    threads: int,
-) -> None:
-    """Warp ``src`` into ``dst`` with :func:`rasterio.warp.reproject` (GDAL's 0.125 px error)."""
-    kwargs: dict[str, Any] = {}
-    if src_nodata is not None:
-        kwargs["src_nodata"] = src_nodata
-    reproject(
-        src,
-        dst,
-        src_transform=src_grid.transform,
-        src_crs=to_rasterio_crs(src_grid.crs),
-        dst_transform=grid.transform,
-        dst_crs=to_rasterio_crs(grid.crs),
-        resampling=method,
-        dst_nodata=dst_nodata,
-        num_threads=threads,
-        **kwargs,
-    )
-
-
 def reproject_raster(
     raster: Raster,
     grid: GridSpec,
@@ -235,27 +204,13 @@ def reproject_raster(
         src_arr, src_nodata, out_dtype = _typed_source(raster, dst_nodata)
     dst = np.full((raster.count, *grid.shape), dst_nodata, dtype=out_dtype)
     threads = max(1, int(num_threads))
-    if tolerance == GDAL_TOLERANCE:
-        _reproject_direct(src_arr, raster.grid, src_nodata, dst, grid, dst_nodata, method, threads)
-    else:
-        # rasterio.warp.reproject always uses GDAL's 0.125 px approximation; a warped VRT
-        # over an in-memory copy takes any error threshold.
-        _reproject_vrt(
-            src_arr,
-            raster.grid,
-            src_nodata,
-            dst,
-            grid,
-            dst_nodata,
-            method,
-            max(float(tolerance), 1e-9),
-            threads,
-        )
+    tol = max(float(tolerance), 1e-9)
+    _warp(src_arr, raster.grid, src_nodata, dst, grid, dst_nodata, method, tol, threads)
     log.debug("reprojected %s onto %s (%s)", raster, grid, method.name)
     return Raster(dst, grid, raster.band_names, float(dst_nodata), raster.tags)
 
 
-def _reproject_vrt(
+def _warp(
     src: np.ndarray,
     src_grid: GridSpec,
     src_nodata: float | None,
@@ -266,7 +221,29 @@ def _reproject_vrt(
     tolerance: float,
     threads: int,
 ) -> None:
-    """Warp ``src`` into ``dst`` through a WarpedVRT with a chosen error threshold."""
+    """Warp ``src`` into ``dst`` with GDAL, within ``tolerance`` source cells.
+
+    At GDAL's default 0.125 with :func:`rasterio.warp.reproject` (which always uses
+    that approximation); with any other error threshold through a WarpedVRT over an
+    in-memory copy.
+    """
+    if tolerance == GDAL_TOLERANCE:
+        kwargs: dict[str, Any] = {}
+        if src_nodata is not None:
+            kwargs["src_nodata"] = src_nodata
+        reproject(
+            src,
+            dst,
+            src_transform=src_grid.transform,
+            src_crs=to_rasterio_crs(src_grid.crs),
+            dst_transform=grid.transform,
+            dst_crs=to_rasterio_crs(grid.crs),
+            resampling=method,
+            dst_nodata=dst_nodata,
+            num_threads=threads,
+            **kwargs,
+        )
+        return
     profile: dict[str, Any] = {
         "driver": "GTiff",
         "width": src.shape[2],

@@ -70,9 +70,6 @@ ROS 2 is installed (an optional extra, imported only inside that function).
 
 Examples
 --------
->>> import numpy as np
->>> from trailblazer.grid import GridSpec
->>> from trailblazer.raster import Raster
 >>> g = GridSpec.from_bounds((500000, 5500000, 500030, 5500020), 10, "EPSG:32632")
 >>> cost = np.array([[1, 2, np.inf], [np.nan, 3, 5]], np.float32)
 >>> occ = occupancy_from_costmap(Raster(cost, g, ("cost",)))

@@ -14,8 +14,6 @@ seamless grid.
 
 Examples
 --------
->>> import numpy as np
->>> from trailblazer.grid import GridSpec
 >>> g = GridSpec.from_bounds((0, 0, 20, 10), 10, "EPSG:32632")
 >>> acc = CellAccumulator(g, ("z",))
 >>> acc.add(np.array([1.0, 2.0, 15.0]), np.array([5.0, 5.0, 5.0]), z=np.array([1.0, 3.0, 7.0]))

@@ -7,8 +7,6 @@ arrays are never flipped.
 
 Examples
 --------
->>> import numpy as np
->>> from trailblazer.grid import GridSpec
 >>> g = GridSpec.from_bounds((0, 0, 50, 50), 10, "EPSG:32632")
 >>> x, y = g.cell_centers()
 >>> z = 0.1 * x                       # rises 1 m per 10 m eastward

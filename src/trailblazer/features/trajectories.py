@@ -47,7 +47,7 @@ from __future__ import annotations
 import itertools
 import logging
 import math
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
@@ -790,6 +790,25 @@ def _projected_parts(lines: np.ndarray, grid: GridSpec) -> tuple[np.ndarray, np.
     return rc, bounds
 
 
+def _line_paths(
+    lines: np.ndarray, grid: GridSpec, max_loop_cells: int, min_cells: int
+) -> Iterator[tuple[int, np.ndarray]]:
+    """``(k, cells)`` for each cell path on ``grid`` of each single-part line ``lines[k]``.
+
+    One iteration per line (not per point); ``max_loop_cells`` and ``min_cells`` as in
+    :func:`polyline_cells`.
+    """
+    rc, bounds = _projected_parts(lines, grid)
+    for k in range(len(lines)):
+        for p in polyline_cells(
+            rc[bounds[k] : bounds[k + 1]],
+            grid.shape,
+            max_loop_cells=max_loop_cells,
+            min_cells=min_cells,
+        ):
+            yield k, p
+
+
 def _merged_trajectories(
     geoms: np.ndarray, grid: GridSpec, wanted: set[str], max_loop_cells: int, min_cells: int
 ) -> list[Trajectory]:
@@ -815,16 +834,10 @@ def _merged_trajectories(
         shapely.line_merge(shapely.multilinestrings(shapely.get_parts(geoms)))
     )
     kind_all = "|".join(sorted(wanted))
-    rc, bounds = _projected_parts(merged, grid)
-    out: list[Trajectory] = []
-    for k in range(len(merged)):  # one iteration per merged line (not per point)
-        for p in polyline_cells(
-            rc[bounds[k] : bounds[k + 1]],
-            grid.shape,
-            max_loop_cells=max_loop_cells,
-            min_cells=min_cells,
-        ):
-            out.append(Trajectory(p, f"osm merged line {k}", kind_all))
+    out = [
+        Trajectory(p, f"osm merged line {k}", kind_all)
+        for k, p in _line_paths(merged, grid, max_loop_cells, min_cells)
+    ]
     log.info(
         "%d OSM way(s) with %s, merged into %d line(s) -> %d cell path(s) on the grid",
         len(geoms),
@@ -865,22 +878,15 @@ def _separate_trajectories(
 
     geoms = np.asarray(sel.geometry.array, dtype=object)
     parts, feat_of = shapely.get_parts(geoms, return_index=True)
-    rc, bounds = _projected_parts(parts, grid)
     kinds = sel["kind"].to_numpy()
     tag_col = sel["tags"].to_numpy()
     ids = sel["osm_id"].to_numpy()
     otypes = sel["osm_type"].to_numpy()
     out: list[Trajectory] = []
-    for k in range(len(parts)):  # one iteration per way (not per point)
+    for k, p in _line_paths(parts, grid, max_loop_cells, min_cells):
         feat = int(feat_of[k])
         kind = _wanted_kind(str(kinds[feat]), tag_col[feat], wanted)
-        for p in polyline_cells(
-            rc[bounds[k] : bounds[k + 1]],
-            grid.shape,
-            max_loop_cells=max_loop_cells,
-            min_cells=min_cells,
-        ):
-            out.append(Trajectory(p, f"osm {otypes[feat]} {ids[feat]}", kind))
+        out.append(Trajectory(p, f"osm {otypes[feat]} {ids[feat]}", kind))
     log.info(
         "%d OSM way(s) with %s -> %d cell path(s) on the grid",
         len(sel),

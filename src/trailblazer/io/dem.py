@@ -248,7 +248,10 @@ def _meta(ds: Any, path: str | os.PathLike[str], height_units: str) -> _DemMeta:
             f = 1.0
         factor = f
         units_src = band_unit or "metre (assumed)"
-    grid = GridSpec(CRS.from_wkt(horiz.to_wkt()), ds.transform, (ds.height, ds.width))
+    try:
+        grid = GridSpec(CRS.from_wkt(horiz.to_wkt()), ds.transform, (ds.height, ds.width))
+    except InputError as exc:  # a damaged geotransform (zero or singular cells)
+        raise InputFileError(path, f"unusable georeferencing ({exc})") from None
     kind, hint = _surface_kind(ds, path, is_srtm)
     tags = {
         "vertical_datum": datum,

@@ -29,8 +29,6 @@ from __future__ import annotations
 
 import math
 import os
-import pickle
-import warnings
 import zipfile
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -41,6 +39,7 @@ from typing import Any
 from trailblazer.errors import InputFileError, ModelFileError
 from trailblazer.features.normalize import FeatureNormalization
 from trailblazer.io.atomic import atomic_path
+from trailblazer.io.torch_files import load_weights_only
 from trailblazer.resources import package_data
 from trailblazer.semantic import LETHAL_SEMANTIC, SemanticClass
 
@@ -92,8 +91,6 @@ _MODEL_DAMAGED_FIX = (
 _CHECKPOINT_FIX = "start the run again (trailblazer train ... --overwrite)"
 #: What to do with weights that do not fit the network their config describes.
 _WEIGHTS_FIX = "use the file trailblazer wrote with these weights and their config"
-#: Phrases of torch's weights-only unpickler when a file holds Python objects (not damage).
-_OBJECT_REFUSALS = ("GLOBAL", "Can only", "allowlist", "must be imported")
 
 
 def _torch_load(
@@ -104,72 +101,16 @@ def _torch_load(
 ) -> Any:
     """``torch.load(path, weights_only=True)`` on the CPU; every failure a ModelFileError.
 
-    A file that holds Python objects beyond tensors and plain data is refused (its
-    code never runs: the weights-only unpickler builds nothing else); any other
-    failure means the file is damaged or of another kind.
+    See :func:`trailblazer.io.torch_files.load_weights_only`.
     """
-    import torch
-
     if not path.is_file():
         raise ModelFileError(path, f"{what} does not exist")
-    try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")  # torch's notes on pickle protocols
-            return torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as exc:  # a damaged file makes torch's reader fail in any way
-        if _holds_python_objects(path, exc):
-            raise ModelFileError(
-                path,
-                f"not a Trailblazer {what}: it holds Python objects beyond tensors and plain "
-                f"data, and loading it could run code; {fix}",
-            ) from None
-        raise ModelFileError(
-            path, f"not a Trailblazer {what}: {_unreadable(path, exc)}; {damaged_fix}"
-        ) from None
-
-
-#: Pickle opcodes that import or build Python objects (beyond plain data).
-_OBJECT_OPCODES = frozenset(
-    {"GLOBAL", "STACK_GLOBAL", "INST", "OBJ", "NEWOBJ", "NEWOBJ_EX", "REDUCE", "BUILD"}
-)
-
-
-def _holds_python_objects(path: Path, exc: BaseException) -> bool:
-    """Whether torch refused ``path`` because it holds Python objects (not because of damage).
-
-    True when torch's weights-only unpickler met a global it does not allow, or when
-    the file is a whole plain pickle (not torch's zip) that imports or builds
-    objects: such a pickle could run code, and its opcodes are only read here
-    (:func:`pickletools.genops` parses, it never builds anything).
-
-    Examples
-    --------
-    >>> import pickle, tempfile
-    >>> with tempfile.TemporaryDirectory() as d:
-    ...     p = Path(d, "f.pt")
-    ...     _ = p.write_bytes(pickle.dumps(Path("x"), 4))
-    ...     _holds_python_objects(p, pickle.UnpicklingError("Unsupported operand 149"))
-    True
-    """
-    import pickletools
-
-    inner = str(exc.__context__ or exc) if isinstance(exc, pickle.UnpicklingError) else ""
-    if any(s in inner for s in _OBJECT_REFUSALS):
-        return True
-    try:
-        with open(path, "rb") as fh:
-            data = fh.read(1 << 20)
-        if data[:2] == b"PK":
-            return False  # torch's zip: the weights-only unpickler judged its data.pkl
-        builds, complete = False, False
-        for op, _, _ in pickletools.genops(data):
-            builds = builds or op.name in _OBJECT_OPCODES
-            complete = op.name == "STOP"
-            if complete:
-                break
-    except Exception:  # not a (whole) pickle: damage, not objects
-        return False
-    return builds and complete
+    return load_weights_only(
+        path,
+        what,
+        fix,
+        lambda exc: f"not a Trailblazer {what}: {_unreadable(path, exc)}; {damaged_fix}",
+    )
 
 
 def _unreadable(path: Path, exc: BaseException) -> str:

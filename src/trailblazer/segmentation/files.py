@@ -27,6 +27,7 @@ from typing import Any
 
 from trailblazer.errors import ModelFileError, OutputExistsError
 from trailblazer.io.atomic import atomic_path
+from trailblazer.io.torch_files import load_weights_only
 from trailblazer.segmentation.flair import FLAIR_BANDS
 from trailblazer.segmentation.model import MIT_PRESETS, NUM_LABELS, Segmenter, build_segformer
 from trailblazer.segmentation.superclasses import TABLE_VERSION
@@ -244,19 +245,34 @@ def load_segmenter(directory: str | os.PathLike[str], *, device: Any = "cpu") ->
     config = _read_config(d, len(meta["bands"]))
     model = _load_weights(d, config)
     model.eval()
+    info = dict(meta.get("info") or {})
+    return _segmenter(model, meta, "superclass_table", d / _META, info).to(device)
+
+
+def _segmenter(
+    model: Any,
+    meta: dict[str, Any],
+    table_key: str,
+    source: Path,
+    info: dict[str, Any] | None = None,
+) -> Any:
+    """The :class:`Segmenter` of ``model`` with the bands, normalisation and preset of ``meta``.
+
+    ``table_key`` names the field holding the superclass-table version (a model
+    description and a checkpoint name it differently).
+    """
     try:
-        seg = Segmenter(
+        return Segmenter(
             model,
             tuple(meta["bands"]),
             tuple(meta["mean"]),
             tuple(meta["std"]),
             preset=str(meta.get("preset", "")),
-            table_version=str(meta.get("superclass_table", "")),
-            info=dict(meta.get("info") or {}),
+            table_version=str(meta.get(table_key, "")),
+            info=info or {},
         )
     except ValueError as exc:
-        raise ModelFileError(d / _META, str(exc)) from None
-    return seg.to(device)
+        raise ModelFileError(source, str(exc)) from None
 
 
 #: Most encoder stages and blocks a config may ask for (mit-b5 has 4 and 52).
@@ -516,67 +532,22 @@ def save_checkpoint(state: dict[str, Any], path: str | os.PathLike[str]) -> Path
     return p
 
 
-#: Phrases of torch's weights-only unpickler when a file holds Python objects (not damage).
-_OBJECT_REFUSALS = ("GLOBAL", "Can only", "allowlist", "must be imported")
 _CKPT_FIX = "; start the training again (without --resume)"
 
 
 def _torch_load(p: Path) -> Any:
-    """``torch.load(p, weights_only=True)``; every failure a ModelFileError in plain words."""
-    import torch
+    """``torch.load(p, weights_only=True)``; every failure a ModelFileError in plain words.
 
+    See :func:`trailblazer.io.torch_files.load_weights_only`.
+    """
     if not p.is_file():
         raise ModelFileError(p, "checkpoint does not exist")
-    try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")  # torch's notes on pickle protocols
-            return torch.load(p, map_location="cpu", weights_only=True)
-    except Exception as exc:  # a damaged file makes torch's reader fail in any way
-        if _holds_python_objects(p, exc):
-            raise ModelFileError(
-                p,
-                "not a Trailblazer segmentation checkpoint: it holds Python objects beyond "
-                f"tensors and plain data, and loading it could run code{_CKPT_FIX}",
-            ) from None
+
+    def damaged(exc: BaseException) -> str:
         why = "the file is empty" if p.stat().st_size == 0 else _first_line(exc)
-        raise ModelFileError(
-            p, f"cannot read checkpoint: damaged or not a torch file ({why}){_CKPT_FIX}"
-        ) from None
+        return f"cannot read checkpoint: damaged or not a torch file ({why}){_CKPT_FIX}"
 
-
-#: Pickle opcodes that import or build Python objects (beyond plain data).
-_OBJECT_OPCODES = frozenset(
-    {"GLOBAL", "STACK_GLOBAL", "INST", "OBJ", "NEWOBJ", "NEWOBJ_EX", "REDUCE", "BUILD"}
-)
-
-
-def _holds_python_objects(path: Path, exc: BaseException) -> bool:
-    """Whether torch refused ``path`` for holding Python objects (not for damage).
-
-    As in :mod:`trailblazer.models.files`: a global torch's weights-only unpickler
-    does not allow, or a whole plain pickle whose opcodes (only parsed, by
-    :func:`pickletools.genops`) import or build objects.
-    """
-    import pickle
-    import pickletools
-
-    inner = str(exc.__context__ or exc) if isinstance(exc, pickle.UnpicklingError) else ""
-    if any(s in inner for s in _OBJECT_REFUSALS):
-        return True
-    try:
-        with open(path, "rb") as fh:
-            data = fh.read(1 << 20)
-        if data[:2] == b"PK":
-            return False  # torch's zip: the weights-only unpickler judged its data.pkl
-        builds, complete = False, False
-        for op, _, _ in pickletools.genops(data):
-            builds = builds or op.name in _OBJECT_OPCODES
-            complete = op.name == "STOP"
-            if complete:
-                break
-    except Exception:  # not a (whole) pickle: damage, not objects
-        return False
-    return builds and complete
+    return load_weights_only(p, "segmentation checkpoint", _CKPT_FIX.removeprefix("; "), damaged)
 
 
 def load_checkpoint(path: str | os.PathLike[str]) -> dict[str, Any]:
@@ -681,15 +652,4 @@ def segmenter_from_checkpoint(
         )
     model = build_segformer(config)
     model.load_state_dict(weights, strict=True)
-    try:
-        seg = Segmenter(
-            model,
-            tuple(meta["bands"]),
-            tuple(meta["mean"]),
-            tuple(meta["std"]),
-            preset=str(meta.get("preset", "")),
-            table_version=str(meta.get("table_version", "")),
-        )
-    except ValueError as exc:
-        raise ModelFileError(src, str(exc)) from None
-    return seg.to(device)
+    return _segmenter(model, meta, "table_version", src).to(device)

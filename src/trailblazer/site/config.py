@@ -229,13 +229,7 @@ def _finite(v: Any) -> bool:
 
 
 def _check_site_values(r: _Reader) -> float:
-    """Check the resolution and the bounds; return the resolution.
-
-    Raises
-    ------
-    ConfigError
-        For the first value out of its range (the message names the key and line).
-    """
+    """Check the resolution and the bounds; return the resolution (see :func:`_check_values`)."""
     site = r.raw.get("site", {})
     if "resolution" not in site:
         raise r.err(None, "site", "needs resolution = <metres>")
@@ -251,13 +245,7 @@ def _check_site_values(r: _Reader) -> float:
 
 
 def _check_route_values(r: _Reader) -> None:
-    """Check the waypoints, the inflation radius and the snapping radius.
-
-    Raises
-    ------
-    ConfigError
-        For the first value out of its range (the message names the key and line).
-    """
+    """Check the waypoints, the inflation and the snapping radius (see :func:`_check_values`)."""
     route = r.raw.get("route", {})
     wps = route.get("waypoints", [])
     if not all(isinstance(w, list) and len(w) == 2 and all(_finite(c) for c in w) for w in wps):
