@@ -16,6 +16,7 @@ True
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from enum import IntEnum
 from typing import TYPE_CHECKING, Any
@@ -31,6 +32,7 @@ __all__ = [
     "SEMANTIC_COLORS",
     "SEMANTIC_LABELS",
     "free_mask",
+    "apply_unknown_policy",
     "parse_semantic_class",
     "semantic_cmap",
     "semantic_norm",
@@ -104,6 +106,47 @@ def free_mask(
         with np.errstate(invalid="ignore"):
             free &= ~(np.asarray(slope) > float(max_slope_deg))
     return free
+
+
+def apply_unknown_policy(
+    cost: np.ndarray, unknown: np.ndarray, unknown_cost: float | None = None
+) -> np.ndarray:
+    """Price the cells nothing is known about (no-data), by one stated policy.
+
+    A cell is unknown when its terrain (height or slope) or its semantic code is
+    missing: a LiDAR void (lakes give no returns), a gap between DEM tiles, the edge
+    of the data. By default such a cell is impassable (``inf``): a route never crosses
+    ground the inputs say nothing about, and a waypoint there is snapped off it or
+    refused. ``unknown_cost`` (a positive cost per metre) lets the user accept the risk
+    instead, at that price.
+
+    Parameters
+    ----------
+    cost : ndarray of float, any shape
+        Costs per metre (changed in place and returned).
+    unknown : ndarray of bool, the same shape
+        True on unknown cells.
+    unknown_cost : float, optional
+        Cost of an unknown cell; None (default) = impassable.
+
+    Raises
+    ------
+    ValueError
+        If ``unknown_cost`` is not a finite positive number.
+
+    Examples
+    --------
+    >>> apply_unknown_policy(np.array([1.0, 2.0]), np.array([False, True])).tolist()
+    [1.0, inf]
+    >>> apply_unknown_policy(np.array([1.0, 2.0]), np.array([False, True]), 5.0).tolist()
+    [1.0, 5.0]
+    """
+    if unknown_cost is not None and not (math.isfinite(unknown_cost) and unknown_cost > 0):
+        raise ValueError(
+            f"the cost of unknown cells must be a finite positive number, got {unknown_cost!r}"
+        )
+    cost[np.asarray(unknown, dtype=bool)] = np.inf if unknown_cost is None else unknown_cost
+    return cost
 
 
 def parse_semantic_class(value: Any) -> SemanticClass:

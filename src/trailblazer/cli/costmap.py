@@ -26,6 +26,12 @@ def costmap(
         help="Do not make lethal semantic classes and cells "
         "steeper than the model's slope limit impassable.",
     ),
+    unknown_cost: float | None = typer.Option(
+        None,
+        "--unknown-cost",
+        help="Cost of cells with no terrain or semantic data (LiDAR voids, no DEM); "
+        "default: impassable.",
+    ),
     overwrite: bool = typer.Option(False, "--overwrite"),
 ) -> None:
     """Predict a costmap on the features' grid (inf = impassable)."""
@@ -39,7 +45,14 @@ def costmap(
     # bands, and the intensity stand-in sees the roads/tracks/paths bands.
     stack = read_raster(features)
     write_raster(
-        predict_costmap(stack, model, tile=tile, overlap=overlap, keep_lethal=keep_lethal),
+        predict_costmap(
+            stack,
+            model,
+            tile=tile,
+            overlap=overlap,
+            keep_lethal=keep_lethal,
+            unknown_cost=unknown_cost,
+        ),
         output,
         overwrite=overwrite,
     )

@@ -9,14 +9,20 @@ from typing import Any
 
 import numpy as np
 
-from trailblazer.errors import ModelFileError
+from trailblazer.errors import InputError, ModelFileError
 from trailblazer.features.normalize import NETWORK_BANDS
 from trailblazer.models.files import load_costmap_model, resolve_model
 from trailblazer.raster import Raster
 from trailblazer.semantic import SemanticClass as S
+from trailblazer.semantic import apply_unknown_policy
 from trailblazer.sim.vehicle import Surface
 
-__all__ = ["check_network_costs", "expected_intensity", "predict_costmap"]
+__all__ = [
+    "check_network_costs",
+    "expected_intensity",
+    "predict_costmap",
+    "unknown_mask",
+]
 
 log = logging.getLogger(__name__)
 
@@ -65,6 +71,7 @@ def predict_costmap(
     overlap: int = 32,
     keep_lethal: bool = False,
     impute_intensity: bool = True,
+    unknown_cost: float | None = None,
     device: Any = "cpu",
 ) -> Raster:
     """Predict a costmap on a feature stack's grid.
@@ -86,6 +93,10 @@ def predict_costmap(
         On a site without LiDAR (intensity all NaN), feed the network the expected
         intensity of each cell's surface (:func:`expected_intensity`) rather than
         zeros, which the simulation-trained model reads as dark, water-like ground.
+    unknown_cost : float, optional
+        Cost of cells nothing is known about (:func:`unknown_mask`: no height, slope or
+        semantic code, e.g. LiDAR voids over lakes). None (default): impassable
+        (:func:`trailblazer.semantic.apply_unknown_policy`).
     device : str or torch.device
 
     Returns
@@ -123,8 +134,44 @@ def predict_costmap(
     max_slope = None if keep_lethal else doc["max_slope_deg"]
     cost = network_costs(net, norm, inputs, tile=tile, overlap=overlap, device=device)
     check_network_costs(cost, np.isfinite(stack.band("semantic")), path)
+    _price_unknown(cost, stack, unknown_cost)
     out: Raster = mark_impassable(cost, inputs, lethal=lethal, max_slope_deg=max_slope)
     return out
+
+
+def _price_unknown(cost: np.ndarray, stack: Raster, unknown_cost: float | None) -> None:
+    """Apply the no-data policy to ``cost`` in place (see :func:`unknown_mask`)."""
+    unknown = unknown_mask(stack)
+    if unknown.any():
+        log.info(
+            "%d of %d cells have no terrain or semantic data: %s",
+            int(unknown.sum()),
+            unknown.size,
+            "impassable" if unknown_cost is None else f"cost {unknown_cost:g}",
+        )
+    try:
+        apply_unknown_policy(cost, unknown, unknown_cost)
+    except ValueError as exc:
+        raise InputError(str(exc)) from None
+
+
+def unknown_mask(stack: Raster) -> np.ndarray:
+    """True on the cells of a feature stack nothing is known about (no-data).
+
+    A cell is unknown when its semantic code, height or slope is NaN, or when the
+    stack's ``valid`` band (1 where height and slope are known) says 0. Intensity is
+    not needed (it is imputed, see :func:`expected_intensity`).
+
+    Returns
+    -------
+    ndarray of bool, shape (rows, cols)
+    """
+    known = np.ones(stack.shape, dtype=bool)
+    for band in ("semantic", "height", "slope"):
+        known &= np.isfinite(stack.band(band))
+    if "valid" in stack:
+        known &= np.nan_to_num(stack.band("valid"), nan=0.0) > 0
+    return ~known
 
 
 def check_network_costs(cost: np.ndarray, valid: np.ndarray, model: object) -> None:

@@ -24,6 +24,7 @@ Example::
 
     [model]
     name = "default"           # a shipped model name or a path to a model file
+    # unknown_cost = 10.0      # cost of cells with no data (default: impassable)
 
     [route]
     waypoints = [[11.515, 50.025], [11.585, 49.99]]
@@ -68,7 +69,7 @@ _SCHEMA: dict[str, dict[str, type | tuple[type, ...]]] = {
         "osm_classes": str,
         "segmenter": str,
     },
-    "model": {"name": str},
+    "model": {"name": str, "unknown_cost": (int, float)},
     "route": {
         "waypoints": list,
         "waypoints_crs": str,
@@ -98,6 +99,7 @@ class SiteConfig:
     osm_classes: Path | None = None
     segmenter: Path | None = None
     model: str = "default"
+    unknown_cost: float | None = None
     waypoints: tuple[tuple[float, float], ...] = ()
     waypoints_crs: str = "EPSG:4326"
     waypoints_file: Path | None = None
@@ -269,6 +271,14 @@ def _check_values(r: _Reader) -> float:
     """
     resolution = _check_site_values(r)
     _check_route_values(r)
+    unknown = r.raw.get("model", {}).get("unknown_cost")
+    if unknown is not None and not (_finite(unknown) and unknown > 0):
+        raise r.err(
+            "model",
+            "unknown_cost",
+            f"must be a positive cost for cells with no data (leave it out: impassable), "
+            f"got {unknown}",
+        )
     nav2_mode = r.raw.get("outputs", {}).get("nav2_mode", "raw")
     if nav2_mode not in ("raw", "scale", "trinary"):
         raise r.err("outputs", "nav2_mode", f"must be raw, scale or trinary, got {nav2_mode!r}")
@@ -336,6 +346,10 @@ def parse_site_config(text: str, path: str | os.PathLike[str]) -> SiteConfig:
     return _validated(_Reader.parse(Path(path), text))
 
 
+def _optional_float(value: Any) -> float | None:
+    return None if value is None else float(value)
+
+
 def _validated(r: _Reader) -> SiteConfig:
     """The :class:`SiteConfig` of a parsed config, every key and value checked."""
     _check_schema(r)
@@ -363,6 +377,7 @@ def _validated(r: _Reader) -> SiteConfig:
         osm_classes=r.opt_file("inputs", "osm_classes"),
         segmenter=r.opt_file("inputs", "segmenter"),
         model=model,
+        unknown_cost=_optional_float(raw.get("model", {}).get("unknown_cost")),
         waypoints=tuple((float(a), float(b)) for a, b in route.get("waypoints", [])),
         waypoints_crs=str(route.get("waypoints_crs", "EPSG:4326")),
         waypoints_file=r.opt_file("route", "waypoints_file"),

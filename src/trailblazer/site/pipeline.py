@@ -172,8 +172,16 @@ def _stage_features(cfg: SiteConfig, folder: Path) -> dict[str, Path]:
 
 def _stage_costmap(cfg: SiteConfig, folder: Path, features: Path) -> dict[str, Path]:
     stack = read_raster(features)
-    costmap = predict_costmap(stack, model=_model_name(cfg))
+    costmap = predict_costmap(stack, model=_model_name(cfg), unknown_cost=cfg.unknown_cost)
     return {"costmap": write_raster(costmap, folder / "costmap.tif", overwrite=True)}
+
+
+def _costmap_settings(cfg: SiteConfig) -> dict[str, Any]:
+    """Settings of the costmap stage (its key); a default policy keeps earlier keys valid."""
+    settings: dict[str, Any] = {"model": cfg.model}
+    if cfg.unknown_cost is not None:
+        settings["unknown_cost"] = cfg.unknown_cost
+    return settings
 
 
 def _model_name(cfg: SiteConfig) -> str | None:
@@ -434,7 +442,7 @@ def run_site(
     model_path = resolve_model(_model_name(cfg))
     cost = stages.run(
         "costmap",
-        stage_key({"model": cfg.model}, [feats, model_path], __version__),
+        stage_key(_costmap_settings(cfg), [feats, model_path], __version__),
         work,
         lambda folder: _stage_costmap(cfg, folder, feats),
     )["costmap"]
