@@ -158,9 +158,9 @@ def _price_unknown(cost: np.ndarray, stack: Raster, unknown_cost: float | None) 
 def unknown_mask(stack: Raster) -> np.ndarray:
     """True on the cells of a feature stack nothing is known about (no-data).
 
-    A cell is unknown when its semantic code, height or slope is NaN, or when the
-    stack's ``valid`` band (1 where height and slope are known) says 0. Intensity is
-    not needed (it is imputed, see :func:`expected_intensity`).
+    A cell is unknown when its semantic code, height or slope is NaN (the stack's
+    ``valid`` band is 0 there). Intensity is not needed (it is imputed, see
+    :func:`expected_intensity`).
 
     Returns
     -------
@@ -169,8 +169,6 @@ def unknown_mask(stack: Raster) -> np.ndarray:
     known = np.ones(stack.shape, dtype=bool)
     for band in ("semantic", "height", "slope"):
         known &= np.isfinite(stack.band(band))
-    if "valid" in stack:
-        known &= np.nan_to_num(stack.band("valid"), nan=0.0) > 0
     return ~known
 
 
