@@ -209,3 +209,49 @@ def test_non_utf8_file_name(tmp_path: Path) -> None:
     assert res.returncode == 2
     assert "not valid UTF-8" in res.stderr and "\\xffdem.tif" in res.stderr
     assert "Traceback" not in res.stderr
+
+
+def _features_cmd(out: Path) -> list[str]:
+    from trailblazer.site.defaults import demo_inputs
+
+    files = demo_inputs()
+    base = [sys.executable, "-m", "trailblazer", "features", "--dem", str(files["dem"])]
+    return [*base, "--osm", str(files["osm"]), "--resolution", "15", "-o", str(out), "--overwrite"]
+
+
+@pytest.mark.slow
+def test_features_interrupted_at_random_points_then_rerun(tmp_path: Path) -> None:
+    """SIGINT/SIGTERM while ``features`` runs: exit 130, the previous stack untouched, no
+    temporary file; the re-run then writes the same stack as an uninterrupted run."""
+    import random
+
+    ref = tmp_path / "ref.tif"
+    subprocess.run(_features_cmd(ref), check=True, capture_output=True, timeout=300)
+    out = tmp_path / "out" / "stack.tif"
+    out.parent.mkdir()
+    out.write_bytes(b"previous stack")
+    rng = random.Random(int(os.environ.get("TRAILBLAZER_FAULT_SEED", "0")))
+    interrupted = 0
+    for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGINT, signal.SIGTERM):
+        proc = subprocess.Popen(
+            _features_cmd(out),
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.PIPE,
+            text=True,
+            start_new_session=True,
+        )
+        time.sleep(rng.uniform(0.8, 2.5))  # a run takes about 4 s here
+        os.killpg(proc.pid, sig)
+        _, err = proc.communicate(timeout=120)
+        if proc.returncode == 0:  # finished before the signal: the new stack, complete
+            assert out.read_bytes() == ref.read_bytes()
+            out.write_bytes(b"previous stack")
+            continue
+        assert proc.returncode == 130, err
+        assert "Traceback" not in err
+        assert out.read_bytes() == b"previous stack"
+        assert [p.name for p in out.parent.iterdir()] == ["stack.tif"]
+        interrupted += 1
+    assert interrupted >= 2
+    subprocess.run(_features_cmd(out), check=True, capture_output=True, timeout=300)
+    assert out.read_bytes() == ref.read_bytes()
