@@ -24,7 +24,9 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
+from typing import ParamSpec, TypedDict, TypeVar
 
 import numpy as np
 from scipy import ndimage
@@ -48,7 +50,8 @@ def smooth_costs(n: int, seed: int = 0) -> np.ndarray:
     c -= c.min()
     c *= 9.0 / c.max()
     c += 1.0
-    return c
+    out: np.ndarray = c
+    return out
 
 
 def mem_available_gb() -> float:
@@ -61,7 +64,12 @@ def mem_available_gb() -> float:
     return 0.0
 
 
-def timed(fn, *a, **k):  # type: ignore[no-untyped-def]
+P = ParamSpec("P")
+R = TypeVar("R")
+
+
+def timed(fn: Callable[P, R], *a: P.args, **k: P.kwargs) -> tuple[float, R]:
+    """Wall-clock seconds of ``fn(*a, **k)`` and its result."""
     t = time.perf_counter()
     out = fn(*a, **k)
     return time.perf_counter() - t, out
@@ -75,8 +83,21 @@ def mcp_cost(cost: np.ndarray, s: tuple[int, int], g: tuple[int, int]) -> float:
     return float(cum[g])
 
 
-def bench_sizes(sizes: list[int]) -> list[dict[str, object]]:
-    rows: list[dict[str, object]] = []
+class SizeRow(TypedDict):
+    """One map size of :func:`bench_sizes`: seconds and cells settled of each planner."""
+
+    n: int
+    cells: int
+    astar: float
+    astar_settled: int
+    dijkstra: float
+    dijkstra_settled: int
+    mcp: float
+    pyastar2d: float
+
+
+def bench_sizes(sizes: list[int]) -> list[SizeRow]:
+    rows: list[SizeRow] = []
     for n in sizes:
         cost = smooth_costs(n)
         s, g = (0, 0), (n - 1, n - 1)
@@ -150,6 +171,12 @@ def bench_incremental(n: int) -> dict[str, float]:
     }
 
 
+def _plan_cli(cmd: list[str], costmap: Path, waypoints: Path, out: Path) -> None:
+    """Run ``trailblazer -q plan`` (quiet) on a costmap and a waypoint CSV."""
+    args = ["-q", "plan", "--costmap", str(costmap), "--waypoints", str(waypoints), "-o", str(out)]
+    subprocess.run([*cmd, *args], check=True)
+
+
 def bench_cli(n: int) -> dict[str, float]:
     cost = smooth_costs(n, seed=2)
     grid = GridSpec.from_bounds((500000, 4000000, 500000 + n, 4000000 + n), 1.0, "EPSG:32632")
@@ -169,35 +196,9 @@ def bench_cli(n: int) -> dict[str, float]:
         write_raster(Raster(np.ones((64, 64), np.float32), g2, ("cost",)), small)
         wp2 = Path(d) / "wp2.csv"
         wp2.write_text("x,y\n500000.5,4000063.5\n500063.5,4000000.5\n")
-        subprocess.run(
-            [
-                *cmd,
-                "-q",
-                "plan",
-                "--costmap",
-                str(small),
-                "--waypoints",
-                str(wp2),
-                "-o",
-                str(Path(d) / "small.geojson"),
-            ],
-            check=True,
-        )
+        _plan_cli(cmd, small, wp2, Path(d) / "small.geojson")
         t0 = time.perf_counter()
-        subprocess.run(
-            [
-                *cmd,
-                "-q",
-                "plan",
-                "--costmap",
-                str(tif),
-                "--waypoints",
-                str(wp),
-                "-o",
-                str(Path(d) / "route.geojson"),
-            ],
-            check=True,
-        )
+        _plan_cli(cmd, tif, wp, Path(d) / "route.geojson")
         t_cli = time.perf_counter() - t0
     c32 = cost.astype(np.float32).astype(np.float64)  # the costs the CLI reads
     t0 = time.perf_counter()
@@ -252,10 +253,10 @@ def run_sizes(sizes: list[int]) -> None:
     for r in bench_sizes(sizes):
         n, a, d, m, p = r["n"], r["astar"], r["dijkstra"], r["mcp"], r["pyastar2d"]
         print(
-            f"{n:>5}² {a:7.2f} {r['astar_settled'] / a / 1e6:11.2f} {d:7.2f} "  # type: ignore[operator]
-            f"{r['dijkstra_settled'] / d / 1e6:11.2f} {m:7.2f} {p:11.2f} "  # type: ignore[operator]
+            f"{n:>5}² {a:7.2f} {r['astar_settled'] / a / 1e6:11.2f} {d:7.2f} "
+            f"{r['dijkstra_settled'] / d / 1e6:11.2f} {m:7.2f} {p:11.2f} "
             f"{m / a:7.2f} {p / a:10.2f} {m / d:8.2f} {p / d:11.2f}"
-        )  # type: ignore[operator]
+        )
     print(
         "Mcell/s = cells settled per second (both settle ~all cells on these maps). A*: binary"
         " heap; Dijkstra: bucket queue (the CLI's --method auto)."

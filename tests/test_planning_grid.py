@@ -160,3 +160,81 @@ def test_errors() -> None:
 def test_start_equals_goal() -> None:
     p = shortest_path(np.ones((3, 3)), (1, 1), (1, 1))
     assert p.cells.tolist() == [[1, 1]] and p.cost == 0.0 and p.length == 0.0
+
+
+def test_path_cost_and_length_are_the_planners() -> None:
+    """One rule: path_cost/path_length of a planned path are its cost and length, in every
+    module that names them (sim.experts re-exports the planner's)."""
+    from trailblazer.planning.search import path_cost, path_length, step_lengths
+    from trailblazer.sim.experts import path_cost as sim_path_cost
+
+    rng = np.random.default_rng(11)
+    cost = rng.uniform(0.5, 4.0, (50, 60))
+    cost[rng.random(cost.shape) < 0.1] = np.inf
+    cost[0, 0] = cost[-1, -1] = 1.0
+    for cs in (1.0, (0.5, 2.0), 3.0):
+        p = shortest_path(cost, (0, 0), (49, 59), cell_size=cs)
+        assert path_length(p.cells, cs) == p.length
+        assert path_cost(cost, p.cells, cs) == pytest.approx(p.cost, rel=1e-12)
+        assert float(step_lengths(p.cells, cs).sum()) == p.length
+    p = shortest_path(cost, (0, 0), (49, 59), cell_size=3.0)
+    assert sim_path_cost(cost, p.cells, 3.0) == path_cost(cost, p.cells, 3.0)
+    assert path_cost(cost, p.cells[:1]) == 0.0 and path_length(p.cells[:1]) == 0.0
+    assert step_lengths(np.zeros((0, 2)), 1.0).shape == (0,)
+
+
+def test_torch_path_cost_twin_matches_numpy() -> None:
+    """training.losses weights a tensor of costs into the same path cost, with its gradient."""
+    torch = pytest.importorskip("torch")
+    from trailblazer.planning.search import path_cost
+    from trailblazer.training.losses import path_weight_map
+
+    rng = np.random.default_rng(12)
+    cost = rng.uniform(0.5, 4.0, (30, 40))
+    cells = shortest_path(cost, (0, 0), (29, 39), method="dijkstra").cells
+    w = path_weight_map(cells, cost.shape)
+    t = torch.tensor(cost, requires_grad=True)
+    c = (t * torch.from_numpy(w)).sum()
+    assert float(c.detach()) == pytest.approx(path_cost(cost, cells, 1.0), rel=1e-12)
+    c.backward()
+    assert t.grad is not None
+    np.testing.assert_array_equal(t.grad.numpy(), w)
+
+
+def test_heap_primitives_order_and_ties() -> None:
+    """The one heap of the kernels: pops come out sorted; by_node breaks ties by node."""
+    from trailblazer.planning._kernels import heap_pop, heap_push
+
+    rng = np.random.default_rng(13)
+    keys = rng.integers(0, 20, 300).astype(np.float64)  # many ties
+    nodes = rng.permutation(300).astype(np.int64)
+    for by_node in (False, True):
+        hk = np.empty(300)
+        hv = np.empty(300, dtype=np.int64)
+        n = 0
+        for k, v in zip(keys, nodes, strict=True):
+            n = heap_push(hk, hv, n, k, v, by_node)
+        out = []
+        while n > 0:
+            out.append((hk[0], hv[0]))
+            n = heap_pop(hk, hv, n, by_node)
+        got_k = [k for k, _ in out]
+        assert got_k == sorted(keys.tolist())
+        assert sorted(v for _, v in out) == sorted(nodes.tolist())
+        if by_node:
+            assert out == sorted(out)
+
+
+def test_resume_doubles_the_queue_until_done() -> None:
+    from trailblazer.planning import _kernels as K
+    from trailblazer.planning.search import resume
+
+    sizes = []
+
+    def kernel(a: np.ndarray, b: np.ndarray, n: int) -> tuple[int, int]:
+        sizes.append((len(a), len(b), n))
+        return (K.DONE, n + 1) if len(a) >= 32 else (K.HEAP_FULL, n + 1)
+
+    a, b, n = resume(kernel, np.zeros(4), np.zeros(4, dtype=np.int64), 0)
+    assert sizes == [(4, 4, 0), (8, 8, 1), (16, 16, 2), (32, 32, 3)]
+    assert len(a) == len(b) == 32 and b.dtype == np.int64 and n == 4

@@ -114,3 +114,21 @@ def test_errors() -> None:
         gm.observe(cm, rule="min")
     with pytest.raises(InputError, match="confidence"):
         fuse(np.ones(2), np.ones(2), "blend", 2.0)
+
+
+def test_large_lowering_grows_the_heap_and_stays_exact() -> None:
+    """A repair too wide for the initial heap (and, with zero costs, without the bucket queue)
+    grows the queue and still gives the full replan's cost."""
+    rng = np.random.default_rng(7)
+    cost = rng.uniform(1.0, 3.0, (160, 160))
+    cost[rng.random(cost.shape) < 0.05] = 0.0  # zero costs: no bucket queue
+    cm = _map(cost)
+    gm = GlobalCostmap(cm, (159.5, 0.5))
+    before = gm.plan((0.5, 159.5))
+    sub = cm.grid.subgrid(Window(20, 20, 100, 100))
+    n = gm.observe(Raster(cost[20:120, 20:120] * 0.25, sub, ("cost",)), rule="replace")
+    assert n > 4096
+    assert gm.last_relaxed > 4096
+    p = gm.plan((0.5, 159.5))
+    ref = shortest_path(np.array(gm.costs), tuple(p.cells[0]), tuple(p.cells[-1]))
+    assert p.cost == pytest.approx(ref.cost, rel=1e-9) and p.cost < before.cost

@@ -136,3 +136,37 @@ def test_inflation_radius_in_metres() -> None:
     assert np.array_equal(r.band("cost"), out)
     with pytest.raises(InputError):
         inflate_costs(cost, -1.0)
+
+
+def test_profile_is_the_planners_move_costs(rng: np.random.Generator) -> None:
+    """The profile's columns are the cumulative step lengths and move costs of the planner."""
+    from trailblazer.planning.search import move_costs, path_cost, path_length, step_lengths
+
+    cm = _costmap(rng)
+    g = cm.grid
+    cells = np.array([[5, 5], [35, 45], [20, 10]])
+    x, y = g.xy(cells[:, 0], cells[:, 1])
+    for method in ("astar", "dijkstra"):
+        r = plan_route(cm, np.stack([x, y], 1), method=method)
+        prof = r.profile
+        np.testing.assert_array_equal(prof[:, 0], np.r_[0.0, np.cumsum(step_lengths(r.cells, 2.0))])
+        np.testing.assert_array_equal(
+            prof[1:, 2], np.cumsum(move_costs(r.cells, r.cell_costs, 2.0))
+        )
+        arr = cm.band("cost").astype(np.float64)
+        assert path_cost(arr, r.cells, 2.0) == pytest.approx(r.cost, rel=1e-12)
+        assert path_length(r.cells, 2.0) == pytest.approx(r.length_m, rel=1e-12)
+        for leg in r.legs:
+            assert path_length(leg.cells, 2.0) == leg.length_m
+
+
+def test_route_no_path_names_the_leg_for_both_methods(rng: np.random.Generator) -> None:
+    cm = _costmap(rng)
+    cost = np.array(cm.band("cost"), dtype=np.float64)
+    cost[:, 25] = np.inf  # a wall across the map
+    walled = Raster(cost, cm.grid, ("cost",))
+    cells = np.array([[5, 5], [6, 10], [35, 45], [20, 40]])
+    x, y = cm.grid.xy(cells[:, 0], cells[:, 1])
+    for method in ("astar", "dijkstra"):
+        with pytest.raises(NoPathError, match=r"leg 2 \(waypoint 2 -> waypoint 3\)"):
+            plan_route(walled, np.stack([x, y], 1), method=method)

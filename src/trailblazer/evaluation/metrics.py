@@ -38,7 +38,7 @@ from typing import Any
 import numpy as np
 
 from trailblazer.errors import NoPathError
-from trailblazer.sim.experts import path_cost, path_map
+from trailblazer.sim.experts import path_map
 
 __all__ = [
     "HAND_TUNED_WEIGHTS",
@@ -129,10 +129,6 @@ def modified_hausdorff(a: np.ndarray, b: np.ndarray, cell_size_m: float = 1.0) -
     return round(float(max(dab, dba)) * cell_size_m, 4)
 
 
-def _path_cost(cost: np.ndarray, cells: np.ndarray, cell_size_m: float) -> float:
-    return path_cost(cost, cells, cell_size_m)
-
-
 def _history_l1(
     costmaps: np.ndarray,
     free: np.ndarray,
@@ -211,57 +207,116 @@ def evaluate_costmaps(
     -------
     dict with ``summary`` (method -> metrics) and ``instances`` (list of dicts).
     """
-    from trailblazer.planning.search import shortest_path
+    from trailblazer.planning.search import path_cost
 
     n = len(paths)
     h, w = true_cost.shape[1:]
     starts = np.array([p[0] for p in paths], dtype=np.int64)
     goals = np.array([p[-1] for p in paths], dtype=np.int64)
     if expert_cost is None:
-        expert_cost = np.array([_path_cost(true_cost[i], paths[i], cell_size_m) for i in range(n)])
+        expert_cost = np.array([path_cost(true_cost[i], paths[i], cell_size_m) for i in range(n)])
     pmaps = np.stack([path_map((h, w), p) for p in paths]) if n else np.zeros((0, h, w))
     records: list[dict[str, Any]] = [
         {"instance": i, "expert_cost": float(expert_cost[i]), "methods": {}} for i in range(n)
     ]
     for name, cm in costmaps.items():
-        cm = np.asarray(cm, dtype=np.float64)
-        if cm.shape != true_cost.shape:
-            raise ValueError(f"costmap {name!r} has shape {cm.shape}, expected {true_cost.shape}")
-        plan = cm.copy() if name == "true_cost" else np.where(free, cm, np.inf)
+        cm, plan = _method_costs(name, cm, true_cost, free)
         hl1 = (
             _history_l1(plan, np.isfinite(plan), starts, goals, pmaps, batch_size)
             if history
             else np.full(n, np.nan)
         )
         for i in range(n):
-            pc = plan[i].copy()
-            for end in (tuple(starts[i]), tuple(goals[i])):  # a recorded path may start on a
-                if not np.isfinite(pc[end]):  # blocked cell: let it leave it
-                    pc[end] = cm[i][end] if np.isfinite(cm[i][end]) else 1.0
-            rec: dict[str, Any] = {"history_l1": float(hl1[i])}
-            try:
-                gp = shortest_path(pc, tuple(starts[i]), tuple(goals[i]), cell_size=cell_size_m)
-                cells = np.asarray(gp.cells)
-                tc = _path_cost(true_cost[i], cells, cell_size_m)
-                rec.update(
-                    reached=True,
-                    path_cost=tc,
-                    path_cost_ratio=(tc / expert_cost[i]) if expert_cost[i] > 0 else 1.0,
-                    mhd_m=modified_hausdorff(cells, paths[i], cell_size_m),
-                    success=bool(np.isfinite(tc)),
-                )
-            except NoPathError:
-                rec.update(
-                    reached=False,
-                    path_cost=math.inf,
-                    path_cost_ratio=math.inf,
-                    mhd_m=math.inf,
-                    success=False,
-                )
-            records[i]["methods"][name] = rec
+            pc = _with_ends_open(plan[i], cm[i], (tuple(starts[i]), tuple(goals[i])))
+            rec = _plan_record(pc, true_cost[i], paths[i], expert_cost[i], cell_size_m)
+            records[i]["methods"][name] = {"history_l1": float(hl1[i]), **rec}
             if progress:
                 progress(1)
     return {"summary": summarize(records, list(costmaps)), "instances": records}
+
+
+def _method_costs(
+    name: str, cm: np.ndarray, true_cost: np.ndarray, free: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """A method's costs as float64 and the costs planned on (lethal cells blocked).
+
+    The ``"true_cost"`` method keeps its own lethal cells; the others are blocked outside
+    ``free``.
+
+    Raises
+    ------
+    ValueError
+        If the costmaps do not have the shape of ``true_cost``.
+    """
+    cm = np.asarray(cm, dtype=np.float64)
+    if cm.shape != true_cost.shape:
+        raise ValueError(f"costmap {name!r} has shape {cm.shape}, expected {true_cost.shape}")
+    plan = cm.copy() if name == "true_cost" else np.where(free, cm, np.inf)
+    return cm, plan
+
+
+def _with_ends_open(
+    plan: np.ndarray, cm: np.ndarray, ends: tuple[tuple[int, ...], tuple[int, ...]]
+) -> np.ndarray:
+    """A copy of ``plan`` with blocked end cells opened (a recorded path may start on one).
+
+    An opened end takes the method's own cost there, or 1 where that is not finite either.
+    """
+    pc = plan.copy()
+    for end in ends:
+        if not np.isfinite(pc[end]):
+            pc[end] = cm[end] if np.isfinite(cm[end]) else 1.0
+    return pc
+
+
+def _plan_record(
+    plan: np.ndarray,
+    true_cost: np.ndarray,
+    expert: np.ndarray,
+    expert_cost: float,
+    cell_size_m: float,
+) -> dict[str, Any]:
+    """Plan from the expert's start to its goal on ``plan`` and score the path.
+
+    Parameters
+    ----------
+    plan : ndarray (H, W)
+        Costs planned on (ends passable).
+    true_cost : ndarray (H, W)
+        True costs (``inf`` lethal).
+    expert : ndarray (N, 2)
+        Expert path.
+    expert_cost : float
+        Its true cost.
+    cell_size_m : float
+
+    Returns
+    -------
+    dict
+        ``reached``, ``path_cost``, ``path_cost_ratio``, ``mhd_m`` and ``success`` (no path:
+        not reached, infinite metrics).
+    """
+    from trailblazer.planning.search import path_cost, shortest_path
+
+    try:
+        gp = shortest_path(plan, tuple(expert[0]), tuple(expert[-1]), cell_size=cell_size_m)
+    except NoPathError:
+        return {
+            "reached": False,
+            "path_cost": math.inf,
+            "path_cost_ratio": math.inf,
+            "mhd_m": math.inf,
+            "success": False,
+        }
+    cells = np.asarray(gp.cells)
+    tc = path_cost(true_cost, cells, cell_size_m)
+    return {
+        "reached": True,
+        "path_cost": tc,
+        "path_cost_ratio": (tc / expert_cost) if expert_cost > 0 else 1.0,
+        "mhd_m": modified_hausdorff(cells, expert, cell_size_m),
+        "success": bool(np.isfinite(tc)),
+    }
 
 
 def summarize(records: list[dict[str, Any]], methods: list[str]) -> dict[str, dict[str, Any]]:

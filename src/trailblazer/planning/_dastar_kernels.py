@@ -11,12 +11,34 @@ reached, lock-step termination over the batch) and can be replayed for a custom 
 
 All search arithmetic is float32, in the same order as the dense torch formulation, so that
 selections, g values and parents are bit-identical to it. Gradient sums are float64.
+
+The open set's heap is :func:`trailblazer.planning._kernels.heap_push` / ``heap_pop`` with ties
+broken by the flat index (``by_node=True``). numba caches these kernels keyed on this file only:
+after editing the heap in :mod:`._kernels`, touch this file (or clear its ``__pycache__``).
+
+Per-sample state travels as two tuples: the inputs ``(cost, hh, free)`` of one sample and its
+work arrays ``(g, f, is_open, hist, parent, hf, hi, open_list, pos)`` (:data:`Work`).
 """
 
 from __future__ import annotations
 
 import numba
 import numpy as np
+import numpy.typing as npt
+
+from trailblazer.planning._kernels import heap_pop, heap_push
+
+F32 = npt.NDArray[np.float32]
+F64 = npt.NDArray[np.float64]
+I64 = npt.NDArray[np.int64]
+B1 = npt.NDArray[np.bool_]
+#: One sample's inputs: costs, ``heuristic + cost`` and free cells (flat).
+Inputs = tuple[F32, F32, B1]
+#: One sample's work arrays: g, f, is_open, hist, parent, heap keys, heap nodes, open list and
+#: each node's position in it.
+Work = tuple[F32, F32, B1, B1, I64, F32, I64, I64, I64]
+#: The same for a batch: one row per sample.
+Work2 = Work
 
 # Neighbour offsets (row, col) and step lengths, in a fixed order.
 _DR = np.array([-1, -1, -1, 0, 0, 1, 1, 1], dtype=np.int64)
@@ -29,71 +51,29 @@ STEADY = 1  # goal selected and its expansion changed nothing: every later step 
 DEAD = 2  # open set empty: the goal is unreachable
 
 
-@numba.njit(cache=True, inline="always")
-def _less(fa, ia, fb, ib):  # type: ignore[no-untyped-def]
-    return fa < fb or (fa == fb and ia < ib)
-
-
 @numba.njit(cache=True)
-def _heap_push(hf, hi, n, f, i):  # type: ignore[no-untyped-def]
-    k = n
-    hf[k] = f
-    hi[k] = i
-    while k > 0:
-        p = (k - 1) >> 1
-        if _less(hf[k], hi[k], hf[p], hi[p]):
-            tf = hf[k]
-            ti = hi[k]
-            hf[k] = hf[p]
-            hi[k] = hi[p]
-            hf[p] = tf
-            hi[p] = ti
-            k = p
-        else:
-            break
-    return n + 1
-
-
-@numba.njit(cache=True)
-def _heap_pop(hf, hi, n):  # type: ignore[no-untyped-def]
-    n -= 1
-    hf[0] = hf[n]
-    hi[0] = hi[n]
-    k = 0
-    while True:
-        lft = 2 * k + 1
-        if lft >= n:
-            break
-        c = lft
-        r = lft + 1
-        if r < n and _less(hf[r], hi[r], hf[lft], hi[lft]):
-            c = r
-        if _less(hf[c], hi[c], hf[k], hi[k]):
-            tf = hf[k]
-            ti = hi[k]
-            hf[k] = hf[c]
-            hi[k] = hi[c]
-            hf[c] = tf
-            hi[c] = ti
-            k = c
-        else:
-            break
-    return n
-
-
-@numba.njit(cache=True)
-def _clean_top(hf, hi, n, is_open, f):  # type: ignore[no-untyped-def]
+def _clean_top(hf: F32, hi: I64, n: int, is_open: B1, f: F32) -> int:
     """Drop stale heap entries (closed nodes, superseded f) from the top."""
     while n > 0:
         i = hi[0]
         if is_open[i] and f[i] == hf[0]:
             break
-        n = _heap_pop(hf, hi, n)
+        n = heap_pop(hf, hi, n, True)
     return n
 
 
 @numba.njit(cache=True)
-def _accumulate(open_list, n_open, f, G, goal, mask_goal, inv_sqrt_w, weight, grad_l):
+def _accumulate(
+    open_list: I64,
+    n_open: int,
+    f: F32,
+    G: F32,
+    goal: int,
+    mask_goal: bool,
+    inv_sqrt_w: float,
+    weight: float,
+    grad_l: F64,
+) -> None:
     """Add ``weight`` times one step's softmax-selection gradient to ``grad_l`` (d/dlogit).
 
     For logits l = -f/sqrt(W) over the open set, y = softmax(l) and upstream gradient a,
@@ -121,7 +101,33 @@ def _accumulate(open_list, n_open, f, G, goal, mask_goal, inv_sqrt_w, weight, gr
 
 
 @numba.njit(cache=True)
-def _init_sample(start, hh_b, b_coef, g, f, is_open, hist, parent, goal, hf, hi, open_list, pos):  # type: ignore[no-untyped-def]
+def _work(B: int, n: int) -> Work2:
+    """Work arrays of ``B`` samples on ``n`` cells (heap room for every push of a search)."""
+    cap = 8 * n + 2
+    return (
+        np.zeros((B, n), np.float32),
+        np.zeros((B, n), np.float32),
+        np.zeros((B, n), np.bool_),
+        np.zeros((B, n), np.bool_),
+        np.zeros((B, n), np.int64),
+        np.empty((B, cap), np.float32),
+        np.empty((B, cap), np.int64),
+        np.empty((B, n), np.int64),
+        np.empty((B, n), np.int64),
+    )
+
+
+@numba.njit(inline="always", cache=True)
+def _sample(ws: Work2, b: int) -> Work:
+    """The work arrays of sample ``b`` (views)."""
+    g, f, is_open, hist, parent, hf, hi, open_list, pos = ws
+    return (g[b], f[b], is_open[b], hist[b], parent[b], hf[b], hi[b], open_list[b], pos[b])
+
+
+@numba.njit(cache=True)
+def _init_sample(start: int, hh_b: F32, b_coef: np.float32, goal: int, ws: Work) -> tuple[int, int]:
+    """Reset ``ws`` and open the start; returns (heap size, open count)."""
+    g, f, is_open, hist, parent, hf, hi, open_list, pos = ws
     n = g.shape[0]
     for i in range(n):
         g[i] = np.float32(0.0)
@@ -134,40 +140,42 @@ def _init_sample(start, hh_b, b_coef, g, f, is_open, hist, parent, goal, hf, hi,
     f[start] = np.float32(0.0) + b_coef * hh_b[start]
     open_list[0] = start
     pos[start] = 0
-    hf[0] = f[start]
-    hi[0] = start
-    return 1, 1  # heap size, open count
+    return heap_push(hf, hi, 0, f[start], start, True), 1
+
+
+@numba.njit(cache=True)
+def _close(s: int, is_open: B1, open_list: I64, pos: I64, nopen: int) -> int:
+    """Remove ``s`` from the open list (swap with the last); returns the open count."""
+    is_open[s] = False
+    k = pos[s]
+    last = open_list[nopen - 1]
+    open_list[k] = last
+    pos[last] = k
+    pos[s] = -1
+    return nopen - 1
 
 
 @numba.njit(cache=True)
 def _step(
-    t,
-    H,
-    W,
-    cost_b,
-    hh_b,
-    free_b,
-    goal,
-    a_coef,
-    b_coef,
-    geometric,
-    g,
-    f,
-    is_open,
-    hist,
-    parent,
-    hf,
-    hi,
-    nheap,
-    open_list,
-    pos,
-    nopen,
-    state,
-):
+    t: int,
+    H: int,
+    W: int,
+    inp: Inputs,
+    goal: int,
+    a_coef: np.float32,
+    b_coef: np.float32,
+    geometric: bool,
+    ws: Work,
+    nheap: int,
+    nopen: int,
+    state: I64,
+) -> tuple[int, int, int, bool]:
     """One search step of one sample. ``state``: [status, t_first_goal, t_last_reselect].
 
     Returns (heap size, open count, selected node, selected-the-goal flag).
     """
+    cost_b, hh_b, free_b = inp
+    g, f, is_open, hist, parent, hf, hi, open_list, pos = ws
     nheap = _clean_top(hf, hi, nheap, is_open, f)
     s = hi[0]
     sel_goal = s == goal
@@ -177,14 +185,8 @@ def _step(
         else:
             state[1] = t
     else:
-        nheap = _heap_pop(hf, hi, nheap)
-        is_open[s] = False
-        k = pos[s]
-        last = open_list[nopen - 1]
-        open_list[k] = last
-        pos[last] = k
-        pos[s] = -1
-        nopen -= 1
+        nheap = heap_pop(hf, hi, nheap, True)
+        nopen = _close(s, is_open, open_list, pos, nopen)
     hist[s] = True
     r0 = s // W
     c0 = s - r0 * W
@@ -220,7 +222,7 @@ def _step(
             open_list[nopen] = w
             pos[w] = nopen
             nopen += 1
-        nheap = _heap_push(hf, hi, nheap, f[w], w)
+        nheap = heap_push(hf, hi, nheap, f[w], w, True)
         updated = True
     if sel_goal and not updated:
         state[0] = STEADY
@@ -230,7 +232,17 @@ def _step(
 
 
 @numba.njit(cache=True)
-def search_forward(cost, hh, free, starts, goals, a_coef, b_coef, geometric, budget):
+def search_forward(
+    cost: F32,
+    hh: F32,
+    free: B1,
+    starts: I64,
+    goals: I64,
+    a_coef: np.float32,
+    b_coef: np.float32,
+    geometric: bool,
+    budget: int,
+) -> tuple[B1, I64, int, I64]:
     """Run the batched search in lock-step, as the dense formulation does.
 
     Parameters
@@ -260,37 +272,12 @@ def search_forward(cost, hh, free, starts, goals, a_coef, b_coef, geometric, bud
     cost2 = cost.reshape(B, n)
     hh2 = hh.reshape(B, n)
     free2 = free.reshape(B, n)
-    g = np.zeros((B, n), np.float32)
-    f = np.zeros((B, n), np.float32)
-    is_open = np.zeros((B, n), np.bool_)
-    hist = np.zeros((B, n), np.bool_)
-    parent = np.zeros((B, n), np.int64)
-    cap = 8 * n + 2
-    hf = np.empty((B, cap), np.float32)
-    hi = np.empty((B, cap), np.int64)
-    open_list = np.empty((B, n), np.int64)
-    pos = np.empty((B, n), np.int64)
+    works = _work(B, n)
     nheap = np.zeros(B, np.int64)
     nopen = np.zeros(B, np.int64)
     states = np.zeros((B, 3), np.int64)
     for b in range(B):
-        nh, no = _init_sample(
-            starts[b],
-            hh2[b],
-            b_coef,
-            g[b],
-            f[b],
-            is_open[b],
-            hist[b],
-            parent[b],
-            goals[b],
-            hf[b],
-            hi[b],
-            open_list[b],
-            pos[b],
-        )
-        nheap[b] = nh
-        nopen[b] = no
+        nheap[b], nopen[b] = _init_sample(starts[b], hh2[b], b_coef, goals[b], _sample(works, b))
     n_steps = 0
     for t in range(1, budget + 1):
         n_steps = t
@@ -299,29 +286,10 @@ def search_forward(cost, hh, free, starts, goals, a_coef, b_coef, geometric, bud
             st = states[b]
             if st[0] == STEADY or st[0] == DEAD:
                 continue
+            inp = (cost2[b], hh2[b], free2[b])
+            ws = _sample(works, b)
             nh, no, _s, sel_goal = _step(
-                t,
-                H,
-                W,
-                cost2[b],
-                hh2[b],
-                free2[b],
-                goals[b],
-                a_coef,
-                b_coef,
-                geometric,
-                g[b],
-                f[b],
-                is_open[b],
-                hist[b],
-                parent[b],
-                hf[b],
-                hi[b],
-                nheap[b],
-                open_list[b],
-                pos[b],
-                nopen[b],
-                st,
+                t, H, W, inp, goals[b], a_coef, b_coef, geometric, ws, nheap[b], nopen[b], st
             )
             nheap[b] = nh
             nopen[b] = no
@@ -329,6 +297,7 @@ def search_forward(cost, hh, free, starts, goals, a_coef, b_coef, geometric, bud
                 all_done = False
         if all_done:
             break
+    hist, parent = works[3], works[4]
     # Steady samples re-select their goal at every remaining step.
     for b in range(B):
         if states[b, 0] == STEADY and max(states[b, 1], states[b, 2]) < n_steps:
@@ -337,7 +306,7 @@ def search_forward(cost, hh, free, starts, goals, a_coef, b_coef, geometric, bud
 
 
 @numba.njit(cache=True)
-def backtrack(parent, goals, n_steps):
+def backtrack(parent: I64, goals: I64, n_steps: int) -> B1:
     """Path maps as the dense formulation builds them: from the goal, follow parents
     ``n_steps - 1`` times (parents start as the goal index, so the walk idles at the end).
     """
@@ -355,19 +324,19 @@ def backtrack(parent, goals, n_steps):
 
 @numba.njit(cache=True)
 def search_backward(
-    cost,
-    hh,
-    free,
-    starts,
-    goals,
-    a_coef,
-    b_coef,
-    geometric,
-    n_steps,
-    t_last_reselect,
-    G,
-    inv_sqrt_w,
-):
+    cost: F32,
+    hh: F32,
+    free: B1,
+    starts: I64,
+    goals: I64,
+    a_coef: np.float32,
+    b_coef: np.float32,
+    geometric: bool,
+    n_steps: int,
+    t_last_reselect: I64,
+    G: F32,
+    inv_sqrt_w: float,
+) -> F64:
     """Replay each sample's search for ``n_steps`` steps and return d(sum G*hist)/d(logit).
 
     The logit of a node is -f / sqrt(W). The goal's upstream gradient is masked at every
@@ -381,52 +350,22 @@ def search_backward(
     free2 = free.reshape(B, n)
     G2 = G.reshape(B, n)
     out = np.zeros((B, n), np.float64)
-    cap = 8 * n + 2
     # serial over samples: the per-sample work is small and numba's thread pool costs more
     # than it saves on the shared 2-core machines this runs on
     for b in range(B):
-        g = np.zeros(n, np.float32)
-        f = np.zeros(n, np.float32)
-        is_open = np.zeros(n, np.bool_)
-        hist = np.zeros(n, np.bool_)
-        parent = np.zeros(n, np.int64)
-        hf = np.empty(cap, np.float32)
-        hi = np.empty(cap, np.int64)
-        open_list = np.empty(n, np.int64)
-        pos = np.empty(n, np.int64)
+        ws = _sample(_work(1, n), 0)
+        f, open_list = ws[1], ws[7]
         st = np.zeros(3, np.int64)
         goal = goals[b]
         tl = t_last_reselect[b]
         grad_l = out[b]
-        nheap, nopen = _init_sample(
-            starts[b], hh2[b], b_coef, g, f, is_open, hist, parent, goal, hf, hi, open_list, pos
-        )
+        inp = (cost2[b], hh2[b], free2[b])
+        nheap, nopen = _init_sample(starts[b], hh2[b], b_coef, goal, ws)
         for t in range(1, n_steps + 1):
             # this step's selection gradient, over the open set before the step
             _accumulate(open_list, nopen, f, G2[b], goal, t <= tl, inv_sqrt_w, 1.0, grad_l)
             nheap, nopen, _s, _sg = _step(
-                t,
-                H,
-                W,
-                cost2[b],
-                hh2[b],
-                free2[b],
-                goal,
-                a_coef,
-                b_coef,
-                geometric,
-                g,
-                f,
-                is_open,
-                hist,
-                parent,
-                hf,
-                hi,
-                nheap,
-                open_list,
-                pos,
-                nopen,
-                st,
+                t, H, W, inp, goal, a_coef, b_coef, geometric, ws, nheap, nopen, st
             )
             if st[0] == STEADY:
                 rest = n_steps - t

@@ -11,10 +11,20 @@ converted before the kernels see it), so a move into one costs ``inf`` and never
 distance.
 
 Queue: a binary min-heap on two flat arrays (key, node) with lazy deletion (an improved node is
-pushed again, stale entries are skipped when popped). The heap arrays are never reallocated inside
-a kernel: numba then keeps their data pointers in registers (reallocating in the loop measured 3×
-slower). A kernel returns early with status ``HEAP_FULL`` when fewer than 8 free slots remain;
-the Python caller doubles the arrays and calls again, and the search resumes where it stopped.
+pushed again, stale entries are skipped when popped). :func:`heap_push` and :func:`heap_pop` are
+the only heap code, inlined (``inline="always"``) into every kernel here and in
+:mod:`._dastar_kernels`. The heap arrays are never reallocated inside a kernel: numba then keeps
+their data pointers in registers (reallocating in the loop measured 3× slower). A kernel returns
+early with status ``HEAP_FULL`` when fewer than 8 free slots remain; the Python caller doubles the
+arrays and calls again, and the search resumes where it stopped.
+
+The inlined helpers that take arrays end in a single block that uses them: numba's
+reference-count pruning then drops the incref/decref of their array arguments, which otherwise
+run at every push and pop (measured 5-10 % slower). Keep it so when editing them.
+
+numba's on-disk cache (``cache=True``) is keyed on each kernel's own source file only: after
+editing the heap or another helper here, also touch :mod:`._dastar_kernels` (or clear its
+``__pycache__``), whose cached kernels inline them.
 
 Direction codes ``0..7`` index :data:`DR`/:data:`DC`; codes ``0..3`` are the axis moves. A
 4-connected search gives the diagonal moves an infinite step length.
@@ -22,8 +32,15 @@ Direction codes ``0..7`` index :data:`DR`/:data:`DC`; codes ``0..3`` are the axi
 
 from __future__ import annotations
 
+from typing import Any
+
 import numba
 import numpy as np
+import numpy.typing as npt
+
+F64 = npt.NDArray[np.float64]
+I64 = npt.NDArray[np.int64]
+U8 = npt.NDArray[np.uint8]
 
 #: Row and column steps of the 8 moves (axis moves first).
 DR = np.array([-1, 1, 0, 0, -1, -1, 1, 1], dtype=np.int64)
@@ -37,8 +54,92 @@ HEAP_FULL = 1
 TIE = 1.0 - 1e-12
 
 
+# --------------------------------------------------------------------------- binary heap
+@numba.njit(inline="always", cache=True)
+def _before(ka: float, va: int, kb: float, vb: int, by_node: bool) -> bool:
+    """Heap order: by key; with ``by_node``, equal keys by node (else their order is arbitrary)."""
+    return ka < kb or (by_node and ka == kb and va < vb)
+
+
+@numba.njit(inline="always", cache=True)
+def heap_push(
+    hk: npt.NDArray[Any], hv: I64, n: int, key: float, node: int, by_node: bool = False
+) -> int:
+    """Insert ``(key, node)`` into the heap ``hk, hv`` of ``n`` entries (sift-up); return ``n + 1``.
+
+    The arrays must have room for one more entry. ``by_node`` breaks key ties by the smaller
+    node (the differentiable A*'s selection rule); without it an entry never rises past an equal
+    key. Node values are read only where the order needs them (``by_node=False`` compiles to the
+    plain key heap).
+    """
+    i = n
+    while i > 0:
+        p = (i - 1) >> 1
+        pk = hk[p]
+        if not _before(key, node, pk, hv[p], by_node):
+            break
+        hk[i] = pk
+        hv[i] = hv[p]
+        i = p
+    hk[i] = key
+    hv[i] = node
+    return n + 1
+
+
+@numba.njit(inline="always", cache=True)
+def heap_pop(hk: npt.NDArray[Any], hv: I64, n: int, by_node: bool = False) -> int:
+    """Remove the root of the heap of ``n > 0`` entries (sift-down of the last); return ``n - 1``.
+
+    Read the root (``hk[0]``, ``hv[0]``) before the call. ``by_node`` as in :func:`heap_push`.
+    """
+    n -= 1
+    lk = hk[n]  # when the heap empties, n == 0: the loop stops at once and this is a no-op
+    lv = hv[n]
+    i = 0
+    while True:
+        ch = 2 * i + 1
+        if ch >= n:
+            break
+        ck = hk[ch]
+        if ch + 1 < n:
+            k2 = hk[ch + 1]
+            if _before(k2, hv[ch + 1], ck, hv[ch], by_node):
+                ch += 1
+                ck = k2
+        if not _before(ck, hv[ch], lk, lv, by_node):
+            break
+        hk[i] = ck
+        hv[i] = hv[ch]
+        i = ch
+    hk[i] = lk
+    hv[i] = lv
+    return n
+
+
+# --------------------------------------------------------------------------- bucket ring
+@numba.njit(inline="always", cache=True)
+def _bucket_insert(
+    head: I64, enode: I64, enext: I64, free: int, used: int, slot: int, node: int
+) -> tuple[int, int]:
+    """Prepend ``node`` to bucket ``slot`` (entry from the free list, else a new one).
+
+    Returns the new ``(free, used)``.
+    """
+    if free >= 0:
+        e = free
+        free = enext[free]
+    else:
+        e = used
+        used += 1
+    enode[e] = node
+    enext[e] = head[slot]
+    head[slot] = e
+    return free, used
+
+
+# --------------------------------------------------------------------------- moves, goals
 @numba.njit(cache=True)
-def _moves(wp, dy, dx, nmoves):  # type: ignore[no-untyped-def]
+def _moves(wp: int, dy: float, dx: float, nmoves: int) -> tuple[I64, F64]:
     """Flat offsets and half step lengths of the 8 moves (``inf`` for diagonals if 4-conn.)."""
     offs = np.empty(8, dtype=np.int64)
     half = np.empty(8, dtype=np.float64)
@@ -56,36 +157,66 @@ def _moves(wp, dy, dx, nmoves):  # type: ignore[no-untyped-def]
     return offs, half
 
 
-@numba.njit(cache=True)
-def octile(dr, dc, dy, dx):  # type: ignore[no-untyped-def]
+@numba.njit(inline="always", cache=True)
+def via(g: float, half: float, cu: float, cv: float) -> float:
+    """Cost ``g`` plus one move: half its step length × the sum of the two cells' costs.
+
+    The edge cost of the graph (step × mean of the two costs), in the order every kernel adds
+    it; ``inf`` if either cell is impassable.
+    """
+    return g + half * (cu + cv)
+
+
+@numba.njit(inline="always", cache=True)
+def octile(dr: int, dc: int, dy: float, dx: float) -> float:
     """Shortest 8-connected length of an offset of ``dr`` rows and ``dc`` columns (>= 0)."""
     dd = np.sqrt(dx * dx + dy * dy)
     if dr < dc:
-        return dr * dd + (dc - dr) * dx
-    return dc * dd + (dr - dc) * dy
+        return dr * dd + (dc - dr) * dx  # type: ignore[no-any-return]  # numpy scalar maths
+    return dc * dd + (dr - dc) * dy  # type: ignore[no-any-return]  # numpy scalar maths
 
 
+@numba.njit(inline="always", cache=True)
+def heuristic(r: int, c: int, gr: int, gc: int, hscale: float, dy: float, dx: float) -> float:
+    """A* heuristic of the (padded) cell ``(r, c)``: ``hscale`` × octile distance to the goal."""
+    return hscale * octile(abs(r - gr), abs(c - gc), dy, dx)
+
+
+@numba.njit(inline="always", cache=True)
+def _settle_goal(single: bool, flagged: bool, n_goals: int, found: int) -> tuple[int, bool]:
+    """Count a settled goal (``single``: the only goal; ``flagged``: one of several).
+
+    Returns ``(goals found, stop the search)``.
+    """
+    if single:
+        return found + 1, True
+    if flagged:
+        return found + 1, found + 1 >= n_goals
+    return found, False
+
+
+# --------------------------------------------------------------------------- kernels
 @numba.njit(cache=True)
 def search(
-    costp,
-    wp,
-    goal_flag,
-    single_goal,
-    n_goals,
-    gr,
-    gc,
-    dy,
-    dx,
-    nmoves,
-    hscale,
-    dist,
-    par,
-    closed,
-    hk,
-    hv,
-    n,
-    state,
-):  # type: ignore[no-untyped-def]
+    costp: F64,
+    wp: int,
+    goal_flag: U8,
+    single_goal: int,
+    n_goals: int,
+    gr: int,
+    gc: int,
+    dy: float,
+    dx: float,
+    nmoves: int,
+    hscale: float,
+    dist: F64,
+    par: U8,
+    closed: U8,
+    hk: F64,
+    hv: I64,
+    n: int,
+    state: I64,
+) -> tuple[int, int]:
     """Dijkstra / A* over a padded cost array (resumable; see the module docstring).
 
     Parameters
@@ -121,7 +252,6 @@ def search(
         ``DONE`` or ``HEAP_FULL``, and the heap size to resume with.
     """
     offs, half = _moves(wp, dy, dx, nmoves)
-    dd = np.sqrt(dx * dx + dy * dy)
     cap = hk.shape[0]
     use_h = hscale > 0.0
     expanded = state[0]
@@ -132,40 +262,16 @@ def search(
             status = HEAP_FULL
             break
         u = hv[0]
-        # pop the root: hand-inlined sift-down
-        n -= 1
-        if n > 0:
-            lk = hk[n]
-            lv = hv[n]
-            i = 0
-            while True:
-                ch = 2 * i + 1
-                if ch >= n:
-                    break
-                ck = hk[ch]
-                if ch + 1 < n:
-                    k2 = hk[ch + 1]
-                    if k2 < ck:
-                        ch += 1
-                        ck = k2
-                if ck >= lk:
-                    break
-                hk[i] = ck
-                hv[i] = hv[ch]
-                i = ch
-            hk[i] = lk
-            hv[i] = lv
+        n = heap_pop(hk, hv, n)
         if closed[u]:
             continue
         closed[u] = 1
         expanded += 1
-        if u == single_goal:
-            found += 1
+        single = u == single_goal
+        flagged = n_goals > 1 and not single and goal_flag[u]
+        found, stop = _settle_goal(single, flagged, n_goals, found)
+        if stop:
             break
-        if n_goals > 1 and goal_flag[u]:
-            found += 1
-            if found >= n_goals:
-                break
         du = dist[u]
         cu = costp[u]
         ur = u // wp
@@ -174,41 +280,23 @@ def search(
             v = u + offs[d]
             if closed[v]:
                 continue
-            nd = du + half[d] * (cu + costp[v])
+            nd = via(du, half[d], cu, costp[v])
             if nd < dist[v]:
                 dist[v] = nd
                 par[v] = d
                 key = nd
                 if use_h:
-                    ar = abs(ur + DR[d] - gr)
-                    ac = abs(uc + DC[d] - gc)
                     # f = g + h, with ties broken towards larger g (the 1e-12 shrink of g):
                     # on flat maps this settles little more than the path itself
-                    key = nd * TIE
-                    if ar < ac:
-                        key += hscale * (ar * dd + (ac - ar) * dx)
-                    else:
-                        key += hscale * (ac * dd + (ar - ac) * dy)
-                # push: hand-inlined sift-up
-                i = n
-                while i > 0:
-                    p = (i - 1) >> 1
-                    pk = hk[p]
-                    if pk <= key:
-                        break
-                    hk[i] = pk
-                    hv[i] = hv[p]
-                    i = p
-                hk[i] = key
-                hv[i] = v
-                n += 1
+                    key = nd * TIE + heuristic(ur + DR[d], uc + DC[d], gr, gc, hscale, dy, dx)
+                n = heap_push(hk, hv, n, key, v)
     state[0] = expanded
     state[1] = found
     return status, n
 
 
 @numba.njit(cache=True)
-def trace(par, wp, goal, max_len):  # type: ignore[no-untyped-def]
+def trace(par: U8, wp: int, goal: int, max_len: int) -> I64:
     """Follow parent directions from ``goal`` back to a source; padded indices, goal first."""
     out = np.empty(max_len, dtype=np.int64)
     k = 0
@@ -226,7 +314,9 @@ def trace(par, wp, goal, max_len):  # type: ignore[no-untyped-def]
 
 
 @numba.njit(cache=True)
-def relax_seeds(costp, wp, field, seeds, dy, dx, nmoves, hk, hv):  # type: ignore[no-untyped-def]
+def relax_seeds(
+    costp: F64, wp: int, field: F64, seeds: I64, dy: float, dx: float, nmoves: int, hk: F64, hv: I64
+) -> int:
     """Lower ``field`` at ``seeds`` to ``min_v c(u, v) + field[v]``; push lowered seeds.
 
     Returns the heap size (the heap must hold ``len(seeds)`` entries).
@@ -240,28 +330,28 @@ def relax_seeds(costp, wp, field, seeds, dy, dx, nmoves, hk, hv):  # type: ignor
         best = field[u]
         for d in range(8):
             v = u + offs[d]
-            cand = field[v] + half[d] * (cu + costp[v])
+            cand = via(field[v], half[d], cu, costp[v])
             if cand < best:
                 best = cand
         if best < field[u]:
             field[u] = best
-            i = n
-            while i > 0:
-                p = (i - 1) >> 1
-                pk = hk[p]
-                if pk <= best:
-                    break
-                hk[i] = pk
-                hv[i] = hv[p]
-                i = p
-            hk[i] = best
-            hv[i] = u
-            n += 1
+            n = heap_push(hk, hv, n, best, u)
     return n
 
 
 @numba.njit(cache=True)
-def relax_field(costp, wp, field, dy, dx, nmoves, hk, hv, n, state):  # type: ignore[no-untyped-def]
+def relax_field(
+    costp: F64,
+    wp: int,
+    field: F64,
+    dy: float,
+    dx: float,
+    nmoves: int,
+    hk: F64,
+    hv: I64,
+    n: int,
+    state: I64,
+) -> tuple[int, int]:
     """Propagate lowered values of a cost-to-go ``field`` until it is consistent again.
 
     After costs changed, each edge must satisfy ``field[u] <= c(u, v) + field[v]``. Edges whose
@@ -281,55 +371,39 @@ def relax_field(costp, wp, field, dy, dx, nmoves, hk, hv, n, state):  # type: ig
             break
         k = hk[0]
         u = hv[0]
-        n -= 1
-        if n > 0:
-            lk = hk[n]
-            lv = hv[n]
-            i = 0
-            while True:
-                ch = 2 * i + 1
-                if ch >= n:
-                    break
-                ck = hk[ch]
-                if ch + 1 < n:
-                    k2 = hk[ch + 1]
-                    if k2 < ck:
-                        ch += 1
-                        ck = k2
-                if ck >= lk:
-                    break
-                hk[i] = ck
-                hv[i] = hv[ch]
-                i = ch
-            hk[i] = lk
-            hv[i] = lv
+        n = heap_pop(hk, hv, n)
         if k > field[u]:
             continue
         lowered += 1
         cu = costp[u]
         for d in range(8):
             v = u + offs[d]
-            cand = k + half[d] * (cu + costp[v])
+            cand = via(k, half[d], cu, costp[v])
             if cand < field[v]:
                 field[v] = cand
-                i = n
-                while i > 0:
-                    p = (i - 1) >> 1
-                    pk = hk[p]
-                    if pk <= cand:
-                        break
-                    hk[i] = pk
-                    hv[i] = hv[p]
-                    i = p
-                hk[i] = cand
-                hv[i] = v
-                n += 1
+                n = heap_push(hk, hv, n, cand, v)
     state[0] = lowered
     return status, n
 
 
 @numba.njit(cache=True)
-def astar_field(costp, wp, goal, field, dy, dx, nmoves, dist, par, stamp, gen, hk, hv, n, state):  # type: ignore[no-untyped-def]
+def astar_field(
+    costp: F64,
+    wp: int,
+    goal: int,
+    field: F64,
+    dy: float,
+    dx: float,
+    nmoves: int,
+    dist: F64,
+    par: U8,
+    stamp: npt.NDArray[np.int32],
+    gen: int,
+    hk: F64,
+    hv: I64,
+    n: int,
+    state: I64,
+) -> tuple[int, int]:
     """A* towards ``goal`` with a consistent heuristic ``field`` (a lower-bound cost-to-go).
 
     ``dist``, ``par`` and ``stamp`` are persistent work arrays: a cell's ``dist``/``par`` are
@@ -348,28 +422,7 @@ def astar_field(costp, wp, goal, field, dy, dx, nmoves, dist, par, stamp, gen, h
             status = HEAP_FULL
             break
         u = hv[0]
-        n -= 1
-        if n > 0:
-            lk = hk[n]
-            lv = hv[n]
-            i = 0
-            while True:
-                ch = 2 * i + 1
-                if ch >= n:
-                    break
-                ck = hk[ch]
-                if ch + 1 < n:
-                    k2 = hk[ch + 1]
-                    if k2 < ck:
-                        ch += 1
-                        ck = k2
-                if ck >= lk:
-                    break
-                hk[i] = ck
-                hv[i] = hv[ch]
-                i = ch
-            hk[i] = lk
-            hv[i] = lv
+        n = heap_pop(hk, hv, n)
         if stamp[u] == closed_tag:
             continue
         stamp[u] = closed_tag
@@ -387,53 +440,41 @@ def astar_field(costp, wp, goal, field, dy, dx, nmoves, dist, par, stamp, gen, h
             hval = field[v]
             if not hval < np.inf:
                 continue
-            nd = du + half[d] * (cu + costp[v])
+            nd = via(du, half[d], cu, costp[v])
             if not nd < np.inf:
                 continue
             if sv != open_tag or nd < dist[v]:
                 dist[v] = nd
                 par[v] = d
                 stamp[v] = open_tag
-                key = nd + hval
-                i = n
-                while i > 0:
-                    p = (i - 1) >> 1
-                    pk = hk[p]
-                    if pk <= key:
-                        break
-                    hk[i] = pk
-                    hv[i] = hv[p]
-                    i = p
-                hk[i] = key
-                hv[i] = v
-                n += 1
+                n = heap_push(hk, hv, n, nd + hval, v)
     state[0] = expanded
     return status, n
 
 
 @numba.njit(cache=True)
 def bucket_search(
-    costp,
-    wp,
-    goal_flag,
-    single_goal,
-    n_goals,
-    gr,
-    gc,
-    dy,
-    dx,
-    nmoves,
-    hscale,
-    inv_width,
-    nb,
-    dist,
-    par,
-    closed,
-    head,
-    enode,
-    enext,
-    state,
-):  # type: ignore[no-untyped-def]
+    costp: F64,
+    wp: int,
+    goal_flag: U8,
+    single_goal: int,
+    n_goals: int,
+    gr: int,
+    gc: int,
+    dy: float,
+    dx: float,
+    nmoves: int,
+    hscale: float,
+    inv_width: float,
+    nb: int,
+    dist: F64,
+    par: U8,
+    closed: U8,
+    head: I64,
+    enode: I64,
+    enext: I64,
+    state: I64,
+) -> int:
     """Exact Dijkstra / A* with a ring of buckets instead of a heap (Dinitz's rule).
 
     Keys (``g``, or ``g + h`` for A*) are grouped in buckets of width ``1 / inv_width``. When the
@@ -450,7 +491,6 @@ def bucket_search(
     when the pool runs low (status ``HEAP_FULL``).
     """
     offs, half = _moves(wp, dy, dx, nmoves)
-    dd = np.sqrt(dx * dx + dy * dy)
     cap = enode.shape[0]
     use_h = hscale > 0.0
     expanded = state[0]
@@ -481,51 +521,30 @@ def bucket_search(
         uc = u - ur * wp
         key = du
         if use_h:
-            ar = abs(ur - gr)
-            ac = abs(uc - gc)
-            if ar < ac:
-                key += hscale * (ar * dd + (ac - ar) * dx)
-            else:
-                key += hscale * (ac * dd + (ar - ac) * dy)
+            key = du + heuristic(ur, uc, gr, gc, hscale, dy, dx)
         if np.int64(key * inv_width) != b:
             continue  # stale: the node's current entry sits in a later bucket
         closed[u] = 1
         expanded += 1
-        if u == single_goal:
-            found += 1
+        single = u == single_goal
+        flagged = n_goals > 1 and not single and goal_flag[u]
+        found, stop = _settle_goal(single, flagged, n_goals, found)
+        if stop:
             break
-        if n_goals > 1 and goal_flag[u]:
-            found += 1
-            if found >= n_goals:
-                break
         cu = costp[u]
         for d in range(8):
             v = u + offs[d]
             if closed[v]:
                 continue
-            nd = du + half[d] * (cu + costp[v])
+            nd = via(du, half[d], cu, costp[v])
             if nd < dist[v]:
                 dist[v] = nd
                 par[v] = d
                 kv = nd
                 if use_h:
-                    ar = abs(ur + DR[d] - gr)
-                    ac = abs(uc + DC[d] - gc)
-                    if ar < ac:
-                        kv += hscale * (ar * dd + (ac - ar) * dx)
-                    else:
-                        kv += hscale * (ac * dd + (ar - ac) * dy)
-                bs = np.int64(kv * inv_width)
-                if free >= 0:
-                    ne = free
-                    free = enext[free]
-                else:
-                    ne = used
-                    used += 1
-                slot2 = bs % nb
-                enode[ne] = v
-                enext[ne] = head[slot2]
-                head[slot2] = ne
+                    kv = nd + heuristic(ur + DR[d], uc + DC[d], gr, gc, hscale, dy, dx)
+                to = int(np.int64(kv * inv_width) % nb)
+                free, used = _bucket_insert(head, enode, enext, free, used, to, v)
                 live += 1
     state[0] = expanded
     state[1] = found

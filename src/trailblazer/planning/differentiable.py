@@ -31,7 +31,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 import torch
@@ -74,7 +74,8 @@ def _heuristic_np(goals: np.ndarray, H: int, W: int, tb_factor: float) -> np.nda
     dx = np.abs(np.arange(W, dtype=np.float32)[None, None, :] - gc)
     dy, dx = np.broadcast_arrays(dy, dx)
     euc = np.sqrt(dy * dy + dx * dx)
-    return np.maximum(dy, dx) + np.float32(tb_factor) * euc
+    h: np.ndarray = np.maximum(dy, dx) + np.float32(tb_factor) * euc
+    return h
 
 
 def heuristic_maps(
@@ -115,7 +116,42 @@ def _one_hot_index(flat: np.ndarray, name: str) -> np.ndarray:
     if not ok.all():
         bad = int(np.flatnonzero(~ok)[0])
         raise InputError(f"{name}[{bad}] must be one-hot (a single 1, zeros elsewhere)")
-    return flat.argmax(-1).astype(np.int64)
+    idx: np.ndarray = flat.argmax(-1).astype(np.int64)
+    return idx
+
+
+class _Params(NamedTuple):
+    """Search settings shared by the forward pass and its replay."""
+
+    #: ``g_ratio`` and ``1 - g_ratio`` as float32 (the coefficients of ``f``).
+    a: np.float32
+    b: np.float32
+    #: ``g_ratio`` as given (for the gradient scale).
+    g_ratio: float
+    #: Geometric move costs (else the published ones).
+    geometric: bool
+    #: Step budget.
+    budget: int
+
+
+#: The search inputs of a batch: costs, ``heuristic + cost``, free cells, starts and goals.
+_Inputs = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]
+#: What the forward search returns: histories, parents, step count and per-sample states.
+_Results = tuple[np.ndarray, np.ndarray, int, np.ndarray]
+
+
+def _search(inputs: _Inputs, params: _Params) -> _Results:
+    """Run the batched forward search (:func:`._dastar_kernels.search_forward`)."""
+    from trailblazer.planning import _dastar_kernels as K
+
+    return K.search_forward(*inputs, params.a, params.b, params.geometric, params.budget)
+
+
+def _as_histories(hist: np.ndarray, like: torch.Tensor) -> torch.Tensor:
+    """Flat (B, H*W) histories or paths as a (B, 1, H, W) float tensor on ``like``'s device."""
+    B, _, H, W = like.shape
+    out = torch.from_numpy(hist.reshape(B, 1, H, W).astype(np.float32))
+    return out.to(device=like.device, dtype=like.dtype)
 
 
 class _SparseAstarFn(torch.autograd.Function):
@@ -125,59 +161,38 @@ class _SparseAstarFn(torch.autograd.Function):
     def forward(
         ctx: Any,
         cost: torch.Tensor,
-        cost_np: np.ndarray,
-        hh: np.ndarray,
-        free: np.ndarray,
-        starts: np.ndarray,
-        goals: np.ndarray,
-        params: dict[str, Any],
+        inputs: _Inputs,
+        params: _Params,
     ) -> torch.Tensor:  # type: ignore[override]
-        from trailblazer.planning import _dastar_kernels as K
-
-        hist, parent, n_steps, states = K.search_forward(
-            cost_np,
-            hh,
-            free,
-            starts,
-            goals,
-            params["a"],
-            params["b"],
-            params["geometric"],
-            params["budget"],
-        )
-        B, H, W = cost_np.shape
-        ctx.saved = (cost_np, hh, free, starts, goals, n_steps, states[:, 2].copy(), params)
-        ctx.results = (hist, parent, n_steps, states)
-        out = torch.from_numpy(hist.reshape(B, 1, H, W).astype(np.float32))
-        return out.to(device=cost.device, dtype=cost.dtype)
+        results = _search(inputs, params)
+        ctx.saved = (inputs, results[2], results[3][:, 2].copy(), params)
+        ctx.results = results
+        return _as_histories(results[0], cost[:, None])
 
     @staticmethod
     def backward(ctx: Any, grad_hist: torch.Tensor) -> tuple[Any, ...]:  # type: ignore[override]
         from trailblazer.planning import _dastar_kernels as K
 
-        cost_np, hh, free, starts, goals, n_steps, t_last, params = ctx.saved
+        saved: tuple[_Inputs, int, np.ndarray, _Params] = ctx.saved
+        inputs, n_steps, t_last, params = saved
         G = np.ascontiguousarray(grad_hist.detach().cpu().numpy(), dtype=np.float32)
-        B, H, W = cost_np.shape
+        B, H, W = inputs[0].shape
         inv_sqrt_w = 1.0 / math.sqrt(W)
         grad_l = K.search_backward(
-            cost_np,
-            hh,
-            free,
-            starts,
-            goals,
-            params["a"],
-            params["b"],
-            params["geometric"],
+            *inputs,
+            params.a,
+            params.b,
+            params.geometric,
             n_steps,
             t_last,
             G.reshape(B, H, W),
             inv_sqrt_w,
         )
-        grad = grad_l * (-(1.0 - params["g_ratio"]) * inv_sqrt_w)
+        grad = grad_l * (-(1.0 - params.g_ratio) * inv_sqrt_w)
         g = torch.from_numpy(grad.reshape(B, H, W)).to(
             device=grad_hist.device, dtype=grad_hist.dtype
         )
-        return g, None, None, None, None, None, None
+        return g, None, None
 
 
 class DifferentiableAstar(torch.nn.Module):
@@ -260,61 +275,68 @@ class DifferentiableAstar(torch.nn.Module):
         """
         from trailblazer.planning import _dastar_kernels as K
 
-        for name, t in (
-            ("cost_maps", cost_maps),
-            ("start_maps", start_maps),
-            ("goal_maps", goal_maps),
-            ("obstacles_maps", obstacles_maps),
-        ):
-            if t.ndim != 4 or t.shape[1] != 1:
-                raise InputError(f"{name} must have shape (B, 1, H, W), got {tuple(t.shape)}")
-            if t.shape != cost_maps.shape:
-                raise InputError(
-                    f"{name} has shape {tuple(t.shape)}, cost_maps {tuple(cost_maps.shape)}"
-                )
-        B, _, H, W = cost_maps.shape
-        if B == 0 or H == 0 or W == 0:
-            raise InputError(f"empty input of shape {tuple(cost_maps.shape)}")
-        cost = cost_maps[:, 0]
-        cost_np = np.ascontiguousarray(cost.detach().cpu().numpy(), dtype=np.float32)
-        if not np.isfinite(cost_np).all():
-            raise InputError("cost_maps contains NaN or infinite values")
-        starts = _one_hot_index(start_maps.detach().cpu().numpy().reshape(B, -1), "start_maps")
-        goals = _one_hot_index(goal_maps.detach().cpu().numpy().reshape(B, -1), "goal_maps")
-        obst = obstacles_maps.detach().cpu().numpy().reshape(B, H, W)
-        free = np.ascontiguousarray(obst != 0)
-        if not ((obst == 0) | (obst == 1)).all():
-            raise InputError("obstacles_maps must be binary (1 = free, 0 = blocked)")
-        hh = np.ascontiguousarray(_heuristic_np(goals, H, W, self.tb_factor) + cost_np)
-        params = {
-            "a": np.float32(self.g_ratio),
-            "b": np.float32(1.0 - self.g_ratio),
-            "g_ratio": self.g_ratio,
-            "geometric": self.move_cost == "geometric",
-            "budget": self.budget((H, W)),
-        }
-        if torch.is_grad_enabled() and cost.requires_grad:
-            hist = _SparseAstarFn.apply(cost, cost_np, hh, free, starts, goals, params)
-            hist_np, parent, n_steps, states = hist.grad_fn.results
-        else:
-            hist_np, parent, n_steps, states = K.search_forward(
-                cost_np,
-                hh,
-                free,
-                starts,
-                goals,
-                params["a"],
-                params["b"],
-                params["geometric"],
-                params["budget"],
-            )
-            hist = torch.from_numpy(hist_np.reshape(B, 1, H, W).astype(np.float32)).to(
-                device=cost_maps.device, dtype=cost_maps.dtype
-            )
-        paths_np = K.backtrack(parent, goals, n_steps)
-        paths = torch.from_numpy(paths_np.reshape(B, 1, H, W).astype(np.float32)).to(
-            device=cost_maps.device, dtype=cost_maps.dtype
+        inputs = _search_inputs(cost_maps, start_maps, goal_maps, obstacles_maps, self.tb_factor)
+        H, W = inputs[0].shape[1:]
+        params = _Params(
+            np.float32(self.g_ratio),
+            np.float32(1.0 - self.g_ratio),
+            self.g_ratio,
+            self.move_cost == "geometric",
+            self.budget((H, W)),
         )
+        cost = cost_maps[:, 0]
+        hist: torch.Tensor
+        if torch.is_grad_enabled() and cost.requires_grad:
+            # torch's Function.apply is untyped
+            hist = _SparseAstarFn.apply(cost, inputs, params)  # type: ignore[no-untyped-call]
+            hist_np, parent, n_steps, states = hist.grad_fn.results  # type: ignore[union-attr]
+        else:
+            hist_np, parent, n_steps, states = _search(inputs, params)
+            hist = _as_histories(hist_np, cost_maps)
+        paths = _as_histories(K.backtrack(parent, inputs[4], n_steps), cost_maps)
         expansions = torch.from_numpy(hist_np.sum(-1).astype(np.int64)).to(cost_maps.device)
         success = torch.from_numpy(states[:, 1] > 0).to(cost_maps.device)
         return AstarOutput(histories=hist, paths=paths, expansions=expansions, success=success)
+
+
+def _search_inputs(
+    cost_maps: torch.Tensor,
+    start_maps: torch.Tensor,
+    goal_maps: torch.Tensor,
+    obstacles_maps: torch.Tensor,
+    tb_factor: float,
+) -> _Inputs:
+    """The kernels' inputs ``(cost, hh, free, starts, goals)`` of (B, 1, H, W) maps, checked.
+
+    Raises
+    ------
+    InputError
+        Maps of other shapes or empty, non-finite costs, start or goal maps not one-hot,
+        obstacle maps not binary.
+    """
+    for name, t in (
+        ("cost_maps", cost_maps),
+        ("start_maps", start_maps),
+        ("goal_maps", goal_maps),
+        ("obstacles_maps", obstacles_maps),
+    ):
+        if t.ndim != 4 or t.shape[1] != 1:
+            raise InputError(f"{name} must have shape (B, 1, H, W), got {tuple(t.shape)}")
+        if t.shape != cost_maps.shape:
+            raise InputError(
+                f"{name} has shape {tuple(t.shape)}, cost_maps {tuple(cost_maps.shape)}"
+            )
+    B, _, H, W = cost_maps.shape
+    if B == 0 or H == 0 or W == 0:
+        raise InputError(f"empty input of shape {tuple(cost_maps.shape)}")
+    cost_np = np.ascontiguousarray(cost_maps[:, 0].detach().cpu().numpy(), dtype=np.float32)
+    if not np.isfinite(cost_np).all():
+        raise InputError("cost_maps contains NaN or infinite values")
+    starts = _one_hot_index(start_maps.detach().cpu().numpy().reshape(B, -1), "start_maps")
+    goals = _one_hot_index(goal_maps.detach().cpu().numpy().reshape(B, -1), "goal_maps")
+    obst = obstacles_maps.detach().cpu().numpy().reshape(B, H, W)
+    free = np.ascontiguousarray(obst != 0)
+    if not ((obst == 0) | (obst == 1)).all():
+        raise InputError("obstacles_maps must be binary (1 = free, 0 = blocked)")
+    hh = np.ascontiguousarray(_heuristic_np(goals, H, W, tb_factor) + cost_np)
+    return cost_np, hh, free, starts, goals

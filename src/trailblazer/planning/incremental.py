@@ -59,9 +59,14 @@ from trailblazer.planning.search import (
     _run,
     _trace_path,
     bucket_params,
+    bucket_queue,
+    bucket_run,
     costmap_array,
     grid_cell_size,
+    padded_index,
     planned_from_cells,
+    resume,
+    target,
     world_to_cells,
 )
 from trailblazer.raster import Raster
@@ -152,7 +157,7 @@ class GlobalCostmap:
         if not np.isfinite(arr[g[0], g[1]]):
             raise InputError(f"goal at {goal} (cell row {g[0]}, col {g[1]}) is impassable")
         self.goal_cell = (int(g[0]), int(g[1]))
-        self._goal_p = (g[0] + 1) * self._wp + g[1] + 1
+        self._goal_p = padded_index(g, self._wp)
         self._field, _, _ = _run(
             self._costp,
             self._wp,
@@ -225,104 +230,44 @@ class GlobalCostmap:
         return int(changed.sum())
 
     def _repair(self, seeds: np.ndarray) -> None:
+        """Lower the field at ``seeds`` and propagate (bucket queue when it applies, else heap)."""
         if len(seeds) + 16 > self._hk.shape[0]:
             self._hk = np.empty(2 * len(seeds) + 4096)
             self._hv = np.empty(2 * len(seeds) + 4096, dtype=np.int64)
-        n = K.relax_seeds(
-            self._costp,
-            self._wp,
-            self._field,
-            seeds,
-            self._dy,
-            self._dx,
-            self._nmoves,
-            self._hk,
-            self._hv,
-        )
+        geom = (self._dy, self._dx, self._nmoves)
+        n = K.relax_seeds(self._costp, self._wp, self._field, seeds, *geom, self._hk, self._hv)
         self.last_relaxed = 0
         if n == 0:
             return
-        plan = bucket_params(self._cmin, self._cmax, self._dy, self._dx, self._nmoves, 0.0)
+        plan = bucket_params(self._cmin, self._cmax, *geom, 0.0)
         if plan is not None and self._bucket_repair(n, plan):
             return
         state = np.zeros(2, dtype=np.int64)
-        while True:
-            status, n = K.relax_field(
-                self._costp,
-                self._wp,
-                self._field,
-                self._dy,
-                self._dx,
-                self._nmoves,
-                self._hk,
-                self._hv,
-                n,
-                state,
-            )
-            if status == K.DONE:
-                break
-            self._grow()
+
+        def kernel(hk: np.ndarray, hv: np.ndarray, m: int) -> tuple[int, int]:
+            return K.relax_field(self._costp, self._wp, self._field, *geom, hk, hv, m, state)
+
+        self._hk, self._hv, _ = resume(kernel, self._hk, self._hv, n)
         self.last_relaxed = int(state[0])
 
     def _bucket_repair(self, n: int, plan: tuple[float, int, float]) -> bool:
-        """Propagate the lowered seeds with the bucket queue (exact, like Dijkstra)."""
-        inv, nb_jump, _ = plan
-        keys = self._hk[:n].copy()
-        nodes = self._hv[:n].copy()
-        kb = (keys * inv).astype(np.int64)  # the same truncation the kernel applies
-        bmin = int(kb.min())
-        nb = nb_jump + int(kb.max()) - bmin + 1
+        """Propagate the lowered seeds with the bucket queue (exact, like Dijkstra).
+
+        Returns False (nothing done) when the seeds' keys span too many buckets.
+        """
+        inv, nb_jump, h = plan
+        kb = (self._hk[:n] * inv).astype(np.int64)  # the same truncation the kernel applies
+        nb = nb_jump + int(kb.max()) - int(kb.min()) + 1
         if nb > 1 << 22:
             return False
-        slots = kb % nb
-        order = np.argsort(slots, kind="stable")
-        slots = slots[order]
-        cap = max(4096, 2 * n + 16)
-        enode = np.empty(cap, dtype=np.int64)
-        enext = np.empty(cap, dtype=np.int64)
-        enode[:n] = nodes[order]
-        enext[:n] = np.arange(1, n + 1)
-        last = np.flatnonzero(np.r_[slots[1:] != slots[:-1], True])
-        enext[last] = -1
-        first = np.r_[0, last[:-1] + 1]
-        head = np.full(nb, -1, dtype=np.int64)
-        head[slots[first]] = first
+        queue = bucket_queue(kb, self._hv[:n].copy(), nb)
         closed = np.zeros(self._costp.shape[0], dtype=np.uint8)
-        state = np.array([0, 0, bmin, -1, n, n], dtype=np.int64)
-        none = np.zeros(0, dtype=np.uint8)
-        while True:
-            status = K.bucket_search(
-                self._costp,
-                self._wp,
-                none,
-                -1,
-                0,
-                0,
-                0,
-                self._dy,
-                self._dx,
-                self._nmoves,
-                0.0,
-                inv,
-                nb,
-                self._field,
-                self._par,
-                closed,
-                head,
-                enode,
-                enext,
-                state,
-            )
-            if status == K.DONE:
-                break
-            enode = np.concatenate([enode, np.empty_like(enode)])
-            enext = np.concatenate([enext, np.empty_like(enext)])
-        self.last_relaxed = int(state[0])
+        tgt = target(np.zeros(0, dtype=np.int64), 0, self._wp, self._costp.shape[0])
+        geom = (self._dy, self._dx, self._nmoves)
+        self.last_relaxed = bucket_run(
+            self._costp, self._wp, tgt, geom, (inv, nb, h), self._field, self._par, closed, queue
+        )
         return True
-
-    def _grow(self) -> None:
-        self._hk = np.concatenate([self._hk, np.empty_like(self._hk)])
-        self._hv = np.concatenate([self._hv, np.empty_like(self._hv)])
 
     def observe(
         self,
@@ -372,7 +317,7 @@ class GlobalCostmap:
     def plan_cell(self, start: tuple[int, int]) -> PlannedPath:
         """:meth:`plan` from a ``(row, col)`` cell."""
         r, c = start
-        sp = (r + 1) * self._wp + c + 1
+        sp = padded_index(start, self._wp)
         if not self._costp[sp] < np.inf:
             raise InputError(f"start cell (row {r}, col {c}) is impassable")
         if not self._field[sp] < np.inf:
@@ -387,10 +332,10 @@ class GlobalCostmap:
         self._stamp[sp] = 2 * gen
         self._hk[0] = self._field[sp]
         self._hv[0] = sp
-        n = 1
         state = np.zeros(2, dtype=np.int64)
-        while True:
-            status, n = K.astar_field(
+
+        def kernel(hk: np.ndarray, hv: np.ndarray, m: int) -> tuple[int, int]:
+            return K.astar_field(
                 self._costp,
                 self._wp,
                 self._goal_p,
@@ -402,14 +347,13 @@ class GlobalCostmap:
                 self._par,
                 self._stamp,
                 gen,
-                self._hk,
-                self._hv,
-                n,
+                hk,
+                hv,
+                m,
                 state,
             )
-            if status == K.DONE:
-                break
-            self._grow()
+
+        self._hk, self._hv, _ = resume(kernel, self._hk, self._hv, 1)
         self.last_expanded = int(state[0])
         if not state[1]:
             raise NoPathError(f"no path from cell {start} to the goal {self.goal_cell}")

@@ -43,8 +43,11 @@ from trailblazer.planning.search import (
     costmap_array,
     grid_cell_size,
     heuristic_weight,
+    move_costs,
+    padded_index,
     path_length,
     planned_from_cells,
+    step_lengths,
     world_to_cells,
 )
 from trailblazer.raster import Raster
@@ -160,15 +163,12 @@ def cost_profile(
     -------
     ndarray of float64, shape (N, 3)
         Columns: distance from the start (length unit of ``cell_size``), cell cost, cost of the
-        moves so far (``step × mean of the two cells``; the last entry is the path cost).
+        moves so far (:func:`~trailblazer.planning.search.move_costs`; the last entry is the
+        path cost, summed in order).
     """
-    dy, dx = _cell_size(cell_size)
     c = np.asarray(cell_costs, dtype=np.float64)
-    d = np.diff(np.asarray(cells, dtype=np.float64), axis=0)
-    steps = np.hypot(d[:, 0] * dy, d[:, 1] * dx)
-    dist = np.concatenate([[0.0], np.cumsum(steps)])
-    moves = steps * 0.5 * (c[:-1] + c[1:])
-    cum = np.concatenate([[0.0], np.cumsum(moves)])
+    dist = np.concatenate([[0.0], np.cumsum(step_lengths(cells, cell_size))])
+    cum = np.concatenate([[0.0], np.cumsum(move_costs(cells, c, cell_size))])
     return np.stack([dist, c, cum], axis=1)
 
 
@@ -228,11 +228,7 @@ def plan_route(
     NoPathError
         If a leg has no path (the message names the leg).
     """
-    pts = np.asarray(waypoints, dtype=np.float64)
-    if pts.ndim != 2 or pts.shape[1] != 2:
-        raise InputError(f"waypoints must be (K, 2) coordinates, got shape {pts.shape}")
-    if len(pts) < 2:
-        raise InputError(f"a route needs at least 2 waypoints, got {len(pts)}")
+    pts = _waypoint_array(waypoints)
     check_method(method)
     names = names or [f"waypoint {i + 1}" for i in range(len(pts))]
     arr = costmap_array(costmap, band)
@@ -242,6 +238,70 @@ def plan_route(
     src = costmap.grid.crs if crs is None else crs
     wx, wy = transform_points(pts[:, 0], pts[:, 1], src, costmap.grid.crs)
     requested = np.column_stack([wx, wy])
+    snaps = _snap_waypoints(arr, costmap.grid, cells, requested, pts, names, snap_radius_m)
+    costp = _pad(arr)
+    hscale = heuristic_weight(costp, method, dy, dx, nmoves)
+    grid_paths = _plan_legs(costp, arr.shape, cells, names, (dy, dx, nmoves), hscale)
+    legs = _planned_legs(costmap.grid, grid_paths)
+    route_cells = np.concatenate([legs[0].cells] + [leg.cells[1:] for leg in legs[1:]])
+    return Route(
+        costmap.grid,
+        cells,
+        tuple(legs),
+        arr[route_cells[:, 0], route_cells[:, 1]],
+        snaps,
+        requested,
+    )
+
+
+def _waypoint_array(waypoints: npt.ArrayLike) -> np.ndarray:
+    """Waypoints as a float64 ``(K, 2)`` array, ``K >= 2``, else :class:`InputError`."""
+    pts = np.asarray(waypoints, dtype=np.float64)
+    if pts.ndim != 2 or pts.shape[1] != 2:
+        raise InputError(f"waypoints must be (K, 2) coordinates, got shape {pts.shape}")
+    if len(pts) < 2:
+        raise InputError(f"a route needs at least 2 waypoints, got {len(pts)}")
+    return pts
+
+
+def _snap_waypoints(
+    arr: np.ndarray,
+    grid: GridSpec,
+    cells: np.ndarray,
+    requested: np.ndarray,
+    pts: np.ndarray,
+    names: list[str],
+    snap_radius_m: float | None,
+) -> list[Snap]:
+    """Move waypoints on impassable cells to the nearest passable cell (in place).
+
+    Parameters
+    ----------
+    arr : ndarray, shape (H, W)
+        Costs (``inf`` = impassable).
+    grid : GridSpec
+        The costmap's grid.
+    cells : ndarray of int64, shape (K, 2)
+        Waypoint cells; snapped rows are replaced.
+    requested : ndarray of float64, shape (K, 2)
+        Waypoints in the grid's CRS; a snapped one becomes its new cell's centre.
+    pts : ndarray, shape (K, 2)
+        The waypoints as given (for messages).
+    names : list of str
+    snap_radius_m : float or None
+        Largest move; None: a waypoint on an impassable cell is an error.
+
+    Returns
+    -------
+    list of Snap
+
+    Raises
+    ------
+    InputError
+        A waypoint on an impassable cell without ``snap_radius_m`` or with no passable cell
+        within it.
+    """
+    dy, dx = grid_cell_size(grid)
     snaps: list[Snap] = []
     for i, (r, c) in enumerate(cells):
         if np.isfinite(arr[r, c]):
@@ -264,58 +324,60 @@ def plan_route(
         )
         snaps.append(Snap(i, (int(r), int(c)), to, dist))
         cells[i] = to
-        cx, cy = costmap.grid.xy(to[0], to[1])
+        cx, cy = grid.xy(to[0], to[1])
         requested[i] = (float(cx), float(cy))
-    costp = _pad(arr)
-    hscale = heuristic_weight(costp, method, dy, dx, nmoves)
-    shape = (arr.shape[0], arr.shape[1])
-    grid_paths: list[GridPath | None] = [None] * (len(cells) - 1)
-    if hscale == 0.0:
-        # Moves are symmetric, so one Dijkstra from waypoint j settles both of its legs
-        # (j-1 -> j, traced backwards, and j -> j+1): about half the searches of leg-by-leg.
-        for j in range(1, len(cells), 2):
-            targets = [t for t in (j - 1, j + 1) if t < len(cells)]
-            found = _legs_from(costp, shape, cells, j, targets, dy, dx, nmoves)
-            for t, gp in found.items():
-                leg = min(t, j)
-                if gp is None:
-                    raise NoPathError(
-                        f"leg {leg + 1} ({names[leg]} -> {names[leg + 1]}): no "
-                        f"path; {names[leg + 1]} cannot be reached from "
-                        f"{names[leg]}"
-                    )
-                grid_paths[leg] = gp
-    else:
+    return snaps
+
+
+def _no_path(names: list[str], leg: int) -> NoPathError:
+    """The error for leg ``leg`` (0-based) without a path."""
+    return NoPathError(
+        f"leg {leg + 1} ({names[leg]} -> {names[leg + 1]}): no path; "
+        f"{names[leg + 1]} cannot be reached from {names[leg]}"
+    )
+
+
+def _plan_legs(
+    costp: np.ndarray,
+    shape: tuple[int, ...],
+    cells: np.ndarray,
+    names: list[str],
+    moves: tuple[float, float, int],
+    hscale: float,
+) -> list[GridPath]:
+    """Exact paths of the legs ``cells[i] -> cells[i + 1]`` on a padded cost array.
+
+    Dijkstra (``hscale`` 0): moves are symmetric, so one search from every other waypoint ``j``
+    settles both of its legs (``j - 1 -> j``, traced backwards, and ``j -> j + 1``), about half
+    the searches of leg-by-leg. A*: one search per leg.
+
+    Raises
+    ------
+    NoPathError
+        For the first leg without a path.
+    """
+    hw = (shape[0], shape[1])
+    dy, dx, nmoves = moves
+    if hscale != 0.0:
+        out = []
         for i in range(len(cells) - 1):
             s_t = (int(cells[i, 0]), int(cells[i, 1]))
             g_t = (int(cells[i + 1, 0]), int(cells[i + 1, 1]))
             try:
-                grid_paths[i] = _padded_path(costp, shape, s_t, g_t, dy, dx, nmoves, hscale)
+                out.append(_padded_path(costp, hw, s_t, g_t, dy, dx, nmoves, hscale))
             except NoPathError:
-                raise NoPathError(
-                    f"leg {i + 1} ({names[i]} -> {names[i + 1]}): no path; "
-                    f"{names[i + 1]} cannot be reached from {names[i]}"
-                ) from None
-    legs = []
-    for i, p in enumerate(grid_paths):
-        assert p is not None
-        legs.append(planned_from_cells(costmap.grid, p.cells, p.cost, p.expanded))
-        log.info(
-            "leg %d: cost %.6g, %.1f m, %d cells settled",
-            i + 1,
-            p.cost,
-            legs[-1].length_m,
-            p.expanded,
-        )
-    route_cells = np.concatenate([legs[0].cells] + [leg.cells[1:] for leg in legs[1:]])
-    return Route(
-        costmap.grid,
-        cells,
-        tuple(legs),
-        arr[route_cells[:, 0], route_cells[:, 1]],
-        snaps,
-        requested,
-    )
+                raise _no_path(names, i) from None
+        return out
+    paths: list[GridPath | None] = [None] * (len(cells) - 1)
+    for j in range(1, len(cells), 2):
+        targets = [t for t in (j - 1, j + 1) if t < len(cells)]
+        for t, gp in _legs_from(costp, hw, cells, j, targets, dy, dx, nmoves).items():
+            leg = min(t, j)
+            if gp is None:
+                raise _no_path(names, leg)
+            paths[leg] = gp
+    assert all(p is not None for p in paths)
+    return [p for p in paths if p is not None]
 
 
 def _legs_from(
@@ -330,8 +392,8 @@ def _legs_from(
 ) -> dict[int, GridPath | None]:
     """Legs touching waypoint ``j`` from one Dijkstra rooted at it (None: unreachable)."""
     wp = shape[1] + 2
-    pad = [(int(cells[t, 0]) + 1) * wp + int(cells[t, 1]) + 1 for t in targets]
-    root = (int(cells[j, 0]) + 1) * wp + int(cells[j, 1]) + 1
+    pad = [padded_index(cells[t], wp) for t in targets]
+    root = padded_index(cells[j], wp)
     goals = np.unique(np.array(pad, dtype=np.int64))
     dist, par, expanded = _run(costp, wp, np.array([root]), goals, len(goals), dy, dx, nmoves, 0.0)
     out: dict[int, GridPath | None] = {}
@@ -343,6 +405,21 @@ def _legs_from(
         path = back[::-1].copy() if t < j else back  # legs run from lower to higher index
         out[t] = GridPath(path, float(dist[tp]), path_length(path, (dy, dx)), expanded)
     return out
+
+
+def _planned_legs(grid: GridSpec, grid_paths: list[GridPath]) -> list[PlannedPath]:
+    """The legs on the grid (world coordinates, lengths in metres), each logged."""
+    legs = []
+    for i, p in enumerate(grid_paths):
+        legs.append(planned_from_cells(grid, p.cells, p.cost, p.expanded))
+        log.info(
+            "leg %d: cost %.6g, %.1f m, %d cells settled",
+            i + 1,
+            p.cost,
+            legs[-1].length_m,
+            p.expanded,
+        )
+    return legs
 
 
 def simplify_path(
@@ -387,9 +464,7 @@ def simplify_path(
     n = len(cells)
     if n <= 2:
         return np.arange(n, dtype=np.int64)
-    dy, dx = _cell_size(cell_size)
-    d = np.diff(cells.astype(np.float64), axis=0)
-    along = np.concatenate([[0.0], np.cumsum(np.hypot(d[:, 0] * dy, d[:, 1] * dx))])
+    along = np.concatenate([[0.0], np.cumsum(step_lengths(cells, cell_size))])
     path_cost = cost[cells[:, 0], cells[:, 1]]
     keep = [0]
     i = 0

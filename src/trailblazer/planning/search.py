@@ -33,8 +33,9 @@ from __future__ import annotations
 
 import logging
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 import numpy.typing as npt
@@ -50,7 +51,10 @@ __all__ = [
     "shortest_path",
     "shortest_paths",
     "cost_to_go",
+    "step_lengths",
+    "move_costs",
     "path_length",
+    "path_cost",
     "validate_costs",
     "costmap_array",
     "grid_cell_size",
@@ -151,13 +155,253 @@ def _check_cell(arr: np.ndarray, cell: Any, what: str) -> tuple[int, int]:
     return r, c
 
 
-def path_length(cells: np.ndarray, cell_size: float | tuple[float, float] = 1.0) -> float:
-    """Geometric length of a chain of cells (sum of step lengths)."""
+def padded_index(cell: tuple[int, int] | np.ndarray, wp: int) -> int:
+    """Flat index of the cell ``(row, col)`` in a padded array of width ``wp`` (:func:`_pad`)."""
+    return (int(cell[0]) + 1) * wp + int(cell[1]) + 1
+
+
+def _goal_cells(arr: np.ndarray, goals: npt.ArrayLike) -> tuple[list[tuple[int, int]], np.ndarray]:
+    """Goal cells checked against ``arr`` and their padded indices.
+
+    Raises
+    ------
+    InputError
+        No goals, or a goal outside the grid or on an impassable cell (the message names it).
+    """
+    gs = np.asarray(goals, dtype=np.int64).reshape(-1, 2)
+    if len(gs) == 0:
+        raise InputError("no goals given")
+    checked = [_check_cell(arr, g, f"goal {i}") for i, g in enumerate(gs)]
+    wp = arr.shape[1] + 2
+    return checked, np.array([padded_index(g, wp) for g in checked], dtype=np.int64)
+
+
+def step_lengths(cells: npt.ArrayLike, cell_size: float | tuple[float, float] = 1.0) -> np.ndarray:
+    """Length of each step of a chain of cells, ``hypot(drow × dy, dcol × dx)``.
+
+    Parameters
+    ----------
+    cells : array_like of int, shape (N, 2)
+        ``(row, col)`` of each cell.
+    cell_size : float or (dy, dx)
+        Cell height and width.
+
+    Returns
+    -------
+    ndarray of float64, shape (N - 1,)
+        Empty for fewer than two cells.
+    """
     dy, dx = _cell_size(cell_size)
-    if len(cells) < 2:
+    d = np.diff(np.asarray(cells, dtype=np.float64).reshape(-1, 2), axis=0)
+    steps: np.ndarray = np.hypot(d[:, 0] * dy, d[:, 1] * dx)
+    return steps
+
+
+def move_costs(
+    cells: npt.ArrayLike, cell_costs: npt.ArrayLike, cell_size: float | tuple[float, float] = 1.0
+) -> np.ndarray:
+    """Cost of each move of a chain of cells: step length × mean of the two cells' costs.
+
+    The planner's edge cost (see the module docstring); :func:`path_cost` is its sum.
+
+    Parameters
+    ----------
+    cells : array_like of int, shape (N, 2)
+    cell_costs : array_like of float, shape (N,)
+        Cost of each cell of ``cells``.
+    cell_size : float or (dy, dx)
+
+    Returns
+    -------
+    ndarray of float64, shape (N - 1,)
+    """
+    c = np.asarray(cell_costs, dtype=np.float64)
+    moves: np.ndarray = step_lengths(cells, cell_size) * 0.5 * (c[:-1] + c[1:])
+    return moves
+
+
+def path_length(cells: npt.ArrayLike, cell_size: float | tuple[float, float] = 1.0) -> float:
+    """Geometric length of a chain of cells (sum of :func:`step_lengths`).
+
+    Examples
+    --------
+    >>> round(path_length([[0, 0], [1, 1], [1, 2]], (1.0, 2.0)), 6)
+    4.236068
+    """
+    steps = step_lengths(cells, cell_size)
+    return float(steps.sum()) if len(steps) else 0.0
+
+
+def path_cost(
+    cost: np.ndarray, cells: npt.ArrayLike, cell_size: float | tuple[float, float] = 1.0
+) -> float:
+    """Cost of a chain of cells on the costmap ``cost``: the sum of its :func:`move_costs`.
+
+    For a path the planner returns this is its ``cost`` up to rounding (the planner adds the
+    moves one by one). The torch twin, for gradients, is
+    ``(cost * training.losses.path_weight_map(cells, shape)).sum()`` (cell units).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> round(path_cost(np.ones((3, 3)), [[0, 0], [1, 1], [1, 2]], 2.0), 4)
+    4.8284
+    """
+    idx = np.asarray(cells, dtype=np.int64).reshape(-1, 2)
+    if len(idx) < 2:
         return 0.0
-    d = np.diff(np.asarray(cells, dtype=np.float64), axis=0)
-    return float(np.hypot(d[:, 0] * dy, d[:, 1] * dx).sum())
+    return float(np.sum(move_costs(idx, cost[idx[:, 0], idx[:, 1]], cell_size)))
+
+
+class Target(NamedTuple):
+    """The goal arguments of the search kernels (:func:`_kernels.search`, ``bucket_search``)."""
+
+    #: uint8 (Np,) with 1 at the goals when there are several, else empty.
+    flags: np.ndarray
+    #: Padded index of the only goal, or -1.
+    single: int
+    #: Stop once this many goals are settled (0: settle everything reachable).
+    n_goals: int
+    #: Padded row and column of the only goal (the A* heuristic's target), else 0.
+    gr: int
+    gc: int
+
+
+def target(goals: np.ndarray, n_goals: int, wp: int, npad: int) -> Target:
+    """:class:`Target` of the padded goal indices ``goals`` (none, one or several)."""
+    if len(goals) == 1:
+        single = int(goals[0])
+        gr, gc = divmod(single, wp)
+        return Target(np.zeros(0, dtype=np.uint8), single, n_goals, gr, gc)
+    flags = np.zeros(npad if len(goals) else 0, dtype=np.uint8)
+    flags[goals] = 1
+    return Target(flags, -1, n_goals, 0, 0)
+
+
+def doubled(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``a`` and ``b`` grown to twice their length (new entries uninitialised)."""
+    return np.concatenate([a, np.empty_like(a)]), np.concatenate([b, np.empty_like(b)])
+
+
+def resume(
+    kernel: Callable[[np.ndarray, np.ndarray, int], tuple[int, int]],
+    a: np.ndarray,
+    b: np.ndarray,
+    n: int,
+) -> tuple[np.ndarray, np.ndarray, int]:
+    """Call a resumable kernel until it is done, doubling its queue arrays when they fill up.
+
+    Parameters
+    ----------
+    kernel : callable ``(a, b, n) -> (status, n)``
+        One kernel call on the queue arrays ``a, b`` holding ``n`` entries; status
+        ``K.HEAP_FULL`` asks for more room (the kernel resumes where it stopped).
+    a, b : ndarray
+        Queue arrays (heap keys and nodes, or bucket entry nodes and links).
+    n : int
+        Live queue entries.
+
+    Returns
+    -------
+    a, b, n
+        The (possibly reallocated) arrays and the final queue size.
+    """
+    while True:
+        status, n = kernel(a, b, n)
+        if status == K.DONE:
+            return a, b, n
+        a, b = doubled(a, b)
+
+
+def _queue_cap(n: int) -> int:
+    """Initial queue capacity for ``n`` initial entries."""
+    return max(4096, 2 * n + 16)
+
+
+def _start_key(start: int, wp: int, tgt: Target, hscale: float, dy: float, dx: float) -> float:
+    """Queue key of a start: 0 for Dijkstra, the heuristic for A*."""
+    if hscale <= 0:
+        return 0.0
+    sr, sc = divmod(start, wp)
+    return K.heuristic(sr, sc, tgt.gr, tgt.gc, hscale, dy, dx)
+
+
+def bucket_queue(
+    buckets: np.ndarray, nodes: np.ndarray, nb: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """A bucket ring of ``nb`` slots holding ``nodes`` in their ``buckets`` (for ``bucket_search``).
+
+    Nodes of one slot keep their given order. Returns ``head, enode, enext, state``, ``state``
+    as the kernel wants it (search resumes at the lowest bucket).
+    """
+    n = len(nodes)
+    slots = buckets % nb
+    order = np.argsort(slots, kind="stable")
+    slots = slots[order]
+    cap = _queue_cap(n)
+    enode = np.empty(cap, dtype=np.int64)
+    enext = np.empty(cap, dtype=np.int64)
+    enode[:n] = nodes[order]
+    enext[:n] = np.arange(1, n + 1)
+    last = np.flatnonzero(np.r_[slots[1:] != slots[:-1], True])
+    enext[last] = -1
+    first = np.r_[0, last[:-1] + 1]
+    head = np.full(nb, -1, dtype=np.int64)
+    head[slots[first]] = first
+    state = np.array([0, 0, int(buckets.min()), -1, n, n], dtype=np.int64)
+    return head, enode, enext, state
+
+
+def bucket_run(
+    costp: np.ndarray,
+    wp: int,
+    tgt: Target,
+    moves: tuple[float, float, int],
+    plan: tuple[float, int, float],
+    dist: np.ndarray,
+    par: np.ndarray,
+    closed: np.ndarray,
+    queue: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray],
+) -> int:
+    """Run ``bucket_search`` to the end (see :func:`bucket_queue`); returns the cells settled.
+
+    ``moves`` is ``(dy, dx, nmoves)``, ``plan`` the bucket plan ``(1 / width, ring size,
+    heuristic weight)`` of :func:`bucket_params`; ``dist``, ``par`` and ``closed`` are updated.
+    """
+    inv_width, nb, hscale = plan
+    head, enode, enext, state = queue
+
+    def kernel(en: np.ndarray, ex: np.ndarray, _n: int) -> tuple[int, int]:
+        args = (*tgt, *moves, hscale, inv_width, nb, dist, par, closed, head, en, ex, state)
+        return K.bucket_search(costp, wp, *args), 0
+
+    resume(kernel, enode, enext, 0)
+    return int(state[0])
+
+
+def _heap_run(
+    costp: np.ndarray,
+    wp: int,
+    tgt: Target,
+    moves: tuple[float, float, int],
+    hscale: float,
+    starts: np.ndarray,
+    dist: np.ndarray,
+    par: np.ndarray,
+    closed: np.ndarray,
+) -> int:
+    """Dijkstra (``hscale`` 0) or A* with the binary heap from ``starts``; returns cells settled."""
+    n = len(starts)
+    hk = np.full(_queue_cap(n), _start_key(int(starts[0]), wp, tgt, hscale, *moves[:2]))
+    hv = np.empty(len(hk), dtype=np.int64)
+    hv[:n] = starts
+    state = np.zeros(2, dtype=np.int64)
+
+    def kernel(k: np.ndarray, v: np.ndarray, m: int) -> tuple[int, int]:
+        return K.search(costp, wp, *tgt, *moves, hscale, dist, par, closed, k, v, m, state)
+
+    resume(kernel, hk, hv, n)
+    return int(state[0])
 
 
 def _run(
@@ -171,109 +415,54 @@ def _run(
     nmoves: int,
     hscale: float,
 ) -> tuple[np.ndarray, np.ndarray, int]:
-    """Run one search (bucket queue when it applies, else the heap); ``dist, par, expanded``."""
+    """Run one search (bucket queue when it applies, else the heap); ``dist, par, expanded``.
+
+    Parameters
+    ----------
+    costp : ndarray of float64, shape (Np,)
+        Padded flat costs (see :mod:`trailblazer.planning._kernels`).
+    wp : int
+        Padded width.
+    starts, goals : ndarray of int64
+        Padded indices of the sources (distance 0) and of the goals (none: settle everything).
+    n_goals : int
+        Stop once this many goals are settled (0: never).
+    dy, dx : float
+        Cell size.
+    nmoves : {4, 8}
+    hscale : float
+        A* heuristic weight (one start, one goal), 0 for Dijkstra.
+
+    Returns
+    -------
+    dist : ndarray of float64, shape (Np,)
+        Cost from the nearest start (``inf`` where not reached).
+    par : ndarray of uint8, shape (Np,)
+        Parent directions (``K.NO_PARENT`` at the starts and unreached cells).
+    expanded : int
+        Cells settled.
+    """
     npad = costp.shape[0]
     dist = np.full(npad, np.inf)
     par = np.full(npad, K.NO_PARENT, dtype=np.uint8)
     closed = np.zeros(npad, dtype=np.uint8)
     starts = np.unique(starts)
-    cap = max(4096, 2 * len(starts) + 16)
-    hk = np.zeros(cap)
-    hv = np.empty(cap, dtype=np.int64)
-    gr = gc = 0
-    single = -1
-    flags = np.zeros(0, dtype=np.uint8)
-    if len(goals) == 1:
-        single = int(goals[0])
-        gr, gc = divmod(single, wp)
-    elif len(goals) > 1:
-        flags = np.zeros(npad, dtype=np.uint8)
-        flags[goals] = 1
+    tgt = target(goals, n_goals, wp, npad)
     if hscale > 0:
         assert len(goals) == 1 and len(starts) == 1
+    dist[starts] = 0.0
+    moves = (dy, dx, nmoves)
     # Dijkstra uses the bucket queue (measured ~2.5x faster than the heap on random maps). A*
     # keeps the heap: with the full heuristic and ties broken towards larger g it settles
     # little more than the path on flat maps, which a bucketed A* (weaker heuristic) cannot.
-    bucket = _bucket_plan(costp, dy, dx, nmoves, hscale) if hscale == 0 else None
-    state = np.zeros(6, dtype=np.int64)
-    dist[starts] = 0.0
-    if bucket is not None:
-        inv_width, nb, hscale = bucket
-        head = np.full(nb, -1, dtype=np.int64)
-        cap = max(4096, 2 * len(starts) + 16)
-        enode = np.empty(cap, dtype=np.int64)
-        enext = np.empty(cap, dtype=np.int64)
-        # all starts go into the bucket of their key (0 for Dijkstra; one start for A*)
-        key0 = 0.0
-        if hscale > 0:
-            sr, sc = divmod(int(starts[0]), wp)
-            key0 = hscale * K.octile(abs(sr - gr), abs(sc - gc), dy, dx)
-        b0 = int(key0 * inv_width)
-        k = len(starts)
-        enode[:k] = starts
-        enext[:k] = np.arange(1, k + 1)
-        enext[k - 1] = -1
-        head[b0 % nb] = 0
-        state[2], state[3], state[4], state[5] = b0, -1, k, k
-        while True:
-            status = K.bucket_search(
-                costp,
-                wp,
-                flags,
-                single,
-                n_goals,
-                gr,
-                gc,
-                dy,
-                dx,
-                nmoves,
-                hscale,
-                inv_width,
-                nb,
-                dist,
-                par,
-                closed,
-                head,
-                enode,
-                enext,
-                state,
-            )
-            if status == K.DONE:
-                break
-            enode = np.concatenate([enode, np.empty_like(enode)])
-            enext = np.concatenate([enext, np.empty_like(enext)])
-        return dist, par, int(state[0])
-    if hscale > 0:
-        sr, sc = divmod(int(starts[0]), wp)
-        hk[0] = hscale * K.octile(abs(sr - gr), abs(sc - gc), dy, dx)
-    hv[: len(starts)] = starts
-    n = len(starts)
-    while True:
-        status, n = K.search(
-            costp,
-            wp,
-            flags,
-            single,
-            n_goals,
-            gr,
-            gc,
-            dy,
-            dx,
-            nmoves,
-            hscale,
-            dist,
-            par,
-            closed,
-            hk,
-            hv,
-            n,
-            state,
-        )
-        if status == K.DONE:
-            break
-        hk = np.concatenate([hk, np.empty_like(hk)])
-        hv = np.concatenate([hv, np.empty_like(hv)])
-    return dist, par, int(state[0])
+    plan = _bucket_plan(costp, dy, dx, nmoves, hscale) if hscale == 0 else None
+    if plan is None:
+        return dist, par, _heap_run(costp, wp, tgt, moves, hscale, starts, dist, par, closed)
+    # all starts go into the bucket of their key (0 for Dijkstra; one start for A*)
+    key0 = _start_key(int(starts[0]), wp, tgt, plan[2], dy, dx)
+    b0 = np.full(len(starts), int(key0 * plan[0]), dtype=np.int64)
+    queue = bucket_queue(b0, starts, plan[1])
+    return dist, par, bucket_run(costp, wp, tgt, moves, plan, dist, par, closed, queue)
 
 
 #: Largest bucket ring for the bucket queue; beyond it (costs spanning > ~10^4 : 1) the heap
@@ -428,8 +617,8 @@ def _padded_path(
 ) -> GridPath:
     """One search on an already padded cost array (reused across the legs of a route)."""
     wp = shape[1] + 2
-    sp = (s[0] + 1) * wp + s[1] + 1
-    gp = (g[0] + 1) * wp + g[1] + 1
+    sp = padded_index(s, wp)
+    gp = padded_index(g, wp)
     dist, par, expanded = _run(costp, wp, np.array([sp]), np.array([gp]), 1, dy, dx, nmoves, hscale)
     if not np.isfinite(dist[gp]):
         raise NoPathError(f"no path from cell {s} to cell {g}: the goal is unreachable")
@@ -466,19 +655,12 @@ def shortest_paths(
     dy, dx = _cell_size(cell_size)
     nmoves = _nmoves(connectivity)
     s = _check_cell(arr, start, "start")
-    gs = np.asarray(goals, dtype=np.int64).reshape(-1, 2)
-    if len(gs) == 0:
-        raise InputError("no goals given")
-    checked = [_check_cell(arr, g, f"goal {i}") for i, g in enumerate(gs)]
+    checked, gp = _goal_cells(arr, goals)
     costp = _pad(arr)
     wp = arr.shape[1] + 2
-    gp = np.array([(r + 1) * wp + c + 1 for r, c in checked], dtype=np.int64)
-    sp = (s[0] + 1) * wp + s[1] + 1
+    sp = padded_index(s, wp)
     ug = np.unique(gp)
-    if len(ug) == 1:
-        dist, par, expanded = _run(costp, wp, np.array([sp]), ug, 1, dy, dx, nmoves, 0.0)
-    else:
-        dist, par, expanded = _run(costp, wp, np.array([sp]), ug, len(ug), dy, dx, nmoves, 0.0)
+    dist, par, expanded = _run(costp, wp, np.array([sp]), ug, len(ug), dy, dx, nmoves, 0.0)
     out = []
     for i, g in enumerate(gp):
         if not np.isfinite(dist[g]):
@@ -517,13 +699,9 @@ def cost_to_go(
     arr = validate_costs(cost)
     dy, dx = _cell_size(cell_size)
     nmoves = _nmoves(connectivity)
-    gs = np.asarray(goals, dtype=np.int64).reshape(-1, 2)
-    if len(gs) == 0:
-        raise InputError("no goals given")
-    checked = [_check_cell(arr, g, f"goal {i}") for i, g in enumerate(gs)]
+    _, gp = _goal_cells(arr, goals)
     costp = _pad(arr)
     wp = arr.shape[1] + 2
-    gp = np.array([(r + 1) * wp + c + 1 for r, c in checked], dtype=np.int64)
     dist, _, _ = _run(costp, wp, gp, np.zeros(0, dtype=np.int64), 0, dy, dx, nmoves, 0.0)
     return dist.reshape(arr.shape[0] + 2, wp)[1:-1, 1:-1].copy()
 

@@ -126,16 +126,16 @@ def expert_path(
 def path_cost(cost: np.ndarray, cells: np.ndarray, cell_size_m: float = 1.0) -> float:
     """Cost of a cell path: sum of step length × mean of the two cells' costs.
 
+    The planner's rule, :func:`trailblazer.planning.search.path_cost`, under this module's
+    name (``cell_size_m`` for the simulator's square cells).
+
     >>> c = np.ones((3, 3))
     >>> round(path_cost(c, np.array([[0, 0], [1, 1], [1, 2]]), 2.0), 4)
     4.8284
     """
-    cells = np.asarray(cells, dtype=np.int64)
-    if len(cells) < 2:
-        return 0.0
-    v = cost[cells[:, 0], cells[:, 1]].astype(np.float64)
-    step = np.hypot(*np.diff(cells, axis=0).T.astype(np.float64)) * cell_size_m
-    return float(np.sum(step * 0.5 * (v[1:] + v[:-1])))
+    from trailblazer.planning.search import path_cost as planner_path_cost
+
+    return planner_path_cost(cost, cells, cell_size_m)
 
 
 def path_map(shape: tuple[int, int], cells: np.ndarray) -> np.ndarray:

@@ -24,6 +24,8 @@ import numpy as np
 from scipy import ndimage
 from skimage.morphology import reconstruction
 
+from trailblazer.planning._kernels import heap_pop, heap_push
+
 __all__ = ["drainage", "fill_depressions", "flow_accumulation", "water_bodies"]
 
 
@@ -50,50 +52,9 @@ def fill_depressions(z: np.ndarray) -> np.ndarray:
 
 # Priority-flood with an epsilon gradient and D8 accumulation are written by hand:
 # they are sequential passes (a heap, then a topological order) that no installed
-# library provides. The flood visits cells in ascending filled elevation, so its
-# reverse is a topological order of the drainage.
-@numba.njit(cache=True)
-def _heap_push(
-    hk: np.ndarray, hv: np.ndarray, size: int, key: float, node: int
-) -> int:  # pragma: no cover
-    """Push ``(key, node)`` on the binary min-heap ``hk``/``hv`` of ``size``; the new size."""
-    i = size
-    while i > 0:
-        p = (i - 1) >> 1
-        if hk[p] <= key:
-            break
-        hk[i] = hk[p]
-        hv[i] = hv[p]
-        i = p
-    hk[i] = key
-    hv[i] = node
-    return size + 1
-
-
-@numba.njit(cache=True)
-def _heap_pop(hk: np.ndarray, hv: np.ndarray, size: int) -> int:  # pragma: no cover
-    """Remove the root of the binary min-heap ``hk``/``hv`` of ``size``; the new size."""
-    size -= 1
-    if size > 0:
-        key = hk[size]
-        node = hv[size]
-        i = 0
-        while True:
-            ch = 2 * i + 1
-            if ch >= size:
-                break
-            if ch + 1 < size and hk[ch + 1] < hk[ch]:
-                ch += 1
-            if hk[ch] >= key:
-                break
-            hk[i] = hk[ch]
-            hv[i] = hv[ch]
-            i = ch
-        hk[i] = key
-        hv[i] = node
-    return size
-
-
+# library provides. The heap is the planner's (trailblazer.planning._kernels, inlined:
+# clear this module's numba cache after editing it). The flood visits cells in
+# ascending filled elevation, so its reverse is a topological order of the drainage.
 @numba.njit(cache=True)
 def _priority_flood(z: np.ndarray, eps: float) -> tuple[np.ndarray, np.ndarray]:  # pragma: no cover
     h, w = z.shape
@@ -111,12 +72,12 @@ def _priority_flood(z: np.ndarray, eps: float) -> tuple[np.ndarray, np.ndarray]:
         if r == 0 or c == 0 or r == h - 1 or c == w - 1:
             seen[u] = True
             filled[u] = zf[u]
-            size = _heap_push(hk, hv, size, zf[u], u)
+            size = heap_push(hk, hv, size, zf[u], u)
     k = 0
     while size > 0:
         u = hv[0]
         base = hk[0]
-        size = _heap_pop(hk, hv, size)
+        size = heap_pop(hk, hv, size)
         order[k] = u
         k += 1
         r = u // w
@@ -133,7 +94,7 @@ def _priority_flood(z: np.ndarray, eps: float) -> tuple[np.ndarray, np.ndarray]:
                 seen[v] = True
                 fv = max(zf[v], base + eps)
                 filled[v] = fv
-                size = _heap_push(hk, hv, size, fv, v)
+                size = heap_push(hk, hv, size, fv, v)
     return filled.reshape(h, w), order
 
 

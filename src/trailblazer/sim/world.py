@@ -22,7 +22,6 @@ True
 
 from __future__ import annotations
 
-import contextlib
 import logging
 import signal
 from collections.abc import Callable, Sequence
@@ -303,27 +302,33 @@ def generate_instance(
     raise NoPathError(f"world {index} of seed {seed}: no start/goal pair in {max_tries} worlds")
 
 
+#: In a worker process: the parent's stop flag (a ``multiprocessing.Event``), else None.
+_STOP: Any = None
+
+
 def _chunk(args: tuple[int, Sequence[int], SimConfig]) -> list[SimInstance]:
+    """Generate a chunk of instances; in a worker, stop early once the parent says so."""
     seed, indices, cfg = args
-    return [generate_instance(seed, index=i, config=cfg) for i in indices]
+    out = []
+    for i in indices:
+        if _STOP is not None and _STOP.is_set():
+            break
+        out.append(generate_instance(seed, index=i, config=cfg))
+    return out
 
 
-def _worker_signals() -> None:
-    """Workers leave Ctrl-C and SIGTERM to the parent, which stops them and cleans up.
+def _worker_init(stop: Any) -> None:
+    """Workers leave Ctrl-C and SIGTERM to the parent, and watch its stop flag.
 
-    A worker killed by a signal while it holds the pool's task-queue lock would make
-    ``Pool.terminate`` wait forever; ignoring both here and killing the workers from the
-    parent (:func:`_kill_workers`) avoids that.
+    On an interrupt the parent sets the flag and closes the pool: each worker finishes
+    the world it is on, skips the rest, and exits through the pool's normal shutdown.
+    Killing workers instead could leave the pool's task-queue lock held by a dead process,
+    and ``Pool.terminate`` would then wait for it forever.
     """
+    global _STOP
+    _STOP = stop
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
-
-
-def _kill_workers(pool: Any) -> None:
-    """SIGKILL every worker of a ``multiprocessing`` pool (they ignore SIGINT and SIGTERM)."""
-    for proc in getattr(pool, "_pool", ()):  # the pool's worker processes (CPython)
-        with contextlib.suppress(OSError, AttributeError):
-            proc.kill()
 
 
 def generate_instances(
@@ -367,13 +372,17 @@ def generate_instances(
     import multiprocessing as mp
 
     ctx = mp.get_context("fork")
-    with ctx.Pool(workers, initializer=_worker_signals) as pool:
-        try:
-            for part in pool.imap(_chunk, tasks):
-                out.extend(part)
-                if progress:
-                    progress(len(part))
-        except BaseException:
-            _kill_workers(pool)
-            raise
+    stop = ctx.Event()
+    pool = ctx.Pool(workers, initializer=_worker_init, initargs=(stop,))
+    try:
+        for part in pool.imap(_chunk, tasks):
+            out.extend(part)
+            if progress:
+                progress(len(part))
+    except BaseException:
+        stop.set()
+        raise
+    finally:
+        pool.close()
+        pool.join()
     return out

@@ -44,6 +44,9 @@ def path_weight_map(cells: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
 
     A move from ``a`` to ``b`` costs ``|b − a| · (cost[a] + cost[b]) / 2`` (in
     cell units), so every cell gets half the length of each step that touches it.
+    ``(cost * w).sum()`` on a tensor is the torch twin (with a gradient) of
+    :func:`trailblazer.planning.search.path_cost` with ``cell_size=1``; the steps are
+    :func:`~trailblazer.planning.search.step_lengths`.
 
     Parameters
     ----------
@@ -60,11 +63,13 @@ def path_weight_map(cells: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
     >>> path_weight_map(np.array([[0, 0], [0, 1], [1, 2]]), (2, 3)).round(3).tolist()
     [[0.5, 1.207, 0.0], [0.0, 0.0, 0.707]]
     """
+    from trailblazer.planning.search import step_lengths
+
     cells = np.asarray(cells, dtype=np.int64)
     w = np.zeros(shape, dtype=np.float64)
     if len(cells) < 2:
         return w
-    half = 0.5 * np.hypot(*np.diff(cells, axis=0).T)
+    half = 0.5 * step_lengths(cells, 1.0)
     np.add.at(w, (cells[:-1, 0], cells[:-1, 1]), half)
     np.add.at(w, (cells[1:, 0], cells[1:, 1]), half)
     return w
