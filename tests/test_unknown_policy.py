@@ -148,3 +148,55 @@ def test_site_config_unknown_cost(tmp_path: Path) -> None:
     for bad in ("0", "-1", "nan"):
         with pytest.raises(ConfigError, match="unknown_cost"):
             parse_site_config(base + f"unknown_cost = {bad}\n", tmp_path / "site.toml")
+
+
+def _small_costmap(tmp_path: Path, values: np.ndarray) -> tuple[Path, Path]:
+    from trailblazer.grid import GridSpec
+
+    g = GridSpec.from_bounds(
+        (600000, 5000000, 600000 + 2 * 40, 5000000 + 2 * 20), 2.0, "EPSG:32632"
+    )
+    costmap = tmp_path / "c.tif"
+    write_raster(Raster(values.astype(np.float32)[np.newaxis], g, ("cost",)), costmap)
+    xs, ys = g.xy(np.array([10, 10]), np.array([2, 37]))
+    wps = tmp_path / "wp.csv"
+    wps.write_text("x,y\n" + "".join(f"{x},{y}\n" for x, y in zip(xs, ys, strict=True)))
+    return costmap, wps
+
+
+@pytest.mark.parametrize(
+    ("values", "extra", "message"),
+    [
+        (np.zeros((20, 40)), [], "cost 0"),
+        (np.ones((20, 40)), ["--snap", "-5"], "snap radius"),
+        (np.ones((20, 40)), ["--snap", "nan"], "snap radius"),
+        (np.ones((20, 40)), ["--unknown-cost", "-1"], "unknown cells"),
+    ],
+)
+def test_plan_refuses(
+    tmp_path: Path,
+    capsys: pytest.CaptureFixture[str],
+    values: np.ndarray,
+    extra: list[str],
+    message: str,
+) -> None:
+    """An all-zero costmap once gave a 107 km zig-zag for 1.85 km; bad radii went unchecked."""
+    costmap, wps = _small_costmap(tmp_path, values)
+    out = tmp_path / "r.geojson"
+    rc = main(["plan", "--costmap", str(costmap), "--waypoints", str(wps), "-o", str(out), *extra])
+    err = capsys.readouterr().err
+    assert rc == 2, err
+    assert message in err and "Traceback" not in err
+    assert not out.exists()
+
+
+def test_plan_unknown_cost_prices_nan_cells(tmp_path: Path) -> None:
+    values = np.ones((20, 40))
+    values[:, 15:25] = np.nan  # a band of no-data across the whole map
+    costmap, wps = _small_costmap(tmp_path, values)
+    out = tmp_path / "r.geojson"
+    argv = ["plan", "--costmap", str(costmap), "--waypoints", str(wps), "-o", str(out)]
+    assert main(argv) == 3  # no path: no-data is impassable by default
+    assert main([*argv, "--unknown-cost", "4"]) == 0
+    route = parse_route(read_route_geojson(out))
+    assert route.cost > 0

@@ -51,6 +51,13 @@ def plan_cmd(
             help="Also write sparse vehicle waypoints about this far apart.",
         ),
     ] = None,
+    unknown_cost: Annotated[
+        float | None,
+        typer.Option(
+            "--unknown-cost",
+            help="Cost of the costmap's no-data cells (default: impassable).",
+        ),
+    ] = None,
     overwrite: Annotated[
         bool, typer.Option("--overwrite", help="Replace an existing output.")
     ] = False,
@@ -75,6 +82,7 @@ def plan_cmd(
         connectivity=connectivity,
         method=method,
         names=wp.names,
+        unknown_cost=unknown_cost,
     )
     vehicle = route.simplified(raster, simplify, band=band) if simplify else None
     write_route_geojson(

@@ -21,6 +21,7 @@ Examples
 from __future__ import annotations
 
 import logging
+import math
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -40,6 +41,7 @@ from trailblazer.planning.search import (
     _run,
     _trace_path,
     check_method,
+    cost_band,
     costmap_array,
     grid_cell_size,
     heuristic_weight,
@@ -51,6 +53,7 @@ from trailblazer.planning.search import (
     world_to_cells,
 )
 from trailblazer.raster import Raster
+from trailblazer.semantic import apply_unknown_policy
 
 __all__ = ["Route", "Snap", "plan_route", "snap_cell", "simplify_path", "cost_profile"]
 
@@ -204,6 +207,7 @@ def plan_route(
     connectivity: int = 8,
     method: str = "auto",
     names: list[str] | None = None,
+    unknown_cost: float | None = None,
 ) -> Route:
     """Plan a route through ``waypoints`` (exact minimum cost per leg).
 
@@ -220,18 +224,24 @@ def plan_route(
         Search method (all exact), see :func:`~trailblazer.planning.search.shortest_path`.
     names : list of str, optional
         Waypoint names for messages (default ``"waypoint 1"``, ... counting from 1).
+    unknown_cost : float, optional
+        Cost of the costmap's no-data (NaN) cells; None (default): impassable, the policy of
+        :func:`trailblazer.semantic.apply_unknown_policy`.
 
     Raises
     ------
     InputError
-        Fewer than two waypoints, a waypoint outside the costmap or on an impassable cell.
+        Fewer than two waypoints, a waypoint outside the costmap or on an impassable cell,
+        a negative or NaN ``snap_radius_m``, a bad ``unknown_cost``, or passable cells of
+        cost 0 (every path through them would cost nothing, so the route would be arbitrary).
     NoPathError
         If a leg has no path (the message names the leg).
     """
     pts = _waypoint_array(waypoints)
     check_method(method)
     names = names or [f"waypoint {i + 1}" for i in range(len(pts))]
-    arr = costmap_array(costmap, band)
+    arr = _checked_costs(costmap, band, unknown_cost)
+    _check_snap_radius(snap_radius_m)
     dy, dx = grid_cell_size(costmap.grid)
     nmoves = _nmoves(connectivity)
     cells = world_to_cells(costmap.grid, pts, crs, names=names)
@@ -252,6 +262,35 @@ def plan_route(
         snaps,
         requested,
     )
+
+
+def _checked_costs(costmap: Raster, band: str | None, unknown_cost: float | None) -> np.ndarray:
+    """The cost band with the no-data policy applied; refuse passable cells of cost 0."""
+    arr = costmap_array(costmap, band)  # no-data (NaN, nodata) -> inf: impassable
+    if unknown_cost is not None:
+        unknown = ~costmap.valid_mask(cost_band(costmap, band))
+        try:
+            arr = apply_unknown_policy(arr, unknown, unknown_cost)
+        except ValueError as exc:
+            raise InputError(str(exc)) from None
+    zero = arr == 0
+    if zero.any():
+        r, c = np.argwhere(zero)[0]
+        raise InputError(
+            f"the costmap has {int(zero.sum())} cell(s) of cost 0 (e.g. row {r}, col {c}): a path "
+            "through them costs nothing, so the route there would be arbitrary; costs must be "
+            "positive (a Trailblazer costmap is; for another tool's costmap add a base cost)"
+        )
+    return arr
+
+
+def _check_snap_radius(radius_m: float | None) -> None:
+    """Refuse a snapping radius that is negative or not a number."""
+    if radius_m is not None and not (math.isfinite(radius_m) and radius_m >= 0):
+        raise InputError(
+            f"snap radius {radius_m!r}: must be a distance in metres >= 0 (or none: waypoints "
+            "on impassable cells are an error)"
+        )
 
 
 def _waypoint_array(waypoints: npt.ArrayLike) -> np.ndarray:

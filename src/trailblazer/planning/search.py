@@ -56,6 +56,7 @@ __all__ = [
     "path_length",
     "path_cost",
     "validate_costs",
+    "cost_band",
     "costmap_array",
     "grid_cell_size",
     "world_to_cells",
@@ -735,6 +736,23 @@ class PlannedPath:
     expanded: int
 
 
+def cost_band(costmap: Raster, band: str | None = None) -> str:
+    """The name of a costmap's cost band: ``band``, its only band, or its band ``cost``.
+
+    Raises
+    ------
+    InputError
+        If the raster has several bands, none named ``cost``, and ``band`` is None.
+    """
+    if band is not None:
+        return band
+    if costmap.count == 1:
+        return costmap.band_names[0]
+    if "cost" in costmap.band_names:
+        return "cost"
+    raise InputError(f"costmap has {costmap.count} bands {costmap.band_names}: name the cost band")
+
+
 def costmap_array(costmap: Raster, band: str | None = None) -> np.ndarray:
     """The cost band of a costmap as float64, nodata -> ``inf``, checked.
 
@@ -743,16 +761,7 @@ def costmap_array(costmap: Raster, band: str | None = None) -> np.ndarray:
     InputError
         If the raster has several bands and none is named, or has negative costs.
     """
-    if band is None:
-        if costmap.count != 1:
-            if "cost" in costmap.band_names:
-                band = "cost"
-            else:
-                raise InputError(
-                    f"costmap has {costmap.count} bands {costmap.band_names}: name the cost band"
-                )
-        else:
-            band = costmap.band_names[0]
+    band = cost_band(costmap, band)
     arr = np.array(costmap.band(band), dtype=np.float64)
     invalid = ~costmap.valid_mask(band)
     arr[invalid] = np.inf
