@@ -35,6 +35,7 @@ def costmap(
     overwrite: bool = typer.Option(False, "--overwrite"),
 ) -> None:
     """Predict a costmap on the features' grid (inf = impassable)."""
+    from trailblazer.errors import BandError, InputFileError
     from trailblazer.io.atomic import check_output
     from trailblazer.io.geotiff import read_raster, write_raster
     from trailblazer.models.predict import predict_costmap
@@ -44,15 +45,17 @@ def costmap(
     # The whole stack, read as the site pipeline's costmap stage reads it: the model picks its
     # bands, and the intensity stand-in sees the roads/tracks/paths bands.
     stack = read_raster(features)
-    write_raster(
-        predict_costmap(
+    try:
+        costmap = predict_costmap(
             stack,
             model,
             tile=tile,
             overlap=overlap,
             keep_lethal=keep_lethal,
             unknown_cost=unknown_cost,
-        ),
-        output,
-        overwrite=overwrite,
-    )
+        )
+    except BandError as exc:
+        raise InputFileError(
+            features, f"not a feature stack ({exc.args[0]}): make one with trailblazer features"
+        ) from None
+    write_raster(costmap, output, overwrite=overwrite)

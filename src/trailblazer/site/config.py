@@ -192,6 +192,8 @@ class _Reader:
 
     def file(self, section: str, key: str, value: str, must_exist: bool = True) -> Path:
         """The absolute path of ``value`` (relative to the config's folder)."""
+        if "\0" in value or not value.strip():
+            raise self.err(section, key, f"{value!r} is not a file name")
         f = (self.path.parent / value).resolve() if not Path(value).is_absolute() else Path(value)
         if must_exist and not f.exists():
             raise self.err(section, key, f"file not found: {f}")

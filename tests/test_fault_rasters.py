@@ -1,0 +1,163 @@
+"""Fault suite for the raster readers (imagery, GeoTIFF stacks and costmaps) and the site config.
+
+Damaged files — truncated at random offsets, bytes flipped, wrong extensions, empty, extreme
+values — either read or raise a :class:`~trailblazer.errors.TrailblazerError` naming the file;
+never another exception, never a hang. Through the CLI the same files exit 2 without a traceback.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from trailblazer.cli.main import main
+from trailblazer.errors import TrailblazerError
+from trailblazer.grid import GridSpec
+from trailblazer.io.geotiff import read_raster, write_raster
+from trailblazer.io.imagery import image_info, read_image
+from trailblazer.raster import Raster
+from trailblazer.site.config import parse_site_config
+
+pytestmark = pytest.mark.fault
+
+GRID = GridSpec.from_bounds((600000, 5000000, 600000 + 2 * 48, 5000000 + 2 * 40), 2.0, "EPSG:32632")
+
+
+@pytest.fixture(scope="module")
+def files(tmp_path_factory: pytest.TempPathFactory) -> dict[str, bytes]:
+    """A small RGB image and a small costmap, as GeoTIFF bytes."""
+    folder = tmp_path_factory.mktemp("rasters")
+    rng = np.random.default_rng(0)
+    rgb = Raster(rng.integers(0, 255, (3, 40, 48)).astype(np.uint8), GRID, ("red", "green", "blue"))
+    cost = Raster(rng.uniform(1, 10, (1, 40, 48)).astype(np.float32), GRID, ("cost",))
+    out = {}
+    for name, raster in (("image.tif", rgb), ("costmap.tif", cost)):
+        out[name] = write_raster(raster, folder / name).read_bytes()
+    return out
+
+
+def _readers() -> dict[str, Callable[[Path], Any]]:
+    return {
+        "image.tif": lambda p: (image_info(p), read_image(p)),
+        "costmap.tif": lambda p: read_raster(p, masked_to_nan=True),
+    }
+
+
+def _check(reader: Callable[[Path], Any], path: Path, no_hang: Any) -> str:
+    with no_hang():
+        try:
+            reader(path)
+        except TrailblazerError as exc:
+            assert str(path) in str(exc) or path.name in str(exc), exc
+            return "refused"
+    return "read"
+
+
+@settings(settings.get_profile("fault"), max_examples=60)
+@given(data=st.data())
+@pytest.mark.parametrize("name", ["image.tif", "costmap.tif"])
+def test_truncated(
+    name: str, data: st.DataObject, files: dict[str, bytes], tmp_path: Path, no_hang: Any
+) -> None:
+    raw = files[name]
+    cut = data.draw(st.integers(0, len(raw) - 1))
+    path = tmp_path / name
+    path.write_bytes(raw[:cut])
+    _check(_readers()[name], path, no_hang)
+
+
+@settings(settings.get_profile("fault"), max_examples=120)
+@given(data=st.data())
+@pytest.mark.parametrize("name", ["image.tif", "costmap.tif"])
+def test_bit_flips(
+    name: str, data: st.DataObject, files: dict[str, bytes], tmp_path: Path, no_hang: Any
+) -> None:
+    raw = bytearray(files[name])
+    head = data.draw(st.booleans())  # the header and tags, or anywhere
+    span = min(len(raw), 512) if head else len(raw)
+    for _ in range(data.draw(st.integers(1, 8))):
+        i = data.draw(st.integers(0, span - 1))
+        raw[i] ^= 1 << data.draw(st.integers(0, 7))
+    path = tmp_path / name
+    path.write_bytes(bytes(raw))
+    _check(_readers()[name], path, no_hang)
+
+
+@pytest.mark.parametrize("name", ["image.tif", "costmap.tif"])
+@pytest.mark.parametrize(
+    "content", [b"", b"not a raster at all\n", b"\x89PNG\r\n\x1a\n" + b"\0" * 64, b"II*\0" * 4]
+)
+def test_not_rasters(name: str, content: bytes, tmp_path: Path, no_hang: Any) -> None:
+    path = tmp_path / name
+    path.write_bytes(content)
+    assert _check(_readers()[name], path, no_hang) == "refused"
+
+
+def test_missing_and_folder(tmp_path: Path, no_hang: Any) -> None:
+    for reader in _readers().values():
+        assert _check(reader, tmp_path / "missing.tif", no_hang) == "refused"
+        (tmp_path / "dir.tif").mkdir(exist_ok=True)
+        assert _check(reader, tmp_path / "dir.tif", no_hang) == "refused"
+
+
+@pytest.mark.parametrize("value", [np.nan, np.inf, -np.inf, -1.0, 3.4e38])
+def test_extreme_costs_through_plan(
+    value: float, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Extreme cost values: a route, or exit 2/3 with one line; never a traceback."""
+    cost = np.full((40, 48), 2.0, np.float32)
+    cost[10:30, 20:28] = value
+    write_raster(Raster(cost[np.newaxis], GRID, ("cost",)), tmp_path / "c.tif")
+    xs, ys = GRID.xy(np.array([20, 20]), np.array([2, 45]))
+    wps = tmp_path / "wp.csv"
+    wps.write_text("x,y\n" + "".join(f"{x},{y}\n" for x, y in zip(xs, ys, strict=True)))
+    argv = ["plan", "--costmap", str(tmp_path / "c.tif"), "--waypoints", str(wps)]
+    rc = main([*argv, "-o", str(tmp_path / "r.geojson")])
+    err = capsys.readouterr().err
+    assert rc in (0, 2, 3), err
+    assert "Traceback" not in err
+    assert (rc == 0) == (tmp_path / "r.geojson").exists()
+
+
+@pytest.mark.parametrize("name", ["image.tif", "costmap.tif"])
+def test_wrong_extension_through_cli(
+    name: str, files: dict[str, bytes], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """A feature stack that is really an image, or a costmap given as features."""
+    path = tmp_path / "stack.tif"
+    path.write_bytes(files[name])
+    rc = main(["costmap", "-f", str(path), "-o", str(tmp_path / "out.tif")])
+    err = capsys.readouterr().err
+    assert rc == 2, err
+    assert "Traceback" not in err and "stack.tif" in err
+
+
+@settings(settings.get_profile("fault"), max_examples=150)
+@given(
+    text=st.one_of(
+        st.text(max_size=300),
+        st.binary(max_size=300).map(lambda b: b.decode("latin-1")),
+        st.sampled_from(
+            [
+                '[site]\nresolution = "30"\n',
+                "[site]\nresolution = 1e400\n",
+                "[site]\nresolution = 30\n[route]\nwaypoints = [[1e400, 2]]\n",
+                "[site]\n" + "a = [" * 5000 + "]" * 5000,
+                '[site]\nresolution = 30\n[inputs]\ndem = ["\\u0000"]\n',
+            ]
+        ),
+    )
+)
+def test_site_config_text(text: str, tmp_path_factory: pytest.TempPathFactory) -> None:
+    """Any text as a site.toml: a config, or a ConfigError naming the file."""
+    path = tmp_path_factory.getbasetemp() / "site.toml"
+    try:
+        parse_site_config(text, path)
+    except TrailblazerError as exc:
+        assert "site.toml" in str(exc)
