@@ -70,3 +70,19 @@ def test_features_output_name_checked(tmp_path: Path, capsys: pytest.CaptureFixt
     assert rc == 2
     assert "name it *.tif or *.tiff" in capsys.readouterr().err
     assert not out.exists()
+
+
+def test_inference_too_large_refused_up_front(
+    demo_stack: Path,
+    tmp_path: Path,
+    monkeypatch: pytest.MonkeyPatch,
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    import trailblazer.resources as res
+
+    monkeypatch.setattr(res, "available_memory_bytes", lambda: 2**20)  # 1 MiB left
+    out = tmp_path / "c.tif"
+    assert main(["costmap", "-f", str(demo_stack), "-o", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "costmap inference in tiles of 512" in err and "--tile" in err
+    assert not out.exists()

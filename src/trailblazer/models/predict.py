@@ -13,6 +13,7 @@ from trailblazer.errors import InputError, ModelFileError
 from trailblazer.features.normalize import NETWORK_BANDS
 from trailblazer.models.files import load_costmap_model, resolve_model
 from trailblazer.raster import Raster
+from trailblazer.resources import check_memory
 from trailblazer.semantic import SemanticClass as S
 from trailblazer.semantic import apply_unknown_policy
 from trailblazer.sim.vehicle import Surface
@@ -20,6 +21,7 @@ from trailblazer.sim.vehicle import Surface
 __all__ = [
     "check_network_costs",
     "expected_intensity",
+    "inference_memory_bytes",
     "predict_costmap",
     "unknown_mask",
 ]
@@ -132,11 +134,32 @@ def predict_costmap(
         )
         inputs = inputs.with_band("intensity", expected_intensity(stack))
     max_slope = None if keep_lethal else doc["max_slope_deg"]
+    check_memory(
+        inference_memory_bytes(stack.shape, tile, overlap),
+        f"costmap inference in tiles of {tile} cells (+{overlap} overlap) on a "
+        f"{stack.shape[0]} × {stack.shape[1]} grid",
+        "use a smaller --tile (the default 512 needs about 0.4 GiB)",
+    )
     cost = network_costs(net, norm, inputs, tile=tile, overlap=overlap, device=device)
     check_network_costs(cost, np.isfinite(stack.band("semantic")), path)
     _price_unknown(cost, stack, unknown_cost)
     out: Raster = mark_impassable(cost, inputs, lethal=lethal, max_slope_deg=max_slope)
     return out
+
+
+#: Peak memory of the network per cell of a tile (float32 activations), bytes; measured
+#: about 780 here with the shipped model (``ru_maxrss`` around one pass).
+_NETWORK_BYTES_PER_CELL = 1024
+#: Memory per cell of the whole grid during inference (inputs, costs, masks), bytes.
+_GRID_BYTES_PER_CELL = 64
+
+
+def inference_memory_bytes(shape: tuple[int, int], tile: int, overlap: int) -> float:
+    """Rough peak memory of :func:`predict_costmap` on a grid of ``shape``, bytes."""
+    rows, cols = shape
+    th = min(tile, rows) + 2 * overlap
+    tw = min(tile, cols) + 2 * overlap
+    return float(th) * tw * _NETWORK_BYTES_PER_CELL + float(rows) * cols * _GRID_BYTES_PER_CELL
 
 
 def _price_unknown(cost: np.ndarray, stack: Raster, unknown_cost: float | None) -> None:
