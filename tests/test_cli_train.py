@@ -13,50 +13,18 @@ import torch
 from trailblazer.cli.main import main
 
 
+def _sim_generate(out: Path, count: int, seed: int, *more: str) -> None:
+    """``trailblazer sim generate`` of COUNT 24-cell worlds into OUT, one worker."""
+    argv = ["sim", "generate", "--count", str(count), "--size", "24", "--seed", str(seed)]
+    assert main([*argv, "-o", str(out), "--workers", "1", *more]) == 0
+
+
 @pytest.fixture(scope="module")
 def sim_dirs(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
     root = tmp_path_factory.mktemp("sim")
     train, test = root / "train", root / "test"
-    assert (
-        main(
-            [
-                "sim",
-                "generate",
-                "--count",
-                "12",
-                "--size",
-                "24",
-                "--seed",
-                "0",
-                "-o",
-                str(train),
-                "--workers",
-                "1",
-                "--shard-size",
-                "5",
-            ]
-        )
-        == 0
-    )
-    assert (
-        main(
-            [
-                "sim",
-                "generate",
-                "--count",
-                "4",
-                "--size",
-                "24",
-                "--seed",
-                "1",
-                "-o",
-                str(test),
-                "--workers",
-                "1",
-            ]
-        )
-        == 0
-    )
+    _sim_generate(train, 12, 0, "--shard-size", "5")
+    _sim_generate(test, 4, 1)
     return train, test
 
 

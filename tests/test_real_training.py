@@ -231,13 +231,26 @@ def _osm_site(tmp_path: Path) -> Path:
     return p
 
 
+def _save_net(path: Path, net: Any, config: dict[str, Any] | None = None, **extra: Any) -> Path:
+    """Save `net` as a model file of the site tests (its own config unless `config` is given)."""
+    from trailblazer.models.files import save_model_file
+
+    return save_model_file(
+        path,
+        net.state_dict(),
+        config=net.config.to_dict() if config is None else config,
+        normalization={"kind": "FeatureNormalization"},
+        lethal_semantic=[2, 4, 5],
+        **extra,
+    )
+
+
 @pytest.fixture(scope="module")
 def site_files(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     import torch
 
     from trailblazer.io.geotiff import write_raster
     from trailblazer.models.costmap_net import CostmapNet, ReleasedMSFCN
-    from trailblazer.models.files import save_model_file
     from trailblazer.stack import FeatureInputs, build_feature_stack
 
     d = tmp_path_factory.mktemp("site")
@@ -250,14 +263,7 @@ def site_files(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     site = write_raster(stack, d / "site.tif")
     torch.manual_seed(0)
     net = CostmapNet()
-    init = save_model_file(
-        d / "init.pt",
-        net.state_dict(),
-        config=net.config.to_dict(),
-        normalization={"kind": "FeatureNormalization"},
-        lethal_semantic=[2, 4, 5],
-        metadata={"commit": "test"},
-    )
+    init = _save_net(d / "init.pt", net, metadata={"commit": "test"})
     rel = ReleasedMSFCN()
     released = d / "released.pth"
     torch.save({"epoch": 1, "model_state_dict": rel.state_dict()}, released)
@@ -392,27 +398,15 @@ def _foreign_init(d: Path) -> tuple[Path, Path]:
     import torch
 
     from trailblazer.models.costmap_net import CostmapNet, CostmapNetConfig
-    from trailblazer.models.files import save_model_file
 
     torch.manual_seed(0)
     other = CostmapNet(CostmapNetConfig(attention_kernel=3))
-    foreign = save_model_file(
-        d / "foreign.pt",
-        other.state_dict(),
-        config=CostmapNetConfig().to_dict(),  # says kernel 7: the weights do not fit
-        normalization={"kind": "FeatureNormalization"},
-        lethal_semantic=[2, 4, 5],
-        overwrite=True,
+    # the config says kernel 7: the weights do not fit
+    foreign = _save_net(
+        d / "foreign.pt", other, config=CostmapNetConfig().to_dict(), overwrite=True
     )
     six = CostmapNet(CostmapNetConfig(in_channels=6))
-    six_layers = save_model_file(
-        d / "six_layers.pt",
-        six.state_dict(),
-        config=six.config.to_dict(),
-        normalization={"kind": "FeatureNormalization"},
-        lethal_semantic=[2, 4, 5],
-        overwrite=True,
-    )
+    six_layers = _save_net(d / "six_layers.pt", six, overwrite=True)
     return foreign, six_layers
 
 

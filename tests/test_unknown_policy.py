@@ -77,15 +77,15 @@ def _waypoints(path: Path, stack: Raster, void: tuple[slice, slice], inside: boo
     return path
 
 
-def test_costmap_and_plan_route_around_a_void(void_stack: tuple[Path, Any], tmp_path: Path) -> None:
-    path, void = void_stack
-    stack = read_raster(path)
+def _costmap_and_plan(
+    path: Path, stack: Raster, void: tuple[slice, slice], tmp_path: Path, route: Path, inside: bool
+) -> int:
+    """Build the costmap of the stack at `path`, then plan between `_waypoints`; the exit code."""
     costmap = tmp_path / "costmap.tif"
     assert main(["costmap", "-f", str(path), "-o", str(costmap)]) == 0
-    wps = _waypoints(tmp_path / "wp.csv", stack, void, inside=False)
-    route = tmp_path / "route.geojson"
+    wps = _waypoints(tmp_path / "wp.csv", stack, void, inside=inside)
     crs = stack.grid.crs.to_string()
-    rc = main(
+    return main(
         [
             "plan",
             "--costmap",
@@ -98,6 +98,13 @@ def test_costmap_and_plan_route_around_a_void(void_stack: tuple[Path, Any], tmp_
             str(route),
         ]
     )
+
+
+def test_costmap_and_plan_route_around_a_void(void_stack: tuple[Path, Any], tmp_path: Path) -> None:
+    path, void = void_stack
+    stack = read_raster(path)
+    route = tmp_path / "route.geojson"
+    rc = _costmap_and_plan(path, stack, void, tmp_path, route, inside=False)
     assert rc == 0
     geom = parse_route(read_route_geojson(route))
     x, y = transform_points(geom.lon, geom.lat, "EPSG:4326", stack.grid.crs)
@@ -116,24 +123,7 @@ def test_waypoint_in_a_void_is_not_accepted_as_is(
 ) -> None:
     path, void = void_stack
     stack = read_raster(path)
-    costmap = tmp_path / "costmap.tif"
-    assert main(["costmap", "-f", str(path), "-o", str(costmap)]) == 0
-    wps = _waypoints(tmp_path / "wp.csv", stack, void, inside=True)
-    route = tmp_path / "route.geojson"
-    crs = stack.grid.crs.to_string()
-    rc = main(
-        [
-            "plan",
-            "--costmap",
-            str(costmap),
-            "--waypoints",
-            str(wps),
-            "--waypoints-crs",
-            crs,
-            "-o",
-            str(route),
-        ]
-    )
+    rc = _costmap_and_plan(path, stack, void, tmp_path, tmp_path / "route.geojson", inside=True)
     err = capsys.readouterr().err
     assert rc in (2, 3), err  # refused, or snapped off only within --snap (none given)
     assert "Traceback" not in err

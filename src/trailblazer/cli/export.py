@@ -20,6 +20,9 @@ export_app = typer.Typer(
 app.add_typer(export_app, name="export")
 
 _OVERWRITE = typer.Option(False, "--overwrite", help="Replace existing outputs.")
+_COSTMAP = typer.Argument(..., help="Costmap GeoTIFF.")
+_ROUTE = typer.Option(None, "--route", help="Route GeoJSON.")
+_PICTURE_TITLE = typer.Option(None, "--title", help="Picture title.")
 _BAND = typer.Option("cost", "--band", help="Cost band of the costmap GeoTIFF.")
 _MODE = typer.Option(
     "raw",
@@ -107,7 +110,7 @@ def _echo(paths: Any) -> None:
 
 @export_app.command("cog")
 def cog_cmd(
-    costmap: Path = typer.Argument(..., help="Costmap GeoTIFF."),
+    costmap: Path = _COSTMAP,
     output: Path = typer.Option(..., "-o", "--output", help="Cloud-Optimised GeoTIFF to write."),
     band: str = _BAND,
     overwrite: bool = _OVERWRITE,
@@ -159,7 +162,7 @@ def route_cmd(
 
 @export_app.command("nav2")
 def nav2_cmd(
-    costmap: Path = typer.Argument(..., help="Costmap GeoTIFF."),
+    costmap: Path = _COSTMAP,
     output: Path = typer.Option(..., "-o", "--output", help="map YAML to write (image beside)."),
     mode: str = _MODE,
     cost_range: tuple[float, float] | None = _COST_RANGE,
@@ -188,7 +191,7 @@ def nav2_cmd(
 
 @export_app.command("occupancy")
 def occupancy_cmd(
-    costmap: Path = typer.Argument(..., help="Costmap GeoTIFF."),
+    costmap: Path = _COSTMAP,
     output: Path = typer.Option(..., "-o", "--output", help="JSON file to write."),
     cost_range: tuple[float, float] | None = _COST_RANGE,
     lethal_cost: float | None = _LETHAL,
@@ -217,7 +220,7 @@ def occupancy_cmd(
 
 @export_app.command("figure")
 def figure_cmd(
-    costmap: Path = typer.Argument(..., help="Costmap GeoTIFF."),
+    costmap: Path = _COSTMAP,
     output: Path = typer.Option(..., "-o", "--output", help="Picture to write (.png, .pdf, .svg)."),
     route: Path | None = typer.Option(None, "--route", help="Route GeoJSON to draw."),
     stack: Path | None = typer.Option(
@@ -226,7 +229,7 @@ def figure_cmd(
     image: Path | None = typer.Option(
         None, "--image", help="RGB imagery as the background instead of the hillshade."
     ),
-    title: str | None = typer.Option(None, "--title", help="Picture title."),
+    title: str | None = _PICTURE_TITLE,
     band: str = _BAND,
     overwrite: bool = _OVERWRITE,
 ) -> None:
@@ -255,7 +258,7 @@ def figure_cmd(
 def curves_cmd(
     log_csv: Path = typer.Argument(..., help="Training log CSV (epoch, train_loss, val_loss)."),
     output: Path = typer.Option(..., "-o", "--output", help="Picture to write."),
-    title: str | None = typer.Option(None, "--title", help="Picture title."),
+    title: str | None = _PICTURE_TITLE,
     overwrite: bool = _OVERWRITE,
 ) -> None:
     """Draw training curves from a training log."""
@@ -266,9 +269,9 @@ def curves_cmd(
 
 @export_app.command("html")
 def html_cmd(
-    costmap: Path = typer.Argument(..., help="Costmap GeoTIFF."),
+    costmap: Path = _COSTMAP,
     output: Path = typer.Option(..., "-o", "--output", help="HTML page to write."),
-    route: Path | None = typer.Option(None, "--route", help="Route GeoJSON."),
+    route: Path | None = _ROUTE,
     stack: Path | None = typer.Option(
         None, "--stack", help="Feature stack GeoTIFF (hillshade and semantic layers)."
     ),
@@ -302,9 +305,9 @@ def html_cmd(
 
 @export_app.command("all")
 def all_cmd(
-    costmap: Path = typer.Argument(..., help="Costmap GeoTIFF."),
+    costmap: Path = _COSTMAP,
     out_dir: Path = typer.Option(..., "-o", "--output", help="Folder to write into (created)."),
-    route: Path | None = typer.Option(None, "--route", help="Route GeoJSON."),
+    route: Path | None = _ROUTE,
     stack: Path | None = typer.Option(None, "--stack", help="Feature stack GeoTIFF."),
     image: Path | None = typer.Option(None, "--image", help="RGB imagery."),
     crs: str | None = typer.Option(

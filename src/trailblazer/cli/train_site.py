@@ -40,18 +40,19 @@ Demos = Annotated[
 ]
 
 
+def _demo_tags(default: str) -> Any:
+    """The ``--demo-tags`` option of both commands; `default` says what it falls back to."""
+    return typer.Option(
+        "--demo-tags", help=f"OSM ways used as demonstrations ({default}); OSM --demos only."
+    )
+
+
 @app.command("train-site")
 def train_site(
     output: ModelOutput,
     site: SiteStack,
     demos: Demos,
-    demo_tags: Annotated[
-        str | None,
-        typer.Option(
-            "--demo-tags",
-            help="OSM ways used as demonstrations (default highway=track,path); OSM --demos only.",
-        ),
-    ] = None,
+    demo_tags: Annotated[str | None, _demo_tags("default highway=track,path")] = None,
     init: Annotated[
         str | None,
         typer.Option("--init", help="Model to fine-tune: shipped name or file (default: sim)."),
@@ -101,13 +102,7 @@ def eval_site(
     output: ReportOutput,
     site: SiteStack,
     demos: Demos,
-    demo_tags: Annotated[
-        str | None,
-        typer.Option(
-            "--demo-tags",
-            help="OSM ways used as demonstrations (default: the model's); OSM --demos only.",
-        ),
-    ] = None,
+    demo_tags: Annotated[str | None, _demo_tags("default: the model's")] = None,
     model: ModelRef = None,
     split: Annotated[
         str, typer.Option("--split", help="Held-out blocks to evaluate: test, val, train or all.")

@@ -26,9 +26,6 @@ drives); work arrays are stamped with a generation counter, so a plan costs noth
 
 Examples
 --------
->>> import numpy as np
->>> from trailblazer.grid import GridSpec
->>> from trailblazer.raster import Raster
 >>> g = GridSpec.from_bounds((0, 0, 50, 30), 10, "EPSG:32632")
 >>> gm = GlobalCostmap(Raster(np.ones((3, 5)), g, ("cost",)), goal=(45, 15))
 >>> round(gm.plan((5, 15)).cost, 6)

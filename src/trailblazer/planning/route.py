@@ -8,9 +8,6 @@ path they replace.
 
 Examples
 --------
->>> import numpy as np
->>> from trailblazer.grid import GridSpec
->>> from trailblazer.raster import Raster
 >>> g = GridSpec.from_bounds((0, 0, 50, 30), 10, "EPSG:32632")
 >>> cm = Raster(np.ones((3, 5)), g, ("cost",))
 >>> r = plan_route(cm, [(5, 25), (45, 25), (45, 5)])
