@@ -247,7 +247,7 @@ def test_features_interrupted_at_random_points_then_rerun(tmp_path: Path) -> Non
             assert out.read_bytes() == ref.read_bytes()
             out.write_bytes(b"previous stack")
             continue
-        assert proc.returncode == 130, err
+        assert proc.returncode in (130, -signal.SIGINT), err  # -2: CPython re-raises at exit
         assert "Traceback" not in err
         assert out.read_bytes() == b"previous stack"
         assert [p.name for p in out.parent.iterdir()] == ["stack.tif"]

@@ -1,5 +1,5 @@
 import sys
 
-from trailblazer.cli.main import main
+from trailblazer.cli.entry import main
 
 sys.exit(main())
