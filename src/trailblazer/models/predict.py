@@ -13,7 +13,7 @@ from trailblazer.errors import InputError, ModelFileError
 from trailblazer.features.normalize import NETWORK_BANDS
 from trailblazer.models.files import load_costmap_model, resolve_model
 from trailblazer.raster import Raster
-from trailblazer.resources import check_memory
+from trailblazer.resources import check_memory, format_bytes
 from trailblazer.semantic import SemanticClass as S
 from trailblazer.semantic import apply_unknown_policy
 from trailblazer.sim.vehicle import Surface
@@ -116,6 +116,7 @@ def predict_costmap(
     """
     from trailblazer.models.costmap_net import mark_impassable, network_costs
 
+    _check_inference_memory(stack.shape, tile, overlap)
     path = resolve_model(model)
     net, norm, doc = load_costmap_model(path, device=str(device))
     channels = int(doc["config"]["in_channels"])
@@ -134,12 +135,6 @@ def predict_costmap(
         )
         inputs = inputs.with_band("intensity", expected_intensity(stack))
     max_slope = None if keep_lethal else doc["max_slope_deg"]
-    check_memory(
-        inference_memory_bytes(stack.shape, tile, overlap),
-        f"costmap inference in tiles of {tile} cells (+{overlap} overlap) on a "
-        f"{stack.shape[0]} × {stack.shape[1]} grid",
-        "use a smaller --tile (the default 512 needs about 0.4 GiB)",
-    )
     cost = network_costs(net, norm, inputs, tile=tile, overlap=overlap, device=device)
     check_network_costs(cost, np.isfinite(stack.band("semantic")), path)
     _price_unknown(cost, stack, unknown_cost)
@@ -160,6 +155,17 @@ def inference_memory_bytes(shape: tuple[int, int], tile: int, overlap: int) -> f
     th = min(tile, rows) + 2 * overlap
     tw = min(tile, cols) + 2 * overlap
     return float(th) * tw * _NETWORK_BYTES_PER_CELL + float(rows) * cols * _GRID_BYTES_PER_CELL
+
+
+def _check_inference_memory(shape: tuple[int, int], tile: int, overlap: int) -> None:
+    """Refuse, before the model is loaded, inference whose tiles would not fit in memory."""
+    default_tile = format_bytes(inference_memory_bytes((512, 512), 512, 32))
+    check_memory(
+        inference_memory_bytes(shape, tile, overlap),
+        f"costmap inference in tiles of {tile} cells (+{overlap} overlap) on a "
+        f"{shape[0]} × {shape[1]} grid",
+        f"use a smaller --tile (a 512-cell tile needs about {default_tile})",
+    )
 
 
 def _price_unknown(cost: np.ndarray, stack: Raster, unknown_cost: float | None) -> None:
