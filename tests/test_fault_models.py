@@ -363,8 +363,23 @@ BAD_FIELDS: dict[str, dict[str, Any]] = {
     "slope-range": {"max_slope_deg": 400.0},
     "slope-nan": {"max_slope_deg": float("nan")},
     "metadata-list": {"metadata": ["x"]},
+    "bands-text": {"bands": "semantic,height,slope,intensity"},
+    "bands-unknown": {"bands": ["semantic", "height", "slope", "elevation"]},
+    "bands-count": {"bands": ["red", "green", "blue"]},
+    "bands-twice": {"bands": ["red", "red", "green", "blue"]},
+    "bands-empty": {"bands": []},
+    "bands-ints": {"bands": [0, 1, 2, 3]},
+    "bands-none": {"bands": None},
+    "bands-path": {"bands": ["../../etc/passwd", "height", "slope", "intensity"]},
+    "cell-str": {"cell_size_m": "2"},
+    "cell-zero": {"cell_size_m": 0.0},
+    "cell-negative": {"cell_size_m": -0.5},
+    "cell-nan": {"cell_size_m": float("nan")},
+    "cell-inf": {"cell_size_m": float("inf")},
+    "cell-bool": {"cell_size_m": True},
+    "cell-list": {"cell_size_m": [2.0]},
     "version-str": {"version": "1"},
-    "version-new": {"version": 2},
+    "version-new": {"version": mf.MODEL_VERSION + 1},
     "unknown-field": {"code": "print(1)"},
     "format": {"format": "trailblazer-costmap-model-v9"},
     "no-config": {"config": None},
@@ -397,6 +412,29 @@ def test_model_files(base: dict[str, Path], tmp_path: Path, capfd: pytest.Captur
         line = expect_cli_refusal(_costmap_argv(base, path, out), capfd, name)
         assert str(path) in line, (name, line)
         assert not out.exists() and not marker.exists()
+
+
+def test_model_reading_bands_the_stack_lacks(
+    base: dict[str, Path], tmp_path: Path, capfd: pytest.CaptureFixture[str]
+) -> None:
+    """A good model file whose bands the stack has not: refused, naming them and the fix."""
+    torch.manual_seed(0)
+    cfg = CostmapNetConfig(in_channels=4)
+    bands = ["red", "green", "blue", "nir"]
+    path = mf.save_model_file(
+        tmp_path / "rgbn.pt",
+        CostmapNet(cfg).state_dict(),
+        config=cfg.to_dict(),
+        normalization=FeatureNormalization().to_dict(),
+        lethal_semantic=[2, 4, 5],
+        bands=bands,
+        cell_size_m=0.6,
+    )
+    out = tmp_path / "c.tif"
+    line = expect_cli_refusal(_costmap_argv(base, path, out), capfd, "rgbn")
+    assert f"{base['features']}: the model {path} reads the bands red, green, blue, nir" in line
+    assert "lacks red, green, blue, nir" in line and "--image PHOTO" in line
+    assert "RGB + NIR" in line and not out.exists()
 
 
 def test_model_file_refusal_is_one_plain_sentence(tmp_path: Path) -> None:

@@ -13,6 +13,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+import rasterio
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -104,6 +105,78 @@ def test_missing_and_folder(tmp_path: Path, no_hang: Any) -> None:
         assert _check(reader, tmp_path / "missing.tif", no_hang) == "refused"
         (tmp_path / "dir.tif").mkdir(exist_ok=True)
         assert _check(reader, tmp_path / "dir.tif", no_hang) == "refused"
+
+
+def _features_from_image(image: Path, out: Path, capsys: pytest.CaptureFixture[str]) -> int:
+    """``trailblazer features --image IMAGE`` on GRID: exit 0, or 2 with one line naming it."""
+    bounds = [str(v) for v in GRID.bounds]
+    argv = ["features", "--image", str(image), "--resolution", "4", "--crs", "EPSG:32632"]
+    rc = main([*argv, "--bounds", *bounds, "-o", str(out)])
+    err = capsys.readouterr().err
+    assert rc in (0, 2) and "Traceback" not in err, err
+    if rc == 2:
+        lines = [ln for ln in err.splitlines() if ln.startswith("trailblazer: error: ")]
+        assert len(lines) == 1 and image.name in lines[0], err
+    assert (rc == 0) == out.exists()
+    return rc
+
+
+@settings(settings.get_profile("fault"), max_examples=40)
+@given(data=st.data())
+def test_damaged_image_through_features(
+    data: st.DataObject,
+    files: dict[str, bytes],
+    tmp_path: Path,
+    no_hang: Any,
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    """A truncated or bit-flipped image as --image: a stack with 0-1 reflectance, or refused."""
+    raw = bytearray(files["image.tif"])
+    if data.draw(st.booleans()):
+        raw = raw[: data.draw(st.integers(0, len(raw) - 1))]
+    else:
+        for _ in range(data.draw(st.integers(1, 8))):
+            raw[data.draw(st.integers(0, len(raw) - 1))] ^= 1 << data.draw(st.integers(0, 7))
+    image, out = tmp_path / "image.tif", tmp_path / "stack.tif"
+    image.write_bytes(bytes(raw))
+    out.unlink(missing_ok=True)
+    with no_hang():
+        if _features_from_image(image, out, capsys) == 0:
+            stack = read_raster(out)
+            for band in stack.band_names[12:]:
+                v = stack.band(band)[np.isfinite(stack.band(band))]
+                assert v.size == 0 or (v.min() >= 0 and v.max() <= 1), band
+
+
+@pytest.mark.parametrize(
+    ("dtype", "values", "outcome"),
+    [
+        ("int16", (-5, 300), "refused"),
+        ("int32", (0, 70000), "refused"),
+        ("float64", (np.nan, np.inf, -np.inf, -3.0, 1e300), "read"),
+        ("float32", (np.nan, 0.5), "read"),
+        ("uint16", (0, 65535), "read"),
+    ],
+)
+def test_image_data_types_through_features(
+    dtype: str,
+    values: tuple[float, ...],
+    outcome: str,
+    tmp_path: Path,
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    """Data types without a fixed reflectance scale are refused; extreme floats clip to 0-1."""
+    pixels = np.resize(np.array(values, dtype=dtype), (3, 40, 48))
+    image = tmp_path / "odd.tif"
+    profile = {"crs": "EPSG:32632", "transform": GRID.transform, "driver": "GTiff"}
+    with rasterio.open(image, "w", count=3, height=40, width=48, dtype=dtype, **profile) as ds:
+        ds.write(pixels)
+    rc = _features_from_image(image, tmp_path / "stack.tif", capsys)
+    assert rc == (2 if outcome == "refused" else 0)
+    if rc == 0:
+        v = np.stack([read_raster(tmp_path / "stack.tif").band(b) for b in ("red", "blue")])
+        v = v[np.isfinite(v)]  # inf beside -inf averages to NaN: no data
+        assert v.size == 0 or (v.min() >= 0 and v.max() <= 1)
 
 
 @pytest.mark.parametrize("value", [np.nan, np.inf, -np.inf, -1.0, 3.4e38])

@@ -405,8 +405,13 @@ def _foreign_init(d: Path) -> tuple[Path, Path]:
     foreign = _save_net(
         d / "foreign.pt", other, config=CostmapNetConfig().to_dict(), overwrite=True
     )
+    # a version-1 file (no bands: it reads the four terrain bands) of a 6-layer network;
+    # save_model_file refuses to write one
     six = CostmapNet(CostmapNetConfig(in_channels=6))
-    six_layers = _save_net(d / "six_layers.pt", six, overwrite=True)
+    six_layers = d / "six_layers.pt"
+    doc = {"format": "trailblazer-costmap-model", "version": 1, "state_dict": six.state_dict()}
+    doc |= {"config": six.config.to_dict(), "normalization": {"kind": "FeatureNormalization"}}
+    torch.save(doc, six_layers)
     return foreign, six_layers
 
 

@@ -22,6 +22,18 @@ density      LiDAR points per m² (0 without LiDAR)
 valid        1 where height and slope are known
 ============ =====================================================================
 
+With an image (``FeatureInputs.image``) the reflectance bands follow:
+``red, green, blue`` and ``nir`` when the image has a fourth band
+(:data:`~trailblazer.features.reflectance.IMAGERY_BANDS`), area-averaged onto the
+grid and scaled to 0–1 by the fixed rule of the image's data type
+(:mod:`trailblazer.features.reflectance`: uint8 / 255, uint16 / 65535, float as
+reflectance). A stack without an image has exactly the twelve bands above.
+
+Without DEM or LiDAR (imagery or OSM alone) height, slope and intensity are NaN:
+nothing is invented for them, and the tag ``not_measured`` lists them
+(:data:`~trailblazer.features.normalize.NOT_MEASURED_TAG`), so a model that reads
+them is refused and one that does not runs.
+
 The stack is float32 with NaN as nodata, so it round-trips through GeoTIFF
 without loss. Tags record each source's vertical datum and surface kind, the
 semantic source and the grid; combining sources with different vertical datums
@@ -45,7 +57,9 @@ from typing import Any
 import numpy as np
 from pyproj import CRS
 
-from trailblazer.errors import CRSError, InputError, NoOverlapError, ResourceError
+from trailblazer.errors import CRSError, InputError, InputFileError, NoOverlapError, ResourceError
+from trailblazer.features.normalize import NOT_MEASURED_TAG
+from trailblazer.features.reflectance import IMAGERY_BANDS, reflectance_rule, to_reflectance
 from trailblazer.features.semantic_grid import compose_semantic, rasterize_osm
 from trailblazer.features.terrain import slope_degrees
 from trailblazer.grid import (
@@ -90,6 +104,9 @@ _WGS84 = "EPSG:4326"
 #: float32 copy, LiDAR accumulators, slope in float64). tracemalloc measured 145
 #: (SRTM + OSM, 2.3 M cells) and 184 (four LiDAR tiles + a DEM, 4.3 M cells).
 _PEAK_BYTES_PER_CELL = 200
+#: Extra peak bytes per cell and imagery band: the warped float32 band, its reflectance
+#: copy and its float32 copy in the stacked array.
+_IMAGE_BYTES_PER_CELL_BAND = 12
 #: Share of the available memory a stack may plan to use.
 _MEMORY_SHARE = 0.8
 
@@ -110,7 +127,8 @@ class FeatureInputs:
         DEMs (GeoTIFF, SRTM ``.hgt``/``.hgt.zip``); fill height and slope where
         there is no LiDAR.
     image : path, optional
-        Georeferenced RGB(+NIR) image (used with ``segmenter``).
+        Georeferenced RGB(+NIR) image: its reflectance bands are added to the stack
+        (and it is segmented into the land cover with ``segmenter``).
     osm : path, optional
         OpenStreetMap extract (``.osm``, ``.osm.gz``, ``.osm.bz2``, ``.osm.pbf``).
     osm_classes : path, optional
@@ -242,7 +260,7 @@ def site_grid(
         grid = GridSpec.from_bounds(bounds, resolution, crs, bounds_crs=bcrs)
     else:
         grid = _grid_of_inputs(inputs, resolution, crs)
-    _check_memory(grid)
+    _check_memory(grid, len(IMAGERY_BANDS) if inputs.image is not None else 0)
     return grid
 
 
@@ -316,8 +334,8 @@ def _crs_label(crs: CRS) -> str:
     return f"EPSG:{code} ({crs.name})" if code is not None else repr(crs.name)
 
 
-def _check_memory(grid: GridSpec) -> None:
-    """Refuse a grid whose stack would not fit in the memory available.
+def _check_memory(grid: GridSpec, image_bands: int = 0) -> None:
+    """Refuse a grid whose stack (with up to ``image_bands`` imagery bands) would not fit.
 
     Raises
     ------
@@ -326,16 +344,17 @@ def _check_memory(grid: GridSpec) -> None:
     """
     rows, cols = grid.shape
     cells = rows * cols
-    peak = cells * _PEAK_BYTES_PER_CELL
+    peak = cells * (_PEAK_BYTES_PER_CELL + image_bands * _IMAGE_BYTES_PER_CELL_BAND)
     avail = available_memory_bytes()
     if avail is None or peak <= avail * _MEMORY_SHARE:
         return
-    stack = cells * len(FEATURE_BANDS) * np.dtype(np.float32).itemsize
+    nbands = len(FEATURE_BANDS) + image_bands
+    stack = cells * nbands * np.dtype(np.float32).itemsize
     res = grid.cell_size_m[0]
     fits = _round_up(res * math.sqrt(peak / (avail * _MEMORY_SHARE)))
     raise ResourceError(
         f"the grid of {rows:,} × {cols:,} cells at {res:g} m is too large: its "
-        f"{len(FEATURE_BANDS)} float32 stack bands need {format_bytes(stack)} (about "
+        f"{nbands} float32 stack bands need {format_bytes(stack)} (about "
         f"{format_bytes(peak)} while they are built), but {format_bytes(avail)} of memory is "
         f"available; use a coarser --resolution (about {fits:g} m fits) or a smaller area "
         f"(--bounds)"
@@ -557,6 +576,52 @@ def _segmented_landcover(segmenter: PathLike, image_path: PathLike, grid: GridSp
     return seg_arr
 
 
+def _imagery_layers(
+    image_path: PathLike, grid: GridSpec, tags: dict[str, str]
+) -> dict[str, np.ndarray]:
+    """The reflectance bands of an image on ``grid``, and tag their source and scale.
+
+    Parameters
+    ----------
+    image_path : path
+        Georeferenced RGB(+NIR) image.
+    grid : GridSpec
+        The stack's grid, shape ``(rows, cols)``.
+    tags : dict of str to str
+        Gets ``imagery_source``, ``imagery_bands`` and ``imagery_scale``.
+
+    Returns
+    -------
+    dict of str to ndarray of float32, shape (rows, cols)
+        ``red, green, blue`` (and ``nir``) in 0–1, area-averaged; NaN where the image has
+        no data (outside it, its nodata or transparent pixels).
+
+    Raises
+    ------
+    InputFileError
+        If the image lacks a red, green or blue band, or its data type has no fixed scale.
+    NoOverlapError
+        If the image misses the grid.
+    """
+    info = image_info(image_path)
+    rule = reflectance_rule(info.dtype, image_path)  # refuse a data type before reading
+    names = [b for b in IMAGERY_BANDS if b in info.band_names]
+    if not {"red", "green", "blue"} <= set(names):
+        raise InputFileError(
+            image_path,
+            f"needs red, green and blue bands for the stack's reflectance bands, but its "
+            f"bands are {', '.join(info.band_names)}; give an RGB or RGB + NIR image",
+        )
+    image = read_image(image_path, grid=grid, bands=names, resampling="average")
+    refl = to_reflectance(image.data, info.dtype, source=image_path)
+    tags.update(
+        imagery_source=Path(image_path).name,
+        imagery_bands=",".join(names),
+        imagery_scale=f"{info.dtype}: {rule}, area-averaged",
+    )
+    return {b: refl[i] for i, b in enumerate(names)}
+
+
 def _semantic_layers(
     inputs: FeatureInputs, grid: GridSpec, tags: dict[str, str]
 ) -> tuple[np.ndarray, np.ndarray, dict[str, np.ndarray]]:
@@ -648,7 +713,7 @@ def build_feature_stack(
     Returns
     -------
     Raster
-        ``FEATURE_BANDS`` as float32, nodata NaN.
+        ``FEATURE_BANDS`` (then the imagery bands, with an image) as float32, nodata NaN.
 
     Raises
     ------
@@ -670,6 +735,9 @@ def build_feature_stack(
     valid = (np.isfinite(elev.height) & np.isfinite(elev.slope)).astype(np.float32)
     if not valid.any() and (inputs.lidar or inputs.dem):
         raise _no_valid_cells(inputs, grid, elev, tags)
+    if not (inputs.lidar or inputs.dem):
+        tags[NOT_MEASURED_TAG] = "height,slope,intensity"
+    imagery = _imagery_layers(inputs.image, grid, tags) if inputs.image is not None else {}
     semantic, landcover, masks = _semantic_layers(inputs, grid, tags)
     layers = {
         "semantic": semantic.astype(np.float32),
@@ -680,7 +748,9 @@ def build_feature_stack(
         **masks,
         "density": elev.density,
         "valid": valid,
+        **imagery,
     }
-    data = np.stack([layers[b] for b in FEATURE_BANDS]).astype(np.float32)
+    names = (*FEATURE_BANDS, *imagery)
+    data = np.stack([layers[b] for b in names]).astype(np.float32)
     tags.update(inputs.extra_tags)
-    return Raster(data, grid, FEATURE_BANDS, float("nan"), tags)
+    return Raster(data, grid, names, float("nan"), tags)

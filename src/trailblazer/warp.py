@@ -47,7 +47,9 @@ from trailblazer.raster import Raster
 __all__ = [
     "GDAL_TOLERANCE",
     "RESAMPLING",
+    "change_resolution",
     "reproject_raster",
+    "resampling_for",
     "resampling_method",
     "to_rasterio_crs",
 ]
@@ -273,3 +275,60 @@ def _warp(
             ) as vrt,
         ):
             vrt.read(out=dst)
+
+
+def resampling_for(src_cell_m: float, dst_cell_m: float, *, categorical: bool = False) -> str:
+    """The one rule for moving a layer between cell sizes: the resampling to use.
+
+    To coarser cells a cell takes the area average of the finer cells it covers
+    (``"average"``; class codes take their most frequent code, ``"mode"``, since an
+    average of codes is no code). To finer or equal cells a value is interpolated
+    bilinearly (``"bilinear"``; class codes take the nearest cell's code,
+    ``"nearest"``).
+
+    Parameters
+    ----------
+    src_cell_m, dst_cell_m : float
+        Cell sizes in metres of the source and the destination.
+    categorical : bool
+        The layer holds class codes (e.g. ``semantic``), not measurements.
+
+    Examples
+    --------
+    >>> resampling_for(1.0, 4.0), resampling_for(4.0, 1.0)
+    ('average', 'bilinear')
+    >>> resampling_for(1.0, 4.0, categorical=True), resampling_for(4.0, 1.0, categorical=True)
+    ('mode', 'nearest')
+    """
+    if dst_cell_m > src_cell_m:
+        return "mode" if categorical else "average"
+    return "nearest" if categorical else "bilinear"
+
+
+def change_resolution(
+    raster: Raster, grid: GridSpec, *, categorical: tuple[str, ...] = ()
+) -> Raster:
+    """``raster`` on ``grid`` (another cell size), each band by :func:`resampling_for`.
+
+    Parameters
+    ----------
+    raster : Raster
+        Source, shape ``(bands, rows, cols)``, on a projected grid.
+    grid : GridSpec
+        Destination grid (same area, other cells, e.g. ``raster.grid.scaled(k)``).
+    categorical : tuple of str
+        Bands holding class codes.
+
+    Returns
+    -------
+    Raster
+        float32 (NaN nodata) on ``grid``, the band names and tags of ``raster``.
+    """
+    src = sum(raster.grid.cell_size_m) / 2.0
+    dst = sum(grid.cell_size_m) / 2.0
+    bands = []
+    for name in raster.band_names:
+        method = resampling_for(src, dst, categorical=name in categorical)
+        one = Raster(raster.band(name)[np.newaxis], raster.grid, (name,), raster.nodata)
+        bands.append(reproject_raster(one, grid, method).data[0].astype(np.float32))
+    return Raster(np.stack(bands), grid, raster.band_names, float("nan"), raster.tags)

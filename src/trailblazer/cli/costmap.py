@@ -12,7 +12,10 @@ from trailblazer.cli.app import GEOTIFF_SUFFIXES, app, check_suffix
 @app.command("costmap")
 def costmap(
     features: Path = typer.Option(
-        ..., "--features", "-f", help="Feature stack GeoTIFF (semantic, height, slope, intensity)."
+        ...,
+        "--features",
+        "-f",
+        help="Feature stack GeoTIFF (trailblazer features) with the bands the model reads.",
     ),
     output: Path = typer.Option(..., "--output", "-o", help="Costmap GeoTIFF to write."),
     model: str = typer.Option(
@@ -34,7 +37,12 @@ def costmap(
     ),
     overwrite: bool = typer.Option(False, "--overwrite"),
 ) -> None:
-    """Predict a costmap on the features' grid (inf = impassable)."""
+    """Predict a costmap on the features' grid (inf = impassable).
+
+    The model reads the stack bands its file names (default model: semantic, height,
+    slope, intensity); a model trained at another cell size gets its inputs resampled
+    to that size and the costmap back to the stack's grid.
+    """
     from trailblazer.errors import BandError, InputFileError
     from trailblazer.io.atomic import check_output
     from trailblazer.io.geotiff import read_raster, write_raster
@@ -53,6 +61,7 @@ def costmap(
             overlap=overlap,
             keep_lethal=keep_lethal,
             unknown_cost=unknown_cost,
+            source=features,
         )
     except BandError as exc:
         raise InputFileError(

@@ -27,7 +27,12 @@ LidarCrsOpt = Annotated[
 ]
 ImageOpt = Annotated[
     Path | None,
-    typer.Option("--image", help="Georeferenced RGB(+NIR) image (GeoTIFF, or JPEG + world file)."),
+    typer.Option(
+        "--image",
+        help="Georeferenced RGB(+NIR) image (GeoTIFF, or JPEG + world file): adds the bands "
+        "red, green, blue (and nir), area-averaged and scaled 0-1 by data type (uint8 / 255, "
+        "uint16 / 65535, float as reflectance). Alone it makes an imagery-only stack.",
+    ),
 ]
 SegmenterOpt = Annotated[
     Path | None,
@@ -107,7 +112,9 @@ def features_cmd(
 
     Reads LiDAR tiles, DEMs, imagery and OpenStreetMap onto one grid and writes a
     multi-band GeoTIFF (bands: semantic, height, slope, intensity, landcover, roads,
-    tracks, paths, waterways, buildings, density, valid).
+    tracks, paths, waterways, buildings, density, valid; then red, green, blue[, nir]
+    with --image). Without --dem or --lidar, height, slope and intensity are NaN and
+    tagged not measured.
     """
     from trailblazer.io.atomic import check_output
     from trailblazer.io.figures import save_figure

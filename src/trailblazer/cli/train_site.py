@@ -55,7 +55,20 @@ def train_site(
     demo_tags: Annotated[str | None, _demo_tags("default highway=track,path")] = None,
     init: Annotated[
         str | None,
-        typer.Option("--init", help="Model to fine-tune: shipped name or file (default: sim)."),
+        typer.Option(
+            "--init",
+            help="Model to fine-tune: shipped name or file, or 'none' for a new network "
+            "(default: sim, or a new network when --bands are not sim's).",
+        ),
+    ] = None,
+    bands: Annotated[
+        str | None,
+        typer.Option(
+            "--bands",
+            help="Stack bands the network reads, in order, e.g. red,green,blue or "
+            "red,green,blue,semantic,slope (any of semantic, height, slope, intensity, red, "
+            "green, blue, nir; default: the --init model's, sim's four terrain bands).",
+        ),
     ] = None,
     epochs: Epochs = 10,
     resume: Resume = False,
@@ -73,9 +86,10 @@ def train_site(
     The demonstrated OSM ways are taken out of the inputs; the site is cut into
     train/val/test blocks, stored in the model file for eval-site. Checkpoints, a
     CSV log and a loss-curve PNG are written to OUTPUT.train/ after every epoch; the
-    model file (with the init model's slope limit and lethal classes) when all
-    epochs are done.
+    model file (with the init model's slope limit and lethal classes, the bands it
+    reads and the site's cell size) when all epochs are done.
     """
+    from trailblazer.features.normalize import parse_bands
     from trailblazer.training.site import SiteSource, SiteTrainOptions, train_on_site
 
     train_on_site(
@@ -89,6 +103,7 @@ def train_site(
             seed=seed,
             path_cost_weight=path_cost_weight,
             path_cost_margin=path_cost_margin,
+            bands=parse_bands(bands) if bands is not None else None,
         ),
         resume=resume,
         overwrite=overwrite,

@@ -42,7 +42,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from trailblazer.errors import ModelFileError
-from trailblazer.features.normalize import normalize_stack
+from trailblazer.features.normalize import NETWORK_BANDS, normalize_stack
 from trailblazer.raster import Raster
 from trailblazer.semantic import LETHAL_SEMANTIC, free_mask
 
@@ -442,6 +442,7 @@ def costmap_raster(
     norm: Any,
     stack: Any,
     *,
+    bands: Sequence[str] = NETWORK_BANDS,
     tile: int = 512,
     overlap: int = 32,
     lethal: Sequence[int] = LETHAL_SEMANTIC,
@@ -459,7 +460,10 @@ def costmap_raster(
     norm : FeatureNormalization
         The model's feature normalisation.
     stack : Raster
-        Feature stack with bands semantic, height, slope, intensity.
+        Feature stack with the semantic band and ``bands`` (and slope for
+        ``max_slope_deg``).
+    bands : sequence of str
+        The stack bands the network reads, in channel order (its model file's ``bands``).
     tile, overlap : int
         See :func:`predict_tiled`.
     lethal : sequence of int
@@ -468,7 +472,7 @@ def costmap_raster(
         Cells steeper than this (the model's vehicle limit) are set to ``inf`` too.
     device : str or torch.device
     """
-    cost = network_costs(model, norm, stack, tile=tile, overlap=overlap, device=device)
+    cost = network_costs(model, norm, stack, bands=bands, tile=tile, overlap=overlap, device=device)
     return mark_impassable(cost, stack, lethal=lethal, max_slope_deg=max_slope_deg)
 
 
@@ -477,6 +481,7 @@ def network_costs(
     norm: Any,
     stack: Any,
     *,
+    bands: Sequence[str] = NETWORK_BANDS,
     tile: int = 512,
     overlap: int = 32,
     device: str | torch.device = "cpu",
@@ -485,7 +490,7 @@ def network_costs(
 
     Parameters are those of :func:`costmap_raster`.
     """
-    x = normalize_stack(stack, norm)
+    x = normalize_stack(stack, norm, bands)
     return predict_tiled(model, x, tile=tile, overlap=overlap, device=device)
 
 

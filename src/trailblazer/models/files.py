@@ -10,7 +10,17 @@ other Python objects is refused, and its code never runs)::
      "normalization": FeatureNormalization.to_dict(),
      "lethal_semantic": [2, 4, 5],             # codes planners treat as impassable
      "max_slope_deg": 25.0,                    # steeper cells impassable (None: no rule)
+     "bands": ["semantic", "height", ...],     # stack bands read, in channel order
+     "cell_size_m": 2.0,                       # resolution trained at (None: any)
      "metadata": {...}}                        # training data, command, seed, metrics
+
+``bands`` (version 2) names the feature-stack bands the network reads, one input
+channel each, in order (any of :data:`~trailblazer.features.normalize.INPUT_BANDS`;
+``config["in_channels"]`` equals their number); a version-1 file has none and reads
+:data:`~trailblazer.features.normalize.NETWORK_BANDS`. ``cell_size_m`` is the ground
+resolution in metres the network was trained at: :func:`trailblazer.models.predict.predict_costmap`
+resamples a stack of another cell size to it. None (and every version-1 file) means any
+resolution.
 
 A **checkpoint** (written every epoch by ``trailblazer train``) holds the
 trainer's full state (:meth:`trailblazer.training.trainer.Trainer.checkpoint`).
@@ -36,8 +46,12 @@ from dataclasses import fields as dataclass_fields
 from pathlib import Path
 from typing import Any
 
-from trailblazer.errors import InputFileError, ModelFileError
-from trailblazer.features.normalize import FeatureNormalization
+from trailblazer.errors import InputError, InputFileError, ModelFileError
+from trailblazer.features.normalize import (
+    NETWORK_BANDS,
+    FeatureNormalization,
+    check_bands,
+)
 from trailblazer.io.atomic import atomic_path
 from trailblazer.io.torch_files import load_weights_only
 from trailblazer.resources import package_data
@@ -47,6 +61,7 @@ __all__ = [
     "MODEL_FORMAT",
     "MODEL_VERSION",
     "CHECKPOINT_FORMAT",
+    "CHECKPOINT_VERSION",
     "DEFAULT_MODEL",
     "ShippedModel",
     "save_model_file",
@@ -64,8 +79,11 @@ __all__ = [
 
 MODEL_FORMAT = "trailblazer-costmap-model"
 CHECKPOINT_FORMAT = "trailblazer-checkpoint"
-#: Newest model-file and checkpoint version this code reads (and the one it writes).
-MODEL_VERSION = 1
+#: Newest model-file version this code reads (and the one it writes); 2 added ``bands`` and
+#: ``cell_size_m``, version-1 files are read with their defaults.
+MODEL_VERSION = 2
+#: Newest training-checkpoint version this code reads (and the one it writes).
+CHECKPOINT_VERSION = 1
 #: The fields of a model file (see the module docstring).
 _MODEL_FIELDS = (
     "format",
@@ -75,6 +93,8 @@ _MODEL_FIELDS = (
     "normalization",
     "lethal_semantic",
     "max_slope_deg",
+    "bands",
+    "cell_size_m",
     "metadata",
 )
 #: Name of the model used when ``--model`` is omitted.
@@ -231,9 +251,29 @@ def save_model_file(
     lethal_semantic: list[int],
     metadata: dict[str, Any] | None = None,
     max_slope_deg: float | None = None,
+    bands: Sequence[str] = NETWORK_BANDS,
+    cell_size_m: float | None = None,
     overwrite: bool = False,
 ) -> Path:
-    """Write a model file atomically (see the module docstring)."""
+    """Write a model file atomically (see the module docstring).
+
+    Parameters
+    ----------
+    bands : sequence of str
+        The stack bands the network reads, in channel order (as many as
+        ``config["in_channels"]``).
+    cell_size_m : float, optional
+        The ground resolution in metres it was trained at (None: any).
+
+    Raises
+    ------
+    InputError
+        If ``bands`` or ``cell_size_m`` would be refused when the file is loaded
+        (nothing is written).
+    """
+    problem = _bands_problem(bands, config.get("in_channels")) or _cell_size_problem(cell_size_m)
+    if problem is not None:
+        raise InputError(f"{path}: model file not written: {problem}")
     doc = {
         "format": MODEL_FORMAT,
         "version": MODEL_VERSION,
@@ -242,9 +282,40 @@ def save_model_file(
         "normalization": dict(normalization),
         "lethal_semantic": [int(c) for c in lethal_semantic],
         "max_slope_deg": None if max_slope_deg is None else float(max_slope_deg),
+        "bands": list(bands),
+        "cell_size_m": None if cell_size_m is None else float(cell_size_m),
         "metadata": dict(metadata or {}),
     }
     return _torch_save(doc, path, overwrite)
+
+
+def _bands_problem(bands: Any, in_channels: Any) -> str | None:
+    """What is wrong with a model's ``bands`` for a network of ``in_channels``; None if fine.
+
+    The one check of the field, on saving and on loading.
+    """
+    if not isinstance(bands, (list, tuple)):
+        return f"field 'bands' must be a list of band names, got {_short(bands)}"
+    try:
+        check_bands(bands, "field 'bands'")
+    except InputError as exc:
+        return str(exc)
+    if in_channels != len(bands):
+        return (
+            f"field 'bands' names {len(bands)} band(s) ({', '.join(bands)}) but the network "
+            f"reads {in_channels} input layers (config in_channels): one band per layer"
+        )
+    return None
+
+
+def _cell_size_problem(v: Any) -> str | None:
+    """What is wrong with a model's ``cell_size_m`` (None, or a positive finite number)."""
+    if v is None or (_is_number(v) and v > 0):
+        return None
+    return (
+        "field 'cell_size_m' must be None (any resolution) or a positive number of metres, "
+        f"got {_short(v)}"
+    )
 
 
 def load_model_file(path: str | os.PathLike[str]) -> dict[str, Any]:
@@ -253,8 +324,9 @@ def load_model_file(path: str | os.PathLike[str]) -> dict[str, Any]:
     Every field is checked (see the module docstring): the config builds a
     :class:`~trailblazer.models.costmap_net.CostmapNet` whose state dict the
     weights fit exactly, every weight is finite, the normalisation's parameters
-    are positive numbers, ``lethal_semantic`` holds semantic codes and
-    ``max_slope_deg`` is an angle.
+    are positive numbers, ``lethal_semantic`` holds semantic codes,
+    ``max_slope_deg`` is an angle, ``bands`` names one known band per input channel and
+    ``cell_size_m`` is None or a positive number of metres.
 
     Returns
     -------
@@ -319,6 +391,11 @@ def _model_doc(p: Path, doc: dict[str, Any]) -> dict[str, Any]:
     norm = _normalization(p, doc["normalization"])
     lethal = _lethal_codes(p, doc.get("lethal_semantic", list(LETHAL_SEMANTIC)))
     max_slope = _max_slope(p, doc.get("max_slope_deg"))
+    bands = doc.get("bands", list(NETWORK_BANDS))
+    cell_size = doc.get("cell_size_m")
+    problem = _bands_problem(bands, config.in_channels) or _cell_size_problem(cell_size)
+    if problem is not None:
+        raise ModelFileError(p, f"model file {problem}; re-save the model with trailblazer")
     metadata = doc.get("metadata", {})
     if not isinstance(metadata, dict) or not all(isinstance(k, str) for k in metadata):
         raise ModelFileError(
@@ -335,6 +412,8 @@ def _model_doc(p: Path, doc: dict[str, Any]) -> dict[str, Any]:
         "normalization": norm.to_dict(),
         "lethal_semantic": lethal,
         "max_slope_deg": max_slope,
+        "bands": [str(b) for b in bands],
+        "cell_size_m": None if cell_size is None else float(cell_size),
         "metadata": metadata,
     }
 
@@ -462,12 +541,12 @@ def load_checkpoint(path: str | os.PathLike[str]) -> dict[str, Any]:
     doc = _torch_load(p, "training checkpoint", _CHECKPOINT_FIX, _CHECKPOINT_FIX)
     if not isinstance(doc, dict) or doc.get("format") != CHECKPOINT_FORMAT:
         raise ModelFileError(p, f"not a Trailblazer training checkpoint; {_CHECKPOINT_FIX}")
-    version = doc.get("version", MODEL_VERSION)
+    version = doc.get("version", CHECKPOINT_VERSION)
     if isinstance(version, bool) or not isinstance(version, int) or not 1 <= version:
         raise ModelFileError(
             p, f"checkpoint version must be a positive integer, got {version!r}; {_CHECKPOINT_FIX}"
         )
-    if version > MODEL_VERSION:
+    if version > CHECKPOINT_VERSION:
         raise ModelFileError(
             p, f"checkpoint version {version} is newer than this Trailblazer reads: upgrade it"
         )

@@ -18,7 +18,7 @@ Example::
     osm = "bayreuth.osm.gz"
     # lidar = ["tile1.laz", "tile2.laz"]
     # lidar_crs = "EPSG:2994"
-    # image = "photo.tif"
+    # image = "photo.tif"    # adds red, green, blue[, nir]; alone (no dem/lidar): imagery only
     # segmenter = "segformer_model/"
     # osm_classes = "my_classes.toml"
 

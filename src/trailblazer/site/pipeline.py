@@ -172,7 +172,9 @@ def _stage_features(cfg: SiteConfig, folder: Path) -> dict[str, Path]:
 
 def _stage_costmap(cfg: SiteConfig, folder: Path, features: Path) -> dict[str, Path]:
     stack = read_raster(features)
-    costmap = predict_costmap(stack, model=_model_name(cfg), unknown_cost=cfg.unknown_cost)
+    costmap = predict_costmap(
+        stack, model=_model_name(cfg), unknown_cost=cfg.unknown_cost, source=features
+    )
     return {"costmap": write_raster(costmap, folder / "costmap.tif", overwrite=True)}
 
 
@@ -240,6 +242,8 @@ def _attribution(cfg: SiteConfig) -> str:
         parts.append("elevation: " + ", ".join(p.name for p in cfg.dem))
     if cfg.lidar:
         parts.append(f"LiDAR: {len(cfg.lidar)} tile(s)")
+    if cfg.image is not None:
+        parts.append(f"imagery: {cfg.image.name}")
     return "; ".join(parts)
 
 

@@ -43,7 +43,7 @@ from trailblazer.features.normalize import NETWORK_BANDS, FeatureNormalization, 
 from trailblazer.raster import Raster
 from trailblazer.semantic import LETHAL_SEMANTIC, free_mask
 
-__all__ = ["MIN_CROP", "Batch", "PathDataset", "segment_in_window"]
+__all__ = ["MIN_CROP", "Batch", "PathDataset", "check_sim_bands", "segment_in_window"]
 
 #: Smallest crop side (cells) worth training on: in a 2-cell crop the start and the goal
 #: are neighbours, the search expands just them and every loss is 0; from 3 cells on a
@@ -71,6 +71,23 @@ class Batch:
     free_maps: torch.Tensor
     path_maps: torch.Tensor
     segments: list[np.ndarray] = field(default_factory=list)
+
+
+def check_sim_bands(bands: Sequence[str]) -> None:
+    """Refuse input bands simulated worlds do not have (they have no imagery).
+
+    Raises
+    ------
+    InputError
+        Naming the bands and where models that read them are trained and evaluated.
+    """
+    imagery = [b for b in bands if b not in NETWORK_BANDS]
+    if imagery:
+        raise InputError(
+            f"simulated worlds have only the terrain bands {', '.join(NETWORK_BANDS)}, no "
+            f"imagery, so no {', '.join(imagery)}: train and evaluate models that read "
+            "imagery on a site (trailblazer train-site --bands ..., eval-site)"
+        )
 
 
 def segment_in_window(
@@ -188,15 +205,29 @@ class PathDataset:
         lethal: Sequence[int] = LETHAL_SEMANTIC,
         dtype: Any = np.float16,
         max_slope_deg: float | None = None,
+        bands: Sequence[str] = NETWORK_BANDS,
     ) -> PathDataset:
         """From a simulated dataset shard (:class:`trailblazer.sim.files.SimShard`).
 
         ``max_slope_deg`` also blocks cells steeper than that (see :func:`free_mask`).
+        ``bands`` are the input channels, any of the terrain bands
+        :data:`~trailblazer.features.normalize.NETWORK_BANDS` (simulated worlds have no
+        imagery).
+
+        Raises
+        ------
+        InputError
+            If ``bands`` names a band simulated worlds do not have.
         """
         norm = norm or FeatureNormalization()
-        x = norm.apply(
-            shard.semantic, shard.height, shard.slope, shard.intensity, cell_size_m=cell_size_m
-        ).astype(dtype)
+        check_sim_bands(bands)
+        layers = {
+            "semantic": shard.semantic,
+            "height": shard.height,
+            "slope": shard.slope,
+            "intensity": shard.intensity,
+        }
+        x = norm.apply_bands(layers, bands, cell_size_m=cell_size_m).astype(dtype)
         paths = [shard.path(i) for i in range(len(shard))]
         free = free_mask(shard.semantic, lethal, slope=shard.slope, max_slope_deg=max_slope_deg)
         return cls(
@@ -207,7 +238,7 @@ class PathDataset:
             cell_size_m=cell_size_m,
             true_cost=shard.true_cost,
             expert_cost=np.asarray(shard.expert_cost),
-            meta={"source": "sim", "normalization": norm.to_dict()},
+            meta={"source": "sim", "normalization": norm.to_dict(), "bands": list(bands)},
         )
 
     @classmethod
@@ -220,21 +251,23 @@ class PathDataset:
         lethal: Sequence[int] = LETHAL_SEMANTIC,
         extra_bands: Sequence[str] = (),
         max_slope_deg: float | None = None,
+        bands: Sequence[str] = NETWORK_BANDS,
     ) -> PathDataset:
         """From one feature-stack raster and expert paths given as cells ``(N, 2)`` on it.
 
         Parameters
         ----------
         stack : Raster
-            With bands semantic, height, slope, intensity (plus ``extra_bands``,
-            appended as extra channels, e.g. OSM masks already in 0–1).
+            With the semantic and slope bands and ``bands`` (normalised input channels,
+            :func:`~trailblazer.features.normalize.normalize_stack`), plus
+            ``extra_bands``, appended as extra channels, e.g. OSM masks already in 0–1.
         paths : sequence of ndarray (N, 2)
             Row/column cells of each trajectory (convert world coordinates with
             :meth:`GridSpec.rowcol` first).
         """
 
         norm = norm or FeatureNormalization()
-        x = normalize_stack(stack, norm)
+        x = normalize_stack(stack, norm, bands)
         if extra_bands:
             extra = np.nan_to_num(np.stack([stack.band(b) for b in extra_bands]), nan=0.0)
             x = np.concatenate([x, extra.astype(np.float32)])
@@ -254,7 +287,7 @@ class PathDataset:
             meta={
                 "source": "stack",
                 "normalization": norm.to_dict(),
-                "bands": [*NETWORK_BANDS, *extra_bands],
+                "bands": [*bands, *extra_bands],
             },
         )
 

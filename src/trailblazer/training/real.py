@@ -17,9 +17,10 @@ without leaking the answer:
   that the *whole crop* lies in blocks of that split: no test cell is ever in a
   training crop (and no training cell in a test crop).
 
-An instance is a square crop of the raw layers (semantic, height, slope,
-intensity), the segment in crop coordinates (start = first cell, goal = last),
-and the crop's origin on the site grid. :meth:`RealInstances.to_dataset` gives
+An instance is a square crop of the raw input layers (semantic, height, slope,
+intensity, and the imagery bands red, green, blue, nir the stack has), the segment
+in crop coordinates (start = first cell, goal = last), and the crop's origin on the
+site grid. :meth:`RealInstances.to_dataset` gives
 the :class:`~trailblazer.training.dataset.PathDataset` the trainer takes; crops
 are normalised one by one (the relief filter sees only the crop).
 
@@ -41,7 +42,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from trailblazer.errors import InputError
-from trailblazer.features.normalize import NETWORK_BANDS, FeatureNormalization
+from trailblazer.features.normalize import INPUT_BANDS, NETWORK_BANDS, FeatureNormalization
 from trailblazer.features.semantic_grid import compose_semantic
 from trailblazer.features.trajectories import Trajectory, cut_segments
 from trailblazer.raster import Raster
@@ -208,8 +209,8 @@ class RealInstances:
 
     Attributes
     ----------
-    layers : ndarray of float32, shape (M, 4, S, S)
-        Raw semantic, height, slope, intensity of each crop.
+    layers : ndarray of float32, shape (M, B, S, S)
+        Raw layers ``bands`` of each crop.
     paths : list of ndarray (N_i, 2)
         Segments in crop coordinates, start to goal.
     origins : ndarray of int64, shape (M, 2)
@@ -222,6 +223,8 @@ class RealInstances:
     sources : list of str
         Trajectory each segment came from.
     meta : dict
+    bands : tuple of str
+        The stack bands in ``layers``, in order.
     """
 
     layers: np.ndarray
@@ -232,6 +235,7 @@ class RealInstances:
     split: str
     sources: list[str] = field(default_factory=list)
     meta: dict[str, Any] = field(default_factory=dict)
+    bands: tuple[str, ...] = NETWORK_BANDS
 
     def __len__(self) -> int:
         return len(self.paths)
@@ -245,18 +249,34 @@ class RealInstances:
         """Segments in site-grid cells."""
         return [p + o for p, o in zip(self.paths, self.origins, strict=True)]
 
-    def normalized(self, norm: FeatureNormalization | None = None) -> np.ndarray:
-        """Network inputs (M, 4, S, S) float32, each crop normalised on its own."""
+    def band(self, name: str) -> np.ndarray:
+        """The raw layer ``name`` of every crop, shape (M, S, S).
+
+        Raises
+        ------
+        InputError
+            If the instances hold no such band.
+        """
+        if name not in self.bands:
+            raise InputError(f"the instances hold no band {name!r}; they hold {self.bands}")
+        out: np.ndarray = self.layers[:, self.bands.index(name)]
+        return out
+
+    def normalized(
+        self, norm: FeatureNormalization | None = None, bands: Sequence[str] = NETWORK_BANDS
+    ) -> np.ndarray:
+        """Network inputs (M, len(bands), S, S) float32, each crop normalised on its own."""
         norm = norm or FeatureNormalization()
         if len(self) == 0:
-            return np.zeros((0, 4, self.crop, self.crop), np.float32)
-        lay = self.layers
-        return norm.apply(lay[:, 0], lay[:, 1], lay[:, 2], lay[:, 3], cell_size_m=self.cell_size_m)
+            return np.zeros((0, len(bands), self.crop, self.crop), np.float32)
+        layers = {b: self.band(b) for b in bands}
+        return norm.apply_bands(layers, bands, cell_size_m=self.cell_size_m)
 
     def to_dataset(
         self,
         norm: FeatureNormalization | None = None,
         *,
+        bands: Sequence[str] = NETWORK_BANDS,
         lethal: Sequence[int] = (),
         dtype: Any = np.float16,
     ) -> PathDataset:
@@ -265,6 +285,8 @@ class RealInstances:
         Parameters
         ----------
         norm : FeatureNormalization, optional
+        bands : sequence of str
+            The input channels (stack bands, in order).
         lethal : sequence of int
             Semantic codes the planner may not enter (default none: on a real
             site the recorded paths cross streams and villages, so costs alone
@@ -273,10 +295,10 @@ class RealInstances:
         from trailblazer.training.dataset import PathDataset
 
         norm = norm or FeatureNormalization()
-        sem = np.nan_to_num(self.layers[:, 0], nan=0.0).astype(np.int64)
+        sem = np.nan_to_num(self.band("semantic"), nan=0.0).astype(np.int64)
         free = free_mask(sem, lethal) if lethal else np.ones(sem.shape, dtype=bool)
         return PathDataset(
-            self.normalized(norm).astype(dtype),
+            self.normalized(norm, bands).astype(dtype),
             free,
             self.paths,
             np.arange(len(self)),
@@ -285,6 +307,7 @@ class RealInstances:
                 "source": "real",
                 "split": self.split,
                 "normalization": norm.to_dict(),
+                "bands": list(bands),
                 **self.meta,
             },
         )
@@ -333,6 +356,7 @@ def site_instances(
     Returns
     -------
     RealInstances
+        Holding the layers of every input band the stack has (:data:`INPUT_BANDS`).
     """
     if split not in (*SPLITS, "all"):
         raise InputError(f"split must be one of {(*SPLITS, 'all')}, got {split!r}")
@@ -355,8 +379,9 @@ def site_instances(
         if restrict_crops or split == "all"
         else np.ones((rows - s + 1, cols - s + 1), dtype=bool)
     )
-    layers = np.stack([stack.band(b) for b in NETWORK_BANDS]).astype(np.float32)
-    placer = _CropPlacer(layers, s, origins_ok)
+    bands = tuple(b for b in INPUT_BANDS if b in stack)
+    layers = np.stack([stack.band(b) for b in bands]).astype(np.float32)
+    placer = _CropPlacer(layers, s, origins_ok, bands)
     for i_traj, t in enumerate(trajectories):
         cells = np.asarray(t.cells if isinstance(t, Trajectory) else t, dtype=np.int64)
         src = t.source if isinstance(t, Trajectory) else f"path {i_traj}"
@@ -386,9 +411,10 @@ def _split_codes(shape: tuple[int, int], split: str, spec: SplitSpec) -> tuple[n
 class _CropPlacer:
     """Places one crop around each segment, wholly on allowed origins; counts the misses."""
 
-    layers: np.ndarray  # (4, rows, cols)
+    layers: np.ndarray  # (B, rows, cols)
     size: int
     origins_ok: np.ndarray  # (rows - size + 1, cols - size + 1)
+    bands: tuple[str, ...]  # the B band names
     crops: list[np.ndarray] = field(default_factory=list)
     paths: list[np.ndarray] = field(default_factory=list)
     origins: list[tuple[int, int]] = field(default_factory=list)
@@ -437,6 +463,9 @@ class _CropPlacer:
 
     def instances(self, cell: float, split: str, meta: dict[str, Any]) -> RealInstances:
         s = self.size
-        lay = np.stack(self.crops) if self.crops else np.zeros((0, 4, s, s), np.float32)
+        empty = np.zeros((0, len(self.bands), s, s), np.float32)
+        lay = np.stack(self.crops) if self.crops else empty
         origins = np.asarray(self.origins, dtype=np.int64).reshape(-1, 2)
-        return RealInstances(lay, self.paths, origins, s, cell, split, self.sources, meta=meta)
+        return RealInstances(
+            lay, self.paths, origins, s, cell, split, self.sources, meta=meta, bands=self.bands
+        )

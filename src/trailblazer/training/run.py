@@ -36,7 +36,7 @@ from trailblazer.evaluation.metrics import (
     hand_tuned_costmap,
     predict_costmaps,
 )
-from trailblazer.features.normalize import FeatureNormalization
+from trailblazer.features.normalize import NETWORK_BANDS, FeatureNormalization
 from trailblazer.io.atomic import check_output, deferred_signals, write_failure
 from trailblazer.models.files import (
     load_checkpoint,
@@ -350,15 +350,20 @@ def _writing(path: Path, write: Callable[[], object]) -> None:
 
 
 def _load_data(
-    data: str | os.PathLike[str], limit: int | None, norm: Any, max_slope_deg: float | None = None
+    data: str | os.PathLike[str],
+    limit: int | None,
+    norm: Any,
+    max_slope_deg: float | None = None,
+    bands: Sequence[str] = NETWORK_BANDS,
 ) -> tuple[dict[str, Any], Any]:
+    """A simulated dataset's manifest and its :class:`PathDataset` of the input ``bands``."""
     from trailblazer.sim.files import read_sim_dataset
     from trailblazer.training.dataset import PathDataset
 
     doc, shard = read_sim_dataset(data, limit)
     cell = float(doc["config"]["cell_size_m"])
     return doc, PathDataset.from_shard(
-        shard, cell_size_m=cell, norm=norm, max_slope_deg=max_slope_deg
+        shard, cell_size_m=cell, norm=norm, max_slope_deg=max_slope_deg, bands=bands
     )
 
 
@@ -641,7 +646,13 @@ def run_evaluation(
         check_output(output, overwrite)
     set_threads(threads)
     net, norm, mdoc = load_costmap_model(model, device=device)
-    doc, ds = _load_data(data, limit, norm, mdoc.get("max_slope_deg"))
+    from trailblazer.training.dataset import check_sim_bands
+
+    try:
+        check_sim_bands(mdoc["bands"])  # before the data is read
+    except InputError as exc:
+        raise ModelFileError(resolve_model(model), f"not for simulated worlds: {exc}") from None
+    doc, ds = _load_data(data, limit, norm, mdoc.get("max_slope_deg"), mdoc["bands"])
     x = ds.images.astype(np.float32)
     maps = {
         "model": predict_costmaps(net, x, device=device),

@@ -16,6 +16,16 @@ checkpoint, a CSV log and a loss-curve PNG to ``OUTPUT.train/`` after every
 epoch (``resume=True`` continues exactly), and the model file when all epochs
 are done.
 
+The network's input bands are chosen here (``SiteTrainOptions.bands``, ``train-site
+--bands``): by default those of the model fine-tuned (the shipped ``sim`` reads
+semantic, height, slope, intensity); other bands, such as ``red,green,blue`` of an
+imagery-only site, train a new network from random weights (``--init`` left out,
+or ``none``), since no shipped model reads them. The model file records the bands
+and the site's cell size (``bands``, ``cell_size_m``). The evaluation refuses a
+site that cannot give the evaluated model's bands, and leaves out (naming why) a
+baseline model whose bands the site does not measure; the hand-tuned costmap reads
+the terrain bands, whose unmeasured terms count 0.
+
 Examples
 --------
 >>> blocks = SiteBlocks.from_model({"crop": 16, "fractions": [0.8, 0, 0.2], "demo_tags": []})
@@ -38,7 +48,12 @@ import numpy as np
 
 from trailblazer.errors import InputError, InputFileError, ModelFileError
 from trailblazer.evaluation.metrics import HAND_TUNED_WEIGHTS, hand_tuned_costmap, predict_costmaps
-from trailblazer.features.normalize import NETWORK_BANDS, FeatureNormalization
+from trailblazer.features.normalize import (
+    NETWORK_BANDS,
+    FeatureNormalization,
+    check_bands,
+    stack_band_problem,
+)
 from trailblazer.grid import transform_bounds
 from trailblazer.io.atomic import check_output
 from trailblazer.io.geotiff import read_raster
@@ -53,7 +68,7 @@ from trailblazer.models.files import (
     save_model_file,
     write_json,
 )
-from trailblazer.semantic import free_mask
+from trailblazer.semantic import LETHAL_SEMANTIC, free_mask
 from trailblazer.training.dataset import MIN_CROP
 from trailblazer.training.real import (
     RealInstances,
@@ -231,6 +246,11 @@ class SiteTrainOptions:
         paper's loss alone).
     blocks : SiteBlocks
         Instances and blocks.
+    bands : tuple of str, optional
+        The stack bands the network reads, in channel order (any of
+        :data:`~trailblazer.features.normalize.INPUT_BANDS`). None: the init model's.
+        Bands other than the init model's need a new network (``init`` None or
+        ``"none"``). On ``resume`` give the bands the run started with.
     """
 
     epochs: int = 20
@@ -241,6 +261,11 @@ class SiteTrainOptions:
     path_cost_weight: float = 0.0
     path_cost_margin: float = 0.2
     blocks: SiteBlocks = field(default_factory=SiteBlocks)
+    bands: tuple[str, ...] | None = None
+
+    def __post_init__(self) -> None:
+        if self.bands is not None:
+            object.__setattr__(self, "bands", check_bands(self.bands, "--bands"))
 
     def train_config(self, net: dict[str, Any]) -> TrainConfig:
         """The :class:`~trailblazer.training.trainer.TrainConfig` of a new run."""
@@ -391,7 +416,9 @@ def train_on_site(
         Model file to write; checkpoints, ``log.csv`` and ``loss.png`` go to
         ``OUTPUT.train/``.
     init : str or path, optional
-        Model to start from: a shipped name (default ``sim``) or a model file.
+        Model to start from: a shipped name or a model file; ``"none"``: a new network
+        (random weights from ``options.seed``). Default: ``sim``, or a new network when
+        ``options.bands`` are not sim's.
     options : SiteTrainOptions, optional
         Training options and blocks (default :class:`SiteTrainOptions()`).
     resume : bool
@@ -409,31 +436,23 @@ def train_on_site(
     """
     opts = options or SiteTrainOptions()
     check_run_options(threads=threads, time_budget_s=time_budget_s)
-    out = Path(output)
-    work = out.with_name(out.name + ".train")
-    if not resume:
-        check_output(out, overwrite)
-        check_run_dir(work, overwrite=overwrite, create=False)  # fail before reading data
-    init_path, init_doc = _load_init(init)  # a foreign or damaged --init stops here
+    out, work = _train_paths(output, resume=resume, overwrite=overwrite)
+    init_path, init_doc = _load_init(init, opts.bands)  # a foreign or damaged --init stops here
+    bands = tuple(init_doc["bands"])
     opts.train_config(init_doc["config"])  # checks the options
     set_threads(threads)
     norm = FeatureNormalization.from_dict(init_doc["normalization"])
     data = source.load()
-    train_in, train_ds, val_ds = _site_datasets(data, opts.blocks, norm, source.site)
+    _require_bands(data, bands, source.site, "the network trained")
+    train_in, train_ds, val_ds = _site_datasets(data, opts.blocks, norm, source.site, bands)
     trainer = _site_trainer(
         work, opts, (init_path, init_doc), train_ds, val_ds, resume=resume, device=device
     )
-    init_val = trainer.best_val if not trainer.history else None
+    init_val = trainer.best_val if not trainer.history and init_path is not None else None
     counts = {"train": len(train_ds), "val": len(val_ds)}
-    commit = init_doc.get("metadata", {}).get("commit")
-    head = {
-        "data": _data_record(source, data, counts),
-        "site_training": _blocks_record(opts.blocks, train_in, data),
-        "init": {"path": str(init_path), "name": str(init) if init else "sim", "commit": commit},
-    }
-    save = partial(
-        _save_site_model, out=out, head=head, init_val=init_val, init_doc=init_doc, norm=norm
-    )
+    head = _model_head(source, data, counts, opts.blocks, train_in, (init, init_path, init_doc))
+    save = partial(_save_site_model, out=out, head=head, init_val=init_val, init_doc=init_doc)
+    save = partial(save, norm=norm, cell_size_m=train_in.cell_size_m)
     with RunFolder(work, resumed=trainer if resume else None) as folder:
         result = fit_and_save(
             trainer,
@@ -449,33 +468,114 @@ def train_on_site(
     return {**result, "instances": counts}
 
 
-def _load_init(init: str | PathLike | None) -> tuple[Path, dict[str, Any]]:
-    """The model file to fine-tune, checked to take the site's input layers.
+def _train_paths(output: PathLike, *, resume: bool, overwrite: bool) -> tuple[Path, Path]:
+    """The model file and its run folder ``OUTPUT.train/``, checked before data is read.
+
+    Raises
+    ------
+    OutputExistsError
+        Unless resuming, if the model file or a run in the folder exists, without ``overwrite``.
+    InputFileError
+        Unless resuming, if the output folder is missing or not writable.
+    """
+    out = Path(output)
+    work = out.with_name(out.name + ".train")
+    if not resume:
+        check_output(out, overwrite)
+        check_run_dir(work, overwrite=overwrite, create=False)  # fail before reading data
+    return out, work
+
+
+def _model_head(
+    source: SiteSource,
+    data: SiteData,
+    counts: dict[str, int],
+    blocks: SiteBlocks,
+    train_in: RealInstances,
+    init: tuple[str | PathLike | None, Path | None, dict[str, Any]],
+) -> dict[str, Any]:
+    """The model file's ``data``, ``site_training`` and ``init`` records.
+
+    ``init`` is ``(init as given, its path or None, its model file dict)``.
+    """
+    given, init_path, init_doc = init
+    return {
+        "data": _data_record(source, data, counts),
+        "site_training": _blocks_record(blocks, train_in, data),
+        "init": _init_record(given, init_path, init_doc),
+    }
+
+
+def _load_init(
+    init: str | PathLike | None, bands: tuple[str, ...] | None
+) -> tuple[Path | None, dict[str, Any]]:
+    """The model file to fine-tune, or a new network's fields (path None), for ``bands``.
+
+    ``init`` ``"none"``, or left out with ``bands`` other than the default model's
+    (:data:`~trailblazer.features.normalize.NETWORK_BANDS`), gives a new network: the
+    default :class:`~trailblazer.models.costmap_net.CostmapNetConfig` reading ``bands``
+    with the default normalisation, the package's lethal classes and no slope rule.
 
     Raises
     ------
     ModelFileError
-        If it is missing, damaged, of another architecture (the loader's checks) or
-        takes other input layers than the :data:`~trailblazer.features.normalize.NETWORK_BANDS`
-        a site gives.
+        If the model is missing, damaged, of another architecture (the loader's checks),
+        or reads other bands than ``bands``.
     """
+    from trailblazer.models.costmap_net import CostmapNetConfig
+
+    new = (init is not None and str(init).lower() == "none") or (
+        init is None and bands is not None and bands != NETWORK_BANDS
+    )
+    if new:
+        chosen = bands or NETWORK_BANDS
+        log.info("training a new network on the bands %s (random weights)", ", ".join(chosen))
+        return None, {
+            "config": CostmapNetConfig(in_channels=len(chosen)).to_dict(),
+            "normalization": FeatureNormalization().to_dict(),
+            "lethal_semantic": list(LETHAL_SEMANTIC),
+            "max_slope_deg": None,
+            "bands": list(chosen),
+            "state_dict": None,
+            "metadata": {},
+        }
     path = resolve_model(init)
     doc = load_model_file(path)
-    takes = doc["config"].get("in_channels")
-    if takes != len(NETWORK_BANDS):
+    if bands is not None and bands != tuple(doc["bands"]):
         raise ModelFileError(
             path,
-            f"the model takes {takes} input layers, a site gives {len(NETWORK_BANDS)} "
-            f"({', '.join(NETWORK_BANDS)}): fine-tune a model trained on these layers "
-            "(--init sim, or a model from trailblazer train)",
+            f"the model reads the bands {','.join(doc['bands'])}, --bands asks for "
+            f"{','.join(bands)}: leave out --init (or give --init none) to train a new network "
+            f"on {','.join(bands)}, or give --bands {','.join(doc['bands'])}",
         )
     return path, doc
 
 
+def _require_bands(data: SiteData, bands: Sequence[str], site: PathLike, reader: str) -> None:
+    """Refuse a site whose stack cannot give ``bands`` (what ``reader`` reads).
+
+    Raises
+    ------
+    InputFileError
+        Naming the site, the bands missing or not measured and how to get them.
+    """
+    problem = stack_band_problem(data.stack, bands)
+    if problem is not None:
+        raise InputFileError(
+            site,
+            f"{reader} reads the bands {', '.join(bands)}, but the feature stack {problem}; "
+            "or choose bands it has (trailblazer train-site --bands ...)",
+        )
+
+
 def _site_datasets(
-    data: SiteData, blocks: SiteBlocks, norm: FeatureNormalization, site: PathLike
+    data: SiteData,
+    blocks: SiteBlocks,
+    norm: FeatureNormalization,
+    site: PathLike,
+    bands: Sequence[str],
 ) -> tuple[RealInstances, PathDataset, PathDataset]:
-    """The training instances, and the training and validation datasets.
+    """The training instances, and the training and validation datasets of ``bands``.
 
     Raises
     ------
@@ -496,8 +596,8 @@ def _site_datasets(
             f"no training instance on {site}: the demonstrations are too short "
             f"or the blocks too small for {blocks.crop}-cell crops"
         )
-    train_ds = train_in.to_dataset(norm)
-    val_ds = val_in.to_dataset(norm)
+    train_ds = train_in.to_dataset(norm, bands=bands)
+    val_ds = val_in.to_dataset(norm, bands=bands)
     log.info(
         "fine-tuning on %d training and %d validation segments (crops of %d cells)",
         len(train_ds),
@@ -510,7 +610,7 @@ def _site_datasets(
 def _site_trainer(
     work: Path,
     opts: SiteTrainOptions,
-    init: tuple[Path, dict[str, Any]],
+    init: tuple[Path | None, dict[str, Any]],
     train_ds: PathDataset,
     val_ds: PathDataset,
     *,
@@ -518,6 +618,9 @@ def _site_trainer(
     device: str,
 ) -> Trainer:
     """The resumed trainer, or a new one holding the init model's weights and validation loss.
+
+    A new network (init path None) keeps the trainer's random weights (seeded) and no
+    initial validation loss, so the best epoch is kept.
 
     Raises
     ------
@@ -541,6 +644,8 @@ def _site_trainer(
     trainer = Trainer(
         opts.train_config(init_doc["config"]), channels=train_ds.channels, device=device
     )
+    if init_path is None:
+        return trainer
     try:
         trainer.model.load_state_dict(init_doc["state_dict"])
     except (RuntimeError, KeyError) as exc:
@@ -552,6 +657,15 @@ def _site_trainer(
         trainer.best_state = {k: v.detach().clone() for k, v in trainer.model.state_dict().items()}
         log.info("validation loss of the initial model: %.5f", trainer.best_val)
     return trainer
+
+
+def _init_record(
+    init: str | PathLike | None, path: Path | None, doc: dict[str, Any]
+) -> dict[str, Any]:
+    """The model file's ``init``: the model fine-tuned (path None, name "none": a new network)."""
+    name = str(init) if init else ("sim" if path is not None else "none")
+    commit = doc.get("metadata", {}).get("commit")
+    return {"path": str(path) if path is not None else None, "name": name, "commit": commit}
 
 
 def _data_record(source: SiteSource, data: SiteData, counts: dict[str, int]) -> dict[str, Any]:
@@ -586,9 +700,13 @@ def _save_site_model(
     init_val: float | None,
     init_doc: dict[str, Any],
     norm: FeatureNormalization,
+    cell_size_m: float,
     overwrite: bool,
 ) -> Path:
-    """Write the fine-tuned model: the best epoch's weights, or the init's if none beat it."""
+    """Write the fine-tuned model: the best epoch's weights, or the init's if none beat it.
+
+    The model file records the init's bands and the site's cell size ``cell_size_m``.
+    """
     hist = trainer.history
     vals = [h["val_loss"] for h in hist]
     best = best_epoch(hist)
@@ -606,6 +724,8 @@ def _save_site_model(
         normalization=norm.to_dict(),
         lethal_semantic=list(init_doc.get("lethal_semantic", [])),
         max_slope_deg=init_doc.get("max_slope_deg"),
+        bands=init_doc["bands"],
+        cell_size_m=cell_size_m,
         metadata=model_metadata(trainer, head, kept),
         overwrite=overwrite,
     )
@@ -655,25 +775,21 @@ def eval_on_site(
     if output is not None:
         check_output(output, overwrite)
     set_threads(threads)
-    net, norm, mdoc = load_costmap_model(model, device=device)
-    meta = mdoc.get("metadata", {})
+    evaluated = load_costmap_model(model, device=device)
+    meta = evaluated[2].get("metadata", {})
     blocks, source = _as_fine_tuned(meta, opts, source)
     sim_ref = opts.sim_model if opts.sim_model is not None else _sim_baseline(meta)
-    sim_net, sim_norm, _ = load_costmap_model(sim_ref, device=device)
+    sim = load_costmap_model(sim_ref, device=device)
 
     data = source.load()
+    _require_bands(data, evaluated[2]["bands"], source.site, f"the model {resolve_model(model)}")
     inst = blocks.instances(data, opts.split)
     if len(inst) == 0:
         raise InputError(
             f"no {opts.split} instance on {source.site} (demonstrations too short, or no "
             f"crop of {blocks.crop} cells fits the {opts.split} blocks)"
         )
-    x = inst.normalized(norm)
-    maps: dict[str, np.ndarray] = {
-        "model": predict_costmaps(net, x, device=device),
-        "sim_only": predict_costmaps(sim_net, inst.normalized(sim_norm), device=device),
-        "hand_tuned": hand_tuned_costmap(x),
-    }
+    maps, left_out = _method_costmaps(evaluated, sim, data, inst, device)
     if opts.released is not None:
         maps["released"] = _released_costmaps(opts.released, data.stack, inst)
     res = _evaluate_methods(maps, inst, opts.lethal, progress)
@@ -683,8 +799,11 @@ def eval_on_site(
         "split": opts.split,
         "model": str(resolve_model(model)),
         "model_metadata": trained_model_summary(meta),
+        "bands": list(evaluated[2]["bands"]),
+        "model_cell_size_m": evaluated[2]["cell_size_m"],
         "sim_model": str(resolve_model(sim_ref)),
         "released": str(opts.released) if opts.released is not None else None,
+        "left_out": left_out,
         **_instances_record(data, inst),
         "lethal_semantic": [int(c) for c in opts.lethal],
         "hand_tuned_weights": HAND_TUNED_WEIGHTS,
@@ -694,6 +813,42 @@ def eval_on_site(
     if output is not None:
         write_json(report, output, overwrite)
     return report
+
+
+def _method_costmaps(
+    evaluated: tuple[Any, FeatureNormalization, dict[str, Any]],
+    sim: tuple[Any, FeatureNormalization, dict[str, Any]],
+    data: SiteData,
+    inst: RealInstances,
+    device: str,
+) -> tuple[dict[str, np.ndarray], dict[str, str]]:
+    """The costmaps of the model, the ``sim_only`` baseline and the hand-tuned costmap.
+
+    Each network reads its own bands. The baseline is left out (the reason is returned
+    by method name) when the site does not give its bands; the hand-tuned costmap reads
+    the terrain bands (:data:`~trailblazer.features.normalize.NETWORK_BANDS`), those
+    not measured count 0.
+    """
+    net, norm, mdoc = evaluated
+    if not np.isclose(mdoc["cell_size_m"] or inst.cell_size_m, inst.cell_size_m, rtol=1e-6):
+        log.warning(
+            "the model was trained at %g m cells, the site has %g m: it is evaluated at the "
+            "site's cells (trailblazer costmap would resample to the model's)",
+            mdoc["cell_size_m"],
+            inst.cell_size_m,
+        )
+    maps = {"model": predict_costmaps(net, inst.normalized(norm, mdoc["bands"]), device=device)}
+    left_out: dict[str, str] = {}
+    sim_net, sim_norm, sim_doc = sim
+    problem = stack_band_problem(data.stack, sim_doc["bands"])
+    if problem is None:
+        x = inst.normalized(sim_norm, sim_doc["bands"])
+        maps["sim_only"] = predict_costmaps(sim_net, x, device=device)
+    else:
+        left_out["sim_only"] = f"it reads {', '.join(sim_doc['bands'])}; the site {problem}"
+        log.warning("sim_only baseline left out: %s", left_out["sim_only"])
+    maps["hand_tuned"] = hand_tuned_costmap(inst.normalized(norm, NETWORK_BANDS))
+    return maps, left_out
 
 
 def _as_fine_tuned(
@@ -722,7 +877,7 @@ def _evaluate_methods(
 
     blocked = None
     if lethal:
-        sem = np.nan_to_num(inst.layers[:, 0], nan=0).astype(np.int64)
+        sem = np.nan_to_num(inst.band("semantic"), nan=0).astype(np.int64)
         blocked = ~free_mask(sem, lethal)
     res = evaluate_site(
         maps, inst.paths, inst.cell_size_m, blocked=blocked, sources=inst.sources, progress=progress

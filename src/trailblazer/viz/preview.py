@@ -1,4 +1,9 @@
-"""Preview of a feature stack: the four network layers side by side (the paper's Figure 1)."""
+"""Preview of a feature stack: the four terrain layers side by side (the paper's Figure 1).
+
+A stack with imagery bands gets a fifth panel, the image in true colour; a layer no input
+measured (the stack's ``not_measured`` tag: height and slope of an imagery-only stack) is
+drawn empty and titled so.
+"""
 
 from __future__ import annotations
 
@@ -10,6 +15,7 @@ from matplotlib.figure import Figure
 from matplotlib.patches import Patch
 
 from trailblazer.errors import InputError
+from trailblazer.features.normalize import not_measured
 from trailblazer.features.terrain import hillshade
 from trailblazer.raster import Raster
 from trailblazer.semantic import (
@@ -93,7 +99,7 @@ class _Panels:
                 interpolation="nearest",
             )
         self.fig.colorbar(im, ax=ax, shrink=0.8, label="m")
-        ax.set_title("height")
+        ax.set_title(self._title("height"))
 
     def slope(self, ax: Axes) -> None:
         """The slopes (0 to their 99th percentile, at least 5 degrees), with a colour bar."""
@@ -108,7 +114,7 @@ class _Panels:
             interpolation="nearest",
         )
         self.fig.colorbar(im, ax=ax, shrink=0.8, label="degrees")
-        ax.set_title("slope")
+        ax.set_title(self._title("slope"))
 
     def intensity(self, ax: Axes) -> None:
         """The LiDAR intensity (stretched 1–99 %), or the hillshade when there is none."""
@@ -127,21 +133,34 @@ class _Panels:
             ax.set_title("intensity")
             return
         h = self.stack.band("height")
+        if np.isfinite(h).sum() <= 4:  # no terrain to shade either
+            ax.imshow(np.full(h.shape, np.nan), cmap="gray", extent=self.ext)
+            ax.set_title("intensity (not measured)")
+            return
         ax.imshow(
-            hillshade(h, self.stack.grid) if np.isfinite(h).sum() > 4 else np.zeros_like(h),
-            cmap="gray",
-            extent=self.ext,
-            interpolation="nearest",
+            hillshade(h, self.stack.grid), cmap="gray", extent=self.ext, interpolation="nearest"
         )
         ax.set_title("intensity (no LiDAR: hillshade shown)")
 
+    def imagery(self, ax: Axes) -> None:
+        """The image in true colour (red, green, blue reflectance 0–1; no data white)."""
+        rgb = np.stack([self.stack.band(b) for b in ("red", "green", "blue")], axis=-1)
+        rgb = np.where(np.isfinite(rgb), np.clip(rgb, 0.0, 1.0), 1.0)
+        ax.imshow(rgb, extent=self.ext, interpolation="nearest")
+        ax.set_title("imagery (red, green, blue)")
+
+    def _title(self, band: str) -> str:
+        """The panel title of ``band``, saying so when no input measured it."""
+        return f"{band} (not measured)" if band in not_measured(self.stack) else band
+
 
 def feature_preview(stack: Raster, title: str | None = None) -> Figure:
-    """A figure of the semantic, height, slope and intensity layers.
+    """A figure of the semantic, height, slope and intensity layers (and the image).
 
     The axes are the grid's world coordinates (metres), drawn north-up from the
-    affine transform; height is shaded with a hillshade. Returns the figure
-    (nothing is shown or saved here).
+    affine transform; height is shaded with a hillshade. A stack with the bands red,
+    green and blue gets a fifth panel of them. Returns the figure (nothing is shown or
+    saved here).
 
     Parameters
     ----------
@@ -156,13 +175,17 @@ def feature_preview(stack: Raster, title: str | None = None) -> Figure:
     ext = _extent(stack)
     aspect = (ext[1] - ext[0]) / max(ext[3] - ext[2], 1e-9)
     panel_w = float(np.clip(4.6 * aspect, 1.6, 7.0))
-    fig = Figure(figsize=(4 * (panel_w + 1.0), 5.2), layout="constrained")
-    axes = fig.subplots(1, 4, sharex=True, sharey=True)
+    imagery = all(b in stack for b in ("red", "green", "blue"))
+    n = 5 if imagery else 4
+    fig = Figure(figsize=(n * (panel_w + 1.0), 5.2), layout="constrained")
+    axes = fig.subplots(1, n, sharex=True, sharey=True)
     panels = _Panels(fig, stack, ext)
     panels.semantic(axes[0])
     panels.height(axes[1])
     panels.slope(axes[2])
     panels.intensity(axes[3])
+    if imagery:
+        panels.imagery(axes[4])
     code = stack.grid.crs.to_epsg()
     for ax in axes:
         ax.set_xlabel(f"x (m, {'EPSG:' + str(code) if code else stack.grid.crs.name})")
