@@ -208,6 +208,7 @@ _OTHER: dict[str, str | None] = {
     "--demos": "other.gpx",
     "--demo-tags": "highway=path",
     "--init": "other.pt",
+    "--bands": "red,green,blue",
     "--model": "other.pt",
     "--epochs": "3",
     "--resume": None,
@@ -231,6 +232,8 @@ _OTHER: dict[str, str | None] = {
     "--time-budget": "60",
     "--overwrite": None,
 }
+#: Options that switch a command to another workflow (tested on their own).
+_OTHER_WORKFLOW = {"eval": {"--sdd"}}
 _WORKFLOWS = {
     "train": ("trailblazer.training.run", "run_training"),
     "train-site": ("trailblazer.training.site", "train_on_site"),
@@ -264,6 +267,7 @@ def test_every_option_reaches_the_workflow(
     monkeypatch.chdir(tmp_path)
     cmd = typer.main.get_command(app).commands[command]  # type: ignore[attr-defined]
     options = [max(p.opts, key=len) for p in cmd.params if "--help" not in p.opts]
+    options = [o for o in options if o not in _OTHER_WORKFLOW.get(command, set())]
     assert set(options) <= set(_OTHER), "give new options a value in _OTHER"
     assert main(_argv(command, _BASE[command])) == 0
     base = calls[-1]
@@ -289,10 +293,38 @@ def test_options_apply_where_offered(tmp_path: Path, capsys: pytest.CaptureFixtu
             argv = _argv(command, {**_BASE[command], opt: _OTHER[opt]})
             assert main(argv) == 2, argv
             assert f"trailblazer {command}-site" in capsys.readouterr().err
-    for command, required in (("train", "--data"), ("eval", "--data"), ("train-site", "--demos")):
+    for command, required in (("train", "--data"), ("train-site", "--demos")):
         argv = _argv(command, {k: v for k, v in _BASE[command].items() if k != required})
         assert f"Missing option '{required}'" in _usage_error(argv)
+    assert "give one of --data" in _usage_error(["eval", "-o", "r.json"])
+    assert "give one of --data" in _usage_error(
+        ["eval", "-o", "r.json", "--data", "a", "--sdd", "b"]
+    )
     assert not (tmp_path / "m.pt").exists()
+
+
+def test_eval_sdd_reaches_its_workflow(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
+    import trailblazer.training.sdd as sdd
+
+    calls: list[dict[str, object]] = []
+
+    def workflow(**kwargs: object) -> dict[str, object]:
+        calls.append(kwargs)
+        return {"all": {}, "bending": {}}
+
+    monkeypatch.setattr(sdd, "run_sdd_evaluation", workflow)
+    monkeypatch.chdir(tmp_path)
+    argv = ["eval", "--model", "sdd", "--sdd", "d/", "-o", "r.json", "--threads", "1"]
+    assert main(argv) == 0
+    assert calls == [
+        {
+            "model": "sdd",
+            "root": Path("d/"),
+            "output": Path("r.json"),
+            "threads": 1,
+            "overwrite": False,
+        }
+    ]
 
 
 def test_bad_dataset_leaves_no_run_folder(

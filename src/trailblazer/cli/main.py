@@ -33,6 +33,7 @@ from trailblazer.cli import (  # noqa: F401  (each module registers its commands
     export,
     features,
     plan,
+    sdd,
     segment,
     sim,
     site,

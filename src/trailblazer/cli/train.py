@@ -175,7 +175,17 @@ def train(
 @app.command("eval", cls=_SiteFormMoved)
 def evaluate(
     output: ReportOutput,
-    data: Annotated[Path, typer.Option("--data", help="Held-out simulated dataset folder.")],
+    data: Annotated[
+        Path | None, typer.Option("--data", help="Held-out simulated dataset folder.")
+    ] = None,
+    sdd: Annotated[
+        Path | None,
+        typer.Option(
+            "--sdd",
+            help="Instead: a folder in the Stanford Drone layout (<scene>/<video>/reference.jpg, "
+            "annotations.txt, estimated_scales.yaml); the model must read red,green,blue.",
+        ),
+    ] = None,
     model: ModelRef = None,
     limit: Annotated[
         int, typer.Option("--limit", help="Evaluate the first N instances (0: all).")
@@ -186,12 +196,33 @@ def evaluate(
     threads: Threads = 0,
     overwrite: Overwrite = False,
 ) -> None:
-    """Evaluate a model against the hand-tuned and true-cost baselines on held-out worlds.
+    """Evaluate a model against the baselines on held-out worlds, or on SDD tracks (--sdd).
 
     Real sites: trailblazer eval-site.
     """
+    if (data is None) == (sdd is None):
+        raise typer.BadParameter("give one of --data (simulated worlds) or --sdd (SDD folder)")
+    if sdd is not None:
+        from trailblazer.training.sdd import run_sdd_evaluation
+
+        report = run_sdd_evaluation(
+            model=model, root=sdd, output=output, threads=threads, overwrite=overwrite
+        )
+        for section in ("all", "bending"):
+            for name, f in report[section].items():
+                log.info(
+                    "%-8s %-13s n %4d  MHD median %.2f m (%.2f cells)  chamfer %.1f",
+                    section,
+                    name,
+                    f["n"],
+                    f["mhd_median_m"],
+                    f["mhd_median_cells"],
+                    f["chamfer_mean"],
+                )
+        return
     from trailblazer.training.run import run_evaluation
 
+    assert data is not None  # one of the two was given (checked above)
     report = run_evaluation(
         model=model,
         data=data,

@@ -4,6 +4,13 @@ As published (Yonetani et al., ICML 2021): the encoder sees the map and the sum 
 start and goal maps (two channels), its output goes through a sigmoid to give costs in
 (0, 1), and the planner runs on those costs with the map as obstacle mask. Training
 minimises the mean L1 distance between the search history and the expert path.
+
+On raw images (the SDD experiments, ``scripts/train_sdd.py`` of the ``icml2021`` branch) the
+published model differs in three settings, all options here: the encoder sees the image's
+channels plus start + goal (``in_channels=3``, their ``encoder_input="rgb+"``), every cell may
+be entered (``learn_obstacles=True``: the obstacle mask is all ones), and the sigmoid output
+is multiplied by a learned scalar initialised to 10 (``learned_scale=True``, their
+``UnetMlt``).
 """
 
 from __future__ import annotations
@@ -50,6 +57,13 @@ class NeuralAstar(nn.Module):
         both ways (one seed each) reached Hmean 50.5 vs 51.0 % (bf16 vs fp32), within the
         bootstrap intervals, training about 1.7x faster; report fp32 when comparing with
         papers.
+    in_channels : int
+        Channels of ``map_designs`` (1: the binary map of MP; 3: an RGB image).
+    learn_obstacles : bool
+        Search every cell (all-ones obstacle mask) instead of the cells where the map is 1.
+    learned_scale : bool
+        Multiply the sigmoid costs by a learned scalar (initially 10), as the published SDD
+        encoder ``UnetMlt``.
 
     Examples
     --------
@@ -69,11 +83,16 @@ class NeuralAstar(nn.Module):
         move_cost: str = "published",
         device: str | torch.device = "cpu",
         precision: str = "fp32",
+        in_channels: int = 1,
+        learn_obstacles: bool = False,
+        learned_scale: bool = False,
     ) -> None:
         super().__init__()
         self.encoder_name = encoder
         self.precision = check_precision(precision)
-        self.encoder = build_encoder(encoder, in_channels=2)
+        self.encoder = build_encoder(encoder, in_channels=in_channels + 1)
+        self.learn_obstacles = bool(learn_obstacles)
+        self.scale = nn.Parameter(torch.full((1,), 10.0)) if learned_scale else None
         self.astar = DifferentiableAstar(g_ratio=g_ratio, Tmax=Tmax, move_cost=move_cost)
         self.to(device)
         if precision == "bf16":
@@ -83,21 +102,27 @@ class NeuralAstar(nn.Module):
     def cost_maps(
         self, map_designs: torch.Tensor, start_maps: torch.Tensor, goal_maps: torch.Tensor
     ) -> torch.Tensor:
-        """Predicted costs (B, 1, H, W) in (0, 1) from map (1 = free), start and goal maps."""
+        """Predicted costs (B, 1, H, W) in (0, 1) (times the learned scale, if any)."""
         x = torch.cat([map_designs, start_maps + goal_maps], dim=1)
         if self.precision == "fp32":
-            return torch.sigmoid(self.encoder(x))
-        x = x.contiguous(memory_format=torch.channels_last)
-        with torch.autocast(x.device.type, dtype=torch.bfloat16):
-            raw = self.encoder(x)  # float32 out: the encoders' last layer leaves the autocast
-        return torch.sigmoid(raw.float()).contiguous()
+            cost = torch.sigmoid(self.encoder(x))
+        else:
+            x = x.contiguous(memory_format=torch.channels_last)
+            with torch.autocast(x.device.type, dtype=torch.bfloat16):
+                raw = self.encoder(x)  # float32 out: the encoders' last layer leaves the autocast
+            cost = torch.sigmoid(raw.float()).contiguous()
+        return cost if self.scale is None else cost * self.scale
 
     def forward(
         self, map_designs: torch.Tensor, start_maps: torch.Tensor, goal_maps: torch.Tensor
     ) -> AstarOutput:
-        """Search on the predicted costs; all inputs (B, 1, H, W), obstacles = map == 0."""
+        """Search on the predicted costs; maps (B, C, H, W), others (B, 1, H, W).
+
+        Obstacles are the cells where the map is 0, or none with ``learn_obstacles``.
+        """
         cost = self.cost_maps(map_designs, start_maps, goal_maps)
-        out: AstarOutput = self.astar(cost, start_maps, goal_maps, map_designs)
+        free = torch.ones_like(start_maps) if self.learn_obstacles else map_designs
+        out: AstarOutput = self.astar(cost, start_maps, goal_maps, free)
         return out
 
 

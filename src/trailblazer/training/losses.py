@@ -76,7 +76,11 @@ def path_weight_map(cells: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
 
 
 def path_cost_margin_loss(
-    cost: torch.Tensor, free: torch.Tensor, segments: Sequence[np.ndarray], margin: float = 0.2
+    cost: torch.Tensor,
+    free: torch.Tensor,
+    segments: Sequence[np.ndarray],
+    margin: float = 0.2,
+    tolerance_cells: int = 0,
 ) -> torch.Tensor:
     """Mean over the batch of ``log C(expert) − log C_aug(best path)`` (>= 0).
 
@@ -91,37 +95,47 @@ def path_cost_margin_loss(
     margin : float in [0, 1)
         Cells off the expert path cost ``1 − margin`` times their cost while
         the competing path is planned.
+    tolerance_cells : int
+        0: the expert is the recorded path itself. ``r > 0``: the expert is a *corridor*,
+        the cells within ``r`` cells (Chebyshev) of the recorded path, and ``C(expert)`` is
+        the cost of the cheapest path inside it. A recorded trajectory wobbles within the
+        walkway it follows, and no costmap read from the ground can make those wobbles the
+        cheapest path; with a corridor the loss reaches 0 as soon as the cheapest path
+        keeps to the corridor (and cells inside it are not discounted).
 
     Returns
     -------
     Tensor (scalar)
         0 when every expert path is the cheapest by the margin; samples whose
         segment has fewer than two cells count as 0.
-    """
-    from trailblazer.planning.search import shortest_path
 
+    Examples
+    --------
+    >>> c = torch.ones(1, 1, 3, 5, requires_grad=True)
+    >>> seg = np.array([[0, 0], [1, 1], [1, 2], [1, 3], [0, 4]])  # a detour through row 1
+    >>> float(path_cost_margin_loss(c, torch.ones(1, 1, 3, 5), [seg], 0.0)) > 0
+    True
+    >>> float(path_cost_margin_loss(c, torch.ones(1, 1, 3, 5), [seg], 0.0, tolerance_cells=1))
+    0.0
+    """
     if not 0 <= margin < 1:
         raise ValueError(f"margin must be in [0, 1), got {margin}")
+    if tolerance_cells < 0:
+        raise ValueError(f"tolerance_cells must be >= 0, got {tolerance_cells}")
     b, _, h, w = cost.shape
     c = cost.detach().to("cpu", torch.float64).numpy()[:, 0]
     fr = free.detach().cpu().numpy()[:, 0] > 0.5
     w_exp = np.zeros((b, h, w))
     w_alt = np.zeros((b, h, w))
     valid = np.zeros(b, dtype=bool)
-    for j, seg in enumerate(segments):  # one exact search per sample (numba inside)
+    for j, seg in enumerate(segments):  # one or two exact searches per sample (numba inside)
         seg = np.asarray(seg, dtype=np.int64)
         if len(seg) < 2:
             continue
-        on = np.zeros((h, w), dtype=bool)
-        on[seg[:, 0], seg[:, 1]] = True
-        factor = np.where(on, 1.0, 1.0 - margin)
-        aug = np.where(fr[j] | on, c[j] * factor, np.inf)
-        try:
-            alt = np.asarray(shortest_path(aug, tuple(seg[0]), tuple(seg[-1])).cells)
-        except NoPathError:  # pragma: no cover - the expert path itself is free
+        pair = _expert_and_rival(c[j], fr[j], seg, margin, tolerance_cells)
+        if pair is None:  # pragma: no cover - the expert path itself is free
             continue
-        w_exp[j] = path_weight_map(seg, (h, w))
-        w_alt[j] = path_weight_map(alt, (h, w)) * factor
+        w_exp[j], w_alt[j] = pair
         valid[j] = True
     if not valid.any():
         return cost.sum() * 0.0
@@ -131,3 +145,31 @@ def path_cost_margin_loss(
     m = torch.from_numpy(valid).to(cc.device)
     gap = (torch.log(ce[m]) - torch.log(ca[m])).clamp_min(0.0)
     return gap.sum() / b
+
+
+def _expert_and_rival(
+    c: np.ndarray, free: np.ndarray, seg: np.ndarray, margin: float, tolerance: int
+) -> tuple[np.ndarray, np.ndarray] | None:
+    """Weight maps (H, W) of the expert's cost and of its best rival's augmented cost."""
+    from scipy import ndimage
+
+    from trailblazer.planning.search import shortest_path
+
+    h, w = c.shape
+    on = np.zeros((h, w), dtype=bool)
+    on[seg[:, 0], seg[:, 1]] = True
+    start, goal = tuple(seg[0]), tuple(seg[-1])
+    expert = seg
+    if tolerance > 0:
+        on = ndimage.binary_dilation(on, np.ones((3, 3), bool), iterations=tolerance)
+        try:
+            expert = np.asarray(shortest_path(np.where(on, c, np.inf), start, goal).cells)
+        except NoPathError:  # pragma: no cover - the recorded path lies inside
+            return None
+    factor = np.where(on, 1.0, 1.0 - margin)
+    aug = np.where(free | on, c * factor, np.inf)
+    try:
+        alt = np.asarray(shortest_path(aug, start, goal).cells)
+    except NoPathError:  # pragma: no cover - the expert path itself is free
+        return None
+    return path_weight_map(expert, (h, w)), path_weight_map(alt, (h, w)) * factor

@@ -107,6 +107,7 @@ class TrainConfig:
     grad_clip: float = 5.0
     path_cost_weight: float = 0.0
     path_cost_margin: float = 0.2
+    path_cost_tolerance: int = 0
     max_slope_deg: float | None = None
     net: dict[str, Any] = field(default_factory=lambda: CostmapNetConfig().to_dict())
 
@@ -134,6 +135,7 @@ class TrainConfig:
         _check_number(self, "grad_clip", 0.0, None)
         _check_number(self, "path_cost_weight", 0.0, None)
         _check_number(self, "path_cost_margin", 0.0, 1.0, high_open=True)
+        _check_whole(self, "path_cost_tolerance", 0, 32)
         if self.max_slope_deg is not None:
             _check_number(self, "max_slope_deg", 0.0, 90.0, low_open=True, high_open=True)
 
@@ -302,7 +304,11 @@ class Trainer:
         c = self.config
         if c.path_cost_weight > 0 and b.segments:
             loss = loss + c.path_cost_weight * path_cost_margin_loss(
-                cost, free, b.segments, margin=c.path_cost_margin
+                cost,
+                free,
+                b.segments,
+                margin=c.path_cost_margin,
+                tolerance_cells=c.path_cost_tolerance,
             )
         return loss, out
 

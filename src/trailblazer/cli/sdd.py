@@ -1,0 +1,121 @@
+"""``trailblazer bench sdd`` and ``trailblazer train-sdd``: the Stanford Drone benchmark.
+
+``bench sdd`` trains and tests every leave-one-scene-out fold
+(:func:`trailblazer.training.sdd.run_sdd_benchmark`); ``train-sdd`` trains the costmap on
+every scene (:func:`trailblazer.training.sdd.train_sdd_model`), as the shipped ``sdd`` model
+was made. ``trailblazer eval --model M --sdd DIR`` evaluates one model
+(:mod:`trailblazer.cli.train`).
+"""
+
+from __future__ import annotations
+
+import shlex
+import sys
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from trailblazer.cli.app import app
+from trailblazer.cli.bench import bench
+from trailblazer.cli.train import Epochs, ModelOutput, Overwrite, Seed, Threads
+
+SddData = Annotated[
+    Path,
+    typer.Option("--data", help="SDD folder: <scene>/<video>/{reference.jpg,annotations.txt}."),
+]
+Labels = Annotated[
+    str,
+    typer.Option("--labels", help="Agent labels whose tracks are used, comma list ('all')."),
+]
+
+
+def _labels(spec: str) -> tuple[str, ...] | None:
+    names = tuple(s.strip() for s in spec.split(",") if s.strip())
+    return None if names in ((), ("all",)) else names
+
+
+def _set_threads(threads: int) -> None:
+    if threads > 0:
+        import torch
+
+        torch.set_num_threads(threads)
+
+
+@bench.command("sdd")
+def sdd_command(
+    data: SddData,
+    output: Annotated[
+        Path, typer.Option("-o", "--output", help="Results JSON (resumed if present).")
+    ],
+    epochs: Epochs = 20,
+    neural_astar_epochs: Annotated[
+        int, typer.Option("--neural-astar-epochs", min=1, help="Neural A* epochs (published 20).")
+    ] = 20,
+    methods: Annotated[
+        str, typer.Option("--methods", help="Comma list of methods, or 'all'.")
+    ] = "all",
+    scenes: Annotated[
+        str, typer.Option("--scenes", help="Held-out scenes to run, comma list, or 'all'.")
+    ] = "all",
+    labels: Labels = "all",
+    seed: Seed = 100,
+    n_bootstrap: Annotated[
+        int, typer.Option("--bootstrap", min=100, help="Bootstrap resamples.")
+    ] = 2000,
+    threads: Threads = 0,
+    overwrite: Annotated[bool, typer.Option("--overwrite", help="Start afresh.")] = False,
+) -> None:
+    """Leave-one-scene-out SDD benchmark (Neural A* protocol); write JSON + table, print it.
+
+    The table (Markdown) is written beside the JSON, with the suffix .md.
+    """
+    from trailblazer.io.atomic import check_output
+    from trailblazer.training.sdd import METHODS, SDDBenchConfig, run_sdd_benchmark
+
+    check_output(output, overwrite=True)  # its folder must exist; an existing file is resumed
+    _set_threads(threads)
+    cfg = SDDBenchConfig(
+        epochs=epochs,
+        neural_astar_epochs=neural_astar_epochs,
+        seed=seed,
+        n_boot=n_bootstrap,
+        methods=METHODS if methods == "all" else tuple(m.strip() for m in methods.split(",")),
+        scenes=None if scenes == "all" else tuple(s.strip() for s in scenes.split(",")),
+        labels=_labels(labels),
+    )
+    res = run_sdd_benchmark(
+        data, cfg, output, overwrite=overwrite, progress=lambda m: typer.echo(m, err=True)
+    )
+    typer.echo(res["table"])
+
+
+@app.command("train-sdd")
+def train_sdd(
+    data: SddData,
+    output: ModelOutput,
+    epochs: Epochs = 20,
+    labels: Labels = "all",
+    seed: Seed = 100,
+    threads: Threads = 0,
+    overwrite: Overwrite = False,
+) -> None:
+    """Train the imagery costmap (bands red, green, blue) on every SDD scene's crops."""
+    from trailblazer.io.atomic import check_output
+    from trailblazer.training.sdd import SDDBenchConfig, train_sdd_model
+
+    check_output(output, overwrite=overwrite)
+    _set_threads(threads)
+    cfg = SDDBenchConfig(epochs=epochs, seed=seed, labels=_labels(labels))
+    meta = train_sdd_model(
+        data,
+        output,
+        cfg,
+        overwrite=overwrite,
+        command=shlex.join(["trailblazer", *sys.argv[1:]]),
+        progress=lambda m: typer.echo(m, err=True),
+    )
+    typer.echo(
+        f"{output}: trained on {meta['n_train']} crops ({meta['train_s']:.0f} s), "
+        f"cell size {meta['crop_m_per_cell']['median']:.3f} m"
+    )

@@ -1,0 +1,620 @@
+"""The Stanford Drone benchmark: leave one scene out, train, plan, compare (``bench sdd``).
+
+For each of the scenes (a *fold*), the learned methods are trained on the published crops
+(:mod:`trailblazer.evaluation.sdd_crops`) of the other scenes and every method is evaluated on
+the held-out scene's crops with the same exact planner (:mod:`trailblazer.evaluation.sdd`):
+
+``straight_line``, ``uniform``, ``hand_tuned``
+    No training (:data:`~trailblazer.evaluation.sdd.BASELINES`).
+``neural_astar``
+    Neural A* as published for SDD (``scripts/train_sdd.py``, branch ``icml2021``): U-Net
+    VGG-16-BN encoder of the RGB crop plus start + goal, sigmoid × a learned scale, every cell
+    searchable, ``Tmax`` 0.25, RMSprop at 1e-3, batches of 64, the L1 loss between the search
+    history and the trajectory image, 20 epochs, seed 100. Its cost maps are then searched by
+    the exact planner like every other method's (the published metric searched them with the
+    differentiable A*; that figure is recorded too, as ``chamfer_own_planner``).
+``ours``
+    Trailblazer's :class:`~trailblazer.models.costmap_net.CostmapNet` on the bands red, green,
+    blue (start and goal are not inputs: a costmap serves every route), trained through the
+    differentiable A* (geometric move costs, as the exact planner charges them) with the
+    paper's history loss on the 8-connected trajectory plus the path-cost margin term
+    (:func:`~trailblazer.training.losses.path_cost_margin_loss`), Adam, the 8 symmetries of
+    the square as augmentation.
+
+Differences from the published protocol: SDD here has 5 of the 8 scenes (no bookstore, coupa,
+deathCircle: they are not in the shared data), so there are 5 folds; a tenth of the training
+crops is held out and only monitored (both methods keep their last epoch, as published); and
+the crops' random windows differ (see :mod:`~trailblazer.evaluation.sdd_crops`).
+
+Results are written after every method of every fold, and a run started again with the same
+settings resumes where it stopped.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from trailblazer.errors import ConfigError, InputError
+from trailblazer.evaluation.sdd import (
+    BASELINES,
+    BENDING_CELLS,
+    baseline_costmaps,
+    chamfer_distance,
+    evaluate_methods,
+    straight_line_offsets,
+    summarize_records,
+)
+from trailblazer.evaluation.sdd_crops import CropSpec, SDDCrops, fold_scenes, sdd_crops
+from trailblazer.features.normalize import FeatureNormalization
+from trailblazer.io.atomic import atomic_path, check_output
+from trailblazer.io.sdd import read_sdd
+from trailblazer.models.files import resolve_model, save_model_file, write_json
+
+__all__ = [
+    "METHODS",
+    "SDDBenchConfig",
+    "load_sdd_crops",
+    "split_fold",
+    "train_ours",
+    "train_neural_astar",
+    "ours_costs",
+    "neural_astar_costs",
+    "run_sdd_benchmark",
+    "format_sdd_table",
+    "train_sdd_model",
+    "run_sdd_evaluation",
+]
+
+log = logging.getLogger(__name__)
+
+#: Every method of the benchmark, in report order.
+METHODS = (*BASELINES, "neural_astar", "ours")
+#: The bands the SDD costmaps read, in channel order.
+RGB_BANDS = ("red", "green", "blue")
+#: Format tag of the results file.
+RESULTS_FORMAT = "trailblazer-sdd-benchmark"
+
+
+@dataclass(frozen=True)
+class SDDBenchConfig:
+    """Settings of :func:`run_sdd_benchmark` (the published ones by default).
+
+    Parameters
+    ----------
+    epochs : int
+        Training epochs of ours.
+    neural_astar_epochs : int
+        Training epochs of Neural A* (published: 20).
+    batch_size : int
+        Neural A*'s (published 64).
+    ours_batch_size : int
+        Ours (16: CostmapNet has few weights, and more steps per epoch help it more than
+        larger batches).
+    Tmax : float
+        Training search budget of Neural A*'s differentiable A* (published 0.25).
+    ours_Tmax : float
+        The same for ours (1: whole crops, the project's default: with costs near 5 and a
+        heuristic of one per cell, a quarter of the crop's cells seldom reaches the goal).
+    neural_astar_lr : float
+        RMSprop learning rate of Neural A* (published 1e-3).
+    ours_lr : float
+        Adam learning rate of CostmapNet (cosine schedule).
+    path_cost_weight, path_cost_margin, path_cost_tolerance
+        The margin term of ours, with the expert taken as a corridor of ``tolerance`` cells
+        round the track (:func:`~trailblazer.training.losses.path_cost_margin_loss`). Its
+        weight is 30: with the history loss alone (or weight 1) CostmapNet drifted to a
+        uniform costmap, since on nearly straight tracks uniform costs give the smallest
+        search history. Without the corridor (tolerance 0) the costs hardly moved from
+        uniform (their spread stayed under 1 %): no costmap read from the image makes a
+        track's wobbles within its walkway the cheapest path. The settings were chosen on
+        a validation quarter of the four scenes other than gates (4–6 epochs each).
+    val_fraction : float
+        Share of the training crops held out to choose the epoch.
+    seed : int
+        Published: 100.
+    n_boot : int
+        Bootstrap resamples of the intervals.
+    methods : tuple of str
+        Subset of :data:`METHODS`.
+    scenes : tuple of str, optional
+        Held-out scenes to run (default all).
+    labels : tuple of str, optional
+        Agent labels whose tracks are used (default all).
+    crops : CropSpec
+    """
+
+    epochs: int = 20
+    neural_astar_epochs: int = 20
+    batch_size: int = 64
+    ours_batch_size: int = 16
+    Tmax: float = 0.25
+    ours_Tmax: float = 1.0
+    neural_astar_lr: float = 1e-3
+    ours_lr: float = 3e-3
+    path_cost_weight: float = 30.0
+    path_cost_margin: float = 0.05
+    path_cost_tolerance: int = 2
+    val_fraction: float = 0.1
+    seed: int = 100
+    n_boot: int = 2000
+    methods: tuple[str, ...] = METHODS
+    scenes: tuple[str, ...] | None = None
+    labels: tuple[str, ...] | None = None
+    crops: CropSpec = field(default_factory=CropSpec)
+
+    def __post_init__(self) -> None:
+        unknown = sorted(set(self.methods) - set(METHODS))
+        if unknown:
+            raise ConfigError(f"unknown method(s) {unknown}; choose from {', '.join(METHODS)}")
+        if (
+            min(self.epochs, self.neural_astar_epochs) < 1
+            or self.batch_size < 1
+            or self.n_boot < 100
+        ):
+            raise ConfigError(
+                f"epochs and batch size must be at least 1 and bootstrap at least 100, got "
+                f"{self.epochs}, {self.batch_size}, {self.n_boot}"
+            )
+        if not 0.0 <= self.val_fraction < 1.0:
+            raise ConfigError(f"val_fraction must be in [0, 1), got {self.val_fraction}")
+
+    def key(self) -> dict[str, Any]:
+        """The settings that results depend on (a resumed run must match them)."""
+        d = asdict(self)
+        for k in ("methods", "scenes", "n_boot"):
+            d.pop(k)
+        d["labels"] = None if self.labels is None else list(self.labels)
+        return d
+
+
+def load_sdd_crops(root: str | Path, cfg: SDDBenchConfig) -> SDDCrops:
+    """The published crops of every video under ``root`` (in the layout of ``shared/data/sdd``)."""
+    videos = read_sdd(root, labels=cfg.labels)
+    return sdd_crops(videos, cfg.crops)
+
+
+def split_fold(
+    crops: SDDCrops, scene: str, val_fraction: float, seed: int
+) -> tuple[SDDCrops, SDDCrops, SDDCrops]:
+    """Training, validation (from the other scenes) and test (``scene``) crops."""
+    test = crops.scene == scene
+    if not test.any():
+        raise InputError(f"no crops of scene {scene!r}; scenes: {', '.join(fold_scenes(crops))}")
+    rest = np.flatnonzero(~test)
+    rng = np.random.default_rng([seed, 7])
+    n_val = int(round(val_fraction * len(rest)))
+    perm = rng.permutation(rest)
+    return (
+        crops.subset(np.sort(perm[n_val:])),
+        crops.subset(np.sort(perm[:n_val])),
+        crops.subset(test),
+    )
+
+
+def _trainable(crops: SDDCrops) -> SDDCrops:
+    """The crops whose trajectory spans at least two cells."""
+    return crops.subset(np.array([len(p) >= 2 for p in crops.paths], bool))
+
+
+def _path_dataset(crops: SDDCrops) -> Any:
+    from trailblazer.training.dataset import PathDataset
+
+    crops = _trainable(crops)
+    n, s = len(crops), crops.size
+    return PathDataset(
+        crops.images,
+        np.ones((n, s, s), bool),
+        crops.paths,
+        np.arange(n),
+        cell_size_m=float(np.median(crops.m_per_cell)) if n else 1.0,
+        meta={"source": "sdd", "bands": list(RGB_BANDS)},
+    )
+
+
+def ours_train_config(cfg: SDDBenchConfig) -> Any:
+    """The :class:`~trailblazer.training.trainer.TrainConfig` of ``ours``."""
+    from trailblazer.models.costmap_net import CostmapNetConfig
+    from trailblazer.training.trainer import TrainConfig
+
+    return TrainConfig(
+        epochs=cfg.epochs,
+        batch_size=cfg.ours_batch_size,
+        lr=cfg.ours_lr,
+        crop=0,
+        augment=True,
+        Tmax=cfg.ours_Tmax,
+        seed=cfg.seed,
+        path_cost_weight=cfg.path_cost_weight,
+        path_cost_margin=cfg.path_cost_margin,
+        path_cost_tolerance=cfg.path_cost_tolerance,
+        net=CostmapNetConfig(in_channels=len(RGB_BANDS)).to_dict(),
+    )
+
+
+def train_ours(
+    train: SDDCrops,
+    val: SDDCrops,
+    cfg: SDDBenchConfig,
+    progress: Callable[[str], None] | None = None,
+) -> tuple[Any, list[dict[str, float]]]:
+    """CostmapNet trained on ``train`` (the last epoch, ``val`` monitored); returns it and its
+    history."""
+    from trailblazer.training.trainer import Trainer
+
+    trainer = Trainer(ours_train_config(cfg), channels=len(RGB_BANDS))
+
+    def report(t: Trainer) -> None:
+        h = t.history[-1]
+        if progress is not None:
+            progress(
+                f"ours epoch {t.epoch}/{cfg.epochs}: train {h['train_loss']:.4f}, "
+                f"val {h['val_loss']:.4f} ({h['epoch_s']:.0f} s)"
+            )
+
+    history = trainer.fit(_path_dataset(train), _path_dataset(val), on_epoch_end=report)
+    trainer.model.load_state_dict(trainer.final_state(use_best=False))
+    return trainer.model.eval(), history
+
+
+def _maps(crops: SDDCrops, sel: np.ndarray | slice) -> tuple[Any, Any, Any, Any]:
+    """Torch (images, start maps, goal maps, trajectory images) of the crops ``sel``."""
+    import torch
+
+    idx = np.arange(len(crops))[sel]
+    s = crops.size
+    start = np.zeros((len(idx), 1, s, s), np.float32)
+    goal = np.zeros_like(start)
+    k = np.arange(len(idx))
+    start[k, 0, crops.starts[idx, 0], crops.starts[idx, 1]] = 1.0
+    goal[k, 0, crops.goals[idx, 0], crops.goals[idx, 1]] = 1.0
+    return (
+        torch.from_numpy(np.ascontiguousarray(crops.images[idx])),
+        torch.from_numpy(start),
+        torch.from_numpy(goal),
+        torch.from_numpy(crops.traj_images[idx, None].astype(np.float32)),
+    )
+
+
+def _neural_astar_loss(model: Any, crops: SDDCrops, sel: np.ndarray) -> Any:
+    import torch
+
+    images, start, goal, traj = _maps(crops, sel)
+    out = model(images, start, goal)
+    return torch.nn.functional.l1_loss(out.histories, traj)
+
+
+def _neural_astar_val(model: Any, val: SDDCrops, batch: int) -> float:
+    import torch
+
+    if len(val) == 0:
+        return math.nan
+    model.eval()
+    total = 0.0
+    with torch.no_grad():
+        for k in range(0, len(val), batch):
+            sel = np.arange(k, min(k + batch, len(val)))
+            total += float(_neural_astar_loss(model, val, sel)) * len(sel)
+    return total / len(val)
+
+
+def train_neural_astar(
+    train: SDDCrops,
+    val: SDDCrops,
+    cfg: SDDBenchConfig,
+    progress: Callable[[str], None] | None = None,
+) -> tuple[Any, list[dict[str, float]]]:
+    """Neural A* as published for SDD (module docstring): the last epoch (``val`` monitored)."""
+    import torch
+
+    from trailblazer.models.neural_astar import NeuralAstar
+
+    torch.manual_seed(cfg.seed)
+    rng = np.random.default_rng(cfg.seed)
+    model = NeuralAstar(
+        "unet", Tmax=cfg.Tmax, in_channels=3, learn_obstacles=True, learned_scale=True
+    )
+    opt = torch.optim.RMSprop(model.parameters(), lr=cfg.neural_astar_lr)
+    history = []
+    for epoch in range(cfg.neural_astar_epochs):
+        t0 = time.perf_counter()
+        model.train()
+        losses = []
+        perm = rng.permutation(len(train))
+        for k in range(0, len(perm), cfg.batch_size):
+            loss = _neural_astar_loss(model, train, perm[k : k + cfg.batch_size])
+            opt.zero_grad()
+            loss.backward()  # type: ignore[no-untyped-call]
+            opt.step()
+            losses.append(float(loss.detach()))
+        va = _neural_astar_val(model, val, cfg.batch_size)
+        rec = {
+            "epoch": epoch + 1,
+            "train_loss": float(np.mean(losses)),
+            "val_loss": va,
+            "epoch_s": time.perf_counter() - t0,
+        }
+        history.append(rec)
+        if progress is not None:
+            progress(
+                f"neural_astar epoch {epoch + 1}/{cfg.neural_astar_epochs}: "
+                f"train {rec['train_loss']:.4f}, val {va:.4f} ({rec['epoch_s']:.0f} s)"
+            )
+    return model.eval(), history
+
+
+def ours_costs(net: Any, crops: SDDCrops) -> np.ndarray:
+    """CostmapNet costs (N, S, S) float64 of the crops' RGB images."""
+    from trailblazer.evaluation.metrics import predict_costmaps
+
+    return predict_costmaps(net, crops.images).astype(np.float64)
+
+
+def neural_astar_costs(
+    model: Any, crops: SDDCrops, batch: int = 64
+) -> tuple[np.ndarray, list[float]]:
+    """Neural A* cost maps (N, S, S) and the chamfer distance of its own planner's paths."""
+    import torch
+
+    costs, own = [], []
+    model.eval()
+    with torch.no_grad():
+        for k in range(0, len(crops), batch):
+            sel = np.arange(k, min(k + batch, len(crops)))
+            images, start, goal, _ = _maps(crops, sel)
+            out = model(images, start, goal)
+            costs.append(model.cost_maps(images, start, goal)[:, 0].double().numpy())
+            for j, i in enumerate(sel):
+                path = np.argwhere(out.paths[j, 0].numpy() > 0)
+                own.append(chamfer_distance(path, np.argwhere(crops.traj_images[i])))
+    s = crops.size
+    return (np.concatenate(costs) if costs else np.zeros((0, s, s))), own
+
+
+def _fold_costmaps(
+    method: str,
+    train: SDDCrops,
+    val: SDDCrops,
+    test: SDDCrops,
+    cfg: SDDBenchConfig,
+    progress: Callable[[str], None] | None,
+) -> tuple[np.ndarray | None, dict[str, Any]]:
+    """One method's costmaps of the test crops, and what its training recorded."""
+    if method in BASELINES:
+        return baseline_costmaps(test)[method], {}
+    t0 = time.perf_counter()
+    if method == "ours":
+        net, history = train_ours(train, val, cfg, progress)
+        costs, extra = ours_costs(net, test), {}
+    else:
+        model, history = train_neural_astar(train, val, cfg, progress)
+        costs, own = neural_astar_costs(model, test, cfg.batch_size)
+        extra = {"chamfer_own_planner": own}
+    return costs, {
+        "train_s": time.perf_counter() - t0,
+        "epoch_s": [float(h["epoch_s"]) for h in history],
+        "history": history,
+        **extra,
+    }
+
+
+def _load_results(output: Path, cfg: SDDBenchConfig, overwrite: bool) -> dict[str, Any]:
+    import json
+
+    fresh = {"format": RESULTS_FORMAT, "config": cfg.key(), "folds": {}}
+    if overwrite or not output.exists():
+        return fresh
+    try:
+        data = json.loads(output.read_text())
+    except (OSError, ValueError) as exc:
+        raise InputError(f"{output}: cannot resume from it ({exc}); pass --overwrite") from exc
+    if not isinstance(data, dict) or data.get("format") != RESULTS_FORMAT:
+        raise InputError(f"{output}: not SDD benchmark results; choose another -o or --overwrite")
+    if data.get("config") != json.loads(json.dumps(cfg.key())):
+        raise InputError(
+            f"{output}: was made with other settings ({data.get('config')}); pass --overwrite "
+            "to start afresh or the same settings to resume"
+        )
+    return data
+
+
+def run_sdd_benchmark(
+    root: str | Path,
+    cfg: SDDBenchConfig,
+    output: str | Path,
+    *,
+    overwrite: bool = False,
+    progress: Callable[[str], None] | None = None,
+) -> dict[str, Any]:
+    """Every fold and method (resumed from ``output``); returns the results with summaries.
+
+    The table is also written beside ``output``, with the suffix ``.md``.
+
+    The results JSON holds per fold the per-crop records of every method, the training
+    times and histories, and the summaries (:func:`summarize_records`) per fold and pooled
+    over the folds; ``table`` is :func:`format_sdd_table` of them.
+    """
+    output = Path(output)
+    data = _load_results(output, cfg, overwrite)
+    t_load = time.perf_counter()
+    crops = load_sdd_crops(root, cfg)
+    data["n_crops"] = len(crops)
+    data["load_s"] = time.perf_counter() - t_load
+    scenes = list(cfg.scenes) if cfg.scenes else fold_scenes(crops)
+    splits = {s: split_fold(crops, s, cfg.val_fraction, cfg.seed) for s in scenes}
+    for scene, (train, val, test) in splits.items():
+        fold = data["folds"].setdefault(scene, {"records": {}, "training": {}})
+        fold.update(n_train=len(train), n_val=len(val), n_test=len(test))
+        fold["offsets"] = straight_line_offsets(test).tolist()
+    # Method by method, so that each finishes on every fold before the next one starts.
+    for method in cfg.methods:
+        for scene, (train, val, test) in splits.items():
+            fold = data["folds"][scene]
+            if method in fold["records"]:
+                continue
+            if progress is not None:
+                progress(f"fold {scene}: {method} ({len(train)} train, {len(test)} test crops)")
+            costs, training = _fold_costmaps(method, train, val, test, cfg, progress)
+            fold["records"][method] = evaluate_methods(test, {method: costs})[method]
+            fold["training"][method] = training
+            write_json(data, output, overwrite=True)
+    data["summary"] = summarize_results(data, [m for m in METHODS if m in cfg.methods], cfg)
+    data["table"] = format_sdd_table(data["summary"])
+    write_json(data, output, overwrite=True)
+    with atomic_path(output.with_suffix(".md"), overwrite=True) as tmp:
+        Path(tmp).write_text(data["table"] + "\n")
+    return data
+
+
+def summarize_results(
+    data: dict[str, Any], methods: Sequence[str], cfg: SDDBenchConfig
+) -> dict[str, Any]:
+    """Per-fold and pooled summaries of the methods every fold has."""
+    folds = {s: f for s, f in data["folds"].items() if all(m in f["records"] for m in methods)}
+    per_fold = {}
+    pooled_rec: dict[str, list[dict[str, float]]] = {m: [] for m in methods}
+    offsets: list[float] = []
+    for scene, f in sorted(folds.items()):
+        bend = np.asarray(f["offsets"]) >= BENDING_CELLS
+        recs = {m: f["records"][m] for m in methods}
+        per_fold[scene] = summarize_records(recs, bend, n_boot=cfg.n_boot, seed=cfg.seed)
+        for m in methods:
+            pooled_rec[m].extend(recs[m])
+        offsets.extend(f["offsets"])
+    bend = np.asarray(offsets) >= BENDING_CELLS
+    return {
+        "folds": sorted(folds),
+        "pooled": summarize_records(pooled_rec, bend, n_boot=cfg.n_boot, seed=cfg.seed),
+        "per_fold": per_fold,
+        "straight_line_offset_median_cells": float(np.median(offsets)) if offsets else math.nan,
+    }
+
+
+def _fmt(fig: dict[str, Any], key: str, digits: int) -> str:
+    v, (lo, hi) = fig[key], fig[f"{key}_ci"]
+    if not np.isfinite(v):
+        return "–"
+    return f"{v:.{digits}f} [{lo:.{digits}f}, {hi:.{digits}f}]"
+
+
+def format_sdd_table(summary: dict[str, Any]) -> str:
+    """Markdown tables: pooled (bending and all tracks), then each fold's bending tracks."""
+    head = (
+        "| method | n | MHD median (m) | MHD median (cells) | MHD simplified (m) | "
+        "chamfer mean | within 1 cell | within 3 cells | length ratio |\n"
+        "|---|---|---|---|---|---|---|---|---|"
+    )
+
+    def rows(section: dict[str, Any]) -> list[str]:
+        return [
+            f"| {m} | {f['n']} | {_fmt(f, 'mhd_median_m', 2)} | {_fmt(f, 'mhd_median_cells', 2)} "
+            f"| {_fmt(f, 'mhd_simplified_median_m', 2)} | {_fmt(f, 'chamfer_mean', 1)} "
+            f"| {_fmt(f, 'within_1_mean', 2)} | {_fmt(f, 'within_3_mean', 2)} "
+            f"| {_fmt(f, 'length_ratio_median', 2)} |"
+            for m, f in section.items()
+        ]
+
+    pooled = summary["pooled"]
+    out = [f"Pooled over the held-out scenes {', '.join(summary['folds'])}", ""]
+    for section, title in (("bending", "Tracks that bend"), ("all", "All tracks")):
+        out += [f"### {title}", "", head, *rows(pooled[section]), ""]
+    for scene, s in summary["per_fold"].items():
+        out += [f"### Held out: {scene} (tracks that bend)", "", head, *rows(s["bending"]), ""]
+        out += [f"### Held out: {scene} (all tracks)", "", head, *rows(s["all"]), ""]
+    return "\n".join(out)
+
+
+#: Licence of the Stanford Drone Dataset, recorded in every model trained on it.
+SDD_LICENCE = (
+    "CC BY-NC-SA 3.0 (Stanford Drone Dataset, Robicquet et al., ECCV 2016): research use only"
+)
+
+
+def train_sdd_model(
+    root: str | Path,
+    output: str | Path,
+    cfg: SDDBenchConfig,
+    *,
+    overwrite: bool = False,
+    command: str = "",
+    progress: Callable[[str], None] | None = None,
+) -> dict[str, Any]:
+    """Train ``ours`` on the crops of every scene under ``root`` and write its model file.
+
+    A validation tenth of the crops chooses the epoch. The file reads the bands red, green,
+    blue and records as its ``cell_size_m`` the median ground resolution of the crops (the
+    crops' resolutions differ, since each covers its track plus a margin: their range is in
+    the metadata).
+
+    Returns
+    -------
+    dict
+        The model file's metadata.
+    """
+    crops = load_sdd_crops(root, cfg)
+    if len(crops) == 0:
+        raise InputError(f"{root}: no track passes the published crop rules; nothing to train on")
+    rng = np.random.default_rng([cfg.seed, 7])
+    perm = rng.permutation(len(crops))
+    n_val = int(round(cfg.val_fraction * len(crops)))
+    val, train = crops.subset(np.sort(perm[:n_val])), crops.subset(np.sort(perm[n_val:]))
+    t0 = time.perf_counter()
+    net, history = train_ours(train, val, cfg, progress)
+    res = crops.m_per_cell
+    metadata = {
+        "name": "sdd",
+        "data": f"Stanford Drone Dataset under {root}: scenes {', '.join(fold_scenes(crops))}",
+        "licence": SDD_LICENCE,
+        "recipe": {**cfg.key(), "train_config": ours_train_config(cfg).to_dict()},
+        "n_train": len(train),
+        "n_val": len(val),
+        "crop_m_per_cell": {
+            "median": float(np.median(res)),
+            "min": float(res.min()),
+            "max": float(res.max()),
+        },
+        "history": history,
+        "train_s": time.perf_counter() - t0,
+        "command": command,
+    }
+    save_model_file(
+        output,
+        net.state_dict(),
+        config=ours_train_config(cfg).net | {"in_channels": len(RGB_BANDS)},
+        normalization=FeatureNormalization().to_dict(),
+        lethal_semantic=[],
+        metadata=metadata,
+        bands=RGB_BANDS,
+        cell_size_m=float(np.median(res)),
+        overwrite=overwrite,
+    )
+    return metadata
+
+
+def run_sdd_evaluation(
+    *,
+    model: str | None,
+    root: str | Path,
+    output: str | Path,
+    labels: Sequence[str] | None = None,
+    threads: int = 0,
+    overwrite: bool = False,
+    device: str = "cpu",
+) -> dict[str, Any]:
+    """``trailblazer eval --sdd``: :func:`~trailblazer.evaluation.sdd.evaluate_model_on_sdd`,
+    written to ``output`` (refused before any work if it exists and not ``overwrite``)."""
+    from trailblazer.evaluation.sdd import evaluate_model_on_sdd
+    from trailblazer.training.run import set_threads
+
+    check_output(output, overwrite)
+    set_threads(threads)
+    report = evaluate_model_on_sdd(resolve_model(model), root, labels=labels, device=device)
+    write_json(report, output, overwrite=overwrite)
+    return report

@@ -1,0 +1,304 @@
+"""SDD planning instances (the published generator), metrics and the benchmark runner.
+
+Fixtures are hand-made: synthetic images and tracks whose crops, cells and metrics are
+computed by hand below. The real data is used only through the ``shared_data`` fixture.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from trailblazer.evaluation.sdd import (
+    BENDING_CELLS,
+    bootstrap_interval,
+    chamfer_distance,
+    evaluate_methods,
+    hand_tuned_imagery_costmap,
+    path_records,
+    straight_line_offsets,
+    summarize_records,
+)
+from trailblazer.evaluation.sdd_crops import (
+    CropSpec,
+    SDDCrops,
+    crop_box,
+    sdd_crops,
+    trajectory_image,
+    video_crops,
+)
+from trailblazer.io.sdd import SDDTrack, SDDVideo
+
+
+def _track(xy: list[tuple[float, float]], tid: int = 1, label: str = "Pedestrian") -> SDDTrack:
+    a = np.asarray(xy, np.float64)
+    return SDDTrack(tid, 1, label, np.arange(len(a), dtype=np.int64), a)
+
+
+def _line(x0: float, y0: float, x1: float, y1: float, n: int = 41) -> list[tuple[float, float]]:
+    t = np.linspace(0.0, 1.0, n)
+    return list(zip(x0 + (x1 - x0) * t, y0 + (y1 - y0) * t, strict=True))
+
+
+def _video(tracks: list[SDDTrack], scene: str = "s", w: int = 1000, h: int = 800) -> SDDVideo:
+    img = np.zeros((h, w, 3), np.uint8)
+    img[:, : w // 2] = (200, 200, 200)  # grey pavement on the left, green lawn on the right
+    img[:, w // 2 :] = (40, 160, 40)
+    return SDDVideo(scene, "video0", Path("."), img, 0.04, 1.0, tuple(tracks))
+
+
+# ---------------------------------------------------------------- crops
+def test_crop_box_centred_by_hand() -> None:
+    # extent 200 px -> side 300, centre (400, 300) -> corner (250, 150)
+    corner, side = crop_box(np.array([[300.0, 300.0], [500.0, 300.0]]), (1000, 800), 50)
+    assert corner.tolist() == [250.0, 150.0] and side == 300.0
+
+
+def test_crop_box_near_the_edge_follows_the_published_rule() -> None:
+    # centre.y - 150 - 50 < 0: anchored at the far side + margin, clamped, may start before 0
+    corner, side = crop_box(np.array([[300.0, 10.0], [500.0, 60.0]]), (1000, 800), 50)
+    # far = min(centre + 100 + 50, size) = (550, 185); corner = far - 300
+    assert side == 300.0 and corner.tolist() == [250.0, -115.0]
+
+
+def test_straight_track_instance_by_hand() -> None:
+    crops = video_crops(_video([_track(_line(300, 300, 500, 300))]), CropSpec(), _rng())
+    assert len(crops) == 1
+    # x: (300 - 250) / 300 * 64 = 10.67 -> col 10; (500 - 250) / 300 * 64 = 53.3 -> col 53;
+    # y: (300 - 150) / 300 * 64 = 32 -> row 32
+    assert crops.starts[0].tolist() == [32, 10] and crops.goals[0].tolist() == [32, 53]
+    assert crops.m_per_cell[0] == pytest.approx(300 * 0.04 / 64)
+    assert crops.length_ratio[0] == pytest.approx(1.0)
+    assert np.argwhere(crops.traj_images[0]).tolist() == [[32, c] for c in range(10, 54)]
+    assert crops.paths[0].tolist() == [[32, c] for c in range(10, 54)]
+    assert crops.images.shape == (1, 3, 64, 64) and crops.images.dtype == np.float32
+    # the crop spans x 250..550: pavement (200/255) on its left, lawn on its right
+    assert crops.images[0, 0, 32, 5] == pytest.approx(200 / 255, abs=1e-6)
+    assert crops.images[0, 1, 32, 60] == pytest.approx(160 / 255, abs=1e-6)
+
+
+def test_filters_drop_what_the_published_generator_drops() -> None:
+    small = _track(_line(300, 300, 400, 300), tid=2)  # extent 100 <= 128
+    loop = _track([*_line(300, 300, 500, 300), *_line(500, 300, 300, 310)], tid=3)  # ratio < 0.5
+    still = _track([(300.0, 300.0)] * 5 + [(300.0, 450.0)] + [(300.0, 300.0)], tid=4)  # sg 0
+    kept = _track(_line(300, 300, 300, 500), tid=5)
+    crops = video_crops(_video([small, loop, still, kept]), CropSpec(), _rng())
+    assert crops.track_id.tolist() == [5]
+
+
+def test_long_runs_are_cut_to_a_seeded_window() -> None:
+    long = _track(_line(100, 400, 900, 400, n=1000))
+    a = video_crops(_video([long]), CropSpec(max_steps=300), _rng())
+    b = video_crops(_video([long]), CropSpec(max_steps=300), _rng())
+    assert len(a) == 1 and np.array_equal(a.starts, b.starts)
+    # a 300-row window of an 800 px line spans 240 px: side 340 px
+    assert a.m_per_cell[0] == pytest.approx((0.8 * 299 + 100) * 0.04 / 64, rel=1e-3)
+
+
+def test_trajectory_image_densifies_five_times() -> None:
+    im = trajectory_image(np.array([[0.0, 0.0], [3.0, 3.0]]), 4)
+    assert np.argwhere(im).tolist() == [[0, 0], [1, 1], [2, 2], [3, 3]]
+
+
+def test_subset_and_concatenate_round_trip() -> None:
+    v = _video([_track(_line(300, 300, 500, 300), 1), _track(_line(300, 300, 300, 500), 2)])
+    crops = video_crops(v, CropSpec(), _rng())
+    both = SDDCrops.concatenate([crops.subset([1]), crops.subset([0])])
+    assert both.track_id.tolist() == [2, 1]
+    assert np.array_equal(both.images[1], crops.images[0])
+    assert len(SDDCrops.concatenate([])) == 0
+
+
+def _rng() -> np.random.RandomState:
+    return np.random.RandomState(0)
+
+
+# ---------------------------------------------------------------- metrics
+def test_chamfer_by_hand() -> None:
+    # a->b: 0 and 1 (squared 0, 1) -> 0.5; b->a: 0 and 2 (squared 0, 4) -> 2
+    assert chamfer_distance(np.array([[0, 0], [0, 1]]), np.array([[0, 0], [0, 3]])) == 2.5
+    assert chamfer_distance(np.zeros((0, 2)), np.array([[0, 0]])) == np.inf
+
+
+def test_chamfer_matches_brute_force() -> None:
+    rng = np.random.default_rng(3)
+    a, b = rng.integers(0, 64, (30, 2)), rng.integers(0, 64, (20, 2))
+    d2 = ((a[:, None, :] - b[None, :, :]) ** 2).sum(-1)
+    ref = d2.min(1).mean() + d2.min(0).mean()
+    assert chamfer_distance(a, b) == pytest.approx(ref)
+
+
+def test_path_records_by_hand() -> None:
+    crops = video_crops(_video([_track(_line(300, 300, 500, 300))]), CropSpec(), _rng())
+    shifted = crops.paths[0] + np.array([2, 0])  # two rows off the track everywhere
+    rec = path_records([shifted], crops)[0]
+    assert rec["mhd_cells"] == pytest.approx(2.0)
+    assert rec["mhd_m"] == pytest.approx(2.0 * crops.m_per_cell[0], abs=1e-3)
+    assert rec["chamfer"] == pytest.approx(8.0)  # 2² each way
+    assert rec["within_1"] == 0.0 and rec["within_3"] == 1.0
+    assert rec["length_ratio"] == pytest.approx(1.0)
+
+
+def test_bending_offsets() -> None:
+    bend = [*_line(300, 300, 400, 350, 21), *_line(400, 350, 500, 300, 21)[1:]]
+    v = _video([_track(_line(300, 300, 500, 300), 1), _track(bend, 2)])
+    off = straight_line_offsets(video_crops(v, CropSpec(), _rng()))
+    assert off[0] == 0.0 and off[1] >= BENDING_CELLS
+
+
+def test_hand_tuned_costmap_rules() -> None:
+    px = np.array([[0.5, 0.5, 0.5], [0.3, 0.6, 0.3], [0.05, 0.05, 0.05]]).T[:, None, :]
+    assert hand_tuned_imagery_costmap(px).round(6).tolist() == [[1.0, 5.0, 3.0]]
+
+
+def test_bootstrap_interval_brackets_the_statistic() -> None:
+    v = np.random.default_rng(0).normal(size=200)
+    for stat in ("mean", "median"):
+        est, lo, hi = bootstrap_interval(v, stat, 1000, seed=1)
+        assert lo <= est <= hi and hi - lo < 0.5
+    assert np.isnan(bootstrap_interval(np.array([np.nan]), "mean", 100, 0)[0])
+
+
+def test_lawn_costmap_plans_round_the_lawn() -> None:
+    # a track along the pavement/lawn border bends; a costmap charging the lawn keeps the plan
+    # on pavement, where uniform costs may cut across
+    v = _video([_track(_line(300, 300, 480, 300), 1)])
+    crops = video_crops(v, CropSpec(), _rng())
+    costs = hand_tuned_imagery_costmap(crops.images)
+    res = evaluate_methods(crops, {"straight_line": None, "hand_tuned": costs})
+    assert set(res) == {"straight_line", "hand_tuned"}
+    assert res["straight_line"][0]["mhd_cells"] == pytest.approx(0.0)
+    summary = summarize_records(res, np.array([False]), n_boot=100)
+    assert summary["all"]["hand_tuned"]["n"] == 1 and summary["bending"]["hand_tuned"]["n"] == 0
+
+
+# ------------------------------------------------------- the benchmark runner
+def _write_dataset(root: Path) -> Path:
+    """Two scenes, one video each, four tracks each: the reader's layout."""
+    scales = []
+    for k, scene in enumerate(("alpha", "beta")):
+        folder = root / scene / "video0"
+        folder.mkdir(parents=True)
+        img = np.zeros((400, 400, 3), np.uint8)
+        img[:, :200] = (200, 200, 200)
+        img[:, 200:] = (40, 160, 40)
+        Image.fromarray(img).save(folder / "reference.jpg")
+        lines = []
+        for tid, (x0, y0, x1, y1) in enumerate(
+            [(40, 60, 190, 300), (60, 350, 180, 80), (20, 200, 190, 210), (100, 30, 150, 380)]
+        ):
+            for f, t in enumerate(np.linspace(0, 1, 30)):
+                cx, cy = x0 + (x1 - x0) * t, y0 + (y1 - y0) * t + 3 * k
+                box = (int(cx) - 5, int(cy) - 5, int(cx) + 5, int(cy) + 5)
+                lines.append(f'{tid} {box[0]} {box[1]} {box[2]} {box[3]} {f} 0 0 0 "Biker"')
+        (folder / "annotations.txt").write_text("\n".join(lines) + "\n")
+        scales.append(f"{scene}:\n   video0:\n      scale: 0.05\n      certainty: 1.0\n")
+    (root / "estimated_scales.yaml").write_text("\n".join(scales))
+    return root
+
+
+def test_benchmark_runs_every_fold_and_resumes(tmp_path: Path) -> None:
+    from trailblazer.training.sdd import SDDBenchConfig, load_sdd_crops, run_sdd_benchmark
+
+    root = _write_dataset(tmp_path / "sdd")
+    cfg = SDDBenchConfig(
+        epochs=1, neural_astar_epochs=1, batch_size=4, n_boot=100, val_fraction=0.25
+    )
+    assert len(load_sdd_crops(root, cfg)) == 8
+    out = tmp_path / "res.json"
+    cheap = SDDBenchConfig(**{**cfg.__dict__, "methods": ("straight_line", "ours")})
+    first = run_sdd_benchmark(root, cheap, out)
+    assert sorted(first["folds"]) == ["alpha", "beta"]
+    assert first["summary"]["pooled"]["all"]["ours"]["n"] == 8
+    assert "| ours |" in first["table"]
+    seen: list[str] = []
+    full = run_sdd_benchmark(root, cfg, out, progress=seen.append)
+    # straight_line and ours were resumed, not run again
+    assert not any("ours" in m for m in seen) and any("neural_astar" in m for m in seen)
+    pooled = full["summary"]["pooled"]
+    assert set(pooled["all"]) == {"straight_line", "uniform", "hand_tuned", "neural_astar", "ours"}
+    assert json.loads(out.read_text())["folds"]["alpha"]["training"]["neural_astar"]["epoch_s"]
+
+
+def test_benchmark_refuses_other_settings(tmp_path: Path) -> None:
+    from trailblazer.errors import InputError
+    from trailblazer.training.sdd import SDDBenchConfig, run_sdd_benchmark
+
+    root = _write_dataset(tmp_path / "sdd")
+    out = tmp_path / "res.json"
+    cfg = SDDBenchConfig(methods=("straight_line",), n_boot=100)
+    run_sdd_benchmark(root, cfg, out)
+    other = SDDBenchConfig(methods=("straight_line",), n_boot=100, seed=5)
+    with pytest.raises(InputError, match="other settings"):
+        run_sdd_benchmark(root, other, out)
+
+
+# ---------------------------------------------------------------- real data
+def test_published_crops_of_the_real_data(shared_data: Path) -> None:
+    from trailblazer.io.sdd import read_sdd
+
+    crops = sdd_crops(read_sdd(shared_data / "sdd", scenes=["quad"]))
+    assert len(crops) > 20
+    assert set(crops.scene.tolist()) == {"quad"}
+    assert (crops.length_ratio > 0.5).all()
+    assert all(len(p) >= 2 and (p >= 0).all() and (p < 64).all() for p in crops.paths)
+    assert (crops.traj_images[np.arange(len(crops)), crops.starts[:, 0], crops.starts[:, 1]]).all()
+
+
+# ---------------------------------------------------------------- the CLI
+def test_cli_bench_sdd_writes_json_and_table(tmp_path: Path) -> None:
+    from trailblazer.cli.main import main
+
+    root = _write_dataset(tmp_path / "sdd")
+    out = tmp_path / "bench.json"
+    argv = ["bench", "sdd", "--data", str(root), "-o", str(out)]
+    assert main([*argv, "--methods", "straight_line,uniform", "--bootstrap", "100"]) == 0
+    doc = json.loads(out.read_text())
+    assert doc["format"] == "trailblazer-sdd-benchmark" and doc["n_crops"] == 8
+    assert "| uniform |" in out.with_suffix(".md").read_text()
+    assert main([*argv, "--methods", "teleport"]) == 2
+
+
+def test_train_sdd_model_file_and_eval_sdd_report(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from trailblazer.cli.main import main
+    from trailblazer.models.files import load_model_file
+
+    root = _write_dataset(tmp_path / "sdd")
+    model = tmp_path / "sdd.pt"
+    argv = ["train-sdd", "--data", str(root), "-o", str(model), "--epochs", "1"]
+    assert main(argv) == 0
+    doc = load_model_file(model)
+    assert doc["bands"] == ["red", "green", "blue"] and doc["config"]["in_channels"] == 3
+    assert doc["cell_size_m"] == pytest.approx(doc["metadata"]["crop_m_per_cell"]["median"])
+    assert "CC BY-NC-SA" in doc["metadata"]["licence"]
+    assert main(argv) == 2  # exists: refused, the file kept
+    assert load_model_file(model)["metadata"] == doc["metadata"]
+    report = tmp_path / "r.json"
+    assert main(["eval", "--model", str(model), "--sdd", str(root), "-o", str(report)]) == 0
+    rep = json.loads(report.read_text())
+    for section in ("all", "bending"):
+        assert set(rep[section]) == {"model", "straight_line", "uniform", "hand_tuned"}
+        for fig in rep[section].values():
+            assert {"n", "mhd_median_m", "mhd_median_cells", "chamfer_mean"} <= set(fig)
+    assert rep["all"]["model"]["n"] == 8 == rep["n_crops"]
+    capsys.readouterr()
+    # a model that reads terrain bands is refused, naming them
+    assert main(["eval", "--model", "sim", "--sdd", str(root), "-o", str(tmp_path / "s.json")]) == 2
+    err = capsys.readouterr().err
+    assert "semantic" in err and "red, green, blue" in err
+    assert not (tmp_path / "s.json").exists()
+
+
+def test_eval_sdd_bad_folder_is_a_clear_error(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from trailblazer.cli.main import main
+
+    assert main(["eval", "--model", "sim", "--sdd", str(tmp_path), "-o", "r.json"]) == 2
+    assert "Traceback" not in capsys.readouterr().err
