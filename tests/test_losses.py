@@ -101,3 +101,24 @@ def test_minimising_the_margin_makes_the_expert_path_optimal() -> None:
     learned = logc.detach().exp()[0, 0].numpy()
     planned = np.asarray(shortest_path(learned, (6, 0), (6, 10)).cells)
     np.testing.assert_array_equal(planned, seg)
+
+
+def test_corridor_tolerance_forgives_wobbles_within_it() -> None:
+    # a recorded walk that wobbles one row off the straight line, on uniform costs
+    seg = np.array([[2, 0], [2, 1], [1, 2], [2, 3], [3, 4], [2, 5], [2, 6], [2, 7]])
+    cost = torch.ones(1, 1, 5, 8, requires_grad=True)
+    free = torch.ones(1, 1, 5, 8)
+    # as the path itself the wobbles cost more than the straight line: a positive loss
+    assert float(path_cost_margin_loss(cost, free, [seg], margin=0.0).detach()) > 0
+    # as a corridor of one cell the straight line lies inside it: nothing to learn
+    assert float(path_cost_margin_loss(cost, free, [seg], 0.0, tolerance_cells=1)) == 0.0
+    # a cheap shortcut leaving the corridor is still penalised, and descent raises its cost
+    c = torch.ones(1, 1, 5, 8)
+    c[0, 0, 4, 1:7] = 0.1
+    c.requires_grad_(True)
+    loss = path_cost_margin_loss(c, free, [seg], 0.0, tolerance_cells=1)
+    assert float(loss) > 0
+    loss.backward()
+    assert c.grad is not None and float(c.grad[0, 0, 4, 1]) < 0  # (4, 1) is off the corridor
+    with pytest.raises(ValueError, match="tolerance_cells"):
+        path_cost_margin_loss(cost, free, [seg], 0.0, tolerance_cells=-1)

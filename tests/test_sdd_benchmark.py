@@ -13,9 +13,9 @@ import numpy as np
 import pytest
 from PIL import Image
 
+from trailblazer.evaluation.metrics import bootstrap_interval
 from trailblazer.evaluation.sdd import (
     BENDING_CELLS,
-    bootstrap_interval,
     chamfer_distance,
     evaluate_methods,
     hand_tuned_imagery_costmap,

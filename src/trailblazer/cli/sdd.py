@@ -48,7 +48,7 @@ def sdd_command(
     output: Annotated[
         Path, typer.Option("-o", "--output", help="Results JSON (resumed if present).")
     ],
-    epochs: Epochs = 20,
+    epochs: Epochs = 15,
     neural_astar_epochs: Annotated[
         int, typer.Option("--neural-astar-epochs", min=1, help="Neural A* epochs (published 20).")
     ] = 20,
@@ -56,7 +56,12 @@ def sdd_command(
         str, typer.Option("--methods", help="Comma list of methods, or 'all'.")
     ] = "all",
     scenes: Annotated[
-        str, typer.Option("--scenes", help="Held-out scenes to run, comma list, or 'all'.")
+        str,
+        typer.Option(
+            "--scenes",
+            help="Held-out scenes, comma list, or 'all'; a video name (video0) holds out that "
+            "video of every scene (the published intra-scene split).",
+        ),
     ] = "all",
     labels: Labels = "all",
     seed: Seed = 100,
@@ -94,7 +99,7 @@ def sdd_command(
 def train_sdd(
     data: SddData,
     output: ModelOutput,
-    epochs: Epochs = 20,
+    epochs: Epochs = 15,
     labels: Labels = "all",
     seed: Seed = 100,
     threads: Threads = 0,

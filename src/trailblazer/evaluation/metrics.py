@@ -41,6 +41,7 @@ from trailblazer.errors import NoPathError
 from trailblazer.sim.experts import path_map
 
 __all__ = [
+    "bootstrap_interval",
     "HAND_TUNED_WEIGHTS",
     "hand_tuned_costmap",
     "predict_costmaps",
@@ -341,3 +342,30 @@ def summarize(records: list[dict[str, Any]], methods: list[str]) -> dict[str, di
             "success_rate": float(ok.mean()),
         }
     return out
+
+
+def bootstrap_interval(
+    values: np.ndarray, statistic: str, n_boot: int, seed: int, alpha: float = 0.05
+) -> tuple[float, float, float]:
+    """A statistic (``"mean"`` or ``"median"``) and its percentile-bootstrap interval.
+
+    Examples
+    --------
+    >>> v, lo, hi = bootstrap_interval(np.arange(10.0), "median", 1000, 0)
+    >>> v, lo <= v <= hi
+    (4.5, True)
+    """
+    if statistic not in ("mean", "median"):
+        raise ValueError(f"statistic must be 'mean' or 'median', got {statistic!r}")
+    fn = np.mean if statistic == "mean" else np.median
+    v = np.asarray(values, np.float64)
+    v = v[np.isfinite(v)]
+    if v.size == 0:
+        return (math.nan, math.nan, math.nan)
+    rng = np.random.default_rng(seed)
+    stats = np.empty(n_boot)
+    for k in range(0, n_boot, 1000):  # chunks bound the memory
+        m = min(1000, n_boot - k)
+        stats[k : k + m] = fn(v[rng.integers(0, v.size, (m, v.size))], axis=-1)
+    lo, hi = np.quantile(stats, [alpha / 2, 1 - alpha / 2])
+    return (float(fn(v)), float(lo), float(hi))

@@ -36,6 +36,7 @@ from typing import Any
 import numpy as np
 
 from trailblazer.errors import ConfigError, InputError
+from trailblazer.evaluation.metrics import bootstrap_interval
 from trailblazer.io.mpd import (
     MOVES,
     MPSplit,
@@ -238,16 +239,7 @@ def bootstrap_mean(
     values: np.ndarray, n_boot: int, seed: int, alpha: float = 0.05
 ) -> tuple[float, float, float]:
     """Mean and percentile-bootstrap (1 - alpha) interval of the mean."""
-    v = np.asarray(values, np.float64)
-    if v.size == 0:
-        return (math.nan, math.nan, math.nan)
-    rng = np.random.default_rng(seed)
-    means = np.empty(n_boot)
-    for k in range(0, n_boot, 1000):  # chunks bound the memory
-        m = min(1000, n_boot - k)
-        means[k : k + m] = v[rng.integers(0, v.size, (m, v.size))].mean(-1)
-    lo, hi = np.quantile(means, [alpha / 2, 1 - alpha / 2])
-    return (float(v.mean()), float(lo), float(hi))
+    return bootstrap_interval(values, "mean", n_boot, seed, alpha)
 
 
 def _batches(n: int, size: int) -> list[slice]:

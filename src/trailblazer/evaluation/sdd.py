@@ -40,6 +40,7 @@ from typing import Any
 import numpy as np
 
 from trailblazer.errors import InputError
+from trailblazer.evaluation.metrics import bootstrap_interval, modified_hausdorff
 from trailblazer.evaluation.real import path_metrics, straight_line_cells
 from trailblazer.evaluation.sdd_crops import CropSpec, SDDCrops, sdd_crops
 from trailblazer.io.sdd import read_sdd
@@ -56,7 +57,6 @@ __all__ = [
     "plan_crops",
     "path_records",
     "evaluate_methods",
-    "bootstrap_interval",
     "summarize_records",
     "SDD_BANDS",
     "evaluate_model_on_sdd",
@@ -92,8 +92,6 @@ def chamfer_distance(a: np.ndarray, b: np.ndarray) -> float:
 
 
 def _mhd_cells(a: np.ndarray, b: np.ndarray) -> float:
-    from trailblazer.evaluation.metrics import modified_hausdorff
-
     return modified_hausdorff(a, b, 1.0)
 
 
@@ -233,33 +231,6 @@ def evaluate_methods(
     return out
 
 
-def bootstrap_interval(
-    values: np.ndarray, statistic: str, n_boot: int, seed: int, alpha: float = 0.05
-) -> tuple[float, float, float]:
-    """A statistic (``"mean"`` or ``"median"``) and its percentile-bootstrap interval.
-
-    Examples
-    --------
-    >>> v, lo, hi = bootstrap_interval(np.arange(10.0), "median", 1000, 0)
-    >>> v, lo <= v <= hi
-    (4.5, True)
-    """
-    if statistic not in ("mean", "median"):
-        raise ValueError(f"statistic must be 'mean' or 'median', got {statistic!r}")
-    fn = np.mean if statistic == "mean" else np.median
-    v = np.asarray(values, np.float64)
-    v = v[np.isfinite(v)]
-    if v.size == 0:
-        return (math.nan, math.nan, math.nan)
-    rng = np.random.default_rng(seed)
-    stats = np.empty(n_boot)
-    for k in range(0, n_boot, 1000):  # chunks bound the memory
-        m = min(1000, n_boot - k)
-        stats[k : k + m] = fn(v[rng.integers(0, v.size, (m, v.size))], axis=-1)
-    lo, hi = np.quantile(stats, [alpha / 2, 1 - alpha / 2])
-    return (float(fn(v)), float(lo), float(hi))
-
-
 #: (summary key, record field, statistic) of each reported figure.
 _FIGURES = (
     ("mhd_median_m", "mhd_m", "median"),
@@ -329,6 +300,9 @@ def evaluate_model_on_sdd(
     device: str = "cpu",
 ) -> dict[str, Any]:
     """A model against the baselines on every published crop of every video under ``root``.
+
+    The crops are fed at their own ground resolution (each covers its track and a margin), as
+    the benchmark trains on them; the model's ``cell_size_m`` is reported, not applied.
 
     Parameters
     ----------

@@ -553,13 +553,7 @@ def _read_annotation_bytes(p: Path) -> bytes:
     ResourceError
         If parsing the file would need more memory than is available.
     """
-    if not p.is_file():
-        raise InputFileError(
-            p,
-            "SDD annotation file not found: every video folder holds an annotations.txt"
-            if not p.exists()
-            else "not a file (expected an SDD annotations.txt)",
-        )
+    _require_file(p, "SDD annotation file", "an annotations.txt")
     try:
         size = p.stat().st_size
         check_memory(
@@ -792,17 +786,22 @@ def read_sdd_annotations(
 
 
 # --------------------------------------------------------------------------- videos
+def _require_file(p: Path, what: str, name: str) -> None:
+    """Refuse a missing path or one that is not a file, naming what a video folder holds."""
+    if not p.is_file():
+        raise InputFileError(
+            p,
+            f"{what} not found: every video folder holds {name}"
+            if not p.exists()
+            else f"not a file (expected {name})",
+        )
+
+
 def _read_image(p: Path) -> np.ndarray:
     """``(H, W, 3)`` uint8 RGB of a JPEG; every failure as an InputFileError."""
     from PIL import Image
 
-    if not p.is_file():
-        raise InputFileError(
-            p,
-            "SDD reference image not found: every video folder holds a reference.jpg"
-            if not p.exists()
-            else "not a file (expected the video's reference.jpg)",
-        )
+    _require_file(p, "SDD reference image", "a reference.jpg")
     try:
         with Image.open(p) as im:
             w, h = im.size

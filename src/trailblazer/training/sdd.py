@@ -43,6 +43,7 @@ from typing import Any
 import numpy as np
 
 from trailblazer.errors import ConfigError, InputError
+from trailblazer.evaluation.metrics import bootstrap_interval
 from trailblazer.evaluation.sdd import (
     BASELINES,
     BENDING_CELLS,
@@ -106,7 +107,9 @@ class SDDBenchConfig:
     neural_astar_lr : float
         RMSprop learning rate of Neural A* (published 1e-3).
     ours_lr : float
-        Adam learning rate of CostmapNet (cosine schedule).
+        Adam learning rate of CostmapNet (cosine schedule). At 3e-3 the network's sigmoid
+        output saturated for good on one fold (hyang held out, from epoch 6: every cost at
+        the bound, zero gradient, the loss constant to the last digit); 1e-3 did not.
     path_cost_weight, path_cost_margin, path_cost_tolerance
         The margin term of ours, with the expert taken as a corridor of ``tolerance`` cells
         round the track (:func:`~trailblazer.training.losses.path_cost_margin_loss`). Its
@@ -131,14 +134,14 @@ class SDDBenchConfig:
     crops : CropSpec
     """
 
-    epochs: int = 20
+    epochs: int = 15
     neural_astar_epochs: int = 20
     batch_size: int = 64
     ours_batch_size: int = 16
     Tmax: float = 0.25
     ours_Tmax: float = 1.0
     neural_astar_lr: float = 1e-3
-    ours_lr: float = 3e-3
+    ours_lr: float = 1e-3
     path_cost_weight: float = 30.0
     path_cost_margin: float = 0.05
     path_cost_tolerance: int = 2
@@ -184,10 +187,17 @@ def load_sdd_crops(root: str | Path, cfg: SDDBenchConfig) -> SDDCrops:
 def split_fold(
     crops: SDDCrops, scene: str, val_fraction: float, seed: int
 ) -> tuple[SDDCrops, SDDCrops, SDDCrops]:
-    """Training, validation (from the other scenes) and test (``scene``) crops."""
-    test = crops.scene == scene
+    """Training, validation (from the other crops) and test (``scene``) crops.
+
+    ``scene`` names a scene (leave one scene out) or a video, e.g. ``video0``: the published
+    *intra-scene* scenario, which tests on that video of every scene that has it and trains on
+    the other videos (the published split matched the name anywhere in the instance's path).
+    """
+    test = (crops.scene == scene) | (crops.video == scene)
     if not test.any():
-        raise InputError(f"no crops of scene {scene!r}; scenes: {', '.join(fold_scenes(crops))}")
+        raise InputError(
+            f"no crops of scene or video {scene!r}; scenes: {', '.join(fold_scenes(crops))}"
+        )
     rest = np.flatnonzero(~test)
     rng = np.random.default_rng([seed, 7])
     n_val = int(round(val_fraction * len(rest)))
@@ -489,8 +499,16 @@ def summarize_results(
             pooled_rec[m].extend(recs[m])
         offsets.extend(f["offsets"])
     bend = np.asarray(offsets) >= BENDING_CELLS
+    own = [
+        v
+        for f in folds.values()
+        for v in f["training"].get("neural_astar", {}).get("chamfer_own_planner", [])
+    ]
     return {
         "folds": sorted(folds),
+        "neural_astar_own_planner_chamfer": (
+            list(bootstrap_interval(np.asarray(own), "mean", cfg.n_boot, cfg.seed)) if own else None
+        ),
         "pooled": summarize_records(pooled_rec, bend, n_boot=cfg.n_boot, seed=cfg.seed),
         "per_fold": per_fold,
         "straight_line_offset_median_cells": float(np.median(offsets)) if offsets else math.nan,
@@ -523,6 +541,13 @@ def format_sdd_table(summary: dict[str, Any]) -> str:
 
     pooled = summary["pooled"]
     out = [f"Pooled over the held-out scenes {', '.join(summary['folds'])}", ""]
+    own = summary.get("neural_astar_own_planner_chamfer")
+    if own:
+        out += [
+            f"Neural A* with its own differentiable A* (the published metric): chamfer mean "
+            f"{own[0]:.1f} [{own[1]:.1f}, {own[2]:.1f}]",
+            "",
+        ]
     for section, title in (("bending", "Tracks that bend"), ("all", "All tracks")):
         out += [f"### {title}", "", head, *rows(pooled[section]), ""]
     for scene, s in summary["per_fold"].items():
