@@ -156,10 +156,14 @@ def test_image_refusals(
 
 #: Digests of the demo's feature stack and costmap (float32 data, band names, tags),
 #: recorded with the code before imagery bands existed (commit eb3db7c).
-DEMO_DIGESTS = {
-    "features": "1baf7e635e591cd4248a53659cee5da91852bd3c52b039cfe5fb22d8d156fbc5",
-    "costmap": "8b80b40adccf593d8ebe7f9e62895b7a1e087f366c3fcde1c65d23d154e62dde",
-}
+#: sha256 of the demo's feature stack (pixels, band names, tags): numpy and GDAL only, so
+#: bitwise the same on every machine.
+DEMO_FEATURES_DIGEST = "1baf7e635e591cd4248a53659cee5da91852bd3c52b039cfe5fb22d8d156fbc5"
+#: The demo costmap, summarised: passable and impassable cell counts exactly, and the mean and
+#: quantiles (1, 50, 99 %) of the passable costs. The network's float32 sums change in their last
+#: bits with torch's thread count and the CPU's instruction set, so these are compared to 1e-5.
+DEMO_COSTMAP = {"finite": 58963, "impassable": 4521, "mean": 0.8807894689474359}
+DEMO_COSTMAP_QUANTILES = (0.22834300100803376, 0.5282479524612427, 3.3555902385711653)
 
 
 def _digest(raster: Raster) -> str:
@@ -170,13 +174,20 @@ def _digest(raster: Raster) -> str:
 
 @pytest.mark.slow
 def test_the_demo_is_unchanged(tmp_path: Path) -> None:
-    """A stack without imagery has exactly today's bands: the demo's outputs are bitwise equal."""
+    """A stack without imagery has exactly today's bands; the demo's stack is bitwise equal and
+    its costmap equal to float32 noise."""
     out = tmp_path / "demo_out"
     assert main(["demo", str(out)]) == 0
-    for name, digest in DEMO_DIGESTS.items():
-        raster = read_raster(out / ".trailblazer" / f"{name}.tif")
-        assert _digest(raster) == digest, name
-    assert read_raster(out / ".trailblazer" / "features.tif").band_names == FEATURE_BANDS
+    stack = read_raster(out / ".trailblazer" / "features.tif")
+    assert _digest(stack) == DEMO_FEATURES_DIGEST
+    assert stack.band_names == FEATURE_BANDS
+    cost = read_raster(out / ".trailblazer" / "costmap.tif").band("cost").astype(np.float64)
+    fin = np.isfinite(cost)
+    assert int(fin.sum()) == DEMO_COSTMAP["finite"]
+    assert int((~fin).sum()) == DEMO_COSTMAP["impassable"]
+    assert cost[fin].mean() == pytest.approx(DEMO_COSTMAP["mean"], rel=1e-5)
+    quantiles = np.quantile(cost[fin], [0.01, 0.5, 0.99])
+    assert quantiles == pytest.approx(DEMO_COSTMAP_QUANTILES, rel=1e-5)
 
 
 # ------------------------------------------------------------------------ model files
