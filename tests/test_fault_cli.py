@@ -127,6 +127,15 @@ def test_interrupt_exit_130(
     assert "interrupted" in capsys.readouterr().err
 
 
+def _as_from_a_shell() -> None:
+    """Child set-up: Ctrl-C at its default, as a shell starts a command.
+
+    A pytest-xdist worker may run with SIGINT ignored, and a child inherits that: Python then
+    installs no KeyboardInterrupt handler and the test's Ctrl-C would be lost.
+    """
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def _sim_cmd(out: Path, *extra: str) -> list[str]:
     base = [sys.executable, "-m", "trailblazer", "sim", "generate", "--count", "3000"]
     return [*base, "--size", "64", "--seed", "0", "--workers", "2", "-o", str(out), *extra]
@@ -145,6 +154,7 @@ def test_signal_keeps_previous_output(tmp_path: Path, sig: signal.Signals) -> No
         stderr=subprocess.PIPE,
         text=True,
         start_new_session=True,  # the whole group gets the signal, as from a terminal
+        preexec_fn=_as_from_a_shell,
     )
     time.sleep(4.0)
     os.killpg(proc.pid, sig)
@@ -239,6 +249,7 @@ def test_features_interrupted_at_random_points_then_rerun(tmp_path: Path) -> Non
             stderr=subprocess.PIPE,
             text=True,
             start_new_session=True,
+            preexec_fn=_as_from_a_shell,
         )
         time.sleep(rng.uniform(0.8, 2.5))  # a run takes about 4 s here
         os.killpg(proc.pid, sig)
