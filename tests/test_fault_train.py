@@ -68,16 +68,23 @@ def _train_argv(data: Path, model: Path, *more: str) -> list[str]:
     return ["train", "--data", str(data), "-o", str(model), *_OPTIONS, *more]
 
 
-def _start(argv: list[str], **kwargs: Any) -> subprocess.Popen[str]:
-    """``python -m trailblazer ARGV`` in a new session (stderr piped)."""
+def _start(argv: list[str], preexec_fn: Callable[[], Any] | None = None) -> subprocess.Popen[str]:
+    """``python -m trailblazer ARGV`` in a new session (stderr piped), Ctrl-C at its default
+    as a shell starts a command (a test worker's ignored SIGINT is not inherited), then
+    ``preexec_fn``."""
+
+    def setup() -> None:
+        signal.signal(signal.SIGINT, signal.SIG_DFL)
+        if preexec_fn is not None:
+            preexec_fn()
+
     return subprocess.Popen(
         [sys.executable, "-m", "trailblazer", *argv],
         stdout=subprocess.DEVNULL,
         stderr=subprocess.PIPE,
         text=True,
         start_new_session=True,
-        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),  # as a shell starts it
-        **kwargs,
+        preexec_fn=setup,
     )
 
 
