@@ -198,15 +198,21 @@ def split_fold(
         raise InputError(
             f"no crops of scene or video {scene!r}; scenes: {', '.join(fold_scenes(crops))}"
         )
-    rest = np.flatnonzero(~test)
-    rng = np.random.default_rng([seed, 7])
-    n_val = int(round(val_fraction * len(rest)))
-    perm = rng.permutation(rest)
+    train, val = _train_val(crops, np.flatnonzero(~test), val_fraction, seed)
     return (
-        crops.subset(np.sort(perm[n_val:])),
-        crops.subset(np.sort(perm[:n_val])),
+        train,
+        val,
         crops.subset(test),
     )
+
+
+def _train_val(
+    crops: SDDCrops, index: np.ndarray, val_fraction: float, seed: int
+) -> tuple[SDDCrops, SDDCrops]:
+    """The crops ``index`` split at random into training and a validation share."""
+    perm = np.random.default_rng([seed, 7]).permutation(index)
+    n_val = int(round(val_fraction * len(index)))
+    return crops.subset(np.sort(perm[n_val:])), crops.subset(np.sort(perm[:n_val]))
 
 
 def _trainable(crops: SDDCrops) -> SDDCrops:
@@ -586,10 +592,7 @@ def train_sdd_model(
     crops = load_sdd_crops(root, cfg)
     if len(crops) == 0:
         raise InputError(f"{root}: no track passes the published crop rules; nothing to train on")
-    rng = np.random.default_rng([cfg.seed, 7])
-    perm = rng.permutation(len(crops))
-    n_val = int(round(cfg.val_fraction * len(crops)))
-    val, train = crops.subset(np.sort(perm[:n_val])), crops.subset(np.sort(perm[n_val:]))
+    train, val = _train_val(crops, np.arange(len(crops)), cfg.val_fraction, cfg.seed)
     t0 = time.perf_counter()
     net, history = train_ours(train, val, cfg, progress)
     res = crops.m_per_cell
@@ -612,7 +615,7 @@ def train_sdd_model(
     save_model_file(
         output,
         net.state_dict(),
-        config=ours_train_config(cfg).net | {"in_channels": len(RGB_BANDS)},
+        config=net.config.to_dict(),
         normalization=FeatureNormalization().to_dict(),
         lethal_semantic=[],
         metadata=metadata,
