@@ -146,3 +146,25 @@ def _make_route(waypoints: Sequence[tuple[float, float]], n: int = 12) -> dict[s
 def make_route() -> Callable[..., dict[str, Any]]:
     """:func:`_make_route`: ``make_route(waypoints, n=12)``, a route GeoJSON document."""
     return _make_route
+
+
+@pytest.fixture(scope="session")
+def demo_built(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The demo site, built once per test worker (``trailblazer demo``'s folder)."""
+    from trailblazer.site.demo import run_demo
+
+    out = tmp_path_factory.mktemp("demo_built") / "demo_out"
+    run_demo(out)
+    return out
+
+
+@pytest.fixture
+def demo_site(demo_built: Path, tmp_path: Path) -> Path:
+    """A test's own copy of the built demo site (its state pointing at its own files)."""
+    import shutil
+
+    copy = tmp_path / "demo_out"
+    shutil.copytree(demo_built, copy)
+    state = copy / ".trailblazer" / "state.json"
+    state.write_text(state.read_text().replace(str(demo_built), str(copy)))
+    return copy

@@ -132,3 +132,63 @@ def test_large_lowering_grows_the_heap_and_stays_exact() -> None:
     p = gm.plan((0.5, 159.5))
     ref = shortest_path(np.array(gm.costs), tuple(p.cells[0]), tuple(p.cells[-1]))
     assert p.cost == pytest.approx(ref.cost, rel=1e-9) and p.cost < before.cost
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.integers(0, 2**31 - 1), st.integers(1, 6), st.integers(0, 6))
+def test_exact_field_adopted_after_edits_stays_exact(seed: int, before: int, after: int) -> None:
+    """snapshot → (edits) → exact_field → adopt_field: plans equal fresh plans, and the field
+    is a lower bound, exact where no cost rose since the snapshot; a tiny search budget
+    (the reachability check) changes no result."""
+    rng = np.random.default_rng(seed)
+    h, w = int(rng.integers(8, 25)), int(rng.integers(8, 25))
+    cost = rng.uniform(0.5, 4.0, (h, w))
+    cost[rng.random((h, w)) < 0.1] = np.inf
+    goal = (int(rng.integers(h)), int(rng.integers(w)))
+    cost[goal] = 1.0
+    cm = _map(cost)
+    gx, gy = cm.grid.xy(*goal)
+    gm = GlobalCostmap(cm, (float(gx), float(gy)))
+    gm._budget = int(rng.integers(1, 20))
+
+    def edit() -> None:
+        r0, c0 = int(rng.integers(h)), int(rng.integers(w))
+        r1, c1 = min(h, r0 + int(rng.integers(1, 6))), min(w, c0 + int(rng.integers(1, 6)))
+        new = rng.uniform(0.2, 6.0, (r1 - r0, c1 - c0))
+        new[rng.random(new.shape) < 0.25] = np.inf
+        if r0 <= goal[0] < r1 and c0 <= goal[1] < c1:
+            new[goal[0] - r0, goal[1] - c0] = 1.0
+        gm.update_cells((slice(r0, r1), slice(c0, c1)), new)
+
+    for _ in range(before):
+        edit()
+    costp, version = gm.snapshot()
+    for _ in range(after):
+        edit()
+    gm.adopt_field(gm.exact_field(costp), version)
+    current = np.array(gm.costs)
+    exact = cost_to_go(current, [goal])
+    f = gm._field.reshape(h + 2, w + 2)[1:-1, 1:-1]
+    fin = np.isfinite(exact)
+    assert np.all(f[fin] <= exact[fin] * (1 + 1e-12) + 1e-12)
+    if after == 0:
+        np.testing.assert_allclose(f[fin], exact[fin], rtol=1e-12)
+    for _ in range(4):
+        s = (int(rng.integers(h)), int(rng.integers(w)))
+        if not np.isfinite(current[s]):
+            continue
+        try:
+            ref = shortest_path(current, s, goal)
+        except NoPathError:
+            with pytest.raises(NoPathError):
+                gm.plan_cell(s)
+            continue
+        assert gm.plan_cell(s).cost == pytest.approx(ref.cost, rel=1e-9)
+
+
+def test_adopt_refuses_a_field_of_another_snapshot() -> None:
+    cm = _map(np.ones((5, 5)))
+    gm = GlobalCostmap(cm, (2.5, 2.5))
+    costp, version = gm.snapshot()
+    with pytest.raises(InputError, match="snapshot"):
+        gm.adopt_field(gm.exact_field(costp), version + 1)

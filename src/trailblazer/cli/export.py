@@ -14,7 +14,8 @@ log = logging.getLogger(__name__)
 
 export_app = typer.Typer(
     help="Export a costmap and a route: Cloud-Optimised GeoTIFF, GeoJSON, GeoPackage, CSV, "
-    "KML, Nav2/ROS map_server maps, OccupancyGrid JSON, pictures and a self-contained HTML map.",
+    "KML, GPX, Nav2/ROS map_server maps, OccupancyGrid JSON, pictures and a self-contained "
+    "HTML map.",
     no_args_is_help=True,
 )
 app.add_typer(export_app, name="export")
@@ -131,14 +132,19 @@ def route_cmd(
         "-o",
         "--output",
         help="File to write; the format follows the suffix: .geojson, "
-        ".gpkg, .csv (plus <stem>_waypoints.csv), .kml.",
+        ".gpkg, .csv (plus <stem>_waypoints.csv), .kml, .gpx.",
     ),
     crs: str | None = typer.Option(
         None, "--crs", help="Projected CRS of .gpkg/.csv (default: the route's UTM zone)."
     ),
+    max_route_points: int = typer.Option(
+        250,
+        "--max-route-points",
+        help=".gpx: most points of the route (<rte>); many GPS units take 250.",
+    ),
     overwrite: bool = _OVERWRITE,
 ) -> None:
-    """Write a route and its waypoints as GeoJSON, GeoPackage, CSV or KML."""
+    """Write a route and its waypoints as GeoJSON, GeoPackage, CSV, KML or GPX."""
     from trailblazer.errors import InputError
     from trailblazer.export import route as er
     from trailblazer.io.atomic import check_output
@@ -154,9 +160,11 @@ def route_cmd(
         _echo(er.write_route_csv(r, output, crs=crs, overwrite=overwrite))
     elif suffix == ".kml":
         _echo(er.write_route_kml(r, output, overwrite=overwrite))
+    elif suffix == ".gpx":
+        _echo(er.write_route_gpx(r, output, max_route_points=max_route_points, overwrite=overwrite))
     else:
         raise InputError(
-            f"{output}: unknown route format {suffix!r}; use .geojson, .gpkg, .csv or .kml"
+            f"{output}: unknown route format {suffix!r}; use .geojson, .gpkg, .csv, .kml or .gpx"
         )
 
 

@@ -35,6 +35,7 @@ from trailblazer.cli import (  # noqa: F401  (each module registers its commands
     plan,
     sdd,
     segment,
+    serve,
     sim,
     site,
     train,

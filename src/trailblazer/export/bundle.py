@@ -37,6 +37,7 @@ from trailblazer.export.route import (
     write_route_csv,
     write_route_geojson,
     write_route_gpkg,
+    write_route_gpx,
     write_route_kml,
 )
 from trailblazer.grid import parse_crs
@@ -68,6 +69,7 @@ EXPORT_NAMES: dict[str, str] = {
     "route_csv": "route.csv",
     "waypoints_csv": "route_waypoints.csv",
     "route_kml": "route.kml",
+    "route_gpx": "route.gpx",
     "route_png": "route.png",
     "map_html": "map.html",
 }
@@ -168,7 +170,14 @@ def _export_paths(
         parse_route(route)
     keys = ["costmap_cog", "nav2_yaml", "occupancy_json"]
     if route is not None:
-        keys += ["route_geojson", "route_gpkg", "route_csv", "waypoints_csv", "route_kml"]
+        keys += [
+            "route_geojson",
+            "route_gpkg",
+            "route_csv",
+            "waypoints_csv",
+            "route_kml",
+            "route_gpx",
+        ]
     if pictures:
         keys += ["route_png", "map_html"]
     paths = {k: out / EXPORT_NAMES[k] for k in keys}
@@ -335,7 +344,7 @@ class _Exporter:
         )
 
     def _route_files(self, route: Mapping[str, Any]) -> None:
-        """Write the route as GeoJSON, GeoPackage, CSV (route and waypoints) and KML."""
+        """Write the route as GeoJSON, GeoPackage, CSV (route and waypoints), KML and GPX."""
         w, paths, overwrite, crs = self.written, self.paths, self.overwrite, self.site_crs
         w["route_geojson"] = write_route_geojson(route, paths["route_geojson"], overwrite=overwrite)
         w["route_gpkg"] = write_route_gpkg(route, paths["route_gpkg"], crs=crs, overwrite=overwrite)
@@ -348,6 +357,9 @@ class _Exporter:
         )
         w["route_kml"] = write_route_kml(
             route, paths["route_kml"], name=self.title, overwrite=overwrite
+        )
+        w["route_gpx"] = write_route_gpx(
+            route, paths["route_gpx"], name=self.title, overwrite=overwrite
         )
 
     def _pictures(self) -> None:

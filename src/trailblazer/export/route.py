@@ -1,4 +1,4 @@
-"""Route exports: GeoJSON (RFC 7946), GeoPackage, CSV and KML.
+"""Route exports: GeoJSON (RFC 7946), GeoPackage, CSV, KML and GPX.
 
 A planned :class:`~trailblazer.planning.route.Route` becomes the route
 FeatureCollection (:func:`route_features`, the layout
@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import math
 import os
 import xml.etree.ElementTree as ET
 from collections.abc import Mapping
@@ -36,6 +37,7 @@ __all__ = [
     "write_route_csv",
     "write_route_geojson",
     "write_route_gpkg",
+    "write_route_gpx",
     "write_route_kml",
 ]
 
@@ -43,6 +45,8 @@ PathLike = str | os.PathLike[str]
 
 #: Decimal places of longitude/latitude (1e-7 degree is about 1 cm).
 _DECIMALS = 7
+#: Most points of the GPX ``<rte>`` by default: many GPS units (Garmin's) take 250 per route.
+GPX_ROUTE_POINTS = 250
 
 
 def _line(lonlat: np.ndarray) -> dict[str, Any]:
@@ -406,4 +410,205 @@ def write_route_kml(
     ET.indent(tree, space=" ")
     with atomic_path(path, overwrite) as tmp:
         tree.write(tmp, encoding="utf-8", xml_declaration=True)
+    return Path(path)
+
+
+# --------------------------------------------------------------------------- GPX
+#: Metres per radian on the sphere of the thinning's local projection (mean Earth radius).
+_EARTH_RADIUS_M = 6_371_008.8
+
+
+def _waypoint_names(route: Mapping[str, Any], geom: RouteGeometry) -> list[str]:
+    """Each waypoint's ``name`` property (in index order), else its number from 1."""
+    names: dict[int, str] = {}
+    for f in route["features"]:
+        props = f.get("properties") or {}
+        name = props.get("name")
+        if props.get("kind") == "waypoint" and isinstance(name, str) and name.strip():
+            names[int(props["index"])] = name.strip()  # parse_route checked the index
+    return [names.get(i, str(n + 1)) for n, i in enumerate(geom.waypoint_index.tolist())]
+
+
+#: A point of the GPX route: longitude, latitude and, for a waypoint, its name.
+_RoutePoint = tuple[float, float, str | None]
+
+
+def _local_xy(
+    lon: np.ndarray, lat: np.ndarray, centre: tuple[float, float]
+) -> tuple[np.ndarray, np.ndarray]:
+    """Degrees to metres, equirectangular about ``centre`` (across the antimeridian too)."""
+    lon0, lat0 = centre
+    ky = math.radians(1.0) * _EARTH_RADIUS_M
+    kx = ky * math.cos(math.radians(lat0))
+    return np.asarray((lon - lon0 + 180.0) % 360.0 - 180.0) * kx, np.asarray(lat) * ky
+
+
+def _route_vertices(geom: RouteGeometry, names: list[str]) -> list[_RoutePoint]:
+    """The line with the waypoints in it, each in its place along the line.
+
+    With one leg between each pair of waypoints (as the planner writes a route), the legs
+    joined, each leg's end vertices replaced by its waypoints; else the whole line with each
+    waypoint in place of its nearest vertex at or after the previous waypoint's.
+    """
+    k = geom.waypoint_lon.size
+    wps: list[_RoutePoint] = [
+        (float(a), float(b), n)
+        for a, b, n in zip(geom.waypoint_lon, geom.waypoint_lat, names, strict=True)
+    ]
+    if k >= 2 and len(geom.legs) == k - 1:  # leg i joins waypoints i and i + 1
+        out = wps[:1]
+        for leg, end in zip(geom.legs, wps[1:], strict=True):
+            inner = zip(leg.lon[1:-1].tolist(), leg.lat[1:-1].tolist(), strict=True)
+            out += [(a, b, None) for a, b in inner]
+            out.append(end)
+        return out
+    x, y = _local_xy(geom.lon, geom.lat, geom.centroid)
+    wx, wy = _local_xy(geom.waypoint_lon, geom.waypoint_lat, geom.centroid)
+    at_vertex: dict[int, list[_RoutePoint]] = {}
+    start = 0
+    for j in range(k):
+        start += int(np.argmin(np.hypot(x[start:] - wx[j], y[start:] - wy[j])))
+        at_vertex.setdefault(start, []).append(wps[j])
+    out = []
+    for v, (a, b) in enumerate(zip(geom.lon.tolist(), geom.lat.tolist(), strict=True)):
+        out += at_vertex.get(v, [(a, b, None)])
+    return out
+
+
+def _thinned(x: np.ndarray, y: np.ndarray, breaks: np.ndarray, tolerance: float) -> np.ndarray:
+    """Vertices kept by Douglas–Peucker (shapely) on each piece between ``breaks``.
+
+    Returns
+    -------
+    ndarray of int64
+        Sorted vertex indices; every break is kept.
+    """
+    import shapely
+
+    if tolerance <= 0.0:
+        return np.arange(x.size)
+    keep = [breaks[:1]]
+    for a, b in zip(breaks[:-1].tolist(), breaks[1:].tolist(), strict=True):
+        if b - a < 2:
+            keep.append(np.array([b]))
+            continue
+        # The vertex number rides along as z: simplify keeps the coordinates it keeps.
+        piece = shapely.linestrings(x[a : b + 1], y[a : b + 1], np.arange(a, b + 1.0))
+        kept = shapely.get_coordinates(
+            shapely.simplify(piece, tolerance, preserve_topology=False), include_z=True
+        )[:, 2]
+        keep.append(np.append(kept.astype(np.int64), b))
+    return np.unique(np.concatenate(keep))
+
+
+def _route_points(geom: RouteGeometry, names: list[str], max_points: int) -> list[_RoutePoint]:
+    """The ``<rtept>``s: the line thinned to at most ``max_points``, through every waypoint.
+
+    The line (:func:`_route_vertices`) is cut at the waypoints and each piece thinned by
+    Douglas–Peucker, with a tolerance (metres) doubled until the count fits and then
+    narrowed by bisection, so the route keeps as much of the line's shape as fits.
+    """
+    pts = _route_vertices(geom, names)
+    x, y = _local_xy(np.array([p[0] for p in pts]), np.array([p[1] for p in pts]), geom.centroid)
+    fixed = [i for i, p in enumerate(pts) if p[2] is not None]
+    breaks = np.unique(np.array([0, len(pts) - 1, *fixed], dtype=np.int64))
+    if breaks.size > max_points:
+        raise InputError(
+            f"route: its {geom.waypoint_lon.size} waypoints do not fit a GPX route of at most "
+            f"{max_points} points (max_route_points)"
+        )
+    lo, hi = 0.0, 0.0
+    kept = _thinned(x, y, breaks, hi)
+    while kept.size > max_points:
+        lo, hi = hi, max(2.0 * hi, 0.1)
+        kept = _thinned(x, y, breaks, hi)
+    for _ in range(12 if hi > 0.0 else 0):  # near the smallest tolerance that fits
+        mid = 0.5 * (lo + hi)
+        trial = _thinned(x, y, breaks, mid)
+        if trial.size <= max_points:
+            hi, kept = mid, trial
+        else:
+            lo = mid
+    return [pts[i] for i in kept.tolist()]
+
+
+def write_route_gpx(
+    route: Mapping[str, Any],
+    path: PathLike,
+    *,
+    name: str = "Trailblazer route",
+    max_route_points: int = GPX_ROUTE_POINTS,
+    overwrite: bool = False,
+) -> Path:
+    """Write the route as GPX 1.1 (WGS 84) for handheld GPS units and phone apps, atomically.
+
+    The file holds:
+
+    * one ``<wpt>`` per waypoint, named by its ``name`` property or its number (``"1"``, ...),
+    * one ``<rte>`` (``name``; its description gives length and cost) of at most
+      ``max_route_points`` ``<rtept>``: the route's line thinned by Douglas–Peucker
+      (shapely), each leg on its own so that the route runs through every waypoint (which
+      takes its vertex's place, with its name) and starts and ends at the first and last,
+    * one ``<trk>`` with one ``<trkseg>`` holding every vertex of the line: the exact path.
+
+    A device that follows routes gets the sparse ``<rte>``, one that shows tracks the exact
+    line. The limit defaults to 250 because many GPS units (Garmin's) take at most 250
+    points per route and cut or refuse a longer one. Coordinates are rounded to 7 decimals
+    (about 1 cm), like the GeoJSON's; the file has no timestamps, so the same route gives
+    the same bytes.
+
+    Parameters
+    ----------
+    route : dict
+        Route FeatureCollection (WGS 84).
+    path : path-like
+        Output ``.gpx``.
+    name : str
+        Name of the file (metadata), the route and the track.
+    max_route_points : int
+        Most ``<rtept>`` of the route (at least 2).
+    overwrite : bool
+
+    Raises
+    ------
+    InputError
+        If ``max_route_points`` is below 2 or below the number of waypoints, or the route
+        is malformed.
+    OutputExistsError
+        If ``path`` exists and ``overwrite`` is false.
+    """
+    import gpxpy.gpx as gx
+
+    if max_route_points < 2:
+        raise InputError(
+            f"max_route_points must be at least 2 (a route's first and last point), "
+            f"got {max_route_points}"
+        )
+    geom = parse_route(route)
+    names = _waypoint_names(route, geom)
+
+    def deg(v: float) -> float:
+        return round(float(v), _DECIMALS)
+
+    desc = f"length {format_length(geom.length_m)}, cost {geom.cost:.6g}"
+    gpx = gx.GPX()
+    gpx.creator = "Trailblazer"
+    gpx.name, gpx.description = name, desc
+    for wlon, wlat, wname in zip(geom.waypoint_lon, geom.waypoint_lat, names, strict=True):
+        gpx.waypoints.append(gx.GPXWaypoint(latitude=deg(wlat), longitude=deg(wlon), name=wname))
+    rte = gx.GPXRoute(name=name, description=desc)
+    for rlon, rlat, rname in _route_points(geom, names, max_route_points):
+        rte.points.append(gx.GPXRoutePoint(latitude=deg(rlat), longitude=deg(rlon), name=rname))
+    gpx.routes.append(rte)
+    seg = gx.GPXTrackSegment()
+    seg.points = [
+        gx.GPXTrackPoint(latitude=deg(b), longitude=deg(a))
+        for a, b in zip(geom.lon, geom.lat, strict=True)
+    ]
+    trk = gx.GPXTrack(name=name, description=desc)
+    trk.segments.append(seg)
+    gpx.tracks.append(trk)
+    text = gpx.to_xml(version="1.1")
+    with atomic_path(path, overwrite) as tmp:
+        tmp.write_text(text + "\n", encoding="utf-8")
     return Path(path)

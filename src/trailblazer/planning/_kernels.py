@@ -50,6 +50,7 @@ NO_PARENT = 255
 #: Kernel status codes.
 DONE = 0
 HEAP_FULL = 1
+PAUSED = 2  # a search stopped at its expansion budget (resumable)
 #: A* tie-break factor on g (see :func:`search`).
 TIE = 1.0 - 1e-12
 
@@ -196,7 +197,7 @@ def _settle_goal(single: bool, flagged: bool, n_goals: int, found: int) -> tuple
 
 
 # --------------------------------------------------------------------------- kernels
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def search(
     costp: F64,
     wp: int,
@@ -409,7 +410,8 @@ def astar_field(
     ``dist``, ``par`` and ``stamp`` are persistent work arrays: a cell's ``dist``/``par`` are
     valid only where ``stamp`` is ``2 * gen`` (open) or ``2 * gen + 1`` (settled), so nothing of
     size ``O(cells)`` is reset between calls. The caller pushes the start. Resumable like
-    :func:`search`; ``state = [expanded, reached_goal]``.
+    :func:`search`; ``state = [expanded, reached_goal, budget]``: with ``expanded >= budget``
+    it returns :data:`PAUSED` before settling another cell (raise the budget and call again).
     """
     offs, half = _moves(wp, dy, dx, nmoves)
     cap = hk.shape[0]
@@ -417,9 +419,13 @@ def astar_field(
     closed_tag = 2 * gen + 1
     expanded = state[0]
     status = DONE
+    budget = state[2]
     while n > 0:
         if n + 8 > cap:
             status = HEAP_FULL
+            break
+        if expanded >= budget:
+            status = PAUSED
             break
         u = hv[0]
         n = heap_pop(hk, hv, n)
@@ -452,7 +458,7 @@ def astar_field(
     return status, n
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def bucket_search(
     costp: F64,
     wp: int,

@@ -24,6 +24,18 @@ Because the field is rooted at the goal, the start may move freely between plans
 drives); work arrays are stamped with a generation counter, so a plan costs nothing of size
 ``O(cells)``.
 
+Two things keep many edits cheap on large maps:
+
+* Increases leave ``F`` a lower bound that grows looser behind each one, so searches widen.
+  :meth:`GlobalCostmap.snapshot`, :meth:`~GlobalCostmap.exact_field` (one Dijkstra whose
+  kernel releases the GIL: it may run in another thread while edits go on) and
+  :meth:`~GlobalCostmap.adopt_field` (the edits made meanwhile repaired into it) make ``F``
+  exact again.
+* A search that settles more than a budget (an eighth of the cells, at least 10⁶) first checks
+  that the goal is reachable at all (8-connected components of the passable cells,
+  :func:`scipy.ndimage.label`): a route cut by an observation is then reported without
+  settling every cell the start can reach.
+
 Examples
 --------
 >>> g = GridSpec.from_bounds((0, 0, 50, 30), 10, "EPSG:32632")
@@ -59,6 +71,7 @@ from trailblazer.planning.search import (
     bucket_queue,
     bucket_run,
     costmap_array,
+    doubled,
     grid_cell_size,
     padded_index,
     planned_from_cells,
@@ -175,6 +188,11 @@ class GlobalCostmap:
         self._hv = np.empty(4096, dtype=np.int64)
         self.last_expanded = 0
         self.last_relaxed = 0
+        # cells a search settles before it checks that the goal can be reached at all
+        self._budget = max(1_000_000, h * w // 8)
+        self._version = 0  # edits so far
+        self._pending: int | None = None  # version of the snapshot an exact field is made from
+        self._edits: list[tuple[int, tuple[slice, slice]]] = []  # windows edited since then
 
     # ----------------------------------------------------------------- state
     @property
@@ -214,6 +232,9 @@ class GlobalCostmap:
         if fin.size:
             self._cmin = min(self._cmin, float(fin.min()))
             self._cmax = max(self._cmax, float(fin.max()))
+        self._version += 1
+        if self._pending is not None:
+            self._edits.append((self._version, window))
         # Seeds: changed cells and their neighbours (every edge whose cost changed).
         rs, cs = window
         r0 = rs.start or 0
@@ -265,6 +286,63 @@ class GlobalCostmap:
             self._costp, self._wp, tgt, geom, (inv, nb, h), self._field, self._par, closed, queue
         )
         return True
+
+    def _connected(self, start: tuple[int, int]) -> bool:
+        """Whether ``start`` and the goal are in one 8-connected component of passable cells."""
+        passable = np.isfinite(self._costp.reshape(self._shape[0] + 2, self._wp)[1:-1, 1:-1])
+        labels, _ = ndimage.label(passable, structure=np.ones((3, 3), dtype=bool))
+        return bool(labels[start] == labels[self.goal_cell])
+
+    # ------------------------------------------------------- an exact field again
+    def snapshot(self) -> tuple[np.ndarray, int]:
+        """A copy of the costs (padded, flat) and the edit count, for :meth:`exact_field`.
+
+        Cost increases leave the field a valid but lower bound, so searches behind many of them
+        widen; an exact field made from a snapshot (in another thread if need be, while edits go
+        on) and adopted with :meth:`adopt_field` makes them narrow again.
+        """
+        self._pending = self._version
+        self._edits = []
+        return self._costp.copy(), self._version
+
+    def exact_field(self, costp: np.ndarray) -> np.ndarray:
+        """The exact cost-to-go to the goal on padded costs ``costp`` (one Dijkstra).
+
+        Reads only its arguments and immutable geometry, and its kernels release the GIL: it
+        may run in another thread while this map takes edits.
+        """
+        field, _, _ = _run(
+            costp,
+            self._wp,
+            np.array([self._goal_p]),
+            np.zeros(0, dtype=np.int64),
+            0,
+            self._dy,
+            self._dx,
+            self._nmoves,
+            0.0,
+        )
+        return field
+
+    def adopt_field(self, field: np.ndarray, version: int) -> None:
+        """Use ``field``, exact for the costs at edit ``version``; repair what was edited since.
+
+        Edits after the snapshot are re-applied to it as :meth:`update_cells` applies them (the
+        cells of their windows and their neighbours relaxed), so it is consistent for the
+        current costs, and exact where no cost rose since.
+        """
+        if self._pending != version:
+            raise InputError(f"field of edit {version} does not match the snapshot taken")
+        self._field = field
+        for _, (rs, cs) in self._edits:
+            r0, r1, _ = rs.indices(self._shape[0])
+            c0, c1, _ = cs.indices(self._shape[1])
+            # the window's cells and their neighbours, in padded indices (see update_cells)
+            rr, cc = np.mgrid[r0 : r1 + 2, c0 : c1 + 2]
+            seeds = (rr * self._wp + cc).ravel()
+            self._repair(seeds[self._costp[seeds] < np.inf])
+        self._pending = None
+        self._edits = []
 
     def observe(
         self,
@@ -329,7 +407,9 @@ class GlobalCostmap:
         self._stamp[sp] = 2 * gen
         self._hk[0] = self._field[sp]
         self._hv[0] = sp
-        state = np.zeros(2, dtype=np.int64)
+        # [expanded, reached, budget]: past the budget, check that the goal can be reached at all
+        # (a cut route would otherwise settle every cell the start can reach)
+        state = np.array([0, 0, self._budget], dtype=np.int64)
 
         def kernel(hk: np.ndarray, hv: np.ndarray, m: int) -> tuple[int, int]:
             return K.astar_field(
@@ -350,7 +430,18 @@ class GlobalCostmap:
                 state,
             )
 
-        self._hk, self._hv, _ = resume(kernel, self._hk, self._hv, 1)
+        n = 1
+        while True:
+            status, n = kernel(self._hk, self._hv, n)
+            if status == K.HEAP_FULL:
+                self._hk, self._hv = doubled(self._hk, self._hv)
+            elif status == K.PAUSED:
+                if not self._connected(start):
+                    self.last_expanded = int(state[0])
+                    raise NoPathError(f"no path from cell {start} to the goal {self.goal_cell}")
+                state[2] = np.iinfo(np.int64).max
+            else:
+                break
         self.last_expanded = int(state[0])
         if not state[1]:
             raise NoPathError(f"no path from cell {start} to the goal {self.goal_cell}")

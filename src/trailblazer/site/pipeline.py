@@ -37,10 +37,13 @@ from trailblazer.errors import ConfigError, InputFileError, OutputExistsError, T
 from trailblazer.io.atomic import StagedOutputs, remove_stale_temporaries
 from trailblazer.io.crs import crs_from_user
 from trailblazer.io.geotiff import read_raster, write_raster
+from trailblazer.io.observations import Observation, read_observations
 from trailblazer.io.route_geojson import parse_route, read_route_geojson
 from trailblazer.io.waypoints import read_waypoints
 from trailblazer.models.files import resolve_model
 from trailblazer.models.predict import predict_costmap
+from trailblazer.planning.observations import apply_observations
+from trailblazer.raster import Raster
 from trailblazer.site.config import (
     SiteConfig,
     load_site_config,
@@ -48,16 +51,22 @@ from trailblazer.site.config import (
     site_config_text,
 )
 from trailblazer.site.defaults import demo_config_raw
+from trailblazer.site.files import CONFIG_NAME, STATE_DIR, observations_path, site_config_path
 from trailblazer.site.state import file_digest, load_state, save_state, stage_key, write_text
 from trailblazer.stack import FeatureInputs, build_feature_stack, site_grid
 
-__all__ = ["STAGES", "SiteRun", "init_site", "run_site", "site_config_path"]
+__all__ = [
+    "STAGES",
+    "SiteRun",
+    "init_site",
+    "observed_costmap",
+    "run_site",
+    "site_config_path",
+]
 
 log = logging.getLogger(__name__)
 
 STAGES: tuple[str, ...] = ("features", "costmap", "route", "exports")
-_STATE_DIR = ".trailblazer"
-_CONFIG_NAME = "site.toml"
 
 
 @dataclass
@@ -80,12 +89,6 @@ class SiteRun:
     skipped: list[str] = field(default_factory=list)
     outputs: dict[str, Path] = field(default_factory=dict)
     summary: dict[str, Any] = field(default_factory=dict)
-
-
-def site_config_path(site: str | os.PathLike[str]) -> Path:
-    """The config of a site folder (or the file itself when given one)."""
-    p = Path(site)
-    return p / _CONFIG_NAME if p.is_dir() else p
 
 
 def init_site(
@@ -114,7 +117,7 @@ def init_site(
     folder = Path(folder)
     if folder.exists() and not folder.is_dir():
         raise InputFileError(folder, "exists and is not a folder")
-    target = folder / _CONFIG_NAME
+    target = folder / CONFIG_NAME
     if target.exists() and not overwrite:
         raise OutputExistsError(f"{target}: site config exists (use --overwrite to replace it)")
     if config is None:
@@ -205,7 +208,7 @@ def _stage_route(cfg: SiteConfig, folder: Path, costmap_path: Path) -> dict[str,
     from trailblazer.planning.inflation import inflate
     from trailblazer.planning.route import plan_route
 
-    costmap = read_raster(costmap_path)
+    costmap = observed_costmap(cfg, read_raster(costmap_path))
     if cfg.inflation_m > 0:
         costmap = inflate(costmap, cfg.inflation_m)
     xy, crs = _route_waypoints(cfg)
@@ -219,7 +222,7 @@ def _stage_exports(
     from trailblazer.export.bundle import export_all
 
     stack = read_raster(features)
-    costmap = read_raster(costmap_path)
+    costmap = observed_costmap(cfg, read_raster(costmap_path))
     route = read_route_geojson(route_path) if route_path is not None else None
     written = export_all(
         costmap,
@@ -232,6 +235,40 @@ def _stage_exports(
         attribution=_attribution(cfg),
     )
     return {f"export:{k}": v for k, v in written.items()}
+
+
+def _observations(cfg: SiteConfig) -> list[Observation]:
+    """The site's observations, in order (none when it has no observations file)."""
+    p = observations_path(cfg)
+    return read_observations(p) if p.exists() else []
+
+
+def observed_costmap(cfg: SiteConfig, costmap: Raster) -> Raster:
+    """The model's costmap of a site with the site's observations applied.
+
+    The rule is :func:`trailblazer.planning.observations.apply_observations`; the route and
+    exports stages read this, as ``trailblazer serve`` does, so the two agree.
+
+    Raises
+    ------
+    InputFileError
+        A damaged observations file, or an observation outside the site (naming it).
+    """
+    observations = _observations(cfg)
+    try:
+        return apply_observations(costmap, observations)
+    except InputFileError:
+        raise
+    except TrailblazerError as exc:
+        raise InputFileError(observations_path(cfg), str(exc)) from None
+
+
+def _observation_files(cfg: SiteConfig) -> tuple[dict[str, Any], list[Path]]:
+    """What the route and exports stage keys take of the observations: a flag and the file."""
+    p = observations_path(cfg)
+    if not p.exists():  # no entry: the keys of sites without observations stay as they were
+        return {}, []
+    return {"observations": True}, [p]
 
 
 def _attribution(cfg: SiteConfig) -> str:
@@ -367,7 +404,7 @@ def _work_dir(out: Path) -> Path:
         raise InputFileError(out, f"cannot create the output folder ({exc.strerror})") from exc
     if not os.access(out, os.W_OK):
         raise InputFileError(out, "output folder is not writable")
-    work = out / _STATE_DIR
+    work = out / STATE_DIR
     work.mkdir(exist_ok=True)
     return work
 
@@ -409,8 +446,9 @@ def _route_key(cfg: SiteConfig, costmap_path: Path) -> str:
         "inflation_m": cfg.inflation_m,
         "snap_m": cfg.snap_m,
     }
-    wp_files = [costmap_path] + ([cfg.waypoints_file] if cfg.waypoints_file else [])
-    return stage_key(wp_settings, wp_files, __version__)
+    obs_flag, obs_files = _observation_files(cfg)
+    wp_files = [costmap_path] + ([cfg.waypoints_file] if cfg.waypoints_file else []) + obs_files
+    return stage_key({**wp_settings, **obs_flag}, wp_files, __version__)
 
 
 def run_site(
@@ -455,10 +493,11 @@ def run_site(
         route_path = stages.run(
             "route", _route_key(cfg, cost), work, lambda folder: _stage_route(cfg, folder, cost)
         )["route"]
-    ex_files = [feats, cost] + ([route_path] if route_path else [])
+    obs_flag, obs_files = _observation_files(cfg)
+    ex_files = [feats, cost] + ([route_path] if route_path else []) + obs_files
     stages.run(
         "exports",
-        stage_key({"nav2_mode": cfg.nav2_mode, "out": str(out)}, ex_files, __version__),
+        stage_key({"nav2_mode": cfg.nav2_mode, "out": str(out), **obs_flag}, ex_files, __version__),
         out,
         lambda folder: _stage_exports(cfg, folder, feats, cost, route_path),
     )

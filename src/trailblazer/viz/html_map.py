@@ -43,12 +43,15 @@ from trailblazer.semantic import SEMANTIC_COLORS, SEMANTIC_LABELS, SemanticClass
 from trailblazer.warp import reproject_raster
 
 __all__ = [
+    "ERROR_TRAP_JS",
     "MapOverlay",
     "build_html_map",
     "costmap_overlay",
     "hillshade_overlay",
     "mercator_grid",
+    "overlay_data",
     "rgba_overlay",
+    "script_json",
     "semantic_overlay",
     "site_overlays",
 ]
@@ -302,7 +305,7 @@ def site_overlays(
     return out
 
 
-def _js(value: Any) -> str:
+def script_json(value: Any) -> str:
     """A JSON value safe to place inside a ``<script>`` element."""
     text = json.dumps(value, allow_nan=False, ensure_ascii=False)
     return text.replace("</", "<\\/").replace("<!--", "<\\!--")
@@ -466,7 +469,7 @@ _PAGE_JS = r"""
 })();
 """
 
-_ERROR_TRAP_JS = r"""
+ERROR_TRAP_JS = r"""
 window.TB_ERRORS = [];
 window.addEventListener('error', function (e) {
   var t = e.target;
@@ -488,6 +491,21 @@ window.addEventListener('unhandledrejection', function (e) {
   };
 });
 """
+
+
+def overlay_data(overlays: Sequence[MapOverlay]) -> list[dict[str, Any]]:
+    """The overlays as the pages' scripts read them: name, bounds, opacity, PNG data URI."""
+    return [
+        {
+            "name": o.name,
+            "bounds": list(o.bounds),
+            "opacity": o.opacity,
+            "visible": o.visible,
+            "url": "data:image/png;base64," + base64.b64encode(o.png).decode("ascii"),
+            "legend": o.legend,
+        }
+        for o in overlays
+    ]
 
 
 def _summary_html(title: str, route: Mapping[str, Any] | None) -> str:
@@ -532,16 +550,7 @@ def _page_data(
         if o.legend
     )
     return {
-        "overlays": [
-            {
-                "name": o.name,
-                "bounds": list(o.bounds),
-                "opacity": o.opacity,
-                "visible": o.visible,
-                "url": "data:image/png;base64," + base64.b64encode(o.png).decode("ascii"),
-            }
-            for o in overlays
-        ],
+        "overlays": overlay_data(overlays),
         "route": dict(route) if route is not None else None,
         "titleHtml": _summary_html(title, route),
         "legendHtml": legend,
@@ -575,7 +584,7 @@ def _page_html(title: str, assets: LeafletAssets, data_js: str) -> str:
             '<meta charset="utf-8">',
             '<meta name="viewport" content="width=device-width, initial-scale=1">',
             f"<title>{html.escape(title)}</title>",
-            f"<script>{_ERROR_TRAP_JS}</script>",
+            f"<script>{ERROR_TRAP_JS}</script>",
             f"<!-- Leaflet {assets.version} (BSD 2-Clause, (c) Volodymyr Agafonkin, CloudMade), "
             "inlined -->",
             f"<style>{assets.css}</style>",
@@ -639,7 +648,7 @@ def build_html_map(
         raise InputError(f"overlay names repeat: {names}")
     data = _page_data(overlays, route, title, attribution)
     try:
-        data_js = _js(data)
+        data_js = script_json(data)
     except ValueError as exc:
         raise InputError(f"map data cannot be written as JSON ({exc})") from exc
     return _page_html(title, assets, data_js)

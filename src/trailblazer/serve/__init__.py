@@ -1,0 +1,1 @@
+"""`trailblazer serve`: plan and replan on the map in a browser."""

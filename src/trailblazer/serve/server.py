@@ -1,0 +1,108 @@
+"""``trailblazer serve``: the planning app (:mod:`trailblazer.serve.api`) on a uvicorn server.
+
+On 127.0.0.1 (the default) only this machine can reach the server, and no token is needed.
+On any other address (another loopback address such as 127.0.0.2 included, since other users
+or containers may reach it) a random token is made, printed in the URL at start, and every
+request must carry it.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import secrets
+import socket
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import uvicorn
+
+from trailblazer.errors import InputError
+from trailblazer.serve.api import create_app
+from trailblazer.serve.session import PlanningSession
+
+__all__ = ["TOKENLESS_HOST", "ServeInfo", "serve_site"]
+
+log = logging.getLogger(__name__)
+
+#: The one address served without a token.
+TOKENLESS_HOST = "127.0.0.1"
+
+
+@dataclass(frozen=True)
+class ServeInfo:
+    """Where the server listens.
+
+    Attributes
+    ----------
+    url : str
+        The page's address (with ``?token=`` when a token is needed).
+    token : str or None
+    """
+
+    url: str
+    token: str | None
+
+
+def _listen(host: str, port: int) -> socket.socket:
+    """A listening socket on ``host:port`` (port 0: any free port)."""
+    family = socket.AF_INET6 if ":" in host else socket.AF_INET
+    sock = socket.socket(family, socket.SOCK_STREAM)
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+    try:
+        sock.bind((host, port))
+    except OSError as exc:
+        sock.close()
+        raise InputError(
+            f"cannot listen on {host}:{port} ({exc.strerror or exc}): choose another --port, "
+            "or an address of this machine for --host"
+        ) from None
+    sock.listen(128)
+    sock.set_inheritable(True)
+    return sock
+
+
+def serve_site(
+    site: str | os.PathLike[str],
+    *,
+    host: str = TOKENLESS_HOST,
+    port: int = 8765,
+    speed_mps: float = 2.0,
+    on_ready: Callable[[ServeInfo], None] | None = None,
+) -> None:
+    """Serve the planning app of a built site until interrupted.
+
+    Parameters
+    ----------
+    site : path-like
+        A site folder ``trailblazer run`` has built (or the demo's ``demo_out``).
+    host, port : str, int
+        Where to listen (port 0: any free port; ``on_ready`` is told which).
+    speed_mps : float
+        Speed on the cheapest ground, for time estimates.
+    on_ready : callable, optional
+        Called with the :class:`ServeInfo` once the server listens.
+
+    Raises
+    ------
+    InputFileError
+        The site is not built, or its observations file is damaged.
+    InputError
+        The address cannot be listened on, or a bad speed.
+    """
+    session = PlanningSession(site, speed_mps=speed_mps)
+    token = None if host == TOKENLESS_HOST else secrets.token_urlsafe(24)
+    app = create_app(session, token=token)
+    sock = _listen(host, port)
+    bound = sock.getsockname()[1]
+    shown = f"[{host}]" if ":" in host else host
+    url = f"http://{shown}:{bound}/" + (f"?token={token}" if token else "")
+    config = uvicorn.Config(app, log_level="warning", access_log=False, lifespan="off")
+    server = uvicorn.Server(config)
+    if on_ready is not None:
+        on_ready(ServeInfo(url, token))
+    log.info("serving %s at %s", session.site.config.name, url)
+    try:
+        server.run(sockets=[sock])
+    finally:
+        sock.close()
