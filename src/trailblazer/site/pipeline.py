@@ -451,6 +451,17 @@ def _route_key(cfg: SiteConfig, costmap_path: Path) -> str:
     return stage_key({**wp_settings, **obs_flag}, wp_files, __version__)
 
 
+def _exports_key(cfg: SiteConfig, out: Path, files: list[Path]) -> str:
+    """Stage key of the exports: settings, the files exported, the observations, and the list
+    of exports itself (a new format, e.g. GPX, is written at the next run)."""
+    from trailblazer.export.bundle import EXPORT_NAMES
+
+    obs_flag, obs_files = _observation_files(cfg)
+    settings = {"nav2_mode": cfg.nav2_mode, "out": str(out), **obs_flag}
+    settings["exports"] = sorted(EXPORT_NAMES.values())
+    return stage_key(settings, files + obs_files, __version__)
+
+
 def run_site(
     site: str | os.PathLike[str],
     *,
@@ -493,11 +504,9 @@ def run_site(
         route_path = stages.run(
             "route", _route_key(cfg, cost), work, lambda folder: _stage_route(cfg, folder, cost)
         )["route"]
-    obs_flag, obs_files = _observation_files(cfg)
-    ex_files = [feats, cost] + ([route_path] if route_path else []) + obs_files
     stages.run(
         "exports",
-        stage_key({"nav2_mode": cfg.nav2_mode, "out": str(out), **obs_flag}, ex_files, __version__),
+        _exports_key(cfg, out, [feats, cost] + ([route_path] if route_path else [])),
         out,
         lambda folder: _stage_exports(cfg, folder, feats, cost, route_path),
     )
