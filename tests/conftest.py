@@ -168,3 +168,33 @@ def demo_site(demo_built: Path, tmp_path: Path) -> Path:
     state = copy / ".trailblazer" / "state.json"
     state.write_text(state.read_text().replace(str(demo_built), str(copy)))
     return copy
+
+
+@pytest.fixture(scope="session")
+def chromium() -> str:
+    """Debian's chromium for the browser tests: skip without it, fail without it under CI."""
+    import shutil
+
+    exe = shutil.which("chromium") or (
+        "/usr/bin/chromium" if Path("/usr/bin/chromium").exists() else None
+    )
+    if exe is None:
+        msg = "chromium not installed (apt-get install -y chromium; make test installs it)"
+        if os.environ.get("CI", "").lower() == "true":
+            pytest.fail(msg + " — CI must have it")
+        pytest.skip(msg)
+    return exe
+
+
+@pytest.fixture(scope="session")
+def chromium_flags() -> list[str]:
+    """Flags for headless Debian chromium here: no sandbox (root), no GPU, no background
+    network (the machine's closed network refuses it), no first-run or sync."""
+    return [
+        "--no-sandbox",
+        "--disable-gpu",
+        "--disable-background-networking",
+        "--disable-component-update",
+        "--no-first-run",
+        "--disable-sync",
+    ]

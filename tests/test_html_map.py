@@ -9,9 +9,7 @@ from __future__ import annotations
 import html
 import io
 import json
-import os
 import re
-import shutil
 import subprocess
 from pathlib import Path
 
@@ -107,29 +105,14 @@ def test_build_html_map_rejects():
 
 
 # ------------------------------------------------------------------------------ browser
-def _chromium() -> str:
-    exe = shutil.which("chromium") or (
-        "/usr/bin/chromium" if Path("/usr/bin/chromium").exists() else None
-    )
-    if exe is None:
-        msg = "chromium not installed (apt-get install -y chromium; make test installs it)"
-        if os.environ.get("CI", "").lower() == "true":
-            pytest.fail(msg + " — CI must have it")
-        pytest.skip(msg)
-    return exe
-
-
-def _open_in_browser(exe: str, page: Path, profile: Path) -> tuple[dict, list[str]]:
+def _open_in_browser(
+    exe: str, flags: list[str], page: Path, profile: Path
+) -> tuple[dict, list[str]]:
     """Load ``page`` headless from file:// with #selftest; its status report and console lines."""
     cmd = [
         exe,
         "--headless",
-        "--no-sandbox",
-        "--disable-gpu",
-        "--disable-background-networking",
-        "--disable-component-update",
-        "--no-first-run",
-        "--disable-sync",
+        *flags,
         f"--user-data-dir={profile}",
         "--enable-logging=stderr",
         "--v=0",
@@ -149,14 +132,14 @@ def _open_in_browser(exe: str, page: Path, profile: Path) -> tuple[dict, list[st
     return json.loads(text), console
 
 
-def test_page_in_headless_chromium(tmp_path, site):
-    exe = _chromium()
+def test_page_in_headless_chromium(tmp_path, site, chromium, chromium_flags):
+    exe = chromium
     cost, stack, route = site
     title = "North </script><b>test</b> site"  # must stay text, not end the script
     page = write_html_map(
         cost, route, tmp_path / "map.html", stack=stack, title=title, attribution="synthetic data"
     )
-    status, console = _open_in_browser(exe, page, tmp_path / "profile")
+    status, console = _open_in_browser(exe, chromium_flags, page, tmp_path / "profile")
     assert status["ready"] is True
     assert status["errors"] == [], status["errors"]
     assert console == [], console
@@ -169,9 +152,9 @@ def test_page_in_headless_chromium(tmp_path, site):
     assert status["routePaths"] == 2 and status["waypointMarkers"] == 3
 
 
-def test_browser_check_catches_errors(tmp_path, site):
+def test_browser_check_catches_errors(tmp_path, site, chromium, chromium_flags):
     """The browser check can fail: a script error and a network fetch are both reported."""
-    exe = _chromium()
+    exe = chromium
     cost, _, route = site
     text = build_html_map([costmap_overlay(cost)], route)
     text = text.replace(
@@ -180,7 +163,7 @@ def test_browser_check_catches_errors(tmp_path, site):
         '<img src="https://tiles.example.org/1/0/0.png"></body>',
     )
     page = write_html(text, tmp_path / "bad.html")
-    status, console = _open_in_browser(exe, page, tmp_path / "profile")
+    status, console = _open_in_browser(exe, chromium_flags, page, tmp_path / "profile")
     assert any("noSuchFunction" in e for e in status["errors"])
     assert any("resource failed" in e for e in status["errors"])
     assert console, "chromium logged no console message for the uncaught error"

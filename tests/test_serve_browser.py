@@ -28,15 +28,6 @@ from trailblazer.io.route_geojson import parse_route, read_route_geojson
 
 pytestmark = pytest.mark.xdist_group("demo_built")
 
-CHROMIUM_ARGS = [
-    "--no-sandbox",
-    "--disable-gpu",
-    "--disable-background-networking",
-    "--disable-component-update",
-    "--no-first-run",
-    "--disable-sync",
-]
-
 
 def _as_from_a_shell() -> None:
     """The child starts with Ctrl-C at its default, as a shell starts it."""
@@ -153,18 +144,6 @@ def test_serve_a_busy_port_is_a_clear_error(demo_site):
 
 
 # ---------------------------------------------------------------------------- the browser
-def _chromium() -> str:
-    exe = shutil.which("chromium") or (
-        "/usr/bin/chromium" if Path("/usr/bin/chromium").exists() else None
-    )
-    if exe is None:
-        msg = "chromium not installed (apt-get install -y chromium; make test installs it)"
-        if os.environ.get("CI", "").lower() == "true":
-            pytest.fail(msg + " — CI must have it")
-        pytest.skip(msg)
-    return exe
-
-
 def _settle(page) -> None:
     page.wait_for_function("window.TB_STATE && document.body.dataset.pending === '0'")
 
@@ -183,18 +162,18 @@ def _route_line(state) -> LineString:
     return LineString(f["geometry"]["coordinates"])
 
 
-def test_plan_mark_undo_reload_download_in_chromium(demo_site, tmp_path):
+def test_plan_mark_undo_reload_download_in_chromium(demo_site, tmp_path, chromium, chromium_flags):
     """The issue's browser scenario on the demo site."""
     from playwright.sync_api import sync_playwright
 
-    exe = _chromium()
+    exe = chromium
     planned = parse_route(read_route_geojson(demo_site / "route.geojson"))
     n = len(planned.lon)
     targets = [(planned.lon[i], planned.lat[i]) for i in (n // 8, n // 2, n - 1 - n // 8)]
     srv = Server(demo_site)
     try:
         with sync_playwright() as p:
-            browser = p.chromium.launch(executable_path=exe, args=CHROMIUM_ARGS)
+            browser = p.chromium.launch(executable_path=exe, args=chromium_flags)
             page = browser.new_page(viewport={"width": 1280, "height": 800}, accept_downloads=True)
             page.goto(srv.url)
             _settle(page)

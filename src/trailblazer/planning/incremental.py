@@ -168,17 +168,7 @@ class GlobalCostmap:
             raise InputError(f"goal at {goal} (cell row {g[0]}, col {g[1]}) is impassable")
         self.goal_cell = (int(g[0]), int(g[1]))
         self._goal_p = padded_index(g, self._wp)
-        self._field, _, _ = _run(
-            self._costp,
-            self._wp,
-            np.array([self._goal_p]),
-            np.zeros(0, dtype=np.int64),
-            0,
-            self._dy,
-            self._dx,
-            self._nmoves,
-            0.0,
-        )
+        self._field = self.exact_field(self._costp)
         npad = self._costp.shape[0]
         self._dist = np.empty(npad)
         self._par = np.empty(npad, dtype=np.uint8)

@@ -149,6 +149,17 @@ class ObservationIn(BaseModel):
     note: str = Field(default="", max_length=1000)
 
 
+#: Expected failures of a request: exception → (HTTP status, error type). Starlette picks the
+#: most specific class of an exception's MRO (a BandError is an InputError: 422).
+_EXPECTED: dict[type[Exception], tuple[int, str]] = {
+    InputError: (422, "bad_input"),
+    NoPathError: (409, "no_route"),
+    IndexError: (404, "not_found"),
+    KeyError: (404, "not_found"),
+    LookupError: (409, "nothing_to_undo"),
+}
+
+
 def _error(status: int, kind: str, message: str) -> JSONResponse:
     return JSONResponse({"error": {"type": kind, "message": message}}, status_code=status)
 
@@ -164,22 +175,16 @@ def _install_errors(app: FastAPI) -> None:
             parts.append(f"{where or 'body'}: {e.get('msg')}")
         return _error(422, "invalid_request", "; ".join(parts) or "malformed request")
 
-    @app.exception_handler(InputError)
-    async def _input(request: Request, exc: InputError) -> JSONResponse:
-        return _error(422, "bad_input", str(exc))
+    def expected(status: int, kind: str) -> Callable[[Request, Exception], Awaitable[JSONResponse]]:
+        async def handler(request: Request, exc: Exception) -> JSONResponse:
+            # a KeyError's str() quotes its message
+            keyerr = isinstance(exc, KeyError) and not isinstance(exc, InputError) and exc.args
+            return _error(status, kind, str(exc.args[0]) if keyerr else str(exc))
 
-    @app.exception_handler(NoPathError)
-    async def _nopath(request: Request, exc: NoPathError) -> JSONResponse:
-        return _error(409, "no_route", str(exc))
+        return handler
 
-    @app.exception_handler(IndexError)
-    @app.exception_handler(KeyError)
-    async def _missing(request: Request, exc: Exception) -> JSONResponse:
-        return _error(404, "not_found", str(exc.args[0] if exc.args else exc))
-
-    @app.exception_handler(LookupError)
-    async def _nothing(request: Request, exc: LookupError) -> JSONResponse:
-        return _error(409, "nothing_to_undo", str(exc))
+    for exc_type, (status, kind) in _EXPECTED.items():
+        app.add_exception_handler(exc_type, expected(status, kind))  # type: ignore[arg-type]
 
     @app.exception_handler(OutputWriteError)
     @app.exception_handler(TrailblazerError)

@@ -22,7 +22,13 @@ from trailblazer.io.geotiff import open_raster, read_raster
 from trailblazer.io.html import leaflet_assets
 from trailblazer.resources import package_data
 from trailblazer.serve.session import PlanningSession
-from trailblazer.viz.html_map import ERROR_TRAP_JS, overlay_data, script_json, site_overlays
+from trailblazer.viz.html_map import (
+    LEGEND_MARKER_CSS,
+    overlay_data,
+    page_head,
+    script_json,
+    site_overlays,
+)
 
 __all__ = ["planner_page"]
 
@@ -46,26 +52,13 @@ def planner_page(session: PlanningSession) -> str:
     """The HTML text of the planning page of ``session``'s site."""
     assets = leaflet_assets()
     data = _page_data(session)
-    js = assets.js.replace("</script", "<\\/script")
     app_js = package_data("web", "planner.js").read_text(encoding="utf-8")
     app_js = app_js.replace("</script", "<\\/script")
     app_css = package_data("web", "planner.css").read_text(encoding="utf-8")
     title = html.escape(str(data["title"]))
     return "\n".join(
         [
-            "<!DOCTYPE html>",
-            '<html lang="en">',
-            "<head>",
-            '<meta charset="utf-8">',
-            '<meta name="viewport" content="width=device-width, initial-scale=1">',
-            f"<title>{title}</title>",
-            f"<script>{ERROR_TRAP_JS}</script>",
-            f"<!-- Leaflet {assets.version} (BSD 2-Clause, (c) Volodymyr Agafonkin, CloudMade), "
-            "inlined -->",
-            f"<style>{assets.css}</style>",
-            f"<style>{app_css}</style>",
-            f"<script>{js}</script>",
-            "</head>",
+            *page_head(str(data["title"]), assets, [LEGEND_MARKER_CSS, app_css]),
             '<body data-pending="0">',
             '<div id="map"></div>',
             _PANEL.replace("{title}", title),

@@ -44,12 +44,14 @@ from trailblazer.warp import reproject_raster
 
 __all__ = [
     "ERROR_TRAP_JS",
+    "LEGEND_MARKER_CSS",
     "MapOverlay",
     "build_html_map",
     "costmap_overlay",
     "hillshade_overlay",
     "mercator_grid",
     "overlay_data",
+    "page_head",
     "rgba_overlay",
     "script_json",
     "semantic_overlay",
@@ -319,6 +321,9 @@ html, body { height: 100%; margin: 0; font: 13px/1.35 system-ui, sans-serif; }
 .tb-title h1 { font-size: 15px; margin: 0 0 2px; }
 .tb-legend { background: rgba(255,255,255,.9); padding: 6px 10px; border-radius: 4px;
   box-shadow: 0 1px 4px rgba(0,0,0,.3); min-width: 12em; }
+"""
+#: Style of the overlays' legends and the numbered waypoint markers (both pages use it).
+LEGEND_MARKER_CSS = """
 .tb-legend-title { font-weight: 600; margin-top: 4px; }
 .tb-gradient { height: 10px; border: 1px solid #999; margin-top: 2px; }
 .tb-ticks { display: flex; justify-content: space-between; font-size: 11px; }
@@ -329,8 +334,8 @@ html, body { height: 100%; margin: 0; font: 13px/1.35 system-ui, sans-serif; }
 .tb-wp { background: #1f4fd1; color: #fff; border: 2px solid #fff; border-radius: 50%;
   box-sizing: border-box; line-height: 18px; text-align: center; font-weight: 700;
   font-size: 12px; box-shadow: 0 1px 3px rgba(0,0,0,.5); }
-#tb-status { display: none; }
 """
+_PAGE_CSS += LEGEND_MARKER_CSS + "#tb-status { display: none; }\n"
 
 # The page's own script. It only uses Leaflet's public API; see the module docstring for the
 # status report it writes.
@@ -558,6 +563,35 @@ def _page_data(
     }
 
 
+def page_head(title: str, assets: LeafletAssets, styles: Sequence[str]) -> list[str]:
+    """The lines of a page up to ``</head>``: the error trap, Leaflet and ``styles`` inlined.
+
+    Parameters
+    ----------
+    title : str
+        Page title (escaped here).
+    assets : LeafletAssets
+    styles : sequence of str
+        CSS texts, each its own ``<style>`` after Leaflet's.
+    """
+    js = assets.js.replace("</script", "<\\/script")
+    return [
+        "<!DOCTYPE html>",
+        '<html lang="en">',
+        "<head>",
+        '<meta charset="utf-8">',
+        '<meta name="viewport" content="width=device-width, initial-scale=1">',
+        f"<title>{html.escape(title)}</title>",
+        f"<script>{ERROR_TRAP_JS}</script>",
+        f"<!-- Leaflet {assets.version} (BSD 2-Clause, (c) Volodymyr Agafonkin, CloudMade), "
+        "inlined -->",
+        f"<style>{assets.css}</style>",
+        *(f"<style>{css}</style>" for css in styles),
+        f"<script>{js}</script>",
+        "</head>",
+    ]
+
+
 def _page_html(title: str, assets: LeafletAssets, data_js: str) -> str:
     """The page around its data: Leaflet and the page's style and script inlined.
 
@@ -575,22 +609,9 @@ def _page_html(title: str, assets: LeafletAssets, data_js: str) -> str:
     str
         The HTML text.
     """
-    js = assets.js.replace("</script", "<\\/script")
     return "\n".join(
         [
-            "<!DOCTYPE html>",
-            '<html lang="en">',
-            "<head>",
-            '<meta charset="utf-8">',
-            '<meta name="viewport" content="width=device-width, initial-scale=1">',
-            f"<title>{html.escape(title)}</title>",
-            f"<script>{ERROR_TRAP_JS}</script>",
-            f"<!-- Leaflet {assets.version} (BSD 2-Clause, (c) Volodymyr Agafonkin, CloudMade), "
-            "inlined -->",
-            f"<style>{assets.css}</style>",
-            f"<style>{_PAGE_CSS}</style>",
-            f"<script>{js}</script>",
-            "</head>",
+            *page_head(title, assets, [_PAGE_CSS]),
             "<body>",
             '<div id="map"></div>',
             '<pre id="tb-status">pending</pre>',
