@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import os
 import re
+import select
 import shutil
 import signal
 import subprocess
@@ -48,6 +49,9 @@ class Server:
         self.lines: list[str] = []
         deadline = time.monotonic() + 120
         while time.monotonic() < deadline:
+            ready, _, _ = select.select([self.proc.stdout], [], [], deadline - time.monotonic())
+            if not ready:  # silent past the deadline: a hang, not a slow start
+                break
             line = self.proc.stdout.readline()  # type: ignore[union-attr]
             if not line:
                 break
