@@ -237,6 +237,26 @@ class Window:
             slice(self.col_off, self.col_off + self.width),
         )
 
+    def grown(self, cells: int, shape: tuple[int, int]) -> Window:
+        """This block grown by ``cells`` on every side (a halo), clipped to a grid of ``shape``.
+
+        >>> Window(2, 0, 3, 4).grown(2, (6, 5))
+        Window(row_off=0, col_off=0, height=6, width=5)
+        """
+        r0, c0 = max(self.row_off - cells, 0), max(self.col_off - cells, 0)
+        r1 = min(self.row_off + self.height + cells, shape[0])
+        c1 = min(self.col_off + self.width + cells, shape[1])
+        return Window(r0, c0, r1 - r0, c1 - c0)
+
+    @staticmethod
+    def covering(windows: Sequence[Window]) -> Window:
+        """The smallest block holding every one of ``windows`` (at least one)."""
+        r0 = min(w.row_off for w in windows)
+        c0 = min(w.col_off for w in windows)
+        r1 = max(w.row_off + w.height for w in windows)
+        c1 = max(w.col_off + w.width for w in windows)
+        return Window(r0, c0, r1 - r0, c1 - c0)
+
 
 @dataclass(frozen=True)
 class GridSpec:

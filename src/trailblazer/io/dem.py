@@ -339,10 +339,7 @@ def _needed_window(meta: _DemMeta, grid: GridSpec, path: object) -> Window:
         raise NoOverlapError(
             f"{path}: does not overlap the requested area {grid.bounds} ({grid.crs.name})"
         ) from exc
-    r0, c0 = max(w.row_off - _PAD, 0), max(w.col_off - _PAD, 0)
-    r1 = min(w.row_off + w.height + _PAD, dem.height)
-    c1 = min(w.col_off + w.width + _PAD, dem.width)
-    return Window(r0, c0, r1 - r0, c1 - c0)
+    return w.grown(_PAD, (dem.height, dem.width))
 
 
 def _path_list(

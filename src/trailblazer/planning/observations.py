@@ -46,7 +46,6 @@ __all__ = [
     "apply_observations",
     "area_cells",
     "edited_costs",
-    "grown",
 ]
 
 _WGS84 = "EPSG:4326"
@@ -181,20 +180,13 @@ def edited_costs(
     return out
 
 
-def grown(window: Window, cells: int, shape: tuple[int, int]) -> Window:
-    """``window`` grown by ``cells`` on every side, clipped to a grid of ``shape``."""
-    r0, c0 = max(window.row_off - cells, 0), max(window.col_off - cells, 0)
-    r1 = min(window.row_off + window.height + cells, shape[0])
-    c1 = min(window.col_off + window.width + cells, shape[1])
-    return Window(r0, c0, r1 - r0, c1 - c0)
-
-
 def apply_observations(
     costmap: Raster,
     observations: Sequence[AreaReport],
     *,
     band: str | None = None,
     crs: Any = _WGS84,
+    cells: Sequence[AreaCells] | None = None,
 ) -> Raster:
     """The costmap with the observations applied (see the module docstring).
 
@@ -206,6 +198,8 @@ def apply_observations(
         In order; polygons in ``crs`` (default WGS 84 longitude/latitude).
     band : str, optional
         Cost band of a multi-band raster.
+    cells : sequence of AreaCells, optional
+        The observations' cells (:func:`area_cells`), when already known.
 
     Returns
     -------
@@ -221,10 +215,12 @@ def apply_observations(
     if not observations:
         return costmap
     model = costmap_array(costmap, band)
-    edits = [
-        (o, area_cells(costmap.grid, o.polygon, crs=crs, what=f"observation {i + 1}"))
-        for i, o in enumerate(observations)
-    ]
+    if cells is None:
+        cells = [
+            area_cells(costmap.grid, o.polygon, crs=crs, what=f"observation {i + 1}")
+            for i, o in enumerate(observations)
+        ]
+    edits = list(zip(observations, cells, strict=True))
     full = Window(0, 0, *model.shape)
     out = edited_costs(model, edits, full)
     tags = {**costmap.tags, "observations": str(len(observations))}

@@ -30,7 +30,7 @@ from typing import Protocol
 import numpy as np
 
 from trailblazer.errors import InputError
-from trailblazer.grid import GridSpec, Window, transform_points
+from trailblazer.grid import GridSpec, transform_points
 from trailblazer.raster import Raster
 
 __all__ = [
@@ -456,10 +456,7 @@ def segment_image_to_grid(
     """
     _model_bands(model, image_raster)  # fail before any work
     win = image_raster.grid.window(grid.bounds, bounds_crs=grid.crs)
-    r0, c0 = max(0, win.row_off - margin), max(0, win.col_off - margin)
-    r1 = min(image_raster.shape[0], win.row_off + win.height + margin)
-    c1 = min(image_raster.shape[1], win.col_off + win.width + margin)
-    sub_win = Window(r0, c0, r1 - r0, c1 - c0)
+    sub_win = win.grown(margin, image_raster.shape)
     rs, cs = sub_win.slices
     sub = Raster(
         image_raster.data[:, rs, cs],

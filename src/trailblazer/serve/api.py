@@ -52,7 +52,7 @@ from trailblazer.export.bundle import write_costmap_cog
 from trailblazer.export.nav2 import occupancy_from_costmap, write_nav2_map
 from trailblazer.export.route import write_route_geojson, write_route_gpx, write_route_kml
 from trailblazer.grid import transform_bounds
-from trailblazer.io.observations import ACTIONS, make_observation
+from trailblazer.io.observations import ACTIONS, make_observation, observations_document
 from trailblazer.serve.page import planner_page
 from trailblazer.serve.session import PlanningSession
 
@@ -329,7 +329,9 @@ def _install_routes(app: FastAPI, s: PlanningSession) -> None:
 
     @app.get("/api/observations")
     def get_observations() -> JSONResponse:
-        return JSONResponse(s.state()["observations"], media_type="application/geo+json")
+        with s.lock:
+            doc = observations_document(s.observations)
+        return JSONResponse(doc, media_type="application/geo+json")
 
     @app.post("/api/observations", response_model=State, status_code=201)
     def post_observation(body: ObservationIn) -> State:

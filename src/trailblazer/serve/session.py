@@ -34,6 +34,7 @@ model.
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import logging
 import math
@@ -59,7 +60,12 @@ from trailblazer.io.observations import (
 from trailblazer.io.route_geojson import parse_route, read_route_geojson
 from trailblazer.planning.incremental import GlobalCostmap
 from trailblazer.planning.inflation import inflate_costs
-from trailblazer.planning.observations import AreaCells, area_cells, edited_costs, grown
+from trailblazer.planning.observations import (
+    AreaCells,
+    apply_observations,
+    area_cells,
+    edited_costs,
+)
 from trailblazer.planning.route import Route
 from trailblazer.planning.search import PlannedPath, costmap_array, grid_cell_size, world_to_cells
 from trailblazer.raster import Raster
@@ -217,7 +223,8 @@ class PlanningSession:
                 with self.lock:
                     if self._fields.get(goal) is gm:
                         gm.adopt_field(field, version)
-            except Exception:  # a failed rebuild leaves the valid (if low) field in place
+            except Exception:  # a worker thread has no caller: log it; the valid (if low) field
+                # stays, and the loop goes on (an escaping error would stop all rebuilds)
                 log.exception("exact field of %s failed", goal)
             finally:
                 with self.lock:
@@ -262,7 +269,7 @@ class PlanningSession:
         r = self._radius_cells()
         if r == 0:
             return edited_costs(self._model, edits, window)
-        outer = grown(window, r, self._model.shape)
+        outer = window.grown(r, self._model.shape)
         inflated = inflate_costs(
             edited_costs(self._model, edits, outer),
             self._inflation_m,
@@ -278,7 +285,7 @@ class PlanningSession:
         Legs stay planned (:attr:`_legs`) when no cost fell and none rose on their path: every
         other path only got costlier, so theirs is still a minimum.
         """
-        win = grown(window, self._radius_cells(), self._model.shape)
+        win = window.grown(self._radius_cells(), self._model.shape)
         new = self._costs_of(win)
         old = self.costs[win.slices].copy()
         self.costs[win.slices] = new
@@ -295,10 +302,7 @@ class PlanningSession:
     def observed_costmap(self) -> Raster:
         """The model's costmap with the observations applied (no inflation): what
         ``trailblazer run`` exports."""
-        edits = list(zip(self.observations, self._cells, strict=True))
-        costs = edited_costs(self._model, edits, Window(0, 0, *self._model.shape))
-        tags = {**self.model_costmap.tags, "observations": str(len(self.observations))}
-        return Raster(costs, self.grid, ("cost",), nodata=None, tags=tags)
+        return apply_observations(self.model_costmap, self.observations, cells=self._cells)
 
     # ----------------------------------------------------------------- planning
     def _cell(self, lon: float, lat: float, name: str) -> tuple[int, int]:
@@ -386,7 +390,7 @@ class PlanningSession:
         self.waypoints = new
         try:
             self._route = self._plan()
-        except Exception:
+        except Exception:  # not swallowed: whatever failed, put the waypoints back, re-raise
             self.waypoints, self._route = old, old_route
             raise
 
@@ -487,7 +491,7 @@ class PlanningSession:
                 for o, c in zip(self.observations, self._cells, strict=True)
                 if o.id in changed
             ]
-            self._set_observations(obs, cells, _union(wins) if wins else None)
+            self._set_observations(obs, cells, Window.covering(wins) if wins else None)
 
         return restore
 
@@ -552,7 +556,7 @@ class PlanningSession:
             return {
                 "waypoints": [[lon, lat] for lon, lat in self.waypoints],
                 "route": self.route_geojson(),
-                "legs": [leg.__dict__ for leg in rt.legs],
+                "legs": [dataclasses.asdict(leg) for leg in rt.legs],
                 "total": total,
                 "route_error": rt.error,
                 "observations": observations_document(self.observations),
@@ -567,11 +571,3 @@ def _rises_on(leg: PlannedPath, window: Window, rose: np.ndarray) -> bool:
     c = leg.cells[:, 1] - window.col_off
     inside = (r >= 0) & (r < window.height) & (c >= 0) & (c < window.width)
     return bool(rose[r[inside], c[inside]].any())
-
-
-def _union(windows: list[Window]) -> Window:
-    r0 = min(w.row_off for w in windows)
-    c0 = min(w.col_off for w in windows)
-    r1 = max(w.row_off + w.height for w in windows)
-    c1 = max(w.col_off + w.width for w in windows)
-    return Window(r0, c0, r1 - r0, c1 - c0)
