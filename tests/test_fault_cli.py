@@ -266,3 +266,35 @@ def test_features_interrupted_at_random_points_then_rerun(tmp_path: Path) -> Non
     assert interrupted >= 2
     subprocess.run(_features_cmd(out), check=True, capture_output=True, timeout=300)
     assert out.read_bytes() == ref.read_bytes()
+
+
+@pytest.mark.parametrize("guarded", [True, False])
+def test_signal_during_a_heavy_import_waits_for_it(tmp_path, monkeypatch, guarded):
+    """A Ctrl-C landing inside the first import of torch (C++ initialisers) aborted `run`
+    (exit -6, or -2 with no message). The CLI holds SIGINT/SIGTERM while such a package loads:
+    its code runs to the end, then the interrupt comes. Unguarded (the oracle), the same
+    signal breaks the import in the middle."""
+    name = f"tb_heavy_{int(guarded)}"
+    marker = tmp_path / "loaded"
+    (tmp_path / f"{name}.py").write_text(
+        "import os, signal, time\n"
+        "os.kill(os.getpid(), signal.SIGINT)\n"
+        "time.sleep(0.2)\n"
+        f"open({str(marker)!r}, 'w').close()\n"
+    )
+    monkeypatch.syspath_prepend(str(tmp_path))
+    monkeypatch.setattr(cli_main, "_UNINTERRUPTIBLE_IMPORTS", frozenset({name}))
+    old = signal.signal(signal.SIGINT, signal.default_int_handler)
+    guard = cli_main._DeferSignalsWhileImporting()
+    if guarded:
+        sys.meta_path.insert(0, guard)
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            __import__(name)
+            time.sleep(0.2)  # an interrupt is raised at the next bytecode at the latest
+    finally:
+        if guarded:
+            sys.meta_path.remove(guard)
+        signal.signal(signal.SIGINT, old)
+        sys.modules.pop(name, None)
+    assert marker.exists() is guarded

@@ -16,11 +16,16 @@ Exit status (the README's "Exit codes and errors" section):
 from __future__ import annotations
 
 import contextlib
+import importlib.abc
+import importlib.machinery
 import logging
 import signal
 import sys
 import traceback
+import types
+from collections.abc import Iterator
 from types import FrameType
+from typing import Any
 
 import click
 import typer
@@ -68,6 +73,74 @@ def _sigterm_as_interrupt(signum: int, frame: FrameType | None) -> None:
     raise KeyboardInterrupt
 
 
+#: Packages whose first import runs C++ initialisers that an exception cannot unwind: a
+#: Ctrl-C or SIGTERM landing in them aborted the process (exit -6) or killed it by SIGINT
+#: with no message (-2) instead of the clean 130 (measured: 3 of 25 SIGTERMs in `run`).
+_UNINTERRUPTIBLE_IMPORTS = frozenset({"torch", "transformers"})
+
+
+@contextlib.contextmanager
+def _signals_held() -> Iterator[None]:
+    """Record SIGINT/SIGTERM during the block; deliver the first one after it.
+
+    Python runs signal handlers in the main thread, whichever thread the signal reached (a
+    package's import may start threads), so swapping the handlers holds them everywhere, where
+    a signal mask would hold only the signals sent to this thread. Elsewhere than in the main
+    thread (handlers cannot be set there) the block just runs.
+    """
+    got: list[int] = []
+
+    def hold(signum: int, frame: FrameType | None) -> None:
+        got.append(signum)
+
+    try:
+        old = {s: signal.signal(s, hold) for s in (signal.SIGINT, signal.SIGTERM)}
+    except ValueError:
+        yield
+        return
+    try:
+        yield
+    finally:
+        for s, handler in old.items():
+            signal.signal(s, handler)
+        if got:
+            signal.raise_signal(got[0])
+
+
+class _DeferSignalsWhileImporting(importlib.abc.MetaPathFinder):
+    """Import :data:`_UNINTERRUPTIBLE_IMPORTS` with SIGINT/SIGTERM held until they are loaded.
+
+    It finds nothing itself: it asks the path finder for the spec and wraps the loader's
+    ``exec_module`` in :func:`_signals_held`, so a signal received meanwhile is delivered (and
+    stops the command cleanly) right after the import.
+    """
+
+    def find_spec(
+        self, fullname: str, path: Any, target: types.ModuleType | None = None
+    ) -> importlib.machinery.ModuleSpec | None:
+        if fullname not in _UNINTERRUPTIBLE_IMPORTS:
+            return None
+        spec = importlib.machinery.PathFinder.find_spec(fullname, path)
+        if spec is None or spec.loader is None or not hasattr(spec.loader, "exec_module"):
+            return spec
+        loader = spec.loader
+
+        class _Held(importlib.abc.Loader):
+            def create_module(self, spec: importlib.machinery.ModuleSpec) -> Any:
+                return loader.create_module(spec)
+
+            def exec_module(self, module: types.ModuleType) -> None:
+                # the module keeps its own loader (importlib.resources and others read it)
+                module.__loader__ = loader
+                if module.__spec__ is not None:
+                    module.__spec__.loader = loader
+                with _signals_held():
+                    loader.exec_module(module)
+
+        spec.loader = _Held()
+        return spec
+
+
 def _check_encoding(argv: list[str]) -> None:
     """Refuse arguments (file names) that are not valid UTF-8: GDAL and PROJ cannot open them."""
     for arg in argv:
@@ -92,6 +165,8 @@ def main(argv: list[str] | None = None) -> int:
     previous = signal.getsignal(signal.SIGTERM)
     with contextlib.suppress(ValueError):  # not the main thread: leave SIGTERM alone
         signal.signal(signal.SIGTERM, _sigterm_as_interrupt)
+    guard = _DeferSignalsWhileImporting()
+    sys.meta_path.insert(0, guard)
     try:
         return _run(argv)
     except TrailblazerError as exc:
@@ -115,6 +190,7 @@ def main(argv: list[str] | None = None) -> int:
         print(_REPORT, file=sys.stderr)
         return EXIT_INTERNAL
     finally:
+        sys.meta_path.remove(guard)
         with contextlib.suppress(ValueError, TypeError):
             signal.signal(signal.SIGTERM, previous)
 
