@@ -58,6 +58,15 @@ def plan_cmd(
             help="Cost of the costmap's no-data cells (default: impassable).",
         ),
     ] = None,
+    planner: Annotated[
+        str,
+        typer.Option(
+            "--planner",
+            help="exact (the whole costmap in memory), hierarchical (coarse plan, then exact "
+            "in a corridor; reads the file by window, for maps larger than memory) or auto "
+            "(exact when it fits in memory).",
+        ),
+    ] = "auto",
     overwrite: Annotated[
         bool, typer.Option("--overwrite", help="Replace an existing output.")
     ] = False,
@@ -65,35 +74,36 @@ def plan_cmd(
     """Plan a minimum-cost route through waypoints on a costmap and write it as GeoJSON."""
     from trailblazer.export.route import write_route_geojson
     from trailblazer.io.atomic import check_output
-    from trailblazer.io.geotiff import read_raster
     from trailblazer.io.waypoints import read_waypoints
-    from trailblazer.planning.route import plan_route
+    from trailblazer.planning.route_file import plan_route_file
 
     check_suffix(output, GEOJSON_SUFFIXES, "a route GeoJSON")
     check_output(output, overwrite)
     wp = read_waypoints(waypoints, waypoints_crs)
-    raster = read_raster(costmap)
-    route = plan_route(
-        raster,
+    planned = plan_route_file(
+        costmap,
         wp.xy,
-        crs=wp.crs,
+        planner=planner,
         band=band,
+        crs=wp.crs,
         snap_radius_m=snap,
         connectivity=connectivity,
         method=method,
         names=wp.names,
         unknown_cost=unknown_cost,
+        simplify_m=simplify,
     )
-    vehicle = route.simplified(raster, simplify, band=band) if simplify else None
+    route = planned.route
     write_route_geojson(
-        route, output, overwrite=overwrite, names=wp.names, vehicle_waypoints=vehicle
+        route, output, overwrite=overwrite, names=wp.names, vehicle_waypoints=planned.vehicle
     )
     for s in route.snaps:
         typer.echo(
             f"{wp.names[s.waypoint]} snapped {s.distance_m:.2f} m to a passable cell", err=True
         )
     typer.echo(
-        f"{output}: {len(route.legs)} leg(s), cost {route.cost:.6g}, {route.length_m:.1f} m",
+        f"{output}: {len(route.legs)} leg(s), cost {route.cost:.6g}, {route.length_m:.1f} m "
+        f"({planned.planner} planner)",
         err=True,
     )
 

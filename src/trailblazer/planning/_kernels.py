@@ -163,9 +163,11 @@ def via(g: float, half: float, cu: float, cv: float) -> float:
     """Cost ``g`` plus one move: half its step length × the sum of the two cells' costs.
 
     The edge cost of the graph (step × mean of the two costs), in the order every kernel adds
-    it; ``inf`` if either cell is impassable.
+    it; ``inf`` if either cell is impassable. The costs are summed in float64 whatever their
+    storage (a float32 cost array, which large maps use, gives the same sums as its float64
+    copy would).
     """
-    return g + half * (cu + cv)
+    return g + half * (np.float64(cu) + np.float64(cv))
 
 
 @numba.njit(inline="always", cache=True)
@@ -196,7 +198,43 @@ def _settle_goal(single: bool, flagged: bool, n_goals: int, found: int) -> tuple
     return found, False
 
 
+@numba.njit(inline="always", cache=True)
+def is_settled(bits: U8, u: int) -> bool:
+    """Whether node ``u`` is settled, in a bit set of one bit a node (:func:`settled_bits`)."""
+    return (bits[u >> 3] >> (u & 7)) & 1 != 0  # type: ignore[no-any-return]  # numpy maths
+
+
+@numba.njit(inline="always", cache=True)
+def settle(bits: U8, u: int) -> None:
+    """Mark node ``u`` settled in the bit set ``bits``."""
+    bits[u >> 3] |= np.uint8(1 << (u & 7))
+
+
+def settled_bits(n: int) -> U8:
+    """An empty settled set for ``n`` nodes: one bit a node (a byte a node is 7 % of a large
+    search's memory)."""
+    return np.zeros((n + 7) >> 3, dtype=np.uint8)
+
+
 # --------------------------------------------------------------------------- kernels
+@numba.njit(cache=True, nogil=True)
+def finite_range(costp: npt.NDArray[Any]) -> tuple[float, float]:
+    """Smallest and largest finite value of a cost array (``(inf, -inf)`` if none).
+
+    One pass and no temporary arrays (a boolean mask and a copy of the finite values would
+    add 5 bytes a cell at the peak of a large search).
+    """
+    lo = np.inf
+    hi = -np.inf
+    for i in range(costp.shape[0]):
+        v = np.float64(costp[i])
+        if v < lo:
+            lo = v
+        if v > hi and v < np.inf:
+            hi = v
+    return lo, hi
+
+
 @numba.njit(cache=True, nogil=True)
 def search(
     costp: F64,
@@ -240,8 +278,10 @@ def search(
         4 or 8.
     hscale : float
         Heuristic weight (minimum cost × a hair under 1); 0 for Dijkstra.
-    dist, par, closed : (Np,) float64 / uint8 / uint8
-        Tentative distances (inf), parent directions (255) and settled flags (0), in/out.
+    dist, par : (Np,) float64 / uint8
+        Tentative distances (inf) and parent directions (255), in/out.
+    closed : uint8 ((Np + 7) // 8,)
+        Settled nodes, one bit each (:func:`settled_bits`), in/out.
     hk, hv : float64 / int64 (cap,)
         Heap arrays; ``n`` entries are live.
     state : int64 (2,)
@@ -264,9 +304,9 @@ def search(
             break
         u = hv[0]
         n = heap_pop(hk, hv, n)
-        if closed[u]:
+        if is_settled(closed, u):
             continue
-        closed[u] = 1
+        settle(closed, u)
         expanded += 1
         single = u == single_goal
         flagged = n_goals > 1 and not single and goal_flag[u]
@@ -279,7 +319,7 @@ def search(
         uc = u - ur * wp
         for d in range(8):
             v = u + offs[d]
-            if closed[v]:
+            if is_settled(closed, v):
                 continue
             nd = via(du, half[d], cu, costp[v])
             if nd < dist[v]:
@@ -520,7 +560,7 @@ def bucket_search(
         free = e
         live -= 1
         u = enode[e]
-        if closed[u]:
+        if is_settled(closed, u):
             continue
         du = dist[u]
         ur = u // wp
@@ -530,7 +570,7 @@ def bucket_search(
             key = du + heuristic(ur, uc, gr, gc, hscale, dy, dx)
         if np.int64(key * inv_width) != b:
             continue  # stale: the node's current entry sits in a later bucket
-        closed[u] = 1
+        settle(closed, u)
         expanded += 1
         single = u == single_goal
         flagged = n_goals > 1 and not single and goal_flag[u]
@@ -540,7 +580,7 @@ def bucket_search(
         cu = costp[u]
         for d in range(8):
             v = u + offs[d]
-            if closed[v]:
+            if is_settled(closed, v):
                 continue
             nd = via(du, half[d], cu, costp[v])
             if nd < dist[v]:
@@ -559,3 +599,123 @@ def bucket_search(
     state[4] = used
     state[5] = live
     return status
+
+
+# --------------------------------------------------------------------------- corridor search
+@numba.njit(inline="always", cache=True)
+def corridor_index(r: int, c: int, h: int, lo: I64, hi: I64, start: I64) -> int:
+    """Compact index of cell ``(r, c)`` in a corridor (row ``r`` holds ``lo[r]..hi[r]``), or -1."""
+    if r < 0 or r >= h or c < lo[r] or c > hi[r]:
+        return -1
+    return start[r] + c - lo[r]  # type: ignore[no-any-return]  # numpy int maths
+
+
+@numba.njit(cache=True, nogil=True)
+def corridor_search(
+    cost: npt.NDArray[Any],
+    lo: I64,
+    hi: I64,
+    start: I64,
+    w: int,
+    source: int,
+    goal: int,
+    dy: float,
+    dx: float,
+    nmoves: int,
+    hscale: float,
+    dist: F64,
+    par: U8,
+    closed: U8,
+    hk: F64,
+    hv: I64,
+    n: int,
+    state: I64,
+) -> tuple[int, int]:
+    """A* (``hscale`` > 0) or Dijkstra from ``source`` to ``goal`` inside a corridor of rows.
+
+    The corridor stores row ``r``'s cells ``lo[r]..hi[r]`` (none when ``hi[r] < lo[r]``) at
+    compact indices ``start[r] ..``; cells outside it do not exist (the search never leaves
+    it). The graph, edge costs, heuristic and tie-breaking are those of :func:`search`, so a
+    corridor holding the whole grid gives :func:`search`'s path and cost. The heap holds the
+    grid index ``r * w + c`` of each entry; ``dist``, ``par`` and ``closed`` are compact.
+    Resumable like :func:`search` (status ``HEAP_FULL``); ``state`` is ``[expanded, found]``.
+    """
+    h = lo.shape[0]
+    dd = np.sqrt(dx * dx + dy * dy)
+    half = np.empty(8, dtype=np.float64)
+    for d in range(8):
+        half[d] = 0.5 * (dx if DR[d] == 0 else dy if DC[d] == 0 else dd if nmoves == 8 else np.inf)
+    gr = goal // w
+    gc = goal - gr * w
+    cap = hk.shape[0]
+    expanded = state[0]
+    status = DONE
+    # spans and compact bases (index = base + col) of the rows above, at and below a cell
+    rlo = np.empty(3, dtype=np.int64)
+    rhi = np.empty(3, dtype=np.int64)
+    rbase = np.empty(3, dtype=np.int64)
+    while n > 0:
+        if n + 8 > cap:
+            status = HEAP_FULL
+            break
+        g = hv[0]
+        n = heap_pop(hk, hv, n)
+        ur = g // w
+        uc = g - ur * w
+        u = corridor_index(ur, uc, h, lo, hi, start)
+        if is_settled(closed, u):
+            continue
+        settle(closed, u)
+        expanded += 1
+        if g == goal:
+            state[1] = 1
+            break
+        for k in range(3):
+            rr = ur - 1 + k
+            inside = rr >= 0 and rr < h
+            rlo[k] = lo[rr] if inside else 1
+            rhi[k] = hi[rr] if inside else 0
+            rbase[k] = start[rr] - lo[rr] if inside else 0
+        du = dist[u]
+        cu = cost[u]
+        for d in range(8):
+            k = DR[d] + 1
+            vr = ur + DR[d]
+            vc = uc + DC[d]
+            if vc < rlo[k] or vc > rhi[k]:
+                continue
+            v = rbase[k] + vc
+            if is_settled(closed, v):
+                continue
+            nd = via(du, half[d], cu, cost[v])
+            if nd < dist[v]:
+                dist[v] = nd
+                par[v] = d
+                key = nd
+                if hscale > 0.0:
+                    key = nd * TIE + heuristic(vr, vc, gr, gc, hscale, dy, dx)
+                n = heap_push(hk, hv, n, key, vr * w + vc)
+    state[0] = expanded
+    return status, n
+
+
+@numba.njit(cache=True)
+def corridor_trace(par: U8, lo: I64, hi: I64, start: I64, w: int, goal: int) -> I64:
+    """Grid cells ``(row, col)`` from ``goal`` back to the source, goal first (see above)."""
+    h = lo.shape[0]
+    out = np.empty((par.shape[0], 2), dtype=np.int64)
+    r = goal // w
+    c = goal - r * w
+    k = 0
+    while True:
+        out[k, 0] = r
+        out[k, 1] = c
+        k += 1
+        d = par[corridor_index(r, c, h, lo, hi, start)]
+        if d == NO_PARENT:
+            break
+        if k >= par.shape[0]:
+            return out[:0]  # a cycle: cannot happen with non-negative costs
+        r -= DR[d]
+        c -= DC[d]
+    return out[:k]

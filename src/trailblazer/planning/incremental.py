@@ -269,7 +269,7 @@ class GlobalCostmap:
         if nb > 1 << 22:
             return False
         queue = bucket_queue(kb, self._hv[:n].copy(), nb)
-        closed = np.zeros(self._costp.shape[0], dtype=np.uint8)
+        closed = K.settled_bits(self._costp.shape[0])
         tgt = target(np.zeros(0, dtype=np.int64), 0, self._wp, self._costp.shape[0])
         geom = (self._dy, self._dx, self._nmoves)
         self.last_relaxed = bucket_run(

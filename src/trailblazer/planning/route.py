@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import logging
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -144,7 +145,10 @@ class Route:
         self, costmap: Raster, spacing_m: float, *, band: str | None = None
     ) -> np.ndarray:
         """Sparse vehicle waypoints: indices into :attr:`cells` (see :func:`simplify_path`)."""
-        arr = costmap_array(costmap, band)
+        return self.simplified_on(costmap_array(costmap, band), spacing_m)
+
+    def simplified_on(self, arr: Any, spacing_m: float) -> np.ndarray:
+        """:meth:`simplified` on costs ``arr`` (anything ``arr[rows, cols]`` indexes)."""
         keep = [np.asarray([0])]
         offset = 0
         for leg in self.legs:
@@ -236,29 +240,67 @@ def plan_route(
     """
     pts = _waypoint_array(waypoints)
     check_method(method)
-    names = names or [f"waypoint {i + 1}" for i in range(len(pts))]
-    arr = _checked_costs(costmap, band, unknown_cost)
     _check_snap_radius(snap_radius_m)
-    dy, dx = grid_cell_size(costmap.grid)
     nmoves = _nmoves(connectivity)
-    cells = world_to_cells(costmap.grid, pts, crs, names=names)
-    src = costmap.grid.crs if crs is None else crs
-    wx, wy = transform_points(pts[:, 0], pts[:, 1], src, costmap.grid.crs)
-    requested = np.column_stack([wx, wy])
-    snaps = _snap_waypoints(arr, costmap.grid, cells, requested, pts, names, snap_radius_m)
-    costp = _pad(arr)
+    arr = _checked_costs(costmap, band, unknown_cost)
+    return route_on_padded(_pad(arr), costmap.grid, pts, crs, snap_radius_m, nmoves, method, names)
+
+
+def route_on_padded(
+    costp: np.ndarray,
+    grid: GridSpec,
+    pts: np.ndarray,
+    crs: Any,
+    snap_radius_m: float | None,
+    nmoves: int,
+    method: str,
+    names: list[str] | None,
+) -> Route:
+    """:func:`plan_route` on checked costs already in the planner's padded layout.
+
+    Parameters
+    ----------
+    costp : ndarray of float32 or float64, shape ((H + 2) * (W + 2),)
+        Padded costs of ``grid`` (:func:`~trailblazer.planning.search.padded_buffer`), checked
+        as :func:`plan_route` checks them; the only copy of the map this needs.
+    grid : GridSpec
+    pts : ndarray of float64, shape (K, 2)
+        Waypoints in ``crs`` (None: the grid's).
+    snap_radius_m, nmoves, method, names
+        As in :func:`plan_route` (``nmoves`` 4 or 8).
+    """
+    h, w = grid.shape
+    arr = costp.reshape(h + 2, w + 2)[1:-1, 1:-1]
+    names = names or [f"waypoint {i + 1}" for i in range(len(pts))]
+    dy, dx = grid_cell_size(grid)
+    cells = world_to_cells(grid, pts, crs, names=names)
+    requested = _requested_xy(grid, pts, crs)
+    snaps = _snap_waypoints(arr, grid, cells, requested, pts, names, snap_radius_m)
     hscale = heuristic_weight(costp, method, dy, dx, nmoves)
-    grid_paths = _plan_legs(costp, arr.shape, cells, names, (dy, dx, nmoves), hscale)
-    legs = _planned_legs(costmap.grid, grid_paths)
+    grid_paths = _plan_legs(costp, (h, w), cells, names, (dy, dx, nmoves), hscale)
+    return route_from_legs(grid, cells, grid_paths, arr, snaps, requested)
+
+
+def _requested_xy(grid: GridSpec, pts: np.ndarray, crs: Any) -> np.ndarray:
+    """The waypoints ``pts`` (in ``crs``, None: the grid's) in the grid's CRS, ``(K, 2)``."""
+    src = grid.crs if crs is None else crs
+    wx, wy = transform_points(pts[:, 0], pts[:, 1], src, grid.crs)
+    return np.column_stack([wx, wy])
+
+
+def route_from_legs(
+    grid: GridSpec,
+    cells: np.ndarray,
+    grid_paths: list[GridPath],
+    costs: Any,
+    snaps: list[Snap],
+    requested: np.ndarray,
+) -> Route:
+    """A :class:`Route` from its legs' cell paths; ``costs[rows, cols]`` gives cell costs."""
+    legs = _planned_legs(grid, grid_paths)
     route_cells = np.concatenate([legs[0].cells] + [leg.cells[1:] for leg in legs[1:]])
-    return Route(
-        costmap.grid,
-        cells,
-        tuple(legs),
-        arr[route_cells[:, 0], route_cells[:, 1]],
-        snaps,
-        requested,
-    )
+    cell_costs = np.asarray(costs[route_cells[:, 0], route_cells[:, 1]], dtype=np.float64)
+    return Route(grid, cells, tuple(legs), cell_costs, snaps, requested)
 
 
 def _checked_costs(costmap: Raster, band: str | None, unknown_cost: float | None) -> np.ndarray:
@@ -301,7 +343,7 @@ def _waypoint_array(waypoints: npt.ArrayLike) -> np.ndarray:
 
 
 def _snap_waypoints(
-    arr: np.ndarray,
+    arr: np.ndarray | Callable[[int, int], tuple[np.ndarray, int, int]],
     grid: GridSpec,
     cells: np.ndarray,
     requested: np.ndarray,
@@ -313,8 +355,10 @@ def _snap_waypoints(
 
     Parameters
     ----------
-    arr : ndarray, shape (H, W)
-        Costs (``inf`` = impassable).
+    arr : ndarray, shape (H, W), or callable
+        Costs (``inf`` = impassable), or ``local(row, col) -> (costs, row_off, col_off)``
+        giving a window of costs around a cell that holds every cell within the radius (a
+        costmap read by window).
     grid : GridSpec
         The costmap's grid.
     cells : ndarray of int64, shape (K, 2)
@@ -340,7 +384,8 @@ def _snap_waypoints(
     dy, dx = grid_cell_size(grid)
     snaps: list[Snap] = []
     for i, (r, c) in enumerate(cells):
-        if np.isfinite(arr[r, c]):
+        costs, r0, c0 = arr(int(r), int(c)) if callable(arr) else (arr, 0, 0)
+        if np.isfinite(costs[r - r0, c - c0]):
             continue
         where = f"{names[i]} at ({pts[i, 0]:.6g}, {pts[i, 1]:.6g}) (cell row {r}, col {c})"
         if snap_radius_m is None:
@@ -348,7 +393,9 @@ def _snap_waypoints(
                 f"{where} is on an impassable cell (use --snap RADIUS_M to move it "
                 "to the nearest passable cell)"
             )
-        to = snap_cell(arr, (int(r), int(c)), snap_radius_m, (dy, dx))
+        to = snap_cell(costs, (int(r) - r0, int(c) - c0), snap_radius_m, (dy, dx))
+        if to is not None:
+            to = (to[0] + r0, to[1] + c0)
         if to is None:
             raise InputError(
                 f"{where} is on an impassable cell and no passable cell lies "

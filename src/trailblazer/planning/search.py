@@ -94,14 +94,19 @@ class GridPath:
 
 # --------------------------------------------------------------------------- helpers
 def validate_costs(cost: npt.ArrayLike, *, what: str = "costmap") -> np.ndarray:
-    """The costs as a C-contiguous float64 ``(H, W)`` array, checked.
+    """The costs as a C-contiguous ``(H, W)`` array, checked.
+
+    float32 costs stay float32 (the kernels sum costs in float64, so the paths and their
+    costs are those of the float64 copy, at half the memory); anything else becomes float64.
 
     Raises
     ------
     InputError
         If the array is not 2-D, is empty, or has negative costs.
     """
-    arr = np.ascontiguousarray(cost, dtype=np.float64)
+    arr = np.asarray(cost)
+    dtype = np.float32 if arr.dtype == np.float32 else np.float64
+    arr = np.ascontiguousarray(arr, dtype=dtype)
     if arr.ndim != 2 or arr.size == 0:
         raise InputError(f"{what}: costs must be a non-empty 2-D array, got shape {arr.shape}")
     with np.errstate(invalid="ignore"):
@@ -116,13 +121,27 @@ def validate_costs(cost: npt.ArrayLike, *, what: str = "costmap") -> np.ndarray:
 
 
 def _pad(arr: np.ndarray) -> np.ndarray:
-    """Padded flat float64 copy (``inf`` border, NaN -> ``inf``)."""
+    """Padded flat copy (``inf`` border, NaN -> ``inf``), float32 if the costs are, else float64."""
     h, w = arr.shape
-    out = np.full((h + 2, w + 2), np.inf)
-    inner = out[1:-1, 1:-1]
+    out = padded_buffer((h, w), np.float32 if arr.dtype == np.float32 else np.float64)
+    inner = out.reshape(h + 2, w + 2)[1:-1, 1:-1]
     np.copyto(inner, arr)
-    inner[np.isnan(inner)] = np.inf
-    return out.ravel()
+    np.copyto(inner, np.inf, where=np.isnan(inner))
+    return out
+
+
+def padded_buffer(shape: tuple[int, int], dtype: npt.DTypeLike = np.float64) -> np.ndarray:
+    """A flat padded cost array for an ``(H, W)`` grid: ``inf`` border, interior to be filled.
+
+    The layout of :mod:`trailblazer.planning._kernels` (``(H + 2) * (W + 2)`` values, row-major);
+    ``out.reshape(H + 2, W + 2)[1:-1, 1:-1]`` is the grid's view.
+    """
+    h, w = shape
+    out = np.empty((h + 2) * (w + 2), dtype=dtype)
+    view = out.reshape(h + 2, w + 2)
+    view[0] = view[-1] = np.inf
+    view[:, 0] = view[:, -1] = np.inf
+    return out
 
 
 def _cell_size(cell_size: float | tuple[float, float]) -> tuple[float, float]:
@@ -446,7 +465,7 @@ def _run(
     npad = costp.shape[0]
     dist = np.full(npad, np.inf)
     par = np.full(npad, K.NO_PARENT, dtype=np.uint8)
-    closed = np.zeros(npad, dtype=np.uint8)
+    closed = K.settled_bits(npad)
     starts = np.unique(starts)
     tgt = target(goals, n_goals, wp, npad)
     if hscale > 0:
@@ -482,10 +501,10 @@ def _bucket_plan(
     weight becomes ``0.99 × min cost`` and the width ``0.01 ×`` the smallest edge cost, which the
     reduced edge costs never go below. The ring must span the largest key jump of one move.
     """
-    finite = costp[np.isfinite(costp)]
-    if finite.size == 0:
+    lo, hi = K.finite_range(costp)
+    if not math.isfinite(lo):
         return None
-    return bucket_params(float(finite.min()), float(finite.max()), dy, dx, nmoves, hscale)
+    return bucket_params(lo, hi, dy, dx, nmoves, hscale)
 
 
 def bucket_params(
@@ -602,8 +621,8 @@ def heuristic_weight(costp: np.ndarray, method: str, dy: float, dx: float, nmove
 
 def min_passable_cost(costp: np.ndarray) -> float:
     """Smallest finite cost of a (padded) cost array; 0 when nothing is passable."""
-    finite = costp[np.isfinite(costp)]
-    return float(finite.min()) if finite.size else 0.0
+    lo, _ = K.finite_range(costp)
+    return lo if math.isfinite(lo) else 0.0
 
 
 def _padded_path(

@@ -1,0 +1,271 @@
+"""A costmap GeoTIFF read by window, for planning on maps larger than memory.
+
+:class:`CostmapFile` opens a costmap (a COG or any GeoTIFF; tiled ones read fastest) without
+reading its cells. Planning code then reads what it needs: every cell straight into the padded
+float32 array of the exact planner (:meth:`CostmapFile.read_padded`, no second copy of the
+map), block aggregates for a coarse plan (:meth:`CostmapFile.block_means`), or the cells of a
+corridor (:meth:`CostmapFile.read_rows`). Each read applies the costmap rules of
+:func:`trailblazer.planning.route.plan_route` to the cells it returns: no-data and NaN are
+impassable (or cost ``unknown_cost``), negative costs and passable cells of cost 0 are refused.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import numba
+import numpy as np
+import rasterio
+from rasterio.errors import RasterioIOError
+from rasterio.windows import Window as RioWindow
+
+from trailblazer.errors import InputError, InputFileError
+from trailblazer.grid import GridSpec, Window, parse_crs
+from trailblazer.io.geotiff import open_raster
+from trailblazer.planning.search import padded_buffer
+from trailblazer.semantic import apply_unknown_policy
+
+__all__ = ["CostmapFile"]
+
+#: Rows read at once when a file is scanned whole (rounded up to the file's block height).
+_STRIP_ROWS = 512
+
+
+@dataclass(frozen=True)
+class CostmapFile:
+    """A costmap GeoTIFF on disk: its grid, its cost band and how it is laid out.
+
+    Attributes
+    ----------
+    path : Path
+        The file.
+    grid : GridSpec
+        Its grid (rows, cols, CRS, transform).
+    band : int
+        1-based index of the cost band.
+    band_name : str
+    nodata : float or None
+        The band's no-data value.
+    block_rows, block_cols : int
+        The file's block (tile or strip) shape; reads aligned to it decode each block once.
+    unknown_cost : float or None
+        Cost given to no-data cells (None: impassable).
+    """
+
+    path: Path
+    grid: GridSpec
+    band: int
+    band_name: str
+    nodata: float | None
+    block_rows: int
+    block_cols: int
+    unknown_cost: float | None = None
+
+    @classmethod
+    def open(
+        cls,
+        path: str | os.PathLike[str],
+        band: str | None = None,
+        *,
+        unknown_cost: float | None = None,
+    ) -> CostmapFile:
+        """Describe a costmap file (reads its header only).
+
+        Parameters
+        ----------
+        path : path-like
+        band : str, optional
+            The cost band's name; default: the only band, or the band named ``cost``.
+        unknown_cost : float, optional
+            Cost of no-data cells (default: impassable).
+
+        Raises
+        ------
+        InputFileError
+            Not a raster, no CRS, or no such band.
+        """
+        p = Path(path)
+        with open_raster(p, kind="a costmap GeoTIFF") as ds:
+            if ds.crs is None:
+                raise InputFileError(p, "raster has no CRS (georeferencing is missing)")
+            names = [d if d else f"band{i + 1}" for i, d in enumerate(ds.descriptions)]
+            idx = _band_index(p, names, band)
+            grid = GridSpec(parse_crs(ds.crs, what=str(p)), ds.transform, (ds.height, ds.width))
+            brows, bcols = ds.block_shapes[idx - 1]
+            nodata = ds.nodatavals[idx - 1]
+        if unknown_cost is not None and not (math.isfinite(unknown_cost) and unknown_cost > 0):
+            raise InputError(f"unknown cost {unknown_cost!r}: must be a finite cost > 0")
+        return cls(p, grid, idx, names[idx - 1], nodata, int(brows), int(bcols), unknown_cost)
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        """``(rows, cols)`` of the grid."""
+        return self.grid.shape
+
+    # ------------------------------------------------------------------ reads
+    def read(self, window: Window) -> np.ndarray:
+        """The costs of one window, float32, ``inf`` = impassable (the planning rules applied).
+
+        Raises
+        ------
+        InputFileError
+            Unreadable pixels, negative costs, or passable cells of cost 0 (naming the cell).
+        """
+        rio = RioWindow(window.col_off, window.row_off, window.width, window.height)  # type: ignore[no-untyped-call]
+        # GDAL decodes the window's blocks on every core (2x on 2 cores for deflate)
+        with (
+            rasterio.Env(GDAL_NUM_THREADS="ALL_CPUS"),
+            open_raster(self.path, kind="a costmap GeoTIFF") as ds,
+        ):
+            try:
+                raw = ds.read(self.band, window=rio)
+            except RasterioIOError as exc:
+                raise InputFileError(self.path, f"cannot read pixels ({exc})") from exc
+        return self._costs(raw, window)
+
+    def strips(self, rows: int = _STRIP_ROWS) -> Iterator[Window]:
+        """Full-width windows of about ``rows`` rows, aligned to the file's blocks, top down."""
+        step = max(1, math.ceil(rows / self.block_rows)) * self.block_rows
+        h, w = self.shape
+        for r0 in range(0, h, step):
+            yield Window(r0, 0, min(step, h - r0), w)
+
+    def read_padded(self) -> np.ndarray:
+        """Every cell, read strip by strip into the exact planner's padded float32 array.
+
+        Returns
+        -------
+        ndarray of float32, shape ((H + 2) * (W + 2),)
+            See :func:`trailblazer.planning.search.padded_buffer`; the map's only copy in memory.
+        """
+        h, w = self.shape
+        costp = padded_buffer((h, w), np.float32)
+        inner = costp.reshape(h + 2, w + 2)[1:-1, 1:-1]
+        for win in self.strips():
+            inner[win.slices] = self.read(win)
+        return costp
+
+    def block_means(self, factor: int) -> tuple[np.ndarray, np.ndarray]:
+        """Per block of ``factor × factor`` cells: the mean passable cost and the passable share.
+
+        Parameters
+        ----------
+        factor : int
+            Block side in cells (edge blocks may be smaller).
+
+        Returns
+        -------
+        mean : ndarray of float64, shape (ceil(H / factor), ceil(W / factor))
+            Mean cost of the block's passable cells (``inf`` when it has none).
+        passable : ndarray of float64, same shape
+            Share of the block's cells that are passable, in [0, 1].
+        """
+        h, w = self.shape
+        ch, cw = -(-h // factor), -(-w // factor)
+        total = np.zeros((ch, cw))
+        count = np.zeros((ch, cw))
+        cells = np.zeros((ch, cw))
+        for win in self.strips(math.lcm(factor, self.block_rows)):
+            _block_accumulate(self.read(win), win.row_off, factor, total, count, cells)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            mean = np.where(count > 0, total / np.maximum(count, 1), np.inf)
+        return mean, count / cells
+
+    def read_rows(self, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+        """The cells of row ``r`` from column ``lo[r]`` to ``hi[r]`` (inclusive), concatenated.
+
+        Rows with ``hi < lo`` hold nothing. Reads go strip by strip over each strip's column
+        span, so memory stays near the cells returned plus one strip of that span.
+
+        Returns
+        -------
+        ndarray of float32, shape (sum(max(hi - lo + 1, 0)),)
+        """
+        h, _ = self.shape
+        widths = np.maximum(hi - lo + 1, 0)
+        out = np.empty(int(widths.sum()), dtype=np.float32)
+        starts = np.concatenate([[0], np.cumsum(widths)[:-1]])
+        for win in self.strips(self.block_rows):
+            rs = np.arange(win.row_off, win.row_off + win.height)
+            rs = rs[widths[rs] > 0]
+            if len(rs) == 0:
+                continue
+            c0, c1 = int(lo[rs].min()), int(hi[rs].max())
+            part = self.read(Window(win.row_off, c0, win.height, c1 - c0 + 1))
+            for r in rs:
+                out[starts[r] : starts[r] + widths[r]] = part[
+                    r - win.row_off, lo[r] - c0 : hi[r] - c0 + 1
+                ]
+        assert h == len(lo)
+        return out
+
+    # ------------------------------------------------------------------ rules
+    def _costs(self, raw: np.ndarray, window: Window) -> np.ndarray:
+        """Raw band values → planning costs (the rules of ``plan_route``), checked."""
+        cost = raw.astype(np.float32, copy=False)
+        unknown = np.isnan(cost)
+        if self.nodata is not None and not math.isnan(self.nodata):
+            unknown |= raw == self.nodata
+        if unknown.any():
+            cost = apply_unknown_policy(cost, unknown, self.unknown_cost)
+        self._refuse(
+            cost < 0, cost, window, "negative cost(s); costs must be >= 0 (NaN/inf = impassable)"
+        )
+        self._refuse(
+            cost == 0,
+            cost,
+            window,
+            "cell(s) of cost 0: a path through them costs nothing, so the route there would "
+            "be arbitrary; costs must be positive",
+        )
+        return cost
+
+    def _refuse(self, bad: np.ndarray, cost: np.ndarray, window: Window, why: str) -> None:
+        if bad.any():
+            r, c = np.argwhere(bad)[0]
+            raise InputFileError(
+                self.path,
+                f"band {self.band_name!r} has {why} (e.g. {float(cost[r, c])!r} at row "
+                f"{window.row_off + r}, col {window.col_off + c})",
+            )
+
+
+def _band_index(path: Path, names: list[str], band: str | None) -> int:
+    """1-based index of the cost band: ``band``, the only band, or the band ``cost``."""
+    if band is not None:
+        if band not in names:
+            raise InputFileError(path, f"no band {band!r}; bands are {names}")
+        return names.index(band) + 1
+    if len(names) == 1:
+        return 1
+    if "cost" in names:
+        return names.index("cost") + 1
+    raise InputFileError(path, f"{len(names)} bands {names} and none named 'cost': name the band")
+
+
+@numba.njit(cache=True, nogil=True)
+def _block_accumulate(
+    cost: np.ndarray,
+    row_off: int,
+    factor: int,
+    total: np.ndarray,
+    count: np.ndarray,
+    cells: np.ndarray,
+) -> None:  # pragma: no cover - compiled
+    """Add a strip's passable costs, passable cells and cells to their blocks' sums.
+
+    One pass without temporaries (numpy's reshape-and-sum needs several strip-sized arrays).
+    """
+    for i in range(cost.shape[0]):
+        br = (row_off + i) // factor
+        for j in range(cost.shape[1]):
+            bc = j // factor
+            v = np.float64(cost[i, j])
+            cells[br, bc] += 1.0
+            if v < np.inf:
+                total[br, bc] += v
+                count[br, bc] += 1.0

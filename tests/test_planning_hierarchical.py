@@ -1,0 +1,301 @@
+"""Planning from a costmap file: the lean exact planner, the corridor search and the
+hierarchical planner (oracle: the in-memory exact planner)."""
+
+from __future__ import annotations
+
+import json
+import logging
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from trailblazer.cli.main import main
+from trailblazer.errors import InputError, InputFileError, NoPathError, ResourceError
+from trailblazer.grid import GridSpec
+from trailblazer.io.geotiff import write_raster
+from trailblazer.planning import route_file
+from trailblazer.planning.costmap_file import CostmapFile
+from trailblazer.planning.hierarchical import (
+    Corridor,
+    HierarchicalSettings,
+    corridor_path,
+    plan_route_hierarchical,
+)
+from trailblazer.planning.route import plan_route
+from trailblazer.planning.route_file import plan_route_file
+from trailblazer.planning.search import path_cost, shortest_path
+from trailblazer.raster import Raster
+
+ORIGIN = (600000.0, 5000000.0)
+
+
+def _grid(h: int, w: int, res: float = 2.0) -> GridSpec:
+    x0, y0 = ORIGIN
+    return GridSpec.from_bounds((x0, y0, x0 + w * res, y0 + h * res), res, "EPSG:32632")
+
+
+def _costs(h: int, w: int, seed: int, walls: float = 0.15) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    cost = rng.uniform(1, 6, (h, w)).astype(np.float32)
+    cost[rng.random((h, w)) < walls] = np.inf
+    return cost
+
+
+def _write(tmp: Path, cost: np.ndarray, res: float = 2.0, **kw: object) -> tuple[Path, Raster]:
+    r = Raster(cost, _grid(*cost.shape, res), ("cost",), **kw)  # type: ignore[arg-type]
+    p = tmp / "cost.tif"
+    write_raster(r, p, overwrite=True)
+    return p, r
+
+
+def _xy(grid: GridSpec, cells: list[tuple[int, int]]) -> np.ndarray:
+    x, y = grid.xy([c[0] for c in cells], [c[1] for c in cells])
+    return np.column_stack([x, y])
+
+
+def _passable(cost: np.ndarray, rng: np.random.Generator, k: int) -> list[tuple[int, int]]:
+    ok = np.argwhere(np.isfinite(cost))
+    return [tuple(int(v) for v in ok[i]) for i in rng.choice(len(ok), k, replace=False)]
+
+
+# ----------------------------------------------------------------------------- float32 costs
+def test_float32_costs_plan_as_their_float64_copy() -> None:
+    cost = _costs(60, 80, 3)
+    a = shortest_path(cost, (1, 1), (58, 77))
+    b = shortest_path(cost.astype(np.float64), (1, 1), (58, 77))
+    assert a.cost == b.cost and np.array_equal(a.cells, b.cells)
+
+
+# ----------------------------------------------------------------------------- corridor search
+@settings(max_examples=40, deadline=None)
+@given(
+    h=st.integers(2, 24),
+    w=st.integers(2, 24),
+    seed=st.integers(0, 10_000),
+    conn=st.sampled_from([4, 8]),
+)
+def test_whole_grid_corridor_is_the_exact_planner(h: int, w: int, seed: int, conn: int) -> None:
+    cost = _costs(h, w, seed)
+    s, g = (0, 0), (h - 1, w - 1)
+    cost[s] = cost[g] = 2.0
+    corridor = Corridor.from_spans(np.zeros(h), np.full(h, w - 1), w)
+    assert corridor.whole and corridor.cells == h * w
+    try:
+        exact = shortest_path(cost, s, g, connectivity=conn, method="astar")
+    except NoPathError:
+        with pytest.raises(NoPathError):
+            corridor_path(cost.ravel(), corridor, s, g, connectivity=conn)
+        return
+    got = corridor_path(cost.ravel(), corridor, s, g, connectivity=conn)
+    assert got.cost == exact.cost
+    assert np.array_equal(got.cells, exact.cells)
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(h=st.integers(3, 30), w=st.integers(3, 30), seed=st.integers(0, 10_000))
+def test_corridor_path_is_exact_inside_the_corridor(h: int, w: int, seed: int) -> None:
+    """Oracle: the exact planner on the map with every cell outside the corridor impassable."""
+    rng = np.random.default_rng(seed)
+    cost = _costs(h, w, seed, walls=0.1)
+    lo = rng.integers(0, w, h)
+    hi = np.minimum(lo + rng.integers(-1, w, h), w - 1)
+    corridor = Corridor.from_spans(lo, hi, w)
+    inside = np.zeros((h, w), dtype=bool)
+    for r in range(h):
+        inside[r, lo[r] : hi[r] + 1] = True
+    masked = np.where(inside, cost, np.inf)
+    cells = np.argwhere(np.isfinite(masked))
+    if len(cells) < 2:
+        return
+    s, g = (tuple(int(v) for v in cells[i]) for i in rng.choice(len(cells), 2, replace=False))
+    compact = np.concatenate([cost[r, lo[r] : hi[r] + 1] for r in range(h)])
+    assert len(compact) == corridor.cells
+    try:
+        exact = shortest_path(masked, s, g)
+    except NoPathError:
+        with pytest.raises(NoPathError):
+            corridor_path(compact, corridor, s, g)
+        return
+    got = corridor_path(compact, corridor, s, g)
+    assert got.cost == pytest.approx(exact.cost, rel=1e-12)
+    assert got.cost == pytest.approx(path_cost(masked.astype(np.float64), got.cells), rel=1e-12)
+    assert tuple(got.cells[0]) == s and tuple(got.cells[-1]) == g
+
+
+def test_corridor_refuses_ends_outside_it() -> None:
+    corridor = Corridor.from_spans(np.array([0, 0]), np.array([1, 0]), 3)
+    with pytest.raises(InputError, match="outside the corridor"):
+        corridor_path(np.ones(3), corridor, (0, 0), (1, 2))
+
+
+# ----------------------------------------------------------------------------- costmap files
+def test_exact_from_file_equals_plan_route(tmp_path: Path) -> None:
+    cost = _costs(70, 90, 5)
+    cost[10:20, 10:20] = np.nan  # no-data: impassable, or priced by unknown_cost
+    p, r = _write(tmp_path, cost, nodata=float("nan"))
+    rng = np.random.default_rng(0)
+    wp = _xy(r.grid, _passable(np.where(np.isnan(cost), np.inf, cost), rng, 4))
+    for unknown in (None, 9.0):
+        want = plan_route(r, wp, unknown_cost=unknown)
+        got = plan_route_file(p, wp, planner="exact", unknown_cost=unknown)
+        assert got.planner == "exact"
+        assert got.route.cost == want.cost
+        assert np.array_equal(got.route.cells, want.cells)
+        assert np.array_equal(got.route.cell_costs, want.cell_costs)
+
+
+def test_read_padded_and_block_means_match_the_array(tmp_path: Path) -> None:
+    cost = _costs(300, 270, 9)
+    p, _ = _write(tmp_path, cost)
+    cm = CostmapFile.open(p)
+    padded = cm.read_padded().reshape(302, 272)
+    assert np.array_equal(padded[1:-1, 1:-1], cost)
+    assert np.all(np.isinf(padded[[0, -1]])) and np.all(np.isinf(padded[:, [0, -1]]))
+    mean, share = cm.block_means(16)
+    assert mean.shape == (19, 17)
+    blk = cost[16:32, 32:48]
+    ok = np.isfinite(blk)
+    assert share[1, 2] == pytest.approx(ok.mean())
+    assert mean[1, 2] == pytest.approx(blk[ok].mean(), rel=1e-6)
+    edge = cost[288:, 256:]  # a partial edge block
+    assert share[-1, -1] == pytest.approx(np.isfinite(edge).mean())
+
+
+@pytest.mark.parametrize(("value", "match"), [(-1.0, "negative cost"), (0.0, "cost 0")])
+def test_bad_costs_name_the_file_and_cell(tmp_path: Path, value: float, match: str) -> None:
+    cost = _costs(40, 40, 1, walls=0.0)
+    cost[7, 9] = value
+    p, r = _write(tmp_path, cost)
+    wp = _xy(r.grid, [(0, 0), (39, 39)])
+    for planner in ("exact", "hierarchical"):
+        with pytest.raises(InputFileError, match=f"{match}.*row 7, col 9") as exc:
+            plan_route_file(p, wp, planner=planner)
+        assert str(p) in str(exc.value)
+
+
+def test_not_a_costmap_file(tmp_path: Path) -> None:
+    bad = tmp_path / "x.tif"
+    bad.write_text("not a tiff")
+    with pytest.raises(InputFileError, match="x.tif"):
+        CostmapFile.open(bad)
+    g = _grid(8, 8)
+    two = tmp_path / "two.tif"
+    write_raster(Raster(np.ones((2, 8, 8), np.float32), g, ("a", "b")), two)
+    with pytest.raises(InputFileError, match="none named 'cost'"):
+        CostmapFile.open(two)
+    with pytest.raises(InputFileError, match="no band 'z'"):
+        CostmapFile.open(two, "z")
+
+
+def test_planner_choice_follows_memory(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    cost = _costs(128, 128, 2, walls=0.0)
+    p, r = _write(tmp_path, cost)
+    wp = _xy(r.grid, [(0, 0), (127, 127)])
+    assert plan_route_file(p, wp).planner == "exact"
+    assert route_file.exact_memory_bytes((128, 128)) == 130 * 130 * 13
+    # a map whose exact search would not fit in memory: auto goes hierarchical
+    monkeypatch.setattr(route_file, "exact_memory_bytes", lambda shape: 1e18)
+    assert plan_route_file(p, wp).planner == "hierarchical"
+    with pytest.raises(ResourceError, match="--planner hierarchical"):
+        plan_route_file(p, wp, planner="exact")
+    with pytest.raises(InputError, match="planner must be one of"):
+        plan_route_file(p, wp, planner="fast")
+
+
+# ----------------------------------------------------------------------------- hierarchical
+@settings(
+    max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
+)
+@given(seed=st.integers(0, 10_000), factor=st.sampled_from([4, 8]), radius=st.integers(0, 3))
+def test_hierarchical_route_is_valid_and_never_beats_exact(
+    tmp_path: Path, seed: int, factor: int, radius: int
+) -> None:
+    cost = _costs(48, 56, seed, walls=0.2)
+    p, r = _write(tmp_path, cost)
+    rng = np.random.default_rng(seed)
+    cells = _passable(cost, rng, 3)
+    wp = _xy(r.grid, cells)
+    cfg = HierarchicalSettings(factor=factor, radius=radius)
+    try:
+        exact = plan_route(r, wp)
+    except NoPathError:
+        with pytest.raises(NoPathError, match="leg"):
+            plan_route_hierarchical(CostmapFile.open(p), wp, settings=cfg)
+        return
+    got, _ = plan_route_hierarchical(CostmapFile.open(p), wp, settings=cfg)
+    assert got.cost >= exact.cost * (1 - 1e-12)
+    for leg, want in zip(got.legs, exact.legs, strict=True):
+        steps = np.abs(np.diff(leg.cells, axis=0))
+        assert steps.max() <= 1 and np.all(steps.sum(axis=1) > 0)  # 8-connected moves
+        assert np.all(np.isfinite(cost[leg.cells[:, 0], leg.cells[:, 1]]))
+        assert leg.cost == pytest.approx(
+            path_cost(cost.astype(np.float64), leg.cells, 2.0), rel=1e-12
+        )
+        assert tuple(leg.cells[0]) == tuple(want.cells[0])
+        assert tuple(leg.cells[-1]) == tuple(want.cells[-1])
+    assert np.array_equal(got.cell_costs, cost[got.cells[:, 0], got.cells[:, 1]])
+
+
+def test_hierarchical_widens_a_corridor_that_cuts_the_path(
+    tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    """A wall across the map with one gap far from the coarse path's straight line."""
+    cost = np.full((96, 96), 1.0, dtype=np.float32)
+    cost[:, 48] = np.inf
+    cost[88:90, 48] = 1.0  # the only gap, near the bottom
+    p, r = _write(tmp_path, cost)
+    wp = _xy(r.grid, [(10, 5), (10, 90)])
+    exact = plan_route(r, wp)
+    cfg = HierarchicalSettings(factor=8, radius=0)
+    with caplog.at_level(logging.INFO, logger="trailblazer.planning.hierarchical"):
+        got, _ = plan_route_hierarchical(CostmapFile.open(p), wp, settings=cfg)
+    assert got.cost == pytest.approx(exact.cost, rel=1e-12)
+    assert any("radius 1 " in m or "radius 2 " in m for m in caplog.messages)
+
+
+def test_hierarchical_snaps_like_exact(tmp_path: Path) -> None:
+    cost = np.full((64, 64), 2.0, dtype=np.float32)
+    cost[20:26, 20:26] = np.inf
+    p, r = _write(tmp_path, cost)
+    wp = _xy(r.grid, [(22, 22), (60, 60)])
+    want = plan_route(r, wp, snap_radius_m=20)
+    got, _ = plan_route_hierarchical(CostmapFile.open(p), wp, snap_radius_m=20)
+    assert [s.to_cell for s in got.snaps] == [s.to_cell for s in want.snaps]
+    assert got.cost == pytest.approx(want.cost, rel=1e-12)
+    with pytest.raises(InputError, match="impassable cell"):
+        plan_route_hierarchical(CostmapFile.open(p), wp)
+
+
+def test_hierarchical_unreachable_leg_is_named(tmp_path: Path) -> None:
+    cost = np.full((40, 40), 1.0, dtype=np.float32)
+    cost[:, 20] = np.inf
+    p, r = _write(tmp_path, cost)
+    wp = _xy(r.grid, [(5, 5), (5, 35)])
+    with pytest.raises(NoPathError, match="leg 1"):
+        plan_route_hierarchical(CostmapFile.open(p), wp, settings=HierarchicalSettings(factor=4))
+
+
+# ----------------------------------------------------------------------------- CLI
+def test_plan_cli_planners(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    cost = _costs(80, 80, 11, walls=0.1)
+    p, r = _write(tmp_path, cost)
+    cells = _passable(cost, np.random.default_rng(3), 3)
+    x, y = r.grid.xy([c[0] for c in cells], [c[1] for c in cells])
+    wp = tmp_path / "wp.csv"
+    wp.write_text(
+        "name,x,y\n" + "".join(f"w{i},{a},{b}\n" for i, (a, b) in enumerate(zip(x, y, strict=True)))
+    )
+    costs = {}
+    for planner in ("exact", "hierarchical", "auto"):
+        out = tmp_path / f"{planner}.geojson"
+        args = ["plan", "--costmap", str(p), "--waypoints", str(wp), "-o", str(out)]
+        assert main([*args, "--planner", planner, "--simplify", "20"]) == 0
+        assert "planner)" in capsys.readouterr().err
+        doc = json.loads(out.read_text())
+        costs[planner] = doc["features"][0]["properties"]["cost"]
+    assert costs["auto"] == costs["exact"] <= costs["hierarchical"] * (1 + 1e-12)
+    bad = ["plan", "--costmap", str(p), "--waypoints", str(wp), "-o", str(tmp_path / "b.geojson")]
+    assert main([*bad, "--planner", "fast"]) == 2
