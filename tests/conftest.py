@@ -1,7 +1,8 @@
 """Shared fixtures. ``shared_data`` is the one way tests reach ../shared/data.
 
 ``write_geotiff`` writes a test's own small or odd GeoTIFF; ``make_route`` builds a route
-GeoJSON document. The fault suites share
+GeoJSON document; ``check_read_errors`` checks that a reader refuses a missing and a garbage
+file, naming it. The fault suites share
 ``no_hang`` (a per-case hang guard) and the hypothesis profile ``"fault"``
 (``settings(settings.get_profile("fault"), max_examples=n)``).
 """
@@ -140,6 +141,33 @@ def _make_route(waypoints: Sequence[tuple[float, float]], n: int = 12) -> dict[s
     ]
     feats += [_feature("waypoint", "Point", list(w), index=i) for i, w in enumerate(waypoints)]
     return {"type": "FeatureCollection", "features": feats}
+
+
+def _check_read_errors(
+    read: Callable[[Path], object],
+    folder: Path,
+    suffix: str,
+    garbage: str,
+    missing: str | None = None,
+) -> None:
+    """``read`` refuses a missing file and one holding ``garbage``, each with an
+    InputFileError naming the file (``missing``: a pattern the first message matches instead).
+    """
+    from trailblazer.errors import InputFileError
+
+    absent = folder / f"missing{suffix}"
+    with pytest.raises(InputFileError, match=missing or absent.name):
+        read(absent)
+    bad = folder / f"bad{suffix}"
+    bad.write_text(garbage)
+    with pytest.raises(InputFileError, match=bad.name):
+        read(bad)
+
+
+@pytest.fixture(scope="session")
+def check_read_errors() -> Callable[..., None]:
+    """:func:`_check_read_errors`: ``check_read_errors(read, tmp_path, ".tif", "not a tiff")``."""
+    return _check_read_errors
 
 
 @pytest.fixture(scope="session")

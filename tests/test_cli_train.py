@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import pickle
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -59,6 +60,23 @@ def _small_training(data: Path, model: Path, *more: str) -> list[str]:
         "0.25",
         *more,
     ]
+
+
+@dataclass(frozen=True)
+class _Run:
+    """A two-epoch ``trailblazer train`` command line, the model file it writes, its folder."""
+
+    args: list[str]
+    model: Path
+    folder: Path
+
+
+@pytest.fixture
+def two_epochs(sim_dirs: tuple[Path, Path], tmp_path: Path) -> _Run:
+    """:func:`_small_training` of two epochs on the training set, into ``tmp_path/m.pt``."""
+    train, _ = sim_dirs
+    model = tmp_path / "m.pt"
+    return _Run(_small_training(train, model, "--epochs", "2"), model, tmp_path)
 
 
 def test_train_resume_eval_costmap(sim_dirs: tuple[Path, Path], tmp_path: Path) -> None:
@@ -403,48 +421,39 @@ def test_train_smallest_crop_learns_something(sim_dirs: tuple[Path, Path], tmp_p
 
 
 def test_failed_first_epoch_leaves_no_run_folder(
-    sim_dirs: tuple[Path, Path],
-    tmp_path: Path,
-    monkeypatch: pytest.MonkeyPatch,
-    capsys: pytest.CaptureFixture[str],
+    two_epochs: _Run, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
 ) -> None:
     from trailblazer.training.trainer import Trainer
 
-    train, _ = sim_dirs
-    model = tmp_path / "m.pt"
+    args, folder = two_epochs.args, two_epochs.folder
 
     def crash(self: Trainer, *args: object, **kwargs: object) -> float:
         raise ZeroDivisionError("a bug in epoch 1")
 
     monkeypatch.setattr(Trainer, "train_epoch", crash)
-    assert main(_small_training(train, model, "--epochs", "2")) == 1  # a bug: exit 1
+    assert main(args) == 1  # a bug: exit 1
     assert "ZeroDivisionError" in capsys.readouterr().err
-    assert list(tmp_path.iterdir()) == []
+    assert list(folder.iterdir()) == []
 
     def interrupted(self: Trainer, *args: object, **kwargs: object) -> float:
         raise KeyboardInterrupt
 
     monkeypatch.setattr(Trainer, "train_epoch", interrupted)
-    assert main(_small_training(train, model, "--epochs", "2")) == 130
-    assert list(tmp_path.iterdir()) == []
+    assert main(args) == 130
+    assert list(folder.iterdir()) == []
     # --resume has nothing to continue, and says what to do instead
     monkeypatch.undo()
-    assert main(_small_training(train, model, "--epochs", "2", "--resume")) == 2
+    assert main([*args, "--resume"]) == 2
     assert "without --resume" in capsys.readouterr().err
-    assert list(tmp_path.iterdir()) == []
+    assert list(folder.iterdir()) == []
 
 
 def test_interrupt_after_a_checkpoint_keeps_the_run(
-    sim_dirs: tuple[Path, Path],
-    tmp_path: Path,
-    monkeypatch: pytest.MonkeyPatch,
-    capsys: pytest.CaptureFixture[str],
+    two_epochs: _Run, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
 ) -> None:
     from trailblazer.training.trainer import Trainer
 
-    train, _ = sim_dirs
-    model = tmp_path / "m.pt"
-    args = _small_training(train, model, "--epochs", "2")
+    args, model = two_epochs.args, two_epochs.model
     real_epoch = Trainer.train_epoch
 
     def second_interrupted(self: Trainer, *a: object, **kw: object) -> float:
@@ -456,7 +465,7 @@ def test_interrupt_after_a_checkpoint_keeps_the_run(
     assert main(args) == 130
     err = capsys.readouterr().err
     assert "epoch 1 of 2" in err and "--resume" in err, err
-    work = tmp_path / "m.pt.train"
+    work = two_epochs.folder / "m.pt.train"
     assert (work / "checkpoint.pt").is_file() and not model.exists()
     monkeypatch.undo()
     assert main([*args, "--resume"]) == 0

@@ -128,13 +128,8 @@ def test_parse_route_rejects(bad, match):
         parse_route(bad)
 
 
-def test_read_route_geojson_errors(tmp_path):
-    with pytest.raises(InputFileError, match="not found"):
-        read_route_geojson(tmp_path / "none.geojson")
-    p = tmp_path / "bad.geojson"
-    p.write_text("{not json")
-    with pytest.raises(InputFileError, match="bad.geojson"):
-        read_route_geojson(p)
+def test_read_route_geojson_errors(tmp_path, check_read_errors):
+    check_read_errors(read_route_geojson, tmp_path, ".geojson", "{not json", missing="not found")
 
 
 # ------------------------------------------------------------------------------ GeoTIFF

@@ -60,24 +60,46 @@ def _check(reader: Callable[[Path], Any], path: Path, no_hang: Any) -> str:
     return "read"
 
 
-@settings(settings.get_profile("fault"), max_examples=60)
-@given(data=st.data())
-@pytest.mark.parametrize("name", ["image.tif", "costmap.tif"])
+#: The damaged files, by the name they are written under (and read by, see ``_readers``).
+_NAMES = ["image.tif", "costmap.tif"]
+#: The ``read_as`` fixture: write bytes under a name, read them; ``"read"`` or ``"refused"``.
+_ReadAs = Callable[[str, bytes], str]
+
+
+@pytest.fixture
+def read_as(tmp_path: Path, no_hang: Any) -> _ReadAs:
+    """``read_as(name, raw)``: write ``raw`` as ``tmp_path/name`` and :func:`_check` its reader."""
+
+    def read(name: str, raw: bytes) -> str:
+        path = tmp_path / name
+        path.write_bytes(raw)
+        return _check(_readers()[name], path, no_hang)
+
+    return read
+
+
+def _damage_cases(max_examples: int) -> Callable[[Callable[..., None]], Callable[..., None]]:
+    """Both files, ``max_examples`` hypothesis cases of damage each (``data`` draws it)."""
+
+    def cases(test: Callable[..., None]) -> Callable[..., None]:
+        test = pytest.mark.parametrize("name", _NAMES)(test)
+        test = given(data=st.data())(test)
+        return settings(settings.get_profile("fault"), max_examples=max_examples)(test)
+
+    return cases
+
+
+@_damage_cases(60)
 def test_truncated(
-    name: str, data: st.DataObject, files: dict[str, bytes], tmp_path: Path, no_hang: Any
+    name: str, data: st.DataObject, files: dict[str, bytes], read_as: _ReadAs
 ) -> None:
     raw = files[name]
-    cut = data.draw(st.integers(0, len(raw) - 1))
-    path = tmp_path / name
-    path.write_bytes(raw[:cut])
-    _check(_readers()[name], path, no_hang)
+    read_as(name, raw[: data.draw(st.integers(0, len(raw) - 1))])
 
 
-@settings(settings.get_profile("fault"), max_examples=120)
-@given(data=st.data())
-@pytest.mark.parametrize("name", ["image.tif", "costmap.tif"])
+@_damage_cases(120)
 def test_bit_flips(
-    name: str, data: st.DataObject, files: dict[str, bytes], tmp_path: Path, no_hang: Any
+    name: str, data: st.DataObject, files: dict[str, bytes], read_as: _ReadAs
 ) -> None:
     raw = bytearray(files[name])
     head = data.draw(st.booleans())  # the header and tags, or anywhere
@@ -85,19 +107,15 @@ def test_bit_flips(
     for _ in range(data.draw(st.integers(1, 8))):
         i = data.draw(st.integers(0, span - 1))
         raw[i] ^= 1 << data.draw(st.integers(0, 7))
-    path = tmp_path / name
-    path.write_bytes(bytes(raw))
-    _check(_readers()[name], path, no_hang)
+    read_as(name, bytes(raw))
 
 
-@pytest.mark.parametrize("name", ["image.tif", "costmap.tif"])
+@pytest.mark.parametrize("name", _NAMES)
 @pytest.mark.parametrize(
     "content", [b"", b"not a raster at all\n", b"\x89PNG\r\n\x1a\n" + b"\0" * 64, b"II*\0" * 4]
 )
-def test_not_rasters(name: str, content: bytes, tmp_path: Path, no_hang: Any) -> None:
-    path = tmp_path / name
-    path.write_bytes(content)
-    assert _check(_readers()[name], path, no_hang) == "refused"
+def test_not_rasters(name: str, content: bytes, read_as: _ReadAs) -> None:
+    assert read_as(name, content) == "refused"
 
 
 def test_missing_and_folder(tmp_path: Path, no_hang: Any) -> None:

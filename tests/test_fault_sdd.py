@@ -302,19 +302,33 @@ def _good_bytes() -> bytes:
     return ("\n".join(GOOD) + "\n").encode()
 
 
+#: Bytes to overwrite: (where, as a share of the length; the new byte value).
+_Flips = list[tuple[float, int]]
+
+
+def _flips(most: int) -> st.SearchStrategy[_Flips]:
+    """Up to ``most`` byte overwrites."""
+    return st.lists(
+        st.tuples(st.floats(0, 1, exclude_max=True), st.integers(0, 255)), max_size=most
+    )
+
+
+def _flipped(raw: bytes, flips: _Flips) -> bytes:
+    """``raw`` with the bytes of ``flips`` overwritten."""
+    out = bytearray(raw)
+    for at, value in flips:
+        out[int(at * len(out))] = value
+    return bytes(out)
+
+
 @_settings(150)
-@given(
-    flips=st.lists(st.tuples(st.floats(0, 1, exclude_max=True), st.integers(0, 255)), max_size=6)
-)
+@given(flips=_flips(6))
 def test_flipped_annotation_bytes(
-    no_hang: _Guard, tmp_path_factory: pytest.TempPathFactory, flips: list[tuple[float, int]]
+    no_hang: _Guard, tmp_path_factory: pytest.TempPathFactory, flips: _Flips
 ) -> None:
     folder = _copy(tmp_path_factory.mktemp("flip"))
     ann = folder / "annotations.txt"
-    raw = bytearray(_good_bytes())
-    for at, value in flips:
-        raw[int(at * len(raw))] = value
-    ann.write_bytes(bytes(raw))
+    ann.write_bytes(_flipped(_good_bytes(), flips))
     _contract(no_hang, ann, lambda: read_sdd_video(folder, {("gates", "video1"): (0.05, 1.0)}))
 
 
@@ -348,19 +362,14 @@ def test_random_annotation_tokens(
 
 
 @_settings(100)
-@given(
-    flips=st.lists(st.tuples(st.floats(0, 1, exclude_max=True), st.integers(0, 255)), max_size=4)
-)
+@given(flips=_flips(4))
 def test_flipped_scale_bytes(
-    no_hang: _Guard, tmp_path_factory: pytest.TempPathFactory, flips: list[tuple[float, int]]
+    no_hang: _Guard, tmp_path_factory: pytest.TempPathFactory, flips: _Flips
 ) -> None:
     root = tmp_path_factory.mktemp("yaml")
     _copy(root)
     yml = root / "estimated_scales.yaml"
-    raw = bytearray(SCALES.encode())
-    for at, value in flips:
-        raw[int(at * len(raw))] = value
-    yml.write_bytes(bytes(raw))
+    yml.write_bytes(_flipped(SCALES.encode(), flips))
     _contract(no_hang, yml, lambda: read_sdd_scales(yml))
 
 

@@ -93,13 +93,8 @@ def test_output_exists_and_no_partial_file(tmp_path, grid):
     assert sorted(x.name for x in tmp_path.iterdir()) == ["a.tif"]
 
 
-def test_read_errors(tmp_path):
-    with pytest.raises(InputFileError, match="missing.tif"):
-        read_raster(tmp_path / "missing.tif")
-    bad = tmp_path / "bad.tif"
-    bad.write_text("not a tiff")
-    with pytest.raises(InputFileError, match="bad.tif"):
-        read_raster(bad)
+def test_read_errors(tmp_path, check_read_errors):
+    check_read_errors(read_raster, tmp_path, ".tif", "not a tiff")
 
 
 def test_crs_from_user_text_and_files(tmp_path):

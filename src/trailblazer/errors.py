@@ -11,6 +11,8 @@ The command-line interface maps these errors to exit statuses: bad input
 
 from __future__ import annotations
 
+from typing import Self
+
 __all__ = [
     "BandError",
     "TrailblazerError",
@@ -54,6 +56,16 @@ class InputFileError(InputError):
         self.path = str(path)
         self.problem = problem
         super().__init__(f"{self.path}: {problem}")
+
+    @classmethod
+    def unreadable(cls, path: object, exc: OSError) -> Self:
+        """The error of a file the system would not read (the message names its reason)."""
+        return cls(path, f"cannot read the file ({exc.strerror or exc})")
+
+    @classmethod
+    def not_utf8(cls, path: object, kind: str, exc: UnicodeDecodeError) -> Self:
+        """The error of a ``kind`` file (e.g. ``"GPX file"``) that is not UTF-8 text."""
+        return cls(path, f"not a {kind}: not UTF-8 text ({exc.reason} at byte {exc.start})")
 
 
 class BandError(InputError, KeyError):

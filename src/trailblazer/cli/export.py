@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -109,6 +110,43 @@ def _echo(paths: Any) -> None:
         typer.echo(str(p))
 
 
+def _write_occupancy(
+    writer: Callable[..., Any],
+    costmap: Path,
+    output: Path,
+    band: str,
+    cost_range: tuple[float, float] | None,
+    lethal_cost: float | None,
+    frame: str,
+    overwrite: bool,
+    *,
+    mode: str | None = None,
+    **options: Any,
+) -> None:
+    """The body of ``export nav2`` and ``export occupancy``: ``writer`` on the cost band.
+
+    The output is checked first, then the costmap read, then ``--mode`` (when given) and
+    ``--frame``; ``options`` go to ``writer`` as they are.
+    """
+    from trailblazer.io.atomic import check_output
+
+    check_output(output, overwrite)
+    cost = _read_costmap(costmap, band)
+    if mode is not None:
+        options["mode"] = _choice(mode, _MODES, "--mode")
+    options["frame"] = _choice(frame, _FRAMES, "--frame")
+    _echo(
+        writer(
+            cost,
+            output,
+            cost_range=cost_range,
+            lethal_cost=lethal_cost,
+            overwrite=overwrite,
+            **options,
+        )
+    )
+
+
 @export_app.command("cog")
 def cog_cmd(
     costmap: Path = _COSTMAP,
@@ -181,20 +219,9 @@ def nav2_cmd(
 ) -> None:
     """Write a Nav2/ROS map_server map (YAML + PGM/PNG) whose cells load as 0–100 and −1."""
     from trailblazer.export.nav2 import write_nav2_map
-    from trailblazer.io.atomic import check_output
 
-    check_output(output, overwrite)
-    _echo(
-        write_nav2_map(
-            _read_costmap(costmap, band),
-            output,
-            mode=_choice(mode, _MODES, "--mode"),
-            cost_range=cost_range,
-            lethal_cost=lethal_cost,
-            frame=_choice(frame, _FRAMES, "--frame"),
-            overwrite=overwrite,
-        )
-    )
+    args = (costmap, output, band, cost_range, lethal_cost, frame, overwrite)
+    _write_occupancy(write_nav2_map, *args, mode=mode)
 
 
 @export_app.command("occupancy")
@@ -210,20 +237,9 @@ def occupancy_cmd(
 ) -> None:
     """Write the nav_msgs/OccupancyGrid fields as JSON (for users without ROS)."""
     from trailblazer.export.nav2 import write_occupancy_json
-    from trailblazer.io.atomic import check_output
 
-    check_output(output, overwrite)
-    _echo(
-        write_occupancy_json(
-            _read_costmap(costmap, band),
-            output,
-            cost_range=cost_range,
-            lethal_cost=lethal_cost,
-            frame=_choice(frame, _FRAMES, "--frame"),
-            frame_id=frame_id,
-            overwrite=overwrite,
-        )
-    )
+    args = (costmap, output, band, cost_range, lethal_cost, frame, overwrite)
+    _write_occupancy(write_occupancy_json, *args, frame_id=frame_id)
 
 
 @export_app.command("figure")

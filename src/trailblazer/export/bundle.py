@@ -21,6 +21,7 @@ import logging
 import os
 from collections.abc import Mapping
 from dataclasses import dataclass, field
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -366,22 +367,16 @@ class _Exporter:
         """Write the route picture (over the imagery or the hillshade) and the HTML map."""
         stack = self.stack
         height = stack.select(["height"]) if stack is not None and "height" in stack else None
-        self.written["route_png"] = write_route_figure(
-            self.costmap,
-            self.route,
-            self.paths["route_png"],
-            height=height,
-            image=self.image,
-            title=self.title,
-            overwrite=self.overwrite,
-        )
-        self.written["map_html"] = write_html_map(
-            self.costmap,
-            self.route,
-            self.paths["map_html"],
-            stack=stack,
-            image=self.image,
-            title=self.title,
-            attribution=self.attribution,
-            overwrite=self.overwrite,
-        )
+        writers = {
+            "route_png": partial(write_route_figure, height=height),
+            "map_html": partial(write_html_map, stack=stack, attribution=self.attribution),
+        }
+        for key, write in writers.items():
+            self.written[key] = write(
+                self.costmap,
+                self.route,
+                self.paths[key],
+                image=self.image,
+                title=self.title,
+                overwrite=self.overwrite,
+            )

@@ -57,7 +57,7 @@ import threading
 import time
 from collections.abc import Callable, Collection, Iterator, Mapping
 from pathlib import Path
-from types import FrameType, TracebackType
+from types import FrameType
 from typing import Any
 
 from trailblazer.errors import InputFileError, OutputExistsError, OutputWriteError, TrailblazerError
@@ -525,12 +525,7 @@ class StagedOutputs:
             _track(self._path)
         return self
 
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
+    def __exit__(self, *exc_info: object) -> None:
         if self._path is not None:
             _remove_temporary(self._path)
             _untrack(self._path)

@@ -161,11 +161,9 @@ def _parse(p: Path) -> Any:
         with p.open("r", encoding="utf-8", errors="strict") as fh:
             return gpxpy.parse(fh)
     except UnicodeDecodeError as exc:
-        raise InputFileError(
-            p, f"not a GPX file: not UTF-8 text ({exc.reason} at byte {exc.start})"
-        ) from None
+        raise InputFileError.not_utf8(p, "GPX file", exc) from None
     except OSError as exc:
-        raise InputFileError(p, f"cannot read the file ({exc.strerror or exc})") from exc
+        raise InputFileError.unreadable(p, exc) from exc
     except RecursionError:
         raise InputFileError(p, "not a readable GPX file (XML nested too deeply)") from None
     # gpxpy lets the errors of its value converters and of odd structures through as they

@@ -90,6 +90,7 @@ from affine import Affine
 
 from trailblazer.errors import InputError, InputFileError
 from trailblazer.grid import GridSpec, parse_crs
+from trailblazer.io.reading import read_input_bytes
 from trailblazer.raster import Raster
 from trailblazer.resources import check_memory
 
@@ -343,11 +344,9 @@ def _read_scales_text(p: Path) -> str:
             )
         return p.read_text(encoding="utf-8")
     except UnicodeDecodeError as exc:
-        raise InputFileError(
-            p, f"not a YAML scale file: not UTF-8 text ({exc.reason} at byte {exc.start})"
-        ) from None
+        raise InputFileError.not_utf8(p, "YAML scale file", exc) from None
     except OSError as exc:
-        raise InputFileError(p, f"cannot read the file ({exc.strerror or exc})") from exc
+        raise InputFileError.unreadable(p, exc) from exc
 
 
 def _compose_scales(text: str, p: Path) -> Any:
@@ -554,16 +553,7 @@ def _read_annotation_bytes(p: Path) -> bytes:
         If parsing the file would need more memory than is available.
     """
     _require_file(p, "SDD annotation file", "an annotations.txt")
-    try:
-        size = p.stat().st_size
-        check_memory(
-            SDD_PARSE_BYTES_PER_BYTE * size,
-            f"reading the SDD annotation file {p} ({size:,} bytes)",
-            "free memory",
-        )
-        raw = p.read_bytes()
-    except OSError as exc:
-        raise InputFileError(p, f"cannot read the file ({exc.strerror or exc})") from exc
+    raw = read_input_bytes(p, "SDD annotation file", SDD_PARSE_BYTES_PER_BYTE, "free memory")
     if not raw.strip():
         raise InputFileError(
             p, "the annotation file is empty: restore it from the dataset, or remove the video"

@@ -45,7 +45,7 @@ import numpy as np
 from trailblazer.errors import InputError, InputFileError, ResourceError
 from trailblazer.grid import parse_crs, transform_points
 from trailblazer.io.atomic import atomic_path
-from trailblazer.resources import check_memory
+from trailblazer.io.reading import read_input_bytes
 
 __all__ = [
     "MAX_GEOJSON_BYTES",
@@ -93,21 +93,15 @@ def _read_text(p: Path) -> str:
     try:
         if not p.is_file():
             raise InputFileError(p, "file not found" if not p.exists() else "not a file")
-        size = p.stat().st_size
-        if size > MAX_GEOJSON_BYTES:
-            raise InputFileError(
-                p,
-                f"{size:,} bytes is more than the {MAX_GEOJSON_BYTES:,} bytes (2 GiB) a GeoJSON "
-                "file may have: simplify or split the file",
-            )
-        check_memory(
-            PARSE_BYTES_PER_BYTE * size,
-            f"reading the GeoJSON file {p} ({size:,} bytes)",
-            "simplify or split the file, or free memory",
-        )
-        raw = p.read_bytes()
-    except OSError as exc:
-        raise InputFileError(p, f"cannot read the file ({exc.strerror or exc})") from exc
+    except OSError as exc:  # e.g. a folder on the way that may not be searched
+        raise InputFileError.unreadable(p, exc) from exc
+    raw = read_input_bytes(
+        p,
+        "GeoJSON file",
+        PARSE_BYTES_PER_BYTE,
+        "simplify or split the file, or free memory",
+        (MAX_GEOJSON_BYTES, "(2 GiB) a GeoJSON file may have: simplify or split the file"),
+    )
     try:
         return raw.decode("utf-8-sig")
     except UnicodeDecodeError as exc:

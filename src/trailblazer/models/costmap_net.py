@@ -53,7 +53,6 @@ __all__ = [
     "SpatialAttention",
     "build_model",
     "predict_tiled",
-    "costmap_raster",
     "network_costs",
     "mark_impassable",
 ]
@@ -437,45 +436,6 @@ def predict_tiled(
     return out
 
 
-def costmap_raster(
-    model: nn.Module,
-    norm: Any,
-    stack: Any,
-    *,
-    bands: Sequence[str] = NETWORK_BANDS,
-    tile: int = 512,
-    overlap: int = 32,
-    lethal: Sequence[int] = LETHAL_SEMANTIC,
-    max_slope_deg: float | None = None,
-    device: str | torch.device = "cpu",
-) -> Any:
-    """A costmap :class:`~trailblazer.raster.Raster` (band ``cost``) on the stack's grid.
-
-    The network's costs (:func:`network_costs`) with the impassable cells set to
-    ``inf`` (:func:`mark_impassable`).
-
-    Parameters
-    ----------
-    model : CostmapNet
-    norm : FeatureNormalization
-        The model's feature normalisation.
-    stack : Raster
-        Feature stack with the semantic band and ``bands`` (and slope for
-        ``max_slope_deg``).
-    bands : sequence of str
-        The stack bands the network reads, in channel order (its model file's ``bands``).
-    tile, overlap : int
-        See :func:`predict_tiled`.
-    lethal : sequence of int
-        Semantic codes set to ``inf`` (impassable); empty to keep the network's costs.
-    max_slope_deg : float, optional
-        Cells steeper than this (the model's vehicle limit) are set to ``inf`` too.
-    device : str or torch.device
-    """
-    cost = network_costs(model, norm, stack, bands=bands, tile=tile, overlap=overlap, device=device)
-    return mark_impassable(cost, stack, lethal=lethal, max_slope_deg=max_slope_deg)
-
-
 def network_costs(
     model: nn.Module,
     norm: Any,
@@ -488,7 +448,20 @@ def network_costs(
 ) -> Any:
     """The network's cost of every cell, float32 (rows, cols), before any passability rule.
 
-    Parameters are those of :func:`costmap_raster`.
+    :func:`mark_impassable` turns it into a costmap Raster.
+
+    Parameters
+    ----------
+    model : CostmapNet
+    norm : FeatureNormalization
+        The model's feature normalisation.
+    stack : Raster
+        Feature stack holding ``bands``.
+    bands : sequence of str
+        The stack bands the network reads, in channel order (its model file's ``bands``).
+    tile, overlap : int
+        See :func:`predict_tiled`.
+    device : str or torch.device
     """
     x = normalize_stack(stack, norm, bands)
     return predict_tiled(model, x, tile=tile, overlap=overlap, device=device)

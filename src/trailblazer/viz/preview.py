@@ -8,10 +8,12 @@ drawn empty and titled so.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from matplotlib.axes import Axes
 from matplotlib.figure import Figure
+from matplotlib.image import AxesImage
 from matplotlib.patches import Patch
 
 from trailblazer.errors import InputError
@@ -63,13 +65,7 @@ class _Panels:
     def semantic(self, ax: Axes) -> None:
         """The semantic classes, with a legend of the classes present."""
         sem = self.stack.band("semantic")
-        ax.imshow(
-            sem,
-            cmap=semantic_cmap(),
-            norm=semantic_norm(),
-            extent=self.ext,
-            interpolation="nearest",
-        )
+        self._show(ax, sem, cmap=semantic_cmap(), norm=semantic_norm())
         ax.set_title("semantic")
         present = sorted({int(v) for v in np.unique(sem[np.isfinite(sem)])})
         ax.legend(
@@ -89,65 +85,49 @@ class _Panels:
     def height(self, ax: Axes) -> None:
         """The heights (terrain colours, a hillshade over them), with a colour bar."""
         h = self.stack.band("height")
-        im = ax.imshow(h, cmap="terrain", extent=self.ext, interpolation="nearest")
+        im = self._show(ax, h, cmap="terrain")
         if np.isfinite(h).sum() > 4:
-            ax.imshow(
-                hillshade(h, self.stack.grid),
-                cmap="gray",
-                alpha=0.35,
-                extent=self.ext,
-                interpolation="nearest",
-            )
-        self.fig.colorbar(im, ax=ax, shrink=0.8, label="m")
-        ax.set_title(self._title("height"))
+            self._show(ax, hillshade(h, self.stack.grid), cmap="gray", alpha=0.35)
+        self._colorbar(ax, im, "m", self._title("height"))
 
     def slope(self, ax: Axes) -> None:
         """The slopes (0 to their 99th percentile, at least 5 degrees), with a colour bar."""
         slope = self.stack.band("slope")
         top = float(np.nanpercentile(slope, 99)) if np.isfinite(slope).any() else 45.0
-        im = ax.imshow(
-            slope,
-            cmap="magma",
-            vmin=0,
-            vmax=max(5.0, top),
-            extent=self.ext,
-            interpolation="nearest",
-        )
-        self.fig.colorbar(im, ax=ax, shrink=0.8, label="degrees")
-        ax.set_title(self._title("slope"))
+        im = self._show(ax, slope, cmap="magma", vmin=0, vmax=max(5.0, top))
+        self._colorbar(ax, im, "degrees", self._title("slope"))
 
     def intensity(self, ax: Axes) -> None:
         """The LiDAR intensity (stretched 1–99 %), or the hillshade when there is none."""
         inten = self.stack.band("intensity")
         if np.isfinite(inten).any():
             lo, hi = np.nanpercentile(inten, [1, 99])
-            im = ax.imshow(
-                inten,
-                cmap="gray",
-                vmin=lo,
-                vmax=max(hi, lo + 1e-3),
-                extent=self.ext,
-                interpolation="nearest",
-            )
-            self.fig.colorbar(im, ax=ax, shrink=0.8, label="0–1 (display stretched 1–99 %)")
-            ax.set_title("intensity")
+            im = self._show(ax, inten, cmap="gray", vmin=lo, vmax=max(hi, lo + 1e-3))
+            self._colorbar(ax, im, "0–1 (display stretched 1–99 %)", "intensity")
             return
         h = self.stack.band("height")
         if np.isfinite(h).sum() <= 4:  # no terrain to shade either
             ax.imshow(np.full(h.shape, np.nan), cmap="gray", extent=self.ext)
             ax.set_title("intensity (not measured)")
             return
-        ax.imshow(
-            hillshade(h, self.stack.grid), cmap="gray", extent=self.ext, interpolation="nearest"
-        )
+        self._show(ax, hillshade(h, self.stack.grid), cmap="gray")
         ax.set_title("intensity (no LiDAR: hillshade shown)")
 
     def imagery(self, ax: Axes) -> None:
         """The image in true colour (red, green, blue reflectance 0–1; no data white)."""
         rgb = np.stack([self.stack.band(b) for b in ("red", "green", "blue")], axis=-1)
         rgb = np.where(np.isfinite(rgb), np.clip(rgb, 0.0, 1.0), 1.0)
-        ax.imshow(rgb, extent=self.ext, interpolation="nearest")
+        self._show(ax, rgb)
         ax.set_title("imagery (red, green, blue)")
+
+    def _show(self, ax: Axes, data: np.ndarray, **style: Any) -> AxesImage:
+        """Draw ``data`` over the stack's extent, cell by cell (no smoothing between cells)."""
+        return ax.imshow(data, extent=self.ext, interpolation="nearest", **style)
+
+    def _colorbar(self, ax: Axes, im: AxesImage, label: str, title: str) -> None:
+        """A colour bar of ``im`` labelled ``label`` beside ``ax``, and the panel's title."""
+        self.fig.colorbar(im, ax=ax, shrink=0.8, label=label)
+        ax.set_title(title)
 
     def _title(self, band: str) -> str:
         """The panel title of ``band``, saying so when no input measured it."""
