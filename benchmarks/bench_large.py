@@ -6,7 +6,8 @@ Run: ``.venv/bin/python benchmarks/bench_large.py [--quick] [--out DIR]``
 * Costmaps are generated at run time (nothing large is committed): smooth random costs in
   [1, 10] (Gaussian-filtered noise, the costs of ``bench_planner.py``), made strip by strip
   so that generation never holds the map, written as a tiled float32 COG (deflate) into
-  ``--out`` (default: a temporary folder), and kept there for the next run.
+  ``--out`` (default: ``$TMPDIR/trailblazer_bench_large``; 1.2 GB at 16384², 4.9 GB at
+  32768²), and kept there for the next run.
 * **Exact from a COG, corner to corner**: ``plan_route_file(planner="exact")`` in a child
   process (peak RSS: that process's ``VmHWM``), cells settled per second.
 * **Hierarchical, same leg**: time, peak RSS, cost excess over the exact cost; the speed-up is
@@ -260,7 +261,7 @@ def main() -> None:
     if args.child:
         child(args)
         return
-    folder = args.out or Path(tempfile.mkdtemp(prefix="bench_large_"))
+    folder = args.out or Path(tempfile.gettempdir()) / "trailblazer_bench_large"
     folder.mkdir(parents=True, exist_ok=True)
     out = folder / "bench_large.json"
     results: dict[str, Any] = json.loads(out.read_text()) if out.exists() else {}
