@@ -33,6 +33,7 @@ __all__ = [
     "SEMANTIC_LABELS",
     "free_mask",
     "apply_unknown_policy",
+    "check_unknown_cost",
     "parse_semantic_class",
     "semantic_cmap",
     "semantic_norm",
@@ -141,12 +142,23 @@ def apply_unknown_policy(
     >>> apply_unknown_policy(np.array([1.0, 2.0]), np.array([False, True]), 5.0).tolist()
     [1.0, 5.0]
     """
+    check_unknown_cost(unknown_cost)
+    cost[np.asarray(unknown, dtype=bool)] = np.inf if unknown_cost is None else unknown_cost
+    return cost
+
+
+def check_unknown_cost(unknown_cost: float | None) -> None:
+    """Refuse a cost of unknown cells that is not a finite positive number (None is allowed).
+
+    Raises
+    ------
+    ValueError
+        Naming the value (callers wrap it in their own error).
+    """
     if unknown_cost is not None and not (math.isfinite(unknown_cost) and unknown_cost > 0):
         raise ValueError(
             f"the cost of unknown cells must be a finite positive number, got {unknown_cost!r}"
         )
-    cost[np.asarray(unknown, dtype=bool)] = np.inf if unknown_cost is None else unknown_cost
-    return cost
 
 
 def parse_semantic_class(value: Any) -> SemanticClass:

@@ -27,7 +27,7 @@ from trailblazer.errors import InputError, InputFileError
 from trailblazer.grid import GridSpec, Window, parse_crs
 from trailblazer.io.geotiff import open_raster
 from trailblazer.planning.search import padded_buffer
-from trailblazer.semantic import apply_unknown_policy
+from trailblazer.semantic import apply_unknown_policy, check_unknown_cost
 
 __all__ = ["CostmapFile"]
 
@@ -97,8 +97,10 @@ class CostmapFile:
             grid = GridSpec(parse_crs(ds.crs, what=str(p)), ds.transform, (ds.height, ds.width))
             brows, bcols = ds.block_shapes[idx - 1]
             nodata = ds.nodatavals[idx - 1]
-        if unknown_cost is not None and not (math.isfinite(unknown_cost) and unknown_cost > 0):
-            raise InputError(f"unknown cost {unknown_cost!r}: must be a finite cost > 0")
+        try:
+            check_unknown_cost(unknown_cost)
+        except ValueError as exc:
+            raise InputError(str(exc)) from None
         return cls(p, grid, idx, names[idx - 1], nodata, int(brows), int(bcols), unknown_cost)
 
     @property
