@@ -155,15 +155,18 @@ def test_image_refusals(
 
 
 #: Digests of the demo's feature stack and costmap (float32 data, band names, tags),
-#: recorded with the code before imagery bands existed (commit eb3db7c).
+#: recorded with the code before imagery bands existed (commit eb3db7c), and again when DEMs and
+#: imagery became warped with GDAL's exact coordinate transformation (issue 19: its default
+#: approximation made a cell depend on the extent of the grid it was warped onto, so blocks
+#: differed from the whole grid; heights moved by up to 0.76 m, mean 7 cm).
 #: sha256 of the demo's feature stack (pixels, band names, tags): numpy and GDAL only, so
 #: bitwise the same on every machine.
-DEMO_FEATURES_DIGEST = "1baf7e635e591cd4248a53659cee5da91852bd3c52b039cfe5fb22d8d156fbc5"
+DEMO_FEATURES_DIGEST = "89bea849ac27895e74cd48f881202f7414050d0e87f7a478302eca8a552ff607"
 #: The demo costmap, summarised: passable and impassable cell counts exactly, and the mean and
 #: quantiles (1, 50, 99 %) of the passable costs. The network's float32 sums change in their last
 #: bits with torch's thread count and the CPU's instruction set, so these are compared to 1e-5.
-DEMO_COSTMAP = {"finite": 58963, "impassable": 4521, "mean": 0.8807894689474359}
-DEMO_COSTMAP_QUANTILES = (0.22834300100803376, 0.5282479524612427, 3.3555902385711653)
+DEMO_COSTMAP = {"finite": 58963, "impassable": 4521, "mean": 0.8809295056197831}
+DEMO_COSTMAP_QUANTILES = (0.22835019797086717, 0.5280918478965759, 3.3540259599685665)
 
 
 def _digest(raster: Raster) -> str:

@@ -42,13 +42,36 @@ points) with surface models (a DSM, SRTM, LiDAR without a ground class).
 
 :func:`site_grid` refuses, before any work, a grid whose stack would not fit
 in the memory available (:class:`~trailblazer.errors.ResourceError`).
+
+Block by block
+--------------
+:func:`write_feature_stack` writes the stack to a GeoTIFF, on the whole grid
+(:func:`build_feature_stack`) or, with a block size or when the whole grid would not
+fit in memory, block by block into a tiled Cloud-Optimised GeoTIFF
+(:func:`~trailblazer.io.geotiff.write_blocks`, atomic), serially or on Dask workers
+(:mod:`trailblazer.blocks`). A block computes every band on its window; its DEM read
+covers a halo (:data:`STACK_HALO` for the slope stencil, plus the DEMs' resampling
+reach, :func:`~trailblazer.io.dem.dem_reach_cells`), and what is not local is decided
+once for the whole grid: the tags, the OSM features near the grid, its sea and the
+ways' buffers (:func:`~trailblazer.features.semantic_grid.prepare_osm`, once per
+process). DEMs and images are reprojected with an exact coordinate transformation
+(:data:`WARP_TOLERANCE`) on both paths, so the blocks give the whole grid's cells:
+measured bitwise for every band on the demo and North Bayreuth sites at 10–45 m,
+within one float32 ulp of height (and the slope those ulps make, < 5e-4°) at 2 m, and
+within one ulp of reflectance for imagery. Block by block reads ``--dem`` onto cells
+finer than its pixels, ``--osm``, and an ``--image`` read natively (pixels no finer than
+half a cell); LiDAR, a segmenter, DEMs coarser than the cells or an image read decimated
+are built on the whole grid (:func:`windowed_problem`).
 """
 
 from __future__ import annotations
 
+import contextlib
+import functools
 import logging
 import math
 import os
+import shutil
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -57,30 +80,58 @@ from typing import Any
 import numpy as np
 from pyproj import CRS
 
+from trailblazer.blocks import Engine, Progress, block_windows, run_blocks
 from trailblazer.errors import CRSError, InputError, InputFileError, NoOverlapError, ResourceError
 from trailblazer.features.normalize import NOT_MEASURED_TAG
 from trailblazer.features.reflectance import IMAGERY_BANDS, reflectance_rule, to_reflectance
-from trailblazer.features.semantic_grid import compose_semantic, rasterize_osm
+from trailblazer.features.semantic_grid import (
+    OsmBurn,
+    burn_osm,
+    compose_semantic,
+    prepare_osm,
+    rasterize_osm,
+)
 from trailblazer.features.terrain import slope_degrees
 from trailblazer.grid import (
     Bounds,
     GridSpec,
+    Window,
     parse_crs,
     transform_bounds,
     transform_points,
     utm_crs_for_lonlat,
 )
-from trailblazer.io.dem import SURFACE_KINDS, read_dem, read_dems_on_grid
-from trailblazer.io.imagery import image_info, read_image
+from trailblazer.io.dem import (
+    SURFACE_KINDS,
+    dem_reach_cells,
+    dem_tags_on_grid,
+    dem_upsampling,
+    read_dem,
+    read_dems_on_grid,
+)
+from trailblazer.io.geotiff import write_blocks, write_raster
+from trailblazer.io.imagery import image_info, read_image, reads_decimated
 from trailblazer.io.lidar import iter_lidar_points, lidar_info
 from trailblazer.io.osm import osm_bounds, read_osm
 from trailblazer.io.osm_classes import OsmClassTable, load_class_table
 from trailblazer.raster import Raster
-from trailblazer.resources import available_memory_bytes, format_bytes
+from trailblazer.resources import available_memory_bytes, check_memory, format_bytes
 from trailblazer.segmentation import segment_image_to_grid
 from trailblazer.segmentation.files import load_segmenter
 
-__all__ = ["FEATURE_BANDS", "LINEAR_BANDS", "FeatureInputs", "build_feature_stack", "site_grid"]
+__all__ = [
+    "DEFAULT_BLOCK",
+    "FEATURE_BANDS",
+    "LINEAR_BANDS",
+    "STACK_HALO",
+    "FeatureInputs",
+    "StackOutput",
+    "build_feature_stack",
+    "site_grid",
+    "stack_fits_memory",
+    "windowed_problem",
+    "write_feature_stack",
+]
 
 log = logging.getLogger(__name__)
 
@@ -109,6 +160,11 @@ _PEAK_BYTES_PER_CELL = 200
 _IMAGE_BYTES_PER_CELL_BAND = 12
 #: Share of the available memory a stack may plan to use.
 _MEMORY_SHARE = 0.8
+#: Error of the DEM and imagery reprojections' coordinate transformation, source cells:
+#: 0 is exact, so a cell's value does not depend on the grid's extent and a stack built
+#: block by block (:func:`write_feature_stack`) equals the whole grid's. GDAL's
+#: approximate default (0.125) moved heights by up to 0.61 m on the demo site at 10 m.
+WARP_TOLERANCE = 0.0
 
 PathLike = str | os.PathLike[str]
 
@@ -228,6 +284,8 @@ def site_grid(
     crs: Any = "auto",
     bounds: Bounds | None = None,
     bounds_crs: Any = None,
+    *,
+    check_memory: bool = True,
 ) -> GridSpec:
     """The grid of a site: ``bounds`` (default: the inputs' extent) at ``resolution`` metres.
 
@@ -235,6 +293,8 @@ def site_grid(
     ``bounds``, the grid covers the LiDAR tiles' union, or else the largest
     grid-aligned rectangle inside every DEM/OSM extent (so no edge is left
     without data by the rotation between the sources' CRSs and the grid's).
+    ``check_memory=False`` leaves the memory check to the caller (a stack built
+    block by block, :func:`write_feature_stack`, needs no room for the whole grid).
 
     Raises
     ------
@@ -245,7 +305,8 @@ def site_grid(
     NoOverlapError
         If the inputs' extents do not overlap.
     ResourceError
-        If the stack of the grid would not fit in the memory available.
+        If the stack of the grid would not fit in the memory available (and
+        ``check_memory``).
     """
     if not (isinstance(resolution, (int, float)) and math.isfinite(resolution) and resolution > 0):
         raise InputError(f"--resolution must be a positive number of metres, got {resolution!r}")
@@ -260,8 +321,14 @@ def site_grid(
         grid = GridSpec.from_bounds(bounds, resolution, crs, bounds_crs=bcrs)
     else:
         grid = _grid_of_inputs(inputs, resolution, crs)
-    _check_memory(grid, len(IMAGERY_BANDS) if inputs.image is not None else 0)
+    if check_memory:
+        _check_memory(grid, _image_bands(inputs))
     return grid
+
+
+def _image_bands(inputs: FeatureInputs) -> int:
+    """The most imagery bands the stack of ``inputs`` can have (for memory estimates)."""
+    return len(IMAGERY_BANDS) if inputs.image is not None else 0
 
 
 def _is_auto(crs: Any) -> bool:
@@ -344,7 +411,7 @@ def _check_memory(grid: GridSpec, image_bands: int = 0) -> None:
     """
     rows, cols = grid.shape
     cells = rows * cols
-    peak = cells * (_PEAK_BYTES_PER_CELL + image_bands * _IMAGE_BYTES_PER_CELL_BAND)
+    peak = _stack_peak_bytes(grid, image_bands)
     avail = available_memory_bytes()
     if avail is None or peak <= avail * _MEMORY_SHARE:
         return
@@ -359,6 +426,26 @@ def _check_memory(grid: GridSpec, image_bands: int = 0) -> None:
         f"available; use a coarser --resolution (about {fits:g} m fits) or a smaller area "
         f"(--bounds)"
     )
+
+
+def _stack_peak_bytes(grid: GridSpec, image_bands: int = 0) -> int:
+    """Peak bytes of building the whole stack of ``grid`` in memory (measured rates)."""
+    rows, cols = grid.shape
+    return rows * cols * (_PEAK_BYTES_PER_CELL + image_bands * _IMAGE_BYTES_PER_CELL_BAND)
+
+
+def stack_fits_memory(grid: GridSpec, image_bands: int = 0) -> bool:
+    """Whether the whole stack of ``grid`` can be built in the memory available.
+
+    Parameters
+    ----------
+    grid : GridSpec
+        Shape ``(rows, cols)``.
+    image_bands : int
+        Imagery bands the stack gets (0 to 4).
+    """
+    avail = available_memory_bytes()
+    return avail is None or _stack_peak_bytes(grid, image_bands) <= avail * _MEMORY_SHARE
 
 
 def _round_up(x: float) -> float:
@@ -452,7 +539,7 @@ def _add_lidar(
 
 def _add_dem(elev: _Elevation, inputs: FeatureInputs, grid: GridSpec) -> None:
     """Fill the height and slope cells of ``elev`` still unknown from the DEMs (in place)."""
-    dem = read_dems_on_grid(inputs.dem, grid)
+    dem = read_dems_on_grid(inputs.dem, grid, tolerance=WARP_TOLERANCE)
     dz = dem.band("height").astype(np.float32)
     dslope = slope_degrees(dz, grid).astype(np.float32)
     fill = ~np.isfinite(elev.height)
@@ -603,6 +690,22 @@ def _imagery_layers(
     NoOverlapError
         If the image misses the grid.
     """
+    names, dtype = _imagery_plan(image_path, tags)
+    image = read_image(
+        image_path, grid=grid, bands=names, resampling="average", tolerance=WARP_TOLERANCE
+    )
+    refl = to_reflectance(image.data, dtype, source=image_path)
+    return {b: refl[i] for i, b in enumerate(names)}
+
+
+def _imagery_plan(image_path: PathLike, tags: dict[str, str]) -> tuple[list[str], str]:
+    """The reflectance bands an image gives and its data type; tags their source and scale.
+
+    Raises
+    ------
+    InputFileError
+        If the image lacks a red, green or blue band, or its data type has no fixed scale.
+    """
     info = image_info(image_path)
     rule = reflectance_rule(info.dtype, image_path)  # refuse a data type before reading
     names = [b for b in IMAGERY_BANDS if b in info.band_names]
@@ -612,14 +715,12 @@ def _imagery_layers(
             f"needs red, green and blue bands for the stack's reflectance bands, but its "
             f"bands are {', '.join(info.band_names)}; give an RGB or RGB + NIR image",
         )
-    image = read_image(image_path, grid=grid, bands=names, resampling="average")
-    refl = to_reflectance(image.data, info.dtype, source=image_path)
     tags.update(
         imagery_source=Path(image_path).name,
         imagery_bands=",".join(names),
         imagery_scale=f"{info.dtype}: {rule}, area-averaged",
     )
-    return {b: refl[i] for i, b in enumerate(names)}
+    return names, info.dtype
 
 
 def _semantic_layers(
@@ -651,14 +752,33 @@ def _semantic_layers(
     log.info("semantic layer from: %s", semantic_source)
     tags["semantic_source"] = semantic_source
 
-    if table is not None:
-        linear = {b: masks[b] > 0 for b in LINEAR_BANDS}
-        if fords is not None:
-            linear["fords"] = fords
-        semantic = compose_semantic(landcover.astype(np.uint8), linear, table)
-    else:
-        semantic = landcover.astype(np.uint8)
-    return semantic, landcover, masks
+    return _compose(landcover, masks, fords, table), landcover, masks
+
+
+def _compose(
+    landcover: np.ndarray,
+    masks: dict[str, np.ndarray],
+    fords: np.ndarray | None,
+    table: OsmClassTable | None,
+) -> np.ndarray:
+    """The semantic layer (uint8, shape (rows, cols)): the linear masks over the land cover.
+
+    Parameters
+    ----------
+    landcover : ndarray of float32, shape (rows, cols)
+        Semantic codes.
+    masks : dict of str to ndarray of float32, shape (rows, cols)
+        0/1 masks :data:`LINEAR_BANDS`.
+    fords : ndarray of bool, shape (rows, cols), or None
+    table : OsmClassTable or None
+        The OSM class table; None (no OSM): the land cover alone.
+    """
+    if table is None:
+        return landcover.astype(np.uint8)
+    linear = {b: masks[b] > 0 for b in LINEAR_BANDS}
+    if fords is not None:
+        linear["fords"] = fords
+    return compose_semantic(landcover.astype(np.uint8), linear, table)
 
 
 def _no_valid_cells(
@@ -754,3 +874,466 @@ def build_feature_stack(
     data = np.stack([layers[b] for b in names]).astype(np.float32)
     tags.update(inputs.extra_tags)
     return Raster(data, grid, names, float("nan"), tags)
+
+
+# ------------------------------------------------------------------ block by block
+#: Halo of a block for the slope, cells: the slope stencil (central differences,
+#: :func:`~trailblazer.features.terrain.slope_degrees`) reads one cell each side. The
+#: heights it reads need more: the DEMs' resampling kernel reaches
+#: :func:`~trailblazer.io.dem.dem_reach_cells` cells (two source pixels: 8 cells for
+#: SRTM at 30 m), and every cell is transformed exactly (:data:`WARP_TOLERANCE`), so a
+#: block reads its DEMs on its window grown by both. OSM burning decides each cell by
+#: its centre or by the cell itself (no halo); what is not local there (the features
+#: kept near the grid, the sea closed along the grid's edges, the ways' buffers) is
+#: vector work done once for the whole grid
+#: (:func:`~trailblazer.features.semantic_grid.prepare_osm`). No hole filling,
+#: smoothing or global statistic runs on DEM + OSM inputs.
+STACK_HALO = 1
+#: Fewest grid cells per DEM pixel (along each axis) for blocks: GDAL's bilinear kernel
+#: is fixed only when upsampling; 2 % of margin for the projection's scale changes
+#: and GDAL's estimate of the scale on a region.
+_MIN_DEM_UPSAMPLING = 1.02
+#: Fewest cells a side of the region a block's DEMs are warped onto (see
+#: :func:`_block_elevation`): GDAL's estimate of the scale errs by about a pixel over it.
+_MIN_WARP_CELLS = 512
+#: Side of the blocks, cells, when the whole stack does not fit in memory and no block
+#: size is given.
+DEFAULT_BLOCK = 1024
+
+
+@dataclass(frozen=True)
+class StackOutput:
+    """What :func:`write_feature_stack` wrote.
+
+    Attributes
+    ----------
+    path : Path
+        The stack GeoTIFF.
+    shape : (int, int)
+        Rows and columns of its grid.
+    semantic_source : str
+        Where the semantic layer came from (``"osm"``, ``"none"``, ...).
+    blocks : int
+        Blocks it was built in; 0 when built on the whole grid at once.
+    stack : Raster or None
+        The stack itself when built on the whole grid; None when built block by block.
+    """
+
+    path: Path
+    shape: tuple[int, int]
+    semantic_source: str
+    blocks: int = 0
+    stack: Raster | None = None
+
+
+def windowed_problem(inputs: FeatureInputs, grid: GridSpec | None = None) -> str | None:
+    """Why the stack of ``inputs`` cannot be built block by block, or None when it can.
+
+    The windowed stack reads DEMs onto a grid finer than their pixels
+    (:func:`~trailblazer.io.dem.dem_upsampling` at least :data:`_MIN_DEM_UPSAMPLING`),
+    OSM, and an image read natively onto ``grid``
+    (:func:`~trailblazer.io.imagery.reads_decimated`: image pixels no finer than half a
+    cell); LiDAR tiles, a segmenter, DEMs coarser than the grid's cells and an image
+    read decimated are read on the whole grid only. Without ``grid`` neither the DEMs
+    nor the image are checked.
+    """
+    given = [
+        opt
+        for opt, used in (("--lidar", bool(inputs.lidar)), ("--segmenter", inputs.segmenter))
+        if used
+    ]
+    if given:
+        return (
+            f"{', '.join(given)} given: a stack is built block by block from --dem, --osm "
+            "and --image only"
+        )
+    if inputs.dem and grid is not None:
+        scale = dem_upsampling(inputs.dem, grid)
+        if scale < _MIN_DEM_UPSAMPLING:
+            return (
+                f"--resolution {grid.cell_size_m[0]:g} m is not finer than the DEM pixels "
+                f"({scale:.3g} cells per DEM pixel): GDAL then widens its resampling kernel "
+                "by a factor it computes per block, so blocks would differ from the whole "
+                "grid; use cells finer than the DEM's, or a coarser DEM"
+            )
+    if inputs.image is not None and grid is not None and reads_decimated(inputs.image, grid):
+        return (
+            f"--image {inputs.image} has pixels finer than half a cell of "
+            f"{grid.cell_size_m[0]:g} m: it is read decimated, planned for the whole grid "
+            "(blocks read natively would differ), so the stack is built on the whole grid"
+        )
+    return None
+
+
+def write_feature_stack(
+    inputs: FeatureInputs,
+    grid: GridSpec,
+    path: PathLike,
+    *,
+    block: int | None = None,
+    engine: Engine | None = None,
+    overwrite: bool = False,
+    progress: Callable[[str, int], None] | None = None,
+    block_progress: Progress | None = None,
+) -> StackOutput:
+    """Build the feature stack of ``grid`` and write it to a GeoTIFF, atomically.
+
+    Block by block (bounded memory, each block on its window plus a halo of
+    :data:`STACK_HALO` cells; the file is a tiled Cloud-Optimised GeoTIFF) when
+    ``block`` is given, or when the whole stack would not fit in memory
+    (blocks of :data:`DEFAULT_BLOCK`); otherwise on the whole grid
+    (:func:`build_feature_stack`). Both give the same cells: bitwise for every band on
+    the DEM + OSM inputs tested. Inputs the blocks do not read
+    (:func:`windowed_problem`: LiDAR, imagery, a segmenter) are built on the whole grid,
+    with a warning when ``block`` was given, or refused (ResourceError) when the whole
+    grid does not fit.
+
+    Parameters
+    ----------
+    inputs : FeatureInputs
+    grid : GridSpec
+        A projected grid, shape ``(rows, cols)`` (from :func:`site_grid`, whose memory
+        check may be left out for a windowed stack: ``check_memory=False``).
+    path : path-like
+        The stack GeoTIFF; a failure leaves no partial file and an older one intact.
+    block : int, optional
+        Side of the blocks, cells.
+    engine : Engine, optional
+        Where blocks run (:class:`trailblazer.blocks.Engine`: serial, a local Dask
+        cluster, a scheduler); unused on the whole grid.
+    overwrite : bool
+        Replace an existing file.
+    progress : callable, optional
+        ``progress(stage, n)`` of the whole-grid build (LiDAR points read).
+    block_progress : callable, optional
+        ``block_progress(done, total)`` after each block.
+
+    Returns
+    -------
+    StackOutput
+
+    Raises
+    ------
+    ResourceError
+        If the whole stack would not fit and the inputs cannot be built by blocks, or
+        the blocks themselves would not fit.
+    NoOverlapError, InputFileError, InputError
+        As :func:`build_feature_stack`.
+    """
+    problem = windowed_problem(inputs, grid)
+    if block is not None and problem is not None:
+        log.warning("building the stack on the whole grid, not in blocks of %d: %s", block, problem)
+    auto = problem is None and not stack_fits_memory(grid, _image_bands(inputs))
+    if problem is not None or (block is None and not (auto and _disk_problem(grid, path) is None)):
+        # The whole grid: it fits, or the blocks cannot help (then the memory check says so).
+        if engine is not None and not engine.serial:
+            log.warning("the whole-grid stack runs in this process: Dask workers are not used")
+        _check_memory(grid, _image_bands(inputs))
+        stack = build_feature_stack(inputs, grid, progress=progress)
+        write_raster(stack, path, overwrite=overwrite)
+        source = stack.tags.get("semantic_source", "none")
+        return StackOutput(Path(path), grid.shape, source, 0, stack)
+    if block is None:
+        block = DEFAULT_BLOCK
+        log.info("the whole stack would not fit in memory: building it in blocks of %d", block)
+    return _write_stack_blocks(
+        inputs, grid, Path(path), block, engine or Engine(), overwrite, block_progress
+    )
+
+
+@dataclass(frozen=True)
+class _StackJob:
+    """What every block of a windowed stack needs (small and picklable: workers get it).
+
+    Attributes
+    ----------
+    grid : GridSpec
+        The whole grid.
+    dem : tuple of str
+        DEM files.
+    osm, osm_classes : str or None
+        The OSM extract and the class table overriding the packaged one.
+    osm_stamp : tuple of int
+        Modification times and sizes of the OSM files: the key of each process's
+        prepared-OSM cache, so a changed file is read again.
+    halo : int
+        Cells a block's DEM read grows by: :data:`STACK_HALO` plus the DEMs' reach.
+    image : str or None
+        The image, read natively onto each block (no halo: a cell's area average reads
+        the pixels under it, and the reader pads its window by source pixels).
+    image_bands : tuple of str
+        Its reflectance bands (:data:`~trailblazer.features.reflectance.IMAGERY_BANDS`).
+    image_dtype : str
+        Its data type, which picks the reflectance scale.
+    """
+
+    grid: GridSpec
+    dem: tuple[str, ...]
+    osm: str | None
+    osm_classes: str | None
+    osm_stamp: tuple[int, ...] = ()
+    halo: int = STACK_HALO
+    image: str | None = None
+    image_bands: tuple[str, ...] = ()
+    image_dtype: str = ""
+
+    @property
+    def band_names(self) -> tuple[str, ...]:
+        """The stack's bands: :data:`FEATURE_BANDS`, then the imagery bands."""
+        return (*FEATURE_BANDS, *self.image_bands)
+
+    @classmethod
+    def of(cls, inputs: FeatureInputs, grid: GridSpec, tags: dict[str, str]) -> _StackJob:
+        """The job of ``inputs`` on ``grid``; ``tags`` gets the imagery tags.
+
+        Raises
+        ------
+        InputFileError
+            If the image lacks a red, green or blue band, or its data type has no
+            fixed scale.
+        """
+        osm = None if inputs.osm is None else str(inputs.osm)
+        classes = None if inputs.osm_classes is None else str(inputs.osm_classes)
+        stamp: list[int] = []
+        for p in (osm, classes):
+            if p is not None and Path(p).exists():
+                st = Path(p).stat()
+                stamp += [st.st_mtime_ns, st.st_size]
+        dem = tuple(str(p) for p in inputs.dem)
+        halo = STACK_HALO + (dem_reach_cells(dem, grid) if dem else 0)
+        if inputs.image is None:
+            return cls(grid, dem, osm, classes, tuple(stamp), halo)
+        names, dtype = _imagery_plan(inputs.image, tags)
+        image = str(inputs.image)
+        return cls(grid, dem, osm, classes, tuple(stamp), halo, image, tuple(names), dtype)
+
+
+@functools.lru_cache(maxsize=1)
+def _prepared_osm(
+    osm_path: str, osm_classes: str | None, stamp: tuple[int, ...], grid: GridSpec
+) -> tuple[OsmClassTable, OsmBurn, int]:
+    """The OSM extract read and prepared for ``grid``, once per process.
+
+    Returns
+    -------
+    table : OsmClassTable
+    prepared : OsmBurn
+        For :func:`~trailblazer.features.semantic_grid.burn_osm` on any block.
+    n_features : int
+        Features read on the grid's box (0: the extract misses the grid).
+    """
+    table = load_class_table(osm_classes)
+    bbox = transform_bounds(grid.bounds, grid.crs, _WGS84)
+    osm = read_osm(osm_path, bbox_lonlat=bbox, area_keys=table.area_keys)
+    return table, prepare_osm(osm, grid, table), len(osm.features)
+
+
+def _block_elevation(job: _StackJob, window: Window) -> tuple[np.ndarray, np.ndarray]:
+    """Height (m) and slope (degrees) of ``window``'s cells, float32, NaN where unknown.
+
+    The DEMs are read on the window grown by ``job.halo`` (cut at the grid's edges,
+    where the slope stencil is one-sided as on the whole grid), and to at least
+    :data:`_MIN_WARP_CELLS` cells a side: GDAL sets its kernel's scale from the extent
+    of the region it warps, and a narrow region (a block cut at the grid's edge) can
+    make an upsampling look like a downsampling.
+    """
+    if not job.dem:
+        nan = np.full((window.height, window.width), np.nan, np.float32)
+        return nan, nan.copy()
+    short = min(window.height, window.width)
+    halo = window.grown(max(job.halo, math.ceil((_MIN_WARP_CELLS - short) / 2)), job.grid.shape)
+    sub = job.grid.subgrid(halo)
+    dem = read_dems_on_grid(job.dem, sub, tolerance=WARP_TOLERANCE, skip_missing=True)
+    dz = dem.band("height").astype(np.float32)
+    dslope = slope_degrees(dz, sub).astype(np.float32)
+    core = Window(
+        window.row_off - halo.row_off, window.col_off - halo.col_off, window.height, window.width
+    ).slices
+    return dz[core], dslope[core]
+
+
+def _block_imagery(job: _StackJob, window: Window) -> dict[str, np.ndarray]:
+    """The reflectance bands of ``window``'s cells (float32, 0–1, NaN without data)."""
+    if job.image is None:
+        return {}
+    sub = job.grid.subgrid(window)
+    try:
+        image = read_image(
+            job.image,
+            grid=sub,
+            bands=job.image_bands,
+            resampling="average",
+            tolerance=WARP_TOLERANCE,
+            decimate=False,
+        )
+    except NoOverlapError:  # a block beside the image: no data, as on the whole grid
+        nan = np.full((len(job.image_bands), *sub.shape), np.nan, np.float32)
+        return {b: nan[i] for i, b in enumerate(job.image_bands)}
+    refl = to_reflectance(image.data, job.image_dtype, source=job.image)
+    return {b: refl[i] for i, b in enumerate(job.image_bands)}
+
+
+def _stack_block(job: _StackJob, window: Window) -> tuple[np.ndarray, int, int]:
+    """Every band of the stack on ``window`` (one block of :func:`write_feature_stack`).
+
+    Returns
+    -------
+    data : ndarray of float32, shape (len(job.band_names), window.height, window.width)
+    valid : int
+        Cells with a height and a slope.
+    heights : int
+        Cells with a height.
+    """
+    shape = (window.height, window.width)
+    height, slope = _block_elevation(job, window)
+    table: OsmClassTable | None = None
+    fords: np.ndarray | None = None
+    if job.osm is not None:
+        table, prepared, _ = _prepared_osm(job.osm, job.osm_classes, job.osm_stamp, job.grid)
+        burned = burn_osm(prepared, job.grid.subgrid(window))
+        landcover = burned.band("landcover").astype(np.float32)
+        masks = {b: burned.band(b).astype(np.float32) for b in LINEAR_BANDS}
+        fords = burned.band("fords") > 0
+    else:
+        landcover = np.zeros(shape, np.float32)
+        masks = {b: np.zeros(shape, np.float32) for b in LINEAR_BANDS}
+    valid = (np.isfinite(height) & np.isfinite(slope)).astype(np.float32)
+    layers = {
+        "semantic": _compose(landcover, masks, fords, table).astype(np.float32),
+        "height": height,
+        "slope": slope,
+        "intensity": np.full(shape, np.nan, np.float32),
+        "landcover": landcover,
+        **masks,
+        "density": np.zeros(shape, np.float32),
+        "valid": valid,
+        **_block_imagery(job, window),
+    }
+    data = np.stack([layers[b] for b in job.band_names]).astype(np.float32)
+    return data, int(np.count_nonzero(valid)), int(np.count_nonzero(np.isfinite(height)))
+
+
+def _windowed_tags(inputs: FeatureInputs, job: _StackJob, tags: dict[str, str]) -> None:
+    """The tags of the windowed stack into ``tags``, before any block: the whole grid's.
+
+    Raises
+    ------
+    NoOverlapError
+        If no DEM overlaps the grid, or the OSM extract has no feature on it.
+    """
+    grid = job.grid
+    if job.dem:
+        dem = dem_tags_on_grid(job.dem, grid)
+        kinds = dem.get("surface_kind", "unknown").split(";")
+        _record_datums({"dem": dem.get("vertical_datum", "unknown")}, tags)
+        _record_surfaces({"dem": (kinds, dem.get("surface_kinds", ""))}, tags)
+    else:
+        tags[NOT_MEASURED_TAG] = "height,slope,intensity"
+    source = "none"
+    if job.osm is not None:
+        _, _, n_features = _prepared_osm(job.osm, job.osm_classes, job.osm_stamp, grid)
+        if n_features == 0:
+            raise NoOverlapError(
+                f"{job.osm}: no OpenStreetMap feature on the requested area {grid.bounds}"
+            )
+        source = "osm"
+    log.info("semantic layer from: %s", source)
+    tags["semantic_source"] = source
+    tags.update(inputs.extra_tags)
+
+
+def _disk_problem(grid: GridSpec, path: PathLike) -> str | None:
+    """Why the stack of ``grid`` would not fit on the disk of ``path`` (None: it fits).
+
+    The estimate is the uncompressed float32 stack, an upper bound of the compressed file
+    (the staged tiles and the Cloud-Optimised copy each take about that at most).
+    """
+    rows, cols = grid.shape
+    need = rows * cols * len(FEATURE_BANDS) * np.dtype(np.float32).itemsize
+    folder = Path(path).resolve().parent
+    try:
+        free = shutil.disk_usage(folder).free
+    except OSError:  # a folder that does not exist yet is refused by the writer
+        return None
+    if need <= free:
+        return None
+    return (
+        f"the feature stack of {rows:,} × {cols:,} cells takes up to {format_bytes(need)} "
+        f"uncompressed, but {folder} has {format_bytes(free)} free; use a coarser "
+        f"--resolution, a smaller area (--bounds) or another output folder"
+    )
+
+
+def _check_block_memory(block: int, job: _StackJob, engine: Engine) -> None:
+    """Refuse blocks whose work (in this process and its local workers) would not fit.
+
+    Raises
+    ------
+    ResourceError
+        Naming the block size and what to change.
+    """
+    side = block + 2 * job.halo
+    running = 0 if engine.scheduler is not None else (engine.workers or 1)
+    held = engine.max_in_flight or 2 * (engine.workers or 1)
+    per_cell = _PEAK_BYTES_PER_CELL + len(job.image_bands) * _IMAGE_BYTES_PER_CELL_BAND
+    need = running * side * side * per_cell
+    need += held * block * block * len(job.band_names) * np.dtype(np.float32).itemsize
+    check_memory(
+        need,
+        f"feature stack blocks of {block} × {block} cells ({running or 'no'} local worker(s))",
+        "use a smaller --block or fewer --workers",
+    )
+
+
+def _write_stack_blocks(
+    inputs: FeatureInputs,
+    grid: GridSpec,
+    path: Path,
+    block: int,
+    engine: Engine,
+    overwrite: bool,
+    progress: Progress | None,
+) -> StackOutput:
+    """:func:`write_feature_stack` block by block (DEM + OSM inputs)."""
+    if grid.crs.is_geographic:
+        raise InputError("the feature grid must be in a projected CRS (metres); use --crs auto")
+    if block < 1:
+        raise InputError(f"--block must be at least 1 cell, got {block}")
+    disk = _disk_problem(grid, path)
+    if disk is not None:
+        raise ResourceError(disk)
+    tags: dict[str, str] = {"resolution_m": f"{grid.cell_size_m[0]:g}"}
+    job = _StackJob.of(inputs, grid, tags)
+    _check_block_memory(block, job, engine)
+    _windowed_tags(inputs, job, tags)
+    windows = block_windows(grid.shape, block)
+    log.info("feature stack of %d × %d cells in %d blocks of %d", *grid.shape, len(windows), block)
+    valid = heights = 0
+    with (
+        write_blocks(
+            path, grid, job.band_names, nodata=float("nan"), tags=tags, overwrite=overwrite
+        ) as write,
+        contextlib.closing(
+            run_blocks(functools.partial(_stack_block, job), windows, engine, progress=progress)
+        ) as results,
+    ):
+        for window, (data, n_valid, n_heights) in results:
+            write(window, data)
+            valid += n_valid
+            heights += n_heights
+        if job.dem and valid == 0:
+            # Raised inside the writer: the staged file is removed, ``path`` left as it was.
+            raise _no_valid_blocks(grid, heights)
+    return StackOutput(path, grid.shape, tags["semantic_source"], len(windows), None)
+
+
+def _no_valid_blocks(grid: GridSpec, heights: int) -> InputError:
+    """The error for a windowed stack on which no cell has both a height and a slope."""
+    rows, cols = grid.shape
+    if heights:
+        return InputError(
+            f"the {rows} × {cols} grid at {grid.cell_size_m[0]:g} m has heights but no cell "
+            f"with a neighbouring height, so no slope can be computed; use a finer "
+            f"--resolution or a larger area"
+        )
+    return NoOverlapError(f"no elevation data on the requested area {grid.bounds}")

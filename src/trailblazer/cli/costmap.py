@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import contextlib
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import typer
@@ -35,36 +37,70 @@ def costmap(
         help="Cost of cells with no terrain or semantic data (LiDAR voids, no DEM); "
         "default: impassable.",
     ),
+    block: int = typer.Option(
+        1024, "--block", min=1, help="Cells per block side (a multiple of --tile is fastest)."
+    ),
+    workers: int | None = typer.Option(
+        None, "--workers", "-j", min=1, help="Blocks on a local Dask cluster of N workers."
+    ),
+    scheduler: str | None = typer.Option(
+        None, "--scheduler", help="Blocks on a running Dask scheduler (tcp://HOST:8786)."
+    ),
+    connect_timeout: float = typer.Option(
+        10.0, "--connect-timeout", min=0.1, help="Seconds to wait for --scheduler to answer."
+    ),
+    threads: int | None = typer.Option(
+        None, "--threads", min=1, help="torch threads per block (default: all; 1 on Dask)."
+    ),
     overwrite: bool = typer.Option(False, "--overwrite"),
 ) -> None:
     """Predict a costmap on the features' grid (inf = impassable).
 
     The model reads the stack bands its file names (default model: semantic, height,
     slope, intensity); a model trained at another cell size gets its inputs resampled
-    to that size and the costmap back to the stack's grid.
+    to that size and the costmap back to the stack's grid. Stack and costmap (a COG)
+    are read and written block by block: bounded memory, in this process or on Dask
+    (whose workers must see the stack and model at the same paths). Equal --threads give
+    bitwise equal costmaps.
     """
+    from trailblazer.blocks import Engine
     from trailblazer.errors import BandError, InputFileError
-    from trailblazer.io.atomic import check_output
-    from trailblazer.io.geotiff import read_raster, write_raster
-    from trailblazer.models.predict import predict_costmap
+    from trailblazer.models.predict import predict_costmap_file
 
     check_suffix(output, GEOTIFF_SUFFIXES, "a costmap GeoTIFF")
-    check_output(output, overwrite)
-    # The whole stack, read as the site pipeline's costmap stage reads it: the model picks its
-    # bands, and the intensity stand-in sees the roads/tracks/paths bands.
-    stack = read_raster(features)
-    try:
-        costmap = predict_costmap(
-            stack,
-            model,
-            tile=tile,
-            overlap=overlap,
-            keep_lethal=keep_lethal,
-            unknown_cost=unknown_cost,
-            source=features,
-        )
-    except BandError as exc:
-        raise InputFileError(
-            features, f"not a feature stack ({exc.args[0]}): make one with trailblazer features"
-        ) from None
-    write_raster(costmap, output, overwrite=overwrite)
+    engine = Engine(workers=workers, scheduler=scheduler, connect_timeout_s=connect_timeout)
+    with _block_bar() as progress:
+        try:
+            predict_costmap_file(
+                features,
+                output,
+                model,
+                block=block,
+                tile=tile,
+                overlap=overlap,
+                keep_lethal=keep_lethal,
+                unknown_cost=unknown_cost,
+                engine=engine,
+                threads=threads,
+                overwrite=overwrite,
+                progress=progress,
+            )
+        except BandError as exc:
+            raise InputFileError(
+                features,
+                f"not a feature stack ({exc.args[0]}): make one with trailblazer features",
+            ) from None
+
+
+@contextlib.contextmanager
+def _block_bar() -> Iterator[Callable[[int, int], None]]:
+    """A progress bar of blocks done (shown on a terminal only); yields its callback."""
+    from tqdm import tqdm
+
+    with tqdm(unit="block", desc="costmap", disable=None, leave=False) as bar:
+
+        def progress(done: int, total: int) -> None:
+            bar.total = total
+            bar.update(done - bar.n)
+
+        yield progress

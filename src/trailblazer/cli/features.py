@@ -11,9 +11,9 @@ import typer
 from trailblazer.cli.app import GEOTIFF_SUFFIXES, app, check_suffix
 
 if TYPE_CHECKING:
+    from trailblazer.blocks import Engine
     from trailblazer.grid import GridSpec
-    from trailblazer.raster import Raster
-    from trailblazer.stack import FeatureInputs
+    from trailblazer.stack import FeatureInputs, StackOutput
 
 log = logging.getLogger(__name__)
 
@@ -74,7 +74,36 @@ IntensityMaxOpt = Annotated[
 ]
 PreviewOpt = Annotated[
     Path | None,
-    typer.Option("--preview", help="Also write a PNG of the four layers side by side."),
+    typer.Option(
+        "--preview",
+        help="Also write a PNG of the four layers side by side (whole-grid stacks only: "
+        "not with --block).",
+    ),
+]
+BlockOpt = Annotated[
+    int | None,
+    typer.Option(
+        "--block",
+        min=1,
+        help="Build the stack in blocks of N × N cells (bounded memory; a tiled "
+        "Cloud-Optimised GeoTIFF, the same cells as the whole grid). Default: the whole "
+        "grid, or blocks of 1024 when it would not fit in memory. --dem and --osm only: "
+        "with --lidar, --image or --segmenter the stack is built on the whole grid.",
+    ),
+]
+WorkersOpt = Annotated[
+    int | None,
+    typer.Option(
+        "--workers", "-j", min=1, help="Run blocks on a local Dask cluster of N worker processes."
+    ),
+]
+SchedulerOpt = Annotated[
+    str | None,
+    typer.Option(
+        "--scheduler",
+        help="Run blocks on a running Dask scheduler (tcp://HOST:8786), whose workers must "
+        "see the input files at the same paths.",
+    ),
 ]
 
 
@@ -104,6 +133,9 @@ def features_cmd(
     bounds_crs: BoundsCrsOpt = None,
     intensity_max: IntensityMaxOpt = None,
     preview: PreviewOpt = None,
+    block: BlockOpt = None,
+    workers: WorkersOpt = None,
+    scheduler: SchedulerOpt = None,
     overwrite: Annotated[
         bool, typer.Option("--overwrite", help="Replace existing outputs.")
     ] = False,
@@ -114,18 +146,24 @@ def features_cmd(
     multi-band GeoTIFF (bands: semantic, height, slope, intensity, landcover, roads,
     tracks, paths, waterways, buildings, density, valid; then red, green, blue[, nir]
     with --image). Without --dem or --lidar, height, slope and intensity are NaN and
-    tagged not measured.
+    tagged not measured. With --block (or when the whole grid would not fit in
+    memory) DEM + OSM stacks are built block by block, serially or on Dask workers.
     """
+    from trailblazer.blocks import Engine
+    from trailblazer.errors import InputError
     from trailblazer.io.atomic import check_output
-    from trailblazer.io.figures import save_figure
-    from trailblazer.io.geotiff import write_raster
     from trailblazer.stack import FeatureInputs, site_grid
 
     check_suffix(output, GEOTIFF_SUFFIXES, "a feature stack GeoTIFF")
     check_output(output, overwrite)
     if preview is not None:
+        if block is not None:
+            raise InputError(
+                "--preview draws the whole stack in memory, which --block avoids: drop one"
+            )
         check_suffix(preview, (".png",), "a preview picture")
         check_output(preview, overwrite)
+    engine = Engine(workers=workers, scheduler=scheduler)
     from trailblazer.io.crs import crs_from_user
 
     inputs = FeatureInputs(
@@ -138,35 +176,73 @@ def features_cmd(
         segmenter=segmenter,
         intensity_range=(0.0, intensity_max) if intensity_max is not None else None,
     )
-    grid = site_grid(inputs, resolution, crs, bounds, bounds_crs)
+    grid = site_grid(inputs, resolution, crs, bounds, bounds_crs, check_memory=False)
     log.info("grid: %r", grid)
-    stack = _build_stack(inputs, grid, show_bar=bool(lidar))
-    write_raster(stack, output, overwrite=overwrite)
+    written = _write_stack(inputs, grid, output, block, engine, overwrite, show_bar=bool(lidar))
     log.info(
-        "wrote %s (%d × %d cells, semantic from %s)",
+        "wrote %s (%d × %d cells%s, semantic from %s)",
         output,
         *grid.shape,
-        stack.tags.get("semantic_source"),
+        f" in {written.blocks} blocks" if written.blocks else "",
+        written.semantic_source,
     )
     if preview is not None:
-        from trailblazer.viz.preview import feature_preview
-
-        save_figure(feature_preview(stack, title=output.name), preview, overwrite=overwrite)
-        log.info("wrote %s", preview)
+        _save_preview(written, preview, overwrite)
 
 
-def _build_stack(inputs: FeatureInputs, grid: GridSpec, *, show_bar: bool) -> Raster:
-    """The feature stack, with a progress bar of the LiDAR points read when ``show_bar``."""
+def _save_preview(written: StackOutput, preview: Path, overwrite: bool) -> None:
+    """Draw the stack's preview PNG (a stack built block by block has none: it logs why)."""
+    from trailblazer.io.figures import save_figure
+    from trailblazer.viz.preview import feature_preview
+
+    if written.stack is None:
+        log.warning("no --preview: the stack was built block by block, never whole in memory")
+        return
+    save_figure(
+        feature_preview(written.stack, title=written.path.name), preview, overwrite=overwrite
+    )
+    log.info("wrote %s", preview)
+
+
+def _write_stack(
+    inputs: FeatureInputs,
+    grid: GridSpec,
+    output: Path,
+    block: int | None,
+    engine: Engine,
+    overwrite: bool,
+    *,
+    show_bar: bool,
+) -> StackOutput:
+    """The stack written, with a bar of the LiDAR points read (``show_bar``) or of blocks."""
     from tqdm import tqdm
 
-    from trailblazer.stack import build_feature_stack
+    from trailblazer.stack import write_feature_stack
 
-    bar = tqdm(unit=" pts", unit_scale=True, desc="LiDAR", disable=not show_bar, leave=False)
+    points = tqdm(unit=" pts", unit_scale=True, desc="LiDAR", disable=not show_bar, leave=False)
+    # The block bar appears with the first block (a whole-grid stack has none).
+    blocks = tqdm(unit="block", desc="features", disable=True, leave=False)
 
     def progress(stage: str, n: int) -> None:
-        bar.update(n)
+        points.update(n)
+
+    def block_progress(done: int, total: int) -> None:
+        nonlocal blocks
+        if blocks.disable:
+            blocks = tqdm(total=total, unit="block", desc="features", disable=None, leave=False)
+        blocks.update(done - blocks.n)
 
     try:
-        return build_feature_stack(inputs, grid, progress=progress)
+        return write_feature_stack(
+            inputs,
+            grid,
+            output,
+            block=block,
+            engine=engine,
+            overwrite=overwrite,
+            progress=progress,
+            block_progress=block_progress,
+        )
     finally:
-        bar.close()
+        points.close()
+        blocks.close()

@@ -13,6 +13,16 @@ from trailblazer.cli.app import GEOJSON_SUFFIXES, GEOTIFF_SUFFIXES, app, check_s
 log = logging.getLogger("trailblazer.plan")
 
 BandOpt = Annotated[str | None, typer.Option("--band", help="Cost band of a multi-band costmap.")]
+MethodOpt = Annotated[str, typer.Option("--method", help="auto, astar or dijkstra (all exact).")]
+PlannerOpt = Annotated[
+    str,
+    typer.Option(
+        "--planner",
+        help="exact (the whole costmap in memory), hierarchical (coarse plan, then exact in a "
+        "corridor; reads the file by window, for maps larger than memory) or auto (exact when "
+        "it fits in memory).",
+    ),
+]
 
 
 @app.command("plan")
@@ -39,9 +49,7 @@ def plan_cmd(
             "passable cell within this radius (metres).",
         ),
     ] = None,
-    method: Annotated[
-        str, typer.Option("--method", help="auto, astar or dijkstra (all exact).")
-    ] = "auto",
+    method: MethodOpt = "auto",
     connectivity: Annotated[int, typer.Option("--connectivity", help="8 or 4.")] = 8,
     simplify: Annotated[
         float | None,
@@ -58,15 +66,7 @@ def plan_cmd(
             help="Cost of the costmap's no-data cells (default: impassable).",
         ),
     ] = None,
-    planner: Annotated[
-        str,
-        typer.Option(
-            "--planner",
-            help="exact (the whole costmap in memory), hierarchical (coarse plan, then exact "
-            "in a corridor; reads the file by window, for maps larger than memory) or auto "
-            "(exact when it fits in memory).",
-        ),
-    ] = "auto",
+    planner: PlannerOpt = "auto",
     overwrite: Annotated[
         bool, typer.Option("--overwrite", help="Replace an existing output.")
     ] = False,

@@ -39,6 +39,9 @@ if TYPE_CHECKING:
 
 __all__ = [
     "OSM_BANDS",
+    "OsmBurn",
+    "burn_osm",
+    "prepare_osm",
     "rasterize_osm",
     "compose_semantic",
     "semantic_from_raster",
@@ -210,18 +213,6 @@ def _classify(
     return out
 
 
-def _burn_landcover(landcover: np.ndarray, feats: _Classified, grid: GridSpec) -> None:
-    """Burn area codes into ``landcover`` (uint8, shape (rows, cols)) in place.
-
-    Class by class, ascending, so where areas overlap the highest code wins.
-    """
-    codes = np.asarray(feats.area_code, dtype=np.int64)
-    ageoms = np.asarray(feats.area_geom, dtype=object)
-    for code in np.unique(codes):
-        mask = _burn(ageoms[codes == code], grid, all_touched=False)
-        landcover[mask.astype(bool)] = code
-
-
 # ------------------------------------------------------------------------------ sea
 def _sea_region(grid: GridSpec, extent_lonlat: tuple[float, float, float, float] | None) -> Any:
     """Where the sea is built (grid CRS): the grid's extent, within the file's box if any.
@@ -384,19 +375,145 @@ def _line_buffers(lgeoms: np.ndarray, widths: np.ndarray, units_per_m: float) ->
     return out
 
 
-def _burn_lines(
-    bands: dict[str, np.ndarray], feats: _Classified, grid: GridSpec, units_per_m: float
-) -> None:
-    """Burn the linear bands and the fords into ``bands`` (uint8 masks) in place.
+@dataclass(frozen=True)
+class OsmBurn:
+    """OSM features ready to burn onto any window of one grid (:func:`prepare_osm`).
 
-    A cell is set when its centre lies in the way's buffer (width / 2) or the
-    way's centre line crosses it; ford nodes set the cells they touch.
+    Everything here is vector data in the grid's CRS, decided once for the whole
+    grid: the classified features, the sea (closed along the whole grid's edges)
+    and the ways' buffers. Burning it onto the whole grid or onto a window's
+    subgrid gives the same cells (:func:`burn_osm`).
+
+    Attributes
+    ----------
+    area_code : ndarray of int64, shape (n_areas,)
+    area_geom : ndarray of object, shape (n_areas,)
+        Area polygons (the sea among them).
+    building_geom : ndarray of object, shape (n_buildings,)
+    line_band : ndarray of object, shape (n_lines,)
+        Band name of each way.
+    line_geom, line_buffer : ndarray of object, shape (n_lines,)
+        Each way's centre line and its buffer (width / 2).
+    line_ford : ndarray of bool, shape (n_lines,)
+    ford_points : ndarray of object, shape (n_fords,)
+    counts : str
+        What was burned, for the log.
     """
-    lgeoms = np.asarray(feats.line_geom, dtype=object)
-    lbands = np.asarray(feats.line_band, dtype=object)
-    fords = np.asarray(feats.line_ford, dtype=bool)
-    widths = np.asarray(feats.line_width, dtype=np.float64)
-    buffers = _line_buffers(lgeoms, widths, units_per_m)
+
+    area_code: np.ndarray
+    area_geom: np.ndarray
+    building_geom: np.ndarray
+    line_band: np.ndarray
+    line_geom: np.ndarray
+    line_buffer: np.ndarray
+    line_ford: np.ndarray
+    ford_points: np.ndarray
+    counts: str = ""
+
+
+def _objects(items: Iterable[Any]) -> np.ndarray:
+    """A 1-D object array of ``items`` (shapely geometries stay whole)."""
+    seq = list(items)
+    out = np.empty(len(seq), dtype=object)
+    out[:] = seq
+    return out
+
+
+def prepare_osm(osm: OsmData, grid: GridSpec, table: OsmClassTable) -> OsmBurn:
+    """Classify, reproject and buffer the OSM features near ``grid``, once for the grid.
+
+    Parameters
+    ----------
+    osm : OsmData
+        Features read by :func:`trailblazer.io.osm.read_osm` (EPSG:4326).
+    grid : GridSpec
+        The whole target grid; its CRS must be projected (widths are metres).
+    table : OsmClassTable
+
+    Returns
+    -------
+    OsmBurn
+        For :func:`burn_osm` on ``grid`` or any subgrid of it.
+
+    Raises
+    ------
+    CRSError
+        If the grid CRS is geographic.
+    InputError
+        If the coastlines near the grid cannot be assembled (GEOS fails).
+    """
+    _check_projected(grid)
+    empty = _objects([])
+    if len(osm.features) == 0:
+        none = np.empty(0, dtype=np.int64)
+        return OsmBurn(none, empty, empty, empty, empty, empty, np.zeros(0, bool), empty)
+    feats = _classify(*_features_near_grid(osm, grid), table)
+    _add_sea(feats, osm, grid, table)
+    units_per_m = grid.res[0] / grid.cell_size_m[0]
+    lgeoms = _objects(feats.line_geom)
+    buffers = _line_buffers(lgeoms, np.asarray(feats.line_width, dtype=np.float64), units_per_m)
+    counts = (
+        f"{len(feats.area_geom)} areas, {len(feats.line_geom)} lines, "
+        f"{len(feats.building_geom)} buildings, {len(feats.ford_points)} ford nodes"
+    )
+    return OsmBurn(
+        np.asarray(feats.area_code, dtype=np.int64),
+        _objects(feats.area_geom),
+        _objects(feats.building_geom),
+        _objects(feats.line_band),
+        lgeoms,
+        _objects(buffers),
+        np.asarray(feats.line_ford, dtype=bool),
+        _objects(feats.ford_points),
+        counts,
+    )
+
+
+def _near(geoms: np.ndarray, grid: GridSpec) -> np.ndarray:
+    """Which of ``geoms`` come within one cell of ``grid``'s extent (bool, shape (n,)).
+
+    A geometry farther away cannot set a cell of the grid, so leaving it out of a
+    window's burn changes nothing; it only spares GDAL the clipping.
+    """
+    if not geoms.size:
+        return np.zeros(0, dtype=bool)
+    x0, y0, x1, y1 = grid.bounds
+    pad = max(abs(grid.res[0]), abs(grid.res[1]))
+    box = shapely.box(x0 - pad, y0 - pad, x1 + pad, y1 + pad)
+    near: np.ndarray = shapely.intersects(geoms, box)
+    return near
+
+
+def burn_osm(prepared: OsmBurn, grid: GridSpec) -> Raster:
+    """Burn prepared OSM features onto ``grid`` (the prepared grid or a subgrid of it).
+
+    Parameters
+    ----------
+    prepared : OsmBurn
+        From :func:`prepare_osm` on the whole grid.
+    grid : GridSpec
+        The whole grid or a window's subgrid (``whole.subgrid(window)``): each cell
+        gets the same value either way, since every cell is decided by its own centre
+        (areas, buffers) or the cell itself (centre lines, ford nodes).
+
+    Returns
+    -------
+    Raster
+        ``uint8`` bands :data:`OSM_BANDS`, shape ``(7, rows, cols)`` (see
+        :func:`rasterize_osm`).
+    """
+    bands = {name: np.zeros(grid.shape, dtype=np.uint8) for name in OSM_BANDS}
+    near = _near(prepared.area_geom, grid)
+    codes, ageoms = prepared.area_code[near], prepared.area_geom[near]
+    # Class by class, ascending, so where areas overlap the highest code wins.
+    for code in np.unique(codes):
+        mask = _burn(ageoms[codes == code], grid, all_touched=False)
+        bands["landcover"][mask.astype(bool)] = code
+    bgeoms = prepared.building_geom[_near(prepared.building_geom, grid)]
+    bands["buildings"] = _burn(bgeoms, grid, all_touched=False)
+    near = _near(prepared.line_buffer, grid)
+    lbands, lgeoms = prepared.line_band[near], prepared.line_geom[near]
+    buffers, fords = prepared.line_buffer[near], prepared.line_ford[near]
     for band in LINE_BANDS:
         sel = lbands == band
         if sel.any():
@@ -407,12 +524,16 @@ def _burn_lines(
         bands["fords"] |= _burn(buffers[fords], grid, all_touched=False) | _burn(
             lgeoms[fords], grid, all_touched=True
         )
-    if feats.ford_points:
-        bands["fords"] |= _burn(feats.ford_points, grid, all_touched=True)
+    points = prepared.ford_points[_near(prepared.ford_points, grid)]
+    if points.size:
+        bands["fords"] |= _burn(points, grid, all_touched=True)
+    return _as_raster(bands, grid)
 
 
 def rasterize_osm(osm: OsmData, grid: GridSpec, table: OsmClassTable) -> Raster:
     """Burn OSM features onto a projected grid.
+
+    :func:`prepare_osm` then :func:`burn_osm` on the same grid.
 
     Parameters
     ----------
@@ -451,25 +572,10 @@ def rasterize_osm(osm: OsmData, grid: GridSpec, table: OsmClassTable) -> Raster:
     InputError
         If the coastlines near the grid cannot be assembled (GEOS fails).
     """
-    _check_projected(grid)
-    units_per_m = grid.res[0] / grid.cell_size_m[0]
-    bands = {name: np.zeros(grid.shape, dtype=np.uint8) for name in OSM_BANDS}
-    if len(osm.features) == 0:
-        return _as_raster(bands, grid)
-    feats = _classify(*_features_near_grid(osm, grid), table)
-    _add_sea(feats, osm, grid, table)
-    _burn_landcover(bands["landcover"], feats, grid)
-    bands["buildings"] = _burn(feats.building_geom, grid, all_touched=False)
-    _burn_lines(bands, feats, grid, units_per_m)
-    log.debug(
-        "rasterized %d areas, %d lines, %d buildings, %d ford nodes onto %s",
-        len(feats.area_geom),
-        len(feats.line_geom),
-        len(feats.building_geom),
-        len(feats.ford_points),
-        grid,
-    )
-    return _as_raster(bands, grid)
+    prepared = prepare_osm(osm, grid, table)
+    out = burn_osm(prepared, grid)
+    log.debug("rasterized %s onto %s", prepared.counts or "no features", grid)
+    return out
 
 
 def _as_raster(bands: Mapping[str, np.ndarray], grid: GridSpec) -> Raster:

@@ -58,12 +58,20 @@ from trailblazer.errors import (
     ResourceError,
     TrailblazerError,
 )
-from trailblazer.grid import GridSpec, Window, parse_crs, transform_bounds
+from trailblazer.grid import GridSpec, Window, metres_per_unit, parse_crs, transform_bounds
 from trailblazer.io.geotiff import open_raster
 from trailblazer.raster import Raster
-from trailblazer.warp import reproject_raster
+from trailblazer.warp import GDAL_TOLERANCE, reproject_raster
 
-__all__ = ["SURFACE_KINDS", "read_dem", "read_dems_on_grid", "gdal_path"]
+__all__ = [
+    "SURFACE_KINDS",
+    "dem_reach_cells",
+    "dem_upsampling",
+    "dem_tags_on_grid",
+    "read_dem",
+    "read_dems_on_grid",
+    "gdal_path",
+]
 
 log = logging.getLogger(__name__)
 
@@ -109,6 +117,8 @@ _SURFACE_WORDS: dict[str, re.Pattern[str]] = {
     ),
     "DTM": re.compile(r"(?<![a-z])(dtm|dgm)(?![a-z])|terrain model|bare[ _-]?earth|ground model"),
 }
+#: Metres per degree, at most (a degree of latitude at the poles), for source pixel sizes.
+_M_PER_DEGREE_MAX = 111_700.0
 #: Tags of each DEM that :func:`read_dems_on_grid` joins (distinct values), and the joiner.
 _MERGED_TAGS = ("vertical_datum", "height_units_source", "surface_kind", "surface_kinds")
 _SEPARATORS = {"surface_kinds": "; "}
@@ -420,7 +430,11 @@ def _read_window(
 
 
 def _read_pieces(
-    paths: Sequence[str | os.PathLike[str]], grid: GridSpec, height_units: str
+    paths: Sequence[str | os.PathLike[str]],
+    grid: GridSpec,
+    height_units: str,
+    *,
+    skip_missing: bool = False,
 ) -> tuple[list[tuple[Raster, str]], dict[str, list[str]]]:
     """The windows of the DEMs that cover ``grid``, with their distinct tags.
 
@@ -436,11 +450,12 @@ def _read_pieces(
     Raises
     ------
     NoOverlapError
-        When no DEM has data on the grid (naming each one and why).
+        When no DEM has data on the grid (naming each one and why), unless
+        ``skip_missing`` (then ``pieces`` is empty).
     """
     pieces: list[tuple[Raster, str]] = []
     distinct: dict[str, list[str]] = {k: [] for k in _MERGED_TAGS}
-    several = len(paths) > 1
+    several = len(paths) > 1 or skip_missing
     skipped: list[tuple[str, TrailblazerError]] = []
     for path in paths:
         got = _read_window(path, grid, height_units, several, skipped)
@@ -451,7 +466,7 @@ def _read_pieces(
         for key, lst in distinct.items():
             if meta.tags[key] not in lst:
                 lst.append(meta.tags[key])
-    if not pieces:
+    if not pieces and not skip_missing:
         # Every DEM missed the area (or held no data on it): say so for each of them.
         raise NoOverlapError("; ".join(str(e) for _, e in skipped))
     return pieces, distinct
@@ -463,6 +478,7 @@ def _mosaic_on_grid(
     resampling: str,
     mosaic: str,
     several: bool,
+    tolerance: float = GDAL_TOLERANCE,
 ) -> np.ndarray:
     """Reproject DEM windows onto ``grid`` group by group and mosaic them.
 
@@ -479,6 +495,9 @@ def _mosaic_on_grid(
     several : bool
         Whether several DEMs were given: a group with no data on the grid is
         then skipped rather than an error.
+    tolerance : float
+        Error of GDAL's approximate coordinate transformation, source cells
+        (:func:`~trailblazer.warp.reproject_raster`).
 
     Returns
     -------
@@ -491,7 +510,7 @@ def _mosaic_on_grid(
         # Pixel-aligned DEMs (tiles of one product) are joined on their own grid first, so
         # the resampling kernel sees both sides of a tile boundary: no seam.
         src, names = _merge_native(group, mosaic)
-        on_grid = reproject_raster(src, grid, resampling).data[0]
+        on_grid = reproject_raster(src, grid, resampling, tolerance=tolerance).data[0]
         ok = np.isfinite(on_grid)
         if not ok.any():
             if several:
@@ -518,6 +537,8 @@ def read_dems_on_grid(
     *,
     mosaic: Literal["first", "mean"] = "first",
     height_units: str = "auto",
+    tolerance: float = GDAL_TOLERANCE,
+    skip_missing: bool = False,
 ) -> Raster:
     """Read one or more DEMs, reproject them onto ``grid`` and mosaic them.
 
@@ -549,6 +570,16 @@ def read_dems_on_grid(
         ``"mean"`` averages all valid heights.
     height_units : str
         As in :func:`read_dem`, applied to every file.
+    tolerance : float
+        Largest error, in source cells, of GDAL's approximate coordinate
+        transformation (:func:`~trailblazer.warp.reproject_raster`). At GDAL's
+        default 0.125 a cell's height depends on the extent of ``grid`` (the
+        approximation interpolates along each output row; measured: up to 0.57 m
+        between SRTM read onto a whole grid and onto its blocks); ``0`` transforms
+        every cell exactly, so a cell's height is the same on any window of a grid.
+    skip_missing : bool
+        Return NaN heights, rather than raise, when no DEM has data on ``grid``
+        (one block of a larger grid that every DEM misses).
 
     Returns
     -------
@@ -569,14 +600,155 @@ def read_dems_on_grid(
         holds only nodata (in the whole file or within the grid).
     """
     plist = _path_list(paths, mosaic)
-    pieces, distinct = _read_pieces(plist, grid, height_units)
-    total = _mosaic_on_grid(pieces, grid, resampling, mosaic, len(plist) > 1)
+    pieces, distinct = _read_pieces(plist, grid, height_units, skip_missing=skip_missing)
+    several = len(plist) > 1 or skip_missing
+    total = _mosaic_on_grid(pieces, grid, resampling, mosaic, several, tolerance)
     datums = distinct["vertical_datum"]
     if len(datums) > 1:
         log.warning("DEMs have different vertical datums %s; heights are not corrected", datums)
     tags = {k: (_SEPARATORS.get(k, ";")).join(v) for k, v in distinct.items()}
     tags["source"] = ";".join(Path(str(p)).name for p in plist)
     return Raster(total[np.newaxis], grid, ("height",), math.nan, tags)
+
+
+def dem_tags_on_grid(
+    paths: Sequence[str | os.PathLike[str]] | str | os.PathLike[str],
+    grid: GridSpec,
+    *,
+    height_units: str = "auto",
+) -> dict[str, str]:
+    """The tags :func:`read_dems_on_grid` gives ``grid``, from the DEMs' headers alone.
+
+    For a grid read block by block: the tags of the whole grid are known before any
+    block is read. A DEM counts when its extent overlaps ``grid`` (one that overlaps
+    but holds only nodata there is counted too, where :func:`read_dems_on_grid` leaves
+    it out).
+
+    Parameters
+    ----------
+    paths : path-like or sequence of path-like
+    grid : GridSpec
+        The whole target grid.
+    height_units : str
+        As in :func:`read_dem`.
+
+    Returns
+    -------
+    dict of str to str
+        ``vertical_datum``, ``height_units_source``, ``surface_kind``,
+        ``surface_kinds`` and ``source``.
+
+    Raises
+    ------
+    NoOverlapError
+        When no DEM overlaps ``grid`` (naming each one).
+    InputFileError
+        Naming the file, when a DEM is unreadable, not a raster or has no CRS.
+    """
+    plist = _path_list(paths, "first")
+    distinct: dict[str, list[str]] = {k: [] for k in _MERGED_TAGS}
+    missed: list[str] = []
+    for path in plist:
+        with _open(path) as ds:
+            meta = _meta(ds, path, height_units)
+        try:
+            _needed_window(meta, grid, path)
+        except NoOverlapError as exc:
+            missed.append(str(exc))
+            continue
+        for key, lst in distinct.items():
+            if meta.tags[key] not in lst:
+                lst.append(meta.tags[key])
+    if not distinct["vertical_datum"]:  # every DEM missed the grid
+        raise NoOverlapError("; ".join(missed))
+    tags = {k: (_SEPARATORS.get(k, ";")).join(v) for k, v in distinct.items()}
+    tags["source"] = ";".join(Path(str(p)).name for p in plist)
+    return tags
+
+
+def dem_upsampling(
+    paths: Sequence[str | os.PathLike[str]] | str | os.PathLike[str], grid: GridSpec
+) -> float:
+    """Cells of ``grid`` per DEM pixel, the smallest over the DEMs overlapping it and both axes.
+
+    Below 1 the grid is coarser than a DEM, and GDAL's warper widens its bilinear kernel
+    by a factor it computes for each region it warps (from the region's extent), so a
+    block of the grid gets other heights than the whole grid (measured: up to 3.2 m on
+    the demo site at 60 m); at 1 or more the kernel is fixed and the heights do not
+    depend on the region.
+
+    Parameters
+    ----------
+    paths : path-like or sequence of path-like
+    grid : GridSpec
+        The whole target grid.
+
+    Returns
+    -------
+    float
+        The ratio (``inf`` when no DEM overlaps the grid). The grid's box in each DEM's
+        CRS is taken, which overstates a rotated footprint: the ratio errs low.
+
+    Raises
+    ------
+    InputFileError
+        Naming the file, when a DEM is unreadable, not a raster or has no CRS.
+    """
+    smallest = math.inf
+    for path in _path_list(paths, "first"):
+        with _open(path) as ds:
+            meta = _meta(ds, path, "auto")
+        try:
+            x0, y0, x1, y1 = transform_bounds(grid.bounds, grid.crs, meta.grid.crs)
+        except CRSError:
+            continue
+        if not meta.grid.overlaps((x0, y0, x1, y1)):
+            continue
+        rx, ry = (abs(v) for v in meta.grid.res)
+        smallest = min(smallest, grid.width * rx / (x1 - x0), grid.height * ry / (y1 - y0))
+    return smallest
+
+
+def dem_reach_cells(
+    paths: Sequence[str | os.PathLike[str]] | str | os.PathLike[str], grid: GridSpec
+) -> int:
+    """How far, in cells of ``grid``, the DEMs' source pixels reach a cell's height.
+
+    A block of ``grid`` read with :func:`read_dems_on_grid` on its window grown by this
+    many cells sees every DEM that contributes to its cells, with the source pixels
+    around them, so its heights equal those of the whole grid (read with the same
+    ``tolerance``). A bilinear (or averaging) kernel weighs source pixels up to one
+    source pixel from a cell's centre; a DEM is read when it overlaps the window, and
+    tiles of one product are joined first: two source pixels, plus one cell, cover it.
+
+    Parameters
+    ----------
+    paths : path-like or sequence of path-like
+    grid : GridSpec
+        The whole target grid (projected).
+
+    Returns
+    -------
+    int
+        ``ceil(2 * largest source pixel / cell) + 1``, metres over metres.
+
+    Raises
+    ------
+    InputFileError
+        Naming the file, when a DEM is unreadable, not a raster or has no CRS.
+    """
+    cell = min(abs(v) for v in grid.cell_size_m)
+    largest = 0.0
+    for path in _path_list(paths, "first"):
+        with _open(path) as ds:
+            meta = _meta(ds, path, "auto")
+        rx, ry = (abs(v) for v in meta.grid.res)
+        if meta.grid.crs.is_geographic:
+            px = max(rx, ry) * _M_PER_DEGREE_MAX
+        else:
+            px = max(rx, ry) * metres_per_unit(meta.grid.crs)
+        largest = max(largest, px)
+    return int(math.ceil(2.0 * largest / cell)) + 1
 
 
 def _offset_in(ref: GridSpec, other: GridSpec) -> tuple[int, int] | None:

@@ -6,7 +6,8 @@ import contextlib
 import json
 import os
 import warnings
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -15,14 +16,23 @@ import rasterio
 from rasterio import shutil as rio_shutil
 from rasterio.errors import NotGeoreferencedWarning, RasterioIOError
 from rasterio.io import MemoryFile
+from rasterio.windows import Window as RioWindow
 
 from trailblazer.errors import InputFileError
-from trailblazer.grid import GridSpec, parse_crs
-from trailblazer.io.atomic import atomic_path
+from trailblazer.grid import GridSpec, Window, parse_crs
+from trailblazer.io.atomic import StagedOutputs, atomic_path, check_output
 from trailblazer.raster import Raster
 from trailblazer.warp import to_rasterio_crs
 
-__all__ = ["open_raster", "read_raster", "write_raster"]
+__all__ = [
+    "RasterHeader",
+    "open_raster",
+    "read_header",
+    "read_raster",
+    "read_window",
+    "write_blocks",
+    "write_raster",
+]
 
 #: Tag under which the tags of a Raster that are not plain strings are kept.
 _TAG_PREFIX = "TRAILBLAZER_"
@@ -90,21 +100,7 @@ def write_raster(
         data = data.astype(np.uint8)
     if data.dtype == np.float64:
         data = data.astype(np.float32)
-    profile: dict[str, Any] = {
-        "driver": "GTiff",
-        "width": raster.shape[1],
-        "height": raster.shape[0],
-        "count": raster.count,
-        "dtype": data.dtype.name,
-        "crs": to_rasterio_crs(raster.grid.crs),
-        "transform": raster.grid.transform,
-        "nodata": raster.nodata,
-        "compress": compress,
-    }
-    if raster.shape[0] >= 256 and raster.shape[1] >= 256:
-        profile.update(tiled=True, blockxsize=256, blockysize=256)
-    if np.issubdtype(data.dtype, np.floating):
-        profile["predictor"] = 3 if compress != "none" else 1
+    profile = _gtiff_profile(raster.grid, raster.count, data.dtype, raster.nodata, compress)
     with atomic_path(path, overwrite) as tmp:
         if cog:
             # GDAL's COG driver lays out tiles and overviews; it copies from a dataset.
@@ -115,18 +111,50 @@ def write_raster(
             }
             with MemoryFile() as mf, mf.open(**mem_profile) as mem:
                 _fill(mem, raster, data)
-                rio_shutil.copy(
-                    mem,
-                    tmp,
-                    driver="COG",
-                    compress=compress.upper(),
-                    overview_resampling="average",
-                    blocksize=256,
-                )
+                rio_shutil.copy(mem, tmp, **_cog_options(compress))
         else:
             with rasterio.open(tmp, "w", **profile) as dst:
                 _fill(dst, raster, data)
     return Path(path)
+
+
+def _gtiff_profile(
+    grid: GridSpec,
+    count: int,
+    dtype: np.dtype[Any],
+    nodata: float | None,
+    compress: str,
+    *,
+    tiled: bool | None = None,
+) -> dict[str, Any]:
+    """rasterio profile of a GeoTIFF on ``grid``: tiled (256) when ``tiled`` or the grid is
+    at least 256 cells each way (``tiled=None``), floating-point predictor for floats."""
+    profile: dict[str, Any] = {
+        "driver": "GTiff",
+        "width": grid.shape[1],
+        "height": grid.shape[0],
+        "count": count,
+        "dtype": np.dtype(dtype).name,
+        "crs": to_rasterio_crs(grid.crs),
+        "transform": grid.transform,
+        "nodata": nodata,
+        "compress": compress,
+    }
+    if tiled or (tiled is None and grid.shape[0] >= 256 and grid.shape[1] >= 256):
+        profile.update(tiled=True, blockxsize=256, blockysize=256)
+    if np.issubdtype(dtype, np.floating):
+        profile["predictor"] = 3 if compress != "none" else 1
+    return profile
+
+
+def _cog_options(compress: str) -> dict[str, Any]:
+    """Options of the COG copy: the compression, averaged overviews, 256-cell tiles."""
+    return {
+        "driver": "COG",
+        "compress": compress.upper(),
+        "overview_resampling": "average",
+        "blocksize": 256,
+    }
 
 
 def _fill(dst: Any, raster: Raster, data: np.ndarray) -> None:
@@ -135,6 +163,73 @@ def _fill(dst: Any, raster: Raster, data: np.ndarray) -> None:
         dst.set_band_description(i, name)
     if raster.tags:
         dst.update_tags(**{_TAG_PREFIX + "TAGS": json.dumps(dict(raster.tags))})
+
+
+@dataclass(frozen=True)
+class RasterHeader:
+    """What a GeoTIFF holds, without its pixels (:func:`read_header`).
+
+    Attributes
+    ----------
+    grid : GridSpec
+    band_names : tuple of str
+        Band descriptions (``band<i>`` where a band has none).
+    nodata : float or None
+    tags : dict
+        The Raster tags stored by :func:`write_raster`.
+    dtype : str
+        Data type of the first band.
+    block_shape : (int, int)
+        Rows and columns of the file's internal blocks (tiles, or strips of whole rows).
+    """
+
+    grid: GridSpec
+    band_names: tuple[str, ...]
+    nodata: float | None
+    tags: dict[str, Any] = field(default_factory=dict)
+    dtype: str = "float32"
+    block_shape: tuple[int, int] = (1, 1)
+
+
+def _header(ds: Any, path: str | os.PathLike[str]) -> RasterHeader:
+    if ds.crs is None:
+        raise InputFileError(path, "raster has no CRS (georeferencing is missing)")
+    names = tuple(d if d else f"band{i + 1}" for i, d in enumerate(ds.descriptions))
+    grid = GridSpec(parse_crs(ds.crs, what=str(path)), ds.transform, (ds.height, ds.width))
+    raw = ds.tags().get(_TAG_PREFIX + "TAGS")
+    block = ds.block_shapes[0] if ds.count else (ds.height, ds.width)
+    return RasterHeader(
+        grid,
+        names,
+        ds.nodata,
+        json.loads(raw) if raw else {},
+        ds.dtypes[0] if ds.count else "float32",
+        (int(block[0]), int(block[1])),
+    )
+
+
+def read_header(path: str | os.PathLike[str]) -> RasterHeader:
+    """The grid, band names, nodata, tags and block layout of a raster file.
+
+    Raises
+    ------
+    InputFileError
+        If the file cannot be opened or has no CRS.
+    """
+    with open_raster(path) as ds:
+        return _header(ds, path)
+
+
+def _band_indexes(
+    path: str | os.PathLike[str], names: Sequence[str], bands: Sequence[str] | None
+) -> list[int]:
+    """1-based indexes of ``bands`` (all bands when None) among ``names``."""
+    if bands is None:
+        return list(range(1, len(names) + 1))
+    missing = [b for b in bands if b not in names]
+    if missing:
+        raise InputFileError(path, f"no band(s) {missing}; bands are {list(names)}")
+    return [list(names).index(b) + 1 for b in bands]
 
 
 def read_raster(
@@ -156,27 +251,148 @@ def read_raster(
         If the file cannot be opened, has no CRS, or lacks a requested band.
     """
     with open_raster(path) as ds:
-        if ds.crs is None:
-            raise InputFileError(path, "raster has no CRS (georeferencing is missing)")
-        names = [d if d else f"band{i + 1}" for i, d in enumerate(ds.descriptions)]
-        idx = list(range(1, ds.count + 1))
-        if bands is not None:
-            missing = [b for b in bands if b not in names]
-            if missing:
-                raise InputFileError(path, f"no band(s) {missing}; bands are {names}")
-            idx = [names.index(b) + 1 for b in bands]
-            names = list(bands)
+        head = _header(ds, path)
+        idx = _band_indexes(path, head.band_names, bands)
+        names = list(bands) if bands is not None else list(head.band_names)
         try:
             data = ds.read(idx)
         except RasterioIOError as exc:
             raise InputFileError(path, f"cannot read pixels ({exc})") from exc
-        grid = GridSpec(parse_crs(ds.crs, what=str(path)), ds.transform, (ds.height, ds.width))
-        nodata = ds.nodata
-        raw = ds.tags().get(_TAG_PREFIX + "TAGS")
-        tags = json.loads(raw) if raw else {}
+    grid, nodata, tags = head.grid, head.nodata, head.tags
     if masked_to_nan and nodata is not None:
         data = data.astype(np.float32)
         if not np.isnan(nodata):
             data[data == np.float32(nodata)] = np.nan
         nodata = float("nan")
     return Raster(data, grid, tuple(names), nodata, tags)
+
+
+def read_window(
+    path: str | os.PathLike[str],
+    window: Window,
+    bands: Sequence[str],
+    *,
+    grid: GridSpec | None = None,
+) -> Raster:
+    """The cells of ``window`` of some bands of a raster file (a windowed read).
+
+    Parameters
+    ----------
+    path : path-like
+    window : Window
+        Cells to read; inside the file's grid.
+    bands : sequence of str
+        Band names (descriptions), in the order wanted.
+    grid : GridSpec, optional
+        The grid the caller expects the file to have (planned from its header): a file
+        that changed since is refused rather than read at the wrong place.
+
+    Returns
+    -------
+    Raster
+        Shape ``(len(bands), window.height, window.width)`` on the window's subgrid, with
+        the file's nodata and tags.
+
+    Raises
+    ------
+    InputFileError
+        If the file cannot be read, lacks a band, has another grid than ``grid``, or the
+        window is not inside it.
+    """
+    with open_raster(path) as ds:
+        head = _header(ds, path)
+        if grid is not None and head.grid != grid:
+            raise InputFileError(
+                path,
+                f"its grid is {head.grid!r}, not {grid!r} as when this run started: the file "
+                "changed (or differs on this machine); run again on one unchanging file",
+            )
+        rows, cols = head.grid.shape
+        if not (
+            0 <= window.row_off
+            and 0 <= window.col_off
+            and window.row_off + window.height <= rows
+            and window.col_off + window.width <= cols
+        ):
+            raise InputFileError(path, f"{window} is not inside its {rows} × {cols} grid")
+        idx = _band_indexes(path, head.band_names, bands)
+        rio_window = RioWindow(window.col_off, window.row_off, window.width, window.height)
+        try:
+            data = ds.read(idx, window=rio_window)
+        except RasterioIOError as exc:
+            raise InputFileError(path, f"cannot read pixels ({exc})") from exc
+    return Raster(data, head.grid.subgrid(window), tuple(bands), head.nodata, head.tags)
+
+
+#: ``write(window, data)``: cells ``data`` (bands, rows, cols) into ``window`` of the output.
+BlockWrite = Callable[[Window, np.ndarray], None]
+
+
+@contextlib.contextmanager
+def write_blocks(
+    path: str | os.PathLike[str],
+    grid: GridSpec,
+    band_names: Sequence[str],
+    *,
+    dtype: str = "float32",
+    nodata: float | None = None,
+    tags: dict[str, Any] | None = None,
+    overwrite: bool = False,
+    compress: str = "deflate",
+) -> Iterator[BlockWrite]:
+    """Write a Cloud-Optimised GeoTIFF block by block, never holding the whole grid.
+
+    Blocks go, in any order, into a tiled GeoTIFF in a hidden staging folder beside
+    ``path``; on leaving the ``with`` block without error GDAL's COG driver copies it,
+    with averaged overviews, to a temporary name that is then renamed to ``path``
+    (:func:`~trailblazer.io.atomic.atomic_path`). Both steps stream through GDAL's block
+    cache. On any error (or Ctrl-C, SIGTERM) the staging folder is removed and ``path``
+    is left as it was: a partial output never appears under its name.
+
+    Parameters
+    ----------
+    path : path-like
+        The output file.
+    grid : GridSpec
+    band_names : sequence of str
+        Band descriptions.
+    dtype : str
+    nodata : float, optional
+    tags : dict, optional
+        Raster tags (read back by :func:`read_raster`).
+    overwrite : bool
+    compress : str
+        GDAL compression.
+
+    Yields
+    ------
+    callable
+        ``write(window, data)`` with ``data`` of shape ``(bands, rows, cols)`` (or
+        ``(rows, cols)`` for one band). Cells never written read as 0.
+
+    Raises
+    ------
+    OutputExistsError
+        If ``path`` exists and ``overwrite`` is false (checked on entering and at the end).
+    OutputWriteError
+        If a file cannot be written.
+    """
+    target = check_output(path, overwrite)
+    folder = target.parent if str(target.parent) else Path(".")
+    profile = _gtiff_profile(grid, len(band_names), np.dtype(dtype), nodata, compress, tiled=True)
+    with StagedOutputs(folder, f"{target.name}.blocks") as scratch:
+        staged = scratch.path / f"blocks{target.suffix}"
+        with rasterio.open(staged, "w", **profile) as dst:
+            for i, name in enumerate(band_names, start=1):
+                dst.set_band_description(i, name)
+            if tags:
+                dst.update_tags(**{_TAG_PREFIX + "TAGS": json.dumps(dict(tags))})
+
+            def write(window: Window, data: np.ndarray) -> None:
+                cells = data if data.ndim == 3 else data[np.newaxis]
+                rio = RioWindow(window.col_off, window.row_off, window.width, window.height)
+                dst.write(cells.astype(dtype, copy=False), window=rio)
+
+            yield write
+        with atomic_path(target, overwrite) as tmp:
+            rio_shutil.copy(staged, tmp, **_cog_options(compress))

@@ -39,9 +39,9 @@ from trailblazer.errors import CRSError, InputError, InputFileError, NoOverlapEr
 from trailblazer.grid import Bounds, GridSpec, parse_crs, transform_bounds
 from trailblazer.io.geotiff import open_raster
 from trailblazer.raster import Raster
-from trailblazer.warp import reproject_raster, resampling_method
+from trailblazer.warp import GDAL_TOLERANCE, reproject_raster, resampling_method
 
-__all__ = ["ImageInfo", "image_info", "read_image"]
+__all__ = ["ImageInfo", "image_info", "read_image", "reads_decimated"]
 
 log = logging.getLogger(__name__)
 
@@ -217,8 +217,9 @@ def _read_decimated(
     native: GridSpec,
     grid: GridSpec,
     resampling: str,
+    decimate: bool = True,
 ) -> tuple[np.ndarray, np.ndarray | None, GridSpec]:
-    """The window of the image covering ``grid``, read decimated.
+    """The window of the image covering ``grid``, read decimated (unless not ``decimate``).
 
     Returns
     -------
@@ -230,7 +231,7 @@ def _read_decimated(
     src_grid : GridSpec
         The grid of ``data``.
     """
-    window, src_grid, out_shape = _plan(native, grid, path)
+    window, src_grid, out_shape = _plan(native, grid, path, decimate)
     method = {
         Resampling.average: Resampling.average,
         Resampling.nearest: Resampling.nearest,
@@ -293,6 +294,8 @@ def read_image(
     resampling: str = "average",
     nodata: float = float("nan"),
     crs: Any = None,
+    tolerance: float = GDAL_TOLERANCE,
+    decimate: bool = True,
 ) -> Raster:
     """Read an image on its own grid, or resampled onto ``grid``.
 
@@ -319,6 +322,14 @@ def read_image(
     crs : CRS-like, optional
         CRS of the image, for a file georeferenced by a world file alone (which
         carries no CRS); it replaces the file's CRS when both exist.
+    tolerance : float
+        Error of GDAL's approximate coordinate transformation onto ``grid``, source
+        pixels (:func:`~trailblazer.warp.reproject_raster`); ``0`` is exact, so a
+        cell's value does not depend on the extent of ``grid``.
+    decimate : bool
+        Read decimated when the grid is much coarser (see ``grid``); ``False`` reads
+        the native pixels of the window, as a block of a grid that
+        :func:`reads_decimated` says is read natively must.
 
     Returns
     -------
@@ -340,9 +351,11 @@ def read_image(
         if grid is None:
             return _read_native(ds, path, idx, names, alpha, native)
         file_nodata = ds.nodata
-        data, invalid, src_grid = _read_decimated(ds, path, idx, alpha, native, grid, resampling)
+        data, invalid, src_grid = _read_decimated(
+            ds, path, idx, alpha, native, grid, resampling, decimate
+        )
     src = _masked_source(data, invalid, src_grid, names, file_nodata, nodata)
-    out = reproject_raster(src, grid, resampling, dst_nodata=nodata)
+    out = reproject_raster(src, grid, resampling, dst_nodata=nodata, tolerance=tolerance)
     return out.with_tags(source=Path(path).name)
 
 
@@ -359,8 +372,29 @@ def _read(
     return arr
 
 
+def reads_decimated(path: str | os.PathLike[str], grid: GridSpec, *, crs: Any = None) -> bool:
+    """Whether :func:`read_image` onto ``grid`` reads the image decimated.
+
+    A decimated read is planned for the extent of ``grid`` (its lattice, and GDAL's
+    reduced-resolution decoding, differ on a sub-window: measured up to 10 of 255 on
+    ``autzen.jpg``), so only a grid read natively gives each of its blocks the values
+    of the whole grid.
+
+    Raises
+    ------
+    InputFileError
+        If the file is missing, not an image, or not georeferenced.
+    NoOverlapError
+        If the image does not overlap ``grid``.
+    """
+    with _open(path, crs) as ds:
+        native = _native_grid(ds, path, crs)
+    window, _, out_shape = _plan(native, grid, path)
+    return out_shape != (window.height, window.width)
+
+
 def _plan(
-    native: GridSpec, grid: GridSpec, path: object
+    native: GridSpec, grid: GridSpec, path: object, decimate: bool = True
 ) -> tuple[RioWindow, GridSpec, tuple[int, int]]:
     """Window of the image covering ``grid``, its (decimated) grid and read shape."""
     try:
@@ -380,7 +414,7 @@ def _plan(
     # Image pixels per target cell along each axis, from the extent the grid covers.
     bw, bh = b[2] - b[0], b[3] - b[1]
     px_per_cell = min(bw / grid.width / native.res[0], bh / grid.height / native.res[1])
-    factor = max(1.0, px_per_cell / _KEEP_PER_CELL)
+    factor = max(1.0, px_per_cell / _KEEP_PER_CELL) if decimate else 1.0
     rows = max(1, int(math.ceil((r1 - r0) / factor)))
     cols = max(1, int(math.ceil((c1 - c0) / factor)))
     src_grid = win_grid.resampled((rows, cols))

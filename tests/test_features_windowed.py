@@ -1,0 +1,207 @@
+"""Windowed feature stacks (``write_feature_stack`` by blocks) equal the whole-grid stack.
+
+Bitwise, band by band, with the same tags: on the demo site (SRTM + OSM), for blocks not
+dividing the grid and blocks smaller than the halo; on the two North Bayreuth SRTM tiles
+across their seam at lat 50 (where a block's DEM read must see both tiles); on a 2-worker
+Dask cluster; through ``trailblazer features --block``. Also: the automatic switch to
+blocks when the whole stack would not fit, the fallback for inputs the blocks do not
+read, and a failure mid-run leaving the previous output intact.
+"""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+import trailblazer.stack as stack_mod
+from trailblazer.blocks import Engine
+from trailblazer.cli.main import main
+from trailblazer.errors import InputError
+from trailblazer.io.geotiff import read_header, read_raster
+from trailblazer.raster import Raster
+from trailblazer.site.defaults import demo_inputs
+from trailblazer.stack import (
+    FEATURE_BANDS,
+    FeatureInputs,
+    build_feature_stack,
+    site_grid,
+    windowed_problem,
+    write_feature_stack,
+)
+
+
+def assert_same_stack(whole: Raster, path: Path) -> None:
+    """The stack file at ``path`` holds ``whole`` bit for bit (NaN where NaN), tags too."""
+    got = read_raster(path)
+    assert got.grid == whole.grid
+    assert got.band_names == whole.band_names == FEATURE_BANDS
+    unequal = [
+        b for b in FEATURE_BANDS if not np.array_equal(got.band(b), whole.band(b), equal_nan=True)
+    ]
+    assert unequal == []
+    assert got.tags == whole.tags
+
+
+@pytest.fixture(scope="module")
+def demo() -> tuple[FeatureInputs, Any]:
+    files = demo_inputs()
+    inputs = FeatureInputs(dem=[files["dem"]], osm=files["osm"])
+    return inputs, site_grid(inputs, 30.0)
+
+
+@pytest.fixture(scope="module")
+def demo_whole(demo: tuple[FeatureInputs, Any]) -> Raster:
+    inputs, grid = demo
+    return build_feature_stack(inputs, grid)
+
+
+def test_blocks_not_dividing_the_grid(demo, demo_whole, tmp_path):
+    inputs, grid = demo
+    assert grid.shape[0] % 100 and grid.shape[1] % 100
+    out = write_feature_stack(inputs, grid, tmp_path / "s.tif", block=100)
+    assert out.blocks == 9 and out.stack is None and out.semantic_source == "osm"
+    assert_same_stack(demo_whole, tmp_path / "s.tif")
+    # A tiled file, so later stages read it by windows.
+    assert read_header(tmp_path / "s.tif").block_shape == (256, 256)
+    # The stack has content on both sides of every block edge (the seams are real cells).
+    whole = demo_whole.band("slope")
+    assert np.isfinite(whole[99:101, :]).all() and np.isfinite(whole[:, 99:101]).all()
+
+
+def test_blocks_smaller_than_the_halo(demo, tmp_path):
+    inputs, grid = demo
+    sub = grid.subgrid(stack_mod.Window(100, 120, 11, 13))
+    whole = build_feature_stack(inputs, sub)
+    job = stack_mod._StackJob.of(inputs, sub, {})
+    assert job.halo > 3  # slope stencil + two SRTM pixels (~90 m) at 30 m
+    for block in (1, 3):
+        path = tmp_path / f"b{block}.tif"
+        write_feature_stack(inputs, sub, path, block=block)
+        assert_same_stack(whole, path)
+
+
+def test_north_bayreuth_tile_seam(shared_data, tmp_path):
+    """Two SRTM tiles meeting at lat 50: blocks on either side read both where the
+    bilinear kernel needs both, so the seam is as on the whole grid."""
+    srtm = sorted((shared_data / "dem" / "srtm3").glob("*.hgt.zip"))
+    inputs = FeatureInputs(dem=srtm, osm=shared_data / "osm" / "north-bayreuth.osm.gz")
+    grid = site_grid(inputs, 30.0, bounds=(11.52, 49.985, 11.56, 50.015), bounds_crs="EPSG:4326")
+    whole = build_feature_stack(inputs, grid)
+    write_feature_stack(inputs, grid, tmp_path / "nb.tif", block=33)
+    assert_same_stack(whole, tmp_path / "nb.tif")
+
+
+def test_two_dask_workers_equal_serial(demo, demo_whole, tmp_path):
+    inputs, grid = demo
+    path = tmp_path / "dask.tif"
+    done: list[tuple[int, int]] = []
+    out = write_feature_stack(
+        inputs,
+        grid,
+        path,
+        block=128,
+        engine=Engine(workers=2),
+        block_progress=lambda d, t: done.append((d, t)),
+    )
+    assert out.blocks == 6 and done[-1] == (6, 6)
+    assert_same_stack(demo_whole, path)
+
+
+def test_dem_coarser_than_the_cells_falls_back(demo, tmp_path, caplog):
+    """At 60 m the demo's SRTM (60 × 93 m pixels) is downsampled: GDAL's kernel then widens
+    by a factor it computes per warped region, so the stack is built on the whole grid."""
+    inputs, _ = demo
+    grid = site_grid(inputs, 60.0)
+    assert "not finer than the DEM pixels" in (windowed_problem(inputs, grid) or "")
+    assert windowed_problem(inputs, site_grid(inputs, 45.0)) is None
+    with caplog.at_level(logging.WARNING, logger="trailblazer.stack"):
+        out = write_feature_stack(inputs, grid, tmp_path / "c.tif", block=64)
+    assert out.blocks == 0 and "on the whole grid" in caplog.text
+
+
+def test_cli_block(demo_whole, tmp_path, capsys):
+    files = demo_inputs()
+    out = tmp_path / "cli.tif"
+    args = ["--dem", files["dem"], "--osm", files["osm"], "--resolution", "30"]
+    argv = ["features", *map(str, args), "--block", "77", "-o", str(out)]
+    assert main(argv) == 0
+    assert_same_stack(demo_whole, out)
+    # --preview needs the whole stack: refused with --block, writing nothing.
+    bad = tmp_path / "bad.tif"
+    argv = ["features", *map(str, args), "--block", "77", "--preview", "p.png", "-o", str(bad)]
+    assert main(argv) == 2
+    assert "--preview" in capsys.readouterr().err
+    assert not bad.exists()
+
+
+def test_automatic_blocks_when_the_whole_grid_does_not_fit(demo, demo_whole, tmp_path, monkeypatch):
+    inputs, grid = demo
+    monkeypatch.setattr(stack_mod, "stack_fits_memory", lambda grid, image_bands=0: False)
+    monkeypatch.setattr(stack_mod, "DEFAULT_BLOCK", 150)
+    out = write_feature_stack(inputs, grid, tmp_path / "auto.tif")
+    assert out.blocks == 4
+    assert_same_stack(demo_whole, tmp_path / "auto.tif")
+
+
+def test_unsupported_inputs_fall_back_to_the_whole_grid(shared_data, tmp_path, caplog):
+    las = shared_data / "lidar" / "autzen" / "autzen-utm.las"
+    inputs = FeatureInputs(lidar=[las])
+    assert "--lidar" in (windowed_problem(inputs) or "")
+    grid = site_grid(inputs, 20.0)
+    with caplog.at_level(logging.WARNING, logger="trailblazer.stack"):
+        out = write_feature_stack(inputs, grid, tmp_path / "l.tif", block=8)
+    assert out.blocks == 0 and out.stack is not None
+    assert "on the whole grid" in caplog.text and "--lidar" in caplog.text
+
+
+def test_failure_leaves_previous_output(demo, tmp_path, monkeypatch):
+    inputs, grid = demo
+    path = tmp_path / "s.tif"
+    path.write_bytes(b"previous")
+    calls = {"n": 0}
+    real = stack_mod._stack_block
+
+    def failing(job: Any, window: Any) -> Any:
+        calls["n"] += 1
+        if calls["n"] == 3:
+            raise InputError("boom on block 3")
+        return real(job, window)
+
+    monkeypatch.setattr(stack_mod, "_stack_block", failing)
+    with pytest.raises(InputError, match="boom"):
+        write_feature_stack(inputs, grid, path, block=100, overwrite=True)
+    assert path.read_bytes() == b"previous"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["s.tif"]
+
+
+def test_imagery_bands_by_blocks(shared_data, tmp_path, caplog):
+    """NAIP (5 m, RGB + NIR) read natively onto 10 m blocks: the reflectance bands to
+    float32 rounding (GDAL's area weights differ in the last bit on a few cells), every
+    other band bitwise. Onto 25 m cells the image is read decimated, planned for the whole
+    grid: the stack is built on the whole grid, with a warning."""
+    naip = shared_data / "imagery" / "naip" / "naip_m_4709963_se_14_1_20180716.tif"
+    inputs = FeatureInputs(image=naip)
+    grid = site_grid(inputs, 10.0)
+    whole = build_feature_stack(inputs, grid)
+    path = tmp_path / "naip.tif"
+    out = write_feature_stack(inputs, grid, path, block=150)
+    assert out.blocks == 12
+    got = read_raster(path)
+    assert got.band_names == whole.band_names == (*FEATURE_BANDS, "red", "green", "blue", "nir")
+    assert got.tags == whole.tags
+    for b in whole.band_names:
+        a, c = whole.band(b), got.band(b)
+        assert np.array_equal(np.isnan(a), np.isnan(c))
+        if b in ("red", "green", "blue", "nir"):
+            assert np.nanmax(np.abs(a - c)) <= 1e-7  # 0-1 reflectance: 1e-7 is ~1 ulp
+        else:
+            assert np.array_equal(a, c, equal_nan=True)
+    coarse = site_grid(inputs, 25.0)
+    assert "read decimated" in (windowed_problem(inputs, coarse) or "")
+    with caplog.at_level(logging.WARNING, logger="trailblazer.stack"):
+        out = write_feature_stack(inputs, coarse, tmp_path / "coarse.tif", block=64)
+    assert out.blocks == 0 and "on the whole grid" in caplog.text
