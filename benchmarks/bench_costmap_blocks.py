@@ -27,7 +27,6 @@ import os
 import subprocess
 import sys
 import tempfile
-import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -36,6 +35,7 @@ import numpy as np
 import rasterio
 from rasterio.windows import Window as RioWindow
 
+from _memory import TreeSampler, vm_hwm_mib
 from trailblazer.cli.main import main as cli_main
 from trailblazer.site.defaults import demo_inputs
 
@@ -43,47 +43,6 @@ from trailblazer.site.defaults import demo_inputs
 CASES = ("whole", "windowed", "dask1", "dask2")
 #: Name of the base stack (the demo at 30 m) in ``--out``.
 BASE = "demo30.tif"
-
-
-def _vm_hwm_mib() -> float:
-    """This process's peak resident memory, MiB (``VmHWM``)."""
-    for line in Path("/proc/self/status").read_text().splitlines():
-        if line.startswith("VmHWM:"):
-            return int(line.split()[1]) / 1024
-    return float("nan")
-
-
-def _tree_rss_mib() -> float:
-    """Resident memory of this process and all its descendants now, MiB (from /proc)."""
-    children: dict[int, list[int]] = {}
-    rss: dict[int, int] = {}
-    for d in Path("/proc").iterdir():
-        if not d.name.isdigit():
-            continue
-        try:
-            fields = (d / "stat").read_text().rsplit(")", 1)[1].split()
-        except OSError:
-            continue
-        children.setdefault(int(fields[1]), []).append(int(d.name))
-        rss[int(d.name)] = int(fields[21]) * os.sysconf("SC_PAGE_SIZE")
-    total, todo = 0, [os.getpid()]
-    while todo:
-        pid = todo.pop()
-        total += rss.get(pid, 0)
-        todo += children.get(pid, [])
-    return total / 2**20
-
-
-class _TreeSampler(threading.Thread):
-    """Samples :func:`_tree_rss_mib` every ``every`` seconds; ``peak`` is the largest."""
-
-    def __init__(self, every: float = 0.25) -> None:
-        super().__init__(daemon=True)
-        self.every, self.peak, self.stop = every, 0.0, threading.Event()
-
-    def run(self) -> None:
-        while not self.stop.wait(self.every):
-            self.peak = max(self.peak, _tree_rss_mib())
 
 
 def _mirror(n: int, size: int) -> np.ndarray:
@@ -131,7 +90,7 @@ def run_case(case: str, stack: Path, out: Path, block: int) -> None:
     from trailblazer.models.predict import predict_costmap, predict_costmap_file
 
     torch.set_num_threads(1)
-    sampler = _TreeSampler()
+    sampler = TreeSampler()
     sampler.start()
     t0 = time.perf_counter()
     if case == "whole":
@@ -150,8 +109,8 @@ def run_case(case: str, stack: Path, out: Path, block: int) -> None:
         "cells": shape[0] * shape[1],
         "block": None if case == "whole" else block,
         "seconds": round(seconds, 1),
-        "peak_rss_mib": round(_vm_hwm_mib(), 0),
-        "peak_rss_with_workers_mib": round(max(sampler.peak, _vm_hwm_mib()), 0),
+        "peak_rss_mib": round(vm_hwm_mib(), 0),
+        "peak_rss_with_workers_mib": round(max(sampler.peak, vm_hwm_mib()), 0),
     }
     print(json.dumps(result), flush=True)
 

@@ -26,7 +26,6 @@ import os
 import subprocess
 import sys
 import tempfile
-import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -35,50 +34,10 @@ import numpy as np
 import rasterio
 from rasterio.windows import Window
 
+from _memory import TreeSampler, vm_hwm_mib
 from trailblazer.blocks import Engine
 from trailblazer.site.defaults import demo_inputs
 from trailblazer.stack import FeatureInputs, site_grid, write_feature_stack
-
-
-def _vm_hwm_mib() -> float:
-    """This process's peak resident memory, MiB (``VmHWM``)."""
-    for line in Path("/proc/self/status").read_text().splitlines():
-        if line.startswith("VmHWM:"):
-            return int(line.split()[1]) / 1024
-    return float("nan")
-
-
-def _tree_rss_mib() -> float:
-    """Resident memory of this process and all its descendants now, MiB (from /proc)."""
-    children: dict[int, list[int]] = {}
-    rss: dict[int, int] = {}
-    for d in Path("/proc").iterdir():
-        if not d.name.isdigit():
-            continue
-        try:
-            fields = (d / "stat").read_text().rsplit(")", 1)[1].split()
-        except OSError:
-            continue
-        children.setdefault(int(fields[1]), []).append(int(d.name))
-        rss[int(d.name)] = int(fields[21]) * os.sysconf("SC_PAGE_SIZE")
-    total, todo = 0, [os.getpid()]
-    while todo:
-        pid = todo.pop()
-        total += rss.get(pid, 0)
-        todo += children.get(pid, [])
-    return total / 2**20
-
-
-class _TreeSampler(threading.Thread):
-    """Samples :func:`_tree_rss_mib` every ``every`` seconds; ``peak`` is the largest."""
-
-    def __init__(self, every: float = 0.25) -> None:
-        super().__init__(daemon=True)
-        self.every, self.peak, self.stop = every, 0.0, threading.Event()
-
-    def run(self) -> None:
-        while not self.stop.wait(self.every):
-            self.peak = max(self.peak, _tree_rss_mib())
 
 
 def run_case(resolution: float, block: int | None, workers: int | None, out: Path) -> None:
@@ -87,7 +46,7 @@ def run_case(resolution: float, block: int | None, workers: int | None, out: Pat
     inputs = FeatureInputs(dem=[files["dem"]], osm=files["osm"])
     grid = site_grid(inputs, resolution, check_memory=False)
     engine = Engine(workers=workers) if workers else Engine()
-    sampler = _TreeSampler()
+    sampler = TreeSampler()
     sampler.start()
     t0 = time.perf_counter()
     written = write_feature_stack(inputs, grid, out, block=block, engine=engine, overwrite=True)
@@ -103,8 +62,8 @@ def run_case(resolution: float, block: int | None, workers: int | None, out: Pat
                 "workers": workers,
                 "blocks": written.blocks,
                 "seconds": round(seconds, 1),
-                "peak_rss_mib": round(_vm_hwm_mib(), 0),
-                "peak_rss_with_workers_mib": round(max(sampler.peak, _vm_hwm_mib()), 0),
+                "peak_rss_mib": round(vm_hwm_mib(), 0),
+                "peak_rss_with_workers_mib": round(max(sampler.peak, vm_hwm_mib()), 0),
                 "file_mib": round(out.stat().st_size / 2**20, 1),
             }
         ),

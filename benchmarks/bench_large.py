@@ -27,7 +27,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import resource
 import subprocess
 import sys
 import tempfile
@@ -41,6 +40,7 @@ from rasterio import shutil as rio_shutil
 from rasterio.windows import Window
 from scipy import ndimage
 
+from _memory import vm_hwm_mib
 from trailblazer.grid import GridSpec
 from trailblazer.warp import to_rasterio_crs
 
@@ -138,10 +138,7 @@ def child(args: argparse.Namespace) -> None:
 def peak_rss() -> int:
     """This process's peak resident memory, bytes (``VmHWM``: unlike ``getrusage``'s maxrss
     after a fork and exec, it does not include the parent's)."""
-    for line in Path("/proc/self/status").read_text().splitlines():
-        if line.startswith("VmHWM:"):
-            return int(line.split()[1]) * 1024
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+    return int(vm_hwm_mib() * 2**20)
 
 
 def run_child(costmap: Path, planner: str, legs: list[np.ndarray]) -> dict[str, Any]:
