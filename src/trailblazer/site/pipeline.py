@@ -36,12 +36,12 @@ from trailblazer import __version__
 from trailblazer.errors import ConfigError, InputFileError, OutputExistsError, TrailblazerError
 from trailblazer.io.atomic import StagedOutputs, remove_stale_temporaries
 from trailblazer.io.crs import crs_from_user
-from trailblazer.io.geotiff import read_raster, write_raster
+from trailblazer.io.geotiff import read_raster
 from trailblazer.io.observations import Observation, read_observations
 from trailblazer.io.route_geojson import parse_route, read_route_geojson
 from trailblazer.io.waypoints import read_waypoints
 from trailblazer.models.files import resolve_model
-from trailblazer.models.predict import predict_costmap
+from trailblazer.models.predict import predict_costmap_file
 from trailblazer.planning.observations import apply_observations
 from trailblazer.raster import Raster
 from trailblazer.site.config import (
@@ -53,7 +53,7 @@ from trailblazer.site.config import (
 from trailblazer.site.defaults import demo_config_raw
 from trailblazer.site.files import CONFIG_NAME, STATE_DIR, observations_path, site_config_path
 from trailblazer.site.state import file_digest, load_state, save_state, stage_key, write_text
-from trailblazer.stack import FeatureInputs, build_feature_stack, site_grid
+from trailblazer.stack import FeatureInputs, site_grid, write_feature_stack
 
 __all__ = [
     "STAGES",
@@ -168,17 +168,24 @@ def _stage_features(cfg: SiteConfig, folder: Path) -> dict[str, Path]:
         segmenter=cfg.segmenter,
         lidar_crs=crs_from_user(cfg.lidar_crs, what="lidar_crs") if cfg.lidar_crs else None,
     )
-    grid = site_grid(inputs, cfg.resolution, cfg.crs, cfg.bounds, cfg.bounds_crs)
-    stack = build_feature_stack(inputs, grid)
-    return {"features": write_raster(stack, folder / "features.tif", overwrite=True)}
+    # the whole grid when it fits in memory, else block by block (the same cells)
+    grid = site_grid(
+        inputs, cfg.resolution, cfg.crs, cfg.bounds, cfg.bounds_crs, check_memory=False
+    )
+    written = write_feature_stack(inputs, grid, folder / "features.tif", overwrite=True)
+    return {"features": written.path}
 
 
 def _stage_costmap(cfg: SiteConfig, folder: Path, features: Path) -> dict[str, Path]:
-    stack = read_raster(features)
-    costmap = predict_costmap(
-        stack, model=_model_name(cfg), unknown_cost=cfg.unknown_cost, source=features
+    # block by block (bounded memory); the costs of predict_costmap on the whole stack
+    out = predict_costmap_file(
+        features,
+        folder / "costmap.tif",
+        _model_name(cfg),
+        unknown_cost=cfg.unknown_cost,
+        overwrite=True,
     )
-    return {"costmap": write_raster(costmap, folder / "costmap.tif", overwrite=True)}
+    return {"costmap": out}
 
 
 def _costmap_settings(cfg: SiteConfig) -> dict[str, Any]:
