@@ -214,12 +214,18 @@ def _stage_route(cfg: SiteConfig, folder: Path, costmap_path: Path) -> dict[str,
     from trailblazer.export.route import write_route_geojson
     from trailblazer.planning.inflation import inflate
     from trailblazer.planning.route import plan_route
+    from trailblazer.planning.route_file import plan_route_file
 
-    costmap = observed_costmap(cfg, read_raster(costmap_path))
-    if cfg.inflation_m > 0:
-        costmap = inflate(costmap, cfg.inflation_m)
     xy, crs = _route_waypoints(cfg)
-    route = plan_route(costmap, xy, crs=crs, snap_radius_m=cfg.snap_m)
+    if cfg.inflation_m == 0 and not _observations(cfg):
+        # the model's costmap as it is: planned from the file (the exact planner when it fits
+        # in memory, with the costmap's only copy in its search array; else hierarchical)
+        route = plan_route_file(costmap_path, xy, crs=crs, snap_radius_m=cfg.snap_m).route
+    else:
+        costmap = observed_costmap(cfg, read_raster(costmap_path))
+        if cfg.inflation_m > 0:
+            costmap = inflate(costmap, cfg.inflation_m)
+        route = plan_route(costmap, xy, crs=crs, snap_radius_m=cfg.snap_m)
     return {"route": write_route_geojson(route, folder / "route.geojson", overwrite=True)}
 
 
