@@ -26,7 +26,7 @@ from rasterio.windows import Window as RioWindow
 from trailblazer.errors import InputError, InputFileError
 from trailblazer.grid import GridSpec, Window, parse_crs
 from trailblazer.io.geotiff import open_raster
-from trailblazer.planning.search import padded_buffer
+from trailblazer.planning.search import cost_band_of, padded_buffer
 from trailblazer.semantic import apply_unknown_policy, check_unknown_cost
 
 __all__ = ["CostmapFile"]
@@ -187,7 +187,8 @@ class CostmapFile:
         -------
         ndarray of float32, shape (sum(max(hi - lo + 1, 0)),)
         """
-        h, _ = self.shape
+        if len(lo) != self.shape[0] or len(hi) != self.shape[0]:
+            raise InputError(f"column spans for {len(lo)} rows; the costmap has {self.shape[0]}")
         widths = np.maximum(hi - lo + 1, 0)
         out = np.empty(int(widths.sum()), dtype=np.float32)
         starts = np.concatenate([[0], np.cumsum(widths)[:-1]])
@@ -202,7 +203,6 @@ class CostmapFile:
                 out[starts[r] : starts[r] + widths[r]] = part[
                     r - win.row_off, lo[r] - c0 : hi[r] - c0 + 1
                 ]
-        assert h == len(lo)
         return out
 
     # ------------------------------------------------------------------ rules
@@ -237,16 +237,14 @@ class CostmapFile:
 
 
 def _band_index(path: Path, names: list[str], band: str | None) -> int:
-    """1-based index of the cost band: ``band``, the only band, or the band ``cost``."""
-    if band is not None:
-        if band not in names:
-            raise InputFileError(path, f"no band {band!r}; bands are {names}")
-        return names.index(band) + 1
-    if len(names) == 1:
-        return 1
-    if "cost" in names:
-        return names.index("cost") + 1
-    raise InputFileError(path, f"{len(names)} bands {names} and none named 'cost': name the band")
+    """1-based index of the cost band (the rule of :func:`.search.cost_band`)."""
+    try:
+        name = cost_band_of(names, band)
+    except InputError as exc:
+        raise InputFileError(path, str(exc)) from None
+    if name not in names:
+        raise InputFileError(path, f"no band {name!r}; bands are {names}")
+    return names.index(name) + 1
 
 
 @numba.njit(cache=True, nogil=True)

@@ -60,9 +60,10 @@ from trailblazer.planning.route import (
 from trailblazer.planning.search import (
     GridPath,
     _nmoves,
-    doubled,
     grid_cell_size,
+    heuristic_weight,
     path_length,
+    resume,
     shortest_path,
     world_to_cells,
 )
@@ -252,8 +253,7 @@ def corridor_path(
     for what, cell, i in (("source", source, ends[0]), ("goal", goal, ends[1])):
         if i < 0 or not np.isfinite(costs[i]):
             raise InputError(f"{what} cell {cell} is outside the corridor or impassable")
-    lo, _ = K.finite_range(costs)
-    hscale = lo * (1.0 - 1e-12)
+    hscale = heuristic_weight(costs, "astar", dy, dx, nmoves)
     n = len(costs)
     dist = np.full(n, np.inf)
     par = np.full(n, K.NO_PARENT, dtype=np.uint8)
@@ -265,12 +265,11 @@ def corridor_path(
     hv = np.full(4096, s, dtype=np.int64)
     state = np.zeros(2, dtype=np.int64)
     args = (corridor.lo, corridor.hi, corridor.start, w, s, g, dy, dx, nmoves, hscale)
-    m = 1
-    while True:
-        status, m = K.corridor_search(costs, *args, dist, par, closed, hk, hv, m, state)
-        if status == K.DONE:
-            break
-        hk, hv = doubled(hk, hv)
+
+    def kernel(k: np.ndarray, v: np.ndarray, m: int) -> tuple[int, int]:
+        return K.corridor_search(costs, *args, dist, par, closed, k, v, m, state)
+
+    resume(kernel, hk, hv, 1)
     if not state[1]:
         raise NoPathError(f"no path from cell {source} to cell {goal} inside the corridor")
     cells = K.corridor_trace(par, corridor.lo, corridor.hi, corridor.start, w, g)[::-1].copy()

@@ -393,14 +393,13 @@ def _snap_waypoints(
                 f"{where} is on an impassable cell (use --snap RADIUS_M to move it "
                 "to the nearest passable cell)"
             )
-        to = snap_cell(costs, (int(r) - r0, int(c) - c0), snap_radius_m, (dy, dx))
-        if to is not None:
-            to = (to[0] + r0, to[1] + c0)
-        if to is None:
+        local = snap_cell(costs, (int(r) - r0, int(c) - c0), snap_radius_m, (dy, dx))
+        if local is None:
             raise InputError(
                 f"{where} is on an impassable cell and no passable cell lies "
                 f"within {snap_radius_m:g} m"
             )
+        to = (local[0] + r0, local[1] + c0)
         dist = float(np.hypot((to[0] - r) * dy, (to[1] - c) * dx))
         log.warning(
             "%s snapped to passable cell (row %d, col %d), %.2f m away", where, to[0], to[1], dist

@@ -33,7 +33,7 @@ from __future__ import annotations
 
 import logging
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any, NamedTuple
 
@@ -57,6 +57,7 @@ __all__ = [
     "path_cost",
     "validate_costs",
     "cost_band",
+    "cost_band_of",
     "costmap_array",
     "grid_cell_size",
     "world_to_cells",
@@ -763,13 +764,26 @@ def cost_band(costmap: Raster, band: str | None = None) -> str:
     InputError
         If the raster has several bands, none named ``cost``, and ``band`` is None.
     """
+    return cost_band_of(costmap.band_names, band)
+
+
+def cost_band_of(names: Sequence[str], band: str | None = None) -> str:
+    """:func:`cost_band` from a costmap's band names (a file's, before reading its cells).
+
+    Raises
+    ------
+    InputError
+        If there are several bands, none named ``cost``, and ``band`` is None.
+    """
     if band is not None:
         return band
-    if costmap.count == 1:
-        return costmap.band_names[0]
-    if "cost" in costmap.band_names:
+    if len(names) == 1:
+        return names[0]
+    if "cost" in names:
         return "cost"
-    raise InputError(f"costmap has {costmap.count} bands {costmap.band_names}: name the cost band")
+    raise InputError(
+        f"costmap has {len(names)} bands {list(names)} and none named 'cost': name the cost band"
+    )
 
 
 def costmap_array(costmap: Raster, band: str | None = None) -> np.ndarray:
