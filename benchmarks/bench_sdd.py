@@ -27,7 +27,7 @@ def main() -> None:
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="one fold (quad), 2 epochs")
-    ap.add_argument("--epochs", type=int, default=15, help="epochs of ours")
+    ap.add_argument("--epochs", type=int, default=30, help="epochs of ours")
     ap.add_argument("--neural-astar-epochs", type=int, default=20, help="published: 20")
     ap.add_argument("-o", "--output", type=Path, default=None)
     args = ap.parse_args()

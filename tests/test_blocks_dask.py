@@ -234,3 +234,33 @@ def test_no_dask_and_no_torch_at_import() -> None:
         "assert not heavy, heavy"
     )
     subprocess.run([sys.executable, "-c", code], check=True, capture_output=True)
+
+
+@pytest.mark.slow
+def test_run_on_two_workers_gives_the_serial_site(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """``trailblazer run --workers 2``: the costmap and route of the serial run, and the
+    engine is not part of any stage's key (a serial rerun skips every stage)."""
+    import json
+
+    serial, dasked = tmp_path / "serial", tmp_path / "dask"
+    for folder in (serial, dasked):
+        assert main(["site", "init", str(folder)]) == 0
+    assert main(["run", str(serial)]) == 0
+    assert main(["run", str(dasked), "--workers", "2"]) == 0
+    a, b = (read_raster(f / "out" / "costmap.tif").band("cost") for f in (serial, dasked))
+    assert np.array_equal(np.isinf(a), np.isinf(b))
+    # torch sums in another order on more threads: equal to float32 rounding
+    np.testing.assert_allclose(b[np.isfinite(b)], a[np.isfinite(a)], rtol=1e-5)
+    ra, rb = (json.loads((f / "out" / "route.geojson").read_text()) for f in (serial, dasked))
+    assert rb["features"][0]["geometry"] == ra["features"][0]["geometry"]
+    capsys.readouterr()
+    assert main(["run", str(dasked), "--json"]) == 0  # serial now: nothing to run again
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["ran"] == [] and set(summary["skipped"]) == {
+        "features",
+        "costmap",
+        "route",
+        "exports",
+    }

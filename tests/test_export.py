@@ -613,3 +613,53 @@ def test_export_all_file_size_limit(tmp_path, rng, route):
         resource.setrlimit(resource.RLIMIT_FSIZE, (soft, hard))
     assert "route.gpkg" in str(exc.value) and "Write failed" not in str(exc.value)
     assert _files(out) == before
+
+
+def test_occupancy_json_is_the_message_written_in_chunks(tmp_path, costmap, monkeypatch):
+    """The file streams ``data`` chunk by chunk; its text is the one-shot JSON's."""
+    import trailblazer.export.nav2 as nav2
+
+    msg = nav2.occupancy_message(occupancy_from_costmap(costmap))
+    data = msg.pop("data")
+    head = json.dumps(msg, indent=1, allow_nan=False)
+    want = head[:-2] + ',\n "data": ' + json.dumps(data, separators=(",", ":")) + "\n}\n"
+    for chunk in (7, 1 << 20):
+        monkeypatch.setattr(nav2, "_JSON_CHUNK", chunk)
+        path = write_occupancy_json(costmap, tmp_path / f"grid{chunk}.json")
+        assert path.read_text(encoding="utf-8") == want
+        assert json.loads(want)["data"] == data
+
+
+def test_route_picture_of_a_large_costmap_is_drawn_on_a_coarser_grid(monkeypatch, costmap):
+    """Above MAX_PICTURE_CELLS the picture samples the costmap (and the heights, given as
+    an array on its grid) onto a coarser grid: the same figure extent, fewer pixels."""
+    import trailblazer.viz.route as vr
+
+    height = np.linspace(0, 50, costmap.grid.shape[1])[None, :].repeat(costmap.grid.shape[0], 0)
+    full = vr.route_figure(costmap, height=height)
+    monkeypatch.setattr(vr, "MAX_PICTURE_CELLS", 64)
+    small = vr.route_figure(costmap, height=height)
+    imgs_full, imgs_small = (f.axes[0].get_images() for f in (full, small))
+    assert len(imgs_full) == len(imgs_small) == 2  # hillshade and costmap
+    assert imgs_full[1].get_array().shape[:2] == costmap.grid.shape
+    assert imgs_small[1].get_array().shape[0] * imgs_small[1].get_array().shape[1] <= 64
+    assert imgs_small[1].get_extent() == imgs_full[1].get_extent()
+
+
+@pytest.mark.parametrize("lethal", [None, 6.0])
+def test_occupancy_strip_by_strip_is_the_whole_grid_mapping(monkeypatch, costmap, lethal):
+    import trailblazer.export.nav2 as nav2
+
+    whole = occupancy_from_costmap(costmap, lethal_cost=lethal)
+    monkeypatch.setattr(nav2, "_STRIP_CELLS", 7)  # strips of one row, several per cell band
+    strips = occupancy_from_costmap(costmap, lethal_cost=lethal)
+    assert strips.cost_range == whole.cost_range
+    np.testing.assert_array_equal(strips.values, whole.values)
+    # the reference rule, on the whole float64 grid at once
+    c = costmap.band("cost").astype(np.float64)
+    ok = np.isfinite(c) & (c < (np.inf if lethal is None else lethal))
+    lo, hi = c[ok].min(), c[ok].max()
+    want = np.clip(np.rint(99 * np.where(ok, (c - lo) / (hi - lo), 0)), 0, 99).astype(np.int8)
+    want[~ok] = 100
+    want[np.isnan(c)] = -1
+    np.testing.assert_array_equal(whole.values, want)

@@ -178,3 +178,17 @@ def test_site_overlays_with_imagery(site):
     assert [o.visible for o in ovs] == [True, False, False, True]
     with pytest.raises(InputError, match="3 bands"):
         site_overlays(cost, image=rgb.select(["red"]))
+
+
+def test_large_layers_are_sampled_before_colouring(site):
+    """A grid of more than (2 max_pixels)² cells is sampled onto a coarser one first: the
+    same layers, bounds and legend, and pictures no larger than the cap."""
+    cost, stack, _ = site
+    full = site_overlays(cost, stack=stack, max_pixels=512)
+    small = site_overlays(cost, stack=stack, max_pixels=8)  # 16² cells at most before warping
+    assert [o.name for o in small] == [o.name for o in full]
+    for a, b in zip(full, small, strict=True):
+        assert a.bounds == pytest.approx(b.bounds, abs=0.01)  # the same area (degrees)
+        assert (a.legend is None) == (b.legend is None)
+        w, h = Image.open(io.BytesIO(b.png)).size
+        assert max(w, h) <= 8

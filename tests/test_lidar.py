@@ -456,3 +456,13 @@ def test_damaged_header_numbers(tmp_path, at, value):
     bad.write_bytes(bytes(buf))
     with pytest.raises(InputFileError, match=r"damaged\.las.*header is damaged"):
         lidar_info(bad)
+
+
+def test_laz_is_decoded_by_lazrs_parallel_reader_first() -> None:
+    import laspy
+
+    from trailblazer.io.lidar import _laz_backends
+
+    backends = _laz_backends()
+    assert backends and backends[0] is laspy.LazBackend.LazrsParallel  # lazrs is a dependency
+    assert all(b.is_available() for b in backends)

@@ -122,3 +122,91 @@ def test_corridor_tolerance_forgives_wobbles_within_it() -> None:
     assert c.grad is not None and float(c.grad[0, 0, 4, 1]) < 0  # (4, 1) is off the corridor
     with pytest.raises(ValueError, match="tolerance_cells"):
         path_cost_margin_loss(cost, free, [seg], 0.0, tolerance_cells=-1)
+
+
+# ------------------------------------------------------------ the visitation term
+def test_visitation_loss_is_zero_on_its_target_and_pulls_towards_it() -> None:
+    from trailblazer.training.losses import visitation_cost_loss
+
+    vis = torch.tensor([[[[1.0, 0.5, 0.0]]]])
+    target = 1.0 + 3.0 * (1.0 - vis)  # 1, 2.5, 4
+    assert float(visitation_cost_loss(target, vis, 3.0)) == pytest.approx(0.0, abs=1e-12)
+    cost = torch.tensor([[[[2.0, 2.5, 2.0]]]], requires_grad=True)
+    loss = visitation_cost_loss(cost, vis, 3.0)
+    assert float(loss) == pytest.approx((np.log(2.0) ** 2 + np.log(0.5) ** 2) / 3)
+    loss.backward()  # type: ignore[no-untyped-call]
+    g = cost.grad
+    assert g is not None
+    # too costly where everybody walks, too cheap where nobody does, right in between
+    assert g[0, 0, 0, 0] > 0 and g[0, 0, 0, 2] < 0 and float(g[0, 0, 0, 1]) == 0.0
+
+
+def test_dataset_carries_the_visitation_through_crops_and_symmetries() -> None:
+    from trailblazer.training.dataset import PathDataset
+
+    rng = np.random.default_rng(0)
+    images = rng.random((2, 3, 24, 24)).astype(np.float32)
+    paths = [np.array([[2, 2], [3, 3], [4, 4]]), np.array([[20, 5], [20, 6], [21, 7]])]
+    # the visitation is the inputs' first channel: it must come out transformed alike
+    ds = PathDataset(
+        images,
+        np.ones((2, 24, 24), bool),
+        paths,
+        np.arange(2),
+        cell_size_m=1.0,
+        visitation=images[:, 0].copy(),
+    )
+    for crop in (0, 16):
+        b = ds.batch([0, 1], crop=crop, epoch=3, seed=1, augment=True)
+        assert b.visitation is not None and b.inputs.shape[1] == 3
+        assert torch.equal(b.visitation[:, 0], b.inputs[:, 0])
+        assert ds.subset([1]).visitation is ds.visitation
+    plain = PathDataset(images, np.ones((2, 24, 24), bool), paths, np.arange(2), cell_size_m=1.0)
+    assert plain.batch([0], crop=0, epoch=0, seed=0).visitation is None
+    with pytest.raises(Exception, match="visitation shape"):
+        PathDataset(
+            images,
+            np.ones((2, 24, 24), bool),
+            paths,
+            np.arange(2),
+            cell_size_m=1.0,
+            visitation=np.zeros((2, 23, 24), np.float32),
+        )
+
+
+def test_trainer_visitation_term_moves_costs_towards_the_density() -> None:
+    from trailblazer.models.costmap_net import CostmapNetConfig
+    from trailblazer.training.dataset import PathDataset
+    from trailblazer.training.trainer import TrainConfig, Trainer
+
+    rng = np.random.default_rng(1)
+    n, s = 6, 12
+    x = rng.random((n, 3, s, s)).astype(np.float32) * 0.2
+    vis = np.zeros((n, s, s), np.float32)
+    vis[:, :, 4:8] = 1.0  # people walk down a stripe, bright in channel 1
+    x[:, 1] += vis
+    paths = [np.array([[1, 1], [2, 2], [3, 3]])] * n
+    ds = PathDataset(
+        x, np.ones((n, s, s), bool), paths, np.arange(n), cell_size_m=1.0, visitation=vis
+    )
+    cfg = dict(
+        epochs=15,
+        batch_size=2,
+        lr=1e-3,
+        crop=0,
+        seed=0,
+        schedule="constant",
+        net=CostmapNetConfig(in_channels=3).to_dict(),
+    )
+
+    def gap(weight: float) -> float:
+        t = Trainer(TrainConfig(**cfg, visitation_weight=weight), channels=3)
+        t.fit(ds, ds)
+        with torch.no_grad():
+            c = t.model.eval()(torch.from_numpy(x))[:, 0].numpy()
+        return float(np.log(c[vis == 0]).mean() - np.log(c[vis == 1]).mean())
+
+    # with the term, unvisited cells end about 4 times costlier (log 4 = 1.39); without, not
+    assert gap(10.0) > 1.0 and abs(gap(0.0)) < 0.5
+    with pytest.raises(Exception, match="visitation_contrast"):
+        TrainConfig(visitation_contrast=0.0)

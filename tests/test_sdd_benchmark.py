@@ -302,3 +302,83 @@ def test_eval_sdd_bad_folder_is_a_clear_error(
 
     assert main(["eval", "--model", "sim", "--sdd", str(tmp_path), "-o", "r.json"]) == 2
     assert "Traceback" not in capsys.readouterr().err
+
+
+# ------------------------------------------------------------ visitation targets
+def test_track_points_steps_are_at_most_one_pixel() -> None:
+    from trailblazer.evaluation.sdd_crops import track_points
+
+    v = _video(
+        [_track([(0.0, 0.0), (10.0, 4.0), (10.0, 4.0), (3.0, 30.0)], 7), _track([(5.0, 5.0)], 9)]
+    )
+    pts, ids = track_points(v)
+    mine = pts[ids == 7]
+    assert mine[0].tolist() == [0.0, 0.0] and mine[-1].tolist() == [3.0, 30.0]
+    assert np.abs(np.diff(mine, axis=0)).max() <= 1.0 + 1e-12
+    assert pts[ids == 9].tolist() == [[5.0, 5.0]]
+
+
+def test_visitation_image_counts_each_track_once_per_cell() -> None:
+    from scipy import ndimage
+
+    from trailblazer.evaluation.sdd_crops import (
+        VISITATION_QUANTILE,
+        VISITATION_SIGMA_CELLS,
+        visitation_image,
+    )
+
+    rng = np.random.default_rng(3)
+    pts = np.vstack([rng.uniform(-20, 120, (300, 2)), np.full((50, 2), 40.0)])
+    ids = np.r_[rng.integers(0, 5, 300), np.zeros(50, np.int64)]  # track 0 lingers at (40, 40)
+    corner, side, size = np.array([0.0, 10.0]), 100.0, 16
+    counts = np.zeros((size, size))  # the oracle: a set of cells per track, counted by hand
+    for t in np.unique(ids):
+        cells = {
+            (
+                int(np.floor((y - corner[1]) / side * size)),
+                int(np.floor((x - corner[0]) / side * size)),
+            )
+            for x, y in pts[ids == t]
+        }
+        for r, c in cells:
+            if 0 <= r < size and 0 <= c < size:
+                counts[r, c] += 1
+    dens = ndimage.gaussian_filter(counts, VISITATION_SIGMA_CELLS)
+    want = np.clip(dens / np.quantile(dens, VISITATION_QUANTILE), 0, 1)
+    got = visitation_image(pts, ids, corner, side, size)
+    assert got.dtype == np.float32 and got.shape == (size, size)
+    np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-7)
+    empty = visitation_image(pts[:0], ids[:0], corner, side, size)
+    assert not empty.any()
+
+
+def test_crops_carry_the_visitation_of_every_track_of_the_video() -> None:
+    # track 1 runs along row y = 300; track 2 crosses its crop down the column x = 400
+    v = _video([_track(_line(300, 300, 500, 300), 1), _track(_line(400, 200, 400, 400), 2)])
+    crops = video_crops(v, CropSpec(), _rng())
+    vis = crops.visitation[0]  # crop of track 1: corner (250, 150), side 300 -> col 32
+    assert crops.corner[0].tolist() == [250.0, 150.0] and crops.side[0] == 300.0
+    assert vis.shape == (64, 64) and vis.max() == 1.0
+    assert vis[20, 32] > 0.5 and vis[32, 20] > 0.5 and vis[5, 5] < 1e-3
+    assert SDDCrops.concatenate([crops.subset([1])]).visitation.shape == (1, 64, 64)
+
+
+def test_benchmark_reruns_only_the_method_whose_settings_changed(tmp_path: Path) -> None:
+    from trailblazer.training.sdd import SDDBenchConfig, run_sdd_benchmark
+
+    root = _write_dataset(tmp_path / "sdd")
+    out = tmp_path / "res.json"
+    base = dict(epochs=1, n_boot=100, val_fraction=0.25, methods=("straight_line", "ours"))
+    run_sdd_benchmark(root, SDDBenchConfig(**base), out)  # type: ignore[arg-type]
+    seen: list[str] = []
+    again = SDDBenchConfig(**base, visitation_weight=5.0)  # type: ignore[arg-type]
+    res = run_sdd_benchmark(root, again, out, progress=seen.append)
+    assert any("ours" in m for m in seen) and not any("straight_line" in m for m in seen)
+    assert res["method_config"]["ours"]["visitation_weight"] == 5.0
+    # a results file of the older flat layout resumes its methods whose settings still hold
+    doc = json.loads(out.read_text())
+    doc["config"] = {**doc["config"], **doc.pop("method_config")["ours"]}
+    out.write_text(json.dumps(doc))
+    seen.clear()
+    run_sdd_benchmark(root, again, out, progress=seen.append)
+    assert seen == []

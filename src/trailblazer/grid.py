@@ -574,6 +574,20 @@ class GridSpec:
         t = self.transform @ Affine.scale(self.shape[1] / cols, self.shape[0] / rows)
         return GridSpec(self.crs, t, (rows, cols))
 
+    def at_most(self, max_cells: int) -> GridSpec:
+        """This grid, or a coarser one over the same area with at most ``max_cells`` cells
+        (pictures of large grids are drawn on it).
+
+        >>> g = GridSpec("EPSG:32632", Affine(1, 0, 0, 0, -1, 6000), (6000, 4000))
+        >>> g.at_most(1000).shape, g.at_most(10**8) == g
+        ((38, 25), True)
+        """
+        rows, cols = self.shape
+        if rows * cols <= max_cells:
+            return self
+        k = math.sqrt(rows * cols / max_cells)
+        return self.resampled((max(1, int(rows // k)), max(1, int(cols // k))))
+
     def overlaps(self, bounds: Bounds, bounds_crs: Any = None) -> bool:
         """Whether ``bounds`` (in ``bounds_crs``, default the grid's CRS) overlap the grid."""
         if bounds_crs is not None and parse_crs(bounds_crs) != self.crs:

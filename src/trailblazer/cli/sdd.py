@@ -28,6 +28,23 @@ Labels = Annotated[
     str,
     typer.Option("--labels", help="Agent labels whose tracks are used, comma list ('all')."),
 ]
+VisitationWeight = Annotated[
+    float,
+    typer.Option(
+        "--visitation-weight",
+        min=0.0,
+        help="Weight of the visitation term of ours: costs regressed onto the density of all "
+        "the training tracks that cross a crop (0: off).",
+    ),
+]
+VisitationContrast = Annotated[
+    float,
+    typer.Option(
+        "--visitation-contrast",
+        min=0.0,
+        help="Cost of a cell no track crosses over one every track crosses, minus 1.",
+    ),
+]
 
 
 def _labels(spec: str) -> tuple[str, ...] | None:
@@ -48,7 +65,7 @@ def sdd_command(
     output: Annotated[
         Path, typer.Option("-o", "--output", help="Results JSON (resumed if present).")
     ],
-    epochs: Epochs = 15,
+    epochs: Epochs = 30,
     neural_astar_epochs: Annotated[
         int, typer.Option("--neural-astar-epochs", min=1, help="Neural A* epochs (published 20).")
     ] = 20,
@@ -64,6 +81,8 @@ def sdd_command(
         ),
     ] = "all",
     labels: Labels = "all",
+    visitation_weight: VisitationWeight = 300.0,
+    visitation_contrast: VisitationContrast = 3.0,
     seed: Seed = 100,
     n_bootstrap: Annotated[
         int, typer.Option("--bootstrap", min=100, help="Bootstrap resamples.")
@@ -88,6 +107,8 @@ def sdd_command(
         methods=METHODS if methods == "all" else tuple(m.strip() for m in methods.split(",")),
         scenes=None if scenes == "all" else tuple(s.strip() for s in scenes.split(",")),
         labels=_labels(labels),
+        visitation_weight=visitation_weight,
+        visitation_contrast=visitation_contrast,
     )
     res = run_sdd_benchmark(
         data, cfg, output, overwrite=overwrite, progress=lambda m: typer.echo(m, err=True)
@@ -99,8 +120,10 @@ def sdd_command(
 def train_sdd(
     data: SddData,
     output: ModelOutput,
-    epochs: Epochs = 15,
+    epochs: Epochs = 30,
     labels: Labels = "all",
+    visitation_weight: VisitationWeight = 300.0,
+    visitation_contrast: VisitationContrast = 3.0,
     seed: Seed = 100,
     threads: Threads = 0,
     overwrite: Overwrite = False,
@@ -111,7 +134,13 @@ def train_sdd(
 
     check_output(output, overwrite=overwrite)
     _set_threads(threads)
-    cfg = SDDBenchConfig(epochs=epochs, seed=seed, labels=_labels(labels))
+    cfg = SDDBenchConfig(
+        epochs=epochs,
+        seed=seed,
+        labels=_labels(labels),
+        visitation_weight=visitation_weight,
+        visitation_contrast=visitation_contrast,
+    )
     meta = train_sdd_model(
         data,
         output,

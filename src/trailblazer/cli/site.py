@@ -8,6 +8,7 @@ from pathlib import Path
 import typer
 
 from trailblazer.cli.app import app
+from trailblazer.cli.features import SchedulerOpt, WorkersOpt
 
 site_app = typer.Typer(
     help="Site projects: a folder with a site.toml naming inputs and outputs.", no_args_is_help=True
@@ -35,14 +36,25 @@ def run_cmd(
     site: Path = typer.Argument(..., help="Site folder (with site.toml) or a site config file."),
     force: bool = typer.Option(False, "--force", help="Run every stage even if unchanged."),
     json_out: bool = typer.Option(False, "--json", help="Print the summary as JSON."),
+    workers: WorkersOpt = None,
+    scheduler: SchedulerOpt = None,
+    connect_timeout: float = typer.Option(
+        10.0, "--connect-timeout", min=0.1, help="Seconds to wait for --scheduler to answer."
+    ),
 ) -> None:
-    """Run a site: features → costmap → route → exports, skipping unchanged stages."""
+    """Run a site: features → costmap → route → exports, skipping unchanged stages.
+
+    --workers / --scheduler run the blocks of the features and costmap stages on Dask (the
+    files of a serial run, costs to float rounding; changing them reruns nothing).
+    """
+    from trailblazer.blocks import Engine
     from trailblazer.site.pipeline import run_site
 
     def on_stage(stage: str, what: str) -> None:
         typer.echo(f"{stage:>9}: {'running' if what == 'run' else 'unchanged, skipped'}", err=True)
 
-    result = run_site(site, force=force, on_stage=on_stage)
+    engine = Engine(workers=workers, scheduler=scheduler, connect_timeout_s=connect_timeout)
+    result = run_site(site, force=force, on_stage=on_stage, engine=engine)
     if json_out:
         typer.echo(json.dumps(result.summary, indent=2, default=str))
         return

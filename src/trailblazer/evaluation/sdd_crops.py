@@ -33,6 +33,9 @@ Differences from the published generator, all deliberate:
   which the exact planner's metrics and the path-cost loss need. The published metric uses
   the trajectory image, and so does :mod:`trailblazer.evaluation.sdd`.
 * Each instance records its ground resolution, ``m_per_cell = side × m_per_px / size``.
+* Each instance also carries ``visitation``: where *every* track of its video passes in the
+  crop (:func:`visitation_image`), a training target of the learned costmap
+  (:func:`~trailblazer.training.losses.visitation_cost_loss`). No metric reads it.
 
 Examples
 --------
@@ -59,6 +62,8 @@ __all__ = [
     "sdd_crops",
     "crop_box",
     "trajectory_image",
+    "track_points",
+    "visitation_image",
     "fold_scenes",
 ]
 
@@ -123,6 +128,12 @@ class SDDCrops:
         Ground size of a crop cell in metres.
     scene, video, label : ndarray of str (N,)
     track_id, segment : ndarray int64 (N,)
+    visitation : ndarray float32 (N, S, S)
+        Density in [0, 1] of all the tracks of the crop's video (:func:`visitation_image`).
+    corner : ndarray float64 (N, 2)
+        Top-left corner (x, y) of each crop in its video's image pixels (:func:`crop_box`).
+    side : ndarray float64 (N,)
+        Side of each crop in image pixels.
     """
 
     images: np.ndarray
@@ -138,6 +149,9 @@ class SDDCrops:
     label: np.ndarray
     track_id: np.ndarray
     segment: np.ndarray
+    visitation: np.ndarray
+    corner: np.ndarray
+    side: np.ndarray
 
     def __len__(self) -> int:
         return len(self.starts)
@@ -167,6 +181,9 @@ class SDDCrops:
             label=self.label[idx],
             track_id=self.track_id[idx],
             segment=self.segment[idx],
+            visitation=self.visitation[idx],
+            corner=self.corner[idx],
+            side=self.side[idx],
         )
 
     @classmethod
@@ -189,6 +206,9 @@ class SDDCrops:
             label=np.concatenate([p.label for p in ps]),
             track_id=np.concatenate([p.track_id for p in ps]),
             segment=np.concatenate([p.segment for p in ps]),
+            visitation=np.concatenate([p.visitation for p in ps]),
+            corner=np.concatenate([p.corner for p in ps]),
+            side=np.concatenate([p.side for p in ps]),
         )
 
 
@@ -208,6 +228,9 @@ def _empty(size: int) -> SDDCrops:
         label=np.zeros(0, dtype=str),
         track_id=np.zeros(0, np.int64),
         segment=np.zeros(0, np.int64),
+        visitation=np.zeros((0, size, size), np.float32),
+        corner=np.zeros((0, 2)),
+        side=np.zeros(0),
     )
 
 
@@ -279,6 +302,65 @@ def _connected_path(traj_cells: np.ndarray, size: int) -> np.ndarray:
     return single
 
 
+def track_points(video: SDDVideo) -> tuple[np.ndarray, np.ndarray]:
+    """Every track's box centres densified to steps of at most one pixel, and their track ids.
+
+    Returns
+    -------
+    (ndarray float64 (P, 2), ndarray int64 (P,))
+        Points (x, y) in image pixels, and the id of the track each belongs to.
+    """
+    pts, ids = [np.zeros((0, 2))], [np.zeros(0, np.int64)]
+    for t in video.tracks:
+        xy = np.asarray(t.xy_px, np.float64)
+        seg = np.diff(xy, axis=0)
+        n = np.maximum(1, np.ceil(np.abs(seg).max(axis=1, initial=0.0))).astype(np.int64)
+        rep = np.repeat(np.arange(len(seg)), n)
+        frac = (np.arange(int(n.sum())) - np.repeat(np.cumsum(n) - n, n) + 1) / np.repeat(n, n)
+        dense = np.vstack([xy[:1], xy[rep] + seg[rep] * frac[:, None]])
+        pts.append(dense)
+        ids.append(np.full(len(dense), t.track_id, np.int64))
+    return np.vstack(pts), np.concatenate(ids)
+
+
+#: Gaussian blur of the visitation counts, in crop cells.
+VISITATION_SIGMA_CELLS = 1.0
+#: Quantile of a crop's blurred counts that maps to density 1.
+VISITATION_QUANTILE = 0.99
+
+
+def visitation_image(
+    points: np.ndarray, ids: np.ndarray, corner: np.ndarray, side: float, size: int
+) -> np.ndarray:
+    """Density (S, S) in [0, 1] of the tracks ``points`` in the crop ``corner``, ``side``.
+
+    Each cell counts the tracks that cross it (a track once, however long it stays), the
+    counts are blurred by a Gaussian of :data:`VISITATION_SIGMA_CELLS` and divided by their
+    :data:`VISITATION_QUANTILE` quantile, then clipped to 1: the crop's busiest cells are 1
+    whatever the traffic of the video, so crops of quiet and busy videos weigh alike.
+
+    Examples
+    --------
+    >>> pts = np.array([[5.0, 5.0], [6.0, 5.0], [5.0, 5.0]])
+    >>> v = visitation_image(pts, np.array([1, 1, 2]), np.zeros(2), 8.0, 8)
+    >>> float(v.max()), bool(v[5, 5] >= v[5, 6] > v[0, 0])
+    (1.0, True)
+    """
+    from scipy import ndimage
+
+    cell = np.floor((points - corner) / side * size).astype(np.int64)
+    inside = ((cell >= 0) & (cell < size)).all(axis=1)
+    flat = cell[inside, 1] * size + cell[inside, 0]
+    pairs = np.unique(np.stack([ids[inside], flat], axis=1), axis=0)
+    counts = np.bincount(pairs[:, 1], minlength=size * size).reshape(size, size)
+    dens = ndimage.gaussian_filter(counts.astype(np.float64), VISITATION_SIGMA_CELLS)
+    top = float(np.quantile(dens, VISITATION_QUANTILE))
+    if top <= 0:
+        return np.zeros((size, size), np.float32)
+    out: np.ndarray = np.clip(dens / top, 0.0, 1.0).astype(np.float32)
+    return out
+
+
 def _window(traj: np.ndarray, max_steps: int, rng: np.random.RandomState) -> np.ndarray:
     if len(traj) > max_steps:
         start = int(rng.randint(0, len(traj) - max_steps))  # as numpy.random.randint
@@ -304,7 +386,12 @@ def _crop_image(image: Any, corner: np.ndarray, side: float, size: int) -> np.nd
 
 
 def _instance(
-    image: Any, run: np.ndarray, spec: CropSpec, m_per_px: float, ratio: float
+    image: Any,
+    run: np.ndarray,
+    spec: CropSpec,
+    m_per_px: float,
+    ratio: float,
+    tracks: tuple[np.ndarray, np.ndarray],
 ) -> dict[str, Any]:
     size = spec.size
     corner, side = crop_box(run, image.size, spec.margin_px)
@@ -319,6 +406,9 @@ def _instance(
         "traj": cells,
         "ratio": ratio,
         "m_per_cell": side * m_per_px / size,
+        "visitation": visitation_image(*tracks, corner, side, size),
+        "corner": corner,
+        "side": side,
     }
 
 
@@ -328,13 +418,14 @@ def video_crops(video: SDDVideo, spec: CropSpec, rng: np.random.RandomState) -> 
 
     image = Image.fromarray(np.asarray(video.image, dtype=np.uint8), mode="RGB")
     kept: list[tuple[SDDTrack, dict[str, Any]]] = []
+    points = track_points(video)
     for track in video.tracks:
         run = _window(np.asarray(track.xy_px, np.float64), spec.max_steps, rng)
         if len(run) < 2:
             continue
         ok, ratio = _keep(run, spec)
         if ok:
-            kept.append((track, _instance(image, run, spec, video.m_per_px, ratio)))
+            kept.append((track, _instance(image, run, spec, video.m_per_px, ratio, points)))
     if not kept:
         return _empty(spec.size)
     n = len(kept)
@@ -353,6 +444,9 @@ def video_crops(video: SDDVideo, spec: CropSpec, rng: np.random.RandomState) -> 
         label=np.array([t.label for t, _ in kept]),
         track_id=np.array([t.track_id for t, _ in kept], np.int64),
         segment=np.array([t.segment for t, _ in kept], np.int64),
+        visitation=np.stack([i["visitation"] for i in inst]),
+        corner=np.stack([i["corner"] for i in inst]).astype(np.float64),
+        side=np.array([i["side"] for i in inst], np.float64),
     )
 
 

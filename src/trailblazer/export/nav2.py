@@ -83,6 +83,7 @@ import contextlib
 import json
 import math
 import os
+from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
@@ -245,31 +246,68 @@ def occupancy_from_costmap(
         For a rotated/geographic/non-square grid, or ``hi < lo``.
     """
     _check_grid(costmap.grid)
-    cost = np.asarray(costmap.band(band), dtype=np.float64)
-    finite = np.isfinite(cost)
-    if lethal_cost is not None:
-        finite_ok = finite & (cost < lethal_cost)
-    else:
-        finite_ok = finite
+    cost = costmap.band(band)
+    # Strip by strip (a few million cells each, in float64): a 10^8-cell costmap needs
+    # tens of megabytes of temporaries, not gigabytes; the values are the whole-grid ones.
+    strips = _row_strips(cost.shape)
     if cost_range is None:
-        if finite_ok.any():
-            lo, hi = float(cost[finite_ok].min()), float(cost[finite_ok].max())
-        else:
-            lo, hi = 0.0, 1.0
+        lo, hi = _finite_range((cost[rows] for rows in strips), lethal_cost)
     else:
         lo, hi = (float(v) for v in cost_range)
         if not (math.isfinite(lo) and math.isfinite(hi) and hi >= lo):
             raise InputError(f"cost range must be finite with hi >= lo, got {cost_range}")
-    span = hi - lo
-    scaled = np.zeros(cost.shape, dtype=np.float64)
-    if span > 0:
-        np.divide(cost - lo, span, out=scaled, where=finite_ok)
-    occ = np.clip(np.rint(99.0 * scaled), 0, 99).astype(np.int8)
-    occ[~finite_ok] = LETHAL
-    occ[np.isnan(cost)] = UNKNOWN
+    occ = np.empty(cost.shape, dtype=np.int8)
+    for rows in strips:
+        occ[rows] = _occupancy_values(cost[rows], lo, hi, lethal_cost)
     return OccupancyMap(
         occ, costmap.grid, (lo, hi), None if lethal_cost is None else float(lethal_cost)
     )
+
+
+#: Cells per strip of :func:`occupancy_from_costmap`.
+_STRIP_CELLS = 1 << 22
+
+
+def _row_strips(shape: tuple[int, ...]) -> list[slice]:
+    """Row slices covering ``shape`` with about :data:`_STRIP_CELLS` cells each."""
+    rows, cols = int(shape[0]), int(shape[1])
+    step = max(1, _STRIP_CELLS // max(cols, 1))
+    return [slice(r, min(r + step, rows)) for r in range(0, rows, step)]
+
+
+def _usable(cost: np.ndarray, lethal_cost: float | None) -> np.ndarray:
+    """Cells with a finite cost below ``lethal_cost`` (the ones mapped to 0–99)."""
+    finite: np.ndarray = np.isfinite(cost)
+    if lethal_cost is not None:
+        finite &= cost < lethal_cost
+    return finite
+
+
+def _finite_range(strips: Iterable[np.ndarray], lethal_cost: float | None) -> tuple[float, float]:
+    """Smallest and largest usable cost over the strips ((0, 1) if there is none)."""
+    lo, hi = math.inf, -math.inf
+    for strip in strips:
+        c = np.asarray(strip, dtype=np.float64)
+        ok = _usable(c, lethal_cost)
+        if ok.any():
+            lo, hi = min(lo, float(c[ok].min())), max(hi, float(c[ok].max()))
+    return (lo, hi) if lo <= hi else (0.0, 1.0)
+
+
+def _occupancy_values(
+    strip: np.ndarray, lo: float, hi: float, lethal_cost: float | None
+) -> np.ndarray:
+    """OccupancyGrid values (int8) of a strip of costs (module docstring)."""
+    cost = np.asarray(strip, dtype=np.float64)
+    ok = _usable(cost, lethal_cost)
+    span = hi - lo
+    scaled = np.zeros(cost.shape, dtype=np.float64)
+    if span > 0:
+        np.divide(cost - lo, span, out=scaled, where=ok)
+    occ = np.clip(np.rint(99.0 * scaled), 0, 99).astype(np.int8)
+    occ[~ok] = LETHAL
+    occ[np.isnan(cost)] = UNKNOWN
+    return occ
 
 
 def nav2_pixels(values: np.ndarray, mode: Mode) -> tuple[np.ndarray, np.ndarray | None]:
@@ -420,6 +458,17 @@ def occupancy_message(
 
     ``data`` is a list of ints (−1..100), row-major from the origin (south-west).
     """
+    head = _message_fields(occ, frame, frame_id)
+    return {
+        "header": head["header"],
+        "info": head["info"],
+        "data": occ.message_data().astype(int).tolist(),
+        "trailblazer": head["trailblazer"],
+    }
+
+
+def _message_fields(occ: OccupancyMap, frame: Frame, frame_id: str) -> dict[str, Any]:
+    """The OccupancyGrid fields but ``data``: header, info and Trailblazer's metadata."""
     ox, oy, yaw = occ.origin(frame)
     rows, cols = occ.grid.shape
     return {
@@ -430,7 +479,6 @@ def occupancy_message(
             "height": rows,
             "origin": {"position": {"x": ox, "y": oy, "z": 0.0}, "orientation": _quaternion_z(yaw)},
         },
-        "data": occ.message_data().astype(int).tolist(),
         "trailblazer": occ.metadata(frame),
     }
 
@@ -447,14 +495,28 @@ def write_occupancy_json(
 ) -> Path:
     """Write the ``nav_msgs/OccupancyGrid`` fields as JSON (see :func:`occupancy_message`)."""
     occ = _as_occupancy(costmap, cost_range=cost_range, lethal_cost=lethal_cost)
-    msg = occupancy_message(occ, frame=frame, frame_id=frame_id)
-    data = msg.pop("data")
+    msg = _message_fields(occ, frame, frame_id)
     text = json.dumps(msg, indent=1, allow_nan=False)
-    # The data list on one line: a large grid stays readable and compact.
-    text = text[:-2] + ',\n "data": ' + json.dumps(data, separators=(",", ":")) + "\n}\n"
-    with atomic_path(path, overwrite) as tmp:
-        tmp.write_text(text, encoding="utf-8")
+    with atomic_path(path, overwrite) as tmp, open(tmp, "w", encoding="utf-8") as fh:
+        # The data list on one line: a large grid stays readable and compact. Written in
+        # chunks: a list of 10^8 Python ints and its JSON text would need gigabytes.
+        fh.write(text[:-2] + ',\n "data": [')
+        _write_int_list(fh, occ.message_data().reshape(-1))
+        fh.write("]\n}\n")
     return Path(path)
+
+
+#: Occupancy values written per chunk by :func:`write_occupancy_json`.
+_JSON_CHUNK = 1 << 20
+
+
+def _write_int_list(fh: Any, values: np.ndarray) -> None:
+    """Write ``values`` (ints in −1..100) as ``json.dumps(list, separators=(",", ":"))``
+    writes them, without the brackets, chunk by chunk."""
+    text = np.array([str(v) for v in range(-1, 101)], dtype=object)
+    for k in range(0, len(values), _JSON_CHUNK):
+        chunk = np.asarray(values[k : k + _JSON_CHUNK], dtype=np.int64)
+        fh.write(("," if k else "") + ",".join(text[chunk + 1].tolist()))
 
 
 def publish_occupancy_grid(

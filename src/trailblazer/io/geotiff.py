@@ -232,6 +232,10 @@ def _band_indexes(
     return [list(names).index(b) + 1 for b in bands]
 
 
+#: GDAL's block cache while :func:`read_raster` reads a whole raster.
+WHOLE_READ_CACHE_BYTES = 64 * 2**20
+
+
 def read_raster(
     path: str | os.PathLike[str], *, bands: list[str] | None = None, masked_to_nan: bool = False
 ) -> Raster:
@@ -250,7 +254,9 @@ def read_raster(
     InputFileError
         If the file cannot be opened, has no CRS, or lacks a requested band.
     """
-    with open_raster(path) as ds:
+    # A whole read decodes each block once, so GDAL's block cache (5 % of RAM by default)
+    # would only hold copies: 1.1 GB of them for a 10^8-cell file on this machine.
+    with rasterio.Env(GDAL_CACHEMAX=WHOLE_READ_CACHE_BYTES), open_raster(path) as ds:
         head = _header(ds, path)
         idx = _band_indexes(path, head.band_names, bands)
         names = list(bands) if bands is not None else list(head.band_names)

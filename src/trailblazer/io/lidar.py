@@ -639,12 +639,24 @@ def _in_area_of_use(bounds: Bounds, crs: CRS) -> bool:
     return lo >= aou.west - m or lo <= aou.east + m  # across the antimeridian
 
 
+def _laz_backends() -> tuple[Any, ...]:
+    """LAZ decoders to try, lazrs's multi-threaded one first (plain LAS needs none).
+
+    laspy picks the first available; naming the order makes the parallel decoder the one
+    used wherever lazrs is installed (a declared dependency), whatever laspy's default.
+    """
+    import laspy
+
+    order = (laspy.LazBackend.LazrsParallel, laspy.LazBackend.Lazrs, laspy.LazBackend.Laszip)
+    return tuple(b for b in order if b.is_available())
+
+
 def _scan(info: LidarInfo) -> LidarInfo:
     import laspy
 
     lo, hi, ground = np.inf, -np.inf, False
     try:
-        with laspy.open(info.path) as reader:
+        with laspy.open(info.path, laz_backend=_laz_backends()) as reader:
             for pts in reader.chunk_iterator(1_000_000):
                 if len(pts) == 0:
                     continue
@@ -770,7 +782,7 @@ def iter_lidar_points(
             logger.debug("%s: outside the requested bounds, skipped", info.path)
             continue
         try:
-            with laspy.open(info.path) as reader:
+            with laspy.open(info.path, laz_backend=_laz_backends()) as reader:
                 for pts in reader.chunk_iterator(chunk_size):
                     n = len(pts)
                     if n == 0:

@@ -33,10 +33,11 @@ from pathlib import Path
 from typing import Any
 
 from trailblazer import __version__
+from trailblazer.blocks import Engine
 from trailblazer.errors import ConfigError, InputFileError, OutputExistsError, TrailblazerError
 from trailblazer.io.atomic import StagedOutputs, remove_stale_temporaries
 from trailblazer.io.crs import crs_from_user
-from trailblazer.io.geotiff import read_raster
+from trailblazer.io.geotiff import read_header, read_raster
 from trailblazer.io.observations import Observation, read_observations
 from trailblazer.io.route_geojson import parse_route, read_route_geojson
 from trailblazer.io.waypoints import read_waypoints
@@ -157,8 +158,12 @@ def _absolute_raw(cfg: SiteConfig) -> dict[str, Any]:
     return dict(raw)
 
 
+#: The bands of the feature stack that the exports draw (``export_all``'s pictures).
+EXPORT_STACK_BANDS = ("height", "semantic")
+
+
 # ------------------------------------------------------------------------- stages
-def _stage_features(cfg: SiteConfig, folder: Path) -> dict[str, Path]:
+def _stage_features(cfg: SiteConfig, folder: Path, engine: Engine | None) -> dict[str, Path]:
     inputs = FeatureInputs(
         lidar=cfg.lidar,
         dem=cfg.dem,
@@ -172,17 +177,22 @@ def _stage_features(cfg: SiteConfig, folder: Path) -> dict[str, Path]:
     grid = site_grid(
         inputs, cfg.resolution, cfg.crs, cfg.bounds, cfg.bounds_crs, check_memory=False
     )
-    written = write_feature_stack(inputs, grid, folder / "features.tif", overwrite=True)
+    written = write_feature_stack(
+        inputs, grid, folder / "features.tif", engine=engine, overwrite=True
+    )
     return {"features": written.path}
 
 
-def _stage_costmap(cfg: SiteConfig, folder: Path, features: Path) -> dict[str, Path]:
+def _stage_costmap(
+    cfg: SiteConfig, folder: Path, features: Path, engine: Engine | None
+) -> dict[str, Path]:
     # block by block (bounded memory); the costs of predict_costmap on the whole stack
     out = predict_costmap_file(
         features,
         folder / "costmap.tif",
         _model_name(cfg),
         unknown_cost=cfg.unknown_cost,
+        engine=engine,
         overwrite=True,
     )
     return {"costmap": out}
@@ -234,7 +244,10 @@ def _stage_exports(
 ) -> dict[str, Path]:
     from trailblazer.export.bundle import export_all
 
-    stack = read_raster(features)
+    # the exports read the stack's height (hillshade) and semantic (map layer) only: reading
+    # its other ten bands would hold five times the memory for nothing on a large site
+    names = read_header(features).band_names
+    stack = read_raster(features, bands=[b for b in EXPORT_STACK_BANDS if b in names])
     costmap = observed_costmap(cfg, read_raster(costmap_path))
     route = read_route_geojson(route_path) if route_path is not None else None
     written = export_all(
@@ -480,6 +493,7 @@ def run_site(
     *,
     force: bool = False,
     on_stage: Callable[[str, str], None] | None = None,
+    engine: Engine | None = None,
 ) -> SiteRun:
     """Run a site's stages, skipping those whose inputs are unchanged.
 
@@ -491,6 +505,12 @@ def run_site(
         Run every stage even if nothing changed.
     on_stage : callable, optional
         ``on_stage(stage, "run" | "skip")`` before each stage (CLI progress).
+    engine : Engine, optional
+        Where the blocks of the features and costmap stages run (default serial, in this
+        process; :class:`~trailblazer.blocks.Engine` for local Dask workers or a running
+        scheduler). The files are the same whatever the engine (the costs to float32
+        rounding: torch sums in another order on another number of threads), so it is not
+        part of the stages' keys: changing it reruns nothing.
 
     Returns
     -------
@@ -503,14 +523,14 @@ def run_site(
     stages = _Stages(work / "state.json", result, force, on_stage)
     _remove_leftovers(out, work, stages.state)
     feats = stages.run(
-        "features", _features_key(cfg), work, lambda folder: _stage_features(cfg, folder)
+        "features", _features_key(cfg), work, lambda folder: _stage_features(cfg, folder, engine)
     )["features"]
     model_path = resolve_model(_model_name(cfg))
     cost = stages.run(
         "costmap",
         stage_key(_costmap_settings(cfg), [feats, model_path], __version__),
         work,
-        lambda folder: _stage_costmap(cfg, folder, feats),
+        lambda folder: _stage_costmap(cfg, folder, feats, engine),
     )["costmap"]
     route_path: Path | None = None
     if cfg.waypoints or cfg.waypoints_file is not None:

@@ -63,6 +63,8 @@ class Batch:
     path_maps : (B, 1, S, S), 1 on the expert path
     segments : list of ndarray (N_j, 2) int64
         The expert segment of each sample, start to goal, in crop cells.
+    visitation : (B, 1, S, S), optional
+        Demonstration density of each sample's cells in [0, 1] (datasets that have it).
     """
 
     inputs: torch.Tensor
@@ -71,6 +73,7 @@ class Batch:
     free_maps: torch.Tensor
     path_maps: torch.Tensor
     segments: list[np.ndarray] = field(default_factory=list)
+    visitation: torch.Tensor | None = None
 
 
 def check_sim_bands(bands: Sequence[str]) -> None:
@@ -145,6 +148,10 @@ class PathDataset:
         True cost of each expert path.
     meta : dict, optional
         Free-form description (source, normalisation, ...).
+    visitation : ndarray float32 (M, H, W), optional
+        Density of all the demonstrations that cross each image, in [0, 1]
+        (:func:`~trailblazer.training.losses.visitation_cost_loss`); cropped and
+        transformed with the inputs.
     """
 
     def __init__(
@@ -158,11 +165,16 @@ class PathDataset:
         true_cost: np.ndarray | None = None,
         expert_cost: np.ndarray | None = None,
         meta: dict[str, Any] | None = None,
+        visitation: np.ndarray | None = None,
     ) -> None:
         if images.ndim != 4:
             raise InputError(f"images must be (M, C, H, W), got {images.shape}")
         if free.shape != (images.shape[0], *images.shape[2:]):
             raise InputError(f"free mask shape {free.shape} does not match images {images.shape}")
+        if visitation is not None and visitation.shape != free.shape:
+            raise InputError(
+                f"visitation shape {visitation.shape} does not match images {images.shape}"
+            )
         if len(paths) != len(image_of):
             raise InputError(f"{len(paths)} paths but {len(image_of)} image indices")
         h, w = images.shape[2:]
@@ -180,6 +192,7 @@ class PathDataset:
         self.true_cost = true_cost
         self.expert_cost = expert_cost
         self.meta = dict(meta or {})
+        self.visitation = visitation
 
     def __len__(self) -> int:
         return len(self.paths)
@@ -322,6 +335,7 @@ class PathDataset:
             true_cost=self.true_cost,
             expert_cost=None if self.expert_cost is None else self.expert_cost[idx],
             meta=self.meta,
+            visitation=self.visitation,
         )
 
     # ---------------------------------------------------------------- batches
@@ -331,13 +345,18 @@ class PathDataset:
         """One crop: inputs (C, S, S), free (S, S), path cells (N, 2), and the window origin.
 
         With ``crop <= 0`` or a crop not smaller than the image, the whole
-        image is used (all images must then have the same size to batch).
+        image is used (all images must then have the same size to batch). A dataset with
+        :attr:`visitation` appends it to the inputs as their last channel (cropped and
+        transformed alike; :meth:`batch` splits it off).
         """
         k = int(self.image_of[i])
         path = self.paths[i]
         h, w = self.image_shape
+        image = self.images[k]
+        if self.visitation is not None:
+            image = np.concatenate([image, self.visitation[k][None].astype(image.dtype)])
         if crop <= 0 or (crop >= h and crop >= w):
-            x, free, seg, r0, c0 = self.images[k], self.free[k], path, 0, 0
+            x, free, seg, r0, c0 = image, self.free[k], path, 0, 0
         else:
             if crop > h or crop > w:
                 raise InputError(f"crop {crop} is larger than the {h} x {w} images")
@@ -347,7 +366,7 @@ class PathDataset:
             rmax, cmax = seg.max(axis=0)
             r0 = int(rng.integers(max(0, rmax - crop + 1), min(rmin, h - crop) + 1))
             c0 = int(rng.integers(max(0, cmax - crop + 1), min(cmin, w - crop) + 1))
-            x = self.images[k, :, r0 : r0 + crop, c0 : c0 + crop]
+            x = image[:, r0 : r0 + crop, c0 : c0 + crop]
             free = self.free[k, r0 : r0 + crop, c0 : c0 + crop]
             seg = seg - np.array([r0, c0])
         x = np.asarray(x, dtype=np.float32)
@@ -372,6 +391,9 @@ class PathDataset:
             frees.append(f)
             segs.append(s)
         xt = torch.from_numpy(np.stack(xs))
+        vis = None
+        if self.visitation is not None:
+            xt, vis = xt[:, :-1].contiguous(), xt[:, -1:].contiguous()
         bsz, _, h, w = xt.shape
         start = torch.zeros(bsz, 1, h, w)
         goal = torch.zeros(bsz, 1, h, w)
@@ -388,6 +410,7 @@ class PathDataset:
             torch.from_numpy(np.stack(frees)).float().unsqueeze(1),
             pm,
             segments=segs,
+            visitation=vis,
         )
 
 

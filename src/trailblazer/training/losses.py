@@ -20,6 +20,14 @@ fight the bounded output of the network, and its gradient raises the costs of
 the cells the planner would wrongly take and lowers those of the expert path.
 The exact planner runs on the detached costs (numba Dijkstra/A*; no gradient
 flows through the choice of ``Q``, as in maximum margin planning).
+
+:func:`visitation_cost_loss` uses every demonstration that crosses an image, not only the
+one being planned: where many demonstrations pass, the ground is cheap. It regresses the log
+cost onto the log of the costmap a visitation density implies,
+``1 + contrast · (1 − density)``: the visitation-matching signal of maximum-entropy inverse
+reinforcement learning (Ziebart et al., AAAI 2008; deep MaxEnt IRL, Wulfmeier et al. 2016),
+taken as a dense per-cell target. A single path says little about the cells it does not
+cross; the density of all the demonstrations says where people go and where they never do.
 """
 
 from __future__ import annotations
@@ -31,12 +39,40 @@ import torch
 
 from trailblazer.errors import NoPathError
 
-__all__ = ["history_l1_loss", "path_weight_map", "path_cost_margin_loss"]
+__all__ = ["history_l1_loss", "path_weight_map", "path_cost_margin_loss", "visitation_cost_loss"]
 
 
 def history_l1_loss(histories: torch.Tensor, path_maps: torch.Tensor) -> torch.Tensor:
     """The paper's loss: mean |history − expert path map| over all cells of the batch."""
     return (histories - path_maps).abs().mean()
+
+
+def visitation_cost_loss(
+    cost: torch.Tensor, visitation: torch.Tensor, contrast: float
+) -> torch.Tensor:
+    """Mean squared log-ratio between ``cost`` and the costmap a visitation density implies.
+
+    ``mean((log cost − log(1 + contrast · (1 − visitation)))²)``: a cell every
+    demonstration crosses (density 1) should cost 1, a cell none crosses ``1 + contrast``.
+    Log space makes it a ratio, as path costs compare.
+
+    Parameters
+    ----------
+    cost : Tensor (B, 1, H, W)
+        Positive predicted costs.
+    visitation : Tensor (B, 1, H, W)
+        Demonstration density in [0, 1].
+    contrast : float
+        Cost of a never-visited cell over a fully visited one, minus 1 (> 0).
+
+    Examples
+    --------
+    >>> c = torch.tensor([[[[1.0, 4.0]]]])
+    >>> float(visitation_cost_loss(c, torch.tensor([[[[1.0, 0.0]]]]), 3.0))
+    0.0
+    """
+    target = 1.0 + contrast * (1.0 - visitation.clamp(0.0, 1.0))
+    return (torch.log(cost) - torch.log(target)).pow(2).mean()
 
 
 def path_weight_map(cells: np.ndarray, shape: tuple[int, int]) -> np.ndarray:

@@ -36,7 +36,11 @@ from trailblazer.errors import ConfigError
 from trailblazer.models.costmap_net import CostmapNet, CostmapNetConfig
 from trailblazer.planning.differentiable import DifferentiableAstar
 from trailblazer.training.dataset import MIN_CROP, Batch, PathDataset
-from trailblazer.training.losses import history_l1_loss, path_cost_margin_loss
+from trailblazer.training.losses import (
+    history_l1_loss,
+    path_cost_margin_loss,
+    visitation_cost_loss,
+)
 
 __all__ = ["TrainConfig", "Trainer", "history_l1_loss"]
 
@@ -83,6 +87,12 @@ class TrainConfig:
     path_cost_margin : float
         Its margin: off-expert cells are that much cheaper when the competing
         path is planned.
+    visitation_weight : float
+        Weight of the visitation term
+        (:func:`~trailblazer.training.losses.visitation_cost_loss`), applied to datasets
+        that carry a demonstration density (0, the default: off).
+    visitation_contrast : float
+        Its cost of a never-visited cell over a fully visited one, minus 1.
     max_slope_deg : float, optional
         Cells steeper than this are impassable for the planners (the vehicle's
         limit; recorded in the model file and applied wherever it is used).
@@ -108,6 +118,8 @@ class TrainConfig:
     path_cost_weight: float = 0.0
     path_cost_margin: float = 0.2
     path_cost_tolerance: int = 0
+    visitation_weight: float = 0.0
+    visitation_contrast: float = 3.0
     max_slope_deg: float | None = None
     net: dict[str, Any] = field(default_factory=lambda: CostmapNetConfig().to_dict())
 
@@ -136,6 +148,8 @@ class TrainConfig:
         _check_number(self, "path_cost_weight", 0.0, None)
         _check_number(self, "path_cost_margin", 0.0, 1.0, high_open=True)
         _check_whole(self, "path_cost_tolerance", 0, 32)
+        _check_number(self, "visitation_weight", 0.0, None)
+        _check_number(self, "visitation_contrast", 0.0, None, low_open=True)
         if self.max_slope_deg is not None:
             _check_number(self, "max_slope_deg", 0.0, 90.0, low_open=True, high_open=True)
 
@@ -309,6 +323,10 @@ class Trainer:
                 b.segments,
                 margin=c.path_cost_margin,
                 tolerance_cells=c.path_cost_tolerance,
+            )
+        if c.visitation_weight > 0 and b.visitation is not None:
+            loss = loss + c.visitation_weight * visitation_cost_loss(
+                cost, b.visitation.to(self.device), c.visitation_contrast
             )
         return loss, out
 

@@ -275,6 +275,16 @@ def _image_overlay(image: Raster, name: str, max_pixels: int) -> MapOverlay:
     return rgba_overlay(rgba, image.grid, name, opacity=1.0, visible=True, max_pixels=max_pixels)
 
 
+def _coarse(layer: Raster, max_pixels: int, resampling: str) -> Raster:
+    """``layer``, sampled onto a grid of at most ``(2 max_pixels)²`` cells when larger.
+
+    The overlays end as Web Mercator pictures of at most ``max_pixels`` a side; colouring a
+    10^8-cell grid at full size first would hold gigabytes of RGBA and float copies.
+    """
+    view = layer.grid.at_most((2 * max_pixels) ** 2)
+    return layer if view == layer.grid else reproject_raster(layer, view, resampling)
+
+
 def site_overlays(
     costmap: Raster,
     *,
@@ -292,15 +302,18 @@ def site_overlays(
     if image is not None:
         if image.count < 3:
             raise InputError(f"imagery needs 3 bands (red, green, blue), got {image.band_names}")
-        out.append(_image_overlay(image, "imagery", max_pixels))
+        out.append(_image_overlay(_coarse(image, max_pixels, "bilinear"), "imagery", max_pixels))
     if stack is not None and "height" in stack.band_names:
-        h = stack.band("height")
+        height = _coarse(stack.select(["height"]), max_pixels, "bilinear")
+        h = height.band("height")
         if np.isfinite(h).sum() > 4:
             out.append(
-                hillshade_overlay(h, stack.grid, visible=image is None, max_pixels=max_pixels)
+                hillshade_overlay(h, height.grid, visible=image is None, max_pixels=max_pixels)
             )
     if stack is not None and "semantic" in stack.band_names:
-        out.append(semantic_overlay(stack.band("semantic"), stack.grid, max_pixels=max_pixels))
+        sem = _coarse(stack.select(["semantic"]), max_pixels, "nearest")
+        out.append(semantic_overlay(sem.band("semantic"), sem.grid, max_pixels=max_pixels))
+    costmap = _coarse(costmap.select([band]), max_pixels, "nearest")
     out.append(
         costmap_overlay(costmap, band=band, max_pixels=max_pixels, opacity=0.6 if out else 0.85)
     )

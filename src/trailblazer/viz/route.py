@@ -35,6 +35,18 @@ _ROUTE_BLUE = "#1f4fd1"
 
 #: Extent of a grid as matplotlib's ``imshow`` takes it: (left, right, bottom, top).
 _Extent = tuple[float, float, float, float]
+#: Most cells a route picture draws (its axes hold about 1,200 × 1,000 pixels): a larger
+#: costmap is first sampled onto a coarser grid over the same area, so that a site of 10^8
+#: cells needs tens of megabytes for its picture, not RGBA copies of gigabytes.
+MAX_PICTURE_CELLS = 2048 * 2048
+
+
+def _as_raster(layer: Raster | np.ndarray | None, grid: GridSpec, what: str) -> Raster | None:
+    """An array layer on ``grid`` as a Raster (so that it can be brought onto another grid)."""
+    if layer is None or isinstance(layer, Raster):
+        return layer
+    arr = _on_grid(layer, grid, 1 if what == "height" else 3, what, "nearest")
+    return Raster(arr.astype(np.float32), grid, tuple(f"{what}{i}" for i in range(len(arr))))
 
 
 def cost_norm(cost: np.ndarray, vmin: float | None = None, vmax: float | None = None) -> Normalize:
@@ -264,9 +276,14 @@ def route_figure(
         Nothing is shown or saved.
     """
 
-    grid = costmap.grid
-    if not grid.is_north_up:
+    if not costmap.grid.is_north_up:
         raise InputError("route pictures are drawn for north-up grids only")
+    view = costmap.grid.at_most(MAX_PICTURE_CELLS)
+    if view != costmap.grid:
+        height = _as_raster(height, costmap.grid, "height")
+        image = _as_raster(image, costmap.grid, "image")
+        costmap = reproject_raster(costmap.select([band]), view, "nearest")
+    grid = costmap.grid
     minx, miny, maxx, maxy = grid.bounds
     ext = (minx, maxx, miny, maxy)
     cost = np.asarray(costmap.band(band), dtype=np.float64)
