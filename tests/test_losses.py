@@ -133,7 +133,7 @@ def test_visitation_loss_is_zero_on_its_target_and_pulls_towards_it() -> None:
     assert float(visitation_cost_loss(target, vis, 3.0)) == pytest.approx(0.0, abs=1e-12)
     cost = torch.tensor([[[[2.0, 2.5, 2.0]]]], requires_grad=True)
     loss = visitation_cost_loss(cost, vis, 3.0)
-    assert float(loss) == pytest.approx((np.log(2.0) ** 2 + np.log(0.5) ** 2) / 3)
+    assert float(loss.detach()) == pytest.approx((np.log(2.0) ** 2 + np.log(0.5) ** 2) / 3)
     loss.backward()  # type: ignore[no-untyped-call]
     g = cost.grad
     assert g is not None
