@@ -338,3 +338,17 @@ def test_init_from_config_with_control_characters(tmp_path, capsys):
     )
     assert main(["site", "init", str(tmp_path / "s"), "--config", str(src)]) == 0
     assert load_site_config(tmp_path / "s" / "site.toml").name == name
+
+
+def test_release_freed_memory_is_harmless_without_glibc(monkeypatch):
+    import ctypes
+
+    from trailblazer.site.pipeline import release_freed_memory
+
+    release_freed_memory()  # glibc here: trims, returns nothing
+
+    def no_libc(*args, **kwargs):
+        raise OSError("no such library")
+
+    monkeypatch.setattr(ctypes, "CDLL", no_libc)
+    assert release_freed_memory() is None

@@ -399,6 +399,7 @@ class _Stages:
                     staged, then=lambda final: self._record(name, key, final, hashes)
                 )
             self.timings[name] = time.perf_counter() - t0
+            release_freed_memory()
             self.result.ran.append(name)
             log.info("%s: done in %.1f s", name, self.timings[name])
         self.result.outputs.update(outputs)
@@ -414,6 +415,25 @@ class _Stages:
             "hashes": hashes,
         }
         save_state(self.state_path, self.state)
+
+
+def release_freed_memory() -> None:
+    """Hand the memory a finished stage freed back to the operating system (glibc only).
+
+    glibc keeps freed heap memory for reuse, and after large blocks are freed it serves
+    blocks of a megabyte (GDAL's cached tiles) from the heap instead of fresh mappings, so a
+    stage's peak would stay resident through the next stages: on a 10^8-cell site the
+    exports started 1.5 GB higher than in a process of their own. ``malloc_trim(0)`` returns
+    it; elsewhere (macOS, musl) this does nothing.
+    """
+    import ctypes
+    import ctypes.util
+
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
+        libc.malloc_trim(0)
+    except (OSError, AttributeError):  # no glibc: nothing to trim
+        return
 
 
 def _work_dir(out: Path) -> Path:
