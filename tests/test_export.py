@@ -41,6 +41,7 @@ from trailblazer.export.route import (
     write_route_kml,
 )
 from trailblazer.grid import GridSpec
+from trailblazer.io.geotiff import write_raster
 from trailblazer.io.route_geojson import parse_route, read_route_geojson
 from trailblazer.raster import Raster
 
@@ -348,6 +349,15 @@ def test_nav2_map_matches_costmap(tmp_path, costmap, mode):
         assert pix.dtype == np.uint8 and set(np.unique(pix[pix > 100]).tolist()) == {255}
 
 
+def test_raw_pixels_keep_one_byte_a_cell_and_blank_what_is_not_occupancy():
+    from trailblazer.export.nav2 import nav2_pixels
+
+    v = np.array([[-1, 0, 1, 50], [99, 100, 101, -7]], dtype=np.int8)
+    grey, alpha = nav2_pixels(v, "raw")
+    assert alpha is None and grey.dtype == np.uint8
+    np.testing.assert_array_equal(grey, [[255, 0, 1, 50], [99, 100, 255, 255]])
+
+
 def test_nav2_local_frame_and_options(tmp_path, costmap):
     yp, _ = write_nav2_map(
         costmap, tmp_path / "map.yaml", frame="local", cost_range=(2.0, 6.0), lethal_cost=8.0
@@ -644,6 +654,43 @@ def test_route_picture_of_a_large_costmap_is_drawn_on_a_coarser_grid(monkeypatch
     assert imgs_full[1].get_array().shape[:2] == costmap.grid.shape
     assert imgs_small[1].get_array().shape[0] * imgs_small[1].get_array().shape[1] <= 64
     assert imgs_small[1].get_extent() == imgs_full[1].get_extent()
+
+
+def test_costmap_colours_strip_by_strip_are_those_in_one_go(monkeypatch, costmap):
+    import matplotlib
+
+    import trailblazer.viz.route as vr
+
+    c = costmap.band("cost").astype(np.float64)
+    c[0, :3] = np.inf
+    c[1, 2] = np.nan
+    norm = vr.cost_norm(c)
+    whole = np.empty((*c.shape, 4), np.uint8)
+    vr._colour_strip(c, norm, matplotlib.colormaps[vr.COST_CMAP], 0.5, whole)
+    monkeypatch.setattr(vr, "_RGBA_STRIP_CELLS", c.shape[1] + 1)  # one row a strip
+    np.testing.assert_array_equal(vr.costmap_rgba(c, norm, alpha=0.5), whole)
+    np.testing.assert_array_equal(vr.costmap_rgba(c.astype(np.float32), alpha=0.5), whole)
+
+
+def test_picture_stack_of_a_large_site_is_read_coarse(monkeypatch, tmp_path, costmap):
+    """The exports read the stack's height and semantic bands only, onto the pictures' grid
+    when the stack is larger than that (never at full size)."""
+    import trailblazer.export.bundle as bundle
+
+    g = costmap.grid
+    rng = np.random.default_rng(3)
+    data = np.stack([rng.random(g.shape), rng.random(g.shape) * 9, rng.integers(0, 6, g.shape)])
+    stack = Raster(data.astype(np.float32), g, ("slope", "height", "semantic"), float("nan"))
+    path = write_raster(stack, tmp_path / "stack.tif")
+    full = bundle.read_picture_stack(path)
+    assert full is not None and full.band_names == ("height", "semantic")
+    np.testing.assert_array_equal(full.data, stack.data[1:])
+    monkeypatch.setattr(bundle, "PICTURE_STACK_CELLS", 40)
+    small = bundle.read_picture_stack(path)
+    assert small is not None and small.grid == g.at_most(40) and small.band_names == full.band_names
+    assert set(np.unique(small.band("semantic"))) <= set(range(6))  # classes sampled, not mixed
+    only = write_raster(stack.select(["slope"]), tmp_path / "slope.tif")
+    assert bundle.read_picture_stack(only) is None
 
 
 @pytest.mark.parametrize("lethal", [None, 6.0])

@@ -147,15 +147,48 @@ def test_automatic_blocks_when_the_whole_grid_does_not_fit(demo, demo_whole, tmp
     assert_same_stack(demo_whole, tmp_path / "auto.tif")
 
 
-def test_unsupported_inputs_fall_back_to_the_whole_grid(shared_data, tmp_path, caplog):
+def test_a_segmenter_is_built_on_the_whole_grid(shared_data):
+    photo = shared_data / "imagery" / "autzen" / "autzen.jpg"
+    inputs = FeatureInputs(image=photo, segmenter=photo.parent)
+    assert "--segmenter" in (windowed_problem(inputs) or "")
+
+
+@pytest.fixture(scope="module")
+def bcts(shared_data) -> list[Path]:
+    return sorted((shared_data / "lidar" / "bcts").glob("bcts_*.laz"))
+
+
+@pytest.mark.parametrize(("resolution", "block", "dem"), [(2.0, 180, False), (2.5, 72, True)])
+def test_lidar_blocks_equal_the_whole_grid(bcts, shared_data, tmp_path, resolution, block, dem):
+    """The four BCTS tiles (and their 5 m DSM filling what the LiDAR has not), by blocks
+    that cut across the tiles' seams: every band and tag as on the whole grid."""
+    extra = [shared_data / "lidar" / "bcts" / "bcts_dsm_5m.tif"] if dem else []
+    inputs = FeatureInputs(lidar=bcts, dem=extra)
+    assert windowed_problem(inputs) is None
+    grid = site_grid(inputs, resolution)
+    whole = build_feature_stack(inputs, grid)
+    out = write_feature_stack(inputs, grid, tmp_path / "l.tif", block=block)
+    assert out.blocks >= 3 and out.stack is None
+    assert_same_stack(whole, tmp_path / "l.tif")
+    assert whole.tags["lidar_ground_source"] == "class 2"
+    assert np.isfinite(whole.band("intensity")).mean() > 0.5 and whole.band("density").max() > 0
+
+
+def test_lidar_blocks_on_two_dask_workers(bcts, tmp_path):
+    inputs = FeatureInputs(lidar=bcts)
+    grid = site_grid(inputs, 4.0)
+    whole = build_feature_stack(inputs, grid)
+    write_feature_stack(inputs, grid, tmp_path / "d.tif", block=64, engine=Engine(workers=2))
+    assert_same_stack(whole, tmp_path / "d.tif")
+
+
+def test_lidar_blocks_of_a_file_without_ground_class(shared_data, tmp_path):
     las = shared_data / "lidar" / "autzen" / "autzen-utm.las"
     inputs = FeatureInputs(lidar=[las])
-    assert "--lidar" in (windowed_problem(inputs) or "")
     grid = site_grid(inputs, 20.0)
-    with caplog.at_level(logging.WARNING, logger="trailblazer.stack"):
-        out = write_feature_stack(inputs, grid, tmp_path / "l.tif", block=8)
-    assert out.blocks == 0 and out.stack is not None
-    assert "on the whole grid" in caplog.text and "--lidar" in caplog.text
+    whole = build_feature_stack(inputs, grid)
+    write_feature_stack(inputs, grid, tmp_path / "a.tif", block=8)
+    assert_same_stack(whole, tmp_path / "a.tif")
 
 
 def test_failure_leaves_previous_output(demo, tmp_path, monkeypatch):

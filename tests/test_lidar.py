@@ -466,3 +466,56 @@ def test_laz_is_decoded_by_lazrs_parallel_reader_first() -> None:
     backends = _laz_backends()
     assert backends and backends[0] is laspy.LazBackend.LazrsParallel  # lazrs is a dependency
     assert all(b.is_available() for b in backends)
+
+
+def _ring_chunks(grid: GridSpec, hole: float, ground: bool, seed: int) -> list[PointChunk]:
+    """Points on every cell of ``grid`` but a disc of radius ``hole`` (m) at its centre,
+    two chunks, ground class on some."""
+    rng = np.random.default_rng(seed)
+    x, y = (v.ravel() for v in grid.cell_centers())
+    x = np.repeat(x, 2) + rng.uniform(-0.49, 0.49, 2 * x.size) * grid.res[0]
+    y = np.repeat(y, 2) + rng.uniform(-0.49, 0.49, 2 * y.size) * grid.res[1]
+    cx, cy = np.mean(grid.bounds[::2]), np.mean(grid.bounds[1::2])
+    keep = np.hypot(x - cx, y - cy) > hole
+    x, y = x[keep], y[keep]
+    z = 100 + 0.05 * x - 0.02 * y + rng.normal(0, 0.3, x.size)
+    inten = rng.uniform(0, 300, x.size).astype(np.float32)
+    cls = np.where(rng.random(x.size) < (0.5 if ground else 0.0), 2, 1).astype(np.uint8)
+    # points on cell edges too: the block must put them where the whole grid does
+    x[:50] = grid.bounds[0] + np.round((x[:50] - grid.bounds[0]) / grid.res[0]) * grid.res[0]
+    half = x.size // 2
+    return [
+        PointChunk(x[s], y[s], z[s], inten[s], cls[s], 0, "NAVD88", None)
+        for s in (slice(0, half), slice(half, None))
+    ]
+
+
+@pytest.mark.parametrize(("hole", "ground", "block"), [(30.0, True, 7), (90.0, False, 16)])
+def test_lidar_window_certifies_its_filled_ground(hole, ground, block):
+    """A hole far wider than the first halo: blocks grow their halo until every filled
+    ground cell is certified, and then equal the whole grid bit for bit."""
+    from trailblazer.blocks import block_windows
+    from trailblazer.features.lidar import grid_lidar_window, survey_lidar
+
+    grid = GridSpec.from_bounds((500000, 4000000, 500400, 4000300), 4.0, "EPSG:32610")
+    chunks = _ring_chunks(grid, hole, ground, seed=int(hole))
+    whole = grid_lidar(chunks, grid)
+    survey = survey_lidar(chunks, grid)
+    assert survey.tags == whole.tags and survey.ground_class == ground
+    reads: list[tuple[float, float, float, float]] = []
+
+    def read(bounds):
+        reads.append(bounds)
+        return chunks
+
+    windows = block_windows(grid.shape, block)
+    out = np.full(whole.data.shape, np.nan, np.float32)
+    for w in windows:
+        part = grid_lidar_window(read, survey, w, halo=1)
+        assert part.grid == grid.subgrid(w)
+        out[(slice(None), *w.slices)] = part.data
+    for i, name in enumerate(LIDAR_BANDS):
+        assert np.array_equal(out[i], whole.data[i], equal_nan=True), name
+    assert len(reads) > len(windows)  # some blocks grew their halo
+    # the hole is inside the footprint: its centre has no point but a filled ground
+    assert whole.band("count")[37, 50] == 0 and np.isfinite(whole.band("ground")[37, 50])

@@ -77,6 +77,62 @@ def test_cog(tmp_path, grid, rng):
     np.testing.assert_array_equal(read_raster(out).data, r.data)
 
 
+def test_large_cog_is_written_in_strips_as_from_memory(tmp_path, monkeypatch, rng):
+    """Above COG_IN_MEMORY_BYTES the COG goes through a tiled file written in strips: the
+    same pixels, band names, tags, tiling and overviews as the in-memory copy."""
+    import rasterio
+
+    import trailblazer.io.geotiff as gt
+
+    g = GridSpec.from_bounds((600000, 5530000, 605130, 5536010), 10, "EPSG:32632")
+    data = rng.random((2, *g.shape)).astype(np.float32)
+    data[0, :7, :9] = np.nan
+    r = Raster(data, g, ("cost", "other"), float("nan"), {"model": "x"})
+    whole = write_raster(r, tmp_path / "whole.tif", cog=True)
+    monkeypatch.setattr(gt, "COG_IN_MEMORY_BYTES", 0)
+    monkeypatch.setattr(gt, "COG_STRIP_BYTES", 256 * 4 * 2 * 513)  # strips of 256 rows
+    strips = write_raster(r, tmp_path / "strips.tif", cog=True)
+    a, b = read_raster(whole), read_raster(strips)
+    np.testing.assert_array_equal(a.data, b.data)
+    assert (
+        (a.band_names, a.tags, a.grid)
+        == (b.band_names, b.tags, b.grid)
+        == (r.band_names, r.tags, g)
+    )
+    with rasterio.open(whole) as dw, rasterio.open(strips) as ds:
+        assert ds.overviews(1) == dw.overviews(1) and ds.overviews(1)
+        assert ds.block_shapes == dw.block_shapes and ds.profile.get("tiled")
+        assert ds.nodata != ds.nodata  # NaN
+        np.testing.assert_array_equal(
+            ds.read(1, out_shape=(61, 52)), dw.read(1, out_shape=(61, 52))
+        )
+    assert not [p.name for p in tmp_path.iterdir() if p.name not in ("whole.tif", "strips.tif")]
+    with pytest.raises(OutputExistsError):
+        write_raster(r, strips, cog=True)
+
+
+@pytest.mark.parametrize("resampling", ["nearest", "bilinear"])
+def test_read_onto_a_coarser_grid(tmp_path, rng, resampling):
+    """read_raster(max_cells=...) reads a large file onto grid.at_most(max_cells); a file
+    within the limit is read as it is."""
+    from trailblazer.warp import coarser
+
+    g = GridSpec.from_bounds((600000, 5530000, 601270, 5530830), 10, "EPSG:32632")
+    r = Raster(rng.integers(0, 6, (1, *g.shape)).astype(np.float32), g, ("semantic",))
+    path = write_raster(r, tmp_path / "s.tif")
+    same = read_raster(path, max_cells=g.shape[0] * g.shape[1], resampling=resampling)
+    np.testing.assert_array_equal(same.data, r.data)
+    small = read_raster(path, max_cells=500, resampling=resampling)
+    assert small.grid == g.at_most(500) and small.grid.bounds == g.bounds
+    assert small.band_names == ("semantic",)
+    if resampling == "nearest":  # GDAL's decimated read takes the cell under each centre
+        np.testing.assert_array_equal(small.data, coarser(r, 500).data)
+    else:
+        assert small.data.min() >= 0 and small.data.max() <= 5
+    with pytest.raises(InputError, match="unknown resampling"):
+        read_raster(path, max_cells=500, resampling="sharpest")
+
+
 def test_output_exists_and_no_partial_file(tmp_path, grid):
     r = Raster(np.zeros((1, 20, 30), np.float32), grid, ("a",))
     p = write_raster(r, tmp_path / "a.tif")

@@ -8,7 +8,7 @@ import pytest
 from trailblazer.errors import InputError
 from trailblazer.grid import GridSpec, transform_points
 from trailblazer.raster import Raster
-from trailblazer.warp import RESAMPLING, reproject_raster
+from trailblazer.warp import RESAMPLING, coarser, reproject_raster
 
 A, B, C = 0.013, -0.021, 250.0  # z = A*x' + B*y' + C with x', y' metres from the origin below
 X0, Y0 = 680000.0, 5540000.0
@@ -156,3 +156,47 @@ def test_float_nodata_value_and_nan_both_missing() -> None:
     assert np.isnan(out[0, 0]) and np.isnan(out[3, 3])
     assert np.all(out[np.isfinite(out)] == 3.5) and np.isfinite(out).sum() == 14
     assert src.data[0, 0, 0] == -1.0  # the input is not modified
+
+
+def _index_oracle(n: int, m: int) -> np.ndarray:
+    """The fine cell under each of ``m`` coarse centres over ``n`` cells, in exact rationals."""
+    import math
+    from fractions import Fraction
+
+    return np.array([math.floor(Fraction(2 * i + 1, 2 * m) * n) for i in range(m)])
+
+
+@pytest.mark.parametrize("seed", range(40))
+def test_coarser_nearest_samples_the_cell_under_each_centre(seed: int) -> None:
+    """coarser's nearest takes the cell under each coarse centre (exact oracle) and agrees with
+    GDAL's nearest kernel on metre-scale grids; it copies no more than the result."""
+    from affine import Affine
+
+    rng = np.random.default_rng(seed)
+    h, w = (int(v) for v in rng.integers(3, 400, 2))
+    res = float(rng.choice([0.5, 1.0, 2.0, 3.0, 10.0, 30.0]))
+    g = GridSpec("EPSG:32632", Affine(res, 0, 500000.0, 0, -res, 5.0e6), (h, w))
+    rows, cols = np.mgrid[0:h, 0:w]
+    r = Raster(np.stack([rows, cols]).astype(np.float32), g, ("r", "c"))
+    m = int(rng.integers(1, h * w))
+    out = coarser(r, m, bands=["c", "r"])
+    view = g.at_most(m)
+    assert out.grid == view and out.band_names == ("c", "r") and out.data.dtype == np.float32
+    np.testing.assert_array_equal(out.band("r")[:, 0], _index_oracle(h, view.shape[0]))
+    np.testing.assert_array_equal(out.band("c")[0], _index_oracle(w, view.shape[1]))
+    gdal = reproject_raster(r.select(["c", "r"]), view, "nearest")
+    np.testing.assert_array_equal(out.data, gdal.data)
+
+
+def test_coarser_nodata_bands_and_other_kernels() -> None:
+    g = GridSpec.from_bounds((X0, Y0, X0 + 900, Y0 + 600), 10, "EPSG:32632")
+    data = np.arange(g.shape[0] * g.shape[1], dtype=np.int16).reshape(1, *g.shape) % 50
+    r = Raster(data, g, ("k",), nodata=7)
+    out = coarser(r, 200)
+    assert np.isnan(out.nodata) and out.data.dtype == np.float32
+    assert np.isnan(out.data[coarser(Raster(data, g, ("k",)), 200).data == 7]).all()
+    assert coarser(r, g.shape[0] * g.shape[1]) is r  # within the limit: as it is
+    avg = coarser(r.with_tags(a="1"), 200, "average")
+    assert avg.grid == g.at_most(200) and avg.tags == {"a": "1"}
+    with pytest.raises(KeyError, match="no bands"):
+        coarser(r, 200, bands=["nope"])

@@ -59,9 +59,17 @@ process). DEMs and images are reprojected with an exact coordinate transformatio
 measured bitwise for every band on the demo and North Bayreuth sites at 10–45 m,
 within one float32 ulp of height (and the slope those ulps make, < 5e-4°) at 2 m, and
 within one ulp of reflectance for imagery. Block by block reads ``--dem`` onto cells
-finer than its pixels, ``--osm``, and an ``--image`` read natively (pixels no finer than
-half a cell); LiDAR, a segmenter, DEMs coarser than the cells or an image read decimated
-are built on the whole grid (:func:`windowed_problem`).
+finer than its pixels, ``--osm``, an ``--image`` read natively (pixels no finer than
+half a cell) and ``--lidar``; a segmenter, DEMs coarser than the cells or an image read
+decimated are built on the whole grid (:func:`windowed_problem`).
+
+LiDAR by blocks: what a block cannot see is taken once per process from one pass over
+all the points (:func:`~trailblazer.features.lidar.survey_lidar`: the intensity range,
+whether the grid has ground points, the data footprint as a bit a cell, the tags); each
+block then reads the points of the tiles meeting it and a halo, grown until its filled
+ground cells are certified (:func:`~trailblazer.features.lidar.grid_lidar_window`).
+Bitwise the whole grid's bands on the BCTS tiles, with and without a DEM, serially and on
+Dask workers. Every block decodes the tiles it meets, so LAZ is decoded several times.
 """
 
 from __future__ import annotations
@@ -72,7 +80,7 @@ import logging
 import math
 import os
 import shutil
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -82,6 +90,13 @@ from pyproj import CRS
 
 from trailblazer.blocks import Engine, Progress, block_windows, run_blocks
 from trailblazer.errors import CRSError, InputError, InputFileError, NoOverlapError, ResourceError
+from trailblazer.features.lidar import (
+    LIDAR_HALO,
+    LidarSurvey,
+    grid_lidar,
+    grid_lidar_window,
+    survey_lidar,
+)
 from trailblazer.features.normalize import NOT_MEASURED_TAG
 from trailblazer.features.reflectance import IMAGERY_BANDS, reflectance_rule, to_reflectance
 from trailblazer.features.semantic_grid import (
@@ -111,7 +126,7 @@ from trailblazer.io.dem import (
 )
 from trailblazer.io.geotiff import write_blocks, write_raster
 from trailblazer.io.imagery import image_info, read_image, reads_decimated
-from trailblazer.io.lidar import iter_lidar_points, lidar_info
+from trailblazer.io.lidar import PointChunk, iter_lidar_points, lidar_info
 from trailblazer.io.osm import osm_bounds, read_osm
 from trailblazer.io.osm_classes import OsmClassTable, load_class_table
 from trailblazer.raster import Raster
@@ -158,6 +173,12 @@ _PEAK_BYTES_PER_CELL = 200
 #: Extra peak bytes per cell and imagery band: the warped float32 band, its reflectance
 #: copy and its float32 copy in the stacked array.
 _IMAGE_BYTES_PER_CELL_BAND = 12
+#: Peak bytes per cell of the whole grid while a process surveys the LiDAR for blocks
+#: (:func:`~trailblazer.features.lidar.survey_lidar`: a byte a cell of points, and
+#: :func:`scipy.ndimage.binary_fill_holes`'s working copies of it).
+_SURVEY_BYTES_PER_CELL = 5
+#: Bytes of one chunk of LiDAR points as a block reads it (10^6 points).
+_POINT_CHUNK_BYTES = 64 * 2**20
 #: Share of the available memory a stack may plan to use.
 _MEMORY_SHARE = 0.8
 #: Error of the DEM and imagery reprojections' coordinate transformation, source cells:
@@ -503,7 +524,6 @@ def _add_lidar(
     NoOverlapError
         If no LiDAR point falls on the grid.
     """
-    from trailblazer.features.lidar import grid_lidar
 
     def lidar_progress(n: int) -> None:
         if progress is not None:
@@ -527,14 +547,27 @@ def _add_lidar(
     elev.slope[:] = lid.band("slope")
     elev.intensity[:] = lid.band("intensity")
     elev.density[:] = np.nan_to_num(lid.band("density"), nan=0.0)
-    elev.datums["lidar"] = lid.tags.get("vertical_datum", "unknown")
-    ground = lid.tags.get("ground_source") == "class 2"
+    _record_lidar_source(elev.datums, elev.surfaces, lid.tags, inputs.lidar, tags)
+
+
+def _record_lidar_source(
+    datums: dict[str, str],
+    surfaces: dict[str, tuple[list[str], str]],
+    lidar_tags: Mapping[str, str],
+    lidar: Sequence[PathLike],
+    tags: dict[str, str],
+) -> None:
+    """The LiDAR's datum and surface kind (into ``datums``, ``surfaces``) and its tags
+    (``lidar_*``, into ``tags``), from the tags of
+    :func:`~trailblazer.features.lidar.grid_lidar`."""
+    datums["lidar"] = lidar_tags.get("vertical_datum", "unknown")
+    ground = lidar_tags.get("ground_source") == "class 2"
     kind, why = (
         ("DTM", "ground points, class 2") if ground else ("DSM", "all returns, no ground class")
     )
-    names = ", ".join(Path(p).name for p in inputs.lidar)
-    elev.surfaces["lidar"] = ([kind], f"{names}: LiDAR slope from a {SURFACE_KINDS[kind]} ({why})")
-    tags.update({f"lidar_{k}": v for k, v in lid.tags.items()})
+    names = ", ".join(Path(p).name for p in lidar)
+    surfaces["lidar"] = ([kind], f"{names}: LiDAR slope from a {SURFACE_KINDS[kind]} ({why})")
+    tags.update({f"lidar_{k}": v for k, v in lidar_tags.items()})
 
 
 def _add_dem(elev: _Elevation, inputs: FeatureInputs, grid: GridSpec) -> None:
@@ -931,20 +964,15 @@ def windowed_problem(inputs: FeatureInputs, grid: GridSpec | None = None) -> str
 
     The windowed stack reads DEMs onto a grid finer than their pixels
     (:func:`~trailblazer.io.dem.dem_upsampling` at least :data:`_MIN_DEM_UPSAMPLING`),
-    OSM, and an image read natively onto ``grid``
+    OSM, LiDAR tiles, and an image read natively onto ``grid``
     (:func:`~trailblazer.io.imagery.reads_decimated`: image pixels no finer than half a
-    cell); LiDAR tiles, a segmenter, DEMs coarser than the grid's cells and an image
-    read decimated are read on the whole grid only. Without ``grid`` neither the DEMs
-    nor the image are checked.
+    cell); a segmenter, DEMs coarser than the grid's cells and an image read decimated
+    are read on the whole grid only. Without ``grid`` neither the DEMs nor the image are
+    checked.
     """
-    given = [
-        opt
-        for opt, used in (("--lidar", bool(inputs.lidar)), ("--segmenter", inputs.segmenter))
-        if used
-    ]
-    if given:
+    if inputs.segmenter:
         return (
-            f"{', '.join(given)} given: a stack is built block by block from --dem, --osm "
+            "--segmenter given: a stack is built block by block from --lidar, --dem, --osm "
             "and --image only"
         )
     if inputs.dem and grid is not None:
@@ -983,8 +1011,9 @@ def write_feature_stack(
     ``block`` is given, or when the whole stack would not fit in memory
     (blocks of :data:`DEFAULT_BLOCK`); otherwise on the whole grid
     (:func:`build_feature_stack`). Both give the same cells: bitwise for every band on
-    the DEM + OSM inputs tested. Inputs the blocks do not read
-    (:func:`windowed_problem`: LiDAR, imagery, a segmenter) are built on the whole grid,
+    the DEM + OSM + LiDAR inputs tested. Inputs the blocks do not read
+    (:func:`windowed_problem`: a segmenter, a coarse DEM, an image read decimated) are
+    built on the whole grid,
     with a warning when ``block`` was given, or refused (ResourceError) when the whole
     grid does not fit.
 
@@ -1065,6 +1094,14 @@ class _StackJob:
         Its reflectance bands (:data:`~trailblazer.features.reflectance.IMAGERY_BANDS`).
     image_dtype : str
         Its data type, which picks the reflectance scale.
+    lidar : tuple of str
+        LAS/LAZ tiles; each block reads those meeting it (:func:`_block_lidar`).
+    lidar_crs : str or None
+        WKT of the CRS of tiles whose header has none.
+    lidar_stamp : tuple of int
+        Modification times and sizes of the tiles: the key of each process's survey.
+    intensity_range : (float, float) or None
+        The raw intensity mapped to 0–1 (None: the survey's largest intensity).
     """
 
     grid: GridSpec
@@ -1076,6 +1113,10 @@ class _StackJob:
     image: str | None = None
     image_bands: tuple[str, ...] = ()
     image_dtype: str = ""
+    lidar: tuple[str, ...] = ()
+    lidar_crs: str | None = None
+    lidar_stamp: tuple[int, ...] = ()
+    intensity_range: tuple[float, float] | None = None
 
     @property
     def band_names(self) -> tuple[str, ...]:
@@ -1101,11 +1142,59 @@ class _StackJob:
                 stamp += [st.st_mtime_ns, st.st_size]
         dem = tuple(str(p) for p in inputs.dem)
         halo = STACK_HALO + (dem_reach_cells(dem, grid) if dem else 0)
+        lidar = tuple(str(p) for p in inputs.lidar)
+        lidar_fields: dict[str, Any] = {
+            "lidar": lidar,
+            "lidar_crs": None if inputs.lidar_crs is None else parse_crs(inputs.lidar_crs).to_wkt(),
+            "lidar_stamp": _file_stamp(lidar),
+            "intensity_range": inputs.intensity_range,
+        }
         if inputs.image is None:
-            return cls(grid, dem, osm, classes, tuple(stamp), halo)
+            return cls(grid, dem, osm, classes, tuple(stamp), halo, **lidar_fields)
         names, dtype = _imagery_plan(inputs.image, tags)
         image = str(inputs.image)
-        return cls(grid, dem, osm, classes, tuple(stamp), halo, image, tuple(names), dtype)
+        return cls(
+            grid, dem, osm, classes, tuple(stamp), halo, image, tuple(names), dtype, **lidar_fields
+        )
+
+
+def _file_stamp(paths: Sequence[str]) -> tuple[int, ...]:
+    """Modification times and sizes of the files that exist: a per-process cache key."""
+    out: list[int] = []
+    for p in paths:
+        if Path(p).exists():
+            st = Path(p).stat()
+            out += [st.st_mtime_ns, st.st_size]
+    return tuple(out)
+
+
+def _lidar_reader(job: _StackJob) -> Callable[[Bounds], Iterator[PointChunk]]:
+    """``read(bounds)``: the point chunks of the job's LiDAR files meeting ``bounds``."""
+
+    def read(bounds: Bounds) -> Iterator[PointChunk]:
+        return iter_lidar_points(list(job.lidar), job.grid.crs, crs=job.lidar_crs, bounds=bounds)
+
+    return read
+
+
+@functools.lru_cache(maxsize=1)
+def _lidar_survey(job: _StackJob) -> LidarSurvey:
+    """The LiDAR survey of the job's whole grid (:func:`~trailblazer.features.lidar.survey_lidar`),
+    once per process.
+
+    Raises
+    ------
+    NoOverlapError
+        If no LiDAR point falls on the grid.
+    """
+    read = _lidar_reader(job)
+    try:
+        return survey_lidar(read(job.grid.bounds), job.grid, intensity_range=job.intensity_range)
+    except NoOverlapError as exc:
+        raise NoOverlapError(
+            f"{', '.join(job.lidar)}: no LiDAR point falls on the requested area "
+            f"{job.grid.bounds} ({exc})"
+        ) from exc
 
 
 @functools.lru_cache(maxsize=1)
@@ -1128,8 +1217,43 @@ def _prepared_osm(
     return table, prepare_osm(osm, grid, table), len(osm.features)
 
 
+def _block_lidar(job: _StackJob, window: Window) -> dict[str, np.ndarray]:
+    """The LiDAR layers of ``window``'s cells (float32): height, slope, intensity, density.
+
+    :func:`~trailblazer.features.lidar.grid_lidar_window` reads the points of the tiles
+    meeting the window and a halo (every block decodes the tiles it meets), with the
+    process's survey of the whole grid (:func:`_lidar_survey`).
+    """
+    lid = grid_lidar_window(_lidar_reader(job), _lidar_survey(job), window)
+    return {
+        "height": lid.band("height"),
+        "slope": lid.band("slope"),
+        "intensity": lid.band("intensity"),
+        "density": np.nan_to_num(lid.band("density"), nan=0.0),
+    }
+
+
+def _block_terrain(job: _StackJob, window: Window) -> dict[str, np.ndarray]:
+    """Height, slope, intensity and density of ``window``'s cells (float32): the LiDAR's,
+    the DEMs' height and slope where the LiDAR has none (as on the whole grid)."""
+    shape = (window.height, window.width)
+    if job.lidar:
+        layers = _block_lidar(job, window)
+    else:
+        nan = np.full(shape, np.nan, np.float32)
+        layers = {"height": nan, "slope": nan.copy(), "intensity": nan.copy()}
+        layers["density"] = np.zeros(shape, np.float32)
+    if job.dem:
+        dz, dslope = _block_elevation(job, window)
+        for name, dem in (("height", dz), ("slope", dslope)):
+            fill = ~np.isfinite(layers[name])
+            layers[name][fill] = dem[fill]
+    return layers
+
+
 def _block_elevation(job: _StackJob, window: Window) -> tuple[np.ndarray, np.ndarray]:
-    """Height (m) and slope (degrees) of ``window``'s cells, float32, NaN where unknown.
+    """Height (m) and slope (degrees) of ``window``'s cells from the DEMs, float32, NaN
+    where unknown.
 
     The DEMs are read on the window grown by ``job.halo`` (cut at the grid's edges,
     where the slope stencil is one-sided as on the whole grid), and to at least
@@ -1185,7 +1309,8 @@ def _stack_block(job: _StackJob, window: Window) -> tuple[np.ndarray, int, int]:
         Cells with a height.
     """
     shape = (window.height, window.width)
-    height, slope = _block_elevation(job, window)
+    terrain = _block_terrain(job, window)
+    height, slope = terrain["height"], terrain["slope"]
     table: OsmClassTable | None = None
     fords: np.ndarray | None = None
     if job.osm is not None:
@@ -1202,10 +1327,10 @@ def _stack_block(job: _StackJob, window: Window) -> tuple[np.ndarray, int, int]:
         "semantic": _compose(landcover, masks, fords, table).astype(np.float32),
         "height": height,
         "slope": slope,
-        "intensity": np.full(shape, np.nan, np.float32),
+        "intensity": terrain["intensity"],
         "landcover": landcover,
         **masks,
-        "density": np.zeros(shape, np.float32),
+        "density": terrain["density"],
         "valid": valid,
         **_block_imagery(job, window),
     }
@@ -1222,12 +1347,20 @@ def _windowed_tags(inputs: FeatureInputs, job: _StackJob, tags: dict[str, str]) 
         If no DEM overlaps the grid, or the OSM extract has no feature on it.
     """
     grid = job.grid
+    datums: dict[str, str] = {}
+    surfaces: dict[str, tuple[list[str], str]] = {}
+    if job.lidar:
+        _record_lidar_source(datums, surfaces, _lidar_survey(job).tags, job.lidar, tags)
     if job.dem:
         dem = dem_tags_on_grid(job.dem, grid)
-        kinds = dem.get("surface_kind", "unknown").split(";")
-        _record_datums({"dem": dem.get("vertical_datum", "unknown")}, tags)
-        _record_surfaces({"dem": (kinds, dem.get("surface_kinds", ""))}, tags)
-    else:
+        datums["dem"] = dem.get("vertical_datum", "unknown")
+        surfaces["dem"] = (
+            dem.get("surface_kind", "unknown").split(";"),
+            dem.get("surface_kinds", ""),
+        )
+    _record_datums(datums, tags)
+    _record_surfaces(surfaces, tags)
+    if not (job.lidar or job.dem):
         tags[NOT_MEASURED_TAG] = "height,slope,intensity"
     source = "none"
     if job.osm is not None:
@@ -1272,11 +1405,14 @@ def _check_block_memory(block: int, job: _StackJob, engine: Engine) -> None:
     ResourceError
         Naming the block size and what to change.
     """
-    side = block + 2 * job.halo
+    side = block + 2 * max(job.halo, LIDAR_HALO if job.lidar else 0)
     running = 0 if engine.scheduler is not None else (engine.workers or 1)
     held = engine.max_in_flight or 2 * (engine.workers or 1)
     per_cell = _PEAK_BYTES_PER_CELL + len(job.image_bands) * _IMAGE_BYTES_PER_CELL_BAND
     need = running * side * side * per_cell
+    if job.lidar:  # each process surveys the whole grid once, and holds a chunk of points
+        rows, cols = job.grid.shape
+        need += (running + 1) * (rows * cols * _SURVEY_BYTES_PER_CELL + _POINT_CHUNK_BYTES)
     need += held * block * block * len(job.band_names) * np.dtype(np.float32).itemsize
     check_memory(
         need,
@@ -1294,7 +1430,7 @@ def _write_stack_blocks(
     overwrite: bool,
     progress: Progress | None,
 ) -> StackOutput:
-    """:func:`write_feature_stack` block by block (DEM + OSM inputs)."""
+    """:func:`write_feature_stack` block by block (DEM, OSM, imagery and LiDAR inputs)."""
     if grid.crs.is_geographic:
         raise InputError("the feature grid must be in a projected CRS (metres); use --crs auto")
     if block < 1:
@@ -1321,7 +1457,7 @@ def _write_stack_blocks(
             write(window, data)
             valid += n_valid
             heights += n_heights
-        if job.dem and valid == 0:
+        if (job.dem or job.lidar) and valid == 0:
             # Raised inside the writer: the staged file is removed, ``path`` left as it was.
             raise _no_valid_blocks(grid, heights)
     return StackOutput(path, grid.shape, tags["semantic_source"], len(windows), None)

@@ -40,7 +40,7 @@ from rasterio.io import MemoryFile
 from rasterio.vrt import WarpedVRT
 from rasterio.warp import reproject
 
-from trailblazer.errors import InputError
+from trailblazer.errors import BandError, InputError
 from trailblazer.grid import GridSpec, parse_crs
 from trailblazer.raster import Raster
 
@@ -48,6 +48,7 @@ __all__ = [
     "GDAL_TOLERANCE",
     "RESAMPLING",
     "change_resolution",
+    "coarser",
     "reproject_raster",
     "resampling_for",
     "resampling_method",
@@ -210,6 +211,62 @@ def reproject_raster(
     _warp(src_arr, raster.grid, src_nodata, dst, grid, dst_nodata, method, tol, threads)
     log.debug("reprojected %s onto %s (%s)", raster, grid, method.name)
     return Raster(dst, grid, raster.band_names, float(dst_nodata), raster.tags)
+
+
+def coarser(
+    raster: Raster,
+    max_cells: int,
+    resampling: str = "nearest",
+    *,
+    bands: list[str] | None = None,
+) -> Raster:
+    """Some bands of ``raster`` on ``raster.grid.at_most(max_cells)`` (pictures of large grids).
+
+    ``"nearest"`` takes, for each coarse cell, the cell under its centre by index, a centre
+    on a cell edge going to the next cell (the cell GDAL's nearest kernel takes, compared in
+    the tests on metre grids; on sub-decimetre cells far from the origin GDAL's
+    floating-point transform breaks some of those ties the other way), reading only those
+    cells: a 10^8-cell costmap is never copied. Other kernels go through
+    :func:`reproject_raster`.
+    Either way the result is floating point with NaN nodata, as :func:`reproject_raster`'s.
+
+    Parameters
+    ----------
+    raster : Raster
+    max_cells : int
+        See :meth:`~trailblazer.grid.GridSpec.at_most`.
+    resampling : str
+        ``"nearest"``, or any kernel of :func:`reproject_raster`.
+    bands : list of str, optional
+        The bands wanted (default all).
+
+    Returns
+    -------
+    Raster
+        The selected bands as they are when the grid has at most ``max_cells`` cells.
+    """
+    names = list(raster.band_names) if bands is None else list(bands)
+    view = raster.grid.at_most(max_cells)
+    if view == raster.grid:
+        return raster if bands is None else raster.select(names)
+    if str(resampling).lower() != "nearest":
+        return reproject_raster(raster.select(names), view, resampling)
+    (rows, cols), (vr, vc) = raster.grid.shape, view.shape
+    # the fine cell under coarse cell i's centre, (i + 1/2) · rows / vr, floored in exact
+    # integer arithmetic (a centre on a cell edge belongs to the cell after it)
+    r = (2 * np.arange(vr, dtype=np.int64) + 1) * rows // (2 * vr)
+    c = (2 * np.arange(vc, dtype=np.int64) + 1) * cols // (2 * vc)
+    missing = [n for n in names if n not in raster.band_names]
+    if missing:
+        raise BandError(f"no bands {missing}; bands are {raster.band_names}")
+    idx = np.array([raster.band_names.index(n) for n in names], dtype=np.int64)
+    sample = raster.data[np.ix_(idx, r, c)]
+    out_dtype = np.float64 if sample.dtype == np.float64 else np.float32
+    out = sample.astype(out_dtype)
+    nd = raster.nodata
+    if nd is not None and not _is_nan(nd):
+        out[sample == nd] = np.nan
+    return Raster(out, view, tuple(names), float("nan"), raster.tags)
 
 
 def _warp(

@@ -25,6 +25,8 @@ from functools import partial
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from trailblazer.errors import InputError
 from trailblazer.export.nav2 import (
     NAV2_MODES,
@@ -43,7 +45,7 @@ from trailblazer.export.route import (
 )
 from trailblazer.grid import parse_crs
 from trailblazer.io.atomic import StagedOutputs, check_output
-from trailblazer.io.geotiff import write_raster
+from trailblazer.io.geotiff import read_header, read_raster, write_raster
 from trailblazer.io.html import write_html
 from trailblazer.io.route_geojson import parse_route
 from trailblazer.raster import Raster
@@ -52,6 +54,7 @@ from trailblazer.viz.html_map import build_html_map, site_overlays
 __all__ = [
     "EXPORT_NAMES",
     "export_all",
+    "read_picture_stack",
     "write_costmap_cog",
     "write_html_map",
     "write_route_figure",
@@ -74,6 +77,42 @@ EXPORT_NAMES: dict[str, str] = {
     "route_png": "route.png",
     "map_html": "map.html",
 }
+
+#: The bands of a feature stack that :func:`export_all` draws (the hillshade, a map layer).
+PICTURE_STACK_BANDS = ("height", "semantic")
+#: The finest grid the pictures draw a stack on: the HTML map samples each layer to at most
+#: twice its 2048-pixel side first (:func:`trailblazer.viz.html_map.site_overlays`).
+PICTURE_STACK_CELLS = (2 * 2048) ** 2
+
+
+def read_picture_stack(path: PathLike) -> Raster | None:
+    """The bands of a feature stack file that the pictures of :func:`export_all` draw.
+
+    A stack of more than :data:`PICTURE_STACK_CELLS` cells is read onto a coarser grid over
+    the same area (heights bilinear, classes nearest) as GDAL reads it, so the exports of a
+    large site never hold it at full size (two float32 bands of 10^8 cells are 0.8 GB);
+    a smaller one is read as it is.
+
+    Returns
+    -------
+    Raster or None
+        The stack's bands among :data:`PICTURE_STACK_BANDS`, or None when it has neither.
+    """
+    names = read_header(path).band_names
+    parts = [
+        read_raster(path, bands=[b], max_cells=PICTURE_STACK_CELLS, resampling=how)
+        for b, how in zip(PICTURE_STACK_BANDS, ("bilinear", "nearest"), strict=True)
+        if b in names
+    ]
+    if not parts:
+        return None
+    if len(parts) == 1:
+        return parts[0]
+    data = np.concatenate([p.data.astype(np.float32, copy=False) for p in parts])
+    first = parts[0]
+    return Raster(
+        data, first.grid, tuple(n for p in parts for n in p.band_names), first.nodata, first.tags
+    )
 
 
 def write_costmap_cog(

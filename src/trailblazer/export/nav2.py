@@ -325,11 +325,13 @@ def nav2_pixels(values: np.ndarray, mode: Mode) -> tuple[np.ndarray, np.ndarray 
     alpha : ndarray of uint8 or None
         255 opaque / 0 transparent (unknown), ``scale`` mode only.
     """
+    if mode == "raw":  # one byte a cell throughout: a 10^8-cell map makes no int16 copies
+        values = np.asarray(values)
+        grey = values.astype(np.uint8)
+        grey[(values < 0) | (values > 100)] = 255
+        return grey, None
     v = np.asarray(values, dtype=np.int16)
     unknown = (v < 0) | (v > 100)
-    if mode == "raw":
-        grey = np.where(unknown, 255, v).astype(np.uint8)
-        return grey, None
     if mode == "scale":
         grey = np.rint(255.0 * (100 - np.clip(v, 0, 100)) / 100.0).astype(np.uint8)
         grey[unknown] = 128
@@ -343,11 +345,13 @@ def nav2_pixels(values: np.ndarray, mode: Mode) -> tuple[np.ndarray, np.ndarray 
     raise InputError(f"map mode must be one of {sorted(NAV2_MODES)}, got {mode!r}")
 
 
-def _pgm_bytes(grey: np.ndarray, comment: str) -> bytes:
-    # Binary greymap (P5), 8 bit. Written here: the format is a 3-line header and raw bytes.
+def _write_pgm(path: Path, grey: np.ndarray, comment: str) -> None:
+    # Binary greymap (P5), 8 bit. Written here: the format is a 3-line header and raw bytes
+    # (streamed from the array, not joined into a second copy of it).
     rows, cols = grey.shape
-    header = f"P5\n# {comment}\n{cols} {rows}\n255\n".encode("ascii")
-    return header + np.ascontiguousarray(grey, dtype=np.uint8).tobytes()
+    with open(path, "wb") as f:
+        f.write(f"P5\n# {comment}\n{cols} {rows}\n255\n".encode("ascii"))
+        f.write(np.ascontiguousarray(grey, dtype=np.uint8).data)
 
 
 def _yaml_text(occ: OccupancyMap, image_name: str, mode: Mode, frame: Frame) -> str:
@@ -438,7 +442,7 @@ def write_nav2_map(
         tmp_y = stack.enter_context(atomic_path(yp, overwrite))
         tmp_i = stack.enter_context(atomic_path(ip, overwrite))
         if alpha is None:
-            tmp_i.write_bytes(_pgm_bytes(grey, f"Trailblazer costmap, {occ.resolution!r} m/cell"))
+            _write_pgm(tmp_i, grey, f"Trailblazer costmap, {occ.resolution!r} m/cell")
         else:
             # RGBA like Nav2's own map_saver writes for scale mode (grey in R = G = B).
             rgba = np.stack([grey, grey, grey, alpha], axis=-1)

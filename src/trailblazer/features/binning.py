@@ -126,15 +126,29 @@ class CellAccumulator:
             if va.dtype.kind not in "fiu":
                 raise InputError(f"values {k!r} must be numeric, got {va.dtype}")
             vals[k] = va
-        n = xa.shape[0]
-        idx = self.grid.cell_index(xa, ya)
+        self._add_at(self.grid.cell_index(xa, ya), vals)
+
+    def add_at(self, idx: np.ndarray, **values: np.ndarray) -> None:
+        """Accumulate points already located: ``idx`` their flat cells (-1: not on the grid).
+
+        A block of a larger grid locates points with the larger grid's
+        :meth:`~trailblazer.grid.GridSpec.cell_index` (then shifts them into the block), so
+        that a point on a cell edge falls in the same cell as on the whole grid.
+        """
+        ia = np.asarray(idx, dtype=np.int64).ravel()
+        vals = {k: np.asarray(v).ravel() for k, v in values.items()}
+        if set(vals) != set(self.names) or any(v.shape != ia.shape for v in vals.values()):
+            raise InputError(f"expected values {self.names} of {ia.shape[0]} points")
+        self._add_at(ia, vals)
+
+    def _add_at(self, idx: np.ndarray, vals: dict[str, np.ndarray]) -> None:
         _count_cells(idx, self._count)
         for k, va in vals.items():
             if self.minmax:
                 _acc_all(idx, va, self._sum[k], self._min[k], self._max[k])
             else:
                 _acc_sum(idx, va, self._sum[k])
-        self.points_added += n
+        self.points_added += idx.shape[0]
         self.points_inside = int(self._count.sum())
 
     # ---------------------------------------------------------------- results

@@ -22,7 +22,7 @@ from trailblazer.errors import InputFileError
 from trailblazer.grid import GridSpec, Window, parse_crs
 from trailblazer.io.atomic import StagedOutputs, atomic_path, check_output
 from trailblazer.raster import Raster
-from trailblazer.warp import to_rasterio_crs
+from trailblazer.warp import resampling_method, to_rasterio_crs
 
 __all__ = [
     "RasterHeader",
@@ -100,6 +100,8 @@ def write_raster(
         data = data.astype(np.uint8)
     if data.dtype == np.float64:
         data = data.astype(np.float32)
+    if cog and data.nbytes > COG_IN_MEMORY_BYTES:
+        return _write_cog_by_strips(raster, data, path, overwrite=overwrite, compress=compress)
     profile = _gtiff_profile(raster.grid, raster.count, data.dtype, raster.nodata, compress)
     with atomic_path(path, overwrite) as tmp:
         if cog:
@@ -115,6 +117,46 @@ def write_raster(
         else:
             with rasterio.open(tmp, "w", **profile) as dst:
                 _fill(dst, raster, data)
+    return Path(path)
+
+
+#: Largest raster that :func:`write_raster` copies into the COG driver from memory; a larger
+#: one goes through a tiled file on disk, written in strips of :data:`COG_STRIP_BYTES` (an
+#: in-memory GeoTIFF is a second copy of the grid: 0.4 GB for a 10^8-cell costmap). The COG
+#: driver's copy keeps GDAL's default block cache: bounded to 128 MiB, the copy of a 12-band
+#: 10^8-cell stack went from minutes to over a quarter of an hour (its overviews re-read
+#: evicted blocks).
+COG_IN_MEMORY_BYTES = 256 * 2**20
+#: Bytes of each strip that :func:`write_raster` writes to that file at a time.
+COG_STRIP_BYTES = 64 * 2**20
+
+
+def _write_cog_by_strips(
+    raster: Raster,
+    data: np.ndarray,
+    path: str | os.PathLike[str],
+    *,
+    overwrite: bool,
+    compress: str,
+) -> Path:
+    """:func:`write_raster`'s COG of a large raster, through :func:`write_blocks` in strips of
+    whole tiles (the same file as from memory)."""
+    rows, cols = raster.grid.shape
+    bytes_per_row = max(1, data.nbytes // max(1, rows))
+    strip = max(256, (COG_STRIP_BYTES // bytes_per_row) // 256 * 256)
+    with write_blocks(
+        path,
+        raster.grid,
+        raster.band_names,
+        dtype=data.dtype.name,
+        nodata=raster.nodata,
+        tags=dict(raster.tags) if raster.tags else None,
+        overwrite=overwrite,
+        compress=compress,
+    ) as write:
+        for r0 in range(0, rows, strip):
+            r1 = min(rows, r0 + strip)
+            write(Window(r0, 0, r1 - r0, cols), data[:, r0:r1])
     return Path(path)
 
 
@@ -237,7 +279,12 @@ WHOLE_READ_CACHE_BYTES = 64 * 2**20
 
 
 def read_raster(
-    path: str | os.PathLike[str], *, bands: list[str] | None = None, masked_to_nan: bool = False
+    path: str | os.PathLike[str],
+    *,
+    bands: list[str] | None = None,
+    masked_to_nan: bool = False,
+    max_cells: int | None = None,
+    resampling: str = "nearest",
 ) -> Raster:
     """Read a GeoTIFF (or any GDAL raster) as a :class:`Raster`.
 
@@ -248,6 +295,13 @@ def read_raster(
         Read only these bands (by description).
     masked_to_nan : bool
         Convert nodata cells to NaN (float32 output) and set ``nodata=nan``.
+    max_cells : int, optional
+        Read onto ``grid.at_most(max_cells)`` (:meth:`GridSpec.at_most`): a file larger than
+        that is resampled by GDAL while it is read (from its overviews where it has them),
+        never held at full size. Pictures of large sites read their layers so.
+    resampling : str
+        GDAL's resampling of such a read (``"nearest"`` for class codes, ``"bilinear"`` or
+        ``"average"`` for measurements); unused when the file is read at full size.
 
     Raises
     ------
@@ -260,11 +314,13 @@ def read_raster(
         head = _header(ds, path)
         idx = _band_indexes(path, head.band_names, bands)
         names = list(bands) if bands is not None else list(head.band_names)
+        grid = head.grid if max_cells is None else head.grid.at_most(max_cells)
+        out_shape = None if grid == head.grid else (len(idx), *grid.shape)
         try:
-            data = ds.read(idx)
+            data = ds.read(idx, out_shape=out_shape, resampling=resampling_method(resampling))
         except RasterioIOError as exc:
             raise InputFileError(path, f"cannot read pixels ({exc})") from exc
-    grid, nodata, tags = head.grid, head.nodata, head.tags
+    nodata, tags = head.nodata, head.tags
     if masked_to_nan and nodata is not None:
         data = data.astype(np.float32)
         if not np.isnan(nodata):

@@ -37,7 +37,7 @@ from trailblazer.blocks import Engine
 from trailblazer.errors import ConfigError, InputFileError, OutputExistsError, TrailblazerError
 from trailblazer.io.atomic import StagedOutputs, remove_stale_temporaries
 from trailblazer.io.crs import crs_from_user
-from trailblazer.io.geotiff import read_header, read_raster
+from trailblazer.io.geotiff import read_raster
 from trailblazer.io.observations import Observation, read_observations
 from trailblazer.io.route_geojson import parse_route, read_route_geojson
 from trailblazer.io.waypoints import read_waypoints
@@ -158,10 +158,6 @@ def _absolute_raw(cfg: SiteConfig) -> dict[str, Any]:
     return dict(raw)
 
 
-#: The bands of the feature stack that the exports draw (``export_all``'s pictures).
-EXPORT_STACK_BANDS = ("height", "semantic")
-
-
 # ------------------------------------------------------------------------- stages
 def _stage_features(cfg: SiteConfig, folder: Path, engine: Engine | None) -> dict[str, Path]:
     inputs = FeatureInputs(
@@ -242,12 +238,11 @@ def _stage_route(cfg: SiteConfig, folder: Path, costmap_path: Path) -> dict[str,
 def _stage_exports(
     cfg: SiteConfig, folder: Path, features: Path, costmap_path: Path, route_path: Path | None
 ) -> dict[str, Path]:
-    from trailblazer.export.bundle import export_all
+    from trailblazer.export.bundle import export_all, read_picture_stack
 
-    # the exports read the stack's height (hillshade) and semantic (map layer) only: reading
-    # its other ten bands would hold five times the memory for nothing on a large site
-    names = read_header(features).band_names
-    stack = read_raster(features, bands=[b for b in EXPORT_STACK_BANDS if b in names])
+    # the exports draw two of the stack's bands, on the pictures' grid: reading all twelve at
+    # full size would hold 4.8 GB for nothing on a 10^8-cell site
+    stack = read_picture_stack(features)
     costmap = observed_costmap(cfg, read_raster(costmap_path))
     route = read_route_geojson(route_path) if route_path is not None else None
     written = export_all(

@@ -40,7 +40,7 @@ from trailblazer.io.html import LeafletAssets, leaflet_assets
 from trailblazer.io.route_geojson import format_length, parse_route
 from trailblazer.raster import Raster
 from trailblazer.semantic import SEMANTIC_COLORS, SEMANTIC_LABELS, SemanticClass
-from trailblazer.warp import reproject_raster
+from trailblazer.warp import coarser, reproject_raster
 
 __all__ = [
     "ERROR_TRAP_JS",
@@ -275,14 +275,14 @@ def _image_overlay(image: Raster, name: str, max_pixels: int) -> MapOverlay:
     return rgba_overlay(rgba, image.grid, name, opacity=1.0, visible=True, max_pixels=max_pixels)
 
 
-def _coarse(layer: Raster, max_pixels: int, resampling: str) -> Raster:
-    """``layer``, sampled onto a grid of at most ``(2 max_pixels)²`` cells when larger.
+def _coarse(layer: Raster, band: str | None, max_pixels: int, resampling: str) -> Raster:
+    """``layer`` (one ``band`` of it), on a grid of at most ``(2 max_pixels)²`` cells.
 
     The overlays end as Web Mercator pictures of at most ``max_pixels`` a side; colouring a
-    10^8-cell grid at full size first would hold gigabytes of RGBA and float copies.
+    10^8-cell grid at full size first would hold gigabytes of RGBA and float copies
+    (:func:`trailblazer.warp.coarser` samples without copying the grid).
     """
-    view = layer.grid.at_most((2 * max_pixels) ** 2)
-    return layer if view == layer.grid else reproject_raster(layer, view, resampling)
+    return coarser(layer, (2 * max_pixels) ** 2, resampling, bands=None if band is None else [band])
 
 
 def site_overlays(
@@ -302,18 +302,20 @@ def site_overlays(
     if image is not None:
         if image.count < 3:
             raise InputError(f"imagery needs 3 bands (red, green, blue), got {image.band_names}")
-        out.append(_image_overlay(_coarse(image, max_pixels, "bilinear"), "imagery", max_pixels))
+        out.append(
+            _image_overlay(_coarse(image, None, max_pixels, "bilinear"), "imagery", max_pixels)
+        )
     if stack is not None and "height" in stack.band_names:
-        height = _coarse(stack.select(["height"]), max_pixels, "bilinear")
+        height = _coarse(stack, "height", max_pixels, "bilinear")
         h = height.band("height")
         if np.isfinite(h).sum() > 4:
             out.append(
                 hillshade_overlay(h, height.grid, visible=image is None, max_pixels=max_pixels)
             )
     if stack is not None and "semantic" in stack.band_names:
-        sem = _coarse(stack.select(["semantic"]), max_pixels, "nearest")
+        sem = _coarse(stack, "semantic", max_pixels, "nearest")
         out.append(semantic_overlay(sem.band("semantic"), sem.grid, max_pixels=max_pixels))
-    costmap = _coarse(costmap.select([band]), max_pixels, "nearest")
+    costmap = _coarse(costmap, band, max_pixels, "nearest")
     out.append(
         costmap_overlay(costmap, band=band, max_pixels=max_pixels, opacity=0.6 if out else 0.85)
     )

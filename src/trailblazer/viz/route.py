@@ -22,7 +22,7 @@ from trailblazer.features.terrain import hillshade
 from trailblazer.grid import GridSpec
 from trailblazer.io.route_geojson import format_length, parse_route, project_route
 from trailblazer.raster import Raster
-from trailblazer.warp import reproject_raster
+from trailblazer.warp import coarser, reproject_raster
 
 __all__ = ["COST_CMAP", "IMPASSABLE_RGB", "cost_norm", "costmap_rgba", "route_figure"]
 
@@ -39,6 +39,8 @@ _Extent = tuple[float, float, float, float]
 #: costmap is first sampled onto a coarser grid over the same area, so that a site of 10^8
 #: cells needs tens of megabytes for its picture, not RGBA copies of gigabytes.
 MAX_PICTURE_CELLS = 2048 * 2048
+#: Cells :func:`costmap_rgba` colours at a time.
+_RGBA_STRIP_CELLS = 1 << 20
 
 
 def _as_raster(layer: Raster | np.ndarray | None, grid: GridSpec, what: str) -> Raster | None:
@@ -94,17 +96,34 @@ def costmap_rgba(
     """
     import matplotlib
 
-    c = np.asarray(cost, dtype=np.float64)
+    c = np.asarray(cost)
     norm = norm if norm is not None else cost_norm(c)
+    if norm.vmin is None or norm.vmax is None:  # scaled on the whole array, not per strip
+        norm.autoscale_None(np.ma.masked_invalid(c))
+    colours = matplotlib.colormaps[cmap]
+    rgba = np.empty((*c.shape, 4), dtype=np.uint8)
+    # strips of rows: the colormap's float64 temporaries stay a few MB each, not ten times
+    # the picture (the same colours as in one go)
+    step = max(1, _RGBA_STRIP_CELLS // max(1, c.shape[1])) if c.ndim == 2 else max(1, len(c))
+    for r0 in range(0, len(c), step):
+        _colour_strip(
+            c[r0 : r0 + step].astype(np.float64), norm, colours, alpha, rgba[r0 : r0 + step]
+        )
+    return rgba
+
+
+def _colour_strip(
+    c: np.ndarray, norm: Normalize, colours: Any, alpha: float, out: np.ndarray
+) -> None:
+    """:func:`costmap_rgba` of some rows, into ``out``."""
     fin = np.isfinite(c)
     scaled = np.ma.masked_invalid(norm(np.where(fin, np.maximum(c, 1e-12), np.nan)))
-    rgba: np.ndarray = np.asarray(matplotlib.colormaps[cmap](np.ma.filled(scaled, 0.0), bytes=True))
-    rgba[..., 3] = int(round(255 * alpha))
+    out[...] = colours(np.ma.filled(scaled, 0.0), bytes=True)
+    out[..., 3] = int(round(255 * alpha))
     imp = ~fin & ~np.isnan(c)
-    rgba[imp, :3] = IMPASSABLE_RGB
-    rgba[imp, 3] = 255  # impassable stays visible over any background
-    rgba[np.isnan(c), 3] = 0
-    return rgba
+    out[imp, :3] = IMPASSABLE_RGB
+    out[imp, 3] = 255  # impassable stays visible over any background
+    out[np.isnan(c), 3] = 0
 
 
 def _on_grid(
@@ -282,7 +301,7 @@ def route_figure(
     if view != costmap.grid:
         height = _as_raster(height, costmap.grid, "height")
         image = _as_raster(image, costmap.grid, "image")
-        costmap = reproject_raster(costmap.select([band]), view, "nearest")
+        costmap = coarser(costmap, MAX_PICTURE_CELLS, "nearest", bands=[band])
     grid = costmap.grid
     minx, miny, maxx, maxy = grid.bounds
     ext = (minx, maxx, miny, maxy)
