@@ -44,6 +44,7 @@ __all__ = [
     "Window",
     "metres_per_unit",
     "parse_crs",
+    "row_strips",
     "transform_points",
     "transform_bounds",
     "utm_crs_for_lonlat",
@@ -256,6 +257,32 @@ class Window:
         r1 = max(w.row_off + w.height for w in windows)
         c1 = max(w.col_off + w.width for w in windows)
         return Window(r0, c0, r1 - r0, c1 - c0)
+
+    def relative_to(self, outer: Window) -> Window:
+        """This block in the cells of ``outer`` (``outer``'s first cell is row 0, col 0).
+
+        >>> Window(3, 4, 2, 2).relative_to(Window(1, 1, 6, 6))
+        Window(row_off=2, col_off=3, height=2, width=2)
+        """
+        return Window(
+            self.row_off - outer.row_off, self.col_off - outer.col_off, self.height, self.width
+        )
+
+
+def row_strips(shape: tuple[int, ...], max_cells: int, multiple: int = 1) -> list[slice]:
+    """Row slices covering a grid of ``shape``, each of at most ``max_cells`` cells where it can.
+
+    Strips are a whole number of ``multiple`` rows (a file's tile height), at least one
+    ``multiple``; the last is cut at the grid's edge.
+
+    >>> row_strips((5, 4), 8)
+    [slice(0, 2, None), slice(2, 4, None), slice(4, 5, None)]
+    >>> row_strips((600, 10), 3000, multiple=256)
+    [slice(0, 256, None), slice(256, 512, None), slice(512, 600, None)]
+    """
+    rows, cols = int(shape[0]), int(shape[1])
+    step = max(multiple, (max_cells // max(cols, 1)) // multiple * multiple)
+    return [slice(r, min(r + step, rows)) for r in range(0, rows, step)]
 
 
 @dataclass(frozen=True)

@@ -1270,9 +1270,7 @@ def _block_elevation(job: _StackJob, window: Window) -> tuple[np.ndarray, np.nda
     dem = read_dems_on_grid(job.dem, sub, tolerance=WARP_TOLERANCE, skip_missing=True)
     dz = dem.band("height").astype(np.float32)
     dslope = slope_degrees(dz, sub).astype(np.float32)
-    core = Window(
-        window.row_off - halo.row_off, window.col_off - halo.col_off, window.height, window.width
-    ).slices
+    core = window.relative_to(halo).slices
     return dz[core], dslope[core]
 
 

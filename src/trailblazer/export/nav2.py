@@ -91,7 +91,7 @@ from typing import Any, Literal
 import numpy as np
 
 from trailblazer.errors import InputError, OptionalDependencyError
-from trailblazer.grid import GridSpec
+from trailblazer.grid import GridSpec, row_strips
 from trailblazer.io.atomic import atomic_path, check_output
 from trailblazer.raster import Raster
 
@@ -249,7 +249,7 @@ def occupancy_from_costmap(
     cost = costmap.band(band)
     # Strip by strip (a few million cells each, in float64): a 10^8-cell costmap needs
     # tens of megabytes of temporaries, not gigabytes; the values are the whole-grid ones.
-    strips = _row_strips(cost.shape)
+    strips = row_strips(cost.shape, _STRIP_CELLS)
     if cost_range is None:
         lo, hi = _finite_range((cost[rows] for rows in strips), lethal_cost)
     else:
@@ -266,13 +266,6 @@ def occupancy_from_costmap(
 
 #: Cells per strip of :func:`occupancy_from_costmap`.
 _STRIP_CELLS = 1 << 22
-
-
-def _row_strips(shape: tuple[int, ...]) -> list[slice]:
-    """Row slices covering ``shape`` with about :data:`_STRIP_CELLS` cells each."""
-    rows, cols = int(shape[0]), int(shape[1])
-    step = max(1, _STRIP_CELLS // max(cols, 1))
-    return [slice(r, min(r + step, rows)) for r in range(0, rows, step)]
 
 
 def _usable(cost: np.ndarray, lethal_cost: float | None) -> np.ndarray:

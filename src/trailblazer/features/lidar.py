@@ -187,9 +187,8 @@ def grid_lidar(
     ground_class = s.gacc.points_inside > 0
     if not ground_class:
         logger.info("no ground-classified points on the grid; ground = mean height")
-    count = s.acc.count()
-    footprint = ndimage.binary_fill_holes(count > 0)
     raw = _lidar_layers(s, ground_class, lo, hi, grid.cell_sizes_m())
+    footprint = ndimage.binary_fill_holes(raw["count"] > 0)
     ground = _filled_ground(raw["ground"], footprint, fill_max_distance_cells)
     data = _band_stack(raw, ground, slope_degrees(ground, grid))
     tags = _lidar_tags(
@@ -358,33 +357,22 @@ def grid_lidar_window(
     """
     grid = survey.grid
     halo = max(1, int(halo))
+    dx, dy = grid.cell_sizes_m()
+    # the slope stencil reads the ground one cell round the window: certify those too
+    stencil = window.grown(1, grid.shape)
     while True:
         outer = window.grown(halo, grid.shape)
         sub = grid.subgrid(outer)
         s = _accumulate_window(read_points(sub.bounds), grid, outer)
-        dx, dy = grid.cell_sizes_m()
         sizes = (dx[outer.slices[0]], dy[outer.slices[0]])
         raw = _lidar_layers(s, survey.ground_class, survey.lo, survey.hi, sizes)
         footprint = survey.footprint(outer)
-        inner = Window(
-            window.row_off - outer.row_off,
-            window.col_off - outer.col_off,
-            window.height,
-            window.width,
-        )
-        # the slope stencil reads the ground one cell round the window: certify those too
-        stencil = window.grown(1, grid.shape)
-        reach = Window(
-            stencil.row_off - outer.row_off,
-            stencil.col_off - outer.col_off,
-            stencil.height,
-            stencil.width,
-        )
-        if _fill_certain(raw["ground"], footprint, reach, outer, grid.shape):
+        if _fill_certain(raw["ground"], footprint, stencil.relative_to(outer), outer, grid.shape):
             break
         halo *= 2
     ground = _filled_ground(raw["ground"], footprint)
-    data = _band_stack(raw, ground, slope_degrees(ground, sub))[(slice(None), *inner.slices)]
+    core = window.relative_to(outer).slices
+    data = _band_stack(raw, ground, slope_degrees(ground, sub))[(slice(None), *core)]
     return Raster(data, grid.subgrid(window), LIDAR_BANDS, float("nan"), dict(survey.tags))
 
 

@@ -19,7 +19,7 @@ from rasterio.io import MemoryFile
 from rasterio.windows import Window as RioWindow
 
 from trailblazer.errors import InputFileError
-from trailblazer.grid import GridSpec, Window, parse_crs
+from trailblazer.grid import GridSpec, Window, parse_crs, row_strips
 from trailblazer.io.atomic import StagedOutputs, atomic_path, check_output
 from trailblazer.raster import Raster
 from trailblazer.warp import resampling_method, to_rasterio_crs
@@ -142,8 +142,8 @@ def _write_cog_by_strips(
     """:func:`write_raster`'s COG of a large raster, through :func:`write_blocks` in strips of
     whole tiles (the same file as from memory)."""
     rows, cols = raster.grid.shape
-    bytes_per_row = max(1, data.nbytes // max(1, rows))
-    strip = max(256, (COG_STRIP_BYTES // bytes_per_row) // 256 * 256)
+    bytes_per_cell = max(1, data.shape[0] * data.dtype.itemsize)
+    strips = row_strips((rows, cols), COG_STRIP_BYTES // bytes_per_cell, multiple=256)
     with write_blocks(
         path,
         raster.grid,
@@ -154,9 +154,8 @@ def _write_cog_by_strips(
         overwrite=overwrite,
         compress=compress,
     ) as write:
-        for r0 in range(0, rows, strip):
-            r1 = min(rows, r0 + strip)
-            write(Window(r0, 0, r1 - r0, cols), data[:, r0:r1])
+        for strip in strips:
+            write(Window(strip.start, 0, strip.stop - strip.start, cols), data[:, strip])
     return Path(path)
 
 

@@ -521,13 +521,13 @@ def _block_costmap(
     stack = read(read_win, job.read_bands)
     on_model = _on_model_grid(job, stack, source)
     cost = _network_costs_on(job, net, norm, on_model, source, tiles, on_tiles)
-    sem = on_model.band("semantic")[_relative(on_tiles, source).slices]
+    sem = on_model.band("semantic")[on_tiles.relative_to(source).slices]
     origin = (on_tiles.row_off, on_tiles.col_off)
     check_network_costs(cost, np.isfinite(sem), job.model, origin=origin)
     if job.resampled:
         cost = _on_grid(cost, job.model_grid.subgrid(on_tiles), job.stack_grid.subgrid(block))
     else:
-        cost = np.ascontiguousarray(cost[_relative(block, on_tiles).slices])
+        cost = np.ascontiguousarray(cost[block.relative_to(on_tiles).slices])
     cells = _crop(stack, read_win, block)
     unknown = unknown_mask(cells, job.bands)
     try:
@@ -542,16 +542,9 @@ def _block_costmap(
     return costmap, int(unknown.sum())
 
 
-def _relative(inner: Window, outer: Window) -> Window:
-    """``inner`` in the cells of ``outer`` (``outer``'s first cell is row 0, col 0)."""
-    return Window(
-        inner.row_off - outer.row_off, inner.col_off - outer.col_off, inner.height, inner.width
-    )
-
-
 def _crop(stack: Raster, window: Window, inner: Window) -> Raster:
     """The cells ``inner`` of a raster of the cells ``window`` (a view)."""
-    rel = _relative(inner, window)
+    rel = inner.relative_to(window)
     rows, cols = rel.slices
     return Raster(
         stack.data[:, rows, cols],
@@ -625,10 +618,10 @@ def _network_costs_on(
     with _torch_threads(job.threads):
         for t in tiles:
             around = t.grown(job.overlap, job.model_grid.shape)
-            xt = x[(slice(None), *_relative(around, source).slices)]
+            xt = x[(slice(None), *around.relative_to(source).slices)]
             side = max(2, *xt.shape[-2:])
             y = predict_tiled(net, xt, tile=side, overlap=0, device=job.device)
-            cost[_relative(t, on_tiles).slices] = y[_relative(t, around).slices]
+            cost[t.relative_to(on_tiles).slices] = y[t.relative_to(around).slices]
     return cost
 
 

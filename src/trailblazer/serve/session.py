@@ -275,8 +275,7 @@ class PlanningSession:
             self._inflation_m,
             cell_size=grid_cell_size(self.grid),
         )
-        r0, c0 = window.row_off - outer.row_off, window.col_off - outer.col_off
-        out: np.ndarray = inflated[r0 : r0 + window.height, c0 : c0 + window.width]
+        out: np.ndarray = inflated[window.relative_to(outer).slices]
         return out
 
     def _refresh(self, window: Window) -> int:

@@ -19,7 +19,7 @@ from matplotlib.figure import Figure
 
 from trailblazer.errors import InputError
 from trailblazer.features.terrain import hillshade
-from trailblazer.grid import GridSpec
+from trailblazer.grid import GridSpec, row_strips
 from trailblazer.io.route_geojson import format_length, parse_route, project_route
 from trailblazer.raster import Raster
 from trailblazer.warp import coarser, reproject_raster
@@ -104,11 +104,9 @@ def costmap_rgba(
     rgba = np.empty((*c.shape, 4), dtype=np.uint8)
     # strips of rows: the colormap's float64 temporaries stay a few MB each, not ten times
     # the picture (the same colours as in one go)
-    step = max(1, _RGBA_STRIP_CELLS // max(1, c.shape[1])) if c.ndim == 2 else max(1, len(c))
-    for r0 in range(0, len(c), step):
-        _colour_strip(
-            c[r0 : r0 + step].astype(np.float64), norm, colours, alpha, rgba[r0 : r0 + step]
-        )
+    strips = row_strips(c.shape, _RGBA_STRIP_CELLS) if c.ndim == 2 else [slice(None)]
+    for rows in strips:
+        _colour_strip(c[rows].astype(np.float64), norm, colours, alpha, rgba[rows])
     return rgba
 
 
