@@ -9,7 +9,9 @@ Run: ``.venv/bin/python benchmarks/bench_large.py [--quick] [--out DIR]``
   ``--out`` (default: ``$TMPDIR/trailblazer_bench_large``; 1.2 GB at 16384², 4.9 GB at
   32768²), and kept there for the next run.
 * **Exact from a COG, corner to corner**: ``plan_route_file(planner="exact")`` in a child
-  process (peak RSS: that process's ``VmHWM``), cells settled per second.
+  process (peak RSS: that process's ``VmHWM``), cells settled per second; and the same search
+  with its arrays row-major (the layout before tiles, ``--child row-major``): the tiles'
+  speed-up.
 * **Hierarchical, same leg**: time, peak RSS, cost excess over the exact cost; the speed-up is
   the ratio of the two times in this run.
 * **Cost excess on random long legs** (both planners on the same map and legs, legs at least
@@ -128,11 +130,26 @@ def child(args: argparse.Namespace) -> None:
     legs = json.loads(Path(args.legs).read_text())
     for xy in legs:
         t = time.perf_counter()
-        r = plan_route_file(args.costmap, np.array(xy), planner=args.child)
+        if args.child == "row-major":
+            route = _exact_row_major(args.costmap, np.array(xy))
+        else:
+            route = plan_route_file(args.costmap, np.array(xy), planner=args.child).route
         dt = time.perf_counter() - t
-        settled = sum(leg.expanded for leg in r.route.legs)
-        print(json.dumps({"cost": r.route.cost, "time": dt, "settled": settled}), flush=True)
+        settled = sum(leg.expanded for leg in route.legs)
+        print(json.dumps({"cost": route.cost, "time": dt, "settled": settled}), flush=True)
     print(json.dumps({"peak_rss": peak_rss()}), flush=True)
+
+
+def _exact_row_major(costmap: str, xy: np.ndarray) -> Any:
+    """The exact planner of ``plan_route_file(planner="exact")`` with its arrays row-major (the
+    layout before tiles): the baseline of the tiles' speed-up."""
+    from trailblazer.planning.costmap_file import CostmapFile
+    from trailblazer.planning.layout import Layout
+    from trailblazer.planning.route import route_on_padded
+
+    cm = CostmapFile.open(costmap)
+    costp, layout = cm.read_padded(Layout.row_major(cm.shape))
+    return route_on_padded(costp, layout, cm.grid, xy, None, None, 8, "auto", None)
 
 
 def peak_rss() -> int:
@@ -178,13 +195,17 @@ def corner_case(n: int, folder: Path, results: dict[str, Any], save: Any) -> Non
     cm = make_costmap(n, folder / f"cost_{n}.tif")
     leg = [_corner_leg(n)]
     ex = run_child(cm, "exact", leg)
+    rm = run_child(cm, "row-major", leg)
     hi = run_child(cm, "hierarchical", leg)
-    e, h = ex["legs"][0], hi["legs"][0]
+    e, h, b = ex["legs"][0], hi["legs"][0], rm["legs"][0]
+    assert b["cost"] == e["cost"], "tiles and row-major must give the same path"
     results[key] = {
         "cells": n * n,
         "exact_time_s": e["time"],
         "exact_rss_gb": ex["peak_rss"] / 1e9,
         "exact_settled_per_s": e["settled"] / e["time"],
+        "row_major_time_s": b["time"],
+        "tiles_speedup": b["time"] / e["time"],
         "hier_time_s": h["time"],
         "hier_rss_gb": hi["peak_rss"] / 1e9,
         "speedup": e["time"] / h["time"],

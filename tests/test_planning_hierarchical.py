@@ -151,9 +151,12 @@ def test_read_padded_and_block_means_match_the_array(tmp_path: Path) -> None:
     cost = _costs(300, 270, 9)
     p, _ = _write(tmp_path, cost)
     cm = CostmapFile.open(p)
-    padded = cm.read_padded().reshape(302, 272)
-    assert np.array_equal(padded[1:-1, 1:-1], cost)
-    assert np.all(np.isinf(padded[[0, -1]])) and np.all(np.isinf(padded[:, [0, -1]]))
+    costp, layout = cm.read_padded()
+    assert costp.dtype == np.float32 and layout.shift > 0
+    assert np.array_equal(layout.to_grid(costp), cost)
+    outside = np.ones(layout.size, dtype=bool)
+    outside[layout.index(np.argwhere(np.ones(cost.shape, dtype=bool)))] = False
+    assert np.all(np.isinf(costp[outside]))  # the border and the tiles' rest
     mean, share = cm.block_means(16)
     assert mean.shape == (19, 17)
     blk = cost[16:32, 32:48]
@@ -195,7 +198,7 @@ def test_planner_choice_follows_memory(tmp_path: Path, monkeypatch: pytest.Monke
     p, r = _write(tmp_path, cost)
     wp = _xy(r.grid, [(0, 0), (127, 127)])
     assert plan_route_file(p, wp).planner == "exact"
-    assert route_file.exact_memory_bytes((128, 128)) == 130 * 130 * 13
+    assert route_file.exact_memory_bytes((128, 128)) == 192 * 192 * 13  # padded, whole tiles
     # a map whose exact search would not fit in memory: auto goes hierarchical
     monkeypatch.setattr(route_file, "exact_memory_bytes", lambda shape: 1e18)
     assert plan_route_file(p, wp).planner == "hierarchical"

@@ -5,10 +5,22 @@ with the ``length × mean of the two cells`` edge cost at the speed we need (sci
 several times slower; pyastar2d uses another edge cost and float32).
 
 Layout: every kernel works on a *padded* flat cost array, the ``(H, W)`` costmap surrounded by a
-one-cell border of ``inf`` and stored row-major as ``(H + 2) * (W + 2)`` float64 values. The border
-removes all bounds checks: a neighbour is ``u + offset``. Impassable cells hold ``inf`` (NaN is
-converted before the kernels see it), so a move into one costs ``inf`` and never improves a
-distance.
+one-cell border of ``inf``. The border removes all bounds checks: a neighbour is ``u + offset``.
+Impassable cells hold ``inf`` (NaN is converted before the kernels see it), so a move into one
+costs ``inf`` and never improves a distance. Two orders of the padded cells exist
+(:class:`trailblazer.planning.layout.Layout`):
+
+* **row-major** (``shift`` 0): ``(H + 2) * (W + 2)`` values, ``stride`` the padded width. Every
+  kernel here reads it.
+* **tiles** of ``2**shift`` × ``2**shift`` cells, each tile contiguous, tiles row-major
+  (``stride`` tiles a row; the cells past the padded grid's edge are ``inf`` too). Only
+  :func:`search`, :func:`bucket_search` and :func:`trace` take it: the exact planner's path
+  searches. On large grids a search's frontier runs across thousands of rows; row-major, each of
+  its cells is on another memory page of each array, so the search waits on address
+  translation (TLB misses). In tiles of 64², the same frontier touches a few hundred tiles: a
+  corner-to-corner search of 16384² from a COG ran 1.3–1.4× faster (docs/benchmarks.md).
+  Inside a tile (all but its edge cells) a neighbour is still ``u + offset``; on a tile's edge
+  it is :func:`node_of` of the neighbour's row and column.
 
 Queue: a binary min-heap on two flat arrays (key, node) with lazy deletion (an improved node is
 pushed again, stale entries are skipped when popped). :func:`heap_push` and :func:`heap_pop` are
@@ -140,13 +152,17 @@ def _bucket_insert(
 
 # --------------------------------------------------------------------------- moves, goals
 @numba.njit(cache=True)
-def _moves(wp: int, dy: float, dx: float, nmoves: int) -> tuple[I64, F64]:
-    """Flat offsets and half step lengths of the 8 moves (``inf`` for diagonals if 4-conn.)."""
+def _moves(step: int, dy: float, dx: float, nmoves: int) -> tuple[I64, F64]:
+    """Flat offsets and half step lengths of the 8 moves (``inf`` for diagonals if 4-conn.).
+
+    ``step`` is the flat distance between two rows: the padded width (row-major) or the tile
+    side (inside a tile, see :func:`row_step`).
+    """
     offs = np.empty(8, dtype=np.int64)
     half = np.empty(8, dtype=np.float64)
     dd = np.sqrt(dx * dx + dy * dy)
     for d in range(8):
-        offs[d] = DR[d] * wp + DC[d]
+        offs[d] = DR[d] * step + DC[d]
         if DR[d] == 0:
             half[d] = 0.5 * dx
         elif DC[d] == 0:
@@ -156,6 +172,49 @@ def _moves(wp: int, dy: float, dx: float, nmoves: int) -> tuple[I64, F64]:
         else:
             half[d] = np.inf
     return offs, half
+
+
+# --------------------------------------------------------------------------- layout
+def _node_of(r: Any, c: Any, stride: int, shift: int) -> Any:
+    """Flat index of the padded cell ``(r, c)`` (ints, or numpy arrays from Python).
+
+    Row-major (``shift`` 0, ``stride`` = padded width): ``r * stride + c``. Tiles of
+    ``2**shift`` squared (``stride`` = tiles a row): the tile's offset plus the cell's row-major
+    index inside it. The one rule of the layout: :data:`node_of` is it compiled,
+    :class:`~trailblazer.planning.layout.Layout` calls it on arrays.
+    """
+    m = (1 << shift) - 1
+    return (((r >> shift) * stride + (c >> shift)) << (2 * shift)) + ((r & m) << shift) + (c & m)
+
+
+node_of = numba.njit(inline="always", cache=True)(_node_of)
+
+
+@numba.njit(inline="always", cache=True)
+def cell_of(u: int, stride: int, shift: int) -> tuple[int, int]:
+    """Padded ``(row, col)`` of the flat index ``u`` (the inverse of :func:`node_of`)."""
+    m = (1 << shift) - 1
+    t = u >> (2 * shift)
+    tr = t // stride
+    return (tr << shift) + ((u >> shift) & m), ((t - tr * stride) << shift) + (u & m)
+
+
+@numba.njit(inline="always", cache=True)
+def row_step(stride: int, shift: int) -> int:
+    """Flat distance between a cell and the one below it inside a tile (or a row-major row)."""
+    return stride if shift == 0 else 1 << shift
+
+
+@numba.njit(inline="always", cache=True)
+def inside_tile(u: int, shift: int) -> bool:
+    """Whether the 8 neighbours of ``u`` are in its tile, a constant offset away (always when
+    row-major: the border keeps every expanded cell's neighbours in the array)."""
+    if shift == 0:
+        return True
+    m = (1 << shift) - 1
+    lr = (u >> shift) & m
+    lc = u & m
+    return lr > 0 and lr < m and lc > 0 and lc < m
 
 
 @numba.njit(inline="always", cache=True)
@@ -238,7 +297,8 @@ def finite_range(costp: npt.NDArray[Any]) -> tuple[float, float]:
 @numba.njit(cache=True, nogil=True)
 def search(
     costp: F64,
-    wp: int,
+    stride: int,
+    shift: int,
     goal_flag: U8,
     single_goal: int,
     n_goals: int,
@@ -260,10 +320,11 @@ def search(
 
     Parameters
     ----------
-    costp : float64 (Np,)
+    costp : float32 or float64 (Np,)
         Padded flat costs.
-    wp : int
-        Padded width ``W + 2``.
+    stride, shift : int
+        Their layout (see the module docstring): row-major (``shift`` 0, ``stride`` the padded
+        width ``W + 2``) or tiles.
     goal_flag : uint8 (Np,) or (0,)
         1 at goal cells when there are several goals (else an empty array).
     single_goal : int
@@ -292,7 +353,7 @@ def search(
     status, n : int
         ``DONE`` or ``HEAP_FULL``, and the heap size to resume with.
     """
-    offs, half = _moves(wp, dy, dx, nmoves)
+    offs, half = _moves(row_step(stride, shift), dy, dx, nmoves)
     cap = hk.shape[0]
     use_h = hscale > 0.0
     expanded = state[0]
@@ -315,10 +376,10 @@ def search(
             break
         du = dist[u]
         cu = costp[u]
-        ur = u // wp
-        uc = u - ur * wp
+        ur, uc = cell_of(u, stride, shift)
+        inside = inside_tile(u, shift)
         for d in range(8):
-            v = u + offs[d]
+            v = u + offs[d] if inside else node_of(ur + DR[d], uc + DC[d], stride, shift)
             if is_settled(closed, v):
                 continue
             nd = via(du, half[d], cu, costp[v])
@@ -337,8 +398,8 @@ def search(
 
 
 @numba.njit(cache=True)
-def trace(par: U8, wp: int, goal: int, max_len: int) -> I64:
-    """Follow parent directions from ``goal`` back to a source; padded indices, goal first."""
+def trace(par: U8, stride: int, shift: int, goal: int, max_len: int) -> I64:
+    """Follow parent directions from ``goal`` back to a source; flat indices, goal first."""
     out = np.empty(max_len, dtype=np.int64)
     k = 0
     u = goal
@@ -350,7 +411,8 @@ def trace(par: U8, wp: int, goal: int, max_len: int) -> I64:
             break
         if k >= max_len:
             return out[:0]  # a cycle: cannot happen with non-negative costs
-        u = u - (DR[d] * wp + DC[d])
+        r, c = cell_of(u, stride, shift)
+        u = node_of(r - DR[d], c - DC[d], stride, shift)
     return out[:k]
 
 
@@ -501,7 +563,8 @@ def astar_field(
 @numba.njit(cache=True, nogil=True)
 def bucket_search(
     costp: F64,
-    wp: int,
+    stride: int,
+    shift: int,
     goal_flag: U8,
     single_goal: int,
     n_goals: int,
@@ -534,9 +597,9 @@ def bucket_search(
     Buckets are singly linked lists in an entry pool (``enode``/``enext``) with a free list;
     ``head`` (``nb``,) holds the list heads of the ring. ``state`` is
     ``[expanded, goals_found, bucket, free_head, used, live]``; resumable like :func:`search`
-    when the pool runs low (status ``HEAP_FULL``).
+    when the pool runs low (status ``HEAP_FULL``). The other arguments are :func:`search`'s.
     """
-    offs, half = _moves(wp, dy, dx, nmoves)
+    offs, half = _moves(row_step(stride, shift), dy, dx, nmoves)
     cap = enode.shape[0]
     use_h = hscale > 0.0
     expanded = state[0]
@@ -563,8 +626,10 @@ def bucket_search(
         if is_settled(closed, u):
             continue
         du = dist[u]
-        ur = u // wp
-        uc = u - ur * wp
+        inside = inside_tile(u, shift)
+        ur = uc = 0  # the cell's row and column, only where needed (a division)
+        if use_h or not inside:
+            ur, uc = cell_of(u, stride, shift)
         key = du
         if use_h:
             key = du + heuristic(ur, uc, gr, gc, hscale, dy, dx)
@@ -579,7 +644,7 @@ def bucket_search(
             break
         cu = costp[u]
         for d in range(8):
-            v = u + offs[d]
+            v = u + offs[d] if inside else node_of(ur + DR[d], uc + DC[d], stride, shift)
             if is_settled(closed, v):
                 continue
             nd = via(du, half[d], cu, costp[v])

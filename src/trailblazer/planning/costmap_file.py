@@ -26,7 +26,8 @@ from rasterio.windows import Window as RioWindow
 from trailblazer.errors import InputError, InputFileError
 from trailblazer.grid import GridSpec, Window, parse_crs
 from trailblazer.io.geotiff import open_raster
-from trailblazer.planning.search import cost_band_of, padded_buffer
+from trailblazer.planning.layout import Layout
+from trailblazer.planning.search import cost_band_of
 from trailblazer.semantic import apply_unknown_policy, check_unknown_cost
 
 __all__ = ["CostmapFile"]
@@ -136,20 +137,27 @@ class CostmapFile:
         for r0 in range(0, h, step):
             yield Window(r0, 0, min(step, h - r0), w)
 
-    def read_padded(self) -> np.ndarray:
+    def read_padded(self, layout: Layout | None = None) -> tuple[np.ndarray, Layout]:
         """Every cell, read strip by strip into the exact planner's padded float32 array.
+
+        Parameters
+        ----------
+        layout : Layout, optional
+            The array's order (:mod:`trailblazer.planning.layout`); default tiles.
 
         Returns
         -------
-        ndarray of float32, shape ((H + 2) * (W + 2),)
-            See :func:`trailblazer.planning.search.padded_buffer`; the map's only copy in memory.
+        costp : ndarray of float32, shape (layout.size,)
+            The map's only copy in memory, ``inf`` where impassable and around the grid.
+        layout : Layout
         """
-        h, w = self.shape
-        costp = padded_buffer((h, w), np.float32)
-        inner = costp.reshape(h + 2, w + 2)[1:-1, 1:-1]
+        layout = Layout(self.shape) if layout is None else layout
+        if layout.shape != self.shape:
+            raise ValueError(f"layout of a {layout.shape} grid for a {self.shape} costmap")
+        costp = layout.full(np.inf, np.float32)
         for win in self.strips():
-            inner[win.slices] = self.read(win)
-        return costp
+            layout.put_rows(costp, win.row_off, self.read(win))
+        return costp, layout
 
     def block_means(self, factor: int) -> tuple[np.ndarray, np.ndarray]:
         """Per block of ``factor × factor`` cells: the mean passable cost and the passable share.
@@ -258,14 +266,22 @@ def _block_accumulate(
 ) -> None:  # pragma: no cover - compiled
     """Add a strip's passable costs, passable cells and cells to their blocks' sums.
 
-    One pass without temporaries (numpy's reshape-and-sum needs several strip-sized arrays).
+    One pass without temporaries (numpy's reshape-and-sum needs several strip-sized arrays);
+    each row's run of cells in a block is summed before its block is updated.
     """
+    w = cost.shape[1]
     for i in range(cost.shape[0]):
         br = (row_off + i) // factor
-        for j in range(cost.shape[1]):
-            bc = j // factor
-            v = np.float64(cost[i, j])
-            cells[br, bc] += 1.0
-            if v < np.inf:
-                total[br, bc] += v
-                count[br, bc] += 1.0
+        for bc in range((w + factor - 1) // factor):
+            j0 = bc * factor
+            j1 = min(j0 + factor, w)
+            t = 0.0
+            k = 0
+            for j in range(j0, j1):
+                v = np.float64(cost[i, j])
+                if v < np.inf:
+                    t += v
+                    k += 1
+            cells[br, bc] += j1 - j0
+            total[br, bc] += t
+            count[br, bc] += k

@@ -61,6 +61,7 @@ from scipy import ndimage
 from trailblazer.errors import InputError, NoPathError
 from trailblazer.grid import GridSpec, parse_crs, transform_points
 from trailblazer.planning import _kernels as K
+from trailblazer.planning.layout import Layout
 from trailblazer.planning.search import (
     PlannedPath,
     _nmoves,
@@ -73,7 +74,6 @@ from trailblazer.planning.search import (
     costmap_array,
     doubled,
     grid_cell_size,
-    padded_index,
     planned_from_cells,
     resume,
     target,
@@ -158,7 +158,9 @@ class GlobalCostmap:
         h, w = arr.shape
         self._shape = (h, w)
         self._wp = w + 2
-        self._costp = _pad(arr)
+        # row-major: the field kernels and the observation updates read it (see .layout)
+        self._layout = Layout.row_major((h, w))
+        self._costp, _ = _pad(arr, self._layout)
         finite = arr[np.isfinite(arr)]
         # bounds on the passable costs (kept valid, not tight, as observations arrive)
         self._cmin = float(finite.min()) if finite.size else 0.0
@@ -167,7 +169,7 @@ class GlobalCostmap:
         if not np.isfinite(arr[g[0], g[1]]):
             raise InputError(f"goal at {goal} (cell row {g[0]}, col {g[1]}) is impassable")
         self.goal_cell = (int(g[0]), int(g[1]))
-        self._goal_p = padded_index(g, self._wp)
+        self._goal_p = int(self._layout.index(g))
         self._field = self.exact_field(self._costp)
         npad = self._costp.shape[0]
         self._dist = np.empty(npad)
@@ -270,10 +272,18 @@ class GlobalCostmap:
             return False
         queue = bucket_queue(kb, self._hv[:n].copy(), nb)
         closed = K.settled_bits(self._costp.shape[0])
-        tgt = target(np.zeros(0, dtype=np.int64), 0, self._wp, self._costp.shape[0])
+        tgt = target(np.zeros(0, dtype=np.int64), 0, self._layout)
         geom = (self._dy, self._dx, self._nmoves)
         self.last_relaxed = bucket_run(
-            self._costp, self._wp, tgt, geom, (inv, nb, h), self._field, self._par, closed, queue
+            self._costp,
+            self._layout,
+            tgt,
+            geom,
+            (inv, nb, h),
+            self._field,
+            self._par,
+            closed,
+            queue,
         )
         return True
 
@@ -303,7 +313,7 @@ class GlobalCostmap:
         """
         field, _, _ = _run(
             costp,
-            self._wp,
+            self._layout,
             np.array([self._goal_p]),
             np.zeros(0, dtype=np.int64),
             0,
@@ -382,7 +392,7 @@ class GlobalCostmap:
     def plan_cell(self, start: tuple[int, int]) -> PlannedPath:
         """:meth:`plan` from a ``(row, col)`` cell."""
         r, c = start
-        sp = padded_index(start, self._wp)
+        sp = int(self._layout.index(start))
         if not self._costp[sp] < np.inf:
             raise InputError(f"start cell (row {r}, col {c}) is impassable")
         if not self._field[sp] < np.inf:
@@ -435,7 +445,7 @@ class GlobalCostmap:
         self.last_expanded = int(state[0])
         if not state[1]:
             raise NoPathError(f"no path from cell {start} to the goal {self.goal_cell}")
-        cells = _trace_path(self._par, self._wp, self._goal_p, self._costp.shape[0])
+        cells = _trace_path(self._par, self._layout, self._goal_p)
         return planned_from_cells(
             self.grid, cells, float(self._dist[self._goal_p]), self.last_expanded
         )

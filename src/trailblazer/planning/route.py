@@ -29,6 +29,7 @@ from skimage.draw import line as draw_line
 
 from trailblazer.errors import InputError, NoPathError
 from trailblazer.grid import GridSpec, transform_points
+from trailblazer.planning.layout import Layout
 from trailblazer.planning.search import (
     GridPath,
     PlannedPath,
@@ -44,7 +45,6 @@ from trailblazer.planning.search import (
     grid_cell_size,
     heuristic_weight,
     move_costs,
-    padded_index,
     path_length,
     planned_from_cells,
     step_lengths,
@@ -243,11 +243,15 @@ def plan_route(
     _check_snap_radius(snap_radius_m)
     nmoves = _nmoves(connectivity)
     arr = _checked_costs(costmap, band, unknown_cost)
-    return route_on_padded(_pad(arr), costmap.grid, pts, crs, snap_radius_m, nmoves, method, names)
+    costp, layout = _pad(arr)
+    return route_on_padded(
+        costp, layout, costmap.grid, pts, crs, snap_radius_m, nmoves, method, names
+    )
 
 
 def route_on_padded(
     costp: np.ndarray,
+    layout: Layout,
     grid: GridSpec,
     pts: np.ndarray,
     crs: Any,
@@ -260,24 +264,25 @@ def route_on_padded(
 
     Parameters
     ----------
-    costp : ndarray of float32 or float64, shape ((H + 2) * (W + 2),)
-        Padded costs of ``grid`` (:func:`~trailblazer.planning.search.padded_buffer`), checked
-        as :func:`plan_route` checks them; the only copy of the map this needs.
+    costp : ndarray of float32 or float64, shape (layout.size,)
+        Padded costs of ``grid``, checked as :func:`plan_route` checks them; the only copy of
+        the map this needs.
+    layout : Layout
+        Their order (:mod:`trailblazer.planning.layout`).
     grid : GridSpec
     pts : ndarray of float64, shape (K, 2)
         Waypoints in ``crs`` (None: the grid's).
     snap_radius_m, nmoves, method, names
         As in :func:`plan_route` (``nmoves`` 4 or 8).
     """
-    h, w = grid.shape
-    arr = costp.reshape(h + 2, w + 2)[1:-1, 1:-1]
+    arr = layout.view(costp)
     names = names or [f"waypoint {i + 1}" for i in range(len(pts))]
     dy, dx = grid_cell_size(grid)
     cells = world_to_cells(grid, pts, crs, names=names)
     requested = _requested_xy(grid, pts, crs)
     snaps = _snap_waypoints(arr, grid, cells, requested, pts, names, snap_radius_m)
     hscale = heuristic_weight(costp, method, dy, dx, nmoves)
-    grid_paths = _plan_legs(costp, (h, w), cells, names, (dy, dx, nmoves), hscale)
+    grid_paths = _plan_legs(costp, layout, cells, names, (dy, dx, nmoves), hscale)
     return route_from_legs(grid, cells, grid_paths, arr, snaps, requested)
 
 
@@ -421,7 +426,7 @@ def _no_path(names: list[str], leg: int) -> NoPathError:
 
 def _plan_legs(
     costp: np.ndarray,
-    shape: tuple[int, ...],
+    layout: Layout,
     cells: np.ndarray,
     names: list[str],
     moves: tuple[float, float, int],
@@ -438,7 +443,6 @@ def _plan_legs(
     NoPathError
         For the first leg without a path.
     """
-    hw = (shape[0], shape[1])
     dy, dx, nmoves = moves
     if hscale != 0.0:
         out = []
@@ -446,14 +450,14 @@ def _plan_legs(
             s_t = (int(cells[i, 0]), int(cells[i, 1]))
             g_t = (int(cells[i + 1, 0]), int(cells[i + 1, 1]))
             try:
-                out.append(_padded_path(costp, hw, s_t, g_t, dy, dx, nmoves, hscale))
+                out.append(_padded_path(costp, layout, s_t, g_t, dy, dx, nmoves, hscale))
             except NoPathError:
                 raise _no_path(names, i) from None
         return out
     paths: list[GridPath | None] = [None] * (len(cells) - 1)
     for j in range(1, len(cells), 2):
         targets = [t for t in (j - 1, j + 1) if t < len(cells)]
-        for t, gp in _legs_from(costp, hw, cells, j, targets, dy, dx, nmoves).items():
+        for t, gp in _legs_from(costp, layout, cells, j, targets, dy, dx, nmoves).items():
             leg = min(t, j)
             if gp is None:
                 raise _no_path(names, leg)
@@ -464,7 +468,7 @@ def _plan_legs(
 
 def _legs_from(
     costp: np.ndarray,
-    shape: tuple[int, int],
+    layout: Layout,
     cells: np.ndarray,
     j: int,
     targets: list[int],
@@ -473,17 +477,18 @@ def _legs_from(
     nmoves: int,
 ) -> dict[int, GridPath | None]:
     """Legs touching waypoint ``j`` from one Dijkstra rooted at it (None: unreachable)."""
-    wp = shape[1] + 2
-    pad = [padded_index(cells[t], wp) for t in targets]
-    root = padded_index(cells[j], wp)
+    pad = [int(i) for i in layout.index(cells[targets])]
+    root = int(layout.index(cells[j]))
     goals = np.unique(np.array(pad, dtype=np.int64))
-    dist, par, expanded = _run(costp, wp, np.array([root]), goals, len(goals), dy, dx, nmoves, 0.0)
+    dist, par, expanded = _run(
+        costp, layout, np.array([root]), goals, len(goals), dy, dx, nmoves, 0.0
+    )
     out: dict[int, GridPath | None] = {}
     for t, tp in zip(targets, pad, strict=True):
         if not np.isfinite(dist[tp]):
             out[t] = None
             continue
-        back = _trace_path(par, wp, tp, costp.shape[0])  # root ... waypoint t
+        back = _trace_path(par, layout, tp)  # root ... waypoint t
         path = back[::-1].copy() if t < j else back  # legs run from lower to higher index
         out[t] = GridPath(path, float(dist[tp]), path_length(path, (dy, dx)), expanded)
     return out

@@ -21,6 +21,7 @@ import numpy.typing as npt
 from trailblazer.errors import InputError, ResourceError
 from trailblazer.planning.costmap_file import CostmapFile
 from trailblazer.planning.hierarchical import HierarchicalSettings, plan_route_hierarchical
+from trailblazer.planning.layout import Layout
 from trailblazer.planning.route import (
     Route,
     _check_snap_radius,
@@ -61,7 +62,7 @@ class FileRoute:
 
 def exact_memory_bytes(shape: tuple[int, int]) -> float:
     """Peak memory of the exact planner on a float32 costmap of ``shape`` (bytes, estimate)."""
-    return float((shape[0] + 2) * (shape[1] + 2) * EXACT_CELL_BYTES)
+    return float(Layout(shape).size * EXACT_CELL_BYTES)
 
 
 def _choose(planner: str, costmap: CostmapFile) -> str:
@@ -128,10 +129,11 @@ def plan_route_file(
     costmap = CostmapFile.open(path, band, unknown_cost=unknown_cost)
     chosen = _choose(planner, costmap)
     if chosen == "exact":
-        costp = costmap.read_padded()
-        route = route_on_padded(costp, costmap.grid, pts, crs, snap_radius_m, nmoves, method, names)
-        h, w = costmap.shape
-        costs: Any = costp.reshape(h + 2, w + 2)[1:-1, 1:-1]
+        costp, layout = costmap.read_padded()
+        route = route_on_padded(
+            costp, layout, costmap.grid, pts, crs, snap_radius_m, nmoves, method, names
+        )
+        costs: Any = layout.view(costp)
     else:
         route, costs = plan_route_hierarchical(
             costmap,

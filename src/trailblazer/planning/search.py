@@ -43,6 +43,7 @@ import numpy.typing as npt
 from trailblazer.errors import CRSError, InputError, NoPathError
 from trailblazer.grid import GridSpec, parse_crs, transform_points
 from trailblazer.planning import _kernels as K
+from trailblazer.planning.layout import Layout
 from trailblazer.raster import Raster
 
 __all__ = [
@@ -121,28 +122,16 @@ def validate_costs(cost: npt.ArrayLike, *, what: str = "costmap") -> np.ndarray:
     return arr
 
 
-def _pad(arr: np.ndarray) -> np.ndarray:
-    """Padded flat copy (``inf`` border, NaN -> ``inf``), float32 if the costs are, else float64."""
-    h, w = arr.shape
-    out = padded_buffer((h, w), np.float32 if arr.dtype == np.float32 else np.float64)
-    inner = out.reshape(h + 2, w + 2)[1:-1, 1:-1]
-    np.copyto(inner, arr)
-    np.copyto(inner, np.inf, where=np.isnan(inner))
-    return out
+def _pad(arr: np.ndarray, layout: Layout | None = None) -> tuple[np.ndarray, Layout]:
+    """The costs in a padded flat array (``inf`` border, NaN -> ``inf``) and its layout.
 
-
-def padded_buffer(shape: tuple[int, int], dtype: npt.DTypeLike = np.float64) -> np.ndarray:
-    """A flat padded cost array for an ``(H, W)`` grid: ``inf`` border, interior to be filled.
-
-    The layout of :mod:`trailblazer.planning._kernels` (``(H + 2) * (W + 2)`` values, row-major);
-    ``out.reshape(H + 2, W + 2)[1:-1, 1:-1]`` is the grid's view.
+    float32 if the costs are, else float64; ``layout`` defaults to tiles (:mod:`.layout`).
     """
-    h, w = shape
-    out = np.empty((h + 2) * (w + 2), dtype=dtype)
-    view = out.reshape(h + 2, w + 2)
-    view[0] = view[-1] = np.inf
-    view[:, 0] = view[:, -1] = np.inf
-    return out
+    layout = Layout(arr.shape) if layout is None else layout
+    out = layout.full(np.inf, np.float32 if arr.dtype == np.float32 else np.float64)
+    layout.put_rows(out, 0, arr)
+    np.copyto(out, np.inf, where=np.isnan(out))
+    return out, layout
 
 
 def _cell_size(cell_size: float | tuple[float, float]) -> tuple[float, float]:
@@ -176,13 +165,10 @@ def _check_cell(arr: np.ndarray, cell: Any, what: str) -> tuple[int, int]:
     return r, c
 
 
-def padded_index(cell: tuple[int, int] | np.ndarray, wp: int) -> int:
-    """Flat index of the cell ``(row, col)`` in a padded array of width ``wp`` (:func:`_pad`)."""
-    return (int(cell[0]) + 1) * wp + int(cell[1]) + 1
-
-
-def _goal_cells(arr: np.ndarray, goals: npt.ArrayLike) -> tuple[list[tuple[int, int]], np.ndarray]:
-    """Goal cells checked against ``arr`` and their padded indices.
+def _goal_cells(
+    arr: np.ndarray, goals: npt.ArrayLike, layout: Layout
+) -> tuple[list[tuple[int, int]], np.ndarray]:
+    """Goal cells checked against ``arr`` and their flat indices in ``layout``.
 
     Raises
     ------
@@ -193,8 +179,7 @@ def _goal_cells(arr: np.ndarray, goals: npt.ArrayLike) -> tuple[list[tuple[int, 
     if len(gs) == 0:
         raise InputError("no goals given")
     checked = [_check_cell(arr, g, f"goal {i}") for i, g in enumerate(gs)]
-    wp = arr.shape[1] + 2
-    return checked, np.array([padded_index(g, wp) for g in checked], dtype=np.int64)
+    return checked, layout.index(np.array(checked, dtype=np.int64).reshape(-1, 2))
 
 
 def step_lengths(cells: npt.ArrayLike, cell_size: float | tuple[float, float] = 1.0) -> np.ndarray:
@@ -279,7 +264,7 @@ class Target(NamedTuple):
 
     #: uint8 (Np,) with 1 at the goals when there are several, else empty.
     flags: np.ndarray
-    #: Padded index of the only goal, or -1.
+    #: Flat index of the only goal, or -1.
     single: int
     #: Stop once this many goals are settled (0: settle everything reachable).
     n_goals: int
@@ -288,13 +273,13 @@ class Target(NamedTuple):
     gc: int
 
 
-def target(goals: np.ndarray, n_goals: int, wp: int, npad: int) -> Target:
-    """:class:`Target` of the padded goal indices ``goals`` (none, one or several)."""
+def target(goals: np.ndarray, n_goals: int, layout: Layout) -> Target:
+    """:class:`Target` of the flat goal indices ``goals`` (none, one or several)."""
     if len(goals) == 1:
         single = int(goals[0])
-        gr, gc = divmod(single, wp)
+        gr, gc = layout.padded_cell(single)
         return Target(np.zeros(0, dtype=np.uint8), single, n_goals, gr, gc)
-    flags = np.zeros(npad if len(goals) else 0, dtype=np.uint8)
+    flags = np.zeros(layout.size if len(goals) else 0, dtype=np.uint8)
     flags[goals] = 1
     return Target(flags, -1, n_goals, 0, 0)
 
@@ -339,11 +324,13 @@ def _queue_cap(n: int) -> int:
     return max(4096, 2 * n + 16)
 
 
-def _start_key(start: int, wp: int, tgt: Target, hscale: float, dy: float, dx: float) -> float:
+def _start_key(
+    start: int, layout: Layout, tgt: Target, hscale: float, dy: float, dx: float
+) -> float:
     """Queue key of a start: 0 for Dijkstra, the heuristic for A*."""
     if hscale <= 0:
         return 0.0
-    sr, sc = divmod(start, wp)
+    sr, sc = layout.padded_cell(start)
     return K.heuristic(sr, sc, tgt.gr, tgt.gc, hscale, dy, dx)
 
 
@@ -375,7 +362,7 @@ def bucket_queue(
 
 def bucket_run(
     costp: np.ndarray,
-    wp: int,
+    layout: Layout,
     tgt: Target,
     moves: tuple[float, float, int],
     plan: tuple[float, int, float],
@@ -394,7 +381,7 @@ def bucket_run(
 
     def kernel(en: np.ndarray, ex: np.ndarray, _n: int) -> tuple[int, int]:
         args = (*tgt, *moves, hscale, inv_width, nb, dist, par, closed, head, en, ex, state)
-        return K.bucket_search(costp, wp, *args), 0
+        return K.bucket_search(costp, layout.stride, layout.shift, *args), 0
 
     resume(kernel, enode, enext, 0)
     return int(state[0])
@@ -402,7 +389,7 @@ def bucket_run(
 
 def _heap_run(
     costp: np.ndarray,
-    wp: int,
+    layout: Layout,
     tgt: Target,
     moves: tuple[float, float, int],
     hscale: float,
@@ -413,13 +400,14 @@ def _heap_run(
 ) -> int:
     """Dijkstra (``hscale`` 0) or A* with the binary heap from ``starts``; returns cells settled."""
     n = len(starts)
-    hk = np.full(_queue_cap(n), _start_key(int(starts[0]), wp, tgt, hscale, *moves[:2]))
+    hk = np.full(_queue_cap(n), _start_key(int(starts[0]), layout, tgt, hscale, *moves[:2]))
     hv = np.empty(len(hk), dtype=np.int64)
     hv[:n] = starts
     state = np.zeros(2, dtype=np.int64)
 
     def kernel(k: np.ndarray, v: np.ndarray, m: int) -> tuple[int, int]:
-        return K.search(costp, wp, *tgt, *moves, hscale, dist, par, closed, k, v, m, state)
+        args = (*tgt, *moves, hscale, dist, par, closed, k, v, m, state)
+        return K.search(costp, layout.stride, layout.shift, *args)  # type: ignore[no-any-return]
 
     resume(kernel, hk, hv, n)
     return int(state[0])
@@ -427,7 +415,7 @@ def _heap_run(
 
 def _run(
     costp: np.ndarray,
-    wp: int,
+    layout: Layout,
     starts: np.ndarray,
     goals: np.ndarray,
     n_goals: int,
@@ -440,12 +428,12 @@ def _run(
 
     Parameters
     ----------
-    costp : ndarray of float64, shape (Np,)
+    costp : ndarray of float32 or float64, shape (Np,)
         Padded flat costs (see :mod:`trailblazer.planning._kernels`).
-    wp : int
-        Padded width.
+    layout : Layout
+        Their order (:mod:`trailblazer.planning.layout`); the outputs have it too.
     starts, goals : ndarray of int64
-        Padded indices of the sources (distance 0) and of the goals (none: settle everything).
+        Flat indices of the sources (distance 0) and of the goals (none: settle everything).
     n_goals : int
         Stop once this many goals are settled (0: never).
     dy, dx : float
@@ -468,7 +456,7 @@ def _run(
     par = np.full(npad, K.NO_PARENT, dtype=np.uint8)
     closed = K.settled_bits(npad)
     starts = np.unique(starts)
-    tgt = target(goals, n_goals, wp, npad)
+    tgt = target(goals, n_goals, layout)
     if hscale > 0:
         assert len(goals) == 1 and len(starts) == 1
     dist[starts] = 0.0
@@ -478,12 +466,12 @@ def _run(
     # little more than the path on flat maps, which a bucketed A* (weaker heuristic) cannot.
     plan = _bucket_plan(costp, dy, dx, nmoves, hscale) if hscale == 0 else None
     if plan is None:
-        return dist, par, _heap_run(costp, wp, tgt, moves, hscale, starts, dist, par, closed)
+        return dist, par, _heap_run(costp, layout, tgt, moves, hscale, starts, dist, par, closed)
     # all starts go into the bucket of their key (0 for Dijkstra; one start for A*)
-    key0 = _start_key(int(starts[0]), wp, tgt, plan[2], dy, dx)
+    key0 = _start_key(int(starts[0]), layout, tgt, plan[2], dy, dx)
     b0 = np.full(len(starts), int(key0 * plan[0]), dtype=np.int64)
     queue = bucket_queue(b0, starts, plan[1])
-    return dist, par, bucket_run(costp, wp, tgt, moves, plan, dist, par, closed, queue)
+    return dist, par, bucket_run(costp, layout, tgt, moves, plan, dist, par, closed, queue)
 
 
 #: Largest bucket ring for the bucket queue; beyond it (costs spanning > ~10^4 : 1) the heap
@@ -532,15 +520,11 @@ def bucket_params(
     return 1.0 / width, nb, h
 
 
-def _unpad(idx: np.ndarray, wp: int) -> np.ndarray:
-    r, c = np.divmod(idx, wp)
-    return np.stack([r - 1, c - 1], axis=1).astype(np.int64)
-
-
-def _trace_path(par: np.ndarray, wp: int, goal_p: int, npad: int) -> np.ndarray:
-    cells = K.trace(par, wp, goal_p, npad)
+def _trace_path(par: np.ndarray, layout: Layout, goal_p: int) -> np.ndarray:
+    """Grid cells of the path to the flat index ``goal_p`` in parents ``par``, start first."""
+    cells = K.trace(par, layout.stride, layout.shift, goal_p, layout.size)
     assert len(cells) > 0, "parent cycle"
-    return _unpad(cells[::-1].copy(), wp)
+    return layout.cells(cells[::-1])
 
 
 # --------------------------------------------------------------------------- array API
@@ -593,9 +577,9 @@ def shortest_path(
     check_method(method)
     s = _check_cell(arr, start, "start")
     g = _check_cell(arr, goal, "goal")
-    costp = _pad(arr)
+    costp, layout = _pad(arr)
     hscale = heuristic_weight(costp, method, dy, dx, nmoves)
-    return _padded_path(costp, arr.shape, s, g, dy, dx, nmoves, hscale)
+    return _padded_path(costp, layout, s, g, dy, dx, nmoves, hscale)
 
 
 METHODS = ("astar", "dijkstra", "auto")
@@ -628,7 +612,7 @@ def min_passable_cost(costp: np.ndarray) -> float:
 
 def _padded_path(
     costp: np.ndarray,
-    shape: tuple[int, int],
+    layout: Layout,
     s: tuple[int, int],
     g: tuple[int, int],
     dy: float,
@@ -637,13 +621,13 @@ def _padded_path(
     hscale: float,
 ) -> GridPath:
     """One search on an already padded cost array (reused across the legs of a route)."""
-    wp = shape[1] + 2
-    sp = padded_index(s, wp)
-    gp = padded_index(g, wp)
-    dist, par, expanded = _run(costp, wp, np.array([sp]), np.array([gp]), 1, dy, dx, nmoves, hscale)
+    sp, gp = (int(i) for i in layout.index([s, g]))
+    dist, par, expanded = _run(
+        costp, layout, np.array([sp]), np.array([gp]), 1, dy, dx, nmoves, hscale
+    )
     if not np.isfinite(dist[gp]):
         raise NoPathError(f"no path from cell {s} to cell {g}: the goal is unreachable")
-    cells = _trace_path(par, wp, gp, costp.shape[0])
+    cells = _trace_path(par, layout, gp)
     return GridPath(cells, float(dist[gp]), path_length(cells, (dy, dx)), expanded)
 
 
@@ -676,17 +660,16 @@ def shortest_paths(
     dy, dx = _cell_size(cell_size)
     nmoves = _nmoves(connectivity)
     s = _check_cell(arr, start, "start")
-    checked, gp = _goal_cells(arr, goals)
-    costp = _pad(arr)
-    wp = arr.shape[1] + 2
-    sp = padded_index(s, wp)
+    costp, layout = _pad(arr)
+    checked, gp = _goal_cells(arr, goals, layout)
+    sp = int(layout.index(s))
     ug = np.unique(gp)
-    dist, par, expanded = _run(costp, wp, np.array([sp]), ug, len(ug), dy, dx, nmoves, 0.0)
+    dist, par, expanded = _run(costp, layout, np.array([sp]), ug, len(ug), dy, dx, nmoves, 0.0)
     out = []
     for i, g in enumerate(gp):
         if not np.isfinite(dist[g]):
             raise NoPathError(f"no path from cell {s} to goal {i} at cell {checked[i]}")
-        cells = _trace_path(par, wp, int(g), costp.shape[0])
+        cells = _trace_path(par, layout, int(g))
         out.append(GridPath(cells, float(dist[g]), path_length(cells, (dy, dx)), expanded))
     return out
 
@@ -720,11 +703,10 @@ def cost_to_go(
     arr = validate_costs(cost)
     dy, dx = _cell_size(cell_size)
     nmoves = _nmoves(connectivity)
-    _, gp = _goal_cells(arr, goals)
-    costp = _pad(arr)
-    wp = arr.shape[1] + 2
-    dist, _, _ = _run(costp, wp, gp, np.zeros(0, dtype=np.int64), 0, dy, dx, nmoves, 0.0)
-    return dist.reshape(arr.shape[0] + 2, wp)[1:-1, 1:-1].copy()
+    costp, layout = _pad(arr)
+    _, gp = _goal_cells(arr, goals, layout)
+    dist, _, _ = _run(costp, layout, gp, np.zeros(0, dtype=np.int64), 0, dy, dx, nmoves, 0.0)
+    return layout.to_grid(dist)
 
 
 # --------------------------------------------------------------------------- Raster API
