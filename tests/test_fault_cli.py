@@ -127,6 +127,24 @@ def test_interrupt_exit_130(
     assert "interrupted" in capsys.readouterr().err
 
 
+def test_an_error_raised_from_an_interrupt_is_an_interrupt(
+    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """A SIGTERM in an extension's initialisation surfaces as ImportError from the
+    KeyboardInterrupt (seen in a signal test: matplotlib's ft2font); that is exit 130, no bug."""
+
+    def interrupted_import(argv: list[str] | None) -> int:
+        try:
+            raise KeyboardInterrupt
+        except KeyboardInterrupt as exc:
+            raise ImportError("initialization failed") from exc
+
+    monkeypatch.setattr(cli_main, "_run", interrupted_import)
+    assert main(["models", "list"]) == 130
+    err = capsys.readouterr().err
+    assert "interrupted" in err and "Traceback" not in err and "Please report" not in err
+
+
 def _as_from_a_shell() -> None:
     """Child set-up: Ctrl-C at its default, as a shell starts a command.
 

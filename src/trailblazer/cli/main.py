@@ -154,6 +154,23 @@ def _check_encoding(argv: list[str]) -> None:
             ) from None
 
 
+def _caused_by_interrupt(exc: BaseException) -> bool:
+    """Whether an interrupt is in ``exc``'s chain of causes: then it is no bug.
+
+    A SIGTERM or Ctrl-C landing in an extension module's initialisation comes out as the
+    ``ImportError: initialization failed`` of that import, raised from the KeyboardInterrupt
+    (seen: matplotlib's ``ft2font`` imported for a training run's log figure).
+    """
+    seen: set[int] = set()
+    e: BaseException | None = exc
+    while e is not None and id(e) not in seen:
+        if isinstance(e, _ABORTS):
+            return True
+        seen.add(id(e))
+        e = e.__cause__ or e.__context__
+    return False
+
+
 def _run(argv: list[str] | None) -> int:
     _check_encoding(sys.argv[1:] if argv is None else argv)
     result = app(args=argv, standalone_mode=False, prog_name="trailblazer")
@@ -185,7 +202,10 @@ def main(argv: list[str] | None = None) -> int:
         where = f"{exc.filename}: " if exc.filename else ""
         print(f"trailblazer: error: {where}{exc.strerror or exc}", file=sys.stderr)
         return 2
-    except Exception:
+    except Exception as exc:
+        if _caused_by_interrupt(exc):
+            print("trailblazer: interrupted", file=sys.stderr)
+            return EXIT_INTERRUPTED
         traceback.print_exc()
         print(_REPORT, file=sys.stderr)
         return EXIT_INTERNAL

@@ -11,9 +11,10 @@ impassable (or cost ``unknown_cost``), negative costs and passable cells of cost
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -118,17 +119,27 @@ class CostmapFile:
         InputFileError
             Unreadable pixels, negative costs, or passable cells of cost 0 (naming the cell).
         """
-        rio = RioWindow(window.col_off, window.row_off, window.width, window.height)  # type: ignore[no-untyped-call]
+        with self.reader() as read:
+            return read(window)
+
+    @contextlib.contextmanager
+    def reader(self) -> Iterator[Callable[[Window], np.ndarray]]:
+        """:meth:`read` of many windows on one open file (a scan opens it once, not per strip)."""
         # GDAL decodes the window's blocks on every core (2x on 2 cores for deflate)
         with (
             rasterio.Env(GDAL_NUM_THREADS="ALL_CPUS"),
             open_raster(self.path, kind="a costmap GeoTIFF") as ds,
         ):
-            try:
-                raw = ds.read(self.band, window=rio)
-            except RasterioIOError as exc:
-                raise InputFileError(self.path, f"cannot read pixels ({exc})") from exc
-        return self._costs(raw, window)
+
+            def read(window: Window) -> np.ndarray:
+                rio = RioWindow(window.col_off, window.row_off, window.width, window.height)  # type: ignore[no-untyped-call]
+                try:
+                    raw = ds.read(self.band, window=rio)
+                except RasterioIOError as exc:
+                    raise InputFileError(self.path, f"cannot read pixels ({exc})") from exc
+                return self._costs(raw, window)
+
+            yield read
 
     def strips(self, rows: int = _STRIP_ROWS) -> Iterator[Window]:
         """Full-width windows of about ``rows`` rows, aligned to the file's blocks, top down."""
@@ -155,8 +166,9 @@ class CostmapFile:
         if layout.shape != self.shape:
             raise ValueError(f"layout of a {layout.shape} grid for a {self.shape} costmap")
         costp = layout.full(np.inf, np.float32)
-        for win in self.strips():
-            layout.put_rows(costp, win.row_off, self.read(win))
+        with self.reader() as read:
+            for win in self.strips():
+                layout.put_rows(costp, win.row_off, read(win))
         return costp, layout
 
     def block_means(self, factor: int) -> tuple[np.ndarray, np.ndarray]:
@@ -179,8 +191,9 @@ class CostmapFile:
         total = np.zeros((ch, cw))
         count = np.zeros((ch, cw))
         cells = np.zeros((ch, cw))
-        for win in self.strips(math.lcm(factor, self.block_rows)):
-            _block_accumulate(self.read(win), win.row_off, factor, total, count, cells)
+        with self.reader() as read:
+            for win in self.strips(math.lcm(factor, self.block_rows)):
+                _block_accumulate(read(win), win.row_off, factor, total, count, cells)
         with np.errstate(invalid="ignore", divide="ignore"):
             mean = np.where(count > 0, total / np.maximum(count, 1), np.inf)
         return mean, count / cells
@@ -200,17 +213,18 @@ class CostmapFile:
         widths = np.maximum(hi - lo + 1, 0)
         out = np.empty(int(widths.sum()), dtype=np.float32)
         starts = np.concatenate([[0], np.cumsum(widths)[:-1]])
-        for win in self.strips(self.block_rows):
-            rs = np.arange(win.row_off, win.row_off + win.height)
-            rs = rs[widths[rs] > 0]
-            if len(rs) == 0:
-                continue
-            c0, c1 = int(lo[rs].min()), int(hi[rs].max())
-            part = self.read(Window(win.row_off, c0, win.height, c1 - c0 + 1))
-            for r in rs:
-                out[starts[r] : starts[r] + widths[r]] = part[
-                    r - win.row_off, lo[r] - c0 : hi[r] - c0 + 1
-                ]
+        with self.reader() as read:
+            for win in self.strips(self.block_rows):
+                rs = np.arange(win.row_off, win.row_off + win.height)
+                rs = rs[widths[rs] > 0]
+                if len(rs) == 0:
+                    continue
+                c0, c1 = int(lo[rs].min()), int(hi[rs].max())
+                part = read(Window(win.row_off, c0, win.height, c1 - c0 + 1))
+                for r in rs:
+                    out[starts[r] : starts[r] + widths[r]] = part[
+                        r - win.row_off, lo[r] - c0 : hi[r] - c0 + 1
+                    ]
         return out
 
     # ------------------------------------------------------------------ rules
