@@ -190,13 +190,16 @@ def _node_of(r: Any, c: Any, stride: int, shift: int) -> Any:
 node_of = numba.njit(inline="always", cache=True)(_node_of)
 
 
-@numba.njit(inline="always", cache=True)
-def cell_of(u: int, stride: int, shift: int) -> tuple[int, int]:
-    """Padded ``(row, col)`` of the flat index ``u`` (the inverse of :func:`node_of`)."""
+def _cell_of(u: Any, stride: int, shift: int) -> tuple[Any, Any]:
+    """Padded ``(row, col)`` of the flat index ``u`` (the inverse of :func:`_node_of`; ints, or
+    numpy arrays from Python); :data:`cell_of` is it compiled."""
     m = (1 << shift) - 1
     t = u >> (2 * shift)
     tr = t // stride
     return (tr << shift) + ((u >> shift) & m), ((t - tr * stride) << shift) + (u & m)
+
+
+cell_of = numba.njit(inline="always", cache=True)(_cell_of)
 
 
 @numba.njit(inline="always", cache=True)

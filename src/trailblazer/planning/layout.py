@@ -6,8 +6,9 @@ one-cell border of ``inf`` around them (see :mod:`trailblazer.planning._kernels`
 kernels read), or in tiles of 64 × 64 cells, which the path searches of :mod:`.search` use
 (faster on every size measured, 1.3–1.4× at 16384²; the kernels' module docstring says why).
 
-The order itself is one function, :func:`trailblazer.planning._kernels.node_of`; this module
-calls it on arrays, and moves whole rows in and out with reshapes that tests check against it.
+The order itself is one function, :func:`trailblazer.planning._kernels._node_of` (and its
+inverse ``_cell_of``), compiled for the kernels; this module calls them on arrays, and moves
+whole rows in and out with reshapes that tests check against them.
 Grid cells here are unpadded ``(row, col)``; flat indices and ``padded_cell`` are padded.
 """
 
@@ -92,14 +93,7 @@ class Layout:
 
     def cells(self, idx: npt.ArrayLike) -> np.ndarray:
         """Unpadded ``(row, col)`` of flat indices, ``(N, 2)`` int64."""
-        u = np.asarray(idx, dtype=np.int64)
-        if self.shift == 0:
-            r, c = np.divmod(u, self.stride)
-        else:
-            m = (1 << self.shift) - 1
-            tr, tc = np.divmod(u >> (2 * self.shift), self.stride)
-            r = (tr << self.shift) + ((u >> self.shift) & m)
-            c = (tc << self.shift) + (u & m)
+        r, c = K._cell_of(np.asarray(idx, dtype=np.int64), self.stride, self.shift)
         return np.stack([r - 1, c - 1], axis=-1).astype(np.int64)
 
     def _tiles(self, flat: np.ndarray) -> np.ndarray:
