@@ -203,6 +203,15 @@ cell_of = numba.njit(inline="always", cache=True)(_cell_of)
 
 
 @numba.njit(inline="always", cache=True)
+def cell_if_needed(u: int, needed: bool, stride: int, shift: int) -> tuple[int, int]:
+    """:func:`cell_of` of ``u`` when ``needed`` (a tile's edge, or A*'s heuristic), else
+    ``(0, 0)``: it costs a division, which most expansions can skip."""
+    if needed:
+        return cell_of(u, stride, shift)  # type: ignore[no-any-return]
+    return 0, 0
+
+
+@numba.njit(inline="always", cache=True)
 def row_step(stride: int, shift: int) -> int:
     """Flat distance between a cell and the one below it inside a tile (or a row-major row)."""
     return stride if shift == 0 else 1 << shift
@@ -379,8 +388,8 @@ def search(
             break
         du = dist[u]
         cu = costp[u]
-        ur, uc = cell_of(u, stride, shift)
         inside = inside_tile(u, shift)
+        ur, uc = cell_if_needed(u, use_h or not inside, stride, shift)
         for d in range(8):
             v = u + offs[d] if inside else node_of(ur + DR[d], uc + DC[d], stride, shift)
             if is_settled(closed, v):
@@ -630,9 +639,7 @@ def bucket_search(
             continue
         du = dist[u]
         inside = inside_tile(u, shift)
-        ur = uc = 0  # the cell's row and column, only where needed (a division)
-        if use_h or not inside:
-            ur, uc = cell_of(u, stride, shift)
+        ur, uc = cell_if_needed(u, use_h or not inside, stride, shift)
         key = du
         if use_h:
             key = du + heuristic(ur, uc, gr, gc, hscale, dy, dx)

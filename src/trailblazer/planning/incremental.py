@@ -157,9 +157,9 @@ class GlobalCostmap:
         self._nmoves = _nmoves(connectivity)
         h, w = arr.shape
         self._shape = (h, w)
-        self._wp = w + 2
         # row-major: the field kernels and the observation updates read it (see .layout)
         self._layout = Layout.row_major((h, w))
+        self._wp = self._layout.stride  # the padded width
         self._costp, _ = _pad(arr, self._layout)
         finite = arr[np.isfinite(arr)]
         # bounds on the passable costs (kept valid, not tight, as observations arrive)
