@@ -92,6 +92,47 @@ def test_gdal_truncation_under_file_size_limit_is_an_error(tmp_path: Path) -> No
     assert [p.name for p in tmp_path.iterdir()] == ["costmap.tif"]
 
 
+@pytest.mark.parametrize("threads", ["1", "ALL_CPUS"])
+@pytest.mark.parametrize(
+    ("n", "limit", "blocks"),
+    [
+        (1000, 1_000_000, False),  # the overviews' temporary reaches it (GDAL deletes that)
+        (1000, 3_000_000, False),  # the COG itself
+        (2000, 14_000_000, False),
+        (1000, 1_000_000, True),  # the staged tiles reach it
+        (2000, 8_000_000, True),
+        (2000, 17_000_000, True),  # the COG copy of the tiles
+    ],
+)
+def test_file_size_limit_is_named_wherever_gdal_hits_it(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, threads: str, n: int, limit: int, blocks: bool
+) -> None:
+    """A COG written past ``ulimit -f`` is an OutputWriteError naming the limit, however GDAL
+    reports it (a raw read or write error, or nothing, with compression threads) and whatever
+    file it was in, from memory or block by block; the previous file stays."""
+    import trailblazer.io.geotiff as gt
+    from trailblazer.grid import Window
+
+    monkeypatch.setenv("GDAL_NUM_THREADS", threads)
+    target = tmp_path / "costmap.tif"
+    target.write_bytes(b"previous")
+    r = _costmap(n)
+    soft, hard = resource.getrlimit(resource.RLIMIT_FSIZE)
+    _limit_fsize(limit)
+    try:
+        with pytest.raises(OutputWriteError, match="file size limit") as exc:
+            if not blocks:
+                write_costmap_cog(r, target, overwrite=True)
+            with gt.write_blocks(target, r.grid, ["cost"], dtype="float32", overwrite=True) as w:
+                for r0 in range(0, n, 256):
+                    w(Window(r0, 0, min(256, n - r0), n), r.data[:, r0 : r0 + 256])
+    finally:
+        resource.setrlimit(resource.RLIMIT_FSIZE, (soft, hard))
+    assert exc.value.errno == errno.EFBIG and str(limit) in str(exc.value)
+    assert target.read_bytes() == b"previous"
+    assert [p.name for p in tmp_path.iterdir()] == ["costmap.tif"]
+
+
 @pytest.mark.parametrize(
     ("code", "words"),
     [

@@ -111,6 +111,32 @@ def test_large_cog_is_written_in_strips_as_from_memory(tmp_path, monkeypatch, rn
         write_raster(r, strips, cog=True)
 
 
+@pytest.mark.parametrize("in_memory", [True, False])
+def test_threaded_compression_writes_the_same_bytes(tmp_path, monkeypatch, rng, in_memory):
+    """GDAL compresses blocks on every core by default (gdal_threads); the file is the one a
+    single thread writes, byte for byte, whichever way the COG is written."""
+    import trailblazer.io.geotiff as gt
+
+    g = GridSpec.from_bounds((600000, 5530000, 605130, 5536010), 10, "EPSG:32632")
+    data = rng.random((2, *g.shape)).astype(np.float32)
+    r = Raster(data, g, ("cost", "other"), float("nan"))
+    if not in_memory:
+        monkeypatch.setattr(gt, "COG_IN_MEMORY_BYTES", 0)
+        monkeypatch.setattr(gt, "COG_STRIP_BYTES", 256 * 4 * 2 * 513)
+    monkeypatch.setenv("GDAL_NUM_THREADS", "1")
+    assert gt.gdal_threads() == "1"
+    one = write_raster(r, tmp_path / "one.tif", cog=True).read_bytes()
+    monkeypatch.setenv("GDAL_NUM_THREADS", "4")
+    four = write_raster(r, tmp_path / "four.tif", cog=True).read_bytes()
+    monkeypatch.delenv("GDAL_NUM_THREADS")
+    assert gt.gdal_threads() == "ALL_CPUS"
+    every = write_raster(r, tmp_path / "every.tif", cog=True).read_bytes()
+    assert one == four == every
+    tiff = write_raster(r, tmp_path / "plain.tif").read_bytes()
+    monkeypatch.setenv("GDAL_NUM_THREADS", "1")
+    assert write_raster(r, tmp_path / "plain1.tif").read_bytes() == tiff
+
+
 @pytest.mark.parametrize("resampling", ["nearest", "bilinear"])
 def test_read_onto_a_coarser_grid(tmp_path, rng, resampling):
     """read_raster(max_cells=...) reads a large file onto grid.at_most(max_cells); a file

@@ -38,7 +38,10 @@ A full disk, a file size limit (``ulimit -f``), a read-only file system or a per
 refused while writing raises :class:`~trailblazer.errors.OutputWriteError` naming the file
 and the cause in words, however the writing library reported it (GDAL, for one, only logs
 a failed write and leaves a truncated file: the size limit and the disk's free space are
-checked before a file is renamed into place).
+checked before a file is renamed into place). A write past the file size limit is known
+for certain, whatever GDAL made of it or deleted afterwards: while a temporary is tracked
+the main thread catches SIGXFSZ (Python ignores it; the write still fails with EFBIG) and
+counts it.
 """
 
 from __future__ import annotations
@@ -71,6 +74,7 @@ __all__ = [
     "check_output",
     "deferred_signals",
     "remove_stale_temporaries",
+    "size_limit_mark",
     "write_failure",
 ]
 
@@ -81,14 +85,19 @@ _TMP_RE = re.compile(
     r"^\.(?P<name>.+)\.(?P<pid>\d+)-(?P<host>[0-9a-f]{8})-[a-z0-9_]{8}\.tmp(\..*)?$"
 )
 _LEGACY_RE = re.compile(r"^\.(?P<name>.+)\.[a-z0-9_]{8}\.tmp(\..*)?$")
-#: What GDAL and SQLite may write beside a temporary file.
-_SIDECARS = ("", ".aux.xml", "-journal", "-wal", "-shm")
+#: What GDAL and SQLite may write beside a temporary file (".ovr.tmp": the COG driver's
+#: overviews while it copies).
+_SIDECARS = ("", ".aux.xml", ".ovr.tmp", "-journal", "-wal", "-shm")
 #: How far below the file size limit a failed write's file may stop (a GDAL or SQLite block).
 _BLOCK_MARGIN = 1 << 16
 _TERMINATING = tuple(getattr(signal, s) for s in ("SIGTERM", "SIGHUP") if hasattr(signal, s))
 _DEFERRED = {signal.SIGINT, *_TERMINATING}
 
 _tracked: set[str] = set()  # this process's temporaries (files and staging folders)
+_XFSZ = getattr(signal, "SIGXFSZ", None)
+#: SIGXFSZ signals caught while temporaries were tracked (writes past the file size limit).
+_size_limit_hits = 0
+_xfsz_before: Any = None  # SIGXFSZ's disposition before _track installed the counter
 _tracked_lock = threading.Lock()
 #: Folders this process swept, with the older versions' temporaries found there, by file name.
 _legacy_seen: dict[str, dict[str, list[Path]]] = {}
@@ -148,8 +157,16 @@ def _on_terminate(signum: int, frame: FrameType | None) -> None:
     raise SystemExit(128 + signum)  # pragma: no cover - only if the signal did not kill us
 
 
+def _on_size_limit(signum: int, frame: FrameType | None) -> None:
+    """Count a write past the file size limit (the write itself fails with EFBIG)."""
+    global _size_limit_hits
+    _size_limit_hits += 1
+
+
 def _track(p: Path) -> None:
-    """Remember a temporary; install the SIGTERM/SIGHUP clean-up where they would just kill."""
+    """Remember a temporary; install the SIGTERM/SIGHUP clean-up where they would just kill,
+    and the SIGXFSZ counter (:func:`_on_size_limit`)."""
+    global _xfsz_before
     with _tracked_lock:
         _tracked.add(str(p))
         if threading.current_thread() is not threading.main_thread():
@@ -157,6 +174,8 @@ def _track(p: Path) -> None:
         for sig in _TERMINATING:
             if signal.getsignal(sig) is signal.SIG_DFL:
                 signal.signal(sig, _on_terminate)
+        if _XFSZ is not None and signal.getsignal(_XFSZ) in (signal.SIG_IGN, signal.SIG_DFL):
+            _xfsz_before = signal.signal(_XFSZ, _on_size_limit)
 
 
 def _untrack(p: Path) -> None:
@@ -168,6 +187,8 @@ def _untrack(p: Path) -> None:
         for sig in _TERMINATING:
             if signal.getsignal(sig) is _on_terminate:
                 signal.signal(sig, signal.SIG_DFL)
+        if _XFSZ is not None and signal.getsignal(_XFSZ) is _on_size_limit:
+            signal.signal(_XFSZ, _xfsz_before)
 
 
 def _remove_temporary(p: Path) -> None:
@@ -334,10 +355,20 @@ def _probe_cause(folder: Path, files: list[Path], margin: int = 0) -> int | None
     return errno.ENOSPC if st.f_blocks and free == 0 else None
 
 
-def _failure_code(exc: BaseException, folder: Path, files: list[Path]) -> int | None:
+def size_limit_mark() -> int:
+    """A mark to pass as ``since`` to :func:`write_failure`: writes past the file size limit
+    counted so far (by the main thread while temporaries are tracked)."""
+    return _size_limit_hits
+
+
+def _failure_code(
+    exc: BaseException, folder: Path, files: list[Path], since: int | None
+) -> int | None:
     for e in _chain(exc):
         if isinstance(e, OSError) and e.errno in _PLAIN:
             return e.errno
+    if since is not None and _size_limit_hits > since:
+        return errno.EFBIG
     probed = _probe_cause(folder, files, margin=_BLOCK_MARGIN)
     if probed is not None:
         return probed
@@ -348,14 +379,19 @@ def _failure_code(exc: BaseException, folder: Path, files: list[Path]) -> int | 
 
 
 def write_failure(
-    exc: BaseException, target: str | os.PathLike[str], files: list[Path] | None = None
+    exc: BaseException,
+    target: str | os.PathLike[str],
+    files: list[Path] | None = None,
+    *,
+    since: int | None = None,
 ) -> OutputWriteError | None:
     """The :class:`OutputWriteError` for a failed write of ``target``, or None if not one.
 
     A write failure is an ``OSError`` with errno ENOSPC, EDQUOT, EFBIG, EROFS, EACCES or
     EPERM anywhere in the exception's chain, or any exception (GDAL's "Write failed", a
-    GeoPackage's SQLite error) while one of ``files`` reached the file size limit or the
-    disk is full or read-only. Interrupts and Trailblazer's own errors are never one.
+    GeoPackage's SQLite error) while one of ``files`` reached the file size limit, a write
+    went past that limit after the mark ``since`` (:func:`size_limit_mark`), or the disk is
+    full or read-only. Interrupts and Trailblazer's own errors are never one.
 
     Examples
     --------
@@ -367,7 +403,8 @@ def write_failure(
     if not isinstance(exc, Exception) or isinstance(exc, TrailblazerError):
         return None
     target = Path(target)
-    code = _failure_code(exc, target.parent if str(target.parent) else Path("."), files or [])
+    folder = target.parent if str(target.parent) else Path(".")
+    code = _failure_code(exc, folder, files or [], since)
     if code is None:
         return None
     cause, todo = _PLAIN[code]
@@ -382,14 +419,16 @@ def write_failure(
     return err
 
 
-def _raise_write_failure(exc: BaseException, target: Path, files: list[Path]) -> None:
+def _raise_write_failure(
+    exc: BaseException, target: Path, files: list[Path], since: int | None = None
+) -> None:
     """Raise :func:`write_failure`'s error from ``exc`` if it is one (else return)."""
-    failure = write_failure(exc, target, files)
+    failure = write_failure(exc, target, files, since=since)
     if failure is not None:
         raise failure from exc
 
 
-def _check_written(tmp: Path, folder: Path) -> None:
+def _check_written(tmp: Path, folder: Path, since: int) -> None:
     """Raise when a write that reported success may have been cut short (limit, full disk).
 
     Raises
@@ -397,7 +436,8 @@ def _check_written(tmp: Path, folder: Path) -> None:
     OSError
         EFBIG, ENOSPC or EROFS (turned into :class:`OutputWriteError` by the caller).
     """
-    code = _probe_cause(folder, [Path(str(tmp) + s) for s in _SIDECARS])
+    code = errno.EFBIG if _size_limit_hits > since else None
+    code = code or _probe_cause(folder, [Path(str(tmp) + s) for s in _SIDECARS])
     if code is not None:
         raise OSError(code, os.strerror(code), str(tmp))
 
@@ -446,11 +486,12 @@ def atomic_path(path: str | os.PathLike[str], overwrite: bool = False) -> Iterat
     folder = target.parent if str(target.parent) else Path(".")
     _sweep(folder, target.name)
     tmp = _new_temporary(folder, target)
+    mark = size_limit_mark()
     try:
         try:
             yield tmp
             if tmp.exists():
-                _check_written(tmp, folder)
+                _check_written(tmp, folder, mark)
                 # mkstemp makes the file private (0600); give it the usual umask-based mode.
                 umask = os.umask(0)
                 os.umask(umask)
@@ -459,7 +500,7 @@ def atomic_path(path: str | os.PathLike[str], overwrite: bool = False) -> Iterat
                 raise OutputExistsError(f"{target}: output appeared while writing")
             os.replace(tmp, target)
         except Exception as exc:
-            _raise_write_failure(exc, target, [Path(str(tmp) + s) for s in _SIDECARS])
+            _raise_write_failure(exc, target, [Path(str(tmp) + s) for s in _SIDECARS], mark)
             raise
     finally:
         _remove_temporary(tmp)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import errno
 import json
 import os
 import warnings
@@ -20,7 +21,13 @@ from rasterio.windows import Window as RioWindow
 
 from trailblazer.errors import InputFileError
 from trailblazer.grid import GridSpec, Window, parse_crs, row_strips
-from trailblazer.io.atomic import StagedOutputs, atomic_path, check_output
+from trailblazer.io.atomic import (
+    StagedOutputs,
+    atomic_path,
+    check_output,
+    size_limit_mark,
+    write_failure,
+)
 from trailblazer.raster import Raster
 from trailblazer.warp import resampling_method, to_rasterio_crs
 
@@ -36,6 +43,12 @@ __all__ = [
 
 #: Tag under which the tags of a Raster that are not plain strings are kept.
 _TAG_PREFIX = "TRAILBLAZER_"
+
+
+def gdal_threads() -> str:
+    """Threads GDAL compresses a written file's blocks on: ``GDAL_NUM_THREADS`` where set, else
+    every core (the same bytes as one thread, about 1.8x faster on 2 cores)."""
+    return os.environ.get("GDAL_NUM_THREADS", "ALL_CPUS")
 
 
 @contextlib.contextmanager
@@ -109,7 +122,8 @@ def write_raster(
             mem_profile = {
                 k: v
                 for k, v in profile.items()
-                if k not in ("tiled", "blockxsize", "blockysize", "predictor", "compress")
+                if k
+                not in ("tiled", "blockxsize", "blockysize", "predictor", "compress", "num_threads")
             }
             with MemoryFile() as mf, mf.open(**mem_profile) as mem:
                 _fill(mem, raster, data)
@@ -169,7 +183,8 @@ def _gtiff_profile(
     tiled: bool | None = None,
 ) -> dict[str, Any]:
     """rasterio profile of a GeoTIFF on ``grid``: tiled (256) when ``tiled`` or the grid is
-    at least 256 cells each way (``tiled=None``), floating-point predictor for floats."""
+    at least 256 cells each way (``tiled=None``), floating-point predictor for floats, blocks
+    compressed on :func:`gdal_threads` threads."""
     profile: dict[str, Any] = {
         "driver": "GTiff",
         "width": grid.shape[1],
@@ -180,6 +195,7 @@ def _gtiff_profile(
         "transform": grid.transform,
         "nodata": nodata,
         "compress": compress,
+        "num_threads": gdal_threads(),
     }
     if tiled or (tiled is None and grid.shape[0] >= 256 and grid.shape[1] >= 256):
         profile.update(tiled=True, blockxsize=256, blockysize=256)
@@ -189,12 +205,13 @@ def _gtiff_profile(
 
 
 def _cog_options(compress: str) -> dict[str, Any]:
-    """Options of the COG copy: the compression, averaged overviews, 256-cell tiles."""
+    """Options of the COG copy: the compression, averaged overviews, 256-cell tiles, threads."""
     return {
         "driver": "COG",
         "compress": compress.upper(),
         "overview_resampling": "average",
         "blocksize": 256,
+        "num_threads": gdal_threads(),
     }
 
 
@@ -441,19 +458,28 @@ def write_blocks(
     target = check_output(path, overwrite)
     folder = target.parent if str(target.parent) else Path(".")
     profile = _gtiff_profile(grid, len(band_names), np.dtype(dtype), nodata, compress, tiled=True)
+    mark = size_limit_mark()
     with StagedOutputs(folder, f"{target.name}.blocks") as scratch:
         staged = scratch.path / f"blocks{target.suffix}"
-        with rasterio.open(staged, "w", **profile) as dst:
-            for i, name in enumerate(band_names, start=1):
-                dst.set_band_description(i, name)
-            if tags:
-                dst.update_tags(**{_TAG_PREFIX + "TAGS": json.dumps(dict(tags))})
+        try:
+            with rasterio.open(staged, "w", **profile) as dst:
+                for i, name in enumerate(band_names, start=1):
+                    dst.set_band_description(i, name)
+                if tags:
+                    dst.update_tags(**{_TAG_PREFIX + "TAGS": json.dumps(dict(tags))})
 
-            def write(window: Window, data: np.ndarray) -> None:
-                cells = data if data.ndim == 3 else data[np.newaxis]
-                rio = RioWindow(window.col_off, window.row_off, window.width, window.height)
-                dst.write(cells.astype(dtype, copy=False), window=rio)
+                def write(window: Window, data: np.ndarray) -> None:
+                    cells = data if data.ndim == 3 else data[np.newaxis]
+                    rio = RioWindow(window.col_off, window.row_off, window.width, window.height)
+                    dst.write(cells.astype(dtype, copy=False), window=rio)
 
-            yield write
+                yield write
+            if size_limit_mark() > mark:  # GDAL's compression threads hit it without a word
+                raise OSError(errno.EFBIG, os.strerror(errno.EFBIG), str(staged))
+        except Exception as exc:  # GDAL's "Write failed" when the staged file hit a limit
+            failure = write_failure(exc, target, [staged], since=mark)
+            if failure is not None:
+                raise failure from exc
+            raise
         with atomic_path(target, overwrite) as tmp:
             rio_shutil.copy(staged, tmp, **_cog_options(compress))
