@@ -92,6 +92,7 @@ def test_large_cog_is_written_in_strips_as_from_memory(tmp_path, monkeypatch, rn
     monkeypatch.setattr(gt, "COG_IN_MEMORY_BYTES", 0)
     monkeypatch.setattr(gt, "COG_STRIP_BYTES", 256 * 4 * 2 * 513)  # strips of 256 rows
     strips = write_raster(r, tmp_path / "strips.tif", cog=True)
+    assert strips.read_bytes() == whole.read_bytes()  # whatever the staged tiles' codec
     a, b = read_raster(whole), read_raster(strips)
     np.testing.assert_array_equal(a.data, b.data)
     assert (

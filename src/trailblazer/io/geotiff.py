@@ -420,9 +420,10 @@ def write_blocks(
 ) -> Iterator[BlockWrite]:
     """Write a Cloud-Optimised GeoTIFF block by block, never holding the whole grid.
 
-    Blocks go, in any order, into a tiled GeoTIFF in a hidden staging folder beside
-    ``path``; on leaving the ``with`` block without error GDAL's COG driver copies it,
-    with averaged overviews, to a temporary name that is then renamed to ``path``
+    Blocks go, in any order, into a tiled GeoTIFF (ZSTD, level 1: the fastest to write and
+    read back) in a hidden staging folder beside ``path``; on leaving the ``with`` block
+    without error GDAL's COG driver copies it, with averaged overviews and ``compress``, to
+    a temporary name that is then renamed to ``path``
     (:func:`~trailblazer.io.atomic.atomic_path`). Both steps stream through GDAL's block
     cache. On any error (or Ctrl-C, SIGTERM) the staging folder is removed and ``path``
     is left as it was: a partial output never appears under its name.
@@ -457,7 +458,12 @@ def write_blocks(
     """
     target = check_output(path, overwrite)
     folder = target.parent if str(target.parent) else Path(".")
-    profile = _gtiff_profile(grid, len(band_names), np.dtype(dtype), nodata, compress, tiled=True)
+    # The staged tiles are read once, by the COG copy, which compresses with ``compress``:
+    # they take the fastest codec (the same COG, the whole write about a quarter faster).
+    profile = {
+        **_gtiff_profile(grid, len(band_names), np.dtype(dtype), nodata, "zstd", tiled=True),
+        "zstd_level": 1,
+    }
     mark = size_limit_mark()
     with StagedOutputs(folder, f"{target.name}.blocks") as scratch:
         staged = scratch.path / f"blocks{target.suffix}"
