@@ -167,6 +167,62 @@ def test_read_padded_and_block_means_match_the_array(tmp_path: Path) -> None:
     assert share[-1, -1] == pytest.approx(np.isfinite(edge).mean())
 
 
+def test_scan_reads_ahead_as_reads_one_by_one(tmp_path: Path) -> None:
+    """The read-ahead scan gives each window's costs as :meth:`read` does, in order; a bad
+    cell in a later window is still named, and a scan left early stops cleanly."""
+    from trailblazer.grid import Window
+
+    cost = _costs(300, 270, 4)
+    p, _ = _write(tmp_path, cost)
+    cm = CostmapFile.open(p)
+    rng = np.random.default_rng(1)
+    wins = []
+    for _ in range(12):
+        r0, c0 = int(rng.integers(0, 290)), int(rng.integers(0, 260))
+        wins.append(Window(r0, c0, int(rng.integers(1, 300 - r0)), int(rng.integers(1, 270 - c0))))
+    got = list(cm.scan(wins))
+    assert [w for w, _ in got] == wins
+    for w, c in got:
+        assert np.array_equal(c, cm.read(w))
+        assert np.array_equal(c, cost[w.slices])
+    assert list(cm.scan([])) == []
+    first = next(cm.scan(wins))
+    assert np.array_equal(first[1], cost[wins[0].slices])
+    cost[290, 5] = -2.0
+    p, _ = _write(tmp_path, cost)
+    scan = CostmapFile.open(p).scan([Window(0, 0, 10, 270), Window(280, 0, 20, 270)])
+    assert next(scan)[0] == Window(0, 0, 10, 270)
+    with pytest.raises(InputFileError, match="negative cost.*row 290, col 5"):
+        next(scan)
+
+
+@pytest.mark.parametrize("bad", [np.nan, -1.0, 0.0, -0.0, None])
+def test_all_positive_matches_numpy(bad: float | None) -> None:
+    from trailblazer.planning.costmap_file import _all_positive
+
+    cost = _costs(37, 41, 2)
+    if bad is not None:
+        cost[36, 40] = bad
+    assert _all_positive(cost) == bool(np.all(cost > 0)) == (bad is None)
+    assert _all_positive(cost[::2, 1::3]) == bool(np.all(cost[::2, 1::3] > 0))  # a view
+
+
+def test_positive_nodata_is_unknown_not_a_cost(tmp_path: Path) -> None:
+    """A finite nodata value that is a positive number (here 7.5) marks unknown cells:
+    impassable, or ``unknown_cost``, as in memory, never a cost of 7.5."""
+    cost = _costs(60, 80, 6, walls=0.0)
+    cost[:, 30:50] = 7.5  # a band of no-data across the map
+    cost[20:24, 30:50] = 9.0  # with a gap dearer than 7.5: taken only if 7.5 is no-data
+    p, r = _write(tmp_path, cost, nodata=7.5)
+    wp = _xy(r.grid, [(5, 5), (55, 75)])
+    for unknown in (None, 2.0):
+        want = plan_route(r, wp, unknown_cost=unknown)
+        got = plan_route_file(p, wp, planner="exact", unknown_cost=unknown).route
+        assert got.cost == want.cost and np.array_equal(got.cells, want.cells)
+    crossing = plan_route_file(p, wp, planner="exact").route.cells
+    assert np.all((crossing[:, 1] < 30) | (crossing[:, 1] >= 50) | (crossing[:, 0] // 4 == 5))
+
+
 @pytest.mark.parametrize(("value", "match"), [(-1.0, "negative cost"), (0.0, "cost 0")])
 def test_bad_costs_name_the_file_and_cell(tmp_path: Path, value: float, match: str) -> None:
     cost = _costs(40, 40, 1, walls=0.0)

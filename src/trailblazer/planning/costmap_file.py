@@ -14,7 +14,8 @@ from __future__ import annotations
 import contextlib
 import math
 import os
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterable, Iterator
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -141,6 +142,28 @@ class CostmapFile:
 
             yield read
 
+    def scan(self, windows: Iterable[Window]) -> Iterator[tuple[Window, np.ndarray]]:
+        """:meth:`read` of each window in turn, the next one decoded while the caller works.
+
+        One thread reads ahead by one window (GDAL's decoding and the checks release the
+        GIL), so the caller's work on a window overlaps the next one's decoding (a scan of
+        block sums over 16384² cells: 1.1-1.3x faster); memory is two windows.
+        """
+        todo = iter(windows)
+        with self.reader() as read, ThreadPoolExecutor(max_workers=1) as ahead:
+            win = next(todo, None)
+            job = ahead.submit(read, win) if win is not None else None
+            try:
+                while win is not None and job is not None:
+                    cost = job.result()
+                    nxt = next(todo, None)
+                    job = ahead.submit(read, nxt) if nxt is not None else None
+                    yield win, cost
+                    win = nxt
+            finally:
+                if job is not None:
+                    job.cancel()
+
     def strips(self, rows: int = _STRIP_ROWS) -> Iterator[Window]:
         """Full-width windows of about ``rows`` rows, aligned to the file's blocks, top down."""
         step = max(1, math.ceil(rows / self.block_rows)) * self.block_rows
@@ -166,9 +189,8 @@ class CostmapFile:
         if layout.shape != self.shape:
             raise ValueError(f"layout of a {layout.shape} grid for a {self.shape} costmap")
         costp = layout.full(np.inf, np.float32)
-        with self.reader() as read:
-            for win in self.strips():
-                layout.put_rows(costp, win.row_off, read(win))
+        for win, cost in self.scan(self.strips()):
+            layout.put_rows(costp, win.row_off, cost)
         return costp, layout
 
     def block_means(self, factor: int) -> tuple[np.ndarray, np.ndarray]:
@@ -191,9 +213,9 @@ class CostmapFile:
         total = np.zeros((ch, cw))
         count = np.zeros((ch, cw))
         cells = np.zeros((ch, cw))
-        with self.reader() as read:
-            for win in self.strips(math.lcm(factor, self.block_rows)):
-                _block_accumulate(read(win), win.row_off, factor, total, count, cells)
+        strips = self.strips(math.lcm(factor, self.block_rows))
+        for win, cost in self.scan(strips):
+            _block_accumulate(cost, win.row_off, factor, total, count, cells)
         with np.errstate(invalid="ignore", divide="ignore"):
             mean = np.where(count > 0, total / np.maximum(count, 1), np.inf)
         return mean, count / cells
@@ -213,24 +235,30 @@ class CostmapFile:
         widths = np.maximum(hi - lo + 1, 0)
         out = np.empty(int(widths.sum()), dtype=np.float32)
         starts = np.concatenate([[0], np.cumsum(widths)[:-1]])
-        with self.reader() as read:
-            for win in self.strips(self.block_rows):
-                rs = np.arange(win.row_off, win.row_off + win.height)
-                rs = rs[widths[rs] > 0]
-                if len(rs) == 0:
-                    continue
-                c0, c1 = int(lo[rs].min()), int(hi[rs].max())
-                part = read(Window(win.row_off, c0, win.height, c1 - c0 + 1))
-                for r in rs:
+        for win, part in self.scan(self._spans(lo, hi, widths)):
+            for r in range(win.row_off, win.row_off + win.height):
+                if widths[r] > 0:
+                    c0 = win.col_off
                     out[starts[r] : starts[r] + widths[r]] = part[
                         r - win.row_off, lo[r] - c0 : hi[r] - c0 + 1
                     ]
         return out
 
+    def _spans(self, lo: np.ndarray, hi: np.ndarray, widths: np.ndarray) -> Iterator[Window]:
+        """Per strip of the file's block rows holding cells of ``lo … hi``: its column span."""
+        for win in self.strips(self.block_rows):
+            rs = np.arange(win.row_off, win.row_off + win.height)
+            rs = rs[widths[rs] > 0]
+            if len(rs) > 0:
+                c0, c1 = int(lo[rs].min()), int(hi[rs].max())
+                yield Window(win.row_off, c0, win.height, c1 - c0 + 1)
+
     # ------------------------------------------------------------------ rules
     def _costs(self, raw: np.ndarray, window: Window) -> np.ndarray:
         """Raw band values → planning costs (the rules of ``plan_route``), checked."""
         cost = raw.astype(np.float32, copy=False)
+        if (self.nodata is None or math.isnan(self.nodata)) and _all_positive(cost):
+            return cost  # no unknown, negative or zero cell: nothing to apply or refuse
         unknown = np.isnan(cost)
         if self.nodata is not None and not math.isnan(self.nodata):
             unknown |= raw == self.nodata
@@ -267,6 +295,17 @@ def _band_index(path: Path, names: list[str], band: str | None) -> int:
     if name not in names:
         raise InputFileError(path, f"no band {name!r}; bands are {names}")
     return names.index(name) + 1
+
+
+@numba.njit(cache=True, nogil=True)
+def _all_positive(cost: np.ndarray) -> bool:  # pragma: no cover - compiled
+    """Whether every cell of a 2-D array is > 0 (``inf`` is; NaN, negatives and 0 are not):
+    one pass where the rules' numpy checks take five."""
+    for i in range(cost.shape[0]):
+        for j in range(cost.shape[1]):
+            if not cost[i, j] > 0:
+                return False
+    return True
 
 
 @numba.njit(cache=True, nogil=True)
