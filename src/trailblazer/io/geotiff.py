@@ -407,6 +407,46 @@ BlockWrite = Callable[[Window, np.ndarray], None]
 
 
 @contextlib.contextmanager
+def _staged_tiles(
+    staged: Path,
+    target: Path,
+    profile: dict[str, Any],
+    band_names: Sequence[str],
+    tags: dict[str, Any] | None,
+) -> Iterator[BlockWrite]:
+    """:func:`write_blocks`'s tiled file ``staged``, open for ``write(window, data)``.
+
+    Raises
+    ------
+    OutputWriteError
+        If the file hit a limit writing it (named as ``target``): GDAL's "Write failed", or
+        nothing at all when its compression threads hit the file size limit.
+    """
+    mark = size_limit_mark()
+    dtype = profile["dtype"]
+    try:
+        with rasterio.open(staged, "w", **profile) as dst:
+            for i, name in enumerate(band_names, start=1):
+                dst.set_band_description(i, name)
+            if tags:
+                dst.update_tags(**{_TAG_PREFIX + "TAGS": json.dumps(dict(tags))})
+
+            def write(window: Window, data: np.ndarray) -> None:
+                cells = data if data.ndim == 3 else data[np.newaxis]
+                rio = RioWindow(window.col_off, window.row_off, window.width, window.height)
+                dst.write(cells.astype(dtype, copy=False), window=rio)
+
+            yield write
+        if size_limit_mark() > mark:
+            raise OSError(errno.EFBIG, os.strerror(errno.EFBIG), str(staged))
+    except Exception as exc:
+        failure = write_failure(exc, target, [staged], since=mark)
+        if failure is not None:
+            raise failure from exc
+        raise
+
+
+@contextlib.contextmanager
 def write_blocks(
     path: str | os.PathLike[str],
     grid: GridSpec,
@@ -464,28 +504,9 @@ def write_blocks(
         **_gtiff_profile(grid, len(band_names), np.dtype(dtype), nodata, "zstd", tiled=True),
         "zstd_level": 1,
     }
-    mark = size_limit_mark()
     with StagedOutputs(folder, f"{target.name}.blocks") as scratch:
         staged = scratch.path / f"blocks{target.suffix}"
-        try:
-            with rasterio.open(staged, "w", **profile) as dst:
-                for i, name in enumerate(band_names, start=1):
-                    dst.set_band_description(i, name)
-                if tags:
-                    dst.update_tags(**{_TAG_PREFIX + "TAGS": json.dumps(dict(tags))})
-
-                def write(window: Window, data: np.ndarray) -> None:
-                    cells = data if data.ndim == 3 else data[np.newaxis]
-                    rio = RioWindow(window.col_off, window.row_off, window.width, window.height)
-                    dst.write(cells.astype(dtype, copy=False), window=rio)
-
-                yield write
-            if size_limit_mark() > mark:  # GDAL's compression threads hit it without a word
-                raise OSError(errno.EFBIG, os.strerror(errno.EFBIG), str(staged))
-        except Exception as exc:  # GDAL's "Write failed" when the staged file hit a limit
-            failure = write_failure(exc, target, [staged], since=mark)
-            if failure is not None:
-                raise failure from exc
-            raise
+        with _staged_tiles(staged, target, profile, band_names, tags) as write:
+            yield write
         with atomic_path(target, overwrite) as tmp:
             rio_shutil.copy(staged, tmp, **_cog_options(compress))
