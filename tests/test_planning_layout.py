@@ -152,3 +152,20 @@ def test_shortest_path_on_float32_uses_tiles_and_keeps_float32() -> None:
     assert costp.dtype == np.float32 and lay.shift == TILE_SHIFT
     p = shortest_path(cost, (0, 0), (69, 69), method="dijkstra")
     assert p.cost == pytest.approx(69 * np.sqrt(2))
+
+
+@pytest.mark.parametrize("n", [0, 1, 7, 1000, 4099])
+@pytest.mark.parametrize(
+    ("value", "dtype"), [(np.inf, np.float64), (np.inf, np.float32), (255, np.uint8)]
+)
+def test_filled_is_np_full_on_threads(
+    monkeypatch: pytest.MonkeyPatch, n: int, value: float, dtype: type
+) -> None:
+    """The threaded fill (every part on its own thread) gives np.full's array."""
+    import trailblazer.planning.layout as lay
+
+    monkeypatch.setattr(lay, "PARALLEL_FILL_BYTES", 1)
+    monkeypatch.setattr(lay.os, "cpu_count", lambda: 4)
+    got = lay.filled(n, value, dtype)
+    want = np.full(n, value, dtype=dtype)
+    assert got.dtype == want.dtype and np.array_equal(got, want)

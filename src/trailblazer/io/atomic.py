@@ -174,6 +174,8 @@ def _track(p: Path) -> None:
         for sig in _TERMINATING:
             if signal.getsignal(sig) is signal.SIG_DFL:
                 signal.signal(sig, _on_terminate)
+        # (A program exec'd meanwhile starts with SIGXFSZ's default, not ignored; Python
+        # programs, Dask workers among them, ignore it again as they start.)
         if _XFSZ is not None and signal.getsignal(_XFSZ) in (signal.SIG_IGN, signal.SIG_DFL):
             _xfsz_before = signal.signal(_XFSZ, _on_size_limit)
 

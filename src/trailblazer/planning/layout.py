@@ -14,6 +14,9 @@ Grid cells here are unpadded ``(row, col)``; flat indices and ``padded_cell`` ar
 
 from __future__ import annotations
 
+import itertools
+import os
+import threading
 from dataclasses import dataclass
 from typing import Any
 
@@ -24,6 +27,32 @@ from trailblazer.planning import _kernels as K
 
 #: Tiles of ``2**TILE_SHIFT`` squared cells (64²: 32 KiB of float64 distances a tile).
 TILE_SHIFT = 6
+#: Arrays of at least this many bytes are filled by :func:`filled` on several threads.
+PARALLEL_FILL_BYTES = 1 << 27
+
+
+def filled(n: int, value: float, dtype: npt.DTypeLike = np.float64) -> np.ndarray:
+    """``np.full(n, value, dtype)``, filled in parts on up to 4 threads when it is large.
+
+    The first touch of a fresh array is the kernel mapping its pages, serial in one thread:
+    at 16384² the planner's 3.5 GB of arrays took about 3.5 s here. numpy's ``fill``
+    releases the GIL, so threads filling their own parts map the pages side by side
+    (written by hand: numpy has no threaded fill).
+    """
+    out = np.empty(n, dtype=dtype)
+    parts = min(4, os.cpu_count() or 1, max(1, out.nbytes // PARALLEL_FILL_BYTES))
+    if parts == 1:
+        out.fill(value)
+        return out
+    bounds = np.linspace(0, n, parts + 1).astype(np.int64)
+    chunks = [out[a:b] for a, b in itertools.pairwise(bounds.tolist())]
+    threads = [threading.Thread(target=c.fill, args=(value,)) for c in chunks[1:]]
+    for t in threads:
+        t.start()
+    chunks[0].fill(value)
+    for t in threads:
+        t.join()
+    return out
 
 
 @dataclass(frozen=True)
@@ -67,8 +96,8 @@ class Layout:
         return hp * wp
 
     def full(self, value: float, dtype: npt.DTypeLike = np.float64) -> np.ndarray:
-        """A flat array of this layout holding ``value`` everywhere."""
-        return np.full(self.size, value, dtype=dtype)
+        """A flat array of this layout holding ``value`` everywhere (:func:`filled`)."""
+        return filled(self.size, value, dtype)
 
     def index(self, cells: npt.ArrayLike) -> np.ndarray:
         """Flat indices of grid cells.

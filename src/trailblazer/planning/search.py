@@ -43,7 +43,7 @@ import numpy.typing as npt
 from trailblazer.errors import CRSError, InputError, NoPathError
 from trailblazer.grid import GridSpec, parse_crs, transform_points
 from trailblazer.planning import _kernels as K
-from trailblazer.planning.layout import Layout
+from trailblazer.planning.layout import Layout, filled
 from trailblazer.raster import Raster
 
 __all__ = [
@@ -452,8 +452,8 @@ def _run(
         Cells settled.
     """
     npad = costp.shape[0]
-    dist = np.full(npad, np.inf)
-    par = np.full(npad, K.NO_PARENT, dtype=np.uint8)
+    dist = filled(npad, np.inf)
+    par = filled(npad, K.NO_PARENT, np.uint8)
     closed = K.settled_bits(npad)
     starts = np.unique(starts)
     tgt = target(goals, n_goals, layout)
