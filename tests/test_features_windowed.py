@@ -22,6 +22,7 @@ from trailblazer.blocks import Engine
 from trailblazer.cli.main import main
 from trailblazer.errors import InputError
 from trailblazer.io.geotiff import read_header, read_raster
+from trailblazer.io.imagery import image_info, overview_for
 from trailblazer.raster import Raster
 from trailblazer.site.defaults import demo_inputs
 from trailblazer.stack import (
@@ -147,10 +148,40 @@ def test_automatic_blocks_when_the_whole_grid_does_not_fit(demo, demo_whole, tmp
     assert_same_stack(demo_whole, tmp_path / "auto.tif")
 
 
-def test_a_segmenter_is_built_on_the_whole_grid(shared_data):
+@pytest.fixture(scope="module")
+def autzen_segmented(shared_data, tmp_path_factory) -> tuple[FeatureInputs, Any, Raster]:
+    """The Autzen photo (1 ft pixels, Oregon's Lambert CRS in feet) segmented onto 0.55 m UTM
+    cells over 300 × 250 m by a small SegFormer (untrained, seed 1: its classes vary), on
+    the whole grid: 9 windows of 512² in batches of 2 along each row of windows."""
+    from trailblazer.segmentation.files import save_segmenter
+    from trailblazer.segmentation.model import make_segmenter
+
+    model = tmp_path_factory.mktemp("seg") / "mit-tiny"
+    save_segmenter(make_segmenter("mit-tiny", seed=1), model)
     photo = shared_data / "imagery" / "autzen" / "autzen.jpg"
-    inputs = FeatureInputs(image=photo, segmenter=photo.parent)
-    assert "--segmenter" in (windowed_problem(inputs) or "")
+    inputs = FeatureInputs(image=photo, segmenter=model)
+    bounds = (-123.0745, 44.0535, -123.0708, 44.0558)
+    grid = site_grid(inputs, 0.55, bounds=bounds, bounds_crs="EPSG:4326")
+    return inputs, grid, build_feature_stack(inputs, grid)
+
+
+@pytest.mark.parametrize("workers", [None, 2])
+def test_segmenter_blocks_equal_the_whole_grid(autzen_segmented, tmp_path, workers):
+    """Each block scores the whole grid's windows that meet its pixels, in its batches and
+    order: the land cover of blocks of 128 cells (230 pixels, under half a window) is the whole
+    grid's bit for bit, serially and on two Dask workers; a block's window read natively."""
+    inputs, grid, whole = autzen_segmented
+    assert windowed_problem(inputs, grid) is None
+    assert len(np.unique(whole.band("landcover"))) >= 3  # the classes vary across blocks
+    engine = None if workers is None else Engine(workers=workers)
+    path = tmp_path / "seg.tif"
+    out = write_feature_stack(inputs, grid, path, block=128, engine=engine)
+    assert out.blocks == int(np.ceil(grid.shape[0] / 128) * np.ceil(grid.shape[1] / 128))
+    assert out.semantic_source == "segmenter"
+    got = read_raster(path)
+    assert got.tags == whole.tags and got.tags["semantic_source"] == "segmenter"
+    for b in ("landcover", "semantic"):
+        assert np.array_equal(got.band(b), whole.band(b))
 
 
 @pytest.fixture(scope="module")
@@ -211,30 +242,52 @@ def test_failure_leaves_previous_output(demo, tmp_path, monkeypatch):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["s.tif"]
 
 
-def test_imagery_bands_by_blocks(shared_data, tmp_path, caplog):
-    """NAIP (5 m, RGB + NIR) read natively onto 10 m blocks: the reflectance bands to
-    float32 rounding (GDAL's area weights differ in the last bit on a few cells), every
-    other band bitwise. Onto 25 m cells the image is read decimated, planned for the whole
-    grid: the stack is built on the whole grid, with a warning."""
-    naip = shared_data / "imagery" / "naip" / "naip_m_4709963_se_14_1_20180716.tif"
-    inputs = FeatureInputs(image=naip)
-    grid = site_grid(inputs, 10.0)
+@pytest.mark.parametrize(
+    ("image", "resolution", "block", "level"),
+    [
+        ("naip/naip_m_4709963_se_14_1_20180716.tif", 10.0, 150, None),
+        ("naip/naip_m_4709963_se_14_1_20180716.tif", 25.0, 64, 0),
+        ("autzen/autzen.jpg", 2.0, 200, 0),
+        ("autzen/autzen.jpg", 3.5, 96, 1),
+        ("autzen/autzen.jpg", 7.0, 64, 2),
+    ],
+)
+def test_imagery_bands_by_blocks(shared_data, tmp_path, image, resolution, block, level):
+    """NAIP (5 m, RGB + NIR, one overview) and the Autzen JPEG (1 ft, reduced-resolution
+    decodings of 1/2, 1/4, 1/8) onto blocks: each read natively from the coarsest overview
+    with two pixels a cell, the reflectance bands equal the whole grid's to float32 rounding
+    (GDAL's area weights differ in the last bit on a few cells), every other band bitwise."""
+    path_in = shared_data / "imagery" / image
+    inputs = FeatureInputs(image=path_in)
+    grid = site_grid(inputs, resolution)
+    assert overview_for(image_info(path_in), grid)[0] == level
+    assert windowed_problem(inputs, grid) is None
     whole = build_feature_stack(inputs, grid)
-    path = tmp_path / "naip.tif"
-    out = write_feature_stack(inputs, grid, path, block=150)
-    assert out.blocks == 12
+    path = tmp_path / "blocks.tif"
+    out = write_feature_stack(inputs, grid, path, block=block)
+    assert out.blocks == int(np.ceil(grid.shape[0] / block) * np.ceil(grid.shape[1] / block)) > 1
     got = read_raster(path)
-    assert got.band_names == whole.band_names == (*FEATURE_BANDS, "red", "green", "blue", "nir")
+    bands = ("red", "green", "blue", "nir")[: len(whole.band_names) - len(FEATURE_BANDS)]
+    assert got.band_names == whole.band_names == (*FEATURE_BANDS, *bands)
     assert got.tags == whole.tags
     for b in whole.band_names:
         a, c = whole.band(b), got.band(b)
         assert np.array_equal(np.isnan(a), np.isnan(c))
-        if b in ("red", "green", "blue", "nir"):
+        if b in bands:
             assert np.nanmax(np.abs(a - c)) <= 1e-7  # 0-1 reflectance: 1e-7 is ~1 ulp
         else:
             assert np.array_equal(a, c, equal_nan=True)
-    coarse = site_grid(inputs, 25.0)
-    assert "read decimated" in (windowed_problem(inputs, coarse) or "")
-    with caplog.at_level(logging.WARNING, logger="trailblazer.stack"):
-        out = write_feature_stack(inputs, coarse, tmp_path / "coarse.tif", block=64)
-    assert out.blocks == 0 and "on the whole grid" in caplog.text
+
+
+def test_the_whole_grids_imagery_in_strips(shared_data, monkeypatch):
+    """The whole grid reads its reflectance bands in strips of cells (bounded memory): strips
+    of a few rows give the cells of one strip, to float32 rounding."""
+    photo = shared_data / "imagery" / "autzen" / "autzen.jpg"
+    inputs = FeatureInputs(image=photo)
+    grid = site_grid(inputs, 3.5)
+    one = build_feature_stack(inputs, grid)
+    monkeypatch.setattr(stack_mod, "_IMAGE_STRIP_PIXELS", 20_000)  # 7 rows of 3 px cells
+    strips = build_feature_stack(inputs, grid)
+    for b in ("red", "green", "blue"):
+        a, c = one.band(b), strips.band(b)
+        assert np.array_equal(np.isnan(a), np.isnan(c)) and np.nanmax(np.abs(a - c)) <= 1e-7

@@ -164,3 +164,44 @@ def test_alpha_and_file_nodata_both_mask(tmp_path, write_geotiff):
     red = r.band("red")
     assert np.isnan(red[0, 0]) and np.isnan(red[5, 5])
     assert np.isfinite(red).sum() == 98
+
+
+def test_a_window_of_pixels_and_an_overview_level(shared_data: Path, tmp_path: Path) -> None:
+    """``window`` reads those pixels of the native grid (alpha and nodata as the whole image);
+    ``overview`` opens an overview level as an image of its own grid. A window off the image,
+    a window with a grid, or an overview the file lacks: clear errors naming the file."""
+    from trailblazer.errors import InputError
+    from trailblazer.grid import Window
+
+    p = shared_data / AUTZEN
+    info = image_info(p)
+    assert info.overviews == (2, 4, 8)
+    whole = read_image(p, overview=1)
+    assert whole.shape == (1097, 812) and whole.grid.res == pytest.approx((4.0, 4385 / 1097))
+    w = Window(300, 211, 57, 91)
+    part = read_image(p, overview=1, window=w)
+    assert part.grid == whole.grid.subgrid(w) and part.nodata == whole.nodata
+    np.testing.assert_array_equal(part.data, whole.data[(slice(None), *w.slices)])
+    with pytest.raises(InputError, match=r"autzen\.jpg: pixels Window.* not inside the image"):
+        read_image(p, overview=1, window=Window(1090, 0, 10, 10))
+    with pytest.raises(InputError, match="a grid or a window"):
+        read_image(p, grid=whole.grid, window=w)
+    naip = shared_data / NAIP
+    assert image_info(naip).overviews == (2,)
+    with pytest.raises(InputFileError, match=r"naip_m.*\.tif.*overview level 1"):
+        read_image(naip, overview=1)
+
+
+def test_overview_for_keeps_two_pixels_a_cell(shared_data: Path) -> None:
+    from trailblazer.io.imagery import overview_for
+
+    info = image_info(shared_data / AUTZEN)  # 1 ft pixels; overviews 2, 4, 8
+    for cell_m, level in ((0.5, None), (1.0, None), (2.0, 0), (3.0, 1), (10.0, 2), (50.0, 2)):
+        grid = GridSpec.from_bounds(info.bounds, cell_m, info.crs)  # metres
+        got, px = overview_for(info, grid)
+        factor = 1 if got is None else info.overviews[got]
+        assert got == level and px == pytest.approx(cell_m / 0.3048 / factor)
+        assert px >= 2 or got is None
+    beside = GridSpec.from_bounds((0, 0, 100, 100), 1.0, info.crs)
+    with pytest.raises(NoOverlapError, match="photo.jpg: image does not overlap"):
+        overview_for(info, beside, "photo.jpg")

@@ -11,6 +11,8 @@ import numpy as np
 import pytest
 import rasterio
 from affine import Affine
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from rasterio.errors import NotGeoreferencedWarning
 
 from trailblazer.errors import InputError, InputFileError, ModelFileError, OutputExistsError
@@ -602,6 +604,96 @@ def test_segment_image_to_grid_uses_the_max_class():
     assert out.grid == grid and out.band_names == ("semantic",)
     block = codes[8:88, 16:112].reshape(10, 8, 12, 8).max(axis=(1, 3))
     np.testing.assert_array_equal(out.data[0], block)
+
+
+class ContextModel:
+    """Scores that depend on a pixel's neighbours in its window, its place in the window and
+    the other windows of its batch, and a large signed term of each window on the first two
+    classes (float32 sums of them round differently in another order): a block that scored
+    other windows, other batches or added them in another order would get other codes."""
+
+    bands = ("red", "green", "blue")
+    mean = (90.0, 110.0, 70.0)
+
+    def scores(self, images: np.ndarray) -> np.ndarray:
+        from scipy import ndimage
+
+        x = ndimage.uniform_filter(images.astype(np.float32), size=(1, 1, 5, 5), mode="nearest")
+        w = np.array([[1, 0, 0], [0, 1, 0], [0, 0, 1], [0.5, 0.5, 0], [0, 0.5, 0.5]], np.float32)
+        z = np.einsum("kb,nbhw->nkhw", w / 40, x)
+        rows = np.linspace(0, 1, images.shape[2], dtype=np.float32)
+        z[:, 3] += rows[:, None] + 0.01 * float(images.mean())  # place, and the whole batch
+        e = np.exp(z - z.max(axis=1, keepdims=True))
+        p = (e / e.sum(axis=1, keepdims=True)).astype(np.float32)
+        big = 3e5 * np.sin(images.astype(np.float64).mean(axis=(1, 2, 3)))
+        p[:, :2] += big.astype(np.float32)[:, None, None, None]
+        return p
+
+
+def _smooth_image(rng: np.random.Generator, shape: tuple[int, int]) -> np.ndarray:
+    from scipy import ndimage
+
+    coarse = rng.integers(0, 255, (3, shape[0] // 8 + 2, shape[1] // 8 + 2)).astype(float)
+    fine = ndimage.zoom(coarse, (1, 8, 8), order=1)[:, : shape[0], : shape[1]]
+    return fine.astype(np.uint8)
+
+
+@settings(max_examples=25, deadline=None)
+@given(
+    shape=st.tuples(st.integers(30, 160), st.integers(30, 160)),
+    cell=st.sampled_from([0.45, 0.7, 1.0, 1.9, 3.1]),
+    crs=st.sampled_from(["EPSG:32610", "EPSG:26910", "EPSG:3857"]),
+    window=st.integers(8, 48),
+    overlap_share=st.floats(0, 0.9),
+    batch=st.integers(1, 4),
+    margin=st.integers(0, 9),
+    block=st.integers(3, 50),
+    seed=st.integers(0, 2**16),
+)
+def test_blocks_segmented_alone_get_the_whole_grids_codes(
+    shape, cell, crs, window, overlap_share, batch, margin, block, seed
+):
+    """SegmentationPlan.block_codes on every block equals segment_image_to_grid bit for bit:
+    grids in the image's CRS, another datum's UTM and Web Mercator, cells finer and coarser
+    than the pixels, grids reaching past the image, pixels without data."""
+    from trailblazer.blocks import block_windows
+    from trailblazer.grid import transform_bounds
+    from trailblazer.segmentation.inference import SegmentationPlan
+
+    rng = np.random.default_rng(seed)
+    img = _smooth_image(rng, shape)
+    img[:, : shape[0] // 5, : shape[1] // 4] = 0  # no data in a corner
+    image = Raster(img, _grid(shape, res=0.7), ("red", "green", "blue"), 0.0)
+    x0, y0, x1, y1 = image.grid.bounds
+    box = (x0 - 3, y0 + 0.3 * (y1 - y0), x0 + 0.8 * (x1 - x0), y1 + 2)  # past two edges
+    grid = GridSpec.from_bounds(transform_bounds(box, image.grid.crs, crs), cell, crs)
+    kw = {"window": window, "overlap": int(overlap_share * (window - 1)), "batch_size": batch}
+    whole = segment_image_to_grid(ContextModel(), image, grid, margin=margin, **kw).data[0]
+    plan = SegmentationPlan.of(image.grid, grid, margin=margin, **kw)
+
+    def read(w):
+        return Raster(img[(slice(None), *w.slices)], image.grid.subgrid(w), image.band_names, 0.0)
+
+    got = np.full(grid.shape, 255, np.uint8)
+    for w in block_windows(grid.shape, block):
+        got[w.slices] = plan.block_codes(ContextModel(), read, w)
+    np.testing.assert_array_equal(got, whole)
+
+
+def test_a_block_beside_the_image_reads_nothing():
+    from trailblazer.grid import Window
+    from trailblazer.segmentation.inference import SegmentationPlan
+
+    image = _grid((40, 40), res=1.0)
+    grid = _grid((30, 90), res=1.0, x0=500000.0 - 10)
+    plan = SegmentationPlan.of(image, grid, window=16, overlap=4)
+
+    def read(w):
+        raise AssertionError(f"read {w}")
+
+    beside = Window(0, 70, 30, 20)  # x from 500060: past the image and its margin
+    assert plan.footprint(beside) is None
+    assert not plan.block_codes(ContextModel(), read, beside).any()
 
 
 # --------------------------------------------------------------------------- CLI

@@ -258,6 +258,34 @@ class Window:
         c1 = max(w.col_off + w.width for w in windows)
         return Window(r0, c0, r1 - r0, c1 - c0)
 
+    def overlap(self, other: Window) -> tuple[tuple[slice, slice], tuple[slice, slice]] | None:
+        """The slices of the block common to both, in this block's and in ``other``'s cells.
+
+        None where they do not meet.
+
+        >>> Window(0, 0, 4, 4).overlap(Window(2, 3, 4, 4))
+        ((slice(2, 4, None), slice(3, 4, None)), (slice(0, 2, None), slice(0, 1, None)))
+        """
+        r0, r1 = (
+            max(self.row_off, other.row_off),
+            min(self.row_off + self.height, other.row_off + other.height),
+        )
+        c0, c1 = (
+            max(self.col_off, other.col_off),
+            min(self.col_off + self.width, other.col_off + other.width),
+        )
+        if r1 <= r0 or c1 <= c0:
+            return None
+        mine = (
+            slice(r0 - self.row_off, r1 - self.row_off),
+            slice(c0 - self.col_off, c1 - self.col_off),
+        )
+        theirs = (
+            slice(r0 - other.row_off, r1 - other.row_off),
+            slice(c0 - other.col_off, c1 - other.col_off),
+        )
+        return mine, theirs
+
     def relative_to(self, outer: Window) -> Window:
         """This block in the cells of ``outer`` (``outer``'s first cell is row 0, col 0).
 

@@ -59,9 +59,17 @@ process). DEMs and images are reprojected with an exact coordinate transformatio
 measured bitwise for every band on the demo and North Bayreuth sites at 10–45 m,
 within one float32 ulp of height (and the slope those ulps make, < 5e-4°) at 2 m, and
 within one ulp of reflectance for imagery. Block by block reads ``--dem`` onto cells
-finer than its pixels, ``--osm``, an ``--image`` read natively (pixels no finer than
-half a cell) and ``--lidar``; a segmenter, DEMs coarser than the cells or an image read
-decimated are built on the whole grid (:func:`windowed_problem`).
+finer than its pixels, ``--osm``, an ``--image``, its ``--segmenter`` and ``--lidar``;
+DEMs coarser than the cells are built on the whole grid (:func:`windowed_problem`).
+Imagery, on both paths, is read natively from the coarsest of the file's overviews that
+keeps two pixels a cell (:func:`~trailblazer.io.imagery.overview_for`; a JPEG's are its
+reduced-resolution decodings), each cell the average of the pixels under it; the whole
+grid reads it in strips of cells, so memory stays bounded by the grid.
+
+A segmenter by blocks: each block scores the whole grid's sliding windows that meet the
+image pixels under its cells, in the whole grid's batches and order
+(:class:`~trailblazer.segmentation.inference.SegmentationPlan`), so its land cover is the
+whole grid's bit for bit; a window meeting several blocks is scored once for each.
 
 LiDAR by blocks: what a block cannot see is taken once per process from one pass over
 all the points (:func:`~trailblazer.features.lidar.survey_lidar`: the intensity range,
@@ -112,6 +120,7 @@ from trailblazer.grid import (
     GridSpec,
     Window,
     parse_crs,
+    row_strips,
     transform_bounds,
     transform_points,
     utm_crs_for_lonlat,
@@ -125,7 +134,7 @@ from trailblazer.io.dem import (
     read_dems_on_grid,
 )
 from trailblazer.io.geotiff import write_blocks, write_raster
-from trailblazer.io.imagery import image_info, read_image, reads_decimated
+from trailblazer.io.imagery import image_info, overview_for, read_image
 from trailblazer.io.lidar import PointChunk, iter_lidar_points, lidar_info
 from trailblazer.io.osm import osm_bounds, read_osm
 from trailblazer.io.osm_classes import OsmClassTable, load_class_table
@@ -133,6 +142,7 @@ from trailblazer.raster import Raster
 from trailblazer.resources import available_memory_bytes, check_memory, format_bytes
 from trailblazer.segmentation import segment_image_to_grid
 from trailblazer.segmentation.files import load_segmenter
+from trailblazer.segmentation.inference import SegmentationPlan
 
 __all__ = [
     "DEFAULT_BLOCK",
@@ -177,6 +187,14 @@ _IMAGE_BYTES_PER_CELL_BAND = 12
 #: (:func:`~trailblazer.features.lidar.survey_lidar`: a byte a cell of points, and
 #: :func:`scipy.ndimage.binary_fill_holes`'s working copies of it).
 _SURVEY_BYTES_PER_CELL = 5
+#: Bytes a process holds to segment blocks beside the pixels: torch, the model and a batch
+#: (peak RSS 790 MB measured with SegFormer mit-b0 scoring two windows of 512²).
+_SEGMENTER_BYTES = 800 * 2**20
+#: Bytes per image pixel a block segments: its bands in the file's dtype and as float32,
+#: its blended scores (5 float32) and their arg-max.
+_SEGMENTED_BYTES_PER_PIXEL = 48
+#: Image pixels read at a time for the whole grid's reflectance bands (a strip of cells).
+_IMAGE_STRIP_PIXELS = 1 << 24
 #: Bytes of one chunk of LiDAR points as a block reads it (10^6 points).
 _POINT_CHUNK_BYTES = 64 * 2**20
 #: Share of the available memory a stack may plan to use.
@@ -713,8 +731,10 @@ def _imagery_layers(
     Returns
     -------
     dict of str to ndarray of float32, shape (rows, cols)
-        ``red, green, blue`` (and ``nir``) in 0–1, area-averaged; NaN where the image has
-        no data (outside it, its nodata or transparent pixels).
+        ``red, green, blue`` (and ``nir``) in 0–1, each cell the average of the pixels
+        under it, read natively from the coarsest overview with two pixels a cell
+        (:func:`~trailblazer.io.imagery.overview_for`), in strips of cells; NaN where the
+        image has no data (outside it, its nodata or transparent pixels).
 
     Raises
     ------
@@ -724,11 +744,47 @@ def _imagery_layers(
         If the image misses the grid.
     """
     names, dtype = _imagery_plan(image_path, tags)
-    image = read_image(
-        image_path, grid=grid, bands=names, resampling="average", tolerance=WARP_TOLERANCE
-    )
-    refl = to_reflectance(image.data, dtype, source=image_path)
-    return {b: refl[i] for i, b in enumerate(names)}
+    level, px_per_cell = overview_for(image_info(image_path), grid, image_path)
+    bands = np.full((len(names), *grid.shape), np.nan, np.float32)
+    max_cells = max(1, int(_IMAGE_STRIP_PIXELS / max(px_per_cell, 1.0) ** 2))
+    for rows in row_strips(grid.shape, max_cells):
+        strip = Window(rows.start, 0, rows.stop - rows.start, grid.shape[1])
+        bands[:, rows] = _window_reflectance(image_path, grid, strip, names, dtype, level)
+    return {b: bands[i] for i, b in enumerate(names)}
+
+
+def _window_reflectance(
+    image_path: PathLike,
+    grid: GridSpec,
+    window: Window,
+    names: Sequence[str],
+    dtype: str,
+    level: int | None,
+) -> np.ndarray:
+    """The reflectance bands of ``window``'s cells, read natively from overview ``level``.
+
+    Each cell averages the pixels under it, whatever the window (the exact coordinate
+    transformation, :data:`WARP_TOLERANCE`), so strips of the whole grid and blocks agree.
+
+    Returns
+    -------
+    ndarray of float32, shape (len(names), window.height, window.width)
+        0–1; NaN without data (beside the image too).
+    """
+    sub = grid.subgrid(window)
+    try:
+        image = read_image(
+            image_path,
+            grid=sub,
+            bands=names,
+            resampling="average",
+            tolerance=WARP_TOLERANCE,
+            decimate=False,
+            overview=level,
+        )
+    except NoOverlapError:  # a part beside the image: no data
+        return np.full((len(names), *sub.shape), np.nan, np.float32)
+    return to_reflectance(image.data, dtype, source=image_path)
 
 
 def _imagery_plan(image_path: PathLike, tags: dict[str, str]) -> tuple[list[str], str]:
@@ -964,17 +1020,9 @@ def windowed_problem(inputs: FeatureInputs, grid: GridSpec | None = None) -> str
 
     The windowed stack reads DEMs onto a grid finer than their pixels
     (:func:`~trailblazer.io.dem.dem_upsampling` at least :data:`_MIN_DEM_UPSAMPLING`),
-    OSM, LiDAR tiles, and an image read natively onto ``grid``
-    (:func:`~trailblazer.io.imagery.reads_decimated`: image pixels no finer than half a
-    cell); a segmenter, DEMs coarser than the grid's cells and an image read decimated
-    are read on the whole grid only. Without ``grid`` neither the DEMs nor the image are
-    checked.
+    OSM, LiDAR tiles, an image and a segmenter on it; DEMs coarser than the grid's cells
+    are read on the whole grid only. Without ``grid`` the DEMs are not checked.
     """
-    if inputs.segmenter:
-        return (
-            "--segmenter given: a stack is built block by block from --lidar, --dem, --osm "
-            "and --image only"
-        )
     if inputs.dem and grid is not None:
         scale = dem_upsampling(inputs.dem, grid)
         if scale < _MIN_DEM_UPSAMPLING:
@@ -984,12 +1032,6 @@ def windowed_problem(inputs: FeatureInputs, grid: GridSpec | None = None) -> str
                 "by a factor it computes per block, so blocks would differ from the whole "
                 "grid; use cells finer than the DEM's, or a coarser DEM"
             )
-    if inputs.image is not None and grid is not None and reads_decimated(inputs.image, grid):
-        return (
-            f"--image {inputs.image} has pixels finer than half a cell of "
-            f"{grid.cell_size_m[0]:g} m: it is read decimated, planned for the whole grid "
-            "(blocks read natively would differ), so the stack is built on the whole grid"
-        )
     return None
 
 
@@ -1012,10 +1054,9 @@ def write_feature_stack(
     (blocks of :data:`DEFAULT_BLOCK`); otherwise on the whole grid
     (:func:`build_feature_stack`). Both give the same cells: bitwise for every band on
     the DEM + OSM + LiDAR inputs tested. Inputs the blocks do not read
-    (:func:`windowed_problem`: a segmenter, a coarse DEM, an image read decimated) are
-    built on the whole grid,
-    with a warning when ``block`` was given, or refused (ResourceError) when the whole
-    grid does not fit.
+    (:func:`windowed_problem`: a DEM coarser than the cells) are built on the
+    whole grid, with a warning when ``block`` was given, or refused (ResourceError) when
+    the whole grid does not fit.
 
     Parameters
     ----------
@@ -1094,6 +1135,8 @@ class _StackJob:
         Its reflectance bands (:data:`~trailblazer.features.reflectance.IMAGERY_BANDS`).
     image_dtype : str
         Its data type, which picks the reflectance scale.
+    image_overview : int or None
+        The overview level it is read from (:func:`~trailblazer.io.imagery.overview_for`).
     lidar : tuple of str
         LAS/LAZ tiles; each block reads those meeting it (:func:`_block_lidar`).
     lidar_crs : str or None
@@ -1102,6 +1145,11 @@ class _StackJob:
         Modification times and sizes of the tiles: the key of each process's survey.
     intensity_range : (float, float) or None
         The raw intensity mapped to 0–1 (None: the survey's largest intensity).
+    segmenter : str or None
+        The segmentation model directory: each block segments the image pixels its
+        cells take their land cover from (:func:`_block_landcover`).
+    segmenter_stamp : tuple of int
+        Modification times and sizes of its files: the key of each process's model.
     """
 
     grid: GridSpec
@@ -1113,10 +1161,13 @@ class _StackJob:
     image: str | None = None
     image_bands: tuple[str, ...] = ()
     image_dtype: str = ""
+    image_overview: int | None = None
     lidar: tuple[str, ...] = ()
     lidar_crs: str | None = None
     lidar_stamp: tuple[int, ...] = ()
     intensity_range: tuple[float, float] | None = None
+    segmenter: str | None = None
+    segmenter_stamp: tuple[int, ...] = ()
 
     @property
     def band_names(self) -> tuple[str, ...]:
@@ -1153,6 +1204,11 @@ class _StackJob:
             return cls(grid, dem, osm, classes, tuple(stamp), halo, **lidar_fields)
         names, dtype = _imagery_plan(inputs.image, tags)
         image = str(inputs.image)
+        lidar_fields["image_overview"] = overview_for(image_info(image), grid, image)[0]
+        if inputs.segmenter is not None:
+            seg = Path(inputs.segmenter)
+            files = sorted(str(f) for f in seg.iterdir()) if seg.is_dir() else [str(seg)]
+            lidar_fields |= {"segmenter": str(seg), "segmenter_stamp": _file_stamp(files)}
         return cls(
             grid, dem, osm, classes, tuple(stamp), halo, image, tuple(names), dtype, **lidar_fields
         )
@@ -1274,24 +1330,44 @@ def _block_elevation(job: _StackJob, window: Window) -> tuple[np.ndarray, np.nda
     return dz[core], dslope[core]
 
 
+@functools.lru_cache(maxsize=1)
+def _segmentation(job: _StackJob) -> tuple[Any, SegmentationPlan]:
+    """The job's segmenter and where the whole grid's windows fall, once per process.
+
+    Raises
+    ------
+    ModelFileError
+        If the segmenter cannot be loaded.
+    NoOverlapError
+        If the image misses the grid.
+    """
+    assert job.segmenter is not None and job.image is not None
+    model = load_segmenter(job.segmenter)
+    image = image_info(job.image).grid
+    job.grid.require_overlap(image.bounds, image.crs, job.image)
+    return model, SegmentationPlan.of(image, job.grid)
+
+
+def _block_landcover(job: _StackJob, window: Window) -> np.ndarray:
+    """The segmenter's land cover of ``window``'s cells (float32): the whole grid's, bitwise.
+
+    :meth:`~trailblazer.segmentation.inference.SegmentationPlan.block_codes` reads the
+    image pixels of the whole grid's windows meeting the cells, natively.
+    """
+    model, plan = _segmentation(job)
+    image = job.image
+    assert image is not None
+    codes = plan.block_codes(model, lambda pixels: read_image(image, window=pixels), window)
+    return codes.astype(np.float32)
+
+
 def _block_imagery(job: _StackJob, window: Window) -> dict[str, np.ndarray]:
     """The reflectance bands of ``window``'s cells (float32, 0–1, NaN without data)."""
     if job.image is None:
         return {}
-    sub = job.grid.subgrid(window)
-    try:
-        image = read_image(
-            job.image,
-            grid=sub,
-            bands=job.image_bands,
-            resampling="average",
-            tolerance=WARP_TOLERANCE,
-            decimate=False,
-        )
-    except NoOverlapError:  # a block beside the image: no data, as on the whole grid
-        nan = np.full((len(job.image_bands), *sub.shape), np.nan, np.float32)
-        return {b: nan[i] for i, b in enumerate(job.image_bands)}
-    refl = to_reflectance(image.data, job.image_dtype, source=job.image)
+    refl = _window_reflectance(
+        job.image, job.grid, window, job.image_bands, job.image_dtype, job.image_overview
+    )
     return {b: refl[i] for i, b in enumerate(job.image_bands)}
 
 
@@ -1320,6 +1396,8 @@ def _stack_block(job: _StackJob, window: Window) -> tuple[np.ndarray, int, int]:
     else:
         landcover = np.zeros(shape, np.float32)
         masks = {b: np.zeros(shape, np.float32) for b in LINEAR_BANDS}
+    if job.segmenter is not None:  # it replaces the OSM areas, as on the whole grid
+        landcover = _block_landcover(job, window)
     valid = (np.isfinite(height) & np.isfinite(slope)).astype(np.float32)
     layers = {
         "semantic": _compose(landcover, masks, fords, table).astype(np.float32),
@@ -1368,6 +1446,9 @@ def _windowed_tags(inputs: FeatureInputs, job: _StackJob, tags: dict[str, str]) 
                 f"{job.osm}: no OpenStreetMap feature on the requested area {grid.bounds}"
             )
         source = "osm"
+    if job.segmenter is not None:
+        _segmentation(job)  # the model loads and the image meets the grid, before any block
+        source = "segmenter" + ("+osm" if job.osm is not None else "")
     log.info("semantic layer from: %s", source)
     tags["semantic_source"] = source
     tags.update(inputs.extra_tags)
@@ -1412,11 +1493,25 @@ def _check_block_memory(block: int, job: _StackJob, engine: Engine) -> None:
         rows, cols = job.grid.shape
         need += (running + 1) * (rows * cols * _SURVEY_BYTES_PER_CELL + _POINT_CHUNK_BYTES)
     need += held * block * block * len(job.band_names) * np.dtype(np.float32).itemsize
+    if job.segmenter is not None:
+        need += (running + 1) * _segmenter_bytes(block, job)
     check_memory(
         need,
         f"feature stack blocks of {block} × {block} cells ({running or 'no'} local worker(s))",
         "use a smaller --block or fewer --workers",
     )
+
+
+def _segmenter_bytes(block: int, job: _StackJob) -> int:
+    """What a process holds to segment one block of ``block`` cells: model and pixels."""
+    _, plan = _segmentation(job)
+    side = Window(0, 0, min(block, job.grid.shape[0]), min(block, job.grid.shape[1]))
+    footprint = plan.footprint(side)
+    if footprint is None:
+        return _SEGMENTER_BYTES
+    wh, ww = plan.size
+    pixels = (footprint.height + 2 * wh) * (footprint.width + 2 * ww)
+    return _SEGMENTER_BYTES + pixels * _SEGMENTED_BYTES_PER_PIXEL
 
 
 def _write_stack_blocks(

@@ -87,9 +87,8 @@ BlockOpt = Annotated[
         min=1,
         help="Build the stack in blocks of N × N cells (bounded memory; a tiled "
         "Cloud-Optimised GeoTIFF, the same cells as the whole grid). Default: the whole "
-        "grid, or blocks of 1024 when it would not fit in memory. With --segmenter (or "
-        "a --dem coarser than the cells, an --image read decimated) the stack is built on "
-        "the whole grid.",
+        "grid, or blocks of 1024 when it would not fit in memory. With a --dem coarser "
+        "than the cells the stack is built on the whole grid.",
     ),
 ]
 WorkersOpt = Annotated[

@@ -53,7 +53,11 @@ def gdal_threads() -> str:
 
 @contextlib.contextmanager
 def open_raster(
-    path: str | os.PathLike[str], *, gdal_name: str | None = None, kind: str = "a raster"
+    path: str | os.PathLike[str],
+    *,
+    gdal_name: str | None = None,
+    kind: str = "a raster",
+    overview: int | None = None,
 ) -> Iterator[Any]:
     """Open a raster with rasterio; unreadable files become :class:`InputFileError`.
 
@@ -65,6 +69,9 @@ def open_raster(
         What GDAL opens, when it differs from ``path`` (e.g. ``/vsizip/...``).
     kind : str
         What the file should be, for the message ("a raster", "an image").
+    overview : int, optional
+        Open this overview level instead (0 is the first, usually half the resolution):
+        a dataset of its own grid, read like any other.
 
     The dataset is closed on exit. rasterio's NotGeoreferencedWarning is silenced:
     callers check georeferencing themselves and raise a clear error.
@@ -72,7 +79,12 @@ def open_raster(
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", NotGeoreferencedWarning)
-            ds = rasterio.open(gdal_name if gdal_name is not None else path)
+            name = gdal_name if gdal_name is not None else path
+            ds = (
+                rasterio.open(name)
+                if overview is None
+                else rasterio.open(name, overview_level=overview)
+            )
     except RasterioIOError as exc:
         raise InputFileError(path, f"cannot read as {kind} ({exc})") from exc
     with ds:

@@ -36,12 +36,12 @@ from rasterio.errors import RasterioIOError
 from rasterio.windows import Window as RioWindow
 
 from trailblazer.errors import CRSError, InputError, InputFileError, NoOverlapError
-from trailblazer.grid import Bounds, GridSpec, parse_crs, transform_bounds
+from trailblazer.grid import Bounds, GridSpec, Window, parse_crs, transform_bounds
 from trailblazer.io.geotiff import open_raster
 from trailblazer.raster import Raster
 from trailblazer.warp import GDAL_TOLERANCE, reproject_raster, resampling_method
 
-__all__ = ["ImageInfo", "image_info", "read_image", "reads_decimated"]
+__all__ = ["ImageInfo", "image_info", "overview_for", "read_image"]
 
 log = logging.getLogger(__name__)
 
@@ -69,12 +69,16 @@ class ImageInfo:
         Names of the returned bands (alpha excluded).
     dtype : str
     nodata : float or None
+    overviews : tuple of int
+        Decimation factors of the file's overviews, finest first (a JPEG's are its
+        reduced-resolution decodings); level ``i`` of :func:`read_image` is ``overviews[i]``.
     """
 
     grid: GridSpec
     band_names: tuple[str, ...]
     dtype: str
     nodata: float | None
+    overviews: tuple[int, ...] = ()
 
     @property
     def crs(self) -> Any:
@@ -93,11 +97,13 @@ class ImageInfo:
 
 
 @contextlib.contextmanager
-def _open(path: str | os.PathLike[str], crs: Any = None) -> Iterator[Any]:
+def _open(
+    path: str | os.PathLike[str], crs: Any = None, overview: int | None = None
+) -> Iterator[Any]:
     p = Path(path)
     if not p.exists():
         raise InputFileError(p, "file does not exist")
-    with open_raster(p, kind="an image") as ds:
+    with open_raster(p, kind="an image", overview=overview) as ds:
         if (ds.crs is None and crs is None) or ds.transform == Affine.identity():
             raise InputFileError(
                 p,
@@ -141,7 +147,8 @@ def image_info(path: str | os.PathLike[str], *, crs: Any = None) -> ImageInfo:
     with _open(path, crs) as ds:
         _, names, _ = _layout(ds)
         grid = _native_grid(ds, path, crs)
-        return ImageInfo(grid, tuple(names), ds.dtypes[0], ds.nodata)
+        overviews = tuple(int(f) for f in ds.overviews(1))
+        return ImageInfo(grid, tuple(names), ds.dtypes[0], ds.nodata, overviews)
 
 
 def _native_grid(ds: Any, path: object, user_crs: Any = None) -> GridSpec:
@@ -187,8 +194,9 @@ def _read_native(
     names: list[str],
     alpha: int | None,
     native: GridSpec,
+    window: Window | None = None,
 ) -> Raster:
-    """The bands ``idx`` on the image's own grid, file dtype kept.
+    """The bands ``idx`` on the image's own grid (its pixels ``window``), file dtype kept.
 
     Alpha-transparent pixels get the file's nodata value (0 for integer data
     when the file has none).
@@ -199,14 +207,31 @@ def _read_native(
         Shape ``(bands, rows, cols)``, tag ``source``.
     """
     file_nodata = ds.nodata
-    data = _read(ds, path, idx, None, None, Resampling.nearest)
+    rio = None if window is None else RioWindow(*_native_window(native, window, path))
+    data = _read(ds, path, idx, rio, None, Resampling.nearest)
     if alpha is not None:
-        a = _read(ds, path, [alpha], None, None, Resampling.nearest)[0]
+        a = _read(ds, path, [alpha], rio, None, Resampling.nearest)[0]
         if file_nodata is None and np.issubdtype(data.dtype, np.integer):
             file_nodata = 0.0
         if file_nodata is not None:
             data[:, a == 0] = np.asarray(file_nodata).astype(data.dtype)
-    return Raster(data, native, tuple(names), file_nodata, {"source": Path(path).name})
+    grid = native if window is None else native.subgrid(window)
+    return Raster(data, grid, tuple(names), file_nodata, {"source": Path(path).name})
+
+
+def _native_window(native: GridSpec, window: Window, path: object) -> tuple[int, int, int, int]:
+    """``(col_off, row_off, width, height)`` of ``window``, which must lie in the image.
+
+    Raises
+    ------
+    InputError
+        If ``window`` is empty or leaves the image.
+    """
+    rows, cols = native.shape
+    r0, c0, h, w = window.row_off, window.col_off, window.height, window.width
+    if h < 1 or w < 1 or r0 < 0 or c0 < 0 or r0 + h > rows or c0 + w > cols:
+        raise InputError(f"{path}: pixels {window} are not inside the image of {rows} × {cols}")
+    return c0, r0, w, h
 
 
 def _read_decimated(
@@ -296,8 +321,10 @@ def read_image(
     crs: Any = None,
     tolerance: float = GDAL_TOLERANCE,
     decimate: bool = True,
+    window: Window | None = None,
+    overview: int | None = None,
 ) -> Raster:
-    """Read an image on its own grid, or resampled onto ``grid``.
+    """Read an image on its own grid (or its pixels ``window``), or resampled onto ``grid``.
 
     Parameters
     ----------
@@ -328,8 +355,13 @@ def read_image(
         cell's value does not depend on the extent of ``grid``.
     decimate : bool
         Read decimated when the grid is much coarser (see ``grid``); ``False`` reads
-        the native pixels of the window, as a block of a grid that
-        :func:`reads_decimated` says is read natively must.
+        the native pixels of the window (of the ``overview``), so that each cell's value
+        does not depend on the extent of ``grid`` (a decimated read's lattice does).
+    window : Window, optional
+        Without ``grid``: only these pixels of the image (of its own grid).
+    overview : int, optional
+        Read the file's overview level ``overview`` (:attr:`ImageInfo.overviews`) as the
+        image, on its own grid.
 
     Returns
     -------
@@ -344,12 +376,14 @@ def read_image(
         If the image does not overlap ``grid``.
     """
     resampling_method(resampling)  # validate before any reading
-    with _open(path, crs) as ds:
+    if grid is not None and window is not None:
+        raise InputError("read_image takes a grid or a window of pixels, not both")
+    with _open(path, crs, overview) as ds:
         idx, names, alpha = _layout(ds)
         idx, names = _select_bands(idx, names, bands, path)
         native = _native_grid(ds, path, crs)
         if grid is None:
-            return _read_native(ds, path, idx, names, alpha, native)
+            return _read_native(ds, path, idx, names, alpha, native, window)
         file_nodata = ds.nodata
         data, invalid, src_grid = _read_decimated(
             ds, path, idx, alpha, native, grid, resampling, decimate
@@ -372,48 +406,71 @@ def _read(
     return arr
 
 
-def reads_decimated(path: str | os.PathLike[str], grid: GridSpec, *, crs: Any = None) -> bool:
-    """Whether :func:`read_image` onto ``grid`` reads the image decimated.
+def overview_for(
+    info: ImageInfo, grid: GridSpec, path: object = "the image"
+) -> tuple[int | None, float]:
+    """The coarsest overview level of the image with at least two pixels a cell of ``grid``
+    (per axis; None when that is the full resolution), and its pixels a cell.
 
-    A decimated read is planned for the extent of ``grid`` (its lattice, and GDAL's
-    reduced-resolution decoding, differ on a sub-window: measured up to 10 of 255 on
-    ``autzen.jpg``), so only a grid read natively gives each of its blocks the values
-    of the whole grid.
+    Reading that level natively (``read_image(..., decimate=False, overview=level)``) reads
+    at most about 16 of its pixels a cell when the overviews halve, and gives each cell the
+    value it has whatever the extent read: a block of ``grid`` gets the whole grid's.
 
     Raises
     ------
-    InputFileError
-        If the file is missing, not an image, or not georeferenced.
+    NoOverlapError
+        If the image does not overlap ``grid`` (the message names ``path``).
+    """
+    px_per_cell = _pixels_per_cell(info.grid, grid, _grid_box(info.grid, grid, path))
+    fits = [i for i, f in enumerate(info.overviews) if px_per_cell / f >= _KEEP_PER_CELL]
+    if not fits:
+        return None, px_per_cell
+    return max(fits), px_per_cell / info.overviews[max(fits)]
+
+
+def _grid_box(native: GridSpec, grid: GridSpec, path: object) -> Bounds:
+    """The box of ``grid`` in the image's CRS.
+
+    Raises
+    ------
     NoOverlapError
         If the image does not overlap ``grid``.
+    InputError
+        If the CRSs cannot be related.
     """
-    with _open(path, crs) as ds:
-        native = _native_grid(ds, path, crs)
-    window, _, out_shape = _plan(native, grid, path)
-    return out_shape != (window.height, window.width)
-
-
-def _plan(
-    native: GridSpec, grid: GridSpec, path: object, decimate: bool = True
-) -> tuple[RioWindow, GridSpec, tuple[int, int]]:
-    """Window of the image covering ``grid``, its (decimated) grid and read shape."""
     try:
         grid.require_overlap(native.bounds, native.crs, str(path))
-        b = transform_bounds(grid.bounds, grid.crs, native.crs)
-        w = native.window(b, clip=True)
+        return transform_bounds(grid.bounds, grid.crs, native.crs)
     except NoOverlapError as exc:
         raise NoOverlapError(
             f"{path}: image does not overlap the requested area {grid.bounds} ({grid.crs.name})"
         ) from exc
     except CRSError as exc:
         raise InputError(f"{path}: cannot relate the image to the grid ({exc})") from exc
+
+
+def _pixels_per_cell(native: GridSpec, grid: GridSpec, box: Bounds) -> float:
+    """Image pixels per cell of ``grid`` (its box ``box`` in the image's CRS), finer axis."""
+    bw, bh = box[2] - box[0], box[3] - box[1]
+    return float(min(bw / grid.width / native.res[0], bh / grid.height / native.res[1]))
+
+
+def _plan(
+    native: GridSpec, grid: GridSpec, path: object, decimate: bool = True
+) -> tuple[RioWindow, GridSpec, tuple[int, int]]:
+    """Window of the image covering ``grid``, its (decimated) grid and read shape."""
+    b = _grid_box(native, grid, path)
+    try:
+        w = native.window(b, clip=True)
+    except NoOverlapError as exc:
+        raise NoOverlapError(
+            f"{path}: image does not overlap the requested area {grid.bounds} ({grid.crs.name})"
+        ) from exc
     r0, c0 = max(w.row_off - _PAD, 0), max(w.col_off - _PAD, 0)
     r1 = min(w.row_off + w.height + _PAD, native.height)
     c1 = min(w.col_off + w.width + _PAD, native.width)
     win_grid = native.subgrid(type(w)(r0, c0, r1 - r0, c1 - c0))
-    # Image pixels per target cell along each axis, from the extent the grid covers.
-    bw, bh = b[2] - b[0], b[3] - b[1]
-    px_per_cell = min(bw / grid.width / native.res[0], bh / grid.height / native.res[1])
+    px_per_cell = _pixels_per_cell(native, grid, b)
     factor = max(1.0, px_per_cell / _KEEP_PER_CELL) if decimate else 1.0
     rows = max(1, int(math.ceil((r1 - r0) / factor)))
     cols = max(1, int(math.ceil((c1 - c0) / factor)))

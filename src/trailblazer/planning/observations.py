@@ -130,17 +130,6 @@ def _fmt(bounds: tuple[float, float, float, float]) -> str:
     return "(" + ", ".join(f"{v:.1f}" for v in bounds) + ")"
 
 
-def _overlap(a: Window, b: Window) -> tuple[tuple[slice, slice], tuple[slice, slice]] | None:
-    """Slices of the common block in ``a``'s and in ``b``'s local indices, or None."""
-    r0, r1 = max(a.row_off, b.row_off), min(a.row_off + a.height, b.row_off + b.height)
-    c0, c1 = max(a.col_off, b.col_off), min(a.col_off + a.width, b.col_off + b.width)
-    if r1 <= r0 or c1 <= c0:
-        return None
-    in_a = (slice(r0 - a.row_off, r1 - a.row_off), slice(c0 - a.col_off, c1 - a.col_off))
-    in_b = (slice(r0 - b.row_off, r1 - b.row_off), slice(c0 - b.col_off, c1 - b.col_off))
-    return in_a, in_b
-
-
 def edited_costs(
     model: np.ndarray,
     edits: Sequence[tuple[AreaReport, AreaCells]],
@@ -163,7 +152,7 @@ def edited_costs(
     base = np.asarray(model[window.slices], dtype=np.float64)
     out = base.copy()
     for obs, cells in edits:
-        ov = _overlap(window, cells.window)
+        ov = window.overlap(cells.window)
         if ov is None:
             continue
         in_win, in_cells = ov

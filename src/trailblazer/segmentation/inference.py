@@ -25,12 +25,13 @@ from __future__ import annotations
 import logging
 import math
 from collections.abc import Callable
+from dataclasses import dataclass
 from typing import Protocol
 
 import numpy as np
 
-from trailblazer.errors import InputError
-from trailblazer.grid import GridSpec, transform_points
+from trailblazer.errors import InputError, NoOverlapError
+from trailblazer.grid import GridSpec, Window, transform_points
 from trailblazer.raster import Raster
 
 __all__ = [
@@ -41,6 +42,7 @@ __all__ = [
     "segment_raster",
     "project_max_class",
     "segment_image_to_grid",
+    "SegmentationPlan",
     "SEMANTIC_TAGS",
 ]
 
@@ -51,6 +53,10 @@ SEMANTIC_TAGS = {
     "semantic_codes": "0 unknown, 1 traversable, 2 non-traversable, 3 vegetation, "
     "4 obstacle, 5 water",
 }
+
+#: Image pixels a block's footprint grows by beyond the pixels its cells' box meets (the
+#: box's edges are curved in the image's CRS; 21 points an edge bound them to far less).
+_FOOTPRINT_PAD = 2
 
 #: ``progress(windows_done, windows_total)``.
 Progress = Callable[[int, int], None]
@@ -383,33 +389,83 @@ def project_max_class(
     codes = np.asarray(semantic.data[0])
     if not np.issubdtype(codes.dtype, np.integer):
         raise InputError(f"semantic codes must be integers, got {codes.dtype}")
-    codes = codes.astype(np.uint8, copy=False)
     src = semantic.grid
-    out = np.zeros(grid.shape, dtype=np.uint8)
+    whole_src, whole_dst = Window(0, 0, *src.shape), Window(0, 0, *grid.shape)
+    return _max_class(codes, src, whole_src, grid, whole_dst, chunk_pixels)
+
+
+def _max_class(
+    codes: np.ndarray,
+    src: GridSpec,
+    src_window: Window,
+    dst: GridSpec,
+    dst_window: Window,
+    chunk_pixels: int = 1 << 20,
+) -> np.ndarray:
+    """:func:`project_max_class` of the pixels ``src_window`` of ``src`` onto the cells
+    ``dst_window`` of ``dst``.
+
+    Centres are those of the whole grids, so a cell of a window gets what it gets when the
+    whole grids are projected, wherever its pixels lie in ``src_window``.
+
+    Parameters
+    ----------
+    codes : ndarray of int, shape (src_window.height, src_window.width)
+    src, dst : GridSpec
+    src_window, dst_window : Window
+    chunk_pixels : int
+        Centres transformed per chunk.
+
+    Returns
+    -------
+    ndarray of uint8, shape (dst_window.height, dst_window.width)
+    """
+    codes = codes.astype(np.uint8, copy=False)
+    out = np.zeros((dst_window.height, dst_window.width), dtype=np.uint8)
     flat = out.reshape(-1)
     # Source pixel centres binned into target cells (vectorised scatter-max).
-    step = max(1, int(chunk_pixels) // src.shape[1])
-    for r0 in range(0, src.shape[0], step):
-        idx = _centres_in(src, grid, r0, min(src.shape[0], r0 + step))
+    step = max(1, int(chunk_pixels) // src_window.width)
+    for r0 in range(0, src_window.height, step):
+        r1 = min(src_window.height, r0 + step)
+        idx = _local(_centres_in(src, dst, _rows(src_window, r0, r1)), dst, dst_window)
         ok = idx >= 0
-        np.maximum.at(flat, idx[ok], codes[r0 : r0 + idx.shape[0]][ok])
+        np.maximum.at(flat, idx[ok], codes[r0:r1][ok])
     # The source pixel under each target cell's centre (fills cells finer than pixels).
     src_flat = codes.reshape(-1)
-    step = max(1, int(chunk_pixels) // grid.shape[1])
-    for r0 in range(0, grid.shape[0], step):
-        idx = _centres_in(grid, src, r0, min(grid.shape[0], r0 + step))
+    step = max(1, int(chunk_pixels) // dst_window.width)
+    for r0 in range(0, dst_window.height, step):
+        r1 = min(dst_window.height, r0 + step)
+        idx = _local(_centres_in(dst, src, _rows(dst_window, r0, r1)), src, src_window)
         ok = idx >= 0
-        block = out[r0 : r0 + idx.shape[0]]
+        block = out[r0:r1]
         block[ok] = np.maximum(block[ok], src_flat[idx[ok]])
     return out
 
 
-def _centres_in(a: GridSpec, b: GridSpec, r0: int, r1: int) -> np.ndarray:
-    """Flat cell index in ``b`` (-1 outside) of the centres of ``a``'s rows ``r0:r1``.
+def _rows(window: Window, r0: int, r1: int) -> Window:
+    """Rows ``r0:r1`` of ``window`` (offsets in it), as a window of the whole grid."""
+    return Window(window.row_off + r0, window.col_off, r1 - r0, window.width)
 
-    Returns an int64 array of shape ``(r1 - r0, a.width)``.
+
+def _local(idx: np.ndarray, grid: GridSpec, window: Window) -> np.ndarray:
+    """Flat indices of ``grid`` (-1 off it) as flat indices of ``window`` (-1 outside)."""
+    if window == Window(0, 0, *grid.shape):
+        return idx
+    r, c = np.divmod(idx, grid.shape[1])
+    r -= window.row_off
+    c -= window.col_off
+    inside = (idx >= 0) & (r >= 0) & (r < window.height) & (c >= 0) & (c < window.width)
+    out: np.ndarray = np.where(inside, r * window.width + c, -1)
+    return out
+
+
+def _centres_in(a: GridSpec, b: GridSpec, cells: Window) -> np.ndarray:
+    """Flat cell index in ``b`` (-1 outside) of the centres of ``a``'s ``cells``.
+
+    Returns an int64 array of shape ``(cells.height, cells.width)``.
     """
-    rr, cc = np.meshgrid(np.arange(r0, r1), np.arange(a.shape[1]), indexing="ij")
+    rs, cs = cells.slices
+    rr, cc = np.meshgrid(np.arange(rs.start, rs.stop), np.arange(cs.start, cs.stop), indexing="ij")
     x, y = a.xy(rr, cc)
     if a.crs != b.crs:
         x, y = transform_points(x, y, a.crs, b.crs)
@@ -455,16 +511,207 @@ def segment_image_to_grid(
         If the image lacks a band the model was trained on.
     """
     _model_bands(model, image_raster)  # fail before any work
-    win = image_raster.grid.window(grid.bounds, bounds_crs=grid.crs)
-    sub_win = win.grown(margin, image_raster.shape)
-    rs, cs = sub_win.slices
+    plan = SegmentationPlan.of(
+        image_raster.grid,
+        grid,
+        window=window,
+        overlap=overlap,
+        batch_size=batch_size,
+        margin=margin,
+    )
+    rs, cs = plan.crop.slices
     sub = Raster(
-        image_raster.data[:, rs, cs],
-        image_raster.grid.subgrid(sub_win),
-        image_raster.band_names,
-        image_raster.nodata,
+        image_raster.data[:, rs, cs], plan.crop_grid, image_raster.band_names, image_raster.nodata
     )
     sem = segment_raster(
         model, sub, window=window, overlap=overlap, batch_size=batch_size, progress=progress
     )
     return _semantic_raster(project_max_class(sem, grid), grid)
+
+
+@dataclass(frozen=True)
+class SegmentationPlan:
+    """Where :func:`segment_image_to_grid` puts its windows, so any block of the grid can be
+    segmented alone and get the whole grid's codes.
+
+    The whole grid segments the image pixels ``crop`` (the grid's footprint grown by a
+    margin) with windows at offsets ``rows`` × ``cols`` of the crop, scored ``batch_size``
+    at a time along each row of windows. :meth:`block_codes` scores, for one block of
+    cells, the same windows in the same batches and adds their weighted scores in the same
+    order, so every pixel's blended scores, its class, and each cell's maximum class are
+    those of the whole grid bit for bit. A window meeting several blocks is scored for
+    each (with windows of 512 and blocks of 1024 cells at 2 pixels a cell, about 1.4 times
+    the whole grid's windows).
+
+    Attributes
+    ----------
+    image : GridSpec
+        The image's own grid.
+    grid : GridSpec
+        The feature grid.
+    crop : Window
+        The image pixels segmented.
+    size : (int, int)
+        Window rows and columns (the window, or the crop where it is smaller).
+    rows, cols : tuple of int
+        Offsets of the windows in the crop (:func:`window_starts`).
+    batch_size : int
+        Windows scored per model call.
+    floor : float
+        Floor of the blend window.
+    """
+
+    image: GridSpec
+    grid: GridSpec
+    crop: Window
+    size: tuple[int, int]
+    rows: tuple[int, ...]
+    cols: tuple[int, ...]
+    batch_size: int
+    floor: float = 0.05
+
+    @classmethod
+    def of(
+        cls,
+        image: GridSpec,
+        grid: GridSpec,
+        *,
+        window: int = 512,
+        overlap: int = 128,
+        batch_size: int = 2,
+        margin: int = 64,
+        floor: float = 0.05,
+    ) -> SegmentationPlan:
+        """The plan of :func:`segment_image_to_grid` for an image on ``image`` and ``grid``.
+
+        Raises
+        ------
+        NoOverlapError
+            If the image does not overlap the grid.
+        InputError
+            If the window settings are not valid.
+        """
+        window, overlap, batch_size = _window_args(window, overlap, batch_size)
+        crop = image.window(grid.bounds, bounds_crs=grid.crs).grown(margin, image.shape)
+        wh, ww = min(window, crop.height), min(window, crop.width)
+        stride = window - overlap
+        rows = tuple(window_starts(crop.height, wh, stride).tolist())
+        cols = tuple(window_starts(crop.width, ww, stride).tolist())
+        return cls(image, grid, crop, (wh, ww), rows, cols, batch_size, floor)
+
+    @property
+    def crop_grid(self) -> GridSpec:
+        """The grid of the crop's pixels."""
+        return self.image.subgrid(self.crop)
+
+    def footprint(self, window: Window) -> Window | None:
+        """The crop's pixels (offsets in the crop) the codes of ``window``'s cells come from.
+
+        Every pixel whose centre falls in one of the cells, or under a cell's centre, is in
+        it; None where the cells miss the crop.
+        """
+        box = self.grid.subgrid(window).bounds
+        try:
+            fp = self.crop_grid.window(box, bounds_crs=self.grid.crs)
+        except NoOverlapError:
+            return None
+        return fp.grown(_FOOTPRINT_PAD, (self.crop.height, self.crop.width))
+
+    def batches(self, footprint: Window) -> list[tuple[int, list[int]]]:
+        """The whole grid's batches ``(row, cols)`` holding a window that meets ``footprint``.
+
+        In the whole grid's order: rows of windows down, batches along each row.
+        """
+        wh, ww = self.size
+        (r0, r1), (c0, c1) = ((s.start, s.stop) for s in footprint.slices)
+        n, out = len(self.cols), []
+        for r in self.rows:
+            if r >= r1 or r + wh <= r0:
+                continue
+            for b0 in range(0, n, self.batch_size):
+                cs = list(self.cols[b0 : b0 + self.batch_size])
+                if any(c < c1 and c + ww > c0 for c in cs):
+                    out.append((r, cs))
+        return out
+
+    def block_codes(
+        self, model: ScoreModel, read: Callable[[Window], Raster], window: Window
+    ) -> np.ndarray:
+        """The semantic codes of ``window``'s cells: the whole grid's, bit for bit.
+
+        Parameters
+        ----------
+        model : ScoreModel
+            The model of the whole grid.
+        read : callable
+            ``read(pixels)``: the image's native pixels in ``pixels`` (a window of
+            ``image``, every band, the image's nodata), as the whole grid reads them.
+        window : Window
+            Cells of ``grid``.
+
+        Returns
+        -------
+        ndarray of uint8, shape (window.height, window.width)
+            Codes 1–5; 0 off the image.
+        """
+        fp = self.footprint(window)
+        if fp is None:
+            return np.zeros((window.height, window.width), np.uint8)
+        batches = self.batches(fp)
+        wh, ww = self.size
+        src = Window.covering([Window(r, c, wh, ww) for r, row in batches for c in row])
+        src_shape = (src.height, src.width)
+        at = Window(src.row_off + self.crop.row_off, src.col_off + self.crop.col_off, *src_shape)
+        image = read(at)
+        data = _model_bands(model, image)
+        if data.shape[1:] != src_shape:
+            raise InputError(f"read {data.shape[1:]} image pixels for the window {at}")
+        acc = _blended_scores(model, data, image.nodata, self, batches, src, fp)
+        codes = (np.argmax(acc, axis=0) + 1).astype(np.uint8)
+        in_src = fp.relative_to(src).slices
+        codes[~_valid_pixels(data[:, in_src[0], in_src[1]], image.nodata)] = 0
+        return _max_class(codes, self.crop_grid, fp, self.grid, window)
+
+
+def _blended_scores(
+    model: ScoreModel,
+    data: np.ndarray,
+    nodata: float | None,
+    plan: SegmentationPlan,
+    batches: list[tuple[int, list[int]]],
+    src: Window,
+    footprint: Window,
+) -> np.ndarray:
+    """The blended scores of the ``footprint`` pixels, as :func:`segment_array` adds them.
+
+    Parameters
+    ----------
+    data : ndarray, shape (bands, src.height, src.width)
+        The model's bands of the crop's pixels ``src``.
+    batches : list
+        :meth:`SegmentationPlan.batches` of ``footprint``, scored in turn.
+    src, footprint : Window
+        Pixels of the crop.
+
+    Returns
+    -------
+    ndarray of float32, shape (classes, footprint.height, footprint.width)
+    """
+    wh, ww = plan.size
+    weights = blend_window(wh, ww, plan.floor)
+    fill = np.asarray(model.mean, dtype=np.float32)[:, None, None]
+    acc: np.ndarray | None = None
+    for r, cs in batches:
+        at = [c - src.col_off for c in cs]
+        scores = _score_windows(model, data, r - src.row_off, at, (wh, ww), fill, nodata)
+        if acc is None:
+            acc = np.zeros((scores.shape[1], footprint.height, footprint.width), np.float32)
+        for k, c in enumerate(cs):
+            common = Window(r, c, wh, ww).overlap(footprint)
+            if common is not None:
+                (wr, wc), (fr, fc) = common
+                # Element by element, the float32 products the whole grid adds.
+                acc[:, fr, fc] += scores[k][:, wr, wc] * weights[wr, wc]
+    if acc is None:
+        raise InputError("no window of the image meets the block")
+    return acc
