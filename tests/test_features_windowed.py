@@ -165,6 +165,19 @@ def autzen_segmented(shared_data, tmp_path_factory) -> tuple[FeatureInputs, Any,
     return inputs, grid, build_feature_stack(inputs, grid)
 
 
+def test_the_whole_grid_segments_only_the_pixels_it_needs(autzen_segmented):
+    """The whole grid reads the image pixels its windows cover (not the whole photo), and its
+    land cover is segment_image_to_grid's on the whole photo."""
+    from trailblazer.io.imagery import read_image
+    from trailblazer.segmentation import segment_image_to_grid
+    from trailblazer.segmentation.files import load_segmenter
+
+    inputs, grid, whole = autzen_segmented
+    model = load_segmenter(inputs.segmenter)
+    oracle = segment_image_to_grid(model, read_image(inputs.image), grid).data[0]
+    np.testing.assert_array_equal(whole.band("landcover"), oracle)
+
+
 @pytest.mark.parametrize("workers", [None, 2])
 def test_segmenter_blocks_equal_the_whole_grid(autzen_segmented, tmp_path, workers):
     """Each block scores the whole grid's windows that meet its pixels, in its batches and
@@ -291,3 +304,19 @@ def test_the_whole_grids_imagery_in_strips(shared_data, monkeypatch):
     for b in ("red", "green", "blue"):
         a, c = one.band(b), strips.band(b)
         assert np.array_equal(np.isnan(a), np.isnan(c)) and np.nanmax(np.abs(a - c)) <= 1e-7
+
+
+def test_a_broken_segmenter_fails_before_any_block(shared_data, tmp_path):
+    """A segmenter directory without its files: the error names it, before any block runs,
+    and no stack is left."""
+    from trailblazer.errors import ModelFileError
+
+    empty = tmp_path / "seg"
+    empty.mkdir()
+    photo = shared_data / "imagery" / "autzen" / "autzen.jpg"
+    inputs = FeatureInputs(image=photo, segmenter=empty)
+    grid = site_grid(inputs, 2.0)
+    out = tmp_path / "s.tif"
+    with pytest.raises(ModelFileError, match="seg"):
+        write_feature_stack(inputs, grid, out, block=64)
+    assert not out.exists() and sorted(p.name for p in tmp_path.iterdir()) == ["seg"]

@@ -140,7 +140,6 @@ from trailblazer.io.osm import osm_bounds, read_osm
 from trailblazer.io.osm_classes import OsmClassTable, load_class_table
 from trailblazer.raster import Raster
 from trailblazer.resources import available_memory_bytes, check_memory, format_bytes
-from trailblazer.segmentation import segment_image_to_grid
 from trailblazer.segmentation.files import load_segmenter
 from trailblazer.segmentation.inference import SegmentationPlan
 
@@ -706,12 +705,27 @@ def _segmented_landcover(segmenter: PathLike, image_path: PathLike, grid: GridSp
     NoOverlapError
         If the image misses the grid.
     """
+    model, plan = _segmentation_plan(segmenter, image_path, grid)
+    codes: np.ndarray = plan.segment(model, read_image(image_path, window=plan.crop)).data[0]
+    return codes
+
+
+def _segmentation_plan(
+    segmenter: PathLike, image_path: PathLike, grid: GridSpec
+) -> tuple[Any, SegmentationPlan]:
+    """The segmenter loaded, and where its windows fall on the image for ``grid``.
+
+    Raises
+    ------
+    ModelFileError
+        If the segmenter cannot be loaded.
+    NoOverlapError
+        If the image misses the grid.
+    """
     model = load_segmenter(segmenter)
-    image = read_image(image_path)
-    grid.require_overlap(image.grid.bounds, image.grid.crs, str(image_path))
-    seg = segment_image_to_grid(model, image, grid)
-    seg_arr: np.ndarray = seg.data[0] if isinstance(seg, Raster) else np.asarray(seg)
-    return seg_arr
+    image = image_info(image_path).grid
+    grid.require_overlap(image.bounds, image.crs, str(image_path))
+    return model, SegmentationPlan.of(image, grid)
 
 
 def _imagery_layers(
@@ -1194,23 +1208,23 @@ class _StackJob:
         dem = tuple(str(p) for p in inputs.dem)
         halo = STACK_HALO + (dem_reach_cells(dem, grid) if dem else 0)
         lidar = tuple(str(p) for p in inputs.lidar)
-        lidar_fields: dict[str, Any] = {
+        fields: dict[str, Any] = {
             "lidar": lidar,
             "lidar_crs": None if inputs.lidar_crs is None else parse_crs(inputs.lidar_crs).to_wkt(),
             "lidar_stamp": _file_stamp(lidar),
             "intensity_range": inputs.intensity_range,
         }
         if inputs.image is None:
-            return cls(grid, dem, osm, classes, tuple(stamp), halo, **lidar_fields)
+            return cls(grid, dem, osm, classes, tuple(stamp), halo, **fields)
         names, dtype = _imagery_plan(inputs.image, tags)
         image = str(inputs.image)
-        lidar_fields["image_overview"] = overview_for(image_info(image), grid, image)[0]
+        fields["image_overview"] = overview_for(image_info(image), grid, image)[0]
         if inputs.segmenter is not None:
             seg = Path(inputs.segmenter)
             files = sorted(str(f) for f in seg.iterdir()) if seg.is_dir() else [str(seg)]
-            lidar_fields |= {"segmenter": str(seg), "segmenter_stamp": _file_stamp(files)}
+            fields |= {"segmenter": str(seg), "segmenter_stamp": _file_stamp(files)}
         return cls(
-            grid, dem, osm, classes, tuple(stamp), halo, image, tuple(names), dtype, **lidar_fields
+            grid, dem, osm, classes, tuple(stamp), halo, image, tuple(names), dtype, **fields
         )
 
 
@@ -1342,10 +1356,7 @@ def _segmentation(job: _StackJob) -> tuple[Any, SegmentationPlan]:
         If the image misses the grid.
     """
     assert job.segmenter is not None and job.image is not None
-    model = load_segmenter(job.segmenter)
-    image = image_info(job.image).grid
-    job.grid.require_overlap(image.bounds, image.crs, job.image)
-    return model, SegmentationPlan.of(image, job.grid)
+    return _segmentation_plan(job.segmenter, job.image, job.grid)
 
 
 def _block_landcover(job: _StackJob, window: Window) -> np.ndarray:

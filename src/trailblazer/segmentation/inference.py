@@ -523,10 +523,7 @@ def segment_image_to_grid(
     sub = Raster(
         image_raster.data[:, rs, cs], plan.crop_grid, image_raster.band_names, image_raster.nodata
     )
-    sem = segment_raster(
-        model, sub, window=window, overlap=overlap, batch_size=batch_size, progress=progress
-    )
-    return _semantic_raster(project_max_class(sem, grid), grid)
+    return plan.segment(model, sub, progress=progress)
 
 
 @dataclass(frozen=True)
@@ -551,6 +548,8 @@ class SegmentationPlan:
         The feature grid.
     crop : Window
         The image pixels segmented.
+    window, overlap : int
+        The sliding windows' size and overlap, pixels.
     size : (int, int)
         Window rows and columns (the window, or the crop where it is smaller).
     rows, cols : tuple of int
@@ -564,6 +563,8 @@ class SegmentationPlan:
     image: GridSpec
     grid: GridSpec
     crop: Window
+    window: int
+    overlap: int
     size: tuple[int, int]
     rows: tuple[int, ...]
     cols: tuple[int, ...]
@@ -597,12 +598,51 @@ class SegmentationPlan:
         stride = window - overlap
         rows = tuple(window_starts(crop.height, wh, stride).tolist())
         cols = tuple(window_starts(crop.width, ww, stride).tolist())
-        return cls(image, grid, crop, (wh, ww), rows, cols, batch_size, floor)
+        return cls(image, grid, crop, window, overlap, (wh, ww), rows, cols, batch_size, floor)
 
     @property
     def crop_grid(self) -> GridSpec:
         """The grid of the crop's pixels."""
         return self.image.subgrid(self.crop)
+
+    def segment(
+        self, model: ScoreModel, crop: Raster, *, progress: Progress | None = None
+    ) -> Raster:
+        """The whole grid's semantic raster from the crop's pixels.
+
+        Parameters
+        ----------
+        model : ScoreModel
+        crop : Raster
+            The image's pixels ``crop`` (e.g. ``read_image(path, window=plan.crop)``).
+        progress : callable, optional
+            ``progress(windows_done, windows_total)``.
+
+        Returns
+        -------
+        Raster
+            Band ``semantic`` (uint8 codes, 0 off the image) on ``grid``.
+
+        Raises
+        ------
+        InputError
+            If ``crop`` is not the crop's shape, or lacks a band of the model.
+        """
+        if crop.shape != (self.crop.height, self.crop.width):
+            raise InputError(f"image pixels of shape {crop.shape} for the crop {self.crop}")
+        codes = segment_array(
+            model,
+            _model_bands(model, crop),
+            window=self.window,
+            overlap=self.overlap,
+            batch_size=self.batch_size,
+            nodata=crop.nodata,
+            floor=self.floor,
+            progress=progress,
+        )
+        whole = Window(0, 0, *self.crop_grid.shape)
+        out = _max_class(codes, self.crop_grid, whole, self.grid, Window(0, 0, *self.grid.shape))
+        return _semantic_raster(out, self.grid)
 
     def footprint(self, window: Window) -> Window | None:
         """The crop's pixels (offsets in the crop) the codes of ``window``'s cells come from.
