@@ -196,6 +196,21 @@ def test_scan_reads_ahead_as_reads_one_by_one(tmp_path: Path) -> None:
         next(scan)
 
 
+def test_reads_keep_gdals_block_cache_small(tmp_path: Path) -> None:
+    """A costmap is read with GDAL's block cache at WHOLE_READ_CACHE_BYTES, not 5 % of RAM:
+    each block is decoded once, and at 16384² the default cache held 0.6 GB of copies."""
+    import rasterio
+
+    from trailblazer.grid import Window
+    from trailblazer.io.geotiff import WHOLE_READ_CACHE_BYTES
+
+    p, _ = _write(tmp_path, _costs(40, 30, 2))
+    with CostmapFile.open(p).reader() as read:
+        read(Window(0, 0, 40, 30))
+        assert rasterio.env.getenv().get("GDAL_CACHEMAX") == WHOLE_READ_CACHE_BYTES
+    assert WHOLE_READ_CACHE_BYTES <= 64 * 2**20
+
+
 @pytest.mark.parametrize("bad", [np.nan, -1.0, 0.0, -0.0, None])
 def test_all_positive_matches_numpy(bad: float | None) -> None:
     from trailblazer.planning.costmap_file import _all_positive

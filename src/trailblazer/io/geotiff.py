@@ -302,7 +302,8 @@ def _band_indexes(
     return [list(names).index(b) + 1 for b in bands]
 
 
-#: GDAL's block cache while :func:`read_raster` reads a whole raster.
+#: GDAL's block cache while a raster is read whole, or scanned window by window (each block
+#: decoded once: a larger cache only holds copies).
 WHOLE_READ_CACHE_BYTES = 64 * 2**20
 
 

@@ -27,7 +27,7 @@ from rasterio.windows import Window as RioWindow
 
 from trailblazer.errors import InputError, InputFileError
 from trailblazer.grid import GridSpec, Window, parse_crs
-from trailblazer.io.geotiff import open_raster
+from trailblazer.io.geotiff import WHOLE_READ_CACHE_BYTES, open_raster
 from trailblazer.planning.layout import Layout
 from trailblazer.planning.search import cost_band_of
 from trailblazer.semantic import apply_unknown_policy, check_unknown_cost
@@ -126,9 +126,11 @@ class CostmapFile:
     @contextlib.contextmanager
     def reader(self) -> Iterator[Callable[[Window], np.ndarray]]:
         """:meth:`read` of many windows on one open file (a scan opens it once, not per strip)."""
-        # GDAL decodes the window's blocks on every core (2x on 2 cores for deflate)
+        # GDAL decodes the window's blocks on every core (2x on 2 cores for deflate). Its
+        # block cache is kept small: a scan decodes each block once, and the default (5 %
+        # of RAM) only held copies, 0.6 GB of the exact planner's peak at 16384² here.
         with (
-            rasterio.Env(GDAL_NUM_THREADS="ALL_CPUS"),
+            rasterio.Env(GDAL_NUM_THREADS="ALL_CPUS", GDAL_CACHEMAX=WHOLE_READ_CACHE_BYTES),
             open_raster(self.path, kind="a costmap GeoTIFF") as ds,
         ):
 
