@@ -537,8 +537,8 @@ class SegmentationPlan:
     cells, the same windows in the same batches and adds their weighted scores in the same
     order, so every pixel's blended scores, its class, and each cell's maximum class are
     those of the whole grid bit for bit. A window meeting several blocks is scored for
-    each (with windows of 512 and blocks of 1024 cells at 2 pixels a cell, about 1.4 times
-    the whole grid's windows).
+    each (windows of 512, blocks of 1024 cells at 1.8 pixels a cell: 1.47 times the whole
+    grid's window scores on the Autzen photo).
 
     Attributes
     ----------
