@@ -1346,15 +1346,7 @@ def _block_elevation(job: _StackJob, window: Window) -> tuple[np.ndarray, np.nda
 
 @functools.lru_cache(maxsize=1)
 def _segmentation(job: _StackJob) -> tuple[Any, SegmentationPlan]:
-    """The job's segmenter and where the whole grid's windows fall, once per process.
-
-    Raises
-    ------
-    ModelFileError
-        If the segmenter cannot be loaded.
-    NoOverlapError
-        If the image misses the grid.
-    """
+    """:func:`_segmentation_plan` of the job (its errors too), once per process."""
     assert job.segmenter is not None and job.image is not None
     return _segmentation_plan(job.segmenter, job.image, job.grid)
 
