@@ -134,7 +134,7 @@ from trailblazer.io.dem import (
     read_dems_on_grid,
 )
 from trailblazer.io.geotiff import write_blocks, write_raster
-from trailblazer.io.imagery import image_info, overview_for, read_image
+from trailblazer.io.imagery import ImageInfo, image_info, overview_for, read_image
 from trailblazer.io.lidar import PointChunk, iter_lidar_points, lidar_info
 from trailblazer.io.osm import osm_bounds, read_osm
 from trailblazer.io.osm_classes import OsmClassTable, load_class_table
@@ -757,8 +757,9 @@ def _imagery_layers(
     NoOverlapError
         If the image misses the grid.
     """
-    names, dtype = _imagery_plan(image_path, tags)
-    level, px_per_cell = overview_for(image_info(image_path), grid, image_path)
+    names, info = _imagery_plan(image_path, tags)
+    dtype = info.dtype
+    level, px_per_cell = overview_for(info, grid, image_path)
     bands = np.full((len(names), *grid.shape), np.nan, np.float32)
     max_cells = max(1, int(_IMAGE_STRIP_PIXELS / max(px_per_cell, 1.0) ** 2))
     for rows in row_strips(grid.shape, max_cells):
@@ -801,8 +802,8 @@ def _window_reflectance(
     return to_reflectance(image.data, dtype, source=image_path)
 
 
-def _imagery_plan(image_path: PathLike, tags: dict[str, str]) -> tuple[list[str], str]:
-    """The reflectance bands an image gives and its data type; tags their source and scale.
+def _imagery_plan(image_path: PathLike, tags: dict[str, str]) -> tuple[list[str], ImageInfo]:
+    """The reflectance bands an image gives and what it is; tags their source and scale.
 
     Raises
     ------
@@ -823,7 +824,7 @@ def _imagery_plan(image_path: PathLike, tags: dict[str, str]) -> tuple[list[str]
         imagery_bands=",".join(names),
         imagery_scale=f"{info.dtype}: {rule}, area-averaged",
     )
-    return names, info.dtype
+    return names, info
 
 
 def _semantic_layers(
@@ -1216,9 +1217,9 @@ class _StackJob:
         }
         if inputs.image is None:
             return cls(grid, dem, osm, classes, tuple(stamp), halo, **fields)
-        names, dtype = _imagery_plan(inputs.image, tags)
-        image = str(inputs.image)
-        fields["image_overview"] = overview_for(image_info(image), grid, image)[0]
+        names, info = _imagery_plan(inputs.image, tags)
+        image, dtype = str(inputs.image), info.dtype
+        fields["image_overview"] = overview_for(info, grid, image)[0]
         if inputs.segmenter is not None:
             seg = Path(inputs.segmenter)
             files = sorted(str(f) for f in seg.iterdir()) if seg.is_dir() else [str(seg)]

@@ -442,11 +442,15 @@ def _grid_box(native: GridSpec, grid: GridSpec, path: object) -> Bounds:
         grid.require_overlap(native.bounds, native.crs, str(path))
         return transform_bounds(grid.bounds, grid.crs, native.crs)
     except NoOverlapError as exc:
-        raise NoOverlapError(
-            f"{path}: image does not overlap the requested area {grid.bounds} ({grid.crs.name})"
-        ) from exc
+        raise _no_overlap(path, grid) from exc
     except CRSError as exc:
         raise InputError(f"{path}: cannot relate the image to the grid ({exc})") from exc
+
+
+def _no_overlap(path: object, grid: GridSpec) -> NoOverlapError:
+    return NoOverlapError(
+        f"{path}: image does not overlap the requested area {grid.bounds} ({grid.crs.name})"
+    )
 
 
 def _pixels_per_cell(native: GridSpec, grid: GridSpec, box: Bounds) -> float:
@@ -463,9 +467,7 @@ def _plan(
     try:
         w = native.window(b, clip=True)
     except NoOverlapError as exc:
-        raise NoOverlapError(
-            f"{path}: image does not overlap the requested area {grid.bounds} ({grid.crs.name})"
-        ) from exc
+        raise _no_overlap(path, grid) from exc
     r0, c0 = max(w.row_off - _PAD, 0), max(w.col_off - _PAD, 0)
     r1 = min(w.row_off + w.height + _PAD, native.height)
     c1 = min(w.col_off + w.width + _PAD, native.width)

@@ -146,6 +146,24 @@ def _window_args(window: int, overlap: int, batch_size: int) -> tuple[int, int, 
     return window, overlap, batch_size
 
 
+def _window_layout(
+    shape: tuple[int, int], window: int, overlap: int
+) -> tuple[tuple[int, int], np.ndarray, np.ndarray]:
+    """Where the sliding windows of an image of ``shape`` fall: the one rule of both
+    :func:`segment_array` and :class:`SegmentationPlan`.
+
+    Returns
+    -------
+    size : (int, int)
+        Window rows and columns (the window, or the image where it is smaller).
+    rows, cols : ndarray of int64
+        Window offsets (:func:`window_starts`, step ``window - overlap``).
+    """
+    wh, ww = min(window, shape[0]), min(window, shape[1])
+    stride = window - overlap
+    return (wh, ww), window_starts(shape[0], wh, stride), window_starts(shape[1], ww, stride)
+
+
 def _score_windows(
     model: ScoreModel,
     img: np.ndarray,
@@ -267,10 +285,7 @@ def segment_array(
     if nb != len(model.bands):
         raise InputError(f"image has {nb} bands, the model reads {len(model.bands)}")
     window, overlap, batch_size = _window_args(window, overlap, batch_size)
-    wh, ww = min(window, H), min(window, W)
-    stride = window - overlap
-    rows = window_starts(H, wh, stride)
-    cols = window_starts(W, ww, stride)
+    (wh, ww), rows, cols = _window_layout((H, W), window, overlap)
     weights = blend_window(wh, ww, floor)
     fill = np.asarray(model.mean, dtype=np.float32)[:, None, None]
     out = np.zeros((H, W), dtype=np.uint8)
@@ -594,11 +609,9 @@ class SegmentationPlan:
         """
         window, overlap, batch_size = _window_args(window, overlap, batch_size)
         crop = image.window(grid.bounds, bounds_crs=grid.crs).grown(margin, image.shape)
-        wh, ww = min(window, crop.height), min(window, crop.width)
-        stride = window - overlap
-        rows = tuple(window_starts(crop.height, wh, stride).tolist())
-        cols = tuple(window_starts(crop.width, ww, stride).tolist())
-        return cls(image, grid, crop, window, overlap, (wh, ww), rows, cols, batch_size, floor)
+        size, rows, cols = _window_layout((crop.height, crop.width), window, overlap)
+        starts = (tuple(rows.tolist()), tuple(cols.tolist()))
+        return cls(image, grid, crop, window, overlap, size, *starts, batch_size, floor)
 
     @property
     def crop_grid(self) -> GridSpec:
