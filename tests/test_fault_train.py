@@ -7,8 +7,9 @@ uninterrupted run (:func:`reference`): the checkpoints are written atomically an
 whole state of the trainer.
 
 Signals go to the real entry point (``python -m trailblazer``) in its own session, as from
-a terminal; each case must exit 130 without a traceback, without a model file and without
-temporary files, and keep its run folder only if it holds a checkpoint.
+a terminal; each case must exit 130 (or, for a Ctrl-C, die of SIGINT, which a shell reports
+as 130) without a traceback, without a model file and without temporary files, and keep its
+run folder only if it holds a checkpoint.
 """
 
 from __future__ import annotations
@@ -194,7 +195,11 @@ def test_signal_then_resume_is_exact(
         _assert_same_run(model, reference)
         _OUTCOMES[f"{sig} {where}"] = f"finished before the signal (status {proc.returncode})"
         return
-    assert proc.returncode == 130, err
+    # A Ctrl-C may also end in the process dying of SIGINT after its clean stop (-2, which a
+    # shell reports as 130, the POSIX way to say "interrupted"; as test_fault_cli accepts):
+    # seen once in CI, the run folder kept with its --resume hint and no temporaries.
+    interrupted = (130, -signal.SIGINT) if sig == "SIGINT" else (130,)
+    assert proc.returncode in interrupted, err
     if (work / "checkpoint.pt").is_file():
         assert "--resume" in err, err
     _OUTCOMES[f"{sig} {where}"] = _continue(dataset, model, reference)
