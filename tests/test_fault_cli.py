@@ -8,6 +8,8 @@ previous output in place; an unexpected exception exits 1 with the report line.
 
 from __future__ import annotations
 
+import importlib.abc
+import importlib.machinery
 import os
 import signal
 import subprocess
@@ -316,3 +318,57 @@ def test_signal_during_a_heavy_import_waits_for_it(tmp_path, monkeypatch, guarde
         signal.signal(signal.SIGINT, old)
         sys.modules.pop(name, None)
     assert marker.exists() is guarded
+
+
+class _InitialiserLoader(importlib.abc.Loader):
+    """A loader whose ``create_module`` is a C initialiser's stand-in: a signal comes in the
+    middle of it, and it records whether it ran to its end."""
+
+    def __init__(self, marker: Path) -> None:
+        self.marker = marker
+
+    def create_module(self, spec: importlib.machinery.ModuleSpec) -> Any:
+        os.kill(os.getpid(), signal.SIGINT)
+        time.sleep(0.2)
+        self.marker.touch()
+        return None
+
+    def exec_module(self, module: Any) -> None:
+        pass
+
+
+@pytest.mark.parametrize("guarded", [True, False])
+def test_signal_during_an_extension_initialiser_waits_for_it(tmp_path, monkeypatch, guarded):
+    """An extension module initialises in its loader's ``create_module`` (matplotlib's
+    ``ft2font``, interrupted there, left objects that the C exit handlers freed without the
+    GIL: exit -6 after a clean stop). The CLI holds the signal there too, for submodules of
+    the listed packages; unguarded (the oracle), the initialiser is broken in the middle."""
+    name = "tb_pkg.ext"
+    marker = tmp_path / "initialised"
+    spec = importlib.machinery.ModuleSpec(name, _InitialiserLoader(marker))
+    monkeypatch.setattr(importlib.machinery.PathFinder, "find_spec", lambda *a, **k: spec)
+    monkeypatch.setattr(cli_main, "_UNINTERRUPTIBLE_IMPORTS", frozenset({"tb_pkg"}))
+    old = signal.signal(signal.SIGINT, signal.default_int_handler)
+    guard = cli_main._DeferSignalsWhileImporting()
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            if guarded:
+                found = guard.find_spec(name, None)
+                assert found is not None and found.loader is not None
+                found.loader.create_module(found)
+            else:
+                spec.loader.create_module(spec)  # type: ignore[union-attr]
+            time.sleep(0.2)  # an interrupt is raised at the next bytecode at the latest
+    finally:
+        signal.signal(signal.SIGINT, old)
+    assert marker.exists() is guarded
+
+
+def test_matplotlib_submodules_load_with_signals_held():
+    """``ft2font`` is imported as ``matplotlib.ft2font``: every module of the listed packages
+    is held, not only the top-level name (the first picture imports it long after
+    ``matplotlib`` itself)."""
+    assert cli_main._uninterruptible("matplotlib.ft2font")
+    assert cli_main._uninterruptible("torch._C")
+    assert not cli_main._uninterruptible("matplotlibx")
+    assert not cli_main._uninterruptible("numpy")

@@ -73,10 +73,20 @@ def _sigterm_as_interrupt(signum: int, frame: FrameType | None) -> None:
     raise KeyboardInterrupt
 
 
-#: Packages whose first import runs C++ initialisers that an exception cannot unwind: a
-#: Ctrl-C or SIGTERM landing in them aborted the process (exit -6) or killed it by SIGINT
-#: with no message (-2) instead of the clean 130 (measured: 3 of 25 SIGTERMs in `run`).
-_UNINTERRUPTIBLE_IMPORTS = frozenset({"torch", "transformers"})
+#: Packages (with their submodules) whose first import runs C++ initialisers that an exception
+#: cannot unwind: a Ctrl-C or SIGTERM landing in them aborted the process (exit -6) or killed
+#: it by SIGINT with no message (-2) instead of the clean 130 (measured: 3 of 25 SIGTERMs in
+#: `run`). matplotlib's ``ft2font`` (pybind11), imported by the first picture of `run`'s
+#: exports or of a training run's log, keeps a static map of Python objects that a broken
+#: initialisation leaves for the C exit handlers, which free it without the GIL: "Fatal
+#: Python error: PyThreadState_Get" and exit -6 after the clean stop (2 of 25 SIGTERMs in
+#: `run`'s exports; core dump: ``ft2font``'s ``unordered_map`` destructor).
+_UNINTERRUPTIBLE_IMPORTS = frozenset({"torch", "transformers", "matplotlib"})
+
+
+def _uninterruptible(fullname: str) -> bool:
+    """Whether ``fullname`` is one of :data:`_UNINTERRUPTIBLE_IMPORTS` or in one of them."""
+    return fullname.partition(".")[0] in _UNINTERRUPTIBLE_IMPORTS
 
 
 @contextlib.contextmanager
@@ -111,14 +121,15 @@ class _DeferSignalsWhileImporting(importlib.abc.MetaPathFinder):
     """Import :data:`_UNINTERRUPTIBLE_IMPORTS` with SIGINT/SIGTERM held until they are loaded.
 
     It finds nothing itself: it asks the path finder for the spec and wraps the loader's
-    ``exec_module`` in :func:`_signals_held`, so a signal received meanwhile is delivered (and
-    stops the command cleanly) right after the import.
+    ``create_module`` (where an extension module's initialiser runs) and ``exec_module`` in
+    :func:`_signals_held`, so a signal received meanwhile is delivered (and stops the command
+    cleanly) right after the import. Nested imports nest: the outermost delivers.
     """
 
     def find_spec(
         self, fullname: str, path: Any, target: types.ModuleType | None = None
     ) -> importlib.machinery.ModuleSpec | None:
-        if fullname not in _UNINTERRUPTIBLE_IMPORTS:
+        if not _uninterruptible(fullname):
             return None
         spec = importlib.machinery.PathFinder.find_spec(fullname, path)
         if spec is None or spec.loader is None or not hasattr(spec.loader, "exec_module"):
@@ -127,7 +138,8 @@ class _DeferSignalsWhileImporting(importlib.abc.MetaPathFinder):
 
         class _Held(importlib.abc.Loader):
             def create_module(self, spec: importlib.machinery.ModuleSpec) -> Any:
-                return loader.create_module(spec)
+                with _signals_held():
+                    return loader.create_module(spec)
 
             def exec_module(self, module: types.ModuleType) -> None:
                 # the module keeps its own loader (importlib.resources and others read it)
