@@ -25,7 +25,7 @@ import pytest
 
 from trailblazer.blocks import BlockEngineError, Engine, block_windows, run_blocks
 from trailblazer.cli.main import main
-from trailblazer.errors import InputError, InputFileError
+from trailblazer.errors import InputError, InputFileError, ResourceError
 from trailblazer.grid import Window
 from trailblazer.io.geotiff import read_raster
 from trailblazer.site.defaults import demo_inputs
@@ -51,6 +51,14 @@ def _refuse_second_row(window: Window) -> int:
     if window.row_off == 2:
         raise InputFileError("stack.tif", f"cannot read block {window.row_off},{window.col_off}")
     return _label(window)
+
+
+def _too_large(window: Window) -> int:
+    """A MemoryError subclass raised from another exception (tblib cannot rebuild those)."""
+    try:
+        raise OSError("a cause only the worker has")
+    except OSError as exc:
+        raise ResourceError(f"block {window.row_off},{window.col_off} needs 9 GB") from exc
 
 
 def _die_once(marker: str, window: Window) -> int:
@@ -113,10 +121,13 @@ def test_on_a_scheduler_every_block_once(scheduler: str) -> None:
 
 
 def test_a_block_error_arrives_as_raised(scheduler: str) -> None:
-    """InputFileError(path, problem) does not survive plain pickling; it comes back whole."""
+    """InputFileError(path, problem), raised on a worker, comes back whole (class, attributes)."""
     with pytest.raises(InputFileError, match=r"stack\.tif: cannot read block 2,") as err:
         list(run_blocks(_refuse_second_row, WINDOWS, Engine(scheduler=scheduler)))
     assert err.value.path == "stack.tif" and err.value.problem.startswith("cannot read")
+    with pytest.raises(ResourceError, match=r"block \d+,\d+ needs 9 GB") as too_large:
+        list(run_blocks(_too_large, WINDOWS, Engine(scheduler=scheduler)))
+    assert too_large.value.__cause__ is None  # the worker's cause stays there
 
 
 def test_a_killed_worker_is_replaced_and_its_block_rerun(scheduler: str, tmp_path: Path) -> None:

@@ -270,33 +270,18 @@ def _on_dask(
             yield window, result
 
 
-@dataclass(frozen=True)
-class _Raised:
-    """A block function's :class:`TrailblazerError`, carried back as its class and state.
+def _call(func: Callable[[Window], T], window: Window) -> T | TrailblazerError:
+    """``func(window)`` on a worker, its TrailblazerError returned for the caller to raise.
 
-    Exceptions pickle by calling their class with ``args``, which fails for classes whose
-    ``__init__`` takes other arguments (``InputFileError(path, problem)``); this carries the
-    class, ``args`` and ``__dict__`` and rebuilds the same exception without ``__init__``.
+    A TrailblazerError pickles with its class, message and attributes, so the caller raises
+    the error as the block function raised it; its traceback and the exceptions it was
+    raised from stay on the worker (they may be of classes the caller cannot unpickle).
     """
-
-    cls: type[TrailblazerError]
-    args: tuple[Any, ...]
-    state: dict[str, Any]
-
-    def rebuild(self) -> TrailblazerError:
-        """The exception as it was raised on the worker."""
-        exc = self.cls.__new__(self.cls)
-        exc.args = self.args
-        exc.__dict__.update(self.state)
-        return exc
-
-
-def _call(func: Callable[[Window], T], window: Window) -> T | _Raised:
-    """``func(window)`` on a worker, its TrailblazerError returned as :class:`_Raised`."""
     try:
         return func(window)
     except TrailblazerError as exc:
-        return _Raised(type(exc), exc.args, dict(exc.__dict__))
+        exc.__cause__ = exc.__context__ = None
+        return exc.with_traceback(None)
 
 
 def _accepts(func: Callable[[Window], Any]) -> bool:
@@ -344,6 +329,6 @@ def _result(fut: Any, window: Window) -> Any:
             f"lost the Dask cluster while running the block at row {window.row_off}, col "
             f"{window.col_off} ({type(exc).__name__}: {exc}); check the scheduler and run again"
         ) from None
-    if isinstance(result, _Raised):
-        raise result.rebuild()
+    if isinstance(result, TrailblazerError):
+        raise result
     return result

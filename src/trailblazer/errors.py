@@ -11,7 +11,7 @@ The command-line interface maps these errors to exit statuses: bad input
 
 from __future__ import annotations
 
-from typing import Self
+from typing import Any, Self
 
 __all__ = [
     "BandError",
@@ -36,6 +36,15 @@ class TrailblazerError(Exception):
     #: Exit status the CLI uses for this error.
     exit_code: int = 2
 
+    def __reduce__(self) -> tuple[Any, ...]:
+        """Pickle as ``cls(*args)`` plus the attributes (a worker process sends it back).
+
+        Defined here because Dask installs tblib's exception pickling, which rebuilds an
+        exception without calling its class when it has no ``__reduce__`` of its own and
+        fails on classes that ``MemoryError`` or a custom ``__init__`` make special.
+        """
+        return (type(self), self.args, dict(self.__dict__))
+
 
 class InputError(TrailblazerError, ValueError):
     """An argument or input value is invalid (e.g. a resolution <= 0)."""
@@ -56,6 +65,10 @@ class InputFileError(InputError):
         self.path = str(path)
         self.problem = problem
         super().__init__(f"{self.path}: {problem}")
+
+    def __reduce__(self) -> tuple[Any, ...]:
+        """Pickle as ``cls(path, problem)`` (``args`` is the one message) plus the attributes."""
+        return (type(self), (self.path, self.problem), dict(self.__dict__))
 
     @classmethod
     def unreadable(cls, path: object, exc: OSError) -> Self:
