@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import errno
 import pickle
 
 import pytest
@@ -21,7 +22,10 @@ def _subclasses(cls: type[TrailblazerError]) -> list[type[TrailblazerError]]:
 def _example(cls: type[TrailblazerError]) -> TrailblazerError:
     if issubclass(cls, InputFileError):
         return cls("/data/site/stack.tif", "band 3 is missing")
-    return cls("no path between (1, 2) and (30, 40)")
+    exc = cls("no path between (1, 2) and (30, 40)")
+    if isinstance(exc, OSError):  # as io.atomic makes an OutputWriteError
+        exc.errno = errno.ENOSPC
+    return exc
 
 
 @pytest.mark.parametrize("cls", _subclasses(TrailblazerError), ids=lambda c: c.__name__)
@@ -33,6 +37,9 @@ def test_every_error_pickles_whole(cls: type[TrailblazerError]) -> None:
     assert str(back) == str(exc) and back.args == exc.args
     assert back.__dict__ == exc.__dict__
     assert back.exit_code == exc.exit_code
+    if isinstance(exc, OSError):
+        fields = ("errno", "strerror", "filename", "filename2")
+        assert [getattr(back, k) for k in fields] == [getattr(exc, k) for k in fields]
 
 
 def test_an_input_file_error_keeps_its_path_and_problem() -> None:

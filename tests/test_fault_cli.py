@@ -252,11 +252,15 @@ def _features_cmd(out: Path) -> list[str]:
 @pytest.mark.slow
 def test_features_interrupted_at_random_points_then_rerun(tmp_path: Path) -> None:
     """SIGINT/SIGTERM while ``features`` runs: exit 130, the previous stack untouched, no
-    temporary file; the re-run then writes the same stack as an uninterrupted run."""
+    temporary file; the re-run then writes the same stack as an uninterrupted run. A signal
+    after the new stack is in place (its last steps, the interpreter's exit) leaves the new
+    stack, whole; never a part of one."""
     import random
 
     ref = tmp_path / "ref.tif"
+    t0 = time.monotonic()
     subprocess.run(_features_cmd(ref), check=True, capture_output=True, timeout=300)
+    span = time.monotonic() - t0
     out = tmp_path / "out" / "stack.tif"
     out.parent.mkdir()
     out.write_bytes(b"previous stack")
@@ -271,17 +275,18 @@ def test_features_interrupted_at_random_points_then_rerun(tmp_path: Path) -> Non
             start_new_session=True,
             preexec_fn=_as_from_a_shell,
         )
-        time.sleep(rng.uniform(0.8, 2.5))  # a run takes about 4 s here
+        time.sleep(rng.uniform(0.1, 0.75) * span)  # (a run takes 3-4 s here)
         os.killpg(proc.pid, sig)
         _, err = proc.communicate(timeout=120)
-        if proc.returncode == 0:  # finished before the signal: the new stack, complete
+        assert [p.name for p in out.parent.iterdir()] == ["stack.tif"]
+        if proc.returncode != 0:
+            assert proc.returncode in (130, -signal.SIGINT), err  # -2: CPython re-raises at exit
+            assert "Traceback" not in err
+        if out.read_bytes() != b"previous stack":  # the signal came after the new stack was in
             assert out.read_bytes() == ref.read_bytes()
             out.write_bytes(b"previous stack")
             continue
-        assert proc.returncode in (130, -signal.SIGINT), err  # -2: CPython re-raises at exit
-        assert "Traceback" not in err
-        assert out.read_bytes() == b"previous stack"
-        assert [p.name for p in out.parent.iterdir()] == ["stack.tif"]
+        assert proc.returncode != 0
         interrupted += 1
     assert interrupted >= 2
     subprocess.run(_features_cmd(out), check=True, capture_output=True, timeout=300)

@@ -205,3 +205,30 @@ def test_overview_for_keeps_two_pixels_a_cell(shared_data: Path) -> None:
     beside = GridSpec.from_bounds((0, 0, 100, 100), 1.0, info.crs)
     with pytest.raises(NoOverlapError, match="photo.jpg: image does not overlap"):
         overview_for(info, beside, "photo.jpg")
+
+
+def test_overview_for_picks_the_coarsest_whatever_the_files_order(tmp_path: Path) -> None:
+    """A file lists its overviews in the order they were built (here 8, 16, then 2, 4)."""
+    import rasterio
+    from rasterio.enums import Resampling
+
+    from trailblazer.io.imagery import overview_for
+
+    path = tmp_path / "built_twice.tif"
+    profile = {
+        "driver": "GTiff", "width": 512, "height": 512, "count": 3, "dtype": "uint8",
+        "crs": to_rasterio_crs("EPSG:32610"), "transform": Affine(1.0, 0, 500000, 0, -1.0, 4e6),
+        "tiled": True,
+    }  # fmt: skip
+    with rasterio.open(path, "w", **profile) as ds:
+        ds.write(np.random.default_rng(0).integers(0, 255, (3, 512, 512), dtype=np.uint8))
+    for factors in ([8, 16], [2, 4]):
+        with rasterio.open(path, "r+") as ds:
+            ds.build_overviews(factors, Resampling.average)
+    info = image_info(path)
+    assert info.overviews == (8, 16, 2, 4)
+    for cell_m, factor in ((3.0, None), (5.0, 2), (12.0, 4), (20.0, 8), (40.0, 16), (99.0, 16)):
+        grid = GridSpec.from_bounds(info.bounds, cell_m, info.crs)
+        level, px = overview_for(info, grid)
+        assert (None if level is None else info.overviews[level]) == factor, cell_m
+        assert px == pytest.approx(cell_m / (factor or 1)) and px >= 2

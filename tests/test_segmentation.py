@@ -696,6 +696,35 @@ def test_a_block_beside_the_image_reads_nothing():
     assert not plan.block_codes(ContextModel(), read, beside).any()
 
 
+def test_the_segmenter_memory_estimate_is_the_largest_blocks_read(monkeypatch):
+    """A photo inside a larger grid: the stack's estimate counts the pixels the largest block
+    reads (block_codes' own read), not the top-left block's, which misses the photo."""
+    import types
+
+    import trailblazer.stack as stack_mod
+    from trailblazer.blocks import block_windows
+    from trailblazer.grid import Window
+    from trailblazer.segmentation.inference import SegmentationPlan
+
+    img = _smooth_image(np.random.default_rng(3), (120, 120))
+    image = Raster(img, _grid((120, 120), 0.5, 500150.0, 3999850.0), ("red", "green", "blue"), 0.0)
+    grid = _grid((260, 260), res=1.0)
+    plan = SegmentationPlan.of(image.grid, grid, window=32, overlap=8)
+    monkeypatch.setattr(stack_mod, "_segmentation", lambda job: (None, plan))
+    reads: list[int] = []
+
+    def read(w):
+        reads.append(w.height * w.width)
+        return Raster(img[(slice(None), *w.slices)], image.grid.subgrid(w), image.band_names, 0.0)
+
+    for w in block_windows(grid.shape, 64):
+        plan.block_codes(ContextModel(), read, w)
+    estimate = stack_mod._segmenter_bytes(64, types.SimpleNamespace(grid=grid))
+    assert plan.footprint(Window(0, 0, 64, 64)) is None and len(reads) >= 4
+    per_pixel = stack_mod._SEGMENTED_BYTES_PER_PIXEL
+    assert estimate == stack_mod._SEGMENTER_BYTES + max(reads) * per_pixel
+
+
 # --------------------------------------------------------------------------- CLI
 def segment(command: str, *options: object) -> int:
     """``trailblazer segment COMMAND OPTIONS``: its exit code."""

@@ -43,7 +43,15 @@ class TrailblazerError(Exception):
         exception without calling its class when it has no ``__reduce__`` of its own and
         fails on classes that ``MemoryError`` or a custom ``__init__`` make special.
         """
-        return (type(self), self.args, dict(self.__dict__))
+        return (type(self), self.args, self._state())
+
+    def _state(self) -> dict[str, Any]:
+        """The attributes to restore: ``__dict__``, and an OSError's own fields that are set."""
+        state = dict(self.__dict__)
+        if isinstance(self, OSError):  # errno and the rest are not in __dict__
+            fields = ("errno", "strerror", "filename", "filename2")
+            state.update({k: getattr(self, k) for k in fields if getattr(self, k) is not None})
+        return state
 
 
 class InputError(TrailblazerError, ValueError):
@@ -68,7 +76,7 @@ class InputFileError(InputError):
 
     def __reduce__(self) -> tuple[Any, ...]:
         """Pickle as ``cls(path, problem)`` (``args`` is the one message) plus the attributes."""
-        return (type(self), (self.path, self.problem), dict(self.__dict__))
+        return (type(self), (self.path, self.problem), self._state())
 
     @classmethod
     def unreadable(cls, path: object, exc: OSError) -> Self:

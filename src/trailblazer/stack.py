@@ -1507,14 +1507,15 @@ def _check_block_memory(block: int, job: _StackJob, engine: Engine) -> None:
 
 
 def _segmenter_bytes(block: int, job: _StackJob) -> int:
-    """What a process holds to segment one block of ``block`` cells: model and pixels."""
+    """What a process holds to segment a block of ``block`` cells: the model, and the pixels
+    of the largest block's windows (a block on the image's edge reads fewer)."""
     _, plan = _segmentation(job)
-    side = Window(0, 0, min(block, job.grid.shape[0]), min(block, job.grid.shape[1]))
-    footprint = plan.footprint(side)
-    if footprint is None:
-        return _SEGMENTER_BYTES
-    wh, ww = plan.size
-    pixels = (footprint.height + 2 * wh) * (footprint.width + 2 * ww)
+    pixels = 0
+    for window in block_windows(job.grid.shape, block):
+        footprint = plan.footprint(window)
+        if footprint is not None and (batches := plan.batches(footprint)):
+            src = plan.source(batches)
+            pixels = max(pixels, src.height * src.width)
     return _SEGMENTER_BYTES + pixels * _SEGMENTED_BYTES_PER_PIXEL
 
 

@@ -70,8 +70,9 @@ class ImageInfo:
     dtype : str
     nodata : float or None
     overviews : tuple of int
-        Decimation factors of the file's overviews, finest first (a JPEG's are its
-        reduced-resolution decodings); level ``i`` of :func:`read_image` is ``overviews[i]``.
+        Decimation factors of the file's overviews, in the file's order (the order they
+        were built: not always finest first; a JPEG's are its reduced-resolution
+        decodings); level ``i`` of :func:`read_image` is ``overviews[i]``.
     """
 
     grid: GridSpec
@@ -425,7 +426,9 @@ def overview_for(
     fits = [i for i, f in enumerate(info.overviews) if px_per_cell / f >= _KEEP_PER_CELL]
     if not fits:
         return None, px_per_cell
-    return max(fits), px_per_cell / info.overviews[max(fits)]
+    # a file lists its overviews in the order they were built, not always finest first
+    coarsest = max(fits, key=lambda i: info.overviews[i])
+    return coarsest, px_per_cell / info.overviews[coarsest]
 
 
 def _grid_box(native: GridSpec, grid: GridSpec, path: object) -> Bounds:

@@ -687,6 +687,11 @@ class SegmentationPlan:
                     out.append((r, cs))
         return out
 
+    def source(self, batches: list[tuple[int, list[int]]]) -> Window:
+        """The crop's pixels the windows of ``batches`` (:meth:`batches`, not empty) cover."""
+        wh, ww = self.size
+        return Window.covering([Window(r, c, wh, ww) for r, row in batches for c in row])
+
     def block_codes(
         self, model: ScoreModel, read: Callable[[Window], Raster], window: Window
     ) -> np.ndarray:
@@ -711,8 +716,7 @@ class SegmentationPlan:
         if fp is None:
             return np.zeros((window.height, window.width), np.uint8)
         batches = self.batches(fp)
-        wh, ww = self.size
-        src = Window.covering([Window(r, c, wh, ww) for r, row in batches for c in row])
+        src = self.source(batches)
         src_shape = (src.height, src.width)
         at = Window(src.row_off + self.crop.row_off, src.col_off + self.crop.col_off, *src_shape)
         image = read(at)
