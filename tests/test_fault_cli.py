@@ -377,3 +377,27 @@ def test_matplotlib_submodules_load_with_signals_held():
     assert cli_main._uninterruptible("torch._C")
     assert not cli_main._uninterruptible("matplotlibx")
     assert not cli_main._uninterruptible("numpy")
+
+
+@pytest.mark.parametrize("nth", [1, 2, 3, 4])
+def test_a_signal_pending_while_handlers_are_swapped_leaves_none_swapped(monkeypatch, nth):
+    """``signal.signal`` first runs the handlers of signals already received: a Ctrl-C
+    pending at the ``nth`` swap of a hold (two to set, two to restore) raises there, before
+    that swap. The hold still puts every handler back, and the interrupt comes."""
+    real = signal.signal
+    before = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+    calls: list[int] = []
+    body: list[bool] = []
+
+    def pending_at_nth(signum: int, handler: Any) -> Any:
+        calls.append(signum)
+        if len(calls) == nth:
+            raise KeyboardInterrupt  # the pending signal's handler ran, nothing swapped
+        return real(signum, handler)
+
+    monkeypatch.setattr(signal, "signal", pending_at_nth)
+    with pytest.raises(KeyboardInterrupt), cli_main._signals_held():
+        body.append(True)
+    monkeypatch.undo()
+    assert {s: signal.getsignal(s) for s in before} == before
+    assert body == ([] if nth <= 2 else [True])  # a signal from before the block stops it

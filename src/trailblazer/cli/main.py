@@ -104,17 +104,47 @@ def _signals_held() -> Iterator[None]:
         got.append(signum)
 
     try:
-        old = {s: signal.signal(s, hold) for s in (signal.SIGINT, signal.SIGTERM)}
+        old, came = _set_handlers(dict.fromkeys((signal.SIGINT, signal.SIGTERM), hold))
     except ValueError:
         yield
         return
+    if came is not None:  # a signal from before the block: it stops the command now
+        _set_handlers(old)
+        raise came
     try:
         yield
     finally:
-        for s, handler in old.items():
-            signal.signal(s, handler)
+        _, came = _set_handlers(old)
+        if came is not None:
+            raise came
         if got:
             signal.raise_signal(got[0])
+
+
+def _set_handlers(
+    handlers: dict[signal.Signals, Any],
+) -> tuple[dict[signal.Signals, Any], KeyboardInterrupt | None]:
+    """Set every signal's handler; return the handlers replaced, and an interrupt raised meanwhile.
+
+    ``signal.signal`` first runs the handlers of signals already received, and one that
+    raises (a Ctrl-C, or SIGTERM as one) leaves its own handler unset: that one is set
+    again, so no handler stays swapped, and the interrupt is returned for the caller to
+    raise once all are in place.
+
+    Raises
+    ------
+    ValueError
+        Elsewhere than in the main thread (before any handler is set).
+    """
+    old: dict[signal.Signals, Any] = {}
+    came: KeyboardInterrupt | None = None
+    for s, handler in handlers.items():
+        while s not in old:
+            try:
+                old[s] = signal.signal(s, handler)
+            except KeyboardInterrupt as exc:
+                came = came or exc
+    return old, came
 
 
 class _DeferSignalsWhileImporting(importlib.abc.MetaPathFinder):
