@@ -24,6 +24,7 @@ import typer.main
 
 from trailblazer.cli import main as cli_main
 from trailblazer.cli.main import app, main
+from trailblazer.interrupts import held_interrupts
 
 pytestmark = pytest.mark.fault
 
@@ -396,7 +397,7 @@ def test_a_signal_pending_while_handlers_are_swapped_leaves_none_swapped(monkeyp
         return real(signum, handler)
 
     monkeypatch.setattr(signal, "signal", pending_at_nth)
-    with pytest.raises(KeyboardInterrupt), cli_main._signals_held():
+    with pytest.raises(KeyboardInterrupt), held_interrupts():
         body.append(True)
     monkeypatch.undo()
     assert {s: signal.getsignal(s) for s in before} == before

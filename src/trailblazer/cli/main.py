@@ -23,7 +23,6 @@ import signal
 import sys
 import traceback
 import types
-from collections.abc import Iterator
 from types import FrameType
 from typing import Any
 
@@ -48,6 +47,7 @@ from trailblazer.cli import (  # noqa: F401  (each module registers its commands
 )
 from trailblazer.cli.app import app
 from trailblazer.errors import InputError, TrailblazerError
+from trailblazer.interrupts import held_interrupts
 
 __all__ = ["app", "main"]
 
@@ -89,71 +89,14 @@ def _uninterruptible(fullname: str) -> bool:
     return fullname.partition(".")[0] in _UNINTERRUPTIBLE_IMPORTS
 
 
-@contextlib.contextmanager
-def _signals_held() -> Iterator[None]:
-    """Record SIGINT/SIGTERM during the block; deliver the first one after it.
-
-    Python runs signal handlers in the main thread, whichever thread the signal reached (a
-    package's import may start threads), so swapping the handlers holds them everywhere, where
-    a signal mask would hold only the signals sent to this thread. Elsewhere than in the main
-    thread (handlers cannot be set there) the block just runs.
-    """
-    got: list[int] = []
-
-    def hold(signum: int, frame: FrameType | None) -> None:
-        got.append(signum)
-
-    try:
-        old, came = _set_handlers(dict.fromkeys((signal.SIGINT, signal.SIGTERM), hold))
-    except ValueError:
-        yield
-        return
-    if came is not None:  # a signal from before the block: it stops the command now
-        _set_handlers(old)
-        raise came
-    try:
-        yield
-    finally:
-        _, came = _set_handlers(old)
-        if came is not None:
-            raise came
-        if got:
-            signal.raise_signal(got[0])
-
-
-def _set_handlers(
-    handlers: dict[signal.Signals, Any],
-) -> tuple[dict[signal.Signals, Any], KeyboardInterrupt | None]:
-    """Set every signal's handler; return the handlers replaced, and an interrupt raised meanwhile.
-
-    ``signal.signal`` first runs the handlers of signals already received, and one that
-    raises (a Ctrl-C, or SIGTERM as one) leaves its own handler unset: that one is set
-    again, so no handler stays swapped, and the interrupt is returned for the caller to
-    raise once all are in place.
-
-    Raises
-    ------
-    ValueError
-        Elsewhere than in the main thread (before any handler is set).
-    """
-    old: dict[signal.Signals, Any] = {}
-    came: KeyboardInterrupt | None = None
-    for s, handler in handlers.items():
-        while s not in old:
-            try:
-                old[s] = signal.signal(s, handler)
-            except KeyboardInterrupt as exc:
-                came = came or exc
-    return old, came
-
-
 class _DeferSignalsWhileImporting(importlib.abc.MetaPathFinder):
     """Import :data:`_UNINTERRUPTIBLE_IMPORTS` with SIGINT/SIGTERM held until they are loaded.
 
     It finds nothing itself: it asks the path finder for the spec and wraps the loader's
     ``create_module`` (where an extension module's initialiser runs) and ``exec_module`` in
-    :func:`_signals_held`, so a signal received meanwhile is delivered (and stops the command
-    cleanly) right after the import. Nested imports nest: the outermost delivers.
+    :func:`~trailblazer.interrupts.held_interrupts`, so a signal received meanwhile is
+    delivered (and stops the command cleanly) right after the import. Nested imports nest:
+    the outermost delivers.
     """
 
     def find_spec(
@@ -168,7 +111,7 @@ class _DeferSignalsWhileImporting(importlib.abc.MetaPathFinder):
 
         class _Held(importlib.abc.Loader):
             def create_module(self, spec: importlib.machinery.ModuleSpec) -> Any:
-                with _signals_held():
+                with held_interrupts():
                     return loader.create_module(spec)
 
             def exec_module(self, module: types.ModuleType) -> None:
@@ -176,7 +119,7 @@ class _DeferSignalsWhileImporting(importlib.abc.MetaPathFinder):
                 module.__loader__ = loader
                 if module.__spec__ is not None:
                     module.__spec__.loader = loader
-                with _signals_held():
+                with held_interrupts():
                     loader.exec_module(module)
 
         spec.loader = _Held()

@@ -22,8 +22,6 @@ import contextlib
 import logging
 import math
 import numbers
-import signal
-import threading
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import asdict, dataclass, field, fields
@@ -33,6 +31,7 @@ import numpy as np
 import torch
 
 from trailblazer.errors import ConfigError
+from trailblazer.interrupts import held_interrupts
 from trailblazer.models.costmap_net import CostmapNet, CostmapNetConfig
 from trailblazer.planning.differentiable import DifferentiableAstar
 from trailblazer.training.dataset import MIN_CROP, Batch, PathDataset
@@ -230,27 +229,16 @@ def _first_call(mode: str) -> Iterator[None]:
 
     The first call loads (or compiles) the differentiable A*'s numba kernels. Ctrl-C inside
     numba's compiler leaves llvmlite objects half made, whose finalisers print tracebacks
-    when the process exits; held until the kernels are loaded (a second or so), the signal
-    stops the run as cleanly as anywhere else. Python-level handlers are swapped (the
-    process's other threads may take the signal, so a thread mask would not hold it), and
-    only in the main thread.
+    when the process exits; held until the kernels are loaded (a second or so,
+    :func:`~trailblazer.interrupts.held_interrupts`), the signal stops the run as cleanly as
+    anywhere else.
     """
-    if mode in _KERNELS_LOADED or threading.current_thread() is not threading.main_thread():
+    if mode in _KERNELS_LOADED:
         yield
         return
-    held: list[int] = []
-    old = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
-    swapped = {int(s): h for s, h in old.items() if callable(h)}
-    for s in swapped:
-        signal.signal(s, lambda signum, frame: held.append(signum))
-    try:
+    with held_interrupts():
         yield
         _KERNELS_LOADED.add(mode)
-    finally:
-        for s, h in swapped.items():
-            signal.signal(s, h)
-        if held:
-            swapped[held[0]](held[0], None)  # as if it came now: KeyboardInterrupt
 
 
 class Trainer:
