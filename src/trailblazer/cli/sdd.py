@@ -82,7 +82,7 @@ def sdd_command(
     ] = "all",
     labels: Labels = "all",
     visitation_weight: VisitationWeight = 300.0,
-    visitation_contrast: VisitationContrast = 3.0,
+    visitation_contrast: VisitationContrast = 8.0,
     seed: Seed = 100,
     n_bootstrap: Annotated[
         int, typer.Option("--bootstrap", min=100, help="Bootstrap resamples.")
@@ -123,7 +123,7 @@ def train_sdd(
     epochs: Epochs = 30,
     labels: Labels = "all",
     visitation_weight: VisitationWeight = 300.0,
-    visitation_contrast: VisitationContrast = 3.0,
+    visitation_contrast: VisitationContrast = 8.0,
     seed: Seed = 100,
     threads: Threads = 0,
     overwrite: Overwrite = False,
