@@ -31,7 +31,6 @@ import signal
 import sqlite3
 import subprocess
 import sys
-import tempfile
 import textwrap
 import time
 from pathlib import Path
@@ -177,7 +176,7 @@ def test_read_only_folder_at_temporary_creation(
     def refuse(*a: Any, **k: Any) -> Any:
         raise OSError(errno.EROFS, os.strerror(errno.EROFS))
 
-    monkeypatch.setattr(tempfile, "mkstemp", refuse)
+    monkeypatch.setattr(atomic, "_create_file", refuse)
     with pytest.raises(OutputWriteError, match="read-only"):
         with atomic_path(tmp_path / "map.html"):
             pass
@@ -481,3 +480,31 @@ def test_file_size_limit_during_exports(site: Site, which: str) -> None:
     left = _temporaries(site.path)
     site.counts["leftover"] += len(left)
     assert left == [], left
+
+
+def test_an_interrupt_right_after_a_temporary_is_created_leaves_none(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A signal that comes while a temporary is being created is delivered right after it
+    (its handler raising at the next bytecode); the temporary's name is held before it
+    exists, so the clean-up still finds it (it was left behind in a signal test)."""
+    real_create, real_mkdir = atomic._create_file, Path.mkdir
+
+    def create_then_interrupt(path: Path) -> None:
+        real_create(path)
+        raise KeyboardInterrupt
+
+    def mkdir_then_interrupt(self: Path, *args: Any, **kwargs: Any) -> None:
+        real_mkdir(self, *args, **kwargs)
+        if self.name.endswith(".tmp"):
+            raise KeyboardInterrupt
+
+    monkeypatch.setattr(atomic, "_create_file", create_then_interrupt)
+    with pytest.raises(KeyboardInterrupt), atomic_path(tmp_path / "out.txt"):
+        pytest.fail("the block must not run")
+    monkeypatch.setattr(Path, "mkdir", mkdir_then_interrupt)
+    with pytest.raises(KeyboardInterrupt), StagedOutputs(tmp_path / "dest", "exports"):
+        pytest.fail("the block must not run")
+    monkeypatch.undo()
+    assert [p.name for p in tmp_path.rglob("*")] == ["dest"]
+    assert not any(str(tmp_path) in p for p in atomic._tracked)

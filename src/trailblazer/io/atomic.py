@@ -51,11 +51,11 @@ import errno
 import hashlib
 import os
 import re
+import secrets
 import shutil
 import signal
 import socket
 import sys
-import tempfile
 import threading
 import time
 from collections.abc import Callable, Collection, Iterator, Mapping
@@ -88,6 +88,7 @@ _LEGACY_RE = re.compile(r"^\.(?P<name>.+)\.[a-z0-9_]{8}\.tmp(\..*)?$")
 #: What GDAL and SQLite may write beside a temporary file (".ovr.tmp": the COG driver's
 #: overviews while it copies).
 _SIDECARS = ("", ".aux.xml", ".ovr.tmp", "-journal", "-wal", "-shm")
+_NOFOLLOW = getattr(os, "O_NOFOLLOW", 0)
 #: How far below the file size limit a failed write's file may stop (a GDAL or SQLite block).
 _BLOCK_MARGIN = 1 << 16
 _TERMINATING = tuple(getattr(signal, s) for s in ("SIGTERM", "SIGHUP") if hasattr(signal, s))
@@ -205,6 +206,36 @@ def _remove_temporary(p: Path) -> None:
 
 def _temporary_prefix(name: str) -> str:
     return f".{name}.{os.getpid()}-{_HOST}-"
+
+
+def _make_temporary(
+    folder: Path, name: str, suffix: str, make: Callable[[Path], None], held: list[Path]
+) -> Path:
+    """Create a new temporary (``make(path)``: a file or a folder) for ``name`` in ``folder``.
+
+    Its path is in ``held`` (and tracked) before it exists, so that an interrupt at any point,
+    even one a signal handler raises right after the creation, leaves it to the caller's
+    clean-up of ``held`` (``tempfile.mkstemp`` returns the name only after creating it).
+    Written by hand for that reason; the names are those of :data:`_TMP_RE`.
+    """
+    with deferred_signals():  # (signals that come meanwhile are delivered after it)
+        for _ in range(64):
+            tmp = folder / f"{_temporary_prefix(name)}{secrets.token_hex(4)}{suffix}"
+            held.append(tmp)
+            _track(tmp)
+            try:
+                make(tmp)
+            except FileExistsError:  # another temporary's name: draw again
+                held.remove(tmp)
+                _untrack(tmp)
+                continue
+            return tmp
+    raise FileExistsError(errno.EEXIST, "no free temporary name", str(folder / name))
+
+
+def _create_file(path: Path) -> None:
+    """An empty private file, as ``tempfile.mkstemp`` makes it (the umask applies later)."""
+    os.close(os.open(path, os.O_RDWR | os.O_CREAT | os.O_EXCL | _NOFOLLOW, 0o600))
 
 
 # ----------------------------------------------------------------------- stale clean-up
@@ -445,19 +476,13 @@ def _check_written(tmp: Path, folder: Path, since: int) -> None:
 
 
 # ---------------------------------------------------------------------------- one file
-def _new_temporary(folder: Path, target: Path) -> Path:
-    with deferred_signals():  # no signal between creating it and tracking it
-        try:
-            fd, tmp_name = tempfile.mkstemp(
-                prefix=_temporary_prefix(target.name), suffix=f".tmp{target.suffix}", dir=folder
-            )
-        except OSError as exc:
-            _raise_write_failure(exc, target, [])
-            raise
-        os.close(fd)
-        tmp = Path(tmp_name)
-        _track(tmp)
-    return tmp
+def _new_temporary(folder: Path, target: Path, held: list[Path]) -> Path:
+    """The temporary of ``target`` (in ``held`` before it exists: see :func:`_make_temporary`)."""
+    try:
+        return _make_temporary(folder, target.name, f".tmp{target.suffix}", _create_file, held)
+    except OSError as exc:
+        _raise_write_failure(exc, target, [])
+        raise
 
 
 @contextlib.contextmanager
@@ -487,9 +512,10 @@ def atomic_path(path: str | os.PathLike[str], overwrite: bool = False) -> Iterat
     target = check_output(path, overwrite)
     folder = target.parent if str(target.parent) else Path(".")
     _sweep(folder, target.name)
-    tmp = _new_temporary(folder, target)
-    mark = size_limit_mark()
+    held: list[Path] = []
     try:
+        tmp = _new_temporary(folder, target, held)
+        mark = size_limit_mark()
         try:
             yield tmp
             if tmp.exists():
@@ -505,8 +531,9 @@ def atomic_path(path: str | os.PathLike[str], overwrite: bool = False) -> Iterat
             _raise_write_failure(exc, target, [Path(str(tmp) + s) for s in _SIDECARS], mark)
             raise
     finally:
-        _remove_temporary(tmp)
-        _untrack(tmp)
+        for p in held:
+            _remove_temporary(p)
+            _untrack(p)
 
 
 # ---------------------------------------------------------------------------- a set of files
@@ -540,6 +567,7 @@ class StagedOutputs:
         self.dest = Path(dest)
         self.name = name
         self._path: Path | None = None
+        self._held: list[Path] = []
 
     @property
     def path(self) -> Path:
@@ -555,24 +583,25 @@ class StagedOutputs:
             _raise_write_failure(exc, self.dest, [])
             raise InputFileError(self.dest, f"cannot create the folder ({exc.strerror})") from exc
         _sweep(self.dest, self.name)
-        with deferred_signals():
-            try:
-                self._path = Path(
-                    tempfile.mkdtemp(
-                        prefix=_temporary_prefix(self.name), suffix=".tmp", dir=self.dest
-                    )
-                )
-            except OSError as exc:
-                _raise_write_failure(exc, self.dest / self.name, [])
-                raise
-            _track(self._path)
+        try:
+            self._path = _make_temporary(
+                self.dest, self.name, ".tmp", lambda p: p.mkdir(0o700), self._held
+            )
+        except OSError as exc:
+            self.__exit__()
+            _raise_write_failure(exc, self.dest / self.name, [])
+            raise
+        except BaseException:  # an interrupt: no folder left behind
+            self.__exit__()
+            raise
         return self
 
     def __exit__(self, *exc_info: object) -> None:
-        if self._path is not None:
-            _remove_temporary(self._path)
-            _untrack(self._path)
-            self._path = None
+        for p in self._held:
+            _remove_temporary(p)
+            _untrack(p)
+        self._held.clear()
+        self._path = None
 
     def commit(
         self,
