@@ -210,3 +210,30 @@ def test_trainer_visitation_term_moves_costs_towards_the_density() -> None:
     assert gap(10.0) > 1.0 and abs(gap(0.0)) < 0.5
     with pytest.raises(Exception, match="visitation_contrast"):
         TrainConfig(visitation_contrast=0.0)
+
+
+def test_visitation_contrast_must_fit_the_networks_output_range() -> None:
+    """Costs regressed onto 1 … 1 + contrast need a sigmoid bound above 1 + contrast.
+
+    Past it the sigmoid saturates on the unvisited cells and the network stops learning
+    (seen on SDD: contrast 16 against max_cost 10, the loss constant from epoch 4).
+    """
+    from trailblazer.errors import ConfigError
+    from trailblazer.models.costmap_net import CostmapNetConfig
+    from trailblazer.training.trainer import TrainConfig
+
+    with pytest.raises(
+        ConfigError, match=r"visitation_contrast \(--visitation-contrast\) 16 .* max_cost 10"
+    ):
+        TrainConfig(visitation_weight=1.0, visitation_contrast=16.0)
+    with pytest.raises(ConfigError, match="max_cost 10"):
+        TrainConfig(visitation_weight=1.0, visitation_contrast=9.0)  # top of 10: at the bound
+    wide = CostmapNetConfig(max_cost=20.0).to_dict()
+    TrainConfig(visitation_weight=1.0, visitation_contrast=16.0, net=wide)
+    TrainConfig(visitation_weight=1.0, visitation_contrast=8.0)
+    TrainConfig(visitation_weight=0.0, visitation_contrast=16.0)  # the term is off
+    unbounded = CostmapNetConfig(output="softplus").to_dict()
+    TrainConfig(visitation_weight=1.0, visitation_contrast=16.0, net=unbounded)
+    high_floor = CostmapNetConfig(min_cost=1.5).to_dict()
+    with pytest.raises(ConfigError, match="min_cost 1.5"):
+        TrainConfig(visitation_weight=1.0, visitation_contrast=3.0, net=high_floor)

@@ -261,6 +261,10 @@ def test_cli_bench_sdd_writes_json_and_table(tmp_path: Path) -> None:
     assert doc["format"] == "trailblazer-sdd-benchmark" and doc["n_crops"] == 8
     assert "| uniform |" in out.with_suffix(".md").read_text()
     assert main([*argv, "--methods", "teleport"]) == 2
+    # a contrast the network's cost range cannot hold fails before any fold, output kept
+    before = out.read_bytes()
+    assert main([*argv, "--methods", "ours", "--visitation-contrast", "16"]) == 2
+    assert out.read_bytes() == before
 
 
 def test_train_sdd_model_file_and_eval_sdd_report(

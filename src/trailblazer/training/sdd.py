@@ -188,6 +188,8 @@ class SDDBenchConfig:
             )
         if not 0.0 <= self.val_fraction < 1.0:
             raise ConfigError(f"val_fraction must be in [0, 1), got {self.val_fraction}")
+        if "ours" in self.methods:
+            ours_train_config(self)  # its settings' errors now, not when the fold starts
 
     def key(self) -> dict[str, Any]:
         """The settings that every method's results depend on (the crops and the splits)."""

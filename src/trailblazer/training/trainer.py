@@ -151,6 +151,7 @@ class TrainConfig:
         _check_number(self, "visitation_contrast", 0.0, None, low_open=True)
         if self.max_slope_deg is not None:
             _check_number(self, "max_slope_deg", 0.0, 90.0, low_open=True, high_open=True)
+        _check_visitation_range(self)
 
     def to_dict(self) -> dict[str, Any]:
         """Plain dict."""
@@ -179,6 +180,7 @@ _OPTION = {
     "path_cost_weight": "--path-cost-weight",
     "path_cost_margin": "--path-cost-margin",
     "max_slope_deg": "--max-slope",
+    "visitation_contrast": "--visitation-contrast",
 }
 
 
@@ -217,6 +219,33 @@ def _check_number(
         left, right = "(" if low_open else "[", ")" if high_open or high is None else "]"
         span = f"{left}{low:g}, {'inf' if high is None else f'{high:g}'}{right}"
         raise ConfigError(f"{_name(name)} must be a finite number in {span}, got {v!r}")
+
+
+def _check_visitation_range(cfg: TrainConfig) -> None:
+    """Raise ConfigError when the visitation term's costs lie outside the network's range.
+
+    The term regresses the costs onto ``1 … 1 + contrast``; a sigmoid output bounded below
+    that top saturates on the cells no track crosses, and with its gradient gone the whole
+    network stops learning (seen: contrast 16 against ``max_cost`` 10, the loss constant to
+    the last digit from the fourth epoch).
+    """
+    if cfg.visitation_weight == 0:
+        return
+    net = CostmapNetConfig.from_dict(cfg.net)
+    top = 1.0 + cfg.visitation_contrast
+    if net.output == "sigmoid" and top >= net.max_cost:
+        raise ConfigError(
+            f"{_name('visitation_contrast')} {cfg.visitation_contrast:g} asks for costs up to "
+            f"{top:g}, "
+            f"at or above the network's max_cost {net.max_cost:g}: its sigmoid output "
+            f"saturates there and training stops learning; use a contrast below "
+            f"{net.max_cost - 1.0:g} or a network with max_cost above {top:g}"
+        )
+    if net.min_cost >= 1.0:
+        raise ConfigError(
+            f"the visitation term asks for costs down to 1, at or below the network's "
+            f"min_cost {net.min_cost:g}; use a network with min_cost below 1"
+        )
 
 
 #: The planner's modes whose numba kernels this process has loaded (see :func:`_first_call`).
