@@ -43,7 +43,12 @@ import trailblazer.io.atomic as atomic
 from trailblazer.errors import OutputWriteError
 from trailblazer.export.bundle import write_costmap_cog
 from trailblazer.grid import GridSpec
-from trailblazer.io.atomic import StagedOutputs, atomic_path, remove_stale_temporaries
+from trailblazer.io.atomic import (
+    StagedOutputs,
+    atomic_path,
+    remove_stale_temporaries,
+    staged_folder,
+)
 from trailblazer.raster import Raster
 from trailblazer.site.pipeline import init_site, run_site
 
@@ -505,6 +510,33 @@ def test_an_interrupt_right_after_a_temporary_is_created_leaves_none(
     monkeypatch.setattr(Path, "mkdir", mkdir_then_interrupt)
     with pytest.raises(KeyboardInterrupt), StagedOutputs(tmp_path / "dest", "exports"):
         pytest.fail("the block must not run")
+    with pytest.raises(KeyboardInterrupt), staged_folder(tmp_path / "set"):
+        pytest.fail("the block must not run")
     monkeypatch.undo()
     assert [p.name for p in tmp_path.rglob("*")] == ["dest"]
     assert not any(str(tmp_path) in p for p in atomic._tracked)
+
+
+def test_staged_folder_replaces_the_folder_only_on_success(tmp_path: Path) -> None:
+    target = tmp_path / "set"
+    target.mkdir()
+    (target / "old.txt").write_text("old")
+    for failure in (KeyboardInterrupt(), OSError(errno.EIO, "boom")):
+        with pytest.raises(type(failure)), staged_folder(target) as stage:
+            (stage / "new.txt").write_text("new")
+            raise failure
+        assert [p.name for p in tmp_path.iterdir()] == ["set"]
+        assert [p.name for p in target.iterdir()] == ["old.txt"]
+    with staged_folder(target) as stage:
+        assert stage.parent == tmp_path and stage.name.startswith(".set.")
+        (stage / "new.txt").write_text("new")
+        assert target.exists()  # the old folder stays until the block is done
+    assert [p.name for p in tmp_path.iterdir()] == ["set"]
+    assert [p.name for p in target.iterdir()] == ["new.txt"]
+    umask = os.umask(0)
+    os.umask(umask)
+    assert target.stat().st_mode & 0o777 == 0o777 & ~umask  # not the staging folder's 0700
+    assert not any(str(tmp_path) in p for p in atomic._tracked)
+    with staged_folder(tmp_path / "fresh") as stage:  # no folder there before
+        (stage / "a").write_text("a")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["fresh", "set"]

@@ -75,6 +75,7 @@ __all__ = [
     "deferred_signals",
     "remove_stale_temporaries",
     "size_limit_mark",
+    "staged_folder",
     "write_failure",
 ]
 
@@ -530,6 +531,62 @@ def atomic_path(path: str | os.PathLike[str], overwrite: bool = False) -> Iterat
         except Exception as exc:
             _raise_write_failure(exc, target, [Path(str(tmp) + s) for s in _SIDECARS], mark)
             raise
+    finally:
+        for p in held:
+            _remove_temporary(p)
+            _untrack(p)
+
+
+# ---------------------------------------------------------------------------- a whole folder
+@contextlib.contextmanager
+def staged_folder(path: str | os.PathLike[str]) -> Iterator[Path]:
+    """Yield a hidden staging folder beside ``path`` that replaces it when the block succeeds.
+
+    On success the folder at ``path`` (if any) is renamed aside, the staging folder renamed
+    into its place and the old one removed, with signals held (:func:`deferred_signals`)
+    through the two renames. On any failure, Ctrl-C or SIGTERM the staging folder is removed
+    and ``path`` is left as it was. Checking whether ``path`` may be replaced is the caller's
+    (it knows what a folder of its own looks like). Only SIGKILL or a power cut between the
+    two renames leaves ``path`` missing, its old content in a temporary the next run removes.
+
+    Raises
+    ------
+    OutputWriteError
+        If the staging folder cannot be made or the renames fail for a write reason.
+
+    Examples
+    --------
+    >>> import tempfile, pathlib
+    >>> d = pathlib.Path(tempfile.mkdtemp())
+    >>> with staged_folder(d / "set") as stage:
+    ...     _ = (stage / "a.txt").write_text("a")
+    >>> sorted(p.name for p in d.iterdir()), (d / "set" / "a.txt").read_text()
+    (['set'], 'a')
+    """
+    target = Path(path)
+    folder = target.parent if str(target.parent) else Path(".")
+    _sweep(folder, target.name)
+    held: list[Path] = []
+    try:
+        try:
+            stage = _make_temporary(folder, target.name, ".tmp", lambda p: p.mkdir(0o700), held)
+        except OSError as exc:
+            _raise_write_failure(exc, target, [])
+            raise
+        yield stage
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(stage, 0o777 & ~umask)  # the mode of a folder made as usual, not 0700
+        with deferred_signals():
+            try:
+                if target.exists():  # aside under a temporary's name, removed below
+                    _make_temporary(
+                        folder, target.name, ".tmp", lambda p: os.rename(target, p), held
+                    )
+                os.replace(stage, target)
+            except OSError as exc:
+                _raise_write_failure(exc, target, [])
+                raise
     finally:
         for p in held:
             _remove_temporary(p)

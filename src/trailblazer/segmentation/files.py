@@ -17,8 +17,6 @@ from __future__ import annotations
 import json
 import math
 import os
-import shutil
-import tempfile
 import warnings
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -26,7 +24,7 @@ from pathlib import Path
 from typing import Any
 
 from trailblazer.errors import ModelFileError, OutputExistsError
-from trailblazer.io.atomic import atomic_path
+from trailblazer.io.atomic import StagedOutputs, atomic_path
 from trailblazer.io.torch_files import load_weights_only
 from trailblazer.segmentation.flair import FLAIR_BANDS
 from trailblazer.segmentation.model import MIT_PRESETS, NUM_LABELS, Segmenter, build_segformer
@@ -87,21 +85,18 @@ def save_segmenter(
         "label_codes": "network channel k = semantic code k + 1",
         "info": segmenter.info,
     }
-    tmp = Path(tempfile.mkdtemp(prefix=".tmp-model-", dir=d))
-    try:
+    with StagedOutputs(d, "model") as staging:
         # The module's own state dict, as is (save_pretrained may rename keys to a legacy
         # layout); config.json is the usual transformers config.
         from safetensors.torch import save_file
 
+        tmp = staging.path
         segmenter.model.config.to_json_file(str(tmp / "config.json"))
         state = {k: v.detach().contiguous().cpu() for k, v in segmenter.model.state_dict().items()}
         save_file(state, str(tmp / _WEIGHTS), metadata={"format": "pt"})
         (tmp / _META).write_text(json.dumps(meta, indent=2, default=str))
         names = [*sorted(p.name for p in tmp.iterdir() if p.name != _META), _META]
-        for name in names:
-            os.replace(tmp / name, d / name)
-    finally:
-        shutil.rmtree(tmp, ignore_errors=True)
+        staging.commit({name: tmp / name for name in names})  # the description last
     return d
 
 

@@ -21,8 +21,6 @@ from __future__ import annotations
 import contextlib
 import json
 import os
-import shutil
-import tempfile
 import time
 import zipfile
 from collections.abc import Callable, Iterator, Sequence
@@ -34,7 +32,7 @@ import numpy as np
 
 from trailblazer import __version__
 from trailblazer.errors import InputFileError, OutputExistsError
-from trailblazer.io.atomic import atomic_path
+from trailblazer.io.atomic import atomic_path, staged_folder
 from trailblazer.resources import check_memory
 from trailblazer.sim.world import SimConfig, generate_instances, sim_grid
 
@@ -154,7 +152,8 @@ def staged_dataset_dir(path: str | os.PathLike[str], overwrite: bool = False) ->
     The dataset is written into a hidden sibling folder (same file system); on success the
     previous folder (if any, with ``overwrite``) is moved aside and the staging folder renamed
     into place, then the previous one is removed. On any failure or interruption the
-    staging folder is removed and ``path`` is left exactly as it was.
+    staging folder is removed and ``path`` is left exactly as it was
+    (:func:`~trailblazer.io.atomic.staged_folder`).
 
     Raises
     ------
@@ -162,19 +161,8 @@ def staged_dataset_dir(path: str | os.PathLike[str], overwrite: bool = False) ->
         As :func:`prepare_dataset_dir`.
     """
     target = prepare_dataset_dir(path, overwrite)
-    stage = Path(tempfile.mkdtemp(prefix=f".{target.name}.staging.", dir=target.parent))
-    try:
+    with staged_folder(target) as stage:
         yield stage
-    except BaseException:
-        shutil.rmtree(stage, ignore_errors=True)
-        raise
-    old = None
-    if target.exists():
-        old = target.with_name(f".{target.name}.old.{os.getpid()}")
-        os.replace(target, old)
-    os.replace(stage, target)
-    if old is not None:
-        shutil.rmtree(old, ignore_errors=True)
 
 
 def write_shard(shard: SimShard, folder: str | os.PathLike[str], number: int) -> Path:
