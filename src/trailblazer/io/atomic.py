@@ -7,7 +7,8 @@ into a hidden staging folder beside their destination and :meth:`StagedOutputs.c
 renames each one into place at the end (on POSIX a rename over an existing file is atomic
 per file; a crash *during* the swap, which takes microseconds, can leave a mix of old and new
 files that are each complete, which is why a caller records the new set only after
-:meth:`~StagedOutputs.commit` returned).
+:meth:`~StagedOutputs.commit` returned). :func:`staged_folder` replaces a whole folder (a
+simulated dataset) by a staging folder renamed into its place.
 
 Temporary names
 ---------------
