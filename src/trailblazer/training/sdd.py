@@ -136,7 +136,9 @@ class SDDBenchConfig:
         straight line's is 1.40 m. The contrast is 8: a costmap with more contrast keeps
         paths on the walkways (gates held out, 30 epochs, on 2026-12-25: 1.37 m at
         contrast 1, 1.17 m at 3, 0.95 m at 8; the other four folds were run only at 3 and
-        then at 8).
+        then at 8). It must stay below ``max_cost − 1`` of the network (9 with CostmapNet's
+        sigmoid bound of 10): past it the unvisited cells saturate the sigmoid and training
+        stops (a :class:`~trailblazer.errors.ConfigError` says so before any fold).
     val_fraction : float
         Share of the training crops held out to choose the epoch.
     seed : int
