@@ -386,3 +386,14 @@ def test_benchmark_reruns_only_the_method_whose_settings_changed(tmp_path: Path)
     seen.clear()
     run_sdd_benchmark(root, again, out, progress=seen.append)
     assert seen == []
+    # a file written before ours_max_cost was a setting had the value 10: kept at 10 ...
+    doc = json.loads(out.read_text())
+    del doc["method_config"]["ours"]["ours_max_cost"]
+    out.write_text(json.dumps(doc))
+    run_sdd_benchmark(root, again, out, progress=seen.append)
+    assert seen == []
+    # ... and run again at another
+    wider = SDDBenchConfig(**base, visitation_weight=5.0, ours_max_cost=12.0)  # type: ignore[arg-type]
+    res = run_sdd_benchmark(root, wider, out, progress=seen.append)
+    assert any("ours" in m for m in seen) and not any("straight_line" in m for m in seen)
+    assert res["method_config"]["ours"]["ours_max_cost"] == 12.0

@@ -46,6 +46,16 @@ VisitationContrast = Annotated[
     ),
 ]
 
+MaxCost = Annotated[
+    float,
+    typer.Option(
+        "--max-cost",
+        min=1.0,
+        help="Upper bound of ours' costs (the network's sigmoid); the visitation contrast must "
+        "stay below it minus 1.",
+    ),
+]
+
 
 def _labels(spec: str) -> tuple[str, ...] | None:
     names = tuple(s.strip() for s in spec.split(",") if s.strip())
@@ -83,6 +93,7 @@ def sdd_command(
     labels: Labels = "all",
     visitation_weight: VisitationWeight = 300.0,
     visitation_contrast: VisitationContrast = 8.0,
+    max_cost: MaxCost = 10.0,
     seed: Seed = 100,
     n_bootstrap: Annotated[
         int, typer.Option("--bootstrap", min=100, help="Bootstrap resamples.")
@@ -109,6 +120,7 @@ def sdd_command(
         labels=_labels(labels),
         visitation_weight=visitation_weight,
         visitation_contrast=visitation_contrast,
+        ours_max_cost=max_cost,
     )
     res = run_sdd_benchmark(
         data, cfg, output, overwrite=overwrite, progress=lambda m: typer.echo(m, err=True)
@@ -124,6 +136,7 @@ def train_sdd(
     labels: Labels = "all",
     visitation_weight: VisitationWeight = 300.0,
     visitation_contrast: VisitationContrast = 8.0,
+    max_cost: MaxCost = 10.0,
     seed: Seed = 100,
     threads: Threads = 0,
     overwrite: Overwrite = False,
@@ -140,6 +153,7 @@ def train_sdd(
         labels=_labels(labels),
         visitation_weight=visitation_weight,
         visitation_contrast=visitation_contrast,
+        ours_max_cost=max_cost,
     )
     meta = train_sdd_model(
         data,

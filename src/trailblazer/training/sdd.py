@@ -136,9 +136,12 @@ class SDDBenchConfig:
         straight line's is 1.40 m. The contrast is 8: a costmap with more contrast keeps
         paths on the walkways (gates held out, 30 epochs, on 2026-12-25: 1.37 m at
         contrast 1, 1.17 m at 3, 0.95 m at 8; the other four folds were run only at 3 and
-        then at 8). It must stay below ``max_cost − 1`` of the network (9 with CostmapNet's
-        sigmoid bound of 10): past it the unvisited cells saturate the sigmoid and training
-        stops (a :class:`~trailblazer.errors.ConfigError` says so before any fold).
+        then at 8). It must stay below ``ours_max_cost − 1``: past it the unvisited cells
+        saturate the sigmoid and training stops (a :class:`~trailblazer.errors.ConfigError`
+        says so before any fold).
+    ours_max_cost : float
+        Upper bound of the costs of ours (CostmapNet's sigmoid output; its default is 10).
+        The visitation contrast must stay below it minus 1.
     val_fraction : float
         Share of the training crops held out to choose the epoch.
     seed : int
@@ -167,6 +170,7 @@ class SDDBenchConfig:
     path_cost_tolerance: int = 2
     visitation_weight: float = 300.0
     visitation_contrast: float = 8.0
+    ours_max_cost: float = 10.0
     val_fraction: float = 0.1
     seed: int = 100
     n_boot: int = 2000
@@ -220,8 +224,11 @@ _METHOD_SETTINGS = {
         "path_cost_tolerance",
         "visitation_weight",
         "visitation_contrast",
+        "ours_max_cost",
     ),
 }
+#: The value a setting had before it was one (a results file written then lacks it).
+_SETTING_BEFORE: dict[str, Any] = {"ours_max_cost": 10.0}
 
 
 def load_sdd_crops(root: str | Path, cfg: SDDBenchConfig) -> SDDCrops:
@@ -300,7 +307,7 @@ def ours_train_config(cfg: SDDBenchConfig) -> Any:
         path_cost_tolerance=cfg.path_cost_tolerance,
         visitation_weight=cfg.visitation_weight,
         visitation_contrast=cfg.visitation_contrast,
-        net=CostmapNetConfig(in_channels=len(RGB_BANDS)).to_dict(),
+        net=CostmapNetConfig(in_channels=len(RGB_BANDS), max_cost=cfg.ours_max_cost).to_dict(),
     )
 
 
@@ -499,7 +506,10 @@ def _load_results(output: Path, cfg: SDDBenchConfig, overwrite: bool) -> dict[st
             m: {k: stored[k] for k in _METHOD_SETTINGS.get(m, ()) if k in stored} for m in METHODS
         }
     for method, want in settings.items():
-        if methods.get(method, want) != want:
+        had = methods.get(method)
+        if had is not None:  # a setting added since the file was written had its old value
+            had = {**{k: v for k, v in _SETTING_BEFORE.items() if k in want}, **had}
+        if had is not None and had != want:
             for fold in data.get("folds", {}).values():
                 if fold["records"].pop(method, None) is not None:
                     log.info("%s: %s was run with other settings; running it again", output, method)

@@ -239,7 +239,7 @@ def _check_visitation_range(cfg: TrainConfig) -> None:
             f"{top:g}, "
             f"at or above the network's max_cost {net.max_cost:g}: its sigmoid output "
             f"saturates there and training stops learning; use a contrast below "
-            f"{net.max_cost - 1.0:g} or a network with max_cost above {top:g}"
+            f"{net.max_cost - 1.0:g} or a network whose max_cost is above {top:g} (--max-cost)"
         )
     if net.min_cost >= 1.0:
         raise ConfigError(
