@@ -540,3 +540,24 @@ def test_staged_folder_replaces_the_folder_only_on_success(tmp_path: Path) -> No
     with staged_folder(tmp_path / "fresh") as stage:  # no folder there before
         (stage / "a").write_text("a")
     assert sorted(p.name for p in tmp_path.iterdir()) == ["fresh", "set"]
+
+
+def test_staged_folder_keeps_the_old_folder_when_the_swap_fails(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    target = tmp_path / "set"
+    target.mkdir()
+    (target / "old.txt").write_text("old")
+    real_replace = os.replace
+
+    def full_disk(src: Any, dst: Any) -> None:
+        if Path(src).name.startswith(".set."):
+            raise OSError(errno.ENOSPC, "No space left on device")
+        real_replace(src, dst)
+
+    monkeypatch.setattr(os, "replace", full_disk)
+    with pytest.raises(OutputWriteError, match="disk is full"), staged_folder(target) as stage:
+        (stage / "new.txt").write_text("new")
+    monkeypatch.undo()
+    assert [p.name for p in tmp_path.iterdir()] == ["set"]
+    assert [p.name for p in target.iterdir()] == ["old.txt"]

@@ -579,13 +579,18 @@ def staged_folder(path: str | os.PathLike[str]) -> Iterator[Path]:
         os.umask(umask)
         os.chmod(stage, 0o777 & ~umask)  # the mode of a folder made as usual, not 0700
         with deferred_signals():
+            aside = None
             try:
                 if target.exists():  # aside under a temporary's name, removed below
-                    _make_temporary(
+                    aside = _make_temporary(
                         folder, target.name, ".tmp", lambda p: os.rename(target, p), held
                     )
                 os.replace(stage, target)
             except OSError as exc:
+                if aside is not None and not target.exists():  # the old folder back
+                    os.rename(aside, target)
+                    held.remove(aside)
+                    _untrack(aside)
                 _raise_write_failure(exc, target, [])
                 raise
     finally:
