@@ -19,7 +19,7 @@ run again resumes from them. The summary (selection, pooled and per-fold tables)
 hour with ``--workers 2`` (15 inner and 5 outer trainings of 30 epochs). ``--quick``
 runs one held-out scene (quad) with two candidates and 2 epochs, to check the pipeline.
 
-Run: ``.venv/bin/python benchmarks/bench_sdd_nested.py [--quick] [--workers 2] [--epochs 30]``.
+Run: ``.venv/bin/python benchmarks/bench_sdd_nested.py [--quick] [--workers 2] [--held-out S,...]``.
 """
 
 from __future__ import annotations
@@ -129,6 +129,7 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true", help="quad held out, 2 candidates, 2 epochs")
     ap.add_argument("--epochs", type=int, default=30)
     ap.add_argument("--workers", type=int, default=2, help="trainings at once (one thread each)")
+    ap.add_argument("--held-out", default="all", help="held-out scenes, comma list, or all")
     ap.add_argument("-o", "--output", type=Path, default=None, help="results folder")
     args = ap.parse_args()
     shared = find_shared_data()
@@ -144,6 +145,11 @@ def main() -> None:
 
     counts = _bending_counts(root)
     held = ["quad"] if args.quick else sorted(counts)
+    if args.held_out != "all":
+        held = [s.strip() for s in args.held_out.split(",") if s.strip()]
+        unknown = sorted(set(held) - set(counts))
+        if unknown:
+            sys.exit(f"--held-out: no scene {unknown} in {root} (scenes: {sorted(counts)})")
     val = {f: max((s for s in counts if s != f), key=lambda s: (counts[s], s)) for f in held}
     inner = {
         (f, c): (str(_without(root, f, work)), str(work / f"inner_{f}_{val[f]}_k{c}.json"))
