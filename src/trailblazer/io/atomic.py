@@ -235,6 +235,22 @@ def _make_temporary(
     raise FileExistsError(errno.EEXIST, "no free temporary name", str(folder / name))
 
 
+def _release(held: list[Path]) -> None:
+    """Remove and forget the temporaries of ``held`` (those renamed into place are gone)."""
+    for p in held:
+        _remove_temporary(p)
+        _untrack(p)
+    held.clear()
+
+
+def _give_usual_mode(path: Path, mode: int) -> None:
+    """Give a temporary made private (0600 or 0700) the mode ``mode`` less the umask, as a
+    file or folder made as usual gets."""
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(path, mode & ~umask)
+
+
 def _create_file(path: Path) -> None:
     """An empty private file, as ``tempfile.mkstemp`` makes it (the umask applies later)."""
     os.close(os.open(path, os.O_RDWR | os.O_CREAT | os.O_EXCL | _NOFOLLOW, 0o600))
@@ -522,10 +538,7 @@ def atomic_path(path: str | os.PathLike[str], overwrite: bool = False) -> Iterat
             yield tmp
             if tmp.exists():
                 _check_written(tmp, folder, mark)
-                # mkstemp makes the file private (0600); give it the usual umask-based mode.
-                umask = os.umask(0)
-                os.umask(umask)
-                os.chmod(tmp, 0o666 & ~umask)
+                _give_usual_mode(tmp, 0o666)  # it was made private (0600)
             if not overwrite and target.exists():
                 raise OutputExistsError(f"{target}: output appeared while writing")
             os.replace(tmp, target)
@@ -533,9 +546,7 @@ def atomic_path(path: str | os.PathLike[str], overwrite: bool = False) -> Iterat
             _raise_write_failure(exc, target, [Path(str(tmp) + s) for s in _SIDECARS], mark)
             raise
     finally:
-        for p in held:
-            _remove_temporary(p)
-            _untrack(p)
+        _release(held)
 
 
 # ---------------------------------------------------------------------------- a whole folder
@@ -575,9 +586,7 @@ def staged_folder(path: str | os.PathLike[str]) -> Iterator[Path]:
             _raise_write_failure(exc, target, [])
             raise
         yield stage
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(stage, 0o777 & ~umask)  # the mode of a folder made as usual, not 0700
+        _give_usual_mode(stage, 0o777)  # it was made private (0700)
         with deferred_signals():
             aside = None
             try:
@@ -594,9 +603,7 @@ def staged_folder(path: str | os.PathLike[str]) -> Iterator[Path]:
                 _raise_write_failure(exc, target, [])
                 raise
     finally:
-        for p in held:
-            _remove_temporary(p)
-            _untrack(p)
+        _release(held)
 
 
 # ---------------------------------------------------------------------------- a set of files
@@ -660,10 +667,7 @@ class StagedOutputs:
         return self
 
     def __exit__(self, *exc_info: object) -> None:
-        for p in self._held:
-            _remove_temporary(p)
-            _untrack(p)
-        self._held.clear()
+        _release(self._held)
         self._path = None
 
     def commit(

@@ -236,8 +236,7 @@ def _check_visitation_range(cfg: TrainConfig) -> None:
     if net.output == "sigmoid" and top >= net.max_cost:
         raise ConfigError(
             f"{_name('visitation_contrast')} {cfg.visitation_contrast:g} asks for costs up to "
-            f"{top:g}, "
-            f"at or above the network's max_cost {net.max_cost:g}: its sigmoid output "
+            f"{top:g}, at or above the network's max_cost {net.max_cost:g}: its sigmoid output "
             f"saturates there and training stops learning; use a contrast below "
             f"{net.max_cost - 1.0:g} or a network whose max_cost is above {top:g} (--max-cost)"
         )
