@@ -24,7 +24,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import subprocess
 import sys
 import tempfile
 import time
@@ -35,6 +34,7 @@ import numpy as np
 import rasterio
 from rasterio.windows import Window as RioWindow
 
+from _child import run_child
 from _memory import TreeSampler, vm_hwm_mib
 from trailblazer.cli.main import main as cli_main
 from trailblazer.site.defaults import demo_inputs
@@ -116,13 +116,7 @@ def run_case(case: str, stack: Path, out: Path, block: int) -> None:
 
 
 def _child(case: str, stack: Path, out: Path, block: int) -> dict[str, Any]:
-    cmd = [sys.executable, __file__, "--case", case, str(stack), str(out), str(block)]
-    done = subprocess.run(cmd, capture_output=True, text=True, check=False)
-    if done.returncode != 0:
-        raise SystemExit(f"case failed: {' '.join(cmd)}\n{done.stderr[-3000:]}")
-    result: dict[str, Any] = json.loads(done.stdout.strip().splitlines()[-1])
-    print(json.dumps(result), flush=True)
-    return result
+    return run_child([sys.executable, __file__, "--case", case, str(stack), str(out), str(block)])
 
 
 def compare(a: Path, b: Path, strip: int = 1024) -> dict[str, Any]:

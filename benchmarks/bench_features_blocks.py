@@ -28,7 +28,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import subprocess
 import sys
 import tempfile
 import time
@@ -39,6 +38,7 @@ import numpy as np
 import rasterio
 from rasterio.windows import Window
 
+from _child import run_child
 from _memory import TreeSampler, vm_hwm_mib
 from trailblazer.blocks import Engine
 from trailblazer.resources import find_shared_data
@@ -105,12 +105,7 @@ def _child(
 ) -> dict[str, Any]:
     cmd = [sys.executable, __file__, "--case", str(resolution), str(block or 0), str(workers or 0)]
     seg = "" if segmenter is None else str(segmenter)
-    done = subprocess.run([*cmd, str(out), seg], capture_output=True, text=True, check=False)
-    if done.returncode != 0:
-        raise SystemExit(f"case failed: {' '.join(cmd)}\n{done.stderr[-3000:]}")
-    result: dict[str, Any] = json.loads(done.stdout.strip().splitlines()[-1])
-    print(json.dumps(result), flush=True)
-    return result
+    return run_child([*cmd, str(out), seg])
 
 
 def compare(a: Path, b: Path, strip: int = 512) -> dict[str, Any]:
