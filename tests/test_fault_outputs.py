@@ -288,6 +288,61 @@ def test_staged_outputs_swap_only_on_commit(tmp_path: Path) -> None:
     }
 
 
+def _contents(folder: Path) -> dict[str, str]:
+    return {p.name: p.read_text() for p in folder.iterdir() if p.is_file()}
+
+
+def test_staged_outputs_commit_is_all_or_none(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A rename that fails half-way through the set puts the files already moved back."""
+    for n in ("a", "b"):
+        (tmp_path / f"{n}.txt").write_text(f"old {n}")
+    real_replace = os.replace
+
+    def full_disk_at_c(src: Any, dst: Any) -> None:
+        if Path(dst).name == "c.txt":
+            raise OSError(errno.ENOSPC, "No space left on device")
+        real_replace(src, dst)
+
+    monkeypatch.setattr(os, "replace", full_disk_at_c)
+    with pytest.raises(OutputWriteError, match="c.txt: cannot write the file: the disk is full"):
+        with StagedOutputs(tmp_path, "exports") as stage:
+            for n in ("a", "b", "c"):  # a and b replace files, c would be new
+                (stage.path / f"{n}.txt").write_text(f"new {n}")
+            stage.commit({n: stage.path / f"{n}.txt" for n in ("a", "b", "c")})
+    monkeypatch.undo()
+    assert _contents(tmp_path) == {"a.txt": "old a", "b.txt": "old b"}
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.txt", "b.txt"]
+
+
+def test_staged_outputs_refuse_a_folder_in_place_of_an_output(tmp_path: Path) -> None:
+    """A folder where one of the files goes: nothing is moved, and the message names it."""
+    (tmp_path / "a.txt").write_text("old a")
+    (tmp_path / "b.kml").mkdir()
+    with pytest.raises(OutputWriteError, match=r"b\.kml: a folder stands where this output"):
+        with StagedOutputs(tmp_path, "exports") as stage:
+            for name in ("a.txt", "b.kml"):
+                (stage.path / name).write_text("new")
+            stage.commit({name: stage.path / name for name in ("a.txt", "b.kml")})
+    assert _contents(tmp_path) == {"a.txt": "old a"}
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.txt", "b.kml"]
+
+
+def test_staged_outputs_put_back_when_then_fails(tmp_path: Path) -> None:
+    (tmp_path / "a.txt").write_text("old a")
+
+    def broken_state(final: dict[str, Path]) -> None:
+        raise OSError(errno.EIO, "Input/output error")
+
+    with pytest.raises(OutputWriteError, match="cannot replace it"):
+        with StagedOutputs(tmp_path, "exports") as stage:
+            for n in ("a", "b"):
+                (stage.path / f"{n}.txt").write_text(f"new {n}")
+            stage.commit({n: stage.path / f"{n}.txt" for n in ("a", "b")}, then=broken_state)
+    assert _contents(tmp_path) == {"a.txt": "old a"}
+
+
 # ------------------------------------------------------------------------ the real CLI
 def _digest(p: Path) -> str:
     """Content hash; a GeoPackage's by its rows with GDAL's write timestamps masked."""

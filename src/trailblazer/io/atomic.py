@@ -677,7 +677,11 @@ class StagedOutputs:
         overwrite: bool = True,
         then: Callable[[dict[str, Path]], Any] | None = None,
     ) -> dict[str, Path]:
-        """Rename staged files into :attr:`dest`; return their final paths by the same keys.
+        """Rename staged files into :attr:`dest`, all or none; return their final paths by key.
+
+        The previous file of each name is set aside in the staging folder before the new one
+        is renamed in; if any rename (or ``then``) fails, the files already moved are put
+        back as they were, so ``dest`` holds either the whole new set or the old one.
 
         Parameters
         ----------
@@ -694,22 +698,64 @@ class StagedOutputs:
         OutputExistsError
             If a file exists in ``dest`` and ``overwrite`` is false (nothing is moved).
         OutputWriteError
-            If a rename fails for a write reason (then some files may be new, each whole).
+            If a target is a folder (nothing is moved), or a rename fails (the previous files
+            are put back).
         """
+        final = self._targets(staged, overwrite)
+        with deferred_signals():
+            moved: list[tuple[Path, Path | None]] = []  # (target, its previous file set aside)
+            key = ""
+            try:
+                for key, p in staged.items():
+                    moved.append((final[key], self._set_aside(final[key])))
+                    os.replace(p, final[key])
+                key = ""  # a failure from here on is the record's, not a file's
+                if then is not None:
+                    then(final)
+            except Exception as exc:
+                self._put_back(moved)
+                target = final.get(key, self.dest)
+                _raise_write_failure(exc, target, [])
+                if isinstance(exc, OSError):
+                    raise OutputWriteError(
+                        f"{target}: cannot replace it ({exc.strerror}); the previous outputs "
+                        "are unchanged"
+                    ) from exc
+                raise
+        return final
+
+    def _targets(self, staged: Mapping[str, Path], overwrite: bool) -> dict[str, Path]:
+        """The final path of each staged file, checked before any is moved."""
         final: dict[str, Path] = {}
         for key, p in staged.items():
             if Path(p).parent != self.path:
                 raise ValueError(f"{p} is not a file of the staging folder {self.path}")
             final[key] = self.dest / Path(p).name
+            if final[key].is_dir():
+                raise OutputWriteError(
+                    f"{final[key]}: a folder stands where this output goes; move or remove it "
+                    "(the previous outputs are unchanged)"
+                )
             if not overwrite and final[key].exists():
                 raise OutputExistsError(f"{final[key]}: output exists (use --overwrite)")
-        with deferred_signals():
-            for key, p in staged.items():
-                try:
-                    os.replace(p, final[key])
-                except OSError as exc:
-                    _raise_write_failure(exc, final[key], [])
-                    raise
-            if then is not None:
-                then(final)
         return final
+
+    def _set_aside(self, target: Path) -> Path | None:
+        """Move ``target``'s previous file (if any) into the staging folder; return where."""
+        if not os.path.lexists(target):
+            return None
+        previous = self.path / ".previous"
+        previous.mkdir(exist_ok=True)
+        aside = previous / target.name
+        os.rename(target, aside)
+        return aside
+
+    @staticmethod
+    def _put_back(moved: list[tuple[Path, Path | None]]) -> None:
+        """Undo :meth:`commit`'s moves, last first: each target as it was before."""
+        for target, aside in reversed(moved):
+            with contextlib.suppress(OSError):
+                if aside is not None and os.path.lexists(aside):
+                    os.replace(aside, target)
+                elif aside is None:
+                    target.unlink(missing_ok=True)
