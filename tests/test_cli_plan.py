@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import subprocess
 import sys
 from pathlib import Path
@@ -11,7 +12,7 @@ import numpy as np
 import pytest
 
 from trailblazer.cli.main import main
-from trailblazer.grid import GridSpec, Window
+from trailblazer.grid import GridSpec, Window, transform_points
 from trailblazer.io.geotiff import read_raster, write_raster
 from trailblazer.planning.search import shortest_path
 from trailblazer.raster import Raster
@@ -140,7 +141,6 @@ def test_update_replans(site, tmp_path: Path) -> None:  # type: ignore[no-untype
     # block the top gap of the wall with a polygon given in lon/lat
     x0, y0 = g.xy(0, 30, offset="ul")
     x1, y1 = g.xy(5, 31, offset="ul")
-    from trailblazer.grid import transform_points
 
     lon, lat = transform_points(
         [x0 - 4, x1 + 4, x1 + 4, x0 - 4, x0 - 4],
@@ -178,7 +178,50 @@ def test_update_replans(site, tmp_path: Path) -> None:  # type: ignore[no-untype
     assert update(cm, ot, out3, "--rule", "max") == 0
     c3 = read_raster(out3).band("cost")
     assert np.all(c3[15:25, 10:20] == 50.0)
-    assert np.array_equal(c3[:15], np.where(np.isnan(cost), np.inf, cost)[:15])
+    assert np.array_equal(c3[:15], cost[:15], equal_nan=True)  # unknown cells stay unknown
+
+
+def test_update_keeps_unknown_cells_and_other_bands(site, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
+    """No-data stays no-data (plan --unknown-cost still applies), a multi-band costmap keeps
+    its bands: a field test found both turned into one band, the unknown cells impassable."""
+    _, g, cost = site
+    multi = tmp_path / "multi.tif"
+    write_raster(
+        Raster(np.stack([cost, 2 * cost]), g, ("cost", "risk"), nodata=float("nan")), multi
+    )
+    obs = tmp_path / "obs.tif"
+    og = g.subgrid(Window(0, 28, 10, 4))  # covers the top of the wall (NaN) and its sides
+    write_raster(Raster(np.full((10, 4), 7.0, np.float32), og, ("cost",)), obs)
+    out = tmp_path / "u.tif"
+    assert update(multi, obs, out, "--band", "risk", "--rule", "max") == 0
+    u = read_raster(out)
+    assert u.band_names == ("cost", "risk")
+    assert np.array_equal(u.band("cost"), cost, equal_nan=True)
+    risk = u.band("risk")
+    assert np.all(risk[0:10, 28:32] == np.fmax(2 * cost[0:10, 28:32], 7.0))  # covered: no NaN
+    assert np.array_equal(risk[10:], 2 * cost[10:], equal_nan=True)  # the rest of the wall
+    assert np.isnan(risk[20, 30]) and math.isnan(u.nodata)  # type: ignore[arg-type]
+
+
+def test_update_applies_an_observations_file(site, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
+    """A site's observations.geojson (as serve writes it) is scaled / cleared / made
+    impassable by its actions, not read as impassable polygons."""
+    from trailblazer.io.observations import make_observation, write_observations
+
+    cm, g, cost = site
+    x0, y0 = g.xy(10, 5, offset="ul")
+    x1, y1 = g.xy(20, 15, offset="ul")
+    lon, lat = transform_points([x0, x1, x1, x0, x0], [y0, y0, y1, y1, y0], g.crs, "EPSG:4326")
+    ring = [[a, b] for a, b in zip(lon, lat, strict=True)]
+    doc = tmp_path / "observations.geojson"
+    write_observations(
+        [make_observation({"type": "Polygon", "coordinates": [ring]}, "scale", factor=0.5)], doc
+    )
+    out = tmp_path / "u.tif"
+    assert update(cm, doc, out) == 0
+    u = read_raster(out).band("cost")
+    assert np.allclose(u[10:20, 5:15], 0.5 * cost[10:20, 5:15])
+    assert np.array_equal(u[:10], cost[:10], equal_nan=True)
 
 
 def test_plan_imports_no_torch() -> None:

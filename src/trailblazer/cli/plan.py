@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import logging
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
 import typer
 
@@ -115,7 +115,8 @@ def update_cmd(
         Path,
         typer.Option(
             "--observation",
-            help="Local costmap (.tif) or impassable polygons (.geojson, WGS 84).",
+            help="Local costmap (.tif); impassable polygons (.geojson, WGS 84); or a site's "
+            "observations.geojson (impassable, scale, clear: as `trailblazer serve` writes).",
         ),
     ],
     output: Annotated[Path, typer.Option("--output", "-o", help="Updated costmap GeoTIFF.")],
@@ -149,6 +150,7 @@ def update_cmd(
     from trailblazer.export.route import write_route_geojson
     from trailblazer.io.atomic import check_output
     from trailblazer.io.geotiff import read_raster, write_raster
+    from trailblazer.io.observations import holds_observations, read_observations
     from trailblazer.io.vector import read_polygons
     from trailblazer.io.waypoints import read_waypoints
     from trailblazer.planning.incremental import update_costmap
@@ -163,7 +165,12 @@ def update_cmd(
         check_output(route, overwrite)
     raster = read_raster(costmap)
     polygons = observation.suffix.lower() in (".geojson", ".json")
-    obs = read_polygons(observation) if polygons else read_raster(observation)
+    if not polygons:
+        obs: Any = read_raster(observation)
+    elif holds_observations(observation):
+        obs = read_observations(observation)
+    else:
+        obs = read_polygons(observation)
     updated, n = update_costmap(
         raster,
         obs,

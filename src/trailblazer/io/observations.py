@@ -47,6 +47,7 @@ __all__ = [
     "Observation",
     "make_observation",
     "observations_document",
+    "holds_observations",
     "parse_observations",
     "read_observations",
     "write_observations",
@@ -253,6 +254,27 @@ def parse_observations(doc: Mapping[str, Any], source: str) -> list[Observation]
         seen.add(obs.id)
         out.append(obs)
     return out
+
+
+def holds_observations(path: str | os.PathLike[str]) -> bool:
+    """Whether a GeoJSON file is an observations file: a feature has an ``action`` property.
+
+    Plain polygons (no ``action``) are areas reported impassable
+    (:func:`~trailblazer.io.vector.read_polygons`).
+
+    Raises
+    ------
+    InputFileError
+        Unreadable, or not GeoJSON (:func:`~trailblazer.io.vector.load_geojson`).
+    """
+    doc = load_geojson(Path(path))
+    features = doc.get("features") if doc.get("type") == "FeatureCollection" else None
+    return isinstance(features, list) and any(
+        isinstance(f, Mapping)
+        and isinstance(f.get("properties"), Mapping)
+        and "action" in f["properties"]
+        for f in features
+    )
 
 
 def read_observations(path: str | os.PathLike[str]) -> list[Observation]:

@@ -52,6 +52,7 @@ Examples
 from __future__ import annotations
 
 import logging
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -71,6 +72,7 @@ from trailblazer.planning.search import (
     bucket_params,
     bucket_queue,
     bucket_run,
+    cost_band,
     costmap_array,
     doubled,
     grid_cell_size,
@@ -575,7 +577,7 @@ def polygon_cells(
 
 def update_costmap(
     costmap: Raster,
-    observation: Raster | list[Any],
+    observation: Raster | Sequence[Any],
     *,
     rule: str = "replace",
     band: str | None = None,
@@ -583,26 +585,105 @@ def update_costmap(
     confidence: float | str = 1.0,
     crs: Any = None,
 ) -> tuple[Raster, int]:
-    """Fuse an observation (raster or impassable polygons) into a costmap raster.
+    """Fuse an observation into a costmap raster.
+
+    Parameters
+    ----------
+    costmap : Raster
+        The costmap (``inf`` = impassable; NaN/nodata = unknown).
+    observation : Raster, sequence of polygons, or sequence of observations
+        Local costs (fused by ``rule``); polygons (shapely or GeoJSON-like, set impassable);
+        or a site's observations (:class:`~trailblazer.io.observations.Observation`: each
+        impassable, scaled or cleared, by
+        :func:`~trailblazer.planning.observations.apply_observations`, the one rule).
+    rule, obs_band, confidence
+        See :func:`observation_cells` (local costs only).
+    band : str, optional
+        Cost band of a multi-band costmap.
+    crs : optional
+        CRS of the polygons or observations (default: the costmap's).
 
     Returns
     -------
     (Raster, int)
-        The updated one-band ``cost`` raster (``inf`` = impassable) and the number of cells
-        changed.
+        The updated costmap and the number of cells changed. A one-band costmap comes back
+        as one float64 ``cost`` band; a multi-band one keeps every band (as float64), only
+        ``band`` updated. Unknown cells the observation does not cover stay unknown (nodata,
+        NaN if the costmap has none); those it covers take its value (local costs: whatever
+        the rule, there being nothing to fuse with).
     """
-    costs = costmap_array(costmap, band)
+    name = cost_band(costmap, band)
+    costs = costmap_array(costmap, name)
+    unknown = ~costmap.valid_mask(name)
+    before = costs.copy()
+    covered = np.zeros(costs.shape, bool)
     if isinstance(observation, Raster):
-        upd = observation_cells(
-            costmap.grid, costs, observation, rule=rule, band=obs_band, confidence=confidence
-        )
+        _fuse_local(costs, unknown, covered, costmap.grid, observation, rule, obs_band, confidence)
+    elif len(observation) and all(hasattr(o, "action") for o in observation):
+        _apply_reports(costs, covered, costmap, name, observation, crs)
     else:
-        upd = polygon_cells(costmap.grid, costs, observation, crs=crs)
-    n = 0
-    if upd is not None:
-        win, new, mask = upd
-        view = costs[win]
-        changed = mask & (view != new)
-        view[changed] = new[changed]
-        n = int(changed.sum())
-    return Raster(costs, costmap.grid, ("cost",), tags=costmap.tags), n
+        upd = polygon_cells(costmap.grid, costs, list(observation), crs=crs)
+        if upd is not None:
+            win, new, mask = upd
+            costs[win][mask] = new[mask]
+            covered[win] = mask
+    n = int((covered & (costs != before)).sum())
+    return _with_costs(costmap, name, costs, unknown & ~covered), n
+
+
+def _fuse_local(
+    costs: np.ndarray,
+    unknown: np.ndarray,
+    covered: np.ndarray,
+    grid: GridSpec,
+    observation: Raster,
+    rule: str,
+    obs_band: str | None,
+    confidence: float | str,
+) -> None:
+    """:func:`observation_cells` into ``costs`` in place; unknown cells take the observation's."""
+    upd = observation_cells(
+        grid, costs, observation, rule=rule, band=obs_band, confidence=confidence
+    )
+    if upd is None:
+        return
+    win, new, mask = upd
+    if rule != "replace" and unknown[win].any():
+        own = observation_cells(grid, costs, observation, rule="replace", band=obs_band)
+        assert own is not None  # the same window as upd's
+        new = np.where(unknown[win], own[1], new)
+    costs[win][mask] = new[mask]
+    covered[win] = mask
+
+
+def _apply_reports(
+    costs: np.ndarray,
+    covered: np.ndarray,
+    costmap: Raster,
+    name: str,
+    observations: Sequence[Any],
+    crs: Any,
+) -> None:
+    """Observations (impassable / scale / clear) into ``costs`` in place."""
+    from trailblazer.planning.observations import apply_observations, area_cells
+
+    crs = costmap.grid.crs if crs is None else crs
+    cells = [
+        area_cells(costmap.grid, o.polygon, crs=crs, what=f"observation {i + 1}")
+        for i, o in enumerate(observations)
+    ]
+    out = apply_observations(costmap, observations, band=name, crs=crs, cells=cells)
+    for c in cells:
+        covered[c.window.slices] |= c.mask
+    costs[covered] = out.band("cost")[covered]
+
+
+def _with_costs(costmap: Raster, name: str, costs: np.ndarray, unknown: np.ndarray) -> Raster:
+    """The costmap with band ``name`` set to ``costs``, the ``unknown`` cells nodata."""
+    nodata = float("nan") if costmap.nodata is None else float(costmap.nodata)
+    costs[unknown] = nodata
+    if costmap.count == 1:
+        return Raster(costs, costmap.grid, ("cost",), nodata=nodata, tags=costmap.tags)
+    data = costmap.data.astype(np.float64)
+    data[costmap.band_names.index(name)] = costs
+    return Raster(data, costmap.grid, costmap.band_names, nodata=nodata, tags=costmap.tags)
