@@ -540,6 +540,41 @@ def test_cli_export(tmp_path, costmap, route):
     assert not list(tmp_path.glob("x.*"))
 
 
+@pytest.mark.parametrize(
+    ("command", "name", "options"),
+    [
+        ("nav2", "map.pgm", []),  # was: the YAML written over its own image's name
+        ("nav2", "map", []),
+        ("occupancy", "o.yaml", []),
+        ("cog", "c.png", []),
+        ("figure", "f.txt", []),  # was: a traceback (exit 1)
+        ("html", "m.png", []),
+        ("nav2", "n.yaml", ["--lethal-cost", "nan"]),  # was: every cell lethal
+        ("occupancy", "o.json", ["--lethal-cost", "-1"]),
+    ],
+)
+def test_cli_export_refuses_bad_names_and_values(tmp_path, costmap, command, name, options):
+    """Found by a field test: an output named for another format, or a lethal cost that is
+    not a cost, is exit 2 with the file or option named, and nothing is written."""
+    import trailblazer.cli.export  # noqa: F401  (registers `trailblazer export`)
+    from trailblazer.cli.main import main
+    from trailblazer.io.geotiff import write_raster
+
+    cm = write_raster(costmap, tmp_path / "costmap.tif")
+    out = tmp_path / "out"
+    out.mkdir()
+    assert main(["export", command, str(cm), "-o", str(out / name), *options]) == 2
+    assert list(out.iterdir()) == []
+
+
+def test_occupancy_refuses_negative_costs(costmap):
+    bad = costmap.with_band(
+        "cost", np.where(np.arange(costmap.shape[1]) < 3, -1.0, 1.0) * np.ones(costmap.shape)
+    )
+    with pytest.raises(InputError, match="negative costs"):
+        occupancy_from_costmap(bad)
+
+
 def test_route_without_legs_or_waypoints(tmp_path):
     props = {"kind": "route", "cost": 5.0, "length_m": 422.0}
     route = _collection((props, "LineString", [[11.56, 49.94], [11.565, 49.942]]))

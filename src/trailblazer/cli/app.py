@@ -39,6 +39,9 @@ def _root(
 #: File name endings of the outputs each kind of file may have.
 GEOTIFF_SUFFIXES = (".tif", ".tiff")
 GEOJSON_SUFFIXES = (".geojson", ".json")
+PICTURE_SUFFIXES = (".png", ".pdf", ".svg")
+HTML_SUFFIXES = (".html", ".htm")
+JSON_SUFFIXES = (".json",)
 
 
 def check_suffix(path: Path, suffixes: tuple[str, ...], what: str) -> None:

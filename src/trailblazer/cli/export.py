@@ -9,7 +9,14 @@ from typing import Any
 
 import typer
 
-from trailblazer.cli.app import app
+from trailblazer.cli.app import (
+    GEOTIFF_SUFFIXES,
+    HTML_SUFFIXES,
+    JSON_SUFFIXES,
+    PICTURE_SUFFIXES,
+    app,
+    check_suffix,
+)
 
 log = logging.getLogger(__name__)
 
@@ -158,6 +165,7 @@ def cog_cmd(
     from trailblazer.export.bundle import write_costmap_cog
     from trailblazer.io.atomic import check_output
 
+    check_suffix(output, GEOTIFF_SUFFIXES, "a Cloud-Optimised GeoTIFF")
     check_output(output, overwrite)
     _echo(write_costmap_cog(_read_costmap(costmap, band), output, overwrite=overwrite))
 
@@ -238,6 +246,7 @@ def occupancy_cmd(
     """Write the nav_msgs/OccupancyGrid fields as JSON (for users without ROS)."""
     from trailblazer.export.nav2 import write_occupancy_json
 
+    check_suffix(output, JSON_SUFFIXES, "OccupancyGrid JSON")
     args = (costmap, output, band, cost_range, lethal_cost, frame, overwrite)
     _write_occupancy(write_occupancy_json, *args, frame_id=frame_id)
 
@@ -261,6 +270,7 @@ def figure_cmd(
     from trailblazer.export.bundle import write_route_figure
     from trailblazer.io.atomic import check_output
 
+    check_suffix(output, PICTURE_SUFFIXES, "a picture")
     check_output(output, overwrite)
     cm = _read_costmap(costmap, band)
     st = _read_stack(stack)
@@ -288,6 +298,7 @@ def curves_cmd(
     """Draw training curves from a training log."""
     from trailblazer.export.curves import write_training_curves
 
+    check_suffix(output, PICTURE_SUFFIXES, "a picture")
     _echo(write_training_curves(log_csv, output, title=title, overwrite=overwrite))
 
 
@@ -311,6 +322,7 @@ def html_cmd(
     from trailblazer.export.bundle import write_html_map
     from trailblazer.io.atomic import check_output
 
+    check_suffix(output, HTML_SUFFIXES, "an HTML map")
     check_output(output, overwrite)
     cm = _read_costmap(costmap, band)
     _echo(

@@ -243,9 +243,14 @@ def occupancy_from_costmap(
     Raises
     ------
     InputError
-        For a rotated/geographic/non-square grid, or ``hi < lo``.
+        For a rotated/geographic/non-square grid, ``hi < lo``, a lethal cost that is not a
+        positive number, or negative costs.
     """
     _check_grid(costmap.grid)
+    if lethal_cost is not None and not (math.isfinite(lethal_cost) and lethal_cost > 0):
+        raise InputError(
+            f"the lethal cost (--lethal-cost) must be a positive finite cost, got {lethal_cost!r}"
+        )
     cost = costmap.band(band)
     # Strip by strip (a few million cells each, in float64): a 10^8-cell costmap needs
     # tens of megabytes of temporaries, not gigabytes; the values are the whole-grid ones.
@@ -258,6 +263,11 @@ def occupancy_from_costmap(
             raise InputError(f"cost range must be finite with hi >= lo, got {cost_range}")
     occ = np.empty(cost.shape, dtype=np.int8)
     for rows in strips:
+        if (cost[rows] < 0).any():  # (NaN compares false)
+            raise InputError(
+                f"costmap band {band!r} has negative costs (down to {np.nanmin(cost[rows]):.6g}); "
+                "costs are positive (inf impassable, NaN unknown)"
+            )
         occ[rows] = _occupancy_values(cost[rows], lo, hi, lethal_cost)
     return OccupancyMap(
         occ, costmap.grid, (lo, hi), None if lethal_cost is None else float(lethal_cost)
@@ -426,6 +436,11 @@ def write_nav2_map(
     occ = _as_occupancy(costmap, cost_range=cost_range, lethal_cost=lethal_cost)
     occ.origin(frame)  # validates the frame name
     yp = Path(yaml_path)
+    if yp.suffix.lower() not in (".yaml", ".yml"):  # the image takes the name's stem
+        raise InputError(
+            f"{yp}: a Nav2 map's YAML would be written under a name ending in "
+            f"{yp.suffix or '(nothing)'!r}; name it *.yaml (the image goes beside it)"
+        )
     ip = yp.with_suffix(NAV2_MODES[mode][0])
     check_output(yp, overwrite)
     check_output(ip, overwrite)
