@@ -224,6 +224,34 @@ def test_update_applies_an_observations_file(site, tmp_path: Path) -> None:  # t
     assert np.array_equal(u[:10], cost[:10], equal_nan=True)
 
 
+def test_a_route_file_as_waypoints_gives_its_waypoints(site, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
+    """A route GeoJSON (legs and waypoints) replans through its waypoints, not through every
+    vertex of its lines (a field test got 573 legs for a 2-leg route)."""
+    from trailblazer.io.waypoints import read_waypoints
+
+    cm, g, _ = site
+    wp = _csv(tmp_path / "wp.csv", g, [(2, 5), (20, 20), (2, 55)])
+    r1 = tmp_path / "r1.geojson"
+    assert plan(cm, wp, r1) == 0
+    again = read_waypoints(r1)
+    assert len(again.xy) == 3
+    r2 = tmp_path / "r2.geojson"
+    assert plan(cm, r1, r2) == 0
+    legs = [f for f in json.loads(r2.read_text())["features"] if f["properties"]["kind"] == "leg"]
+    assert len(legs) == 2
+    lines = {
+        "type": "FeatureCollection",
+        "features": [
+            f
+            for f in json.loads(r1.read_text())["features"]
+            if f["geometry"]["type"] == "LineString"
+        ],
+    }
+    only_lines = tmp_path / "lines.geojson"
+    only_lines.write_text(json.dumps(lines))
+    assert plan(cm, only_lines, tmp_path / "r3.geojson") == 2  # 3 LineStrings, no Point
+
+
 def test_plan_imports_no_torch() -> None:
     code = (
         "import sys; from trailblazer.cli.main import main; main(['plan', '--help']); "

@@ -3,7 +3,9 @@
 * CSV with a header: columns ``x,y`` (coordinates in the costmap's CRS, or in an explicitly
   given CRS) or ``lon,lat`` (WGS 84). An optional ``name`` column names the waypoints.
 * GeoJSON (RFC 7946, WGS 84 longitude/latitude): Point features in order, or the vertices of a
-  single LineString; a ``name`` property names a waypoint.
+  single LineString; a ``name`` property names a waypoint. A file with both (a route written
+  by ``trailblazer plan``: its legs and its waypoints) gives its Points; several LineStrings
+  and no Point, or a feature of another geometry, is an error.
 """
 
 from __future__ import annotations
@@ -135,7 +137,10 @@ def _feature_points(f: Any, what: str, lonlat: bool) -> tuple[np.ndarray, list[s
         raise InputError(f"{what}: 'geometry' and 'properties' must be objects (or null)")
     kind = geom.get("type")
     if kind not in ("Point", "LineString"):
-        return np.empty((0, 2)), []
+        raise InputError(
+            f"{what}: a {kind or 'feature without geometry'} is not a waypoint; give Point "
+            "features or one LineString"
+        )
     xy = positions(geom.get("coordinates"), what, point=kind == "Point")
     if lonlat:
         check_lonlat(xy, what, "; give --waypoints-crs for a legacy file in another CRS")
@@ -156,15 +161,24 @@ def _read_geojson(p: Path, crs: Any) -> Waypoints:
     if not isinstance(feats, list):
         raise InputFileError(p, f"'features' is not a list: {short_repr(feats)}")
     out_crs = parse_crs(crs if crs is not None else "EPSG:4326", what="--waypoints-crs")
-    parts: list[np.ndarray] = []
-    names: list[str] = []
+    points: list[tuple[np.ndarray, list[str]]] = []
+    lines: list[tuple[np.ndarray, list[str]]] = []
     try:
         for i, f in enumerate(feats):
             xy_i, names_i = _feature_points(f, f"feature {i}", out_crs.is_geographic)
-            parts.append(xy_i)
-            names.extend(names_i)
+            (points if _is_point(f) else lines).append((xy_i, names_i))
     except InputError as exc:
         raise InputFileError(p, str(exc)) from None
-    xy = np.concatenate(parts) if parts else np.empty((0, 2))
-    names = [n or f"waypoint {k + 1}" for k, n in enumerate(names)]
+    if not points and len(lines) > 1:
+        raise InputFileError(
+            p, f"{len(lines)} LineStrings and no Point: give Point features or one LineString"
+        )
+    chosen = points or lines
+    xy = np.concatenate([c[0] for c in chosen]) if chosen else np.empty((0, 2))
+    names = [n or f"waypoint {k + 1}" for k, n in enumerate(m for c in chosen for m in c[1])]
     return Waypoints(xy, out_crs, names)
+
+
+def _is_point(feature: Any) -> bool:
+    """Whether a (checked) Feature is a Point."""
+    return bool((feature.get("geometry") or {}).get("type") == "Point")
