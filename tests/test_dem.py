@@ -320,6 +320,24 @@ def test_geographic_grid_crs_refused(shared_data: Path) -> None:
         site_grid(inputs, 30, "EPSG:4326", (-118.2, 34.3, -118.1, 34.4), "EPSG:4326")
 
 
+def test_grid_crs_off_true_scale_refused(shared_data: Path) -> None:
+    """Web Mercator at 34° N is 21 % off true scale: slopes and lengths taken in its metres
+    are wrong (a field test found slopes 1.5× too gentle at 50° N); a UTM zone, or a
+    national grid used where it is meant to be, passes."""
+    from trailblazer.errors import CRSError
+    from trailblazer.stack import FeatureInputs, site_grid
+
+    inputs = FeatureInputs(dem=[shared_data / "dem/utm/bigtujunga.tif"])
+    with pytest.raises(CRSError) as ei:
+        site_grid(inputs, 30, crs="EPSG:3857")
+    msg = str(ei.value)
+    assert "21.1 % off true scale" in msg and "EPSG:32611" in msg and "--crs auto" in msg
+    with pytest.raises(CRSError, match="off true scale"):
+        site_grid(inputs, 30, "EPSG:3857", (-118.2, 34.3, -118.1, 34.4), "EPSG:4326")
+    assert site_grid(inputs, 30, crs="EPSG:26911").crs.to_epsg() == 26911  # NAD83 / UTM 11N
+    assert site_grid(inputs, 30, crs="EPSG:2229").crs.to_epsg() == 2229  # CA zone 5, ft
+
+
 def test_grid_too_large_refused_up_front(
     shared_data: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys
 ) -> None:

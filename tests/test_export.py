@@ -22,6 +22,7 @@ from PIL import Image
 from pyproj import CRS, Geod, Transformer
 
 from trailblazer.errors import (
+    CRSError,
     InputError,
     InputFileError,
     OptionalDependencyError,
@@ -221,6 +222,16 @@ def test_csv_default_crs_is_utm_zone(tmp_path, route):
     first = pd.read_csv(rp).iloc[0]
     x, y = Transformer.from_crs(4326, 32632, always_xy=True).transform(*WAYPOINTS[0])
     assert abs(first.easting - x) < 0.01 and abs(first.northing - y) < 0.01
+
+
+def test_projected_exports_refuse_a_crs_off_true_scale(tmp_path, route):
+    """distance_m in Web Mercator metres was 1.55× the route's length (a field test)."""
+    with pytest.raises(CRSError, match=r"off true scale at the route.*EPSG:32632"):
+        write_route_csv(route, tmp_path / "r.csv", crs="EPSG:3857")
+    with pytest.raises(CRSError, match="off true scale"):
+        write_route_gpkg(route, tmp_path / "r.gpkg", crs="EPSG:3857")
+    assert not list(tmp_path.iterdir())
+    write_route_csv(route, tmp_path / "r.csv", crs="EPSG:25832")  # ETRS89 / UTM 32N
 
 
 def test_kml_parses(tmp_path, route):

@@ -70,6 +70,25 @@ def test_plan_path_raster_api(rng: np.random.Generator) -> None:
     assert p.xy.shape == p.lonlat.shape == (len(p.cells), 2)
 
 
+def test_a_costmap_off_true_scale_is_planned_with_a_warning(
+    rng: np.random.Generator, caplog: pytest.LogCaptureFixture
+) -> None:
+    """Web Mercator at 50° N: lengths in its metres are 1.56× the ground's; say so."""
+    cm = _costmap(rng)
+    g = GridSpec.from_bounds((1285000, 6450000, 1285100, 6450080), 2.0, "EPSG:3857")
+    merc = Raster(cm.data, g, ("cost",))
+    x, y = g.xy([2, 30], [2, 40])
+    with caplog.at_level("WARNING", logger="trailblazer.planning.search"):
+        plan_path(merc, (x[0], y[0]), (x[1], y[1]))
+    assert any(
+        "55." in r.getMessage() and "off true scale" in r.getMessage() for r in caplog.records
+    )
+    caplog.clear()
+    with caplog.at_level("WARNING", logger="trailblazer.planning.search"):
+        plan_path(cm, *zip(*cm.grid.xy([2, 30], [2, 40]), strict=True))
+    assert not caplog.records
+
+
 def test_route_errors(rng: np.random.Generator) -> None:
     cm = _costmap(rng)
     g = cm.grid

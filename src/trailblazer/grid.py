@@ -32,7 +32,7 @@ from typing import Any, Literal
 import numpy as np
 import numpy.typing as npt
 from affine import Affine
-from pyproj import CRS, Geod, Transformer
+from pyproj import CRS, Geod, Proj, Transformer
 from pyproj.exceptions import CRSError as _PyprojCRSError
 from pyproj.exceptions import ProjError
 
@@ -45,6 +45,7 @@ __all__ = [
     "metres_per_unit",
     "parse_crs",
     "row_strips",
+    "scale_error",
     "transform_points",
     "transform_bounds",
     "utm_crs_for_lonlat",
@@ -184,6 +185,32 @@ def utm_crs_for_lonlat(lon: float, lat: float) -> CRS:
         raise CRSError(f"longitude/latitude out of range: ({lon}, {lat})")
     zone = int(math.floor((lon + 180.0) / 6.0)) % 60 + 1
     return CRS.from_epsg((32600 if lat >= 0 else 32700) + zone)
+
+
+#: Largest departure from true scale a grid CRS may have at a site (2 %): cells are laid in
+#: metres of the CRS, and slopes, lengths and costs take them as metres on the ground.
+MAX_SCALE_ERROR = 0.02
+
+
+def scale_error(crs: CRS, lon: float, lat: float) -> float:
+    """How far a projected CRS is from true scale at ``(lon, lat)``: ``max |k - 1|``.
+
+    ``k`` are the meridional and parallel scale factors of the projection there (pyproj's
+    :meth:`~pyproj.Proj.get_factors`); 0 for a geographic CRS or one pyproj cannot tell.
+
+    >>> round(scale_error(CRS.from_epsg(3857), 11.5, 50.0), 3)  # Web Mercator: 1 / cos(50°)
+    0.556
+    >>> scale_error(CRS.from_epsg(32632), 11.5, 50.0) < 1e-3
+    True
+    """
+    if crs.is_geographic:
+        return 0.0
+    try:
+        f = Proj(crs).get_factors(lon, lat)
+    except (_PyprojCRSError, ProjError, ValueError):
+        return 0.0
+    k = np.array([f.meridional_scale, f.parallel_scale], dtype=np.float64)
+    return float(np.abs(k - 1.0).max()) if np.isfinite(k).all() else 0.0
 
 
 def _snap(v: float, res: float, rounding: Any) -> float:

@@ -116,11 +116,13 @@ from trailblazer.features.semantic_grid import (
 )
 from trailblazer.features.terrain import slope_degrees
 from trailblazer.grid import (
+    MAX_SCALE_ERROR,
     Bounds,
     GridSpec,
     Window,
     parse_crs,
     row_strips,
+    scale_error,
     transform_bounds,
     transform_points,
     utm_crs_for_lonlat,
@@ -406,31 +408,41 @@ def _grid_of_inputs(inputs: FeatureInputs, resolution: float, crs: Any) -> GridS
 
 
 def _require_projected(gcrs: CRS, resolution: float, area: Bounds, area_crs: CRS) -> None:
-    """Refuse a geographic grid CRS: ``--resolution`` is in metres, its unit is degrees.
+    """Refuse a grid CRS whose metres are not the ground's: a geographic one (``--resolution``
+    is in metres, its unit is degrees), or one more than
+    :data:`~trailblazer.grid.MAX_SCALE_ERROR` off true scale at the site (Web Mercator is
+    1 / cos(latitude): slopes, lengths and costs would be wrong).
 
-    ``area`` (in ``area_crs``) gives the UTM zone to suggest.
+    ``area`` (in ``area_crs``) gives the site's centre, and the UTM zone to suggest.
 
     Raises
     ------
     CRSError
-        If ``gcrs`` is geographic.
+        If ``gcrs`` is geographic or not true to scale at the site.
     """
-    if not gcrs.is_geographic:
-        return
-    hint = ""
     try:
         lon, lat = transform_points(
             [(area[0] + area[2]) / 2], [(area[1] + area[3]) / 2], area_crs, _WGS84
         )
+        centre: tuple[float, float] | None = (float(lon[0]), float(lat[0]))
         utm = utm_crs_for_lonlat(float(lon[0]), float(lat[0]))
         hint = f" (here EPSG:{utm.to_epsg()}, {utm.name})"
     except (CRSError, InputError, ValueError):
-        pass
-    raise CRSError(
-        f"--crs {_crs_label(gcrs)} is a geographic CRS: its unit is degrees, not metres, so "
-        f"cells of {resolution:g} m cannot be laid on it; pass a projected CRS in metres, "
-        f"such as the site's UTM zone{hint}, or leave --crs auto"
-    )
+        centre, hint = None, ""
+    if gcrs.is_geographic:
+        raise CRSError(
+            f"--crs {_crs_label(gcrs)} is a geographic CRS: its unit is degrees, not metres, "
+            f"so cells of {resolution:g} m cannot be laid on it; pass a projected CRS in "
+            f"metres, such as the site's UTM zone{hint}, or leave --crs auto"
+        )
+    off = 0.0 if centre is None else scale_error(gcrs, centre[0], centre[1])
+    if off > MAX_SCALE_ERROR:
+        raise CRSError(
+            f"--crs {_crs_label(gcrs)} is {100 * off:.1f} % off true scale at this site: a cell "
+            f"of {resolution:g} m in it is not {resolution:g} m on the ground, so slopes, "
+            "lengths and costs would be wrong; pass a CRS true to scale here, such as the "
+            f"site's UTM zone{hint}, or leave --crs auto"
+        )
 
 
 def _crs_label(crs: CRS) -> str:

@@ -32,8 +32,14 @@ from typing import Any
 
 import numpy as np
 
-from trailblazer.errors import InputError, InputFileError
-from trailblazer.grid import parse_crs, transform_points, utm_crs_for_lonlat
+from trailblazer.errors import CRSError, InputError, InputFileError
+from trailblazer.grid import (
+    MAX_SCALE_ERROR,
+    parse_crs,
+    scale_error,
+    transform_points,
+    utm_crs_for_lonlat,
+)
 from trailblazer.io.vector import check_lonlat, load_geojson, positions, short_repr
 
 __all__ = [
@@ -230,11 +236,28 @@ def parse_route(route: Mapping[str, Any]) -> RouteGeometry:
 
 
 def route_crs(route: Mapping[str, Any] | RouteGeometry, crs: Any = None) -> Any:
-    """The CRS for projected exports: ``crs`` when given, else the UTM zone of the route."""
-    if crs is not None:
-        return parse_crs(crs, what="route export CRS")
+    """The CRS for projected exports: ``crs`` when given, else the UTM zone of the route.
+
+    Raises
+    ------
+    CRSError
+        If ``crs`` is unknown, or projected but more than
+        :data:`~trailblazer.grid.MAX_SCALE_ERROR` off true scale at the route (Web Mercator:
+        the exports' lengths and distances would not be metres on the ground).
+    """
     geom = route if isinstance(route, RouteGeometry) else parse_route(route)
-    return utm_crs_for_lonlat(*geom.centroid)
+    utm = utm_crs_for_lonlat(*geom.centroid)
+    if crs is None:
+        return utm
+    out = parse_crs(crs, what="route export CRS")
+    off = scale_error(out, *geom.centroid)
+    if off > MAX_SCALE_ERROR:
+        raise CRSError(
+            f"route export CRS {out.name!r} is {100 * off:.1f} % off true scale at the route, so "
+            "its lengths and distances would not be metres on the ground; use a CRS true to "
+            f"scale there, such as the route's UTM zone (EPSG:{utm.to_epsg()}, the default)"
+        )
+    return out
 
 
 def project_route(geom: RouteGeometry, crs: Any) -> dict[str, tuple[np.ndarray, np.ndarray]]:

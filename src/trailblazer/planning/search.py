@@ -31,6 +31,7 @@ Examples
 
 from __future__ import annotations
 
+import functools
 import logging
 import math
 from collections.abc import Callable, Sequence
@@ -41,7 +42,7 @@ import numpy as np
 import numpy.typing as npt
 
 from trailblazer.errors import CRSError, InputError, NoPathError
-from trailblazer.grid import GridSpec, parse_crs, transform_points
+from trailblazer.grid import MAX_SCALE_ERROR, GridSpec, parse_crs, scale_error, transform_points
 from trailblazer.planning import _kernels as K
 from trailblazer.planning.layout import Layout, filled
 from trailblazer.raster import Raster
@@ -796,8 +797,33 @@ def grid_cell_size(grid: GridSpec) -> tuple[float, float]:
             f"costmap CRS {grid.crs.name!r} is geographic; planning needs a projected "
             "CRS with cells of constant size in metres (reproject it, e.g. to UTM)"
         )
+    _warn_off_scale(grid)
     dx, dy = grid.cell_size_m
     return dy, dx
+
+
+def _warn_off_scale(grid: GridSpec) -> None:
+    """Log a warning (once per CRS and site) when the costmap's CRS is not true to scale at
+    it: lengths and costs are then in the CRS's metres, not the ground's (Web Mercator)."""
+    x, y = grid.xy(grid.shape[0] // 2, grid.shape[1] // 2)
+    try:
+        lon, lat = transform_points([float(x)], [float(y)], grid.crs, "EPSG:4326")
+    except (CRSError, InputError):  # a CRS without a way to longitude/latitude: no check
+        return
+    _warn_once(grid.crs.to_wkt(), round(float(lon[0]), 1), round(float(lat[0]), 1))
+
+
+@functools.lru_cache(maxsize=64)
+def _warn_once(crs_wkt: str, lon: float, lat: float) -> None:
+    crs = parse_crs(crs_wkt)
+    off = scale_error(crs, lon, lat)
+    if off > MAX_SCALE_ERROR:
+        log.warning(
+            "costmap CRS %r is %.1f %% off true scale here: route lengths and costs are in its "
+            "units, not metres on the ground (reproject the costmap, e.g. to its UTM zone)",
+            crs.name,
+            100 * off,
+        )
 
 
 def world_to_cells(
