@@ -225,6 +225,48 @@ def test_demo_command(tmp_path, capsys):
     assert {p: p.stat().st_mtime_ns for p in out.iterdir() if p.is_file()} == mtimes
 
 
+def test_demo_refuses_a_folder_it_did_not_make(tmp_path, capsys):
+    """A user's site folder, or one holding other files, is not replaced (a field test's
+    site.toml and route.geojson were overwritten without --overwrite)."""
+    mine = tmp_path / "mine"
+    mine.mkdir()
+    (mine / "site.toml").write_text("[site]\nresolution = 30\n")
+    (mine / "route.geojson").write_text("{}")
+    assert main(["demo", str(mine)]) == 2
+    assert "a site config the demo did not write" in capsys.readouterr().err
+    other = tmp_path / "other"
+    other.mkdir()
+    (other / "route.geojson").write_text("{}")
+    assert main(["demo", str(other)]) == 2
+    assert "holds files and no demo site.toml" in capsys.readouterr().err
+    (tmp_path / "afile").write_text("x")
+    assert main(["demo", str(tmp_path / "afile")]) == 2
+    assert "is a file" in capsys.readouterr().err
+    assert (mine / "site.toml").read_text() == "[site]\nresolution = 30\n"
+    assert sorted(p.name for p in other.iterdir()) == ["route.geojson"]
+
+
+def test_stage_keys_follow_the_name_and_a_crs_file(tmp_path: Path) -> None:
+    """The site's name is written into the exports (HTML title, GPX, KML), and a lidar_crs
+    file's text decides the grid: changing either reruns the stage (a field test's rename
+    and edited .wkt were skipped as unchanged)."""
+    from trailblazer.site.config import load_site_config
+    from trailblazer.site.pipeline import _exports_key, _features_key
+
+    (tmp_path / "dem.tif").write_bytes(b"")
+    (tmp_path / "srs.wkt").write_text("EPSG:2994")
+    text = "[site]\nname = '{}'\nresolution = 3\n[inputs]\ndem = 'dem.tif'\nlidar_crs = 'srs.wkt'\n"
+    cfg_file = tmp_path / "site.toml"
+    cfg_file.write_text(text.format("a"))
+    a = load_site_config(cfg_file)
+    cfg_file.write_text(text.format("b"))
+    b = load_site_config(cfg_file)
+    assert _exports_key(a, tmp_path, []) != _exports_key(b, tmp_path, [])
+    before = _features_key(b)
+    (tmp_path / "srs.wkt").write_text("EPSG:2992")
+    assert _features_key(b) != before
+
+
 def _copy_site(site_run: Path, copy: Path) -> Path:
     """A copy of the run site whose config and state point at its own outputs."""
     import shutil

@@ -42,6 +42,18 @@ nav2_mode = "scale"
     assert c.nav2_mode == "scale"
 
 
+def test_lidar_crs_file_is_relative_to_the_config(tmp_path, monkeypatch):
+    """A .wkt beside the config is found from any working folder (a field test ran a site
+    from its parent folder and got "unknown CRS 'data/autzen-srs.wkt'")."""
+    (tmp_path / "data").mkdir()
+    (tmp_path / "data" / "srs.wkt").write_text("EPSG:2994")
+    p = write(tmp_path, "[site]\nresolution = 3\n[inputs]\nlidar_crs = 'data/srs.wkt'\n")
+    monkeypatch.chdir(tmp_path.parent)
+    assert load_site_config(p).lidar_crs == str((tmp_path / "data" / "srs.wkt").resolve())
+    q = write(tmp_path, "[site]\nresolution = 3\n[inputs]\nlidar_crs = 'EPSG:2994'\n")
+    assert load_site_config(q).lidar_crs == "EPSG:2994"
+
+
 def test_unknown_key_names_key_and_line(tmp_path):
     p = write(tmp_path, "[site]\nresolution = 30\n\n[inputs]\ndem = 'dem.tif'\ndme = 'x'\n")
     with pytest.raises(ConfigError, match=r"site.toml:6: \[inputs\] dme: unknown key"):
@@ -109,6 +121,20 @@ def test_text_roundtrip(tmp_path):
         ),
         ("[site]\nresolution = 3\n[outputs]\ndir = 'out/../../x'\n", "leads out of the site"),
         ("[site]\nresolution = 3\n[outputs]\ndir = ''\n", "must name a folder"),
+        (
+            "[site]\nresolution = 3\n[route]\nwaypoints = [[1, 2], [3, 4]]\n"
+            "waypoints_file = 'dem.tif'\n",
+            r"site.toml:5: \[route\] waypoints_file: and waypoints both give the route",
+        ),
+        (
+            "[site]\nresolution = 3\n[route]\nwaypoints = [[1, 2]]\n",
+            r"\[route\] waypoints: a route needs at least 2 waypoints, got 1",
+        ),
+        (
+            "[site]\nresolution = 3\n[route]\nwaypoints_crs = 'EPSG:999999'\n",
+            r"site.toml:4: \[route\] waypoints_crs: unknown CRS .EPSG:999999",
+        ),
+        ("[site]\nresolution = 3\n[inputs]\nlidar_crs = 'gone.wkt'\n", "file not found"),
     ],
 )
 def test_values_out_of_range(tmp_path, text, match):

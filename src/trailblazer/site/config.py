@@ -48,7 +48,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from trailblazer.errors import ConfigError, InputFileError
+from trailblazer.errors import ConfigError, CRSError, InputFileError
+from trailblazer.grid import parse_crs
 
 __all__ = ["SiteConfig", "load_site_config", "parse_site_config", "site_config_text"]
 
@@ -93,7 +94,7 @@ class SiteConfig:
     bounds_crs: str | None = None
     dem: tuple[Path, ...] = ()
     lidar: tuple[Path, ...] = ()
-    lidar_crs: str | None = None
+    lidar_crs: str | None = None  # a CRS, or the absolute path of a .wkt/.prj/.txt file
     image: Path | None = None
     osm: Path | None = None
     osm_classes: Path | None = None
@@ -254,6 +255,19 @@ def _check_route_values(r: _Reader) -> None:
     wps = route.get("waypoints", [])
     if not all(isinstance(w, list) and len(w) == 2 and all(_finite(c) for c in w) for w in wps):
         raise r.err("route", "waypoints", "must be a list of [x, y] pairs (finite numbers)")
+    if wps and "waypoints_file" in route:
+        raise r.err(
+            "route", "waypoints_file", "and waypoints both give the route: keep one of them"
+        )
+    if len(wps) == 1:
+        raise r.err("route", "waypoints", "a route needs at least 2 waypoints, got 1")
+    if "waypoints_crs" in route:
+        try:
+            parse_crs(route["waypoints_crs"], what="waypoints_crs")
+        except CRSError as exc:
+            raise r.err(
+                "route", "waypoints_crs", str(exc).removeprefix("waypoints_crs: ")
+            ) from None
     hints = {
         "inflation_m": "the robot's radius in metres, 0 for none",
         "snap_m": "how far a waypoint on an impassable cell may move, in metres",
@@ -352,6 +366,18 @@ def _optional_float(value: Any) -> float | None:
     return None if value is None else float(value)
 
 
+#: Endings of a ``lidar_crs`` that names a file (its WKT), relative to the config's folder.
+_CRS_FILE_SUFFIXES = (".wkt", ".prj", ".txt")
+
+
+def _lidar_crs(r: _Reader) -> str | None:
+    """``[inputs] lidar_crs``: a CRS as written, or the absolute path of the file it names."""
+    value = r.raw.get("inputs", {}).get("lidar_crs")
+    if value is None or Path(value).suffix.lower() not in _CRS_FILE_SUFFIXES:
+        return value  # type: ignore[no-any-return]  # a str (checked by the schema)
+    return str(r.opt_file("inputs", "lidar_crs"))
+
+
 def _validated(r: _Reader) -> SiteConfig:
     """The :class:`SiteConfig` of a parsed config, every key and value checked."""
     _check_schema(r)
@@ -360,7 +386,6 @@ def _validated(r: _Reader) -> SiteConfig:
     p = r.path
     raw = r.raw
     site = raw.get("site", {})
-    inputs = raw.get("inputs", {})
     route = raw.get("route", {})
     outputs = raw.get("outputs", {})
     bounds = site.get("bounds")
@@ -373,7 +398,7 @@ def _validated(r: _Reader) -> SiteConfig:
         bounds_crs=site.get("bounds_crs"),
         dem=r.files("inputs", "dem"),
         lidar=r.files("inputs", "lidar"),
-        lidar_crs=inputs.get("lidar_crs"),
+        lidar_crs=_lidar_crs(r),
         image=r.opt_file("inputs", "image"),
         osm=r.opt_file("inputs", "osm"),
         osm_classes=r.opt_file("inputs", "osm_classes"),

@@ -147,7 +147,7 @@ def _absolute_raw(cfg: SiteConfig) -> dict[str, Any]:
         vals = getattr(cfg, key)
         if key in inputs:
             inputs[key] = [str(v) for v in vals]
-    for key in ("image", "osm", "osm_classes", "segmenter"):
+    for key in ("image", "osm", "osm_classes", "segmenter", "lidar_crs"):
         if key in inputs:
             inputs[key] = str(getattr(cfg, key))
     if "route" in raw and "waypoints_file" in raw["route"]:
@@ -475,6 +475,7 @@ def _features_key(cfg: SiteConfig) -> str:
         *cfg.dem,
         *cfg.lidar,
         *(p for p in (cfg.image, cfg.osm, cfg.osm_classes, cfg.segmenter) if p is not None),
+        *([Path(cfg.lidar_crs)] if cfg.lidar_crs and Path(cfg.lidar_crs).is_absolute() else []),
     ]
     return stage_key(settings, in_files, __version__)
 
@@ -498,7 +499,7 @@ def _exports_key(cfg: SiteConfig, out: Path, files: list[Path]) -> str:
     from trailblazer.export.bundle import EXPORT_NAMES
 
     obs_flag, obs_files = _observation_files(cfg)
-    settings = {"nav2_mode": cfg.nav2_mode, "out": str(out), **obs_flag}
+    settings = {"nav2_mode": cfg.nav2_mode, "out": str(out), "name": cfg.name, **obs_flag}
     settings["exports"] = sorted(EXPORT_NAMES.values())
     return stage_key(settings, files + obs_files, __version__)
 
