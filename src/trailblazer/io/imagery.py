@@ -108,9 +108,10 @@ def _open(
         if (ds.crs is None and crs is None) or ds.transform == Affine.identity():
             raise InputFileError(
                 p,
-                "image is not georeferenced (no CRS or geotransform; "
-                "a world file alone carries no CRS: add an .aux.xml "
-                "or .prj, or give the CRS)",
+                "image is not georeferenced (no CRS or geotransform; a world file alone "
+                "carries no CRS, and a .prj beside an image is not read): write it as a "
+                "GeoTIFF with its CRS (`gdal_translate -a_srs EPSG:XXXX in.jpg out.tif`) or "
+                "add the CRS in an .aux.xml beside it (`gdal_edit.py -a_srs EPSG:XXXX in.jpg`)",
             )
         yield ds
 
