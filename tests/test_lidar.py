@@ -383,7 +383,8 @@ def test_override_message_when_the_crs_matches(tmp_path, caplog):
         lidar_info(q, crs="EPSG:2227+6360")
         lidar_info(p, crs="EPSG:31468")
     assert "adds the vertical CRS 'NAVD88 height (ftUS)'" in caplog.text
-    assert "overridden by 'DHDN / 3-degree Gauss-Kruger zone 4'" in caplog.text
+    assert "overridden by --lidar-crs 'DHDN / 3-degree Gauss-Kruger zone 4'" in caplog.text
+    assert [r.levelname for r in caplog.records if "overridden" in r.getMessage()] == ["WARNING"]
 
 
 @pytest.mark.parametrize(

@@ -21,8 +21,8 @@ LidarCrsOpt = Annotated[
     str | None,
     typer.Option(
         "--lidar-crs",
-        help="CRS of LiDAR files whose header has none: EPSG:N, WKT/PROJ text, or a .wkt/.prj "
-        "file.",
+        help="CRS of the LiDAR files: EPSG:N, WKT/PROJ text, or a .wkt/.prj file. Supplies one "
+        "where a header has none; overrides a header's that differs (with a warning).",
     ),
 ]
 ImageOpt = Annotated[

@@ -343,7 +343,13 @@ def _log_override(file_crs: CRS | None, given: CRS, p: Path) -> None:
             given.name,
         )
     else:
-        logger.info("%s: CRS %r from the header overridden by %r", p, file_crs.name, given.name)
+        logger.warning(
+            "%s: the header's CRS %r overridden by --lidar-crs %r (check that the header is "
+            "wrong: points placed in the wrong CRS land far from the site)",
+            p,
+            file_crs.name,
+            given.name,
+        )
 
 
 def _same_crs(a: CRS, b: CRS) -> bool:
