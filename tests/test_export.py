@@ -562,6 +562,7 @@ def test_cli_export(tmp_path, costmap, route):
         ("html", "m.png", []),
         ("nav2", "n.yaml", ["--lethal-cost", "nan"]),  # was: every cell lethal
         ("occupancy", "o.json", ["--lethal-cost", "-1"]),
+        ("cog", "c.tif", ["--band", "nope"]),  # was: ignored on a one-band costmap
     ],
 )
 def test_cli_export_refuses_bad_names_and_values(tmp_path, costmap, command, name, options):

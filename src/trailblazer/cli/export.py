@@ -32,7 +32,9 @@ _OVERWRITE = typer.Option(False, "--overwrite", help="Replace existing outputs."
 _COSTMAP = typer.Argument(..., help="Costmap GeoTIFF.")
 _ROUTE = typer.Option(None, "--route", help="Route GeoJSON.")
 _PICTURE_TITLE = typer.Option(None, "--title", help="Picture title.")
-_BAND = typer.Option("cost", "--band", help="Cost band of the costmap GeoTIFF.")
+_BAND = typer.Option(
+    None, "--band", help="Cost band of the costmap GeoTIFF (default: its only band, or cost)."
+)
 _MODE = typer.Option(
     "raw",
     "--mode",
@@ -65,19 +67,22 @@ _MODES = ("raw", "scale", "trinary")
 _FRAMES = ("utm", "local")
 
 
-def _read_costmap(path: Path, band: str) -> Any:
-    """The costmap GeoTIFF with its cost band named ``cost`` (a lone band of any name is taken)."""
-    from trailblazer.errors import InputFileError
+def _read_costmap(path: Path, band: str | None) -> Any:
+    """The costmap GeoTIFF with its cost band (``band``, its only band, or ``cost``: the
+    planner's rule) named ``cost``."""
+    from trailblazer.errors import InputError, InputFileError
     from trailblazer.io.geotiff import read_raster
+    from trailblazer.planning.search import cost_band
     from trailblazer.raster import Raster
 
     r = read_raster(path, masked_to_nan=True)
-    if band in r.band_names:
-        r = r.select([band])
-    elif r.count == 1:
-        pass
-    else:
-        raise InputFileError(path, f"no band {band!r}; bands are {r.band_names} (use --band)")
+    try:
+        name = cost_band(r, band)
+    except InputError as exc:
+        raise InputFileError(path, f"{exc} (use --band)") from None
+    if name not in r.band_names:
+        raise InputFileError(path, f"no band {name!r}; bands are {r.band_names} (use --band)")
+    r = r.select([name])
     return Raster(r.data.astype("float32"), r.grid, ("cost",), float("nan"), r.tags)
 
 
@@ -121,7 +126,7 @@ def _write_occupancy(
     writer: Callable[..., Any],
     costmap: Path,
     output: Path,
-    band: str,
+    band: str | None,
     cost_range: tuple[float, float] | None,
     lethal_cost: float | None,
     frame: str,
@@ -158,7 +163,7 @@ def _write_occupancy(
 def cog_cmd(
     costmap: Path = _COSTMAP,
     output: Path = typer.Option(..., "-o", "--output", help="Cloud-Optimised GeoTIFF to write."),
-    band: str = _BAND,
+    band: str | None = _BAND,
     overwrite: bool = _OVERWRITE,
 ) -> None:
     """Write the cost band as a Cloud-Optimised GeoTIFF (NaN nodata, inf impassable)."""
@@ -222,7 +227,7 @@ def nav2_cmd(
     cost_range: tuple[float, float] | None = _COST_RANGE,
     lethal_cost: float | None = _LETHAL,
     frame: str = _FRAME,
-    band: str = _BAND,
+    band: str | None = _BAND,
     overwrite: bool = _OVERWRITE,
 ) -> None:
     """Write a Nav2/ROS map_server map (YAML + PGM/PNG) whose cells load as 0–100 and −1."""
@@ -240,7 +245,7 @@ def occupancy_cmd(
     lethal_cost: float | None = _LETHAL,
     frame: str = _FRAME,
     frame_id: str = typer.Option("map", "--frame-id", help="header.frame_id."),
-    band: str = _BAND,
+    band: str | None = _BAND,
     overwrite: bool = _OVERWRITE,
 ) -> None:
     """Write the nav_msgs/OccupancyGrid fields as JSON (for users without ROS)."""
@@ -263,7 +268,7 @@ def figure_cmd(
         None, "--image", help="RGB imagery as the background instead of the hillshade."
     ),
     title: str | None = _PICTURE_TITLE,
-    band: str = _BAND,
+    band: str | None = _BAND,
     overwrite: bool = _OVERWRITE,
 ) -> None:
     """Draw the costmap and the route over a hillshade or the imagery, waypoints numbered."""
@@ -315,7 +320,7 @@ def html_cmd(
     attribution: str | None = typer.Option(
         None, "--attribution", help="Data attribution shown on the map."
     ),
-    band: str = _BAND,
+    band: str | None = _BAND,
     overwrite: bool = _OVERWRITE,
 ) -> None:
     """Write a self-contained HTML map (Leaflet inlined, no network needed to view it)."""
@@ -356,7 +361,7 @@ def all_cmd(
     title: str = typer.Option("Trailblazer", "--title", help="Picture and page title."),
     attribution: str | None = typer.Option(None, "--attribution", help="Data attribution."),
     no_pictures: bool = typer.Option(False, "--no-pictures", help="Skip route.png and map.html."),
-    band: str = _BAND,
+    band: str | None = _BAND,
     overwrite: bool = _OVERWRITE,
 ) -> None:
     """Write every export of a site into one folder."""
