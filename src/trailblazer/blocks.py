@@ -215,7 +215,11 @@ def _opened_client(dd: Any, engine: Engine) -> Iterator[Any]:
                 threads_per_worker=1,
                 processes=True,
                 dashboard_address=":0",  # its HTTP server on a free port, never 8787
-                silence_logs=logging.ERROR,
+                # CRITICAL, not ERROR: a worker's last heartbeat can race the cluster's
+                # shutdown and log a CommClosedError traceback after a good run
+                # (dask/distributed#7105, open); a failing block reaches the client as its
+                # exception, a dead worker as KilledWorker, so nothing of use is hidden
+                silence_logs=logging.CRITICAL,
             ) as cluster,
             dd.Client(cluster) as client,
         ):
