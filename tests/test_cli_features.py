@@ -100,6 +100,18 @@ def test_no_overlap(tmp_path, capsys):
     assert list(tmp_path.iterdir()) == []
 
 
+def test_inputs_far_apart(tmp_path, capsys, shared_data):
+    """A DEM of California with the OSM of Bavaria: the DEM named, not a projection's box
+    (it was "box (376313.6, ...) has no interior in the target CRS")."""
+    dem = shared_data / "dem/utm/bigtujunga.tif"
+    msg = refused(
+        capsys, tmp_path, "--dem", dem, "--osm", demo_inputs()["osm"], "--resolution", "60"
+    )
+    assert "bigtujunga.tif: the inputs lie too far apart to share a grid" in msg
+    assert "no interior" not in msg
+    assert list(tmp_path.iterdir()) == []
+
+
 def test_all_nodata_dem(tmp_path, capsys):
     src = demo_inputs()["dem"]
     bad = tmp_path / "empty_dem.tif"

@@ -398,7 +398,15 @@ def _grid_of_inputs(inputs: FeatureInputs, resolution: float, crs: Any) -> GridS
         return GridSpec.from_bounds(b, resolution, gcrs, bounds_crs=c)
     inner: Bounds | None = None
     for b, c, name in boxes:
-        box = transform_bounds(b, c, gcrs, inner=True)
+        try:
+            box = transform_bounds(b, c, gcrs, inner=True)
+        except CRSError:  # far from the others' zone: no box of it survives the projection
+            raise NoOverlapError(
+                f"{name}: the inputs lie too far apart to share a grid (together they span "
+                f"longitude {ext[0]:.4f} to {ext[2]:.4f}, latitude {ext[1]:.4f} to "
+                f"{ext[3]:.4f}; the grid's CRS would be {gcrs.name}); give inputs that cover "
+                "the same area"
+            ) from None
         inner = box if inner is None else _intersection(inner, box)
         if inner is None:
             raise NoOverlapError(f"{name}: does not overlap the other inputs")
