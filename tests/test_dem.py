@@ -352,7 +352,9 @@ def test_grid_too_large_refused_up_front(
     err = capsys.readouterr().err
     assert rc == 2 and not out.exists()
     assert "1,929,000 × 3,590,999 cells" in err and "TiB" in err, err
-    assert "of memory is available" in err and "coarser --resolution" in err
+    # blocks would fit in memory, the file not on the disk: the disk is named (the memory's
+    # "about 0.8 m fits" was wrong advice, a field test found: finer grids ran in blocks)
+    assert "uncompressed, but" in err and "free" in err and "coarser --resolution" in err, err
     # A grid that fits passes; with less memory the same grid is refused, naming the bytes.
     inputs = FeatureInputs(dem=[dem])
     rows, cols = site_grid(inputs, 10).shape

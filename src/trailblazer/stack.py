@@ -1129,7 +1129,9 @@ def write_feature_stack(
     if block is not None and problem is not None:
         log.warning("building the stack on the whole grid, not in blocks of %d: %s", block, problem)
     auto = problem is None and not stack_fits_memory(grid, _image_bands(inputs))
-    if problem is not None or (block is None and not (auto and _disk_problem(grid, path) is None)):
+    if auto and block is None and (disk := _disk_problem(grid, path)) is not None:
+        raise ResourceError(disk)  # blocks would fit in memory, the file not on the disk
+    if problem is not None or (block is None and not auto):
         # The whole grid: it fits, or the blocks cannot help (then the memory check says so).
         if engine is not None and not engine.serial:
             log.warning("the whole-grid stack runs in this process: Dask workers are not used")
