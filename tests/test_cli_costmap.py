@@ -41,7 +41,9 @@ def test_costmap_command_matches_the_pipeline(demo_stack: Path, tmp_path: Path) 
     ("args", "message"),
     [
         (["--tile", "0"], "--tile"),
+        (["--tile", "1"], "--tile"),  # was accepted, then refused after the model loaded
         (["--overlap", "-1"], "--overlap"),
+        (["--unknown-cost", "-2"], "--unknown-cost"),
         (["-o", "costmap.png"], "name it *.tif or *.tiff"),
     ],
 )
@@ -61,6 +63,20 @@ def test_bad_options_refused(
     assert message in err
     assert "Traceback" not in err
     assert list(tmp_path.iterdir()) == []
+
+
+def test_inference_options_checked_before_the_model(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A bad unknown cost or tile costs no model load (a field test waited for it)."""
+    import trailblazer.models.predict as pm
+    from trailblazer.errors import InputError
+
+    def no_load(*a: object, **k: object) -> None:
+        raise AssertionError("the model was loaded")
+
+    monkeypatch.setattr(pm, "load_costmap_model", no_load)
+    for kw in ({"unknown_cost": float("nan")}, {"tile": 1}):
+        with pytest.raises(InputError, match="--unknown-cost|--tile"):  # not the missing file's
+            pm.predict_costmap_file("missing.tif", "out.tif", **kw)  # type: ignore[arg-type]
 
 
 def test_features_output_name_checked(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

@@ -252,6 +252,15 @@ def test_a_route_file_as_waypoints_gives_its_waypoints(site, tmp_path: Path) -> 
     assert plan(cm, only_lines, tmp_path / "r3.geojson") == 2  # 3 LineStrings, no Point
 
 
+@pytest.mark.parametrize("spacing", ["0", "-1", "nan"])
+def test_plan_simplify_checked_first(site, tmp_path: Path, spacing: str) -> None:  # type: ignore[no-untyped-def]
+    """--simplify 0 was silently ignored, -1 refused only after the planning."""
+    cm, g, _ = site
+    wp = _csv(tmp_path / "wp.csv", g, [(2, 5), (2, 55)])
+    assert plan(cm, wp, tmp_path / "r.geojson", "--simplify", spacing) == 2
+    assert not (tmp_path / "r.geojson").exists()
+
+
 def test_plan_imports_no_torch() -> None:
     code = (
         "import sys; from trailblazer.cli.main import main; main(['plan', '--help']); "

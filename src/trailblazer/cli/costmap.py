@@ -23,7 +23,7 @@ def costmap(
     model: str = typer.Option(
         None, "--model", "-m", help="Shipped model name or model file (default: 'sim')."
     ),
-    tile: int = typer.Option(512, "--tile", min=1, help="Tile side in cells for large inputs."),
+    tile: int = typer.Option(512, "--tile", min=2, help="Tile side in cells for large inputs."),
     overlap: int = typer.Option(32, "--overlap", min=0, help="Tile overlap in cells."),
     keep_lethal: bool = typer.Option(
         False,

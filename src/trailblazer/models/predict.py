@@ -65,7 +65,7 @@ from trailblazer.models.files import load_costmap_model, resolve_model
 from trailblazer.raster import Raster
 from trailblazer.resources import check_memory, format_bytes
 from trailblazer.semantic import SemanticClass as S
-from trailblazer.semantic import apply_unknown_policy
+from trailblazer.semantic import apply_unknown_policy, check_unknown_cost
 from trailblazer.sim.vehicle import Surface
 from trailblazer.warp import change_resolution, resampling_for
 
@@ -183,10 +183,10 @@ def predict_costmap(
         :func:`~trailblazer.models.files.load_model_file`), or the network's cost of a
         cell with valid features is not a finite positive number.
     """
+    options = _Options(tile, overlap, keep_lethal, impute_intensity, unknown_cost, str(device))
     _check_inference_memory(stack.shape, tile, overlap)
     path = resolve_model(model)
     net, norm, doc = load_costmap_model(path, device=str(device))
-    options = _Options(tile, overlap, keep_lethal, impute_intensity, unknown_cost, str(device))
     summary = _summary(stack, _summarised(stack))
     job = _plan_job(path, doc, norm, stack.grid, summary, options, source)
     if _cells_of(job.model_grid) > _cells_of(stack.grid):
@@ -259,11 +259,11 @@ def predict_costmap_file(
     check_output(out_path, overwrite)
     if block < 1:
         raise InputError(f"block size must be at least 1 cell, got {block}")
+    options = _Options(tile, overlap, keep_lethal, impute_intensity, unknown_cost, str(device))
     head = read_header(stack_path)
     _check_layout(head, stack_path)
     path = resolve_model(model)
     net, norm, doc = load_costmap_model(path, device=str(device))
-    options = _Options(tile, overlap, keep_lethal, impute_intensity, unknown_cost, str(device))
     summary = _file_summary(stack_path, head, _summarised(head), block)
     job = _plan_job(path, doc, norm, head.grid, summary, options, stack_path)
     engine = engine or Engine()
@@ -289,6 +289,17 @@ class _Options:
     impute_intensity: bool
     unknown_cost: float | None
     device: str
+
+    def __post_init__(self) -> None:
+        """Checked before the model is loaded, so that a bad option costs no work."""
+        if self.tile < 2 or self.overlap < 0:
+            raise InputError(
+                f"need --tile >= 2 and --overlap >= 0 cells, got {self.tile}, {self.overlap}"
+            )
+        try:
+            check_unknown_cost(self.unknown_cost)
+        except ValueError as exc:
+            raise InputError(f"--unknown-cost: {exc}") from None
 
 
 @dataclass(frozen=True)
@@ -352,8 +363,6 @@ def _plan_job(
     wanted = ("semantic", *bands, "slope", *(_STAND_IN_SOURCES if impute else ()))
     read_bands = tuple(b for b in dict.fromkeys(wanted) if b in summary)
     model_grid = _model_grid(stack_grid, doc["cell_size_m"])
-    if options.tile < 2 or options.overlap < 0:
-        raise InputError(f"need tile >= 2 and overlap >= 0, got {options.tile}, {options.overlap}")
     return _Job(
         model=str(path),
         digest=_file_digest(path),

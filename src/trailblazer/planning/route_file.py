@@ -11,6 +11,7 @@ exact planner when its memory fits in what is available, else the hierarchical o
 from __future__ import annotations
 
 import logging
+import math
 import os
 from dataclasses import dataclass
 from typing import Any
@@ -125,6 +126,8 @@ def plan_route_file(
     pts = _waypoint_array(waypoints)
     check_method(method)
     _check_snap_radius(snap_radius_m)
+    if simplify_m is not None and not (math.isfinite(simplify_m) and simplify_m > 0):
+        raise InputError(f"--simplify must be a spacing in metres > 0, got {simplify_m!r}")
     nmoves = _nmoves(connectivity)
     costmap = CostmapFile.open(path, band, unknown_cost=unknown_cost)
     chosen = _choose(planner, costmap)
