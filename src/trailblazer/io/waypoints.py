@@ -3,9 +3,9 @@
 * CSV with a header: columns ``x,y`` (coordinates in the costmap's CRS, or in an explicitly
   given CRS) or ``lon,lat`` (WGS 84). An optional ``name`` column names the waypoints.
 * GeoJSON (RFC 7946, WGS 84 longitude/latitude): Point features in order, or the vertices of a
-  single LineString; a ``name`` property names a waypoint. A file with both (a route written
-  by ``trailblazer plan``: its legs and its waypoints) gives its Points; several LineStrings
-  and no Point, or a feature of another geometry, is an error.
+  single LineString; a ``name`` property names a waypoint. A route written by
+  ``trailblazer plan`` (features of ``kind`` route, leg and waypoint) gives its waypoints.
+  Several LineStrings, or a feature of another geometry, is an error.
 """
 
 from __future__ import annotations
@@ -161,24 +161,32 @@ def _read_geojson(p: Path, crs: Any) -> Waypoints:
     if not isinstance(feats, list):
         raise InputFileError(p, f"'features' is not a list: {short_repr(feats)}")
     out_crs = parse_crs(crs if crs is not None else "EPSG:4326", what="--waypoints-crs")
-    points: list[tuple[np.ndarray, list[str]]] = []
-    lines: list[tuple[np.ndarray, list[str]]] = []
+    if _is_route(feats):  # a route file: its waypoints, not the vertices of its legs
+        feats = [f for f in feats if _kind(f) == "waypoint"]
+    parts: list[tuple[np.ndarray, list[str]]] = []
     try:
         for i, f in enumerate(feats):
-            xy_i, names_i = _feature_points(f, f"feature {i}", out_crs.is_geographic)
-            (points if _is_point(f) else lines).append((xy_i, names_i))
+            parts.append(_feature_points(f, f"feature {i}", out_crs.is_geographic))
     except InputError as exc:
         raise InputFileError(p, str(exc)) from None
-    if not points and len(lines) > 1:
+    lines = sum(1 for f in feats if (f.get("geometry") or {}).get("type") == "LineString")
+    if lines > 1:
         raise InputFileError(
-            p, f"{len(lines)} LineStrings and no Point: give Point features or one LineString"
+            p, f"{lines} LineStrings: give Point features, or the waypoints as one LineString"
         )
-    chosen = points or lines
-    xy = np.concatenate([c[0] for c in chosen]) if chosen else np.empty((0, 2))
-    names = [n or f"waypoint {k + 1}" for k, n in enumerate(m for c in chosen for m in c[1])]
+    xy = np.concatenate([c[0] for c in parts]) if parts else np.empty((0, 2))
+    names = [n or f"waypoint {k + 1}" for k, n in enumerate(m for c in parts for m in c[1])]
     return Waypoints(xy, out_crs, names)
 
 
-def _is_point(feature: Any) -> bool:
-    """Whether a (checked) Feature is a Point."""
-    return bool((feature.get("geometry") or {}).get("type") == "Point")
+def _is_route(features: list[Any]) -> bool:
+    """Whether GeoJSON features are a route written by ``trailblazer plan`` (see
+    :mod:`trailblazer.export.route`): its features carry ``kind`` route, leg or waypoint."""
+    kinds = {_kind(f) for f in features} - {None}
+    return "waypoint" in kinds and kinds <= {"route", "leg", "waypoint"}
+
+
+def _kind(feature: Any) -> Any:
+    """A Feature's ``kind`` property (None if it has none, or is not a Feature)."""
+    props = feature.get("properties") if isinstance(feature, dict) else None
+    return props.get("kind") if isinstance(props, dict) else None
