@@ -112,6 +112,21 @@ def test_inputs_far_apart(tmp_path, capsys, shared_data):
     assert list(tmp_path.iterdir()) == []
 
 
+def test_messages_name_what_is_wrong(tmp_path, capsys, shared_data):
+    """Found by a field test: a folder given as a LiDAR file, a .wkt that is not there, an
+    output under a file (each was "does not exist" or "unknown CRS")."""
+    dem = demo_inputs()["dem"]
+    (tmp_path / "tiles").mkdir()
+    msg = refused(capsys, tmp_path, "--lidar", tmp_path / "tiles", "--resolution", "30")
+    assert "tiles: is a folder" in msg
+    laz = shared_data / "lidar/autzen/autzen_trim.laz"
+    msg = refused(capsys, tmp_path, "--lidar", laz, "--lidar-crs", "nope.wkt", "--resolution", "30")
+    assert "nope.wkt: --lidar-crs: CRS file not found" in msg
+    (tmp_path / "afile").write_text("x")
+    rc, msg = run(capsys, tmp_path / "afile" / "f.tif", "--dem", dem, "--resolution", "30")
+    assert rc == 2 and "afile is a file, not a folder" in msg
+
+
 def test_all_nodata_dem(tmp_path, capsys):
     src = demo_inputs()["dem"]
     bad = tmp_path / "empty_dem.tif"

@@ -166,6 +166,10 @@ def test_models_list_and_default(tmp_path: Path, capsys: pytest.CaptureFixture[s
     assert default.card is not None and "seed" in default.card.read_text().lower()
     _, _, doc = load_costmap_model(None)
     assert doc["metadata"]["data"]["count"] >= 1000
+    # "default", as a site config names it, is the default model for --model too
+    from trailblazer.models.files import resolve_model
+
+    assert resolve_model("default") == resolve_model(None) == default.path
 
 
 @pytest.mark.filterwarnings("ignore:Detected pickle protocol")

@@ -16,7 +16,7 @@ log = logging.getLogger(__name__)
 def demo_cmd(
     out: Path = typer.Argument(Path("demo_out"), help="Folder for the demo's outputs."),
 ) -> None:
-    """Build the feature stack of the shipped North Bayreuth site and write its picture."""
+    """Run the shipped North Bayreuth site end to end: features, costmap, a route, every export."""
     from trailblazer.site.demo import run_demo
 
     written = run_demo(out)

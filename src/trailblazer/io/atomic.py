@@ -121,6 +121,8 @@ def check_output(path: str | os.PathLike[str], overwrite: bool = False) -> Path:
     if p.exists() and not overwrite:
         raise OutputExistsError(f"{p}: output exists (use --overwrite to replace it)")
     parent = p.parent if str(p.parent) else Path(".")
+    if parent.exists() and not parent.is_dir():
+        raise InputFileError(p, f"{parent} is a file, not a folder to write into")
     if not parent.is_dir():
         raise InputFileError(p, f"output folder {parent} does not exist")
     if not os.access(parent, os.W_OK):

@@ -39,4 +39,6 @@ def crs_from_user(value: str, *, what: str = "CRS") -> CRS:
             return parse_crs(text, what=f"{what} file {p}")
         except CRSError as exc:
             raise InputFileError(p, f"not a CRS definition ({exc})") from exc
+    if p.suffix.lower() in (".wkt", ".prj", ".txt") and not is_file:
+        raise InputFileError(p, f"{what}: CRS file not found")
     return parse_crs(value, what=what)

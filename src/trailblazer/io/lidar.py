@@ -259,6 +259,8 @@ def _read_header(p: Path) -> Any:
     """
     import laspy
 
+    if p.is_dir():
+        raise InputFileError(p, "is a folder: give its LAS/LAZ files (e.g. folder/*.laz)")
     if not p.is_file():
         raise InputFileError(p, "LiDAR file does not exist")
     try:

@@ -681,14 +681,15 @@ def shipped_models() -> list[ShippedModel]:
 
 
 def resolve_model(name_or_path: str | os.PathLike[str] | None) -> Path:
-    """Path of a model given by shipped name or path (None: the default model).
+    """Path of a model given by shipped name or path (None or ``"default"``: the default model,
+    as a site config's ``[model] name = "default"`` says).
 
     Raises
     ------
     ModelFileError
         If it is neither an existing file nor a shipped model's name.
     """
-    if name_or_path is None:
+    if name_or_path is None or (str(name_or_path) == "default" and not Path("default").is_file()):
         name_or_path = DEFAULT_MODEL
     s = str(name_or_path)
     p = Path(s)
