@@ -89,6 +89,19 @@ def test_a_costmap_off_true_scale_is_planned_with_a_warning(
     assert not caplog.records
 
 
+def test_outside_names_the_point_to_the_centimetre(rng: np.random.Generator) -> None:
+    """Coordinates were printed with 6 significant digits (5.54264e+06: 10 m lost)."""
+    cm = _costmap(rng)
+    with pytest.raises(InputError) as ei:
+        plan_path(cm, (500010.25, 4000010.5), (500010.0, 4000123.45))
+    msg = str(ei.value)
+    assert "(500010, 4000123.45) is outside" in msg and "4000080 in WGS 84 / UTM zone 32N" in msg
+    with pytest.raises(
+        InputError, match=r"at \(9, 36.1\) in WGS 84, \(500000, 3995040.008\) in the costmap's CRS"
+    ):
+        plan_path(cm, (9.0, 36.1), (9.001, 36.1), crs="EPSG:4326")
+
+
 def test_route_errors(rng: np.random.Generator) -> None:
     cm = _costmap(rng)
     g = cm.grid

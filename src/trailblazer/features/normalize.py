@@ -170,6 +170,7 @@ def stack_band_problem(stack: Raster, bands: Sequence[str]) -> str | None:
     lacks red and does not measure height (no input gave it: NaN); give --dem or --lidar for \
 height; give --image PHOTO (an RGB image of the site) for red (trailblazer features)
     """
+    bands = list(dict.fromkeys(bands))  # each named once
     absent = [b for b in bands if b not in stack]
     unmeasured = [b for b in bands if b in not_measured(stack) and b not in STAND_IN_BANDS]
     if not absent and not unmeasured:

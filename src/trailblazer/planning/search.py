@@ -855,10 +855,13 @@ def world_to_cells(
     if not inside.all():
         i = int(np.flatnonzero(~inside)[0])
         b = grid.bounds
+        # 10 significant digits: metres of a UTM northing (7 before the point) to the cm
+        at = f"({pts[i, 0]:.10g}, {pts[i, 1]:.10g})"
+        if crs is not None and parse_crs(crs) != grid.crs:
+            at += f" in {parse_crs(crs).name}, ({x[i]:.10g}, {y[i]:.10g}) in the costmap's CRS"
         raise InputError(
-            f"{names[i]} at ({pts[i, 0]:.6g}, {pts[i, 1]:.6g}) is outside the "
-            f"costmap (bounds {b[0]:.6g}, {b[1]:.6g}, {b[2]:.6g}, {b[3]:.6g} in "
-            f"{grid.crs.name})"
+            f"{names[i]} at {at} is outside the costmap (bounds {b[0]:.10g}, {b[1]:.10g}, "
+            f"{b[2]:.10g}, {b[3]:.10g} in {grid.crs.name})"
         )
     return np.stack([r, c], axis=1).astype(np.int64)
 
