@@ -261,6 +261,18 @@ def test_plan_simplify_checked_first(site, tmp_path: Path, spacing: str) -> None
     assert not (tmp_path / "r.geojson").exists()
 
 
+def test_update_names_the_file_with_negative_costs(site, tmp_path: Path, capsys) -> None:  # type: ignore[no-untyped-def]
+    cm, g, cost = site
+    neg = tmp_path / "neg.tif"
+    write_raster(Raster(np.where(np.isnan(cost), 1.0, -cost), g, ("cost",)), neg)
+    assert update(cm, neg, tmp_path / "u.tif") == 2
+    assert "neg.tif: observation band 'cost' has negative costs" in capsys.readouterr().err
+    assert update(neg, cm, tmp_path / "u.tif") == 2
+    err = capsys.readouterr().err
+    assert "neg.tif: costmap band 'cost':" in err and "np.float64" not in err
+    assert not (tmp_path / "u.tif").exists()
+
+
 def test_plan_imports_no_torch() -> None:
     code = (
         "import sys; from trailblazer.cli.main import main; main(['plan', '--help']); "

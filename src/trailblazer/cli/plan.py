@@ -146,7 +146,7 @@ def update_cmd(
     ] = False,
 ) -> None:
     """Fuse an observation into a costmap; optionally replan a route on the result."""
-    from trailblazer.errors import InputError
+    from trailblazer.errors import InputError, InputFileError
     from trailblazer.export.route import write_route_geojson
     from trailblazer.io.atomic import check_output
     from trailblazer.io.geotiff import read_raster, write_raster
@@ -171,14 +171,28 @@ def update_cmd(
         obs = read_observations(observation)
     else:
         obs = read_polygons(observation)
-    updated, n = update_costmap(
-        raster,
-        obs,
-        rule=rule,
-        band=band,
-        confidence=confidence,
-        crs="EPSG:4326" if polygons else None,  # polygons are WGS 84; a raster has its own
-    )
+    try:
+        updated, n = update_costmap(
+            raster,
+            obs,
+            rule=rule,
+            band=band,
+            confidence=confidence,
+            crs="EPSG:4326" if polygons else None,  # polygons are WGS 84; a raster has its own
+        )
+    except InputError as exc:  # bad values of one file ("observation ...", "costmap ..."): name it
+        msg = str(exc)
+        source = next(
+            (
+                f
+                for f, w in ((observation, "observation"), (costmap, "costmap"))
+                if msg.startswith(w)
+            ),
+            None,
+        )
+        if isinstance(exc, InputFileError) or source is None:
+            raise
+        raise InputFileError(source, msg) from None
     planned = None
     wp = None
     if waypoints is not None:

@@ -522,7 +522,11 @@ def observation_cells(
     old = np.array(costs[win.slices], dtype=np.float64)
     with np.errstate(invalid="ignore"):
         if np.any(sampled[mask] < 0):
-            raise InputError("observation has negative costs")
+            worst = float(np.min(sampled[mask]))
+            raise InputError(
+                f"observation band {band!r} has negative costs (down to {worst:g}); costs are "
+                ">= 0 (inf impassable)"
+            )
     new = fuse(old, sampled, rule, w)
     return win.slices, new, mask
 

@@ -117,7 +117,7 @@ def validate_costs(cost: npt.ArrayLike, *, what: str = "costmap") -> np.ndarray:
     if neg.any():
         r, c = np.argwhere(neg)[0]
         raise InputError(
-            f"{what}: {int(neg.sum())} negative cost(s), e.g. {arr[r, c]!r} at "
+            f"{what}: {int(neg.sum())} negative cost(s), e.g. {float(arr[r, c]):g} at "
             f"cell (row {r}, col {c}); costs must be >= 0 (NaN/inf = impassable)"
         )
     return arr
