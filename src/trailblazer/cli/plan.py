@@ -182,16 +182,9 @@ def update_cmd(
         )
     except InputError as exc:  # bad values of one file ("observation ...", "costmap ..."): name it
         msg = str(exc)
-        source = next(
-            (
-                f
-                for f, w in ((observation, "observation"), (costmap, "costmap"))
-                if msg.startswith(w)
-            ),
-            None,
-        )
-        if isinstance(exc, InputFileError) or source is None:
+        if isinstance(exc, InputFileError) or not msg.startswith(("observation", "costmap")):
             raise
+        source = observation if msg.startswith("observation") else costmap
         raise InputFileError(source, msg) from None
     planned = None
     wp = None
