@@ -204,7 +204,8 @@ def test_csv_columns_and_coordinates(tmp_path, route):
     r = pd.read_csv(rp)
     w = pd.read_csv(wp)
     assert list(r.columns) == ["vertex", "easting", "northing", "lon", "lat", "distance_m"]
-    assert list(w.columns) == ["index", "easting", "northing", "lon", "lat"]
+    assert list(w.columns) == ["index", "name", "easting", "northing", "lon", "lat"]
+    assert w.name.astype(str).tolist() == ["1", "2", "3"]  # numbered from 1 when unnamed
     assert len(r) == parse_route(route).lon.size and len(w) == 3
     back = Transformer.from_crs(32632, 4326, always_xy=True)
     lon, lat = back.transform(w.easting.to_numpy(), w.northing.to_numpy())
@@ -242,7 +243,27 @@ def test_kml_parses(tmp_path, route):
     marks = root.findall(".//k:Placemark", ns)
     assert len(marks) == 1 + 2 + 3
     names = [m.findtext("k:name", namespaces=ns) for m in marks]
-    assert names == ["route", "leg 0", "leg 1", "0", "1", "2"]
+    assert names == ["route", "leg 0", "leg 1", "1", "2", "3"]  # as GPX numbers them
+
+
+def test_waypoint_names_in_every_format(tmp_path, route):
+    """KML numbered the waypoints from 0, CSV and GeoPackage dropped their names (a field
+    test): each format now carries a waypoint's name, else its number from 1."""
+    import pandas as pd
+
+    for f in route["features"]:
+        if f["properties"]["kind"] == "waypoint" and f["properties"]["index"] == 1:
+            f["properties"]["name"] = "ford"
+    want = ["1", "ford", "3"]
+    ns = {"k": "http://www.opengis.net/kml/2.2"}
+    marks = (
+        ET.parse(write_route_kml(route, tmp_path / "r.kml")).getroot().findall(".//k:Placemark", ns)
+    )
+    assert [m.findtext("k:name", namespaces=ns) for m in marks][-3:] == want
+    _, wp = write_route_csv(route, tmp_path / "r.csv")
+    assert pd.read_csv(wp, dtype={"name": str}).name.tolist() == want
+    gp = write_route_gpkg(route, tmp_path / "r.gpkg")
+    assert pyogrio.read_dataframe(gp, layer="waypoints").name.tolist() == want
     pts = [m.findtext("k:Point/k:coordinates", namespaces=ns) for m in marks[3:]]
     xy = np.array([[float(v) for v in s.split(",")[:2]] for s in pts])
     assert np.all(dist_m(xy[:, 0], xy[:, 1], *zip(*WAYPOINTS, strict=True)) < 1.0)
@@ -593,7 +614,7 @@ def test_route_without_legs_or_waypoints(tmp_path):
     gp = write_route_gpkg(route, tmp_path / "r.gpkg")
     assert dict(pyogrio.list_layers(gp).tolist()) == {"route": "LineString", "waypoints": "Point"}
     _, wp = write_route_csv(route, tmp_path / "r.csv")
-    assert wp.read_text().strip() == "index,easting,northing,lon,lat"
+    assert wp.read_text().strip() == "index,name,easting,northing,lon,lat"
     root = ET.parse(write_route_kml(route, tmp_path / "r.kml")).getroot()
     assert len(root.findall(".//{http://www.opengis.net/kml/2.2}Placemark")) == 1
 

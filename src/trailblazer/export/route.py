@@ -172,7 +172,7 @@ def write_route_gpkg(
     """Write the route as a GeoPackage in a projected CRS (the site's UTM zone).
 
     Layers: ``route`` (one LineString: cost, length_m), ``legs`` (one LineString
-    per leg: index, cost, length_m) and ``waypoints`` (Points: index, lon, lat).
+    per leg: index, cost, length_m) and ``waypoints`` (Points: index, name, lon, lat).
 
     Parameters
     ----------
@@ -198,7 +198,12 @@ def write_route_gpkg(
             crs=crs_wkt,
         ),
         "waypoints": gpd.GeoDataFrame(
-            {"index": geom.waypoint_index, "lon": geom.waypoint_lon, "lat": geom.waypoint_lat},
+            {
+                "index": geom.waypoint_index,
+                "name": _waypoint_names(route, geom),
+                "lon": geom.waypoint_lon,
+                "lat": geom.waypoint_lat,
+            },
             geometry=points(np.stack(xy["waypoints"], axis=1)) if geom.waypoint_index.size else [],
             crs=crs_wkt,
         ),
@@ -270,7 +275,7 @@ def _route_csv_text(geom: RouteGeometry, x: np.ndarray, y: np.ndarray) -> str:
     )
 
 
-def _waypoints_csv_text(geom: RouteGeometry, x: np.ndarray, y: np.ndarray) -> str:
+def _waypoints_csv_text(geom: RouteGeometry, x: np.ndarray, y: np.ndarray, names: list[str]) -> str:
     """The waypoint table: one row per waypoint.
 
     Parameters
@@ -279,14 +284,17 @@ def _waypoints_csv_text(geom: RouteGeometry, x: np.ndarray, y: np.ndarray) -> st
         The parsed route (its waypoint indices and lon/lat).
     x, y : ndarray
         The waypoints in the output CRS (easting, northing).
+    names : list of str
+        The waypoints' names (:func:`_waypoint_names`).
 
     Returns
     -------
     str
-        CSV text, columns ``index, easting, northing, lon, lat``.
+        CSV text, columns ``index, name, easting, northing, lon, lat``.
     """
     columns = {
         "index": geom.waypoint_index,
+        "name": np.array(names, dtype=object),
         "easting": x,
         "northing": y,
         "lon": geom.waypoint_lon,
@@ -341,7 +349,7 @@ def write_route_csv(
     check_output(wp_path, overwrite)
     xy = project_route(geom, out_crs)
     route_text = _route_csv_text(geom, *xy["route"])
-    wp_text = _waypoints_csv_text(geom, *xy["waypoints"])
+    wp_text = _waypoints_csv_text(geom, *xy["waypoints"], _waypoint_names(route, geom))
     with contextlib.ExitStack() as stack:  # both files appear, or neither
         tmp_r = stack.enter_context(atomic_path(p, overwrite))
         tmp_w = stack.enter_context(atomic_path(wp_path, overwrite))
@@ -361,7 +369,8 @@ def write_route_kml(
     name: str = "Trailblazer route",
     overwrite: bool = False,
 ) -> Path:
-    """Write the route, its legs and numbered waypoints as KML 2.2 (for Google Earth).
+    """Write the route, its legs and its waypoints (named, else numbered from 1) as KML 2.2
+    (for Google Earth).
 
     Coordinates are WGS 84 lon/lat, clamped to the ground.
     """
@@ -400,11 +409,11 @@ def write_route_kml(
             sub(sub(pm, "LineString"), "coordinates", _kml_coords(leg.lon, leg.lat))
     folder = sub(doc, "Folder")
     sub(folder, "name", "waypoints")
-    for i, x, y in zip(
-        geom.waypoint_index.tolist(), geom.waypoint_lon, geom.waypoint_lat, strict=True
+    for label, x, y in zip(
+        _waypoint_names(route, geom), geom.waypoint_lon, geom.waypoint_lat, strict=True
     ):
         pm = sub(folder, "Placemark")
-        sub(pm, "name", str(i))
+        sub(pm, "name", label)
         sub(sub(pm, "Point"), "coordinates", _kml_coords(np.array([x]), np.array([y])))
     tree = ET.ElementTree(root)
     ET.indent(tree, space=" ")
