@@ -86,7 +86,12 @@ def test_text_roundtrip(tmp_path):
     from trailblazer.site.config import site_config_text
 
     raw = {
-        "site": {"name": 'a "quoted" name', "resolution": 30.0, "bounds": [1, 2.5, 3, 4]},
+        "site": {
+            "name": 'a "quoted" name',
+            "resolution": 30.0,
+            "bounds": [1, 2.5, 3, 4],
+            "bounds_crs": "EPSG:32632",
+        },
         "inputs": {"dem": [str(tmp_path / "dem.tif")]},
         "route": {"waypoints": [[11.5, 50.0], [11.6, 50.1]]},
     }
@@ -135,6 +140,12 @@ def test_text_roundtrip(tmp_path):
             r"site.toml:4: \[route\] waypoints_crs: unknown CRS .EPSG:999999",
         ),
         ("[site]\nresolution = 3\n[inputs]\nlidar_crs = 'gone.wkt'\n", "file not found"),
+        (
+            "[site]\nresolution = 3\nbounds = [0, 0, 1, 1]\n",
+            r"site.toml:3: \[site\] bounds: with crs = .auto. needs bounds_crs",
+        ),
+        ("[site]\nresolution = 3\ncrs = 'EPSG:4326'\n", r"\[site\] crs: 'WGS 84' is geographic"),
+        ("[site]\nresolution = 3\ncrs = 'EPSG:99999'\n", r"\[site\] crs: unknown CRS"),
     ],
 )
 def test_values_out_of_range(tmp_path, text, match):

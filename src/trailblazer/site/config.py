@@ -246,6 +246,24 @@ def _check_site_values(r: _Reader) -> float:
     resolution = float(site["resolution"])
     if not (math.isfinite(resolution) and resolution > 0):
         raise r.err("site", "resolution", f"must be a positive number of metres, got {resolution}")
+    crs = str(site.get("crs", "auto"))
+    if bounds is not None and "bounds_crs" not in site and crs.lower() == "auto":
+        raise r.err(
+            "site", "bounds", 'with crs = "auto" needs bounds_crs (e.g. "EPSG:4326" for lon/lat)'
+        )
+    for key in ("crs", "bounds_crs"):
+        if key in site and not (key == "crs" and crs.lower() == "auto"):
+            try:
+                parsed = parse_crs(site[key], what=key)
+            except CRSError as exc:
+                raise r.err("site", key, str(exc).removeprefix(f"{key}: ")) from None
+            if key == "crs" and parsed.is_geographic:
+                raise r.err(
+                    "site",
+                    "crs",
+                    f"{parsed.name!r} is geographic (degrees): give a projected "
+                    'CRS in metres, or "auto" (the site\'s UTM zone)',
+                )
     return resolution
 
 
