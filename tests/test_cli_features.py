@@ -114,7 +114,8 @@ def test_inputs_far_apart(tmp_path, capsys, shared_data):
 
 def test_messages_name_what_is_wrong(tmp_path, capsys, shared_data):
     """Found by a field test: a folder given as a LiDAR file, a .wkt that is not there, an
-    output under a file (each was "does not exist" or "unknown CRS")."""
+    image given as a DEM, an output under a file (each was "does not exist", "unknown CRS"
+    or, for the image, heights of 0-255 m)."""
     dem = demo_inputs()["dem"]
     (tmp_path / "tiles").mkdir()
     msg = refused(capsys, tmp_path, "--lidar", tmp_path / "tiles", "--resolution", "30")
@@ -122,6 +123,9 @@ def test_messages_name_what_is_wrong(tmp_path, capsys, shared_data):
     laz = shared_data / "lidar/autzen/autzen_trim.laz"
     msg = refused(capsys, tmp_path, "--lidar", laz, "--lidar-crs", "nope.wkt", "--resolution", "30")
     assert "nope.wkt: --lidar-crs: CRS file not found" in msg
+    naip = next((shared_data / "imagery/naip").glob("*.tif"))  # 4 bands of uint8
+    msg = refused(capsys, tmp_path, "--dem", naip, "--resolution", "30")
+    assert "4 bands of uint8: an image, not a DEM" in msg and "--image" in msg
     (tmp_path / "afile").write_text("x")
     rc, msg = run(capsys, tmp_path / "afile" / "f.tif", "--dem", dem, "--resolution", "30")
     assert rc == 2 and "afile is a file, not a folder" in msg

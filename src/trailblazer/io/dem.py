@@ -176,6 +176,14 @@ class _DemMeta:
     nodata: float | None
 
 
+def _looks_like_imagery(ds: Any) -> bool:
+    """Whether a raster is a colour image (bands of red, green, blue, or 8-bit bands)."""
+    from rasterio.enums import ColorInterp
+
+    colours = {ColorInterp.red, ColorInterp.green, ColorInterp.blue, ColorInterp.alpha}
+    return bool(set(ds.colorinterp) & colours) or ds.dtypes[0] == "uint8"
+
+
 def _unit_factor(unit: str) -> float | None:
     key = unit.strip().lower()
     if key in _UNIT_FACTORS:
@@ -213,6 +221,12 @@ def _surface_kind(ds: Any, path: str | os.PathLike[str], is_srtm: bool) -> tuple
 
 
 def _meta(ds: Any, path: str | os.PathLike[str], height_units: str) -> _DemMeta:
+    if ds.count > 1 and _looks_like_imagery(ds):
+        raise InputFileError(
+            path,
+            f"{ds.count} bands of {ds.dtypes[0]}: an image, not a DEM (one band of heights); "
+            "give it as --image",
+        )
     try:
         crs = parse_crs(ds.crs, what=str(path))
     except CRSError as exc:
