@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import logging
 from pathlib import Path
-from typing import Annotated, Any
+from typing import Annotated
 
 import typer
 
@@ -146,14 +146,12 @@ def update_cmd(
     ] = False,
 ) -> None:
     """Fuse an observation into a costmap; optionally replan a route on the result."""
-    from trailblazer.errors import InputError, InputFileError
+    from trailblazer.errors import InputError
     from trailblazer.export.route import write_route_geojson
     from trailblazer.io.atomic import check_output
-    from trailblazer.io.geotiff import read_raster, write_raster
-    from trailblazer.io.observations import holds_observations, read_observations
-    from trailblazer.io.vector import read_polygons
+    from trailblazer.io.geotiff import write_raster
     from trailblazer.io.waypoints import read_waypoints
-    from trailblazer.planning.incremental import update_costmap
+    from trailblazer.planning.incremental import update_costmap_file
     from trailblazer.planning.route import plan_route
 
     if (waypoints is None) != (route is None):
@@ -163,29 +161,9 @@ def update_cmd(
     if route is not None:
         check_suffix(route, GEOJSON_SUFFIXES, "a route GeoJSON")
         check_output(route, overwrite)
-    raster = read_raster(costmap)
-    polygons = observation.suffix.lower() in (".geojson", ".json")
-    if not polygons:
-        obs: Any = read_raster(observation)
-    elif holds_observations(observation):
-        obs = read_observations(observation)
-    else:
-        obs = read_polygons(observation)
-    try:
-        updated, n = update_costmap(
-            raster,
-            obs,
-            rule=rule,
-            band=band,
-            confidence=confidence,
-            crs="EPSG:4326" if polygons else None,  # polygons are WGS 84; a raster has its own
-        )
-    except InputError as exc:  # bad values of one file ("observation ...", "costmap ..."): name it
-        msg = str(exc)
-        if isinstance(exc, InputFileError) or not msg.startswith(("observation", "costmap")):
-            raise
-        source = observation if msg.startswith("observation") else costmap
-        raise InputFileError(source, msg) from None
+    updated, n = update_costmap_file(
+        costmap, observation, rule=rule, band=band, confidence=confidence
+    )
     planned = None
     wp = None
     if waypoints is not None:

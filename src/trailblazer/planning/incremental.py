@@ -52,17 +52,23 @@ Examples
 from __future__ import annotations
 
 import logging
+import os
 from collections.abc import Sequence
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 import numpy.typing as npt
 from scipy import ndimage
 
-from trailblazer.errors import InputError, NoPathError
+from trailblazer.errors import InputError, InputFileError, NoPathError
 from trailblazer.grid import GridSpec, parse_crs, transform_points
+from trailblazer.io.geotiff import read_raster
+from trailblazer.io.observations import holds_observations, read_observations
+from trailblazer.io.vector import read_polygons
 from trailblazer.planning import _kernels as K
 from trailblazer.planning.layout import Layout
+from trailblazer.planning.observations import apply_observations, area_cells
 from trailblazer.planning.search import (
     PlannedPath,
     _nmoves,
@@ -83,7 +89,14 @@ from trailblazer.planning.search import (
 )
 from trailblazer.raster import Raster
 
-__all__ = ["GlobalCostmap", "fuse", "observation_cells", "polygon_cells", "update_costmap"]
+__all__ = [
+    "GlobalCostmap",
+    "fuse",
+    "observation_cells",
+    "polygon_cells",
+    "update_costmap",
+    "update_costmap_file",
+]
 
 log = logging.getLogger(__name__)
 
@@ -635,6 +648,48 @@ def update_costmap(
     return _with_costs(costmap, name, costs, unknown & ~covered), n
 
 
+def update_costmap_file(
+    costmap: str | os.PathLike[str],
+    observation: str | os.PathLike[str],
+    *,
+    rule: str = "replace",
+    band: str | None = None,
+    confidence: float = 1.0,
+) -> tuple[Raster, int]:
+    """:func:`update_costmap` of two files: a costmap GeoTIFF and an observation.
+
+    The observation is a GeoTIFF of local costs, a GeoJSON of polygons (WGS 84, set
+    impassable) or a site's observations file (:func:`~trailblazer.io.observations.
+    holds_observations`: applied by their actions).
+
+    Raises
+    ------
+    InputFileError
+        Unreadable files, and bad values of either (negative costs, an observation outside
+        the costmap), naming the file.
+    InputError
+        Bad options (``rule``, ``band``, ``confidence``).
+    """
+    raster = read_raster(costmap)
+    polygons = Path(observation).suffix.lower() in (".geojson", ".json")
+    if not polygons:
+        obs: Any = read_raster(observation)
+    elif holds_observations(observation):
+        obs = read_observations(observation)
+    else:
+        obs = read_polygons(observation)
+    crs = "EPSG:4326" if polygons else None  # GeoJSON is WGS 84; a raster has its own CRS
+    try:
+        return update_costmap(raster, obs, rule=rule, band=band, confidence=confidence, crs=crs)
+    except InputError as exc:  # bad values of one file ("observation ...", "costmap ..."): name it
+        msg = str(exc)
+        if isinstance(exc, InputFileError) or not msg.startswith(("observation", "costmap")):
+            raise
+        raise InputFileError(
+            observation if msg.startswith("observation") else costmap, msg
+        ) from None
+
+
 def _fuse_local(
     costs: np.ndarray,
     unknown: np.ndarray,
@@ -669,8 +724,6 @@ def _apply_reports(
     crs: Any,
 ) -> None:
     """Observations (impassable / scale / clear) into ``costs`` in place."""
-    from trailblazer.planning.observations import apply_observations, area_cells
-
     crs = costmap.grid.crs if crs is None else crs
     cells = [
         area_cells(costmap.grid, o.polygon, crs=crs, what=f"observation {i + 1}")
