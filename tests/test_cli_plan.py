@@ -203,6 +203,24 @@ def test_update_keeps_unknown_cells_and_other_bands(site, tmp_path: Path) -> Non
     assert np.isnan(risk[20, 30]) and math.isnan(u.nodata)  # type: ignore[arg-type]
 
 
+def test_update_unknown_cells_take_the_observed_band(site, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
+    """Blending into unknown cells takes the observation's cost band, not its weights band."""
+    cm, g, _ = site
+    og = g.subgrid(Window(0, 28, 10, 4))
+    weights, risk = np.full((10, 4), 0.5, np.float32), np.full((10, 4), 7.0, np.float32)
+    obs = tmp_path / "obs.tif"
+    write_raster(Raster(np.stack([weights, risk]), og, ("weight", "risk")), obs)
+    out = tmp_path / "u.tif"
+    assert update(cm, obs, out, "--rule", "blend", "--confidence", "1") == 0
+    u = read_raster(out).band("cost")
+    assert np.all(u[5:10, 30] == 0.5)  # the first band, as before (no confidence band named)
+    from trailblazer.planning.incremental import update_costmap
+
+    upd, _ = update_costmap(read_raster(cm), read_raster(obs), rule="blend", confidence="weight")
+    wall = upd.band("cost")[5:10, 30]  # unknown (NaN) before: the risk band, not the weights
+    assert np.all(wall == 7.0)
+
+
 def test_update_applies_an_observations_file(site, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
     """A site's observations.geojson (as serve writes it) is scaled / cleared / made
     impassable by its actions, not read as impassable polygons."""

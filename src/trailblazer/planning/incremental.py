@@ -708,7 +708,9 @@ def _fuse_local(
         return
     win, new, mask = upd
     if rule != "replace" and unknown[win].any():
-        own = observation_cells(grid, costs, observation, rule="replace", band=obs_band)
+        own = observation_cells(  # (the same band: confidence names the weights, if a band)
+            grid, costs, observation, rule="replace", band=obs_band, confidence=confidence
+        )
         assert own is not None  # the same window as upd's
         new = np.where(unknown[win], own[1], new)
     costs[win][mask] = new[mask]
