@@ -344,7 +344,10 @@ def test_run_removes_leftovers_of_killed_runs(site_run, tmp_path, capsys):
             (p / "route.png").write_bytes(b"half")
         else:
             p.write_bytes(b"x" * 1000)
-        os.utime(p, (time.time() - 600, time.time() - 600))
+        # older than this process (an older version's temporaries are told by that): its
+        # start, not the clock, since a slow suite runs this test long after it
+        then = min(time.time(), atomic._PROCESS_START) - 600
+        os.utime(p, (then, then))
     assert main(["run", str(copy), "--json"]) == 0
     assert json.loads(capsys.readouterr().out)["skipped"][:3] == ["features", "costmap", "route"]
     assert not any(p.exists() for p in left)
