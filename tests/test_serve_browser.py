@@ -276,3 +276,46 @@ def test_plan_mark_undo_reload_download_in_chromium(demo_site, tmp_path, chromiu
             browser.close()
     finally:
         srv.stop()
+
+
+def test_an_observation_note_is_shown_as_text(demo_site, chromium, chromium_flags):
+    """A note is the user's text: a note holding HTML must not run (it did, through
+    Leaflet's tooltip, in a field test: a script could read the page's token)."""
+    from playwright.sync_api import sync_playwright
+
+    lon, lat = 11.545, 50.012  # inside the demo site
+    ring = [[lon, lat], [lon + 0.004, lat], [lon + 0.004, lat + 0.003], [lon, lat + 0.003]]
+    note = '<img src=x onerror="window.__tb_xss = 1">flooded'
+    body = {
+        "geometry": {"type": "Polygon", "coordinates": [[*ring, ring[0]]]},
+        "action": "scale",
+        "factor": 2,
+        "note": note,
+    }
+    srv = Server(demo_site)
+    try:
+        req = urllib.request.Request(
+            srv.base + "/api/observations",
+            data=json.dumps(body).encode(),
+            headers={"Content-Type": "application/json"},
+            method="POST",
+        )
+        with urllib.request.urlopen(req, timeout=60) as r:
+            assert r.status == 201
+        with sync_playwright() as p:
+            browser = p.chromium.launch(executable_path=chromium, args=chromium_flags)
+            page = browser.new_page()
+            page.goto(srv.url)
+            _settle(page)
+            page.evaluate(
+                "TB_MAP.eachLayer(function (l) { if (l.getTooltip && l.getTooltip()) {"
+                " l.openTooltip(); } })"
+            )
+            page.wait_for_timeout(300)  # an <img src=x> would have failed to load by now
+            tips = page.locator(".leaflet-tooltip").all_inner_texts()
+            assert any(note in t for t in tips), tips
+            assert page.locator(".leaflet-tooltip img").count() == 0
+            assert page.evaluate("window.__tb_xss") is None
+            browser.close()
+    finally:
+        srv.stop()

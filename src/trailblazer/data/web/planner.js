@@ -171,9 +171,13 @@
     list.innerHTML = '';
     s.observations.features.forEach(function (f) {
       var p = f.properties;
+      // The note is the user's text: an element with textContent, never a string, which
+      // Leaflet would insert as HTML (a note of <img onerror=...> ran as a script).
+      var tip = document.createElement('span');
+      tip.textContent = obsLabel(p) + (p.note ? ': ' + p.note : '');
       L.geoJSON(f, {style: function () { return OBS_STYLE[p.action]; },
                     className: 'tb-observation'})
-        .bindTooltip(obsLabel(p) + (p.note ? ': ' + p.note : '')).addTo(obsLayer);
+        .bindTooltip(tip).addTo(obsLayer);
       var li = document.createElement('li');
       li.className = 'tb-obs-item';
       li.dataset.id = p.id;
