@@ -68,7 +68,10 @@ def test_round_trip(tmp_path):
             {"type": "FeatureCollection", "features": [_feature(action="scale", factor=True)]},
             "factor",
         ),
-        ({"type": "FeatureCollection", "features": [_feature(action="scale", factor=0)]}, "> 0"),
+        (
+            {"type": "FeatureCollection", "features": [_feature(action="scale", factor=0)]},
+            "from 0.001 to 1000",
+        ),
         ({"type": "FeatureCollection", "features": [_feature(factor=2)]}, "factor"),
         ({"type": "FeatureCollection", "features": [_feature(id="")]}, "id"),
         ({"type": "FeatureCollection", "features": [_feature(), _feature()]}, "repeats"),

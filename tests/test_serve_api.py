@@ -258,6 +258,10 @@ def test_undo_reverts_each_change(client, session):
         ("ok", 422, "factor"),  # scale without a factor
         ({"geometry": "ok", "action": "flood"}, 422, "action"),
         ({"geometry": "ok", "action": "scale", "factor": -2}, 422, "factor"),
+        # beyond 1000 (or under 0.001) a route's costs lose their precision; 1e300 and then
+        # 1e-300 made the planner overflow (a 500, the observation saved all the same)
+        ({"geometry": "ok", "action": "scale", "factor": 1e300}, 422, "from 0.001 to 1000"),
+        ({"geometry": "ok", "action": "scale", "factor": 1e-4}, 422, "from 0.001 to 1000"),
         ({"geometry": "ok", "action": "impassable", "factor": 2}, 422, "factor"),
         (
             {
@@ -336,6 +340,49 @@ def test_observations_file_unwritable_leaves_the_session(client, session, demo_s
     )
     assert resp.status_code >= 400 and resp.json()["error"]["message"]
     assert client.get("/api/state").json() == before
+
+
+def test_a_failed_replan_saves_nothing(client, session, demo_site, monkeypatch):
+    """An observation whose replan fails is neither kept nor saved, and makes no undo entry
+    (the field test's 1e-300 factor overflowed the planner: a 500, yet the observation was
+    saved and every later edit failed)."""
+    before = client.get("/api/state").json()
+    path = demo_site / "observations.geojson"
+    saved = path.read_bytes() if path.exists() else None
+
+    def overflow() -> None:
+        raise OverflowError("cannot convert float infinity to integer")
+
+    monkeypatch.setattr(session, "_plan", overflow)
+    resp = client.post(
+        "/api/observations", json={"geometry": across_route(session), "action": "impassable"}
+    )
+    assert resp.status_code == 500
+    monkeypatch.undo()
+    assert client.get("/api/state").json() == before
+    assert (path.read_bytes() if path.exists() else None) == saved
+
+
+def test_a_failed_undo_can_be_undone_again(client, session, demo_site):
+    """Undo took its entry off before restoring: a restore that failed lost the entry."""
+    area = across_route(session)
+    assert (
+        client.post(
+            "/api/observations", json={"geometry": area, "action": "impassable"}
+        ).status_code
+        == 201
+    )
+    path = demo_site / "observations.geojson"
+    path.unlink()
+    path.mkdir()  # the file cannot be written
+    assert client.post("/api/undo").status_code >= 400
+    path.rmdir()
+    assert (
+        client.get("/api/state").json()["undo"] == f"add observation {session.observations[0].id}"
+    )
+    assert client.post("/api/undo").status_code == 200
+    assert client.get("/api/state").json()["observations"]["features"] == []
+    assert read_observations(path) == []
 
 
 # ------------------------------------------------------------------------------- downloads

@@ -6,8 +6,8 @@ wood is blocked by a fallen tree, the "wetland" is dry this summer. Each such re
 inside it:
 
 * ``impassable``: no route may cross it;
-* ``scale``: the model's cost times ``factor`` (``factor > 0``; above 1 costlier, below 1
-  cheaper);
+* ``scale``: the model's cost times ``factor`` (:data:`FACTOR_RANGE`, 0.001 to 1000; above 1
+  costlier, below 1 cheaper);
 * ``clear``: back to the model's cost (undoes earlier observations where they overlap).
 
 ``SITE_DIR/observations.geojson`` holds a site's observations in order (later ones win where
@@ -43,6 +43,7 @@ from trailblazer.io.vector import check_lonlat, load_geojson, positions, short_r
 
 __all__ = [
     "ACTIONS",
+    "FACTOR_RANGE",
     "OBSERVATIONS_FILE",
     "Observation",
     "make_observation",
@@ -55,6 +56,10 @@ __all__ = [
 
 #: What an observation may say about its area (see the module docstring).
 ACTIONS = ("impassable", "scale", "clear")
+#: Smallest and largest ``scale`` factor. Beyond them a route's costs lose their precision
+#: (a factor of 1e16 moved a route by 650 m, 1e300 overflowed the planner): an area a
+#: thousand times costlier is one to avoid (mark it impassable to close it).
+FACTOR_RANGE = (1e-3, 1e3)
 #: The file name of a site's observations, in the site folder (beside ``site.toml``).
 OBSERVATIONS_FILE = "observations.geojson"
 #: Longest note kept with an observation, in characters.
@@ -118,10 +123,11 @@ def _check_action(action: Any, factor: Any, what: str) -> float | None:
     if isinstance(factor, bool) or not isinstance(factor, int | float):
         raise InputError(f"{what}: a 'scale' observation needs a number factor (cost × factor)")
     value = float(factor)
-    if not (math.isfinite(value) and value > 0):
+    lo, hi = FACTOR_RANGE
+    if not (math.isfinite(value) and lo <= value <= hi):
         raise InputError(
-            f"{what}: factor {short_repr(factor)} must be a finite number > 0 (cost × factor; "
-            "mark the area 'impassable' to close it)"
+            f"{what}: factor {short_repr(factor)} must be a number from {lo:g} to {hi:g} "
+            "(cost × factor; mark the area 'impassable' to close it)"
         )
     return value
 

@@ -497,12 +497,21 @@ class PlanningSession:
     def _set_observations(
         self, obs: list[Observation], cells: list[AreaCells], window: Window | None
     ) -> None:
-        """Save the observations, then rewrite the costs of ``window`` and replan."""
-        write_observations(obs, self.site.observations)
+        """Rewrite the costs of ``window``, replan, then save the observations: all or none
+        (whatever fails, the session and the file are left as they were)."""
+        before = (self.observations, self._cells, self._route)
         self.observations, self._cells = obs, cells
-        if window is not None:
-            self._refresh(window)
-        self._replan_after_observation()
+        try:
+            if window is not None:
+                self._refresh(window)
+            self._replan_after_observation()
+            write_observations(obs, self.site.observations)
+        except BaseException:
+            self.observations, self._cells, route = before
+            if window is not None:
+                self._refresh(window)  # the costs under the observations as they were
+            self._route = route
+            raise
 
     # --------------------------------------------------------------------- undo
     def undo(self) -> str:
@@ -516,8 +525,9 @@ class PlanningSession:
         with self.lock:
             if not self._history:
                 raise LookupError("nothing to undo")
-            edit = self._history.pop()
-            edit.restore()
+            edit = self._history[-1]
+            edit.restore()  # a failed restore keeps the entry, to be undone again
+            self._history.pop()
             return edit.what
 
     # -------------------------------------------------------------------- views
