@@ -385,6 +385,35 @@ def test_a_failed_undo_can_be_undone_again(client, session, demo_site):
     assert read_observations(path) == []
 
 
+def test_limits_and_the_error_shape(session):
+    """Found by a field test: a body of any size was parsed, holes escaped the vertex limit,
+    another Host reached the loopback server (DNS rebinding), and 404/405/400 had FastAPI's
+    own shape."""
+    from trailblazer.serve.api import LOOPBACK_HOSTS, MAX_BODY_BYTES
+
+    local = TestClient(
+        create_app(session, hosts=LOOPBACK_HOSTS),
+        base_url="http://127.0.0.1:8000",
+        raise_server_exceptions=False,
+    )
+    assert local.get("/api/state").status_code == 200
+    assert "localhost" in error_of(local.get("/api/state", headers={"host": "evil.example"}), 421)
+    big = b"[" + b"0," * (MAX_BODY_BYTES // 2) + b"0]"
+    headers = {"content-type": "application/json"}
+    assert "at most" in error_of(local.put("/api/waypoints", content=big, headers=headers), 413)
+    shell = across_route(session)["coordinates"][0]
+    hole = [[shell[0][0] + 1e-6 * k, shell[0][1]] for k in range(3)] + [shell[0]]
+    holes = {"type": "Polygon", "coordinates": [shell, *[hole] * 3000]}
+    msg = error_of(
+        local.post("/api/observations", json={"geometry": holes, "action": "impassable"}), 422
+    )
+    assert "vertices in all its rings" in msg
+    assert error_of(local.get("/api/nowhere"), 404)
+    assert error_of(local.patch("/api/waypoints"), 405)
+    bad_utf8 = local.post("/api/observations", content=b'{"note": "\xff"}', headers=headers)
+    assert bad_utf8.status_code in (400, 422) and bad_utf8.json()["error"]["message"]
+
+
 # ------------------------------------------------------------------------------- downloads
 def test_downloads(client, session):
     client.post(

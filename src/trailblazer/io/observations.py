@@ -64,7 +64,7 @@ FACTOR_RANGE = (1e-3, 1e3)
 OBSERVATIONS_FILE = "observations.geojson"
 #: Longest note kept with an observation, in characters.
 MAX_NOTE = 1000
-#: Most vertices of one observation polygon (a hand-drawn area has tens).
+#: Most vertices of one observation polygon, its holes' included (a hand-drawn area has tens).
 MAX_VERTICES = 10_000
 
 
@@ -143,6 +143,8 @@ def _polygon(geometry: Any, what: str) -> Any:
     rings = geometry.get("coordinates")
     if not isinstance(rings, list) or not rings or not all(isinstance(r, list) for r in rings):
         raise InputError(f"{what}: Polygon coordinates must be a list of rings of positions")
+    if sum(len(r) for r in rings) > MAX_VERTICES:  # holes included
+        raise InputError(f"{what}: more than {MAX_VERTICES} vertices in all its rings")
     # rounded as the file keeps them (1e-7 degree, about 1 cm), so that an observation made in
     # memory covers the same cells as the one read back from the file
     xy = [np.round(positions(r, f"{what}, ring {k}"), 7) for k, r in enumerate(rings)]
@@ -153,8 +155,6 @@ def _polygon(geometry: Any, what: str) -> Any:
                 "distinct corners (a closed ring of 4 positions, the last equal to the first)"
             )
         check_lonlat(ring, f"{what}, ring {k}")
-        if len(ring) > MAX_VERTICES:
-            raise InputError(f"{what}: ring {k} has {len(ring)} vertices (at most {MAX_VERTICES})")
     try:
         poly = Polygon(xy[0], xy[1:])
     except (ValueError, TypeError) as exc:

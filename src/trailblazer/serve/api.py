@@ -23,8 +23,11 @@ redraws from one response.
 
 Errors are JSON ``{"error": {"type": ..., "message": ...}}``: 400/422 for bad input (a waypoint
 off the map or on impassable ground, a polygon outside the site or whose edges cross, a
-malformed body), 404 for an unknown waypoint or observation, 409 for no route or nothing to
-undo, 401 without the token, 500 for a failure of the server (logged; the server goes on).
+malformed body), 404 for an unknown waypoint, observation or route, 405 for a method a route
+does not take, 409 for no route or nothing to undo, 401 without the token, 413 for a body over
+:data:`MAX_BODY_BYTES`, 421 for a ``Host`` the token-free loopback server does not answer to
+(:data:`LOOPBACK_HOSTS`: a page elsewhere reaching 127.0.0.1 by DNS rebinding), 500 for a
+failure of the server (logged; the server goes on).
 
 With a token (``trailblazer serve`` makes one on any address but 127.0.0.1), every request,
 the page and ``/openapi.json`` included, must carry it: ``Authorization: Bearer TOKEN`` or
@@ -46,6 +49,7 @@ from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import HTMLResponse, JSONResponse, Response
 from pydantic import BaseModel, Field
+from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from trailblazer.errors import InputError, NoPathError, OutputWriteError, TrailblazerError
 from trailblazer.export.bundle import write_costmap_cog
@@ -56,9 +60,14 @@ from trailblazer.io.observations import ACTIONS, make_observation, observations_
 from trailblazer.serve.page import planner_page
 from trailblazer.serve.session import PlanningSession
 
-__all__ = ["EXPORTS", "State", "create_app"]
+__all__ = ["EXPORTS", "LOOPBACK_HOSTS", "MAX_BODY_BYTES", "State", "create_app"]
 
 log = logging.getLogger(__name__)
+
+#: Largest request body (bytes): an observation of MAX_VERTICES vertices is about 0.4 MB.
+MAX_BODY_BYTES = 2 * 2**20
+#: The ``Host`` names the token-free loopback server answers to.
+LOOPBACK_HOSTS = ("127.0.0.1", "localhost")
 
 #: Downloads, by name: (media type, what it holds).
 EXPORTS: dict[str, tuple[str, str]] = {
@@ -186,6 +195,12 @@ def _install_errors(app: FastAPI) -> None:
     for exc_type, (status, kind) in _EXPECTED.items():
         app.add_exception_handler(exc_type, expected(status, kind))  # type: ignore[arg-type]
 
+    @app.exception_handler(StarletteHTTPException)
+    async def _http(request: Request, exc: StarletteHTTPException) -> JSONResponse:
+        # unknown routes and methods, bodies that are not JSON: the same error shape
+        kind = {404: "not_found", 405: "method_not_allowed"}.get(exc.status_code, "bad_request")
+        return _error(exc.status_code, kind, f"{request.method} {request.url.path}: {exc.detail}")
+
     @app.exception_handler(OutputWriteError)
     @app.exception_handler(TrailblazerError)
     async def _server(request: Request, exc: TrailblazerError) -> JSONResponse:
@@ -196,6 +211,29 @@ def _install_errors(app: FastAPI) -> None:
     async def _bug(request: Request, exc: Exception) -> JSONResponse:
         log.exception("%s %s failed", request.method, request.url.path)
         return _error(500, "internal_error", f"internal error ({type(exc).__name__}: {exc})")
+
+
+def _install_limits(app: FastAPI, hosts: tuple[str, ...] | None) -> None:
+    """Refuse a request body over :data:`MAX_BODY_BYTES` (413) before it is read, and, when
+    ``hosts`` is given, a ``Host`` header that names none of them (421: a page elsewhere that
+    reaches 127.0.0.1 through DNS rebinding names its own host)."""
+
+    @app.middleware("http")
+    async def _check(
+        request: Request, call_next: Callable[[Request], Awaitable[Response]]
+    ) -> Response:
+        length = request.headers.get("content-length", "0")
+        if not length.isdigit() or int(length) > MAX_BODY_BYTES:
+            return _error(
+                413, "too_large", f"a request body may hold at most {MAX_BODY_BYTES} bytes"
+            )
+        if hosts is not None:
+            host = request.headers.get("host", "").rsplit(":", 1)[0].strip("[]").lower()
+            if host not in hosts:
+                return _error(
+                    421, "wrong_host", f"this server answers to {', '.join(hosts)}, not {host!r}"
+                )
+        return await call_next(request)
 
 
 def _install_token(app: FastAPI, token: str) -> None:
@@ -257,7 +295,9 @@ def _site_info(session: PlanningSession) -> Site:
     )
 
 
-def create_app(session: PlanningSession, *, token: str | None = None) -> FastAPI:
+def create_app(
+    session: PlanningSession, *, token: str | None = None, hosts: tuple[str, ...] | None = None
+) -> FastAPI:
     """The web app over a planning session.
 
     Parameters
@@ -265,6 +305,9 @@ def create_app(session: PlanningSession, *, token: str | None = None) -> FastAPI
     session : PlanningSession
     token : str, optional
         When given, every request must carry it (see the module docstring).
+    hosts : tuple of str, optional
+        When given, the only ``Host`` names answered (the loopback server's:
+        :data:`LOOPBACK_HOSTS`).
     """
     app = FastAPI(
         title="Trailblazer serve",
@@ -272,6 +315,7 @@ def create_app(session: PlanningSession, *, token: str | None = None) -> FastAPI
         version="1",
     )
     _install_errors(app)
+    _install_limits(app, hosts)
     if token is not None:
         _install_token(app, token)
     html: dict[str, str] = {}

@@ -18,7 +18,7 @@ from dataclasses import dataclass
 import uvicorn
 
 from trailblazer.errors import InputError
-from trailblazer.serve.api import create_app
+from trailblazer.serve.api import LOOPBACK_HOSTS, create_app
 from trailblazer.serve.session import PlanningSession
 
 __all__ = ["TOKENLESS_HOST", "ServeInfo", "serve_site"]
@@ -27,6 +27,9 @@ log = logging.getLogger(__name__)
 
 #: The one address served without a token.
 TOKENLESS_HOST = "127.0.0.1"
+#: Seconds Ctrl-C waits for the requests under way before the server stops anyway (a client
+#: that sent half a request held it without limit).
+GRACEFUL_S = 5
 
 
 @dataclass(frozen=True)
@@ -92,12 +95,18 @@ def serve_site(
     """
     session = PlanningSession(site, speed_mps=speed_mps)
     token = None if host == TOKENLESS_HOST else secrets.token_urlsafe(24)
-    app = create_app(session, token=token)
+    app = create_app(session, token=token, hosts=LOOPBACK_HOSTS if token is None else None)
     sock = _listen(host, port)
     bound = sock.getsockname()[1]
     shown = f"[{host}]" if ":" in host else host
     url = f"http://{shown}:{bound}/" + (f"?token={token}" if token else "")
-    config = uvicorn.Config(app, log_level="warning", access_log=False, lifespan="off")
+    config = uvicorn.Config(
+        app,
+        log_level="warning",
+        access_log=False,
+        lifespan="off",
+        timeout_graceful_shutdown=GRACEFUL_S,  # a client that sends half a request: Ctrl-C waits
+    )
     server = uvicorn.Server(config)
     if on_ready is not None:
         on_ready(ServeInfo(url, token))
