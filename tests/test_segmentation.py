@@ -782,3 +782,24 @@ def test_cli_errors_are_one_line(tmp_path: Path, capsys: pytest.CaptureFixture[s
     )
     err = capsys.readouterr().err
     assert rc == 2 and msk.name in err and "outside FLAIR's 1–19" in err
+
+
+def test_cli_options_checked_first(tmp_path: Path, capsys: pytest.CaptureFixture[str]):
+    """A field test: --threads -1 was a traceback (exit 1), -o sem.png wrote a GeoTIFF."""
+    photo = tmp_path / "photo.tif"
+    _write_tif(photo, np.zeros((3, 10, 10), np.uint8))
+    rc = segment(
+        "predict",
+        "--model",
+        tmp_path,
+        "--image",
+        photo,
+        "-o",
+        tmp_path / "o.tif",
+        "--threads",
+        "-1",
+    )
+    assert rc == 2 and "--threads" in capsys.readouterr().err
+    rc = segment("predict", "--model", tmp_path, "--image", photo, "-o", tmp_path / "sem.png")
+    assert rc == 2 and "name it *.tif" in capsys.readouterr().err
+    assert not (tmp_path / "sem.png").exists()

@@ -62,13 +62,6 @@ def _labels(spec: str) -> tuple[str, ...] | None:
     return None if names in ((), ("all",)) else names
 
 
-def _set_threads(threads: int) -> None:
-    if threads > 0:
-        import torch
-
-        torch.set_num_threads(threads)
-
-
 @bench.command("sdd")
 def sdd_command(
     data: SddData,
@@ -106,10 +99,11 @@ def sdd_command(
     The table (Markdown) is written beside the JSON, with the suffix .md.
     """
     from trailblazer.io.atomic import check_output
+    from trailblazer.training.run import set_threads
     from trailblazer.training.sdd import METHODS, SDDBenchConfig, run_sdd_benchmark
 
     check_output(output, overwrite=True)  # its folder must exist; an existing file is resumed
-    _set_threads(threads)
+    set_threads(threads)
     cfg = SDDBenchConfig(
         epochs=epochs,
         neural_astar_epochs=neural_astar_epochs,
@@ -143,10 +137,11 @@ def train_sdd(
 ) -> None:
     """Train the imagery costmap (bands red, green, blue) on every SDD scene's crops."""
     from trailblazer.io.atomic import check_output
+    from trailblazer.training.run import set_threads
     from trailblazer.training.sdd import SDDBenchConfig, train_sdd_model
 
     check_output(output, overwrite=overwrite)
-    _set_threads(threads)
+    set_threads(threads)
     cfg = SDDBenchConfig(
         epochs=epochs,
         seed=seed,

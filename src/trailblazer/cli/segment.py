@@ -10,7 +10,7 @@ from typing import TYPE_CHECKING, Annotated
 
 import typer
 
-from trailblazer.cli.app import app
+from trailblazer.cli.app import GEOTIFF_SUFFIXES, app, check_suffix
 
 if TYPE_CHECKING:
     from trailblazer.segmentation.dataset import PatchDataset
@@ -34,18 +34,13 @@ def _bands(text: str) -> tuple[str, ...]:
     return names
 
 
-def _threads(threads: int | None) -> None:
-    if threads:
-        import torch
-
-        torch.set_num_threads(int(threads))
-
-
 FlairOpt = Annotated[Path, typer.Option("--flair", help="Folder of FLAIR-format patches.")]
 ModelDirOpt = Annotated[Path, typer.Option("--model", help="Model directory (segment train).")]
 BatchSizeOpt = Annotated[int, typer.Option("--batch-size")]
 OverwriteOpt = Annotated[bool, typer.Option("--overwrite")]
-ThreadsOpt = Annotated[int | None, typer.Option("--threads", help="torch CPU threads.")]
+ThreadsOpt = Annotated[
+    int | None, typer.Option("--threads", min=1, help="torch CPU threads (default: as is).")
+]
 
 
 def _train_val_samples(
@@ -156,6 +151,7 @@ def train_cmd(
     from trailblazer.segmentation.files import save_segmenter
     from trailblazer.segmentation.flair import flair_dataset
     from trailblazer.segmentation.train import TrainConfig, train
+    from trailblazer.training.run import set_threads
 
     names = _bands(bands)
     ckpt = output / "checkpoint.pt"
@@ -166,7 +162,7 @@ def train_cmd(
         )
     if not 0 <= val_fraction < 1:
         raise InputError(f"--val-fraction must lie in [0, 1), got {val_fraction}")
-    _threads(threads)
+    set_threads(threads or 0)
     tr, va = _train_val_samples(flair, val_fraction, seed)
     typer.echo(f"FLAIR patches: {len(tr)} train, {len(va)} val; bands {','.join(names)}")
     train_ds = flair_dataset(tr, names, augment=not no_augment, seed=seed)
@@ -211,9 +207,11 @@ def predict_cmd(
     from trailblazer.segmentation.files import load_segmenter
     from trailblazer.segmentation.inference import segment_raster
     from trailblazer.segmentation.superclasses import SUPERCLASS_NAMES
+    from trailblazer.training.run import set_threads
 
+    check_suffix(output, GEOTIFF_SUFFIXES, "a semantic GeoTIFF")
     check_output(output, overwrite)
-    _threads(threads)
+    set_threads(threads or 0)
     seg = load_segmenter(model)
     img = read_image(image)
     try:
@@ -255,12 +253,13 @@ def eval_cmd(
     from trailblazer.segmentation.files import load_segmenter
     from trailblazer.segmentation.flair import flair_dataset, scan_flair
     from trailblazer.segmentation.train import evaluate
+    from trailblazer.training.run import set_threads
 
     if split not in ("auto", "all", "train", "val", "test"):
         raise InputError(f"--split must be train, val, test, all or auto, got {split!r}")
     if json_out is not None:
         check_output(json_out, overwrite)
-    _threads(threads)
+    set_threads(threads or 0)
     seg = load_segmenter(model)
     samples = scan_flair(flair)
     if split == "auto":
