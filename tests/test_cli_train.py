@@ -44,6 +44,19 @@ def test_sim_dataset_roundtrip(sim_dirs: tuple[Path, Path]) -> None:
     assert main(["sim", "generate", "--count", "2", "--size", "24", "-o", str(train)]) == 2
 
 
+def test_sim_overwrite_replaces_only_a_dataset(tmp_path: Path) -> None:
+    """--overwrite replaced any folder whole: a field test's folder of other files was gone."""
+    mine = tmp_path / "mine"
+    (mine / "sub").mkdir(parents=True)
+    (mine / "keep.py").write_text("b")
+    cmd = ["sim", "generate", "--count", "2", "--size", "16", "-j", "1", "-o", str(mine)]
+    assert main([*cmd, "--overwrite"]) == 2
+    assert sorted(p.name for p in mine.iterdir()) == ["keep.py", "sub"]
+    data = tmp_path / "data"
+    assert main([*cmd[:-1], str(data)]) == 0
+    assert main([*cmd[:-1], str(data), "--overwrite"]) == 0  # a dataset: replaced
+
+
 def _small_training(data: Path, model: Path, *more: str) -> list[str]:
     """``trailblazer train`` on the small simulated dataset, 16-cell crops, batches of 4."""
     return [

@@ -280,10 +280,14 @@ def test_features_interrupted_at_random_points_then_rerun(tmp_path: Path) -> Non
         os.killpg(proc.pid, sig)
         _, err = proc.communicate(timeout=120)
         assert [p.name for p in out.parent.iterdir()] == ["stack.tif"]
+        done = out.read_bytes() != b"previous stack"  # the signal came after the new stack was in
         if proc.returncode != 0:
-            assert proc.returncode in (130, -signal.SIGINT), err  # -2: CPython re-raises at exit
+            # -2: CPython re-raises a SIGINT at exit; -15: a SIGTERM in the interpreter's exit,
+            # once the CLI's handler is gone (seen on a loaded machine), only after the stack
+            allowed = (130, -signal.SIGINT, *((-signal.SIGTERM,) if done else ()))
+            assert proc.returncode in allowed, err
             assert "Traceback" not in err
-        if out.read_bytes() != b"previous stack":  # the signal came after the new stack was in
+        if done:
             assert out.read_bytes() == ref.read_bytes()
             out.write_bytes(b"previous stack")
             continue

@@ -46,7 +46,7 @@ PathCostWeight = Annotated[
 PathCostMargin = Annotated[
     float, typer.Option("--path-cost-margin", help="Margin of that term (0-1).")
 ]
-Threads = Annotated[int, typer.Option("--threads", min=0, help="torch threads (0: leave as is).")]
+Threads = Annotated[int, typer.Option("--threads", help="torch threads (0: leave as is).")]
 TimeBudget = Annotated[
     float,
     typer.Option(

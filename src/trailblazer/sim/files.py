@@ -131,15 +131,23 @@ def prepare_dataset_dir(path: str | os.PathLike[str], overwrite: bool = False) -
     Raises
     ------
     OutputExistsError
-        If the folder holds a dataset or other files and ``overwrite`` is false.
+        If the folder is not empty and ``overwrite`` is false, or it holds files but no
+        dataset (its ``manifest.json``): ``overwrite`` replaces a dataset, never another
+        folder (the whole folder is replaced).
     InputFileError
         If it is a file, or its parent folder does not exist.
     """
     p = Path(path)
     if p.exists() and not p.is_dir():
         raise InputFileError(p, "output dataset path exists and is not a folder")
-    if p.is_dir() and any(p.iterdir()) and not overwrite:
-        raise OutputExistsError(f"{p}: output folder is not empty (use --overwrite)")
+    if p.is_dir() and any(p.iterdir()):
+        if not overwrite:
+            raise OutputExistsError(f"{p}: output folder is not empty (use --overwrite)")
+        if not (p / "manifest.json").is_file():
+            raise OutputExistsError(
+                f"{p}: the folder holds files but no dataset (no manifest.json); --overwrite "
+                "replaces a dataset folder whole, so give a new or empty folder"
+            )
     if not p.parent.is_dir():
         raise InputFileError(p, f"parent folder {p.parent} does not exist")
     return p
