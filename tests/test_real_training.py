@@ -377,6 +377,21 @@ def test_finetune_and_evaluate_on_a_site(site_files: dict[str, Path]) -> None:
     )
     assert rep_all["instances_count"] > rep["instances_count"]
     assert "released" not in rep_all["summary"]
+    # the same site at 15 m cells: its "test" blocks (laid in cells) would cover training
+    # ground of the 30 m fine-tuning (a field test found 41 %): refused, --split all runs
+    from trailblazer.io.geotiff import read_raster, write_raster
+    from trailblazer.warp import reproject_raster
+
+    st30 = read_raster(site_files["site"])
+    fine = GridSpec.from_bounds(st30.grid.bounds, 15.0, st30.grid.crs)
+    site15 = write_raster(reproject_raster(st30, fine, "nearest"), site_files["dir"] / "s15.tif")
+    with pytest.raises(InputError, match="fine-tuned on 30 m cells.*--split all"):
+        eval_on_site(
+            model=out,
+            source=SiteSource(site15, site_files["osm"]),
+            output=None,
+            options=SiteEvalOptions(split="test", sim_model=site_files["init"]),
+        )
 
 
 def test_train_site_command_reads_the_site(

@@ -783,6 +783,7 @@ def eval_on_site(
 
     data = source.load()
     _require_bands(data, evaluated[2]["bands"], source.site, f"the model {resolve_model(model)}")
+    _require_training_grid(evaluated[2], meta, opts.split, data.stack.grid, source.site)
     inst = blocks.instances(data, opts.split)
     if len(inst) == 0:
         raise InputError(
@@ -813,6 +814,32 @@ def eval_on_site(
     if output is not None:
         write_json(report, output, overwrite)
     return report
+
+
+def _require_training_grid(
+    doc: dict[str, Any], meta: dict[str, Any], split: str, grid: Any, site: object
+) -> None:
+    """Refuse held-out blocks on cells of another size than the fine-tuning's.
+
+    The blocks are laid in cells: on a stack of 30 m cells, the "test" blocks of a model
+    fine-tuned at 60 m cover a part of its training blocks (41 % in a field test).
+
+    Raises
+    ------
+    InputError
+        For split ``test`` or ``val`` of a fine-tuned model on a grid of other cells.
+    """
+    trained_m = doc.get("cell_size_m")
+    if split not in ("test", "val") or meta.get("site_training") is None or not trained_m:
+        return
+    here = float(grid.cell_size_m[0])
+    if not np.isclose(float(trained_m), here, rtol=1e-6):
+        raise InputError(
+            f"{site}: cells of {here:g} m, but the model was fine-tuned on {float(trained_m):g} m "
+            f"cells, and its {split} blocks are laid in cells: here they would cover its "
+            "training ground; evaluate on a stack of the fine-tuning's grid (the same "
+            "--resolution), or with --split all"
+        )
 
 
 def _method_costmaps(
