@@ -169,6 +169,7 @@ def test_signal_keeps_previous_output(tmp_path: Path, sig: signal.Signals) -> No
     out = tmp_path / "sim"
     out.mkdir()
     (out / "previous.txt").write_text("previous good output\n")
+    (out / "manifest.json").write_text("{}")  # --overwrite replaces only a dataset folder
     proc = subprocess.Popen(
         _sim_cmd(out, "--overwrite"),
         stdout=subprocess.DEVNULL,
@@ -182,7 +183,7 @@ def test_signal_keeps_previous_output(tmp_path: Path, sig: signal.Signals) -> No
     _, err = proc.communicate(timeout=120)
     assert proc.returncode == 130, err
     assert "Traceback" not in err
-    assert sorted(p.name for p in out.iterdir()) == ["previous.txt"]
+    assert sorted(p.name for p in out.iterdir()) == ["manifest.json", "previous.txt"]
     assert (out / "previous.txt").read_text() == "previous good output\n"
     assert [p.name for p in tmp_path.iterdir()] == ["sim"]
 
