@@ -57,6 +57,24 @@ def test_sim_overwrite_replaces_only_a_dataset(tmp_path: Path) -> None:
     assert main([*cmd[:-1], str(data), "--overwrite"]) == 0  # a dataset: replaced
 
 
+@pytest.mark.parametrize(
+    "bad",
+    [
+        ["--seed", "-1"],
+        ["--shard-size", "0"],
+        ["--shard-size", "-1"],
+        ["-j", "0"],
+        ["--expert-noise", "nan"],
+    ],
+)
+def test_sim_options_refused(tmp_path: Path, bad: list[str]) -> None:
+    """A field test: --seed -1 and --shard-size 0 were tracebacks, --shard-size -1 wrote an
+    empty dataset, -j 0 and a NaN noise ran (NaN then written into the manifest)."""
+    out = tmp_path / "s"
+    assert main(["sim", "generate", "--count", "2", "--size", "16", *bad, "-o", str(out)]) == 2
+    assert not out.exists()
+
+
 def _small_training(data: Path, model: Path, *more: str) -> list[str]:
     """``trailblazer train`` on the small simulated dataset, 16-cell crops, batches of 4."""
     return [

@@ -18,15 +18,17 @@ app.add_typer(sim_app, name="sim")
 def generate(
     count: int = typer.Option(4000, "--count", "-n", help="Number of instances (worlds)."),
     size: int = typer.Option(64, "--size", help="World side in cells."),
-    seed: int = typer.Option(0, "--seed", help="Random seed (use other seeds for test sets)."),
+    seed: int = typer.Option(
+        0, "--seed", min=0, help="Random seed (use other seeds for test sets)."
+    ),
     output: Path = typer.Option(..., "--output", "-o", help="Output dataset folder."),
     cell_size: float = typer.Option(4.0, "--cell-size", help="Cell size in metres."),
     max_slope: float = typer.Option(25.0, "--max-slope", help="Vehicle slope limit, degrees."),
     expert_noise: float = typer.Option(
-        0.0, "--expert-noise", help="0: optimal experts; >0: noisy experts."
+        0.0, "--expert-noise", min=0.0, help="0: optimal experts; >0: noisy experts."
     ),
-    workers: int = typer.Option(2, "--workers", "-j", help="Worker processes."),
-    shard_size: int = typer.Option(500, "--shard-size", help="Instances per shard file."),
+    workers: int = typer.Option(2, "--workers", "-j", min=1, help="Worker processes."),
+    shard_size: int = typer.Option(500, "--shard-size", min=1, help="Instances per shard file."),
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing dataset."),
 ) -> None:
     """Generate a dataset of worlds (features, start, goal, expert path, true cost)."""
