@@ -9,7 +9,10 @@ from pyproj import CRS
 from trailblazer.errors import CRSError, InputFileError
 from trailblazer.grid import parse_crs
 
-__all__ = ["crs_from_user"]
+__all__ = ["CRS_FILE_SUFFIXES", "crs_from_user"]
+
+#: Endings of a CRS argument that names a file holding the CRS's WKT or PROJ text.
+CRS_FILE_SUFFIXES = (".wkt", ".prj", ".txt")
 
 
 def crs_from_user(value: str, *, what: str = "CRS") -> CRS:
@@ -23,7 +26,8 @@ def crs_from_user(value: str, *, what: str = "CRS") -> CRS:
         If the file cannot be read.
     """
     p = Path(value)
-    looks_like_path = p.suffix.lower() in (".wkt", ".prj", ".txt") or (
+    names_file = p.suffix.lower() in CRS_FILE_SUFFIXES
+    looks_like_path = names_file or (
         "[" not in value and "+proj" not in value and not value.upper().startswith("EPSG:")
     )
     try:
@@ -39,6 +43,6 @@ def crs_from_user(value: str, *, what: str = "CRS") -> CRS:
             return parse_crs(text, what=f"{what} file {p}")
         except CRSError as exc:
             raise InputFileError(p, f"not a CRS definition ({exc})") from exc
-    if p.suffix.lower() in (".wkt", ".prj", ".txt") and not is_file:
+    if names_file and not is_file:
         raise InputFileError(p, f"{what}: CRS file not found")
     return parse_crs(value, what=what)

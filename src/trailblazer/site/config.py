@@ -48,8 +48,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from pyproj import CRS
+
 from trailblazer.errors import ConfigError, CRSError, InputFileError
 from trailblazer.grid import parse_crs
+from trailblazer.io.crs import CRS_FILE_SUFFIXES
 
 __all__ = ["SiteConfig", "load_site_config", "parse_site_config", "site_config_text"]
 
@@ -253,10 +256,7 @@ def _check_site_values(r: _Reader) -> float:
         )
     for key in ("crs", "bounds_crs"):
         if key in site and not (key == "crs" and crs.lower() == "auto"):
-            try:
-                parsed = parse_crs(site[key], what=key)
-            except CRSError as exc:
-                raise r.err("site", key, str(exc).removeprefix(f"{key}: ")) from None
+            parsed = _crs_of_key(r, "site", key)
             if key == "crs" and parsed.is_geographic:
                 raise r.err(
                     "site",
@@ -280,12 +280,7 @@ def _check_route_values(r: _Reader) -> None:
     if len(wps) == 1:
         raise r.err("route", "waypoints", "a route needs at least 2 waypoints, got 1")
     if "waypoints_crs" in route:
-        try:
-            parse_crs(route["waypoints_crs"], what="waypoints_crs")
-        except CRSError as exc:
-            raise r.err(
-                "route", "waypoints_crs", str(exc).removeprefix("waypoints_crs: ")
-            ) from None
+        _crs_of_key(r, "route", "waypoints_crs")
     hints = {
         "inflation_m": "the robot's radius in metres, 0 for none",
         "snap_m": "how far a waypoint on an impassable cell may move, in metres",
@@ -384,14 +379,18 @@ def _optional_float(value: Any) -> float | None:
     return None if value is None else float(value)
 
 
-#: Endings of a ``lidar_crs`` that names a file (its WKT), relative to the config's folder.
-_CRS_FILE_SUFFIXES = (".wkt", ".prj", ".txt")
+def _crs_of_key(r: _Reader, section: str, key: str) -> CRS:
+    """The CRS a key names; a :class:`ConfigError` with its line when pyproj knows none."""
+    try:
+        return parse_crs(r.raw[section][key], what=key)
+    except CRSError as exc:
+        raise r.err(section, key, str(exc).removeprefix(f"{key}: ")) from None
 
 
 def _lidar_crs(r: _Reader) -> str | None:
     """``[inputs] lidar_crs``: a CRS as written, or the absolute path of the file it names."""
     value = r.raw.get("inputs", {}).get("lidar_crs")
-    if value is None or Path(value).suffix.lower() not in _CRS_FILE_SUFFIXES:
+    if value is None or Path(value).suffix.lower() not in CRS_FILE_SUFFIXES:
         return value  # type: ignore[no-any-return]  # a str (checked by the schema)
     return str(r.opt_file("inputs", "lidar_crs"))
 
