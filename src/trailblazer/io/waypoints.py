@@ -186,7 +186,8 @@ def _is_route(features: list[Any]) -> bool:
     return "waypoint" in kinds and kinds <= {"route", "leg", "waypoint"}
 
 
-def _kind(feature: Any) -> Any:
-    """A Feature's ``kind`` property (None if it has none, or is not a Feature)."""
+def _kind(feature: Any) -> str | None:
+    """A Feature's ``kind`` property if it is a string (else None, as for a non-Feature)."""
     props = feature.get("properties") if isinstance(feature, dict) else None
-    return props.get("kind") if isinstance(props, dict) else None
+    kind = props.get("kind") if isinstance(props, dict) else None
+    return kind if isinstance(kind, str) else None
