@@ -110,7 +110,9 @@ def two_epochs(sim_dirs: tuple[Path, Path], tmp_path: Path) -> _Run:
     return _Run(_small_training(train, model, "--epochs", "2"), model, tmp_path)
 
 
-def test_train_resume_eval_costmap(sim_dirs: tuple[Path, Path], tmp_path: Path) -> None:
+def test_train_resume_eval_costmap(
+    sim_dirs: tuple[Path, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     from trailblazer.models.files import load_costmap_model
 
     train, test = sim_dirs
@@ -121,6 +123,15 @@ def test_train_resume_eval_costmap(sim_dirs: tuple[Path, Path], tmp_path: Path) 
     work = tmp_path / "m.pt.train"
     assert (work / "checkpoint.pt").is_file() and not model.exists()
     assert main([*args, "--epochs", "2"]) == 2  # refuses to restart over a run
+    ckpt = (work / "checkpoint.pt").read_bytes()
+    # a resume with other options or other data is refused, naming what differs
+    assert main([*args, "--epochs", "2", "--lr", "0.01", "--resume"]) == 2
+    err = capsys.readouterr().err
+    assert "other training options" in err and "lr 0.001, now 0.01" in err, err
+    assert main([*args, "--epochs", "2", "--limit", "5", "--resume"]) == 2
+    err = capsys.readouterr().err
+    assert "other data" in err and "count" in err, err
+    assert (work / "checkpoint.pt").read_bytes() == ckpt and not model.exists()
     assert main([*args, "--epochs", "2", "--resume"]) == 0
     assert model.is_file() and (work / "loss.png").stat().st_size > 0
     log = (work / "log.csv").read_text().splitlines()
@@ -133,7 +144,10 @@ def test_train_resume_eval_costmap(sim_dirs: tuple[Path, Path], tmp_path: Path) 
     assert net(torch.zeros(1, 4, 9, 7)).shape == (1, 1, 9, 7)
 
     report = tmp_path / "report.json"
-    assert main(["eval", "--model", str(model), "--data", str(test), "-o", str(report)]) == 0
+    evaluate = ["eval", "--model", str(model), "--data", str(test), "-o", str(report)]
+    assert main([*evaluate, "--limit", "-1"]) == 2  # it scored all worlds but the last
+    assert "--limit must be a whole number >= 0" in capsys.readouterr().err
+    assert main(evaluate) == 0
     rep = json.loads(report.read_text())
     assert set(rep["summary"]) == {"model", "hand_tuned", "true_cost"}
     for s in rep["summary"].values():
@@ -353,6 +367,10 @@ def test_options_apply_where_offered(tmp_path: Path, capsys: pytest.CaptureFixtu
     assert "give one of --data" in _usage_error(
         ["eval", "-o", "r.json", "--data", "a", "--sdd", "b"]
     )
+    # options of the simulated evaluation are refused with --sdd (--limit was ignored)
+    for extra in (["--limit", "5"], ["--no-history"]):
+        err = _usage_error(["eval", "-o", "r.json", "--sdd", "b", *extra])
+        assert "apply to --data" in err, err
     assert not (tmp_path / "m.pt").exists()
 
 
@@ -417,6 +435,7 @@ _BAD_OPTIONS = [
     ("--val-fraction", "nan", "val_fraction"),
     ("--max-cost", "nan", "--max-cost"),
     ("--max-slope", "nan", "--max-slope"),
+    ("--max-slope", "-5", "--max-slope"),  # was taken as -1, the vehicle's limit
 ]
 
 
@@ -481,6 +500,42 @@ def test_failed_first_epoch_leaves_no_run_folder(
     assert main([*args, "--resume"]) == 2
     assert "without --resume" in capsys.readouterr().err
     assert list(folder.iterdir()) == []
+
+
+def test_diverged_training_says_so(
+    sim_dirs: tuple[Path, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    # --lr 1e6 makes the weights NaN; the planner's "cost_maps contains NaN" named no cause
+    train, _ = sim_dirs
+    model = tmp_path / "m.pt"
+    assert main(_small_training(train, model, "--epochs", "2", "--lr", "1e6")) == 2
+    err = capsys.readouterr().err
+    assert "the training diverged in epoch" in err and "smaller --lr" in err, err
+    assert not model.exists()
+
+
+def test_train_refuses_a_folder_as_its_model_file(
+    sim_dirs: tuple[Path, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    train, _ = sim_dirs
+    folder = tmp_path / "out"
+    folder.mkdir()
+    assert main(_small_training(train, folder, "--epochs", "1", "--overwrite")) == 2
+    assert "is a folder, not a file to write" in capsys.readouterr().err
+    assert list(tmp_path.iterdir()) == [folder] and not any(folder.iterdir())
+
+
+def test_no_training_instance_is_refused(
+    sim_dirs: tuple[Path, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    # --limit 1 leaves its one world for validation: the epochs would train nothing and end
+    # with exit 0 and the random network as the model
+    train, _ = sim_dirs
+    model = tmp_path / "m.pt"
+    assert main(_small_training(train, model, "--epochs", "1", "--limit", "1")) == 2
+    err = capsys.readouterr().err
+    assert "no instance to train on (1 held out for validation)" in err, err
+    assert list(tmp_path.iterdir()) == []
 
 
 def test_interrupt_after_a_checkpoint_keeps_the_run(

@@ -148,6 +148,19 @@ def test_cli_bench_mp(mpd, tmp_path, capsys):
     assert bench_mp(out, *options, "--epochs", "2") == 2  # other settings than the file's
 
 
+def test_bench_mp_refuses_options_out_of_range(tmp_path, capsys):
+    # --seed -1 was a traceback from numpy's generator after the data was read
+    from trailblazer.errors import ConfigError
+
+    out = tmp_path / "mp.json"
+    assert main(["bench", "mp", "--data", str(tmp_path), "--seed", "-1", "-o", str(out)]) == 2
+    assert "--seed must be a whole number from 0 to 2**32 - 1, got -1" in capsys.readouterr().err
+    assert not out.exists()
+    for bad in ({"test_seed": -2}, {"batch_size": 0}, {"max_maps": 0}, {"seed": True}):
+        with pytest.raises(ConfigError, match=next(iter(bad))):
+            MPConfig(**bad)
+
+
 def test_config_key_records_precision_only_when_not_default():
     assert "precision" not in MPConfig(encoder="cnn").key()  # older results files still match
     assert MPConfig(encoder="unet", precision="bf16").key()["precision"] == "bf16"

@@ -9,7 +9,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from trailblazer.errors import InputError
+from trailblazer.errors import InputError, InputFileError
 from trailblazer.features import trajectories as tj
 from trailblazer.features.semantic_grid import compose_semantic
 from trailblazer.grid import GridSpec, transform_points
@@ -291,6 +291,20 @@ def test_gpx_demonstrations_leave_the_inputs_alone(site_files: dict[str, Path]) 
         load_site_data(site_files["site"], gpx, demo_tags="highway=track")
 
 
+def test_eval_takes_the_models_demo_tags_for_osm_demonstrations_only() -> None:
+    # GPX demos with a model fine-tuned on OSM tracks: "--demo-tags applies to OSM
+    # demonstrations", for tags the user never gave
+    from trailblazer.training.site import SiteEvalOptions, SiteSource, _as_fine_tuned
+
+    meta = {
+        "site_training": {"crop": 16, "fractions": [0.8, 0, 0.2], "demo_tags": ["highway=track"]}
+    }
+    opts = SiteEvalOptions(split="all")
+    _, osm = _as_fine_tuned(meta, opts, SiteSource(Path("s.tif"), Path("d.osm.pbf")))
+    _, gpx = _as_fine_tuned(meta, opts, SiteSource(Path("s.tif"), Path("walk.GPX")))
+    assert osm.demo_tags == ["highway=track"] and gpx.demo_tags is None
+
+
 @pytest.mark.slow
 def test_finetune_and_evaluate_on_a_site(site_files: dict[str, Path]) -> None:
     from dataclasses import replace
@@ -318,6 +332,12 @@ def test_finetune_and_evaluate_on_a_site(site_files: dict[str, Path]) -> None:
     run: dict[str, Any] = {"source": source, "output": out, "init": site_files["init"]}
     first = train_on_site(options=options, time_budget_s=0.0, **run)  # stops after epoch 1
     assert first["finished"] and first["epoch"] == 1
+    # a resume with other options or on other blocks is refused, naming what differs
+    with pytest.raises(InputFileError, match=r"other training options \(lr 0.001, now 0.01\)"):
+        train_on_site(options=replace(options, epochs=2, lr=1e-2), resume=True, **run)
+    other_blocks = replace(options, epochs=2, blocks=SiteBlocks(crop=16, block_cells=32))
+    with pytest.raises(InputFileError, match="other data .*block_cells 16, now 32"):
+        train_on_site(options=other_blocks, resume=True, **run)
     res = train_on_site(options=replace(options, epochs=2), resume=True, **run)  # --resume
     assert res["finished"] and res["epoch"] == 2 and len(res["history"]) == 2
     assert res["history"][0] == first["history"][0]

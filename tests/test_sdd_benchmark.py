@@ -235,6 +235,14 @@ def test_benchmark_refuses_other_settings(tmp_path: Path) -> None:
     other = SDDBenchConfig(methods=("straight_line",), n_boot=100, seed=5)
     with pytest.raises(InputError, match="other settings"):
         run_sdd_benchmark(root, other, out)
+    # resumed on another --data of the same scenes: a zip() traceback before
+    less = _write_dataset(tmp_path / "less")
+    ann = less / "alpha" / "video0" / "annotations.txt"
+    ann.write_text("\n".join(ann.read_text().splitlines()[:90]) + "\n")  # 3 tracks of 4
+    before = out.read_bytes()
+    with pytest.raises(InputError, match="fold alpha was run on other crops .* test; now"):
+        run_sdd_benchmark(less, cfg, out)
+    assert out.read_bytes() == before
 
 
 # ---------------------------------------------------------------- real data
@@ -276,6 +284,9 @@ def test_train_sdd_model_file_and_eval_sdd_report(
     root = _write_dataset(tmp_path / "sdd")
     model = tmp_path / "sdd.pt"
     argv = ["train-sdd", "--data", str(root), "-o", str(model), "--epochs", "1"]
+    assert main([*argv[:-1], "0"]) == 2  # named a --bootstrap train-sdd does not have
+    err = capsys.readouterr().err
+    assert "--epochs must be a whole number >= 1, got 0" in err and "bootstrap" not in err, err
     assert main(argv) == 0
     doc = load_model_file(model)
     assert doc["bands"] == ["red", "green", "blue"] and doc["config"]["in_channels"] == 3

@@ -164,7 +164,7 @@ def train(
             "path_cost_margin": path_cost_margin,
             "net": {**CostmapNetConfig().to_dict(), "max_cost": max_cost},
         },
-        max_slope_deg=None if max_slope < 0 else max_slope,
+        max_slope_deg=None if max_slope == -1 else max_slope,
         limit=limit or None,
         threads=threads,
         time_budget_s=time_budget or None,
@@ -204,6 +204,12 @@ def evaluate(
         raise typer.BadParameter("give one of --data (simulated worlds) or --sdd (SDD folder)")
     if sdd is not None:
         from trailblazer.training.sdd import run_sdd_evaluation
+
+        if limit or no_history:
+            raise typer.BadParameter(
+                "--limit and --no-history apply to --data (simulated worlds); with --sdd "
+                "every published crop of the folder is scored, with no search history"
+            )
 
         report = run_sdd_evaluation(
             model=model, root=sdd, output=output, threads=threads, overwrite=overwrite

@@ -71,6 +71,10 @@ EPS = 1e-10
 BANDS = (1.0, 0.85, 0.70, 0.55)
 
 
+#: The command-line option of each :class:`MPConfig` field ``bench mp`` sets, for messages.
+_OPTIONS = {"epochs": "--epochs", "seed": "--seed", "n_bootstrap": "--bootstrap"}
+
+
 @dataclass
 class MPConfig:
     """Settings of one benchmark run (all of them are recorded in the results)."""
@@ -95,6 +99,24 @@ class MPConfig:
         from trailblazer.models.neural_astar import check_precision
 
         check_precision(self.precision)  # before any data is read or anything written
+        for name, low in (
+            ("epochs", 1),
+            ("batch_size", 1),
+            ("val_starts_per_band", 1),
+            ("test_starts_per_band", 1),
+            ("seed", 0),
+            ("test_seed", 0),
+            ("n_bootstrap", 100),
+        ):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or not low <= v < 2**32:
+                raise ConfigError(
+                    f"{_OPTIONS.get(name, name)} must be a whole number from {low} to "
+                    f"2**32 - 1, got {v!r}"
+                )
+        m = self.max_maps
+        if m is not None and (isinstance(m, bool) or not isinstance(m, int) or m < 1):
+            raise ConfigError(f"max_maps must be None (all maps) or at least 1, got {m!r}")
 
     def key(self) -> dict[str, Any]:
         """The settings that make two runs comparable (resume only matching results)."""

@@ -8,6 +8,7 @@ files and reports through :mod:`trailblazer.io`; the numerical work is in
 from __future__ import annotations
 
 import datetime as _dt
+import json
 import logging
 import math
 import numbers
@@ -59,6 +60,7 @@ __all__ = [
     "best_epoch",
     "check_crop",
     "check_run_dir",
+    "check_resumed_run",
     "check_run_options",
     "epoch_writer",
     "fit_and_save",
@@ -144,6 +146,67 @@ def resume_trainer(work: Path, *, epochs: int, device: str = "cpu") -> Trainer:
         ) from None
     log.info("resuming after epoch %d of %d", trainer.epoch, epochs)
     return trainer
+
+
+def check_resumed_run(
+    work: Path,
+    trainer: Trainer,
+    config: TrainConfig | None = None,
+    data_key: dict[str, Any] | None = None,
+) -> None:
+    """Refuse to resume the run in ``work`` with other options or data than it began with.
+
+    ``config`` is the configuration this command would train with and ``data_key`` the
+    plain-value description of its data; the checkpoint's ``trainer`` holds those the run
+    began with (:attr:`~trailblazer.training.trainer.Trainer.data_key`: None in a
+    checkpoint written before it was kept, which is not checked). Only ``epochs`` may
+    differ. Either may be left out, to check the other alone.
+
+    Raises
+    ------
+    InputFileError
+        Naming the checkpoint and every option or data field that differs, both values.
+    """
+    ckpt = work / "checkpoint.pt"
+    if config is not None:
+        changed = _changed(trainer.config.to_dict(), config.to_dict(), skip=("epochs",))
+        if changed:
+            raise InputFileError(
+                ckpt,
+                f"the run was started with other training options ({changed}): give the "
+                "options it was started with to resume it (only --epochs may change), or "
+                "--overwrite to start again",
+            )
+    if data_key is not None and trainer.data_key is not None:
+        changed = _changed(trainer.data_key, data_key)
+        if changed:
+            raise InputFileError(
+                ckpt,
+                f"the run was started on other data ({changed}): resume it on the data it "
+                "began with, or --overwrite to start again",
+            )
+
+
+def _changed(was: dict[str, Any], now: dict[str, Any], skip: Sequence[str] = ()) -> str:
+    """The fields of two plain-value dicts that differ, in words ('' if none).
+
+    >>> _changed({"lr": 0.001, "net": {"width": 16}}, {"lr": 0.01, "net": {"width": 16}})
+    'lr 0.001, now 0.01'
+    """
+    a, b = _flat(json.loads(json.dumps(was))), _flat(json.loads(json.dumps(now)))
+    keys = [k for k in sorted(a.keys() | b.keys()) if k not in skip and a.get(k) != b.get(k)]
+    return "; ".join(f"{k} {a.get(k)!r}, now {b.get(k)!r}" for k in keys)
+
+
+def _flat(d: dict[str, Any], prefix: str = "") -> dict[str, Any]:
+    """``{"net": {"width": 16}}`` as ``{"net.width": 16}``."""
+    out: dict[str, Any] = {}
+    for k, v in d.items():
+        if isinstance(v, dict):
+            out.update(_flat(v, f"{prefix}{k}."))
+        else:
+            out[f"{prefix}{k}"] = v
+    return out
 
 
 class RunFolder:
@@ -517,12 +580,16 @@ def run_training(
     norm = FeatureNormalization()
     if resume:
         trainer = resume_trainer(work, epochs=epochs, device=device)
+        check_resumed_run(work, trainer, config)
     else:
         check_output(output, overwrite)
         check_run_dir(work, overwrite=overwrite, create=False)  # created once the data reads
         trainer = _new_sim_trainer(config, device)
     cfg = trainer.config
     doc, ds = _load_data(data, limit, norm, cfg.max_slope_deg)
+    data_key = {"seed": doc.get("seed"), "count": len(ds), "config": doc.get("config")}
+    check_resumed_run(work, trainer, data_key=data_key)
+    trainer.data_key = data_key
     if ds.channels != trainer.net_config.in_channels:
         raise InputFileError(
             data, f"{ds.channels} input layers, the network takes {trainer.net_config.in_channels}"
@@ -642,6 +709,7 @@ def run_evaluation(
 
     An existing ``output`` is refused (unless ``overwrite``) before any work.
     """
+    check_run_options(threads=threads, limit=limit)
     if output is not None:
         check_output(output, overwrite)
     set_threads(threads)

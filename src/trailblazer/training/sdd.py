@@ -183,15 +183,10 @@ class SDDBenchConfig:
         unknown = sorted(set(self.methods) - set(METHODS))
         if unknown:
             raise ConfigError(f"unknown method(s) {unknown}; choose from {', '.join(METHODS)}")
-        if (
-            min(self.epochs, self.neural_astar_epochs) < 1
-            or self.batch_size < 1
-            or self.n_boot < 100
-        ):
-            raise ConfigError(
-                f"epochs and batch size must be at least 1 and bootstrap at least 100, got "
-                f"{self.epochs}, {self.batch_size}, {self.n_boot}"
-            )
+        for field_name, (name, low) in _WHOLE_SETTINGS.items():
+            v = getattr(self, field_name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < low:
+                raise ConfigError(f"{name} must be a whole number >= {low}, got {v!r}")
         if not 0.0 <= self.val_fraction < 1.0:
             raise ConfigError(f"val_fraction must be in [0, 1), got {self.val_fraction}")
         if "ours" in self.methods:
@@ -209,6 +204,15 @@ class SDDBenchConfig:
         return {k: d[k] for k in _METHOD_SETTINGS.get(method, ())}
 
 
+#: The whole-number settings of :class:`SDDBenchConfig`: the name messages give them (the
+#: command-line option that sets one, where there is one) and the least value.
+_WHOLE_SETTINGS = {
+    "epochs": ("--epochs", 1),
+    "neural_astar_epochs": ("--neural-astar-epochs", 1),
+    "batch_size": ("batch_size", 1),
+    "ours_batch_size": ("ours_batch_size", 1),
+    "n_boot": ("--bootstrap", 100),
+}
 #: The settings of :class:`SDDBenchConfig` that make the crops and splits.
 _COMMON_SETTINGS = ("crops", "labels", "seed", "val_fraction")
 #: The settings each trained method depends on (a baseline on none but the common ones).
@@ -519,6 +523,30 @@ def _load_results(output: Path, cfg: SDDBenchConfig, overwrite: bool) -> dict[st
     return data
 
 
+def _require_same_crops(
+    output: Path, scene: str, fold: dict[str, Any], now: tuple[int, int, list[float]]
+) -> None:
+    """Refuse to resume a fold whose stored records are of other crops (other ``--data``).
+
+    ``now`` is ``(training crops, validation crops, the test crops' straight-line
+    offsets)`` of this run.
+
+    Raises
+    ------
+    InputError
+        Naming the results file, the fold and both crop counts.
+    """
+    if not fold["records"]:
+        return
+    was = (fold.get("n_train"), fold.get("n_val"), fold.get("offsets"))
+    if was != now:
+        raise InputError(
+            f"{output}: fold {scene} was run on other crops ({was[0]} training, "
+            f"{len(was[2] or [])} test; now {now[0]} and {len(now[2])}): give the --data it "
+            "was made from to resume it, or another -o, or --overwrite"
+        )
+
+
 def run_sdd_benchmark(
     root: str | Path,
     cfg: SDDBenchConfig,
@@ -545,8 +573,9 @@ def run_sdd_benchmark(
     splits = {s: split_fold(crops, s, cfg.val_fraction, cfg.seed) for s in scenes}
     for scene, (train, val, test) in splits.items():
         fold = data["folds"].setdefault(scene, {"records": {}, "training": {}})
-        fold.update(n_train=len(train), n_val=len(val), n_test=len(test))
-        fold["offsets"] = straight_line_offsets(test).tolist()
+        offsets = straight_line_offsets(test).tolist()
+        _require_same_crops(output, scene, fold, (len(train), len(val), offsets))
+        fold.update(n_train=len(train), n_val=len(val), n_test=len(test), offsets=offsets)
     # Method by method, so that each finishes on every fold before the next one starts.
     for method in cfg.methods:
         for scene, (train, val, test) in splits.items():

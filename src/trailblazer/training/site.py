@@ -80,6 +80,7 @@ from trailblazer.training.real import (
 from trailblazer.training.run import (
     RunFolder,
     best_epoch,
+    check_resumed_run,
     check_run_dir,
     check_run_options,
     fit_and_save,
@@ -423,8 +424,8 @@ def train_on_site(
         Training options and blocks (default :class:`SiteTrainOptions()`).
     resume : bool
         Continue the run in ``OUTPUT.train/`` (the data is rebuilt identically
-        from ``options.blocks``; the other options are the checkpoint's, but
-        ``options.epochs``).
+        from ``options.blocks``). Options or data other than the run began with, but
+        ``options.epochs``, are refused (:func:`~trailblazer.training.run.check_resumed_run`).
     time_budget_s : float, optional
         Stop after the epoch that passes this many seconds (resume later).
 
@@ -451,6 +452,9 @@ def train_on_site(
     init_val = trainer.best_val if not trainer.history and init_path is not None else None
     counts = {"train": len(train_ds), "val": len(val_ds)}
     head = _model_head(source, data, counts, opts.blocks, train_in, (init, init_path, init_doc))
+    data_key = _data_key(head, train_in)
+    check_resumed_run(work, trainer, data_key=data_key)
+    trainer.data_key = data_key
     save = partial(_save_site_model, out=out, head=head, init_val=init_val, init_doc=init_doc)
     save = partial(save, norm=norm, cell_size_m=train_in.cell_size_m)
     with RunFolder(work, resumed=trainer if resume else None) as folder:
@@ -504,6 +508,17 @@ def _model_head(
         "site_training": _blocks_record(blocks, train_in, data),
         "init": _init_record(given, init_path, init_doc),
     }
+
+
+def _data_key(head: dict[str, Any], train_in: RealInstances) -> dict[str, Any]:
+    """What a resumed run must train on again: the model head's data without its paths.
+
+    The site and demonstrations are named by their instance counts, demonstration kind
+    and tags, blocks and crops, and the grid's cell size: a path may change between
+    runs (a folder moved, another working folder) while the data stays the same.
+    """
+    data = {k: v for k, v in head["data"].items() if k not in ("site", "demos")}
+    return {**data, "site_training": head["site_training"], "cell_size_m": train_in.cell_size_m}
 
 
 def _load_init(
@@ -634,6 +649,7 @@ def _site_trainer(
     init_path, init_doc = init
     if resume:
         trainer = resume_trainer(work, epochs=opts.epochs, device=device)
+        check_resumed_run(work, trainer, opts.train_config(init_doc["config"]))
         if trainer.net_config.in_channels != train_ds.channels:
             raise InputFileError(
                 work / "checkpoint.pt",
@@ -881,14 +897,18 @@ def _method_costmaps(
 def _as_fine_tuned(
     meta: dict[str, Any], opts: SiteEvalOptions, source: SiteSource
 ) -> tuple[SiteBlocks, SiteSource]:
-    """The blocks, and the demonstration tags unless given, the model was fine-tuned with."""
+    """The blocks, and the demonstration tags unless given, the model was fine-tuned with.
+
+    The tags are taken only for OSM demonstrations: a GPX file has none to select.
+    """
     trained = meta.get("site_training")
     if opts.split in ("test", "val") and trained is None:
         log.warning(
             "the model was not fine-tuned on a site: using the default blocks for split %r",
             opts.split,
         )
-    if source.demo_tags is None and trained is not None and trained.get("demo_tags"):
+    gpx = Path(source.demos).suffix.lower() == ".gpx"  # tags select OSM ways, not GPX tracks
+    if source.demo_tags is None and trained is not None and trained.get("demo_tags") and not gpx:
         source = replace(source, demo_tags=list(trained["demo_tags"]))
     return SiteBlocks.from_model(trained, opts.crop), source
 

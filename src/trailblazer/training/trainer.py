@@ -30,7 +30,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from trailblazer.errors import ConfigError
+from trailblazer.errors import ConfigError, InputError
 from trailblazer.interrupts import held_interrupts
 from trailblazer.models.costmap_net import CostmapNet, CostmapNetConfig
 from trailblazer.planning.differentiable import DifferentiableAstar
@@ -309,6 +309,28 @@ class Trainer:
         self.history: list[dict[str, float]] = []
         self.best_val = math.inf
         self.best_state: dict[str, torch.Tensor] | None = None
+        #: What the run trains on, in plain values (kept in the checkpoint, so that a
+        #: resumed run can be refused other data; None: not recorded).
+        self.data_key: dict[str, Any] | None = None
+
+    def _diverged(self, x: torch.Tensor) -> None:
+        """Raise the error of network costs that are not finite, for inputs ``x``.
+
+        Raises
+        ------
+        InputError
+            That the inputs hold non-finite values, if they do; else that the training
+            diverged (weights grown past float32's range, or NaN) and what to change.
+        """
+        if not bool(torch.isfinite(x).all()):
+            raise InputError(
+                "the network's inputs hold infinite or NaN values (check the data's bands)"
+            )
+        raise InputError(
+            f"the training diverged in epoch {self.epoch + 1}: the network's costs are no "
+            f"longer finite at learning rate {self.lr_at(self.epoch):g} (--lr "
+            f"{self.config.lr:g}); train again with a smaller --lr"
+        )
 
     # ------------------------------------------------------------ schedule
     def lr_at(self, epoch: int) -> float:
@@ -327,6 +349,8 @@ class Trainer:
     def _forward(self, b: Batch, train: bool) -> tuple[torch.Tensor, Any]:
         x = b.inputs.to(self.device)
         cost = self.model(x)
+        if not bool(torch.isfinite(cost).all()):
+            self._diverged(x)
         self.planner.train(train)
         free = b.free_maps.to(self.device)
         out = self.planner(cost, b.start_maps.to(self.device), b.goal_maps.to(self.device), free)
@@ -419,7 +443,18 @@ class Trainer:
         -------
         list of dict
             The per-epoch history (epoch, train_loss, val_loss, lr, seconds).
+
+        Raises
+        ------
+        InputError
+            If epochs are left and ``train`` holds no instance (the epochs would leave
+            the network untrained, yet end as if trained).
         """
+        if self.epoch < self.config.epochs and len(train) == 0:
+            raise InputError(
+                f"no instance to train on ({len(val)} held out for validation): give more "
+                "data (a larger --limit, more demonstrations or scenes) or hold fewer out"
+            )
         t_start = time.perf_counter()
         while self.epoch < self.config.epochs:
             t0 = time.perf_counter()
@@ -475,6 +510,7 @@ class Trainer:
             "best_val": self.best_val,
             "best_state": self.best_state,
             "torch_rng": torch.get_rng_state(),
+            "data_key": self.data_key,
         }
 
     @classmethod
@@ -494,6 +530,8 @@ class Trainer:
         t.best_val = float(ckpt["best_val"])
         t.best_state = ckpt.get("best_state")
         torch.set_rng_state(ckpt["torch_rng"])
+        key = ckpt.get("data_key")  # a checkpoint written before it was kept has none
+        t.data_key = dict(key) if isinstance(key, dict) else None
         return t
 
     def final_state(self, use_best: bool = True) -> dict[str, torch.Tensor]:
