@@ -625,8 +625,12 @@ def test_export_all_failure_leaves_nothing(tmp_path, costmap, route, monkeypatch
     from trailblazer.errors import InputError
 
     with pytest.raises(InputError, match="projected"):
-        export_all(costmap, tmp_path / "geo", route, crs="EPSG:4326")
-    assert not any((tmp_path / "geo").iterdir())
+        export_all(costmap, tmp_path / "geo" / "deeper", route, crs="EPSG:4326")
+    assert not (tmp_path / "geo").exists()  # the folders it made are gone again
+    (tmp_path / "mine").mkdir()
+    with pytest.raises(InputError, match="projected"):
+        export_all(costmap, tmp_path / "mine", route, crs="EPSG:4326")
+    assert (tmp_path / "mine").is_dir()  # one that was there stays
 
     def boom(*a, **k):
         raise RuntimeError("disk full")
@@ -634,7 +638,7 @@ def test_export_all_failure_leaves_nothing(tmp_path, costmap, route, monkeypatch
     monkeypatch.setattr(ex, "write_route_kml", boom)
     with pytest.raises(RuntimeError):
         export_all(costmap, tmp_path / "mid", route, pictures=False)
-    assert sorted(p.name for p in (tmp_path / "mid").iterdir()) == []
+    assert not (tmp_path / "mid").exists()
     monkeypatch.undo()
     written = export_all(costmap, tmp_path / "mid", route, pictures=False)
     assert all(p.exists() for p in written.values())

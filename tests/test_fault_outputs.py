@@ -40,7 +40,7 @@ import numpy as np
 import pytest
 
 import trailblazer.io.atomic as atomic
-from trailblazer.errors import OutputWriteError
+from trailblazer.errors import InputFileError, OutputWriteError
 from trailblazer.export.bundle import write_costmap_cog
 from trailblazer.grid import GridSpec
 from trailblazer.io.atomic import (
@@ -327,6 +327,18 @@ def test_staged_outputs_refuse_a_folder_in_place_of_an_output(tmp_path: Path) ->
             stage.commit({name: stage.path / name for name in ("a.txt", "b.kml")})
     assert _contents(tmp_path) == {"a.txt": "old a"}
     assert sorted(p.name for p in tmp_path.iterdir()) == ["a.txt", "b.kml"]
+
+
+def test_check_output_refuses_a_folder_where_the_file_goes(tmp_path: Path) -> None:
+    # train -o DIR --overwrite trained for the whole run, then failed naming a temporary
+    from trailblazer.io.atomic import check_output
+
+    folder = tmp_path / "model.pt"
+    folder.mkdir()
+    for overwrite in (False, True):
+        with pytest.raises(InputFileError, match="is a folder, not a file to write"):
+            check_output(folder, overwrite)
+    assert folder.is_dir()
 
 
 def test_staged_outputs_put_back_when_then_fails(tmp_path: Path) -> None:

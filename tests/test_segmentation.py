@@ -735,6 +735,10 @@ def test_cli_train_predict_eval(tmp_path: Path, capsys: pytest.CaptureFixture[st
     root = write_flair(tmp_path / "flair", n_train=6, n_test=2, size=64, seed=3)
     model = tmp_path / "model"
     options = ("--epochs", "2", "--preset", "mit-tiny", "--batch-size", "4", "--lr", "3e-3")
+    # --epochs 0 is refused before the data is read (it left an empty model folder)
+    assert segment("train", "--flair", root, "-o", model, "--epochs", "0") == 2
+    assert "epochs and batch size must be >= 1" in capsys.readouterr().err
+    assert not model.exists()
     rc = segment("train", "--flair", root, "-o", model, *options, "--threads", "1")
     out = capsys.readouterr().out
     assert rc == 0, out

@@ -162,6 +162,9 @@ def train_cmd(
         )
     if not 0 <= val_fraction < 1:
         raise InputError(f"--val-fraction must lie in [0, 1), got {val_fraction}")
+    config = TrainConfig(  # checked before the data is read or the folder made
+        epochs=epochs, batch_size=batch_size, lr=lr, seed=seed, max_steps_per_epoch=max_steps
+    )
     set_threads(threads or 0)
     tr, va = _train_val_samples(flair, val_fraction, seed)
     typer.echo(f"FLAIR patches: {len(tr)} train, {len(va)} val; bands {','.join(names)}")
@@ -173,9 +176,7 @@ def train_cmd(
         seg,
         train_ds,
         val_ds,
-        config=TrainConfig(
-            epochs=epochs, batch_size=batch_size, lr=lr, seed=seed, max_steps_per_epoch=max_steps
-        ),
+        config=config,
         checkpoint_path=ckpt,
         resume=resume,
         on_epoch=_show_epoch,

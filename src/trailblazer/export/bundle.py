@@ -44,7 +44,7 @@ from trailblazer.export.route import (
     write_route_kml,
 )
 from trailblazer.grid import parse_crs
-from trailblazer.io.atomic import StagedOutputs, check_output
+from trailblazer.io.atomic import StagedOutputs, check_output, made_folder
 from trailblazer.io.geotiff import read_header, read_raster, write_raster
 from trailblazer.io.html import write_html
 from trailblazer.io.route_geojson import parse_route
@@ -294,27 +294,28 @@ def export_all(
         previous exports are unchanged.
     """
 
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    exporter = _Exporter(
-        costmap=costmap,
-        route=route,
-        paths=_export_paths(out, nav2_mode, route=route, pictures=pictures, overwrite=overwrite),
-        stack=stack,
-        image=image,
-        site_crs=_projected_crs(crs, costmap),
-        nav2_mode=nav2_mode,
-        cost_range=cost_range,
-        lethal_cost=lethal_cost,
-        frame=frame,
-        title=title,
-        attribution=attribution,
-        pictures=pictures,
-    )
-    with StagedOutputs(out, "exports") as staging:
-        written = staging.commit(exporter.write(staging.path), overwrite=overwrite)
-    log.info("wrote %d export files into %s", len(written), out)
-    return written
+    with made_folder(out_dir) as out:  # a failure leaves no empty folder behind
+        exporter = _Exporter(
+            costmap=costmap,
+            route=route,
+            paths=_export_paths(
+                out, nav2_mode, route=route, pictures=pictures, overwrite=overwrite
+            ),
+            stack=stack,
+            image=image,
+            site_crs=_projected_crs(crs, costmap),
+            nav2_mode=nav2_mode,
+            cost_range=cost_range,
+            lethal_cost=lethal_cost,
+            frame=frame,
+            title=title,
+            attribution=attribution,
+            pictures=pictures,
+        )
+        with StagedOutputs(out, "exports") as staging:
+            written = staging.commit(exporter.write(staging.path), overwrite=overwrite)
+        log.info("wrote %d export files into %s", len(written), out)
+        return written
 
 
 @dataclass

@@ -74,6 +74,7 @@ __all__ = [
     "atomic_path",
     "check_output",
     "deferred_signals",
+    "made_folder",
     "remove_stale_temporaries",
     "size_limit_mark",
     "staged_folder",
@@ -115,9 +116,14 @@ def check_output(path: str | os.PathLike[str], overwrite: bool = False) -> Path:
     OutputExistsError
         If the file exists and ``overwrite`` is false.
     InputFileError
-        If its folder does not exist or is not writable.
+        If a folder stands where the file goes (``overwrite`` or not: no file replaces a
+        folder), or its folder does not exist or is not writable.
     """
     p = Path(path)
+    if p.is_dir():
+        raise InputFileError(
+            p, "is a folder, not a file to write: name the file to write (e.g. a file in it)"
+        )
     if p.exists() and not overwrite:
         raise OutputExistsError(f"{p}: output exists (use --overwrite to replace it)")
     parent = p.parent if str(p.parent) else Path(".")
@@ -552,6 +558,49 @@ def atomic_path(path: str | os.PathLike[str], overwrite: bool = False) -> Iterat
 
 
 # ---------------------------------------------------------------------------- a whole folder
+@contextlib.contextmanager
+def made_folder(path: str | os.PathLike[str]) -> Iterator[Path]:
+    """Create the folder ``path`` (and its missing parents) for the block that writes into it.
+
+    When the block fails (an error, Ctrl-C, SIGTERM), the folders this call created are
+    removed again if they are still empty, so a failed command leaves no empty output
+    folder behind; a folder that existed before, or that holds anything, is kept.
+
+    Raises
+    ------
+    OutputWriteError
+        If the folder cannot be created for a write reason (read-only, disk full).
+
+    Examples
+    --------
+    >>> import tempfile, pathlib
+    >>> d = pathlib.Path(tempfile.mkdtemp())
+    >>> try:
+    ...     with made_folder(d / "a" / "b"):
+    ...         raise ValueError("failed before the first file")
+    ... except ValueError:
+    ...     pass
+    >>> list(d.iterdir())
+    []
+    """
+    target = Path(path)
+    created = [p for p in (target, *target.parents) if not p.exists()]
+    try:
+        target.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        _raise_write_failure(exc, target, [])
+        raise
+    try:
+        yield target
+    except BaseException:
+        for folder in created:  # the deepest first
+            try:
+                folder.rmdir()
+            except OSError:  # not empty (or gone): kept
+                break
+        raise
+
+
 @contextlib.contextmanager
 def staged_folder(path: str | os.PathLike[str]) -> Iterator[Path]:
     """Yield a hidden staging folder beside ``path`` that replaces it when the block succeeds.
