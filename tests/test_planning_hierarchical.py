@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import rasterio
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -238,11 +239,20 @@ def test_positive_nodata_is_unknown_not_a_cost(tmp_path: Path) -> None:
     assert np.all((crossing[:, 1] < 30) | (crossing[:, 1] >= 50) | (crossing[:, 0] // 4 == 5))
 
 
-@pytest.mark.parametrize(("value", "match"), [(-1.0, "negative cost"), (0.0, "cost 0")])
+@pytest.mark.parametrize(
+    ("value", "match"),
+    [(-1.0, "negative cost"), (0.0, "cost 0"), (1e39, "beyond float32's range")],
+)
 def test_bad_costs_name_the_file_and_cell(tmp_path: Path, value: float, match: str) -> None:
-    cost = _costs(40, 40, 1, walls=0.0)
+    # a float64 cost of 1e39 became inf (impassable) with a RuntimeWarning
+    cost = _costs(40, 40, 1, walls=0.0).astype(np.float64)
     cost[7, 9] = value
-    p, r = _write(tmp_path, cost)
+    p, r = _write(tmp_path, np.where(np.isfinite(cost) & (cost < 1e38), cost, 1.0))
+    with rasterio.open(p) as src:  # a float64 file, as other tools write them
+        profile = {**src.profile, "dtype": "float64", "predictor": 1}
+    with rasterio.open(p, "w", **profile) as dst:
+        dst.write(cost, 1)
+        dst.set_band_description(1, "cost")
     wp = _xy(r.grid, [(0, 0), (39, 39)])
     for planner in ("exact", "hierarchical"):
         with pytest.raises(InputFileError, match=f"{match}.*row 7, col 9") as exc:

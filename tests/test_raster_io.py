@@ -176,6 +176,18 @@ def test_output_exists_and_no_partial_file(tmp_path, grid):
     assert sorted(x.name for x in tmp_path.iterdir()) == ["a.tif"]
 
 
+def test_float64_beyond_float32_is_refused_not_made_infinite(tmp_path, grid):
+    from trailblazer.errors import InputError
+
+    data = np.ones((1, 20, 30))
+    data[0, 3, 4] = -1e39  # float32 would write -inf
+    with pytest.raises(InputError, match=r"c.tif: value -1e\+39 is beyond float32's range"):
+        write_raster(Raster(data, grid, ("cost",)), tmp_path / "c.tif")
+    assert not (tmp_path / "c.tif").exists()
+    data[0, 3, 4] = np.inf  # infinite values stay what they are
+    write_raster(Raster(data, grid, ("cost",)), tmp_path / "c.tif")
+
+
 def test_read_errors(tmp_path, check_read_errors):
     check_read_errors(read_raster, tmp_path, ".tif", "not a tiff")
 

@@ -19,7 +19,7 @@ from rasterio.errors import NotGeoreferencedWarning, RasterioIOError
 from rasterio.io import MemoryFile
 from rasterio.windows import Window as RioWindow
 
-from trailblazer.errors import InputFileError
+from trailblazer.errors import InputError, InputFileError
 from trailblazer.grid import GridSpec, Window, parse_crs, row_strips
 from trailblazer.io.atomic import (
     StagedOutputs,
@@ -124,6 +124,7 @@ def write_raster(
     if data.dtype == np.bool_:
         data = data.astype(np.uint8)
     if data.dtype == np.float64:
+        _require_float32_range(data, path)
         data = data.astype(np.float32)
     if cog and data.nbytes > COG_IN_MEMORY_BYTES:
         return _write_cog_by_strips(raster, data, path, overwrite=overwrite, compress=compress)
@@ -144,6 +145,23 @@ def write_raster(
             with rasterio.open(tmp, "w", **profile) as dst:
                 _fill(dst, raster, data)
     return Path(path)
+
+
+def _require_float32_range(data: np.ndarray, path: str | os.PathLike[str]) -> None:
+    """Refuse float64 values that float32, in which rasters are written, would make ±inf.
+
+    Raises
+    ------
+    InputError
+        Naming the file and the first such value (a cost of 1e39 would become impassable).
+    """
+    with np.errstate(invalid="ignore"):
+        big = np.isfinite(data) & (np.abs(data) > np.finfo(np.float32).max)
+    if big.any():
+        raise InputError(
+            f"{path}: value {float(data[big][0])!r} is beyond float32's range (3.4e38), in "
+            "which rasters are written (it would become infinite): rescale the values"
+        )
 
 
 #: Largest raster that :func:`write_raster` copies into the COG driver from memory; a larger

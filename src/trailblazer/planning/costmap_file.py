@@ -258,6 +258,16 @@ class CostmapFile:
     # ------------------------------------------------------------------ rules
     def _costs(self, raw: np.ndarray, window: Window) -> np.ndarray:
         """Raw band values → planning costs (the rules of ``plan_route``), checked."""
+        if raw.dtype == np.float64:  # float32 would make them inf (impassable), silently
+            with np.errstate(invalid="ignore"):
+                big = np.isfinite(raw) & (np.abs(raw) > np.finfo(np.float32).max)
+            self._refuse(
+                big,
+                raw,
+                window,
+                "cost(s) beyond float32's range (3.4e38), in which costmap files are planned "
+                "(they would become impassable): rescale the costs",
+            )
         cost = raw.astype(np.float32, copy=False)
         if (self.nodata is None or math.isnan(self.nodata)) and _all_positive(cost):
             return cost  # no unknown, negative or zero cell: nothing to apply or refuse
