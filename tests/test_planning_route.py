@@ -102,6 +102,17 @@ def test_outside_names_the_point_to_the_centimetre(rng: np.random.Generator) -> 
         plan_path(cm, (9.0, 36.1), (9.001, 36.1), crs="EPSG:4326")
 
 
+def test_waypoints_on_the_far_edges_are_on_the_edge_cells(rng: np.random.Generator) -> None:
+    # the east and south bounds were "outside the costmap" (cells are half-open)
+    cm = _costmap(rng)
+    left, bottom, right, top = cm.grid.bounds
+    rows, cols = cm.grid.shape
+    path = plan_path(cm, (left, top), (right, bottom))
+    assert tuple(path.cells[0]) == (0, 0) and tuple(path.cells[-1]) == (rows - 1, cols - 1)
+    with pytest.raises(InputError, match="outside"):
+        plan_path(cm, (left, top), (right + 0.01, bottom))
+
+
 def test_route_errors(rng: np.random.Generator) -> None:
     cm = _costmap(rng)
     g = cm.grid

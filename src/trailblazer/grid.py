@@ -572,6 +572,33 @@ class GridSpec:
         r, c = self.fractional_rowcol(x, y)
         return np.floor(r).astype(np.int64), np.floor(c).astype(np.int64)
 
+    def rowcol_closed(
+        self, x: npt.ArrayLike, y: npt.ArrayLike
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(row, col)`` of world points with the grid's bounds closed, and which are on it.
+
+        Like :meth:`rowcol`, but a point on the far edge of the last row or column (on the
+        grid's bounds) is on that edge cell: waypoints are placed on a site's bounds.
+        Points off the grid have row and column -1.
+
+        Returns
+        -------
+        rows, cols : ndarray of int64
+        on_grid : ndarray of bool
+
+        Examples
+        --------
+        >>> g = GridSpec.from_bounds((0, 0, 4, 2), 1.0, "EPSG:32632")
+        >>> g.rowcol_closed([4.0, 4.5], [0.0, 1.0])
+        (array([ 1, -1]), array([ 3, -1]), array([ True, False]))
+        """
+        fr, fc = self.fractional_rowcol(x, y)
+        rows, cols = self.shape
+        on = (fr >= 0) & (fr <= rows) & (fc >= 0) & (fc <= cols)
+        r = np.minimum(np.floor(np.where(on, fr, -1.0)), rows - 1).astype(np.int64)
+        c = np.minimum(np.floor(np.where(on, fc, -1.0)), cols - 1).astype(np.int64)
+        return r, c, np.asarray(on)
+
     def cell_index(self, x: npt.ArrayLike, y: npt.ArrayLike) -> np.ndarray:
         """Flat cell indices ``row * cols + col`` of world points; -1 off the grid.
 

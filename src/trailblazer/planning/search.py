@@ -843,15 +843,15 @@ def world_to_cells(
     Raises
     ------
     InputError
-        If a point lies outside the grid (the message names it and where it is).
+        If a point lies outside the grid's bounds (closed: a point on the far edge is on the
+        edge cell); the message names it and where it is.
     """
     pts = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
     names = names or [f"point {i}" for i in range(len(pts))]
     x, y = pts[:, 0], pts[:, 1]
     if crs is not None and parse_crs(crs) != grid.crs:
         x, y = transform_points(x, y, crs, grid.crs)
-    r, c = grid.rowcol(x, y)
-    inside = grid.contains(x, y)
+    r, c, inside = grid.rowcol_closed(x, y)  # a point on the bounds' far edge is on the grid
     if not inside.all():
         i = int(np.flatnonzero(~inside)[0])
         b = grid.bounds
