@@ -88,6 +88,22 @@ def scheduler() -> Iterator[str]:
         yield cluster.scheduler_address
 
 
+def test_many_small_blocks_get_a_warning(caplog: pytest.LogCaptureFixture) -> None:
+    from trailblazer.blocks import MANY_BLOCKS
+
+    def cells(w: Window) -> int:
+        return w.height * w.width
+
+    tiny = block_windows((70, 70), 1)  # 4,900 blocks of one cell
+    with caplog.at_level("WARNING", logger="trailblazer.blocks"):
+        assert sum(n for _, n in run_blocks(cells, tiny)) == 4900
+    assert len(tiny) > MANY_BLOCKS and "a larger --block" in caplog.text
+    caplog.clear()
+    with caplog.at_level("WARNING", logger="trailblazer.blocks"):
+        assert sum(n for _, n in run_blocks(cells, block_windows((70, 70), 8))) == 4900
+    assert not caplog.records
+
+
 def test_serial_in_order_with_progress() -> None:
     seen: list[tuple[int, int]] = []
     out = list(run_blocks(_label, WINDOWS, progress=lambda d, n: seen.append((d, n))))

@@ -90,3 +90,22 @@ def test_costmap_of_an_rgb_photo_with_sdd(shared_data: Path, tmp_path: Path) -> 
     assert cost.grid == read_raster(stack).grid  # back on the stack's own cells
     c = cost.band("cost")
     assert np.isfinite(c).all() and (c > 0).all() and c.std() > 0
+
+
+def test_a_much_coarser_stack_is_warned_of_with_the_cost(
+    caplog: pytest.LogCaptureFixture,
+) -> None:
+    # a 0.5 m model on a 15 m stack ran 900 times the cells with no word
+    from trailblazer.grid import GridSpec
+    from trailblazer.models.predict import _model_grid
+
+    stack = GridSpec.from_bounds((500000, 4000000, 501500, 4001500), 15.0, "EPSG:32611")
+    with caplog.at_level("WARNING", logger="trailblazer.models.predict"):
+        grid = _model_grid(stack, 0.5)
+    assert grid.shape == (30 * stack.shape[0], 30 * stack.shape[1])
+    assert "15 m cells are 30 times the model's 0.5 m" in caplog.text
+    assert "900 times the stack's" in caplog.text and "--resolution 0.5" in caplog.text
+    caplog.clear()
+    with caplog.at_level("WARNING", logger="trailblazer.models.predict"):
+        _model_grid(stack, 5.0)  # 3 times: said at INFO only
+    assert not caplog.records

@@ -47,6 +47,11 @@ __all__ = ["BlockEngineError", "Engine", "Progress", "block_windows", "run_block
 log = logging.getLogger(__name__)
 
 T = TypeVar("T")
+#: More blocks than this, of fewer cells each than :data:`SMALL_BLOCK_CELLS` on average,
+#: get a warning: each block's fixed work (its reads, its halo, a task) then outweighs its
+#: cells (``--block 1`` on a 300² grid ran for minutes in silence).
+MANY_BLOCKS = 4096
+SMALL_BLOCK_CELLS = 64 * 64
 
 #: ``progress(blocks_done, blocks_total)``, called after each block is handed over.
 Progress = Callable[[int, int], None]
@@ -162,10 +167,25 @@ def run_blocks(
         If workers died on a block more often than Dask allows, or the cluster was lost.
     """
     engine = engine or Engine()
+    _warn_small_blocks(windows)
     if engine.serial:
         yield from _serial(func, windows, progress)
     else:
         yield from _on_dask(func, windows, engine, progress)
+
+
+def _warn_small_blocks(windows: Sequence[Window]) -> None:
+    """Log a warning when there are many blocks of few cells (see :data:`MANY_BLOCKS`)."""
+    if len(windows) <= MANY_BLOCKS:
+        return
+    cells = sum(w.height * w.width for w in windows) / len(windows)
+    if cells < SMALL_BLOCK_CELLS:
+        log.warning(
+            "%d blocks of %.0f cells on average: each block's fixed work outweighs its cells, "
+            "so this runs slowly; a larger --block (e.g. 512 or 1024) is much faster",
+            len(windows),
+            cells,
+        )
 
 
 def _serial(

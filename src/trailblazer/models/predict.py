@@ -384,6 +384,9 @@ def _plan_job(
 
 #: The bands :func:`expected_intensity` reads besides semantic.
 _STAND_IN_SOURCES = ("tracks", "paths", "roads")
+#: Upsampling of a stack to a model's finer cells beyond which a warning gives the cost
+#: (an ``sdd`` model of 0.5 m cells on a 15 m stack ran 900 times the cells in silence).
+MAX_QUIET_UPSAMPLING = 4.0
 #: Model cells beyond a window's footprint that GDAL's resampling kernels may read.
 _RESAMPLING_MARGIN = 2
 
@@ -407,6 +410,20 @@ def _model_grid(stack_grid: GridSpec, cell_size_m: float | None) -> GridSpec:
         *grid.shape,
         resampling_for(stack_cell, cell_size_m),
     )
+    factor = stack_cell / cell_size_m
+    if factor > MAX_QUIET_UPSAMPLING:
+        log.warning(
+            "the stack's %g m cells are %.0f times the model's %g m: the network runs on "
+            "%.3g cells, %.0f times the stack's (and sees no detail the stack lacks), so "
+            "this takes about that much longer; a stack built at the model's cell size "
+            "(features --resolution %g) is faster and better",
+            stack_cell,
+            factor,
+            cell_size_m,
+            grid.shape[0] * grid.shape[1],
+            grid.shape[0] * grid.shape[1] / (stack_grid.shape[0] * stack_grid.shape[1]),
+            cell_size_m,
+        )
     return grid
 
 
