@@ -87,6 +87,21 @@ def test_bad_resolution(tmp_path, capsys, res):
     assert "resolution" in msg
 
 
+@pytest.mark.parametrize("imax", ["0", "-3", "nan"])
+def test_bad_intensity_max(tmp_path, capsys, imax):
+    msg = refused(
+        capsys,
+        tmp_path,
+        "--dem",
+        demo_inputs()["dem"],
+        "--resolution",
+        "30",
+        "--intensity-max",
+        imax,
+    )
+    assert "(--intensity-max) must be a finite number above" in msg, msg
+
+
 def test_unknown_crs(tmp_path, capsys):
     dem = demo_inputs()["dem"]
     msg = refused(capsys, tmp_path, "--dem", dem, "--resolution", "30", "--crs", "EPSG:12345678")

@@ -103,6 +103,7 @@ from trailblazer.features.lidar import (
     LidarSurvey,
     grid_lidar,
     grid_lidar_window,
+    intensity_bounds,
     survey_lidar,
 )
 from trailblazer.features.normalize import NOT_MEASURED_TAG
@@ -252,6 +253,8 @@ class FeatureInputs:
             raise InputError("no inputs: give at least one of --lidar, --dem, --osm, --image")
         if self.segmenter is not None and self.image is None:
             raise InputError("a segmenter needs an image (--image)")
+        if self.intensity_range is not None:
+            intensity_bounds(self.intensity_range, 0.0)  # before any file is read
 
 
 def _source_boxes(inputs: FeatureInputs) -> tuple[list[tuple[Bounds, Any, str]], bool]:

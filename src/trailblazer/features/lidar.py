@@ -9,6 +9,7 @@ seamlessly.
 from __future__ import annotations
 
 import logging
+import math
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
@@ -25,7 +26,14 @@ from trailblazer.raster import Raster
 if TYPE_CHECKING:
     from trailblazer.io.lidar import PointChunk
 
-__all__ = ["LIDAR_BANDS", "LidarSurvey", "grid_lidar", "grid_lidar_window", "survey_lidar"]
+__all__ = [
+    "LIDAR_BANDS",
+    "LidarSurvey",
+    "grid_lidar",
+    "grid_lidar_window",
+    "intensity_bounds",
+    "survey_lidar",
+]
 
 logger = logging.getLogger(__name__)
 
@@ -119,7 +127,7 @@ def _no_points(read: int, grid: GridSpec) -> NoOverlapError:
     )
 
 
-def _intensity_bounds(
+def intensity_bounds(
     intensity_range: tuple[float, float] | None, imax: float
 ) -> tuple[float, float]:
     """``(lo, hi)`` of the intensity mapped to 0..1: ``intensity_range``, or ``(0, imax)``.
@@ -132,8 +140,11 @@ def _intensity_bounds(
     if intensity_range is None:
         intensity_range = (0.0, imax if imax > 0 else 1.0)
     lo, hi = (float(v) for v in intensity_range)
-    if not hi > lo:
-        raise InputError(f"intensity range is empty: {intensity_range}")
+    if not (hi > lo and math.isfinite(hi) and math.isfinite(lo)):
+        raise InputError(
+            f"intensity range {lo:g} to {hi:g} is empty: the raw intensity that maps to 1 "
+            f"(--intensity-max) must be a finite number above the one that maps to 0 ({lo:g})"
+        )
     return lo, hi
 
 
@@ -183,7 +194,7 @@ def grid_lidar(
         If the intensity range is empty.
     """
     s = _accumulate(chunks, grid)
-    lo, hi = _intensity_bounds(intensity_range, s.seen.imax)
+    lo, hi = intensity_bounds(intensity_range, s.seen.imax)
     ground_class = s.gacc.points_inside > 0
     if not ground_class:
         logger.info("no ground-classified points on the grid; ground = mean height")
@@ -315,7 +326,7 @@ def survey_lidar(
         ground += int(np.count_nonzero(on & (ch.classification == GROUND_CLASS)))
     if inside == 0:
         raise _no_points(seen.read, grid)
-    lo, hi = _intensity_bounds(intensity_range, seen.imax)
+    lo, hi = intensity_bounds(intensity_range, seen.imax)
     footprint = ndimage.binary_fill_holes(has.reshape(rows, cols))
     del has
     tags = _lidar_tags(seen.datums, lo, hi, inside, ground, seen.read, ground > 0)
