@@ -401,6 +401,9 @@ def test_limits_and_the_error_shape(session):
     big = b"[" + b"0," * (MAX_BODY_BYTES // 2) + b"0]"
     headers = {"content-type": "application/json"}
     assert "at most" in error_of(local.put("/api/waypoints", content=big, headers=headers), 413)
+    chunks = (big[k : k + 65536] for k in range(0, len(big), 65536))  # chunked, no length
+    msg = error_of(local.put("/api/waypoints", content=chunks, headers=headers), 411)
+    assert "Content-Length" in msg
     shell = across_route(session)["coordinates"][0]
     hole = [[shell[0][0] + 1e-6 * k, shell[0][1]] for k in range(3)] + [shell[0]]
     holes = {"type": "Polygon", "coordinates": [shell, *[hole] * 3000]}
@@ -452,6 +455,11 @@ def test_token_rule(session):
     assert c.get("/api/state", headers={"Authorization": "Bearer s3cret"}).status_code == 200
     assert c.post("/api/undo").status_code == 401
     assert c.get("/api/state", headers={"Authorization": "Bearer wrong"}).json()["error"]
+    # /docs with the token reads the OpenAPI document with it (it fetched it without: 401)
+    assert c.get("/docs").status_code == 401
+    page = c.get("/docs", params={"token": "s3cret"})
+    assert page.status_code == 200 and "'/openapi.json?token=s3cret'" in page.text, page.text
+    assert c.get("/openapi.json", params={"token": "s3cret"}).json()["info"]["version"] == "1"
 
 
 def test_damaged_observations_file_stops_the_session(demo_site):

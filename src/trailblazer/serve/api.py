@@ -24,14 +24,15 @@ redraws from one response.
 Errors are JSON ``{"error": {"type": ..., "message": ...}}``: 400/422 for bad input (a waypoint
 off the map or on impassable ground, a polygon outside the site or whose edges cross, a
 malformed body), 404 for an unknown waypoint, observation or route, 405 for a method a route
-does not take, 409 for no route or nothing to undo, 401 without the token, 413 for a body over
-:data:`MAX_BODY_BYTES`, 421 for a ``Host`` the token-free loopback server does not answer to
-(:data:`LOOPBACK_HOSTS`: a page elsewhere reaching 127.0.0.1 by DNS rebinding), 500 for a
-failure of the server (logged; the server goes on).
+does not take, 409 for no route or nothing to undo, 401 without the token, 411 for a body sent
+chunked (without Content-Length), 413 for a body over :data:`MAX_BODY_BYTES`, 421 for a
+``Host`` the token-free loopback server does not answer to (:data:`LOOPBACK_HOSTS`: a page
+elsewhere reaching 127.0.0.1 by DNS rebinding), 500 for a failure of the server (logged; the
+server goes on).
 
 With a token (``trailblazer serve`` makes one on any address but 127.0.0.1), every request,
 the page and ``/openapi.json`` included, must carry it: ``Authorization: Bearer TOKEN`` or
-``?token=TOKEN``.
+``?token=TOKEN`` (``/docs?token=TOKEN`` reads the OpenAPI document with it).
 """
 
 from __future__ import annotations
@@ -44,9 +45,11 @@ import zipfile
 from collections.abc import Awaitable, Callable
 from pathlib import Path
 from typing import Any, Literal
+from urllib.parse import urlencode
 
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
+from fastapi.openapi.docs import get_swagger_ui_html
 from fastapi.responses import HTMLResponse, JSONResponse, Response
 from pydantic import BaseModel, Field
 from starlette.exceptions import HTTPException as StarletteHTTPException
@@ -214,7 +217,8 @@ def _install_errors(app: FastAPI) -> None:
 
 
 def _install_limits(app: FastAPI, hosts: tuple[str, ...] | None) -> None:
-    """Refuse a request body over :data:`MAX_BODY_BYTES` (413) before it is read, and, when
+    """Refuse a request body over :data:`MAX_BODY_BYTES` (413) or of no stated length (411:
+    chunked) before it is read, and, when
     ``hosts`` is given, a ``Host`` header that names none of them (421: a page elsewhere that
     reaches 127.0.0.1 through DNS rebinding names its own host)."""
 
@@ -222,6 +226,10 @@ def _install_limits(app: FastAPI, hosts: tuple[str, ...] | None) -> None:
     async def _check(
         request: Request, call_next: Callable[[Request], Awaitable[Response]]
     ) -> Response:
+        if "transfer-encoding" in request.headers:  # chunked: its size is known only once read
+            return _error(
+                411, "length_required", "send the request body with a Content-Length header"
+            )
         length = request.headers.get("content-length", "0")
         if not length.isdigit() or int(length) > MAX_BODY_BYTES:
             return _error(
@@ -313,11 +321,19 @@ def create_app(
         title="Trailblazer serve",
         description="Plan and replan routes on a site's costmap; mark areas from field reports.",
         version="1",
+        docs_url=None if token is not None else "/docs",  # with a token: the page below
     )
     _install_errors(app)
     _install_limits(app, hosts)
     if token is not None:
         _install_token(app, token)
+
+        @app.get("/docs", response_class=HTMLResponse, include_in_schema=False)
+        def docs() -> HTMLResponse:
+            # FastAPI's own page fetches the OpenAPI document without the token (401)
+            spec = f"{app.openapi_url}?{urlencode({'token': token})}"
+            return get_swagger_ui_html(openapi_url=spec, title=f"{app.title} - docs")
+
     html: dict[str, str] = {}
 
     @app.get("/", response_class=HTMLResponse, include_in_schema=False)
