@@ -113,6 +113,59 @@ def test_waypoints_on_the_far_edges_are_on_the_edge_cells(rng: np.random.Generat
         plan_path(cm, (left, top), (right + 0.01, bottom))
 
 
+def _islands(res: float = 1.0) -> Raster:
+    """60 x 60 of cost 1 with an impassable 9 x 9 block round (30, 30), a one-cell island
+    at (30, 31) inside it, and a walled pocket of 3 x 3 cells at rows 10-12, cols 10-12."""
+    cost = np.ones((60, 60), np.float32)
+    cost[26:35, 26:35] = np.inf
+    cost[30, 31] = 1.0  # the island, 1 cell from the block's centre; open ground 5 away
+    cost[9:14, 9:14] = np.inf
+    cost[10:13, 10:13] = 1.0
+    g = GridSpec.from_bounds(
+        (500000, 4000000, 500000 + 60 * res, 4000000 + 60 * res), res, "EPSG:32632"
+    )
+    return Raster(cost, g, ("cost",))
+
+
+def test_snap_prefers_ground_that_leads_on_to_an_island() -> None:
+    # plan --snap chose the nearest passable cell, a one-cell island: no path (exit 3)
+    cm = _islands()
+    x, y = cm.grid.xy([30, 50], [30, 50])
+    r = plan_route(cm, np.stack([x, y], 1), snap_radius_m=6.0)
+    (snap,) = r.snaps
+    assert snap.to_cell != (30, 31) and 4.0 <= snap.distance_m <= 6.0
+    assert r.legs[0].cost < np.inf
+    # the island is still taken when nothing else lies within the radius
+    with pytest.raises(NoPathError, match="leg 1"):
+        plan_route(cm, np.stack([x, y], 1), snap_radius_m=2.0)
+
+
+def test_snap_into_a_pocket_that_holds_the_other_waypoint() -> None:
+    # both ends in the window: the walled pocket is where the other waypoint is, so it leads
+    cm = _islands()
+    x, y = cm.grid.xy([9, 11], [11, 11])  # (9, 11): the pocket's wall; (11, 11): inside it
+    r = plan_route(cm, np.stack([x, y], 1), snap_radius_m=3.0)
+    assert r.snaps[0].to_cell == (10, 11) and len(r.legs[0].cells) == 2
+    # without the other waypoint in it, the pocket is an island and the open side wins
+    x2, y2 = cm.grid.xy([9, 40], [11, 40])
+    r2 = plan_route(cm, np.stack([x2, y2], 1), snap_radius_m=3.0)
+    assert r2.snaps[0].to_cell == (8, 11)
+
+
+def test_snap_on_a_costmap_file_leads_on_too(tmp_path) -> None:
+    from trailblazer.io.geotiff import write_raster
+    from trailblazer.planning.route_file import plan_route_file
+
+    cm = _islands()
+    write_raster(cm, tmp_path / "c.tif")
+    x, y = cm.grid.xy([30, 50], [30, 50])
+    for planner in ("exact", "hierarchical"):
+        r = plan_route_file(
+            tmp_path / "c.tif", np.stack([x, y], 1), planner=planner, snap_radius_m=6.0
+        ).route
+        assert r.snaps[0].to_cell != (30, 31), planner
+
+
 def test_route_errors(rng: np.random.Generator) -> None:
     cm = _costmap(rng)
     g = cm.grid

@@ -56,6 +56,7 @@ from trailblazer.planning.route import (
     _snap_waypoints,
     _waypoint_array,
     route_from_legs,
+    snap_margin,
 )
 from trailblazer.planning.search import (
     GridPath,
@@ -391,7 +392,7 @@ def plan_route_hierarchical(
     requested = _requested_xy(grid, pts, crs)
     dy, dx = grid_cell_size(grid)
     reach = 0 if snap_radius_m is None else math.ceil(snap_radius_m / min(dy, dx))
-    local = _local_costs(costmap, reach)
+    local = _local_costs(costmap, reach + snap_margin(reach))  # the snap's context too
     snaps = _snap_waypoints(local, grid, cells, requested, pts, names, snap_radius_m)
     coarse = _Coarse.of(costmap, settings.block(grid.shape))
     paths, lookups = [], []

@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import logging
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -53,7 +53,15 @@ from trailblazer.planning.search import (
 from trailblazer.raster import Raster
 from trailblazer.semantic import apply_unknown_policy
 
-__all__ = ["Route", "Snap", "plan_route", "snap_cell", "simplify_path", "cost_profile"]
+__all__ = [
+    "Route",
+    "Snap",
+    "plan_route",
+    "snap_cell",
+    "snap_margin",
+    "simplify_path",
+    "cost_profile",
+]
 
 log = logging.getLogger(__name__)
 
@@ -176,13 +184,51 @@ def cost_profile(
     return np.stack([dist, c, cum], axis=1)
 
 
+#: Cells beyond the snapping radius (at least) that :func:`snap_cell` looks at to tell a
+#: passable patch that leads on from an island (the demo costmap has one-cell islands).
+SNAP_MARGIN_CELLS = 16
+
+
+def snap_margin(radius_cells: int) -> int:
+    """Cells of context beyond a snapping radius of ``radius_cells`` (see :func:`snap_cell`)."""
+    return max(int(radius_cells), SNAP_MARGIN_CELLS)
+
+
 def snap_cell(
     cost: np.ndarray,
     cell: tuple[int, int],
     radius_m: float,
     cell_size: float | tuple[float, float] = 1.0,
+    *,
+    others: Sequence[tuple[int, int]] = (),
+    grid_edges: tuple[bool, bool, bool, bool] = (True, True, True, True),
 ) -> tuple[int, int] | None:
-    """Nearest passable cell within ``radius_m`` of ``cell`` (centre distance), or None."""
+    """Nearest passable cell within ``radius_m`` of ``cell`` on ground that leads on, or None.
+
+    Passable cells are grouped into 8-connected patches over the cells within the radius
+    plus :func:`snap_margin` cells (scipy.ndimage). The nearest cell (centre distance) is
+    taken from the first of these that has one within the radius:
+
+    1. a patch holding one of ``others`` (the waypoints before and after it: the legs to
+       them then have a path);
+    2. a patch that reaches the edge of that area where the grid goes on (it leads on);
+    3. any patch: an island as far as can be seen, whose legs then have no path.
+
+    Parameters
+    ----------
+    cost : ndarray, shape (H, W)
+        Costs, ``inf`` (or NaN) = impassable.
+    cell : (int, int)
+        The cell to snap, in ``cost``'s rows and columns.
+    radius_m : float
+    cell_size : float or (float, float)
+        ``(dy, dx)`` in metres.
+    others : sequence of (int, int)
+        The neighbouring waypoints' cells, in ``cost``'s rows and columns.
+    grid_edges : (bool, bool, bool, bool)
+        Which sides of ``cost`` (top, bottom, left, right) are the grid's own edges (all
+        when ``cost`` is the whole grid; a window read from a file has fewer).
+    """
     dy, dx = _cell_size(cell_size)
     r, c = int(cell[0]), int(cell[1])
     ry, rx = int(np.ceil(radius_m / dy)), int(np.ceil(radius_m / dx))
@@ -192,10 +238,52 @@ def snap_cell(
     rr, cc = np.mgrid[r0:r1, c0:c1]
     d = np.hypot((rr - r) * dy, (cc - c) * dx)
     d[~np.isfinite(win) | (d > radius_m)] = np.inf
+    for patches in _leading_patches(cost, (r, c), (ry, rx), others, grid_edges):
+        near = patches[r0:r1, c0:c1]
+        if np.isfinite(d[near]).any():
+            d[~near] = np.inf
+            break
     k = int(np.argmin(d))
     if not np.isfinite(d.flat[k]):
         return None
     return int(rr.flat[k]), int(cc.flat[k])
+
+
+def _leading_patches(
+    cost: np.ndarray,
+    cell: tuple[int, int],
+    radius: tuple[int, int],
+    others: Sequence[tuple[int, int]],
+    grid_edges: tuple[bool, bool, bool, bool],
+) -> tuple[np.ndarray, np.ndarray]:
+    """Masks (H, W) of the passable patches near ``cell`` that hold one of ``others``, and of
+    those that reach out of the area looked at where the grid goes on (see :func:`snap_cell`).
+
+    Only the cells within ``radius`` ``(rows, cols)`` plus :func:`snap_margin` of ``cell``
+    are labelled; both masks are False elsewhere.
+    """
+    from scipy import ndimage
+
+    (r, c), (h, w) = cell, cost.shape
+    my, mx = radius[0] + snap_margin(radius[0]), radius[1] + snap_margin(radius[1])
+    r0, r1, c0, c1 = max(r - my, 0), min(r + my + 1, h), max(c - mx, 0), min(c + mx + 1, w)
+    labels, _ = ndimage.label(np.isfinite(cost[r0:r1, c0:c1]), structure=np.ones((3, 3)))
+    held = [labels[o[0] - r0, o[1] - c0] for o in others if r0 <= o[0] < r1 and c0 <= o[1] < c1]
+    top, bottom, left, right = grid_edges
+    sides = [  # the area's sides where the grid goes on beyond it
+        labels[0, :] if r0 > 0 or not top else None,
+        labels[-1, :] if r1 < h or not bottom else None,
+        labels[:, 0] if c0 > 0 or not left else None,
+        labels[:, -1] if c1 < w or not right else None,
+    ]
+    out = [side for side in sides if side is not None]
+    masks = []
+    for found in (np.asarray(held, labels.dtype), np.concatenate(out) if out else None):
+        mask = np.zeros(cost.shape, dtype=bool)
+        if found is not None:  # none: the area is the whole grid, nothing lies beyond it
+            mask[r0:r1, c0:c1] = np.isin(labels, found[found > 0])
+        masks.append(mask)
+    return masks[0], masks[1]
 
 
 def plan_route(
@@ -398,7 +486,21 @@ def _snap_waypoints(
                 f"{where} is on an impassable cell (use --snap RADIUS_M to move it "
                 "to the nearest passable cell)"
             )
-        local = snap_cell(costs, (int(r) - r0, int(c) - c0), snap_radius_m, (dy, dx))
+        h, w = costs.shape
+        edges = (r0 == 0, r0 + h == grid.shape[0], c0 == 0, c0 + w == grid.shape[1])
+        others = [  # the waypoints before and after it
+            (int(cells[j, 0]) - r0, int(cells[j, 1]) - c0)
+            for j in (i - 1, i + 1)
+            if 0 <= j < len(cells)
+        ]
+        local = snap_cell(
+            costs,
+            (int(r) - r0, int(c) - c0),
+            snap_radius_m,
+            (dy, dx),
+            others=others,
+            grid_edges=edges,
+        )
         if local is None:
             raise InputError(
                 f"{where} is on an impassable cell and no passable cell lies "
