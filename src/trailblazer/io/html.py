@@ -1,9 +1,9 @@
 """HTML pages: the bundled Leaflet assets, and writing a page atomically.
 
-Trailblazer's HTML maps are single files: Leaflet's JavaScript and CSS (shipped
-in ``trailblazer/data/web``, see its README for provenance and licence) are
-inlined, and the images the CSS refers to become data URIs, so a page opens
-from ``file://`` with no network and nothing beside it.
+Trailblazer's HTML maps are single files: Leaflet's JavaScript and CSS (shipped unmodified
+in ``trailblazer/data/web/vendor/leaflet``, see its README for provenance and licence) are
+inlined, and the images the CSS refers to become data URIs, so a page opens from ``file://``
+with no network and nothing beside it.
 """
 
 from __future__ import annotations
@@ -55,7 +55,7 @@ def leaflet_assets() -> LeafletAssets:
     InputFileError
         If a bundled file is missing (a broken installation).
     """
-    folder = package_data("web")
+    folder = package_data("web", "vendor", "leaflet")
 
     def read(name: str) -> str:
         p = folder / name
