@@ -436,6 +436,11 @@ _BAD_OPTIONS = [
     ("--max-cost", "nan", "--max-cost"),
     ("--max-slope", "nan", "--max-slope"),
     ("--max-slope", "-5", "--max-slope"),  # was taken as -1, the vehicle's limit
+    # the weights grow past float32: the planner said "cost_maps contains NaN", no cause
+    ("--lr", "1e+06", "the training diverged in epoch 1"),
+    # its one world is held out for validation: the epoch trained nothing and ended with
+    # exit 0 and the random network as the model
+    ("--limit", "1", "no instance to train on (1 held out for validation)"),
 ]
 
 
@@ -502,18 +507,6 @@ def test_failed_first_epoch_leaves_no_run_folder(
     assert list(folder.iterdir()) == []
 
 
-def test_diverged_training_says_so(
-    sim_dirs: tuple[Path, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]
-) -> None:
-    # --lr 1e6 makes the weights NaN; the planner's "cost_maps contains NaN" named no cause
-    train, _ = sim_dirs
-    model = tmp_path / "m.pt"
-    assert main(_small_training(train, model, "--epochs", "2", "--lr", "1e6")) == 2
-    err = capsys.readouterr().err
-    assert "the training diverged in epoch" in err and "smaller --lr" in err, err
-    assert not model.exists()
-
-
 def test_train_refuses_a_folder_as_its_model_file(
     sim_dirs: tuple[Path, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
@@ -523,19 +516,6 @@ def test_train_refuses_a_folder_as_its_model_file(
     assert main(_small_training(train, folder, "--epochs", "1", "--overwrite")) == 2
     assert "is a folder, not a file to write" in capsys.readouterr().err
     assert list(tmp_path.iterdir()) == [folder] and not any(folder.iterdir())
-
-
-def test_no_training_instance_is_refused(
-    sim_dirs: tuple[Path, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]
-) -> None:
-    # --limit 1 leaves its one world for validation: the epochs would train nothing and end
-    # with exit 0 and the random network as the model
-    train, _ = sim_dirs
-    model = tmp_path / "m.pt"
-    assert main(_small_training(train, model, "--epochs", "1", "--limit", "1")) == 2
-    err = capsys.readouterr().err
-    assert "no instance to train on (1 held out for validation)" in err, err
-    assert list(tmp_path.iterdir()) == []
 
 
 def test_interrupt_after_a_checkpoint_keeps_the_run(
