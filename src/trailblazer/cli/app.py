@@ -44,6 +44,24 @@ HTML_SUFFIXES = (".html", ".htm")
 JSON_SUFFIXES = (".json",)
 
 
+def check_output_file(
+    path: Path, suffixes: tuple[str, ...], what: str, overwrite: bool = False
+) -> None:
+    """Refuse an output file before any work: a name of another format (:func:`check_suffix`),
+    an existing file without ``overwrite``, a folder in its place or a missing folder
+    (:func:`trailblazer.io.atomic.check_output`).
+
+    Raises
+    ------
+    InputError
+        Naming the path and what to do.
+    """
+    from trailblazer.io.atomic import check_output
+
+    check_suffix(path, suffixes, what)
+    check_output(path, overwrite)
+
+
 def check_suffix(path: Path, suffixes: tuple[str, ...], what: str) -> None:
     """Refuse an output whose name says another format (``-o f.png`` for a GeoTIFF).
 

@@ -15,6 +15,7 @@ from trailblazer.cli.app import (
     JSON_SUFFIXES,
     PICTURE_SUFFIXES,
     app,
+    check_output_file,
     check_suffix,
 )
 
@@ -168,10 +169,8 @@ def cog_cmd(
 ) -> None:
     """Write the cost band as a Cloud-Optimised GeoTIFF (NaN nodata, inf impassable)."""
     from trailblazer.export.bundle import write_costmap_cog
-    from trailblazer.io.atomic import check_output
 
-    check_suffix(output, GEOTIFF_SUFFIXES, "a Cloud-Optimised GeoTIFF")
-    check_output(output, overwrite)
+    check_output_file(output, GEOTIFF_SUFFIXES, "a Cloud-Optimised GeoTIFF", overwrite)
     _echo(write_costmap_cog(_read_costmap(costmap, band), output, overwrite=overwrite))
 
 
@@ -273,10 +272,8 @@ def figure_cmd(
 ) -> None:
     """Draw the costmap and the route over a hillshade or the imagery, waypoints numbered."""
     from trailblazer.export.bundle import write_route_figure
-    from trailblazer.io.atomic import check_output
 
-    check_suffix(output, PICTURE_SUFFIXES, "a picture")
-    check_output(output, overwrite)
+    check_output_file(output, PICTURE_SUFFIXES, "a picture", overwrite)
     cm = _read_costmap(costmap, band)
     st = _read_stack(stack)
     height = st.select(["height"]) if st is not None and "height" in st.band_names else None
@@ -325,10 +322,8 @@ def html_cmd(
 ) -> None:
     """Write a self-contained HTML map (Leaflet inlined, no network needed to view it)."""
     from trailblazer.export.bundle import write_html_map
-    from trailblazer.io.atomic import check_output
 
-    check_suffix(output, HTML_SUFFIXES, "an HTML map")
-    check_output(output, overwrite)
+    check_output_file(output, HTML_SUFFIXES, "an HTML map", overwrite)
     cm = _read_costmap(costmap, band)
     _echo(
         write_html_map(

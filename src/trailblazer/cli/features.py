@@ -8,7 +8,7 @@ from typing import TYPE_CHECKING, Annotated
 
 import typer
 
-from trailblazer.cli.app import GEOTIFF_SUFFIXES, app, check_suffix
+from trailblazer.cli.app import GEOTIFF_SUFFIXES, app, check_output_file
 
 if TYPE_CHECKING:
     from trailblazer.blocks import Engine
@@ -151,18 +151,15 @@ def features_cmd(
     """
     from trailblazer.blocks import Engine
     from trailblazer.errors import InputError
-    from trailblazer.io.atomic import check_output
     from trailblazer.stack import FeatureInputs, site_grid
 
-    check_suffix(output, GEOTIFF_SUFFIXES, "a feature stack GeoTIFF")
-    check_output(output, overwrite)
+    check_output_file(output, GEOTIFF_SUFFIXES, "a feature stack GeoTIFF", overwrite)
     if preview is not None:
         if block is not None:
             raise InputError(
                 "--preview draws the whole stack in memory, which --block avoids: drop one"
             )
-        check_suffix(preview, (".png",), "a preview picture")
-        check_output(preview, overwrite)
+        check_output_file(preview, (".png",), "a preview picture", overwrite)
     engine = Engine(workers=workers, scheduler=scheduler)
     from trailblazer.io.crs import crs_from_user
 

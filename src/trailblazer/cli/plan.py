@@ -8,7 +8,12 @@ from typing import Annotated
 
 import typer
 
-from trailblazer.cli.app import GEOJSON_SUFFIXES, GEOTIFF_SUFFIXES, app, check_suffix
+from trailblazer.cli.app import (
+    GEOJSON_SUFFIXES,
+    GEOTIFF_SUFFIXES,
+    app,
+    check_output_file,
+)
 
 log = logging.getLogger("trailblazer.plan")
 
@@ -73,12 +78,10 @@ def plan_cmd(
 ) -> None:
     """Plan a minimum-cost route through waypoints on a costmap and write it as GeoJSON."""
     from trailblazer.export.route import write_route_geojson
-    from trailblazer.io.atomic import check_output
     from trailblazer.io.waypoints import read_waypoints
     from trailblazer.planning.route_file import plan_route_file
 
-    check_suffix(output, GEOJSON_SUFFIXES, "a route GeoJSON")
-    check_output(output, overwrite)
+    check_output_file(output, GEOJSON_SUFFIXES, "a route GeoJSON", overwrite)
     wp = read_waypoints(waypoints, waypoints_crs)
     planned = plan_route_file(
         costmap,
@@ -148,7 +151,6 @@ def update_cmd(
     """Fuse an observation into a costmap; optionally replan a route on the result."""
     from trailblazer.errors import InputError
     from trailblazer.export.route import write_route_geojson
-    from trailblazer.io.atomic import check_output
     from trailblazer.io.geotiff import write_raster
     from trailblazer.io.waypoints import read_waypoints
     from trailblazer.planning.incremental import update_costmap_file
@@ -156,11 +158,9 @@ def update_cmd(
 
     if (waypoints is None) != (route is None):
         raise InputError("--waypoints and --route go together")
-    check_suffix(output, GEOTIFF_SUFFIXES, "an updated costmap GeoTIFF")
-    check_output(output, overwrite)
+    check_output_file(output, GEOTIFF_SUFFIXES, "an updated costmap GeoTIFF", overwrite)
     if route is not None:
-        check_suffix(route, GEOJSON_SUFFIXES, "a route GeoJSON")
-        check_output(route, overwrite)
+        check_output_file(route, GEOJSON_SUFFIXES, "a route GeoJSON", overwrite)
     updated, n = update_costmap_file(
         costmap, observation, rule=rule, band=band, confidence=confidence
     )

@@ -10,7 +10,7 @@ from typing import TYPE_CHECKING, Annotated
 
 import typer
 
-from trailblazer.cli.app import GEOTIFF_SUFFIXES, app, check_suffix
+from trailblazer.cli.app import GEOTIFF_SUFFIXES, app, check_output_file
 
 if TYPE_CHECKING:
     from trailblazer.segmentation.dataset import PatchDataset
@@ -202,7 +202,6 @@ def predict_cmd(
     import numpy as np
 
     from trailblazer.errors import InputError, InputFileError
-    from trailblazer.io.atomic import check_output
     from trailblazer.io.geotiff import write_raster
     from trailblazer.io.imagery import read_image
     from trailblazer.segmentation.files import load_segmenter
@@ -210,8 +209,7 @@ def predict_cmd(
     from trailblazer.segmentation.superclasses import SUPERCLASS_NAMES
     from trailblazer.training.run import set_threads
 
-    check_suffix(output, GEOTIFF_SUFFIXES, "a semantic GeoTIFF")
-    check_output(output, overwrite)
+    check_output_file(output, GEOTIFF_SUFFIXES, "a semantic GeoTIFF", overwrite)
     set_threads(threads or 0)
     seg = load_segmenter(model)
     img = read_image(image)
