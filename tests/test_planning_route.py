@@ -113,6 +113,26 @@ def test_waypoints_on_the_far_edges_are_on_the_edge_cells(rng: np.random.Generat
         plan_path(cm, (left, top), (right + 0.01, bottom))
 
 
+def test_a_point_on_the_bounds_as_printed_is_on_the_grid() -> None:
+    # the inverse transform of a UTM origin at 0.1 m cells errs by ~1e-9 of a cell: the
+    # corner came out "outside the costmap (bounds ...)", with the same numbers as the bounds
+    from trailblazer.planning.search import world_to_cells
+
+    g = GridSpec.from_bounds((619546.1, 5327250.6, 619633.7, 5327548.8), 0.1, "EPSG:32632")
+    rows, cols = g.shape
+    corners = [(619633.7, 5327250.6), (619546.1, 5327548.8), (619633.7, 5327548.8)]
+    cells = world_to_cells(g, corners)
+    assert cells.tolist() == [[rows - 1, cols - 1], [0, 0], [0, cols - 1]]
+    rng = np.random.default_rng(0)
+    for _ in range(200):  # random UTM grids: every corner of the bounds is on a corner cell
+        x0, y0 = rng.uniform(2e5, 8e5), rng.uniform(1e6, 9e6)
+        res = float(rng.choice([0.1, 0.2, 0.5, 1.0, 30.0]))
+        box = (x0, y0, x0 + res * rng.integers(5, 5000), y0 + res * rng.integers(5, 5000))
+        g = GridSpec.from_bounds(box, res, "EPSG:32632")
+        b = g.bounds
+        world_to_cells(g, [(b[0], b[1]), (b[2], b[3]), (b[2], b[1]), (b[0], b[3])])
+
+
 def _islands(res: float = 1.0) -> Raster:
     """60 x 60 of cost 1 with an impassable 9 x 9 block round (30, 30), a one-cell island
     at (30, 31) inside it, and a walled pocket of 3 x 3 cells at rows 10-12, cols 10-12."""
@@ -153,17 +173,22 @@ def test_snap_into_a_pocket_that_holds_the_other_waypoint() -> None:
 
 
 def test_snap_on_a_costmap_file_leads_on_too(tmp_path) -> None:
+    # an 11 x 11 island in a 15 x 15 block: within the radius alone it reaches the window's
+    # edge, so the file's window must hold the margin too (the grown read)
     from trailblazer.io.geotiff import write_raster
     from trailblazer.planning.route_file import plan_route_file
 
-    cm = _islands()
-    write_raster(cm, tmp_path / "c.tif")
-    x, y = cm.grid.xy([30, 50], [30, 50])
+    cost = np.ones((200, 200), np.float32)
+    cost[93:108, 93:108] = np.inf
+    cost[95:106, 95:106] = 1.0
+    g = GridSpec.from_bounds((500000, 4000000, 500200, 4000200), 1.0, "EPSG:32632")
+    write_raster(Raster(cost, g, ("cost",)), tmp_path / "c.tif")
+    x, y = g.xy([100, 20], [106, 20])
     for planner in ("exact", "hierarchical"):
         r = plan_route_file(
-            tmp_path / "c.tif", np.stack([x, y], 1), planner=planner, snap_radius_m=6.0
+            tmp_path / "c.tif", np.stack([x, y], 1), planner=planner, snap_radius_m=3.0
         ).route
-        assert r.snaps[0].to_cell != (30, 31), planner
+        assert r.snaps[0].to_cell == (100, 108), planner
 
 
 def test_route_errors(rng: np.random.Generator) -> None:

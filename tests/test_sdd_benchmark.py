@@ -240,7 +240,7 @@ def test_benchmark_refuses_other_settings(tmp_path: Path) -> None:
     ann = less / "alpha" / "video0" / "annotations.txt"
     ann.write_text("\n".join(ann.read_text().splitlines()[:90]) + "\n")  # 3 tracks of 4
     before = out.read_bytes()
-    with pytest.raises(InputError, match="fold alpha was run on other crops .* test; now"):
+    with pytest.raises(InputError, match="fold alpha was run on other crops .* test crops; now"):
         run_sdd_benchmark(less, cfg, out)
     assert out.read_bytes() == before
 

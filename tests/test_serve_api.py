@@ -456,9 +456,13 @@ def test_token_rule(session):
     assert c.post("/api/undo").status_code == 401
     assert c.get("/api/state", headers={"Authorization": "Bearer wrong"}).json()["error"]
     # /docs with the token reads the OpenAPI document with it (it fetched it without: 401)
-    assert c.get("/docs").status_code == 401
-    page = c.get("/docs", params={"token": "s3cret"})
-    assert page.status_code == 200 and "'/openapi.json?token=s3cret'" in page.text, page.text
+    for docs, quoted in (
+        ("/docs", "'/openapi.json?token=s3cret'"),
+        ("/redoc", '"/openapi.json?token=s3cret"'),
+    ):
+        assert c.get(docs).status_code == 401
+        page = c.get(docs, params={"token": "s3cret"})
+        assert page.status_code == 200 and quoted in page.text, page.text
     assert c.get("/openapi.json", params={"token": "s3cret"}).json()["info"]["version"] == "1"
 
 

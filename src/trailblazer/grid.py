@@ -213,6 +213,11 @@ def scale_error(crs: CRS, lon: float, lat: float) -> float:
     return float(np.abs(k - 1.0).max()) if np.isfinite(k).all() else 0.0
 
 
+#: Fraction of a cell by which a point may lie beyond the grid's bounds and still be on its
+#: edge cell (:meth:`GridSpec.rowcol_closed`): a waypoint typed as the bounds are printed.
+_EDGE_TOLERANCE = 1e-6
+
+
 def _snap(v: float, res: float, rounding: Any) -> float:
     """``v`` snapped to a multiple of ``res`` with ``rounding`` (floor/ceil).
 
@@ -594,10 +599,11 @@ class GridSpec:
         """
         fr, fc = self.fractional_rowcol(x, y)
         rows, cols = self.shape
-        on = (fr >= 0) & (fr <= rows) & (fc >= 0) & (fc <= cols)
-        r = np.minimum(np.floor(np.where(on, fr, -1.0)), rows - 1).astype(np.int64)
-        c = np.minimum(np.floor(np.where(on, fc, -1.0)), cols - 1).astype(np.int64)
-        return r, c, np.asarray(on)
+        eps = _EDGE_TOLERANCE  # the inverse transform errs by ~1e-9 of a cell at UTM origins
+        on = (fr >= -eps) & (fr <= rows + eps) & (fc >= -eps) & (fc <= cols + eps)
+        r = np.clip(np.floor(np.where(on, fr, 0.0)), 0, rows - 1).astype(np.int64)
+        c = np.clip(np.floor(np.where(on, fc, 0.0)), 0, cols - 1).astype(np.int64)
+        return np.where(on, r, -1), np.where(on, c, -1), np.asarray(on)
 
     def cell_index(self, x: npt.ArrayLike, y: npt.ArrayLike) -> np.ndarray:
         """Flat cell indices ``row * cols + col`` of world points; -1 off the grid.

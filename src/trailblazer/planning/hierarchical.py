@@ -426,9 +426,13 @@ class RouteCosts:
 def _local_costs(
     costmap: CostmapFile, reach: int
 ) -> Callable[[int, int], tuple[np.ndarray, int, int]]:
-    """``local(row, col)``: the costs within ``reach`` cells of a cell, read from the file."""
+    """``local(row, col)``: the costs within ``reach`` cells of a cell, read from the file
+    (only the cell itself when it is passable: the window is for snapping)."""
 
     def local(r: int, c: int) -> tuple[np.ndarray, int, int]:
+        one = costmap.read(Window(r, c, 1, 1))
+        if np.isfinite(one[0, 0]):  # a passable waypoint: nothing to snap, nothing more read
+            return one, r, c
         win = Window(r, c, 1, 1).grown(reach, costmap.shape)
         return costmap.read(win), win.row_off, win.col_off
 

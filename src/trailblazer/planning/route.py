@@ -238,8 +238,7 @@ def snap_cell(
     rr, cc = np.mgrid[r0:r1, c0:c1]
     d = np.hypot((rr - r) * dy, (cc - c) * dx)
     d[~np.isfinite(win) | (d > radius_m)] = np.inf
-    for patches in _leading_patches(cost, (r, c), (ry, rx), others, grid_edges):
-        near = patches[r0:r1, c0:c1]
+    for near in _leading_patches(cost, (r, c), (ry, rx), others, grid_edges):
         if np.isfinite(d[near]).any():
             d[~near] = np.inf
             break
@@ -256,11 +255,11 @@ def _leading_patches(
     others: Sequence[tuple[int, int]],
     grid_edges: tuple[bool, bool, bool, bool],
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Masks (H, W) of the passable patches near ``cell`` that hold one of ``others``, and of
-    those that reach out of the area looked at where the grid goes on (see :func:`snap_cell`).
+    """Masks of the cells within ``radius`` ``(rows, cols)`` of ``cell`` (the window
+    :func:`snap_cell` measures, clipped to ``cost``) on passable patches that hold one of
+    ``others``, and on those that reach out of the area looked at where the grid goes on.
 
-    Only the cells within ``radius`` ``(rows, cols)`` plus :func:`snap_margin` of ``cell``
-    are labelled; both masks are False elsewhere.
+    The patches are labelled over the radius plus :func:`snap_margin` cells only.
     """
     from scipy import ndimage
 
@@ -277,12 +276,15 @@ def _leading_patches(
         labels[:, -1] if c1 < w or not right else None,
     ]
     out = [side for side in sides if side is not None]
+    near = labels[  # the snapping window, in the labelled area's rows and columns
+        max(r - radius[0], 0) - r0 : min(r + radius[0] + 1, h) - r0,
+        max(c - radius[1], 0) - c0 : min(c + radius[1] + 1, w) - c0,
+    ]
     masks = []
     for found in (np.asarray(held, labels.dtype), np.concatenate(out) if out else None):
-        mask = np.zeros(cost.shape, dtype=bool)
-        if found is not None:  # none: the area is the whole grid, nothing lies beyond it
-            mask[r0:r1, c0:c1] = np.isin(labels, found[found > 0])
-        masks.append(mask)
+        # none found: the area is the whole grid, nothing lies beyond it
+        ids = np.zeros(0, labels.dtype) if found is None else found[found > 0]
+        masks.append(np.isin(near, ids))
     return masks[0], masks[1]
 
 

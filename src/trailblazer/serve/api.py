@@ -32,7 +32,8 @@ server goes on).
 
 With a token (``trailblazer serve`` makes one on any address but 127.0.0.1), every request,
 the page and ``/openapi.json`` included, must carry it: ``Authorization: Bearer TOKEN`` or
-``?token=TOKEN`` (``/docs?token=TOKEN`` reads the OpenAPI document with it).
+``?token=TOKEN`` (``/docs`` and ``/redoc`` with ``?token=TOKEN`` read the OpenAPI document
+with it).
 """
 
 from __future__ import annotations
@@ -49,7 +50,7 @@ from urllib.parse import urlencode
 
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
-from fastapi.openapi.docs import get_swagger_ui_html
+from fastapi.openapi.docs import get_redoc_html, get_swagger_ui_html
 from fastapi.responses import HTMLResponse, JSONResponse, Response
 from pydantic import BaseModel, Field
 from starlette.exceptions import HTTPException as StarletteHTTPException
@@ -321,18 +322,24 @@ def create_app(
         title="Trailblazer serve",
         description="Plan and replan routes on a site's costmap; mark areas from field reports.",
         version="1",
-        docs_url=None if token is not None else "/docs",  # with a token: the page below
+        docs_url=None if token is not None else "/docs",  # with a token: the pages below
+        redoc_url=None if token is not None else "/redoc",
     )
     _install_errors(app)
     _install_limits(app, hosts)
     if token is not None:
         _install_token(app, token)
 
+        # FastAPI's own pages fetch the OpenAPI document without the token (401)
+        spec = f"{app.openapi_url}?{urlencode({'token': token})}"
+
         @app.get("/docs", response_class=HTMLResponse, include_in_schema=False)
         def docs() -> HTMLResponse:
-            # FastAPI's own page fetches the OpenAPI document without the token (401)
-            spec = f"{app.openapi_url}?{urlencode({'token': token})}"
             return get_swagger_ui_html(openapi_url=spec, title=f"{app.title} - docs")
+
+        @app.get("/redoc", response_class=HTMLResponse, include_in_schema=False)
+        def redoc() -> HTMLResponse:
+            return get_redoc_html(openapi_url=spec, title=f"{app.title} - ReDoc")
 
     html: dict[str, str] = {}
 

@@ -540,10 +540,15 @@ def _require_same_crops(
         return
     was = (fold.get("n_train"), fold.get("n_val"), fold.get("offsets"))
     if was != now:
+        counts = f"{was[0]} training, {was[1]} validation, {len(was[2] or [])} test crops"
+        same = (
+            "the same counts, other test crops"
+            if was[:2] == now[:2] and len(was[2] or []) == len(now[2])
+            else f"now {now[0]}, {now[1]}, {len(now[2])}"
+        )
         raise InputError(
-            f"{output}: fold {scene} was run on other crops ({was[0]} training, "
-            f"{len(was[2] or [])} test; now {now[0]} and {len(now[2])}): give the --data it "
-            "was made from to resume it, or another -o, or --overwrite"
+            f"{output}: fold {scene} was run on other crops ({counts}; {same}): give the "
+            "--data it was made from to resume it, or another -o, or --overwrite"
         )
 
 

@@ -329,7 +329,8 @@ class Trainer:
         raise InputError(
             f"the training diverged in epoch {self.epoch + 1}: the network's costs are no "
             f"longer finite at learning rate {self.lr_at(self.epoch):g} (--lr "
-            f"{self.config.lr:g}); train again with a smaller --lr"
+            f"{self.config.lr:g}); train again with a smaller --lr (and --overwrite, if "
+            "a checkpoint was kept)"
         )
 
     # ------------------------------------------------------------ schedule
