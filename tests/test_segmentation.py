@@ -744,8 +744,11 @@ def test_cli_train_predict_eval(tmp_path: Path, capsys: pytest.CaptureFixture[st
     assert rc == 0, out
     assert "epoch   2" in out and "mIoU" in out
     assert (model / "trailblazer.json").is_file() and (model / "checkpoint.pt").is_file()
-    # Resume to 3 epochs continues after epoch 2.
-    rc = segment("train", "--flair", root, "-o", model, "--epochs", "3", "--resume")
+    # A resume with other options is refused (the optimizer's state kept the old lr).
+    rc = segment("train", "--flair", root, "-o", model, *options[:-2], "--lr", "1e-3", "--resume")
+    assert rc == 2 and "lr 0.003, now 0.001" in capsys.readouterr().err
+    # Resume to 3 epochs continues after epoch 2 (the same options, but --epochs).
+    rc = segment("train", "--flair", root, "-o", model, *options[2:], "--epochs", "3", "--resume")
     out = capsys.readouterr().out
     assert rc == 0 and "resuming" in out and "epoch   3" in out and "epoch   1" not in out
 

@@ -275,9 +275,21 @@ def _checkpoint_state(
     }
 
 
-def _resume(ckpt: Path, model: Any, optimizer: Any) -> tuple[int, list[EpochMetrics]]:
-    """Load a checkpoint into ``model`` and ``optimizer``; the epochs done and their history."""
+def _resume(
+    ckpt: Path, model: Any, optimizer: Any, cfg: TrainConfig
+) -> tuple[int, list[EpochMetrics]]:
+    """Load a checkpoint into ``model`` and ``optimizer``; the epochs done and their history.
+
+    Raises
+    ------
+    InputError
+        If ``cfg`` differs from the run's own options in anything but ``epochs`` (the
+        optimizer's reloaded state would keep the old learning rate, silently).
+    ModelFileError
+        If the checkpoint does not fit the model.
+    """
     state = load_checkpoint(ckpt)
+    _require_same_options(ckpt, state.get("train_config"), cfg)
     try:
         model.load_state_dict(state["model_state"])
         optimizer.load_state_dict(state["optimizer_state"])
@@ -290,6 +302,25 @@ def _resume(ckpt: Path, model: Any, optimizer: Any) -> tuple[int, list[EpochMetr
         raise ModelFileError(ckpt, f"checkpoint history is not a training history ({exc})") from exc
     log.info("resuming from %s after epoch %d", ckpt, start)
     return start, history
+
+
+def _require_same_options(ckpt: Path, stored: Any, cfg: TrainConfig) -> None:
+    """Refuse a resume whose options (all but ``epochs``) differ from the checkpoint's."""
+    if not isinstance(stored, str):  # a checkpoint written before it kept them
+        return
+    try:
+        was = json.loads(stored)
+    except ValueError as exc:
+        raise ModelFileError(ckpt, f"checkpoint options are not JSON ({exc})") from exc
+    now = json.loads(json.dumps(asdict(cfg)))
+    changed = [k for k in sorted(now) if k != "epochs" and was.get(k) != now[k]]
+    if changed:
+        what = "; ".join(f"{k} {was.get(k)!r}, now {now[k]!r}" for k in changed)
+        raise InputError(
+            f"{ckpt}: the run was started with other training options ({what}): give the "
+            "options it was started with to resume it (only --epochs may change), or "
+            "--overwrite to start again"
+        )
 
 
 def _train_epoch(
@@ -397,7 +428,7 @@ def train(
     start = 0
     ckpt = Path(checkpoint_path) if checkpoint_path is not None else None
     if resume and ckpt is not None and ckpt.exists():
-        start, history = _resume(ckpt, model, opt)
+        start, history = _resume(ckpt, model, opt, cfg)
     for epoch in range(start, cfg.epochs):
         t0 = time.perf_counter()
         loss_sum, steps = _train_epoch(segmenter, train_ds, opt, cfg, epoch, device, progress)
