@@ -192,3 +192,17 @@ def test_adopt_refuses_a_field_of_another_snapshot() -> None:
     costp, version = gm.snapshot()
     with pytest.raises(InputError, match="snapshot"):
         gm.adopt_field(gm.exact_field(costp), version + 1)
+
+
+def test_update_cells_takes_windows_as_numpy_does() -> None:
+    # a window of negative indices updated the costs but repaired the field at other cells:
+    # a false NoPathError (found by a field test of the library)
+    g = GridSpec.from_bounds((0, 0, 50, 10), 10, "EPSG:32632")
+    cost = np.ones((1, 5))
+    cost[0, 3] = np.inf  # a wall between the start and the goal (0, 4)
+    gm = GlobalCostmap(Raster(cost, g, ("cost",)), goal=(45, 5))
+    assert gm.update_cells((slice(0, 1), slice(-2, -1)), np.ones((1, 1))) == 1
+    assert gm.plan((5, 5)).cost == pytest.approx(40.0)
+    with pytest.raises(InputError, match="cannot step"):
+        gm.update_cells((slice(0, 1), slice(0, 4, 2)), np.ones((1, 2)))
+

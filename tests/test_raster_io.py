@@ -42,6 +42,19 @@ def test_select_with_band_valid_mask(grid, rng):
     assert r3.band("a").sum() == 0 and r.band("a").sum() > 0
 
 
+def test_valid_mask_compares_nodata_in_the_bands_type(grid):
+    # a numpy float64 nodata of 0.1 never equalled float32 cells of 0.1: planned as cost 0.1
+    data = np.ones((1, 20, 30), np.float32)
+    data[0, 2, 3] = 0.1
+    for nd in (np.float64(0.1), 0.1, np.float32(0.1)):
+        assert not Raster(data, grid, ("cost",), nodata=nd).valid_mask()[2, 3], nd
+    ints = np.zeros((1, 20, 30), np.int16)
+    ints[0, 1, 1] = -9999
+    assert Raster(ints, grid, ("a",), nodata=-9999.0).valid_mask().sum() == 599
+    assert Raster(ints, grid, ("a",), nodata=-9999.5).valid_mask().all()  # no int16 is it
+    assert Raster(ints.astype(np.uint8), grid, ("a",), nodata=300).valid_mask().all()
+
+
 def test_geotiff_roundtrip_lossless(tmp_path, grid, rng):
     data = rng.normal(300, 50, (4, 20, 30)).astype(np.float32)
     data[2, 5:7, 3:9] = np.nan

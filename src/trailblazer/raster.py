@@ -98,8 +98,10 @@ class Raster:
         if np.issubdtype(arr.dtype, np.floating):
             ok &= ~np.isnan(arr)
         nd = self.nodata
-        if nd is not None and not (isinstance(nd, float) and math.isnan(nd)):
-            ok &= arr != nd
+        if nd is not None and not math.isnan(float(nd)):
+            value = _as_band_value(nd, arr.dtype)
+            if value is not None:
+                ok &= arr != value
         out: np.ndarray = np.asarray(ok.all(axis=0))
         return out
 
@@ -141,3 +143,17 @@ class Raster:
             f"Raster(bands={self.band_names}, dtype={self.data.dtype}, "
             f"grid={self.grid!r}, nodata={self.nodata})"
         )
+
+
+def _as_band_value(nodata: float, dtype: np.dtype[Any]) -> Any:
+    """``nodata`` as a value of ``dtype``, as a file of that type holds it; None when no
+    value of the type is it (a float64 nodata of 0.1 never equals float32 cells of 0.1 but
+    is stored as their 0.1; an integer band cannot hold -9999.5).
+    """
+    if np.issubdtype(dtype, np.floating):
+        return dtype.type(nodata)
+    if np.issubdtype(dtype, np.integer):
+        info = np.iinfo(dtype)
+        whole = float(nodata).is_integer()
+        return dtype.type(int(nodata)) if whole and info.min <= nodata <= info.max else None
+    return nodata

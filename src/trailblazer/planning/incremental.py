@@ -221,7 +221,18 @@ class GlobalCostmap:
         """Set the costs of the cells ``costs[window][mask]`` and repair the heuristic field.
 
         Returns the number of cells whose cost changed.
+
+        Raises
+        ------
+        InputError
+            If the window's slices step (only blocks of cells are windows), or
+            ``new_costs`` holds negative costs.
         """
+        rs, cs = window
+        r0, _, r_step = rs.indices(self._shape[0])  # negative or open bounds as numpy has them
+        c0, _, c_step = cs.indices(self._shape[1])
+        if r_step != 1 or c_step != 1:
+            raise InputError(f"a window is a block of cells: its slices cannot step, got {window}")
         inner = self._costp.reshape(self._shape[0] + 2, self._wp)[1:-1, 1:-1]
         old = inner[window]
         new = np.array(new_costs, dtype=np.float64)
@@ -243,9 +254,6 @@ class GlobalCostmap:
         if self._pending is not None:
             self._edits.append((self._version, window))
         # Seeds: changed cells and their neighbours (every edge whose cost changed).
-        rs, cs = window
-        r0 = rs.start or 0
-        c0 = cs.start or 0
         grown = ndimage.binary_dilation(np.pad(changed, 1), np.ones((3, 3), dtype=bool))
         rr, cc = np.nonzero(grown)
         # local cell (i - 1, j - 1) of the window is padded-global (r0 + i, c0 + j)
