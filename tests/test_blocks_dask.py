@@ -217,7 +217,7 @@ def test_a_scheduler_that_does_not_answer_fails_fast(not_dask: str) -> None:
 # ------------------------------------------------------------------- the costmap on Dask
 @pytest.fixture(scope="module")
 def stack30(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """The demo stack at 30 m (236 × 269 cells)."""
+    """The demo stack at 30 m (237 × 270 cells)."""
     out = tmp_path_factory.mktemp("stack") / "s30.tif"
     files = demo_inputs()
     argv = ["features", "--dem", str(files["dem"]), "--osm", str(files["osm"])]

@@ -436,8 +436,9 @@ _BAD_OPTIONS = [
     ("--max-cost", "nan", "--max-cost"),
     ("--max-slope", "nan", "--max-slope"),
     ("--max-slope", "-5", "--max-slope"),  # was taken as -1, the vehicle's limit
-    # the weights grow past float32: the planner said "cost_maps contains NaN", no cause
-    ("--lr", "1e+06", "the training diverged in epoch 1"),
+    # the weights grow past float32 (--lr 1e6 did, in some runs): the planner said
+    # "cost_maps contains NaN", no cause
+    ("--lr", "1e+30", "the training diverged in epoch 1"),
     # its one world is held out for validation: the epoch trained nothing and ended with
     # exit 0 and the random network as the model
     ("--limit", "1", "no instance to train on (1 held out for validation)"),

@@ -51,7 +51,7 @@ def _features(out: Path, resolution: int) -> Path:
 
 @pytest.fixture(scope="module")
 def stacks(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
-    """The demo stack at 120 m (58 × 67) and 30 m (236 × 269), and the 30 m one relabelled
+    """The demo stack at 120 m and at 30 m (237 × 270 cells), and the 30 m one relabelled
     to 4 m cells (the height relief then reaches 61 cells: the halo matters)."""
     d = tmp_path_factory.mktemp("stacks")
     s120, s30 = _features(d / "s120.tif", 120), _features(d / "s30.tif", 30)
@@ -73,7 +73,7 @@ def _windowed(stack: Path, out: Path, **kw: Any) -> np.ndarray:
     [
         ("120", 512, 32, 1024),  # the defaults: one block
         ("120", 16, 8, 5),  # blocks smaller than the receptive field (7), odd, 12 x 14
-        ("30", 64, 16, 128),  # a multiple of the tile, not dividing 236 x 269
+        ("30", 64, 16, 128),  # a multiple of the tile, not dividing 237 x 270
         ("30", 64, 16, 100),  # not a multiple of the tile: shared tiles recomputed
         ("4", 64, 16, 96),  # height relief of 61 cells: the halo is needed
     ],
@@ -91,7 +91,8 @@ def test_windowed_is_bitwise_the_whole_grid(
 def test_the_options_apply_per_block(stacks: dict[str, Path], tmp_path: Path) -> None:
     """``keep_lethal``, ``unknown_cost`` and no intensity stand-in, windowed as whole."""
     stack = read_raster(stacks["30"])
-    stack = stack.with_band("height", np.where(np.arange(269) < 9, np.nan, stack.band("height")))
+    cols = np.arange(stack.shape[1])
+    stack = stack.with_band("height", np.where(cols < 9, np.nan, stack.band("height")))
     path = write_raster(stack, tmp_path / "holes.tif")
     kw: dict[str, Any] = {"tile": 64, "overlap": 16, "keep_lethal": True, "unknown_cost": 5.0}
     for impute in (True, False):
@@ -193,13 +194,13 @@ def test_reads_stay_within_a_block_and_its_halo(
     grid = read_raster(stacks["4"]).grid
     halo = 16 + predict._input_halo(FeatureNormalization(), ("height",), grid)
     assert max(sizes) <= (64 + 2 * halo) ** 2
-    assert max(sizes) < 236 * 269
+    assert max(sizes) < grid.shape[0] * grid.shape[1]
 
 
 def test_output_is_a_cog_with_overviews(stacks: dict[str, Path], tmp_path: Path) -> None:
     r = read_raster(stacks["30"])
     # the same cells twice each way, on a grid of the same cell size
-    grid = GridSpec(r.grid.crs, r.grid.transform, (472, 538))
+    grid = GridSpec(r.grid.crs, r.grid.transform, (2 * r.shape[0], 2 * r.shape[1]))
     big = Raster(np.tile(r.data, (1, 2, 2)), grid, r.band_names, r.nodata, r.tags)
     stack = write_raster(big, tmp_path / "big.tif")
     out = tmp_path / "c.tif"
@@ -255,7 +256,9 @@ def test_a_stack_in_one_huge_strip_is_refused(
         ds.write(r.data)
         ds.descriptions = r.band_names
     monkeypatch.setattr(predict, "_MAX_INTERNAL_BLOCK_CELLS", 10_000)
-    layout = r"strip\.tif: stored in internal blocks of 236 × 269 cells \(not tiled\)"
+    layout = (
+        rf"strip\.tif: stored in internal blocks of {r.shape[0]} × {r.shape[1]} cells \(not tiled\)"
+    )
     with pytest.raises(InputFileError, match=layout + ".*gdal_translate -co TILED=YES"):
         predict_costmap_file(one_strip, tmp_path / "c.tif")
     assert not (tmp_path / "c.tif").exists()
@@ -265,7 +268,8 @@ def test_a_file_that_changed_is_refused(stacks: dict[str, Path]) -> None:
     other = read_raster(stacks["120"]).grid
     with pytest.raises(InputFileError, match=r"s30\.tif: its grid is .* not .* the file changed"):
         read_window(stacks["30"], Window(0, 0, 4, 4), ["semantic"], grid=other)
-    with pytest.raises(InputFileError, match="is not inside its 236 × 269 grid"):
+    rows, cols = read_raster(stacks["30"]).shape
+    with pytest.raises(InputFileError, match=f"is not inside its {rows} × {cols} grid"):
         read_window(stacks["30"], Window(230, 0, 10, 4), ["semantic"])
 
 

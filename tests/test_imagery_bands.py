@@ -158,15 +158,17 @@ def test_image_refusals(
 #: recorded with the code before imagery bands existed (commit eb3db7c), and again when DEMs and
 #: imagery became warped with GDAL's exact coordinate transformation (issue 19: its default
 #: approximation made a cell depend on the extent of the grid it was warped onto, so blocks
-#: differed from the whole grid; heights moved by up to 0.76 m, mean 7 cm).
+#: differed from the whole grid; heights moved by up to 0.76 m, mean 7 cm), and again when the
+#: demo DEM was cut on the SRTM tiles' own samples (2026-12-25: every height had sat half a
+#: sample, 46 m north and 30 m west, off its place; the grid became 237 x 270).
 #: sha256 of the demo's feature stack (pixels, band names, tags): numpy and GDAL only, so
 #: bitwise the same on every machine.
-DEMO_FEATURES_DIGEST = "89bea849ac27895e74cd48f881202f7414050d0e87f7a478302eca8a552ff607"
+DEMO_FEATURES_DIGEST = "ee18839b17324ba67c04b759247f0e5258c815ca771ddef8fda5c26c7d3c8dca"
 #: The demo costmap, summarised: passable and impassable cell counts exactly, and the mean and
 #: quantiles (1, 50, 99 %) of the passable costs. The network's float32 sums change in their last
 #: bits with torch's thread count and the CPU's instruction set, so these are compared to 1e-5.
-DEMO_COSTMAP = {"finite": 58963, "impassable": 4521, "mean": 0.8809295056197831}
-DEMO_COSTMAP_QUANTILES = (0.22835019797086717, 0.5280918478965759, 3.3540259599685665)
+DEMO_COSTMAP = {"finite": 59452, "impassable": 4538, "mean": 0.8875147445203939}
+DEMO_COSTMAP_QUANTILES = (0.22926866590976716, 0.5279491245746613, 3.368608882427215)
 
 
 def _digest(raster: Raster) -> str:

@@ -205,4 +205,3 @@ def test_update_cells_takes_windows_as_numpy_does() -> None:
     assert gm.plan((5, 5)).cost == pytest.approx(40.0)
     with pytest.raises(InputError, match="cannot step"):
         gm.update_cells((slice(0, 1), slice(0, 4, 2)), np.ones((1, 2)))
-

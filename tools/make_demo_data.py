@@ -27,10 +27,31 @@ MARGIN = 0.01  # degrees of DEM beyond the box, so reprojection has data at the 
 OUT = Path(__file__).resolve().parents[1] / "src" / "trailblazer" / "data" / "demo"
 
 
+def _on_pixel_edges(
+    bounds: tuple[float, float, float, float], transform: rasterio.Affine
+) -> tuple[float, float, float, float]:
+    """``bounds`` widened to the source's pixel edges.
+
+    SRTM samples lie on whole arc-seconds, so the pixel edges are half a sample off the
+    whole degrees; bounds off those edges made ``merge`` resample by nearest neighbour and
+    move every height by half a sample (46 m north, 30 m west here).
+    """
+    rx, ry = transform.a, -transform.e
+    x0, y0 = transform.c, transform.f
+    left = x0 + np.floor(round((bounds[0] - x0) / rx, 6)) * rx
+    right = x0 + np.ceil(round((bounds[2] - x0) / rx, 6)) * rx
+    top = y0 - np.floor(round((y0 - bounds[3]) / ry, 6)) * ry
+    bottom = y0 - np.ceil(round((y0 - bounds[1]) / ry, 6)) * ry
+    return float(left), float(bottom), float(right), float(top)
+
+
 def cut_dem(shared: Path) -> None:
     names = ("N49E011", "N50E011")
     sources = [rasterio.open(f"/vsizip/{shared}/dem/srtm3/{n}.hgt.zip/{n}.hgt") for n in names]
-    bounds = (BBOX[0] - MARGIN, BBOX[1] - MARGIN, BBOX[2] + MARGIN, BBOX[3] + MARGIN)
+    bounds = _on_pixel_edges(
+        (BBOX[0] - MARGIN, BBOX[1] - MARGIN, BBOX[2] + MARGIN, BBOX[3] + MARGIN),
+        sources[0].transform,
+    )
     data, transform = merge(sources, bounds=bounds)
     data = data[0]
     profile = sources[0].profile | {

@@ -13,10 +13,14 @@ __all__ = ["main"]
 
 
 def main() -> int:
-    """Import the CLI and run it on ``sys.argv``; 130 if interrupted while importing."""
+    """Import the CLI and run it on ``sys.argv``; 130 if interrupted while importing, or in
+    the CLI's last instructions (a SIGTERM, which the CLI turns into KeyboardInterrupt, landing
+    after its own handler has caught what it could, before the handler is restored: Python
+    then died of SIGINT, -2; seen once in `run`'s fault test)."""
     try:
         from trailblazer.cli.main import main as run  # lazy: the import is what may be interrupted
+
+        return run()
     except KeyboardInterrupt:
         print("trailblazer: interrupted", file=sys.stderr)
         return 130
-    return run()
