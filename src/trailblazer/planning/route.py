@@ -437,6 +437,30 @@ def _waypoint_array(waypoints: npt.ArrayLike) -> np.ndarray:
     return pts
 
 
+def _snap_in_window(
+    costs: np.ndarray,
+    offset: tuple[int, int],
+    shape: tuple[int, int],
+    cells: np.ndarray,
+    i: int,
+    radius_m: float,
+    cell_size: tuple[float, float],
+) -> tuple[int, int] | None:
+    """:func:`snap_cell` of waypoint ``i`` on a window ``costs`` of a ``shape`` grid whose
+    first cell is ``offset``; the grid's row and column of the cell, or None."""
+    r0, c0 = offset
+    h, w = costs.shape
+    edges = (r0 == 0, r0 + h == shape[0], c0 == 0, c0 + w == shape[1])
+    others = [  # the waypoints before and after it
+        (int(cells[j, 0]) - r0, int(cells[j, 1]) - c0)
+        for j in (i - 1, i + 1)
+        if 0 <= j < len(cells)
+    ]
+    cell = (int(cells[i, 0]) - r0, int(cells[i, 1]) - c0)
+    local = snap_cell(costs, cell, radius_m, cell_size, others=others, grid_edges=edges)
+    return None if local is None else (local[0] + r0, local[1] + c0)
+
+
 def _snap_waypoints(
     arr: np.ndarray | Callable[[int, int], tuple[np.ndarray, int, int]],
     grid: GridSpec,
@@ -488,27 +512,12 @@ def _snap_waypoints(
                 f"{where} is on an impassable cell (use --snap RADIUS_M to move it "
                 "to the nearest passable cell)"
             )
-        h, w = costs.shape
-        edges = (r0 == 0, r0 + h == grid.shape[0], c0 == 0, c0 + w == grid.shape[1])
-        others = [  # the waypoints before and after it
-            (int(cells[j, 0]) - r0, int(cells[j, 1]) - c0)
-            for j in (i - 1, i + 1)
-            if 0 <= j < len(cells)
-        ]
-        local = snap_cell(
-            costs,
-            (int(r) - r0, int(c) - c0),
-            snap_radius_m,
-            (dy, dx),
-            others=others,
-            grid_edges=edges,
-        )
-        if local is None:
+        to = _snap_in_window(costs, (r0, c0), grid.shape, cells, i, snap_radius_m, (dy, dx))
+        if to is None:
             raise InputError(
                 f"{where} is on an impassable cell and no passable cell lies "
                 f"within {snap_radius_m:g} m"
             )
-        to = (local[0] + r0, local[1] + c0)
         dist = float(np.hypot((to[0] - r) * dy, (to[1] - c) * dx))
         log.warning(
             "%s snapped to passable cell (row %d, col %d), %.2f m away", where, to[0], to[1], dist
