@@ -203,6 +203,19 @@ def test_run_applies_the_observations(client, session, demo_site):
     assert run_site(demo_site).ran == []  # nothing changed: nothing to do
 
 
+def test_an_undone_observation_leaves_nothing_to_rerun(client, session, demo_site):
+    """Undo leaves an empty observations file; `run` reran the route and every export for it."""
+    from trailblazer.site.pipeline import run_site
+
+    run_site(demo_site)  # the copy's exports name their folder: settled once
+    client.post(
+        "/api/observations", json={"geometry": across_route(session), "action": "impassable"}
+    )
+    client.post("/api/undo")
+    assert read_observations(demo_site / "observations.geojson") == []
+    assert run_site(demo_site).ran == []
+
+
 def test_scale_and_clear(client, session):
     model = session.costs.copy()
     xy = session.route.legs[0].xy

@@ -168,6 +168,13 @@ def test_time_estimate_and_speed(tmp_path):
     assert fast["legs"][0]["time_s"] == pytest.approx(fast["legs"][0]["cost"] / cmin / 4.0)
     with pytest.raises(InputError, match="speed"):
         PlanningSession(site, speed_mps=0.0)
+    # ground scaled below the model's cheapest is no faster than the speed (a factor of 0.001
+    # made legs of 900 m/s)
+    session = PlanningSession(site, waypoints=_lonlat(WAYPOINTS_XY), speed_mps=2.0)
+    x0, y0, x1, y1 = session.grid.bounds
+    session.add_observation(make_observation(_box(x0, y0, x1 - x0, y1 - y0), "scale", factor=1e-3))
+    for leg in session.state()["legs"]:
+        assert leg["time_s"] == pytest.approx(leg["length_m"] / 2.0), leg
 
 
 def test_serve_imports_no_torch() -> None:

@@ -26,10 +26,11 @@
   observation that cuts the route is kept (it reports the ground) and the route reports why it
   is gone.
 
-Time estimates assume a leg's time is proportional to its cost, at ``speed_mps`` on the
-cheapest ground of the model's costmap (a cell of the minimum cost): ``time = cost /
-min_cost / speed``. It is the planner's own notion of effort turned into seconds, not a vehicle
-model.
+Time estimates assume a move's time is proportional to its cost, at ``speed_mps`` on the
+cheapest ground of the model's costmap (a cell of the minimum cost), and no faster than that:
+``time = sum(max(move cost / min_cost, move length)) / speed`` (an observation may scale ground
+below the model's cheapest; a factor of 0.001 made legs of 900 m/s). It is the planner's own
+notion of effort turned into seconds, not a vehicle model.
 """
 
 from __future__ import annotations
@@ -67,7 +68,14 @@ from trailblazer.planning.observations import (
     edited_costs,
 )
 from trailblazer.planning.route import Route
-from trailblazer.planning.search import PlannedPath, costmap_array, grid_cell_size, world_to_cells
+from trailblazer.planning.search import (
+    PlannedPath,
+    costmap_array,
+    grid_cell_size,
+    move_costs,
+    step_lengths,
+    world_to_cells,
+)
 from trailblazer.raster import Raster
 from trailblazer.site.files import BuiltSite, built_site
 
@@ -367,11 +375,19 @@ class PlanningSession:
         )
 
     def _summaries(self, route: Route) -> list[LegSummary]:
-        scale = 1.0 / (self._min_cost * self.speed_mps)
         return [
-            LegSummary(i + 1, float(leg.length_m), float(leg.cost), float(leg.cost) * scale)
+            LegSummary(i + 1, float(leg.length_m), float(leg.cost), self._time_s(leg.cells))
             for i, leg in enumerate(route.legs)
         ]
+
+    def _time_s(self, cells: np.ndarray) -> float:
+        """Seconds along a chain of cells (the module docstring's rule)."""
+        size = grid_cell_size(self.grid)
+        costs = self.costs[cells[:, 0], cells[:, 1]]
+        effort = np.maximum(
+            move_costs(cells, costs, size), step_lengths(cells, size) * self._min_cost
+        )
+        return float(effort.sum()) / (self._min_cost * self.speed_mps)
 
     def _replan_after_observation(self) -> None:
         """Replan; a route the observations cut is reported, not refused."""

@@ -285,9 +285,13 @@ def observed_costmap(cfg: SiteConfig, costmap: Raster) -> Raster:
 
 
 def _observation_files(cfg: SiteConfig) -> tuple[dict[str, Any], list[Path]]:
-    """What the route and exports stage keys take of the observations: a flag and the file."""
+    """What the route and exports stage keys take of the observations: a flag and the file.
+
+    A file that holds none (``serve`` leaves one after its last observation is undone or
+    deleted) counts as no file: the stages are not rerun for it.
+    """
     p = observations_path(cfg)
-    if not p.exists():  # no entry: the keys of sites without observations stay as they were
+    if not p.exists() or not _observations(cfg):  # no entry: keys as without observations
         return {}, []
     return {"observations": True}, [p]
 
