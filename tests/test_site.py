@@ -149,6 +149,39 @@ def test_changed_waypoints_rerun_route_only(site_run, tmp_path, capsys):
     assert summary["ran"] == ["route", "exports"]
 
 
+def test_waypoints_file_names_reach_the_exports(site_run, tmp_path, capsys):
+    """A ``waypoints_file``'s ``name`` column names the waypoints in every route export, as
+    ``plan --waypoints`` does (``run`` wrote "waypoint 1", "waypoint 2", ...)."""
+    import shutil
+
+    copy = tmp_path / "copy"
+    shutil.copytree(site_run, copy)
+    cfg = copy / "site.toml"
+    names = ("village", "ridge", "lake")
+    (copy / "wp.csv").write_text(
+        "name,lon,lat\n"
+        + "".join(f"{n},{x},{y}\n" for n, (x, y) in zip(names, DEMO_WAYPOINTS, strict=True))
+    )
+    text = cfg.read_text().replace('dir = "out"', f'dir = "{copy / "out"}"')
+    wps = ", ".join(f"[{x}, {y}]" for x, y in DEMO_WAYPOINTS)
+    assert f"waypoints = [{wps}]" in text
+    cfg.write_text(text.replace(f"waypoints = [{wps}]", 'waypoints_file = "wp.csv"'))
+    state = copy / "out" / ".trailblazer" / "state.json"
+    state.write_text(state.read_text().replace(str(site_run), str(copy)))
+    assert main(["run", str(copy)]) == 0
+    doc = json.loads((copy / "out" / "route.geojson").read_text())
+    points = [f["properties"]["name"] for f in doc["features"] if f["geometry"]["type"] == "Point"]
+    assert tuple(points) == names
+    csv_names = [
+        row.split(",")[1]
+        for row in (copy / "out" / "route_waypoints.csv").read_text().splitlines()[1:]
+    ]
+    assert tuple(csv_names) == names
+    gpx = ET.parse(copy / "out" / "route.gpx").getroot()
+    ns = {"g": "http://www.topografix.com/GPX/1/1"}
+    assert tuple(w.findtext("g:name", namespaces=ns) for w in gpx.findall("g:wpt", ns)) == names
+
+
 def test_bad_config_key_names_key_and_line(tmp_path, capsys):
     p = tmp_path / "site.toml"
     p.write_text("[site]\nresolution = 30\n\n[inputs]\ndem = 'x.tif'\n")

@@ -53,6 +53,7 @@ from pyproj import CRS
 from trailblazer.errors import ConfigError, CRSError, InputFileError
 from trailblazer.grid import parse_crs
 from trailblazer.io.crs import CRS_FILE_SUFFIXES
+from trailblazer.models.files import shipped_models
 
 __all__ = ["SiteConfig", "load_site_config", "parse_site_config", "site_config_text"]
 
@@ -346,7 +347,15 @@ def _model(r: _Reader) -> str:
     if model_path.suffix in (".pt", ".pth") or model_path.exists():
         if not model_path.exists():
             raise r.err("model", "name", f"file not found: {model_path.resolve()}")
-        model = str(model_path.resolve())
+        return str(model_path.resolve())
+    shipped = [m.name for m in shipped_models()]
+    if model != "default" and model not in shipped:
+        raise r.err(
+            "model",
+            "name",
+            f"{model!r} is neither a model file (relative to the site folder) nor a shipped "
+            f'model (shipped: {", ".join(shipped) or "none"}, or "default")',
+        )
     return model
 
 

@@ -207,13 +207,14 @@ def _model_name(cfg: SiteConfig) -> str | None:
     return None if cfg.model == "default" else cfg.model
 
 
-def _route_waypoints(cfg: SiteConfig) -> tuple[Any, Any]:
+def _route_waypoints(cfg: SiteConfig) -> tuple[Any, Any, list[str] | None]:
+    """The route's waypoints, their CRS and their names (a file's ``name`` column, if any)."""
     import numpy as np
 
     if cfg.waypoints_file is not None:
         wp = read_waypoints(cfg.waypoints_file, crs=cfg.waypoints_crs)
-        return wp.xy, wp.crs
-    return np.asarray(cfg.waypoints, dtype=np.float64), cfg.waypoints_crs
+        return wp.xy, wp.crs, wp.names
+    return np.asarray(cfg.waypoints, dtype=np.float64), cfg.waypoints_crs, None
 
 
 def _stage_route(cfg: SiteConfig, folder: Path, costmap_path: Path) -> dict[str, Path]:
@@ -222,17 +223,20 @@ def _stage_route(cfg: SiteConfig, folder: Path, costmap_path: Path) -> dict[str,
     from trailblazer.planning.route import plan_route
     from trailblazer.planning.route_file import plan_route_file
 
-    xy, crs = _route_waypoints(cfg)
+    xy, crs, names = _route_waypoints(cfg)
     if cfg.inflation_m == 0 and not _observations(cfg):
         # the model's costmap as it is: planned from the file (the exact planner when it fits
         # in memory, with the costmap's only copy in its search array; else hierarchical)
-        route = plan_route_file(costmap_path, xy, crs=crs, snap_radius_m=cfg.snap_m).route
+        route = plan_route_file(
+            costmap_path, xy, crs=crs, snap_radius_m=cfg.snap_m, names=names
+        ).route
     else:
         costmap = observed_costmap(cfg, read_raster(costmap_path))
         if cfg.inflation_m > 0:
             costmap = inflate(costmap, cfg.inflation_m)
-        route = plan_route(costmap, xy, crs=crs, snap_radius_m=cfg.snap_m)
-    return {"route": write_route_geojson(route, folder / "route.geojson", overwrite=True)}
+        route = plan_route(costmap, xy, crs=crs, snap_radius_m=cfg.snap_m, names=names)
+    path = folder / "route.geojson"
+    return {"route": write_route_geojson(route, path, overwrite=True, names=names)}
 
 
 def _stage_exports(
