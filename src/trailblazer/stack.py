@@ -60,7 +60,7 @@ measured bitwise for every band on the demo and North Bayreuth sites at 10–45 
 within one float32 ulp of height (and the slope those ulps make, < 5e-4°) at 2 m, and
 within one ulp of reflectance for imagery. Block by block reads ``--dem`` onto cells
 finer than its pixels, ``--osm``, an ``--image``, its ``--segmenter`` and ``--lidar``;
-DEMs coarser than the cells are built on the whole grid (:func:`windowed_problem`).
+DEMs as fine as the cells or finer are built on the whole grid (:func:`windowed_problem`).
 Imagery, on both paths, is read natively from the coarsest of the file's overviews that
 keeps two pixels a cell (:func:`~trailblazer.io.imagery.overview_for`; a JPEG's are its
 reduced-resolution decodings), each cell the average of the pixels under it; the whole
@@ -1058,8 +1058,8 @@ def windowed_problem(inputs: FeatureInputs, grid: GridSpec | None = None) -> str
 
     The windowed stack reads DEMs onto a grid finer than their pixels
     (:func:`~trailblazer.io.dem.dem_upsampling` at least :data:`_MIN_DEM_UPSAMPLING`),
-    OSM, LiDAR tiles, an image and a segmenter on it; DEMs coarser than the grid's cells
-    are read on the whole grid only. Without ``grid`` the DEMs are not checked.
+    OSM, LiDAR tiles, an image and a segmenter on it; DEMs as fine as the grid's cells or
+    finer are read on the whole grid only. Without ``grid`` the DEMs are not checked.
     """
     if inputs.dem and grid is not None:
         scale = dem_upsampling(inputs.dem, grid)
@@ -1092,7 +1092,7 @@ def write_feature_stack(
     (blocks of :data:`DEFAULT_BLOCK`); otherwise on the whole grid
     (:func:`build_feature_stack`). Both give the same cells: bitwise for every band on
     the DEM + OSM + LiDAR inputs tested. Inputs the blocks do not read
-    (:func:`windowed_problem`: a DEM coarser than the cells) are built on the
+    (:func:`windowed_problem`: a DEM as fine as the cells or finer) are built on the
     whole grid, with a warning when ``block`` was given, or refused (ResourceError) when
     the whole grid does not fit.
 

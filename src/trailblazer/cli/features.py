@@ -87,8 +87,8 @@ BlockOpt = Annotated[
         min=1,
         help="Build the stack in blocks of N × N cells (bounded memory; a tiled "
         "Cloud-Optimised GeoTIFF, the same cells as the whole grid). Default: the whole "
-        "grid, or blocks of 1024 when it would not fit in memory. With a --dem coarser "
-        "than the cells the stack is built on the whole grid.",
+        "grid, or blocks of 1024 when it would not fit in memory. With a --dem as fine as "
+        "the cells or finer, the stack is built on the whole grid.",
     ),
 ]
 WorkersOpt = Annotated[
