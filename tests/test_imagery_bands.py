@@ -160,15 +160,17 @@ def test_image_refusals(
 #: approximation made a cell depend on the extent of the grid it was warped onto, so blocks
 #: differed from the whole grid; heights moved by up to 0.76 m, mean 7 cm), and again when the
 #: demo DEM was cut on the SRTM tiles' own samples (2026-12-25: every height had sat half a
-#: sample, 46 m north and 30 m west, off its place; the grid became 237 x 270).
+#: sample, 46 m north and 30 m west, off its place; the grid became 237 x 270), and when its
+#: grid became the OSM extract's box (2026-12-25: 195 x 247; the DEM's bounds had left a rim
+#: without land cover).
 #: sha256 of the demo's feature stack (pixels, band names, tags): numpy and GDAL only, so
 #: bitwise the same on every machine.
-DEMO_FEATURES_DIGEST = "ee18839b17324ba67c04b759247f0e5258c815ca771ddef8fda5c26c7d3c8dca"
+DEMO_FEATURES_DIGEST = "3ba1e39c7b33e2b2046e590f06e83c4df6d2e40c411dd53c44b8a640058f5b81"
 #: The demo costmap, summarised: passable and impassable cell counts exactly, and the mean and
 #: quantiles (1, 50, 99 %) of the passable costs. The network's float32 sums change in their last
 #: bits with torch's thread count and the CPU's instruction set, so these are compared to 1e-5.
-DEMO_COSTMAP = {"finite": 59452, "impassable": 4538, "mean": 0.8875147445203939}
-DEMO_COSTMAP_QUANTILES = (0.22926866590976716, 0.5279491245746613, 3.368608882427215)
+DEMO_COSTMAP = {"finite": 44554, "impassable": 3611, "mean": 0.8480694803121692}
+DEMO_COSTMAP_QUANTILES = (0.22450490966439246, 0.5022853910923004, 3.452477247715)
 
 
 def _digest(raster: Raster) -> str:

@@ -12,9 +12,19 @@ from typing import Any
 
 from trailblazer.resources import package_data
 
-__all__ = ["DEMO_RESOLUTION_M", "DEMO_WAYPOINTS", "demo_config_raw", "demo_inputs"]
+__all__ = [
+    "DEMO_BOUNDS",
+    "DEMO_RESOLUTION_M",
+    "DEMO_WAYPOINTS",
+    "demo_config_raw",
+    "demo_inputs",
+]
 
 DEMO_RESOLUTION_M = 30.0
+#: Lon/lat box of the demo's OpenStreetMap extract (``tools/make_demo_data.py``'s ``BBOX``):
+#: the site's grid. The DEM reaches 0.01° beyond it, so the grid's edges have heights; a grid
+#: on the DEM's own bounds had a rim of cells (31 %) beyond the OSM data, without land cover.
+DEMO_BOUNDS: tuple[float, float, float, float] = (11.50, 49.98, 11.60, 50.03)
 #: Lon/lat of the demo route: from the north-west village across the forested
 #: hills to the south-east.
 DEMO_WAYPOINTS: tuple[tuple[float, float], ...] = (
@@ -36,7 +46,13 @@ def demo_config_raw(out_dir: str = "out") -> dict[str, Any]:
     """The demo site's config as TOML-ready sections (absolute input paths)."""
     files = demo_inputs()
     return {
-        "site": {"name": "north-bayreuth-demo", "resolution": DEMO_RESOLUTION_M, "crs": "auto"},
+        "site": {
+            "name": "north-bayreuth-demo",
+            "resolution": DEMO_RESOLUTION_M,
+            "crs": "auto",
+            "bounds": list(DEMO_BOUNDS),
+            "bounds_crs": "EPSG:4326",
+        },
         "inputs": {"dem": [str(files["dem"])], "osm": str(files["osm"])},
         "model": {"name": "default"},
         "route": {
