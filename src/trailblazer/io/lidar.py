@@ -40,7 +40,7 @@ import math
 import os
 import struct
 from collections.abc import Callable, Iterable, Iterator, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field, replace
 from functools import lru_cache
 from pathlib import Path
 from typing import Any
@@ -72,6 +72,15 @@ _PYPROJ_LOOKUP_ERRORS = (_PyprojCRSError, ValueError, TypeError)
 #: Largest LAS scale factor and offset a survey may use (a step of 1000 km; 1e15 units).
 _MAX_SCALE = 1e6
 _MAX_OFFSET = 1e15
+#: Rounding allowed, relative to the coordinates, beyond a header extent's scale step.
+_EXTENT_REL_EPS = 1e-9
+#: What to do about a damaged header extent (the end of its errors).
+_HEADER_DAMAGED = (
+    "The header is damaged: export the file again, or recompute its extent (e.g. "
+    "lasinfo -repair_bb, or PDAL: pdal translate in.las out.las)"
+)
+#: VLR record id of the LASzip (LAZ) description.
+_LASZIP_RECORD_ID = 22204
 #: Slack around a CRS's area of use, degrees, when checking a header extent against it.
 _AREA_MARGIN_DEG = 1.0
 
@@ -83,6 +92,9 @@ _READ_ERRORS: tuple[type[BaseException], ...] = (
     EOFError,
     struct.error,
 )
+
+#: What reading a LAZ chunk table may raise besides (lazrs's errors are RuntimeErrors).
+_CHUNK_TABLE_ERRORS: tuple[type[BaseException], ...] = (*_READ_ERRORS, AttributeError, TypeError)
 
 
 def _laspy_errors() -> tuple[type[BaseException], ...]:
@@ -224,16 +236,19 @@ def _unit_factor(crs: CRS) -> float:
 
 
 def _check_truncated(path: Path, header: Any) -> None:
-    """Raise InputFileError when the file is shorter than its header says."""
+    """Raise InputFileError when the file's size disagrees with its header's point count.
+
+    A file shorter than its header says is truncated; an uncompressed file holding more
+    points than its header counts (:func:`_check_las_length`), or a LAZ file whose chunk
+    table does (:func:`_check_laz_chunks`), would be read short without a word.
+    """
     size = path.stat().st_size
     offset = int(header.offset_to_point_data)
     compressed = header.point_format.id >= 128 or any(
-        getattr(v, "record_id", None) == 22204 for v in header.vlrs
+        getattr(v, "record_id", None) == _LASZIP_RECORD_ID for v in header.vlrs
     )
     if not compressed:
-        need = offset + int(header.point_count) * int(header.point_format.size)
-        if size < need:
-            raise InputFileError(path, f"file is truncated ({size} bytes, header needs {need})")
+        _check_las_length(path, header, size)
         return
     # LAZ: the first 8 bytes of the point data give the offset of the chunk table,
     # which lazrs writes at the end of the file.
@@ -247,6 +262,86 @@ def _check_truncated(path: Path, header: Any) -> None:
         raise InputFileError(
             path, f"file is truncated ({size} bytes, its chunk table starts at {table_offset})"
         )
+    if table_offset > 0:
+        _check_laz_chunks(path, header)
+
+
+def _check_las_length(path: Path, header: Any, size: int) -> None:
+    """Raise InputFileError unless an uncompressed file's points fill its point data.
+
+    The point data runs from ``offset_to_point_data`` to the first EVLR (or the
+    internal waveform data packets of LAS 1.3) when the header declares one, else to
+    the end of the file; what is left after the header's count of records must be shorter than one
+    record, or the header counts fewer points than the file holds.
+    """
+    offset = int(header.offset_to_point_data)
+    record = int(header.point_format.size)
+    count = int(header.point_count)
+    need = offset + count * record
+    if size < need:
+        raise InputFileError(path, f"file is truncated ({size} bytes, header needs {need})")
+    end, what = size, "the end of the file"
+    starts = []
+    if getattr(header.global_encoding, "waveform_data_packets_internal", False):
+        wave = int(getattr(header, "start_of_waveform_data_packet_record", 0) or 0)
+        starts.append((wave, "waveform data packets"))
+    if int(getattr(header, "number_of_evlrs", 0) or 0) > 0:
+        starts.append((int(getattr(header, "start_of_first_evlr", 0) or 0), "first EVLR"))
+    for start, name in starts:
+        if offset < start < end:
+            end, what = start, f"the {name} at byte {start}"
+    held = (end - offset) // record
+    if end < need or end - need >= record:
+        raise _count_disagrees(path, count, f"{size} bytes hold {held} point records up to {what}")
+
+
+def _check_laz_chunks(path: Path, header: Any) -> None:
+    """Raise InputFileError when a LAZ file's chunk table and its header's point count disagree.
+
+    The chunk table (read, not the points) gives each chunk's point count when chunks
+    vary in size; with fixed-size chunks (the usual case) only the number of chunks is
+    known, so a count that falls short within the last chunk cannot be told without
+    decompressing it and is not checked. A table that cannot be read is left to the
+    decompressor.
+    """
+    import lazrs
+
+    vlr = next(v for v in header.vlrs if getattr(v, "record_id", None) == _LASZIP_RECORD_ID)
+    count = int(header.point_count)
+    try:
+        laz_vlr = lazrs.LazVlr(vlr.record_data)
+        with open(path, "rb") as fh:
+            fh.seek(int(header.offset_to_point_data))
+            table = lazrs.read_chunk_table(fh, laz_vlr)
+        chunk_size = int(laz_vlr.chunk_size())
+        variable = bool(laz_vlr.uses_variable_size_chunks())
+    except _CHUNK_TABLE_ERRORS as exc:
+        logger.debug("%s: LAZ chunk table not read (%s); point count not checked", path, exc)
+        return
+    if not table:
+        return
+    counts = np.asarray([int(c[0]) for c in table], dtype=np.int64)
+    if variable:
+        total = int(counts.sum())
+        if total != count:
+            raise _count_disagrees(path, count, f"its LAZ chunk table holds {total} points")
+    elif not (len(counts) - 1) * chunk_size < count <= len(counts) * chunk_size:
+        lo, hi = (len(counts) - 1) * chunk_size + 1, len(counts) * chunk_size
+        raise _count_disagrees(
+            path,
+            count,
+            f"its LAZ chunk table holds {len(counts)} chunks of {chunk_size} points "
+            f"({lo} to {hi} points)",
+        )
+
+
+def _count_disagrees(path: Path, count: int, found: str) -> InputFileError:
+    """The error of a header point count that the file's own size or chunk table contradicts."""
+    return InputFileError(
+        path,
+        f"the LAS header's point count ({count}) and the file disagree: {found}. The file "
+        f"is damaged or was written by a broken tool; export it again",
+    )
 
 
 def _read_header(p: Path) -> Any:
@@ -293,12 +388,112 @@ def _check_header_numbers(path: Path, header: Any) -> None:
         maxs = np.asarray(header.maxs, dtype=np.float64)
         if not (np.isfinite(mins).all() and np.isfinite(maxs).all() and (mins <= maxs).all()):
             what = f"extent (min {mins.tolist()}, max {maxs.tolist()})"
+        else:
+            _check_storable_extent(path, mins, maxs, scales, offsets)
     if what is not None:
         raise InputFileError(
             path,
             f"the LAS header's {what} are not usable numbers: the header is damaged; "
             f"export the file again (or repair its header, e.g. with lasinfo -repair_bb)",
         )
+
+
+def _extent_tolerance(scales: np.ndarray, *bounds: np.ndarray) -> np.ndarray:
+    """How far a point may lie outside a header extent: one scale step, plus rounding."""
+    size = np.max(np.abs(np.stack(bounds)), axis=0)
+    tol: np.ndarray = np.abs(scales) + _EXTENT_REL_EPS * np.maximum(size, 1.0)
+    return tol
+
+
+def _check_storable_extent(
+    path: Path, mins: np.ndarray, maxs: np.ndarray, scales: np.ndarray, offsets: np.ndarray
+) -> None:
+    """Raise InputFileError for a header extent no stored point can reach.
+
+    LAS points are 32-bit integers times the scale plus the offset: an extent beyond
+    ``offset ± 2**31 * scale`` (an absurd ``1e12``, say) is damage, which would
+    otherwise surface later as a misleading CRS error.
+    """
+    reach = np.abs(scales) * 2.0**31
+    tol = _extent_tolerance(scales, mins, maxs, offsets)
+    bad = (mins < offsets - reach - tol) | (maxs > offsets + reach + tol)
+    if bad.any():
+        raise InputFileError(
+            path,
+            f"the LAS header's extent (min {mins.tolist()}, max {maxs.tolist()}) lies outside "
+            f"what its points can hold (scale factors {scales.tolist()}, offsets "
+            f"{offsets.tolist()}: {(offsets - reach).tolist()} to {(offsets + reach).tolist()}). "
+            f"{_HEADER_DAMAGED}",
+        )
+
+
+@dataclass
+class _ExtentCheck:
+    """The points' x/y extent as they are read, checked against the header's.
+
+    A header extent that does not hold the points makes the site's grid (chosen from
+    the headers) crop them silently: a point beyond it by more than one scale step
+    (plus rounding) is refused.
+
+    Attributes
+    ----------
+    path : Path
+    header_min, header_max : ndarray of float64, shape (2,)
+        The header's x/y minimum and maximum.
+    tol : ndarray of float64, shape (2,)
+        Allowed excess per axis (:func:`_extent_tolerance`).
+    lo, hi : ndarray of float64, shape (2,)
+        The x/y extent of the points read so far.
+    read : int
+        Points read so far.
+    """
+
+    path: Path
+    header_min: np.ndarray
+    header_max: np.ndarray
+    tol: np.ndarray
+    lo: np.ndarray = field(default_factory=lambda: np.full(2, np.inf))
+    hi: np.ndarray = field(default_factory=lambda: np.full(2, -np.inf))
+    read: int = 0
+
+    @classmethod
+    def of(cls, path: Path, header: Any) -> _ExtentCheck:
+        """The check of one file's points against its (laspy) header."""
+        mins = np.asarray(header.mins, dtype=np.float64)[:2]
+        maxs = np.asarray(header.maxs, dtype=np.float64)[:2]
+        scales = np.asarray(header.scales, dtype=np.float64)[:2]
+        return cls(path, mins, maxs, _extent_tolerance(scales, mins, maxs))
+
+    def add(self, x: np.ndarray, y: np.ndarray, total: int) -> None:
+        """Add a chunk's x/y (the file's CRS and units) of a file of ``total`` points.
+
+        Raises
+        ------
+        InputFileError
+            Naming both extents, when a point lies outside the header's.
+        """
+        if x.size == 0:
+            return
+        self.lo = np.minimum(self.lo, [x.min(), y.min()])
+        self.hi = np.maximum(self.hi, [x.max(), y.max()])
+        self.read += int(x.size)
+        if np.all(self.lo >= self.header_min - self.tol) and np.all(
+            self.hi <= self.header_max + self.tol
+        ):
+            return
+        of = f"all {self.read}" if self.read >= total else f"the first {self.read} of {total}"
+        raise InputFileError(
+            self.path,
+            f"the points lie outside the LAS header's extent: the header gives "
+            f"{_xy_extent(self.header_min, self.header_max)}, but {of} points reach "
+            f"{_xy_extent(self.lo, self.hi)}; read on, the points "
+            f"outside would be cut off. {_HEADER_DAMAGED}",
+        )
+
+
+def _xy_extent(lo: np.ndarray, hi: np.ndarray) -> str:
+    """``x A to B, y C to D`` for messages (12 significant digits: no float noise)."""
+    return f"x {lo[0]:.12g} to {hi[0]:.12g}, y {lo[1]:.12g} to {hi[1]:.12g}"
 
 
 def _file_crs(header: Any, crs: Any, p: Path) -> CRS:
@@ -665,17 +860,19 @@ def _scan(info: LidarInfo) -> LidarInfo:
     lo, hi, ground = np.inf, -np.inf, False
     try:
         with laspy.open(info.path, laz_backend=_laz_backends()) as reader:
+            extent = _ExtentCheck.of(info.path, reader.header)
             for pts in reader.chunk_iterator(1_000_000):
                 if len(pts) == 0:
                     continue
+                extent.add(np.asarray(pts.x), np.asarray(pts.y), info.point_count)
                 inten = np.asarray(pts.intensity)
                 lo, hi = min(lo, float(inten.min())), max(hi, float(inten.max()))
                 ground = ground or bool(np.any(np.asarray(pts.classification) == GROUND_CLASS))
+    except TrailblazerError:
+        raise  # the extent check's, naming the file
     except _laspy_errors() as exc:
         raise InputFileError(info.path, f"cannot read points ({exc})") from exc
     rng = (lo, hi) if np.isfinite(lo) else None
-    from dataclasses import replace
-
     return replace(info, has_ground_class=ground, intensity_range=rng)
 
 
@@ -791,12 +988,15 @@ def iter_lidar_points(
             continue
         try:
             with laspy.open(info.path, laz_backend=_laz_backends()) as reader:
+                extent = _ExtentCheck.of(info.path, reader.header)
                 for pts in reader.chunk_iterator(chunk_size):
                     n = len(pts)
                     if n == 0:
                         continue
+                    x, y = np.asarray(pts.x), np.asarray(pts.y)
+                    extent.add(x, y, info.point_count)  # before ``bounds`` drops any
                     try:
-                        chunk = _convert(pts, info, dst, src_index, bounds)
+                        chunk = _convert(pts, x, y, info, dst, src_index, bounds)
                     except CRSError as exc:
                         raise _crs_mismatch(info, dst, exc) from exc
                     if progress is not None:
@@ -816,9 +1016,16 @@ def _overlaps(a: Bounds, b: Bounds) -> bool:
 
 
 def _convert(
-    pts: Any, info: LidarInfo, dst: CRS, src_index: int, bounds: Bounds | None
+    pts: Any,
+    x: np.ndarray,
+    y: np.ndarray,
+    info: LidarInfo,
+    dst: CRS,
+    src_index: int,
+    bounds: Bounds | None,
 ) -> PointChunk:
-    x, y = transform_points(np.asarray(pts.x), np.asarray(pts.y), info.crs, dst)
+    """``pts`` (their x/y already scaled: ``x``, ``y``) as a chunk in ``dst``, within ``bounds``."""
+    x, y = transform_points(x, y, info.crs, dst)
     z = np.asarray(pts.z, dtype=np.float64)
     if info.vertical_unit_m != 1.0:
         z = z * info.vertical_unit_m
