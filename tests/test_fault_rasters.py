@@ -216,6 +216,33 @@ def test_extreme_costs_through_plan(
     assert (rc == 0) == (tmp_path / "r.geojson").exists()
 
 
+@pytest.mark.parametrize("command", ["plan", "cog", "features"])
+def test_complex_pixels_are_refused(
+    command: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """A complex64 costmap or DEM: exit 2 naming the file and the type (the imaginary part was
+    dropped with a numpy ComplexWarning, and the real part planned or exported)."""
+    path = tmp_path / "c.tif"
+    with rasterio.open(
+        path, "w", driver="GTiff", width=48, height=40, count=1, dtype="complex64",
+        crs="EPSG:32632", transform=GRID.transform,
+    ) as ds:  # fmt: skip
+        ds.write(np.full((1, 40, 48), 2 + 1j, np.complex64))
+    xs, ys = GRID.xy(np.array([20, 20]), np.array([2, 45]))
+    wps = tmp_path / "wp.csv"
+    wps.write_text("x,y\n" + "".join(f"{x},{y}\n" for x, y in zip(xs, ys, strict=True)))
+    out = tmp_path / "out.tif"
+    argv = {
+        "plan": ["plan", "--costmap", str(path), "--waypoints", str(wps), "-o", f"{out}.geojson"],
+        "cog": ["export", "cog", str(path), "-o", str(out)],
+        "features": ["features", "--dem", str(path), "--resolution", "4", "-o", str(out)],
+    }[command]
+    rc = main(argv)
+    err = capsys.readouterr().err
+    assert rc == 2 and "c.tif" in err and "complex" in err, err
+    assert not list(tmp_path.glob("out*"))
+
+
 @pytest.mark.parametrize("name", ["image.tif", "costmap.tif"])
 def test_wrong_extension_through_cli(
     name: str, files: dict[str, bytes], tmp_path: Path, capsys: pytest.CaptureFixture[str]

@@ -96,6 +96,22 @@ def test_jpeg_without_georeferencing(shared_data: Path, tmp_path: Path) -> None:
         image_info(p)
 
 
+def test_corrupt_jpeg_is_refused(shared_data: Path, tmp_path: Path) -> None:
+    """Overwritten JPEG data is an error naming the file and libjpeg's reason: GDAL only logs
+    libjpeg's warnings by default, and the damaged pixels were read with exit 0."""
+    src = shared_data / "imagery/autzen"
+    for name in ("autzen.jpg.aux.xml", "autzen.wld"):
+        shutil.copy(src / name, tmp_path / name)
+    raw = bytearray((src / "autzen.jpg").read_bytes())
+    raw[600_000:602_000] = np.random.default_rng(0).integers(0, 256, 2000, np.uint8).tobytes()
+    bad = tmp_path / "autzen.jpg"
+    bad.write_bytes(bytes(raw))
+    info = image_info(bad)  # the header is intact
+    grid = GridSpec.from_bounds(info.bounds, 8.0, "EPSG:32610", bounds_crs=info.crs)
+    with pytest.raises(InputFileError, match=r"autzen\.jpg.*(Corrupt JPEG|libjpeg).*damaged"):
+        read_image(bad, grid=grid)
+
+
 def test_world_file_alone_needs_a_crs(shared_data: Path, tmp_path: Path) -> None:
     src = shared_data / "imagery/autzen"
     shutil.copy(src / "autzen.jpg", tmp_path / "autzen.jpg")

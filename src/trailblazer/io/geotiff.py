@@ -37,12 +37,33 @@ __all__ = [
     "read_header",
     "read_raster",
     "read_window",
+    "unreadable_pixels",
     "write_blocks",
     "write_raster",
 ]
 
 #: Tag under which the tags of a Raster that are not plain strings are kept.
 _TAG_PREFIX = "TRAILBLAZER_"
+#: GDAL options of every file :func:`open_raster` opens. libjpeg's warnings ("Corrupt JPEG
+#: data", a premature end of a segment) become errors: by default GDAL only logs them and
+#: returns the damaged pixels (a photo with 2,000 bytes overwritten read with exit 0 and 97 %
+#: of its cells wrong). This applies to JPEG files and to JPEG-compressed GeoTIFF tiles.
+READ_OPTIONS: dict[str, str] = {"GDAL_ERROR_ON_LIBJPEG_WARNING": "TRUE"}
+
+
+def unreadable_pixels(path: str | os.PathLike[str], exc: RasterioIOError) -> InputFileError:
+    """The error for pixels GDAL cannot decode: GDAL's own reason, and what to do.
+
+    rasterio's message is "Read failed. See previous exception for details."; the reason
+    (which block, what the decoder said) is in the exception it chains.
+    """
+    cause = exc.__cause__ or exc.__context__
+    reason = str(cause) if cause is not None and str(cause) else str(exc)
+    return InputFileError(
+        path,
+        f"cannot read pixels ({reason}): the file is truncated or damaged; restore it or "
+        "write it again",
+    )
 
 
 def gdal_threads() -> str:
@@ -73,22 +94,37 @@ def open_raster(
         Open this overview level instead (0 is the first, usually half the resolution):
         a dataset of its own grid, read like any other.
 
-    The dataset is closed on exit. rasterio's NotGeoreferencedWarning is silenced:
-    callers check georeferencing themselves and raise a clear error.
+    The dataset is closed on exit, and read under :data:`READ_OPTIONS`. rasterio's
+    NotGeoreferencedWarning is silenced: callers check georeferencing themselves and raise a
+    clear error.
     """
-    try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", NotGeoreferencedWarning)
-            name = gdal_name if gdal_name is not None else path
-            ds = (
-                rasterio.open(name)
-                if overview is None
-                else rasterio.open(name, overview_level=overview)
-            )
-    except RasterioIOError as exc:
-        raise InputFileError(path, f"cannot read as {kind} ({exc})") from exc
-    with ds:
-        yield ds
+    with rasterio.Env(**READ_OPTIONS):
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", NotGeoreferencedWarning)
+                name = gdal_name if gdal_name is not None else path
+                ds = (
+                    rasterio.open(name)
+                    if overview is None
+                    else rasterio.open(name, overview_level=overview)
+                )
+        except RasterioIOError as exc:
+            raise InputFileError(path, f"cannot read as {kind} ({exc})") from exc
+        with ds:
+            _refuse_complex(ds, path)
+            yield ds
+
+
+def _refuse_complex(ds: Any, path: str | os.PathLike[str]) -> None:
+    """Complex pixels are refused: numpy's casts to real drop the imaginary part (a warning)."""
+    kinds = sorted({t for t in ds.dtypes if np.issubdtype(np.dtype(t), np.complexfloating)})
+    if kinds:
+        raise InputFileError(
+            path,
+            f"pixels are complex numbers ({', '.join(kinds)}); heights, costs and images are "
+            "real: write the band you mean (its real part or its magnitude) as a real type, "
+            "e.g. `gdal_translate -ot Float32`",
+        )
 
 
 def write_raster(
@@ -366,7 +402,7 @@ def read_raster(
         try:
             data = ds.read(idx, out_shape=out_shape, resampling=resampling_method(resampling))
         except RasterioIOError as exc:
-            raise InputFileError(path, f"cannot read pixels ({exc})") from exc
+            raise unreadable_pixels(path, exc) from exc
     nodata, tags = head.nodata, head.tags
     if masked_to_nan and nodata is not None:
         data = data.astype(np.float32)
@@ -429,7 +465,7 @@ def read_window(
         try:
             data = ds.read(idx, window=rio_window)
         except RasterioIOError as exc:
-            raise InputFileError(path, f"cannot read pixels ({exc})") from exc
+            raise unreadable_pixels(path, exc) from exc
     return Raster(data, head.grid.subgrid(window), tuple(bands), head.nodata, head.tags)
 
 

@@ -37,7 +37,7 @@ from rasterio.windows import Window as RioWindow
 
 from trailblazer.errors import CRSError, InputError, InputFileError, NoOverlapError
 from trailblazer.grid import Bounds, GridSpec, Window, parse_crs, transform_bounds
-from trailblazer.io.geotiff import open_raster
+from trailblazer.io.geotiff import open_raster, unreadable_pixels
 from trailblazer.raster import Raster
 from trailblazer.warp import GDAL_TOLERANCE, reproject_raster, resampling_method
 
@@ -404,7 +404,7 @@ def _read(
         else:
             arr = ds.read(idx, window=window, out_shape=(len(idx), *out_shape), resampling=method)
     except RasterioIOError as exc:
-        raise InputFileError(path, f"cannot read pixels ({exc})") from exc
+        raise unreadable_pixels(path, exc) from exc
     return arr
 
 

@@ -27,7 +27,7 @@ from rasterio.windows import Window as RioWindow
 
 from trailblazer.errors import InputError, InputFileError
 from trailblazer.grid import GridSpec, Window, parse_crs
-from trailblazer.io.geotiff import WHOLE_READ_CACHE_BYTES, open_raster
+from trailblazer.io.geotiff import WHOLE_READ_CACHE_BYTES, open_raster, unreadable_pixels
 from trailblazer.planning.layout import Layout
 from trailblazer.planning.search import cost_band_of
 from trailblazer.semantic import apply_unknown_policy, check_unknown_cost
@@ -139,7 +139,7 @@ class CostmapFile:
                 try:
                     raw = ds.read(self.band, window=rio)
                 except RasterioIOError as exc:
-                    raise InputFileError(self.path, f"cannot read pixels ({exc})") from exc
+                    raise unreadable_pixels(self.path, exc) from exc
                 return self._costs(raw, window)
 
             yield read

@@ -33,7 +33,7 @@ from rasterio.errors import RasterioIOError
 
 from trailblazer.errors import InputError, InputFileError
 from trailblazer.grid import GridSpec, parse_crs
-from trailblazer.io.geotiff import open_raster
+from trailblazer.io.geotiff import open_raster, unreadable_pixels
 from trailblazer.raster import Raster
 from trailblazer.segmentation.dataset import PatchDataset
 from trailblazer.segmentation.superclasses import flair_to_semantic
@@ -220,7 +220,7 @@ def read_flair_image(path: str | os.PathLike[str], bands: Sequence[str] | None =
         try:
             data = ds.read([FLAIR_BANDS.index(b) + 1 for b in names])
         except RasterioIOError as exc:
-            raise InputFileError(p, f"cannot read pixels ({exc})") from exc
+            raise unreadable_pixels(p, exc) from exc
         grid = GridSpec(parse_crs(ds.crs, what=str(p)), ds.transform, (ds.height, ds.width))
         nodata = ds.nodata
     return Raster(data, grid, tuple(names), nodata, {"source": p.name})
@@ -245,7 +245,7 @@ def read_flair_mask(path: str | os.PathLike[str]) -> np.ndarray:
         try:
             data = ds.read(1)
         except RasterioIOError as exc:
-            raise InputFileError(p, f"cannot read pixels ({exc})") from exc
+            raise unreadable_pixels(p, exc) from exc
         if ds.count != 1:
             raise InputFileError(p, f"a FLAIR mask has one band; this one has {ds.count}")
     if not np.issubdtype(data.dtype, np.integer):
