@@ -285,9 +285,27 @@ def test_update_names_the_file_with_negative_costs(site, tmp_path: Path, capsys)
     write_raster(Raster(np.where(np.isnan(cost), 1.0, -cost), g, ("cost",)), neg)
     assert update(cm, neg, tmp_path / "u.tif") == 2
     assert "neg.tif: observation band 'cost' has negative costs" in capsys.readouterr().err
+    zero = tmp_path / "zero.tif"  # update wrote it in, and plan refused the result
+    write_raster(Raster(np.zeros_like(cost)[np.newaxis], g, ("cost",)), zero)
+    assert update(cm, zero, tmp_path / "u.tif") == 2
+    assert "zero.tif: it brings costs of 0 into" in capsys.readouterr().err
     assert update(neg, cm, tmp_path / "u.tif") == 2
     err = capsys.readouterr().err
     assert "neg.tif: costmap band 'cost':" in err and "np.float64" not in err
+    assert not (tmp_path / "u.tif").exists()
+
+
+def test_update_refuses_a_polygon_whose_edges_cross(site, tmp_path: Path, capsys) -> None:  # type: ignore[no-untyped-def]
+    """A bow-tie polygon is refused, as serve refuses it (update closed 754 cells of one)."""
+    cm, g, _ = site
+    x, y = g.xy([5, 35, 5, 35, 5], [5, 20, 20, 5, 5])  # corners crossing in the middle
+    lon, lat = transform_points(x, y, g.crs, "EPSG:4326")
+    ring = [[a, b] for a, b in zip(lon.tolist(), lat.tolist(), strict=True)]
+    bow = tmp_path / "bow.geojson"
+    bow.write_text(json.dumps({"type": "Polygon", "coordinates": [ring]}))
+    assert update(cm, bow, tmp_path / "u.tif") == 2
+    err = capsys.readouterr().err
+    assert "bow.geojson: feature 0: the polygon is not valid (Self-intersection" in err, err
     assert not (tmp_path / "u.tif").exists()
 
 

@@ -28,7 +28,13 @@ from trailblazer.errors import (
     OptionalDependencyError,
     OutputExistsError,
 )
-from trailblazer.export.bundle import EXPORT_NAMES, export_all, write_costmap_cog
+from trailblazer.export.bundle import (
+    EXPORT_NAMES,
+    export_all,
+    write_costmap_cog,
+    write_html_map,
+    write_route_figure,
+)
 from trailblazer.export.nav2 import (
     occupancy_from_costmap,
     publish_occupancy_grid,
@@ -646,6 +652,31 @@ def test_export_all_failure_leaves_nothing(tmp_path, costmap, route, monkeypatch
 
 def _files(folder: Path) -> dict[str, bytes]:
     return {p.name: p.read_bytes() for p in sorted(folder.iterdir())}
+
+
+def test_pictures_refuse_another_sites_route_or_stack(tmp_path, costmap, route, make_route):
+    """A route or stack wholly off the costmap is refused by the figure, the HTML map and
+    export all (the figure drew the route's legend and no line, with exit 0); one that
+    overlaps it is drawn."""
+    far = make_route([(lon - 3.0, lat) for lon, lat in WAYPOINTS])
+    g = costmap.grid
+    stack = Raster(np.ones((1, 30, 30), np.float32), GridSpec.from_bounds(
+        (g.bounds[2] + 1000, g.bounds[3] + 1000, g.bounds[2] + 1300, g.bounds[3] + 1300),
+        10.0, UTM32,
+    ), ("height",))  # fmt: skip
+    calls = {
+        "figure": lambda r, s: write_route_figure(costmap, r, tmp_path / "f.png", height=s),
+        "html": lambda r, s: write_html_map(costmap, r, tmp_path / "m.html", stack=s),
+        "all": lambda r, s: export_all(costmap, tmp_path / "all", r, stack=s),
+    }
+    for name, call in calls.items():
+        with pytest.raises(InputError, match="route .* lies wholly off the costmap"):
+            call(far, None)
+        with pytest.raises(InputError, match="feature stack .* lies wholly off the costmap"):
+            call(route, stack)
+        assert not list(tmp_path.iterdir()), name
+    partly = make_route([WAYPOINTS[0], (WAYPOINTS[0][0] - 0.02, WAYPOINTS[0][1])])
+    assert write_route_figure(costmap, partly, tmp_path / "f.png").is_file()
 
 
 def test_export_all_failure_keeps_previous_exports(

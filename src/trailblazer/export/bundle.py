@@ -43,7 +43,7 @@ from trailblazer.export.route import (
     write_route_gpx,
     write_route_kml,
 )
-from trailblazer.grid import parse_crs
+from trailblazer.grid import parse_crs, transform_points
 from trailblazer.io.atomic import StagedOutputs, check_output, made_folder
 from trailblazer.io.geotiff import read_header, read_raster, write_raster
 from trailblazer.io.html import write_html
@@ -53,6 +53,7 @@ from trailblazer.viz.html_map import build_html_map, site_overlays
 
 __all__ = [
     "EXPORT_NAMES",
+    "check_on_costmap",
     "export_all",
     "read_picture_stack",
     "write_costmap_cog",
@@ -146,6 +147,7 @@ def write_route_figure(
     from trailblazer.viz.route import route_figure
 
     check_output(path, overwrite)
+    check_on_costmap(costmap, route, height if isinstance(height, Raster) else None)
     fig = route_figure(costmap, route, height=height, image=image, title=title)
     return save_figure(fig, path, overwrite=overwrite, dpi=dpi)
 
@@ -164,6 +166,7 @@ def write_html_map(
     """Build the self-contained HTML map of a site (:mod:`trailblazer.viz.html_map`), write it."""
 
     check_output(path, overwrite)
+    check_on_costmap(costmap, route, stack)
     overlays = site_overlays(costmap, stack=stack, image=image)
     text = build_html_map(overlays, route, title=title, attribution=attribution)
     return write_html(text, path, overwrite=overwrite)
@@ -237,6 +240,37 @@ def _projected_crs(crs: Any, costmap: Raster) -> Any:
     return site_crs
 
 
+def check_on_costmap(
+    costmap: Raster, route: Mapping[str, Any] | None = None, stack: Raster | None = None
+) -> None:
+    """Refuse a route or a feature stack that lies wholly off the costmap (another site's).
+
+    A figure drew such a route's legend and no line, and the HTML map put both far apart,
+    with exit 0. A route or stack that overlaps the costmap in part is drawn as it is.
+
+    Raises
+    ------
+    InputError
+        If no vertex of ``route`` lies on the costmap, or ``stack`` does not overlap it.
+    """
+    grid = costmap.grid
+    if route is not None:
+        geom = parse_route(route)
+        x, y = transform_points(geom.lon, geom.lat, "EPSG:4326", grid.crs)
+        if not grid.contains(x, y).any():
+            raise InputError(
+                f"the route ({geom.lon.size} vertices, lon {geom.lon.min():.5f}.."
+                f"{geom.lon.max():.5f}, lat {geom.lat.min():.5f}..{geom.lat.max():.5f}) lies "
+                f"wholly off the costmap {grid.bounds} ({grid.crs.name}): give the route "
+                "planned on this costmap"
+            )
+    if stack is not None and not grid.overlaps(stack.grid.bounds, stack.grid.crs):
+        raise InputError(
+            f"the feature stack {stack.grid.bounds} ({stack.grid.crs.name}) lies wholly off "
+            f"the costmap {grid.bounds} ({grid.crs.name}): give this site's stack"
+        )
+
+
 def export_all(
     costmap: Raster,
     out_dir: PathLike,
@@ -294,6 +328,7 @@ def export_all(
         previous exports are unchanged.
     """
 
+    check_on_costmap(costmap, route, stack)
     with made_folder(out_dir) as out:  # a failure leaves no empty folder behind
         exporter = _Exporter(
             costmap=costmap,

@@ -296,8 +296,8 @@ def read_polygons(path: str | os.PathLike[str], crs: Any = None) -> list[Any]:
     ------
     InputFileError
         Unreadable file (see :func:`load_geojson`), bad coordinates (not numbers, not
-        finite, not longitude/latitude), a polygon shapely cannot build, or no non-empty
-        Polygon/MultiPolygon features.
+        finite, not longitude/latitude), a polygon shapely cannot build or that is not valid
+        (edges that cross), or no non-empty Polygon/MultiPolygon features.
     """
     import shapely
     from shapely.geometry import shape
@@ -315,6 +315,12 @@ def read_polygons(path: str | os.PathLike[str], crs: Any = None) -> list[Any]:
             raise InputFileError(p, str(exc)) from None
         except Exception as exc:  # shapely raises several types on malformed input
             raise InputFileError(p, f"feature {i}: bad polygon ({short_repr(str(exc))})") from exc
+        if not poly.is_valid:  # the rule of serve's areas (io.observations) too
+            raise InputFileError(
+                p,
+                f"feature {i}: the polygon is not valid ({shapely.is_valid_reason(poly)}): its "
+                "edges must not cross; redraw it",
+            )
         if not poly.is_empty:
             out.append(poly)
     if not out:

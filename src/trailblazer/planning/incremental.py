@@ -688,7 +688,9 @@ def update_costmap_file(
         obs = read_polygons(observation)
     crs = "EPSG:4326" if polygons else None  # GeoJSON is WGS 84; a raster has its own CRS
     try:
-        return update_costmap(raster, obs, rule=rule, band=band, confidence=confidence, crs=crs)
+        updated, n = update_costmap(
+            raster, obs, rule=rule, band=band, confidence=confidence, crs=crs
+        )
     except InputError as exc:  # bad values of one file ("observation ...", "costmap ..."): name it
         msg = str(exc)
         if isinstance(exc, InputFileError) or not msg.startswith(("observation", "costmap")):
@@ -696,6 +698,25 @@ def update_costmap_file(
         raise InputFileError(
             observation if msg.startswith("observation") else costmap, msg
         ) from None
+    _refuse_new_zero_costs(raster, updated, observation)
+    return updated, n
+
+
+def _refuse_new_zero_costs(
+    before: Raster, after: Raster, observation: str | os.PathLike[str]
+) -> None:
+    """A costmap file's passable cells cost > 0 (:mod:`.costmap_file`: plan refuses 0), so
+    an observation that brings costs of 0 into one is refused (the file was written, and
+    plan then refused it). In memory, :class:`GlobalCostmap` plans zero costs."""
+    with np.errstate(invalid="ignore"):
+        new = (after.data == 0) & (before.data != 0)
+    if new.any():
+        raise InputFileError(
+            observation,
+            f"it brings costs of 0 into {int(new.sum())} cell(s) of the costmap; a costmap "
+            "file's passable cells cost > 0 (plan refuses 0): give the observation's free "
+            "ground a small positive cost",
+        )
 
 
 def _fuse_local(
