@@ -5,7 +5,10 @@ Formats: anything GDAL reads as a georeferenced raster (GeoTIFF, ...), SRTM
 through GDAL's ``/vsizip/`` without unpacking. Horizontal CRSs may be projected
 or geographic.
 
-Heights come back as one float32 band ``height`` in metres with NaN nodata.
+Heights come back as one float32 band ``height`` in metres with NaN nodata (the
+file's declared nodata, and NaN). A height read outside :data:`HEIGHT_RANGE_M`
+(-1,000 to 9,000 m), or an infinity the file does not declare as nodata, is
+refused: it is an undeclared nodata value or heights in another unit, never terrain.
 The tags of the result record:
 
 ``vertical_datum``
@@ -59,11 +62,12 @@ from trailblazer.errors import (
     TrailblazerError,
 )
 from trailblazer.grid import GridSpec, Window, metres_per_unit, parse_crs, transform_bounds
-from trailblazer.io.geotiff import open_raster
+from trailblazer.io.geotiff import open_raster, unreadable_pixels
 from trailblazer.raster import Raster
 from trailblazer.warp import GDAL_TOLERANCE, reproject_raster
 
 __all__ = [
+    "HEIGHT_RANGE_M",
     "SURFACE_KINDS",
     "dem_reach_cells",
     "dem_upsampling",
@@ -117,6 +121,13 @@ _SURFACE_WORDS: dict[str, re.Pattern[str]] = {
     ),
     "DTM": re.compile(r"(?<![a-z])(dtm|dgm)(?![a-z])|terrain model|bare[ _-]?earth|ground model"),
 }
+#: Heights, in metres, that a DEM may hold: Earth's land surface spans about -430 m (the
+#: Dead Sea shore) to 8,849 m (Everest), so a height read outside these bounds is no terrain
+#: but an undeclared nodata value (-9999, 32767, -3.4e38, ...) or heights in another unit
+#: or scale, and is refused rather than used (it would give slopes near 90 degrees).
+HEIGHT_RANGE_M: tuple[float, float] = (-1_000.0, 9_000.0)
+#: Most bad values :func:`_check_heights` looks at to find the commonest one.
+_COMMONEST_SAMPLE = 1_000_000
 #: Metres per degree, at most (a degree of latitude at the poles), for source pixel sizes.
 _M_PER_DEGREE_MAX = 111_700.0
 #: Tags of each DEM that :func:`read_dems_on_grid` joins (distinct values), and the joiner.
@@ -287,7 +298,22 @@ def _meta(ds: Any, path: str | os.PathLike[str], height_units: str) -> _DemMeta:
     return _DemMeta(grid, float(factor), tags, ds.nodata)
 
 
-def _read_heights(ds: Any, meta: _DemMeta, window: Window | None) -> np.ndarray:
+def _read_heights(
+    ds: Any, meta: _DemMeta, window: Window | None, path: str | os.PathLike[str]
+) -> np.ndarray:
+    """The heights of ``ds`` (all, or ``window``) in metres, NaN where it has no data.
+
+    Every DEM read goes through here: declared nodata and NaN become NaN, then
+    :func:`_check_heights` refuses impossible heights.
+
+    Raises
+    ------
+    InputFileError
+        Naming ``path``, when the pixels cannot be read or a height lies outside
+        :data:`HEIGHT_RANGE_M`.
+    ResourceError
+        When the cells do not fit in memory.
+    """
     rw = (
         None
         if window is None
@@ -296,7 +322,7 @@ def _read_heights(ds: Any, meta: _DemMeta, window: Window | None) -> np.ndarray:
     try:
         raw = ds.read(1, window=rw, masked=True)
     except RasterioIOError as exc:
-        raise InputFileError(ds.name, f"cannot read pixels ({exc})") from exc
+        raise unreadable_pixels(path, exc) from exc
     except MemoryError as exc:  # a huge DEM, or a damaged header claiming one
         rows, cols = (ds.height, ds.width) if window is None else (window.height, window.width)
         raise ResourceError(
@@ -308,15 +334,79 @@ def _read_heights(ds: Any, meta: _DemMeta, window: Window | None) -> np.ndarray:
     scale = float(ds.scales[0]) if ds.scales else 1.0
     offset = float(ds.offsets[0]) if ds.offsets else 0.0
     factor = scale * meta.factor
-    with np.errstate(over="ignore", invalid="ignore"):  # out-of-range heights become NaN
+    with np.errstate(over="ignore", invalid="ignore"):  # an overflow is inf: refused below
         heights = np.ma.filled(raw.astype(np.float32), np.nan)
         if factor != 1.0:
             heights *= np.float32(factor)
         if offset != 0.0:
             heights += np.float32(offset * meta.factor)
-    # An infinite height (a float DEM's unmarked fill, or an overflowing scale) is no height.
-    heights[np.isinf(heights)] = np.nan
+    if meta.nodata is not None and math.isinf(meta.nodata) and raw.dtype.kind == "f":
+        # A file declaring an infinite nodata marks its fill with infinities: both signs.
+        heights[np.isinf(raw.data)] = np.nan
+    _check_heights(path, heights, raw.data)
     return heights
+
+
+def _shown(value: float, dtype: np.dtype[Any]) -> str:
+    """``value`` as ``dtype`` prints it, shortest, without a trailing ``.0``."""
+    return str(dtype.type(value)).removesuffix(".0")
+
+
+def _check_heights(path: str | os.PathLike[str], heights: np.ndarray, raw: np.ndarray) -> None:
+    """Refuse heights outside :data:`HEIGHT_RANGE_M` (infinities included; NaN is nodata).
+
+    One vectorised min and max of the heights read; the rest runs only when they fail.
+
+    Parameters
+    ----------
+    path : path-like
+        The DEM, for the message.
+    heights : ndarray of float32
+        Heights in metres, NaN where the file's nodata (or NaN) is.
+    raw : ndarray
+        The file's values the heights come from (same shape), to name the bad one.
+
+    Raises
+    ------
+    InputFileError
+        Naming the file, the range of the bad heights, how many cells hold them, the
+        commonest bad value in the file's own numbers, and what to do about it.
+    """
+    if heights.size == 0:
+        return
+    low, high = HEIGHT_RANGE_M
+    lo = float(np.fmin.reduce(heights, axis=None))  # NaN (nodata) ignored; NaN if all are
+    hi = float(np.fmax.reduce(heights, axis=None))
+    if not (lo < low or hi > high):
+        return
+    bad = (heights < low) | (heights > high)
+    values = raw[bad]
+    step = max(1, values.size // _COMMONEST_SAMPLE)
+    uniq, counts = np.unique(values[::step], return_counts=True)
+    common = uniq[int(np.argmax(counts))]
+    n_common = int(np.count_nonzero(values == common))
+    f32 = np.dtype(np.float32)
+    span = [f"down to {_shown(lo, f32)} m"] if lo < low else []
+    span += [f"up to {_shown(hi, f32)} m"] if hi > high else []
+    shown = _shown(float(common), raw.dtype)
+    name = Path(str(path)).name
+    nodata_hint = (
+        f"an undeclared nodata value: declare it (gdal_edit.py -a_nodata "
+        f"{shown} {name}, or nodata= with rasterio)"
+    )
+    units_hint = (
+        "heights in another unit or scale: set the band's unit or scale "
+        f"(gdal_edit.py -units ft {name}, or -scale FACTOR; height_units= in the Python API)"
+    )
+    # One value filling most bad cells is a fill value; many different ones are heights.
+    fill = 2 * n_common >= values.size
+    raise InputFileError(
+        path,
+        f"{values.size:,} of {heights.size:,} cells read hold impossible heights "
+        f"({' and '.join(span)}; Earth's land surface lies within {low:,.0f} to {high:,.0f} m); "
+        f"the commonest is the file's value {shown} ({n_common:,} cells). Most likely it is "
+        + (f"{nodata_hint}; else {units_hint}" if fill else f"{units_hint}; else {nodata_hint}"),
+    )
 
 
 def read_dem(path: str | os.PathLike[str], *, height_units: str = "auto") -> Raster:
@@ -340,11 +430,13 @@ def read_dem(path: str | os.PathLike[str], *, height_units: str = "auto") -> Ras
     Raises
     ------
     InputFileError
-        If the file is missing, not a raster, has no CRS, or holds only nodata.
+        If the file is missing, not a raster, has no CRS, holds only nodata, or
+        holds heights outside :data:`HEIGHT_RANGE_M` (naming the value and how
+        many cells).
     """
     with _open(path) as ds:
         meta = _meta(ds, path, height_units)
-        heights = _read_heights(ds, meta, None)
+        heights = _read_heights(ds, meta, None, path)
     if not np.isfinite(heights).any():
         raise InputFileError(path, "DEM holds only nodata")
     return Raster(heights[np.newaxis], meta.grid, ("height",), float("nan"), meta.tags)
@@ -427,7 +519,7 @@ def _read_window(
             skipped.append((str(path), exc))
             log.info("%s: does not overlap the grid, skipped", path)
             return None
-        heights = _read_heights(ds, meta, win)
+        heights = _read_heights(ds, meta, win, path)
         if not np.isfinite(heights).any():
             whole = win.height == meta.grid.height and win.width == meta.grid.width
             exc2 = InputFileError(
@@ -610,8 +702,9 @@ def read_dems_on_grid(
         Naming the file, when a DEM does not overlap the grid (with several DEMs:
         when none does; those that miss are skipped and logged).
     InputFileError
-        Naming the file, when a DEM is unreadable, not a raster, has no CRS, or
-        holds only nodata (in the whole file or within the grid).
+        Naming the file, when a DEM is unreadable, not a raster, has no CRS,
+        holds only nodata (in the whole file or within the grid), or holds heights
+        outside :data:`HEIGHT_RANGE_M` in the window read.
     """
     plist = _path_list(paths, mosaic)
     pieces, distinct = _read_pieces(plist, grid, height_units, skip_missing=skip_missing)
