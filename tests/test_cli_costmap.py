@@ -102,3 +102,44 @@ def test_inference_too_large_refused_up_front(
     err = capsys.readouterr().err
     assert "costmap inference in tiles of 512" in err and "--tile" in err
     assert not out.exists()
+
+
+@pytest.mark.parametrize(
+    ("band", "value", "message"),
+    [
+        ("semantic", 9.0, "holds 30 semantic values outside the semantic codes 0-5 (e.g. 9)"),
+        ("semantic", 1.5, "semantic values outside the semantic codes 0-5 (e.g. 1.5)"),
+        ("slope", -3.0, "holds 30 slope values outside 0-90 degrees (e.g. -3)"),
+        ("semantic", np.nan, "no data in its semantic band (NaN on every cell)"),
+    ],
+)
+@pytest.mark.parametrize("block", [None, "16"])
+def test_stack_values_that_mean_nothing_are_refused(
+    demo_stack: Path,
+    tmp_path: Path,
+    capsys: pytest.CaptureFixture[str],
+    band: str,
+    value: float,
+    message: str,
+    block: str | None,
+) -> None:
+    """A semantic code of 9 or 1.5, a negative slope, or no semantic data at all: exit 2
+    naming the stack (each gave a costmap with exit 0, the last a wholly impassable one)."""
+    from trailblazer.io.geotiff import write_raster
+    from trailblazer.raster import Raster
+
+    stack = read_raster(demo_stack)
+    data = stack.data.copy()
+    i = stack.band_names.index(band)
+    if np.isnan(value):
+        data[i] = np.nan
+    else:
+        data[i, 10:13, 20:30] = value
+    bad = tmp_path / "bad.tif"
+    write_raster(Raster(data, stack.grid, stack.band_names, stack.nodata, stack.tags), bad)
+    out = tmp_path / "c.tif"
+    argv = ["costmap", "-f", str(bad), "-o", str(out), *(["--block", block] if block else [])]
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert "bad.tif" in err and message in err, err
+    assert not out.exists()

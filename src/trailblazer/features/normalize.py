@@ -54,6 +54,7 @@ from scipy import ndimage
 from trailblazer.errors import InputError
 from trailblazer.features.reflectance import IMAGERY_BANDS
 from trailblazer.raster import Raster
+from trailblazer.semantic import SemanticClass
 
 __all__ = [
     "INPUT_BANDS",
@@ -62,6 +63,7 @@ __all__ = [
     "STAND_IN_BANDS",
     "FeatureNormalization",
     "check_bands",
+    "check_stack_values",
     "normalize_stack",
     "not_measured",
     "parse_bands",
@@ -144,6 +146,48 @@ def not_measured(stack: Raster) -> tuple[str, ...]:
     raw = str(stack.tags.get(NOT_MEASURED_TAG, ""))
     listed = (b.strip() for b in raw.split(",") if b.strip())
     return tuple(b for b in listed if b in stack and not np.isfinite(stack.band(b)).any())
+
+
+#: The values a stack's coded bands may hold (NaN aside): semantic codes, slope in degrees.
+_BAND_DOMAINS: dict[str, tuple[float, float, bool, str]] = {
+    "semantic": (0, max(SemanticClass), True, "the semantic codes 0-5"),
+    "slope": (0.0, 90.0, False, "0-90 degrees"),
+}
+
+
+def check_stack_values(stack: Raster) -> str | None:
+    """What is wrong with the values of ``stack``'s semantic and slope bands, or None.
+
+    The text continues "the feature stack ...". A semantic code of 9 or 1.5, or a
+    negative slope, went through the network and the passability rules as if it meant
+    something (a costmap with exit 0). NaN is no data and is allowed.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from trailblazer.grid import GridSpec
+    >>> g = GridSpec.from_bounds((0, 0, 20, 20), 10, "EPSG:32632")
+    >>> s = Raster(np.array([[[1, 9], [np.nan, 2]]], np.float32), g, ("semantic",))
+    >>> print(check_stack_values(s))
+    holds 1 semantic value outside the semantic codes 0-5 (e.g. 9); rebuild it with \
+trailblazer features
+    """
+    for band, (lo, hi, integral, domain) in _BAND_DOMAINS.items():
+        if band not in stack:
+            continue
+        v = stack.band(band)
+        with np.errstate(invalid="ignore"):
+            bad = np.isfinite(v) & (
+                (v < lo) | (v > hi) | ((v != np.round(v)) if integral else False)
+            )
+            bad |= np.isinf(v)
+        if bad.any():
+            n = int(bad.sum())
+            return (
+                f"holds {n} {band} value{'s' if n > 1 else ''} outside {domain} (e.g. "
+                f"{float(v[bad][0]):g}); rebuild it with trailblazer features"
+            )
+    return None
 
 
 def stack_band_problem(stack: Raster, bands: Sequence[str]) -> str | None:

@@ -55,6 +55,7 @@ from trailblazer.features.normalize import (
     NETWORK_BANDS,
     NOT_MEASURED_TAG,
     STAND_IN_BANDS,
+    check_stack_values,
     normalize_stack,
     stack_band_problem,
 )
@@ -328,6 +329,7 @@ class _Job:
     device: str
     resampled: bool
     threads: int | None = None
+    source: str | None = None
 
 
 def _plan_job(
@@ -379,6 +381,7 @@ def _plan_job(
         max_slope_deg=None if options.keep_lethal else doc["max_slope_deg"],
         device=options.device,
         resampled=model_grid is not stack_grid,
+        source=None if source is None else str(source),
     )
 
 
@@ -471,10 +474,11 @@ def _cells_of(grid: GridSpec) -> int:
 
 
 def _summarised(stack: Raster | RasterHeader) -> tuple[str, ...]:
-    """Bands whose all-NaN-ness the band rules ask about (intensity, those not measured)."""
+    """Bands whose all-NaN-ness the band rules ask about (intensity, those not measured, and
+    semantic: a stack without any is refused, its costmap would be wholly impassable)."""
     names = stack.band_names
     listed = str(stack.tags.get(NOT_MEASURED_TAG, "")).split(",")
-    wanted = {"intensity", *(b.strip() for b in listed)}
+    wanted = {"intensity", "semantic", *(b.strip() for b in listed)}
     return tuple(b for b in names if b in wanted)
 
 
@@ -545,6 +549,7 @@ def _block_costmap(
     source = context.grown(job.relief_halo, job.model_grid.shape)
     read_win = _stack_window(job, source, block)
     stack = read(read_win, job.read_bands)
+    _check_values(stack, job.source)
     on_model = _on_model_grid(job, stack, source)
     cost = _network_costs_on(job, net, norm, on_model, source, tiles, on_tiles)
     sem = on_model.band("semantic")[on_tiles.relative_to(source).slices]
@@ -566,6 +571,14 @@ def _block_costmap(
         cost, cells, lethal=job.lethal, max_slope_deg=job.max_slope_deg
     )
     return costmap, int(unknown.sum())
+
+
+def _check_values(stack: Raster, source: str | None) -> None:
+    """Refuse stack cells whose codes or angles mean nothing (:func:`check_stack_values`)."""
+    problem = check_stack_values(stack)
+    if problem is not None:
+        text = f"the feature stack {problem}"
+        raise InputFileError(source, text) if source is not None else InputError(text)
 
 
 def _crop(stack: Raster, window: Window, inner: Window) -> Raster:
@@ -792,6 +805,13 @@ def _require_bands(stack: Raster, bands: tuple[str, ...], model: Path, source: o
         ``InputFileError`` naming ``source`` when given.
     """
     problem = stack_band_problem(stack, ("semantic", *bands))
+    if problem is None and "semantic" in stack and not np.isfinite(stack.band("semantic")).any():
+        text = (
+            "the feature stack has no data in its semantic band (NaN on every cell), so "
+            "every cell would be impassable: rebuild it (trailblazer features) from inputs "
+            "that cover the site"
+        )
+        raise InputFileError(source, text) if source is not None else InputError(text)
     if problem is None:
         return
     also = "" if "semantic" in bands else " (and semantic, for the passability rules)"
