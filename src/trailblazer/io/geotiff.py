@@ -51,7 +51,7 @@ _TAG_PREFIX = "TRAILBLAZER_"
 READ_OPTIONS: dict[str, str] = {"GDAL_ERROR_ON_LIBJPEG_WARNING": "TRUE"}
 
 
-def unreadable_pixels(path: str | os.PathLike[str], exc: RasterioIOError) -> InputFileError:
+def unreadable_pixels(path: object, exc: RasterioIOError) -> InputFileError:
     """The error for pixels GDAL cannot decode: GDAL's own reason, and what to do.
 
     rasterio's message is "Read failed. See previous exception for details."; the reason
