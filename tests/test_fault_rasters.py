@@ -123,6 +123,8 @@ def test_missing_and_folder(tmp_path: Path, no_hang: Any) -> None:
         assert _check(reader, tmp_path / "missing.tif", no_hang) == "refused"
         (tmp_path / "dir.tif").mkdir(exist_ok=True)
         assert _check(reader, tmp_path / "dir.tif", no_hang) == "refused"
+        with pytest.raises(TrailblazerError, match="is a folder"):  # GDAL: "not recognized"
+            reader(tmp_path / "dir.tif")
 
 
 def _features_from_image(image: Path, out: Path, capsys: pytest.CaptureFixture[str]) -> int:

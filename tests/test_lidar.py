@@ -520,3 +520,30 @@ def test_lidar_window_certifies_its_filled_ground(hole, ground, block):
     assert len(reads) > len(windows)  # some blocks grew their halo
     # the hole is inside the footprint: its centre has no point but a filled ground
     assert whole.band("count")[37, 50] == 0 and np.isfinite(whole.band("ground")[37, 50])
+
+
+def _sparse_features(tmp_path, n: int, side: float, res: float, capsys) -> tuple[int, str]:
+    """``features --lidar`` of ``n`` random points over a ``side`` m square (UTM 10N)."""
+    from pyproj import CRS
+
+    from trailblazer.cli.main import main
+
+    rng = np.random.default_rng(3)
+    x, y = 500_000 + rng.uniform(0, side, n), 4_100_000 + rng.uniform(0, side, n)
+    las = _las(tmp_path / f"sparse{n}.las", x, y, rng.uniform(0, 5, n), wkt=CRS(32610).to_wkt())
+    capsys.readouterr()
+    out = tmp_path / f"f{n}_{res:g}.tif"
+    rc = main(["features", "--lidar", str(las), "--resolution", f"{res:g}", "-o", str(out)])
+    return rc, capsys.readouterr().err
+
+
+def test_sparse_lidar_advice_leads_somewhere(tmp_path, capsys):
+    """The advice for points too sparse for the cells is a resolution that works; where none
+    would leave three cells across, it says so (it doubled at every try: 750, 1,500 m ...)."""
+    rc, err = _sparse_features(tmp_path, 2000, 1000.0, 1.0, capsys)
+    assert rc == 2 and "too sparse for --resolution 1" in err, err
+    advice = float(err.split("use a coarser --resolution, about ")[1].split(" m")[0])
+    rc, err = _sparse_features(tmp_path, 2000, 1000.0, advice, capsys)
+    assert rc == 0, err
+    rc, err = _sparse_features(tmp_path, 10, 1000.0, 5.0, capsys)
+    assert rc == 2 and "is too small for cells that coarse: use denser LiDAR" in err, err

@@ -147,8 +147,12 @@ def test_text_roundtrip(tmp_path):
         ("[site]\nresolution = 3\ncrs = 'EPSG:4326'\n", r"\[site\] crs: 'WGS 84' is geographic"),
         ("[site]\nresolution = 3\ncrs = 'EPSG:99999'\n", r"\[site\] crs: unknown CRS"),
         (
+            "[site]\nresolution = 3\n[inputs]\nosm = '.'\n",
+            r"site.toml:4: \[inputs\] osm: .* is a folder",
+        ),
+        (
             "[site]\nresolution = 3\n[model]\nname = 'simm'\n",
-            r"site.toml:4: \[model\] name: 'simm' is neither a model file .* shipped: .*sim",
+            r"site.toml:4: \[model\] name: 'simm' is neither a model file .*shipped: .*sim",
         ),
     ],
 )

@@ -925,11 +925,20 @@ def _no_valid_cells(
         spacing = math.sqrt(area / on_grid)
         coarser = _round_up(max(2.0 * spacing, 2.0 * res))
         files = ", ".join(str(p) for p in inputs.lidar)
+        # cells of ``coarser`` would leave fewer than 3 across the area: no resolution helps
+        # (the advice doubled at every try: 750 m, then 1,500 m, then 3,000 m ...)
+        small = coarser * 3 > min(rows, cols) * res
+        todo = (
+            f"the area ({cols * res:,.0f} × {rows * res:,.0f} m) is too small for cells that "
+            "coarse: use denser LiDAR over it, or a --dem for the terrain"
+            if small
+            else f"use a coarser --resolution, about {coarser:g} m"
+        )
         return InputError(
             f"{files}: the LiDAR points are too sparse for --resolution {res:g}: "
             f"{on_grid:,} points fell in {cells:,} of the {rows:,} × {cols:,} cells, none "
             f"beside another cell with points, so no slope can be computed (the points are "
-            f"about {spacing:.3g} m apart); use a coarser --resolution, about {coarser:g} m"
+            f"about {spacing:.3g} m apart); {todo}"
         )
     if np.isfinite(elev.height).any():
         return InputError(

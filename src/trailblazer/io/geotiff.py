@@ -109,6 +109,8 @@ def open_raster(
                     else rasterio.open(name, overview_level=overview)
                 )
         except RasterioIOError as exc:
+            if Path(path).is_dir():  # GDAL: "not recognized as being in a supported format"
+                raise InputFileError(path, f"is a folder, not {kind}: name the file") from exc
             raise InputFileError(path, f"cannot read as {kind} ({exc})") from exc
         with ds:
             _refuse_complex(ds, path)

@@ -57,6 +57,9 @@ from trailblazer.models.files import shipped_models
 
 __all__ = ["SiteConfig", "load_site_config", "parse_site_config", "site_config_text"]
 
+#: Keys that name a folder, not a file (a SegFormer model is a folder).
+_FOLDER_KEYS = frozenset({"segmenter"})
+
 _SCHEMA: dict[str, dict[str, type | tuple[type, ...]]] = {
     "site": {
         "name": str,
@@ -202,6 +205,8 @@ class _Reader:
         f = (self.path.parent / value).resolve() if not Path(value).is_absolute() else Path(value)
         if must_exist and not f.exists():
             raise self.err(section, key, f"file not found: {f}")
+        if must_exist and f.is_dir() and key not in _FOLDER_KEYS:
+            raise self.err(section, key, f"{f} is a folder: name a file")
         return f
 
     def files(self, section: str, key: str) -> tuple[Path, ...]:
