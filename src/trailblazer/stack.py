@@ -925,9 +925,9 @@ def _no_valid_cells(
         spacing = math.sqrt(area / on_grid)
         coarser = _round_up(max(2.0 * spacing, 2.0 * res))
         files = ", ".join(str(p) for p in inputs.lidar)
-        # cells of ``coarser`` would leave fewer than 3 across the area: no resolution helps
-        # (the advice doubled at every try: 750 m, then 1,500 m, then 3,000 m ...)
-        small = coarser * 3 > min(rows, cols) * res
+        # cells of ``coarser`` would leave fewer than 2 across the area, so none would have
+        # a neighbour: no resolution helps (the advice doubled at every try: 750 m, 1,500 m ...)
+        small = coarser * 2 > min(rows, cols) * res
         todo = (
             f"the area ({cols * res:,.0f} × {rows * res:,.0f} m) is too small for cells that "
             "coarse: use denser LiDAR over it, or a --dem for the terrain"

@@ -39,7 +39,14 @@ from typing import Any
 import numpy as np
 
 from trailblazer.errors import InputError, InputFileError
-from trailblazer.io.vector import check_lonlat, load_geojson, positions, short_repr, write_geojson
+from trailblazer.io.vector import (
+    check_lonlat,
+    check_valid_polygon,
+    load_geojson,
+    positions,
+    short_repr,
+    write_geojson,
+)
 
 __all__ = [
     "ACTIONS",
@@ -134,7 +141,6 @@ def _check_action(action: Any, factor: Any, what: str) -> float | None:
 
 def _polygon(geometry: Any, what: str) -> Any:
     """A valid shapely Polygon from a GeoJSON Polygon geometry in longitude/latitude."""
-    import shapely
     from shapely.geometry import Polygon
 
     if not isinstance(geometry, Mapping) or geometry.get("type") != "Polygon":
@@ -159,11 +165,7 @@ def _polygon(geometry: Any, what: str) -> Any:
         poly = Polygon(xy[0], xy[1:])
     except (ValueError, TypeError) as exc:
         raise InputError(f"{what}: not a polygon ({short_repr(str(exc))})") from None
-    if not poly.is_valid:
-        why = shapely.is_valid_reason(poly)
-        raise InputError(
-            f"{what}: the polygon is not valid ({why}): its edges must not cross; redraw it"
-        )
+    check_valid_polygon(poly, what)
     if poly.is_empty or poly.area == 0:
         raise InputError(f"{what}: the polygon encloses no area (needs 3 distinct corners)")
     return poly

@@ -51,6 +51,7 @@ __all__ = [
     "MAX_GEOJSON_BYTES",
     "PARSE_BYTES_PER_BYTE",
     "check_lonlat",
+    "check_valid_polygon",
     "load_geojson",
     "positions",
     "read_polygons",
@@ -289,6 +290,24 @@ def _polygon_positions(g: dict[str, Any], what: str) -> np.ndarray:
     return out
 
 
+def check_valid_polygon(poly: Any, what: str) -> None:
+    """Refuse a polygon whose edges cross: the one rule of every area read (``update``'s
+    polygons, ``serve``'s and a site's observations).
+
+    Raises
+    ------
+    InputError
+        Naming ``what`` and shapely's reason (``Self-intersection[x y]``, ...).
+    """
+    import shapely
+
+    if not poly.is_valid:
+        raise InputError(
+            f"{what}: the polygon is not valid ({shapely.is_valid_reason(poly)}): its edges "
+            "must not cross; redraw it"
+        )
+
+
 def read_polygons(path: str | os.PathLike[str], crs: Any = None) -> list[Any]:
     """Polygons of a GeoJSON file as shapely geometries in ``crs`` (default WGS 84 lon/lat).
 
@@ -315,12 +334,10 @@ def read_polygons(path: str | os.PathLike[str], crs: Any = None) -> list[Any]:
             raise InputFileError(p, str(exc)) from None
         except Exception as exc:  # shapely raises several types on malformed input
             raise InputFileError(p, f"feature {i}: bad polygon ({short_repr(str(exc))})") from exc
-        if not poly.is_valid:  # the rule of serve's areas (io.observations) too
-            raise InputFileError(
-                p,
-                f"feature {i}: the polygon is not valid ({shapely.is_valid_reason(poly)}): its "
-                "edges must not cross; redraw it",
-            )
+        try:
+            check_valid_polygon(poly, f"feature {i}")
+        except InputError as exc:
+            raise InputFileError(p, str(exc)) from None
         if not poly.is_empty:
             out.append(poly)
     if not out:
