@@ -407,3 +407,35 @@ def test_a_signal_pending_while_handlers_are_swapped_leaves_none_swapped(monkeyp
     monkeypatch.undo()
     assert {s: signal.getsignal(s) for s in before} == before
     assert body == ([] if nth <= 2 else [True])  # a signal from before the block stops it
+
+
+_EXEC_INTERRUPTED = """
+import os, signal, sys
+from trailblazer.interrupts import forget_unhandled_interrupt
+def stop(signum, frame):
+    raise KeyboardInterrupt
+signal.signal(signal.SIGTERM, stop)
+try:  # as when a SIGTERM lands while an import makes a dataclass's methods
+    exec("import os, signal\\nos.kill(os.getpid(), signal.SIGTERM)\\nfor i in range(99): pass")
+except KeyboardInterrupt:
+    pass
+if sys.argv[1:] == ["forget"]:
+    forget_unhandled_interrupt()
+sys.exit(130)
+"""
+
+
+def test_an_interrupt_caught_from_exec_code_exits_130(tmp_path: Path) -> None:
+    """CPython records a KeyboardInterrupt that left code run by exec of a string, and under
+    ``python -m`` ends the process by SIGINT (-2) although the program caught it and exits
+    130: `run`'s SIGTERM fault test saw -2 with empty stderr (5 of 60 SIGTERMs in the first
+    second; typer also hid the interrupt as a silent Exit(130)). forget_unhandled_interrupt,
+    called on every interrupted exit, clears the record."""
+    (tmp_path / "exec_interrupted.py").write_text(_EXEC_INTERRUPTED)
+
+    def status(*args: str) -> int:
+        cmd = [sys.executable, "-m", "exec_interrupted", *args]
+        return subprocess.run(cmd, cwd=tmp_path, capture_output=True, timeout=60).returncode
+
+    assert status("forget") == 130
+    assert status() in (-signal.SIGINT, 130)  # -2 on CPython 3.11: the record this clears

@@ -16,7 +16,7 @@ from collections.abc import Iterator
 from types import FrameType
 from typing import Any
 
-__all__ = ["INTERRUPTS", "held_interrupts"]
+__all__ = ["INTERRUPTS", "forget_unhandled_interrupt", "held_interrupts"]
 
 #: The signals :func:`held_interrupts` holds.
 INTERRUPTS = (signal.SIGINT, signal.SIGTERM)
@@ -80,3 +80,18 @@ def _set_handlers(
             except KeyboardInterrupt as exc:
                 came = came or exc
     return old, came
+
+
+def forget_unhandled_interrupt() -> None:
+    """Clear CPython's record of an interrupt that left code run by ``exec`` of a string.
+
+    CPython (since bpo-1054041, ``Python/pythonrun.c``: ``run_eval_code_obj``) records a
+    KeyboardInterrupt that leaves code run from a string, and at the end of ``Py_RunMain``
+    ends the process by SIGINT to tell the shell "interrupted", even when the program caught
+    the interrupt and exits with its own status. dataclasses and namedtuples make their
+    methods with ``exec``: a Ctrl-C or SIGTERM that lands while an import defines one (``run``
+    imports many) made a clean ``trailblazer: interrupted``, exit 130, die of SIGINT (-2)
+    instead (measured: 5 of 60 SIGTERMs in `run`'s first second, none of 60 with this call).
+    Every run of code from a string starts by clearing the record; an empty one does just that.
+    """
+    exec("")  # the clearing described above, nothing else

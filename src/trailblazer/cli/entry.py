@@ -23,4 +23,7 @@ def main() -> int:
         return run()
     except KeyboardInterrupt:
         print("trailblazer: interrupted", file=sys.stderr)
+        from trailblazer.interrupts import forget_unhandled_interrupt
+
+        forget_unhandled_interrupt()
         return 130

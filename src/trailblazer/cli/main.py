@@ -47,7 +47,7 @@ from trailblazer.cli import (  # noqa: F401  (each module registers its commands
 )
 from trailblazer.cli.app import app
 from trailblazer.errors import InputError, TrailblazerError
-from trailblazer.interrupts import held_interrupts
+from trailblazer.interrupts import forget_unhandled_interrupt, held_interrupts
 
 __all__ = ["app", "main"]
 
@@ -159,6 +159,8 @@ def _caused_by_interrupt(exc: BaseException) -> bool:
 def _run(argv: list[str] | None) -> int:
     _check_encoding(sys.argv[1:] if argv is None else argv)
     result = app(args=argv, standalone_mode=False, prog_name="trailblazer")
+    if result == EXIT_INTERRUPTED:  # typer turned a KeyboardInterrupt into Exit(130), silently
+        raise KeyboardInterrupt
     return result if isinstance(result, int) and not isinstance(result, bool) else 0
 
 
@@ -176,6 +178,7 @@ def main(argv: list[str] | None = None) -> int:
         return exc.exit_code
     except _ABORTS:
         print("trailblazer: interrupted", file=sys.stderr)
+        forget_unhandled_interrupt()
         return EXIT_INTERRUPTED
     except _CLICK_ERRORS as exc:
         exc.show()  # type: ignore[attr-defined]  # both clicks' exceptions have show()
@@ -190,6 +193,7 @@ def main(argv: list[str] | None = None) -> int:
     except Exception as exc:
         if _caused_by_interrupt(exc):
             print("trailblazer: interrupted", file=sys.stderr)
+            forget_unhandled_interrupt()
             return EXIT_INTERRUPTED
         traceback.print_exc()
         print(_REPORT, file=sys.stderr)
