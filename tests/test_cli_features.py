@@ -322,3 +322,11 @@ def test_input_crs_that_cannot_be_transformed(tmp_path, capsys, write_geotiff):
     )
     msg = refused(capsys, tmp_path, "--dem", dem, "--resolution", "30")
     assert "local_dem.tif" in msg and "transform" in msg
+
+
+def test_feature_inputs_take_one_path_alone(tmp_path) -> None:
+    """``FeatureInputs(dem="a.tif")`` is one file (a str was split into its characters)."""
+    from trailblazer.stack import FeatureInputs
+
+    one = FeatureInputs(dem=str(tmp_path / "a.tif"), lidar=tmp_path / "b.laz")
+    assert one.dem == [tmp_path / "a.tif"] and one.lidar == [tmp_path / "b.laz"]

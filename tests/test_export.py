@@ -606,6 +606,19 @@ def test_cli_export_refuses_bad_names_and_values(tmp_path, costmap, command, nam
     assert list(out.iterdir()) == []
 
 
+@pytest.mark.parametrize("nodata", [0.0, -9999.0, 7.5])
+def test_occupancy_nodata_cells_are_unknown(nodata):
+    """A costmap's nodata cells are unknown (-1), as NaN cells are: a nodata of 0 was mapped
+    free (0) and one of -9999 refused as a negative cost, while the planner reads both as
+    no data."""
+    g = GridSpec.from_bounds((500000, 5500000, 500030, 5500020), 10, UTM32)
+    cost = np.array([[1.0, 2.0, nodata], [3.0, 4.0, 5.0]], np.float32)
+    occ = occupancy_from_costmap(Raster(cost, g, ("cost",), nodata=nodata))
+    nan = occupancy_from_costmap(Raster(np.where(cost == nodata, np.nan, cost), g, ("cost",)))
+    np.testing.assert_array_equal(occ.values, nan.values)
+    assert occ.values[0, 2] == -1 and occ.cost_range == nan.cost_range
+
+
 def test_occupancy_refuses_negative_costs(costmap):
     bad = costmap.with_band(
         "cost", np.where(np.arange(costmap.shape[1]) < 3, -1.0, 1.0) * np.ones(costmap.shape)

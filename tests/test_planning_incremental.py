@@ -205,3 +205,20 @@ def test_update_cells_takes_windows_as_numpy_does() -> None:
     assert gm.plan((5, 5)).cost == pytest.approx(40.0)
     with pytest.raises(InputError, match="cannot step"):
         gm.update_cells((slice(0, 1), slice(0, 4, 2)), np.ones((1, 2)))
+
+
+def test_cells_off_the_grid_and_costs_that_do_not_fit_are_refused() -> None:
+    """A start cell off the grid wrapped into the next row ((0, 7) of 3 x 5 planned from
+    (1, 2)) or was a bare IndexError; costs that do not fit a window were numpy errors."""
+    gm = GlobalCostmap(_map(np.ones((3, 5)), 10.0), (45.0, 15.0))
+    for start in [(0, 7), (5, 5), (-1, 0)]:
+        with pytest.raises(InputError, match=r"outside the 3 × 5 grid"):
+            gm.plan_cell(start)
+    with pytest.raises(InputError, match=r"shape \(3, 3\) .* do not fit .* 2 × 2 cells"):
+        gm.update_cells((slice(0, 2), slice(0, 2)), np.ones((3, 3)))
+    with pytest.raises(InputError, match=r"1 × 2 cells of the 3 × 5 grid"):  # clipped, as numpy
+        gm.update_cells((slice(2, 5), slice(0, 2)), np.arange(6.0).reshape(3, 2))
+    with pytest.raises(InputError, match=r"mask \(2,\)"):
+        gm.update_cells((slice(0, 1), slice(0, 5)), 2.0, mask=np.ones(2, bool))
+    assert gm.update_cells((slice(0, 1), slice(0, 5)), 2.0) == 5  # a scalar fills the window
+    assert gm.plan_cell((0, 0)).cells[0].tolist() == [0, 0]

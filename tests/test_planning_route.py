@@ -291,3 +291,14 @@ def test_route_no_path_names_the_leg_for_both_methods(rng: np.random.Generator) 
     for method in ("astar", "dijkstra"):
         with pytest.raises(NoPathError, match=r"leg 2 \(waypoint 2 -> waypoint 3\)"):
             plan_route(walled, np.stack([x, y], 1), method=method)
+
+
+def test_names_are_one_per_waypoint() -> None:
+    """A short names list was accepted, then failed with an IndexError naming a leg."""
+    g = GridSpec.from_bounds((0, 0, 50, 30), 10, "EPSG:32632")
+    cost = np.ones((3, 5))
+    cost[:, 2] = np.inf
+    with pytest.raises(InputError, match="1 names for 2 waypoints"):
+        plan_route(Raster(cost, g, ("cost",)), [(5, 25), (45, 5)], names=["a"])
+    route = plan_route(Raster(np.ones((3, 5)), g, ("cost",)), [(5, 25), (45, 5)], names=["a", "b"])
+    assert len(route.legs) == 1

@@ -749,18 +749,3 @@ class GridSpec:
         code = self.crs.to_epsg()
         crs = f"EPSG:{code}" if code else self.crs.name
         return f"GridSpec(crs={crs}, shape={self.shape}, res={self.res}, bounds={self.bounds})"
-
-
-def grid_of_points(
-    x: Sequence[float] | np.ndarray,
-    y: Sequence[float] | np.ndarray,
-    resolution: float,
-    crs: Any,
-) -> GridSpec:
-    """The aligned grid covering a set of points (helper for callers without bounds)."""
-    xa, ya = np.asarray(x, dtype=np.float64), np.asarray(y, dtype=np.float64)
-    if xa.size == 0:
-        raise InputError("no points to make a grid from")
-    minx, maxx, miny, maxy = float(xa.min()), float(xa.max()), float(ya.min()), float(ya.max())
-    eps = float(resolution) * 1e-6
-    return GridSpec.from_bounds((minx, miny, maxx + eps, maxy + eps), resolution, crs)

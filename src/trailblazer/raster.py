@@ -26,7 +26,7 @@ import numpy as np
 from trailblazer.errors import BandError, InputError
 from trailblazer.grid import GridSpec
 
-__all__ = ["Raster"]
+__all__ = ["Raster", "holds_data"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -94,15 +94,7 @@ class Raster:
     def valid_mask(self, name: str | None = None) -> np.ndarray:
         """True where a band (or every band) holds data, not nodata/NaN."""
         arr = self.band(name)[np.newaxis] if name is not None else self.data
-        ok = np.ones(arr.shape, dtype=bool)
-        if np.issubdtype(arr.dtype, np.floating):
-            ok &= ~np.isnan(arr)
-        nd = self.nodata
-        if nd is not None and not math.isnan(float(nd)):
-            value = _as_band_value(nd, arr.dtype)
-            if value is not None:
-                ok &= arr != value
-        out: np.ndarray = np.asarray(ok.all(axis=0))
+        out: np.ndarray = np.asarray(holds_data(arr, self.nodata).all(axis=0))
         return out
 
     def select(self, names: Sequence[str]) -> Raster:
@@ -143,6 +135,22 @@ class Raster:
             f"Raster(bands={self.band_names}, dtype={self.data.dtype}, "
             f"grid={self.grid!r}, nodata={self.nodata})"
         )
+
+
+def holds_data(values: np.ndarray, nodata: float | None) -> np.ndarray:
+    """True where ``values`` hold data: not NaN, and not ``nodata`` in their own type.
+
+    The one nodata rule (:meth:`Raster.valid_mask`; the Nav2 export applies it strip by
+    strip).
+    """
+    ok = np.ones(values.shape, dtype=bool)
+    if np.issubdtype(values.dtype, np.floating):
+        ok &= ~np.isnan(values)
+    if nodata is not None and not math.isnan(float(nodata)):
+        value = _as_band_value(nodata, values.dtype)
+        if value is not None:
+            ok &= values != value
+    return ok
 
 
 def _as_band_value(nodata: float, dtype: np.dtype[Any]) -> Any:

@@ -247,14 +247,20 @@ class FeatureInputs:
     extra_tags: dict[str, str] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
-        self.lidar = [Path(p) for p in self.lidar]
-        self.dem = [Path(p) for p in self.dem]
+        # one path given alone is one file (a str is a sequence: it became its characters)
+        self.lidar = [Path(p) for p in _paths(self.lidar)]
+        self.dem = [Path(p) for p in _paths(self.dem)]
         if not (self.lidar or self.dem or self.osm or self.image):
             raise InputError("no inputs: give at least one of --lidar, --dem, --osm, --image")
         if self.segmenter is not None and self.image is None:
             raise InputError("a segmenter needs an image (--image)")
         if self.intensity_range is not None:
             intensity_bounds(self.intensity_range, 0.0)  # before any file is read
+
+
+def _paths(value: Any) -> list[Any]:
+    """``value`` as a list of paths: one path (str or path-like) is a list of one."""
+    return [value] if isinstance(value, str | os.PathLike) else list(value)
 
 
 def _source_boxes(inputs: FeatureInputs) -> tuple[list[tuple[Bounds, Any, str]], bool]:

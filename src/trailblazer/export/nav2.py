@@ -93,7 +93,7 @@ import numpy as np
 from trailblazer.errors import InputError, OptionalDependencyError
 from trailblazer.grid import GridSpec, row_strips
 from trailblazer.io.atomic import atomic_path, check_output
-from trailblazer.raster import Raster
+from trailblazer.raster import Raster, holds_data
 
 __all__ = [
     "NAV2_MODES",
@@ -198,7 +198,7 @@ class OccupancyMap:
             "cost_range": [lo, hi],
             "lethal_cost": self.lethal_cost,
             "cost_to_occupancy": "occ = rint(99 * (cost - lo) / (hi - lo)) clipped to 0..99; "
-            "impassable (inf) or cost >= lethal_cost: 100; unknown (NaN): -1",
+            "impassable (inf) or cost >= lethal_cost: 100; unknown (NaN or nodata): -1",
         }
 
 
@@ -227,7 +227,7 @@ def occupancy_from_costmap(
     Parameters
     ----------
     costmap : Raster
-        With band ``band`` (positive costs; inf impassable; NaN unknown).
+        With band ``band`` (positive costs; inf impassable; NaN or its nodata unknown).
     band : str
         Cost band name.
     cost_range : (lo, hi), optional
@@ -255,20 +255,27 @@ def occupancy_from_costmap(
     # Strip by strip (a few million cells each, in float64): a 10^8-cell costmap needs
     # tens of megabytes of temporaries, not gigabytes; the values are the whole-grid ones.
     strips = row_strips(cost.shape, _STRIP_CELLS)
+
+    def costs(rows: slice) -> np.ndarray:
+        """A strip's costs in float64, its nodata cells NaN (unknown: -1, as NaN is)."""
+        strip = np.asarray(cost[rows], dtype=np.float64)
+        return np.where(holds_data(cost[rows], costmap.nodata), strip, np.nan)
+
     if cost_range is None:
-        lo, hi = _finite_range((cost[rows] for rows in strips), lethal_cost)
+        lo, hi = _finite_range((costs(rows) for rows in strips), lethal_cost)
     else:
         lo, hi = (float(v) for v in cost_range)
         if not (math.isfinite(lo) and math.isfinite(hi) and hi >= lo):
             raise InputError(f"cost range must be finite with hi >= lo, got {cost_range}")
     occ = np.empty(cost.shape, dtype=np.int8)
     for rows in strips:
-        if (cost[rows] < 0).any():  # (NaN compares false)
+        strip = costs(rows)
+        if (strip < 0).any():  # (NaN compares false)
             raise InputError(
-                f"costmap band {band!r} has negative costs (down to {np.nanmin(cost[rows]):.6g}); "
-                "costs are positive (inf impassable, NaN unknown)"
+                f"costmap band {band!r} has negative costs (down to {np.nanmin(strip):.6g}); "
+                "costs are positive (inf impassable, NaN or nodata unknown)"
             )
-        occ[rows] = _occupancy_values(cost[rows], lo, hi, lethal_cost)
+        occ[rows] = _occupancy_values(strip, lo, hi, lethal_cost)
     return OccupancyMap(
         occ, costmap.grid, (lo, hi), None if lethal_cost is None else float(lethal_cost)
     )

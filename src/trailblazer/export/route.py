@@ -316,7 +316,7 @@ def write_route_csv(
     Route table columns: ``vertex, easting, northing, lon, lat, distance_m``
     (easting/northing in ``crs``, metres to 0.001; lon/lat in WGS 84 degrees to
     1e-8; ``distance_m`` the length along the route from its start, in ``crs``).
-    Waypoint table columns: ``index, easting, northing, lon, lat``.
+    Waypoint table columns: ``index, name, easting, northing, lon, lat``.
 
     Parameters
     ----------

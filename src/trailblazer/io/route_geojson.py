@@ -6,6 +6,8 @@ A route as the planner writes it (:func:`trailblazer.export.route.route_features
 * one ``LineString`` per leg with ``{"kind": "leg", "index": i, "cost", "length_m"}``,
 * one ``Point`` per waypoint with ``{"kind": "waypoint", "index": i}``.
 
+The writer numbers legs and waypoints from 1; any integers in order read back.
+
 :func:`parse_route` checks that structure and turns it into a :class:`RouteGeometry`
 (arrays in WGS 84 degrees), the shape every exporter and picture reads.
 
@@ -14,11 +16,11 @@ Examples
 >>> route = {"type": "FeatureCollection", "features": [
 ...     {"type": "Feature", "properties": {"kind": "route", "cost": 3.0, "length_m": 150.0},
 ...      "geometry": {"type": "LineString", "coordinates": [[11.5, 50.0], [11.502, 50.0]]}},
-...     {"type": "Feature", "properties": {"kind": "waypoint", "index": 0},
+...     {"type": "Feature", "properties": {"kind": "waypoint", "index": 1},
 ...      "geometry": {"type": "Point", "coordinates": [11.5, 50.0]}}]}
 >>> r = parse_route(route)
 >>> r.lon.tolist(), r.waypoint_index.tolist(), r.cost
-([11.5, 11.502], [0], 3.0)
+([11.5, 11.502], [1], 3.0)
 """
 
 from __future__ import annotations
@@ -65,7 +67,8 @@ class Leg:
     Attributes
     ----------
     index : int
-        Leg number, 0-based (leg ``i`` joins waypoints ``i`` and ``i + 1``).
+        Leg number as the file gives it (the writer's are 1-based: leg ``i`` joins
+        waypoints ``i`` and ``i + 1``).
     lon, lat : ndarray of float64, shape (n,)
         Vertices in WGS 84 degrees.
     cost : float

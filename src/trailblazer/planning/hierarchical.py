@@ -64,6 +64,7 @@ from trailblazer.planning.search import (
     grid_cell_size,
     heuristic_weight,
     path_length,
+    point_names,
     resume,
     shortest_path,
     world_to_cells,
@@ -387,7 +388,7 @@ def plan_route_hierarchical(
     _check_snap_radius(snap_radius_m)
     _nmoves(connectivity)
     grid = costmap.grid
-    names = names or [f"waypoint {i + 1}" for i in range(len(pts))]
+    names = point_names(names, len(pts))
     cells = world_to_cells(grid, pts, crs, names=names)
     requested = _requested_xy(grid, pts, crs)
     dy, dx = grid_cell_size(grid)

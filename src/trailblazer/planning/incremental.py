@@ -235,7 +235,17 @@ class GlobalCostmap:
             raise InputError(f"a window is a block of cells: its slices cannot step, got {window}")
         inner = self._costp.reshape(self._shape[0] + 2, self._wp)[1:-1, 1:-1]
         old = inner[window]
-        new = np.array(new_costs, dtype=np.float64)
+        try:  # as numpy assigns: the window clipped to the grid, the costs broadcast to it
+            new = np.array(np.broadcast_to(new_costs, old.shape), dtype=np.float64)
+            if mask is not None:
+                mask = np.broadcast_to(np.asarray(mask, dtype=bool), old.shape)
+        except ValueError:
+            raise InputError(
+                f"new costs of shape {np.shape(new_costs)} (mask "
+                f"{None if mask is None else np.shape(mask)}) do not fit the window {window}, "
+                f"{old.shape[0]} × {old.shape[1]} cells of the {self._shape[0]} × "
+                f"{self._shape[1]} grid"
+            ) from None
         new[np.isnan(new)] = np.inf
         if np.any(new < 0):
             raise InputError("observation has negative costs")
@@ -414,8 +424,13 @@ class GlobalCostmap:
 
     def plan_cell(self, start: tuple[int, int]) -> PlannedPath:
         """:meth:`plan` from a ``(row, col)`` cell."""
-        r, c = start
-        sp = int(self._layout.index(start))
+        r, c = (int(v) for v in start)
+        if not (0 <= r < self._shape[0] and 0 <= c < self._shape[1]):  # index() would wrap
+            raise InputError(
+                f"start cell (row {r}, col {c}) is outside the {self._shape[0]} × "
+                f"{self._shape[1]} grid"
+            )
+        sp = int(self._layout.index((r, c)))
         if not self._costp[sp] < np.inf:
             raise InputError(f"start cell (row {r}, col {c}) is impassable")
         if not self._field[sp] < np.inf:

@@ -47,6 +47,7 @@ from trailblazer.planning.search import (
     move_costs,
     path_length,
     planned_from_cells,
+    point_names,
     step_lengths,
     world_to_cells,
 )
@@ -366,7 +367,7 @@ def route_on_padded(
         As in :func:`plan_route` (``nmoves`` 4 or 8).
     """
     arr = layout.view(costp)
-    names = names or [f"waypoint {i + 1}" for i in range(len(pts))]
+    names = point_names(names, len(pts))
     dy, dx = grid_cell_size(grid)
     cells = world_to_cells(grid, pts, crs, names=names)
     requested = _requested_xy(grid, pts, crs)

@@ -48,6 +48,7 @@ from trailblazer.planning.layout import Layout, filled
 from trailblazer.raster import Raster
 
 __all__ = [
+    "point_names",
     "GridPath",
     "PlannedPath",
     "shortest_path",
@@ -96,6 +97,24 @@ class GridPath:
 
 
 # --------------------------------------------------------------------------- helpers
+def point_names(
+    names: Sequence[str] | None, n: int, pattern: str = "waypoint {}", start: int = 1
+) -> list[str]:
+    """The names of ``n`` points for messages: ``names``, or ``pattern`` numbered from ``start``.
+
+    Raises
+    ------
+    InputError
+        If ``names`` are given and are not one per point (a short list failed later with
+        an IndexError naming a leg).
+    """
+    if not names:
+        return [pattern.format(i + start) for i in range(n)]
+    if len(names) != n:
+        raise InputError(f"{len(names)} names for {n} waypoints: give one name per waypoint")
+    return list(names)
+
+
 def validate_costs(cost: npt.ArrayLike, *, what: str = "costmap") -> np.ndarray:
     """The costs as a C-contiguous ``(H, W)`` array, checked.
 
@@ -847,7 +866,7 @@ def world_to_cells(
         edge cell); the message names it and where it is.
     """
     pts = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
-    names = names or [f"point {i}" for i in range(len(pts))]
+    names = point_names(names, len(pts), "point {}", start=0)
     x, y = pts[:, 0], pts[:, 1]
     if crs is not None and parse_crs(crs) != grid.crs:
         x, y = transform_points(x, y, crs, grid.crs)
