@@ -430,3 +430,27 @@ def test_release_freed_memory_is_harmless_without_glibc(monkeypatch):
 
     monkeypatch.setattr(ctypes, "CDLL", no_libc)
     assert release_freed_memory() is None
+
+
+def test_feature_key_reads_the_files_gdal_reads_beside_the_image(tmp_path):
+    """An edited world file or .aux.xml changes where the image lies: the features stage runs
+    again (its key hashed the image's own bytes only, and the stack went stale)."""
+    from PIL import Image
+
+    from trailblazer.site.config import load_site_config
+    from trailblazer.site.pipeline import _features_key
+
+    Image.fromarray(np.zeros((20, 30, 3), np.uint8)).save(tmp_path / "photo.png")
+    (tmp_path / "photo.pgw").write_text("2\n0\n0\n-2\n500001\n4100039\n")
+    (tmp_path / "photo.png.aux.xml").write_text("<PAMDataset><SRS>EPSG:32610</SRS></PAMDataset>\n")
+    (tmp_path / "site.toml").write_text(
+        '[site]\nresolution = 4.0\n\n[inputs]\nimage = "photo.png"\n'
+    )
+    cfg = load_site_config(tmp_path / "site.toml")
+    key = _features_key(cfg)
+    assert _features_key(cfg) == key  # reading the image writes nothing beside it
+    (tmp_path / "photo.pgw").write_text("2\n0\n0\n-2\n500301\n4100039\n")
+    moved = _features_key(cfg)
+    assert moved != key
+    (tmp_path / "photo.png.aux.xml").write_text("<PAMDataset><SRS>EPSG:32611</SRS></PAMDataset>\n")
+    assert _features_key(cfg) != moved

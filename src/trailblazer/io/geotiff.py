@@ -33,6 +33,7 @@ from trailblazer.warp import resampling_method, to_rasterio_crs
 
 __all__ = [
     "RasterHeader",
+    "companion_files",
     "open_raster",
     "read_header",
     "read_raster",
@@ -115,6 +116,25 @@ def open_raster(
         with ds:
             _refuse_complex(ds, path)
             yield ds
+
+
+def companion_files(path: str | os.PathLike[str], *, gdal_name: str | None = None) -> list[Path]:
+    """The files beside ``path`` that GDAL reads with it: ``.aux.xml``, world files, ...
+
+    A change to one of them changes what the raster reads as (its georeferencing, nodata,
+    scale), so whoever decides from a raster's bytes whether to read it again must hash
+    these too (the site's feature stage did not: an edited ``.aux.xml`` left it stale).
+
+    Raises
+    ------
+    InputFileError
+        If the raster cannot be opened.
+    """
+    with open_raster(path, gdal_name=gdal_name) as ds:
+        listed = list(ds.files)
+    own = Path(path).resolve()
+    found = {Path(f).resolve() for f in listed if Path(f).is_file()}
+    return sorted(found - {own})
 
 
 def _refuse_complex(ds: Any, path: str | os.PathLike[str]) -> None:

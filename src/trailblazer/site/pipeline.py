@@ -484,8 +484,18 @@ def _features_key(cfg: SiteConfig) -> str:
         *cfg.lidar,
         *(p for p in (cfg.image, cfg.osm, cfg.osm_classes, cfg.segmenter) if p is not None),
         *([Path(cfg.lidar_crs)] if cfg.lidar_crs and Path(cfg.lidar_crs).is_absolute() else []),
+        *_raster_companions(cfg),
     ]
     return stage_key(settings, in_files, __version__)
+
+
+def _raster_companions(cfg: SiteConfig) -> list[Path]:
+    """The files GDAL reads beside the DEMs and the image (``.aux.xml``, world files)."""
+    from trailblazer.io.dem import gdal_path
+    from trailblazer.io.geotiff import companion_files
+
+    found = [f for p in cfg.dem for f in companion_files(p, gdal_name=gdal_path(p))]
+    return found + (companion_files(cfg.image) if cfg.image is not None else [])
 
 
 def _route_key(cfg: SiteConfig, costmap_path: Path) -> str:
