@@ -497,3 +497,26 @@ def test_observation_outside_the_site_in_the_file(demo_site):
     )
     with pytest.raises(InputFileError, match="outside the site"):
         PlanningSession(demo_site)
+
+
+def test_the_sites_waypoint_names_reach_serves_exports(demo_site):
+    """Names a site's route gives its waypoints (a waypoints_file's name column) are those of
+    serve's route while the waypoint stays in place; serve had numbered them all."""
+    route_file = PlanningSession(demo_site).site.route
+    doc = json.loads(route_file.read_text())
+    names = iter(["village", "ridge", "lake"])
+    for f in doc["features"]:
+        if f["properties"].get("kind") == "waypoint":
+            f["properties"]["name"] = next(names)
+    route_file.write_text(json.dumps(doc))
+    session = PlanningSession(demo_site)
+    assert session.waypoint_names() == ["village", "ridge", "lake"]
+    points = [
+        f["properties"]["name"]
+        for f in session.route_geojson()["features"]
+        if f["properties"]["kind"] == "waypoint"
+    ]
+    assert points == ["village", "ridge", "lake"]
+    lon, lat = session.waypoints[1]
+    session.move_waypoint(1, lon + 0.001, lat)
+    assert session.waypoint_names() == ["village", "waypoint 2", "lake"]

@@ -40,6 +40,7 @@ import itertools
 import logging
 import math
 import queue
+import re
 import threading
 import time
 from collections.abc import Callable, Sequence
@@ -84,6 +85,8 @@ __all__ = ["LegSummary", "PlanningSession"]
 log = logging.getLogger(__name__)
 
 _WGS84 = "EPSG:4326"
+#: A waypoint name that is only its number, as the route file numbers unnamed waypoints.
+_NUMBERED = re.compile(r"waypoint \d+")
 #: Waypoints a route may have in a session.
 MAX_WAYPOINTS = 100
 #: Observations a session may hold.
@@ -183,6 +186,7 @@ class PlanningSession:
             if waypoints is not None
             else self._site_waypoints()
         )
+        self._site_names = self._site_waypoint_names()
         self._rebuilds: queue.Queue[tuple[tuple[int, int], GlobalCostmap]] = queue.Queue()
         self._rebuilding: set[tuple[int, int]] = set()
         self._worker: threading.Thread | None = None
@@ -264,6 +268,30 @@ class PlanningSession:
         g = parse_route(read_route_geojson(self.site.route))
         return [(float(x), float(y)) for x, y in zip(g.waypoint_lon, g.waypoint_lat, strict=True)]
 
+    def _site_waypoint_names(self) -> dict[tuple[float, float], str]:
+        """The names the site's route gives its waypoints (a ``waypoints_file``'s ``name``
+        column), by place; numbered ones ("waypoint 2") are not names of a place."""
+        if self.site.route is None:
+            return {}
+        out: dict[tuple[float, float], str] = {}
+        for f in read_route_geojson(self.site.route)["features"]:
+            props, geom = f.get("properties") or {}, f.get("geometry") or {}
+            name = props.get("name")
+            if props.get("kind") != "waypoint" or not isinstance(name, str):
+                continue
+            if name.strip() and not _NUMBERED.fullmatch(name.strip()):
+                lon, lat = geom["coordinates"][:2]
+                out[(float(lon), float(lat))] = name.strip()
+        return out
+
+    def waypoint_names(self) -> list[str]:
+        """The current waypoints' names: the site's name of a waypoint still at its place,
+        else its number ("waypoint 3"), as ``trailblazer run`` names them."""
+        return [
+            self._site_names.get((float(lon), float(lat))) or f"waypoint {i + 1}"
+            for i, (lon, lat) in enumerate(self.waypoints)
+        ]
+
     # -------------------------------------------------------------------- costs
     def _radius_cells(self) -> int:
         """Cells the inflation reaches (0 without inflation)."""
@@ -337,7 +365,7 @@ class PlanningSession:
             self._fields.clear()
             self._legs.clear()
             return _Route(error=None, seconds=0.0)
-        names = [f"waypoint {i + 1}" for i in range(len(self.waypoints))]
+        names = self.waypoint_names()
         cells = [
             self._cell(lon, lat, n) for (lon, lat), n in zip(self.waypoints, names, strict=True)
         ]
@@ -565,7 +593,7 @@ class PlanningSession:
     def route_geojson(self) -> dict[str, Any] | None:
         """The route FeatureCollection (WGS 84), as ``trailblazer plan`` writes it."""
         r = self._route.route
-        return None if r is None else route_features(r)
+        return None if r is None else route_features(r, names=self.waypoint_names())
 
     def state(self) -> dict[str, Any]:
         """Everything the page shows, JSON-ready (see :mod:`trailblazer.serve.api`)."""
