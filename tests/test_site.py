@@ -294,7 +294,7 @@ def test_stage_keys_follow_the_name_and_a_crs_file(tmp_path: Path) -> None:
     a = load_site_config(cfg_file)
     cfg_file.write_text(text.format("b"))
     b = load_site_config(cfg_file)
-    assert _exports_key(a, tmp_path, []) != _exports_key(b, tmp_path, [])
+    assert _exports_key(a, []) != _exports_key(b, [])
     before = _features_key(b)
     (tmp_path / "srs.wkt").write_text("EPSG:2992")
     assert _features_key(b) != before
@@ -454,3 +454,30 @@ def test_feature_key_reads_the_files_gdal_reads_beside_the_image(tmp_path):
     assert moved != key
     (tmp_path / "photo.png.aux.xml").write_text("<PAMDataset><SRS>EPSG:32611</SRS></PAMDataset>\n")
     assert _features_key(cfg) != moved
+
+
+def test_a_moved_or_copied_site_is_its_own(site_run, tmp_path, capsys):
+    """The state file records the outputs relative to the outputs folder: a moved site skips
+    every stage (it reran them all), and a copy reads its own files (its state named the
+    original's, so serve showed the original's costmap)."""
+    import shutil
+
+    from trailblazer.site.files import built_site
+
+    copy = tmp_path / "copy"
+    shutil.copytree(site_run, copy)
+    assert main(["run", str(copy), "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["ran"] == [] and summary["skipped"] == [
+        "features",
+        "costmap",
+        "route",
+        "exports",
+    ]
+    built = built_site(copy)
+    for path in (built.features, built.costmap, built.route):
+        assert path is not None and path.resolve().is_relative_to(copy.resolve()), path
+    moved = tmp_path / "moved"
+    copy.rename(moved)
+    assert main(["run", str(moved), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["ran"] == []

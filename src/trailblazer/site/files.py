@@ -13,7 +13,7 @@ from pathlib import Path
 from trailblazer.errors import InputFileError
 from trailblazer.io.observations import OBSERVATIONS_FILE
 from trailblazer.site.config import SiteConfig, load_site_config
-from trailblazer.site.state import load_state
+from trailblazer.site.state import load_state, recorded_path
 
 __all__ = [
     "CONFIG_NAME",
@@ -73,10 +73,12 @@ def built_site(site: str | os.PathLike[str]) -> BuiltSite:
         builds it) or whose files are gone.
     """
     cfg = load_site_config(site_config_path(site))
-    state = load_state(cfg.out_dir / STATE_DIR / "state.json")
+    state_file = cfg.out_dir / STATE_DIR / "state.json"
+    state = load_state(state_file)
     outputs: dict[str, Path] = {}
     for stage in ("features", "costmap", "route"):
-        outputs.update({k: Path(v) for k, v in state.get(stage, {}).get("outputs", {}).items()})
+        recorded = state.get(stage, {}).get("outputs", {})
+        outputs.update({k: recorded_path(v, state_file) for k, v in recorded.items()})
     for key in ("features", "costmap", *(["route"] if "route" in outputs else [])):
         if key not in outputs or not outputs[key].is_file():
             raise InputFileError(

@@ -53,7 +53,15 @@ from trailblazer.site.config import (
 )
 from trailblazer.site.defaults import demo_config_raw
 from trailblazer.site.files import CONFIG_NAME, STATE_DIR, observations_path, site_config_path
-from trailblazer.site.state import file_digest, load_state, save_state, stage_key, write_text
+from trailblazer.site.state import (
+    file_digest,
+    load_state,
+    recorded_path,
+    save_state,
+    stage_key,
+    stored_path,
+    write_text,
+)
 from trailblazer.stack import FeatureInputs, site_grid, write_feature_stack
 
 __all__ = [
@@ -347,7 +355,7 @@ class _Stages:
     def _fresh(self, name: str, key: str) -> dict[str, Path] | None:
         """The outputs of the stage's last run when its key and their hashes still match."""
         prev = self.state.get(name, {})
-        outputs = {k: Path(v) for k, v in prev.get("outputs", {}).items()}
+        outputs = {k: recorded_path(v, self.state_path) for k, v in prev.get("outputs", {}).items()}
         fresh = (
             not self.force
             and prev.get("key") == key
@@ -414,7 +422,7 @@ class _Stages:
         """Record in the state file that stage ``name`` produced ``outputs``."""
         self.state[name] = {
             "key": key,
-            "outputs": {k: str(v) for k, v in outputs.items()},
+            "outputs": {k: stored_path(v, self.state_path) for k, v in outputs.items()},
             "hashes": hashes,
         }
         save_state(self.state_path, self.state)
@@ -494,8 +502,14 @@ def _raster_companions(cfg: SiteConfig) -> list[Path]:
     from trailblazer.io.dem import gdal_path
     from trailblazer.io.geotiff import companion_files
 
-    found = [f for p in cfg.dem for f in companion_files(p, gdal_name=gdal_path(p))]
-    return found + (companion_files(cfg.image) if cfg.image is not None else [])
+    found: list[Path] = []
+    for path in [*cfg.dem, *([cfg.image] if cfg.image is not None else [])]:
+        try:
+            name = gdal_path(path) if path in cfg.dem else None
+            found += companion_files(path, gdal_name=name)
+        except InputFileError:  # not a raster GDAL opens: its stage says so, in its words
+            continue
+    return found
 
 
 def _route_key(cfg: SiteConfig, costmap_path: Path) -> str:
@@ -511,13 +525,15 @@ def _route_key(cfg: SiteConfig, costmap_path: Path) -> str:
     return stage_key({**wp_settings, **obs_flag}, wp_files, __version__)
 
 
-def _exports_key(cfg: SiteConfig, out: Path, files: list[Path]) -> str:
+def _exports_key(cfg: SiteConfig, files: list[Path]) -> str:
     """Stage key of the exports: settings, the files exported, the observations, and the list
     of exports itself (a new format, e.g. GPX, is written at the next run)."""
     from trailblazer.export.bundle import EXPORT_NAMES
 
     obs_flag, obs_files = _observation_files(cfg)
-    settings = {"nav2_mode": cfg.nav2_mode, "out": str(out), "name": cfg.name, **obs_flag}
+    # not the outputs folder's path: the state file lives in it, so another folder has its
+    # own state, and a moved or copied site keeps its exports (it rewrote them all)
+    settings = {"nav2_mode": cfg.nav2_mode, "name": cfg.name, **obs_flag}
     settings["exports"] = sorted(EXPORT_NAMES.values())
     return stage_key(settings, files + obs_files, __version__)
 
@@ -573,7 +589,7 @@ def run_site(
         )["route"]
     stages.run(
         "exports",
-        _exports_key(cfg, out, [feats, cost] + ([route_path] if route_path else [])),
+        _exports_key(cfg, [feats, cost] + ([route_path] if route_path else [])),
         out,
         lambda folder: _stage_exports(cfg, folder, feats, cost, route_path),
     )

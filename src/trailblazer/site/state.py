@@ -10,7 +10,16 @@ from typing import Any
 
 from trailblazer.io.atomic import atomic_path
 
-__all__ = ["file_digest", "load_state", "save_state", "stage_key", "text_digest", "write_text"]
+__all__ = [
+    "file_digest",
+    "load_state",
+    "recorded_path",
+    "save_state",
+    "stage_key",
+    "stored_path",
+    "text_digest",
+    "write_text",
+]
 
 
 def _update(h: Any, path: Path) -> None:
@@ -69,3 +78,22 @@ def write_text(path: str | os.PathLike[str], text: str, *, overwrite: bool = Fal
     with atomic_path(p, overwrite) as tmp:
         tmp.write_text(text, encoding="utf-8")
     return p
+
+
+def stored_path(path: Path, state_file: Path) -> str:
+    """How the state file records an output: relative to the outputs folder's own place (the
+    state file's folder) when it lies in the outputs folder, else absolute.
+
+    Absolute paths tied a site to where it was built: a moved site reran every stage, and a
+    copied one took the original's files as its own (serve showed the original's costmap).
+    """
+    base = state_file.parent
+    if path.resolve().is_relative_to(base.parent.resolve()):
+        return os.path.relpath(path.resolve(), base.resolve())
+    return str(path)
+
+
+def recorded_path(value: str, state_file: Path) -> Path:
+    """An output as the state file records it (:func:`stored_path`), as a path."""
+    p = Path(value)
+    return p if p.is_absolute() else state_file.parent / p
