@@ -481,3 +481,20 @@ def test_a_moved_or_copied_site_is_its_own(site_run, tmp_path, capsys):
     copy.rename(moved)
     assert main(["run", str(moved), "--json"]) == 0
     assert json.loads(capsys.readouterr().out)["ran"] == []
+
+
+def test_intensity_max_fixes_the_lidar_scale(tmp_path):
+    """``[inputs] intensity_max`` is the stack's intensity scale (a site cropped to part of
+    its tiles read another maximum, 190 instead of 420, and priced the same ground 2x), and a
+    new key of the features stage; a site without it keeps its key."""
+    from trailblazer.site.config import load_site_config
+    from trailblazer.site.pipeline import _features_key
+
+    (tmp_path / "dem.tif").write_bytes(b"")
+    text = "[site]\nresolution = 3\n[inputs]\ndem = 'dem.tif'\n"
+    (tmp_path / "site.toml").write_text(text)
+    plain = load_site_config(tmp_path / "site.toml")
+    (tmp_path / "site.toml").write_text(text + "intensity_max = 65535\n")
+    fixed = load_site_config(tmp_path / "site.toml")
+    assert fixed.intensity_max == 65535.0 and plain.intensity_max is None
+    assert _features_key(fixed) != _features_key(plain)

@@ -151,6 +151,10 @@ def test_text_roundtrip(tmp_path):
             r"site.toml:4: \[inputs\] osm: .* is a folder",
         ),
         (
+            "[site]\nresolution = 3\n[inputs]\nintensity_max = 0\n",
+            r"site.toml:4: \[inputs\] intensity_max: must be the LiDAR intensity",
+        ),
+        (
             "[site]\nresolution = 3\n[model]\nname = 'simm'\n",
             r"site.toml:4: \[model\] name: 'simm' is neither a model file .*shipped: .*sim",
         ),

@@ -21,6 +21,7 @@ Example::
     # image = "photo.tif"    # adds red, green, blue[, nir]; alone (no dem/lidar): imagery only
     # segmenter = "segformer_model/"
     # osm_classes = "my_classes.toml"
+    # intensity_max = 65535    # LiDAR intensity scaled to 1 (default: the largest read)
 
     [model]
     name = "default"           # a shipped model name or a path to a model file
@@ -76,6 +77,7 @@ _SCHEMA: dict[str, dict[str, type | tuple[type, ...]]] = {
         "osm": str,
         "osm_classes": str,
         "segmenter": str,
+        "intensity_max": (int, float),
     },
     "model": {"name": str, "unknown_cost": (int, float)},
     "route": {
@@ -106,6 +108,7 @@ class SiteConfig:
     osm: Path | None = None
     osm_classes: Path | None = None
     segmenter: Path | None = None
+    intensity_max: float | None = None
     model: str = "default"
     unknown_cost: float | None = None
     waypoints: tuple[tuple[float, float], ...] = ()
@@ -306,6 +309,13 @@ def _check_values(r: _Reader) -> float:
     """
     resolution = _check_site_values(r)
     _check_route_values(r)
+    imax = r.raw.get("inputs", {}).get("intensity_max")
+    if imax is not None and not (_finite(imax) and imax > 0):
+        raise r.err(
+            "inputs",
+            "intensity_max",
+            f"must be the LiDAR intensity that scales to 1 (> 0; e.g. 65535 or 255), got {imax}",
+        )
     unknown = r.raw.get("model", {}).get("unknown_cost")
     if unknown is not None and not (_finite(unknown) and unknown > 0):
         raise r.err(
@@ -434,6 +444,7 @@ def _validated(r: _Reader) -> SiteConfig:
         osm=r.opt_file("inputs", "osm"),
         osm_classes=r.opt_file("inputs", "osm_classes"),
         segmenter=r.opt_file("inputs", "segmenter"),
+        intensity_max=_optional_float(raw.get("inputs", {}).get("intensity_max")),
         model=model,
         unknown_cost=_optional_float(raw.get("model", {}).get("unknown_cost")),
         waypoints=tuple((float(a), float(b)) for a, b in route.get("waypoints", [])),

@@ -176,6 +176,7 @@ def _stage_features(cfg: SiteConfig, folder: Path, engine: Engine | None) -> dic
         osm_classes=cfg.osm_classes,
         segmenter=cfg.segmenter,
         lidar_crs=crs_from_user(cfg.lidar_crs, what="lidar_crs") if cfg.lidar_crs else None,
+        intensity_range=None if cfg.intensity_max is None else (0.0, cfg.intensity_max),
     )
     # the whole grid when it fits in memory, else block by block (the same cells)
     grid = site_grid(
@@ -487,6 +488,8 @@ def _features_key(cfg: SiteConfig) -> str:
     settings = {
         k: getattr(cfg, k) for k in ("resolution", "crs", "bounds", "bounds_crs", "lidar_crs")
     }
+    if cfg.intensity_max is not None:  # (absent: the keys of sites built before it stay)
+        settings["intensity_max"] = cfg.intensity_max
     in_files = [
         *cfg.dem,
         *cfg.lidar,
