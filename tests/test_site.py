@@ -498,3 +498,21 @@ def test_intensity_max_fixes_the_lidar_scale(tmp_path):
     fixed = load_site_config(tmp_path / "site.toml")
     assert fixed.intensity_max == 65535.0 and plain.intensity_max is None
     assert _features_key(fixed) != _features_key(plain)
+
+
+def test_outputs_a_stage_no_longer_writes_are_removed(site_run, tmp_path):
+    """Another nav2_mode writes another Nav2 image: the previous one went stale beside a yaml
+    that names the new one (found by a field test); it is removed, and nothing else is."""
+    import shutil
+
+    copy = tmp_path / "copy"
+    shutil.copytree(site_run, copy)
+    out = copy / "out"
+    assert (out / "costmap_nav2.pgm").is_file()
+    (out / "notes.txt").write_text("the team's own file")
+    cfg = copy / "site.toml"
+    cfg.write_text(cfg.read_text().replace("[outputs]", '[outputs]\nnav2_mode = "scale"'))
+    assert main(["run", str(copy)]) == 0
+    assert (out / "costmap_nav2.png").is_file() and not (out / "costmap_nav2.pgm").exists()
+    assert "costmap_nav2.png" in (out / "costmap_nav2.yaml").read_text()
+    assert (out / "notes.txt").read_text() == "the team's own file"

@@ -510,8 +510,8 @@ def _snap_waypoints(
         where = f"{names[i]} at ({pts[i, 0]:.6g}, {pts[i, 1]:.6g}) (cell row {r}, col {c})"
         if snap_radius_m is None:
             raise InputError(
-                f"{where} is on an impassable cell (use --snap RADIUS_M to move it "
-                "to the nearest passable cell)"
+                f"{where} is on an impassable cell: give a snapping radius to move it to the "
+                "nearest passable cell (plan --snap RADIUS_M; a site's [route] snap_m)"
             )
         to = _snap_in_window(costs, (r0, c0), grid.shape, cells, i, snap_radius_m, (dy, dx))
         if to is None:

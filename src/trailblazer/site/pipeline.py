@@ -404,18 +404,33 @@ class _Stages:
             if self.on_stage:
                 self.on_stage(name, "run")
             t0 = time.perf_counter()
+            before = dict(self.state.get(name, {}))
             with StagedOutputs(dest, name) as staging:
                 staged = fn(staging.path)
                 hashes = {k: file_digest(v) for k, v in staged.items()}
                 outputs = staging.commit(
                     staged, then=lambda final: self._record(name, key, final, hashes)
                 )
+            self._remove_dropped(before, outputs)
             self.timings[name] = time.perf_counter() - t0
             release_freed_memory()
             self.result.ran.append(name)
             log.info("%s: done in %.1f s", name, self.timings[name])
         self.result.outputs.update(outputs)
         return outputs
+
+    def _remove_dropped(self, before: dict[str, Any], outputs: dict[str, Path]) -> None:
+        """Remove the files the stage's previous run wrote that this run did not: the Nav2
+        image of another ``nav2_mode`` stayed beside a yaml naming the new one. Only a file
+        still as that run wrote it (its recorded hash) is removed."""
+        kept = {p.resolve() for p in outputs.values()}
+        for k, v in before.get("outputs", {}).items():
+            old = recorded_path(v, self.state_path)
+            if old.resolve() in kept or not old.is_file():
+                continue
+            if file_digest(old) == before.get("hashes", {}).get(k):
+                old.unlink()
+                log.info("removed %s, which this run of the stage no longer writes", old)
 
     def _record(
         self, name: str, key: str, outputs: dict[str, Path], hashes: dict[str, str]
