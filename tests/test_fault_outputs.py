@@ -388,11 +388,13 @@ def _set_resolution(site: Path, res: float) -> None:
 
 def _state_is_true(site: Path) -> None:
     """Every stage the state records has exactly the files, with the hashes, it says."""
-    from trailblazer.site.state import file_digest, load_state
+    from trailblazer.site.state import file_digest, load_state, recorded_path
 
-    for stage, rec in load_state(site / "out" / ".trailblazer" / "state.json").items():
+    state_file = site / "out" / ".trailblazer" / "state.json"
+    for stage, rec in load_state(state_file).items():
         for k, path in rec["outputs"].items():
-            assert file_digest(path) == rec["hashes"][k], f"state of {stage} lies about {k}"
+            digest = file_digest(recorded_path(path, state_file))
+            assert digest == rec["hashes"][k], f"state of {stage} lies about {k}"
 
 
 class Site:

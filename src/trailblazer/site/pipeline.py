@@ -37,7 +37,8 @@ from trailblazer.blocks import Engine
 from trailblazer.errors import ConfigError, InputFileError, OutputExistsError, TrailblazerError
 from trailblazer.io.atomic import StagedOutputs, remove_stale_temporaries
 from trailblazer.io.crs import crs_from_user
-from trailblazer.io.geotiff import read_raster
+from trailblazer.io.dem import gdal_path
+from trailblazer.io.geotiff import companion_files, read_raster
 from trailblazer.io.observations import Observation, read_observations
 from trailblazer.io.route_geojson import parse_route, read_route_geojson
 from trailblazer.io.waypoints import read_waypoints
@@ -517,9 +518,6 @@ def _features_key(cfg: SiteConfig) -> str:
 
 def _raster_companions(cfg: SiteConfig) -> list[Path]:
     """The files GDAL reads beside the DEMs and the image (``.aux.xml``, world files)."""
-    from trailblazer.io.dem import gdal_path
-    from trailblazer.io.geotiff import companion_files
-
     found: list[Path] = []
     for path in [*cfg.dem, *([cfg.image] if cfg.image is not None else [])]:
         try:
