@@ -117,16 +117,20 @@ def test_kml_and_html(site_run):
     assert "<script" in text and "http://" not in text.replace("http://www.w3.org", "")
 
 
+#: Every stage of a site run, in order.
+ALL_STAGES = ["features", "costmap", "route", "exports"]
+
+
+def _run_json(site, capsys) -> dict:
+    """``trailblazer run SITE --json``: its summary (the run must succeed)."""
+    assert main(["run", str(site), "--json"]) == 0
+    return json.loads(capsys.readouterr().out)
+
+
 def test_second_run_does_no_work(site_run, capsys):
     before = {p: p.stat().st_mtime_ns for p in (site_run / "out").iterdir() if p.is_file()}
-    assert main(["run", str(site_run), "--json"]) == 0
-    summary = json.loads(capsys.readouterr().out)
-    assert summary["ran"] == [] and summary["skipped"] == [
-        "features",
-        "costmap",
-        "route",
-        "exports",
-    ]
+    summary = _run_json(site_run, capsys)
+    assert summary["ran"] == [] and summary["skipped"] == ALL_STAGES
     after = {p: p.stat().st_mtime_ns for p in (site_run / "out").iterdir() if p.is_file()}
     assert before == after
 
@@ -466,21 +470,14 @@ def test_a_moved_or_copied_site_is_its_own(site_run, tmp_path, capsys):
 
     copy = tmp_path / "copy"
     shutil.copytree(site_run, copy)
-    assert main(["run", str(copy), "--json"]) == 0
-    summary = json.loads(capsys.readouterr().out)
-    assert summary["ran"] == [] and summary["skipped"] == [
-        "features",
-        "costmap",
-        "route",
-        "exports",
-    ]
+    summary = _run_json(copy, capsys)
+    assert summary["ran"] == [] and summary["skipped"] == ALL_STAGES
     built = built_site(copy)
     for path in (built.features, built.costmap, built.route):
         assert path is not None and path.resolve().is_relative_to(copy.resolve()), path
     moved = tmp_path / "moved"
     copy.rename(moved)
-    assert main(["run", str(moved), "--json"]) == 0
-    assert json.loads(capsys.readouterr().out)["ran"] == []
+    assert _run_json(moved, capsys)["ran"] == []
 
 
 def test_intensity_max_fixes_the_lidar_scale(tmp_path):
