@@ -221,3 +221,19 @@ def test_aligned_bounds_keep_their_cell_count(kx, ky, res, nx, ny):
 def test_inward_without_a_whole_cell():
     with pytest.raises(InputError, match="no whole cell"):
         GridSpec.from_bounds((0.03, 0.0, 0.1, 0.1), 0.1, UTM32, align="inward")
+
+
+@pytest.mark.parametrize(
+    ("bounds", "resolution", "match"),
+    [
+        ((0, 0, float("inf"), 10), 10, "bounds must be finite"),
+        ((0, 0, 10), 1, "bounds must be four numbers"),
+        ((0, 0, "x", 10), 1, "bounds must be four numbers"),
+        ((0, 0, 10, 10), True, "resolution must be a positive number"),
+    ],
+)
+def test_from_bounds_refuses_what_is_not_a_box(bounds, resolution, match):
+    """A bare OverflowError or ValueError before; True made a grid of 1 m cells."""
+    with pytest.raises(InputError, match=match):
+        GridSpec.from_bounds(bounds, resolution, "EPSG:32632")
+    assert GridSpec.from_bounds((0, 0, 10, 10), np.int64(5), "EPSG:32632").shape == (2, 2)

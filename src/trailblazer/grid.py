@@ -412,12 +412,20 @@ class GridSpec:
             If a CRS is unknown or ``"auto"`` is given without ``bounds_crs``.
         """
         if not (
-            isinstance(resolution, (int, float, np.floating))
+            isinstance(resolution, (int, float, np.integer, np.floating))
+            and not isinstance(resolution, bool)
             and math.isfinite(resolution)
             and resolution > 0
         ):
             raise InputError(f"resolution must be a positive number of metres, got {resolution!r}")
-        minx, miny, maxx, maxy = (float(v) for v in bounds)
+        try:
+            minx, miny, maxx, maxy = (float(v) for v in bounds)
+        except (TypeError, ValueError):
+            raise InputError(
+                f"bounds must be four numbers (minx, miny, maxx, maxy), got {bounds!r}"
+            ) from None
+        if not all(math.isfinite(v) for v in (minx, miny, maxx, maxy)):
+            raise InputError(f"bounds must be finite numbers, got {bounds!r}")
         if not (maxx > minx and maxy > miny):
             raise InputError(f"bounds are empty or inverted: {bounds}")
         if isinstance(crs, str) and crs.lower() == "auto":
