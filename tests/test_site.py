@@ -513,3 +513,25 @@ def test_outputs_a_stage_no_longer_writes_are_removed(site_run, tmp_path):
     assert (out / "costmap_nav2.png").is_file() and not (out / "costmap_nav2.pgm").exists()
     assert "costmap_nav2.png" in (out / "costmap_nav2.yaml").read_text()
     assert (out / "notes.txt").read_text() == "the team's own file"
+
+
+def test_a_stage_removes_no_file_of_another_site(site_run, tmp_path):
+    """A copy whose state (as older versions wrote it) names the original's files absolutely:
+    what its stages no longer write is the original's, and stays."""
+    import shutil
+
+    copy = tmp_path / "copy"
+    shutil.copytree(site_run, copy)
+    state = copy / "out" / ".trailblazer" / "state.json"
+    doc = json.loads(state.read_text())
+    for rec in doc.values():
+        rec["outputs"] = {
+            k: str((site_run / "out" / ".trailblazer" / v).resolve())
+            for k, v in rec["outputs"].items()
+        }
+    state.write_text(json.dumps(doc))
+    cfg = copy / "site.toml"
+    cfg.write_text(cfg.read_text().replace("[outputs]", '[outputs]\nnav2_mode = "scale"'))
+    assert main(["run", str(copy)]) == 0
+    assert (site_run / "out" / "costmap_nav2.pgm").is_file()
+    assert (copy / "out" / "costmap_nav2.png").is_file()

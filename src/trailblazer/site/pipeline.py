@@ -425,9 +425,12 @@ class _Stages:
         image of another ``nav2_mode`` stayed beside a yaml naming the new one. Only a file
         still as that run wrote it (its recorded hash) is removed."""
         kept = {p.resolve() for p in outputs.values()}
+        own = self.state_path.parent.parent.resolve()  # this site's outputs folder
         for k, v in before.get("outputs", {}).items():
             old = recorded_path(v, self.state_path)
             if old.resolve() in kept or not old.is_file():
+                continue
+            if not old.resolve().is_relative_to(own):  # an older state's path to another site
                 continue
             if file_digest(old) == before.get("hashes", {}).get(k):
                 old.unlink()
