@@ -15,8 +15,10 @@ __all__ = ["main"]
 def main() -> int:
     """Import the CLI and run it on ``sys.argv``; 130 if interrupted while importing, or in
     the CLI's last instructions (a SIGTERM, which the CLI turns into KeyboardInterrupt, landing
-    after its own handler has caught what it could, before the handler is restored: Python
-    then died of SIGINT, -2; seen once in `run`'s fault test)."""
+    after its own handler has caught what it could, before the handler is restored).
+    Like the CLI's own interrupted exits, this one clears CPython's record of the interrupt
+    (:func:`~trailblazer.interrupts.forget_unhandled_interrupt`), or Python would die of
+    SIGINT (-2) after returning 130."""
     try:
         from trailblazer.cli.main import main as run  # lazy: the import is what may be interrupted
 

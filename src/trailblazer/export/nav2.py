@@ -256,10 +256,15 @@ def occupancy_from_costmap(
     # tens of megabytes of temporaries, not gigabytes; the values are the whole-grid ones.
     strips = row_strips(cost.shape, _STRIP_CELLS)
 
+    nodata = costmap.nodata
+    numeric_nodata = nodata is not None and not math.isnan(float(nodata))
+
     def costs(rows: slice) -> np.ndarray:
         """A strip's costs in float64, its nodata cells NaN (unknown: -1, as NaN is)."""
         strip = np.asarray(cost[rows], dtype=np.float64)
-        return np.where(holds_data(cost[rows], costmap.nodata), strip, np.nan)
+        if not numeric_nodata:  # NaN cells are unknown as they are
+            return strip
+        return np.where(holds_data(cost[rows], nodata), strip, np.nan)
 
     if cost_range is None:
         lo, hi = _finite_range((costs(rows) for rows in strips), lethal_cost)

@@ -34,6 +34,7 @@ from trailblazer.planning.route import Route
 
 __all__ = [
     "route_features",
+    "route_waypoint_names",
     "write_route_csv",
     "write_route_geojson",
     "write_route_gpkg",
@@ -200,7 +201,7 @@ def write_route_gpkg(
         "waypoints": gpd.GeoDataFrame(
             {
                 "index": geom.waypoint_index,
-                "name": _waypoint_names(route, geom),
+                "name": route_waypoint_names(route, geom),
                 "lon": geom.waypoint_lon,
                 "lat": geom.waypoint_lat,
             },
@@ -285,7 +286,7 @@ def _waypoints_csv_text(geom: RouteGeometry, x: np.ndarray, y: np.ndarray, names
     x, y : ndarray
         The waypoints in the output CRS (easting, northing).
     names : list of str
-        The waypoints' names (:func:`_waypoint_names`).
+        The waypoints' names (:func:`route_waypoint_names`).
 
     Returns
     -------
@@ -349,7 +350,7 @@ def write_route_csv(
     check_output(wp_path, overwrite)
     xy = project_route(geom, out_crs)
     route_text = _route_csv_text(geom, *xy["route"])
-    wp_text = _waypoints_csv_text(geom, *xy["waypoints"], _waypoint_names(route, geom))
+    wp_text = _waypoints_csv_text(geom, *xy["waypoints"], route_waypoint_names(route, geom))
     with contextlib.ExitStack() as stack:  # both files appear, or neither
         tmp_r = stack.enter_context(atomic_path(p, overwrite))
         tmp_w = stack.enter_context(atomic_path(wp_path, overwrite))
@@ -410,7 +411,7 @@ def write_route_kml(
     folder = sub(doc, "Folder")
     sub(folder, "name", "waypoints")
     for label, x, y in zip(
-        _waypoint_names(route, geom), geom.waypoint_lon, geom.waypoint_lat, strict=True
+        route_waypoint_names(route, geom), geom.waypoint_lon, geom.waypoint_lat, strict=True
     ):
         pm = sub(folder, "Placemark")
         sub(pm, "name", label)
@@ -427,7 +428,7 @@ def write_route_kml(
 _EARTH_RADIUS_M = 6_371_008.8
 
 
-def _waypoint_names(route: Mapping[str, Any], geom: RouteGeometry) -> list[str]:
+def route_waypoint_names(route: Mapping[str, Any], geom: RouteGeometry) -> list[str]:
     """Each waypoint's ``name`` property (in index order), else its number from 1."""
     names: dict[int, str] = {}
     for f in route["features"]:
@@ -594,7 +595,7 @@ def write_route_gpx(
             f"got {max_route_points}"
         )
     geom = parse_route(route)
-    names = _waypoint_names(route, geom)
+    names = route_waypoint_names(route, geom)
 
     def deg(v: float) -> float:
         return round(float(v), _DECIMALS)

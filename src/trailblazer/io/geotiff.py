@@ -33,6 +33,7 @@ from trailblazer.warp import resampling_method, to_rasterio_crs
 
 __all__ = [
     "RasterHeader",
+    "beyond_float32",
     "companion_files",
     "open_raster",
     "read_header",
@@ -205,6 +206,16 @@ def write_raster(
     return Path(path)
 
 
+def beyond_float32(values: np.ndarray) -> np.ndarray:
+    """True where finite ``values`` lie beyond float32's range (a cast makes them ±inf).
+
+    The one rule of rasters written as, and costmaps planned in, float32.
+    """
+    with np.errstate(invalid="ignore"):
+        out: np.ndarray = np.isfinite(values) & (np.abs(values) > np.finfo(np.float32).max)
+    return out
+
+
 def _require_float32_range(data: np.ndarray, path: str | os.PathLike[str]) -> None:
     """Refuse float64 values that float32, in which rasters are written, would make ±inf.
 
@@ -213,8 +224,7 @@ def _require_float32_range(data: np.ndarray, path: str | os.PathLike[str]) -> No
     InputError
         Naming the file and the first such value (a cost of 1e39 would become impassable).
     """
-    with np.errstate(invalid="ignore"):
-        big = np.isfinite(data) & (np.abs(data) > np.finfo(np.float32).max)
+    big = beyond_float32(data)
     if big.any():
         raise InputError(
             f"{path}: value {float(data[big][0])!r} is beyond float32's range (3.4e38), in "

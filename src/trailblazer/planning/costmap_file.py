@@ -27,7 +27,12 @@ from rasterio.windows import Window as RioWindow
 
 from trailblazer.errors import InputError, InputFileError
 from trailblazer.grid import GridSpec, Window, parse_crs
-from trailblazer.io.geotiff import WHOLE_READ_CACHE_BYTES, open_raster, unreadable_pixels
+from trailblazer.io.geotiff import (
+    WHOLE_READ_CACHE_BYTES,
+    beyond_float32,
+    open_raster,
+    unreadable_pixels,
+)
 from trailblazer.planning.layout import Layout
 from trailblazer.planning.search import cost_band_of
 from trailblazer.semantic import apply_unknown_policy, check_unknown_cost
@@ -259,10 +264,8 @@ class CostmapFile:
     def _costs(self, raw: np.ndarray, window: Window) -> np.ndarray:
         """Raw band values → planning costs (the rules of ``plan_route``), checked."""
         if raw.dtype == np.float64:  # float32 would make them inf (impassable), silently
-            with np.errstate(invalid="ignore"):
-                big = np.isfinite(raw) & (np.abs(raw) > np.finfo(np.float32).max)
             self._refuse(
-                big,
+                beyond_float32(raw),
                 raw,
                 window,
                 "cost(s) beyond float32's range (3.4e38), in which costmap files are planned "

@@ -50,7 +50,7 @@ from typing import Any
 import numpy as np
 
 from trailblazer.errors import InputError, InputFileError, NoPathError
-from trailblazer.export.route import route_features
+from trailblazer.export.route import route_features, route_waypoint_names
 from trailblazer.grid import Window, transform_points
 from trailblazer.io.geotiff import read_raster
 from trailblazer.io.observations import (
@@ -86,7 +86,7 @@ log = logging.getLogger(__name__)
 
 _WGS84 = "EPSG:4326"
 #: A waypoint name that is only its number, as the route file numbers unnamed waypoints.
-_NUMBERED = re.compile(r"waypoint \d+")
+_NUMBERED = re.compile(r"(waypoint )?\d+")
 #: Waypoints a route may have in a session.
 MAX_WAYPOINTS = 100
 #: Observations a session may hold.
@@ -181,12 +181,12 @@ class PlanningSession:
         self._fields: dict[tuple[int, int], GlobalCostmap] = {}
         self._legs: dict[tuple[tuple[int, int], tuple[int, int]], PlannedPath] = {}
         self._history: list[_Edit] = []
+        places, self._site_names = self._site_route_waypoints()
         self.waypoints: list[tuple[float, float]] = (
             [tuple(w) for w in waypoints]  # type: ignore[misc]
             if waypoints is not None
-            else self._site_waypoints()
+            else places
         )
-        self._site_names = self._site_waypoint_names()
         self._rebuilds: queue.Queue[tuple[tuple[int, int], GlobalCostmap]] = queue.Queue()
         self._rebuilding: set[tuple[int, int]] = set()
         self._worker: threading.Thread | None = None
@@ -261,28 +261,19 @@ class PlanningSession:
         self.observations = obs
         log.info("restored %d observation(s) from %s", len(obs), p)
 
-    def _site_waypoints(self) -> list[tuple[float, float]]:
-        """The waypoints of the site's planned route (where ``trailblazer run`` put them)."""
+    def _site_route_waypoints(
+        self,
+    ) -> tuple[list[tuple[float, float]], dict[tuple[float, float], str]]:
+        """The waypoints of the site's planned route (where ``trailblazer run`` put them), and
+        the names it gives them (a ``waypoints_file``'s ``name`` column) by place; numbered
+        ones ("waypoint 2") are not names of a place."""
         if self.site.route is None:
-            return []
-        g = parse_route(read_route_geojson(self.site.route))
-        return [(float(x), float(y)) for x, y in zip(g.waypoint_lon, g.waypoint_lat, strict=True)]
-
-    def _site_waypoint_names(self) -> dict[tuple[float, float], str]:
-        """The names the site's route gives its waypoints (a ``waypoints_file``'s ``name``
-        column), by place; numbered ones ("waypoint 2") are not names of a place."""
-        if self.site.route is None:
-            return {}
-        out: dict[tuple[float, float], str] = {}
-        for f in read_route_geojson(self.site.route)["features"]:
-            props, geom = f.get("properties") or {}, f.get("geometry") or {}
-            name = props.get("name")
-            if props.get("kind") != "waypoint" or not isinstance(name, str):
-                continue
-            if name.strip() and not _NUMBERED.fullmatch(name.strip()):
-                lon, lat = geom["coordinates"][:2]
-                out[(float(lon), float(lat))] = name.strip()
-        return out
+            return [], {}
+        doc = read_route_geojson(self.site.route)
+        g = parse_route(doc)
+        places = [(float(x), float(y)) for x, y in zip(g.waypoint_lon, g.waypoint_lat, strict=True)]
+        named = zip(places, route_waypoint_names(doc, g), strict=True)
+        return places, {p: n for p, n in named if not _NUMBERED.fullmatch(n)}
 
     def waypoint_names(self) -> list[str]:
         """The current waypoints' names: the site's name of a waypoint still at its place,
