@@ -270,6 +270,37 @@ def _settle_goal(single: bool, flagged: bool, n_goals: int, found: int) -> tuple
 
 
 @numba.njit(inline="always", cache=True)
+def _count_goal(
+    goal_flag: U8, u: int, single_goal: int, n_goals: int, found: int
+) -> tuple[int, bool]:
+    """Count the node ``u`` just settled if it is a goal (see :func:`search`'s goal arguments).
+
+    Returns ``(goals found, stop the search)``; the rule of :func:`search` and
+    :func:`bucket_search` alike.
+    """
+    single = u == single_goal
+    flagged = n_goals > 1 and not single and goal_flag[u] != 0
+    return _settle_goal(single, flagged, n_goals, found)
+
+
+@numba.njit(inline="always", cache=True)
+def _relax(
+    costp: npt.NDArray[Any], dist: F64, par: U8, v: int, d: int, du: float, half: float, cu: float
+) -> float:
+    """Lower the distance of ``v`` through the move ``d`` from a node at ``du`` of cost ``cu``.
+
+    Returns the new distance of ``v`` (its parent set to ``d``), or -1.0 when the move does not
+    improve it. The one relaxation rule of :func:`search` and :func:`bucket_search`.
+    """
+    nd = via(du, half, cu, costp[v])
+    if nd < dist[v]:
+        dist[v] = nd
+        par[v] = d
+        return nd  # type: ignore[no-any-return]  # numpy scalar maths
+    return -1.0
+
+
+@numba.njit(inline="always", cache=True)
 def is_settled(bits: U8, u: int) -> bool:
     """Whether node ``u`` is settled, in a bit set of one bit a node (:func:`settled_bits`)."""
     return (bits[u >> 3] >> (u & 7)) & 1 != 0  # type: ignore[no-any-return]  # numpy maths
@@ -381,9 +412,7 @@ def search(
             continue
         settle(closed, u)
         expanded += 1
-        single = u == single_goal
-        flagged = n_goals > 1 and not single and goal_flag[u]
-        found, stop = _settle_goal(single, flagged, n_goals, found)
+        found, stop = _count_goal(goal_flag, u, single_goal, n_goals, found)
         if stop:
             break
         du = dist[u]
@@ -394,10 +423,8 @@ def search(
             v = u + offs[d] if inside else node_of(ur + DR[d], uc + DC[d], stride, shift)
             if is_settled(closed, v):
                 continue
-            nd = via(du, half[d], cu, costp[v])
-            if nd < dist[v]:
-                dist[v] = nd
-                par[v] = d
+            nd = _relax(costp, dist, par, v, d, du, half[d], cu)
+            if nd >= 0.0:
                 key = nd
                 if use_h:
                     # f = g + h, with ties broken towards larger g (the 1e-12 shrink of g):
@@ -647,9 +674,7 @@ def bucket_search(
             continue  # stale: the node's current entry sits in a later bucket
         settle(closed, u)
         expanded += 1
-        single = u == single_goal
-        flagged = n_goals > 1 and not single and goal_flag[u]
-        found, stop = _settle_goal(single, flagged, n_goals, found)
+        found, stop = _count_goal(goal_flag, u, single_goal, n_goals, found)
         if stop:
             break
         cu = costp[u]
@@ -657,10 +682,8 @@ def bucket_search(
             v = u + offs[d] if inside else node_of(ur + DR[d], uc + DC[d], stride, shift)
             if is_settled(closed, v):
                 continue
-            nd = via(du, half[d], cu, costp[v])
-            if nd < dist[v]:
-                dist[v] = nd
-                par[v] = d
+            nd = _relax(costp, dist, par, v, d, du, half[d], cu)
+            if nd >= 0.0:
                 kv = nd
                 if use_h:
                     kv = nd + heuristic(ur + DR[d], uc + DC[d], gr, gc, hscale, dy, dx)
