@@ -196,9 +196,23 @@ WAYPOINTS: dict[str, Any] = {
         {
             "type": "Feature",
             "properties": {},
-            "geometry": {"type": "LineString", "coordinates": [[11.51, 50.0], [11.52, 50.01, 3]]},
+            "geometry": {"type": "Point", "coordinates": [11.51, 50.0]},
+        },
+        {
+            "type": "Feature",
+            "properties": {"name": "goal"},
+            "geometry": {"type": "Point", "coordinates": [11.52, 50.01, 3]},
         },
     ],
+}
+#: The same waypoints as one LineString (the other form a waypoint GeoJSON takes).
+WAYPOINT_LINE: dict[str, Any] = {
+    "type": "Feature",
+    "properties": {},
+    "geometry": {
+        "type": "LineString",
+        "coordinates": [[11.5, 50.0], [11.51, 50.0], [11.52, 50.01, 3]],
+    },
 }
 GOOD: dict[str, dict[str, Any]] = {"polygons": POLYGONS, "route": ROUTE, "waypoints": WAYPOINTS}
 CSV = b"name,lon,lat\nstart,11.5,50.0\nmiddle,11.51,50.005\ngoal,11.52,50.01\n"
@@ -222,6 +236,11 @@ def test_the_good_files_read(work: Path, shared_data: Path) -> None:
         assert not isinstance(out, TrailblazerError), out
     assert len(_waypoints(_write(work, "good.csv", CSV)).xy) == 3
     assert len(_waypoints(_write(work, "good_wp.geojson", json.dumps(WAYPOINTS))).xy) == 3
+    assert len(_waypoints(_write(work, "good_line.geojson", json.dumps(WAYPOINT_LINE))).xy) == 3
+    # a Point beside a LineString was read as their points in file order
+    mixed = {"type": "FeatureCollection", "features": [WAYPOINTS["features"][0], WAYPOINT_LINE]}
+    with pytest.raises(InputFileError, match="a LineString beside 1 Point"):
+        _waypoints(_write(work, "mixed.geojson", json.dumps(mixed)))
     assert _gpx_pipeline(shared_data / "gpx" / KORITA)
 
 

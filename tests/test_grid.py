@@ -14,6 +14,7 @@ from pyproj import CRS
 from trailblazer.errors import CRSError, InputError, NoOverlapError
 from trailblazer.grid import (
     GridSpec,
+    Window,
     parse_crs,
     transform_bounds,
     transform_points,
@@ -137,6 +138,12 @@ def test_window_and_subgrid():
     assert arr[w.slices].shape == (4, 4)
     with pytest.raises(NoOverlapError):
         g.window((200, 200, 300, 300))
+    assert g.window((33, 22, 33, 22)) == Window(2, 3, 1, 1)  # a point: its cell
+    # inverted bounds gave the window of the bounds the right way round
+    with pytest.raises(InputError, match="bounds are inverted"):
+        g.window((42, 31, 15, 5))
+    with pytest.raises(InputError, match="finite"):
+        g.window((15, 5, float("nan"), 31))
 
 
 def test_scaled():

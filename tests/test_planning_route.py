@@ -302,3 +302,29 @@ def test_names_are_one_per_waypoint() -> None:
         plan_route(Raster(cost, g, ("cost",)), [(5, 25), (45, 5)], names=["a"])
     route = plan_route(Raster(np.ones((3, 5)), g, ("cost",)), [(5, 25), (45, 5)], names=["a", "b"])
     assert len(route.legs) == 1
+
+
+def test_non_numeric_waypoints_are_input_errors(rng: np.random.Generator) -> None:
+    """``("a", 1)`` was numpy's bare ValueError from every planning call."""
+    cm = _costmap(rng)
+    x, y = cm.grid.xy([5], [5])
+    good = (float(x[0]), float(y[0]))
+    with pytest.raises(InputError, match="waypoints must be numbers.*'a'"):
+        plan_route(cm, [("a", 1.0), good])
+    with pytest.raises(InputError, match="points must be numbers"):
+        plan_path(cm, ("a", "b"), good)
+    with pytest.raises(InputError, match="points must be numbers"):
+        plan_path(cm, good, None)  # type: ignore[arg-type]
+
+
+def test_a_leg_of_zero_length_is_warned_of(rng: np.random.Generator, caplog) -> None:  # type: ignore[no-untyped-def]
+    cm = _costmap(rng)
+    x, y = cm.grid.xy([5, 5, 30], [5, 5, 40])
+    with caplog.at_level("WARNING", logger="trailblazer.planning.route"):
+        route = plan_route(cm, np.stack([x, y], 1), names=["a", "b", "c"])
+    assert len(route.legs) == 2 and route.legs[0].length_m == 0.0
+    assert "a and b are on the same cell (row 5, col 5)" in caplog.text
+    caplog.clear()
+    with caplog.at_level("WARNING", logger="trailblazer.planning.route"):
+        plan_route(cm, np.stack([x, y], 1)[1:])
+    assert "same cell" not in caplog.text

@@ -42,6 +42,7 @@ __all__ = [
     "Bounds",
     "GridSpec",
     "Window",
+    "checked_bounds",
     "metres_per_unit",
     "parse_crs",
     "row_strips",
@@ -329,6 +330,37 @@ class Window:
         )
 
 
+def checked_bounds(bounds: Any, *, allow_empty: bool = False) -> Bounds:
+    """``bounds`` as four finite floats ``(minx, miny, maxx, maxy)`` with min below max.
+
+    ``allow_empty`` lets min equal max (a point or a line: :meth:`GridSpec.window` gives its
+    cell).
+
+    Raises
+    ------
+    InputError
+        If they are not four finite numbers, or are inverted (or empty, unless allowed).
+
+    >>> checked_bounds([0, 0, 10, 5])
+    (0.0, 0.0, 10.0, 5.0)
+    """
+    try:
+        minx, miny, maxx, maxy = (float(v) for v in bounds)
+    except (TypeError, ValueError):
+        raise InputError(
+            f"bounds must be four numbers (minx, miny, maxx, maxy), got {bounds!r}"
+        ) from None
+    if not all(math.isfinite(v) for v in (minx, miny, maxx, maxy)):
+        raise InputError(f"bounds must be finite numbers, got {bounds!r}")
+    ok = (maxx >= minx and maxy >= miny) if allow_empty else (maxx > minx and maxy > miny)
+    if not ok:
+        raise InputError(
+            f"bounds are {'inverted' if allow_empty else 'empty or inverted'}: {bounds}; "
+            "give them as (minx, miny, maxx, maxy)"
+        )
+    return minx, miny, maxx, maxy
+
+
 def row_strips(shape: tuple[int, ...], max_cells: int, multiple: int = 1) -> list[slice]:
     """Row slices covering a grid of ``shape``, each of at most ``max_cells`` cells where it can.
 
@@ -418,16 +450,7 @@ class GridSpec:
             and resolution > 0
         ):
             raise InputError(f"resolution must be a positive number of metres, got {resolution!r}")
-        try:
-            minx, miny, maxx, maxy = (float(v) for v in bounds)
-        except (TypeError, ValueError):
-            raise InputError(
-                f"bounds must be four numbers (minx, miny, maxx, maxy), got {bounds!r}"
-            ) from None
-        if not all(math.isfinite(v) for v in (minx, miny, maxx, maxy)):
-            raise InputError(f"bounds must be finite numbers, got {bounds!r}")
-        if not (maxx > minx and maxy > miny):
-            raise InputError(f"bounds are empty or inverted: {bounds}")
+        minx, miny, maxx, maxy = checked_bounds(bounds)
         if isinstance(crs, str) and crs.lower() == "auto":
             if bounds_crs is None:
                 raise CRSError('crs="auto" needs the CRS of the bounds (bounds_crs)')
@@ -660,9 +683,12 @@ class GridSpec:
 
         Raises
         ------
+        InputError
+            If the bounds are not four finite numbers or are inverted (a point is one cell).
         NoOverlapError
             If ``clip`` and the bounds do not overlap the grid.
         """
+        bounds = checked_bounds(bounds, allow_empty=True)
         if bounds_crs is not None and parse_crs(bounds_crs) != self.crs:
             bounds = transform_bounds(bounds, bounds_crs, self.crs)
         minx, miny, maxx, maxy = bounds

@@ -5,7 +5,8 @@
 * GeoJSON (RFC 7946, WGS 84 longitude/latitude): Point features in order, or the vertices of a
   single LineString; a ``name`` property names a waypoint. A route written by
   ``trailblazer plan`` (features of ``kind`` route, leg and waypoint) gives its waypoints.
-  Several LineStrings, or a feature of another geometry, is an error.
+  Several LineStrings, a LineString beside Points, or a feature of another geometry, is an
+  error.
 """
 
 from __future__ import annotations
@@ -170,10 +171,11 @@ def _read_geojson(p: Path, crs: Any) -> Waypoints:
     except InputError as exc:
         raise InputFileError(p, str(exc)) from None
     lines = sum(1 for f in feats if (f.get("geometry") or {}).get("type") == "LineString")
-    if lines > 1:
-        raise InputFileError(
-            p, f"{lines} LineStrings: give Point features, or the waypoints as one LineString"
-        )
+    if lines > 1 or (lines and len(feats) > 1):
+        # a Point beside a LineString was read as their points in file order: rarely meant
+        n = len(feats) - 1
+        what = f"{lines} LineStrings" if lines > 1 else f"a LineString beside {n} Point(s)"
+        raise InputFileError(p, f"{what}: give Point features, or the waypoints as one LineString")
     xy = np.concatenate([c[0] for c in parts]) if parts else np.empty((0, 2))
     names = [n or f"waypoint {k + 1}" for k, n in enumerate(m for c in parts for m in c[1])]
     return Waypoints(xy, out_crs, names)

@@ -57,6 +57,7 @@ from trailblazer.planning.route import (
     _waypoint_array,
     route_from_legs,
     snap_margin,
+    warn_zero_legs,
 )
 from trailblazer.planning.search import (
     GridPath,
@@ -395,6 +396,7 @@ def plan_route_hierarchical(
     reach = 0 if snap_radius_m is None else math.ceil(snap_radius_m / min(dy, dx))
     local = _local_costs(costmap, reach + snap_margin(reach))  # the snap's context too
     snaps = _snap_waypoints(local, grid, cells, requested, pts, names, snap_radius_m)
+    warn_zero_legs(cells, names)
     coarse = _Coarse.of(costmap, settings.block(grid.shape))
     paths, lookups = [], []
     for i in range(len(cells) - 1):

@@ -47,6 +47,7 @@ from trailblazer.planning.search import (
     move_costs,
     path_length,
     planned_from_cells,
+    point_array,
     point_names,
     step_lengths,
     world_to_cells,
@@ -60,6 +61,7 @@ __all__ = [
     "plan_route",
     "snap_cell",
     "snap_margin",
+    "warn_zero_legs",
     "simplify_path",
     "cost_profile",
 ]
@@ -372,6 +374,7 @@ def route_on_padded(
     cells = world_to_cells(grid, pts, crs, names=names)
     requested = _requested_xy(grid, pts, crs)
     snaps = _snap_waypoints(arr, grid, cells, requested, pts, names, snap_radius_m)
+    warn_zero_legs(cells, names)
     hscale = heuristic_weight(costp, method, dy, dx, nmoves)
     grid_paths = _plan_legs(costp, layout, cells, names, (dy, dx, nmoves), hscale)
     return route_from_legs(grid, cells, grid_paths, arr, snaps, requested)
@@ -430,7 +433,7 @@ def _check_snap_radius(radius_m: float | None) -> None:
 
 def _waypoint_array(waypoints: npt.ArrayLike) -> np.ndarray:
     """Waypoints as a float64 ``(K, 2)`` array, ``K >= 2``, else :class:`InputError`."""
-    pts = np.asarray(waypoints, dtype=np.float64)
+    pts = point_array(waypoints, "waypoints")
     if pts.ndim != 2 or pts.shape[1] != 2:
         raise InputError(f"waypoints must be (K, 2) coordinates, got shape {pts.shape}")
     if len(pts) < 2:
@@ -460,6 +463,22 @@ def _snap_in_window(
     cell = (int(cells[i, 0]) - r0, int(cells[i, 1]) - c0)
     local = snap_cell(costs, cell, radius_m, cell_size, others=others, grid_edges=edges)
     return None if local is None else (local[0] + r0, local[1] + c0)
+
+
+def warn_zero_legs(cells: np.ndarray, names: list[str]) -> None:
+    """Log a warning for each leg whose two waypoints are on one cell (a leg of 0 m).
+
+    Such a leg is planned (its path is the one cell), but two equal waypoints are more often
+    a mistake in the waypoint file than an intent.
+    """
+    for i in np.flatnonzero(np.all(cells[1:] == cells[:-1], axis=1)):
+        log.warning(
+            "%s and %s are on the same cell (row %d, col %d): the leg between them is 0 m",
+            names[i],
+            names[i + 1],
+            int(cells[i, 0]),
+            int(cells[i, 1]),
+        )
 
 
 def _snap_waypoints(

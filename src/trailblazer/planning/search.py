@@ -48,6 +48,7 @@ from trailblazer.planning.layout import Layout, filled
 from trailblazer.raster import Raster
 
 __all__ = [
+    "point_array",
     "point_names",
     "GridPath",
     "PlannedPath",
@@ -97,6 +98,22 @@ class GridPath:
 
 
 # --------------------------------------------------------------------------- helpers
+def point_array(xy: npt.ArrayLike, what: str = "points") -> np.ndarray:
+    """World points as a float64 array (their shape unchecked), else :class:`InputError`.
+
+    Raises
+    ------
+    InputError
+        If a coordinate is not a number (``("a", 1)`` was numpy's bare ValueError).
+    """
+    try:
+        return np.asarray(xy, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise InputError(
+            f"{what} must be numbers (x, y in the CRS, or lon, lat): {exc}; got {xy!r:.200}"
+        ) from exc
+
+
 def point_names(
     names: Sequence[str] | None, n: int, pattern: str = "waypoint {}", start: int = 1
 ) -> list[str]:
@@ -865,7 +882,7 @@ def world_to_cells(
         If a point lies outside the grid's bounds (closed: a point on the far edge is on the
         edge cell); the message names it and where it is.
     """
-    pts = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
+    pts = point_array(xy).reshape(-1, 2)
     names = point_names(names, len(pts), "point {}", start=0)
     x, y = pts[:, 0], pts[:, 1]
     if crs is not None and parse_crs(crs) != grid.crs:
