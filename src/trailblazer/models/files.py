@@ -46,6 +46,7 @@ from dataclasses import fields as dataclass_fields
 from pathlib import Path
 from typing import Any
 
+from trailblazer.devices import torch_device
 from trailblazer.errors import InputError, InputFileError, ModelFileError
 from trailblazer.features.normalize import (
     NETWORK_BANDS,
@@ -502,9 +503,12 @@ def load_costmap_model(
     ------
     ModelFileError
         If the model is not found or its file is refused (see :func:`load_model_file`).
+    InputError
+        If ``device`` is not one this torch runs on (:func:`trailblazer.devices.torch_device`).
     """
     from trailblazer.models.costmap_net import build_model
 
+    dev = torch_device(device)  # before the file is read
     path = resolve_model(name_or_path)
     doc = load_model_file(path)
     try:
@@ -514,7 +518,7 @@ def load_costmap_model(
         raise ModelFileError(
             path, f"weights do not fit the network ({exc})".splitlines()[0]
         ) from exc
-    net.to(device).eval()
+    net.to(dev).eval()
     return net, FeatureNormalization.from_dict(doc["normalization"]), doc
 
 

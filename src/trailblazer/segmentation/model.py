@@ -21,6 +21,7 @@ from typing import Any
 
 import numpy as np
 
+from trailblazer.devices import torch_device
 from trailblazer.errors import InputError
 from trailblazer.segmentation.superclasses import SUPERCLASS_NAMES, TABLE_VERSION
 
@@ -183,8 +184,9 @@ class Segmenter:
         return next(self.model.parameters()).device
 
     def to(self, device: Any) -> Segmenter:
-        """Move the network to ``device`` (in place); returns self."""
-        self.model.to(device)
+        """Move the network to ``device`` (in place; checked by
+        :func:`trailblazer.devices.torch_device`); returns self."""
+        self.model.to(torch_device(device))
         return self
 
     def normalise(self, images: Any) -> Any:

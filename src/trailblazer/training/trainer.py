@@ -30,6 +30,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from trailblazer.devices import torch_device
 from trailblazer.errors import ConfigError, InputError
 from trailblazer.interrupts import held_interrupts
 from trailblazer.models.costmap_net import CostmapNet, CostmapNetConfig
@@ -284,7 +285,7 @@ class Trainer:
         self, config: TrainConfig, *, channels: int = 4, device: str | torch.device = "cpu"
     ) -> None:
         self.config = config
-        self.device = torch.device(device)
+        self.device = torch_device(device)
         net_cfg = {**config.net, "in_channels": int(channels)}
         self.net_config = CostmapNetConfig.from_dict(net_cfg)
         torch.manual_seed(config.seed)
