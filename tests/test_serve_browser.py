@@ -132,12 +132,13 @@ def test_serve_an_unbuilt_site_is_a_clear_error(tmp_path):
     assert "has not been built" in proc.stderr and "trailblazer run" in proc.stderr
 
 
-def test_serve_a_busy_port_is_a_clear_error(demo_site):
+def test_serve_a_busy_port_is_a_clear_error(demo_site, tmp_path):
     srv = Server(demo_site)
     try:
         port = srv.base.rsplit(":", 1)[1]
+        other = shutil.copytree(demo_site, tmp_path / "copy")  # the site itself is locked
         proc = subprocess.run(
-            [sys.executable, "-m", "trailblazer", "serve", str(demo_site), "--port", port],
+            [sys.executable, "-m", "trailblazer", "serve", str(other), "--port", port],
             capture_output=True,
             text=True,
             timeout=120,
@@ -145,6 +146,26 @@ def test_serve_a_busy_port_is_a_clear_error(demo_site):
         assert proc.returncode == 2 and "cannot listen" in proc.stderr, proc.stderr
     finally:
         srv.stop()
+
+
+def test_one_server_a_site(demo_site):
+    """Two servers of one site each wrote its observations file whole, dropping the other's
+    observations; the second is refused, and the lock goes with its holder, however it ends."""
+    srv = Server(demo_site)
+    try:
+        proc = subprocess.run(
+            [sys.executable, "-m", "trailblazer", "serve", str(demo_site), "--port", "0"],
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
+        assert proc.returncode == 2, proc.stderr
+        assert "another `trailblazer serve` has this site open" in proc.stderr, proc.stderr
+    finally:
+        srv.proc.kill()  # SIGKILL: no cleanup runs, the OS drops the lock
+        srv.proc.wait(timeout=30)
+    again = Server(demo_site)
+    assert again.stop()[0] == 130
 
 
 # ---------------------------------------------------------------------------- the browser

@@ -12,14 +12,17 @@ import logging
 import os
 import secrets
 import socket
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 
+import filelock
 import uvicorn
 
-from trailblazer.errors import InputError
+from trailblazer.errors import InputError, InputFileError
 from trailblazer.serve.api import LOOPBACK_HOSTS, create_app
 from trailblazer.serve.session import PlanningSession
+from trailblazer.site.files import BuiltSite, built_site
 
 __all__ = ["TOKENLESS_HOST", "ServeInfo", "serve_site"]
 
@@ -30,6 +33,8 @@ TOKENLESS_HOST = "127.0.0.1"
 #: Seconds Ctrl-C waits for the requests under way before the server stops anyway (a client
 #: that sent half a request held it without limit).
 GRACEFUL_S = 5
+#: The lock a server holds on its site, in the site folder beside the observations file.
+SERVE_LOCK = ".trailblazer-serve.lock"
 
 
 @dataclass(frozen=True)
@@ -91,9 +96,49 @@ def serve_site(
     InputFileError
         The site is not built, or its observations file is damaged.
     InputError
-        The address cannot be listened on, or a bad speed.
+        The address cannot be listened on, a bad speed, or another server has the site.
     """
-    session = PlanningSession(site, speed_mps=speed_mps)
+    built = built_site(site)
+    with _site_lock(built):
+        _serve(PlanningSession(built, speed_mps=speed_mps), host, port, on_ready)
+
+
+@contextmanager
+def _site_lock(site: BuiltSite) -> Iterator[None]:
+    """Hold the site's serve lock while serving: one server a site.
+
+    Each server keeps the site's observations in memory and writes the observations file
+    whole on every edit, so a second server on the same site would drop the first one's
+    observations (and the first the second's). The lock is an OS file lock
+    (``filelock``: ``flock`` here), released when the process ends, however it ends.
+    """
+    path = site.observations.parent / SERVE_LOCK
+    lock = filelock.FileLock(path, timeout=0)
+    try:
+        lock.acquire()
+    except filelock.Timeout:
+        raise InputError(
+            f"{site.observations.parent}: another `trailblazer serve` has this site open (lock "
+            f"{path.name}); two servers would each write {site.observations.name} whole and drop "
+            "the other's observations: stop that server, or serve a copy of the site"
+        ) from None
+    except OSError as exc:
+        raise InputFileError(
+            path, f"cannot take the site's serve lock ({exc.strerror or exc})"
+        ) from None
+    try:
+        yield
+    finally:
+        lock.release()
+
+
+def _serve(
+    session: PlanningSession,
+    host: str,
+    port: int,
+    on_ready: Callable[[ServeInfo], None] | None,
+) -> None:
+    """Run the app of ``session`` on ``host:port`` until interrupted (see :func:`serve_site`)."""
     token = None if host == TOKENLESS_HOST else secrets.token_urlsafe(24)
     app = create_app(session, token=token, hosts=LOOPBACK_HOSTS if token is None else None)
     sock = _listen(host, port)
