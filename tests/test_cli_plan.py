@@ -284,7 +284,7 @@ def test_update_names_the_file_with_negative_costs(site, tmp_path: Path, capsys)
     neg = tmp_path / "neg.tif"
     write_raster(Raster(np.where(np.isnan(cost), 1.0, -cost), g, ("cost",)), neg)
     assert update(cm, neg, tmp_path / "u.tif") == 2
-    assert "neg.tif: observation band 'cost' has negative costs" in capsys.readouterr().err
+    assert "neg.tif: observation band 'cost' has 2370 negative cost(s)" in capsys.readouterr().err
     zero = tmp_path / "zero.tif"  # update wrote it in, and plan refused the result
     write_raster(Raster(np.zeros_like(cost)[np.newaxis], g, ("cost",)), zero)
     assert update(cm, zero, tmp_path / "u.tif") == 2

@@ -623,7 +623,9 @@ def test_occupancy_refuses_negative_costs(costmap):
     bad = costmap.with_band(
         "cost", np.where(np.arange(costmap.shape[1]) < 3, -1.0, 1.0) * np.ones(costmap.shape)
     )
-    with pytest.raises(InputError, match="negative costs"):
+    with pytest.raises(
+        InputError, match=r"negative cost\(s\), down to -1 \(e.g. -1 at row 0, col 0\)"
+    ):
         occupancy_from_costmap(bad)
 
 
@@ -826,3 +828,22 @@ def test_occupancy_strip_by_strip_is_the_whole_grid_mapping(monkeypatch, costmap
     want[~ok] = 100
     want[np.isnan(c)] = -1
     np.testing.assert_array_equal(whole.values, want)
+
+
+def test_cog_refuses_negative_costs_and_makes_nodata_unknown(costmap, tmp_path):
+    """`export cog` republished negative costs, which `plan` and the Nav2 export refuse, and
+    a numeric nodata of -9999 came out as a cost of -9999 under a NaN nodata tag."""
+    neg = costmap.with_band("cost", np.where(costmap.band("cost") > 3, -1.0, 1.0))
+    with pytest.raises(InputError, match=r"band 'cost' has \d+ negative cost\(s\), down to -1"):
+        write_costmap_cog(neg, tmp_path / "neg.tif")
+    assert not (tmp_path / "neg.tif").exists()
+    cost = costmap.band("cost").astype(np.float32)
+    cost[0, :4] = -9999.0
+    out = write_costmap_cog(
+        Raster(cost[np.newaxis], costmap.grid, ("cost",), nodata=-9999.0), tmp_path / "nd.tif"
+    )
+    with rasterio.open(out) as ds:
+        got = ds.read(1)
+        assert np.isnan(ds.nodata)
+    assert np.isnan(got[0, :4]).all()
+    np.testing.assert_array_equal(got[1:], cost[1:])

@@ -48,6 +48,7 @@ from trailblazer.io.atomic import StagedOutputs, check_output, made_folder
 from trailblazer.io.geotiff import read_header, read_raster, write_raster
 from trailblazer.io.html import write_html
 from trailblazer.io.route_geojson import parse_route
+from trailblazer.planning.search import negative_cost_problem
 from trailblazer.raster import Raster
 from trailblazer.viz.html_map import build_html_map, site_overlays
 
@@ -121,13 +122,25 @@ def write_costmap_cog(
 ) -> Path:
     """Write the cost band as a Cloud-Optimised GeoTIFF (float32, NaN nodata, overviews).
 
-    Impassable cells keep ``+inf``; unknown cells are NaN (the nodata value).
+    Impassable cells keep ``+inf``; unknown cells are NaN (the nodata value), a numeric
+    nodata of the costmap's included.
+
+    Raises
+    ------
+    InputError
+        If the band is missing or holds negative costs (which ``plan`` and the Nav2 export
+        refuse: the rule of :func:`trailblazer.planning.search.negative_cost_problem`).
     """
 
     if band not in costmap.band_names:
         raise InputError(f"costmap has no band {band!r}; bands are {costmap.band_names}")
     r = costmap.select([band])
-    r = Raster(r.data.astype("float32", copy=False), r.grid, r.band_names, float("nan"), r.tags)
+    values = r.data.astype("float32")
+    values[~r.valid_mask(band)[np.newaxis]] = np.nan  # a numeric nodata: unknown, as NaN
+    problem = negative_cost_problem(values[0])
+    if problem:
+        raise InputError(f"costmap band {band!r} has {problem}")
+    r = Raster(values, r.grid, r.band_names, float("nan"), r.tags)
     return write_raster(r, path, overwrite=overwrite, cog=True)
 
 

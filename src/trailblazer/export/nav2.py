@@ -93,6 +93,7 @@ import numpy as np
 from trailblazer.errors import InputError, OptionalDependencyError
 from trailblazer.grid import GridSpec, row_strips
 from trailblazer.io.atomic import atomic_path, check_output
+from trailblazer.planning.search import negative_cost_problem
 from trailblazer.raster import Raster, holds_data
 
 __all__ = [
@@ -275,11 +276,9 @@ def occupancy_from_costmap(
     occ = np.empty(cost.shape, dtype=np.int8)
     for rows in strips:
         strip = costs(rows)
-        if (strip < 0).any():  # (NaN compares false)
-            raise InputError(
-                f"costmap band {band!r} has negative costs (down to {np.nanmin(strip):.6g}); "
-                "costs are positive (inf impassable, NaN or nodata unknown)"
-            )
+        problem = negative_cost_problem(strip, (rows.start, 0))
+        if problem:
+            raise InputError(f"costmap band {band!r} has {problem}")
         occ[rows] = _occupancy_values(strip, lo, hi, lethal_cost)
     return OccupancyMap(
         occ, costmap.grid, (lo, hi), None if lethal_cost is None else float(lethal_cost)

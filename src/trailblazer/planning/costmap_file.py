@@ -34,7 +34,7 @@ from trailblazer.io.geotiff import (
     unreadable_pixels,
 )
 from trailblazer.planning.layout import Layout
-from trailblazer.planning.search import cost_band_of
+from trailblazer.planning.search import cost_band_of, negative_cost_problem
 from trailblazer.semantic import apply_unknown_policy, check_unknown_cost
 
 __all__ = ["CostmapFile"]
@@ -279,9 +279,9 @@ class CostmapFile:
             unknown |= raw == self.nodata
         if unknown.any():
             cost = apply_unknown_policy(cost, unknown, self.unknown_cost)
-        self._refuse(
-            cost < 0, cost, window, "negative cost(s); costs must be >= 0 (NaN/inf = impassable)"
-        )
+        problem = negative_cost_problem(cost, (window.row_off, window.col_off))
+        if problem:
+            raise InputFileError(self.path, f"band {self.band_name!r} has {problem}")
         self._refuse(
             cost == 0,
             cost,

@@ -82,6 +82,7 @@ from trailblazer.planning.search import (
     costmap_array,
     doubled,
     grid_cell_size,
+    negative_cost_problem,
     planned_from_cells,
     resume,
     target,
@@ -247,8 +248,9 @@ class GlobalCostmap:
                 f"{self._shape[1]} grid"
             ) from None
         new[np.isnan(new)] = np.inf
-        if np.any(new < 0):
-            raise InputError("observation has negative costs")
+        problem = negative_cost_problem(new, (r0, c0))
+        if problem:
+            raise InputError(f"observation has {problem}")
         changed = old != new
         if mask is not None:
             changed &= mask
@@ -556,13 +558,9 @@ def observation_cells(
     else:
         w = float(confidence)
     old = np.array(costs[win.slices], dtype=np.float64)
-    with np.errstate(invalid="ignore"):
-        if np.any(sampled[mask] < 0):
-            worst = float(np.min(sampled[mask]))
-            raise InputError(
-                f"observation band {band!r} has negative costs (down to {worst:g}); costs are "
-                ">= 0 (inf impassable)"
-            )
+    problem = negative_cost_problem(np.where(mask, sampled, np.nan), (win.row_off, win.col_off))
+    if problem:
+        raise InputError(f"observation band {band!r} has {problem}")
     new = fuse(old, sampled, rule, w)
     return win.slices, new, mask
 

@@ -60,6 +60,7 @@ __all__ = [
     "path_length",
     "path_cost",
     "validate_costs",
+    "negative_cost_problem",
     "cost_band",
     "cost_band_of",
     "costmap_array",
@@ -132,6 +133,29 @@ def point_names(
     return list(names)
 
 
+def negative_cost_problem(costs: np.ndarray, origin: tuple[int, int] = (0, 0)) -> str | None:
+    """The one rule "costs are >= 0": None when it holds, else what breaks it, for a message.
+
+    NaN compares false (no data, or impassable as ``inf``). ``origin`` is the row and column
+    of ``costs[0, 0]`` in the grid the message names (a window's offset).
+
+    >>> negative_cost_problem(np.array([[1.0, -2.0], [np.nan, -0.5]]))[:48]
+    '2 negative cost(s), down to -2 (e.g. -2 at row 0'
+    >>> negative_cost_problem(np.array([[1.0, np.inf, np.nan]])) is None
+    True
+    """
+    with np.errstate(invalid="ignore"):
+        neg = np.asarray(costs) < 0
+    if not neg.any():
+        return None
+    r, c = np.argwhere(neg)[0]
+    return (
+        f"{int(neg.sum())} negative cost(s), down to {float(np.min(costs[neg])):g} (e.g. "
+        f"{float(costs[r, c]):g} at row {origin[0] + r}, col {origin[1] + c}); costs must be "
+        ">= 0 (inf impassable, NaN unknown)"
+    )
+
+
 def validate_costs(cost: npt.ArrayLike, *, what: str = "costmap") -> np.ndarray:
     """The costs as a C-contiguous ``(H, W)`` array, checked.
 
@@ -148,14 +172,9 @@ def validate_costs(cost: npt.ArrayLike, *, what: str = "costmap") -> np.ndarray:
     arr = np.ascontiguousarray(arr, dtype=dtype)
     if arr.ndim != 2 or arr.size == 0:
         raise InputError(f"{what}: costs must be a non-empty 2-D array, got shape {arr.shape}")
-    with np.errstate(invalid="ignore"):
-        neg = arr < 0
-    if neg.any():
-        r, c = np.argwhere(neg)[0]
-        raise InputError(
-            f"{what}: {int(neg.sum())} negative cost(s), e.g. {float(arr[r, c]):g} at "
-            f"cell (row {r}, col {c}); costs must be >= 0 (NaN/inf = impassable)"
-        )
+    problem = negative_cost_problem(arr)
+    if problem:
+        raise InputError(f"{what}: {problem}")
     return arr
 
 
