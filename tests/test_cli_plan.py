@@ -253,6 +253,10 @@ def test_a_route_file_as_waypoints_gives_its_waypoints(site, tmp_path: Path) -> 
     assert plan(cm, wp, r1) == 0
     again = read_waypoints(r1)
     assert len(again.xy) == 3
+    sparse = tmp_path / "sparse.geojson"  # with vehicle waypoints it was "3 LineStrings"
+    assert plan(cm, wp, sparse, "--simplify", "10") == 0
+    assert "vehicle_waypoint" in sparse.read_text()
+    np.testing.assert_array_equal(read_waypoints(sparse).xy, again.xy)
     r2 = tmp_path / "r2.geojson"
     assert plan(cm, r1, r2) == 0
     legs = [f for f in json.loads(r2.read_text())["features"] if f["properties"]["kind"] == "leg"]

@@ -45,6 +45,7 @@ from trailblazer.export.route import (
     write_route_csv,
     write_route_geojson,
     write_route_gpkg,
+    write_route_gpx,
     write_route_kml,
 )
 from trailblazer.grid import GridSpec
@@ -847,3 +848,81 @@ def test_cog_refuses_negative_costs_and_makes_nodata_unknown(costmap, tmp_path):
         assert np.isnan(ds.nodata)
     assert np.isnan(got[0, :4]).all()
     np.testing.assert_array_equal(got[1:], cost[1:])
+
+
+def _with_route_props(route: dict, **props: Any) -> dict:
+    """``route`` with ``props`` added to its ``kind: route`` feature."""
+    out = json.loads(json.dumps(route))
+    for f in out["features"]:
+        if f["properties"]["kind"] == "route":
+            f["properties"].update(props)
+    return out
+
+
+def test_route_exports_default_to_the_costmaps_crs(tmp_path, route):
+    """`export route` wrote the CSV and GeoPackage in the route's UTM zone while the route
+    file names its costmap's CRS (another zone): the points lay outside the Nav2 map frame
+    made from the same costmap, and `export all` (the costmap's CRS) disagreed."""
+    import pandas as pd
+
+    zone33 = _with_route_props(route, crs_of_costmap="EPSG:32633")
+    rp, _ = write_route_csv(zone33, tmp_path / "r.csv")
+    first = pd.read_csv(rp).iloc[0]
+    x, y = Transformer.from_crs(4326, 32633, always_xy=True).transform(*WAYPOINTS[0])
+    assert abs(first.easting - x) < 0.01 and abs(first.northing - y) < 0.01
+    gp = write_route_gpkg(zone33, tmp_path / "r.gpkg")
+    assert CRS(pyogrio.read_info(gp, layer="route")["crs"]).to_epsg() == 32633
+    # one the exports cannot use (geographic, off true scale, unknown): the route's UTM zone
+    for named in ("EPSG:4326", "EPSG:3857", "not a crs"):
+        rp, _ = write_route_csv(
+            _with_route_props(route, crs_of_costmap=named), tmp_path / "u.csv", overwrite=True
+        )
+        x, _ = Transformer.from_crs(4326, 32632, always_xy=True).transform(*WAYPOINTS[0])
+        assert abs(pd.read_csv(rp).iloc[0].easting - x) < 0.01, named
+
+
+def test_csv_distances_are_metres_in_a_feet_crs(tmp_path, route):
+    """A US-feet CRS gave distance_m in feet, 3.28 times the route's length."""
+    import pandas as pd
+
+    metres = pd.read_csv(write_route_csv(route, tmp_path / "m.csv")[0]).distance_m
+    feet_crs = "+proj=utm +zone=32 +units=us-ft +datum=WGS84"
+    feet = pd.read_csv(write_route_csv(route, tmp_path / "f.csv", crs=feet_crs)[0])
+    np.testing.assert_allclose(feet.distance_m, metres, atol=2e-3)
+    x, _ = Transformer.from_crs(4326, CRS(feet_crs), always_xy=True).transform(*WAYPOINTS[0])
+    assert abs(feet.easting.iloc[0] - x) < 0.01  # coordinates stay in the CRS's unit
+
+
+def test_gpkg_refuses_a_geographic_crs(tmp_path, route):
+    with pytest.raises(InputError, match="GeoPackage coordinates need a projected CRS"):
+        write_route_gpkg(route, tmp_path / "r.gpkg", crs="EPSG:4326")
+    assert not list(tmp_path.iterdir())
+
+
+@pytest.mark.parametrize("bad", ["\x0b", "\x01", "\x1f", "\ufffe", "\ud800"])
+def test_kml_and_gpx_hold_any_name(tmp_path, route, bad):
+    """A waypoint named "A\\x0bB" made KML and GPX files no XML reader opens (XML 1.0 cannot
+    hold the character): it becomes U+FFFD, and the files parse."""
+    import gpxpy
+
+    for f in route["features"]:
+        if f["properties"]["kind"] == "waypoint" and f["properties"]["index"] == 1:
+            f["properties"]["name"] = f"A{bad}B <&>"
+    kml = write_route_kml(route, tmp_path / "r.kml", name=f"site {bad}")
+    ns = {"k": "http://www.opengis.net/kml/2.2"}
+    root = ET.parse(kml).getroot()
+    names = [m.findtext("k:name", namespaces=ns) for m in root.findall(".//k:Placemark", ns)]
+    assert names[-2] == "A\ufffdB <&>"
+    assert root.findtext("k:Document/k:name", namespaces=ns) == "site \ufffd"
+    gpx_path = write_route_gpx(route, tmp_path / "r.gpx", name=f"site {bad}")
+    gpx = gpxpy.parse(gpx_path.read_text(encoding="utf-8"))
+    assert gpx.waypoints[1].name == "A\ufffdB <&>" and gpx.name == "site \ufffd"
+
+
+@pytest.mark.parametrize("stem", ["site #2", "x: y", "&anchor", "[a]", "- dash", "tab\there"])
+def test_nav2_yaml_names_any_image(tmp_path, costmap, stem):
+    """The image was written as a plain YAML scalar: "site #2.pgm" read back as "site" (a
+    comment) and "x: y.pgm" did not load at all."""
+    yp, ip = write_nav2_map(costmap, tmp_path / f"{stem}.yaml")
+    assert ip.name == f"{stem}.pgm" and ip.exists()
+    assert yaml.safe_load(yp.read_text(encoding="utf-8"))["image"] == ip.name

@@ -237,6 +237,12 @@ def test_the_good_files_read(work: Path, shared_data: Path) -> None:
     assert len(_waypoints(_write(work, "good.csv", CSV)).xy) == 3
     assert len(_waypoints(_write(work, "good_wp.geojson", json.dumps(WAYPOINTS))).xy) == 3
     assert len(_waypoints(_write(work, "good_line.geojson", json.dumps(WAYPOINT_LINE))).xy) == 3
+    # a lone surrogate passed the reader, then made `plan` fail writing its route (exit 1)
+    lone = json.dumps(WAYPOINTS).replace('"start"', '"x\\ud800"')
+    with pytest.raises(InputFileError, match=r"lone UTF-16 surrogate \(\\ud800\)"):
+        _waypoints(_write(work, "lone.geojson", lone))
+    paired = json.dumps(WAYPOINTS).replace('"start"', '"x\\ud83d\\ude00"')  # an emoji: fine
+    assert _waypoints(_write(work, "paired.geojson", paired)).names[0] == "x\U0001f600"
     # a Point beside a LineString was read as their points in file order
     mixed = {"type": "FeatureCollection", "features": [WAYPOINTS["features"][0], WAYPOINT_LINE]}
     with pytest.raises(InputFileError, match="a LineString beside 1 Point"):

@@ -185,7 +185,9 @@ def route_cmd(
         ".gpkg, .csv (plus <stem>_waypoints.csv), .kml, .gpx.",
     ),
     crs: str | None = typer.Option(
-        None, "--crs", help="Projected CRS of .gpkg/.csv (default: the route's UTM zone)."
+        None,
+        "--crs",
+        help="Projected CRS of .gpkg/.csv (default: the route's costmap's, else its UTM zone).",
     ),
     max_route_points: int = typer.Option(
         250,

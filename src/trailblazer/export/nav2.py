@@ -390,7 +390,9 @@ def _yaml_text(occ: OccupancyMap, image_name: str, mode: Mode, frame: Frame) -> 
             "scale": "pixel = rint(255 * (100 - occupancy) / 100), transparent = unknown.",
             "trinary": "254 free, 0 occupied (occupancy 100), 205 unknown.",
         }[mode],
-        f"image: {image_name}",
+        # quoted: a plain YAML scalar ends at " #" and breaks at ": " (a file "site #2.pgm");
+        # a JSON string is a YAML double-quoted one, which yaml-cpp (map_server) reads
+        f"image: {json.dumps(image_name, ensure_ascii=False)}",
         f"mode: {mode}",
         f"resolution: {occ.resolution!r}",
         f"origin: [{ox!r}, {oy!r}, {yaw!r}]",

@@ -14,6 +14,7 @@ import contextlib
 import json
 import math
 import os
+import re
 import xml.etree.ElementTree as ET
 from collections.abc import Mapping
 from pathlib import Path
@@ -22,6 +23,7 @@ from typing import Any
 import numpy as np
 
 from trailblazer.errors import InputError
+from trailblazer.grid import metres_per_unit
 from trailblazer.io.atomic import atomic_path, check_output
 from trailblazer.io.route_geojson import (
     RouteGeometry,
@@ -167,10 +169,18 @@ def write_route_geojson(
     return Path(path)
 
 
+def _projected(geom: RouteGeometry, crs: Any, what: str) -> Any:
+    """:func:`~trailblazer.io.route_geojson.route_crs`, refused when geographic."""
+    out_crs = route_crs(geom, crs)
+    if out_crs.is_geographic:
+        raise InputError(f"{what} need a projected CRS, got {out_crs.name!r}")
+    return out_crs
+
+
 def write_route_gpkg(
     route: Mapping[str, Any], path: PathLike, *, crs: Any = None, overwrite: bool = False
 ) -> Path:
-    """Write the route as a GeoPackage in a projected CRS (the site's UTM zone).
+    """Write the route as a GeoPackage in a projected CRS (the site's).
 
     Layers: ``route`` (one LineString: cost, length_m), ``legs`` (one LineString
     per leg: index, cost, length_m) and ``waypoints`` (Points: index, name, lon, lat).
@@ -182,14 +192,15 @@ def write_route_gpkg(
     path : path-like
         Output ``.gpkg``.
     crs : CRS-like, optional
-        Output CRS; default the UTM zone of the route's centre.
+        Output CRS; default the route's costmap's, else the UTM zone of the route's centre
+        (:func:`~trailblazer.io.route_geojson.route_crs`).
     overwrite : bool
     """
     import geopandas as gpd
     from shapely import linestrings, points
 
     geom = parse_route(route)
-    out_crs = route_crs(geom, crs)
+    out_crs = _projected(geom, crs, "GeoPackage coordinates")
     xy = project_route(geom, out_crs)
     crs_wkt = out_crs.to_wkt()
     layers = {
@@ -247,7 +258,7 @@ _CSV_FORMATS = {
 }
 
 
-def _route_csv_text(geom: RouteGeometry, x: np.ndarray, y: np.ndarray) -> str:
+def _route_csv_text(geom: RouteGeometry, x: np.ndarray, y: np.ndarray, metres: float) -> str:
     """The route table: one row per vertex, with the distance along the route.
 
     Parameters
@@ -256,13 +267,16 @@ def _route_csv_text(geom: RouteGeometry, x: np.ndarray, y: np.ndarray) -> str:
         The parsed route (its lon/lat columns).
     x, y : ndarray
         The route's vertices in the output CRS (easting, northing).
+    metres : float
+        Metres per unit of that CRS (:func:`trailblazer.grid.metres_per_unit`): the
+        distances are metres whatever the CRS's unit (a US-feet CRS gave feet).
 
     Returns
     -------
     str
         CSV text, columns ``vertex, easting, northing, lon, lat, distance_m``.
     """
-    dist = np.concatenate([[0.0], np.cumsum(np.hypot(np.diff(x), np.diff(y)))])
+    dist = np.concatenate([[0.0], np.cumsum(np.hypot(np.diff(x), np.diff(y)))]) * metres
     return _csv_text(
         {
             "vertex": np.arange(x.size),
@@ -315,8 +329,8 @@ def write_route_csv(
     """Write the route's vertices and its waypoints as two CSV tables.
 
     Route table columns: ``vertex, easting, northing, lon, lat, distance_m``
-    (easting/northing in ``crs``, metres to 0.001; lon/lat in WGS 84 degrees to
-    1e-8; ``distance_m`` the length along the route from its start, in ``crs``).
+    (easting/northing in ``crs``, in its unit to 0.001; lon/lat in WGS 84 degrees to
+    1e-8; ``distance_m`` the length along the route from its start in ``crs``, in metres).
     Waypoint table columns: ``index, name, easting, northing, lon, lat``.
 
     Parameters
@@ -326,7 +340,8 @@ def write_route_csv(
     path : path-like
         Route table (``.csv``).
     crs : CRS-like, optional
-        Projected CRS of easting/northing; default the route's UTM zone.
+        Projected CRS of easting/northing; default the route's costmap's, else its UTM zone
+        (:func:`~trailblazer.io.route_geojson.route_crs`).
     waypoints_path : path-like, optional
         Waypoint table; default ``<stem>_waypoints.csv`` beside ``path``.
     overwrite : bool
@@ -337,9 +352,7 @@ def write_route_csv(
         Route table, waypoint table.
     """
     geom = parse_route(route)
-    out_crs = route_crs(geom, crs)
-    if out_crs.is_geographic:
-        raise InputError(f"CSV easting/northing need a projected CRS, got {out_crs.name!r}")
+    out_crs = _projected(geom, crs, "CSV easting/northing")
     p = Path(path)
     wp_path = (
         Path(waypoints_path)
@@ -349,7 +362,7 @@ def write_route_csv(
     check_output(p, overwrite)
     check_output(wp_path, overwrite)
     xy = project_route(geom, out_crs)
-    route_text = _route_csv_text(geom, *xy["route"])
+    route_text = _route_csv_text(geom, *xy["route"], metres_per_unit(out_crs))
     wp_text = _waypoints_csv_text(geom, *xy["waypoints"], route_waypoint_names(route, geom))
     with contextlib.ExitStack() as stack:  # both files appear, or neither
         tmp_r = stack.enter_context(atomic_path(p, overwrite))
@@ -357,6 +370,22 @@ def write_route_csv(
         tmp_r.write_text(route_text, encoding="utf-8")
         tmp_w.write_text(wp_text, encoding="utf-8")
     return p, wp_path
+
+
+#: Characters XML 1.0 cannot hold at all (its ``Char`` production, section 2.2): C0 controls
+#: but tab, newline and carriage return; lone surrogates; U+FFFE and U+FFFF.
+_NOT_XML = re.compile("[^\t\n\r\x20-\ud7ff\ue000-\ufffd\U00010000-\U0010ffff]")
+
+
+def xml_text(text: str) -> str:
+    """``text`` with each character XML 1.0 cannot hold replaced by U+FFFD (the Unicode
+    replacement character), for the KML and GPX writers: a waypoint named ``"A\x0bB"``
+    made files no XML reader opens. Escaping ``<&>`` is the XML library's.
+
+    >>> xml_text("A\x0bB & C")
+    'A\ufffdB & C'
+    """
+    return _NOT_XML.sub("\ufffd", text)
 
 
 def _kml_coords(lon: np.ndarray, lat: np.ndarray) -> str:
@@ -382,7 +411,7 @@ def write_route_kml(
     def sub(parent: ET.Element, tag: str, text: str | None = None) -> ET.Element:
         el = ET.SubElement(parent, f"{{{ns}}}{tag}")
         if text is not None:
-            el.text = text
+            el.text = xml_text(text)
         return el
 
     root = ET.Element(f"{{{ns}}}kml")
@@ -595,7 +624,8 @@ def write_route_gpx(
             f"got {max_route_points}"
         )
     geom = parse_route(route)
-    names = route_waypoint_names(route, geom)
+    names = [xml_text(n) for n in route_waypoint_names(route, geom)]
+    name = xml_text(name)
 
     def deg(v: float) -> float:
         return round(float(v), _DECIMALS)

@@ -99,6 +99,9 @@ class RouteGeometry:
     waypoint_lon, waypoint_lat : ndarray of float64, shape (k,)
     waypoint_index : ndarray of int64, shape (k,)
         Waypoints ordered by index.
+    costmap_crs : str or None
+        The CRS of the costmap it was planned on (the route feature's ``crs_of_costmap``,
+        which ``trailblazer plan`` records), if the file names one.
     """
 
     lon: np.ndarray
@@ -109,6 +112,7 @@ class RouteGeometry:
     waypoint_lon: np.ndarray
     waypoint_lat: np.ndarray
     waypoint_index: np.ndarray
+    costmap_crs: str | None = None
 
     @property
     def centroid(self) -> tuple[float, float]:
@@ -189,6 +193,7 @@ def parse_route(route: Mapping[str, Any]) -> RouteGeometry:
         raise InputError("route: 'features' is missing or not a list")
     line: np.ndarray | None = None
     cost = length = math.nan
+    costmap_crs: str | None = None
     legs: list[Leg] = []
     wps: list[tuple[int, float, float]] = []
     for n, f in enumerate(feats):
@@ -198,6 +203,8 @@ def parse_route(route: Mapping[str, Any]) -> RouteGeometry:
                 raise InputError("route: more than one feature of kind 'route'")
             line = _coords(f.get("geometry"), "LineString", what)
             cost, length = _number(props, "cost", what), _number(props, "length_m", what)
+            named = props.get("crs_of_costmap")
+            costmap_crs = named if isinstance(named, str) and named.strip() else None
         elif kind == "leg":
             xy = _coords(f.get("geometry"), "LineString", what)
             legs.append(
@@ -235,11 +242,17 @@ def parse_route(route: Mapping[str, Any]) -> RouteGeometry:
         waypoint_lon=np.array([w[1] for w in wps], dtype=np.float64),
         waypoint_lat=np.array([w[2] for w in wps], dtype=np.float64),
         waypoint_index=np.array([w[0] for w in wps], dtype=np.int64),
+        costmap_crs=costmap_crs,
     )
 
 
 def route_crs(route: Mapping[str, Any] | RouteGeometry, crs: Any = None) -> Any:
-    """The CRS for projected exports: ``crs`` when given, else the UTM zone of the route.
+    """The CRS for projected exports: ``crs`` when given, else the route's costmap's.
+
+    Without ``crs``, the CRS the route file names as its costmap's (``crs_of_costmap``) is
+    taken when it is projected and true to scale at the route, so that the CSV's and
+    GeoPackage's coordinates are those of the site's other files (the Nav2 map frame among
+    them: ``export all`` uses the costmap's CRS); else the UTM zone of the route's centre.
 
     Raises
     ------
@@ -251,7 +264,7 @@ def route_crs(route: Mapping[str, Any] | RouteGeometry, crs: Any = None) -> Any:
     geom = route if isinstance(route, RouteGeometry) else parse_route(route)
     utm = utm_crs_for_lonlat(*geom.centroid)
     if crs is None:
-        return utm
+        return _costmap_crs(geom) or utm
     out = parse_crs(crs, what="route export CRS")
     off = scale_error(out, *geom.centroid)
     if off > MAX_SCALE_ERROR:
@@ -261,6 +274,20 @@ def route_crs(route: Mapping[str, Any] | RouteGeometry, crs: Any = None) -> Any:
             f"scale there, such as the route's UTM zone (EPSG:{utm.to_epsg()}, the default)"
         )
     return out
+
+
+def _costmap_crs(geom: RouteGeometry) -> Any:
+    """The route's costmap CRS if the file names one that is projected and true to scale at
+    the route (an unknown or geographic one is passed over: the route's UTM zone serves)."""
+    if geom.costmap_crs is None:
+        return None
+    try:
+        named = parse_crs(geom.costmap_crs, what="the route's crs_of_costmap")
+    except CRSError:
+        return None
+    if named.is_geographic or scale_error(named, *geom.centroid) > MAX_SCALE_ERROR:
+        return None
+    return named
 
 
 def project_route(geom: RouteGeometry, crs: Any) -> dict[str, tuple[np.ndarray, np.ndarray]]:

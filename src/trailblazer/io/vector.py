@@ -36,6 +36,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import reprlib
 from pathlib import Path
 from typing import Any
@@ -161,7 +162,32 @@ def load_geojson(path: str | os.PathLike[str]) -> dict[str, Any]:
             f'a GeoJSON file holds a JSON object ({{"type": ...}}); this one holds a '
             f"{type(doc).__name__} ({short_repr(doc)})",
         )
+    _check_unicode(p, text, doc)
     return doc
+
+
+#: A JSON escape of a UTF-16 surrogate (``\ud800``): the only way JSON text that is valid
+#: UTF-8 gives a string that is not valid Unicode (a lone surrogate, unless paired).
+_SURROGATE_ESCAPE = re.compile(r"\\u[dD][89a-fA-F][0-9a-fA-F]{2}")
+
+
+def _check_unicode(p: Path, text: str, doc: Any) -> None:
+    """Refuse strings holding a lone surrogate: every writer of them (UTF-8) fails later.
+
+    A waypoint named ``"x\\ud800"`` passed the reader and made ``plan`` fail writing its
+    route with an internal error. Only a file holding such an escape is checked whole.
+    """
+    if not _SURROGATE_ESCAPE.search(text):
+        return
+    try:
+        json.dumps(doc, ensure_ascii=False).encode("utf-8")
+    except UnicodeEncodeError as exc:
+        bad = exc.object[exc.start : exc.end]
+        raise InputFileError(
+            p,
+            f"holds a lone UTF-16 surrogate (\\u{ord(bad[0]):04x}) in a string: not valid "
+            "Unicode text, so no file can be written with it; the file is damaged",
+        ) from None
 
 
 def positions(coords: Any, what: str, *, point: bool = False) -> np.ndarray:

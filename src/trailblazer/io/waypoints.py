@@ -181,11 +181,17 @@ def _read_geojson(p: Path, crs: Any) -> Waypoints:
     return Waypoints(xy, out_crs, names)
 
 
+#: The ``kind`` of the features of a route file (:mod:`trailblazer.export.route`);
+#: ``vehicle_waypoint``: the sparse points of ``plan --simplify``.
+ROUTE_KINDS = frozenset({"route", "leg", "waypoint", "vehicle_waypoint"})
+
+
 def _is_route(features: list[Any]) -> bool:
     """Whether GeoJSON features are a route written by ``trailblazer plan`` (see
-    :mod:`trailblazer.export.route`): its features carry ``kind`` route, leg or waypoint."""
+    :mod:`trailblazer.export.route`): its features carry a ``kind`` of :data:`ROUTE_KINDS`,
+    waypoints among them."""
     kinds = {_kind(f) for f in features} - {None}
-    return "waypoint" in kinds and kinds <= {"route", "leg", "waypoint"}
+    return "waypoint" in kinds and kinds <= ROUTE_KINDS
 
 
 def _kind(feature: Any) -> str | None:
