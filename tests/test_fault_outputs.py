@@ -44,6 +44,7 @@ from trailblazer.errors import InputFileError, OutputWriteError
 from trailblazer.export.bundle import write_costmap_cog
 from trailblazer.grid import GridSpec
 from trailblazer.io.atomic import (
+    _TMP_RE,
     StagedOutputs,
     atomic_path,
     remove_stale_temporaries,
@@ -630,3 +631,19 @@ def test_staged_folder_keeps_the_old_folder_when_the_swap_fails(
     monkeypatch.undo()
     assert [p.name for p in tmp_path.iterdir()] == ["set"]
     assert [p.name for p in target.iterdir()] == ["old.txt"]
+
+
+@pytest.mark.parametrize("name", ["a" * 240 + ".tif", "é" * 120 + ".gpkg", "b" * 250 + ".tif"])
+def test_a_long_legal_name_is_written(tmp_path: Path, name: str) -> None:
+    """A name of 223-255 bytes is legal, but its temporary was not ("File name too long",
+    naming the temporary): the temporary's copy of the name is cut, leaving room for GDAL's
+    and SQLite's sidecars, and it is still a temporary the clean-up knows."""
+    target = tmp_path / name
+    with atomic_path(target, overwrite=False) as tmp:
+        assert len(tmp.name.encode()) <= 255 - len("-journal")
+        m = _TMP_RE.match(tmp.name)
+        assert m is not None and int(m["pid"]) == os.getpid()
+        assert tmp.suffix == target.suffix
+        tmp.write_bytes(b"x")
+    assert target.read_bytes() == b"x"
+    assert [p.name for p in tmp_path.iterdir()] == [name]

@@ -214,8 +214,25 @@ def _remove_temporary(p: Path) -> None:
             Path(str(p) + extra).unlink(missing_ok=True)
 
 
-def _temporary_prefix(name: str) -> str:
-    return f".{name}.{os.getpid()}-{_HOST}-"
+#: Longest file name most file systems take, in bytes (ext4, XFS, btrfs, APFS, NTFS).
+_NAME_MAX = 255
+#: Bytes kept free beside a temporary's name for what GDAL and SQLite add (``_SIDECARS``).
+_SIDECAR_ROOM = max(len(s) for s in _SIDECARS)
+
+
+def _temporary_prefix(name: str, suffix: str = "") -> str:
+    """``.<name>.<pid>-<host>-``, ``<name>`` cut to fit a name of :data:`_NAME_MAX` bytes.
+
+    A target name of 230 bytes is legal, but its temporary, 30-odd bytes longer, was not
+    ("File name too long", naming the temporary). The name in a temporary's name only helps
+    a person reading the folder: the clean-up goes by pid and host.
+    """
+    tail = f".{os.getpid()}-{_HOST}-"
+    room = _NAME_MAX - _SIDECAR_ROOM - 1 - len(tail) - 8 - len(suffix.encode("utf-8"))
+    raw = name.encode("utf-8")
+    if len(raw) > room:
+        name = raw[: max(room, 1)].decode("utf-8", errors="ignore") or "_"
+    return f".{name}{tail}"
 
 
 def _make_temporary(
@@ -230,7 +247,7 @@ def _make_temporary(
     """
     with deferred_signals():  # (signals that come meanwhile are delivered after it)
         for _ in range(64):
-            tmp = folder / f"{_temporary_prefix(name)}{secrets.token_hex(4)}{suffix}"
+            tmp = folder / f"{_temporary_prefix(name, suffix)}{secrets.token_hex(4)}{suffix}"
             held.append(tmp)
             _track(tmp)
             try:
