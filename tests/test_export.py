@@ -926,3 +926,17 @@ def test_nav2_yaml_names_any_image(tmp_path, costmap, stem):
     yp, ip = write_nav2_map(costmap, tmp_path / f"{stem}.yaml")
     assert ip.name == f"{stem}.pgm" and ip.exists()
     assert yaml.safe_load(yp.read_text(encoding="utf-8"))["image"] == ip.name
+
+
+@pytest.mark.parametrize("fill", [np.nan, np.inf])
+def test_a_map_without_free_cells_is_warned_of(costmap, fill, caplog):
+    """An all-unknown or all-impassable costmap gave a Nav2 map no planner can use, silently."""
+    empty = costmap.with_band("cost", np.full(costmap.shape, fill))
+    with caplog.at_level("WARNING", logger="trailblazer.export.nav2"):
+        occ = occupancy_from_costmap(empty)
+    assert "no free cell" in caplog.text
+    assert np.all(occ.values == (-1 if np.isnan(fill) else 100))
+    caplog.clear()
+    with caplog.at_level("WARNING", logger="trailblazer.export.nav2"):
+        occupancy_from_costmap(costmap)
+    assert "no free cell" not in caplog.text

@@ -81,6 +81,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import logging
 import math
 import os
 from collections.abc import Iterable
@@ -107,6 +108,8 @@ __all__ = [
     "write_nav2_map",
     "write_occupancy_json",
 ]
+
+log = logging.getLogger(__name__)
 
 PathLike = str | os.PathLike[str]
 Frame = Literal["utm", "local"]
@@ -298,14 +301,22 @@ def _usable(cost: np.ndarray, lethal_cost: float | None) -> np.ndarray:
 
 
 def _finite_range(strips: Iterable[np.ndarray], lethal_cost: float | None) -> tuple[float, float]:
-    """Smallest and largest usable cost over the strips ((0, 1) if there is none)."""
+    """Smallest and largest usable cost over the strips ((0, 1) if there is none, with a
+    warning: such a map is all unknown or all occupied, which no planner can use)."""
     lo, hi = math.inf, -math.inf
     for strip in strips:
         c = np.asarray(strip, dtype=np.float64)
         ok = _usable(c, lethal_cost)
         if ok.any():
             lo, hi = min(lo, float(c[ok].min())), max(hi, float(c[ok].max()))
-    return (lo, hi) if lo <= hi else (0.0, 1.0)
+    if lo > hi:
+        log.warning(
+            "the costmap has no free cell (every cell unknown, impassable%s): its map is all "
+            "unknown or occupied",
+            "" if lethal_cost is None else f" or at least the lethal cost {lethal_cost:g}",
+        )
+        return 0.0, 1.0
+    return lo, hi
 
 
 def _occupancy_values(
