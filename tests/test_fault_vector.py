@@ -641,3 +641,18 @@ def test_csv_row_with_more_fields_than_the_header(work: Path) -> None:
     p = _write(work, "extra.csv", b"lon,lat\n11.5,50.0,7\n11.6,50.1\n")
     wp = read_waypoints(p)
     assert wp.xy.tolist() == [[11.5, 50.0], [11.6, 50.1]]
+
+
+def test_blank_waypoint_names_are_numbered(work: Path) -> None:
+    """A blank name stayed blank in the route file and its legs, but became a number in the
+    KML, GPX, CSV and GeoPackage; names lose their outer white space."""
+    csv = _write(work, "blank.csv", b"name,lon,lat\n  ,11.5,50.0\n ford ,11.51,50.005\n")
+    assert _waypoints(csv).names == ["waypoint 1", "ford"]
+    doc = json.loads(json.dumps(WAYPOINTS))
+    doc["features"][0]["properties"]["name"] = "   "
+    doc["features"][2]["properties"]["name"] = "\tgoal "
+    assert _waypoints(_write(work, "blank.geojson", json.dumps(doc))).names == [
+        "waypoint 1",
+        "waypoint 2",
+        "goal",
+    ]

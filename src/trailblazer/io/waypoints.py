@@ -121,11 +121,15 @@ def _read_csv(p: Path, crs: Any) -> Waypoints:
                 p, f"row {int(np.argmax(bad)) + 2}: longitude/latitude out of range"
             )
     kn = keymap.get("name")
-    names = [
-        (r.get(kn) or f"waypoint {i + 1}") if kn else f"waypoint {i + 1}"
-        for i, r in enumerate(rows)
-    ]
+    names = [_name(r.get(kn) if kn else None, i) for i, r in enumerate(rows)]
     return Waypoints(xy, out_crs, names)
+
+
+def _name(given: str | None, i: int) -> str:
+    """Waypoint ``i``'s name: ``given`` without its outer white space, else ``waypoint i+1``
+    (a blank name stayed blank in the route file and its legs, a number in the exports)."""
+    name = (given or "").strip()
+    return name or f"waypoint {i + 1}"
 
 
 def _feature_points(f: Any, what: str, lonlat: bool) -> tuple[np.ndarray, list[str]]:
@@ -177,7 +181,7 @@ def _read_geojson(p: Path, crs: Any) -> Waypoints:
         what = f"{lines} LineStrings" if lines > 1 else f"a LineString beside {n} Point(s)"
         raise InputFileError(p, f"{what}: give Point features, or the waypoints as one LineString")
     xy = np.concatenate([c[0] for c in parts]) if parts else np.empty((0, 2))
-    names = [n or f"waypoint {k + 1}" for k, n in enumerate(m for c in parts for m in c[1])]
+    names = [_name(n, k) for k, n in enumerate(m for c in parts for m in c[1])]
     return Waypoints(xy, out_crs, names)
 
 
