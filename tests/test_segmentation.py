@@ -810,3 +810,33 @@ def test_cli_options_checked_first(tmp_path: Path, capsys: pytest.CaptureFixture
     rc = segment("predict", "--model", tmp_path, "--image", photo, "-o", tmp_path / "sem.png")
     assert rc == 2 and "name it *.tif" in capsys.readouterr().err
     assert not (tmp_path / "sem.png").exists()
+
+
+class BrightnessModel:
+    """Scores a pixel by its first band's brightness on the 8-bit scale: 0-50 → code 1,
+    51-101 → 2, ... (rounded, so float rounding of the scale does not move a class)."""
+
+    bands = ("red", "green", "blue")
+    mean = (127.5, 127.5, 127.5)
+
+    def scores(self, images: np.ndarray) -> np.ndarray:
+        k = np.clip(np.rint(images[:, 0]).astype(np.int64) // 51, 0, 4)
+        s = np.full((images.shape[0], 5, *images.shape[2:]), 0.01, np.float32)
+        np.put_along_axis(s, k[:, None], 0.96, axis=1)
+        return s
+
+
+def test_images_of_any_data_type_are_segmented_on_one_scale():
+    """The segmenter read raw values: a 16-bit copy of a photo came out all one class (257
+    times brighter) and a float one (0-1 reflectance) another, while the feature stack
+    scaled the same images right. uint16 / 65535 and float reflectance are brought to the
+    8-bit scale the model was trained on; int16 has no fixed scale and is refused."""
+    rng = np.random.default_rng(3)
+    img8 = rng.integers(0, 256, (3, 60, 70)).astype(np.uint8)
+    want = segment_array(BrightnessModel(), img8, window=32, overlap=8)
+    assert len(np.unique(want)) == 5
+    for img in (img8.astype(np.uint16) * 257, img8.astype(np.float32) / 255):
+        got = segment_array(BrightnessModel(), img, window=32, overlap=8)
+        np.testing.assert_array_equal(got, want)
+    with pytest.raises(InputFileError, match="int16 has no fixed reflectance scale"):
+        segment_array(BrightnessModel(), img8.astype(np.int16), window=32, overlap=8)

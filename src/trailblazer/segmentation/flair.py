@@ -36,6 +36,7 @@ from trailblazer.grid import GridSpec, parse_crs
 from trailblazer.io.geotiff import open_raster, unreadable_pixels
 from trailblazer.raster import Raster
 from trailblazer.segmentation.dataset import PatchDataset
+from trailblazer.segmentation.model import on_8bit_scale
 from trailblazer.segmentation.superclasses import flair_to_semantic
 
 __all__ = [
@@ -265,7 +266,8 @@ def read_flair_mask(path: str | os.PathLike[str]) -> np.ndarray:
 def load_flair_sample(
     sample: FlairSample, bands: Sequence[str] | None = None
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Image ``(bands, H, W)`` and semantic mask ``(H, W)`` (codes 0–5) of a sample.
+    """Image ``(bands, H, W)`` (float32 on the 8-bit scale: :func:`on_8bit_scale`) and
+    semantic mask ``(H, W)`` (codes 0–5) of a sample.
 
     Raises
     ------
@@ -280,7 +282,7 @@ def load_flair_sample(
     mask = read_flair_mask(sample.mask)
     if mask.shape != image.shape:
         raise InputFileError(sample.mask, f"mask is {mask.shape}, its image is {image.shape}")
-    return image.data, flair_to_semantic(mask)
+    return on_8bit_scale(image.data, sample.image), flair_to_semantic(mask)
 
 
 def flair_dataset(

@@ -33,6 +33,7 @@ import numpy as np
 from trailblazer.errors import InputError, NoOverlapError
 from trailblazer.grid import GridSpec, Window, transform_points
 from trailblazer.raster import Raster
+from trailblazer.segmentation.model import on_8bit_scale
 
 __all__ = [
     "ScoreModel",
@@ -175,13 +176,15 @@ def _score_windows(
 ) -> np.ndarray:
     """Scores ``(len(cols), classes, wh, ww)`` of the windows at row ``r0`` and ``cols``.
 
-    Missing values (non-finite or ``nodata``) are replaced by ``fill`` before scoring.
+    Missing values (non-finite or ``nodata``) are replaced by ``fill`` before scoring; the
+    others are put on the model's scale by the image's data type (:func:`on_8bit_scale`).
     """
     wh, ww = size
-    batch = np.stack([img[:, r0 : r0 + wh, c0 : c0 + ww] for c0 in cols]).astype(np.float32)
-    bad = ~np.isfinite(batch)
+    raw = np.stack([img[:, r0 : r0 + wh, c0 : c0 + ww] for c0 in cols])
+    bad = ~np.isfinite(raw)
     if nodata is not None and not math.isnan(float(nodata)):
-        bad |= batch == np.float32(nodata)
+        bad |= raw == nodata
+    batch = on_8bit_scale(raw)  # the scale the model reads, by the image's data type
     if bad.any():
         batch = np.where(bad, fill[None], batch)
     s = np.asarray(model.scores(batch), dtype=np.float32)

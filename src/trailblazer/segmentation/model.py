@@ -23,9 +23,11 @@ import numpy as np
 
 from trailblazer.devices import torch_device
 from trailblazer.errors import InputError
+from trailblazer.features.reflectance import to_reflectance
 from trailblazer.segmentation.superclasses import SUPERCLASS_NAMES, TABLE_VERSION
 
 __all__ = [
+    "on_8bit_scale",
     "MIT_PRESETS",
     "NUM_LABELS",
     "IGNORE_INDEX",
@@ -289,3 +291,34 @@ def make_segmenter(
         preset=preset,
     )
     return seg.to(device)
+
+
+def on_8bit_scale(pixels: np.ndarray, source: object = "image") -> np.ndarray:
+    """Image pixels on the scale a segmenter reads: an 8-bit photo's (float32).
+
+    Segmenters are trained on FLAIR's 8-bit patches and normalise by statistics in those
+    units (the default: mean 127.5, std 64). An image of another data type is brought to
+    that scale by the imagery rule of :mod:`trailblazer.features.reflectance` (uint16
+    divided by 65535, float taken as 0-1 reflectance), times 255: a 16-bit scan was
+    segmented as if 257 times brighter (all "non-traversable") and a float one as black
+    (all "traversable"), while the feature stack scaled the same image right.
+
+    Parameters
+    ----------
+    pixels : ndarray, any shape
+        Pixel values in the image file's data type (uint8 values are kept as they are).
+    source : str or path
+        The image, named in errors.
+
+    Raises
+    ------
+    InputFileError
+        For a data type without a fixed scale (int16, for one).
+
+    >>> on_8bit_scale(np.array([0, 257, 65535], np.uint16)).tolist()
+    [0.0, 1.0, 255.0]
+    """
+    if pixels.dtype == np.uint8:
+        return pixels.astype(np.float32)
+    out: np.ndarray = to_reflectance(pixels, pixels.dtype, source=source) * np.float32(255.0)
+    return out
