@@ -408,3 +408,60 @@ def test_benchmark_reruns_only_the_method_whose_settings_changed(tmp_path: Path)
     res = run_sdd_benchmark(root, wider, out, progress=seen.append)
     assert any("ours" in m for m in seen) and not any("straight_line" in m for m in seen)
     assert res["method_config"]["ours"]["ours_max_cost"] == 12.0
+
+
+def test_bench_sdd_outputs_crops_and_folds_are_checked(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Field test: `-o r.md` wrote the table over the results; a fresh run replaced a
+    Markdown file it had not written; `--labels Bus` (no crop) exited 0 with empty tables;
+    `--scenes video0,alpha` counted alpha/video0's crops twice in the pooled figures; a
+    resumed file's other folds were pooled too; a resume with other labels printed the
+    stored settings without saying which differs."""
+    from trailblazer.cli.main import main
+
+    root = _write_dataset(tmp_path / "sdd")
+    base = ["bench", "sdd", "--data", str(root), "--methods", "straight_line", "--bootstrap", "100"]
+    assert main([*base, "-o", str(tmp_path / "r.md")]) == 2
+    assert "give a name ending in .json" in capsys.readouterr().err
+    notes = tmp_path / "res.md"
+    notes.write_text("my notes\n")
+    assert main([*base, "-o", str(tmp_path / "res.json")]) == 2
+    assert "res.md exists and is not a table of the results" in capsys.readouterr().err
+    assert notes.read_text() == "my notes\n" and not (tmp_path / "res.json").exists()
+    assert main([*base, "-o", str(tmp_path / "bus.json"), "--labels", "Bus"]) == 2
+    assert "no track passes the published crop rules" in capsys.readouterr().err
+    out = tmp_path / "b.json"
+    assert main([*base, "-o", str(out), "--scenes", "video0,alpha"]) == 2
+    assert "folds video0 and alpha share 4 test crop(s)" in capsys.readouterr().err
+    assert main([*base, "-o", str(out)]) == 0  # folds alpha and beta
+    assert main([*base, "-o", str(out), "--scenes", "beta"]) == 0
+    doc = json.loads(out.read_text())
+    assert sorted(doc["folds"]) == ["alpha", "beta"] and doc["summary"]["folds"] == ["beta"]
+    assert doc["summary"]["pooled"]["all"]["straight_line"]["n"] == doc["folds"]["beta"]["n_test"]
+    capsys.readouterr()
+    assert main([*base, "-o", str(out), "--labels", "Pedestrian"]) == 2
+    assert "labels: stored None, now ['Pedestrian']" in capsys.readouterr().err
+
+
+def test_bad_bootstrap_counts_and_scales_are_input_errors(tmp_path: Path) -> None:
+    from trailblazer.errors import InputError
+    from trailblazer.io.sdd import read_sdd_video
+
+    for bad in (0, -5, 2.5, True):
+        with pytest.raises(InputError, match="whole number >= 1 of resamples"):
+            bootstrap_interval(np.arange(5.0), "mean", bad, 0)  # type: ignore[arg-type]
+    root = _write_dataset(tmp_path / "sdd")
+    with pytest.raises(InputError, match=r"scale of alpha/video0 is \('abc', 1.0\)"):
+        read_sdd_video(root / "alpha" / "video0", {("alpha", "video0"): ("abc", 1.0)})  # type: ignore[dict-item]
+
+
+def test_a_video_folder_without_annotations_is_named(tmp_path: Path) -> None:
+    """It was left out of every evaluation without a word (one video fewer)."""
+    from trailblazer.errors import InputFileError
+    from trailblazer.io.sdd import list_sdd_videos
+
+    root = _write_dataset(tmp_path / "sdd")
+    (root / "beta" / "video0" / "annotations.txt").unlink()
+    with pytest.raises(InputFileError, match=r"beta/video0/annotations.txt: not found"):
+        list_sdd_videos(root)

@@ -37,7 +37,7 @@ from typing import Any
 
 import numpy as np
 
-from trailblazer.errors import NoPathError
+from trailblazer.errors import InputError, NoPathError
 from trailblazer.sim.experts import path_map
 
 __all__ = [
@@ -344,6 +344,13 @@ def summarize(records: list[dict[str, Any]], methods: list[str]) -> dict[str, di
     return out
 
 
+def check_n_boot(n_boot: Any) -> None:
+    """Refuse a bootstrap resample count that is not a whole number >= 1 (0 was numpy's
+    IndexError, -5 its ValueError, after the whole evaluation had run)."""
+    if isinstance(n_boot, bool) or not isinstance(n_boot, (int, np.integer)) or n_boot < 1:
+        raise InputError(f"n_boot {n_boot!r}: the bootstrap needs a whole number >= 1 of resamples")
+
+
 def bootstrap_interval(
     values: np.ndarray, statistic: str, n_boot: int, seed: int, alpha: float = 0.05
 ) -> tuple[float, float, float]:
@@ -357,6 +364,7 @@ def bootstrap_interval(
     """
     if statistic not in ("mean", "median"):
         raise ValueError(f"statistic must be 'mean' or 'median', got {statistic!r}")
+    check_n_boot(n_boot)
     fn = np.mean if statistic == "mean" else np.median
     v = np.asarray(values, np.float64)
     v = v[np.isfinite(v)]

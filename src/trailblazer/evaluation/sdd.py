@@ -40,7 +40,7 @@ from typing import Any
 import numpy as np
 
 from trailblazer.errors import InputError
-from trailblazer.evaluation.metrics import bootstrap_interval, modified_hausdorff
+from trailblazer.evaluation.metrics import bootstrap_interval, check_n_boot, modified_hausdorff
 from trailblazer.evaluation.real import path_metrics, straight_line_cells
 from trailblazer.evaluation.sdd_crops import CropSpec, SDDCrops, sdd_crops
 from trailblazer.io.sdd import read_sdd
@@ -322,6 +322,7 @@ def evaluate_model_on_sdd(
     """
     from trailblazer.evaluation.metrics import predict_costmaps
 
+    check_n_boot(n_boot)  # before the evaluation, not after it
     net, doc = _rgb_model(model, device)
     spec = spec or CropSpec()
     crops = sdd_crops(read_sdd(root, labels=labels), spec)

@@ -832,7 +832,13 @@ def _read_video(
             + f": add the entry '{video}: {{scale: <metres per pixel>, certainty: <0-1>}}' "
             f"under '{scene}:' in {scales_file or 'the scale file'}",
         )
-    m_per_px, certainty = (float(v) for v in scales[(scene, video)])
+    try:
+        m_per_px, certainty = (float(v) for v in scales[(scene, video)])
+    except (TypeError, ValueError):
+        raise InputError(
+            f"the scale of {scene}/{video} is {scales[(scene, video)]!r}: it must be "
+            "(metres per pixel, certainty), two numbers"
+        ) from None
     if not (math.isfinite(m_per_px) and m_per_px > 0):
         raise InputError(
             f"the scale of {scene}/{video} is {m_per_px!r}: it must be a positive finite "
@@ -916,12 +922,25 @@ def list_sdd_videos(root: str | os.PathLike[str]) -> list[tuple[str, str, Path]]
     Raises
     ------
     InputFileError
-        If ``root`` is not a folder or holds no video.
+        If ``root`` is not a folder or holds no video, or a video folder (one holding a
+        reference image) has no annotations (it was left out without a word).
     """
     r = Path(root)
     if not r.is_dir():
         raise InputFileError(
             r, "SDD folder not found" if not r.exists() else "not a folder (expected the SDD root)"
+        )
+    lacking = sorted(
+        f.parent / _ANNOTATIONS_NAME
+        for f in r.glob(f"*/*/{_IMAGE_NAME}")
+        if not (f.parent / _ANNOTATIONS_NAME).is_file()
+    )
+    if lacking:
+        more = f" (and {len(lacking) - 1} other video folder(s))" if len(lacking) > 1 else ""
+        raise InputFileError(
+            lacking[0],
+            f"not found: the video folder holds {_IMAGE_NAME} but no annotations{more}; "
+            "restore the file, or remove the folder from the copy",
         )
     out = sorted(
         (f.parent.parent.name, f.parent.name, f.parent)

@@ -34,6 +34,7 @@ settings resumes where it stopped.
 
 from __future__ import annotations
 
+import itertools
 import logging
 import math
 import time
@@ -44,8 +45,8 @@ from typing import Any
 
 import numpy as np
 
-from trailblazer.errors import ConfigError, InputError
-from trailblazer.evaluation.metrics import bootstrap_interval
+from trailblazer.errors import ConfigError, InputError, OutputExistsError
+from trailblazer.evaluation.metrics import bootstrap_interval, check_n_boot
 from trailblazer.evaluation.sdd import (
     BASELINES,
     BENDING_CELLS,
@@ -497,10 +498,11 @@ def _load_results(output: Path, cfg: SDDBenchConfig, overwrite: bool) -> dict[st
         raise InputError(f"{output}: not SDD benchmark results; choose another -o or --overwrite")
     stored = data.get("config") or {}
     common = json.loads(json.dumps(cfg.key()))
-    if {k: stored.get(k) for k in common} != common:
+    differ = [k for k in common if stored.get(k) != common[k]]
+    if differ:
+        said = "; ".join(f"{k}: stored {stored.get(k)!r}, now {common[k]!r}" for k in differ)
         raise InputError(
-            f"{output}: was made with other settings of the crops or splits "
-            f"({data.get('config')}); pass "
+            f"{output}: was made with other settings of the crops or splits ({said}); pass "
             "--overwrite to start afresh or the same settings to resume"
         )
     # Files written before per-method settings hold one flat config with every setting.
@@ -569,12 +571,17 @@ def run_sdd_benchmark(
     over the folds; ``table`` is :func:`format_sdd_table` of them.
     """
     output = Path(output)
+    check_n_boot(cfg.n_boot)
+    table = _check_outputs(output, overwrite)
     data = _load_results(output, cfg, overwrite)
     t_load = time.perf_counter()
     crops = load_sdd_crops(root, cfg)
+    if len(crops) == 0:
+        raise InputError(f"{root}: no track passes the published crop rules; nothing to benchmark")
     data["n_crops"] = len(crops)
     data["load_s"] = time.perf_counter() - t_load
     scenes = list(cfg.scenes) if cfg.scenes else fold_scenes(crops)
+    _refuse_overlapping_folds(crops, scenes)
     splits = {s: split_fold(crops, s, cfg.val_fraction, cfg.seed) for s in scenes}
     for scene, (train, val, test) in splits.items():
         fold = data["folds"].setdefault(scene, {"records": {}, "training": {}})
@@ -593,19 +600,76 @@ def run_sdd_benchmark(
             fold["records"][method] = evaluate_methods(test, {method: costs})[method]
             fold["training"][method] = training
             write_json(data, output, overwrite=True)
-    data["summary"] = summarize_results(data, [m for m in METHODS if m in cfg.methods], cfg)
+    methods = [m for m in METHODS if m in cfg.methods]
+    data["summary"] = summarize_results(data, methods, cfg, scenes=scenes)
     data["table"] = format_sdd_table(data["summary"])
     write_json(data, output, overwrite=True)
-    with atomic_path(output.with_suffix(".md"), overwrite=True) as tmp:
+    with atomic_path(table, overwrite=True) as tmp:
         Path(tmp).write_text(data["table"] + "\n")
     return data
 
 
+def _check_outputs(output: Path, overwrite: bool) -> Path:
+    """The table's path beside the results JSON ``output``, both checked before any work.
+
+    An ``-o`` ending in ``.md`` had the table written over the results, and a fresh run
+    replaced a Markdown file of that name it had not written.
+
+    Raises
+    ------
+    InputError
+        If ``output`` does not end in ``.json``.
+    OutputExistsError
+        If the table exists but the results do not (it is not this benchmark's) and not
+        ``overwrite``.
+    """
+    if output.suffix.lower() != ".json":
+        raise InputError(
+            f"{output}: the results are a JSON file (give a name ending in .json); the table "
+            "is written beside it with the suffix .md"
+        )
+    table = output.with_suffix(".md")
+    check_output(table, overwrite=True)  # not a folder; its folder exists
+    if table.exists() and not output.exists() and not overwrite:
+        raise OutputExistsError(
+            f"{table} exists and is not a table of the results {output.name} (which do not "
+            "exist): pass --overwrite to replace it, or choose another -o"
+        )
+    return table
+
+
+def _refuse_overlapping_folds(crops: SDDCrops, scenes: Sequence[str]) -> None:
+    """Refuse held-out folds that share test crops (a scene and a video name of it):
+    the pooled figures counted those crops twice."""
+    tests = [(crops.scene == s) | (crops.video == s) for s in scenes]
+    for i, j in itertools.combinations(range(len(scenes)), 2):
+        shared = int((tests[i] & tests[j]).sum())
+        if shared:
+            raise InputError(
+                f"--scenes {','.join(scenes)}: the folds {scenes[i]} and {scenes[j]} share "
+                f"{shared} test crop(s), which the pooled figures would count twice; hold "
+                "out scenes or video names, not both"
+            )
+
+
 def summarize_results(
-    data: dict[str, Any], methods: Sequence[str], cfg: SDDBenchConfig
+    data: dict[str, Any],
+    methods: Sequence[str],
+    cfg: SDDBenchConfig,
+    *,
+    scenes: Sequence[str] | None = None,
 ) -> dict[str, Any]:
-    """Per-fold and pooled summaries of the methods every fold has."""
-    folds = {s: f for s, f in data["folds"].items() if all(m in f["records"] for m in methods)}
+    """Per-fold and pooled summaries of the methods every fold has.
+
+    ``scenes``: the folds to summarise (default every fold of ``data``); a resumed file's
+    other folds are left out of the pooled figures.
+    """
+    keep = set(data["folds"]) if scenes is None else set(scenes)
+    folds = {
+        s: f
+        for s, f in data["folds"].items()
+        if s in keep and all(m in f["records"] for m in methods)
+    }
     per_fold = {}
     pooled_rec: dict[str, list[dict[str, float]]] = {m: [] for m in methods}
     offsets: list[float] = []
