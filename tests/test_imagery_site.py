@@ -140,6 +140,14 @@ def test_imagery_only_site_end_to_end(
     assert rc == 2 and "does not measure height, slope" in err and "--dem or --lidar" in err
     assert not (tmp_path / "sim.tif").exists()
 
+    # bands that hold one value over the site (intensity is a stand-in here, semantic all
+    # unknown): training "succeeded" into a flat costmap; refused, before any epoch
+    for flat in ("intensity", "intensity,semantic"):
+        argv = ["train-site", "--site", stack, "--demos", gpx, "--bands", flat]
+        rc, err = _run([*argv, "--epochs", "1", "-o", tmp_path / "flat.pt"], capsys)
+        assert rc == 2 and "hold one value over the whole site" in err, err
+        assert not (tmp_path / "flat.pt").exists()
+
     model = tmp_path / "rgb.pt"
     argv = ["train-site", "--site", stack, "--demos", gpx, "--bands", "red,green,blue"]
     rc, err = _run([*argv, "--epochs", "2", "--threads", "1", "-o", model], capsys)

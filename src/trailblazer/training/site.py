@@ -445,6 +445,7 @@ def train_on_site(
     norm = FeatureNormalization.from_dict(init_doc["normalization"])
     data = source.load()
     _require_bands(data, bands, source.site, "the network trained")
+    _require_varying_bands(data, bands, source.site)
     train_in, train_ds, val_ds = _site_datasets(data, opts.blocks, norm, source.site, bands)
     trainer = _site_trainer(
         work, opts, (init_path, init_doc), train_ds, val_ds, resume=resume, device=device
@@ -581,6 +582,41 @@ def _require_bands(data: SiteData, bands: Sequence[str], site: PathLike, reader:
             f"{reader} reads the bands {', '.join(bands)}, but the feature stack {problem}; "
             "or choose bands it has (trailblazer train-site --bands ...)",
         )
+
+
+def _require_varying_bands(data: SiteData, bands: Sequence[str], site: PathLike) -> None:
+    """Refuse training on bands that all hold one value over the site; warn of those that do.
+
+    A network reading only constant inputs learns one cost for every cell: ``--bands
+    intensity`` on a stack without LiDAR (intensity is a stand-in there) and ``--bands
+    semantic`` on one without land cover trained "successfully" into a flat costmap.
+
+    Raises
+    ------
+    InputFileError
+        If every band of ``bands`` is constant (or has no value) over the site.
+    """
+    flat = []
+    for b in dict.fromkeys(bands):
+        values = np.asarray(data.stack.band(b))
+        finite = values[np.isfinite(values)]
+        if finite.size == 0 or finite.min() == finite.max():
+            flat.append(b)
+    if not flat:
+        return
+    said = ", ".join(flat)
+    if len(flat) == len(set(bands)):
+        raise InputFileError(
+            site,
+            f"the bands {said} hold one value over the whole site (unmeasured, or a stand-in): "
+            "a network reading only them learns one cost for every cell; choose bands that vary "
+            "over the site (trailblazer train-site --bands ...)",
+        )
+    log.warning(
+        "%s: the bands %s hold one value over the whole site; the network learns nothing from them",
+        site,
+        said,
+    )
 
 
 def _site_datasets(
