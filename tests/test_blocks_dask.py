@@ -214,6 +214,41 @@ def test_a_scheduler_that_does_not_answer_fails_fast(not_dask: str) -> None:
         assert time.monotonic() - start < 8, address
 
 
+@pytest.fixture
+def silent() -> Iterator[str]:
+    """A server that takes every connection and never sends a byte (an HTTP server waiting
+    for a request does that to Dask's handshake)."""
+    server = socket.create_server(("127.0.0.1", 0))
+    held: list[socket.socket] = []
+    stop = threading.Event()
+
+    def serve() -> None:
+        server.settimeout(0.2)
+        while not stop.is_set():
+            try:
+                held.append(server.accept()[0])
+            except TimeoutError:
+                continue
+
+    thread = threading.Thread(target=serve, daemon=True)
+    thread.start()
+    yield f"tcp://127.0.0.1:{server.getsockname()[1]}"
+    stop.set()
+    thread.join()
+    for conn in held:
+        conn.close()
+    server.close()
+
+
+def test_a_server_that_never_answers_the_handshake_fails_fast(silent: str) -> None:
+    """distributed.Client waited without limit (a field test's costmap ran 12 minutes on
+    an HTTP server's port with --connect-timeout 3)."""
+    start = time.monotonic()
+    with pytest.raises(InputError, match="did not answer as a Dask scheduler within 4 s"):
+        list(run_blocks(_label, WINDOWS, Engine(scheduler=silent, connect_timeout_s=2)))
+    assert time.monotonic() - start < 10
+
+
 # ------------------------------------------------------------------- the costmap on Dask
 @pytest.fixture(scope="module")
 def stack30(tmp_path_factory: pytest.TempPathFactory) -> Path:

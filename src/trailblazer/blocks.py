@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import contextlib
 import logging
+import threading
 import uuid
 from collections.abc import Callable, Generator, Iterator, Sequence
 from dataclasses import dataclass
@@ -246,7 +247,9 @@ def _opened_client(dd: Any, engine: Engine) -> Iterator[Any]:
             yield client
         return
     try:
-        client = dd.Client(engine.scheduler, timeout=engine.connect_timeout_s)
+        client = _connect(dd, engine.scheduler, engine.connect_timeout_s)
+    except InputError:
+        raise
     except Exception as exc:  # OSError, ValueError, garbage from a non-Dask server
         raise InputError(
             f"dask scheduler {engine.scheduler!r} did not answer within "
@@ -256,6 +259,49 @@ def _opened_client(dd: Any, engine: Engine) -> Iterator[Any]:
         ) from None
     with client:
         yield client
+
+
+#: Seconds past the connect timeout a scheduler's handshake may take before it is given up.
+_HANDSHAKE_GRACE_S = 2.0
+
+
+def _connect(dd: Any, address: str, timeout_s: float) -> Any:
+    """``distributed.Client(address)``, given up after ``timeout_s`` plus a grace.
+
+    Written by hand because distributed's own ``timeout`` bounds the connection, not a
+    server that accepts it and never answers the handshake (an HTTP server, the
+    dashboard's port 8787 given for the scheduler's 8786): the client waited without
+    limit. The attempt runs on a daemon thread, so a connection left hanging there never
+    holds the process.
+
+    Raises
+    ------
+    InputError
+        If no client is made in time.
+    Exception
+        What ``distributed.Client`` raised.
+    """
+    box: dict[str, Any] = {}
+
+    def make() -> None:
+        try:
+            box["client"] = dd.Client(address, timeout=timeout_s)
+        except BaseException as exc:  # handed to the caller's thread
+            box["error"] = exc
+
+    thread = threading.Thread(target=make, name="trailblazer-dask-connect", daemon=True)
+    thread.start()
+    thread.join(timeout_s + _HANDSHAKE_GRACE_S)
+    if thread.is_alive():
+        raise InputError(
+            f"dask scheduler {address!r} took the connection but did not answer as a Dask "
+            f"scheduler within {timeout_s + _HANDSHAKE_GRACE_S:g} s: check the address "
+            "(a scheduler listens on tcp://HOST:8786; 8787 is its dashboard), or use "
+            "--workers N for a local cluster"
+        )
+    if "error" in box:
+        raise box["error"]
+    return box["client"]
 
 
 def _on_dask(

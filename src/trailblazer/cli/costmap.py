@@ -9,6 +9,7 @@ from pathlib import Path
 import typer
 
 from trailblazer.cli.app import GEOTIFF_SUFFIXES, app, check_suffix
+from trailblazer.cli.features import ConnectTimeoutOpt
 
 
 @app.command("costmap")
@@ -46,9 +47,7 @@ def costmap(
     scheduler: str | None = typer.Option(
         None, "--scheduler", help="Blocks on a running Dask scheduler (tcp://HOST:8786)."
     ),
-    connect_timeout: float = typer.Option(
-        10.0, "--connect-timeout", min=0.1, help="Seconds to wait for --scheduler to answer."
-    ),
+    connect_timeout: ConnectTimeoutOpt = 10.0,
     threads: int | None = typer.Option(
         None, "--threads", min=1, help="torch threads per block (default: all; 1 on Dask)."
     ),

@@ -105,6 +105,10 @@ SchedulerOpt = Annotated[
         "see the input files at the same paths.",
     ),
 ]
+ConnectTimeoutOpt = Annotated[
+    float,
+    typer.Option("--connect-timeout", min=0.1, help="Seconds to wait for --scheduler to answer."),
+]
 
 
 # --lidar, --dem and --resolution keep the ``= typer.Option(...)`` form: a list default
@@ -136,6 +140,7 @@ def features_cmd(
     block: BlockOpt = None,
     workers: WorkersOpt = None,
     scheduler: SchedulerOpt = None,
+    connect_timeout: ConnectTimeoutOpt = 10.0,
     overwrite: Annotated[
         bool, typer.Option("--overwrite", help="Replace existing outputs.")
     ] = False,
@@ -160,7 +165,7 @@ def features_cmd(
                 "--preview draws the whole stack in memory, which --block avoids: drop one"
             )
         check_output_file(preview, (".png",), "a preview picture", overwrite)
-    engine = Engine(workers=workers, scheduler=scheduler)
+    engine = Engine(workers=workers, scheduler=scheduler, connect_timeout_s=connect_timeout)
     from trailblazer.io.crs import crs_from_user
 
     inputs = FeatureInputs(

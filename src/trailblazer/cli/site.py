@@ -8,7 +8,7 @@ from pathlib import Path
 import typer
 
 from trailblazer.cli.app import app
-from trailblazer.cli.features import SchedulerOpt, WorkersOpt
+from trailblazer.cli.features import ConnectTimeoutOpt, SchedulerOpt, WorkersOpt
 
 site_app = typer.Typer(
     help="Site projects: a folder with a site.toml naming inputs and outputs.", no_args_is_help=True
@@ -38,9 +38,7 @@ def run_cmd(
     json_out: bool = typer.Option(False, "--json", help="Print the summary as JSON."),
     workers: WorkersOpt = None,
     scheduler: SchedulerOpt = None,
-    connect_timeout: float = typer.Option(
-        10.0, "--connect-timeout", min=0.1, help="Seconds to wait for --scheduler to answer."
-    ),
+    connect_timeout: ConnectTimeoutOpt = 10.0,
 ) -> None:
     """Run a site: features → costmap → route → exports, skipping unchanged stages.
 
