@@ -166,6 +166,9 @@ def test_read_padded_and_block_means_match_the_array(tmp_path: Path) -> None:
     assert mean[1, 2] == pytest.approx(blk[ok].mean(), rel=1e-6)
     edge = cost[288:, 256:]  # a partial edge block
     assert share[-1, -1] == pytest.approx(np.isfinite(edge).mean())
+    mean2, share2, least = cm.block_stats(16)
+    assert np.array_equal(mean2, mean) and np.array_equal(share2, share)
+    assert least[1, 2] == blk[ok].min() and least[-1, -1] == edge[np.isfinite(edge)].min()
 
 
 def test_scan_reads_ahead_as_reads_one_by_one(tmp_path: Path) -> None:
@@ -338,6 +341,31 @@ def test_hierarchical_widens_a_corridor_that_cuts_the_path(
         got, _ = plan_route_hierarchical(CostmapFile.open(p), wp, settings=cfg)
     assert got.cost == pytest.approx(exact.cost, rel=1e-12)
     assert any("radius 1 " in m or "radius 2 " in m for m in caplog.messages)
+
+
+def test_hierarchical_follows_a_thin_cheap_track(tmp_path: Path) -> None:
+    """A road one cell wide (cost 1) round three sides of the map, the rest cost 10: the
+    block means (8.9 on the road's blocks against 10) kept the coarse plan straight across,
+    and the corridor round it missed the road (cost 3.8 times the exact; a field test found
+    +36 % on a real costmap). The corridor also holds the plan on the blocks' least costs."""
+    cost = np.full((256, 256), 10.0, dtype=np.float32)
+    cost[200, 10:246] = 1.0
+    cost[10:201, 10] = 1.0
+    cost[10:201, 245] = 1.0
+    p, r = _write(tmp_path, cost)
+    wp = _xy(r.grid, [(10, 10), (10, 245)])
+    exact = plan_route(r, wp)
+    got, _ = plan_route_hierarchical(
+        CostmapFile.open(p), wp, settings=HierarchicalSettings(factor=8)
+    )
+    assert got.cost == pytest.approx(exact.cost, rel=1e-12)
+    assert got.cells[:, 0].max() == 200  # along the road
+    means, _ = plan_route_hierarchical(
+        CostmapFile.open(p), wp, settings=HierarchicalSettings(factor=8, coarse="means")
+    )
+    assert means.cost > 3 * exact.cost  # the narrower corridor of the means alone
+    with pytest.raises(InputError, match="coarse plans 'min'"):
+        HierarchicalSettings(coarse="min")
 
 
 def test_hierarchical_snaps_like_exact(tmp_path: Path) -> None:

@@ -203,6 +203,16 @@ class CostmapFile:
     def block_means(self, factor: int) -> tuple[np.ndarray, np.ndarray]:
         """Per block of ``factor × factor`` cells: the mean passable cost and the passable share.
 
+        :meth:`block_stats` without the minimum.
+        """
+        mean, share, _ = self.block_stats(factor)
+        return mean, share
+
+    def block_stats(self, factor: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Per block of ``factor × factor`` cells: mean and least passable cost, passable share.
+
+        One scan of the file.
+
         Parameters
         ----------
         factor : int
@@ -214,18 +224,21 @@ class CostmapFile:
             Mean cost of the block's passable cells (``inf`` when it has none).
         passable : ndarray of float64, same shape
             Share of the block's cells that are passable, in [0, 1].
+        least : ndarray of float64, same shape
+            The block's smallest passable cost (``inf`` when it has none).
         """
         h, w = self.shape
         ch, cw = -(-h // factor), -(-w // factor)
         total = np.zeros((ch, cw))
         count = np.zeros((ch, cw))
         cells = np.zeros((ch, cw))
+        least = np.full((ch, cw), np.inf)
         strips = self.strips(math.lcm(factor, self.block_rows))
         for win, cost in self.scan(strips):
-            _block_accumulate(cost, win.row_off, factor, total, count, cells)
+            _block_accumulate(cost, win.row_off, factor, total, count, cells, least)
         with np.errstate(invalid="ignore", divide="ignore"):
             mean = np.where(count > 0, total / np.maximum(count, 1), np.inf)
-        return mean, count / cells
+        return mean, count / cells, least
 
     def read_rows(self, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
         """The cells of row ``r`` from column ``lo[r]`` to ``hi[r]`` (inclusive), concatenated.
@@ -331,8 +344,10 @@ def _block_accumulate(
     total: np.ndarray,
     count: np.ndarray,
     cells: np.ndarray,
+    least: np.ndarray,
 ) -> None:  # pragma: no cover - compiled
-    """Add a strip's passable costs, passable cells and cells to their blocks' sums.
+    """Add a strip's passable costs, passable cells and cells to their blocks' sums, and
+    lower each block's least cost to the strip's.
 
     One pass without temporaries (numpy's reshape-and-sum needs several strip-sized arrays);
     each row's run of cells in a block is summed before its block is updated.
@@ -345,11 +360,16 @@ def _block_accumulate(
             j1 = min(j0 + factor, w)
             t = 0.0
             k = 0
+            low = np.inf
             for j in range(j0, j1):
                 v = np.float64(cost[i, j])
                 if v < np.inf:
                     t += v
                     k += 1
+                    if v < low:
+                        low = v
             cells[br, bc] += j1 - j0
             total[br, bc] += t
             count[br, bc] += k
+            if low < least[br, bc]:
+                least[br, bc] = low

@@ -2,16 +2,21 @@
 
 For each leg:
 
-1. **Coarse plan.** The costmap is averaged over blocks of ``factor × factor`` cells (read by
-   window from the file, :meth:`~trailblazer.planning.costmap_file.CostmapFile.block_means`):
-   a block costs the mean of its passable cells divided by its passable share (a half-blocked
-   block costs twice its mean), and is impassable only when none of its cells is passable. The
-   exact planner finds the cheapest block path on that grid.
-2. **Exact refinement.** The blocks within ``radius`` blocks of the coarse path form a corridor
-   (each row of cells keeps one column span, :class:`Corridor`); its cells are read from the
-   file and the exact planner (:func:`~trailblazer.planning._kernels.corridor_search`: same
-   graph, edge costs and A* as :mod:`~trailblazer.planning.search`) finds the cheapest path
-   inside it.
+1. **Coarse plans.** The costmap is summarised over blocks of ``factor × factor`` cells (read
+   by window from the file in one scan,
+   :meth:`~trailblazer.planning.costmap_file.CostmapFile.block_stats`) in two ways: a block
+   costs the mean of its passable cells divided by its passable share (a half-blocked block
+   costs twice its mean), or the least of its passable costs; either way it is impassable only
+   when none of its cells is passable. The exact planner finds the cheapest block path on each
+   grid. The means see open ground; a track one cell wide barely moves its blocks' means (a
+   road of cost 1 through ground of cost 10: 8.9 against 10), while the least costs follow it.
+   On real costmaps, whose cheap ground is such a network, the means alone missed the road
+   on a quarter of the legs by more than 1 % (``benchmarks/bench_hierarchical_real.py``).
+2. **Exact refinement.** The blocks within ``radius`` blocks of either coarse path form a
+   corridor (each row of cells keeps one column span, :class:`Corridor`: the rows between
+   the two paths hold both); its cells are read from the file and the exact planner
+   (:func:`~trailblazer.planning._kernels.corridor_search`: same graph, edge costs and A* as
+   :mod:`~trailblazer.planning.search`) finds the cheapest path inside it.
 3. **Widening.** If that path comes within ``margin`` cells of the corridor's edge (other
    than the map's edge), or the corridor holds no path, the radius doubles and step 2 runs
    again, until the path keeps clear of the edge or the corridor is the whole map.
@@ -73,6 +78,7 @@ from trailblazer.planning.search import (
 from trailblazer.resources import check_memory
 
 __all__ = [
+    "COARSE_PLANS",
     "Corridor",
     "HierarchicalSettings",
     "RouteCosts",
@@ -85,6 +91,10 @@ log = logging.getLogger(__name__)
 #: Bytes a corridor cell takes while searched: float32 cost, float64 distance, parent (the
 #: settled flags take a bit).
 CORRIDOR_CELL_BYTES = 13
+
+
+#: The choices of :attr:`HierarchicalSettings.coarse`.
+COARSE_PLANS = ("both", "means")
 
 
 @dataclass(frozen=True)
@@ -100,11 +110,20 @@ class HierarchicalSettings:
         Starting corridor half-width, in blocks, around the coarse path.
     margin : int
         Cells the path must keep from the corridor's edge; closer, the corridor is widened.
+    coarse : {"both", "means"}
+        The coarse plans the corridor holds: on the block means and on the block least costs
+        (default), or on the means alone, which makes a narrower corridor (about half the
+        time on random costmaps) but misses thin cheap tracks (module docstring).
     """
 
     factor: int | None = None
     radius: int = 4
     margin: int = 2
+    coarse: str = "both"
+
+    def __post_init__(self) -> None:
+        if self.coarse not in COARSE_PLANS:
+            raise InputError(f"coarse plans {self.coarse!r}: use one of {', '.join(COARSE_PLANS)}")
 
     def block(self, shape: tuple[int, int]) -> int:
         """The block side for a map of ``shape``."""
@@ -281,30 +300,29 @@ def corridor_path(
 
 @dataclass
 class _Coarse:
-    """The coarse grid of a costmap file: block costs and the block side."""
+    """The coarse grids of a costmap file (block means and block least costs), block side."""
 
     cost: np.ndarray
+    least: np.ndarray | None  # None: the means alone
     factor: int
 
     @classmethod
-    def of(cls, costmap: CostmapFile, factor: int) -> _Coarse:
-        mean, share = costmap.block_means(factor)
+    def of(cls, costmap: CostmapFile, factor: int, plans: str = "both") -> _Coarse:
+        mean, share, least = costmap.block_stats(factor)
         with np.errstate(divide="ignore", invalid="ignore"):
             cost = np.where(share > 0, mean / share, np.inf)
-        return cls(cost, factor)
+        return cls(cost, least if plans == "both" else None, factor)
 
     def path(
         self, source: tuple[int, int], goal: tuple[int, int], cell: tuple[float, float]
     ) -> np.ndarray:
-        """Blocks of the cheapest coarse path between the blocks of two cells."""
+        """Blocks of the cheapest coarse paths between the blocks of two cells, on the block
+        means and on the block least costs (the corridor holds both; module docstring)."""
         f = self.factor
-        p = shortest_path(
-            self.cost,
-            (source[0] // f, source[1] // f),
-            (goal[0] // f, goal[1] // f),
-            cell_size=(cell[0] * f, cell[1] * f),
-        )
-        return p.cells
+        ends = (source[0] // f, source[1] // f), (goal[0] // f, goal[1] // f)
+        size = (cell[0] * f, cell[1] * f)
+        grids = [self.cost] if self.least is None else [self.cost, self.least]
+        return np.concatenate([shortest_path(c, *ends, cell_size=size).cells for c in grids])
 
 
 def _refined_leg(
@@ -397,7 +415,7 @@ def plan_route_hierarchical(
     local = _local_costs(costmap, reach + snap_margin(reach))  # the snap's context too
     snaps = _snap_waypoints(local, grid, cells, requested, pts, names, snap_radius_m)
     warn_zero_legs(cells, names)
-    coarse = _Coarse.of(costmap, settings.block(grid.shape))
+    coarse = _Coarse.of(costmap, settings.block(grid.shape), settings.coarse)
     paths, lookups = [], []
     for i in range(len(cells) - 1):
         s = (int(cells[i, 0]), int(cells[i, 1]))
