@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from trailblazer.cli.main import main
+from trailblazer.errors import InputError
 from trailblazer.io.geotiff import read_raster
 from trailblazer.models.predict import predict_costmap
 from trailblazer.site.defaults import demo_inputs
@@ -143,3 +144,26 @@ def test_stack_values_that_mean_nothing_are_refused(
     err = capsys.readouterr().err
     assert "bad.tif" in err and message in err, err
     assert not out.exists()
+
+
+def test_a_geographic_stack_is_named_with_the_fix(
+    demo_stack: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """It said "'WGS 84' is geographic: its units are degrees, not lengths", naming neither
+    the file nor what to do."""
+    from trailblazer.grid import GridSpec
+    from trailblazer.io.geotiff import write_raster
+    from trailblazer.raster import Raster
+
+    stack = read_raster(demo_stack)
+    h, w = stack.shape
+    geo = GridSpec.from_bounds((11.5, 49.98, 11.5 + w * 1e-3, 49.98 + h * 1e-3), 1e-3, "EPSG:4326")
+    bad = tmp_path / "geo.tif"
+    write_raster(Raster(stack.data, geo, stack.band_names, stack.nodata, stack.tags), bad)
+    for block in ([], ["--block", "32"]):
+        assert main(["costmap", "-f", str(bad), "-o", str(tmp_path / "c.tif"), *block]) == 2
+        err = capsys.readouterr().err
+        assert "geo.tif: the stack's CRS, WGS 84, is geographic" in err, err
+        assert "features --crs auto" in err
+    with pytest.raises(InputError, match="is geographic .*--crs auto"):
+        predict_costmap(Raster(stack.data, geo, stack.band_names, stack.nodata, stack.tags))

@@ -348,8 +348,16 @@ def _plan_job(
     Raises
     ------
     InputError
-        (``InputFileError`` naming ``source``) If the stack cannot give the model's bands.
+        (``InputFileError`` naming ``source``) If the stack cannot give the model's bands,
+        or its CRS is geographic.
     """
+    if stack_grid.crs.is_geographic:  # its cells have no size in metres for the model
+        why = (
+            f"the stack's CRS, {stack_grid.crs.name}, is geographic (degrees): a costmap "
+            "needs cells in metres; rebuild the stack with trailblazer features --crs auto "
+            "(the site's UTM zone) or a projected EPSG code"
+        )
+        raise InputFileError(source, why) if source is not None else InputError(why)
     bands = tuple(doc["bands"])
     _require_bands(summary, bands, path, source)
     impute = (

@@ -426,8 +426,8 @@ def _check_snap_radius(radius_m: float | None) -> None:
     """Refuse a snapping radius that is negative or not a number."""
     if radius_m is not None and not (math.isfinite(radius_m) and radius_m >= 0):
         raise InputError(
-            f"snap radius {radius_m!r}: must be a distance in metres >= 0 (or none: waypoints "
-            "on impassable cells are an error)"
+            f"snap radius {radius_m!r}: must be a finite distance in metres >= 0 (or none: "
+            "waypoints on impassable cells are an error)"
         )
 
 
