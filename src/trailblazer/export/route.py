@@ -571,6 +571,15 @@ def _route_points(geom: RouteGeometry, names: list[str], max_points: int) -> lis
     return [pts[i] for i in kept.tolist()]
 
 
+def _check_route_points(max_route_points: int) -> None:
+    """Refuse a GPX route limit below 2 (a route's first and last point)."""
+    if max_route_points < 2:
+        raise InputError(
+            f"max_route_points must be at least 2 (a route's first and last point), "
+            f"got {max_route_points}"
+        )
+
+
 def write_route_gpx(
     route: Mapping[str, Any],
     path: PathLike,
@@ -618,11 +627,7 @@ def write_route_gpx(
     """
     import gpxpy.gpx as gx
 
-    if max_route_points < 2:
-        raise InputError(
-            f"max_route_points must be at least 2 (a route's first and last point), "
-            f"got {max_route_points}"
-        )
+    _check_route_points(max_route_points)
     geom = parse_route(route)
     names = [xml_text(n) for n in route_waypoint_names(route, geom)]
     name = xml_text(name)
