@@ -299,8 +299,9 @@ _OTHER: dict[str, str | None] = {
     "--time-budget": "60",
     "--overwrite": None,
 }
-#: Options that switch a command to another workflow (tested on their own).
-_OTHER_WORKFLOW = {"eval": {"--sdd"}}
+#: Options that switch a command to another workflow, or belong to it alone (tested on their
+#: own: eval --labels selects SDD tracks, and is refused with --data).
+_OTHER_WORKFLOW = {"eval": {"--sdd", "--labels"}}
 _WORKFLOWS = {
     "train": ("trailblazer.training.run", "run_training"),
     "train-site": ("trailblazer.training.site", "train_on_site"),
@@ -344,6 +345,8 @@ def test_every_option_reaches_the_workflow(
 
 
 def test_options_apply_where_offered(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    argv = _argv("eval", {**_BASE["eval"], "--labels": "Biker"})
+    assert main(argv) == 2 and "--labels applies to --sdd" in capsys.readouterr().err
     # site training and evaluation offer none of the simulated-data options, and back
     sim_only = {
         "train-site": ["--data", "--optimizer", "--schedule", "--crop", "--val-fraction"],
@@ -387,15 +390,16 @@ def test_eval_sdd_reaches_its_workflow(monkeypatch: pytest.MonkeyPatch, tmp_path
     monkeypatch.chdir(tmp_path)
     argv = ["eval", "--model", "sdd", "--sdd", "d/", "-o", "r.json", "--threads", "1"]
     assert main(argv) == 0
-    assert calls == [
-        {
-            "model": "sdd",
-            "root": Path("d/"),
-            "output": Path("r.json"),
-            "threads": 1,
-            "overwrite": False,
-        }
-    ]
+    assert main([*argv, "--labels", "Biker,Cart"]) == 0
+    want = {
+        "model": "sdd",
+        "root": Path("d/"),
+        "output": Path("r.json"),
+        "labels": None,
+        "threads": 1,
+        "overwrite": False,
+    }
+    assert calls == [want, {**want, "labels": ("Biker", "Cart")}]
 
 
 def test_bad_dataset_leaves_no_run_folder(

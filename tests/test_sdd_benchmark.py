@@ -302,7 +302,14 @@ def test_train_sdd_model_file_and_eval_sdd_report(
         for fig in rep[section].values():
             assert {"n", "mhd_median_m", "mhd_median_cells", "chamfer_mean"} <= set(fig)
     assert rep["all"]["model"]["n"] == 8 == rep["n_crops"]
+    # --labels, which the README promised for eval --sdd too (the dataset is all bikers)
+    sel = ["eval", "--model", str(model), "--sdd", str(root), "--overwrite", "-o", str(report)]
+    assert main([*sel, "--labels", "Pedestrian"]) == 2  # no crop
+    assert main([*sel, "--labels", "Biker"]) == 0
+    assert json.loads(report.read_text())["n_crops"] == 8
     capsys.readouterr()
+    assert main([*sel, "--labels", ","]) == 2  # it meant every label, silently
+    assert "names no label" in capsys.readouterr().err
     # a model that reads terrain bands is refused, naming them
     assert main(["eval", "--model", "sim", "--sdd", str(root), "-o", str(tmp_path / "s.json")]) == 2
     err = capsys.readouterr().err

@@ -18,15 +18,19 @@ import typer
 
 from trailblazer.cli.app import app
 from trailblazer.cli.bench import bench
-from trailblazer.cli.train import Epochs, ModelOutput, Overwrite, Seed, Threads
+from trailblazer.cli.train import (
+    Epochs,
+    Labels,
+    ModelOutput,
+    Overwrite,
+    Seed,
+    Threads,
+    labels_option,
+)
 
 SddData = Annotated[
     Path,
     typer.Option("--data", help="SDD folder: <scene>/<video>/{reference.jpg,annotations.txt}."),
-]
-Labels = Annotated[
-    str,
-    typer.Option("--labels", help="Agent labels whose tracks are used, comma list ('all')."),
 ]
 VisitationWeight = Annotated[
     float,
@@ -55,11 +59,6 @@ MaxCost = Annotated[
         "stay below it minus 1.",
     ),
 ]
-
-
-def _labels(spec: str) -> tuple[str, ...] | None:
-    names = tuple(s.strip() for s in spec.split(",") if s.strip())
-    return None if names in ((), ("all",)) else names
 
 
 @bench.command("sdd")
@@ -111,7 +110,7 @@ def sdd_command(
         n_boot=n_bootstrap,
         methods=METHODS if methods == "all" else tuple(m.strip() for m in methods.split(",")),
         scenes=None if scenes == "all" else tuple(s.strip() for s in scenes.split(",")),
-        labels=_labels(labels),
+        labels=labels_option(labels),
         visitation_weight=visitation_weight,
         visitation_contrast=visitation_contrast,
         ours_max_cost=max_cost,
@@ -145,7 +144,7 @@ def train_sdd(
     cfg = SDDBenchConfig(
         epochs=epochs,
         seed=seed,
-        labels=_labels(labels),
+        labels=labels_option(labels),
         visitation_weight=visitation_weight,
         visitation_contrast=visitation_contrast,
         ours_max_cost=max_cost,

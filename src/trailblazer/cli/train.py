@@ -29,6 +29,26 @@ ModelRef = Annotated[
     typer.Option("--model", "-m", help="Shipped model name or model file (default: 'sim')."),
 ]
 Epochs = Annotated[int, typer.Option("--epochs", help="Total number of epochs.")]
+Labels = Annotated[
+    str,
+    typer.Option("--labels", help="SDD agent labels whose tracks are used, comma list ('all')."),
+]
+
+
+def labels_option(spec: str) -> tuple[str, ...] | None:
+    """The labels a ``--labels`` list names; None for ``all``.
+
+    Raises
+    ------
+    typer.BadParameter
+        If it names no label (``","`` meant every label, silently).
+    """
+    names = tuple(s.strip() for s in spec.split(",") if s.strip())
+    if not names:
+        raise typer.BadParameter(f"--labels {spec!r} names no label: give labels, or 'all'")
+    return None if names == ("all",) else names
+
+
 Resume = Annotated[
     bool, typer.Option("--resume", help="Continue from the checkpoint in OUTPUT.train/.")
 ]
@@ -187,6 +207,7 @@ def evaluate(
         ),
     ] = None,
     model: ModelRef = None,
+    labels: Labels = "all",
     limit: Annotated[
         int, typer.Option("--limit", help="Evaluate the first N instances (0: all).")
     ] = 0,
@@ -212,7 +233,12 @@ def evaluate(
             )
 
         report = run_sdd_evaluation(
-            model=model, root=sdd, output=output, threads=threads, overwrite=overwrite
+            model=model,
+            root=sdd,
+            output=output,
+            labels=labels_option(labels),
+            threads=threads,
+            overwrite=overwrite,
         )
         for section in ("all", "bending"):
             for name, f in report[section].items():
@@ -229,6 +255,8 @@ def evaluate(
     from trailblazer.training.run import run_evaluation
 
     assert data is not None  # one of the two was given (checked above)
+    if labels != "all":
+        raise typer.BadParameter("--labels applies to --sdd (SDD tracks), not to --data")
     report = run_evaluation(
         model=model,
         data=data,
