@@ -139,6 +139,19 @@ def test_line_numbers_count_blank_lines(tmp_path: Path) -> None:
     assert "'1 20 5 24 9 0 9 0 0 \"Biker\"'" in str(exc)  # the line itself
 
 
+def test_a_byte_order_mark_is_read_past(tmp_path: Path) -> None:
+    """An editor's UTF-8 byte order mark read as "track_id is '\u00ef\u00bb\u00bf0'"."""
+    folder = _copy(tmp_path)
+    ann = folder / "annotations.txt"
+    plain = read_sdd_annotations(ann)
+    ann.write_bytes(b"\xef\xbb\xbf" + ann.read_bytes())
+    marked = read_sdd_annotations(ann)
+    assert [len(t) for t in marked] == [len(t) for t in plain]
+    assert all(np.array_equal(a.xy_px, b.xy_px) for a, b in zip(marked, plain, strict=True))
+    ann.write_bytes(b"\xef\xbb\xbf" + b'x 20 5 24 9 0 0 0 0 "Biker"\n')
+    _raises(ann, lambda: read_sdd_annotations(ann), "line 1: track_id is 'x', not an integer")
+
+
 @pytest.mark.parametrize("content", [b"", b"\n\n", b"  \r\n\t\n"])
 def test_empty_annotations(tmp_path: Path, content: bytes) -> None:
     folder = _copy(tmp_path)

@@ -133,6 +133,8 @@ MAX_SCALES_BYTES = 16 * 2**20
 _SCALES_NAME = "estimated_scales.yaml"
 _IMAGE_NAME = "reference.jpg"
 _ANNOTATIONS_NAME = "annotations.txt"
+#: The UTF-8 byte order mark some editors put first (it read as "track_id is 'ï»¿0'").
+_BOM = b"\xef\xbb\xbf"
 _COLUMNS = tuple("track_id xmin ymin xmax ymax frame lost occluded generated label".split())
 _INT_COLUMNS = ("track_id", "frame", "lost", "occluded", "generated")
 _BOX_COLUMNS = ("xmin", "ymin", "xmax", "ymax")
@@ -554,6 +556,8 @@ def _read_annotation_bytes(p: Path) -> bytes:
     """
     _require_file(p, "SDD annotation file", "an annotations.txt")
     raw = read_input_bytes(p, "SDD annotation file", SDD_PARSE_BYTES_PER_BYTE, "free memory")
+    if raw.startswith(_BOM):  # an editor's UTF-8 mark: blanks of its length keep the offsets
+        raw = b" " * len(_BOM) + raw[len(_BOM) :]
     if not raw.strip():
         raise InputFileError(
             p, "the annotation file is empty: restore it from the dataset, or remove the video"
