@@ -167,3 +167,16 @@ def test_a_geographic_stack_is_named_with_the_fix(
         assert "features --crs auto" in err
     with pytest.raises(InputError, match="is geographic .*--crs auto"):
         predict_costmap(Raster(stack.data, geo, stack.band_names, stack.nodata, stack.tags))
+
+
+def test_a_tiny_tile_is_warned_of(demo_stack: Path, caplog: pytest.LogCaptureFixture) -> None:
+    """--tile 2 was accepted and ran for minutes without a word (a field test)."""
+    stack = read_raster(demo_stack)
+    with caplog.at_level("WARNING", logger="trailblazer.models.predict"):
+        small = predict_costmap(stack, tile=16, overlap=8)
+    assert "tile of 16 cells" in caplog.text and "inference will be slow" in caplog.text
+    caplog.clear()
+    with caplog.at_level("WARNING", logger="trailblazer.models.predict"):
+        predict_costmap(stack)
+    assert "inference will be slow" not in caplog.text
+    assert small.shape == stack.shape

@@ -297,10 +297,21 @@ class _Options:
             raise InputError(
                 f"need --tile >= 2 and --overlap >= 0 cells, got {self.tile}, {self.overlap}"
             )
+        if self.tile < _SMALL_TILE:  # one network call a tile: a field test's --tile 2 ran 9 min
+            log.warning(
+                "tile of %d cells: the network runs once per tile, so inference will be slow "
+                "(the default is 512; tiles below %d are for tests)",
+                self.tile,
+                _SMALL_TILE,
+            )
         try:
             check_unknown_cost(self.unknown_cost)
         except ValueError as exc:
             raise InputError(f"--unknown-cost: {exc}") from None
+
+
+#: Tile side (cells) below which inference is warned to be slow.
+_SMALL_TILE = 32
 
 
 @dataclass(frozen=True)
