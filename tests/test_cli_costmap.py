@@ -180,3 +180,15 @@ def test_a_tiny_tile_is_warned_of(demo_stack: Path, caplog: pytest.LogCaptureFix
         predict_costmap(stack)
     assert "inference will be slow" not in caplog.text
     assert small.shape == stack.shape
+
+
+def test_a_costmap_given_as_the_stack_is_named(
+    demo_stack: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """It advised --osm, --dem and --lidar for a file that is a costmap."""
+    cm = tmp_path / "c.tif"
+    assert main(["costmap", "-f", str(demo_stack), "-o", str(cm)]) == 0
+    capsys.readouterr()
+    assert main(["costmap", "-f", str(cm), "-o", str(tmp_path / "again.tif")]) == 2
+    err = capsys.readouterr().err
+    assert "c.tif: is a costmap (its bands: cost), not a feature stack" in err, err

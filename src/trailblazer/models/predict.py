@@ -833,6 +833,12 @@ def _require_bands(stack: Raster, bands: tuple[str, ...], model: Path, source: o
         raise InputFileError(source, text) if source is not None else InputError(text)
     if problem is None:
         return
+    if "semantic" not in stack and "cost" in stack.band_names:  # a costmap given for a stack
+        text = (
+            f"is a costmap (its bands: {', '.join(stack.band_names)}), not a feature stack: give "
+            "the stack it was made from (trailblazer features ... -o FEATURES.tif)"
+        )
+        raise InputFileError(source, text) if source is not None else InputError(text)
     also = "" if "semantic" in bands else " (and semantic, for the passability rules)"
     text = (
         f"the model {model} reads the bands {', '.join(bands)}{also}, but the feature stack "
