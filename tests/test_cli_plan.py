@@ -320,3 +320,47 @@ def test_plan_imports_no_torch() -> None:
         "assert 'torch' not in sys.modules, 'torch imported'"
     )
     subprocess.run([sys.executable, "-c", code], check=True, capture_output=True)
+
+
+def test_vehicle_waypoints_reach_every_route_format(site, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
+    """plan --simplify's vehicle waypoints were in the GeoJSON only: the KML, GPX and
+    GeoPackage now carry them, in order, at the GeoJSON's places."""
+    import xml.etree.ElementTree as ET
+
+    import gpxpy
+    import pyogrio
+
+    from trailblazer.export.route import write_route_gpkg, write_route_gpx, write_route_kml
+
+    cm, g, _ = site
+    wp = _csv(tmp_path / "wp.csv", g, [(2, 5), (20, 20), (2, 55)])
+    r = tmp_path / "r.geojson"
+    assert plan(cm, wp, r, "--simplify", "10") == 0
+    doc = json.loads(r.read_text())
+    want = np.array(
+        [
+            f["geometry"]["coordinates"]
+            for f in sorted(doc["features"], key=lambda f: f["properties"].get("index", 0))
+            if f["properties"]["kind"] == "vehicle_waypoint"
+        ]
+    )
+    assert len(want) >= 3
+    ns = {"k": "http://www.opengis.net/kml/2.2"}
+    root = ET.parse(write_route_kml(doc, tmp_path / "r.kml")).getroot()
+    folders = {f.findtext("k:name", namespaces=ns): f for f in root.iter(f"{{{ns['k']}}}Folder")}
+    kml = [
+        [float(v) for v in m.findtext("k:Point/k:coordinates", namespaces=ns).split(",")[:2]]
+        for m in folders["vehicle waypoints"].findall("k:Placemark", ns)
+    ]
+    np.testing.assert_allclose(kml, want, atol=1e-7)
+    gpx = gpxpy.parse(write_route_gpx(doc, tmp_path / "r.gpx").read_text())
+    assert [rt.name for rt in gpx.routes] == [
+        "Trailblazer route",
+        "Trailblazer route (vehicle waypoints)",
+    ]
+    got = [[p.longitude, p.latitude] for p in gpx.routes[1].points]
+    np.testing.assert_allclose(got, want, atol=1e-7)
+    gp = write_route_gpkg(doc, tmp_path / "r.gpkg")
+    layer = pyogrio.read_dataframe(gp, layer="vehicle_waypoints")
+    np.testing.assert_allclose(np.column_stack([layer.lon, layer.lat]), want)
+    assert layer.index.size == len(want) and list(layer["index"]) == list(range(1, len(want) + 1))

@@ -16,7 +16,7 @@ import math
 import os
 import re
 import xml.etree.ElementTree as ET
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -183,7 +183,8 @@ def write_route_gpkg(
     """Write the route as a GeoPackage in a projected CRS (the site's).
 
     Layers: ``route`` (one LineString: cost, length_m), ``legs`` (one LineString
-    per leg: index, cost, length_m) and ``waypoints`` (Points: index, name, lon, lat).
+    per leg: index, cost, length_m), ``waypoints`` (Points: index, name, lon, lat) and, for a
+    route planned with ``--simplify``, ``vehicle_waypoints`` (Points: index, lon, lat).
 
     Parameters
     ----------
@@ -220,6 +221,16 @@ def write_route_gpkg(
             crs=crs_wkt,
         ),
     }
+    if geom.vehicle_lon.size:
+        layers["vehicle_waypoints"] = gpd.GeoDataFrame(
+            {
+                "index": np.arange(1, geom.vehicle_lon.size + 1),
+                "lon": geom.vehicle_lon,
+                "lat": geom.vehicle_lat,
+            },
+            geometry=points(np.stack(xy["vehicle"], axis=1)),
+            crs=crs_wkt,
+        )
     if geom.legs:
         layers["legs"] = gpd.GeoDataFrame(
             {
@@ -233,7 +244,7 @@ def write_route_gpkg(
     with atomic_path(path, overwrite) as tmp:
         tmp.unlink()  # GDAL must create the GeoPackage itself, not open an empty file
         for name, gdf in layers.items():
-            gtype = "Point" if name == "waypoints" else "LineString"  # typed even when empty
+            gtype = "Point" if "waypoints" in name else "LineString"  # typed even when empty
             gdf.to_file(tmp, layer=name, driver="GPKG", engine="pyogrio", geometry_type=gtype)
     return Path(path)
 
@@ -400,7 +411,7 @@ def write_route_kml(
     overwrite: bool = False,
 ) -> Path:
     """Write the route, its legs and its waypoints (named, else numbered from 1) as KML 2.2
-    (for Google Earth).
+    (for Google Earth), and a folder of its vehicle waypoints (``plan --simplify``) if any.
 
     Coordinates are WGS 84 lon/lat, clamped to the ground.
     """
@@ -445,6 +456,13 @@ def write_route_kml(
         pm = sub(folder, "Placemark")
         sub(pm, "name", label)
         sub(sub(pm, "Point"), "coordinates", _kml_coords(np.array([x]), np.array([y])))
+    if geom.vehicle_lon.size:
+        folder = sub(doc, "Folder")
+        sub(folder, "name", "vehicle waypoints")
+        for j, (x, y) in enumerate(zip(geom.vehicle_lon, geom.vehicle_lat, strict=True)):
+            pm = sub(folder, "Placemark")
+            sub(pm, "name", f"v{j + 1}")
+            sub(sub(pm, "Point"), "coordinates", _kml_coords(np.array([x]), np.array([y])))
     tree = ET.ElementTree(root)
     ET.indent(tree, space=" ")
     with atomic_path(path, overwrite) as tmp:
@@ -571,6 +589,14 @@ def _route_points(geom: RouteGeometry, names: list[str], max_points: int) -> lis
     return [pts[i] for i in kept.tolist()]
 
 
+def _vehicle_route(gx: Any, geom: RouteGeometry, name: str, deg: Callable[[float], float]) -> Any:
+    """The GPX ``<rte>`` of a route's vehicle waypoints (``plan --simplify``), in order."""
+    rte = gx.GPXRoute(name=f"{name} (vehicle waypoints)")
+    for j, (a, b) in enumerate(zip(geom.vehicle_lon, geom.vehicle_lat, strict=True)):
+        rte.points.append(gx.GPXRoutePoint(latitude=deg(b), longitude=deg(a), name=f"v{j + 1}"))
+    return rte
+
+
 def _check_route_points(max_route_points: int) -> None:
     """Refuse a GPX route limit below 2 (a route's first and last point)."""
     if max_route_points < 2:
@@ -597,7 +623,8 @@ def write_route_gpx(
       ``max_route_points`` ``<rtept>``: the route's line thinned by Douglas–Peucker
       (shapely), each leg on its own so that the route runs through every waypoint (which
       takes its vertex's place, with its name) and starts and ends at the first and last,
-    * one ``<trk>`` with one ``<trkseg>`` holding every vertex of the line: the exact path.
+    * one ``<trk>`` with one ``<trkseg>`` holding every vertex of the line: the exact path,
+    * for a route planned with ``--simplify``, a second ``<rte>`` of its vehicle waypoints.
 
     A device that follows routes gets the sparse ``<rte>``, one that shows tracks the exact
     line. The limit defaults to 250 because many GPS units (Garmin's) take at most 250
@@ -645,6 +672,8 @@ def write_route_gpx(
     for rlon, rlat, rname in _route_points(geom, names, max_route_points):
         rte.points.append(gx.GPXRoutePoint(latitude=deg(rlat), longitude=deg(rlon), name=rname))
     gpx.routes.append(rte)
+    if geom.vehicle_lon.size:  # plan --simplify's points, as a route of their own
+        gpx.routes.append(_vehicle_route(gx, geom, name, deg))
     seg = gx.GPXTrackSegment()
     seg.points = [
         gx.GPXTrackPoint(latitude=deg(b), longitude=deg(a))

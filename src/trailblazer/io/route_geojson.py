@@ -28,7 +28,7 @@ from __future__ import annotations
 import math
 import os
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -102,6 +102,9 @@ class RouteGeometry:
     costmap_crs : str or None
         The CRS of the costmap it was planned on (the route feature's ``crs_of_costmap``,
         which ``trailblazer plan`` records), if the file names one.
+    vehicle_lon, vehicle_lat : ndarray of float64, shape (m,)
+        The sparse vehicle waypoints of ``plan --simplify`` (``kind: vehicle_waypoint``) in
+        index order; empty when the route has none.
     """
 
     lon: np.ndarray
@@ -113,6 +116,8 @@ class RouteGeometry:
     waypoint_lat: np.ndarray
     waypoint_index: np.ndarray
     costmap_crs: str | None = None
+    vehicle_lon: np.ndarray = field(default_factory=lambda: np.empty(0))
+    vehicle_lat: np.ndarray = field(default_factory=lambda: np.empty(0))
 
     @property
     def centroid(self) -> tuple[float, float]:
@@ -196,6 +201,7 @@ def parse_route(route: Mapping[str, Any]) -> RouteGeometry:
     costmap_crs: str | None = None
     legs: list[Leg] = []
     wps: list[tuple[int, float, float]] = []
+    vehicle: list[tuple[int, float, float]] = []
     for n, f in enumerate(feats):
         props, kind, what = _feature_props(f, n)
         if kind == "route":
@@ -216,13 +222,19 @@ def parse_route(route: Mapping[str, Any]) -> RouteGeometry:
                     _number(props, "length_m", what),
                 )
             )
-        elif kind == "waypoint":
+        elif kind in ("waypoint", "vehicle_waypoint"):
             xy = _coords(f.get("geometry"), "Point", what)
-            wps.append((_index(props, what), float(xy[0, 0]), float(xy[0, 1])))
+            point = (_index(props, what), float(xy[0, 0]), float(xy[0, 1]))
+            (wps if kind == "waypoint" else vehicle).append(point)
         # Features of other kinds (annotations) are carried through but not parsed.
     legs.sort(key=lambda leg: leg.index)
     wps.sort()
-    for name, idx in (("leg", [g.index for g in legs]), ("waypoint", [w[0] for w in wps])):
+    vehicle.sort()
+    for name, idx in (
+        ("leg", [g.index for g in legs]),
+        ("waypoint", [w[0] for w in wps]),
+        ("vehicle waypoint", [v[0] for v in vehicle]),
+    ):
         if len(set(idx)) != len(idx):
             raise InputError(f"route: {name} indices repeat: {short_repr(idx)}")
     if line is None:
@@ -243,6 +255,8 @@ def parse_route(route: Mapping[str, Any]) -> RouteGeometry:
         waypoint_lat=np.array([w[2] for w in wps], dtype=np.float64),
         waypoint_index=np.array([w[0] for w in wps], dtype=np.int64),
         costmap_crs=costmap_crs,
+        vehicle_lon=np.array([v[1] for v in vehicle], dtype=np.float64),
+        vehicle_lat=np.array([v[2] for v in vehicle], dtype=np.float64),
     )
 
 
@@ -304,11 +318,13 @@ def project_route(geom: RouteGeometry, crs: Any) -> dict[str, tuple[np.ndarray, 
     -------
     dict of str to (ndarray, ndarray)
         ``x, y`` of the whole route (``"route"``), of the waypoints
-        (``"waypoints"``) and of each leg (``"leg<index>"``).
+        (``"waypoints"``), of the vehicle waypoints (``"vehicle"``) and of each leg
+        (``"leg<index>"``).
     """
     out = {
         "route": transform_points(geom.lon, geom.lat, ROUTE_CRS, crs),
         "waypoints": transform_points(geom.waypoint_lon, geom.waypoint_lat, ROUTE_CRS, crs),
+        "vehicle": transform_points(geom.vehicle_lon, geom.vehicle_lat, ROUTE_CRS, crs),
     }
     for leg in geom.legs:
         out[f"leg{leg.index}"] = transform_points(leg.lon, leg.lat, ROUTE_CRS, crs)
