@@ -340,3 +340,34 @@ def test_an_observation_note_is_shown_as_text(demo_site, chromium, chromium_flag
             browser.close()
     finally:
         srv.stop()
+
+
+def test_a_read_only_site_is_served_without_the_lock(demo_site, monkeypatch, caplog):
+    """A site folder that cannot hold the lock file is still served (its observations
+    cannot be saved, so no server can drop another's), with a warning; another failure to
+    take the lock is an error naming the lock file."""
+    import errno
+
+    import filelock
+
+    from trailblazer.errors import InputFileError
+    from trailblazer.serve.server import SERVE_LOCK, _site_lock
+    from trailblazer.site.files import built_site
+
+    site = built_site(demo_site)
+
+    def refuse(code: int):
+        def acquire(self, *a, **k):  # type: ignore[no-untyped-def]
+            raise OSError(code, os.strerror(code), self.lock_file)
+
+        return acquire
+
+    monkeypatch.setattr(filelock.FileLock, "acquire", refuse(errno.EROFS))
+    with caplog.at_level("WARNING", logger="trailblazer.serve.server"), _site_lock(site):
+        pass
+    assert "read-only" in caplog.text and "cannot be saved" in caplog.text
+    monkeypatch.setattr(filelock.FileLock, "acquire", refuse(errno.EIO))
+    with pytest.raises(InputFileError, match="cannot take the site's serve lock") as info:
+        with _site_lock(site):
+            pass
+    assert info.value.path.endswith(SERVE_LOCK)

@@ -8,6 +8,7 @@ request must carry it.
 
 from __future__ import annotations
 
+import errno
 import logging
 import os
 import secrets
@@ -110,7 +111,9 @@ def _site_lock(site: BuiltSite) -> Iterator[None]:
     Each server keeps the site's observations in memory and writes the observations file
     whole on every edit, so a second server on the same site would drop the first one's
     observations (and the first the second's). The lock is an OS file lock
-    (``filelock``: ``flock`` here), released when the process ends, however it ends.
+    (``filelock``: ``flock`` here), released when the process ends, however it ends. A site
+    folder that cannot hold the lock file (read-only) is served without it, with a warning:
+    its observations cannot be saved either, so no server can drop another's.
     """
     path = site.observations.parent / SERVE_LOCK
     lock = filelock.FileLock(path, timeout=0)
@@ -123,9 +126,18 @@ def _site_lock(site: BuiltSite) -> Iterator[None]:
             "the other's observations: stop that server, or serve a copy of the site"
         ) from None
     except OSError as exc:
-        raise InputFileError(
-            path, f"cannot take the site's serve lock ({exc.strerror or exc})"
-        ) from None
+        if exc.errno not in (errno.EROFS, errno.EACCES, errno.EPERM):
+            raise InputFileError(
+                path, f"cannot take the site's serve lock ({exc.strerror or exc})"
+            ) from None
+        log.warning(
+            "%s: the site folder is read-only (%s): serving it without a lock; observations "
+            "made in the page cannot be saved",
+            site.observations.parent,
+            exc.strerror or exc,
+        )
+        yield
+        return
     try:
         yield
     finally:
