@@ -242,11 +242,26 @@ def silent() -> Iterator[str]:
 
 def test_a_server_that_never_answers_the_handshake_fails_fast(silent: str) -> None:
     """distributed.Client waited without limit (a field test's costmap ran 12 minutes on
-    an HTTP server's port with --connect-timeout 3)."""
-    start = time.monotonic()
-    with pytest.raises(InputError, match="did not answer as a Dask scheduler within 4 s"):
-        list(run_blocks(_label, WINDOWS, Engine(scheduler=silent, connect_timeout_s=2)))
-    assert time.monotonic() - start < 10
+    an HTTP server's port with --connect-timeout 3). Run in a process of its own, as the
+    command runs: the abandoned attempt's thread ends with it."""
+    code = (
+        "import sys, time\n"
+        "from trailblazer.blocks import Engine, run_blocks\n"
+        "from trailblazer.errors import InputError\n"
+        "from trailblazer.grid import Window\n"
+        "t = time.monotonic()\n"
+        "try:\n"
+        f"    list(run_blocks(str, [Window(0, 0, 1, 1)], Engine(scheduler={silent!r}, "
+        "connect_timeout_s=2)))\n"
+        "except InputError as exc:\n"
+        "    print(round(time.monotonic() - t, 1), exc)\n"
+        "    sys.exit(2)\n"
+    )
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2, proc.stderr
+    took, _, message = proc.stdout.partition(" ")
+    assert "did not answer as a Dask scheduler within 4 s" in message
+    assert float(took) < 10
 
 
 # ------------------------------------------------------------------- the costmap on Dask
