@@ -148,7 +148,7 @@ def test_exact_from_file_equals_plan_route(tmp_path: Path) -> None:
         assert np.array_equal(got.route.cell_costs, want.cell_costs)
 
 
-def test_read_padded_and_block_means_match_the_array(tmp_path: Path) -> None:
+def test_read_padded_and_block_stats_match_the_array(tmp_path: Path) -> None:
     cost = _costs(300, 270, 9)
     p, _ = _write(tmp_path, cost)
     cm = CostmapFile.open(p)
@@ -158,7 +158,7 @@ def test_read_padded_and_block_means_match_the_array(tmp_path: Path) -> None:
     outside = np.ones(layout.size, dtype=bool)
     outside[layout.index(np.argwhere(np.ones(cost.shape, dtype=bool)))] = False
     assert np.all(np.isinf(costp[outside]))  # the border and the tiles' rest
-    mean, share = cm.block_means(16)
+    mean, share, least = cm.block_stats(16)
     assert mean.shape == (19, 17)
     blk = cost[16:32, 32:48]
     ok = np.isfinite(blk)
@@ -166,8 +166,6 @@ def test_read_padded_and_block_means_match_the_array(tmp_path: Path) -> None:
     assert mean[1, 2] == pytest.approx(blk[ok].mean(), rel=1e-6)
     edge = cost[288:, 256:]  # a partial edge block
     assert share[-1, -1] == pytest.approx(np.isfinite(edge).mean())
-    mean2, share2, least = cm.block_stats(16)
-    assert np.array_equal(mean2, mean) and np.array_equal(share2, share)
     assert least[1, 2] == blk[ok].min() and least[-1, -1] == edge[np.isfinite(edge)].min()
 
 

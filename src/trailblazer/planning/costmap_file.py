@@ -3,7 +3,7 @@
 :class:`CostmapFile` opens a costmap (a COG or any GeoTIFF; tiled ones read fastest) without
 reading its cells. Planning code then reads what it needs: every cell straight into the padded
 float32 array of the exact planner (:meth:`CostmapFile.read_padded`, no second copy of the
-map), block aggregates for a coarse plan (:meth:`CostmapFile.block_means`), or the cells of a
+map), block aggregates for a coarse plan (:meth:`CostmapFile.block_stats`), or the cells of a
 corridor (:meth:`CostmapFile.read_rows`). Each read applies the costmap rules of
 :func:`trailblazer.planning.route.plan_route` to the cells it returns: no-data and NaN are
 impassable (or cost ``unknown_cost``), negative costs and passable cells of cost 0 are refused.
@@ -199,14 +199,6 @@ class CostmapFile:
         for win, cost in self.scan(self.strips()):
             layout.put_rows(costp, win.row_off, cost)
         return costp, layout
-
-    def block_means(self, factor: int) -> tuple[np.ndarray, np.ndarray]:
-        """Per block of ``factor × factor`` cells: the mean passable cost and the passable share.
-
-        :meth:`block_stats` without the minimum.
-        """
-        mean, share, _ = self.block_stats(factor)
-        return mean, share
 
     def block_stats(self, factor: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Per block of ``factor × factor`` cells: mean and least passable cost, passable share.

@@ -10,8 +10,9 @@ For each leg:
    when none of its cells is passable. The exact planner finds the cheapest block path on each
    grid. The means see open ground; a track one cell wide barely moves its blocks' means (a
    road of cost 1 through ground of cost 10: 8.9 against 10), while the least costs follow it.
-   On real costmaps, whose cheap ground is such a network, the means alone missed the road
-   on a quarter of the legs by more than 1 % (``benchmarks/bench_hierarchical_real.py``).
+   On real costmaps, whose cheap ground is such a network, the means alone came out more
+   than 1 % over the exact cost on about half the legs, both plans on a quarter
+   (``benchmarks/bench_hierarchical_real.py``).
 2. **Exact refinement.** The blocks within ``radius`` blocks of either coarse path form a
    corridor (each row of cells keeps one column span, :class:`Corridor`: the rows between
    the two paths hold both); its cells are read from the file and the exact planner
