@@ -448,21 +448,18 @@ def write_route_kml(
             sub(pm, "description", f"length {format_length(leg.length_m)}, cost {leg.cost:.6g}")
             sub(pm, "styleUrl", "#leg")
             sub(sub(pm, "LineString"), "coordinates", _kml_coords(leg.lon, leg.lat))
-    folder = sub(doc, "Folder")
-    sub(folder, "name", "waypoints")
-    for label, x, y in zip(
-        route_waypoint_names(route, geom), geom.waypoint_lon, geom.waypoint_lat, strict=True
-    ):
-        pm = sub(folder, "Placemark")
-        sub(pm, "name", label)
-        sub(sub(pm, "Point"), "coordinates", _kml_coords(np.array([x]), np.array([y])))
-    if geom.vehicle_lon.size:
+
+    def points(title: str, labels: list[str], lon: np.ndarray, lat: np.ndarray) -> None:
         folder = sub(doc, "Folder")
-        sub(folder, "name", "vehicle waypoints")
-        for j, (x, y) in enumerate(zip(geom.vehicle_lon, geom.vehicle_lat, strict=True)):
+        sub(folder, "name", title)
+        for label, x, y in zip(labels, lon, lat, strict=True):
             pm = sub(folder, "Placemark")
-            sub(pm, "name", f"v{j + 1}")
+            sub(pm, "name", label)
             sub(sub(pm, "Point"), "coordinates", _kml_coords(np.array([x]), np.array([y])))
+
+    points("waypoints", route_waypoint_names(route, geom), geom.waypoint_lon, geom.waypoint_lat)
+    if geom.vehicle_lon.size:
+        points("vehicle waypoints", _vehicle_labels(geom), geom.vehicle_lon, geom.vehicle_lat)
     tree = ET.ElementTree(root)
     ET.indent(tree, space=" ")
     with atomic_path(path, overwrite) as tmp:
@@ -589,11 +586,16 @@ def _route_points(geom: RouteGeometry, names: list[str], max_points: int) -> lis
     return [pts[i] for i in kept.tolist()]
 
 
+def _vehicle_labels(geom: RouteGeometry) -> list[str]:
+    """The names of a route's vehicle waypoints in the KML and GPX: ``v1``, ``v2``, ..."""
+    return [f"v{j + 1}" for j in range(geom.vehicle_lon.size)]
+
+
 def _vehicle_route(gx: Any, geom: RouteGeometry, name: str, deg: Callable[[float], float]) -> Any:
     """The GPX ``<rte>`` of a route's vehicle waypoints (``plan --simplify``), in order."""
     rte = gx.GPXRoute(name=f"{name} (vehicle waypoints)")
-    for j, (a, b) in enumerate(zip(geom.vehicle_lon, geom.vehicle_lat, strict=True)):
-        rte.points.append(gx.GPXRoutePoint(latitude=deg(b), longitude=deg(a), name=f"v{j + 1}"))
+    for a, b, label in zip(geom.vehicle_lon, geom.vehicle_lat, _vehicle_labels(geom), strict=True):
+        rte.points.append(gx.GPXRoutePoint(latitude=deg(b), longitude=deg(a), name=label))
     return rte
 
 
