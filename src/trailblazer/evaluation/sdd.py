@@ -42,7 +42,7 @@ import numpy as np
 from trailblazer.errors import InputError
 from trailblazer.evaluation.metrics import bootstrap_interval, check_n_boot, modified_hausdorff
 from trailblazer.evaluation.real import path_metrics, straight_line_cells
-from trailblazer.evaluation.sdd_crops import CropSpec, SDDCrops, sdd_crops
+from trailblazer.evaluation.sdd_crops import CropSpec, SDDCrops, require_crops, sdd_crops
 from trailblazer.io.sdd import read_sdd
 from trailblazer.models.files import load_costmap_model
 
@@ -325,9 +325,7 @@ def evaluate_model_on_sdd(
     check_n_boot(n_boot)  # before the evaluation, not after it
     net, doc = _rgb_model(model, device)
     spec = spec or CropSpec()
-    crops = sdd_crops(read_sdd(root, labels=labels), spec)
-    if len(crops) == 0:
-        raise InputError(f"{root}: no track passes the published crop rules; nothing to evaluate")
+    crops = require_crops(sdd_crops(read_sdd(root, labels=labels), spec), root, "evaluate")
     costmaps: dict[str, np.ndarray | None] = {
         "model": predict_costmaps(net, crops.images, device=device).astype(np.float64),
         **baseline_costmaps(crops),

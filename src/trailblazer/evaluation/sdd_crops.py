@@ -65,6 +65,7 @@ __all__ = [
     "track_points",
     "visitation_image",
     "fold_scenes",
+    "require_crops",
 ]
 
 
@@ -457,6 +458,19 @@ def sdd_crops(videos: Iterable[SDDVideo], spec: CropSpec | None = None) -> SDDCr
     crops = SDDCrops.concatenate((video_crops(v, spec, rng) for v in videos), spec.size)
     if len(crops) and not np.isfinite(crops.m_per_cell).all():  # pragma: no cover - reader checks
         raise InputError("an SDD video has no finite scale")
+    return crops
+
+
+def require_crops(crops: SDDCrops, root: object, purpose: str) -> SDDCrops:
+    """``crops``, refused when there are none (``purpose``: "evaluate", "train on", ...).
+
+    Raises
+    ------
+    InputError
+        If no track of the folder ``root`` passes the published crop rules.
+    """
+    if len(crops) == 0:
+        raise InputError(f"{root}: no track passes the published crop rules; nothing to {purpose}")
     return crops
 
 

@@ -56,7 +56,13 @@ from trailblazer.evaluation.sdd import (
     straight_line_offsets,
     summarize_records,
 )
-from trailblazer.evaluation.sdd_crops import CropSpec, SDDCrops, fold_scenes, sdd_crops
+from trailblazer.evaluation.sdd_crops import (
+    CropSpec,
+    SDDCrops,
+    fold_scenes,
+    require_crops,
+    sdd_crops,
+)
 from trailblazer.features.normalize import FeatureNormalization
 from trailblazer.io.atomic import atomic_path, check_output
 from trailblazer.io.sdd import read_sdd
@@ -575,9 +581,7 @@ def run_sdd_benchmark(
     table = _check_outputs(output, overwrite)
     data = _load_results(output, cfg, overwrite)
     t_load = time.perf_counter()
-    crops = load_sdd_crops(root, cfg)
-    if len(crops) == 0:
-        raise InputError(f"{root}: no track passes the published crop rules; nothing to benchmark")
+    crops = require_crops(load_sdd_crops(root, cfg), root, "benchmark")
     data["n_crops"] = len(crops)
     data["load_s"] = time.perf_counter() - t_load
     scenes = list(cfg.scenes) if cfg.scenes else fold_scenes(crops)
@@ -765,9 +769,7 @@ def train_sdd_model(
     dict
         The model file's metadata.
     """
-    crops = load_sdd_crops(root, cfg)
-    if len(crops) == 0:
-        raise InputError(f"{root}: no track passes the published crop rules; nothing to train on")
+    crops = require_crops(load_sdd_crops(root, cfg), root, "train on")
     train, val = _train_val(crops, np.arange(len(crops)), cfg.val_fraction, cfg.seed)
     t0 = time.perf_counter()
     net, history = train_ours(train, val, cfg, progress)
