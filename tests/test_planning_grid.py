@@ -238,3 +238,36 @@ def test_resume_doubles_the_queue_until_done() -> None:
     a, b, n = resume(kernel, np.zeros(4), np.zeros(4, dtype=np.int64), 0)
     assert sizes == [(4, 4, 0), (8, 8, 1), (16, 16, 2), (32, 32, 3)]
     assert len(a) == len(b) == 32 and b.dtype == np.int64 and n == 4
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_bucket_queue_distances_equal_the_heaps_bit_for_bit(
+    seed: int, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The bucket queue relaxes settled neighbours unchecked (a move adds at least a bucket's
+    width, so none improves): its distance field is the heap's, bit for bit. Costs of a narrow
+    span and far goals make the keys many bucket widths large; a few walls break the symmetry.
+    """
+    from trailblazer.planning import search as S
+
+    rng = np.random.default_rng(seed)
+    cost = rng.uniform(1.0, 1.3, (160, 140))
+    cost[rng.random(cost.shape) < 0.1] = np.inf
+    cost[0, 0] = 1.0
+    assert S._bucket_plan(*S._pad(cost)[:1], 0.5, 0.7, 8, 0.0) is not None
+    bucket = cost_to_go(cost, [(0, 0)], cell_size=(0.5, 0.7))
+    monkeypatch.setattr(S, "_MAX_BUCKETS", 0)  # no bucket plan: the binary heap
+    assert S._bucket_plan(*S._pad(cost)[:1], 0.5, 0.7, 8, 0.0) is None
+    heap = cost_to_go(cost, [(0, 0)], cell_size=(0.5, 0.7))
+    assert np.isfinite(bucket).sum() > 0.8 * cost.size
+    assert np.array_equal(bucket, heap)
+
+
+@pytest.mark.parametrize(("asked", "size"), [(1, 1), (3, 4), (16, 16), (17, 32)])
+def test_bucket_ring_is_a_power_of_two(asked: int, size: int) -> None:
+    """The kernel masks a key into the ring: its size is rounded up to a power of two."""
+    from trailblazer.planning.search import bucket_queue
+
+    head, enode, _, state = bucket_queue(np.array([5, 5, 6]), np.array([10, 11, 12]), asked)
+    assert head.shape == (size,)
+    assert state[2] == 5 and sorted(enode[:3].tolist()) == [10, 11, 12]

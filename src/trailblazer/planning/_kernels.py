@@ -49,6 +49,9 @@ from typing import Any
 import numba
 import numpy as np
 import numpy.typing as npt
+from llvmlite import ir
+from numba.core import cgutils
+from numba.extending import intrinsic
 
 F64 = npt.NDArray[np.float64]
 I64 = npt.NDArray[np.int64]
@@ -127,6 +130,41 @@ def heap_pop(hk: npt.NDArray[Any], hv: I64, n: int, by_node: bool = False) -> in
     hk[i] = lk
     hv[i] = lv
     return n
+
+
+# --------------------------------------------------------------------------- prefetch
+def _prefetch(typingctx: Any, arr: Any, idx: Any) -> Any:
+    """``prefetch(arr, idx)``: ask the CPU to fetch ``arr[idx]`` into its caches (LLVM's
+    ``prefetch``: read, keep).
+
+    Written by hand: numba exposes no prefetch. :func:`bucket_search` fetches the next cell of
+    its bucket while it expands the current one; on large maps, where a bucket's cells lie
+    along a frontier across the whole map, that hides part of each cell's cache and TLB miss.
+    """
+    sig = numba.types.void(arr, idx)
+
+    def codegen(context: Any, builder: Any, signature: Any, args: Any) -> Any:
+        aty = signature.args[0]
+        ary = context.make_array(aty)(context, builder, args[0])
+        ptr = cgutils.get_item_pointer(  # type: ignore[no-untyped-call]
+            context, builder, aty, ary, [args[1]], wraparound=False
+        )
+        i8p = ir.IntType(8).as_pointer()
+        i32 = ir.IntType(32)
+        fnty = ir.FunctionType(ir.VoidType(), [i8p, i32, i32, i32])
+        fn = cgutils.get_or_insert_function(  # type: ignore[no-untyped-call]
+            builder.module, fnty, "llvm.prefetch.p0i8"
+        )
+        # read (0), high temporal locality (3), data cache (1)
+        locality = [ir.Constant(i32, 0), ir.Constant(i32, 3), ir.Constant(i32, 1)]
+        builder.call(fn, [builder.bitcast(ptr, i8p), *locality])
+        return context.get_dummy_value()
+
+    return sig, codegen
+
+
+#: ``prefetch(arr, idx)`` in compiled code (:func:`_prefetch`).
+prefetch: Any = intrinsic(_prefetch)
 
 
 # --------------------------------------------------------------------------- bucket ring
@@ -634,12 +672,23 @@ def bucket_search(
     ``h = 0.99 × octile × min cost`` and a width of ``0.01 × the minimum edge cost``).
 
     Buckets are singly linked lists in an entry pool (``enode``/``enext``) with a free list;
-    ``head`` (``nb``,) holds the list heads of the ring. ``state`` is
+    ``head`` (``nb``,) holds the list heads of the ring; ``nb`` is a power of two, so a key's
+    slot is a mask, not a division (the ring's modulo, twice a settled cell, cost a quarter of
+    the search: 1.3× faster at 4096²). ``state`` is
     ``[expanded, goals_found, bucket, free_head, used, live]``; resumable like :func:`search`
     when the pool runs low (status ``HEAP_FULL``). The other arguments are :func:`search`'s.
+
+    The next cell of the bucket is prefetched while one is expanded (1.1-1.3× at 16384², where
+    a bucket's cells lie along a frontier across the whole map). Neighbours are relaxed
+    without asking whether they are settled (another 1.15× at 4096²): a settled
+    ``v`` has a key below the next bucket's floor, and one move from ``u`` (in this bucket or a
+    later one) adds at least a bucket's width, so ``dist[v]`` never improves. The width's
+    margin (``1 - 1e-6``, :func:`trailblazer.planning.search.bucket_params`) exceeds float64
+    rounding for keys up to about 10⁹ bucket widths.
     """
     offs, half = _moves(row_step(stride, shift), dy, dx, nmoves)
     cap = enode.shape[0]
+    ring = nb - 1  # the slot mask
     use_h = hscale > 0.0
     expanded = state[0]
     found = state[1]
@@ -652,7 +701,7 @@ def bucket_search(
         if live + 8 > cap:
             status = HEAP_FULL
             break
-        slot = b % nb
+        slot = b & ring
         e = head[slot]
         if e < 0:
             b += 1
@@ -662,6 +711,10 @@ def bucket_search(
         free = e
         live -= 1
         u = enode[e]
+        nx = head[slot]  # the bucket's next cell (this one's moves go to later buckets)
+        if nx >= 0:
+            prefetch(dist, enode[nx])
+            prefetch(costp, enode[nx])
         if is_settled(closed, u):
             continue
         du = dist[u]
@@ -680,14 +733,12 @@ def bucket_search(
         cu = costp[u]
         for d in range(8):
             v = u + offs[d] if inside else node_of(ur + DR[d], uc + DC[d], stride, shift)
-            if is_settled(closed, v):
-                continue
-            nd = _relax(costp, dist, par, v, d, du, half[d], cu)
+            nd = _relax(costp, dist, par, v, d, du, half[d], cu)  # never a settled v (above)
             if nd >= 0.0:
                 kv = nd
                 if use_h:
                     kv = nd + heuristic(ur + DR[d], uc + DC[d], gr, gc, hscale, dy, dx)
-                to = int(np.int64(kv * inv_width) % nb)
+                to = int(np.int64(kv * inv_width) & ring)
                 free, used = _bucket_insert(head, enode, enext, free, used, to, v)
                 live += 1
     state[0] = expanded

@@ -393,11 +393,14 @@ def _start_key(
 def bucket_queue(
     buckets: np.ndarray, nodes: np.ndarray, nb: int
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """A bucket ring of ``nb`` slots holding ``nodes`` in their ``buckets`` (for ``bucket_search``).
+    """A bucket ring of at least ``nb`` slots holding ``nodes`` in their ``buckets`` (for
+    ``bucket_search``).
 
+    The ring has ``nb`` rounded up to a power of two slots (the kernel masks keys into it).
     Nodes of one slot keep their given order. Returns ``head, enode, enext, state``, ``state``
     as the kernel wants it (search resumes at the lowest bucket).
     """
+    nb = 1 << max(int(nb) - 1, 0).bit_length()
     n = len(nodes)
     slots = buckets % nb
     order = np.argsort(slots, kind="stable")
@@ -431,9 +434,11 @@ def bucket_run(
 
     ``moves`` is ``(dy, dx, nmoves)``, ``plan`` the bucket plan ``(1 / width, ring size,
     heuristic weight)`` of :func:`bucket_params`; ``dist``, ``par`` and ``closed`` are updated.
+    The ring's size is that of ``queue``'s, made by :func:`bucket_queue` from the plan's.
     """
-    inv_width, nb, hscale = plan
+    inv_width, _, hscale = plan
     head, enode, enext, state = queue
+    nb = head.shape[0]
 
     def kernel(en: np.ndarray, ex: np.ndarray, _n: int) -> tuple[int, int]:
         args = (*tgt, *moves, hscale, inv_width, nb, dist, par, closed, head, en, ex, state)
@@ -569,7 +574,9 @@ def bucket_params(
         h = 0.0
         width = min_edge
         jump = cmax * lmax
-    width *= 1.0 - 1e-9  # margin against rounding in the bucket index
+    # margin against rounding in the bucket index, and for bucket_search's unchecked relaxation
+    # of settled neighbours (its docstring)
+    width *= 1.0 - 1e-6
     nb = int(jump / width) + 3
     if nb > _MAX_BUCKETS:
         return None
