@@ -84,15 +84,46 @@ def test_whole_grid_corridor_is_the_exact_planner(h: int, w: int, seed: int, con
     cost[s] = cost[g] = 2.0
     corridor = Corridor.from_spans(np.zeros(h), np.full(h, w - 1), w)
     assert corridor.whole and corridor.cells == h * w
-    try:
-        exact = shortest_path(cost, s, g, connectivity=conn, method="astar")
-    except NoPathError:
-        with pytest.raises(NoPathError):
-            corridor_path(cost.ravel(), corridor, s, g, connectivity=conn)
-        return
-    got = corridor_path(cost.ravel(), corridor, s, g, connectivity=conn)
-    assert got.cost == exact.cost
-    assert np.array_equal(got.cells, exact.cells)
+    for method in ("astar", "dijkstra"):  # the heap, and the bucket queue where it applies
+        try:
+            exact = shortest_path(cost, s, g, connectivity=conn, method=method)
+        except NoPathError:
+            with pytest.raises(NoPathError):
+                corridor_path(cost.ravel(), corridor, s, g, connectivity=conn, method=method)
+            return
+        got = corridor_path(cost.ravel(), corridor, s, g, connectivity=conn, method=method)
+        assert got.cost == exact.cost
+        assert np.array_equal(got.cells, exact.cells)
+        assert got.expanded == exact.expanded
+
+
+def test_corridor_uses_the_bucket_queue_where_it_applies(monkeypatch: pytest.MonkeyPatch) -> None:
+    """``auto`` is Dijkstra with the bucket queue (it settles the whole corridor, as A* nearly
+    does), and A* with the heap when the costs span too much for buckets (a zero cost)."""
+    from trailblazer.planning import _kernels as K
+
+    calls: list[str] = []
+    for name in ("corridor_search", "corridor_bucket_search"):
+        real = getattr(K, name)
+        monkeypatch.setattr(K, name, lambda *a, _r=real, _n=name: calls.append(_n) or _r(*a))
+    cost = _costs(30, 40, 5)
+    corridor = Corridor.from_spans(np.zeros(30), np.full(30, 39), 40)
+    s, g = _passable(cost, np.random.default_rng(1), 2)
+    bucket = corridor_path(cost.ravel(), corridor, s, g)
+    assert calls == ["corridor_bucket_search"]
+    heap = corridor_path(cost.ravel(), corridor, s, g, method="astar")
+    assert calls[-1] == "corridor_search" and heap.cost == pytest.approx(bucket.cost, rel=1e-12)
+    flat = cost.ravel().copy()
+    free = [
+        i
+        for i in np.flatnonzero(np.isfinite(flat))
+        if i not in (s[0] * 40 + s[1], g[0] * 40 + g[1])
+    ]
+    flat[free[0]] = 0.0  # a zero cost: no bucket width
+    corridor_path(flat, corridor, s, g)
+    assert calls[-1] == "corridor_search"
+    with pytest.raises(InputError, match="method"):
+        corridor_path(cost.ravel(), corridor, s, g, method="fast")
 
 
 @settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])

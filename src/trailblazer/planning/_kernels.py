@@ -759,6 +759,30 @@ def corridor_index(r: int, c: int, h: int, lo: I64, hi: I64, start: I64) -> int:
     return start[r] + c - lo[r]  # type: ignore[no-any-return]  # numpy int maths
 
 
+@numba.njit(inline="always", cache=True)
+def _corridor_halves(dy: float, dx: float, nmoves: int) -> F64:
+    """Half step lengths of the 8 moves (``inf`` for diagonals if 4-connected)."""
+    dd = np.sqrt(dx * dx + dy * dy)
+    half = np.empty(8, dtype=np.float64)
+    for d in range(8):
+        half[d] = 0.5 * (dx if DR[d] == 0 else dy if DC[d] == 0 else dd if nmoves == 8 else np.inf)
+    return half
+
+
+@numba.njit(inline="always", cache=True)
+def _corridor_rows(
+    ur: int, h: int, lo: I64, hi: I64, start: I64, rlo: I64, rhi: I64, rbase: I64
+) -> None:
+    """Spans and compact bases (index = base + col) of the rows above, at and below row ``ur``
+    (an empty span outside the grid), into ``rlo``, ``rhi`` and ``rbase`` (3,)."""
+    for k in range(3):
+        rr = ur - 1 + k
+        inside = rr >= 0 and rr < h
+        rlo[k] = lo[rr] if inside else 1
+        rhi[k] = hi[rr] if inside else 0
+        rbase[k] = start[rr] - lo[rr] if inside else 0
+
+
 @numba.njit(cache=True, nogil=True)
 def corridor_search(
     cost: npt.NDArray[Any],
@@ -790,10 +814,7 @@ def corridor_search(
     Resumable like :func:`search` (status ``HEAP_FULL``); ``state`` is ``[expanded, found]``.
     """
     h = lo.shape[0]
-    dd = np.sqrt(dx * dx + dy * dy)
-    half = np.empty(8, dtype=np.float64)
-    for d in range(8):
-        half[d] = 0.5 * (dx if DR[d] == 0 else dy if DC[d] == 0 else dd if nmoves == 8 else np.inf)
+    half = _corridor_halves(dy, dx, nmoves)
     gr = goal // w
     gc = goal - gr * w
     cap = hk.shape[0]
@@ -819,12 +840,7 @@ def corridor_search(
         if g == goal:
             state[1] = 1
             break
-        for k in range(3):
-            rr = ur - 1 + k
-            inside = rr >= 0 and rr < h
-            rlo[k] = lo[rr] if inside else 1
-            rhi[k] = hi[rr] if inside else 0
-            rbase[k] = start[rr] - lo[rr] if inside else 0
+        _corridor_rows(ur, h, lo, hi, start, rlo, rhi, rbase)
         du = dist[u]
         cu = cost[u]
         for d in range(8):
@@ -836,16 +852,109 @@ def corridor_search(
             v = rbase[k] + vc
             if is_settled(closed, v):
                 continue
-            nd = via(du, half[d], cu, cost[v])
-            if nd < dist[v]:
-                dist[v] = nd
-                par[v] = d
+            nd = _relax(cost, dist, par, v, d, du, half[d], cu)
+            if nd >= 0.0:
                 key = nd
                 if hscale > 0.0:
                     key = nd * TIE + heuristic(vr, vc, gr, gc, hscale, dy, dx)
                 n = heap_push(hk, hv, n, key, vr * w + vc)
     state[0] = expanded
     return status, n
+
+
+@numba.njit(cache=True, nogil=True)
+def corridor_bucket_search(
+    cost: npt.NDArray[Any],
+    lo: I64,
+    hi: I64,
+    start: I64,
+    w: int,
+    goal: int,
+    dy: float,
+    dx: float,
+    nmoves: int,
+    inv_width: float,
+    dist: F64,
+    par: U8,
+    closed: U8,
+    head: I64,
+    enode: I64,
+    enext: I64,
+    state: I64,
+) -> int:
+    """Dijkstra to ``goal`` inside a corridor, with :func:`bucket_search`'s ring of buckets.
+
+    The corridor, graph and edge costs are :func:`corridor_search`'s; the queue, its rule
+    (buckets of ``1 / inv_width`` at most the smallest edge cost, settled in any order) and
+    ``state`` are :func:`bucket_search`'s, and so are the order of the settled cells and the
+    path: a corridor holding the whole grid gives :func:`bucket_search`'s. Entries hold the
+    grid index ``r * w + c``; ``dist``, ``par`` and ``closed`` are compact. Resumable (status
+    ``HEAP_FULL``).
+    """
+    h = lo.shape[0]
+    half = _corridor_halves(dy, dx, nmoves)
+    cap = enode.shape[0]
+    ring = head.shape[0] - 1  # a power of two, less one: the slot mask
+    expanded, found, b, free, used, live = (
+        state[0],
+        state[1],
+        state[2],
+        state[3],
+        state[4],
+        state[5],
+    )
+    status = DONE
+    rlo = np.empty(3, dtype=np.int64)
+    rhi = np.empty(3, dtype=np.int64)
+    rbase = np.empty(3, dtype=np.int64)
+    while live > 0:
+        if live + 8 > cap:
+            status = HEAP_FULL
+            break
+        slot = b & ring
+        e = head[slot]
+        if e < 0:
+            b += 1
+            continue
+        head[slot] = enext[e]
+        enext[e] = free
+        free = e
+        live -= 1
+        g = enode[e]
+        ur = g // w
+        uc = g - ur * w
+        u = corridor_index(ur, uc, h, lo, hi, start)
+        if is_settled(closed, u):
+            continue
+        settle(closed, u)
+        expanded += 1
+        if g == goal:
+            found = 1
+            break
+        _corridor_rows(ur, h, lo, hi, start, rlo, rhi, rbase)
+        du = dist[u]
+        cu = cost[u]
+        for d in range(8):
+            k = DR[d] + 1
+            vc = uc + DC[d]
+            if vc < rlo[k] or vc > rhi[k]:
+                continue
+            nd = _relax(cost, dist, par, rbase[k] + vc, d, du, half[d], cu)  # as bucket_search
+            if nd >= 0.0:
+                to = int(np.int64(nd * inv_width) & ring)
+                free, used = _bucket_insert(
+                    head, enode, enext, free, used, to, g + DR[d] * w + DC[d]
+                )
+                live += 1
+    state[0], state[1], state[2], state[3], state[4], state[5] = (
+        expanded,
+        found,
+        b,
+        free,
+        used,
+        live,
+    )
+    return status
 
 
 @numba.njit(cache=True)

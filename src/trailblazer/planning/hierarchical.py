@@ -16,8 +16,10 @@ For each leg:
 2. **Exact refinement.** The blocks within ``radius`` blocks of either coarse path form a
    corridor (each row of cells keeps one column span, :class:`Corridor`: the rows between
    the two paths hold both); its cells are read from the file and the exact planner
-   (:func:`~trailblazer.planning._kernels.corridor_search`: same graph, edge costs and A* as
-   :mod:`~trailblazer.planning.search`) finds the cheapest path inside it.
+   (:func:`~trailblazer.planning._kernels.corridor_bucket_search`, Dijkstra with the bucket
+   queue, or ``corridor_search``, A* with the heap, when the costs span too much for buckets:
+   the graph, edge costs and queues of :mod:`~trailblazer.planning.search`) finds the
+   cheapest path inside it.
 3. **Widening.** If that path comes within ``margin`` cells of the corridor's edge (other
    than the map's edge), or the corridor holds no path, the radius doubles and step 2 runs
    again, until the path keeps clear of the edge or the corridor is the whole map.
@@ -67,7 +69,10 @@ from trailblazer.planning.route import (
 )
 from trailblazer.planning.search import (
     GridPath,
+    _bucket_plan,
     _nmoves,
+    bucket_queue,
+    check_method,
     grid_cell_size,
     heuristic_weight,
     path_length,
@@ -250,6 +255,7 @@ def corridor_path(
     *,
     cell_size: tuple[float, float] = (1.0, 1.0),
     connectivity: int = 8,
+    method: str = "auto",
 ) -> GridPath:
     """Exact minimum-cost path from ``source`` to ``goal`` among the paths inside ``corridor``.
 
@@ -262,41 +268,102 @@ def corridor_path(
         Grid cells inside the corridor and passable.
     cell_size : (dy, dx)
     connectivity : {8, 4}
+    method : {"auto", "astar", "dijkstra"}
+        As in :func:`~trailblazer.planning.search.shortest_path`: ``"auto"`` is Dijkstra with
+        the bucket queue where it applies, else A*. A corridor is the ground between the ends,
+        so A* settles nearly all of it too (all 13.9 M cells corner to corner at 16384²),
+        and the bucket queue does that about 3× faster than A*'s heap.
 
     Raises
     ------
     InputError
-        An end outside the corridor or impassable.
+        An end outside the corridor or impassable, or an unknown method.
     NoPathError
         No path inside the corridor.
     """
+    check_method(method)
     dy, dx = cell_size
     nmoves = _nmoves(connectivity)
     ends = corridor.index([source[0], goal[0]], [source[1], goal[1]])
     for what, cell, i in (("source", source, ends[0]), ("goal", goal, ends[1])):
         if i < 0 or not np.isfinite(costs[i]):
             raise InputError(f"{what} cell {cell} is outside the corridor or impassable")
-    hscale = heuristic_weight(costs, "astar", dy, dx, nmoves)
     n = len(costs)
     dist = np.full(n, np.inf)
     par = np.full(n, K.NO_PARENT, dtype=np.uint8)
     closed = K.settled_bits(n)
     dist[ends[0]] = 0.0
     w = corridor.width
-    s, g = source[0] * w + source[1], goal[0] * w + goal[1]
-    hk = np.full(4096, K.heuristic(source[0], source[1], goal[0], goal[1], hscale, dy, dx))
-    hv = np.full(4096, s, dtype=np.int64)
-    state = np.zeros(2, dtype=np.int64)
-    args = (corridor.lo, corridor.hi, corridor.start, w, s, g, dy, dx, nmoves, hscale)
-
-    def kernel(k: np.ndarray, v: np.ndarray, m: int) -> tuple[int, int]:
-        return K.corridor_search(costs, *args, dist, par, closed, k, v, m, state)
-
-    resume(kernel, hk, hv, 1)
-    if not state[1]:
+    search = _CorridorSearch(costs, corridor, source[0] * w + source[1], goal[0] * w + goal[1])
+    plan = None if method == "astar" else _bucket_plan(costs, dy, dx, nmoves, 0.0)
+    if plan is None:
+        hscale = heuristic_weight(costs, method, dy, dx, nmoves)
+        expanded, found = search.heap((dy, dx, nmoves), hscale, dist, par, closed)
+    else:
+        expanded, found = search.buckets((dy, dx, nmoves), plan, dist, par, closed)
+    if not found:
         raise NoPathError(f"no path from cell {source} to cell {goal} inside the corridor")
-    cells = K.corridor_trace(par, corridor.lo, corridor.hi, corridor.start, w, g)[::-1].copy()
-    return GridPath(cells, float(dist[ends[1]]), path_length(cells, (dy, dx)), int(state[0]))
+    cells = K.corridor_trace(par, corridor.lo, corridor.hi, corridor.start, w, search.goal)
+    cells = cells[::-1].copy()
+    return GridPath(cells, float(dist[ends[1]]), path_length(cells, (dy, dx)), expanded)
+
+
+@dataclass(frozen=True)
+class _CorridorSearch:
+    """One search inside a corridor between the grid indices ``source`` and ``goal``
+    (``row * W + col``), with either queue; each returns ``(cells settled, goal found)``."""
+
+    costs: np.ndarray
+    corridor: Corridor
+    source: int
+    goal: int
+
+    def _spans(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
+        c = self.corridor
+        return c.lo, c.hi, c.start, c.width
+
+    def heap(
+        self,
+        moves: tuple[float, float, int],
+        hscale: float,
+        dist: np.ndarray,
+        par: np.ndarray,
+        closed: np.ndarray,
+    ) -> tuple[int, bool]:
+        """A* (``hscale`` > 0) or Dijkstra with the binary heap (:func:`K.corridor_search`)."""
+        gr, gc = divmod(self.goal, self.corridor.width)
+        sr, sc = divmod(self.source, self.corridor.width)
+        hk = np.full(4096, K.heuristic(sr, sc, gr, gc, hscale, moves[0], moves[1]))
+        hv = np.full(4096, self.source, dtype=np.int64)
+        state = np.zeros(2, dtype=np.int64)
+        args = (*self._spans(), self.source, self.goal, *moves, hscale)
+
+        def kernel(k: np.ndarray, v: np.ndarray, m: int) -> tuple[int, int]:
+            return K.corridor_search(self.costs, *args, dist, par, closed, k, v, m, state)
+
+        resume(kernel, hk, hv, 1)
+        return int(state[0]), bool(state[1])
+
+    def buckets(
+        self,
+        moves: tuple[float, float, int],
+        plan: tuple[float, int, float],
+        dist: np.ndarray,
+        par: np.ndarray,
+        closed: np.ndarray,
+    ) -> tuple[int, bool]:
+        """Dijkstra with the bucket queue (:func:`K.corridor_bucket_search`), ``plan`` being
+        :func:`~trailblazer.planning.search.bucket_params`'."""
+        head, enode, enext, state = bucket_queue(
+            np.zeros(1, np.int64), np.array([self.source]), plan[1]
+        )
+        args = (*self._spans(), self.goal, *moves, plan[0], dist, par, closed, head)
+
+        def kernel(en: np.ndarray, ex: np.ndarray, _n: int) -> tuple[int, int]:
+            return K.corridor_bucket_search(self.costs, *args, en, ex, state), 0
+
+        resume(kernel, enode, enext, 0)
+        return int(state[0]), bool(state[1])
 
 
 @dataclass
