@@ -200,6 +200,32 @@ def test_read_padded_and_block_stats_match_the_array(tmp_path: Path) -> None:
     assert least[1, 2] == blk[ok].min() and least[-1, -1] == edge[np.isfinite(edge)].min()
 
 
+@settings(max_examples=40, deadline=None)
+@given(
+    h=st.integers(1, 20),
+    w=st.integers(1, 40),
+    factor=st.integers(1, 9),
+    seed=st.integers(0, 10_000),
+)
+def test_block_sums_equal_numpys(h: int, w: int, factor: int, seed: int) -> None:
+    """Oracle: numpy per block, every block (runs of 1 to 9 cells: the four running sums'
+    tails), impassable cells and all-impassable blocks included."""
+    from trailblazer.planning.costmap_file import _block_accumulate
+
+    cost = _costs(h, w, seed, walls=0.3)
+    ch, cw = -(-h // factor), -(-w // factor)
+    total, count, cells = np.zeros((ch, cw)), np.zeros((ch, cw)), np.zeros((ch, cw))
+    least = np.full((ch, cw), np.inf)
+    _block_accumulate(cost, 0, factor, total, count, cells, least)
+    for br in range(ch):
+        for bc in range(cw):
+            blk = cost[br * factor : (br + 1) * factor, bc * factor : (bc + 1) * factor]
+            ok = blk[np.isfinite(blk)].astype(np.float64)
+            assert cells[br, bc] == blk.size and count[br, bc] == ok.size
+            assert total[br, bc] == pytest.approx(ok.sum(), rel=1e-12)
+            assert least[br, bc] == (ok.min() if ok.size else np.inf)
+
+
 def test_scan_reads_ahead_as_reads_one_by_one(tmp_path: Path) -> None:
     """The read-ahead scan gives each window's costs as :meth:`read` does, in order; a bad
     cell in a later window is still named, and a scan left early stops cleanly."""

@@ -887,9 +887,11 @@ def corridor_bucket_search(
     The corridor, graph and edge costs are :func:`corridor_search`'s; the queue, its rule
     (buckets of ``1 / inv_width`` at most the smallest edge cost, settled in any order) and
     ``state`` are :func:`bucket_search`'s, and so are the order of the settled cells and the
-    path: a corridor holding the whole grid gives :func:`bucket_search`'s. Entries hold the
-    grid index ``r * w + c``; ``dist``, ``par`` and ``closed`` are compact. Resumable (status
-    ``HEAP_FULL``).
+    path: a corridor holding the whole grid gives :func:`bucket_search`'s. Entries and
+    ``goal`` hold a cell as ``r << 32 | c`` (a shift and a mask to unpack, where ``r * w + c``
+    took a division every expansion); ``dist``, ``par`` and ``closed`` are compact. Resumable
+    (status ``HEAP_FULL``). ``w`` is unused (kept so both corridor kernels take the spans
+    alike).
     """
     h = lo.shape[0]
     half = _corridor_halves(dy, dx, nmoves)
@@ -921,8 +923,8 @@ def corridor_bucket_search(
         free = e
         live -= 1
         g = enode[e]
-        ur = g // w
-        uc = g - ur * w
+        ur = g >> 32
+        uc = g & 0xFFFFFFFF
         u = corridor_index(ur, uc, h, lo, hi, start)
         if is_settled(closed, u):
             continue
@@ -943,7 +945,7 @@ def corridor_bucket_search(
             if nd >= 0.0:
                 to = int(np.int64(nd * inv_width) & ring)
                 free, used = _bucket_insert(
-                    head, enode, enext, free, used, to, g + DR[d] * w + DC[d]
+                    head, enode, enext, free, used, to, g + (DR[d] << 32) + DC[d]
                 )
                 live += 1
     state[0], state[1], state[2], state[3], state[4], state[5] = (

@@ -56,6 +56,7 @@ from trailblazer.errors import InputError, NoPathError
 from trailblazer.grid import Window
 from trailblazer.planning import _kernels as K
 from trailblazer.planning.costmap_file import CostmapFile
+from trailblazer.planning.layout import filled
 from trailblazer.planning.route import (
     Route,
     _check_snap_radius,
@@ -289,8 +290,8 @@ def corridor_path(
         if i < 0 or not np.isfinite(costs[i]):
             raise InputError(f"{what} cell {cell} is outside the corridor or impassable")
     n = len(costs)
-    dist = np.full(n, np.inf)
-    par = np.full(n, K.NO_PARENT, dtype=np.uint8)
+    dist = filled(n, np.inf)
+    par = filled(n, K.NO_PARENT, np.uint8)
     closed = K.settled_bits(n)
     dist[ends[0]] = 0.0
     w = corridor.width
@@ -352,12 +353,13 @@ class _CorridorSearch:
         par: np.ndarray,
         closed: np.ndarray,
     ) -> tuple[int, bool]:
-        """Dijkstra with the bucket queue (:func:`K.corridor_bucket_search`), ``plan`` being
+        """Dijkstra with the bucket queue (:func:`K.corridor_bucket_search`, which holds a cell
+        as ``row << 32 | col``); ``plan`` is
         :func:`~trailblazer.planning.search.bucket_params`'."""
-        head, enode, enext, state = bucket_queue(
-            np.zeros(1, np.int64), np.array([self.source]), plan[1]
-        )
-        args = (*self._spans(), self.goal, *moves, plan[0], dist, par, closed, head)
+        w = self.corridor.width
+        source, goal = ((i // w) << 32 | (i % w) for i in (self.source, self.goal))
+        head, enode, enext, state = bucket_queue(np.zeros(1, np.int64), np.array([source]), plan[1])
+        args = (*self._spans(), goal, *moves, plan[0], dist, par, closed, head)
 
         def kernel(en: np.ndarray, ex: np.ndarray, _n: int) -> tuple[int, int]:
             return K.corridor_bucket_search(self.costs, *args, en, ex, state), 0
