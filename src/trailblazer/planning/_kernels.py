@@ -188,6 +188,23 @@ def _bucket_insert(
     return free, used
 
 
+@numba.njit(inline="always", cache=True)
+def _bucket_next(head: I64, enext: I64, free: int, b: int, ring: int) -> tuple[int, int, int]:
+    """Take the first entry of the lowest non-empty bucket from bucket ``b`` on (the ring
+    must hold one): unlink it onto the free list.
+
+    Returns ``(entry, free, bucket)``: the entry (its node stays in ``enode`` until the next
+    insertion), the new head of the free list (the entry) and the entry's bucket.
+    """
+    e = head[b & ring]
+    while e < 0:
+        b += 1
+        e = head[b & ring]
+    head[b & ring] = enext[e]
+    enext[e] = free
+    return e, e, b
+
+
 # --------------------------------------------------------------------------- moves, goals
 @numba.njit(cache=True)
 def _moves(step: int, dy: float, dx: float, nmoves: int) -> tuple[I64, F64]:
@@ -701,17 +718,10 @@ def bucket_search(
         if live + 8 > cap:
             status = HEAP_FULL
             break
-        slot = b & ring
-        e = head[slot]
-        if e < 0:
-            b += 1
-            continue
-        head[slot] = enext[e]
-        enext[e] = free
-        free = e
+        e, free, b = _bucket_next(head, enext, free, b, ring)
         live -= 1
         u = enode[e]
-        nx = head[slot]  # the bucket's next cell (this one's moves go to later buckets)
+        nx = head[b & ring]  # the bucket's next cell (this one's moves go to later buckets)
         if nx >= 0:
             prefetch(dist, enode[nx])
             prefetch(costp, enode[nx])
@@ -913,14 +923,7 @@ def corridor_bucket_search(
         if live + 8 > cap:
             status = HEAP_FULL
             break
-        slot = b & ring
-        e = head[slot]
-        if e < 0:
-            b += 1
-            continue
-        head[slot] = enext[e]
-        enext[e] = free
-        free = e
+        e, free, b = _bucket_next(head, enext, free, b, ring)
         live -= 1
         g = enode[e]
         ur = g >> 32
