@@ -345,7 +345,8 @@ def _relax(
     """Lower the distance of ``v`` through the move ``d`` from a node at ``du`` of cost ``cu``.
 
     Returns the new distance of ``v`` (its parent set to ``d``), or -1.0 when the move does not
-    improve it. The one relaxation rule of :func:`search` and :func:`bucket_search`.
+    improve it. The one relaxation rule of :func:`search`, :func:`bucket_search` and the
+    corridor kernels.
     """
     nd = via(du, half, cu, costp[v])
     if nd < dist[v]:

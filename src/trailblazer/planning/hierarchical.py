@@ -392,7 +392,9 @@ class _Coarse:
         ends = (source[0] // f, source[1] // f), (goal[0] // f, goal[1] // f)
         size = (cell[0] * f, cell[1] * f)
         grids = [self.cost] if self.least is None else [self.cost, self.least]
-        return np.concatenate([shortest_path(c, *ends, cell_size=size).cells for c in grids])
+        return np.concatenate(
+            [shortest_path(c, *ends, cell_size=size, method="auto").cells for c in grids]
+        )
 
 
 def _refined_leg(
