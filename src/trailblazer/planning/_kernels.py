@@ -670,7 +670,6 @@ def bucket_search(
     nmoves: int,
     hscale: float,
     inv_width: float,
-    nb: int,
     dist: F64,
     par: U8,
     closed: U8,
@@ -690,7 +689,8 @@ def bucket_search(
     ``h = 0.99 × octile × min cost`` and a width of ``0.01 × the minimum edge cost``).
 
     Buckets are singly linked lists in an entry pool (``enode``/``enext``) with a free list;
-    ``head`` (``nb``,) holds the list heads of the ring; ``nb`` is a power of two, so a key's
+    ``head`` (``nb``,) holds the list heads of the ring; ``nb`` is a power of two
+    (:func:`trailblazer.planning.search.bucket_queue`), so a key's
     slot is a mask, not a division (the ring's modulo, twice a settled cell, cost a quarter of
     the search: 1.3× faster at 4096²). ``state`` is
     ``[expanded, goals_found, bucket, free_head, used, live]``; resumable like :func:`search`
@@ -706,7 +706,7 @@ def bucket_search(
     """
     offs, half = _moves(row_step(stride, shift), dy, dx, nmoves)
     cap = enode.shape[0]
-    ring = nb - 1  # the slot mask
+    ring = head.shape[0] - 1  # a power of two, less one: the slot mask
     use_h = hscale > 0.0
     expanded = state[0]
     found = state[1]
@@ -771,16 +771,6 @@ def corridor_index(r: int, c: int, h: int, lo: I64, hi: I64, start: I64) -> int:
 
 
 @numba.njit(inline="always", cache=True)
-def _corridor_halves(dy: float, dx: float, nmoves: int) -> F64:
-    """Half step lengths of the 8 moves (``inf`` for diagonals if 4-connected)."""
-    dd = np.sqrt(dx * dx + dy * dy)
-    half = np.empty(8, dtype=np.float64)
-    for d in range(8):
-        half[d] = 0.5 * (dx if DR[d] == 0 else dy if DC[d] == 0 else dd if nmoves == 8 else np.inf)
-    return half
-
-
-@numba.njit(inline="always", cache=True)
 def _corridor_rows(
     ur: int, h: int, lo: I64, hi: I64, start: I64, rlo: I64, rhi: I64, rbase: I64
 ) -> None:
@@ -825,7 +815,7 @@ def corridor_search(
     Resumable like :func:`search` (status ``HEAP_FULL``); ``state`` is ``[expanded, found]``.
     """
     h = lo.shape[0]
-    half = _corridor_halves(dy, dx, nmoves)
+    half = _moves(1, dy, dx, nmoves)[1]  # (its flat offsets do not apply to a corridor)
     gr = goal // w
     gc = goal - gr * w
     cap = hk.shape[0]
@@ -879,7 +869,6 @@ def corridor_bucket_search(
     lo: I64,
     hi: I64,
     start: I64,
-    w: int,
     goal: int,
     dy: float,
     dx: float,
@@ -901,11 +890,10 @@ def corridor_bucket_search(
     path: a corridor holding the whole grid gives :func:`bucket_search`'s. Entries and
     ``goal`` hold a cell as ``r << 32 | c`` (a shift and a mask to unpack, where ``r * w + c``
     took a division every expansion); ``dist``, ``par`` and ``closed`` are compact. Resumable
-    (status ``HEAP_FULL``). ``w`` is unused (kept so both corridor kernels take the spans
-    alike).
+    (status ``HEAP_FULL``).
     """
     h = lo.shape[0]
-    half = _corridor_halves(dy, dx, nmoves)
+    half = _moves(1, dy, dx, nmoves)[1]  # (its flat offsets do not apply to a corridor)
     cap = enode.shape[0]
     ring = head.shape[0] - 1  # a power of two, less one: the slot mask
     expanded, found, b, free, used, live = (

@@ -298,7 +298,8 @@ def corridor_path(
     search = _CorridorSearch(costs, corridor, source[0] * w + source[1], goal[0] * w + goal[1])
     plan = None if method == "astar" else _bucket_plan(costs, dy, dx, nmoves, 0.0)
     if plan is None:
-        hscale = heuristic_weight(costs, method, dy, dx, nmoves)
+        # no bucket plan: "auto" is A* (heuristic_weight would look for a plan again)
+        hscale = heuristic_weight(costs, "astar" if method == "auto" else method, dy, dx, nmoves)
         expanded, found = search.heap((dy, dx, nmoves), hscale, dist, par, closed)
     else:
         expanded, found = search.buckets((dy, dx, nmoves), plan, dist, par, closed)
@@ -319,9 +320,9 @@ class _CorridorSearch:
     source: int
     goal: int
 
-    def _spans(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
+    def _spans(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         c = self.corridor
-        return c.lo, c.hi, c.start, c.width
+        return c.lo, c.hi, c.start
 
     def heap(
         self,
@@ -337,7 +338,7 @@ class _CorridorSearch:
         hk = np.full(4096, K.heuristic(sr, sc, gr, gc, hscale, moves[0], moves[1]))
         hv = np.full(4096, self.source, dtype=np.int64)
         state = np.zeros(2, dtype=np.int64)
-        args = (*self._spans(), self.source, self.goal, *moves, hscale)
+        args = (*self._spans(), self.corridor.width, self.source, self.goal, *moves, hscale)
 
         def kernel(k: np.ndarray, v: np.ndarray, m: int) -> tuple[int, int]:
             return K.corridor_search(self.costs, *args, dist, par, closed, k, v, m, state)

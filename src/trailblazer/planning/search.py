@@ -438,10 +438,9 @@ def bucket_run(
     """
     inv_width, _, hscale = plan
     head, enode, enext, state = queue
-    nb = head.shape[0]
 
     def kernel(en: np.ndarray, ex: np.ndarray, _n: int) -> tuple[int, int]:
-        args = (*tgt, *moves, hscale, inv_width, nb, dist, par, closed, head, en, ex, state)
+        args = (*tgt, *moves, hscale, inv_width, dist, par, closed, head, en, ex, state)
         return K.bucket_search(costp, layout.stride, layout.shift, *args), 0
 
     resume(kernel, enode, enext, 0)
